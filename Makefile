@@ -1,0 +1,67 @@
+# fibercal: `make all` runs the whole chain on the digital twin, `make test` runs the tests.
+# Both create .venv and install the project into it when it is missing or older than pyproject.toml.
+# Stage targets pass ARGS="key=value ..." through as Hydra overrides.
+
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+ARGS ?=
+
+.DEFAULT_GOAL := help
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+.PHONY: help
+help: ## List the targets
+	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[36m%-14s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
+	@echo "  Pass Hydra overrides with ARGS=\"key=value ...\", e.g. make capture ARGS=\"rig.seed=3 session=s3\""
+
+.PHONY: setup
+setup: $(STAMP) ## Create .venv and install fibercal with its dev tools
+	@echo "fibercal installed in $(VENV)"
+
+.PHONY: all
+all: $(STAMP) ## Run the whole chain on fresh twin sessions (capture -> ... -> export)
+	$(PY) -m pipeline.chain $(ARGS)
+
+.PHONY: test
+test: $(STAMP) ## Run the test suite (slow tests included, hardware tests skipped)
+	$(PY) -m pytest $(ARGS)
+
+.PHONY: capture extract align train evaluate export
+capture: $(STAMP) ## Record a session on a rig into data/raw/<session>.mcap
+	$(PY) -m pipeline.capture $(ARGS)
+extract: $(STAMP) ## Colour markers -> joint angles (data/interim/<session>/markers.parquet)
+	$(PY) -m pipeline.extract $(ARGS)
+align: $(STAMP) ## All clocks onto one timeline (data/processed/<session>.parquet)
+	$(PY) -m pipeline.align $(ARGS)
+train: $(STAMP) ## Fit Bayesian-regularised networks (outputs/<run>/)
+	$(PY) -m pipeline.train $(ARGS)
+evaluate: $(STAMP) ## Metrics, baselines and plots (reports/<run>/)
+	$(PY) -m pipeline.evaluate $(ARGS)
+export: $(STAMP) ## Versioned model artifacts (models/<target>/<version>/)
+	$(PY) -m pipeline.export $(ARGS)
+
+.PHONY: bench
+bench: $(STAMP) ## Run every benchmark in benchmarks/ (ratios against named baselines)
+	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done
+
+.PHONY: lint
+lint: $(STAMP) ## ruff format check and lint
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/ruff check .
+
+.PHONY: format
+format: $(STAMP) ## Apply ruff formatting and safe fixes
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+.PHONY: clean
+clean: ## Remove generated data, outputs and reports (keeps .venv and models/)
+	rm -rf data/raw/*.mcap data/interim/* data/processed/*.parquet outputs multirun reports

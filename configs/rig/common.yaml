@@ -1,0 +1,78 @@
+# The prototype finger and its rig: every number that describes it lives here, once.
+# Sources are the seed dissertation (../shared/seed, chapters IV-VI) unless marked "assumed".
+# Selected through rig/sim.yaml, rig/hardware.yaml or rig/playback.yaml, which include this file.
+name: prototype
+kind: sim
+seed: 0
+
+finger:
+  # Total length 165 mm (ch. V 4.1); the split between phalanges is assumed (human index proportions).
+  link_lengths_mm: {metacarpal: 60.0, proximal: 48.0, middle: 30.0, distal: 27.0}
+  # Mechanical maximum range of motion DIP/PIP/MCP 80/65/90 deg (ch. V 4.1).
+  hard_stops_deg: {dip: [0.0, 80.0], pip: [0.0, 65.0], mcp: [0.0, 90.0]}
+  # Operating ranges used by the protocols 0-70 / 0-70 / 0-80 deg (DESIGN §4), kept inside the stops.
+  operating_deg: {dip: [0.0, 70.0], pip: [0.0, 65.0], mcp: [0.0, 80.0]}
+  # Table 6 (row i = joint i): flexor triangle sides a, b, rest angle phi; extensor arc radius r.
+  tendon:
+    a_mm: {dip: 5.80, pip: 6.62, mcp: 9.44}
+    b_mm: {dip: 5.68, pip: 6.70, mcp: 9.17}
+    phi_deg: {dip: 107.71, pip: 97.83, mcp: 100.55}
+    r_mm: {dip: 3.40, pip: 4.20, mcp: 6.90}
+  # Share of a commanded total angle each joint takes under uniform tendon force (assumed: in
+  # proportion to the extensor moment arms, which the same tension turns into joint torque).
+  coupling: {dip: 0.30, pip: 0.33, mcp: 0.37}
+  # Calibration sweep of the total angle (ch. V 5: 0 -> 120 deg).
+  total_angle_deg: [0.0, 120.0]
+  # 1 N of tendon force elongates the fibre about 0.35 mm (ch. V 3).
+  tendon_compliance_mm_per_n: 0.35
+  # Initial tendon force 1-1.5 N, different per session (ch. V 5).
+  pretension_n: [1.0, 1.5]
+
+motor:
+  model: XL430-W250
+  ticks_per_rev: 4096          # XL430 encoder resolution
+  pulley_radius_mm: 8.0        # r_m = 8 mm (ch. V 2.1)
+  flexor_id: 1
+  extensor_id: 2
+  # Travel relative to the rest pose; 0-120 deg total needs about 6 mm flexor, 10 mm extensor.
+  safe_travel_mm: [-2.0, 14.0]
+  max_tendon_force_n: 5.0      # tendon force stays under 5 N (ch. VI 2)
+  profile_velocity: 50         # x 0.229 rev/min = 11.5 rev/min, about 9.6 mm/s of tendon on the pulley
+  rate_hz: 50.0
+
+camera:
+  # Azure Kinect colour stream, 1280x720 at 30 fps, MJPG (DESIGN §4).
+  width: 1280
+  height: 720
+  fps: 30.0
+  color_format: MJPG
+  # Typical Azure Kinect colour intrinsics at 720p (assumed; a real unit reports its own).
+  fx: 605.0
+  fy: 605.0
+  cx: 640.0
+  cy: 360.0
+  distortion: [0.0, 0.0, 0.0, 0.0, 0.0]
+  distance_mm: 400.0           # camera to finger plane (assumed bench layout)
+  jpeg_quality: 90
+
+board:
+  # Arduino Uno: 10-bit ADC on 0-5 V, moving average, about 200 Hz (DESIGN §4).
+  rate_hz: 200.0
+  adc_bits: 10
+  vref_v: 5.0
+  moving_average_n: 4
+  load_cell_capacity_n: 49.0   # HT Sensor 5 kg load cell (ch. V 4.1)
+
+markers:
+  # Coloured stickers on the links as the camera sees them (BGR 0-255) and their size (assumed).
+  base: {bgr: [40, 40, 200], radius_mm: 4.0}
+  mcp: {bgr: [40, 190, 40], radius_mm: 4.0}
+  pip: {bgr: [200, 90, 30], radius_mm: 3.5}
+  dip: {bgr: [30, 200, 230], radius_mm: 3.5}
+  tip: {bgr: [200, 40, 200], radius_mm: 3.0}
+
+stage:
+  # The stage presses the surface 0-4 mm into the fingertip (ch. VI 4).
+  travel_mm: [0.0, 4.0]
+  max_speed_mm_s: 2.0
+  rate_hz: 50.0

@@ -1,0 +1,1 @@
+"""Offline stages of fibercal: capture, extract, align, train, evaluate, export."""

@@ -1,0 +1,235 @@
+"""The composed configuration: typed schemas in Hydra's ConfigStore, validation, and compose.
+
+``configs/config.yaml`` starts its defaults list with ``fibercal_schema``, the :class:`Config`
+dataclass stored here, so every group file is merged into a typed node: a wrong type or an
+unknown key fails at compose time naming the key, and :func:`validate_config` then checks the
+declared bounds (``rig.finger.tendon.a_mm.dip: must be > 0``) before any stage starts work.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+from rig.config import (
+    CONFIG_DIR,
+    MARKERS,
+    RANGE,
+    ConfigError,
+    RigConfig,
+    from_dict,
+    validate,
+)
+from rig.sim.config import SimConfig
+
+__all__ = [
+    "CONFIG_DIR",
+    "Config",
+    "ConfigError",
+    "compose",
+    "register_configs",
+    "validate_config",
+]
+
+
+@dataclass
+class RigSchema(RigConfig):
+    """:class:`rig.config.RigConfig` with the twin's parameters typed."""
+
+    sim: SimConfig | None = None
+
+
+@dataclass
+class PhaseConfig:
+    """One phase of a motion protocol; ``kind`` picks which fields matter."""
+
+    kind: str = field(metadata={"choices": ("rest", "sweep", "random", "press")})
+    #: Rest and random phases: how long; sweeps and presses derive theirs from the motion.
+    duration_s: float = field(default=0.0, metadata={"ge": 0.0})
+    #: Sweep: total-angle range, step and cycles; dwell at each step.
+    total_deg: list[float] = field(default_factory=lambda: [0.0, 120.0], metadata=RANGE)
+    step_deg: float = field(default=5.0, metadata={"gt": 0.0})
+    cycles: int = field(default=1, metadata={"ge": 1})
+    dwell_s: float = field(default=0.5, metadata={"ge": 0.0})
+    #: Random: number of postures.
+    n_postures: int = field(default=20, metadata={"ge": 1})
+    #: Press: postures (MCP angle, deg), surfaces, stage depth and loading frequencies.
+    mcp_deg: list[float] = field(default_factory=lambda: [0.0, 10.0, 30.0])
+    surfaces: list[str] = field(default_factory=lambda: ["soft", "hard"])
+    depth_mm: list[float] = field(default_factory=lambda: [0.0, 4.0], metadata=RANGE)
+    frequencies_hz: list[float] = field(default_factory=lambda: [0.04, 0.1, 0.2])
+
+
+@dataclass
+class ProtocolConfig:
+    """A motion protocol: data, not code (``configs/protocol/*.yaml``)."""
+
+    name: str
+    phases: list[PhaseConfig]
+
+    def __validate__(self, path: str) -> None:
+        if not self.phases or self.phases[0].kind != "rest":
+            raise ConfigError(f"{path}.phases[0]: every session starts with a rest phase (for I0)")
+
+
+@dataclass
+class MarkerThreshold:
+    """HSV thresholds of one marker (OpenCV ranges: H 0-179, S and V 0-255)."""
+
+    hue: list[float] = field(metadata=RANGE)
+    sat: list[float] = field(metadata=RANGE)
+    val: list[float] = field(metadata=RANGE)
+
+
+@dataclass
+class MarkersConfig:
+    """Colour-marker detection (``configs/markers/*.yaml``)."""
+
+    base: MarkerThreshold
+    mcp: MarkerThreshold
+    pip: MarkerThreshold
+    dip: MarkerThreshold
+    tip: MarkerThreshold
+    min_area_px: float = field(default=20.0, metadata={"gt": 0.0})
+    max_area_px: float = field(default=5000.0, metadata={"gt": 0.0})
+    min_circularity: float = field(default=0.6, metadata={"ge": 0.0, "le": 1.0})
+    morph_kernel_px: int = field(default=3, metadata={"ge": 1})
+    roi_margin_px: int = field(default=40, metadata={"ge": 0})
+
+    def __validate__(self, path: str) -> None:
+        if self.min_area_px > self.max_area_px:
+            raise ConfigError(
+                f"{path}.min_area_px: {self.min_area_px} is greater than max_area_px "
+                f"{self.max_area_px}"
+            )
+        for name in MARKERS:
+            hue = getattr(self, name).hue
+            if not (hue[0] >= 0 and hue[1] <= 179):
+                raise ConfigError(f"{path}.{name}.hue: must lie in 0-179, got {hue}")
+
+
+@dataclass
+class ModelConfig:
+    """What to learn and how (``configs/model/*.yaml``)."""
+
+    name: str
+    features: list[str]
+    targets: list[str]
+    hidden_units: int = field(default=15, metadata={"ge": 0})
+    n_restarts: int = field(default=4, metadata={"ge": 1})
+    epochs: int = field(default=1000, metadata={"ge": 1})
+    mu: float = field(default=0.005, metadata={"gt": 0.0})
+    mu_max: float = field(default=1e10, metadata={"gt": 0.0})
+    min_grad: float = field(default=1e-7, metadata={"gt": 0.0})
+
+    def __validate__(self, path: str) -> None:
+        if not self.features:
+            raise ConfigError(f"{path}.features: at least one input is needed")
+        if not self.targets:
+            raise ConfigError(f"{path}.targets: at least one target is needed")
+
+
+@dataclass
+class SplitConfig:
+    """How rows are divided for training and testing (``configs/split/*.yaml``)."""
+
+    kind: str = field(metadata={"choices": ("random", "loso")})
+    train_fraction: float = field(default=0.7, metadata={"gt": 0.0, "le": 1.0})
+    seed: int = 0
+
+
+@dataclass
+class PathsConfig:
+    """Where each stage reads and writes, relative to the project root."""
+
+    raw: str = "data/raw"
+    interim: str = "data/interim"
+    processed: str = "data/processed"
+    outputs: str = "outputs"
+    reports: str = "reports"
+    models: str = "models"
+
+
+@dataclass
+class Config:
+    """Everything a stage sees, composed from ``configs/``."""
+
+    rig: RigSchema
+    protocol: ProtocolConfig
+    markers: MarkersConfig
+    model: ModelConfig
+    split: SplitConfig
+    paths: PathsConfig = field(default_factory=PathsConfig)
+    #: One session name, or ``None`` for every session under ``paths.raw``.
+    session: str | None = None
+    overwrite: bool = False
+    #: Sessions the default data set is made of (``make all``).
+    sessions: list[str] = field(default_factory=list)
+
+
+def register_configs() -> None:
+    """Store the schema so ``configs/config.yaml`` can extend it (idempotent)."""
+    ConfigStore.instance().store(name="fibercal_schema", node=Config)
+
+
+register_configs()
+
+
+def validate_config(cfg: DictConfig | dict[str, Any]) -> Config:
+    """Turn a composed config into typed dataclasses and check every declared bound.
+
+    Parameters
+    ----------
+    cfg
+        The composed config (Hydra's ``DictConfig``) or a plain nested dict.
+
+    Raises
+    ------
+    ConfigError
+        Naming the offending key.
+    """
+    if isinstance(cfg, DictConfig):
+        data = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
+    else:
+        data = cfg
+    assert isinstance(data, dict)
+    data = {k: v for k, v in data.items() if k != "hydra"}
+    for key in ("rig", "protocol", "markers", "model", "split"):
+        value = data.get(key)
+        if isinstance(value, dict):
+            missing = [k for k, v in value.items() if v == "???"]
+            if missing:
+                raise ConfigError(
+                    f"{key}.{missing[0]}: missing (set it with {key}.{missing[0]}=...)"
+                )
+    typed = from_dict(Config, data, "")
+    for key in ("rig", "protocol", "markers", "model", "split", "paths"):
+        validate(getattr(typed, key), key)
+    return typed
+
+
+def compose(
+    overrides: list[str] | None = None,
+    config_dir: Path | str | None = None,
+    *,
+    return_hydra_config: bool = False,
+) -> DictConfig:
+    """Compose ``configs/config.yaml`` with overrides, outside ``@hydra.main`` (tests, notebooks).
+
+    Examples
+    --------
+    >>> cfg = compose(["rig.seed=3"])
+    >>> cfg.rig.seed
+    3
+    """
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(str(Path(config_dir or CONFIG_DIR).resolve()), version_base="1.3"):
+        return hydra_compose(
+            "config", overrides=list(overrides or []), return_hydra_config=return_hydra_config
+        )

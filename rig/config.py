@@ -1,0 +1,431 @@
+"""Typed configuration of the rig: dataclasses, validation, and a numpy-free loader.
+
+The numbers themselves live once, in ``configs/rig/*.yaml``. These dataclasses give them types
+and bounds; the pipeline registers them in Hydra's ConfigStore (``pipeline.config``), and code on
+the rig that runs without Hydra reads the same YAML with :func:`load_rig_config`.
+
+Bounds are declared next to each field as ``metadata`` and checked by :func:`validate`, which
+names the offending key (``rig.finger.tendon.a_mm.dip: must be > 0, got -1.0``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: Joint names in the order used everywhere (Table 6 rows: DIP theta1, PIP theta2, MCP theta3).
+JOINTS: tuple[str, ...] = ("dip", "pip", "mcp")
+
+#: Marker names from the base of the finger to the tip.
+MARKERS: tuple[str, ...] = ("base", "mcp", "pip", "dip", "tip")
+
+#: Where the repository's configs live when the project is installed editable or run in place.
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or out of bounds; the message names the key."""
+
+
+def _positive(**extra: Any) -> dict[str, Any]:
+    return {"gt": 0.0, **extra}
+
+
+def _nonneg(**extra: Any) -> dict[str, Any]:
+    return {"ge": 0.0, **extra}
+
+
+RANGE = {"range": True}
+
+
+@dataclass
+class JointValues:
+    """One scalar per joint (a row of Table 6 read column-wise, or a coupling weight)."""
+
+    dip: float
+    pip: float
+    mcp: float
+
+    def as_tuple(self) -> tuple[float, float, float]:
+        return (self.dip, self.pip, self.mcp)
+
+
+@dataclass
+class PositiveJointValues(JointValues):
+    """Per-joint values that must all be strictly positive (lengths, radii)."""
+
+    dip: float = field(metadata=_positive())
+    pip: float = field(metadata=_positive())
+    mcp: float = field(metadata=_positive())
+
+
+@dataclass
+class JointRangesDeg:
+    """A ``[min, max]`` range in degrees for each joint."""
+
+    dip: list[float] = field(metadata=RANGE)
+    pip: list[float] = field(metadata=RANGE)
+    mcp: list[float] = field(metadata=RANGE)
+
+    def as_array_like(self) -> list[list[float]]:
+        return [list(self.dip), list(self.pip), list(self.mcp)]
+
+
+@dataclass
+class LinkLengthsMm:
+    """Phalanx lengths, base to tip (metacarpal carries the MCP joint at its distal end)."""
+
+    metacarpal: float = field(metadata=_positive())
+    proximal: float = field(metadata=_positive())
+    middle: float = field(metadata=_positive())
+    distal: float = field(metadata=_positive())
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.metacarpal, self.proximal, self.middle, self.distal)
+
+
+@dataclass
+class TendonGeometry:
+    """Table 6: flexor triangle sides ``a``, ``b``, rest angle ``phi``; extensor arc ``r``."""
+
+    a_mm: PositiveJointValues
+    b_mm: PositiveJointValues
+    phi_deg: PositiveJointValues
+    r_mm: PositiveJointValues
+
+
+@dataclass
+class FingerConfig:
+    """Geometry and limits of the 3-joint finger."""
+
+    link_lengths_mm: LinkLengthsMm
+    hard_stops_deg: JointRangesDeg
+    operating_deg: JointRangesDeg
+    tendon: TendonGeometry
+    #: Share of a desired total angle taken by each joint (normalised before use).
+    coupling: JointValues
+    #: Calibration sweep range of the total (summed) flexion angle.
+    total_angle_deg: list[float] = field(metadata=RANGE)
+    #: Tendon compliance: elongation per newton of tension (seed ch. V: about 0.35 mm/N).
+    tendon_compliance_mm_per_n: float = field(metadata=_positive())
+    #: Initial (pre-)tension range drawn per session (seed ch. V: 1-1.5 N).
+    pretension_n: list[float] = field(metadata=RANGE)
+
+    def __validate__(self, path: str) -> None:
+        for joint in JOINTS:
+            lo, hi = getattr(self.operating_deg, joint)
+            stop_lo, stop_hi = getattr(self.hard_stops_deg, joint)
+            if lo < stop_lo or hi > stop_hi:
+                raise ConfigError(
+                    f"{path}.operating_deg.{joint}: [{lo}, {hi}] leaves the hard stops "
+                    f"[{stop_lo}, {stop_hi}]"
+                )
+        weights = self.coupling.as_tuple()
+        if min(weights) < 0 or sum(weights) <= 0:
+            raise ConfigError(f"{path}.coupling: weights must be >= 0 with a positive sum")
+
+
+@dataclass
+class MotorConfig:
+    """The two tendon motors (Dynamixel XL430) and their pulleys."""
+
+    model: str
+    ticks_per_rev: int = field(metadata=_positive())
+    pulley_radius_mm: float = field(metadata=_positive())
+    flexor_id: int = field(metadata=_nonneg())
+    extensor_id: int = field(metadata=_nonneg())
+    #: Allowed tendon travel relative to the rest pose, [min, max] in mm (flexor taken up and
+    #: extensor released are both positive when the finger closes).
+    safe_travel_mm: list[float] = field(metadata=RANGE)
+    max_tendon_force_n: float = field(metadata=_positive())
+    #: Profile velocity in Dynamixel units of 0.229 rev/min.
+    profile_velocity: int = field(metadata=_nonneg())
+    #: Motor-state polling rate of the capture loop.
+    rate_hz: float = field(metadata=_positive())
+
+
+@dataclass
+class CameraConfig:
+    """Colour camera (Azure Kinect colour stream) and its pinhole model."""
+
+    width: int = field(metadata=_positive())
+    height: int = field(metadata=_positive())
+    fps: float = field(metadata=_positive())
+    color_format: str
+    #: Pinhole intrinsics in pixels.
+    fx: float = field(metadata=_positive())
+    fy: float = field(metadata=_positive())
+    cx: float = field(metadata=_positive())
+    cy: float = field(metadata=_positive())
+    #: Plumb-bob distortion (k1, k2, p1, p2, k3).
+    distortion: list[float]
+    #: Distance from the camera centre to the finger plane, mm.
+    distance_mm: float = field(metadata=_positive())
+    jpeg_quality: int = field(metadata={"ge": 1, "le": 100})
+
+
+@dataclass
+class BoardConfig:
+    """Arduino sensor board: photodiode through a 10-bit ADC, load cells, moving average."""
+
+    rate_hz: float = field(metadata=_positive())
+    adc_bits: int = field(metadata=_positive())
+    vref_v: float = field(metadata=_positive())
+    moving_average_n: int = field(metadata=_positive())
+    #: Load-cell channels read by the board (x and z at the fingertip stage).
+    load_cell_capacity_n: float = field(metadata=_positive())
+
+
+@dataclass
+class MarkerSpec:
+    """One coloured marker as it appears to the camera."""
+
+    #: Colour in BGR, 0-255 per channel.
+    bgr: list[int]
+    radius_mm: float = field(metadata=_positive())
+
+    def __validate__(self, path: str) -> None:
+        if len(self.bgr) != 3 or not all(0 <= int(c) <= 255 for c in self.bgr):
+            raise ConfigError(f"{path}.bgr: must be three values in 0-255, got {self.bgr!r}")
+
+
+@dataclass
+class MarkerSet:
+    """The five markers, base to tip; each must be present."""
+
+    base: MarkerSpec
+    mcp: MarkerSpec
+    pip: MarkerSpec
+    dip: MarkerSpec
+    tip: MarkerSpec
+
+
+@dataclass
+class StageConfig:
+    """Linear stage that presses a surface into the fingertip (chapter VI)."""
+
+    travel_mm: list[float] = field(metadata=RANGE)
+    max_speed_mm_s: float = field(metadata=_positive())
+    rate_hz: float = field(metadata=_positive())
+
+
+@dataclass
+class HardwareConfig:
+    """Ports and device settings only the real rig needs."""
+
+    motor_port: str
+    motor_baudrate: int = field(metadata=_positive())
+    board_port: str
+    board_baudrate: int = field(metadata=_positive())
+    stage_port: str
+    kinect_device_id: int = field(metadata=_nonneg())
+    #: Seconds without a sensor sample after which motors are stopped.
+    stall_timeout_s: float = field(metadata=_positive())
+
+
+@dataclass
+class RigConfig:
+    """One rig: the twin (``kind: sim``), the real hardware, or a playback of a recording."""
+
+    name: str
+    kind: str = field(metadata={"choices": ("sim", "hardware", "playback")})
+    seed: int
+    finger: FingerConfig
+    motor: MotorConfig
+    camera: CameraConfig
+    board: BoardConfig
+    markers: MarkerSet
+    stage: StageConfig
+    #: Twin parameters (``rig=sim`` only); typed by ``rig.sim.config.SimConfig``.
+    sim: Any = None
+    hardware: HardwareConfig | None = None
+    #: Recording to play back (``rig=playback`` only).
+    playback_path: str | None = None
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+
+
+def _check_value(path: str, value: Any, meta: typing.Mapping[str, Any]) -> None:
+    if value is None:
+        return
+    if meta.get("range"):
+        if not isinstance(value, list | tuple) or len(value) != 2:
+            raise ConfigError(f"{path}: must be a [min, max] pair, got {value!r}")
+        lo, hi = float(value[0]), float(value[1])
+        if lo > hi:
+            raise ConfigError(f"{path}: range min {lo} is greater than max {hi}")
+        return
+    if "choices" in meta and value not in meta["choices"]:
+        raise ConfigError(f"{path}: must be one of {list(meta['choices'])}, got {value!r}")
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        if "gt" in meta and not value > meta["gt"]:
+            raise ConfigError(f"{path}: must be > {meta['gt']:g}, got {value!r}")
+        if "ge" in meta and not value >= meta["ge"]:
+            raise ConfigError(f"{path}: must be >= {meta['ge']:g}, got {value!r}")
+        if "le" in meta and not value <= meta["le"]:
+            raise ConfigError(f"{path}: must be <= {meta['le']:g}, got {value!r}")
+
+
+def validate(obj: Any, path: str = "rig") -> Any:
+    """Check every bound declared on a config dataclass tree; return ``obj``.
+
+    Parameters
+    ----------
+    obj
+        A dataclass instance (nested dataclasses and lists of them are walked).
+    path
+        Dotted key of ``obj`` in the composed config, used in error messages.
+
+    Raises
+    ------
+    ConfigError
+        Naming the first key whose value breaks its bound.
+
+    Examples
+    --------
+    >>> validate(LinkLengthsMm(60.0, 48.0, 30.0, -1.0), "rig.finger.link_lengths_mm")
+    Traceback (most recent call last):
+    ...
+    rig.config.ConfigError: rig.finger.link_lengths_mm.distal: must be > 0, got -1.0
+    """
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            sub = f"{path}.{f.name}"
+            _check_value(sub, value, f.metadata)
+            validate(value, sub)
+        hook = getattr(obj, "__validate__", None)
+        if hook is not None:
+            hook(path)
+    elif isinstance(obj, list | tuple):
+        for i, item in enumerate(obj):
+            validate(item, f"{path}[{i}]")
+    elif isinstance(obj, dict):
+        for k, item in obj.items():
+            validate(item, f"{path}.{k}")
+    return obj
+
+
+# --------------------------------------------------------------------------------------------
+# Building dataclasses from plain dicts (the rig side has no OmegaConf)
+
+
+def _resolve_type(tp: Any) -> Any:
+    """Strip ``Optional``/``X | None`` down to the one non-None type, if there is one."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return args[0]
+    return tp
+
+
+def from_dict(cls: type, data: Any, path: str) -> Any:
+    """Build dataclass ``cls`` from nested dicts, naming unknown or missing keys.
+
+    Parameters
+    ----------
+    cls
+        Target dataclass.
+    data
+        Mapping of field names to values (nested mappings for nested dataclasses).
+    path
+        Dotted key of ``data`` for error messages.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping for {cls.__name__}, got {data!r}")
+    path = path.lstrip(".")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        key = f"{path}.{unknown[0]}".lstrip(".")
+        raise ConfigError(f"{key}: unknown key (known: {', '.join(sorted(names))})")
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        sub = f"{path}.{f.name}".lstrip(".")
+        if f.name not in data:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(f"{sub}: missing")
+            continue
+        tp = _resolve_type(hints[f.name])
+        value = data[f.name]
+        item_tp = typing.get_args(tp)[0] if typing.get_origin(tp) is list else None
+        if dataclasses.is_dataclass(tp) and value is not None:
+            value = from_dict(tp, value, sub)
+        elif dataclasses.is_dataclass(item_tp) and isinstance(value, list):
+            value = [from_dict(item_tp, v, f"{sub}[{i}]") for i, v in enumerate(value)]
+        elif tp is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        elif tp in (float, int) and not isinstance(value, int | float):
+            raise ConfigError(f"{sub}: expected a number, got {value!r}")
+        kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _read_group_yaml(group_dir: Path, name: str) -> dict[str, Any]:
+    """Read ``group_dir/name.yaml`` applying its Hydra-style ``defaults`` of the same group."""
+    import yaml  # lazy: the live loop never needs it, and rig/ imports with numpy alone
+
+    path = group_dir / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"rig={name}: no such config file {path}")
+    raw = yaml.safe_load(path.read_text()) or {}
+    merged: dict[str, Any] = {}
+    own = {k: v for k, v in raw.items() if k != "defaults"}
+    self_done = False
+    for entry in raw.get("defaults", []):
+        if entry == "_self_":
+            merged = _deep_merge(merged, own)
+            self_done = True
+        elif isinstance(entry, str):
+            merged = _deep_merge(merged, _read_group_yaml(group_dir, entry))
+    return merged if self_done else _deep_merge(merged, own)
+
+
+def load_rig_config(name: str = "sim", config_dir: Path | str | None = None) -> RigConfig:
+    """Read and validate ``configs/rig/<name>.yaml`` without Hydra.
+
+    Parameters
+    ----------
+    name
+        Rig config name (``sim``, ``hardware``, ``playback``).
+    config_dir
+        The ``configs`` folder; default the repository's.
+
+    Returns
+    -------
+    RigConfig
+        With ``sim`` typed as :class:`rig.sim.config.SimConfig` when present.
+    """
+    group = Path(config_dir or CONFIG_DIR) / "rig"
+    data = _read_group_yaml(group, name)
+    cfg = from_dict(RigConfig, data, "rig")
+    if isinstance(cfg.sim, dict):
+        from rig.sim.config import SimConfig
+
+        cfg.sim = from_dict(SimConfig, cfg.sim, "rig.sim")
+    return validate(cfg, "rig")
+
+
+@functools.cache
+def default_rig() -> RigConfig:
+    """The twin's rig config from the repository, cached; the default for rig-number lookups."""
+    return load_rig_config("sim")

@@ -1,0 +1,182 @@
+"""Device protocols and the timestamped samples they yield.
+
+The twin (``rig/sim``), the hardware drivers (``rig/hardware``) and playback sources all
+implement these small Protocols, so capture and controllers swap between them by ``rig=...``.
+
+Every sample keeps two clocks: the device's own timestamp (``device_time_*``, in the device's
+units and epoch, drifting and possibly reset) and the host's monotonic receive time
+(``host_time_ns``, from :func:`time.monotonic_ns` on hardware, simulated time on the twin). The
+align stage fits one onto the other; nothing upstream of it corrects either.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class ColorFrame:
+    """One colour image as the camera gives it.
+
+    ``data`` is the encoded JPEG (MJPG mode) or raw BGRA bytes, never re-encoded before recording.
+    """
+
+    index: int
+    #: Device timestamp of the exposure in microseconds (Kinect device clock, resets at start).
+    device_time_us: int
+    host_time_ns: int
+    #: ``"jpeg"`` or ``"bgra"``.
+    encoding: str
+    data: bytes
+    width: int
+    height: int
+
+
+@dataclass(frozen=True, slots=True)
+class BoardSample:
+    """One line from the sensor board: photodiode and load cells, after its moving average."""
+
+    seq: int
+    #: Board clock (Arduino ``micros()``), microseconds; wraps and drifts.
+    device_time_us: int
+    host_time_ns: int
+    #: Photodiode ADC counts (10-bit: 0-1023).
+    photodiode_counts: int
+    #: Load-cell readings in newtons, fingertip x and z axes.
+    force_x_n: float
+    force_z_n: float
+
+
+@dataclass(frozen=True, slots=True)
+class MotorState:
+    """Present position and load of each tendon motor, read in one sync read."""
+
+    #: Motor controller time (Dynamixel Realtime Tick, ms) of the read, when available.
+    device_time_ms: int
+    host_time_ns: int
+    flexor_ticks: int
+    extensor_ticks: int
+    #: Present load in units of 0.1 % of stall torque (signed).
+    flexor_load: int
+    extensor_load: int
+
+
+@dataclass(frozen=True, slots=True)
+class MotorCommand:
+    """Goal positions sent to the motors (after clamping to safe travel)."""
+
+    host_time_ns: int
+    flexor_ticks: int
+    extensor_ticks: int
+    #: True when a requested goal was clamped to the safe travel.
+    clamped: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class StageState:
+    """Position of the linear stage that presses a surface into the fingertip."""
+
+    device_time_ms: int
+    host_time_ns: int
+    position_mm: float
+    target_mm: float
+    #: Contact surface loaded on the stage (``"soft"``, ``"hard"`` or ``"none"``).
+    surface: str = "none"
+
+
+@dataclass(frozen=True, slots=True)
+class CameraCalibration:
+    """Pinhole intrinsics of the colour camera (Foxglove ``CameraCalibration`` fields)."""
+
+    width: int
+    height: int
+    #: Row-major 3x3 intrinsic matrix.
+    K: tuple[float, ...]
+    #: Plumb-bob distortion (k1, k2, p1, p2, k3).
+    D: tuple[float, ...] = field(default=(0.0, 0.0, 0.0, 0.0, 0.0))
+    distortion_model: str = "plumb_bob"
+
+    @property
+    def matrix(self) -> np.ndarray:
+        return np.asarray(self.K, dtype=np.float64).reshape(3, 3)
+
+
+class DeviceError(RuntimeError):
+    """A device stopped answering or answered garbage it cannot recover from."""
+
+
+@runtime_checkable
+class Camera(Protocol):
+    """A colour camera: ``start``, then ``read`` frames in order, then ``stop``."""
+
+    def start(self) -> None: ...
+
+    def read(self, timeout_s: float = 1.0) -> ColorFrame | None:
+        """Next frame, or ``None`` if none arrived within ``timeout_s``."""
+        ...
+
+    def calibration(self) -> CameraCalibration: ...
+
+    def stop(self) -> None: ...
+
+
+@runtime_checkable
+class SensorBoard(Protocol):
+    """The Arduino board streaming photodiode and load-cell samples."""
+
+    def start(self) -> None: ...
+
+    def read(self) -> list[BoardSample]:
+        """All samples received since the last call; never blocks."""
+        ...
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters such as ``received``, ``corrupt``, ``missing``."""
+        ...
+
+    def stop(self) -> None: ...
+
+
+@runtime_checkable
+class MotorBus(Protocol):
+    """The two tendon motors in position mode."""
+
+    def start(self) -> None:
+        """Open the bus, set position mode and profile velocity, enable torque."""
+        ...
+
+    def write_goal(self, flexor_ticks: int, extensor_ticks: int) -> MotorCommand:
+        """Send goal positions (clamped to the configured safe travel); return what was sent."""
+        ...
+
+    def read_state(self) -> MotorState: ...
+
+    def stop(self) -> None:
+        """Disable torque and close the bus; safe to call twice and after a fault."""
+        ...
+
+
+@runtime_checkable
+class Stage(Protocol):
+    """A linear stage that presses a contact surface into the fingertip."""
+
+    def start(self) -> None: ...
+
+    def move_to(self, position_mm: float) -> None: ...
+
+    def read_state(self) -> StageState: ...
+
+    def stop(self) -> None: ...
+
+
+@runtime_checkable
+class Clock(Protocol):
+    """Host monotonic time; simulated on the twin so that nothing sleeps."""
+
+    def now_ns(self) -> int: ...
+
+    def sleep_until_ns(self, t_ns: int) -> None: ...
