@@ -11,8 +11,9 @@ align stage fits one onto the other; nothing upstream of it corrects either.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -168,6 +169,10 @@ class Stage(Protocol):
 
     def move_to(self, position_mm: float) -> None: ...
 
+    def set_surface(self, surface: str) -> None:
+        """Declare the contact surface now on the stage (``soft``/``hard``; swapped by hand)."""
+        ...
+
     def read_state(self) -> StageState: ...
 
     def stop(self) -> None: ...
@@ -180,3 +185,37 @@ class Clock(Protocol):
     def now_ns(self) -> int: ...
 
     def sleep_until_ns(self, t_ns: int) -> None: ...
+
+
+@dataclass
+class Rig:
+    """The devices of one rig, as capture and controllers use them.
+
+    ``truth`` is set only on the twin: it returns the ground-truth records produced since the
+    last call (written to ``/sim/truth``, never an input to training).
+    """
+
+    camera: Camera
+    board: SensorBoard
+    motors: MotorBus
+    stage: Stage
+    clock: Clock
+    #: ``"sim"``, ``"hardware"`` or ``"playback"``.
+    kind: str
+    truth: Callable[[], list[dict[str, Any]]] | None = None
+
+    def start(self) -> None:
+        """Start every device (motors last, so nothing moves before the sensors stream)."""
+        for device in (self.camera, self.board, self.stage, self.motors):
+            device.start()
+
+    def stop(self) -> None:
+        """Stop every device, motors first; never raises for a device that is already gone."""
+        errors: list[BaseException] = []
+        for device in (self.motors, self.stage, self.board, self.camera):
+            try:
+                device.stop()
+            except Exception as exc:  # noqa: BLE001 - keep stopping the others
+                errors.append(exc)
+        if errors:
+            raise DeviceError(f"{len(errors)} device(s) failed to stop: {errors[0]}") from errors[0]
