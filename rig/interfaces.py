@@ -215,7 +215,7 @@ class Rig:
         for device in (self.motors, self.stage, self.board, self.camera):
             try:
                 device.stop()
-            except Exception as exc:  # noqa: BLE001 - keep stopping the others
+            except Exception as exc:
                 errors.append(exc)
         if errors:
             raise DeviceError(f"{len(errors)} device(s) failed to stop: {errors[0]}") from errors[0]
