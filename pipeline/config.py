@@ -55,6 +55,8 @@ class PhaseConfig:
     step_deg: float = field(default=5.0, metadata={"gt": 0.0})
     cycles: int = field(default=1, metadata={"ge": 1})
     dwell_s: float = field(default=0.5, metadata={"ge": 0.0})
+    #: Time to ramp from one setpoint to the next (motors follow at their profile velocity).
+    move_s: float = field(default=1.0, metadata={"gt": 0.0})
     #: Random: number of postures.
     n_postures: int = field(default=20, metadata={"ge": 1})
     #: Press: postures (MCP angle, deg), surfaces, stage depth and loading frequencies.

@@ -1,0 +1,176 @@
+"""Motion protocols as data: a protocol config becomes a timeline of setpoints.
+
+A :class:`Timeline` holds piecewise-linear knots of the commanded total flexion and stage depth,
+and the phase segments (rest, sweep, random, press) they belong to. The capture loop asks it for
+the setpoint at each tick, so pacing (real time on hardware, simulated time on the twin) stays in
+the loop and the protocol stays a pure function of the config and a seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.config import PhaseConfig, ProtocolConfig
+from rig.config import JOINTS, FingerConfig
+from rig.kinematics import joint_limits_deg
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One phase of the timeline, ``[start_s, end_s)``."""
+
+    index: int
+    kind: str
+    start_s: float
+    end_s: float
+    surface: str = "none"
+    frequency_hz: float = 0.0
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """What the rig should be doing at one instant."""
+
+    total_deg: float
+    depth_mm: float
+    segment: Segment
+
+
+@dataclass(frozen=True)
+class Timeline:
+    """Setpoint knots over the whole protocol.
+
+    ``t_s``, ``total_deg`` and ``depth_mm`` have the same length; setpoints between knots are
+    linear interpolations, so a step is a ramp over the phase's ``move_s``.
+    """
+
+    t_s: NDArray[np.float64]
+    total_deg: NDArray[np.float64]
+    depth_mm: NDArray[np.float64]
+    segments: tuple[Segment, ...]
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1])
+
+    def segment_at(self, t_s: float) -> Segment:
+        starts = np.array([s.start_s for s in self.segments])
+        i = int(np.searchsorted(starts, t_s, side="right")) - 1
+        return self.segments[max(0, min(i, len(self.segments) - 1))]
+
+    def setpoint_at(self, t_s: float) -> Setpoint:
+        """Interpolated setpoint at ``t_s`` seconds from the protocol's start."""
+        return Setpoint(
+            total_deg=float(np.interp(t_s, self.t_s, self.total_deg)),
+            depth_mm=float(np.interp(t_s, self.t_s, self.depth_mm)),
+            segment=self.segment_at(t_s),
+        )
+
+
+class _Builder:
+    def __init__(self) -> None:
+        self.t: list[float] = [0.0]
+        self.total: list[float] = [0.0]
+        self.depth: list[float] = [0.0]
+        self.segments: list[Segment] = []
+
+    @property
+    def now(self) -> float:
+        return self.t[-1]
+
+    def hold(self, duration_s: float) -> None:
+        if duration_s > 0:
+            self.go(self.total[-1], self.depth[-1], duration_s)
+
+    def go(self, total_deg: float, depth_mm: float, over_s: float) -> None:
+        self.t.append(self.now + max(over_s, 1e-6))
+        self.total.append(total_deg)
+        self.depth.append(depth_mm)
+
+
+def _sweep(b: _Builder, phase: PhaseConfig) -> None:
+    lo, hi = phase.total_deg
+    n = max(1, round((hi - lo) / phase.step_deg))
+    up = np.linspace(lo, hi, n + 1)
+    levels = np.concatenate([up, up[-2::-1]])
+    for _ in range(phase.cycles):
+        for level in levels:
+            b.go(float(level), 0.0, phase.move_s)
+            b.hold(phase.dwell_s)
+
+
+def _random(
+    b: _Builder, phase: PhaseConfig, finger: FingerConfig, rng: np.random.Generator
+) -> None:
+    lim = joint_limits_deg(finger)
+    lo, hi = max(phase.total_deg[0], lim[:, 0].sum()), min(phase.total_deg[1], lim[:, 1].sum())
+    for total in rng.uniform(lo, hi, size=phase.n_postures):
+        b.go(float(total), 0.0, phase.move_s)
+        b.hold(phase.dwell_s)
+
+
+def total_for_mcp_deg(mcp_deg: float, finger: FingerConfig) -> float:
+    """Total flexion at which the coupling puts the MCP joint at ``mcp_deg``."""
+    w = np.asarray(finger.coupling.as_tuple(), dtype=np.float64)
+    return float(mcp_deg * w.sum() / w[JOINTS.index("mcp")])
+
+
+def _press(b: _Builder, phase: PhaseConfig, finger: FingerConfig) -> list[Segment]:
+    segments: list[Segment] = []
+    lo, hi = phase.depth_mm
+    for mcp in phase.mcp_deg:
+        start = b.now
+        b.go(total_for_mcp_deg(mcp, finger), lo, phase.move_s)
+        b.hold(phase.dwell_s)
+        segments.append(Segment(-1, "press", start, b.now))  # moving, nothing in contact
+        for surface in phase.surfaces:
+            for f in phase.frequencies_hz:
+                start = b.now
+                # Triangle wave: load over half a period, unload over the other half.
+                for _ in range(phase.cycles):
+                    b.go(b.total[-1], hi, 0.5 / f)
+                    b.go(b.total[-1], lo, 0.5 / f)
+                b.hold(phase.dwell_s)
+                segments.append(Segment(-1, "press", start, b.now, surface, f))
+    return segments
+
+
+def build_timeline(protocol: ProtocolConfig, finger: FingerConfig, seed: int) -> Timeline:
+    """Turn a protocol config into setpoint knots and phase segments.
+
+    Parameters
+    ----------
+    protocol
+        The validated protocol (``configs/protocol/*.yaml``).
+    finger
+        Finger config: joint ranges bound the random postures, the coupling maps press postures
+        given as MCP angles to total flexion.
+    seed
+        Seeds the random postures; the same seed gives the same timeline.
+    """
+    rng = np.random.default_rng(seed)
+    b = _Builder()
+    segments: list[Segment] = []
+    for i, phase in enumerate(protocol.phases):
+        start = b.now
+        if phase.kind == "rest":
+            b.go(0.0, 0.0, phase.move_s)
+            b.hold(phase.duration_s)
+        elif phase.kind == "sweep":
+            _sweep(b, phase)
+        elif phase.kind == "random":
+            _random(b, phase, finger, rng)
+        elif phase.kind == "press":
+            for s in _press(b, phase, finger):
+                segments.append(Segment(i, s.kind, s.start_s, s.end_s, s.surface, s.frequency_hz))
+            continue
+        segments.append(Segment(i, phase.kind, start, b.now))
+    return Timeline(
+        t_s=np.asarray(b.t),
+        total_deg=np.asarray(b.total),
+        depth_mm=np.asarray(b.depth),
+        segments=tuple(segments),
+    )
