@@ -1,0 +1,242 @@
+"""Read a fibercal MCAP recording, finished or not (topics and schemas: :mod:`pipeline.recording`).
+
+Every read is one sequential pass over the records (``mcap.stream_reader.StreamReader`` with
+``emit_chunks=True``), so the same code reads a finished file and one whose writer was killed:
+there is no footer or summary to rely on, and the pass stops cleanly at a truncated tail. A chunk
+that fails to decompress or fails its CRC is skipped with a warning, and reading continues.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import pandas as pd
+from google.protobuf.message import DecodeError
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.records import Channel, Chunk, Footer, Message
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from pipeline import recording as rec
+from rig.interfaces import CameraCalibration
+
+#: Columns of each table (also those of an empty table, so code can treat sessions alike).
+COLUMNS: dict[str, tuple[str, ...]] = {
+    rec.TOPIC_BOARD: rec.BOARD_FIELDS,
+    rec.TOPIC_COLOR_META: ("index", "device_time_us", "host_time_ns", "width", "height"),
+    rec.TOPIC_MOTOR_STATE: (
+        *("device_time_ms", "host_time_ns", "flexor_ticks", "extensor_ticks"),
+        *("flexor_load", "extensor_load"),
+    ),
+    rec.TOPIC_MOTOR_COMMAND: ("host_time_ns", "flexor_ticks", "extensor_ticks", "clamped"),
+    rec.TOPIC_STAGE: ("device_time_ms", "host_time_ns", "position_mm", "target_mm", "surface"),
+    rec.TOPIC_EVENTS: ("host_time_ns", "level", "text", "code", "data"),
+    rec.TOPIC_PHASE: ("host_time_ns", "index", "kind", "name", "target"),
+    rec.TOPIC_TRUTH: (),
+}
+_BATCHED = (rec.TOPIC_BOARD, rec.TOPIC_TRUTH)
+
+
+class FrameRecord(NamedTuple):
+    """One recorded colour frame: the camera's JPEG bytes as they were given."""
+
+    index: int
+    host_time_ns: int
+    device_time_us: int
+    jpeg: bytes
+
+
+@dataclass
+class _ScanStatus:
+    finished: bool = False
+    truncated: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+
+def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
+    """Yield ``(topic, message)`` in file order; stop quietly at a truncated tail."""
+    if not path.exists():
+        raise rec.RecordingError(f"{path}: no such recording")
+    if path.stat().st_size == 0:
+        raise rec.RecordingError(f"{path}: empty file (0 bytes), not an MCAP recording")
+    topics: dict[int, str] = {}
+
+    def handle(record: Any) -> Iterator[tuple[str, Message]]:
+        if isinstance(record, Channel):
+            topics[record.id] = record.topic
+        elif isinstance(record, Message):
+            yield topics.get(record.channel_id, f"<channel {record.channel_id}>"), record
+
+    with open(path, "rb") as stream:
+        records = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 32).records
+        try:
+            for record in records:
+                if isinstance(record, Chunk):
+                    try:
+                        inner = breakup_chunk(record, validate_crc=True)
+                    except Exception as exc:
+                        status.warnings.append(
+                            f"{path}: skipped a corrupt chunk ({record.message_start_time}-"
+                            f"{record.message_end_time} ns): {exc}"
+                        )
+                        continue
+                    for item in inner:
+                        yield from handle(item)
+                elif isinstance(record, Footer):
+                    status.finished = True
+                else:
+                    yield from handle(record)
+        except InvalidMagic as exc:
+            if status.finished:  # footer read, final magic damaged: every record is in
+                status.truncated = True
+                return
+            raise rec.RecordingError(f"{path}: not an MCAP file ({exc})") from exc
+        except (EndOfFile, struct.error, McapError, UnicodeDecodeError):
+            # A killed writer leaves a partial record at the end: everything before it is whole.
+            status.truncated = True
+
+
+def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
+    if topic in _BATCHED:
+        if not rows:
+            return pd.DataFrame({c: [] for c in COLUMNS[topic]})
+        keys = list(dict.fromkeys(k for r in rows for k in r))
+        cols = {
+            k: np.concatenate([np.asarray(r.get(k, [None] * _len(r))) for r in rows]) for k in keys
+        }
+        return pd.DataFrame(cols)
+    columns = COLUMNS.get(topic, ())
+    df = pd.DataFrame(rows) if rows else pd.DataFrame({c: [] for c in columns})
+    return df[[c for c in columns if c in df.columns] + [c for c in df.columns if c not in columns]]
+
+
+def _len(batch: dict[str, Any]) -> int:
+    return max((len(v) for v in batch.values()), default=0)
+
+
+@dataclass
+class Recording:
+    """Everything in one recording except the image bytes (see :meth:`iter_frames`).
+
+    Attributes
+    ----------
+    tables
+        One DataFrame per JSON topic, columns as in :data:`COLUMNS` (board samples and twin
+        truth flattened to one row per sample); ``frames`` is ``/camera/color/meta``.
+    session
+        The ``/session/meta`` payload (``config_json`` parsed into ``config``), or ``{}``.
+    recovered
+        True when the file was never finished (no footer) or had a damaged tail.
+    """
+
+    path: Path
+    session: dict[str, Any]
+    calibration: CameraCalibration | None
+    tables: dict[str, pd.DataFrame]
+    message_counts: dict[str, int]
+    recovered: bool
+    warnings: list[str]
+    time_span_ns: tuple[int, int] | None
+
+    @property
+    def n_messages(self) -> int:
+        """Messages read, over all topics."""
+        return sum(self.message_counts.values())
+
+    def table(self, topic: str) -> pd.DataFrame:
+        """The DataFrame of ``topic``; raises :class:`RecordingError` if it holds no messages."""
+        if not self.message_counts.get(topic):
+            known = sorted(t for t, n in self.message_counts.items() if n)
+            raise rec.RecordingError(f"{self.path}: topic {topic} has no messages (has: {known})")
+        return self.tables[topic]
+
+    board = property(lambda self: self.tables[rec.TOPIC_BOARD], doc="Board samples.")
+    frames = property(lambda self: self.tables[rec.TOPIC_COLOR_META], doc="Frame metadata.")
+    motor_state = property(lambda self: self.tables[rec.TOPIC_MOTOR_STATE], doc="Motor states.")
+    motor_command = property(lambda self: self.tables[rec.TOPIC_MOTOR_COMMAND], doc="Commands.")
+    stage = property(lambda self: self.tables[rec.TOPIC_STAGE], doc="Stage states.")
+    events = property(lambda self: self.tables[rec.TOPIC_EVENTS], doc="Events.")
+    phases = property(lambda self: self.tables[rec.TOPIC_PHASE], doc="Protocol phases.")
+    truth = property(lambda self: self.tables[rec.TOPIC_TRUTH], doc="Twin ground truth.")
+
+    @property
+    def i0_counts(self) -> float | None:
+        """I0 from the session meta, else from the last ``code="i0"`` event, else None."""
+        if self.session.get("i0_counts") is not None:
+            return float(self.session["i0_counts"])
+        ev = self.events
+        hits = [d.get("i0_counts") for d in ev["data"][ev["code"] == "i0"]] if len(ev) else []
+        return float(hits[-1]) if hits and hits[-1] is not None else None
+
+    def iter_frames(self) -> Iterator[FrameRecord]:
+        """Yield frames in recorded order, reading the file again (one frame in memory at once)."""
+        meta: dict[int, list[tuple[int, int]]] = {}
+        for i, t, d in self.frames[["index", "host_time_ns", "device_time_us"]].itertuples(False):
+            meta.setdefault(int(t), []).append((int(i), int(d)))
+        for topic, msg in _scan(self.path, _ScanStatus()):
+            if topic != rec.TOPIC_COLOR:
+                continue
+            pending = meta.get(msg.log_time)
+            if not pending:  # image written but its meta lost at the tail
+                continue
+            index, device_us = pending.pop(0)
+            yield FrameRecord(index, msg.log_time, device_us, rec.decode_image(msg.data))
+
+
+def read_recording(path: str | os.PathLike[str]) -> Recording:
+    """Read every complete record of ``path``, finished or not.
+
+    Raises
+    ------
+    RecordingError
+        The file is missing, empty, not MCAP, or a message does not decode (naming the file,
+        topic and log time).
+    """
+    path = Path(path)
+    status = _ScanStatus()
+    rows: dict[str, list[dict[str, Any]]] = {t: [] for t in COLUMNS}
+    counts: dict[str, int] = {}
+    session: dict[str, Any] = {}
+    calibration = None
+    t_min = t_max = None
+    for topic, msg in _scan(path, status):
+        counts[topic] = counts.get(topic, 0) + 1
+        t_min = msg.log_time if t_min is None else min(t_min, msg.log_time)
+        t_max = msg.log_time if t_max is None else max(t_max, msg.log_time)
+        if topic == rec.TOPIC_COLOR:
+            continue  # image bytes are read lazily by Recording.iter_frames
+        try:
+            if topic == rec.TOPIC_CALIBRATION:
+                calibration = rec.decode_calibration(msg.data)
+            elif topic == rec.TOPIC_SESSION:
+                session = json.loads(msg.data)
+            elif topic in rows:
+                rows[topic].append(json.loads(msg.data))
+            else:
+                status.warnings.append(f"{path}: topic {topic}: unknown, ignored")
+        except (ValueError, TypeError, DecodeError) as exc:
+            raise rec.RecordingError(
+                f"{path}: topic {topic}: message at log time {msg.log_time} ns does not "
+                f"decode: {exc}"
+            ) from exc
+    if session.get("config_json"):
+        try:
+            session["config"] = json.loads(session["config_json"])
+        except ValueError:  # given as YAML text: keep it as text
+            session["config"] = session["config_json"]
+    return Recording(
+        path=path,
+        session=session,
+        calibration=calibration,
+        tables={t: _table(t, r) for t, r in rows.items()},
+        message_counts=counts,
+        recovered=status.truncated or not status.finished,
+        warnings=status.warnings,
+        time_span_ns=None if t_min is None else (int(t_min), int(t_max)),
+    )
