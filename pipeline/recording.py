@@ -255,10 +255,14 @@ def decode_calibration(data: bytes) -> CameraCalibration:
 def __getattr__(name: str) -> Any:
     # Lazy re-exports: the writer and reader import this module for TOPICS, so importing them
     # at the top would be circular.
-    if name in ("RecordingWriter", "finish_on_signals", "RecordingInterrupted"):
-        from pipeline import recording_writer
+    if name == "RecordingWriter":
+        from pipeline.recording_writer import RecordingWriter
 
-        return getattr(recording_writer, name)
+        return RecordingWriter
+    if name in ("finish_on_signals", "RecordingInterrupted"):
+        from pipeline import recording_signals
+
+        return getattr(recording_signals, name)
     if name in ("read_recording", "Recording", "FrameRecord"):
         from pipeline import recording_reader
 
