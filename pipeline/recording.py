@@ -22,6 +22,9 @@ Encodings, and why
   holding column arrays, which cuts per-message overhead (record headers, index entries, JSON
   keys) several-fold; Foxglove plots them with a ``[:]`` path.
 
+Chunks are lz4-compressed by default: JPEG does not compress, and zstd costs ~3x the writer CPU
+for ~2 % of the file (``benchmarks/bench_recording.py``); both codecs come with ``mcap``.
+
 Times: ``log_time`` and ``publish_time`` are the host's monotonic capture clock in ns (a sample's
 ``host_time_ns``; for a batch, its first sample's). Device clocks stay in the payload. JSON
 floats may be ``NaN`` (Python's JSON dialect) where a value is unknown.
@@ -29,6 +32,7 @@ floats may be ``NaN`` (Python's JSON dialect) where a value is unknown.
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 from dataclasses import dataclass
 from typing import Any
@@ -194,6 +198,16 @@ TOPICS: dict[str, TopicSpec] = {
         ),
     )
 }
+
+
+def software_version() -> str:
+    """Installed fibercal version, or ``pipeline.__version__``, or ``"unknown"``."""
+    try:
+        return importlib.metadata.version("fibercal")
+    except importlib.metadata.PackageNotFoundError:
+        import pipeline
+
+        return str(getattr(pipeline, "__version__", "unknown"))
 
 
 def encode_json(payload: dict[str, Any]) -> bytes:

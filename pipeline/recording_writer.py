@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime
-import importlib.metadata
 import json
 import os
 import threading
@@ -35,21 +34,8 @@ from rig.interfaces import (
     StageState,
 )
 
-_COMPRESSION = {
-    "zstd": CompressionType.ZSTD,
-    "lz4": CompressionType.LZ4,
-    "none": CompressionType.NONE,
-}
-
-
-def software_version() -> str:
-    """Installed fibercal version, or ``pipeline.__version__``, or ``"unknown"``."""
-    try:
-        return importlib.metadata.version("fibercal")
-    except importlib.metadata.PackageNotFoundError:
-        import pipeline
-
-        return str(getattr(pipeline, "__version__", "unknown"))
+#: ``"none"``, ``"lz4"``, ``"zstd"``.
+_COMPRESSION = {c.name.lower(): c for c in CompressionType}
 
 
 class RecordingWriter:
@@ -61,15 +47,17 @@ class RecordingWriter:
         Output file; its parent folder is created. An existing file is refused unless
         ``overwrite``.
     session
-        Session name (stored in ``/session/meta`` and the MCAP header's profile-free library
-        string is left to mcap).
+        Session name, stored in ``/session/meta``.
     chunk_size
         Bytes of uncompressed messages after which a chunk is closed.
     flush_interval_s
         Wall-clock age after which the open chunk is closed and flushed: the most a killed
         writer can lose (plus the time since the last write).
     compression
-        ``"zstd"`` (default), ``"lz4"`` or ``"none"``; both codecs ship with ``mcap``.
+        ``"lz4"`` (default), ``"zstd"`` or ``"none"``; both codecs ship with ``mcap``. JPEG
+        frames, nearly all the bytes, do not compress, so zstd saves ~2 % of the file for ~3x
+        the writer CPU (``benchmarks/bench_recording.py``); lz4 still shrinks the JSON sensor
+        topics ~3.5x. Use ``"zstd"`` to archive (8x on sensor-only files).
     fsync
         Also ``os.fsync`` after each chunk (survives power loss, not only a killed process).
 
@@ -90,7 +78,7 @@ class RecordingWriter:
         session: str,
         chunk_size: int = 4 * 1024 * 1024,
         flush_interval_s: float = 0.5,
-        compression: str = "zstd",
+        compression: str = "lz4",
         fsync: bool = False,
         overwrite: bool = False,
     ) -> None:
@@ -109,7 +97,7 @@ class RecordingWriter:
         self._mcap = Writer(
             self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression]
         )
-        self._mcap.start(profile="", library=f"fibercal/{software_version()}")
+        self._mcap.start(profile="", library=f"fibercal/{rec.software_version()}")
         self._channels: dict[str, int] = {}
         self._lock = threading.RLock()
         self._chunk_opened_s: float | None = None
@@ -189,25 +177,25 @@ class RecordingWriter:
         ``config`` is the resolved config: an OmegaConf node, a dict, or JSON/YAML text. I0 may
         also come later as ``write_event(..., code="i0", data={"i0_counts": ...})``.
         """
-        if config is not None and not isinstance(config, str | dict):
-            from omegaconf import OmegaConf
+        if config is not None and not isinstance(config, str):
+            from omegaconf import OmegaConf  # only here: recording needs no Hydra otherwise
 
-            config = OmegaConf.to_container(config, resolve=True)
-        config_text = config if isinstance(config, str) or config is None else json.dumps(config)
+            config = OmegaConf.to_container(OmegaConf.create(config), resolve=True)
+            config = json.dumps({k: v for k, v in config.items() if k != "hydra"})  # type: ignore[union-attr]
         wall_ns = time.time_ns()
         payload = {
             "session": self.session,
             "rig_name": rig_name,
             "rig_kind": rig_kind,
             "protocol": protocol,
-            "software_version": software_version(),
+            "software_version": rec.software_version(),
             "schema_version": rec.SCHEMA_VERSION,
             "start_wall_time_ns": wall_ns,
             "start_wall_time_iso": datetime.datetime.fromtimestamp(
                 wall_ns / 1e9, datetime.UTC
             ).isoformat(timespec="milliseconds"),
             "host_time_ns": int(host_time_ns),
-            "config_json": config_text or "",
+            "config_json": config or "",
             "i0_counts": None if i0_counts is None else float(i0_counts),
             "extra": extra or {},
         }

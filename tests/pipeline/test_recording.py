@@ -264,3 +264,16 @@ def test_bad_input_names_the_file_and_topic(tmp_path: Path) -> None:
             w.write_frame(ColorFrame(0, 0, 0, "bgra", b"\x00" * 16, 2, 2))
         with pytest.raises(RecordingError, match="/sim/truth: field t_ns"):
             w.write_truth([{"theta": 1.0}])
+
+
+def test_session_meta_keeps_the_resolved_hydra_config(tmp_path: Path) -> None:
+    from pipeline.config import compose
+
+    cfg = compose(["rig.seed=3"])
+    path = tmp_path / "s.mcap"
+    with RecordingWriter(path, session="twin-s3") as w:
+        w.write_session_meta(5, rig_name="twin", rig_kind="sim", protocol="sweep", config=cfg)
+    meta = read_recording(path).session
+    assert meta["config"]["rig"]["seed"] == 3 and "hydra" not in meta["config"]
+    assert meta["rig_kind"] == "sim" and meta["software_version"]
+    assert meta["start_wall_time_iso"].endswith("+00:00") and meta["i0_counts"] is None
