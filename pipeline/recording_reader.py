@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 from google.protobuf.message import DecodeError
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -65,7 +66,7 @@ def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
         raise rec.RecordingError(f"{path}: no such recording")
     if path.stat().st_size == 0:
         raise rec.RecordingError(f"{path}: empty file (0 bytes), not an MCAP recording")
-    topics: dict[int, str] = {}
+    topics = _summary_topics(path)  # a finished file names every channel, even in a bad chunk
 
     def handle(record: Any) -> Iterator[tuple[str, Message]]:
         if isinstance(record, Channel):
@@ -100,6 +101,15 @@ def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
         except (EndOfFile, struct.error, McapError, UnicodeDecodeError):
             # A killed writer leaves a partial record at the end: everything before it is whole.
             status.truncated = True
+
+
+def _summary_topics(path: Path) -> dict[int, str]:
+    try:
+        with open(path, "rb") as stream:
+            summary = make_reader(stream).get_summary()
+    except Exception:
+        return {}
+    return {} if summary is None else {c.id: c.topic for c in summary.channels.values()}
 
 
 def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:

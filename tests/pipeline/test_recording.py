@@ -277,3 +277,18 @@ def test_session_meta_keeps_the_resolved_hydra_config(tmp_path: Path) -> None:
     assert meta["config"]["rig"]["seed"] == 3 and "hydra" not in meta["config"]
     assert meta["rig_kind"] == "sim" and meta["software_version"]
     assert meta["start_wall_time_iso"].endswith("+00:00") and meta["i0_counts"] is None
+
+
+def test_a_signal_during_a_write_is_raised_after_it(tmp_path: Path) -> None:
+    # The handler must not raise inside mcap's chunk builder: it defers to the end of the write.
+    path = tmp_path / "s.mcap"
+    w = RecordingWriter(path, session="s")
+    with pytest.raises(RecordingInterrupted, match="SIGINT"), finish_on_signals(w):
+        w._busy = True  # as if the signal landed inside add_message
+        os.kill(os.getpid(), signal.SIGINT)
+        w._busy = False
+        w.write_event(1, "info", "in flight")  # completes, then raises
+        pytest.fail("the deferred signal was not raised")
+    r = read_recording(path)
+    assert not r.recovered and r.events["text"].tolist()[0] == "in flight"
+    assert r.events["code"].tolist() == ["", "stop"]
