@@ -117,13 +117,20 @@ def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
         if not rows:
             return pd.DataFrame({c: [] for c in COLUMNS[topic]})
         keys = list(dict.fromkeys(k for r in rows for k in r))
-        cols = {
-            k: np.concatenate([np.asarray(r.get(k, [None] * _len(r))) for r in rows]) for k in keys
-        }
+        cols = {k: _column([r.get(k, [None] * _len(r)) for r in rows]) for k in keys}
         return pd.DataFrame(cols)
     columns = COLUMNS.get(topic, ())
     df = pd.DataFrame(rows) if rows else pd.DataFrame({c: [] for c in columns})
     return df[[c for c in columns if c in df.columns] + [c for c in df.columns if c not in columns]]
+
+
+def _column(parts: list[list[Any]]) -> Any:
+    """One column from per-message lists; a field holding lists (a vector per sample) stays a
+    column of lists rather than failing to stack with the scalar fields."""
+    arrays = [np.asarray(p) for p in parts]
+    if all(a.ndim == 1 for a in arrays):
+        return np.concatenate(arrays)
+    return [item for p in parts for item in p]
 
 
 def _len(batch: dict[str, Any]) -> int:

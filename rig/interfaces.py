@@ -53,7 +53,12 @@ class BoardSample:
 
 @dataclass(frozen=True, slots=True)
 class MotorState:
-    """Present position and load of each tendon motor, read in one sync read."""
+    """Present position and load of each tendon motor, read in one sync read.
+
+    Positions are tendon ticks from the rest pose (the position read at ``start``), signed so
+    that positive closes the finger: flexor taken up, extensor released. Which way each motor
+    turns for that is the driver's business (pulley winding), not its callers'.
+    """
 
     #: Motor controller time (Dynamixel Realtime Tick, ms) of the read, when available.
     device_time_ms: int
@@ -67,7 +72,7 @@ class MotorState:
 
 @dataclass(frozen=True, slots=True)
 class MotorCommand:
-    """Goal positions sent to the motors (after clamping to safe travel)."""
+    """Goal positions sent to the motors (after clamping), in tendon ticks from the rest pose."""
 
     host_time_ns: int
     flexor_ticks: int
@@ -151,7 +156,7 @@ class MotorBus(Protocol):
         ...
 
     def write_goal(self, flexor_ticks: int, extensor_ticks: int) -> MotorCommand:
-        """Send goal positions (clamped to the configured safe travel); return what was sent."""
+        """Send goals in tendon ticks from rest (positive closes), clamped to the safe travel."""
         ...
 
     def read_state(self) -> MotorState: ...

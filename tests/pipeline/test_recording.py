@@ -292,3 +292,13 @@ def test_a_signal_during_a_write_is_raised_after_it(tmp_path: Path) -> None:
     r = read_recording(path)
     assert not r.recovered and r.events["text"].tolist()[0] == "in flight"
     assert r.events["code"].tolist() == ["", "stop"]
+
+
+def test_truth_fields_holding_vectors_read_back(tmp_path: Path) -> None:
+    path = tmp_path / "v.mcap"
+    with RecordingWriter(path, session="v") as w:
+        w.write_truth([{"t_ns": 1, "tension_n": [1.0, 0.5]}, {"t_ns": 2, "tension_n": [1.1, 0.4]}])
+        w.write_truth([{"t_ns": 3, "tension_n": [1.2, 0.3]}])
+    truth = read_recording(path).truth
+    assert list(truth["t_ns"]) == [1, 2, 3]
+    assert [list(v) for v in truth["tension_n"]] == [[1.0, 0.5], [1.1, 0.4], [1.2, 0.3]]
