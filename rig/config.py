@@ -226,6 +226,17 @@ class HardwareConfig:
     kinect_device_id: int = field(metadata=_nonneg())
     #: Seconds without a sensor sample after which motors are stopped.
     stall_timeout_s: float = field(metadata=_positive())
+    stage_baudrate: int = field(metadata=_positive())
+    #: Seconds to wait for a stage reply before the stage counts as gone.
+    stage_reply_timeout_s: float = field(metadata=_positive())
+    #: Seconds after opening the board port to wait for its first line (an Uno resets on open).
+    board_start_timeout_s: float = field(metadata=_positive())
+    #: Sign of the raw tick change that takes the flexor up (+1 or -1; depends on the winding).
+    flexor_take_up_sign: int = field(metadata={"choices": (-1, 1)})
+    #: Sign of the raw tick change that releases the extensor (+1 or -1).
+    extensor_release_sign: int = field(metadata={"choices": (-1, 1)})
+    #: Extra attempts after a timed-out or corrupt Dynamixel status packet before giving up.
+    motor_retries: int = field(metadata=_nonneg())
 
 
 @dataclass

@@ -12,5 +12,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         return
     skip = pytest.mark.skip(reason="needs the real rig (set FIBERCAL_HARDWARE=1 with it attached)")
     for item in items:
-        if "hardware" in item.keywords:
+        # The marker, not item.keywords: keywords also hold directory names (tests/rig/hardware).
+        if item.get_closest_marker("hardware") is not None:
             item.add_marker(skip)

@@ -13,3 +13,11 @@ hardware:
   stage_port: /dev/ttyUSB1
   kinect_device_id: 0
   stall_timeout_s: 0.5         # no sensor sample for this long stops the motors
+  stage_baudrate: 115200
+  stage_reply_timeout_s: 0.5   # a POS?/MOVE reply takes a few ms; longer means the stage is gone
+  board_start_timeout_s: 3.0   # Uno bootloader ~1.6 s after the DTR reset, then the $H line
+  # Winding of the bench (assumed until checked on the rig): raw ticks rise when the flexor is
+  # taken up and fall when the extensor is released. Flip one if a motor turns the wrong way.
+  flexor_take_up_sign: 1
+  extensor_release_sign: -1
+  motor_retries: 1             # one retry absorbs a single corrupted status packet

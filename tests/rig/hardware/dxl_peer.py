@@ -1,0 +1,262 @@
+"""Test helper: two emulated XL430s speaking Dynamixel Protocol 2.0 on a pseudo-terminal.
+
+The driver under test opens ``peer.port`` with the real dynamixel-sdk and real pyserial; this
+thread answers on the pty master byte for byte as the motors would: header ``FF FF FD 00``, id,
+length, instruction, parameters, CRC-16 (poly 0x8005, written here independently of the SDK's
+table) and byte stuffing (``FF FF FD`` -> ``FF FF FD FD``). Supported: PING, READ, WRITE,
+SYNC_READ, SYNC_WRITE. With torque on, Present Position moves toward Goal Position at the
+Profile Velocity. ``answering = False`` simulates an unplugged cable; ``corrupt_next = n``
+spoils the CRC of the next ``n`` status packets.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import threading
+import time
+import tty
+from collections.abc import Callable
+
+INST_PING, INST_READ, INST_WRITE, INST_STATUS = 0x01, 0x02, 0x03, 0x55
+INST_SYNC_READ, INST_SYNC_WRITE = 0x82, 0x83
+BROADCAST = 0xFE
+ERR_INSTRUCTION, ERR_CRC, ERR_ACCESS = 0x02, 0x03, 0x07
+HEADER = b"\xff\xff\xfd\x00"
+MODEL_XL430 = 1060
+TABLE_SIZE = 147
+
+
+def wait_until(condition: Callable[[], bool], timeout_s: float = 1.0) -> bool:
+    """Poll ``condition`` until true or ``timeout_s`` passes (a sync write gets no reply)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.002)
+    return True
+
+
+def crc16(data: bytes) -> int:
+    """Dynamixel CRC-16 (IBM/ANSI polynomial 0x8005, MSB first, initial value 0)."""
+    crc = 0
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x8005) if crc & 0x8000 else crc << 1
+            crc &= 0xFFFF
+    return crc
+
+
+def stuff(body: bytes) -> bytes:
+    """Insert ``FD`` after every ``FF FF FD`` in instruction + parameters."""
+    out = bytearray()
+    for b in body:
+        out.append(b)
+        if b == 0xFD and out[-3:-1] == b"\xff\xff" and len(out) >= 3:
+            out.append(0xFD)
+    return bytes(out)
+
+
+def unstuff(body: bytes) -> bytes:
+    """Remove the ``FD`` that follows ``FF FF FD`` (inverse of :func:`stuff`)."""
+    out = bytearray()
+    i = 0
+    while i < len(body):
+        out.append(body[i])
+        if out[-3:] == b"\xff\xff\xfd" and i + 1 < len(body) and body[i + 1] == 0xFD:
+            i += 1  # skip the stuffing byte
+        i += 1
+    return bytes(out)
+
+
+def packet(dxl_id: int, instruction: int, params: bytes, *, corrupt: bool = False) -> bytes:
+    body = stuff(bytes([instruction]) + params)
+    length = len(body) + 2
+    head = HEADER + bytes([dxl_id, length & 0xFF, length >> 8]) + body
+    crc = crc16(head) ^ (0xFFFF if corrupt else 0)
+    return head + crc.to_bytes(2, "little")
+
+
+class DxlPeer:
+    """Two XL430 control tables behind a pty; use as a context manager."""
+
+    def __init__(self, ids: tuple[int, ...] = (1, 2), start_position: int = 2048) -> None:
+        self.master_fd, self.slave_fd = os.openpty()
+        tty.setraw(self.slave_fd)
+        self.port = os.ttyname(self.slave_fd)
+        self.tables: dict[int, bytearray] = {}
+        for dxl_id in ids:
+            t = bytearray(TABLE_SIZE)
+            t[0:2] = MODEL_XL430.to_bytes(2, "little")
+            t[6] = 46  # firmware version
+            t[7] = dxl_id
+            t[11] = 3  # operating mode: position
+            t[132:136] = start_position.to_bytes(4, "little", signed=True)
+            t[116:120] = t[132:136]
+            self.tables[dxl_id] = t
+        self.answering = True
+        self.corrupt_next = 0
+        #: Every instruction received: ``(id, instruction, params)``.
+        self.received: list[tuple[int, int, bytes]] = []
+        self.lock = threading.Lock()
+        self._buf = bytearray()
+        self._stop = threading.Event()
+        self._t0 = time.monotonic()
+        self._last_motion = self._t0
+        self._thread = threading.Thread(target=self._run, name="dxl-peer", daemon=True)
+
+    # -- control-table access for assertions ----------------------------------------------
+    def get(self, dxl_id: int, address: int, size: int, signed: bool = False) -> int:
+        with self.lock:
+            raw = bytes(self.tables[dxl_id][address : address + size])
+        return int.from_bytes(raw, "little", signed=signed)
+
+    def set(self, dxl_id: int, address: int, size: int, value: int) -> None:
+        with self.lock:
+            self.tables[dxl_id][address : address + size] = value.to_bytes(
+                size, "little", signed=value < 0
+            )
+
+    def instructions(self, instruction: int) -> list[tuple[int, bytes]]:
+        with self.lock:
+            return [(i, p) for i, ins, p in self.received if ins == instruction]
+
+    # -- lifecycle --------------------------------------------------------------------------
+    def __enter__(self) -> DxlPeer:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        assert not self._thread.is_alive(), "dxl peer thread did not stop"
+        for fd in (self.master_fd, self.slave_fd):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.master_fd], [], [], 0.002)
+            self._move()
+            if not ready:
+                continue
+            try:
+                chunk = os.read(self.master_fd, 4096)
+            except OSError:
+                return  # the slave side went away
+            self._buf.extend(chunk)
+            for reply in self._parse():
+                if self.answering:
+                    os.write(self.master_fd, reply)
+
+    # -- motion -----------------------------------------------------------------------------
+    def _move(self) -> None:
+        now = time.monotonic()
+        dt_ms = (now - self._last_motion) * 1000.0
+        self._last_motion = now
+        with self.lock:
+            for t in self.tables.values():
+                tick = int((now - self._t0) * 1000.0) % 32768
+                t[120:122] = tick.to_bytes(2, "little")
+                if t[64] != 1:
+                    continue
+                pos = int.from_bytes(t[132:136], "little", signed=True)
+                goal = int.from_bytes(t[116:120], "little", signed=True)
+                pv = int.from_bytes(t[112:116], "little")
+                # 0.229 rev/min per unit; 0 means "as fast as possible".
+                step = dt_ms * pv * 0.229 * 4096 / 60000.0 if pv else abs(goal - pos)
+                step = max(1, round(step))
+                pos = goal if abs(goal - pos) <= step else pos + step * (1 if goal > pos else -1)
+                t[132:136] = pos.to_bytes(4, "little", signed=True)
+
+    # -- protocol ---------------------------------------------------------------------------
+    def _parse(self) -> list[bytes]:
+        replies: list[bytes] = []
+        while True:
+            start = self._buf.find(HEADER)
+            if start < 0:
+                del self._buf[: max(0, len(self._buf) - 3)]
+                return replies
+            del self._buf[:start]
+            if len(self._buf) < 7:
+                return replies
+            length = int.from_bytes(self._buf[5:7], "little")
+            total = 7 + length
+            if len(self._buf) < total:
+                return replies
+            pkt = bytes(self._buf[:total])
+            del self._buf[:total]
+            dxl_id = pkt[4]
+            if crc16(pkt[:-2]) != int.from_bytes(pkt[-2:], "little"):
+                if dxl_id in self.tables:
+                    replies.append(self._status(dxl_id, ERR_CRC))
+                continue
+            body = unstuff(pkt[7:-2])
+            instruction, params = body[0], body[1:]
+            with self.lock:
+                self.received.append((dxl_id, instruction, params))
+            replies.extend(self._handle(dxl_id, instruction, params))
+
+    def _status(self, dxl_id: int, error: int = 0, params: bytes = b"") -> bytes:
+        with self.lock:
+            if self.tables[dxl_id][70]:
+                error |= 0x80  # alert bit: a Hardware Error Status bit is set
+        corrupt = self.corrupt_next > 0
+        if corrupt:
+            self.corrupt_next -= 1
+        return packet(dxl_id, INST_STATUS, bytes([error]) + params, corrupt=corrupt)
+
+    def _handle(self, dxl_id: int, instruction: int, params: bytes) -> list[bytes]:
+        targets = list(self.tables) if dxl_id == BROADCAST else [dxl_id]
+        targets = [i for i in targets if i in self.tables]
+        if instruction == INST_PING:
+            return [self._status(i, 0, bytes(self.tables[i][0:2]) + bytes([46])) for i in targets]
+        if instruction == INST_READ and dxl_id in self.tables:
+            addr, size = (
+                int.from_bytes(params[0:2], "little"),
+                int.from_bytes(params[2:4], "little"),
+            )
+            with self.lock:
+                data = bytes(self.tables[dxl_id][addr : addr + size])
+            return [self._status(dxl_id, 0, data)]
+        if instruction == INST_WRITE and dxl_id in self.tables:
+            addr, data = int.from_bytes(params[0:2], "little"), params[2:]
+            with self.lock:
+                table = self.tables[dxl_id]
+                # EEPROM (below Torque Enable) is locked while torque is on, as on the real motor.
+                if addr < 64 and table[64] == 1:
+                    locked = True
+                else:
+                    locked = False
+                    table[addr : addr + len(data)] = data
+            return [self._status(dxl_id, ERR_ACCESS if locked else 0)]
+        if instruction == INST_SYNC_READ:
+            addr, size = (
+                int.from_bytes(params[0:2], "little"),
+                int.from_bytes(params[2:4], "little"),
+            )
+            out = []
+            for i in params[4:]:
+                if i in self.tables:
+                    with self.lock:
+                        data = bytes(self.tables[i][addr : addr + size])
+                    out.append(self._status(i, 0, data))
+            return out
+        if instruction == INST_SYNC_WRITE:
+            addr, size = (
+                int.from_bytes(params[0:2], "little"),
+                int.from_bytes(params[2:4], "little"),
+            )
+            rest = params[4:]
+            with self.lock:
+                for k in range(0, len(rest) - size, size + 1):
+                    i = rest[k]
+                    if i in self.tables:
+                        self.tables[i][addr : addr + size] = rest[k + 1 : k + 1 + size]
+            return []
+        return [self._status(i, ERR_INSTRUCTION) for i in targets if dxl_id != BROADCAST]
