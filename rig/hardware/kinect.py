@@ -1,0 +1,253 @@
+"""Azure Kinect colour stream (live and ``.mkv`` playback) through ``pyk4a``.
+
+Colour only: depth off and ``synchronized_images_only=False``, so every capture carries a colour
+image and the depth engine never starts. MJPG frames are kept as the camera's JPEG bytes (no
+re-encode); BGRA frames as raw bytes. ``pyk4a`` (which needs the Azure Kinect SDK, libk4a) is
+imported in ``start()``, so this module imports with numpy alone.
+
+Written against pyk4a 1.5 (etiennedub/pyk4a): ``PyK4A(config, device_id)``, ``start``/``stop``,
+``get_capture(timeout)`` raising ``K4ATimeoutException``, capture ``color``,
+``color_timestamp_usec``, ``color_system_timestamp_nsec``, ``calibration.get_camera_matrix`` /
+``get_distortion_coefficients(CalibrationType.COLOR)``; ``PyK4APlayback(path)`` with ``open``,
+``get_next_capture`` (``EOFError`` at the end), ``configuration`` and ``calibration``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from rig.config import CameraConfig
+from rig.interfaces import CameraCalibration, ColorFrame, DeviceError
+
+INSTALL_HINT = "pip install 'fibercal[kinect]' and the Azure Kinect SDK (libk4a)"
+
+#: Colour height -> (pyk4a ``ColorResolution`` member, width); 16:9 modes only.
+RESOLUTIONS = {720: ("RES_720P", 1280), 1080: ("RES_1080P", 1920), 1440: ("RES_1440P", 2560)}
+RESOLUTIONS[2160] = ("RES_2160P", 3840)
+#: ``camera.color_format`` -> (pyk4a ``ImageFormat`` member, :class:`ColorFrame` encoding).
+FORMATS = {"MJPG": ("COLOR_MJPG", "jpeg"), "BGRA": ("COLOR_BGRA32", "bgra")}
+#: ``camera.fps`` -> pyk4a ``FPS`` member.
+RATES = {5: "FPS_5", 15: "FPS_15", 30: "FPS_30"}
+
+
+def _import_pyk4a() -> Any:
+    try:
+        import pyk4a
+    except ImportError as exc:
+        raise DeviceError(f"Azure Kinect support is not installed: {INSTALL_HINT}") from exc
+    return pyk4a
+
+
+def kinect_settings(camera: CameraConfig) -> dict[str, str]:
+    """Names of the pyk4a enum members for a camera config, checked; plus the frame encoding.
+
+    Every 16:9 mode the Kinect offers (720p-2160p) runs at 5, 15 and 30 fps.
+
+    Raises
+    ------
+    DeviceError
+        Naming the config key (``rig.camera.height`` ...) that has no Kinect mode.
+    """
+    if camera.height not in RESOLUTIONS:
+        raise DeviceError(f"rig.camera.height: {camera.height} is not one of {sorted(RESOLUTIONS)}")
+    resolution, width = RESOLUTIONS[camera.height]
+    if camera.width != width:
+        raise DeviceError(f"rig.camera.width: {camera.width} != {width} for {camera.height}p")
+    fmt = camera.color_format.upper()
+    if fmt not in FORMATS:
+        raise DeviceError(
+            f"rig.camera.color_format: {camera.color_format!r} not in {list(FORMATS)}"
+        )
+    if camera.fps not in RATES:
+        raise DeviceError(f"rig.camera.fps: {camera.fps} is not one of {sorted(RATES)}")
+    return {
+        "color_resolution": resolution,
+        "color_format": FORMATS[fmt][0],
+        "camera_fps": RATES[int(camera.fps)],
+        "encoding": FORMATS[fmt][1],
+    }
+
+
+def _same_clock_as_monotonic() -> bool:
+    # pyk4a's system timestamps follow time.perf_counter_ns(); on Linux that is CLOCK_MONOTONIC,
+    # the host clock of every other sample. Elsewhere the clocks may differ: use receive time.
+    info = time.get_clock_info
+    return info("perf_counter").implementation == info("monotonic").implementation
+
+
+def _frame(capture: Any, index: int, encoding: str, width: int, height: int, host_ns: int) -> Any:
+    color = capture.color
+    if color is None:
+        return None
+    return ColorFrame(
+        index=index,
+        device_time_us=int(capture.color_timestamp_usec),
+        host_time_ns=host_ns,
+        encoding=encoding,
+        data=color.tobytes(),  # MJPG: the encoded JPEG buffer itself; BGRA: raw pixels
+        width=width,
+        height=height,
+    )
+
+
+def _calibration(calib: Any, pyk4a: Any, width: int, height: int) -> CameraCalibration:
+    k = calib.get_camera_matrix(pyk4a.CalibrationType.COLOR)
+    d = calib.get_distortion_coefficients(pyk4a.CalibrationType.COLOR)
+    # pyk4a gives OpenCV's 8 rational coefficients (k1, k2, p1, p2, k3, k4, k5, k6).
+    return CameraCalibration(
+        width=width,
+        height=height,
+        K=tuple(float(v) for v in k.reshape(-1)),
+        D=tuple(float(v) for v in d.reshape(-1)),
+        distortion_model="rational_polynomial" if len(d.reshape(-1)) == 8 else "plumb_bob",
+    )
+
+
+class KinectCamera:
+    """:class:`rig.interfaces.Camera` on a live Azure Kinect (colour stream only).
+
+    Parameters
+    ----------
+    camera
+        Resolution, fps and colour format (``MJPG`` or ``BGRA``).
+    device_id
+        Kinect index (``hardware.kinect_device_id``).
+    """
+
+    def __init__(self, camera: CameraConfig, device_id: int = 0) -> None:
+        self._camera = camera
+        self._device_id = device_id
+        self._settings = kinect_settings(camera)
+        self._device: Any = None
+        self._pyk4a: Any = None
+        self._index = 0
+        self._system_clock_ok = _same_clock_as_monotonic()
+
+    def start(self) -> None:
+        if self._device is not None:
+            return
+        pyk4a = self._pyk4a = _import_pyk4a()
+        s = self._settings
+        config = pyk4a.Config(
+            color_resolution=getattr(pyk4a.ColorResolution, s["color_resolution"]),
+            color_format=getattr(pyk4a.ImageFormat, s["color_format"]),
+            depth_mode=pyk4a.DepthMode.OFF,
+            camera_fps=getattr(pyk4a.FPS, s["camera_fps"]),
+            synchronized_images_only=False,
+        )
+        device = pyk4a.PyK4A(config=config, device_id=self._device_id)
+        try:
+            device.start()
+        except pyk4a.K4AException as exc:
+            raise DeviceError(f"Azure Kinect {self._device_id}: cannot start: {exc!r}") from exc
+        self._device = device
+
+    def read(self, timeout_s: float = 1.0) -> ColorFrame | None:
+        """Next colour frame, or ``None`` if none arrived within ``timeout_s``."""
+        if self._device is None:
+            raise DeviceError(f"Azure Kinect {self._device_id}: read while stopped")
+        pyk4a = self._pyk4a
+        try:
+            capture = self._device.get_capture(timeout=max(0, int(timeout_s * 1000)))
+        except pyk4a.K4ATimeoutException:
+            return None
+        except pyk4a.K4AException as exc:
+            raise DeviceError(f"Azure Kinect {self._device_id}: capture failed: {exc!r}") from exc
+        received_ns = time.monotonic_ns()
+        system_ns = (
+            int(capture.color_system_timestamp_nsec or 0) if capture.color is not None else 0
+        )
+        host_ns = system_ns if (system_ns > 0 and self._system_clock_ok) else received_ns
+        frame = _frame(
+            capture,
+            self._index,
+            self._settings["encoding"],
+            self._camera.width,
+            self._camera.height,
+            host_ns,
+        )
+        if frame is not None:
+            self._index += 1
+        return frame
+
+    def calibration(self) -> CameraCalibration:
+        if self._device is None:
+            raise DeviceError(f"Azure Kinect {self._device_id}: calibration while stopped")
+        return _calibration(
+            self._device.calibration, self._pyk4a, self._camera.width, self._camera.height
+        )
+
+    def stop(self) -> None:
+        device, self._device = self._device, None
+        if device is not None and device.is_running:
+            device.stop()
+
+
+class KinectPlayback:
+    """:class:`rig.interfaces.Camera` replaying the colour track of a Kinect ``.mkv`` recording.
+
+    Frames come in file order; :meth:`read` returns ``None`` at the end (and after it). The
+    host time of a frame is its recorded system timestamp when there is one, else its device
+    timestamp in ns (the recording's own timeline).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self._path = Path(path)
+        self._playback: Any = None
+        self._pyk4a: Any = None
+        self._index = 0
+        self._ended = False
+        self._encoding = "jpeg"
+        self._size = (0, 0)
+
+    def start(self) -> None:
+        if self._playback is not None:
+            return
+        if not self._path.is_file():
+            raise DeviceError(f"Kinect recording {self._path}: no such file")
+        pyk4a = self._pyk4a = _import_pyk4a()
+        playback = pyk4a.PyK4APlayback(self._path)
+        try:
+            playback.open()
+            conf = playback.configuration
+        except pyk4a.K4AException as exc:
+            raise DeviceError(f"Kinect recording {self._path}: cannot open: {exc!r}") from exc
+        fmt = {v[0]: v[1] for v in FORMATS.values()}.get(conf["color_format"].name)
+        size = {v[0]: (v[1], h) for h, v in RESOLUTIONS.items()}.get(conf["color_resolution"].name)
+        if fmt is None or size is None:
+            playback.close()
+            raise DeviceError(
+                f"Kinect recording {self._path}: colour {conf['color_format'].name} "
+                f"{conf['color_resolution'].name} is not supported (need MJPG/BGRA32, 16:9)"
+            )
+        self._encoding, self._size, self._playback = fmt, size, playback
+
+    def read(self, timeout_s: float = 1.0) -> ColorFrame | None:
+        if self._playback is None:
+            raise DeviceError(f"Kinect recording {self._path}: read while stopped")
+        while not self._ended:
+            try:
+                capture = self._playback.get_next_capture()
+            except EOFError:
+                self._ended = True
+                break
+            if capture.color is None:
+                continue  # a depth/IR-only capture in a recording with more tracks
+            system_ns = int(capture.color_system_timestamp_nsec or 0)
+            host_ns = system_ns or int(capture.color_timestamp_usec) * 1000
+            frame = _frame(capture, self._index, self._encoding, *self._size, host_ns)
+            self._index += 1
+            return frame
+        return None
+
+    def calibration(self) -> CameraCalibration:
+        if self._playback is None:
+            raise DeviceError(f"Kinect recording {self._path}: calibration while stopped")
+        return _calibration(self._playback.calibration, self._pyk4a, *self._size)
+
+    def stop(self) -> None:
+        playback, self._playback = self._playback, None
+        if playback is not None:
+            playback.close()
