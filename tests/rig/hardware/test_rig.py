@@ -1,0 +1,113 @@
+"""The assembled hardware rig, the stall watchdog on ptys, and smoke tests for the real rig."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import pytest
+
+from rig.config import RigConfig, load_rig_config
+from rig.hardware import MonotonicClock, make_hardware_rig
+from rig.hardware.board import SerialBoard
+from rig.hardware.kinect import KinectCamera
+from rig.hardware.motors import ADDR_TORQUE_ENABLE, DynamixelBus
+from rig.hardware.stage import SerialStage
+from rig.hardware.watchdog import StallWatchdog
+from rig.interfaces import Clock, DeviceError
+from tests.rig.hardware.dxl_peer import DxlPeer
+from tests.rig.hardware.line_peers import PtyPeer
+
+
+def test_make_hardware_rig_assembles_without_opening(hw_cfg: RigConfig) -> None:
+    rig = make_hardware_rig(hw_cfg)
+    assert rig.kind == "hardware" and rig.truth is None
+    assert isinstance(rig.camera, KinectCamera) and isinstance(rig.board, SerialBoard)
+    assert isinstance(rig.motors, DynamixelBus) and isinstance(rig.stage, SerialStage)
+    assert isinstance(rig.clock, Clock)
+    with pytest.raises(ValueError, match="rig=hardware"):
+        make_hardware_rig(load_rig_config("sim"))
+
+
+def test_monotonic_clock_sleeps_until() -> None:
+    clock = MonotonicClock()
+    t = clock.now_ns() + 20_000_000
+    clock.sleep_until_ns(t)
+    assert clock.now_ns() >= t
+    clock.sleep_until_ns(0)  # in the past: returns at once
+
+
+def test_stalled_board_stream_turns_torque_off(hw_cfg: RigConfig) -> None:
+    assert hw_cfg.hardware is not None
+    with DxlPeer() as dxl, PtyPeer() as board_peer:
+        hw = dataclasses.replace(
+            hw_cfg.hardware, motor_port=dxl.port, board_port=board_peer.port, stall_timeout_s=0.2
+        )
+        board, motors = SerialBoard(hw_cfg.board, hw), DynamixelBus(hw_cfg.motor, hw)
+        board_peer.write_later(board_peer.hello())
+        board.start()
+        motors.start()
+        watchdog = StallWatchdog(board, motors, hw.stall_timeout_s)
+        watchdog.start()
+        try:
+            for seq in range(10):  # a live stream keeps the motors on
+                board_peer.write(board_peer.sample(seq))
+                time.sleep(0.02)
+                motors.read_state()
+            assert not watchdog.tripped.is_set()
+            # The board goes silent: the watchdog trips within a fraction of the timeout.
+            assert watchdog.tripped.wait(1.0)
+            assert board.last_sample_age_s() >= hw.stall_timeout_s
+            assert [dxl.get(i, ADDR_TORQUE_ENABLE, 1) for i in (1, 2)] == [0, 0]
+            with pytest.raises(DeviceError, match="while stopped"):
+                motors.write_goal(10, 10)  # the capture loop ends here
+        finally:
+            watchdog.stop()
+            motors.stop()
+            board.stop()
+
+
+# -- the real rig (FIBERCAL_HARDWARE=1): one smoke test per driver --------------------------
+
+
+@pytest.mark.hardware
+def test_real_motors_start_read_stop(hw_cfg: RigConfig) -> None:
+    with DynamixelBus(hw_cfg.motor, hw_cfg.hardware) as bus:  # type: ignore[arg-type]
+        state = bus.read_state()
+        assert (state.flexor_ticks, state.extensor_ticks) == (0, 0) or abs(state.flexor_ticks) < 5
+        bus.write_goal(0, 0)
+
+
+@pytest.mark.hardware
+def test_real_board_streams_at_rate(hw_cfg: RigConfig) -> None:
+    board = SerialBoard(hw_cfg.board, hw_cfg.hardware)  # type: ignore[arg-type]
+    board.start()
+    try:
+        time.sleep(1.0)
+        n = len(board.read())
+        assert 0.8 * hw_cfg.board.rate_hz <= n <= 1.2 * hw_cfg.board.rate_hz
+        assert board.stats["corrupt"] == 0
+    finally:
+        board.stop()
+
+
+@pytest.mark.hardware
+def test_real_stage_answers(hw_cfg: RigConfig) -> None:
+    stage = SerialStage(hw_cfg.stage, hw_cfg.hardware)  # type: ignore[arg-type]
+    stage.start()
+    try:
+        stage.read_state()
+    finally:
+        stage.stop()
+
+
+@pytest.mark.hardware
+def test_real_kinect_gives_jpeg_frames(hw_cfg: RigConfig) -> None:
+    camera = KinectCamera(hw_cfg.camera, hw_cfg.hardware.kinect_device_id)  # type: ignore[union-attr]
+    camera.start()
+    try:
+        frame = camera.read(timeout_s=2.0)
+        assert frame is not None and frame.data[:2] == b"\xff\xd8"
+        assert camera.calibration().width == hw_cfg.camera.width
+    finally:
+        camera.stop()
