@@ -25,34 +25,11 @@ from typing import Any
 import numpy as np
 
 from rig.config import HardwareConfig, MotorConfig
+from rig.hardware import xl430
 from rig.interfaces import DeviceError, MotorCommand, MotorState
 from rig.kinematics import ticks_from_mm
 
 log = logging.getLogger(__name__)
-
-# XL430-W250 control table (Protocol 2.0), e-manual addresses and sizes.
-ADDR_OPERATING_MODE = 11  # 1 byte, EEPROM (writable only with torque off)
-ADDR_HARDWARE_ERROR = 70  # 1 byte
-ADDR_TORQUE_ENABLE = 64  # 1 byte
-ADDR_PROFILE_VELOCITY = 112  # 4 bytes
-ADDR_GOAL_POSITION = 116  # 4 bytes
-ADDR_REALTIME_TICK = 120  # 2 bytes, ms, wraps at 32768
-ADDR_PRESENT_LOAD = 126  # 2 bytes, signed, 0.1 % of stall torque
-ADDR_PRESENT_POSITION = 132  # 4 bytes, signed
-#: One sync read covers Realtime Tick .. Present Position (120..135), so state and device time
-#: come from a single transaction.
-STATE_START, STATE_LENGTH = ADDR_REALTIME_TICK, 16
-POSITION_MODE = 3
-#: Goal Position range in position mode (default Min/Max Position Limit).
-POSITION_RANGE_TICKS = (0, 4095)
-
-_HW_ERROR_BITS = {
-    0: "input voltage",
-    2: "overheating",
-    3: "motor encoder",
-    4: "electrical shock",
-    5: "overload",
-}
 
 
 def _import_sdk() -> Any:
@@ -61,22 +38,6 @@ def _import_sdk() -> Any:
     except ImportError as exc:  # pragma: no cover - the dev env ships it
         raise DeviceError("dynamixel-sdk is not installed: pip install dynamixel-sdk") from exc
     return dynamixel_sdk
-
-
-def _field(block: bytes, address: int, size: int, *, signed: bool = False) -> int:
-    """Decode one little-endian field of a sync-read block that starts at ``STATE_START``."""
-    offset = address - STATE_START
-    return int.from_bytes(block[offset : offset + size], "little", signed=signed)
-
-
-def describe_hardware_error(status: int) -> str:
-    """Name the bits of the XL430 Hardware Error Status byte (address 70).
-
-    >>> describe_hardware_error(0b100100)
-    'overheating, overload'
-    """
-    names = [name for bit, name in _HW_ERROR_BITS.items() if status & (1 << bit)]
-    return ", ".join(names) or f"unknown (0x{status:02x})"
 
 
 class DynamixelBus:
@@ -169,15 +130,15 @@ class DynamixelBus:
             for name, dxl_id in self._ids.items():
                 self._call(name, "ping", lambda i=dxl_id: self._ph.ping(self._port, i)[1:])
             for name in self._ids:
-                self._write(name, ADDR_TORQUE_ENABLE, 1, 0)
-                self._write(name, ADDR_OPERATING_MODE, 1, POSITION_MODE)
-                self._write(name, ADDR_PROFILE_VELOCITY, 4, self._motor.profile_velocity)
+                self._write(name, xl430.ADDR_TORQUE_ENABLE, 1, 0)
+                self._write(name, xl430.ADDR_OPERATING_MODE, 1, xl430.POSITION_MODE)
+                self._write(name, xl430.ADDR_PROFILE_VELOCITY, 4, self._motor.profile_velocity)
             raw = self._read_raw()
             self._rest = {name: raw[name]["position"] for name in self._ids}
             self._check_travel_fits()
             for name in self._ids:
-                self._write(name, ADDR_TORQUE_ENABLE, 1, 1)
-            self._sync_write = sdk.GroupSyncWrite(self._port, self._ph, ADDR_GOAL_POSITION, 4)
+                self._write(name, xl430.ADDR_TORQUE_ENABLE, 1, 1)
+            self._sync_write = sdk.GroupSyncWrite(self._port, self._ph, xl430.ADDR_GOAL_POSITION, 4)
         except BaseException:
             self.stop()
             raise
@@ -186,11 +147,12 @@ class DynamixelBus:
         lo, hi = self._travel_ticks
         for name, rest in self._rest.items():
             ends = sorted((rest + self._signs[name] * lo, rest + self._signs[name] * hi))
-            if ends[0] < POSITION_RANGE_TICKS[0] or ends[1] > POSITION_RANGE_TICKS[1]:
+            if ends[0] < xl430.POSITION_RANGE_TICKS[0] or ends[1] > xl430.POSITION_RANGE_TICKS[1]:
                 raise DeviceError(
                     f"motor {self._ids[name]} ({name}) on {self.port_name}: rest pose "
                     f"{rest} ticks + safe travel {self._motor.safe_travel_mm} mm reaches "
-                    f"{ends} ticks, outside position mode's {POSITION_RANGE_TICKS}; re-seat the "
+                    f"{ends} ticks, outside position mode's {xl430.POSITION_RANGE_TICKS}; "
+                    "re-seat the "
                     "pulley horn so the rest pose sits mid-range"
                 )
 
@@ -255,7 +217,9 @@ class DynamixelBus:
             self._port.is_using = False
             for name, dxl_id in self._ids.items():
                 try:
-                    result, _ = self._ph.write1ByteTxRx(self._port, dxl_id, ADDR_TORQUE_ENABLE, 0)
+                    result, _ = self._ph.write1ByteTxRx(
+                        self._port, dxl_id, xl430.ADDR_TORQUE_ENABLE, 0
+                    )
                     if result != self._sdk.COMM_SUCCESS:
                         log.warning(
                             "motor %d (%s) on %s: torque off not confirmed: %s",
@@ -264,7 +228,7 @@ class DynamixelBus:
                             self.port_name,
                             self._ph.getTxRxResult(result),
                         )
-                except OSError as exc:
+                except Exception as exc:  # see _call: termios.error is not an OSError
                     log.warning(
                         "motor %d on %s: torque off failed: %s", dxl_id, self.port_name, exc
                     )
@@ -272,7 +236,7 @@ class DynamixelBus:
                     self._port.is_using = False
             try:
                 self._port.closePort()
-            except OSError as exc:  # pragma: no cover - closing a vanished device
+            except Exception as exc:  # pragma: no cover - closing a vanished device
                 log.warning("motor bus %s: close failed: %s", self.port_name, exc)
             self._port = None
 
@@ -287,9 +251,11 @@ class DynamixelBus:
         dxl_id = self._ids[name]
         text = self._ph.getRxPacketError(error)
         if error & 0x80:
-            status, result, _ = self._ph.read1ByteTxRx(self._port, dxl_id, ADDR_HARDWARE_ERROR)
+            status, result, _ = self._ph.read1ByteTxRx(
+                self._port, dxl_id, xl430.ADDR_HARDWARE_ERROR
+            )
             if result == self._sdk.COMM_SUCCESS:
-                text += f" Hardware Error Status: {describe_hardware_error(status)}"
+                text += f" Hardware Error Status: {xl430.describe_hardware_error(status)}"
         raise DeviceError(f"{self._who(name)} on {self.port_name}: {what}: {text}")
 
     def _write(self, name: str, address: int, size: int, value: int) -> None:
@@ -309,7 +275,9 @@ class DynamixelBus:
         """Sync read 120..135 of both motors; decode tick, load and position (signed)."""
         sdk = self._sdk
         if self._sync_read is None:
-            self._sync_read = sdk.GroupSyncRead(self._port, self._ph, STATE_START, STATE_LENGTH)
+            self._sync_read = sdk.GroupSyncRead(
+                self._port, self._ph, xl430.STATE_START, xl430.STATE_LENGTH
+            )
             for dxl_id in self._ids.values():
                 self._sync_read.addParam(dxl_id)
         data: dict[str, list[int]] = {}
@@ -322,7 +290,7 @@ class DynamixelBus:
                 self._port.is_using = False
                 return result, 0
             for name, dxl_id in self._ids.items():
-                payload, result, error = self._ph.readRx(self._port, dxl_id, STATE_LENGTH)
+                payload, result, error = self._ph.readRx(self._port, dxl_id, xl430.STATE_LENGTH)
                 if result != sdk.COMM_SUCCESS:
                     current[0] = name
                     return result, 0
@@ -339,16 +307,16 @@ class DynamixelBus:
             self._port.is_using = False
         out: dict[str, dict[str, int]] = {}
         for name, payload in data.items():
-            if len(payload) != STATE_LENGTH:
+            if len(payload) != xl430.STATE_LENGTH:
                 raise DeviceError(
                     f"motor {self._ids[name]} ({name}) on {self.port_name}: sync read returned "
-                    f"{len(payload)} bytes, expected {STATE_LENGTH}"
+                    f"{len(payload)} bytes, expected {xl430.STATE_LENGTH}"
                 )
             b = bytes(payload)
             out[name] = {
-                "tick_ms": _field(b, ADDR_REALTIME_TICK, 2),
-                "load": _field(b, ADDR_PRESENT_LOAD, 2, signed=True),
-                "position": _field(b, ADDR_PRESENT_POSITION, 4, signed=True),
+                "tick_ms": xl430.decode_field(b, xl430.ADDR_REALTIME_TICK, 2),
+                "load": xl430.decode_field(b, xl430.ADDR_PRESENT_LOAD, 2, signed=True),
+                "position": xl430.decode_field(b, xl430.ADDR_PRESENT_POSITION, 4, signed=True),
             }
         return out
 
@@ -368,7 +336,9 @@ class DynamixelBus:
             holder[0] = first
             try:
                 result, error = fn()
-            except OSError as exc:
+            except Exception as exc:
+                # A pulled cable surfaces as SerialException/OSError, or as termios.error from
+                # the SDK's tcflush (not an OSError): either way this bus is gone.
                 self._port.is_using = False
                 raise DeviceError(
                     f"{self._who(holder[0])} on {self.port_name}: {what}: serial error: {exc}"

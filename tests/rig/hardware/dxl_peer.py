@@ -131,6 +131,13 @@ class DxlPeer:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def unplug(self) -> None:
+        """Pull the cable: stop answering and close the master, so the host's I/O fails."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        with contextlib.suppress(OSError):
+            os.close(self.master_fd)
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)

@@ -8,14 +8,14 @@ import time
 import pytest
 
 from rig.config import RigConfig
-from rig.hardware.motors import (
+from rig.hardware.motors import DynamixelBus
+from rig.hardware.xl430 import (
     ADDR_GOAL_POSITION,
     ADDR_OPERATING_MODE,
     ADDR_PRESENT_LOAD,
     ADDR_PRESENT_POSITION,
     ADDR_PROFILE_VELOCITY,
     ADDR_TORQUE_ENABLE,
-    DynamixelBus,
 )
 from rig.interfaces import DeviceError, MotorBus
 from rig.kinematics import ticks_from_mm
@@ -132,6 +132,17 @@ def test_unplug_mid_session_raises_within_bounded_time(hw_cfg: RigConfig) -> Non
         t0 = time.monotonic()
         bus.stop()  # torque off cannot be confirmed; stop still closes and does not raise
         assert time.monotonic() - t0 < 1.0
+        assert not bus.running
+
+
+def test_cable_pulled_raises_serial_error_and_stop_still_closes(hw_cfg: RigConfig) -> None:
+    with DxlPeer(start_position=REST) as peer, make_bus(hw_cfg, peer) as bus:
+        bus.read_state()
+        peer.unplug()
+        with pytest.raises(DeviceError, match=rf"on {peer.port}: (sync read state|sync write)"):
+            bus.read_state()
+            bus.write_goal(0, 0)
+        bus.stop()
         assert not bus.running
 
 

@@ -11,9 +11,10 @@ from rig.config import RigConfig, load_rig_config
 from rig.hardware import MonotonicClock, make_hardware_rig
 from rig.hardware.board import SerialBoard
 from rig.hardware.kinect import KinectCamera
-from rig.hardware.motors import ADDR_TORQUE_ENABLE, DynamixelBus
+from rig.hardware.motors import DynamixelBus
 from rig.hardware.stage import SerialStage
 from rig.hardware.watchdog import StallWatchdog
+from rig.hardware.xl430 import ADDR_TORQUE_ENABLE
 from rig.interfaces import Clock, DeviceError
 from tests.rig.hardware.dxl_peer import DxlPeer
 from tests.rig.hardware.line_peers import PtyPeer
@@ -73,9 +74,10 @@ def test_stalled_board_stream_turns_torque_off(hw_cfg: RigConfig) -> None:
 @pytest.mark.hardware
 def test_real_motors_start_read_stop(hw_cfg: RigConfig) -> None:
     with DynamixelBus(hw_cfg.motor, hw_cfg.hardware) as bus:  # type: ignore[arg-type]
-        state = bus.read_state()
-        assert (state.flexor_ticks, state.extensor_ticks) == (0, 0) or abs(state.flexor_ticks) < 5
+        # Hold the rest pose: nothing should move; the pose read back is the rest pose.
         bus.write_goal(0, 0)
+        state = bus.read_state()
+        assert abs(state.flexor_ticks) <= 5 and abs(state.extensor_ticks) <= 5
 
 
 @pytest.mark.hardware
