@@ -1,0 +1,1 @@
+"""fibercal calibration pipeline: data preparation, model fitting and evaluation stages."""
