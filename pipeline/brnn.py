@@ -189,32 +189,38 @@ def _forward(theta: torch.Tensor, x: torch.Tensor, h: int) -> torch.Tensor:
     w1, b1, w2, b2 = _unpack(theta, d, h)
     if h == 0:
         return torch.einsum("nd,bd->bn", x, w2) + b2[:, None]
-    act = torch.tanh(torch.einsum("nd,bhd->bnh", x, w1) + b1[:, None, :])
-    return torch.einsum("bnh,bh->bn", act, w2) + b2[:, None]
+    batch, n = theta.shape[0], x.shape[0]
+    act = torch.tanh(torch.baddbmm(b1[:, None, :], x.expand(batch, n, d), w1.transpose(1, 2)))
+    return torch.bmm(act, w2[:, :, None])[:, :, 0] + b2[:, None]
 
 
 def _forward_jacobian(
-    theta: torch.Tensor, x: torch.Tensor, h: int
+    theta: torch.Tensor, x: torch.Tensor, h: int, out: torch.Tensor | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Outputs (B, N) and analytic Jacobian d output / d theta (B, N, P).
 
     With residuals ``e = output - target`` this is also the Jacobian of the residuals.
+    ``out`` is an optional preallocated (B, N, P) buffer that is overwritten: for large N a
+    fresh allocation every epoch costs more (page faults) than filling the Jacobian itself.
     """
     n, d = x.shape
-    batch = theta.shape[0]
-    ones = torch.ones(batch, n, 1, dtype=theta.dtype)
+    batch, p = theta.shape
+    jac = torch.empty(batch, n, p, dtype=theta.dtype) if out is None else out
+    jac[:, :, -1] = 1.0
     if h == 0:
-        out = _forward(theta, x, h)
-        jac = torch.cat([x.expand(batch, n, d), ones], dim=2)
-        return out, jac
+        jac[:, :, :d] = x
+        return _forward(theta, x, h), jac
     w1, b1, w2, b2 = _unpack(theta, d, h)
-    act = torch.tanh(torch.einsum("nd,bhd->bnh", x, w1) + b1[:, None, :])
-    out = torch.einsum("bnh,bh->bn", act, w2) + b2[:, None]
+    # Column blocks of J, written in place: [d/dW1 (h*d) | d/db1 (h) | d/dW2 (h) | d/db2].
+    act = jac[:, :, h * d + h : h * d + 2 * h]
+    torch.tanh(torch.baddbmm(b1[:, None, :], x.expand(batch, n, d), w1.transpose(1, 2)), out=act)
     # d out / d b1_j = W2_j (1 - a_j^2); d out / d W1_jk = that times x_k.
-    delta = w2[:, None, :] * (1.0 - act * act)
-    d_w1 = (delta[:, :, :, None] * x[None, :, None, :]).reshape(batch, n, h * d)
-    jac = torch.cat([d_w1, delta, act, ones], dim=2)
-    return out, jac
+    delta = jac[:, :, h * d : h * d + h]
+    torch.mul(act, act, out=delta)
+    delta.neg_().add_(1.0).mul_(w2[:, None, :])
+    torch.mul(delta[..., None], x[None, :, None, :], out=jac[:, :, : h * d].view(batch, n, h, d))
+    out_val = torch.bmm(act, w2[:, :, None])[:, :, 0] + b2[:, None]
+    return out_val, jac
 
 
 # --------------------------------------------------------------------------------------
@@ -222,11 +228,9 @@ def _forward_jacobian(
 # --------------------------------------------------------------------------------------
 
 
-def _normal_equations(
-    jac: torch.Tensor, resid: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
+def _normal_equations(jac: torch.Tensor, resid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Batched J'J (B, P, P) and J'e (B, P)."""
-    return torch.bmm(jac.transpose(1, 2), jac), torch.einsum("bnp,bn->bp", jac, resid)
+    return torch.bmm(jac.transpose(1, 2), jac), torch.bmm(resid[:, None, :], jac)[:, 0, :]
 
 
 def _log_evidence(
@@ -322,6 +326,7 @@ def train_br_batch(
     h = hidden_units
     eye = torch.eye(p, dtype=_DTYPE)
 
+    # One Jacobian buffer for the whole run (see _forward_jacobian).
     out, jac = _forward_jacobian(theta, xt, h)
     resid = out - tt
     jtj, jte = _normal_equations(jac, resid)
@@ -368,51 +373,49 @@ def train_br_batch(
             break
 
         # --- Levenberg-Marquardt: raise mu until F decreases (per element) --------------
+        # Each retry only evaluates the elements still pending, so a restart that needs many
+        # mu increases does not make the whole batch pay for full forward passes.
         rhs = beta[:, None] * jte + alpha[:, None] * theta
         pending = active.clone()
         accepted = torch.zeros(batch, dtype=torch.bool)
         while bool(pending.any()):
-            a_mat = beta[:, None, None] * jtj + (mu_t + alpha)[:, None, None] * eye
-            dx, info = torch.linalg.solve_ex(a_mat, -rhs)
-            theta2 = theta + dx
-            resid2 = _forward(theta2, xt, h) - tt
+            idx = torch.nonzero(pending).flatten()
+            a_mat = beta[idx, None, None] * jtj[idx] + (mu_t[idx] + alpha[idx])[:, None, None] * eye
+            dx, info = torch.linalg.solve_ex(a_mat, -rhs[idx])
+            theta2 = theta[idx] + dx
+            resid2 = _forward(theta2, xt, h) - tt[idx]
             ed2 = (resid2 * resid2).sum(dim=1)
             ew2 = (theta2 * theta2).sum(dim=1)
-            f2 = beta * ed2 + alpha * ew2
+            f2 = beta[idx] * ed2 + alpha[idx] * ew2
             ok = (
-                pending
-                & (f2 < f_val)
-                & torch.isfinite(dx).all(dim=1)
-                & torch.isfinite(f2)
-                & (info == 0)
+                (f2 < f_val[idx]) & torch.isfinite(dx).all(dim=1) & torch.isfinite(f2) & (info == 0)
             )
-            theta = torch.where(ok[:, None], theta2, theta)
-            ed = torch.where(ok, ed2, ed)
-            ew = torch.where(ok, ew2, ew)
-            f_val = torch.where(ok, f2, f_val)
-            mu_t = torch.where(ok, torch.clamp(mu_t * mu_dec, min=_MU_FLOOR), mu_t)
-            failed = pending & ~ok
-            mu_t = torch.where(failed, mu_t * mu_inc, mu_t)
-            accepted |= ok
-            pending = failed & (mu_t <= mu_max)
+            acc, rej = idx[ok], idx[~ok]
+            theta[acc] = theta2[ok]
+            ed[acc], ew[acc], f_val[acc] = ed2[ok], ew2[ok], f2[ok]
+            mu_t[acc] = torch.clamp(mu_t[acc] * mu_dec, min=_MU_FLOOR)
+            mu_t[rej] = mu_t[rej] * mu_inc
+            accepted[acc] = True
+            pending[:] = False
+            pending[rej] = mu_t[rej] <= mu_max
 
         if not bool(accepted.any()):
             continue
 
-        # --- new Jacobian, then evidence update for elements whose step was accepted ------
-        out, jac_new = _forward_jacobian(theta, xt, h)
-        resid_new = out - tt
-        jtj_new, jte_new = _normal_equations(jac_new, resid_new)
-        jtj = torch.where(accepted[:, None, None], jtj_new, jtj)
-        jte = torch.where(accepted[:, None], jte_new, jte)
-        a_inv = _posterior(jtj, alpha, beta)[0]
-        gamma_new = p - alpha * torch.diagonal(a_inv, dim1=1, dim2=2).sum(dim=1)
-        alpha_new = torch.where(ew == 0, torch.ones_like(ew), gamma_new / (2.0 * ew))
-        beta_new = torch.where(ed == 0, torch.ones_like(ed), (n - gamma_new) / (2.0 * ed))
-        gamma = torch.where(accepted, gamma_new, gamma)
-        alpha = torch.where(accepted, alpha_new, alpha)
-        beta = torch.where(accepted, beta_new, beta)
-        f_val = beta * ed + alpha * ew
+        # --- new Jacobian, then evidence update, for the elements whose step was accepted -
+        acc = torch.nonzero(accepted).flatten()
+        # A leading slice of the contiguous buffer is itself contiguous, so reuse it.
+        out, jac_acc = _forward_jacobian(theta[acc], xt, h, out=jac[: len(acc)])
+        jtj[acc], jte[acc] = _normal_equations(jac_acc, out - tt[acc])
+        a_inv = _posterior(jtj[acc], alpha[acc], beta[acc])[0]
+        gamma_new = p - alpha[acc] * torch.diagonal(a_inv, dim1=1, dim2=2).sum(dim=1)
+        ew_acc, ed_acc = ew[acc], ed[acc]
+        alpha[acc] = torch.where(ew_acc == 0, torch.ones_like(ew_acc), gamma_new / (2.0 * ew_acc))
+        beta[acc] = torch.where(
+            ed_acc == 0, torch.ones_like(ed_acc), (n - gamma_new) / (2.0 * ed_acc)
+        )
+        gamma[acc] = gamma_new
+        f_val[acc] = beta[acc] * ed_acc + alpha[acc] * ew_acc
 
     a_inv, logdet = _posterior(jtj, alpha, beta)
     log_ev = _log_evidence(ed, ew, alpha, beta, logdet, n, p, h)
@@ -616,7 +619,7 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
         self.verbose = verbose
         self.callback = callback
 
-    def __sklearn_tags__(self):  # noqa: D105 - sklearn protocol
+    def __sklearn_tags__(self):
         tags = super().__sklearn_tags__()
         tags.target_tags.multi_output = True
         tags.target_tags.single_output = True
