@@ -80,7 +80,7 @@ import numpy as np
 import torch
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils import check_random_state
-from sklearn.utils.validation import check_is_fitted, validate_data
+from sklearn.utils.validation import check_consistent_length, check_is_fitted, validate_data
 
 __all__ = [
     "BayesianRegularizedMLP",
@@ -671,15 +671,18 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
             fewer rows than network parameters, or mismatched lengths.
         """
         self._check_hyperparameters()
+        # Validate X and y separately: the joint X/y path of validate_data always rejects a
+        # non-finite y with a message that does not say where; we report row and column.
         X, y = validate_data(
             self,
             X,
             y,
-            dtype=np.float64,
-            ensure_all_finite=False,
-            multi_output=True,
-            y_numeric=True,
+            validate_separately=(
+                {"dtype": np.float64, "ensure_all_finite": False},
+                {"dtype": np.float64, "ensure_all_finite": False, "ensure_2d": False},
+            ),
         )
+        check_consistent_length(X, y)
         _first_nonfinite(X, "X")
         _first_nonfinite(y, "y")
         multi = y.ndim == 2
