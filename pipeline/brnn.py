@@ -71,9 +71,10 @@ choosing initial values of the adaptive weights. Proc. IJCNN.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -435,6 +436,23 @@ def train_br_batch(
     }
 
 
+@contextlib.contextmanager
+def _torch_threads(n_threads: int | None) -> Iterator[None]:
+    """Temporarily set torch's intra-op thread count (None: leave it alone).
+
+    torch's setting is process-global, so it is restored on exit rather than set at import.
+    """
+    if n_threads is None:
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n_threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 # --------------------------------------------------------------------------------------
 # Pure-numpy prediction (for the live estimator; no torch needed)
 # --------------------------------------------------------------------------------------
@@ -547,6 +565,11 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
     callback : callable or None, default=None
         ``callback(epoch, F, gamma, mu)`` called every epoch with the values of the
         currently best restart: floats for 1-D ``y``, arrays of shape (n_outputs,) for 2-D.
+    n_threads : int or None, default=None
+        If set, torch's intra-op thread count during ``fit`` and ``predict`` (restored
+        afterwards; torch's setting is process-global, so do not fit concurrently from
+        several Python threads with different values). On a busy 2-core machine 1 thread
+        was 2-5x faster than 2 for small and medium problems. None leaves torch as it is.
 
     Attributes
     ----------
@@ -589,7 +612,8 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
     >>> rng = np.random.default_rng(0)
     >>> X = rng.uniform(-1, 1, size=(200, 2))
     >>> y = np.sin(2 * X[:, 0]) + X[:, 1] ** 2 + 0.05 * rng.normal(size=200)
-    >>> model = BayesianRegularizedMLP(hidden_units=5, epochs=100, random_state=0).fit(X, y)
+    >>> model = BayesianRegularizedMLP(hidden_units=5, epochs=100, random_state=0, n_threads=1)
+    >>> model = model.fit(X, y)
     >>> mean, std = model.predict(X[:3], return_std=True)
     """
 
@@ -606,6 +630,7 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
         random_state: int | np.random.RandomState | None = None,
         verbose: bool = False,
         callback: ProgressCallback | None = None,
+        n_threads: int | None = None,
     ) -> None:
         self.hidden_units = hidden_units
         self.n_restarts = n_restarts
@@ -618,6 +643,7 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
         self.random_state = random_state
         self.verbose = verbose
         self.callback = callback
+        self.n_threads = n_threads
 
     def __sklearn_tags__(self):
         tags = super().__sklearn_tags__()
@@ -645,6 +671,8 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
             raise ValueError(f"mu_max must be >= mu, got {self.mu_max!r}")
         if not self.min_grad >= 0:
             raise ValueError(f"min_grad must be >= 0, got {self.min_grad!r}")
+        if self.n_threads is not None:
+            _int("n_threads", 1)
         if self.callback is not None and not callable(self.callback):
             raise ValueError("callback must be callable or None")
 
@@ -724,19 +752,20 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
         on_epoch = None
         if self.verbose or self.callback is not None:
             on_epoch = self._make_progress(k, r_count, multi)
-        result = train_br_batch(
-            xs,
-            targets,
-            theta0,
-            h,
-            epochs=int(self.epochs),
-            mu=self.mu,
-            mu_dec=self.mu_dec,
-            mu_inc=self.mu_inc,
-            mu_max=self.mu_max,
-            min_grad=self.min_grad,
-            on_epoch=on_epoch,
-        )
+        with _torch_threads(self.n_threads):
+            result = train_br_batch(
+                xs,
+                targets,
+                theta0,
+                h,
+                epochs=int(self.epochs),
+                mu=self.mu,
+                mu_dec=self.mu_dec,
+                mu_inc=self.mu_inc,
+                mu_max=self.mu_max,
+                min_grad=self.min_grad,
+                on_epoch=on_epoch,
+            )
         self._store(result, d, h, k, r_count, multi)
         self.x_min_, self.x_max_ = x_min, x_max
         self.y_min_ = y_min if multi else float(y_min[0])
@@ -877,13 +906,19 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
         b2 = self._stacked("b2_")
         k = b2.shape[0]
         theta = np.concatenate([w1.reshape(k, -1), b1, w2, b2[:, None]], axis=1)
-        out, jac = _forward_jacobian(torch.as_tensor(theta), xs, h)
+        with _torch_threads(self.n_threads):
+            theta_t = torch.as_tensor(theta)
+            if not return_std:
+                # The mean alone needs no Jacobian (same arithmetic as _forward_jacobian).
+                out = _forward(theta_t, xs, h)
+            else:
+                out, jac = _forward_jacobian(theta_t, xs, h)
+                cov = torch.as_tensor(self._stacked("covariance_"))
+                weight_var = torch.einsum("bnp,bpq,bnq->bn", jac, cov, jac).numpy().T
         half_range = 0.5 * (self._stacked("y_max_") - self._stacked("y_min_"))
         mean = (out.numpy().T + 1.0) * half_range + self._stacked("y_min_")
         std = None
         if return_std:
-            cov = torch.as_tensor(self._stacked("covariance_"))
-            weight_var = torch.einsum("bnp,bpq,bnq->bn", jac, cov, jac).numpy().T
             std = np.sqrt(0.5 / self._stacked("beta_") + weight_var) * half_range
         if not isinstance(self.restarts_[0], list):
             mean = mean[:, 0]

@@ -267,6 +267,30 @@ def test_numpy_params_reproduce_predictions(fitted):
     np.testing.assert_array_equal(clone.predict(x_test), model.predict(x_test))
 
 
+def test_mean_only_path_equals_mean_with_std(fitted):
+    model, _, _ = fitted
+    x_test, _ = make_data(100, seed=27)
+    np.testing.assert_array_equal(model.predict(x_test), model.predict(x_test, True)[0])
+
+
+def test_n_threads_is_scoped_to_fit_and_predict():
+    x, y = make_data(100, seed=28)
+    before = torch.get_num_threads()
+    seen = []
+    model = BayesianRegularizedMLP(
+        hidden_units=2,
+        n_restarts=1,
+        epochs=3,
+        n_threads=2,
+        callback=lambda *_: seen.append(torch.get_num_threads()),
+    )
+    model.fit(x, y).predict(x)
+    assert seen and set(seen) == {2}
+    assert torch.get_num_threads() == before
+    with pytest.raises(ValueError, match="n_threads"):
+        BayesianRegularizedMLP(n_threads=0).fit(x, y)
+
+
 # ------------------------------------------------------------------------ multi-output
 def test_multi_output_fits_independent_networks():
     x, y0 = make_data(400, seed=13)
