@@ -8,7 +8,8 @@ the refit), which is the cost being compared.
 
 Both contenders run single-threaded by default (torch intra-op threads and numpy BLAS via
 threadpoolctl): the benchmark machine is shared, and oversubscribed OpenMP threads made
-timings swing by 3-4x. Use ``--threads`` to change that.
+timings swing by up to 7x (BR 4.8 s on 1 thread vs 35.8 s on 2 in one
+measurement). Use ``--threads`` to change that.
 
 Run::
 
@@ -22,7 +23,6 @@ import time
 import warnings
 
 import numpy as np
-import torch
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.model_selection import GridSearchCV
 from sklearn.neural_network import MLPRegressor
@@ -70,47 +70,44 @@ def main(argv: list[str] | None = None) -> None:
     clean_test = target_function(x_test)
     alphas = [1e-5, 1e-4, 1e-3, 1e-2, 1e-1]
 
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(args.threads)
-    try:
-        with threadpool_limits(args.threads):
-            br = BayesianRegularizedMLP(
-                hidden_units=args.hidden,
-                n_restarts=args.restarts,
-                epochs=args.epochs,
-                random_state=args.seed,
-            )
-            start = time.perf_counter()
-            br.fit(x_train, y_train)
-            t_br = time.perf_counter() - start
-            pred_br = br.predict(x_test)
+    # BR's torch threads via n_threads (scoped to fit/predict); numpy BLAS via threadpoolctl.
+    with threadpool_limits(args.threads):
+        br = BayesianRegularizedMLP(
+            hidden_units=args.hidden,
+            n_restarts=args.restarts,
+            epochs=args.epochs,
+            random_state=args.seed,
+            n_threads=args.threads,
+        )
+        start = time.perf_counter()
+        br.fit(x_train, y_train)
+        t_br = time.perf_counter() - start
+        pred_br = br.predict(x_test)
 
-            mlp = make_pipeline(
-                StandardScaler(),
-                MLPRegressor(
-                    hidden_layer_sizes=(args.hidden,),
-                    activation="tanh",
-                    solver=args.mlp_solver,
-                    max_iter=args.mlp_max_iter,
-                    random_state=args.seed,
-                ),
-            )
-            search = GridSearchCV(
-                mlp,
-                {"mlpregressor__alpha": alphas},
-                cv=3,
-                scoring="neg_root_mean_squared_error",
-                n_jobs=1,
-            )
-            start = time.perf_counter()
-            with warnings.catch_warnings():
-                # lbfgs hitting max_iter is expected at this budget; reported below.
-                warnings.simplefilter("ignore", ConvergenceWarning)
-                search.fit(x_train, y_train)
-            t_mlp = time.perf_counter() - start
-            pred_mlp = search.predict(x_test)
-    finally:
-        torch.set_num_threads(previous_threads)
+        mlp = make_pipeline(
+            StandardScaler(),
+            MLPRegressor(
+                hidden_layer_sizes=(args.hidden,),
+                activation="tanh",
+                solver=args.mlp_solver,
+                max_iter=args.mlp_max_iter,
+                random_state=args.seed,
+            ),
+        )
+        search = GridSearchCV(
+            mlp,
+            {"mlpregressor__alpha": alphas},
+            cv=3,
+            scoring="neg_root_mean_squared_error",
+            n_jobs=1,
+        )
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            # lbfgs hitting max_iter is expected at this budget; reported below.
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            search.fit(x_train, y_train)
+        t_mlp = time.perf_counter() - start
+        pred_mlp = search.predict(x_test)
 
     best_mlp = search.best_estimator_[-1]
     print(f"data: {args.rows} train rows, 5000 test rows, 3 inputs, noise sigma={NOISE}")
