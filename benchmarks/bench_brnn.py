@@ -11,9 +11,12 @@ threadpoolctl): the benchmark machine is shared, and oversubscribed OpenMP threa
 timings swing by up to 7x (BR 4.8 s on 1 thread vs 35.8 s on 2 in one
 measurement). Use ``--threads`` to change that.
 
-Run::
+Wall-clock and process CPU time are both printed; on a shared machine the CPU-time ratio is
+the steadier number.
 
-    python benchmarks/bench_brnn.py [--rows 20000] [--epochs 100] [--restarts 2]
+Run from the repository root (so ``pipeline`` is importable)::
+
+    python -m benchmarks.bench_brnn [--rows 20000] [--epochs 100] [--restarts 2]
 """
 
 from __future__ import annotations
@@ -79,9 +82,9 @@ def main(argv: list[str] | None = None) -> None:
             random_state=args.seed,
             n_threads=args.threads,
         )
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         br.fit(x_train, y_train)
-        t_br = time.perf_counter() - start
+        t_br, c_br = time.perf_counter() - start, time.process_time() - cpu
         pred_br = br.predict(x_test)
 
         mlp = make_pipeline(
@@ -101,12 +104,12 @@ def main(argv: list[str] | None = None) -> None:
             scoring="neg_root_mean_squared_error",
             n_jobs=1,
         )
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         with warnings.catch_warnings():
             # lbfgs hitting max_iter is expected at this budget; reported below.
             warnings.simplefilter("ignore", ConvergenceWarning)
             search.fit(x_train, y_train)
-        t_mlp = time.perf_counter() - start
+        t_mlp, c_mlp = time.perf_counter() - start, time.process_time() - cpu
         pred_mlp = search.predict(x_test)
 
     best_mlp = search.best_estimator_[-1]
@@ -114,14 +117,16 @@ def main(argv: list[str] | None = None) -> None:
     print(f"threads: {args.threads} (torch and BLAS)")
     print(
         f"BR  : hidden={args.hidden} restarts={args.restarts} epochs<={args.epochs} "
-        f"fit {t_br:6.1f} s | epochs used {[r['epochs'] for r in br.restarts_]} "
+        f"fit {t_br:6.1f} s wall {c_br:6.1f} s CPU | "
+        f"epochs used {[r['epochs'] for r in br.restarts_]} "
         f"stop {br.stop_reason_} | gamma {br.gamma_:.1f}/{br.n_parameters_} | "
         f"noise std est {np.sqrt(0.5 / br.beta_) * 0.5 * (br.y_max_ - br.y_min_):.4f}"
     )
     print(
         f"MLP : hidden={args.hidden} tanh solver={args.mlp_solver} "
         f"max_iter={args.mlp_max_iter} GridSearchCV alpha={alphas} cv=3 "
-        f"fit {t_mlp:6.1f} s | best alpha {search.best_params_['mlpregressor__alpha']:g} "
+        f"fit {t_mlp:6.1f} s wall {c_mlp:6.1f} s CPU | "
+        f"best alpha {search.best_params_['mlpregressor__alpha']:g} "
         f"| refit n_iter {best_mlp.n_iter_}"
     )
     print(
@@ -138,7 +143,8 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"BR is {shown:.1f}x {word} than MLPRegressor+CV at RMSE "
         f"{rmse(pred_br, y_test):.4f} vs {rmse(pred_mlp, y_test):.4f} "
-        f"(clean {rmse(pred_br, clean_test):.4f} vs {rmse(pred_mlp, clean_test):.4f})"
+        f"(clean {rmse(pred_br, clean_test):.4f} vs {rmse(pred_mlp, clean_test):.4f}); "
+        f"wall-clock ratio, CPU-time ratio {c_mlp / c_br:.1f}x"
     )
 
 
