@@ -1,4 +1,7 @@
 # The digital twin of the rig: the embedded default. Twin-only parameters go under `sim:`.
+# Geometry, ranges and device settings come from common.yaml; what follows exists only in the twin.
+# "assumed" marks a value the seed does not give, with the reason for the choice. Every effect
+# has an `enabled` switch (e.g. rig.sim.optics.enabled=false) so it can be isolated.
 defaults:
   - common
   - _self_
@@ -6,4 +9,109 @@ defaults:
 name: twin
 kind: sim
 seed: 0
-sim: {}
+sim:
+  finger:
+    # Return springs of the flexible-resin hoods (assumed: in proportion to the flexor moment arm
+    # over finger.coupling, so the equilibrium spreads a total angle roughly as the coupling does;
+    # the scale keeps the flexor under 5 N over the 0-120 deg sweep, ch. VI 2).
+    joint_stiffness_nmm_per_rad: {dip: 9.0, pip: 11.0, mcp: 15.0}
+    # Per-session spread (assumed: re-assembly and resin ageing change the hoods by ~10 %).
+    stiffness_jitter_frac: 0.10
+    # Per-session spread of the Table 6 moment arms (assumed: fibre seating in the sheaths, ~2 %).
+    geometry_jitter_frac: 0.02
+    newton_iterations: 4          # warm-started; converges to < 1e-6 deg in 3-4 (assumed)
+
+  friction:
+    enabled: true
+    # Capstan exponent mu * wrap (assumed: TPU in resin sheaths mu ~0.25 over ~0.6 rad of wrap);
+    # the seed notes friction must be compensated on top of elongation (ch. V 3).
+    flexor_mu_wrap: 0.15
+    extensor_mu_wrap: 0.12
+    jitter_frac: 0.2              # per session (assumed: sheath wear and seating)
+    slip_mm: 0.3                  # travel to reverse the friction direction (assumed: sheath compliance)
+
+  motors:
+    rest_ticks: 2048              # assumed: XL430 mid-turn at power-up; rest pose = position read at start
+    rest_jitter_ticks: 300        # assumed: the horn is re-mounted by hand per session
+    noise_enabled: true
+    position_noise_ticks: 1       # present position jitters by +-1 tick (XL430 encoder LSB)
+    velocity_unit_rpm: 0.229      # XL430 e-manual: profile velocity unit 0.229 rev/min
+    stall_torque_nmm: 1400.0      # XL430-W250 stall torque 1.4 N m at 11.1 V (datasheet)
+
+  optics:
+    enabled: true
+    bend_enabled: true
+    # Arc length l_A over which the fibre bends at each joint, eq. 34 r = 180 l_A / (pi theta)
+    # (assumed: about the hood length of each joint, larger for the larger joint).
+    bend_arc_mm: {dip: 7.0, pip: 8.0, mcp: 11.0}
+    # Bend loss grows as the radius falls (ch. VI 2.1); law and values assumed, tuned so a 0-120 deg
+    # sweep loses 10-40 % in total with stretch included (ch. V Figure 43, ch. VI 4).
+    bend_ref_radius_mm: 10.0
+    bend_loss_at_ref: 0.12
+    bend_exponent: 1.5
+    stretch_enabled: true
+    # Figure 52: 2 mm elongation ~30 % loss, < 1 mm < 15 % (exponent assumed, > 1 so 1 mm gives 13 %).
+    stretch_ref_mm: 2.0
+    stretch_loss_at_ref: 0.30
+    stretch_exponent: 1.2
+    pinch_enabled: true
+    # Pinch at the tip: roughly linear attenuation with force, hard PLA steeper than soft silicone
+    # (ch. VI 3.1, Figure 59); slopes assumed so 4 mm on each surface gives ~10-25 % (pinch ~10 %, ch. VI 2.3).
+    pinch_loss_per_n: {soft: 0.030, hard: 0.050}
+    # The slope depends on posture (Figures 60-61, MCP 0/10/30 deg); assumed +0.5 % per deg of MCP.
+    pinch_posture_gain_per_deg: 0.005
+    viscoelastic_enabled: true
+    # Soft-material viscoelasticity makes loading and unloading differ (ch. VI 3.1, Figure 63 at
+    # 0.04-0.2 Hz); standard-linear-solid share and time constant assumed (loops open at 0.1 Hz).
+    viscoelastic_fraction: 0.3
+    viscoelastic_tau_s: 2.0
+    led:
+      # Photodiode volts through a lossless fibre (assumed: puts the rest level I0 at ~3-4 V of 0-5 V).
+      full_scale_v: 4.5
+      coupling: [0.85, 1.0]       # per session: LED-to-fibre seating (assumed)
+      drift_enabled: true
+      drift_per_sqrt_s: 0.0015    # assumed: LED thermal drift, ~2 % over a few minutes
+      drift_tau_s: 300.0
+      noise_enabled: true
+      amplifier_noise_v: 0.006    # assumed: ~1 ADC count of amplifier noise before the moving average
+
+  contact:
+    enabled: true
+    # Surface against the silicone fingertip pad (assumed: N/mm so 4 mm gives ~2.5 N soft, ~5 N hard,
+    # inside the 1-5 N of the tactile experiments, ch. I-II).
+    stiffness_n_per_mm: {soft: 0.6, hard: 1.2}
+    force_exponent: 1.05          # assumed: slight stiffening of the pad
+    force_direction_deg: 120.0    # assumed: the stage pushes the pad back and up (opens the finger)
+    torque_enabled: true
+    noise_enabled: true
+    load_cell_noise_n: 0.015      # assumed: HX711 + 5 kg cell, ~0.01-0.02 N
+
+  camera:
+    base_px: [420.0, 250.0]       # assumed bench layout: finger points right, flexes down, all in frame
+    background_bgr: [150, 155, 160]
+    vignette_gain: -0.25          # assumed: darker corners from the bench lamp
+    link_bgr: [110, 110, 110]
+    link_width_mm: 5.0            # assumed: printed link width as seen from the side
+    noise_enabled: true
+    noise_sigma: 2.0              # assumed: Kinect colour sensor noise, grey levels
+    noise_bank_size: 8            # pre-rendered noisy backgrounds (speed; temporal noise repeats)
+    latency_ms: 35.0              # assumed: ~one frame from exposure to host receive
+    blur_probability: 0.02        # assumed: occasional motion blur
+    blur_length_px: 7
+    occlusion_probability: 0.01   # assumed: cable / hand in front of a marker, or glare
+    exit_probability: 0.005       # assumed: the camera is bumped and the tip leaves the frame
+
+  clocks:
+    enabled: true
+    # Arduino Uno ceramic resonator: thousands of ppm (DESIGN §4; assumed draw 2000-5000 ppm).
+    board_drift_ppm: [2000.0, 5000.0]
+    board_offset_us: [1000000.0, 60000000.0]     # board micros() since its reset (assumed 1-60 s)
+    motor_drift_ppm: [0.0, 50.0]        # Dynamixel crystal (assumed)
+    motor_offset_ms: [0.0, 32767.0]     # Realtime Tick wraps at 32767 ms
+    camera_drift_ppm: [0.0, 20.0]       # Kinect device clock (assumed)
+    camera_offset_us: [0.0, 50000.0]      # restarts at camera start, first frame a little later
+    # USB receive latency, one-sided (assumed 0.1-3 ms, gamma distributed).
+    usb_latency_min_ms: 0.1
+    usb_latency_mean_ms: 0.6
+    usb_latency_max_ms: 3.0
+    usb_latency_shape: 2.0

@@ -1,10 +1,205 @@
-"""Typed parameters of the digital twin (``configs/rig/sim.yaml``, key ``rig.sim``)."""
+"""Typed parameters of the digital twin (``configs/rig/sim.yaml``, key ``rig.sim``).
+
+Every value lives in the YAML with its source in the seed (or "assumed: why"); these dataclasses
+only give types and bounds (checked by :func:`rig.config.validate`, which names the key). Each
+effect has an ``enabled`` switch so tests can isolate it.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from rig.config import RANGE, ConfigError, PositiveJointValues, _nonneg, _positive
+
+_FRACTION = {"ge": 0.0, "le": 1.0}
+_PROBABILITY = {"ge": 0.0, "le": 1.0}
+
+
+@dataclass
+class SurfaceValues:
+    """One value per contact surface on the stage (seed ch. VI: soft silicone, hard PLA)."""
+
+    soft: float = field(metadata=_nonneg())
+    hard: float = field(metadata=_nonneg())
+
+
+@dataclass
+class SimFinger:
+    """Finger statics: torsional joint springs against the two tendons."""
+
+    #: Torsional stiffness of each joint's return spring (flexible-resin hoods), N mm / rad.
+    joint_stiffness_nmm_per_rad: PositiveJointValues
+    #: Relative spread of the joint stiffness drawn per session (1 sigma).
+    stiffness_jitter_frac: float = field(metadata=_FRACTION)
+    #: Relative spread of the Table 6 moment-arm geometry drawn per session (1 sigma).
+    geometry_jitter_frac: float = field(metadata=_FRACTION)
+    #: Newton iterations per physics step (warm-started from the previous step).
+    newton_iterations: int = field(metadata={"ge": 1})
+
+
+@dataclass
+class SimFriction:
+    """Sheath friction on each tendon: capstan ratio with a Dahl (rate-independent) state."""
+
+    enabled: bool
+    #: Capstan exponent ``mu * wrap`` of each tendon path through the sheaths.
+    flexor_mu_wrap: float = field(metadata=_nonneg())
+    extensor_mu_wrap: float = field(metadata=_nonneg())
+    #: Relative spread of the friction drawn per session (1 sigma).
+    jitter_frac: float = field(metadata=_FRACTION)
+    #: Tendon travel over which the friction direction reverses (Dahl slip length), mm.
+    slip_mm: float = field(metadata=_positive())
+
+
+@dataclass
+class SimMotors:
+    """XL430 position-mode behaviour the config of the motors does not already give."""
+
+    #: Absolute present position at power-up, ticks; the rest pose is the position at start.
+    rest_ticks: int = field(metadata=_nonneg())
+    #: Half-width of the uniform draw added to ``rest_ticks`` per session and motor, ticks.
+    rest_jitter_ticks: int = field(metadata=_nonneg())
+    noise_enabled: bool
+    #: Present-position read noise, uniform integer in [-n, n] ticks.
+    position_noise_ticks: int = field(metadata=_nonneg())
+    #: Unit of the profile velocity register, rev/min per unit.
+    velocity_unit_rpm: float = field(metadata=_positive())
+    #: Stall torque, N mm (present load is reported in 0.1 % of it).
+    stall_torque_nmm: float = field(metadata=_positive())
+
+
+@dataclass
+class SimLed:
+    """Light source coupling and photodiode front end."""
+
+    #: Photodiode voltage for a fully transmitting fibre at coupling 1, V.
+    full_scale_v: float = field(metadata=_positive())
+    #: LED-to-fibre coupling drawn per session, [min, max].
+    coupling: list[float] = field(metadata=RANGE)
+    drift_enabled: bool
+    #: Random-walk strength of the log coupling, 1 / sqrt(s).
+    drift_per_sqrt_s: float = field(metadata=_nonneg())
+    #: Mean-reversion time of the coupling drift (Ornstein-Uhlenbeck), s.
+    drift_tau_s: float = field(metadata=_positive())
+    noise_enabled: bool
+    #: Photodiode amplifier noise at the ADC input (1 sigma), V.
+    amplifier_noise_v: float = field(metadata=_nonneg())
+
+
+@dataclass
+class SimOptics:
+    """Transmission of the fibre: bending, stretching, pinching, viscoelastic lag."""
+
+    enabled: bool
+    bend_enabled: bool
+    #: Fixed arc length ``l_A`` over which the fibre bends at each joint (eq. 34), mm.
+    bend_arc_mm: PositiveJointValues
+    #: Bend loss law per joint: ``T = (1 - loss_at_ref) ** ((r_ref / r) ** exponent)``.
+    bend_ref_radius_mm: float = field(metadata=_positive())
+    bend_loss_at_ref: float = field(metadata=_FRACTION)
+    bend_exponent: float = field(metadata=_positive())
+    stretch_enabled: bool
+    #: Stretch loss law: ``loss = loss_at_ref * (stretch / ref) ** exponent`` (Figure 52).
+    stretch_ref_mm: float = field(metadata=_positive())
+    stretch_loss_at_ref: float = field(metadata=_FRACTION)
+    stretch_exponent: float = field(metadata=_positive())
+    pinch_enabled: bool
+    #: Pinch attenuation per newton of tip force, by surface (ch. VI: hard steeper than soft).
+    pinch_loss_per_n: SurfaceValues
+    #: Relative change of the pinch slope per degree of MCP flexion (posture dependence).
+    pinch_posture_gain_per_deg: float
+    viscoelastic_enabled: bool
+    #: Share of the stretch / pinch state that follows with a lag (standard linear solid).
+    viscoelastic_fraction: float = field(metadata=_FRACTION)
+    viscoelastic_tau_s: float = field(metadata=_positive())
+    led: SimLed
+
+
+@dataclass
+class SimContact:
+    """The stage's surface pressed into the fingertip pad, and the two load cells."""
+
+    enabled: bool
+    #: Contact law ``F = k * depth ** exponent``; ``k`` by surface, N / mm**exponent.
+    stiffness_n_per_mm: SurfaceValues
+    force_exponent: float = field(metadata=_positive())
+    #: Direction of the contact force on the fingertip in the finger's x-z plane, from +x.
+    force_direction_deg: float
+    #: Whether the contact force loads the joints through the tip Jacobian.
+    torque_enabled: bool
+    noise_enabled: bool
+    #: Load-cell noise (1 sigma) per axis, N.
+    load_cell_noise_n: float = field(metadata=_nonneg())
+
+
+@dataclass
+class SimCamera:
+    """How the twin renders the Kinect's colour frames."""
+
+    #: Image position of the base marker, [u, v] px (keeps the finger in frame over its range).
+    base_px: list[float]
+    background_bgr: list[int]
+    #: Brightness gain of the lighting gradient from the image centre to its corners (< 0 darker).
+    vignette_gain: float
+    link_bgr: list[int]
+    link_width_mm: float = field(metadata=_positive())
+    noise_enabled: bool
+    #: Sensor noise (1 sigma) per channel, grey levels.
+    noise_sigma: float = field(metadata=_nonneg())
+    #: Number of pre-rendered noisy backgrounds cycled at random (rendering speed).
+    noise_bank_size: int = field(metadata={"ge": 1})
+    #: Host receive latency of a frame after its exposure (Kinect pipeline), ms.
+    latency_ms: float = field(metadata=_nonneg())
+    blur_probability: float = field(metadata=_PROBABILITY)
+    blur_length_px: int = field(metadata={"ge": 1})
+    #: Per frame: a marker hidden behind an occluder, or washed out by glare.
+    occlusion_probability: float = field(metadata=_PROBABILITY)
+    #: Per frame: the camera is bumped so the tip side of the finger leaves the frame.
+    exit_probability: float = field(metadata=_PROBABILITY)
+
+    def __validate__(self, path: str) -> None:
+        for key in ("background_bgr", "link_bgr"):
+            value = getattr(self, key)
+            if len(value) != 3 or not all(0 <= int(c) <= 255 for c in value):
+                raise ConfigError(f"{path}.{key}: must be three values in 0-255, got {value!r}")
+        if len(self.base_px) != 2:
+            raise ConfigError(f"{path}.base_px: must be [u, v], got {self.base_px!r}")
+
+
+@dataclass
+class SimClocks:
+    """Each device's own clock (offset, drift) and the USB receive latency."""
+
+    enabled: bool
+    #: Magnitude range of the Arduino resonator's drift (sign drawn at random), ppm.
+    board_drift_ppm: list[float] = field(metadata=RANGE)
+    #: Board ``micros()`` at the start of the session (time since its reset), us.
+    board_offset_us: list[float] = field(metadata=RANGE)
+    motor_drift_ppm: list[float] = field(metadata=RANGE)
+    motor_offset_ms: list[float] = field(metadata=RANGE)
+    camera_drift_ppm: list[float] = field(metadata=RANGE)
+    #: Kinect device clock at camera start (it restarts there), us.
+    camera_offset_us: list[float] = field(metadata=RANGE)
+    #: One-sided USB latency: ``min + gamma(shape, mean - min)``, capped at ``max``, ms.
+    usb_latency_min_ms: float = field(metadata=_nonneg())
+    usb_latency_mean_ms: float = field(metadata=_nonneg())
+    usb_latency_max_ms: float = field(metadata=_positive())
+    usb_latency_shape: float = field(metadata=_positive())
+
+    def __validate__(self, path: str) -> None:
+        lo, mean, hi = self.usb_latency_min_ms, self.usb_latency_mean_ms, self.usb_latency_max_ms
+        if not lo <= mean <= hi:
+            raise ConfigError(f"{path}.usb_latency_mean_ms: must lie in [min, max], got {mean}")
 
 
 @dataclass
 class SimConfig:
     """Twin parameters; each effect can be switched off for tests."""
+
+    finger: SimFinger
+    friction: SimFriction
+    motors: SimMotors
+    optics: SimOptics
+    contact: SimContact
+    camera: SimCamera
+    clocks: SimClocks

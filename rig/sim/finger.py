@@ -1,0 +1,209 @@
+"""Finger statics: joint springs against two elastic tendons, with sheath friction and a tip load.
+
+The finger is underactuated (two tendons, three joints), so the motors fix the tendon ends and
+the joints settle where the spring torques balance the tendon torques (eq. 32, ``tau = J^T f``):
+
+``K (theta - theta_rest) = g_f f_f J_f(theta) - g_e f_e J_e + J_tip(theta)^T F``
+
+with ``J_f``, ``J_e`` the Table 6 moment arms (:func:`rig.kinematics.tendon_jacobian_mm_per_rad`),
+tensions from the tendon elongation (``finger.tendon_compliance_mm_per_n``, slack at zero) and the
+session's pre-tension, ``g = exp(-mu_wrap * s)`` the capstan ratio of each sheath whose sign ``s``
+follows the direction the tendon last slid (a Dahl state, so loading and unloading differ).
+A few projected Newton steps, warm-started, keep every joint inside its hard stops.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rig.config import FingerConfig
+from rig.kinematics import forward_kinematics, tendon_excursions, tendon_jacobian_mm_per_rad
+from rig.sim.config import SimFriction
+
+
+@dataclass
+class FingerState:
+    """Solved statics at one instant (angles DIP, PIP, MCP in radians; tensions in N)."""
+
+    theta_rad: np.ndarray
+    flexor_n: float
+    extensor_n: float
+    #: Tension where the tendons act on the joints (after sheath friction), N.
+    flexor_joint_n: float
+    extensor_joint_n: float
+    #: Elongation of each tendon, mm (>= 0; zero when slack).
+    flexor_stretch_mm: float
+    extensor_stretch_mm: float
+
+
+class FingerStatics:
+    """Equilibrium of the finger for given tendon travels and tip force.
+
+    Parameters
+    ----------
+    finger
+        The session's finger geometry (Table 6 possibly perturbed per session).
+    stiffness_nmm_per_rad
+        Joint spring stiffness, DIP, PIP, MCP.
+    pretension_n
+        Tension of both tendons at the rest pose, N.
+    newton_iterations
+        Newton steps per solve.
+    """
+
+    def __init__(
+        self,
+        finger: FingerConfig,
+        stiffness_nmm_per_rad: np.ndarray,
+        pretension_n: float,
+        newton_iterations: int,
+    ) -> None:
+        g = finger.tendon
+        self.a = np.asarray(g.a_mm.as_tuple())
+        self.b = np.asarray(g.b_mm.as_tuple())
+        self.phi = np.radians(np.asarray(g.phi_deg.as_tuple()))
+        self.r = np.asarray(g.r_mm.as_tuple())
+        self.ab = self.a * self.b
+        self.a2b2 = self.a**2 + self.b**2
+        self.d0 = np.sqrt(self.a2b2 - 2 * self.ab * np.cos(self.phi))
+        self.k = np.asarray(stiffness_nmm_per_rad, dtype=np.float64)
+        self.compliance = finger.tendon_compliance_mm_per_n
+        self.pretension_n = float(pretension_n)
+        self.pre_stretch_mm = self.compliance * self.pretension_n
+        stops = np.radians(np.asarray(finger.hard_stops_deg.as_array_like(), dtype=np.float64))
+        self.lo, self.hi = stops[:, 0], stops[:, 1]
+        self.lengths = finger.link_lengths_mm.as_tuple()
+        self.iterations = newton_iterations
+        self._finger = finger
+        # Cross-check the inlined geometry once against the shared kinematics module.
+        probe = np.radians([20.0, 30.0, 40.0])
+        lf, le, jf = self._tendon(probe)
+        ref_f, ref_e = tendon_excursions(*np.degrees(probe), finger=finger)
+        ref_j = tendon_jacobian_mm_per_rad(*np.degrees(probe), finger=finger)
+        assert abs(lf - ref_f) < 1e-9 and abs(le - ref_e) < 1e-9
+        assert np.allclose(jf, ref_j[0]) and np.allclose(self.r, ref_j[1])
+        ref_p = forward_kinematics(*np.degrees(probe), finger=finger).stacked()
+        assert np.allclose(self.points_mm(probe), ref_p, atol=1e-9)
+
+    def _tendon(self, th: np.ndarray) -> tuple[float, float, np.ndarray]:
+        """Flexor take-up, extensor release (mm) and flexor moment arms (mm/rad) at ``th``."""
+        arg = self.phi - th
+        d = np.sqrt(self.a2b2 - 2 * self.ab * np.cos(arg))
+        return float(np.sum(self.d0 - d)), float(np.dot(self.r, th)), self.ab * np.sin(arg) / d
+
+    def points_mm(self, th: np.ndarray) -> np.ndarray:
+        """Base, MCP, PIP, DIP and tip positions ``(5, 3)`` in the base frame, mm.
+
+        The planar closed form of :func:`rig.kinematics.forward_kinematics` (checked against it
+        at construction), cheap enough to call at every step and every camera frame.
+        """
+        l0, l1, l2, l3 = self.lengths
+        a_mcp = float(th[2])
+        a_pip = a_mcp + float(th[1])
+        a_dip = a_pip + float(th[0])
+        x1, z1 = l0, 0.0
+        x2, z2 = x1 + l1 * math.cos(a_mcp), z1 - l1 * math.sin(a_mcp)
+        x3, z3 = x2 + l2 * math.cos(a_pip), z2 - l2 * math.sin(a_pip)
+        x4, z4 = x3 + l3 * math.cos(a_dip), z3 - l3 * math.sin(a_dip)
+        return np.array(
+            [[0.0, 0.0, 0.0], [x1, 0.0, z1], [x2, 0.0, z2], [x3, 0.0, z3], [x4, 0.0, z4]]
+        )
+
+    def tip_torque(self, th: np.ndarray, force_xz_n: tuple[float, float]) -> np.ndarray:
+        """Joint torques (flexion positive, N mm) of a force ``(F_x, F_z)`` on the tip.
+
+        Planar form of ``J_tip^T F``: ``tau_j = d_z F_x - d_x F_z`` with ``d`` from joint ``j``
+        to the tip (flexion rotates +x towards -z, see :mod:`rig.kinematics`).
+        """
+        fx, fz = force_xz_n
+        if fx == 0.0 and fz == 0.0:
+            return np.zeros(3)
+        p = self.points_mm(th)
+        d = p[4] - p[[3, 2, 1]]  # from the DIP, PIP and MCP joints to the tip
+        return d[:, 2] * fx - d[:, 0] * fz
+
+    def solve(
+        self,
+        flexor_mm: float,
+        extensor_mm: float,
+        theta0_rad: np.ndarray,
+        gain_flexor: float = 1.0,
+        gain_extensor: float = 1.0,
+        tip_force_xz_n: tuple[float, float] = (0.0, 0.0),
+    ) -> FingerState:
+        """Joint angles in equilibrium for tendon travels from rest, warm-started at ``theta0``.
+
+        Parameters
+        ----------
+        flexor_mm, extensor_mm
+            Flexor taken up and extensor released by the motors since the rest pose, mm.
+        theta0_rad
+            Starting guess (the previous solution).
+        gain_flexor, gain_extensor
+            Capstan ratio of joint-side to motor-side tension of each tendon.
+        tip_force_xz_n
+            Contact force on the fingertip in the base frame, N.
+        """
+        c = self.compliance
+        th = np.clip(np.asarray(theta0_rad, dtype=np.float64), self.lo, self.hi)
+        for _ in range(self.iterations):
+            lf, le, jf = self._tendon(th)
+            ef = flexor_mm + self.pre_stretch_mm - lf
+            ee = self.pre_stretch_mm + le - extensor_mm
+            ff, fe = max(ef, 0.0) / c, max(ee, 0.0) / c
+            tau_ext = self.tip_torque(th, tip_force_xz_n)
+            resid = self.k * th - gain_flexor * ff * jf + gain_extensor * fe * self.r - tau_ext
+            hess = np.diag(self.k)
+            if ef > 0:
+                hess = hess + (gain_flexor / c) * np.outer(jf, jf)
+            if ee > 0:
+                hess = hess + (gain_extensor / c) * np.outer(self.r, self.r)
+            # Joints on a stop that the residual pushes further into it stay there.
+            free = ~(((th <= self.lo) & (resid > 0)) | ((th >= self.hi) & (resid < 0)))
+            if not free.any():
+                break
+            step = np.zeros(3)
+            step[free] = np.linalg.solve(hess[np.ix_(free, free)], -resid[free])
+            th = np.clip(th + step, self.lo, self.hi)
+            if float(np.max(np.abs(step))) < 1e-9:
+                break
+        lf, le, _ = self._tendon(th)
+        sf = max(flexor_mm + self.pre_stretch_mm - lf, 0.0)
+        se = max(self.pre_stretch_mm + le - extensor_mm, 0.0)
+        return FingerState(
+            theta_rad=th,
+            flexor_n=sf / c,
+            extensor_n=se / c,
+            flexor_joint_n=gain_flexor * sf / c,
+            extensor_joint_n=gain_extensor * se / c,
+            flexor_stretch_mm=sf,
+            extensor_stretch_mm=se,
+        )
+
+
+class SheathFriction:
+    """Dahl state of each tendon's sliding direction and the capstan ratios it gives.
+
+    ``s`` tends to +1 while the tendon slides towards its motor and to -1 the other way, over
+    ``slip_mm`` of travel; the joint-side tension is ``exp(-mu_wrap * s)`` times the motor side.
+    """
+
+    def __init__(self, cfg: SimFriction, flexor_mu_wrap: float, extensor_mu_wrap: float) -> None:
+        self.enabled = cfg.enabled
+        self.slip_mm = cfg.slip_mm
+        self.mu = (float(flexor_mu_wrap), float(extensor_mu_wrap))
+        self.s = [0.0, 0.0]
+
+    def update(self, d_flexor_mm: float, d_extensor_mm: float) -> tuple[float, float]:
+        """Advance by the motors' travel this step; return the (flexor, extensor) ratios."""
+        if not self.enabled:
+            return 1.0, 1.0
+        # Flexor take-up pulls its tendon towards the motor; extensor release lets it go.
+        for i, dx in enumerate((d_flexor_mm, -d_extensor_mm)):
+            if dx != 0.0:
+                target = 1.0 if dx > 0 else -1.0
+                self.s[i] = target + (self.s[i] - target) * math.exp(-abs(dx) / self.slip_mm)
+        return math.exp(-self.mu[0] * self.s[0]), math.exp(-self.mu[1] * self.s[1])

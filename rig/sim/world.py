@@ -1,0 +1,262 @@
+"""The twin's one world state, integrated lazily up to the simulated host clock when read.
+
+Physics advances in steps at the board's sample instants (its drifting clock sets them), so every
+board sample and every ground-truth record belongs to one solved state. Camera exposures between
+two steps interpolate the joint angles. Random streams are spawned from ``rig.seed`` in a fixed
+order, one per effect, so switching one effect off leaves the others' noise unchanged.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from rig.config import JOINTS, RigConfig
+from rig.kinematics import mm_from_ticks, ticks_from_mm
+from rig.sim.board import MovingAverage
+from rig.sim.clocks import DeviceClock, SimClock, UsbLatency, draw_drift_ppm, draw_offset
+from rig.sim.config import SimConfig
+from rig.sim.contact import StageAxis, contact_force_n, force_components_n
+from rig.sim.finger import FingerState, FingerStatics, SheathFriction
+from rig.sim.motors import MotorAxis
+from rig.sim.optics import Optics, photodiode_counts
+
+_STREAMS = ("session", "clocks", "motors", "optics", "board", "loadcell", "camera", "usb")
+
+
+def _perturbed_finger(cfg: RigConfig, frac: float, rng: np.random.Generator) -> Any:
+    """The session's finger: Table 6 moment-arm geometry scaled by ``1 + N(0, frac)``."""
+    finger = copy.deepcopy(cfg.finger)
+    for group in ("a_mm", "b_mm", "r_mm"):
+        node = getattr(finger.tendon, group)
+        for joint in JOINTS:
+            setattr(node, joint, getattr(node, joint) * (1.0 + frac * rng.standard_normal()))
+    return finger
+
+
+class World:
+    """Physics, noise and clocks of one twin session.
+
+    Parameters
+    ----------
+    cfg
+        Validated rig config with ``cfg.sim`` a :class:`~rig.sim.config.SimConfig`.
+    clock
+        The simulated host clock all devices share.
+    """
+
+    def __init__(self, cfg: RigConfig, clock: SimClock) -> None:
+        if not isinstance(cfg.sim, SimConfig):
+            raise TypeError("rig.sim: the twin needs the `sim:` block of configs/rig/sim.yaml")
+        self.cfg = cfg
+        self.sim: SimConfig = cfg.sim
+        self.clock = clock
+        seqs = np.random.SeedSequence(int(cfg.seed)).spawn(len(_STREAMS))
+        self.rng = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, seqs, strict=True)}
+        s, rs = self.sim, self.rng["session"]
+
+        # Session draws: pre-tension, spring stiffness, geometry, friction.
+        self.pretension_n = float(rs.uniform(*cfg.finger.pretension_n))
+        k = np.asarray(s.finger.joint_stiffness_nmm_per_rad.as_tuple())
+        self.stiffness = k * (1.0 + s.finger.stiffness_jitter_frac * rs.standard_normal(3))
+        self.stiffness = np.maximum(self.stiffness, 0.1 * k)
+        self.finger = _perturbed_finger(cfg, s.finger.geometry_jitter_frac, rs)
+        mu = [
+            max(0.0, m * (1.0 + s.friction.jitter_frac * rs.standard_normal()))
+            for m in (s.friction.flexor_mu_wrap, s.friction.extensor_mu_wrap)
+        ]
+        self.statics = FingerStatics(
+            self.finger, self.stiffness, self.pretension_n, s.finger.newton_iterations
+        )
+        self.friction = SheathFriction(s.friction, mu[0], mu[1])
+        self.optics = Optics(s.optics, self.rng["optics"])
+
+        # Clocks: the board's resonator sets the physics step.
+        rc, on = self.rng["clocks"], s.clocks.enabled
+        self.t0_ns = clock.now_ns()
+        self.board_clock = DeviceClock(
+            draw_offset(s.clocks.board_offset_us, rc, on),
+            draw_drift_ppm(s.clocks.board_drift_ppm, rc, on),
+            1e6,
+            self.t0_ns,
+            wrap=2**32,
+        )
+        self.motor_clock = DeviceClock(
+            draw_offset(s.clocks.motor_offset_ms, rc, on),
+            draw_drift_ppm(s.clocks.motor_drift_ppm, rc, on),
+            1e3,
+            self.t0_ns,
+            wrap=32768,
+        )
+        self.camera_drift_ppm = draw_drift_ppm(s.clocks.camera_drift_ppm, rc, on)
+        self.camera_offset_us = draw_offset(s.clocks.camera_offset_us, rc, on)
+        self.board_latency = UsbLatency(s.clocks, self.rng["usb"])
+        self.motor_latency = UsbLatency(s.clocks, self.rng["usb"])
+        self.camera_latency = UsbLatency(s.clocks, self.rng["usb"])
+        self.period_ns = 1e9 / cfg.board.rate_hz / self.board_clock.rate
+        self.dt_s = self.period_ns * 1e-9
+
+        # Motors and stage.
+        rm, m = self.rng["motors"], s.motors
+        speed_rev_s = cfg.motor.profile_velocity * m.velocity_unit_rpm / 60.0
+        speed = speed_rev_s * cfg.motor.ticks_per_rev
+        rest = [m.rest_ticks + int(rm.integers(-m.rest_jitter_ticks, m.rest_jitter_ticks + 1))]
+        rest.append(m.rest_ticks + int(rm.integers(-m.rest_jitter_ticks, m.rest_jitter_ticks + 1)))
+        self.flexor = MotorAxis(rest[0], speed)
+        self.extensor = MotorAxis(rest[1], speed)
+        self.stage = StageAxis(cfg.stage.travel_mm, cfg.stage.max_speed_mm_s)
+
+        self._mm_per_tick = float(mm_from_ticks(1, cfg.motor))
+        # State.
+        self.k_step = 0
+        self.t_ns = self.t0_ns
+        self.state: FingerState = self.statics.solve(0.0, 0.0, np.zeros(3))
+        self._theta_prev = self.state.theta_rad.copy()
+        self._solve_key: tuple[float, ...] | None = None
+        self._x_prev = (0.0, 0.0)
+        self._moving_avg = MovingAverage(cfg.board.moving_average_n)
+        self.board_pending: deque[tuple[int, int, int, float, float]] = deque()
+        self.truth_records: list[dict[str, Any]] = [self.session_record()]
+        self._transmission_rest: float | None = None
+        #: The camera, once started: ``next_exposure_ns`` and ``on_exposure(t_ns, theta_rad)``.
+        self.camera_hook: Any = None
+
+    # ----------------------------------------------------------------------------------------
+    def session_record(self) -> dict[str, Any]:
+        """What the session drew, for the ground truth (``source = "session"``)."""
+        return {
+            "source": "session",
+            "t_ns": self.t0_ns,
+            "seed": int(self.cfg.seed),
+            "pretension_n": self.pretension_n,
+            "joint_stiffness_nmm_per_rad": [float(v) for v in self.stiffness],
+            "friction_mu_wrap": [float(v) for v in self.friction.mu],
+            "led_coupling_base": self.optics.led.base,
+            "flexor_rest_ticks": self.flexor.rest_ticks,
+            "extensor_rest_ticks": self.extensor.rest_ticks,
+            "board_clock": self.board_clock.mapping(),
+            "motor_clock": self.motor_clock.mapping(),
+            "camera_drift_ppm": self.camera_drift_ppm,
+            "camera_offset_us": self.camera_offset_us,
+        }
+
+    def motor_read_noise(self) -> tuple[int, int]:
+        """Present-position read noise of both motors, whole ticks."""
+        m = self.sim.motors
+        if not m.noise_enabled or m.position_noise_ticks == 0:
+            return 0, 0
+        n = self.rng["motors"].integers(-m.position_noise_ticks, m.position_noise_ticks + 1, 2)
+        return int(n[0]), int(n[1])
+
+    def advance_to_now(self) -> None:
+        self.advance_to(self.clock.now_ns())
+
+    def advance_to(self, t_ns: int) -> None:
+        """Integrate every step whose instant is at or before ``t_ns``."""
+        while self.t0_ns + (self.k_step + 1) * self.period_ns <= t_ns:
+            self._step()
+
+    # ----------------------------------------------------------------------------------------
+    def _step(self) -> None:
+        s, cfg = self.sim, self.cfg
+        self.k_step += 1
+        dt = self.dt_s
+        t_ns = self.t0_ns + round(self.k_step * self.period_ns)
+        self.flexor.step(dt)
+        self.extensor.step(dt)
+        self.stage.step(dt)
+        xf = (self.flexor.present_ticks - self.flexor.rest_ticks) * self._mm_per_tick
+        xe = (self.extensor.present_ticks - self.extensor.rest_ticks) * self._mm_per_tick
+        gf, ge = self.friction.update(xf - self._x_prev[0], xe - self._x_prev[1])
+        self._x_prev = (xf, xe)
+        depth = max(self.stage.position_mm, 0.0) if self.stage.surface != "none" else 0.0
+        force = contact_force_n(depth, self.stage.surface, s.contact)
+        fx, fz = force_components_n(force, s.contact)
+        tip = (fx, fz) if s.contact.torque_enabled else (0.0, 0.0)
+        # Quasi-static: with unchanged inputs the equilibrium is unchanged (dwell phases).
+        key = (xf, xe, gf, ge, tip[0], tip[1])
+        self._theta_prev = self.state.theta_rad
+        if key != self._solve_key:
+            self.state = self.statics.solve(xf, xe, self.state.theta_rad, gf, ge, tip)
+            self._solve_key = key
+        st = self.state
+        stretch = st.flexor_stretch_mm + st.extensor_stretch_mm
+        opt = self.optics.step(dt, st.theta_rad, stretch, force, self.stage.surface)
+
+        if self._transmission_rest is None:
+            self._transmission_rest = opt["transmission"]
+        led = s.optics.led
+        volts_true = led.full_scale_v * opt["transmission"]
+        noise = 0.0
+        if led.noise_enabled and led.amplifier_noise_v > 0:
+            noise = led.amplifier_noise_v * float(self.rng["board"].standard_normal())
+        adc = photodiode_counts(volts_true + noise, cfg.board.adc_bits, cfg.board.vref_v)
+        counts = self._moving_avg.push(int(adc))
+        fx_m, fz_m = fx, fz
+        c = s.contact
+        if c.noise_enabled and c.load_cell_noise_n > 0:
+            n = self.rng["loadcell"].standard_normal(2) * c.load_cell_noise_n
+            fx_m, fz_m = fx + float(n[0]), fz + float(n[1])
+        dev_us = self.board_clock.read(t_ns)
+        host_ns = self.board_latency.receive_ns(t_ns)
+        self.board_pending.append((dev_us, host_ns, counts, round(fx_m, 4), round(fz_m, 4)))
+
+        th_deg = np.degrees(st.theta_rad)
+        self.truth_records.append(
+            {
+                "source": "step",
+                "t_ns": t_ns,
+                "theta_dip_deg": float(th_deg[0]),
+                "theta_pip_deg": float(th_deg[1]),
+                "theta_mcp_deg": float(th_deg[2]),
+                "theta_total_deg": float(th_deg.sum()),
+                "flexor_mm": xf,
+                "extensor_mm": xe,
+                "flexor_tension_n": st.flexor_n,
+                "extensor_tension_n": st.extensor_n,
+                "flexor_joint_tension_n": st.flexor_joint_n,
+                "extensor_joint_tension_n": st.extensor_joint_n,
+                "stretch_mm": stretch,
+                "force_n": math.hypot(fx, fz),
+                "force_x_n": fx,
+                "force_z_n": fz,
+                "contact_depth_mm": depth,
+                "stage_mm": self.stage.position_mm,
+                "surface": self.stage.surface,
+                **opt,
+                "intensity_ratio_true": opt["transmission"] / self._transmission_rest,
+                "photodiode_v": volts_true,
+                "board_device_time_us": dev_us,
+                "board_host_time_ns": host_ns,
+            }
+        )
+        self._snapshot_exposures(t_ns)
+
+    def _snapshot_exposures(self, t_ns: int) -> None:
+        """Joint angles at each camera exposure up to ``t_ns`` (linear between steps)."""
+        t_prev = t_ns - self.period_ns
+        hook = self.camera_hook
+        while hook is not None and hook.next_exposure_ns <= t_ns:
+            t_exp = hook.next_exposure_ns
+            a = min(max((t_exp - t_prev) / self.period_ns, 0.0), 1.0)
+            hook.on_exposure(
+                t_exp, self._theta_prev + a * (self.state.theta_rad - self._theta_prev)
+            )
+
+    def take_truth(self) -> list[dict[str, Any]]:
+        """Truth records since the last call (the first call includes the session record)."""
+        self.advance_to_now()
+        out, self.truth_records = self.truth_records, []
+        return out
+
+    def command_ticks(self, flexor_mm: float, extensor_mm: float) -> tuple[int, int]:
+        """Absolute goal ticks for tendon travels from rest (what a protocol would send)."""
+        m = self.cfg.motor
+        return (
+            self.flexor.rest_ticks + round(float(ticks_from_mm(flexor_mm, m))),
+            self.extensor.rest_ticks + round(float(ticks_from_mm(extensor_mm, m))),
+        )
