@@ -81,8 +81,11 @@ sim:
     # inside the 1-5 N of the tactile experiments, ch. I-II).
     stiffness_n_per_mm: {soft: 0.6, hard: 1.2}
     force_exponent: 1.05          # assumed: slight stiffening of the pad
-    force_direction_deg: 120.0    # assumed: the stage pushes the pad back and up (opens the finger)
-    torque_enabled: true
+    force_direction_deg: 160.0    # assumed: the stage pushes the pad mostly back along the finger
+    # The seed observes the press does not change the finger's motion (ch. VI 3.1), so the tip
+    # load goes into the structure by default. On, J_tip^T F loads the joints, and the finger's
+    # tip compliance through the elastic tendons (~0.01 N/mm in flexed postures) then dominates.
+    torque_enabled: false
     noise_enabled: true
     load_cell_noise_n: 0.015      # assumed: HX711 + 5 kg cell, ~0.01-0.02 N
 

@@ -220,6 +220,8 @@ class World:
                 "extensor_tension_n": st.extensor_n,
                 "flexor_joint_tension_n": st.flexor_joint_n,
                 "extensor_joint_tension_n": st.extensor_joint_n,
+                "flexor_stretch_mm": st.flexor_stretch_mm,
+                "extensor_stretch_mm": st.extensor_stretch_mm,
                 "stretch_mm": stretch,
                 "force_n": math.hypot(fx, fz),
                 "force_x_n": fx,

@@ -1,0 +1,179 @@
+"""The seed's relations hold on the twin (chapters V-VI), each effect isolated by its switch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig.sim import run_sweep
+from rig.sim.optics import stretch_transmission
+from tests.rig.sim.helpers import QUIET, sim_config, started_rig
+
+SWEEP_UP = np.arange(0.0, 121.0, 10.0)
+SWEEP_UP_DOWN = np.r_[SWEEP_UP, SWEEP_UP[::-1]]
+
+
+def _settled(result, key: str) -> np.ndarray:
+    """Value of a truth field at the end of each dwell (one per commanded angle)."""
+    cmd = np.asarray(result.commanded_total_deg)
+    values = result.steps(key)
+    ends = np.flatnonzero(np.r_[cmd[1:] != cmd[:-1], True])
+    return values[ends]
+
+
+def _r2(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    slope, icpt = np.polyfit(x, y, 1)
+    resid = y - (slope * x + icpt)
+    return float(slope), 1.0 - float(resid.var() / y.var())
+
+
+def test_bend_loss_over_the_sweep_is_10_to_40_percent() -> None:
+    # Ch. V Figure 43 / ch. VI 4: 10-40 % loss over the 0-120 deg motion (all optics on).
+    rig = started_rig(sim_config(3, **QUIET))
+    res = run_sweep(rig, SWEEP_UP, dwell_s=0.4, control_hz=50, start=False)
+    t = _settled(res, "transmission")
+    loss = 1.0 - t[-1] / t[0]
+    assert 0.10 <= loss <= 0.40
+    assert np.all(np.diff(t) < 0)  # more bending, less light
+    # Bending alone, too, falls monotonically.
+    assert np.all(np.diff(_settled(res, "transmission_bend")) < 0)
+
+
+def test_measured_voltage_shows_the_same_loss() -> None:
+    rig = started_rig(sim_config(4))
+    res = run_sweep(rig, SWEEP_UP, dwell_s=0.4, control_hz=50, start=False)
+    counts = res.board_counts()
+    cmd = np.asarray(res.commanded_total_deg)
+    rest, bent = np.nanmean(counts[cmd == 0.0]), np.nanmean(counts[cmd == 120.0])
+    assert 3.0 <= rest * 5.0 / 1024 <= 4.0  # I0 around 3-4 V
+    assert 0.10 <= 1 - bent / rest <= 0.40
+
+
+def test_elongation_is_about_0_35_mm_per_newton() -> None:
+    # Ch. V 3: 1 N of tendon force elongates the fibre about 0.35 mm.
+    rig = started_rig(sim_config(0, **QUIET))
+    res = run_sweep(rig, SWEEP_UP, dwell_s=0.2, control_hz=50, start=False)
+    tension, stretch = res.steps("flexor_tension_n"), res.steps("flexor_stretch_mm")
+    slope, r2 = _r2(tension, stretch)
+    assert slope == pytest.approx(0.35, rel=0.02) and r2 > 0.999
+    # Blocking the finger (extensor held) and pulling the flexor: travel per newton ~0.35 mm
+    # shared between the two tendons' stretch, so the motor sees at most 0.35 mm/N.
+    assert np.all(res.steps("flexor_tension_n") < 5.0)
+    assert np.all(res.steps("extensor_tension_n") < 5.0)
+
+
+def test_stretch_loss_follows_figure_52() -> None:
+    cfg = sim_config(0).sim.optics
+    assert 1 - float(stretch_transmission(2.0, cfg)) == pytest.approx(0.30, abs=0.03)
+    assert 1 - float(stretch_transmission(1.0, cfg)) < 0.15
+    assert 1 - float(stretch_transmission(0.0, cfg)) == 0.0
+
+
+def _press(surface: str, seed: int, **over) -> tuple[np.ndarray, np.ndarray, object]:
+    cfg = sim_config(seed, **{**QUIET, "sim__optics__viscoelastic_enabled": False, **over})
+    rig = started_rig(cfg)
+    # Finger at rest, the stage ramps 0 -> 4 mm at its max speed, then back.
+    res = run_sweep(
+        rig, [0.0] * 4, dwell_s=2.2, control_hz=50, surface=surface,
+        stage_mm=[0.0, 4.0, 0.0, 0.0], start=False,
+    )  # fmt: skip
+    return res.steps("force_n"), res.steps("intensity_ratio_true"), res
+
+
+def test_force_attenuation_is_linear_and_hard_is_steeper() -> None:
+    # Ch. VI 3.1: roughly proportional attenuation with force; hard PLA steeper than soft silicone.
+    slopes = {}
+    for surface in ("soft", "hard"):
+        force, ratio, _ = _press(surface, seed=5)
+        loaded = force > 0.2
+        slope, r2 = _r2(force[loaded], ratio[loaded])
+        assert slope < 0 and r2 > 0.98
+        assert force.max() < 6.0
+        slopes[surface] = slope
+    assert abs(slopes["hard"]) > abs(slopes["soft"])
+
+
+def test_load_cells_read_the_force_with_noise() -> None:
+    _, _, res = _press("hard", seed=6, sim__contact__noise_enabled=True)
+    fx = np.array([s.force_x_n for s in res.board])
+    fz = np.array([s.force_z_n for s in res.board])
+    idle = np.hypot(fx, fz) < 0.1
+    assert 0.005 < np.std(fx[idle]) < 0.03
+    measured = np.hypot(fx, fz).max()
+    assert measured == pytest.approx(res.steps("force_n").max(), abs=0.1)
+
+
+def _loop_area(x: np.ndarray, y: np.ndarray) -> float:
+    """Area enclosed by a closed path (shoelace), in units of x * y."""
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def test_friction_makes_loading_and_unloading_differ() -> None:
+    areas = {}
+    for friction in (True, False):
+        cfg = sim_config(2, **QUIET, sim__friction__enabled=friction)
+        res = run_sweep(started_rig(cfg), SWEEP_UP_DOWN, dwell_s=0.3, control_hz=50, start=False)
+        x, theta = _settled(res, "flexor_mm"), _settled(res, "theta_total_deg")
+        areas[friction] = _loop_area(x, theta)
+    assert areas[True] > 5.0  # deg * mm: a visible loop
+    assert areas[False] < 0.2 * areas[True]
+
+
+def test_viscoelastic_lag_opens_an_intensity_force_loop() -> None:
+    # Figure 63: loading/unloading at 0.1 Hz (5 s up, 5 s down, the stage at a slow speed).
+    areas = {}
+    for visco in (True, False):
+        cfg = sim_config(7, **QUIET, sim__optics__viscoelastic_enabled=visco)
+        cfg.stage.max_speed_mm_s = 0.8
+        rig = started_rig(cfg)
+        res = run_sweep(
+            rig, [0.0, 0.0], dwell_s=5.0, control_hz=50, surface="soft", stage_mm=[4.0, 0.0],
+            start=False,
+        )  # fmt: skip
+        areas[visco] = _loop_area(res.steps("force_n"), res.steps("intensity_ratio_true"))
+    assert areas[True] > 0.01  # N * ratio
+    assert areas[False] < 0.1 * areas[True]
+
+
+def test_sessions_differ_in_pretension_and_angle_curves() -> None:
+    finals, pretensions = [], []
+    for seed in (11, 12, 13):
+        rig = started_rig(sim_config(seed, **QUIET))
+        res = run_sweep(rig, [0.0, 60.0, 120.0], dwell_s=0.5, control_hz=50, start=False)
+        truth = res.truth
+        pretensions.append(truth[0]["pretension_n"])
+        finals.append(_settled(res, "theta_total_deg"))
+    assert all(1.0 <= p <= 1.5 for p in pretensions) and len(set(pretensions)) == 3
+    spread = np.ptp(np.asarray(finals), axis=0)
+    assert spread[-1] > 0.3  # degrees at 120 deg commanded
+
+
+def test_joints_stay_inside_their_hard_stops() -> None:
+    cfg = sim_config(1, **QUIET)
+    rig = started_rig(cfg)
+    # Far beyond the sweep: the stops hold (commands clamp at safe travel first).
+    res = run_sweep(rig, [0.0, 160.0, 220.0], dwell_s=1.0, control_hz=50, start=False)
+    stops = cfg.finger.hard_stops_deg
+    for joint in ("dip", "pip", "mcp"):
+        angle = res.steps(f"theta_{joint}_deg")
+        lo, hi = getattr(stops, joint)
+        assert angle.min() >= lo - 1e-9 and angle.max() <= hi + 1e-9
+
+
+def test_tip_force_loads_the_joints_only_when_torque_is_on() -> None:
+    angles = {}
+    for torque in (True, False):
+        cfg = sim_config(8, **QUIET, sim__contact__torque_enabled=torque)
+        rig = started_rig(cfg)
+        res = run_sweep(
+            rig, [60.0, 60.0], dwell_s=2.5, control_hz=50, surface="hard", stage_mm=[0.0, 4.0],
+            start=False,
+        )  # fmt: skip
+        angles[torque] = res.steps("theta_total_deg")[-1]
+        stops = cfg.finger.hard_stops_deg
+        for joint in ("dip", "pip", "mcp"):
+            lo, hi = getattr(stops, joint)
+            angle = res.steps(f"theta_{joint}_deg")
+            assert angle.min() >= lo - 1e-9 and angle.max() <= hi + 1e-9
+    # The load moves the finger only when its torque is on (seed: it barely does, ch. VI 3.1).
+    assert abs(angles[True] - angles[False]) > 1.0
