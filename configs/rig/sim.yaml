@@ -93,6 +93,7 @@ sim:
     base_px: [420.0, 250.0]       # assumed bench layout: finger points right, flexes down, all in frame
     background_bgr: [150, 155, 160]
     vignette_gain: -0.25          # assumed: darker corners from the bench lamp
+    vertical_gain: -0.08          # assumed: the lamp above the bench, darker towards the bottom
     link_bgr: [110, 110, 110]
     link_width_mm: 5.0            # assumed: printed link width as seen from the side
     noise_enabled: true

@@ -25,6 +25,7 @@ import numpy as np
 from rig.config import MARKERS
 from rig.interfaces import CameraCalibration, ColorFrame
 from rig.sim.clocks import DeviceClock
+from rig.sim.jpeg import MCU_PX, TiledJpeg
 
 if TYPE_CHECKING:
     from rig.sim.world import World
@@ -85,23 +86,28 @@ class SimCamera:
         self._first_ns = now + round(w.camera_offset_us * 1e3 / self.clock.rate)
         self.next_exposure_ns = self._first_ns
         self._build_bank()
+        self._jpeg = TiledJpeg(
+            cv2, w.cfg.camera.jpeg_quality, w.cfg.camera.width, w.cfg.camera.height
+        )
+        self._bank_jpeg = [self._jpeg.split(img) for img in self._bank] if self._jpeg.tiled else []
         w.camera_hook = self
 
     def _build_bank(self) -> None:
         c, s = self._world.cfg.camera, self._world.sim.camera
         yy, xx = np.mgrid[0 : c.height, 0 : c.width].astype(np.float32)
         r2 = ((xx - c.width / 2) ** 2 + (yy - c.height / 2) ** 2) / ((c.width / 2) ** 2 + 1.0)
-        light = 1.0 + s.vignette_gain * r2 * 0.5 - 0.08 * (yy / c.height - 0.5)
+        light = 1.0 + s.vignette_gain * r2 * 0.5 + s.vertical_gain * (yy / c.height - 0.5)
         base = light[..., None] * np.asarray(s.background_bgr, dtype=np.float32)
+        cv2 = self._cv2
         n = s.noise_bank_size if s.noise_enabled and s.noise_sigma > 0 else 1
-        rng = self._rng
         self._bank = []
         for _ in range(n):
             img = base
-            if n > 1 or (s.noise_enabled and s.noise_sigma > 0):
-                noise = rng.standard_normal(base.shape, dtype=np.float32) * s.noise_sigma
-                img = base + noise
-            self._bank.append(np.clip(img + 0.5, 0, 255).astype(np.uint8))
+            if s.noise_enabled and s.noise_sigma > 0:
+                noise = self._rng.standard_normal(base.shape, dtype=np.float32)
+                img = cv2.scaleAdd(noise, float(s.noise_sigma), base)
+            # Rounded and saturated to 0-255 (the floor at 0 keeps convertScaleAbs a plain cast).
+            self._bank.append(cv2.convertScaleAbs(cv2.max(img, 0.0)))
 
     # ----------------------------------------------------------------------------------------
     def on_exposure(self, t_ns: int, theta_rad: np.ndarray) -> None:
@@ -179,6 +185,8 @@ class SimCamera:
         if not self._queue or self._queue[0]["host_time_ns"] > w.clock.now_ns():
             return None
         f = self._queue.popleft()
+        #: The scene of the frame just returned (tests re-render it in full).
+        self.last_scene = f
         cam = w.cfg.camera
         return ColorFrame(
             f["index"], f["device_time_us"], f["host_time_ns"], "jpeg", self._encode(f),
@@ -195,38 +203,55 @@ class SimCamera:
             self._cache.move_to_end(key)
             self.stats["cached"] += 1
             return cached
-        cv2 = self._cv2
-        img = self._render(f)
-        ok, buf = cv2.imencode(
-            ".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self._world.cfg.camera.jpeg_quality]
-        )
-        if not ok:  # pragma: no cover - OpenCV failing to encode a valid array
-            raise RuntimeError("camera: JPEG encoding failed")
-        data = buf.tobytes()
+        jpeg = self._jpeg
+        if jpeg.tiled:
+            # Only the tiles the finger touches are drawn and encoded (see rig.sim.jpeg).
+            lo, hi = self._dirty_box(f)
+            box = jpeg.tile_box(lo, hi)
+            patch = None
+            if box is not None:
+                r0, r1, c0, c1 = box
+                y0, x0 = r0 * MCU_PX, c0 * jpeg.tile_px
+                patch = self._bank[f["bank"]][y0 : r1 * MCU_PX, x0 : c1 * jpeg.tile_px].copy()
+                self._draw(patch, f, np.array([x0, y0]))
+            data = jpeg.splice(self._bank_jpeg[f["bank"]], patch, box)
+        else:
+            data = jpeg.encode(self.render_full(f))
         self._cache[key] = data
         if len(self._cache) > _CACHE_SIZE:
             self._cache.popitem(last=False)
         self.stats["rendered"] += 1
         return data
 
-    def _render(self, f: dict[str, Any]) -> np.ndarray:
+    def render_full(self, f: dict[str, Any]) -> np.ndarray:
+        """The whole frame of scene ``f`` as a BGR image (the reference the tiles must equal)."""
+        img = self._bank[f["bank"]].copy()
+        self._draw(img, f, np.zeros(2, dtype=int))
+        return img
+
+    def _dirty_box(self, f: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel box ``(lo, hi)`` that drawing scene ``f`` can change."""
+        w = self._world
+        scale = w.cfg.camera.fx / w.cfg.camera.distance_mm
+        r_max = max(getattr(w.cfg.markers, m).radius_mm for m in MARKERS) * scale
+        margin = max(2.2 * r_max, w.sim.camera.link_width_mm * scale) + 3.0
+        lo, hi = f["px"].min(axis=0) - margin, f["px"].max(axis=0) + margin
+        if f["events"].get("blur"):
+            blo, bhi = self._blur_box(f)
+            lo, hi = np.minimum(lo, blo), np.maximum(hi, bhi)
+        return lo, hi
+
+    def _draw(self, img: np.ndarray, f: dict[str, Any], origin: np.ndarray) -> None:
+        """Links, markers, occluder and blur of scene ``f``; ``img`` starts at ``origin`` px."""
         cv2, w = self._cv2, self._world
         s, cam = w.sim.camera, w.cfg.camera
-        img = self._bank[f["bank"]].copy()
         scale = cam.fx / cam.distance_mm
-        pts = np.round(f["px"] * (1 << _SHIFT)).astype(np.int64)
+        pts = np.round((f["px"] - origin) * (1 << _SHIFT)).astype(np.int64)
         link_px = max(1, round(s.link_width_mm * scale))
         link = tuple(int(c) for c in s.link_bgr)
         for a, b in itertools.pairwise(pts):
-            cv2.line(
-                img,
-                (int(a[0]), int(a[1])),
-                (int(b[0]), int(b[1])),
-                link,
-                link_px,
-                cv2.LINE_AA,
-                _SHIFT,
-            )
+            a_pt, b_pt = (int(a[0]), int(a[1])), (int(b[0]), int(b[1]))
+            cv2.line(img, a_pt, b_pt, link, link_px, cv2.LINE_AA, _SHIFT)
         occluded = f["events"].get("occluded")
         for i, name in enumerate(MARKERS):
             spec = getattr(w.cfg.markers, name)
@@ -236,14 +261,21 @@ class SimCamera:
             r = round(spec.radius_mm * scale * (1 << _SHIFT))
             cv2.circle(img, (int(pts[i, 0]), int(pts[i, 1])), r, colour, -1, cv2.LINE_AA, _SHIFT)
         if occluded is not None and not f["events"].get("glare"):
-            r = round(2.2 * getattr(w.cfg.markers, MARKERS[occluded]).radius_mm * scale * 16)
+            spec = getattr(w.cfg.markers, MARKERS[occluded])
+            r = round(2.2 * spec.radius_mm * scale * (1 << _SHIFT))
             p = pts[occluded]
             cv2.circle(img, (int(p[0]), int(p[1])), r, (60, 60, 60), -1, cv2.LINE_AA, _SHIFT)
         if f["events"].get("blur"):
-            self._blur(img, f)
-        return img
+            self._blur(img, f, origin)
 
-    def _blur(self, img: np.ndarray, f: dict[str, Any]) -> None:
+    def _blur_box(self, f: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        cam = self._world.cfg.camera
+        top = [cam.width - 1, cam.height - 1]
+        lo = np.clip(f["px"].min(axis=0) - 40, 0, top).astype(int)
+        hi = np.clip(f["px"].max(axis=0) + 40, 0, top).astype(int)
+        return lo, hi
+
+    def _blur(self, img: np.ndarray, f: dict[str, Any], origin: np.ndarray) -> None:
         """Linear motion blur over the finger's bounding box, along the tip's motion."""
         cv2, s = self._cv2, self._world.sim.camera
         n = s.blur_length_px
@@ -254,9 +286,8 @@ class SimCamera:
         cv2.line(kernel, (round(c - c * math.cos(ang)), round(c - c * math.sin(ang))),
                  (round(c + c * math.cos(ang)), round(c + c * math.sin(ang))), 1.0, 1)  # fmt: skip
         kernel /= max(kernel.sum(), 1.0)
-        h, w = img.shape[:2]
-        lo = np.clip(f["px"].min(axis=0) - 40, 0, [w - 1, h - 1]).astype(int)
-        hi = np.clip(f["px"].max(axis=0) + 40, 0, [w - 1, h - 1]).astype(int)
+        lo, hi = self._blur_box(f)
+        lo, hi = lo - origin.astype(int), hi - origin.astype(int)
         if (hi > lo).all():
             roi = img[lo[1] : hi[1], lo[0] : hi[0]]
             roi[:] = cv2.filter2D(roi, -1, kernel)

@@ -141,6 +141,8 @@ class SimCamera:
     background_bgr: list[int]
     #: Brightness gain of the lighting gradient from the image centre to its corners (< 0 darker).
     vignette_gain: float
+    #: Brightness change from the top to the bottom of the image (lamp above the bench).
+    vertical_gain: float
     link_bgr: list[int]
     link_width_mm: float = field(metadata=_positive())
     noise_enabled: bool

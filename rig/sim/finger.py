@@ -77,6 +77,10 @@ class FingerStatics:
         self.lo, self.hi = stops[:, 0], stops[:, 1]
         self.lengths = finger.link_lengths_mm.as_tuple()
         self.iterations = newton_iterations
+        self._k, self._r = [float(v) for v in self.k], [float(v) for v in self.r]
+        self._lo, self._hi = [float(v) for v in self.lo], [float(v) for v in self.hi]
+        self._phi, self._ab = [float(v) for v in self.phi], [float(v) for v in self.ab]
+        self._a2b2, self._d0 = [float(v) for v in self.a2b2], [float(v) for v in self.d0]
         self._finger = finger
         # Cross-check the inlined geometry once against the shared kinematics module.
         probe = np.radians([20.0, 30.0, 40.0])
@@ -111,6 +115,18 @@ class FingerStatics:
         return np.array(
             [[0.0, 0.0, 0.0], [x1, 0.0, z1], [x2, 0.0, z2], [x3, 0.0, z3], [x4, 0.0, z4]]
         )
+
+    def _tendon_scalar(self, th: list[float]) -> tuple[float, float, list[float]]:
+        """:meth:`_tendon` on plain floats (the solver's inner loop)."""
+        lf = le = 0.0
+        jf = [0.0, 0.0, 0.0]
+        for j in range(3):
+            arg = self._phi[j] - th[j]
+            d = math.sqrt(self._a2b2[j] - 2.0 * self._ab[j] * math.cos(arg))
+            lf += self._d0[j] - d
+            le += self._r[j] * th[j]
+            jf[j] = self._ab[j] * math.sin(arg) / d
+        return lf, le, jf
 
     def tip_torque(self, th: np.ndarray, force_xz_n: tuple[float, float]) -> np.ndarray:
         """Joint torques (flexion positive, N mm) of a force ``(F_x, F_z)`` on the tip.
@@ -148,31 +164,46 @@ class FingerStatics:
             Contact force on the fingertip in the base frame, N.
         """
         c = self.compliance
-        th = np.clip(np.asarray(theta0_rad, dtype=np.float64), self.lo, self.hi)
+        pre = self.pre_stretch_mm
+        # Plain floats: for three joints this is several times faster than small numpy arrays.
+        k, r, lo, hi = self._k, self._r, self._lo, self._hi
+        th = [min(max(float(v), lo[j]), hi[j]) for j, v in enumerate(theta0_rad)]
+        has_tip = tip_force_xz_n[0] != 0.0 or tip_force_xz_n[1] != 0.0
         for _ in range(self.iterations):
-            lf, le, jf = self._tendon(th)
-            ef = flexor_mm + self.pre_stretch_mm - lf
-            ee = self.pre_stretch_mm + le - extensor_mm
+            lf, le, jf = self._tendon_scalar(th)
+            ef = flexor_mm + pre - lf
+            ee = pre + le - extensor_mm
             ff, fe = max(ef, 0.0) / c, max(ee, 0.0) / c
-            tau_ext = self.tip_torque(th, tip_force_xz_n)
-            resid = self.k * th - gain_flexor * ff * jf + gain_extensor * fe * self.r - tau_ext
-            hess = np.diag(self.k)
-            if ef > 0:
-                hess = hess + (gain_flexor / c) * np.outer(jf, jf)
-            if ee > 0:
-                hess = hess + (gain_extensor / c) * np.outer(self.r, self.r)
+            tau = self.tip_torque(np.asarray(th), tip_force_xz_n) if has_tip else (0.0, 0.0, 0.0)
+            cf = gain_flexor / c if ef > 0 else 0.0
+            ce = gain_extensor / c if ee > 0 else 0.0
+            resid = [
+                k[j] * th[j] - gain_flexor * ff * jf[j] + gain_extensor * fe * r[j] - tau[j]
+                for j in range(3)
+            ]
             # Joints on a stop that the residual pushes further into it stay there.
-            free = ~(((th <= self.lo) & (resid > 0)) | ((th >= self.hi) & (resid < 0)))
-            if not free.any():
+            free = [
+                j
+                for j in range(3)
+                if not ((th[j] <= lo[j] and resid[j] > 0) or (th[j] >= hi[j] and resid[j] < 0))
+            ]
+            if not free:
                 break
-            step = np.zeros(3)
-            step[free] = np.linalg.solve(hess[np.ix_(free, free)], -resid[free])
-            th = np.clip(th + step, self.lo, self.hi)
-            if float(np.max(np.abs(step))) < 1e-9:
+            hess = [
+                [(k[i] if i == j else 0.0) + cf * jf[i] * jf[j] + ce * r[i] * r[j] for j in free]
+                for i in free
+            ]
+            step = _solve_spd(hess, [-resid[i] for i in free])
+            biggest = 0.0
+            for i, dj in zip(free, step, strict=True):
+                th[i] = min(max(th[i] + dj, lo[i]), hi[i])
+                biggest = max(biggest, abs(dj))
+            if biggest < 1e-10:
                 break
-        lf, le, _ = self._tendon(th)
-        sf = max(flexor_mm + self.pre_stretch_mm - lf, 0.0)
-        se = max(self.pre_stretch_mm + le - extensor_mm, 0.0)
+        lf, le, _ = self._tendon_scalar(th)
+        sf = max(flexor_mm + pre - lf, 0.0)
+        se = max(pre + le - extensor_mm, 0.0)
+        th = np.asarray(th)
         return FingerState(
             theta_rad=th,
             flexor_n=sf / c,
@@ -182,6 +213,23 @@ class FingerStatics:
             flexor_stretch_mm=sf,
             extensor_stretch_mm=se,
         )
+
+
+def _solve_spd(a: list[list[float]], b: list[float]) -> list[float]:
+    """Solve a small symmetric positive-definite system by Gaussian elimination (no pivoting)."""
+    n = len(b)
+    a = [row[:] for row in a]
+    b = b[:]
+    for i in range(n):
+        for j in range(i + 1, n):
+            f = a[j][i] / a[i][i]
+            for m in range(i, n):
+                a[j][m] -= f * a[i][m]
+            b[j] -= f * b[i]
+    x = [0.0] * n
+    for i in reversed(range(n)):
+        x[i] = (b[i] - sum(a[i][m] * x[m] for m in range(i + 1, n))) / a[i][i]
+    return x
 
 
 class SheathFriction:

@@ -231,3 +231,26 @@ def test_the_twin_needs_its_sim_block() -> None:
 
 def test_ticks_round_trip_used_by_the_protocols() -> None:
     assert float(mm_from_ticks(ticks_from_mm(3.0))) == pytest.approx(3.0)
+
+
+def test_tiled_frames_equal_a_full_encode_byte_for_byte() -> None:
+    over = {"sim__camera__blur_probability": 1.0, "sim__camera__occlusion_probability": 0.5}
+    rig = started_rig(sim_config(6, **FAST_CAMERA, **over), camera=True)
+    rig.motors.write_goal_mm(4.0, 6.0)  # move, so the blur has a direction
+    checked = 0
+    for _ in range(6):
+        rig.clock.advance_s(0.1)
+        while (frame := rig.camera.read(timeout_s=0)) is not None:
+            full = rig.camera._jpeg.encode(rig.camera.render_full(rig.camera.last_scene))
+            assert frame.data == full
+            checked += 1
+    assert checked >= 12
+
+
+def test_sim_clock_only_moves_forward() -> None:
+    rig = make_sim_rig(sim_config(0))
+    t0 = rig.clock.now_ns()
+    rig.clock.sleep_until_ns(t0 - 5)
+    assert rig.clock.now_ns() == t0
+    rig.clock.sleep_until_ns(t0 + 7)
+    assert rig.clock.now_ns() == t0 + 7
