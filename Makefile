@@ -48,6 +48,10 @@ evaluate: $(STAMP) ## Metrics, baselines and plots (reports/<run>/)
 export: $(STAMP) ## Versioned model artifacts (models/<target>/<version>/)
 	$(PY) -m pipeline.export $(ARGS)
 
+.PHONY: twin-report
+twin-report: $(STAMP) ## Digital twin vs the seed's relations: plots + table in reports/twin/
+	$(PY) -m pipeline.twin_report $(ARGS)
+
 .PHONY: bench
 bench: $(STAMP) ## Run every benchmark in benchmarks/ (ratios against named baselines)
 	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done

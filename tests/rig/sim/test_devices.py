@@ -254,3 +254,19 @@ def test_sim_clock_only_moves_forward() -> None:
     assert rig.clock.now_ns() == t0
     rig.clock.sleep_until_ns(t0 + 7)
     assert rig.clock.now_ns() == t0 + 7
+
+
+def test_the_composed_hydra_config_builds_a_twin_and_switches_effects() -> None:
+    from pipeline.config import compose, validate_config
+
+    typed = validate_config(compose(["rig.seed=5", "rig.sim.optics.enabled=false"]))
+    assert typed.rig.sim.optics.enabled is False
+    rig = started_rig(typed.rig)
+    rig.clock.advance_s(0.1)
+    assert all(r["transmission_fibre"] == 1.0 for r in rig.truth() if r["source"] == "step")
+    with pytest.raises(Exception, match=r"rig\.sim\.optics\.bogus"):
+        compose(["rig.sim.optics.bogus=1"])
+    with pytest.raises(ConfigError, match=r"rig\.sim\.optics\.bogus: unknown key"):
+        validate_config(compose(["+rig.sim.optics.bogus=1"]))
+    with pytest.raises(ConfigError, match=r"rig\.sim\.contact\.load_cell_noise_n: must be >= 0"):
+        validate_config(compose(["rig.sim.contact.load_cell_noise_n=-0.1"]))
