@@ -102,6 +102,12 @@ def relation_bend(cfg: RigConfig, out: Path) -> list[Row]:
     tension, stretch = res.steps("flexor_tension_n"), res.steps("flexor_stretch_mm")
     slope = float(np.polyfit(tension, stretch, 1)[0])
     tmax = max(tension.max(), res.steps("extensor_tension_n").max())
+    at_max = int(np.argmax(theta))
+    joints = np.array([res.steps(f"theta_{j}_deg")[at_max] for j in ("dip", "pip", "mcp")])
+    share = joints / joints.sum()
+    w = np.asarray(cfg.finger.coupling.as_tuple())
+    w = w / w.sum()
+    fmt = "/".join(f"{v:.2f}" for v in share)
     return [
         Row(
             "bend loss over 0-120 deg",
@@ -114,6 +120,12 @@ def relation_bend(cfg: RigConfig, out: Path) -> list[Row]:
             "~0.35 mm/N (ch. V 3)",
             f"{slope:.3f} mm/N",
             abs(slope - 0.35) < 0.02,
+        ),
+        Row(
+            "joint shares at 120 deg (DIP/PIP/MCP)",
+            f"finger.coupling {'/'.join(f'{v:.2f}' for v in w)} (assumed)",
+            fmt,
+            float(np.max(np.abs(share - w))) < 0.06,
         ),
         Row("tendon force in the sweep", "< 5 N (ch. VI 2)", f"max {tmax:.2f} N", tmax < 5.0),
         Row(

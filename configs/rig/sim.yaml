@@ -11,12 +11,12 @@ kind: sim
 seed: 0
 sim:
   finger:
-    # Return springs of the flexible-resin hoods (assumed: in proportion to the flexor moment arm
-    # over finger.coupling, so the equilibrium spreads a total angle roughly as the coupling does;
-    # the scale keeps the flexor under 5 N over the 0-120 deg sweep, ch. VI 2).
-    joint_stiffness_nmm_per_rad: {dip: 9.0, pip: 11.0, mcp: 15.0}
-    # Per-session spread (assumed: re-assembly and resin ageing change the hoods by ~10 %).
-    stiffness_jitter_frac: 0.10
+    # Return springs of the flexible-resin hoods (assumed: tuned so the equilibrium at 1.25 N
+    # pre-tension spreads a commanded 120 deg as finger.coupling does, 0.30/0.34/0.36; the scale
+    # keeps the flexor under 5 N over the 0-120 deg sweep, ch. VI 2). N mm / rad.
+    joint_stiffness_nmm_per_rad: {dip: 10.0, pip: 11.3, mcp: 13.8}
+    # Per-session spread (assumed: re-assembly and resin ageing change the hoods by ~5 %).
+    stiffness_jitter_frac: 0.05
     # Per-session spread of the Table 6 moment arms (assumed: fibre seating in the sheaths, ~2 %).
     geometry_jitter_frac: 0.02
     newton_iterations: 4          # warm-started; converges to < 1e-6 deg in 3-4 (assumed)
@@ -70,7 +70,8 @@ sim:
       full_scale_v: 4.5
       coupling: [0.85, 1.0]       # per session: LED-to-fibre seating (assumed)
       drift_enabled: true
-      drift_per_sqrt_s: 0.0015    # assumed: LED thermal drift, ~2 % over a few minutes
+      # assumed: LED output after warm-up drifts a few 0.1 % over minutes (thermal); ~0.4 % rms.
+      drift_per_sqrt_s: 0.0005
       drift_tau_s: 300.0
       noise_enabled: true
       amplifier_noise_v: 0.006    # assumed: ~1 ADC count of amplifier noise before the moving average

@@ -31,7 +31,12 @@ if TYPE_CHECKING:
     from rig.sim.world import World
 
 _SHIFT = 4  # sub-pixel bits for cv2 drawing
-_CACHE_SIZE = 32
+_CACHE_SIZE = 32  # encoded frames kept for reuse (a dwell cycles through the noise bank)
+_EXIT_MARGIN_PX = 20.0  # a bumped camera puts the DIP marker this far past the right edge
+_OCCLUDER_SCALE = 2.2  # occluder radius over the hidden marker's radius
+_GLARE_BGR = (245, 245, 245)  # a marker washed out by glare
+_OCCLUDER_BGR = (60, 60, 60)  # a dark cable or hand in front of a marker
+_BLUR_MARGIN_PX = 40  # motion blur covers the finger's box grown by this much
 
 
 def project_points(points_mm: np.ndarray, world: World) -> np.ndarray:
@@ -85,6 +90,10 @@ class SimCamera:
         self._period_ns = 1e9 / w.cfg.camera.fps / self.clock.rate
         self._first_ns = now + round(w.camera_offset_us * 1e3 / self.clock.rate)
         self.next_exposure_ns = self._first_ns
+        # The camera's clock mapping for the ground truth (it restarts at every start).
+        w.truth_records.append(
+            {"source": "camera_start", "t_ns": now, "camera_clock": self.clock.mapping()}
+        )
         self._build_bank()
         self._jpeg = TiledJpeg(
             cv2, w.cfg.camera.jpeg_quality, w.cfg.camera.width, w.cfg.camera.height
@@ -125,7 +134,7 @@ class SimCamera:
             events["glare"] = bool(rng.random() < 0.5)
         if u[2] < s.exit_probability:
             # The camera is bumped right: the tip side of the finger leaves the frame.
-            px = px + np.array([cam.width - px[3, 0] + 20.0, 0.0])
+            px = px + np.array([cam.width - px[3, 0] + _EXIT_MARGIN_PX, 0.0])
             events["exit"] = True
         motion = px[-1] - (self._prev_px[-1] if self._prev_px is not None else px[-1])
         self._prev_px = px
@@ -234,7 +243,7 @@ class SimCamera:
         w = self._world
         scale = w.cfg.camera.fx / w.cfg.camera.distance_mm
         r_max = max(getattr(w.cfg.markers, m).radius_mm for m in MARKERS) * scale
-        margin = max(2.2 * r_max, w.sim.camera.link_width_mm * scale) + 3.0
+        margin = max(_OCCLUDER_SCALE * r_max, w.sim.camera.link_width_mm * scale) + 3.0
         lo, hi = f["px"].min(axis=0) - margin, f["px"].max(axis=0) + margin
         if f["events"].get("blur"):
             blo, bhi = self._blur_box(f)
@@ -257,22 +266,22 @@ class SimCamera:
             spec = getattr(w.cfg.markers, name)
             colour = tuple(int(c) for c in spec.bgr)
             if occluded == i and f["events"].get("glare"):
-                colour = (245, 245, 245)
+                colour = _GLARE_BGR
             r = round(spec.radius_mm * scale * (1 << _SHIFT))
             cv2.circle(img, (int(pts[i, 0]), int(pts[i, 1])), r, colour, -1, cv2.LINE_AA, _SHIFT)
         if occluded is not None and not f["events"].get("glare"):
             spec = getattr(w.cfg.markers, MARKERS[occluded])
-            r = round(2.2 * spec.radius_mm * scale * (1 << _SHIFT))
+            r = round(_OCCLUDER_SCALE * spec.radius_mm * scale * (1 << _SHIFT))
             p = pts[occluded]
-            cv2.circle(img, (int(p[0]), int(p[1])), r, (60, 60, 60), -1, cv2.LINE_AA, _SHIFT)
+            cv2.circle(img, (int(p[0]), int(p[1])), r, _OCCLUDER_BGR, -1, cv2.LINE_AA, _SHIFT)
         if f["events"].get("blur"):
             self._blur(img, f, origin)
 
     def _blur_box(self, f: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         cam = self._world.cfg.camera
         top = [cam.width - 1, cam.height - 1]
-        lo = np.clip(f["px"].min(axis=0) - 40, 0, top).astype(int)
-        hi = np.clip(f["px"].max(axis=0) + 40, 0, top).astype(int)
+        lo = np.clip(f["px"].min(axis=0) - _BLUR_MARGIN_PX, 0, top).astype(int)
+        hi = np.clip(f["px"].max(axis=0) + _BLUR_MARGIN_PX, 0, top).astype(int)
         return lo, hi
 
     def _blur(self, img: np.ndarray, f: dict[str, Any], origin: np.ndarray) -> None:

@@ -85,6 +85,10 @@ class SimLed:
     #: Photodiode amplifier noise at the ADC input (1 sigma), V.
     amplifier_noise_v: float = field(metadata=_nonneg())
 
+    def __validate__(self, path: str) -> None:
+        if self.coupling[0] <= 0 or self.coupling[1] > 1:
+            raise ConfigError(f"{path}.coupling: must lie in (0, 1], got {self.coupling}")
+
 
 @dataclass
 class SimOptics:

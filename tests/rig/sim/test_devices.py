@@ -205,7 +205,7 @@ def config_copy(tmp_path: Path) -> Path:
          r"rig\.markers\.tip: missing"),
         ("sim", "board_drift_ppm: [2000.0, 5000.0]", "board_drift_ppm: [5000.0, 2000.0]",
          r"rig\.sim\.clocks\.board_drift_ppm: range min"),
-        ("sim", "{dip: 9.0, pip: 11.0", "{dip: -9.0, pip: 11.0",
+        ("sim", "{dip: 10.0, pip: 11.3", "{dip: -10.0, pip: 11.3",
          r"rig\.sim\.finger\.joint_stiffness_nmm_per_rad\.dip: must be > 0"),
         ("sim", "background_bgr: [150, 155, 160]", "background_bgr: [150, 155]",
          r"rig\.sim\.camera\.background_bgr"),
