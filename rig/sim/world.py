@@ -25,7 +25,10 @@ from rig.sim.finger import FingerState, FingerStatics, SheathFriction
 from rig.sim.motors import MotorAxis
 from rig.sim.optics import Optics, photodiode_counts
 
-_STREAMS = ("session", "clocks", "motors", "optics", "board", "loadcell", "camera", "usb")
+_STREAMS = (
+    "session", "clocks", "motors", "optics", "board", "loadcell", "camera",
+    "usb_board", "usb_motors", "usb_camera",
+)  # fmt: skip
 
 
 def _perturbed_finger(cfg: RigConfig, frac: float, rng: np.random.Generator) -> Any:
@@ -94,9 +97,10 @@ class World:
         )
         self.camera_drift_ppm = draw_drift_ppm(s.clocks.camera_drift_ppm, rc, on)
         self.camera_offset_us = draw_offset(s.clocks.camera_offset_us, rc, on)
-        self.board_latency = UsbLatency(s.clocks, self.rng["usb"])
-        self.motor_latency = UsbLatency(s.clocks, self.rng["usb"])
-        self.camera_latency = UsbLatency(s.clocks, self.rng["usb"])
+        # One stream per device: how often capture polls one never changes another's timing.
+        self.board_latency = UsbLatency(s.clocks, self.rng["usb_board"])
+        self.motor_latency = UsbLatency(s.clocks, self.rng["usb_motors"])
+        self.camera_latency = UsbLatency(s.clocks, self.rng["usb_camera"])
         self.period_ns = 1e9 / cfg.board.rate_hz / self.board_clock.rate
         self.dt_s = self.period_ns * 1e-9
 

@@ -270,3 +270,18 @@ def test_the_composed_hydra_config_builds_a_twin_and_switches_effects() -> None:
         validate_config(compose(["+rig.sim.optics.bogus=1"]))
     with pytest.raises(ConfigError, match=r"rig\.sim\.contact\.load_cell_noise_n: must be >= 0"):
         validate_config(compose(["rig.sim.contact.load_cell_noise_n=-0.1"]))
+
+
+def test_polling_cadence_does_not_change_the_board_stream() -> None:
+    streams = []
+    for polls_per_s in (10, 100):
+        rig = started_rig(sim_config(8))
+        rig.motors.write_goal_mm(2.0, 3.0)
+        samples = []
+        for _ in range(polls_per_s):  # one simulated second
+            rig.clock.advance_s(1.0 / polls_per_s)
+            rig.motors.read_state()
+            samples += rig.board.read()
+        streams.append(samples)
+    n = min(len(s) for s in streams)
+    assert n > 180 and streams[0][:n] == streams[1][:n]
