@@ -107,6 +107,7 @@ class SimCamera:
         r2 = ((xx - c.width / 2) ** 2 + (yy - c.height / 2) ** 2) / ((c.width / 2) ** 2 + 1.0)
         light = 1.0 + s.vignette_gain * r2 * 0.5 + s.vertical_gain * (yy / c.height - 0.5)
         base = light[..., None] * np.asarray(s.background_bgr, dtype=np.float32)
+        self._light = light  # the markers and links are lit by the same lamp
         cv2 = self._cv2
         n = s.noise_bank_size if s.noise_enabled and s.noise_sigma > 0 else 1
         self._bank = []
@@ -257,14 +258,18 @@ class SimCamera:
         scale = cam.fx / cam.distance_mm
         pts = np.round((f["px"] - origin) * (1 << _SHIFT)).astype(np.int64)
         link_px = max(1, round(s.link_width_mm * scale))
-        link = tuple(int(c) for c in s.link_bgr)
+        # The finger is lit as the background is where it stands (one factor for the whole finger).
+        mid = np.clip(np.mean(f["px"], axis=0), 0, [cam.width - 1, cam.height - 1]).astype(int)
+        lit = float(self._light[mid[1], mid[0]])
+        link = tuple(min(255, round(c * lit)) for c in s.link_bgr)
         for a, b in itertools.pairwise(pts):
             a_pt, b_pt = (int(a[0]), int(a[1])), (int(b[0]), int(b[1]))
             cv2.line(img, a_pt, b_pt, link, link_px, cv2.LINE_AA, _SHIFT)
         occluded = f["events"].get("occluded")
         for i, name in enumerate(MARKERS):
             spec = getattr(w.cfg.markers, name)
-            colour = tuple(int(c) for c in spec.bgr)
+            u, v = np.clip(f["px"][i], 0, [cam.width - 1, cam.height - 1]).astype(int)
+            colour = tuple(min(255, round(c * float(self._light[v, u]))) for c in spec.bgr)
             if occluded == i and f["events"].get("glare"):
                 colour = _GLARE_BGR
             r = round(spec.radius_mm * scale * (1 << _SHIFT))
