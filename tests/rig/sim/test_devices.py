@@ -241,7 +241,8 @@ def test_tiled_frames_equal_a_full_encode_byte_for_byte() -> None:
     for _ in range(6):
         rig.clock.advance_s(0.1)
         while (frame := rig.camera.read(timeout_s=0)) is not None:
-            full = rig.camera._jpeg.encode(rig.camera.render_full(rig.camera.last_scene))
+            renderer = rig.camera.renderer
+            full = renderer.jpeg.encode(renderer.render_full(rig.camera.last_scene))
             assert frame.data == full
             checked += 1
     assert checked >= 12
