@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -39,9 +40,27 @@ def main(argv: list[str] | None = None) -> int:
     for name, product in STAGES:
         state = "not built yet" if name in missing else "available"
         print(f"  stage {name:<9} -> {product:<42} {state}")
+    if "capture" not in missing:
+        capture_default_sessions(cfg.sessions, overrides)
     if missing:
         print(f"make all: stopping before '{missing[0]}', which is not built yet.")
     return 0
+
+
+def capture_default_sessions(sessions: list[str], overrides: list[str]) -> list[Path]:
+    """Capture each default twin session (seeded 1, 2, ...) unless its recording exists."""
+    from pipeline import capture
+
+    paths = []
+    for seed, name in enumerate(sessions, start=1):
+        cfg = compose([f"session={name}", f"rig.seed={seed}", *overrides])
+        path = capture.session_path(validate_config(cfg))
+        if path.exists():
+            print(f"capture {name}: {path} exists, reused")
+        else:
+            print(capture.format_summary(capture.run(cfg)))
+        paths.append(path)
+    return paths
 
 
 if __name__ == "__main__":

@@ -127,10 +127,9 @@ def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
 def _column(parts: list[list[Any]]) -> Any:
     """One column from per-message lists; a field holding lists (a vector per sample) stays a
     column of lists rather than failing to stack with the scalar fields."""
-    arrays = [np.asarray(p) for p in parts]
-    if all(a.ndim == 1 for a in arrays):
-        return np.concatenate(arrays)
-    return [item for p in parts for item in p]
+    if any(isinstance(item, list | dict) for p in parts for item in p):
+        return [item for p in parts for item in p]
+    return np.concatenate([np.asarray(p) for p in parts])
 
 
 def _len(batch: dict[str, Any]) -> int:

@@ -302,3 +302,10 @@ def test_truth_fields_holding_vectors_read_back(tmp_path: Path) -> None:
     truth = read_recording(path).truth
     assert list(truth["t_ns"]) == [1, 2, 3]
     assert [list(v) for v in truth["tension_n"]] == [[1.0, 0.5], [1.1, 0.4], [1.2, 0.3]]
+
+
+def test_truth_fields_of_ragged_vectors_read_back(tmp_path: Path) -> None:
+    path = tmp_path / "r.mcap"
+    with RecordingWriter(path, session="r") as w:
+        w.write_truth([{"t_ns": 1, "px": [1.0, 2.0]}, {"t_ns": 2, "px": [3.0]}])
+    assert [list(v) for v in read_recording(path).truth["px"]] == [[1.0, 2.0], [3.0]]

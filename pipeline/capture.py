@@ -1,0 +1,253 @@
+"""Capture stage: run a motion protocol on a rig and record the session to MCAP.
+
+``python -m pipeline.capture rig=sim protocol=sweep session=<name>`` writes
+``data/raw/<session>.mcap``. On the twin the loop runs on simulated time as fast as it can; on
+hardware it paces itself on the monotonic clock and reports its cadence. The recording is written
+as it goes (chunks closed about every half second), so a capture that dies leaves a file readable
+up to the fault; SIGINT/SIGTERM and device errors finish the file cleanly.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import hydra
+import numpy as np
+from omegaconf import DictConfig
+from tqdm import tqdm
+
+from pipeline.config import Config, validate_config
+from pipeline.protocols import Segment, Timeline, build_timeline
+from pipeline.recording import RecordingWriter, finish_on_signals
+from rig.config import RigConfig
+from rig.interfaces import DeviceError, Rig
+from rig.kinematics import tendon_commands_from_total, ticks_from_mm
+
+log = logging.getLogger(__name__)
+
+
+def make_rig(rig_cfg: RigConfig) -> Rig:
+    """The devices for ``rig.kind``: the twin, the hardware drivers or a recording's playback."""
+    if rig_cfg.kind == "sim":
+        from rig.sim import make_sim_rig
+
+        return make_sim_rig(rig_cfg)
+    if rig_cfg.kind == "hardware":
+        from rig.hardware import make_hardware_rig
+
+        return make_hardware_rig(rig_cfg)
+    from pipeline.playback import make_playback_rig
+
+    if not rig_cfg.playback_path:
+        raise ValueError("rig.playback_path: set it to the recording to play back")
+    return make_playback_rig(Path(rig_cfg.playback_path))
+
+
+def session_path(cfg: Config) -> Path:
+    """``data/raw/<session>.mcap``; the default name says rig, protocol and seed."""
+    name = cfg.session or f"{cfg.rig.name}-{cfg.protocol.name}-s{cfg.rig.seed}"
+    if any(c in name for c in "/\\") or name.startswith("."):
+        raise ValueError(f"session: {name!r} is not a plain file name")
+    return Path(cfg.paths.raw) / f"{name}.mcap"
+
+
+@dataclass
+class CaptureStats:
+    """Counts for the closing summary."""
+
+    frames: int = 0
+    board_samples: int = 0
+    motor_states: int = 0
+    clamped_commands: int = 0
+    truth_records: int = 0
+    late_ticks: int = 0
+    max_lateness_s: float = 0.0
+    board_stats: dict[str, int] = field(default_factory=dict)
+    stopped_by: str = "completed"
+
+
+def _tendon_goal_ticks(total_deg: float) -> tuple[int, int]:
+    _, flexor_mm, extensor_mm = tendon_commands_from_total(total_deg)
+    return round(float(ticks_from_mm(flexor_mm))), round(float(ticks_from_mm(extensor_mm)))
+
+
+def _drain(rig: Rig, writer: RecordingWriter, stats: CaptureStats) -> list[int]:
+    """Write everything the sensors produced since the last tick; return the photodiode counts."""
+    samples = rig.board.read()
+    if samples:
+        writer.write_board(samples)
+        stats.board_samples += len(samples)
+    while (frame := rig.camera.read(timeout_s=0.0)) is not None:
+        writer.write_frame(frame)
+        stats.frames += 1
+    if rig.truth is not None:
+        records = rig.truth()
+        if records:
+            writer.write_truth(records)
+            stats.truth_records += len(records)
+    return [s.photodiode_counts for s in samples]
+
+
+def _write_i0(writer: RecordingWriter, host_time_ns: int, counts: list[int]) -> None:
+    # The second half of the rest phase: the first half may still carry the move to rest.
+    tail = np.asarray(counts[len(counts) // 2 :], dtype=np.float64)
+    writer.write_event(
+        host_time_ns,
+        "info",
+        f"I0 {tail.mean():.1f} counts from {tail.size} rest samples",
+        code="i0",
+        data={"i0_counts": float(tail.mean()), "n_samples": int(tail.size)},
+    )
+
+
+def run_protocol(
+    rig: Rig, timeline: Timeline, writer: RecordingWriter, rate_hz: float, *, progress: bool = True
+) -> CaptureStats:
+    """Drive ``rig`` through ``timeline`` at ``rate_hz`` control ticks, recording everything.
+
+    Returns the counts; a device error or interrupt ends the loop with what was recorded so far
+    (the caller's ``finally`` closes the file).
+    """
+    stats = CaptureStats()
+    dt_ns = round(1e9 / rate_hz)
+    n_ticks = int(np.ceil(timeline.duration_s * rate_hz)) + 1
+    t0 = rig.clock.now_ns()
+    segment: Segment | None = None
+    rest_counts: list[int] = []
+    bar = tqdm(total=round(timeline.duration_s, 1), unit="s", desc="capture", disable=not progress)
+    try:
+        for k in range(n_ticks):
+            due = t0 + k * dt_ns
+            rig.clock.sleep_until_ns(due)
+            lateness_s = (rig.clock.now_ns() - due) / 1e9
+            if lateness_s > 1.0 / rate_hz:
+                stats.late_ticks += 1
+            stats.max_lateness_s = max(stats.max_lateness_s, lateness_s)
+            t_s = k / rate_hz
+            sp = timeline.setpoint_at(t_s)
+            if sp.segment != segment:
+                if segment is not None and segment.kind == "rest" and rest_counts:
+                    _write_i0(writer, due, rest_counts)
+                segment = sp.segment
+                writer.write_phase(
+                    due,
+                    segment.index,
+                    segment.kind,
+                    name=f"{segment.kind}[{segment.index}]",
+                    target={"surface": segment.surface, "frequency_hz": segment.frequency_hz},
+                )
+                rig.stage.set_surface(segment.surface)
+            command = rig.motors.write_goal(*_tendon_goal_ticks(sp.total_deg))
+            writer.write_motor_command(command)
+            stats.clamped_commands += int(command.clamped)
+            rig.stage.move_to(sp.depth_mm)
+            writer.write_motor_state(rig.motors.read_state())
+            stats.motor_states += 1
+            writer.write_stage(rig.stage.read_state())
+            counts = _drain(rig, writer, stats)
+            if segment.kind == "rest":
+                rest_counts.extend(counts)
+            writer.maybe_flush()
+            if k % max(1, int(rate_hz)) == 0:
+                bar.n = round(min(t_s, timeline.duration_s), 1)
+                bar.refresh()
+    except DeviceError as exc:
+        stats.stopped_by = f"device error: {exc}"
+        writer.write_event(rig.clock.now_ns(), "error", stats.stopped_by)
+        log.error("capture stopped: %s", exc)
+    except KeyboardInterrupt:
+        stats.stopped_by = "interrupted"
+        writer.write_event(rig.clock.now_ns(), "warning", "capture interrupted")
+        log.warning("capture interrupted; finishing the recording")
+    finally:
+        bar.close()
+    stats.board_stats = dict(rig.board.stats)
+    return stats
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Capture one session as configured; return its summary."""
+    typed = validate_config(cfg)
+    out = session_path(typed)
+    if out.exists() and not typed.overwrite:
+        raise FileExistsError(f"{out}: session exists; pass overwrite=true to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    # Record beside the target and rename at the end, so an existing session survives until the
+    # new one is complete; the partial file stays readable if the capture dies.
+    partial = out.with_suffix(".mcap.partial")
+    if partial.exists() and not typed.overwrite:
+        raise FileExistsError(
+            f"{partial}: an unfinished capture of this session is there (readable with "
+            "pipeline.recording.read_recording); move it away or pass overwrite=true"
+        )
+    timeline = build_timeline(typed.protocol, typed.rig.finger, typed.rig.seed)
+    rig = make_rig(typed.rig)
+    wall0 = time.perf_counter()
+    with (
+        RecordingWriter(partial, session=out.stem, overwrite=True) as writer,
+        finish_on_signals(writer),
+    ):
+        rig.start()
+        try:
+            writer.write_session_meta(
+                rig.clock.now_ns(),
+                rig_name=typed.rig.name,
+                rig_kind=rig.kind,
+                protocol=typed.protocol.name,
+                config=cfg,
+                extra={"seed": typed.rig.seed, "duration_s": timeline.duration_s},
+            )
+            writer.write_calibration(rig.camera.calibration(), rig.clock.now_ns())
+            stats = run_protocol(rig, timeline, writer, typed.rig.motor.rate_hz)
+        finally:
+            rig.stop()
+    os.replace(partial, out)
+    wall_s = time.perf_counter() - wall0
+    summary = {
+        "session": out.stem,
+        "path": str(out),
+        "rig": rig.kind,
+        "protocol": typed.protocol.name,
+        "duration_s": timeline.duration_s,
+        "wall_s": round(wall_s, 2),
+        "frames": stats.frames,
+        "board_samples": stats.board_samples,
+        "motor_states": stats.motor_states,
+        "truth_records": stats.truth_records,
+        "clamped_commands": stats.clamped_commands,
+        "board": stats.board_stats,
+        "late_ticks": stats.late_ticks,
+        "max_lateness_s": round(stats.max_lateness_s, 4),
+        "stopped_by": stats.stopped_by,
+        "file_mb": round(out.stat().st_size / 1e6, 2),
+    }
+    return summary
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """One readable block for the end of a capture."""
+    board = summary["board"]
+    drops = board.get("corrupt", 0) + board.get("missing", 0)
+    return (
+        f"session {summary['session']} -> {summary['path']} ({summary['file_mb']} MB)\n"
+        f"  {summary['protocol']} on {summary['rig']}: {summary['duration_s']:.1f} s recorded in "
+        f"{summary['wall_s']:.1f} s wall, stopped: {summary['stopped_by']}\n"
+        f"  frames {summary['frames']}, board samples {summary['board_samples']} "
+        f"(drops {drops}), motor states {summary['motor_states']}, "
+        f"clamped commands {summary['clamped_commands']}, late ticks {summary['late_ticks']}"
+    )
+
+
+@hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """Entry point: ``python -m pipeline.capture key=value ...``."""
+    print(format_summary(run(cfg)))
+
+
+if __name__ == "__main__":
+    main()

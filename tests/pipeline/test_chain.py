@@ -1,0 +1,23 @@
+"""``make all``: what exists runs, what does not is named, what is up to date is reused."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pipeline import chain
+from tests.pipeline.test_capture import SHORT
+
+
+def test_chain_captures_then_reuses(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    args = [f"paths.raw={tmp_path}", "sessions=[c1]", *SHORT]
+    assert chain.main(args) == 0
+    out = capsys.readouterr().out
+    assert (tmp_path / "c1.mcap").is_file()
+    assert "session c1" in out
+    assert "not built yet" in out  # later stages are named, not skipped in silence
+    mtime = (tmp_path / "c1.mcap").stat().st_mtime_ns
+    assert chain.main(args) == 0
+    assert "exists, reused" in capsys.readouterr().out
+    assert (tmp_path / "c1.mcap").stat().st_mtime_ns == mtime
