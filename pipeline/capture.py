@@ -25,6 +25,7 @@ from pipeline.config import Config, validate_config
 from pipeline.protocols import Segment, Timeline, build_timeline
 from pipeline.recording import RecordingWriter, finish_on_signals
 from rig.config import RigConfig
+from rig.hardware.watchdog import StallWatchdog
 from rig.interfaces import DeviceError, Rig
 from rig.kinematics import tendon_commands_from_total, ticks_from_mm
 
@@ -106,12 +107,19 @@ def _write_i0(writer: RecordingWriter, host_time_ns: int, counts: list[int]) -> 
 
 
 def run_protocol(
-    rig: Rig, timeline: Timeline, writer: RecordingWriter, rate_hz: float, *, progress: bool = True
+    rig: Rig,
+    timeline: Timeline,
+    writer: RecordingWriter,
+    rate_hz: float,
+    *,
+    progress: bool = True,
+    watchdog: StallWatchdog | None = None,
 ) -> CaptureStats:
     """Drive ``rig`` through ``timeline`` at ``rate_hz`` control ticks, recording everything.
 
-    Returns the counts; a device error or interrupt ends the loop with what was recorded so far
-    (the caller's ``finally`` closes the file).
+    Returns the counts; a device error, a tripped stall ``watchdog`` (which has already stopped
+    the motors) or an interrupt ends the loop with what was recorded so far (the caller's
+    ``finally`` closes the file).
     """
     stats = CaptureStats()
     dt_ns = round(1e9 / rate_hz)
@@ -124,6 +132,10 @@ def run_protocol(
         for k in range(n_ticks):
             due = t0 + k * dt_ns
             rig.clock.sleep_until_ns(due)
+            if watchdog is not None and watchdog.check():
+                raise DeviceError(
+                    f"sensor stream stalled for more than {watchdog.timeout_s} s; motors stopped"
+                )
             lateness_s = (rig.clock.now_ns() - due) / 1e9
             if lateness_s > 1.0 / rate_hz:
                 stats.late_ticks += 1
@@ -203,7 +215,17 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                 extra={"seed": typed.rig.seed, "duration_s": timeline.duration_s},
             )
             writer.write_calibration(rig.camera.calibration(), rig.clock.now_ns())
-            stats = run_protocol(rig, timeline, writer, typed.rig.motor.rate_hz)
+            watchdog = None
+            if typed.rig.hardware is not None and hasattr(rig.board, "last_sample_age_s"):
+                watchdog = StallWatchdog(rig.board, rig.motors, typed.rig.hardware.stall_timeout_s)
+                watchdog.start()  # also covers a loop stuck in a blocking call
+            try:
+                stats = run_protocol(
+                    rig, timeline, writer, typed.rig.motor.rate_hz, watchdog=watchdog
+                )
+            finally:
+                if watchdog is not None:
+                    watchdog.stop()
         finally:
             rig.stop()
     os.replace(partial, out)

@@ -174,3 +174,34 @@ def test_sigterm_finishes_the_file(tmp_path: Path) -> None:
         assert make_reader(f).get_summary() is not None
     rec = read_recording(path)
     assert not rec.recovered and rec.frames.shape[0] > 0
+
+
+class _AgeAfter:
+    """The board's sample age as a hardware board reports it: fresh, then stale after n reads."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+
+    def last_sample_age_s(self) -> float:
+        self.n -= 1
+        return 0.0 if self.n > 0 else 10.0
+
+
+def test_stalled_stream_stops_motors_and_ends_capture(tmp_path: Path) -> None:
+    from pipeline.config import validate_config
+    from pipeline.protocols import build_timeline
+    from pipeline.recording import RecordingWriter
+    from rig.hardware.watchdog import StallWatchdog
+    from rig.sim import make_sim_rig
+
+    cfg = validate_config(compose(SHORT))
+    rig = make_sim_rig(cfg.rig)
+    timeline = build_timeline(cfg.protocol, cfg.rig.finger, 0)
+    watchdog = StallWatchdog(_AgeAfter(100), rig.motors, timeout_s=0.5)
+    with RecordingWriter(tmp_path / "w.mcap", session="w") as writer:
+        rig.start()
+        stats = capture.run_protocol(rig, timeline, writer, 50.0, watchdog=watchdog, progress=False)
+        rig.stop()
+    assert watchdog.tripped.is_set()
+    assert stats.stopped_by.startswith("device error: sensor stream stalled")
+    assert stats.motor_states == 99
