@@ -17,7 +17,6 @@ from omegaconf import DictConfig, OmegaConf
 
 from rig.config import (
     CONFIG_DIR,
-    MARKERS,
     RANGE,
     ConfigError,
     RigConfig,
@@ -80,16 +79,31 @@ class ProtocolConfig:
 
 @dataclass
 class MarkerThreshold:
-    """HSV thresholds of one marker (OpenCV ranges: H 0-179, S and V 0-255)."""
+    """HSV thresholds of one marker (OpenCV ranges: H 0-179, S and V 0-255).
 
-    hue: list[float] = field(metadata=RANGE)
+    ``hue`` is ``[lo, hi]`` in 0-179; ``lo > hi`` means the range wraps through red, e.g.
+    ``[170, 10]`` selects 170-179 and 0-10. ``sat`` and ``val`` are ordinary ranges (min <= max).
+    """
+
+    #: Not a plain RANGE: lo > hi is allowed and means wrap (checked in ``__validate__``).
+    hue: list[float]
     sat: list[float] = field(metadata=RANGE)
     val: list[float] = field(metadata=RANGE)
+
+    def __validate__(self, path: str) -> None:
+        if not isinstance(self.hue, list | tuple) or len(self.hue) != 2:
+            raise ConfigError(f"{path}.hue: must be a [lo, hi] pair, got {self.hue!r}")
+        if not all(0 <= float(h) <= 179 for h in self.hue):
+            raise ConfigError(f"{path}.hue: must lie in 0-179, got {list(self.hue)}")
+        for key in ("sat", "val"):
+            rng = getattr(self, key)
+            if not all(0 <= float(v) <= 255 for v in rng):
+                raise ConfigError(f"{path}.{key}: must lie in 0-255, got {list(rng)}")
 
 
 @dataclass
 class MarkersConfig:
-    """Colour-marker detection (``configs/markers/*.yaml``)."""
+    """Colour-marker detection (``configs/markers/*.yaml``); pixel sizes are at full resolution."""
 
     base: MarkerThreshold
     mcp: MarkerThreshold
@@ -98,9 +112,22 @@ class MarkersConfig:
     tip: MarkerThreshold
     min_area_px: float = field(default=20.0, metadata={"gt": 0.0})
     max_area_px: float = field(default=5000.0, metadata={"gt": 0.0})
+    #: Blob area over the area of the circle spanning its bounding box (1 for a disc).
     min_circularity: float = field(default=0.6, metadata={"ge": 0.0, "le": 1.0})
     morph_kernel_px: int = field(default=3, metadata={"ge": 1})
     roi_margin_px: int = field(default=40, metadata={"ge": 0})
+    #: +1: flexion bends the finger towards image +y (down) when it points towards +x (right),
+    #: i.e. a positive 2-D cross product of consecutive link vectors in y-down pixels; -1: mirror.
+    flexion_sign: int = field(default=1, metadata={"choices": (1, -1)})
+    #: JPEG frames are decoded at 1/decode_scale resolution (IMREAD_REDUCED_COLOR_2/4/8).
+    decode_scale: int = field(default=2, metadata={"choices": (1, 2, 4, 8)})
+    #: A second candidate blob scoring >= this fraction of the best makes the marker ambiguous.
+    ambiguity_ratio: float = field(default=0.5, metadata={"gt": 0.0, "le": 1.0})
+    #: Angles further than this outside the hard stops are flagged implausible.
+    angle_margin_deg: float = field(default=5.0, metadata={"ge": 0.0})
+    #: Chroma (max - min of B, G, R) above the local background below which a pixel carries no
+    #: weight in the sub-pixel centroid.
+    chroma_floor: float = field(default=8.0, metadata={"ge": 0.0})
 
     def __validate__(self, path: str) -> None:
         if self.min_area_px > self.max_area_px:
@@ -108,10 +135,6 @@ class MarkersConfig:
                 f"{path}.min_area_px: {self.min_area_px} is greater than max_area_px "
                 f"{self.max_area_px}"
             )
-        for name in MARKERS:
-            hue = getattr(self, name).hue
-            if not (hue[0] >= 0 and hue[1] <= 179):
-                raise ConfigError(f"{path}.{name}.hue: must lie in 0-179, got {hue}")
 
 
 @dataclass
