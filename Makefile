@@ -48,6 +48,10 @@ evaluate: $(STAMP) ## Metrics, baselines and plots (reports/<run>/)
 export: $(STAMP) ## Versioned model artifacts (models/<target>/<version>/)
 	$(PY) -m pipeline.export $(ARGS)
 
+.PHONY: markers-tune
+markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="image=f.jpg [out=x.png] markers.tip.hue=[140,160]"
+	$(PY) -m pipeline.markers_tune $(ARGS)
+
 .PHONY: bench
 bench: $(STAMP) ## Run every benchmark in benchmarks/ (ratios against named baselines)
 	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done

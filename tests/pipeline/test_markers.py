@@ -231,3 +231,21 @@ def test_bad_config_names_the_key(override: str, message: str) -> None:
 def test_wrapped_hue_is_valid() -> None:
     cfg = validate_config(compose(["markers.tip.hue=[170,10]"]))
     assert compile_config(cfg.markers).markers[MARKERS.index("tip")].wrap
+
+
+# --------------------------------------------------------------------------------------------
+# markers-tune
+
+
+def test_markers_tune_writes_sheet(tmp_path, capsys) -> None:
+    from pipeline.markers_tune import main
+
+    image = tmp_path / "frame.jpg"
+    image.write_bytes(render_frame(20, 30, 40).jpeg)
+    out = tmp_path / "sheet.png"
+    assert main([f"image={image}", f"out={out}", "markers.tip.hue=[138,162]"]) == 0
+    sheet = cv2.imread(str(out))
+    assert sheet.shape[1] == 1280 and sheet.shape[0] > 720
+    assert "flags: ()" in capsys.readouterr().out
+    assert main([f"image={image}", f"out={out}", "markers.tip.hue=[140,190]"]) == 1
+    assert "markers.tip.hue" in capsys.readouterr().err
