@@ -158,7 +158,8 @@ def detect_marker(
 
     Blobs of the HSV mask are kept when their full-resolution area lies in
     ``[min_area_px, max_area_px]`` and their circularity (area over the circle spanning the
-    bounding box) reaches ``min_circularity``; they are scored by area x circularity. A runner-up
+    bounding box) reaches ``min_circularity`` and they lie clear of the region's edge; they are
+    scored by area x circularity. A runner-up
     scoring ``>= ambiguity_ratio`` of the best makes the result AMBIGUOUS (best blob reported).
     """
     mask = hsv_mask(hsv, mp)
@@ -174,8 +175,19 @@ def detect_marker(
     area_px = stats[:, cv2.CC_STAT_AREA].astype(np.float64) * scale**2
     side = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]) * float(scale)
     circularity = np.minimum(area_px / (np.pi / 4.0 * side**2), 1.0)
+    # A blob whose refinement window would leave the region is cut by the frame (or ROI) edge:
+    # its centre cannot be measured, so it is no candidate (an ROI miss then searches in full).
+    x, y = stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP]
+    h_img, w_img = mask.shape
+    inside = (
+        (x >= _REFINE_PAD)
+        & (y >= _REFINE_PAD)
+        & (x + stats[:, cv2.CC_STAT_WIDTH] <= w_img - _REFINE_PAD)
+        & (y + stats[:, cv2.CC_STAT_HEIGHT] <= h_img - _REFINE_PAD)
+    )
     keep = (
-        (area_px >= params.min_area_px)
+        inside
+        & (area_px >= params.min_area_px)
         & (area_px <= params.max_area_px)
         & (circularity >= params.min_circularity)
     )

@@ -16,7 +16,7 @@ makes ``label_ok`` False.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,6 +48,7 @@ __all__ = [
     "joint_angles_from_marker_array",
     "joint_angles_from_markers",
     "marker_centroids_from_frame",
+    "results_to_frame",
 ]
 
 IMPLAUSIBLE = "implausible"
@@ -107,7 +108,7 @@ def joint_angles_from_markers(
     return float(dip), float(pip), float(mcp), float(total)
 
 
-def _stops_array(hard_stops_deg: Any) -> NDArray[np.float64]:
+def hard_stops_array(hard_stops_deg: Any) -> NDArray[np.float64]:
     """Hard stops as ``(3, 2)`` rows dip, pip, mcp from a JointRangesDeg, mapping or array."""
     if hard_stops_deg is None:
         hard_stops_deg = default_rig().finger.hard_stops_deg
@@ -189,7 +190,7 @@ class MarkerTracker:
 
     def __init__(self, cfg: Any, hard_stops_deg: Any = None) -> None:
         self.params = compile_config(cfg)
-        self.stops_deg = _stops_array(hard_stops_deg)
+        self.stops_deg = hard_stops_array(hard_stops_deg)
         self.last_px: dict[str, tuple[float, float]] = {}
 
     def reset(self) -> None:
@@ -212,7 +213,9 @@ def detect_in_frame(
 ) -> FrameResult:
     """Stateless detection in one decoded image (whole-frame search)."""
     params = compile_config(cfg)
-    return _result(detect_markers(image_bgr, params, scale), params, _stops_array(hard_stops_deg))
+    return _result(
+        detect_markers(image_bgr, params, scale), params, hard_stops_array(hard_stops_deg)
+    )
 
 
 def marker_centroids_from_frame(image_bgr: NDArray[np.uint8], cfg: Any) -> Centroids:
@@ -263,67 +266,5 @@ def detect_in_jpeg(
     return tracker.update(decode_jpeg(jpeg_bytes, scale), scale)
 
 
-# --------------------------------------------------------------------------------------------
-# Many frames
-
-
-def _process_chunk(
-    jpegs: list[bytes], params: DetectorParams, stops: NDArray[np.float64]
-) -> list[FrameResult]:
-    tracker = MarkerTracker(params, stops)
-    return [detect_in_jpeg(j, params, tracker) for j in jpegs]
-
-
-def angles_from_jpeg_frames(
-    frames: Iterable[bytes],
-    cfg: Any,
-    n_jobs: int = 1,
-    chunk_size: int = 256,
-    hard_stops_deg: Any = None,
-    progress: bool = True,
-    total: int | None = None,
-) -> list[FrameResult]:
-    """Detect markers in many JPEG frames, in order, in parallel over contiguous chunks.
-
-    ROI tracking is sequential, so each chunk of ``chunk_size`` frames gets its own tracker
-    (the first frame of a chunk is searched in full); results therefore do not depend on
-    ``n_jobs``. At most ``2 * n_jobs`` chunks are in flight, so ``frames`` may be a lazy reader.
-
-    Parameters
-    ----------
-    frames
-        JPEG bytes per frame, in time order.
-    n_jobs
-        Worker processes; 1 runs in this process.
-    progress
-        Show a tqdm bar (``total`` frames, if known).
-    """
-    from concurrent.futures import ProcessPoolExecutor
-    from itertools import islice
-
-    from tqdm import tqdm
-
-    params = compile_config(cfg)
-    stops = _stops_array(hard_stops_deg)
-    it = iter(frames)
-    chunks = iter(lambda: list(islice(it, chunk_size)), [])
-    out: list[FrameResult] = []
-    with tqdm(total=total, disable=not progress, unit="frame", desc="markers") as bar:
-        if n_jobs <= 1:
-            for chunk in chunks:
-                out.extend(_process_chunk(chunk, params, stops))
-                bar.update(len(chunk))
-            return out
-        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
-            pending = []
-            for chunk in chunks:
-                pending.append(pool.submit(_process_chunk, chunk, params, stops))
-                while len(pending) >= 2 * n_jobs:
-                    done = pending.pop(0).result()
-                    out.extend(done)
-                    bar.update(len(done))
-            for fut in pending:
-                done = fut.result()
-                out.extend(done)
-                bar.update(len(done))
-    return out
+# The batch helpers need the names above; re-exported here so callers import one module.
+from pipeline.markers_batch import angles_from_jpeg_frames, results_to_frame  # noqa: E402

@@ -181,6 +181,34 @@ def test_tracker_follows_and_recovers(cfg) -> None:
     assert np.allclose([r.centroids_px[m] for m in MARKERS], far.centres_px, atol=0.5)
 
 
+@pytest.mark.parametrize("jump_px", [60.0, 72.0, 76.0, 90.0])
+def test_tracker_jump_to_roi_edge_falls_back_accurately(cfg, jump_px: float) -> None:
+    tracker = MarkerTracker(cfg)
+    assert detect_in_jpeg(render_frame(20, 30, 40).jpeg, cfg, tracker).label_ok
+    f = render_frame(20, 30, 40, base_px=(470.0 + jump_px, 230.0))
+    r = detect_in_jpeg(f.jpeg, cfg, tracker)
+    assert r.label_ok, r.flags
+    assert np.allclose([r.centroids_px[m] for m in MARKERS], f.centres_px, atol=0.3)
+
+
+def test_marker_cut_by_frame_edge_is_missing(cfg) -> None:
+    # The base sits on the left edge of the frame: half a sticker gives no trustworthy centre.
+    f = render_frame(0, 0, 0, base_px=(1.0, 300.0))
+    r = detect_in_jpeg(f.jpeg, cfg)
+    assert r.flags == ("missing:base",)
+
+
+def test_results_table(cfg, frames) -> None:
+    from pipeline.markers import results_to_frame
+
+    results = [detect_in_jpeg(f.jpeg, cfg) for f in frames[:3]]
+    results.append(detect_in_jpeg(render_frame(10, 10, 10, omit=("tip",)).jpeg, cfg))
+    table = results_to_frame(results)
+    assert len(table) == 4 and table["label_ok"].tolist() == [True, True, True, False]
+    assert np.isnan(table["tip_x_px"].iloc[3]) and table["flags"].iloc[3] == "missing:tip"
+    np.testing.assert_allclose(table["theta_dip_deg"].iloc[0], results[0].angles_deg[0])
+
+
 def test_tracker_ignores_distractor_outside_roi(cfg) -> None:
     tracker = MarkerTracker(cfg)
     assert detect_in_jpeg(render_frame(20, 30, 40).jpeg, cfg, tracker).label_ok
