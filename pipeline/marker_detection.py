@@ -38,6 +38,8 @@ _REFINE_PAD = 3
 #: Share of the window's chroma contrast ignored as floor: keeps JPEG chroma noise and ringing in
 #: the window's corners from pulling the centroid towards the window centre.
 _PEAK_FRACTION = 0.1
+#: Cell size (working pixels) of the coarse occupancy grid of a whole-image search.
+_CELL = 8
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,8 @@ class MarkerDetection:
     xy_px: tuple[float, float] | None = None  # full-resolution centroid of the best blob
     area_px: float = float("nan")  # full-resolution blob area
     n_candidates: int = 0
+    score: float = 0.0  # area x circularity of the best blob
+    runner_up: float = 0.0  # score of the second-best blob (0 if none)
 
 
 def compile_config(cfg: Any) -> DetectorParams:
@@ -203,8 +207,78 @@ def detect_marker(
     x_full = scale * (x + origin[0]) + (scale - 1) / 2.0
     y_full = scale * (y + origin[1]) + (scale - 1) / 2.0
     return MarkerDetection(
-        AMBIGUOUS if ambiguous else OK, (x_full, y_full), float(area_px[best]), len(idx)
+        AMBIGUOUS if ambiguous else OK,
+        (x_full, y_full),
+        float(area_px[best]),
+        len(idx),
+        float(score[order[0]]),
+        float(score[order[1]]) if len(idx) > 1 else 0.0,
     )
+
+
+def search_whole(
+    bgr: NDArray[np.uint8],
+    hsv: NDArray[np.uint8],
+    mp: MarkerParams,
+    params: DetectorParams,
+    scale: int,
+) -> MarkerDetection:
+    """:func:`detect_marker` over the whole image, run only in windows around coarse blobs.
+
+    Labelling five full masks costs more than the decode; instead the raw mask is pooled into
+    ``_CELL``-pixel cells, the occupied cells are labelled (a tiny image), each group gets a
+    window around it (overlapping windows merged), and the windows' results are pooled: best blob
+    overall, ambiguous if any runner-up (in its own window or another) scores
+    ``>= ambiguity_ratio`` of it.
+    """
+    mask = hsv_mask(hsv, mp)
+    h, w = mask.shape
+    cells = cv2.resize(mask, (-(-w // _CELL), -(-h // _CELL)), interpolation=cv2.INTER_AREA)
+    n, _, stats, _ = cv2.connectedComponentsWithStats((cells > 0).view(np.uint8), connectivity=8)
+    if n <= 1:
+        return MarkerDetection(MISSING)
+    grow = _REFINE_PAD + params.morph_kernel_px // scale + 2
+    boxes = [
+        [
+            max(x * _CELL - grow, 0),
+            max(y * _CELL - grow, 0),
+            min((x + bw) * _CELL + grow, w),
+            min((y + bh) * _CELL + grow, h),
+        ]
+        for x, y, bw, bh, _ in stats[1:].tolist()
+    ]
+    boxes = _merge_boxes(boxes)
+    found = []
+    for x0, y0, x1, y1 in boxes:
+        det = detect_marker(bgr[y0:y1, x0:x1], hsv[y0:y1, x0:x1], mp, params, scale, (x0, y0))
+        if det.status != MISSING:
+            found.append(det)
+    if not found:
+        return MarkerDetection(MISSING)
+    found.sort(key=lambda d: -d.score)
+    best = found[0]
+    runner_up = max(best.runner_up, found[1].score if len(found) > 1 else 0.0)
+    status = AMBIGUOUS if runner_up >= params.ambiguity_ratio * best.score else OK
+    n_cand = sum(d.n_candidates for d in found)
+    return MarkerDetection(status, best.xy_px, best.area_px, n_cand, best.score, runner_up)
+
+
+def _merge_boxes(boxes: list[list[int]]) -> list[list[int]]:
+    """Union overlapping ``[x0, y0, x1, y1]`` boxes until none overlap (few boxes: O(n^2))."""
+    merged = True
+    while merged and len(boxes) > 1:
+        merged = False
+        for i in range(len(boxes)):
+            for j in range(i + 1, len(boxes)):
+                a, b = boxes[i], boxes[j]
+                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+                    boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
+                    del boxes[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return boxes
 
 
 def _refine(
@@ -219,7 +293,8 @@ def _refine(
     win = bgr[y0:y1, x0:x1]  # (wh, ww, 3)
     chroma = (win.max(axis=2).astype(np.float32) - win.min(axis=2)).astype(np.float32)
     border = np.concatenate([chroma[0], chroma[-1], chroma[1:-1, 0], chroma[1:-1, -1]])
-    background = float(np.median(border))
+    # Median by sort: np.median's overhead dominates on a border of a few dozen pixels.
+    background = float(np.sort(border)[border.size // 2])
     floor = max(chroma_floor, _PEAK_FRACTION * (float(chroma.max()) - background))
     weight = np.maximum(chroma - (background + floor), 0.0)
     m = cv2.moments(weight)
@@ -265,5 +340,5 @@ def detect_markers(
                     continue
         if full_hsv is None:
             full_hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
-        out[mp.name] = detect_marker(bgr, full_hsv, mp, params, scale)
+        out[mp.name] = search_whole(bgr, full_hsv, mp, params, scale)
     return out

@@ -277,3 +277,18 @@ def test_markers_tune_writes_sheet(tmp_path, capsys) -> None:
     assert "flags: ()" in capsys.readouterr().out
     assert main([f"image={image}", f"out={out}", "markers.tip.hue=[140,190]"]) == 1
     assert "markers.tip.hue" in capsys.readouterr().err
+
+
+def test_windowed_whole_search_matches_plain_detection(cfg, frames) -> None:
+    from pipeline.marker_detection import _merge_boxes, decode_jpeg, detect_marker, search_whole
+
+    params = compile_config(cfg)
+    img = decode_jpeg(frames[0].jpeg, 2)
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
+    for mp in params.markers:
+        fast, plain = search_whole(img, hsv, mp, params, 2), detect_marker(img, hsv, mp, params, 2)
+        assert fast.status == plain.status == "ok"
+        assert np.allclose(fast.xy_px, plain.xy_px, atol=1e-9)
+    boxes = _merge_boxes([[0, 0, 10, 10], [30, 30, 40, 40], [5, 5, 20, 20], [19, 0, 31, 31]])
+    assert boxes == [[0, 0, 40, 40]]
+    assert _merge_boxes([[0, 0, 10, 10], [10, 0, 20, 10]]) == [[0, 0, 10, 10], [10, 0, 20, 10]]
