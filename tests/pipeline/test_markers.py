@@ -7,6 +7,8 @@ import math
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pipeline.config import ConfigError, MarkersConfig, compose, validate_config
 from pipeline.marker_detection import compile_config, hsv_mask
@@ -71,6 +73,24 @@ def test_vectorised_matches_scalar() -> None:
         np.testing.assert_allclose(row, scalar)
 
 
+@settings(max_examples=50, deadline=None)
+@given(
+    st.floats(-180, 180),
+    st.floats(0.2, 5.0),
+    st.tuples(st.floats(-500, 500), st.floats(-500, 500)),
+    st.integers(0, 10_000),
+)
+def test_angles_invariant_to_rotation_scale_translation(rot_deg, zoom, shift, seed) -> None:
+    rng = np.random.default_rng(seed)
+    c = np.cumsum(rng.uniform(5, 50, (5, 2)), axis=0)  # (5, 2)
+    r = np.radians(rot_deg)
+    rot = np.array([[np.cos(r), -np.sin(r)], [np.sin(r), np.cos(r)]])
+    moved = zoom * c @ rot.T + np.asarray(shift)
+    np.testing.assert_allclose(
+        joint_angles_from_marker_array(moved), joint_angles_from_marker_array(c), atol=1e-7
+    )
+
+
 # --------------------------------------------------------------------------------------------
 # Accuracy on synthetic frames
 
@@ -90,6 +110,16 @@ def test_full_resolution_centroids_are_subpixel(cfg, frames) -> None:
         got = marker_centroids_from_frame(f.image_bgr, cfg)
         err.extend(np.hypot(*(np.array(got[m]) - f.centres_px[i])) for i, m in enumerate(MARKERS))
     assert np.median(err) < 0.1 and max(err) < 0.3
+
+
+def test_flexion_sign_for_a_mirrored_view(frames) -> None:
+    f = frames[0]
+    mirrored = np.ascontiguousarray(f.image_bgr[:, ::-1])  # finger points left, still bends down
+    plain = detect_in_frame(mirrored, compose().markers, hard_stops_deg=[[-90, 0]] * 3)
+    assert np.allclose(plain.angles_deg[:3], -np.array(f.angles_deg), atol=1.0)
+    flipped = detect_in_frame(mirrored, compose(["markers.flexion_sign=-1"]).markers)
+    assert flipped.label_ok
+    assert np.allclose(flipped.angles_deg[:3], f.angles_deg, atol=1.0)
 
 
 def test_dataclass_config_is_accepted(cfg, frames) -> None:
