@@ -52,6 +52,10 @@ export: $(STAMP) ## Versioned model artifacts (models/<target>/<version>/)
 twin-report: $(STAMP) ## Digital twin vs the seed's relations: plots + table in reports/twin/
 	$(PY) -m pipeline.twin_report $(ARGS)
 
+.PHONY: markers-tune
+markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="image=f.jpg [out=x.png] markers.tip.hue=[140,160]"
+	$(PY) -m pipeline.markers_tune $(ARGS)
+
 .PHONY: bench
 bench: $(STAMP) ## Run every benchmark in benchmarks/ (ratios against named baselines)
 	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done
