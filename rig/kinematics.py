@@ -43,6 +43,23 @@ def flexor_path_mm(theta_deg: ArrayLike, a_mm: float, b_mm: float, phi_deg: floa
     return np.sqrt(a_mm**2 + b_mm**2 - 2.0 * a_mm * b_mm * np.cos(phi - theta))
 
 
+def _joints_with_geometry(
+    dip_deg: ArrayLike, pip_deg: ArrayLike, mcp_deg: ArrayLike, finger: FingerConfig | None
+) -> list[tuple[FloatArray, float, float, float, float]]:
+    """Broadcast the joint angles and pair each with its Table 6 row.
+
+    Returns ``[(theta_deg, a_mm, b_mm, phi_deg, r_mm)]`` for DIP, PIP, MCP in order.
+    """
+    g = _finger(finger).tendon
+    angles = np.broadcast_arrays(
+        *(np.asarray(v, dtype=np.float64) for v in (dip_deg, pip_deg, mcp_deg))
+    )
+    rows = zip(
+        g.a_mm.as_tuple(), g.b_mm.as_tuple(), g.phi_deg.as_tuple(), g.r_mm.as_tuple(), strict=True
+    )
+    return [(theta, *row) for theta, row in zip(angles, rows, strict=True)]
+
+
 def tendon_excursions(
     dip_deg: ArrayLike,
     pip_deg: ArrayLike,
@@ -71,22 +88,10 @@ def tendon_excursions(
     >>> round(float(e), 4)  # r_mcp * pi/2 = 6.90 * 1.5708
     10.8385
     """
-    g = _finger(finger).tendon
-    angles = np.broadcast_arrays(
-        np.asarray(dip_deg, dtype=np.float64),
-        np.asarray(pip_deg, dtype=np.float64),
-        np.asarray(mcp_deg, dtype=np.float64),
-    )
-    flexor = np.zeros(angles[0].shape)
-    extensor = np.zeros(angles[0].shape)
-    for theta, a, b, phi, r in zip(
-        angles,
-        g.a_mm.as_tuple(),
-        g.b_mm.as_tuple(),
-        g.phi_deg.as_tuple(),
-        g.r_mm.as_tuple(),
-        strict=True,
-    ):
+    joints = _joints_with_geometry(dip_deg, pip_deg, mcp_deg, finger)
+    flexor = np.zeros(joints[0][0].shape)
+    extensor = np.zeros(joints[0][0].shape)
+    for theta, a, b, phi, r in joints:
         flexor = flexor + flexor_path_mm(0.0, a, b, phi) - flexor_path_mm(theta, a, b, phi)
         extensor = extensor + r * np.radians(theta)
     return flexor, extensor
@@ -103,23 +108,9 @@ def tendon_jacobian_mm_per_rad(
     Row 0 is the flexor take-up, row 1 the extensor release; columns are DIP, PIP, MCP. The
     transpose maps tendon tensions to joint torques (``tau = J^T f``).
     """
-    g = _finger(finger).tendon
-    angles = np.broadcast_arrays(
-        np.asarray(dip_deg, dtype=np.float64),
-        np.asarray(pip_deg, dtype=np.float64),
-        np.asarray(mcp_deg, dtype=np.float64),
-    )
-    out = np.empty((*angles[0].shape, 2, 3))
-    for j, (theta, a, b, phi, r) in enumerate(
-        zip(
-            angles,
-            g.a_mm.as_tuple(),
-            g.b_mm.as_tuple(),
-            g.phi_deg.as_tuple(),
-            g.r_mm.as_tuple(),
-            strict=True,
-        )
-    ):
+    joints = _joints_with_geometry(dip_deg, pip_deg, mcp_deg, finger)
+    out = np.empty((*joints[0][0].shape, 2, 3))
+    for j, (theta, a, b, phi, r) in enumerate(joints):
         d = flexor_path_mm(theta, a, b, phi)
         # d(d)/dtheta = -a b sin(phi - theta) / d, and the take-up is its negative.
         out[..., 0, j] = a * b * np.sin(np.radians(phi) - np.radians(theta)) / d
