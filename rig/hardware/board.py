@@ -20,6 +20,7 @@ from collections import deque
 from typing import Any
 
 from rig.config import BoardConfig, HardwareConfig
+from rig.hardware.serial_port import open_serial
 from rig.interfaces import BoardSample, DeviceError
 
 log = logging.getLogger(__name__)
@@ -128,18 +129,11 @@ class SerialBoard:
             If the port cannot be opened or nothing valid arrives within
             ``hardware.board_start_timeout_s`` (wrong port, wrong baud rate, firmware missing).
         """
-        try:
-            import serial
-        except ImportError as exc:  # pragma: no cover - pyserial is a core dependency
-            raise DeviceError("pyserial is not installed: pip install pyserial") from exc
         if self._serial is not None:
             return
-        try:
-            self._serial = serial.Serial(
-                self.port_name, self._hw.board_baudrate, timeout=READ_SLICE_S
-            )
-        except (serial.SerialException, OSError) as exc:
-            raise DeviceError(f"sensor board {self.port_name}: cannot open: {exc}") from exc
+        self._serial = open_serial(
+            "sensor board", self.port_name, self._hw.board_baudrate, READ_SLICE_S
+        )
         self._started_ns = time.monotonic_ns()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="board-reader", daemon=True)

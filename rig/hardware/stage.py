@@ -12,6 +12,7 @@ import time
 from typing import Any
 
 from rig.config import HardwareConfig, StageConfig
+from rig.hardware.serial_port import open_serial
 from rig.interfaces import DeviceError, StageState
 
 log = logging.getLogger(__name__)
@@ -53,18 +54,11 @@ class SerialStage:
 
     def start(self) -> None:
         """Open the port and check that a stage answers ``HELLO?``."""
-        try:
-            import serial
-        except ImportError as exc:  # pragma: no cover - pyserial is a core dependency
-            raise DeviceError("pyserial is not installed: pip install pyserial") from exc
         if self._serial is not None:
             return
-        try:
-            self._serial = serial.Serial(
-                self.port_name, self._hw.stage_baudrate, timeout=self._hw.stage_reply_timeout_s
-            )
-        except (serial.SerialException, OSError) as exc:
-            raise DeviceError(f"stage {self.port_name}: cannot open: {exc}") from exc
+        self._serial = open_serial(
+            "stage", self.port_name, self._hw.stage_baudrate, self._hw.stage_reply_timeout_s
+        )
         try:
             reply = self._ask("HELLO?")
             if not reply.startswith("HELLO fibercal_stage"):
