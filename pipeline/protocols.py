@@ -8,6 +8,7 @@ the loop and the protocol stays a pure function of the config and a seed.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,9 +57,12 @@ class Timeline:
     def duration_s(self) -> float:
         return float(self.t_s[-1])
 
+    @functools.cached_property
+    def _starts_s(self) -> NDArray[np.float64]:
+        return np.array([s.start_s for s in self.segments])
+
     def segment_at(self, t_s: float) -> Segment:
-        starts = np.array([s.start_s for s in self.segments])
-        i = int(np.searchsorted(starts, t_s, side="right")) - 1
+        i = int(np.searchsorted(self._starts_s, t_s, side="right")) - 1
         return self.segments[max(0, min(i, len(self.segments) - 1))]
 
     def setpoint_at(self, t_s: float) -> Setpoint:
