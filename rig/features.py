@@ -1,0 +1,167 @@
+"""Model features from the raw quantities the rig reports: one implementation for both sides.
+
+The align stage (:mod:`pipeline.align`) turns recorded motor ticks and photodiode counts into
+the dataset's ``flexor_mm``, ``extensor_mm``, ``intensity_ratio``, ``photodiode_v`` and
+``direction`` columns with these functions, and the live estimator (:mod:`rig.estimator`) turns
+the streaming values into the same features with the very same code. A model therefore never
+sees a feature computed one way in training and another way on the rig.
+
+Numpy only: this module runs in the control loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rig.config import BoardConfig, MotorConfig
+from rig.kinematics import mm_from_ticks
+
+FloatArray = NDArray[np.float64]
+
+#: Units of every feature a model may use (artifact metadata, dataset docs).
+FEATURE_UNITS: dict[str, str] = {
+    "flexor_mm": "mm",
+    "extensor_mm": "mm",
+    "intensity_ratio": "1",
+    "photodiode_v": "V",
+    "direction": "1",
+}
+
+#: Flexor displacement change (mm) that flips the loading direction: about 2 motor ticks on the
+#: 8 mm pulley, above the encoder's read noise, far below one 5 deg sweep step.
+DIRECTION_DEADBAND_MM = 0.03
+
+
+def tendon_mm_from_ticks(
+    ticks: ArrayLike, rest_ticks: ArrayLike = 0, motor: MotorConfig | None = None
+) -> FloatArray:
+    """Tendon displacement (mm, positive closes) from motor ticks and the ticks at the rest pose.
+
+    Examples
+    --------
+    >>> float(tendon_mm_from_ticks(4096 + 10, rest_ticks=10))  # one turn of the 8 mm pulley
+    50.26548245743669
+    """
+    return mm_from_ticks(np.asarray(ticks, dtype=np.float64) - np.asarray(rest_ticks), motor)
+
+
+def photodiode_v_from_counts(counts: ArrayLike, board: BoardConfig | None = None) -> FloatArray:
+    """Photodiode amplifier voltage from ADC counts (``adc_bits`` over ``0..vref_v``).
+
+    Examples
+    --------
+    >>> float(photodiode_v_from_counts(512))  # half scale of the Uno's 10-bit ADC on 5 V
+    2.5
+    """
+    bits, vref = (10, 5.0) if board is None else (board.adc_bits, board.vref_v)
+    return np.asarray(counts, dtype=np.float64) * (vref / float(1 << bits))
+
+
+def i0_from_rest_counts(counts: ArrayLike) -> float:
+    """I0, the reference intensity: the median photodiode count over the rest phase.
+
+    The median, not the mean, so a glitch sample during the rest phase does not move the
+    reference every ratio of the session is taken against.
+
+    Raises
+    ------
+    ValueError
+        If there is no finite, positive sample to take I0 from.
+    """
+    c = np.asarray(counts, dtype=np.float64)
+    c = c[np.isfinite(c)]
+    if c.size == 0:
+        raise ValueError("I0: no photodiode samples in the rest phase")
+    i0 = float(np.median(c))
+    if i0 <= 0.0:
+        raise ValueError(f"I0: the rest-phase photodiode median is {i0} counts (LED off?)")
+    return i0
+
+
+def intensity_ratio_from_counts(counts: ArrayLike, i0_counts: float) -> FloatArray:
+    """Intensity ratio I/I0 (1 at the rest pose, falling as the fibre bends, stretches, is
+    pinched). ``10 log10`` of it is the loss L of eq. 33."""
+    return np.asarray(counts, dtype=np.float64) / float(i0_counts)
+
+
+def features_from_raw(
+    flexor_ticks: ArrayLike,
+    extensor_ticks: ArrayLike,
+    photodiode_counts: ArrayLike,
+    *,
+    i0_counts: float,
+    rest_ticks: tuple[float, float] = (0.0, 0.0),
+    motor: MotorConfig | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The seed's three inputs ``(flexor_mm, extensor_mm, intensity_ratio)`` from raw values.
+
+    Parameters
+    ----------
+    flexor_ticks, extensor_ticks
+        Motor positions, tendon ticks (positive closes).
+    photodiode_counts
+        Photodiode ADC counts, sampled at the same instants.
+    i0_counts
+        The session's I0 (:func:`i0_from_rest_counts`).
+    rest_ticks
+        Flexor and extensor ticks at the rest pose.
+    motor
+        Motor geometry (ticks per revolution, pulley radius); the prototype's when ``None``.
+    """
+    return (
+        tendon_mm_from_ticks(flexor_ticks, rest_ticks[0], motor),
+        tendon_mm_from_ticks(extensor_ticks, rest_ticks[1], motor),
+        intensity_ratio_from_counts(photodiode_counts, i0_counts),
+    )
+
+
+class DirectionTracker:
+    """Loading (+1) or unloading (-1) from the flexor displacement, with a deadband.
+
+    The direction flips only once the displacement has moved ``deadband_mm`` against it from its
+    extreme, so encoder noise during a dwell does not chatter; it starts at +1 (loading).
+
+    Examples
+    --------
+    >>> d = DirectionTracker(deadband_mm=0.1)
+    >>> [d.update(x) for x in (0.0, 0.5, 1.0, 0.95, 0.8, 0.85, 1.0)]
+    [1, 1, 1, 1, -1, -1, 1]
+    """
+
+    def __init__(self, deadband_mm: float = DIRECTION_DEADBAND_MM) -> None:
+        self.deadband_mm = float(deadband_mm)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history (a re-zero at the rest pose)."""
+        self.direction = 1
+        self._extreme: float | None = None
+
+    def update(self, flexor_mm: float) -> int:
+        """Feed one displacement (NaN is ignored) and return the current direction."""
+        x = float(flexor_mm)
+        if not np.isfinite(x):
+            return self.direction
+        if self._extreme is None:
+            self._extreme = x
+        elif self.direction > 0:
+            if x > self._extreme:
+                self._extreme = x
+            elif x < self._extreme - self.deadband_mm:
+                self.direction, self._extreme = -1, x
+        else:
+            if x < self._extreme:
+                self._extreme = x
+            elif x > self._extreme + self.deadband_mm:
+                self.direction, self._extreme = 1, x
+        return self.direction
+
+
+def direction_from_flexor_mm(
+    flexor_mm: ArrayLike, deadband_mm: float = DIRECTION_DEADBAND_MM
+) -> NDArray[np.int8]:
+    """:class:`DirectionTracker` over a whole series (the offline form of the same rule)."""
+    tracker = DirectionTracker(deadband_mm)
+    x = np.asarray(flexor_mm, dtype=np.float64).ravel()
+    return np.fromiter((tracker.update(v) for v in x), dtype=np.int8, count=x.size)
