@@ -1,0 +1,141 @@
+"""The processed dataset: one parquet file per session, one row per labelled camera frame.
+
+This module owns the schema of ``data/processed/<session>.parquet`` (DESIGN §5): the align stage
+writes it with :func:`write_processed`, train and evaluate read it with :func:`read_processed`
+and :func:`read_sessions`, and both go through :func:`check_processed`, so a column that is
+missing or of the wrong kind is reported with the file and the column, not as a KeyError deep in
+training.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+#: Bumped when a column changes meaning; stored in the parquet file's metadata.
+DATASET_SCHEMA_VERSION = 1
+
+#: Every processed session has these columns, in this order (name -> numpy dtype kind).
+COLUMNS: dict[str, str] = {
+    "t_s": "f",  # frame exposure time on the host clock, s since the session's first frame
+    "session": "O",
+    "frame": "i",
+    "flexor_mm": "f",
+    "extensor_mm": "f",
+    "intensity_ratio": "f",
+    "photodiode_v": "f",
+    "force_n": "f",
+    "theta_dip_deg": "f",  # camera labels (NaN where the frame has none)
+    "theta_pip_deg": "f",
+    "theta_mcp_deg": "f",
+    "theta_total_deg": "f",
+    "label_ok": "b",
+    "direction": "i",  # +1 loading, -1 unloading
+    "phase": "O",
+}
+
+#: Twin sessions add the truth at the same instants (never an input to training).
+TRUTH_COLUMNS: dict[str, str] = {
+    "true_theta_dip_deg": "f",
+    "true_theta_pip_deg": "f",
+    "true_theta_mcp_deg": "f",
+    "true_theta_total_deg": "f",
+    "true_force_n": "f",
+}
+
+#: Columns a model may learn (targets) and their truth counterparts.
+TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg", "force_n")
+
+
+class DatasetError(ValueError):
+    """A processed dataset is missing, or lacks a column; the message names file and column."""
+
+
+def processed_path(processed_dir: str | os.PathLike[str], session: str) -> Path:
+    """``<processed_dir>/<session>.parquet``."""
+    return Path(processed_dir) / f"{session}.parquet"
+
+
+def has_truth(df: pd.DataFrame) -> bool:
+    """Whether ``df`` carries the twin's truth columns."""
+    return all(c in df.columns for c in TRUTH_COLUMNS)
+
+
+def check_processed(df: pd.DataFrame, source: str = "<dataframe>") -> pd.DataFrame:
+    """Check ``df`` against the schema and return it with the columns in schema order.
+
+    Raises
+    ------
+    DatasetError
+        Naming ``source`` and the first missing column or the first column of the wrong kind.
+    """
+    expected = dict(COLUMNS)
+    if any(c in df.columns for c in TRUTH_COLUMNS):
+        expected.update(TRUTH_COLUMNS)
+    for name, kind in expected.items():
+        if name not in df.columns:
+            raise DatasetError(f"{source}: column {name!r} is missing")
+        got = df[name].dtype.kind
+        ok = got == kind or (kind == "f" and got in "iu") or (kind == "O" and got in "OUT")
+        if kind == "i" and got in "iu":
+            ok = True
+        if not ok:
+            raise DatasetError(f"{source}: column {name!r} has dtype {df[name].dtype}")
+    extra = [c for c in df.columns if c not in expected]
+    return df[list(expected) + extra]
+
+
+def write_processed(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
+    """Check and write one session atomically (``<path>.tmp`` then rename)."""
+    path = Path(path)
+    df = check_processed(df, str(path))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    df.to_parquet(tmp, index=False)
+    os.replace(tmp, path)
+    return path
+
+
+def read_processed(path: str | os.PathLike[str]) -> pd.DataFrame:
+    """Read and check one processed session.
+
+    Raises
+    ------
+    DatasetError
+        If the file does not exist, is not parquet, or lacks a column.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no processed dataset (run `make align` first)")
+    try:
+        df = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several types for a damaged file
+        raise DatasetError(f"{path}: not a readable parquet file ({exc})") from exc
+    return check_processed(df, str(path))
+
+
+def read_sessions(
+    processed_dir: str | os.PathLike[str], sessions: Iterable[str] | None = None
+) -> pd.DataFrame:
+    """Concatenate processed sessions (all under ``processed_dir`` when ``sessions`` is None)."""
+    processed_dir = Path(processed_dir)
+    if sessions is None:
+        paths = sorted(processed_dir.glob("*.parquet"))
+        if not paths:
+            raise DatasetError(f"{processed_dir}: no processed sessions (run `make align` first)")
+    else:
+        paths = [processed_path(processed_dir, s) for s in sessions]
+    frames = [read_processed(p) for p in paths]
+    out = pd.concat(frames, ignore_index=True)
+    out["session"] = out["session"].astype(str)
+    return out
+
+
+def finite_rows(df: pd.DataFrame, columns: Iterable[str]) -> np.ndarray:
+    """Boolean mask of rows where every one of ``columns`` is finite."""
+    cols = list(columns)
+    return np.isfinite(df[cols].to_numpy(dtype=np.float64)).all(axis=1)
