@@ -167,6 +167,9 @@ class CameraConfig:
     #: Distance from the camera centre to the finger plane, mm.
     distance_mm: float = field(metadata=_positive())
     jpeg_quality: int = field(metadata={"ge": 1, "le": 100})
+    #: Constant delay from a frame's exposure to its host receive (before USB jitter), ms; the
+    #: align stage subtracts it, the twin adds it.
+    exposure_to_host_ms: float = field(metadata={"ge": 0.0, "le": 1000.0})
 
 
 @dataclass

@@ -54,6 +54,9 @@ camera:
   distortion: [0.0, 0.0, 0.0, 0.0, 0.0]
   distance_mm: 400.0           # camera to finger plane (assumed bench layout)
   jpeg_quality: 90
+  # Exposure to host receive of a colour frame (Kinect pipeline: readout, MJPG, USB; assumed ~one
+  # frame). A constant the clock fit cannot see: align subtracts it to put exposures on the host clock.
+  exposure_to_host_ms: 35.0
 
 board:
   # Arduino Uno: 10-bit ADC on 0-5 V, moving average, about 200 Hz (DESIGN §4).

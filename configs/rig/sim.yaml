@@ -100,7 +100,6 @@ sim:
     noise_enabled: true
     noise_sigma: 2.0              # assumed: Kinect colour sensor noise, grey levels
     noise_bank_size: 8            # pre-rendered noisy backgrounds (speed; temporal noise repeats)
-    latency_ms: 35.0              # assumed: ~one frame from exposure to host receive
     blur_probability: 0.02        # assumed: occasional motion blur
     blur_length_px: 7
     occlusion_probability: 0.01   # assumed: cable / hand in front of a marker, or glare

@@ -103,7 +103,7 @@ class SimCamera:
             visible[events["occluded"]] = False
         assert self.clock is not None
         dev_us = self.clock.read(t_ns)
-        host_ns = w.camera_latency.receive_ns(t_ns + round(s.latency_ms * 1e6))
+        host_ns = w.camera_latency.receive_ns(t_ns + round(cam.exposure_to_host_ms * 1e6))
         frame = {
             "index": self._index,
             "t_ns": t_ns,

@@ -154,8 +154,6 @@ class SimCamera:
     noise_sigma: float = field(metadata=_nonneg())
     #: Number of pre-rendered noisy backgrounds cycled at random (rendering speed).
     noise_bank_size: int = field(metadata={"ge": 1})
-    #: Host receive latency of a frame after its exposure (Kinect pipeline), ms.
-    latency_ms: float = field(metadata=_nonneg())
     blur_probability: float = field(metadata=_PROBABILITY)
     blur_length_px: int = field(metadata={"ge": 1})
     #: Per frame: a marker hidden behind an occluder, or washed out by glare.
