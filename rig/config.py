@@ -147,6 +147,8 @@ class MotorConfig:
     profile_velocity: int = field(metadata=_nonneg())
     #: Motor-state polling rate of the capture loop.
     rate_hz: float = field(metadata=_positive())
+    #: Modulus of the motors' Realtime Tick (ms); align unwraps it.
+    clock_wrap_ms: int = field(metadata=_positive())
 
 
 @dataclass
@@ -170,6 +172,8 @@ class CameraConfig:
     #: Constant delay from a frame's exposure to its host receive (before USB jitter), ms; the
     #: align stage subtracts it, the twin adds it.
     exposure_to_host_ms: float = field(metadata={"ge": 0.0, "le": 1000.0})
+    #: Modulus of the device timestamps (us); 0 when they never wrap.
+    clock_wrap_us: int = field(metadata=_nonneg())
 
 
 @dataclass
@@ -182,6 +186,8 @@ class BoardConfig:
     moving_average_n: int = field(metadata=_positive())
     #: Load-cell channels read by the board (x and z at the fingertip stage).
     load_cell_capacity_n: float = field(metadata=_positive())
+    #: Modulus of the board clock (``micros()``), us.
+    clock_wrap_us: int = field(metadata=_positive())
 
 
 @dataclass
@@ -215,6 +221,8 @@ class StageConfig:
     travel_mm: list[float] = field(metadata=RANGE)
     max_speed_mm_s: float = field(metadata=_positive())
     rate_hz: float = field(metadata=_positive())
+    #: Modulus of the stage controller's clock, ms.
+    clock_wrap_ms: int = field(metadata=_positive())
 
 
 @dataclass

@@ -39,6 +39,7 @@ motor:
   max_tendon_force_n: 5.0      # tendon force stays under 5 N (ch. VI 2)
   profile_velocity: 50         # x 0.229 rev/min = 11.5 rev/min, about 9.6 mm/s of tendon on the pulley
   rate_hz: 50.0
+  clock_wrap_ms: 32768         # Realtime Tick counts 0-32767 ms and wraps (XL430 e-manual)
 
 camera:
   # Azure Kinect colour stream, 1280x720 at 30 fps, MJPG (DESIGN §4).
@@ -57,6 +58,7 @@ camera:
   # Exposure to host receive of a colour frame (Kinect pipeline: readout, MJPG, USB; assumed ~one
   # frame). A constant the clock fit cannot see: align subtracts it to put exposures on the host clock.
   exposure_to_host_ms: 35.0
+  clock_wrap_us: 0             # Kinect device timestamps are 64-bit us: they never wrap (0 = none)
 
 board:
   # Arduino Uno: 10-bit ADC on 0-5 V, moving average, about 200 Hz (DESIGN §4).
@@ -65,6 +67,7 @@ board:
   vref_v: 5.0
   moving_average_n: 4
   load_cell_capacity_n: 49.0   # HT Sensor 5 kg load cell (ch. V 4.1)
+  clock_wrap_us: 4294967296    # micros() is a uint32 (rig/firmware/PROTOCOL.md)
 
 markers:
   # Coloured stickers on the links as the camera sees them (BGR 0-255) and their size (assumed).
@@ -79,3 +82,4 @@ stage:
   travel_mm: [0.0, 4.0]
   max_speed_mm_s: 2.0
   rate_hz: 50.0
+  clock_wrap_ms: 4294967296    # POS? reports the stage clock in ms as a uint32 (PROTOCOL.md §2)

@@ -81,7 +81,7 @@ class SimStage:
         w.advance_to_now()
         now = w.clock.now_ns()
         return StageState(
-            device_time_ms=w.motor_clock.read(now),
+            device_time_ms=w.stage_clock.read(now),
             host_time_ns=now,
             position_mm=w.stage.position_mm,
             target_mm=w.stage.target_mm,

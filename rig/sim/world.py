@@ -86,15 +86,21 @@ class World:
             draw_drift_ppm(s.clocks.board_drift_ppm, rc, on),
             1e6,
             self.t0_ns,
-            wrap=2**32,
+            wrap=cfg.board.clock_wrap_us,
         )
         self.motor_clock = DeviceClock(
             draw_offset(s.clocks.motor_offset_ms, rc, on),
             draw_drift_ppm(s.clocks.motor_drift_ppm, rc, on),
             1e3,
             self.t0_ns,
-            wrap=32768,
+            wrap=cfg.motor.clock_wrap_ms,
         )
+        # The stage controller's clock: the motors' oscillator draws (no extra random draw, so
+        # seeds keep their numbers), its own counter width.
+        self.stage_clock = DeviceClock(
+            self.motor_clock.offset, self.motor_clock.drift_ppm, 1e3, self.t0_ns,
+            wrap=cfg.stage.clock_wrap_ms,
+        )  # fmt: skip
         self.camera_drift_ppm = draw_drift_ppm(s.clocks.camera_drift_ppm, rc, on)
         self.camera_offset_us = draw_offset(s.clocks.camera_offset_us, rc, on)
         # One stream per device: how often capture polls one never changes another's timing.
