@@ -25,6 +25,25 @@ paths:
   reports: reports
   models: models
 
+# Marker extraction (pipeline/extract.py): worker processes, frames per task.
+extract:
+  n_jobs: 2
+  chunk_size: 128
+  min_frames: 10
+  progress: true
+
+# Clock alignment (pipeline/align.py): fit tolerances and the largest gap interpolated across.
+align:
+  min_frames: 10
+  window_s: 1.0                # windows whose minima trace each clock's lower envelope
+  reset_tolerance_ms: 20.0     # one step's device-vs-host disagreement that means a reset
+  max_drift_ppm: 20000.0       # beyond this a clock is not a clock
+  max_residual_ms: 50.0
+  max_resets: 10
+  max_gap_s: {board: 0.05, motors: 0.1, stage: 0.2}
+  rest_tail_fraction: 0.5      # I0 and the rest ticks from the last half of the rest phase
+  plot: true
+
 hydra:
   run:
     dir: outputs/hydra/${now:%Y-%m-%d}/${now:%H-%M-%S}

@@ -180,6 +180,52 @@ class PathsConfig:
 
 
 @dataclass
+class ExtractConfig:
+    """The extract stage (``extract:`` in ``configs/config.yaml``)."""
+
+    #: Worker processes for marker detection (about 200 frames/s each).
+    n_jobs: int = field(default=2, metadata={"ge": 1})
+    #: Frames per worker task; each chunk starts its ROI tracker afresh.
+    chunk_size: int = field(default=128, metadata={"ge": 1})
+    #: A recording with fewer frames than this is refused.
+    min_frames: int = field(default=10, metadata={"ge": 1})
+    progress: bool = True
+
+
+@dataclass
+class GapToleranceS:
+    """Largest spacing of two samples a stream is interpolated across, per stream, s."""
+
+    board: float = field(default=0.05, metadata={"gt": 0.0})
+    motors: float = field(default=0.1, metadata={"gt": 0.0})
+    stage: float = field(default=0.2, metadata={"gt": 0.0})
+
+
+@dataclass
+class AlignConfig:
+    """The align stage (``align:`` in ``configs/config.yaml``): clock-fit and gap tolerances."""
+
+    #: A recording with fewer camera frames than this is refused.
+    min_frames: int = field(default=10, metadata={"ge": 2})
+    #: Windows whose minima trace each clock's lower envelope, device s.
+    window_s: float = field(default=1.0, metadata={"gt": 0.0})
+    #: Device-vs-host disagreement of one step beyond which a device clock was reset, ms.
+    reset_tolerance_ms: float = field(default=20.0, metadata={"gt": 0.0})
+    #: Largest plausible oscillator error, ppm (the Uno's resonator is thousands off).
+    max_drift_ppm: float = field(default=20000.0, metadata={"gt": 0.0})
+    #: A clock whose receive times scatter more than this (p99) above its envelope is refused.
+    max_residual_ms: float = field(default=50.0, metadata={"gt": 0.0})
+    #: More resets than this means the timestamps are garbage, not resets.
+    max_resets: int = field(default=10, metadata={"ge": 0})
+    max_gap_s: GapToleranceS = field(default_factory=GapToleranceS)
+    #: I0 and the rest ticks come from this last fraction of the first rest phase (the start may
+    #: still carry the move to rest).
+    rest_tail_fraction: float = field(default=0.5, metadata={"gt": 0.0, "le": 1.0})
+    #: Write ``<session>.clocks.png`` beside the report.
+    plot: bool = True
+
+
+@dataclass
 class Config:
     """Everything a stage sees, composed from ``configs/``."""
 
@@ -189,6 +235,8 @@ class Config:
     model: ModelConfig
     split: SplitConfig
     paths: PathsConfig = field(default_factory=PathsConfig)
+    extract: ExtractConfig = field(default_factory=ExtractConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
     #: One session name, or ``None`` for every session under ``paths.raw``.
     session: str | None = None
     overwrite: bool = False
@@ -232,7 +280,7 @@ def validate_config(cfg: DictConfig | dict[str, Any]) -> Config:
                     f"{key}.{missing[0]}: missing (set it with {key}.{missing[0]}=...)"
                 )
     typed = from_dict(Config, data, "")
-    for key in ("rig", "protocol", "markers", "model", "split", "paths"):
+    for key in ("rig", "protocol", "markers", "model", "split", "paths", "extract", "align"):
         validate(getattr(typed, key), key)
     return typed
 

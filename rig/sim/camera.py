@@ -59,7 +59,9 @@ class SimCamera:
         w = self._world
         w.advance_to_now()
         now = w.clock.now_ns()
-        self.clock = DeviceClock(0.0, w.camera_drift_ppm, 1e6, now, wrap=w.cfg.camera.clock_wrap_us or None)
+        self.clock = DeviceClock(
+            0.0, w.camera_drift_ppm, 1e6, now, wrap=w.cfg.camera.clock_wrap_us or None
+        )
         self._period_ns = 1e9 / w.cfg.camera.fps / self.clock.rate
         self._first_ns = now + round(w.camera_offset_us * 1e3 / self.clock.rate)
         self.next_exposure_ns = self._first_ns

@@ -1,0 +1,322 @@
+"""Extract stage: colour markers in every frame of a recording -> joint angles per frame.
+
+``python -m pipeline.extract session=<name>`` reads ``data/raw/<name>.mcap`` and writes
+``data/interim/<name>/markers.parquet`` (one row per frame: frame index, host and device times,
+per-marker centroid, area and status, the joint angles, ``label_ok``, ``status``, ``flags``) and
+``extract.json`` beside it (counts, timing and, on twin sessions, the label error against
+``/sim/truth``). Without ``session=`` every recording under ``paths.raw`` whose markers are
+missing or older than the recording is processed. Detection itself is :mod:`pipeline.markers`;
+frames are decoded and detected in ``extract.n_jobs`` worker processes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import hydra
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+
+from pipeline.config import Config, validate_config
+from pipeline.markers import angles_from_jpeg_frames, results_to_frame
+from pipeline.recording import RecordingError
+from pipeline.recording_reader import Recording, read_recording
+from rig.config import MARKERS
+
+log = logging.getLogger(__name__)
+
+#: The most severe flag kind of a frame names its status (``ok`` when it has none).
+_STATUS_ORDER = ("missing", "ambiguous", "implausible")
+
+
+class ExtractError(ValueError):
+    """A recording cannot be extracted; the message starts with the session name."""
+
+
+# --------------------------------------------------------------------------------------------
+# Sessions and paths (shared with the align stage)
+
+
+def raw_path(cfg: Config, session: str) -> Path:
+    """``<paths.raw>/<session>.mcap``."""
+    return Path(cfg.paths.raw) / f"{session}.mcap"
+
+
+def markers_path(cfg: Config, session: str) -> Path:
+    """``<paths.interim>/<session>/markers.parquet``."""
+    return Path(cfg.paths.interim) / session / "markers.parquet"
+
+
+def is_stale(output: Path, inputs: list[Path]) -> bool:
+    """Whether ``output`` is missing or older than any of ``inputs``."""
+    if not output.exists():
+        return True
+    mtime = output.stat().st_mtime
+    return any(p.exists() and p.stat().st_mtime > mtime for p in inputs)
+
+
+def select_sessions(
+    cfg: Config, stale: Callable[[str], bool], stage: str
+) -> tuple[list[str], list[str]]:
+    """Sessions a stage should process, and messages about those it leaves alone.
+
+    With ``session=<name>`` that one (its recording must exist; an existing output is refused
+    later unless ``overwrite=true``). Without it, every ``*.mcap`` under ``paths.raw`` for which
+    ``stale(name)`` holds (output missing or older than its input), or every one with
+    ``overwrite=true``; unfinished captures (``*.mcap.partial``) are skipped with a message.
+    """
+    raw = Path(cfg.paths.raw)
+    if cfg.session:
+        path = raw_path(cfg, cfg.session)
+        if not path.exists():
+            partial = path.with_suffix(".mcap.partial")
+            hint = (
+                f" (only an unfinished capture, {partial.name}, is there)"
+                if partial.exists()
+                else ""
+            )
+            raise FileNotFoundError(f"{cfg.session}: no recording {path}{hint}")
+        return [cfg.session], []
+    notes = [
+        f"{p.name}: unfinished capture, skipped (finish or rename it to .mcap to {stage} it)"
+        for p in sorted(raw.glob("*.mcap.partial"))
+    ]
+    chosen = []
+    for p in sorted(raw.glob("*.mcap")):
+        name = p.stem
+        if cfg.overwrite or stale(name):
+            chosen.append(name)
+        else:
+            notes.append(f"{name}: {stage} output is up to date, skipped")
+    if not chosen and not notes:
+        notes.append(f"{raw}: no recordings (run `make capture` first)")
+    return chosen, notes
+
+
+def write_parquet_atomic(df: pd.DataFrame, path: Path) -> Path:
+    """Write ``df`` to ``<path>.tmp`` and rename it into place (a crash leaves no half file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    df.to_parquet(tmp, index=False)
+    os.replace(tmp, path)
+    return path
+
+
+def write_json_atomic(data: dict[str, Any], path: Path) -> Path:
+    """Write ``data`` as indented JSON atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def read_session_recording(path: Path, session: str, error: type[ValueError]) -> Recording:
+    """:func:`read_recording`, its errors re-raised as ``error`` naming the session."""
+    try:
+        return read_recording(path)
+    except RecordingError as exc:
+        raise error(f"{session}: {exc}") from exc
+
+
+# --------------------------------------------------------------------------------------------
+# The work
+
+
+def frame_status(flags: str) -> str:
+    """``ok`` or the most severe kind among ``;``-joined flags."""
+    if not flags:
+        return "ok"
+    kinds = {f.split(":", 1)[0] for f in flags.split(";")}
+    return next((k for k in _STATUS_ORDER if k in kinds), sorted(kinds)[0])
+
+
+def markers_table(meta: pd.DataFrame, results: list[Any]) -> pd.DataFrame:
+    """The ``markers.parquet`` table from frame metadata rows and their detection results."""
+    df = results_to_frame(results)
+    for m in MARKERS:
+        df[f"{m}_status"] = [r.status.get(m, "missing") for r in results]
+    df["status"] = [frame_status(f) for f in df["flags"]]
+    head = pd.DataFrame(
+        {
+            "frame": meta["index"].to_numpy(np.int64),
+            "host_time_ns": meta["host_time_ns"].to_numpy(np.int64),
+            "device_time_us": meta["device_time_us"].to_numpy(np.int64),
+        }
+    )
+    return pd.concat([head, df.reset_index(drop=True)], axis=1)
+
+
+def truth_label_error(markers: pd.DataFrame, truth: pd.DataFrame) -> dict[str, Any] | None:
+    """Camera labels against the twin's truth (``source == "frame"``), or None off the twin.
+
+    Returns median / p95 / max |error| of the total angle over ``label_ok`` frames, and the
+    number of ``label_ok`` frames in which the truth says a marker was not visible (must be 0).
+    """
+    if truth is None or "source" not in truth.columns:
+        return None
+    tf = truth[truth["source"] == "frame"]
+    if tf.empty:
+        return None
+    tf = tf.drop_duplicates("frame_index").set_index(tf["frame_index"].astype(np.int64))
+    ok = markers[markers["label_ok"]]
+    ok = ok[ok["frame"].isin(tf.index)]
+    err = {}
+    for j in ("dip", "pip", "mcp", "total"):
+        e = np.abs(
+            ok[f"theta_{j}_deg"].to_numpy() - tf.loc[ok["frame"], f"theta_{j}_deg"].to_numpy()
+        )
+        err[j] = e
+    hidden = 0
+    if "markers_visible" in tf.columns:
+        vis = tf.loc[ok["frame"], "markers_visible"]
+        hidden = int(sum(not all(v.values()) for v in vis if isinstance(v, dict)))
+    e = err["total"]
+    return {
+        "frames_compared": int(e.size),
+        "label_ok_fraction": float(markers["label_ok"].mean()) if len(markers) else 0.0,
+        "total_abs_err_deg": {
+            "median": float(np.median(e)) if e.size else None,
+            "p95": float(np.percentile(e, 95)) if e.size else None,
+            "max": float(e.max()) if e.size else None,
+        },
+        "joint_median_abs_err_deg": {
+            j: float(np.median(err[j])) if err[j].size else None for j in ("dip", "pip", "mcp")
+        },
+        "label_ok_with_hidden_marker": hidden,
+    }
+
+
+def extract_session(cfg: Config, session: str) -> dict[str, Any]:
+    """Detect markers in every frame of one session and write ``markers.parquet``.
+
+    Raises
+    ------
+    ExtractError
+        ``<session>: ...`` when the recording is unreadable, has no camera frames or fewer than
+        ``extract.min_frames``.
+    FileExistsError
+        The output exists and ``overwrite`` is false (only when ``session=`` named it).
+    """
+    src, out = raw_path(cfg, session), markers_path(cfg, session)
+    if cfg.session and out.exists() and not cfg.overwrite:
+        raise FileExistsError(f"{session}: {out} exists; pass overwrite=true to replace it")
+    t_start = time.perf_counter()
+    rec = read_session_recording(src, session, ExtractError)
+    meta = rec.frames
+    n_meta = len(meta)
+    if n_meta == 0:
+        raise ExtractError(f"{session}: no camera frames (topic /camera/color/meta is empty)")
+    if n_meta < cfg.extract.min_frames:
+        raise ExtractError(
+            f"{session}: {n_meta} camera frames, at least {cfg.extract.min_frames} are needed "
+            "(extract.min_frames)"
+        )
+    rows: list[tuple[int, int, int]] = []
+
+    def jpegs() -> Iterator[bytes]:
+        for f in rec.iter_frames():
+            rows.append((f.index, f.host_time_ns, f.device_time_us))
+            yield f.jpeg
+
+    e = cfg.extract
+    results = angles_from_jpeg_frames(
+        jpegs(),
+        cfg.markers,
+        n_jobs=e.n_jobs,
+        chunk_size=e.chunk_size,
+        hard_stops_deg=cfg.rig.finger.hard_stops_deg,
+        progress=e.progress,
+        total=n_meta,
+    )
+    if len(results) < cfg.extract.min_frames:
+        raise ExtractError(
+            f"{session}: {len(results)} frames with image data, at least "
+            f"{cfg.extract.min_frames} are needed"
+        )
+    frame_meta = pd.DataFrame(rows, columns=["index", "host_time_ns", "device_time_us"])
+    table = markers_table(frame_meta, results)
+    write_parquet_atomic(table, out)
+    wall_s = time.perf_counter() - t_start
+    summary: dict[str, Any] = {
+        "session": session,
+        "input": str(src),
+        "output": str(out),
+        "frames": len(table),
+        "frames_without_image": n_meta - len(table),
+        "label_ok": int(table["label_ok"].sum()),
+        "status_counts": {k: int(v) for k, v in table["status"].value_counts().items()},
+        "recovered_recording": bool(rec.recovered),
+        "n_jobs": e.n_jobs,
+        "wall_s": round(wall_s, 3),
+        "frames_per_s": round(len(table) / wall_s, 1) if wall_s > 0 else None,
+    }
+    truth = truth_label_error(table, rec.truth)
+    if truth is not None:
+        summary["truth"] = truth
+    write_json_atomic(summary, out.with_name("extract.json"))
+    return summary
+
+
+def run(cfg: DictConfig | Config) -> dict[str, Any]:
+    """Extract every selected session.
+
+    Returns ``{"sessions": {name: summary}, "skipped": [messages]}``.
+    """
+    typed = cfg if isinstance(cfg, Config) else validate_config(cfg)
+
+    def stale(name: str) -> bool:
+        return is_stale(markers_path(typed, name), [raw_path(typed, name)])
+
+    names, notes = select_sessions(typed, stale, "extract")
+    for note in notes:
+        log.info(note)
+    done = {name: extract_session(typed, name) for name in names}
+    return {"sessions": done, "skipped": notes}
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """One block per session for the terminal."""
+    line = (
+        f"extract {s['session']}: {s['frames']} frames, {s['label_ok']} label_ok "
+        f"({s['status_counts']}) in {s['wall_s']:.1f} s ({s['frames_per_s']} frames/s, "
+        f"{s['n_jobs']} jobs) -> {s['output']}"
+    )
+    t = s.get("truth")
+    if t and t["frames_compared"]:
+        a = t["total_abs_err_deg"]
+        line += (
+            f"\n  vs truth: total-angle |error| median {a['median']:.3f} deg, p95 {a['p95']:.3f}"
+            f" deg, max {a['max']:.2f} deg; label_ok frames with a hidden marker: "
+            f"{t['label_ok_with_hidden_marker']}"
+        )
+    return line
+
+
+@hydra.main(config_path="../configs", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    """Entry point: ``python -m pipeline.extract [session=<name>] key=value ...``."""
+    out = run(cfg)
+    for note in out["skipped"]:
+        print(note)
+    for s in out["sessions"].values():
+        print(format_summary(s))
+
+
+if __name__ == "__main__":
+    main()
