@@ -337,17 +337,25 @@ def align_session(cfg: Config, session: str) -> dict[str, Any]:
     return report
 
 
+def needs_run(cfg: Config, session: str) -> bool:
+    """Whether the dataset of ``session`` is missing or older than its recording or markers."""
+    return is_stale(
+        processed_path(cfg.paths.processed, session),
+        [raw_path(cfg, session), markers_path(cfg, session)],
+    )
+
+
+def format_summary(report: dict[str, Any]) -> str:
+    """A few lines for the terminal (:func:`pipeline.align_report.format_summary`)."""
+    from pipeline.align_report import format_summary as _format
+
+    return _format(report)
+
+
 def run(cfg: DictConfig | Config) -> dict[str, Any]:
     """Align every selected session; return ``{"sessions": {name: report}, "skipped": [...]}``."""
     typed = cfg if isinstance(cfg, Config) else validate_config(cfg)
-
-    def stale(name: str) -> bool:
-        return is_stale(
-            processed_path(typed.paths.processed, name),
-            [raw_path(typed, name), markers_path(typed, name)],
-        )
-
-    names, notes = select_sessions(typed, stale, "align")
+    names, notes = select_sessions(typed, lambda name: needs_run(typed, name), "align")
     for note in notes:
         log.info(note)
     done = {name: align_session(typed, name) for name in names}
@@ -357,8 +365,6 @@ def run(cfg: DictConfig | Config) -> dict[str, Any]:
 @hydra.main(config_path="../configs", config_name="config", version_base=None)
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.align [session=<name>] key=value ...``."""
-    from pipeline.align_report import format_summary
-
     out = run(cfg)
     for note in out["skipped"]:
         print(note)

@@ -5,6 +5,7 @@ Stages not built yet are named plainly rather than skipped in silence.
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import sys
 from pathlib import Path
@@ -42,6 +43,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  stage {name:<9} -> {product:<42} {state}")
     if "capture" not in missing:
         capture_default_sessions(cfg.sessions, overrides)
+        for stage in ("extract", "align"):
+            if stage in missing:
+                break
+            process_default_sessions(stage, cfg.sessions, overrides)
     if missing:
         print(f"make all: stopping before '{missing[0]}', which is not built yet.")
     return 0
@@ -61,6 +66,18 @@ def capture_default_sessions(sessions: list[str], overrides: list[str]) -> list[
             print(capture.format_summary(capture.run(cfg)))
         paths.append(path)
     return paths
+
+
+def process_default_sessions(stage: str, sessions: list[str], overrides: list[str]) -> None:
+    """Run a per-session stage (extract, align) on each default session whose output is stale."""
+    module = importlib.import_module(f"pipeline.{stage}")
+    for name in sessions:
+        cfg = validate_config(compose([f"session={name}", "overwrite=true", *overrides]))
+        if not module.needs_run(cfg, name):
+            print(f"{stage} {name}: up to date, reused")
+            continue
+        for summary in module.run(cfg)["sessions"].values():
+            print(module.format_summary(summary))
 
 
 if __name__ == "__main__":

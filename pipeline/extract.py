@@ -273,17 +273,18 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
     return summary
 
 
+def needs_run(cfg: Config, session: str) -> bool:
+    """Whether ``markers.parquet`` of ``session`` is missing or older than its recording."""
+    return is_stale(markers_path(cfg, session), [raw_path(cfg, session)])
+
+
 def run(cfg: DictConfig | Config) -> dict[str, Any]:
     """Extract every selected session.
 
     Returns ``{"sessions": {name: summary}, "skipped": [messages]}``.
     """
     typed = cfg if isinstance(cfg, Config) else validate_config(cfg)
-
-    def stale(name: str) -> bool:
-        return is_stale(markers_path(typed, name), [raw_path(typed, name)])
-
-    names, notes = select_sessions(typed, stale, "extract")
+    names, notes = select_sessions(typed, lambda name: needs_run(typed, name), "extract")
     for note in notes:
         log.info(note)
     done = {name: extract_session(typed, name) for name in names}
