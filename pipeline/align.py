@@ -41,7 +41,7 @@ from pipeline.align_resample import (
     sample_linear,
     sample_previous,
 )
-from pipeline.config import Config, validate_config
+from pipeline.config import Config, RigSchema, validate_config
 from pipeline.dataset import COLUMNS, TRUTH_COLUMNS, processed_path, write_processed
 from pipeline.extract import (
     is_stale,
@@ -52,7 +52,7 @@ from pipeline.extract import (
 )
 from pipeline.recording_reader import Recording
 from rig import features
-from rig.config import RigConfig
+from rig.config import ConfigError, RigConfig, from_dict, validate
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +89,21 @@ def clock_units(rig: RigConfig) -> dict[str, tuple[float, int | None]]:
         "stage": (1e3, rig.stage.clock_wrap_ms or None),
         "camera": (1e6, rig.camera.clock_wrap_us or None),
     }
+
+
+def recorded_rig(rec: Recording, cfg: Config) -> tuple[RigConfig, str]:
+    """The rig config the session was recorded with (its clocks, latency and geometry), or
+    ``cfg.rig`` when the recording carries none that still validates; and which one it is."""
+    data = rec.session.get("config")
+    rig = data.get("rig") if isinstance(data, dict) else None
+    if isinstance(rig, dict):
+        try:
+            return validate(from_dict(RigSchema, rig, "rig"), "rig"), "recording"
+        except (ConfigError, TypeError) as exc:
+            log.warning(
+                "%s: recorded rig config not usable (%s); using the current one", rec.path, exc
+            )
+    return cfg.rig, "config"
 
 
 def clock_params(cfg: Config) -> ClockFitParams:
@@ -153,7 +168,8 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
             f"{session}: {len(frames)} camera frames, at least {a.min_frames} are needed "
             "(align.min_frames)"
         )
-    units, params = clock_units(cfg.rig), clock_params(cfg)
+    rig, rig_source = recorded_rig(rec, cfg)
+    units, params = clock_units(rig), clock_params(cfg)
 
     def fit(name: str, table: pd.DataFrame, column: str) -> ClockFit:
         ups, wrap = units[name]
@@ -166,7 +182,7 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
             raise AlignError(f"{session}: {column} of {name}: {exc}") from exc
 
     clocks = {"camera": fit("camera", frames, "device_time_us")}
-    exposure_ns = clocks["camera"].host_time_ns - cfg.rig.camera.exposure_to_host_ms * 1e6
+    exposure_ns = clocks["camera"].host_time_ns - rig.camera.exposure_to_host_ms * 1e6
     t0_ns = float(exposure_ns.min())
     n = len(frames)
     values: dict[str, np.ndarray] = {}
@@ -215,7 +231,7 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
 
     flexor_mm, extensor_mm, ratio = features.features_from_raw(
         values["flexor_ticks"], values["extensor_ticks"], values["photodiode_counts"],
-        i0_counts=i0, rest_ticks=(rest_ticks[0], rest_ticks[1]), motor=cfg.rig.motor,
+        i0_counts=i0, rest_ticks=(rest_ticks[0], rest_ticks[1]), motor=rig.motor,
     )  # fmt: skip
 
     # Phase active at each exposure (phase times are host times: the capture loop's ticks).
@@ -246,7 +262,7 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
             "extensor_mm": extensor_mm,
             "intensity_ratio": ratio,
             "photodiode_v": features.photodiode_v_from_counts(
-                values["photodiode_counts"], cfg.rig.board
+                values["photodiode_counts"], rig.board
             ),
             "force_n": np.hypot(values["force_x_n"], values["force_z_n"]),
             **{c: labels[c].to_numpy(np.float64) for c in label_cols[:4]},
@@ -283,6 +299,8 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
         "recovered_recording": bool(rec.recovered),
         "frames_in_recording": n,
         "stage": "stage" in clocks,
+        "rig_config_from": rig_source,
+        "exposure_to_host_ms": rig.camera.exposure_to_host_ms,
     }
     return Aligned(rows, clocks, gaps, dropped, t0_ns, exposure_ns, info)
 

@@ -23,7 +23,7 @@ biased late by the mean latency and pulled around by every late burst.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -100,6 +100,8 @@ class ClockFit:
     wraps: int
     rejected_windows: int = 0
     notes: list[str] = field(default_factory=list)
+    #: Candidate breaks that were bursts of late receptions, not resets.
+    late_bursts: int = 0
 
     @property
     def drift_ppm(self) -> float:
@@ -128,6 +130,7 @@ class ClockFit:
             "resets": list(self.resets),
             "wraps": self.wraps,
             "rejected_windows": self.rejected_windows,
+            "late_bursts": self.late_bursts,
             "residual_ms": {**pct, "max": float(r.max()) if r.size else None},
             "notes": list(self.notes),
         }
@@ -141,16 +144,21 @@ def unwrap_and_split(
     reset_tolerance_s: float = 0.02,
     max_drift_ppm: float = 20000.0,
 ) -> tuple[FloatArray, IntArray, int]:
-    """Unwrapped device time (s) and the first index of every segment between resets.
+    """Unwrapped device time (s) and the candidate breaks: steps that disagree with the host.
+
+    A candidate is a step whose device advance differs from the host's by more than
+    ``reset_tolerance_s`` (plus ``max_drift_ppm`` of the step): a device reset, or a burst of
+    late receptions (the host stalled). :func:`fit_clock` tells them apart.
 
     Returns
     -------
     device_s
-        Device time in seconds, unwrapped and continuous within each segment.
+        Device time in seconds, unwrapped (continuous across candidates, so a false candidate
+        costs nothing).
     starts
-        Index of the first sample of each segment (``starts[0] == 0``).
+        Index of the first sample after each candidate, with ``0`` first.
     wraps
-        Number of wraps found.
+        Number of counter wraps unwrapped (at steps that are not candidates).
     """
     d = np.asarray(device, dtype=np.int64)
     h = np.asarray(host_ns, dtype=np.int64)
@@ -163,27 +171,31 @@ def unwrap_and_split(
         n_wrap = np.round((host_step - step) / wrap)
         step = step + n_wrap * wrap
     tol = (reset_tolerance_s + max_drift_ppm * 1e-6 * np.abs(host_step / units_per_s)) * units_per_s
-    reset = np.abs(step - host_step) > tol
-    wraps = int(np.count_nonzero(n_wrap[~reset]))
-    step[reset] = 0.0  # a segment restarts its own origin; the value is not used across it
+    jump = np.abs(step - host_step) > tol
+    wraps = int(np.count_nonzero(n_wrap[~jump]))
     device_s = (d[0] + np.concatenate([[0.0], np.cumsum(step)])) / units_per_s
-    starts = np.concatenate([[0], np.flatnonzero(reset) + 1]).astype(np.int64)
-    # Within a segment the device time must be its own reading: re-anchor after each reset.
-    for s in starts[1:]:
-        device_s[s:] += (d[s] / units_per_s) - device_s[s]
+    starts = np.concatenate([[0], np.flatnonzero(jump) + 1]).astype(np.int64)
     return device_s, starts, wraps
 
 
 def _window_minima(x: FloatArray, z: FloatArray, window_s: float) -> tuple[FloatArray, FloatArray]:
-    """Per window of ``x`` (sorted): the ``x`` and value of the smallest ``z``."""
+    """Per window of ``x`` (sorted): the smallest ``z`` and the mean ``x`` of the samples at it.
+
+    The mean, not the first: a counter of whole milliseconds ties many samples at the minimum,
+    and taking the first of each window would tilt the fitted drift.
+    """
     span = float(x[-1] - x[0])
     # Enough samples per window to catch a low-latency one: short segments get wider windows.
-    n_win = max(1, min(int(span // window_s), x.size // 5))
+    # At least four windows where there are samples for them, so a short span still has a slope.
+    n_win = max(1, min(max(int(span // window_s), 4), x.size // 5))
     win = np.minimum(((x - x[0]) * (n_win / span if span > 0 else 0.0)).astype(np.int64), n_win - 1)
-    order = np.lexsort((z, win))
-    first = np.flatnonzero(np.diff(win[order], prepend=-1))
-    pick = order[first]
-    return x[pick], z[pick]
+    z_min = np.full(n_win, np.inf)
+    np.minimum.at(z_min, win, z)
+    at_min = z <= z_min[win] + 1e-9
+    count = np.bincount(win, weights=at_min, minlength=n_win)
+    used = count > 0
+    wx = np.bincount(win, weights=np.where(at_min, x, 0.0), minlength=n_win)[used] / count[used]
+    return wx, z_min[used]
 
 
 def _fit_segment(
@@ -210,6 +222,79 @@ def _fit_segment(
         rejected = int(keep.size - keep.sum())
         b = float(b_new)
     return float(a), b, rejected
+
+
+@dataclass
+class _Epoch:
+    """Samples ``start:stop`` on one device clock mapping, and its line (absolute units)."""
+
+    start: int
+    stop: int
+    d0_s: float = 0.0
+    h0_s: float = 0.0
+    slope: float = 1.0
+    own: bool = True
+    rejected: int = 0
+
+    def residual_s(self, device_s: FloatArray, host_s: FloatArray) -> FloatArray:
+        return host_s - (self.h0_s + self.slope * (device_s - self.d0_s))
+
+
+def _fit_epoch(
+    ep: _Epoch, device_s: FloatArray, host_s: FloatArray, p: ClockFitParams, slope: float | None
+) -> _Epoch:
+    x = device_s[ep.start : ep.stop]
+    y = host_s[ep.start : ep.stop]
+    own = bool(x.size >= p.min_points and np.ptp(x) > 0)
+    a, b, rej = _fit_segment(x - x[0], y - y[0], p, None if own else (slope or 1.0))
+    ep.d0_s, ep.h0_s, ep.slope, ep.own, ep.rejected = float(x[0]), float(y[0] + a), b, own, rej
+    return ep
+
+
+def _consistent(
+    ep: _Epoch, seg: slice, device_s: FloatArray, host_s: FloatArray, tol: float
+) -> bool:
+    """Whether samples ``seg`` lie on ``ep``'s clock: their earliest reception is on its line."""
+    r = ep.residual_s(device_s[seg], host_s[seg])
+    return bool(abs(r.min()) <= tol)
+
+
+def _epochs(
+    starts: IntArray, n: int, device_s: FloatArray, host_s: FloatArray, p: ClockFitParams
+) -> list[_Epoch]:
+    """Group the segments between candidate breaks into clock epochs (one per real reset).
+
+    A segment starts a new epoch unless its earliest receptions lie on the current epoch's
+    line. One that returns to the epoch *before* the current one, after a current epoch whose
+    samples all came late on that line, closes a latency burst: the burst and the return are
+    merged back into that earlier epoch. A reset never returns, since the device counter has
+    restarted.
+    """
+    stops = np.append(starts[1:], n)
+    tol = p.reset_tolerance_s
+    epochs: list[_Epoch] = []
+    for s, e in zip(starts.tolist(), stops.tolist(), strict=True):
+        seg = slice(s, e)
+        if epochs and _consistent(epochs[-1], seg, device_s, host_s, tol):
+            epochs[-1].stop = e
+        elif (
+            len(epochs) >= 2
+            and _consistent(epochs[-2], seg, device_s, host_s, tol)
+            and epochs[-2]
+            .residual_s(
+                device_s[epochs[-1].start : epochs[-1].stop],
+                host_s[epochs[-1].start : epochs[-1].stop],
+            )
+            .min()
+            >= -tol
+        ):
+            epochs.pop()
+            epochs[-1].stop = e
+        else:
+            epochs.append(_Epoch(s, e))
+        slope = epochs[-2].slope if len(epochs) >= 2 else None
+        _fit_epoch(epochs[-1], device_s, host_s, p, slope)
+    return epochs
 
 
 def fit_clock(
@@ -259,46 +344,49 @@ def fit_clock(
     device_s, starts, wraps = unwrap_and_split(
         d.astype(np.int64), h, units_per_s, wrap, p.reset_tolerance_s, p.max_drift_ppm
     )
-    if starts.size - 1 > p.max_resets:
+    # Two candidates per reset or late burst at most; far more means stamps that are no clock.
+    if starts.size - 1 > 2 * p.max_resets + 20:
         raise ClockFitError(
-            f"{name}: the device clock jumps {starts.size - 1} times against the host clock "
-            f"(more than {p.max_resets}): its timestamps are not a clock"
+            f"{name}: the device clock jumps {starts.size - 1} times against the host clock: "
+            "its timestamps are not a clock"
         )
-    stops = np.append(starts[1:], d.size)
-    lengths = stops - starts
-    order = np.argsort(-lengths, kind="stable")
-    segments: list[ClockSegment | None] = [None] * starts.size
-    slope_ref: float | None = None
-    rejected = 0
+    host_s = (h - h[0]).astype(np.float64) * 1e-9
+    if starts.size == 1 and np.ptp(device_s) <= 0:
+        raise ClockFitError(
+            f"{name}: the device clock does not advance (one value over {d.size} samples): "
+            "cannot fit its drift"
+        )
+    epochs = _epochs(starts, d.size, device_s, host_s, p)
+    if len(epochs) - 1 > p.max_resets:
+        raise ClockFitError(
+            f"{name}: {len(epochs) - 1} device clock resets (more than {p.max_resets}): its "
+            "timestamps are not a clock"
+        )
+    # Short epochs take the drift of the longest one (same oscillator, too few samples).
+    longest = max(epochs, key=lambda ep: ep.stop - ep.start)
+    if not longest.own:
+        raise ClockFitError(
+            f"{name}: the device clock does not advance consistently (longest stretch "
+            f"{longest.stop - longest.start} samples): cannot fit its drift"
+        )
     notes: list[str] = []
-    for k in order:  # the longest segment first: short ones borrow its drift
-        s, e = int(starts[k]), int(stops[k])
-        x = device_s[s:e] - device_s[s]
-        y = (h[s:e] - h[s]).astype(np.float64) * 1e-9
-        own = bool(e - s >= p.min_points and np.ptp(x) > 0)
-        if not own and slope_ref is None:
-            raise ClockFitError(
-                f"{name}: the device clock does not advance (span {np.ptp(x):.3g} s over "
-                f"{e - s} samples): cannot fit its drift"
+    for ep in epochs:
+        if ep is not longest and (not ep.own or ep.stop - ep.start < p.min_points):
+            _fit_epoch(ep, device_s, host_s, replace(p, min_points=10**12), longest.slope)
+            notes.append(
+                f"samples {ep.start}-{ep.stop}: {ep.stop - ep.start} after a reset, drift of "
+                "the longest segment used"
             )
-        a, b, rej = _fit_segment(x, y, p, None if own else slope_ref)
-        rejected += rej
-        drift = (1.0 / b - 1.0) * 1e6 if b > 0 else np.inf
+        drift = (1.0 / ep.slope - 1.0) * 1e6 if ep.slope > 0 else np.inf
         if not abs(drift) <= p.max_drift_ppm:
             raise ClockFitError(
-                f"{name}: fitted drift {drift:.0f} ppm on samples {s}-{e} is beyond "
+                f"{name}: fitted drift {drift:.0f} ppm on samples {ep.start}-{ep.stop} is beyond "
                 f"{p.max_drift_ppm:.0f} ppm: the device times do not follow the host clock"
             )
-        if slope_ref is None:
-            slope_ref = b
-        if not own:
-            notes.append(f"segment {s}-{e}: {e - s} samples, drift of the longest segment used")
-        segments[k] = ClockSegment(s, e, float(device_s[s]), int(h[s] + round(a * 1e9)), b, own)
     est = np.empty(d.size, np.float64)
-    for seg in segments:
-        assert seg is not None
-        x = device_s[seg.start : seg.stop] - seg.d0_s + 0.5 / units_per_s
-        est[seg.start : seg.stop] = seg.h0_ns + seg.slope * x * 1e9
+    for ep in epochs:
+        x = device_s[ep.start : ep.stop] - ep.d0_s + 0.5 / units_per_s
+        est[ep.start : ep.stop] = h[0] + (ep.h0_s + ep.slope * x) * 1e9
     residual_ms = (h - est) * 1e-6
     p99 = float(np.percentile(residual_ms, 99))
     if p99 > p.max_residual_s * 1e3:
@@ -306,15 +394,27 @@ def fit_clock(
             f"{name}: receive times scatter {p99:.1f} ms (p99) above the fitted clock, more "
             f"than {p.max_residual_s * 1e3:.0f} ms: the clock cannot be fitted"
         )
+    segments = [
+        ClockSegment(
+            ep.start,
+            ep.stop,
+            float(device_s[ep.start]),
+            int(h[0] + round((ep.h0_s + ep.slope * (device_s[ep.start] - ep.d0_s)) * 1e9)),
+            ep.slope,
+            ep.own and ep.stop - ep.start >= p.min_points,
+        )
+        for ep in epochs
+    ]
     return ClockFit(
         device=name,
         host_time_ns=est,
         residual_ms=residual_ms,
-        segments=[s for s in segments if s is not None],
-        resets=[int(s) for s in starts[1:]],
+        segments=segments,
+        resets=[ep.start for ep in epochs[1:]],
         wraps=wraps,
-        rejected_windows=rejected,
+        rejected_windows=sum(ep.rejected for ep in epochs),
         notes=notes,
+        late_bursts=int(starts.size - len(epochs)),
     )
 
 

@@ -93,7 +93,9 @@ def sample_linear(
     i0 = i1 - 1
     inside = (q >= t[0]) & (q <= t[-1])
     span = t[i1] - t[i0]
-    gap = inside & (span > max_gap_ns)
+    # A query on a sample takes it as it is, however far the other neighbour.
+    exact = (q == t[i0]) | (q == t[i1])
+    gap = inside & (span > max_gap_ns) & ~exact
     ok = inside & ~gap
     w = np.where(span > 0, (q - t[i0]) / np.where(span > 0, span, 1.0), 0.0)[:, None]
     interp = v[i0] + w * (v[i1] - v[i0])

@@ -379,6 +379,9 @@ def from_dict(cls: type, data: Any, path: str) -> Any:
             continue
         tp = _resolve_type(hints[f.name])
         value = data[f.name]
+        if value is None and type(None) in typing.get_args(hints[f.name]):
+            kwargs[f.name] = None  # an optional value left unset (``null`` in the YAML)
+            continue
         item_tp = typing.get_args(tp)[0] if typing.get_origin(tp) is list else None
         if dataclasses.is_dataclass(tp) and value is not None:
             value = from_dict(tp, value, sub)

@@ -119,3 +119,6 @@ sim:
     usb_latency_mean_ms: 0.6
     usb_latency_max_ms: 3.0
     usb_latency_shape: 2.0
+    # Session time (s) at which the board reboots and micros() restarts at 0 (brown-out, DTR
+    # reset); null: never. Off by default; tests switch it on to check reset detection.
+    board_reset_at_s: null

@@ -189,6 +189,9 @@ class SimClocks:
     usb_latency_mean_ms: float = field(metadata=_nonneg())
     usb_latency_max_ms: float = field(metadata=_positive())
     usb_latency_shape: float = field(metadata=_positive())
+    #: Session time (s after the start) at which the board reboots and ``micros()`` restarts at
+    #: 0, as a brown-out or a DTR reset does; ``None``: never. For testing reset detection.
+    board_reset_at_s: float | None = field(default=None, metadata=_nonneg())
 
     def __validate__(self, path: str) -> None:
         lo, mean, hi = self.usb_latency_min_ms, self.usb_latency_mean_ms, self.usb_latency_max_ms

@@ -101,6 +101,8 @@ class World:
             self.motor_clock.offset, self.motor_clock.drift_ppm, 1e3, self.t0_ns,
             wrap=cfg.stage.clock_wrap_ms,
         )  # fmt: skip
+        reset_s = s.clocks.board_reset_at_s if on else None
+        self._board_reset_ns = None if reset_s is None else self.t0_ns + round(reset_s * 1e9)
         self.camera_drift_ppm = draw_drift_ppm(s.clocks.camera_drift_ppm, rc, on)
         self.camera_offset_us = draw_offset(s.clocks.camera_offset_us, rc, on)
         # One stream per device: how often capture polls one never changes another's timing.
@@ -211,6 +213,8 @@ class World:
         if c.noise_enabled and c.load_cell_noise_n > 0:
             n = self.rng["loadcell"].standard_normal(2) * c.load_cell_noise_n
             fx_m, fz_m = fx + float(n[0]), fz + float(n[1])
+        if self._board_reset_ns is not None and t_ns >= self._board_reset_ns:
+            self._reset_board_clock(t_ns)
         dev_us = self.board_clock.read(t_ns)
         host_ns = self.board_latency.receive_ns(t_ns)
         self.board_pending.append((dev_us, host_ns, counts, round(fx_m, 4), round(fz_m, 4)))
@@ -247,6 +251,15 @@ class World:
             }
         )
         self._snapshot_exposures(t_ns)
+
+    def _reset_board_clock(self, t_ns: int) -> None:
+        """The board reboots: ``micros()`` restarts at 0 on the same resonator."""
+        c = self.board_clock
+        self.board_clock = DeviceClock(0.0, c.drift_ppm, c.units_per_s, t_ns, wrap=c.wrap)
+        self._board_reset_ns = None
+        self.truth_records.append(
+            {"source": "board_reset", "t_ns": t_ns, "board_clock": self.board_clock.mapping()}
+        )
 
     def _snapshot_exposures(self, t_ns: int) -> None:
         """Joint angles at each camera exposure up to ``t_ns`` (linear between steps)."""
