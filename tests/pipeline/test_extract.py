@@ -1,0 +1,129 @@
+"""The extract stage on a real twin capture: markers.parquet, label accuracy, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import extract
+from pipeline.config import compose
+from pipeline.extract import ExtractError
+from pipeline.recording import RecordingWriter, read_recording
+from rig.config import MARKERS
+from rig.interfaces import BoardSample, ColorFrame
+from tests.pipeline.twin_session import SESSION, overrides, twin_session
+
+pytestmark = pytest.mark.slow  # shares one real twin capture (~10 s) with test_align
+
+
+@pytest.fixture(scope="module")
+def session() -> dict:
+    return twin_session()
+
+
+@pytest.fixture(scope="module")
+def markers(session) -> pd.DataFrame:
+    return pd.read_parquet(Path(session["root"]) / "interim" / SESSION / "markers.parquet")
+
+
+@pytest.fixture(scope="module")
+def rec(session):
+    return read_recording(Path(session["root"]) / "raw" / f"{SESSION}.mcap")
+
+
+def test_one_row_per_frame_with_times_and_flags(markers, rec) -> None:
+    assert len(markers) == len(rec.frames)
+    np.testing.assert_array_equal(markers["frame"], rec.frames["index"])
+    np.testing.assert_array_equal(markers["host_time_ns"], rec.frames["host_time_ns"])
+    np.testing.assert_array_equal(markers["device_time_us"], rec.frames["device_time_us"])
+    for m in MARKERS:
+        missing = markers[f"{m}_status"] == "missing"
+        assert markers.loc[missing, f"{m}_x_px"].isna().all()
+        assert markers.loc[~missing, [f"{m}_x_px", f"{m}_y_px"]].notna().all().all()
+    assert set(markers["status"]) <= {"ok", "missing", "ambiguous", "implausible"}
+    assert (markers["status"] == "ok").eq(markers["label_ok"]).all()
+    assert (markers["flags"] == "").eq(markers["label_ok"]).all()
+
+
+def test_label_accuracy_against_truth(markers, rec, session) -> None:
+    frames = rec.truth[rec.truth["source"] == "frame"].set_index("frame_index")
+    ok = markers[markers["label_ok"]]
+    true_total = frames.loc[ok["frame"], "theta_total_deg"].to_numpy()
+    err = np.abs(ok["theta_total_deg"].to_numpy() - true_total)
+    assert len(ok) > 0.9 * len(markers)
+    assert np.median(err) <= 0.3 and np.percentile(err, 95) <= 1.0
+    # No frame is flagged good while the truth says a marker was hidden or out of frame.
+    visible = frames.loc[ok["frame"], "markers_visible"]
+    assert all(all(v.values()) for v in visible)
+    # The twin did hide some markers, and those frames were flagged.
+    hidden = [i for i, v in frames["markers_visible"].items() if not all(v.values())]
+    assert hidden and not markers.set_index("frame").loc[hidden, "label_ok"].any()
+    summary = session["extract"]["truth"]
+    assert summary["total_abs_err_deg"]["median"] == pytest.approx(np.median(err))
+    assert summary["label_ok_with_hidden_marker"] == 0
+
+
+def test_summary_file(session) -> None:
+    path = Path(session["root"]) / "interim" / SESSION / "extract.json"
+    summary = json.loads(path.read_text())
+    assert summary["frames"] == session["capture"]["frames"]
+    assert summary["n_jobs"] == 2 and summary["frames_per_s"] > 0
+
+
+def test_existing_output_refused(session) -> None:
+    cfg = compose(overrides(Path(session["root"]), f"session={SESSION}"))
+    with pytest.raises(FileExistsError, match="overwrite=true"):
+        extract.run(cfg)
+    assert not extract.needs_run(extract.validate_config(cfg), SESSION)
+
+
+def test_truncated_recording_is_extracted_up_to_its_end(session, tmp_path: Path) -> None:
+    data = (Path(session["root"]) / "raw" / f"{SESSION}.mcap").read_bytes()
+    (tmp_path / "raw").mkdir()
+    (tmp_path / "raw" / "cut.mcap").write_bytes(data[: len(data) // 4])
+    (tmp_path / "raw" / "other.mcap.partial").write_bytes(data[:1000])
+    out = extract.run(compose(overrides(tmp_path)))  # discovery: cut.mcap, not the .partial
+    assert list(out["sessions"]) == ["cut"]
+    assert any("other.mcap.partial" in note for note in out["skipped"])
+    s = out["sessions"]["cut"]
+    assert s["recovered_recording"] and 10 < s["frames"] < session["capture"]["frames"] / 2
+    table = pd.read_parquet(tmp_path / "interim" / "cut" / "markers.parquet")
+    assert len(table) == s["frames"] and table["label_ok"].mean() > 0.9
+
+
+def _write(path: Path, frames: list, board: bool = True) -> None:
+    with RecordingWriter(path, session=path.stem) as w:
+        if board:
+            w.write_board([BoardSample(i, 1000 * i, 10**9 + 5_000_000 * i, 700, 0.0, 0.0)
+                           for i in range(50)])  # fmt: skip
+        for f in frames:
+            w.write_frame(f)
+
+
+def test_bad_recordings_name_the_session(session, rec, tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    jpegs = []
+    for f in rec.iter_frames():
+        jpegs.append(ColorFrame(f.index, f.device_time_us, f.host_time_ns, "jpeg", f.jpeg,
+                                1280, 720))  # fmt: skip
+        if len(jpegs) == 5:
+            break
+    _write(raw / "noframes.mcap", [])
+    _write(raw / "five.mcap", jpegs)
+    (raw / "junk.mcap").write_bytes(b"not an mcap file at all")
+    cases = {
+        "noframes": r"^noframes: no camera frames \(topic /camera/color/meta is empty\)",
+        "five": r"^five: 5 camera frames, at least 10 are needed",
+        "junk": r"^junk: .*junk.mcap",
+    }
+    for name, message in cases.items():
+        with pytest.raises(ExtractError, match=message):
+            extract.run(compose(overrides(tmp_path, f"session={name}")))
+        assert not (tmp_path / "interim" / name / "markers.parquet").exists()
+    with pytest.raises(FileNotFoundError, match=r"^nothing: no recording"):
+        extract.run(compose(overrides(tmp_path, "session=nothing")))
