@@ -188,14 +188,14 @@ def _window_minima(x: FloatArray, z: FloatArray, window_s: float) -> tuple[Float
     # Enough samples per window to catch a low-latency one: short segments get wider windows.
     # At least four windows where there are samples for them, so a short span still has a slope.
     n_win = max(1, min(max(int(span // window_s), 4), x.size // 5))
-    win = np.minimum(((x - x[0]) * (n_win / span if span > 0 else 0.0)).astype(np.int64), n_win - 1)
-    z_min = np.full(n_win, np.inf)
-    np.minimum.at(z_min, win, z)
-    at_min = z <= z_min[win] + 1e-9
-    count = np.bincount(win, weights=at_min, minlength=n_win)
-    used = count > 0
-    wx = np.bincount(win, weights=np.where(at_min, x, 0.0), minlength=n_win)[used] / count[used]
-    return wx, z_min[used]
+    # x is sorted, so windows are contiguous runs: reduceat does each in one pass.
+    edges = np.unique(np.searchsorted(x, x[0] + np.arange(n_win) * (span / n_win), side="left"))
+    sizes = np.diff(np.append(edges, x.size))
+    z_min = np.minimum.reduceat(z, edges)
+    at_min = z <= np.repeat(z_min, sizes) + 1e-9
+    count = np.add.reduceat(at_min.astype(np.float64), edges)
+    wx = np.add.reduceat(np.where(at_min, x, 0.0), edges) / count
+    return wx, z_min
 
 
 def _fit_segment(
@@ -220,7 +220,10 @@ def _fit_segment(
                 break
             keep = new_keep
         rejected = int(keep.size - keep.sum())
+        settled = abs(b_new - b) < 1e-9
         b = float(b_new)
+        if settled:
+            break
     return float(a), b, rejected
 
 
@@ -337,7 +340,7 @@ def fit_clock(
         raise ClockFitError(f"{name}: device and host times differ in shape ({d.shape}, {h.shape})")
     if d.size < p.min_points:
         raise ClockFitError(f"{name}: {d.size} samples, at least {p.min_points} are needed")
-    if not np.all(np.isfinite(d.astype(np.float64))):
+    if d.dtype.kind not in "iu" and not np.all(np.isfinite(d.astype(np.float64))):
         raise ClockFitError(f"{name}: device times contain NaN or infinity")
     if np.any(np.diff(h) < 0):
         raise ClockFitError(f"{name}: host receive times go backwards")
