@@ -148,8 +148,10 @@ def plot_clocks(result: Aligned, path: Path) -> Path:
     axes[-1, 0].set_xlabel("host time since the first exposure, s")
     fig.suptitle("receive time minus fitted device clock (lower envelope = 0)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    tmp = path.with_name(path.name + ".tmp")
+    fig.savefig(tmp, dpi=90, format="png")
     plt.close(fig)
+    tmp.replace(path)
     return path
 
 

@@ -182,6 +182,26 @@ def _align_modified(session, rec, **changes) -> None:
     align_recording(bad, markers, cfg, "bad")
 
 
+def test_stage_is_optional_and_old_recordings_use_the_current_rig(session, rec) -> None:
+    cfg = validate_config(compose([]))  # the default rig: the board wraps at 2**32 us
+    markers = pd.read_parquet(Path(session["root"]) / "interim" / SESSION / "markers.parquet")
+    tables = {**rec.tables, "/stage/state": rec.stage.iloc[:0]}
+    counts = {**rec.message_counts, "/stage/state": 0}
+    old_rig = {k: v for k, v in rec.session["config"]["rig"].items() if k != "camera"}
+    meta = {**rec.session, "config": {**rec.session["config"], "rig": old_rig}}
+    bare = type(rec)(
+        **{**rec.__dict__, "tables": tables, "message_counts": counts, "session": meta}
+    )
+    out = align_recording(bare, markers, cfg, SESSION)
+    assert out.rows["stage_mm"].isna().all() and len(out.rows) == session["capture"]["frames"]
+    assert "stage" not in out.clocks and not out.info["stage"]
+    # A recorded rig config that no longer validates: the current one is used, whose 2**32 board
+    # wrap makes the recording's 60 s wrap look like a second reset; the instants stay right.
+    assert out.info["rig_config_from"] == "config"
+    assert len(out.clocks["board"].resets) == 2
+    assert np.abs(out.rows["theta_total_deg"] - out.rows["true_theta_total_deg"]).median() < 0.3
+
+
 def test_missing_topic_names_session_and_topic(session, rec) -> None:
     with pytest.raises(AlignError, match=r"^bad: topic /board/samples has no messages"):
         _align_modified(session, rec, board__samples=rec.board.iloc[:0])
