@@ -8,13 +8,16 @@ motors (2 columns) at every exposure:
 
 - fibercal: ``pipeline.align_clocks.fit_clock`` (unwrap, resets, lower envelope) and
   ``pipeline.align_resample.sample_linear`` (one ``searchsorted`` per stream, gaps refused);
-- baseline: a least-squares line through all (device, host) pairs per stream (``np.polyfit``,
-  after ``np.unwrap``) and pandas ``merge_asof`` backward and forward per stream, interpolating
-  between the two matches.
+- baseline ``asof``: a least-squares line through all (device, host) pairs per stream
+  (``np.polyfit``, after ``np.unwrap``) and pandas ``merge_asof`` backward and forward per
+  stream, interpolating between the two matches: the vectorised way one would write it first;
+- baseline ``loop``: the same mean fit and interpolation row by row in Python (running sums,
+  one pointer per stream).
 
-Prints board rows per second of each, the ratio, and each one's timing error against the truth
-(the baseline is also less accurate: the mean fit is late by the mean latency). Best of
-``--repeats``, since the machine may be shared.
+Prints board rows per second of each, the ratios, and each one's timing error against the truth
+(the baselines are also less accurate: the mean fit is late by the mean latency). The methods
+take turns within each of ``--repeats`` rounds and the best round of each counts, since the
+machine may be shared.
 """
 
 from __future__ import annotations
@@ -116,13 +119,50 @@ def baseline(s: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return out
 
 
-def timed(fn: Callable, s: dict, repeats: int) -> tuple[float, dict[str, np.ndarray]]:
-    best, out = np.inf, {}
+def loop(s: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Mean fit and linear interpolation, one row at a time."""
+    t = {}
+    for k, (units, wrap) in UNITS.items():
+        dev, host = s[k]["device"].tolist(), s[k]["host"].tolist()
+        x, turns, prev = [], 0, dev[0]
+        for d in dev:  # unwrap
+            if wrap and d < prev - wrap // 2:
+                turns += 1
+            prev = d
+            x.append((d + turns * (wrap or 0) - dev[0]) / units)
+        n = len(x)
+        sx = sy = sxx = sxy = 0.0
+        for xi, hi in zip(x, host, strict=True):
+            yi = (hi - host[0]) * 1e-9
+            sx, sy, sxx, sxy = sx + xi, sy + yi, sxx + xi * xi, sxy + xi * yi
+        b = (n * sxy - sx * sy) / (n * sxx - sx * sx)
+        a = (sy - b * sx) / n
+        t[k] = [host[0] + (a + b * xi) * 1e9 for xi in x]
+    exposure = [te - 35e6 for te in t["camera"]]
+    out = {"exposure": np.array(exposure), "board_t": np.array(t["board"])}
+    for k in ("board", "motors"):
+        ts, vals, j, rows = t[k], s[k]["values"].tolist(), 0, []
+        for q in exposure:
+            while j + 2 < len(ts) and ts[j + 1] <= q:
+                j += 1
+            w = (q - ts[j]) / (ts[j + 1] - ts[j])
+            rows.append([v0 + w * (v1 - v0) for v0, v1 in zip(vals[j], vals[j + 1], strict=True)])
+        out[k] = np.array(rows)
+    return out
+
+
+def timed(
+    fns: dict[str, Callable], s: dict, repeats: int
+) -> tuple[dict[str, float], dict[str, dict[str, np.ndarray]]]:
+    """Best wall time of each method over ``repeats`` rounds in which they take turns."""
+    best = dict.fromkeys(fns, np.inf)
+    outs: dict[str, dict[str, np.ndarray]] = {}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn(s)
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        for key, fn in fns.items():
+            t0 = time.perf_counter()
+            outs[key] = fn(s)
+            best[key] = min(best[key], time.perf_counter() - t0)
+    return best, outs
 
 
 def main() -> None:
@@ -137,20 +177,26 @@ def main() -> None:
         f"{s['motors']['device'].size} motor states, {s['camera']['device'].size} frames; "
         f"best of {args.repeats}"
     )
+    methods = {
+        "loop": ("baseline loop: mean fit + per-row Python", loop),
+        "asof": ("baseline asof: mean fit + pandas merge_asof", baseline),
+        "fibercal": ("fibercal: lower envelope + searchsorted", fibercal),
+    }
+    walls, outs = timed({k: fn for k, (_, fn) in methods.items()}, s, args.repeats)
     rate = {}
-    for key, label, fn in (
-        ("baseline", "baseline: mean fit + pandas merge_asof", baseline),
-        ("fibercal", "fibercal: lower envelope + searchsorted", fibercal),
-    ):
-        wall, out = timed(fn, s, args.repeats)
+    for key, (label, _) in methods.items():
+        wall, out = walls[key], outs[key]
         rate[key] = n_board / wall
         exp_err = np.abs(out["exposure"] - s["camera"]["true"]) * 1e-6
         board_err = np.abs(out["board_t"] - s["board"]["true"]) * 1e-6
         print(
-            f"  {label:42s} {rate[key]:12,.0f} board rows/s ({wall * 1e3:6.1f} ms)  "
+            f"  {label:44s} {rate[key]:12,.0f} board rows/s ({wall * 1e3:6.1f} ms)  "
             f"exposure error max {exp_err.max():.3f} ms, board max {board_err.max():.3f} ms"
         )
-    print(f"fibercal / baseline: {rate['fibercal'] / rate['baseline']:.2f}x")
+    print(
+        f"fibercal / baseline asof: {rate['fibercal'] / rate['asof']:.2f}x; "
+        f"fibercal / baseline loop: {rate['fibercal'] / rate['loop']:.1f}x"
+    )
 
 
 if __name__ == "__main__":
