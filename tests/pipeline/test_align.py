@@ -202,6 +202,19 @@ def test_stage_is_optional_and_old_recordings_use_the_current_rig(session, rec) 
     assert np.abs(out.rows["theta_total_deg"] - out.rows["true_theta_total_deg"]).median() < 0.3
 
 
+def test_hardware_session_has_no_truth_columns(session, rec, tmp_path: Path) -> None:
+    from pipeline.dataset import has_truth, write_processed
+
+    cfg = validate_config(session["cfg"])
+    markers = pd.read_parquet(Path(session["root"]) / "interim" / SESSION / "markers.parquet")
+    tables = {**rec.tables, "/sim/truth": pd.DataFrame()}
+    counts = {**rec.message_counts, "/sim/truth": 0}
+    real = type(rec)(**{**rec.__dict__, "tables": tables, "message_counts": counts})
+    rows = align_recording(real, markers, cfg, "hw").rows
+    assert not has_truth(rows) and not any(c.startswith("true_") for c in rows.columns)
+    assert len(read_processed(write_processed(rows, tmp_path / "hw.parquet"))) == len(rows)
+
+
 def test_missing_topic_names_session_and_topic(session, rec) -> None:
     with pytest.raises(AlignError, match=r"^bad: topic /board/samples has no messages"):
         _align_modified(session, rec, board__samples=rec.board.iloc[:0])
