@@ -83,6 +83,8 @@ from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_consistent_length, check_is_fitted, validate_data
 
+from rig.mlp import mlp_predict_numpy
+
 __all__ = [
     "BayesianRegularizedMLP",
     "mlp_predict_numpy",
@@ -451,64 +453,6 @@ def _torch_threads(n_threads: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(previous)
-
-
-# --------------------------------------------------------------------------------------
-# Pure-numpy prediction (for the live estimator; no torch needed)
-# --------------------------------------------------------------------------------------
-
-
-def mlp_predict_numpy(
-    x: np.ndarray, params: dict[str, Any], return_std: bool = False
-) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
-    """Predict with a parameter dict from :meth:`BayesianRegularizedMLP.to_params`.
-
-    Pure numpy, so a live estimator can run without torch.
-
-    Parameters
-    ----------
-    x : array of shape (n_samples, n_features)
-        Raw (unscaled) inputs.
-    params : dict
-        Output of :meth:`BayesianRegularizedMLP.to_params`.
-    return_std : bool, default=False
-        Also return the predictive standard deviation.
-
-    Returns
-    -------
-    mean : ndarray of shape (n_samples,) or (n_samples, n_outputs)
-    std : ndarray of the same shape, only if ``return_std``
-    """
-    x = np.asarray(x, dtype=np.float64)
-    x_min, x_max = params["x_min"], params["x_max"]
-    xs = 2.0 * (x - x_min) / (x_max - x_min) - 1.0
-    h = int(params["hidden_units"])
-    n = xs.shape[0]
-    means, stds = [], []
-    for k in range(len(params["b2"])):
-        w1, b1, w2, b2 = params["W1"][k], params["b1"][k], params["W2"][k], params["b2"][k]
-        if h == 0:
-            out = xs @ w2 + b2
-            grad = np.hstack([xs, np.ones((n, 1))])
-        else:
-            act = np.tanh(xs @ w1.T + b1)
-            out = act @ w2 + b2
-            delta = w2 * (1.0 - act * act)
-            d_w1 = (delta[:, :, None] * xs[:, None, :]).reshape(n, -1)
-            grad = np.hstack([d_w1, delta, act, np.ones((n, 1))])
-        half_range = 0.5 * (params["y_max"][k] - params["y_min"][k])
-        means.append((out + 1.0) * half_range + params["y_min"][k])
-        if return_std:
-            var = 0.5 / params["beta"][k] + np.einsum(
-                "np,pq,nq->n", grad, params["covariance"][k], grad
-            )
-            stds.append(np.sqrt(var) * half_range)
-    mean = np.stack(means, axis=1)
-    std = np.stack(stds, axis=1) if return_std else None
-    if not params["multi_output"]:
-        mean = mean[:, 0]
-        std = std[:, 0] if std is not None else None
-    return (mean, std) if return_std else mean
 
 
 # --------------------------------------------------------------------------------------

@@ -1,0 +1,141 @@
+"""The training-run format: what ``make train`` writes under ``outputs/<run>/`` and what
+``make evaluate`` and ``make export`` read.
+
+Layout::
+
+    outputs/<run>/run.json                       what was trained, on what (see RunInfo keys)
+    outputs/<run>/folds/<fold>/<target>.npz      network parameters (rig.mlp.save_params)
+    outputs/<run>/folds/<fold>/<target>.json     training record: ranges, alpha, beta, gamma, ...
+    outputs/<run>/folds/<fold>/predictions.parquet   test rows with pred_<target>, std_<target>
+    outputs/<run>/folds/<fold>/train_rows.parquet    (session, frame) of the training rows
+
+Folds: ``random`` (the 70/30 split), ``loso-<session>`` (one per held-out session) and
+``deploy`` (every row; the network that is exported). ``run.json`` keys: ``schema_version``,
+``run``, ``created``, ``software_version``, ``config`` (resolved, without ``hydra``),
+``features``, ``feature_units``, ``targets``, ``split``, ``sessions``, ``training_files``
+(path -> SHA-256 of every processed file read), ``folds`` (list of ``{name, train_sessions,
+test_sessions, n_train, n_test}``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.mlp import load_params, save_params
+
+RUN_SCHEMA_VERSION = 1
+DEPLOY_FOLD = "deploy"
+
+
+class RunError(ValueError):
+    """A training run is missing or incomplete; the message names the file."""
+
+
+def sha256_file(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def fold_dir(run_dir: str | os.PathLike[str], fold: str) -> Path:
+    """``<run_dir>/folds/<fold>``."""
+    return Path(run_dir) / "folds" / fold
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def write_json(path: str | os.PathLike[str], data: dict[str, Any]) -> Path:
+    """Write JSON atomically (``.tmp`` then rename), numpy values converted."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_jsonable(data), indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def read_json(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a JSON file, naming it if it is missing or malformed."""
+    path = Path(path)
+    if not path.is_file():
+        raise RunError(f"{path}: missing")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise RunError(f"{path}: not valid JSON ({exc})") from exc
+
+
+def save_model(
+    fold_path: str | os.PathLike[str],
+    target: str,
+    model: Any,
+    features: list[str],
+    record: dict[str, Any] | None = None,
+) -> tuple[Path, Path]:
+    """Save a fitted :class:`~pipeline.brnn.BayesianRegularizedMLP` for one target.
+
+    The JSON record holds the input names, their training ranges and the evidence figures, plus
+    whatever ``record`` adds (metrics, row counts).
+    """
+    fold_path = Path(fold_path)
+    fold_path.mkdir(parents=True, exist_ok=True)
+    npz = save_params(fold_path / f"{target}.npz", model.to_params())
+    info = {
+        "target": target,
+        "features": list(features),
+        "x_min": np.asarray(model.x_min_).tolist(),
+        "x_max": np.asarray(model.x_max_).tolist(),
+        "y_min": model.y_min_,
+        "y_max": model.y_max_,
+        "hidden_units": int(model.hidden_units),
+        "alpha": model.alpha_,
+        "beta": model.beta_,
+        "gamma": model.gamma_,
+        "n_parameters": int(model.n_parameters_),
+        "n_iter": model.n_iter_,
+        "log_evidence": model.log_evidence_,
+        "stop_reason": model.stop_reason_,
+        "restarts": model.restarts_,
+        **(record or {}),
+    }
+    return npz, write_json(fold_path / f"{target}.json", info)
+
+
+def load_model(fold_path: str | os.PathLike[str], target: str) -> tuple[dict[str, Any], dict]:
+    """``(params, record)`` of one target's network in a fold (see :func:`save_model`)."""
+    fold_path = Path(fold_path)
+    npz = fold_path / f"{target}.npz"
+    if not npz.is_file():
+        raise RunError(f"{npz}: no trained network for target {target!r}")
+    return load_params(npz), read_json(fold_path / f"{target}.json")
+
+
+def read_run(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read ``run.json`` and check its schema version."""
+    info = read_json(Path(run_dir) / "run.json")
+    version = info.get("schema_version")
+    if version != RUN_SCHEMA_VERSION:
+        raise RunError(
+            f"{Path(run_dir) / 'run.json'}: schema_version {version!r}, "
+            f"this fibercal reads {RUN_SCHEMA_VERSION}"
+        )
+    return info
