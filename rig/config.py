@@ -257,6 +257,9 @@ class RigConfig:
     hardware: HardwareConfig | None = None
     #: Recording to play back (``rig=playback`` only).
     playback_path: str | None = None
+    #: Soft tactile pad and two-finger gripper (anti-slip grasping, chapters I-II).
+    tactile: TactileConfig | None = None
+    gripper: GripperConfig | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -440,3 +443,93 @@ def load_rig_config(name: str = "sim", config_dir: Path | str | None = None) -> 
 def default_rig() -> RigConfig:
     """The twin's rig config from the repository, cached; the default for rig-number lookups."""
     return load_rig_config("sim")
+
+
+# --------------------------------------------------------------------------------------------
+# Anti-slip grasping (chapters I-II): the soft tactile sensor and the two-finger gripper.
+# Appended after RigConfig's users; RigConfig reads them through the optional fields below.
+
+
+@dataclass
+class LuGreContactConfig:
+    """LuGre friction between the silicone pad and a grasped object (seed eq. 2, refs 46-48)."""
+
+    #: Bristle (pad shear) stiffness sigma0, N/m.
+    sigma0_n_per_m: float = field(metadata=_positive())
+    #: Bristle damping sigma1, N s/m.
+    sigma1_n_s_per_m: float = field(metadata=_nonneg())
+    #: Viscous friction sigma2, N s/m.
+    sigma2_n_s_per_m: float = field(metadata=_nonneg())
+    #: Static (breakaway) and Coulomb (sliding) friction coefficients.
+    mu_static: float = field(metadata=_positive())
+    mu_coulomb: float = field(metadata=_positive())
+    #: Stribeck velocity: how fast friction falls from static to Coulomb once sliding, mm/s.
+    stribeck_velocity_mm_s: float = field(metadata=_positive())
+
+    def __validate__(self, path: str) -> None:
+        if self.mu_coulomb > self.mu_static:
+            raise ConfigError(
+                f"{path}.mu_coulomb: {self.mu_coulomb} is above mu_static {self.mu_static}"
+            )
+
+
+@dataclass
+class TactileConfig:
+    """The soft optical tactile pad: geometry, intensity calibration, bandwidth, noise."""
+
+    #: Height l of the silicone ridge (the seed's single bristle), eq. 1, mm.
+    pad_height_mm: float = field(metadata=_positive())
+    #: Contact length along the slip direction: an object slipping further is dropped, mm.
+    pad_length_mm: float = field(metadata=_positive())
+    #: Tilt fit f(theta) = p1 theta + p2 of the transmitted intensity, theta in degrees.
+    tilt_slope_per_deg: float
+    tilt_offset: float = field(metadata=_positive())
+    #: Range the tilt fit was measured over, deg, and its RMSE.
+    tilt_fit_deg: list[float] = field(metadata=RANGE)
+    tilt_fit_rmse: float = field(metadata=_nonneg())
+    #: Tilts beyond this are reported invalid (the fit is extrapolated up to it), deg.
+    max_valid_tilt_deg: float = field(metadata=_positive())
+    #: Fractional intensity drop per newton of normal force (linear over force_linear_n).
+    force_slope_per_n: float = field(metadata=_positive())
+    force_linear_n: list[float] = field(metadata=RANGE)
+    #: First-order bandwidth of the silicone + fibre response, Hz.
+    bandwidth_hz: float = field(metadata=_positive())
+    #: Sample rate of the board's moving-averaged intensity, Hz.
+    rate_hz: float = field(metadata=_positive())
+    #: White noise on the intensity ratio (1 sigma).
+    noise_std: float = field(metadata=_nonneg())
+    contact: LuGreContactConfig
+
+    def __validate__(self, path: str) -> None:
+        if self.tilt_slope_per_deg >= 0:
+            raise ConfigError(
+                f"{path}.tilt_slope_per_deg: intensity must fall with tilt, got "
+                f"{self.tilt_slope_per_deg}"
+            )
+        zero_at = -self.tilt_offset / self.tilt_slope_per_deg
+        if self.max_valid_tilt_deg >= zero_at:
+            raise ConfigError(
+                f"{path}.max_valid_tilt_deg: {self.max_valid_tilt_deg} is at or past the tilt "
+                f"where the fit reaches zero intensity ({zero_at:.1f} deg)"
+            )
+
+
+@dataclass
+class GripperConfig:
+    """Two-finger gripper holding the object between two tactile pads (seed: Robotiq 2F-85)."""
+
+    model: str
+    #: Normal force every command is clamped to, [min, max] in N.
+    force_limits_n: list[float] = field(metadata=RANGE)
+    #: First-order bandwidth from force command to force at the pads, Hz.
+    bandwidth_hz: float = field(metadata=_positive())
+    #: Normal stiffness of one pad: squeezing it by 1 mm adds this force, N/mm.
+    pad_normal_stiffness_n_per_mm: float = field(metadata=_positive())
+    #: Noise of the gripper's own normal-force reading (1 sigma), N.
+    force_noise_n: float = field(metadata=_nonneg())
+    #: Rate the gripper accepts commands at, Hz.
+    control_hz: float = field(metadata=_positive())
+
+    def __validate__(self, path: str) -> None:
+        if self.force_limits_n[0] < 0:
+            raise ConfigError(f"{path}.force_limits_n: must be >= 0, got {self.force_limits_n}")

@@ -76,3 +76,47 @@ stage:
   travel_mm: [0.0, 4.0]
   max_speed_mm_s: 2.0
   rate_hz: 50.0
+
+tactile:
+  # The soft optical tactile pad of chapters I-II (Dragon Skin 10 ridge with a TPU lightguide).
+  # The seed's figures give no dimensions: height and length are assumed (finger-sized pad).
+  pad_height_mm: 15.0          # l in eq. 1, z = (l/theta)(1 - cos theta) (assumed)
+  pad_length_mm: 20.0          # contact length; slipping further drops the object (assumed)
+  # Tilt fit f(theta) = p1 theta + p2, theta in deg, RMSE 0.007148 over 0-10 deg (ch. II 2.2).
+  tilt_slope_per_deg: -0.03871
+  tilt_offset: 1.002
+  tilt_fit_deg: [0.0, 10.0]
+  tilt_fit_rmse: 0.007148
+  # The fit is extrapolated to 20 deg before a reading counts as invalid (assumed; it reaches
+  # zero intensity at 25.9 deg).
+  max_valid_tilt_deg: 20.0
+  # Intensity falls linearly with normal force over 1-5 N (ch. I 3, Fig. 5c); the slope is not
+  # printed: 4 %/N assumed (a 20 % drop at 5 N, the scale of Fig. 5b).
+  force_slope_per_n: 0.04
+  force_linear_n: [1.0, 5.0]
+  bandwidth_hz: 3.0            # responds up to 3 Hz (ch. I 3, Fig. 5f)
+  rate_hz: 200.0               # moving-averaged at about 200 Hz by the board (ch. II 4.2)
+  noise_std: 0.002             # assumed: below the fit RMSE 0.007, which includes misfit
+  contact:
+    # LuGre pad/object contact (eq. 2). The seed's Table 3 values (sigma0 15 N/m, sigma3
+    # 10 N s/m) are for its normalised simulation; for a 300-500 g bottle these are assumed:
+    # sigma0 makes the 500 g bottle tilt the pad ~6 deg (inside the 0-10 deg fit), sigma1 damps
+    # the object on the pads at ~0.4 of critical, mu_static is Table 3's mu = 1.5 (tacky
+    # silicone), mu_coulomb and the Stribeck velocity are assumed.
+    sigma0_n_per_m: 3000.0
+    sigma1_n_s_per_m: 20.0
+    sigma2_n_s_per_m: 2.0
+    mu_static: 1.5
+    mu_coulomb: 1.2
+    stribeck_velocity_mm_s: 2.0
+
+gripper:
+  # Two-finger gripper carrying a tactile pad on each jaw (ch. II 4.2: Robotiq 2F-85).
+  model: Robotiq 2F-85
+  # Commands are clamped to 0.5-5 N: a grasp is never opened by the controller, and the pad's
+  # force calibration is linear only up to 5 N (ch. I 3). (assumed limits)
+  force_limits_n: [0.5, 5.0]
+  bandwidth_hz: 5.0            # force command to pad force (assumed)
+  pad_normal_stiffness_n_per_mm: 3.0   # silicone pad squeeze (assumed, Shore 10A, 15 mm thick)
+  force_noise_n: 0.02          # the gripper's force reading (assumed)
+  control_hz: 6.0              # the seed commanded the gripper at 6 Hz (ch. II 4.2)

@@ -1,0 +1,171 @@
+"""LuGre friction between a tactile pad and a grasped object (seed ch. II, eqs. 2-5).
+
+Numpy only. Two levels of the same model:
+
+- the full LuGre bristle model the seed builds on (its refs. 46-48): a bristle state ``z`` with
+  ``z' = v - sigma0 |v| z / g(v)``, ``g(v) = F_n (mu_c + (mu_s - mu_c) exp(-(v/v_s)^2))`` and the
+  friction force of eq. 2, ``F = sigma0 z + sigma1 z' + sigma2 v``. :class:`GraspContact`
+  integrates it, together with the grasped object's fall (eq. 3, ``m v' = m g - F_c`` with one
+  pad on each jaw), by a semi-implicit step that is stable at any fixed step: the stiff linear
+  parts (bristle spring, damping, viscous term) are implicit, only the bristle's nonlinear
+  relaxation rate ``sigma0 |v| / g`` is taken from the start of the step;
+- the seed's reduced plant (eqs. 3-5), where the object sticks to the bristle (``v = z'``) and
+  the friction equals ``mu F_n`` with ``F_n = k y + alpha``:
+  ``z' = -(sigma0/sigma3) z + (mu k / sigma3) y + mu alpha / sigma3``, written as eq. 6,
+  ``x' = a x + b (u - Theta)``, by :func:`reduced_plant`.
+
+Units are SI inside (m, m/s, N); the config gives the Stribeck velocity in mm/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from rig.config import LuGreContactConfig
+
+#: Standard gravity, m/s^2.
+GRAVITY_M_S2 = 9.81
+
+
+@dataclass(frozen=True)
+class LuGreParams:
+    """LuGre parameters in SI units (``sigma*`` in N/m and N s/m, ``v_s`` in m/s)."""
+
+    sigma0: float
+    sigma1: float
+    sigma2: float
+    mu_static: float
+    mu_coulomb: float
+    stribeck_velocity_m_s: float
+
+    @classmethod
+    def from_config(cls, cfg: LuGreContactConfig) -> LuGreParams:
+        """Read ``rig.tactile.contact`` (Stribeck velocity given there in mm/s)."""
+        return cls(
+            sigma0=cfg.sigma0_n_per_m,
+            sigma1=cfg.sigma1_n_s_per_m,
+            sigma2=cfg.sigma2_n_s_per_m,
+            mu_static=cfg.mu_static,
+            mu_coulomb=cfg.mu_coulomb,
+            stribeck_velocity_m_s=cfg.stribeck_velocity_mm_s * 1e-3,
+        )
+
+
+def friction_limit_n(v_m_s: float, normal_force_n: float, p: LuGreParams) -> float:
+    """Stribeck curve ``g(v)``: the friction the contact can carry at sliding speed ``v``, N.
+
+    Examples
+    --------
+    >>> p = LuGreParams(3000.0, 20.0, 2.0, 1.5, 1.2, 0.002)
+    >>> round(friction_limit_n(0.0, 2.0, p), 6), round(friction_limit_n(1.0, 2.0, p), 6)
+    (3.0, 2.4)
+    """
+    s = v_m_s / p.stribeck_velocity_m_s
+    mu = p.mu_coulomb + (p.mu_static - p.mu_coulomb) * math.exp(-s * s)
+    return max(normal_force_n, 0.0) * mu
+
+
+def friction_force_n(z_m: float, zdot_m_s: float, v_m_s: float, p: LuGreParams) -> float:
+    """Eq. 2: ``F = sigma0 z + sigma1 z' + sigma2 v``, N."""
+    return p.sigma0 * z_m + p.sigma1 * zdot_m_s + p.sigma2 * v_m_s
+
+
+@dataclass
+class GraspContact:
+    """An object held between two identical LuGre pads, falling under gravity when it slips.
+
+    State: object velocity ``v`` relative to the jaws (positive downwards, m/s), its slip
+    ``s = integral of v`` (m) and the bristle deflection ``z`` of each pad (m; the pads are
+    symmetric, so one ``z`` serves both). The jaws press with ``normal_force_n`` each.
+
+    Examples
+    --------
+    A 300 g object held with 1.5 N per jaw (limit 2 x 1.5 x 1.5 = 4.5 N > 2.94 N) settles on the
+    bristles at ``z = m g / (2 sigma0)`` and does not slide:
+
+    >>> p = LuGreParams(3000.0, 20.0, 2.0, 1.5, 1.2, 0.002)
+    >>> c = GraspContact(p)
+    >>> for _ in range(3000):
+    ...     c.step(1e-3, mass_kg=0.3, normal_force_n=1.5)
+    >>> round(c.z_m * 1e3, 2), abs(c.v_m_s) < 1e-6
+    (0.49, True)
+    """
+
+    params: LuGreParams
+    z_m: float = 0.0
+    v_m_s: float = 0.0
+    slip_m: float = 0.0
+    zdot_m_s: float = 0.0
+    #: Friction force of one pad at the end of the last step, N.
+    friction_n: float = 0.0
+
+    def step(
+        self, dt_s: float, mass_kg: float, normal_force_n: float, extra_force_n: float = 0.0
+    ) -> None:
+        """Advance by ``dt_s`` under gravity plus ``extra_force_n`` (downwards, N).
+
+        Semi-implicit: with ``c = sigma0 |v_n| / g(v_n)`` from the start of the step, the bristle
+        update ``z1 = (z0 + dt v1) / (1 + dt c)`` and Newton's law
+        ``m (v1 - v0) / dt = m g + F_ext - 2 (sigma0 z1 + sigma1 (z1 - z0)/dt + sigma2 v1)`` are
+        linear in ``v1`` and solved exactly, so the stiff bristle spring and damping never make
+        the step unstable.
+        """
+        p = self.params
+        z0, v0 = self.z_m, self.v_m_s
+        g = friction_limit_n(v0, normal_force_n, p)
+        # With no normal force the bristle cannot hold anything: relax it completely.
+        c = p.sigma0 * abs(v0) / g if g > 1e-12 else 1.0 / dt_s * 1e6
+        r = 1.0 / (1.0 + dt_s * c)
+        # F1 = A + B v1 (one pad)
+        a_coef = p.sigma0 * r * z0 + p.sigma1 * (r - 1.0) * z0 / dt_s
+        b_coef = p.sigma0 * r * dt_s + p.sigma1 * r + p.sigma2
+        load = mass_kg * GRAVITY_M_S2 + extra_force_n
+        v1 = (mass_kg * v0 + dt_s * (load - 2.0 * a_coef)) / (mass_kg + 2.0 * dt_s * b_coef)
+        z1 = r * (z0 + dt_s * v1)
+        self.zdot_m_s = (z1 - z0) / dt_s
+        self.friction_n = friction_force_n(z1, self.zdot_m_s, v1, p)
+        self.z_m, self.v_m_s = z1, v1
+        self.slip_m += dt_s * v1
+
+    def utilisation(self, normal_force_n: float) -> float:
+        """Share of the static friction limit the pads carry now (1: at breakaway)."""
+        limit = friction_limit_n(0.0, normal_force_n, self.params)
+        return abs(self.params.sigma0 * self.z_m) / limit if limit > 0 else math.inf
+
+
+@dataclass(frozen=True)
+class ReducedPlant:
+    """The seed's eq. 6, ``x' = a x + b (u - Theta)``, from the gripper model of eqs. 3-5."""
+
+    a: float
+    b: float
+    theta: float
+
+    def rate(self, x: float, u: float) -> float:
+        """``x'`` at state ``x`` (slip, m) and input ``u`` (grip displacement ``y``, m)."""
+        return self.a * x + self.b * (u - self.theta)
+
+
+def reduced_plant(sigma0: float, sigma3: float, k: float, mu: float, alpha: float) -> ReducedPlant:
+    """Eq. 5 as eq. 6: ``a = -sigma0/sigma3``, ``b = mu k / sigma3``, ``Theta = -alpha / k``.
+
+    Parameters
+    ----------
+    sigma0, sigma3
+        Contact stiffness (N/m) and lumped damping ``sigma3 = sigma1 + sigma2`` (N s/m), eq. 4.
+    k, mu, alpha
+        Gripper spring (N/m), friction coefficient, and the constant of ``F_n = k y + alpha``
+        (N), eq. 3.
+
+    Examples
+    --------
+    Table 3 (sigma0 15, sigma3 10, k 14, mu 1.5):
+
+    >>> p = reduced_plant(15.0, 10.0, 14.0, 1.5, 0.014)
+    >>> round(p.a, 4), round(p.b, 4), round(p.theta, 6)
+    (-1.5, 2.1, -0.001)
+    """
+    if sigma3 <= 0 or k <= 0:
+        raise ValueError(f"reduced_plant: sigma3 and k must be > 0, got {sigma3}, {k}")
+    return ReducedPlant(a=-sigma0 / sigma3, b=mu * k / sigma3, theta=-alpha / k)

@@ -1,0 +1,143 @@
+"""Model reference adaptive control with the integral reference term (seed ch. II, eqs. 6-17).
+
+Numpy-free (plain floats: one scalar state). The plant is eq. 6, ``x' = a x + b (u - Theta)``
+with ``a``, ``b``, ``Theta`` unknown (only the sign of ``b`` is needed). There is no reference
+command; instead the integral state ``x_I' = r - x'`` with ``r = 0`` (so ``x_I`` is minus the
+slip since the start) drives the reference model (eq. 7)
+
+    x_m' = a_m x_m + b_m x_I,
+
+and the control (eq. 8) and adaptive laws (eq. 17, written for either sign of ``b``) are
+
+    u = k_x x + k_I x_I + Theta_hat,
+    k_x' = -gamma_1 sgn(b) e x,   k_I' = -gamma_2 sgn(b) e x_I,   Theta_hat' = -gamma_3 sgn(b) e,
+
+with ``e = x - x_m`` (eq. 10). The seed's Lyapunov function (eq. 14) carries ``b`` as a weight,
+which needs ``b > 0``; with ``|b|`` there and ``sgn(b)`` in the laws the same proof holds for
+``b < 0``, the case of a gripper whose extra force slows the slip. The matching condition
+(eq. 11) ``a_m = a + b k_x``, ``b_m = b k_I`` links the reference model to nominal gains.
+
+The laws are integrated at the controller's period (explicit Euler for the gains, as a
+sampled-data implementation does; the reference model semi-implicitly so any period is stable).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class MRACGains:
+    """Reference model, adaptation rates and initial gains of one MRAC.
+
+    Attributes
+    ----------
+    a_m, b_m
+        Reference model (eq. 7); ``a_m < 0``.
+    gamma
+        Adaptation rates ``(gamma_1, gamma_2, gamma_3)`` for ``k_x``, ``k_I``, ``Theta_hat``.
+    k_x0, k_i0, theta0
+        Initial adaptive gains (Table 3: ``k_x(0) = -0.7619``).
+    b_sign
+        Sign of the plant's input gain ``b`` (the one thing MRAC must know).
+    dead_zone
+        Adaptation pauses while ``|e|`` is below this (robust MRAC against sensor noise; 0 for
+        the seed's noiseless simulation).
+    """
+
+    a_m: float
+    b_m: float
+    gamma: tuple[float, float, float]
+    k_x0: float = 0.0
+    k_i0: float = 0.0
+    theta0: float = 0.0
+    b_sign: int = 1
+    dead_zone: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.a_m < 0:
+            raise ValueError(f"MRAC: a_m must be < 0 (a stable reference model), got {self.a_m}")
+        if self.b_sign not in (-1, 1):
+            raise ValueError(f"MRAC: b_sign must be -1 or 1, got {self.b_sign}")
+        if len(self.gamma) != 3 or min(self.gamma) <= 0:
+            raise ValueError(f"MRAC: gamma must be three rates > 0, got {self.gamma}")
+        if self.dead_zone < 0:
+            raise ValueError(f"MRAC: dead_zone must be >= 0, got {self.dead_zone}")
+
+
+def matched_reference(a: float, b: float, k_x: float, k_i: float) -> tuple[float, float]:
+    """Eq. 11: the reference model ``(a_m, b_m) = (a + b k_x, b k_I)`` of nominal gains.
+
+    Examples
+    --------
+    Table 3's plant (``a = -1.5``, ``b = 2.1``) with ``k_x = -0.7619``:
+
+    >>> a_m, b_m = matched_reference(-1.5, 2.1, -0.7619, 0.0)
+    >>> round(a_m, 4), b_m
+    (-3.1, 0.0)
+    """
+    return a + b * k_x, b * k_i
+
+
+class MRAC:
+    """The adaptive controller's state; one :meth:`step` per control period.
+
+    Parameters
+    ----------
+    gains
+        :class:`MRACGains`.
+    x0
+        First measurement of the state; the reference model starts there (``e(0) = 0``) and the
+        integral state at 0.
+
+    Examples
+    --------
+    >>> ctl = MRAC(MRACGains(a_m=-3.1, b_m=0.0, gamma=(10.5, 10.5, 10.5), k_x0=-0.7619), x0=1e-3)
+    >>> round(ctl.step(1e-3, dt_s=1e-3) * 1e3, 4)  # u = k_x x at the start, in mm
+    -0.7619
+    """
+
+    def __init__(self, gains: MRACGains, x0: float) -> None:
+        self.gains = gains
+        self.x_prev = float(x0)
+        self.x_m = float(x0)
+        self.x_i = 0.0
+        self.k_x = gains.k_x0
+        self.k_i = gains.k_i0
+        self.theta = gains.theta0
+        self.e = 0.0
+
+    def command(self, x: float) -> float:
+        """Eq. 8 with the current gains: ``u = k_x x + k_I x_I + Theta_hat``."""
+        return self.k_x * x + self.k_i * self.x_i + self.theta
+
+    def step(self, x: float, dt_s: float, adapt: bool = True) -> float:
+        """Take measurement ``x``, update the integral state, gains and reference; return ``u``.
+
+        Parameters
+        ----------
+        x
+            The measured state (slip) now.
+        dt_s
+            Time since the previous step.
+        adapt
+            ``False`` freezes the gains this step (the caller does so while its command is
+            clamped, so the gains do not wind up against a limit they cannot pass).
+        """
+        if not math.isfinite(x):
+            raise ValueError(f"MRAC.step: state must be finite, got {x}")
+        g = self.gains
+        # x_I' = r - x' with r = 0, integrated exactly over the step.
+        self.x_i -= x - self.x_prev
+        self.x_prev = x
+        self.e = e = x - self.x_m
+        if adapt and abs(e) > g.dead_zone:
+            s = -g.b_sign * dt_s * e
+            self.k_x += g.gamma[0] * s * x
+            self.k_i += g.gamma[1] * s * self.x_i
+            self.theta += g.gamma[2] * s
+        u = self.command(x)
+        # Reference model, implicit in a_m: stable for any period.
+        self.x_m = (self.x_m + dt_s * g.b_m * self.x_i) / (1.0 - dt_s * g.a_m)
+        return u
