@@ -29,136 +29,35 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from rig.config import RANGE, ConfigError, RigConfig, from_dict, validate
-from rig.controllers.grasp_twin import BottleScenario, BottleWorld
-from rig.controllers.mrac import MRAC, MRACGains
+from rig.config import ConfigError, RigConfig
+from rig.controllers.grasp_params import (
+    CONTROLLERS,
+    SCENARIOS,
+    BottleScenario,
+    GraspParams,
+    mrac_gains,
+    parse_params,
+)
+from rig.controllers.grasp_table3 import run_table3
+from rig.controllers.grasp_twin import BottleWorld
+from rig.controllers.mrac import MRAC
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
 from rig.controllers.tactile import TactileCalibration
 
-CONTROLLERS = ("mrac", "slip", "none")
-SCENARIOS = ("table3", "bottle")
+__all__ = [
+    "CONTROLLERS",
+    "SCENARIOS",
+    "GraspParams",
+    "bottle_metrics",
+    "parse_params",
+    "run_closed_loop",
+]
 
-
-@dataclass
-class MRACSettings:
-    """``params.mrac``: reference model, rates and initial gains (units of the scenario)."""
-
-    a_m: float
-    b_m: float
-    gamma: list[float]
-    k_x0: float = 0.0
-    k_i0: float = 0.0
-    #: Initial Theta_hat; ``None``: the scenario's initial command (bottle: the initial grip).
-    theta0: float | None = None
-    b_sign: int = field(default=1, metadata={"choices": (-1, 1)})
-    dead_zone: float = field(default=0.0, metadata={"ge": 0.0})
-
-
-@dataclass
-class SlipSettings:
-    """``params.slip``: the compensation baseline."""
-
-    #: Squeeze per unit of new slip deformation, as a multiple of the pad's normal stiffness
-    #: (bottle: 1.0 squeezes the jaws by the slip the pad saw; table3: u += gain * dx).
-    gain: float = field(metadata={"ge": 0.0})
-    #: Deformation growth below this is noise, not slip (mm on the bottle, m on table3).
-    deadband: float = field(metadata={"ge": 0.0})
-
-
-@dataclass
-class Table3Scenario:
-    """``params.table3``: the seed's Table 3 simulation (SI units)."""
-
-    sigma0_n_per_m: float = field(metadata={"gt": 0.0})
-    sigma3_n_s_per_m: float = field(metadata={"gt": 0.0})
-    k_n_per_m: float = field(metadata={"gt": 0.0})
-    mu: float = field(metadata={"gt": 0.0})
-    #: F_n = k y + alpha (eq. 3); the seed does not give alpha.
-    alpha_n: float
-    x0_m: float
-    #: Input clamp (grip displacement), m.
-    u_limits_m: list[float] = field(metadata=RANGE)
-    #: |slip rate| below this counts as "reached zero", mm/s.
-    slip_rate_tol_mm_s: float = field(metadata={"gt": 0.0})
-
-
-@dataclass
-class WatchdogSettings:
-    """``params.watchdog``: when the tactile stream counts as stale or invalid."""
-
-    timeout_s: float = field(metadata={"gt": 0.0})
-    max_invalid: int = field(metadata={"ge": 0})
-
-
-@dataclass
-class FaultSettings:
-    """``params.fault``: inject a sensor fault (tests, demonstrations)."""
-
-    kind: str = field(default="none", metadata={"choices": ("none", "stale", "invalid")})
-    at_s: float = field(default=math.inf, metadata={"ge": 0.0})
-
-
-@dataclass
-class GraspParams:
-    """The ``params:`` mapping of ``configs/controller/grasp_*.yaml``, typed.
-
-    The block of the chosen scenario (``table3`` / ``bottle``) and of the chosen controller
-    (``mrac`` / ``slip``) must be given; no scenario number has a default in code.
-    """
-
-    controller: str = field(metadata={"choices": CONTROLLERS})
-    scenario: str = field(metadata={"choices": SCENARIOS})
-    duration_s: float = field(metadata={"gt": 0.0})
-    #: Physics step, s.
-    dt_s: float = field(metadata={"gt": 0.0})
-    watchdog: WatchdogSettings
-    #: Controller rate; ``None``: every physics step on table3, ``rig.gripper.control_hz`` on
-    #: the bottle.
-    control_hz: float | None = field(default=None, metadata={"gt": 0.0})
-    mrac: MRACSettings | None = None
-    slip: SlipSettings | None = None
-    table3: Table3Scenario | None = None
-    bottle: BottleScenario | None = None
-    fault: FaultSettings = field(default_factory=FaultSettings)
-
-    def __validate__(self, path: str) -> None:
-        for block in (self.controller, self.scenario):
-            if block in ("mrac", "slip", "table3", "bottle") and getattr(self, block) is None:
-                raise ConfigError(f"{path}.{block}: missing ({block!r} is selected)")
-        if self.mrac is not None:
-            if len(self.mrac.gamma) != 3:
-                raise ConfigError(f"{path}.mrac.gamma: three rates expected, got {self.mrac.gamma}")
-            if not self.mrac.a_m < 0:
-                raise ConfigError(f"{path}.mrac.a_m: must be < 0, got {self.mrac.a_m}")
-            if min(self.mrac.gamma) <= 0:
-                raise ConfigError(f"{path}.mrac.gamma: rates must be > 0, got {self.mrac.gamma}")
-
-
-def parse_params(params: dict[str, Any]) -> GraspParams:
-    """Type and check ``params``; errors name the key (``params.mrac.a_m: must be < 0``)."""
-    typed = from_dict(GraspParams, dict(params), "params")
-    return validate(typed, "params")
-
-
-def _gains(s: MRACSettings, theta0: float) -> MRACGains:
-    g = s.gamma
-    return MRACGains(
-        a_m=s.a_m,
-        b_m=s.b_m,
-        gamma=(float(g[0]), float(g[1]), float(g[2])),
-        k_x0=s.k_x0,
-        k_i0=s.k_i0,
-        theta0=theta0 if s.theta0 is None else s.theta0,
-        b_sign=s.b_sign,
-        dead_zone=s.dead_zone,
-    )
-
-
+#: Called with the time of every control step.
 StepHook = Callable[[float], None]
 
 
@@ -191,8 +90,6 @@ def run_closed_loop(
     """
     p = parse_params(params)
     if p.scenario == "table3":
-        from rig.controllers.grasp_table3 import run_table3
-
         return run_table3(p, step_hook)
     if rig_cfg.tactile is None or rig_cfg.gripper is None:
         raise ConfigError(
@@ -292,7 +189,7 @@ def _run_bottle(
                         z0 = z_prev = z_now
                         if p.controller == "mrac":
                             assert p.mrac is not None
-                            ctl = MRAC(_gains(p.mrac, command), x0=0.0)
+                            ctl = MRAC(mrac_gains(p.mrac, command), x0=0.0)
                     x = z_now - z0
                     raw = command
                     if p.controller == "mrac":

@@ -14,18 +14,18 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rig.controllers.grasp_params import mrac_gains
 from rig.controllers.lugre import reduced_plant
 from rig.controllers.mrac import MRAC
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
 
 if TYPE_CHECKING:
-    from rig.controllers.grasp import GraspParams, StepHook
+    from rig.controllers.grasp import StepHook
+    from rig.controllers.grasp_params import GraspParams
 
 
 def run_table3(p: GraspParams, step_hook: StepHook | None = None) -> ControlRun:
     """Run ``p.controller`` on the Table 3 plant for ``p.duration_s``; see the module notes."""
-    from rig.controllers.grasp import _gains
-
     sc = p.table3
     assert sc is not None
     plant = reduced_plant(sc.sigma0_n_per_m, sc.sigma3_n_s_per_m, sc.k_n_per_m, sc.mu, sc.alpha_n)
@@ -39,7 +39,7 @@ def run_table3(p: GraspParams, step_hook: StepHook | None = None) -> ControlRun:
     tr = {k: np.full(n, np.nan) for k in names}
     t_arr = np.arange(n) * dt
     x = sc.x0_m
-    ctl = MRAC(_gains(p.mrac, 0.0), x0=x) if p.controller == "mrac" and p.mrac else None
+    ctl = MRAC(mrac_gains(p.mrac, 0.0), x0=x) if p.controller == "mrac" and p.mrac else None
     u, clamped, n_clamped = 0.0, False, 0
     x_prev = x
     # Exact step of x' = a x + b (u - Theta) with u held: x1 = e^{a dt} x0 + (e^{a dt}-1)/a b(u-T).
