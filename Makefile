@@ -73,3 +73,7 @@ format: $(STAMP) ## Apply ruff formatting and safe fixes
 .PHONY: clean
 clean: ## Remove generated data, outputs and reports (keeps .venv and models/)
 	rm -rf data/raw/*.mcap data/interim/* data/processed/*.parquet outputs multirun reports
+
+.PHONY: grasp-report
+grasp-report: $(STAMP) ## Anti-slip grasping vs the seed (Table 3, bottle): plots + table in reports/grasp/
+	$(PY) -m pipeline.grasp_report $(ARGS)

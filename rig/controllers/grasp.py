@@ -57,8 +57,8 @@ __all__ = [
     "run_closed_loop",
 ]
 
-#: Called with the time of every control step.
-StepHook = Callable[[float], None]
+#: Called with the physics step index and time of every control step (the runner's progress).
+StepHook = Callable[[int, float], None]
 
 
 def run_closed_loop(
@@ -66,7 +66,7 @@ def run_closed_loop(
     rig_cfg: RigConfig,
     seed: int,
     *,
-    step_hook: StepHook | None = None,
+    on_step: StepHook | None = None,
 ) -> ControlRun:
     """Run one grasping controller closed loop on the twin.
 
@@ -78,9 +78,9 @@ def run_closed_loop(
         The rig; the bottle scenario reads ``rig_cfg.tactile`` and ``rig_cfg.gripper``.
     seed
         Seeds the sensor and force-reading noise.
-    step_hook
-        Called with the time at every control step (a progress display, or a test raising
-        ``KeyboardInterrupt``).
+    on_step
+        Called as ``on_step(step, t_s)`` at every control step (the runner's progress bar,
+        or a test raising ``KeyboardInterrupt``).
 
     Returns
     -------
@@ -90,16 +90,16 @@ def run_closed_loop(
     """
     p = parse_params(params)
     if p.scenario == "table3":
-        return run_table3(p, step_hook)
+        return run_table3(p, on_step)
     if rig_cfg.tactile is None or rig_cfg.gripper is None:
         raise ConfigError(
             "rig.tactile / rig.gripper: missing from the rig config (configs/rig/common.yaml)"
         )
-    return _run_bottle(p, rig_cfg, seed, step_hook)
+    return _run_bottle(p, rig_cfg, seed, on_step)
 
 
 def _run_bottle(
-    p: GraspParams, rig_cfg: RigConfig, seed: int, step_hook: StepHook | None
+    p: GraspParams, rig_cfg: RigConfig, seed: int, on_step: StepHook | None
 ) -> ControlRun:
     tac, grip = rig_cfg.tactile, rig_cfg.gripper
     assert tac is not None and grip is not None
@@ -173,8 +173,8 @@ def _run_bottle(
                     acc_n += 1
             if t + 1e-12 >= next_control and stopped is None:
                 next_control += period
-                if step_hook is not None:
-                    step_hook(t)
+                if on_step is not None:
+                    on_step(k, t)
                 reason = dog.check(t)
                 if reason is not None:
                     stopped = f"watchdog: {reason}; gripper holds {command:.3f} N"

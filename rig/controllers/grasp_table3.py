@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from rig.controllers.grasp_params import GraspParams
 
 
-def run_table3(p: GraspParams, step_hook: StepHook | None = None) -> ControlRun:
+def run_table3(p: GraspParams, on_step: StepHook | None = None) -> ControlRun:
     """Run ``p.controller`` on the Table 3 plant for ``p.duration_s``; see the module notes."""
     sc = p.table3
     assert sc is not None
@@ -51,8 +51,8 @@ def run_table3(p: GraspParams, step_hook: StepHook | None = None) -> ControlRun:
         for k in range(n):
             t = k * dt
             if k % every == 0:
-                if step_hook is not None:
-                    step_hook(t)
+                if on_step is not None:
+                    on_step(k, t)
                 dog.feed(t, math.isfinite(x))
                 reason = dog.check(t)
                 if reason is not None:

@@ -225,11 +225,11 @@ def test_a_stale_or_invalid_tactile_stream_stops_the_loop_holding_the_grip(
 
 @pytest.mark.parametrize("name", ["grasp_mrac", "grasp_table3"])
 def test_ctrl_c_returns_the_partial_run(rig_cfg: RigConfig, name: str) -> None:
-    def hook(t_s: float) -> None:
+    def hook(_step: int, t_s: float) -> None:
         if t_s >= 3.0:
             raise KeyboardInterrupt
 
-    run = run_closed_loop(_params(name, duration_s=10.0), rig_cfg, seed=0, step_hook=hook)
+    run = run_closed_loop(_params(name, duration_s=10.0), rig_cfg, seed=0, on_step=hook)
     assert run.stopped_reason == "interrupted"
     assert 2.5 < run.t_s[-1] < 3.0
     for trace in run.traces.values():

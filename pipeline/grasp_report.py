@@ -1,0 +1,220 @@
+"""Anti-slip grasping against the seed: its Fig. 13, Figs. 16-17 and a table, in ``reports/grasp/``.
+
+``python -m pipeline.grasp_report [rig.seed=3 ...]`` (or ``make grasp-report``) runs the four
+``configs/controller/grasp_*.yaml`` closed loops on the twin (the Table 3 simulation, and the
+bottle under MRAC, slip compensation and no control) and writes
+
+- ``fig13_table3.png``: slip ``x`` against the reference ``x_m``, the slip rate settling, and the
+  adapted ``Theta_hat`` against the plant's true ``Theta``;
+- ``fig16_17_bottle.png``: slip distance, slip rate (with the seed's +-0.2 mm/s band), the rate
+  the pad itself reports, grip force and bottle mass for the three controllers on one time axis;
+- ``grasp_report.md``: seed's figure | twin's value | within it?
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import hydra
+import matplotlib
+import yaml
+from omegaconf import DictConfig
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # after choosing the headless backend
+
+from pipeline.config import CONFIG_DIR, ConfigError, validate_config
+from rig.config import RigConfig
+from rig.controllers.grasp import run_closed_loop
+from rig.controllers.safety import ControlRun
+
+#: The configs this report runs (``configs/controller/<name>.yaml``).
+RUNS = ("grasp_table3", "grasp_mrac", "grasp_slip", "grasp_none")
+#: The seed's band for the slip rate under MRAC after the first impact (ch. II 4.2), mm/s.
+SEED_RATE_BAND_MM_S = 0.2
+#: The seed's settling time of the Table 3 simulation is "around 3 s"; read as 2-4.5 s.
+SEED_SETTLE_S = (2.0, 4.5)
+COLOURS = {"grasp_mrac": "tab:blue", "grasp_slip": "tab:orange", "grasp_none": "goldenrod"}
+
+
+@dataclass
+class Row:
+    figure: str
+    seed: str
+    twin: str
+    ok: bool
+
+
+def load_controller_params(name: str, config_dir: Path | str | None = None) -> dict[str, Any]:
+    """The ``params:`` mapping of ``configs/controller/<name>.yaml``."""
+    path = Path(config_dir or CONFIG_DIR) / "controller" / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"grasp_report: no controller config {path}")
+    doc = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(doc.get("params"), dict):
+        raise ConfigError(f"{path}: params: missing or not a mapping")
+    return doc["params"]
+
+
+def run_all(rig_cfg: RigConfig, seed: int) -> dict[str, ControlRun]:
+    """Every run of :data:`RUNS` on ``rig_cfg`` with noise seed ``seed``."""
+    return {name: run_closed_loop(load_controller_params(name), rig_cfg, seed) for name in RUNS}
+
+
+def rows_from_runs(runs: dict[str, ControlRun]) -> list[Row]:
+    """The seed's claims, each with the twin's figure and whether it holds."""
+    t3 = runs["grasp_table3"].metrics
+    mrac, slip, none = (runs[n].metrics for n in ("grasp_mrac", "grasp_slip", "grasp_none"))
+    lo, hi = SEED_SETTLE_S
+    band = SEED_RATE_BAND_MM_S
+
+    def _drop(m: dict[str, float]) -> str:
+        return f"dropped at {m['drop_time_s']:.1f} s" if m["dropped"] else "held"
+
+    return [
+        Row(
+            "Fig. 13: slip rate reaches zero",
+            "around 3 s",
+            f"{t3['settle_time_s']:.2f} s (x' within +-{t3['slip_rate_tol_mm_s']:g} mm/s)",
+            lo <= t3["settle_time_s"] <= hi,
+        ),
+        Row(
+            "Fig. 13: x tracks x_m",
+            "at the same time",
+            f"max abs(x - x_m) after settling "
+            f"{t3['tracking_max_abs_after_settle_mm'] * 1e3:.2f} um, "
+            f"RMSE over the run {t3['tracking_rmse_mm'] * 1e3:.1f} um",
+            t3["tracking_max_abs_after_settle_mm"] < 0.01,
+        ),
+        Row(
+            "Fig. 17: MRAC slip rate after the first impact",
+            f"within +-{band} mm/s",
+            f"max {mrac['max_abs_slip_rate_after_impact_mm_s']:.3f} mm/s, {_drop(mrac)}",
+            mrac["max_abs_slip_rate_after_impact_mm_s"] <= band and not mrac["dropped"],
+        ),
+        Row(
+            "Fig. 16: no control",
+            "slips until dropped (~20 s)",
+            f"{_drop(none)}, slip {none['slip_mm']:.1f} mm",
+            bool(none["dropped"]),
+        ),
+        Row(
+            "Figs. 16-17: slip compensation",
+            "between MRAC and no control",
+            f"max rate {slip['max_abs_slip_rate_after_impact_mm_s']:.3f} mm/s, slip "
+            f"{slip['slip_mm']:.2f} mm (MRAC {mrac['slip_mm']:.2f}), {_drop(slip)}",
+            mrac["slip_mm"] < slip["slip_mm"] < none["slip_mm"]
+            and mrac["max_abs_slip_rate_after_impact_mm_s"]
+            < slip["max_abs_slip_rate_after_impact_mm_s"],
+        ),
+    ]
+
+
+def plot_table3(run: ControlRun, path: Path) -> None:
+    """The seed's Fig. 13 on the twin."""
+    tr, t = run.traces, run.t_s
+    fig, ax = plt.subplots(3, 1, figsize=(7.0, 7.0), sharex=True)
+    ax[0].plot(t, tr["x_mm"], label="x (slip)")
+    ax[0].plot(t, tr["x_m_mm"], "--", color="0.3", label="x_m (reference)")
+    ax[0].set_ylabel("mm")
+    ax[1].plot(t, tr["slip_rate_mm_s"], label="x' (slip rate)")
+    tol = run.metrics["slip_rate_tol_mm_s"]
+    ax[1].axhspan(-tol, tol, color="tab:green", alpha=0.2, label=f"|x'| < {tol:g} mm/s")
+    settle = run.metrics["settle_time_s"]
+    if math.isfinite(settle):
+        for a in ax:
+            a.axvline(settle, color="tab:green", lw=0.8)
+    ax[1].set_ylabel("mm/s")
+    ax[2].plot(t, tr["theta_hat_mm"], label="Theta_hat")
+    ax[2].axhline(run.metrics["theta_true_mm"], ls="--", color="0.3", label="Theta (plant)")
+    ax[2].set_ylabel("mm")
+    ax[2].set_xlabel("t_s")
+    for a in ax:
+        a.legend(fontsize=8, loc="best")
+        a.grid(alpha=0.3)
+    fig.suptitle(f"Table 3 MRAC simulation: slip rate settles at {settle:.2f} s", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_bottle(runs: dict[str, ControlRun], path: Path) -> None:
+    """The seed's Figs. 16-17 on the twin: the three controllers on one time axis."""
+    fig, ax = plt.subplots(5, 1, figsize=(8.0, 12.0), sharex=True)
+    band = SEED_RATE_BAND_MM_S
+    ax[1].axhspan(-band, band, color="tab:green", alpha=0.15, label=f"+-{band} mm/s (seed)")
+    for name in ("grasp_none", "grasp_slip", "grasp_mrac"):  # MRAC drawn last, on top
+        run = runs[name]
+        tr, t, c = run.traces, run.t_s, COLOURS[name]
+        label = name.removeprefix("grasp_")
+        if run.metrics["dropped"]:
+            label += f" (dropped at {run.metrics['drop_time_s']:.1f} s)"
+        ax[0].plot(t, tr["slip_mm"], color=c, label=label)
+        ax[1].plot(t, tr["slip_rate_mm_s"], color=c, label=label)
+        ax[2].plot(t, tr["sensor_slip_rate_mm_s"], color=c, lw=0.8, label=label)
+        ax[3].plot(t, tr["grip_force_n"], color=c, label=label)
+        ax[4].plot(t, tr["mass_kg"], color=c, label=label)
+    ax[0].set_ylim(0.0, 5.0)
+    ax[0].set_ylabel("slip mm\n(true)")
+    ax[1].set_ylim(-4 * band, 4 * band)
+    ax[1].set_ylabel("slip rate mm/s\n(true)")
+    ax[2].set_ylim(-4 * band, 4 * band)
+    ax[2].set_ylabel("slip rate mm/s\n(pad, per step)")
+    ax[3].set_ylabel("grip N")
+    ax[4].set_ylabel("bottle kg")
+    ax[4].set_xlabel("t_s")
+    sc = load_controller_params("grasp_mrac")["bottle"]
+    t_imp = sc["pour_start_s"] + sc["impact_duration_s"]
+    for a in ax:
+        a.axvspan(sc["pour_start_s"], t_imp + sc["impact_settle_s"], color="0.85", alpha=0.6)
+        a.legend(fontsize=7, loc="upper left")
+        a.grid(alpha=0.3)
+    fig.suptitle("Bottle on the twin (grey: the first impact, excluded from the band)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(rig_cfg: RigConfig, seed: int, out: Path) -> list[Row]:
+    """Run everything, write the plots and ``grasp_report.md`` into ``out``; return the rows."""
+    out.mkdir(parents=True, exist_ok=True)
+    runs = run_all(rig_cfg, seed)
+    plot_table3(runs["grasp_table3"], out / "fig13_table3.png")
+    plot_bottle(runs, out / "fig16_17_bottle.png")
+    rows = rows_from_runs(runs)
+    lines = [
+        f"# Anti-slip grasping on the twin (seed {seed})",
+        "",
+        "Runs: `configs/controller/grasp_{table3,mrac,slip,none}.yaml`. "
+        "Plots: `fig13_table3.png`, `fig16_17_bottle.png`.",
+        "",
+        "| figure | seed | twin | holds |",
+        "|---|---|---|---|",
+    ]
+    lines += [f"| {r.figure} | {r.seed} | {r.twin} | {'yes' if r.ok else 'NO'} |" for r in rows]
+    (out / "grasp_report.md").write_text("\n".join(lines) + "\n")
+    return rows
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Write ``reports/grasp/``; return ``{figure: ok}`` plus the output folder."""
+    typed = validate_config(cfg)
+    out = Path(typed.paths.reports) / "grasp"
+    rows = write_report(typed.rig, typed.rig.seed, out)
+    for r in rows:
+        print(f"{'ok ' if r.ok else 'NO '} {r.figure}: {r.twin} (seed: {r.seed})")
+    return {"out_dir": str(out), **{r.figure: r.ok for r in rows}}
+
+
+@hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """Entry point: ``python -m pipeline.grasp_report [rig.seed=N]``."""
+    result = run(cfg)
+    print(f"wrote {result['out_dir']}/grasp_report.md and 2 plots")
+
+
+if __name__ == "__main__":
+    main()
