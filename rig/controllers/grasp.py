@@ -143,7 +143,7 @@ def _run_bottle(
     last_sample_t = -math.inf
     acc_sum, acc_n = 0.0, 0
     z0: float | None = None
-    z_prev: float | None = None
+    z_prev = math.nan
     z_now = math.nan
     sensor_rate = math.nan
     ctl: MRAC | None = None
@@ -176,6 +176,7 @@ def _run_bottle(
                 if on_step is not None:
                     on_step(k, t)
                 reason = dog.check(t)
+                avg = None
                 if reason is not None:
                     stopped = f"watchdog: {reason}; gripper holds {command:.3f} N"
                 elif acc_n:
@@ -183,18 +184,23 @@ def _run_bottle(
                     # pad, so a grip change is not mistaken for tilt.
                     a = 1.0 - math.exp(-period / tau_sensor)
                     force_est += a * (world.force_reading_n() - force_est)
-                    z_now = cal.reading(acc_sum / acc_n, force_est).deformation_mm
+                    avg = cal.reading(acc_sum / acc_n, force_est)
                     acc_sum, acc_n = 0.0, 0
+                    if not avg.valid:
+                        # Valid samples but an invalid mean (the force estimate moved): hold the
+                        # command this period and let the watchdog count it.
+                        dog.feed(t, False, avg.reason)
+                        avg = None
+                if avg is not None:
+                    z_now = avg.deformation_mm
                     if z0 is None:
                         z0 = z_prev = z_now
                         if p.controller == "mrac":
                             assert p.mrac is not None
                             ctl = MRAC(mrac_gains(p.mrac, command), x0=0.0)
-                    x = z_now - z0
                     raw = command
-                    if p.controller == "mrac":
-                        assert ctl is not None
-                        raw = ctl.step(x, period, adapt=not clamped)
+                    if ctl is not None:
+                        raw = ctl.step(z_now - z0, period, adapt=not clamped)
                         x_ref = ctl.x_m
                     elif p.slip is not None and p.controller == "slip":
                         dz = z_now - z_prev

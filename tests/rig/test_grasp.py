@@ -103,7 +103,11 @@ def test_table3_integral_gain_moves_the_rest_point_but_the_slip_still_stops(
     run = run_closed_loop(params, rig_cfg, seed=0)
     m = run.metrics
     assert m["settle_time_s"] < 6.0
-    assert m["final_x_mm"] > 0.1  # not back at zero: the integral term froze it
+    # Not back at zero: ideally x' = (a_m - b_m) x + b_m x(0), so x settles at
+    # b_m x(0) / (b_m - a_m) = 0.253 mm.
+    a_m = params["mrac"]["a_m"]
+    expected_mm = b * 0.5 * 1.0 / (b * 0.5 - a_m)
+    assert m["final_x_mm"] == pytest.approx(expected_mm, rel=0.02)
     assert m["tracking_max_abs_after_settle_mm"] < 0.01
 
 

@@ -70,7 +70,8 @@ def test_past_breakaway_it_slides_with_coulomb_and_viscous_friction(params: LuGr
 
 def test_the_semi_implicit_step_is_stable_and_converges_with_the_step(params: LuGreParams) -> None:
     fine = _hold(params, 0.4, 2.0, 1e-4, 1.0)
-    # 20 ms is ~2.5x the explicit-Euler limit of the bristle spring (2/omega, omega = 122 rad/s).
+    # 20 ms is 3x explicit Euler's limit for the damped bristle spring (2 zeta / omega = 6.7 ms
+    # with omega = sqrt(2 sigma0 / m) = 122 rad/s, zeta = 0.41).
     coarse = _hold(params, 0.4, 2.0, 2e-2, 1.0)
     assert np.isfinite(coarse.z_m) and abs(coarse.v_m_s) < 1e-3
     assert coarse.z_m == pytest.approx(fine.z_m, rel=0.01)
