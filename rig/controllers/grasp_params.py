@@ -1,8 +1,9 @@
 """The typed ``params:`` of ``configs/controller/grasp_*.yaml`` (see :mod:`rig.controllers.grasp`).
 
 Numpy-free. :func:`parse_params` builds :class:`GraspParams` from the yaml mapping and checks
-every bound, naming the key (``params.mrac.a_m: must be < 0, got 1.0``). No scenario number has
-a default here: they live in the yaml files.
+every bound, naming the key as the control stage composes it
+(``controller.params.mrac.a_m: must be < 0, got 1.0``). No scenario number has a default here:
+they live in the yaml files.
 """
 
 from __future__ import annotations
@@ -115,9 +116,9 @@ class GraspParams:
 
 
 def parse_params(params: dict[str, Any]) -> GraspParams:
-    """Type and check ``params``; errors name the key (``params.mrac.a_m: must be < 0``)."""
-    typed = from_dict(GraspParams, dict(params), "params")
-    return validate(typed, "params")
+    """Type and check ``params``; errors name the key (``controller.params.mrac.a_m: ...``)."""
+    typed = from_dict(GraspParams, dict(params), "controller.params")
+    return validate(typed, "controller.params")
 
 
 def mrac_gains(s: MRACSettings, theta0: float) -> MRACGains:

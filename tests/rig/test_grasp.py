@@ -246,15 +246,15 @@ def test_ctrl_c_returns_the_partial_run(rig_cfg: RigConfig, name: str) -> None:
     [
         (
             {"mrac": {"a_m": -2.0, "b_m": -2.0, "gamma": [1.0, 1.0, 1.0], "a_mm": 1}},
-            "params.mrac.a_mm: unknown key",
+            "controller.params.mrac.a_mm: unknown key",
         ),
-        ({"mrac": None}, "params.mrac: missing"),
+        ({"mrac": None}, "controller.params.mrac: missing"),
         (
             {"mrac": {"a_m": 1.0, "b_m": 0.0, "gamma": [1.0, 1.0, 1.0]}},
-            "params.mrac.a_m: must be < 0",
+            "controller.params.mrac.a_m: must be < 0",
         ),
-        ({"controller": "pid"}, "params.controller: must be one of"),
-        ({"bottle": None}, "params.bottle: missing"),
+        ({"controller": "pid"}, "controller.params.controller: must be one of"),
+        ({"bottle": None}, "controller.params.bottle: missing"),
     ],
 )
 def test_bad_params_name_the_key(rig_cfg: RigConfig, change: dict[str, Any], message: str) -> None:
