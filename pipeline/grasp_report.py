@@ -61,7 +61,13 @@ def load_controller_params(name: str, config_dir: Path | str | None = None) -> d
 
 def run_all(rig_cfg: RigConfig, seed: int) -> dict[str, ControlRun]:
     """Every run of :data:`RUNS` on ``rig_cfg`` with noise seed ``seed``."""
-    return {name: run_closed_loop(load_controller_params(name), rig_cfg, seed) for name in RUNS}
+    runs = {}
+    for name in RUNS:
+        try:
+            runs[name] = run_closed_loop(load_controller_params(name), rig_cfg, seed)
+        except ConfigError as exc:  # name the file as well as the key
+            raise ConfigError(f"configs/controller/{name}.yaml: {exc}") from exc
+    return runs
 
 
 def rows_from_runs(runs: dict[str, ControlRun]) -> list[Row]:

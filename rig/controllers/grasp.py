@@ -91,6 +91,13 @@ def run_closed_loop(
     p = parse_params(params)
     if p.scenario == "table3":
         return run_table3(p, on_step)
+    if rig_cfg.kind != "sim":
+        # No gripper driver exists yet: never let a hardware config believe it is in control.
+        model = rig_cfg.gripper.model if rig_cfg.gripper else "gripper"
+        raise ConfigError(
+            f"rig.kind: the bottle scenario runs on the twin only (rig=sim), got "
+            f"{rig_cfg.kind!r}; there is no driver for the {model} yet"
+        )
     if rig_cfg.tactile is None or rig_cfg.gripper is None:
         raise ConfigError(
             "rig.tactile / rig.gripper: missing from the rig config (configs/rig/common.yaml)"

@@ -268,3 +268,11 @@ def test_bottle_needs_the_tactile_and_gripper_sections(rig_cfg: RigConfig) -> No
     cfg.tactile = None
     with pytest.raises(ConfigError, match=r"rig\.tactile"):
         run_closed_loop(_params("grasp_mrac"), cfg, seed=0)
+
+
+def test_the_bottle_refuses_a_hardware_rig_it_has_no_driver_for() -> None:
+    hw = load_rig_config("hardware")
+    with pytest.raises(ConfigError, match="twin only"):
+        run_closed_loop(_params("grasp_mrac"), hw, seed=0)
+    # The Table 3 simulation needs no device and runs whatever the rig.
+    assert run_closed_loop(_params("grasp_table3"), hw, seed=0).stopped_reason is None
