@@ -90,6 +90,19 @@ class LinkLengthsMm:
 
 
 @dataclass
+class LinkMassesG:
+    """Mass of each link, base to tip, in grams (the same links as :class:`LinkLengthsMm`)."""
+
+    metacarpal: float = field(metadata=_positive())
+    proximal: float = field(metadata=_positive())
+    middle: float = field(metadata=_positive())
+    distal: float = field(metadata=_positive())
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.metacarpal, self.proximal, self.middle, self.distal)
+
+
+@dataclass
 class TendonGeometry:
     """Table 6: flexor triangle sides ``a``, ``b``, rest angle ``phi``; extensor arc ``r``."""
 
@@ -115,6 +128,17 @@ class FingerConfig:
     tendon_compliance_mm_per_n: float = field(metadata=_positive())
     #: Initial (pre-)tension range drawn per session (seed ch. V: 1-1.5 N).
     pretension_n: list[float] = field(metadata=RANGE)
+    #: Rigid-body model for the dynamics (``rig.controllers.dynamics``); ``None`` in configs
+    #: written before it existed, which then load but cannot build the dynamics.
+    link_masses_g: LinkMassesG | None = None
+    #: Each link is a uniform solid cylinder of this radius (its inertia model).
+    link_radius_mm: float | None = field(default=None, metadata=_positive())
+    #: Range of the seed's base joint theta1 (abduction about the palm normal, seed Fig. 26).
+    abduction_deg: list[float] | None = field(default=None, metadata=RANGE)
+    #: Moment arm that turns the tendon force limit into the abduction torque limit.
+    abduction_moment_arm_mm: float | None = field(default=None, metadata=_positive())
+    #: Gravity in the finger's base frame (x along the straight finger, -z towards the palm).
+    gravity_m_s2: list[float] | None = None
 
     def __validate__(self, path: str) -> None:
         for joint in JOINTS:
@@ -128,6 +152,10 @@ class FingerConfig:
         weights = self.coupling.as_tuple()
         if min(weights) < 0 or sum(weights) <= 0:
             raise ConfigError(f"{path}.coupling: weights must be >= 0 with a positive sum")
+        if self.gravity_m_s2 is not None and len(self.gravity_m_s2) != 3:
+            raise ConfigError(
+                f"{path}.gravity_m_s2: must be an [x, y, z] vector, got {self.gravity_m_s2!r}"
+            )
 
 
 @dataclass

@@ -27,6 +27,19 @@ finger:
   tendon_compliance_mm_per_n: 0.35
   # Initial tendon force 1-1.5 N, different per session (ch. V 5).
   pretension_n: [1.0, 1.5]
+  # Rigid-body dynamics (ch. IV, appendix A; rig.controllers.dynamics). The finger weighs 28 g in
+  # total (ch. IV 3); the split is assumed in proportion to the link lengths.
+  link_masses_g: {metacarpal: 10.2, proximal: 8.1, middle: 5.1, distal: 4.6}
+  # Each link is a uniform solid cylinder of this radius (assumed: the printed bones are ~16 mm wide).
+  link_radius_mm: 8.0
+  # The seed's 4-joint chain has a base joint theta1 in [-10, 10] deg (Fig. 26) that spreads the
+  # workspace out of the flexion plane (Figs. 26-28): read as abduction about the palm normal.
+  # The prototype has no such joint (fixed at 0); it exists in the dynamics only.
+  abduction_deg: [-10.0, 10.0]
+  # No tendon drives abduction on the prototype: its torque limit uses the MCP arm (assumed).
+  abduction_moment_arm_mm: 6.90
+  # Gravity in the base frame: finger horizontal, palm down (assumed bench layout).
+  gravity_m_s2: [0.0, 0.0, -9.81]
 
 motor:
   model: XL430-W250
