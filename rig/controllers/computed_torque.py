@@ -1,0 +1,205 @@
+"""Joint-space computed-torque control of the finger chain (seed ch. IV 2, eqs. 26-27, Fig. 29).
+
+``u = qdd_d - Kv edot - Kp e``, ``tau = M(q) u + C(q, qd) qd + N(q)`` with ``e = q - q_d``, run
+on the twin: the plant is the chain of :mod:`rig.controllers.dynamics` with link masses that
+differ from the controller's model by a seeded few per cent (``plant_mass_error``), every
+torque clamped to the tendon-force limit, the feedback watched for staleness.
+
+The seed's trajectory (Fig. 30): ``theta1 = theta4 = 0``, ``theta2 = theta3`` from 0 to 10 deg,
+i.e. abduction and DIP held at 0 while MCP and PIP flex to 10 deg. The seed gives no timing;
+here a minimum-jerk move over ``move_s`` then a hold. The seed reports a joint error under
+0.1 deg, which the tests assert.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rig.config import ConfigError, RigConfig
+from rig.controllers.dynamics import JOINT_NAMES, FingerDynamics, joint_limits_rad, torque_limits
+from rig.controllers.finger_sim import (
+    LoopParams,
+    LoopResult,
+    parse_params,
+    perturbed_plant,
+    quintic_profile,
+    run_loop,
+    split_loop_params,
+)
+from rig.controllers.safety import CommandLimits, ControlRun
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class ComputedTorqueParams(LoopParams):
+    """``params:`` of ``configs/controller/computed_torque.yaml``; joints in the seed's order."""
+
+    #: Reference start and end, deg, (abduction, MCP, PIP, DIP).
+    start_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
+    end_deg: list[float] = field(default_factory=lambda: [0.0, 10.0, 10.0, 0.0])
+    #: Hold at the start posture first, so the loop has settled when the move begins (the
+    #: seed's Fig. 30 starts from rest on the trajectory); tracking metrics exclude it.
+    settle_s: float = field(default=0.0, metadata={"ge": 0.0})
+    #: Time of the minimum-jerk move; the rest of ``duration_s`` holds the end posture.
+    move_s: float = field(default=1.5, metadata={"gt": 0.0})
+    #: PD gains of eq. 27 (acceleration per rad and per rad/s).
+    kp_1_s2: float = field(default=10000.0, metadata={"gt": 0.0})
+    kv_1_s: float = field(default=200.0, metadata={"ge": 0.0})
+    #: Integral gain on the joint error (not in the seed's eq. 27; 0 gives the seed's law).
+    ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0})
+
+    def __validate__(self, path: str) -> None:
+        for key in ("start_deg", "end_deg"):
+            if len(getattr(self, key)) != len(JOINT_NAMES):
+                raise ConfigError(f"{path}.{key}: four angles (abd, mcp, pip, dip) expected")
+
+
+def joint_reference(
+    t_s: FloatArray | float,
+    start_rad: FloatArray,
+    end_rad: FloatArray,
+    move_s: float,
+    settle_s: float = 0.0,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Reference position, velocity and acceleration, each ``(len(t_s), 4)``.
+
+    Holds ``start_rad`` until ``settle_s``, moves by minimum jerk over ``move_s``, then holds.
+    """
+    s, sd, sdd = quintic_profile(np.atleast_1d(t_s) - settle_s, move_s)
+    delta = end_rad - start_rad
+    return (
+        start_rad + s[:, None] * delta,
+        sd[:, None] * delta,
+        sdd[:, None] * delta,
+    )
+
+
+def computed_torque(
+    model: FingerDynamics,
+    q_rad: FloatArray,
+    qd_rad_s: FloatArray,
+    q_ref_rad: FloatArray,
+    qd_ref_rad_s: FloatArray,
+    qdd_ref_rad_s2: FloatArray,
+    kp_1_s2: float,
+    kv_1_s: float,
+    ki_1_s3: float = 0.0,
+    e_int_rad_s: FloatArray | float = 0.0,
+) -> FloatArray:
+    """Eq. 27: ``tau = M(q) (qdd_d - Kv edot - Kp e - Ki int e) + C(q, qd) qd + N(q)`` in N m.
+
+    With ``ki_1_s3 = 0`` this is exactly the seed's law; the integral of the error
+    ``e_int_rad_s`` is kept by the caller.
+    """
+    e = q_rad - q_ref_rad
+    u = qdd_ref_rad_s2 - kv_1_s * (qd_rad_s - qd_ref_rad_s) - kp_1_s2 * e - ki_1_s3 * e_int_rad_s
+    return model.inverse_dynamics(q_rad, qd_rad_s, u)
+
+
+def simulate(
+    params: ComputedTorqueParams, rig_cfg: RigConfig, seed: int, **loop_kwargs: Any
+) -> tuple[LoopResult, FloatArray, list[CommandLimits], FingerDynamics]:
+    """Run the loop; return it, the reference at its instants (rad), torque limits, plant."""
+    model = FingerDynamics.from_config(rig_cfg.finger)
+    plant = perturbed_plant(model, params.plant_mass_error, np.random.default_rng(seed))
+    # Travel limits: the reference never leaves the joint ranges (abduction, operating ranges).
+    ranges = joint_limits_rad(rig_cfg)
+    travel = [CommandLimits(float(lo), float(hi)) for lo, hi in ranges]
+    start = np.array([travel[j].clamp(v)[0] for j, v in enumerate(np.radians(params.start_deg))])
+    end = np.array([travel[j].clamp(v)[0] for j, v in enumerate(np.radians(params.end_deg))])
+    limits = torque_limits(rig_cfg)
+    dt = 1.0 / params.control_hz
+    e_int = np.zeros(4)
+
+    def control(t: float, q: FloatArray, qd: FloatArray) -> FloatArray:
+        nonlocal e_int
+        q_ref, qd_ref, qdd_ref = (
+            a[0] for a in joint_reference(t, start, end, params.move_s, params.settle_s)
+        )
+        tau = computed_torque(
+            model, q, qd, q_ref, qd_ref, qdd_ref, params.kp_1_s2, params.kv_1_s,
+            params.ki_1_s3, e_int,
+        )  # fmt: skip
+        e_int = e_int + (q - q_ref) * dt
+        return tau
+
+    result = run_loop(
+        plant, control, start, np.zeros(4), split_loop_params(params), limits, **loop_kwargs
+    )
+    q_ref, _, _ = joint_reference(result.t_s, start, end, params.move_s, params.settle_s)
+    return result, q_ref, limits, plant
+
+
+def run_closed_loop(
+    params: dict[str, Any], rig_cfg: RigConfig, seed: int, **loop_kwargs: Any
+) -> ControlRun:
+    """The seed's computed-torque run on the twin, as a :class:`ControlRun`.
+
+    Parameters
+    ----------
+    params
+        ``params:`` of ``configs/controller/computed_torque.yaml``
+        (:class:`ComputedTorqueParams`).
+    rig_cfg
+        The rig: link lengths, masses, joint ranges, tendon force limit.
+    seed
+        Seeds the plant's mass error.
+    loop_kwargs
+        Passed to :func:`rig.controllers.finger_sim.run_loop` (``on_step``).
+
+    Returns
+    -------
+    ControlRun
+        Traces per joint (``<joint>_deg`` with ``<joint>_ref_deg``, ``tau_<joint>_nmm``), the
+        joint error, and metrics ``max_error_deg``, ``rms_error_deg``, per-joint maxima,
+        ``max_torque_fraction``, ``clamped_commands``, ``completed``.
+    """
+    p: ComputedTorqueParams = parse_params(ComputedTorqueParams, params, "computed_torque")
+    result, q_ref, limits, plant = simulate(p, rig_cfg, seed, **loop_kwargs)
+    q_deg, ref_deg = np.degrees(result.q_rad), np.degrees(q_ref)
+    err_all = q_deg - ref_deg
+    tracking = result.t_s >= p.settle_s
+    err = err_all[tracking]
+    abs_err = np.abs(err)
+    traces: dict[str, FloatArray] = {}
+    reference: dict[str, str] = {}
+    for j, name in enumerate(JOINT_NAMES):
+        traces[f"{name}_deg"] = q_deg[:, j]
+        traces[f"{name}_ref_deg"] = ref_deg[:, j]
+        reference[f"{name}_deg"] = f"{name}_ref_deg"
+    traces["error_deg"] = np.abs(err_all).max(axis=1) if len(err_all) else np.zeros(0)
+    for j, name in enumerate(JOINT_NAMES):
+        traces[f"tau_{name}_nmm"] = result.tau_nm[:, j] * 1e3
+    tau_max = np.array([lim.high for lim in limits])
+    metrics: dict[str, float] = {
+        "max_error_deg": float(abs_err.max()) if abs_err.size else float("nan"),
+        "rms_error_deg": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
+        "final_error_deg": float(abs_err[-1].max()) if abs_err.size else float("nan"),
+        **{
+            f"max_error_{name}_deg": float(abs_err[:, j].max()) if abs_err.size else float("nan")
+            for j, name in enumerate(JOINT_NAMES)
+        },
+        "max_settle_error_deg": float(np.abs(err_all[~tracking]).max())
+        if (~tracking).any()
+        else 0.0,
+        "max_torque_fraction": float((np.abs(result.tau_nm) / tau_max).max())
+        if result.tau_nm.size
+        else 0.0,
+        "clamped_commands": float(result.n_clamped),
+        "duration_s": float(result.t_s[-1]) if result.t_s.size else 0.0,
+        "completed": float(result.stopped_reason is None),
+    }
+    return ControlRun(
+        name="computed_torque",
+        t_s=result.t_s,
+        traces=traces,
+        metrics=metrics,
+        stopped_reason=result.stopped_reason,
+        reference=reference,
+        extra={"plant_masses_kg": list(plant.link_masses_kg)},
+    )

@@ -1,0 +1,312 @@
+"""Task-space control of the fingertip along the seed's surface (seed ch. IV 2, eqs. 28-29).
+
+The seed drives the tip along a path on the surface ``z = p1 x^2 + p2 x + p3`` with
+``p1 = -13.7, p2 = 0.003053, p3 = 0.072`` (metres, Fig. 32) by a computed-torque law in task
+space, ``F = M~ u + C~ xdot + N~`` with ``u = xdd_d - Kv edot - Kp e``, and joint torques
+``tau = J^T G^+ F + J^T f_N`` with the internal force ``f_N = 0``. Here the "object" is the
+fingertip point itself (``G = I``), so ``M~ = (J M^-1 J^T)^-1`` is the operational-space
+inertia; the chain has four joints for three task coordinates, so the remaining joint motion is
+held near a posture in the null space (dynamically consistent), which the seed leaves open.
+
+The seed's frame is not given with the figures. Its surface passes through this finger's
+workspace only if the seed's ``z`` points to the palm side, into the curl (the tip's ``z`` is
+70 mm to the palm at ``x`` = 10-35 mm from the base); the seed frame is therefore the base frame
+turned half a turn about ``x``: ``(x, y, z)_base = (x, -y, -z)_seed``. With the operating
+ranges the tip reaches the surface for ``x`` in about 17.5-32.5 mm; the default path goes from
+20 to 30 mm and back (``x_range_m``), optionally with a sideways ``y`` swing that uses the
+abduction joint. Traces and errors are reported in the seed's frame, as its Figs. 33-35.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rig.config import RANGE, ConfigError, RigConfig
+from rig.controllers.dynamics import JOINT_NAMES, FingerDynamics, joint_limits_rad, torque_limits
+from rig.controllers.finger_sim import (
+    LoopParams,
+    LoopResult,
+    parse_params,
+    perturbed_plant,
+    run_loop,
+    split_loop_params,
+)
+from rig.controllers.safety import CommandLimits, ControlRun
+
+FloatArray = NDArray[np.float64]
+
+#: Seed frame -> base frame (half a turn about x; see the module docstring).
+SEED_TO_BASE = np.diag([1.0, -1.0, -1.0])
+
+
+@dataclass
+class TaskSpaceParams(LoopParams):
+    """``params:`` of ``configs/controller/task_space.yaml``."""
+
+    #: Surface ``z = p1 x^2 + p2 x + p3`` in the seed frame, metres (Fig. 32).
+    surface_p: list[float] = field(default_factory=lambda: [-13.7, 0.003053, 0.072])
+    #: The path's ``x`` goes from the first value to the second and back over ``period_s``.
+    x_range_m: list[float] = field(default_factory=lambda: [0.020, 0.030], metadata=RANGE)
+    #: Sideways excursion: ``y`` goes out to ``y_amplitude_m`` and back with ``x`` (abduction;
+    #: 0 keeps the path in the flexion plane).
+    y_amplitude_m: float = 0.0
+    period_s: float = field(default=3.0, metadata={"gt": 0.0})
+    #: Hold at the path start first, so the loop has settled; tracking metrics exclude it.
+    settle_s: float = field(default=0.3, metadata={"ge": 0.0})
+    #: Task-space gains (per m, per m/s, per m s); ``ki_1_s3 = 0`` is the seed's eq. 28.
+    kp_1_s2: float = field(default=7500.0, metadata={"gt": 0.0})
+    kv_1_s: float = field(default=150.0, metadata={"ge": 0.0})
+    ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0})
+    #: Null space: gain on the joint-range barrier (pushes every joint away from its operating
+    #: limits), and damping of the self-motion.
+    kn_1_s2: float = field(default=25.0, metadata={"ge": 0.0})
+    dn_1_s: float = field(default=10.0, metadata={"ge": 0.0})
+    #: Where the start-pose search begins (deg, abd/mcp/pip/dip); a curled posture.
+    posture_deg: list[float] = field(default_factory=lambda: [0.0, 76.0, 56.0, 58.0])
+
+    def __validate__(self, path: str) -> None:
+        if len(self.surface_p) != 3:
+            raise ConfigError(f"{path}.surface_p: three coefficients [p1, p2, p3] expected")
+        if len(self.posture_deg) != len(JOINT_NAMES):
+            raise ConfigError(f"{path}.posture_deg: four angles (abd, mcp, pip, dip) expected")
+
+
+def surface_z_m(x_m: FloatArray | float, p: list[float]) -> FloatArray:
+    """The seed's surface height ``p1 x^2 + p2 x + p3`` at ``x_m``."""
+    x = np.asarray(x_m, dtype=np.float64)
+    return p[0] * x**2 + p[1] * x + p[2]
+
+
+def path_reference(
+    t_s: FloatArray | float, params: TaskSpaceParams
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Desired tip position, velocity, acceleration in the seed frame, each ``(len(t), 3)``.
+
+    ``x`` follows a raised cosine from ``x_range_m[0]`` to ``[1]`` and back, ``y`` one from 0
+    to ``y_amplitude_m`` and back, ``z`` the surface; holds the start before ``settle_s`` and
+    the end after the period.
+    """
+    t = np.atleast_1d(np.asarray(t_s, dtype=np.float64)) - params.settle_s
+    moving = (t >= 0.0) & (t <= params.period_s)
+    phase = 2.0 * np.pi * np.clip(t, 0.0, params.period_s) / params.period_s
+    rate = 2.0 * np.pi / params.period_s
+    lo, hi = params.x_range_m
+    half = 0.5 * (hi - lo)
+    amp = params.y_amplitude_m
+    x = lo + half * (1.0 - np.cos(phase))
+    xd = np.where(moving, half * rate * np.sin(phase), 0.0)
+    xdd = np.where(moving, half * rate**2 * np.cos(phase), 0.0)
+    y = 0.5 * amp * (1.0 - np.cos(phase))
+    yd = np.where(moving, 0.5 * amp * rate * np.sin(phase), 0.0)
+    ydd = np.where(moving, 0.5 * amp * rate**2 * np.cos(phase), 0.0)
+    p1, p2, _ = params.surface_p
+    slope = 2.0 * p1 * x + p2
+    z = surface_z_m(x, params.surface_p)
+    zd = slope * xd
+    zdd = 2.0 * p1 * xd**2 + slope * xdd
+    return (
+        np.stack([x, y, z], axis=-1),
+        np.stack([xd, yd, zd], axis=-1),
+        np.stack([xdd, ydd, zdd], axis=-1),
+    )
+
+
+def range_barrier_rad(q_rad: FloatArray, ranges_rad: FloatArray) -> FloatArray:
+    """Descent direction of ``-sum log((q - lo)(hi - q))``, scaled by the half-range squared.
+
+    Near the middle of a range it is about ``-2 (q - mid)``; it grows without bound at the
+    limits, so a null-space motion along it keeps every joint inside its range.
+    """
+    lo, hi = ranges_rad[:, 0], ranges_rad[:, 1]
+    half = 0.5 * (hi - lo)
+    # Outside a range (never in a healthy run) the push is capped rather than undefined.
+    gap_lo = np.maximum(q_rad - lo, 0.02 * half)
+    gap_hi = np.maximum(hi - q_rad, 0.02 * half)
+    return -(half**2) * (1.0 / gap_hi - 1.0 / gap_lo)
+
+
+def solve_ik(
+    model: FingerDynamics,
+    target_base_m: FloatArray,
+    start_rad: FloatArray,
+    ranges_rad: FloatArray,
+    *,
+    iterations: int = 3000,
+    tol_rad: float = 1e-9,
+) -> FloatArray:
+    """Joint angles that put the tip at ``target_base_m`` with the joints as far inside
+    ``ranges_rad`` as the null space allows (Newton steps plus a null-space barrier)."""
+    q = start_rad.copy()
+    for _ in range(iterations):
+        err = target_base_m - model.tip_position(q)
+        jac = model.tip_jacobian(q)
+        pinv = jac.T @ np.linalg.inv(jac @ jac.T + 1e-12 * np.eye(3))
+        null = (np.eye(4) - pinv @ jac) @ range_barrier_rad(q, ranges_rad)
+        # Small null-space steps: the barrier is steep near the limits.
+        null *= min(0.05, 0.01 / max(float(np.linalg.norm(null)), 1e-12))
+        step = pinv @ err + null
+        q = q + step
+        if np.linalg.norm(step) < tol_rad:
+            break
+    return q
+
+
+def task_space_torque(
+    model: FingerDynamics,
+    q_rad: FloatArray,
+    qd_rad_s: FloatArray,
+    u_m_s2: FloatArray,
+    tau0_nm: FloatArray,
+) -> FloatArray:
+    """Eqs. 28-29 with ``G = I``, ``f_N = 0``: torques that give the tip the acceleration ``u``.
+
+    ``tau = J^T L (u - Jdot qd) + C qd + N + (I - J^T Jbar^T) tau0`` with the operational-space
+    inertia ``L = (J M^-1 J^T)^-1`` and ``Jbar = M^-1 J^T L``; ``tau0`` acts in the null space
+    only, so the tip's acceleration is ``u`` whatever it is.
+    """
+    m, cqd, n = model.terms(q_rad, qd_rad_s)
+    jac = model.tip_jacobian(q_rad)
+    m_inv = np.linalg.inv(m)
+    lam = np.linalg.inv(jac @ m_inv @ jac.T)
+    jbar = m_inv @ jac.T @ lam
+    tau_task = jac.T @ lam @ (u_m_s2 - model.tip_jacobian_dot_qd(q_rad, qd_rad_s))
+    return tau_task + cqd + n + (np.eye(4) - jac.T @ jbar.T) @ tau0_nm
+
+
+def run_closed_loop(
+    params: dict[str, Any], rig_cfg: RigConfig, seed: int, **loop_kwargs: Any
+) -> ControlRun:
+    """The seed's surface-following run on the twin, as a :class:`ControlRun`.
+
+    Parameters
+    ----------
+    params
+        ``params:`` of ``configs/controller/task_space.yaml`` (:class:`TaskSpaceParams`).
+    rig_cfg
+        The rig: link lengths, masses, joint ranges, tendon force limit.
+    seed
+        Seeds the plant's mass error.
+    loop_kwargs
+        Passed to :func:`rig.controllers.finger_sim.run_loop` (``on_step``).
+
+    Returns
+    -------
+    ControlRun
+        Tip traces ``x_mm``/``y_mm``/``z_mm`` with references, the tracking error and the
+        distance from the surface, joint angles and torques; metrics ``max_error_mm``,
+        ``rms_error_mm``, ``max_surface_residual_mm``, ``min_joint_margin_deg``, ...
+    """
+    p: TaskSpaceParams = parse_params(TaskSpaceParams, params, "task_space")
+    model = FingerDynamics.from_config(rig_cfg.finger)
+    plant = perturbed_plant(model, p.plant_mass_error, np.random.default_rng(seed))
+    ranges = joint_limits_rad(rig_cfg)
+    posture = np.radians(np.asarray(p.posture_deg, dtype=np.float64))
+    x0_seed, _, _ = path_reference(0.0, p)
+    q0 = solve_ik(model, SEED_TO_BASE @ x0_seed[0], posture, ranges)
+    reached = np.linalg.norm(model.tip_position(q0) - SEED_TO_BASE @ x0_seed[0])
+    outside = (q0 < ranges[:, 0]) | (q0 > ranges[:, 1])
+    if reached > 1e-6 or outside.any():
+        raise ConfigError(
+            f"controller 'task_space': the path start {np.round(x0_seed[0] * 1e3, 2)} mm (seed "
+            f"frame) is not reachable inside the joint ranges (best {np.degrees(q0).round(1)} "
+            f"deg, {reached * 1e3:.2f} mm off); change controller.params.x_range_m"
+        )
+    limits = torque_limits(rig_cfg)
+    dt = 1.0 / p.control_hz
+    e_int = np.zeros(3)
+
+    def control(t: float, q: FloatArray, qd: FloatArray) -> FloatArray:
+        nonlocal e_int
+        x_ref, xd_ref, xdd_ref = (SEED_TO_BASE @ a[0] for a in path_reference(t, p))
+        e = model.tip_position(q) - x_ref
+        edot = model.tip_jacobian(q) @ qd - xd_ref
+        u = xdd_ref - p.kv_1_s * edot - p.kp_1_s2 * e - p.ki_1_s3 * e_int
+        e_int = e_int + e * dt
+        # tau0 = M (I - J+ J) a0 makes the null-space acceleration exactly the Euclidean
+        # projection of a0 (the J-bar projector then leaves it unchanged), so the self-motion
+        # settles where the start-pose search does.
+        jac = model.tip_jacobian(q)
+        proj = np.eye(4) - np.linalg.pinv(jac) @ jac
+        a0 = p.kn_1_s2 * range_barrier_rad(q, ranges) - p.dn_1_s * qd
+        tau0 = model.mass_matrix(q) @ proj @ a0
+        return task_space_torque(model, q, qd, u, tau0)
+
+    # The hard stops bound travel on the flexion joints; abduction has only its range.
+    stops = np.radians(np.asarray(rig_cfg.finger.hard_stops_deg.as_array_like(), dtype=float))
+    travel = np.vstack([ranges[:1], stops[::-1]])
+    result = run_loop(
+        plant,
+        control,
+        q0,
+        np.zeros(4),
+        split_loop_params(p),
+        limits,
+        joint_ranges_rad=travel,
+        **loop_kwargs,
+    )
+    return _control_run(result, p, model, ranges, limits, plant)
+
+
+def _control_run(
+    result: LoopResult,
+    p: TaskSpaceParams,
+    model: FingerDynamics,
+    ranges: FloatArray,
+    limits: list[CommandLimits],
+    plant: FingerDynamics,
+) -> ControlRun:
+    tip_seed = np.array([SEED_TO_BASE @ model.tip_position(q) for q in result.q_rad])
+    tip_seed = tip_seed.reshape(-1, 3)
+    ref_seed, _, _ = path_reference(result.t_s, p)
+    ref_seed = ref_seed.reshape(-1, 3)
+    err_mm = (tip_seed - ref_seed) * 1e3
+    dist_mm = np.linalg.norm(err_mm, axis=1)
+    residual_mm = (tip_seed[:, 2] - surface_z_m(tip_seed[:, 0], p.surface_p)) * 1e3
+    tracking = result.t_s >= p.settle_s
+    q_deg = np.degrees(result.q_rad)
+    lo_deg, hi_deg = np.degrees(ranges[:, 0]), np.degrees(ranges[:, 1])
+    margin = np.minimum(q_deg - lo_deg, hi_deg - q_deg)
+    traces: dict[str, FloatArray] = {}
+    reference: dict[str, str] = {}
+    for a, axis in enumerate("xyz"):
+        traces[f"{axis}_mm"] = tip_seed[:, a] * 1e3
+        traces[f"{axis}_ref_mm"] = ref_seed[:, a] * 1e3
+        reference[f"{axis}_mm"] = f"{axis}_ref_mm"
+    traces["error_mm"] = dist_mm
+    traces["surface_residual_mm"] = residual_mm
+    for j, name in enumerate(JOINT_NAMES):
+        traces[f"{name}_deg"] = q_deg[:, j]
+    for j, name in enumerate(JOINT_NAMES):
+        traces[f"tau_{name}_nmm"] = result.tau_nm[:, j] * 1e3
+    tau_max = np.array([lim.high for lim in limits])
+
+    def peak(values: FloatArray) -> float:
+        return float(np.abs(values).max()) if values.size else float("nan")
+
+    metrics: dict[str, float] = {
+        "max_error_mm": peak(dist_mm[tracking]),
+        "rms_error_mm": float(np.sqrt(np.mean(dist_mm[tracking] ** 2)))
+        if tracking.any()
+        else float("nan"),
+        **{f"max_error_{axis}_mm": peak(err_mm[tracking, a]) for a, axis in enumerate("xyz")},
+        "max_surface_residual_mm": peak(residual_mm[tracking]),
+        "max_settle_error_mm": peak(dist_mm[~tracking]) if (~tracking).any() else 0.0,
+        "min_joint_margin_deg": float(margin.min()) if margin.size else float("nan"),
+        "max_torque_fraction": peak(result.tau_nm / tau_max) if result.tau_nm.size else 0.0,
+        "clamped_commands": float(result.n_clamped),
+        "duration_s": float(result.t_s[-1]) if result.t_s.size else 0.0,
+        "completed": float(result.stopped_reason is None),
+    }
+    return ControlRun(
+        name="task_space",
+        t_s=result.t_s,
+        traces=traces,
+        metrics=metrics,
+        stopped_reason=result.stopped_reason,
+        reference=reference,
+        extra={"q_rad": result.q_rad, "plant_masses_kg": list(plant.link_masses_kg)},
+    )
