@@ -7,6 +7,8 @@ defaults:
   - markers: default
   - model: seed
   - split: random
+  # Closed-loop controllers (configs/controller/): none unless chosen, `controller=<name>`.
+  - controller: null
   - _self_
 
 # One session name, or null for every session under paths.raw.

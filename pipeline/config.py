@@ -29,6 +29,7 @@ __all__ = [
     "CONFIG_DIR",
     "Config",
     "ConfigError",
+    "ControllerConfig",
     "compose",
     "register_configs",
     "validate_config",
@@ -180,6 +181,28 @@ class PathsConfig:
 
 
 @dataclass
+class ControllerConfig:
+    """A closed-loop controller (``configs/controller/*.yaml``, ``controller=<name>``).
+
+    ``module`` names a module under ``rig.controllers`` exposing
+    ``run_closed_loop(params, rig_cfg, seed) -> ControlRun``; ``params`` is handed to it as a
+    plain dict, and the controller types and checks it (naming ``controller.params.<key>``).
+    """
+
+    name: str
+    module: str
+    params: dict[str, Any] = field(default_factory=dict)
+
+    def __validate__(self, path: str) -> None:
+        if not self.module.isidentifier():
+            raise ConfigError(
+                f"{path}.module: must be a module name under rig.controllers, got {self.module!r}"
+            )
+        if not self.name or any(c in self.name for c in "/\\") or self.name.startswith("."):
+            raise ConfigError(f"{path}.name: {self.name!r} is not a plain name")
+
+
+@dataclass
 class Config:
     """Everything a stage sees, composed from ``configs/``."""
 
@@ -194,6 +217,8 @@ class Config:
     overwrite: bool = False
     #: Sessions the default data set is made of (``make all``).
     sessions: list[str] = field(default_factory=list)
+    #: The controller ``make control`` runs (``controller=<name>``); none unless chosen.
+    controller: ControllerConfig | None = None
 
 
 def register_configs() -> None:
@@ -223,7 +248,7 @@ def validate_config(cfg: DictConfig | dict[str, Any]) -> Config:
         data = cfg
     assert isinstance(data, dict)
     data = {k: v for k, v in data.items() if k != "hydra"}
-    for key in ("rig", "protocol", "markers", "model", "split"):
+    for key in ("rig", "protocol", "markers", "model", "split", "controller"):
         value = data.get(key)
         if isinstance(value, dict):
             missing = [k for k, v in value.items() if v == "???"]
@@ -232,7 +257,7 @@ def validate_config(cfg: DictConfig | dict[str, Any]) -> Config:
                     f"{key}.{missing[0]}: missing (set it with {key}.{missing[0]}=...)"
                 )
     typed = from_dict(Config, data, "")
-    for key in ("rig", "protocol", "markers", "model", "split", "paths"):
+    for key in ("rig", "protocol", "markers", "model", "split", "paths", "controller"):
         validate(getattr(typed, key), key)
     return typed
 
