@@ -155,10 +155,24 @@ class FingerDynamics:
         return out
 
     def chain_state(self, q_rad: ArrayLike) -> ChainState:
-        """Positions, orientations and Jacobians at ``q_rad`` (shape ``(4,)``)."""
+        """Positions, orientations and Jacobians at ``q_rad`` (shape ``(4,)``).
+
+        The last configuration's state is kept: a controller asks for M, J, Jdot and the tip
+        at the same ``q`` several times per cycle.
+        """
         q = np.asarray(q_rad, dtype=np.float64)
         if q.shape != (_N,):
             raise ValueError(f"q_rad: expected shape (4,) (abd, mcp, pip, dip), got {q.shape}")
+        key = q.tobytes()
+        cached = self.__dict__.get("_last_state")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        state = self._chain_state(q)
+        # A frozen dataclass: the cache bypasses __setattr__, as functools.cached_property does.
+        self.__dict__["_last_state"] = (key, state)
+        return state
+
+    def _chain_state(self, q: FloatArray) -> ChainState:
         # The PoE of eq. 20 in closed form for this chain: abduction Rz(q0), then three
         # parallel flexion axes, so link i is oriented Rz(q0) Ry(q1 + ... + qi).
         length = np.asarray(self.link_lengths_m)

@@ -135,7 +135,7 @@ def solve_ik(
     start_rad: FloatArray,
     ranges_rad: FloatArray,
     *,
-    iterations: int = 3000,
+    iterations: int = 1000,
     tol_rad: float = 1e-9,
 ) -> FloatArray:
     """Joint angles that put the tip at ``target_base_m`` with the joints as far inside

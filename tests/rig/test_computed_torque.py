@@ -1,0 +1,127 @@
+"""Computed-torque joint control on the twin (seed ch. IV 2, eq. 27, Fig. 30)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rig.config import ConfigError, default_rig
+from rig.controllers import computed_torque
+from rig.controllers.dynamics import JOINT_NAMES, torque_limits
+from tests.rig.controllers_support import controller_params
+
+#: The seed: "the manipulator follows well with the error less than 0.1 degree" (Fig. 30).
+SEED_ERROR_DEG = 0.1
+
+
+@pytest.fixture(scope="module")
+def default_runs() -> dict[int, computed_torque.ControlRun]:
+    params = controller_params("computed_torque")
+    return {seed: computed_torque.run_closed_loop(params, default_rig(), seed) for seed in (0, 1)}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_seed_trajectory_tracked_within_a_tenth_of_a_degree(
+    default_runs: dict[int, computed_torque.ControlRun], seed: int
+) -> None:
+    run = default_runs[seed]
+    assert run.stopped_reason is None
+    assert run.metrics["max_error_deg"] < SEED_ERROR_DEG
+    # The seed's trajectory was really followed: MCP and PIP end at 10 deg, abduction and DIP 0.
+    final = {name: run.traces[f"{name}_deg"][-1] for name in JOINT_NAMES}
+    assert final["mcp"] == pytest.approx(10.0, abs=0.01)
+    assert final["pip"] == pytest.approx(10.0, abs=0.01)
+    assert abs(final["abd"]) < 0.01 and abs(final["dip"]) < 0.01
+    # The plant differs from the model (seeded mass error), so the loop had something to reject.
+    assert run.metrics["max_settle_error_deg"] > 0.01
+
+
+def test_seeds_draw_different_plants(default_runs: dict[int, computed_torque.ControlRun]) -> None:
+    assert default_runs[0].extra["plant_masses_kg"] != default_runs[1].extra["plant_masses_kg"]
+    assert default_runs[0].metrics["max_error_deg"] != default_runs[1].metrics["max_error_deg"]
+
+
+def test_torques_stay_inside_the_tendon_limits(
+    default_runs: dict[int, computed_torque.ControlRun],
+) -> None:
+    limits = torque_limits(default_rig())
+    for run in default_runs.values():
+        for name, lim in zip(JOINT_NAMES, limits, strict=True):
+            assert np.abs(run.traces[f"tau_{name}_nmm"]).max() <= lim.high * 1e3 + 1e-9
+
+
+def test_seed_law_with_the_exact_model_meets_the_seed_figure() -> None:
+    # Eq. 27 as printed (no integral term) on a plant equal to the model, as in the seed.
+    params = controller_params("computed_torque", ki_1_s3=0.0, plant_mass_error=0.0)
+    run = computed_torque.run_closed_loop(params, default_rig(), 0)
+    assert run.stopped_reason is None
+    assert run.metrics["max_error_deg"] < SEED_ERROR_DEG
+
+
+def test_same_seed_same_numbers() -> None:
+    params = controller_params("computed_torque", duration_s=0.6)
+    a = computed_torque.run_closed_loop(params, default_rig(), 3)
+    b = computed_torque.run_closed_loop(params, default_rig(), 3)
+    assert a.metrics == b.metrics and np.isfinite(a.metrics["max_error_deg"])
+    np.testing.assert_array_equal(a.traces["dip_deg"], b.traces["dip_deg"])
+
+
+def test_demanding_reference_is_clamped_to_the_torque_limits() -> None:
+    # 60 deg of MCP in 50 ms needs far more than 5 N x 6.9 mm: the command saturates.
+    params = controller_params(
+        "computed_torque", end_deg=[0.0, 60.0, 0.0, 0.0], move_s=0.05, settle_s=0.0, duration_s=0.2
+    )
+    run = computed_torque.run_closed_loop(params, default_rig(), 0)
+    limit_nmm = torque_limits(default_rig())[1].high * 1e3
+    assert run.metrics["clamped_commands"] > 0
+    assert np.abs(run.traces["tau_mcp_nmm"]).max() == pytest.approx(limit_nmm)
+
+
+def test_reference_is_clamped_to_the_joint_ranges() -> None:
+    # Beyond the MCP operating range (80 deg): the reference stops at the range.
+    params = controller_params("computed_torque", end_deg=[0.0, 120.0, 0.0, 0.0], duration_s=0.1)
+    run = computed_torque.run_closed_loop(params, default_rig(), 0)
+    ref = run.traces["mcp_ref_deg"]
+    params_full = controller_params(
+        "computed_torque", end_deg=[0.0, 80.0, 0.0, 0.0], duration_s=0.1
+    )
+    ref_80 = computed_torque.run_closed_loop(params_full, default_rig(), 0).traces["mcp_ref_deg"]
+    np.testing.assert_allclose(ref, ref_80)
+
+
+@pytest.mark.parametrize(("kind", "message"), [("stale", "stale input"), ("invalid", "non-finite")])
+def test_feedback_fault_stops_the_motors(kind: str, message: str) -> None:
+    params = controller_params(
+        "computed_torque", duration_s=1.0, feedback_fault={"kind": kind, "start_s": 0.2}
+    )
+    run = computed_torque.run_closed_loop(params, default_rig(), 0)
+    assert run.stopped_reason is not None and message in run.stopped_reason
+    timeout = params["watchdog_timeout_s"]
+    assert 0.2 <= run.t_s[-1] <= 0.2 + timeout + 2.0 / params["control_hz"]
+    # The last command is zero torque on every joint: motors stopped.
+    assert all(run.traces[f"tau_{name}_nmm"][-1] == 0.0 for name in JOINT_NAMES)
+    assert run.metrics["completed"] == 0.0
+
+
+def test_ctrl_c_returns_what_was_recorded() -> None:
+    def interrupt(step: int, _t_s: float) -> None:
+        if step == 40:
+            raise KeyboardInterrupt
+
+    params = controller_params("computed_torque", duration_s=1.0)
+    run = computed_torque.run_closed_loop(params, default_rig(), 0, on_step=interrupt)
+    assert run.stopped_reason == "interrupted"
+    assert len(run.t_s) == 40
+    assert all(len(v) == 40 for v in run.traces.values())
+
+
+def test_unknown_param_is_named() -> None:
+    params = controller_params("computed_torque", kp=5.0)
+    with pytest.raises(ConfigError, match=r"computed_torque.*controller\.params\.kp: unknown key"):
+        computed_torque.run_closed_loop(params, default_rig(), 0)
+
+
+def test_bad_param_value_is_named() -> None:
+    params = controller_params("computed_torque", end_deg=[0.0, 10.0])
+    with pytest.raises(ConfigError, match=r"controller\.params\.end_deg: four angles"):
+        computed_torque.run_closed_loop(params, default_rig(), 0)
