@@ -56,6 +56,10 @@ twin-report: $(STAMP) ## Digital twin vs the seed's relations: plots + table in 
 markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="image=f.jpg [out=x.png] markers.tip.hue=[140,160]"
 	$(PY) -m pipeline.markers_tune $(ARGS)
 
+.PHONY: control
+control: $(STAMP) ## Run a controller closed-loop on the rig/twin: ARGS="controller=computed_torque" (reports/control/<name>/)
+	$(PY) -m pipeline.control $(ARGS)
+
 .PHONY: bench
 bench: $(STAMP) ## Run every benchmark in benchmarks/ (ratios against named baselines)
 	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done
