@@ -24,5 +24,7 @@ params:
   plant_mass_error: 0.05
   # Stop the motors when no valid joint state arrived for this long.
   watchdog_timeout_s: 0.01
+  # Stop when a joint is further than this past its hard stop (the model has no stops).
+  range_margin_deg: 0.5
   # Inject a feedback fault to see the stop path: {kind: stale|invalid, start_s: 0.5}.
   feedback_fault: null

@@ -26,4 +26,5 @@ params:
   substeps: 1
   plant_mass_error: 0.05
   watchdog_timeout_s: 0.01
+  range_margin_deg: 0.5
   feedback_fault: null

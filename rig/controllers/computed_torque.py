@@ -20,7 +20,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rig.config import ConfigError, RigConfig
-from rig.controllers.dynamics import JOINT_NAMES, FingerDynamics, joint_limits_rad, torque_limits
+from rig.controllers.dynamics import (
+    JOINT_NAMES,
+    FingerDynamics,
+    joint_limits_rad,
+    torque_limits,
+    travel_limits_rad,
+)
 from rig.controllers.finger_sim import (
     LoopParams,
     LoopResult,
@@ -129,7 +135,14 @@ def simulate(
         return tau
 
     result = run_loop(
-        plant, control, start, np.zeros(4), split_loop_params(params), limits, **loop_kwargs
+        plant,
+        control,
+        start,
+        np.zeros(4),
+        split_loop_params(params),
+        limits,
+        joint_ranges_rad=travel_limits_rad(rig_cfg),
+        **loop_kwargs,
     )
     q_ref, _, _ = joint_reference(result.t_s, start, end, params.move_s, params.settle_s)
     return result, q_ref, limits, plant

@@ -400,3 +400,12 @@ def joint_limits_rad(rig_cfg: RigConfig) -> FloatArray:
         raise ConfigError("rig.finger.abduction_deg: missing, the finger dynamics need it")
     op = finger.operating_deg
     return np.radians(np.array([finger.abduction_deg, op.mcp, op.pip, op.dip], dtype=np.float64))
+
+
+def travel_limits_rad(rig_cfg: RigConfig) -> FloatArray:
+    """Where a joint must never be ``(4, 2)`` in rad: abduction range, then the hard stops."""
+    finger = rig_cfg.finger
+    if finger.abduction_deg is None:
+        raise ConfigError("rig.finger.abduction_deg: missing, the finger dynamics need it")
+    st = finger.hard_stops_deg
+    return np.radians(np.array([finger.abduction_deg, st.mcp, st.pip, st.dip], dtype=np.float64))

@@ -55,6 +55,9 @@ class LoopParams:
     plant_mass_error: float = field(default=0.0, metadata={"ge": 0.0, "le": 0.5})
     #: Longest gap between valid feedback samples before the motors are stopped.
     watchdog_timeout_s: float = field(default=0.01, metadata={"gt": 0.0})
+    #: The chain model has no mechanical stops: a joint measured further than this past its
+    #: travel limits stops the run (the model no longer describes the finger).
+    range_margin_deg: float = field(default=0.5, metadata={"ge": 0.0})
     feedback_fault: FeedbackFault | None = None
 
 
@@ -131,7 +134,8 @@ def run_loop(
     limits
         One torque limit per joint, applied to every command.
     joint_ranges_rad
-        ``(4, 2)`` travel limits; a joint measured outside them stops the motors.
+        ``(4, 2)`` travel limits; a joint measured more than ``loop.range_margin_deg``
+        outside them stops the motors.
     on_step
         Called as ``on_step(step, t_s)`` at the top of every control period (progress, tests).
 
@@ -169,7 +173,8 @@ def run_loop(
                 watchdog.feed(t, bool(np.isfinite(q).all() and np.isfinite(qd).all()))
             reason = watchdog.check(t)
             if reason is None and joint_ranges_rad is not None:
-                reason = _range_violation(sample[0], joint_ranges_rad, t)
+                margin = np.radians(loop.range_margin_deg) * np.array([-1.0, 1.0])
+                reason = _range_violation(sample[0], joint_ranges_rad + margin, t)
             if reason is not None:
                 # Stop the motors: the last instant is recorded with zero torque.
                 ts.append(t)

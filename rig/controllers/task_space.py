@@ -26,7 +26,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rig.config import RANGE, ConfigError, RigConfig
-from rig.controllers.dynamics import JOINT_NAMES, FingerDynamics, joint_limits_rad, torque_limits
+from rig.controllers.dynamics import (
+    JOINT_NAMES,
+    FingerDynamics,
+    joint_limits_rad,
+    torque_limits,
+    travel_limits_rad,
+)
 from rig.controllers.finger_sim import (
     LoopParams,
     LoopResult,
@@ -235,9 +241,6 @@ def run_closed_loop(
         tau0 = model.mass_matrix(q) @ proj @ a0
         return task_space_torque(model, q, qd, u, tau0)
 
-    # The hard stops bound travel on the flexion joints; abduction has only its range.
-    stops = np.radians(np.asarray(rig_cfg.finger.hard_stops_deg.as_array_like(), dtype=float))
-    travel = np.vstack([ranges[:1], stops[::-1]])
     result = run_loop(
         plant,
         control,
@@ -245,7 +248,7 @@ def run_closed_loop(
         np.zeros(4),
         split_loop_params(p),
         limits,
-        joint_ranges_rad=travel,
+        joint_ranges_rad=travel_limits_rad(rig_cfg),
         **loop_kwargs,
     )
     return _control_run(result, p, model, ranges, limits, plant)

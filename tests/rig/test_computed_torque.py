@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -101,6 +103,20 @@ def test_feedback_fault_stops_the_motors(kind: str, message: str) -> None:
     # The last command is zero torque on every joint: motors stopped.
     assert all(run.traces[f"tau_{name}_nmm"][-1] == 0.0 for name in JOINT_NAMES)
     assert run.metrics["completed"] == 0.0
+
+
+def test_joint_past_its_stop_stops_the_run() -> None:
+    # A rig whose DIP stop sits at 5 deg, asked (within the 0-70 deg operating range) for 10.
+    rig = default_rig()
+    stops = dataclasses.replace(rig.finger.hard_stops_deg, dip=[0.0, 5.0])
+    rig = dataclasses.replace(rig, finger=dataclasses.replace(rig.finger, hard_stops_deg=stops))
+    params = controller_params(
+        "computed_torque", end_deg=[0.0, 0.0, 0.0, 10.0], settle_s=0.0, move_s=0.5, duration_s=0.6
+    )
+    run = computed_torque.run_closed_loop(params, rig, 0)
+    assert run.stopped_reason is not None and "joint dip" in run.stopped_reason
+    assert run.traces["dip_deg"][-1] == pytest.approx(5.5, abs=0.1)
+    assert run.traces["tau_dip_nmm"][-1] == 0.0
 
 
 def test_ctrl_c_returns_what_was_recorded() -> None:
