@@ -24,8 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rig.config import ConfigError, FingerConfig, RigConfig
-from rig.controllers.safety import CommandLimits
+from rig.config import ConfigError, FingerConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -357,55 +356,3 @@ def _christoffel_c(dm: FloatArray, qd: FloatArray) -> FloatArray:
     term2 = np.einsum("jik,k->ij", dm, qd)
     term3 = np.einsum("ikj,k->ij", dm, qd)
     return 0.5 * (term1 + term2 - term3)
-
-
-def rk4_step(
-    dyn: FingerDynamics, q_rad: FloatArray, qd_rad_s: FloatArray, tau_nm: FloatArray, dt_s: float
-) -> tuple[FloatArray, FloatArray]:
-    """One classical Runge-Kutta step of the chain under a constant torque (zero-order hold)."""
-
-    def f(q: FloatArray, qd: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return qd, dyn.forward_dynamics(q, qd, tau_nm)
-
-    k1q, k1v = f(q_rad, qd_rad_s)
-    k2q, k2v = f(q_rad + 0.5 * dt_s * k1q, qd_rad_s + 0.5 * dt_s * k1v)
-    k3q, k3v = f(q_rad + 0.5 * dt_s * k2q, qd_rad_s + 0.5 * dt_s * k2v)
-    k4q, k4v = f(q_rad + dt_s * k3q, qd_rad_s + dt_s * k3v)
-    q_next = q_rad + dt_s / 6.0 * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
-    qd_next = qd_rad_s + dt_s / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
-    return q_next, qd_next
-
-
-def torque_limits(rig_cfg: RigConfig) -> list[CommandLimits]:
-    """Per-joint torque limits in N m, in ``q`` order (abduction, MCP, PIP, DIP).
-
-    The tendon force stays under ``motor.max_tendon_force_n`` (5 N, seed ch. VI 2); through the
-    extensor arc radius ``r`` of Table 6 (the moment arm of either tendon, which agree within a
-    few per cent at the straight pose) that bounds each flexion torque to ``+-F_max r``. The
-    abduction joint has no tendon on the prototype: ``finger.abduction_moment_arm_mm`` (assumed).
-    """
-    finger = rig_cfg.finger
-    if finger.abduction_moment_arm_mm is None:
-        raise ConfigError("rig.finger.abduction_moment_arm_mm: missing, the torque limits need it")
-    f_max = rig_cfg.motor.max_tendon_force_n
-    r = finger.tendon.r_mm
-    arms_mm = (finger.abduction_moment_arm_mm, r.mcp, r.pip, r.dip)
-    return [CommandLimits(-f_max * a * 1e-3, f_max * a * 1e-3) for a in arms_mm]
-
-
-def joint_limits_rad(rig_cfg: RigConfig) -> FloatArray:
-    """Joint ranges ``(4, 2)`` in rad, ``q`` order: abduction, then the operating ranges."""
-    finger = rig_cfg.finger
-    if finger.abduction_deg is None:
-        raise ConfigError("rig.finger.abduction_deg: missing, the finger dynamics need it")
-    op = finger.operating_deg
-    return np.radians(np.array([finger.abduction_deg, op.mcp, op.pip, op.dip], dtype=np.float64))
-
-
-def travel_limits_rad(rig_cfg: RigConfig) -> FloatArray:
-    """Where a joint must never be ``(4, 2)`` in rad: abduction range, then the hard stops."""
-    finger = rig_cfg.finger
-    if finger.abduction_deg is None:
-        raise ConfigError("rig.finger.abduction_deg: missing, the finger dynamics need it")
-    st = finger.hard_stops_deg
-    return np.radians(np.array([finger.abduction_deg, st.mcp, st.pip, st.dip], dtype=np.float64))

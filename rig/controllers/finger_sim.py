@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rig.config import ConfigError, from_dict, validate
-from rig.controllers.dynamics import JOINT_NAMES, FingerDynamics, rk4_step
+from rig.controllers.dynamics import JOINT_NAMES, FingerDynamics
 from rig.controllers.safety import CommandLimits, InputWatchdog
 
 FloatArray = NDArray[np.float64]
@@ -106,6 +106,23 @@ class LoopResult:
     tau_nm: FloatArray
     n_clamped: int
     stopped_reason: str | None
+
+
+def rk4_step(
+    dyn: FingerDynamics, q_rad: FloatArray, qd_rad_s: FloatArray, tau_nm: FloatArray, dt_s: float
+) -> tuple[FloatArray, FloatArray]:
+    """One classical Runge-Kutta step of the chain under a constant torque (zero-order hold)."""
+
+    def f(q: FloatArray, qd: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return qd, dyn.forward_dynamics(q, qd, tau_nm)
+
+    k1q, k1v = f(q_rad, qd_rad_s)
+    k2q, k2v = f(q_rad + 0.5 * dt_s * k1q, qd_rad_s + 0.5 * dt_s * k1v)
+    k3q, k3v = f(q_rad + 0.5 * dt_s * k2q, qd_rad_s + 0.5 * dt_s * k2v)
+    k4q, k4v = f(q_rad + dt_s * k3q, qd_rad_s + dt_s * k3v)
+    q_next = q_rad + dt_s / 6.0 * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
+    qd_next = qd_rad_s + dt_s / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+    return q_next, qd_next
 
 
 def run_loop(

@@ -26,13 +26,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rig.config import RANGE, ConfigError, RigConfig
-from rig.controllers.dynamics import (
-    JOINT_NAMES,
-    FingerDynamics,
-    joint_limits_rad,
-    torque_limits,
-    travel_limits_rad,
-)
+from rig.controllers.dynamics import JOINT_NAMES, FingerDynamics
+from rig.controllers.finger_limits import joint_limits_rad, torque_limits, travel_limits_rad
 from rig.controllers.finger_sim import (
     LoopParams,
     LoopResult,
