@@ -13,7 +13,7 @@ params:
   duration_s: 1.8
   # Triple closed-loop pole at 50 rad/s: Kp = 3 w^2, Kv = 3 w, Ki = w^3. The integral term is not
   # in the seed's eq. 27 (ki_1_s3: 0 restores it): with a 28 g finger gravity dominates, and a
-  # 5 % link-mass error alone costs the pure PD law up to ~0.25 deg on the light DIP joint.
+  # 5 % link-mass error alone costs the pure PD law 0.06-0.33 deg (rig.seed 0-2, mostly DIP).
   kp_1_s2: 7500.0
   kv_1_s: 150.0
   ki_1_s3: 125000.0
