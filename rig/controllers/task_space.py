@@ -6,15 +6,17 @@ space, ``F = M~ u + C~ xdot + N~`` with ``u = xdd_d - Kv edot - Kp e``, and join
 ``tau = J^T G^+ F + J^T f_N`` with the internal force ``f_N = 0``. Here the "object" is the
 fingertip point itself (``G = I``), so ``M~ = (J M^-1 J^T)^-1`` is the operational-space
 inertia; the chain has four joints for three task coordinates, so the remaining joint motion is
-held near a posture in the null space (dynamically consistent), which the seed leaves open.
+kept away from the joint limits in the null space, which the seed leaves open.
 
-The seed's frame is not given with the figures. Its surface passes through this finger's
-workspace only if the seed's ``z`` points to the palm side, into the curl (the tip's ``z`` is
-70 mm to the palm at ``x`` = 10-35 mm from the base); the seed frame is therefore the base frame
-turned half a turn about ``x``: ``(x, y, z)_base = (x, -y, -z)_seed``. With the operating
-ranges the tip reaches the surface for ``x`` in about 17.5-32.5 mm; the default path goes from
-20 to 30 mm and back (``x_range_m``), optionally with a sideways ``y`` swing that uses the
-abduction joint. Traces and errors are reported in the seed's frame, as its Figs. 33-35.
+The seed's frame is not given with the figures, and its link lengths may differ. Of the two
+natural readings, the seed's ``z`` along the straight finger puts only a ~5 mm sliver of the
+surface (seed ``x`` 55-60 mm) inside this finger's workspace, while the seed's ``z`` pointing to the
+palm side, into the curl, puts a 15 mm stretch there (the tip ``z`` about 60-70 mm to the palm
+at ``x`` = 17.5-32.5 mm from the base, within the operating ranges). The second is used: the
+seed frame is the base frame turned half a turn about ``x``:
+``(x, y, z)_base = (x, -y, -z)_seed``. The default path goes from 20 to 30 mm and back
+(``x_range_m``), optionally with a sideways ``y`` excursion that uses the abduction joint.
+Traces and errors are reported in the seed's frame, as its Figs. 33-35.
 """
 
 from __future__ import annotations
