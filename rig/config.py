@@ -90,6 +90,19 @@ class LinkLengthsMm:
 
 
 @dataclass
+class LinkMassesG:
+    """Mass of each link, base to tip, in grams (the same links as :class:`LinkLengthsMm`)."""
+
+    metacarpal: float = field(metadata=_positive())
+    proximal: float = field(metadata=_positive())
+    middle: float = field(metadata=_positive())
+    distal: float = field(metadata=_positive())
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.metacarpal, self.proximal, self.middle, self.distal)
+
+
+@dataclass
 class TendonGeometry:
     """Table 6: flexor triangle sides ``a``, ``b``, rest angle ``phi``; extensor arc ``r``."""
 
@@ -115,6 +128,17 @@ class FingerConfig:
     tendon_compliance_mm_per_n: float = field(metadata=_positive())
     #: Initial (pre-)tension range drawn per session (seed ch. V: 1-1.5 N).
     pretension_n: list[float] = field(metadata=RANGE)
+    #: Rigid-body model for the dynamics (``rig.controllers.dynamics``); ``None`` in configs
+    #: written before it existed, which then load but cannot build the dynamics.
+    link_masses_g: LinkMassesG | None = None
+    #: Each link is a uniform solid cylinder of this radius (its inertia model).
+    link_radius_mm: float | None = field(default=None, metadata=_positive())
+    #: Range of the seed's base joint theta1 (abduction about the palm normal, seed Fig. 26).
+    abduction_deg: list[float] | None = field(default=None, metadata=RANGE)
+    #: Moment arm that turns the tendon force limit into the abduction torque limit.
+    abduction_moment_arm_mm: float | None = field(default=None, metadata=_positive())
+    #: Gravity in the finger's base frame (x along the straight finger, -z towards the palm).
+    gravity_m_s2: list[float] | None = None
 
     def __validate__(self, path: str) -> None:
         for joint in JOINTS:
@@ -128,6 +152,10 @@ class FingerConfig:
         weights = self.coupling.as_tuple()
         if min(weights) < 0 or sum(weights) <= 0:
             raise ConfigError(f"{path}.coupling: weights must be >= 0 with a positive sum")
+        if self.gravity_m_s2 is not None and len(self.gravity_m_s2) != 3:
+            raise ConfigError(
+                f"{path}.gravity_m_s2: must be an [x, y, z] vector, got {self.gravity_m_s2!r}"
+            )
 
 
 @dataclass
@@ -268,6 +296,9 @@ class RigConfig:
     hardware: HardwareConfig | None = None
     #: Recording to play back (``rig=playback`` only).
     playback_path: str | None = None
+    #: Soft tactile pad and two-finger gripper (anti-slip grasping, chapters I-II).
+    tactile: TactileConfig | None = None
+    gripper: GripperConfig | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -454,3 +485,93 @@ def load_rig_config(name: str = "sim", config_dir: Path | str | None = None) -> 
 def default_rig() -> RigConfig:
     """The twin's rig config from the repository, cached; the default for rig-number lookups."""
     return load_rig_config("sim")
+
+
+# --------------------------------------------------------------------------------------------
+# Anti-slip grasping (chapters I-II): the soft tactile sensor and the two-finger gripper.
+# Appended after RigConfig's users; RigConfig reads them through the optional fields below.
+
+
+@dataclass
+class LuGreContactConfig:
+    """LuGre friction between the silicone pad and a grasped object (seed eq. 2, refs 46-48)."""
+
+    #: Bristle (pad shear) stiffness sigma0, N/m.
+    sigma0_n_per_m: float = field(metadata=_positive())
+    #: Bristle damping sigma1, N s/m.
+    sigma1_n_s_per_m: float = field(metadata=_nonneg())
+    #: Viscous friction sigma2, N s/m.
+    sigma2_n_s_per_m: float = field(metadata=_nonneg())
+    #: Static (breakaway) and Coulomb (sliding) friction coefficients.
+    mu_static: float = field(metadata=_positive())
+    mu_coulomb: float = field(metadata=_positive())
+    #: Stribeck velocity: how fast friction falls from static to Coulomb once sliding, mm/s.
+    stribeck_velocity_mm_s: float = field(metadata=_positive())
+
+    def __validate__(self, path: str) -> None:
+        if self.mu_coulomb > self.mu_static:
+            raise ConfigError(
+                f"{path}.mu_coulomb: {self.mu_coulomb} is above mu_static {self.mu_static}"
+            )
+
+
+@dataclass
+class TactileConfig:
+    """The soft optical tactile pad: geometry, intensity calibration, bandwidth, noise."""
+
+    #: Height l of the silicone ridge (the seed's single bristle), eq. 1, mm.
+    pad_height_mm: float = field(metadata=_positive())
+    #: Contact length along the slip direction: an object slipping further is dropped, mm.
+    pad_length_mm: float = field(metadata=_positive())
+    #: Tilt fit f(theta) = p1 theta + p2 of the transmitted intensity, theta in degrees.
+    tilt_slope_per_deg: float
+    tilt_offset: float = field(metadata=_positive())
+    #: Range the tilt fit was measured over, deg, and its RMSE.
+    tilt_fit_deg: list[float] = field(metadata=RANGE)
+    tilt_fit_rmse: float = field(metadata=_nonneg())
+    #: Tilts beyond this are reported invalid (the fit is extrapolated up to it), deg.
+    max_valid_tilt_deg: float = field(metadata=_positive())
+    #: Fractional intensity drop per newton of normal force (linear over force_linear_n).
+    force_slope_per_n: float = field(metadata=_positive())
+    force_linear_n: list[float] = field(metadata=RANGE)
+    #: First-order bandwidth of the silicone + fibre response, Hz.
+    bandwidth_hz: float = field(metadata=_positive())
+    #: Sample rate of the board's moving-averaged intensity, Hz.
+    rate_hz: float = field(metadata=_positive())
+    #: White noise on the intensity ratio (1 sigma).
+    noise_std: float = field(metadata=_nonneg())
+    contact: LuGreContactConfig
+
+    def __validate__(self, path: str) -> None:
+        if self.tilt_slope_per_deg >= 0:
+            raise ConfigError(
+                f"{path}.tilt_slope_per_deg: intensity must fall with tilt, got "
+                f"{self.tilt_slope_per_deg}"
+            )
+        zero_at = -self.tilt_offset / self.tilt_slope_per_deg
+        if self.max_valid_tilt_deg >= zero_at:
+            raise ConfigError(
+                f"{path}.max_valid_tilt_deg: {self.max_valid_tilt_deg} is at or past the tilt "
+                f"where the fit reaches zero intensity ({zero_at:.1f} deg)"
+            )
+
+
+@dataclass
+class GripperConfig:
+    """Two-finger gripper holding the object between two tactile pads (seed: Robotiq 2F-85)."""
+
+    model: str
+    #: Normal force every command is clamped to, [min, max] in N.
+    force_limits_n: list[float] = field(metadata=RANGE)
+    #: First-order bandwidth from force command to force at the pads, Hz.
+    bandwidth_hz: float = field(metadata=_positive())
+    #: Normal stiffness of one pad: squeezing it by 1 mm adds this force, N/mm.
+    pad_normal_stiffness_n_per_mm: float = field(metadata=_positive())
+    #: Noise of the gripper's own normal-force reading (1 sigma), N.
+    force_noise_n: float = field(metadata=_nonneg())
+    #: Rate the gripper accepts commands at, Hz.
+    control_hz: float = field(metadata=_positive())
+
+    def __validate__(self, path: str) -> None:
+        if self.force_limits_n[0] < 0:
+            raise ConfigError(f"{path}.force_limits_n: must be >= 0, got {self.force_limits_n}")
