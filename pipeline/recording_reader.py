@@ -117,7 +117,8 @@ def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
         if not rows:
             return pd.DataFrame({c: [] for c in COLUMNS[topic]})
         keys = list(dict.fromkeys(k for r in rows for k in r))
-        cols = {k: _column([r.get(k, [None] * _len(r)) for r in rows]) for k in keys}
+        # The filler is built only for a batch that lacks the key (rare), not for every key.
+        cols = {k: _column([r[k] if k in r else [None] * _len(r) for r in rows]) for k in keys}
         return pd.DataFrame(cols)
     columns = COLUMNS.get(topic, ())
     df = pd.DataFrame(rows) if rows else pd.DataFrame({c: [] for c in columns})
