@@ -25,6 +25,16 @@ paths:
   reports: reports
   models: models
 
+# make export: a training run's networks -> models/<target>/<version>/ (README "Model artifacts").
+export:
+  run: null            # run name under paths.outputs (or a path); null = the newest run
+  targets: null        # null = every target of the run
+  fold: deploy         # the fold trained on every row
+  force: false         # new version even if the newest came from the same files
+  range_margin_fraction: 0.05  # valid up to 5 % of the training range outside it
+  std_widen_per_unit: 10.0     # std * (1 + 10 * excess in half-spans) outside the range
+  stale_after_s: 0.1           # inputs older than this are stale (20 board samples at 200 Hz)
+
 hydra:
   run:
     dir: outputs/hydra/${now:%Y-%m-%d}/${now:%H-%M-%S}

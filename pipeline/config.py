@@ -180,6 +180,30 @@ class PathsConfig:
 
 
 @dataclass
+class ExportConfig:
+    """``make export``: which training run and fold become ``models/<target>/<version>/``.
+
+    The validity rules are recorded in each artifact and applied by :mod:`rig.estimator`.
+    """
+
+    #: Run name under ``paths.outputs`` (or a path); ``None``: the newest run there.
+    run: str | None = None
+    #: Targets to export; ``None``: every target of the run.
+    targets: list[str] | None = None
+    #: The fold whose networks are exported (``deploy`` is trained on every row).
+    fold: str = "deploy"
+    #: Write a new version even when the newest one came from the very same files.
+    force: bool = False
+    #: Margin around each input's training range, as a fraction of the range, inside which an
+    #: estimate is still valid (its std widened).
+    range_margin_fraction: float = field(default=0.05, metadata={"ge": 0.0})
+    #: Std factor per half-span outside the training range: std * (1 + k * excess).
+    std_widen_per_unit: float = field(default=10.0, metadata={"ge": 0.0})
+    #: Inputs older than this make an estimate invalid (20 board samples at 200 Hz).
+    stale_after_s: float = field(default=0.1, metadata={"gt": 0.0})
+
+
+@dataclass
 class Config:
     """Everything a stage sees, composed from ``configs/``."""
 
@@ -194,6 +218,7 @@ class Config:
     overwrite: bool = False
     #: Sessions the default data set is made of (``make all``).
     sessions: list[str] = field(default_factory=list)
+    export: ExportConfig = field(default_factory=ExportConfig)
 
 
 def register_configs() -> None:
@@ -232,7 +257,7 @@ def validate_config(cfg: DictConfig | dict[str, Any]) -> Config:
                     f"{key}.{missing[0]}: missing (set it with {key}.{missing[0]}=...)"
                 )
     typed = from_dict(Config, data, "")
-    for key in ("rig", "protocol", "markers", "model", "split", "paths"):
+    for key in ("rig", "protocol", "markers", "model", "split", "paths", "export"):
         validate(getattr(typed, key), key)
     return typed
 

@@ -1,0 +1,356 @@
+"""Export stage: a training run's networks become versioned artifacts ``models/<target>/<vN>/``.
+
+``python -m pipeline.export`` (``make export``) takes the newest run under ``paths.outputs``
+(or ``export.run=<name>``), and for every target (or ``export.targets=[...]``) the network of
+``export.fold`` (``deploy``: trained on every row) and writes the artifact of
+:mod:`rig.artifact`: weights, ``model.json``, ``card.md``, ``model.onnx`` and the manifest.
+
+Each version is written into a temporary folder ``models/<target>/.tmp-*``, verified with the
+rig's own loader, then renamed into place, so a crash never leaves a half-written version.
+Versions increase monotonically per target: ``models/<target>/versions.json`` records every
+version ever issued, and a new one is one past the highest issued or present, so a deleted
+version's number is never reused (``latest`` then resolves to the highest one still there).
+Re-exporting the very same files (run, weights, record, metrics, validity rules) reuses the
+newest version instead of writing a copy, unless ``export.force=true``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import fcntl
+import logging
+import math
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import hydra
+import numpy as np
+from omegaconf import DictConfig
+from tqdm import tqdm
+
+import rig
+from pipeline.config import ExportConfig, validate_config
+from pipeline.model_card import render_card, unit_of
+from pipeline.onnx_export import write_onnx
+from pipeline.runs import RunError, fold_dir, read_json, read_run, sha256_file, write_json
+from rig.artifact import (
+    CARD,
+    MODEL_JSON,
+    ONNX,
+    SCHEMA_VERSION,
+    WEIGHTS,
+    canonical_json,
+    list_versions,
+    load_artifact,
+    sha256_bytes,
+    version_number,
+    write_manifest,
+)
+from rig.config import default_rig
+from rig.features import DIRECTION_DEADBAND_MM, FEATURE_UNITS
+from rig.mlp import load_params, save_params
+
+log = logging.getLogger(__name__)
+
+REGISTRY = "versions.json"
+TMP_PREFIX = ".tmp-"
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def find_run(outputs_dir: str | os.PathLike[str], run: str | None) -> Path:
+    """The run folder: ``run`` (a name under ``outputs_dir`` or a path), else the newest run.
+
+    The newest is the one whose ``run.json`` says it was ``created`` last (file time breaks
+    ties and stands in when ``created`` is missing).
+
+    Raises
+    ------
+    RunError
+        If the run does not exist, or there is no run at all.
+    """
+    outputs_dir = Path(outputs_dir)
+    if run is not None:
+        for candidate in (outputs_dir / run, Path(run)):
+            if (candidate / "run.json").is_file():
+                return candidate
+        raise RunError(f"{outputs_dir / run}: no training run there (no run.json)")
+    runs = sorted(p.parent for p in outputs_dir.glob("*/run.json"))
+    if not runs:
+        raise RunError(f"{outputs_dir}: no training runs (run `make train` first)")
+
+    def key(run_dir: Path) -> tuple[str, int]:
+        created = read_json(run_dir / "run.json").get("created") or ""
+        return str(created), (run_dir / "run.json").stat().st_mtime_ns
+
+    return max(runs, key=key)
+
+
+@contextmanager
+def _target_lock(target_dir: Path):
+    """One export at a time per target (version numbers are taken under this lock)."""
+    target_dir.mkdir(parents=True, exist_ok=True)
+    with open(target_dir / ".lock", "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def read_registry(target_dir: Path) -> dict[str, Any]:
+    """``versions.json`` of a target (every version ever issued), empty if there is none."""
+    path = target_dir / REGISTRY
+    return read_json(path) if path.is_file() else {"target": target_dir.name, "issued": []}
+
+
+def next_version(target_dir: Path) -> int:
+    """One past the highest version issued (registry) or present (folders)."""
+    issued = [version_number(e.get("version", "")) for e in read_registry(target_dir)["issued"]]
+    present = [n for n, _ in list_versions(target_dir)]
+    return max([0, *(n for n in issued if n), *present]) + 1
+
+
+def _source(run_dir: Path, fold: str, target: str, metrics_path: Path, ec: ExportConfig) -> dict:
+    fdir = fold_dir(run_dir, fold)
+    src = {
+        "run_dir": str(run_dir),
+        "fold": fold,
+        "run_json_sha256": sha256_file(run_dir / "run.json"),
+        "weights_sha256": sha256_file(fdir / f"{target}.npz"),
+        "record_sha256": sha256_file(fdir / f"{target}.json"),
+        "metrics_sha256": sha256_file(metrics_path) if metrics_path.is_file() else None,
+        "validity": _validity(ec),
+    }
+    src["digest"] = sha256_bytes(canonical_json({k: v for k, v in src.items() if k != "run_dir"}))
+    return src
+
+
+def _validity(ec: ExportConfig) -> dict[str, float]:
+    return {
+        "range_margin_fraction": ec.range_margin_fraction,
+        "std_widen_per_unit": ec.std_widen_per_unit,
+        "stale_after_s": ec.stale_after_s,
+    }
+
+
+def _front_end(config: dict[str, Any]) -> dict[str, Any]:
+    rig_cfg = config.get("rig", {}) if isinstance(config, dict) else {}
+    default = default_rig()
+    return {
+        "direction_deadband_mm": DIRECTION_DEADBAND_MM,
+        "i0": "median of the rest-phase photodiode counts (rig.features.i0_from_rest_counts)",
+        "motor": rig_cfg.get("motor") or dataclasses.asdict(default.motor),
+        "board": rig_cfg.get("board") or dataclasses.asdict(default.board),
+    }
+
+
+def build_meta(
+    run_dir: Path,
+    info: dict[str, Any],
+    target: str,
+    version: str,
+    params: dict[str, Any],
+    record: dict[str, Any],
+    evaluation: dict[str, Any] | None,
+    metrics_path: Path,
+    source: dict[str, Any],
+    ec: ExportConfig,
+) -> dict[str, Any]:
+    """The content of ``model.json`` (keys: :data:`rig.artifact.MODEL_KEYS` and more)."""
+    features = list(record.get("features") or info["features"])
+    units = {**FEATURE_UNITS, **(info.get("feature_units") or {})}
+    x_min, x_max = np.asarray(params["x_min"]), np.asarray(params["x_max"])
+    y_min, y_max = float(params["y_min"][0]), float(params["y_max"][0])
+    half = 0.5 * (y_max - y_min)
+    beta = float(params["beta"][0])
+    fold_info = next((f for f in info.get("folds", []) if f.get("name") == ec.fold), {})
+    training_metrics = {
+        k: v
+        for k, v in record.items()
+        if k not in {"target", "features", "x_min", "x_max", "y_min", "y_max", "restarts"}
+    }
+    training_metrics["noise_std"] = math.sqrt(0.5 / beta) * half
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "kind": "fibercal.model",
+        "target": target,
+        "version": version,
+        "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "software_version": rig.__version__,
+        "output": {"name": target, "unit": unit_of(target)},
+        "inputs": [
+            {
+                "name": name,
+                "unit": units.get(name, unit_of(name)),
+                "train_min": float(lo),
+                "train_max": float(hi),
+            }
+            for name, lo, hi in zip(features, x_min, x_max, strict=True)
+        ],
+        "scaling": {
+            "method": "mapminmax to [-1, 1]: xs = 2 (x - x_min) / (x_max - x_min) - 1",
+            "x_min": x_min.tolist(),
+            "x_max": x_max.tolist(),
+            "y_min": y_min,
+            "y_max": y_max,
+        },
+        "network": {
+            "kind": "one tanh hidden layer, linear output, trainbr (pipeline.brnn)",
+            "hidden_units": int(params["hidden_units"]),
+            "n_parameters": int(np.asarray(params["covariance"]).shape[-1]),
+            **{k: record[k] for k in ("alpha", "beta", "gamma", "log_evidence") if k in record},
+            **{k: record[k] for k in ("n_iter", "stop_reason") if k in record},
+        },
+        "validity": _validity(ec),
+        "front_end": _front_end(info.get("config") or {}),
+        "metrics": {
+            "training": training_metrics,
+            "evaluation": evaluation,
+            "evaluation_file": str(metrics_path) if evaluation is not None else None,
+        },
+        "training": {
+            "run": info.get("run", run_dir.name),
+            "run_dir": str(run_dir),
+            "fold": ec.fold,
+            "sessions": list(fold_info.get("train_sessions") or info.get("sessions") or []),
+            "n_train": fold_info.get("n_train", record.get("n_train")),
+            "split": info.get("split") or {},
+            "features": features,
+            "targets": list(info.get("targets", [])),
+            "training_files": dict(info.get("training_files") or {}),
+            "run_software_version": info.get("software_version"),
+        },
+        "source": source,
+        "config": info.get("config") or {},
+        "export_config": dataclasses.asdict(ec),
+    }
+
+
+def _write_version(folder: Path, meta: dict[str, Any], params: dict[str, Any]) -> None:
+    save_params(folder / WEIGHTS, params)
+    write_json(folder / MODEL_JSON, meta)
+    (folder / CARD).write_text(render_card(meta))
+    names = [i["name"] for i in meta["inputs"]]
+    props = {"target": meta["target"], "version": meta["version"], "unit": meta["output"]["unit"]}
+    write_onnx(folder / ONNX, params, names, props)
+    write_manifest(folder)
+
+
+def export_target(
+    run_dir: Path,
+    info: dict[str, Any],
+    target: str,
+    models_dir: Path,
+    reports_dir: Path,
+    ec: ExportConfig,
+) -> dict[str, Any]:
+    """Export one target of a run; return ``{target, version, path, reused}``.
+
+    Raises
+    ------
+    RunError
+        If the fold has no network for the target.
+    """
+    fdir = fold_dir(run_dir, ec.fold)
+    npz = fdir / f"{target}.npz"
+    if not npz.is_file():
+        raise RunError(f"{npz}: no trained network for target {target!r} in fold {ec.fold!r}")
+    params = load_params(npz)
+    record = read_json(fdir / f"{target}.json")
+    metrics_path = reports_dir / run_dir.name / "metrics.json"
+    evaluation = read_json(metrics_path) if metrics_path.is_file() else None
+    source = _source(run_dir, ec.fold, target, metrics_path, ec)
+    target_dir = models_dir / target
+    with _target_lock(target_dir):
+        for stale in target_dir.glob(TMP_PREFIX + "*"):
+            log.warning("removing %s, left by an export that did not finish", stale)
+            shutil.rmtree(stale, ignore_errors=True)
+        versions = list_versions(target_dir)
+        if versions and not ec.force:
+            newest = versions[-1][1]
+            try:
+                previous = read_json(newest / MODEL_JSON).get("source", {}).get("digest")
+            except RunError:
+                previous = None
+            if previous == source["digest"]:
+                return {
+                    "target": target,
+                    "version": newest.name,
+                    "path": str(newest),
+                    "reused": True,
+                }
+        version = f"v{next_version(target_dir)}"
+        meta = build_meta(
+            run_dir, info, target, version, params, record, evaluation, metrics_path, source, ec
+        )
+        tmp = Path(tempfile.mkdtemp(prefix=TMP_PREFIX + version + "-", dir=target_dir))
+        try:
+            _write_version(tmp, meta, params)
+            load_artifact(tmp)  # the rig's own check, before anything is published
+            os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private; publish it readable
+            final = target_dir / version
+            os.rename(tmp, final)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+        registry = read_registry(target_dir)
+        registry["issued"].append(
+            {"version": version, "created": meta["created"], "run": meta["training"]["run"]}
+        )
+        write_json(target_dir / REGISTRY, registry)
+    return {"target": target, "version": version, "path": str(final), "reused": False}
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Export the configured run's targets; return what was written or reused."""
+    typed = validate_config(cfg)
+    ec = typed.export
+    run_dir = find_run(typed.paths.outputs, ec.run)
+    info = read_run(run_dir)
+    targets = list(ec.targets) if ec.targets is not None else list(info.get("targets", []))
+    unknown = [t for t in targets if t not in info.get("targets", [])]
+    if unknown:
+        raise RunError(
+            f"{run_dir / 'run.json'}: export.targets {unknown} were not trained "
+            f"(the run has {info.get('targets')})"
+        )
+    if not targets:
+        raise RunError(f"{run_dir / 'run.json'}: no targets to export")
+    models = []
+    for target in tqdm(targets, desc="export", unit="target", disable=len(targets) < 2):
+        models.append(
+            export_target(
+                run_dir, info, target, Path(typed.paths.models), Path(typed.paths.reports), ec
+            )
+        )
+    return {"run": info.get("run", run_dir.name), "run_dir": str(run_dir), "fold": ec.fold,
+            "models": models}  # fmt: skip
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """What was exported, one line per target."""
+    lines = [f"export of run {summary['run']} (fold {summary['fold']}):"]
+    for m in summary["models"]:
+        state = "up to date, reused" if m["reused"] else "written"
+        lines.append(f"  {m['target']:<18} {m['version']:<5} {m['path']}  ({state})")
+    return "\n".join(lines)
+
+
+@hydra.main(config_path="../configs", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    """Entry point: ``python -m pipeline.export [export.run=<name>] ...``."""
+    print(format_summary(run(cfg)))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,385 @@
+"""Versioned model artifacts: where they live, how they are sealed, and how they are verified.
+
+An artifact is one folder ``models/<target>/<version>/`` (versions ``v1``, ``v2``, ...) that
+:mod:`pipeline.export` writes and the rig loads with numpy and the standard library alone::
+
+    weights.npz     network parameters (rig.mlp.save_params; loads with allow_pickle=False)
+    model.json      input names, units and training ranges, scaling, output, validity rules,
+                    front-end parameters, metrics, resolved config, training-file SHA-256s,
+                    software and schema versions (MODEL_KEYS)
+    card.md         the model card, in plain words
+    model.onnx      the same network (mean and std) as an ONNX graph, for other runtimes
+    manifest.json   SHA-256 and size of every other file, plus a digest of itself
+
+:func:`load_artifact` refuses, with an :class:`ArtifactError` naming the file and the problem, an
+artifact with a changed byte in any file, a missing or an extra file, an unknown schema version,
+or input names that do not match the weights or what the caller expects. The manifest protects
+itself: it must be byte-identical to its canonical JSON form and carry the digest of its own
+content, so even a one-byte edit of ``manifest.json`` is refused.
+
+``<target>/latest`` resolves to the highest-numbered complete version folder present;
+temporary folders (``.tmp-*``, left by an export that died before its rename) are ignored.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.mlp import load_params
+
+#: Bumped when the layout or the meaning of a model.json key changes.
+SCHEMA_VERSION = 1
+#: Schema versions this code can read.
+SUPPORTED_SCHEMA_VERSIONS = (1,)
+
+MANIFEST = "manifest.json"
+WEIGHTS = "weights.npz"
+MODEL_JSON = "model.json"
+CARD = "card.md"
+ONNX = "model.onnx"
+#: Every file an artifact of this schema holds (besides the manifest).
+REQUIRED_FILES = (WEIGHTS, MODEL_JSON, CARD, ONNX)
+
+#: Keys model.json must have.
+MODEL_KEYS = (
+    "schema_version",
+    "target",
+    "version",
+    "software_version",
+    "output",
+    "inputs",
+    "scaling",
+    "network",
+    "validity",
+    "front_end",
+    "metrics",
+    "training",
+    "config",
+)
+
+VERSION_RE = re.compile(r"^v([1-9][0-9]*)$")
+LATEST = "latest"
+
+
+class ArtifactError(ValueError):
+    """An artifact is missing, damaged or not what the caller expects; names file and problem."""
+
+
+# --------------------------------------------------------------------------------------------
+# Hashing and the manifest
+
+
+def sha256_bytes(data: bytes) -> str:
+    """Hex SHA-256 of ``data``."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def sha256_file(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def canonical_json(obj: Any) -> bytes:
+    """The one byte form of ``obj`` the manifest is written in (sorted keys, 1-space indent)."""
+    return (json.dumps(obj, indent=1, sort_keys=True, ensure_ascii=True) + "\n").encode()
+
+
+def _files_under(folder: Path) -> list[str]:
+    """Every regular file below ``folder`` as a POSIX path relative to it, sorted."""
+    out = []
+    for root, dirs, files in os.walk(folder):
+        dirs.sort()
+        for name in files:
+            out.append((Path(root) / name).relative_to(folder).as_posix())
+    return sorted(out)
+
+
+def _manifest_digest(schema_version: Any, files: Any) -> str:
+    return sha256_bytes(canonical_json({"files": files, "schema_version": schema_version}))
+
+
+def write_manifest(folder: str | os.PathLike[str]) -> Path:
+    """Seal ``folder``: write ``manifest.json`` with the SHA-256 of every other file in it.
+
+    Returns
+    -------
+    Path
+        The manifest written.
+    """
+    folder = Path(folder)
+    files = {
+        name: {"sha256": sha256_file(folder / name), "bytes": (folder / name).stat().st_size}
+        for name in _files_under(folder)
+        if name != MANIFEST
+    }
+    manifest = {
+        "digest": _manifest_digest(SCHEMA_VERSION, files),
+        "files": files,
+        "schema_version": SCHEMA_VERSION,
+    }
+    path = folder / MANIFEST
+    path.write_bytes(canonical_json(manifest))
+    return path
+
+
+def verify_manifest(folder: str | os.PathLike[str]) -> dict[str, Any]:
+    """Check every file of ``folder`` against its manifest; return the manifest.
+
+    Raises
+    ------
+    ArtifactError
+        Naming the file: manifest missing, unreadable, edited or of an unknown schema version;
+        a listed file missing; a file present but not listed; a file whose bytes changed.
+    """
+    folder = Path(folder)
+    path = folder / MANIFEST
+    if not path.is_file():
+        raise ArtifactError(f"{path}: missing (not a sealed model artifact)")
+    raw = path.read_bytes()
+    try:
+        manifest = json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ArtifactError(f"{path}: not valid JSON ({exc}); the manifest was damaged") from exc
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict):
+        raise ArtifactError(f"{path}: has no 'files' table")
+    version = manifest.get("schema_version")
+    if version not in SUPPORTED_SCHEMA_VERSIONS:
+        raise ArtifactError(
+            f"{path}: unknown schema_version {version!r} (this fibercal reads "
+            f"{list(SUPPORTED_SCHEMA_VERSIONS)}); export the model again or update fibercal"
+        )
+    if raw != canonical_json(manifest):
+        raise ArtifactError(f"{path}: bytes differ from its canonical form; it was edited")
+    if manifest.get("digest") != _manifest_digest(version, manifest["files"]):
+        raise ArtifactError(f"{path}: digest does not match its content; it was edited")
+    listed = manifest["files"]
+    present = {name for name in _files_under(folder) if name != MANIFEST}
+    for name in sorted(set(listed) - present):
+        raise ArtifactError(f"{folder / name}: missing (listed in {MANIFEST})")
+    for name in sorted(present - set(listed)):
+        raise ArtifactError(f"{folder / name}: extra file, not listed in {MANIFEST}")
+    for name in sorted(listed):
+        entry = listed[name]
+        want = entry.get("sha256") if isinstance(entry, dict) else None
+        got = sha256_file(folder / name)
+        if got != want:
+            raise ArtifactError(
+                f"{folder / name}: SHA-256 {got[:16]}... does not match the manifest's "
+                f"{str(want)[:16]}...; the file changed after export"
+            )
+    return manifest
+
+
+# --------------------------------------------------------------------------------------------
+# Versions
+
+
+def version_number(name: str) -> int | None:
+    """``3`` for ``"v3"``; ``None`` for anything that is not a version folder name."""
+    m = VERSION_RE.match(name)
+    return int(m.group(1)) if m else None
+
+
+def list_versions(target_dir: str | os.PathLike[str]) -> list[tuple[int, Path]]:
+    """Version folders of one target, ``(number, path)``, oldest first (temporaries ignored)."""
+    target_dir = Path(target_dir)
+    if not target_dir.is_dir():
+        return []
+    out = []
+    for child in target_dir.iterdir():
+        n = version_number(child.name)
+        if n is not None and child.is_dir():
+            out.append((n, child))
+    return sorted(out)
+
+
+def resolve_artifact_path(path: str | os.PathLike[str]) -> Path:
+    """The version folder ``path`` names.
+
+    Accepts a version folder (``models/theta_total_deg/v2``), ``<target>/latest``, or a target
+    folder (``models/theta_total_deg``, meaning its latest version).
+
+    Raises
+    ------
+    ArtifactError
+        If the folder, version or target does not exist, or the target has no versions.
+    """
+    path = Path(path)
+    if path.name == LATEST and not path.is_dir():
+        target_dir = path.parent
+    elif (path / MANIFEST).is_file() or version_number(path.name) is not None:
+        if not path.is_dir():
+            have = ", ".join(f"v{n}" for n, _ in list_versions(path.parent)) or "none"
+            raise ArtifactError(f"{path}: no such model version (versions present: {have})")
+        return path
+    elif path.is_dir():
+        target_dir = path
+    else:
+        raise ArtifactError(f"{path}: no such model folder")
+    versions = list_versions(target_dir)
+    if not versions:
+        raise ArtifactError(f"{target_dir}: no model versions (run `make export`)")
+    return versions[-1][1]
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """A verified model artifact: its parameters and its metadata.
+
+    Attributes
+    ----------
+    path
+        The version folder.
+    target, version
+        What the model estimates and which version it is (``"v3"``).
+    inputs, units
+        Input names in the order the network takes them, and their units.
+    train_min, train_max
+        Training range of each input (the mapminmax scaling range), shape ``(n_inputs,)``.
+    output_unit
+        Unit of the estimate.
+    params
+        Network parameters for :func:`rig.mlp.mlp_predict_numpy`.
+    meta
+        The whole of ``model.json``.
+    """
+
+    path: Path
+    target: str
+    version: str
+    inputs: tuple[str, ...]
+    units: tuple[str, ...]
+    train_min: np.ndarray
+    train_max: np.ndarray
+    output_unit: str
+    params: dict[str, Any] = field(repr=False)
+    meta: dict[str, Any] = field(repr=False)
+
+    @property
+    def validity(self) -> dict[str, Any]:
+        """The validity rules recorded at export (range margin, std widening, stale time)."""
+        return dict(self.meta["validity"])
+
+    @property
+    def front_end(self) -> dict[str, Any]:
+        """Front-end parameters: direction deadband, motor and board geometry, I0 rule."""
+        return dict(self.meta["front_end"])
+
+
+def _read_model_json(folder: Path) -> dict[str, Any]:
+    path = folder / MODEL_JSON
+    try:
+        meta = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ArtifactError(f"{path}: not valid JSON ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise ArtifactError(f"{path}: expected a JSON object")
+    version = meta.get("schema_version")
+    if version not in SUPPORTED_SCHEMA_VERSIONS:
+        raise ArtifactError(
+            f"{path}: unknown schema_version {version!r} (this fibercal reads "
+            f"{list(SUPPORTED_SCHEMA_VERSIONS)}); export the model again or update fibercal"
+        )
+    missing = [k for k in MODEL_KEYS if k not in meta]
+    if missing:
+        raise ArtifactError(f"{path}: missing keys {missing}")
+    return meta
+
+
+def _check_inputs(folder: Path, meta: dict[str, Any], params: dict[str, Any]) -> None:
+    path = folder / MODEL_JSON
+    inputs = meta["inputs"]
+    if not isinstance(inputs, list) or not inputs:
+        raise ArtifactError(f"{path}: 'inputs' must be a non-empty list")
+    for i, item in enumerate(inputs):
+        if not isinstance(item, dict) or not {"name", "unit", "train_min", "train_max"} <= set(
+            item
+        ):
+            raise ArtifactError(f"{path}: inputs[{i}] needs name, unit, train_min, train_max")
+    names = [item["name"] for item in inputs]
+    if len(set(names)) != len(names) or not all(isinstance(n, str) and n for n in names):
+        raise ArtifactError(f"{path}: input names must be distinct non-empty strings: {names}")
+    n_weights = int(np.asarray(params["x_min"]).size)
+    if n_weights != len(names):
+        raise ArtifactError(
+            f"{path}: input-name mismatch: {len(names)} input names {names} but "
+            f"{WEIGHTS} takes {n_weights} inputs"
+        )
+    if params["multi_output"] or np.asarray(params["b2"]).size != 1:
+        raise ArtifactError(f"{folder / WEIGHTS}: a model artifact holds one output network")
+    scaling = meta["scaling"]
+    for key in ("x_min", "x_max", "y_min", "y_max"):
+        if key not in scaling:
+            raise ArtifactError(f"{path}: scaling lacks {key!r}")
+        if not np.array_equal(np.ravel(scaling[key]), np.ravel(params[key])):
+            raise ArtifactError(f"{path}: scaling.{key} disagrees with {WEIGHTS}")
+    lo = np.array([item["train_min"] for item in inputs], dtype=np.float64)
+    hi = np.array([item["train_max"] for item in inputs], dtype=np.float64)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+        raise ArtifactError(f"{path}: training ranges must be finite with min < max")
+
+
+def load_artifact(
+    path: str | os.PathLike[str], expect_inputs: list[str] | tuple[str, ...] | None = None
+) -> Artifact:
+    """Resolve, verify and load a model artifact (numpy and the standard library only).
+
+    Parameters
+    ----------
+    path
+        A version folder, ``<target>/latest`` or a target folder (see
+        :func:`resolve_artifact_path`).
+    expect_inputs
+        If given, the input names (in order) the caller will supply; any difference is refused.
+
+    Returns
+    -------
+    Artifact
+
+    Raises
+    ------
+    ArtifactError
+        Naming the file and the problem (see the module docstring).
+    """
+    folder = resolve_artifact_path(path)
+    verify_manifest(folder)
+    meta = _read_model_json(folder)
+    try:
+        params = load_params(folder / WEIGHTS)
+    except ValueError as exc:
+        raise ArtifactError(str(exc)) from exc
+    _check_inputs(folder, meta, params)
+    names = tuple(item["name"] for item in meta["inputs"])
+    if expect_inputs is not None and tuple(expect_inputs) != names:
+        raise ArtifactError(
+            f"{folder / MODEL_JSON}: input-name mismatch: the model takes {list(names)}, "
+            f"the caller supplies {list(expect_inputs)}"
+        )
+    return Artifact(
+        path=folder,
+        target=str(meta["target"]),
+        version=str(meta["version"]),
+        inputs=names,
+        units=tuple(str(item["unit"]) for item in meta["inputs"]),
+        train_min=np.array([item["train_min"] for item in meta["inputs"]], dtype=np.float64),
+        train_max=np.array([item["train_max"] for item in meta["inputs"]], dtype=np.float64),
+        output_unit=str(meta["output"].get("unit", "")),
+        params=params,
+        meta=meta,
+    )

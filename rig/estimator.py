@@ -1,0 +1,334 @@
+"""The live estimator the controllers import: a verified artifact in, estimates with validity out.
+
+``LiveEstimator.load("models/theta_total_deg/latest")`` verifies the artifact
+(:func:`rig.artifact.load_artifact`); ``est.estimate(flexor_mm, extensor_mm, intensity_ratio)``
+returns an :class:`Estimate` with ``value``, ``std``, ``valid`` and ``reason``, as floats for
+scalar inputs and as arrays (``valid`` bool, ``reason`` str, ``''`` where valid) for arrays.
+Inputs a model takes beyond the seed's three (``direction``, ``photodiode_v``, ...) are passed by
+keyword; :class:`rig.front_end.StreamingFrontEnd` (``est.front_end``) makes all of them from
+raw motor ticks and photodiode counts with the align stage's own functions.
+
+Validity rules (never an exception in the loop; the limits are recorded in the artifact's
+``validity`` and can be overridden at load):
+
+* **NaN or infinite input** (or a missing, non-numeric one): ``valid`` false, ``value`` NaN,
+  ``std`` inf, reason ``"non-finite input <name>"``.
+* **Outside the training range.** Each input is scaled like the network sees it,
+  ``xs = 2 (x - min) / (max - min) - 1`` (``[-1, 1]`` over the training data). Its excess
+  ``e = max(0, |xs| - 1)`` is the distance beyond the range in half-spans. Whenever the
+  largest excess is positive the std is widened to ``std * (1 + std_widen_per_unit * e)``
+  (default 10: doubled at 10 % of a half-span outside) on top of the MacKay std, which
+  alone grows too slowly outside the data. Beyond the margin, ``e > 2 *
+  range_margin_fraction`` (default 5 % of the span on either side), the estimate is flagged
+  invalid (reason ``"out of training range: <name>=<x> not in [lo, hi] +- margin"``) but
+  ``value`` and the widened ``std`` are still given.
+* **Stale input**: ``age_s`` (seconds since the inputs were sampled) above ``stale_after_s``
+  (or NaN) flags invalid, reason ``"stale input: ..."``; value and std are still given.
+
+Several failures join their reasons with ``"; "``. The scalar path does the arithmetic of
+:func:`rig.mlp.mlp_predict_numpy` on preallocated contiguous arrays (about 7 small numpy calls,
+the covariance pre-permuted so the gradient is one outer product); it agrees with the array path
+to rounding (1e-12 relative).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from rig.artifact import Artifact, load_artifact
+from rig.front_end import StreamingFrontEnd
+from rig.mlp import mlp_predict_numpy
+
+__all__ = ["Estimate", "LiveEstimator", "StreamingFrontEnd"]
+
+SEED_INPUTS = ("flexor_mm", "extensor_mm", "intensity_ratio")
+
+#: Defaults when an artifact records no validity rules (see the module docstring).
+DEFAULT_VALIDITY = {"range_margin_fraction": 0.05, "std_widen_per_unit": 10.0, "stale_after_s": 0.1}
+
+
+#: Types the scalar path takes as they are (numpy scalars included; bool is not a reading).
+_SCALAR_TYPES = frozenset({float, int, np.float64, np.float32, np.int64, np.int32, np.int8})
+
+
+class Estimate(NamedTuple):
+    """One estimate (floats, bool, str) or many (arrays of the inputs' broadcast shape)."""
+
+    value: Any
+    std: Any
+    valid: Any
+    reason: Any
+
+
+class LiveEstimator:
+    """Estimates one target from the rig's features, with uncertainty and a validity flag.
+
+    Parameters
+    ----------
+    artifact
+        A verified artifact (:func:`rig.artifact.load_artifact`).
+    range_margin_fraction, std_widen_per_unit, stale_after_s
+        Override the artifact's validity rules (module docstring).
+    """
+
+    def __init__(
+        self,
+        artifact: Artifact,
+        *,
+        range_margin_fraction: float | None = None,
+        std_widen_per_unit: float | None = None,
+        stale_after_s: float | None = None,
+    ) -> None:
+        self.artifact = artifact
+        rules = {**DEFAULT_VALIDITY, **artifact.meta.get("validity", {})}
+        for key, value in (
+            ("range_margin_fraction", range_margin_fraction),
+            ("std_widen_per_unit", std_widen_per_unit),
+            ("stale_after_s", stale_after_s),
+        ):
+            if value is not None:
+                rules[key] = value
+        self.range_margin_fraction = float(rules["range_margin_fraction"])
+        self.std_widen_per_unit = float(rules["std_widen_per_unit"])
+        self.stale_after_s = float(rules["stale_after_s"])
+        self.inputs = artifact.inputs
+        self.target = artifact.target
+        self.unit = artifact.output_unit
+        self.version = artifact.version
+        self.front_end = StreamingFrontEnd.from_artifact(artifact)
+        self._prepare(artifact.params)
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        expect_inputs: list[str] | tuple[str, ...] | None = None,
+        **rules: float,
+    ) -> LiveEstimator:
+        """Verify and load ``models/<target>/<version>`` (or ``.../latest``).
+
+        Raises
+        ------
+        rig.artifact.ArtifactError
+            If the artifact fails verification (this is a start-up check, not the loop).
+        """
+        return cls(load_artifact(path, expect_inputs), **rules)
+
+    # ------------------------------------------------------------------------ set-up
+    def _prepare(self, p: dict[str, Any]) -> None:
+        """Contiguous arrays for the scalar path: permuted covariance, a row for the mean."""
+        self._params = p
+        d = len(self.inputs)
+        h = int(p["hidden_units"])
+        self._lo = [float(v) for v in p["x_min"]]
+        self._span = [float(hi - lo) for lo, hi in zip(p["x_min"], p["x_max"], strict=True)]
+        self._margin_s = 2.0 * self.range_margin_fraction
+        y_min, y_max = float(p["y_min"][0]), float(p["y_max"][0])
+        self._y_min, self._half = y_min, 0.5 * (y_max - y_min)
+        self._noise_var = 0.5 / float(p["beta"][0])
+        cov = np.asarray(p["covariance"][0], dtype=np.float64)
+        n_p = cov.shape[0]
+        w2 = np.asarray(p["W2"][0], dtype=np.float64)
+        b2 = float(p["b2"][0])
+        if h == 0:
+            # Linear: gradient [xs, 1] is the augmented input itself.
+            perm, scale = np.arange(n_p), np.ones(n_p)
+            mean_row = np.append(w2, b2)
+        else:
+            # New order: unit i's (w_i1..w_id, b_i) block, then the output weights, then b2, so
+            # the hidden-layer gradient is one outer product (1 - act^2) x [xs, 1]; w2 goes into
+            # the covariance (delta = w2 (1 - act^2)).
+            perm_l: list[int] = []
+            scale_l: list[float] = []
+            for i in range(h):
+                perm_l += [i * d + j for j in range(d)] + [h * d + i]
+                scale_l += [float(w2[i])] * (d + 1)
+            perm_l += [*range(h * d + h, h * d + 2 * h), n_p - 1]
+            scale_l += [1.0] * (h + 1)
+            perm, scale = np.array(perm_l), np.array(scale_l)
+            mean_row = np.zeros(n_p)
+            mean_row[h * (d + 1) : h * (d + 1) + h] = w2
+            mean_row[-1] = b2
+        cov_p = cov[np.ix_(perm, perm)] * scale[:, None] * scale[None, :]
+        self._cov_ext = np.ascontiguousarray(np.vstack([cov_p, mean_row]))
+        self._g = np.ones(n_p)
+        self._cg = np.empty(n_p + 1)
+        self._cg_head = self._cg[:n_p]
+        self._h = h
+        self._z = np.ones(d + 1)
+        if h > 0:
+            w1 = np.asarray(p["W1"][0], dtype=np.float64)
+            self._w1b = np.ascontiguousarray(np.hstack([w1, np.asarray(p["b1"][0])[:, None]]))
+            self._pre = np.empty(h)
+            self._gw = self._g[: h * (d + 1)].reshape(h, d + 1)
+            self._act = self._g[h * (d + 1) : h * (d + 1) + h]
+            self._tmp = np.empty(h)
+            self._tmp_col = self._tmp[:, None]
+        else:
+            self._z = self._g  # the augmented input is the gradient
+        self._seed_order = self.inputs == SEED_INPUTS
+
+    # ---------------------------------------------------------------------- estimate
+    def estimate(
+        self,
+        flexor_mm: Any,
+        extensor_mm: Any,
+        intensity_ratio: Any,
+        *,
+        age_s: Any = None,
+        **extra: Any,
+    ) -> Estimate:
+        """Estimate the target from the current inputs; never raises.
+
+        Parameters
+        ----------
+        flexor_mm, extensor_mm, intensity_ratio
+            The seed's three inputs (scalars or arrays, broadcast together).
+        age_s
+            Seconds since the inputs were sampled (scalar or array); ``None``: not checked.
+        **extra
+            Further inputs the model takes, by name (e.g. ``direction=1``); others are ignored.
+
+        Returns
+        -------
+        Estimate
+            Floats, bool and str for scalar inputs; arrays of the broadcast shape otherwise.
+        """
+        try:
+            if self._seed_order and not extra:
+                values: tuple[Any, ...] = (flexor_mm, extensor_mm, intensity_ratio)
+            else:
+                given = {
+                    "flexor_mm": flexor_mm,
+                    "extensor_mm": extensor_mm,
+                    "intensity_ratio": intensity_ratio,
+                    **extra,
+                }
+                missing = [n for n in self.inputs if n not in given]
+                if missing:
+                    return self._fail(given, f"missing input {', '.join(repr(m) for m in missing)}")
+                values = tuple(given[n] for n in self.inputs)
+            if all(type(v) in _SCALAR_TYPES for v in values) and (
+                age_s is None or type(age_s) in _SCALAR_TYPES
+            ):
+                return self._scalar(values, age_s)
+            return self._array(values, age_s)
+        except Exception as exc:  # the loop must go on: report, never raise
+            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
+
+    def _fail(self, given: dict[str, Any], reason: str) -> Estimate:
+        shape = np.broadcast_shapes(*(np.shape(v) for v in given.values()))
+        if shape == ():
+            return Estimate(math.nan, math.inf, False, reason)
+        return Estimate(
+            np.full(shape, np.nan), np.full(shape, np.inf), np.zeros(shape, bool),
+            np.full(shape, reason),
+        )  # fmt: skip
+
+    def _scalar(self, values: tuple[float, ...], age_s: float | None) -> Estimate:
+        z = self._z
+        excess = 0.0
+        reasons = None
+        for j, v in enumerate(values):
+            if not math.isfinite(v):
+                return Estimate(math.nan, math.inf, False, f"non-finite input {self.inputs[j]}")
+            xs = 2.0 * (v - self._lo[j]) / self._span[j] - 1.0
+            z[j] = xs
+            e = abs(xs) - 1.0
+            if e > 0.0:
+                excess = max(excess, e)
+                if e > self._margin_s:
+                    reasons = reasons or []
+                    reasons.append(self._range_reason(j, v))
+        if self._h:
+            np.dot(self._w1b, z, out=self._pre)
+            np.tanh(self._pre, out=self._act)
+            np.multiply(self._act, self._act, out=self._tmp)
+            np.subtract(1.0, self._tmp, out=self._tmp)
+            np.multiply(self._tmp_col, z, out=self._gw)
+        cg = self._cg
+        np.dot(self._cov_ext, self._g, out=cg)
+        var = self._noise_var + float(np.dot(self._g, self._cg_head))
+        value = (float(cg[-1]) + 1.0) * self._half + self._y_min
+        std = math.sqrt(var) * self._half
+        if excess > 0.0:
+            std *= 1.0 + self.std_widen_per_unit * excess
+        if age_s is not None and not age_s <= self.stale_after_s:
+            reasons = reasons or []
+            reasons.append(f"stale input: {age_s:.3f} s old (limit {self.stale_after_s} s)")
+        if reasons:
+            return Estimate(value, std, False, "; ".join(reasons))
+        return Estimate(value, std, True, "")
+
+    def _range_reason(self, j: int, v: float) -> str:
+        lo, span = self._lo[j], self._span[j]
+        margin = self.range_margin_fraction * span
+        return (
+            f"out of training range: {self.inputs[j]}={v:.4g} not in "
+            f"[{lo:.4g}, {lo + span:.4g}] +- {margin:.3g}"
+        )
+
+    def _array(self, values: tuple[Any, ...], age_s: Any) -> Estimate:
+        arrays = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in values))
+        shape = arrays[0].shape
+        x = np.stack([a.ravel() for a in arrays], axis=1)
+        n = x.shape[0]
+        finite = np.isfinite(x).all(axis=1)
+        lo = np.asarray(self._lo)
+        span = np.asarray(self._span)
+        xs = 2.0 * (x - lo) / span - 1.0
+        excess_j = np.where(np.isfinite(xs), np.abs(xs) - 1.0, 0.0)
+        excess = np.clip(excess_j.max(axis=1, initial=0.0), 0.0, None)
+        safe = np.where(finite[:, None], x, lo)
+        mean, std = mlp_predict_numpy(safe, self._params, return_std=True)
+        std = std * (1.0 + self.std_widen_per_unit * excess)
+        reasons = [[] for _ in range(n)]
+        for i in np.flatnonzero(~finite):
+            bad = [self.inputs[j] for j in np.flatnonzero(~np.isfinite(x[i]))]
+            reasons[i].append(f"non-finite input {', '.join(bad)}")
+        for i in np.flatnonzero(finite & (excess > self._margin_s)):
+            for j in np.flatnonzero(excess_j[i] > self._margin_s):
+                reasons[i].append(self._range_reason(int(j), float(x[i, j])))
+        if age_s is not None:
+            age = np.broadcast_to(np.asarray(age_s, dtype=np.float64), shape).ravel()
+            for i in np.flatnonzero(~(age <= self.stale_after_s)):
+                reasons[i].append(f"stale input: {age[i]:.3f} s old (limit {self.stale_after_s} s)")
+        mean = np.where(finite, mean, np.nan)
+        std = np.where(finite, std, np.inf)
+        reason = np.array(["; ".join(r) for r in reasons], dtype=str)
+        valid = reason == ""
+        if shape == ():
+            return Estimate(float(mean[0]), float(std[0]), bool(valid[0]), str(reason[0]))
+        return Estimate(
+            mean.reshape(shape), std.reshape(shape), valid.reshape(shape), reason.reshape(shape)
+        )
+
+    # ---------------------------------------------------------------------- streaming
+    def step(self, now_s: float | None = None) -> Estimate:
+        """Estimate from the front end's latest raw samples (``est.front_end``); never raises.
+
+        ``now_s`` is the loop's clock (same clock as the samples' ``t_s``); the inputs' age is
+        ``now_s`` minus the older of the latest motor and photodiode samples.
+        """
+        try:
+            feats = self.front_end.features(now_s)
+        except Exception as exc:  # a front end that is not zeroed, or no samples yet
+            return Estimate(math.nan, math.inf, False, str(exc))
+        age = feats.pop("age_s")
+        return self.estimate(
+            feats.pop("flexor_mm"),
+            feats.pop("extensor_mm"),
+            feats.pop("intensity_ratio"),
+            age_s=age,
+            **feats,
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"LiveEstimator({self.target} {self.version}, inputs={list(self.inputs)}, "
+            f"unit={self.unit!r}, path={str(self.artifact.path)!r})"
+        )

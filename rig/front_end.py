@@ -1,0 +1,179 @@
+"""The live estimator's streaming front end: raw rig samples in, the model's features out.
+
+Motor ticks and photodiode ADC counts arrive as the rig reports them; the features are made by
+the functions the align stage uses (:mod:`rig.features`: ``tendon_mm_from_ticks``,
+``photodiode_v_from_counts``, ``i0_from_rest_counts``, ``intensity_ratio_from_counts``,
+``DirectionTracker``), so a model sees the same numbers on the rig as in training. The front
+end holds the rest ticks and I0, which only an explicit :meth:`StreamingFrontEnd.rezero` at the
+rest pose sets, and the loading/unloading direction. Numpy only; updates never raise.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+from numpy.typing import ArrayLike
+
+from rig.config import BoardConfig, MotorConfig, from_dict
+from rig.features import (
+    DIRECTION_DEADBAND_MM,
+    DirectionTracker,
+    i0_from_rest_counts,
+    intensity_ratio_from_counts,
+    photodiode_v_from_counts,
+    tendon_mm_from_ticks,
+)
+
+if TYPE_CHECKING:
+    from rig.artifact import Artifact
+
+
+class NotZeroedError(RuntimeError):
+    """Features were asked for before :meth:`StreamingFrontEnd.rezero` or before any sample."""
+
+
+def _num(value: Any) -> float:
+    """A float, or NaN for anything that is not a number (the loop never raises)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+class StreamingFrontEnd:
+    """Latest raw samples -> ``flexor_mm``, ``extensor_mm``, ``intensity_ratio``, ... .
+
+    Parameters
+    ----------
+    motor, board
+        Motor (ticks per revolution, pulley radius) and board (ADC bits, reference voltage)
+        geometry; the repository's rig config when ``None``.
+    direction_deadband_mm
+        Deadband of the loading/unloading :class:`~rig.features.DirectionTracker`.
+
+    Examples
+    --------
+    >>> fe = StreamingFrontEnd()
+    >>> fe.rezero(flexor_ticks=100, extensor_ticks=-50, rest_counts=[800, 801, 799])
+    800.0
+    >>> fe.update_motors(100 + 4096, -50, t_s=1.0)
+    >>> fe.update_photodiode(400, t_s=1.01)
+    >>> f = fe.features(now_s=1.02)
+    >>> round(f["flexor_mm"], 3), f["intensity_ratio"], round(f["age_s"], 3)
+    (50.265, 0.5, 0.02)
+    """
+
+    def __init__(
+        self,
+        motor: MotorConfig | None = None,
+        board: BoardConfig | None = None,
+        direction_deadband_mm: float = DIRECTION_DEADBAND_MM,
+    ) -> None:
+        self.motor = motor
+        self.board = board
+        self.tracker = DirectionTracker(direction_deadband_mm)
+        self.rest_ticks: tuple[float, float] | None = None
+        self.i0_counts: float | None = None
+        self._flexor_mm = self._extensor_mm = math.nan
+        self._counts = math.nan
+        self._t_motor: float | None = None
+        self._t_photo: float | None = None
+
+    @classmethod
+    def from_artifact(cls, artifact: Artifact) -> StreamingFrontEnd:
+        """The front end with the parameters a model was trained with (its ``front_end``)."""
+        fe = artifact.meta.get("front_end", {})
+        motor = from_dict(MotorConfig, fe["motor"], "front_end.motor") if "motor" in fe else None
+        board = from_dict(BoardConfig, fe["board"], "front_end.board") if "board" in fe else None
+        return cls(motor, board, fe.get("direction_deadband_mm", DIRECTION_DEADBAND_MM))
+
+    @property
+    def zeroed(self) -> bool:
+        """Whether :meth:`rezero` has set the rest ticks and I0."""
+        return self.rest_ticks is not None and self.i0_counts is not None
+
+    def rezero(
+        self,
+        flexor_ticks: float,
+        extensor_ticks: float,
+        rest_counts: ArrayLike | None = None,
+        *,
+        i0_counts: float | None = None,
+    ) -> float:
+        """Call at the rest pose: hold these ticks as zero travel and take I0; returns I0.
+
+        Parameters
+        ----------
+        flexor_ticks, extensor_ticks
+            Motor ticks at the rest pose.
+        rest_counts
+            Photodiode counts sampled at rest; I0 is their median (:func:`i0_from_rest_counts`,
+            the align stage's rule).
+        i0_counts
+            Or I0 itself (e.g. the session's recorded value).
+
+        Raises
+        ------
+        ValueError
+            If neither or both of ``rest_counts`` and ``i0_counts`` are given, or I0 cannot be
+            taken (no finite positive sample). A failed re-zero keeps the previous zero.
+        """
+        if (rest_counts is None) == (i0_counts is None):
+            raise ValueError("rezero: give exactly one of rest_counts and i0_counts")
+        i0 = i0_from_rest_counts(rest_counts) if rest_counts is not None else float(i0_counts)
+        if not (math.isfinite(i0) and i0 > 0.0):
+            raise ValueError(f"rezero: I0 must be finite and positive, got {i0}")
+        rest = (float(flexor_ticks), float(extensor_ticks))
+        if not all(math.isfinite(t) for t in rest):
+            raise ValueError(f"rezero: rest ticks must be finite, got {rest}")
+        self.rest_ticks, self.i0_counts = rest, i0
+        self.tracker.reset()
+        self._flexor_mm = self._extensor_mm = math.nan
+        self._counts = math.nan
+        self._t_motor = self._t_photo = None
+        return i0
+
+    def update_motors(self, flexor_ticks: Any, extensor_ticks: Any, t_s: float) -> None:
+        """Feed one motor state (tendon ticks) sampled at ``t_s``; never raises."""
+        if self.rest_ticks is None:
+            return
+        flexor = float(tendon_mm_from_ticks(_num(flexor_ticks), self.rest_ticks[0], self.motor))
+        self._flexor_mm = flexor
+        self._extensor_mm = float(
+            tendon_mm_from_ticks(_num(extensor_ticks), self.rest_ticks[1], self.motor)
+        )
+        self.tracker.update(flexor)
+        self._t_motor = _num(t_s)
+
+    def update_photodiode(self, counts: Any, t_s: float) -> None:
+        """Feed the latest photodiode ADC count (the board's moving average) at ``t_s``."""
+        self._counts = _num(counts)
+        self._t_photo = _num(t_s)
+
+    def features(self, now_s: float | None = None) -> dict[str, float]:
+        """Every feature a model may take, from the latest samples, plus their ``age_s``.
+
+        ``age_s`` is ``now_s`` minus the older of the latest motor and photodiode sample
+        times (``now_s`` defaults to the newer one, so the age is then the skew between them).
+
+        Raises
+        ------
+        NotZeroedError
+            Before :meth:`rezero`, or before both a motor and a photodiode sample arrived.
+        """
+        if not self.zeroed:
+            raise NotZeroedError("front end not zeroed: call rezero() at the rest pose")
+        if self._t_motor is None or self._t_photo is None:
+            raise NotZeroedError("no motor or photodiode sample since the last rezero()")
+        assert self.i0_counts is not None
+        newest = max(self._t_motor, self._t_photo)
+        now = newest if now_s is None else _num(now_s)
+        return {
+            "flexor_mm": self._flexor_mm,
+            "extensor_mm": self._extensor_mm,
+            "intensity_ratio": float(intensity_ratio_from_counts(self._counts, self.i0_counts)),
+            "photodiode_v": float(photodiode_v_from_counts(self._counts, self.board)),
+            "direction": float(self.tracker.direction),
+            "age_s": now - min(self._t_motor, self._t_photo),
+        }
