@@ -26,9 +26,9 @@ Validity rules (never an exception in the loop; the limits are recorded in the a
   (or NaN) flags invalid, reason ``"stale input: ..."``; value and std are still given.
 
 Several failures join their reasons with ``"; "``. The scalar path does the arithmetic of
-:func:`rig.mlp.mlp_predict_numpy` on preallocated contiguous arrays (about 7 small numpy calls,
-the covariance pre-permuted so the gradient is one outer product); it agrees with the array path
-to rounding (1e-12 relative).
+:func:`rig.mlp.mlp_predict_numpy` on preallocated contiguous arrays (6 small numpy calls,
+the covariance pre-permuted so the gradient is one outer product, a row appended for the mean);
+the array path does the same in batches, and both agree with ``mlp_predict_numpy`` to rounding.
 """
 
 from __future__ import annotations
@@ -41,7 +41,6 @@ import numpy as np
 
 from rig.artifact import Artifact, load_artifact
 from rig.front_end import StreamingFrontEnd
-from rig.mlp import mlp_predict_numpy
 
 __all__ = ["Estimate", "LiveEstimator", "StreamingFrontEnd"]
 
@@ -62,6 +61,10 @@ class Estimate(NamedTuple):
     std: Any
     valid: Any
     reason: Any
+
+
+#: ``Estimate`` without the generated ``__new__`` (half the cost on the scalar path).
+_new_estimate = tuple.__new__
 
 
 class LiveEstimator:
@@ -159,15 +162,19 @@ class LiveEstimator:
         self._cg = np.empty(n_p + 1)
         self._cg_head = self._cg[:n_p]
         self._h = h
-        self._z = np.ones(d + 1)
+        # Rows [z, -z] with z = [xs, 1]: [1, act^2] @ [z; -z] = (1 - act^2) x z is the
+        # hidden-layer gradient in one matmul (one numpy call instead of three).
+        self._zz = np.ones((2, d + 1))
+        self._zz[1] = -1.0
+        self._z, self._z_neg = self._zz[0], self._zz[1]
         if h > 0:
             w1 = np.asarray(p["W1"][0], dtype=np.float64)
             self._w1b = np.ascontiguousarray(np.hstack([w1, np.asarray(p["b1"][0])[:, None]]))
             self._pre = np.empty(h)
             self._gw = self._g[: h * (d + 1)].reshape(h, d + 1)
             self._act = self._g[h * (d + 1) : h * (d + 1) + h]
-            self._tmp = np.empty(h)
-            self._tmp_col = self._tmp[:, None]
+            self._one_sq = np.ones((h, 2))
+            self._sq = self._one_sq[:, 1]
         else:
             self._z = self._g  # the augmented input is the gradient
         self._seed_order = self.inputs == SEED_INPUTS
@@ -200,7 +207,15 @@ class LiveEstimator:
         """
         try:
             if self._seed_order and not extra:
+                sc = _SCALAR_TYPES
                 values: tuple[Any, ...] = (flexor_mm, extensor_mm, intensity_ratio)
+                if (
+                    type(flexor_mm) in sc
+                    and type(extensor_mm) in sc
+                    and type(intensity_ratio) in sc
+                    and (age_s is None or type(age_s) in sc)
+                ):
+                    return self._scalar(values, age_s)
             else:
                 given = {
                     "flexor_mm": flexor_mm,
@@ -230,14 +245,15 @@ class LiveEstimator:
         )  # fmt: skip
 
     def _scalar(self, values: tuple[float, ...], age_s: float | None) -> Estimate:
-        z = self._z
+        z, z_neg, lo, span = self._z, self._z_neg, self._lo, self._span
         excess = 0.0
         reasons = None
         for j, v in enumerate(values):
             if not math.isfinite(v):
                 return Estimate(math.nan, math.inf, False, f"non-finite input {self.inputs[j]}")
-            xs = 2.0 * (v - self._lo[j]) / self._span[j] - 1.0
+            xs = 2.0 * (v - lo[j]) / span[j] - 1.0
             z[j] = xs
+            z_neg[j] = -xs
             e = abs(xs) - 1.0
             if e > 0.0:
                 excess = max(excess, e)
@@ -247,12 +263,11 @@ class LiveEstimator:
         if self._h:
             np.dot(self._w1b, z, out=self._pre)
             np.tanh(self._pre, out=self._act)
-            np.multiply(self._act, self._act, out=self._tmp)
-            np.subtract(1.0, self._tmp, out=self._tmp)
-            np.multiply(self._tmp_col, z, out=self._gw)
-        cg = self._cg
-        np.dot(self._cov_ext, self._g, out=cg)
-        var = self._noise_var + float(np.dot(self._g, self._cg_head))
+            np.square(self._act, out=self._sq)
+            np.dot(self._one_sq, self._zz, out=self._gw)
+        cg, g = self._cg, self._g
+        self._cov_ext.dot(g, out=cg)
+        var = self._noise_var + float(g.dot(self._cg_head))
         value = (float(cg[-1]) + 1.0) * self._half + self._y_min
         std = math.sqrt(var) * self._half
         if excess > 0.0:
@@ -261,8 +276,8 @@ class LiveEstimator:
             reasons = reasons or []
             reasons.append(f"stale input: {age_s:.3f} s old (limit {self.stale_after_s} s)")
         if reasons:
-            return Estimate(value, std, False, "; ".join(reasons))
-        return Estimate(value, std, True, "")
+            return _new_estimate(Estimate, (value, std, False, "; ".join(reasons)))
+        return _new_estimate(Estimate, (value, std, True, ""))
 
     def _range_reason(self, j: int, v: float) -> str:
         lo, span = self._lo[j], self._span[j]
@@ -276,36 +291,58 @@ class LiveEstimator:
         arrays = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in values))
         shape = arrays[0].shape
         x = np.stack([a.ravel() for a in arrays], axis=1)
-        n = x.shape[0]
         finite = np.isfinite(x).all(axis=1)
-        lo = np.asarray(self._lo)
-        span = np.asarray(self._span)
-        xs = 2.0 * (x - lo) / span - 1.0
-        excess_j = np.where(np.isfinite(xs), np.abs(xs) - 1.0, 0.0)
+        xs = 2.0 * (x - np.asarray(self._lo)) / np.asarray(self._span) - 1.0
+        xs[~finite] = 0.0
+        excess_j = np.abs(xs) - 1.0
         excess = np.clip(excess_j.max(axis=1, initial=0.0), 0.0, None)
-        safe = np.where(finite[:, None], x, lo)
-        mean, std = mlp_predict_numpy(safe, self._params, return_std=True)
-        std = std * (1.0 + self.std_widen_per_unit * excess)
-        reasons = [[] for _ in range(n)]
+        out, var = self._rows(xs)
+        mean = np.where(finite, (out + 1.0) * self._half + self._y_min, np.nan)
+        std = np.sqrt(var) * self._half * (1.0 + self.std_widen_per_unit * excess)
+        std[~finite] = np.inf
+        reasons: dict[int, list[str]] = {}
         for i in np.flatnonzero(~finite):
             bad = [self.inputs[j] for j in np.flatnonzero(~np.isfinite(x[i]))]
-            reasons[i].append(f"non-finite input {', '.join(bad)}")
+            reasons.setdefault(int(i), []).append(f"non-finite input {', '.join(bad)}")
         for i in np.flatnonzero(finite & (excess > self._margin_s)):
             for j in np.flatnonzero(excess_j[i] > self._margin_s):
-                reasons[i].append(self._range_reason(int(j), float(x[i, j])))
+                reasons.setdefault(int(i), []).append(self._range_reason(int(j), float(x[i, j])))
         if age_s is not None:
             age = np.broadcast_to(np.asarray(age_s, dtype=np.float64), shape).ravel()
             for i in np.flatnonzero(~(age <= self.stale_after_s)):
-                reasons[i].append(f"stale input: {age[i]:.3f} s old (limit {self.stale_after_s} s)")
-        mean = np.where(finite, mean, np.nan)
-        std = np.where(finite, std, np.inf)
-        reason = np.array(["; ".join(r) for r in reasons], dtype=str)
+                reasons.setdefault(int(i), []).append(
+                    f"stale input: {age[i]:.3f} s old (limit {self.stale_after_s} s)"
+                )
+        if reasons:
+            text = {i: "; ".join(r) for i, r in reasons.items()}
+            reason = np.full(x.shape[0], "", dtype=f"<U{max(map(len, text.values()))}")
+            reason[list(text)] = list(text.values())
+        else:
+            reason = np.full(x.shape[0], "")
         valid = reason == ""
         if shape == ():
             return Estimate(float(mean[0]), float(std[0]), bool(valid[0]), str(reason[0]))
         return Estimate(
             mean.reshape(shape), std.reshape(shape), valid.reshape(shape), reason.reshape(shape)
         )
+
+    def _rows(self, xs: np.ndarray, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled-space output and variance of many scaled rows (the scalar path, batched)."""
+        n = xs.shape[0]
+        h = self._h
+        out, var = np.empty(n), np.empty(n)
+        for a in range(0, n, chunk):
+            z = np.hstack([xs[a : a + chunk], np.ones((min(chunk, n - a), 1))])
+            if h:
+                act = np.tanh(z @ self._w1b.T)
+                gw = ((1.0 - act * act)[:, :, None] * z[:, None, :]).reshape(len(z), -1)
+                g = np.hstack([gw, act, np.ones((len(z), 1))])
+            else:
+                g = z
+            cg = g @ self._cov_ext.T
+            out[a : a + chunk] = cg[:, -1]
+            var[a : a + chunk] = self._noise_var + np.einsum("np,np->n", g, cg[:, :-1])
+        return out, var
 
     # ---------------------------------------------------------------------- streaming
     def step(self, now_s: float | None = None) -> Estimate:
