@@ -29,13 +29,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import onnxruntime as ort  # noqa: E402
-import torch  # noqa: E402
+import onnxruntime as ort
+import torch
 
-from pipeline import export  # noqa: E402
-from pipeline.config import compose  # noqa: E402
-from rig.estimator import LiveEstimator  # noqa: E402
-from tests.pipeline.run_fixture import make_run  # noqa: E402
+from pipeline import export
+from pipeline.config import compose
+from rig.estimator import LiveEstimator
+from tests.pipeline.run_fixture import make_run
 
 
 class TorchBRNN(torch.nn.Module):
@@ -135,13 +135,15 @@ def main() -> None:
         med = {k: float(np.median(v)) / 1e3 for k, v in times.items()}
         for name, v in times.items():
             print(
-                f"  {name:<14} median {med[name]:7.2f} us   p99 {np.percentile(v, 99) / 1e3:7.2f} us"
+                f"  {name:<14} median {med[name]:7.2f} us   "
+                f"p99 {np.percentile(v, 99) / 1e3:7.2f} us"
             )
         base = med["torch eager"]
         print(
             f"  LiveEstimator is {base / med['LiveEstimator']:.1f}x faster than torch eager "
             f"(target >= 10x), {med['onnxruntime'] / med['LiveEstimator']:.1f}x faster than "
-            f"onnxruntime; target median < 10 us: {'met' if med['LiveEstimator'] < 10 else 'MISSED'}"
+            f"onnxruntime; target median < 10 us: "
+            f"{'met' if med['LiveEstimator'] < 10 else 'MISSED'}"
         )
 
         big = np.random.default_rng(1).uniform(
@@ -164,7 +166,8 @@ def main() -> None:
         print(f"array throughput ({args.rows} rows, best of 3):")
         for name, rate in tput.items():
             print(
-                f"  {name:<14} {rate / 1e6:6.2f} M rows/s  ({rate / tput['torch eager']:.2f}x torch eager)"
+                f"  {name:<14} {rate / 1e6:6.2f} M rows/s  "
+                f"({rate / tput['torch eager']:.2f}x torch eager)"
             )
 
 
