@@ -16,11 +16,8 @@ newest version instead of writing a copy, unless ``export.force=true``.
 
 from __future__ import annotations
 
-import dataclasses
-import datetime as dt
 import fcntl
 import logging
-import math
 import os
 import shutil
 import tempfile
@@ -29,30 +26,24 @@ from pathlib import Path
 from typing import Any
 
 import hydra
-import numpy as np
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-import rig
 from pipeline.config import ExportConfig, validate_config
-from pipeline.model_card import render_card, unit_of
+from pipeline.export_meta import build_meta, source_hashes
+from pipeline.model_card import render_card
 from pipeline.onnx_export import write_onnx
-from pipeline.runs import RunError, fold_dir, read_json, read_run, sha256_file, write_json
+from pipeline.runs import RunError, fold_dir, read_json, read_run, write_json
 from rig.artifact import (
     CARD,
     MODEL_JSON,
     ONNX,
-    SCHEMA_VERSION,
     WEIGHTS,
-    canonical_json,
     list_versions,
     load_artifact,
-    sha256_bytes,
     version_number,
     write_manifest,
 )
-from rig.config import default_rig
-from rig.features import DIRECTION_DEADBAND_MM, FEATURE_UNITS
 from rig.mlp import load_params, save_params
 
 log = logging.getLogger(__name__)
@@ -120,122 +111,6 @@ def next_version(target_dir: Path) -> int:
     return max([0, *(n for n in issued if n), *present]) + 1
 
 
-def _source(run_dir: Path, fold: str, target: str, metrics_path: Path, ec: ExportConfig) -> dict:
-    fdir = fold_dir(run_dir, fold)
-    src = {
-        "run_dir": str(run_dir),
-        "fold": fold,
-        "run_json_sha256": sha256_file(run_dir / "run.json"),
-        "weights_sha256": sha256_file(fdir / f"{target}.npz"),
-        "record_sha256": sha256_file(fdir / f"{target}.json"),
-        "metrics_sha256": sha256_file(metrics_path) if metrics_path.is_file() else None,
-        "validity": _validity(ec),
-    }
-    src["digest"] = sha256_bytes(canonical_json({k: v for k, v in src.items() if k != "run_dir"}))
-    return src
-
-
-def _validity(ec: ExportConfig) -> dict[str, float]:
-    return {
-        "range_margin_fraction": ec.range_margin_fraction,
-        "std_widen_per_unit": ec.std_widen_per_unit,
-        "stale_after_s": ec.stale_after_s,
-    }
-
-
-def _front_end(config: dict[str, Any]) -> dict[str, Any]:
-    rig_cfg = config.get("rig", {}) if isinstance(config, dict) else {}
-    default = default_rig()
-    return {
-        "direction_deadband_mm": DIRECTION_DEADBAND_MM,
-        "i0": "median of the rest-phase photodiode counts (rig.features.i0_from_rest_counts)",
-        "motor": rig_cfg.get("motor") or dataclasses.asdict(default.motor),
-        "board": rig_cfg.get("board") or dataclasses.asdict(default.board),
-    }
-
-
-def build_meta(
-    run_dir: Path,
-    info: dict[str, Any],
-    target: str,
-    version: str,
-    params: dict[str, Any],
-    record: dict[str, Any],
-    evaluation: dict[str, Any] | None,
-    metrics_path: Path,
-    source: dict[str, Any],
-    ec: ExportConfig,
-) -> dict[str, Any]:
-    """The content of ``model.json`` (keys: :data:`rig.artifact.MODEL_KEYS` and more)."""
-    features = list(record.get("features") or info["features"])
-    units = {**FEATURE_UNITS, **(info.get("feature_units") or {})}
-    x_min, x_max = np.asarray(params["x_min"]), np.asarray(params["x_max"])
-    y_min, y_max = float(params["y_min"][0]), float(params["y_max"][0])
-    half = 0.5 * (y_max - y_min)
-    beta = float(params["beta"][0])
-    fold_info = next((f for f in info.get("folds", []) if f.get("name") == ec.fold), {})
-    training_metrics = {
-        k: v
-        for k, v in record.items()
-        if k not in {"target", "features", "x_min", "x_max", "y_min", "y_max", "restarts"}
-    }
-    training_metrics["noise_std"] = math.sqrt(0.5 / beta) * half
-    return {
-        "schema_version": SCHEMA_VERSION,
-        "kind": "fibercal.model",
-        "target": target,
-        "version": version,
-        "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-        "software_version": rig.__version__,
-        "output": {"name": target, "unit": unit_of(target)},
-        "inputs": [
-            {
-                "name": name,
-                "unit": units.get(name, unit_of(name)),
-                "train_min": float(lo),
-                "train_max": float(hi),
-            }
-            for name, lo, hi in zip(features, x_min, x_max, strict=True)
-        ],
-        "scaling": {
-            "method": "mapminmax to [-1, 1]: xs = 2 (x - x_min) / (x_max - x_min) - 1",
-            "x_min": x_min.tolist(),
-            "x_max": x_max.tolist(),
-            "y_min": y_min,
-            "y_max": y_max,
-        },
-        "network": {
-            "kind": "one tanh hidden layer, linear output, trainbr (pipeline.brnn)",
-            "hidden_units": int(params["hidden_units"]),
-            "n_parameters": int(np.asarray(params["covariance"]).shape[-1]),
-            **{k: record[k] for k in ("alpha", "beta", "gamma", "log_evidence") if k in record},
-            **{k: record[k] for k in ("n_iter", "stop_reason") if k in record},
-        },
-        "validity": _validity(ec),
-        "front_end": _front_end(info.get("config") or {}),
-        "metrics": {
-            "training": training_metrics,
-            "evaluation": evaluation,
-            "evaluation_file": str(metrics_path) if evaluation is not None else None,
-        },
-        "training": {
-            "run": info.get("run", run_dir.name),
-            "run_dir": str(run_dir),
-            "fold": ec.fold,
-            "sessions": list(fold_info.get("train_sessions") or info.get("sessions") or []),
-            "n_train": fold_info.get("n_train", record.get("n_train")),
-            "split": info.get("split") or {},
-            "features": features,
-            "targets": list(info.get("targets", [])),
-            "training_files": dict(info.get("training_files") or {}),
-            "run_software_version": info.get("software_version"),
-        },
-        "source": source,
-        "config": info.get("config") or {},
-        "export_config": dataclasses.asdict(ec),
-    }
-
-
 def _write_version(folder: Path, meta: dict[str, Any], params: dict[str, Any]) -> None:
     save_params(folder / WEIGHTS, params)
     write_json(folder / MODEL_JSON, meta)
@@ -269,7 +144,7 @@ def export_target(
     record = read_json(fdir / f"{target}.json")
     metrics_path = reports_dir / run_dir.name / "metrics.json"
     evaluation = read_json(metrics_path) if metrics_path.is_file() else None
-    source = _source(run_dir, ec.fold, target, metrics_path, ec)
+    source = source_hashes(run_dir, ec.fold, target, metrics_path, ec)
     target_dir = models_dir / target
     with _target_lock(target_dir):
         for stale in target_dir.glob(TMP_PREFIX + "*"):

@@ -25,10 +25,9 @@ Validity rules (never an exception in the loop; the limits are recorded in the a
 * **Stale input**: ``age_s`` (seconds since the inputs were sampled) above ``stale_after_s``
   (or NaN) flags invalid, reason ``"stale input: ..."``; value and std are still given.
 
-Several failures join their reasons with ``"; "``. The scalar path does the arithmetic of
-:func:`rig.mlp.mlp_predict_numpy` on preallocated contiguous arrays (6 small numpy calls,
-the covariance pre-permuted so the gradient is one outer product, a row appended for the mean);
-the array path does the same in batches, and both agree with ``mlp_predict_numpy`` to rounding.
+Several failures join their reasons with ``"; "``. The network is evaluated by
+:class:`rig.mlp_kernel.PreparedMLP` (six small numpy calls per scalar estimate, the array
+path batched), which agrees with :func:`rig.mlp.mlp_predict_numpy` to rounding.
 """
 
 from __future__ import annotations
@@ -41,6 +40,7 @@ import numpy as np
 
 from rig.artifact import Artifact, load_artifact
 from rig.front_end import StreamingFrontEnd
+from rig.mlp_kernel import PreparedMLP
 
 __all__ = ["Estimate", "LiveEstimator", "StreamingFrontEnd"]
 
@@ -103,7 +103,10 @@ class LiveEstimator:
         self.unit = artifact.output_unit
         self.version = artifact.version
         self.front_end = StreamingFrontEnd.from_artifact(artifact)
-        self._prepare(artifact.params)
+        self._k = PreparedMLP(artifact.params)
+        self._lo, self._span = self._k.lo, self._k.span
+        self._margin_s = 2.0 * self.range_margin_fraction
+        self._seed_order = self.inputs == SEED_INPUTS
 
     @classmethod
     def load(
@@ -120,64 +123,6 @@ class LiveEstimator:
             If the artifact fails verification (this is a start-up check, not the loop).
         """
         return cls(load_artifact(path, expect_inputs), **rules)
-
-    # ------------------------------------------------------------------------ set-up
-    def _prepare(self, p: dict[str, Any]) -> None:
-        """Contiguous arrays for the scalar path: permuted covariance, a row for the mean."""
-        self._params = p
-        d = len(self.inputs)
-        h = int(p["hidden_units"])
-        self._lo = [float(v) for v in p["x_min"]]
-        self._span = [float(hi - lo) for lo, hi in zip(p["x_min"], p["x_max"], strict=True)]
-        self._margin_s = 2.0 * self.range_margin_fraction
-        y_min, y_max = float(p["y_min"][0]), float(p["y_max"][0])
-        self._y_min, self._half = y_min, 0.5 * (y_max - y_min)
-        self._noise_var = 0.5 / float(p["beta"][0])
-        cov = np.asarray(p["covariance"][0], dtype=np.float64)
-        n_p = cov.shape[0]
-        w2 = np.asarray(p["W2"][0], dtype=np.float64)
-        b2 = float(p["b2"][0])
-        if h == 0:
-            # Linear: gradient [xs, 1] is the augmented input itself.
-            perm, scale = np.arange(n_p), np.ones(n_p)
-            mean_row = np.append(w2, b2)
-        else:
-            # New order: unit i's (w_i1..w_id, b_i) block, then the output weights, then b2, so
-            # the hidden-layer gradient is one outer product (1 - act^2) x [xs, 1]; w2 goes into
-            # the covariance (delta = w2 (1 - act^2)).
-            perm_l: list[int] = []
-            scale_l: list[float] = []
-            for i in range(h):
-                perm_l += [i * d + j for j in range(d)] + [h * d + i]
-                scale_l += [float(w2[i])] * (d + 1)
-            perm_l += [*range(h * d + h, h * d + 2 * h), n_p - 1]
-            scale_l += [1.0] * (h + 1)
-            perm, scale = np.array(perm_l), np.array(scale_l)
-            mean_row = np.zeros(n_p)
-            mean_row[h * (d + 1) : h * (d + 1) + h] = w2
-            mean_row[-1] = b2
-        cov_p = cov[np.ix_(perm, perm)] * scale[:, None] * scale[None, :]
-        self._cov_ext = np.ascontiguousarray(np.vstack([cov_p, mean_row]))
-        self._g = np.ones(n_p)
-        self._cg = np.empty(n_p + 1)
-        self._cg_head = self._cg[:n_p]
-        self._h = h
-        # Rows [z, -z] with z = [xs, 1]: [1, act^2] @ [z; -z] = (1 - act^2) x z is the
-        # hidden-layer gradient in one matmul (one numpy call instead of three).
-        self._zz = np.ones((2, d + 1))
-        self._zz[1] = -1.0
-        self._z, self._z_neg = self._zz[0], self._zz[1]
-        if h > 0:
-            w1 = np.asarray(p["W1"][0], dtype=np.float64)
-            self._w1b = np.ascontiguousarray(np.hstack([w1, np.asarray(p["b1"][0])[:, None]]))
-            self._pre = np.empty(h)
-            self._gw = self._g[: h * (d + 1)].reshape(h, d + 1)
-            self._act = self._g[h * (d + 1) : h * (d + 1) + h]
-            self._one_sq = np.ones((h, 2))
-            self._sq = self._one_sq[:, 1]
-        else:
-            self._z = self._g  # the augmented input is the gradient
-        self._seed_order = self.inputs == SEED_INPUTS
 
     # ---------------------------------------------------------------------- estimate
     def estimate(
@@ -245,7 +190,8 @@ class LiveEstimator:
         )  # fmt: skip
 
     def _scalar(self, values: tuple[float, ...], age_s: float | None) -> Estimate:
-        z, z_neg, lo, span = self._z, self._z_neg, self._lo, self._span
+        k = self._k
+        z, z_neg, lo, span = k.z, k.z_neg, k.lo, k.span
         excess = 0.0
         reasons = None
         for j, v in enumerate(values):
@@ -260,16 +206,9 @@ class LiveEstimator:
                 if e > self._margin_s:
                     reasons = reasons or []
                     reasons.append(self._range_reason(j, v))
-        if self._h:
-            np.dot(self._w1b, z, out=self._pre)
-            np.tanh(self._pre, out=self._act)
-            np.square(self._act, out=self._sq)
-            np.dot(self._one_sq, self._zz, out=self._gw)
-        cg, g = self._cg, self._g
-        self._cov_ext.dot(g, out=cg)
-        var = self._noise_var + float(g.dot(self._cg_head))
-        value = (float(cg[-1]) + 1.0) * self._half + self._y_min
-        std = math.sqrt(var) * self._half
+        out, var = k.evaluate()
+        value = (out + 1.0) * k.half + k.y_min
+        std = math.sqrt(var) * k.half
         if excess > 0.0:
             std *= 1.0 + self.std_widen_per_unit * excess
         if age_s is not None and not age_s <= self.stale_after_s:
@@ -296,9 +235,9 @@ class LiveEstimator:
         xs[~finite] = 0.0
         excess_j = np.abs(xs) - 1.0
         excess = np.clip(excess_j.max(axis=1, initial=0.0), 0.0, None)
-        out, var = self._rows(xs)
-        mean = np.where(finite, (out + 1.0) * self._half + self._y_min, np.nan)
-        std = np.sqrt(var) * self._half * (1.0 + self.std_widen_per_unit * excess)
+        out, var = self._k.rows(xs)
+        mean = np.where(finite, (out + 1.0) * self._k.half + self._k.y_min, np.nan)
+        std = np.sqrt(var) * self._k.half * (1.0 + self.std_widen_per_unit * excess)
         std[~finite] = np.inf
         reasons: dict[int, list[str]] = {}
         for i in np.flatnonzero(~finite):
@@ -325,24 +264,6 @@ class LiveEstimator:
         return Estimate(
             mean.reshape(shape), std.reshape(shape), valid.reshape(shape), reason.reshape(shape)
         )
-
-    def _rows(self, xs: np.ndarray, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
-        """Scaled-space output and variance of many scaled rows (the scalar path, batched)."""
-        n = xs.shape[0]
-        h = self._h
-        out, var = np.empty(n), np.empty(n)
-        for a in range(0, n, chunk):
-            z = np.hstack([xs[a : a + chunk], np.ones((min(chunk, n - a), 1))])
-            if h:
-                act = np.tanh(z @ self._w1b.T)
-                gw = ((1.0 - act * act)[:, :, None] * z[:, None, :]).reshape(len(z), -1)
-                g = np.hstack([gw, act, np.ones((len(z), 1))])
-            else:
-                g = z
-            cg = g @ self._cov_ext.T
-            out[a : a + chunk] = cg[:, -1]
-            var[a : a + chunk] = self._noise_var + np.einsum("np,np->n", g, cg[:, :-1])
-        return out, var
 
     # ---------------------------------------------------------------------- streaming
     def step(self, now_s: float | None = None) -> Estimate:

@@ -1,0 +1,103 @@
+"""A single-output trainbr network laid out for the live loop: one call in microseconds.
+
+:func:`rig.mlp.mlp_predict_numpy` is written for clarity on batches; :class:`PreparedMLP` does
+the same arithmetic (mean and MacKay variance, scaled space) on arrays prepared once:
+
+* the parameter covariance is permuted so that unit ``i``'s ``(w_i1..w_id, b_i)`` come
+  together, followed by the output weights and the output bias, and ``w2`` is folded into
+  it (``delta = w2 (1 - act^2)``): the hidden-layer gradient is then ``(1 - act^2) x [xs, 1]``,
+  written by one matmul ``[1, act^2] @ [z; -z]`` straight into the gradient buffer;
+* a row ``[0.., w2, b2]`` appended to the covariance gives the network output in the same
+  matrix-vector product as ``C g``.
+
+One evaluation is six small numpy calls on preallocated contiguous buffers. The caller writes
+the scaled inputs into ``z[:d]`` and their negatives into ``z_neg[:d]`` and calls
+:meth:`PreparedMLP.evaluate`; :meth:`PreparedMLP.rows` does the same for many rows at once.
+Both agree with ``mlp_predict_numpy`` to rounding. Numpy only.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+class PreparedMLP:
+    """Preallocated buffers and permuted covariance of one single-output network."""
+
+    def __init__(self, p: dict[str, Any]) -> None:
+        d = int(np.asarray(p["x_min"]).size)
+        h = int(p["hidden_units"])
+        self.d, self.h = d, h
+        self.lo = [float(v) for v in p["x_min"]]
+        self.span = [float(hi - lo) for lo, hi in zip(p["x_min"], p["x_max"], strict=True)]
+        y_min, y_max = float(p["y_min"][0]), float(p["y_max"][0])
+        self.y_min, self.half = y_min, 0.5 * (y_max - y_min)
+        self.noise_var = 0.5 / float(p["beta"][0])
+        cov = np.asarray(p["covariance"][0], dtype=np.float64)
+        n_p = cov.shape[0]
+        w2 = np.asarray(p["W2"][0], dtype=np.float64)
+        b2 = float(p["b2"][0])
+        if h == 0:
+            # Linear: the gradient [xs, 1] is the augmented input itself.
+            perm, scale = np.arange(n_p), np.ones(n_p)
+            mean_row = np.append(w2, b2)
+        else:
+            perm_l: list[int] = []
+            scale_l: list[float] = []
+            for i in range(h):
+                perm_l += [i * d + j for j in range(d)] + [h * d + i]
+                scale_l += [float(w2[i])] * (d + 1)
+            perm_l += [*range(h * d + h, h * d + 2 * h), n_p - 1]
+            scale_l += [1.0] * (h + 1)
+            perm, scale = np.array(perm_l), np.array(scale_l)
+            mean_row = np.zeros(n_p)
+            mean_row[h * (d + 1) : h * (d + 1) + h] = w2
+            mean_row[-1] = b2
+        cov_p = cov[np.ix_(perm, perm)] * scale[:, None] * scale[None, :]
+        self.cov_ext = np.ascontiguousarray(np.vstack([cov_p, mean_row]))
+        self.g = np.ones(n_p)
+        self.cg = np.empty(n_p + 1)
+        self.cg_head = self.cg[:n_p]
+        self.zz = np.ones((2, d + 1))
+        self.zz[1] = -1.0
+        self.z, self.z_neg = self.zz[0], self.zz[1]
+        if h > 0:
+            w1 = np.asarray(p["W1"][0], dtype=np.float64)
+            self.w1b = np.ascontiguousarray(np.hstack([w1, np.asarray(p["b1"][0])[:, None]]))
+            self.pre = np.empty(h)
+            self.gw = self.g[: h * (d + 1)].reshape(h, d + 1)
+            self.act = self.g[h * (d + 1) : h * (d + 1) + h]
+            self.one_sq = np.ones((h, 2))
+            self.sq = self.one_sq[:, 1]
+        else:
+            self.z = self.g  # written in place: the gradient
+
+    def evaluate(self) -> tuple[float, float]:
+        """``(output, variance)`` in scaled space for the inputs written into ``z``/``z_neg``."""
+        if self.h:
+            np.dot(self.w1b, self.z, out=self.pre)
+            np.tanh(self.pre, out=self.act)
+            np.square(self.act, out=self.sq)
+            np.dot(self.one_sq, self.zz, out=self.gw)
+        cg, g = self.cg, self.g
+        self.cov_ext.dot(g, out=cg)
+        return float(cg[-1]), self.noise_var + float(g.dot(self.cg_head))
+
+    def rows(self, xs: np.ndarray, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled-space outputs and variances of many scaled rows ``(n, d)``."""
+        n = xs.shape[0]
+        out, var = np.empty(n), np.empty(n)
+        for a in range(0, n, chunk):
+            z = np.hstack([xs[a : a + chunk], np.ones((min(chunk, n - a), 1))])
+            if self.h:
+                act = np.tanh(z @ self.w1b.T)
+                gw = ((1.0 - act * act)[:, :, None] * z[:, None, :]).reshape(len(z), -1)
+                g = np.hstack([gw, act, np.ones((len(z), 1))])
+            else:
+                g = z
+            cg = g @ self.cov_ext.T
+            out[a : a + chunk] = cg[:, -1]
+            var[a : a + chunk] = self.noise_var + np.einsum("np,np->n", g, cg[:, :-1])
+        return out, var
