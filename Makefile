@@ -48,6 +48,10 @@ evaluate: $(STAMP) ## Metrics, baselines and plots (reports/<run>/)
 export: $(STAMP) ## Versioned model artifacts (models/<target>/<version>/)
 	$(PY) -m pipeline.export $(ARGS)
 
+.PHONY: models
+models: $(STAMP) ## List, show or compare model versions: ARGS="show theta_total_deg/v2" | ARGS="compare theta_total_deg/v1 v2"
+	$(PY) -m pipeline.models $(ARGS)
+
 .PHONY: twin-report
 twin-report: $(STAMP) ## Digital twin vs the seed's relations: plots + table in reports/twin/
 	$(PY) -m pipeline.twin_report $(ARGS)

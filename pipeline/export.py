@@ -141,6 +141,8 @@ def export_target(
     if not npz.is_file():
         raise RunError(f"{npz}: no trained network for target {target!r} in fold {ec.fold!r}")
     params = load_params(npz)
+    if params["multi_output"] or len(params["b2"]) != 1:
+        raise RunError(f"{npz}: a multi-output network; an artifact holds one target's network")
     record = read_json(fdir / f"{target}.json")
     metrics_path = reports_dir / run_dir.name / "metrics.json"
     evaluation = read_json(metrics_path) if metrics_path.is_file() else None

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -12,8 +10,6 @@ import pytest
 from pipeline import export, models
 from pipeline.config import compose
 from tests.pipeline.run_fixture import RunFixture, make_run
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -73,17 +69,11 @@ def test_a_damaged_version_is_listed_as_refused(fx: RunFixture, tmp_path: Path) 
     assert models.main(["--models-dir", str(dst), "show", "theta_total_deg/v1"]) == 1
 
 
-def test_make_models_command_line(fx: RunFixture) -> None:
+def test_make_models_command_line(fx: RunFixture, capsys: pytest.CaptureFixture[str]) -> None:
     def cli(*args: str) -> str:
-        out = subprocess.run(
-            [sys.executable, "-m", "pipeline.models", "--models-dir", str(fx.models_dir), *args],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            check=False,
-        )
-        assert out.returncode == 0, out.stderr
-        return out.stdout
+        assert models.main(["--models-dir", str(fx.models_dir), *args]) == 0
+        return capsys.readouterr().out
 
     assert "theta_total_deg" in cli() and "v2" in cli("list")
     assert "config diff" in cli("compare", "theta_total_deg/v1", "v2")
+    assert cli("show", "theta_total_deg/latest").startswith("theta_total_deg v2")

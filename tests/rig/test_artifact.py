@@ -22,6 +22,7 @@ from rig.artifact import (
     list_versions,
     load_artifact,
     resolve_artifact_path,
+    verify_manifest,
     write_manifest,
 )
 from rig.mlp import load_params
@@ -74,7 +75,7 @@ def test_every_byte_of_the_manifest_is_protected(artifact: Path) -> None:
         data[i] ^= 0x01
         path.write_bytes(bytes(data))
         with pytest.raises(ArtifactError, match=r"(manifest\.json|SHA-256|missing|extra)"):
-            load_artifact(artifact)
+            verify_manifest(artifact)
     path.write_bytes(original)
     load_artifact(artifact)
 
