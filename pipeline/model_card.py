@@ -34,9 +34,16 @@ def unit_of(name: str) -> str:
 
 
 def _metric_key(key: str) -> str | None:
+    """Which headline figure a leaf key is (``rmse``, ``rmse_deg``, ``test_mae`` ...), if any."""
     k = key.lower()
+    tokens = k.split("_")
+    if tokens[0] in ("std", "n"):  # a spread or a count of a figure, not the figure
+        return None
     for name in METRIC_KEYS:
-        if k == name or (k.endswith("_" + name) and not k.startswith("std")):
+        if name == "r":
+            if k in ("r", "pearson_r", "r_value"):
+                return name
+        elif k == name or ("_" in name and name in k) or name in tokens:
             return name
     return None
 
@@ -55,6 +62,9 @@ def headline_metrics(
     >>> headline_metrics({"theta_total_deg": {"loso": {"rmse": 5.7}}, "force_n": {"rmse": 1}},
     ...                  "theta_total_deg")
     [('loso/rmse', 5.7)]
+    >>> headline_metrics({"random": {"theta_total_deg": {"mae_deg": 0.9, "rmse_deg": 1.2,
+    ...                   "n_rows": 300}}}, "theta_total_deg")
+    [('random/rmse_deg', 1.2), ('random/mae_deg', 0.9)]
     """
     found: list[tuple[str, float]] = []
 

@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+_dot, _tanh, _square = np.dot, np.tanh, np.square
+
 
 class PreparedMLP:
     """Preallocated buffers and permuted covariance of one single-output network."""
@@ -76,13 +78,14 @@ class PreparedMLP:
 
     def evaluate(self) -> tuple[float, float]:
         """``(output, variance)`` in scaled space for the inputs written into ``z``/``z_neg``."""
+        # Outputs passed positionally: ufunc keyword parsing costs more than the arithmetic.
         if self.h:
-            np.dot(self.w1b, self.z, out=self.pre)
-            np.tanh(self.pre, out=self.act)
-            np.square(self.act, out=self.sq)
-            np.dot(self.one_sq, self.zz, out=self.gw)
+            _dot(self.w1b, self.z, self.pre)
+            _tanh(self.pre, self.act)
+            _square(self.act, self.sq)
+            _dot(self.one_sq, self.zz, self.gw)
         cg, g = self.cg, self.g
-        self.cov_ext.dot(g, out=cg)
+        _dot(self.cov_ext, g, cg)
         return float(cg[-1]), self.noise_var + float(g.dot(self.cg_head))
 
     def rows(self, xs: np.ndarray, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:

@@ -77,3 +77,22 @@ def test_make_models_command_line(fx: RunFixture, capsys: pytest.CaptureFixture[
     assert "theta_total_deg" in cli() and "v2" in cli("list")
     assert "config diff" in cli("compare", "theta_total_deg/v1", "v2")
     assert cli("show", "theta_total_deg/latest").startswith("theta_total_deg v2")
+
+
+def test_headline_figures_are_found_whatever_the_nesting() -> None:
+    from pipeline.model_card import headline_metrics
+
+    records = {
+        "rows": [
+            {"target": "theta_total_deg", "split": "random", "rmse_deg": 1.2, "n_test": 90},
+            {"target": "force_n", "split": "random", "rmse_n": 0.3},
+            {"target": "theta_total_deg", "split": "loso", "max_error_deg": 9.5, "r": 0.98},
+        ],
+        "label_noise": {"theta_total_deg": {"std_rmse": 0.1}},
+    }
+    assert headline_metrics(records, "theta_total_deg") == [
+        ("rows/random/rmse_deg", 1.2),
+        ("rows/loso/max_error_deg", 9.5),
+        ("rows/loso/r", 0.98),
+    ]
+    assert headline_metrics({"status": "ok", "nan": {"rmse": float("nan")}}, "force_n") == []
