@@ -105,6 +105,7 @@ class LiveEstimator:
         self.front_end = StreamingFrontEnd.from_artifact(artifact)
         self._k = PreparedMLP(artifact.params)
         self._lo, self._span = self._k.lo, self._k.span
+        self._hi = [float(v) for v in artifact.params["x_max"]]
         self._margin_s = 2.0 * self.range_margin_fraction
         self._seed_order = self.inputs == SEED_INPUTS
 
@@ -191,32 +192,45 @@ class LiveEstimator:
 
     def _scalar(self, values: tuple[float, ...], age_s: float | None) -> Estimate:
         k = self._k
-        z, z_neg, lo, span = k.z, k.z_neg, k.lo, k.span
-        excess = 0.0
-        reasons = None
+        z, z_neg, lo, hi = k.z, k.z_neg, self._lo, self._hi
         for j, v in enumerate(values):
-            if not math.isfinite(v):
-                return Estimate(math.nan, math.inf, False, f"non-finite input {self.inputs[j]}")
-            xs = 2.0 * (v - lo[j]) / span[j] - 1.0
-            z[j] = xs
-            z_neg[j] = -xs
-            e = abs(xs) - 1.0
-            if e > 0.0:
-                excess = max(excess, e)
-                if e > self._margin_s:
-                    reasons = reasons or []
-                    reasons.append(self._range_reason(j, v))
+            if not lo[j] <= v <= hi[j]:  # NaN fails this too
+                return self._scalar_checked(values, age_s)
+            z[j] = v
+            z_neg[j] = -v
         out, var = k.evaluate()
         value = (out + 1.0) * k.half + k.y_min
         std = math.sqrt(var) * k.half
-        if excess > 0.0:
-            std *= 1.0 + self.std_widen_per_unit * excess
         if age_s is not None and not age_s <= self.stale_after_s:
-            reasons = reasons or []
-            reasons.append(f"stale input: {age_s:.3f} s old (limit {self.stale_after_s} s)")
-        if reasons:
-            return _new_estimate(Estimate, (value, std, False, "; ".join(reasons)))
+            return _new_estimate(Estimate, (value, std, False, self._stale_reason(age_s)))
         return _new_estimate(Estimate, (value, std, True, ""))
+
+    def _scalar_checked(self, values: tuple[float, ...], age_s: float | None) -> Estimate:
+        """The scalar path for inputs outside the training range or not finite."""
+        k = self._k
+        excess = 0.0
+        reasons = []
+        for j, v in enumerate(values):
+            if not math.isfinite(v):
+                return Estimate(math.nan, math.inf, False, f"non-finite input {self.inputs[j]}")
+            e = abs(2.0 * (v - self._lo[j]) / self._span[j] - 1.0) - 1.0
+            if e > 0.0:
+                excess = max(excess, e)
+                if e > self._margin_s:
+                    reasons.append(self._range_reason(j, v))
+            k.z[j] = v
+            k.z_neg[j] = -v
+        out, var = k.evaluate()
+        value = (out + 1.0) * k.half + k.y_min
+        std = math.sqrt(var) * k.half * (1.0 + self.std_widen_per_unit * excess)
+        if age_s is not None and not age_s <= self.stale_after_s:
+            reasons.append(self._stale_reason(age_s))
+        if reasons:
+            return Estimate(value, std, False, "; ".join(reasons))
+        return Estimate(value, std, True, "")
+
+    def _stale_reason(self, age_s: float) -> str:
+        return f"stale input: {age_s:.3f} s old (limit {self.stale_after_s} s)"
 
     def _range_reason(self, j: int, v: float) -> str:
         lo, span = self._lo[j], self._span[j]
@@ -249,9 +263,7 @@ class LiveEstimator:
         if age_s is not None:
             age = np.broadcast_to(np.asarray(age_s, dtype=np.float64), shape).ravel()
             for i in np.flatnonzero(~(age <= self.stale_after_s)):
-                reasons.setdefault(int(i), []).append(
-                    f"stale input: {age[i]:.3f} s old (limit {self.stale_after_s} s)"
-                )
+                reasons.setdefault(int(i), []).append(self._stale_reason(float(age[i])))
         if reasons:
             text = {i: "; ".join(r) for i, r in reasons.items()}
             reason = np.full(x.shape[0], "", dtype=f"<U{max(map(len, text.values()))}")

@@ -8,12 +8,15 @@ the same arithmetic (mean and MacKay variance, scaled space) on arrays prepared 
   it (``delta = w2 (1 - act^2)``): the hidden-layer gradient is then ``(1 - act^2) x [xs, 1]``,
   written by one matmul ``[1, act^2] @ [z; -z]`` straight into the gradient buffer;
 * a row ``[0.., w2, b2]`` appended to the covariance gives the network output in the same
-  matrix-vector product as ``C g``.
+  matrix-vector product as ``C g``;
+* the mapminmax scaling ``xs = A [x, 1]`` is folded into the hidden weights and the covariance
+  (``g_scaled = B g_raw`` with ``B = blockdiag(I_h (x) A, I)``, so ``C_raw = B' C B``), so the
+  caller writes the raw inputs, with no arithmetic in Python.
 
 One evaluation is six small numpy calls on preallocated contiguous buffers. The caller writes
-the scaled inputs into ``z[:d]`` and their negatives into ``z_neg[:d]`` and calls
-:meth:`PreparedMLP.evaluate`; :meth:`PreparedMLP.rows` does the same for many rows at once.
-Both agree with ``mlp_predict_numpy`` to rounding. Numpy only.
+the raw inputs into ``z[:d]`` and their negatives into ``z_neg[:d]`` and calls
+:meth:`PreparedMLP.evaluate`; :meth:`PreparedMLP.rows` does it for many scaled rows at once
+(in the original coordinates). Both agree with ``mlp_predict_numpy`` to rounding. Numpy only.
 """
 
 from __future__ import annotations
@@ -59,6 +62,14 @@ class PreparedMLP:
             mean_row[-1] = b2
         cov_p = cov[np.ix_(perm, perm)] * scale[:, None] * scale[None, :]
         self.cov_ext = np.ascontiguousarray(np.vstack([cov_p, mean_row]))
+        # Raw-input form: z = a_aff @ [x, 1] is mapminmax; B maps raw gradients to scaled ones.
+        a_aff = np.eye(d + 1)
+        a_aff[:d, :d] = np.diag([2.0 / s for s in self.span])
+        a_aff[:d, d] = [-2.0 * lo / s - 1.0 for lo, s in zip(self.lo, self.span, strict=True)]
+        b_map = np.eye(n_p)
+        for i in range(h if h else 1):
+            b_map[i * (d + 1) : (i + 1) * (d + 1), i * (d + 1) : (i + 1) * (d + 1)] = a_aff
+        self.cov_raw = np.ascontiguousarray(np.vstack([b_map.T @ cov_p @ b_map, mean_row @ b_map]))
         self.g = np.ones(n_p)
         self.cg = np.empty(n_p + 1)
         self.cg_head = self.cg[:n_p]
@@ -68,6 +79,7 @@ class PreparedMLP:
         if h > 0:
             w1 = np.asarray(p["W1"][0], dtype=np.float64)
             self.w1b = np.ascontiguousarray(np.hstack([w1, np.asarray(p["b1"][0])[:, None]]))
+            self.w1b_raw = np.ascontiguousarray(self.w1b @ a_aff)
             self.pre = np.empty(h)
             self.gw = self.g[: h * (d + 1)].reshape(h, d + 1)
             self.act = self.g[h * (d + 1) : h * (d + 1) + h]
@@ -77,15 +89,15 @@ class PreparedMLP:
             self.z = self.g  # written in place: the gradient
 
     def evaluate(self) -> tuple[float, float]:
-        """``(output, variance)`` in scaled space for the inputs written into ``z``/``z_neg``."""
+        """``(output, variance)`` in scaled output space for the raw inputs in ``z``/``z_neg``."""
         # Outputs passed positionally: ufunc keyword parsing costs more than the arithmetic.
         if self.h:
-            _dot(self.w1b, self.z, self.pre)
+            _dot(self.w1b_raw, self.z, self.pre)
             _tanh(self.pre, self.act)
             _square(self.act, self.sq)
             _dot(self.one_sq, self.zz, self.gw)
         cg, g = self.cg, self.g
-        _dot(self.cov_ext, g, cg)
+        _dot(self.cov_raw, g, cg)
         return float(cg[-1]), self.noise_var + float(g.dot(self.cg_head))
 
     def rows(self, xs: np.ndarray, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
