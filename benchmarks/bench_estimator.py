@@ -10,7 +10,9 @@ evaluated three ways, in the same run and on the same inputs, each returning mea
 
 Single calls take three Python floats and return floats (tensor/array creation is part of the
 call). Latencies are per call (``perf_counter_ns``), in rounds that alternate the contenders so
-a load change on the shared machine hits all of them; median and p99 over every call.
+a load change on the shared machine hits all of them; median and p99 over every call. The
+thread CPU time per call (mean, timer calls included) is printed too: on a busy machine it
+leaves out the time the process waited for a core, which wall-clock latencies include.
 
 Run from the repository root::
 
@@ -119,16 +121,19 @@ def main() -> None:
             a, b = fn(*rows[0]), numpy_call(*rows[0])
             assert abs(a[0] - b[0]) < 1e-9 and abs(a[1] - b[1]) < 1e-9, (a, b)
         times: dict[str, list[int]] = {k: [] for k in contenders}
+        cpu_ns: dict[str, int] = dict.fromkeys(contenders, 0)
         per_round = max(1, args.calls // args.rounds)
         clock = time.perf_counter_ns
         for _ in range(args.rounds):
             for name, fn in contenders.items():
                 out = times[name]
+                cpu0 = time.thread_time_ns()
                 for i in range(per_round):
                     f, e, r = rows[i % len(rows)]
                     t0 = clock()
                     fn(f, e, r)
                     out.append(clock() - t0)
+                cpu_ns[name] += time.thread_time_ns() - cpu0
         print(
             f"single call ({per_round * args.rounds} calls each, {args.rounds} alternating rounds):"
         )
@@ -136,7 +141,8 @@ def main() -> None:
         for name, v in times.items():
             print(
                 f"  {name:<14} median {med[name]:7.2f} us   "
-                f"p99 {np.percentile(v, 99) / 1e3:7.2f} us"
+                f"p99 {np.percentile(v, 99) / 1e3:7.2f} us   "
+                f"CPU {cpu_ns[name] / len(v) / 1e3:7.2f} us/call (timer included)"
             )
         base = med["torch eager"]
         print(
