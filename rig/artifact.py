@@ -266,7 +266,10 @@ def load_artifact(
         Naming the file and the problem (see the module docstring).
     """
     folder = resolve_artifact_path(path)
-    verify_manifest(folder)
+    manifest = verify_manifest(folder)
+    for name in REQUIRED_FILES:
+        if name not in manifest["files"]:
+            raise ArtifactError(f"{folder / name}: missing (every model artifact has one)")
     meta = _read_model_json(folder)
     try:
         params = load_params(folder / WEIGHTS)

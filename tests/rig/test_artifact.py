@@ -87,6 +87,16 @@ def test_a_missing_file_is_refused(artifact: Path, name: str) -> None:
         load_artifact(artifact)
 
 
+@pytest.mark.parametrize("name", [CARD, ONNX])
+def test_a_required_file_missing_from_a_resealed_artifact_is_refused(
+    artifact: Path, name: str
+) -> None:
+    (artifact / name).unlink()
+    write_manifest(artifact)  # consistent manifest, but the artifact is incomplete
+    with pytest.raises(ArtifactError, match=rf"{name}: missing \(every model artifact has one\)"):
+        load_artifact(artifact)
+
+
 @pytest.mark.parametrize("extra", ["notes.txt", "sub/weights.npz"])
 def test_an_extra_file_is_refused(artifact: Path, extra: str) -> None:
     (artifact / extra).parent.mkdir(exist_ok=True)
