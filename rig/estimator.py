@@ -39,6 +39,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from rig.artifact import Artifact, load_artifact
+from rig.estimator_fast import SCALAR_TYPES, make_fast_estimate
 from rig.front_end import StreamingFrontEnd
 from rig.mlp_kernel import PreparedMLP
 
@@ -50,8 +51,7 @@ SEED_INPUTS = ("flexor_mm", "extensor_mm", "intensity_ratio")
 DEFAULT_VALIDITY = {"range_margin_fraction": 0.05, "std_widen_per_unit": 10.0, "stale_after_s": 0.1}
 
 
-#: Types the scalar path takes as they are (numpy scalars included; bool is not a reading).
-_SCALAR_TYPES = frozenset({float, int, np.float64, np.float32, np.int64, np.int32, np.int8})
+_SCALAR_TYPES = SCALAR_TYPES
 
 
 class Estimate(NamedTuple):
@@ -108,6 +108,16 @@ class LiveEstimator:
         self._hi = [float(v) for v in artifact.params["x_max"]]
         self._margin_s = 2.0 * self.range_margin_fraction
         self._seed_order = self.inputs == SEED_INPUTS
+        if self._seed_order and self._k.h > 0:
+            # The instance's estimate: the class method behind a specialised fast path.
+            self.estimate = make_fast_estimate(  # type: ignore[method-assign]
+                self._k,
+                self._lo,
+                self._hi,
+                self.stale_after_s,
+                LiveEstimator.estimate.__get__(self),
+                Estimate,
+            )
 
     @classmethod
     def load(

@@ -204,3 +204,22 @@ def test_load_refuses_unexpected_inputs(paths: dict[str, Path]) -> None:
     with pytest.raises(ArtifactError, match="input-name mismatch"):
         LiveEstimator.load(paths["direction"], expect_inputs=SEED_FEATURES)
     assert load_artifact(paths["tanh"], expect_inputs=SEED_FEATURES).inputs == SEED_FEATURES
+
+
+def test_the_fast_path_behaves_like_the_class_method(est: LiveEstimator) -> None:
+    x = [float(v) for v in _inside(est, 1)[0]]
+    span = est.artifact.train_max - est.artifact.train_min
+    cases = [
+        (x, {}),
+        (x, {"age_s": 0.05}),
+        (x, {"age_s": 0.5}),
+        ([x[0] + 2 * span[0], x[1], x[2]], {}),
+        ([math.nan, x[1], x[2]], {}),
+        ([x[0], x[1], np.float32(x[2])], {}),
+    ]
+    for args, kw in cases:
+        fast = est.estimate(*args, **kw)
+        general = LiveEstimator.estimate(est, *args, **kw)
+        assert fast.valid == general.valid and fast.reason == general.reason
+        assert fast.value == pytest.approx(general.value, rel=1e-12, abs=1e-12, nan_ok=True)
+        assert fast.std == pytest.approx(general.std, rel=1e-12, abs=1e-12)
