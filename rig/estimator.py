@@ -288,17 +288,20 @@ class LiveEstimator:
         )
 
     # ---------------------------------------------------------------------- streaming
-    def step(self, now_s: float | None = None) -> Estimate:
+    def step(self, now_s: float | None = None, **extra: Any) -> Estimate:
         """Estimate from the front end's latest raw samples (``est.front_end``); never raises.
 
         ``now_s`` is the loop's clock (same clock as the samples' ``t_s``); the inputs' age is
-        ``now_s`` minus the older of the latest motor and photodiode samples.
+        ``now_s`` minus the older of the latest motor and photodiode samples. The front end
+        makes ``flexor_mm``, ``extensor_mm``, ``intensity_ratio``, ``photodiode_v`` and
+        ``direction``; a model's other inputs are passed in ``extra`` by name.
         """
         try:
             feats = self.front_end.features(now_s)
         except Exception as exc:  # a front end that is not zeroed, or no samples yet
             return Estimate(math.nan, math.inf, False, str(exc))
         age = feats.pop("age_s")
+        feats.update(extra)
         return self.estimate(
             feats.pop("flexor_mm"),
             feats.pop("extensor_mm"),

@@ -135,7 +135,10 @@ class StreamingFrontEnd:
         return i0
 
     def update_motors(self, flexor_ticks: Any, extensor_ticks: Any, t_s: float) -> None:
-        """Feed one motor state (tendon ticks) sampled at ``t_s``; never raises."""
+        """Feed one motor state (tendon ticks) sampled at ``t_s``; never raises.
+
+        Ignored before :meth:`rezero` (travel is only defined from the rest pose).
+        """
         if self.rest_ticks is None:
             return
         flexor = float(tendon_mm_from_ticks(_num(flexor_ticks), self.rest_ticks[0], self.motor))
