@@ -246,6 +246,27 @@ class ControllerConfig:
             )
         if not self.name or any(c in self.name for c in "/\\") or self.name.startswith("."):
             raise ConfigError(f"{path}.name: {self.name!r} is not a plain name")
+class ExportConfig:
+    """``make export``: which training run and fold become ``models/<target>/<version>/``.
+
+    The validity rules are recorded in each artifact and applied by :mod:`rig.estimator`.
+    """
+
+    #: Run name under ``paths.outputs`` (or a path); ``None``: the newest run there.
+    run: str | None = None
+    #: Targets to export; ``None``: every target of the run.
+    targets: list[str] | None = None
+    #: The fold whose networks are exported (``deploy`` is trained on every row).
+    fold: str = "deploy"
+    #: Write a new version even when the newest one came from the very same files.
+    force: bool = False
+    #: Margin around each input's training range, as a fraction of the range, inside which an
+    #: estimate is still valid (its std widened).
+    range_margin_fraction: float = field(default=0.05, metadata={"ge": 0.0})
+    #: Std factor per half-span outside the training range: std * (1 + k * excess).
+    std_widen_per_unit: float = field(default=10.0, metadata={"ge": 0.0})
+    #: Inputs older than this make an estimate invalid (20 board samples at 200 Hz).
+    stale_after_s: float = field(default=0.1, metadata={"gt": 0.0})
 
 
 @dataclass
@@ -267,6 +288,7 @@ class Config:
     sessions: list[str] = field(default_factory=list)
     #: The controller ``make control`` runs (``controller=<name>``); none unless chosen.
     controller: ControllerConfig | None = None
+    export: ExportConfig = field(default_factory=ExportConfig)
 
 
 def register_configs() -> None:
@@ -307,7 +329,7 @@ def validate_config(cfg: DictConfig | dict[str, Any]) -> Config:
     typed = from_dict(Config, data, "")
     for key in ("rig", "protocol", "markers", "model", "split", "paths", "controller"):
         validate(getattr(typed, key), key)
-    for key in ("extract", "align"):
+    for key in ("extract", "align", "export"):
         validate(getattr(typed, key), key)
     return typed
 

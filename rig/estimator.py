@@ -1,0 +1,317 @@
+"""The live estimator the controllers import: a verified artifact in, estimates with validity out.
+
+``LiveEstimator.load("models/theta_total_deg/latest")`` verifies the artifact
+(:func:`rig.artifact.load_artifact`); ``est.estimate(flexor_mm, extensor_mm, intensity_ratio)``
+returns an :class:`Estimate` with ``value``, ``std``, ``valid`` and ``reason``, as floats for
+scalar inputs and as arrays (``valid`` bool, ``reason`` str, ``''`` where valid) for arrays.
+Inputs a model takes beyond the seed's three (``direction``, ``photodiode_v``, ...) are passed by
+keyword; :class:`rig.front_end.StreamingFrontEnd` (``est.front_end``) makes all of them from
+raw motor ticks and photodiode counts with the align stage's own functions.
+
+Validity rules (never an exception in the loop; the limits are recorded in the artifact's
+``validity`` and can be overridden at load):
+
+* **NaN or infinite input** (or a missing, non-numeric one): ``valid`` false, ``value`` NaN,
+  ``std`` inf, reason ``"non-finite input <name>"``.
+* **Outside the training range.** Each input is scaled like the network sees it,
+  ``xs = 2 (x - min) / (max - min) - 1`` (``[-1, 1]`` over the training data). Its excess
+  ``e = max(0, |xs| - 1)`` is the distance beyond the range in half-spans. Whenever the
+  largest excess is positive the std is widened to ``std * (1 + std_widen_per_unit * e)``
+  (default 10: doubled at 10 % of a half-span outside) on top of the MacKay std, which
+  alone grows too slowly outside the data. Beyond the margin, ``e > 2 *
+  range_margin_fraction`` (default 5 % of the span on either side), the estimate is flagged
+  invalid (reason ``"out of training range: <name>=<x> not in [lo, hi] +- margin"``) but
+  ``value`` and the widened ``std`` are still given.
+* **Stale input**: ``age_s`` (seconds since the inputs were sampled) above ``stale_after_s``
+  (or NaN) flags invalid, reason ``"stale input: ..."``; value and std are still given.
+
+Several failures join their reasons with ``"; "``. The network is evaluated by
+:class:`rig.mlp_kernel.PreparedMLP` (six small numpy calls per scalar estimate, the array
+path batched), which agrees with :func:`rig.mlp.mlp_predict_numpy` to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from rig.artifact import Artifact, load_artifact
+from rig.estimator_fast import SCALAR_TYPES, make_fast_estimate
+from rig.front_end import StreamingFrontEnd
+from rig.mlp_kernel import PreparedMLP
+
+__all__ = ["Estimate", "LiveEstimator", "StreamingFrontEnd"]
+
+SEED_INPUTS = ("flexor_mm", "extensor_mm", "intensity_ratio")
+
+#: Defaults when an artifact records no validity rules (see the module docstring).
+DEFAULT_VALIDITY = {"range_margin_fraction": 0.05, "std_widen_per_unit": 10.0, "stale_after_s": 0.1}
+
+
+_SCALAR_TYPES = SCALAR_TYPES
+
+
+class Estimate(NamedTuple):
+    """One estimate (floats, bool, str) or many (arrays of the inputs' broadcast shape)."""
+
+    value: Any
+    std: Any
+    valid: Any
+    reason: Any
+
+
+#: ``Estimate`` without the generated ``__new__`` (half the cost on the scalar path).
+_new_estimate = tuple.__new__
+
+
+class LiveEstimator:
+    """Estimates one target from the rig's features, with uncertainty and a validity flag.
+
+    Parameters
+    ----------
+    artifact
+        A verified artifact (:func:`rig.artifact.load_artifact`).
+    range_margin_fraction, std_widen_per_unit, stale_after_s
+        Override the artifact's validity rules (module docstring).
+    """
+
+    def __init__(
+        self,
+        artifact: Artifact,
+        *,
+        range_margin_fraction: float | None = None,
+        std_widen_per_unit: float | None = None,
+        stale_after_s: float | None = None,
+    ) -> None:
+        self.artifact = artifact
+        rules = {**DEFAULT_VALIDITY, **artifact.meta.get("validity", {})}
+        for key, value in (
+            ("range_margin_fraction", range_margin_fraction),
+            ("std_widen_per_unit", std_widen_per_unit),
+            ("stale_after_s", stale_after_s),
+        ):
+            if value is not None:
+                rules[key] = value
+        self.range_margin_fraction = float(rules["range_margin_fraction"])
+        self.std_widen_per_unit = float(rules["std_widen_per_unit"])
+        self.stale_after_s = float(rules["stale_after_s"])
+        self.inputs = artifact.inputs
+        self.target = artifact.target
+        self.unit = artifact.output_unit
+        self.version = artifact.version
+        self.front_end = StreamingFrontEnd.from_artifact(artifact)
+        self._k = PreparedMLP(artifact.params)
+        self._lo, self._span = self._k.lo, self._k.span
+        self._hi = [float(v) for v in artifact.params["x_max"]]
+        self._margin_s = 2.0 * self.range_margin_fraction
+        self._seed_order = self.inputs == SEED_INPUTS
+        if self._seed_order and self._k.h > 0:
+            # The instance's estimate: the class method behind a specialised fast path.
+            self.estimate = make_fast_estimate(  # type: ignore[method-assign]
+                self._k,
+                self._lo,
+                self._hi,
+                self.stale_after_s,
+                LiveEstimator.estimate.__get__(self),
+                Estimate,
+            )
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        expect_inputs: list[str] | tuple[str, ...] | None = None,
+        **rules: float,
+    ) -> LiveEstimator:
+        """Verify and load ``models/<target>/<version>`` (or ``.../latest``).
+
+        Raises
+        ------
+        rig.artifact.ArtifactError
+            If the artifact fails verification (this is a start-up check, not the loop).
+        """
+        return cls(load_artifact(path, expect_inputs), **rules)
+
+    # ---------------------------------------------------------------------- estimate
+    def estimate(
+        self,
+        flexor_mm: Any,
+        extensor_mm: Any,
+        intensity_ratio: Any,
+        *,
+        age_s: Any = None,
+        **extra: Any,
+    ) -> Estimate:
+        """Estimate the target from the current inputs; never raises.
+
+        Parameters
+        ----------
+        flexor_mm, extensor_mm, intensity_ratio
+            The seed's three inputs (scalars or arrays, broadcast together).
+        age_s
+            Seconds since the inputs were sampled (scalar or array); ``None``: not checked.
+        **extra
+            Further inputs the model takes, by name (e.g. ``direction=1``); others are ignored.
+
+        Returns
+        -------
+        Estimate
+            Floats, bool and str for scalar inputs; arrays of the broadcast shape otherwise.
+        """
+        try:
+            if self._seed_order and not extra:
+                sc = _SCALAR_TYPES
+                values: tuple[Any, ...] = (flexor_mm, extensor_mm, intensity_ratio)
+                if (
+                    type(flexor_mm) in sc
+                    and type(extensor_mm) in sc
+                    and type(intensity_ratio) in sc
+                    and (age_s is None or type(age_s) in sc)
+                ):
+                    return self._scalar(values, age_s)
+            else:
+                given = {
+                    "flexor_mm": flexor_mm,
+                    "extensor_mm": extensor_mm,
+                    "intensity_ratio": intensity_ratio,
+                    **extra,
+                }
+                missing = [n for n in self.inputs if n not in given]
+                if missing:
+                    return self._fail(given, f"missing input {', '.join(repr(m) for m in missing)}")
+                values = tuple(given[n] for n in self.inputs)
+            if all(type(v) in _SCALAR_TYPES for v in values) and (
+                age_s is None or type(age_s) in _SCALAR_TYPES
+            ):
+                return self._scalar(values, age_s)
+            return self._array(values, age_s)
+        except Exception as exc:  # the loop must go on: report, never raise
+            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
+
+    def _fail(self, given: dict[str, Any], reason: str) -> Estimate:
+        shape = np.broadcast_shapes(*(np.shape(v) for v in given.values()))
+        if shape == ():
+            return Estimate(math.nan, math.inf, False, reason)
+        return Estimate(
+            np.full(shape, np.nan), np.full(shape, np.inf), np.zeros(shape, bool),
+            np.full(shape, reason),
+        )  # fmt: skip
+
+    def _scalar(self, values: tuple[float, ...], age_s: float | None) -> Estimate:
+        k = self._k
+        z, z_neg, lo, hi = k.z, k.z_neg, self._lo, self._hi
+        for j, v in enumerate(values):
+            if not lo[j] <= v <= hi[j]:  # NaN fails this too
+                return self._scalar_checked(values, age_s)
+            z[j] = v
+            z_neg[j] = -v
+        out, var = k.evaluate()
+        value = (out + 1.0) * k.half + k.y_min
+        std = math.sqrt(var) * k.half
+        if age_s is not None and not age_s <= self.stale_after_s:
+            return _new_estimate(Estimate, (value, std, False, self._stale_reason(age_s)))
+        return _new_estimate(Estimate, (value, std, True, ""))
+
+    def _scalar_checked(self, values: tuple[float, ...], age_s: float | None) -> Estimate:
+        """The scalar path for inputs outside the training range or not finite."""
+        k = self._k
+        excess = 0.0
+        reasons = []
+        for j, v in enumerate(values):
+            if not math.isfinite(v):
+                return Estimate(math.nan, math.inf, False, f"non-finite input {self.inputs[j]}")
+            e = abs(2.0 * (v - self._lo[j]) / self._span[j] - 1.0) - 1.0
+            if e > 0.0:
+                excess = max(excess, e)
+                if e > self._margin_s:
+                    reasons.append(self._range_reason(j, v))
+            k.z[j] = v
+            k.z_neg[j] = -v
+        out, var = k.evaluate()
+        value = (out + 1.0) * k.half + k.y_min
+        std = math.sqrt(var) * k.half * (1.0 + self.std_widen_per_unit * excess)
+        if age_s is not None and not age_s <= self.stale_after_s:
+            reasons.append(self._stale_reason(age_s))
+        if reasons:
+            return Estimate(value, std, False, "; ".join(reasons))
+        return Estimate(value, std, True, "")
+
+    def _stale_reason(self, age_s: float) -> str:
+        return f"stale input: {age_s:.3f} s old (limit {self.stale_after_s} s)"
+
+    def _range_reason(self, j: int, v: float) -> str:
+        lo, span = self._lo[j], self._span[j]
+        margin = self.range_margin_fraction * span
+        return (
+            f"out of training range: {self.inputs[j]}={v:.4g} not in "
+            f"[{lo:.4g}, {lo + span:.4g}] +- {margin:.3g}"
+        )
+
+    def _array(self, values: tuple[Any, ...], age_s: Any) -> Estimate:
+        arrays = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in values))
+        shape = arrays[0].shape
+        x = np.stack([a.ravel() for a in arrays], axis=1)
+        finite = np.isfinite(x).all(axis=1)
+        xs = 2.0 * (x - np.asarray(self._lo)) / np.asarray(self._span) - 1.0
+        xs[~finite] = 0.0
+        excess_j = np.abs(xs) - 1.0
+        excess = np.clip(excess_j.max(axis=1, initial=0.0), 0.0, None)
+        out, var = self._k.rows(xs)
+        mean = np.where(finite, (out + 1.0) * self._k.half + self._k.y_min, np.nan)
+        std = np.sqrt(var) * self._k.half * (1.0 + self.std_widen_per_unit * excess)
+        std[~finite] = np.inf
+        reasons: dict[int, list[str]] = {}
+        for i in np.flatnonzero(~finite):
+            bad = [self.inputs[j] for j in np.flatnonzero(~np.isfinite(x[i]))]
+            reasons.setdefault(int(i), []).append(f"non-finite input {', '.join(bad)}")
+        for i in np.flatnonzero(finite & (excess > self._margin_s)):
+            for j in np.flatnonzero(excess_j[i] > self._margin_s):
+                reasons.setdefault(int(i), []).append(self._range_reason(int(j), float(x[i, j])))
+        if age_s is not None:
+            age = np.broadcast_to(np.asarray(age_s, dtype=np.float64), shape).ravel()
+            for i in np.flatnonzero(~(age <= self.stale_after_s)):
+                reasons.setdefault(int(i), []).append(self._stale_reason(float(age[i])))
+        if reasons:
+            text = {i: "; ".join(r) for i, r in reasons.items()}
+            reason = np.full(x.shape[0], "", dtype=f"<U{max(map(len, text.values()))}")
+            reason[list(text)] = list(text.values())
+        else:
+            reason = np.full(x.shape[0], "")
+        valid = reason == ""
+        if shape == ():
+            return Estimate(float(mean[0]), float(std[0]), bool(valid[0]), str(reason[0]))
+        return Estimate(
+            mean.reshape(shape), std.reshape(shape), valid.reshape(shape), reason.reshape(shape)
+        )
+
+    # ---------------------------------------------------------------------- streaming
+    def step(self, now_s: float | None = None, **extra: Any) -> Estimate:
+        """Estimate from the front end's latest raw samples (``est.front_end``); never raises.
+
+        ``now_s`` is the loop's clock (same clock as the samples' ``t_s``); the inputs' age is
+        ``now_s`` minus the older of the latest motor and photodiode samples. The front end
+        makes ``flexor_mm``, ``extensor_mm``, ``intensity_ratio``, ``photodiode_v`` and
+        ``direction``; a model's other inputs are passed in ``extra`` by name.
+        """
+        try:
+            feats = self.front_end.features(now_s)
+        except Exception as exc:  # a front end that is not zeroed, or no samples yet
+            return Estimate(math.nan, math.inf, False, str(exc))
+        age = feats.pop("age_s")
+        feats.update(extra)
+        return self.estimate(
+            feats.pop("flexor_mm"),
+            feats.pop("extensor_mm"),
+            feats.pop("intensity_ratio"),
+            age_s=age,
+            **feats,
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"LiveEstimator({self.target} {self.version}, inputs={list(self.inputs)}, "
+            f"unit={self.unit!r}, path={str(self.artifact.path)!r})"
+        )
