@@ -1,0 +1,16 @@
+# Contact force by the force estimate: hold 1, 2 and 3 N at the tip using the live force model
+# (tared at the posture before contact).
+name: force
+module: contact_force
+params:
+  mode: force
+  model: models/force_n/latest
+  targets: [1.0, 2.0, 3.0]
+  hold_s: 8.0
+  posture_total_deg: 30.0
+  surface: hard
+  kp: 1.0           # mm/s of stage travel per N of force error
+  tare: true
+  rate_hz: 50.0
+  settle_s: 2.0
+  rest_s: 1.0

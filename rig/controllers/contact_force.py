@@ -1,0 +1,136 @@
+"""Contact-force control at the fingertip (seed ch. VI 3.2): hold a light attenuation, or a force.
+
+The finger holds a posture; the stage presses a surface into the tip. Mode ``attenuation`` is
+the seed's experiment: a P controller drives the stage until the light lost since contact began,
+``1 - I / I_ref``, reaches the target (10, 20, 25 %), and the resulting force is what it is —
+larger for a larger target (the seed's Figures 64-65). Mode ``force`` holds a target force
+using the live force estimator instead. The stage is an integrating actuator, so the P law
+sets its velocity: ``depth += kp * error * dt``, clamped to the stage travel.
+
+On the hardware the seed pressed by flexing the finger against the surface; on this rig the
+stage is the actuator of the press experiments, and the twin models contact through it.
+
+Config (``configs/controller/attenuation.yaml`` / ``force.yaml``, ``params:``): ``mode``,
+``targets`` (fractions of I_ref, or N), ``hold_s`` per target, ``posture_total_deg``,
+``surface``, ``kp``, ``rate_hz``, ``settle_s``, ``rest_s``, and for force mode ``model`` (the
+force artifact) and ``tare`` (default true: the estimate at the posture before contact is taken
+as zero force, as a load cell is tared; the force model's offset between sessions is its
+largest error).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from rig.config import RigConfig
+from rig.controllers.rig_loop import EstimatorLoop
+from rig.controllers.safety import CommandLimits, ControlRun
+from rig.estimator import LiveEstimator
+
+DEFAULTS = {
+    "mode": "attenuation",
+    "hold_s": 8.0,
+    "posture_total_deg": 30.0,
+    "surface": "hard",
+    "rate_hz": 50.0,
+    "settle_s": 2.0,
+    "rest_s": 1.0,
+}
+
+
+def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
+    """Hold each target in turn; return traces and, per target, the held figures.
+
+    Metrics per target ``i`` (over the second half of its hold): ``target_i``,
+    ``attenuation_i`` (achieved), ``true_force_n_i`` (twin truth), ``estimated_force_n_i``
+    (force mode), ``error_i`` (achieved minus target in the controlled quantity).
+    """
+    p = {**DEFAULTS, **params}
+    mode = str(p["mode"])
+    if mode not in ("attenuation", "force"):
+        raise ValueError(f"controller params.mode: 'attenuation' or 'force', got {mode!r}")
+    p.setdefault("kp", 20.0 if mode == "attenuation" else 0.8)
+    rig_cfg = dataclasses.replace(rig_cfg, seed=int(seed))
+    estimators = {"force": LiveEstimator.load(p["model"])} if mode == "force" else {}
+    loop = EstimatorLoop(rig_cfg, estimators, rate_hz=float(p["rate_hz"]))
+    depth_limits = CommandLimits(*rig_cfg.stage.travel_mm)
+    targets, hold_s = [float(v) for v in p["targets"]], float(p["hold_s"])
+    dt = 1.0 / float(p["rate_hz"])
+    log: dict[str, list[float]] = {k: [] for k in ("t", "target", "att", "depth", "force_est")}
+    stopped, depth = None, 0.0
+    try:
+        loop.start(float(p["rest_s"]))
+        # Settle at the posture and take the pre-contact intensity as the reference.
+        t_settle = loop.now_s() + float(p["settle_s"])
+        ref_counts: list[float] = []
+        ref_force: list[float] = []
+        while (t := loop.tick()) < t_settle:
+            loop.command_total(float(p["posture_total_deg"]))
+            fb = loop.feedback(t)
+            if t > t_settle - 0.5 * float(p["settle_s"]) and np.isfinite(fb.counts):
+                ref_counts.append(fb.counts)
+                if mode == "force" and fb.estimates["force"].valid:
+                    ref_force.append(fb.estimates["force"].value)
+        i_ref = float(np.median(ref_counts))
+        # Tare: the estimate before contact is zero force by definition (like a load cell's).
+        tare_n = float(np.median(ref_force)) if ref_force and p.get("tare", True) else 0.0
+        loop.rig.stage.set_surface(str(p["surface"]))
+        t_start = loop.now_s()
+        loop.arm_watchdog()
+        while (t := loop.tick()) - t_start < hold_s * len(targets):
+            target = targets[min(int((t - t_start) // hold_s), len(targets) - 1)]
+            loop.command_total(float(p["posture_total_deg"]))
+            fb = loop.feedback(t)
+            if (reason := loop.watchdog.check(t)) is not None:
+                stopped = f"watchdog: {reason}"
+                break
+            attenuation = 1.0 - fb.counts / i_ref if np.isfinite(fb.counts) else np.nan
+            force_est = fb.estimates["force"].value - tare_n if mode == "force" else np.nan
+            measured = attenuation if mode == "attenuation" else force_est
+            if np.isfinite(measured):
+                depth, _ = depth_limits.clamp(depth + float(p["kp"]) * (target - measured) * dt)
+            loop.rig.stage.move_to(depth)
+            for key, value in zip(
+                log, (t - t_start, target, attenuation, depth, force_est), strict=True
+            ):
+                log[key].append(float(value))
+        loop.rig.stage.move_to(depth_limits.low)
+    except KeyboardInterrupt:
+        stopped = "interrupted"
+    finally:
+        loop.stop()
+    t_s = np.asarray(log["t"])
+    true_force = loop.truth_at(t_s + t_start, "force_n") if log["t"] else np.array([])
+    traces = {
+        "target": np.asarray(log["target"]),
+        "attenuation": np.asarray(log["att"]),
+        "stage_depth_mm": np.asarray(log["depth"]),
+        "true_force_n": true_force,
+        "estimated_force_n": np.asarray(log["force_est"]),
+    }
+    metrics: dict[str, float] = {"i_ref_counts": i_ref if log["t"] else np.nan}
+    if mode == "force":
+        metrics["tare_n"] = tare_n
+    controlled = traces["attenuation"] if mode == "attenuation" else traces["estimated_force_n"]
+    for i, target in enumerate(targets):
+        held = (t_s >= (i + 0.5) * hold_s) & (t_s < (i + 1) * hold_s)
+        if not held.any():
+            continue
+        metrics[f"target_{i}"] = target
+        metrics[f"attenuation_{i}"] = float(np.nanmean(traces["attenuation"][held]))
+        metrics[f"true_force_n_{i}"] = float(np.nanmean(true_force[held]))
+        if mode == "force":
+            metrics[f"estimated_force_n_{i}"] = float(np.nanmean(controlled[held]))
+        metrics[f"error_{i}"] = float(np.nanmean(controlled[held]) - target)
+    reference = {"attenuation": "target"} if mode == "attenuation" else {
+        "estimated_force_n": "target", "true_force_n": "target"}  # fmt: skip
+    return ControlRun(
+        name=f"contact_{mode}",
+        t_s=t_s,
+        traces=traces,
+        metrics=metrics,
+        stopped_reason=stopped,
+        reference=reference,
+    )

@@ -1,0 +1,119 @@
+"""Posture control: track a desired total flexion using only the live estimator's feedback.
+
+The feed-forward is the tendon kinematics (:func:`rig.kinematics.tendon_commands_from_total`);
+it alone leaves the finger off the target by whatever the kinematic model misses (pre-tension,
+sheath friction, tendon stretch). A PI loop on the *estimated* total angle corrects the
+commanded total. No camera, no truth: the twin's truth is recorded only to score the run.
+
+Config (``configs/controller/posture.yaml``, ``params:``): ``model`` (artifact path of the total
+angle estimator), ``setpoints_deg`` and ``hold_s`` (a staircase), ``kp``, ``ki``, ``rate_hz``,
+``settle_s`` (excluded from the error figures after each step), ``rest_s``, and
+``feedforward_bias_deg``: a deliberate error in the feed-forward (as a slack tendon or a wrong
+pre-tension would cause), which open loop (``kp = ki = 0``) keeps and the feedback removes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from rig.config import RigConfig
+from rig.controllers.rig_loop import EstimatorLoop
+from rig.controllers.safety import CommandLimits, ControlRun
+from rig.estimator import LiveEstimator
+
+
+def staircase_deg(t_s: np.ndarray, setpoints_deg: list[float], hold_s: float) -> np.ndarray:
+    """Desired total angle at ``t_s``: each setpoint held ``hold_s`` in turn, the last held on.
+
+    Examples
+    --------
+    >>> staircase_deg(np.array([0.0, 1.5, 9.0]), [30.0, 60.0], hold_s=1.0).tolist()
+    [30.0, 60.0, 60.0]
+    """
+    k = np.minimum((np.asarray(t_s) // hold_s).astype(int), len(setpoints_deg) - 1)
+    return np.asarray(setpoints_deg, dtype=np.float64)[k]
+
+
+def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
+    """Track the staircase on ``rig_cfg``'s rig; return traces and error figures.
+
+    Metrics (deg, over the held part of every step): ``rmse_truth_deg`` and ``max_truth_deg``
+    (truth vs desired, twin only), ``rmse_estimate_deg`` (estimate vs desired: what the loop
+    sees), ``estimator_rmse_deg`` (estimate vs truth), plus ``clamped_commands``.
+    """
+    p = {"kp": 0.5, "ki": 4.0, "rate_hz": 50.0, "settle_s": 2.0, "rest_s": 1.0, **params}
+    bias_deg = float(p.get("feedforward_bias_deg", 0.0))
+    rig_cfg = dataclasses.replace(rig_cfg, seed=int(seed))
+    est = LiveEstimator.load(p["model"])
+    loop = EstimatorLoop(rig_cfg, {"total": est}, rate_hz=float(p["rate_hz"]))
+    lo, hi = rig_cfg.finger.total_angle_deg
+    total_limits = CommandLimits(lo, hi)
+    setpoints, hold_s = list(p["setpoints_deg"]), float(p["hold_s"])
+    duration_s = hold_s * len(setpoints)
+    dt = 1.0 / float(p["rate_hz"])
+    t_log, desired, estimate, std, command = [], [], [], [], []
+    integral, stopped = 0.0, None
+    try:
+        loop.start(float(p["rest_s"]))
+        t_start = loop.now_s()
+        loop.arm_watchdog()
+        while (t := loop.tick()) - t_start < duration_s:
+            goal = float(staircase_deg(np.array([t - t_start]), setpoints, hold_s)[0])
+            fb = loop.feedback(t)
+            e = fb.estimates["total"]
+            if (reason := loop.watchdog.check(t)) is not None:
+                stopped = f"watchdog: {reason}"
+                break
+            error = goal - e.value
+            # Integrate only while the command is not saturated (anti-windup).
+            u_ff = goal + float(p["kp"]) * error + integral
+            u, clamped = total_limits.clamp(u_ff)
+            if not clamped:
+                integral += float(p["ki"]) * error * dt
+            loop.command_total(u + bias_deg)
+            t_log.append(t - t_start)
+            desired.append(goal)
+            estimate.append(e.value)
+            std.append(e.std)
+            command.append(u)
+    except KeyboardInterrupt:
+        stopped = "interrupted"
+    finally:
+        loop.stop()
+    t_s = np.asarray(t_log)
+    truth = loop.truth_at(t_s + t_start, "theta_total_deg") if t_log else np.array([])
+    d, e_arr = np.asarray(desired), np.asarray(estimate)
+    held = (t_s % hold_s) >= float(p["settle_s"])
+    metrics = {
+        "rmse_truth_deg": _rms(truth[held] - d[held]),
+        "max_truth_deg": float(np.max(np.abs(truth[held] - d[held]))) if held.any() else np.nan,
+        "rmse_estimate_deg": _rms(e_arr[held] - d[held]),
+        "estimator_rmse_deg": _rms(e_arr - truth),
+        "clamped_commands": float(loop.n_clamped),
+        "duration_s": float(t_s[-1]) if t_log else 0.0,
+    }
+    return ControlRun(
+        name="posture",
+        t_s=t_s,
+        traces={
+            "desired_total_deg": d,
+            "estimated_total_deg": e_arr,
+            "true_total_deg": truth,
+            "commanded_total_deg": np.asarray(command),
+            "estimate_std_deg": np.asarray(std),
+        },
+        metrics=metrics,
+        stopped_reason=stopped,
+        reference={
+            "true_total_deg": "desired_total_deg",
+            "estimated_total_deg": "desired_total_deg",
+        },
+    )
+
+
+def _rms(x: np.ndarray) -> float:
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else float("nan")

@@ -1,0 +1,175 @@
+"""The part every estimator-fed controller shares: a rig, a fixed-rate loop, its feedback.
+
+:class:`EstimatorLoop` owns one :class:`~rig.interfaces.Rig` (the twin or the hardware, picked
+by ``rig.kind``) and the live estimators a controller uses. Every tick it reads the motors and
+the photodiode, feeds the estimators' streaming front end (the align stage's feature code),
+and returns the estimates; the controller decides and writes commands through the clamps of
+:mod:`rig.controllers.safety`. Truth (on the twin only) is collected for the run's figures and
+never reaches the controller.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rig.config import RigConfig
+from rig.controllers.safety import CommandLimits, InputWatchdog
+from rig.estimator import Estimate, LiveEstimator
+from rig.front_end import StreamingFrontEnd
+from rig.interfaces import Rig
+from rig.kinematics import tendon_commands_from_total, ticks_from_mm
+
+
+def make_rig(rig_cfg: RigConfig) -> Rig:
+    """The devices for ``rig_cfg.kind``: ``sim`` (the twin) or ``hardware``."""
+    if rig_cfg.kind == "sim":
+        from rig.sim import make_sim_rig
+
+        return make_sim_rig(rig_cfg)
+    if rig_cfg.kind == "hardware":
+        from rig.hardware import make_hardware_rig
+
+        return make_hardware_rig(rig_cfg)
+    raise ValueError(f"rig.kind: controllers run on 'sim' or 'hardware', not {rig_cfg.kind!r}")
+
+
+@dataclass
+class Feedback:
+    """One tick's feedback: the loop time, the estimates by target, the raw photodiode count."""
+
+    t_s: float
+    estimates: dict[str, Estimate]
+    counts: float
+    valid: bool
+    reason: str
+
+
+@dataclass
+class EstimatorLoop:
+    """A rig driven at ``rate_hz`` with live estimators fed from its raw streams.
+
+    Parameters
+    ----------
+    rig_cfg
+        The rig; its ``motor`` section gives travel limits and geometry.
+    estimators
+        Live estimators by name (they share one front end: the first one's); may be empty
+        for a controller on raw photodiode feedback.
+    rate_hz
+        Control rate (the motors' state rate on the rig).
+    stale_after_s
+        Watchdog timeout on valid feedback.
+    """
+
+    rig_cfg: RigConfig
+    estimators: dict[str, LiveEstimator]
+    rate_hz: float = 50.0
+    stale_after_s: float = 0.2
+    rig: Rig = field(init=False)
+    truth: list[dict[str, Any]] = field(default_factory=list, init=False)
+    t0_ns: int = field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        self.rig = make_rig(self.rig_cfg)
+        if self.estimators:
+            self.front_end = next(iter(self.estimators.values())).front_end
+        else:
+            self.front_end = StreamingFrontEnd(self.rig_cfg.motor, self.rig_cfg.board)
+        for est in self.estimators.values():
+            est.front_end = self.front_end
+        lo, hi = self.rig_cfg.motor.safe_travel_mm
+        self.travel = CommandLimits(lo, hi)
+        self.watchdog = InputWatchdog(self.stale_after_s)
+        self.n_clamped = 0
+        self._k = 0
+        self._t_photo_s = 0.0
+
+    # ---------------------------------------------------------------------------- time
+    def now_s(self) -> float:
+        """Seconds since :meth:`start`, on the rig's host clock."""
+        return (self.rig.clock.now_ns() - self.t0_ns) * 1e-9
+
+    def tick(self) -> float:
+        """Sleep until the next control tick; return its time in seconds."""
+        self._k += 1
+        due = self.t0_ns + round(self._k * 1e9 / self.rate_hz)
+        self.rig.clock.sleep_until_ns(due)
+        return (due - self.t0_ns) * 1e-9
+
+    # ------------------------------------------------------------------------ commands
+    def command_total(self, total_deg: float) -> None:
+        """Send the tendon travel that closes the finger to ``total_deg`` (clamped)."""
+        _, flexor_mm, extensor_mm = tendon_commands_from_total(float(total_deg))
+        f, cf = self.travel.clamp(float(flexor_mm))
+        e, ce = self.travel.clamp(float(extensor_mm))
+        self.n_clamped += int(cf or ce)
+        self.rig.motors.write_goal(round(float(ticks_from_mm(f))), round(float(ticks_from_mm(e))))
+
+    # ------------------------------------------------------------------------ lifecycle
+    def start(self, rest_s: float = 1.0) -> float:
+        """Start the rig, hold the rest pose ``rest_s`` and re-zero the front end; return I0.
+
+        The camera is not started: controllers run on the estimator alone.
+        """
+        for device in (self.rig.board, self.rig.stage, self.rig.motors):
+            device.start()
+        self.t0_ns = self.rig.clock.now_ns()
+        counts: list[int] = []
+        while self.now_s() < rest_s:
+            self.tick()
+            self.rig.motors.write_goal(0, 0)
+            samples = self.rig.board.read()
+            if self.now_s() > 0.5 * rest_s:  # the first half may still carry the move to rest
+                counts.extend(s.photodiode_counts for s in samples)
+            self._collect_truth()
+        state = self.rig.motors.read_state()
+        return self.front_end.rezero(state.flexor_ticks, state.extensor_ticks, counts)
+
+    def arm_watchdog(self) -> InputWatchdog:
+        """A fresh watchdog, from now on: moves before control starts (the approach to a
+        posture outside the model's training range) must not count against the controller."""
+        self.watchdog = InputWatchdog(self.stale_after_s)
+        return self.watchdog
+
+    def stop(self) -> None:
+        """Stop every device (motors first); safe to call twice."""
+        self.rig.stop()
+
+    def _collect_truth(self) -> None:
+        if self.rig.truth is not None:
+            self.truth.extend(r for r in self.rig.truth() if r.get("source") == "step")
+
+    # ------------------------------------------------------------------------ feedback
+    def feedback(self, t_s: float) -> Feedback:
+        """Read motors and photodiode, feed the front end, estimate every target."""
+        state = self.rig.motors.read_state()
+        self.front_end.update_motors(
+            state.flexor_ticks, state.extensor_ticks, (state.host_time_ns - self.t0_ns) * 1e-9
+        )
+        samples = self.rig.board.read()
+        counts = math.nan
+        if samples:
+            last = samples[-1]
+            counts = float(last.photodiode_counts)
+            self._t_photo_s = (last.host_time_ns - self.t0_ns) * 1e-9
+            self.front_end.update_photodiode(counts, self._t_photo_s)
+        self._collect_truth()
+        estimates = {name: est.step(t_s) for name, est in self.estimators.items()}
+        bad = [f"{name}: {e.reason}" for name, e in estimates.items() if not e.valid]
+        if t_s - self._t_photo_s > self.stale_after_s:
+            bad.append(f"photodiode: no sample for {t_s - self._t_photo_s:.3f} s")
+        reason = "; ".join(bad)
+        self.watchdog.feed(t_s, not bad, reason or "invalid")
+        return Feedback(t_s, estimates, counts, not bad, reason)
+
+    def truth_at(self, t_s: np.ndarray, key: str) -> np.ndarray:
+        """A truth field interpolated at loop times ``t_s`` (NaN off the twin)."""
+        if not self.truth:
+            return np.full(np.shape(t_s), np.nan)
+        t = (np.array([r["t_ns"] for r in self.truth], dtype=np.float64) - self.t0_ns) * 1e-9
+        v = np.array([r[key] for r in self.truth], dtype=np.float64)
+        return np.interp(t_s, t, v)

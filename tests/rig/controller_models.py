@@ -1,0 +1,125 @@
+"""Estimator artifacts for the controller tests, trained on the twin the controllers then drive.
+
+The training rows come from twin sessions driven through a protocol without the camera (the
+controllers never see it): motor ticks and photodiode counts turned into features by the same
+front end the live estimator uses, labelled with the twin's truth (a stand-in for camera labels
+good to about 0.2 deg). Networks are small and briefly trained, so this takes seconds; they are
+exported with the real ``pipeline.export`` into a temporary models folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+import rig
+from pipeline.brnn import BayesianRegularizedMLP
+from pipeline.config import compose, validate_config
+from pipeline.export import export_target
+from pipeline.protocols import build_timeline
+from pipeline.runs import DEPLOY_FOLD, fold_dir, save_model, write_json
+from rig.controllers.rig_loop import EstimatorLoop
+from rig.estimator import LiveEstimator
+from rig.features import FEATURE_UNITS
+
+FEATURES = ["flexor_mm", "extensor_mm", "intensity_ratio"]
+
+
+class _NoModel:
+    """Lets :class:`EstimatorLoop` run before a model exists (it needs a front end only)."""
+
+    def __init__(self) -> None:
+        from rig.front_end import StreamingFrontEnd
+
+        self.front_end = StreamingFrontEnd()
+
+    def step(self, now_s: float):  # pragma: no cover - never called while recording
+        raise AssertionError
+
+
+def record_twin_rows(protocol: str, seed: int, rate_hz: float = 50.0) -> pd.DataFrame:
+    """Drive one twin session through ``protocol``; one row per control tick."""
+    cfg = validate_config(compose([f"protocol={protocol}", f"rig.seed={seed}"]))
+    rig_cfg = dataclasses.replace(cfg.rig, seed=seed)
+    timeline = build_timeline(cfg.protocol, rig_cfg.finger, seed)
+    loop = EstimatorLoop(rig_cfg, {"none": _NoModel()}, rate_hz=rate_hz)  # type: ignore[dict-item]
+    fe = loop.front_end
+    rows = []
+    try:
+        loop.start(rest_s=1.0)
+        t_start = loop.now_s()
+        while (t := loop.tick()) - t_start < timeline.duration_s:
+            sp = timeline.setpoint_at(t - t_start)
+            loop.rig.stage.set_surface(sp.segment.surface)
+            loop.rig.stage.move_to(sp.depth_mm)
+            loop.command_total(sp.total_deg)
+            state = loop.rig.motors.read_state()
+            fe.update_motors(state.flexor_ticks, state.extensor_ticks, t)
+            samples = loop.rig.board.read()
+            if samples:
+                fe.update_photodiode(samples[-1].photodiode_counts, t)
+            loop._collect_truth()
+            if fe._t_photo is not None:
+                rows.append({"t_s": t, "surface": sp.segment.surface, **fe.features(t)})
+    finally:
+        loop.stop()
+    df = pd.DataFrame(rows)
+    abs_t = df["t_s"].to_numpy()
+    df["theta_total_deg"] = loop.truth_at(abs_t, "theta_total_deg")
+    df["force_n"] = loop.truth_at(abs_t, "force_n")
+    df["session"] = f"ctl-s{seed}"
+    return df
+
+
+def export_estimators(
+    root: Path,
+    data: pd.DataFrame,
+    targets: dict[str, dict],
+    hidden_units: int = 8,
+    epochs: int = 150,
+) -> dict[str, Path]:
+    """Fit one network per target on ``data`` and export it; return artifact paths by target.
+
+    ``targets`` maps a target column to a row filter ``{column: value}`` (e.g. only contact
+    rows for the force model).
+    """
+    cfg = validate_config(compose([f"paths.models={root / 'models'}"]))
+    run_dir = root / "outputs" / "ctl"
+    deploy = fold_dir(run_dir, DEPLOY_FOLD)
+    for j, (target, where) in enumerate(targets.items()):
+        rows = data
+        for col, value in where.items():
+            rows = rows[rows[col] == value]
+        x = rows[FEATURES].to_numpy(dtype=np.float64)
+        y = rows[target].to_numpy(dtype=np.float64)
+        model = BayesianRegularizedMLP(
+            hidden_units=hidden_units, n_restarts=1, epochs=epochs, random_state=j, n_threads=1
+        ).fit(x, y)
+        save_model(deploy, target, model, FEATURES, {"n_train": len(y)})
+    write_json(
+        run_dir / "run.json",
+        {
+            "schema_version": 1,
+            "run": "ctl",
+            "created": "2026-01-01T00:00:00+00:00",
+            "software_version": rig.__version__,
+            "config": {},
+            "features": FEATURES,
+            "feature_units": {f: FEATURE_UNITS[f] for f in FEATURES},
+            "targets": list(targets),
+            "split": {"kind": "random"},
+            "sessions": sorted(set(data["session"])),
+            "training_files": {},
+            "folds": [{"name": DEPLOY_FOLD, "n_train": len(data), "n_test": 0}],
+        },
+    )
+    info = {"run": "ctl", "targets": list(targets), "features": FEATURES, "config": {}}
+    out = {}
+    for target in targets:
+        res = export_target(run_dir, info, target, root / "models", root / "reports", cfg.export)
+        out[target] = Path(res["path"])
+        LiveEstimator.load(out[target])  # verified as the rig will load it
+    return out

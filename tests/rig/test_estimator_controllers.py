@@ -1,0 +1,92 @@
+"""Posture and contact-force controllers closed-loop on the twin, fed by real exported estimators.
+
+The estimators are trained (briefly) on a twin session recorded without the camera and exported
+with the real export stage; the controllers run on a twin session with another seed (another
+pre-tension, friction and LED coupling), as on a rig re-tensioned after calibration.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from omegaconf import OmegaConf
+
+from pipeline.config import compose, validate_config
+from rig.controllers import contact_force, posture
+
+from .controller_models import export_estimators, record_twin_rows
+
+pytestmark = pytest.mark.slow
+CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "controller"
+CONTROL_SEED = 21
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("ctl-models")
+    data = record_twin_rows("mixed", seed=11)
+    return export_estimators(root, data, {"theta_total_deg": {}, "force_n": {"surface": "hard"}})
+
+
+@pytest.fixture(scope="module")
+def rig_cfg():
+    return validate_config(compose([])).rig
+
+
+def _params(name: str, **over) -> dict:
+    params = OmegaConf.to_container(OmegaConf.load(CONFIGS / f"{name}.yaml").params)
+    params.update(over)
+    return params
+
+
+def test_posture_loop_removes_a_feedforward_error_using_only_the_estimate(models, rig_cfg):
+    common = {"model": str(models["theta_total_deg"]), "feedforward_bias_deg": 8.0}
+    closed = posture.run_closed_loop(_params("posture", **common), rig_cfg, CONTROL_SEED)
+    opened = posture.run_closed_loop(
+        _params("posture", **common, kp=0.0, ki=0.0), rig_cfg, CONTROL_SEED
+    )
+    assert closed.stopped_reason is None and opened.stopped_reason is None
+    m, o = closed.metrics, opened.metrics
+    # The loop holds its feedback on the setpoint...
+    assert m["rmse_estimate_deg"] < 1.0
+    # ...so the true error is about the estimator's own error, far below open loop's.
+    assert m["rmse_truth_deg"] < m["estimator_rmse_deg"] + 1.0
+    assert m["rmse_truth_deg"] < 0.5 * o["rmse_truth_deg"]
+    assert o["rmse_truth_deg"] > 5.0  # the bias really was there
+    assert set(closed.reference) <= set(closed.traces)
+
+
+def test_attenuation_targets_are_held_and_larger_targets_press_harder(rig_cfg):
+    run = contact_force.run_closed_loop(_params("attenuation"), rig_cfg, CONTROL_SEED)
+    assert run.stopped_reason is None
+    m = run.metrics
+    for i, target in enumerate((0.10, 0.20, 0.25)):
+        assert abs(m[f"attenuation_{i}"] - target) < 0.01, (i, m)
+    forces = [m[f"true_force_n_{i}"] for i in range(3)]
+    assert forces[0] > 0.5 and np.all(np.diff(forces) > 0.3), forces  # the seed's Fig. 64-65
+    depth = run.traces["stage_depth_mm"]
+    lo, hi = rig_cfg.stage.travel_mm
+    assert depth.min() >= lo and depth.max() <= hi
+
+
+def test_force_loop_holds_the_estimated_force_near_the_true_one(models, rig_cfg):
+    params = _params("force", model=str(models["force_n"]))
+    run = contact_force.run_closed_loop(params, rig_cfg, CONTROL_SEED)
+    assert run.stopped_reason is None
+    m = run.metrics
+    for i, target in enumerate((1.0, 2.0, 3.0)):
+        assert abs(m[f"estimated_force_n_{i}"] - target) < 0.1, (i, m)
+        # On an unseen session the estimate's slope is off by up to ~20 %: the true force
+        # lands within 0.7 N of the target (reported in the README).
+        assert abs(m[f"true_force_n_{i}"] - target) < 0.7, (i, m)
+
+
+def test_watchdog_stops_the_loop_when_feedback_goes_invalid(models, rig_cfg):
+    # Far outside the model's training range: the estimate is flagged invalid and the loop stops.
+    params = _params("posture", model=str(models["theta_total_deg"]), setpoints_deg=[30.0])
+    params["hold_s"] = 2.0
+    run = posture.run_closed_loop({**params, "feedforward_bias_deg": 200.0}, rig_cfg, 5)
+    assert run.stopped_reason is not None and "watchdog" in run.stopped_reason
+    assert "out of training range" in run.stopped_reason
