@@ -246,6 +246,9 @@ class ControllerConfig:
             )
         if not self.name or any(c in self.name for c in "/\\") or self.name.startswith("."):
             raise ConfigError(f"{path}.name: {self.name!r} is not a plain name")
+
+
+@dataclass
 class ExportConfig:
     """``make export``: which training run and fold become ``models/<target>/<version>/``.
 
