@@ -26,6 +26,9 @@ FEATURE_UNITS: dict[str, str] = {
     "intensity_ratio": "1",
     "photodiode_v": "V",
     "direction": "1",
+    # Motor present load as the XL430 reports it (0.1 % of stall torque): a tendon-tension proxy.
+    "flexor_load": "0.1%",
+    "extensor_load": "0.1%",
 }
 
 #: Flexor displacement change (mm) that flips the loading direction: about 2 motor ticks on the

@@ -77,6 +77,7 @@ class StreamingFrontEnd:
         self.i0_counts: float | None = None
         self._flexor_mm = self._extensor_mm = math.nan
         self._counts = math.nan
+        self._flexor_load = self._extensor_load = math.nan
         self._t_motor: float | None = None
         self._t_photo: float | None = None
 
@@ -134,11 +135,20 @@ class StreamingFrontEnd:
         self._t_motor = self._t_photo = None
         return i0
 
-    def update_motors(self, flexor_ticks: Any, extensor_ticks: Any, t_s: float) -> None:
-        """Feed one motor state (tendon ticks) sampled at ``t_s``; never raises.
+    def update_motors(
+        self,
+        flexor_ticks: Any,
+        extensor_ticks: Any,
+        t_s: float,
+        flexor_load: Any = math.nan,
+        extensor_load: Any = math.nan,
+    ) -> None:
+        """Feed one motor state sampled at ``t_s``: tendon ticks and the present loads the bus
+        reads with them (NaN when not read); never raises.
 
         Ignored before :meth:`rezero` (travel is only defined from the rest pose).
         """
+        self._flexor_load, self._extensor_load = _num(flexor_load), _num(extensor_load)
         if self.rest_ticks is None:
             return
         flexor = float(tendon_mm_from_ticks(_num(flexor_ticks), self.rest_ticks[0], self.motor))
@@ -178,5 +188,7 @@ class StreamingFrontEnd:
             "intensity_ratio": float(intensity_ratio_from_counts(self._counts, self.i0_counts)),
             "photodiode_v": float(photodiode_v_from_counts(self._counts, self.board)),
             "direction": float(self.tracker.direction),
+            "flexor_load": self._flexor_load,
+            "extensor_load": self._extensor_load,
             "age_s": now - min(self._t_motor, self._t_photo),
         }

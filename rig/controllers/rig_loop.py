@@ -148,7 +148,11 @@ class EstimatorLoop:
         """Read motors and photodiode, feed the front end, estimate every target."""
         state = self.rig.motors.read_state()
         self.front_end.update_motors(
-            state.flexor_ticks, state.extensor_ticks, (state.host_time_ns - self.t0_ns) * 1e-9
+            state.flexor_ticks,
+            state.extensor_ticks,
+            (state.host_time_ns - self.t0_ns) * 1e-9,
+            state.flexor_load,
+            state.extensor_load,
         )
         samples = self.rig.board.read()
         counts = math.nan

@@ -47,3 +47,17 @@ def test_direction_ignores_noise_within_the_deadband() -> None:
     d = direction_from_flexor_mm(x, deadband_mm=0.05)
     assert (d[:195] == 1).all() and (d[210:] == -1).all()
     assert np.count_nonzero(np.diff(d)) == 1
+
+
+def test_front_end_passes_motor_loads_through_as_features() -> None:
+    from rig.front_end import StreamingFrontEnd
+
+    fe = StreamingFrontEnd()
+    fe.rezero(0, 0, i0_counts=800.0)
+    fe.update_photodiode(700, t_s=0.0)
+    fe.update_motors(10, 20, t_s=0.0)
+    f = fe.features(0.0)
+    assert np.isnan(f["flexor_load"]) and np.isnan(f["extensor_load"])  # not read: NaN
+    fe.update_motors(10, 20, t_s=0.02, flexor_load=153, extensor_load="bad")
+    f = fe.features(0.02)
+    assert f["flexor_load"] == 153.0 and np.isnan(f["extensor_load"])
