@@ -18,6 +18,9 @@ overwrite: false
 # The default data set `make all` builds on the twin: four sessions with their own seeds (and so
 # their own pre-tension, geometry and friction draws).
 sessions: [twin-s1, twin-s2, twin-s3, twin-s4]
+# The protocol those sessions record (configs/protocol/mixed.yaml: sweep, random postures and
+# presses in about a minute), whatever `protocol` a single `make capture` uses.
+sessions_protocol: mixed
 
 paths:
   raw: data/raw
@@ -26,6 +29,10 @@ paths:
   outputs: outputs
   reports: reports
   models: models
+
+# Capture (pipeline/capture.py): progress bar of recorded seconds.
+capture:
+  progress: true
 
 # Marker extraction (pipeline/extract.py): worker processes, frames per task.
 extract:

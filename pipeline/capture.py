@@ -221,7 +221,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                 watchdog.start()  # also covers a loop stuck in a blocking call
             try:
                 stats = run_protocol(
-                    rig, timeline, writer, typed.rig.motor.rate_hz, watchdog=watchdog
+                    rig,
+                    timeline,
+                    writer,
+                    typed.rig.motor.rate_hz,
+                    progress=typed.capture.progress,
+                    watchdog=watchdog,
                 )
             finally:
                 if watchdog is not None:

@@ -1,6 +1,10 @@
-"""``make all``: run every stage that exists, in order, on the default twin data set.
+"""``make all``: the whole chain on the default twin data set, reusing what is up to date.
 
-Stages not built yet are named plainly rather than skipped in silence.
+capture (the default sessions, two at a time) -> extract -> align -> train (every target, both
+split protocols in one run) -> evaluate (baselines, plots, report) -> export (one artifact per
+target). Every stage runs in this process through its own ``run(cfg)``, so the chain pays the
+imports once. A stage whose outputs are newer than its inputs is skipped and says so; a stage
+not built is named plainly rather than skipped in silence.
 """
 
 from __future__ import annotations
@@ -8,14 +12,18 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from omegaconf import OmegaConf
 
 from pipeline.config import compose, validate_config
 from rig.kinematics import tendon_commands_from_total
 
-#: Stage module, what it makes, and the issue that builds it.
+#: Stage module and what it makes.
 STAGES: tuple[tuple[str, str], ...] = (
     ("capture", "data/raw/<session>.mcap"),
     ("extract", "data/interim/<session>/markers.parquet"),
@@ -27,6 +35,7 @@ STAGES: tuple[tuple[str, str], ...] = (
 
 
 def main(argv: list[str] | None = None) -> int:
+    t0 = time.perf_counter()
     overrides = list(sys.argv[1:] if argv is None else argv)
     cfg = validate_config(compose(overrides))
     lo, hi = cfg.rig.finger.total_angle_deg
@@ -41,33 +50,72 @@ def main(argv: list[str] | None = None) -> int:
     for name, product in STAGES:
         state = "not built yet" if name in missing else "available"
         print(f"  stage {name:<9} -> {product:<42} {state}")
-    if "capture" not in missing:
-        capture_default_sessions(cfg.sessions, overrides)
-        for stage in ("extract", "align"):
-            if stage in missing:
-                break
-            process_default_sessions(stage, cfg.sessions, overrides)
-    if missing:
-        print(f"make all: stopping before '{missing[0]}', which is not built yet.")
+    timings: dict[str, float] = {}
+    capture_overrides = [f"protocol={cfg.sessions_protocol}", *overrides]
+    steps = (
+        ("capture", lambda: capture_default_sessions(cfg.sessions, capture_overrides)),
+        ("extract", lambda: process_default_sessions("extract", cfg.sessions, overrides)),
+        ("align", lambda: process_default_sessions("align", cfg.sessions, overrides)),
+        ("train", lambda: train_if_stale(overrides)),
+        ("evaluate", lambda: evaluate_if_stale(overrides)),
+        ("export", lambda: export_run(overrides)),
+    )
+    for name, step in steps:
+        if name in missing:
+            print(f"make all: stopping before '{name}', which is not built yet.")
+            return 0
+        t = time.perf_counter()
+        step()
+        timings[name] = time.perf_counter() - t
+    total = time.perf_counter() - t0
+    run = cfg_run(overrides)
+    print(
+        "make all: done in "
+        + f"{total:.0f} s ("
+        + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
+        + ")"
+    )
+    print(f"  report: {Path(cfg.paths.reports) / run / 'report.md'}")
+    print(f"  models: {Path(cfg.paths.models)}/<target>/latest  (list them: make models)")
     return 0
 
 
-def capture_default_sessions(sessions: list[str], overrides: list[str]) -> list[Path]:
-    """Capture each default twin session (seeded 1, 2, ...) unless its recording exists."""
+# ------------------------------------------------------------------------------ capture
+def _capture_one(overrides: list[str]) -> str:
+    """Capture one session in a worker process; return its summary text."""
     from pipeline import capture
 
-    paths = []
+    return capture.format_summary(capture.run(compose(overrides)))
+
+
+def capture_default_sessions(sessions: list[str], overrides: list[str]) -> list[Path]:
+    """Capture each default twin session (seeded 1, 2, ...) unless its recording exists.
+
+    Missing sessions are captured two at a time: each twin session is one single-threaded
+    simulation, so two cores record two sessions in the time of one.
+    """
+    from pipeline import capture
+
+    paths, todo = [], []
     for seed, name in enumerate(sessions, start=1):
-        cfg = compose([f"session={name}", f"rig.seed={seed}", *overrides])
-        path = capture.session_path(validate_config(cfg))
+        session_overrides = [f"session={name}", f"rig.seed={seed}", *overrides]
+        path = capture.session_path(validate_config(compose(session_overrides)))
         if path.exists():
             print(f"capture {name}: {path} exists, reused")
         else:
-            print(capture.format_summary(capture.run(cfg)))
+            todo.append([*session_overrides, "capture.progress=false"])
         paths.append(path)
+    if len(todo) == 1:
+        print(_capture_one(todo[0]))
+    elif todo:
+        print(f"capture: {len(todo)} twin sessions, two at a time")
+        with ProcessPoolExecutor(max_workers=2) as pool:
+            for summary in pool.map(_capture_one, todo):
+                print(summary)
     return paths
 
 
+# ------------------------------------------------------------------------------ per session
 def process_default_sessions(stage: str, sessions: list[str], overrides: list[str]) -> None:
     """Run a per-session stage (extract, align) on each default session whose output is stale."""
     module = importlib.import_module(f"pipeline.{stage}")
@@ -78,6 +126,73 @@ def process_default_sessions(stage: str, sessions: list[str], overrides: list[st
             continue
         for summary in module.run(cfg)["sessions"].values():
             print(module.format_summary(summary))
+
+
+# ------------------------------------------------------------------------------ run stages
+def cfg_run(overrides: list[str]) -> str:
+    """The run name the default config gives (``run: ${model.name}-${split.kind}``)."""
+    return str(compose(overrides).run)
+
+
+def _comparable(config: dict[str, Any]) -> dict[str, Any]:
+    """The parts of a resolved config that change what train computes."""
+    return {k: config.get(k) for k in ("model", "split", "sessions")}
+
+
+def train_is_fresh(overrides: list[str]) -> bool:
+    """Whether ``outputs/<run>`` was trained on exactly today's processed files and config."""
+    from pipeline.runs import RunError, read_run, sha256_file
+
+    cfg = compose(overrides)
+    run_dir = Path(cfg.paths.outputs) / str(cfg.run)
+    try:
+        info = read_run(run_dir)
+    except RunError:
+        return False
+    files = info.get("training_files", {})
+    processed = sorted(Path(cfg.paths.processed).glob("*.parquet"))
+    if {str(p) for p in processed} != set(files) and {p.name for p in processed} != {
+        Path(f).name for f in files
+    }:
+        return False
+    for path, digest in files.items():
+        if not Path(path).is_file() or sha256_file(path) != digest:
+            return False
+    current = OmegaConf.to_container(cfg, resolve=True)
+    return _comparable(current) == _comparable(info.get("config", {}))
+
+
+def train_if_stale(overrides: list[str]) -> None:
+    """Train the default run unless it is up to date."""
+    from pipeline import train
+
+    if train_is_fresh(overrides):
+        print(f"train {cfg_run(overrides)}: up to date, reused")
+        return
+    print(train.format_summary(train.run(compose(["overwrite=true", *overrides]))))
+
+
+def evaluate_if_stale(overrides: list[str]) -> None:
+    """Evaluate the default run unless its report is newer than the run."""
+    from pipeline import evaluate
+
+    cfg = compose(overrides)
+    run_json = Path(cfg.paths.outputs) / str(cfg.run) / "run.json"
+    metrics = Path(cfg.paths.reports) / str(cfg.run) / "metrics.json"
+    if metrics.is_file() and metrics.stat().st_mtime_ns >= run_json.stat().st_mtime_ns:
+        print(f"evaluate {cfg.run}: up to date, reused")
+        return
+    summary = evaluate.run(compose(["overwrite=true", *overrides]))
+    fmt = getattr(evaluate, "format_summary", None)
+    print(fmt(summary) if fmt else f"evaluate {cfg.run}: {metrics.parent}")
+
+
+def export_run(overrides: list[str]) -> None:
+    """Export every target of the default run (export reuses a version made from the same files)."""
+    from pipeline import export
+
+    run = cfg_run(overrides)
+    print(export.format_summary(export.run(compose([f"export.run={run}", *overrides]))))
 
 
 if __name__ == "__main__":

@@ -181,6 +181,14 @@ class PathsConfig:
 
 
 @dataclass
+class CaptureConfig:
+    """The capture stage (``capture:`` in ``configs/config.yaml``)."""
+
+    #: Progress bar of simulated or recorded seconds (off when sessions record in parallel).
+    progress: bool = True
+
+
+@dataclass
 class ExtractConfig:
     """The extract stage (``extract:`` in ``configs/config.yaml``)."""
 
@@ -282,6 +290,7 @@ class Config:
     model: ModelConfig
     split: SplitConfig
     paths: PathsConfig = field(default_factory=PathsConfig)
+    capture: CaptureConfig = field(default_factory=CaptureConfig)
     extract: ExtractConfig = field(default_factory=ExtractConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
     #: One session name, or ``None`` for every session under ``paths.raw``.
@@ -289,6 +298,8 @@ class Config:
     overwrite: bool = False
     #: Sessions the default data set is made of (``make all``).
     sessions: list[str] = field(default_factory=list)
+    #: The protocol the default sessions record (``configs/protocol/<name>.yaml``).
+    sessions_protocol: str = "mixed"
     #: The controller ``make control`` runs (``controller=<name>``); none unless chosen.
     controller: ControllerConfig | None = None
     export: ExportConfig = field(default_factory=ExportConfig)

@@ -12,7 +12,8 @@ from tests.pipeline.test_capture import SHORT
 
 def test_chain_captures_then_reuses(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     paths = [f"paths.{k}={tmp_path / k}" for k in ("interim", "processed")]
-    args = [f"paths.raw={tmp_path}", *paths, "sessions=[c1]", *SHORT, "align.plot=false"]
+    args = [f"paths.raw={tmp_path}", *paths, "sessions=[c1]", "sessions_protocol=sweep"]
+    args += [*SHORT, "align.plot=false"]
     assert chain.main(args) == 0
     out = capsys.readouterr().out
     assert (tmp_path / "c1.mcap").is_file()
