@@ -117,8 +117,13 @@ def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
         if not rows:
             return pd.DataFrame({c: [] for c in COLUMNS[topic]})
         keys = list(dict.fromkeys(k for r in rows for k in r))
-        # The filler is built only for a batch that lacks the key (rare), not for every key.
-        cols = {k: _column([r[k] if k in r else [None] * _len(r) for r in rows]) for k in keys}
+        # Batches of different record kinds (twin truth) lack each other's keys: their lengths
+        # are taken once, and a filler built only where a key is absent.
+        lens = [_len(r) for r in rows]
+        cols = {
+            k: _column([r[k] if k in r else [None] * n for r, n in zip(rows, lens, strict=True)])
+            for k in keys
+        }
         return pd.DataFrame(cols)
     columns = COLUMNS.get(topic, ())
     df = pd.DataFrame(rows) if rows else pd.DataFrame({c: [] for c in columns})
@@ -128,9 +133,17 @@ def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
 def _column(parts: list[list[Any]]) -> Any:
     """One column from per-message lists; a field holding lists (a vector per sample) stays a
     column of lists rather than failing to stack with the scalar fields."""
-    if any(isinstance(item, list | dict) for p in parts for item in p):
-        return [item for p in parts for item in p]
-    return np.concatenate([np.asarray(p) for p in parts])
+    arrays = []
+    for p in parts:
+        try:
+            a = np.asarray(p)
+        except ValueError:  # ragged vectors
+            return [item for p in parts for item in p]
+        # Only object parts (None fillers, dicts) need a look at their items.
+        if a.ndim != 1 or (a.dtype == object and any(isinstance(i, list | dict) for i in p)):
+            return [item for p in parts for item in p]
+        arrays.append(a)
+    return np.concatenate(arrays)
 
 
 def _len(batch: dict[str, Any]) -> int:
