@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     steps = (
         ("capture", lambda: capture_default_sessions(cfg.sessions, capture_overrides)),
         ("extract", lambda: process_default_sessions("extract", cfg.sessions, overrides)),
-        ("align", lambda: process_default_sessions("align", cfg.sessions, overrides)),
+        ("align", lambda: process_default_sessions("align", cfg.sessions, overrides, 2)),
         ("train", lambda: train_if_stale(overrides)),
         ("evaluate", lambda: evaluate_if_stale(overrides)),
         ("export", lambda: export_run(overrides)),
@@ -116,16 +116,37 @@ def capture_default_sessions(sessions: list[str], overrides: list[str]) -> list[
 
 
 # ------------------------------------------------------------------------------ per session
-def process_default_sessions(stage: str, sessions: list[str], overrides: list[str]) -> None:
-    """Run a per-session stage (extract, align) on each default session whose output is stale."""
+def _run_session(stage: str, overrides: list[str]) -> list[str]:
+    """Run a per-session stage for one session (in a worker process); return its summaries."""
     module = importlib.import_module(f"pipeline.{stage}")
+    cfg = validate_config(compose(overrides))
+    return [module.format_summary(s) for s in module.run(cfg)["sessions"].values()]
+
+
+def process_default_sessions(
+    stage: str, sessions: list[str], overrides: list[str], workers: int = 1
+) -> None:
+    """Run a per-session stage (extract, align) on each default session whose output is stale.
+
+    ``workers`` > 1 runs sessions in parallel processes (align: one session is mostly one
+    core reading its recording; extract parallelises inside a session instead).
+    """
+    module = importlib.import_module(f"pipeline.{stage}")
+    todo = []
     for name in sessions:
-        cfg = validate_config(compose([f"session={name}", "overwrite=true", *overrides]))
-        if not module.needs_run(cfg, name):
+        session_overrides = [f"session={name}", "overwrite=true", *overrides]
+        if not module.needs_run(validate_config(compose(session_overrides)), name):
             print(f"{stage} {name}: up to date, reused")
-            continue
-        for summary in module.run(cfg)["sessions"].values():
-            print(module.format_summary(summary))
+        else:
+            todo.append(session_overrides)
+    if workers > 1 and len(todo) > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            results = list(pool.map(_run_session, [stage] * len(todo), todo))
+    else:
+        results = [_run_session(stage, o) for o in todo]
+    for summaries in results:
+        for text in summaries:
+            print(text)
 
 
 # ------------------------------------------------------------------------------ run stages
