@@ -5,8 +5,8 @@ defaults:
   - rig: sim
   - protocol: sweep
   - markers: default
-  - model: seed
-  - split: random
+  - model: fibercal
+  - split: both
   - _self_
 
 # One session name, or null for every session under paths.raw.
@@ -16,6 +16,30 @@ overwrite: false
 # The default data set `make all` builds on the twin: four sessions with their own seeds (and so
 # their own pre-tension, geometry and friction draws).
 sessions: [twin-s1, twin-s2, twin-s3, twin-s4]
+
+# Name of the training run: outputs/<run>/ (train) and reports/<run>/ (evaluate).
+run: ${model.name}-${split.kind}
+
+# Training jobs: fits in n_jobs worker processes with n_threads torch threads each.
+train:
+  n_jobs: 2
+  n_threads: 1
+  progress: true
+
+# Evaluation: baselines fitted on the run's folds, and the seed recipe on the seed's protocols.
+evaluate:
+  baselines: [seed, linear, kinematics, gp, mlp]
+  costly_targets: [theta_total_deg, force_n]   # gp and mlp only for these (time budget)
+  gp_max_rows: 1000          # the GP is fitted on a random subsample of this many training rows
+  mlp_alphas: [1.0e-4, 1.0e-2, 1.0]
+  mlp_hidden_units: 15
+  mlp_max_rows: 2000
+  mlp_cv_folds: 3
+  seed_protocols: true
+  seed_epochs: 0             # 0: the recipe's own epoch cap (configs/model/seed.yaml)
+  n_jobs: 2
+  plots: true
+  seed: 0
 
 paths:
   raw: data/raw

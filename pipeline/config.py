@@ -150,19 +150,48 @@ class ModelConfig:
     mu: float = field(default=0.005, metadata={"gt": 0.0})
     mu_max: float = field(default=1e10, metadata={"gt": 0.0})
     min_grad: float = field(default=1e-7, metadata={"gt": 0.0})
+    #: Train on every k-th row of a fold (30 Hz frames in a dwell are near duplicates; 1 = all).
+    train_stride: int = field(default=1, metadata={"ge": 1})
+    #: Per-target overrides of ``features``, ``hidden_units``, ``n_restarts``, ``epochs``,
+    #: ``train_stride``, e.g. ``{force_n: {features: [...]}}``.
+    per_target: dict[str, Any] = field(default_factory=dict)
 
     def __validate__(self, path: str) -> None:
         if not self.features:
             raise ConfigError(f"{path}.features: at least one input is needed")
         if not self.targets:
             raise ConfigError(f"{path}.targets: at least one target is needed")
+        allowed = {"features", "hidden_units", "n_restarts", "epochs", "train_stride"}
+        for target, opts in self.per_target.items():
+            if target not in self.targets:
+                raise ConfigError(f"{path}.per_target.{target}: not one of targets {self.targets}")
+            unknown = sorted(set(opts or {}) - allowed)
+            if unknown:
+                raise ConfigError(
+                    f"{path}.per_target.{target}.{unknown[0]}: unknown key "
+                    f"(known: {', '.join(sorted(allowed))})"
+                )
+
+    def for_target(self, target: str) -> dict[str, Any]:
+        """Features and training options of one target (``per_target`` over the defaults)."""
+        opts = {
+            "features": list(self.features),
+            "hidden_units": self.hidden_units,
+            "n_restarts": self.n_restarts,
+            "epochs": self.epochs,
+            "train_stride": self.train_stride,
+        }
+        opts.update(self.per_target.get(target) or {})
+        opts["features"] = list(opts["features"])
+        return opts
 
 
 @dataclass
 class SplitConfig:
     """How rows are divided for training and testing (``configs/split/*.yaml``)."""
 
-    kind: str = field(metadata={"choices": ("random", "loso")})
+    #: ``both`` makes the random fold and the leave-one-session-out folds in one run.
+    kind: str = field(metadata={"choices": ("random", "loso", "both")})
     train_fraction: float = field(default=0.7, metadata={"gt": 0.0, "le": 1.0})
     seed: int = 0
 
@@ -180,6 +209,43 @@ class PathsConfig:
 
 
 @dataclass
+class TrainConfig:
+    """How ``make train`` schedules its fits (``train:`` in ``configs/config.yaml``)."""
+
+    #: Fits run in this many worker processes (joblib); each fit uses ``n_threads`` threads.
+    n_jobs: int = field(default=2, metadata={"ge": 1})
+    n_threads: int = field(default=1, metadata={"ge": 1})
+    #: Progress bars (epoch, F, gamma, mu of every fit).
+    progress: bool = True
+
+
+@dataclass
+class EvaluateConfig:
+    """What ``make evaluate`` computes (``evaluate:`` in ``configs/config.yaml``)."""
+
+    #: Baselines fitted on the run's folds: seed, linear, kinematics, gp, mlp.
+    baselines: list[str] = field(
+        default_factory=lambda: ["seed", "linear", "kinematics", "gp", "mlp"]
+    )
+    #: Targets the costly baselines (gp, mlp) are fitted for; the cheap ones cover every target.
+    costly_targets: list[str] = field(default_factory=lambda: ["theta_total_deg", "force_n"])
+    #: The Gaussian process is fitted on at most this many training rows (drawn at random).
+    gp_max_rows: int = field(default=1500, metadata={"ge": 10})
+    #: MLPRegressor: L2 penalties tried by cross-validation, hidden layer size, row cap.
+    mlp_alphas: list[float] = field(default_factory=lambda: [1e-4, 1e-2, 1.0])
+    mlp_hidden_units: int = field(default=15, metadata={"ge": 1})
+    mlp_max_rows: int = field(default=3000, metadata={"ge": 10})
+    mlp_cv_folds: int = field(default=3, metadata={"ge": 2})
+    #: The seed recipe on the seed's own three protocols (one session, three pooled, unseen).
+    seed_protocols: bool = True
+    #: Epoch cap of the seed recipe; 0 keeps the recipe's own (configs/model/seed.yaml).
+    seed_epochs: int = field(default=0, metadata={"ge": 0})
+    n_jobs: int = field(default=2, metadata={"ge": 1})
+    plots: bool = True
+    seed: int = 0
+
+
+@dataclass
 class Config:
     """Everything a stage sees, composed from ``configs/``."""
 
@@ -194,6 +260,10 @@ class Config:
     overwrite: bool = False
     #: Sessions the default data set is made of (``make all``).
     sessions: list[str] = field(default_factory=list)
+    #: Name of the training run: ``outputs/<run>/`` and ``reports/<run>/``.
+    run: str = "run"
+    train: TrainConfig = field(default_factory=TrainConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
 
 
 def register_configs() -> None:
@@ -232,7 +302,7 @@ def validate_config(cfg: DictConfig | dict[str, Any]) -> Config:
                     f"{key}.{missing[0]}: missing (set it with {key}.{missing[0]}=...)"
                 )
     typed = from_dict(Config, data, "")
-    for key in ("rig", "protocol", "markers", "model", "split", "paths"):
+    for key in ("rig", "protocol", "markers", "model", "split", "paths", "train", "evaluate"):
         validate(getattr(typed, key), key)
     return typed
 

@@ -65,6 +65,8 @@ sim:
     # 0.04-0.2 Hz); standard-linear-solid share and time constant assumed (loops open at 0.1 Hz).
     viscoelastic_fraction: 0.3
     viscoelastic_tau_s: 2.0
+    # Per-session spread of the bend loss (fibre re-seated at each assembly).
+    bend_jitter_frac: 0.0
     led:
       # Photodiode volts through a lossless fibre (assumed: puts the rest level I0 at ~3-4 V of 0-5 V).
       full_scale_v: 4.5

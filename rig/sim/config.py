@@ -117,6 +117,9 @@ class SimOptics:
     viscoelastic_fraction: float = field(metadata=_FRACTION)
     viscoelastic_tau_s: float = field(metadata=_positive())
     led: SimLed
+    #: Relative spread (1 sigma) of the bend loss drawn per session (fibre re-seated in its
+    #: sheaths at each assembly: where it rubs and how tightly it curves changes).
+    bend_jitter_frac: float = field(default=0.0, metadata=_FRACTION)
 
 
 @dataclass

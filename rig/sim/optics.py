@@ -72,11 +72,13 @@ class LedCoupling:
 class Optics:
     """Transmission of the fibre over time, with the viscoelastic state it carries."""
 
-    def __init__(self, cfg: SimOptics, rng: np.random.Generator) -> None:
+    def __init__(self, cfg: SimOptics, rng: np.random.Generator, bend_scale: float = 1.0) -> None:
         self.cfg = cfg
         self.led = LedCoupling(cfg.led, rng)
         self._arc = cfg.bend_arc_mm.as_tuple()
-        self._log_bend = math.log1p(-cfg.bend_loss_at_ref)
+        #: The session's bend loss at the reference radius (``bend_loss_at_ref`` x scale).
+        self.bend_loss_at_ref = min(max(cfg.bend_loss_at_ref * bend_scale, 0.0), 0.95)
+        self._log_bend = math.log1p(-self.bend_loss_at_ref)
         self._lag_stretch: float | None = None
         self._lag_force: float | None = None
 

@@ -76,7 +76,9 @@ class World:
             self.finger, self.stiffness, self.pretension_n, s.finger.newton_iterations
         )
         self.friction = SheathFriction(s.friction, mu[0], mu[1])
-        self.optics = Optics(s.optics, self.rng["optics"])
+        # Drawn last, so the earlier session draws are unchanged whatever this spread is.
+        bend_scale = max(0.1, 1.0 + s.optics.bend_jitter_frac * rs.standard_normal())
+        self.optics = Optics(s.optics, self.rng["optics"], bend_scale)
 
         # Clocks: the board's resonator sets the physics step.
         rc, on = self.rng["clocks"], s.clocks.enabled
@@ -140,6 +142,7 @@ class World:
             "joint_stiffness_nmm_per_rad": [float(v) for v in self.stiffness],
             "friction_mu_wrap": [float(v) for v in self.friction.mu],
             "led_coupling_base": self.optics.led.base,
+            "bend_loss_at_ref": self.optics.bend_loss_at_ref,
             "flexor_rest_ticks": self.flexor.rest_ticks,
             "extensor_rest_ticks": self.extensor.rest_ticks,
             "board_clock": self.board_clock.mapping(),

@@ -1,0 +1,151 @@
+"""The train stage: run format, seeding, label exclusion, bad input, and a Hydra sweep."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import train
+from pipeline.config import compose
+from pipeline.folds import TrainingDataError
+from pipeline.runs import fold_dir, load_model, read_run
+from rig.mlp import mlp_predict_numpy
+
+ROOT = Path(__file__).resolve().parents[2]
+
+#: A tiny model so every fit takes a fraction of a second.
+TINY = [
+    "model=fibercal",
+    "model.targets=[theta_total_deg,force_n]",
+    "model.features=[flexor_mm,extensor_mm,intensity_ratio,direction]",
+    "model.hidden_units=3",
+    "model.n_restarts=1",
+    "model.epochs=15",
+    "model.train_stride=2",
+    "train.n_jobs=1",
+    "train.progress=false",
+]
+
+
+def _cfg(processed: Path, outputs: Path, *extra: str):
+    return compose([f"paths.processed={processed}", f"paths.outputs={outputs}", *TINY, *extra])
+
+
+def test_run_has_the_runs_format_and_the_numpy_predictor_reproduces_it(twin_processed, tmp_path):
+    summary = train.run(_cfg(twin_processed, tmp_path, "run=t"))
+    run_dir = tmp_path / "t"
+    info = read_run(run_dir)
+    names = [f["name"] for f in info["folds"]]
+    assert names == ["random", "loso-twin-s1", "loso-twin-s2", "loso-twin-s3", "deploy"]
+    assert info["targets"] == ["theta_total_deg", "force_n"]
+    assert set(info["training_files"]) == {str(p) for p in sorted(twin_processed.glob("*.parquet"))}
+    assert not list(tmp_path.glob("t.tmp-*"))
+    df = pd.concat([pd.read_parquet(p) for p in sorted(twin_processed.glob("*.parquet"))])
+    n_missing = int((~df["label_ok"]).sum())
+    # The deploy fold trains on every row except the unlabelled ones (angles) and strides by 2.
+    _, rec = load_model(fold_dir(run_dir, "deploy"), "theta_total_deg")
+    assert rec["n_excluded_label"] == n_missing > 0
+    assert rec["n_train"] == len(range(0, len(df) - n_missing, 2))
+    _, rec_f = load_model(fold_dir(run_dir, "deploy"), "force_n")
+    assert rec_f["n_excluded_label"] == 0 and rec_f["n_train"] == len(range(0, len(df), 2))
+    assert summary["excluded_label"]["deploy/theta_total_deg"] == n_missing
+    # The held-out session's predictions are what the saved parameters give in numpy alone.
+    pred = pd.read_parquet(fold_dir(run_dir, "loso-twin-s2") / "predictions.parquet")
+    assert set(pred["session"]) == {"twin-s2"}
+    params, rec = load_model(fold_dir(run_dir, "loso-twin-s2"), "theta_total_deg")
+    mean, std = mlp_predict_numpy(pred[rec["features"]].to_numpy(), params, return_std=True)
+    np.testing.assert_allclose(mean, pred["pred_theta_total_deg"], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(std, pred["std_theta_total_deg"], rtol=1e-9, atol=1e-9)
+    rows = pd.read_parquet(fold_dir(run_dir, "loso-twin-s2") / "train_rows.parquet")
+    assert "twin-s2" not in set(rows["session"])
+
+
+def test_same_config_gives_the_same_numbers_and_an_existing_run_is_kept(twin_processed, tmp_path):
+    cfg = _cfg(twin_processed, tmp_path, "run=a", "split=random")
+    train.run(cfg)
+    first = pd.read_parquet(fold_dir(tmp_path / "a", "random") / "predictions.parquet")
+    with pytest.raises(FileExistsError, match="overwrite=true"):
+        train.run(cfg)
+    train.run(_cfg(twin_processed, tmp_path, "run=a", "split=random", "overwrite=true"))
+    again = pd.read_parquet(fold_dir(tmp_path / "a", "random") / "predictions.parquet")
+    np.testing.assert_array_equal(first["pred_force_n"], again["pred_force_n"])
+    assert [f["name"] for f in read_run(tmp_path / "a")["folds"]] == ["random", "deploy"]
+
+
+def _broken_copy(src: Path, dst: Path, edit) -> Path:
+    dst.mkdir()
+    for p in src.glob("*.parquet"):
+        shutil.copy(p, dst / p.name)
+    path = dst / "twin-s2.parquet"
+    df = pd.read_parquet(path)
+    edit(df)
+    df.to_parquet(path, index=False)
+    return dst
+
+
+def _nan_flexor(df: pd.DataFrame) -> None:
+    df.loc[100, "flexor_mm"] = np.nan
+    df.loc[100, "label_ok"] = True
+
+
+def _constant_extensor(df: pd.DataFrame) -> None:
+    df["extensor_mm"] = 1.5
+
+
+@pytest.mark.parametrize(
+    ("edit", "overrides", "match"),
+    [
+        (_nan_flexor, [], r"'flexor_mm' is nan at session 'twin-s2', frame \d+"),
+        (lambda df: None, ["session=twin-s2", "split=random"], r"'extensor_mm' is constant"),
+        (lambda df: None, ["model.hidden_units=400"], r"training rows .* parameters"),
+        (
+            lambda df: None,
+            ["model.features=[flexor_mm,flexor_load_pct]"],
+            r"'flexor_load_pct' is missing",
+        ),
+    ],
+    ids=["nan", "constant", "too-few-rows", "missing-column"],
+)
+def test_bad_input_is_named_and_nothing_is_written(
+    twin_processed, tmp_path, edit, overrides, match
+):
+    if "constant" in match:
+        edit = _constant_extensor
+    data = _broken_copy(twin_processed, tmp_path / "data", edit)
+    out = tmp_path / "outputs"
+    with pytest.raises(TrainingDataError, match=match):
+        train.run(_cfg(data, out, "run=bad", *overrides))
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_constant_input_error_names_the_sessions(twin_processed, tmp_path):
+    data = _broken_copy(twin_processed, tmp_path / "data", _constant_extensor)
+    with pytest.raises(TrainingDataError, match=r"sessions \['twin-s2'\]"):
+        train.run(_cfg(data, tmp_path / "o", "session=twin-s2", "split=random"))
+
+
+@pytest.mark.slow
+def test_two_job_local_sweep_writes_one_run_per_job(twin_processed, tmp_path):
+    args = [
+        sys.executable, "-m", "pipeline.train", "-m", "model.hidden_units=2,3",
+        "hydra/launcher=local", f"hydra.sweep.dir={tmp_path / 'multirun'}",
+        f"paths.processed={twin_processed}", f"paths.outputs={tmp_path / 'out'}",
+        *[o for o in TINY if not o.startswith("model.hidden_units")], "split=random",
+        "model.targets=[theta_total_deg]",
+    ]  # fmt: skip
+    proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    runs = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert runs == ["fibercal-random-model.hidden_units=2", "fibercal-random-model.hidden_units=3"]
+    for name, h in zip(runs, (2, 3), strict=True):
+        rec = json.loads(
+            (tmp_path / "out" / name / "folds" / "deploy" / "theta_total_deg.json").read_text()
+        )
+        assert rec["hidden_units"] == h
