@@ -40,6 +40,7 @@ evaluate:
   n_jobs: 2
   plots: true
   seed: 0
+  cache: true                # reuse identical baseline fits (<paths.outputs>/.baseline-cache)
 
 paths:
   raw: data/raw

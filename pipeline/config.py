@@ -243,6 +243,8 @@ class EvaluateConfig:
     n_jobs: int = field(default=2, metadata={"ge": 1})
     plots: bool = True
     seed: int = 0
+    #: Reuse baseline fits of identical estimator and data (``<paths.outputs>/.baseline-cache``).
+    cache: bool = True
 
 
 @dataclass

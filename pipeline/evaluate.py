@@ -11,6 +11,8 @@ directory is written beside and renamed into place, so a failed evaluation leave
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import shutil
 import time
@@ -143,22 +145,83 @@ def plan_baselines(
     return out
 
 
+def _describe(est: Any) -> str:
+    """What determines a baseline's fit besides its data: class and hyperparameters."""
+    inner = getattr(est, "model", None)
+    params = inner.get_params() if inner is not None else vars(est)
+    keep = {k: v for k, v in sorted(params.items()) if not k.endswith("_") and k != "finger"}
+    if hasattr(est, "finger"):
+        keep["finger"] = repr(est.finger)
+    return f"{type(est).__name__}{keep}"
+
+
+def _cache_key(est: Any, X: np.ndarray, y: np.ndarray, X_test: np.ndarray) -> str:
+    h = hashlib.sha256(_describe(est).encode())
+    for a in (X, y, X_test):
+        h.update(np.ascontiguousarray(a).tobytes())
+        h.update(str(a.shape).encode())
+    return h.hexdigest()[:32]
+
+
+def _cache_read(path: Path) -> dict[str, Any] | None:
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            out = {"mean": z["mean"], "std": z["std"] if bool(z["has_std"]) else None}
+            out.update(json.loads(str(z["extra"])))
+        return out
+    except (OSError, ValueError, KeyError):
+        return None  # a damaged entry is refitted
+
+
+def _cache_write(path: Path, res: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    extra = {k: v for k, v in res.items() if k not in ("mean", "std")}
+    std = res["std"] if res["std"] is not None else np.zeros(0)
+    tmp = path.with_name(f"{path.stem}.tmp-{os.getpid()}.npz")
+    np.savez(tmp, mean=np.asarray(res["mean"]), std=np.asarray(std),
+             has_std=res["std"] is not None, extra=json.dumps(extra))  # fmt: skip
+    os.replace(tmp, path)
+
+
 def fit_baselines(
-    tasks: list[dict[str, Any]], df: pd.DataFrame, n_jobs: int, progress: bool = True
+    tasks: list[dict[str, Any]],
+    df: pd.DataFrame,
+    n_jobs: int,
+    progress: bool = True,
+    cache_dir: Path | None = None,
 ) -> list[dict[str, Any]]:
-    """Fit every planned baseline (``n_jobs`` processes); predictions on each fold's test rows."""
-    jobs = []
-    for t in tasks:
+    """Fit every planned baseline (``n_jobs`` processes); predictions on each fold's test rows.
+
+    With ``cache_dir``, a fit whose estimator and exact data were fitted before is read back
+    (content-addressed by SHA-256 of hyperparameters, training and test arrays): the twin is
+    deterministic, so ``make all`` on the same seeds refits nothing. Cached entries say so.
+    """
+    results: list[dict[str, Any] | None] = [None] * len(tasks)
+    jobs, where, keys = [], [], []
+    for i, t in enumerate(tasks):
         X = df[list(t["features"])].to_numpy(np.float64)
         y = df[t["target"]].to_numpy(np.float64)
-        jobs.append(delayed(_fit_predict)(t["est"], X[t["idx"]], y[t["idx"]], X[t["fold"].test]))
-    results = []
+        args = (X[t["idx"]], y[t["idx"]], X[t["fold"].test])
+        key = _cache_key(t["est"], *args) if cache_dir is not None else ""
+        hit = _cache_read(cache_dir / f"{key}.npz") if cache_dir is not None else None
+        if hit is not None:
+            hit["cached"] = True
+            results[i] = hit
+            continue
+        jobs.append(delayed(_fit_predict)(t["est"], *args))
+        where.append(i)
+        keys.append(key)
     bar = tqdm(total=len(jobs), desc="baselines", disable=not progress)
-    for res in Parallel(n_jobs=min(n_jobs, max(len(jobs), 1)), return_as="generator")(jobs):
-        results.append(res)
+    gen = Parallel(n_jobs=min(n_jobs, max(len(jobs), 1)), return_as="generator")(jobs)
+    for i, key, res in zip(where, keys, gen, strict=True):
+        if cache_dir is not None:
+            _cache_write(cache_dir / f"{key}.npz", res)
+        results[i] = res
         bar.update()
     bar.close()
-    return results
+    return [r for r in results if r is not None]
 
 
 def model_predictions(run_dir: Path, folds: list[Fold]) -> dict[str, pd.DataFrame]:
@@ -184,7 +247,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     folds = run_folds(info, df)
     preds = model_predictions(run_dir, folds)
     tasks = plan_baselines(typed, info, df, folds)
-    results = fit_baselines(tasks, df, typed.evaluate.n_jobs, typed.train.progress)
+    cache = Path(typed.paths.outputs) / ".baseline-cache" if typed.evaluate.cache else None
+    results = fit_baselines(tasks, df, typed.evaluate.n_jobs, typed.train.progress, cache)
     metrics = build_metrics(info, df, folds, preds, tasks, results)
     metrics["timing_s"] = {"evaluate": round(time.perf_counter() - wall0, 2)}
     tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")

@@ -79,8 +79,10 @@ def build_metrics(
         methods.setdefault(task["baseline"], {}).setdefault(task["target"], {}).setdefault(
             kind, []
         ).append(entry)
-        note = notes.setdefault(task["baseline"], {"fit_s": 0.0})
+        note = notes.setdefault(task["baseline"], {"fit_s": 0.0, "fits": 0, "cached": 0})
         note["fit_s"] = round(note["fit_s"] + res["fit_s"], 2)
+        note["fits"] += 1
+        note["cached"] += int(bool(res.get("cached")))
         note["features"] = list(task["features"])
         if "n_rows_" in res:
             note.setdefault("rows_used", {})[f"{fold.name}/{task['target']}"] = res["n_rows_"]
@@ -287,6 +289,8 @@ def render_markdown(m: dict[str, Any]) -> str:
             extra = f"; fitted on subsamples of at most {max(note['rows_used'].values())} rows"
         if "alpha_chosen" in note:
             extra += f"; alpha chosen by CV: {sorted(set(note['alpha_chosen'].values()))}"
+        if note.get("cached"):
+            extra += f"; {note['cached']} of {note['fits']} fits read from the cache"
         lines.append(f"- `{name}`: inputs {note['features']}, fit time {note['fit_s']} s{extra}")
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in m.get("figures", [])]
     return "\n".join(lines) + "\n"

@@ -105,6 +105,18 @@ def test_a_changed_training_file_is_refused_and_nothing_written(
     assert not (tmp_path / "rep").exists()
 
 
+def test_a_second_evaluation_reads_every_baseline_from_the_cache(evaluated):
+    _, paths, first = evaluated
+    again = evaluate.run(compose([*paths, *TINY, *FAST_EVAL, "overwrite=true"]))
+    for note in again["baseline_notes"].values():
+        assert note["cached"] == note["fits"] > 0
+    for method in ("seed", "gp", "mlp"):
+        a = first["methods"][method]["theta_total_deg"]["loso"]["truth"]
+        b = again["methods"][method]["theta_total_deg"]["loso"]["truth"]
+        assert a == b
+    assert again["seed_protocols"] == first["seed_protocols"]
+
+
 def test_regression_metrics_and_coverage_of_a_calibrated_normal():
     rng = np.random.default_rng(3)
     y = rng.uniform(0, 100, 20000)
