@@ -9,7 +9,7 @@ targets: [theta_total_deg, theta_dip_deg, theta_pip_deg, theta_mcp_deg, force_n]
 # Eight hidden units: as accurate as 15 here, ~3x cheaper per epoch, less prone to extrapolate.
 hidden_units: 8
 n_restarts: 2
-epochs: 200
+epochs: 120
 mu: 0.005
 mu_max: 1.0e10
 min_grad: 1.0e-7
