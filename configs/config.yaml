@@ -5,8 +5,8 @@ defaults:
   - rig: sim
   - protocol: sweep
   - markers: default
-  - model: seed
-  - split: random
+  - model: fibercal
+  - split: both
   # Closed-loop controllers (configs/controller/): none unless chosen, `controller=<name>`.
   - controller: null
   - _self_
@@ -21,6 +21,31 @@ sessions: [twin-s1, twin-s2, twin-s3, twin-s4]
 # The protocol those sessions record (configs/protocol/mixed.yaml: sweep, random postures and
 # presses in about a minute), whatever `protocol` a single `make capture` uses.
 sessions_protocol: mixed
+
+# Name of the training run: outputs/<run>/ (train) and reports/<run>/ (evaluate).
+run: ${model.name}-${split.kind}
+
+# Training jobs: fits in n_jobs worker processes with n_threads torch threads each.
+train:
+  n_jobs: 2
+  n_threads: 1
+  progress: true
+
+# Evaluation: baselines fitted on the run's folds, and the seed recipe on the seed's protocols.
+evaluate:
+  baselines: [seed, linear, kinematics, gp, mlp]
+  costly_targets: [theta_total_deg, force_n]   # gp and mlp only for these (time budget)
+  gp_max_rows: 300           # the GP is fitted on a random subsample of this many training rows
+  mlp_alphas: [1.0e-4, 1.0e-2, 1.0]
+  mlp_hidden_units: 15
+  mlp_max_rows: 1000
+  mlp_cv_folds: 3
+  seed_protocols: true
+  seed_epochs: 0             # 0: the recipe's own epoch cap (configs/model/seed.yaml)
+  n_jobs: 2
+  plots: true
+  seed: 0
+  cache: true                # reuse identical baseline fits (<paths.outputs>/.baseline-cache)
 
 paths:
   raw: data/raw
