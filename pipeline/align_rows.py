@@ -34,7 +34,12 @@ STREAMS: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
         "device_time_us",
         ("photodiode_counts", "force_x_n", "force_z_n"),
     ),
-    ("motors", rec_mod.TOPIC_MOTOR_STATE, "device_time_ms", ("flexor_ticks", "extensor_ticks")),
+    (
+        "motors",
+        rec_mod.TOPIC_MOTOR_STATE,
+        "device_time_ms",
+        ("flexor_ticks", "extensor_ticks", "flexor_load", "extensor_load"),
+    ),
     ("stage", rec_mod.TOPIC_STAGE, "device_time_ms", ("position_mm",)),
 )
 #: Topics without which a session cannot be aligned (the stage is optional: no press rig).
@@ -280,7 +285,10 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
             "label_ok": labels["label_ok"].fillna(False).to_numpy(bool),
             "direction": np.ones(n, np.int8),
             "phase": _phase_at(rec.phases, exposure_ns),
-            # Beyond the schema: the stage and the exposure on the host clock.
+            # Beyond the schema: the motors' present loads (a tendon-tension proxy models may
+            # take as inputs, as rig.front_end passes them), the stage, the exposure time.
+            "flexor_load": v["flexor_load"],
+            "extensor_load": v["extensor_load"],
             "stage_mm": v["position_mm"],
             "surface": v["surface"],
             "exposure_host_ns": np.round(exposure_ns).astype(np.int64),

@@ -100,6 +100,10 @@ def test_features_follow_the_physics(rows, rec, session) -> None:
     np.testing.assert_array_equal(
         rows["direction"], features.direction_from_flexor_mm(rows["flexor_mm"])
     )
+    # Motor present loads ride along: the flexor works harder with the finger closed.
+    closed = rows["true_theta_total_deg"] > 90
+    assert np.isfinite(rows[["flexor_load", "extensor_load"]].to_numpy()).all()
+    assert rows["flexor_load"][closed].mean() > rows["flexor_load"][rest.index].mean()
 
 
 def test_report_files(session) -> None:
