@@ -81,8 +81,10 @@ def make_plots(
         _save(fig, out_dir, "estimate_vs_time.png", figures)
 
     angle = "true_theta_total_deg" if "true_theta_total_deg" in df else "theta_total_deg"
+    # Phases are named "<kind>[<index>]" (align), or by kind alone.
+    kind = df["phase"].astype(str).str.split("[").str[0]
     fig, ax = plt.subplots(figsize=(5, 4))
-    for s, g in df[df["phase"].isin(["sweep", "random"])].groupby("session"):
+    for s, g in df[kind.isin(["sweep", "random"])].groupby("session"):
         ratio = g["intensity_ratio"].clip(lower=1e-6)
         ax.plot(g[angle], 10 * np.log10(ratio), ".", ms=2, label=s)
     ax.set(
@@ -91,14 +93,19 @@ def make_plots(
     ax.legend(fontsize=7)
     _save(fig, out_dir, "intensity_loss.png", figures)
 
-    press = df[df["phase"] == "press"]
+    press = df[kind == "press"]
     if len(press):
         fig, ax = plt.subplots(figsize=(5, 4))
         force = "true_force_n" if "true_force_n" in press else "force_n"
         mcp = press["theta_mcp_deg"].fillna(press.get("true_theta_mcp_deg", np.nan))
-        posture = (np.round(mcp / 10.0) * 10).astype("Int64")
-        for key, g in press.groupby(posture):
-            ax.plot(g["intensity_ratio"], g[force], ".", ms=2, label=f"MCP ~{key} deg")
+        posture = (np.round(mcp / 10.0) * 10).astype("Int64").astype(str)
+        groups = [posture]
+        if "surface" in press:  # align records the surface on the stage
+            groups.append(press["surface"].astype(str))
+        for key, g in press.groupby(groups):
+            keys = key if isinstance(key, tuple) else (key,)
+            label = f"MCP ~{keys[0]} deg" + (f", {keys[1]}" if len(keys) > 1 else "")
+            ax.plot(g["intensity_ratio"], g[force], ".", ms=2, label=label)
         ax.set(
             xlabel="intensity ratio I/I0",
             ylabel=f"{force} (N)",
@@ -107,7 +114,7 @@ def make_plots(
         ax.legend(fontsize=7)
         _save(fig, out_dir, "force_vs_intensity.png", figures)
 
-    sweep = df[df["phase"] == "sweep"]
+    sweep = df[kind == "sweep"]
     if len(sweep):
         fig, axes = plt.subplots(1, 2, figsize=(9, 3.8))
         for d, label in ((1, "loading"), (-1, "unloading")):

@@ -62,9 +62,13 @@ def test_report_has_every_method_protocol_and_the_seed_figures(evaluated):
         assert figure in text
     for png in on_disk["figures"]:
         assert (rep / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert {"regression.png", "estimate_vs_time.png", "intensity_loss.png"} <= set(
-        on_disk["figures"]
-    )
+    assert {
+        "regression.png",
+        "estimate_vs_time.png",
+        "intensity_loss.png",
+        "force_vs_intensity.png",
+        "loading_loops.png",
+    } <= set(on_disk["figures"])
     assert metrics["checks"]["coverage_95"]["band"] == [0.90, 0.98]
 
 

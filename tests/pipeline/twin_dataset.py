@@ -140,7 +140,8 @@ def twin_session(
             ),
             "label_ok": label_ok,
             "direction": direction_from_flexor_mm(flexor_mm).astype(np.int64),
-            "phase": [timeline.segments[i].kind for i in phase_idx],
+            # As align names them: "<kind>[<segment index>]".
+            "phase": [f"{timeline.segments[i].kind}[{i}]" for i in phase_idx],
             "true_theta_dip_deg": true["dip"],
             "true_theta_pip_deg": true["pip"],
             "true_theta_mcp_deg": true["mcp"],
