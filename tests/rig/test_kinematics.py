@@ -143,3 +143,14 @@ def test_tendon_commands_follow_the_inverse() -> None:
     np.testing.assert_allclose(flexor, f)
     np.testing.assert_allclose(extensor, e)
     assert np.all(np.diff(flexor) > 0) and np.all(np.diff(extensor) > 0)
+
+
+def test_total_from_tendons_inverts_the_commands_over_the_calibration_range() -> None:
+    from rig.kinematics import tendon_commands_from_total, total_from_tendons_deg
+
+    total = np.linspace(0.0, 120.0, 61)
+    _, flexor, extensor = tendon_commands_from_total(total)
+    np.testing.assert_allclose(total_from_tendons_deg(flexor, extensor), total, atol=0.05)
+    # Travel the tendons disagree on is averaged, not trusted to one of them.
+    est = total_from_tendons_deg(flexor[30], extensor[40])
+    assert total[30] < est < total[40]
