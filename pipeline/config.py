@@ -15,6 +15,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from pipeline.dataset import TARGETS as DATASET_TARGETS
 from rig.config import (
     CONFIG_DIR,
     RANGE,
@@ -153,6 +154,9 @@ class ModelConfig:
     min_grad: float = field(default=1e-7, metadata={"gt": 0.0})
     #: Train on every k-th row of a fold (30 Hz frames in a dwell are near duplicates; 1 = all).
     train_stride: int = field(default=1, metadata={"ge": 1})
+    #: What the network corrects: ``none`` (it predicts the target) or ``kinematics`` (it
+    #: predicts the target minus the nominal tendon-kinematics estimate; angle targets only).
+    prior: str = field(default="none", metadata={"choices": ("none", "kinematics")})
     #: Per-target overrides of ``features``, ``hidden_units``, ``n_restarts``, ``epochs``,
     #: ``train_stride``, e.g. ``{force_n: {features: [...]}}``.
     per_target: dict[str, Any] = field(default_factory=dict)
@@ -162,10 +166,14 @@ class ModelConfig:
             raise ConfigError(f"{path}.features: at least one input is needed")
         if not self.targets:
             raise ConfigError(f"{path}.targets: at least one target is needed")
-        allowed = {"features", "hidden_units", "n_restarts", "epochs", "train_stride"}
+        allowed = {"features", "hidden_units", "n_restarts", "epochs", "train_stride", "prior"}
         for target, opts in self.per_target.items():
-            if target not in self.targets:
-                raise ConfigError(f"{path}.per_target.{target}: not one of targets {self.targets}")
+            # Any known target may have options, so narrowing `targets` needs no other edit.
+            if target not in DATASET_TARGETS:
+                raise ConfigError(
+                    f"{path}.per_target.{target}: not a target "
+                    f"(known: {', '.join(DATASET_TARGETS)})"
+                )
             unknown = sorted(set(opts or {}) - allowed)
             if unknown:
                 raise ConfigError(
@@ -181,6 +189,7 @@ class ModelConfig:
             "n_restarts": self.n_restarts,
             "epochs": self.epochs,
             "train_stride": self.train_stride,
+            "prior": self.prior,
         }
         opts.update(self.per_target.get(target) or {})
         opts["features"] = list(opts["features"])

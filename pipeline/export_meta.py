@@ -64,6 +64,17 @@ def front_end_params(config: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def prior_meta(record: dict[str, Any], config: dict[str, Any]) -> dict[str, Any] | None:
+    """What the network's output is added to (``None``: nothing), with the geometry it needs."""
+    kind = record.get("prior", "none")
+    if kind in (None, "none"):
+        return None
+    finger = (config.get("rig") or {}).get("finger")
+    if finger is None:
+        raise ValueError("export: the run's config has no rig.finger for its kinematic prior")
+    return {"kind": kind, "finger": finger}
+
+
 def build_meta(
     run_dir: Path,
     info: dict[str, Any],
@@ -123,6 +134,7 @@ def build_meta(
         },
         "validity": validity_rules(ec),
         "front_end": front_end_params(info.get("config") or {}),
+        "prior": prior_meta(record, info.get("config") or {}),
         "metrics": {
             "training": training_metrics,
             "evaluation": evaluation,

@@ -124,6 +124,17 @@ def render_card(meta: dict[str, Any]) -> str:
         "predictive standard deviation. Load it on the rig with "
         f"`LiveEstimator.load('models/{target}/{version}')` (numpy only); `model.onnx` is the same "
         "network for other runtimes.",
+        *(
+            [
+                "",
+                "The network predicts the correction to the nominal tendon-kinematics estimate "
+                "from `flexor_mm` and `extensor_mm` (`rig.features.KinematicPrior`, the rig's "
+                "Table 6 geometry in `model.json` `prior`); the estimate is that prior plus the "
+                "network. `model.onnx` holds the network alone: add the prior when using it.",
+            ]
+            if meta.get("prior")
+            else []
+        ),
         "",
         "## What data it saw",
         "",
@@ -132,7 +143,7 @@ def render_card(meta: dict[str, Any]) -> str:
         f"session(s) ({', '.join(training.get('sessions', [])) or 'unknown'}), recorded on "
         f"`rig={rig_kind}`"
         + (" (the digital twin, not the real finger)" if rig_kind == "sim" else "")
-        + f". Split protocol of the run: `{training.get('split', {}).get('kind', '?')}`. "
+        + f". Split protocol of the run: `{_split_kind(training.get('split'))}`. "
         f"The SHA-256 of each of the {len(training.get('training_files', {}))} training files is "
         "in `model.json` (`training.training_files`).",
         "",
@@ -195,3 +206,10 @@ def render_card(meta: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _split_kind(split: Any) -> str:
+    """The run's split kind, whether run.json stores the split node or just its kind."""
+    if isinstance(split, dict):
+        return str(split.get("kind", "?"))
+    return str(split) if split else "?"

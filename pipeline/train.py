@@ -36,7 +36,7 @@ from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, read_sessions
 from pipeline.folds import Fold, check_columns, check_inputs, make_folds, training_rows
 from pipeline.runs import RUN_SCHEMA_VERSION, fold_dir, save_model, sha256_file, write_json
-from rig.features import FEATURE_UNITS
+from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
 
 log = logging.getLogger(__name__)
 
@@ -111,6 +111,13 @@ def plan(cfg: Config, df: pd.DataFrame, folds: list[Fold], source: str) -> list[
     return tasks
 
 
+def prior_values(prior: KinematicPrior | None, df: pd.DataFrame) -> np.ndarray:
+    """The prior of every row of ``df`` (0 without one): what the network's output is added to."""
+    if prior is None:
+        return np.zeros(len(df))
+    return prior(df["flexor_mm"].to_numpy(np.float64), df["extensor_mm"].to_numpy(np.float64))
+
+
 def _rmse(a: np.ndarray, b: np.ndarray) -> float:
     ok = np.isfinite(a) & np.isfinite(b)
     return float(np.sqrt(np.mean((a[ok] - b[ok]) ** 2))) if ok.any() else float("nan")
@@ -138,10 +145,14 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     assert isinstance(model_cfg, dict)
     t = typed.train
+    for task in tasks:
+        task["prior"] = make_prior(task["opts"]["prior"], task["target"], typed.rig.finger)
     jobs = (
         delayed(fit_one)(
             df[task["opts"]["features"]].to_numpy(np.float64)[task["idx"]],
-            df[task["target"]].to_numpy(np.float64)[task["idx"]],
+            (df[task["target"]].to_numpy(np.float64) - prior_values(task["prior"], df))[
+                task["idx"]
+            ],
             task["opts"],
             model_cfg,
             task_seed(typed.split.seed, task["fold"].name, task["target"]),
@@ -197,14 +208,17 @@ def _write_run(
         for task, model in by_fold[fold.name]:
             target, opts = task["target"], task["opts"]
             X_test = test[opts["features"]].to_numpy(np.float64)
-            test[f"pred_{target}"], test[f"std_{target}"] = _predict(model, X_test)
+            mean, test[f"std_{target}"] = _predict(model, X_test)
+            test[f"pred_{target}"] = mean + prior_values(task["prior"], test)
             used[f"used_{target}"] = np.isin(fold.train, task["idx"])
             train_pred = model.predict(df[opts["features"]].to_numpy(np.float64)[task["idx"]])
+            train_pred = train_pred + prior_values(task["prior"], df)[task["idx"]]
             record = {
                 "fold": fold.name,
                 "n_train": task["counts"]["used"],
                 "n_excluded_label": task["counts"]["excluded_label"],
                 "train_stride": opts["train_stride"],
+                "prior": opts["prior"] if task["prior"] is not None else "none",
                 "train_rmse": _rmse(train_pred, df[target].to_numpy(np.float64)[task["idx"]]),
             }
             if len(test):

@@ -38,8 +38,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from rig.artifact import Artifact, load_artifact
+from rig.artifact import Artifact, ArtifactError, load_artifact
+from rig.config import FingerConfig, from_dict
 from rig.estimator_fast import SCALAR_TYPES, make_fast_estimate
+from rig.features import KinematicPrior, make_prior
 from rig.front_end import StreamingFrontEnd
 from rig.mlp_kernel import PreparedMLP
 
@@ -108,7 +110,13 @@ class LiveEstimator:
         self._hi = [float(v) for v in artifact.params["x_max"]]
         self._margin_s = 2.0 * self.range_margin_fraction
         self._seed_order = self.inputs == SEED_INPUTS
-        if self._seed_order and self._k.h > 0:
+        self.prior = _prior_from_meta(artifact)
+        if self.prior is not None:
+            # The network's estimate plus the prior; the class method stays the network's.
+            self.estimate = _with_prior(  # type: ignore[method-assign]
+                LiveEstimator.estimate.__get__(self), self.prior
+            )
+        elif self._seed_order and self._k.h > 0:
             # The instance's estimate: the class method behind a specialised fast path.
             self.estimate = make_fast_estimate(  # type: ignore[method-assign]
                 self._k,
@@ -315,3 +323,35 @@ class LiveEstimator:
             f"LiveEstimator({self.target} {self.version}, inputs={list(self.inputs)}, "
             f"unit={self.unit!r}, path={str(self.artifact.path)!r})"
         )
+
+
+def _prior_from_meta(artifact: Artifact) -> KinematicPrior | None:
+    """The artifact's prior (``model.json`` ``prior``), or None."""
+    meta = artifact.meta.get("prior")
+    if not meta:
+        return None
+    finger = from_dict(FingerConfig, meta["finger"], "prior.finger")
+    prior = make_prior(str(meta["kind"]), artifact.target, finger)
+    if prior is None:
+        raise ArtifactError(
+            f"{artifact.path}: prior {meta['kind']!r} does not apply to {artifact.target}"
+        )
+    return prior
+
+
+def _with_prior(net: Any, prior: KinematicPrior) -> Any:
+    """``estimate`` that adds ``prior(flexor_mm, extensor_mm)`` to the network's value."""
+
+    def estimate(
+        flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
+    ) -> Estimate:
+        e = net(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
+        try:
+            base = prior(flexor_mm, extensor_mm)
+        except Exception as exc:  # the loop must go on
+            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
+        if isinstance(e.value, float):
+            return Estimate(e.value + float(base), e.std, e.valid, e.reason)
+        return Estimate(e.value + base, e.std, e.valid, e.reason)
+
+    return estimate

@@ -14,8 +14,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rig.config import BoardConfig, MotorConfig
-from rig.kinematics import mm_from_ticks
+from rig.config import BoardConfig, FingerConfig, MotorConfig
+from rig.kinematics import (
+    joint_angles_from_total,
+    kinematic_inverse_tables,
+    mm_from_ticks,
+    total_from_tendons_deg,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -168,3 +173,47 @@ def direction_from_flexor_mm(
     tracker = DirectionTracker(deadband_mm)
     x = np.asarray(flexor_mm, dtype=np.float64).ravel()
     return np.fromiter((tracker.update(v) for v in x), dtype=np.int8, count=x.size)
+
+
+#: Priors a model may learn its correction on (``model.prior``).
+PRIOR_KINDS = ("none", "kinematics")
+_JOINT_COLUMN = {"theta_dip_deg": 0, "theta_pip_deg": 1, "theta_mcp_deg": 2}
+
+
+class KinematicPrior:
+    """The nominal tendon-kinematics estimate of an angle target, from the two tendon travels.
+
+    A residual model predicts ``target - prior(flexor_mm, extensor_mm)``; train, evaluate and
+    the live estimator add the same prior back, so the network only learns what the geometry
+    does not explain (tendon stretch, sheath friction, coupling) and falls back to the geometry
+    where it has no data.
+
+    Examples
+    --------
+    >>> from rig.kinematics import tendon_commands_from_total
+    >>> _, f, e = tendon_commands_from_total(60.0)
+    >>> round(float(KinematicPrior("theta_total_deg")(f, e)), 3)
+    60.0
+    """
+
+    def __init__(self, target: str, finger: FingerConfig | None = None) -> None:
+        if target != "theta_total_deg" and target not in _JOINT_COLUMN:
+            raise ValueError(f"kinematic prior: {target!r} is not an angle target")
+        self.target = target
+        self.finger = finger
+        self._tables = kinematic_inverse_tables(finger)
+
+    def __call__(self, flexor_mm: ArrayLike, extensor_mm: ArrayLike) -> FloatArray:
+        total = total_from_tendons_deg(flexor_mm, extensor_mm, tables=self._tables)
+        if self.target == "theta_total_deg":
+            return total
+        return joint_angles_from_total(total, self.finger)[..., _JOINT_COLUMN[self.target]]
+
+
+def make_prior(kind: str, target: str, finger: FingerConfig | None = None) -> KinematicPrior | None:
+    """The prior ``kind`` for ``target``, or None (``"none"``, or a target it does not cover)."""
+    if kind not in PRIOR_KINDS:
+        raise ValueError(f"prior: {kind!r} is not one of {PRIOR_KINDS}")
+    if kind == "none" or (target != "theta_total_deg" and target not in _JOINT_COLUMN):
+        return None
+    return KinematicPrior(target, finger)

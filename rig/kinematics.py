@@ -319,14 +319,15 @@ def total_from_tendons_deg(
     flexor_mm: ArrayLike,
     extensor_mm: ArrayLike,
     finger: FingerConfig | None = None,
-    n_grid: int = 2001,
+    tables: tuple[FloatArray, FloatArray, FloatArray] | None = None,
 ) -> FloatArray:
     """Total flexion from the two tendon travels through the nominal geometry (no learning).
 
     Each travel is inverted along :func:`tendon_commands_from_total` (monotonic in the total
-    angle) by interpolation on a grid up to 1.5x the calibration range, and the flexor and
-    extensor estimates are averaged. This is the tendon-kinematics inverse: the evaluation's
-    baseline, and the prior a residual model learns its correction on.
+    angle) by interpolation, and the flexor and extensor estimates are averaged. This is the
+    tendon-kinematics inverse: the evaluation's baseline, and the prior a residual model learns
+    its correction on. ``tables`` (:func:`kinematic_inverse_tables`) saves rebuilding the grid
+    in a loop.
 
     Examples
     --------
@@ -334,14 +335,17 @@ def total_from_tendons_deg(
     >>> np.round(total_from_tendons_deg(f, e), 3).tolist()
     [30.0, 90.0]
     """
-    f = _finger(finger)
-    grid, flexor_tab, extensor_tab = _inverse_tables(f, n_grid)
+    grid, flexor_tab, extensor_tab = tables or kinematic_inverse_tables(finger)
     total_f = np.interp(np.asarray(flexor_mm, dtype=np.float64), flexor_tab, grid)
     total_e = np.interp(np.asarray(extensor_mm, dtype=np.float64), extensor_tab, grid)
     return 0.5 * (total_f + total_e)
 
 
-def _inverse_tables(f: FingerConfig, n_grid: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+def kinematic_inverse_tables(
+    finger: FingerConfig | None = None, n_grid: int = 2001
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``(total_deg, flexor_mm, extensor_mm)`` on a grid to 1.5x the calibration range."""
+    f = _finger(finger)
     grid = np.linspace(0.0, max(f.total_angle_deg[1], 1.0) * 1.5, n_grid)
     _, flexor, extensor = tendon_commands_from_total(grid, f)
     return grid, flexor, extensor

@@ -29,6 +29,8 @@ TINY = [
     "model.n_restarts=1",
     "model.epochs=15",
     "model.train_stride=2",
+    "model.prior=none",
+    "model.per_target={}",
     "train.n_jobs=1",
     "train.progress=false",
 ]
@@ -149,3 +151,40 @@ def test_two_job_local_sweep_writes_one_run_per_job(twin_processed, tmp_path):
             (tmp_path / "out" / name / "folds" / "deploy" / "theta_total_deg.json").read_text()
         )
         assert rec["hidden_units"] == h
+
+
+def test_kinematic_prior_is_learned_on_and_the_live_estimator_adds_it_back(
+    twin_processed, tmp_path
+):
+    from pipeline import export
+    from rig.estimator import LiveEstimator
+    from rig.features import KinematicPrior
+
+    cfg = _cfg(twin_processed, tmp_path, "run=p", "model.prior=kinematics")
+    train.run(cfg)
+    fold = fold_dir(tmp_path / "p", "loso-twin-s2")
+    pred = pd.read_parquet(fold / "predictions.parquet")
+    params, rec = load_model(fold, "theta_total_deg")
+    assert rec["prior"] == "kinematics"
+    prior = KinematicPrior("theta_total_deg")(pred["flexor_mm"], pred["extensor_mm"])
+    net = mlp_predict_numpy(pred[rec["features"]].to_numpy(), params)
+    np.testing.assert_allclose(pred["pred_theta_total_deg"], prior + net, rtol=0, atol=1e-9)
+    _, rec_f = load_model(fold, "force_n")
+    assert rec_f["prior"] == "none"  # no geometry prior for a force
+    # Exported, the rig's estimator adds the same prior: the random fold's numbers to 1e-9.
+    models = tmp_path / "models"
+    over = [f"paths.outputs={tmp_path}", f"paths.models={models}", f"paths.reports={tmp_path}"]
+    export.run(
+        compose([*over, "export.run=p", "export.fold=random", "export.targets=[theta_total_deg]"])
+    )
+    est = LiveEstimator.load(models / "theta_total_deg" / "latest")
+    dep = pd.read_parquet(fold_dir(tmp_path / "p", "random") / "predictions.parquet")
+    extra = {c: dep[c].to_numpy() for c in rec["features"] if c not in ("flexor_mm", "extensor_mm")}
+    ratio = extra.pop("intensity_ratio")
+    e = est.estimate(dep["flexor_mm"].to_numpy(), dep["extensor_mm"].to_numpy(), ratio, **extra)
+    np.testing.assert_allclose(e.value, dep["pred_theta_total_deg"], rtol=0, atol=1e-9)
+    one = est.estimate(
+        float(dep["flexor_mm"][0]), float(dep["extensor_mm"][0]), float(ratio[0]),
+        **{k: float(v[0]) for k, v in extra.items()},
+    )  # fmt: skip
+    assert one.value == pytest.approx(float(dep["pred_theta_total_deg"][0]), abs=1e-9)
