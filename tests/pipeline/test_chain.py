@@ -1,4 +1,4 @@
-"""``make all``: what exists runs, what does not is named, what is up to date is reused."""
+"""``make all``: every stage runs in order on the default sessions; a second run reuses them."""
 
 from __future__ import annotations
 
@@ -9,20 +9,50 @@ import pytest
 from pipeline import chain
 from tests.pipeline.test_capture import SHORT
 
+#: Small and quick everywhere: two short sweep sessions, tiny networks, cheap baselines.
+QUICK = [
+    "sessions=[c1,c2]",
+    "sessions_protocol=sweep",
+    *SHORT,
+    "align.plot=false",
+    "extract.progress=false",
+    "model.targets=[theta_total_deg,force_n]",
+    "model.hidden_units=3",
+    "model.n_restarts=1",
+    "model.epochs=10",
+    "train.progress=false",
+    "evaluate.baselines=[linear,kinematics]",
+    "evaluate.seed_protocols=false",
+    "evaluate.plots=false",
+]
 
-def test_chain_captures_then_reuses(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    paths = [f"paths.{k}={tmp_path / k}" for k in ("interim", "processed")]
-    args = [f"paths.raw={tmp_path}", *paths, "sessions=[c1]", "sessions_protocol=sweep"]
-    args += [*SHORT, "align.plot=false"]
+
+@pytest.mark.slow
+def test_chain_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
+    paths = [
+        f"paths.{k}={tmp_path / k}"
+        for k in ("raw", "interim", "processed", "outputs", "reports", "models")
+    ]
+    args = [*paths, *QUICK]
     assert chain.main(args) == 0
     out = capsys.readouterr().out
-    assert (tmp_path / "c1.mcap").is_file()
-    assert "session c1" in out
-    assert "not built yet" in out  # later stages are named, not skipped in silence
-    mtime = (tmp_path / "c1.mcap").stat().st_mtime_ns
-    assert (tmp_path / "processed" / "c1.parquet").is_file()  # extract and align ran on it
+    assert "not built yet" not in out
+    for name in ("c1", "c2"):
+        assert (tmp_path / "raw" / f"{name}.mcap").is_file()
+        assert (tmp_path / "processed" / f"{name}.parquet").is_file()
+    run = "fibercal-both"
+    assert (tmp_path / "outputs" / run / "run.json").is_file()
+    assert (tmp_path / "reports" / run / "metrics.json").is_file()
+    for target in ("theta_total_deg", "force_n"):
+        assert (tmp_path / "models" / target / "v1" / "manifest.json").is_file()
+    assert "make all: done in" in out and str(tmp_path / "reports" / run / "report.md") in out
+    mtime = (tmp_path / "raw" / "c1.mcap").stat().st_mtime_ns
+
     assert chain.main(args) == 0
     out = capsys.readouterr().out
-    assert "exists, reused" in out
-    assert "extract c1: up to date, reused" in out and "align c1: up to date, reused" in out
-    assert (tmp_path / "c1.mcap").stat().st_mtime_ns == mtime
+    assert "capture c1" in out and "exists, reused" in out
+    assert "extract c1: up to date, reused" in out and "align c2: up to date, reused" in out
+    assert f"train {run}: up to date, reused" in out
+    assert f"evaluate {run}: up to date, reused" in out
+    assert "(up to date, reused)" in out and "(written)" not in out and "v2" not in out
+    assert (tmp_path / "raw" / "c1.mcap").stat().st_mtime_ns == mtime
