@@ -7,7 +7,7 @@ params:
   model: models/force_n/latest
   targets: [1.0, 2.0, 3.0]
   hold_s: 8.0
-  posture_total_deg: 30.0
+  posture_total_deg: 27.0   # MCP 10 deg, the press posture of the mixed protocol (in the model's range)
   surface: hard
   kp: 1.0           # mm/s of stage travel per N of force error
   tare: true

@@ -6,8 +6,8 @@ params:
   model: models/theta_total_deg/latest
   setpoints_deg: [30.0, 60.0, 90.0, 45.0]
   hold_s: 4.0
-  kp: 0.5
-  ki: 4.0
+  kp: 0.0           # P action limit-cycles against the sheath friction: integral only
+  ki: 1.0
   rate_hz: 50.0
   settle_s: 2.0
   rest_s: 1.0

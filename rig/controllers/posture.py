@@ -43,7 +43,7 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
     (truth vs desired, twin only), ``rmse_estimate_deg`` (estimate vs desired: what the loop
     sees), ``estimator_rmse_deg`` (estimate vs truth), plus ``clamped_commands``.
     """
-    p = {"kp": 0.5, "ki": 4.0, "rate_hz": 50.0, "settle_s": 2.0, "rest_s": 1.0, **params}
+    p = {"kp": 0.0, "ki": 1.0, "rate_hz": 50.0, "settle_s": 2.0, "rest_s": 1.0, **params}
     bias_deg = float(p.get("feedforward_bias_deg", 0.0))
     rig_cfg = dataclasses.replace(rig_cfg, seed=int(seed))
     est = LiveEstimator.load(p["model"])

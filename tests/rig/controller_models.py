@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from omegaconf import OmegaConf
 
 import rig
 from pipeline.brnn import BayesianRegularizedMLP
@@ -23,7 +24,7 @@ from pipeline.protocols import build_timeline
 from pipeline.runs import DEPLOY_FOLD, fold_dir, save_model, write_json
 from rig.controllers.rig_loop import EstimatorLoop
 from rig.estimator import LiveEstimator
-from rig.features import FEATURE_UNITS
+from rig.features import FEATURE_UNITS, make_prior
 
 FEATURES = ["flexor_mm", "extensor_mm", "intensity_ratio"]
 
@@ -40,9 +41,11 @@ class _NoModel:
         raise AssertionError
 
 
-def record_twin_rows(protocol: str, seed: int, rate_hz: float = 50.0) -> pd.DataFrame:
+def record_twin_rows(
+    protocol: str, seed: int, rate_hz: float = 50.0, overrides: tuple[str, ...] = ()
+) -> pd.DataFrame:
     """Drive one twin session through ``protocol``; one row per control tick."""
-    cfg = validate_config(compose([f"protocol={protocol}", f"rig.seed={seed}"]))
+    cfg = validate_config(compose([f"protocol={protocol}", f"rig.seed={seed}", *overrides]))
     rig_cfg = dataclasses.replace(cfg.rig, seed=seed)
     timeline = build_timeline(cfg.protocol, rig_cfg.finger, seed)
     loop = EstimatorLoop(rig_cfg, {"none": _NoModel()}, rate_hz=rate_hz)  # type: ignore[dict-item]
@@ -57,7 +60,9 @@ def record_twin_rows(protocol: str, seed: int, rate_hz: float = 50.0) -> pd.Data
             loop.rig.stage.move_to(sp.depth_mm)
             loop.command_total(sp.total_deg)
             state = loop.rig.motors.read_state()
-            fe.update_motors(state.flexor_ticks, state.extensor_ticks, t)
+            fe.update_motors(
+                state.flexor_ticks, state.extensor_ticks, t, state.flexor_load, state.extensor_load
+            )
             samples = loop.rig.board.read()
             if samples:
                 fe.update_photodiode(samples[-1].photodiode_counts, t)
@@ -83,22 +88,31 @@ def export_estimators(
 ) -> dict[str, Path]:
     """Fit one network per target on ``data`` and export it; return artifact paths by target.
 
-    ``targets`` maps a target column to a row filter ``{column: value}`` (e.g. only contact
-    rows for the force model).
+    ``targets`` maps a target column to its options: ``where`` (a row filter ``{column:
+    value}``, e.g. only contact rows for the force model), ``features`` (default the seed's
+    three) and ``prior`` (``"kinematics"``: learn the correction to the tendon kinematics, as
+    fibercal's default model does, so the estimate carries over to another session's fibre).
     """
-    cfg = validate_config(compose([f"paths.models={root / 'models'}"]))
+    composed = compose([f"paths.models={root / 'models'}"])
+    cfg = validate_config(composed)
+    config = OmegaConf.to_container(composed, resolve=True)
     run_dir = root / "outputs" / "ctl"
     deploy = fold_dir(run_dir, DEPLOY_FOLD)
-    for j, (target, where) in enumerate(targets.items()):
+    for j, (target, opts) in enumerate(targets.items()):
         rows = data
-        for col, value in where.items():
+        for col, value in opts.get("where", {}).items():
             rows = rows[rows[col] == value]
-        x = rows[FEATURES].to_numpy(dtype=np.float64)
+        features = list(opts.get("features", FEATURES))
+        prior = make_prior(opts.get("prior", "none"), target, cfg.rig.finger)
+        x = rows[features].to_numpy(dtype=np.float64)
         y = rows[target].to_numpy(dtype=np.float64)
+        if prior is not None:
+            y = y - prior(rows["flexor_mm"].to_numpy(), rows["extensor_mm"].to_numpy())
         model = BayesianRegularizedMLP(
             hidden_units=hidden_units, n_restarts=1, epochs=epochs, random_state=j, n_threads=1
         ).fit(x, y)
-        save_model(deploy, target, model, FEATURES, {"n_train": len(y)})
+        record = {"n_train": len(y), "prior": opts.get("prior", "none") if prior else "none"}
+        save_model(deploy, target, model, features, record)
     write_json(
         run_dir / "run.json",
         {
@@ -106,7 +120,7 @@ def export_estimators(
             "run": "ctl",
             "created": "2026-01-01T00:00:00+00:00",
             "software_version": rig.__version__,
-            "config": {},
+            "config": config,
             "features": FEATURES,
             "feature_units": {f: FEATURE_UNITS[f] for f in FEATURES},
             "targets": list(targets),
@@ -116,7 +130,7 @@ def export_estimators(
             "folds": [{"name": DEPLOY_FOLD, "n_train": len(data), "n_test": 0}],
         },
     )
-    info = {"run": "ctl", "targets": list(targets), "features": FEATURES, "config": {}}
+    info = {"run": "ctl", "targets": list(targets), "features": FEATURES, "config": config}
     out = {}
     for target in targets:
         res = export_target(run_dir, info, target, root / "models", root / "reports", cfg.export)
