@@ -19,7 +19,7 @@ import numpy as np
 #: The twin's calibration to the seed (issue 6): what changed in configs/rig/sim.yaml and why.
 #: (key, before, after, why)
 CALIBRATION_CHANGES: tuple[tuple[str, str, str, str], ...] = (
-    ("sim.friction.flexor_mu_wrap / extensor_mu_wrap", "0.15 / 0.12", "0.6 / 0.5",
+    ("sim.friction.flexor_mu_wrap / extensor_mu_wrap", "0.15 / 0.12", "0.75 / 0.65",
      "within-session hysteresis: the seed recipe's one-session RMSE was 0.67 deg (seed 1.17)"),
     ("sim.friction.jitter_frac", "0.2", "0.4", "sheath wear and seating differ per session"),
     ("sim.finger.geometry_jitter_frac", "0.02", "0.17",
@@ -37,7 +37,7 @@ CALIBRATION_CHANGES: tuple[tuple[str, str, str, str], ...] = (
 CALIBRATION_FIGURES: dict[str, dict[str, float]] = {
     "seed": {"one session": 1.17, "three sessions": 2.36, "unseen session": 5.69},
     "before": {"one session": 0.67, "three sessions": 0.79, "unseen session": 0.96},
-    "after": {"one session": 1.03, "three sessions": 1.94, "unseen session": 6.26},
+    "after": {"one session": 0.97, "three sessions": 1.96, "unseen session": 5.45},
 }
 
 

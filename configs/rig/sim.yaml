@@ -28,10 +28,10 @@ sim:
     enabled: true
     # Capstan exponent mu * wrap (assumed: TPU in resin sheaths mu ~0.25 over ~0.6 rad of wrap);
     # the seed notes friction must be compensated on top of elongation (ch. V 3).
-    # Calibrated (issue 6: 0.15/0.12 -> 0.6/0.5): the hysteresis it gives is what keeps the seed
-    # recipe at ~1.1 deg within one session (the seed: 1.17); at 0.15 it reached 0.67.
-    flexor_mu_wrap: 0.6
-    extensor_mu_wrap: 0.5
+    # Calibrated (issue 6: 0.15/0.12 -> 0.75/0.65): the hysteresis it gives is what keeps the
+    # seed recipe at ~1 deg within one session (the seed: 1.17); at 0.15 it reached 0.67.
+    flexor_mu_wrap: 0.75
+    extensor_mu_wrap: 0.65
     jitter_frac: 0.4              # per session (calibrated 0.2 -> 0.4: sheath wear and seating)
     slip_mm: 0.3                  # travel to reverse the friction direction (assumed: sheath compliance)
 
