@@ -278,13 +278,16 @@ def relation_sessions(cfg: RigConfig, out: Path) -> list[Row]:
     w = np.asarray(cfg.finger.coupling.as_tuple())
     w = w / w.sum()
     mean_share = np.mean(shares, axis=0)
+    spread_share = float(np.max(np.std(shares, axis=0, ddof=1)))
+    # The mean of four sessions scatters by spread / 2 (its standard error); allow two of them.
+    tol = max(0.06, 2.0 * spread_share / np.sqrt(len(shares)))
     return [
         Row(
             "joint shares at 120 deg (DIP/PIP/MCP), mean of 4 sessions",
             f"finger.coupling {'/'.join(f'{v:.2f}' for v in w)} (assumed)",
             "/".join(f"{v:.2f}" for v in mean_share)
-            + f" (per session +-{float(np.max(np.std(shares, axis=0))):.2f})",
-            float(np.max(np.abs(mean_share - w))) < 0.06,
+            + f" (per session +-{spread_share:.2f}; tolerance {tol:.2f})",
+            float(np.max(np.abs(mean_share - w))) < tol,
         ),
         Row(
             "session spread at 120 deg",
