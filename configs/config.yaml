@@ -35,10 +35,10 @@ train:
 evaluate:
   baselines: [seed, linear, kinematics, gp, mlp]
   costly_targets: [theta_total_deg, force_n]   # gp and mlp only for these (time budget)
-  gp_max_rows: 300           # the GP is fitted on a random subsample of this many training rows
+  gp_max_rows: 200           # the GP is fitted on a random subsample of this many training rows
   mlp_alphas: [1.0e-4, 1.0e-2, 1.0]
   mlp_hidden_units: 15
-  mlp_max_rows: 1000
+  mlp_max_rows: 600
   mlp_cv_folds: 3
   seed_protocols: true
   seed_epochs: 0             # 0: the recipe's own epoch cap (configs/model/seed.yaml)

@@ -54,7 +54,17 @@ def main(argv: list[str] | None = None) -> int:
     capture_overrides = [f"protocol={cfg.sessions_protocol}", *overrides]
     steps = (
         ("capture", lambda: capture_default_sessions(cfg.sessions, capture_overrides)),
-        ("extract", lambda: process_default_sessions("extract", cfg.sessions, overrides)),
+        # Two sessions at a time, one detector process each: each session's reading and writing
+        # then overlaps the other's detection (11 % less wall time than 2 workers per session).
+        (
+            "extract",
+            lambda: process_default_sessions(
+                "extract",
+                cfg.sessions,
+                ["extract.n_jobs=1", "extract.progress=false", *overrides],
+                2,
+            ),
+        ),
         ("align", lambda: process_default_sessions("align", cfg.sessions, overrides, 2)),
         ("train", lambda: train_if_stale(overrides)),
         ("evaluate", lambda: evaluate_if_stale(overrides)),

@@ -340,11 +340,11 @@ class EvaluateConfig:
     #: Targets the costly baselines (gp, mlp) are fitted for; the cheap ones cover every target.
     costly_targets: list[str] = field(default_factory=lambda: ["theta_total_deg", "force_n"])
     #: The Gaussian process is fitted on at most this many training rows (drawn at random).
-    gp_max_rows: int = field(default=300, metadata={"ge": 10})
+    gp_max_rows: int = field(default=200, metadata={"ge": 10})
     #: MLPRegressor: L2 penalties tried by cross-validation, hidden layer size, row cap.
     mlp_alphas: list[float] = field(default_factory=lambda: [1e-4, 1e-2, 1.0])
     mlp_hidden_units: int = field(default=15, metadata={"ge": 1})
-    mlp_max_rows: int = field(default=1000, metadata={"ge": 10})
+    mlp_max_rows: int = field(default=600, metadata={"ge": 10})
     mlp_cv_folds: int = field(default=3, metadata={"ge": 2})
     #: The seed recipe on the seed's own three protocols (one session, three pooled, unseen).
     seed_protocols: bool = True

@@ -5,7 +5,7 @@ name: mixed
 phases:
   - {kind: rest, duration_s: 2.0}
   - {kind: sweep, total_deg: [0.0, 120.0], step_deg: 10.0, cycles: 1, dwell_s: 0.3, move_s: 0.6}
-  - {kind: random, n_postures: 12, dwell_s: 0.4, move_s: 0.8}
+  - {kind: random, n_postures: 9, dwell_s: 0.4, move_s: 0.8}
   - kind: press
     mcp_deg: [10.0, 30.0]
     surfaces: [soft, hard]
