@@ -19,7 +19,6 @@ test_sessions, n_train, n_test}``).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -27,7 +26,22 @@ from typing import Any
 
 import numpy as np
 
+from rig.manifest import sha256_file
 from rig.mlp import load_params, save_params
+
+#: ``sha256_file`` is re-exported: a run records the SHA-256 of every file it read.
+__all__ = [
+    "DEPLOY_FOLD",
+    "RUN_SCHEMA_VERSION",
+    "RunError",
+    "fold_dir",
+    "load_model",
+    "read_json",
+    "read_run",
+    "save_model",
+    "sha256_file",
+    "write_json",
+]
 
 RUN_SCHEMA_VERSION = 1
 DEPLOY_FOLD = "deploy"
@@ -35,15 +49,6 @@ DEPLOY_FOLD = "deploy"
 
 class RunError(ValueError):
     """A training run is missing or incomplete; the message names the file."""
-
-
-def sha256_file(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while block := fh.read(chunk):
-            h.update(block)
-    return h.hexdigest()
 
 
 def fold_dir(run_dir: str | os.PathLike[str], fold: str) -> Path:
