@@ -135,6 +135,8 @@ def build_meta(
         "validity": validity_rules(ec),
         "front_end": front_end_params(info.get("config") or {}),
         "prior": prior_meta(record, info.get("config") or {}),
+        # Added in quadrature to the network's std on the rig (pipeline.session_shift).
+        "session_shift_std": float(record.get("session_shift_std", 0.0)),
         "metrics": {
             "training": training_metrics,
             "evaluation": evaluation,

@@ -36,6 +36,7 @@ from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, read_sessions
 from pipeline.folds import Fold, check_columns, check_inputs, make_folds, training_rows
 from pipeline.runs import RUN_SCHEMA_VERSION, fold_dir, save_model, sha256_file, write_json
+from pipeline.session_shift import add_session_shift
 from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
 
 log = logging.getLogger(__name__)
@@ -237,6 +238,7 @@ def _write_run(
                 "n_test": int(fold.test.size),
             }
         )
+    add_session_shift(tmp, folds, list(typed.model.targets))
     features = sorted(
         {f for t in typed.model.targets for f in typed.model.for_target(t)["features"]}
     )

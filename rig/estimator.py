@@ -25,6 +25,12 @@ Validity rules (never an exception in the loop; the limits are recorded in the a
 * **Stale input**: ``age_s`` (seconds since the inputs were sampled) above ``stale_after_s``
   (or NaN) flags invalid, reason ``"stale input: ..."``; value and std are still given.
 
+* **Another session**: an artifact trained on several sessions records
+  ``session_shift_std``, the error its held-out sessions showed beyond the network's own std
+  (:mod:`pipeline.session_shift`); it is added in quadrature to every std.
+* **Prior**: an artifact with a ``prior`` (the nominal tendon kinematics) adds it to the
+  network's value (:class:`rig.features.KinematicPrior`).
+
 Several failures join their reasons with ``"; "``. The network is evaluated by
 :class:`rig.mlp_kernel.PreparedMLP` (six small numpy calls per scalar estimate, the array
 path batched), which agrees with :func:`rig.mlp.mlp_predict_numpy` to rounding.
@@ -111,10 +117,12 @@ class LiveEstimator:
         self._margin_s = 2.0 * self.range_margin_fraction
         self._seed_order = self.inputs == SEED_INPUTS
         self.prior = _prior_from_meta(artifact)
-        if self.prior is not None:
-            # The network's estimate plus the prior; the class method stays the network's.
-            self.estimate = _with_prior(  # type: ignore[method-assign]
-                LiveEstimator.estimate.__get__(self), self.prior
+        self.session_shift_std = float(artifact.meta.get("session_shift_std") or 0.0)
+        if self.prior is not None or self.session_shift_std > 0.0:
+            # The network's estimate plus the prior, its std widened by the session shift; the
+            # class method stays the network's.
+            self.estimate = _adjusted(  # type: ignore[method-assign]
+                LiveEstimator.estimate.__get__(self), self.prior, self.session_shift_std
             )
         elif self._seed_order and self._k.h > 0:
             # The instance's estimate: the class method behind a specialised fast path.
@@ -339,19 +347,22 @@ def _prior_from_meta(artifact: Artifact) -> KinematicPrior | None:
     return prior
 
 
-def _with_prior(net: Any, prior: KinematicPrior) -> Any:
-    """``estimate`` that adds ``prior(flexor_mm, extensor_mm)`` to the network's value."""
+def _adjusted(net: Any, prior: KinematicPrior | None, shift_std: float) -> Any:
+    """``estimate`` that adds ``prior(flexor_mm, extensor_mm)`` to the network's value and
+    ``shift_std`` in quadrature to its std (the session-to-session error, ``model.json``)."""
+    shift_var = shift_std * shift_std
 
     def estimate(
         flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
     ) -> Estimate:
         e = net(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
         try:
-            base = prior(flexor_mm, extensor_mm)
+            base = 0.0 if prior is None else prior(flexor_mm, extensor_mm)
+            std = np.sqrt(np.square(e.std) + shift_var)
         except Exception as exc:  # the loop must go on
             return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
         if isinstance(e.value, float):
-            return Estimate(e.value + float(base), e.std, e.valid, e.reason)
-        return Estimate(e.value + base, e.std, e.valid, e.reason)
+            return Estimate(e.value + float(base), float(std), e.valid, e.reason)
+        return Estimate(e.value + base, std, e.valid, e.reason)
 
     return estimate

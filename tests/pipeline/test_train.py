@@ -64,7 +64,16 @@ def test_run_has_the_runs_format_and_the_numpy_predictor_reproduces_it(twin_proc
     params, rec = load_model(fold_dir(run_dir, "loso-twin-s2"), "theta_total_deg")
     mean, std = mlp_predict_numpy(pred[rec["features"]].to_numpy(), params, return_std=True)
     np.testing.assert_allclose(mean, pred["pred_theta_total_deg"], rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(std, pred["std_theta_total_deg"], rtol=1e-9, atol=1e-9)
+    # The unseen session's std adds the session shift the other LOSO folds showed.
+    shift = rec["session_shift_std"]
+    assert shift > 0.0
+    np.testing.assert_allclose(
+        np.hypot(std, shift), pred["std_theta_total_deg"], rtol=1e-9, atol=1e-9
+    )
+    _, deploy_rec = load_model(fold_dir(run_dir, "deploy"), "theta_total_deg")
+    assert deploy_rec["session_shift_std"] > 0.0
+    _, random_rec = load_model(fold_dir(run_dir, "random"), "theta_total_deg")
+    assert "session_shift_std" not in random_rec  # tested on its own sessions: no shift
     rows = pd.read_parquet(fold_dir(run_dir, "loso-twin-s2") / "train_rows.parquet")
     assert "twin-s2" not in set(rows["session"])
 
@@ -188,3 +197,16 @@ def test_kinematic_prior_is_learned_on_and_the_live_estimator_adds_it_back(
         **{k: float(v[0]) for k, v in extra.items()},
     )  # fmt: skip
     assert one.value == pytest.approx(float(dep["pred_theta_total_deg"][0]), abs=1e-9)
+    # The deploy network carries the session shift: its std is the network's in quadrature.
+    export.run(
+        compose([*over, "export.run=p", "export.targets=[theta_total_deg]", "export.force=true"])
+    )
+    deploy_est = LiveEstimator.load(models / "theta_total_deg" / "latest")
+    params_d, rec_d = load_model(fold_dir(tmp_path / "p", "deploy"), "theta_total_deg")
+    x = dep[rec_d["features"]].to_numpy()
+    _, net_std = mlp_predict_numpy(x, params_d, return_std=True)
+    e = deploy_est.estimate(
+        dep["flexor_mm"].to_numpy(), dep["extensor_mm"].to_numpy(), ratio, **extra
+    )
+    assert rec_d["session_shift_std"] > 0
+    np.testing.assert_allclose(e.std, np.hypot(net_std, rec_d["session_shift_std"]), atol=1e-9)
