@@ -23,7 +23,7 @@ import numpy as np
 
 from pipeline.brnn import BayesianRegularizedMLP
 from rig.config import FingerConfig
-from rig.kinematics import joint_angles_from_total, tendon_commands_from_total
+from rig.features import KinematicPrior
 
 SEED_FEATURES = ["flexor_mm", "extensor_mm", "intensity_ratio"]
 BASELINES = ("seed", "linear", "kinematics", "gp", "mlp")
@@ -78,10 +78,10 @@ class LinearLeastSquares:
 class KinematicsInverse:
     """Total angle from the two tendon travels through the nominal geometry; no fitting.
 
-    The extensor release ``sum r_i theta_i`` and the flexor take-up (eq. 31) are each tabulated
-    against the total angle along ``finger.coupling``; each travel is inverted by interpolation
-    and the two estimates averaged. Joint angles follow by the coupling. The inputs are
-    ``flexor_mm, extensor_mm``; ``target`` picks the output.
+    The extensor release ``sum r_i theta_i`` and the flexor take-up (eq. 31) are each inverted
+    along ``finger.coupling`` and averaged; joint angles follow by the coupling. This is
+    :class:`rig.features.KinematicPrior`, the prior fibercal's angle networks correct, used
+    alone. The inputs are ``flexor_mm, extensor_mm``; ``target`` picks the output.
     """
 
     features = ("flexor_mm", "extensor_mm")
@@ -89,22 +89,13 @@ class KinematicsInverse:
     def __init__(self, finger: FingerConfig, target: str) -> None:
         self.finger = finger
         self.target = target
-        hi = finger.total_angle_deg[1]
-        self.grid = np.linspace(0.0, max(hi, 1.0) * 1.5, 2001)
-        _, self.flexor, self.extensor = tendon_commands_from_total(self.grid, finger)
+        self.prior = KinematicPrior(target, finger)
 
     def fit(self, X: np.ndarray, y: np.ndarray) -> KinematicsInverse:
         return self  # nothing to learn: that is the point of this baseline
 
     def predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        total_f = np.interp(X[:, 0], self.flexor, self.grid)
-        total_e = np.interp(X[:, 1], self.extensor, self.grid)
-        total = 0.5 * (total_f + total_e)
-        if self.target == "theta_total_deg":
-            return total, None
-        joints = joint_angles_from_total(total, self.finger)
-        col = {"theta_dip_deg": 0, "theta_pip_deg": 1, "theta_mcp_deg": 2}[self.target]
-        return joints[:, col], None
+        return self.prior(X[:, 0], X[:, 1]), None
 
 
 class GaussianProcess:

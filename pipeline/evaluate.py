@@ -149,7 +149,9 @@ def _describe(est: Any) -> str:
     """What determines a baseline's fit besides its data: class and hyperparameters."""
     inner = getattr(est, "model", None)
     params = inner.get_params() if inner is not None else vars(est)
-    keep = {k: v for k, v in sorted(params.items()) if not k.endswith("_") and k != "finger"}
+    # The finger is described by its values below; a prior is derived from finger and target.
+    skip = {"finger", "prior"}
+    keep = {k: v for k, v in sorted(params.items()) if not k.endswith("_") and k not in skip}
     if hasattr(est, "finger"):
         keep["finger"] = repr(est.finger)
     return f"{type(est).__name__}{keep}"
