@@ -25,20 +25,9 @@ from pipeline.runs import DEPLOY_FOLD, fold_dir, save_model, write_json
 from rig.controllers.rig_loop import EstimatorLoop
 from rig.estimator import LiveEstimator
 from rig.features import FEATURE_UNITS, make_prior
+from rig.front_end import NotZeroedError
 
 FEATURES = ["flexor_mm", "extensor_mm", "intensity_ratio"]
-
-
-class _NoModel:
-    """Lets :class:`EstimatorLoop` run before a model exists (it needs a front end only)."""
-
-    def __init__(self) -> None:
-        from rig.front_end import StreamingFrontEnd
-
-        self.front_end = StreamingFrontEnd()
-
-    def step(self, now_s: float):  # pragma: no cover - never called while recording
-        raise AssertionError
 
 
 def record_twin_rows(
@@ -48,8 +37,8 @@ def record_twin_rows(
     cfg = validate_config(compose([f"protocol={protocol}", f"rig.seed={seed}", *overrides]))
     rig_cfg = dataclasses.replace(cfg.rig, seed=seed)
     timeline = build_timeline(cfg.protocol, rig_cfg.finger, seed)
-    loop = EstimatorLoop(rig_cfg, {"none": _NoModel()}, rate_hz=rate_hz)  # type: ignore[dict-item]
-    fe = loop.front_end
+    # No estimator yet: the loop's own front end turns the streams into features.
+    loop = EstimatorLoop(rig_cfg, {}, rate_hz=rate_hz)
     rows = []
     try:
         loop.start(rest_s=1.0)
@@ -59,16 +48,12 @@ def record_twin_rows(
             loop.rig.stage.set_surface(sp.segment.surface)
             loop.rig.stage.move_to(sp.depth_mm)
             loop.command_total(sp.total_deg)
-            state = loop.rig.motors.read_state()
-            fe.update_motors(
-                state.flexor_ticks, state.extensor_ticks, t, state.flexor_load, state.extensor_load
-            )
-            samples = loop.rig.board.read()
-            if samples:
-                fe.update_photodiode(samples[-1].photodiode_counts, t)
-            loop._collect_truth()
-            if fe._t_photo is not None:
-                rows.append({"t_s": t, "surface": sp.segment.surface, **fe.features(t)})
+            loop.feedback(t)
+            try:
+                features = loop.front_end.features(t)
+            except NotZeroedError:  # no photodiode sample since the re-zero yet
+                continue
+            rows.append({"t_s": t, "surface": sp.segment.surface, **features})
     finally:
         loop.stop()
     df = pd.DataFrame(rows)
