@@ -180,15 +180,13 @@ def train_is_fresh(overrides: list[str]) -> bool:
         info = read_run(run_dir)
     except RunError:
         return False
+    # Train records every file it read as str(path) of this same glob, with its SHA-256.
     files = info.get("training_files", {})
     processed = sorted(Path(cfg.paths.processed).glob("*.parquet"))
-    if {str(p) for p in processed} != set(files) and {p.name for p in processed} != {
-        Path(f).name for f in files
-    }:
+    if {str(p) for p in processed} != set(files):
         return False
-    for path, digest in files.items():
-        if not Path(path).is_file() or sha256_file(path) != digest:
-            return False
+    if any(sha256_file(p) != files[str(p)] for p in processed):
+        return False
     current = OmegaConf.to_container(cfg, resolve=True)
     return _comparable(current) == _comparable(info.get("config", {}))
 
