@@ -95,6 +95,14 @@ __all__ = [
 
 _LOG = logging.getLogger(__name__)
 
+#: MATLAB trainbr's defaults (DESIGN §6), shared by :func:`train_br_batch` and the estimator.
+EPOCHS = 1000
+MU = 0.005
+MU_DEC = 0.1
+MU_INC = 10.0
+MU_MAX = 1e10
+MIN_GRAD = 1e-7
+
 # trainbr.m clamps mu from below so that mu_dec can never drive it to exactly zero.
 _MU_FLOOR = 1e-20
 _DTYPE = torch.float64
@@ -282,12 +290,12 @@ def train_br_batch(
     theta0: np.ndarray | torch.Tensor,
     hidden_units: int,
     *,
-    epochs: int = 1000,
-    mu: float = 0.005,
-    mu_dec: float = 0.1,
-    mu_inc: float = 10.0,
-    mu_max: float = 1e10,
-    min_grad: float = 1e-7,
+    epochs: int = EPOCHS,
+    mu: float = MU,
+    mu_dec: float = MU_DEC,
+    mu_inc: float = MU_INC,
+    mu_max: float = MU_MAX,
+    min_grad: float = MIN_GRAD,
     on_epoch: Callable[[int, dict[str, np.ndarray]], None] | None = None,
 ) -> dict[str, Any]:
     """Train a batch of independent networks with trainbr's LM + evidence updates.
@@ -565,12 +573,12 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
         self,
         hidden_units: int = 15,
         n_restarts: int = 4,
-        epochs: int = 1000,
-        mu: float = 0.005,
-        mu_dec: float = 0.1,
-        mu_inc: float = 10.0,
-        mu_max: float = 1e10,
-        min_grad: float = 1e-7,
+        epochs: int = EPOCHS,
+        mu: float = MU,
+        mu_dec: float = MU_DEC,
+        mu_inc: float = MU_INC,
+        mu_max: float = MU_MAX,
+        min_grad: float = MIN_GRAD,
         random_state: int | np.random.RandomState | None = None,
         verbose: bool = False,
         callback: ProgressCallback | None = None,
