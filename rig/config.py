@@ -171,6 +171,8 @@ class MotorConfig:
     #: extensor released are both positive when the finger closes).
     safe_travel_mm: list[float] = field(metadata=RANGE)
     max_tendon_force_n: float = field(metadata=_positive())
+    #: Stall torque, N mm: the present load register counts 0.1 % of it.
+    stall_torque_nmm: float = field(metadata=_positive())
     #: Profile velocity in Dynamixel units of 0.229 rev/min.
     profile_velocity: int = field(metadata=_nonneg())
     #: Motor-state polling rate of the capture loop.

@@ -140,6 +140,26 @@ def mm_from_ticks(ticks: ArrayLike, motor: MotorConfig | None = None) -> FloatAr
     return np.asarray(ticks, dtype=np.float64) * (2 * np.pi / m.ticks_per_rev) * m.pulley_radius_mm
 
 
+def load_units_from_tendon_n(force_n: ArrayLike, motor: MotorConfig | None = None) -> FloatArray:
+    """Present-load units (0.1 % of stall torque) a tendon tension ``force_n`` puts on the motor.
+
+    Examples
+    --------
+    >>> float(load_units_from_tendon_n(1.75))  # 1.75 N on the 8 mm pulley of a 1.4 N m motor
+    10.0
+    """
+    m = _motor(motor)
+    return np.asarray(force_n, dtype=np.float64) * (
+        1000.0 * m.pulley_radius_mm / m.stall_torque_nmm
+    )
+
+
+def tendon_n_from_load_units(load: ArrayLike, motor: MotorConfig | None = None) -> FloatArray:
+    """Tendon tension from present-load units; the inverse of :func:`load_units_from_tendon_n`."""
+    m = _motor(motor)
+    return np.asarray(load, dtype=np.float64) * (m.stall_torque_nmm / (1000.0 * m.pulley_radius_mm))
+
+
 # --------------------------------------------------------------------------------------------
 # Joint limits
 

@@ -50,6 +50,9 @@ motor:
   # Travel relative to the rest pose; 0-120 deg total needs about 6 mm flexor, 10 mm extensor.
   safe_travel_mm: [-2.0, 14.0]
   max_tendon_force_n: 5.0      # tendon force stays under 5 N (ch. VI 2)
+  # XL430-W250 stall torque 1.4 N m at 11.1 V (datasheet); present load counts 0.1 % of it, so
+  # one unit is 1.4 N mm / 8 mm = 0.175 N of tendon tension.
+  stall_torque_nmm: 1400.0
   profile_velocity: 50         # x 0.229 rev/min = 11.5 rev/min, about 9.6 mm/s of tendon on the pulley
   rate_hz: 50.0
   clock_wrap_ms: 32768         # Realtime Tick counts 0-32767 ms and wraps (XL430 e-manual)

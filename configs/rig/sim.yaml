@@ -41,7 +41,6 @@ sim:
     noise_enabled: true
     position_noise_ticks: 1       # present position jitters by +-1 tick (XL430 encoder LSB)
     velocity_unit_rpm: 0.229      # XL430 e-manual: profile velocity unit 0.229 rev/min
-    stall_torque_nmm: 1400.0      # XL430-W250 stall torque 1.4 N m at 11.1 V (datasheet)
 
   optics:
     enabled: true

@@ -64,8 +64,6 @@ class SimMotors:
     position_noise_ticks: int = field(metadata=_nonneg())
     #: Unit of the profile velocity register, rev/min per unit.
     velocity_unit_rpm: float = field(metadata=_positive())
-    #: Stall torque, N mm (present load is reported in 0.1 % of it).
-    stall_torque_nmm: float = field(metadata=_positive())
 
 
 @dataclass

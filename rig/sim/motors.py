@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rig.interfaces import MotorCommand, MotorState
-from rig.kinematics import mm_from_ticks, ticks_from_mm
+from rig.kinematics import load_units_from_tendon_n, mm_from_ticks, ticks_from_mm
 
 if TYPE_CHECKING:
     from rig.sim.world import World
@@ -100,7 +100,6 @@ class SimMotorBus:
         sent = w.motor_latency.receive_ns(now) - now
         t_dev = max(now - sent, w.t0_ns)
         noise = w.motor_read_noise()
-        scale = 1000.0 * w.cfg.motor.pulley_radius_mm / w.sim.motors.stall_torque_nmm
         st = w.state
         return MotorState(
             device_time_ms=w.motor_clock.read(t_dev),
@@ -108,8 +107,8 @@ class SimMotorBus:
             flexor_ticks=w.flexor.present_ticks - w.flexor.rest_ticks + noise[0],
             extensor_ticks=w.extensor.present_ticks - w.extensor.rest_ticks + noise[1],
             # Flexor pulls in its positive direction; the extensor holds back against it.
-            flexor_load=round(st.flexor_n * scale),
-            extensor_load=-round(st.extensor_n * scale),
+            flexor_load=round(float(load_units_from_tendon_n(st.flexor_n, w.cfg.motor))),
+            extensor_load=-round(float(load_units_from_tendon_n(st.extensor_n, w.cfg.motor))),
         )
 
     def travel_mm(self) -> tuple[float, float]:
