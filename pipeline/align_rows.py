@@ -183,8 +183,9 @@ def _sample_streams(
 
 def _rest_reference(
     rec: Recording, s: _Sampled, tail_fraction: float
-) -> tuple[float, tuple[float, float], tuple[float, float]]:
-    """I0 (counts), the rest ticks (flexor, extensor) and the host-time window they come from."""
+) -> tuple[float, tuple[float, float], tuple[float, float], tuple[float, float]]:
+    """I0 (counts), the rest ticks and loads (flexor, extensor) and the host-time window they
+    come from."""
     tb, b_order = s.timeline["board"]
     tm, m_order = s.timeline["motors"]
     window = _rest_window_ns(rec.phases, tail_fraction, max(float(tb[-1]), float(tm[-1])))
@@ -195,7 +196,12 @@ def _rest_reference(
     if at_rest.size == 0:
         raise ValueError("no motor state in the rest phase")
     rest = np.median(at_rest, axis=0)
-    return i0, (float(rest[0]), float(rest[1])), window
+    in_rest = _in_window(tm, window)
+    loads = features.rest_loads_from_samples(
+        rec.motor_state["flexor_load"].to_numpy(np.float64)[m_order][in_rest],
+        rec.motor_state["extensor_load"].to_numpy(np.float64)[m_order][in_rest],
+    )
+    return i0, (float(rest[0]), float(rest[1])), loads, window
 
 
 def _phase_at(phases: pd.DataFrame, exposure_ns: np.ndarray) -> np.ndarray:
@@ -261,13 +267,17 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
     t0_ns = float(exposure_ns.min())
     s = _sample_streams(rec, clocks, fit, exposure_ns, cfg)
     try:
-        i0, rest_ticks, window = _rest_reference(rec, s, cfg.align.rest_tail_fraction)
+        i0, rest_ticks, rest_loads, window = _rest_reference(rec, s, cfg.align.rest_tail_fraction)
     except ValueError as exc:
         raise AlignError(f"{session}: {exc}") from exc
     v = s.values
     flexor_mm, extensor_mm, ratio = features.features_from_raw(
         v["flexor_ticks"], v["extensor_ticks"], v["photodiode_counts"],
         i0_counts=i0, rest_ticks=rest_ticks, motor=rig.motor,
+    )  # fmt: skip
+    flexor_stretch, extensor_stretch = features.tendon_stretch_mm_from_loads(
+        v["flexor_load"], v["extensor_load"], rest_loads,
+        rig.finger.tendon_compliance_mm_per_n, rig.motor,
     )  # fmt: skip
     labels = _labels_at(frames, markers, session)
     s.reasons[labels["label_ok"].isna().to_numpy() & (s.reasons == "")] = "no_image"
@@ -289,6 +299,8 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
             # take as inputs, as rig.front_end passes them), the stage, the exposure time.
             "flexor_load": v["flexor_load"],
             "extensor_load": v["extensor_load"],
+            "flexor_stretch_mm": flexor_stretch,
+            "extensor_stretch_mm": extensor_stretch,
             "stage_mm": v["position_mm"],
             "surface": v["surface"],
             "exposure_host_ns": np.round(exposure_ns).astype(np.int64),
@@ -311,6 +323,7 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
         "i0_counts": i0,
         "i0_counts_recorded": rec.i0_counts,
         "rest_ticks": list(rest_ticks),
+        "rest_loads": list(rest_loads),
         "rest_window_s": [(w - t0_ns) * 1e-9 for w in window],
         "recovered_recording": bool(rec.recovered),
         "frames_in_recording": n,

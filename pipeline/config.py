@@ -24,6 +24,7 @@ from rig.config import (
     from_dict,
     validate,
 )
+from rig.features import PRIOR_KINDS, make_prior
 from rig.sim.config import SimConfig
 
 __all__ = [
@@ -154,9 +155,13 @@ class ModelConfig:
     min_grad: float = field(default=1e-7, metadata={"gt": 0.0})
     #: Train on every k-th row of a fold (30 Hz frames in a dwell are near duplicates; 1 = all).
     train_stride: int = field(default=1, metadata={"ge": 1})
-    #: What the network corrects: ``none`` (it predicts the target) or ``kinematics`` (it
-    #: predicts the target minus the nominal tendon-kinematics estimate; angle targets only).
-    prior: str = field(default="none", metadata={"choices": ("none", "kinematics")})
+    #: What the network corrects: ``none`` (it predicts the target), ``kinematics`` (it
+    #: predicts the target minus the nominal tendon-kinematics estimate; angle targets only) or
+    #: ``kinematics_stretch`` (the same on the travels less each tendon's stretch; the stretch
+    #: features must then be inputs).
+    prior: str = field(
+        default="none", metadata={"choices": ("none", "kinematics", "kinematics_stretch")}
+    )
     #: Per-target overrides of ``features``, ``hidden_units``, ``n_restarts``, ``epochs``,
     #: ``train_stride``, e.g. ``{force_n: {features: [...]}}``.
     per_target: dict[str, Any] = field(default_factory=dict)
@@ -179,6 +184,21 @@ class ModelConfig:
                 raise ConfigError(
                     f"{path}.per_target.{target}.{unknown[0]}: unknown key "
                     f"(known: {', '.join(sorted(allowed))})"
+                )
+        for target in self.targets:
+            opts = self.for_target(target)
+            if opts["prior"] not in PRIOR_KINDS:
+                raise ConfigError(
+                    f"{path}.per_target.{target}.prior: {opts['prior']!r} is not one of "
+                    f"{', '.join(PRIOR_KINDS)}"
+                )
+            prior = make_prior(opts["prior"], target) if target in DATASET_TARGETS else None
+            missing = [c for c in (prior.inputs if prior else ()) if c not in opts["features"]]
+            if missing:
+                where = f"{path}.per_target.{target}" if target in self.per_target else path
+                raise ConfigError(
+                    f"{where}.features: prior {opts['prior']!r} of {target} needs input "
+                    f"{missing[0]!r} (the live estimator checks it like any other input)"
                 )
 
     def for_target(self, target: str) -> dict[str, Any]:

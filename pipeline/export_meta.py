@@ -61,6 +61,12 @@ def front_end_params(config: dict[str, Any]) -> dict[str, Any]:
         "i0": "median of the rest-phase photodiode counts (rig.features.i0_from_rest_counts)",
         "motor": rig_cfg.get("motor") or dataclasses.asdict(default.motor),
         "board": rig_cfg.get("board") or dataclasses.asdict(default.board),
+        # The stretch features' compliance (rig.features.tendon_stretch_mm_from_loads).
+        "tendon_compliance_mm_per_n": (rig_cfg.get("finger") or {}).get(
+            "tendon_compliance_mm_per_n", default.finger.tendon_compliance_mm_per_n
+        ),
+        "rest_loads": "median of the rest-phase present loads "
+        "(rig.features.rest_loads_from_samples)",
     }
 
 
@@ -135,7 +141,9 @@ def build_meta(
         "validity": validity_rules(ec),
         "front_end": front_end_params(info.get("config") or {}),
         "prior": prior_meta(record, info.get("config") or {}),
-        # Added in quadrature to the network's std on the rig (pipeline.session_shift).
+        # The estimate is prior + correction_weight * network, its std the weighted network std
+        # and session_shift_std in quadrature (pipeline.session_shift).
+        "correction_weight": float(record.get("correction_weight", 1.0)),
         "session_shift_std": float(record.get("session_shift_std", 0.0)),
         "metrics": {
             "training": training_metrics,

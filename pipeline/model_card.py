@@ -129,8 +129,11 @@ def render_card(meta: dict[str, Any]) -> str:
                 "",
                 "The network predicts the correction to the nominal tendon-kinematics estimate "
                 "from `flexor_mm` and `extensor_mm` (`rig.features.KinematicPrior`, the rig's "
-                "Table 6 geometry in `model.json` `prior`); the estimate is that prior plus the "
-                "network. `model.onnx` holds the network alone: add the prior when using it.",
+                "Table 6 geometry in `model.json` `prior`; kind `kinematics_stretch` takes each "
+                "tendon's stretch out of its travel first); the estimate is that prior plus "
+                f"{meta.get('correction_weight', 1.0):g} x the network (`correction_weight`: "
+                "what carried to the held-out sessions). `model.onnx` holds the network alone: "
+                "add the prior and the weight when using it.",
             ]
             if meta.get("prior")
             else []

@@ -116,7 +116,7 @@ def prior_values(prior: KinematicPrior | None, df: pd.DataFrame) -> np.ndarray:
     """The prior of every row of ``df`` (0 without one): what the network's output is added to."""
     if prior is None:
         return np.zeros(len(df))
-    return prior(df["flexor_mm"].to_numpy(np.float64), df["extensor_mm"].to_numpy(np.float64))
+    return prior(*(df[c].to_numpy(np.float64) for c in prior.inputs))
 
 
 def _rmse(a: np.ndarray, b: np.ndarray) -> float:
@@ -211,6 +211,9 @@ def _write_run(
             X_test = test[opts["features"]].to_numpy(np.float64)
             mean, test[f"std_{target}"] = _predict(model, X_test)
             test[f"pred_{target}"] = mean + prior_values(task["prior"], test)
+            if task["prior"] is not None:
+                # What the network's correction was added to: session_shift may shrink it.
+                test[f"prior_{target}"] = prior_values(task["prior"], test)
             used[f"used_{target}"] = np.isin(fold.train, task["idx"])
             train_pred = model.predict(df[opts["features"]].to_numpy(np.float64)[task["idx"]])
             train_pred = train_pred + prior_values(task["prior"], df)[task["idx"]]

@@ -28,8 +28,9 @@ Validity rules (never an exception in the loop; the limits are recorded in the a
 * **Another session**: an artifact trained on several sessions records
   ``session_shift_std``, the error its held-out sessions showed beyond the network's own std
   (:mod:`pipeline.session_shift`); it is added in quadrature to every std.
-* **Prior**: an artifact with a ``prior`` (the nominal tendon kinematics) adds it to the
-  network's value (:class:`rig.features.KinematicPrior`).
+* **Prior**: an artifact with a ``prior`` (the nominal tendon kinematics, on the travels or
+  with each tendon's stretch taken out) adds it to the network's value, weighted by
+  ``correction_weight`` (:class:`rig.features.KinematicPrior`, :mod:`pipeline.session_shift`).
 
 Several failures join their reasons with ``"; "``. The network is evaluated by
 :class:`rig.mlp_kernel.PreparedMLP` (six small numpy calls per scalar estimate, the array
@@ -118,11 +119,16 @@ class LiveEstimator:
         self._seed_order = self.inputs == SEED_INPUTS
         self.prior = _prior_from_meta(artifact)
         self.session_shift_std = float(artifact.meta.get("session_shift_std") or 0.0)
+        weight = artifact.meta.get("correction_weight")
+        self.correction_weight = 1.0 if weight is None else float(weight)
         if self.prior is not None or self.session_shift_std > 0.0:
-            # The network's estimate plus the prior, its std widened by the session shift; the
+            # The prior plus the weighted network, its std widened by the session shift; the
             # class method stays the network's.
             self.estimate = _adjusted(  # type: ignore[method-assign]
-                LiveEstimator.estimate.__get__(self), self.prior, self.session_shift_std
+                LiveEstimator.estimate.__get__(self),
+                self.prior,
+                self.session_shift_std,
+                self.correction_weight if self.prior is not None else 1.0,
             )
         elif self._seed_order and self._k.h > 0:
             # The instance's estimate: the class method behind a specialised fast path.
@@ -347,22 +353,29 @@ def _prior_from_meta(artifact: Artifact) -> KinematicPrior | None:
     return prior
 
 
-def _adjusted(net: Any, prior: KinematicPrior | None, shift_std: float) -> Any:
-    """``estimate`` that adds ``prior(flexor_mm, extensor_mm)`` to the network's value and
-    ``shift_std`` in quadrature to its std (the session-to-session error, ``model.json``)."""
+def _adjusted(net: Any, prior: KinematicPrior | None, shift_std: float, weight: float) -> Any:
+    """``estimate`` that returns ``prior(...) + weight * network`` with the std
+    ``sqrt((weight * std)^2 + shift_std^2)`` (``model.json`` ``correction_weight`` and
+    ``session_shift_std``, :mod:`pipeline.session_shift`)."""
     shift_var = shift_std * shift_std
+    extra_inputs = () if prior is None else prior.inputs[2:]
 
     def estimate(
         flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
     ) -> Estimate:
         e = net(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
         try:
-            base = 0.0 if prior is None else prior(flexor_mm, extensor_mm)
-            std = np.sqrt(np.square(e.std) + shift_var)
+            if prior is None:
+                base = 0.0
+            else:
+                base = prior(flexor_mm, extensor_mm, *(extra[k] for k in extra_inputs))
+            # An infinite std (an invalid input) stays infinite whatever the weight.
+            net_std = e.std if weight == 1.0 else np.where(np.isinf(e.std), np.inf, weight * e.std)
+            std = np.sqrt(np.square(net_std) + shift_var)
         except Exception as exc:  # the loop must go on
             return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
         if isinstance(e.value, float):
-            return Estimate(e.value + float(base), float(std), e.valid, e.reason)
-        return Estimate(e.value + base, std, e.valid, e.reason)
+            return Estimate(float(base) + weight * e.value, float(std), e.valid, e.reason)
+        return Estimate(base + weight * e.value, std, e.valid, e.reason)
 
     return estimate

@@ -19,6 +19,7 @@ from rig.kinematics import (
     joint_angles_from_total,
     kinematic_inverse_tables,
     mm_from_ticks,
+    tendon_n_from_load_units,
     total_from_tendons_deg,
 )
 
@@ -34,6 +35,9 @@ FEATURE_UNITS: dict[str, str] = {
     # Motor present load as the XL430 reports it (0.1 % of stall torque): a tendon-tension proxy.
     "flexor_load": "0.1%",
     "extensor_load": "0.1%",
+    # Tendon elongation since the rest pose, from the load change (tendon_stretch_mm_from_loads).
+    "flexor_stretch_mm": "mm",
+    "extensor_stretch_mm": "mm",
 }
 
 #: Flexor displacement change (mm) that flips the loading direction: about 2 motor ticks on the
@@ -124,6 +128,46 @@ def features_from_raw(
     )
 
 
+def rest_loads_from_samples(
+    flexor_load: ArrayLike, extensor_load: ArrayLike
+) -> tuple[float, float]:
+    """The motors' present loads at the rest pose: the median of each over the rest samples
+    (NaN for a motor with no finite sample), the zero of :func:`tendon_stretch_mm_from_loads`."""
+    out = []
+    for v in (flexor_load, extensor_load):
+        x = np.asarray(v, dtype=np.float64).ravel()
+        x = x[np.isfinite(x)]
+        out.append(float(np.median(x)) if x.size else float("nan"))
+    return out[0], out[1]
+
+
+def tendon_stretch_mm_from_loads(
+    flexor_load: ArrayLike,
+    extensor_load: ArrayLike,
+    rest_loads: tuple[float, float],
+    compliance_mm_per_n: float,
+    motor: MotorConfig | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Elongation of each tendon since the rest pose (mm, positive when it lengthens), from the
+    change of the motors' present load and the fibre's compliance (ch. V 3: 0.35 mm/N).
+
+    The motors wind tendon, the joints take up what the fibre does not stretch: the path the
+    joints close is the flexor travel minus its stretch, the extensor release plus its
+    stretch (:class:`KinematicPrior` with ``stretch=True``). The flexor's load is positive as
+    it pulls, the extensor's negative as it holds back, so its tension is minus its load.
+
+    Examples
+    --------
+    >>> f, e = tendon_stretch_mm_from_loads(20, -4, (10.0, -8.0), compliance_mm_per_n=0.35)
+    >>> round(float(f), 4), round(float(e), 4)
+    (0.6125, -0.245)
+    """
+    per_n = float(compliance_mm_per_n)
+    df_n = tendon_n_from_load_units(np.asarray(flexor_load, np.float64) - rest_loads[0], motor)
+    de_n = tendon_n_from_load_units(rest_loads[1] - np.asarray(extensor_load, np.float64), motor)
+    return per_n * df_n, per_n * de_n
+
+
 class DirectionTracker:
     """Loading (+1) or unloading (-1) from the flexor displacement, with a deadband.
 
@@ -176,17 +220,30 @@ def direction_from_flexor_mm(
 
 
 #: Priors a model may learn its correction on (``model.prior``).
-PRIOR_KINDS = ("none", "kinematics")
+#: ``kinematics``: the nominal geometry on the motors' travels; ``kinematics_stretch``: the same
+#: geometry on the path the joints close, the travels with each tendon's stretch taken out.
+PRIOR_KINDS = ("none", "kinematics", "kinematics_stretch")
 _JOINT_COLUMN = {"theta_dip_deg": 0, "theta_pip_deg": 1, "theta_mcp_deg": 2}
 
 
 class KinematicPrior:
     """The nominal tendon-kinematics estimate of an angle target, from the two tendon travels.
 
-    A residual model predicts ``target - prior(flexor_mm, extensor_mm)``; train, evaluate and
-    the live estimator add the same prior back, so the network only learns what the geometry
-    does not explain (tendon stretch, sheath friction, coupling) and falls back to the geometry
-    where it has no data.
+    A residual model predicts ``target - prior(*inputs)``; train, evaluate and the live
+    estimator add the same prior back, so the network only learns what the geometry does not
+    explain (sheath friction, coupling, the session's own geometry) and falls back to the
+    geometry where it has no data. With ``stretch`` the travels are first corrected by the
+    tendons' elongation (:func:`tendon_stretch_mm_from_loads`): no learned number, and on the
+    calibrated twin it is what transfers to an unseen session (README, "Results").
+
+    Parameters
+    ----------
+    target
+        An angle column (``theta_total_deg`` or a joint).
+    finger
+        The geometry (the prototype's Table 6 when ``None``).
+    stretch
+        Take ``flexor_stretch_mm`` and ``extensor_stretch_mm`` as two more inputs.
 
     Examples
     --------
@@ -194,16 +251,37 @@ class KinematicPrior:
     >>> _, f, e = tendon_commands_from_total(60.0)
     >>> round(float(KinematicPrior("theta_total_deg")(f, e)), 3)
     60.0
+    >>> p = KinematicPrior("theta_total_deg", stretch=True)
+    >>> p.inputs
+    ('flexor_mm', 'extensor_mm', 'flexor_stretch_mm', 'extensor_stretch_mm')
+    >>> round(float(p(f + 0.2, e - 0.1, 0.2, 0.1)), 3)  # both tendons 0.1-0.2 mm longer
+    60.0
     """
 
-    def __init__(self, target: str, finger: FingerConfig | None = None) -> None:
+    def __init__(
+        self, target: str, finger: FingerConfig | None = None, stretch: bool = False
+    ) -> None:
         if target != "theta_total_deg" and target not in _JOINT_COLUMN:
             raise ValueError(f"kinematic prior: {target!r} is not an angle target")
         self.target = target
         self.finger = finger
+        self.stretch = stretch
+        self.kind = "kinematics_stretch" if stretch else "kinematics"
+        self.inputs: tuple[str, ...] = ("flexor_mm", "extensor_mm") + (
+            ("flexor_stretch_mm", "extensor_stretch_mm") if stretch else ()
+        )
         self._tables = kinematic_inverse_tables(finger)
 
-    def __call__(self, flexor_mm: ArrayLike, extensor_mm: ArrayLike) -> FloatArray:
+    def __call__(
+        self,
+        flexor_mm: ArrayLike,
+        extensor_mm: ArrayLike,
+        flexor_stretch_mm: ArrayLike = 0.0,
+        extensor_stretch_mm: ArrayLike = 0.0,
+    ) -> FloatArray:
+        if self.stretch:
+            flexor_mm = np.subtract(flexor_mm, flexor_stretch_mm)
+            extensor_mm = np.add(extensor_mm, extensor_stretch_mm)
         total = total_from_tendons_deg(flexor_mm, extensor_mm, tables=self._tables)
         if self.target == "theta_total_deg":
             return total
@@ -216,4 +294,4 @@ def make_prior(kind: str, target: str, finger: FingerConfig | None = None) -> Ki
         raise ValueError(f"prior: {kind!r} is not one of {PRIOR_KINDS}")
     if kind == "none" or (target != "theta_total_deg" and target not in _JOINT_COLUMN):
         return None
-    return KinematicPrior(target, finger)
+    return KinematicPrior(target, finger, stretch=kind == "kinematics_stretch")

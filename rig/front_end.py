@@ -3,9 +3,10 @@
 Motor ticks and photodiode ADC counts arrive as the rig reports them; the features are made by
 the functions the align stage uses (:mod:`rig.features`: ``tendon_mm_from_ticks``,
 ``photodiode_v_from_counts``, ``i0_from_rest_counts``, ``intensity_ratio_from_counts``,
-``DirectionTracker``), so a model sees the same numbers on the rig as in training. The front
-end holds the rest ticks and I0, which only an explicit :meth:`StreamingFrontEnd.rezero` at the
-rest pose sets, and the loading/unloading direction. Numpy only; updates never raise.
+``DirectionTracker``, ``tendon_stretch_mm_from_loads``), so a model sees the same numbers on the
+rig as in training. The front end holds the rest ticks, rest loads and I0, which only an
+explicit :meth:`StreamingFrontEnd.rezero` at the rest pose sets, and the loading/unloading
+direction. Numpy only; updates never raise.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from numpy.typing import ArrayLike
 
-from rig.config import BoardConfig, MotorConfig, from_dict
+from rig.config import BoardConfig, MotorConfig, default_rig, from_dict
 from rig.features import (
     DIRECTION_DEADBAND_MM,
     DirectionTracker,
@@ -23,6 +24,7 @@ from rig.features import (
     intensity_ratio_from_counts,
     photodiode_v_from_counts,
     tendon_mm_from_ticks,
+    tendon_stretch_mm_from_loads,
 )
 
 if TYPE_CHECKING:
@@ -69,12 +71,18 @@ class StreamingFrontEnd:
         motor: MotorConfig | None = None,
         board: BoardConfig | None = None,
         direction_deadband_mm: float = DIRECTION_DEADBAND_MM,
+        tendon_compliance_mm_per_n: float | None = None,
     ) -> None:
         self.motor = motor
         self.board = board
         self.tracker = DirectionTracker(direction_deadband_mm)
+        if tendon_compliance_mm_per_n is None:  # the prototype's fibre (configs/rig/common.yaml)
+            tendon_compliance_mm_per_n = default_rig().finger.tendon_compliance_mm_per_n
+        self.compliance_mm_per_n = float(tendon_compliance_mm_per_n)
         self.rest_ticks: tuple[float, float] | None = None
         self.i0_counts: float | None = None
+        #: Present loads at the rest pose (NaN until a rezero gives them): the stretch's zero.
+        self.rest_loads: tuple[float, float] = (math.nan, math.nan)
         self._flexor_mm = self._extensor_mm = math.nan
         self._counts = math.nan
         self._flexor_load = self._extensor_load = math.nan
@@ -87,7 +95,12 @@ class StreamingFrontEnd:
         fe = artifact.meta.get("front_end", {})
         motor = from_dict(MotorConfig, fe["motor"], "front_end.motor") if "motor" in fe else None
         board = from_dict(BoardConfig, fe["board"], "front_end.board") if "board" in fe else None
-        return cls(motor, board, fe.get("direction_deadband_mm", DIRECTION_DEADBAND_MM))
+        return cls(
+            motor,
+            board,
+            fe.get("direction_deadband_mm", DIRECTION_DEADBAND_MM),
+            fe.get("tendon_compliance_mm_per_n"),
+        )
 
     @property
     def zeroed(self) -> bool:
@@ -101,6 +114,7 @@ class StreamingFrontEnd:
         rest_counts: ArrayLike | None = None,
         *,
         i0_counts: float | None = None,
+        rest_loads: tuple[float, float] | None = None,
     ) -> float:
         """Call at the rest pose: hold these ticks as zero travel and take I0; returns I0.
 
@@ -113,6 +127,9 @@ class StreamingFrontEnd:
             the align stage's rule).
         i0_counts
             Or I0 itself (e.g. the session's recorded value).
+        rest_loads
+            The motors' present loads at the rest pose (:func:`rest_loads_from_samples` of the
+            rest samples, the align stage's rule); without them the stretch features are NaN.
 
         Raises
         ------
@@ -129,6 +146,8 @@ class StreamingFrontEnd:
         if not all(math.isfinite(t) for t in rest):
             raise ValueError(f"rezero: rest ticks must be finite, got {rest}")
         self.rest_ticks, self.i0_counts = rest, i0
+        loads = (math.nan, math.nan) if rest_loads is None else rest_loads
+        self.rest_loads = (_num(loads[0]), _num(loads[1]))
         self.tracker.reset()
         self._flexor_mm = self._extensor_mm = math.nan
         self._counts = math.nan
@@ -180,6 +199,10 @@ class StreamingFrontEnd:
         if self._t_motor is None or self._t_photo is None:
             raise NotZeroedError("no motor or photodiode sample since the last rezero()")
         assert self.i0_counts is not None
+        stretch_f, stretch_e = tendon_stretch_mm_from_loads(
+            self._flexor_load, self._extensor_load, self.rest_loads,
+            self.compliance_mm_per_n, self.motor,
+        )  # fmt: skip
         newest = max(self._t_motor, self._t_photo)
         now = newest if now_s is None else _num(now_s)
         return {
@@ -190,5 +213,7 @@ class StreamingFrontEnd:
             "direction": float(self.tracker.direction),
             "flexor_load": self._flexor_load,
             "extensor_load": self._extensor_load,
+            "flexor_stretch_mm": float(stretch_f),
+            "extensor_stretch_mm": float(stretch_e),
             "age_s": now - min(self._t_motor, self._t_photo),
         }

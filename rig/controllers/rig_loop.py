@@ -19,6 +19,7 @@ import numpy as np
 from rig.config import RigConfig
 from rig.controllers.safety import CommandLimits, InputWatchdog
 from rig.estimator import Estimate, LiveEstimator
+from rig.features import rest_loads_from_samples
 from rig.front_end import StreamingFrontEnd
 from rig.interfaces import Rig
 from rig.kinematics import tendon_commands_from_total, ticks_from_mm
@@ -78,7 +79,11 @@ class EstimatorLoop:
         if self.estimators:
             self.front_end = next(iter(self.estimators.values())).front_end
         else:
-            self.front_end = StreamingFrontEnd(self.rig_cfg.motor, self.rig_cfg.board)
+            self.front_end = StreamingFrontEnd(
+                self.rig_cfg.motor,
+                self.rig_cfg.board,
+                tendon_compliance_mm_per_n=self.rig_cfg.finger.tendon_compliance_mm_per_n,
+            )
         for est in self.estimators.values():
             est.front_end = self.front_end
         lo, hi = self.rig_cfg.motor.safe_travel_mm
@@ -119,15 +124,21 @@ class EstimatorLoop:
             device.start()
         self.t0_ns = self.rig.clock.now_ns()
         counts: list[int] = []
+        loads: list[tuple[float, float]] = []
         while self.now_s() < rest_s:
             self.tick()
             self.rig.motors.write_goal(0, 0)
             samples = self.rig.board.read()
             if self.now_s() > 0.5 * rest_s:  # the first half may still carry the move to rest
                 counts.extend(s.photodiode_counts for s in samples)
+                st = self.rig.motors.read_state()
+                loads.append((st.flexor_load, st.extensor_load))
             self._collect_truth()
         state = self.rig.motors.read_state()
-        return self.front_end.rezero(state.flexor_ticks, state.extensor_ticks, counts)
+        rest_loads = rest_loads_from_samples(*zip(*loads, strict=True)) if loads else None
+        return self.front_end.rezero(
+            state.flexor_ticks, state.extensor_ticks, counts, rest_loads=rest_loads
+        )
 
     def arm_watchdog(self) -> InputWatchdog:
         """A fresh watchdog, from now on: moves before control starts (the approach to a

@@ -16,6 +16,7 @@ from pipeline.config import compose, validate_config
 from pipeline.dataset import COLUMNS, TRUTH_COLUMNS, read_processed
 from pipeline.recording import read_recording
 from rig import features
+from rig.config import default_rig
 from tests.pipeline.twin_session import SESSION, overrides, twin_session
 
 pytestmark = pytest.mark.slow  # one real twin capture (~10 s), shared with test_extract
@@ -104,6 +105,15 @@ def test_features_follow_the_physics(rows, rec, session) -> None:
     closed = rows["true_theta_total_deg"] > 90
     assert np.isfinite(rows[["flexor_load", "extensor_load"]].to_numpy()).all()
     assert rows["flexor_load"][closed].mean() > rows["flexor_load"][rest.index].mean()
+    # The tendon stretch is the load change since the rest phase (rig.features), zero there.
+    stretch = features.tendon_stretch_mm_from_loads(
+        rows["flexor_load"], rows["extensor_load"], tuple(session["align"]["rest_loads"]),
+        default_rig().finger.tendon_compliance_mm_per_n,
+    )  # fmt: skip
+    np.testing.assert_allclose(rows["flexor_stretch_mm"], stretch[0], atol=1e-12)
+    np.testing.assert_allclose(rows["extensor_stretch_mm"], stretch[1], atol=1e-12)
+    assert abs(float(np.median(rows["flexor_stretch_mm"][rest.index]))) < 0.05
+    assert rows["flexor_stretch_mm"][closed].mean() > 0.2
 
 
 def test_report_files(session) -> None:

@@ -162,22 +162,35 @@ def test_two_job_local_sweep_writes_one_run_per_job(twin_processed, tmp_path):
         assert rec["hidden_units"] == h
 
 
+@pytest.mark.parametrize("kind", ["kinematics", "kinematics_stretch"])
 def test_kinematic_prior_is_learned_on_and_the_live_estimator_adds_it_back(
-    twin_processed, tmp_path
+    twin_processed, tmp_path, kind
 ):
     from pipeline import export
+    from pipeline.session_shift import CORRECTION_WEIGHTS
     from rig.estimator import LiveEstimator
     from rig.features import KinematicPrior
 
-    cfg = _cfg(twin_processed, tmp_path, "run=p", "model.prior=kinematics")
+    feats = "flexor_mm,extensor_mm,intensity_ratio,direction,flexor_stretch_mm,extensor_stretch_mm"
+    cfg = _cfg(
+        twin_processed, tmp_path, "run=p", f"model.prior={kind}", f"model.features=[{feats}]"
+    )
     train.run(cfg)
     fold = fold_dir(tmp_path / "p", "loso-twin-s2")
     pred = pd.read_parquet(fold / "predictions.parquet")
     params, rec = load_model(fold, "theta_total_deg")
-    assert rec["prior"] == "kinematics"
-    prior = KinematicPrior("theta_total_deg")(pred["flexor_mm"], pred["extensor_mm"])
+    assert rec["prior"] == kind
+    p = KinematicPrior("theta_total_deg", stretch=kind == "kinematics_stretch")
+    prior = p(*(pred[c] for c in p.inputs))
+    np.testing.assert_allclose(pred["prior_theta_total_deg"], prior, rtol=0, atol=1e-9)
+    if kind == "kinematics_stretch":  # the stretch moves the prior off the plain geometry
+        plain = KinematicPrior("theta_total_deg")(pred["flexor_mm"], pred["extensor_mm"])
+        assert np.abs(prior - plain).max() > 0.5
+    # On an unseen session the correction counts with the weight the other folds chose.
+    w = rec["correction_weight"]
+    assert w in CORRECTION_WEIGHTS
     net = mlp_predict_numpy(pred[rec["features"]].to_numpy(), params)
-    np.testing.assert_allclose(pred["pred_theta_total_deg"], prior + net, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(pred["pred_theta_total_deg"], prior + w * net, rtol=0, atol=1e-9)
     _, rec_f = load_model(fold, "force_n")
     assert rec_f["prior"] == "none"  # no geometry prior for a force
     # Exported, the rig's estimator adds the same prior: the random fold's numbers to 1e-9.
@@ -209,4 +222,8 @@ def test_kinematic_prior_is_learned_on_and_the_live_estimator_adds_it_back(
         dep["flexor_mm"].to_numpy(), dep["extensor_mm"].to_numpy(), ratio, **extra
     )
     assert rec_d["session_shift_std"] > 0
-    np.testing.assert_allclose(e.std, np.hypot(net_std, rec_d["session_shift_std"]), atol=1e-9)
+    w_d = rec_d["correction_weight"]
+    assert deploy_est.correction_weight == w_d
+    np.testing.assert_allclose(
+        e.std, np.hypot(w_d * net_std, rec_d["session_shift_std"]), atol=1e-9
+    )

@@ -7,7 +7,8 @@ reported (motor ticks with their read noise, board photodiode counts after the m
 the load cells) and labels the row with the twin's true joint angles plus a camera-label error
 model (~0.2 deg median per joint, a few frames without a label). The columns follow
 :mod:`pipeline.dataset` (``COLUMNS`` + ``TRUTH_COLUMNS``), plus ``flexor_load`` and
-``extensor_load`` (motor present load, 0.1 % of stall torque).
+``extensor_load`` (motor present load, 0.1 % of stall torque) and the tendon stretch from them
+(``flexor_stretch_mm``, ``extensor_stretch_mm``, zero at the rest phase's loads, as align).
 
 Examples
 --------
@@ -25,7 +26,13 @@ import pandas as pd
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
 from pipeline.protocols import build_timeline
-from rig.features import direction_from_flexor_mm, i0_from_rest_counts, tendon_mm_from_ticks
+from rig.features import (
+    direction_from_flexor_mm,
+    i0_from_rest_counts,
+    rest_loads_from_samples,
+    tendon_mm_from_ticks,
+    tendon_stretch_mm_from_loads,
+)
 from rig.sim import make_sim_rig
 
 #: Camera-label error of the marker pipeline per joint angle (1 sigma, deg): median |error|
@@ -112,6 +119,14 @@ def twin_session(
     i0 = i0_from_rest_counts(counts[rest])
     flexor_mm = tendon_mm_from_ticks(np.asarray(motor_f)[im], 0, rig_cfg.motor)
     extensor_mm = tendon_mm_from_ticks(np.asarray(motor_e)[im], 0, rig_cfg.motor)
+    m_rel_s = (motor_t - t0) * 1e-9
+    m_rest = (m_rel_s >= rest_end_s / 2) & (m_rel_s < rest_end_s)
+    load_f = np.asarray(load_f, dtype=np.float64)
+    load_e = np.asarray(load_e, dtype=np.float64)
+    stretch_f, stretch_e = tendon_stretch_mm_from_loads(
+        load_f[im], load_e[im], rest_loads_from_samples(load_f[m_rest], load_e[m_rest]),
+        rig_cfg.finger.tendon_compliance_mm_per_n, rig_cfg.motor,
+    )  # fmt: skip
     fx = np.asarray(board_fx)[ib]
     fz = np.asarray(board_fz)[ib]
 
@@ -147,8 +162,10 @@ def twin_session(
             "true_theta_mcp_deg": true["mcp"],
             "true_theta_total_deg": true["dip"] + true["pip"] + true["mcp"],
             "true_force_n": np.array([steps[i]["force_n"] for i in it]),
-            "flexor_load": np.asarray(load_f, dtype=np.float64)[im],
-            "extensor_load": np.asarray(load_e, dtype=np.float64)[im],
+            "flexor_load": load_f[im],
+            "extensor_load": load_e[im],
+            "flexor_stretch_mm": stretch_f,
+            "extensor_stretch_mm": stretch_e,
         }
     )
     return df

@@ -61,3 +61,56 @@ def test_front_end_passes_motor_loads_through_as_features() -> None:
     fe.update_motors(10, 20, t_s=0.02, flexor_load=153, extensor_load="bad")
     f = fe.features(0.02)
     assert f["flexor_load"] == 153.0 and np.isnan(f["extensor_load"])
+
+
+def test_stretch_is_the_load_change_times_the_compliance_and_the_front_end_agrees() -> None:
+    from rig.features import rest_loads_from_samples, tendon_stretch_mm_from_loads
+    from rig.front_end import StreamingFrontEnd
+    from rig.kinematics import load_units_from_tendon_n, tendon_n_from_load_units
+
+    rig = default_rig()
+    c = rig.finger.tendon_compliance_mm_per_n
+    # One load unit is 0.1 % of the stall torque on the pulley radius, both from the config.
+    unit_n = rig.motor.stall_torque_nmm / 1000.0 / rig.motor.pulley_radius_mm
+    assert float(tendon_n_from_load_units(1.0, rig.motor)) == pytest.approx(unit_n)
+    assert float(load_units_from_tendon_n(tendon_n_from_load_units(37.0))) == pytest.approx(37.0)
+    rest = rest_loads_from_samples([8, 9, 9, np.nan, 400], [-7, -7, -8])
+    assert rest == (9.0, -7.0)  # medians: a glitch and a missing read do not move them
+    f, e = tendon_stretch_mm_from_loads(np.array([9, 29]), np.array([-7, 3]), rest, c)
+    np.testing.assert_allclose(f, [0.0, c * 20 * unit_n])
+    np.testing.assert_allclose(e, [0.0, -c * 10 * unit_n])  # the extensor slackened
+    fe = StreamingFrontEnd(tendon_compliance_mm_per_n=c)
+    fe.rezero(0, 0, i0_counts=800.0)
+    fe.update_photodiode(700, t_s=0.0)
+    fe.update_motors(10, 20, t_s=0.0, flexor_load=29, extensor_load=3)
+    assert np.isnan(fe.features(0.0)["flexor_stretch_mm"])  # no rest loads given: NaN
+    fe.rezero(0, 0, i0_counts=800.0, rest_loads=rest)
+    fe.update_photodiode(700, t_s=0.0)
+    fe.update_motors(10, 20, t_s=0.0, flexor_load=29, extensor_load=3)
+    got = fe.features(0.0)
+    assert got["flexor_stretch_mm"] == pytest.approx(f[1])
+    assert got["extensor_stretch_mm"] == pytest.approx(e[1])
+
+
+def test_stretch_prior_removes_most_of_the_twins_stretch_error() -> None:
+    """On twin sessions the stretch-corrected geometry is nearer the truth than the travels'."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "pipeline"))
+    from twin_dataset import twin_session
+
+    from rig.features import KinematicPrior
+
+    plain, stretch = (
+        KinematicPrior("theta_total_deg"),
+        KinematicPrior("theta_total_deg", stretch=True),
+    )
+    err_plain, err_stretch = [], []
+    for seed in (3, 5):
+        df = twin_session(seed, "sweep")
+        truth = df["true_theta_total_deg"].to_numpy()
+        err_plain.append(plain(df["flexor_mm"], df["extensor_mm"]) - truth)
+        err_stretch.append(stretch(*(df[c] for c in stretch.inputs)) - truth)
+    rms = [float(np.sqrt(np.mean(np.concatenate(e) ** 2))) for e in (err_plain, err_stretch)]
+    assert rms[1] < 0.8 * rms[0], rms
