@@ -64,6 +64,10 @@ markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="image=f
 control: $(STAMP) ## Run a controller closed-loop on the rig/twin: ARGS="controller=computed_torque" (reports/control/<name>/)
 	$(PY) -m pipeline.control $(ARGS)
 
+.PHONY: study-unseen
+study-unseen: $(STAMP) ## How far a learned model gets below the geometry on unseen twin sessions (issue 6)
+	$(PY) studies/unseen_session_floor.py $(ARGS)
+
 .PHONY: bench
 bench: $(STAMP) ## Run every benchmark in benchmarks/ (ratios against named baselines)
 	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done

@@ -1,12 +1,25 @@
-"""The session-to-session error a network's own std does not know, estimated across LOSO folds.
+"""What a network learned that carries to an unseen session, and the error its std does not know.
 
-Used by :mod:`pipeline.train` after every fold is written; the live estimator adds the deploy
-fold's figure to its std (``model.json`` ``session_shift_std``).
+Both are estimated across the leave-one-session-out folds, each fold from the *other* folds'
+held-out sessions (never its own), and written into the run by :mod:`pipeline.train` after
+every fold is saved; the deploy fold takes them from all LOSO folds and the live estimator
+applies them (``model.json`` ``correction_weight`` and ``session_shift_std``):
+
+* **Correction weight** ``w`` (targets with a prior): the estimate is ``prior + w * network``
+  with ``w`` from :data:`CORRECTION_WEIGHTS` chosen on the other folds' errors against the
+  labels by the one-standard-error rule (:func:`choose_weight`). A correction learned on a
+  few sessions fits their geometry; on the calibrated twin it makes an unseen session worse
+  than the prior alone, and this is where that is seen.
+* **Session shift** ``s``: added in quadrature to the (weighted) network std, the smallest
+  ``s`` with which 95 % of the other folds' errors fall inside the 95 % interval (each fold
+  weighted alike). The MacKay std knows the noise and the weights, not that another session's
+  fibre and geometry differ.
+
+The random fold, tested on the sessions it trained on, is left alone. Needs two LOSO folds.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -15,40 +28,99 @@ import pandas as pd
 from pipeline.folds import Fold
 from pipeline.runs import DEPLOY_FOLD, fold_dir, read_json, write_json
 
+#: Weights of the learned correction tried for unseen sessions (1: as trained, 0: prior alone).
+CORRECTION_WEIGHTS = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: Two-sided 95 % normal quantile: the interval the shift is sized for.
+Z95 = 1.959963984540054
+
+
+def shrunk(p: pd.DataFrame, target: str, weight: float) -> tuple[np.ndarray, np.ndarray]:
+    """Prediction and network std of ``target`` with the correction scaled by ``weight``."""
+    pred = p[f"pred_{target}"].to_numpy(np.float64)
+    std = p[f"std_{target}"].to_numpy(np.float64)
+    col = f"prior_{target}"
+    if col not in p.columns:
+        return pred, std
+    prior = p[col].to_numpy(np.float64)
+    return prior + weight * (pred - prior), weight * std
+
+
+def choose_weight(preds: list[pd.DataFrame], target: str) -> float:
+    """The smallest weight of :data:`CORRECTION_WEIGHTS` whose mean squared error over ``preds``
+    is within one standard error (across them) of the best weight's: the one-standard-error
+    rule, so a correction must help clearly on sessions it never saw before it is used there
+    (1 without a prior or without labels). Each session counts alike, whatever its rows."""
+    if not preds or f"prior_{target}" not in preds[0].columns:
+        return 1.0
+    mse: dict[float, list[float]] = {}
+    for w in CORRECTION_WEIGHTS:
+        for p in preds:
+            e = shrunk(p, target, w)[0] - p[target].to_numpy(np.float64)
+            if np.isfinite(e).any():
+                mse.setdefault(w, []).append(float(np.nanmean(e * e)))
+    if not mse:
+        return 1.0
+    best = min(mse, key=lambda w: np.mean(mse[w]))
+    se = float(np.std(mse[best]) / np.sqrt(len(mse[best])))
+    return min(w for w in mse if np.mean(mse[w]) <= np.mean(mse[best]) + se)
+
+
+def shift_for_coverage(
+    preds: list[pd.DataFrame], target: str, weight: float, level: float = 0.95
+) -> float:
+    """Smallest ``s`` for which ``|e| <= Z95 * sqrt(std^2 + s^2)`` holds on ``level`` of the
+    rows of ``preds`` (each frame weighted ``1 / rows``), the correction scaled by ``weight``.
+
+    >>> p = pd.DataFrame({"y": [0.0, 0.0], "pred_y": [0.5, -3.0], "std_y": [0.5, 0.5]})
+    >>> shift_for_coverage([p], "y", 1.0, level=0.5)  # the first row is covered as it is
+    0.0
+    >>> round(shift_for_coverage([p], "y", 1.0, level=1.0), 3)  # 3 = 1.96 * sqrt(0.25 + s^2)
+    1.447
+    """
+    need, wts = [], []
+    for p in preds:
+        pred, std = shrunk(p, target, weight)
+        e = pred - p[target].to_numpy(np.float64)
+        ok = np.isfinite(e) & np.isfinite(std)
+        if ok.any():
+            need.append((e[ok] / Z95) ** 2 - std[ok] ** 2)
+            wts.append(np.full(int(ok.sum()), 1.0 / ok.sum()))
+    if not need:
+        return 0.0
+    s2, w = np.concatenate(need), np.concatenate(wts)
+    order = np.argsort(s2)
+    cum = np.cumsum(w[order]) / w.sum()
+    k = min(int(np.searchsorted(cum, level)), s2.size - 1)
+    return float(np.sqrt(max(0.0, s2[order][k])))
+
 
 def add_session_shift(run_dir: Path, folds: list[Fold], targets: list[str]) -> None:
-    """Widen unseen-session stds by the session-to-session error the network's own std misses.
+    """Shrink each LOSO fold's correction and widen its std, from the other LOSO folds.
 
-    The MacKay std knows the noise and the weights, not that another session's fibre and
-    geometry differ. For each leave-one-session-out fold ``k`` the excess squared error
-    ``mean(e^2 - std^2)`` of the *other* LOSO folds' held-out sessions estimates that shift
-    (never session ``k``'s own errors); its square root is added in quadrature to fold ``k``'s
-    stds and recorded as ``session_shift_std``. The deploy fold records the shift of all LOSO
-    folds (the live estimator adds it). The random fold, tested on the sessions it trained on,
-    is left alone. Needs at least two LOSO folds.
+    Fold ``k`` gets ``correction_weight`` and ``session_shift_std`` from the other folds (module
+    docstring), its predictions rewritten with them; the deploy fold records the figures of all
+    LOSO folds. Both land in the fold's ``<target>.json``.
     """
     loso = [f.name for f in folds if f.name.startswith("loso-")]
     if len(loso) < 2:
         return
     preds = {n: pd.read_parquet(fold_dir(run_dir, n) / "predictions.parquet") for n in loso}
-    shift: dict[str, dict[str, float]] = {n: {} for n in [*loso, DEPLOY_FOLD]}
+    figures: dict[str, dict[str, tuple[float, float]]] = {n: {} for n in [*loso, DEPLOY_FOLD]}
     for target in targets:
-        excess = {}
-        for n, p in preds.items():
-            e2 = (p[target] - p[f"pred_{target}"]) ** 2 - p[f"std_{target}"] ** 2
-            excess[n] = float(np.nanmean(e2)) if np.isfinite(e2).any() else 0.0
-        for n in loso:
-            others = [v for m, v in excess.items() if m != n]
-            shift[n][target] = math.sqrt(max(0.0, float(np.mean(others))))
-        shift[DEPLOY_FOLD][target] = math.sqrt(max(0.0, float(np.mean(list(excess.values())))))
-    for n, by_target in shift.items():
+        for n in [*loso, DEPLOY_FOLD]:
+            others = [p for m, p in preds.items() if m != n]
+            w = choose_weight(others, target)
+            figures[n][target] = (w, shift_for_coverage(others, target, w))
+    for n, by_target in figures.items():
         fdir = fold_dir(run_dir, n)
         if n in preds:
             p = preds[n]
-            for target, s in by_target.items():
-                p[f"std_{target}"] = np.sqrt(p[f"std_{target}"] ** 2 + s * s)
+            for target, (w, s) in by_target.items():
+                pred, std = shrunk(p, target, w)
+                p[f"pred_{target}"], p[f"std_{target}"] = pred, np.sqrt(std * std + s * s)
             p.to_parquet(fdir / "predictions.parquet", index=False)
-        for target, s in by_target.items():
+        for target, (w, s) in by_target.items():
             path = fdir / f"{target}.json"
             if path.is_file():
-                write_json(path, {**read_json(path), "session_shift_std": s})
+                record = {**read_json(path), "correction_weight": w, "session_shift_std": s}
+                write_json(path, record)

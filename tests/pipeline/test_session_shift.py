@@ -1,0 +1,51 @@
+"""The correction weight and the session shift, from the other held-out sessions only."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from pipeline.session_shift import Z95, choose_weight, shift_for_coverage, shrunk
+
+T = "theta_total_deg"
+
+
+def _fold(rng: np.random.Generator, n: int, net_error: float, bias: float) -> pd.DataFrame:
+    """Rows whose prior is off by ``bias`` and whose network correction is off by ``net_error``."""
+    y = rng.uniform(0, 120, n)
+    prior = y + bias + rng.normal(0, 0.5, n)
+    net = (y - prior) + rng.normal(0, net_error, n)  # the right correction plus its own error
+    return pd.DataFrame(
+        {T: y, f"prior_{T}": prior, f"pred_{T}": prior + net, f"std_{T}": np.full(n, 0.3)}
+    )
+
+
+def test_a_correction_that_does_not_carry_is_dropped_and_one_that_does_is_kept() -> None:
+    rng = np.random.default_rng(0)
+    # The network fixes a real offset almost exactly on every session: keep it whole.
+    good = [_fold(rng, 400, 0.2, bias) for bias in (3.0, -2.0, 4.0)]
+    assert choose_weight(good, T) == 1.0
+    # The network's correction is worse than the small error it corrects: the prior alone.
+    bad = [_fold(rng, 400, 6.0, bias) for bias in (0.5, -0.3, 0.2)]
+    assert choose_weight(bad, T) == 0.0
+    pred, std = shrunk(bad[0], T, 0.0)
+    np.testing.assert_array_equal(pred, bad[0][f"prior_{T}"])
+    assert (std == 0).all()
+    # No prior: nothing to shrink towards.
+    assert choose_weight([f.drop(columns=f"prior_{T}") for f in bad], T) == 1.0
+
+
+def test_the_shift_covers_95_percent_of_the_other_sessions_errors() -> None:
+    rng = np.random.default_rng(1)
+    folds = [_fold(rng, 2000, 3.0, 0.0) for _ in range(3)]
+    s = shift_for_coverage(folds, T, 1.0)
+    pooled = []
+    for f in folds:
+        pred, std = shrunk(f, T, 1.0)
+        pooled.append(np.abs(pred - f[T]) <= Z95 * np.hypot(std, s))
+    assert abs(float(np.mean(np.concatenate(pooled))) - 0.95) < 0.005
+    # Errors normal with sd ~3: the shift is about that sd, the network's 0.3 removed.
+    assert 2.7 < s < 3.3
+    # A fold already covered needs no shift.
+    calm = [_fold(rng, 500, 0.05, 0.0).assign(**{f"std_{T}": 5.0})]
+    assert shift_for_coverage(calm, T, 1.0) == 0.0
