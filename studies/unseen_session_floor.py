@@ -24,7 +24,7 @@ import pandas as pd
 from joblib import Parallel, delayed
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests" / "pipeline"))
+sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "pipeline")]
 
 from pipeline.brnn import BayesianRegularizedMLP  # noqa: E402
 from rig.features import KinematicPrior  # noqa: E402
@@ -52,7 +52,10 @@ def main() -> None:
     dfs = Parallel(n_jobs=2)(delayed(_session)(s) for s in range(1, args.sessions + 1))
     df = pd.concat(dfs, ignore_index=True)
     df = df[df["label_ok"]].reset_index(drop=True)
-    plain, stretch = KinematicPrior("theta_total_deg"), KinematicPrior("theta_total_deg", True)
+    plain, stretch = (
+        KinematicPrior("theta_total_deg"),
+        KinematicPrior("theta_total_deg", stretch=True),
+    )
     df["plain"] = plain(df["flexor_mm"], df["extensor_mm"])
     df["prior"] = stretch(*(df[c] for c in stretch.inputs))
     sess = df["session"].to_numpy()
