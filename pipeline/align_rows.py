@@ -191,16 +191,12 @@ def _rest_reference(
     window = _rest_window_ns(rec.phases, tail_fraction, max(float(tb[-1]), float(tm[-1])))
     counts = rec.board["photodiode_counts"].to_numpy(np.float64)[b_order]
     i0 = features.i0_from_rest_counts(counts[_in_window(tb, window)])
-    ticks = rec.motor_state[["flexor_ticks", "extensor_ticks"]].to_numpy(np.float64)[m_order]
-    at_rest = ticks[_in_window(tm, window)]
+    cols = ["flexor_ticks", "extensor_ticks", "flexor_load", "extensor_load"]
+    at_rest = rec.motor_state[cols].to_numpy(np.float64)[m_order][_in_window(tm, window)]
     if at_rest.size == 0:
         raise ValueError("no motor state in the rest phase")
-    rest = np.median(at_rest, axis=0)
-    in_rest = _in_window(tm, window)
-    loads = features.rest_loads_from_samples(
-        rec.motor_state["flexor_load"].to_numpy(np.float64)[m_order][in_rest],
-        rec.motor_state["extensor_load"].to_numpy(np.float64)[m_order][in_rest],
-    )
+    rest = np.median(at_rest[:, :2], axis=0)
+    loads = features.rest_loads_from_samples(at_rest[:, 2], at_rest[:, 3])
     return i0, (float(rest[0]), float(rest[1])), loads, window
 
 

@@ -24,7 +24,7 @@ from rig.config import (
     from_dict,
     validate,
 )
-from rig.features import PRIOR_KINDS, make_prior
+from rig.features import PRIOR_KINDS, prior_inputs
 from rig.sim.config import SimConfig
 
 __all__ = [
@@ -159,9 +159,7 @@ class ModelConfig:
     #: predicts the target minus the nominal tendon-kinematics estimate; angle targets only) or
     #: ``kinematics_stretch`` (the same on the travels less each tendon's stretch; the stretch
     #: features must then be inputs).
-    prior: str = field(
-        default="none", metadata={"choices": ("none", "kinematics", "kinematics_stretch")}
-    )
+    prior: str = field(default="none", metadata={"choices": PRIOR_KINDS})
     #: Per-target overrides of ``features``, ``hidden_units``, ``n_restarts``, ``epochs``,
     #: ``train_stride``, e.g. ``{force_n: {features: [...]}}``.
     per_target: dict[str, Any] = field(default_factory=dict)
@@ -192,8 +190,7 @@ class ModelConfig:
                     f"{path}.per_target.{target}.prior: {opts['prior']!r} is not one of "
                     f"{', '.join(PRIOR_KINDS)}"
                 )
-            prior = make_prior(opts["prior"], target) if target in DATASET_TARGETS else None
-            missing = [c for c in (prior.inputs if prior else ()) if c not in opts["features"]]
+            missing = [c for c in prior_inputs(opts["prior"], target) if c not in opts["features"]]
             if missing:
                 where = f"{path}.per_target.{target}" if target in self.per_target else path
                 raise ConfigError(

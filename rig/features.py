@@ -226,6 +226,20 @@ PRIOR_KINDS = ("none", "kinematics", "kinematics_stretch")
 _JOINT_COLUMN = {"theta_dip_deg": 0, "theta_pip_deg": 1, "theta_mcp_deg": 2}
 
 
+def prior_inputs(kind: str, target: str) -> tuple[str, ...]:
+    """The features the prior ``kind`` of ``target`` reads (empty: no prior applies).
+
+    >>> prior_inputs("kinematics_stretch", "theta_pip_deg")
+    ('flexor_mm', 'extensor_mm', 'flexor_stretch_mm', 'extensor_stretch_mm')
+    >>> prior_inputs("kinematics", "force_n")
+    ()
+    """
+    if kind == "none" or (target != "theta_total_deg" and target not in _JOINT_COLUMN):
+        return ()
+    stretch = ("flexor_stretch_mm", "extensor_stretch_mm") if kind == "kinematics_stretch" else ()
+    return ("flexor_mm", "extensor_mm", *stretch)
+
+
 class KinematicPrior:
     """The nominal tendon-kinematics estimate of an angle target, from the two tendon travels.
 
@@ -266,10 +280,7 @@ class KinematicPrior:
         self.target = target
         self.finger = finger
         self.stretch = stretch
-        self.kind = "kinematics_stretch" if stretch else "kinematics"
-        self.inputs: tuple[str, ...] = ("flexor_mm", "extensor_mm") + (
-            ("flexor_stretch_mm", "extensor_stretch_mm") if stretch else ()
-        )
+        self.inputs = prior_inputs("kinematics_stretch" if stretch else "kinematics", target)
         self._tables = kinematic_inverse_tables(finger)
 
     def __call__(
@@ -292,6 +303,6 @@ def make_prior(kind: str, target: str, finger: FingerConfig | None = None) -> Ki
     """The prior ``kind`` for ``target``, or None (``"none"``, or a target it does not cover)."""
     if kind not in PRIOR_KINDS:
         raise ValueError(f"prior: {kind!r} is not one of {PRIOR_KINDS}")
-    if kind == "none" or (target != "theta_total_deg" and target not in _JOINT_COLUMN):
+    if not prior_inputs(kind, target):
         return None
     return KinematicPrior(target, finger, stretch=kind == "kinematics_stretch")

@@ -36,6 +36,16 @@ def test_defaults_compose_and_validate() -> None:
             "protocol.phases.0.kind=sweep",
             r"protocol\.phases\[0\]: every session starts with a rest",
         ),
+        ("model.prior=kinematic", r"model\.prior: must be one of"),
+        (
+            "model.features=[flexor_mm,extensor_mm,direction]",
+            r"model\.features: prior 'kinematics_stretch' of theta_total_deg needs input "
+            r"'flexor_stretch_mm'",
+        ),
+        (
+            "model.per_target.force_n.prior=geometry",
+            r"model\.per_target\.force_n\.prior: 'geometry' is not one of",
+        ),
     ],
 )
 def test_bad_values_fail_naming_the_key(override: str, message: str) -> None:
