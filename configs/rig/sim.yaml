@@ -111,6 +111,9 @@ sim:
     blur_length_px: 7
     occlusion_probability: 0.01   # assumed: cable / hand in front of a marker, or glare
     exit_probability: 0.005       # assumed: the camera is bumped and the tip leaves the frame
+    # The Azure Kinect's MJPG is YCbCr 4:2:2 (Microsoft, Azure-Kinect-Sensor-SDK issue #1279):
+    # chroma at full vertical resolution. 4:2:0 halves it and biases the static markers' labels.
+    chroma_subsampling: "4:2:2"
 
   clocks:
     enabled: true

@@ -161,6 +161,9 @@ class SimCamera:
     occlusion_probability: float = field(metadata=_PROBABILITY)
     #: Per frame: the camera is bumped so the tip side of the finger leaves the frame.
     exit_probability: float = field(metadata=_PROBABILITY)
+    #: Chroma sampling of the MJPG frames: vertical subsampling (4:2:0) moves the centres of
+    #: colour markers up or down by up to ~0.15 px depending on where they fall on the 16 px grid.
+    chroma_subsampling: str = field(metadata={"choices": ("4:2:2", "4:2:0", "4:4:4")})
 
     def __validate__(self, path: str) -> None:
         for key in ("background_bgr", "link_bgr"):

@@ -2,11 +2,12 @@
 
 A baseline JPEG with a restart interval codes each interval independently (the DC predictors
 reset at every ``RSTn`` marker), and the blocks' DCT, quantisation and default Huffman codes
-depend on their own pixels only. With 4:2:0 sampling (16x16 MCUs) and a restart interval of
-``tile_px / 16`` MCUs, each interval is a ``tile_px x 16`` tile of the image. A frame whose pixels
-differ from a cached background only inside some tiles is then assembled from the background's
-cached intervals plus a small encode of the changed tiles: byte for byte the stream a full encode
-gives (tested). This makes the twin's camera fast; the decoded image is unchanged.
+depend on their own pixels only. With a restart interval of ``tile_px / mcu_w_px`` MCUs, each
+interval is a ``tile_px x mcu_h_px`` tile of the image (MCUs are 16 x 8 px at the Kinect's 4:2:2
+chroma sampling, 16 x 16 at 4:2:0, 8 x 8 at 4:4:4). A frame whose pixels differ from a cached
+background only inside some tiles is then assembled from the background's cached intervals plus a
+small encode of the changed tiles: byte for byte the stream a full encode gives (tested). This
+makes the twin's camera fast; the decoded image is unchanged.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ from typing import Any
 
 import numpy as np
 
-MCU_PX = 16
+#: MCU width and height (px) per chroma sampling: the luma block (8 px) times the chroma
+#: subsampling factor in each direction.
+MCU_PX = {"4:2:0": (16, 16), "4:2:2": (16, 8), "4:4:4": (8, 8)}
 _RST = [bytes([0xFF, 0xD0 + k]) for k in range(8)]
 _RST_RE = re.compile(b"\xff[\xd0-\xd7]")
 _EOI = b"\xff\xd9"
@@ -57,22 +60,40 @@ class TiledJpeg:
     quality
         JPEG quality, 1-100.
     width, height
-        Frame size; tiling needs ``width % tile_px == 0`` and ``height % 16 == 0``.
+        Frame size; tiling needs ``width % tile_px == 0`` and ``height % mcu_h_px == 0``.
     tile_px
-        Tile width in pixels, a multiple of 16.
+        Tile width in pixels, a multiple of the MCU width.
+    chroma_subsampling
+        ``"4:2:2"`` (the Azure Kinect's MJPG), ``"4:2:0"`` or ``"4:4:4"``.
     """
 
-    def __init__(self, cv2: Any, quality: int, width: int, height: int, tile_px: int = 160):
+    def __init__(
+        self,
+        cv2: Any,
+        quality: int,
+        width: int,
+        height: int,
+        tile_px: int = 160,
+        chroma_subsampling: str = "4:2:2",
+    ):
         self.cv2 = cv2
         self.tile_px = tile_px
         self.width, self.height = width, height
+        self.mcu_w_px, self.mcu_h_px = MCU_PX[chroma_subsampling]
         self.cols = width // tile_px
-        self.rows = height // MCU_PX
-        self.tiled = width % tile_px == 0 and height % MCU_PX == 0 and tile_px % MCU_PX == 0
+        self.rows = height // self.mcu_h_px
+        self.tiled = (
+            width % tile_px == 0 and height % self.mcu_h_px == 0 and tile_px % self.mcu_w_px == 0
+        )
+        sampling = {
+            "4:2:0": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420,
+            "4:2:2": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422,
+            "4:4:4": cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444,
+        }[chroma_subsampling]
         self.params = [cv2.IMWRITE_JPEG_QUALITY, int(quality)]
-        self.params += [cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420]
+        self.params += [cv2.IMWRITE_JPEG_SAMPLING_FACTOR, sampling]
         if self.tiled:
-            self.params += [cv2.IMWRITE_JPEG_RST_INTERVAL, tile_px // MCU_PX]
+            self.params += [cv2.IMWRITE_JPEG_RST_INTERVAL, tile_px // self.mcu_w_px]
 
     def encode(self, img: np.ndarray) -> bytes:
         """Encode a whole frame."""
@@ -92,8 +113,8 @@ class TiledJpeg:
         covering the pixel box ``[lo, hi]``, clipped to the frame; ``None`` if it is empty."""
         c0 = max(int(np.floor(lo_px[0] / self.tile_px)), 0)
         c1 = min(int(np.floor(hi_px[0] / self.tile_px)) + 1, self.cols)
-        r0 = max(int(np.floor(lo_px[1] / MCU_PX)), 0)
-        r1 = min(int(np.floor(hi_px[1] / MCU_PX)) + 1, self.rows)
+        r0 = max(int(np.floor(lo_px[1] / self.mcu_h_px)), 0)
+        r1 = min(int(np.floor(hi_px[1] / self.mcu_h_px)) + 1, self.rows)
         return (r0, r1, c0, c1) if r1 > r0 and c1 > c0 else None
 
     def splice(self, base: Encoded, patch: np.ndarray | None, box: tuple[int, ...] | None) -> bytes:

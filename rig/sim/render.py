@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rig.config import MARKERS
-from rig.sim.jpeg import MCU_PX, TiledJpeg
+from rig.sim.jpeg import TiledJpeg
 
 if TYPE_CHECKING:
     from rig.sim.world import World
@@ -56,7 +56,10 @@ class FrameRenderer:
         self.stats = {"rendered": 0, "cached": 0}
         self._build_bank()
         cam = world.cfg.camera
-        self.jpeg = TiledJpeg(cv2, cam.jpeg_quality, cam.width, cam.height)
+        self.jpeg = TiledJpeg(
+            cv2, cam.jpeg_quality, cam.width, cam.height,
+            chroma_subsampling=world.sim.camera.chroma_subsampling,
+        )  # fmt: skip
         self._bank_jpeg = [self.jpeg.split(img) for img in self._bank] if self.jpeg.tiled else []
 
     @property
@@ -101,8 +104,9 @@ class FrameRenderer:
             patch = None
             if box is not None:
                 r0, r1, c0, c1 = box
-                y0, x0 = r0 * MCU_PX, c0 * jpeg.tile_px
-                patch = self._bank[f["bank"]][y0 : r1 * MCU_PX, x0 : c1 * jpeg.tile_px].copy()
+                y0, x0 = r0 * jpeg.mcu_h_px, c0 * jpeg.tile_px
+                patch = self._bank[f["bank"]][y0 : r1 * jpeg.mcu_h_px, x0 : c1 * jpeg.tile_px]
+                patch = patch.copy()
                 self._draw(patch, f, np.array([x0, y0]))
             data = jpeg.splice(self._bank_jpeg[f["bank"]], patch, box)
         else:

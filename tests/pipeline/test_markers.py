@@ -23,7 +23,16 @@ from pipeline.markers import (
     marker_centroids_from_frame,
 )
 from rig.config import MARKERS, default_rig
+from rig.sim import make_sim_rig, run_sweep
 from tests.pipeline.synthetic_finger import random_postures, render_frame
+from tests.rig.sim.helpers import sim_config
+
+#: Twin camera events off: every frame shows all five markers, sharp.
+NO_EVENTS = {
+    "sim__camera__blur_probability": 0.0,
+    "sim__camera__occlusion_probability": 0.0,
+    "sim__camera__exit_probability": 0.0,
+}
 
 
 @pytest.fixture(scope="module")
@@ -322,3 +331,58 @@ def test_windowed_whole_search_matches_plain_detection(cfg, frames) -> None:
     boxes = _merge_boxes([[0, 0, 10, 10], [30, 30, 40, 40], [5, 5, 20, 20], [19, 0, 31, 31]])
     assert boxes == [[0, 0, 40, 40]]
     assert _merge_boxes([[0, 0, 10, 10], [10, 0, 20, 10]]) == [[0, 0, 10, 10], [10, 0, 20, 10]]
+
+
+# --------------------------------------------------------------------------------------------
+# Labels on the twin's own frames (real rendering, the twin's MJPG encoder, real decoding)
+
+
+@pytest.fixture(scope="module")
+def twin_sweep():
+    """The twin at rest and flexed, events off: frames, truth per frame and the camera."""
+    cfg = sim_config(3, sim__camera__noise_bank_size=2, **NO_EVENTS)
+    rig = make_sim_rig(cfg)
+    res = run_sweep(rig, [0.0, 60.0, 120.0], dwell_s=0.3, control_hz=50, read_camera=True)
+    truth = {r["frame_index"]: r for r in res.truth if r["source"] == "frame"}
+    return rig.camera, res.frames[::2], truth
+
+
+def _offsets_px(result: FrameResult, markers_px: dict) -> np.ndarray:
+    """``(5, 2)`` detected minus true marker position, full-resolution pixels."""
+    return np.array([np.subtract(result.centroids_px[m], markers_px[m]) for m in MARKERS])
+
+
+def test_twin_labels_of_the_fixed_metacarpal_are_unbiased(cfg, twin_sweep) -> None:
+    # The base joint never moves, so the base and MCP markers sit on the same pixels in every
+    # frame and session: whatever error the camera's JPEG makes there is a constant label bias
+    # (it was 0.13 px up for the MCP marker, +0.2 deg MCP / -0.13 deg PIP, with 4:2:0 chroma).
+    _, frames, truth = twin_sweep
+    offsets, bias = [], []
+    for frame in frames:
+        true = truth[frame.index]
+        res = detect_in_jpeg(frame.data, cfg)
+        assert res.label_ok, res.flags
+        offsets.append(_offsets_px(res, true["markers_px"]))
+        true_deg = [true[f"theta_{j}_deg"] for j in ("dip", "pip", "mcp", "total")]
+        bias.append(np.subtract(res.angles_deg, true_deg))
+    mean_px, mean_deg = np.mean(offsets, axis=0), np.mean(bias, axis=0)
+    assert len(frames) >= 10
+    assert np.all(np.abs(mean_px[:2, 1]) < 0.05), mean_px  # base, mcp: across the links
+    assert abs(mean_deg[2]) < 0.06 and abs(mean_deg[1]) < 0.08, mean_deg  # mcp, pip
+
+
+def test_twin_centroids_across_the_links_wherever_the_bench_puts_the_finger(
+    cfg, twin_sweep
+) -> None:
+    # The same scene moved down the image in sub-pixel and block-sized steps: the vertical error of
+    # the static markers (across the metacarpal, where it turns into angle error) stays small
+    # wherever the bench puts them (4:2:0 chroma gave 0.04-0.06 px rms, up to 0.15 px).
+    camera, _, _ = twin_sweep
+    scene = camera.last_scene
+    errors = []
+    for dy_px in np.arange(-8.0, 8.0, 0.5):
+        moved = dict(scene, px=scene["px"] + [0.0, dy_px])
+        res = detect_in_jpeg(camera.renderer.encode(moved), cfg)
+        errors.append(_offsets_px(res, dict(zip(MARKERS, moved["px"], strict=True)))[:, 1])
+    rms_px = np.sqrt(np.mean(np.square(errors), axis=0))
+    assert np.all(rms_px[:2] < 0.03), rms_px  # base, mcp

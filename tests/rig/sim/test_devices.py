@@ -177,6 +177,28 @@ def test_frames_decode_and_markers_sit_at_the_projected_truth() -> None:
     assert dev[0] < 1e5
 
 
+def _sampling_factors(jpeg: bytes) -> list[tuple[int, int]]:
+    """``(h, v)`` sampling factors of each component, from the baseline frame header (SOF0)."""
+    sof = jpeg.find(b"\xff\xc0")
+    n = jpeg[sof + 9]
+    return [(jpeg[sof + 11 + 3 * i] >> 4, jpeg[sof + 11 + 3 * i] & 15) for i in range(n)]
+
+
+@pytest.mark.parametrize("sampling", ["4:2:2", "4:2:0"])
+def test_frames_have_the_kinects_chroma_sampling(sampling: str) -> None:
+    # The Azure Kinect's MJPG is 4:2:2 (full vertical chroma resolution); 4:2:0 stays selectable.
+    cfg = sim_config(2, **FAST_CAMERA, **NO_EVENTS, sim__camera__chroma_subsampling=sampling)
+    assert load_rig_config("sim").sim.camera.chroma_subsampling == "4:2:2"
+    rig = started_rig(cfg, camera=True)
+    rig.motors.write_goal_mm(4.0, 6.0)
+    rig.clock.advance_s(0.2)
+    frame = rig.camera.read(timeout_s=0)
+    luma = {"4:2:2": (2, 1), "4:2:0": (2, 2)}[sampling]
+    assert _sampling_factors(frame.data) == [luma, (1, 1), (1, 1)]
+    renderer = rig.camera.renderer  # the spliced tiles are still a full encode, byte for byte
+    assert frame.data == renderer.jpeg.encode(renderer.render_full(rig.camera.last_scene))
+
+
 def test_occlusions_and_exits_hide_markers() -> None:
     over = {"sim__camera__occlusion_probability": 0.5, "sim__camera__exit_probability": 0.3}
     cfg = sim_config(5, **FAST_CAMERA, **over)
