@@ -68,6 +68,10 @@ control: $(STAMP) ## Run a controller closed-loop on the rig/twin: ARGS="control
 study-unseen: $(STAMP) ## How far a learned model gets below the geometry on unseen twin sessions (issue 6)
 	$(PY) studies/unseen_session_floor.py $(ARGS)
 
+.PHONY: study-replicates
+study-replicates: $(STAMP) ## The unseen-session protocol on 6 groups of 4 twin sessions: RMSE ratio and coverage (issue 6)
+	$(PY) studies/unseen_session_replicates.py $(ARGS)
+
 .PHONY: bench
 bench: $(STAMP) ## Run every benchmark in benchmarks/ (ratios against named baselines)
 	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done

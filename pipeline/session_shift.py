@@ -11,9 +11,13 @@ applies them (``model.json`` ``correction_weight`` and ``session_shift_std``):
   few sessions fits their geometry; on the calibrated twin it makes an unseen session worse
   than the prior alone, and this is where that is seen.
 * **Session shift** ``s``: added in quadrature to the (weighted) network std, the smallest
-  ``s`` with which 95 % of the other folds' errors fall inside the 95 % interval (each fold
-  weighted alike). The MacKay std knows the noise and the weights, not that another session's
-  fibre and geometry differ.
+  ``s`` with which the 95 % interval covers 95 % of *every* other fold's errors: the largest of
+  the other sessions' needs (:func:`shift_for_coverage`). The MacKay std knows the noise and
+  the weights, not that another session's fibre and geometry differ. Sessions are exchangeable
+  draws of the rig's variation, so a new session needs more than the largest of ``n`` seen
+  ones with probability ``1 / (n + 1)`` (a conformal bound at the session level). Sizing on the
+  pooled rows instead let calm sessions hide another's offset: over 24 twin sessions (``make
+  study-replicates``) it covered 0.86-0.89 of the joint angles' errors, this 0.90-0.92.
 
 The random fold, tested on the sessions it trained on, is left alone. Needs two LOSO folds.
 """
@@ -69,29 +73,29 @@ def shift_for_coverage(
     preds: list[pd.DataFrame], target: str, weight: float, level: float = 0.95
 ) -> float:
     """Smallest ``s`` for which ``|e| <= Z95 * sqrt(std^2 + s^2)`` holds on ``level`` of the
-    rows of ``preds`` (each frame weighted ``1 / rows``), the correction scaled by ``weight``.
+    rows of *each* of ``preds`` (the correction scaled by ``weight``): the largest of their own
+    needs, so the worst session seen sets the interval of the next.
 
     >>> p = pd.DataFrame({"y": [0.0, 0.0], "pred_y": [0.5, -3.0], "std_y": [0.5, 0.5]})
     >>> shift_for_coverage([p], "y", 1.0, level=0.5)  # the first row is covered as it is
     0.0
     >>> round(shift_for_coverage([p], "y", 1.0, level=1.0), 3)  # 3 = 1.96 * sqrt(0.25 + s^2)
     1.447
+    >>> q = p.assign(pred_y=[0.1, 0.2])  # a calm session does not shrink the other's need
+    >>> round(shift_for_coverage([p, q], "y", 1.0, level=1.0), 3)
+    1.447
     """
-    need, wts = [], []
+    needs = [0.0]
     for p in preds:
         pred, std = shrunk(p, target, weight)
         e = pred - p[target].to_numpy(np.float64)
         ok = np.isfinite(e) & np.isfinite(std)
         if ok.any():
-            need.append((e[ok] / Z95) ** 2 - std[ok] ** 2)
-            wts.append(np.full(int(ok.sum()), 1.0 / ok.sum()))
-    if not need:
-        return 0.0
-    s2, w = np.concatenate(need), np.concatenate(wts)
-    order = np.argsort(s2)
-    cum = np.cumsum(w[order]) / w.sum()
-    k = min(int(np.searchsorted(cum, level)), s2.size - 1)
-    return float(np.sqrt(max(0.0, s2[order][k])))
+            s2 = np.sort((e[ok] / Z95) ** 2 - std[ok] ** 2)
+            # The smallest s2 that covers `level` of the rows: no interpolation between rows.
+            k = min(int(np.ceil(level * s2.size)) - 1, s2.size - 1)
+            needs.append(float(s2[max(k, 0)]))
+    return float(np.sqrt(max(needs)))
 
 
 def add_session_shift(run_dir: Path, folds: list[Fold], targets: list[str]) -> None:

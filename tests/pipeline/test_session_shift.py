@@ -35,17 +35,22 @@ def test_a_correction_that_does_not_carry_is_dropped_and_one_that_does_is_kept()
     assert choose_weight([f.drop(columns=f"prior_{T}") for f in bad], T) == 1.0
 
 
-def test_the_shift_covers_95_percent_of_the_other_sessions_errors() -> None:
+def test_the_shift_covers_95_percent_of_every_other_sessions_errors() -> None:
     rng = np.random.default_rng(1)
-    folds = [_fold(rng, 2000, 3.0, 0.0) for _ in range(3)]
+    # Three sessions whose errors differ in spread: the widest sets the shift.
+    folds = [_fold(rng, 2000, sd, 0.0) for sd in (1.0, 2.0, 4.0)]
     s = shift_for_coverage(folds, T, 1.0)
-    pooled = []
+    covered = []
     for f in folds:
         pred, std = shrunk(f, T, 1.0)
-        pooled.append(np.abs(pred - f[T]) <= Z95 * np.hypot(std, s))
-    assert abs(float(np.mean(np.concatenate(pooled))) - 0.95) < 0.005
-    # Errors normal with sd ~3: the shift is about that sd, the network's 0.3 removed.
-    assert 2.7 < s < 3.3
+        covered.append(float(np.mean(np.abs(pred - f[T]) <= Z95 * np.hypot(std, s))))
+    assert min(covered) >= 0.95 and abs(covered[2] - 0.95) < 0.002
+    assert covered[0] > 0.999  # the calm sessions are over-covered, not the wild one under
+    # Errors normal with sd ~4 in the widest session: the shift is about that sd.
+    assert 3.7 < s < 4.3
+    # Pooling the rows instead would have let the calm sessions shrink the interval.
+    pooled_need = np.concatenate([((shrunk(f, T, 1.0)[0] - f[T]) / Z95) ** 2 for f in folds])
+    assert np.sqrt(np.quantile(pooled_need, 0.95)) < 0.8 * s
     # A fold already covered needs no shift.
     calm = [_fold(rng, 500, 0.05, 0.0).assign(**{f"std_{T}": 5.0})]
     assert shift_for_coverage(calm, T, 1.0) == 0.0

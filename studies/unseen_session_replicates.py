@@ -1,0 +1,128 @@
+"""Is the default data set's unseen-session figure typical? Replicates of it on the twin (issue 6).
+
+The issue's unseen-session protocol (train on three sessions, test on a fourth) is scored on the
+default data set's four sessions: four draws of the session-to-session variation, so its RMSE
+and its interval coverage are themselves noisy. This study repeats the whole protocol on
+``--groups`` further groups of four twin sessions (seeds 1-4, 5-8, ...; mixed protocol,
+processed rows straight from the twin's devices with the camera-label error model of
+``tests/pipeline/twin_dataset.py``, no rendering) through the real stages: ``pipeline.train``
+(fibercal's default model, leave-one-session-out, correction weight and session shift from the
+other folds) and ``pipeline.evaluate`` (the seed recipe on the same folds). Per group and pooled
+over all groups it prints the total-angle RMSE of fibercal and the seed recipe against truth and
+labels, their ratio (target <= 0.5), and the 95 % coverage of every target (target 0.90-0.98).
+
+    python studies/unseen_session_replicates.py --groups 6      # about 10 minutes on 2 cores
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from joblib import Parallel, delayed
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "pipeline")]
+
+from pipeline import evaluate, train  # noqa: E402
+from pipeline.config import compose  # noqa: E402
+
+TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg", "force_n")
+
+
+def _write_session(processed: Path, seed: int) -> None:
+    from twin_dataset import write_twin_sessions
+
+    write_twin_sessions(processed, seeds=[seed])
+
+
+def run_group(root: Path, seeds: list[int]) -> dict:
+    """Train and evaluate one group of sessions leave-one-session-out; the evaluation metrics."""
+    processed = root / "processed"
+    Parallel(n_jobs=2)(delayed(_write_session)(processed, s) for s in seeds)
+    cfg = compose([
+        f"paths.processed={processed}", f"paths.outputs={root / 'outputs'}",
+        f"paths.reports={root / 'reports'}", f"paths.models={root / 'models'}",
+        "split=loso", "run=replicate", "train.progress=false",
+        "evaluate.baselines=[seed]", "evaluate.seed_protocols=false", "evaluate.plots=false",
+        "evaluate.cache=false",
+    ])  # fmt: skip
+    train.run(cfg)
+    evaluate.run(cfg)
+    return json.loads((root / "reports" / "replicate" / "metrics.json").read_text())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--groups", type=int, default=6)
+    ap.add_argument(
+        "--workdir", type=Path, default=None,
+        help="keep every group's sessions, runs and reports here (default: a temporary folder)",
+    )  # fmt: skip
+    args = ap.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="fibercal-replicates-") as tmp:
+        work = args.workdir or Path(tmp)
+        for g in range(args.groups):
+            seeds = list(range(4 * g + 1, 4 * g + 5))
+            m = run_group(work / f"group{g}", seeds)
+            rows.append((seeds, m))
+            _print_group(seeds, m)
+    _print_summary(rows)
+
+
+def _loso(m: dict, method: str, target: str, against: str) -> dict:
+    return m["methods"][method][target]["loso"][against]
+
+
+def _short(target: str) -> str:
+    return target.removeprefix("theta_").removesuffix("_deg")
+
+
+def _print_group(seeds: list[int], m: dict) -> None:
+    t = "theta_total_deg"
+    fib, seed = (_loso(m, k, t, "truth")["rmse"] for k in ("model", "seed"))
+    cover = "  ".join(
+        f"{_short(k)} {_loso(m, 'model', k, 'truth')['coverage_95']:.2f}" for k in TARGETS
+    )
+    print(
+        f"sessions {seeds[0]}-{seeds[-1]}: total vs truth fibercal {fib:.2f} seed {seed:.2f} "
+        f"ratio {fib / seed:.2f} | 95 % cover {cover}",
+        flush=True,
+    )
+
+
+def _print_summary(rows: list[tuple[list[int], dict]]) -> None:
+    t = "theta_total_deg"
+    for against in ("truth", "labels"):
+        ratios = [
+            _loso(m, "model", t, against)["rmse"] / _loso(m, "seed", t, against)["rmse"]
+            for _, m in rows
+        ]
+        # Pooled over groups: RMSE from the per-group mean squared errors, weighted by rows.
+        n = np.array([_loso(m, "model", t, against)["n"] for _, m in rows], dtype=float)
+        mse = {
+            k: np.array([_loso(m, k, t, against)["rmse"] ** 2 for _, m in rows])
+            for k in ("model", "seed")
+        }
+        fib, seed = (float(np.sqrt(np.sum(n * v) / n.sum())) for v in mse.values())
+        print(
+            f"pooled vs {against}: fibercal {fib:.2f} seed {seed:.2f} ratio {fib / seed:.2f}; "
+            f"per group ratio median {np.median(ratios):.2f}, "
+            f"range {min(ratios):.2f}-{max(ratios):.2f}"
+        )
+    for k in TARGETS:
+        n = np.array([_loso(m, "model", k, "truth")["n"] for _, m in rows], dtype=float)
+        c = np.array([_loso(m, "model", k, "truth")["coverage_95"] for _, m in rows])
+        print(
+            f"95 % coverage vs truth {k}: pooled {np.sum(n * c) / n.sum():.3f}, "
+            f"per group {c.min():.2f}-{c.max():.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
