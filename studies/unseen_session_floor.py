@@ -6,6 +6,8 @@ devices, no rendering: ``tests/pipeline/twin_dataset.py``) and scores, on the un
 1-4, the total angle against the truth of:
 
 * the nominal tendon kinematics and the same with the tendon stretch taken out (no learning);
+* where the stretch prior's error comes from (the twin's moment-arm and joint-stiffness spreads
+  switched off in turn), and whether any reading of a whole session predicts its scale error;
 * fibercal's correction network (its angle inputs, with and without the intensity ratio) on top
   of the stretch prior, trained on the other three of sessions 1-4 (the seed's protocol) or on
   sessions 5..N (a population of unseen geometries), at correction weights 0, 0.5 and 1.
@@ -28,16 +30,69 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "pipeline")]
 
 from pipeline.brnn import BayesianRegularizedMLP  # noqa: E402
 from rig.features import KinematicPrior  # noqa: E402
+from rig.kinematics import kinematic_inverse_tables  # noqa: E402
 
 TEST = (1, 2, 3, 4)
 ANGLE_INPUTS = ["flexor_mm", "extensor_mm", "direction", "flexor_load", "extensor_load",
                 "flexor_stretch_mm", "extensor_stretch_mm"]  # fmt: skip
 
 
-def _session(seed: int) -> pd.DataFrame:
+def _session(seed: int, overrides: tuple[str, ...] = ()) -> pd.DataFrame:
     from twin_dataset import twin_session
 
-    return twin_session(seed, "mixed")
+    return twin_session(seed, "mixed", overrides=list(overrides))
+
+
+#: Twin switches for "where does the prior's error come from" (the draws stay the same: each
+#: spread is a factor on a normal draw that is made whatever the factor).
+SWITCHES = {
+    "as calibrated": (),
+    "no moment-arm spread": ("rig.sim.finger.geometry_jitter_frac=0",),
+    "no joint-stiffness spread": ("rig.sim.finger.stiffness_jitter_frac=0",),
+    "neither": (
+        "rig.sim.finger.geometry_jitter_frac=0",
+        "rig.sim.finger.stiffness_jitter_frac=0",
+    ),
+}
+
+
+def _prior_error_sources(prior: KinematicPrior) -> None:
+    """The stretch prior's RMSE on sessions 1-4 with the session spreads switched off."""
+    print("where the stretch prior's error on sessions 1-4 comes from (vs truth, deg)")
+    for name, overrides in SWITCHES.items():
+        dfs = Parallel(n_jobs=2)(delayed(_session)(s, overrides) for s in TEST)
+        e = [prior(*(d[c] for c in prior.inputs)) - d["true_theta_total_deg"] for d in dfs]
+        print(f"  {name:46s} {_rms([np.asarray(x) for x in e]):.2f}")
+
+
+def _session_level_correlations(df: pd.DataFrame) -> None:
+    """Does any reading of a whole session predict its prior's scale error? (Pearson r.)"""
+    grid, flexor_tab, extensor_tab = kinematic_inverse_tables()
+    rows = []
+    for _, d in df.groupby("session"):
+        sweep = d["phase"].str.startswith("sweep").to_numpy()
+        rest = d["phase"].str.startswith("rest").to_numpy()
+        p, y = d["prior"].to_numpy(), d["true_theta_total_deg"].to_numpy()
+
+        def slope(x: str, z: str, d: pd.DataFrame = d, sweep: np.ndarray = sweep) -> float:
+            return float(np.polyfit(d[x].to_numpy()[sweep], d[z].to_numpy()[sweep], 1)[0])
+
+        # Each tendon's own total-angle estimate, stretch taken out: do they disagree?
+        tf = np.interp(d["flexor_mm"] - d["flexor_stretch_mm"], flexor_tab, grid)
+        te = np.interp(d["extensor_mm"] + d["extensor_stretch_mm"], extensor_tab, grid)
+        rows.append({
+            "scale error": float(np.sum(p * (y - p)) / np.sum(p * p)),
+            "intensity loss per prior deg": slope("prior", "intensity_ratio"),
+            "flexor load per mm": slope("flexor_mm", "flexor_load"),
+            "extensor load per mm": slope("extensor_mm", "extensor_load"),
+            "rest flexor load": float(d.loc[rest, "flexor_load"].mean()),
+            "flexor-extensor disagreement": float(np.mean((tf - te)[sweep])),
+        })  # fmt: skip
+    r = pd.DataFrame(rows)
+    sd = r["scale error"].std()
+    print(f"per-session scale error of the stretch prior over {len(r)} sessions: sd {sd:.3f}")
+    for col in r.columns[1:]:
+        print(f"  r with {col:40s} {r['scale error'].corr(r[col]):+.2f}")
 
 
 def _rms(e: list[np.ndarray]) -> float:
@@ -64,6 +119,8 @@ def main() -> None:
     print(f"unseen sessions {', '.join(test)}; total angle RMSE vs truth, deg")
     for name in ("plain", "prior"):
         print(f"  {name:46s} {_rms([(df[name] - truth)[sess == s] for s in test]):.2f}")
+    _prior_error_sources(stretch)
+    _session_level_correlations(df)
     pools = {
         "3 of sessions 1-4 (the seed's protocol)": None,
         f"sessions 5-{args.sessions} ({args.sessions - 4} geometries)": "population",
