@@ -17,7 +17,7 @@ applies them (``model.json`` ``correction_weight`` and ``session_shift_std``):
   draws of the rig's variation, so a new session needs more than the largest of ``n`` seen
   ones with probability ``1 / (n + 1)`` (a conformal bound at the session level). Sizing on the
   pooled rows instead let calm sessions hide another's offset: over 24 twin sessions (``make
-  study-replicates``) it covered 0.86-0.89 of the joint angles' errors, this 0.90-0.92.
+  study-replicates``) it covered 0.864-0.890 of the joint angles' errors, this 0.897-0.918.
 
 The random fold, tested on the sessions it trained on, is left alone. Needs two LOSO folds.
 """

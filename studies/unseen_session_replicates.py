@@ -11,7 +11,7 @@ other folds) and ``pipeline.evaluate`` (the seed recipe on the same folds). Per 
 over all groups it prints the total-angle RMSE of fibercal and the seed recipe against truth and
 labels, their ratio (target <= 0.5), and the 95 % coverage of every target (target 0.90-0.98).
 
-    python studies/unseen_session_replicates.py --groups 6      # about 10 minutes on 2 cores
+    python studies/unseen_session_replicates.py --groups 6      # about 5 minutes on 2 cores
 """
 
 from __future__ import annotations
