@@ -6,6 +6,7 @@ recorded without the camera, and exported with the real export stage.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -108,3 +109,34 @@ def test_watchdog_stops_the_loop_when_feedback_goes_invalid(models, rig_cfg):
     run = posture.run_closed_loop({**params, "feedforward_bias_deg": 200.0}, rig_cfg, 5)
     assert run.stopped_reason is not None and "watchdog" in run.stopped_reason
     assert "out of training range" in run.stopped_reason
+
+
+def test_watchdog_stops_the_loop_when_the_photodiode_goes_silent(models, rig_cfg):
+    # The board's serial line goes quiet mid-hold (cable pulled): the motors still answer, so
+    # the estimate would go on from a frozen intensity; the loop must stop on the stale input.
+    from rig.controllers.rig_loop import EstimatorLoop
+    from rig.estimator import LiveEstimator
+
+    est = LiveEstimator.load(str(models["theta_total_deg"]))
+    loop = EstimatorLoop(dataclasses.replace(rig_cfg, seed=CONTROL_SEED), {"total": est})
+    try:
+        loop.start(1.0)
+        loop.arm_watchdog()
+        t_silent, tripped = None, None
+        while (t := loop.tick()) < 3.0:
+            loop.command_total(40.0)
+            loop.feedback(t)
+            if (reason := loop.watchdog.check(t)) is not None:
+                tripped = (t, reason)
+                break
+            if t_silent is None and t >= 2.0:
+                loop.rig.board.stop()
+                t_silent = t
+        assert t_silent is not None and tripped is not None, "the watchdog never tripped"
+        t_trip, reason = tripped
+        # The estimator itself refuses the frozen intensity first (its input age limit).
+        assert reason.startswith("total: stale input"), reason
+        # Tripped within the stale timeout plus a control tick or two of the silence.
+        assert t_silent < t_trip <= t_silent + loop.stale_after_s + 2.5 / loop.rate_hz
+    finally:
+        loop.stop()
