@@ -83,7 +83,8 @@ def build_metrics(
         note["fit_s"] = round(note["fit_s"] + res["fit_s"], 2)
         note["fits"] += 1
         note["cached"] += int(bool(res.get("cached")))
-        note["features"] = list(task["features"])
+        # Per target: the angle and force models may read different inputs.
+        note.setdefault("features", {})[task["target"]] = list(task["features"])
         if "n_rows_" in res:
             note.setdefault("rows_used", {})[f"{fold.name}/{task['target']}"] = res["n_rows_"]
         if "alpha_" in res:
@@ -291,7 +292,9 @@ def render_markdown(m: dict[str, Any]) -> str:
             extra += f"; alpha chosen by CV: {sorted(set(note['alpha_chosen'].values()))}"
         if note.get("cached"):
             extra += f"; {note['cached']} of {note['fits']} fits read from the cache"
-        lines.append(f"- `{name}`: inputs {note['features']}, fit time {note['fit_s']} s{extra}")
+        lines.append(
+            f"- `{name}`: inputs {_inputs(note['features'])}, fit time {note['fit_s']} s{extra}"
+        )
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in m.get("figures", [])]
     return "\n".join(lines) + "\n"
 
@@ -307,3 +310,20 @@ def format_summary(m: dict[str, Any]) -> str:
     for key, c in m["checks"].items():
         lines.append(f"  {key}: {'met' if c['met'] else 'NOT met'}")
     return "\n".join(lines)
+
+
+def _inputs(by_target: dict[str, list[str]]) -> str:
+    """One input list when every target used it, else each target's.
+
+    >>> _inputs({"theta_total_deg": ["a", "b"], "force_n": ["a", "b"]})
+    "['a', 'b']"
+    >>> _inputs({"theta_total_deg": ["a"], "theta_dip_deg": ["a"], "force_n": ["a", "c"]})
+    "theta_total_deg, theta_dip_deg: ['a']; force_n: ['a', 'c']"
+    """
+    lists = {tuple(v) for v in by_target.values()}
+    if len(lists) == 1:
+        return str(list(next(iter(lists))))
+    groups: dict[tuple[str, ...], list[str]] = {}
+    for target, feats in by_target.items():
+        groups.setdefault(tuple(feats), []).append(target)
+    return "; ".join(f"{', '.join(ts)}: {list(f)}" for f, ts in groups.items())

@@ -53,6 +53,12 @@ def test_report_has_every_method_protocol_and_the_seed_figures(evaluated):
     assert "force_n" not in methods["kinematics"] and "force_n" not in methods["seed"]
     assert "force_n" in methods["gp"]
     assert max(on_disk["baseline_notes"]["gp"]["rows_used"].values()) == 120
+    # Each target's baseline inputs are recorded: the model's own for that target (here the
+    # force model keeps fibercal's per-target inputs, the loads included, the angle does not).
+    run_info = json.loads((root / "out" / "e" / "run.json").read_text())
+    used = on_disk["baseline_notes"]["linear"]["features"]
+    assert used == run_info["target_features"]
+    assert used["force_n"] != used["theta_total_deg"]
     sp = on_disk["seed_protocols"]
     assert set(sp) == {"one_session", "three_sessions", "unseen_session"}
     assert set(sp["one_session"]["per"]) == {"twin-s1", "twin-s2", "twin-s3"}
