@@ -7,11 +7,12 @@ and its interval coverage are themselves noisy. This study repeats the whole pro
 processed rows straight from the twin's devices with the camera-label error model of
 ``tests/pipeline/twin_dataset.py``, no rendering) through the real stages: ``pipeline.train``
 (fibercal's default model, leave-one-session-out, correction weight and session shift from the
-other folds) and ``pipeline.evaluate`` (the seed recipe on the same folds). Per group and pooled
-over all groups it prints the total-angle RMSE of fibercal and the seed recipe against truth and
-labels, their ratio (target <= 0.5), and the 95 % coverage of every target (target 0.90-0.98).
+other folds) and ``pipeline.evaluate`` (the seed recipe, linear least squares and the kinematics
+inverse on the same folds). Per group and pooled over all groups it prints the total-angle RMSE
+of fibercal and the seed recipe against truth and labels, their ratio (target <= 0.5), the 95 %
+coverage of every target (target 0.90-0.98), and every angle's pooled RMSE by method.
 
-    python studies/unseen_session_replicates.py --groups 6      # about 5 minutes on 2 cores
+    python studies/unseen_session_replicates.py --groups 6      # about 4 minutes on 2 cores
 """
 
 from __future__ import annotations
@@ -48,8 +49,8 @@ def run_group(root: Path, seeds: list[int]) -> dict:
         f"paths.processed={processed}", f"paths.outputs={root / 'outputs'}",
         f"paths.reports={root / 'reports'}", f"paths.models={root / 'models'}",
         "split=loso", "run=replicate", "train.progress=false",
-        "evaluate.baselines=[seed]", "evaluate.seed_protocols=false", "evaluate.plots=false",
-        "evaluate.cache=false",
+        "evaluate.baselines=[seed,linear,kinematics]", "evaluate.seed_protocols=false",
+        "evaluate.plots=false", "evaluate.cache=false",
     ])  # fmt: skip
     train.run(cfg)
     evaluate.run(cfg)
@@ -114,6 +115,15 @@ def _print_summary(rows: list[tuple[list[int], dict]]) -> None:
             f"pooled vs {against}: fibercal {fib:.2f} seed {seed:.2f} ratio {fib / seed:.2f}; "
             f"per group ratio median {np.median(ratios):.2f}, "
             f"range {min(ratios):.2f}-{max(ratios):.2f}"
+        )
+    for k in TARGETS[:-1]:
+        by_method = {}
+        for method in ("model", "linear", "kinematics"):
+            n = np.array([_loso(m, method, k, "truth")["n"] for _, m in rows], dtype=float)
+            mse = np.array([_loso(m, method, k, "truth")["rmse"] ** 2 for _, m in rows])
+            by_method[method] = float(np.sqrt(np.sum(n * mse) / n.sum()))
+        print(
+            f"{k} RMSE vs truth, pooled: " + "  ".join(f"{a} {v:.2f}" for a, v in by_method.items())
         )
     for k in TARGETS:
         n = np.array([_loso(m, "model", k, "truth")["n"] for _, m in rows], dtype=float)
