@@ -36,6 +36,7 @@ from rig.manifest import (
     MANIFEST,
     ArtifactError,
     canonical_json,
+    check_schema_version,
     sha256_bytes,
     sha256_file,
     verify_manifest,
@@ -198,12 +199,7 @@ def _read_model_json(folder: Path) -> dict[str, Any]:
         raise ArtifactError(f"{path}: not valid JSON ({exc})") from exc
     if not isinstance(meta, dict):
         raise ArtifactError(f"{path}: expected a JSON object")
-    version = meta.get("schema_version")
-    if version not in SUPPORTED_SCHEMA_VERSIONS:
-        raise ArtifactError(
-            f"{path}: unknown schema_version {version!r} (this fibercal reads "
-            f"{list(SUPPORTED_SCHEMA_VERSIONS)}); export the model again or update fibercal"
-        )
+    check_schema_version(path, meta.get("schema_version"), SUPPORTED_SCHEMA_VERSIONS)
     missing = [k for k in MODEL_KEYS if k not in meta]
     if missing:
         raise ArtifactError(f"{path}: missing keys {missing}")

@@ -81,6 +81,21 @@ def write_manifest(folder: str | os.PathLike[str]) -> Path:
     return path
 
 
+def check_schema_version(path: Path | str, version: Any, supported: tuple[int, ...]) -> None:
+    """Refuse an artifact file whose ``schema_version`` this fibercal cannot read.
+
+    Raises
+    ------
+    ArtifactError
+        Naming the file, the version found and the ones supported.
+    """
+    if version not in supported:
+        raise ArtifactError(
+            f"{path}: unknown schema_version {version!r} (this fibercal reads "
+            f"{list(supported)}); export the model again or update fibercal"
+        )
+
+
 def verify_manifest(folder: str | os.PathLike[str]) -> dict[str, Any]:
     """Check every file of ``folder`` against its manifest; return the manifest.
 
@@ -102,11 +117,7 @@ def verify_manifest(folder: str | os.PathLike[str]) -> dict[str, Any]:
     if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict):
         raise ArtifactError(f"{path}: has no 'files' table")
     version = manifest.get("schema_version")
-    if version not in SUPPORTED_MANIFEST_VERSIONS:
-        raise ArtifactError(
-            f"{path}: unknown schema_version {version!r} (this fibercal reads "
-            f"{list(SUPPORTED_MANIFEST_VERSIONS)}); export the model again or update fibercal"
-        )
+    check_schema_version(path, version, SUPPORTED_MANIFEST_VERSIONS)
     if raw != canonical_json(manifest):
         raise ArtifactError(f"{path}: bytes differ from its canonical form; it was edited")
     if manifest.get("digest") != _manifest_digest(version, manifest["files"]):

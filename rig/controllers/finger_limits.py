@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from rig.config import ConfigError, RigConfig
+from rig.config import ConfigError, JointRangesDeg, RigConfig
 from rig.controllers.safety import CommandLimits
 
 FloatArray = NDArray[np.float64]
@@ -34,17 +34,18 @@ def torque_limits(rig_cfg: RigConfig) -> list[CommandLimits]:
 
 def joint_limits_rad(rig_cfg: RigConfig) -> FloatArray:
     """Joint ranges ``(4, 2)`` in rad, ``q`` order: abduction, then the operating ranges."""
-    finger = rig_cfg.finger
-    if finger.abduction_deg is None:
-        raise ConfigError("rig.finger.abduction_deg: missing, the finger dynamics need it")
-    op = finger.operating_deg
-    return np.radians(np.array([finger.abduction_deg, op.mcp, op.pip, op.dip], dtype=np.float64))
+    return _q_ranges_rad(rig_cfg, rig_cfg.finger.operating_deg)
 
 
 def travel_limits_rad(rig_cfg: RigConfig) -> FloatArray:
     """Where a joint must never be ``(4, 2)`` in rad: abduction range, then the hard stops."""
+    return _q_ranges_rad(rig_cfg, rig_cfg.finger.hard_stops_deg)
+
+
+def _q_ranges_rad(rig_cfg: RigConfig, flexion_deg: JointRangesDeg) -> FloatArray:
+    """The abduction range, then ``flexion_deg``'s MCP, PIP and DIP ranges, in ``q`` order."""
     finger = rig_cfg.finger
     if finger.abduction_deg is None:
         raise ConfigError("rig.finger.abduction_deg: missing, the finger dynamics need it")
-    st = finger.hard_stops_deg
-    return np.radians(np.array([finger.abduction_deg, st.mcp, st.pip, st.dip], dtype=np.float64))
+    q = [finger.abduction_deg, flexion_deg.mcp, flexion_deg.pip, flexion_deg.dip]
+    return np.radians(np.array(q, dtype=np.float64))
