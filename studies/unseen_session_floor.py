@@ -56,11 +56,16 @@ SWITCHES = {
 }
 
 
-def _prior_error_sources(prior: KinematicPrior) -> None:
-    """The stretch prior's RMSE on sessions 1-4 with the session spreads switched off."""
+def _prior_error_sources(prior: KinematicPrior, calibrated: list[pd.DataFrame]) -> None:
+    """The stretch prior's RMSE on sessions 1-4 (``calibrated``, already made) and on the same
+    sessions made again with the session spreads switched off."""
     print("where the stretch prior's error on sessions 1-4 comes from (vs truth, deg)")
     for name, overrides in SWITCHES.items():
-        dfs = Parallel(n_jobs=2)(delayed(_session)(s, overrides) for s in TEST)
+        dfs = (
+            Parallel(n_jobs=2)(delayed(_session)(s, overrides) for s in TEST)
+            if overrides
+            else calibrated
+        )
         e = [prior(*(d[c] for c in prior.inputs)) - d["true_theta_total_deg"] for d in dfs]
         print(f"  {name:46s} {_rms([np.asarray(x) for x in e]):.2f}")
 
@@ -119,7 +124,7 @@ def main() -> None:
     print(f"unseen sessions {', '.join(test)}; total angle RMSE vs truth, deg")
     for name in ("plain", "prior"):
         print(f"  {name:46s} {_rms([(df[name] - truth)[sess == s] for s in test]):.2f}")
-    _prior_error_sources(stretch)
+    _prior_error_sources(stretch, [dfs[s - 1] for s in TEST])
     _session_level_correlations(df)
     pools = {
         "3 of sessions 1-4 (the seed's protocol)": None,

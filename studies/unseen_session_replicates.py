@@ -21,6 +21,7 @@ import argparse
 import json
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +98,21 @@ def _print_group(seeds: list[int], m: dict) -> None:
     )
 
 
+def _row_weighted(rows: list[tuple[list[int], dict]], method: str, target: str, against: str,
+                  value: Callable[[dict], float]) -> float:  # fmt: skip
+    """``value`` of each group's metrics, averaged over the groups weighted by their rows."""
+    recs = [_loso(m, method, target, against) for _, m in rows]
+    n = np.array([r["n"] for r in recs], dtype=float)
+    return float(np.sum(n * np.array([value(r) for r in recs])) / n.sum())
+
+
+def _pooled_rmse(
+    rows: list[tuple[list[int], dict]], method: str, target: str, against: str
+) -> float:
+    """RMSE over every group's rows, from the groups' mean squared errors."""
+    return float(np.sqrt(_row_weighted(rows, method, target, against, lambda r: r["rmse"] ** 2)))
+
+
 def _print_summary(rows: list[tuple[list[int], dict]]) -> None:
     t = "theta_total_deg"
     for against in ("truth", "labels"):
@@ -104,33 +120,24 @@ def _print_summary(rows: list[tuple[list[int], dict]]) -> None:
             _loso(m, "model", t, against)["rmse"] / _loso(m, "seed", t, against)["rmse"]
             for _, m in rows
         ]
-        # Pooled over groups: RMSE from the per-group mean squared errors, weighted by rows.
-        n = np.array([_loso(m, "model", t, against)["n"] for _, m in rows], dtype=float)
-        mse = {
-            k: np.array([_loso(m, k, t, against)["rmse"] ** 2 for _, m in rows])
-            for k in ("model", "seed")
-        }
-        fib, seed = (float(np.sqrt(np.sum(n * v) / n.sum())) for v in mse.values())
+        fib, seed = (_pooled_rmse(rows, k, t, against) for k in ("model", "seed"))
         print(
             f"pooled vs {against}: fibercal {fib:.2f} seed {seed:.2f} ratio {fib / seed:.2f}; "
             f"per group ratio median {np.median(ratios):.2f}, "
             f"range {min(ratios):.2f}-{max(ratios):.2f}"
         )
     for k in TARGETS[:-1]:
-        by_method = {}
-        for method in ("model", "linear", "kinematics"):
-            n = np.array([_loso(m, method, k, "truth")["n"] for _, m in rows], dtype=float)
-            mse = np.array([_loso(m, method, k, "truth")["rmse"] ** 2 for _, m in rows])
-            by_method[method] = float(np.sqrt(np.sum(n * mse) / n.sum()))
+        by_method = {
+            a: _pooled_rmse(rows, a, k, "truth") for a in ("model", "linear", "kinematics")
+        }
         print(
             f"{k} RMSE vs truth, pooled: " + "  ".join(f"{a} {v:.2f}" for a, v in by_method.items())
         )
     for k in TARGETS:
-        n = np.array([_loso(m, "model", k, "truth")["n"] for _, m in rows], dtype=float)
-        c = np.array([_loso(m, "model", k, "truth")["coverage_95"] for _, m in rows])
+        pooled = _row_weighted(rows, "model", k, "truth", lambda r: r["coverage_95"])
+        c = [_loso(m, "model", k, "truth")["coverage_95"] for _, m in rows]
         print(
-            f"95 % coverage vs truth {k}: pooled {np.sum(n * c) / n.sum():.3f}, "
-            f"per group {c.min():.2f}-{c.max():.2f}"
+            f"95 % coverage vs truth {k}: pooled {pooled:.3f}, per group {min(c):.2f}-{max(c):.2f}"
         )
 
 
