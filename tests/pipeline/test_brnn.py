@@ -270,7 +270,11 @@ def test_numpy_params_reproduce_predictions(fitted):
 def test_mean_only_path_equals_mean_with_std(fitted):
     model, _, _ = fitted
     x_test, _ = make_data(100, seed=27)
-    np.testing.assert_array_equal(model.predict(x_test), model.predict(x_test, True)[0])
+    # The two paths run different BLAS calls (the std path also forms the Jacobian), so their
+    # sums may round differently in the last bits: equal to well below any figure we report.
+    np.testing.assert_allclose(
+        model.predict(x_test), model.predict(x_test, True)[0], rtol=1e-12, atol=1e-12
+    )
 
 
 def test_n_threads_is_scoped_to_fit_and_predict():
