@@ -41,6 +41,16 @@ sim:
     noise_enabled: true
     position_noise_ticks: 1       # present position jitters by +-1 tick (XL430 encoder LSB)
     velocity_unit_rpm: 0.229      # XL430 e-manual: profile velocity unit 0.229 rev/min
+    # Present Load (XL430 e-manual: 0.1 % of max torque, estimated from the motor current, not a
+    # torque sensor). The thesis gives no figures; all assumed: gear friction a band of +-2 units
+    # (0.35 N of tendon) plus 10 % of the load, a current-sense zero of +-3 units per session and
+    # motor, 1.5 units of read noise. 1 unit = 0.175 N of tendon on the 8 mm pulley.
+    present_load:
+      enabled: true
+      deadband_units: 2.0
+      deadband_load_fraction: 0.10
+      offset_units: 3.0
+      noise_units: 1.5
 
   optics:
     enabled: true

@@ -52,6 +52,20 @@ class SimFriction:
 
 
 @dataclass
+class SimPresentLoad:
+    """Present load as the XL430 estimates it from current, in load units (0.1 % of stall)."""
+
+    enabled: bool = True
+    #: Gear friction band half-width: constant part and share of the load.
+    deadband_units: float = field(default=0.0, metadata=_nonneg())
+    deadband_load_fraction: float = field(default=0.0, metadata=_FRACTION)
+    #: Current-sense zero offset drawn per session and motor (1 sigma).
+    offset_units: float = field(default=0.0, metadata=_nonneg())
+    #: Read noise (1 sigma).
+    noise_units: float = field(default=0.0, metadata=_nonneg())
+
+
+@dataclass
 class SimMotors:
     """XL430 position-mode behaviour the config of the motors does not already give."""
 
@@ -64,6 +78,8 @@ class SimMotors:
     position_noise_ticks: int = field(metadata=_nonneg())
     #: Unit of the profile velocity register, rev/min per unit.
     velocity_unit_rpm: float = field(metadata=_positive())
+    #: Present load from current (:mod:`rig.sim.present_load`); off: the exact load, rounded.
+    present_load: SimPresentLoad = field(default_factory=lambda: SimPresentLoad())
 
 
 @dataclass

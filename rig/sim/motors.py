@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rig.interfaces import MotorCommand, MotorState
-from rig.kinematics import load_units_from_tendon_n, mm_from_ticks, ticks_from_mm
+from rig.kinematics import mm_from_ticks, ticks_from_mm
 
 if TYPE_CHECKING:
     from rig.sim.world import World
@@ -93,22 +93,21 @@ class SimMotorBus:
         )
 
     def read_state(self) -> MotorState:
-        """One sync read: positions with +-1 tick noise, load from the motor-side tension."""
+        """One sync read: positions with +-1 tick noise, load as the XL430 estimates it."""
         w = self._world
         w.advance_to_now()
         now = w.clock.now_ns()
         sent = w.motor_latency.receive_ns(now) - now
         t_dev = max(now - sent, w.t0_ns)
         noise = w.motor_read_noise()
-        st = w.state
         return MotorState(
             device_time_ms=w.motor_clock.read(t_dev),
             host_time_ns=now,
             flexor_ticks=w.flexor.present_ticks - w.flexor.rest_ticks + noise[0],
             extensor_ticks=w.extensor.present_ticks - w.extensor.rest_ticks + noise[1],
             # Flexor pulls in its positive direction; the extensor holds back against it.
-            flexor_load=round(float(load_units_from_tendon_n(st.flexor_n, w.cfg.motor))),
-            extensor_load=-round(float(load_units_from_tendon_n(st.extensor_n, w.cfg.motor))),
+            flexor_load=w.flexor_load.read(w.rng["load"]),
+            extensor_load=-w.extensor_load.read(w.rng["load"]),
         )
 
     def travel_mm(self) -> tuple[float, float]:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from rig.config import JOINTS, RigConfig
-from rig.kinematics import mm_from_ticks
+from rig.kinematics import load_units_from_tendon_n, mm_from_ticks
 from rig.sim.board import MovingAverage
 from rig.sim.clocks import DeviceClock, SimClock, UsbLatency, draw_drift_ppm, draw_offset
 from rig.sim.config import SimConfig
@@ -24,10 +24,11 @@ from rig.sim.contact import StageAxis, contact_force_n, force_components_n
 from rig.sim.finger import FingerState, FingerStatics, SheathFriction
 from rig.sim.motors import MotorAxis
 from rig.sim.optics import Optics, photodiode_counts
+from rig.sim.present_load import PresentLoad, PresentLoadParams
 
 _STREAMS = (
     "session", "clocks", "motors", "optics", "board", "loadcell", "camera",
-    "usb_board", "usb_motors", "usb_camera",
+    "usb_board", "usb_motors", "usb_camera", "load",
 )  # fmt: skip
 
 
@@ -125,6 +126,14 @@ class World:
         self.stage = StageAxis(cfg.stage.travel_mm, cfg.stage.max_speed_mm_s)
 
         self._mm_per_tick = float(mm_from_ticks(1, cfg.motor))
+        # Present load from current; the per-session current-sense zero is drawn on its own stream.
+        pl, rl = m.present_load, self.rng["load"]
+        params = PresentLoadParams(
+            pl.enabled, pl.deadband_units, pl.deadband_load_fraction, pl.offset_units,
+            pl.noise_units,
+        )  # fmt: skip
+        self.flexor_load = PresentLoad(params, pl.offset_units * float(rl.standard_normal()))
+        self.extensor_load = PresentLoad(params, pl.offset_units * float(rl.standard_normal()))
         # State.
         self.k_step = 0
         self.t_ns = self.t0_ns
@@ -181,6 +190,7 @@ class World:
         self.k_step += 1
         dt = self.dt_s
         t_ns = self.t0_ns + round(self.k_step * self.period_ns)
+        f_before, e_before = self.flexor.position_ticks, self.extensor.position_ticks
         self.flexor.step(dt)
         self.extensor.step(dt)
         self.stage.step(dt)
@@ -199,6 +209,16 @@ class World:
             self.state = self.statics.solve(xf, xe, self.state.theta_rad, gf, ge, tip)
             self._solve_key = key
         st = self.state
+        # Winding in (flexor forward, extensor backward) drives the gears' friction too.
+        motor = cfg.motor
+        self.flexor_load.update(
+            float(load_units_from_tendon_n(st.flexor_n, motor)),
+            int(np.sign(self.flexor.position_ticks - f_before)),
+        )
+        self.extensor_load.update(
+            float(load_units_from_tendon_n(st.extensor_n, motor)),
+            -int(np.sign(self.extensor.position_ticks - e_before)),
+        )
         stretch = st.flexor_stretch_mm + st.extensor_stretch_mm
         opt = self.optics.step(dt, st.theta_rad, stretch, force, self.stage.surface)
 
