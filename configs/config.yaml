@@ -21,6 +21,11 @@ sessions: [twin-s1, twin-s2, twin-s3, twin-s4]
 # The protocol those sessions record (configs/protocol/mixed.yaml: sweep, random postures and
 # presses in about a minute), whatever `protocol` a single `make capture` uses.
 sessions_protocol: mixed
+# Start each of those sessions with the session-calibration routine (protocol.calibrate): a rest
+# and one slow close and release, which `make calibrate` adapts the models to.
+sessions_calibrate: true
+# make calibrate: label the routine with the Kinect (camera) or with what physics fixes (none).
+labels: camera
 
 # Name of the training run: outputs/<run>/ (train) and reports/<run>/ (evaluate).
 run: ${model.name}-${split.kind}

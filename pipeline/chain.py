@@ -51,7 +51,11 @@ def main(argv: list[str] | None = None) -> int:
         state = "not built yet" if name in missing else "available"
         print(f"  stage {name:<9} -> {product:<42} {state}")
     timings: dict[str, float] = {}
-    capture_overrides = [f"protocol={cfg.sessions_protocol}", *overrides]
+    capture_overrides = [
+        f"protocol={cfg.sessions_protocol}",
+        f"protocol.calibrate={str(cfg.sessions_calibrate).lower()}",
+        *overrides,
+    ]
     steps = (
         ("capture", lambda: capture_default_sessions(cfg.sessions, capture_overrides)),
         # Two sessions at a time, one detector process each: each session's reading and writing

@@ -49,7 +49,7 @@ class RigSchema(RigConfig):
 class PhaseConfig:
     """One phase of a motion protocol; ``kind`` picks which fields matter."""
 
-    kind: str = field(metadata={"choices": ("rest", "sweep", "random", "press")})
+    kind: str = field(metadata={"choices": ("rest", "sweep", "random", "press", "calibrate")})
     #: Rest and random phases: how long; sweeps and presses derive theirs from the motion.
     duration_s: float = field(default=0.0, metadata={"ge": 0.0})
     #: Sweep: total-angle range, step and cycles; dwell at each step.
@@ -74,6 +74,11 @@ class ProtocolConfig:
 
     name: str
     phases: list[PhaseConfig]
+    #: Start the session with the session-calibration routine (a rest, then a slow close and
+    #: release, ``pipeline.calibrate``) before the protocol's own phases.
+    calibrate: bool = False
+    #: Length of that routine, rest included, s.
+    calibrate_s: float = field(default=16.0, metadata={"ge": 5.0, "le": 60.0})
 
     def __validate__(self, path: str) -> None:
         if not self.phases or self.phases[0].kind != "rest":
@@ -394,6 +399,10 @@ class Config:
     sessions: list[str] = field(default_factory=list)
     #: The protocol the default sessions record (``configs/protocol/<name>.yaml``).
     sessions_protocol: str = "mixed"
+    #: Whether the default sessions start with the session-calibration routine.
+    sessions_calibrate: bool = True
+    #: ``pipeline.calibrate``: the routine's labels, the Kinect's (``camera``) or ``none``.
+    labels: str = field(default="camera", metadata={"choices": ("camera", "none")})
     #: The controller ``make control`` runs (``controller=<name>``); none unless chosen.
     controller: ControllerConfig | None = None
     export: ExportConfig = field(default_factory=ExportConfig)

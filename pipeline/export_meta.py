@@ -145,6 +145,9 @@ def build_meta(
         # and session_shift_std in quadrature (pipeline.session_shift).
         "correction_weight": float(record.get("correction_weight", 1.0)),
         "session_shift_std": float(record.get("session_shift_std", 0.0)),
+        # How far sessions move this target, the prior of a session calibration
+        # (rig.session_calibration, pipeline.calibrate); None without a routine in training.
+        "session_calibration_prior": record.get("session_calibration"),
         "metrics": {
             "training": training_metrics,
             "evaluation": evaluation,

@@ -1,7 +1,7 @@
 """Motion protocols as data: a protocol config becomes a timeline of setpoints.
 
 A :class:`Timeline` holds piecewise-linear knots of the commanded total flexion and stage depth,
-and the phase segments (rest, sweep, random, press) they belong to. The capture loop asks it for
+and the phase segments (rest, calibrate, sweep, random, press) they belong to. The capture loop asks it for
 the setpoint at each tick, so pacing (real time on hardware, simulated time on the twin) stays in
 the loop and the protocol stays a pure function of the config and a seed.
 """
@@ -106,6 +106,36 @@ def _sweep(b: _Builder, phase: PhaseConfig) -> None:
             b.hold(phase.dwell_s)
 
 
+#: The routine's rest before it closes: the session's I0, rest ticks and rest loads.
+CALIBRATE_REST_S = 2.0
+#: Hold at the top and at the bottom of the routine's close and release.
+CALIBRATE_HOLD_S = 1.0
+
+
+def calibration_phases(total_s: float, total_deg: tuple[float, float]) -> list[PhaseConfig]:
+    """The session-calibration routine as phases: rest, then one slow close and release.
+
+    A slow ramp over the calibration range (not steps) covers every posture once in each
+    direction, so both branches of the sheath friction are seen in the shortest time.
+    """
+    ramp_s = max((total_s - CALIBRATE_REST_S - 2 * CALIBRATE_HOLD_S) / 2, 0.5)
+    return [
+        # The rest phase's move to the straight pose counts into its length.
+        PhaseConfig(kind="rest", duration_s=CALIBRATE_REST_S - 0.5, move_s=0.5),
+        PhaseConfig(
+            kind="calibrate", total_deg=list(total_deg), move_s=ramp_s, dwell_s=CALIBRATE_HOLD_S
+        ),
+    ]
+
+
+def _calibrate(b: _Builder, phase: PhaseConfig) -> None:
+    lo, hi = phase.total_deg
+    b.go(float(hi), 0.0, phase.move_s)
+    b.hold(phase.dwell_s)
+    b.go(float(lo), 0.0, phase.move_s)
+    b.hold(phase.dwell_s)
+
+
 def _random(
     b: _Builder, phase: PhaseConfig, finger: FingerConfig, rng: np.random.Generator
 ) -> None:
@@ -158,7 +188,11 @@ def build_timeline(protocol: ProtocolConfig, finger: FingerConfig, seed: int) ->
     rng = np.random.default_rng(seed)
     b = _Builder()
     segments: list[Segment] = []
-    for i, phase in enumerate(protocol.phases):
+    phases = list(protocol.phases)
+    if protocol.calibrate:
+        lo, hi = finger.total_angle_deg
+        phases = calibration_phases(protocol.calibrate_s, (lo, hi)) + phases
+    for i, phase in enumerate(phases):
         start = b.now
         if phase.kind == "rest":
             b.go(0.0, 0.0, phase.move_s)
@@ -167,6 +201,8 @@ def build_timeline(protocol: ProtocolConfig, finger: FingerConfig, seed: int) ->
             _sweep(b, phase)
         elif phase.kind == "random":
             _random(b, phase, finger, rng)
+        elif phase.kind == "calibrate":
+            _calibrate(b, phase)
         elif phase.kind == "press":
             for s in _press(b, phase, finger):
                 segments.append(Segment(i, s.kind, s.start_s, s.end_s, s.surface, s.frequency_hz))

@@ -31,6 +31,16 @@ import pandas as pd
 
 from pipeline.folds import Fold
 from pipeline.runs import DEPLOY_FOLD, fold_dir, read_json, write_json
+from rig.session_calibration import (
+    LABEL_MODES,
+    MIN_PRIOR_SD,
+    ROUTINE_PHASES,
+    SessionFit,
+    SessionPrior,
+    binned,
+    fit_session,
+    known_values,
+)
 
 #: Weights of the learned correction tried for unseen sessions (1: as trained, 0: prior alone).
 CORRECTION_WEIGHTS = (0.0, 0.25, 0.5, 0.75, 1.0)
@@ -110,11 +120,18 @@ def add_session_shift(run_dir: Path, folds: list[Fold], targets: list[str]) -> N
         return
     preds = {n: pd.read_parquet(fold_dir(run_dir, n) / "predictions.parquet") for n in loso}
     figures: dict[str, dict[str, tuple[float, float]]] = {n: {} for n in [*loso, DEPLOY_FOLD]}
+    calibration: dict[str, dict[str, SessionPrior]] = {n: {} for n in [*loso, DEPLOY_FOLD]}
     for target in targets:
         for n in [*loso, DEPLOY_FOLD]:
             others = [p for m, p in preds.items() if m != n]
             w = choose_weight(others, target)
             figures[n][target] = (w, shift_for_coverage(others, target, w))
+        w_all = figures[DEPLOY_FOLD][target][0]
+        priors = session_calibration_priors(
+            {n: (p, *shrunk(p, target, w_all)) for n, p in preds.items()}, target
+        )
+        for n, prior in (priors or {}).items():
+            calibration[DEPLOY_FOLD if n == "all" else n][target] = prior
     for n, by_target in figures.items():
         fdir = fold_dir(run_dir, n)
         if n in preds:
@@ -127,4 +144,107 @@ def add_session_shift(run_dir: Path, folds: list[Fold], targets: list[str]) -> N
             path = fdir / f"{target}.json"
             if path.is_file():
                 record = {**read_json(path), "correction_weight": w, "session_shift_std": s}
+                if target in calibration[n]:
+                    record["session_calibration"] = calibration[n][target].to_json()
                 write_json(path, record)
+
+
+# ------------------------------------------------------------------------------ calibration
+def _routine_mask(p: pd.DataFrame) -> np.ndarray:
+    return p["phase"].astype(str).isin(ROUTINE_PHASES).to_numpy()
+
+
+def _labels(p: pd.DataFrame, target: str) -> np.ndarray:
+    y = p[target].to_numpy(np.float64).copy()
+    if "label_ok" in p.columns:
+        y[~p["label_ok"].to_numpy(bool)] = np.nan
+    return y
+
+
+def _ols_line(pred: np.ndarray, y: np.ndarray, centre: float, width: float) -> tuple[float, ...]:
+    """Least-squares offset and gain change of ``y`` on ``pred`` over bins, and the bins' rms
+    residual about that line (NaN without two bins)."""
+    pb, rb = binned(pred, y, width)
+    if pb.size < 2:
+        return (np.nan, np.nan, np.nan)
+    x = np.column_stack([np.ones_like(pb), pb - centre])
+    coef, *_ = np.linalg.lstsq(x, rb, rcond=None)
+    resid = rb - x @ coef
+    return float(coef[0]), float(coef[1]), float(np.sqrt(np.mean(resid**2)))
+
+
+def session_calibration_priors(
+    preds: dict[str, tuple[pd.DataFrame, np.ndarray, np.ndarray]], target: str
+) -> dict[str, SessionPrior] | None:
+    """Each fold's :class:`SessionPrior` for ``target`` from the *other* folds, and ``"all"``.
+
+    ``preds`` maps a fold to its held-out rows with the deployed estimate and network std.
+    The prior's spread is the rms of the offsets and gain changes the camera routine finds
+    on the other sessions; its residual per label mode is the smallest extra std with which
+    the calibrated 95 % interval covers 95 % of every other session's later rows (the session
+    shift's rule, after calibration). None when no session has a routine.
+    """
+    routine = {n: _routine_mask(p) for n, (p, _, _) in preds.items()}
+    usable = [n for n, m in routine.items() if m.any()]
+    if len(usable) < 2:
+        return None
+    all_pred = np.concatenate([preds[n][1][routine[n]] for n in usable])
+    lo, hi = np.nanpercentile(all_pred, [2, 98])
+    # The gain scales about the rest pose, where every target is 0: an error seen at rest is
+    # then an offset, not a gain (which would move the far end of the range most).
+    centre = 0.0
+    width = float(max((hi - lo) / 12.0, 1e-6))
+    lines = {}
+    for n in usable:
+        p, pred, _ = preds[n]
+        m = routine[n]
+        lines[n] = _ols_line(pred[m], _labels(p, target)[m], centre, width)
+
+    def prior_from(names: list[str], residual: dict[str, float]) -> SessionPrior:
+        a = np.array([lines[n][0] for n in names], np.float64)
+        c = np.array([lines[n][1] for n in names], np.float64)
+        a, c = a[np.isfinite(a)], c[np.isfinite(c)]
+        return SessionPrior(
+            offset_sd=float(np.sqrt(np.mean(a**2))) if a.size else MIN_PRIOR_SD["offset"],
+            gain_sd=float(np.sqrt(np.mean(c**2))) if c.size else MIN_PRIOR_SD["gain"],
+            centre=centre,
+            bin_width=width,
+            residual_sd=residual,
+        )
+
+    def bin_noise(names: list[str]) -> float:
+        r = np.array([lines[n][2] for n in names], np.float64)
+        r = r[np.isfinite(r)]
+        return float(np.sqrt(np.mean(r**2))) if r.size else 1e-3
+
+    out: dict[str, SessionPrior] = {}
+    for name in [*usable, "all"]:
+        others = [n for n in usable if n != name]
+        if len(others) < 1:
+            continue
+        noise = max(bin_noise(others), 1e-3)
+        base = prior_from(others, {mode: noise for mode in LABEL_MODES})
+        needs: dict[str, float] = {}
+        for mode in LABEL_MODES:
+            need = [0.0]
+            for n in others:
+                # Each session calibrated with the prior of the sessions other than it.
+                rest = [m for m in others if m != n] or others
+                p, pred, net_std = preds[n]
+                m = routine[n]
+                known = known_values(target, p["phase"].to_numpy(), mode, _labels(p, target))
+                fit = fit_session(pred[m], known[m], prior_from(rest, base.residual_sd), mode)
+                later = ~m
+                fit0 = SessionFit(
+                    fit.offset, fit.gain, fit.cov, fit.centre, 0.0, mode, fit.n_rows, fit.n_bins
+                )
+                value, std = fit0.apply(pred[later], net_std[later])
+                e = value - _labels(p, target)[later]
+                ok = np.isfinite(e) & np.isfinite(std)
+                if ok.any():
+                    s2 = np.sort((e[ok] / Z95) ** 2 - std[ok] ** 2)
+                    k = min(int(np.ceil(0.95 * s2.size)) - 1, s2.size - 1)
+                    need.append(float(s2[max(k, 0)]))
+            needs[mode] = float(np.sqrt(max(need)))
+        out[name] = prior_from(others, needs)
+    return out

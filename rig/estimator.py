@@ -51,6 +51,7 @@ from rig.estimator_fast import SCALAR_TYPES, make_fast_estimate
 from rig.features import KinematicPrior, make_prior
 from rig.front_end import StreamingFrontEnd
 from rig.mlp_kernel import PreparedMLP
+from rig.session_calibration import SessionFit
 
 __all__ = ["Estimate", "LiveEstimator", "StreamingFrontEnd"]
 
@@ -121,7 +122,22 @@ class LiveEstimator:
         self.session_shift_std = float(artifact.meta.get("session_shift_std") or 0.0)
         weight = artifact.meta.get("correction_weight")
         self.correction_weight = 1.0 if weight is None else float(weight)
-        if self.prior is not None or self.session_shift_std > 0.0:
+        calibration = artifact.meta.get("session_calibration")
+        #: The session fit this artifact was adapted with (``pipeline.calibrate``), or None:
+        #: the deployed model, uncalibrated for the session it runs in.
+        self.calibration = None if not calibration else SessionFit.from_json(calibration["fit"])
+        if self.calibration is not None:
+            # Calibrated: the session's residual replaces the unseen-session shift.
+            self.estimate = _calibrated(  # type: ignore[method-assign]
+                _adjusted(
+                    LiveEstimator.estimate.__get__(self),
+                    self.prior,
+                    0.0,
+                    self.correction_weight if self.prior is not None else 1.0,
+                ),
+                self.calibration,
+            )
+        elif self.prior is not None or self.session_shift_std > 0.0:
             # The prior plus the weighted network, its std widened by the session shift; the
             # class method stays the network's.
             self.estimate = _adjusted(  # type: ignore[method-assign]
@@ -140,6 +156,11 @@ class LiveEstimator:
                 LiveEstimator.estimate.__get__(self),
                 Estimate,
             )
+
+    @property
+    def calibrated(self) -> bool:
+        """True when this estimator was adapted to the session it runs in."""
+        return self.calibration is not None
 
     @classmethod
     def load(
@@ -351,6 +372,22 @@ def _prior_from_meta(artifact: Artifact) -> KinematicPrior | None:
             f"{artifact.path}: prior {meta['kind']!r} does not apply to {artifact.target}"
         )
     return prior
+
+
+def _calibrated(base: Any, fit: SessionFit) -> Any:
+    """``estimate`` through the session fit: its value and std (:meth:`SessionFit.apply`)."""
+
+    def estimate(
+        flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
+    ) -> Estimate:
+        e = base(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
+        try:
+            value, std = fit.apply(e.value, e.std)
+        except Exception as exc:  # the loop must go on
+            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
+        return Estimate(value, std, e.valid, e.reason)
+
+    return estimate
 
 
 def _adjusted(net: Any, prior: KinematicPrior | None, shift_std: float, weight: float) -> Any:

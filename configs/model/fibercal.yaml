@@ -4,8 +4,9 @@
 # joints close, the motors' travel less each tendon's stretch (prior: kinematics_stretch,
 # rig.features.KinematicPrior; the stretch is the load change since rest times the fibre's
 # 0.35 mm/N), from the tendon travels, the loading direction (sheath friction makes loading
-# and unloading differ), both motors' present load (0.1 % of stall torque, read with the
-# position) and the stretch. Where it has no data it falls back to the geometry instead of
+# and unloading differ) and each tendon's stretch. The motors' present loads enter only as
+# changes since the session's rest (the stretch): their absolute values carry the session's
+# pre-tension and current-sense zero, which a new mounting moves outside any training range. Where it has no data it falls back to the geometry instead of
 # extrapolating a tanh. On an unseen session the correction is weighted by what carried to
 # the other held-out sessions (pipeline.session_shift; 0 on the calibrated twin: the prior
 # alone is what transfers). The intensity ratio is left out of the angle models:
@@ -13,8 +14,7 @@
 # with it the unseen-session RMSE rises from 3.6 to 4.8 deg (README, "Results").
 # Force: no prior (the geometry says nothing of contact); the light is what senses the press.
 name: fibercal
-features: [flexor_mm, extensor_mm, direction, flexor_load, extensor_load, flexor_stretch_mm,
-  extensor_stretch_mm]
+features: [flexor_mm, extensor_mm, direction, flexor_stretch_mm, extensor_stretch_mm]
 targets: [theta_total_deg, theta_dip_deg, theta_pip_deg, theta_mcp_deg, force_n]
 prior: kinematics_stretch
 # Eight hidden units: as accurate as 15 here, ~3x cheaper per epoch, less prone to extrapolate.
@@ -28,5 +28,6 @@ min_grad: 1.0e-7
 train_stride: 3
 per_target:
   force_n:
-    features: [flexor_mm, extensor_mm, intensity_ratio, direction, flexor_load, extensor_load]
+    features: [flexor_mm, extensor_mm, intensity_ratio, direction, flexor_stretch_mm,
+      extensor_stretch_mm]
     prior: none

@@ -1,0 +1,274 @@
+"""Calibrate stage: adapt the deployed models to one session from its calibration routine.
+
+``python -m pipeline.calibrate session=<name> labels=camera|none`` (``make calibrate``) reads
+the rows of the session's routine (``rig.session_calibration.ROUTINE_PHASES``: the first rest
+and the close/release that ``protocol.calibrate=true`` puts at the start of a session), runs
+the newest model of every target on them, and writes for each target a session-adapted
+artifact ``models/<target>/v<N>-<session>-<labels>/``: the base version's files with a
+``session_calibration`` block in ``model.json`` (the posterior of the session's offset and
+gain, the base version, the session, the labels) and a new manifest. ``LiveEstimator.load``
+loads it as any version; the base version stays as it was, and ``latest`` still names it.
+
+The rows come from the session's processed file (made from ``data/raw/<name>.mcap`` by
+extract and align, run here first when it is missing or older than the recording); nothing
+after the routine is read. A routine that is missing, cut short, stalled or (camera labels)
+mostly occluded is refused with the session named and nothing is written: the uncalibrated
+models stay in use.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+
+from pipeline.config import Config, validate_config
+from pipeline.dataset import processed_path
+from pipeline.extract import raw_path
+from pipeline.protocols import CALIBRATE_HOLD_S, CALIBRATE_REST_S
+from rig.artifact import MODEL_JSON, list_versions, write_manifest
+from rig.estimator import LiveEstimator
+from rig.kinematics import tendon_commands_from_total
+from rig.session_calibration import ROUTINE_PHASES, SessionPrior, fit_session, known_values
+
+log = logging.getLogger(__name__)
+
+#: The inputs ``LiveEstimator.estimate`` takes by position.
+SEED = ("flexor_mm", "extensor_mm", "intensity_ratio")
+#: Share of the routine's frames with camera labels below which the camera routine is refused.
+MIN_LABELLED_FRACTION = 0.5
+#: Share of the commanded top travel the flexor must reach, or the routine counts as stalled.
+MIN_TRAVEL_FRACTION = 0.8
+
+
+class CalibrateError(ValueError):
+    """A routine that cannot calibrate the session; the message names the session."""
+
+
+def routine_rows(df: pd.DataFrame, session: str, routine_s: float | None = None) -> pd.DataFrame:
+    """The routine's rows of a processed session, checked; raises :class:`CalibrateError`."""
+    phase = df["phase"].astype(str)
+    if not (phase == ROUTINE_PHASES[1]).any():
+        raise CalibrateError(
+            f"{session}: the recording has no calibration routine (phase {ROUTINE_PHASES[1]}); "
+            "capture it with protocol.calibrate=true"
+        )
+    rows = df[phase.isin(ROUTINE_PHASES)].reset_index(drop=True)
+    cal = rows[rows["phase"].astype(str) == ROUTINE_PHASES[1]]
+    after = df[~phase.isin(ROUTINE_PHASES)]
+    if after.empty or float(after["t_s"].min()) < float(cal["t_s"].max()):
+        raise CalibrateError(
+            f"{session}: the calibration routine was interrupted (the session ends inside it)"
+        )
+    if routine_s is not None:
+        span = float(cal["t_s"].max() - cal["t_s"].min())
+        expected = routine_s - CALIBRATE_REST_S - CALIBRATE_HOLD_S
+        if span < 0.8 * expected:
+            raise CalibrateError(
+                f"{session}: the calibration routine lasted {span:.1f} s of its {expected:.1f} s"
+            )
+    return rows
+
+
+def check_travel(rows: pd.DataFrame, session: str, top_deg: float) -> None:
+    """Refuse a routine whose flexor did not get near the commanded top (a stall)."""
+    _, flexor_mm, _ = tendon_commands_from_total(top_deg)
+    reached = float(np.nanmax(rows["flexor_mm"].to_numpy(np.float64)))
+    if reached < MIN_TRAVEL_FRACTION * float(flexor_mm):
+        raise CalibrateError(
+            f"{session}: motor stall during the calibration routine (flexor reached "
+            f"{reached:.2f} mm of the {float(flexor_mm):.2f} mm commanded)"
+        )
+
+
+def check_labels(rows: pd.DataFrame, session: str) -> None:
+    """Refuse a camera routine with most of its frames unlabelled (markers occluded)."""
+    cal = rows[rows["phase"].astype(str) == ROUTINE_PHASES[1]]
+    share = float(cal["label_ok"].astype(bool).mean()) if len(cal) else 0.0
+    if share < MIN_LABELLED_FRACTION:
+        raise CalibrateError(
+            f"{session}: only {share:.0%} of the routine's frames have camera labels "
+            f"(markers occluded); at least {MIN_LABELLED_FRACTION:.0%} are needed, "
+            "or calibrate with labels=none"
+        )
+
+
+def base_versions(models_dir: Path) -> dict[str, Path]:
+    """The newest base version of every target under ``models_dir``."""
+    out = {}
+    for target_dir in sorted(p for p in models_dir.iterdir() if p.is_dir()):
+        versions = list_versions(target_dir)
+        if versions:
+            out[target_dir.name] = versions[-1][1]
+    return out
+
+
+def estimate_rows(est: LiveEstimator, rows: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """The base estimator on every row (value, network std without the unseen-session shift)."""
+    feats = {name: rows[name].to_numpy(np.float64) for name in {*est.inputs, *SEED}}
+    e = est.estimate(**feats)
+    std = np.sqrt(np.maximum(np.square(e.std) - est.session_shift_std**2, 0.0))
+    return np.asarray(e.value, np.float64), std
+
+
+def fit_target(
+    est: LiveEstimator, rows: pd.DataFrame, labels: str
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The session fit of one target, and a few figures of it for the summary."""
+    prior_json = est.artifact.meta.get("session_calibration_prior")
+    if not prior_json:
+        raise CalibrateError(
+            f"{est.target} {est.version}: the model records no session prior "
+            "(train it on sessions captured with protocol.calibrate=true)"
+        )
+    prior = SessionPrior.from_json(prior_json)
+    value, _ = estimate_rows(est, rows)
+    camera = rows[est.target].to_numpy(np.float64).copy()
+    camera[~rows["label_ok"].astype(bool).to_numpy()] = np.nan
+    known = known_values(est.target, rows["phase"].to_numpy(), labels, camera)
+    fit = fit_session(value, known, prior, labels)
+    return fit.to_json(), {"offset": fit.offset, "gain": fit.gain, "bins": fit.n_bins}
+
+
+def write_adapted(
+    base: Path, session: str, labels: str, fit: dict[str, Any], routine: dict[str, Any]
+) -> Path:
+    """Copy ``base`` to ``<target>/<base>-<session>-<labels>/`` with the fit, sealed anew."""
+    name = f"{base.name}-{session}-{labels}"
+    dest = base.parent / name
+    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=base.parent))
+    try:
+        for f in base.iterdir():
+            if f.name != "manifest.json":
+                shutil.copy2(f, tmp / f.name)
+        meta = json.loads((tmp / MODEL_JSON).read_text())
+        meta["version"] = name
+        meta["session_calibration"] = {
+            "session": session,
+            "labels": labels,
+            "base_version": base.name,
+            "base_manifest_sha256": _sha(base / "manifest.json"),
+            "fit": fit,
+            "routine": routine,
+        }
+        (tmp / MODEL_JSON).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+        with (tmp / "card.md").open("a") as card:
+            card.write(
+                f"\n## Session calibration\n\nAdapted to session `{session}` from `{base.name}` "
+                f"on its calibration routine (labels: {labels}): the estimate is "
+                f"`m + {fit['offset']:.4g} + {fit['gain']:.4g} (m - {fit['centre']:.4g})`, "
+                f"its std the posterior predictive (`rig.session_calibration`). The ONNX graph "
+                "is the base network's.\n"
+            )
+        write_manifest(tmp)
+        LiveEstimator.load(tmp)  # verified as the rig will load it
+        if dest.exists():
+            shutil.rmtree(dest)
+        tmp.rename(dest)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    return dest
+
+
+def _sha(path: Path) -> str:
+    from rig.manifest import sha256_file
+
+    return sha256_file(path)
+
+
+def ensure_processed(cfg: Config, session: str) -> Path:
+    """The session's processed file, made by extract and align first when missing or stale."""
+    from pipeline import align, extract
+
+    raw = raw_path(cfg, session)
+    out = processed_path(cfg.paths.processed, session)
+    if not raw.exists():
+        if out.exists():  # processed elsewhere: its recording is not here
+            return out
+        raise CalibrateError(f"{session}: no recording {raw} and no processed file {out}")
+    sub = validate_config(_with(cfg, session=session, overwrite=True))
+    if extract.needs_run(cfg, session):
+        extract.run(sub)
+    if align.needs_run(cfg, session):
+        align.run(sub)
+    return out
+
+
+def _with(cfg: Config, **changes: Any) -> Config:
+    import dataclasses
+
+    return dataclasses.replace(cfg, **changes)
+
+
+def calibrate_session(cfg: Config, session: str, labels: str) -> dict[str, Any]:
+    """Fit and write the session-adapted artifact of every target; return the summary."""
+    t0 = time.perf_counter()
+    path = ensure_processed(cfg, session)
+    df = pd.read_parquet(path)
+    rows = routine_rows(df, session, cfg.protocol.calibrate_s)
+    check_travel(rows, session, float(cfg.rig.finger.total_angle_deg[1]))
+    if labels == "camera":
+        check_labels(rows, session)
+    bases = base_versions(Path(cfg.paths.models))
+    if not bases:
+        raise CalibrateError(f"{cfg.paths.models}: no exported models (run `make export`)")
+    routine = {
+        "rows": len(rows),
+        "t_s": [float(rows["t_s"].min()), float(rows["t_s"].max())],
+        "processed_file": str(path),
+    }
+    out: dict[str, Any] = {"session": session, "labels": labels, "targets": {}}
+    for target, base in bases.items():
+        est = LiveEstimator.load(base)
+        fit, figures = fit_target(est, rows, labels)
+        dest = write_adapted(base, session, labels, fit, routine)
+        out["targets"][target] = {"base": base.name, "path": str(dest), **figures}
+    out["rows"] = len(rows)
+    out["compute_s"] = round(time.perf_counter() - t0, 3)
+    return out
+
+
+def needs_run(cfg: Config, session: str, labels: str) -> bool:
+    """Whether some target lacks an adapted version of its newest base for this session."""
+    bases = base_versions(Path(cfg.paths.models))
+    return any(not (b.parent / f"{b.name}-{session}-{labels}").exists() for b in bases.values())
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    lines = [
+        f"calibrate {summary['session']} (labels: {summary['labels']}): "
+        f"{summary['rows']} routine rows, {summary['compute_s']:.2f} s"
+    ]
+    for target, t in summary["targets"].items():
+        lines.append(
+            f"  {target:<16} {t['base']} -> {Path(t['path']).name}  "
+            f"offset {t['offset']:+.3f}, gain {t['gain']:+.4f} ({t['bins']} bins)"
+        )
+    return "\n".join(lines)
+
+
+def run(cfg: DictConfig | Config) -> dict[str, Any]:
+    """Calibrate ``cfg.session`` with ``cfg.labels``."""
+    typed = cfg if isinstance(cfg, Config) else validate_config(cfg)
+    if not typed.session:
+        raise CalibrateError("calibrate: name the session (session=<name>)")
+    return calibrate_session(typed, typed.session, typed.labels)
+
+
+@hydra.main(config_path="../configs", config_name="config", version_base=None)
+def main(cfg: DictConfig) -> None:
+    print(format_summary(run(cfg)))
+
+
+if __name__ == "__main__":
+    main()

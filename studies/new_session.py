@@ -1,0 +1,150 @@
+"""How the shipped models hold on sessions no one trained on: uncalibrated, and after the
+session-calibration routine with camera labels and without (``make study-new-session``).
+
+Fresh twin sessions (new seeds, one per protocol, each starting with the routine) go through
+the real stages: capture, extract, align, then ``pipeline.calibrate`` in both label modes. Each
+target's estimator (``LiveEstimator``: the shipped artifact, or its session-adapted version)
+is scored against the twin's truth on the rows *after* the routine: RMSE, the share of rows
+inside the 95 % interval, and the share of rows it flags valid. It writes
+``reports/new_session/table.md`` and ``metrics.json``.
+
+    python studies/new_session.py                 # the models under models/
+    python studies/new_session.py --seeds 201 202 203 204
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pipeline import align, calibrate, capture, extract  # noqa: E402
+from pipeline.config import compose, validate_config  # noqa: E402
+from rig.artifact import list_versions  # noqa: E402
+from rig.estimator import LiveEstimator  # noqa: E402
+from rig.session_calibration import ROUTINE_PHASES  # noqa: E402
+
+PROTOCOLS = ("sweep", "random", "press", "mixed")
+MODES = ("uncalibrated", "none", "camera")
+Z95 = 1.959963984540054
+
+
+def record_session(root: Path, protocol: str, seed: int, routine_s: float) -> str:
+    """Capture, extract and align one fresh twin session with the routine first."""
+    name = f"new-{protocol}-s{seed}"
+    overrides = [
+        f"paths.raw={root / 'raw'}", f"paths.interim={root / 'interim'}",
+        f"paths.processed={root / 'processed'}", f"session={name}", f"rig.seed={seed}",
+        f"protocol={protocol}", "protocol.calibrate=true", f"protocol.calibrate_s={routine_s}",
+        "capture.progress=false", "extract.progress=false", "align.plot=false",
+        "overwrite=true",
+    ]  # fmt: skip
+    cfg = compose(overrides)
+    if not (root / "processed" / f"{name}.parquet").exists():
+        capture.run(cfg)
+        extract.run(cfg)
+        align.run(cfg)
+    return name
+
+
+def score(est: LiveEstimator, rows: pd.DataFrame) -> dict[str, float]:
+    feats = {n: rows[n].to_numpy(np.float64) for n in est.inputs}
+    for n in ("flexor_mm", "extensor_mm", "intensity_ratio"):
+        feats.setdefault(n, rows[n].to_numpy(np.float64))
+    e = est.estimate(**feats)
+    truth = rows[f"true_{est.target}"].to_numpy(np.float64)
+    err = np.asarray(e.value, np.float64) - truth
+    ok = np.isfinite(err)
+    inside = np.abs(err[ok]) <= Z95 * np.asarray(e.std, np.float64)[ok]
+    return {
+        "rmse": float(np.sqrt(np.mean(err[ok] ** 2))),
+        "coverage": float(inside.mean()),
+        "valid": float(np.mean(np.asarray(e.valid, bool))),
+        "n": int(ok.sum()),
+    }
+
+
+def evaluate_session(root: Path, name: str, models: Path, routine_s: float) -> dict:
+    df = pd.read_parquet(root / "processed" / f"{name}.parquet")
+    later = df[~df["phase"].astype(str).isin(ROUTINE_PHASES)].reset_index(drop=True)
+    out: dict[str, dict] = {}
+    for mode in MODES:
+        if mode != "uncalibrated":
+            cfg = validate_config(compose([
+                f"paths.raw={root / 'raw'}", f"paths.interim={root / 'interim'}",
+                f"paths.processed={root / 'processed'}", f"paths.models={models}",
+                f"session={name}", f"labels={mode}", f"protocol.calibrate_s={routine_s}",
+            ]))  # fmt: skip
+            summary = calibrate.run(cfg)
+        for target_dir in sorted(p for p in models.iterdir() if p.is_dir()):
+            base = list_versions(target_dir)[-1][1]
+            path = (
+                base
+                if mode == "uncalibrated"
+                else Path(summary["targets"][target_dir.name]["path"])
+            )
+            est = LiveEstimator.load(path)
+            out.setdefault(mode, {})[target_dir.name] = score(est, later)
+    return out
+
+
+def pooled(results: dict, mode: str, target: str) -> dict[str, float]:
+    rows = [r[mode][target] for r in results.values()]
+    n = np.array([r["n"] for r in rows], float)
+    return {
+        "rmse": float(np.sqrt(np.sum(n * np.square([r["rmse"] for r in rows])) / n.sum())),
+        "coverage": float(np.sum(n * np.array([r["coverage"] for r in rows])) / n.sum()),
+        "valid": float(np.sum(n * np.array([r["valid"] for r in rows])) / n.sum()),
+    }
+
+
+def table(results: dict) -> str:
+    targets = sorted(next(iter(results.values()))["uncalibrated"])
+    lines = [
+        "| session | mode | " + " | ".join(targets) + " |",
+        "|---|---|" + "---|" * len(targets),
+    ]
+    for name in [*results, "pooled"]:
+        for mode in MODES:
+            cells = []
+            for t in targets:
+                r = pooled(results, mode, t) if name == "pooled" else results[name][mode][t]
+                cells.append(f"{r['rmse']:.2f} / {r['coverage']:.2f} / {r['valid']:.3f}")
+            lines.append(f"| {name} | {mode} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103, 104])
+    ap.add_argument("--routine-s", type=float, default=16.0)
+    ap.add_argument("--root", type=Path, default=ROOT / "data" / "new_session")
+    ap.add_argument("--models", type=Path, default=ROOT / "models")
+    ap.add_argument("--out", type=Path, default=ROOT / "reports" / "new_session")
+    args = ap.parse_args()
+    results = {}
+    for protocol, seed in zip(PROTOCOLS * 8, args.seeds, strict=False):
+        name = record_session(args.root, protocol, seed, args.routine_s)
+        results[name] = evaluate_session(args.root, name, args.models, args.routine_s)
+        print(f"{name}: done", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "metrics.json").write_text(json.dumps(results, indent=2))
+    text = (
+        "# New sessions: the shipped models on fresh twin sessions (rows after the routine)\n\n"
+        "Each cell: RMSE against truth / share inside the 95 % interval / share flagged valid.\n\n"
+        + table(results)
+        + "\n"
+    )
+    (args.out / "table.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

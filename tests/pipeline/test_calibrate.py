@@ -1,0 +1,120 @@
+"""The session-calibration routine and the calibrate stage, on twin sessions never trained on."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import calibrate, export, train
+from pipeline.config import compose, validate_config
+from pipeline.dataset import processed_path, write_processed
+from pipeline.protocols import build_timeline
+from rig.artifact import list_versions
+from rig.estimator import LiveEstimator
+from rig.session_calibration import ROUTINE_PHASES
+from tests.pipeline.twin_dataset import twin_session
+
+ROUTINE = ["protocol.calibrate=true", "protocol.calibrate_s=10"]
+TARGETS = ["theta_total_deg", "theta_pip_deg"]
+
+
+def test_the_routine_comes_first_and_lasts_its_length() -> None:
+    typed = validate_config(compose(["protocol=sweep", *ROUTINE]))
+    plain = validate_config(compose(["protocol=sweep"]))
+    tl = build_timeline(typed.protocol, typed.rig.finger, 0)
+    base = build_timeline(plain.protocol, plain.rig.finger, 0)
+    assert [s.kind for s in tl.segments[:3]] == ["rest", "calibrate", "rest"]
+    cal = tl.segments[1]
+    assert tl.segments[1].end_s == pytest.approx(10.0, abs=1e-6)
+    assert tl.duration_s == pytest.approx(base.duration_s + 10.0, abs=1e-6)
+    inside = (tl.t_s >= cal.start_s) & (tl.t_s <= cal.end_s)
+    assert tl.total_deg[inside].max() == pytest.approx(typed.rig.finger.total_angle_deg[1])
+
+
+@pytest.fixture(scope="module")
+def deployed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Models trained leave-one-session-out on three twin sessions that began with the routine,
+    exported; and a fourth session, never trained on, in its own processed folder."""
+    root = tmp_path_factory.mktemp("calibrate")
+    train_dir, new_dir = root / "processed", root / "new"
+    for seed in (1, 2, 3):
+        df = twin_session(seed, "mixed", overrides=ROUTINE)
+        write_processed(df, processed_path(train_dir, f"twin-s{seed}"))
+    new = twin_session(9, "mixed", session="fresh", overrides=ROUTINE)
+    write_processed(new, processed_path(new_dir, "fresh"))
+    overrides = [
+        f"paths.processed={train_dir}", f"paths.outputs={root / 'outputs'}",
+        f"paths.reports={root / 'reports'}", f"paths.models={root / 'models'}",
+        "split=loso", "run=cal", "train.progress=false", f"model.targets=[{','.join(TARGETS)}]",
+        "model.epochs=40", "model.n_restarts=1", "model.hidden_units=4",
+    ]  # fmt: skip
+    train.run(compose(overrides))
+    export.run(compose([*overrides, "export.run=cal"]))
+    return {"root": root, "models": root / "models", "new": new_dir}
+
+
+def _cfg(d: dict[str, Path], labels: str, processed: Path | None = None):
+    return validate_config(compose([
+        f"paths.processed={processed or d['new']}", f"paths.raw={d['root'] / 'raw'}",
+        f"paths.models={d['models']}", "session=fresh", f"labels={labels}", *ROUTINE,
+    ]))  # fmt: skip
+
+
+def _rmse(path: Path, rows: pd.DataFrame) -> float:
+    est = LiveEstimator.load(path)
+    e = est.estimate(**{n: rows[n].to_numpy(float) for n in {*est.inputs, *calibrate.SEED}})
+    err = np.asarray(e.value) - rows[f"true_{est.target}"].to_numpy(float)
+    return float(np.sqrt(np.nanmean(err**2)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("labels", ["camera", "none"])
+def test_calibrated_artifacts_load_and_do_no_harm(deployed, labels: str) -> None:
+    summary = calibrate.run(_cfg(deployed, labels))
+    df = pd.read_parquet(processed_path(deployed["new"], "fresh"))
+    later = df[~df["phase"].isin(ROUTINE_PHASES)]
+    for target in TARGETS:
+        base = list_versions(deployed["models"] / target)[-1][1]
+        path = Path(summary["targets"][target]["path"])
+        assert path.name == f"{base.name}-fresh-{labels}"
+        est = LiveEstimator.load(path)
+        assert est.calibrated and not LiveEstimator.load(base).calibrated
+        block = est.artifact.meta["session_calibration"]
+        assert (block["session"], block["labels"], block["base_version"]) == (
+            "fresh", labels, base.name,
+        )  # fmt: skip
+        # Never worse than the deployed model beyond noise on the rows after the routine.
+        assert _rmse(path, later) <= 1.05 * _rmse(base, later) + 0.2
+    # latest still names the base version
+    assert all(v[1].name.startswith("v") for v in list_versions(deployed["models"] / TARGETS[0]))
+
+
+def _bad(deployed, tmp_path: Path, change) -> Path:
+    df = pd.read_parquet(processed_path(deployed["new"], "fresh"))
+    out = tmp_path / "bad"
+    write_processed(change(df), processed_path(out, "fresh"))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("change", "labels", "message"),
+    [
+        (lambda d: d[~d["phase"].isin(ROUTINE_PHASES[1:])], "none", "no calibration routine"),
+        (lambda d: d[d["t_s"] < d.loc[d["phase"] == ROUTINE_PHASES[1], "t_s"].median()],
+         "none", "interrupted"),
+        (lambda d: d.assign(label_ok=False), "camera", "markers occluded"),
+        (lambda d: d.assign(flexor_mm=d["flexor_mm"] * 0.3), "none", "motor stall"),
+    ],
+    ids=["no-routine", "interrupted", "occluded", "stall"],
+)  # fmt: skip
+def test_a_bad_routine_is_refused_and_nothing_is_written(
+    deployed, tmp_path: Path, change, labels: str, message: str
+) -> None:
+    before = {p.name for p in (deployed["models"] / TARGETS[0]).iterdir()}
+    with pytest.raises(calibrate.CalibrateError, match=f"fresh: .*{message}"):
+        calibrate.run(_cfg(deployed, labels, _bad(deployed, tmp_path, change)))
+    assert {p.name for p in (deployed["models"] / TARGETS[0]).iterdir()} == before
