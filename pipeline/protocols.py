@@ -1,9 +1,9 @@
 """Motion protocols as data: a protocol config becomes a timeline of setpoints.
 
 A :class:`Timeline` holds piecewise-linear knots of the commanded total flexion and stage depth,
-and the phase segments (rest, calibrate, sweep, random, press) they belong to. The capture loop asks it for
-the setpoint at each tick, so pacing (real time on hardware, simulated time on the twin) stays in
-the loop and the protocol stays a pure function of the config and a seed.
+and the phase segments (rest, calibrate, sweep, random, press) they belong to. The capture loop
+asks it for the setpoint at each tick, so pacing (real time on hardware, simulated time on the
+twin) stays in the loop and the protocol stays a pure function of the config and a seed.
 """
 
 from __future__ import annotations
