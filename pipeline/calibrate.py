@@ -5,8 +5,8 @@ the rows of the session's routine (``rig.session_calibration.ROUTINE_PHASES``: t
 and the close/release that ``protocol.calibrate=true`` puts at the start of a session), runs
 the newest model of every target on them, and writes for each target a session-adapted
 artifact ``models/<target>/v<N>-<session>-<labels>/``: the base version's files with a
-``session_calibration`` block in ``model.json`` (the posterior of the session's offset and
-gain, the base version, the session, the labels) and a new manifest. ``LiveEstimator.load``
+``session_calibration`` block in ``model.json`` (the posterior of the session's error curve,
+the base version, the session, the labels) and a new manifest. ``LiveEstimator.load``
 loads it as any version; the base version stays as it was, and ``latest`` still names it.
 
 The rows come from the session's processed file (made from ``data/raw/<name>.mcap`` by
@@ -135,8 +135,13 @@ def fit_target(
     camera = rows[est.target].to_numpy(np.float64).copy()
     camera[~rows["label_ok"].astype(bool).to_numpy()] = np.nan
     known = known_values(est.target, rows["phase"].to_numpy(), labels, camera)
-    fit = fit_session(value, known, prior, labels)
-    return fit.to_json(), {"offset": fit.offset, "gain": fit.gain, "bins": fit.n_bins}
+    direction = rows["direction"].to_numpy(np.float64) if "direction" in rows else 0.0
+    fit = fit_session(value, known, prior, labels, direction)
+    shift, _ = fit.apply(np.asarray(fit.knots), 0.0)
+    return fit.to_json(), {
+        "shift_at_knots": [round(float(v), 3) for v in shift - np.asarray(fit.knots)],
+        "bins": fit.n_bins,
+    }
 
 
 def write_adapted(
@@ -164,10 +169,9 @@ def write_adapted(
         with (tmp / "card.md").open("a") as card:
             card.write(
                 f"\n## Session calibration\n\nAdapted to session `{session}` from `{base.name}` "
-                f"on its calibration routine (labels: {labels}): the estimate is "
-                f"`m + {fit['offset']:.4g} + {fit['gain']:.4g} (m - {fit['centre']:.4g})`, "
-                f"its std the posterior predictive (`rig.session_calibration`). The ONNX graph "
-                "is the base network's.\n"
+                f"on its calibration routine (labels: {labels}): the base estimate `m` plus the "
+                "session's curve over `m` and the loading direction, its std the posterior "
+                "predictive (`rig.session_calibration`). The ONNX graph is the base network's.\n"
             )
         write_manifest(tmp)
         LiveEstimator.load(tmp)  # verified as the rig will load it
@@ -196,7 +200,7 @@ def ensure_processed(cfg: Config, session: str) -> Path:
         if out.exists():  # processed elsewhere: its recording is not here
             return out
         raise CalibrateError(f"{session}: no recording {raw} and no processed file {out}")
-    sub = validate_config(_with(cfg, session=session, overwrite=True))
+    sub = _with(cfg, session=session, overwrite=True)
     if extract.needs_run(cfg, session):
         extract.run(sub)
     if align.needs_run(cfg, session):
@@ -251,8 +255,8 @@ def format_summary(summary: dict[str, Any]) -> str:
     ]
     for target, t in summary["targets"].items():
         lines.append(
-            f"  {target:<16} {t['base']} -> {Path(t['path']).name}  "
-            f"offset {t['offset']:+.3f}, gain {t['gain']:+.4f} ({t['bins']} bins)"
+            f"  {target:<16} {t['base']} -> {Path(t['path']).name}  ({t['bins']} bins) "
+            f"shift at the knots {t['shift_at_knots']}"
         )
     return "\n".join(lines)
 

@@ -34,10 +34,12 @@ from pipeline.runs import DEPLOY_FOLD, fold_dir, read_json, write_json
 from rig.session_calibration import (
     LABEL_MODES,
     MIN_PRIOR_SD,
+    N_KNOTS,
     ROUTINE_PHASES,
     SessionFit,
     SessionPrior,
     binned,
+    design,
     fit_session,
     known_values,
 )
@@ -161,16 +163,28 @@ def _labels(p: pd.DataFrame, target: str) -> np.ndarray:
     return y
 
 
-def _ols_line(pred: np.ndarray, y: np.ndarray, centre: float, width: float) -> tuple[float, ...]:
-    """Least-squares offset and gain change of ``y`` on ``pred`` over bins, and the bins' rms
-    residual about that line (NaN without two bins)."""
-    pb, rb = binned(pred, y, width)
-    if pb.size < 2:
-        return (np.nan, np.nan, np.nan)
-    x = np.column_stack([np.ones_like(pb), pb - centre])
-    coef, *_ = np.linalg.lstsq(x, rb, rcond=None)
-    resid = rb - x @ coef
-    return float(coef[0]), float(coef[1]), float(np.sqrt(np.mean(resid**2)))
+def _direction(p: pd.DataFrame) -> np.ndarray:
+    if "direction" not in p.columns:
+        return np.zeros(len(p))
+    return p["direction"].to_numpy(np.float64)
+
+
+def _free_fit(
+    pred: np.ndarray, y: np.ndarray, direction: np.ndarray, knots: tuple[float, ...], width: float
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The session curve a routine shows under a vague prior: weights, which knots the data
+    reached, and the bins' rms residual about it."""
+    vague = SessionPrior(knots, 1e3, 1e3, width, {"camera": 1.0})
+    fit = fit_session(pred, y, vague, "camera", direction, noise_sd=1.0)
+    pb, db, rb = binned(pred, y, direction, width)
+    x = design(pb, db, knots)
+    w = np.asarray(fit.weights)
+    resid = rb - x @ w if pb.size else np.empty(0)
+    # A knot counts as seen with about two bins' worth of support: one bin at its edge leaves
+    # its weight to the vague prior's whim.
+    reached = np.append(x[:, :-1].sum(axis=0) >= 1.5, db.size > 0)
+    dof = max(pb.size - int(reached.sum()), 1)
+    return w, reached, float(np.sqrt(np.sum(resid**2) / dof)) if pb.size else np.nan
 
 
 def session_calibration_priors(
@@ -179,51 +193,50 @@ def session_calibration_priors(
     """Each fold's :class:`SessionPrior` for ``target`` from the *other* folds, and ``"all"``.
 
     ``preds`` maps a fold to its held-out rows with the deployed estimate and network std.
-    The prior's spread is the rms of the offsets and gain changes the camera routine finds
-    on the other sessions; its residual per label mode is the smallest extra std with which
-    the calibrated 95 % interval covers 95 % of every other session's later rows (the session
-    shift's rule, after calibration). None when no session has a routine.
+    The prior's scales are the rms of the session curves the camera routine finds on the
+    other sessions (knots the routine reached); its residual per label mode is the smallest
+    extra std with which the calibrated 95 % interval covers 95 % of every other session's
+    later rows (the session shift's rule, after calibration). None when fewer than two
+    sessions have a routine.
     """
     routine = {n: _routine_mask(p) for n, (p, _, _) in preds.items()}
     usable = [n for n, m in routine.items() if m.any()]
     if len(usable) < 2:
         return None
-    all_pred = np.concatenate([preds[n][1][routine[n]] for n in usable])
-    lo, hi = np.nanpercentile(all_pred, [2, 98])
-    # The gain scales about the rest pose, where every target is 0: an error seen at rest is
-    # then an offset, not a gain (which would move the far end of the range most).
-    centre = 0.0
-    width = float(max((hi - lo) / 12.0, 1e-6))
-    lines = {}
+    every = np.concatenate([preds[n][1] for n in usable])
+    hi = float(np.nanpercentile(every, 98))
+    knots = tuple(float(v) for v in np.linspace(0.0, max(hi, 1e-6), N_KNOTS))
+    width = (knots[1] - knots[0]) / 2
+    free = {}
     for n in usable:
         p, pred, _ = preds[n]
         m = routine[n]
-        lines[n] = _ols_line(pred[m], _labels(p, target)[m], centre, width)
+        free[n] = _free_fit(pred[m], _labels(p, target)[m], _direction(p)[m], knots, width)
 
     def prior_from(names: list[str], residual: dict[str, float]) -> SessionPrior:
-        a = np.array([lines[n][0] for n in names], np.float64)
-        c = np.array([lines[n][1] for n in names], np.float64)
-        a, c = a[np.isfinite(a)], c[np.isfinite(c)]
+        w = np.array([free[n][0] for n in names])
+        reached = np.array([free[n][1] for n in names])
+        curve = w[:, :-1][reached[:, :-1]]
+        direction = w[:, -1][reached[:, -1]]
         return SessionPrior(
-            offset_sd=float(np.sqrt(np.mean(a**2))) if a.size else MIN_PRIOR_SD["offset"],
-            gain_sd=float(np.sqrt(np.mean(c**2))) if c.size else MIN_PRIOR_SD["gain"],
-            centre=centre,
+            knots=knots,
+            curve_sd=float(np.sqrt(np.mean(curve**2))) if curve.size else MIN_PRIOR_SD,
+            direction_sd=float(np.sqrt(np.mean(direction**2))) if direction.size else MIN_PRIOR_SD,
             bin_width=width,
             residual_sd=residual,
         )
 
     def bin_noise(names: list[str]) -> float:
-        r = np.array([lines[n][2] for n in names], np.float64)
+        r = np.array([free[n][2] for n in names], np.float64)
         r = r[np.isfinite(r)]
         return float(np.sqrt(np.mean(r**2))) if r.size else 1e-3
 
     out: dict[str, SessionPrior] = {}
     for name in [*usable, "all"]:
         others = [n for n in usable if n != name]
-        if len(others) < 1:
+        if not others:
             continue
         noise = max(bin_noise(others), 1e-3)
-        base = prior_from(others, {mode: noise for mode in LABEL_MODES})
         needs: dict[str, float] = {}
         for mode in LABEL_MODES:
             need = [0.0]
@@ -233,12 +246,13 @@ def session_calibration_priors(
                 p, pred, net_std = preds[n]
                 m = routine[n]
                 known = known_values(target, p["phase"].to_numpy(), mode, _labels(p, target))
-                fit = fit_session(pred[m], known[m], prior_from(rest, base.residual_sd), mode)
+                prior = prior_from(rest, {mode: noise})
+                fit = fit_session(pred[m], known[m], prior, mode, _direction(p)[m])
                 later = ~m
                 fit0 = SessionFit(
-                    fit.offset, fit.gain, fit.cov, fit.centre, 0.0, mode, fit.n_rows, fit.n_bins
+                    fit.knots, fit.weights, fit.cov, 0.0, mode, fit.n_rows, fit.n_bins
                 )
-                value, std = fit0.apply(pred[later], net_std[later])
+                value, std = fit0.apply(pred[later], net_std[later], _direction(p)[later])
                 e = value - _labels(p, target)[later]
                 ok = np.isfinite(e) & np.isfinite(std)
                 if ok.any():

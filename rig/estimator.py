@@ -51,7 +51,7 @@ from rig.estimator_fast import SCALAR_TYPES, make_fast_estimate
 from rig.features import KinematicPrior, make_prior
 from rig.front_end import StreamingFrontEnd
 from rig.mlp_kernel import PreparedMLP
-from rig.session_calibration import SessionFit
+from rig.session_calibration import SessionFit, SessionPrior
 
 __all__ = ["Estimate", "LiveEstimator", "StreamingFrontEnd"]
 
@@ -123,20 +123,11 @@ class LiveEstimator:
         weight = artifact.meta.get("correction_weight")
         self.correction_weight = 1.0 if weight is None else float(weight)
         calibration = artifact.meta.get("session_calibration")
-        #: The session fit this artifact was adapted with (``pipeline.calibrate``), or None:
-        #: the deployed model, uncalibrated for the session it runs in.
-        self.calibration = None if not calibration else SessionFit.from_json(calibration["fit"])
-        if self.calibration is not None:
-            # Calibrated: the session's residual replaces the unseen-session shift.
-            self.estimate = _calibrated(  # type: ignore[method-assign]
-                _adjusted(
-                    LiveEstimator.estimate.__get__(self),
-                    self.prior,
-                    0.0,
-                    self.correction_weight if self.prior is not None else 1.0,
-                ),
-                self.calibration,
-            )
+        #: The session fit this estimator is adapted with (``pipeline.calibrate`` or
+        #: :meth:`adapt`), or None: the deployed model, uncalibrated for its session.
+        self.calibration: SessionFit | None = None
+        if calibration:
+            self.adapt(SessionFit.from_json(calibration["fit"]))
         elif self.prior is not None or self.session_shift_std > 0.0:
             # The prior plus the weighted network, its std widened by the session shift; the
             # class method stays the network's.
@@ -156,6 +147,27 @@ class LiveEstimator:
                 LiveEstimator.estimate.__get__(self),
                 Estimate,
             )
+
+    def adapt(self, fit: SessionFit) -> None:
+        """Calibrate this estimator to its session in memory (:mod:`rig.session_calibration`):
+        the session's curve on top of the deployed estimate, its residual in place of the
+        unseen-session shift."""
+        self.calibration = fit
+        self.estimate = _calibrated(  # type: ignore[method-assign]
+            _adjusted(
+                LiveEstimator.estimate.__get__(self),
+                self.prior,
+                0.0,
+                self.correction_weight if self.prior is not None else 1.0,
+            ),
+            fit,
+        )
+
+    @property
+    def session_prior(self) -> SessionPrior | None:
+        """How far sessions move this target (the prior of a calibration), if recorded."""
+        data = self.artifact.meta.get("session_calibration_prior")
+        return SessionPrior.from_json(data) if data else None
 
     @property
     def calibrated(self) -> bool:
@@ -382,7 +394,7 @@ def _calibrated(base: Any, fit: SessionFit) -> Any:
     ) -> Estimate:
         e = base(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
         try:
-            value, std = fit.apply(e.value, e.std)
+            value, std = fit.apply(e.value, e.std, extra.get("direction", 0.0))
         except Exception as exc:  # the loop must go on
             return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
         return Estimate(value, std, e.valid, e.reason)

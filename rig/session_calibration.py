@@ -1,24 +1,29 @@
 """Session calibration: a Bayesian update of a deployed model to the session the rig is in.
 
 Each mounting of the finger differs a little (moment arms, pre-tension, the joints' split,
-the fibre's seating). The deployed estimate ``m(x)`` is kept and two session parameters are
-learned on the routine the session starts with: an offset ``a`` and a gain change ``c``,
+the fibre's seating), and the deployed estimate ``m(x)`` of a target then errs by a smooth
+function of ``m`` itself: the finger is underactuated, so every posture it takes lies on one
+curve of the tendon travels, and the session moves where on it each joint sits. The update
+keeps ``m`` and learns that error on the routine the session starts with:
 
-    y = m + a + c (m - m0) + e,
+    y = m + sum_k w_k h_k(m) + w_d d + e,
 
-with the deployed model as their prior (``a ~ N(0, offset_sd^2)``, ``c ~ N(0, gain_sd^2)``, the
-spread the training sessions showed, :func:`prior_from_sessions`). The routine's rows are
-averaged in bins of ``m`` first, since neighbouring frames of one slow ramp share their error:
-each bin is one observation with the residual's std, not ``n`` independent ones. With camera
-labels every bin observes ``y``; without a camera only the routine's rest is known (every
-joint at 0 deg, nothing touching the tip), which fixes the offset and leaves the gain to its
-prior. The update is linear-Gaussian, closed form, and with no data it returns the prior: the
+``h_k`` hat functions on knots over the target's range (rest at the first knot), ``d`` the
+loading direction (+1 / -1: sheath friction opens a loop), ``e`` the residual. The deployed
+model is the prior: ``w ~ N(0, tau^2 C)`` with ``C`` a squared-exponential correlation of the
+knots, ``w_d ~ N(0, tau_d^2)``, both scales from what the routine found on the training
+sessions (:func:`pipeline.session_shift.session_calibration_priors`). The routine's rows are
+averaged in bins of ``m`` and direction first, since neighbouring frames of one slow ramp share
+their error: each bin is one observation, not ``n``. With camera labels every bin observes
+``y``; without a camera only the routine's rest is known (every joint against its 0 deg stop,
+nothing touching the tip), which pins the first knot and leaves the rest to the prior. The
+update is linear-Gaussian and closed form; with no data it returns the prior, and the
 calibrated model equals the deployed one.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -28,97 +33,146 @@ from numpy.typing import ArrayLike, NDArray
 LABEL_MODES = ("camera", "none")
 #: Phases of the routine, as align names them (the session's first rest and the close/release).
 ROUTINE_PHASES = ("rest[0]", "calibrate[1]")
+#: Knots of the session curve over the target's range.
+N_KNOTS = 7
+#: Correlation length of neighbouring knots' weights, in knot spacings.
+CORRELATION_KNOTS = 2.0
 #: Smallest prior std kept, so a prior learned on few sessions never forbids an update.
-MIN_PRIOR_SD = {"offset": 0.05, "gain": 0.01}
+MIN_PRIOR_SD = 0.02
+
+
+def hat_basis(m: ArrayLike, knots: ArrayLike) -> NDArray[np.float64]:
+    """Hat functions on ``knots`` at ``m`` (clamped to the knots' range): shape ``(n, K)``."""
+    k = np.asarray(knots, np.float64)
+    x = np.clip(np.atleast_1d(np.asarray(m, np.float64)), k[0], k[-1])
+    i = np.clip(np.searchsorted(k, x, side="right") - 1, 0, k.size - 2)
+    t = (x - k[i]) / (k[i + 1] - k[i])
+    out = np.zeros((x.size, k.size))
+    rows = np.arange(x.size)
+    out[rows, i] = 1.0 - t
+    out[rows, i + 1] += t
+    return out
+
+
+def knot_correlation(n_knots: int, length_knots: float = CORRELATION_KNOTS) -> NDArray[np.float64]:
+    """Squared-exponential correlation of the knots' weights (smooth session curves)."""
+    d = np.subtract.outer(np.arange(n_knots), np.arange(n_knots))
+    return np.exp(-0.5 * (d / length_knots) ** 2)
 
 
 @dataclass(frozen=True)
 class SessionPrior:
-    """How far sessions move a target: the update's prior and its residual after calibration.
+    """How far sessions move a target: the update's prior, and its residual after calibration.
 
-    ``residual_sd`` is per label mode: the error the calibrated model still makes on the rest of
-    a session beyond the network's std, sized for 95 % coverage on the training sessions.
+    ``residual_sd`` is per label mode: the error the calibrated model still makes on the rest
+    of a session beyond the network's std, sized for 95 % coverage on the training sessions.
     """
 
-    offset_sd: float
-    gain_sd: float
-    centre: float
+    knots: tuple[float, ...]
+    curve_sd: float
+    direction_sd: float
     bin_width: float
     residual_sd: dict[str, float] = field(default_factory=dict)
 
+    def covariance(self) -> NDArray[np.float64]:
+        k = len(self.knots)
+        cov = np.zeros((k + 1, k + 1))
+        cov[:k, :k] = max(self.curve_sd, MIN_PRIOR_SD) ** 2 * knot_correlation(k)
+        cov[k, k] = max(self.direction_sd, MIN_PRIOR_SD) ** 2
+        return cov
+
     def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+        return {
+            "knots": list(self.knots),
+            "curve_sd": self.curve_sd,
+            "direction_sd": self.direction_sd,
+            "bin_width": self.bin_width,
+            "residual_sd": dict(self.residual_sd),
+        }
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> SessionPrior:
         return cls(
-            float(data["offset_sd"]), float(data["gain_sd"]), float(data["centre"]),
-            float(data["bin_width"]), {str(k): float(v) for k, v in data["residual_sd"].items()},
+            tuple(float(v) for v in data["knots"]), float(data["curve_sd"]),
+            float(data["direction_sd"]), float(data["bin_width"]),
+            {str(k): float(v) for k, v in data["residual_sd"].items()},
         )  # fmt: skip
+
+
+def design(m: ArrayLike, direction: ArrayLike, knots: ArrayLike) -> NDArray[np.float64]:
+    """Rows ``[h_1(m) .. h_K(m), d]`` of the session model."""
+    h = hat_basis(m, knots)
+    d = np.broadcast_to(np.asarray(direction, np.float64), (h.shape[0],)).reshape(-1, 1)
+    return np.hstack([h, np.where(np.isfinite(d), d, 0.0)])
 
 
 @dataclass(frozen=True)
 class SessionFit:
-    """The posterior of ``(a, c)``: mean and covariance, and what it was fitted on."""
+    """The posterior of the session's curve: weights, covariance, what it was fitted on."""
 
-    offset: float
-    gain: float
-    cov: tuple[tuple[float, float], tuple[float, float]]
-    centre: float
+    knots: tuple[float, ...]
+    weights: tuple[float, ...]
+    cov: tuple[tuple[float, ...], ...]
     residual_sd: float
     labels: str
     n_rows: int
     n_bins: int
 
     def to_json(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["cov"] = [list(r) for r in self.cov]
-        return d
+        return {
+            "knots": list(self.knots),
+            "weights": list(self.weights),
+            "cov": [list(r) for r in self.cov],
+            "residual_sd": self.residual_sd,
+            "labels": self.labels,
+            "n_rows": self.n_rows,
+            "n_bins": self.n_bins,
+        }
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> SessionFit:
-        cov = data["cov"]
         return cls(
-            float(data["offset"]), float(data["gain"]),
-            ((float(cov[0][0]), float(cov[0][1])), (float(cov[1][0]), float(cov[1][1]))),
-            float(data["centre"]), float(data["residual_sd"]), str(data["labels"]),
-            int(data["n_rows"]), int(data["n_bins"]),
+            tuple(float(v) for v in data["knots"]),
+            tuple(float(v) for v in data["weights"]),
+            tuple(tuple(float(v) for v in r) for r in data["cov"]),
+            float(data["residual_sd"]), str(data["labels"]), int(data["n_rows"]),
+            int(data["n_bins"]),
         )  # fmt: skip
 
-    def apply(self, value: ArrayLike, net_std: ArrayLike) -> tuple[Any, Any]:
+    def apply(self, value: ArrayLike, net_std: ArrayLike, direction: ArrayLike = 0.0):
         """Calibrated value and std: the posterior predictive of ``y`` at the deployed ``value``.
 
-        ``net_std`` is the deployed network's own std (without its unseen-session shift,
-        which the residual of the calibrated model replaces).
+        ``net_std`` is the deployed network's own std (without its unseen-session shift, which
+        the residual of the calibrated model replaces); ``direction`` the loading direction.
         """
-        v = np.asarray(value, dtype=np.float64)
-        d = v - self.centre
-        (caa, cac), (_, ccc) = self.cov
-        g = 1.0 + self.gain
-        var = (
-            (g * np.asarray(net_std, np.float64)) ** 2
-            + caa + 2.0 * cac * d + ccc * d * d + self.residual_sd**2
-        )  # fmt: skip
-        out = v + self.offset + self.gain * d
-        if out.ndim == 0:
-            return float(out), float(np.sqrt(var))
-        return out, np.sqrt(var)
+        v = np.asarray(value, np.float64)
+        shape = v.shape
+        x = design(v.ravel(), np.broadcast_to(direction, shape).ravel(), self.knots)
+        w = np.asarray(self.weights)
+        cov = np.asarray(self.cov)
+        var = np.einsum("ij,jk,ik->i", x, cov, x) + self.residual_sd**2
+        var = var + np.square(np.broadcast_to(np.asarray(net_std, np.float64), shape).ravel())
+        out = v.ravel() + x @ w
+        if shape == ():
+            return float(out[0]), float(np.sqrt(var[0]))
+        return out.reshape(shape), np.sqrt(var).reshape(shape)
 
 
 def binned(
-    pred: ArrayLike, observed: ArrayLike, width: float
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Mean ``pred`` and mean ``observed - pred`` per bin of ``pred`` (finite rows only)."""
-    p = np.asarray(pred, np.float64)
-    y = np.asarray(observed, np.float64)
+    pred: ArrayLike, observed: ArrayLike, direction: ArrayLike, width: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Mean ``pred``, direction and ``observed - pred`` per bin of ``pred`` and direction."""
+    p = np.asarray(pred, np.float64).ravel()
+    y = np.asarray(observed, np.float64).ravel()
+    d = np.broadcast_to(np.asarray(direction, np.float64), p.shape)
     ok = np.isfinite(p) & np.isfinite(y)
-    p, r = p[ok], y[ok] - p[ok]
+    p, r, d = p[ok], y[ok] - p[ok], np.where(np.isfinite(d[ok]), np.sign(d[ok]), 0.0)
     if p.size == 0:
-        return np.empty(0), np.empty(0)
-    key = np.floor(p / max(width, 1e-12)).astype(np.int64)
+        return np.empty(0), np.empty(0), np.empty(0)
+    key = np.floor(p / max(width, 1e-12)).astype(np.int64) * 3 + (d.astype(np.int64) + 1)
     _, inv = np.unique(key, return_inverse=True)
     n = np.bincount(inv).astype(np.float64)
-    return np.bincount(inv, p) / n, np.bincount(inv, r) / n
+    return np.bincount(inv, p) / n, np.bincount(inv, d) / n, np.bincount(inv, r) / n
 
 
 def fit_session(
@@ -126,9 +180,10 @@ def fit_session(
     observed: ArrayLike,
     prior: SessionPrior,
     labels: str,
+    direction: ArrayLike = 0.0,
     noise_sd: float | None = None,
 ) -> SessionFit:
-    """Posterior of the session's offset and gain from the routine's rows.
+    """Posterior of the session's curve from the routine's rows.
 
     Parameters
     ----------
@@ -136,36 +191,31 @@ def fit_session(
         The deployed model's estimate on each routine row.
     observed
         What is known there: the camera label (``labels="camera"``), or the value physics
-        fixes (``"none"``: rows where it is not known are NaN).
+        fixes (``"none"``); NaN where nothing is known.
     prior
         The target's :class:`SessionPrior` (from the artifact).
+    direction
+        The loading direction on each row (+1 / -1).
     noise_sd
-        Std of one bin's mean residual about the session's line; default the prior's residual
-        for ``labels``.
+        Std of one bin's mean about the session's curve; default the prior's residual for
+        ``labels``.
     """
     if labels not in LABEL_MODES:
         raise ValueError(f"labels: must be one of {LABEL_MODES}, got {labels!r}")
     residual = float(prior.residual_sd.get(labels, 0.0))
     sd = float(noise_sd if noise_sd is not None else max(residual, 1e-6))
-    p_bin, r_bin = binned(pred, observed, prior.bin_width)
+    p_bin, d_bin, r_bin = binned(pred, observed, direction, prior.bin_width)
     n_rows = int(np.sum(np.isfinite(np.asarray(observed, np.float64))))
-    # Normal equations of the linear-Gaussian model with the prior as two pseudo-observations.
-    x = np.column_stack([np.ones_like(p_bin), p_bin - prior.centre])
-    prec = np.diag(
-        [
-            1.0 / max(prior.offset_sd, MIN_PRIOR_SD["offset"]) ** 2,
-            1.0 / max(prior.gain_sd, MIN_PRIOR_SD["gain"]) ** 2,
-        ]
-    )
-    a = prec + x.T @ x / sd**2
-    b = x.T @ r_bin / sd**2
+    x = design(p_bin, d_bin, prior.knots)
+    prec0 = np.linalg.inv(prior.covariance())
+    a = prec0 + x.T @ x / sd**2
     cov = np.linalg.inv(a)
-    mean = cov @ b
+    cov = 0.5 * (cov + cov.T)
+    mean = cov @ (x.T @ r_bin / sd**2)
     return SessionFit(
-        offset=float(mean[0]),
-        gain=float(mean[1]),
-        cov=((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1]))),
-        centre=prior.centre,
+        knots=tuple(prior.knots),
+        weights=tuple(float(v) for v in mean),
+        cov=tuple(tuple(float(v) for v in r) for r in cov),
         residual_sd=residual,
         labels=labels,
         n_rows=n_rows,

@@ -1,4 +1,4 @@
-"""The session update: a closed-form Bayesian fit of a session's offset and gain."""
+"""The session update: a closed-form Bayesian fit of a session's error curve."""
 
 from __future__ import annotations
 
@@ -11,65 +11,83 @@ from rig.session_calibration import (
     SessionPrior,
     binned,
     fit_session,
+    hat_basis,
     known_values,
 )
 
-PRIOR = SessionPrior(
-    offset_sd=2.0, gain_sd=0.1, centre=0.0, bin_width=10.0,
-    residual_sd={"camera": 0.5, "none": 0.5},
-)  # fmt: skip
+KNOTS = tuple(np.linspace(0.0, 120.0, 7))
+PRIOR = SessionPrior(KNOTS, curve_sd=3.0, direction_sd=1.0, bin_width=10.0,
+                     residual_sd={"camera": 0.5, "none": 0.5})  # fmt: skip
 
 
-def _routine(offset: float, gain: float, seed: int = 0, n: int = 400):
+def _session_error(m: np.ndarray) -> np.ndarray:
+    """A smooth, nonlinear session error: a joint that takes more of the total mid-range."""
+    return 4.0 * np.sin(np.pi * m / 120.0) + 0.02 * m
+
+
+def _routine(seed: int = 0, n: int = 400):
     rng = np.random.default_rng(seed)
     pred = np.concatenate([np.linspace(0, 120, n // 2), np.linspace(120, 0, n // 2)])
-    truth = pred + offset + gain * (pred - PRIOR.centre) + 0.3 * rng.standard_normal(n)
-    return pred, truth
+    direction = np.repeat([1.0, -1.0], n // 2)
+    truth = pred + _session_error(pred) + 0.8 * direction + 0.3 * rng.standard_normal(n)
+    return pred, truth, direction
 
 
-def test_camera_labels_recover_the_session_line() -> None:
-    pred, truth = _routine(1.5, -0.08)
-    fit = fit_session(pred, truth, PRIOR, "camera")
-    assert fit.offset == pytest.approx(1.5, abs=0.3)
-    assert fit.gain == pytest.approx(-0.08, abs=0.02)
-    value, _ = fit.apply(pred, np.zeros_like(pred))
-    assert np.sqrt(np.mean((value - truth) ** 2)) < 0.5
+def test_hats_interpolate_and_sum_to_one() -> None:
+    h = hat_basis([0.0, 10.0, 20.0, 200.0, -5.0], KNOTS)
+    np.testing.assert_allclose(h.sum(axis=1), 1.0)
+    np.testing.assert_allclose(h[1, :2], [0.5, 0.5])
+    assert h[3, -1] == 1.0 and h[4, 0] == 1.0  # clamped outside the knots
+
+
+def test_camera_labels_recover_the_session_curve_and_the_loop() -> None:
+    pred, truth, direction = _routine()
+    fit = fit_session(pred, truth, PRIOR, "camera", direction)
+    grid = np.linspace(0, 120, 25)
+    for d in (1.0, -1.0):
+        value, _ = fit.apply(grid, np.zeros_like(grid), d)
+        expected = grid + _session_error(grid) + 0.8 * d
+        assert np.max(np.abs(value - expected)) < 0.7
+    before = np.sqrt(np.mean((pred - truth) ** 2))
+    after = np.sqrt(np.mean((fit.apply(pred, 0.0, direction)[0] - truth) ** 2))
+    assert after < 0.25 * before
 
 
 def test_no_data_returns_the_prior_and_the_deployed_model() -> None:
     fit = fit_session(np.array([]), np.array([]), PRIOR, "none")
-    assert (fit.offset, fit.gain) == (0.0, 0.0)
-    assert fit.cov[0][0] == pytest.approx(PRIOR.offset_sd**2)
+    assert fit.weights == (0.0,) * (len(KNOTS) + 1)
     value, std = fit.apply(30.0, 1.0)
     assert value == pytest.approx(30.0)
     # The prior's own uncertainty widens the interval: the model is not yet adapted.
-    assert std > 1.0
+    assert std > 3.0
 
 
-def test_rest_alone_fixes_the_offset_and_leaves_the_gain_to_its_prior() -> None:
-    pred, truth = _routine(2.0, 0.05, n=400)
-    phase = np.array([ROUTINE_PHASES[0]] * 50 + [ROUTINE_PHASES[1]] * 350)
-    pred[:50], truth[:50] = -2.0, 0.0  # at rest the deployed model reads -2 deg
+def test_rest_alone_pins_the_first_knot_and_leaves_the_far_range_to_the_prior() -> None:
+    pred, truth, direction = _routine()
+    phase = np.array([ROUTINE_PHASES[0]] * 40 + [ROUTINE_PHASES[1]] * 360)
+    pred[:40], truth[:40], direction[:40] = -2.0, 0.0, 1.0  # at rest the model reads -2 deg
     known = known_values("theta_total_deg", phase, "none")
-    assert np.isnan(known[50:]).all() and (known[:50] == 0.0).all()
-    fit = fit_session(pred, known, PRIOR, "none")
-    value, _ = fit.apply(-2.0, 0.0)
-    assert value == pytest.approx(0.0, abs=0.6)
-    assert np.sqrt(fit.cov[1][1]) == pytest.approx(PRIOR.gain_sd, rel=0.05)
+    assert np.isnan(known[40:]).all() and (known[:40] == 0.0).all()
+    fit = fit_session(pred, known, PRIOR, "none", direction)
+    assert fit.apply(-2.0, 0.0, 1.0)[0] == pytest.approx(0.0, abs=0.6)
+    far_sd = np.sqrt(fit.cov[len(KNOTS) - 1][len(KNOTS) - 1])
+    assert far_sd == pytest.approx(PRIOR.curve_sd, rel=0.05)
 
 
-def test_bins_count_a_slow_ramp_once_per_posture() -> None:
+def test_bins_count_a_slow_ramp_once_per_posture_and_direction() -> None:
     pred = np.repeat([5.0, 15.0, 25.0], 100)
-    p, r = binned(pred, pred + 1.0, width=10.0)
-    np.testing.assert_allclose(p, [5.0, 15.0, 25.0])
-    np.testing.assert_allclose(r, [1.0, 1.0, 1.0])
+    direction = np.tile(np.repeat([1.0, -1.0], 50), 3)
+    p, d, r = binned(pred, pred + 1.0, direction, width=10.0)
+    assert p.size == 6
+    np.testing.assert_allclose(sorted(set(p)), [5.0, 15.0, 25.0])
+    np.testing.assert_allclose(sorted(d), [-1, -1, -1, 1, 1, 1])
+    np.testing.assert_allclose(r, 1.0)
 
 
-def test_fit_round_trips_through_json() -> None:
-    pred, truth = _routine(0.5, 0.02, seed=3)
-    fit = fit_session(pred, truth, PRIOR, "camera")
-    again = SessionFit.from_json(fit.to_json())
-    assert again == fit
+def test_fit_and_prior_round_trip_through_json() -> None:
+    pred, truth, direction = _routine(seed=3)
+    fit = fit_session(pred, truth, PRIOR, "camera", direction)
+    assert SessionFit.from_json(fit.to_json()) == fit
     assert SessionPrior.from_json(PRIOR.to_json()) == PRIOR
 
 
