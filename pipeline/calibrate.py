@@ -38,7 +38,13 @@ from pipeline.protocols import CALIBRATE_HOLD_S, CALIBRATE_REST_S
 from rig.artifact import MODEL_JSON, list_versions, write_manifest
 from rig.estimator import LiveEstimator
 from rig.kinematics import tendon_commands_from_total
-from rig.session_calibration import ROUTINE_PHASES, SessionPrior, fit_session, known_values
+from rig.session_calibration import (
+    MIN_TRAVEL_FRACTION,
+    ROUTINE_PHASES,
+    SessionPrior,
+    fit_session,
+    known_values,
+)
 
 log = logging.getLogger(__name__)
 
@@ -46,8 +52,6 @@ log = logging.getLogger(__name__)
 SEED = ("flexor_mm", "extensor_mm", "intensity_ratio")
 #: Share of the routine's frames with camera labels below which the camera routine is refused.
 MIN_LABELLED_FRACTION = 0.5
-#: Share of the commanded top travel the flexor must reach, or the routine counts as stalled.
-MIN_TRAVEL_FRACTION = 0.8
 
 
 class CalibrateError(ValueError):

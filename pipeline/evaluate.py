@@ -30,7 +30,7 @@ from pipeline.baselines import SEED_FEATURES, make_baseline
 from pipeline.config import CONFIG_DIR, Config, SplitConfig, validate_config
 from pipeline.dataset import read_processed
 from pipeline.folds import Fold, make_folds, training_rows
-from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_run, sha256_file
+from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
 from pipeline.train import task_seed
 
 #: Seed figures (ch. V 4.2): total-angle RMSE, deg, of its three protocols.
@@ -235,6 +235,32 @@ def model_predictions(run_dir: Path, folds: list[Fold]) -> dict[str, pd.DataFram
     return out
 
 
+def new_session_metrics(
+    run_dir: Path, folds: list[Fold], targets: list[str]
+) -> dict[str, dict[str, Any]]:
+    """Per target and mode (uncalibrated, camera, none), the held-out sessions' figures after
+    their calibration routine (:func:`pipeline.session_shift.new_session_scores`), pooled by
+    rows and per session. Empty when the sessions have no routine."""
+    out: dict[str, dict[str, Any]] = {}
+    for target in targets:
+        by_mode: dict[str, dict[str, Any]] = {}
+        for fold in folds:
+            path = fold_dir(run_dir, fold.name) / f"{target}.json"
+            if not fold.name.startswith("loso-") or not path.is_file():
+                continue
+            for mode, fig in (read_json(path).get("new_session") or {}).items():
+                by_mode.setdefault(mode, {"sessions": {}})["sessions"][fold.name] = fig
+        for entry in by_mode.values():
+            figs = list(entry["sessions"].values())
+            n = np.array([f["n"] for f in figs], np.float64)
+            for key in ("rmse_truth", "rmse_labels"):
+                entry[key] = float(np.sqrt(np.sum(n * np.square([f[key] for f in figs])) / n.sum()))
+            entry["coverage"] = float(np.sum(n * np.array([f["coverage"] for f in figs])) / n.sum())
+        if by_mode:
+            out[target] = by_mode
+    return out
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Evaluate ``outputs/<run>`` into ``reports/<run>``; return the metrics dict."""
     from pipeline.evaluate_report import build_metrics, write_report
@@ -252,6 +278,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     cache = Path(typed.paths.outputs) / ".baseline-cache" if typed.evaluate.cache else None
     results = fit_baselines(tasks, df, typed.evaluate.n_jobs, typed.train.progress, cache)
     metrics = build_metrics(info, df, folds, preds, tasks, results)
+    metrics["new_session"] = new_session_metrics(run_dir, folds, list(info.get("targets", [])))
     metrics["timing_s"] = {"evaluate": round(time.perf_counter() - wall0, 2)}
     tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)

@@ -207,6 +207,31 @@ def _f(x: Any, nd: int = 2) -> str:
     return "-" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
 
 
+def _new_session_lines(ns: dict[str, Any]) -> list[str]:
+    """The "new session" section: each held-out session after its calibration routine."""
+    if not ns:
+        return []
+    lines = [
+        "## New session: after the calibration routine (held-out sessions)",
+        "",
+        "Each leave-one-session-out fold's model on its unseen session, on the rows after the "
+        "routine: as deployed, and calibrated on the routine with the camera's labels or with "
+        "what physics fixes alone (`none`), the prior taken from the other sessions. "
+        "RMSE vs truth / 95 % coverage.",
+        "",
+        "| target | uncalibrated | camera | none |",
+        "|---|---|---|---|",
+    ]
+    for target, by_mode in ns.items():
+        cells = [
+            f"{_f(by_mode[k]['rmse_truth'])} / {_f(by_mode[k]['coverage'])}"
+            if k in by_mode else "-"
+            for k in ("uncalibrated", "camera", "none")
+        ]  # fmt: skip
+        lines.append(f"| {target} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
 def render_markdown(m: dict[str, Any]) -> str:
     """The report: seed protocols, model vs baselines, coverage, labels' own error, figures."""
     lines = [f"# Evaluation of run `{m['run']}`", "", f"Sessions: {', '.join(m['sessions'])}.", ""]
@@ -249,6 +274,7 @@ def render_markdown(m: dict[str, Any]) -> str:
                 f"{_f(g(los, 'truth', 'coverage_95'))} |"
             )
         lines.append("")
+    lines += _new_session_lines(m.get("new_session") or {})
     lines += ["## Checks (issue 6 targets, total angle)", ""]
     for key, c in m["checks"].items():
         if key == "coverage_95":

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from pipeline.config import PhaseConfig, ProtocolConfig
 from rig.config import JOINTS, FingerConfig
 from rig.kinematics import joint_limits_deg
+from rig.session_calibration import ROUTINE_HOLD_S, ROUTINE_REST_S
 
 
 @dataclass(frozen=True)
@@ -106,10 +107,8 @@ def _sweep(b: _Builder, phase: PhaseConfig) -> None:
             b.hold(phase.dwell_s)
 
 
-#: The routine's rest before it closes: the session's I0, rest ticks and rest loads.
-CALIBRATE_REST_S = 2.0
-#: Hold at the top and at the bottom of the routine's close and release.
-CALIBRATE_HOLD_S = 1.0
+CALIBRATE_REST_S = ROUTINE_REST_S
+CALIBRATE_HOLD_S = ROUTINE_HOLD_S
 
 
 def calibration_phases(total_s: float, total_deg: tuple[float, float]) -> list[PhaseConfig]:

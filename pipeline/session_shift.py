@@ -25,6 +25,7 @@ The random fold, tested on the sessions it trained on, is left alone. Needs two 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -123,6 +124,7 @@ def add_session_shift(run_dir: Path, folds: list[Fold], targets: list[str]) -> N
     preds = {n: pd.read_parquet(fold_dir(run_dir, n) / "predictions.parquet") for n in loso}
     figures: dict[str, dict[str, tuple[float, float]]] = {n: {} for n in [*loso, DEPLOY_FOLD]}
     calibration: dict[str, dict[str, SessionPrior]] = {n: {} for n in [*loso, DEPLOY_FOLD]}
+    new_session: dict[str, dict[str, Any]] = {n: {} for n in loso}
     for target in targets:
         for n in [*loso, DEPLOY_FOLD]:
             others = [p for m, p in preds.items() if m != n]
@@ -134,6 +136,14 @@ def add_session_shift(run_dir: Path, folds: list[Fold], targets: list[str]) -> N
         )
         for n, prior in (priors or {}).items():
             calibration[DEPLOY_FOLD if n == "all" else n][target] = prior
+        if priors:
+            shifts = {n: figures[n][target][1] for n in loso}
+            scored = new_session_scores(
+                {n: (p, *shrunk(p, target, figures[n][target][0])) for n, p in preds.items()},
+                target, priors, shifts,
+            )  # fmt: skip
+            for n, by_mode in scored.items():
+                new_session[n][target] = by_mode
     for n, by_target in figures.items():
         fdir = fold_dir(run_dir, n)
         if n in preds:
@@ -148,6 +158,8 @@ def add_session_shift(run_dir: Path, folds: list[Fold], targets: list[str]) -> N
                 record = {**read_json(path), "correction_weight": w, "session_shift_std": s}
                 if target in calibration[n]:
                     record["session_calibration"] = calibration[n][target].to_json()
+                if target in new_session.get(n, {}):
+                    record["new_session"] = new_session[n][target]
                 write_json(path, record)
 
 
@@ -261,4 +273,51 @@ def session_calibration_priors(
                     need.append(float(s2[max(k, 0)]))
             needs[mode] = float(np.sqrt(max(need)))
         out[name] = prior_from(others, needs)
+    return out
+
+
+def new_session_scores(
+    preds: dict[str, tuple[pd.DataFrame, np.ndarray, np.ndarray]],
+    target: str,
+    priors: dict[str, SessionPrior],
+    shift_std: dict[str, float],
+) -> dict[str, dict[str, dict[str, float]]]:
+    """How each held-out session fares after its routine, in the three modes.
+
+    Session ``n`` is scored on its rows after the routine with the deployed estimate of its
+    fold (``uncalibrated``: the network std widened by the fold's session shift) and after a
+    calibration with the prior of the *other* sessions (``camera``, ``none``): RMSE against
+    the camera labels and, on the twin, against the truth, and the 95 % coverage (of the
+    truth where there is one). ``{session fold: {mode: figures}}``.
+    """
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for n, (p, pred, net_std) in preds.items():
+        m = _routine_mask(p)
+        if n not in priors or not m.any():
+            continue
+        later = ~m
+        truth_col = f"true_{target}"
+        truth = p[truth_col].to_numpy(np.float64) if truth_col in p else _labels(p, target)
+        direction = _direction(p)
+        modes: dict[str, tuple[np.ndarray, np.ndarray]] = {
+            "uncalibrated": (
+                pred[later],
+                np.sqrt(net_std[later] ** 2 + shift_std.get(n, 0.0) ** 2),
+            ),
+        }
+        for mode in LABEL_MODES:
+            known = known_values(target, p["phase"].to_numpy(), mode, _labels(p, target))
+            fit = fit_session(pred[m], known[m], priors[n], mode, direction[m])
+            modes[mode] = fit.apply(pred[later], net_std[later], direction[later])
+        out[n] = {}
+        for mode, (value, std) in modes.items():
+            e_truth = value - truth[later]
+            e_label = value - _labels(p, target)[later]
+            ok = np.isfinite(e_truth) & np.isfinite(std)
+            out[n][mode] = {
+                "rmse_truth": float(np.sqrt(np.mean(e_truth[ok] ** 2))),
+                "rmse_labels": float(np.sqrt(np.nanmean(e_label**2))),
+                "coverage": float(np.mean(np.abs(e_truth[ok]) <= Z95 * std[ok])),
+                "n": int(ok.sum()),
+            }
     return out

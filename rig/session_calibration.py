@@ -33,6 +33,12 @@ from numpy.typing import ArrayLike, NDArray
 LABEL_MODES = ("camera", "none")
 #: Phases of the routine, as align names them (the session's first rest and the close/release).
 ROUTINE_PHASES = ("rest[0]", "calibrate[1]")
+#: The routine's rest before it closes (the session's I0, rest ticks and loads), and its holds at
+#: the top and the bottom of the close and release, s.
+ROUTINE_REST_S = 2.0
+ROUTINE_HOLD_S = 1.0
+#: Share of the commanded top travel the flexor must reach, or the routine counts as stalled.
+MIN_TRAVEL_FRACTION = 0.8
 #: Knots of the session curve over the target's range.
 N_KNOTS = 7
 #: Correlation length of neighbouring knots' weights, in knot spacings.

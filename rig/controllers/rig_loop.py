@@ -23,6 +23,12 @@ from rig.features import rest_loads_from_samples
 from rig.front_end import StreamingFrontEnd
 from rig.interfaces import Rig
 from rig.kinematics import tendon_commands_from_total, ticks_from_mm
+from rig.session_calibration import (
+    MIN_TRAVEL_FRACTION,
+    ROUTINE_HOLD_S,
+    ROUTINE_REST_S,
+    fit_session,
+)
 
 
 def make_rig(rig_cfg: RigConfig) -> Rig:
@@ -90,6 +96,11 @@ class EstimatorLoop:
         self.travel = CommandLimits(lo, hi)
         self.watchdog = InputWatchdog(self.stale_after_s)
         self.n_clamped = 0
+        #: Per target: ``"calibrated"`` or ``"uncalibrated: <why>"`` (:meth:`calibrate`).
+        self.calibration_status = {
+            name: "calibrated" if est.calibrated else "uncalibrated"
+            for name, est in self.estimators.items()
+        }
         self._k = 0
         self._t_photo_s = 0.0
 
@@ -139,6 +150,61 @@ class EstimatorLoop:
         return self.front_end.rezero(
             state.flexor_ticks, state.extensor_ticks, counts, rest_loads=rest_loads
         )
+
+    def calibrate(self, routine_s: float = 16.0) -> dict[str, str]:
+        """Run the camera-free calibration routine and adapt the estimators in memory.
+
+        Call right after :meth:`start`. The finger holds its rest (every joint against its
+        0 deg stop, the tip free: the one pose physics fixes), then closes over the
+        calibration range and releases it, as ``protocol.calibrate`` does in a capture; each
+        estimator with a session prior is updated on what the rest shows
+        (:mod:`rig.session_calibration`, ``labels="none"``). Returns, and keeps in
+        :attr:`calibration_status`, a status per target: ``"calibrated"`` or
+        ``"uncalibrated: <why>"``; an estimator that could not be calibrated stays as deployed.
+        """
+        top = float(self.rig_cfg.finger.total_angle_deg[1])
+        ramp_s = max((routine_s - ROUTINE_REST_S - 2 * ROUTINE_HOLD_S) / 2, 0.5)
+        t0 = self.now_s()
+        plan = [(0.0, 0.0), (ROUTINE_REST_S, 0.0), (ROUTINE_REST_S + ramp_s, top)]
+        plan += [(plan[-1][0] + ROUTINE_HOLD_S, top), (plan[-1][0] + ROUTINE_HOLD_S + ramp_s, 0.0)]
+        plan += [(plan[-1][0] + ROUTINE_HOLD_S, 0.0)]
+        times, totals = np.array([p[0] for p in plan]), np.array([p[1] for p in plan])
+        rows: dict[str, list[tuple[float, float, bool]]] = {n: [] for n in self.estimators}
+        flexor_max = 0.0
+        while (t := self.tick()) - t0 < times[-1]:
+            total = float(np.interp(t - t0, times, totals))
+            self.command_total(total)
+            fb = self.feedback(t)
+            try:
+                feats = self.front_end.features(t)
+            except Exception:  # no photodiode sample yet: the tick counts as not at rest
+                feats = {}
+            flexor_max = max(flexor_max, float(feats.get("flexor_mm", 0.0)))
+            at_rest = 0.5 * ROUTINE_REST_S <= t - t0 < ROUTINE_REST_S and bool(feats)
+            direction = float(feats.get("direction", 1.0))
+            for name, e in fb.estimates.items():
+                rows[name].append((float(e.value), direction, at_rest and bool(e.valid)))
+        _, flexor_top, _ = tendon_commands_from_total(top)
+        stalled = flexor_max < MIN_TRAVEL_FRACTION * float(flexor_top)
+        status: dict[str, str] = {}
+        for name, est in self.estimators.items():
+            prior = est.session_prior
+            if stalled:
+                status[name] = (
+                    f"uncalibrated: motor stall during the routine (flexor reached "
+                    f"{flexor_max:.2f} of {float(flexor_top):.2f} mm)"
+                )
+            elif prior is None:
+                status[name] = "uncalibrated: the model records no session prior"
+            elif not any(r[2] for r in rows[name]):
+                status[name] = "uncalibrated: no valid estimate at rest"
+            else:
+                value, direction, rest = (np.array(c) for c in zip(*rows[name], strict=True))
+                known = np.where(rest.astype(bool), 0.0, np.nan)
+                est.adapt(fit_session(value, known, prior, "none", direction))
+                status[name] = "calibrated"
+        self.calibration_status = status
+        return status
 
     def arm_watchdog(self) -> InputWatchdog:
         """A fresh watchdog, from now on: moves before control starts (the approach to a

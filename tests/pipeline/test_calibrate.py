@@ -118,3 +118,32 @@ def test_a_bad_routine_is_refused_and_nothing_is_written(
     with pytest.raises(calibrate.CalibrateError, match=f"fresh: .*{message}"):
         calibrate.run(_cfg(deployed, labels, _bad(deployed, tmp_path, change)))
     assert {p.name for p in (deployed["models"] / TARGETS[0]).iterdir()} == before
+
+
+@pytest.mark.slow
+def test_the_rig_loop_calibrates_in_memory_and_says_when_it_cannot(deployed) -> None:
+    from rig.controllers.rig_loop import EstimatorLoop
+
+    def loop(**rig_overrides: str) -> EstimatorLoop:
+        rig_cfg = validate_config(
+            compose(["rig.seed=9", *(f"rig.{k}={v}" for k, v in rig_overrides.items())])
+        ).rig
+        ests = {
+            t: LiveEstimator.load(list_versions(deployed["models"] / t)[-1][1]) for t in TARGETS
+        }
+        out = EstimatorLoop(rig_cfg, ests)
+        out.start()
+        return out
+
+    ok = loop()
+    assert set(ok.calibration_status.values()) == {"uncalibrated"}
+    status = ok.calibrate(routine_s=8.0)
+    assert status == dict.fromkeys(TARGETS, "calibrated")
+    assert all(est.calibrated for est in ok.estimators.values())
+    ok.stop()
+    # A tendon that cannot travel (clamped here) is a stall: the estimators stay as deployed.
+    stalled = loop(**{"motor.safe_travel_mm": "[-2.0,1.0]"})
+    status = stalled.calibrate(routine_s=8.0)
+    assert all(s.startswith("uncalibrated: motor stall") for s in status.values())
+    assert not any(est.calibrated for est in stalled.estimators.values())
+    stalled.stop()
