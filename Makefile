@@ -48,6 +48,10 @@ evaluate: $(STAMP) ## Metrics, baselines and plots (reports/<run>/)
 export: $(STAMP) ## Versioned model artifacts (models/<target>/<version>/)
 	$(PY) -m pipeline.export $(ARGS)
 
+.PHONY: calibrate
+calibrate: $(STAMP) ## Adapt the models to one session from its routine: ARGS="session=<name> labels=camera|none"
+	$(PY) -m pipeline.calibrate $(ARGS)
+
 .PHONY: models
 models: $(STAMP) ## List, show or compare model versions: ARGS="show theta_total_deg/v2" | ARGS="compare theta_total_deg/v1 v2"
 	$(PY) -m pipeline.models $(ARGS)
@@ -71,6 +75,14 @@ study-unseen: $(STAMP) ## How far a learned model gets below the geometry on uns
 .PHONY: study-replicates
 study-replicates: $(STAMP) ## The unseen-session protocol on 6 groups of 4 twin sessions: RMSE ratio and coverage (issue 6)
 	$(PY) studies/unseen_session_replicates.py $(ARGS)
+
+.PHONY: study-new-session
+study-new-session: $(STAMP) ## The shipped models on fresh twin sessions: uncalibrated, camera and camera-free routine
+	$(PY) studies/new_session.py $(ARGS)
+
+.PHONY: study-fibre
+study-fibre: $(STAMP) ## Posture models with and without the intensity ratio, on fresh twin sessions
+	$(PY) studies/fibre_ablation.py $(ARGS)
 
 .PHONY: bench
 bench: $(STAMP) ## Run every benchmark in benchmarks/ (ratios against named baselines)

@@ -92,6 +92,9 @@ def evaluate_session(root: Path, name: str, models: Path, routine_s: float) -> d
             )
             est = LiveEstimator.load(path)
             out.setdefault(mode, {})[target_dir.name] = score(est, later)
+            contact = later[later["stage_mm"].to_numpy(np.float64) > 0.05]
+            if len(contact):
+                out.setdefault(f"{mode}@contact", {})[target_dir.name] = score(est, contact)
     return out
 
 
