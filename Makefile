@@ -84,6 +84,10 @@ study-new-session: $(STAMP) ## The shipped models on fresh twin sessions: uncali
 study-fibre: $(STAMP) ## Posture models with and without the intensity ratio, on fresh twin sessions
 	$(PY) studies/fibre_ablation.py $(ARGS)
 
+.PHONY: study-present-load
+study-present-load: $(STAMP) ## The shipped models on fresh sessions with a worse XL430 present load
+	$(PY) studies/present_load_sensitivity.py $(ARGS)
+
 .PHONY: bench
 bench: $(STAMP) ## Run every benchmark in benchmarks/ (ratios against named baselines)
 	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done

@@ -10,6 +10,7 @@ inside the 95 % interval, and the share of rows it flags valid. It writes
 
     python studies/new_session.py                 # the models under models/
     python studies/new_session.py --seeds 201 202 203 204
+    python studies/new_session.py --lengths 5 10 20 40 --seeds 121 122   # routine_length.png
 """
 
 from __future__ import annotations
@@ -36,10 +37,18 @@ MODES = ("uncalibrated", "none", "camera")
 Z95 = 1.959963984540054
 
 
-def record_session(root: Path, protocol: str, seed: int, routine_s: float) -> str:
-    """Capture, extract and align one fresh twin session with the routine first."""
-    name = f"new-{protocol}-s{seed}"
-    overrides = [
+def record_session(
+    root: Path,
+    protocol: str,
+    seed: int,
+    routine_s: float,
+    extra: list[str] | None = None,
+    tag: str = "",
+) -> str:
+    """Capture, extract and align one fresh twin session with the routine first (``extra``:
+    more overrides, e.g. of the twin, named by ``tag`` in the session's name)."""
+    name = f"new-{protocol}-s{seed}{tag}"
+    overrides = [*(extra or []),
         f"paths.raw={root / 'raw'}", f"paths.interim={root / 'interim'}",
         f"paths.processed={root / 'processed'}", f"session={name}", f"rig.seed={seed}",
         f"protocol={protocol}", "protocol.calibrate=true", f"protocol.calibrate_s={routine_s}",
@@ -124,14 +133,64 @@ def table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def routine_lengths(args: argparse.Namespace) -> None:
+    """RMSE after the routine against its length, per target and label mode: a table and a plot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by_length: dict[float, dict] = {}
+    for length in args.lengths:
+        results = {}
+        for protocol, seed in zip(PROTOCOLS * 8, args.seeds, strict=False):
+            name = record_session(args.root, protocol, seed, length, [], f"-r{length:g}")
+            results[name] = evaluate_session(args.root, name, args.models, length)
+        by_length[length] = results
+        print(f"routine {length:g} s: done", flush=True)
+    targets = sorted(next(iter(next(iter(by_length.values())).values()))["uncalibrated"])
+    fig, axes = plt.subplots(1, len(targets), figsize=(3.2 * len(targets), 3.2))
+    lines = [
+        "| routine (s) | mode | " + " | ".join(targets) + " |",
+        "|---|---|" + "---|" * len(targets),
+    ]
+    for mode in MODES:
+        for length, results in by_length.items():
+            cells = [f"{pooled(results, mode, t)['rmse']:.2f}" for t in targets]
+            lines.append(f"| {length:g} | {mode} | " + " | ".join(cells) + " |")
+        for ax, t in zip(axes, targets, strict=True):
+            ys = [pooled(by_length[x], mode, t)["rmse"] for x in args.lengths]
+            ax.plot(args.lengths, ys, marker="o", label=mode)
+    for ax, t in zip(axes, targets, strict=True):
+        ax.set(title=t, xlabel="routine length (s)", ylabel="RMSE after the routine")
+        ax.set_xscale("log", base=2)
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    args.out.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out / "routine_length.png", dpi=110)
+    text = "# RMSE after the routine against its length (fresh twin sessions)\n\n" + "\n".join(
+        lines
+    )
+    (args.out / "routine_length.md").write_text(text + "\n")
+    print(text)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103, 104])
     ap.add_argument("--routine-s", type=float, default=16.0)
+    ap.add_argument(
+        "--lengths", type=float, nargs="+", default=None,
+        help="instead: score routines of these lengths (s), e.g. 5 10 20 40",
+    )  # fmt: skip
     ap.add_argument("--root", type=Path, default=ROOT / "data" / "new_session")
     ap.add_argument("--models", type=Path, default=ROOT / "models")
     ap.add_argument("--out", type=Path, default=ROOT / "reports" / "new_session")
     args = ap.parse_args()
+    if args.lengths:
+        routine_lengths(args)
+        return
     results = {}
     for protocol, seed in zip(PROTOCOLS * 8, args.seeds, strict=False):
         name = record_session(args.root, protocol, seed, args.routine_s)

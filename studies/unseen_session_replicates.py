@@ -1,6 +1,6 @@
-"""Is the default data set's unseen-session figure typical? Replicates of it on the twin (issue 6).
+"""Is the default data set's unseen-session figure typical? Replicates of it on the twin.
 
-The issue's unseen-session protocol (train on three sessions, test on a fourth) is scored on the
+The unseen-session protocol (train on three sessions, test on a fourth) is scored on the
 default data set's four sessions: four draws of the session-to-session variation, so its RMSE
 and its interval coverage are themselves noisy. This study repeats the whole protocol on
 ``--groups`` further groups of four twin sessions (seeds 1-4, 5-8, ...; mixed protocol,
@@ -8,9 +8,12 @@ processed rows straight from the twin's devices with the camera-label error mode
 ``tests/pipeline/twin_dataset.py``, no rendering) through the real stages: ``pipeline.train``
 (fibercal's default model, leave-one-session-out, correction weight and session shift from the
 other folds) and ``pipeline.evaluate`` (the seed recipe, linear least squares and the kinematics
-inverse on the same folds). Per group and pooled over all groups it prints the total-angle RMSE
-of fibercal and the seed recipe against truth and labels, their ratio (target <= 0.5), the 95 %
-coverage of every target (target 0.90-0.98), and every angle's pooled RMSE by method.
+inverse on the same folds). Every session starts with the calibration routine, and the
+held-out sessions are also scored after it, uncalibrated and calibrated with camera labels and
+without (the evaluation's "new session" figures). Per group and pooled over all groups it
+prints the total-angle RMSE of fibercal and the seed recipe against truth and labels, their
+ratio (target <= 0.5), the 95 % coverage of every target (target 0.90-0.98), and every angle's
+pooled RMSE by method.
 
     python studies/unseen_session_replicates.py --groups 6      # about 4 minutes on 2 cores
 """
@@ -39,7 +42,8 @@ TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg",
 def _write_session(processed: Path, seed: int) -> None:
     from twin_dataset import write_twin_sessions
 
-    write_twin_sessions(processed, seeds=[seed])
+    # Each session starts with the calibration routine, as make all's do.
+    write_twin_sessions(processed, seeds=[seed], overrides=["protocol.calibrate=true"])
 
 
 def run_group(root: Path, seeds: list[int]) -> dict:
@@ -139,6 +143,25 @@ def _print_summary(rows: list[tuple[list[int], dict]]) -> None:
         print(
             f"95 % coverage vs truth {k}: pooled {pooled:.3f}, per group {min(c):.2f}-{max(c):.2f}"
         )
+    _print_new_session(rows)
+
+
+def _print_new_session(rows: list[tuple[list[int], dict]]) -> None:
+    """The held-out sessions after their routine, in the three modes, pooled over the groups."""
+    print("new session (rows after the routine), RMSE vs truth / 95 % coverage, pooled:")
+    for k in TARGETS:
+        cells = []
+        for mode in ("uncalibrated", "camera", "none"):
+            by_group = [m.get("new_session", {}).get(k, {}).get(mode, {}) for _, m in rows]
+            figs = [f for g in by_group for f in g.get("sessions", {}).values()]
+            if not figs:
+                cells.append(f"{mode} -")
+                continue
+            n = np.array([f["n"] for f in figs], float)
+            rmse = np.sqrt(np.sum(n * np.square([f["rmse_truth"] for f in figs])) / n.sum())
+            cover = np.sum(n * np.array([f["coverage"] for f in figs])) / n.sum()
+            cells.append(f"{mode} {rmse:.2f} / {cover:.3f}")
+        print(f"  {k}: " + "  ".join(cells))
 
 
 if __name__ == "__main__":

@@ -18,6 +18,8 @@ from rig.session_calibration import ROUTINE_PHASES
 from tests.pipeline.twin_dataset import twin_session
 
 ROUTINE = ["protocol.calibrate=true", "protocol.calibrate_s=10"]
+#: A short sweep after the routine keeps the fixture's sessions small.
+SHORT = [*ROUTINE, "protocol.phases.1.step_deg=20", "protocol.phases.1.cycles=1"]
 TARGETS = ["theta_total_deg", "theta_pip_deg"]
 
 
@@ -41,9 +43,9 @@ def deployed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("calibrate")
     train_dir, new_dir = root / "processed", root / "new"
     for seed in (1, 2, 3):
-        df = twin_session(seed, "mixed", overrides=ROUTINE)
+        df = twin_session(seed, "sweep", overrides=SHORT)
         write_processed(df, processed_path(train_dir, f"twin-s{seed}"))
-    new = twin_session(9, "mixed", session="fresh", overrides=ROUTINE)
+    new = twin_session(9, "sweep", session="fresh", overrides=SHORT)
     write_processed(new, processed_path(new_dir, "fresh"))
     overrides = [
         f"paths.processed={train_dir}", f"paths.outputs={root / 'outputs'}",

@@ -1,0 +1,83 @@
+"""How much the shipped models lean on the present load: fresh twin sessions whose XL430 load
+reading is worse than the twin's default (more read noise, a larger current-sense zero, a
+wider gear-friction band), scored uncalibrated and after the routine.
+
+The models take the load only as its change since rest (the tendon stretch of the
+``kinematics_stretch`` prior and the networks' stretch inputs), so a session offset cancels and
+the noise and the friction band are what remain. Each row: one setting of
+``rig.sim.motors.present_load``, the same seeds and protocols, RMSE against truth per target
+in the three modes. Writes ``reports/present_load/table.md``.
+
+    python studies/present_load_sensitivity.py      # after make all (about 6 minutes)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "studies")]
+
+import new_session  # noqa: E402
+
+KEY = "rig.sim.motors.present_load"
+SETTINGS = {
+    "default": [],
+    "exact (off)": [f"{KEY}.enabled=false"],
+    "noise x4": [f"{KEY}.noise_units=6.0"],
+    "zero offset x4": [f"{KEY}.offset_units=12.0"],
+    "friction band x3": [f"{KEY}.deadband_units=6.0", f"{KEY}.deadband_load_fraction=0.3"],
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[111, 112])
+    ap.add_argument("--protocols", nargs="+", default=["mixed", "random"])
+    ap.add_argument("--routine-s", type=float, default=16.0)
+    ap.add_argument("--root", type=Path, default=ROOT / "data" / "present_load")
+    ap.add_argument("--models", type=Path, default=ROOT / "models")
+    ap.add_argument("--out", type=Path, default=ROOT / "reports" / "present_load")
+    args = ap.parse_args()
+    results: dict[str, dict] = {}
+    for label, extra in SETTINGS.items():
+        tag = "-" + "".join(c for c in label if c.isalnum())
+        for protocol, seed in zip(args.protocols, args.seeds, strict=False):
+            name = new_session.record_session(args.root, protocol, seed, args.routine_s, extra, tag)
+            results.setdefault(label, {})[name] = new_session.evaluate_session(
+                args.root, name, args.models, args.routine_s
+            )
+        print(f"{label}: done", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "metrics.json").write_text(json.dumps(results, indent=2))
+    targets = sorted(next(iter(next(iter(results.values())).values()))["uncalibrated"])
+    lines = [
+        "# Sensitivity of the shipped models to the XL430 present load",
+        "",
+        "RMSE against truth on fresh twin sessions after the routine, pooled over "
+        f"{len(args.seeds)} sessions, per setting of `{KEY}`.",
+        "",
+        "| setting | mode | " + " | ".join(targets) + " |",
+        "|---|---|" + "---|" * len(targets),
+    ]
+    for label, by_session in results.items():
+        for mode in new_session.MODES:
+            cells = []
+            for t in targets:
+                figs = [r[mode][t] for r in by_session.values()]
+                n = np.array([f["n"] for f in figs], float)
+                rmse = np.sqrt(np.sum(n * np.square([f["rmse"] for f in figs])) / n.sum())
+                cells.append(f"{rmse:.2f}")
+            lines.append(f"| {label} | {mode} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    (args.out / "table.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
