@@ -65,7 +65,7 @@ def main() -> None:
             )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "metrics.json").write_text(json.dumps(results, indent=2))
-    modes = [m for m in next(iter(next(iter(results.values())).values())) if m]
+    modes = list(dict.fromkeys(m for r in results["without intensity"].values() for m in r))
     lines = [
         "# The fibre in the posture estimate: without and with the intensity ratio",
         "",

@@ -83,6 +83,7 @@ def score(est: LiveEstimator, rows: pd.DataFrame) -> dict[str, float]:
 def evaluate_session(root: Path, name: str, models: Path, routine_s: float) -> dict:
     df = pd.read_parquet(root / "processed" / f"{name}.parquet")
     later = df[~df["phase"].astype(str).isin(ROUTINE_PHASES)].reset_index(drop=True)
+    rest = df[df["phase"].astype(str) == ROUTINE_PHASES[0]].reset_index(drop=True)
     out: dict[str, dict] = {}
     for mode in MODES:
         if mode != "uncalibrated":
@@ -104,6 +105,9 @@ def evaluate_session(root: Path, name: str, models: Path, routine_s: float) -> d
             contact = later[later["stage_mm"].to_numpy(np.float64) > 0.05]
             if len(contact):
                 out.setdefault(f"{mode}@contact", {})[target_dir.name] = score(est, contact)
+            if mode == "uncalibrated":
+                # What the camera-free routine can see: the deployed model's error at rest.
+                out.setdefault("uncalibrated@rest", {})[target_dir.name] = score(est, rest)
     return out
 
 
@@ -124,7 +128,7 @@ def table(results: dict) -> str:
         "|---|---|" + "---|" * len(targets),
     ]
     for name in [*results, "pooled"]:
-        for mode in MODES:
+        for mode in (*MODES, "uncalibrated@rest"):
             cells = []
             for t in targets:
                 r = pooled(results, mode, t) if name == "pooled" else results[name][mode][t]
