@@ -1,18 +1,25 @@
 """Anti-slip grasping against the seed: its Fig. 13, Figs. 16-17 and a table, in ``reports/grasp/``.
 
-``python -m pipeline.grasp_report [rig.seed=3 ...]`` (or ``make grasp-report``) runs the four
-``configs/controller/grasp_*.yaml`` closed loops on the twin (the Table 3 simulation, and the
-bottle under MRAC, slip compensation and no control) and writes
+``python -m pipeline.grasp_report [rig.seed=3 ...]`` (or ``make grasp-report``) runs MRAC, slip
+compensation and no control on both scenarios -- the Table 3 simulation
+(``configs/controller/grasp_table3.yaml`` with ``controller`` set to each) and the bottle
+(``grasp_mrac.yaml``, ``grasp_slip.yaml``, ``grasp_none.yaml``) -- and writes
+
+- ``metrics.json``: ``{scenario: {controller: {"tracking_rmse_mm", "slip_mm", "drop_time_s"}}}``
+  for ``table3`` / ``bottle`` and ``none`` / ``slip`` / ``mrac`` (``drop_time_s`` null when
+  the object was held), the three side by side;
 
 - ``fig13_table3.png``: slip ``x`` against the reference ``x_m``, the slip rate settling, and the
   adapted ``Theta_hat`` against the plant's true ``Theta``;
 - ``fig16_17_bottle.png``: slip distance, slip rate (with the seed's +-0.2 mm/s band), the rate
   the pad itself reports, grip force and bottle mass for the three controllers on one time axis;
-- ``grasp_report.md``: seed's figure | twin's value | within it?
+- ``grasp_report.md``: the three controllers side by side, then seed's figure | twin's value |
+  within it?
 """
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,13 +38,18 @@ from rig.config import RigConfig
 from rig.controllers.grasp import run_closed_loop
 from rig.controllers.safety import ControlRun
 
-#: The configs this report runs (``configs/controller/<name>.yaml``).
-RUNS = ("grasp_table3", "grasp_mrac", "grasp_slip", "grasp_none")
+#: The scenarios and controllers of ``metrics.json``.
+SCENARIOS = ("table3", "bottle")
+CONTROLLERS = ("none", "slip", "mrac")
+#: The figures each run reports in ``metrics.json``.
+METRIC_KEYS = ("tracking_rmse_mm", "slip_mm", "drop_time_s")
 #: The seed's band for the slip rate under MRAC after the first impact (ch. II 4.2), mm/s.
 SEED_RATE_BAND_MM_S = 0.2
 #: The seed's settling time of the Table 3 simulation is "around 3 s"; read as 2-4.5 s.
 SEED_SETTLE_S = (2.0, 4.5)
-COLOURS = {"grasp_mrac": "tab:blue", "grasp_slip": "tab:orange", "grasp_none": "goldenrod"}
+COLOURS = {"mrac": "tab:blue", "slip": "tab:orange", "none": "goldenrod"}
+#: Runs keyed by scenario, then controller.
+Runs = dict[str, dict[str, ControlRun]]
 
 
 @dataclass
@@ -59,21 +71,45 @@ def load_controller_params(name: str, config_dir: Path | str | None = None) -> d
     return doc["params"]
 
 
-def run_all(rig_cfg: RigConfig, seed: int) -> dict[str, ControlRun]:
-    """Every run of :data:`RUNS` on ``rig_cfg`` with noise seed ``seed``."""
-    runs = {}
-    for name in RUNS:
-        try:
-            runs[name] = run_closed_loop(load_controller_params(name), rig_cfg, seed)
-        except ConfigError as exc:  # name the file as well as the key
-            raise ConfigError(f"configs/controller/{name}.yaml: {exc}") from exc
+def config_for(scenario: str, controller: str) -> tuple[str, dict[str, Any]]:
+    """``(config name, params)`` of one run: table3 is one file with ``controller`` set."""
+    if scenario == "table3":
+        return "grasp_table3", {**load_controller_params("grasp_table3"), "controller": controller}
+    name = f"grasp_{controller}"
+    return name, load_controller_params(name)
+
+
+def run_all(rig_cfg: RigConfig, seed: int) -> Runs:
+    """Every scenario under every controller on ``rig_cfg`` with noise seed ``seed``."""
+    runs: Runs = {}
+    for scenario in SCENARIOS:
+        runs[scenario] = {}
+        for controller in CONTROLLERS:
+            name, params = config_for(scenario, controller)
+            try:
+                runs[scenario][controller] = run_closed_loop(params, rig_cfg, seed)
+            except ConfigError as exc:  # name the file as well as the key
+                raise ConfigError(f"configs/controller/{name}.yaml: {exc}") from exc
     return runs
 
 
-def rows_from_runs(runs: dict[str, ControlRun]) -> list[Row]:
-    """The seed's claims, each with the twin's figure and whether it holds."""
-    t3 = runs["grasp_table3"].metrics
-    mrac, slip, none = (runs[n].metrics for n in ("grasp_mrac", "grasp_slip", "grasp_none"))
+def metrics_table(runs: Runs) -> dict[str, dict[str, dict[str, float | None]]]:
+    """``metrics.json``'s content: NaN (not dropped, no figure) becomes ``None``."""
+
+    def _num(v: float) -> float | None:
+        return float(v) if math.isfinite(v) else None
+
+    return {
+        sc: {c: {k: _num(runs[sc][c].metrics[k]) for k in METRIC_KEYS} for c in CONTROLLERS}
+        for sc in SCENARIOS
+    }
+
+
+def rows_from_runs(runs: Runs) -> list[Row]:
+    """The seed's claims, and what separates each controller from none, with whether it holds."""
+    t3 = runs["table3"]["mrac"].metrics
+    t3_none, t3_slip = runs["table3"]["none"].metrics, runs["table3"]["slip"].metrics
+    mrac, slip, none = (runs["bottle"][c].metrics for c in ("mrac", "slip", "none"))
     lo, hi = SEED_SETTLE_S
     band = SEED_RATE_BAND_MM_S
 
@@ -84,16 +120,25 @@ def rows_from_runs(runs: dict[str, ControlRun]) -> list[Row]:
         Row(
             "Fig. 13: slip rate reaches zero",
             "around 3 s",
-            f"{t3['settle_time_s']:.2f} s (x' within +-{t3['slip_rate_tol_mm_s']:g} mm/s)",
+            f"{t3['settle_time_s']:.2f} s (x' within +-{t3['slip_rate_tol_mm_s']:g} mm/s); "
+            f"no control: {t3_none['settle_time_s']:.2f} s (the plant is stable on its own)",
             lo <= t3["settle_time_s"] <= hi,
         ),
         Row(
             "Fig. 13: x tracks x_m",
             "at the same time",
             f"max abs(x - x_m) after settling "
-            f"{t3['tracking_max_abs_after_settle_mm'] * 1e3:.2f} um, "
-            f"RMSE over the run {t3['tracking_rmse_mm'] * 1e3:.1f} um",
-            t3["tracking_max_abs_after_settle_mm"] < 0.01,
+            f"{t3['tracking_max_abs_after_settle_mm'] * 1e3:.2f} um, RMSE "
+            f"{t3['tracking_rmse_mm'] * 1e3:.1f} um; "
+            f"no control {t3_none['tracking_rmse_mm'] * 1e3:.0f} um",
+            t3["tracking_max_abs_after_settle_mm"] < 0.01
+            and t3["tracking_rmse_mm"] < 0.1 * t3_none["tracking_rmse_mm"],
+        ),
+        Row(
+            "Table 3: slip compensation slips less than none",
+            "closes by the slip it sees (ch. I 3)",
+            f"slip beyond x(0) {t3_slip['slip_mm']:.3f} mm, none {t3_none['slip_mm']:.3f} mm",
+            t3_slip["slip_mm"] < 0.5 * t3_none["slip_mm"],
         ),
         Row(
             "Fig. 17: MRAC slip rate after the first impact",
@@ -109,12 +154,11 @@ def rows_from_runs(runs: dict[str, ControlRun]) -> list[Row]:
         ),
         Row(
             "Figs. 16-17: slip compensation",
-            "between MRAC and no control",
+            "holds the bottle; slips more than MRAC",
             f"max rate {slip['max_abs_slip_rate_after_impact_mm_s']:.3f} mm/s, slip "
-            f"{slip['slip_mm']:.2f} mm (MRAC {mrac['slip_mm']:.2f}), {_drop(slip)}",
-            mrac["slip_mm"] < slip["slip_mm"] < none["slip_mm"]
-            and mrac["max_abs_slip_rate_after_impact_mm_s"]
-            < slip["max_abs_slip_rate_after_impact_mm_s"],
+            f"{slip['slip_mm']:.2f} mm (MRAC {mrac['slip_mm']:.2f}, none "
+            f"{none['slip_mm']:.1f}), {_drop(slip)}",
+            mrac["slip_mm"] < slip["slip_mm"] < 0.2 * none["slip_mm"] and not slip["dropped"],
         ),
     ]
 
@@ -152,16 +196,16 @@ def plot_bottle(runs: dict[str, ControlRun], path: Path) -> None:
     fig, ax = plt.subplots(5, 1, figsize=(8.0, 12.0), sharex=True)
     band = SEED_RATE_BAND_MM_S
     ax[1].axhspan(-band, band, color="tab:green", alpha=0.15, label=f"+-{band} mm/s (seed)")
-    for name in ("grasp_none", "grasp_slip", "grasp_mrac"):  # MRAC drawn last, on top
+    for name in ("none", "slip", "mrac"):  # MRAC drawn last, on top
         run = runs[name]
         tr, t, c = run.traces, run.t_s, COLOURS[name]
-        label = name.removeprefix("grasp_")
+        label = name
         if run.metrics["dropped"]:
             label += f" (dropped at {run.metrics['drop_time_s']:.1f} s)"
         ax[0].plot(t, tr["slip_mm"], color=c, label=label)
         ax[1].plot(t, tr["slip_rate_mm_s"], color=c, label=label)
         ax[2].plot(t, tr["sensor_slip_rate_mm_s"], color=c, lw=0.8, label=label)
-        ax[3].plot(t, tr["grip_force_n"], color=c, label=label)
+        ax[3].plot(t, tr["distance_mm"], color=c, label=label)
         ax[4].plot(t, tr["mass_kg"], color=c, label=label)
     ax[0].set_ylim(0.0, 5.0)
     ax[0].set_ylabel("slip mm\n(true)")
@@ -169,7 +213,7 @@ def plot_bottle(runs: dict[str, ControlRun], path: Path) -> None:
     ax[1].set_ylabel("slip rate mm/s\n(true)")
     ax[2].set_ylim(-4 * band, 4 * band)
     ax[2].set_ylabel("slip rate mm/s\n(pad, per step)")
-    ax[3].set_ylabel("grip N")
+    ax[3].set_ylabel("jaw distance mm\n(commanded at 6 Hz)")
     ax[4].set_ylabel("bottle kg")
     ax[4].set_xlabel("t_s")
     sc = load_controller_params("grasp_mrac")["bottle"]
@@ -185,21 +229,36 @@ def plot_bottle(runs: dict[str, ControlRun], path: Path) -> None:
 
 
 def write_report(rig_cfg: RigConfig, seed: int, out: Path) -> list[Row]:
-    """Run everything, write the plots and ``grasp_report.md`` into ``out``; return the rows."""
+    """Run everything, write the plots, ``metrics.json`` and ``grasp_report.md``; return rows."""
     out.mkdir(parents=True, exist_ok=True)
     runs = run_all(rig_cfg, seed)
-    plot_table3(runs["grasp_table3"], out / "fig13_table3.png")
-    plot_bottle(runs, out / "fig16_17_bottle.png")
+    table = metrics_table(runs)
+    (out / "metrics.json").write_text(json.dumps(table, indent=2) + "\n")
+    plot_table3(runs["table3"]["mrac"], out / "fig13_table3.png")
+    plot_bottle(runs["bottle"], out / "fig16_17_bottle.png")
     rows = rows_from_runs(runs)
+
+    def _cell(v: float | None, fmt: str) -> str:
+        return "held" if v is None else format(v, fmt)
+
     lines = [
         f"# Anti-slip grasping on the twin (seed {seed})",
         "",
-        "Runs: `configs/controller/grasp_{table3,mrac,slip,none}.yaml`. "
-        "Plots: `fig13_table3.png`, `fig16_17_bottle.png`.",
+        "Runs: `configs/controller/grasp_table3.yaml` (controller none / slip / mrac) and "
+        "`grasp_{none,slip,mrac}.yaml` (the bottle). Plots: `fig13_table3.png`, "
+        "`fig16_17_bottle.png`. Figures: `metrics.json`.",
         "",
-        "| figure | seed | twin | holds |",
-        "|---|---|---|---|",
+        "| scenario | controller | tracking RMSE mm | slip mm | drop time s |",
+        "|---|---|---|---|---|",
     ]
+    for sc in SCENARIOS:
+        for c in CONTROLLERS:
+            m = table[sc][c]
+            lines.append(
+                f"| {sc} | {c} | {_cell(m['tracking_rmse_mm'], '.4f')} | "
+                f"{_cell(m['slip_mm'], '.3f')} | {_cell(m['drop_time_s'], '.1f')} |"
+            )
+    lines += ["", "| figure | seed | twin | holds |", "|---|---|---|---|"]
     lines += [f"| {r.figure} | {r.seed} | {r.twin} | {'yes' if r.ok else 'NO'} |" for r in rows]
     (out / "grasp_report.md").write_text("\n".join(lines) + "\n")
     return rows
@@ -219,7 +278,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.grasp_report [rig.seed=N]``."""
     result = run(cfg)
-    print(f"wrote {result['out_dir']}/grasp_report.md and 2 plots")
+    print(f"wrote {result['out_dir']}/metrics.json, grasp_report.md and 2 plots")
 
 
 if __name__ == "__main__":

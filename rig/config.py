@@ -542,6 +542,10 @@ class TactileConfig:
     rate_hz: float = field(metadata=_positive())
     #: White noise on the intensity ratio (1 sigma).
     noise_std: float = field(metadata=_nonneg())
+    #: At or below this I/I0 the photodiode is dark (no light: LED, fibre or cable).
+    dark_ratio: float = field(metadata=_positive())
+    #: I/I0 of the ADC's full scale: at or above it the photodiode is saturated.
+    saturation_ratio: float = field(metadata=_positive())
     contact: LuGreContactConfig
 
     def __validate__(self, path: str) -> None:
@@ -559,21 +563,41 @@ class TactileConfig:
 
 
 @dataclass
+class Table3ModelConfig:
+    """The seed's reduced gripper-sensor model of its simulation (ch. II 4.1, Table 3, eqs. 3-5)."""
+
+    #: LuGre contact stiffness sigma0, N/m.
+    sigma0_n_per_m: float = field(metadata=_positive())
+    #: Lumped damping sigma3 = sigma1 + sigma2 (eq. 4), N s/m.
+    sigma3_n_s_per_m: float = field(metadata=_positive())
+    #: Gripper spring k of F_n = k y + alpha (eq. 3), N/m.
+    k_n_per_m: float = field(metadata=_positive())
+    #: Friction coefficient mu of F_c = mu F_n.
+    mu: float = field(metadata=_positive())
+
+
+@dataclass
 class GripperConfig:
-    """Two-finger gripper holding the object between two tactile pads (seed: Robotiq 2F-85)."""
+    """Two-finger gripper commanded by jaw distance, the tactile pad on one jaw (seed: 2F-85)."""
 
     model: str
-    #: Normal force every command is clamped to, [min, max] in N.
+    #: Jaw distance the gripper can reach, [closed, open] in mm.
+    stroke_mm: list[float] = field(metadata=RANGE)
+    #: Jaw speed, mm/s.
+    speed_mm_s: float = field(metadata=_positive())
+    #: Squeeze window of the grasp controllers as the nominal normal force, [min, max] in N.
     force_limits_n: list[float] = field(metadata=RANGE)
-    #: First-order bandwidth from force command to force at the pads, Hz.
-    bandwidth_hz: float = field(metadata=_positive())
-    #: Normal stiffness of one pad: squeezing it by 1 mm adds this force, N/mm.
+    #: Series normal stiffness of the squeeze (both pads and the object), N/mm.
     pad_normal_stiffness_n_per_mm: float = field(metadata=_positive())
-    #: Noise of the gripper's own normal-force reading (1 sigma), N.
-    force_noise_n: float = field(metadata=_nonneg())
-    #: Rate the gripper accepts commands at, Hz.
+    #: Rate the controller commands the jaw distance at, Hz.
     control_hz: float = field(metadata=_positive())
+    #: LuGre contact of the jaw without the sensor (the gripper's own finger pad).
+    finger_contact: LuGreContactConfig
+    #: The seed's Table 3 model.
+    table3: Table3ModelConfig
 
     def __validate__(self, path: str) -> None:
         if self.force_limits_n[0] < 0:
             raise ConfigError(f"{path}.force_limits_n: must be >= 0, got {self.force_limits_n}")
+        if self.stroke_mm[0] < 0:
+            raise ConfigError(f"{path}.stroke_mm: must be >= 0, got {self.stroke_mm}")

@@ -17,7 +17,15 @@ params:
     impact_duration_s: 0.02
     stream_ramp_s: 1.0
     impact_settle_s: 1.0
-    initial_grip_n: 1.5
+    contact_distance_mm: 70.0
+    initial_distance_mm: 69.5
+  reference:
+    # Eq. 7's reference model, for the MRAC and for scoring every controller's tracking.
+    # b_m = a_m: with x_I = -x the reference relaxes towards the slip already measured,
+    # x_m' = a_m (x_m - x), so e = x - x_m is the slip *rate* seen through a 1/|a_m| lag -- the
+    # seed's objective x' -> 0, not x -> 0, which no grip can undo (assumed design).
+    a_m: -2.0
+    b_m: -2.0
   watchdog:
     timeout_s: 0.1
     max_invalid: 3

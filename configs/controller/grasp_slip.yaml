@@ -1,6 +1,6 @@
 # The seed's simple slip compensation (ch. I 3, Fig. 8; the orange curve of ch. II Fig. 17) on
 # the twin's bottle experiment: when the pad's deformation grows between two readings, the
-# jaws are squeezed by the same distance (F += gain * pad_normal_stiffness * dz).
+# jaw distance closes by the same amount (u -= gain * dz), at 6 Hz, from intensity alone.
 name: grasp_slip
 module: grasp
 params:
@@ -9,7 +9,7 @@ params:
   duration_s: 25.0
   dt_s: 0.001
   slip:
-    gain: 1.0                 # squeeze equals the slip the pad saw (seed)
+    gain: 1.0                 # the jaws close by the slip the pad saw (seed)
     deadband: 0.005           # mm: growth below ~4x the averaged sensor noise is not slip (assumed)
   bottle:
     mass0_kg: 0.3
@@ -21,7 +21,15 @@ params:
     impact_duration_s: 0.02
     stream_ramp_s: 1.0
     impact_settle_s: 1.0
-    initial_grip_n: 1.5
+    contact_distance_mm: 70.0
+    initial_distance_mm: 69.5
+  reference:
+    # Eq. 7's reference model, for the MRAC and for scoring every controller's tracking.
+    # b_m = a_m: with x_I = -x the reference relaxes towards the slip already measured,
+    # x_m' = a_m (x_m - x), so e = x - x_m is the slip *rate* seen through a 1/|a_m| lag -- the
+    # seed's objective x' -> 0, not x -> 0, which no grip can undo (assumed design).
+    a_m: -2.0
+    b_m: -2.0
   watchdog:
     timeout_s: 0.1
     max_invalid: 3

@@ -1,6 +1,8 @@
 # The seed's MRAC simulation (ch. II 4.1, Table 3, Fig. 13): the reduced plant of eqs. 3-6,
 # x' = a x + b (u - Theta) with a = -sigma0/sigma3, b = mu k/sigma3, Theta = -alpha/k, started
-# from x(0) = 1 mm of slip. SI units (x and u in m), as the seed's x(0) = 0.001.
+# from x(0) = 1 mm of slip. SI units (x and u in m), as the seed's x(0) = 0.001. The plant's
+# Table 3 numbers (sigma0, sigma3, k, mu) are rig numbers: configs/rig/common.yaml,
+# gripper.table3. The same file runs slip compensation or no control with controller=slip/none.
 # Seed figure: the slip rate reaches zero at around 3 s and x tracks the reference x_m.
 name: grasp_table3
 module: grasp
@@ -10,21 +12,21 @@ params:
   duration_s: 10.0
   dt_s: 0.001                 # fixed step; the plant is stepped exactly with u held
   table3:
-    sigma0_n_per_m: 15.0      # Table 3
-    sigma3_n_s_per_m: 10.0    # Table 3 (sigma3 = sigma1 + sigma2, eq. 4)
-    k_n_per_m: 14.0           # Table 3
-    mu: 1.5                   # Table 3
     # F_n = k y + alpha (eq. 3): the seed gives no alpha; 0.014 N assumed, so Theta = -1 mm,
     # an offset of the same size as the initial slip for the adaptation to find.
     alpha_n: 0.014
     x0_m: 0.001               # x(0) = 0.001: 1 mm of slip at the start (ch. II 4.1)
     u_limits_m: [-0.05, 0.05] # grip displacement clamp (assumed: wide, never reached here)
     slip_rate_tol_mm_s: 0.01  # "reaches zero": below 1 % of the initial 1 mm/s (assumed)
-  mrac:
+  reference:
     # a_m = a + b k_x(0) = -1.5 + 2.1 * (-0.7619) = -3.1 (eq. 11, nominal gains = initial ones);
     # b_m = b k_I(0) = 0: Table 3's k_I(0) cell is empty in the seed, 0 assumed.
     a_m: -3.1
     b_m: 0.0
+  slip:
+    gain: 1.0                 # u -= dx: close the grip by the new slip (the seed's compensation)
+    deadband: 0.0             # noiseless simulation
+  mrac:
     gamma: [10.5, 10.5, 10.5] # gamma_1,2,3 (Table 3)
     k_x0: -0.7619             # Table 3
     k_i0: 0.0                 # assumed (empty in the seed's Table 3)

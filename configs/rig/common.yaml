@@ -120,9 +120,14 @@ tactile:
   bandwidth_hz: 3.0            # responds up to 3 Hz (ch. I 3, Fig. 5f)
   rate_hz: 200.0               # moving-averaged at about 200 Hz by the board (ch. II 4.2)
   noise_std: 0.002             # assumed: below the fit RMSE 0.007, which includes misfit
+  # Readings the loop refuses (assumed): dark below 5 % of I0 (the fit reaches it only past
+  # 24 deg); saturated at the ADC's full scale, I0 set at ~77 % of it.
+  dark_ratio: 0.05
+  saturation_ratio: 1.3
   contact:
-    # LuGre pad/object contact (eq. 2). The seed's Table 3 values (sigma0 15 N/m, sigma3
-    # 10 N s/m) are for its normalised simulation; for a 300-500 g bottle these are assumed:
+    # LuGre pad/object contact (eq. 2). The seed's Table 3 values (gripper.table3: sigma0 15 N/m,
+    # sigma3 10 N s/m) are for its normalised simulation (at 15 N/m a 300 g bottle would bend
+    # the bristle 0.2 m); for a 300-500 g bottle on the real pad these are assumed:
     # sigma0 makes the 500 g bottle tilt the pad ~6 deg (inside the 0-10 deg fit), sigma1 damps
     # the object on the pads at ~0.4 of critical, mu_static is Table 3's mu = 1.5 (tacky
     # silicone), mu_coulomb and the Stribeck velocity are assumed.
@@ -134,12 +139,32 @@ tactile:
     stribeck_velocity_mm_s: 2.0
 
 gripper:
-  # Two-finger gripper carrying a tactile pad on each jaw (ch. II 4.2: Robotiq 2F-85).
+  # Two-finger gripper (ch. II 4.2: Robotiq 2F-85) with the tactile pad on ONE jaw; the other jaw
+  # is the gripper's own finger pad. The seed commanded the jaw distance, not a force, and read
+  # no force in the loop.
   model: Robotiq 2F-85
-  # Commands are clamped to 0.5-5 N: a grasp is never opened by the controller, and the pad's
-  # force calibration is linear only up to 5 N (ch. I 3). (assumed limits)
+  stroke_mm: [0.0, 85.0]       # 2F-85: 85 mm stroke (its name; Robotiq 2F-85 manual)
+  speed_mm_s: 20.0             # jaw speed the twin and the driver use (assumed: the 2F-85's slowest)
+  # Squeeze window the grasp controllers are clamped to, as the nominal normal force it gives
+  # (distance = contact - force / stiffness): a grasp is never opened by the controller, and the
+  # pad's force response is linear only up to 5 N (ch. I 3). (assumed limits)
   force_limits_n: [0.5, 5.0]
-  bandwidth_hz: 5.0            # force command to pad force (assumed)
-  pad_normal_stiffness_n_per_mm: 3.0   # silicone pad squeeze (assumed, Shore 10A, 15 mm thick)
-  force_noise_n: 0.02          # the gripper's force reading (assumed)
-  control_hz: 6.0              # the seed commanded the gripper at 6 Hz (ch. II 4.2)
+  # Series normal stiffness of the squeeze: sensor pad + finger pad + object (assumed: Dragon Skin
+  # 10 (~0.15 MPa) over a ~15 x 20 mm pad 15 mm thick gives ~3 N/mm).
+  pad_normal_stiffness_n_per_mm: 3.0
+  control_hz: 6.0              # the seed commanded the gripper distance at 6 Hz (ch. II 4.2)
+  # LuGre contact of the gripper's own finger pad (the jaw without the sensor). assumed: a
+  # silicone pad like the sensor's (the 2F-85 ships with soft fingertip pads).
+  finger_contact:
+    sigma0_n_per_m: 3000.0
+    sigma1_n_s_per_m: 20.0
+    sigma2_n_s_per_m: 2.0
+    mu_static: 1.5
+    mu_coulomb: 1.2
+    stribeck_velocity_mm_s: 2.0
+  # The seed's reduced gripper-sensor model for its simulation (ch. II 4.1, Table 3; eqs. 3-5).
+  table3:
+    sigma0_n_per_m: 15.0       # Table 3 (LuGre contact stiffness)
+    sigma3_n_s_per_m: 10.0     # Table 3 (sigma3 = sigma1 + sigma2, eq. 4)
+    k_n_per_m: 14.0            # Table 3 (gripper spring, F_n = k y + alpha, eq. 3)
+    mu: 1.5                    # Table 3

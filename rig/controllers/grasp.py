@@ -5,24 +5,33 @@ three controllers, chosen by ``params`` (the ``params:`` mapping of
 ``configs/controller/grasp_*.yaml``):
 
 - ``scenario: table3`` -- the seed's simulation (Table 3, Fig. 13): the reduced plant of eqs.
-  3-6 (:func:`rig.controllers.lugre.reduced_plant`) starting from ``x(0) = 1 mm`` of slip,
-  measured exactly; ``x`` in m, ``u`` the grip displacement ``y`` in m.
-- ``scenario: bottle`` -- the bottle experiment on the twin (:mod:`rig.controllers.grasp_twin`):
-  a bottle between two LuGre pads, pebbles poured in up to 500 g; the controller sees only the
-  tactile pad's intensity (through :class:`rig.controllers.tactile.TactileCalibration`) and the
-  gripper's force reading, and commands the jaws' normal force at ``rig.gripper.control_hz``.
+  3-6 (:func:`rig.controllers.lugre.reduced_plant`, plant numbers in ``rig.gripper.table3``)
+  starting from ``x(0) = 1 mm`` of slip, measured exactly; ``x`` in m, ``u`` the grip
+  displacement ``y`` in m.
+- ``scenario: bottle`` -- the bottle experiment as the seed ran it (ch. II 4.2) on the twin
+  (:mod:`rig.controllers.grasp_twin`): the tactile pad on one jaw of a two-finger gripper, the
+  other jaw its own finger pad, pebbles poured in up to 500 g. The controller commands the
+  **jaw distance** at ``rig.gripper.control_hz`` (6 Hz) and sees the pad's intensity and the
+  jaws' measured distance, never a force: the normal force's share of the intensity change is
+  predicted from how far the jaws closed since the grasp (``rig.gripper.pad_normal_stiffness``).
 
-Controllers: ``mrac`` (:mod:`rig.controllers.mrac`; on the bottle its state is the pad's slip
-deformation since the grasp, in mm, and its input the normal force in N), ``slip`` (the seed's
-compensation: when the deformation grows between two readings the grip is squeezed by as much,
-``F += gain * k_pad * dz``) and ``none`` (the initial grip held).
+Both scenarios use the same signs: ``u`` grows as the grip opens, and opening slips faster
+(``b > 0``, Table 3's ``b = mu k / sigma3``). Controllers: ``mrac`` (:mod:`rig.controllers.mrac`;
+on the bottle its state is the pad's slip deformation since the grasp in mm and its input the
+jaw distance in mm), ``slip`` (the seed's compensation: when the deformation grows between two
+readings the jaws close by as much, ``u -= gain * dz``) and ``none`` (the initial grasp held).
+Beside every controller a reference model of eq. 7 (``params.reference``) is driven by the same
+measured slip, so ``tracking_rmse_mm`` scores all three the same way.
 
-Safety: every command goes through :class:`rig.controllers.safety.CommandLimits` (the
-gripper's force limits; MRAC adaptation pauses while clamped); the tactile stream feeds an
-:class:`rig.controllers.safety.InputWatchdog`, and when it trips (stale or invalid samples) the
-loop stops with the gripper **holding its last safe command** -- opening would drop the object;
-Ctrl-C (``KeyboardInterrupt``) ends the loop the same way with ``stopped_reason="interrupted"``.
-Either way the partial :class:`rig.controllers.safety.ControlRun` is returned.
+Safety: every command is clamped to the squeeze window (``rig.gripper.force_limits_n`` through
+the nominal stiffness; MRAC adaptation pauses while clamped), which must lie inside
+``rig.gripper.stroke_mm``; the gripper itself refuses a distance beyond its stroke
+(:class:`rig.controllers.gripper.GripperCommandError`). The tactile stream feeds an
+:class:`rig.controllers.safety.InputWatchdog`; when it trips (stale samples, or a non-finite,
+dark or saturated photodiode) or the gripper stops answering, the loop stops with the jaws
+**where they are** -- opening would drop the object. Ctrl-C (``KeyboardInterrupt``) ends the
+loop the same way with ``stopped_reason="interrupted"``. Every way, the partial
+:class:`rig.controllers.safety.ControlRun` is returned.
 """
 
 from __future__ import annotations
@@ -33,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.config import ConfigError, RigConfig
+from rig.config import ConfigError, GripperConfig, RigConfig
 from rig.controllers.grasp_params import (
     CONTROLLERS,
     SCENARIOS,
@@ -44,7 +53,8 @@ from rig.controllers.grasp_params import (
 )
 from rig.controllers.grasp_table3 import run_table3
 from rig.controllers.grasp_twin import BottleWorld
-from rig.controllers.mrac import MRAC
+from rig.controllers.gripper import GripperError
+from rig.controllers.mrac import MRAC, ReferenceModel
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
 from rig.controllers.tactile import TactileCalibration
 
@@ -55,6 +65,7 @@ __all__ = [
     "bottle_metrics",
     "parse_params",
     "run_closed_loop",
+    "squeeze_window_mm",
 ]
 
 #: Called with the physics step index and time of every control step (the runner's progress).
@@ -75,9 +86,10 @@ def run_closed_loop(
     params
         The ``params:`` mapping of ``configs/controller/grasp_*.yaml`` (see :class:`GraspParams`).
     rig_cfg
-        The rig; the bottle scenario reads ``rig_cfg.tactile`` and ``rig_cfg.gripper``.
+        The rig; the scenarios read ``rig_cfg.gripper`` (table3: its ``table3`` block) and the
+        bottle ``rig_cfg.tactile`` too.
     seed
-        Seeds the sensor and force-reading noise.
+        Seeds the sensor noise.
     on_step
         Called as ``on_step(step, t_s)`` at every control step (the runner's progress bar,
         or a test raising ``KeyboardInterrupt``).
@@ -85,24 +97,42 @@ def run_closed_loop(
     Returns
     -------
     ControlRun
-        Traces over ``t_s``, the figures in ``metrics``, and ``stopped_reason`` if the
-        watchdog, a Ctrl-C or a dropped object ended the run early.
+        Traces over ``t_s``, the figures in ``metrics`` (``tracking_rmse_mm``, ``slip_mm``,
+        ``drop_time_s`` among them), and ``stopped_reason`` if the watchdog, the gripper, a
+        Ctrl-C or a dropped object ended the run early.
     """
     p = parse_params(params)
+    if rig_cfg.gripper is None:
+        raise ConfigError("rig.gripper: missing from the rig config (configs/rig/common.yaml)")
     if p.scenario == "table3":
-        return run_table3(p, on_step)
+        return run_table3(p, rig_cfg.gripper.table3, on_step)
     if rig_cfg.kind != "sim":
-        # No gripper driver exists yet: never let a hardware config believe it is in control.
-        model = rig_cfg.gripper.model if rig_cfg.gripper else "gripper"
+        # The loop drives the twin's jaws and pad; on hardware the 2F-85 driver
+        # (rig.hardware.robotiq) is there, the tactile board's stream is not wired in yet.
         raise ConfigError(
             f"rig.kind: the bottle scenario runs on the twin only (rig=sim), got "
-            f"{rig_cfg.kind!r}; there is no driver for the {model} yet"
+            f"{rig_cfg.kind!r}; the {rig_cfg.gripper.model} driver is rig.hardware.robotiq"
         )
-    if rig_cfg.tactile is None or rig_cfg.gripper is None:
-        raise ConfigError(
-            "rig.tactile / rig.gripper: missing from the rig config (configs/rig/common.yaml)"
-        )
+    if rig_cfg.tactile is None:
+        raise ConfigError("rig.tactile: missing from the rig config (configs/rig/common.yaml)")
     return _run_bottle(p, rig_cfg, seed, on_step)
+
+
+def squeeze_window_mm(sc: BottleScenario, grip: GripperConfig) -> tuple[float, float]:
+    """Jaw distances the controllers are clamped to: the force limits through the stiffness.
+
+    Raises :class:`ConfigError` when the window leaves the gripper's stroke.
+    """
+    k = grip.pad_normal_stiffness_n_per_mm
+    lo = sc.contact_distance_mm - grip.force_limits_n[1] / k
+    hi = sc.contact_distance_mm - grip.force_limits_n[0] / k
+    s_lo, s_hi = grip.stroke_mm
+    if lo < s_lo or hi > s_hi:
+        raise ConfigError(
+            f"controller.params.bottle.contact_distance_mm: squeeze window [{lo:.2f}, {hi:.2f}] "
+            f"mm is beyond rig.gripper.stroke_mm {grip.stroke_mm} of the {grip.model}"
+        )
+    return lo, hi
 
 
 def _run_bottle(
@@ -113,19 +143,22 @@ def _run_bottle(
     sc = p.bottle
     assert sc is not None
     rng = np.random.default_rng(seed)
+    limits = CommandLimits(*squeeze_window_mm(sc, grip))
     world = BottleWorld(sc, tac, grip, rng)
     cal = TactileCalibration(tac)
-    limits = CommandLimits(*grip.force_limits_n)
     dog = InputWatchdog(p.watchdog.timeout_s, p.watchdog.max_invalid)
     if p.fault.kind == "stale":
         world.sensor.stale_after_s = p.fault.at_s
-    elif p.fault.kind == "invalid":
-        world.sensor.invalid_after_s = p.fault.at_s
+    elif p.fault.kind in ("invalid", "dark", "saturated"):
+        world.sensor.fault_after_s = p.fault.at_s
+        world.sensor.fault_kind = p.fault.kind
+    elif p.fault.kind == "gripper_silent":
+        world.gripper.silent_after_s = p.fault.at_s
 
     dt = p.dt_s
     n = round(p.duration_s / dt) + 1
     period = 1.0 / (p.control_hz or grip.control_hz)
-    tau_sensor = 1.0 / (2.0 * math.pi * tac.bandwidth_hz)
+    k_pad = grip.pad_normal_stiffness_n_per_mm
     names = (
         "slip_mm",
         "slip_rate_mm_s",
@@ -135,25 +168,28 @@ def _run_bottle(
         "sensor_slip_rate_mm_s",
         "reference_slip_mm",
         "intensity_ratio",
+        "distance_mm",
+        "distance_command_mm",
         "grip_force_n",
-        "grip_command_n",
         "mass_kg",
         "friction_utilisation",
     )
     tr = {k: np.full(n, np.nan) for k in names}
     t_arr = np.arange(n) * dt
 
-    command, _ = limits.clamp(sc.initial_grip_n)
+    command, _ = limits.clamp(sc.initial_distance_mm)
     n_clamped = 0
     clamped = False
-    force_est = world.force_reading_n()  # the reading low-passed at the pad's bandwidth
     last_sample_t = -math.inf
     acc_sum, acc_n = 0.0, 0
     z0: float | None = None
+    d_grasp = math.nan
     z_prev = math.nan
+    z_comp = math.nan
     z_now = math.nan
     sensor_rate = math.nan
     ctl: MRAC | None = None
+    ref: ReferenceModel | None = None
     x_ref = math.nan
     next_control = 0.0
     stopped: str | None = None
@@ -162,7 +198,7 @@ def _run_bottle(
         for k in range(n):
             t = k * dt
             if k > 0:
-                world.step(dt, command)
+                world.step(dt)
                 if world.dropped:
                     stopped = (
                         f"object dropped at t={t:.2f} s: slipped "
@@ -173,51 +209,68 @@ def _run_bottle(
             ts, ratio = world.sensor.sample()
             if ts > last_sample_t:
                 last_sample_t = ts
-                reading = cal.reading(ratio, force_est)
-                dog.feed(ts, reading.valid, reading.reason or "tactile: invalid sample")
-                if reading.valid:
+                bad = cal.sample_problem(ratio)
+                dog.feed(ts, bad is None, bad or "")
+                if bad is None:
                     acc_sum += ratio
                     acc_n += 1
             if t + 1e-12 >= next_control and stopped is None:
                 next_control += period
                 if on_step is not None:
                     on_step(k, t)
-                reason = dog.check(t)
-                avg = None
-                if reason is not None:
-                    stopped = f"watchdog: {reason}; gripper holds {command:.3f} N"
-                elif acc_n:
-                    # Divide the normal force's share out with the force reading lagged like the
-                    # pad, so a grip change is not mistaken for tilt.
-                    a = 1.0 - math.exp(-period / tau_sensor)
-                    force_est += a * (world.force_reading_n() - force_est)
-                    avg = cal.reading(acc_sum / acc_n, force_est)
+                stopped = _control_step_problem(dog, world, t)
+                if stopped is None and acc_n:
+                    pos = world.gripper.distance_mm  # read just above; cannot fail now
+                    if z0 is None:
+                        d_grasp = pos
+                    # The normal force's share, predicted from how far the jaws closed since
+                    # the grasp (the loop reads no force).
+                    avg = cal.reading(acc_sum / acc_n, k_pad * (d_grasp - pos))
                     acc_sum, acc_n = 0.0, 0
                     if not avg.valid:
-                        # Valid samples but an invalid mean (the force estimate moved): hold the
-                        # command this period and let the watchdog count it.
+                        # Valid samples but an invalid mean: hold the command this period and
+                        # let the watchdog count it.
                         dog.feed(t, False, avg.reason)
-                        avg = None
-                if avg is not None:
-                    z_now = avg.deformation_mm
-                    if z0 is None:
-                        z0 = z_prev = z_now
-                        if p.controller == "mrac":
-                            assert p.mrac is not None
-                            ctl = MRAC(mrac_gains(p.mrac, command), x0=0.0)
-                    raw = command
-                    if ctl is not None:
-                        raw = ctl.step(z_now - z0, period, adapt=not clamped)
-                        x_ref = ctl.x_m
-                    elif p.slip is not None and p.controller == "slip":
-                        dz = z_now - z_prev
-                        if dz > p.slip.deadband:
-                            raw = command + p.slip.gain * grip.pad_normal_stiffness_n_per_mm * dz
-                    # What the seed plotted (Fig. 17): the sensed slip's rate, control step to step.
-                    sensor_rate = (z_now - z_prev) / period
-                    z_prev = z_now
-                    command, clamped = limits.clamp(raw)
-                    n_clamped += clamped
+                    else:
+                        z_now = avg.deformation_mm
+                        if z0 is None:
+                            z0 = z_prev = z_comp = z_now
+                            if p.controller == "mrac":
+                                assert p.mrac is not None
+                                ctl = MRAC(mrac_gains(p.mrac, p.reference, command), x0=0.0)
+                                ref = ctl.ref
+                            else:
+                                ref = ReferenceModel(p.reference.a_m, p.reference.b_m, 0.0)
+                        raw = command
+                        x = z_now - z0
+                        if ctl is not None:
+                            raw = ctl.step(x, period, adapt=not clamped)
+                            x_ref = ctl.x_m
+                        else:
+                            assert ref is not None
+                            ref.observe(x)
+                            x_ref = ref.advance(period)
+                            # Growth since the last compensation (or the lowest reading since),
+                            # so slow slip below the deadband per step still adds up.
+                            z_comp = min(z_comp, z_now)
+                            dz = z_now - z_comp
+                            if (
+                                p.slip is not None
+                                and p.controller == "slip"
+                                and dz > p.slip.deadband
+                            ):
+                                raw = command - p.slip.gain * dz
+                                z_comp = z_now
+                        # What the seed plotted (Fig. 17): the sensed slip's rate, step to step.
+                        sensor_rate = (z_now - z_prev) / period
+                        z_prev = z_now
+                        new, clamped = limits.clamp(raw)
+                        n_clamped += clamped
+                        try:
+                            world.gripper.move(new)
+                            command = new
+                        except GripperError as exc:
+                            stopped = f"gripper: {exc}; jaws left at {pos:.2f} mm"
             tr["slip_mm"][k] = world.contact.slip_m * 1e3
             tr["slip_rate_mm_s"][k] = world.contact.v_m_s * 1e3
             tr["pad_deformation_mm"][k] = world.contact.z_m * 1e3
@@ -226,8 +279,9 @@ def _run_bottle(
             tr["sensor_slip_rate_mm_s"][k] = sensor_rate
             tr["reference_slip_mm"][k] = x_ref
             tr["intensity_ratio"][k] = ratio
+            tr["distance_mm"][k] = world.gripper.distance_mm
+            tr["distance_command_mm"][k] = command
             tr["grip_force_n"][k] = world.grip_n
-            tr["grip_command_n"][k] = command
             tr["mass_kg"][k] = world.mass_kg
             tr["friction_utilisation"][k] = world.contact.utilisation(world.grip_n)
             if stopped is not None:
@@ -238,12 +292,8 @@ def _run_bottle(
         k_end = k
     t_arr = t_arr[:k_end]
     tr = {name: v[:k_end] for name, v in tr.items()}
-    if p.controller != "mrac":
-        del tr["reference_slip_mm"]
     metrics = bottle_metrics(t_arr, tr, sc, world, n_clamped)
-    reference = {"grip_force_n": "grip_command_n"}
-    if "reference_slip_mm" in tr:
-        reference["sensor_slip_mm"] = "reference_slip_mm"
+    reference = {"distance_mm": "distance_command_mm", "sensor_slip_mm": "reference_slip_mm"}
     extra: dict[str, Any] = {"controller": p.controller, "scenario": "bottle", "seed": seed}
     if ctl is not None:
         extra["mrac_final"] = {"k_x": ctl.k_x, "k_i": ctl.k_i, "theta": ctl.theta}
@@ -258,6 +308,18 @@ def _run_bottle(
     )
 
 
+def _control_step_problem(dog: InputWatchdog, world: BottleWorld, t_s: float) -> str | None:
+    """Why the loop must stop at this control step (``None``: go on); the jaws stay put."""
+    reason = dog.check(t_s)
+    try:
+        pos = world.gripper.position_mm()
+    except GripperError as exc:
+        return f"gripper: {exc}; jaws left at their last target {world.gripper.target_mm:.2f} mm"
+    if reason is not None:
+        return f"watchdog: {reason}; jaws held at {pos:.2f} mm"
+    return None
+
+
 def bottle_metrics(
     t_s: np.ndarray,
     tr: dict[str, np.ndarray],
@@ -265,11 +327,17 @@ def bottle_metrics(
     world: BottleWorld,
     n_clamped: int,
 ) -> dict[str, float]:
-    """The bottle run's figures: slip rate after the first impact, slip, drop, grip."""
+    """The bottle run's figures: tracking, slip, drop, slip rate after the first impact, grip."""
     after = t_s >= sc.impact_end_s + sc.impact_settle_s
     rate = np.abs(tr["slip_rate_mm_s"])
     sensed = np.abs(tr["sensor_slip_rate_mm_s"][after])
+    err = tr["sensor_slip_mm"] - tr["reference_slip_mm"]
+    err = err[np.isfinite(err)]
     out = {
+        "tracking_rmse_mm": float(np.sqrt(np.mean(err**2))) if err.size else math.nan,
+        "slip_mm": float(np.max(tr["slip_mm"])) if rate.size else math.nan,
+        "dropped": float(world.dropped),
+        "drop_time_s": float(t_s[-1]) if world.dropped else math.nan,
         "max_abs_sensor_slip_rate_after_impact_mm_s": float(np.nanmax(sensed))
         if np.isfinite(sensed).any()
         else math.nan,
@@ -277,11 +345,9 @@ def bottle_metrics(
         if after.any()
         else math.nan,
         "max_abs_slip_rate_mm_s": float(rate.max()) if rate.size else math.nan,
-        "slip_mm": float(tr["slip_mm"][-1]) if rate.size else math.nan,
-        "dropped": float(world.dropped),
-        "drop_time_s": float(t_s[-1]) if world.dropped else math.nan,
         "max_grip_force_n": float(np.nanmax(tr["grip_force_n"])) if rate.size else math.nan,
         "final_grip_force_n": float(tr["grip_force_n"][-1]) if rate.size else math.nan,
+        "final_distance_mm": float(tr["distance_mm"][-1]) if rate.size else math.nan,
         "final_mass_kg": float(tr["mass_kg"][-1]) if rate.size else math.nan,
         "max_friction_utilisation": float(np.nanmax(tr["friction_utilisation"][after]))
         if after.any()

@@ -2,7 +2,7 @@
 
 Numpy-free. :func:`parse_params` builds :class:`GraspParams` from the yaml mapping and checks
 every bound, naming the key as the control stage composes it
-(``controller.params.mrac.a_m: must be < 0, got 1.0``). No scenario number has a default here:
+(``controller.params.reference.a_m: must be < 0, got 1.0``). No scenario number has a default here:
 they live in the yaml files.
 """
 
@@ -21,15 +21,22 @@ SCENARIOS = ("table3", "bottle")
 
 
 @dataclass
-class MRACSettings:
-    """``params.mrac``: reference model, rates and initial gains (units of the scenario)."""
+class ReferenceSettings:
+    """``params.reference``: the reference model of eq. 7 (the MRAC's, and what every
+    controller's tracking is scored against)."""
 
     a_m: float
     b_m: float
+
+
+@dataclass
+class MRACSettings:
+    """``params.mrac``: rates and initial gains (units of the scenario)."""
+
     gamma: list[float]
     k_x0: float = 0.0
     k_i0: float = 0.0
-    #: Initial Theta_hat; ``None``: the scenario's initial command (bottle: the initial grip).
+    #: Initial Theta_hat; ``None``: the scenario's initial command (bottle: the initial distance).
     theta0: float | None = None
     b_sign: int = field(default=1, metadata={"choices": (-1, 1)})
     dead_zone: float = field(default=0.0, metadata={"ge": 0.0})
@@ -39,8 +46,8 @@ class MRACSettings:
 class SlipSettings:
     """``params.slip``: the compensation baseline."""
 
-    #: Squeeze per unit of new slip deformation, as a multiple of the pad's normal stiffness
-    #: (bottle: 1.0 squeezes the jaws by the slip the pad saw; table3: u += gain * dx).
+    #: Jaws closed per unit of new slip deformation (bottle: 1.0 closes them by the slip the
+    #: pad saw, u -= gain * dz in mm; table3: u -= gain * dx in m).
     gain: float = field(metadata={"ge": 0.0})
     #: Deformation growth below this is noise, not slip (mm on the bottle, m on table3).
     deadband: float = field(metadata={"ge": 0.0})
@@ -48,12 +55,9 @@ class SlipSettings:
 
 @dataclass
 class Table3Scenario:
-    """``params.table3``: the seed's Table 3 simulation (SI units)."""
+    """``params.table3``: the seed's Table 3 simulation (SI units; the plant's sigma0, sigma3,
+    k and mu are rig numbers, ``rig.gripper.table3``)."""
 
-    sigma0_n_per_m: float = field(metadata={"gt": 0.0})
-    sigma3_n_s_per_m: float = field(metadata={"gt": 0.0})
-    k_n_per_m: float = field(metadata={"gt": 0.0})
-    mu: float = field(metadata={"gt": 0.0})
     #: F_n = k y + alpha (eq. 3); the seed does not give alpha.
     alpha_n: float
     x0_m: float
@@ -73,9 +77,12 @@ class WatchdogSettings:
 
 @dataclass
 class FaultSettings:
-    """``params.fault``: inject a sensor fault (tests, demonstrations)."""
+    """``params.fault``: inject a sensor or gripper fault (tests, demonstrations)."""
 
-    kind: str = field(default="none", metadata={"choices": ("none", "stale", "invalid")})
+    kind: str = field(
+        default="none",
+        metadata={"choices": ("none", "stale", "invalid", "dark", "saturated", "gripper_silent")},
+    )
     at_s: float = field(default=math.inf, metadata={"ge": 0.0})
 
 
@@ -93,6 +100,7 @@ class GraspParams:
     #: Physics step, s.
     dt_s: float = field(metadata={"gt": 0.0})
     watchdog: WatchdogSettings
+    reference: ReferenceSettings
     #: Controller rate; ``None``: every physics step on table3, ``rig.gripper.control_hz`` on
     #: the bottle.
     control_hz: float | None = field(default=None, metadata={"gt": 0.0})
@@ -106,26 +114,27 @@ class GraspParams:
         for block in (self.controller, self.scenario):
             if block in ("mrac", "slip", "table3", "bottle") and getattr(self, block) is None:
                 raise ConfigError(f"{path}.{block}: missing ({block!r} is selected)")
+        if not self.reference.a_m < 0:
+            raise ConfigError(f"{path}.reference.a_m: must be < 0, got {self.reference.a_m}")
         if self.mrac is not None:
             if len(self.mrac.gamma) != 3:
                 raise ConfigError(f"{path}.mrac.gamma: three rates expected, got {self.mrac.gamma}")
-            if not self.mrac.a_m < 0:
-                raise ConfigError(f"{path}.mrac.a_m: must be < 0, got {self.mrac.a_m}")
             if min(self.mrac.gamma) <= 0:
                 raise ConfigError(f"{path}.mrac.gamma: rates must be > 0, got {self.mrac.gamma}")
 
 
 def parse_params(params: dict[str, Any]) -> GraspParams:
-    """Type and check ``params``; errors name the key (``controller.params.mrac.a_m: ...``)."""
+    """Type and check ``params``; errors name the key (``controller.params.reference.a_m: ...``)."""
     typed = from_dict(GraspParams, dict(params), "controller.params")
     return validate(typed, "controller.params")
 
 
-def mrac_gains(s: MRACSettings, theta0: float) -> MRACGains:
+def mrac_gains(s: MRACSettings, ref: ReferenceSettings, theta0: float) -> MRACGains:
+    """The MRAC's gains from ``params.mrac`` and ``params.reference``."""
     g = s.gamma
     return MRACGains(
-        a_m=s.a_m,
-        b_m=s.b_m,
+        a_m=ref.a_m,
+        b_m=ref.b_m,
         gamma=(float(g[0]), float(g[1]), float(g[2])),
         k_x0=s.k_x0,
         k_i0=s.k_i0,

@@ -1,10 +1,17 @@
 """The seed's Table 3 simulation (ch. II 4.1, Fig. 13): MRAC on the reduced plant of eq. 6.
 
-Numpy only. The plant ``x' = a x + b (u - Theta)`` comes from Table 3 through eqs. 3-5
-(:func:`rig.controllers.lugre.reduced_plant`); ``x`` (slip, m) is measured exactly, as in the
-seed's "analytical soft sensor model", and integrated exactly over each step with ``u`` held.
+Numpy only. The plant ``x' = a x + b (u - Theta)`` comes from Table 3
+(``rig.gripper.table3``) through eqs. 3-5 (:func:`rig.controllers.lugre.reduced_plant`);
+``x`` (slip, m) is measured exactly, as in the seed's "analytical soft sensor model", and
+integrated exactly over each step with ``u`` held. ``u`` is the grip displacement ``y``, and
+``b = mu k / sigma3 > 0``: a larger ``u`` slips faster, as a wider jaw distance does on the
+bottle.
+
 The seed reports that the slip rate reaches zero at around 3 s and that ``x`` tracks the
-reference ``x_m`` at the same time; :func:`table3_metrics` measures both.
+reference ``x_m`` at the same time; :func:`table3_metrics` measures both, and what separates a
+controller from none: the plant is stable on its own (``a = -sigma0/sigma3 < 0``), so without
+control the slip rate reaches zero too (x settles at ``-b Theta / a``, further than it began);
+a reference model of eq. 7 runs beside every controller so its tracking is scored the same way.
 """
 
 from __future__ import annotations
@@ -16,19 +23,24 @@ import numpy as np
 
 from rig.controllers.grasp_params import mrac_gains
 from rig.controllers.lugre import reduced_plant
-from rig.controllers.mrac import MRAC
+from rig.controllers.mrac import MRAC, ReferenceModel
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
 
 if TYPE_CHECKING:
+    from rig.config import Table3ModelConfig
     from rig.controllers.grasp import StepHook
     from rig.controllers.grasp_params import GraspParams
 
 
-def run_table3(p: GraspParams, on_step: StepHook | None = None) -> ControlRun:
+def run_table3(
+    p: GraspParams, model: Table3ModelConfig, on_step: StepHook | None = None
+) -> ControlRun:
     """Run ``p.controller`` on the Table 3 plant for ``p.duration_s``; see the module notes."""
     sc = p.table3
     assert sc is not None
-    plant = reduced_plant(sc.sigma0_n_per_m, sc.sigma3_n_s_per_m, sc.k_n_per_m, sc.mu, sc.alpha_n)
+    plant = reduced_plant(
+        model.sigma0_n_per_m, model.sigma3_n_s_per_m, model.k_n_per_m, model.mu, sc.alpha_n
+    )
     limits = CommandLimits(*sc.u_limits_m)
     # The exact measurement never goes stale here; the watchdog runs as it does on the rig.
     dog = InputWatchdog(p.watchdog.timeout_s, p.watchdog.max_invalid)
@@ -39,9 +51,16 @@ def run_table3(p: GraspParams, on_step: StepHook | None = None) -> ControlRun:
     tr = {k: np.full(n, np.nan) for k in names}
     t_arr = np.arange(n) * dt
     x = sc.x0_m
-    ctl = MRAC(mrac_gains(p.mrac, 0.0), x0=x) if p.controller == "mrac" and p.mrac else None
+    ctl = (
+        MRAC(mrac_gains(p.mrac, p.reference, 0.0), x0=x)
+        if p.controller == "mrac" and p.mrac
+        else None
+    )
+    # The same reference model beside every controller (the MRAC's own is the same equations).
+    ref = ctl.ref if ctl is not None else ReferenceModel(p.reference.a_m, p.reference.b_m, x)
     u, clamped, n_clamped = 0.0, False, 0
     x_prev = x
+    e_ref = 0.0
     # Exact step of x' = a x + b (u - Theta) with u held: x1 = e^{a dt} x0 + (e^{a dt}-1)/a b(u-T).
     ea = math.exp(plant.a * dt)
     gain = (ea - 1.0) / plant.a if plant.a != 0 else dt
@@ -62,8 +81,16 @@ def run_table3(p: GraspParams, on_step: StepHook | None = None) -> ControlRun:
                 raw = u
                 if ctl is not None:
                     raw = ctl.step(x, dt * every, adapt=not clamped)
-                elif p.slip is not None and p.controller == "slip" and x - x_prev > p.slip.deadband:
-                    raw = u + p.slip.gain * (x - x_prev)
+                else:
+                    e_ref = ref.observe(x)
+                    ref.advance(dt * every)
+                    if (
+                        p.slip is not None
+                        and p.controller == "slip"
+                        and x - x_prev > p.slip.deadband
+                    ):
+                        # b > 0: closing (smaller u) slows the slip.
+                        raw = u - p.slip.gain * (x - x_prev)
                 x_prev = x
                 u, clamped = limits.clamp(raw)
                 n_clamped += clamped
@@ -71,10 +98,11 @@ def run_table3(p: GraspParams, on_step: StepHook | None = None) -> ControlRun:
             tr["x_mm"][k] = x * 1e3
             tr["slip_rate_mm_s"][k] = rate * 1e3
             tr["u_mm"][k] = u * 1e3
+            # x_m before this step's update pairs with x now (e(t) = x(t) - x_m(t)).
+            e_now = ctl.e if ctl is not None else e_ref
+            tr["x_m_mm"][k] = (x - e_now) * 1e3
+            tr["error_mm"][k] = e_now * 1e3
             if ctl is not None:
-                # x_m before this step's update pairs with x now (e(t) = x(t) - x_m(t)).
-                tr["x_m_mm"][k] = (x - ctl.e) * 1e3
-                tr["error_mm"][k] = ctl.e * 1e3
                 tr["theta_hat_mm"][k] = ctl.theta * 1e3
                 tr["k_x"][k] = ctl.k_x
                 tr["k_i"][k] = ctl.k_i
@@ -85,7 +113,7 @@ def run_table3(p: GraspParams, on_step: StepHook | None = None) -> ControlRun:
     t_arr = t_arr[:k_end]
     tr = {name: v[:k_end] for name, v in tr.items()}
     if ctl is None:
-        for name in ("x_m_mm", "error_mm", "theta_hat_mm", "k_x", "k_i"):
+        for name in ("theta_hat_mm", "k_x", "k_i"):
             del tr[name]
     metrics = table3_metrics(t_arr, tr, sc.slip_rate_tol_mm_s)
     metrics["theta_true_mm"] = plant.theta * 1e3
@@ -101,7 +129,7 @@ def run_table3(p: GraspParams, on_step: StepHook | None = None) -> ControlRun:
         traces=tr,
         metrics=metrics,
         stopped_reason=stopped,
-        reference={"x_mm": "x_m_mm"} if ctl is not None else {},
+        reference={"x_mm": "x_m_mm"},
         extra=extra,
     )
 
@@ -123,15 +151,21 @@ def settle_time_s(t_s: np.ndarray, rate: np.ndarray, tol: float) -> float:
 
 
 def table3_metrics(t_s: np.ndarray, tr: dict[str, np.ndarray], tol_mm_s: float) -> dict[str, float]:
-    """Settling of the slip rate, and how closely ``x`` tracks the reference ``x_m``."""
+    """Settling of the slip rate, slip beyond the start, and tracking of the reference ``x_m``.
+
+    ``slip_mm`` is how much further than ``x(0)`` the object slipped (0 if it never did);
+    ``drop_time_s`` is NaN: the reduced plant has no breakaway.
+    """
     rate = tr["slip_rate_mm_s"]
     out = {
         "settle_time_s": settle_time_s(t_s, rate, tol_mm_s),
         "slip_rate_tol_mm_s": tol_mm_s,
         "final_abs_slip_rate_mm_s": float(abs(rate[-1])) if rate.size else math.nan,
         "final_x_mm": float(tr["x_mm"][-1]) if rate.size else math.nan,
+        "slip_mm": float(max(0.0, np.max(tr["x_mm"]) - tr["x_mm"][0])) if rate.size else math.nan,
+        "drop_time_s": math.nan,
     }
-    if "error_mm" in tr and rate.size:
+    if rate.size:
         e = tr["error_mm"]
         settle = out["settle_time_s"]
         late = t_s >= settle if math.isfinite(settle) else np.zeros_like(t_s, dtype=bool)
@@ -140,5 +174,6 @@ def table3_metrics(t_s: np.ndarray, tr: dict[str, np.ndarray], tol_mm_s: float) 
         out["tracking_max_abs_after_settle_mm"] = (
             float(np.max(np.abs(e[late]))) if late.any() else math.nan
         )
-        out["theta_hat_final_mm"] = float(tr["theta_hat_mm"][-1])
+        if "theta_hat_mm" in tr:
+            out["theta_hat_final_mm"] = float(tr["theta_hat_mm"][-1])
     return out

@@ -1,16 +1,19 @@
-"""The grasping twin: a bottle between two tactile pads, filled with pebbles (seed ch. II 4.2).
+"""The grasping twin: a bottle between the tactile pad and a finger pad, filled with pebbles.
 
-Numpy only. One physics step (:meth:`BottleWorld.step`, 1 kHz by default) moves:
+The seed's bottle experiment (ch. II 4.2): the sensor on one jaw of a 2F-85, the jaw distance
+commanded. Numpy only. One physics step (:meth:`BottleWorld.step`, 1 kHz by default) moves:
 
-- the gripper's normal force towards its (already clamped) command, first order at
-  ``rig.gripper.bandwidth_hz``;
+- the jaws towards the commanded distance (:class:`rig.controllers.gripper.TwinGripper`); the
+  normal force is the squeeze past the distance where both pads touch the bottle,
+  ``F_n = k (contact_distance - distance)`` with ``k = rig.gripper.pad_normal_stiffness_n_per_mm``;
 - the bottle's mass: ``mass0_kg`` until ``pour_start_s``, then a first lump of pebbles whose
   fall gives an impact (a half-sine force pulse carrying the lump's momentum), then a steady
   stream up to ``mass_final_kg`` over ``pour_duration_s`` whose momentum also pushes down;
-- the LuGre contact on both pads and the bottle's slip
+- the LuGre contact of the sensor pad and of the other jaw's finger pad
+  (``rig.gripper.finger_contact``), and the bottle's slip
   (:class:`rig.controllers.lugre.GraspContact`);
-- the tactile pad on one jaw (:class:`rig.controllers.tactile.TactileSensor`), which sees the
-  pad's bristle deflection and the normal force.
+- the tactile pad (:class:`rig.controllers.tactile.TactileSensor`), which sees its own bristle
+  deflection and the normal force. Nothing in the loop reads that force.
 
 The bottle is dropped once it has slipped further than the pad is long.
 """
@@ -23,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rig.config import GripperConfig, TactileConfig
+from rig.controllers.gripper import TwinGripper
 from rig.controllers.lugre import GRAVITY_M_S2, GraspContact, LuGreParams
 from rig.controllers.tactile import TactileSensor
 
@@ -48,12 +52,19 @@ class BottleScenario:
     stream_ramp_s: float = field(metadata={"ge": 0.0})
     #: Time after the impact before "after the first impact" figures are taken.
     impact_settle_s: float = field(metadata={"ge": 0.0})
-    #: Normal force of each jaw when the run starts (the grasp before any control).
-    initial_grip_n: float = field(metadata={"gt": 0.0})
+    #: Jaw distance at which both pads just touch the bottle, mm.
+    contact_distance_mm: float = field(metadata={"gt": 0.0})
+    #: Jaw distance when the run starts (the grasp before any control), mm.
+    initial_distance_mm: float = field(metadata={"gt": 0.0})
 
     def __validate__(self, path: str) -> None:
         from rig.config import ConfigError
 
+        if self.initial_distance_mm >= self.contact_distance_mm:
+            raise ConfigError(
+                f"{path}.initial_distance_mm: {self.initial_distance_mm} does not squeeze the "
+                f"bottle (contact_distance_mm {self.contact_distance_mm})"
+            )
         if self.mass_final_kg < self.mass0_kg + self.impact_mass_kg:
             raise ConfigError(
                 f"{path}.mass_final_kg: {self.mass_final_kg} is below mass0_kg + "
@@ -100,7 +111,7 @@ class BottleScenario:
 
 
 class BottleWorld:
-    """Gripper actuator + bottle + LuGre pads + tactile pad, advanced by fixed steps.
+    """Jaws + bottle + LuGre pads + tactile pad, advanced by fixed steps.
 
     Parameters
     ----------
@@ -109,7 +120,7 @@ class BottleWorld:
     tactile, gripper
         ``rig.tactile`` and ``rig.gripper``.
     rng
-        Source of sensor and force-reading noise.
+        Source of sensor noise.
     """
 
     def __init__(
@@ -123,27 +134,32 @@ class BottleWorld:
         self.tactile_cfg = tactile
         self.gripper_cfg = gripper
         self.rng = rng
-        self.contact = GraspContact(LuGreParams.from_config(tactile.contact))
+        self.contact = GraspContact(
+            LuGreParams.from_config(tactile.contact),
+            other=LuGreParams.from_config(gripper.finger_contact),
+        )
         self.sensor = TactileSensor(tactile, rng)
-        self.tau_grip_s = 1.0 / (2.0 * math.pi * gripper.bandwidth_hz)
-        self.grip_n = scenario.initial_grip_n
+        self.gripper = TwinGripper(gripper, scenario.initial_distance_mm)
         self.t_s = 0.0
         self.mass_kg, self.push_n = scenario.mass_and_push(0.0)
-        # Start from rest on the bristles, as after a settled grasp: z = m g / (2 sigma0).
-        self.contact.z_m = self.mass_kg * GRAVITY_M_S2 / (2.0 * self.contact.params.sigma0)
+        # Start from rest on the bristles, as after a settled grasp.
+        self.contact.settle(self.mass_kg)
         self.sensor.advance(0.0, 1.0, self.grip_n, self.contact.z_m * 1e3)
         self.dropped = False
 
-    def step(self, dt_s: float, command_n: float) -> None:
-        """Advance by ``dt_s`` with the jaws driven towards ``command_n`` (already clamped)."""
+    @property
+    def grip_n(self) -> float:
+        """Normal force of the squeeze now, N (the twin's truth; the loop never reads it)."""
+        squeeze = self.scenario.contact_distance_mm - self.gripper.distance_mm
+        return self.gripper_cfg.pad_normal_stiffness_n_per_mm * max(squeeze, 0.0)
+
+    def step(self, dt_s: float) -> None:
+        """Advance by ``dt_s``; the jaws move towards their last command."""
         self.t_s += dt_s
-        self.grip_n += (1.0 - math.exp(-dt_s / self.tau_grip_s)) * (command_n - self.grip_n)
+        self.gripper.advance(dt_s)
         self.mass_kg, self.push_n = self.scenario.mass_and_push(self.t_s)
-        self.contact.step(dt_s, self.mass_kg, self.grip_n, self.push_n)
-        self.sensor.advance(self.t_s, dt_s, self.grip_n, self.contact.z_m * 1e3)
+        grip = self.grip_n
+        self.contact.step(dt_s, self.mass_kg, grip, self.push_n)
+        self.sensor.advance(self.t_s, dt_s, grip, self.contact.z_m * 1e3)
         if self.contact.slip_m * 1e3 > self.tactile_cfg.pad_length_mm:
             self.dropped = True
-
-    def force_reading_n(self) -> float:
-        """The gripper's own normal-force reading (true force plus its noise)."""
-        return self.grip_n + self.gripper_cfg.force_noise_n * float(self.rng.standard_normal())

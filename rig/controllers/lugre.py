@@ -73,11 +73,13 @@ def friction_force_n(z_m: float, zdot_m_s: float, v_m_s: float, p: LuGreParams) 
 
 @dataclass
 class GraspContact:
-    """An object held between two identical LuGre pads, falling under gravity when it slips.
+    """An object held between two LuGre pads, falling under gravity when it slips.
 
     State: object velocity ``v`` relative to the jaws (positive downwards, m/s), its slip
-    ``s = integral of v`` (m) and the bristle deflection ``z`` of each pad (m; the pads are
-    symmetric, so one ``z`` serves both). The jaws press with ``normal_force_n`` each.
+    ``s = integral of v`` (m) and the bristle deflection of each pad: ``z_m`` of the pad with
+    ``params`` (the tactile sensor's), ``z_other_m`` of the opposite jaw's pad with ``other``
+    (``None``: a second pad identical to the first, so ``z_other_m == z_m``). The jaws press
+    with ``normal_force_n`` each (one normal force: the jaws squeeze the object between them).
 
     Examples
     --------
@@ -93,45 +95,72 @@ class GraspContact:
     """
 
     params: LuGreParams
+    other: LuGreParams | None = None
     z_m: float = 0.0
+    z_other_m: float = 0.0
     v_m_s: float = 0.0
     slip_m: float = 0.0
     zdot_m_s: float = 0.0
-    #: Friction force of one pad at the end of the last step, N.
+    #: Friction force of the sensor's pad at the end of the last step, N.
     friction_n: float = 0.0
+
+    def settle(self, mass_kg: float) -> None:
+        """Put the object at rest on the bristles: both pads share ``m g`` by their stiffness."""
+        other = self.other or self.params
+        z = mass_kg * GRAVITY_M_S2 / (self.params.sigma0 + other.sigma0)
+        self.z_m = self.z_other_m = z
+        self.v_m_s = 0.0
 
     def step(
         self, dt_s: float, mass_kg: float, normal_force_n: float, extra_force_n: float = 0.0
     ) -> None:
         """Advance by ``dt_s`` under gravity plus ``extra_force_n`` (downwards, N).
 
-        Semi-implicit: with ``c = sigma0 |v_n| / g(v_n)`` from the start of the step, the bristle
-        update ``z1 = (z0 + dt v1) / (1 + dt c)`` and Newton's law
-        ``m (v1 - v0) / dt = m g + F_ext - 2 (sigma0 z1 + sigma1 (z1 - z0)/dt + sigma2 v1)`` are
-        linear in ``v1`` and solved exactly, so the stiff bristle spring and damping never make
-        the step unstable.
+        Semi-implicit: with ``c_i = sigma0_i |v_n| / g_i(v_n)`` from the start of the step, each
+        bristle update ``z_i1 = (z_i0 + dt v1) / (1 + dt c_i)`` and Newton's law
+        ``m (v1 - v0) / dt = m g + F_ext - sum_i (sigma0 z_i1 + sigma1 (z_i1 - z_i0)/dt +
+        sigma2 v1)`` are linear in ``v1`` and solved exactly, so the stiff bristle spring and
+        damping never make the step unstable.
         """
-        p = self.params
-        z0, v0 = self.z_m, self.v_m_s
-        g = friction_limit_n(v0, normal_force_n, p)
-        # With no normal force the bristle cannot hold anything: relax it completely.
-        c = p.sigma0 * abs(v0) / g if g > 1e-12 else 1.0 / dt_s * 1e6
-        r = 1.0 / (1.0 + dt_s * c)
-        # F1 = A + B v1 (one pad)
-        a_coef = p.sigma0 * r * z0 + p.sigma1 * (r - 1.0) * z0 / dt_s
-        b_coef = p.sigma0 * r * dt_s + p.sigma1 * r + p.sigma2
+        v0 = self.v_m_s
+        z_other0 = self.z_m if self.other is None else self.z_other_m
+        pads = [(self.params, self.z_m), (self.other or self.params, z_other0)]
+        coefs = [_pad_coefficients(p, z0, v0, normal_force_n, dt_s) for p, z0 in pads]
+        a_sum = sum(c[0] for c in coefs)
+        b_sum = sum(c[1] for c in coefs)
         load = mass_kg * GRAVITY_M_S2 + extra_force_n
-        v1 = (mass_kg * v0 + dt_s * (load - 2.0 * a_coef)) / (mass_kg + 2.0 * dt_s * b_coef)
-        z1 = r * (z0 + dt_s * v1)
-        self.zdot_m_s = (z1 - z0) / dt_s
-        self.friction_n = friction_force_n(z1, self.zdot_m_s, v1, p)
-        self.z_m, self.v_m_s = z1, v1
+        v1 = (mass_kg * v0 + dt_s * (load - a_sum)) / (mass_kg + dt_s * b_sum)
+        z_new = [r * (z0 + dt_s * v1) for (_, z0), (_, _, r) in zip(pads, coefs, strict=True)]
+        z0 = self.z_m
+        self.zdot_m_s = (z_new[0] - z0) / dt_s
+        self.friction_n = friction_force_n(z_new[0], self.zdot_m_s, v1, self.params)
+        self.z_m = z_new[0]
+        self.z_other_m = z_new[1]
+        self.v_m_s = v1
         self.slip_m += dt_s * v1
 
     def utilisation(self, normal_force_n: float) -> float:
         """Share of the static friction limit the pads carry now (1: at breakaway)."""
-        limit = friction_limit_n(0.0, normal_force_n, self.params)
-        return abs(self.params.sigma0 * self.z_m) / limit if limit > 0 else math.inf
+        other = self.other or self.params
+        z_other = self.z_m if self.other is None else self.z_other_m
+        limit = friction_limit_n(0.0, normal_force_n, self.params) + friction_limit_n(
+            0.0, normal_force_n, other
+        )
+        held = abs(self.params.sigma0 * self.z_m) + abs(other.sigma0 * z_other)
+        return held / limit if limit > 0 else math.inf
+
+
+def _pad_coefficients(
+    p: LuGreParams, z0: float, v0: float, normal_force_n: float, dt_s: float
+) -> tuple[float, float, float]:
+    """One pad's friction at the end of the step as ``A + B v1``, and its relaxation ``r``."""
+    g = friction_limit_n(v0, normal_force_n, p)
+    # With no normal force the bristle cannot hold anything: relax it completely.
+    c = p.sigma0 * abs(v0) / g if g > 1e-12 else 1.0 / dt_s * 1e6
+    r = 1.0 / (1.0 + dt_s * c)
+    a_coef = p.sigma0 * r * z0 + p.sigma1 * (r - 1.0) * z0 / dt_s
+    b_coef = p.sigma0 * r * dt_s + p.sigma1 * r + p.sigma2
+    return a_coef, b_coef, r
 
 
 @dataclass(frozen=True)

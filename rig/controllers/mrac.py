@@ -80,6 +80,40 @@ def matched_reference(a: float, b: float, k_x: float, k_i: float) -> tuple[float
     return a + b * k_x, b * k_i
 
 
+class ReferenceModel:
+    """Eq. 7 with its integral state, driven by the measured slip: ``x_m' = a_m x_m + b_m x_I``.
+
+    The MRAC runs one inside; the grasp checks run one beside every controller (MRAC, slip
+    compensation, none) to score how closely each makes the slip follow it.
+
+    Examples
+    --------
+    >>> ref = ReferenceModel(a_m=-2.0, b_m=0.0, x0=1.0)
+    >>> ref.observe(1.0), round(ref.advance(0.5), 3)  # e = 0, then x_m relaxes towards 0
+    (0.0, 0.5)
+    """
+
+    def __init__(self, a_m: float, b_m: float, x0: float) -> None:
+        if not a_m < 0:
+            raise ValueError(f"ReferenceModel: a_m must be < 0, got {a_m}")
+        self.a_m = a_m
+        self.b_m = b_m
+        self.x_prev = float(x0)
+        self.x_m = float(x0)
+        self.x_i = 0.0
+
+    def observe(self, x: float) -> float:
+        """Take measurement ``x``: update ``x_I`` (``x_I' = -x'``, exactly) and return ``e``."""
+        self.x_i -= x - self.x_prev
+        self.x_prev = x
+        return x - self.x_m
+
+    def advance(self, dt_s: float) -> float:
+        """Move ``x_m`` on by ``dt_s`` (implicit in ``a_m``: stable for any period)."""
+        self.x_m = (self.x_m + dt_s * self.b_m * self.x_i) / (1.0 - dt_s * self.a_m)
+        return self.x_m
+
+
 class MRAC:
     """The adaptive controller's state; one :meth:`step` per control period.
 
@@ -100,13 +134,21 @@ class MRAC:
 
     def __init__(self, gains: MRACGains, x0: float) -> None:
         self.gains = gains
-        self.x_prev = float(x0)
-        self.x_m = float(x0)
-        self.x_i = 0.0
+        self.ref = ReferenceModel(gains.a_m, gains.b_m, x0)
         self.k_x = gains.k_x0
         self.k_i = gains.k_i0
         self.theta = gains.theta0
         self.e = 0.0
+
+    @property
+    def x_m(self) -> float:
+        """The reference model's state."""
+        return self.ref.x_m
+
+    @property
+    def x_i(self) -> float:
+        """The integral state ``x_I`` (minus the slip since the start)."""
+        return self.ref.x_i
 
     def command(self, x: float) -> float:
         """Eq. 8 with the current gains: ``u = k_x x + k_I x_I + Theta_hat``."""
@@ -128,16 +170,12 @@ class MRAC:
         if not math.isfinite(x):
             raise ValueError(f"MRAC.step: state must be finite, got {x}")
         g = self.gains
-        # x_I' = r - x' with r = 0, integrated exactly over the step.
-        self.x_i -= x - self.x_prev
-        self.x_prev = x
-        self.e = e = x - self.x_m
+        self.e = e = self.ref.observe(x)
         if adapt and abs(e) > g.dead_zone:
             s = -g.b_sign * dt_s * e
             self.k_x += g.gamma[0] * s * x
             self.k_i += g.gamma[1] * s * self.x_i
             self.theta += g.gamma[2] * s
         u = self.command(x)
-        # Reference model, implicit in a_m: stable for any period.
-        self.x_m = (self.x_m + dt_s * g.b_m * self.x_i) / (1.0 - dt_s * g.a_m)
+        self.ref.advance(dt_s)
         return u

@@ -145,12 +145,41 @@ class TactileCalibration:
         c = self.cfg
         return (ratio / self._n(normal_force_n) - 1.0) * c.tilt_offset / c.tilt_slope_per_deg
 
+    def sample_problem(self, ratio: float) -> str | None:
+        """Why one intensity sample cannot be used (``None``: it can).
+
+        Examples
+        --------
+        >>> from rig.config import default_rig
+        >>> cal = TactileCalibration(default_rig().tactile)
+        >>> cal.sample_problem(0.9) is None, cal.sample_problem(0.0)[:24]
+        (True, 'tactile: photodiode dark')
+        """
+        c = self.cfg
+        if not math.isfinite(ratio):
+            return "tactile: non-finite sample"
+        if ratio <= c.dark_ratio:
+            return (
+                f"tactile: photodiode dark (I/I0 {ratio:.3f} <= rig.tactile.dark_ratio "
+                f"{c.dark_ratio}): LED, fibre or cable"
+            )
+        if ratio >= c.saturation_ratio:
+            return (
+                f"tactile: photodiode saturated (I/I0 {ratio:.3f} >= "
+                f"rig.tactile.saturation_ratio {c.saturation_ratio}): ambient light or gain"
+            )
+        return None
+
     def reading(self, ratio: float, normal_force_n: float) -> TactileReading:
-        """Deformation ``z`` (eq. 1) from one sample, flagged invalid when it cannot be trusted."""
-        if not (math.isfinite(ratio) and math.isfinite(normal_force_n)):
-            return TactileReading(math.nan, math.nan, False, "tactile: non-finite sample")
-        if not 0.0 < ratio <= 1.2:
-            return TactileReading(math.nan, math.nan, False, f"tactile: ratio {ratio:.3f} off")
+        """Deformation ``z`` (eq. 1) from one sample, flagged invalid when it cannot be trusted.
+
+        ``normal_force_n`` may be a change since a reference (negative: less squeeze).
+        """
+        problem = self.sample_problem(ratio)
+        if problem is None and not math.isfinite(normal_force_n):
+            problem = "tactile: non-finite normal force"
+        if problem is not None:
+            return TactileReading(math.nan, math.nan, False, problem)
         tilt = self.tilt_deg(ratio, normal_force_n)
         if abs(tilt) > self.cfg.max_valid_tilt_deg:
             return TactileReading(
@@ -167,7 +196,8 @@ class TactileCalibration:
         return self.cfg.pad_height_mm
 
     def _n(self, normal_force_n: float) -> float:
-        return 1.0 - self.cfg.force_slope_per_n * max(normal_force_n, 0.0)
+        # Linear, negative force included: the loop passes changes since the grasp.
+        return 1.0 - self.cfg.force_slope_per_n * normal_force_n
 
     def _t_line(self, tilt_deg: float) -> float:
         c = self.cfg
@@ -178,9 +208,10 @@ class TactileSensor:
     """The twin's pad: static response, 3 Hz first-order lag, noise, samples at the board rate.
 
     Call :meth:`advance` every physics step with the pad's true normal force and deformation;
-    :meth:`sample` returns ``(t_s, ratio)`` of the newest board sample. ``stale_after_s`` /
-    ``invalid_after_s`` inject faults: the board stops sending (samples keep their old time) or
-    sends NaN.
+    :meth:`sample` returns ``(t_s, ratio)`` of the newest board sample. ``stale_after_s``
+    injects a board that stops sending (samples keep their old time); ``fault_after_s`` with
+    ``fault_kind`` one of ``invalid`` (NaN), ``dark`` (no light reaches the photodiode: 0) or
+    ``saturated`` (the ADC at full scale: ``rig.tactile.saturation_ratio``).
     """
 
     def __init__(self, cfg: TactileConfig, rng: np.random.Generator) -> None:
@@ -192,7 +223,8 @@ class TactileSensor:
         self._next_sample_s = 0.0
         self.last_sample: tuple[float, float] = (-math.inf, math.nan)
         self.stale_after_s = math.inf
-        self.invalid_after_s = math.inf
+        self.fault_after_s = math.inf
+        self.fault_kind = "invalid"
         # RMS of P2 over [-1, 1] is 1/sqrt(5): the bow's RMS over the fit range is the RMSE.
         self._bow_amp = cfg.tilt_fit_rmse * math.sqrt(5.0)
 
@@ -221,8 +253,14 @@ class TactileSensor:
             if t_s >= self.stale_after_s:
                 return  # the board went quiet: the last sample stays, with its old time
             value = self._y + self.cfg.noise_std * float(self.rng.standard_normal())
-            if t_s >= self.invalid_after_s:
-                value = math.nan
+            # The ADC clips at full scale.
+            value = min(value, self.cfg.saturation_ratio)
+            if t_s >= self.fault_after_s:
+                value = {
+                    "invalid": math.nan,
+                    "dark": 0.0,
+                    "saturated": self.cfg.saturation_ratio,
+                }[self.fault_kind]
             self.last_sample = (t_s, value)
 
     def sample(self) -> tuple[float, float]:

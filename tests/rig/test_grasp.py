@@ -12,7 +12,9 @@ import pytest
 import yaml
 
 from rig.config import CONFIG_DIR, ConfigError, RigConfig, load_rig_config
-from rig.controllers.grasp import run_closed_loop
+from rig.controllers.grasp import run_closed_loop, squeeze_window_mm
+from rig.controllers.grasp_params import parse_params
+from rig.controllers.gripper import GripperCommandError, TwinGripper
 from rig.controllers.lugre import reduced_plant
 from rig.controllers.mrac import matched_reference
 from rig.controllers.safety import ControlRun
@@ -43,6 +45,15 @@ def bottle_runs(rig_cfg: RigConfig) -> dict[str, ControlRun]:
     }
 
 
+@pytest.fixture(scope="module")
+def table3_runs(rig_cfg: RigConfig) -> dict[str, ControlRun]:
+    """Table 3's plant under each controller (one yaml, ``controller`` set)."""
+    return {
+        c: run_closed_loop(_params("grasp_table3", controller=c), rig_cfg, seed=0)
+        for c in ("mrac", "slip", "none")
+    }
+
+
 # --------------------------------------------------------------------------------------------
 # The yaml files
 
@@ -53,20 +64,37 @@ def test_controller_yamls_name_their_module_and_share_one_bottle() -> None:
         doc = _yaml(name)
         assert doc["name"] == name and doc["module"] == "grasp"
         if doc["params"]["scenario"] == "bottle":
-            bottles.append((doc["params"]["bottle"], doc["params"]["watchdog"]))
+            bottles.append(
+                (doc["params"]["bottle"], doc["params"]["watchdog"], doc["params"]["reference"])
+            )
     # Three files, one experiment: the controllers must be compared on the same bottle.
     assert all(b == bottles[0] for b in bottles)
 
 
-def test_table3_reference_model_is_the_matching_condition_of_its_plant() -> None:
+def test_table3_reference_model_is_the_matching_condition_of_its_plant(
+    rig_cfg: RigConfig,
+) -> None:
     p = _yaml("grasp_table3")["params"]
-    t3, m = p["table3"], p["mrac"]
-    plant = reduced_plant(
-        t3["sigma0_n_per_m"], t3["sigma3_n_s_per_m"], t3["k_n_per_m"], t3["mu"], 0.0
-    )
+    assert rig_cfg.gripper is not None
+    t3, m, ref = rig_cfg.gripper.table3, p["mrac"], p["reference"]
+    plant = reduced_plant(t3.sigma0_n_per_m, t3.sigma3_n_s_per_m, t3.k_n_per_m, t3.mu, 0.0)
     a_m, b_m = matched_reference(plant.a, plant.b, m["k_x0"], m["k_i0"])
-    assert m["a_m"] == pytest.approx(a_m, abs=1e-3)
-    assert m["b_m"] == pytest.approx(b_m, abs=1e-9)
+    assert ref["a_m"] == pytest.approx(a_m, abs=1e-3)
+    assert ref["b_m"] == pytest.approx(b_m, abs=1e-9)
+
+
+def test_table3_numbers_are_rig_numbers_with_their_source(rig_cfg: RigConfig) -> None:
+    # Table 3 (ch. II 4.1): sigma0 15 N/m, sigma3 10 N s/m, k 14 N/m, mu 1.5, once, in the rig
+    # config, each line naming Table 3; the controller yaml no longer repeats them.
+    assert rig_cfg.gripper is not None
+    t3 = rig_cfg.gripper.table3
+    assert (t3.sigma0_n_per_m, t3.sigma3_n_s_per_m, t3.k_n_per_m, t3.mu) == (15.0, 10.0, 14.0, 1.5)
+    text = (Path(CONFIG_DIR) / "rig" / "common.yaml").read_text()
+    block = text[text.index("  table3:") :].splitlines()[1:5]
+    assert all("# Table 3" in line for line in block), block
+    assert "sigma0_n_per_m" not in _yaml("grasp_table3")["params"]["table3"]
+    # Same sign as the bottle: a wider grip slips faster (b > 0).
+    assert reduced_plant(15.0, 10.0, 14.0, 1.5, 0.0).b > 0
 
 
 # --------------------------------------------------------------------------------------------
@@ -99,16 +127,59 @@ def test_table3_integral_gain_moves_the_rest_point_but_the_slip_still_stops(
     # is instead of returning it to 0: x settles away from 0 with zero rate.
     params = _params("grasp_table3")
     b = 1.5 * 14.0 / 10.0
-    params["mrac"] = {**params["mrac"], "k_i0": 0.5, "b_m": b * 0.5}
+    params["mrac"] = {**params["mrac"], "k_i0": 0.5}
+    params["reference"] = {**params["reference"], "b_m": b * 0.5}
     run = run_closed_loop(params, rig_cfg, seed=0)
     m = run.metrics
     assert m["settle_time_s"] < 6.0
     # Not back at zero: ideally x' = (a_m - b_m) x + b_m x(0), so x settles at
     # b_m x(0) / (b_m - a_m) = 0.253 mm.
-    a_m = params["mrac"]["a_m"]
+    a_m = params["reference"]["a_m"]
     expected_mm = b * 0.5 * 1.0 / (b * 0.5 - a_m)
     assert m["final_x_mm"] == pytest.approx(expected_mm, rel=0.02)
     assert m["tracking_max_abs_after_settle_mm"] < 0.01
+
+
+def test_on_table3_settling_cannot_tell_a_controller_from_none(
+    table3_runs: dict[str, ControlRun],
+) -> None:
+    # The plant is stable on its own (a = -sigma0/sigma3 = -1.5 < 0): without control the slip
+    # rate reaches zero too, even sooner. That is why the checks below score what each
+    # controller is for instead.
+    none = table3_runs["none"].metrics
+    assert none["settle_time_s"] < table3_runs["mrac"].metrics["settle_time_s"]
+    # Without control x settles at -b Theta / a = 2.1 * 1 mm / 1.5 = 1.4 mm: further than it began.
+    assert none["final_x_mm"] == pytest.approx(1.4, rel=0.01)
+
+
+def test_on_table3_mrac_tracks_and_compensation_slips_less_than_none(
+    table3_runs: dict[str, ControlRun],
+) -> None:
+    mrac, slip, none = (table3_runs[c].metrics for c in ("mrac", "slip", "none"))
+    # MRAC is for tracking the reference model: at least 10x closer than no control (the same
+    # reference model runs beside every controller).
+    assert mrac["tracking_rmse_mm"] < 0.1 * none["tracking_rmse_mm"], (mrac, none)
+    # Slip compensation is for slip distance: at most half of no control's.
+    assert slip["slip_mm"] < 0.5 * none["slip_mm"], (slip, none)
+    assert mrac["slip_mm"] < 0.5 * none["slip_mm"]
+    # No breakaway in the reduced plant: nothing drops.
+    assert all(math.isnan(m["drop_time_s"]) for m in (mrac, slip, none))
+
+
+def test_the_reference_beside_a_controller_is_the_mrac_own(rig_cfg: RigConfig) -> None:
+    # Scoring a controller against the reference model must give MRAC the same error it adapts
+    # on: run MRAC, feed its x trace to a separate ReferenceModel, compare.
+    from rig.controllers.mrac import ReferenceModel
+
+    run = run_closed_loop(_params("grasp_table3", duration_s=2.0), rig_cfg, seed=0)
+    p = _yaml("grasp_table3")["params"]["reference"]
+    x = run.traces["x_mm"] * 1e-3
+    ref = ReferenceModel(p["a_m"], p["b_m"], x[0])
+    err = []
+    for xk in x:
+        err.append(ref.observe(float(xk)))
+        ref.advance(1e-3)
+    np.testing.assert_allclose(np.array(err) * 1e3, run.traces["error_mm"], atol=1e-9)
 
 
 # --------------------------------------------------------------------------------------------
@@ -127,6 +198,7 @@ def test_mrac_keeps_the_slip_rate_within_0_2_mm_s_after_the_first_impact(
     assert m["max_abs_slip_rate_mm_s"] > 1.0
     # The grip rose with the load instead of sitting at the clamp.
     assert 1.5 < m["final_grip_force_n"] < 5.0
+    assert m["commands_clamped_n"] == 0.0
     assert run.reference["sensor_slip_mm"] == "reference_slip_mm"
 
 
@@ -138,7 +210,18 @@ def test_without_control_the_bottle_slips_off_the_pad(bottle_runs: dict[str, Con
     assert "dropped" in (run.stopped_reason or "")
     # It held the 300 g and dropped as pebbles came in (seed: after ~20 s).
     assert 5.0 < m["drop_time_s"] < 22.0
-    assert np.all(run.traces["grip_command_n"] == 1.5)
+    assert np.all(run.traces["distance_command_mm"] == 69.5)
+
+
+def test_on_the_bottle_both_controllers_hold_what_no_control_drops(
+    bottle_runs: dict[str, ControlRun],
+) -> None:
+    mrac, slip, none = (bottle_runs[c].metrics for c in ("mrac", "slip", "none"))
+    # Time to drop: none drops, both controllers hold to the end of the 25 s pour.
+    assert none["dropped"] == 1.0 and math.isfinite(none["drop_time_s"])
+    assert math.isnan(slip["drop_time_s"]) and math.isnan(mrac["drop_time_s"])
+    # Slip distance: at most a fifth of no control's (which slid off the 20 mm pad).
+    assert slip["slip_mm"] < 0.2 * none["slip_mm"] and mrac["slip_mm"] < 0.2 * none["slip_mm"]
 
 
 def test_slip_compensation_sits_between_mrac_and_no_control(
@@ -153,21 +236,66 @@ def test_slip_compensation_sits_between_mrac_and_no_control(
     assert mrac["max_friction_utilisation"] < slip["max_friction_utilisation"] < 1.0
 
 
-def test_commands_stay_inside_the_gripper_limits(
+def test_commands_stay_inside_the_squeeze_window(
     bottle_runs: dict[str, ControlRun], rig_cfg: RigConfig
 ) -> None:
     assert rig_cfg.gripper is not None
-    lo, hi = rig_cfg.gripper.force_limits_n
+    sc = parse_params(_params("grasp_mrac")).bottle
+    assert sc is not None
+    lo, hi = squeeze_window_mm(sc, rig_cfg.gripper)
+    # 0.5-5 N through 3 N/mm from the 70 mm contact distance.
+    assert (lo, hi) == pytest.approx((70.0 - 5.0 / 3.0, 70.0 - 0.5 / 3.0))
     for run in bottle_runs.values():
-        cmd = run.traces["grip_command_n"]
+        cmd = run.traces["distance_command_mm"]
         assert np.all((cmd >= lo) & (cmd <= hi))
+
+
+def test_the_jaw_distance_is_commanded_at_6_hz_and_no_force_is_read(
+    bottle_runs: dict[str, ControlRun],
+) -> None:
+    run = bottle_runs["mrac"]
+    cmd = run.traces["distance_command_mm"]
+    changes = run.t_s[1:][np.diff(cmd) != 0]
+    assert changes.size > 20
+    # Every change falls on a control step, k / 6 s.
+    steps = changes * 6.0
+    np.testing.assert_allclose(steps, np.round(steps), atol=6e-3)
+    # The twin's gripper has no force reading to give: the rig config carries none either.
+    from rig.config import GripperConfig
+    from rig.controllers.grasp_twin import BottleWorld
+
+    assert not any("force_noise" in f or "reading" in f for f in GripperConfig.__dataclass_fields__)
+    assert not hasattr(BottleWorld, "force_reading_n")
+
+
+def test_one_sensor_jaw_the_other_pad_shares_the_load_by_its_stiffness(rig_cfg: RigConfig) -> None:
+    # The sensor pad and the finger pad are separate contacts: stiffen the finger pad and the
+    # sensor pad carries less of the bottle, so it deforms less.
+    base = run_closed_loop(_params("grasp_none", duration_s=1.0), rig_cfg, seed=0)
+    cfg = copy.deepcopy(rig_cfg)
+    assert cfg.gripper is not None
+    cfg.gripper.finger_contact.sigma0_n_per_m *= 3.0
+    stiff = run_closed_loop(_params("grasp_none", duration_s=1.0), cfg, seed=0)
+    z_base = base.traces["pad_deformation_mm"][-1]
+    z_stiff = stiff.traces["pad_deformation_mm"][-1]
+    # m g / (sigma0 + sigma0_finger): 2.943 N / 6000 vs / 12000 N/m.
+    assert z_base == pytest.approx(0.3 * 9.81 / 6000.0 * 1e3, rel=0.01)
+    assert z_stiff == pytest.approx(0.3 * 9.81 / 12000.0 * 1e3, rel=0.01)
+
+
+def test_a_wider_grip_slips_sooner_the_sign_table3_has(rig_cfg: RigConfig) -> None:
+    # u is the jaw distance on the bottle as y is in Table 3, and opening slips faster (b > 0).
+    tight = run_closed_loop(_params("grasp_none"), rig_cfg, seed=0).metrics
+    bottle = {**_yaml("grasp_none")["params"]["bottle"], "initial_distance_mm": 69.6}
+    wide = run_closed_loop(_params("grasp_none", bottle=bottle), rig_cfg, seed=0).metrics
+    assert wide["drop_time_s"] < tight["drop_time_s"] - 1.0
 
 
 def test_the_sensed_slip_follows_the_pad_through_the_calibration(
     bottle_runs: dict[str, ControlRun],
 ) -> None:
-    # The controller's x comes from intensity only (plus the gripper's force reading); it must
-    # match the twin's true pad deformation to well under the 0.33 mm the pour adds.
+    # The controller's x comes from intensity and the jaws' distance only (no force reading);
+    # it must match the twin's true pad deformation to well under the 0.33 mm the pour adds.
     run = bottle_runs["mrac"]
     tr = run.traces
     ok = run.t_s > 3.0
@@ -182,10 +310,14 @@ def test_clamped_commands_freeze_the_adaptation(rig_cfg: RigConfig) -> None:
     assert cfg.gripper is not None
     cfg.gripper.force_limits_n = [0.5, 2.0]
     run = run_closed_loop(_params("grasp_mrac"), cfg, seed=0)
-    assert np.nanmax(run.traces["grip_command_n"]) <= 2.0
+    closest = 70.0 - 2.0 / 3.0
+    assert np.nanmin(run.traces["distance_command_mm"]) >= closest - 1e-12
     assert run.metrics["commands_clamped_n"] > 0
-    # Unclamped, Theta_hat climbs past 3.5 N over the pour; frozen at the limit it stays near it.
-    assert run.extra["mrac_final"]["theta"] < 2.3
+    # Unclamped, Theta_hat closes past 69.0 mm over the pour; frozen at the limit it stays
+    # near it.
+    free = run_closed_loop(_params("grasp_mrac"), rig_cfg, seed=0)
+    assert free.extra["mrac_final"]["theta"] < 69.2
+    assert run.extra["mrac_final"]["theta"] > closest - 0.1
     assert run.metrics["dropped"] == 0.0  # 2 x 1.5 x 2 N still holds 500 g
 
 
@@ -204,9 +336,15 @@ def test_same_seed_same_run_other_seed_other_noise(rig_cfg: RigConfig) -> None:
 
 
 @pytest.mark.parametrize(
-    ("kind", "expect"), [("stale", "stale input"), ("invalid", "non-finite sample")]
+    ("kind", "expect"),
+    [
+        ("stale", "stale input"),
+        ("invalid", "non-finite sample"),
+        ("dark", "photodiode dark"),
+        ("saturated", "photodiode saturated"),
+    ],
 )
-def test_a_stale_or_invalid_tactile_stream_stops_the_loop_holding_the_grip(
+def test_a_stale_invalid_dark_or_saturated_pad_stops_the_loop_holding_the_jaws(
     rig_cfg: RigConfig, kind: str, expect: str
 ) -> None:
     params = _params("grasp_mrac", duration_s=10.0, fault={"kind": kind, "at_s": 5.0})
@@ -217,14 +355,42 @@ def test_a_stale_or_invalid_tactile_stream_stops_the_loop_holding_the_grip(
     timeout = params["watchdog"]["timeout_s"]
     # Tripped at the first control step after the fault has lasted its tolerance.
     assert 5.0 < run.t_s[-1] <= 5.0 + timeout + period + 1e-9
-    cmd = run.traces["grip_command_n"]
-    held = float(cmd[-1])
-    assert f"holds {held:.3f} N" in reason
+    cmd = run.traces["distance_command_mm"]
+    held = float(run.traces["distance_mm"][-1])
+    assert f"jaws held at {held:.2f} mm" in reason
     # Nothing new was commanded once the samples went bad (the gripper keeps that grip).
-    assert np.all(cmd[run.t_s >= 5.0] == held)
+    assert np.all(cmd[run.t_s >= 5.0] == cmd[-1])
     # And the same run without the fault goes on to its end.
     clean = run_closed_loop(_params("grasp_mrac", duration_s=6.0), rig_cfg, seed=0)
     assert clean.stopped_reason is None and clean.t_s[-1] == pytest.approx(6.0)
+
+
+def test_a_gripper_that_stops_answering_stops_the_loop_and_keeps_the_run(
+    rig_cfg: RigConfig,
+) -> None:
+    params = _params("grasp_mrac", duration_s=10.0, fault={"kind": "gripper_silent", "at_s": 5.0})
+    run = run_closed_loop(params, rig_cfg, seed=0)
+    reason = run.stopped_reason or ""
+    assert reason.startswith("gripper:") and "no answer" in reason, reason
+    # Stopped at the first control step after it went silent, everything before kept.
+    assert 5.0 <= run.t_s[-1] <= 5.0 + 1.0 / 6.0 + 1e-9
+    assert np.isfinite(run.traces["slip_mm"]).all()
+    assert run.metrics["dropped"] == 0.0
+
+
+def test_a_command_beyond_the_stroke_is_refused_with_the_key(rig_cfg: RigConfig) -> None:
+    assert rig_cfg.gripper is not None
+    jaws = TwinGripper(rig_cfg.gripper, 40.0)
+    with pytest.raises(
+        GripperCommandError, match=r"90\.000 mm is beyond the stroke \[0\.0, 85\.0\]"
+    ):
+        jaws.move(90.0)
+    assert jaws.target_mm == 40.0  # nothing sent
+    # A scenario whose squeeze window leaves the stroke never starts.
+    bottle = {**_yaml("grasp_mrac")["params"]["bottle"], "contact_distance_mm": 86.0}
+    bottle["initial_distance_mm"] = 85.5
+    with pytest.raises(ConfigError, match=r"bottle\.contact_distance_mm: squeeze window"):
+        run_closed_loop(_params("grasp_mrac", bottle=bottle), rig_cfg, seed=0)
 
 
 @pytest.mark.parametrize("name", ["grasp_mrac", "grasp_table3"])
@@ -245,13 +411,13 @@ def test_ctrl_c_returns_the_partial_run(rig_cfg: RigConfig, name: str) -> None:
     ("change", "message"),
     [
         (
-            {"mrac": {"a_m": -2.0, "b_m": -2.0, "gamma": [1.0, 1.0, 1.0], "a_mm": 1}},
+            {"mrac": {"gamma": [1.0, 1.0, 1.0], "a_mm": 1}},
             "controller.params.mrac.a_mm: unknown key",
         ),
         ({"mrac": None}, "controller.params.mrac: missing"),
         (
-            {"mrac": {"a_m": 1.0, "b_m": 0.0, "gamma": [1.0, 1.0, 1.0]}},
-            "controller.params.mrac.a_m: must be < 0",
+            {"reference": {"a_m": 1.0, "b_m": 0.0}},
+            "controller.params.reference.a_m: must be < 0",
         ),
         ({"controller": "pid"}, "controller.params.controller: must be one of"),
         ({"bottle": None}, "controller.params.bottle: missing"),
@@ -268,6 +434,10 @@ def test_bottle_needs_the_tactile_and_gripper_sections(rig_cfg: RigConfig) -> No
     cfg.tactile = None
     with pytest.raises(ConfigError, match=r"rig\.tactile"):
         run_closed_loop(_params("grasp_mrac"), cfg, seed=0)
+    cfg = copy.deepcopy(rig_cfg)
+    cfg.gripper = None
+    with pytest.raises(ConfigError, match=r"rig\.gripper"):
+        run_closed_loop(_params("grasp_table3"), cfg, seed=0)
 
 
 def test_the_bottle_refuses_a_hardware_rig_it_has_no_driver_for() -> None:

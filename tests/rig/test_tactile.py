@@ -101,17 +101,29 @@ def test_samples_come_at_the_board_rate_with_the_configured_noise(cfg: TactileCo
     assert np.mean(values) == pytest.approx(sensor.static_ratio(2.0, 0.3), abs=3e-4)
 
 
-def test_faults_stale_and_invalid(cfg: TactileConfig) -> None:
+def test_faults_stale_invalid_dark_saturated(cfg: TactileConfig) -> None:
     sensor = TactileSensor(cfg, np.random.default_rng(2))
     sensor.stale_after_s = 0.5
     for i in range(1, 1001):
         sensor.advance(i * 1e-3, 1e-3, 2.0, 0.3)
     assert sensor.sample()[0] < 0.5  # the board went quiet: the newest sample is old
-    sensor = TactileSensor(cfg, np.random.default_rng(2))
-    sensor.invalid_after_s = 0.5
-    for i in range(1, 1001):
-        sensor.advance(i * 1e-3, 1e-3, 2.0, 0.3)
-    assert math.isnan(sensor.sample()[1])
+    cal = TactileCalibration(cfg)
+    for kind, check in [
+        ("invalid", math.isnan),
+        ("dark", lambda v: v == 0.0),
+        ("saturated", lambda v: v == cfg.saturation_ratio),
+    ]:
+        sensor = TactileSensor(cfg, np.random.default_rng(2))
+        sensor.fault_after_s, sensor.fault_kind = 0.5, kind
+        for i in range(1, 1001):
+            sensor.advance(i * 1e-3, 1e-3, 2.0, 0.3)
+        value = sensor.sample()[1]
+        assert check(value), (kind, value)
+        problem = cal.sample_problem(value) or ""
+        assert ("non-finite" if kind == "invalid" else f"photodiode {kind}") in problem
+        # The message names the config key the threshold comes from.
+        if kind != "invalid":
+            assert f"rig.tactile.{'dark' if kind == 'dark' else 'saturation'}_ratio" in problem
 
 
 def test_readings_that_cannot_be_trusted_are_invalid(cfg: TactileConfig) -> None:
