@@ -416,10 +416,15 @@ def from_dict(cls: type, data: Any, path: str) -> Any:
             kwargs[f.name] = None  # an optional value left unset (``null`` in the YAML)
             continue
         item_tp = typing.get_args(tp)[0] if typing.get_origin(tp) is list else None
+        map_tp = typing.get_args(tp)[1] if typing.get_origin(tp) is dict else None
         if dataclasses.is_dataclass(tp) and value is not None:
             value = from_dict(tp, value, sub)
         elif dataclasses.is_dataclass(item_tp) and isinstance(value, list):
             value = [from_dict(item_tp, v, f"{sub}[{i}]") for i, v in enumerate(value)]
+        elif dataclasses.is_dataclass(map_tp):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{sub}: expected a mapping, got {value!r}")
+            value = {k: from_dict(map_tp, v, f"{sub}.{k}") for k, v in value.items()}
         elif tp is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         elif tp in (float, int) and not isinstance(value, int | float):
@@ -518,6 +523,31 @@ class LuGreContactConfig:
 
 
 @dataclass
+class TactileOpticsConfig:
+    """The gap between the pad's two fibre faces (ch. I 2-3, Figs. 2e and 3e)."""
+
+    fibre_diameter_mm: float = field(metadata=_positive())
+    #: Gap between the faces of the untilted pad, mm.
+    initial_gap_mm: float = field(metadata=_nonneg())
+    #: Transmittance against the gap g(d) = 1 / (1 + (d / gap_scale)^2), mm.
+    gap_scale_mm: float = field(metadata=_positive())
+    #: Gap opened per radian of ridge tilt, mm/rad.
+    gap_opening_mm_per_rad: float = field(metadata=_nonneg())
+    #: Sideways shift of the two faces per radian of tilt, mm/rad.
+    face_shift_mm_per_rad: float = field(metadata=_nonneg())
+
+
+@dataclass
+class PadMaterialConfig:
+    """One silicone the pad can be cast in (ch. I 3: Dragon Skin 10, Mold Star 20T)."""
+
+    #: Fractional intensity drop per newton of normal force (linear over force_linear_n).
+    force_slope_per_n: float = field(metadata=_positive())
+    #: Lateral stiffness of the ridge (tip force per tip deflection), N/mm.
+    lateral_stiffness_n_per_mm: float = field(metadata=_positive())
+
+
+@dataclass
 class TactileConfig:
     """The soft optical tactile pad: geometry, intensity calibration, bandwidth, noise."""
 
@@ -533,8 +563,15 @@ class TactileConfig:
     tilt_fit_rmse: float = field(metadata=_nonneg())
     #: Tilts beyond this are reported invalid (the fit is extrapolated up to it), deg.
     max_valid_tilt_deg: float = field(metadata=_positive())
-    #: Fractional intensity drop per newton of normal force (linear over force_linear_n).
-    force_slope_per_n: float = field(metadata=_positive())
+    #: The gap optics behind the tilt response (ch. I 2-3).
+    optics: TactileOpticsConfig
+    #: Share of the light loss that creeps (viscoelastic hysteresis) and its time constant, s.
+    hysteresis_fraction: float = field(metadata={"ge": 0.0, "le": 1.0})
+    hysteresis_tau_s: float = field(metadata=_positive())
+    #: The pad's silicone, one of ``materials``.
+    material: str
+    materials: dict[str, PadMaterialConfig]
+    #: Force range over which the normal response is linear, N.
     force_linear_n: list[float] = field(metadata=RANGE)
     #: First-order bandwidth of the silicone + fibre response, Hz.
     bandwidth_hz: float = field(metadata=_positive())
@@ -548,7 +585,26 @@ class TactileConfig:
     saturation_ratio: float = field(metadata=_positive())
     contact: LuGreContactConfig
 
+    @property
+    def force_slope_per_n(self) -> float:
+        """Fractional intensity drop per newton of normal force of the selected material."""
+        return self.materials[self.material].force_slope_per_n
+
+    def with_material(self, material: str) -> TactileConfig:
+        """The same pad made of ``material`` (a key of ``materials``)."""
+        import dataclasses
+
+        if material not in self.materials:
+            raise ConfigError(
+                f"rig.tactile.material: {material!r} is not one of {sorted(self.materials)}"
+            )
+        return dataclasses.replace(self, material=material)
+
     def __validate__(self, path: str) -> None:
+        if self.material not in self.materials:
+            raise ConfigError(
+                f"{path}.material: {self.material!r} is not one of {sorted(self.materials)}"
+            )
         if self.tilt_slope_per_deg >= 0:
             raise ConfigError(
                 f"{path}.tilt_slope_per_deg: intensity must fall with tilt, got "

@@ -113,9 +113,35 @@ tactile:
   # The fit is extrapolated to 20 deg before a reading counts as invalid (assumed; it reaches
   # zero intensity at 25.9 deg).
   max_valid_tilt_deg: 20.0
-  # Intensity falls linearly with normal force over 1-5 N (ch. I 3, Fig. 5c); the slope is not
-  # printed: 4 %/N assumed (a 20 % drop at 5 N, the scale of Fig. 5b).
-  force_slope_per_n: 0.04
+  # The optics behind the fit (ch. I 2-3): the ridge's tilt theta (eq. 1) opens the gap between
+  # the two fibre faces and shifts them sideways; light crosses the gap as
+  #   T = g(delta0 + r_gap |theta|) / g(delta0) * overlap(r_shift |theta|),
+  # g(delta) = 1 / (1 + (delta / gap_scale)^2) the transmittance against the gap (Fig. 3e) and
+  # overlap(s) the shared area of two fibre cores offset by s. The seed prints no Fig. 3e values.
+  optics:
+    fibre_diameter_mm: 1.75    # the TPU lightguide (ch. I 3)
+    initial_gap_mm: 2.0        # assumed: the seed keeps it below 4 mm, on the flat part of Fig. 3e
+    # assumed: g(4 mm) = 0.9, so the curve is flat (within 10 %) below the seed's 4 mm
+    gap_scale_mm: 12.0
+    # Fig. 2e: 5 mm lateral motion (a 0.69 rad tilt of the 15 mm ridge, eq. 1) opens ~2.2 mm.
+    gap_opening_mm_per_rad: 3.19
+    # Sideways shift of the faces per radian: assumed, set so the twin's tilt sweep gives the
+    # seed's slope -0.03871 / deg (the calibration job reproduces it, tests check).
+    face_shift_mm_per_rad: 3.006
+  # Viscoelastic hysteresis of silicone and TPU (ch. I 3, Fig. 5d-e at 0.5 Hz): a share of the
+  # light loss follows the load through a first-order creep (assumed share and time constant;
+  # loops open at 0.5 Hz yet stay linear and reproducible, as the seed's).
+  hysteresis_fraction: 0.08
+  hysteresis_tau_s: 0.3
+  # The pad's silicone (ch. I 3). Intensity falls linearly with normal force over 1-5 N for both
+  # (Fig. 5b-c); Dragon Skin 10 is the more sensitive with the wider range and is the one used
+  # after ch. I (the seed prints no slopes: 4 %/N assumed, a 20 % drop at 5 N, the scale of
+  # Fig. 5b; Mold Star 20T half of it, assumed). Lateral stiffness of the ridge: assumed,
+  # Mold Star 20T (Shore 20A) twice Dragon Skin 10 (Shore 10A).
+  material: dragon_skin_10
+  materials:
+    dragon_skin_10: {force_slope_per_n: 0.04, lateral_stiffness_n_per_mm: 1.0}
+    mold_star_20t: {force_slope_per_n: 0.02, lateral_stiffness_n_per_mm: 2.0}
   force_linear_n: [1.0, 5.0]
   bandwidth_hz: 3.0            # responds up to 3 Hz (ch. I 3, Fig. 5f)
   rate_hz: 200.0               # moving-averaged at about 200 Hz by the board (ch. II 4.2)
