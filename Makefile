@@ -106,6 +106,10 @@ format: $(STAMP) ## Apply ruff formatting and safe fixes
 clean: ## Remove generated data, outputs and reports (keeps .venv and models/)
 	rm -rf data/raw/*.mcap data/interim/* data/processed/*.parquet outputs multirun reports
 
+.PHONY: tactile-calibrate
+tactile-calibrate: $(STAMP) ## Tilt-sweep the tactile pad, fit f(theta) = p1 theta + p2, export models/tactile_tilt/v<N>/
+	$(PY) -m pipeline.tactile_calibrate $(ARGS)
+
 .PHONY: grasp-report
 grasp-report: $(STAMP) ## Anti-slip grasping vs the seed (Table 3, bottle): plots + table in reports/grasp/
 	$(PY) -m pipeline.grasp_report $(ARGS)

@@ -28,10 +28,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from rig.config import TactileConfig, TactileOpticsConfig
+
+if TYPE_CHECKING:
+    from rig.controllers.tactile_fit import TactileFit
 
 
 def deformation_from_tilt_mm(tilt_rad: np.ndarray | float, pad_height_mm: float) -> np.ndarray:
@@ -158,12 +162,15 @@ class TactileReading:
 
 
 class TactileCalibration:
-    """The seed's calibration, inverted: intensity ratio -> normal force, tilt, deformation.
+    """A tilt line inverted: intensity ratio -> normal force, tilt, deformation.
 
     Parameters
     ----------
     cfg
         ``rig.tactile``.
+    fit
+        An exported calibration (:func:`rig.controllers.tactile_fit.load_tactile_fit`);
+        ``None``: the seed's line, ``rig.tactile.tilt_slope_per_deg`` / ``tilt_offset``.
 
     Examples
     --------
@@ -176,11 +183,13 @@ class TactileCalibration:
     (0.5, True)
     """
 
-    def __init__(self, cfg: TactileConfig) -> None:
+    def __init__(self, cfg: TactileConfig, fit: TactileFit | None = None) -> None:
         self.cfg = cfg
+        self.p1_per_deg = fit.p1_per_deg if fit is not None else cfg.tilt_slope_per_deg
+        self.p2 = fit.p2 if fit is not None else cfg.tilt_offset
 
     def ratio(self, normal_force_n: float, deformation_mm: float) -> float:
-        """Nominal ``I/I0`` of the calibration (the seed's line; no bow, lag or noise)."""
+        """Nominal ``I/I0`` of the calibration (its line; no lag, creep or noise)."""
         tilt_deg = math.degrees(_tilt_rad_scalar(deformation_mm, self._l))
         return self._n(normal_force_n) * self._t_line(abs(tilt_deg))
 
@@ -193,8 +202,7 @@ class TactileCalibration:
 
         Slightly negative for noise on an untilted pad (kept, so averaging stays unbiased).
         """
-        c = self.cfg
-        return (ratio / self._n(normal_force_n) - 1.0) * c.tilt_offset / c.tilt_slope_per_deg
+        return (ratio / self._n(normal_force_n) - 1.0) * self.p2 / self.p1_per_deg
 
     def sample_problem(self, ratio: float) -> str | None:
         """Why one intensity sample cannot be used (``None``: it can).
@@ -251,8 +259,7 @@ class TactileCalibration:
         return 1.0 - self.cfg.force_slope_per_n * normal_force_n
 
     def _t_line(self, tilt_deg: float) -> float:
-        c = self.cfg
-        return (c.tilt_slope_per_deg * tilt_deg + c.tilt_offset) / c.tilt_offset
+        return (self.p1_per_deg * tilt_deg + self.p2) / self.p2
 
 
 def response_gain(cfg: TactileConfig, freq_hz: float, tau_s: float) -> float:

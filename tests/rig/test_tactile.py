@@ -141,7 +141,7 @@ def test_hysteresis_at_0_5_hz_is_open_yet_linear_and_reproducible(cfg: TactileCo
     # Fig. 5d-e: loading and unloading differ, each branch stays close to a line in force, and
     # cycle after cycle the loop is the same.
     f = 0.5
-    t, force, out = _sine_run(cfg, f, cycles=4)
+    _, force, out = _sine_run(cfg, f, cycles=4)
     period = round(1.0 / f / 1e-3)
     cyc3, cyc4 = slice(2 * period, 3 * period), slice(3 * period, 4 * period)
     np.testing.assert_allclose(out[cyc3], out[cyc4], atol=1e-4)

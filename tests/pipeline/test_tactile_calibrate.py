@@ -1,0 +1,94 @@
+"""The tactile pad's tilt calibration job: twin sweep -> the seed's line -> a sealed artifact."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from pipeline.config import ConfigError, compose
+from pipeline.tactile_calibrate import (
+    export_fit,
+    fit_line,
+    load_protocol,
+    record_tilt_sweep,
+    run,
+)
+from rig.config import TactileConfig, default_rig
+from rig.controllers.tactile import TactileCalibration, deformation_from_tilt_mm
+from rig.controllers.tactile_fit import load_tactile_fit
+from rig.manifest import ArtifactError
+
+
+@pytest.fixture(scope="module")
+def tac() -> TactileConfig:
+    c = default_rig().tactile
+    assert c is not None
+    return c
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_twin_sweep_reproduces_the_seed_fit(tac: TactileConfig, seed: int) -> None:
+    # ch. II 2.2: f(theta) = -0.03871 theta + 1.002, RMSE 0.007148, over 0-10 deg.
+    tilt, ratio = record_tilt_sweep(tac, load_protocol(), seed)
+    fit = fit_line(tilt, ratio, tac)
+    assert fit.p1_per_deg == pytest.approx(-0.03871, rel=0.02)
+    assert fit.p2 == pytest.approx(1.002, abs=0.01)
+    assert 0.005 < fit.rmse < 0.009, fit
+    assert fit.n_points == 300 and fit.material == "dragon_skin_10"
+
+
+def test_exported_like_the_models_sealed_reused_and_refused_when_edited(
+    tac: TactileConfig, tmp_path: Path
+) -> None:
+    protocol = load_protocol()
+    fit = fit_line(*record_tilt_sweep(tac, protocol, 0), tac)
+    first = export_fit(fit, tmp_path, 0, protocol)
+    assert first["version"] == "v1" and not first["reused"]
+    assert load_tactile_fit(tmp_path / "tactile_tilt") == fit
+    # The same fit again: the newest version is reused, not duplicated.
+    assert export_fit(fit, tmp_path, 0, protocol)["reused"]
+    other = fit_line(*record_tilt_sweep(tac, protocol, 1), tac)
+    assert export_fit(other, tmp_path, 1, protocol)["version"] == "v2"
+    assert load_tactile_fit(tmp_path / "tactile_tilt" / "latest") == other
+    # One changed byte in model.json: refused, naming the file.
+    meta = tmp_path / "tactile_tilt" / "v1" / "model.json"
+    meta.write_text(meta.read_text().replace('"p2": 0.', '"p2": 1.'))
+    with pytest.raises(ArtifactError, match=r"model\.json"):
+        load_tactile_fit(tmp_path / "tactile_tilt" / "v1")
+
+
+def test_a_controller_reads_deformation_through_the_exported_fit(
+    tac: TactileConfig, tmp_path: Path
+) -> None:
+    protocol = load_protocol()
+    fit = fit_line(*record_tilt_sweep(tac, protocol, 0), tac)
+    export_fit(fit, tmp_path, 0, protocol)
+    cal = TactileCalibration(tac, load_tactile_fit(tmp_path / "tactile_tilt"))
+    assert (cal.p1_per_deg, cal.p2) == (fit.p1_per_deg, fit.p2)
+    # Through the twin's static response at 6 deg, the fit gives the deformation back to
+    # within the fit's own error (RMSE / slope ~ 0.2 deg ~ 0.03 mm on the 15 mm ridge).
+    import math
+
+    import numpy as np
+
+    from rig.controllers.tactile import TactileSensor
+
+    z = float(deformation_from_tilt_mm(math.radians(6.0), tac.pad_height_mm))
+    ratio = TactileSensor(tac, np.random.default_rng(0)).static_ratio(0.0, z)
+    assert cal.reading(ratio, 0.0).deformation_mm == pytest.approx(z, abs=0.04)
+
+
+def test_the_job_writes_the_artifact_and_a_bad_protocol_names_the_key(tmp_path: Path) -> None:
+    result = run(compose([f"paths.models={tmp_path}"]))
+    assert Path(result["path"]).name == "v1"
+    meta = json.loads((Path(result["path"]) / "model.json").read_text())
+    assert meta["kind"] == "tactile_tilt_fit" and meta["fit"]["p1_per_deg"] < 0
+    bad = tmp_path / "calibration.yaml"
+    bad.write_text("tilt_range_deg: [0, 10]\nsweep_period_s: 10\n")
+    with pytest.raises(ConfigError, match=r"calibration\.yaml: angle_error_deg: missing"):
+        load_protocol(bad)
+    bad.write_text(bad.read_text() + "tilt_rang: 3\n")
+    with pytest.raises(ConfigError, match=r"tilt_rang: unknown key"):
+        load_protocol(bad)
