@@ -110,6 +110,10 @@ clean: ## Remove generated data, outputs and reports (keeps .venv and models/)
 tactile-calibrate: $(STAMP) ## Tilt-sweep the tactile pad, fit f(theta) = p1 theta + p2, export models/tactile_tilt/v<N>/
 	$(PY) -m pipeline.tactile_calibrate $(ARGS)
 
+.PHONY: tactile-report
+tactile-report: $(STAMP) ## Stick / pre-slip / slip classifier vs a derivative threshold on the twin: reports/tactile/
+	$(PY) -m pipeline.tactile_report $(ARGS)
+
 .PHONY: grasp-report
 grasp-report: $(STAMP) ## Anti-slip grasping vs the seed (Table 3, bottle): plots + table in reports/grasp/
 	$(PY) -m pipeline.grasp_report $(ARGS)

@@ -548,6 +548,17 @@ class PadMaterialConfig:
 
 
 @dataclass
+class PhaseClassifierConfig:
+    """Stick / pre-slip / slip from the intensity slope (see configs/rig/common.yaml)."""
+
+    slope_window_s: float = field(metadata=_positive())
+    pre_slip_fraction: float = field(metadata={"gt": 0.0, "le": 1.0})
+    slip_rise_fraction: float = field(metadata=_positive())
+    slip_exit_fraction: float = field(metadata={"gt": 0.0, "le": 1.0})
+    floor_per_s: float = field(metadata=_positive())
+
+
+@dataclass
 class TactileConfig:
     """The soft optical tactile pad: geometry, intensity calibration, bandwidth, noise."""
 
@@ -573,6 +584,12 @@ class TactileConfig:
     materials: dict[str, PadMaterialConfig]
     #: Force range over which the normal response is linear, N.
     force_linear_n: list[float] = field(metadata=RANGE)
+    #: Damping of the ridge's lateral motion, N s/mm.
+    lateral_damping_n_s_per_mm: float = field(metadata=_positive())
+    #: The stick / pre-slip / slip classifier on the intensity stream.
+    classifier: PhaseClassifierConfig
+    #: The derivative-threshold baseline: slip when ``|dI/dt|`` passes this, 1/s.
+    baseline_threshold_per_s: float = field(metadata=_positive())
     #: First-order bandwidth of the silicone + fibre response, Hz.
     bandwidth_hz: float = field(metadata=_positive())
     #: Sample rate of the board's moving-averaged intensity, Hz.

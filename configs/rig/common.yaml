@@ -143,6 +143,26 @@ tactile:
     dragon_skin_10: {force_slope_per_n: 0.04, lateral_stiffness_n_per_mm: 1.0}
     mold_star_20t: {force_slope_per_n: 0.02, lateral_stiffness_n_per_mm: 2.0}
   force_linear_n: [1.0, 5.0]
+  # Damping of the ridge's lateral motion: its spring-back after a slip takes
+  # damping / stiffness ~ 50 ms on Dragon Skin 10 (assumed).
+  lateral_damping_n_s_per_mm: 0.05
+  # Stick / pre-slip / slip from the intensity stream alone (ch. I 3: no force input), on the
+  # slope of the board samples over slope_window_s. Stick: steady, or falling at least
+  # pre_slip_fraction of the steepest fall since the last slip (the stick rate); pre-slip:
+  # falling slower than that (the seed's "slowly decreases before the object actually slips");
+  # slip: rising faster than slip_rise_fraction of the stick rate (the ridge springs back and
+  # the light is restored) until the rise drops below slip_exit_fraction of that threshold.
+  # Below floor_per_s a slope is noise (~4 sigma of the estimate). (assumed values)
+  classifier:
+    slope_window_s: 0.1
+    pre_slip_fraction: 0.6
+    slip_rise_fraction: 0.5
+    slip_exit_fraction: 0.3
+    floor_per_s: 0.06
+  # The named baseline: slip when |dI/dt| over the same window passes a fixed threshold, set
+  # above the stick rate of the test (0.3 /s at 1 mm/s) so stick alone does not trip it.
+  # (assumed)
+  baseline_threshold_per_s: 0.4
   bandwidth_hz: 3.0            # responds up to 3 Hz (ch. I 3, Fig. 5f)
   rate_hz: 200.0               # moving-averaged at about 200 Hz by the board (ch. II 4.2)
   noise_std: 0.002             # assumed: below the fit RMSE 0.007, which includes misfit
