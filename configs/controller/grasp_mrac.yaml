@@ -40,6 +40,12 @@ params:
     # seed's objective x' -> 0, not x -> 0, which no grip can undo (assumed design).
     a_m: -2.0
     b_m: -2.0
+  # On a slip the phase classifier reports (rig.tactile.classifier), close the jaws this much
+  # at the next control step (assumed: 0.2 mm, 0.6 N); none ignores it.
+  slip_alarm_close_mm: 0.2
+  # The classifier's slope window on the bottle: the pour creeps at ~0.005 /s, which a 0.1 s
+  # window cannot tell from noise; 1 s can (~10 sigma). (assumed)
+  classifier_window_s: 1.0
   watchdog:
     timeout_s: 0.1            # 20 board periods without a valid sample (assumed)
     max_invalid: 3

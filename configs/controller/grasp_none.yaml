@@ -26,6 +26,8 @@ params:
     # seed's objective x' -> 0, not x -> 0, which no grip can undo (assumed design).
     a_m: -2.0
     b_m: -2.0
+  slip_alarm_close_mm: 0.2
+  classifier_window_s: 1.0
   watchdog:
     timeout_s: 0.1
     max_invalid: 3

@@ -11,6 +11,7 @@ params:
   slip:
     gain: 1.0                 # the jaws close by the slip the pad saw (seed)
     deadband: 0.005           # mm: growth below ~4x the averaged sensor noise is not slip (assumed)
+    gate_on_phase: true       # only while the classifier reports pre-slip or slip (ch. I 3)
   bottle:
     mass0_kg: 0.3
     mass_final_kg: 0.5
@@ -30,6 +31,8 @@ params:
     # seed's objective x' -> 0, not x -> 0, which no grip can undo (assumed design).
     a_m: -2.0
     b_m: -2.0
+  slip_alarm_close_mm: 0.2
+  classifier_window_s: 1.0
   watchdog:
     timeout_s: 0.1
     max_invalid: 3

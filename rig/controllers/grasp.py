@@ -56,6 +56,7 @@ from rig.controllers.grasp_twin import BottleWorld
 from rig.controllers.gripper import GripperError
 from rig.controllers.mrac import MRAC, ReferenceModel
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
+from rig.controllers.stickslip import SLIP, STICK, PhaseClassifier
 from rig.controllers.tactile import TactileCalibration
 
 __all__ = [
@@ -168,6 +169,7 @@ def _run_bottle(
         "sensor_slip_rate_mm_s",
         "reference_slip_mm",
         "intensity_ratio",
+        "phase",
         "distance_mm",
         "distance_command_mm",
         "grip_force_n",
@@ -193,6 +195,11 @@ def _run_bottle(
     x_ref = math.nan
     next_control = 0.0
     stopped: str | None = None
+    # The phase classifier on every board sample (intensity alone).
+    phases = PhaseClassifier(tac, window_s=p.classifier_window_s)
+    last_phase = STICK
+    slip_alarms = alarms_used = 0
+    moving = False  # pre-slip or slip seen since the last control step
     k_end = n
     try:
         for k in range(n):
@@ -214,6 +221,11 @@ def _run_bottle(
                 if bad is None:
                     acc_sum += ratio
                     acc_n += 1
+                    phase = phases.update(ratio)
+                    if phase == SLIP and last_phase != SLIP:
+                        slip_alarms += 1
+                    moving = moving or phase != STICK
+                    last_phase = phase
             if t + 1e-12 >= next_control and stopped is None:
                 next_control += period
                 if on_step is not None:
@@ -243,7 +255,14 @@ def _run_bottle(
                                 ref = ReferenceModel(p.reference.a_m, p.reference.b_m, 0.0)
                         raw = command
                         x = z_now - z0
+                        # A slip the classifier saw since the last step: close the jaws now
+                        # (MRAC keeps it in Theta_hat, so the next step does not undo it).
+                        close = p.slip_alarm_close_mm if slip_alarms > alarms_used else 0.0
+                        alarms_used = slip_alarms
+                        if p.controller == "none":
+                            close = 0.0
                         if ctl is not None:
+                            ctl.theta -= close
                             raw = ctl.step(x, period, adapt=not clamped)
                             x_ref = ctl.x_m
                         else:
@@ -254,13 +273,17 @@ def _run_bottle(
                             # so slow slip below the deadband per step still adds up.
                             z_comp = min(z_comp, z_now)
                             dz = z_now - z_comp
+                            gate = moving or p.slip is None or not p.slip.gate_on_phase
                             if (
                                 p.slip is not None
                                 and p.controller == "slip"
                                 and dz > p.slip.deadband
+                                and gate
                             ):
                                 raw = command - p.slip.gain * dz
                                 z_comp = z_now
+                            raw -= close
+                        moving = False
                         # What the seed plotted (Fig. 17): the sensed slip's rate, step to step.
                         sensor_rate = (z_now - z_prev) / period
                         z_prev = z_now
@@ -277,6 +300,7 @@ def _run_bottle(
             tr["sensor_deformation_mm"][k] = z_now
             tr["sensor_slip_mm"][k] = z_now - z0 if z0 is not None else math.nan
             tr["sensor_slip_rate_mm_s"][k] = sensor_rate
+            tr["phase"][k] = last_phase
             tr["reference_slip_mm"][k] = x_ref
             tr["intensity_ratio"][k] = ratio
             tr["distance_mm"][k] = world.gripper.distance_mm
@@ -353,5 +377,6 @@ def bottle_metrics(
         if after.any()
         else math.nan,
         "commands_clamped_n": float(n_clamped),
+        "slip_alarms_n": float(np.sum((tr["phase"][1:] == SLIP) & (tr["phase"][:-1] != SLIP))),
     }
     return out

@@ -51,6 +51,9 @@ class SlipSettings:
     gain: float = field(metadata={"ge": 0.0})
     #: Deformation growth below this is noise, not slip (mm on the bottle, m on table3).
     deadband: float = field(metadata={"ge": 0.0})
+    #: Bottle: compensate only while the phase classifier reports pre-slip or slip (the
+    #: seed's "keep the signal uniform once it begins its slow decrease").
+    gate_on_phase: bool = False
 
 
 @dataclass
@@ -109,6 +112,13 @@ class GraspParams:
     table3: Table3Scenario | None = None
     bottle: BottleScenario | None = None
     fault: FaultSettings = field(default_factory=FaultSettings)
+    #: Jaws closed when the phase classifier (rig.tactile.classifier) reports a slip, mm (the
+    #: slip and MRAC controllers on the bottle; 0 ignores it). A slip relaxes the pad, so the
+    #: deformation alone would read it as less slip, not more.
+    slip_alarm_close_mm: float = field(default=0.0, metadata={"ge": 0.0})
+    #: Slope window of the phase classifier on the bottle, s (``None``: rig.tactile.classifier's;
+    #: a grasp creeps far slower than the loading machine moves).
+    classifier_window_s: float | None = field(default=None, metadata={"gt": 0.0})
 
     def __validate__(self, path: str) -> None:
         for block in (self.controller, self.scenario):

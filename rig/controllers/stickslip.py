@@ -148,10 +148,14 @@ class PhaseClassifier:
     'stick'
     """
 
-    def __init__(self, tac: TactileConfig) -> None:
+    def __init__(self, tac: TactileConfig, window_s: float | None = None) -> None:
         c = tac.classifier
         self.cfg = c
-        self.slope = _Slope(c.slope_window_s, tac.rate_hz)
+        # A longer window sees slower falls (a grasp's creep) at the cost of latency.
+        self.slope = _Slope(window_s or c.slope_window_s, tac.rate_hz)
+        scale = (c.slope_window_s / window_s) ** 1.5 if window_s else 1.0
+        # The slope's noise falls as window^-1.5: so may the floor.
+        self.floor_per_s = c.floor_per_s * min(scale, 1.0)
         self.stick_rate = 0.0  # most negative slope since the last slip, 1/s
         self.phase = STICK
 
@@ -161,7 +165,8 @@ class PhaseClassifier:
         s = self.slope.update(ratio)
         if s is None or not math.isfinite(s):
             return self.phase
-        rise = max(c.floor_per_s, c.slip_rise_fraction * abs(self.stick_rate))
+        floor = self.floor_per_s
+        rise = max(floor, c.slip_rise_fraction * abs(self.stick_rate))
         # Hysteresis: a slip lasts until the rise has mostly died away, so noise on the slope
         # does not split one slip into several.
         if s > rise or (self.phase == SLIP and s > c.slip_exit_fraction * rise):
@@ -170,9 +175,9 @@ class PhaseClassifier:
             if self.phase == SLIP:
                 self.stick_rate = 0.0  # a new stick starts after every slip
             self.stick_rate = min(self.stick_rate, s)
-            falling = s < -c.floor_per_s
+            falling = s < -floor
             slow = s > c.pre_slip_fraction * self.stick_rate
-            phase = PRE_SLIP if falling and slow and self.stick_rate < -c.floor_per_s else STICK
+            phase = PRE_SLIP if falling and slow and self.stick_rate < -floor else STICK
         self.phase = phase
         return phase
 

@@ -446,3 +446,49 @@ def test_the_bottle_refuses_a_hardware_rig_it_has_no_driver_for() -> None:
         run_closed_loop(_params("grasp_mrac"), hw, seed=0)
     # The Table 3 simulation needs no device and runs whatever the rig.
     assert run_closed_loop(_params("grasp_table3"), hw, seed=0).stopped_reason is None
+
+
+# --------------------------------------------------------------------------------------------
+# The phase classifier in the slip controllers (intensity alone)
+
+
+def test_the_classifier_sees_the_bottle_creep_and_the_final_slip(
+    bottle_runs: dict[str, ControlRun],
+) -> None:
+    none, slip, mrac = (bottle_runs[c].traces["phase"] for c in ("none", "slip", "mrac"))
+    run = bottle_runs["none"]
+    # Without control: pre-slip through the pour (the seed's slow decrease), then a slip it
+    # reports before the bottle is gone.
+    assert np.mean(none == 1) > 0.5
+    first_slip = run.t_s[np.flatnonzero(none == 2)[0]]
+    assert run.metrics["drop_time_s"] - 0.5 < first_slip < run.metrics["drop_time_s"]
+    # The controllers hold the signal steadier; MRAC most (the seed: MRAC is the more robust).
+    assert np.mean(mrac == 1) < np.mean(slip == 1) < np.mean(none == 1)
+    assert not np.any(slip == 2) and not np.any(mrac == 2)
+
+
+def test_a_reported_slip_closes_the_jaws_and_saves_the_bottle(rig_cfg: RigConfig) -> None:
+    # Compensation off (gain 0): only the classifier's slip alarm acts. Without it the bottle
+    # drops as with no control; with it, the jaws close 0.2 mm at the next 6 Hz step and hold.
+    off = _params("grasp_slip", slip_alarm_close_mm=0.0)
+    off["slip"] = {**off["slip"], "gain": 0.0}
+    on = {**off, "slip_alarm_close_mm": 0.2}
+    dropped = run_closed_loop(off, rig_cfg, seed=0).metrics
+    held = run_closed_loop(on, rig_cfg, seed=0)
+    assert dropped["dropped"] == 1.0 and dropped["slip_alarms_n"] >= 1.0
+    assert held.metrics["dropped"] == 0.0 and held.metrics["slip_alarms_n"] >= 1.0
+    assert held.traces["distance_command_mm"][-1] == pytest.approx(69.5 - 0.2)
+
+
+def test_compensation_waits_for_the_classifier_on_a_still_bottle(rig_cfg: RigConfig) -> None:
+    # No pebbles: the pad only sees noise. Gated by the classifier (stick throughout) the jaws
+    # never move; ungated, noise past a small deadband ratchets them shut.
+    base = _params("grasp_slip", duration_s=20.0)
+    base["bottle"] = {**base["bottle"], "pour_start_s": 100.0}
+    base["slip"] = {**base["slip"], "deadband": 0.002}
+    gated = run_closed_loop(base, rig_cfg, seed=0)
+    ungated_params = {**base, "slip": {**base["slip"], "gate_on_phase": False}}
+    ungated = run_closed_loop(ungated_params, rig_cfg, seed=0)
+    assert np.all(gated.traces["phase"] == 0)
+    assert np.all(gated.traces["distance_command_mm"] == 69.5)
+    assert ungated.traces["distance_command_mm"][-1] < 69.5 - 0.02
