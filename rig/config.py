@@ -278,6 +278,13 @@ class HardwareConfig:
     extensor_release_sign: int = field(metadata={"choices": (-1, 1)})
     #: Extra attempts after a timed-out or corrupt Dynamixel status packet before giving up.
     motor_retries: int = field(metadata=_nonneg())
+    #: The Robotiq 2F-85 gripper (Modbus RTU): port, baud rate, device id, reply timeout and
+    #: how long activation may take.
+    gripper_port: str
+    gripper_baudrate: int = field(metadata=_positive())
+    gripper_device_id: int = field(metadata={"ge": 1, "le": 247})
+    gripper_timeout_s: float = field(metadata=_positive())
+    gripper_activate_timeout_s: float = field(metadata=_positive())
 
 
 @dataclass
@@ -658,6 +665,12 @@ class GripperConfig:
     stroke_mm: list[float] = field(metadata=RANGE)
     #: Jaw speed, mm/s.
     speed_mm_s: float = field(metadata=_positive())
+    #: Position request counts at the open and the closed end of the stroke.
+    position_counts_open_closed: list[int]
+    #: Jaw speeds the speed register's 0-255 spans, mm/s.
+    speed_range_mm_s: list[float] = field(metadata=RANGE)
+    #: Force register setting, 0-255.
+    force_count: int = field(metadata={"ge": 0, "le": 255})
     #: Squeeze window of the grasp controllers as the nominal normal force, [min, max] in N.
     force_limits_n: list[float] = field(metadata=RANGE)
     #: Series normal stiffness of the squeeze (both pads and the object), N/mm.

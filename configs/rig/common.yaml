@@ -191,6 +191,13 @@ gripper:
   model: Robotiq 2F-85
   stroke_mm: [0.0, 85.0]       # 2F-85: 85 mm stroke (its name; Robotiq 2F-85 manual)
   speed_mm_s: 20.0             # jaw speed the twin and the driver use (assumed: the 2F-85's slowest)
+  # The 2F-85's registers (Robotiq 2F-85 manual, Modbus RTU): position request 0-255 from open
+  # to closed, taken as linear over the stroke (assumed: 0.33 mm a count; a real gripper is
+  # calibrated by reading gPO at both ends); speed 0-255 over 20-150 mm/s; force 0-255, the
+  # lowest setting here (assumed: the squeeze comes from the distance, 1-5 N, far below it).
+  position_counts_open_closed: [0, 255]
+  speed_range_mm_s: [20.0, 150.0]
+  force_count: 0
   # Squeeze window the grasp controllers are clamped to, as the nominal normal force it gives
   # (distance = contact - force / stiffness): a grasp is never opened by the controller, and the
   # pad's force response is linear only up to 5 N (ch. I 3). (assumed limits)

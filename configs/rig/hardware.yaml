@@ -21,3 +21,9 @@ hardware:
   flexor_take_up_sign: 1
   extensor_release_sign: -1
   motor_retries: 1             # one retry absorbs a single corrupted status packet
+  # Robotiq 2F-85 on an RS-485/USB adapter (2F-85 defaults: 115200 8N1, Modbus device 9).
+  gripper_port: /dev/ttyUSB2
+  gripper_baudrate: 115200
+  gripper_device_id: 9
+  gripper_timeout_s: 0.2       # a register read takes a few ms at 115200; longer: it is gone
+  gripper_activate_timeout_s: 5.0   # activation opens and closes the fingers once (~2-3 s)
