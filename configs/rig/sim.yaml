@@ -69,9 +69,12 @@ sim:
     stretch_loss_at_ref: 0.30
     stretch_exponent: 1.2
     pinch_enabled: true
-    # Pinch at the tip: roughly linear attenuation with force, hard PLA steeper than soft silicone
-    # (ch. VI 3.1, Figure 59); slopes assumed so 4 mm on each surface gives ~10-25 % (pinch ~10 %, ch. VI 2.3).
-    pinch_loss_per_n: {soft: 0.030, hard: 0.050}
+    # Pinch at the tip: roughly linear attenuation with force, the hard surface steeper (ch. VI
+    # 3.1, Figure 59: less buffer to dissipate the force). Hard: ch. VI 2.3's pinch, 0.1 N pinches
+    # the fibre 0.01 mm (Figure 55) and a 0.1 mm radius change loses about 10 % of the light, so
+    # 0.10 per N. Soft: assumed 0.095 per N, a little shallower, so the 10/20/25 % targets of
+    # Figure 64 are reached on both surfaces inside the 0-4 mm press (25 % at 2.6 N).
+    pinch_loss_per_n: {soft: 0.095, hard: 0.10}
     # The slope depends on posture (Figures 60-61, MCP 0/10/30 deg); assumed +0.5 % per deg of MCP.
     pinch_posture_gain_per_deg: 0.005
     viscoelastic_enabled: true
@@ -95,9 +98,11 @@ sim:
 
   contact:
     enabled: true
-    # Surface against the silicone fingertip pad (assumed: N/mm so 4 mm gives ~2.5 N soft, ~5 N hard,
-    # inside the 1-5 N of the tactile experiments, ch. I-II).
-    stiffness_n_per_mm: {soft: 0.6, hard: 1.2}
+    # Surface against the silicone fingertip pad. The seed's largest tip force is 3 N (abstract:
+    # "maximum loading force measured in this study is 3 N on the tactile tip") over the 0-4 mm
+    # press (ch. VI 3.1): hard 0.70 N/mm gives 3.0 N at 4 mm; the soft surface adds a little
+    # compliance in series with the fingertip's own silicone, 2.9 N (assumed).
+    stiffness_n_per_mm: {soft: 0.68, hard: 0.70}
     force_exponent: 1.05          # assumed: slight stiffening of the pad
     force_direction_deg: 160.0    # assumed: the stage pushes the pad mostly back along the finger
     # The seed observes the press does not change the finger's motion (ch. VI 3.1), so the tip

@@ -77,14 +77,19 @@ def test_posture_loop_removes_a_feedforward_error_using_only_the_estimate(models
     assert set(closed.reference) <= set(closed.traces)
 
 
-def test_attenuation_targets_are_held_and_larger_targets_press_harder(rig_cfg):
-    run = contact_force.run_closed_loop(_params("attenuation"), rig_cfg, CONTROL_SEED)
+@pytest.mark.parametrize("surface", ["hard", "soft"])
+def test_attenuation_targets_are_held_and_larger_targets_press_harder(rig_cfg, surface):
+    # Figure 64's 10, 20 and 25 % on either surface, inside the 0-4 mm press and the seed's 3 N.
+    run = contact_force.run_closed_loop(
+        _params("attenuation", surface=surface), rig_cfg, CONTROL_SEED
+    )
     assert run.stopped_reason is None
     m = run.metrics
     for i, target in enumerate((0.10, 0.20, 0.25)):
         assert abs(m[f"attenuation_{i}"] - target) < 0.01, (i, m)
     forces = [m[f"true_force_n_{i}"] for i in range(3)]
     assert forces[0] > 0.5 and np.all(np.diff(forces) > 0.3), forces  # the seed's Fig. 64-65
+    assert forces[-1] <= 3.0, forces
     depth = run.traces["stage_depth_mm"]
     lo, hi = rig_cfg.stage.travel_mm
     assert depth.min() >= lo and depth.max() <= hi
@@ -95,7 +100,7 @@ def test_force_loop_holds_the_estimated_force_near_the_true_one(models, rig_cfg)
     run = contact_force.run_closed_loop(params, rig_cfg, CONTROL_SEED)
     assert run.stopped_reason is None
     m = run.metrics
-    for i, target in enumerate((1.0, 2.0, 3.0)):
+    for i, target in enumerate((1.0, 2.0, 2.5)):
         assert abs(m[f"estimated_force_n_{i}"] - target) < 0.1, (i, m)
         # On an unseen session the estimate's slope is off by up to ~20 %: the true force
         # lands within 0.7 N of the target (reported in the README).

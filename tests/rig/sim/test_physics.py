@@ -92,9 +92,23 @@ def test_force_attenuation_is_linear_and_hard_is_steeper() -> None:
         loaded = force > 0.2
         slope, r2 = _r2(force[loaded], ratio[loaded])
         assert slope < 0 and r2 > 0.98
-        assert force.max() < 6.0
+        # The seed's largest tip force is 3 N over the 0-4 mm press (ch. VI; abstract).
+        assert 2.5 < force.max() <= 3.05, (surface, force.max())
+        # Deep enough on either surface for Figure 64's largest target, 25 % lost.
+        assert 1.0 - ratio[loaded].min() / ratio[0] > 0.25, surface
         slopes[surface] = slope
     assert abs(slopes["hard"]) > abs(slopes["soft"])
+
+
+def test_the_hard_pinch_slope_is_ch6_section_2_3() -> None:
+    # 0.1 N pinches the fibre 0.01 mm (Figure 55); 0.1 mm of radius loses about 10 % of the light:
+    # 0.10 of the light per newton, the hard surface's slope (no buffer to dissipate the force).
+    from rig.config import load_rig_config
+
+    sim = load_rig_config("sim").sim
+    per_n = (0.10 / 0.1) * (0.01 / 0.1)
+    assert sim.optics.pinch_loss_per_n.hard == pytest.approx(per_n)
+    assert sim.optics.pinch_loss_per_n.soft < sim.optics.pinch_loss_per_n.hard
 
 
 def test_load_cells_read_the_force_with_noise() -> None:
