@@ -92,3 +92,22 @@ def test_the_job_writes_the_artifact_and_a_bad_protocol_names_the_key(tmp_path: 
     bad.write_text(bad.read_text() + "tilt_rang: 3\n")
     with pytest.raises(ConfigError, match=r"tilt_rang: unknown key"):
         load_protocol(bad)
+
+
+def test_dark_or_saturated_samples_are_left_out_and_none_left_is_a_clear_error(
+    tac: TactileConfig,
+) -> None:
+    import dataclasses
+
+    protocol = load_protocol()
+    # A photodiode that saturates above 0.9 of I0: the least tilted points are clipped, so they
+    # are dropped, and the fit covers only the tilts it could see.
+    low_ceiling = dataclasses.replace(tac, saturation_ratio=0.9)
+    tilt, ratio = record_tilt_sweep(low_ceiling, protocol, 0)
+    assert ratio.max() < 0.9 and 0 < tilt.size < 300
+    assert tilt.min() > 1.5
+    # A dark photodiode (everything below the dark threshold): no point survives.
+    dark = dataclasses.replace(tac, dark_ratio=1.2)
+    tilt, ratio = record_tilt_sweep(dark, protocol, 0)
+    with pytest.raises(ValueError, match="0 valid points"):
+        fit_line(tilt, ratio, dark)
