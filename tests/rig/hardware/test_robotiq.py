@@ -102,3 +102,14 @@ def test_activation_that_never_completes_is_an_error(hw_cfg: RigConfig) -> None:
         )
         with Robotiq2F85(hw_cfg.gripper, hw) as grip, pytest.raises(GripperError, match="gSTA 1"):
             grip.activate()
+
+
+@pytest.mark.hardware
+def test_real_2f85_activates_and_reports_its_position(hw_cfg: RigConfig) -> None:
+    # Smoke test on the attached gripper (FIBERCAL_HARDWARE=1): activation opens and closes the
+    # fingers once; nothing is commanded after it, so the jaws stay where activation left them.
+    assert hw_cfg.gripper is not None and hw_cfg.hardware is not None
+    with Robotiq2F85(hw_cfg.gripper, hw_cfg.hardware) as grip:
+        grip.activate()
+        lo, hi = hw_cfg.gripper.stroke_mm
+        assert lo <= grip.position_mm() <= hi
