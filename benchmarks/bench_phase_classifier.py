@@ -1,0 +1,58 @@
+"""Phase classifier speed: board samples labelled per second, against the board's own rate.
+
+The stick / pre-slip / slip classifier (``rig.controllers.stickslip.PhaseClassifier``, default
+``rig.tactile.classifier``) runs once per 200 Hz board sample on the host; "real time" means it
+labels samples much faster than they arrive. One Fig. 6 test case of the twin (Dragon Skin 10,
+rod, 2 N, ``configs/tactile/stickslip.yaml``) is labelled sample by sample, as live:
+
+- fibercal: ``PhaseClassifier.update``;
+- baseline: ``DerivativeBaseline.update`` (the |dI/dt| threshold on the same slope estimate), the
+  named baseline of ``make tactile-report``.
+
+Prints samples per second of each, the classifier's cost relative to the baseline, and its
+margin over the board rate. The two take turns within each of ``--repeats`` rounds and the best
+round of each counts, since the machine may be shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pipeline.tactile_report import load_test
+from rig.config import default_rig
+from rig.controllers.stickslip import DerivativeBaseline, PhaseClassifier, simulate_stick_slip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    tac = default_rig().tactile
+    assert tac is not None
+    test, grid = load_test()
+    mu = grid["indenters"]["rod"]
+    rec = simulate_stick_slip(tac, test, mu["mu_static"], mu["mu_coulomb"], 2.0, seed=0)
+    samples = [float(r) for r in rec.ratio]
+    best = {"classifier": float("inf"), "baseline": float("inf")}
+    for _ in range(args.repeats):
+        for name, make in (("classifier", PhaseClassifier), ("baseline", DerivativeBaseline)):
+            clf = make(tac)
+            t0 = time.perf_counter()
+            for v in samples:
+                clf.update(v)
+            best[name] = min(best[name], time.perf_counter() - t0)
+    rate = {k: len(samples) / v for k, v in best.items()}
+    print(f"samples: {len(samples)} ({rec.t_s[-1]:.0f} s of board data at {tac.rate_hz:.0f} Hz)")
+    for k, v in rate.items():
+        print(f"{k}: {v:,.0f} samples/s")
+    print(f"classifier cost / baseline cost: {best['classifier'] / best['baseline']:.2f}x")
+    print(f"classifier margin over the board rate: {rate['classifier'] / tac.rate_hz:,.0f}x")
+
+
+if __name__ == "__main__":
+    main()
