@@ -141,6 +141,13 @@ def rows_from_runs(runs: Runs) -> list[Row]:
             t3_slip["slip_mm"] < 0.5 * t3_none["slip_mm"],
         ),
         Row(
+            "Bottle: MRAC's object tracks the reference, none's runs away",
+            "(ch. II 5: the system follows the reference model)",
+            f"true-slip tracking RMSE {mrac['tracking_rmse_mm']:.3f} mm, none "
+            f"{none['tracking_rmse_mm']:.3f} mm",
+            mrac["tracking_rmse_mm"] < 0.25 * none["tracking_rmse_mm"],
+        ),
+        Row(
             "Fig. 17: MRAC slip rate after the first impact",
             f"within +-{band} mm/s",
             f"max {mrac['max_abs_slip_rate_after_impact_mm_s']:.3f} mm/s, {_drop(mrac)}",

@@ -20,8 +20,11 @@ Both scenarios use the same signs: ``u`` grows as the grip opens, and opening sl
 on the bottle its state is the pad's slip deformation since the grasp in mm and its input the
 jaw distance in mm), ``slip`` (the seed's compensation: when the deformation grows between two
 readings the jaws close by as much, ``u -= gain * dz``) and ``none`` (the initial grasp held).
-Beside every controller a reference model of eq. 7 (``params.reference``) is driven by the same
-measured slip, so ``tracking_rmse_mm`` scores all three the same way.
+Beside every controller a reference model of eq. 7 (``params.reference``) is driven by the
+slip, so ``tracking_rmse_mm`` scores all three the same way: on Table 3 the measured slip (exact
+there); on the bottle the object's true slip from the twin, sampled at the control steps (the
+pad stops measuring slip once the object slides, so the pad's own ``sensor_tracking_rmse_mm``
+cannot see a bottle running away; the scoring model never feeds the controller).
 
 Safety: every command is clamped to the squeeze window (``rig.gripper.force_limits_n`` through
 the nominal stiffness; MRAC adaptation pauses while clamped), which must lie inside
@@ -168,6 +171,7 @@ def _run_bottle(
         "sensor_slip_mm",
         "sensor_slip_rate_mm_s",
         "reference_slip_mm",
+        "reference_true_slip_mm",
         "intensity_ratio",
         "phase",
         "distance_mm",
@@ -193,6 +197,8 @@ def _run_bottle(
     ctl: MRAC | None = None
     ref: ReferenceModel | None = None
     x_ref = math.nan
+    score_ref = ReferenceModel(p.reference.a_m, p.reference.b_m, world.contact.slip_m * 1e3)
+    x_ref_true = score_ref.x_m
     next_control = 0.0
     stopped: str | None = None
     # The phase classifier on every board sample (intensity alone).
@@ -230,6 +236,9 @@ def _run_bottle(
                 next_control += period
                 if on_step is not None:
                     on_step(k, t)
+                # Scoring only: the object's true slip against the reference model.
+                score_ref.observe(world.contact.slip_m * 1e3)
+                x_ref_true = score_ref.advance(period)
                 stopped = _control_step_problem(dog, world, t)
                 if stopped is None and acc_n:
                     pos = world.gripper.distance_mm  # read just above; cannot fail now
@@ -302,6 +311,7 @@ def _run_bottle(
             tr["sensor_slip_rate_mm_s"][k] = sensor_rate
             tr["phase"][k] = last_phase
             tr["reference_slip_mm"][k] = x_ref
+            tr["reference_true_slip_mm"][k] = x_ref_true
             tr["intensity_ratio"][k] = ratio
             tr["distance_mm"][k] = world.gripper.distance_mm
             tr["distance_command_mm"][k] = command
@@ -317,7 +327,11 @@ def _run_bottle(
     t_arr = t_arr[:k_end]
     tr = {name: v[:k_end] for name, v in tr.items()}
     metrics = bottle_metrics(t_arr, tr, sc, world, n_clamped)
-    reference = {"distance_mm": "distance_command_mm", "sensor_slip_mm": "reference_slip_mm"}
+    reference = {
+        "distance_mm": "distance_command_mm",
+        "sensor_slip_mm": "reference_slip_mm",
+        "slip_mm": "reference_true_slip_mm",
+    }
     extra: dict[str, Any] = {"controller": p.controller, "scenario": "bottle", "seed": seed}
     if ctl is not None:
         extra["mrac_final"] = {"k_x": ctl.k_x, "k_i": ctl.k_i, "theta": ctl.theta}
@@ -355,10 +369,17 @@ def bottle_metrics(
     after = t_s >= sc.impact_end_s + sc.impact_settle_s
     rate = np.abs(tr["slip_rate_mm_s"])
     sensed = np.abs(tr["sensor_slip_rate_mm_s"][after])
-    err = tr["sensor_slip_mm"] - tr["reference_slip_mm"]
-    err = err[np.isfinite(err)]
+
+    def _rmse(a: np.ndarray, b: np.ndarray) -> float:
+        e = a - b
+        e = e[np.isfinite(e)]
+        return float(np.sqrt(np.mean(e**2))) if e.size else math.nan
+
     out = {
-        "tracking_rmse_mm": float(np.sqrt(np.mean(err**2))) if err.size else math.nan,
+        # The object's true slip against the reference model it drives (scoring only).
+        "tracking_rmse_mm": _rmse(tr["slip_mm"], tr["reference_true_slip_mm"]),
+        # What the pad reports against the controller's (or a bystander's) reference.
+        "sensor_tracking_rmse_mm": _rmse(tr["sensor_slip_mm"], tr["reference_slip_mm"]),
         "slip_mm": float(np.max(tr["slip_mm"])) if rate.size else math.nan,
         "dropped": float(world.dropped),
         "drop_time_s": float(t_s[-1]) if world.dropped else math.nan,

@@ -20,9 +20,9 @@ def test_report_runs_every_grasp_config_and_every_claim_holds(tmp_path: Path) ->
     for name in ("fig13_table3.png", "fig16_17_bottle.png", "grasp_report.md", "metrics.json"):
         assert (out / name).stat().st_size > 1000 or name.endswith((".md", ".json"))
     claims = {k: v for k, v in result.items() if k != "out_dir"}
-    assert len(claims) == 6 and all(claims.values()), claims
+    assert len(claims) == 7 and all(claims.values()), claims
     text = (out / "grasp_report.md").read_text()
-    assert text.count("| yes |") == 6 and "| NO |" not in text
+    assert text.count("| yes |") == 7 and "| NO |" not in text
 
     # metrics.json: exactly {scenario: {controller: {the three keys}}}.
     table = json.loads((out / "metrics.json").read_text())
@@ -37,6 +37,7 @@ def test_report_runs_every_grasp_config_and_every_claim_holds(tmp_path: Path) ->
     t3, bottle = table["table3"], table["bottle"]
     assert t3["mrac"]["tracking_rmse_mm"] < 0.1 * t3["none"]["tracking_rmse_mm"]
     assert t3["slip"]["slip_mm"] < 0.5 * t3["none"]["slip_mm"]
+    assert bottle["mrac"]["tracking_rmse_mm"] < 0.25 * bottle["none"]["tracking_rmse_mm"]
     assert bottle["none"]["drop_time_s"] is not None
     assert bottle["slip"]["drop_time_s"] is None and bottle["mrac"]["drop_time_s"] is None
     assert "| bottle | none |" in text

@@ -222,6 +222,11 @@ def test_on_the_bottle_both_controllers_hold_what_no_control_drops(
     assert math.isnan(slip["drop_time_s"]) and math.isnan(mrac["drop_time_s"])
     # Slip distance: at most a fifth of no control's (which slid off the 20 mm pad).
     assert slip["slip_mm"] < 0.2 * none["slip_mm"] and mrac["slip_mm"] < 0.2 * none["slip_mm"]
+    # Tracking: the bottle's true slip follows the reference model at least 4x closer under
+    # MRAC than without control. The pad's own reading cannot tell them apart: it stops
+    # measuring slip once the bottle slides.
+    assert mrac["tracking_rmse_mm"] < 0.25 * none["tracking_rmse_mm"], (mrac, none)
+    assert mrac["sensor_tracking_rmse_mm"] > 0.5 * none["sensor_tracking_rmse_mm"]
 
 
 def test_slip_compensation_sits_between_mrac_and_no_control(
