@@ -239,9 +239,8 @@ def _run_bottle(
                 # Scoring only: the object's true slip against the reference model.
                 score_ref.observe(world.contact.slip_m * 1e3)
                 x_ref_true = score_ref.advance(period)
-                stopped = _control_step_problem(dog, world, t)
+                stopped, pos = _control_step_problem(dog, world, t)
                 if stopped is None and acc_n:
-                    pos = world.gripper.distance_mm  # read just above; cannot fail now
                     if z0 is None:
                         d_grasp = pos
                     # The normal force's share, predicted from how far the jaws closed since
@@ -346,16 +345,19 @@ def _run_bottle(
     )
 
 
-def _control_step_problem(dog: InputWatchdog, world: BottleWorld, t_s: float) -> str | None:
-    """Why the loop must stop at this control step (``None``: go on); the jaws stay put."""
+def _control_step_problem(
+    dog: InputWatchdog, world: BottleWorld, t_s: float
+) -> tuple[str | None, float]:
+    """``(why the loop must stop now or None, the jaws' measured distance)``; jaws stay put."""
     reason = dog.check(t_s)
     try:
         pos = world.gripper.position_mm()
     except GripperError as exc:
-        return f"gripper: {exc}; jaws left at their last target {world.gripper.target_mm:.2f} mm"
+        target = world.gripper.target_mm
+        return f"gripper: {exc}; jaws left at their last target {target:.2f} mm", math.nan
     if reason is not None:
-        return f"watchdog: {reason}; jaws held at {pos:.2f} mm"
-    return None
+        return f"watchdog: {reason}; jaws held at {pos:.2f} mm", pos
+    return None, pos
 
 
 def bottle_metrics(
