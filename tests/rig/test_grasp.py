@@ -64,9 +64,8 @@ def test_controller_yamls_name_their_module_and_share_one_bottle() -> None:
         doc = _yaml(name)
         assert doc["name"] == name and doc["module"] == "grasp"
         if doc["params"]["scenario"] == "bottle":
-            bottles.append(
-                (doc["params"]["bottle"], doc["params"]["watchdog"], doc["params"]["reference"])
-            )
+            keys = ("bottle", "watchdog", "reference", "slip_alarm_close_mm", "classifier_window_s")
+            bottles.append(tuple(doc["params"][k] for k in keys))
     # Three files, one experiment: the controllers must be compared on the same bottle.
     assert all(b == bottles[0] for b in bottles)
 
