@@ -22,6 +22,8 @@ from typing import Any
 
 from pipeline.model_card import headline_metrics
 from rig.artifact import MANIFEST, Artifact, ArtifactError, list_versions, load_artifact
+from rig.controllers.tactile_fit import TARGET as TACTILE_TARGET
+from rig.controllers.tactile_fit import load_tactile_fit
 
 
 def resolve_ref(models_dir: str | Path, ref: str, like: Path | None = None) -> Path:
@@ -46,6 +48,9 @@ def list_models(models_dir: str | Path) -> list[dict[str, Any]]:
     rows = []
     models_dir = Path(models_dir)
     for target_dir in sorted(p for p in models_dir.iterdir() if p.is_dir()):
+        if target_dir.name == TACTILE_TARGET:
+            rows += _tactile_rows(target_dir)
+            continue
         for _, path in list_versions(target_dir):
             art, status = _load(path)
             row: dict[str, Any] = {"target": target_dir.name, "version": path.name}
@@ -63,6 +68,25 @@ def list_models(models_dir: str | Path) -> list[dict[str, Any]]:
     return rows
 
 
+def _tactile_rows(target_dir: Path) -> list[dict[str, Any]]:
+    """The tactile pad's tilt fits (``make tactile-calibrate``): no network, a line."""
+    rows = []
+    for _, path in list_versions(target_dir):
+        row: dict[str, Any] = {"target": target_dir.name, "version": path.name}
+        try:
+            fit = load_tactile_fit(path)
+        except ArtifactError as exc:
+            row["status"] = f"REFUSED: {exc}"
+        else:
+            row["status"] = "ok"
+            row["line"] = (
+                f"f(theta) = {fit.p1_per_deg:.5f} theta_deg + {fit.p2:.4f}, RMSE {fit.rmse:.4f}, "
+                f"{fit.n_points} points, {fit.material}"
+            )
+        rows.append(row)
+    return rows
+
+
 def format_list(rows: list[dict[str, Any]], models_dir: str | Path) -> str:
     """The listing as text."""
     if not rows:
@@ -75,6 +99,9 @@ def format_list(rows: list[dict[str, Any]], models_dir: str | Path) -> str:
             last_target = row["target"]
         if row["status"] != "ok":
             lines.append(f"    {row['version']:<5} {row['status']}")
+            continue
+        if "line" in row:
+            lines.append(f"    {row['version']:<5} {row['line']}")
             continue
         figures = ", ".join(f"{k} {v:.3g}" for k, v in row["headline"]) or "not evaluated"
         lines.append(

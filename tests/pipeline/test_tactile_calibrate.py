@@ -111,3 +111,18 @@ def test_dark_or_saturated_samples_are_left_out_and_none_left_is_a_clear_error(
     tilt, ratio = record_tilt_sweep(dark, protocol, 0)
     with pytest.raises(ValueError, match="0 valid points"):
         fit_line(tilt, ratio, dark)
+
+
+def test_make_models_lists_the_tilt_fit_and_refuses_a_damaged_one(
+    tac: TactileConfig, tmp_path: Path
+) -> None:
+    from pipeline.models import format_list, list_models
+
+    protocol = load_protocol()
+    fit = fit_line(*record_tilt_sweep(tac, protocol, 0), tac)
+    export_fit(fit, tmp_path, 0, protocol)
+    text = format_list(list_models(tmp_path), tmp_path)
+    assert f"v1    f(theta) = {fit.p1_per_deg:.5f} theta_deg" in text
+    (tmp_path / "tactile_tilt" / "v1" / "card.md").write_text("edited\n")
+    text = format_list(list_models(tmp_path), tmp_path)
+    assert "v1    REFUSED:" in text and "card.md" in text
