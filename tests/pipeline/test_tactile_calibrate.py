@@ -17,7 +17,7 @@ from pipeline.tactile_calibrate import (
 )
 from rig.config import TactileConfig, default_rig
 from rig.controllers.tactile import TactileCalibration, deformation_from_tilt_mm
-from rig.controllers.tactile_fit import load_tactile_fit
+from rig.controllers.tactile_fit import TactileFit, load_tactile_fit
 from rig.manifest import ArtifactError
 
 
@@ -26,6 +26,12 @@ def tac() -> TactileConfig:
     c = default_rig().tactile
     assert c is not None
     return c
+
+
+@pytest.fixture(scope="module")
+def fit0(tac: TactileConfig) -> TactileFit:
+    """The rig-seed-0 sweep's fit, recorded once for the module."""
+    return fit_line(*record_tilt_sweep(tac, load_protocol(), 0), tac)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -40,10 +46,10 @@ def test_the_twin_sweep_reproduces_the_seed_fit(tac: TactileConfig, seed: int) -
 
 
 def test_exported_like_the_models_sealed_reused_and_refused_when_edited(
-    tac: TactileConfig, tmp_path: Path
+    tac: TactileConfig, fit0: TactileFit, tmp_path: Path
 ) -> None:
     protocol = load_protocol()
-    fit = fit_line(*record_tilt_sweep(tac, protocol, 0), tac)
+    fit = fit0
     first = export_fit(fit, tmp_path, 0, protocol)
     assert first["version"] == "v1" and not first["reused"]
     assert load_tactile_fit(tmp_path / "tactile_tilt") == fit
@@ -60,10 +66,10 @@ def test_exported_like_the_models_sealed_reused_and_refused_when_edited(
 
 
 def test_a_controller_reads_deformation_through_the_exported_fit(
-    tac: TactileConfig, tmp_path: Path
+    tac: TactileConfig, fit0: TactileFit, tmp_path: Path
 ) -> None:
     protocol = load_protocol()
-    fit = fit_line(*record_tilt_sweep(tac, protocol, 0), tac)
+    fit = fit0
     export_fit(fit, tmp_path, 0, protocol)
     cal = TactileCalibration(tac, load_tactile_fit(tmp_path / "tactile_tilt"))
     assert (cal.p1_per_deg, cal.p2) == (fit.p1_per_deg, fit.p2)
@@ -114,12 +120,12 @@ def test_dark_or_saturated_samples_are_left_out_and_none_left_is_a_clear_error(
 
 
 def test_make_models_lists_the_tilt_fit_and_refuses_a_damaged_one(
-    tac: TactileConfig, tmp_path: Path
+    fit0: TactileFit, tmp_path: Path
 ) -> None:
     from pipeline.models import format_list, list_models
 
     protocol = load_protocol()
-    fit = fit_line(*record_tilt_sweep(tac, protocol, 0), tac)
+    fit = fit0
     export_fit(fit, tmp_path, 0, protocol)
     text = format_list(list_models(tmp_path), tmp_path)
     assert f"v1    f(theta) = {fit.p1_per_deg:.5f} theta_deg" in text
