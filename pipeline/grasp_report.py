@@ -235,10 +235,11 @@ def plot_bottle(runs: dict[str, ControlRun], path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(rig_cfg: RigConfig, seed: int, out: Path) -> list[Row]:
-    """Run everything, write the plots, ``metrics.json`` and ``grasp_report.md``; return rows."""
+def write_report(rig_cfg: RigConfig, seed: int, out: Path, runs: Runs | None = None) -> list[Row]:
+    """Run everything (or take ``runs`` already made on ``rig_cfg`` and ``seed``), write the
+    plots, ``metrics.json`` and ``grasp_report.md``; return the rows."""
     out.mkdir(parents=True, exist_ok=True)
-    runs = run_all(rig_cfg, seed)
+    runs = run_all(rig_cfg, seed) if runs is None else runs
     table = metrics_table(runs)
     (out / "metrics.json").write_text(json.dumps(table, indent=2) + "\n")
     plot_table3(runs["table3"]["mrac"], out / "fig13_table3.png")
@@ -271,11 +272,11 @@ def write_report(rig_cfg: RigConfig, seed: int, out: Path) -> list[Row]:
     return rows
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
+def run(cfg: DictConfig, runs: Runs | None = None) -> dict[str, Any]:
     """Write ``reports/grasp/``; return ``{figure: ok}`` plus the output folder."""
     typed = validate_config(cfg)
     out = Path(typed.paths.reports) / "grasp"
-    rows = write_report(typed.rig, typed.rig.seed, out)
+    rows = write_report(typed.rig, typed.rig.seed, out, runs)
     for r in rows:
         print(f"{'ok ' if r.ok else 'NO '} {r.figure}: {r.twin} (seed: {r.seed})")
     return {"out_dir": str(out), **{r.figure: r.ok for r in rows}}

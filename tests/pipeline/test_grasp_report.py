@@ -8,13 +8,24 @@ import json
 import math
 from pathlib import Path
 
+import pytest
+
 from pipeline.config import compose
-from pipeline.grasp_report import Row, rows_from_runs, run
+from pipeline.grasp_report import Row, Runs, rows_from_runs, run, run_all
+from rig.config import load_rig_config
 
 
-def test_report_runs_every_grasp_config_and_every_claim_holds(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def runs() -> Runs:
+    """Every scenario under every controller on the default twin, seed 0, once."""
+    return run_all(load_rig_config("sim"), seed=0)
+
+
+def test_report_runs_every_grasp_config_and_every_claim_holds(tmp_path: Path, runs: Runs) -> None:
+    # The composed default config is the same twin and seed as the fixture's runs.
     cfg = compose([f"paths.reports={tmp_path}"])
-    result = run(cfg)
+    assert cfg.rig.seed == 0 and cfg.rig.kind == "sim"
+    result = run(cfg, runs)
     out = tmp_path / "grasp"
     assert Path(result["out_dir"]) == out
     for name in ("fig13_table3.png", "fig16_17_bottle.png", "grasp_report.md", "metrics.json"):
@@ -43,12 +54,8 @@ def test_report_runs_every_grasp_config_and_every_claim_holds(tmp_path: Path) ->
     assert "| bottle | none |" in text
 
 
-def test_a_missed_figure_is_reported_as_such(tmp_path: Path) -> None:
+def test_a_missed_figure_is_reported_as_such(runs: Runs) -> None:
     # The table must be able to say NO: feed it the real runs with the MRAC figure broken.
-    from pipeline.grasp_report import run_all
-    from rig.config import load_rig_config
-
-    runs = run_all(load_rig_config("sim"), seed=0)
     broken = copy.copy(runs["bottle"]["mrac"])
     broken.metrics = {**broken.metrics, "max_abs_slip_rate_after_impact_mm_s": 0.5}
     rows = rows_from_runs({**runs, "bottle": {**runs["bottle"], "mrac": broken}})

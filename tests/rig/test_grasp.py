@@ -287,9 +287,11 @@ def test_one_sensor_jaw_the_other_pad_shares_the_load_by_its_stiffness(rig_cfg: 
     assert z_stiff == pytest.approx(0.3 * 9.81 / 12000.0 * 1e3, rel=0.01)
 
 
-def test_a_wider_grip_slips_sooner_the_sign_table3_has(rig_cfg: RigConfig) -> None:
+def test_a_wider_grip_slips_sooner_the_sign_table3_has(
+    rig_cfg: RigConfig, bottle_runs: dict[str, ControlRun]
+) -> None:
     # u is the jaw distance on the bottle as y is in Table 3, and opening slips faster (b > 0).
-    tight = run_closed_loop(_params("grasp_none"), rig_cfg, seed=0).metrics
+    tight = bottle_runs["none"].metrics
     bottle = {**_yaml("grasp_none")["params"]["bottle"], "initial_distance_mm": 69.6}
     wide = run_closed_loop(_params("grasp_none", bottle=bottle), rig_cfg, seed=0).metrics
     assert wide["drop_time_s"] < tight["drop_time_s"] - 1.0
@@ -309,7 +311,9 @@ def test_the_sensed_slip_follows_the_pad_through_the_calibration(
     assert true.max() > 0.3
 
 
-def test_clamped_commands_freeze_the_adaptation(rig_cfg: RigConfig) -> None:
+def test_clamped_commands_freeze_the_adaptation(
+    rig_cfg: RigConfig, bottle_runs: dict[str, ControlRun]
+) -> None:
     cfg = copy.deepcopy(rig_cfg)
     assert cfg.gripper is not None
     cfg.gripper.force_limits_n = [0.5, 2.0]
@@ -319,8 +323,7 @@ def test_clamped_commands_freeze_the_adaptation(rig_cfg: RigConfig) -> None:
     assert run.metrics["commands_clamped_n"] > 0
     # Unclamped, Theta_hat closes past 69.0 mm over the pour; frozen at the limit it stays
     # near it.
-    free = run_closed_loop(_params("grasp_mrac"), rig_cfg, seed=0)
-    assert free.extra["mrac_final"]["theta"] < 69.2
+    assert bottle_runs["mrac"].extra["mrac_final"]["theta"] < 69.2
     assert run.extra["mrac_final"]["theta"] > closest - 0.1
     assert run.metrics["dropped"] == 0.0  # 2 x 1.5 x 2 N still holds 500 g
 
