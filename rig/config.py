@@ -278,6 +278,13 @@ class HardwareConfig:
     extensor_release_sign: int = field(metadata={"choices": (-1, 1)})
     #: Extra attempts after a timed-out or corrupt Dynamixel status packet before giving up.
     motor_retries: int = field(metadata=_nonneg())
+    #: The Robotiq 2F-85 gripper (Modbus RTU): port, baud rate, device id, reply timeout and
+    #: how long activation may take.
+    gripper_port: str
+    gripper_baudrate: int = field(metadata=_positive())
+    gripper_device_id: int = field(metadata={"ge": 1, "le": 247})
+    gripper_timeout_s: float = field(metadata=_positive())
+    gripper_activate_timeout_s: float = field(metadata=_positive())
 
 
 @dataclass
@@ -416,10 +423,15 @@ def from_dict(cls: type, data: Any, path: str) -> Any:
             kwargs[f.name] = None  # an optional value left unset (``null`` in the YAML)
             continue
         item_tp = typing.get_args(tp)[0] if typing.get_origin(tp) is list else None
+        map_tp = typing.get_args(tp)[1] if typing.get_origin(tp) is dict else None
         if dataclasses.is_dataclass(tp) and value is not None:
             value = from_dict(tp, value, sub)
         elif dataclasses.is_dataclass(item_tp) and isinstance(value, list):
             value = [from_dict(item_tp, v, f"{sub}[{i}]") for i, v in enumerate(value)]
+        elif dataclasses.is_dataclass(map_tp):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{sub}: expected a mapping, got {value!r}")
+            value = {k: from_dict(map_tp, v, f"{sub}.{k}") for k, v in value.items()}
         elif tp is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         elif tp in (float, int) and not isinstance(value, int | float):
@@ -518,6 +530,42 @@ class LuGreContactConfig:
 
 
 @dataclass
+class TactileOpticsConfig:
+    """The gap between the pad's two fibre faces (ch. I 2-3, Figs. 2e and 3e)."""
+
+    fibre_diameter_mm: float = field(metadata=_positive())
+    #: Gap between the faces of the untilted pad, mm.
+    initial_gap_mm: float = field(metadata=_nonneg())
+    #: Transmittance against the gap g(d) = 1 / (1 + (d / gap_scale)^2), mm.
+    gap_scale_mm: float = field(metadata=_positive())
+    #: Gap opened per radian of ridge tilt, mm/rad.
+    gap_opening_mm_per_rad: float = field(metadata=_nonneg())
+    #: Sideways shift of the two faces per radian of tilt, mm/rad.
+    face_shift_mm_per_rad: float = field(metadata=_nonneg())
+
+
+@dataclass
+class PadMaterialConfig:
+    """One silicone the pad can be cast in (ch. I 3: Dragon Skin 10, Mold Star 20T)."""
+
+    #: Fractional intensity drop per newton of normal force (linear over force_linear_n).
+    force_slope_per_n: float = field(metadata=_positive())
+    #: Lateral stiffness of the ridge (tip force per tip deflection), N/mm.
+    lateral_stiffness_n_per_mm: float = field(metadata=_positive())
+
+
+@dataclass
+class PhaseClassifierConfig:
+    """Stick / pre-slip / slip from the intensity slope (see configs/rig/common.yaml)."""
+
+    slope_window_s: float = field(metadata=_positive())
+    pre_slip_fraction: float = field(metadata={"gt": 0.0, "le": 1.0})
+    slip_rise_fraction: float = field(metadata=_positive())
+    slip_exit_fraction: float = field(metadata={"gt": 0.0, "le": 1.0})
+    floor_per_s: float = field(metadata=_positive())
+
+
+@dataclass
 class TactileConfig:
     """The soft optical tactile pad: geometry, intensity calibration, bandwidth, noise."""
 
@@ -533,18 +581,54 @@ class TactileConfig:
     tilt_fit_rmse: float = field(metadata=_nonneg())
     #: Tilts beyond this are reported invalid (the fit is extrapolated up to it), deg.
     max_valid_tilt_deg: float = field(metadata=_positive())
-    #: Fractional intensity drop per newton of normal force (linear over force_linear_n).
-    force_slope_per_n: float = field(metadata=_positive())
+    #: The gap optics behind the tilt response (ch. I 2-3).
+    optics: TactileOpticsConfig
+    #: Share of the light loss that creeps (viscoelastic hysteresis) and its time constant, s.
+    hysteresis_fraction: float = field(metadata={"ge": 0.0, "le": 1.0})
+    hysteresis_tau_s: float = field(metadata=_positive())
+    #: The pad's silicone, one of ``materials``.
+    material: str
+    materials: dict[str, PadMaterialConfig]
+    #: Force range over which the normal response is linear, N.
     force_linear_n: list[float] = field(metadata=RANGE)
+    #: Damping of the ridge's lateral motion, N s/mm.
+    lateral_damping_n_s_per_mm: float = field(metadata=_positive())
+    #: The stick / pre-slip / slip classifier on the intensity stream.
+    classifier: PhaseClassifierConfig
+    #: The derivative-threshold baseline: slip when ``|dI/dt|`` passes this, 1/s.
+    baseline_threshold_per_s: float = field(metadata=_positive())
     #: First-order bandwidth of the silicone + fibre response, Hz.
     bandwidth_hz: float = field(metadata=_positive())
     #: Sample rate of the board's moving-averaged intensity, Hz.
     rate_hz: float = field(metadata=_positive())
     #: White noise on the intensity ratio (1 sigma).
     noise_std: float = field(metadata=_nonneg())
+    #: At or below this I/I0 the photodiode is dark (no light: LED, fibre or cable).
+    dark_ratio: float = field(metadata=_positive())
+    #: I/I0 of the ADC's full scale: at or above it the photodiode is saturated.
+    saturation_ratio: float = field(metadata=_positive())
     contact: LuGreContactConfig
 
+    @property
+    def force_slope_per_n(self) -> float:
+        """Fractional intensity drop per newton of normal force of the selected material."""
+        return self.materials[self.material].force_slope_per_n
+
+    def with_material(self, material: str) -> TactileConfig:
+        """The same pad made of ``material`` (a key of ``materials``)."""
+        import dataclasses
+
+        if material not in self.materials:
+            raise ConfigError(
+                f"rig.tactile.material: {material!r} is not one of {sorted(self.materials)}"
+            )
+        return dataclasses.replace(self, material=material)
+
     def __validate__(self, path: str) -> None:
+        if self.material not in self.materials:
+            raise ConfigError(
+                f"{path}.material: {self.material!r} is not one of {sorted(self.materials)}"
+            )
         if self.tilt_slope_per_deg >= 0:
             raise ConfigError(
                 f"{path}.tilt_slope_per_deg: intensity must fall with tilt, got "
@@ -559,21 +643,47 @@ class TactileConfig:
 
 
 @dataclass
+class Table3ModelConfig:
+    """The seed's reduced gripper-sensor model of its simulation (ch. II 4.1, Table 3, eqs. 3-5)."""
+
+    #: LuGre contact stiffness sigma0, N/m.
+    sigma0_n_per_m: float = field(metadata=_positive())
+    #: Lumped damping sigma3 = sigma1 + sigma2 (eq. 4), N s/m.
+    sigma3_n_s_per_m: float = field(metadata=_positive())
+    #: Gripper spring k of F_n = k y + alpha (eq. 3), N/m.
+    k_n_per_m: float = field(metadata=_positive())
+    #: Friction coefficient mu of F_c = mu F_n.
+    mu: float = field(metadata=_positive())
+
+
+@dataclass
 class GripperConfig:
-    """Two-finger gripper holding the object between two tactile pads (seed: Robotiq 2F-85)."""
+    """Two-finger gripper commanded by jaw distance, the tactile pad on one jaw (seed: 2F-85)."""
 
     model: str
-    #: Normal force every command is clamped to, [min, max] in N.
+    #: Jaw distance the gripper can reach, [closed, open] in mm.
+    stroke_mm: list[float] = field(metadata=RANGE)
+    #: Jaw speed, mm/s.
+    speed_mm_s: float = field(metadata=_positive())
+    #: Position request counts at the open and the closed end of the stroke.
+    position_counts_open_closed: list[int]
+    #: Jaw speeds the speed register's 0-255 spans, mm/s.
+    speed_range_mm_s: list[float] = field(metadata=RANGE)
+    #: Force register setting, 0-255.
+    force_count: int = field(metadata={"ge": 0, "le": 255})
+    #: Squeeze window of the grasp controllers as the nominal normal force, [min, max] in N.
     force_limits_n: list[float] = field(metadata=RANGE)
-    #: First-order bandwidth from force command to force at the pads, Hz.
-    bandwidth_hz: float = field(metadata=_positive())
-    #: Normal stiffness of one pad: squeezing it by 1 mm adds this force, N/mm.
+    #: Series normal stiffness of the squeeze (both pads and the object), N/mm.
     pad_normal_stiffness_n_per_mm: float = field(metadata=_positive())
-    #: Noise of the gripper's own normal-force reading (1 sigma), N.
-    force_noise_n: float = field(metadata=_nonneg())
-    #: Rate the gripper accepts commands at, Hz.
+    #: Rate the controller commands the jaw distance at, Hz.
     control_hz: float = field(metadata=_positive())
+    #: LuGre contact of the jaw without the sensor (the gripper's own finger pad).
+    finger_contact: LuGreContactConfig
+    #: The seed's Table 3 model.
+    table3: Table3ModelConfig
 
     def __validate__(self, path: str) -> None:
         if self.force_limits_n[0] < 0:
             raise ConfigError(f"{path}.force_limits_n: must be >= 0, got {self.force_limits_n}")
+        if self.stroke_mm[0] < 0:
+            raise ConfigError(f"{path}.stroke_mm: must be >= 0, got {self.stroke_mm}")

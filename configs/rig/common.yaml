@@ -113,16 +113,67 @@ tactile:
   # The fit is extrapolated to 20 deg before a reading counts as invalid (assumed; it reaches
   # zero intensity at 25.9 deg).
   max_valid_tilt_deg: 20.0
-  # Intensity falls linearly with normal force over 1-5 N (ch. I 3, Fig. 5c); the slope is not
-  # printed: 4 %/N assumed (a 20 % drop at 5 N, the scale of Fig. 5b).
-  force_slope_per_n: 0.04
+  # The optics behind the fit (ch. I 2-3): the ridge's tilt theta (eq. 1) opens the gap between
+  # the two fibre faces and shifts them sideways; light crosses the gap as
+  #   T = g(delta0 + r_gap |theta|) / g(delta0) * overlap(r_shift |theta|),
+  # g(delta) = 1 / (1 + (delta / gap_scale)^2) the transmittance against the gap (Fig. 3e) and
+  # overlap(s) the shared area of two fibre cores offset by s. The seed prints no Fig. 3e values.
+  optics:
+    fibre_diameter_mm: 1.75    # the TPU lightguide (ch. I 3)
+    initial_gap_mm: 2.0        # assumed: the seed keeps it below 4 mm, on the flat part of Fig. 3e
+    # assumed: g(4 mm) = 0.9, so the curve is flat (within 10 %) below the seed's 4 mm
+    gap_scale_mm: 12.0
+    # Fig. 2e: 5 mm lateral motion (a 0.69 rad tilt of the 15 mm ridge, eq. 1) opens ~2.2 mm.
+    gap_opening_mm_per_rad: 3.19
+    # Sideways shift of the faces per radian: assumed, set so the twin's tilt sweep gives the
+    # seed's slope -0.03871 / deg (the calibration job reproduces it, tests check).
+    face_shift_mm_per_rad: 3.006
+  # Viscoelastic hysteresis of silicone and TPU (ch. I 3, Fig. 5d-e at 0.5 Hz): a share of the
+  # light loss follows the load through a first-order creep (assumed share and time constant;
+  # loops open at 0.5 Hz yet stay linear and reproducible, as the seed's).
+  hysteresis_fraction: 0.08
+  hysteresis_tau_s: 0.3
+  # The pad's silicone (ch. I 3). Intensity falls linearly with normal force over 1-5 N for both
+  # (Fig. 5b-c); Dragon Skin 10 is the more sensitive with the wider range and is the one used
+  # after ch. I (the seed prints no slopes: 4 %/N assumed, a 20 % drop at 5 N, the scale of
+  # Fig. 5b; Mold Star 20T half of it, assumed). Lateral stiffness of the ridge: assumed,
+  # Mold Star 20T (Shore 20A) twice Dragon Skin 10 (Shore 10A).
+  material: dragon_skin_10
+  materials:
+    dragon_skin_10: {force_slope_per_n: 0.04, lateral_stiffness_n_per_mm: 1.0}
+    mold_star_20t: {force_slope_per_n: 0.02, lateral_stiffness_n_per_mm: 2.0}
   force_linear_n: [1.0, 5.0]
+  # Damping of the ridge's lateral motion: its spring-back after a slip takes
+  # damping / stiffness ~ 50 ms on Dragon Skin 10 (assumed).
+  lateral_damping_n_s_per_mm: 0.05
+  # Stick / pre-slip / slip from the intensity stream alone (ch. I 3: no force input), on the
+  # slope of the board samples over slope_window_s. Stick: steady, or falling at least
+  # pre_slip_fraction of the steepest fall since the last slip (the stick rate); pre-slip:
+  # falling slower than that (the seed's "slowly decreases before the object actually slips");
+  # slip: rising faster than slip_rise_fraction of the stick rate (the ridge springs back and
+  # the light is restored) until the rise drops below slip_exit_fraction of that threshold.
+  # Below floor_per_s a slope is noise (~4 sigma of the estimate). (assumed values)
+  classifier:
+    slope_window_s: 0.1
+    pre_slip_fraction: 0.6
+    slip_rise_fraction: 0.5
+    slip_exit_fraction: 0.3
+    floor_per_s: 0.06
+  # The named baseline: slip when |dI/dt| over the same window passes a fixed threshold, set
+  # above the stick rate of the test (0.3 /s at 1 mm/s) so stick alone does not trip it.
+  # (assumed)
+  baseline_threshold_per_s: 0.4
   bandwidth_hz: 3.0            # responds up to 3 Hz (ch. I 3, Fig. 5f)
   rate_hz: 200.0               # moving-averaged at about 200 Hz by the board (ch. II 4.2)
   noise_std: 0.002             # assumed: below the fit RMSE 0.007, which includes misfit
+  # Readings the loop refuses (assumed): dark below 5 % of I0 (the fit reaches it only past
+  # 24 deg); saturated at the ADC's full scale, I0 set at ~77 % of it.
+  dark_ratio: 0.05
+  saturation_ratio: 1.3
   contact:
-    # LuGre pad/object contact (eq. 2). The seed's Table 3 values (sigma0 15 N/m, sigma3
-    # 10 N s/m) are for its normalised simulation; for a 300-500 g bottle these are assumed:
+    # LuGre pad/object contact (eq. 2). The seed's Table 3 values (gripper.table3: sigma0 15 N/m,
+    # sigma3 10 N s/m) are for its normalised simulation (at 15 N/m a 300 g bottle would bend
+    # the bristle 0.2 m); for a 300-500 g bottle on the real pad these are assumed:
     # sigma0 makes the 500 g bottle tilt the pad ~6 deg (inside the 0-10 deg fit), sigma1 damps
     # the object on the pads at ~0.4 of critical, mu_static is Table 3's mu = 1.5 (tacky
     # silicone), mu_coulomb and the Stribeck velocity are assumed.
@@ -134,12 +185,39 @@ tactile:
     stribeck_velocity_mm_s: 2.0
 
 gripper:
-  # Two-finger gripper carrying a tactile pad on each jaw (ch. II 4.2: Robotiq 2F-85).
+  # Two-finger gripper (ch. II 4.2: Robotiq 2F-85) with the tactile pad on ONE jaw; the other jaw
+  # is the gripper's own finger pad. The seed commanded the jaw distance, not a force, and read
+  # no force in the loop.
   model: Robotiq 2F-85
-  # Commands are clamped to 0.5-5 N: a grasp is never opened by the controller, and the pad's
-  # force calibration is linear only up to 5 N (ch. I 3). (assumed limits)
+  stroke_mm: [0.0, 85.0]       # 2F-85: 85 mm stroke (its name; Robotiq 2F-85 manual)
+  speed_mm_s: 20.0             # jaw speed the twin and the driver use (assumed: the 2F-85's slowest)
+  # The 2F-85's registers (Robotiq 2F-85 manual, Modbus RTU): position request 0-255 from open
+  # to closed, taken as linear over the stroke (assumed: 0.33 mm a count; a real gripper is
+  # calibrated by reading gPO at both ends); speed 0-255 over 20-150 mm/s; force 0-255, the
+  # lowest setting here (assumed: the squeeze comes from the distance, 1-5 N, far below it).
+  position_counts_open_closed: [0, 255]
+  speed_range_mm_s: [20.0, 150.0]
+  force_count: 0
+  # Squeeze window the grasp controllers are clamped to, as the nominal normal force it gives
+  # (distance = contact - force / stiffness): a grasp is never opened by the controller, and the
+  # pad's force response is linear only up to 5 N (ch. I 3). (assumed limits)
   force_limits_n: [0.5, 5.0]
-  bandwidth_hz: 5.0            # force command to pad force (assumed)
-  pad_normal_stiffness_n_per_mm: 3.0   # silicone pad squeeze (assumed, Shore 10A, 15 mm thick)
-  force_noise_n: 0.02          # the gripper's force reading (assumed)
-  control_hz: 6.0              # the seed commanded the gripper at 6 Hz (ch. II 4.2)
+  # Series normal stiffness of the squeeze: sensor pad + finger pad + object (assumed: Dragon Skin
+  # 10 (~0.15 MPa) over a ~15 x 20 mm pad 15 mm thick gives ~3 N/mm).
+  pad_normal_stiffness_n_per_mm: 3.0
+  control_hz: 6.0              # the seed commanded the gripper distance at 6 Hz (ch. II 4.2)
+  # LuGre contact of the gripper's own finger pad (the jaw without the sensor). assumed: a
+  # silicone pad like the sensor's (the 2F-85 ships with soft fingertip pads).
+  finger_contact:
+    sigma0_n_per_m: 3000.0
+    sigma1_n_s_per_m: 20.0
+    sigma2_n_s_per_m: 2.0
+    mu_static: 1.5
+    mu_coulomb: 1.2
+    stribeck_velocity_mm_s: 2.0
+  # The seed's reduced gripper-sensor model for its simulation (ch. II 4.1, Table 3; eqs. 3-5).
+  table3:
+    sigma0_n_per_m: 15.0       # Table 3 (LuGre contact stiffness)
+    sigma3_n_s_per_m: 10.0     # Table 3 (sigma3 = sigma1 + sigma2, eq. 4)
+    k_n_per_m: 14.0            # Table 3 (gripper spring, F_n = k y + alpha, eq. 3)
+    mu: 1.5                    # Table 3
