@@ -40,7 +40,7 @@ ROUTINE_HOLD_S = 1.0
 #: Share of the commanded top travel the flexor must reach, or the routine counts as stalled.
 MIN_TRAVEL_FRACTION = 0.8
 #: Knots of the session curve over the target's range.
-N_KNOTS = 7
+N_KNOTS = 10
 #: Correlation length of neighbouring knots' weights, in knot spacings.
 CORRELATION_KNOTS = 2.0
 #: Smallest prior std kept, so a prior learned on few sessions never forbids an update.
