@@ -144,4 +144,24 @@ def make_plots(
         ax.set(ylabel="total-angle RMSE vs labels (deg)")
         ax.legend(fontsize=7)
         _save(fig, out_dir, "rmse_by_method.png", figures)
+
+    ns = metrics.get("new_session") or {}
+    if ns:
+        # The held-out sessions after their calibration routine: error by mode, per target.
+        modes = ("uncalibrated", "none", "camera")
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+        x = np.arange(len(ns))
+        for i, mode in enumerate(modes):
+            rmse = [ns[t].get(mode, {}).get("rmse_truth", np.nan) for t in ns]
+            cover = [ns[t].get(mode, {}).get("coverage", np.nan) for t in ns]
+            axes[0].bar(x + (i - 1) * 0.27, rmse, 0.27, label=mode)
+            axes[1].bar(x + (i - 1) * 0.27, cover, 0.27, label=mode)
+        axes[1].axhspan(0.90, 0.98, color="green", alpha=0.1)
+        labels = [t.removeprefix("theta_") for t in ns]
+        for ax in axes:
+            ax.set_xticks(x, labels, fontsize=7)
+        axes[0].set(ylabel="RMSE after the routine (target units)")
+        axes[1].set(ylabel="95 % interval coverage", ylim=(0.5, 1.02))
+        axes[0].legend(fontsize=7)
+        _save(fig, out_dir, "new_session.png", figures)
     return figures
