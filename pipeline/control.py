@@ -150,6 +150,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "stopped_reason": result.stopped_reason,
         "n_samples": int(np.asarray(result.t_s).size),
         "metrics": {k: _finite_or_none(float(v)) for k, v in result.metrics.items()},
+        # Per estimator: "calibrated" or "uncalibrated[: why]" (EstimatorLoop.calibrate).
+        "calibration": result.extra.get("calibration"),
     }
     (out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
     plot_run(result, out / "traces.png")
@@ -163,6 +165,7 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"controller {summary['controller']} on {summary['rig']} (seed {summary['seed']}) -> "
         f"{summary['out_dir']}",
         f"  stopped: {summary['stopped_reason'] or 'no (completed)'}",
+        *(f"  estimator {k}: {v}" for k, v in (summary.get("calibration") or {}).items()),
     ]
     lines += [f"  {k}: {'n/a' if v is None else f'{v:.6g}'}" for k, v in summary["metrics"].items()]
     return "\n".join(lines)

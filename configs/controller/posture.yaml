@@ -11,5 +11,8 @@ params:
   rate_hz: 50.0
   settle_s: 2.0
   rest_s: 1.0
+  # Run the camera-free calibration routine (s) after the rest and adapt the estimator in
+  # memory (EstimatorLoop.calibrate); 0: the deployed model as it is. The report says which.
+  calibrate_s: 0.0
   # A deliberate feed-forward error (deg), e.g. 8 to show the loop removing it; 0 for none.
   feedforward_bias_deg: 0.0

@@ -57,6 +57,8 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
     integral, stopped = 0.0, None
     try:
         loop.start(float(p["rest_s"]))
+        if float(p.get("calibrate_s") or 0.0) > 0.0:
+            loop.calibrate(float(p["calibrate_s"]))
         t_start = loop.now_s()
         loop.arm_watchdog()
         while (t := loop.tick()) - t_start < duration_s:
@@ -110,6 +112,7 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
             "true_total_deg": "desired_total_deg",
             "estimated_total_deg": "desired_total_deg",
         },
+        extra={"calibration": dict(loop.calibration_status)},
     )
 
 

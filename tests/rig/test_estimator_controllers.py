@@ -75,6 +75,18 @@ def test_posture_loop_removes_a_feedforward_error_using_only_the_estimate(models
     assert m["rmse_truth_deg"] < 0.5 * o["rmse_truth_deg"]
     assert o["rmse_truth_deg"] > 5.0  # the bias really was there
     assert set(closed.reference) <= set(closed.traces)
+    assert closed.extra["calibration"] == {"total": "uncalibrated"}
+
+
+def test_a_posture_loop_whose_model_cannot_be_calibrated_runs_on_and_says_so(models, rig_cfg):
+    # This estimator was trained without calibration routines: it records no session prior.
+    run = posture.run_closed_loop(
+        _params("posture", model=str(models["theta_total_deg"]), calibrate_s=6.0,
+                setpoints_deg=[30.0, 45.0]),
+        rig_cfg, CONTROL_SEED,
+    )  # fmt: skip
+    assert run.stopped_reason is None
+    assert run.extra["calibration"]["total"].startswith("uncalibrated: the model records no")
 
 
 @pytest.mark.parametrize("surface", ["hard", "soft"])
