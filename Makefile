@@ -114,6 +114,29 @@ tactile-calibrate: $(STAMP) ## Tilt-sweep the tactile pad, fit f(theta) = p1 the
 tactile-report: $(STAMP) ## Stick / pre-slip / slip classifier vs a derivative threshold on the twin: reports/tactile/
 	$(PY) -m pipeline.tactile_report $(ARGS)
 
+# The sensor-board firmware (docs/hardware.md): arduino-mk against Debian's arduino-core-avr,
+# and the simavr harness that runs it for the firmware tests.
+FW_BUILD := build/firmware
+FW_ELF := $(FW_BUILD)/fibercal_board.elf
+FW_HEX := $(FW_BUILD)/fibercal_board.hex
+BOARD_PORT ?= /dev/ttyACM0
+
+.PHONY: firmware
+firmware: ## Build the board firmware (build/firmware/fibercal_board.elf + .hex) and its simavr harness
+	$(MAKE) -C rig/firmware/fibercal_board OBJDIR=$(CURDIR)/$(FW_BUILD)
+	$(MAKE) $(FW_BUILD)/board_sim
+
+$(FW_BUILD)/board_sim: rig/firmware/sim/board_sim.c
+	@mkdir -p $(FW_BUILD)
+	gcc -O2 -Wall -Wextra -o $@ $< -lsimavr -lutil -lm
+
+.PHONY: flash
+flash: ## Print the avrdude command that flashes a real Uno on BOARD_PORT (does not run it)
+	@test -f $(FW_HEX) || { echo "no $(FW_HEX): run make firmware first"; exit 1; }
+	@echo "Flash an Arduino Uno (optiboot, 115200 baud) on $(BOARD_PORT) with:"
+	@echo "  avrdude -p atmega328p -c arduino -P $(BOARD_PORT) -b 115200 -D -U flash:w:$(FW_HEX):i"
+	@echo "(or: make -C rig/firmware/fibercal_board OBJDIR=$(CURDIR)/$(FW_BUILD) MONITOR_PORT=$(BOARD_PORT) upload)"
+
 .PHONY: grasp-report
 grasp-report: $(STAMP) ## Anti-slip grasping vs the seed (Table 3, bottle): plots + table in reports/grasp/
 	$(PY) -m pipeline.grasp_report $(ARGS)
