@@ -218,6 +218,11 @@ class BoardConfig:
     load_cell_capacity_n: float = field(metadata=_positive())
     #: Modulus of the board clock (``micros()``), us.
     clock_wrap_us: int = field(metadata=_positive())
+    #: Firmware version the host speaks (``FW_VERSION`` of fibercal_board.ino); a board whose
+    #: hello reports another one is refused. ``None``: not checked.
+    firmware_version: str | None = None
+    #: The tendon load cell (HT 5 kg, HX711 channel 2) is fitted: its tension is recorded.
+    tendon_load_cell: bool = False
 
 
 @dataclass

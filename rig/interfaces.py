@@ -49,6 +49,9 @@ class BoardSample:
     #: Load-cell readings in newtons, fingertip x and z axes.
     force_x_n: float
     force_z_n: float
+    #: Tendon tension from the in-line load cell (HT 5 kg through an HX711), newtons;
+    #: ``None`` when the board has no tendon cell fitted.
+    tendon_force_n: float | None = None
 
 
 @dataclass(frozen=True, slots=True)

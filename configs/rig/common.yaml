@@ -83,6 +83,10 @@ board:
   vref_v: 5.0
   moving_average_n: 4
   load_cell_capacity_n: 49.0   # HT Sensor 5 kg load cell (ch. V 4.1)
+  # The tendon's own HT Sensor 5 kg load cell (ch. V 4.1: "a loadcell ... to measure the tendon
+  # forces"), on the board's third HX711; optional on the bench, recorded when fitted.
+  tendon_load_cell: true
+  firmware_version: "2.0.0"    # FW_VERSION of rig/firmware/fibercal_board (PROTOCOL.md §1)
   clock_wrap_us: 4294967296    # micros() is a uint32 (rig/firmware/PROTOCOL.md)
 
 markers:

@@ -3,8 +3,8 @@
 The line protocol is specified in ``rig/firmware/PROTOCOL.md`` and produced by
 ``rig/firmware/fibercal_board/fibercal_board.ino``::
 
-    $H,fibercal_board,<fw_version>,<rate_hz>,<avg_n>*HH\\r\\n          once at boot
-    $F,<seq>,<micros>,<adc>,<fx_mN>,<fz_mN>*HH\\r\\n                 every sample
+    $H,fibercal_board,<fw_version>,<rate_hz>,<avg_n>,<cells>*HH\\r\\n    once at boot
+    $F,<seq>,<micros>,<adc>,<fx_mN>,<fz_mN>,<tendon_mN>*HH\\r\\n     every sample
 
 ``HH`` is the XOR of every byte between ``$`` and ``*``, two hex digits (NMEA style). A reader
 thread parses lines into :class:`rig.interfaces.BoardSample` so :meth:`SerialBoard.read` never
@@ -31,6 +31,8 @@ MICROS_MODULO = 1 << 32  # micros() is a uint32
 MAX_LINE_BYTES = 120
 #: How long one blocking read in the reader thread may wait; bounds stop() latency.
 READ_SLICE_S = 0.02
+#: Bit of the hello's ``cells`` mask for the tendon load cell (HX711 channel 2).
+TENDON_CELL_BIT = 4
 
 
 def checksum(payload: bytes) -> int:
@@ -111,8 +113,10 @@ class SerialBoard:
         self._started_ns = 0
         self._hellos = 0
         self._error: BaseException | None = None
-        self._first_line = threading.Event()
-        #: Fields of the last hello line (``["H", "fibercal_board", version, rate, avg_n]``).
+        self._hello_seen = threading.Event()
+        self._tendon_fitted = False
+        #: Fields of the last hello line (``["H", "fibercal_board", version, rate, avg_n,
+        #: cells]``).
         self.hello: list[str] | None = None
 
     @property
@@ -126,8 +130,10 @@ class SerialBoard:
         Raises
         ------
         DeviceError
-            If the port cannot be opened or nothing valid arrives within
-            ``hardware.board_start_timeout_s`` (wrong port, wrong baud rate, firmware missing).
+            If the port cannot be opened, no hello arrives within
+            ``hardware.board_start_timeout_s`` (wrong port, wrong baud rate, firmware missing,
+            or a board that did not reset on open), or the hello reports another firmware
+            version than ``board.firmware_version``.
         """
         if self._serial is not None:
             return
@@ -138,14 +144,31 @@ class SerialBoard:
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="board-reader", daemon=True)
         self._thread.start()
-        if not self._first_line.wait(self._hw.board_start_timeout_s):
-            error = self._error
-            self.stop()
+        got_hello = self._hello_seen.wait(self._hw.board_start_timeout_s)
+        error = self._error
+        if got_hello and error is None:
+            return
+        self.stop()
+        if isinstance(error, DeviceError):
+            raise error
+        stats = self.stats
+        if stats["received"]:
             raise DeviceError(
-                f"sensor board {self.port_name}: no valid line within "
-                f"{self._hw.board_start_timeout_s} s at {self._hw.board_baudrate} baud "
-                f"(stats {self.stats}); is fibercal_board.ino flashed and the port right?"
+                f"sensor board {self.port_name}: {stats['received']} samples but no hello line "
+                f"within {self._hw.board_start_timeout_s} s, so its firmware version is "
+                "unknown: the board did not reset when the port opened (DTR); press its reset "
+                "button and start again"
             ) from error
+        raise DeviceError(
+            f"sensor board {self.port_name}: no valid line within "
+            f"{self._hw.board_start_timeout_s} s at {self._hw.board_baudrate} baud "
+            f"(stats {stats}); is fibercal_board.ino flashed and the port right?"
+        ) from error
+
+    @property
+    def tendon_fitted(self) -> bool:
+        """The hello reported the tendon load cell (samples carry ``tendon_force_n``)."""
+        return self._tendon_fitted
 
     def read(self) -> list[BoardSample]:
         """All samples parsed since the last call; never blocks on the port.
@@ -153,12 +176,15 @@ class SerialBoard:
         Raises
         ------
         DeviceError
-            Once the queue is drained, if the reader died (board unplugged).
+            Once the queue is drained, if the reader died (board unplugged, or it rebooted into
+            another firmware version).
         """
         with self._lock:
             out = list(self._queue)
             self._queue.clear()
         if not out and self._error is not None:
+            if isinstance(self._error, DeviceError):
+                raise self._error
             raise DeviceError(f"sensor board {self.port_name}: {self._error}") from self._error
         return out
 
@@ -224,6 +250,8 @@ class SerialBoard:
             fields = parse_line(line[start:])
             if fields[0] == "H":
                 self._on_hello(fields)
+                if self._error is not None:
+                    return
             elif fields[0] == "F":
                 self._on_sample(fields, host_ns)
             else:
@@ -232,13 +260,24 @@ class SerialBoard:
             with self._lock:
                 self._stats["corrupt"] += 1
             log.debug("sensor board %s: %s", self.port_name, exc)
-            return
-        self._first_line.set()
 
     def _on_hello(self, fields: list[str]) -> None:
-        if len(fields) != 5 or fields[1] != "fibercal_board":
+        if len(fields) < 3 or fields[1] != "fibercal_board":
             raise LineError(f"bad hello {fields!r}")
-        rate_hz, avg_n = float(fields[3]), int(fields[4])
+        want = self._board.firmware_version
+        if want is not None and fields[2] != want:
+            # Another protocol: its samples cannot be trusted field by field. Stop reading.
+            self._error = DeviceError(
+                f"sensor board {self.port_name}: firmware {fields[2]!r}, but "
+                f"board.firmware_version is {want!r}: flash rig/firmware/fibercal_board "
+                "(make firmware; make flash) or set board.firmware_version"
+            )
+            self._stop.set()
+            self._hello_seen.set()
+            return
+        if len(fields) != 6:
+            raise LineError(f"bad hello {fields!r}: expected 6 fields")
+        rate_hz, avg_n, cells = float(fields[3]), int(fields[4]), int(fields[5])
         # The sketch's constants duplicate the config (it cannot read YAML): say so if they drift.
         if abs(rate_hz - self._board.rate_hz) > 0.05 * self._board.rate_hz:
             log.warning(
@@ -254,17 +293,27 @@ class SerialBoard:
                 avg_n,
                 self._board.moving_average_n,
             )
+        tendon = bool(cells & TENDON_CELL_BIT)
+        if tendon != self._board.tendon_load_cell:
+            log.warning(
+                "sensor board %s: tendon load cell %s, board.tendon_load_cell is %s",
+                self.port_name,
+                "answers" if tendon else "does not answer",
+                self._board.tendon_load_cell,
+            )
         with self._lock:
             self.hello = fields
+            self._tendon_fitted = tendon
             self._hellos += 1
             if self._hellos > 1:
                 self._stats["resets"] += 1
             self._last_seq = None  # seq restarts at 0 after a reboot
+        self._hello_seen.set()
 
     def _on_sample(self, fields: list[str], host_ns: int) -> None:
-        if len(fields) != 6:
-            raise LineError(f"expected 6 fields, got {len(fields)}")
-        seq, micros, adc, fx_mn, fz_mn = (int(f) for f in fields[1:])
+        if len(fields) != 7:
+            raise LineError(f"expected 7 fields, got {len(fields)}")
+        seq, micros, adc, fx_mn, fz_mn, ft_mn = (int(f) for f in fields[1:])
         if not (0 <= seq < SEQ_MODULO and 0 <= micros < MICROS_MODULO):
             raise LineError(f"seq {seq} or micros {micros} out of range")
         if not 0 <= adc < (1 << self._board.adc_bits):
@@ -276,6 +325,7 @@ class SerialBoard:
             photodiode_counts=adc,
             force_x_n=fx_mn / 1000.0,
             force_z_n=fz_mn / 1000.0,
+            tendon_force_n=ft_mn / 1000.0 if self._tendon_fitted else None,
         )
         with self._lock:
             if self._last_seq is not None:

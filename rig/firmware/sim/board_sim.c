@@ -16,7 +16,8 @@
 // Time on the traces and in the log is emulated seconds since the harness started (it runs on
 // across resets). With --realtime the emulation is paced to the wall clock.
 //
-// The log (--log) has one line per event: "line <cycle>" when the UART sends '\n',
+// The log (--log) has one line per event: "start <cycle>" when the UART sends '$',
+// "line <cycle>" when it sends '\n', "busy <cycle> <cycles>" per high pulse of the busy pin,
 // "hxread <ch> <cycle> <counts>" when the sketch has clocked out a conversion,
 // "adc <cycle> <millivolts>" per conversion, "reset <cycle> <why>", and at exit
 // "summary cycles=<n> busy_cycles=<n> busy_max_cycles=<n> lines=<n> dropped_bytes=<n>".
@@ -149,12 +150,25 @@ typedef struct {
   int32_t value;        // the conversion being read (24-bit two's complement)
   int sck;
   uint64_t next_conversion;
+  int pin;
   avr_irq_t *dout;
 } hx711_t;
 
 static hx711_t hx[N_CELLS];
 
-static void hx_set_dout(hx711_t *h, int level) { avr_raise_irq(h->dout, level ? 1 : 0); }
+static uint8_t dout_levels = 0;  // port D bits the HX711s drive
+
+// Drive DOUT. simavr re-raises an input pin with its pull-up (PORT bit) on every PORT write
+// unless the pin is declared externally driven: keep that declaration in step with the level.
+static void hx_set_dout(hx711_t *h, int level) {
+  uint8_t bit = (uint8_t)(1u << h->pin);
+  dout_levels = level ? (dout_levels | bit) : (dout_levels & ~bit);
+  uint8_t mask = 0;
+  for (int ch = 0; ch < N_CELLS; ch++) mask |= (uint8_t)(1u << HX_DOUT_PIN[ch]);
+  avr_ioport_external_t ext = {.name = 'D', .mask = mask, .value = dout_levels};
+  avr_ioctl(avr, AVR_IOCTL_IOPORT_SET_EXTERNAL('D'), &ext);
+  avr_raise_irq(h->dout, level ? 1 : 0);
+}
 
 static void hx_convert(int ch) {
   hx711_t *h = &hx[ch];
@@ -196,6 +210,9 @@ static void hx_reset_all(void) {
     hx[ch].sck = 0;
     // Powered with the board: first conversion one period after (re)start, DOUT high until.
     hx[ch].next_conversion = now + HX_PERIOD_CYCLES;
+    // A reset clears the PIN registers, but an IRQ only notifies on a change: drive the line
+    // low then high so the port sees DOUT high again.
+    hx_set_dout(&hx[ch], 0);
     hx_set_dout(&hx[ch], 1);
   }
 }
@@ -221,21 +238,34 @@ static void on_busy(struct avr_irq_t *irq, uint32_t value, void *param) {
   } else if (!value && busy) {
     busy = 0;
     uint64_t d = now - busy_since;
+    if (log_file) fprintf(log_file, "busy %llu %llu\n", (unsigned long long)busy_since,
+                          (unsigned long long)d);
     busy_cycles += d;
     if (d > busy_max_cycles) busy_max_cycles = d;
   }
 }
 
 // ---- UART <-> pty ---------------------------------------------------------------------------
+static int noise_pending = 0;
+
 static void on_uart_byte(struct avr_irq_t *irq, uint32_t value, void *param) {
   (void)irq, (void)param;
   uint8_t b = (uint8_t)value;
+  if (b == '$' && log_file) fprintf(log_file, "start %llu\n", (unsigned long long)now_cycles());
   if (b == '\n') {
     lines++;
     if (log_file) fprintf(log_file, "line %llu\n", (unsigned long long)now_cycles());
   }
   if (!host_open) return;  // nobody listening: the bytes go nowhere, as on a real port
   if (write(master_fd, &b, 1) != 1) dropped_bytes++;
+  if (b == '\n' && noise_pending) {
+    // A burst of line noise between two lines: 13 bytes without '$', then a '$' line with a
+    // wrong checksum (the host must count both and lose no sample).
+    static const char noise[] = "\x01\x7f~~GARBAGE~~\r\n$F,1,2,3*00\r\n";
+    if (write(master_fd, noise, sizeof noise - 1) < 0) dropped_bytes += sizeof noise - 1;
+    noise_pending = 0;
+    if (log_file) fprintf(log_file, "noise %llu\n", (unsigned long long)now_cycles());
+  }
 }
 
 static int pty_slave_open(void) {
@@ -321,6 +351,7 @@ int main(int argc, char **argv) {
     fprintf(stderr, "board_sim: cannot write %s: %s\n", log_path, strerror(errno));
     return 2;
   }
+  if (log_file) setvbuf(log_file, NULL, _IOLBF, 0);  // readable while the harness runs
   if (adc_path) trace_open(&adc_trace, adc_path, 1), have_adc_trace = 1;
   if (hx_path) trace_open(&hx_trace, hx_path, N_CELLS), have_hx_trace = 1;
 
@@ -337,6 +368,7 @@ int main(int argc, char **argv) {
                           on_adc_trigger, NULL);
   for (int ch = 0; ch < N_CELLS; ch++) {
     hx[ch].fitted = ch < 2 || tendon;
+    hx[ch].pin = HX_DOUT_PIN[ch];
     hx[ch].dout = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), HX_DOUT_PIN[ch]);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), HX_SCK_PIN[ch]),
                             on_sck, (void *)(intptr_t)ch);
@@ -394,12 +426,8 @@ int main(int argc, char **argv) {
       do_reset("scheduled");
     }
     if (noise_at_s >= 0 && t >= noise_at_s && host_open) {
-      // A burst of line noise between two lines: 15 bytes without '$', then a '$' line with
-      // a wrong checksum (the host must count both and lose no sample).
-      static const char noise[] = "\x01\x7f~~GARBAGE~~\r\n$F,1,2,3*00\r\n";
-      if (write(master_fd, noise, sizeof noise - 1) < 0) dropped_bytes += sizeof noise - 1;
       noise_at_s = -1;
-      if (log_file) fprintf(log_file, "noise %llu\n", (unsigned long long)now);
+      noise_pending = 1;  // sent after the next '\n', so no line of the board is cut
     }
     if (realtime) {
       struct timespec w;

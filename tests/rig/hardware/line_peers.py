@@ -46,10 +46,10 @@ class PtyPeer:
 
     def sample(self, seq: int, micros: int | None = None, adc: int = 512) -> bytes:
         micros = seq * 5000 if micros is None else micros
-        return self.line(f"F,{seq},{micros},{adc},{seq * 10},{-seq * 20}")
+        return self.line(f"F,{seq},{micros},{adc},{seq * 10},{-seq * 20},{seq * 30}")
 
-    def hello(self, rate_hz: int = 200) -> bytes:
-        return self.line(f"H,fibercal_board,1.0.0,{rate_hz},4")
+    def hello(self, rate_hz: int = 200, version: str = "2.0.0", cells: int = 7) -> bytes:
+        return self.line(f"H,fibercal_board,{version},{rate_hz},4,{cells}")
 
     def unplug(self) -> None:
         """Close the master: the slave side then reads EOF/EIO, as when a USB cable is pulled."""

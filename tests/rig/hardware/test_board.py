@@ -56,14 +56,15 @@ def test_resync_after_garbage_with_exact_counts(hw_cfg: RigConfig) -> None:
             assert [s.seq for s in samples] == [0, 1, 2, 4, 5, 7, 8, 10]
             s7 = samples[5]
             assert (s7.device_time_us, s7.photodiode_counts) == (35000, 512)
-            assert (s7.force_x_n, s7.force_z_n) == (0.07, -0.14)
+            assert (s7.force_x_n, s7.force_z_n, s7.tendon_force_n) == (0.07, -0.14, 0.21)
             stats = board.stats
             assert stats["received"] == 8
             assert stats["corrupt"] == 2
             assert stats["missing"] == 3  # 3 (corrupt), 6 (dropped), 9 (malformed)
             assert stats["discarded_bytes"] == 6 + 12
             assert stats["duplicate"] == 0 and stats["resets"] == 0
-            assert board.hello == ["H", "fibercal_board", "1.0.0", "200", "4"]
+            assert board.hello == ["H", "fibercal_board", "2.0.0", "200", "4", "7"]
+            assert board.tendon_fitted
         finally:
             board.stop()
 
