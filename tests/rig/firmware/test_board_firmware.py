@@ -256,5 +256,5 @@ def test_board_that_never_says_hello(cfg: RigConfig, tmp_path: Path) -> None:
         assert cfg.hardware is not None
         hw = dataclasses.replace(cfg.hardware, board_port=emu.port, board_start_timeout_s=1.0)
         board = SerialBoard(cfg.board, hw)
-        with pytest.raises(DeviceError, match="samples but no hello line.*reset"):
+        with pytest.raises(DeviceError, match=r"samples but no hello line.*reset"):
             board.start()
