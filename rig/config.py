@@ -42,6 +42,9 @@ def _nonneg(**extra: Any) -> dict[str, Any]:
 
 RANGE = {"range": True}
 
+#: Devices of a hardware rig that can come from the twin (``hardware.twin_devices``).
+TWIN_DEVICES = ("camera", "motors", "stage")
+
 
 @dataclass
 class JointValues:
@@ -258,6 +261,10 @@ class StageConfig:
     rate_hz: float = field(metadata=_positive())
     #: Modulus of the stage controller's clock, ms.
     clock_wrap_ms: int = field(metadata=_positive())
+    #: Dynamixel ID of the stage's XL430 on the tendon motors' bus (ch. VI 3: three XL430s).
+    motor_id: int | None = field(default=None, metadata=_nonneg())
+    #: Lead-screw advance per turn of the stage XL430, mm.
+    lead_screw_pitch_mm: float | None = field(default=None, metadata=_positive())
 
 
 @dataclass
@@ -290,6 +297,21 @@ class HardwareConfig:
     gripper_device_id: int = field(metadata={"ge": 1, "le": 247})
     gripper_timeout_s: float = field(metadata=_positive())
     gripper_activate_timeout_s: float = field(metadata=_positive())
+    #: ``dynamixel``: the stage is the third XL430 on the motor bus (``rig.hardware.dxl_stage``);
+    #: ``serial``: a stage controller speaking PROTOCOL.md §2 on ``stage_port``.
+    stage_driver: str = field(default="dynamixel", metadata={"choices": ("dynamixel", "serial")})
+    #: Sign of the raw tick change that advances the stage into the fingertip (+1 or -1).
+    stage_advance_sign: int = field(default=1, metadata={"choices": (-1, 1)})
+    #: Devices taken from the digital twin instead of hardware (``camera``, ``motors``,
+    #: ``stage``): e.g. the board in the AVR emulator with everything else simulated.
+    twin_devices: list[str] = field(default_factory=list)
+
+    def __validate__(self, path: str) -> None:
+        for name in self.twin_devices:
+            if name not in TWIN_DEVICES:
+                raise ConfigError(
+                    f"{path}.twin_devices: {name!r} is not one of {list(TWIN_DEVICES)}"
+                )
 
 
 @dataclass

@@ -102,7 +102,11 @@ stage:
   travel_mm: [0.0, 4.0]
   max_speed_mm_s: 2.0
   rate_hz: 50.0
-  clock_wrap_ms: 4294967296    # POS? reports the stage clock in ms as a uint32 (PROTOCOL.md §2)
+  # Driven by a third XL430 on the tendon motors' bus (ch. VI 3: "three motors (Dynamixel
+  # XL430) for driving the manipulator and linear stage"), in position mode on a lead screw.
+  motor_id: 3
+  lead_screw_pitch_mm: 2.0     # assumed: a common 8 mm lead screw with 2 mm lead
+  clock_wrap_ms: 32768         # the stage XL430's Realtime Tick wraps at 32767 ms (e-manual)
 
 tactile:
   # The soft optical tactile pad of chapters I-II (Dragon Skin 10 ridge with a TPU lightguide).

@@ -27,3 +27,8 @@ hardware:
   gripper_device_id: 9
   gripper_timeout_s: 0.2       # a register read takes a few ms at 115200; longer: it is gone
   gripper_activate_timeout_s: 5.0   # activation opens and closes the fingers once (~2-3 s)
+  stage_driver: dynamixel      # the stage XL430 (stage.motor_id) on motor_port; serial: stage_port
+  stage_advance_sign: 1        # assumed until checked on the rig: raw ticks rise as the stage presses
+  # Devices from the twin instead of hardware, e.g. [camera, motors, stage] to capture from the
+  # board in the AVR emulator alone (docs/hardware.md).
+  twin_devices: []

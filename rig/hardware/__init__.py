@@ -6,6 +6,7 @@ when it starts, so this package imports with numpy alone.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 from rig.config import RigConfig
 from rig.interfaces import Rig
@@ -28,8 +29,15 @@ def make_hardware_rig(cfg: RigConfig) -> Rig:
 
     Pair it with :class:`rig.hardware.watchdog.StallWatchdog` (``rig.board``, ``rig.motors``,
     ``cfg.hardware.stall_timeout_s``) so a stalled sensor stream stops the motors.
+
+    The stage is the third XL430 on the motor bus (``hardware.stage_driver: dynamixel``, one
+    shared port) or a serial controller. Devices named in ``hardware.twin_devices`` come from
+    the twin (``configs/rig/sim.yaml``'s parameters), run on the host's monotonic clock: the
+    sensor board in the AVR emulator, say, with everything else simulated.
     """
     from rig.hardware.board import SerialBoard
+    from rig.hardware.dxl_link import DynamixelLink
+    from rig.hardware.dxl_stage import DynamixelStage
     from rig.hardware.kinect import KinectCamera
     from rig.hardware.motors import DynamixelBus
     from rig.hardware.stage import SerialStage
@@ -37,11 +45,49 @@ def make_hardware_rig(cfg: RigConfig) -> Rig:
     if cfg.hardware is None:
         raise ValueError(f"rig={cfg.name}: no 'hardware' section; use rig=hardware")
     hw = cfg.hardware
+    clock = MonotonicClock()
+    twin = set(hw.twin_devices)
+    world = _twin_world(cfg, clock) if twin else None
+    link = DynamixelLink(hw)
+    camera: Any
+    motors: Any
+    stage: Any
+    if world is not None and "camera" in twin:
+        from rig.sim.camera import SimCamera
+
+        camera = SimCamera(world)
+    else:
+        camera = KinectCamera(cfg.camera, hw.kinect_device_id)
+    if world is not None and "motors" in twin:
+        from rig.sim.motors import SimMotorBus
+
+        motors = SimMotorBus(world)
+    else:
+        motors = DynamixelBus(cfg.motor, hw, link)
+    if world is not None and "stage" in twin:
+        from rig.sim.contact import SimStage
+
+        stage = SimStage(world)
+    elif hw.stage_driver == "dynamixel":
+        stage = DynamixelStage(cfg.stage, cfg.motor, hw, link)
+    else:
+        stage = SerialStage(cfg.stage, hw)
     return Rig(
-        camera=KinectCamera(cfg.camera, hw.kinect_device_id),
+        camera=camera,
         board=SerialBoard(cfg.board, hw),
-        motors=DynamixelBus(cfg.motor, hw),
-        stage=SerialStage(cfg.stage, hw),
-        clock=MonotonicClock(),
+        motors=motors,
+        stage=stage,
+        clock=clock,
         kind="hardware",
     )
+
+
+def _twin_world(cfg: RigConfig, clock: MonotonicClock) -> Any:
+    """The twin's world for the devices it stands in for, on the host's clock."""
+    import dataclasses
+
+    from rig.config import load_rig_config
+    from rig.sim.world import World
+
+    sim = cfg.sim if cfg.sim is not None else load_rig_config("sim").sim
+    return World(dataclasses.replace(cfg, sim=sim), clock)  # type: ignore[arg-type]

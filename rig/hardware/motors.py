@@ -17,7 +17,6 @@ means flexor taken up and extensor released (the finger closes) — the same con
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -26,6 +25,7 @@ import numpy as np
 
 from rig.config import HardwareConfig, MotorConfig
 from rig.hardware import xl430
+from rig.hardware.dxl_link import DynamixelLink, import_sdk
 from rig.interfaces import DeviceError, MotorCommand, MotorState
 from rig.kinematics import ticks_from_mm
 
@@ -33,11 +33,21 @@ log = logging.getLogger(__name__)
 
 
 def _import_sdk() -> Any:
+    return import_sdk()
+
+
+def ping_xl430(bus: Any, name: str, dxl_id: int) -> None:
+    """Ping one XL430 through ``bus._call``; no answer names the ID and baud rate to check."""
     try:
-        import dynamixel_sdk
-    except ImportError as exc:  # pragma: no cover - the dev env ships it
-        raise DeviceError("dynamixel-sdk is not installed: pip install dynamixel-sdk") from exc
-    return dynamixel_sdk
+        bus._call(name, "ping", lambda: bus._ph.ping(bus._port, dxl_id)[1:])
+    except DeviceError as exc:
+        if "no status packet" not in str(exc).lower():
+            raise
+        raise DeviceError(
+            f"{exc}: no XL430 answers at ID {dxl_id} at {bus._hw.motor_baudrate} baud on "
+            f"{bus.port_name}; check the motor's ID and hardware.motor_baudrate (a Dynamixel "
+            "Wizard scan shows both)"
+        ) from exc
 
 
 class DynamixelBus:
@@ -49,6 +59,8 @@ class DynamixelBus:
         Motor ids, ticks per revolution, pulley radius, safe travel, profile velocity.
     hardware
         Port, baud rate, winding signs and retry count.
+    link
+        The bus when another driver shares it (the stage's XL430); its own otherwise.
 
     Notes
     -----
@@ -58,7 +70,9 @@ class DynamixelBus:
     and the SDK's text. :meth:`stop` never raises: it is what runs after faults.
     """
 
-    def __init__(self, motor: MotorConfig, hardware: HardwareConfig) -> None:
+    def __init__(
+        self, motor: MotorConfig, hardware: HardwareConfig, link: DynamixelLink | None = None
+    ) -> None:
         self._motor = motor
         self._hw = hardware
         self._ids = {"flexor": motor.flexor_id, "extensor": motor.extensor_id}
@@ -69,7 +83,8 @@ class DynamixelBus:
         lo, hi = ticks_from_mm(motor.safe_travel_mm, motor)
         # Round inwards so a clamped goal never exceeds the configured travel.
         self._travel_ticks = (int(np.ceil(lo)), int(np.floor(hi)))
-        self._lock = threading.RLock()
+        self._link = link if link is not None else DynamixelLink(hardware)
+        self._lock = self._link.lock
         self._sdk: Any = None
         self._port: Any = None
         self._ph: Any = None
@@ -114,21 +129,10 @@ class DynamixelBus:
         with self._lock:
             if self._port is not None:
                 return
-            port = sdk.PortHandler(self.port_name)
-            try:
-                # setBaudRate opens the port at that rate (openPort would first open at 1 Mbps).
-                ok = port.setBaudRate(self._hw.motor_baudrate)
-            except OSError as exc:
-                raise DeviceError(f"motor bus {self.port_name}: cannot open: {exc}") from exc
-            if not ok:
-                raise DeviceError(
-                    f"motor bus {self.port_name}: baud rate {self._hw.motor_baudrate} is not "
-                    "supported by dynamixel-sdk"
-                )
-            self._port, self._ph = port, sdk.PacketHandler(2.0)
+            self._port, self._ph = self._link.open()
         try:
             for name, dxl_id in self._ids.items():
-                self._call(name, "ping", lambda i=dxl_id: self._ph.ping(self._port, i)[1:])
+                ping_xl430(self, name, dxl_id)
             for name in self._ids:
                 self._write(name, xl430.ADDR_TORQUE_ENABLE, 1, 0)
                 self._write(name, xl430.ADDR_OPERATING_MODE, 1, xl430.POSITION_MODE)
@@ -234,11 +238,9 @@ class DynamixelBus:
                     )
                 finally:
                     self._port.is_using = False
-            try:
-                self._port.closePort()
-            except Exception as exc:  # pragma: no cover - closing a vanished device
-                log.warning("motor bus %s: close failed: %s", self.port_name, exc)
+            self._link.close()
             self._port = None
+            self._sync_read = None  # bound to the port just closed
 
     # ----------------------------------------------------------------------------------------
     def _require_running(self, what: str) -> None:

@@ -6,7 +6,11 @@ length, instruction, parameters, CRC-16 (poly 0x8005, written here independently
 table) and byte stuffing (``FF FF FD`` -> ``FF FF FD FD``). Supported: PING, READ, WRITE,
 SYNC_READ, SYNC_WRITE. With torque on, Present Position moves toward Goal Position at the
 Profile Velocity. ``answering = False`` simulates an unplugged cable; ``corrupt_next = n``
-spoils the CRC of the next ``n`` status packets.
+spoils the CRC of the next ``n`` status packets. ``baudrate`` is the rate the motors were set
+to: a host opening the pty at another rate gets no answer (as on a real bus, whose bytes would
+be garbage). With ``present_load`` the Present Load register (126) follows the twin's model
+(:mod:`rig.sim.present_load`: current-based, gear-friction band, offset, noise) of the true
+load set in ``true_load_units[id]``.
 """
 
 from __future__ import annotations
@@ -14,10 +18,15 @@ from __future__ import annotations
 import contextlib
 import os
 import select
+import termios
 import threading
 import time
 import tty
 from collections.abc import Callable
+
+import numpy as np
+
+from rig.sim.present_load import PresentLoad, PresentLoadParams
 
 INST_PING, INST_READ, INST_WRITE, INST_STATUS = 0x01, 0x02, 0x03, 0x55
 INST_SYNC_READ, INST_SYNC_WRITE = 0x82, 0x83
@@ -82,10 +91,26 @@ def packet(dxl_id: int, instruction: int, params: bytes, *, corrupt: bool = Fals
 class DxlPeer:
     """Two XL430 control tables behind a pty; use as a context manager."""
 
-    def __init__(self, ids: tuple[int, ...] = (1, 2), start_position: int = 2048) -> None:
+    def __init__(
+        self,
+        ids: tuple[int, ...] = (1, 2),
+        start_position: int = 2048,
+        *,
+        baudrate: int | None = None,
+        present_load: PresentLoadParams | None = None,
+        seed: int = 0,
+    ) -> None:
         self.master_fd, self.slave_fd = os.openpty()
         tty.setraw(self.slave_fd)
         self.port = os.ttyname(self.slave_fd)
+        self.baudrate = baudrate
+        self._rng = np.random.default_rng(seed)
+        #: True load per motor (0.1 % of stall), what the current balances; tests set it.
+        self.true_load_units: dict[int, float] = dict.fromkeys(ids, 0.0)
+        self.loads: dict[int, PresentLoad] = {}
+        if present_load is not None:
+            offsets = present_load.offset_units * self._rng.standard_normal(len(ids))
+            self.loads = {i: PresentLoad(present_load, float(o)) for i, o in zip(ids, offsets)}
         self.tables: dict[int, bytearray] = {}
         for dxl_id in ids:
             t = bytearray(TABLE_SIZE)
@@ -156,10 +181,18 @@ class DxlPeer:
                 chunk = os.read(self.master_fd, 4096)
             except OSError:
                 return  # the slave side went away
+            if not self._host_baud_matches():
+                continue  # framing garbage at the wrong rate: no motor recognises a packet
             self._buf.extend(chunk)
             for reply in self._parse():
                 if self.answering:
                     os.write(self.master_fd, reply)
+
+    def _host_baud_matches(self) -> bool:
+        if self.baudrate is None:
+            return True
+        speed = termios.tcgetattr(self.master_fd)[5]  # the pty carries the host's setting
+        return speed == getattr(termios, f"B{self.baudrate}", None)
 
     # -- motion -----------------------------------------------------------------------------
     def _move(self) -> None:
@@ -170,7 +203,9 @@ class DxlPeer:
             for t in self.tables.values():
                 tick = int((now - self._t0) * 1000.0) % 32768
                 t[120:122] = tick.to_bytes(2, "little")
+                dxl_id = t[7]
                 if t[64] != 1:
+                    self._update_load(t, dxl_id, 0)
                     continue
                 pos = int.from_bytes(t[132:136], "little", signed=True)
                 goal = int.from_bytes(t[116:120], "little", signed=True)
@@ -178,8 +213,17 @@ class DxlPeer:
                 # 0.229 rev/min per unit; 0 means "as fast as possible".
                 step = dt_ms * pv * 0.229 * 4096 / 60000.0 if pv else abs(goal - pos)
                 step = max(1, round(step))
-                pos = goal if abs(goal - pos) <= step else pos + step * (1 if goal > pos else -1)
-                t[132:136] = pos.to_bytes(4, "little", signed=True)
+                new = goal if abs(goal - pos) <= step else pos + step * (1 if goal > pos else -1)
+                t[132:136] = new.to_bytes(4, "little", signed=True)
+                self._update_load(t, dxl_id, (new > pos) - (new < pos))
+
+    def _update_load(self, table: bytearray, dxl_id: int, motion_sign: int) -> None:
+        model = self.loads.get(dxl_id)
+        if model is None:
+            return
+        model.update(self.true_load_units.get(dxl_id, 0.0), motion_sign)
+        value = max(-1000, min(1000, model.read(self._rng)))  # register range +-100 %
+        table[126:128] = value.to_bytes(2, "little", signed=True)
 
     # -- protocol ---------------------------------------------------------------------------
     def _parse(self) -> list[bytes]:

@@ -10,9 +10,9 @@ import pytest
 from rig.config import RigConfig, load_rig_config
 from rig.hardware import MonotonicClock, make_hardware_rig
 from rig.hardware.board import SerialBoard
+from rig.hardware.dxl_stage import DynamixelStage
 from rig.hardware.kinect import KinectCamera
 from rig.hardware.motors import DynamixelBus
-from rig.hardware.stage import SerialStage
 from rig.hardware.watchdog import StallWatchdog
 from rig.hardware.xl430 import ADDR_TORQUE_ENABLE
 from rig.interfaces import Clock, DeviceError
@@ -24,7 +24,7 @@ def test_make_hardware_rig_assembles_without_opening(hw_cfg: RigConfig) -> None:
     rig = make_hardware_rig(hw_cfg)
     assert rig.kind == "hardware" and rig.truth is None
     assert isinstance(rig.camera, KinectCamera) and isinstance(rig.board, SerialBoard)
-    assert isinstance(rig.motors, DynamixelBus) and isinstance(rig.stage, SerialStage)
+    assert isinstance(rig.motors, DynamixelBus) and isinstance(rig.stage, DynamixelStage)
     assert isinstance(rig.clock, Clock)
     with pytest.raises(ValueError, match="rig=hardware"):
         make_hardware_rig(load_rig_config("sim"))
@@ -95,7 +95,7 @@ def test_real_board_streams_at_rate(hw_cfg: RigConfig) -> None:
 
 @pytest.mark.hardware
 def test_real_stage_answers(hw_cfg: RigConfig) -> None:
-    stage = SerialStage(hw_cfg.stage, hw_cfg.hardware)  # type: ignore[arg-type]
+    stage = DynamixelStage(hw_cfg.stage, hw_cfg.motor, hw_cfg.hardware)  # type: ignore[arg-type]
     stage.start()
     try:
         stage.read_state()
