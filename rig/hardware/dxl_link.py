@@ -7,6 +7,7 @@ closes it, so the drivers start and stop in any order. dynamixel-sdk is imported
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from typing import Any
 
@@ -67,8 +68,6 @@ class DynamixelLink:
             self._users -= 1
             if self._users or self.port is None:
                 return
-            try:
+            with contextlib.suppress(Exception):  # closing a vanished device
                 self.port.closePort()
-            except Exception:  # pragma: no cover - closing a vanished device
-                pass
             self.port = None

@@ -110,7 +110,9 @@ class DxlPeer:
         self.loads: dict[int, PresentLoad] = {}
         if present_load is not None:
             offsets = present_load.offset_units * self._rng.standard_normal(len(ids))
-            self.loads = {i: PresentLoad(present_load, float(o)) for i, o in zip(ids, offsets)}
+            self.loads = {
+                i: PresentLoad(present_load, float(o)) for i, o in zip(ids, offsets, strict=True)
+            }
         self.tables: dict[int, bytearray] = {}
         for dxl_id in ids:
             t = bytearray(TABLE_SIZE)
