@@ -150,8 +150,11 @@ class PlaybackBoard(_Recorded):
         end = int(np.searchsorted(self._t, self.clock.now_ns(), side="right"))
         end = max(end, self._pos)
         out = [
-            BoardSample(int(s), int(d), int(h), int(c), float(fx), float(fz))
-            for s, d, h, c, fx, fz in self._rows[self._pos : end]
+            BoardSample(
+                int(s), int(d), int(h), int(c), float(fx), float(fz),
+                None if ft is None or ft != ft else float(ft),  # NaN: no tendon cell
+            )  # fmt: skip
+            for s, d, h, c, fx, fz, ft in self._rows[self._pos : end]
         ]
         self._pos = end
         return out

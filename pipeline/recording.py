@@ -69,6 +69,7 @@ BOARD_FIELDS = (
     "photodiode_counts",
     "force_x_n",
     "force_z_n",
+    "tendon_force_n",
 )
 EVENT_LEVELS = ("debug", "info", "warning", "error")
 
@@ -132,7 +133,8 @@ def _pb_spec(topic: str, message_class: Any) -> TopicSpec:
     )
 
 
-_BOARD_TYPES = (_INT, _INT, _INT, _INT, _NUM, _NUM)
+#: The tendon load cell is optional: null where the board has none.
+_BOARD_TYPES = (_INT, _INT, _INT, _INT, _NUM, _NUM, {"type": ["number", "null"]})
 
 #: Every topic of a recording, by name.
 TOPICS: dict[str, TopicSpec] = {

@@ -120,6 +120,8 @@ def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
         # Batches of different record kinds (twin truth) lack each other's keys: their lengths
         # are taken once, and a filler built only where a key is absent.
         lens = [_len(r) for r in rows]
+        # Board recordings from before the tendon load cell lack its column: it reads as NaN.
+        keys += [k for k in COLUMNS[topic] if k not in keys]
         cols = {
             k: _column([r[k] if k in r else [None] * n for r, n in zip(rows, lens, strict=True)])
             for k in keys

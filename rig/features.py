@@ -306,3 +306,28 @@ def make_prior(kind: str, target: str, finger: FingerConfig | None = None) -> Ki
     if not prior_inputs(kind, target):
         return None
     return KinematicPrior(target, finger, stretch=kind == "kinematics_stretch")
+
+
+def flexor_tension_change_n(
+    flexor_load: ArrayLike,
+    rest_load: float,
+    tendon_force_n: ArrayLike | None = None,
+    rest_tendon_force_n: float | None = None,
+    motor: MotorConfig | None = None,
+) -> FloatArray:
+    """Change of flexor tension since the rest pose, N: from the tendon load cell where it is
+    fitted (``tendon_force_n`` finite), else from the motor's present load.
+
+    The load cell reads tension directly; present load is the servo's current-based estimate
+    (gear friction, offset, noise), so the cell is preferred sample by sample.
+
+    Examples
+    --------
+    >>> flexor_tension_change_n([20, 20], 10.0, [2.5, float("nan")], 1.0).round(3).tolist()
+    [1.5, 1.75]
+    """
+    from_load = tendon_n_from_load_units(np.asarray(flexor_load, np.float64) - rest_load, motor)
+    if tendon_force_n is None or rest_tendon_force_n is None:
+        return np.asarray(from_load, np.float64)
+    cell = np.asarray(tendon_force_n, np.float64) - float(rest_tendon_force_n)
+    return np.where(np.isfinite(cell), cell, from_load)

@@ -111,6 +111,7 @@ sim:
     torque_enabled: false
     noise_enabled: true
     load_cell_noise_n: 0.015      # assumed: HX711 + 5 kg cell, ~0.01-0.02 N
+    tendon_load_cell_noise_n: 0.015  # assumed: the same HT 5 kg cell and HX711 on the tendon
 
   camera:
     base_px: [420.0, 250.0]       # assumed bench layout: finger points right, flexes down, all in frame

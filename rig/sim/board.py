@@ -59,8 +59,8 @@ class SimSensorBoard:
         pending = w.board_pending
         out: list[BoardSample] = []
         while pending and pending[0][1] <= now:
-            dev_us, host_ns, counts, fx, fz = pending.popleft()
-            out.append(BoardSample(self._seq, dev_us, host_ns, counts, fx, fz))
+            dev_us, host_ns, counts, fx, fz, tendon = pending.popleft()
+            out.append(BoardSample(self._seq, dev_us, host_ns, counts, fx, fz, tendon))
             self._seq += 1
         self._received += len(out)
         return out

@@ -151,6 +151,8 @@ class SimContact:
     noise_enabled: bool
     #: Load-cell noise (1 sigma) per axis, N.
     load_cell_noise_n: float = field(metadata=_nonneg())
+    #: Noise (1 sigma) of the tendon's in-line load cell (``board.tendon_load_cell``), N.
+    tendon_load_cell_noise_n: float = field(default=0.0, metadata=_nonneg())
 
 
 @dataclass

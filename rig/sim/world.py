@@ -28,7 +28,7 @@ from rig.sim.present_load import PresentLoad, PresentLoadParams
 
 _STREAMS = (
     "session", "clocks", "motors", "optics", "board", "loadcell", "camera",
-    "usb_board", "usb_motors", "usb_camera", "load",
+    "usb_board", "usb_motors", "usb_camera", "load", "tendon_cell",
 )  # fmt: skip
 
 
@@ -142,7 +142,7 @@ class World:
         self._solve_key: tuple[float, ...] | None = None
         self._x_prev = (0.0, 0.0)
         self._moving_avg = MovingAverage(cfg.board.moving_average_n)
-        self.board_pending: deque[tuple[int, int, int, float, float]] = deque()
+        self.board_pending: deque[tuple[int, int, int, float, float, float | None]] = deque()
         self.truth_records: list[dict[str, Any]] = [self.session_record()]
         self._transmission_rest: float | None = None
         #: The camera, once started: ``next_exposure_ns`` and ``on_exposure(t_ns, theta_rad)``.
@@ -240,7 +240,18 @@ class World:
             self._reset_board_clock(t_ns)
         dev_us = self.board_clock.read(t_ns)
         host_ns = self.board_latency.receive_ns(t_ns)
-        self.board_pending.append((dev_us, host_ns, counts, round(fx_m, 4), round(fz_m, 4)))
+        tendon_n = None
+        if cfg.board.tendon_load_cell:
+            # In line with the flexor between pulley and finger: the motor-side tension.
+            tendon_n = st.flexor_n
+            if c.noise_enabled and c.tendon_load_cell_noise_n > 0:
+                tendon_n += c.tendon_load_cell_noise_n * float(
+                    self.rng["tendon_cell"].standard_normal()
+                )
+            tendon_n = round(tendon_n, 4)
+        self.board_pending.append(
+            (dev_us, host_ns, counts, round(fx_m, 4), round(fz_m, 4), tendon_n)
+        )
 
         th_deg = np.degrees(st.theta_rad)
         self.truth_records.append(
