@@ -151,9 +151,14 @@ class PlaybackBoard(_Recorded):
         end = max(end, self._pos)
         out = [
             BoardSample(
-                int(s), int(d), int(h), int(c), float(fx), float(fz),
+                int(s),
+                int(d),
+                int(h),
+                int(c),
+                float(fx),
+                float(fz),
                 None if ft is None or ft != ft else float(ft),  # NaN: no tendon cell
-            )  # fmt: skip
+            )
             for s, d, h, c, fx, fz, ft in self._rows[self._pos : end]
         ]
         self._pos = end

@@ -1,0 +1,65 @@
+"""``make capture`` with ``rig=hardware``: the board is the firmware in simavr on a pty, the
+camera, motors and stage come from the twin (``hardware.twin_devices``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pipeline import capture
+from pipeline.config import compose
+from pipeline.recording import read_recording
+from tests.rig.firmware.emulator import BoardEmulator, twin_voltage_trace, write_trace
+
+pytestmark = pytest.mark.usefixtures("firmware")
+
+#: About 3 s of protocol: 1 s of rest, then 0 -> 60 -> 0 deg in one 60 deg step.
+SHORT = [
+    "protocol.phases.0.duration_s=1",
+    "protocol.phases.1.cycles=1",
+    "protocol.phases.1.step_deg=60",
+    "protocol.phases.1.total_deg=[0,60]",
+    "protocol.phases.1.dwell_s=0.3",
+    "capture.progress=false",
+]
+
+
+def _compose(tmp_path: Path, port: str, session: str):
+    return compose(
+        [
+            "rig=hardware",
+            f"rig.hardware.board_port={port}",
+            "rig.hardware.board_start_timeout_s=20",
+            "rig.hardware.twin_devices=[camera,motors,stage]",
+            f"paths.raw={tmp_path}",
+            f"session={session}",
+            *SHORT,
+        ]
+    )
+
+
+def test_capture_records_the_emulated_board(tmp_path: Path) -> None:
+    volts = write_trace(tmp_path / "adc.txt", twin_voltage_trace(duration_s=6.0), "{:.6f} {:.6f}")
+    with BoardEmulator(tmp_path, adc_trace=volts, realtime=True) as emu:
+        summary = capture.run(_compose(tmp_path, emu.port, "emulated"))
+    assert summary["stopped_by"] == "completed" and summary["rig"] == "hardware"
+    rec = read_recording(summary["path"])
+    assert rec.board.shape[0] == summary["board_samples"] > 0
+    assert summary["board"]["corrupt"] == summary["board"]["missing"] == 0
+    # Every line the host received is in the file, in order, with the tendon cell's column.
+    assert list(rec.board["seq"]) == list(range(rec.board.shape[0]))
+    assert rec.board["tendon_force_n"].notna().all()
+    assert rec.frames.shape[0] > 0 and rec.motor_state.shape[0] > 0  # the twin's devices
+
+
+def test_pty_closing_mid_capture_keeps_what_was_recorded(tmp_path: Path) -> None:
+    # The board "unplugs" 2.5 s (emulated) after the harness starts, inside the protocol.
+    with BoardEmulator(tmp_path, realtime=True, duration_s=2.5) as emu:
+        summary = capture.run(_compose(tmp_path, emu.port, "unplugged"))
+    assert summary["stopped_by"].startswith("device error: sensor board")
+    rec = read_recording(summary["path"])  # finished cleanly, renamed into place
+    assert not rec.recovered
+    assert 0 < rec.board.shape[0] == summary["board_samples"]
+    assert list(rec.board["seq"]) == list(range(rec.board.shape[0]))
+    assert any("sensor board" in text for text in rec.events["text"])
