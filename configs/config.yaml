@@ -81,6 +81,7 @@ align:
   max_resets: 10
   max_gap_s: {board: 0.05, motors: 0.1, stage: 0.2}
   rest_tail_fraction: 0.5      # I0 and the rest ticks from the last half of the rest phase
+  tension_source: present_load # or load_cell: the tendon load cell's tension for the stretch
   plot: true
 
 # make export: a training run's networks -> models/<target>/<version>/ (README "Model artifacts").

@@ -32,7 +32,7 @@ STREAMS: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
         "board",
         rec_mod.TOPIC_BOARD,
         "device_time_us",
-        ("photodiode_counts", "force_x_n", "force_z_n"),
+        ("photodiode_counts", "force_x_n", "force_z_n", "tendon_force_n"),
     ),
     (
         "motors",
@@ -183,21 +183,25 @@ def _sample_streams(
 
 def _rest_reference(
     rec: Recording, s: _Sampled, tail_fraction: float
-) -> tuple[float, tuple[float, float], tuple[float, float], tuple[float, float]]:
-    """I0 (counts), the rest ticks and loads (flexor, extensor) and the host-time window they
-    come from."""
+) -> tuple[float, tuple[float, float], tuple[float, float], tuple[float, float], float]:
+    """I0 (counts), the rest ticks and loads (flexor, extensor), the host-time window they
+    come from, and the tendon load cell's rest tension (NaN without a cell)."""
     tb, b_order = s.timeline["board"]
     tm, m_order = s.timeline["motors"]
     window = _rest_window_ns(rec.phases, tail_fraction, max(float(tb[-1]), float(tm[-1])))
     counts = rec.board["photodiode_counts"].to_numpy(np.float64)[b_order]
-    i0 = features.i0_from_rest_counts(counts[_in_window(tb, window)])
+    in_rest = _in_window(tb, window)
+    i0 = features.i0_from_rest_counts(counts[in_rest])
+    cell = rec.board["tendon_force_n"].to_numpy(np.float64)[b_order][in_rest]
+    cell = cell[np.isfinite(cell)]
+    rest_cell_n = float(np.median(cell)) if cell.size else float("nan")
     cols = ["flexor_ticks", "extensor_ticks", "flexor_load", "extensor_load"]
     at_rest = rec.motor_state[cols].to_numpy(np.float64)[m_order][_in_window(tm, window)]
     if at_rest.size == 0:
         raise ValueError("no motor state in the rest phase")
     rest = np.median(at_rest[:, :2], axis=0)
     loads = features.rest_loads_from_samples(at_rest[:, 2], at_rest[:, 3])
-    return i0, (float(rest[0]), float(rest[1])), loads, window
+    return i0, (float(rest[0]), float(rest[1])), loads, window, rest_cell_n
 
 
 def _phase_at(phases: pd.DataFrame, exposure_ns: np.ndarray) -> np.ndarray:
@@ -263,7 +267,9 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
     t0_ns = float(exposure_ns.min())
     s = _sample_streams(rec, clocks, fit, exposure_ns, cfg)
     try:
-        i0, rest_ticks, rest_loads, window = _rest_reference(rec, s, cfg.align.rest_tail_fraction)
+        i0, rest_ticks, rest_loads, window, rest_cell_n = _rest_reference(
+            rec, s, cfg.align.rest_tail_fraction
+        )
     except ValueError as exc:
         raise AlignError(f"{session}: {exc}") from exc
     v = s.values
@@ -275,6 +281,10 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
         v["flexor_load"], v["extensor_load"], rest_loads,
         rig.finger.tendon_compliance_mm_per_n, rig.motor,
     )  # fmt: skip
+    if cfg.align.tension_source == "load_cell":
+        flexor_stretch = rig.finger.tendon_compliance_mm_per_n * features.flexor_tension_change_n(
+            v["flexor_load"], rest_loads[0], v["tendon_force_n"], rest_cell_n, rig.motor
+        )
     labels = _labels_at(frames, markers, session)
     s.reasons[labels["label_ok"].isna().to_numpy() & (s.reasons == "")] = "no_image"
     rows = pd.DataFrame(
@@ -295,6 +305,7 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
             # take as inputs, as rig.front_end passes them), the stage, the exposure time.
             "flexor_load": v["flexor_load"],
             "extensor_load": v["extensor_load"],
+            "tendon_force_n": v["tendon_force_n"],
             "flexor_stretch_mm": flexor_stretch,
             "extensor_stretch_mm": extensor_stretch,
             "stage_mm": v["position_mm"],

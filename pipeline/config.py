@@ -292,6 +292,12 @@ class AlignConfig:
     rest_tail_fraction: float = field(default=0.5, metadata={"gt": 0.0, "le": 1.0})
     #: Write ``<session>.clocks.png`` beside the report.
     plot: bool = True
+    #: Flexor tension behind ``flexor_stretch_mm``: ``present_load`` (the XL430's current-based
+    #: estimate) or ``load_cell`` (the tendon's HT 5 kg cell where the board has it, present
+    #: load where a sample lacks it).
+    tension_source: str = field(
+        default="present_load", metadata={"choices": ("present_load", "load_cell")}
+    )
 
 
 @dataclass

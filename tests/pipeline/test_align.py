@@ -288,3 +288,31 @@ def test_capture_session_without_markers_is_refused(tmp_path: Path, session) -> 
     os.link(Path(session["root"]) / "raw" / f"{SESSION}.mcap", raw / "x.mcap")
     with pytest.raises(AlignError, match=r"^x: no .*markers.parquet \(run `make extract` first\)"):
         align.run(compose(overrides(tmp_path, "session=x")))
+
+
+def test_tendon_load_cell_as_the_tension_input(session, rec, rows) -> None:
+    """``align.tension_source=load_cell``: the stretch from the tendon cell, not present load."""
+    assert np.isfinite(rows["tendon_force_n"]).all()  # the twin's board has the tendon cell
+    cfg = validate_config(
+        compose([*overrides(Path(session["root"])), "align.tension_source=load_cell"])
+    )
+    markers = pd.read_parquet(Path(session["root"]) / "interim" / SESSION / "markers.parquet")
+    cell = align_recording(rec, markers, cfg, SESSION).rows
+    steps = rec.truth[rec.truth["source"] == "step"]
+    t_ns = steps["t_ns"].to_numpy(np.float64)
+    truth = steps["flexor_stretch_mm"].to_numpy(np.float64)
+    exposure = cell["exposure_host_ns"].to_numpy(np.float64)
+    # The stretch since the rest phase, as align measures it.
+    at_rest = np.interp(exposure[(cell["phase"] == "rest[0]").to_numpy()], t_ns, truth)
+    true_stretch = np.interp(exposure, t_ns, truth) - float(np.median(at_rest))
+    ok = cell["phase"] != "before_protocol"
+
+    def rmse(stretch: pd.Series) -> float:
+        return float(np.sqrt(np.mean((stretch[ok] - true_stretch[ok]) ** 2)))
+
+    # The cell reads tension; present load carries the gear-friction band and current offset.
+    assert rmse(cell["flexor_stretch_mm"]) < 0.5 * rmse(rows["flexor_stretch_mm"])
+    rest = cell[cell["phase"] == "rest[0]"]
+    assert abs(float(np.median(rest["flexor_stretch_mm"]))) < 0.05
+    # The extensor keeps present load (no cell on it).
+    np.testing.assert_allclose(cell["extensor_stretch_mm"], rows["extensor_stretch_mm"])
