@@ -95,6 +95,7 @@ class BoardEmulator:
         workdir: Path,
         *,
         adc_trace: Path | None = None,
+        adc_pipe: str | None = None,
         hx711_trace: Path | None = None,
         duration_s: float | None = None,
         realtime: bool = False,
@@ -107,6 +108,10 @@ class BoardEmulator:
         args = [str(HARNESS), str(ELF), "--log", str(self.log_path)]
         if adc_trace is not None:
             args += ["--adc-trace", str(adc_trace)]
+        #: Trace lines written to the harness's stdin (``--adc-trace -``), as a pipe would.
+        self.adc_pipe = adc_pipe
+        if adc_pipe is not None:
+            args += ["--adc-trace", "-"]
         if hx711_trace is not None:
             args += ["--hx711-trace", str(hx711_trace)]
         if duration_s is not None:
@@ -123,9 +128,18 @@ class BoardEmulator:
         self.port = ""
 
     def __enter__(self) -> BoardEmulator:
+        piped = self.adc_pipe is not None
         self.proc = subprocess.Popen(
-            self.args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            self.args,
+            stdin=subprocess.PIPE if piped else subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
+        if piped:  # the harness reads its first trace lines before it opens the pty
+            assert self.proc.stdin is not None and self.adc_pipe is not None
+            self.proc.stdin.write(self.adc_pipe)
+            self.proc.stdin.close()
         assert self.proc.stdout is not None
         for line in self.proc.stdout:  # simavr prints what it loaded, then the harness its pty
             if line.startswith("pty "):

@@ -240,6 +240,23 @@ def test_reset_mid_stream_is_detected_and_the_stream_resumes(
     assert all(s.tendon_force_n is None for s in samples)
 
 
+def test_adc_trace_through_a_pipe(cfg: RigConfig, tmp_path: Path) -> None:
+    """The photodiode volts arrive on stdin, read only as far as emulated time has got."""
+    pipe = "0.0 1.0\n1.2 1.0\n1.21 4.0\n5.0 4.0\n"
+    with BoardEmulator(tmp_path, adc_pipe=pipe, duration_s=2.0) as emu:
+        board = board_for(cfg, emu.port)
+        board.start()
+        try:
+            samples, _ = read_until_closed(board)
+        finally:
+            board.stop()
+    t0 = next(c for c, why in emu.events().resets if why == "dtr") / F_CPU_HZ
+    t = t0 + np.array([s.device_time_us for s in samples]) / 1e6
+    adc = np.array([s.photodiode_counts for s in samples])
+    assert np.all(adc[t < 1.19] == 1000 * 1023 // 5000)  # 1.0 V: simavr's mV * 1023 / 5000
+    assert np.all(adc[t > 1.24] == 4000 * 1023 // 5000)  # 4.0 V once the average has caught up
+
+
 def test_wrong_firmware_version_is_refused(cfg: RigConfig, tmp_path: Path) -> None:
     with BoardEmulator(tmp_path, duration_s=5.0) as emu:
         board = board_for(cfg, emu.port, firmware_version="1.0.0")

@@ -7,12 +7,13 @@ import time
 
 import pytest
 
-from rig.config import RigConfig, load_rig_config
+from rig.config import ConfigError, RigConfig, load_rig_config, validate
 from rig.hardware import MonotonicClock, make_hardware_rig
 from rig.hardware.board import SerialBoard
 from rig.hardware.dxl_stage import DynamixelStage
 from rig.hardware.kinect import KinectCamera
 from rig.hardware.motors import DynamixelBus
+from rig.hardware.stage import SerialStage
 from rig.hardware.watchdog import StallWatchdog
 from rig.hardware.xl430 import ADDR_TORQUE_ENABLE
 from rig.interfaces import Clock, DeviceError
@@ -28,6 +29,26 @@ def test_make_hardware_rig_assembles_without_opening(hw_cfg: RigConfig) -> None:
     assert isinstance(rig.clock, Clock)
     with pytest.raises(ValueError, match="rig=hardware"):
         make_hardware_rig(load_rig_config("sim"))
+
+
+def test_twin_devices_and_serial_stage_compose(hw_cfg: RigConfig) -> None:
+    from rig.sim.camera import SimCamera
+    from rig.sim.contact import SimStage
+    from rig.sim.motors import SimMotorBus
+
+    assert hw_cfg.hardware is not None
+    hw = dataclasses.replace(hw_cfg.hardware, twin_devices=["camera", "motors", "stage"])
+    rig = make_hardware_rig(dataclasses.replace(hw_cfg, hardware=hw))
+    assert isinstance(rig.board, SerialBoard)  # the board stays the real driver
+    assert isinstance(rig.camera, SimCamera) and isinstance(rig.motors, SimMotorBus)
+    assert isinstance(rig.stage, SimStage) and isinstance(rig.clock, MonotonicClock)
+    hw = dataclasses.replace(hw_cfg.hardware, stage_driver="serial")
+    assert isinstance(
+        make_hardware_rig(dataclasses.replace(hw_cfg, hardware=hw)).stage, SerialStage
+    )
+    bad = dataclasses.replace(hw_cfg.hardware, twin_devices=["board"])
+    with pytest.raises(ConfigError, match=r"rig\.hardware\.twin_devices: 'board' is not one of"):
+        validate(dataclasses.replace(hw_cfg, hardware=bad))
 
 
 def test_monotonic_clock_sleeps_until() -> None:
