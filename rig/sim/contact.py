@@ -77,13 +77,19 @@ class SimStage:
         self._world.stage.surface = surface
 
     def read_state(self) -> StageState:
+        """Position as the stage XL430's encoder reports it: whole ticks of the lead screw."""
         w = self._world
         w.advance_to_now()
         now = w.clock.now_ns()
+        position_mm = w.stage.position_mm
+        pitch = w.cfg.stage.lead_screw_pitch_mm
+        if pitch is not None:
+            ticks_per_mm = w.cfg.motor.ticks_per_rev / pitch
+            position_mm = round(position_mm * ticks_per_mm) / ticks_per_mm
         return StageState(
             device_time_ms=w.stage_clock.read(now),
             host_time_ns=now,
-            position_mm=w.stage.position_mm,
+            position_mm=position_mm,
             target_mm=w.stage.target_mm,
             surface=w.stage.surface,
         )

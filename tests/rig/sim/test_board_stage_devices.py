@@ -1,4 +1,4 @@
-"""The twin's tendon load cell: the flexor tension plus the cell's noise, recorded per sample."""
+"""The twin's tendon load cell and its stage XL430: what the board and the stage report."""
 
 from __future__ import annotations
 
@@ -31,3 +31,18 @@ def test_no_tendon_cell_gives_none() -> None:
     rig = make_sim_rig(cfg)
     out = run_sweep(rig, [0.0, 30.0], dwell_s=0.1, control_hz=50.0)
     assert out.board and all(s.tendon_force_n is None for s in out.board)
+
+
+def test_twin_stage_reads_whole_lead_screw_ticks() -> None:
+    cfg = load_rig_config("sim")
+    rig = make_sim_rig(cfg)
+    rig.start()
+    rig.stage.set_surface("soft")
+    rig.stage.move_to(1.0)
+    rig.clock.sleep_until_ns(rig.clock.now_ns() + 234_567_891)  # part of the way there
+    state = rig.stage.read_state()
+    ticks_per_mm = cfg.motor.ticks_per_rev / cfg.stage.lead_screw_pitch_mm
+    assert 0.0 < state.position_mm < 1.0
+    assert state.position_mm * ticks_per_mm == round(state.position_mm * ticks_per_mm)
+    assert abs(state.position_mm - rig.world.stage.position_mm) <= 0.5 / ticks_per_mm
+    assert 0 <= state.device_time_ms < cfg.stage.clock_wrap_ms == 32768  # the XL430's tick
