@@ -65,9 +65,6 @@ class DynamixelStage:
         self._target_mm = float(stage.travel_mm[0])
         self.last_move_clamped = False
 
-    # the retry/error machinery of DynamixelBus, for one motor ---------------------------------
-    _ids = property(lambda self: {"stage": self._id})
-
     @property
     def port_name(self) -> str:
         return self._hw.motor_port

@@ -271,7 +271,7 @@ def test_board_that_never_says_hello(cfg: RigConfig, tmp_path: Path) -> None:
         while "line" not in emu.log_path.read_text() and time.monotonic() < deadline:
             time.sleep(0.05)
         assert cfg.hardware is not None
-        hw = dataclasses.replace(cfg.hardware, board_port=emu.port, board_start_timeout_s=1.0)
+        hw = dataclasses.replace(cfg.hardware, board_port=emu.port, board_start_timeout_s=5.0)
         board = SerialBoard(cfg.board, hw)
         with pytest.raises(DeviceError, match=r"samples but no hello line.*reset"):
             board.start()

@@ -3,6 +3,8 @@ camera, motors and stage come from the twin (``hardware.twin_devices``)."""
 
 from __future__ import annotations
 
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -25,7 +27,7 @@ SHORT = [
 ]
 
 
-def _compose(tmp_path: Path, port: str, session: str):
+def _compose(tmp_path: Path, port: str, session: str, *extra: str):
     return compose(
         [
             "rig=hardware",
@@ -35,6 +37,7 @@ def _compose(tmp_path: Path, port: str, session: str):
             f"paths.raw={tmp_path}",
             f"session={session}",
             *SHORT,
+            *extra,
         ]
     )
 
@@ -54,9 +57,24 @@ def test_capture_records_the_emulated_board(tmp_path: Path) -> None:
 
 
 def test_pty_closing_mid_capture_keeps_what_was_recorded(tmp_path: Path) -> None:
-    # The board "unplugs" 2.5 s (emulated) after the harness starts, inside the protocol.
-    with BoardEmulator(tmp_path, realtime=True, duration_s=2.5) as emu:
-        summary = capture.run(_compose(tmp_path, emu.port, "unplugged"))
+    # The board "unplugs" (the harness exits, closing the pty) once it has sent 100 samples;
+    # the protocol's 60 s rest cannot have ended by then, however fast the emulator runs.
+    with BoardEmulator(tmp_path, realtime=True) as emu:
+
+        def unplug_after_100_samples() -> None:
+            while emu.proc is not None and emu.proc.poll() is None:
+                ev = emu.events()
+                if ev.resets and sum(c > ev.resets[-1][0] for c in ev.line_cycles) > 100:
+                    emu.close()
+                    return
+                time.sleep(0.05)
+
+        closer = threading.Thread(target=unplug_after_100_samples, daemon=True)
+        closer.start()
+        summary = capture.run(
+            _compose(tmp_path, emu.port, "unplugged", "protocol.phases.0.duration_s=60")
+        )
+        closer.join(timeout=10)
     assert summary["stopped_by"].startswith("device error: sensor board")
     rec = read_recording(summary["path"])  # finished cleanly, renamed into place
     assert not rec.recovered
