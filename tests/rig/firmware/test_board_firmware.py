@@ -242,8 +242,8 @@ def test_reset_mid_stream_is_detected_and_the_stream_resumes(
 
 def test_adc_trace_through_a_pipe(cfg: RigConfig, tmp_path: Path) -> None:
     """The photodiode volts arrive on stdin, read only as far as emulated time has got."""
-    pipe = "0.0 1.0\n1.2 1.0\n1.21 4.0\n5.0 4.0\n"
-    with BoardEmulator(tmp_path, adc_pipe=pipe, duration_s=2.0) as emu:
+    pipe = "0.0 1.0\n0.9 1.0\n0.91 4.0\n5.0 4.0\n"
+    with BoardEmulator(tmp_path, adc_pipe=pipe, duration_s=1.3) as emu:
         board = board_for(cfg, emu.port)
         board.start()
         try:
@@ -253,8 +253,10 @@ def test_adc_trace_through_a_pipe(cfg: RigConfig, tmp_path: Path) -> None:
     t0 = next(c for c, why in emu.events().resets if why == "dtr") / F_CPU_HZ
     t = t0 + np.array([s.device_time_us for s in samples]) / 1e6
     adc = np.array([s.photodiode_counts for s in samples])
-    assert np.all(adc[t < 1.19] == 1000 * 1023 // 5000)  # 1.0 V: simavr's mV * 1023 / 5000
-    assert np.all(adc[t > 1.24] == 4000 * 1023 // 5000)  # 4.0 V once the average has caught up
+    before, after = adc[t < 0.89], adc[t > 0.94]
+    assert before.size > 20 and after.size > 20
+    assert np.all(before == 1000 * 1023 // 5000)  # 1.0 V: simavr's mV * 1023 / 5000
+    assert np.all(after == 4000 * 1023 // 5000)  # 4.0 V once the average has caught up
 
 
 def test_wrong_firmware_version_is_refused(cfg: RigConfig, tmp_path: Path) -> None:
@@ -271,7 +273,7 @@ def test_board_that_never_says_hello(cfg: RigConfig, tmp_path: Path) -> None:
         while "line" not in emu.log_path.read_text() and time.monotonic() < deadline:
             time.sleep(0.05)
         assert cfg.hardware is not None
-        hw = dataclasses.replace(cfg.hardware, board_port=emu.port, board_start_timeout_s=5.0)
+        hw = dataclasses.replace(cfg.hardware, board_port=emu.port, board_start_timeout_s=2.0)
         board = SerialBoard(cfg.board, hw)
         with pytest.raises(DeviceError, match=r"samples but no hello line.*reset"):
             board.start()
