@@ -83,6 +83,10 @@ board:
   vref_v: 5.0
   moving_average_n: 4
   load_cell_capacity_n: 49.0   # HT Sensor 5 kg load cell (ch. V 4.1)
+  # The tendon's own HT Sensor 5 kg load cell (ch. V 4.1: "a loadcell ... to measure the tendon
+  # forces"), on the board's third HX711; optional on the bench, recorded when fitted.
+  tendon_load_cell: true
+  firmware_version: "2.0.0"    # FW_VERSION of rig/firmware/fibercal_board (PROTOCOL.md §1)
   clock_wrap_us: 4294967296    # micros() is a uint32 (rig/firmware/PROTOCOL.md)
 
 markers:
@@ -98,7 +102,11 @@ stage:
   travel_mm: [0.0, 4.0]
   max_speed_mm_s: 2.0
   rate_hz: 50.0
-  clock_wrap_ms: 4294967296    # POS? reports the stage clock in ms as a uint32 (PROTOCOL.md §2)
+  # Driven by a third XL430 on the tendon motors' bus (ch. VI 3: "three motors (Dynamixel
+  # XL430) for driving the manipulator and linear stage"), in position mode on a lead screw.
+  motor_id: 3
+  lead_screw_pitch_mm: 2.0     # assumed: a common 8 mm lead screw with 2 mm lead
+  clock_wrap_ms: 32768         # the stage XL430's Realtime Tick wraps at 32767 ms (e-manual)
 
 tactile:
   # The soft optical tactile pad of chapters I-II (Dragon Skin 10 ridge with a TPU lightguide).
