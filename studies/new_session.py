@@ -168,6 +168,7 @@ def routine_lengths(args: argparse.Namespace) -> None:
     for ax, t in zip(axes, targets, strict=True):
         ax.set(title=t, xlabel="routine length (s)", ylabel="RMSE after the routine")
         ax.set_xscale("log", base=2)
+        ax.set_xticks(args.lengths, [f"{x:g}" for x in args.lengths])
         ax.grid(alpha=0.3)
     axes[0].legend()
     fig.tight_layout()
