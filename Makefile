@@ -69,11 +69,11 @@ control: $(STAMP) ## Run a controller closed-loop on the rig/twin: ARGS="control
 	$(PY) -m pipeline.control $(ARGS)
 
 .PHONY: study-unseen
-study-unseen: $(STAMP) ## How far a learned model gets below the geometry on unseen twin sessions (issue 6)
+study-unseen: $(STAMP) ## How far a learned model gets below the geometry on unseen twin sessions
 	$(PY) studies/unseen_session_floor.py $(ARGS)
 
 .PHONY: study-replicates
-study-replicates: $(STAMP) ## The unseen-session protocol on 6 groups of 4 twin sessions: RMSE ratio and coverage (issue 6)
+study-replicates: $(STAMP) ## The unseen-session protocol on 6 groups of 4 twin sessions: RMSE ratio and coverage
 	$(PY) studies/unseen_session_replicates.py $(ARGS)
 
 .PHONY: study-new-session

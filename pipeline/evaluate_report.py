@@ -275,7 +275,7 @@ def render_markdown(m: dict[str, Any]) -> str:
             )
         lines.append("")
     lines += _new_session_lines(m.get("new_session") or {})
-    lines += ["## Checks (issue 6 targets, total angle)", ""]
+    lines += ["## Checks (total angle)", ""]
     for key, c in m["checks"].items():
         if key == "coverage_95":
             vals = ", ".join(f"{k} {_f(v)}" for k, v in c["values"].items())

@@ -1,4 +1,4 @@
-"""The twin's calibration record (issue 6): which parameters of ``configs/rig/sim.yaml`` were
+"""The twin's calibration record : which parameters of ``configs/rig/sim.yaml`` were
 changed so the seed's own recipe reproduces the seed's RMSE, why, and the figures before/after.
 
 The figures were measured with the seed recipe exactly (``configs/model/seed.yaml``) on the
@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-#: The twin's calibration to the seed (issue 6): what changed in configs/rig/sim.yaml and why.
+#: The twin's calibration to the seed : what changed in configs/rig/sim.yaml and why.
 #: (key, before, after, why)
 CALIBRATION_CHANGES: tuple[tuple[str, str, str, str], ...] = (
     ("sim.friction.flexor_mu_wrap / extensor_mu_wrap", "0.15 / 0.12", "0.75 / 0.65",
@@ -49,11 +49,11 @@ def calibration_section(out: Path) -> list[str]:
     for off, name in ((-0.27, "before"), (0.0, "seed"), (0.27, "after")):
         ax.bar(x + off, [CALIBRATION_FIGURES[name][k] for k in keys], 0.27, label=name)
     ax.set_xticks(x, keys)
-    ax.set(ylabel="seed recipe RMSE vs labels (deg)", title="Twin calibration (issue 6)")
+    ax.set(ylabel="seed recipe RMSE vs labels (deg)", title="Twin calibration")
     ax.legend()
     fig.savefig(out / "calibration.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
-    lines = ["", "## Calibration to the seed's RMSE (issue 6)", "",
+    lines = ["", "## Calibration to the seed's RMSE ", "",
              "| parameter | before | after | why |", "|---|---|---|---|"]  # fmt: skip
     lines += [f"| `{k}` | {b} | {a} | {why} |" for k, b, a, why in CALIBRATION_CHANGES]
     lines += ["", "| seed recipe, total angle vs labels (deg) | seed | before | after | ratio |",

@@ -15,10 +15,11 @@ sim:
     # pre-tension spreads a commanded 120 deg as finger.coupling does, 0.30/0.34/0.36; the scale
     # keeps the flexor under 5 N over the 0-120 deg sweep, ch. VI 2). N mm / rad.
     joint_stiffness_nmm_per_rad: {dip: 10.0, pip: 11.3, mcp: 13.8}
-    # Per-session spread (calibrated, issue 6: 0.05 -> 0.25; re-assembly and resin ageing of the
-    # hoods, part of the session-to-session variation behind the seed's 5.69 deg unseen session).
+    # Per-session spread (calibrated to the thesis's unseen-session RMSE,
+    # pipeline/twin_calibration.py; re-assembly and resin ageing of the hoods, part of the
+    # session-to-session variation behind the seed's 5.69 deg unseen session).
     stiffness_jitter_frac: 0.25
-    # Per-session spread of the Table 6 moment arms (calibrated, issue 6: 0.02 -> 0.17; fibre
+    # Per-session spread of the Table 6 moment arms (calibrated as above; fibre
     # seating in the sheaths changes the effective arms; with 0.02 the seed recipe reached only
     # 0.96 deg on an unseen session against the seed's 5.69).
     geometry_jitter_frac: 0.17
@@ -28,7 +29,7 @@ sim:
     enabled: true
     # Capstan exponent mu * wrap (assumed: TPU in resin sheaths mu ~0.25 over ~0.6 rad of wrap);
     # the seed notes friction must be compensated on top of elongation (ch. V 3).
-    # Calibrated (issue 6: 0.15/0.12 -> 0.75/0.65): the hysteresis it gives is what keeps the
+    # Calibrated (pipeline/twin_calibration.py): the hysteresis it gives is what keeps the
     # seed recipe at ~1 deg within one session (the seed: 1.17); at 0.15 it reached 0.67.
     flexor_mu_wrap: 0.75
     extensor_mu_wrap: 0.65
@@ -82,7 +83,7 @@ sim:
     # 0.04-0.2 Hz); standard-linear-solid share and time constant assumed (loops open at 0.1 Hz).
     viscoelastic_fraction: 0.3
     viscoelastic_tau_s: 2.0
-    # Per-session spread of the bend loss (calibrated, issue 6: 0 -> 0.15; the fibre is re-seated
+    # Per-session spread of the bend loss (calibrated as above; the fibre is re-seated
     # at each assembly, so the light-angle relation is not the same from session to session).
     bend_jitter_frac: 0.15
     led:
