@@ -53,7 +53,7 @@ def calibration_section(out: Path) -> list[str]:
     ax.legend()
     fig.savefig(out / "calibration.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
-    lines = ["", "## Calibration to the seed's RMSE ", "",
+    lines = ["", "## Calibration to the seed's RMSE", "",
              "| parameter | before | after | why |", "|---|---|---|---|"]  # fmt: skip
     lines += [f"| `{k}` | {b} | {a} | {why} |" for k, b, a, why in CALIBRATION_CHANGES]
     lines += ["", "| seed recipe, total angle vs labels (deg) | seed | before | after | ratio |",
