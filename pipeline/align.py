@@ -57,6 +57,8 @@ def align_session(cfg: Config, session: str) -> dict[str, Any]:
         raise AlignError(f"{session}: no {labels_path} (run `make extract` first)")
     t_start = time.perf_counter()
     rec = read_session_recording(src, session, AlignError)
+    if rec.truncation:
+        log.warning("%s: truncated recording: %s", session, rec.truncation)
     t_read = time.perf_counter()
     markers = pd.read_parquet(labels_path)
     result = align_recording(rec, markers, cfg, session)

@@ -184,6 +184,8 @@ def format_summary(report: dict[str, Any]) -> str:
         f"dropped {report['dropped'] or 'none'}, gaps {len(report['gaps'])}; clocks: {clocks}; "
         f"{report.get('timing_s', {}).get('total', float('nan')):.2f} s -> {report['output']}"
     )
+    if report.get("truncated"):
+        line += f"\n  TRUNCATED recording: {report['truncated']}"
     t = report.get("truth_timing_error") or {}
     parts = [
         f"{k} max {s['max_ms']:.3f} ms (p99 {s['p99_ms']:.3f})" for k, s in t.items() if s["n"]

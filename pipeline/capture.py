@@ -9,9 +9,14 @@ up to the fault; SIGINT/SIGTERM and device errors finish the file cleanly.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import logging
 import os
+import signal
+import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +29,8 @@ from tqdm import tqdm
 from pipeline.config import Config, validate_config
 from pipeline.protocols import Segment, Timeline, build_timeline
 from pipeline.recording import RecordingWriter, finish_on_signals
+from pipeline.recording_reader import CAPTURE_END
+from pipeline.recording_signals import RecordingInterrupted
 from rig.config import RigConfig
 from rig.hardware.watchdog import StallWatchdog
 from rig.interfaces import DeviceError, Rig
@@ -70,6 +77,55 @@ class CaptureStats:
     max_lateness_s: float = 0.0
     board_stats: dict[str, int] = field(default_factory=dict)
     stopped_by: str = "completed"
+    #: Protocol time of the last tick recorded: the session's recorded duration.
+    recorded_s: float = 0.0
+    #: The signal that stopped the capture, if one did.
+    signum: int | None = None
+
+
+class CaptureBusy(RuntimeError):
+    """Another process is capturing the same session."""
+
+
+class CaptureIncomplete(RuntimeError):
+    """The capture stopped before its protocol ended; the recording was kept as ``.partial``.
+
+    ``summary`` is the run's summary (``path`` is the partial file); ``exit_code`` is what the
+    command line exits with (128 + signal number after a signal, else 1).
+    """
+
+    def __init__(self, message: str, summary: dict[str, Any], exit_code: int) -> None:
+        super().__init__(message)
+        self.summary = summary
+        self.exit_code = exit_code
+
+
+@contextlib.contextmanager
+def session_lock(out: Path) -> Iterator[None]:
+    """Hold ``<session>.mcap.lock`` exclusively while one capture of the session runs.
+
+    ``flock`` dies with its process (even a SIGKILL), so a stale lock file never blocks a
+    later capture; the file itself is left in place (removing it would race a waiting run).
+    """
+    lock_path = out.with_suffix(".mcap.lock")
+    with open(lock_path, "a+") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "unknown"
+            raise CaptureBusy(
+                f"{out}: session {out.stem} is being captured by another process (pid "
+                f"{holder}); wait for it to finish or choose another session="
+            ) from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _tendon_goal_ticks(total_deg: float) -> tuple[int, int]:
@@ -165,6 +221,7 @@ def run_protocol(
             if segment.kind == "rest":
                 rest_counts.extend(counts)
             writer.maybe_flush()
+            stats.recorded_s = t_s
             if k % max(1, int(rate_hz)) == 0:
                 bar.n = round(min(t_s, timeline.duration_s), 1)
                 bar.refresh()
@@ -172,10 +229,11 @@ def run_protocol(
         stats.stopped_by = f"device error: {exc}"
         writer.write_event(rig.clock.now_ns(), "error", stats.stopped_by)
         log.error("capture stopped: %s", exc)
-    except KeyboardInterrupt:
-        stats.stopped_by = "interrupted"
-        writer.write_event(rig.clock.now_ns(), "warning", "capture interrupted")
-        log.warning("capture interrupted; finishing the recording")
+    except KeyboardInterrupt as exc:
+        stats.signum = exc.signum if isinstance(exc, RecordingInterrupted) else signal.SIGINT
+        stats.stopped_by = f"interrupted by {signal.Signals(stats.signum).name}"
+        writer.write_event(rig.clock.now_ns(), "warning", f"capture {stats.stopped_by}")
+        log.warning("capture %s; finishing the recording", stats.stopped_by)
     finally:
         bar.close()
     stats.board_stats = dict(rig.board.stats)
@@ -183,64 +241,103 @@ def run_protocol(
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
-    """Capture one session as configured; return its summary."""
+    """Capture one session as configured; return its summary.
+
+    Only a capture that ran its whole protocol takes the final name ``<session>.mcap`` (and
+    replaces an existing one with ``overwrite=true``). One stopped by a signal or a device error
+    stays ``<session>.mcap.partial``, readable and finished, and :class:`CaptureIncomplete` is
+    raised carrying the summary; an existing recording is left untouched. A rig that fails to
+    start leaves no file. Two captures of one session at once are refused (:class:`CaptureBusy`).
+    """
     typed = validate_config(cfg)
     out = session_path(typed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with session_lock(out):
+        return _run_locked(cfg, typed, out)
+
+
+def _run_locked(cfg: DictConfig, typed: Config, out: Path) -> dict[str, Any]:
     if out.exists() and not typed.overwrite:
         raise FileExistsError(f"{out}: session exists; pass overwrite=true to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
     # Record beside the target and rename at the end, so an existing session survives until the
     # new one is complete; the partial file stays readable if the capture dies.
     partial = out.with_suffix(".mcap.partial")
     if partial.exists() and not typed.overwrite:
         raise FileExistsError(
             f"{partial}: an unfinished capture of this session is there (readable with "
-            "pipeline.recording.read_recording); move it away or pass overwrite=true"
+            "pipeline.recording.read_recording; rename it to .mcap to use it); move it away or "
+            "pass overwrite=true"
         )
     timeline = build_timeline(typed.protocol, typed.rig.finger, typed.rig.seed)
     rig = make_rig(typed.rig)
     wall0 = time.perf_counter()
-    with (
-        RecordingWriter(partial, session=out.stem, overwrite=True) as writer,
-        finish_on_signals(writer),
-    ):
-        rig.start()
-        try:
-            writer.write_session_meta(
-                rig.clock.now_ns(),
-                rig_name=typed.rig.name,
-                rig_kind=rig.kind,
-                protocol=typed.protocol.name,
-                config=cfg,
-                extra={"seed": typed.rig.seed, "duration_s": timeline.duration_s},
-            )
-            writer.write_calibration(rig.camera.calibration(), rig.clock.now_ns())
-            watchdog = None
-            if typed.rig.hardware is not None and hasattr(rig.board, "last_sample_age_s"):
-                watchdog = StallWatchdog(rig.board, rig.motors, typed.rig.hardware.stall_timeout_s)
-                watchdog.start()  # also covers a loop stuck in a blocking call
+    started = False
+    try:
+        with (
+            RecordingWriter(partial, session=out.stem, overwrite=True) as writer,
+            finish_on_signals(writer),
+        ):
+            rig.start()
+            started = True
             try:
-                stats = run_protocol(
-                    rig,
-                    timeline,
-                    writer,
-                    typed.rig.motor.rate_hz,
-                    progress=typed.capture.progress,
-                    watchdog=watchdog,
+                writer.write_session_meta(
+                    rig.clock.now_ns(),
+                    rig_name=typed.rig.name,
+                    rig_kind=rig.kind,
+                    protocol=typed.protocol.name,
+                    config=cfg,
+                    extra={"seed": typed.rig.seed, "duration_s": timeline.duration_s},
+                )
+                writer.write_calibration(rig.camera.calibration(), rig.clock.now_ns())
+                watchdog = None
+                if typed.rig.hardware is not None and hasattr(rig.board, "last_sample_age_s"):
+                    watchdog = StallWatchdog(
+                        rig.board, rig.motors, typed.rig.hardware.stall_timeout_s
+                    )
+                    watchdog.start()  # also covers a loop stuck in a blocking call
+                try:
+                    stats = run_protocol(
+                        rig,
+                        timeline,
+                        writer,
+                        typed.rig.motor.rate_hz,
+                        progress=typed.capture.progress,
+                        watchdog=watchdog,
+                    )
+                finally:
+                    if watchdog is not None:
+                        watchdog.stop()
+                # What the readers call a complete or a truncated recording.
+                writer.write_event(
+                    rig.clock.now_ns(),
+                    "info" if stats.stopped_by == "completed" else "warning",
+                    f"capture ended: {stats.stopped_by}",
+                    code=CAPTURE_END,
+                    data={
+                        "stopped_by": stats.stopped_by,
+                        "recorded_s": stats.recorded_s,
+                        "protocol_s": timeline.duration_s,
+                    },
                 )
             finally:
-                if watchdog is not None:
-                    watchdog.stop()
-        finally:
-            rig.stop()
-    os.replace(partial, out)
+                rig.stop()
+    except BaseException:
+        if not started:  # nothing was recorded: leave no partial to hide the cause on rerun
+            partial.unlink(missing_ok=True)
+        raise
+    complete = stats.stopped_by == "completed"
+    final = out if complete else partial
+    if complete:
+        os.replace(partial, out)
     wall_s = time.perf_counter() - wall0
     summary = {
         "session": out.stem,
-        "path": str(out),
+        "path": str(final),
+        "complete": complete,
         "rig": rig.kind,
         "protocol": typed.protocol.name,
-        "duration_s": timeline.duration_s,
+        "duration_s": round(stats.recorded_s, 3),
+        "protocol_duration_s": timeline.duration_s,
         "wall_s": round(wall_s, 2),
         "frames": stats.frames,
         "board_samples": stats.board_samples,
@@ -251,8 +348,17 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "late_ticks": stats.late_ticks,
         "max_lateness_s": round(stats.max_lateness_s, 4),
         "stopped_by": stats.stopped_by,
-        "file_mb": round(out.stat().st_size / 1e6, 2),
+        "file_mb": round(final.stat().st_size / 1e6, 2),
     }
+    if not complete:
+        kept = f"; {out.name} was not replaced" if out.exists() else ""
+        raise CaptureIncomplete(
+            f"capture of {out.stem} stopped early ({stats.stopped_by}) after "
+            f"{stats.recorded_s:.1f} s of the protocol's {timeline.duration_s:.1f} s: kept as "
+            f"{partial} (rename it to {out.name} to use it){kept}",
+            summary,
+            128 + stats.signum if stats.signum is not None else 1,
+        )
     return summary
 
 
@@ -262,8 +368,9 @@ def format_summary(summary: dict[str, Any]) -> str:
     drops = board.get("corrupt", 0) + board.get("missing", 0)
     return (
         f"session {summary['session']} -> {summary['path']} ({summary['file_mb']} MB)\n"
-        f"  {summary['protocol']} on {summary['rig']}: {summary['duration_s']:.1f} s recorded in "
-        f"{summary['wall_s']:.1f} s wall, stopped: {summary['stopped_by']}\n"
+        f"  {summary['protocol']} on {summary['rig']}: {summary['duration_s']:.1f} s of "
+        f"{summary['protocol_duration_s']:.1f} s recorded in {summary['wall_s']:.1f} s wall, "
+        f"stopped: {summary['stopped_by']}\n"
         f"  frames {summary['frames']}, board samples {summary['board_samples']} "
         f"(drops {drops}), motor states {summary['motor_states']}, "
         f"clamped commands {summary['clamped_commands']}, late ticks {summary['late_ticks']}"
@@ -273,7 +380,12 @@ def format_summary(summary: dict[str, Any]) -> str:
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.capture key=value ...``."""
-    print(format_summary(run(cfg)))
+    try:
+        print(format_summary(run(cfg)))
+    except CaptureIncomplete as exc:
+        print(format_summary(exc.summary))
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(exc.exit_code) from None
 
 
 if __name__ == "__main__":

@@ -218,6 +218,8 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
         raise FileExistsError(f"{session}: {out} exists; pass overwrite=true to replace it")
     t_start = time.perf_counter()
     rec = read_session_recording(src, session, ExtractError)
+    if rec.truncation:
+        log.warning("%s: truncated recording: %s", session, rec.truncation)
     meta = rec.frames
     n_meta = len(meta)
     if n_meta == 0:
@@ -262,6 +264,7 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
         "label_ok": int(table["label_ok"].sum()),
         "status_counts": {k: int(v) for k, v in table["status"].value_counts().items()},
         "recovered_recording": bool(rec.recovered),
+        "truncated": rec.truncation,
         "n_jobs": e.n_jobs,
         "wall_s": round(wall_s, 3),
         "frames_per_s": round(len(table) / wall_s, 1) if wall_s > 0 else None,
@@ -298,6 +301,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"({s['status_counts']}) in {s['wall_s']:.1f} s ({s['frames_per_s']} frames/s, "
         f"{s['n_jobs']} jobs) -> {s['output']}"
     )
+    if s.get("truncated"):
+        line += f"\n  TRUNCATED recording: {s['truncated']}"
     t = s.get("truth")
     if t and t["frames_compared"]:
         a = t["total_abs_err_deg"]

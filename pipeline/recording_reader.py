@@ -9,6 +9,7 @@ that fails to decompress or fails its CRC is skipped with a warning, and reading
 from __future__ import annotations
 
 import json
+import math
 import os
 import struct
 from collections.abc import Iterator
@@ -42,6 +43,10 @@ COLUMNS: dict[str, tuple[str, ...]] = {
     rec.TOPIC_TRUTH: (),
 }
 _BATCHED = (rec.TOPIC_BOARD, rec.TOPIC_TRUTH)
+#: ``/events`` code of the capture's closing event (written by :mod:`pipeline.capture`).
+CAPTURE_END = "capture_end"
+#: Motor states may end this far short of the protocol's duration in a complete recording.
+_SPAN_TOLERANCE_S = 0.5
 
 
 class FrameRecord(NamedTuple):
@@ -205,6 +210,36 @@ class Recording:
         ev = self.events
         hits = [d.get("i0_counts") for d in ev["data"][ev["code"] == "i0"]] if len(ev) else []
         return float(hits[-1]) if hits and hits[-1] is not None else None
+
+    @property
+    def truncation(self) -> str | None:
+        """Why this recording is shorter than its capture meant to make it, or None.
+
+        Truncated means: never finished (the writer was killed, or the tail is damaged); or the
+        capture's closing ``capture_end`` event says it stopped early; or, for files without
+        that event, the motor states span less than the protocol duration in the session meta.
+        """
+        if self.recovered:
+            return "unfinished file (the capture was killed or its tail is damaged)"
+        ev = self.events
+        if len(ev):
+            ends = [d for d in ev["data"][ev["code"] == CAPTURE_END] if isinstance(d, dict)]
+            if ends:
+                end = ends[-1]
+                if end.get("stopped_by", "completed") == "completed":
+                    return None
+                return (
+                    f"capture stopped early ({end.get('stopped_by')}): "
+                    f"{float(end.get('recorded_s', math.nan)):.1f} s of the protocol's "
+                    f"{float(end.get('protocol_s', math.nan)):.1f} s"
+                )
+        protocol_s = (self.session.get("extra") or {}).get("duration_s")
+        t = self.motor_state["host_time_ns"].to_numpy()
+        if protocol_s is not None and t.size:
+            span_s = float(t.max() - t.min()) / 1e9
+            if span_s < float(protocol_s) - _SPAN_TOLERANCE_S:
+                return f"covers {span_s:.1f} s of the protocol's {float(protocol_s):.1f} s"
+        return None
 
     def iter_frames(self) -> Iterator[FrameRecord]:
         """Yield frames in recorded order, reading the file again (one frame in memory at once)."""

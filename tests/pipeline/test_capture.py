@@ -110,16 +110,73 @@ def test_device_error_ends_capture_with_data_so_far(tmp_path: Path, monkeypatch)
         return rig
 
     monkeypatch.setattr(capture, "make_rig", failing_rig)
-    summary = capture.run(_cfg(tmp_path))
+    (tmp_path / "t.mcap").write_bytes(b"precious")
+    with pytest.raises(capture.CaptureIncomplete, match="stopped early") as info:
+        capture.run(_cfg(tmp_path, "overwrite=true"))
+    summary = info.value.summary
+    assert info.value.exit_code == 1 and not summary["complete"]
     assert summary["stopped_by"].startswith("device error: motor 1")
+    # The failed capture keeps its own name; the existing session is not replaced.
+    assert summary["path"] == str(tmp_path / "t.mcap.partial")
+    assert (tmp_path / "t.mcap").read_bytes() == b"precious"
     rec = read_recording(summary["path"])
     assert not rec.recovered  # finished cleanly
     assert rec.motor_state.shape[0] == 200
     assert (rec.events["level"] == "error").any()
+    # The summary says what was recorded (200 ticks at 50 Hz), not the protocol's duration.
+    assert summary["duration_s"] == pytest.approx(199 / 50.0)
+    assert summary["protocol_duration_s"] > summary["duration_s"] + 1.0
+    assert rec.truncation is not None and "stopped early (device error" in rec.truncation
 
 
-def _start_capture(tmp_path: Path) -> subprocess.Popen[str]:
+def test_rig_that_fails_to_start_leaves_no_partial(tmp_path: Path, monkeypatch) -> None:
+    real_make_rig = capture.make_rig
+
+    def dead_rig(rig_cfg):
+        rig = real_make_rig(rig_cfg)
+
+        def start() -> None:
+            raise DeviceError("Azure Kinect: no device connected")
+
+        rig.start = start
+        return rig
+
+    monkeypatch.setattr(capture, "make_rig", dead_rig)
+    with pytest.raises(DeviceError, match="no device connected"):
+        capture.run(_cfg(tmp_path))
+    # Nothing was recorded, so no .partial is left to blame on the next run.
+    assert not (tmp_path / "t.mcap.partial").exists() and not (tmp_path / "t.mcap").exists()
+
+
+def test_a_second_capture_of_the_session_is_refused_while_one_runs(tmp_path: Path) -> None:
+    # The lock is held by another process (flock locks are per open file, so a child).
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import fcntl, sys, time; f = open(sys.argv[1], 'a+'); "
+            "fcntl.flock(f, fcntl.LOCK_EX); f.write('4242'); f.flush(); print('held', flush=True); "
+            "time.sleep(60)",
+            str(tmp_path / "t.mcap.lock"),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        with pytest.raises(capture.CaptureBusy, match="pid 4242"):
+            capture.run(_cfg(tmp_path, "overwrite=true"))
+        assert not (tmp_path / "t.mcap.partial").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    # The lock dies with its holder: the next capture runs.
+    assert capture.run(_cfg(tmp_path))["complete"]
+
+
+def _start_capture(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
     args = [f"paths.raw={tmp_path}", "session=k", "hydra.run.dir=" + str(tmp_path / "hydra")]
+    args += list(extra)
     return subprocess.Popen(
         [sys.executable, "-m", "pipeline.capture", *args],
         cwd=ROOT,
@@ -162,18 +219,31 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_sigterm_finishes_the_file(tmp_path: Path) -> None:
-    proc = _start_capture(tmp_path)
-    _wait_for_progress(proc, tmp_path / "k.mcap.partial", 0.5)
-    proc.send_signal(signal.SIGTERM)
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_keeps_the_partial_and_the_old_recording(tmp_path: Path, signum: int) -> None:
+    old = tmp_path / "k.mcap"
+    old.write_bytes(b"the good recording")
+    proc = _start_capture(tmp_path, "overwrite=true")
+    partial = tmp_path / "k.mcap.partial"
+    _wait_for_progress(proc, partial, 0.5)
+    proc.send_signal(signum)
     out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err[-2000:]
-    assert "stopped: interrupted" in out
-    path = tmp_path / "k.mcap"
-    with path.open("rb") as f:
-        assert make_reader(f).get_summary() is not None
-    rec = read_recording(path)
+    name = signal.Signals(signum).name
+    assert proc.returncode == 128 + signum, err[-2000:]
+    assert f"stopped: interrupted by {name}" in out
+    assert f"error: capture of k stopped early (interrupted by {name})" in err
+    assert "k.mcap was not replaced" in err and "Traceback" not in err
+    assert old.read_bytes() == b"the good recording"
+    with partial.open("rb") as f:
+        assert make_reader(f).get_summary() is not None  # finished, recoverable
+    rec = read_recording(partial)
     assert not rec.recovered and rec.frames.shape[0] > 0
+    assert rec.truncation is not None and f"interrupted by {name}" in rec.truncation
+    # The summary line gives the recorded duration, short of the protocol's.
+    recorded, planned = (float(v) for v in re.findall(r"([\d.]+) s of ([\d.]+) s", out)[0])
+    state_t = rec.motor_state["host_time_ns"].to_numpy()
+    assert recorded == pytest.approx((state_t[-1] - state_t[0]) / 1e9, abs=0.05)
+    assert recorded < planned
 
 
 class _AgeAfter:

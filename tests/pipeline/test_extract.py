@@ -91,6 +91,9 @@ def test_truncated_recording_is_extracted_up_to_its_end(session, tmp_path: Path)
     assert any("other.mcap.partial" in note for note in out["skipped"])
     s = out["sessions"]["cut"]
     assert s["recovered_recording"] and 10 < s["frames"] < session["capture"]["frames"] / 2
+    assert s["truncated"].startswith("unfinished file")  # called what it is
+    assert "TRUNCATED recording: unfinished file" in extract.format_summary(s)
+    assert session["extract"]["truncated"] is None  # the whole capture is not
     table = pd.read_parquet(tmp_path / "interim" / "cut" / "markers.parquet")
     assert len(table) == s["frames"] and table["label_ok"].mean() > 0.9
 
