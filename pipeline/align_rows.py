@@ -215,6 +215,40 @@ def _phase_at(phases: pd.DataFrame, exposure_ns: np.ndarray) -> np.ndarray:
 _LABELS = ("theta_dip_deg", "theta_pip_deg", "theta_mcp_deg", "theta_total_deg", "label_ok")
 
 
+def check_labels(
+    markers: pd.DataFrame, session: str, hard_stops_deg: Any, margin_deg: float
+) -> None:
+    """Refuse camera labels no extract run writes: a non-bool ``label_ok``, or on a
+    ``label_ok`` row an angle that is not finite or lies beyond the hard stops +- ``margin_deg``
+    (the extract stage's own plausibility rule; the total against the joints' summed range)."""
+    if not pd.api.types.is_bool_dtype(markers["label_ok"]):
+        raise AlignError(
+            f"{session}: markers.parquet column 'label_ok': dtype {markers['label_ok'].dtype}, "
+            "expected bool"
+        )
+    ok = markers["label_ok"].to_numpy(bool)
+    stops = {j: getattr(hard_stops_deg, j) for j in ("dip", "pip", "mcp")}
+    stops["total"] = [sum(v[0] for v in stops.values()), sum(v[1] for v in stops.values())]
+    for joint, (lo, hi) in stops.items():
+        col = f"theta_{joint}_deg"
+        try:
+            angle = markers[col].to_numpy(np.float64)
+        except (TypeError, ValueError) as exc:
+            raise AlignError(
+                f"{session}: markers.parquet column {col!r}: dtype {markers[col].dtype}, "
+                "expected float"
+            ) from exc
+        margin = margin_deg * (3 if joint == "total" else 1)
+        bad = ok & ~((angle >= lo - margin) & (angle <= hi + margin))  # NaN fails this too
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise AlignError(
+                f"{session}: markers.parquet row {i} (frame {markers['frame'].iloc[i]}): "
+                f"{col}={angle[i]} on a label_ok row is not finite or beyond "
+                f"[{lo - margin}, {hi + margin}] deg ({int(bad.sum())} such rows)"
+            )
+
+
 def _labels_at(frames: pd.DataFrame, markers: pd.DataFrame, session: str) -> pd.DataFrame:
     """``markers.parquet`` rows in frame-metadata order, matched on frame index and host time."""
     key = ["frame", "host_time_ns"]
@@ -285,6 +319,8 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
         flexor_stretch = rig.finger.tendon_compliance_mm_per_n * features.flexor_tension_change_n(
             v["flexor_load"], rest_loads[0], v["tendon_force_n"], rest_cell_n, rig.motor
         )
+    if not markers.empty and all(c in markers.columns for c in _LABELS):
+        check_labels(markers, session, rig.finger.hard_stops_deg, cfg.markers.angle_margin_deg)
     labels = _labels_at(frames, markers, session)
     s.reasons[labels["label_ok"].isna().to_numpy() & (s.reasons == "")] = "no_image"
     rows = pd.DataFrame(
@@ -333,6 +369,7 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
         "rest_loads": list(rest_loads),
         "rest_window_s": [(w - t0_ns) * 1e-9 for w in window],
         "recovered_recording": bool(rec.recovered),
+        "truncated": rec.truncation,
         "frames_in_recording": n,
         "stage": "stage" in clocks,
         "rig_config_from": rig_source,

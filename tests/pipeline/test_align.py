@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -173,6 +174,8 @@ def test_truncated_recording_is_aligned_up_to_its_end(session, tmp_path: Path) -
     report = align.run(cfg)["sessions"]["cut"]
     rec = read_recording(tmp_path / "raw" / "cut.mcap")
     assert report["recovered_recording"] and rec.recovered
+    assert report["truncated"].startswith("unfinished file") and not session["align"]["truncated"]
+    assert "TRUNCATED recording" in align.format_summary(report)
     assert 0 < report["rows"] < session["capture"]["frames"]
     assert report["truth_timing_error"]["frame_exposure"]["max_ms"] < 1.0
     out = read_processed(tmp_path / "processed" / "cut.parquet")
@@ -316,3 +319,34 @@ def test_tendon_load_cell_as_the_tension_input(session, rec, rows) -> None:
     assert abs(float(np.median(rest["flexor_stretch_mm"]))) < 0.05
     # The extensor keeps present load (no cell on it).
     np.testing.assert_allclose(cell["extensor_stretch_mm"], rows["extensor_stretch_mm"])
+
+
+@pytest.mark.parametrize(
+    ("column", "value", "message"),
+    [
+        ("theta_pip_deg", np.nan, "theta_pip_deg=nan on a label_ok row"),
+        ("theta_total_deg", np.inf, "theta_total_deg=inf on a label_ok row"),
+        ("theta_dip_deg", 1000.0, "theta_dip_deg=1000.0 on a label_ok row"),
+        ("label_ok", "as text", "column 'label_ok': dtype str, expected bool"),
+    ],
+)
+def test_impossible_camera_labels_are_refused(
+    session, tmp_path: Path, column: str, value: object, message: str
+) -> None:
+    root = Path(session["root"])
+    (tmp_path / "raw").mkdir()
+    (tmp_path / "raw" / "bad.mcap").write_bytes((root / "raw" / f"{SESSION}.mcap").read_bytes())
+    markers = pd.read_parquet(root / "interim" / SESSION / "markers.parquet")
+    row = int(np.flatnonzero(markers["label_ok"].to_numpy())[5])
+    if value == "as text":  # "False" is a non-empty string: every row would pass as label_ok
+        markers["label_ok"] = markers["label_ok"].map(str)
+    else:
+        markers.loc[row, column] = value
+    (tmp_path / "interim" / "bad").mkdir(parents=True)
+    markers.to_parquet(tmp_path / "interim" / "bad" / "markers.parquet")
+    cfg = compose(overrides(tmp_path, "session=bad", "align.plot=false"))
+    with pytest.raises(AlignError, match=re.escape(message)) as info:
+        align.run(cfg)
+    if value != "as text":
+        assert f"row {row} (frame " in str(info.value)
+    assert not (tmp_path / "processed" / "bad.parquet").exists()  # nothing written
