@@ -13,9 +13,10 @@ An artifact is one folder ``models/<target>/<version>/`` (versions ``v1``, ``v2`
 
 :func:`load_artifact` refuses, with an :class:`ArtifactError` naming the file and the problem, an
 artifact with a changed byte in any file, a missing or an extra file, an unknown schema version,
-or input names that do not match the weights or what the caller expects. The manifest protects
-itself: it must be byte-identical to its canonical JSON form and carry the digest of its own
-content, so even a one-byte edit of ``manifest.json`` is refused.
+a folder that disagrees with the target or version in ``model.json``, another target than the
+caller needs, or input names that do not match the weights or what the caller expects. The
+manifest protects itself: it must be byte-identical to its canonical JSON form and carry the
+digest of its own content, so even a one-byte edit of ``manifest.json`` is refused.
 
 ``<target>/latest`` resolves to the highest-numbered complete version folder present;
 temporary folders (``.tmp-*``, left by an export that died before its rename) are ignored.
@@ -239,8 +240,30 @@ def _check_inputs(folder: Path, meta: dict[str, Any], params: dict[str, Any]) ->
         raise ArtifactError(f"{path}: training ranges must be finite with min < max")
 
 
+def _check_location(folder: Path, meta: dict[str, Any]) -> None:
+    """The folder must say what ``model.json`` says: ``<target>/<version>`` (or export's
+    staging folder ``<target>/.tmp-<version>-*``), so a copied or renamed version is refused."""
+    path = folder / MODEL_JSON
+    folder = Path(os.path.abspath(folder))  # "models/x/.." names no target; links stay links
+    target, version = meta["target"], meta["version"]
+    if not isinstance(target, str) or not isinstance(version, str):
+        raise ArtifactError(f"{path}: 'target' and 'version' must be strings")
+    if folder.parent.name != target:
+        raise ArtifactError(
+            f"{path}: target {target!r} but the artifact sits in a folder of target "
+            f"{folder.parent.name!r} ({folder}); copy versions only under their own target"
+        )
+    if folder.name != version and not folder.name.startswith(f".tmp-{version}-"):
+        raise ArtifactError(
+            f"{path}: version {version!r} but its folder is named {folder.name!r}; a version "
+            "folder is never renamed"
+        )
+
+
 def load_artifact(
-    path: str | os.PathLike[str], expect_inputs: list[str] | tuple[str, ...] | None = None
+    path: str | os.PathLike[str],
+    expect_inputs: list[str] | tuple[str, ...] | None = None,
+    expect_target: str | None = None,
 ) -> Artifact:
     """Resolve, verify and load a model artifact (numpy and the standard library only).
 
@@ -251,6 +274,9 @@ def load_artifact(
         :func:`resolve_artifact_path`).
     expect_inputs
         If given, the input names (in order) the caller will supply; any difference is refused.
+    expect_target
+        If given, the target the caller needs (e.g. a controller's ``theta_total_deg``); a
+        model of another target is refused.
 
     Returns
     -------
@@ -267,6 +293,12 @@ def load_artifact(
         if name not in manifest["files"]:
             raise ArtifactError(f"{folder / name}: missing (every model artifact has one)")
     meta = _read_model_json(folder)
+    _check_location(folder, meta)
+    if expect_target is not None and meta["target"] != expect_target:
+        raise ArtifactError(
+            f"{folder / MODEL_JSON}: a model of {meta['target']!r}, but {expect_target!r} is "
+            "needed here"
+        )
     try:
         params = load_params(folder / WEIGHTS)
     except ValueError as exc:

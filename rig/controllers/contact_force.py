@@ -39,6 +39,9 @@ DEFAULTS = {
     "rest_s": 1.0,
 }
 
+#: The target this controller's estimator must estimate; a model of another is refused.
+TARGET = "force_n"
+
 
 def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
     """Hold each target in turn; return traces and, per target, the held figures.
@@ -53,7 +56,9 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
         raise ValueError(f"controller params.mode: 'attenuation' or 'force', got {mode!r}")
     p.setdefault("kp", 20.0 if mode == "attenuation" else 0.8)
     rig_cfg = dataclasses.replace(rig_cfg, seed=int(seed))
-    estimators = {"force": LiveEstimator.load(p["model"])} if mode == "force" else {}
+    estimators = (
+        {"force": LiveEstimator.load(p["model"], expect_target=TARGET)} if mode == "force" else {}
+    )
     loop = EstimatorLoop(rig_cfg, estimators, rate_hz=float(p["rate_hz"]))
     depth_limits = CommandLimits(*rig_cfg.stage.travel_mm)
     targets, hold_s = [float(v) for v in p["targets"]], float(p["hold_s"])

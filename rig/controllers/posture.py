@@ -23,6 +23,9 @@ from rig.controllers.rig_loop import EstimatorLoop
 from rig.controllers.safety import CommandLimits, ControlRun
 from rig.estimator import LiveEstimator
 
+#: The target this controller's estimator must estimate; a model of another is refused.
+TARGET = "theta_total_deg"
+
 
 def staircase_deg(t_s: np.ndarray, setpoints_deg: list[float], hold_s: float) -> np.ndarray:
     """Desired total angle at ``t_s``: each setpoint held ``hold_s`` in turn, the last held on.
@@ -46,7 +49,7 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
     p = {"kp": 0.0, "ki": 1.0, "rate_hz": 50.0, "settle_s": 2.0, "rest_s": 1.0, **params}
     bias_deg = float(p.get("feedforward_bias_deg", 0.0))
     rig_cfg = dataclasses.replace(rig_cfg, seed=int(seed))
-    est = LiveEstimator.load(p["model"])
+    est = LiveEstimator.load(p["model"], expect_target=TARGET)
     loop = EstimatorLoop(rig_cfg, {"total": est}, rate_hz=float(p["rate_hz"]))
     lo, hi = rig_cfg.finger.total_angle_deg
     total_limits = CommandLimits(lo, hi)

@@ -148,6 +148,7 @@ def test_scaling_that_disagrees_with_the_weights_is_refused(artifact: Path) -> N
 def test_latest_and_explicit_versions_resolve(artifact: Path) -> None:
     target = artifact.parent
     shutil.copytree(artifact, target / "v3")
+    _edit_model_json(target / "v3", lambda m: m.update(version="v3"))
     (target / ".tmp-v4-abc").mkdir()  # an export that died before its rename
     (target / "v10x").mkdir()
     assert [n for n, _ in list_versions(target)] == [1, 3]
@@ -163,3 +164,28 @@ def test_latest_and_explicit_versions_resolve(artifact: Path) -> None:
         resolve_artifact_path(artifact.parent.parent / "empty_target" / "latest")
     with pytest.raises(ArtifactError, match="no such model folder"):
         resolve_artifact_path(target / "nothing-here")
+
+
+def test_a_version_copied_under_another_target_is_refused(artifact: Path, tmp_path: Path) -> None:
+    other = tmp_path / "models" / "theta_dip_deg" / "v1"
+    shutil.copytree(artifact, other)
+    with pytest.raises(
+        ArtifactError, match=r"target 'theta_total_deg' but .* target 'theta_dip_deg'"
+    ):
+        load_artifact(other.parent / "latest")
+
+
+def test_a_renamed_version_folder_is_refused(artifact: Path) -> None:
+    renamed = artifact.parent / "v7"
+    shutil.copytree(artifact, renamed)
+    with pytest.raises(ArtifactError, match=r"version 'v1' but its folder is named 'v7'"):
+        load_artifact(artifact.parent / "latest")
+    load_artifact(artifact)  # the original still loads
+
+
+def test_the_caller_may_name_the_target_it_needs(artifact: Path) -> None:
+    assert load_artifact(artifact, expect_target="theta_total_deg").target == "theta_total_deg"
+    with pytest.raises(
+        ArtifactError, match=r"a model of 'theta_total_deg', but 'force_n' is needed"
+    ):
+        load_artifact(artifact, expect_target="force_n")

@@ -157,3 +157,14 @@ def test_watchdog_stops_the_loop_when_the_photodiode_goes_silent(models, rig_cfg
         assert t_silent < t_trip <= t_silent + loop.stale_after_s + 2.5 / loop.rate_hz
     finally:
         loop.stop()
+
+
+def test_each_controller_refuses_a_model_of_another_target(models, rig_cfg):
+    from rig.artifact import ArtifactError
+
+    wrong = _params("posture", model=str(models["force_n"]))
+    with pytest.raises(ArtifactError, match=r"a model of 'force_n', but 'theta_total_deg'"):
+        posture.run_closed_loop(wrong, rig_cfg, CONTROL_SEED)
+    wrong = _params("force", model=str(models["theta_total_deg"]))
+    with pytest.raises(ArtifactError, match=r"a model of 'theta_total_deg', but 'force_n'"):
+        contact_force.run_closed_loop(wrong, rig_cfg, CONTROL_SEED)
