@@ -179,16 +179,20 @@ class LiveEstimator:
         cls,
         path: str | os.PathLike[str],
         expect_inputs: list[str] | tuple[str, ...] | None = None,
+        *,
+        expect_target: str | None = None,
         **rules: float,
     ) -> LiveEstimator:
         """Verify and load ``models/<target>/<version>`` (or ``.../latest``).
+
+        ``expect_target`` is the target the caller needs; a model of another is refused.
 
         Raises
         ------
         rig.artifact.ArtifactError
             If the artifact fails verification (this is a start-up check, not the loop).
         """
-        return cls(load_artifact(path, expect_inputs), **rules)
+        return cls(load_artifact(path, expect_inputs, expect_target), **rules)
 
     # ---------------------------------------------------------------------- estimate
     def estimate(
@@ -355,15 +359,18 @@ class LiveEstimator:
             feats = self.front_end.features(now_s)
         except Exception as exc:  # a front end that is not zeroed, or no samples yet
             return Estimate(math.nan, math.inf, False, str(exc))
-        age = feats.pop("age_s")
-        feats.update(extra)
-        return self.estimate(
-            feats.pop("flexor_mm"),
-            feats.pop("extensor_mm"),
-            feats.pop("intensity_ratio"),
-            age_s=age,
-            **feats,
-        )
+        try:
+            age = feats.pop("age_s")
+            feats.update(extra)
+            return self.estimate(
+                feats.pop("flexor_mm"),
+                feats.pop("extensor_mm"),
+                feats.pop("intensity_ratio"),
+                age_s=age,
+                **feats,
+            )
+        except Exception as exc:  # e.g. ``extra`` naming a front-end input twice
+            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
 
     def __repr__(self) -> str:
         return (
@@ -412,8 +419,9 @@ def _adjusted(net: Any, prior: KinematicPrior | None, shift_std: float, weight: 
     def estimate(
         flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
     ) -> Estimate:
-        e = net(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
+        e = None
         try:
+            e = net(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
             if prior is None:
                 base = 0.0
             else:
@@ -421,10 +429,17 @@ def _adjusted(net: Any, prior: KinematicPrior | None, shift_std: float, weight: 
             # An infinite std (an invalid input) stays infinite whatever the weight.
             net_std = e.std if weight == 1.0 else np.where(np.isinf(e.std), np.inf, weight * e.std)
             std = np.sqrt(np.square(net_std) + shift_var)
-        except Exception as exc:  # the loop must go on
-            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
-        if isinstance(e.value, float):
-            return Estimate(float(base) + weight * e.value, float(std), e.valid, e.reason)
-        return Estimate(base + weight * e.value, std, e.valid, e.reason)
+            # Inputs of mismatched shapes, or ones the network refused, can leave ``base`` and
+            # the network's answer of different shapes: converting them is part of the risk.
+            if isinstance(e.value, float):
+                return Estimate(float(base) + weight * e.value, float(std), e.valid, e.reason)
+            value = np.asarray(base + weight * e.value, dtype=np.float64)
+            std = np.broadcast_to(std, value.shape).astype(np.float64)
+            return Estimate(value, std, e.valid, e.reason)
+        except Exception as exc:  # the loop must go on; keep the network's own reason if any
+            reason = getattr(e, "reason", None)
+            if not (isinstance(reason, str) and reason):
+                reason = f"estimator error: {exc}"
+            return Estimate(math.nan, math.inf, False, reason)
 
     return estimate

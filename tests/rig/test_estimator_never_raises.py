@@ -1,0 +1,132 @@
+"""``LiveEstimator.estimate`` and ``step`` never raise, whatever they are given (hypothesis).
+
+Every estimator kind the rig loads is covered: the seed's three inputs (fast path), one with an
+extra input, and the default angle models' kinematic prior (plain and with the tendon stretch)
+with a session-shift std, whose wrapper once converted mismatched arrays outside its guard.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+from omegaconf import OmegaConf
+
+from pipeline import export
+from pipeline.config import compose
+from rig.estimator import Estimate, LiveEstimator
+from rig.features import make_prior
+from tests.pipeline.run_fixture import SEED_FEATURES, make_run
+
+
+@pytest.fixture(scope="module")
+def estimators(tmp_path_factory: pytest.TempPathFactory) -> dict[str, LiveEstimator]:
+    base = tmp_path_factory.mktemp("never-raises")
+    out = {}
+    for name, features in (("seed", SEED_FEATURES), ("direction", (*SEED_FEATURES, "direction"))):
+        fx = make_run(base / name, epochs=10, features=features)
+        out[name] = LiveEstimator.load(export.run(compose(fx.overrides()))["models"][0]["path"])
+    finger = OmegaConf.to_container(compose([]).rig.finger, resolve=True)
+    art = out["seed"].artifact
+    for kind in ("kinematics", "kinematics_stretch"):
+        assert make_prior(kind, art.target) is not None  # the prior applies to this target
+        meta = {**art.meta, "prior": {"kind": kind, "finger": finger}, "session_shift_std": 0.7}
+        out[kind] = LiveEstimator(dataclasses.replace(art, meta=meta))
+    return out
+
+
+_SCALARS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(min_value=-5.0, max_value=5.0),  # inside the training range, often
+    st.integers(min_value=-(2**70), max_value=2**70),
+    st.booleans(),
+    st.none(),
+    st.text(max_size=3),
+    st.just(np.float32(0.5)),
+    st.just(np.int8(-3)),
+    st.just(complex(1.0, 1.0)),
+)
+_ARRAYS = hnp.arrays(
+    dtype=st.sampled_from([np.float64, np.float32, np.int64, np.int8, np.bool_, np.complex128]),
+    shape=hnp.array_shapes(min_dims=0, max_dims=2, min_side=0, max_side=4),
+    elements=None,
+)
+_VALUES = st.one_of(
+    _SCALARS,
+    _ARRAYS,
+    st.lists(st.floats(min_value=-5.0, max_value=5.0), max_size=4),
+    st.just(np.array(["a", "b"], dtype=object)),
+    st.just([[1.0], 2.0]),  # ragged
+)
+_EXTRA = st.dictionaries(
+    st.sampled_from(["direction", "photodiode_v", "flexor_stretch_mm", "extensor_stretch_mm"]),
+    _VALUES,
+    max_size=4,
+)
+
+
+def _check(res: object) -> None:
+    assert isinstance(res, Estimate)
+    valid = np.asarray(res.valid, dtype=bool)
+    if valid.any():  # what is called valid has a number and a std
+        assert np.all(np.isfinite(np.asarray(res.value, dtype=np.float64)[valid]))
+        assert np.all(np.isfinite(np.asarray(res.std, dtype=np.float64)[valid]))
+
+
+@pytest.mark.parametrize("kind", ["seed", "direction", "kinematics", "kinematics_stretch"])
+@settings(
+    max_examples=150,
+    derandomize=True,  # the same examples every run
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(a=_VALUES, b=_VALUES, c=_VALUES, age=st.one_of(st.none(), _VALUES), extra=_EXTRA)
+def test_estimate_never_raises(estimators, kind, a, b, c, age, extra) -> None:
+    _check(estimators[kind].estimate(a, b, c, age_s=age, **extra))
+
+
+@pytest.mark.parametrize(
+    ("kind", "key", "n"),
+    [("seed", "age_s", 2), ("kinematics", "age_s", 2), ("direction", "direction", 5)],
+)
+def test_mismatched_array_shapes_are_an_invalid_estimate(estimators, kind, key, n) -> None:
+    est = estimators[kind]
+    ones = np.ones(3)
+    extra = {"direction": np.ones(3)} if kind == "direction" else {}
+    res = est.estimate(ones, ones, ones * 0.9, **{**extra, key: np.zeros(n)})
+    assert not np.any(res.valid) and res.reason, res
+    # The same call with matching shapes is fine (a real estimate, not a blanket refusal).
+    res = est.estimate(ones, ones, ones * 0.9, **{**extra, key: np.zeros(3)})
+    assert np.shape(res.value) == (3,) and not math.isnan(float(np.ravel(res.value)[0]))
+
+
+@pytest.mark.parametrize("kind", ["seed", "kinematics_stretch"])
+@settings(
+    max_examples=60,
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(now=st.one_of(st.none(), _VALUES), extra=_EXTRA)
+def test_step_never_raises(estimators, kind, now, extra) -> None:
+    est = estimators[kind]
+    fe = est.front_end
+    if not fe.zeroed:  # zeroed once, then fed one sample of each stream
+        assert not est.step(now, **extra).valid  # no samples yet: invalid, not an exception
+        fe.rezero(0.0, 0.0, i0_counts=500.0, rest_loads=(10.0, 10.0))
+        fe.update_motors(120.0, 40.0, 0.0, 30.0, 12.0)
+        fe.update_photodiode(450.0, 0.0)
+    _check(est.step(now, **extra))
+
+
+def test_the_fixture_covers_the_prior_wrapper(estimators) -> None:
+    # The prior kinds really go through the wrapper (an instance attribute), the seed kind not.
+    assert "estimate" in vars(estimators["kinematics"])
+    assert estimators["kinematics"].prior is not None and estimators["seed"].prior is None
+    assert Path(estimators["seed"].artifact.path).name == "v1"
