@@ -51,6 +51,10 @@ TRUTH_COLUMNS: dict[str, str] = {
 TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg", "force_n")
 
 
+#: ``DataFrame.attrs`` key of :func:`read_sessions`: column -> files that lack it.
+MISSING_COLUMNS = "missing_columns"
+
+
 class DatasetError(ValueError):
     """A processed dataset is missing, or lacks a column; the message names file and column."""
 
@@ -129,10 +133,53 @@ def read_sessions(
             raise DatasetError(f"{processed_dir}: no processed sessions (run `make align` first)")
     else:
         paths = [processed_path(processed_dir, s) for s in sessions]
-    frames = [read_processed(p) for p in paths]
+    frames = [check_session_rows(read_processed(p), p) for p in paths]
+    seen: dict[int, Path] = {}
+    for path, df in zip(paths, frames, strict=True):
+        # The rows without their session name: a copy renamed to another session has the same.
+        key = int(pd.util.hash_pandas_object(df.drop(columns="session"), index=False).sum())
+        if key in seen:
+            raise DatasetError(
+                f"{path}: the same rows as {seen[key]} (a copy of one session under another "
+                "name would count its frames twice)"
+            )
+        seen[key] = path
     out = pd.concat(frames, ignore_index=True)
     out["session"] = out["session"].astype(str)
+    # A column some files lack is NaN in their rows after the concat: record which files, so a
+    # model that needs it is told the column is missing there, not that a value is NaN.
+    missing = {
+        c: [str(p) for p, df in zip(paths, frames, strict=True) if c not in df.columns]
+        for c in out.columns
+        if c not in TRUTH_COLUMNS
+    }
+    out.attrs[MISSING_COLUMNS] = {c: files for c, files in missing.items() if files}
     return out
+
+
+def check_session_rows(df: pd.DataFrame, path: str | os.PathLike[str]) -> pd.DataFrame:
+    """Refuse a session file whose rows cannot be one session: no rows, a ``session`` value
+    other than the file's name (a leave-one-session-out fold would lose it), or a frame twice
+    (the same frame would land in both parts of a random split). Names the file and row."""
+    path = Path(path)
+    if df.empty:
+        raise DatasetError(f"{path}: 0 rows (an empty session; remove it or align it again)")
+    names = df["session"].astype(str).to_numpy()
+    other = np.flatnonzero(names != path.stem)
+    if other.size:
+        i = int(other[0])
+        raise DatasetError(
+            f"{path}: row {i}: session {names[i]!r} disagrees with the file name "
+            f"{path.stem!r} ({other.size} such rows)"
+        )
+    dup = np.flatnonzero(df["frame"].duplicated().to_numpy())
+    if dup.size:
+        i = int(dup[0])
+        raise DatasetError(
+            f"{path}: row {i}: frame {int(df['frame'].iloc[i])} appears more than once "
+            f"({dup.size} duplicated rows)"
+        )
+    return df
 
 
 def finite_rows(df: pd.DataFrame, columns: Iterable[str]) -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.config import SplitConfig
+from pipeline.dataset import MISSING_COLUMNS
 from pipeline.runs import DEPLOY_FOLD
 
 #: Targets that are camera-labelled joint angles (the rest, force, comes from the load cells).
@@ -73,9 +74,15 @@ def make_folds(df: pd.DataFrame, split: SplitConfig) -> list[Fold]:
 
 def check_columns(df: pd.DataFrame, columns: list[str], source: str) -> None:
     """Every column a model needs must exist (named with the files it was looked for in)."""
+    lacking = df.attrs.get(MISSING_COLUMNS, {})
     for c in columns:
         if c not in df.columns:
             raise TrainingDataError(f"{source}: column {c!r} is missing (needed by the model)")
+        if c in lacking:
+            raise TrainingDataError(
+                f"{', '.join(lacking[c])}: column {c!r} is missing (needed by the model; other "
+                "files have it)"
+            )
 
 
 def _where(df: pd.DataFrame, i: int) -> str:

@@ -22,7 +22,7 @@ def _frame(session: str, n: int = 5, truth: bool = True) -> pd.DataFrame:
         if kind == "f":
             data[name] = np.linspace(0.0, 1.0, n)
         elif kind == "i":
-            data[name] = np.ones(n, dtype=np.int64)
+            data[name] = np.arange(n, dtype=np.int64)
         elif kind == "b":
             data[name] = np.ones(n, dtype=bool)
         else:

@@ -14,6 +14,7 @@ import pytest
 
 from pipeline import train
 from pipeline.config import compose
+from pipeline.dataset import DatasetError
 from pipeline.folds import TrainingDataError
 from pipeline.runs import fold_dir, load_model, read_run
 from rig.mlp import mlp_predict_numpy
@@ -134,6 +135,62 @@ def test_bad_input_is_named_and_nothing_is_written(
     with pytest.raises(TrainingDataError, match=match):
         train.run(_cfg(data, out, "run=bad", *overrides))
     assert not out.exists() or not any(out.iterdir())
+
+
+def _duplicate_rows(df: pd.DataFrame) -> pd.DataFrame:
+    return pd.concat([df, df.iloc[[40, 41]]], ignore_index=True)
+
+
+def _other_session(df: pd.DataFrame) -> pd.DataFrame:
+    df.loc[7:, "session"] = "twin-s1"
+    return df
+
+
+def _label_ok_as_text(df: pd.DataFrame) -> pd.DataFrame:
+    df["label_ok"] = df["label_ok"].map(str)
+    return df
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (_duplicate_rows, r"twin-s2\.parquet: row \d+: frame \d+ appears more than once \(2 "),
+        (_other_session, r"twin-s2\.parquet: row 7: session 'twin-s1' disagrees with the file"),
+        (lambda df: df.iloc[:0], r"twin-s2\.parquet: 0 rows"),
+        (_label_ok_as_text, r"twin-s2\.parquet: column 'label_ok' has dtype"),
+        (
+            lambda df: df.drop(columns=["flexor_load"]),
+            r"twin-s2\.parquet: column 'flexor_load' is missing \(needed by the model; other",
+        ),
+    ],
+    ids=["duplicate-frames", "session-value", "empty", "dtype", "column-in-one-file"],
+)
+def test_session_files_that_cannot_be_one_session_are_refused(
+    twin_processed, tmp_path, edit, match
+):
+    dst = tmp_path / "data"
+    dst.mkdir()
+    for p in twin_processed.glob("*.parquet"):
+        shutil.copy(p, dst / p.name)
+    path = dst / "twin-s2.parquet"
+    edit(pd.read_parquet(path)).to_parquet(path, index=False)
+    out = tmp_path / "outputs"
+    feats = "model.features=[flexor_mm,extensor_mm,intensity_ratio,flexor_load]"
+    with pytest.raises((DatasetError, TrainingDataError), match=match):
+        train.run(_cfg(dst, out, "run=bad", feats))
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_a_session_copied_under_another_name_is_refused(twin_processed, tmp_path):
+    dst = tmp_path / "data"
+    shutil.copytree(twin_processed, dst)
+    df = pd.read_parquet(dst / "twin-s2.parquet")
+    df["session"] = "twin-s9"  # renamed consistently: only its rows give it away
+    df.to_parquet(dst / "twin-s9.parquet", index=False)
+    with pytest.raises(
+        DatasetError, match=r"twin-s9\.parquet: the same rows as .*twin-s2\.parquet"
+    ):
+        train.run(_cfg(dst, tmp_path / "outputs", "run=bad"))
 
 
 def test_constant_input_error_names_the_sessions(twin_processed, tmp_path):
