@@ -11,7 +11,8 @@ Versions increase monotonically per target: ``models/<target>/versions.json`` re
 version ever issued, and a new one is one past the highest issued or present, so a deleted
 version's number is never reused (``latest`` then resolves to the highest one still there).
 Re-exporting the very same files (run, weights, record, metrics, validity rules) reuses the
-newest version instead of writing a copy, unless ``export.force=true``.
+newest version instead of writing a copy, unless ``export.force=true`` or that version fails
+the rig's own verification (a damaged version is never reused: a new one is written).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from rig.artifact import (
     MODEL_JSON,
     ONNX,
     WEIGHTS,
+    ArtifactError,
     list_versions,
     load_artifact,
     version_number,
@@ -148,6 +150,7 @@ def export_target(
     evaluation = read_json(metrics_path) if metrics_path.is_file() else None
     source = source_hashes(run_dir, ec.fold, target, metrics_path, ec)
     target_dir = models_dir / target
+    damaged: str | None = None
     with _target_lock(target_dir):
         for stale in target_dir.glob(TMP_PREFIX + "*"):
             log.warning("removing %s, left by an export that did not finish", stale)
@@ -160,12 +163,18 @@ def export_target(
             except RunError:
                 previous = None
             if previous == source["digest"]:
-                return {
-                    "target": target,
-                    "version": newest.name,
-                    "path": str(newest),
-                    "reused": True,
-                }
+                try:
+                    load_artifact(newest)  # reuse only what the rig would load
+                except ArtifactError as exc:
+                    damaged = f"{newest.name} refused ({exc})"
+                    log.warning("%s: not reused, writing a new version: %s", target, damaged)
+                else:
+                    return {
+                        "target": target,
+                        "version": newest.name,
+                        "path": str(newest),
+                        "reused": True,
+                    }
         version = f"v{next_version(target_dir)}"
         meta = build_meta(
             run_dir, info, target, version, params, record, evaluation, metrics_path, source, ec
@@ -185,7 +194,10 @@ def export_target(
             {"version": version, "created": meta["created"], "run": meta["training"]["run"]}
         )
         write_json(target_dir / REGISTRY, registry)
-    return {"target": target, "version": version, "path": str(final), "reused": False}
+    out = {"target": target, "version": version, "path": str(final), "reused": False}
+    if damaged is not None:
+        out["replaced_damaged"] = damaged
+    return out
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -219,6 +231,8 @@ def format_summary(summary: dict[str, Any]) -> str:
     lines = [f"export of run {summary['run']} (fold {summary['fold']}):"]
     for m in summary["models"]:
         state = "up to date, reused" if m["reused"] else "written"
+        if m.get("replaced_damaged"):
+            state += f"; the same export {m['replaced_damaged']}"
         lines.append(f"  {m['target']:<18} {m['version']:<5} {m['path']}  ({state})")
     return "\n".join(lines)
 

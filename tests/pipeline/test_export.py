@@ -145,6 +145,21 @@ def test_versions_increase_and_same_files_reuse(fx: RunFixture) -> None:
     assert _export(fx, "export.targets=[theta_total_deg]")["models"][0]["version"] == "v4"
 
 
+def test_a_damaged_newest_version_is_not_reused(fx: RunFixture) -> None:
+    target_dir = fx.models_dir / "theta_total_deg"
+    assert _export(fx, "export.targets=[theta_total_deg]")["models"][0]["version"] == "v1"
+    card = target_dir / "v1" / "card.md"
+    card.write_text(card.read_text() + "tampered\n")
+    out = _export(fx, "export.targets=[theta_total_deg]")
+    m = out["models"][0]
+    # The same sources, but v1 fails the rig's check: a new version, and the summary says why.
+    assert m["version"] == "v2" and not m["reused"]
+    assert m["replaced_damaged"].startswith("v1 refused (") and "card.md" in m["replaced_damaged"]
+    assert "v1 refused" in export.format_summary(out)
+    assert load_artifact(target_dir / "latest").version == "v2"
+    assert card.read_text().endswith("tampered\n")  # the damaged version is left for a look
+
+
 def test_a_crash_while_writing_leaves_no_version(
     fx: RunFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:
