@@ -15,6 +15,8 @@ defaults:
 session: null
 # Replace an existing output instead of refusing.
 overwrite: false
+# A command-line error shows its full traceback instead of one line (or HYDRA_FULL_ERROR=1).
+debug: false
 # The default data set `make all` builds on the twin: four sessions with their own seeds (and so
 # their own pre-tension, geometry and friction draws).
 sessions: [twin-s1, twin-s2, twin-s3, twin-s4]

@@ -30,6 +30,7 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from pipeline.align_rows import Aligned, AlignError, align_recording, truth_at_frames
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, write_processed
 from pipeline.extract import (
@@ -60,7 +61,12 @@ def align_session(cfg: Config, session: str) -> dict[str, Any]:
     if rec.truncation:
         log.warning("%s: truncated recording: %s", session, rec.truncation)
     t_read = time.perf_counter()
-    markers = pd.read_parquet(labels_path)
+    try:
+        markers = pd.read_parquet(labels_path)
+    except Exception as exc:  # pyarrow raises several types for an empty or damaged file
+        raise AlignError(
+            f"{session}: {labels_path}: not a readable parquet file ({exc}); run extract again"
+        ) from exc
     result = align_recording(rec, markers, cfg, session)
     t_align = time.perf_counter()
     write_processed(result.rows, out)
@@ -100,6 +106,7 @@ def run(cfg: DictConfig | Config) -> dict[str, Any]:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base=None)
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.align [session=<name>] key=value ...``."""
     out = run(cfg)
@@ -110,4 +117,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -26,6 +26,7 @@ import numpy as np
 from omegaconf import DictConfig
 from tqdm import tqdm
 
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.protocols import Segment, Timeline, build_timeline
 from pipeline.recording import RecordingWriter, finish_on_signals
@@ -378,6 +379,7 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.capture key=value ...``."""
     try:
@@ -389,4 +391,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -416,6 +416,8 @@ class Config:
     run: str = "run"
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    #: Show the full traceback of a command-line error instead of one line (:mod:`pipeline.cli`).
+    debug: bool = False
 
 
 def register_configs() -> None:

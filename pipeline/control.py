@@ -25,6 +25,7 @@ import numpy as np
 from omegaconf import DictConfig
 from tqdm import tqdm
 
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
 from rig.controllers.safety import ControlRun
 
@@ -172,10 +173,11 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.control controller=<name> key=value ...``."""
     print(format_summary(run(cfg)))
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

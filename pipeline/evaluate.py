@@ -27,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from pipeline.baselines import SEED_FEATURES, make_baseline
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, Config, SplitConfig, validate_config
 from pipeline.dataset import read_processed
 from pipeline.folds import Fold, make_folds, training_rows
@@ -295,6 +296,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.evaluate run=<run> ...``."""
     from pipeline.evaluate_report import format_summary
@@ -303,7 +305,7 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)
 
 
 __all__ = ["SEED_FEATURES", "SEED_RMSE_DEG", "load_run_data", "run", "run_folds"]

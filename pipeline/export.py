@@ -30,6 +30,7 @@ import hydra
 from omegaconf import DictConfig
 from tqdm import tqdm
 
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import ExportConfig, validate_config
 from pipeline.export_meta import build_meta, source_hashes
 from pipeline.model_card import render_card
@@ -238,10 +239,11 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base=None)
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.export [export.run=<name>] ...``."""
     print(format_summary(run(cfg)))
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.markers import angles_from_jpeg_frames, results_to_frame
 from pipeline.recording import RecordingError
@@ -73,6 +74,8 @@ def select_sessions(
     ``overwrite=true``; unfinished captures (``*.mcap.partial``) are skipped with a message.
     """
     raw = Path(cfg.paths.raw)
+    if not raw.is_dir():
+        raise FileNotFoundError(f"paths.raw: {raw} is not a folder (no recordings there)")
     if cfg.session:
         path = raw_path(cfg, cfg.session)
         if not path.exists():
@@ -96,7 +99,7 @@ def select_sessions(
         else:
             notes.append(f"{name}: {stage} output is up to date, skipped")
     if not chosen and not notes:
-        notes.append(f"{raw}: no recordings (run `make capture` first)")
+        raise FileNotFoundError(f"paths.raw: {raw} holds no recordings (run `make capture` first)")
     return chosen, notes
 
 
@@ -315,6 +318,7 @@ def format_summary(s: dict[str, Any]) -> str:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base=None)
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.extract [session=<name>] key=value ...``."""
     out = run(cfg)
@@ -325,4 +329,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -33,6 +33,7 @@ from omegaconf import DictConfig
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # after choosing the headless backend
 
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
 from rig.config import RigConfig
 from rig.controllers.grasp import run_closed_loop
@@ -283,6 +284,7 @@ def run(cfg: DictConfig, runs: Runs | None = None) -> dict[str, Any]:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.grasp_report [rig.seed=N]``."""
     result = run(cfg)
@@ -290,4 +292,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

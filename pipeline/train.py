@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 import pipeline
 from pipeline.brnn import BayesianRegularizedMLP, n_parameters
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, read_sessions
 from pipeline.folds import Fold, check_columns, check_inputs, make_folds, training_rows
@@ -316,6 +317,7 @@ def _multirun_name(cfg: DictConfig, argv: list[str] | None = None) -> None:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.train key=value ...``."""
     _multirun_name(cfg)
@@ -323,4 +325,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

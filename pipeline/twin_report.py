@@ -22,6 +22,7 @@ from omegaconf import DictConfig
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import validate_config
 from pipeline.twin_calibration import calibration_section
 from rig.config import RigConfig
@@ -323,6 +324,7 @@ def write_report(cfg: RigConfig, out: Path) -> list[Row]:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+@user_errors
 def main(cfg: DictConfig) -> None:
     typed = validate_config(cfg)
     if typed.rig.sim is None:
@@ -335,4 +337,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

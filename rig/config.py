@@ -320,7 +320,8 @@ class RigConfig:
 
     name: str
     kind: str = field(metadata={"choices": ("sim", "hardware", "playback")})
-    seed: int
+    #: Seeds every random draw of a session (numpy takes non-negative seeds only).
+    seed: int = field(metadata={"ge": 0})
     finger: FingerConfig
     motor: MotorConfig
     camera: CameraConfig

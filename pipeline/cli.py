@@ -1,0 +1,144 @@
+"""Command-line errors: one clear line and a non-zero exit, never a traceback for a user's mistake.
+
+Every stage's ``__main__`` runs through :func:`run_cli`, and its Hydra task function is wrapped
+by :func:`user_errors`:
+
+* the overrides are composed once before Hydra runs, so a wrong type, an unknown key, a bad group
+  choice or a malformed override is one line naming the key (exit 2) instead of Hydra's block;
+* inside the stage, an error a user can cause (a bad value, a missing session or path, an
+  unreadable file, a device that is not attached, another capture of the same session: every
+  ``ValueError``, ``OSError``, :class:`rig.interfaces.DeviceError` and the like) is printed as
+  ``error: <message>`` and exits 1; an interrupt exits 128 + the signal number.
+
+``HYDRA_FULL_ERROR=1`` or ``debug=true`` on the command line shows the full traceback instead.
+A genuine bug (``TypeError``, ``KeyError``, ...) keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import signal
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from rig.front_end import NotZeroedError
+from rig.interfaces import DeviceError
+
+#: Errors a user can cause from the command line (everything else is a bug: traceback).
+USER_ERRORS: tuple[type[BaseException], ...] = (
+    ValueError,
+    OSError,
+    DeviceError,
+    NotZeroedError,
+    RuntimeError,
+)
+#: Lines of OmegaConf's messages that repeat the key or name internal classes.
+_OMEGACONF_NOISE = ("full_key:", "object_type=", "reference_type=")
+#: Exit status of a config the overrides cannot compose.
+EXIT_CONFIG = 2
+
+
+def debug_requested(argv: list[str] | None = None, cfg: Any = None) -> bool:
+    """Whether the user asked for tracebacks (``HYDRA_FULL_ERROR=1`` or ``debug=true``)."""
+    if os.environ.get("HYDRA_FULL_ERROR", "") not in ("", "0"):
+        return True
+    if cfg is not None:
+        try:
+            return bool(cfg.get("debug", False))
+        except Exception:
+            return False
+    args = sys.argv[1:] if argv is None else argv
+    return any(a.lower() in ("debug=true", "+debug=true", "debug=1") for a in args)
+
+
+def one_line(exc: BaseException) -> str:
+    """The exception as one line: its key first (OmegaConf's ``full_key``), lines joined."""
+    parts = []
+    for e in (exc, exc.__cause__):
+        if e is None:
+            continue
+        key = getattr(e, "full_key", None)
+        text = _join_lines(str(e))
+        if key and not text.startswith(f"{key}:"):
+            text = f"{key}: {text}"
+        if text and text not in parts:
+            parts.append(text)
+    return " - ".join(parts) or type(exc).__name__
+
+
+def _join_lines(message: str) -> str:
+    """Hydra's and OmegaConf's multi-line messages as one: a line ending in ``:`` lists the
+    lines after it; the config search path and the repeated key are left out."""
+    out: list[str] = []
+    listing = False
+    for raw in message.splitlines():
+        line = raw.strip()
+        if line.startswith("Config search path"):
+            break
+        if not line or line.startswith(_OMEGACONF_NOISE):
+            listing = listing and bool(line)
+            continue
+        if listing and raw[:1] in (" ", "\t"):
+            out[-1] += (" " if out[-1].endswith(":") else ", ") + line
+            continue
+        listing = line.endswith(":")
+        out.append(line.rstrip("."))
+    return "; ".join(out)
+
+
+def check_overrides(argv: list[str]) -> None:
+    """Compose ``configs/config.yaml`` with ``argv``'s overrides; raise what Hydra would.
+
+    Sweeps (``-m``, ``a=1,2``) and Hydra's own flags are left to Hydra.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from pipeline.config import compose
+
+    if any(a.startswith("-") for a in argv):
+        return
+    parser = OverridesParser.create()
+    for a in argv:
+        try:
+            (override,) = parser.parse_overrides([a])
+        except Exception as exc:
+            raise ValueError(f"override {a!r}: {one_line(exc)}") from None
+        if override.is_sweep_override():
+            return
+    compose([a for a in argv if not a.startswith(("hydra.", "hydra/", "+hydra", "~hydra"))])
+
+
+def run_cli(main: Callable[[], Any], argv: list[str] | None = None) -> None:
+    """Run a Hydra ``main`` after checking its overrides (see the module docstring)."""
+    args = sys.argv[1:] if argv is None else argv
+    if not debug_requested(args):
+        try:
+            check_overrides(args)
+        except Exception as exc:  # Hydra and OmegaConf raise many types for a bad override
+            print(f"error: {one_line(exc)}", file=sys.stderr)
+            raise SystemExit(EXIT_CONFIG) from None
+    main()
+
+
+def user_errors(task: Callable[..., Any]) -> Callable[..., Any]:
+    """Wrap a Hydra task function: a user error is one ``error:`` line and a non-zero exit."""
+
+    @functools.wraps(task)
+    def wrapper(cfg: Any) -> Any:
+        try:
+            return task(cfg)
+        except KeyboardInterrupt as exc:
+            if debug_requested(cfg=cfg):
+                raise
+            signum = getattr(exc, "signum", signal.SIGINT)
+            print(f"error: interrupted ({signal.Signals(signum).name})", file=sys.stderr)
+            raise SystemExit(128 + signum) from None
+        except USER_ERRORS as exc:
+            if debug_requested(cfg=cfg):
+                raise
+            print(f"error: {one_line(exc)}", file=sys.stderr)
+            raise SystemExit(getattr(exc, "exit_code", 1)) from None
+
+    return wrapper
