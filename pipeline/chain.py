@@ -21,6 +21,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from pipeline.config import compose, validate_config
+from pipeline.workers import dies_with_this_process
 from rig.kinematics import tendon_commands_from_total
 
 #: Stage module and what it makes.
@@ -123,7 +124,7 @@ def capture_default_sessions(sessions: list[str], overrides: list[str]) -> list[
         print(_capture_one(todo[0]))
     elif todo:
         print(f"capture: {len(todo)} twin sessions, two at a time")
-        with ProcessPoolExecutor(max_workers=2) as pool:
+        with ProcessPoolExecutor(max_workers=2, **dies_with_this_process()) as pool:
             for summary in pool.map(_capture_one, todo):
                 print(summary)
     return paths
@@ -154,7 +155,7 @@ def process_default_sessions(
         else:
             todo.append(session_overrides)
     if workers > 1 and len(todo) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        with ProcessPoolExecutor(max_workers=workers, **dies_with_this_process()) as pool:
             results = list(pool.map(_run_session, [stage] * len(todo), todo))
     else:
         results = [_run_session(stage, o) for o in todo]

@@ -33,6 +33,7 @@ from pipeline.dataset import read_processed
 from pipeline.folds import Fold, make_folds, training_rows
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
 from pipeline.train import task_seed
+from pipeline.workers import dies_with_this_process
 
 #: Seed figures (ch. V 4.2): total-angle RMSE, deg, of its three protocols.
 SEED_RMSE_DEG = {"one_session": 1.17, "three_sessions": 2.36, "unseen_session": 5.69}
@@ -217,7 +218,11 @@ def fit_baselines(
         where.append(i)
         keys.append(key)
     bar = tqdm(total=len(jobs), desc="baselines", disable=not progress)
-    gen = Parallel(n_jobs=min(n_jobs, max(len(jobs), 1)), return_as="generator")(jobs)
+    # Workers die with this process even if it is SIGKILLed (pipeline.workers).
+    pool = Parallel(
+        n_jobs=min(n_jobs, max(len(jobs), 1)), return_as="generator", **dies_with_this_process()
+    )
+    gen = pool(jobs)
     for i, key, res in zip(where, keys, gen, strict=True):
         if cache_dir is not None:
             _cache_write(cache_dir / f"{key}.npz", res)

@@ -56,6 +56,8 @@ def angles_from_jpeg_frames(
 
     from tqdm import tqdm
 
+    from pipeline.workers import dies_with_this_process
+
     params = compile_config(cfg)
     stops = hard_stops_array(hard_stops_deg)
     it = iter(frames)
@@ -67,7 +69,8 @@ def angles_from_jpeg_frames(
                 out.extend(_process_chunk(chunk, params, stops))
                 bar.update(len(chunk))
             return out
-        with ProcessPoolExecutor(max_workers=n_jobs) as pool:
+        # Workers die with this process even if it is SIGKILLed (pipeline.workers).
+        with ProcessPoolExecutor(max_workers=n_jobs, **dies_with_this_process()) as pool:
             pending = []
             for chunk in chunks:
                 pending.append(pool.submit(_process_chunk, chunk, params, stops))

@@ -38,6 +38,7 @@ from pipeline.dataset import processed_path, read_sessions
 from pipeline.folds import Fold, check_columns, check_inputs, make_folds, training_rows
 from pipeline.runs import RUN_SCHEMA_VERSION, fold_dir, save_model, sha256_file, write_json
 from pipeline.session_shift import add_session_shift
+from pipeline.workers import dies_with_this_process, remove_stale_temporaries
 from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
 
 log = logging.getLogger(__name__)
@@ -166,13 +167,19 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     )
     with tqdm(total=len(tasks), desc=f"train {typed.run}", disable=not t.progress) as bar:
         models = []
-        for model in Parallel(n_jobs=min(t.n_jobs, len(tasks)), return_as="generator")(jobs):
+        # Workers die with this process even if it is SIGKILLed (pipeline.workers).
+        pool = Parallel(
+            n_jobs=min(t.n_jobs, len(tasks)), return_as="generator", **dies_with_this_process()
+        )
+        for model in pool(jobs):
             models.append(model)
             bar.update()
     fit_s = time.perf_counter() - wall0
 
     tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
+    for stale in remove_stale_temporaries(out.parent, f"{out.name}.tmp-*"):
+        log.warning("removed %s, left by a train run that was killed", stale)
     try:
         summary = _write_run(tmp, typed, cfg, df, files, folds, tasks, models)
         if out.exists():
