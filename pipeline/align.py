@@ -60,6 +60,8 @@ def align_session(cfg: Config, session: str) -> dict[str, Any]:
     rec = read_session_recording(src, session, AlignError)
     if rec.truncation:
         log.warning("%s: truncated recording: %s", session, rec.truncation)
+    for warning in rec.warnings:  # e.g. a corrupt chunk skipped: its rows are missing
+        log.warning("%s", warning)
     t_read = time.perf_counter()
     try:
         markers = pd.read_parquet(labels_path)

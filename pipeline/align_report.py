@@ -186,6 +186,8 @@ def format_summary(report: dict[str, Any]) -> str:
     )
     if report.get("truncated"):
         line += f"\n  TRUNCATED recording: {report['truncated']}"
+    for warning in report.get("recording_warnings", []):
+        line += f"\n  recording: {warning}"
     t = report.get("truth_timing_error") or {}
     parts = [
         f"{k} max {s['max_ms']:.3f} ms (p99 {s['p99_ms']:.3f})" for k, s in t.items() if s["n"]

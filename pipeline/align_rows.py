@@ -370,6 +370,7 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
         "rest_window_s": [(w - t0_ns) * 1e-9 for w in window],
         "recovered_recording": bool(rec.recovered),
         "truncated": rec.truncation,
+        "recording_warnings": list(rec.warnings),
         "frames_in_recording": n,
         "stage": "stage" in clocks,
         "rig_config_from": rig_source,

@@ -265,9 +265,9 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path) -> dict[str, Any]:
     partial = out.with_suffix(".mcap.partial")
     if partial.exists() and not typed.overwrite:
         raise FileExistsError(
-            f"{partial}: an unfinished capture of this session is there (readable with "
-            "pipeline.recording.read_recording; rename it to .mcap to use it); move it away or "
-            "pass overwrite=true"
+            f"{partial}: an unfinished capture of this session is there ({_partial_cause(partial)}"
+            "; readable with pipeline.recording.read_recording, rename it to .mcap to use it); "
+            "move it away or pass overwrite=true"
         )
     timeline = build_timeline(typed.protocol, typed.rig.finger, typed.rig.seed)
     rig = make_rig(typed.rig)
@@ -361,6 +361,20 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path) -> dict[str, Any]:
             128 + stats.signum if stats.signum is not None else 1,
         )
     return summary
+
+
+def _partial_cause(partial: Path) -> str:
+    """How an earlier capture left ``partial``, from its own events (for the refusal message)."""
+    from pipeline.recording_reader import read_recording
+
+    try:
+        rec = read_recording(partial)
+    except Exception as exc:  # a partial too damaged to read still must not be overwritten
+        return f"unreadable: {exc}"
+    errors = rec.events[rec.events["level"] == "error"]["text"] if len(rec.events) else []
+    if len(errors):
+        return f"it stopped on: {errors.iloc[-1]}"
+    return rec.truncation or "it ended without saying why"
 
 
 def format_summary(summary: dict[str, Any]) -> str:

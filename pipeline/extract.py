@@ -223,6 +223,8 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
     rec = read_session_recording(src, session, ExtractError)
     if rec.truncation:
         log.warning("%s: truncated recording: %s", session, rec.truncation)
+    for warning in rec.warnings:  # e.g. a corrupt chunk skipped: its frames are missing
+        log.warning("%s", warning)
     meta = rec.frames
     n_meta = len(meta)
     if n_meta == 0:
@@ -268,6 +270,7 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
         "status_counts": {k: int(v) for k, v in table["status"].value_counts().items()},
         "recovered_recording": bool(rec.recovered),
         "truncated": rec.truncation,
+        "recording_warnings": list(rec.warnings),
         "n_jobs": e.n_jobs,
         "wall_s": round(wall_s, 3),
         "frames_per_s": round(len(table) / wall_s, 1) if wall_s > 0 else None,
@@ -306,6 +309,8 @@ def format_summary(s: dict[str, Any]) -> str:
     )
     if s.get("truncated"):
         line += f"\n  TRUNCATED recording: {s['truncated']}"
+    for warning in s.get("recording_warnings", []):
+        line += f"\n  recording: {warning}"
     t = s.get("truth")
     if t and t["frames_compared"]:
         a = t["total_abs_err_deg"]

@@ -127,6 +127,10 @@ def test_device_error_ends_capture_with_data_so_far(tmp_path: Path, monkeypatch)
     assert summary["duration_s"] == pytest.approx(199 / 50.0)
     assert summary["protocol_duration_s"] > summary["duration_s"] + 1.0
     assert rec.truncation is not None and "stopped early (device error" in rec.truncation
+    # A rerun says what happened to the capture it will not overwrite.
+    (tmp_path / "t.mcap").unlink()
+    with pytest.raises(FileExistsError, match=r"it stopped on: .*motor 1 on /dev/ttyUSB0"):
+        capture.run(_cfg(tmp_path))
 
 
 def test_rig_that_fails_to_start_leaves_no_partial(tmp_path: Path, monkeypatch) -> None:

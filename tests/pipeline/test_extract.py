@@ -98,6 +98,17 @@ def test_truncated_recording_is_extracted_up_to_its_end(session, tmp_path: Path)
     assert len(table) == s["frames"] and table["label_ok"].mean() > 0.9
 
 
+def test_a_corrupt_chunk_is_reported_not_passed_over(session, tmp_path: Path) -> None:
+    data = bytearray((Path(session["root"]) / "raw" / f"{SESSION}.mcap").read_bytes())
+    data[len(data) // 2] ^= 0xFF  # inside a chunk: its CRC or its lz4 stream fails
+    (tmp_path / "raw").mkdir()
+    (tmp_path / "raw" / "bad.mcap").write_bytes(bytes(data))
+    s = extract.run(compose(overrides(tmp_path)))["sessions"]["bad"]
+    assert any("skipped a corrupt chunk" in w for w in s["recording_warnings"])
+    assert "recording: " in extract.format_summary(s) and s["frames"] < session["capture"]["frames"]
+    assert session["extract"]["recording_warnings"] == []
+
+
 def _write(path: Path, frames: list, board: bool = True) -> None:
     with RecordingWriter(path, session=path.stem) as w:
         if board:
