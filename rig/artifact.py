@@ -218,7 +218,7 @@ def _check_inputs(folder: Path, meta: dict[str, Any], params: dict[str, Any]) ->
         ):
             raise ArtifactError(f"{path}: inputs[{i}] needs name, unit, train_min, train_max")
     names = [item["name"] for item in inputs]
-    if len(set(names)) != len(names) or not all(isinstance(n, str) and n for n in names):
+    if not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
         raise ArtifactError(f"{path}: input names must be distinct non-empty strings: {names}")
     n_weights = int(np.asarray(params["x_min"]).size)
     if n_weights != len(names):
@@ -303,6 +303,23 @@ def load_artifact(
         params = load_params(folder / WEIGHTS)
     except ValueError as exc:
         raise ArtifactError(str(exc)) from exc
+    try:
+        return _build(folder, meta, params, expect_inputs)
+    except ArtifactError:
+        raise
+    except (TypeError, ValueError, KeyError, AttributeError, IndexError) as exc:
+        # A re-sealed model.json whose values have the wrong shape or type.
+        raise ArtifactError(
+            f"{folder / MODEL_JSON}: malformed ({type(exc).__name__}: {exc})"
+        ) from exc
+
+
+def _build(
+    folder: Path,
+    meta: dict[str, Any],
+    params: dict[str, Any],
+    expect_inputs: list[str] | tuple[str, ...] | None,
+) -> Artifact:
     _check_inputs(folder, meta, params)
     names = tuple(item["name"] for item in meta["inputs"])
     if expect_inputs is not None and tuple(expect_inputs) != names:
@@ -310,6 +327,8 @@ def load_artifact(
             f"{folder / MODEL_JSON}: input-name mismatch: the model takes {list(names)}, "
             f"the caller supplies {list(expect_inputs)}"
         )
+    if not isinstance(meta["output"], dict):
+        raise ArtifactError(f"{folder / MODEL_JSON}: 'output' must be an object")
     return Artifact(
         path=folder,
         target=str(meta["target"]),
