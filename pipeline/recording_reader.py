@@ -80,7 +80,9 @@ def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
             yield topics.get(record.channel_id, f"<channel {record.channel_id}>"), record
 
     with open(path, "rb") as stream:
-        records = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 32).records
+        # No record is longer than the file: a damaged length field must not allocate gigabytes.
+        limit = max(path.stat().st_size, 1)
+        records = StreamReader(stream, emit_chunks=True, record_size_limit=limit).records
         try:
             for record in records:
                 if isinstance(record, Chunk):
@@ -106,6 +108,11 @@ def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
         except (EndOfFile, struct.error, McapError, UnicodeDecodeError):
             # A killed writer leaves a partial record at the end: everything before it is whole.
             status.truncated = True
+        except (MemoryError, OverflowError):
+            # A damaged length inside a record (mcap then asks the file for that many bytes):
+            # the records before it are whole, nothing after it can be found.
+            status.truncated = True
+            status.warnings.append(f"{path}: a damaged record length; read up to it")
 
 
 def _summary_topics(path: Path) -> dict[int, str]:
