@@ -322,6 +322,17 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path) -> dict[str, Any]:
                 )
             finally:
                 rig.stop()
+    except OSError as exc:
+        if not started:
+            partial.unlink(missing_ok=True)
+            raise
+        # The disk filled, the folder vanished...: the file's own error names no file.
+        kept = f"; {out.name} was not replaced" if out.exists() else ""
+        raise OSError(
+            exc.errno,
+            f"capture of {out.stem} failed writing {partial} ({exc.strerror or exc}); what was "
+            f"recorded up to the fault is kept there (readable){kept}",
+        ) from exc
     except BaseException:
         if not started:  # nothing was recorded: leave no partial to hide the cause on rerun
             partial.unlink(missing_ok=True)

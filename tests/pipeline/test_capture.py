@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import signal
@@ -279,3 +280,42 @@ def test_stalled_stream_stops_motors_and_ends_capture(tmp_path: Path) -> None:
     assert watchdog.tripped.is_set()
     assert stats.stopped_by.startswith("device error: sensor stream stalled")
     assert stats.motor_states == 99
+
+
+class _FullDisk:
+    """The capture's file on a disk that fills after ``room`` bytes: writes then fail with
+    ENOSPC, as the OS reports it (an injected fault: a real full filesystem needs a mount)."""
+
+    def __init__(self, file, room: int) -> None:
+        self._file, self._room = file, room
+
+    def write(self, data) -> int:
+        if self._file.tell() + len(data) > self._room:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return self._file.write(data)
+
+    def __getattr__(self, name: str):
+        return getattr(self._file, name)
+
+
+def test_a_full_disk_keeps_what_fit_and_the_old_recording(tmp_path: Path, monkeypatch) -> None:
+    from pipeline import recording_writer
+
+    real_open = open
+    monkeypatch.setattr(
+        recording_writer,
+        "open",
+        lambda *a, **k: _FullDisk(real_open(*a, **k), 12_000_000),
+        raising=False,
+    )
+    (tmp_path / "t.mcap").write_bytes(b"precious")
+    with pytest.raises(
+        OSError, match=r"capture of t failed writing .*t\.mcap\.partial \(No space"
+    ) as info:
+        capture.run(_cfg(tmp_path, "overwrite=true"))
+    assert info.value.errno == errno.ENOSPC and "t.mcap was not replaced" in str(info.value)
+    assert (tmp_path / "t.mcap").read_bytes() == b"precious"
+    rec = read_recording(tmp_path / "t.mcap.partial")
+    # Every whole chunk before the fault (chunks close at 4 MB here): about half the frames.
+    assert 50 < rec.frames.shape[0] < 278
+    assert rec.truncation is not None
