@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.extract import write_json_atomic
+from pipeline.workers import private_tmp
 
 if TYPE_CHECKING:
     from pipeline.align import Aligned
@@ -148,7 +149,7 @@ def plot_clocks(result: Aligned, path: Path) -> Path:
     axes[-1, 0].set_xlabel("host time since the first exposure, s")
     fig.suptitle("receive time minus fitted device clock (lower envelope = 0)", fontsize=10)
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = private_tmp(path)
     fig.savefig(tmp, dpi=90, format="png")
     plt.close(fig)
     tmp.replace(path)
@@ -168,7 +169,7 @@ def write_report(report: dict[str, Any], result: Aligned, out: Path, plot: bool 
     }
     write_json_atomic(report, out.with_name(f"{stem}.report.json"))
     md = out.with_name(f"{stem}.report.md")
-    tmp = md.with_name(md.name + ".tmp")
+    tmp = private_tmp(md)
     tmp.write_text(_markdown(report, png))
     tmp.replace(md)
 

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pipeline.workers import private_tmp
+
 #: Bumped when a column changes meaning; stored in the parquet file's metadata.
 DATASET_SCHEMA_VERSION = 1
 
@@ -98,7 +100,7 @@ def write_processed(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
     path = Path(path)
     df = check_processed(df, str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = private_tmp(path)
     df.to_parquet(tmp, index=False)
     os.replace(tmp, path)
     return path

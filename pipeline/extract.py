@@ -29,6 +29,7 @@ from pipeline.config import Config, validate_config
 from pipeline.markers import angles_from_jpeg_frames, results_to_frame
 from pipeline.recording import RecordingError
 from pipeline.recording_reader import Recording, read_recording
+from pipeline.workers import private_tmp
 from rig.config import MARKERS
 
 log = logging.getLogger(__name__)
@@ -106,7 +107,7 @@ def select_sessions(
 def write_parquet_atomic(df: pd.DataFrame, path: Path) -> Path:
     """Write ``df`` to ``<path>.tmp`` and rename it into place (a crash leaves no half file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = private_tmp(path)
     df.to_parquet(tmp, index=False)
     os.replace(tmp, path)
     return path
@@ -115,7 +116,7 @@ def write_parquet_atomic(df: pd.DataFrame, path: Path) -> Path:
 def write_json_atomic(data: dict[str, Any], path: Path) -> Path:
     """Write ``data`` as indented JSON atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = private_tmp(path)
     tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
     os.replace(tmp, path)
     return path

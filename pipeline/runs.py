@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.workers import private_tmp
 from rig.manifest import sha256_file
 from rig.mlp import load_params, save_params
 
@@ -72,7 +73,7 @@ def write_json(path: str | os.PathLike[str], data: dict[str, Any]) -> Path:
     """Write JSON atomically (``.tmp`` then rename), numpy values converted."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = private_tmp(path)
     tmp.write_text(json.dumps(_jsonable(data), indent=2, sort_keys=False) + "\n")
     os.replace(tmp, path)
     return path

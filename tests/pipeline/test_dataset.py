@@ -37,7 +37,7 @@ def test_round_trip_orders_columns_and_concatenates_sessions(tmp_path) -> None:
     assert list(a.columns) == list(COLUMNS) + list(TRUTH_COLUMNS)
     both = read_sessions(tmp_path)
     assert len(both) == 10 and set(both["session"]) == {"a", "b"}
-    assert not list(tmp_path.glob("*.tmp"))
+    assert not list(tmp_path.glob("*.tmp*"))
 
 
 def test_missing_column_and_missing_file_are_named(tmp_path) -> None:

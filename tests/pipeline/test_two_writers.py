@@ -1,0 +1,53 @@
+"""Two writers of one output at once: the output is always one whole version, never a mix.
+
+Real processes racing on the same file through the stages' own atomic writers.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from pipeline.dataset import read_processed, write_processed
+from pipeline.extract import write_json_atomic, write_parquet_atomic
+from tests.pipeline.test_dataset import _frame
+
+
+def _write_many(kind: str, path: str, writer: int, n: int) -> None:
+    for i in range(n):
+        if kind == "processed":
+            df = _frame(Path(path).stem, n=200)
+            df["t_s"] = float(writer)
+            write_processed(df, path)
+        elif kind == "parquet":
+            write_parquet_atomic(
+                pd.DataFrame({"writer": [writer] * 500, "i": range(500)}), Path(path)
+            )
+        else:
+            write_json_atomic({"writer": writer, "i": i, "pad": "x" * 5000}, Path(path))
+
+
+@pytest.mark.parametrize("kind", ["processed", "parquet", "json"])
+def test_two_writers_leave_one_whole_output(tmp_path: Path, kind: str) -> None:
+    path = tmp_path / ("s.parquet" if kind != "json" else "s.json")
+    ctx = mp.get_context("fork")
+    procs = [ctx.Process(target=_write_many, args=(kind, str(path), w, 40)) for w in (1, 2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+    assert [p.exitcode for p in procs] == [0, 0]  # neither lost its temporary to the other
+    if kind == "processed":
+        df = read_processed(path)
+        assert len(df) == 200 and df["t_s"].nunique() == 1
+    elif kind == "parquet":
+        df = pd.read_parquet(path)
+        assert len(df) == 500 and df["writer"].nunique() == 1
+    else:
+        import json
+
+        assert json.loads(path.read_text())["writer"] in (1, 2)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no temporaries left
