@@ -6,6 +6,7 @@ Real stages in subprocesses, real SIGKILL; processes are counted in ``/proc``.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -81,24 +82,30 @@ def _wait_gone(pids: set[int], seconds: float = 30.0) -> set[int]:
 
 def test_a_killed_extract_takes_its_workers_with_it(tmp_path: Path) -> None:
     root = Path(twin_session()["root"])
+    shutil.copytree(root / "interim", tmp_path / "interim")
+    out = tmp_path / "interim" / SESSION / "markers.parquet"
+    before = out.read_bytes()
     args = overrides(root, f"session={SESSION}", "overwrite=true", "extract.n_jobs=2")
-    args = [a for a in args if not a.startswith("paths.interim")] + [f"paths.interim={tmp_path}"]
+    args = [a for a in args if not a.startswith("paths.interim")]
+    args += [f"paths.interim={tmp_path / 'interim'}"]
     workers = _kill_when_workers_run(
         [sys.executable, "-m", "pipeline.extract", *args, f"hydra.run.dir={tmp_path}/h"], 2
     )
     assert len(workers) >= 2
     assert _wait_gone(workers) == set()
-    assert not (tmp_path / SESSION / "markers.parquet").exists()  # nothing half-written
+    assert out.read_bytes() == before  # the earlier output is whole; nothing half-written
 
 
 def test_a_killed_train_takes_its_workers_with_it(twin_processed: Path, tmp_path: Path) -> None:
-    args = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *TINY]
-    args = [a for a in args if not a.startswith(("train.n_jobs", "model.epochs"))]
-    args += ["train.n_jobs=2", "model.epochs=3000", "run=k", f"hydra.run.dir={tmp_path}/h"]
+    base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *TINY, "run=k"]
+    train.run(compose([*base, "split=random"]))  # an earlier run of the same name
+    before = (tmp_path / "k" / "run.json").read_bytes()
+    args = [a for a in base if not a.startswith(("train.n_jobs", "model.epochs"))]
+    args += ["train.n_jobs=2", "model.epochs=3000", "overwrite=true", f"hydra.run.dir={tmp_path}/h"]
     workers = _kill_when_workers_run([sys.executable, "-m", "pipeline.train", *args], 2)
     assert len(workers) >= 2
     assert _wait_gone(workers) == set()
-    assert not (tmp_path / "k").exists()
+    assert (tmp_path / "k" / "run.json").read_bytes() == before  # the earlier run is whole
 
 
 def test_a_dead_runs_temporary_is_removed_by_the_next_run(twin_processed: Path, tmp_path):
