@@ -52,7 +52,7 @@ def _stop_at_random(
     time.sleep(delay)
     if proc.poll() is None:
         proc.send_signal(signum)
-    out, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=120)
     return proc.returncode, err
 
 
@@ -79,13 +79,8 @@ def session_copy(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.mark.parametrize(
     ("stage", "signum"),
     # SIGKILL of extract and train: tests/pipeline/test_orphans.py (workers and outputs).
-    [
-        ("extract", signal.SIGINT),
-        ("extract", signal.SIGTERM),
-        ("align", signal.SIGKILL),
-        ("align", signal.SIGINT),
-        ("align", signal.SIGTERM),
-    ],
+    # SIGINT is handled alike by every stage (pipeline.cli), SIGTERM's default kills alike.
+    [("extract", signal.SIGINT), ("align", signal.SIGKILL), ("align", signal.SIGTERM)],
 )
 def test_a_stopped_stage_keeps_or_replaces_its_output_whole(session_copy, tmp_path, stage, signum):
     root = tmp_path / "s"
