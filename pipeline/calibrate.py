@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
 from pipeline.extract import raw_path
@@ -274,9 +275,10 @@ def run(cfg: DictConfig | Config) -> dict[str, Any]:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base=None)
+@user_errors
 def main(cfg: DictConfig) -> None:
     print(format_summary(run(cfg)))
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

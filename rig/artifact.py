@@ -241,8 +241,9 @@ def _check_inputs(folder: Path, meta: dict[str, Any], params: dict[str, Any]) ->
 
 
 def _check_location(folder: Path, meta: dict[str, Any]) -> None:
-    """The folder must say what ``model.json`` says: ``<target>/<version>`` (or export's
-    staging folder ``<target>/.tmp-<version>-*``), so a copied or renamed version is refused."""
+    """The folder must say what ``model.json`` says: ``<target>/<version>`` (or a staging
+    folder ``<target>/.tmp-*`` that export or calibrate is verifying before its rename), so a
+    copied or renamed version is refused."""
     path = folder / MODEL_JSON
     folder = Path(os.path.abspath(folder))  # "models/x/.." names no target; links stay links
     target, version = meta["target"], meta["version"]
@@ -253,7 +254,7 @@ def _check_location(folder: Path, meta: dict[str, Any]) -> None:
             f"{path}: target {target!r} but the artifact sits in a folder of target "
             f"{folder.parent.name!r} ({folder}); copy versions only under their own target"
         )
-    if folder.name != version and not folder.name.startswith(f".tmp-{version}-"):
+    if folder.name != version and not folder.name.startswith(".tmp-"):
         raise ArtifactError(
             f"{path}: version {version!r} but its folder is named {folder.name!r}; a version "
             "folder is never renamed"

@@ -1,8 +1,9 @@
 """``LiveEstimator.estimate`` and ``step`` never raise, whatever they are given (hypothesis).
 
 Every estimator kind the rig loads is covered: the seed's three inputs (fast path), one with an
-extra input, and the default angle models' kinematic prior (plain and with the tendon stretch)
-with a session-shift std, whose wrapper once converted mismatched arrays outside its guard.
+extra input, the default angle models' kinematic prior (plain and with the tendon stretch)
+with a session-shift std, whose wrapper once converted mismatched arrays outside its guard, and
+an estimator adapted to its session.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from pipeline import export
 from pipeline.config import compose
 from rig.estimator import Estimate, LiveEstimator
 from rig.features import make_prior
+from rig.session_calibration import SessionFit
 from tests.pipeline.run_fixture import SEED_FEATURES, make_run
 
 
@@ -38,6 +40,16 @@ def estimators(tmp_path_factory: pytest.TempPathFactory) -> dict[str, LiveEstima
         assert make_prior(kind, art.target) is not None  # the prior applies to this target
         meta = {**art.meta, "prior": {"kind": kind, "finger": finger}, "session_shift_std": 0.7}
         out[kind] = LiveEstimator(dataclasses.replace(art, meta=meta))
+    # Adapted to its session (rig.session_calibration): a curve over the deployed estimate.
+    fit = SessionFit(
+        knots=(0.0, 60.0, 120.0), weights=(0.5, -1.0, 2.0, 0.3),
+        cov=tuple(tuple(0.01 * (i == j) for j in range(4)) for i in range(4)),
+        residual_sd=0.8, labels="camera", n_rows=100, n_bins=10,
+    )  # fmt: skip
+    out["calibrated"] = LiveEstimator(
+        dataclasses.replace(art, meta=dict(out["kinematics"].artifact.meta))
+    )
+    out["calibrated"].adapt(fit)
     return out
 
 
@@ -79,7 +91,9 @@ def _check(res: object) -> None:
         assert np.all(np.isfinite(np.asarray(res.std, dtype=np.float64)[valid]))
 
 
-@pytest.mark.parametrize("kind", ["seed", "direction", "kinematics", "kinematics_stretch"])
+@pytest.mark.parametrize(
+    "kind", ["seed", "direction", "kinematics", "kinematics_stretch", "calibrated"]
+)
 @settings(
     max_examples=150,
     derandomize=True,  # the same examples every run
