@@ -25,6 +25,7 @@ import numpy as np
 import yaml
 from omegaconf import DictConfig
 
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
 from pipeline.export import REGISTRY, TMP_PREFIX, _target_lock, next_version, read_registry
 from pipeline.runs import write_json
@@ -214,6 +215,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.tactile_calibrate [rig.seed=N]``."""
     result = run(cfg)
@@ -227,4 +229,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 from omegaconf import DictConfig
 
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
 from rig.config import TactileConfig
 from rig.controllers.stickslip import (
@@ -146,6 +147,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.tactile_report [rig.seed=N]``."""
     result = run(cfg)
@@ -160,4 +162,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)
