@@ -151,8 +151,16 @@ class RecordingWriter:
     def flush(self) -> None:
         """Close the open chunk and hand it to the OS now (e.g. from an idle capture loop)."""
         with self._lock:
-            if not self._closed:
+            if self._closed:
+                return
+            self._busy = True  # a signal now waits until the chunk is whole (finish_on_signals)
+            try:
                 self._flush_chunk()
+            finally:
+                self._busy = False
+        if self._pending_signal is not None:
+            signum, self._pending_signal = self._pending_signal, None
+            raise RecordingInterrupted(signum)
 
     def maybe_flush(self) -> None:
         """Flush if the open chunk is older than ``flush_interval_s``; cheap, call every tick."""

@@ -294,6 +294,29 @@ def test_a_signal_during_a_write_is_raised_after_it(tmp_path: Path) -> None:
     assert r.events["code"].tolist() == ["", "stop"]
 
 
+def test_a_signal_during_a_chunk_flush_waits_for_the_whole_chunk(tmp_path: Path) -> None:
+    # The capture loop flushes by age between writes: a Ctrl-C landing inside mcap's flush
+    # must not cut the chunk it is writing.
+    path = tmp_path / "f.mcap"
+    w = RecordingWriter(path, session="f")
+    real_flush = w._mcap.flush
+    seen: list[bool] = []
+
+    def flush_hit_by_a_signal() -> None:
+        os.kill(os.getpid(), signal.SIGINT)  # delivered here, in the middle of the flush
+        real_flush()
+        seen.append(True)  # reached: the handler did not raise inside the flush
+
+    w._mcap.flush = flush_hit_by_a_signal
+    with pytest.raises(RecordingInterrupted, match="SIGINT"), finish_on_signals(w):
+        w.write_event(1, "info", "before the flush")
+        w.flush()
+        pytest.fail("the deferred signal was not raised")
+    assert seen == [True]
+    r = read_recording(path)
+    assert not r.recovered and r.events["text"].tolist()[0] == "before the flush"
+
+
 def test_truth_fields_holding_vectors_read_back(tmp_path: Path) -> None:
     path = tmp_path / "v.mcap"
     with RecordingWriter(path, session="v") as w:
