@@ -217,12 +217,12 @@ def run_protocol(
             rig.stage.move_to(sp.depth_mm)
             writer.write_motor_state(rig.motors.read_state())
             stats.motor_states += 1
+            stats.recorded_s = t_s  # the tick's motor state is in the file
             writer.write_stage(rig.stage.read_state())
             counts = _drain(rig, writer, stats)
             if segment.kind == "rest":
                 rest_counts.extend(counts)
             writer.maybe_flush()
-            stats.recorded_s = t_s
             if k % max(1, int(rate_hz)) == 0:
                 bar.n = round(min(t_s, timeline.duration_s), 1)
                 bar.refresh()

@@ -247,7 +247,8 @@ def test_a_signal_keeps_the_partial_and_the_old_recording(tmp_path: Path, signum
     # The summary line gives the recorded duration, short of the protocol's.
     recorded, planned = (float(v) for v in re.findall(r"([\d.]+) s of ([\d.]+) s", out)[0])
     state_t = rec.motor_state["host_time_ns"].to_numpy()
-    assert recorded == pytest.approx((state_t[-1] - state_t[0]) / 1e9, abs=0.05)
+    # The summary rounds to 0.1 s; the signal may land between a tick's state and its count.
+    assert recorded == pytest.approx((state_t[-1] - state_t[0]) / 1e9, abs=0.05 + 1 / 50 + 1e-9)
     assert recorded < planned
 
 
