@@ -27,11 +27,13 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from pipeline.baselines import SEED_FEATURES, make_baseline
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, Config, SplitConfig, validate_config
 from pipeline.dataset import read_processed
 from pipeline.folds import Fold, make_folds, training_rows
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
 from pipeline.train import task_seed
+from pipeline.workers import dies_with_this_process
 
 #: Seed figures (ch. V 4.2): total-angle RMSE, deg, of its three protocols.
 SEED_RMSE_DEG = {"one_session": 1.17, "three_sessions": 2.36, "unseen_session": 5.69}
@@ -216,7 +218,11 @@ def fit_baselines(
         where.append(i)
         keys.append(key)
     bar = tqdm(total=len(jobs), desc="baselines", disable=not progress)
-    gen = Parallel(n_jobs=min(n_jobs, max(len(jobs), 1)), return_as="generator")(jobs)
+    # Workers die with this process even if it is SIGKILLed (pipeline.workers).
+    pool = Parallel(
+        n_jobs=min(n_jobs, max(len(jobs), 1)), return_as="generator", **dies_with_this_process()
+    )
+    gen = pool(jobs)
     for i, key, res in zip(where, keys, gen, strict=True):
         if cache_dir is not None:
             _cache_write(cache_dir / f"{key}.npz", res)
@@ -295,6 +301,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.evaluate run=<run> ...``."""
     from pipeline.evaluate_report import format_summary
@@ -303,7 +310,7 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)
 
 
 __all__ = ["SEED_FEATURES", "SEED_RMSE_DEG", "load_run_data", "run", "run_folds"]

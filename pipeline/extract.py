@@ -24,10 +24,12 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.markers import angles_from_jpeg_frames, results_to_frame
 from pipeline.recording import RecordingError
 from pipeline.recording_reader import Recording, read_recording
+from pipeline.workers import private_tmp
 from rig.config import MARKERS
 
 log = logging.getLogger(__name__)
@@ -73,6 +75,8 @@ def select_sessions(
     ``overwrite=true``; unfinished captures (``*.mcap.partial``) are skipped with a message.
     """
     raw = Path(cfg.paths.raw)
+    if not raw.is_dir():
+        raise FileNotFoundError(f"paths.raw: {raw} is not a folder (no recordings there)")
     if cfg.session:
         path = raw_path(cfg, cfg.session)
         if not path.exists():
@@ -96,14 +100,14 @@ def select_sessions(
         else:
             notes.append(f"{name}: {stage} output is up to date, skipped")
     if not chosen and not notes:
-        notes.append(f"{raw}: no recordings (run `make capture` first)")
+        raise FileNotFoundError(f"paths.raw: {raw} holds no recordings (run `make capture` first)")
     return chosen, notes
 
 
 def write_parquet_atomic(df: pd.DataFrame, path: Path) -> Path:
     """Write ``df`` to ``<path>.tmp`` and rename it into place (a crash leaves no half file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = private_tmp(path)
     df.to_parquet(tmp, index=False)
     os.replace(tmp, path)
     return path
@@ -112,7 +116,7 @@ def write_parquet_atomic(df: pd.DataFrame, path: Path) -> Path:
 def write_json_atomic(data: dict[str, Any], path: Path) -> Path:
     """Write ``data`` as indented JSON atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = private_tmp(path)
     tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
     os.replace(tmp, path)
     return path
@@ -218,6 +222,10 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
         raise FileExistsError(f"{session}: {out} exists; pass overwrite=true to replace it")
     t_start = time.perf_counter()
     rec = read_session_recording(src, session, ExtractError)
+    if rec.truncation:
+        log.warning("%s: truncated recording: %s", session, rec.truncation)
+    for warning in rec.warnings:  # e.g. a corrupt chunk skipped: its frames are missing
+        log.warning("%s", warning)
     meta = rec.frames
     n_meta = len(meta)
     if n_meta == 0:
@@ -262,6 +270,8 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
         "label_ok": int(table["label_ok"].sum()),
         "status_counts": {k: int(v) for k, v in table["status"].value_counts().items()},
         "recovered_recording": bool(rec.recovered),
+        "truncated": rec.truncation,
+        "recording_warnings": list(rec.warnings),
         "n_jobs": e.n_jobs,
         "wall_s": round(wall_s, 3),
         "frames_per_s": round(len(table) / wall_s, 1) if wall_s > 0 else None,
@@ -298,6 +308,10 @@ def format_summary(s: dict[str, Any]) -> str:
         f"({s['status_counts']}) in {s['wall_s']:.1f} s ({s['frames_per_s']} frames/s, "
         f"{s['n_jobs']} jobs) -> {s['output']}"
     )
+    if s.get("truncated"):
+        line += f"\n  TRUNCATED recording: {s['truncated']}"
+    for warning in s.get("recording_warnings", []):
+        line += f"\n  recording: {warning}"
     t = s.get("truth")
     if t and t["frames_compared"]:
         a = t["total_abs_err_deg"]
@@ -310,6 +324,7 @@ def format_summary(s: dict[str, Any]) -> str:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base=None)
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.extract [session=<name>] key=value ...``."""
     out = run(cfg)
@@ -320,4 +335,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -9,6 +9,7 @@ that fails to decompress or fails its CRC is skipped with a warning, and reading
 from __future__ import annotations
 
 import json
+import math
 import os
 import struct
 from collections.abc import Iterator
@@ -42,6 +43,10 @@ COLUMNS: dict[str, tuple[str, ...]] = {
     rec.TOPIC_TRUTH: (),
 }
 _BATCHED = (rec.TOPIC_BOARD, rec.TOPIC_TRUTH)
+#: ``/events`` code of the capture's closing event (written by :mod:`pipeline.capture`).
+CAPTURE_END = "capture_end"
+#: Motor states may end this far short of the protocol's duration in a complete recording.
+_SPAN_TOLERANCE_S = 0.5
 
 
 class FrameRecord(NamedTuple):
@@ -75,7 +80,9 @@ def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
             yield topics.get(record.channel_id, f"<channel {record.channel_id}>"), record
 
     with open(path, "rb") as stream:
-        records = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 32).records
+        # No record is longer than the file: a damaged length field must not allocate gigabytes.
+        limit = max(path.stat().st_size, 1)
+        records = StreamReader(stream, emit_chunks=True, record_size_limit=limit).records
         try:
             for record in records:
                 if isinstance(record, Chunk):
@@ -101,6 +108,11 @@ def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
         except (EndOfFile, struct.error, McapError, UnicodeDecodeError):
             # A killed writer leaves a partial record at the end: everything before it is whole.
             status.truncated = True
+        except (MemoryError, OverflowError):
+            # A damaged length inside a record (mcap then asks the file for that many bytes):
+            # the records before it are whole, nothing after it can be found.
+            status.truncated = True
+            status.warnings.append(f"{path}: a damaged record length; read up to it")
 
 
 def _summary_topics(path: Path) -> dict[int, str]:
@@ -205,6 +217,36 @@ class Recording:
         ev = self.events
         hits = [d.get("i0_counts") for d in ev["data"][ev["code"] == "i0"]] if len(ev) else []
         return float(hits[-1]) if hits and hits[-1] is not None else None
+
+    @property
+    def truncation(self) -> str | None:
+        """Why this recording is shorter than its capture meant to make it, or None.
+
+        Truncated means: never finished (the writer was killed, or the tail is damaged); or the
+        capture's closing ``capture_end`` event says it stopped early; or, for files without
+        that event, the motor states span less than the protocol duration in the session meta.
+        """
+        if self.recovered:
+            return "unfinished file (the capture was killed or its tail is damaged)"
+        ev = self.events
+        if len(ev):
+            ends = [d for d in ev["data"][ev["code"] == CAPTURE_END] if isinstance(d, dict)]
+            if ends:
+                end = ends[-1]
+                if end.get("stopped_by", "completed") == "completed":
+                    return None
+                return (
+                    f"capture stopped early ({end.get('stopped_by')}): "
+                    f"{float(end.get('recorded_s', math.nan)):.1f} s of the protocol's "
+                    f"{float(end.get('protocol_s', math.nan)):.1f} s"
+                )
+        protocol_s = (self.session.get("extra") or {}).get("duration_s")
+        t = self.motor_state["host_time_ns"].to_numpy()
+        if protocol_s is not None and t.size:
+            span_s = float(t.max() - t.min()) / 1e9
+            if span_s < float(protocol_s) - _SPAN_TOLERANCE_S:
+                return f"covers {span_s:.1f} s of the protocol's {float(protocol_s):.1f} s"
+        return None
 
     def iter_frames(self) -> Iterator[FrameRecord]:
         """Yield frames in recorded order, reading the file again (one frame in memory at once)."""

@@ -32,11 +32,13 @@ from tqdm import tqdm
 
 import pipeline
 from pipeline.brnn import BayesianRegularizedMLP, n_parameters
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, read_sessions
 from pipeline.folds import Fold, check_columns, check_inputs, make_folds, training_rows
 from pipeline.runs import RUN_SCHEMA_VERSION, fold_dir, save_model, sha256_file, write_json
 from pipeline.session_shift import add_session_shift
+from pipeline.workers import dies_with_this_process, remove_stale_temporaries
 from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
 
 log = logging.getLogger(__name__)
@@ -165,13 +167,19 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     )
     with tqdm(total=len(tasks), desc=f"train {typed.run}", disable=not t.progress) as bar:
         models = []
-        for model in Parallel(n_jobs=min(t.n_jobs, len(tasks)), return_as="generator")(jobs):
+        # Workers die with this process even if it is SIGKILLed (pipeline.workers).
+        pool = Parallel(
+            n_jobs=min(t.n_jobs, len(tasks)), return_as="generator", **dies_with_this_process()
+        )
+        for model in pool(jobs):
             models.append(model)
             bar.update()
     fit_s = time.perf_counter() - wall0
 
     tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
+    for stale in remove_stale_temporaries(out.parent, f"{out.name}.tmp-*"):
+        log.warning("removed %s, left by a train run that was killed", stale)
     try:
         summary = _write_run(tmp, typed, cfg, df, files, folds, tasks, models)
         if out.exists():
@@ -316,6 +324,7 @@ def _multirun_name(cfg: DictConfig, argv: list[str] | None = None) -> None:
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base="1.3")
+@user_errors
 def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.train key=value ...``."""
     _multirun_name(cfg)
@@ -323,4 +332,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -13,9 +13,10 @@ An artifact is one folder ``models/<target>/<version>/`` (versions ``v1``, ``v2`
 
 :func:`load_artifact` refuses, with an :class:`ArtifactError` naming the file and the problem, an
 artifact with a changed byte in any file, a missing or an extra file, an unknown schema version,
-or input names that do not match the weights or what the caller expects. The manifest protects
-itself: it must be byte-identical to its canonical JSON form and carry the digest of its own
-content, so even a one-byte edit of ``manifest.json`` is refused.
+a folder that disagrees with the target or version in ``model.json``, another target than the
+caller needs, or input names that do not match the weights or what the caller expects. The
+manifest protects itself: it must be byte-identical to its canonical JSON form and carry the
+digest of its own content, so even a one-byte edit of ``manifest.json`` is refused.
 
 ``<target>/latest`` resolves to the highest-numbered complete version folder present;
 temporary folders (``.tmp-*``, left by an export that died before its rename) are ignored.
@@ -217,7 +218,7 @@ def _check_inputs(folder: Path, meta: dict[str, Any], params: dict[str, Any]) ->
         ):
             raise ArtifactError(f"{path}: inputs[{i}] needs name, unit, train_min, train_max")
     names = [item["name"] for item in inputs]
-    if len(set(names)) != len(names) or not all(isinstance(n, str) and n for n in names):
+    if not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
         raise ArtifactError(f"{path}: input names must be distinct non-empty strings: {names}")
     n_weights = int(np.asarray(params["x_min"]).size)
     if n_weights != len(names):
@@ -239,8 +240,31 @@ def _check_inputs(folder: Path, meta: dict[str, Any], params: dict[str, Any]) ->
         raise ArtifactError(f"{path}: training ranges must be finite with min < max")
 
 
+def _check_location(folder: Path, meta: dict[str, Any]) -> None:
+    """The folder must say what ``model.json`` says: ``<target>/<version>`` (or a staging
+    folder ``<target>/.tmp-*`` that export or calibrate is verifying before its rename), so a
+    copied or renamed version is refused."""
+    path = folder / MODEL_JSON
+    folder = Path(os.path.abspath(folder))  # "models/x/.." names no target; links stay links
+    target, version = meta["target"], meta["version"]
+    if not isinstance(target, str) or not isinstance(version, str):
+        raise ArtifactError(f"{path}: 'target' and 'version' must be strings")
+    if folder.parent.name != target:
+        raise ArtifactError(
+            f"{path}: target {target!r} but the artifact sits in a folder of target "
+            f"{folder.parent.name!r} ({folder}); copy versions only under their own target"
+        )
+    if folder.name != version and not folder.name.startswith(".tmp-"):
+        raise ArtifactError(
+            f"{path}: version {version!r} but its folder is named {folder.name!r}; a version "
+            "folder is never renamed"
+        )
+
+
 def load_artifact(
-    path: str | os.PathLike[str], expect_inputs: list[str] | tuple[str, ...] | None = None
+    path: str | os.PathLike[str],
+    expect_inputs: list[str] | tuple[str, ...] | None = None,
+    expect_target: str | None = None,
 ) -> Artifact:
     """Resolve, verify and load a model artifact (numpy and the standard library only).
 
@@ -251,6 +275,9 @@ def load_artifact(
         :func:`resolve_artifact_path`).
     expect_inputs
         If given, the input names (in order) the caller will supply; any difference is refused.
+    expect_target
+        If given, the target the caller needs (e.g. a controller's ``theta_total_deg``); a
+        model of another target is refused.
 
     Returns
     -------
@@ -267,10 +294,33 @@ def load_artifact(
         if name not in manifest["files"]:
             raise ArtifactError(f"{folder / name}: missing (every model artifact has one)")
     meta = _read_model_json(folder)
+    _check_location(folder, meta)
+    if expect_target is not None and meta["target"] != expect_target:
+        raise ArtifactError(
+            f"{folder / MODEL_JSON}: a model of {meta['target']!r}, but {expect_target!r} is "
+            "needed here"
+        )
     try:
         params = load_params(folder / WEIGHTS)
     except ValueError as exc:
         raise ArtifactError(str(exc)) from exc
+    try:
+        return _build(folder, meta, params, expect_inputs)
+    except ArtifactError:
+        raise
+    except (TypeError, ValueError, KeyError, AttributeError, IndexError) as exc:
+        # A re-sealed model.json whose values have the wrong shape or type.
+        raise ArtifactError(
+            f"{folder / MODEL_JSON}: malformed ({type(exc).__name__}: {exc})"
+        ) from exc
+
+
+def _build(
+    folder: Path,
+    meta: dict[str, Any],
+    params: dict[str, Any],
+    expect_inputs: list[str] | tuple[str, ...] | None,
+) -> Artifact:
     _check_inputs(folder, meta, params)
     names = tuple(item["name"] for item in meta["inputs"])
     if expect_inputs is not None and tuple(expect_inputs) != names:
@@ -278,6 +328,8 @@ def load_artifact(
             f"{folder / MODEL_JSON}: input-name mismatch: the model takes {list(names)}, "
             f"the caller supplies {list(expect_inputs)}"
         )
+    if not isinstance(meta["output"], dict):
+        raise ArtifactError(f"{folder / MODEL_JSON}: 'output' must be an object")
     return Artifact(
         path=folder,
         target=str(meta["target"]),

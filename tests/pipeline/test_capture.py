@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import signal
@@ -110,16 +111,77 @@ def test_device_error_ends_capture_with_data_so_far(tmp_path: Path, monkeypatch)
         return rig
 
     monkeypatch.setattr(capture, "make_rig", failing_rig)
-    summary = capture.run(_cfg(tmp_path))
+    (tmp_path / "t.mcap").write_bytes(b"precious")
+    with pytest.raises(capture.CaptureIncomplete, match="stopped early") as info:
+        capture.run(_cfg(tmp_path, "overwrite=true"))
+    summary = info.value.summary
+    assert info.value.exit_code == 1 and not summary["complete"]
     assert summary["stopped_by"].startswith("device error: motor 1")
+    # The failed capture keeps its own name; the existing session is not replaced.
+    assert summary["path"] == str(tmp_path / "t.mcap.partial")
+    assert (tmp_path / "t.mcap").read_bytes() == b"precious"
     rec = read_recording(summary["path"])
     assert not rec.recovered  # finished cleanly
     assert rec.motor_state.shape[0] == 200
     assert (rec.events["level"] == "error").any()
+    # The summary says what was recorded (200 ticks at 50 Hz), not the protocol's duration.
+    assert summary["duration_s"] == pytest.approx(199 / 50.0)
+    assert summary["protocol_duration_s"] > summary["duration_s"] + 1.0
+    assert rec.truncation is not None and "stopped early (device error" in rec.truncation
+    # A rerun says what happened to the capture it will not overwrite.
+    (tmp_path / "t.mcap").unlink()
+    with pytest.raises(FileExistsError, match=r"it stopped on: .*motor 1 on /dev/ttyUSB0"):
+        capture.run(_cfg(tmp_path))
 
 
-def _start_capture(tmp_path: Path) -> subprocess.Popen[str]:
+def test_rig_that_fails_to_start_leaves_no_partial(tmp_path: Path, monkeypatch) -> None:
+    real_make_rig = capture.make_rig
+
+    def dead_rig(rig_cfg):
+        rig = real_make_rig(rig_cfg)
+
+        def start() -> None:
+            raise DeviceError("Azure Kinect: no device connected")
+
+        rig.start = start
+        return rig
+
+    monkeypatch.setattr(capture, "make_rig", dead_rig)
+    with pytest.raises(DeviceError, match="no device connected"):
+        capture.run(_cfg(tmp_path))
+    # Nothing was recorded, so no .partial is left to blame on the next run.
+    assert not (tmp_path / "t.mcap.partial").exists() and not (tmp_path / "t.mcap").exists()
+
+
+def test_a_second_capture_of_the_session_is_refused_while_one_runs(tmp_path: Path) -> None:
+    # The lock is held by another process (flock locks are per open file, so a child).
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import fcntl, sys, time; f = open(sys.argv[1], 'a+'); "
+            "fcntl.flock(f, fcntl.LOCK_EX); f.write('4242'); f.flush(); print('held', flush=True); "
+            "time.sleep(60)",
+            str(tmp_path / "t.mcap.lock"),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        with pytest.raises(capture.CaptureBusy, match="pid 4242"):
+            capture.run(_cfg(tmp_path, "overwrite=true"))
+        assert not (tmp_path / "t.mcap.partial").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    # The lock dies with its holder: the next capture runs.
+    assert capture.run(_cfg(tmp_path))["complete"]
+
+
+def _start_capture(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
     args = [f"paths.raw={tmp_path}", "session=k", "hydra.run.dir=" + str(tmp_path / "hydra")]
+    args += list(extra)
     return subprocess.Popen(
         [sys.executable, "-m", "pipeline.capture", *args],
         cwd=ROOT,
@@ -162,18 +224,32 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_sigterm_finishes_the_file(tmp_path: Path) -> None:
-    proc = _start_capture(tmp_path)
-    _wait_for_progress(proc, tmp_path / "k.mcap.partial", 0.5)
-    proc.send_signal(signal.SIGTERM)
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_keeps_the_partial_and_the_old_recording(tmp_path: Path, signum: int) -> None:
+    old = tmp_path / "k.mcap"
+    old.write_bytes(b"the good recording")
+    proc = _start_capture(tmp_path, "overwrite=true")
+    partial = tmp_path / "k.mcap.partial"
+    _wait_for_progress(proc, partial, 0.5)
+    proc.send_signal(signum)
     out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err[-2000:]
-    assert "stopped: interrupted" in out
-    path = tmp_path / "k.mcap"
-    with path.open("rb") as f:
-        assert make_reader(f).get_summary() is not None
-    rec = read_recording(path)
+    name = signal.Signals(signum).name
+    assert proc.returncode == 128 + signum, err[-2000:]
+    assert f"stopped: interrupted by {name}" in out
+    assert f"error: capture of k stopped early (interrupted by {name})" in err
+    assert "k.mcap was not replaced" in err and "Traceback" not in err
+    assert old.read_bytes() == b"the good recording"
+    with partial.open("rb") as f:
+        assert make_reader(f).get_summary() is not None  # finished, recoverable
+    rec = read_recording(partial)
     assert not rec.recovered and rec.frames.shape[0] > 0
+    assert rec.truncation is not None and f"interrupted by {name}" in rec.truncation
+    # The summary line gives the recorded duration, short of the protocol's.
+    recorded, planned = (float(v) for v in re.findall(r"([\d.]+) s of ([\d.]+) s", out)[0])
+    state_t = rec.motor_state["host_time_ns"].to_numpy()
+    # The summary rounds to 0.1 s; the signal may land between a tick's state and its count.
+    assert recorded == pytest.approx((state_t[-1] - state_t[0]) / 1e9, abs=0.05 + 1 / 50 + 1e-9)
+    assert recorded < planned
 
 
 class _AgeAfter:
@@ -205,3 +281,42 @@ def test_stalled_stream_stops_motors_and_ends_capture(tmp_path: Path) -> None:
     assert watchdog.tripped.is_set()
     assert stats.stopped_by.startswith("device error: sensor stream stalled")
     assert stats.motor_states == 99
+
+
+class _FullDisk:
+    """The capture's file on a disk that fills after ``room`` bytes: writes then fail with
+    ENOSPC, as the OS reports it (an injected fault: a real full filesystem needs a mount)."""
+
+    def __init__(self, file, room: int) -> None:
+        self._file, self._room = file, room
+
+    def write(self, data) -> int:
+        if self._file.tell() + len(data) > self._room:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return self._file.write(data)
+
+    def __getattr__(self, name: str):
+        return getattr(self._file, name)
+
+
+def test_a_full_disk_keeps_what_fit_and_the_old_recording(tmp_path: Path, monkeypatch) -> None:
+    from pipeline import recording_writer
+
+    real_open = open
+    monkeypatch.setattr(
+        recording_writer,
+        "open",
+        lambda *a, **k: _FullDisk(real_open(*a, **k), 12_000_000),
+        raising=False,
+    )
+    (tmp_path / "t.mcap").write_bytes(b"precious")
+    with pytest.raises(
+        OSError, match=r"capture of t failed writing .*t\.mcap\.partial \(No space"
+    ) as info:
+        capture.run(_cfg(tmp_path, "overwrite=true"))
+    assert info.value.errno == errno.ENOSPC and "t.mcap was not replaced" in str(info.value)
+    assert (tmp_path / "t.mcap").read_bytes() == b"precious"
+    rec = read_recording(tmp_path / "t.mcap.partial")
+    # Every whole chunk before the fault (chunks close at 4 MB here): about half the frames.
+    assert 50 < rec.frames.shape[0] < 278
+    assert rec.truncation is not None
