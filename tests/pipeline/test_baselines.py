@@ -18,6 +18,8 @@ from pipeline.evaluate import seed_recipe_config
 from rig.config import load_rig_config
 from rig.kinematics import tendon_commands_from_total
 
+pytestmark = pytest.mark.numerics
+
 
 def test_kinematics_inverse_recovers_the_total_and_joints_from_nominal_tendon_travel():
     finger = load_rig_config("sim").finger

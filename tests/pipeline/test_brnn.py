@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import pickle
 
 import numpy as np
@@ -59,12 +60,16 @@ from pipeline.brnn import (
 NOISE = 0.1
 
 
+pytestmark = pytest.mark.numerics
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _one_torch_thread():
     # The machine is shared with other test runs; with 2 cores, 2 intra-op threads under
-    # contention made small fits 3-6x slower than 1 thread. Restored after this module.
+    # contention made small fits 3-6x slower than 1 thread. CI's second pass sets
+    # OMP_NUM_THREADS=2 to show the results do not depend on it. Restored after this module.
     previous = torch.get_num_threads()
-    torch.set_num_threads(1)
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     yield
     torch.set_num_threads(previous)
 
@@ -193,7 +198,7 @@ def test_same_random_state_gives_identical_predictions():
     a = BayesianRegularizedMLP(**params, random_state=3).fit(x, y).predict(x_test)
     b = BayesianRegularizedMLP(**params, random_state=3).fit(x, y).predict(x_test)
     c = BayesianRegularizedMLP(**params, random_state=4).fit(x, y).predict(x_test)
-    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, b)  # the same computation twice: bit for bit
     assert not np.allclose(a, c)
 
 
@@ -460,7 +465,8 @@ def test_jacobian_matches_autograd():
             auto = torch.autograd.functional.jacobian(
                 lambda t, h=h: _forward(t[None, :], x, h)[0], theta[b]
             )
-            torch.testing.assert_close(jac[b], auto, rtol=1e-12, atol=1e-12)
+            # Analytic vs autograd: the same derivative by other operations, so to rounding.
+            torch.testing.assert_close(jac[b], auto, rtol=1e-10, atol=1e-12)
 
 
 def test_nguyen_widrow_layout():

@@ -84,12 +84,12 @@ def test_figures_match_the_predictions_on_disk(evaluated):
     err = pred["pred_theta_total_deg"] - pred["true_theta_total_deg"]
     rmse = float(np.sqrt(np.mean(err**2)))
     got = metrics["methods"]["model"]["theta_total_deg"]["random"]["truth"]["rmse"]
-    assert got == pytest.approx(rmse, rel=1e-12)
+    assert got == pytest.approx(rmse, rel=1e-10)  # pandas and numpy reduce in other orders
     ok = pred["label_ok"].to_numpy()
     lab = pred["pred_theta_total_deg"][ok] - pred["theta_total_deg"][ok]
     got = metrics["methods"]["model"]["theta_total_deg"]["random"]["labels"]
     assert got["n"] == int(ok.sum())
-    assert got["rmse"] == pytest.approx(float(np.sqrt(np.mean(lab**2))), rel=1e-12)
+    assert got["rmse"] == pytest.approx(float(np.sqrt(np.mean(lab**2))), rel=1e-10)
 
 
 def test_a_changed_training_file_is_refused_and_nothing_written(

@@ -9,6 +9,8 @@ from pipeline.brnn import BayesianRegularizedMLP
 from pipeline.runs import RunError, load_model, read_run, save_model, write_json
 from rig.mlp import mlp_predict_numpy
 
+pytestmark = pytest.mark.numerics
+
 
 def test_saved_network_reloads_and_predicts_identically(tmp_path) -> None:
     rng = np.random.default_rng(1)

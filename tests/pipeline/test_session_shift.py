@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from pipeline.session_shift import Z95, choose_weight, shift_for_coverage, shrunk
+
+pytestmark = pytest.mark.numerics
 
 T = "theta_total_deg"
 

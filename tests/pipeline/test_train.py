@@ -18,6 +18,8 @@ from pipeline.folds import TrainingDataError
 from pipeline.runs import fold_dir, load_model, read_run
 from rig.mlp import mlp_predict_numpy
 
+pytestmark = pytest.mark.numerics
+
 ROOT = Path(__file__).resolve().parents[2]
 
 #: A tiny model so every fit takes a fraction of a second.
@@ -86,6 +88,7 @@ def test_same_config_gives_the_same_numbers_and_an_existing_run_is_kept(twin_pro
         train.run(cfg)
     train.run(_cfg(twin_processed, tmp_path, "run=a", "split=random", "overwrite=true"))
     again = pd.read_parquet(fold_dir(tmp_path / "a", "random") / "predictions.parquet")
+    # The same computation twice in one process: bit for bit.
     np.testing.assert_array_equal(first["pred_force_n"], again["pred_force_n"])
     assert [f["name"] for f in read_run(tmp_path / "a")["folds"]] == ["random", "deploy"]
 

@@ -15,6 +15,8 @@ from rig.controllers.finger_limits import torque_limits
 from rig.controllers.finger_sim import rk4_step
 from rig.kinematics import forward_kinematics
 
+pytestmark = pytest.mark.numerics
+
 
 @pytest.fixture(scope="module")
 def dyn() -> FingerDynamics:
@@ -53,7 +55,8 @@ def test_mass_matrix_matches_rigid_body_formula_when_straight(dyn: FingerDynamic
     centres = np.cumsum(lengths) - lengths / 2
     r = dyn.link_radius_m
     expected = np.sum(masses * (centres**2 + (3 * r**2 + lengths**2) / 12))
-    assert dyn.mass_matrix(np.zeros(4))[0, 0] == pytest.approx(expected, rel=1e-12)
+    # The closed form and the code sum the same terms in another order.
+    assert dyn.mass_matrix(np.zeros(4))[0, 0] == pytest.approx(expected, rel=1e-10)
 
 
 @pytest.mark.parametrize("seed", range(3))

@@ -24,6 +24,8 @@ from rig.kinematics import ticks_from_mm
 from rig.mlp import mlp_predict_numpy
 from tests.pipeline.run_fixture import SEED_FEATURES, make_run
 
+pytestmark = pytest.mark.numerics
+
 
 def _export(root: Path, **kw) -> Path:
     fx = make_run(root, epochs=25, **kw)
@@ -57,16 +59,18 @@ def test_scalar_and_array_paths_reproduce_the_network(paths: dict[str, Path], ki
     mean, std = mlp_predict_numpy(x, est.artifact.params, return_std=True)
     res = est.estimate(x[:, 0], x[:, 1], x[:, 2])
     assert res.valid.all() and (res.reason == "").all()
-    np.testing.assert_allclose(res.value, mean, rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(res.std, std, rtol=1e-12, atol=1e-9)
+    # Three code paths (batched kernel, scalar kernel, mlp_predict_numpy) sum in different
+    # orders and BLAS splits them by thread count: agreement to rounding, not bit for bit.
+    np.testing.assert_allclose(res.value, mean, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(res.std, std, rtol=1e-9, atol=1e-9)
     for i in range(0, 50, 7):
         one = est.estimate(*(float(v) for v in x[i]))
         assert isinstance(one.value, float) and one.valid is True and one.reason == ""
-        assert one.value == pytest.approx(mean[i], rel=1e-12, abs=1e-9)
-        assert one.std == pytest.approx(std[i], rel=1e-12, abs=1e-9)
+        assert one.value == pytest.approx(mean[i], rel=1e-9, abs=1e-9)
+        assert one.std == pytest.approx(std[i], rel=1e-9, abs=1e-9)
     # numpy scalars and 0-d arrays give the same floats
     zero_d = est.estimate(np.float64(x[0, 0]), np.array(x[0, 1]), x[0, 2])
-    assert isinstance(zero_d.value, float) and zero_d.value == pytest.approx(mean[0], rel=1e-12)
+    assert isinstance(zero_d.value, float) and zero_d.value == pytest.approx(mean[0], rel=1e-9)
 
 
 def test_arrays_keep_their_shape(est: LiveEstimator) -> None:
@@ -105,8 +109,8 @@ def test_outside_the_training_range_widens_std_then_invalidates(est: LiveEstimat
         if not valid:
             assert one.reason.startswith("out of training range: flexor_mm=")
             assert np.isfinite(one.value)  # still given, flagged
-        arr = est.estimate(x[None, 0], x[None, 1], x[None, 2])
-        assert arr.valid[0] == valid and arr.std[0] == pytest.approx(one.std, rel=1e-12)
+        arr = est.estimate(x[None, 0], x[None, 1], x[None, 2])  # array path: other sum order
+        assert arr.valid[0] == valid and arr.std[0] == pytest.approx(one.std, rel=1e-9)
     below = centre.copy()
     below[2] = lo[2] - 0.5 * span[2]
     assert "intensity_ratio" in est.estimate(*(float(v) for v in below)).reason
@@ -134,7 +138,7 @@ def test_extra_inputs_by_keyword(paths: dict[str, Path]) -> None:
     x[3] = 1.0
     mean = mlp_predict_numpy(x[None], est.artifact.params)
     ok = est.estimate(*(float(v) for v in x[:3]), direction=1, photodiode_v=3.0)  # extra ignored
-    assert ok.valid is True and ok.value == pytest.approx(mean[0], rel=1e-12)
+    assert ok.valid is True and ok.value == pytest.approx(mean[0], rel=1e-9)  # other path
 
 
 @pytest.mark.parametrize(
@@ -221,5 +225,6 @@ def test_the_fast_path_behaves_like_the_class_method(est: LiveEstimator) -> None
         fast = est.estimate(*args, **kw)
         general = LiveEstimator.estimate(est, *args, **kw)
         assert fast.valid == general.valid and fast.reason == general.reason
-        assert fast.value == pytest.approx(general.value, rel=1e-12, abs=1e-12, nan_ok=True)
-        assert fast.std == pytest.approx(general.std, rel=1e-12, abs=1e-12)
+        # Two implementations of the same arithmetic: equal to rounding, not bit for bit.
+        assert fast.value == pytest.approx(general.value, rel=1e-9, abs=1e-12, nan_ok=True)
+        assert fast.std == pytest.approx(general.std, rel=1e-9, abs=1e-12)

@@ -96,7 +96,8 @@ def test_reduced_plant_is_eq_5() -> None:
     p = reduced_plant(s0, s3, k, mu, alpha)
     for z, y in [(0.001, 0.0), (-0.002, 0.003), (0.0, -0.001)]:
         eq5 = -(s0 / s3) * z + (mu * k / s3) * y + mu * alpha / s3
-        assert p.rate(z, y) == pytest.approx(eq5, rel=1e-12, abs=1e-15)
+        # The plant's rate and eq. 5 group the same products differently: to rounding.
+        assert p.rate(z, y) == pytest.approx(eq5, rel=1e-10, abs=1e-15)
     with pytest.raises(ValueError, match="sigma3 and k"):
         reduced_plant(s0, 0.0, k, mu, alpha)
 
