@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -53,7 +53,10 @@ from rig.front_end import StreamingFrontEnd
 from rig.mlp_kernel import PreparedMLP
 from rig.session_calibration import SessionFit, SessionPrior
 
-__all__ = ["Estimate", "LiveEstimator", "StreamingFrontEnd"]
+if TYPE_CHECKING:
+    from rig.estimator_bank import EstimatorBank
+
+__all__ = ["SCALAR_TYPES", "Estimate", "LiveEstimator", "StreamingFrontEnd"]
 
 SEED_INPUTS = ("flexor_mm", "extensor_mm", "intensity_ratio")
 
@@ -122,6 +125,11 @@ class LiveEstimator:
         self.session_shift_std = float(artifact.meta.get("session_shift_std") or 0.0)
         weight = artifact.meta.get("correction_weight")
         self.correction_weight = 1.0 if weight is None else float(weight)
+        #: Network estimate -> final estimate (prior, weight, session shift or the session's
+        #: calibration) for scalars; None without any of them.
+        #: :class:`rig.estimator_bank.EstimatorBank` applies it after evaluating every target's
+        #: network in one pass.
+        self._adjust_scalar: Any = None
         calibration = artifact.meta.get("session_calibration")
         #: The session fit this estimator is adapted with (``pipeline.calibrate`` or
         #: :meth:`adapt`), or None: the deployed model, uncalibrated for its session.
@@ -131,7 +139,7 @@ class LiveEstimator:
         elif self.prior is not None or self.session_shift_std > 0.0:
             # The prior plus the weighted network, its std widened by the session shift; the
             # class method stays the network's.
-            self.estimate = _adjusted(  # type: ignore[method-assign]
+            self.estimate, self._adjust_scalar = _adjusted(  # type: ignore[method-assign]
                 LiveEstimator.estimate.__get__(self),
                 self.prior,
                 self.session_shift_std,
@@ -153,15 +161,14 @@ class LiveEstimator:
         the session's curve on top of the deployed estimate, its residual in place of the
         unseen-session shift."""
         self.calibration = fit
-        self.estimate = _calibrated(  # type: ignore[method-assign]
-            _adjusted(
-                LiveEstimator.estimate.__get__(self),
-                self.prior,
-                0.0,
-                self.correction_weight if self.prior is not None else 1.0,
-            ),
-            fit,
+        adjusted, adjust = _adjusted(
+            LiveEstimator.estimate.__get__(self),
+            self.prior,
+            0.0,
+            self.correction_weight if self.prior is not None else 1.0,
         )
+        self.estimate = _calibrated(adjusted, fit)  # type: ignore[method-assign]
+        self._adjust_scalar = _calibrated_adjust(adjust, fit)
 
     @property
     def session_prior(self) -> SessionPrior | None:
@@ -189,6 +196,20 @@ class LiveEstimator:
             If the artifact fails verification (this is a start-up check, not the loop).
         """
         return cls(load_artifact(path, expect_inputs), **rules)
+
+    @classmethod
+    def load_all(
+        cls,
+        root: str | os.PathLike[str] = "models",
+        targets: list[str] | tuple[str, ...] | None = None,
+        **rules: float,
+    ) -> EstimatorBank:
+        """The newest version of every target under ``root``, as one
+        :class:`rig.estimator_bank.EstimatorBank` (``bank.estimate(**features)``,
+        ``bank.step(now_s)``: every target in one call, one front end)."""
+        from rig.estimator_bank import EstimatorBank  # it imports this module
+
+        return EstimatorBank.load(root, targets, **rules)
 
     # ---------------------------------------------------------------------- estimate
     def estimate(
@@ -257,21 +278,35 @@ class LiveEstimator:
 
     def _scalar(self, values: tuple[float, ...], age_s: float | None) -> Estimate:
         k = self._k
-        z, z_neg, lo, hi = k.z, k.z_neg, self._lo, self._hi
+        z, z_neg = k.z, k.z_neg
         for j, v in enumerate(values):
-            if not lo[j] <= v <= hi[j]:  # NaN fails this too
-                return self._scalar_checked(values, age_s)
+            if not math.isfinite(v):  # never into the network: NaN warns and spreads
+                return Estimate(math.nan, math.inf, False, f"non-finite input {self.inputs[j]}")
             z[j] = v
             z_neg[j] = -v
         out, var = k.evaluate()
+        return self._net_estimate(values, out, var, age_s)
+
+    def _net_estimate(
+        self, values: tuple[float, ...], out: float, var: float, age_s: float | None
+    ) -> Estimate:
+        """The network's scalar estimate from its scaled output and variance at ``values``:
+        the validity rules of the module docstring (no prior, no session shift)."""
+        lo, hi = self._lo, self._hi
+        for j, v in enumerate(values):
+            if not lo[j] <= v <= hi[j]:  # NaN fails this too
+                return self._net_checked(values, out, var, age_s)
+        k = self._k
         value = (out + 1.0) * k.half + k.y_min
         std = math.sqrt(var) * k.half
         if age_s is not None and not age_s <= self.stale_after_s:
             return _new_estimate(Estimate, (value, std, False, self._stale_reason(age_s)))
         return _new_estimate(Estimate, (value, std, True, ""))
 
-    def _scalar_checked(self, values: tuple[float, ...], age_s: float | None) -> Estimate:
-        """The scalar path for inputs outside the training range or not finite."""
+    def _net_checked(
+        self, values: tuple[float, ...], out: float, var: float, age_s: float | None
+    ) -> Estimate:
+        """:meth:`_net_estimate` for inputs outside the training range or not finite."""
         k = self._k
         excess = 0.0
         reasons = []
@@ -283,9 +318,6 @@ class LiveEstimator:
                 excess = max(excess, e)
                 if e > self._margin_s:
                     reasons.append(self._range_reason(j, v))
-            k.z[j] = v
-            k.z_neg[j] = -v
-        out, var = k.evaluate()
         value = (out + 1.0) * k.half + k.y_min
         std = math.sqrt(var) * k.half * (1.0 + self.std_widen_per_unit * excess)
         if age_s is not None and not age_s <= self.stale_after_s:
@@ -402,18 +434,55 @@ def _calibrated(base: Any, fit: SessionFit) -> Any:
     return estimate
 
 
-def _adjusted(net: Any, prior: KinematicPrior | None, shift_std: float, weight: float) -> Any:
+def _calibrated_adjust(adjust: Any, fit: SessionFit) -> Any:
+    """``adjust(e, features)`` (:func:`_adjusted`) through the session fit, for the bank."""
+
+    def adjust_calibrated(e: Estimate, feats: dict[str, Any]) -> Estimate:
+        a = adjust(e, feats)
+        try:
+            value, std = fit.apply(a.value, a.std, feats.get("direction", 0.0))
+        except Exception as exc:  # the loop must go on
+            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
+        return Estimate(value, std, a.valid, a.reason)
+
+    return adjust_calibrated
+
+
+def _adjusted(
+    net: Any, prior: KinematicPrior | None, shift_std: float, weight: float
+) -> tuple[Any, Any]:
     """``estimate`` that returns ``prior(...) + weight * network`` with the std
     ``sqrt((weight * std)^2 + shift_std^2)`` (``model.json`` ``correction_weight`` and
-    ``session_shift_std``, :mod:`pipeline.session_shift`)."""
+    ``session_shift_std``, :mod:`pipeline.session_shift`), and ``adjust(e, features)``, the
+    same step on a network estimate already made (scalars; :mod:`rig.estimator_bank`)."""
     shift_var = shift_std * shift_std
     extra_inputs = () if prior is None else prior.inputs[2:]
+
+    def adjust_scalar(e: Estimate, feats: dict[str, Any]) -> Estimate:
+        # Floats through math and the prior's scalar form: numpy on one float costs more
+        # than the network.
+        base = 0.0
+        if prior is not None:
+            base = prior.scalar(
+                float(feats["flexor_mm"]),
+                float(feats["extensor_mm"]),
+                *(float(feats[k]) for k in extra_inputs),
+            )
+        net_std = e.std
+        if weight != 1.0 and net_std != math.inf:  # an invalid input's inf std stays inf
+            net_std = weight * net_std
+        std = math.sqrt(net_std * net_std + shift_var)
+        return _new_estimate(Estimate, (base + weight * e.value, std, e.valid, e.reason))
 
     def estimate(
         flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
     ) -> Estimate:
         e = net(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
         try:
+            if isinstance(e.value, float):
+                return adjust_scalar(
+                    e, {"flexor_mm": flexor_mm, "extensor_mm": extensor_mm, **extra}
+                )
             if prior is None:
                 base = 0.0
             else:
@@ -423,8 +492,6 @@ def _adjusted(net: Any, prior: KinematicPrior | None, shift_std: float, weight: 
             std = np.sqrt(np.square(net_std) + shift_var)
         except Exception as exc:  # the loop must go on
             return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
-        if isinstance(e.value, float):
-            return Estimate(float(base) + weight * e.value, float(std), e.valid, e.reason)
         return Estimate(base + weight * e.value, std, e.valid, e.reason)
 
-    return estimate
+    return estimate, adjust_scalar

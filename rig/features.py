@@ -11,11 +11,15 @@ Numpy only: this module runs in the control loop.
 
 from __future__ import annotations
 
+import bisect
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rig.config import BoardConfig, FingerConfig, MotorConfig
 from rig.kinematics import (
+    JointSpread,
     joint_angles_from_total,
     kinematic_inverse_tables,
     mm_from_ticks,
@@ -282,6 +286,10 @@ class KinematicPrior:
         self.stretch = stretch
         self.inputs = prior_inputs("kinematics_stretch" if stretch else "kinematics", target)
         self._tables = kinematic_inverse_tables(finger)
+        # Plain lists for :meth:`scalar`: bisect on a list beats np.interp's dispatch on one float.
+        self._grid, self._flexor_tab, self._extensor_tab = (t.tolist() for t in self._tables)
+        self._spread = JointSpread(finger)
+        self._joint = _JOINT_COLUMN.get(target)
 
     def __call__(
         self,
@@ -297,6 +305,39 @@ class KinematicPrior:
         if self.target == "theta_total_deg":
             return total
         return joint_angles_from_total(total, self.finger)[..., _JOINT_COLUMN[self.target]]
+
+    def scalar(
+        self,
+        flexor_mm: float,
+        extensor_mm: float,
+        flexor_stretch_mm: float = 0.0,
+        extensor_stretch_mm: float = 0.0,
+    ) -> float:
+        """The prior for one set of floats, as :meth:`__call__` gives it to rounding (~2 us)."""
+        if self.stretch:
+            flexor_mm = flexor_mm - flexor_stretch_mm
+            extensor_mm = extensor_mm + extensor_stretch_mm
+        grid = self._grid
+        total = 0.5 * (
+            _interp(flexor_mm, self._flexor_tab, grid)
+            + _interp(extensor_mm, self._extensor_tab, grid)
+        )
+        if self._joint is None:
+            return total
+        return self._spread(total)[self._joint]
+
+
+def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """``np.interp`` for one float on increasing ``xp`` (clamped at both ends, NaN for NaN)."""
+    if math.isnan(x):
+        return math.nan
+    i = bisect.bisect_right(xp, x)
+    if i == 0:
+        return fp[0]
+    if i == len(xp):
+        return fp[-1]
+    x0, x1 = xp[i - 1], xp[i]
+    return fp[i - 1] + (x - x0) * (fp[i] - fp[i - 1]) / (x1 - x0)
 
 
 def make_prior(kind: str, target: str, finger: FingerConfig | None = None) -> KinematicPrior | None:

@@ -10,6 +10,7 @@ functions take the relevant config node and default to the repository's twin con
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -318,6 +319,60 @@ def joint_angles_from_total(total_deg: ArrayLike, finger: FingerConfig | None = 
         if not over.any():
             break
     return angles
+
+
+class JointSpread:
+    """:func:`joint_angles_from_total` for one float at a time, in plain Python (~1 us).
+
+    The live estimator's scalar path calls the joint priors once per control tick; the array
+    function costs tens of microseconds of numpy dispatch on a scalar. Same rule, same rounds,
+    on the limits and coupling read once; ``tests/rig/test_kinematics.py`` holds the two equal.
+    """
+
+    def __init__(self, finger: FingerConfig | None = None) -> None:
+        f = _finger(finger)
+        w = [float(v) for v in f.coupling.as_tuple()]
+        self.weights = [v / sum(w) for v in w]
+        lim = joint_limits_deg(f)
+        self.lo = [float(v) for v in lim[:, 0]]
+        self.hi = [float(v) for v in lim[:, 1]]
+        self.lo_total, self.hi_total = sum(self.lo), sum(self.hi)
+        # The first round with every joint free, as the loop computes it (the common case).
+        w_sum = self.weights[0] + self.weights[1] + self.weights[2]
+        self._first = [w / w_sum for w in self.weights]
+
+    def __call__(self, total_deg: float) -> list[float]:
+        """DIP, PIP, MCP in degrees for a total flexion (NaN gives NaN)."""
+        if total_deg != total_deg:  # NaN: the array rule gives NaN joints
+            return [math.nan, math.nan, math.nan]
+        target = min(max(total_deg, self.lo_total), self.hi_total)
+        lo, hi, first = self.lo, self.hi, self._first
+        remaining = target - (lo[0] + lo[1] + lo[2])
+        a0, a1, a2 = (
+            lo[0] + first[0] * remaining,
+            lo[1] + first[1] * remaining,
+            lo[2] + first[2] * remaining,
+        )
+        if a0 <= hi[0] and a1 <= hi[1] and a2 <= hi[2]:
+            return [a0, a1, a2]
+        angles = list(lo)
+        free = [True, True, True]
+        for _ in range(3):
+            remaining = target - (angles[0] + angles[1] + angles[2])
+            share = [w if ok else 0.0 for w, ok in zip(self.weights, free, strict=True)]
+            share_sum = share[0] + share[1] + share[2]
+            over_any = False
+            for j in range(3):
+                proposal = angles[j] + (share[j] / share_sum if share_sum > 0 else 0.0) * remaining
+                if proposal > self.hi[j]:
+                    angles[j] = self.hi[j]
+                    free[j] = False
+                    over_any = True
+                else:
+                    angles[j] = proposal
+            if not over_any:
+                break
+        return angles
 
 
 def tendon_commands_from_total(

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-_dot, _tanh, _square = np.dot, np.tanh, np.square
+_dot, _tanh, _square, _matmul = np.dot, np.tanh, np.square, np.matmul
 
 
 class PreparedMLP:
@@ -116,3 +116,68 @@ class PreparedMLP:
             out[a : a + chunk] = cg[:, -1]
             var[a : a + chunk] = self.noise_var + np.einsum("np,np->n", g, cg[:, :-1])
         return out, var
+
+
+class StackedMLP:
+    """Several :class:`PreparedMLP` networks evaluated in one pass over a shared input vector.
+
+    Each network reads some of the ``n_union`` shared inputs (``columns[k]``: which, in its own
+    order). Its prepared raw-input weights and covariance are scattered into a common layout
+    (every network as if it took all shared inputs, unused ones with zero weight and zero
+    covariance; hidden layers padded to the widest with zero units), so the whole bank is a
+    handful of numpy calls however many targets it holds: one matrix-vector product for every
+    hidden layer, one ``tanh``, one batched product with the stacked covariances. The caller
+    writes the raw inputs into ``z[:n_union]`` (``z[n_union]`` is the constant 1) and calls
+    :meth:`evaluate`. Every input must be finite: a zero weight times NaN is NaN, so one
+    non-finite input would reach every network. Networks need ``hidden_units > 0``.
+    """
+
+    def __init__(self, kernels: list[PreparedMLP], columns: list[list[int]], n_union: int) -> None:
+        if not kernels or len(kernels) != len(columns):
+            raise ValueError("StackedMLP: one column list per network, at least one network")
+        if any(k.h == 0 for k in kernels):
+            raise ValueError("StackedMLP: linear networks (hidden_units=0) are not stacked")
+        n_k, u = len(kernels), int(n_union)
+        h_max = max(k.h for k in kernels)
+        n_p = h_max * (u + 1) + h_max + 1
+        self.n, self.h, self.n_p = n_k, h_max, n_p
+        w_all = np.zeros((n_k * h_max, u + 1))
+        cov = np.zeros((n_k, n_p + 1, n_p))
+        for i, (k, cols) in enumerate(zip(kernels, columns, strict=True)):
+            if len(cols) != k.d or not all(0 <= c < u for c in cols):
+                raise ValueError(f"StackedMLP: network {i} takes {k.d} inputs, columns {cols}")
+            union_col = [*cols, u]  # its inputs, then the bias column
+            w_all[i * h_max : i * h_max + k.h][:, union_col] = k.w1b_raw
+            # Its gradient's places in the common layout: [gw (h_max, u+1) | act (h_max) | 1].
+            where = [j * (u + 1) + c for j in range(k.h) for c in union_col]
+            where += [h_max * (u + 1) + j for j in range(k.h)] + [n_p - 1]
+            cov[i][np.ix_([*where, n_p], where)] = k.cov_raw
+        self.w_all = w_all
+        self.cov = cov
+        self.noise_var = np.array([k.noise_var for k in kernels])
+        self.zz = np.ones((2, u + 1))
+        self.zz[1] = -1.0
+        self.z, self.z_neg = self.zz[0], self.zz[1]
+        self.g = np.ones((n_k, n_p))
+        self.gw = self.g[:, : h_max * (u + 1)].reshape(n_k, h_max, u + 1)
+        self.act = self.g[:, h_max * (u + 1) : h_max * (u + 1) + h_max]
+        self.one_sq = np.ones((n_k, h_max, 2))
+        self.sq = self.one_sq[:, :, 1]
+        self.pre = np.empty(n_k * h_max)
+        self.pre_k = self.pre.reshape(n_k, h_max)
+        self.cg = np.empty((n_k, n_p + 1, 1))
+        self.g_col = self.g[:, :, None]
+        self.g_row = self.g[:, None, :]
+        self.cg_head = self.cg[:, :n_p, :]
+        self.gcg = np.empty((n_k, 1, 1))
+
+    def evaluate(self) -> tuple[list[float], list[float]]:
+        """Every network's ``(output, variance)`` in scaled output space, as float lists."""
+        _dot(self.w_all, self.z, self.pre)
+        _tanh(self.pre_k, self.act)
+        _square(self.act, self.sq)
+        # gw = (1 - act^2) [x, 1] for every unit of every network, in one product.
+        _matmul(self.one_sq, self.zz, self.gw)
+        _matmul(self.cov, self.g_col, self.cg)
+        _matmul(self.g_row, self.cg_head, self.gcg)
+        return self.cg[:, -1, 0].tolist(), (self.gcg[:, 0, 0] + self.noise_var).tolist()

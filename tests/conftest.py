@@ -1,8 +1,9 @@
-"""Shared test set-up: hardware tests run only where the rig is attached."""
+"""Shared test set-up: hardware tests run only where the rig is attached; twin data sets."""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -15,3 +16,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         # The marker, not item.keywords: keywords also hold directory names (tests/rig/hardware).
         if item.get_closest_marker("hardware") is not None:
             item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def twin_processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Three twin sessions (seeds 1-3, protocol ``mixed``) in processed form, ~9 s once.
+
+    Shared by every test of the session (pipeline and rig): copy it before changing anything.
+    """
+    from tests.pipeline.twin_dataset import write_twin_sessions
+
+    out = tmp_path_factory.mktemp("twin-processed")
+    write_twin_sessions(out, seeds=(1, 2, 3))
+    return out

@@ -114,3 +114,19 @@ def test_stretch_prior_removes_most_of_the_twins_stretch_error() -> None:
         err_stretch.append(stretch(*(df[c] for c in stretch.inputs)) - truth)
     rms = [float(np.sqrt(np.mean(np.concatenate(e) ** 2))) for e in (err_plain, err_stretch)]
     assert rms[1] < 0.8 * rms[0], rms
+
+
+@pytest.mark.parametrize("target", ["theta_total_deg", "theta_dip_deg", "theta_mcp_deg"])
+@pytest.mark.parametrize("stretch", [False, True])
+def test_the_priors_scalar_form_is_the_array_form(target: str, stretch: bool) -> None:
+    from rig.features import KinematicPrior
+
+    prior = KinematicPrior(target, stretch=stretch)
+    rng = np.random.default_rng(5)
+    # Past both ends of the tables too (they clamp), and a NaN travel.
+    cols = [rng.uniform(-3, 25, 500), rng.uniform(-3, 25, 500)]
+    cols += [rng.uniform(0, 0.6, 500) for _ in prior.inputs[2:]]
+    cols[0][0] = np.nan
+    want = prior(*cols)
+    got = np.array([prior.scalar(*(float(c[i]) for c in cols)) for i in range(500)])
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)  # bisect vs np.interp

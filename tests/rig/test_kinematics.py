@@ -154,3 +154,16 @@ def test_total_from_tendons_inverts_the_commands_over_the_calibration_range() ->
     # Travel the tendons disagree on is averaged, not trusted to one of them.
     est = total_from_tendons_deg(flexor[30], extensor[40])
     assert total[30] < est < total[40]
+
+
+def test_joint_spread_is_joint_angles_from_total_for_one_float() -> None:
+    from rig.kinematics import JointSpread
+
+    spread = JointSpread()
+    # Below, inside and above the range, and every saturation in between.
+    totals = np.r_[np.random.default_rng(4).uniform(-30, 260, 3000), 0.0, 215.0, math.nan]
+    want = joint_angles_from_total(totals)
+    got = np.array([spread(float(t)) for t in totals])
+    # The same rule in the same order, but numpy may pair the sums differently: to rounding.
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert np.isnan(got[-1]).all()

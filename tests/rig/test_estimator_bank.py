@@ -1,0 +1,237 @@
+"""EstimatorBank: every exported target in one call, the same numbers as each target's estimator."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import export, train
+from pipeline.config import compose
+from rig.artifact import ArtifactError
+from rig.estimator import LiveEstimator
+from rig.estimator_bank import EstimatorBank
+from rig.kinematics import ticks_from_mm
+from rig.mlp_kernel import PreparedMLP, StackedMLP
+
+pytestmark = pytest.mark.numerics
+
+TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg", "force_n")
+ANGLE_FEATURES = (
+    "flexor_mm,extensor_mm,direction,flexor_load,extensor_load,flexor_stretch_mm,"
+    "extensor_stretch_mm"
+)
+
+
+@pytest.fixture(scope="module")
+def shipped(twin_processed: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The default model's shape, small: five targets, the stretch prior on the angles, force on
+    the light without a prior, exported from the deploy fold (session shift and weight)."""
+    out = tmp_path_factory.mktemp("bank")
+    cfg = compose(
+        [
+            f"paths.processed={twin_processed}",
+            f"paths.outputs={out}",
+            "model=fibercal",
+            f"model.targets=[{','.join(TARGETS)}]",
+            f"model.features=[{ANGLE_FEATURES}]",
+            "model.hidden_units=3",
+            "model.n_restarts=1",
+            "model.epochs=15",
+            "model.train_stride=4",
+            "split=loso",
+            "train.n_jobs=1",
+            "train.progress=false",
+            "run=b",
+        ]
+    )
+    train.run(cfg)
+    models = out / "models"
+    over = [f"paths.outputs={out}", f"paths.models={models}", f"paths.reports={out}"]
+    export.run(compose([*over, "export.run=b"]))
+    # Real rows to feed it: the processed sessions, every 7th row.
+    rows = pd.concat([pd.read_parquet(f) for f in sorted(twin_processed.glob("*.parquet"))])
+    return {"models": models, "rows": rows.iloc[::7].reset_index(drop=True)}
+
+
+@pytest.fixture(scope="module")
+def bank(shipped: dict) -> EstimatorBank:
+    return LiveEstimator.load_all(shipped["models"])
+
+
+def _feats(bank: EstimatorBank, rows: pd.DataFrame, i: int) -> dict[str, float]:
+    return {n: float(rows[n].iloc[i]) for n in bank.inputs}
+
+
+def _alone(est: LiveEstimator, feats: dict, **kw):
+    rest = {k: v for k, v in feats.items() if k not in ("flexor_mm", "extensor_mm")}
+    ratio = rest.pop("intensity_ratio", math.nan)
+    return est.estimate(feats["flexor_mm"], feats["extensor_mm"], ratio, **rest, **kw)
+
+
+def _same(a, b) -> None:
+    """One estimate as the target's own estimator gives it (the network pass is another sum
+    order, so to rounding)."""
+    assert a.valid == b.valid and a.reason == b.reason
+    np.testing.assert_allclose(a.value, b.value, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(a.std, b.std, rtol=1e-9, atol=1e-9)
+
+
+def test_load_all_takes_every_target_and_the_union_of_inputs(bank: EstimatorBank) -> None:
+    assert sorted(bank.targets) == sorted(TARGETS) and len(bank) == 5
+    assert set(bank.inputs) == set(ANGLE_FEATURES.split(",")) | {"intensity_ratio"}
+    assert bank["theta_pip_deg"].prior is not None and bank["force_n"].prior is None
+    assert bank["theta_total_deg"].session_shift_std > 0.0
+    # One front end for all: a sample fed to the bank is every estimator's sample.
+    assert all(bank[t].front_end is bank.front_end for t in bank)
+
+
+def test_scalar_estimates_are_each_targets_own(bank: EstimatorBank, shipped: dict) -> None:
+    rows = shipped["rows"]
+    for i in range(0, len(rows), max(1, len(rows) // 25)):
+        feats = _feats(bank, rows, i)
+        got = bank.estimate(age_s=0.01, **feats)
+        assert list(got) == list(bank.targets)
+        for t in bank:
+            assert isinstance(got[t].value, float) and isinstance(got[t].valid, bool)
+            _same(got[t], _alone(bank[t], feats, age_s=0.01))
+
+
+def test_arrays_go_through_each_estimator(bank: EstimatorBank, shipped: dict) -> None:
+    rows = shipped["rows"].iloc[:40]
+    feats = {n: rows[n].to_numpy() for n in bank.inputs}
+    got = bank.estimate(**feats)
+    for t in bank:
+        assert got[t].value.shape == (40,) and got[t].valid.shape == (40,)
+        want = _alone(bank[t], feats)
+        np.testing.assert_array_equal(got[t].valid, want.valid)
+        np.testing.assert_allclose(got[t].value, want.value, rtol=1e-9, atol=1e-9)
+        # ... and row by row they are the scalar calls' numbers.
+        one = bank.estimate(**{n: float(v[11]) for n, v in feats.items()})[t]
+        assert one.value == pytest.approx(float(got[t].value[11]), rel=1e-9, abs=1e-9)
+
+
+def test_bad_inputs_flag_only_the_targets_that_read_them(
+    bank: EstimatorBank, shipped: dict
+) -> None:
+    feats = _feats(bank, shipped["rows"], 3)
+    cases = [
+        {"intensity_ratio": math.nan},  # only force reads the light
+        {"flexor_load": math.inf},
+        {"flexor_mm": feats["flexor_mm"] + 100.0},  # far outside the training range
+        {"direction": None},  # not a number
+    ]
+    for change in cases:
+        bad = {**feats, **change}
+        got = bank.estimate(**bad)
+        for t in bank:
+            _same(got[t], _alone(bank[t], bad))
+    got = bank.estimate(**{**feats, "intensity_ratio": math.nan})
+    assert (
+        got["force_n"].valid is False
+        and "non-finite input intensity_ratio" in got["force_n"].reason
+    )
+    assert got["theta_total_deg"].valid is True
+    far = bank.estimate(**{**feats, "flexor_mm": feats["flexor_mm"] + 100.0})
+    assert all(far[t].reason.startswith("out of training range: flexor_mm=") for t in bank)
+    stale = bank.estimate(age_s=0.5, **feats)
+    assert all(stale[t].reason.startswith("stale input: 0.500 s old") for t in bank)
+
+
+def test_a_missing_input_is_named_for_the_targets_that_need_it(
+    bank: EstimatorBank, shipped: dict
+) -> None:
+    feats = _feats(bank, shipped["rows"], 5)
+    del feats["intensity_ratio"]
+    got = bank.estimate(**feats)
+    assert (
+        got["force_n"].valid is False and got["force_n"].reason == "missing input 'intensity_ratio'"
+    )
+    for t in TARGETS[:4]:
+        _same(got[t], _alone(bank[t], feats))
+        assert got[t].valid is True
+
+
+def test_step_reads_the_raw_samples_once_for_every_target(
+    bank: EstimatorBank, shipped: dict
+) -> None:
+    before = bank.step(now_s=0.0)
+    assert all(not e.valid and "not zeroed" in e.reason for e in before.values())
+    fe = bank.front_end
+    fe.rezero(1000, -200, i0_counts=800.0, rest_loads=(12.0, 10.0))
+    row = shipped["rows"].iloc[7]
+    fe.update_motors(
+        1000 + int(ticks_from_mm(float(row["flexor_mm"]))),
+        -200 + int(ticks_from_mm(float(row["extensor_mm"]))),
+        t_s=2.0,
+        flexor_load=14.0,
+        extensor_load=9.0,
+    )
+    fe.update_photodiode(700, t_s=2.005)
+    got = bank.step(now_s=2.01)
+    feats = fe.features(now_s=2.01)
+    age = feats.pop("age_s")
+    direct = bank.estimate(age_s=age, **feats)
+    for t in bank:
+        _same(got[t], direct[t])
+        _same(got[t], bank[t].step(now_s=2.01))  # the target's own step: the same samples
+
+
+def test_a_bank_needs_one_front_end_and_distinct_targets(
+    bank: EstimatorBank, tmp_path: Path
+) -> None:
+    a = bank["force_n"]  # no prior: the copy may take another target name
+    meta = {
+        **a.artifact.meta,
+        "front_end": {**a.artifact.meta["front_end"], "direction_deadband_mm": 9.0},
+    }
+    other = LiveEstimator(dataclasses.replace(a.artifact, target="force_other_n", meta=meta))
+    with pytest.raises(ArtifactError, match="front end"):
+        EstimatorBank([a, other])
+    with pytest.raises(ArtifactError, match="more than once"):
+        EstimatorBank([a, a])
+    with pytest.raises(ArtifactError, match="no model targets"):
+        LiveEstimator.load_all(tmp_path)
+    with pytest.raises(ArtifactError, match="no model versions"):
+        LiveEstimator.load_all(tmp_path, targets=["theta_total_deg"])
+
+
+def test_stacked_networks_equal_each_prepared_network() -> None:
+    rng = np.random.default_rng(3)
+    n_union = 6
+    kernels, columns = [], []
+    for h, cols in ((3, [0, 2, 5]), (5, [1, 0, 3, 4]), (2, [5])):
+        d = len(cols)
+        n_p = h * (d + 1) + h + 1
+        q = rng.normal(size=(n_p, n_p))
+        params = {
+            "hidden_units": h,
+            "W1": rng.normal(size=(1, h, d)),
+            "b1": rng.normal(size=(1, h)),
+            "W2": rng.normal(size=(1, h)),
+            "b2": rng.normal(size=1),
+            "beta": np.array([50.0]),
+            "covariance": (q @ q.T / n_p)[None],
+            "x_min": rng.uniform(-2, 0, d),
+            "x_max": rng.uniform(1, 3, d),
+            "y_min": np.array([-5.0]),
+            "y_max": np.array([7.0]),
+        }
+        kernels.append(PreparedMLP(params))
+        columns.append(cols)
+    stack = StackedMLP(kernels, columns, n_union)
+    for _ in range(20):
+        x = rng.uniform(-2, 3, n_union)
+        stack.z[:n_union], stack.z_neg[:n_union] = x, -x
+        outs, variances = stack.evaluate()
+        for k, cols, out, var in zip(kernels, columns, outs, variances, strict=True):
+            k.z[: k.d], k.z_neg[: k.d] = x[cols], -x[cols]
+            want_out, want_var = k.evaluate()
+            assert out == pytest.approx(want_out, rel=1e-10, abs=1e-12)
+            assert var == pytest.approx(want_var, rel=1e-10, abs=1e-12)
+    with pytest.raises(ValueError, match="takes 3 inputs"):
+        StackedMLP(kernels[:1], [[0, 1]], n_union)
