@@ -1,30 +1,41 @@
-"""Benchmark: the live estimator's single-call latency and array throughput.
+"""Benchmark: the shipped estimator's call latency, one target and every target, against torch
+eager and onnxruntime doing the same work.
 
-One exported artifact (15 hidden units, the seed's three inputs, trained on twin-like rows) is
-evaluated three ways, in the same run and on the same inputs, each returning mean and std:
+Reads the artifacts ``make all`` exports (``models/<target>/latest``: the default model, seven
+inputs, the stretch prior on the angles, a session shift on every std) and times, in the same
+run and on the same inputs (inside every artifact's training range):
 
-* ``LiveEstimator.estimate`` (numpy; the scalar path for floats, validity checks included),
-* **torch eager**: a ``torch.nn.Module`` built from the same parameters computing mean and
-  MacKay std with the same formulas (float64, one thread, ``no_grad``), the named baseline,
-* **onnxruntime** on the artifact's ``model.onnx`` (one thread).
+* **one target** (``theta_total_deg``): ``LiveEstimator.estimate`` with the inputs by keyword;
+* **every target**: ``bank.estimate(**features)`` (``LiveEstimator.load_all``), and for
+  reference five ``LiveEstimator.estimate`` calls and ``bank.step`` (raw readings through the
+  shared front end first);
 
-Single calls take three Python floats and return floats (tensor/array creation is part of the
-call). Latencies are per call (``perf_counter_ns``), in rounds that alternate the contenders so
-a load change on the shared machine hits all of them; median and p99 over every call. The
-thread CPU time per call (mean, timer calls included) is printed too: on a busy machine it
-leaves out the time the process waited for a core, which wall-clock latencies include.
+against two baselines that compute the same numbers (checked before timing):
 
-Run from the repository root::
+* **torch eager** (the named baseline): per target a ``torch.nn.Module`` with mapminmax, the
+  tanh network, the MacKay std, the kinematic prior (``searchsorted`` interpolation of the same
+  tables, the same joint-spread rule in torch ops), the correction weight and the session shift;
+  float64, one thread, ``no_grad``, a tensor made from the Python floats in the call;
+* **onnxruntime** on each artifact's ``model.onnx`` (network mean and std; one thread), with the
+  prior and the session shift done in Python around it (the graph has no prior).
 
-    python benchmarks/bench_estimator.py [--calls 20000] [--rows 100000] [--rounds 5]
+Latencies are per call (``perf_counter_ns``), in rounds that alternate the contenders so a load
+change on the shared machine hits all of them; median and p99 over every call, and the thread
+CPU time per call (on a busy machine it leaves out the time spent waiting for a core). Targets:
+median <= 10 us for one target, <= 20 us for all five.
+
+Run from the repository root after ``make all``::
+
+    python benchmarks/bench_estimator.py [--models models] [--calls 20000] [--rounds 5]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
-import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -34,147 +45,253 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import onnxruntime as ort
 import torch
 
-from pipeline import export
-from pipeline.config import compose
 from rig.estimator import LiveEstimator
-from tests.pipeline.run_fixture import make_run
+from rig.kinematics import ticks_from_mm
+
+ONE = "theta_total_deg"
 
 
-class TorchBRNN(torch.nn.Module):
-    """The exported network in torch: mapminmax, tanh layer, linear output, MacKay std."""
+def _t(a: object) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(a, dtype=np.float64))
 
-    def __init__(self, p: dict) -> None:
+
+def _interp(x: torch.Tensor, xp: torch.Tensor, fp: torch.Tensor) -> torch.Tensor:
+    """np.interp in torch (clamped at both ends)."""
+    i = torch.searchsorted(xp, x.contiguous()).clamp(1, xp.shape[0] - 1)
+    x0, x1, f0, f1 = xp[i - 1], xp[i], fp[i - 1], fp[i]
+    return f0 + ((x - x0) / (x1 - x0)).clamp(0.0, 1.0) * (f1 - f0)
+
+
+class TorchTarget(torch.nn.Module):
+    """One exported target in torch: the network, its std, the prior and the session shift."""
+
+    def __init__(self, est: LiveEstimator) -> None:
         super().__init__()
-        t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float64))  # noqa: E731
-        self.x_min, self.x_range = t(p["x_min"]), t(p["x_max"] - p["x_min"])
-        self.hidden = torch.nn.Linear(len(p["x_min"]), int(p["hidden_units"])).double()
-        self.out = torch.nn.Linear(int(p["hidden_units"]), 1).double()
+        p = est.artifact.params
+        self.x_min, self.x_range = _t(p["x_min"]), _t(p["x_max"] - p["x_min"])
+        h = int(p["hidden_units"])
+        self.hidden = torch.nn.Linear(len(p["x_min"]), h).double()
+        self.out = torch.nn.Linear(h, 1).double()
         with torch.no_grad():
-            self.hidden.weight.copy_(t(p["W1"][0]))
-            self.hidden.bias.copy_(t(p["b1"][0]))
-            self.out.weight.copy_(t(p["W2"][0])[None, :])
-            self.out.bias.copy_(t(p["b2"]))
-        self.cov = t(p["covariance"][0])
+            self.hidden.weight.copy_(_t(p["W1"][0]))
+            self.hidden.bias.copy_(_t(p["b1"][0]))
+            self.out.weight.copy_(_t(p["W2"][0])[None, :])
+            self.out.bias.copy_(_t(p["b2"]))
+        self.cov = _t(p["covariance"][0])
         self.noise_var = 0.5 / float(p["beta"][0])
         self.y_min = float(p["y_min"][0])
         self.half = 0.5 * (float(p["y_max"][0]) - self.y_min)
+        self.weight = est.correction_weight if est.prior is not None else 1.0
+        self.shift_var = est.session_shift_std**2
+        self.prior = est.prior
+        if est.prior is not None:
+            grid, f_tab, e_tab = (_t(a) for a in est.prior._tables)
+            self.grid, self.f_tab, self.e_tab = grid, f_tab, e_tab
+            pos = {n: i for i, n in enumerate(est.inputs)}
+            self.prior_cols = [pos[n] for n in est.prior.inputs]
+            spread = est.prior._spread
+            self.w = _t(spread.weights)
+            self.lo, self.hi = _t(spread.lo), _t(spread.hi)
+            self.joint = est.prior._joint
+
+    def _spread(self, total: torch.Tensor) -> torch.Tensor:
+        """rig.kinematics.joint_angles_from_total in torch ops."""
+        target = total.clamp(float(self.lo.sum()), float(self.hi.sum()))[:, None]
+        angles = self.lo.expand(total.shape[0], 3).clone()
+        free = torch.ones_like(angles, dtype=torch.bool)
+        for _ in range(3):
+            remaining = target - angles.sum(dim=1, keepdim=True)
+            share = torch.where(free, self.w, torch.zeros_like(self.w))
+            share = share / share.sum(dim=1, keepdim=True)
+            proposal = angles + share * remaining
+            over = proposal > self.hi
+            angles = torch.where(over, self.hi, proposal)
+            free = free & ~over
+            if not bool(over.any()):
+                break
+        return angles
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         xs = 2.0 * (x - self.x_min) / self.x_range - 1.0
         act = torch.tanh(self.hidden(xs))
-        out = self.out(act)[:, 0]
+        net = (self.out(act)[:, 0] + 1.0) * self.half + self.y_min
         delta = self.out.weight[0] * (1.0 - act * act)
         n = x.shape[0]
         grad = torch.cat(
             [(delta[:, :, None] * xs[:, None, :]).reshape(n, -1), delta, act, torch.ones(n, 1)],
             dim=1,
         )
-        var = self.noise_var + ((grad @ self.cov) * grad).sum(dim=1)
-        return (out + 1.0) * self.half + self.y_min, torch.sqrt(var) * self.half
+        std = torch.sqrt(self.noise_var + ((grad @ self.cov) * grad).sum(dim=1)) * self.half
+        std = torch.sqrt((self.weight * std) ** 2 + self.shift_var)
+        if self.prior is None:
+            return net, std
+        c = self.prior_cols
+        flexor, extensor = x[:, c[0]], x[:, c[1]]
+        if len(c) == 4:  # the stretch prior: each travel less its tendon's stretch
+            flexor, extensor = flexor - x[:, c[2]], extensor + x[:, c[3]]
+        total = 0.5 * (
+            _interp(flexor, self.f_tab, self.grid) + _interp(extensor, self.e_tab, self.grid)
+        )
+        base = total if self.joint is None else self._spread(total)[:, self.joint]
+        return base + self.weight * net, std
 
 
-def build(tmp: Path) -> tuple[LiveEstimator, TorchBRNN, ort.InferenceSession, np.ndarray]:
-    fx = make_run(tmp, hidden_units=15, epochs=60, n_rows=400)
-    path = export.run(compose(fx.overrides()))["models"][0]["path"]
-    est = LiveEstimator.load(path)
-    model = TorchBRNN(est.artifact.params).eval()
+def onnx_target(est: LiveEstimator) -> Callable[[dict[str, float]], tuple[float, float]]:
+    """The artifact's ONNX graph for the network, the prior and the shift in Python."""
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = opts.inter_op_num_threads = 1
     sess = ort.InferenceSession(
-        str(Path(path) / "model.onnx"), opts, providers=["CPUExecutionProvider"]
+        str(est.artifact.path / "model.onnx"), opts, providers=["CPUExecutionProvider"]
     )
-    lo, hi = est.artifact.train_min, est.artifact.train_max
-    x = np.random.default_rng(0).uniform(lo, hi, size=(4096, len(lo)))
-    return est, model, sess, x
+    names, prior = est.inputs, est.prior
+    w = est.correction_weight if prior is not None else 1.0
+    shift_var = est.session_shift_std**2
+
+    def call(feats: dict[str, float]) -> tuple[float, float]:
+        m, s = sess.run(None, {"x": np.array([[feats[n] for n in names]])})
+        base = 0.0 if prior is None else prior.scalar(*(feats[n] for n in prior.inputs))
+        return base + w * float(m[0]), math.sqrt((w * float(s[0])) ** 2 + shift_var)
+
+    return call
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--calls", type=int, default=20000, help="single calls per contender")
-    ap.add_argument("--rows", type=int, default=100000, help="rows for the array throughput")
+    ap.add_argument("--models", default="models", help="the exported models (make all)")
+    ap.add_argument("--calls", type=int, default=20000, help="calls per contender")
     ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    with tempfile.TemporaryDirectory() as tmp:
-        est, model, sess, x = build(Path(tmp))
-        rows = [tuple(float(v) for v in r) for r in x]
+    try:
+        bank = LiveEstimator.load_all(args.models)
+    except Exception as exc:
+        sys.exit(f"bench_estimator: {exc}; run `make all` first to export the shipped models")
+    one = bank[ONE] if ONE in bank.targets else bank[bank.targets[0]]
+    print(f"artifacts: {bank!r}")
 
-        def numpy_call(f: float, e: float, r: float) -> tuple[float, float]:
-            res = est.estimate(f, e, r)
-            return res.value, res.std
+    # Inputs inside every target's training range (the in-range loop, where the targets apply).
+    lo = {n: -math.inf for n in bank.inputs}
+    hi = {n: math.inf for n in bank.inputs}
+    for t in bank:
+        a = bank[t].artifact
+        for n, a_lo, a_hi in zip(a.inputs, a.train_min, a.train_max, strict=True):
+            lo[n], hi[n] = max(lo[n], float(a_lo)), min(hi[n], float(a_hi))
+    rng = np.random.default_rng(0)
+    rows = [{n: float(rng.uniform(lo[n], hi[n])) for n in bank.inputs} for _ in range(4096)]
 
-        def torch_call(f: float, e: float, r: float) -> tuple[float, float]:
-            with torch.no_grad():
-                m, s = model(torch.tensor([[f, e, r]], dtype=torch.float64))
-            return float(m[0]), float(s[0])
+    torch_mods = {t: TorchTarget(bank[t]).eval() for t in bank}
+    onnx_calls = {t: onnx_target(bank[t]) for t in bank}
+    cols = {t: [bank.inputs.index(n) for n in bank[t].inputs] for t in bank}
+    names = bank.inputs
 
-        def ort_call(f: float, e: float, r: float) -> tuple[float, float]:
-            m, s = sess.run(None, {"x": np.array([[f, e, r]])})
-            return float(m[0]), float(s[0])
+    def one_live(f: dict[str, float]) -> object:
+        return one.estimate(**f)  # flexor_mm, extensor_mm by keyword, intensity_ratio unused
 
-        contenders = {
-            "LiveEstimator": numpy_call,
-            "torch eager": torch_call,
-            "onnxruntime": ort_call,
-        }
-        for fn in contenders.values():  # agree before timing anything
-            a, b = fn(*rows[0]), numpy_call(*rows[0])
-            assert abs(a[0] - b[0]) < 1e-9 and abs(a[1] - b[1]) < 1e-9, (a, b)
+    def one_torch(f: dict[str, float]) -> object:
+        with torch.no_grad():
+            m, s = torch_mods[one.target](
+                torch.tensor([[f[n] for n in one.inputs]], dtype=torch.float64)
+            )
+        return float(m[0]), float(s[0])
+
+    def one_onnx(f: dict[str, float]) -> object:
+        return onnx_calls[one.target](f)
+
+    def all_bank(f: dict[str, float]) -> object:
+        return bank.estimate(**f)
+
+    def all_five_calls(f: dict[str, float]) -> object:
+        return {t: bank[t].estimate(**f) for t in bank}
+
+    def all_torch(f: dict[str, float]) -> object:
+        with torch.no_grad():
+            x = torch.tensor([[f[n] for n in names]], dtype=torch.float64)
+            out = {}
+            for t, mod in torch_mods.items():
+                m, s = mod(x[:, cols[t]])
+                out[t] = (float(m[0]), float(s[0]))
+        return out
+
+    def all_onnx(f: dict[str, float]) -> object:
+        return {t: call(f) for t, call in onnx_calls.items()}
+
+    # bank.step: the raw readings of the same rows through the shared front end.
+    fe = bank.front_end
+    fe.rezero(0, 0, i0_counts=800.0, rest_loads=(0.0, 0.0))
+    clock_s = [0.0]
+
+    def all_step(f: dict[str, float]) -> object:
+        clock_s[0] += 0.005
+        fe.update_motors(
+            ticks_from_mm(f["flexor_mm"]), ticks_from_mm(f["extensor_mm"]), clock_s[0], 10.0, -5.0
+        )
+        fe.update_photodiode(600, clock_s[0])
+        return bank.step(now_s=clock_s[0])
+
+    # Agree before timing anything (torch's interpolation rounds its own way: to 1e-9).
+    f0 = {k: v for k, v in rows[0].items()}
+    ref_one, ref_all = one.estimate(**f0), bank.estimate(**f0)
+    for got in (one_torch(f0), one_onnx(f0)):
+        assert abs(got[0] - ref_one.value) < 1e-9 and abs(got[1] - ref_one.std) < 1e-9, (
+            got,
+            ref_one,
+        )
+    assert ref_one.valid and all(e.valid for e in ref_all.values()), ref_all
+    for got in (all_torch(f0), all_onnx(f0)):
+        for t in bank:
+            assert abs(got[t][0] - ref_all[t].value) < 1e-9, (t, got[t], ref_all[t])
+            assert abs(got[t][1] - ref_all[t].std) < 1e-9, (t, got[t], ref_all[t])
+    for t in bank:
+        assert abs(all_five_calls(f0)[t].value - ref_all[t].value) < 1e-9
+
+    groups = {
+        f"one target ({one.target})": {
+            "LiveEstimator": one_live,
+            "torch eager": one_torch,
+            "onnxruntime": one_onnx,
+        },
+        f"every target ({len(bank)})": {
+            "bank.estimate": all_bank,
+            "bank.step": all_step,
+            f"{len(bank)} x estimate": all_five_calls,
+            "torch eager": all_torch,
+            "onnxruntime": all_onnx,
+        },
+    }
+    targets_us = {"LiveEstimator": 10.0, "bank.estimate": 20.0}
+    per_round = max(1, args.calls // args.rounds)
+    clock = time.perf_counter_ns
+    for title, contenders in groups.items():
         times: dict[str, list[int]] = {k: [] for k in contenders}
         cpu_ns: dict[str, int] = dict.fromkeys(contenders, 0)
-        per_round = max(1, args.calls // args.rounds)
-        clock = time.perf_counter_ns
         for _ in range(args.rounds):
             for name, fn in contenders.items():
                 out = times[name]
                 cpu0 = time.thread_time_ns()
                 for i in range(per_round):
-                    f, e, r = rows[i % len(rows)]
+                    f = rows[i % len(rows)]
                     t0 = clock()
-                    fn(f, e, r)
+                    fn(f)
                     out.append(clock() - t0)
                 cpu_ns[name] += time.thread_time_ns() - cpu0
-        print(
-            f"single call ({per_round * args.rounds} calls each, {args.rounds} alternating rounds):"
-        )
+        print(f"{title}: {per_round * args.rounds} calls each, {args.rounds} alternating rounds")
         med = {k: float(np.median(v)) / 1e3 for k, v in times.items()}
+        base = med["torch eager"]
         for name, v in times.items():
             print(
-                f"  {name:<14} median {med[name]:7.2f} us   "
+                f"  {name:<15} median {med[name]:7.2f} us   "
                 f"p99 {np.percentile(v, 99) / 1e3:7.2f} us   "
-                f"CPU {cpu_ns[name] / len(v) / 1e3:7.2f} us/call (timer included)"
+                f"CPU {cpu_ns[name] / len(v) / 1e3:7.2f} us/call   "
+                f"{base / med[name]:5.1f}x torch eager"
             )
-        base = med["torch eager"]
-        print(
-            f"  LiveEstimator is {base / med['LiveEstimator']:.1f}x faster than torch eager "
-            f"(target >= 10x), {med['onnxruntime'] / med['LiveEstimator']:.1f}x faster than "
-            f"onnxruntime; target median < 10 us: "
-            f"{'met' if med['LiveEstimator'] < 10 else 'MISSED'}"
-        )
-
-        big = np.random.default_rng(1).uniform(
-            est.artifact.train_min, est.artifact.train_max, size=(args.rows, len(est.inputs))
-        )
-        cols = [big[:, j].copy() for j in range(big.shape[1])]
-        tput = {}
-        for name, fn in {
-            "LiveEstimator": lambda: est.estimate(*cols),
-            "torch eager": lambda: model(torch.from_numpy(big)),
-            "onnxruntime": lambda: sess.run(None, {"x": big}),
-        }.items():
-            best = np.inf
-            for _ in range(3):
-                t0 = time.perf_counter()
-                with torch.no_grad():
-                    fn()
-                best = min(best, time.perf_counter() - t0)
-            tput[name] = args.rows / best
-        print(f"array throughput ({args.rows} rows, best of 3):")
-        for name, rate in tput.items():
-            print(
-                f"  {name:<14} {rate / 1e6:6.2f} M rows/s  "
-                f"({rate / tput['torch eager']:.2f}x torch eager)"
-            )
+        for name, limit in targets_us.items():
+            if name in med:
+                verdict = "met" if med[name] <= limit else "MISSED"
+                print(
+                    f"  {name}: {base / med[name]:.1f}x faster than torch eager, "
+                    f"{med['onnxruntime'] / med[name]:.1f}x faster than onnxruntime; "
+                    f"target median <= {limit:g} us: {verdict}"
+                )
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ path batched), which agrees with :func:`rig.mlp.mlp_predict_numpy` to rounding.
 from __future__ import annotations
 
 import math
+import operator
 import os
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -65,6 +66,7 @@ DEFAULT_VALIDITY = {"range_margin_fraction": 0.05, "std_widen_per_unit": 10.0, "
 
 
 _SCALAR_TYPES = SCALAR_TYPES
+_le = operator.le
 
 
 class Estimate(NamedTuple):
@@ -121,6 +123,8 @@ class LiveEstimator:
         self._hi = [float(v) for v in artifact.params["x_max"]]
         self._margin_s = 2.0 * self.range_margin_fraction
         self._seed_order = self.inputs == SEED_INPUTS
+        #: ``given -> tuple(given[n] for n in self.inputs)`` at C speed (KeyError if missing).
+        self._pick = _picker(self.inputs)
         self.prior = _prior_from_meta(artifact)
         self.session_shift_std = float(artifact.meta.get("session_shift_std") or 0.0)
         weight = artifact.meta.get("correction_weight")
@@ -255,11 +259,12 @@ class LiveEstimator:
                     "intensity_ratio": intensity_ratio,
                     **extra,
                 }
-                missing = [n for n in self.inputs if n not in given]
-                if missing:
+                try:
+                    values = self._pick(given)
+                except KeyError:
+                    missing = [n for n in self.inputs if n not in given]
                     return self._fail(given, f"missing input {', '.join(repr(m) for m in missing)}")
-                values = tuple(given[n] for n in self.inputs)
-            if all(type(v) in _SCALAR_TYPES for v in values) and (
+            if _SCALAR_TYPES.issuperset(map(type, values)) and (
                 age_s is None or type(age_s) in _SCALAR_TYPES
             ):
                 return self._scalar(values, age_s)
@@ -292,10 +297,9 @@ class LiveEstimator:
     ) -> Estimate:
         """The network's scalar estimate from its scaled output and variance at ``values``:
         the validity rules of the module docstring (no prior, no session shift)."""
-        lo, hi = self._lo, self._hi
-        for j, v in enumerate(values):
-            if not lo[j] <= v <= hi[j]:  # NaN fails this too
-                return self._net_checked(values, out, var, age_s)
+        # Inside the training range on every input (NaN fails this too), compared in C.
+        if not (all(map(_le, self._lo, values)) and all(map(_le, values, self._hi))):
+            return self._net_checked(values, out, var, age_s)
         k = self._k
         value = (out + 1.0) * k.half + k.y_min
         std = math.sqrt(var) * k.half
@@ -404,6 +408,14 @@ class LiveEstimator:
         )
 
 
+def _picker(keys: tuple[Any, ...] | list[Any]) -> Any:
+    """``d -> tuple(d[k] for k in keys)`` by ``operator.itemgetter`` (a tuple for one key too)."""
+    if len(keys) == 1:
+        get = operator.itemgetter(keys[0])
+        return lambda d: (get(d),)
+    return operator.itemgetter(*keys)
+
+
 def _prior_from_meta(artifact: Artifact) -> KinematicPrior | None:
     """The artifact's prior (``model.json`` ``prior``), or None."""
     meta = artifact.meta.get("prior")
@@ -458,16 +470,12 @@ def _adjusted(
     shift_var = shift_std * shift_std
     extra_inputs = () if prior is None else prior.inputs[2:]
 
+    pick_prior = None if prior is None else _picker(prior.inputs)
+
     def adjust_scalar(e: Estimate, feats: dict[str, Any]) -> Estimate:
         # Floats through math and the prior's scalar form: numpy on one float costs more
         # than the network.
-        base = 0.0
-        if prior is not None:
-            base = prior.scalar(
-                float(feats["flexor_mm"]),
-                float(feats["extensor_mm"]),
-                *(float(feats[k]) for k in extra_inputs),
-            )
+        base = 0.0 if pick_prior is None else prior.scalar(*pick_prior(feats))  # type: ignore[union-attr]
         net_std = e.std
         if weight != 1.0 and net_std != math.inf:  # an invalid input's inf std stays inf
             net_std = weight * net_std

@@ -25,14 +25,13 @@ target's ``estimate`` itself. Never raises in the loop. Numpy only.
 from __future__ import annotations
 
 import math
-import operator
 import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from rig.artifact import ArtifactError, list_versions, load_artifact
-from rig.estimator import SCALAR_TYPES, Estimate, LiveEstimator
+from rig.estimator import SCALAR_TYPES, Estimate, LiveEstimator, _picker
 from rig.front_end import StreamingFrontEnd
 from rig.mlp_kernel import StackedMLP
 
@@ -212,14 +211,6 @@ class EstimatorBank:
     def __repr__(self) -> str:
         items = ", ".join(f"{t} {e.version}" for t, e in self.estimators.items())
         return f"EstimatorBank({items}; inputs={list(self.inputs)})"
-
-
-def _picker(idx: list[int]) -> Any:
-    """``values -> tuple(values[i] for i in idx)``, at C speed."""
-    if len(idx) == 1:
-        i = idx[0]
-        return lambda values: (values[i],)
-    return operator.itemgetter(*idx)
 
 
 def load_bank(

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -289,6 +290,9 @@ class KinematicPrior:
         # Plain lists for :meth:`scalar`: bisect on a list beats np.interp's dispatch on one float.
         self._grid, self._flexor_tab, self._extensor_tab = (t.tolist() for t in self._tables)
         self._spread = JointSpread(finger)
+        # The last (flexor, extensor, total) of :meth:`scalar`, shared by every prior built on
+        # the same geometry (NaN never equals itself, so a NaN travel is never reused).
+        self._memo = _TOTAL_MEMO.setdefault(repr(finger), [(math.nan, math.nan, math.nan, None)])
         self._joint = _JOINT_COLUMN.get(target)
 
     def __call__(
@@ -317,14 +321,31 @@ class KinematicPrior:
         if self.stretch:
             flexor_mm = flexor_mm - flexor_stretch_mm
             extensor_mm = extensor_mm + extensor_stretch_mm
-        grid = self._grid
-        total = 0.5 * (
-            _interp(flexor_mm, self._flexor_tab, grid)
-            + _interp(extensor_mm, self._extensor_tab, grid)
-        )
+        # The angle targets of one bank share the travels: one inverse and one joint spread.
+        # One tuple read and one written, so threads sharing the memo never see half of one.
+        last = self._memo[0]
+        if last[0] == flexor_mm and last[1] == extensor_mm:
+            total, joints = last[2], last[3]
+        else:
+            grid = self._grid
+            total = 0.5 * (
+                _interp(flexor_mm, self._flexor_tab, grid)
+                + _interp(extensor_mm, self._extensor_tab, grid)
+            )
+            joints = None
         if self._joint is None:
+            if joints is None:
+                self._memo[0] = (flexor_mm, extensor_mm, total, None)
             return total
-        return self._spread(total)[self._joint]
+        if joints is None:
+            joints = self._spread(total)
+            self._memo[0] = (flexor_mm, extensor_mm, total, joints)
+        return joints[self._joint]
+
+
+#: One ``[(flexor_mm, extensor_mm, total_deg, joints_deg or None)]`` per geometry (``repr`` of
+#: the FingerConfig): the last scalar prior's travels and what they gave.
+_TOTAL_MEMO: dict[str, list[tuple[Any, ...]]] = {}
 
 
 def _interp(x: float, xp: list[float], fp: list[float]) -> float:

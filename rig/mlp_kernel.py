@@ -139,7 +139,9 @@ class StackedMLP:
             raise ValueError("StackedMLP: linear networks (hidden_units=0) are not stacked")
         n_k, u = len(kernels), int(n_union)
         h_max = max(k.h for k in kernels)
-        n_p = h_max * (u + 1) + h_max + 1
+        # The gradient [gw | act | 1] gets one more constant 1 whose covariance entry is the
+        # noise variance, so g' C g is the whole predictive variance.
+        n_p = h_max * (u + 1) + h_max + 2
         self.n, self.h, self.n_p = n_k, h_max, n_p
         w_all = np.zeros((n_k * h_max, u + 1))
         cov = np.zeros((n_k, n_p + 1, n_p))
@@ -150,11 +152,11 @@ class StackedMLP:
             w_all[i * h_max : i * h_max + k.h][:, union_col] = k.w1b_raw
             # Its gradient's places in the common layout: [gw (h_max, u+1) | act (h_max) | 1].
             where = [j * (u + 1) + c for j in range(k.h) for c in union_col]
-            where += [h_max * (u + 1) + j for j in range(k.h)] + [n_p - 1]
+            where += [h_max * (u + 1) + j for j in range(k.h)] + [n_p - 2]
             cov[i][np.ix_([*where, n_p], where)] = k.cov_raw
+            cov[i][n_p - 1, n_p - 1] = k.noise_var
         self.w_all = w_all
         self.cov = cov
-        self.noise_var = np.array([k.noise_var for k in kernels])
         self.zz = np.ones((2, u + 1))
         self.zz[1] = -1.0
         self.z, self.z_neg = self.zz[0], self.zz[1]
@@ -170,6 +172,7 @@ class StackedMLP:
         self.g_row = self.g[:, None, :]
         self.cg_head = self.cg[:, :n_p, :]
         self.gcg = np.empty((n_k, 1, 1))
+        self.out, self.var = self.cg[:, -1, 0], self.gcg[:, 0, 0]
 
     def evaluate(self) -> tuple[list[float], list[float]]:
         """Every network's ``(output, variance)`` in scaled output space, as float lists."""
@@ -180,4 +183,4 @@ class StackedMLP:
         _matmul(self.one_sq, self.zz, self.gw)
         _matmul(self.cov, self.g_col, self.cg)
         _matmul(self.g_row, self.cg_head, self.gcg)
-        return self.cg[:, -1, 0].tolist(), (self.gcg[:, 0, 0] + self.noise_var).tolist()
+        return self.out.tolist(), self.var.tolist()

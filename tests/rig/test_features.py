@@ -130,3 +130,22 @@ def test_the_priors_scalar_form_is_the_array_form(target: str, stretch: bool) ->
     want = prior(*cols)
     got = np.array([prior.scalar(*(float(c[i]) for c in cols)) for i in range(500)])
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)  # bisect vs np.interp
+
+
+def test_priors_sharing_the_last_inverse_still_give_their_own_target() -> None:
+    from rig.features import KinematicPrior
+
+    # The scalar form remembers the last travels per geometry; interleaved targets and kinds
+    # (stretch or not) must each still get their own number.
+    priors = [
+        KinematicPrior("theta_total_deg", stretch=True),
+        KinematicPrior("theta_pip_deg", stretch=True),
+        KinematicPrior("theta_dip_deg"),
+        KinematicPrior("theta_mcp_deg", stretch=True),
+    ]
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        f, e, sf, se = rng.uniform(0, 12), rng.uniform(0, 11), rng.uniform(0, 0.5), 0.1
+        for p in priors + priors[::-1]:
+            args = (f, e, sf, se)[: len(p.inputs)]
+            assert p.scalar(*args) == pytest.approx(float(p(*args)), rel=1e-12, abs=1e-12)
