@@ -1,4 +1,12 @@
-"""Benchmark: BayesianRegularizedMLP vs scikit-learn MLPRegressor with alpha chosen by CV.
+"""Benchmark: BayesianRegularizedMLP vs scikit-learn MLPRegressor with alpha chosen by CV, and
+trainbr per restart vs a plain numpy Levenberg-Marquardt.
+
+**Per restart** (the named baseline: ``benchmarks/lm_reference.py``, a straightforward numpy LM
+trainbr, one network at a time, same initialisation, stopping rules and acceptance test): both
+train from the same Nguyen-Widrow weights on the same scaled rows; the batched
+:func:`pipeline.brnn.train_br_batch` runs every restart at once and its time is divided by the
+number of restarts. The two must end at the same training RMSE (to 1e-6 relative) before a
+ratio is printed; the target is >= 3x.
 
 Both models fit 20,000 rows of a smooth 3-input function (sum of sines plus Gaussian noise,
 sigma = 0.1) and are scored on 5,000 held-out rows, against both the noisy targets and the
@@ -33,7 +41,12 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 from threadpoolctl import threadpool_limits
 
-from pipeline.brnn import BayesianRegularizedMLP
+from pipeline.brnn import BayesianRegularizedMLP, nguyen_widrow_init, train_br_batch
+
+try:  # run as ``python -m benchmarks.bench_brnn`` or ``python benchmarks/bench_brnn.py``
+    from benchmarks.lm_reference import train_lm_reference
+except ImportError:
+    from lm_reference import train_lm_reference  # type: ignore[no-redef]
 
 NOISE = 0.1
 
@@ -145,6 +158,54 @@ def main(argv: list[str] | None = None) -> None:
         f"{rmse(pred_br, y_test):.4f} vs {rmse(pred_mlp, y_test):.4f} "
         f"(clean {rmse(pred_br, clean_test):.4f} vs {rmse(pred_mlp, clean_test):.4f}); "
         f"wall-clock ratio, CPU-time ratio {c_mlp / c_br:.1f}x"
+    )
+
+    per_restart(x_train, y_train, args)
+
+
+def per_restart(x: np.ndarray, y: np.ndarray, args: argparse.Namespace) -> None:
+    """trainbr per restart, batched vs the numpy LM reference, from the same initial weights."""
+    xs = 2.0 * (x - x.min(axis=0)) / np.ptp(x, axis=0) - 1.0
+    ys = 2.0 * (y - y.min()) / np.ptp(y) - 1.0
+    rng = np.random.RandomState(args.seed)
+    theta0 = np.stack(
+        [nguyen_widrow_init(x.shape[1], args.hidden, rng) for _ in range(args.restarts)]
+    )
+    with threadpool_limits(args.threads):
+        import torch
+
+        previous = torch.get_num_threads()
+        torch.set_num_threads(args.threads)
+        try:
+            start, cpu = time.perf_counter(), time.process_time()
+            batch = train_br_batch(
+                xs, np.repeat(ys[None], args.restarts, 0), theta0, args.hidden, epochs=args.epochs
+            )
+            t_b, c_b = time.perf_counter() - start, time.process_time() - cpu
+        finally:
+            torch.set_num_threads(previous)
+        refs, t_r, c_r = [], 0.0, 0.0
+        for th in theta0:
+            start, cpu = time.perf_counter(), time.process_time()
+            refs.append(train_lm_reference(xs, ys, th, args.hidden, epochs=args.epochs))
+            t_r += time.perf_counter() - start
+            c_r += time.process_time() - cpu
+    n = len(ys)
+    rmse_b = np.sqrt(batch["E_D"] / n)
+    rmse_r = np.sqrt(np.array([r["E_D"] for r in refs]) / n)
+    assert np.allclose(rmse_b, rmse_r, rtol=1e-6), (rmse_b, rmse_r)
+    r = args.restarts
+    ratio = (t_r / r) / (t_b / r)
+    print(
+        f"per restart ({n} rows, hidden={args.hidden}, {r} restarts, epochs<={args.epochs}, "
+        f"epochs run {batch['n_iter'].tolist()} vs {[x['n_iter'] for x in refs]}): "
+        f"train_br_batch {t_b / r:.2f} s wall {c_b / r:.2f} s CPU, numpy LM reference "
+        f"{t_r / r:.2f} s wall {c_r / r:.2f} s CPU; scaled training RMSE "
+        f"{rmse_b.round(6).tolist()} vs {rmse_r.round(6).tolist()}"
+    )
+    print(
+        f"trainbr is {ratio:.2f}x the numpy LM reference per restart (CPU-time ratio "
+        f"{c_r / c_b:.2f}x); target >= 3x: {'met' if ratio >= 3 else 'MISSED'}"
     )
 
 
