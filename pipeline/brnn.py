@@ -194,6 +194,20 @@ def _unpack(theta: torch.Tensor, d: int, h: int) -> tuple[torch.Tensor, ...]:
     return w1, b1, w2, theta[:, -1]
 
 
+def _tanh_(pre: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+    """``tanh(pre)`` as ``2 sigmoid(2 pre) - 1``, overwriting ``pre`` (or into ``out``).
+
+    torch's float64 ``sigmoid`` is vectorised and its ``tanh`` is not: this is about 3x
+    faster, and within 4e-16 of ``tanh`` everywhere (an absolute error; the network only
+    ever sums these values).
+    """
+    if pre.requires_grad:  # autograd (tests): no in-place arithmetic
+        return torch.tanh(pre) if out is None else out.copy_(torch.tanh(pre))
+    out = pre if out is None else out
+    torch.sigmoid(pre.mul_(2.0), out=out)
+    return out.mul_(2.0).sub_(1.0)
+
+
 def _forward(theta: torch.Tensor, x: torch.Tensor, h: int) -> torch.Tensor:
     """Network outputs (B, N) for a batch of parameter vectors (B, P) and inputs (N, d)."""
     d = x.shape[1]
@@ -201,7 +215,7 @@ def _forward(theta: torch.Tensor, x: torch.Tensor, h: int) -> torch.Tensor:
     if h == 0:
         return torch.einsum("nd,bd->bn", x, w2) + b2[:, None]
     batch, n = theta.shape[0], x.shape[0]
-    act = torch.tanh(torch.baddbmm(b1[:, None, :], x.expand(batch, n, d), w1.transpose(1, 2)))
+    act = _tanh_(torch.baddbmm(b1[:, None, :], x.expand(batch, n, d), w1.transpose(1, 2)))
     return torch.bmm(act, w2[:, :, None])[:, :, 0] + b2[:, None]
 
 
@@ -224,7 +238,7 @@ def _forward_jacobian(
     w1, b1, w2, b2 = _unpack(theta, d, h)
     # Column blocks of J, written in place: [d/dW1 (h*d) | d/db1 (h) | d/dW2 (h) | d/db2].
     act = jac[:, :, h * d + h : h * d + 2 * h]
-    torch.tanh(torch.baddbmm(b1[:, None, :], x.expand(batch, n, d), w1.transpose(1, 2)), out=act)
+    _tanh_(torch.baddbmm(b1[:, None, :], x.expand(batch, n, d), w1.transpose(1, 2)), out=act)
     # d out / d b1_j = W2_j (1 - a_j^2); d out / d W1_jk = that times x_k.
     delta = jac[:, :, h * d : h * d + h]
     torch.mul(act, act, out=delta)
@@ -234,14 +248,102 @@ def _forward_jacobian(
     return out_val, jac
 
 
+class _TrainingGram:
+    """J'J and J'e at a batch of parameter vectors, for the training loop (tanh networks).
+
+    The Jacobian lives in one preallocated buffer with the W1 block input-major (column
+    ``k h + i`` is ``delta_i x_k``), so each of its ``d`` column groups is written by one product
+    with contiguous runs of ``h``, instead of the flat layout's runs of ``d`` (3-7); the small
+    P x P results are then permuted to the flat layout ``[W1 | b1 | W2 | b2]``. The constant
+    ``b2`` column is written once. Equal to :func:`_normal_equations` on
+    :func:`_forward_jacobian` to rounding.
+    """
+
+    def __init__(self, x: torch.Tensor, h: int, batch: int) -> None:
+        n, d = x.shape
+        p = n_parameters(d, h)
+        self.x, self.h, self.d = x, h, d
+        self.buf = torch.empty(batch, n, p, dtype=x.dtype)
+        self.buf[:, :, -1] = 1.0
+        self.pre = torch.empty(batch, n, h, dtype=x.dtype)
+        # Flat parameter f = i d + k of W1 sits at column k h + i of the buffer.
+        pos = torch.arange(p)
+        i, k = torch.arange(h * d) // d, torch.arange(h * d) % d
+        pos[: h * d] = k * h + i
+        self.pos = pos
+
+    def __call__(
+        self, theta: torch.Tensor, targets: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        h, d, x = self.h, self.d, self.x
+        batch, n = theta.shape[0], x.shape[0]
+        jac = self.buf[:batch]  # a leading slice of a contiguous buffer is contiguous
+        w1, b1, w2, b2 = _unpack(theta, d, h)
+        act = jac[:, :, h * d + h : h * d + 2 * h]
+        pre = self.pre[:batch]
+        torch.baddbmm(b1[:, None, :], x.expand(batch, n, d), w1.transpose(1, 2), out=pre)
+        _tanh_(pre, out=act)
+        delta = jac[:, :, h * d : h * d + h]
+        torch.mul(act, act, out=delta)
+        delta.neg_().add_(1.0).mul_(w2[:, None, :])
+        for k in range(d):
+            torch.mul(delta, x[:, k : k + 1], out=jac[:, :, k * h : (k + 1) * h])
+        resid = torch.bmm(act, w2[:, :, None])[:, :, 0] + (b2[:, None] - targets)
+        jtj, jte = _normal_equations(jac, resid)
+        pos = self.pos
+        return jtj[:, pos][:, :, pos], jte[:, pos]
+
+
+class _TrialForward:
+    """:func:`_forward` for the LM trial steps, into buffers allocated once per run.
+
+    ``tanh u = 2 sigmoid(2u) - 1`` is folded into the weights: one ``sigmoid`` and no pass to
+    form the activations (equal to :func:`_forward` to rounding). A fresh (B, N, h) tensor per
+    trial costs page faults comparable to the arithmetic at N = 20k.
+    """
+
+    def __init__(self, x: torch.Tensor, h: int, batch: int) -> None:
+        self.x, self.h = x, h
+        self.pre = torch.empty(batch, x.shape[0], h, dtype=x.dtype)
+        self.out = torch.empty(batch, x.shape[0], 1, dtype=x.dtype)
+
+    def __call__(self, theta: torch.Tensor) -> torch.Tensor:
+        x, h = self.x, self.h
+        d = x.shape[1]
+        w1, b1, w2, b2 = _unpack(theta, d, h)
+        batch, n = theta.shape[0], x.shape[0]
+        pre, out = self.pre[:batch], self.out[:batch]
+        torch.baddbmm(
+            2.0 * b1[:, None, :], x.expand(batch, n, d), 2.0 * w1.transpose(1, 2), out=pre
+        )
+        torch.sigmoid(pre, out=pre)
+        torch.bmm(pre, 2.0 * w2[:, :, None], out=out)
+        return out[:, :, 0] + (b2 - w2.sum(dim=1))[:, None]
+
+
 # --------------------------------------------------------------------------------------
 # Batched Levenberg-Marquardt with Bayesian regularisation
 # --------------------------------------------------------------------------------------
 
 
 def _normal_equations(jac: torch.Tensor, resid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Batched J'J (B, P, P) and J'e (B, P)."""
-    return torch.bmm(jac.transpose(1, 2), jac), torch.bmm(resid[:, None, :], jac)[:, 0, :]
+    """Batched J'J (B, P, P) and J'e (B, P).
+
+    J'J is the product that dominates an epoch. Written ``J.T @ J`` on numpy views of the
+    same buffer, BLAS computes it as a symmetric rank-k update (``syrk``: half the
+    multiply-adds of the general product ``torch.bmm`` does, and several times faster here);
+    one call per batch element, float64.
+    """
+    batch, _, p = jac.shape
+    jtj = torch.empty(batch, p, p, dtype=jac.dtype)
+    jte = torch.empty(batch, p, dtype=jac.dtype)
+    jtj_np, jte_np = jtj.numpy(), jte.numpy()
+    resid_np = resid.contiguous().numpy()
+    for b in range(batch):
+        j = jac[b].contiguous().numpy()
+        np.matmul(j.T, j, out=jtj_np[b])
+        np.matmul(resid_np[b], j, out=jte_np[b])
+    return jtj, jte
 
 
 def _log_evidence(
@@ -337,10 +439,14 @@ def train_br_batch(
     h = hidden_units
     eye = torch.eye(p, dtype=_DTYPE)
 
-    # One Jacobian buffer for the whole run (see _forward_jacobian).
-    out, jac = _forward_jacobian(theta, xt, h)
-    resid = out - tt
-    jtj, jte = _normal_equations(jac, resid)
+    trial = _TrialForward(xt, h, batch) if h > 0 else lambda t: _forward(t, xt, h)
+    if h > 0:
+        gram = _TrainingGram(xt, h, batch)  # one Jacobian buffer for the whole run
+        jtj, jte = gram(theta, tt)
+    else:
+        out, jac = _forward_jacobian(theta, xt, h)
+        jtj, jte = _normal_equations(jac, out - tt)
+    resid = _forward(theta, xt, h) - tt
     ed = (resid * resid).sum(dim=1)
     ew = (theta * theta).sum(dim=1)
 
@@ -394,7 +500,7 @@ def train_br_batch(
             a_mat = beta[idx, None, None] * jtj[idx] + (mu_t[idx] + alpha[idx])[:, None, None] * eye
             dx, info = torch.linalg.solve_ex(a_mat, -rhs[idx])
             theta2 = theta[idx] + dx
-            resid2 = _forward(theta2, xt, h) - tt[idx]
+            resid2 = trial(theta2) - tt[idx]
             ed2 = (resid2 * resid2).sum(dim=1)
             ew2 = (theta2 * theta2).sum(dim=1)
             f2 = beta[idx] * ed2 + alpha[idx] * ew2
@@ -415,9 +521,11 @@ def train_br_batch(
 
         # --- new Jacobian, then evidence update, for the elements whose step was accepted -
         acc = torch.nonzero(accepted).flatten()
-        # A leading slice of the contiguous buffer is itself contiguous, so reuse it.
-        out, jac_acc = _forward_jacobian(theta[acc], xt, h, out=jac[: len(acc)])
-        jtj[acc], jte[acc] = _normal_equations(jac_acc, out - tt[acc])
+        if h > 0:
+            jtj[acc], jte[acc] = gram(theta[acc], tt[acc])
+        else:
+            out, jac_acc = _forward_jacobian(theta[acc], xt, h, out=jac[: len(acc)])
+            jtj[acc], jte[acc] = _normal_equations(jac_acc, out - tt[acc])
         a_inv = _posterior(jtj[acc], alpha[acc], beta[acc])[0]
         gamma_new = p - alpha[acc] * torch.diagonal(a_inv, dim1=1, dim2=2).sum(dim=1)
         ew_acc, ed_acc = ew[acc], ed[acc]

@@ -504,3 +504,51 @@ def _expected_failed_checks(estimator):
 )
 def test_sklearn_compatible_estimator(estimator, check):
     check(estimator)
+
+
+def test_training_gram_and_trial_forward_equal_the_plain_jacobian():
+    from pipeline.brnn import (
+        _forward,
+        _forward_jacobian,
+        _normal_equations,
+        _TrainingGram,
+        _TrialForward,
+    )
+
+    rng = np.random.RandomState(2)
+    for d, h in ((1, 1), (3, 4), (7, 8)):
+        x = torch.as_tensor(rng.uniform(-1, 1, size=(64, d)))
+        theta = torch.as_tensor(np.stack([nguyen_widrow_init(d, h, rng) for _ in range(3)]))
+        t = torch.as_tensor(rng.uniform(-1, 1, size=(3, 64)))
+        out, jac = _forward_jacobian(theta, x, h)
+        want_jtj, want_jte = _normal_equations(jac, out - t)
+        gram = _TrainingGram(x, h, batch=3)
+        for rows in (slice(None), slice(0, 2)):  # the whole batch and a leading subset
+            jtj, jte = gram(theta[rows], t[rows])
+            # Other column order, other BLAS call: to rounding.
+            torch.testing.assert_close(jtj, want_jtj[rows], rtol=1e-10, atol=1e-10)
+            torch.testing.assert_close(jte, want_jte[rows], rtol=1e-10, atol=1e-10)
+        trial = _TrialForward(x, h, batch=3)
+        torch.testing.assert_close(trial(theta), _forward(theta, x, h), rtol=1e-12, atol=1e-12)
+
+
+def test_batched_trainbr_follows_the_plain_numpy_reference():
+    """The benchmark's baseline (benchmarks/lm_reference.py) is the same algorithm."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    from lm_reference import train_lm_reference
+
+    x, y = make_data(300, seed=12)
+    xs = 2 * (x - x.min(0)) / np.ptp(x, 0) - 1
+    ys = 2 * (y - y.min()) / np.ptp(y) - 1
+    rng = np.random.RandomState(5)
+    theta0 = np.stack([nguyen_widrow_init(3, 5, rng) for _ in range(2)])
+    batch = train_br_batch(xs, np.repeat(ys[None], 2, 0), theta0, 5, epochs=60)
+    for b in range(2):
+        ref = train_lm_reference(xs, ys, theta0[b], 5, epochs=60)
+        assert ref["n_iter"] == batch["n_iter"][b] and ref["stop_reason"] == batch["stop_reason"][b]
+        # Two implementations summing in other orders over 60 epochs: to 1e-8.
+        assert ref["E_D"] == pytest.approx(batch["E_D"][b], rel=1e-8)
+        assert ref["gamma"] == pytest.approx(batch["gamma"][b], rel=1e-8)
