@@ -19,9 +19,9 @@ from typing import Any
 import hydra
 import numpy as np
 from omegaconf import DictConfig
-from tqdm import tqdm
 
 from pipeline.config import Config, validate_config
+from pipeline.progress import progress_bar
 from pipeline.protocols import Segment, Timeline, build_timeline
 from pipeline.recording import RecordingWriter, finish_on_signals
 from rig.config import RigConfig
@@ -127,7 +127,9 @@ def run_protocol(
     t0 = rig.clock.now_ns()
     segment: Segment | None = None
     rest_counts: list[int] = []
-    bar = tqdm(total=round(timeline.duration_s, 1), unit="s", desc="capture", disable=not progress)
+    bar = progress_bar(
+        total=round(timeline.duration_s, 1), unit="s", desc="capture", disable=not progress
+    )
     try:
         for k in range(n_ticks):
             due = t0 + k * dt_ns

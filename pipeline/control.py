@@ -23,9 +23,9 @@ import hydra
 import matplotlib
 import numpy as np
 from omegaconf import DictConfig
-from tqdm import tqdm
 
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
+from pipeline.progress import progress_bar
 from rig.controllers.safety import ControlRun
 
 matplotlib.use("Agg")
@@ -104,7 +104,7 @@ def _progress_kwargs(fn: Callable[..., ControlRun], params: dict[str, Any]) -> d
     total = params.get("duration_s")
     if not accepts or not isinstance(total, int | float):
         return {}
-    bar = tqdm(
+    bar = progress_bar(
         total=float(total),
         desc="control",
         leave=False,

@@ -24,12 +24,12 @@ import numpy as np
 import pandas as pd
 from joblib import Parallel, delayed
 from omegaconf import DictConfig, OmegaConf
-from tqdm import tqdm
 
 from pipeline.baselines import SEED_FEATURES, make_baseline
 from pipeline.config import CONFIG_DIR, Config, SplitConfig, validate_config
 from pipeline.dataset import read_processed
 from pipeline.folds import Fold, make_folds, training_rows
+from pipeline.progress import progress_bar
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
 from pipeline.train import task_seed
 
@@ -215,7 +215,7 @@ def fit_baselines(
         jobs.append(delayed(_fit_predict)(t["est"], *args))
         where.append(i)
         keys.append(key)
-    bar = tqdm(total=len(jobs), desc="baselines", disable=not progress)
+    bar = progress_bar(total=len(jobs), desc="baselines", unit="fits", disable=not progress)
     gen = Parallel(n_jobs=min(n_jobs, max(len(jobs), 1)), return_as="generator")(jobs)
     for i, key, res in zip(where, keys, gen, strict=True):
         if cache_dir is not None:

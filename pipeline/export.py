@@ -27,12 +27,12 @@ from typing import Any
 
 import hydra
 from omegaconf import DictConfig
-from tqdm import tqdm
 
 from pipeline.config import ExportConfig, validate_config
 from pipeline.export_meta import build_meta, source_hashes
 from pipeline.model_card import render_card
 from pipeline.onnx_export import write_onnx
+from pipeline.progress import progress_bar
 from pipeline.runs import RunError, fold_dir, read_json, read_run, write_json
 from rig.artifact import (
     CARD,
@@ -204,12 +204,15 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if not targets:
         raise RunError(f"{run_dir / 'run.json'}: no targets to export")
     models = []
-    for target in tqdm(targets, desc="export", unit="target", disable=len(targets) < 2):
+    bar = progress_bar(len(targets), desc="export", unit="target", disable=len(targets) < 2)
+    for target in targets:
         models.append(
             export_target(
                 run_dir, info, target, Path(typed.paths.models), Path(typed.paths.reports), ec
             )
         )
+        bar.update()
+    bar.close()
     return {"run": info.get("run", run_dir.name), "run_dir": str(run_dir), "fold": ec.fold,
             "models": models}  # fmt: skip
 

@@ -54,14 +54,14 @@ def angles_from_jpeg_frames(
     from concurrent.futures import ProcessPoolExecutor
     from itertools import islice
 
-    from tqdm import tqdm
+    from pipeline.progress import progress_bar
 
     params = compile_config(cfg)
     stops = hard_stops_array(hard_stops_deg)
     it = iter(frames)
     chunks = iter(lambda: list(islice(it, chunk_size)), [])
     out: list[FrameResult] = []
-    with tqdm(total=total, disable=not progress, unit="frame", desc="markers") as bar:
+    with progress_bar(total=total, disable=not progress, unit="frame", desc="markers") as bar:
         if n_jobs <= 1:
             for chunk in chunks:
                 out.extend(_process_chunk(chunk, params, stops))

@@ -28,13 +28,13 @@ import numpy as np
 import pandas as pd
 from joblib import Parallel, delayed
 from omegaconf import DictConfig, OmegaConf
-from tqdm import tqdm
 
 import pipeline
 from pipeline.brnn import BayesianRegularizedMLP, n_parameters
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, read_sessions
 from pipeline.folds import Fold, check_columns, check_inputs, make_folds, training_rows
+from pipeline.progress import progress_bar
 from pipeline.runs import RUN_SCHEMA_VERSION, fold_dir, save_model, sha256_file, write_json
 from pipeline.session_shift import add_session_shift
 from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
@@ -70,7 +70,14 @@ def fit_one(
     progress: bool,
 ) -> BayesianRegularizedMLP:
     """Fit one network (runs in a worker); the bar shows epoch, F, gamma and mu."""
-    bar = tqdm(total=opts["epochs"], desc=label, leave=False, disable=not progress, mininterval=0.5)
+    bar = progress_bar(
+        total=opts["epochs"],
+        desc=label,
+        leave=False,
+        disable=not progress,
+        mininterval=0.5,
+        nested=True,  # one bar per worker job: a log gets the run's line instead
+    )
 
     def on_epoch(epoch: int, F: float, gamma: float, mu: float) -> None:
         if epoch % 10 == 0 or epoch == opts["epochs"]:
@@ -163,7 +170,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         )
         for task in tasks
     )
-    with tqdm(total=len(tasks), desc=f"train {typed.run}", disable=not t.progress) as bar:
+    with progress_bar(
+        total=len(tasks), desc=f"train {typed.run}", unit="fits", disable=not t.progress
+    ) as bar:
         models = []
         for model in Parallel(n_jobs=min(t.n_jobs, len(tasks)), return_as="generator")(jobs):
             models.append(model)
