@@ -5,11 +5,13 @@ become unreadable, the more so when worker processes draw their own. :func:`prog
 gives a tqdm bar only when both stdout and stderr are terminals; otherwise a
 :class:`LineProgress` that prints a single line when the job ends (``<desc>: <n>/<total>
 <unit> in <s> s``). Nested bars (one per worker job) ask for ``nested=True`` and are simply
-left out of a log: the outer job's line says the same.
+left out of a log: the outer job's line says the same. ``FIBERCAL_PROGRESS=bars|lines``
+overrides the choice.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from typing import Any
@@ -18,7 +20,14 @@ from tqdm import tqdm
 
 
 def interactive() -> bool:
-    """Whether progress may redraw lines: stdout and stderr are both terminals."""
+    """Whether progress may redraw lines: stdout and stderr are both terminals.
+
+    ``FIBERCAL_PROGRESS=bars`` (or ``lines``) forces one or the other, e.g. for a caller that
+    reads tqdm's counters from a pipe.
+    """
+    forced = os.environ.get("FIBERCAL_PROGRESS", "").strip().lower()
+    if forced in ("bars", "lines"):
+        return forced == "bars"
     try:
         return sys.stdout.isatty() and sys.stderr.isatty()
     except (AttributeError, ValueError):  # replaced or closed streams

@@ -126,7 +126,8 @@ def _start_capture(tmp_path: Path) -> subprocess.Popen[str]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        # tqdm's counters on the pipe: the kill test reads how far the protocol got.
+        env={**os.environ, "PYTHONUNBUFFERED": "1", "FIBERCAL_PROGRESS": "bars"},
     )
 
 

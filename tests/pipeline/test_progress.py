@@ -25,7 +25,14 @@ def test_in_a_log_a_job_is_one_line_and_a_nested_job_is_none(capsys) -> None:
     assert "\r" not in out.out and out.err == ""
 
 
-def test_a_worker_process_piped_to_a_file_draws_no_bar(tmp_path) -> None:
+def test_the_environment_forces_bars_or_lines(monkeypatch) -> None:
+    monkeypatch.setenv("FIBERCAL_PROGRESS", "bars")
+    assert interactive()
+    monkeypatch.setenv("FIBERCAL_PROGRESS", "lines")
+    assert not interactive()
+
+
+def test_a_worker_process_piped_to_a_file_draws_no_bar(tmp_path, monkeypatch) -> None:
     """What make all's workers see with stdout and stderr redirected."""
     code = (
         "from pipeline.progress import progress_bar\n"
@@ -33,6 +40,7 @@ def test_a_worker_process_piped_to_a_file_draws_no_bar(tmp_path) -> None:
         "[b.update() for _ in range(5)]\n"
         "b.close()\n"
     )
+    monkeypatch.delenv("FIBERCAL_PROGRESS", raising=False)
     log = tmp_path / "log"
     with log.open("w") as fh:
         subprocess.run(
