@@ -82,6 +82,7 @@ import torch
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_consistent_length, check_is_fitted, validate_data
+from threadpoolctl import threadpool_limits
 
 from rig.mlp import mlp_predict_numpy
 
@@ -431,6 +432,31 @@ def train_br_batch(
         ``E_W``, ``mu``, ``log_evidence``, ``n_iter`` (B,), ``covariance`` (B, P, P) (the
         parameter posterior covariance ``(2A)^-1``) and list ``stop_reason``.
     """
+    # J'J goes through numpy's BLAS (_normal_equations): hold it to torch's thread count. Left
+    # at its default it spins a thread per core in every worker process of a parallel train,
+    # which on a busy 2-core machine cost 9x the CPU time of one thread.
+    with threadpool_limits(limits=torch.get_num_threads(), user_api="blas"):
+        return _train_br_batch(
+            x, targets, theta0, hidden_units, epochs=epochs, mu=mu, mu_dec=mu_dec,
+            mu_inc=mu_inc, mu_max=mu_max, min_grad=min_grad, on_epoch=on_epoch,
+        )  # fmt: skip
+
+
+def _train_br_batch(
+    x: np.ndarray | torch.Tensor,
+    targets: np.ndarray | torch.Tensor,
+    theta0: np.ndarray | torch.Tensor,
+    hidden_units: int,
+    *,
+    epochs: int,
+    mu: float,
+    mu_dec: float,
+    mu_inc: float,
+    mu_max: float,
+    min_grad: float,
+    on_epoch: Callable[[int, dict[str, np.ndarray]], None] | None,
+) -> dict[str, Any]:
+    """:func:`train_br_batch` inside its BLAS thread limit."""
     xt = torch.as_tensor(x, dtype=_DTYPE)
     tt = torch.as_tensor(targets, dtype=_DTYPE)
     theta = torch.as_tensor(theta0, dtype=_DTYPE).clone()
