@@ -16,8 +16,9 @@ repeating the front end and dispatching six small numpy calls for its network. H
 networks of all targets are evaluated together (:class:`rig.mlp_kernel.StackedMLP`: one
 matrix-vector product for every hidden layer, one batched product with the covariances), then
 each target's own estimator turns its network's output and variance into the estimate with its
-own rules (validity, prior, session shift: ``LiveEstimator._net_estimate`` and its scalar
-adjustment), so the bank follows whatever the estimator computes per target. Anything but
+own rules (validity, prior, session shift or session calibration:
+``LiveEstimator._net_estimate`` and its ``_adjust_scalar``), so the bank follows whatever the
+estimator computes per target, also after ``bank[target].adapt(fit)``. Anything but
 finite scalar inputs (arrays, NaN, a missing input, a linear network) goes through each
 target's ``estimate`` itself. Never raises in the loop. Numpy only.
 """
@@ -87,10 +88,7 @@ class EstimatorBank:
             )
         # Per stacked target: its inputs picked from the union's values (a tuple, in its order).
         pos = {n: i for i, n in enumerate(self.inputs)}
-        self._plan = [
-            (e.target, e, _picker([pos[n] for n in e.inputs]), e._adjust_scalar)
-            for e in self._stacked_est
-        ]
+        self._plan = [(e.target, e, _picker([pos[n] for n in e.inputs])) for e in self._stacked_est]
         self._linear = [e for e in estimators if e._k.h == 0]
 
     @classmethod
@@ -167,10 +165,13 @@ class EstimatorBank:
                 if math.isfinite(total):  # NaN/inf would reach every network: general path
                     outs, variances = stack.evaluate()
                     result: dict[str, Estimate] = {}
-                    for (target, est, pick, adjust), out, var in zip(
+                    for (target, est, pick), out, var in zip(
                         self._plan, outs, variances, strict=True
                     ):
                         e = est._net_estimate(pick(values), out, var, age_s)
+                        # Read at every call: adapting an estimator (its session calibration)
+                        # after the bank was made changes this step.
+                        adjust = est._adjust_scalar
                         result[target] = e if adjust is None else adjust(e, features)
                     if not self._linear:
                         return result

@@ -200,6 +200,24 @@ def test_a_bank_needs_one_front_end_and_distinct_targets(
         LiveEstimator.load_all(tmp_path, targets=["theta_total_deg"])
 
 
+def test_a_target_adapted_to_its_session_is_adapted_in_the_bank(shipped: dict) -> None:
+    from rig.session_calibration import SessionFit
+
+    bank = LiveEstimator.load_all(shipped["models"])  # its own: adapting changes it
+    fit = SessionFit(
+        knots=(0.0, 60.0, 120.0), weights=(0.8, -0.4, 0.3, 0.2),
+        cov=tuple(tuple(0.01 * (i == j) for j in range(4)) for i in range(4)),
+        residual_sd=0.5, labels="camera", n_rows=100, n_bins=10,
+    )  # fmt: skip
+    feats = _feats(bank, shipped["rows"], 9)
+    before = bank.estimate(**feats)["theta_pip_deg"]
+    bank["theta_pip_deg"].adapt(fit)
+    got = bank.estimate(**feats)
+    _same(got["theta_pip_deg"], _alone(bank["theta_pip_deg"], feats))
+    assert got["theta_pip_deg"].value != pytest.approx(before.value, abs=1e-6)  # it did change
+    _same(got["theta_dip_deg"], _alone(bank["theta_dip_deg"], feats))  # the others did not
+
+
 def test_stacked_networks_equal_each_prepared_network() -> None:
     rng = np.random.default_rng(3)
     n_union = 6
