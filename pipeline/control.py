@@ -23,10 +23,10 @@ import hydra
 import matplotlib
 import numpy as np
 from omegaconf import DictConfig
-from tqdm import tqdm
 
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
+from pipeline.progress import progress_bar
 from rig.controllers.safety import ControlRun
 
 matplotlib.use("Agg")
@@ -105,7 +105,7 @@ def _progress_kwargs(fn: Callable[..., ControlRun], params: dict[str, Any]) -> d
     total = params.get("duration_s")
     if not accepts or not isinstance(total, int | float):
         return {}
-    bar = tqdm(
+    bar = progress_bar(
         total=float(total),
         desc="control",
         leave=False,

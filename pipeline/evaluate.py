@@ -24,13 +24,13 @@ import numpy as np
 import pandas as pd
 from joblib import Parallel, delayed
 from omegaconf import DictConfig, OmegaConf
-from tqdm import tqdm
 
 from pipeline.baselines import SEED_FEATURES, make_baseline
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, Config, SplitConfig, validate_config
 from pipeline.dataset import read_processed
 from pipeline.folds import Fold, make_folds, training_rows
+from pipeline.progress import progress_bar
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
 from pipeline.train import task_seed
 from pipeline.workers import dies_with_this_process
@@ -217,7 +217,7 @@ def fit_baselines(
         jobs.append(delayed(_fit_predict)(t["est"], *args))
         where.append(i)
         keys.append(key)
-    bar = tqdm(total=len(jobs), desc="baselines", disable=not progress)
+    bar = progress_bar(total=len(jobs), desc="baselines", unit="fits", disable=not progress)
     # Workers die with this process even if it is SIGKILLed (pipeline.workers).
     pool = Parallel(
         n_jobs=min(n_jobs, max(len(jobs), 1)), return_as="generator", **dies_with_this_process()
