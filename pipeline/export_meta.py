@@ -67,6 +67,10 @@ def front_end_params(config: dict[str, Any]) -> dict[str, Any]:
         ),
         "rest_loads": "median of the rest-phase present loads "
         "(rig.features.rest_loads_from_samples)",
+        # The flexor stretch from present load or from the tendon's load cell, as align made it.
+        "tension_source": (config.get("align") or {}).get("tension_source", "present_load")
+        if isinstance(config, dict)
+        else "present_load",
     }
 
 

@@ -20,6 +20,7 @@ from rig.config import BoardConfig, MotorConfig, default_rig, from_dict
 from rig.features import (
     DIRECTION_DEADBAND_MM,
     DirectionTracker,
+    flexor_tension_change_n,
     i0_from_rest_counts,
     intensity_ratio_from_counts,
     photodiode_v_from_counts,
@@ -72,7 +73,18 @@ class StreamingFrontEnd:
         board: BoardConfig | None = None,
         direction_deadband_mm: float = DIRECTION_DEADBAND_MM,
         tendon_compliance_mm_per_n: float | None = None,
+        tension_source: str = "present_load",
     ) -> None:
+        if tension_source not in ("present_load", "load_cell"):
+            raise ValueError(
+                f"tension_source: 'present_load' or 'load_cell', got {tension_source!r}"
+            )
+        #: Where the flexor's stretch comes from: the motor's present load, or the tendon's
+        #: load cell where the board has one (``align.tension_source``, as the model was trained).
+        self.tension_source = tension_source
+        #: The tendon load cell's reading at rest and now (NaN: no cell, or not read).
+        self.rest_tendon_force_n = math.nan
+        self._tendon_force_n = math.nan
         self.motor = motor
         self.board = board
         self.tracker = DirectionTracker(direction_deadband_mm)
@@ -100,6 +112,7 @@ class StreamingFrontEnd:
             board,
             fe.get("direction_deadband_mm", DIRECTION_DEADBAND_MM),
             fe.get("tendon_compliance_mm_per_n"),
+            fe.get("tension_source", "present_load"),
         )
 
     @property
@@ -115,6 +128,7 @@ class StreamingFrontEnd:
         *,
         i0_counts: float | None = None,
         rest_loads: tuple[float, float] | None = None,
+        rest_tendon_force_n: float | None = None,
     ) -> float:
         """Call at the rest pose: hold these ticks as zero travel and take I0; returns I0.
 
@@ -148,6 +162,9 @@ class StreamingFrontEnd:
         self.rest_ticks, self.i0_counts = rest, i0
         loads = (math.nan, math.nan) if rest_loads is None else rest_loads
         self.rest_loads = (_num(loads[0]), _num(loads[1]))
+        self.rest_tendon_force_n = (
+            math.nan if rest_tendon_force_n is None else _num(rest_tendon_force_n)
+        )
         self.tracker.reset()
         self._flexor_mm = self._extensor_mm = math.nan
         self._counts = math.nan
@@ -178,10 +195,13 @@ class StreamingFrontEnd:
         self.tracker.update(flexor)
         self._t_motor = _num(t_s)
 
-    def update_photodiode(self, counts: Any, t_s: float) -> None:
-        """Feed the latest photodiode ADC count (the board's moving average) at ``t_s``."""
+    def update_photodiode(self, counts: Any, t_s: float, tendon_force_n: Any = None) -> None:
+        """Feed the latest photodiode ADC count (the board's moving average) at ``t_s``, and
+        the tendon load cell's reading of the same line where the board has one."""
         self._counts = _num(counts)
         self._t_photo = _num(t_s)
+        if tendon_force_n is not None:
+            self._tendon_force_n = _num(tendon_force_n)
 
     def features(self, now_s: float | None = None) -> dict[str, float]:
         """Every feature a model may take, from the latest samples, plus their ``age_s``.
@@ -203,6 +223,13 @@ class StreamingFrontEnd:
             self._flexor_load, self._extensor_load, self.rest_loads,
             self.compliance_mm_per_n, self.motor,
         )  # fmt: skip
+        if self.tension_source == "load_cell":
+            # The cell where it reads, present load otherwise: align's own rule.
+            change_n = flexor_tension_change_n(
+                self._flexor_load, self.rest_loads[0], self._tendon_force_n,
+                self.rest_tendon_force_n, self.motor,
+            )  # fmt: skip
+            stretch_f = self.compliance_mm_per_n * float(change_n)
         newest = max(self._t_motor, self._t_photo)
         now = newest if now_s is None else _num(now_s)
         return {

@@ -135,6 +135,7 @@ class EstimatorLoop:
             device.start()
         self.t0_ns = self.rig.clock.now_ns()
         counts: list[int] = []
+        cell: list[float] = []
         loads: list[tuple[float, float]] = []
         while self.now_s() < rest_s:
             self.tick()
@@ -142,14 +143,16 @@ class EstimatorLoop:
             samples = self.rig.board.read()
             if self.now_s() > 0.5 * rest_s:  # the first half may still carry the move to rest
                 counts.extend(s.photodiode_counts for s in samples)
+                cell.extend(s.tendon_force_n for s in samples if s.tendon_force_n is not None)
                 st = self.rig.motors.read_state()
                 loads.append((st.flexor_load, st.extensor_load))
             self._collect_truth()
         state = self.rig.motors.read_state()
         rest_loads = rest_loads_from_samples(*zip(*loads, strict=True)) if loads else None
         return self.front_end.rezero(
-            state.flexor_ticks, state.extensor_ticks, counts, rest_loads=rest_loads
-        )
+            state.flexor_ticks, state.extensor_ticks, counts, rest_loads=rest_loads,
+            rest_tendon_force_n=float(np.median(cell)) if cell else None,
+        )  # fmt: skip
 
     def calibrate(self, routine_s: float = 16.0) -> dict[str, str]:
         """Run the camera-free calibration routine and adapt the estimators in memory.
@@ -237,7 +240,7 @@ class EstimatorLoop:
             last = samples[-1]
             counts = float(last.photodiode_counts)
             self._t_photo_s = (last.host_time_ns - self.t0_ns) * 1e-9
-            self.front_end.update_photodiode(counts, self._t_photo_s)
+            self.front_end.update_photodiode(counts, self._t_photo_s, last.tendon_force_n)
         self._collect_truth()
         estimates = {name: est.step(t_s) for name, est in self.estimators.items()}
         bad = [f"{name}: {e.reason}" for name, e in estimates.items() if not e.valid]
