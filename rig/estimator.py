@@ -437,18 +437,23 @@ def _prior_from_meta(artifact: Artifact) -> KinematicPrior | None:
     return prior
 
 
+def _through_fit(e: Estimate, fit: SessionFit, direction: Any) -> Estimate:
+    """An estimate through the session fit (:meth:`SessionFit.apply`); never raises."""
+    try:
+        value, std = fit.apply(e.value, e.std, direction)
+    except Exception as exc:  # the loop must go on
+        return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
+    return Estimate(value, std, e.valid, e.reason)
+
+
 def _calibrated(base: Any, fit: SessionFit) -> Any:
-    """``estimate`` through the session fit: its value and std (:meth:`SessionFit.apply`)."""
+    """``estimate`` through the session fit: its value and std."""
 
     def estimate(
         flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
     ) -> Estimate:
         e = base(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
-        try:
-            value, std = fit.apply(e.value, e.std, extra.get("direction", 0.0))
-        except Exception as exc:  # the loop must go on
-            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
-        return Estimate(value, std, e.valid, e.reason)
+        return _through_fit(e, fit, extra.get("direction", 0.0))
 
     return estimate
 
@@ -457,12 +462,7 @@ def _calibrated_adjust(adjust: Any, fit: SessionFit) -> Any:
     """``adjust(e, features)`` (:func:`_adjusted`) through the session fit, for the bank."""
 
     def adjust_calibrated(e: Estimate, feats: dict[str, Any]) -> Estimate:
-        a = adjust(e, feats)
-        try:
-            value, std = fit.apply(a.value, a.std, feats.get("direction", 0.0))
-        except Exception as exc:  # the loop must go on
-            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
-        return Estimate(value, std, a.valid, a.reason)
+        return _through_fit(adjust(e, feats), fit, feats.get("direction", 0.0))
 
     return adjust_calibrated
 
