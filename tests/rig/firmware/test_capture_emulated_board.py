@@ -71,13 +71,17 @@ def test_pty_closing_mid_capture_keeps_what_was_recorded(tmp_path: Path) -> None
 
         closer = threading.Thread(target=unplug_after_100_samples, daemon=True)
         closer.start()
-        summary = capture.run(
-            _compose(tmp_path, emu.port, "unplugged", "protocol.phases.0.duration_s=60")
-        )
+        # A device error ends the capture early: it is kept as .partial, never renamed.
+        with pytest.raises(capture.CaptureIncomplete) as stopped:
+            capture.run(
+                _compose(tmp_path, emu.port, "unplugged", "protocol.phases.0.duration_s=60")
+            )
         closer.join(timeout=10)
+    summary = stopped.value.summary
+    assert stopped.value.exit_code == 1
     assert summary["stopped_by"].startswith("device error: sensor board")
-    rec = read_recording(summary["path"])  # finished cleanly, renamed into place
-    assert not rec.recovered
+    assert str(summary["path"]).endswith(".mcap.partial")
+    rec = read_recording(summary["path"])  # finished and readable, with what was recorded
     assert 0 < rec.board.shape[0] == summary["board_samples"]
     assert list(rec.board["seq"]) == list(range(rec.board.shape[0]))
     assert any("sensor board" in text for text in rec.events["text"])
