@@ -91,7 +91,9 @@ def test_present_load_follows_the_twin_model(hw_cfg: RigConfig) -> None:
             band = pl.deadband_units + pl.deadband_load_fraction * 200.0
             motors.write_goal(300, 0)  # the flexor winds: the current also drives gear friction
             loads = [motors.read_state().flexor_load for _ in range(20)]
-            winding = [v for v in loads if v > 200]
+            # Reads before the peer has started the move hold the true load (200 +- noise):
+            # those above the band's middle are the winding ones.
+            winding = [v for v in loads if v > 200 + band / 2]
             assert winding, loads
             assert all(abs(v - (200 + band)) <= 5 * pl.noise_units + 1 for v in winding)
             motors.write_goal(0, 0)  # paying out: the friction helps
