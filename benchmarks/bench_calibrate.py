@@ -39,7 +39,7 @@ from rig.session_calibration import fit_session, known_values
 def calibrate_in_memory(estimators: dict[str, LiveEstimator], rows: pd.DataFrame) -> None:
     direction = rows["direction"].to_numpy(np.float64)
     for target, est in estimators.items():
-        value, _ = estimate_rows(est, rows)
+        value = np.asarray(estimate_rows(est, rows).value, np.float64)
         camera = rows[target].to_numpy(np.float64)
         known = known_values(target, rows["phase"].to_numpy(), "camera", camera)
         est.adapt(fit_session(value, known, est.session_prior, "camera", direction))

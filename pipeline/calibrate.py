@@ -18,6 +18,7 @@ models stay in use.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import shutil
@@ -36,16 +37,10 @@ from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
 from pipeline.extract import raw_path
 from pipeline.protocols import CALIBRATE_HOLD_S, CALIBRATE_REST_S
-from rig.artifact import MODEL_JSON, list_versions, write_manifest
-from rig.estimator import LiveEstimator
-from rig.kinematics import tendon_commands_from_total
-from rig.session_calibration import (
-    MIN_TRAVEL_FRACTION,
-    ROUTINE_PHASES,
-    SessionPrior,
-    fit_session,
-    known_values,
-)
+from pipeline.runs import write_json
+from rig.artifact import MODEL_JSON, list_versions, sha256_file, write_manifest
+from rig.estimator import Estimate, LiveEstimator
+from rig.session_calibration import ROUTINE_PHASES, fit_session, known_values, stall_reason
 
 log = logging.getLogger(__name__)
 
@@ -86,13 +81,9 @@ def routine_rows(df: pd.DataFrame, session: str, routine_s: float | None = None)
 
 def check_travel(rows: pd.DataFrame, session: str, top_deg: float) -> None:
     """Refuse a routine whose flexor did not get near the commanded top (a stall)."""
-    _, flexor_mm, _ = tendon_commands_from_total(top_deg)
-    reached = float(np.nanmax(rows["flexor_mm"].to_numpy(np.float64)))
-    if reached < MIN_TRAVEL_FRACTION * float(flexor_mm):
-        raise CalibrateError(
-            f"{session}: motor stall during the calibration routine (flexor reached "
-            f"{reached:.2f} mm of the {float(flexor_mm):.2f} mm commanded)"
-        )
+    reason = stall_reason(float(np.nanmax(rows["flexor_mm"].to_numpy(np.float64))), top_deg)
+    if reason is not None:
+        raise CalibrateError(f"{session}: {reason}")
 
 
 def check_labels(rows: pd.DataFrame, session: str) -> None:
@@ -117,26 +108,22 @@ def base_versions(models_dir: Path) -> dict[str, Path]:
     return out
 
 
-def estimate_rows(est: LiveEstimator, rows: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    """The base estimator on every row (value, network std without the unseen-session shift)."""
-    feats = {name: rows[name].to_numpy(np.float64) for name in {*est.inputs, *SEED}}
-    e = est.estimate(**feats)
-    std = np.sqrt(np.maximum(np.square(e.std) - est.session_shift_std**2, 0.0))
-    return np.asarray(e.value, np.float64), std
+def estimate_rows(est: LiveEstimator, rows: pd.DataFrame) -> Estimate:
+    """The estimator on every row of a processed table (its inputs taken by name)."""
+    return est.estimate(**{name: rows[name].to_numpy(np.float64) for name in {*est.inputs, *SEED}})
 
 
 def fit_target(
     est: LiveEstimator, rows: pd.DataFrame, labels: str
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """The session fit of one target, and a few figures of it for the summary."""
-    prior_json = est.artifact.meta.get("session_calibration_prior")
-    if not prior_json:
+    prior = est.session_prior
+    if prior is None:
         raise CalibrateError(
             f"{est.target} {est.version}: the model records no session prior "
             "(train it on sessions captured with protocol.calibrate=true)"
         )
-    prior = SessionPrior.from_json(prior_json)
-    value, _ = estimate_rows(est, rows)
+    value = np.asarray(estimate_rows(est, rows).value, np.float64)
     camera = rows[est.target].to_numpy(np.float64).copy()
     camera[~rows["label_ok"].astype(bool).to_numpy()] = np.nan
     known = known_values(est.target, rows["phase"].to_numpy(), labels, camera)
@@ -166,11 +153,11 @@ def write_adapted(
             "session": session,
             "labels": labels,
             "base_version": base.name,
-            "base_manifest_sha256": _sha(base / "manifest.json"),
+            "base_manifest_sha256": sha256_file(base / "manifest.json"),
             "fit": fit,
             "routine": routine,
         }
-        (tmp / MODEL_JSON).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+        write_json(tmp / MODEL_JSON, meta)
         with (tmp / "card.md").open("a") as card:
             card.write(
                 f"\n## Session calibration\n\nAdapted to session `{session}` from `{base.name}` "
@@ -189,12 +176,6 @@ def write_adapted(
     return dest
 
 
-def _sha(path: Path) -> str:
-    from rig.manifest import sha256_file
-
-    return sha256_file(path)
-
-
 def ensure_processed(cfg: Config, session: str) -> Path:
     """The session's processed file, made by extract and align first when missing or stale."""
     from pipeline import align, extract
@@ -205,18 +186,12 @@ def ensure_processed(cfg: Config, session: str) -> Path:
         if out.exists():  # processed elsewhere: its recording is not here
             return out
         raise CalibrateError(f"{session}: no recording {raw} and no processed file {out}")
-    sub = _with(cfg, session=session, overwrite=True)
+    sub = dataclasses.replace(cfg, session=session, overwrite=True)
     if extract.needs_run(cfg, session):
         extract.run(sub)
     if align.needs_run(cfg, session):
         align.run(sub)
     return out
-
-
-def _with(cfg: Config, **changes: Any) -> Config:
-    import dataclasses
-
-    return dataclasses.replace(cfg, **changes)
 
 
 def calibrate_session(cfg: Config, session: str, labels: str) -> dict[str, Any]:

@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rig.kinematics import tendon_commands_from_total
+
 #: How the routine is labelled: the Kinect's joint angles, or only what physics fixes.
 LABEL_MODES = ("camera", "none")
 #: Phases of the routine, as align names them (the session's first rest and the close/release).
@@ -226,6 +228,18 @@ def fit_session(
         labels=labels,
         n_rows=n_rows,
         n_bins=int(p_bin.size),
+    )
+
+
+def stall_reason(flexor_reached_mm: float, top_deg: float, finger: Any = None) -> str | None:
+    """Why the routine counts as stalled (the flexor short of ``MIN_TRAVEL_FRACTION`` of the
+    travel the routine's top commands), or None."""
+    _, flexor_mm, _ = tendon_commands_from_total(top_deg, finger)
+    if flexor_reached_mm >= MIN_TRAVEL_FRACTION * float(flexor_mm):
+        return None
+    return (
+        f"motor stall during the calibration routine (flexor reached "
+        f"{flexor_reached_mm:.2f} mm of the {float(flexor_mm):.2f} mm commanded)"
     )
 
 

@@ -64,10 +64,7 @@ def record_session(
 
 
 def score(est: LiveEstimator, rows: pd.DataFrame) -> dict[str, float]:
-    feats = {n: rows[n].to_numpy(np.float64) for n in est.inputs}
-    for n in ("flexor_mm", "extensor_mm", "intensity_ratio"):
-        feats.setdefault(n, rows[n].to_numpy(np.float64))
-    e = est.estimate(**feats)
+    e = calibrate.estimate_rows(est, rows)
     truth = rows[f"true_{est.target}"].to_numpy(np.float64)
     err = np.asarray(e.value, np.float64) - truth
     ok = np.isfinite(err)

@@ -24,10 +24,12 @@ from rig.front_end import StreamingFrontEnd
 from rig.interfaces import Rig
 from rig.kinematics import tendon_commands_from_total, ticks_from_mm
 from rig.session_calibration import (
-    MIN_TRAVEL_FRACTION,
     ROUTINE_HOLD_S,
+    ROUTINE_PHASES,
     ROUTINE_REST_S,
     fit_session,
+    known_values,
+    stall_reason,
 )
 
 
@@ -187,23 +189,20 @@ class EstimatorLoop:
             direction = float(feats.get("direction", 1.0))
             for name, e in fb.estimates.items():
                 rows[name].append((float(e.value), direction, at_rest and bool(e.valid)))
-        _, flexor_top, _ = tendon_commands_from_total(top)
-        stalled = flexor_max < MIN_TRAVEL_FRACTION * float(flexor_top)
+        stalled = stall_reason(flexor_max, top, self.rig_cfg.finger)
         status: dict[str, str] = {}
         for name, est in self.estimators.items():
             prior = est.session_prior
-            if stalled:
-                status[name] = (
-                    f"uncalibrated: motor stall during the routine (flexor reached "
-                    f"{flexor_max:.2f} of {float(flexor_top):.2f} mm)"
-                )
+            if stalled is not None:
+                status[name] = f"uncalibrated: {stalled}"
             elif prior is None:
                 status[name] = "uncalibrated: the model records no session prior"
             elif not any(r[2] for r in rows[name]):
                 status[name] = "uncalibrated: no valid estimate at rest"
             else:
                 value, direction, rest = (np.array(c) for c in zip(*rows[name], strict=True))
-                known = np.where(rest.astype(bool), 0.0, np.nan)
+                phase = np.where(rest.astype(bool), ROUTINE_PHASES[0], ROUTINE_PHASES[1])
+                known = known_values(est.target, phase, "none")
                 est.adapt(fit_session(value, known, prior, "none", direction))
                 status[name] = "calibrated"
         self.calibration_status = status
