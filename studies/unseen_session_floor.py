@@ -1,4 +1,4 @@
-"""How far below the geometry can a learned model go on an unseen twin session? (issue 6)
+"""How far below the geometry can a learned model go on an unseen twin session?
 
 The default data set has four sessions; this study asks what more sessions would buy. It makes
 ``--sessions`` twin sessions (mixed protocol, seeds 1..N, processed rows straight from the twin's

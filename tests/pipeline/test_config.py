@@ -12,7 +12,7 @@ def test_defaults_compose_and_validate() -> None:
     cfg = validate_config(compose())
     assert cfg.rig.kind == "sim"
     assert cfg.protocol.phases[0].kind == "rest"
-    # fibercal's model and both of the seed's protocols by default (issue 6); the seed's recipe
+    # fibercal's model and both of the seed's protocols by default; the seed's recipe
     # stays selectable as model=seed, its random split as split=random.
     assert cfg.model.name == "fibercal" and cfg.run == "fibercal-both"
     assert cfg.split.kind == "both" and cfg.split.train_fraction == pytest.approx(0.7)

@@ -36,7 +36,7 @@ def test_bend_loss_over_the_sweep_is_10_to_40_percent() -> None:
     assert 0.10 <= loss <= 0.40
     # More bending, less light. From rest to the first step the extensor's release can relax
     # the total stretch by more than the ~0.5 % that 7 deg of bending costs (sheath friction
-    # calibrated to the seed's RMSE, issue 6), so monotony is asserted from there on.
+    # calibrated to the seed's RMSE), so monotony is asserted from there on.
     assert np.all(np.diff(t[1:]) < 0)
     assert t[1] - t[0] < 0.01
     # Bending alone, too, falls monotonically.
