@@ -18,8 +18,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "studies")]
 
@@ -69,10 +67,7 @@ def main() -> None:
         for mode in new_session.MODES:
             cells = []
             for t in targets:
-                figs = [r[mode][t] for r in by_session.values()]
-                n = np.array([f["n"] for f in figs], float)
-                rmse = np.sqrt(np.sum(n * np.square([f["rmse"] for f in figs])) / n.sum())
-                cells.append(f"{rmse:.2f}")
+                cells.append(f"{new_session.pooled(by_session, mode, t)['rmse']:.2f}")
             lines.append(f"| {label} | {mode} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     (args.out / "table.md").write_text(text)
