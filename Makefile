@@ -54,7 +54,7 @@ calibrate: $(STAMP) ## Adapt the models to one session from its routine: ARGS="s
 
 .PHONY: models
 models: $(STAMP) ## List, show or compare model versions: ARGS="show theta_total_deg/v2" | ARGS="compare theta_total_deg/v1 v2"
-	$(PY) -m pipeline.models $(ARGS)
+	$(PY) -m pipeline.artifacts $(ARGS)
 
 .PHONY: twin-report
 twin-report: $(STAMP) ## Digital twin vs the seed's relations: plots + table in reports/twin/
@@ -62,7 +62,7 @@ twin-report: $(STAMP) ## Digital twin vs the seed's relations: plots + table in 
 
 .PHONY: markers-tune
 markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="image=f.jpg [out=x.png] markers.tip.hue=[140,160]"
-	$(PY) -m pipeline.markers_tune $(ARGS)
+	$(PY) -m pipeline.extract.tune $(ARGS)
 
 .PHONY: control
 control: $(STAMP) ## Run a controller closed-loop on the rig/twin: ARGS="controller=computed_torque" (reports/control/<name>/)
@@ -108,11 +108,11 @@ clean: ## Remove generated data, outputs and reports (keeps .venv and models/)
 
 .PHONY: tactile-calibrate
 tactile-calibrate: $(STAMP) ## Tilt-sweep the tactile pad, fit f(theta) = p1 theta + p2, export models/tactile_tilt/v<N>/
-	$(PY) -m pipeline.tactile_calibrate $(ARGS)
+	$(PY) -m pipeline.tactile.calibrate $(ARGS)
 
 .PHONY: tactile-report
 tactile-report: $(STAMP) ## Stick / pre-slip / slip classifier vs a derivative threshold on the twin: reports/tactile/
-	$(PY) -m pipeline.tactile_report $(ARGS)
+	$(PY) -m pipeline.tactile.report $(ARGS)
 
 # The sensor-board firmware (docs/hardware.md): arduino-mk against Debian's arduino-core-avr,
 # and the simavr harness that runs it for the firmware tests.

@@ -6,8 +6,8 @@ the camera at 30 fps; every reception one-sided late (0.1 ms + gamma, mean 0.6 m
 stall every minute). Both methods fit the three clocks and sample the board (3 columns) and the
 motors (2 columns) at every exposure:
 
-- fibercal: ``pipeline.align_clocks.fit_clock`` (unwrap, resets, lower envelope) and
-  ``pipeline.align_resample.sample_linear`` (one ``searchsorted`` per stream, gaps refused);
+- fibercal: ``pipeline.align.clocks.fit_clock`` (unwrap, resets, lower envelope) and
+  ``pipeline.align.resample.sample_linear`` (one ``searchsorted`` per stream, gaps refused);
 - baseline ``asof``: a least-squares line through all (device, host) pairs per stream
   (``np.polyfit``, after ``np.unwrap``) and pandas ``merge_asof`` backward and forward per
   stream, interpolating between the two matches: the vectorised way one would write it first;
@@ -33,8 +33,8 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pipeline.align_clocks import fit_clock
-from pipeline.align_resample import sample_linear
+from pipeline.align.clocks import fit_clock
+from pipeline.align.resample import sample_linear
 
 T0_NS = 1_000_000_000
 

@@ -4,7 +4,7 @@ trainbr per restart vs a plain numpy Levenberg-Marquardt.
 **Per restart** (the named baseline: ``benchmarks/lm_reference.py``, a straightforward numpy LM
 trainbr, one network at a time, same initialisation, stopping rules and acceptance test): both
 train from the same Nguyen-Widrow weights on the same scaled rows; the batched
-:func:`pipeline.brnn.train_br_batch` runs every restart at once and its time is divided by the
+:func:`pipeline.train.brnn.train_br_batch` runs every restart at once and its time is divided by the
 number of restarts. The two must end at the same training RMSE (to 1e-6 relative) before a
 ratio is printed; the target is >= 3x.
 
@@ -41,7 +41,7 @@ from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 from threadpoolctl import threadpool_limits
 
-from pipeline.brnn import BayesianRegularizedMLP, nguyen_widrow_init, train_br_batch
+from pipeline.train.brnn import BayesianRegularizedMLP, nguyen_widrow_init, train_br_batch
 
 try:  # run as ``python -m benchmarks.bench_brnn`` or ``python benchmarks/bench_brnn.py``
     from benchmarks.lm_reference import train_lm_reference

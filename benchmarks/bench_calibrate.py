@@ -30,8 +30,8 @@ import numpy as np
 import pandas as pd
 import torch
 
-from pipeline.brnn import BayesianRegularizedMLP
 from pipeline.calibrate import base_versions, estimate_rows, routine_rows
+from pipeline.train.brnn import BayesianRegularizedMLP
 from rig.estimator import LiveEstimator
 from rig.session_calibration import fit_session, known_values
 

@@ -29,8 +29,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))  # the synthetic renderer lives with the tests
 
 from pipeline.config import compose  # noqa: E402
-from pipeline.marker_detection import compile_config, decode_jpeg, hsv_mask  # noqa: E402
-from pipeline.markers import (  # noqa: E402
+from pipeline.extract.detection import compile_config, decode_jpeg, hsv_mask  # noqa: E402
+from pipeline.extract.markers import (  # noqa: E402
     MarkerTracker,
     detect_in_jpeg,
     joint_angles_from_marker_array,

@@ -23,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pipeline.tactile_report import load_test
+from pipeline.tactile.report import load_test
 from rig.config import default_rig
 from rig.controllers.stickslip import DerivativeBaseline, PhaseClassifier, simulate_stick_slip
 

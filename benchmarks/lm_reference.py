@@ -1,11 +1,11 @@
 """A straightforward numpy Levenberg-Marquardt trainbr: the baseline of ``bench_brnn``.
 
-One network at a time, written as the algorithm reads (``pipeline.brnn`` module docstring):
+One network at a time, written as the algorithm reads (``pipeline.train.brnn`` module docstring):
 every epoch builds the Jacobian ``J`` (N, P) with numpy, forms ``J'J`` and ``J'e`` with
 ``@``, raises ``mu`` until ``F`` decreases, then re-estimates ``alpha``, ``beta`` and ``gamma``
 from ``(beta J'J + alpha I)^-1`` at the accepted weights. Same initialisation, same stopping
 rules in the same order (maximum epochs, minimum gradient, maximum mu), same acceptance test,
-float64, so from the same initial weights it follows :func:`pipeline.brnn.train_br_batch` to
+float64, so from the same initial weights it follows :func:`pipeline.train.brnn.train_br_batch` to
 rounding. Not used by the pipeline.
 """
 
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from pipeline.brnn import EPOCHS, MIN_GRAD, MU, MU_DEC, MU_INC, MU_MAX
+from pipeline.train.brnn import EPOCHS, MIN_GRAD, MU, MU_DEC, MU_INC, MU_MAX
 
 
 def _unpack(theta: np.ndarray, d: int, h: int) -> tuple[np.ndarray, ...]:

@@ -62,18 +62,18 @@ paths:
   reports: reports
   models: models
 
-# Capture (pipeline/capture.py): progress bar of recorded seconds.
+# Capture (pipeline/capture/__init__.py): progress bar of recorded seconds.
 capture:
   progress: true
 
-# Marker extraction (pipeline/extract.py): worker processes, frames per task.
+# Marker extraction (pipeline/extract/__init__.py): worker processes, frames per task.
 extract:
   n_jobs: 2
   chunk_size: 128
   min_frames: 10
   progress: true
 
-# Clock alignment (pipeline/align.py): fit tolerances and the largest gap interpolated across.
+# Clock alignment (pipeline/align/__init__.py): fit tolerances and the largest gap interpolated across.
 align:
   min_frames: 10
   window_s: 1.0                # windows whose minima trace each clock's lower envelope

@@ -32,12 +32,11 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
+from pipeline.capture.protocols import CALIBRATE_HOLD_S, CALIBRATE_REST_S
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
-from pipeline.extract import raw_path
-from pipeline.protocols import CALIBRATE_HOLD_S, CALIBRATE_REST_S
-from pipeline.runs import write_json
+from pipeline.files import raw_path, write_json
 from rig.artifact import MODEL_JSON, list_versions, sha256_file, write_manifest
 from rig.estimator import Estimate, LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES, fit_session, known_values, stall_reason

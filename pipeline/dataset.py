@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.workers import private_tmp
+from pipeline.files import write_parquet
 
 #: Bumped when a column changes meaning; stored in the parquet file's metadata.
 DATASET_SCHEMA_VERSION = 1
@@ -99,11 +99,7 @@ def write_processed(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
     """Check and write one session atomically (``<path>.tmp`` then rename)."""
     path = Path(path)
     df = check_processed(df, str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = private_tmp(path)
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
-    return path
+    return write_parquet(path, df)
 
 
 def read_processed(path: str | os.PathLike[str]) -> pd.DataFrame:

@@ -19,18 +19,18 @@ test_sessions, n_train, n_test}``).
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from pipeline.workers import private_tmp
-from rig.manifest import sha256_file
+from pipeline import files
+from pipeline.files import sha256_file, write_json
 from rig.mlp import load_params, save_params
 
-#: ``sha256_file`` is re-exported: a run records the SHA-256 of every file it read.
+#: ``sha256_file`` and ``write_json`` are re-exported: a run records the SHA-256 of every file it
+#: read and writes its records as JSON.
 __all__ = [
     "DEPLOY_FOLD",
     "RUN_SCHEMA_VERSION",
@@ -57,37 +57,9 @@ def fold_dir(run_dir: str | os.PathLike[str], fold: str) -> Path:
     return Path(run_dir) / "folds" / fold
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
-def write_json(path: str | os.PathLike[str], data: dict[str, Any]) -> Path:
-    """Write JSON atomically (``.tmp`` then rename), numpy values converted."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = private_tmp(path)
-    tmp.write_text(json.dumps(_jsonable(data), indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, path)
-    return path
-
-
 def read_json(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read a JSON file, naming it if it is missing or malformed."""
-    path = Path(path)
-    if not path.is_file():
-        raise RunError(f"{path}: missing")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise RunError(f"{path}: not valid JSON ({exc})") from exc
+    """Read a JSON file of a run; a missing or malformed one is a :class:`RunError` naming it."""
+    return files.read_json(path, RunError)
 
 
 def save_model(
@@ -97,7 +69,7 @@ def save_model(
     features: list[str],
     record: dict[str, Any] | None = None,
 ) -> tuple[Path, Path]:
-    """Save a fitted :class:`~pipeline.brnn.BayesianRegularizedMLP` for one target.
+    """Save a fitted :class:`~pipeline.train.brnn.BayesianRegularizedMLP` for one target.
 
     The JSON record holds the input names, their training ranges and the evidence figures, plus
     whatever ``record`` adds (metrics, row counts).

@@ -1,8 +1,7 @@
 """Worker processes that die with their stage, and temporaries a killed stage leaves behind.
 
-:func:`private_tmp` names the temporary of an atomic write per process, so two writers of one
-output never write the same temporary; :func:`remove_stale_temporaries` clears those of dead
-processes.
+:func:`remove_stale_temporaries` clears the temporaries of atomic writes
+(:func:`pipeline.files.private_tmp`) that dead processes left.
 
 A SIGKILLed stage runs no ``finally``: its pool workers (extract's frame decoders, train's and
 evaluate's fits, each a few hundred MB) would wait for work that never comes, for minutes. Each
@@ -80,14 +79,3 @@ def remove_stale_temporaries(folder: Path, pattern: str) -> list[Path]:
             path.unlink(missing_ok=True)
         removed.append(path)
     return removed
-
-
-def private_tmp(path: Path) -> Path:
-    """``<path>.tmp-<pid>``: this process's temporary for an atomic write of ``path``.
-
-    Two processes writing the same output at once never share a temporary (the later rename
-    wins, whole); a dead writer's temporary is removed here first.
-    """
-    path = Path(path)
-    remove_stale_temporaries(path.parent, f"{path.name}.tmp-*")
-    return path.with_name(f"{path.name}.tmp-{os.getpid()}")

@@ -12,11 +12,20 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from rig.schema import (
+    RANGE,
+    ConfigError,
+    JointValues,
+    PositiveJointValues,
+    from_dict,
+    nonneg,
+    positive,
+    validate,
+)
 
 #: Joint names in the order used everywhere (Table 6 rows: DIP theta1, PIP theta2, MCP theta3).
 JOINTS: tuple[str, ...] = ("dip", "pip", "mcp")
@@ -28,43 +37,8 @@ MARKERS: tuple[str, ...] = ("base", "mcp", "pip", "dip", "tip")
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown or out of bounds; the message names the key."""
-
-
-def _positive(**extra: Any) -> dict[str, Any]:
-    return {"gt": 0.0, **extra}
-
-
-def _nonneg(**extra: Any) -> dict[str, Any]:
-    return {"ge": 0.0, **extra}
-
-
-RANGE = {"range": True}
-
 #: Devices of a hardware rig that can come from the twin (``hardware.twin_devices``).
 TWIN_DEVICES = ("camera", "motors", "stage")
-
-
-@dataclass
-class JointValues:
-    """One scalar per joint (a row of Table 6 read column-wise, or a coupling weight)."""
-
-    dip: float
-    pip: float
-    mcp: float
-
-    def as_tuple(self) -> tuple[float, float, float]:
-        return (self.dip, self.pip, self.mcp)
-
-
-@dataclass
-class PositiveJointValues(JointValues):
-    """Per-joint values that must all be strictly positive (lengths, radii)."""
-
-    dip: float = field(metadata=_positive())
-    pip: float = field(metadata=_positive())
-    mcp: float = field(metadata=_positive())
 
 
 @dataclass
@@ -83,10 +57,10 @@ class JointRangesDeg:
 class LinkLengthsMm:
     """Phalanx lengths, base to tip (metacarpal carries the MCP joint at its distal end)."""
 
-    metacarpal: float = field(metadata=_positive())
-    proximal: float = field(metadata=_positive())
-    middle: float = field(metadata=_positive())
-    distal: float = field(metadata=_positive())
+    metacarpal: float = field(metadata=positive())
+    proximal: float = field(metadata=positive())
+    middle: float = field(metadata=positive())
+    distal: float = field(metadata=positive())
 
     def as_tuple(self) -> tuple[float, float, float, float]:
         return (self.metacarpal, self.proximal, self.middle, self.distal)
@@ -96,10 +70,10 @@ class LinkLengthsMm:
 class LinkMassesG:
     """Mass of each link, base to tip, in grams (the same links as :class:`LinkLengthsMm`)."""
 
-    metacarpal: float = field(metadata=_positive())
-    proximal: float = field(metadata=_positive())
-    middle: float = field(metadata=_positive())
-    distal: float = field(metadata=_positive())
+    metacarpal: float = field(metadata=positive())
+    proximal: float = field(metadata=positive())
+    middle: float = field(metadata=positive())
+    distal: float = field(metadata=positive())
 
     def as_tuple(self) -> tuple[float, float, float, float]:
         return (self.metacarpal, self.proximal, self.middle, self.distal)
@@ -128,18 +102,18 @@ class FingerConfig:
     #: Calibration sweep range of the total (summed) flexion angle.
     total_angle_deg: list[float] = field(metadata=RANGE)
     #: Tendon compliance: elongation per newton of tension (seed ch. V: about 0.35 mm/N).
-    tendon_compliance_mm_per_n: float = field(metadata=_positive())
+    tendon_compliance_mm_per_n: float = field(metadata=positive())
     #: Initial (pre-)tension range drawn per session (seed ch. V: 1-1.5 N).
     pretension_n: list[float] = field(metadata=RANGE)
     #: Rigid-body model for the dynamics (``rig.controllers.dynamics``); ``None`` in configs
     #: written before it existed, which then load but cannot build the dynamics.
     link_masses_g: LinkMassesG | None = None
     #: Each link is a uniform solid cylinder of this radius (its inertia model).
-    link_radius_mm: float | None = field(default=None, metadata=_positive())
+    link_radius_mm: float | None = field(default=None, metadata=positive())
     #: Range of the seed's base joint theta1 (abduction about the palm normal, seed Fig. 26).
     abduction_deg: list[float] | None = field(default=None, metadata=RANGE)
     #: Moment arm that turns the tendon force limit into the abduction torque limit.
-    abduction_moment_arm_mm: float | None = field(default=None, metadata=_positive())
+    abduction_moment_arm_mm: float | None = field(default=None, metadata=positive())
     #: Gravity in the finger's base frame (x along the straight finger, -z towards the palm).
     gravity_m_s2: list[float] | None = None
 
@@ -166,61 +140,61 @@ class MotorConfig:
     """The two tendon motors (Dynamixel XL430) and their pulleys."""
 
     model: str
-    ticks_per_rev: int = field(metadata=_positive())
-    pulley_radius_mm: float = field(metadata=_positive())
-    flexor_id: int = field(metadata=_nonneg())
-    extensor_id: int = field(metadata=_nonneg())
+    ticks_per_rev: int = field(metadata=positive())
+    pulley_radius_mm: float = field(metadata=positive())
+    flexor_id: int = field(metadata=nonneg())
+    extensor_id: int = field(metadata=nonneg())
     #: Allowed tendon travel relative to the rest pose, [min, max] in mm (flexor taken up and
     #: extensor released are both positive when the finger closes).
     safe_travel_mm: list[float] = field(metadata=RANGE)
-    max_tendon_force_n: float = field(metadata=_positive())
+    max_tendon_force_n: float = field(metadata=positive())
     #: Stall torque, N mm: the present load register counts 0.1 % of it.
-    stall_torque_nmm: float = field(metadata=_positive())
+    stall_torque_nmm: float = field(metadata=positive())
     #: Profile velocity in Dynamixel units of 0.229 rev/min.
-    profile_velocity: int = field(metadata=_nonneg())
+    profile_velocity: int = field(metadata=nonneg())
     #: Motor-state polling rate of the capture loop.
-    rate_hz: float = field(metadata=_positive())
+    rate_hz: float = field(metadata=positive())
     #: Modulus of the motors' Realtime Tick (ms); align unwraps it.
-    clock_wrap_ms: int = field(metadata=_positive())
+    clock_wrap_ms: int = field(metadata=positive())
 
 
 @dataclass
 class CameraConfig:
     """Colour camera (Azure Kinect colour stream) and its pinhole model."""
 
-    width: int = field(metadata=_positive())
-    height: int = field(metadata=_positive())
-    fps: float = field(metadata=_positive())
+    width: int = field(metadata=positive())
+    height: int = field(metadata=positive())
+    fps: float = field(metadata=positive())
     color_format: str
     #: Pinhole intrinsics in pixels.
-    fx: float = field(metadata=_positive())
-    fy: float = field(metadata=_positive())
-    cx: float = field(metadata=_positive())
-    cy: float = field(metadata=_positive())
+    fx: float = field(metadata=positive())
+    fy: float = field(metadata=positive())
+    cx: float = field(metadata=positive())
+    cy: float = field(metadata=positive())
     #: Plumb-bob distortion (k1, k2, p1, p2, k3).
     distortion: list[float]
     #: Distance from the camera centre to the finger plane, mm.
-    distance_mm: float = field(metadata=_positive())
+    distance_mm: float = field(metadata=positive())
     jpeg_quality: int = field(metadata={"ge": 1, "le": 100})
     #: Constant delay from a frame's exposure to its host receive (before USB jitter), ms; the
     #: align stage subtracts it, the twin adds it.
     exposure_to_host_ms: float = field(metadata={"ge": 0.0, "le": 1000.0})
     #: Modulus of the device timestamps (us); 0 when they never wrap.
-    clock_wrap_us: int = field(metadata=_nonneg())
+    clock_wrap_us: int = field(metadata=nonneg())
 
 
 @dataclass
 class BoardConfig:
     """Arduino sensor board: photodiode through a 10-bit ADC, load cells, moving average."""
 
-    rate_hz: float = field(metadata=_positive())
-    adc_bits: int = field(metadata=_positive())
-    vref_v: float = field(metadata=_positive())
-    moving_average_n: int = field(metadata=_positive())
+    rate_hz: float = field(metadata=positive())
+    adc_bits: int = field(metadata=positive())
+    vref_v: float = field(metadata=positive())
+    moving_average_n: int = field(metadata=positive())
     #: Load-cell channels read by the board (x and z at the fingertip stage).
-    load_cell_capacity_n: float = field(metadata=_positive())
+    load_cell_capacity_n: float = field(metadata=positive())
     #: Modulus of the board clock (``micros()``), us.
-    clock_wrap_us: int = field(metadata=_positive())
+    clock_wrap_us: int = field(metadata=positive())
     #: Firmware version the host speaks (``FW_VERSION`` of fibercal_board.ino); a board whose
     #: hello reports another one is refused. ``None``: not checked.
     firmware_version: str | None = None
@@ -234,7 +208,7 @@ class MarkerSpec:
 
     #: Colour in BGR, 0-255 per channel.
     bgr: list[int]
-    radius_mm: float = field(metadata=_positive())
+    radius_mm: float = field(metadata=positive())
 
     def __validate__(self, path: str) -> None:
         if len(self.bgr) != 3 or not all(0 <= int(c) <= 255 for c in self.bgr):
@@ -257,14 +231,14 @@ class StageConfig:
     """Linear stage that presses a surface into the fingertip (chapter VI)."""
 
     travel_mm: list[float] = field(metadata=RANGE)
-    max_speed_mm_s: float = field(metadata=_positive())
-    rate_hz: float = field(metadata=_positive())
+    max_speed_mm_s: float = field(metadata=positive())
+    rate_hz: float = field(metadata=positive())
     #: Modulus of the stage controller's clock, ms.
-    clock_wrap_ms: int = field(metadata=_positive())
+    clock_wrap_ms: int = field(metadata=positive())
     #: Dynamixel ID of the stage's XL430 on the tendon motors' bus (ch. VI 3: three XL430s).
-    motor_id: int | None = field(default=None, metadata=_nonneg())
+    motor_id: int | None = field(default=None, metadata=nonneg())
     #: Lead-screw advance per turn of the stage XL430, mm.
-    lead_screw_pitch_mm: float | None = field(default=None, metadata=_positive())
+    lead_screw_pitch_mm: float | None = field(default=None, metadata=positive())
 
 
 @dataclass
@@ -272,31 +246,31 @@ class HardwareConfig:
     """Ports and device settings only the real rig needs."""
 
     motor_port: str
-    motor_baudrate: int = field(metadata=_positive())
+    motor_baudrate: int = field(metadata=positive())
     board_port: str
-    board_baudrate: int = field(metadata=_positive())
+    board_baudrate: int = field(metadata=positive())
     stage_port: str
-    kinect_device_id: int = field(metadata=_nonneg())
+    kinect_device_id: int = field(metadata=nonneg())
     #: Seconds without a sensor sample after which motors are stopped.
-    stall_timeout_s: float = field(metadata=_positive())
-    stage_baudrate: int = field(metadata=_positive())
+    stall_timeout_s: float = field(metadata=positive())
+    stage_baudrate: int = field(metadata=positive())
     #: Seconds to wait for a stage reply before the stage counts as gone.
-    stage_reply_timeout_s: float = field(metadata=_positive())
+    stage_reply_timeout_s: float = field(metadata=positive())
     #: Seconds after opening the board port to wait for its first line (an Uno resets on open).
-    board_start_timeout_s: float = field(metadata=_positive())
+    board_start_timeout_s: float = field(metadata=positive())
     #: Sign of the raw tick change that takes the flexor up (+1 or -1; depends on the winding).
     flexor_take_up_sign: int = field(metadata={"choices": (-1, 1)})
     #: Sign of the raw tick change that releases the extensor (+1 or -1).
     extensor_release_sign: int = field(metadata={"choices": (-1, 1)})
     #: Extra attempts after a timed-out or corrupt Dynamixel status packet before giving up.
-    motor_retries: int = field(metadata=_nonneg())
+    motor_retries: int = field(metadata=nonneg())
     #: The Robotiq 2F-85 gripper (Modbus RTU): port, baud rate, device id, reply timeout and
     #: how long activation may take.
     gripper_port: str
-    gripper_baudrate: int = field(metadata=_positive())
+    gripper_baudrate: int = field(metadata=positive())
     gripper_device_id: int = field(metadata={"ge": 1, "le": 247})
-    gripper_timeout_s: float = field(metadata=_positive())
-    gripper_activate_timeout_s: float = field(metadata=_positive())
+    gripper_timeout_s: float = field(metadata=positive())
+    gripper_activate_timeout_s: float = field(metadata=positive())
     #: ``dynamixel``: the stage is the third XL430 on the motor bus (``rig.hardware.dxl_stage``);
     #: ``serial``: a stage controller speaking PROTOCOL.md §2 on ``stage_port``.
     stage_driver: str = field(default="dynamixel", metadata={"choices": ("dynamixel", "serial")})
@@ -336,136 +310,6 @@ class RigConfig:
     #: Soft tactile pad and two-finger gripper (anti-slip grasping, chapters I-II).
     tactile: TactileConfig | None = None
     gripper: GripperConfig | None = None
-
-
-# --------------------------------------------------------------------------------------------
-# Validation
-
-
-def _check_value(path: str, value: Any, meta: typing.Mapping[str, Any]) -> None:
-    if value is None:
-        return
-    if meta.get("range"):
-        if not isinstance(value, list | tuple) or len(value) != 2:
-            raise ConfigError(f"{path}: must be a [min, max] pair, got {value!r}")
-        lo, hi = float(value[0]), float(value[1])
-        if lo > hi:
-            raise ConfigError(f"{path}: range min {lo} is greater than max {hi}")
-        return
-    if "choices" in meta and value not in meta["choices"]:
-        raise ConfigError(f"{path}: must be one of {list(meta['choices'])}, got {value!r}")
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        if "gt" in meta and not value > meta["gt"]:
-            raise ConfigError(f"{path}: must be > {meta['gt']:g}, got {value!r}")
-        if "ge" in meta and not value >= meta["ge"]:
-            raise ConfigError(f"{path}: must be >= {meta['ge']:g}, got {value!r}")
-        if "le" in meta and not value <= meta["le"]:
-            raise ConfigError(f"{path}: must be <= {meta['le']:g}, got {value!r}")
-
-
-def validate(obj: Any, path: str = "rig") -> Any:
-    """Check every bound declared on a config dataclass tree; return ``obj``.
-
-    Parameters
-    ----------
-    obj
-        A dataclass instance (nested dataclasses and lists of them are walked).
-    path
-        Dotted key of ``obj`` in the composed config, used in error messages.
-
-    Raises
-    ------
-    ConfigError
-        Naming the first key whose value breaks its bound.
-
-    Examples
-    --------
-    >>> validate(LinkLengthsMm(60.0, 48.0, 30.0, -1.0), "rig.finger.link_lengths_mm")
-    Traceback (most recent call last):
-    ...
-    rig.config.ConfigError: rig.finger.link_lengths_mm.distal: must be > 0, got -1.0
-    """
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        for f in dataclasses.fields(obj):
-            value = getattr(obj, f.name)
-            sub = f"{path}.{f.name}"
-            _check_value(sub, value, f.metadata)
-            validate(value, sub)
-        hook = getattr(obj, "__validate__", None)
-        if hook is not None:
-            hook(path)
-    elif isinstance(obj, list | tuple):
-        for i, item in enumerate(obj):
-            validate(item, f"{path}[{i}]")
-    elif isinstance(obj, dict):
-        for k, item in obj.items():
-            validate(item, f"{path}.{k}")
-    return obj
-
-
-# --------------------------------------------------------------------------------------------
-# Building dataclasses from plain dicts (the rig side has no OmegaConf)
-
-
-def _resolve_type(tp: Any) -> Any:
-    """Strip ``Optional``/``X | None`` down to the one non-None type, if there is one."""
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if len(args) == 1:
-            return args[0]
-    return tp
-
-
-def from_dict(cls: type, data: Any, path: str) -> Any:
-    """Build dataclass ``cls`` from nested dicts, naming unknown or missing keys.
-
-    Parameters
-    ----------
-    cls
-        Target dataclass.
-    data
-        Mapping of field names to values (nested mappings for nested dataclasses).
-    path
-        Dotted key of ``data`` for error messages.
-    """
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping for {cls.__name__}, got {data!r}")
-    path = path.lstrip(".")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        key = f"{path}.{unknown[0]}".lstrip(".")
-        raise ConfigError(f"{key}: unknown key (known: {', '.join(sorted(names))})")
-    kwargs: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
-        sub = f"{path}.{f.name}".lstrip(".")
-        if f.name not in data:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ConfigError(f"{sub}: missing")
-            continue
-        tp = _resolve_type(hints[f.name])
-        value = data[f.name]
-        if value is None and type(None) in typing.get_args(hints[f.name]):
-            kwargs[f.name] = None  # an optional value left unset (``null`` in the YAML)
-            continue
-        item_tp = typing.get_args(tp)[0] if typing.get_origin(tp) is list else None
-        map_tp = typing.get_args(tp)[1] if typing.get_origin(tp) is dict else None
-        if dataclasses.is_dataclass(tp) and value is not None:
-            value = from_dict(tp, value, sub)
-        elif dataclasses.is_dataclass(item_tp) and isinstance(value, list):
-            value = [from_dict(item_tp, v, f"{sub}[{i}]") for i, v in enumerate(value)]
-        elif dataclasses.is_dataclass(map_tp):
-            if not isinstance(value, dict):
-                raise ConfigError(f"{sub}: expected a mapping, got {value!r}")
-            value = {k: from_dict(map_tp, v, f"{sub}.{k}") for k, v in value.items()}
-        elif tp is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        elif tp in (float, int) and not isinstance(value, int | float):
-            raise ConfigError(f"{sub}: expected a number, got {value!r}")
-        kwargs[f.name] = value
-    return cls(**kwargs)
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -539,16 +383,16 @@ class LuGreContactConfig:
     """LuGre friction between the silicone pad and a grasped object (seed eq. 2, refs 46-48)."""
 
     #: Bristle (pad shear) stiffness sigma0, N/m.
-    sigma0_n_per_m: float = field(metadata=_positive())
+    sigma0_n_per_m: float = field(metadata=positive())
     #: Bristle damping sigma1, N s/m.
-    sigma1_n_s_per_m: float = field(metadata=_nonneg())
+    sigma1_n_s_per_m: float = field(metadata=nonneg())
     #: Viscous friction sigma2, N s/m.
-    sigma2_n_s_per_m: float = field(metadata=_nonneg())
+    sigma2_n_s_per_m: float = field(metadata=nonneg())
     #: Static (breakaway) and Coulomb (sliding) friction coefficients.
-    mu_static: float = field(metadata=_positive())
-    mu_coulomb: float = field(metadata=_positive())
+    mu_static: float = field(metadata=positive())
+    mu_coulomb: float = field(metadata=positive())
     #: Stribeck velocity: how fast friction falls from static to Coulomb once sliding, mm/s.
-    stribeck_velocity_mm_s: float = field(metadata=_positive())
+    stribeck_velocity_mm_s: float = field(metadata=positive())
 
     def __validate__(self, path: str) -> None:
         if self.mu_coulomb > self.mu_static:
@@ -561,15 +405,15 @@ class LuGreContactConfig:
 class TactileOpticsConfig:
     """The gap between the pad's two fibre faces (ch. I 2-3, Figs. 2e and 3e)."""
 
-    fibre_diameter_mm: float = field(metadata=_positive())
+    fibre_diameter_mm: float = field(metadata=positive())
     #: Gap between the faces of the untilted pad, mm.
-    initial_gap_mm: float = field(metadata=_nonneg())
+    initial_gap_mm: float = field(metadata=nonneg())
     #: Transmittance against the gap g(d) = 1 / (1 + (d / gap_scale)^2), mm.
-    gap_scale_mm: float = field(metadata=_positive())
+    gap_scale_mm: float = field(metadata=positive())
     #: Gap opened per radian of ridge tilt, mm/rad.
-    gap_opening_mm_per_rad: float = field(metadata=_nonneg())
+    gap_opening_mm_per_rad: float = field(metadata=nonneg())
     #: Sideways shift of the two faces per radian of tilt, mm/rad.
-    face_shift_mm_per_rad: float = field(metadata=_nonneg())
+    face_shift_mm_per_rad: float = field(metadata=nonneg())
 
 
 @dataclass
@@ -577,20 +421,20 @@ class PadMaterialConfig:
     """One silicone the pad can be cast in (ch. I 3: Dragon Skin 10, Mold Star 20T)."""
 
     #: Fractional intensity drop per newton of normal force (linear over force_linear_n).
-    force_slope_per_n: float = field(metadata=_positive())
+    force_slope_per_n: float = field(metadata=positive())
     #: Lateral stiffness of the ridge (tip force per tip deflection), N/mm.
-    lateral_stiffness_n_per_mm: float = field(metadata=_positive())
+    lateral_stiffness_n_per_mm: float = field(metadata=positive())
 
 
 @dataclass
 class PhaseClassifierConfig:
     """Stick / pre-slip / slip from the intensity slope (see configs/rig/common.yaml)."""
 
-    slope_window_s: float = field(metadata=_positive())
+    slope_window_s: float = field(metadata=positive())
     pre_slip_fraction: float = field(metadata={"gt": 0.0, "le": 1.0})
-    slip_rise_fraction: float = field(metadata=_positive())
+    slip_rise_fraction: float = field(metadata=positive())
     slip_exit_fraction: float = field(metadata={"gt": 0.0, "le": 1.0})
-    floor_per_s: float = field(metadata=_positive())
+    floor_per_s: float = field(metadata=positive())
 
 
 @dataclass
@@ -598,43 +442,43 @@ class TactileConfig:
     """The soft optical tactile pad: geometry, intensity calibration, bandwidth, noise."""
 
     #: Height l of the silicone ridge (the seed's single bristle), eq. 1, mm.
-    pad_height_mm: float = field(metadata=_positive())
+    pad_height_mm: float = field(metadata=positive())
     #: Contact length along the slip direction: an object slipping further is dropped, mm.
-    pad_length_mm: float = field(metadata=_positive())
+    pad_length_mm: float = field(metadata=positive())
     #: Tilt fit f(theta) = p1 theta + p2 of the transmitted intensity, theta in degrees.
     tilt_slope_per_deg: float
-    tilt_offset: float = field(metadata=_positive())
+    tilt_offset: float = field(metadata=positive())
     #: Range the tilt fit was measured over, deg, and its RMSE.
     tilt_fit_deg: list[float] = field(metadata=RANGE)
-    tilt_fit_rmse: float = field(metadata=_nonneg())
+    tilt_fit_rmse: float = field(metadata=nonneg())
     #: Tilts beyond this are reported invalid (the fit is extrapolated up to it), deg.
-    max_valid_tilt_deg: float = field(metadata=_positive())
+    max_valid_tilt_deg: float = field(metadata=positive())
     #: The gap optics behind the tilt response (ch. I 2-3).
     optics: TactileOpticsConfig
     #: Share of the light loss that creeps (viscoelastic hysteresis) and its time constant, s.
     hysteresis_fraction: float = field(metadata={"ge": 0.0, "le": 1.0})
-    hysteresis_tau_s: float = field(metadata=_positive())
+    hysteresis_tau_s: float = field(metadata=positive())
     #: The pad's silicone, one of ``materials``.
     material: str
     materials: dict[str, PadMaterialConfig]
     #: Force range over which the normal response is linear, N.
     force_linear_n: list[float] = field(metadata=RANGE)
     #: Damping of the ridge's lateral motion, N s/mm.
-    lateral_damping_n_s_per_mm: float = field(metadata=_positive())
+    lateral_damping_n_s_per_mm: float = field(metadata=positive())
     #: The stick / pre-slip / slip classifier on the intensity stream.
     classifier: PhaseClassifierConfig
     #: The derivative-threshold baseline: slip when ``|dI/dt|`` passes this, 1/s.
-    baseline_threshold_per_s: float = field(metadata=_positive())
+    baseline_threshold_per_s: float = field(metadata=positive())
     #: First-order bandwidth of the silicone + fibre response, Hz.
-    bandwidth_hz: float = field(metadata=_positive())
+    bandwidth_hz: float = field(metadata=positive())
     #: Sample rate of the board's moving-averaged intensity, Hz.
-    rate_hz: float = field(metadata=_positive())
+    rate_hz: float = field(metadata=positive())
     #: White noise on the intensity ratio (1 sigma).
-    noise_std: float = field(metadata=_nonneg())
+    noise_std: float = field(metadata=nonneg())
     #: At or below this I/I0 the photodiode is dark (no light: LED, fibre or cable).
-    dark_ratio: float = field(metadata=_positive())
+    dark_ratio: float = field(metadata=positive())
     #: I/I0 of the ADC's full scale: at or above it the photodiode is saturated.
-    saturation_ratio: float = field(metadata=_positive())
+    saturation_ratio: float = field(metadata=positive())
     contact: LuGreContactConfig
 
     @property
@@ -644,7 +488,6 @@ class TactileConfig:
 
     def with_material(self, material: str) -> TactileConfig:
         """The same pad made of ``material`` (a key of ``materials``)."""
-        import dataclasses
 
         if material not in self.materials:
             raise ConfigError(
@@ -675,13 +518,13 @@ class Table3ModelConfig:
     """The seed's reduced gripper-sensor model of its simulation (ch. II 4.1, Table 3, eqs. 3-5)."""
 
     #: LuGre contact stiffness sigma0, N/m.
-    sigma0_n_per_m: float = field(metadata=_positive())
+    sigma0_n_per_m: float = field(metadata=positive())
     #: Lumped damping sigma3 = sigma1 + sigma2 (eq. 4), N s/m.
-    sigma3_n_s_per_m: float = field(metadata=_positive())
+    sigma3_n_s_per_m: float = field(metadata=positive())
     #: Gripper spring k of F_n = k y + alpha (eq. 3), N/m.
-    k_n_per_m: float = field(metadata=_positive())
+    k_n_per_m: float = field(metadata=positive())
     #: Friction coefficient mu of F_c = mu F_n.
-    mu: float = field(metadata=_positive())
+    mu: float = field(metadata=positive())
 
 
 @dataclass
@@ -692,7 +535,7 @@ class GripperConfig:
     #: Jaw distance the gripper can reach, [closed, open] in mm.
     stroke_mm: list[float] = field(metadata=RANGE)
     #: Jaw speed, mm/s.
-    speed_mm_s: float = field(metadata=_positive())
+    speed_mm_s: float = field(metadata=positive())
     #: Position request counts at the open and the closed end of the stroke.
     position_counts_open_closed: list[int]
     #: Jaw speeds the speed register's 0-255 spans, mm/s.
@@ -702,9 +545,9 @@ class GripperConfig:
     #: Squeeze window of the grasp controllers as the nominal normal force, [min, max] in N.
     force_limits_n: list[float] = field(metadata=RANGE)
     #: Series normal stiffness of the squeeze (both pads and the object), N/mm.
-    pad_normal_stiffness_n_per_mm: float = field(metadata=_positive())
+    pad_normal_stiffness_n_per_mm: float = field(metadata=positive())
     #: Rate the controller commands the jaw distance at, Hz.
-    control_hz: float = field(metadata=_positive())
+    control_hz: float = field(metadata=positive())
     #: LuGre contact of the jaw without the sensor (the gripper's own finger pad).
     finger_contact: LuGreContactConfig
     #: The seed's Table 3 model.

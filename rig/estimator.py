@@ -27,13 +27,13 @@ Validity rules (never an exception in the loop; the limits are recorded in the a
 
 * **Another session**: an artifact trained on several sessions records
   ``session_shift_std``, the error its held-out sessions showed beyond the network's own std
-  (:mod:`pipeline.session_shift`); it is added in quadrature to every std.
+  (:mod:`pipeline.train.session_shift`); it is added in quadrature to every std.
 * **Prior**: an artifact with a ``prior`` (the nominal tendon kinematics, on the travels or
   with each tendon's stretch taken out) adds it to the network's value, weighted by
-  ``correction_weight`` (:class:`rig.features.KinematicPrior`, :mod:`pipeline.session_shift`).
+  ``correction_weight`` (:class:`rig.features.KinematicPrior`, :mod:`pipeline.train.session_shift`).
 
 Several failures join their reasons with ``"; "``. The network is evaluated by
-:class:`rig.mlp_kernel.PreparedMLP` (six small numpy calls per scalar estimate, the array
+:class:`rig.mlp.PreparedMLP` (six small numpy calls per scalar estimate, the array
 path batched), which agrees with :func:`rig.mlp.mlp_predict_numpy` to rounding.
 """
 
@@ -42,20 +42,94 @@ from __future__ import annotations
 import math
 import operator
 import os
-from typing import TYPE_CHECKING, Any, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from rig.artifact import Artifact, ArtifactError, load_artifact
 from rig.config import FingerConfig, from_dict
-from rig.estimator_fast import SCALAR_TYPES, make_fast_estimate
 from rig.features import KinematicPrior, make_prior
 from rig.front_end import StreamingFrontEnd
-from rig.mlp_kernel import PreparedMLP
+from rig.mlp import PreparedMLP
 from rig.session_calibration import SessionFit, SessionPrior
 
-if TYPE_CHECKING:
-    from rig.estimator_bank import EstimatorBank
+#: Types taken as single readings (numpy scalars included; bool is not a reading).
+SCALAR_TYPES = frozenset({float, int, np.float64, np.float32, np.int64, np.int32, np.int8})
+
+
+# --------------------------------------------------------------------------------------------
+# The live estimator's fast path for the seed's three inputs: a closure over the buffers.
+#
+# :class:`rig.estimator.LiveEstimator` installs the function :func:`make_fast_estimate` returns
+# as its instance's ``estimate``: three in-range numbers go straight through
+# :class:`PreparedMLP`'s buffers, bound as closure locals (no attribute look-ups,
+# about 15 % of a call); anything else (arrays, NaN, out of range, extra inputs, stale input, an
+# exception) is handed to the class method, so the behaviour is exactly the class method's.
+# Numpy only.
+
+
+def make_fast_estimate(
+    k: PreparedMLP,
+    lo: list[float],
+    hi: list[float],
+    stale_after_s: float,
+    general: Callable[..., Any],
+    result_cls: type,
+) -> Callable[..., Any]:
+    """``estimate(flexor_mm, extensor_mm, intensity_ratio, *, age_s=None, **extra)``.
+
+    Parameters
+    ----------
+    k
+        The prepared network (three inputs, ``hidden_units > 0``).
+    lo, hi
+        Training range of each input; inside it the estimate needs no validity work.
+    stale_after_s
+        Inputs older than this go to ``general`` (which flags them).
+    general
+        The full estimate (bound :meth:`rig.estimator.LiveEstimator.estimate`).
+    result_cls
+        The result ``NamedTuple`` (``value, std, valid, reason``).
+    """
+    dot, tanh, square, sqrt = np.dot, np.tanh, np.square, math.sqrt
+    w1b, z, z_neg, pre, act, sq = k.w1b_raw, k.z, k.z_neg, k.pre, k.act, k.sq
+    one_sq, zz, gw, cov, g, cg, cg_head = k.one_sq, k.zz, k.gw, k.cov_raw, k.g, k.cg, k.cg_head
+    (lo0, lo1, lo2), (hi0, hi1, hi2) = lo, hi
+    half, y_min, noise_var = k.half, k.y_min, k.noise_var
+    sc = SCALAR_TYPES
+    new = tuple.__new__  # a NamedTuple without its generated __new__: half the cost
+
+    def estimate(
+        flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
+    ) -> Any:
+        if (
+            not extra
+            and type(flexor_mm) in sc
+            and type(extensor_mm) in sc
+            and type(intensity_ratio) in sc
+            and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
+            and lo0 <= flexor_mm <= hi0  # NaN fails these: the general path reports it
+            and lo1 <= extensor_mm <= hi1
+            and lo2 <= intensity_ratio <= hi2
+        ):
+            try:
+                z[0], z[1], z[2] = flexor_mm, extensor_mm, intensity_ratio
+                z_neg[0], z_neg[1], z_neg[2] = -flexor_mm, -extensor_mm, -intensity_ratio
+                dot(w1b, z, pre)
+                tanh(pre, act)
+                square(act, sq)
+                dot(one_sq, zz, gw)
+                dot(cov, g, cg)
+                value = (float(cg[-1]) + 1.0) * half + y_min
+                std = sqrt(noise_var + float(g.dot(cg_head))) * half
+                return new(result_cls, (value, std, True, ""))
+            except Exception:  # never raise in the loop: the general path reports it
+                pass
+        return general(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
+
+    return estimate
+
 
 __all__ = ["SCALAR_TYPES", "Estimate", "LiveEstimator", "StreamingFrontEnd"]
 
@@ -204,20 +278,6 @@ class LiveEstimator:
             If the artifact fails verification (this is a start-up check, not the loop).
         """
         return cls(load_artifact(path, expect_inputs, expect_target), **rules)
-
-    @classmethod
-    def load_all(
-        cls,
-        root: str | os.PathLike[str] = "models",
-        targets: list[str] | tuple[str, ...] | None = None,
-        **rules: float,
-    ) -> EstimatorBank:
-        """The newest version of every target under ``root``, as one
-        :class:`rig.estimator_bank.EstimatorBank` (``bank.estimate(**features)``,
-        ``bank.step(now_s)``: every target in one call, one front end)."""
-        from rig.estimator_bank import EstimatorBank  # it imports this module
-
-        return EstimatorBank.load(root, targets, **rules)
 
     # ---------------------------------------------------------------------- estimate
     def estimate(
@@ -472,7 +532,7 @@ def _adjusted(
 ) -> tuple[Any, Any]:
     """``estimate`` that returns ``prior(...) + weight * network`` with the std
     ``sqrt((weight * std)^2 + shift_std^2)`` (``model.json`` ``correction_weight`` and
-    ``session_shift_std``, :mod:`pipeline.session_shift`), and ``adjust(e, features)``, the
+    ``session_shift_std``, :mod:`pipeline.train.session_shift`), and ``adjust(e, features)``, the
     same step on a network estimate already made (scalars; :mod:`rig.estimator_bank`)."""
     shift_var = shift_std * shift_std
     extra_inputs = () if prior is None else prior.inputs[2:]

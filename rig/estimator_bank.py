@@ -1,6 +1,6 @@
 """Every exported target in one call: live estimators sharing one front end and one network pass.
 
-``bank = LiveEstimator.load_all("models")`` loads the newest version of every target under
+``bank = EstimatorBank.load("models")`` loads the newest version of every target under
 ``models/`` (each verified, :func:`rig.artifact.load_artifact`) and returns an
 :class:`EstimatorBank`:
 
@@ -13,7 +13,7 @@
 
 Why a bank: a controller that wants all five targets otherwise makes five calls, each
 repeating the front end and dispatching six small numpy calls for its network. Here the
-networks of all targets are evaluated together (:class:`rig.mlp_kernel.StackedMLP`: one
+networks of all targets are evaluated together (:class:`rig.mlp.StackedMLP`: one
 matrix-vector product for every hidden layer, one batched product with the covariances), then
 each target's own estimator turns its network's output and variance into the estimate with its
 own rules (validity, prior, session shift or session calibration:
@@ -34,7 +34,7 @@ from typing import Any
 from rig.artifact import ArtifactError, list_versions, load_artifact
 from rig.estimator import SCALAR_TYPES, Estimate, LiveEstimator, _picker
 from rig.front_end import StreamingFrontEnd
-from rig.mlp_kernel import StackedMLP
+from rig.mlp import StackedMLP
 
 __all__ = ["EstimatorBank", "load_bank"]
 
@@ -219,5 +219,5 @@ def load_bank(
     targets: list[str] | tuple[str, ...] | None = None,
     **rules: float,
 ) -> EstimatorBank:
-    """:meth:`EstimatorBank.load` (also ``LiveEstimator.load_all``)."""
+    """:meth:`EstimatorBank.load` ."""
     return EstimatorBank.load(root, targets, **rules)

@@ -1,6 +1,6 @@
 """Prediction with a trained Bayesian-regularised MLP in numpy alone, and its parameter file.
 
-:meth:`pipeline.brnn.BayesianRegularizedMLP.to_params` returns the arrays that fully determine
+:meth:`pipeline.train.brnn.BayesianRegularizedMLP.to_params` returns the arrays that fully determine
 a network's mean and MacKay predictive std; :func:`mlp_predict_numpy` evaluates them here, in
 ``rig/``, so the live estimator runs without torch. :func:`save_params` and :func:`load_params`
 store them as ``.npz`` that loads with ``allow_pickle=False`` (no code runs when a model loads).
@@ -117,3 +117,186 @@ def mlp_predict_numpy(
         mean = mean[:, 0]
         std = std[:, 0] if std is not None else None
     return (mean, std) if return_std else mean
+
+
+_dot, _tanh, _square, _matmul = np.dot, np.tanh, np.square, np.matmul
+
+
+# --------------------------------------------------------------------------------------------
+# A single-output trainbr network laid out for the live loop: one call in microseconds.
+#
+# :func:`mlp_predict_numpy` is written for clarity on batches; :class:`PreparedMLP` does
+# the same arithmetic (mean and MacKay variance, scaled space) on arrays prepared once:
+#
+# * the parameter covariance is permuted so that unit ``i``'s ``(w_i1..w_id, b_i)`` come
+#   together, followed by the output weights and the output bias, and ``w2`` is folded into
+#   it (``delta = w2 (1 - act^2)``): the hidden-layer gradient is then ``(1 - act^2) x [xs, 1]``,
+#   written by one matmul ``[1, act^2] @ [z; -z]`` straight into the gradient buffer;
+# * a row ``[0.., w2, b2]`` appended to the covariance gives the network output in the same
+#   matrix-vector product as ``C g``;
+# * the mapminmax scaling ``xs = A [x, 1]`` is folded into the hidden weights and the covariance
+#   (``g_scaled = B g_raw`` with ``B = blockdiag(I_h (x) A, I)``, so ``C_raw = B' C B``), so the
+#   caller writes the raw inputs, with no arithmetic in Python.
+#
+# One evaluation is six small numpy calls on preallocated contiguous buffers. The caller writes
+# the raw inputs into ``z[:d]`` and their negatives into ``z_neg[:d]`` and calls
+# :meth:`PreparedMLP.evaluate`; :meth:`PreparedMLP.rows` does it for many scaled rows at once
+# (in the original coordinates). Both agree with ``mlp_predict_numpy`` to rounding. Numpy only.
+
+
+class PreparedMLP:
+    """Preallocated buffers and permuted covariance of one single-output network."""
+
+    def __init__(self, p: dict[str, Any]) -> None:
+        d = int(np.asarray(p["x_min"]).size)
+        h = int(p["hidden_units"])
+        self.d, self.h = d, h
+        self.lo = [float(v) for v in p["x_min"]]
+        self.span = [float(hi - lo) for lo, hi in zip(p["x_min"], p["x_max"], strict=True)]
+        y_min, y_max = float(p["y_min"][0]), float(p["y_max"][0])
+        self.y_min, self.half = y_min, 0.5 * (y_max - y_min)
+        self.noise_var = 0.5 / float(p["beta"][0])
+        cov = np.asarray(p["covariance"][0], dtype=np.float64)
+        n_p = cov.shape[0]
+        w2 = np.asarray(p["W2"][0], dtype=np.float64)
+        b2 = float(p["b2"][0])
+        if h == 0:
+            # Linear: the gradient [xs, 1] is the augmented input itself.
+            perm, scale = np.arange(n_p), np.ones(n_p)
+            mean_row = np.append(w2, b2)
+        else:
+            perm_l: list[int] = []
+            scale_l: list[float] = []
+            for i in range(h):
+                perm_l += [i * d + j for j in range(d)] + [h * d + i]
+                scale_l += [float(w2[i])] * (d + 1)
+            perm_l += [*range(h * d + h, h * d + 2 * h), n_p - 1]
+            scale_l += [1.0] * (h + 1)
+            perm, scale = np.array(perm_l), np.array(scale_l)
+            mean_row = np.zeros(n_p)
+            mean_row[h * (d + 1) : h * (d + 1) + h] = w2
+            mean_row[-1] = b2
+        cov_p = cov[np.ix_(perm, perm)] * scale[:, None] * scale[None, :]
+        self.cov_ext = np.ascontiguousarray(np.vstack([cov_p, mean_row]))
+        # Raw-input form: z = a_aff @ [x, 1] is mapminmax; B maps raw gradients to scaled ones.
+        a_aff = np.eye(d + 1)
+        a_aff[:d, :d] = np.diag([2.0 / s for s in self.span])
+        a_aff[:d, d] = [-2.0 * lo / s - 1.0 for lo, s in zip(self.lo, self.span, strict=True)]
+        b_map = np.eye(n_p)
+        for i in range(h if h else 1):
+            b_map[i * (d + 1) : (i + 1) * (d + 1), i * (d + 1) : (i + 1) * (d + 1)] = a_aff
+        self.cov_raw = np.ascontiguousarray(np.vstack([b_map.T @ cov_p @ b_map, mean_row @ b_map]))
+        self.g = np.ones(n_p)
+        self.cg = np.empty(n_p + 1)
+        self.cg_head = self.cg[:n_p]
+        self.zz = np.ones((2, d + 1))
+        self.zz[1] = -1.0
+        self.z, self.z_neg = self.zz[0], self.zz[1]
+        if h > 0:
+            w1 = np.asarray(p["W1"][0], dtype=np.float64)
+            self.w1b = np.ascontiguousarray(np.hstack([w1, np.asarray(p["b1"][0])[:, None]]))
+            self.w1b_raw = np.ascontiguousarray(self.w1b @ a_aff)
+            self.pre = np.empty(h)
+            self.gw = self.g[: h * (d + 1)].reshape(h, d + 1)
+            self.act = self.g[h * (d + 1) : h * (d + 1) + h]
+            self.one_sq = np.ones((h, 2))
+            self.sq = self.one_sq[:, 1]
+        else:
+            self.z = self.g  # written in place: the gradient
+
+    def evaluate(self) -> tuple[float, float]:
+        """``(output, variance)`` in scaled output space for the raw inputs in ``z``/``z_neg``."""
+        # Outputs passed positionally: ufunc keyword parsing costs more than the arithmetic.
+        if self.h:
+            _dot(self.w1b_raw, self.z, self.pre)
+            _tanh(self.pre, self.act)
+            _square(self.act, self.sq)
+            _dot(self.one_sq, self.zz, self.gw)
+        cg, g = self.cg, self.g
+        _dot(self.cov_raw, g, cg)
+        return float(cg[-1]), self.noise_var + float(g.dot(self.cg_head))
+
+    def rows(self, xs: np.ndarray, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled-space outputs and variances of many scaled rows ``(n, d)``."""
+        n = xs.shape[0]
+        out, var = np.empty(n), np.empty(n)
+        for a in range(0, n, chunk):
+            z = np.hstack([xs[a : a + chunk], np.ones((min(chunk, n - a), 1))])
+            if self.h:
+                act = np.tanh(z @ self.w1b.T)
+                gw = ((1.0 - act * act)[:, :, None] * z[:, None, :]).reshape(len(z), -1)
+                g = np.hstack([gw, act, np.ones((len(z), 1))])
+            else:
+                g = z
+            cg = g @ self.cov_ext.T
+            out[a : a + chunk] = cg[:, -1]
+            var[a : a + chunk] = self.noise_var + np.einsum("np,np->n", g, cg[:, :-1])
+        return out, var
+
+
+class StackedMLP:
+    """Several :class:`PreparedMLP` networks evaluated in one pass over a shared input vector.
+
+    Each network reads some of the ``n_union`` shared inputs (``columns[k]``: which, in its own
+    order). Its prepared raw-input weights and covariance are scattered into a common layout
+    (every network as if it took all shared inputs, unused ones with zero weight and zero
+    covariance; hidden layers padded to the widest with zero units), so the whole bank is a
+    handful of numpy calls however many targets it holds: one matrix-vector product for every
+    hidden layer, one ``tanh``, one batched product with the stacked covariances. The caller
+    writes the raw inputs into ``z[:n_union]`` (``z[n_union]`` is the constant 1) and calls
+    :meth:`evaluate`. Every input must be finite: a zero weight times NaN is NaN, so one
+    non-finite input would reach every network. Networks need ``hidden_units > 0``.
+    """
+
+    def __init__(self, kernels: list[PreparedMLP], columns: list[list[int]], n_union: int) -> None:
+        if not kernels or len(kernels) != len(columns):
+            raise ValueError("StackedMLP: one column list per network, at least one network")
+        if any(k.h == 0 for k in kernels):
+            raise ValueError("StackedMLP: linear networks (hidden_units=0) are not stacked")
+        n_k, u = len(kernels), int(n_union)
+        h_max = max(k.h for k in kernels)
+        # The gradient [gw | act | 1] gets one more constant 1 whose covariance entry is the
+        # noise variance, so g' C g is the whole predictive variance.
+        n_p = h_max * (u + 1) + h_max + 2
+        self.n, self.h, self.n_p = n_k, h_max, n_p
+        w_all = np.zeros((n_k * h_max, u + 1))
+        cov = np.zeros((n_k, n_p + 1, n_p))
+        for i, (k, cols) in enumerate(zip(kernels, columns, strict=True)):
+            if len(cols) != k.d or not all(0 <= c < u for c in cols):
+                raise ValueError(f"StackedMLP: network {i} takes {k.d} inputs, columns {cols}")
+            union_col = [*cols, u]  # its inputs, then the bias column
+            w_all[i * h_max : i * h_max + k.h][:, union_col] = k.w1b_raw
+            # Its gradient's places in the common layout: [gw (h_max, u+1) | act (h_max) | 1].
+            where = [j * (u + 1) + c for j in range(k.h) for c in union_col]
+            where += [h_max * (u + 1) + j for j in range(k.h)] + [n_p - 2]
+            cov[i][np.ix_([*where, n_p], where)] = k.cov_raw
+            cov[i][n_p - 1, n_p - 1] = k.noise_var
+        self.w_all = w_all
+        self.cov = cov
+        self.zz = np.ones((2, u + 1))
+        self.zz[1] = -1.0
+        self.z, self.z_neg = self.zz[0], self.zz[1]
+        self.g = np.ones((n_k, n_p))
+        self.gw = self.g[:, : h_max * (u + 1)].reshape(n_k, h_max, u + 1)
+        self.act = self.g[:, h_max * (u + 1) : h_max * (u + 1) + h_max]
+        self.one_sq = np.ones((n_k, h_max, 2))
+        self.sq = self.one_sq[:, :, 1]
+        self.pre = np.empty(n_k * h_max)
+        self.pre_k = self.pre.reshape(n_k, h_max)
+        self.cg = np.empty((n_k, n_p + 1, 1))
+        self.g_col = self.g[:, :, None]
+        self.g_row = self.g[:, None, :]
+        self.cg_head = self.cg[:, :n_p, :]
+        self.gcg = np.empty((n_k, 1, 1))
+        self.out, self.var = self.cg[:, -1, 0], self.gcg[:, 0, 0]
+
+    def evaluate(self) -> tuple[list[float], list[float]]:
+        """Every network's ``(output, variance)`` in scaled output space, as float lists."""
+        _dot(self.w_all, self.z, self.pre)
+        _tanh(self.pre_k, self.act)
+        _square(self.act, self.sq)
+        # gw = (1 - act^2) [x, 1] for every unit of every network, in one product.
+        _matmul(self.one_sq, self.zz, self.gw)
+        _matmul(self.cov, self.g_col, self.cg)
+        _matmul(self.g_row, self.cg_head, self.gcg)
+        return self.out.tolist(), self.var.tolist()

@@ -12,7 +12,7 @@ keeps ``m`` and learns that error on the routine the session starts with:
 loading direction (+1 / -1: sheath friction opens a loop), ``e`` the residual. The deployed
 model is the prior: ``w ~ N(0, tau^2 C)`` with ``C`` a squared-exponential correlation of the
 knots, ``w_d ~ N(0, tau_d^2)``, both scales from what the routine found on the training
-sessions (:func:`pipeline.session_shift.session_calibration_priors`). The routine's rows are
+sessions (:func:`pipeline.train.session_shift.session_calibration_priors`). The routine's rows are
 averaged in bins of ``m`` and direction first, since neighbouring frames of one slow ramp share
 their error: each bin is one observation, not ``n``. With camera labels every bin observes
 ``y``; without a camera only the routine's rest is known (every joint against its 0 deg stop,

@@ -28,7 +28,7 @@ from joblib import Parallel, delayed
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "pipeline")]
 
-from pipeline.brnn import BayesianRegularizedMLP  # noqa: E402
+from pipeline.train.brnn import BayesianRegularizedMLP  # noqa: E402
 from rig.features import KinematicPrior  # noqa: E402
 from rig.kinematics import kinematic_inverse_tables  # noqa: E402
 

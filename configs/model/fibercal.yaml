@@ -8,7 +8,7 @@
 # changes since the session's rest (the stretch): their absolute values carry the session's
 # pre-tension and current-sense zero, which a new mounting moves outside any training range.
 # Where it has no data it falls back to the geometry instead of extrapolating a tanh. On an unseen session the correction is weighted by what carried to
-# the other held-out sessions (pipeline.session_shift; 0 on the calibrated twin: the prior
+# the other held-out sessions (pipeline.train.session_shift; 0 on the calibrated twin: the prior
 # alone is what transfers). The intensity ratio is left out of the angle models:
 # on the calibrated twin the fibre is re-seated each session (bend loss differs by ~15 %), and
 # with it the unseen-session RMSE rises from 3.6 to 4.8 deg (README, "Results").

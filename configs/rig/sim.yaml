@@ -16,7 +16,7 @@ sim:
     # keeps the flexor under 5 N over the 0-120 deg sweep, ch. VI 2). N mm / rad.
     joint_stiffness_nmm_per_rad: {dip: 10.0, pip: 11.3, mcp: 13.8}
     # Per-session spread (calibrated to the thesis's unseen-session RMSE,
-    # pipeline/twin_calibration.py; re-assembly and resin ageing of the hoods, part of the
+    # pipeline/twin_report/calibration.py; re-assembly and resin ageing of the hoods, part of the
     # session-to-session variation behind the seed's 5.69 deg unseen session).
     stiffness_jitter_frac: 0.25
     # Per-session spread of the Table 6 moment arms (calibrated as above; fibre
@@ -29,7 +29,7 @@ sim:
     enabled: true
     # Capstan exponent mu * wrap (assumed: TPU in resin sheaths mu ~0.25 over ~0.6 rad of wrap);
     # the seed notes friction must be compensated on top of elongation (ch. V 3).
-    # Calibrated (pipeline/twin_calibration.py): the hysteresis it gives is what keeps the
+    # Calibrated (pipeline/twin_report/calibration.py): the hysteresis it gives is what keeps the
     # seed recipe at ~1 deg within one session (the seed: 1.17); at 0.15 it reached 0.67.
     flexor_mu_wrap: 0.75
     extensor_mu_wrap: 0.65

@@ -2,7 +2,7 @@
 # presses an indenter onto the pad to an initial normal force, then moves it sideways at a
 # uniform speed. The pad's ridge (rig.tactile.materials: lateral stiffness) carries the
 # indenter through a LuGre contact until it breaks away and springs back, again and again.
-# `python -m pipeline.tactile_report` (make tactile-report) runs every material x indenter x
+# `python -m pipeline.tactile.report` (make tactile-report) runs every material x indenter x
 # force below and scores the phase classifier (rig.tactile.classifier) and the baseline
 # against the twin's truth: reports/tactile/metrics.json.
 stage_speed_mm_s: 1.0        # "slow x-axis motion" at uniform velocity (assumed value)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from rig.config import RANGE, ConfigError, PositiveJointValues, _nonneg, _positive
+from rig.schema import RANGE, ConfigError, PositiveJointValues, nonneg, positive
 
 _FRACTION = {"ge": 0.0, "le": 1.0}
 _PROBABILITY = {"ge": 0.0, "le": 1.0}
@@ -19,8 +19,8 @@ _PROBABILITY = {"ge": 0.0, "le": 1.0}
 class SurfaceValues:
     """One value per contact surface on the stage (seed ch. VI: soft silicone, hard PLA)."""
 
-    soft: float = field(metadata=_nonneg())
-    hard: float = field(metadata=_nonneg())
+    soft: float = field(metadata=nonneg())
+    hard: float = field(metadata=nonneg())
 
 
 @dataclass
@@ -43,12 +43,12 @@ class SimFriction:
 
     enabled: bool
     #: Capstan exponent ``mu * wrap`` of each tendon path through the sheaths.
-    flexor_mu_wrap: float = field(metadata=_nonneg())
-    extensor_mu_wrap: float = field(metadata=_nonneg())
+    flexor_mu_wrap: float = field(metadata=nonneg())
+    extensor_mu_wrap: float = field(metadata=nonneg())
     #: Relative spread of the friction drawn per session (1 sigma).
     jitter_frac: float = field(metadata=_FRACTION)
     #: Tendon travel over which the friction direction reverses (Dahl slip length), mm.
-    slip_mm: float = field(metadata=_positive())
+    slip_mm: float = field(metadata=positive())
 
 
 @dataclass
@@ -57,12 +57,12 @@ class SimPresentLoad:
 
     enabled: bool = True
     #: Gear friction band half-width: constant part and share of the load.
-    deadband_units: float = field(default=0.0, metadata=_nonneg())
+    deadband_units: float = field(default=0.0, metadata=nonneg())
     deadband_load_fraction: float = field(default=0.0, metadata=_FRACTION)
     #: Current-sense zero offset drawn per session and motor (1 sigma).
-    offset_units: float = field(default=0.0, metadata=_nonneg())
+    offset_units: float = field(default=0.0, metadata=nonneg())
     #: Read noise (1 sigma).
-    noise_units: float = field(default=0.0, metadata=_nonneg())
+    noise_units: float = field(default=0.0, metadata=nonneg())
 
 
 @dataclass
@@ -70,14 +70,14 @@ class SimMotors:
     """XL430 position-mode behaviour the config of the motors does not already give."""
 
     #: Absolute present position at power-up, ticks; the rest pose is the position at start.
-    rest_ticks: int = field(metadata=_nonneg())
+    rest_ticks: int = field(metadata=nonneg())
     #: Half-width of the uniform draw added to ``rest_ticks`` per session and motor, ticks.
-    rest_jitter_ticks: int = field(metadata=_nonneg())
+    rest_jitter_ticks: int = field(metadata=nonneg())
     noise_enabled: bool
     #: Present-position read noise, uniform integer in [-n, n] ticks.
-    position_noise_ticks: int = field(metadata=_nonneg())
+    position_noise_ticks: int = field(metadata=nonneg())
     #: Unit of the profile velocity register, rev/min per unit.
-    velocity_unit_rpm: float = field(metadata=_positive())
+    velocity_unit_rpm: float = field(metadata=positive())
     #: Present load from current (:mod:`rig.sim.present_load`); off: the exact load, rounded.
     present_load: SimPresentLoad = field(default_factory=lambda: SimPresentLoad())
 
@@ -87,17 +87,17 @@ class SimLed:
     """Light source coupling and photodiode front end."""
 
     #: Photodiode voltage for a fully transmitting fibre at coupling 1, V.
-    full_scale_v: float = field(metadata=_positive())
+    full_scale_v: float = field(metadata=positive())
     #: LED-to-fibre coupling drawn per session, [min, max].
     coupling: list[float] = field(metadata=RANGE)
     drift_enabled: bool
     #: Random-walk strength of the log coupling, 1 / sqrt(s).
-    drift_per_sqrt_s: float = field(metadata=_nonneg())
+    drift_per_sqrt_s: float = field(metadata=nonneg())
     #: Mean-reversion time of the coupling drift (Ornstein-Uhlenbeck), s.
-    drift_tau_s: float = field(metadata=_positive())
+    drift_tau_s: float = field(metadata=positive())
     noise_enabled: bool
     #: Photodiode amplifier noise at the ADC input (1 sigma), V.
-    amplifier_noise_v: float = field(metadata=_nonneg())
+    amplifier_noise_v: float = field(metadata=nonneg())
 
     def __validate__(self, path: str) -> None:
         if self.coupling[0] <= 0 or self.coupling[1] > 1:
@@ -113,14 +113,14 @@ class SimOptics:
     #: Fixed arc length ``l_A`` over which the fibre bends at each joint (eq. 34), mm.
     bend_arc_mm: PositiveJointValues
     #: Bend loss law per joint: ``T = (1 - loss_at_ref) ** ((r_ref / r) ** exponent)``.
-    bend_ref_radius_mm: float = field(metadata=_positive())
+    bend_ref_radius_mm: float = field(metadata=positive())
     bend_loss_at_ref: float = field(metadata=_FRACTION)
-    bend_exponent: float = field(metadata=_positive())
+    bend_exponent: float = field(metadata=positive())
     stretch_enabled: bool
     #: Stretch loss law: ``loss = loss_at_ref * (stretch / ref) ** exponent`` (Figure 52).
-    stretch_ref_mm: float = field(metadata=_positive())
+    stretch_ref_mm: float = field(metadata=positive())
     stretch_loss_at_ref: float = field(metadata=_FRACTION)
-    stretch_exponent: float = field(metadata=_positive())
+    stretch_exponent: float = field(metadata=positive())
     pinch_enabled: bool
     #: Pinch attenuation per newton of tip force, by surface (ch. VI: hard steeper than soft).
     pinch_loss_per_n: SurfaceValues
@@ -129,7 +129,7 @@ class SimOptics:
     viscoelastic_enabled: bool
     #: Share of the stretch / pinch state that follows with a lag (standard linear solid).
     viscoelastic_fraction: float = field(metadata=_FRACTION)
-    viscoelastic_tau_s: float = field(metadata=_positive())
+    viscoelastic_tau_s: float = field(metadata=positive())
     led: SimLed
     #: Relative spread (1 sigma) of the bend loss drawn per session (fibre re-seated in its
     #: sheaths at each assembly: where it rubs and how tightly it curves changes).
@@ -143,16 +143,16 @@ class SimContact:
     enabled: bool
     #: Contact law ``F = k * depth ** exponent``; ``k`` by surface, N / mm**exponent.
     stiffness_n_per_mm: SurfaceValues
-    force_exponent: float = field(metadata=_positive())
+    force_exponent: float = field(metadata=positive())
     #: Direction of the contact force on the fingertip in the finger's x-z plane, from +x.
     force_direction_deg: float
     #: Whether the contact force loads the joints through the tip Jacobian.
     torque_enabled: bool
     noise_enabled: bool
     #: Load-cell noise (1 sigma) per axis, N.
-    load_cell_noise_n: float = field(metadata=_nonneg())
+    load_cell_noise_n: float = field(metadata=nonneg())
     #: Noise (1 sigma) of the tendon's in-line load cell (``board.tendon_load_cell``), N.
-    tendon_load_cell_noise_n: float = field(default=0.0, metadata=_nonneg())
+    tendon_load_cell_noise_n: float = field(default=0.0, metadata=nonneg())
 
 
 @dataclass
@@ -167,10 +167,10 @@ class SimCamera:
     #: Brightness change from the top to the bottom of the image (lamp above the bench).
     vertical_gain: float
     link_bgr: list[int]
-    link_width_mm: float = field(metadata=_positive())
+    link_width_mm: float = field(metadata=positive())
     noise_enabled: bool
     #: Sensor noise (1 sigma) per channel, grey levels.
-    noise_sigma: float = field(metadata=_nonneg())
+    noise_sigma: float = field(metadata=nonneg())
     #: Number of pre-rendered noisy backgrounds cycled at random (rendering speed).
     noise_bank_size: int = field(metadata={"ge": 1})
     blur_probability: float = field(metadata=_PROBABILITY)
@@ -207,13 +207,13 @@ class SimClocks:
     #: Kinect device clock at camera start (it restarts there), us.
     camera_offset_us: list[float] = field(metadata=RANGE)
     #: One-sided USB latency: ``min + gamma(shape, mean - min)``, capped at ``max``, ms.
-    usb_latency_min_ms: float = field(metadata=_nonneg())
-    usb_latency_mean_ms: float = field(metadata=_nonneg())
-    usb_latency_max_ms: float = field(metadata=_positive())
-    usb_latency_shape: float = field(metadata=_positive())
+    usb_latency_min_ms: float = field(metadata=nonneg())
+    usb_latency_mean_ms: float = field(metadata=nonneg())
+    usb_latency_max_ms: float = field(metadata=positive())
+    usb_latency_shape: float = field(metadata=positive())
     #: Session time (s after the start) at which the board reboots and ``micros()`` restarts at
     #: 0, as a brown-out or a DTR reset does; ``None``: never. For testing reset detection.
-    board_reset_at_s: float | None = field(default=None, metadata=_nonneg())
+    board_reset_at_s: float | None = field(default=None, metadata=nonneg())
 
     def __validate__(self, path: str) -> None:
         lo, mean, hi = self.usb_latency_min_ms, self.usb_latency_mean_ms, self.usb_latency_max_ms

@@ -4,7 +4,7 @@
 tested against runs built here the same way: twin-like processed sessions (tendon travel from
 :func:`rig.kinematics.tendon_excursions` of random joint angles, a made-up intensity ratio that
 falls with bending and stretch, written with :func:`pipeline.dataset.write_processed`), a real
-:class:`~pipeline.brnn.BayesianRegularizedMLP` fitted on every row (the ``deploy`` fold, saved
+:class:`~pipeline.train.brnn.BayesianRegularizedMLP` fitted on every row (the ``deploy`` fold, saved
 with :func:`pipeline.runs.save_model`), its own predictions in ``predictions.parquet``, a
 ``run.json`` with the SHA-256 of every processed file, and an evaluation ``metrics.json``.
 """
@@ -19,10 +19,10 @@ import pandas as pd
 from omegaconf import OmegaConf
 
 import rig
-from pipeline.brnn import BayesianRegularizedMLP
 from pipeline.config import compose
 from pipeline.dataset import processed_path, write_processed
 from pipeline.runs import DEPLOY_FOLD, fold_dir, save_model, sha256_file, write_json
+from pipeline.train.brnn import BayesianRegularizedMLP
 from rig.features import FEATURE_UNITS, direction_from_flexor_mm
 from rig.kinematics import tendon_excursions
 

@@ -175,7 +175,7 @@ def test_truncated_recording_is_aligned_up_to_its_end(session, tmp_path: Path) -
     rec = read_recording(tmp_path / "raw" / "cut.mcap")
     assert report["recovered_recording"] and rec.recovered
     assert report["truncated"].startswith("unfinished file") and not session["align"]["truncated"]
-    assert "TRUNCATED recording" in align.format_summary(report)
+    assert "TRUNCATED recording" in align.format_report(report)
     assert 0 < report["rows"] < session["capture"]["frames"]
     assert report["truth_timing_error"]["frame_exposure"]["max_ms"] < 1.0
     out = read_processed(tmp_path / "processed" / "cut.parquet")

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.align_clocks import (
+from pipeline.align.clocks import (
     ClockFitError,
     ClockFitParams,
     fit_clock,
     mean_fit_host_ns,
     unwrap_and_split,
 )
-from pipeline.align_resample import GAP, OK, OUTSIDE, find_gaps, sample_linear, sample_previous
+from pipeline.align.resample import GAP, OK, OUTSIDE, find_gaps, sample_linear, sample_previous
 
 T0_NS = 5_000_000_000
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.baselines import (
+from pipeline.config import compose, validate_config
+from pipeline.evaluate import seed_recipe_config
+from pipeline.evaluate.baselines import (
     CrossValidatedMLP,
     GaussianProcess,
     KinematicsInverse,
@@ -13,8 +15,6 @@ from pipeline.baselines import (
     SeedRecipe,
     make_baseline,
 )
-from pipeline.config import compose, validate_config
-from pipeline.evaluate import seed_recipe_config
 from rig.config import load_rig_config
 from rig.kinematics import tendon_commands_from_total
 

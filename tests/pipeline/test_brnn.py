@@ -1,4 +1,4 @@
-# Tests for pipeline.brnn.BayesianRegularizedMLP (MATLAB trainbr reproduction).
+# Tests for pipeline.train.brnn.BayesianRegularizedMLP (MATLAB trainbr reproduction).
 #
 # scikit-learn estimator checks (sklearn 1.9.1, parametrize_with_checks)
 # ---------------------------------------------------------------------
@@ -46,7 +46,7 @@ from sklearn.exceptions import NotFittedError
 from sklearn.linear_model import BayesianRidge
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from pipeline.brnn import (
+from pipeline.train.brnn import (
     STOP_EPOCHS,
     STOP_MIN_GRAD,
     STOP_MU_MAX,
@@ -343,7 +343,7 @@ def test_callback_and_verbose_report_progress(caplog):
         verbose=True,
         callback=lambda *args: calls.append(args),
     )
-    with caplog.at_level(logging.INFO, logger="pipeline.brnn"):
+    with caplog.at_level(logging.INFO, logger="pipeline.train.brnn"):
         model.fit(x, y)
     assert [c[0] for c in calls] == list(range(len(calls)))
     assert len(calls) >= 2
@@ -454,7 +454,7 @@ def test_affine_invariance_of_inputs_and_targets(scale, shift, y_scale, y_shift)
 
 
 def test_jacobian_matches_autograd():
-    from pipeline.brnn import _forward, _forward_jacobian
+    from pipeline.train.brnn import _forward, _forward_jacobian
 
     rng = np.random.RandomState(0)
     x = torch.as_tensor(rng.uniform(-1, 1, size=(7, 3)))
@@ -507,7 +507,7 @@ def test_sklearn_compatible_estimator(estimator, check):
 
 
 def test_training_gram_and_trial_forward_equal_the_plain_jacobian():
-    from pipeline.brnn import (
+    from pipeline.train.brnn import (
         _forward,
         _forward_jacobian,
         _normal_equations,

@@ -9,9 +9,9 @@ import pandas as pd
 import pytest
 
 from pipeline import calibrate, export, train
+from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
-from pipeline.protocols import build_timeline
 from rig.artifact import list_versions
 from rig.estimator import LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES

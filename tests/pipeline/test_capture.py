@@ -265,8 +265,8 @@ class _AgeAfter:
 
 
 def test_stalled_stream_stops_motors_and_ends_capture(tmp_path: Path) -> None:
+    from pipeline.capture.protocols import build_timeline
     from pipeline.config import validate_config
-    from pipeline.protocols import build_timeline
     from pipeline.recording import RecordingWriter
     from rig.hardware.watchdog import StallWatchdog
     from rig.sim import make_sim_rig
@@ -301,7 +301,7 @@ class _FullDisk:
 
 
 def test_a_full_disk_keeps_what_fit_and_the_old_recording(tmp_path: Path, monkeypatch) -> None:
-    from pipeline import recording_writer
+    from pipeline.recording import writer as recording_writer
 
     real_open = open
     monkeypatch.setattr(

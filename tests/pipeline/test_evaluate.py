@@ -11,7 +11,7 @@ import pytest
 
 from pipeline import evaluate, train
 from pipeline.config import compose
-from pipeline.metrics import label_error, regression_metrics
+from pipeline.evaluate.metrics import label_error, regression_metrics
 from pipeline.runs import RunError
 from tests.pipeline.test_train import TINY
 

@@ -16,7 +16,7 @@ import rig
 from pipeline import export
 from pipeline.config import compose
 from pipeline.dataset import read_sessions
-from pipeline.onnx_export import onnx_predict
+from pipeline.export.onnx import onnx_predict
 from pipeline.runs import RunError, read_run
 from rig.artifact import CARD, MODEL_JSON, ONNX, list_versions, load_artifact
 from rig.estimator import LiveEstimator

@@ -92,7 +92,7 @@ def test_truncated_recording_is_extracted_up_to_its_end(session, tmp_path: Path)
     s = out["sessions"]["cut"]
     assert s["recovered_recording"] and 10 < s["frames"] < session["capture"]["frames"] / 2
     assert s["truncated"].startswith("unfinished file")  # called what it is
-    assert "TRUNCATED recording: unfinished file" in extract.format_summary(s)
+    assert "TRUNCATED recording: unfinished file" in extract.format_report(s)
     assert session["extract"]["truncated"] is None  # the whole capture is not
     table = pd.read_parquet(tmp_path / "interim" / "cut" / "markers.parquet")
     assert len(table) == s["frames"] and table["label_ok"].mean() > 0.9
@@ -105,7 +105,7 @@ def test_a_corrupt_chunk_is_reported_not_passed_over(session, tmp_path: Path) ->
     (tmp_path / "raw" / "bad.mcap").write_bytes(bytes(data))
     s = extract.run(compose(overrides(tmp_path)))["sessions"]["bad"]
     assert any("skipped a corrupt chunk" in w for w in s["recording_warnings"])
-    assert "recording: " in extract.format_summary(s) and s["frames"] < session["capture"]["frames"]
+    assert "recording: " in extract.format_report(s) and s["frames"] < session["capture"]["frames"]
     assert session["extract"]["recording_warnings"] == []
 
 

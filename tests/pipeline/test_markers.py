@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline.config import ConfigError, MarkersConfig, compose, validate_config
-from pipeline.marker_detection import compile_config, hsv_mask
-from pipeline.markers import (
+from pipeline.extract.detection import compile_config, hsv_mask
+from pipeline.extract.markers import (
     FrameResult,
     MarkerTracker,
     angles_from_jpeg_frames,
@@ -238,7 +238,7 @@ def test_marker_cut_by_frame_edge_is_missing(cfg) -> None:
 
 
 def test_results_table(cfg, frames) -> None:
-    from pipeline.markers import results_to_frame
+    from pipeline.extract.markers import results_to_frame
 
     results = [detect_in_jpeg(f.jpeg, cfg) for f in frames[:3]]
     results.append(detect_in_jpeg(render_frame(10, 10, 10, omit=("tip",)).jpeg, cfg))
@@ -305,7 +305,7 @@ def test_wrapped_hue_is_valid() -> None:
 
 
 def test_markers_tune_writes_sheet(tmp_path, capsys) -> None:
-    from pipeline.markers_tune import main
+    from pipeline.extract.tune import main
 
     image = tmp_path / "frame.jpg"
     image.write_bytes(render_frame(20, 30, 40).jpeg)
@@ -319,7 +319,7 @@ def test_markers_tune_writes_sheet(tmp_path, capsys) -> None:
 
 
 def test_windowed_whole_search_matches_plain_detection(cfg, frames) -> None:
-    from pipeline.marker_detection import _merge_boxes, decode_jpeg, detect_marker, search_whole
+    from pipeline.extract.detection import _merge_boxes, decode_jpeg, detect_marker, search_whole
 
     params = compile_config(cfg)
     img = decode_jpeg(frames[0].jpeg, 2)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.playback import make_playback_rig
 from pipeline.recording import RecordingError, RecordingWriter
+from pipeline.recording.playback import make_playback_rig
 from rig.interfaces import Camera, Clock, DeviceError, MotorBus, SensorBoard, Stage
 from tests.pipeline.recording_child import jpeg_for
 from tests.pipeline.test_recording import CAL, MS, write_session

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pipeline.capture.protocols import build_timeline, total_for_mcp_deg
 from pipeline.config import compose, validate_config
-from pipeline.protocols import build_timeline, total_for_mcp_deg
 from rig.kinematics import joint_angles_from_total
 
 

@@ -16,7 +16,6 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from pipeline import recording as rec
 from pipeline.recording import (
     RecordingError,
     RecordingInterrupted,
@@ -24,6 +23,7 @@ from pipeline.recording import (
     finish_on_signals,
     read_recording,
 )
+from pipeline.recording import records as rec
 from rig.interfaces import (
     BoardSample,
     CameraCalibration,

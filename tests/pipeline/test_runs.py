@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.brnn import BayesianRegularizedMLP
 from pipeline.runs import RunError, load_model, read_run, save_model, write_json
+from pipeline.train.brnn import BayesianRegularizedMLP
 from rig.mlp import mlp_predict_numpy
 
 pytestmark = pytest.mark.numerics

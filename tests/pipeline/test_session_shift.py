@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.session_shift import Z95, choose_weight, shift_for_coverage, shrunk
+from pipeline.train.session_shift import Z95, choose_weight, shift_for_coverage, shrunk
 
 pytestmark = pytest.mark.numerics
 

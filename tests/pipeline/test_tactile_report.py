@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.config import ConfigError, compose
-from pipeline.tactile_report import load_test, run
+from pipeline.tactile.report import load_test, run
 
 
 def test_metrics_json_has_exactly_the_specified_keys(tmp_path: Path) -> None:

@@ -227,7 +227,7 @@ def test_kinematic_prior_is_learned_on_and_the_live_estimator_adds_it_back(
     twin_processed, tmp_path, kind
 ):
     from pipeline import export
-    from pipeline.session_shift import CORRECTION_WEIGHTS
+    from pipeline.train.session_shift import CORRECTION_WEIGHTS
     from rig.estimator import LiveEstimator
     from rig.features import KinematicPrior
 

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from pipeline.dataset import read_processed, write_processed
-from pipeline.extract import write_json_atomic, write_parquet_atomic
+from pipeline.files import write_json, write_parquet
 from tests.pipeline.test_dataset import _frame
 
 
@@ -23,11 +23,9 @@ def _write_many(kind: str, path: str, writer: int, n: int) -> None:
             df["t_s"] = float(writer)
             write_processed(df, path)
         elif kind == "parquet":
-            write_parquet_atomic(
-                pd.DataFrame({"writer": [writer] * 500, "i": range(500)}), Path(path)
-            )
+            write_parquet(Path(path), pd.DataFrame({"writer": [writer] * 500, "i": range(500)}))
         else:
-            write_json_atomic({"writer": writer, "i": i, "pad": "x" * 5000}, Path(path))
+            write_json(Path(path), {"writer": writer, "i": i, "pad": "x" * 5000})
 
 
 @pytest.mark.parametrize("kind", ["processed", "parquet", "json"])

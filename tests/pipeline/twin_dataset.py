@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
-from pipeline.protocols import build_timeline
 from rig.features import (
     direction_from_flexor_mm,
     i0_from_rest_counts,

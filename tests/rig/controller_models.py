@@ -17,11 +17,11 @@ import pandas as pd
 from omegaconf import OmegaConf
 
 import rig
-from pipeline.brnn import BayesianRegularizedMLP
+from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.export import export_target
-from pipeline.protocols import build_timeline
 from pipeline.runs import DEPLOY_FOLD, fold_dir, save_model, write_json
+from pipeline.train.brnn import BayesianRegularizedMLP
 from rig.controllers.rig_loop import EstimatorLoop
 from rig.estimator import LiveEstimator
 from rig.features import FEATURE_UNITS, make_prior

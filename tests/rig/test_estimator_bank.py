@@ -16,7 +16,7 @@ from rig.artifact import ArtifactError
 from rig.estimator import LiveEstimator
 from rig.estimator_bank import EstimatorBank
 from rig.kinematics import ticks_from_mm
-from rig.mlp_kernel import PreparedMLP, StackedMLP
+from rig.mlp import PreparedMLP, StackedMLP
 
 pytestmark = pytest.mark.numerics
 
@@ -60,7 +60,7 @@ def shipped(twin_processed: Path, tmp_path_factory: pytest.TempPathFactory) -> d
 
 @pytest.fixture(scope="module")
 def bank(shipped: dict) -> EstimatorBank:
-    return LiveEstimator.load_all(shipped["models"])
+    return EstimatorBank.load(shipped["models"])
 
 
 def _feats(bank: EstimatorBank, rows: pd.DataFrame, i: int) -> dict[str, float]:
@@ -195,15 +195,15 @@ def test_a_bank_needs_one_front_end_and_distinct_targets(
     with pytest.raises(ArtifactError, match="more than once"):
         EstimatorBank([a, a])
     with pytest.raises(ArtifactError, match="no model targets"):
-        LiveEstimator.load_all(tmp_path)
+        EstimatorBank.load(tmp_path)
     with pytest.raises(ArtifactError, match="no model versions"):
-        LiveEstimator.load_all(tmp_path, targets=["theta_total_deg"])
+        EstimatorBank.load(tmp_path, targets=["theta_total_deg"])
 
 
 def test_a_target_adapted_to_its_session_is_adapted_in_the_bank(shipped: dict) -> None:
     from rig.session_calibration import SessionFit
 
-    bank = LiveEstimator.load_all(shipped["models"])  # its own: adapting changes it
+    bank = EstimatorBank.load(shipped["models"])  # its own: adapting changes it
     fit = SessionFit(
         knots=(0.0, 60.0, 120.0), weights=(0.8, -0.4, 0.3, 0.2),
         cov=tuple(tuple(0.01 * (i == j) for j in range(4)) for i in range(4)),

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.tactile_report import load_test
+from pipeline.tactile.report import load_test
 from rig.config import TactileConfig, default_rig
 from rig.controllers.stickslip import (
     PRE_SLIP,

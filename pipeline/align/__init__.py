@@ -1,0 +1,105 @@
+"""Align stage: every stream on the host clock, sampled at each frame's exposure -> dataset rows.
+
+``python -m pipeline.align session=<name>`` reads ``data/raw/<name>.mcap`` and
+``data/interim/<name>/markers.parquet`` and writes ``data/processed/<name>.parquet`` (schema:
+:mod:`pipeline.dataset`) with ``<name>.report.json``, ``<name>.report.md`` and
+``<name>.clocks.png`` beside it. Without ``session=``, every recording whose dataset is missing or
+older than its recording or markers.
+
+How (pure functions on arrays, :mod:`pipeline.align.clocks` and :mod:`pipeline.align.resample`):
+
+1. fit each device clock (board, motors, stage, camera) onto the host clock from its (device time,
+   host receive time) pairs: the lower envelope, since receive latency is one-sided; unwrap
+   counters, split at resets;
+2. a frame's exposure on the host clock is its fitted instant minus
+   ``rig.camera.exposure_to_host_ms``, the constant the envelope cannot see;
+3. sample board, motors and stage at the exposures (linear between neighbours, never across a
+   gap), the phase active then, and the camera labels of ``markers.parquet``;
+4. features with :mod:`rig.features` (the live estimator's own functions): tendon mm from ticks
+   relative to the rest pose, I0 and the intensity ratio, photodiode volts, the direction.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import pandas as pd
+from omegaconf import DictConfig
+
+from pipeline.align.rows import Aligned, AlignError, align_recording, truth_at_frames
+from pipeline.config import Config, validate_config
+from pipeline.dataset import processed_path, write_processed
+from pipeline.files import is_stale, markers_path, raw_path, select_sessions
+from pipeline.recording.reader import read_session_recording
+
+__all__ = ["AlignError", "Aligned", "align_recording", "align_session", "run", "truth_at_frames"]
+
+log = logging.getLogger(__name__)
+
+
+def align_session(cfg: Config, session: str) -> dict[str, Any]:
+    """Align one session and write its dataset and report; return the report dict."""
+    from pipeline.align.report import build_report, write_report
+
+    src, labels_path = raw_path(cfg, session), markers_path(cfg, session)
+    out = processed_path(cfg.paths.processed, session)
+    if cfg.session and out.exists() and not cfg.overwrite:
+        raise FileExistsError(f"{session}: {out} exists; pass overwrite=true to replace it")
+    if not labels_path.exists():
+        raise AlignError(f"{session}: no {labels_path} (run `make extract` first)")
+    t_start = time.perf_counter()
+    rec = read_session_recording(src, session, AlignError)
+    if rec.truncation:
+        log.warning("%s: truncated recording: %s", session, rec.truncation)
+    for warning in rec.warnings:  # e.g. a corrupt chunk skipped: its rows are missing
+        log.warning("%s", warning)
+    t_read = time.perf_counter()
+    try:
+        markers = pd.read_parquet(labels_path)
+    except Exception as exc:  # pyarrow raises several types for an empty or damaged file
+        raise AlignError(
+            f"{session}: {labels_path}: not a readable parquet file ({exc}); run extract again"
+        ) from exc
+    result = align_recording(rec, markers, cfg, session)
+    t_align = time.perf_counter()
+    write_processed(result.rows, out)
+    report = build_report(result, rec, session, src, labels_path, out)
+    report["timing_s"] = {
+        "read_recording": round(t_read - t_start, 3),
+        "align": round(t_align - t_read, 3),
+    }
+    write_report(report, result, out, plot=cfg.align.plot)
+    report["timing_s"]["total"] = round(time.perf_counter() - t_start, 3)
+    return report
+
+
+def needs_run(cfg: Config, session: str) -> bool:
+    """Whether the dataset of ``session`` is missing or older than its recording or markers."""
+    return is_stale(
+        processed_path(cfg.paths.processed, session),
+        [raw_path(cfg, session), markers_path(cfg, session)],
+    )
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """One session's lines for the terminal (:func:`pipeline.align.report.format_summary`)."""
+    from pipeline.align.report import format_summary as _format
+
+    return _format(report)
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """What :func:`run` did, for the terminal: the skipped sessions, then one block per session."""
+    return "\n".join([*summary["skipped"], *map(format_report, summary["sessions"].values())])
+
+
+def run(cfg: DictConfig | Config) -> dict[str, Any]:
+    """Align every selected session; return ``{"sessions": {name: report}, "skipped": [...]}``."""
+    typed = cfg if isinstance(cfg, Config) else validate_config(cfg)
+    names, notes = select_sessions(typed, lambda name: needs_run(typed, name), "align")
+    for note in notes:
+        log.info(note)
+    done = {name: align_session(typed, name) for name in names}
+    return {"sessions": done, "skipped": notes}

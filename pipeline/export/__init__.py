@@ -1,0 +1,239 @@
+"""Export stage: a training run's networks become versioned artifacts ``models/<target>/<vN>/``.
+
+``python -m pipeline.export`` (``make export``) takes the newest run under ``paths.outputs``
+(or ``export.run=<name>``), and for every target (or ``export.targets=[...]``) the network of
+``export.fold`` (``deploy``: trained on every row) and writes the artifact of
+:mod:`rig.artifact`: weights, ``model.json``, ``card.md``, ``model.onnx`` and the manifest.
+
+Each version is written into a temporary folder ``models/<target>/.tmp-*``, verified with the
+rig's own loader, then renamed into place, so a crash never leaves a half-written version.
+Versions increase monotonically per target: ``models/<target>/versions.json`` records every
+version ever issued, and a new one is one past the highest issued or present, so a deleted
+version's number is never reused (``latest`` then resolves to the highest one still there).
+Re-exporting the very same files (run, weights, record, metrics, validity rules) reuses the
+newest version instead of writing a copy, unless ``export.force=true`` or that version fails
+the rig's own verification (a damaged version is never reused: a new one is written).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import logging
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig
+
+from pipeline.config import ExportConfig, validate_config
+from pipeline.export.meta import build_meta, source_hashes
+from pipeline.export.model_card import render_card
+from pipeline.export.onnx import write_onnx
+from pipeline.progress import progress_bar
+from pipeline.runs import RunError, fold_dir, read_json, read_run, write_json
+from rig.artifact import (
+    CARD,
+    MODEL_JSON,
+    ONNX,
+    WEIGHTS,
+    ArtifactError,
+    list_versions,
+    load_artifact,
+    version_number,
+    write_manifest,
+)
+from rig.mlp import load_params, save_params
+
+log = logging.getLogger(__name__)
+
+REGISTRY = "versions.json"
+TMP_PREFIX = ".tmp-"
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def find_run(outputs_dir: str | os.PathLike[str], run: str | None) -> Path:
+    """The run folder: ``run`` (a name under ``outputs_dir`` or a path), else the newest run.
+
+    The newest is the one whose ``run.json`` says it was ``created`` last (file time breaks
+    ties and stands in when ``created`` is missing).
+
+    Raises
+    ------
+    RunError
+        If the run does not exist, or there is no run at all.
+    """
+    outputs_dir = Path(outputs_dir)
+    if run is not None:
+        for candidate in (outputs_dir / run, Path(run)):
+            if (candidate / "run.json").is_file():
+                return candidate
+        raise RunError(f"{outputs_dir / run}: no training run there (no run.json)")
+    runs = sorted(p.parent for p in outputs_dir.glob("*/run.json"))
+    if not runs:
+        raise RunError(f"{outputs_dir}: no training runs (run `make train` first)")
+
+    def key(run_dir: Path) -> tuple[str, int]:
+        created = read_json(run_dir / "run.json").get("created") or ""
+        return str(created), (run_dir / "run.json").stat().st_mtime_ns
+
+    return max(runs, key=key)
+
+
+@contextmanager
+def _target_lock(target_dir: Path):
+    """One export at a time per target (version numbers are taken under this lock)."""
+    target_dir.mkdir(parents=True, exist_ok=True)
+    with open(target_dir / ".lock", "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def read_registry(target_dir: Path) -> dict[str, Any]:
+    """``versions.json`` of a target (every version ever issued), empty if there is none."""
+    path = target_dir / REGISTRY
+    return read_json(path) if path.is_file() else {"target": target_dir.name, "issued": []}
+
+
+def next_version(target_dir: Path) -> int:
+    """One past the highest version issued (registry) or present (folders)."""
+    issued = [version_number(e.get("version", "")) for e in read_registry(target_dir)["issued"]]
+    present = [n for n, _ in list_versions(target_dir)]
+    return max([0, *(n for n in issued if n), *present]) + 1
+
+
+def _write_version(folder: Path, meta: dict[str, Any], params: dict[str, Any]) -> None:
+    save_params(folder / WEIGHTS, params)
+    write_json(folder / MODEL_JSON, meta)
+    (folder / CARD).write_text(render_card(meta))
+    names = [i["name"] for i in meta["inputs"]]
+    props = {"target": meta["target"], "version": meta["version"], "unit": meta["output"]["unit"]}
+    write_onnx(folder / ONNX, params, names, props)
+    write_manifest(folder)
+
+
+def export_target(
+    run_dir: Path,
+    info: dict[str, Any],
+    target: str,
+    models_dir: Path,
+    reports_dir: Path,
+    ec: ExportConfig,
+) -> dict[str, Any]:
+    """Export one target of a run; return ``{target, version, path, reused}``.
+
+    Raises
+    ------
+    RunError
+        If the fold has no network for the target.
+    """
+    fdir = fold_dir(run_dir, ec.fold)
+    npz = fdir / f"{target}.npz"
+    if not npz.is_file():
+        raise RunError(f"{npz}: no trained network for target {target!r} in fold {ec.fold!r}")
+    params = load_params(npz)
+    if params["multi_output"] or len(params["b2"]) != 1:
+        raise RunError(f"{npz}: a multi-output network; an artifact holds one target's network")
+    record = read_json(fdir / f"{target}.json")
+    metrics_path = reports_dir / run_dir.name / "metrics.json"
+    evaluation = read_json(metrics_path) if metrics_path.is_file() else None
+    source = source_hashes(run_dir, ec.fold, target, metrics_path, ec)
+    target_dir = models_dir / target
+    damaged: str | None = None
+    with _target_lock(target_dir):
+        for stale in target_dir.glob(TMP_PREFIX + "*"):
+            log.warning("removing %s, left by an export that did not finish", stale)
+            shutil.rmtree(stale, ignore_errors=True)
+        versions = list_versions(target_dir)
+        if versions and not ec.force:
+            newest = versions[-1][1]
+            try:
+                previous = read_json(newest / MODEL_JSON).get("source", {}).get("digest")
+            except RunError:
+                previous = None
+            if previous == source["digest"]:
+                try:
+                    load_artifact(newest)  # reuse only what the rig would load
+                except ArtifactError as exc:
+                    damaged = f"{newest.name} refused ({exc})"
+                    log.warning("%s: not reused, writing a new version: %s", target, damaged)
+                else:
+                    return {
+                        "target": target,
+                        "version": newest.name,
+                        "path": str(newest),
+                        "reused": True,
+                    }
+        version = f"v{next_version(target_dir)}"
+        meta = build_meta(
+            run_dir, info, target, version, params, record, evaluation, metrics_path, source, ec
+        )
+        tmp = Path(tempfile.mkdtemp(prefix=TMP_PREFIX + version + "-", dir=target_dir))
+        try:
+            _write_version(tmp, meta, params)
+            load_artifact(tmp)  # the rig's own check, before anything is published
+            os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private; publish it readable
+            final = target_dir / version
+            os.rename(tmp, final)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+        registry = read_registry(target_dir)
+        registry["issued"].append(
+            {"version": version, "created": meta["created"], "run": meta["training"]["run"]}
+        )
+        write_json(target_dir / REGISTRY, registry)
+    out = {"target": target, "version": version, "path": str(final), "reused": False}
+    if damaged is not None:
+        out["replaced_damaged"] = damaged
+    return out
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Export the configured run's targets; return what was written or reused."""
+    typed = validate_config(cfg)
+    ec = typed.export
+    run_dir = find_run(typed.paths.outputs, ec.run)
+    info = read_run(run_dir)
+    targets = list(ec.targets) if ec.targets is not None else list(info.get("targets", []))
+    unknown = [t for t in targets if t not in info.get("targets", [])]
+    if unknown:
+        raise RunError(
+            f"{run_dir / 'run.json'}: export.targets {unknown} were not trained "
+            f"(the run has {info.get('targets')})"
+        )
+    if not targets:
+        raise RunError(f"{run_dir / 'run.json'}: no targets to export")
+    models = []
+    bar = progress_bar(len(targets), desc="export", unit="target", disable=len(targets) < 2)
+    for target in targets:
+        models.append(
+            export_target(
+                run_dir, info, target, Path(typed.paths.models), Path(typed.paths.reports), ec
+            )
+        )
+        bar.update()
+    bar.close()
+    return {"run": info.get("run", run_dir.name), "run_dir": str(run_dir), "fold": ec.fold,
+            "models": models}  # fmt: skip
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """What was exported, one line per target."""
+    lines = [f"export of run {summary['run']} (fold {summary['fold']}):"]
+    for m in summary["models"]:
+        state = "up to date, reused" if m["reused"] else "written"
+        if m.get("replaced_damaged"):
+            state += f"; the same export {m['replaced_damaged']}"
+        lines.append(f"  {m['target']:<18} {m['version']:<5} {m['path']}  ({state})")
+    return "\n".join(lines)

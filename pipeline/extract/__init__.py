@@ -1,0 +1,234 @@
+"""Extract stage: colour markers in every frame of a recording -> joint angles per frame.
+
+``python -m pipeline.extract session=<name>`` reads ``data/raw/<name>.mcap`` and writes
+``data/interim/<name>/markers.parquet`` (one row per frame: frame index, host and device times,
+per-marker centroid, area and status, the joint angles, ``label_ok``, ``status``, ``flags``) and
+``extract.json`` beside it (counts, timing and, on twin sessions, the label error against
+``/sim/truth``). Without ``session=`` every recording under ``paths.raw`` whose markers are
+missing or older than the recording is processed. Detection itself is
+:mod:`pipeline.extract.markers`; frames are decoded and detected in ``extract.n_jobs`` worker
+processes.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig
+
+from pipeline.config import Config, validate_config
+from pipeline.extract.markers import angles_from_jpeg_frames, results_to_frame
+from pipeline.files import (
+    is_stale,
+    markers_path,
+    raw_path,
+    select_sessions,
+    write_json,
+    write_parquet,
+)
+from pipeline.recording.reader import read_session_recording
+from rig.config import MARKERS
+
+log = logging.getLogger(__name__)
+
+#: The most severe flag kind of a frame names its status (``ok`` when it has none).
+_STATUS_ORDER = ("missing", "ambiguous", "implausible")
+
+
+class ExtractError(ValueError):
+    """A recording cannot be extracted; the message starts with the session name."""
+
+
+# --------------------------------------------------------------------------------------------
+# The work
+
+
+def frame_status(flags: str) -> str:
+    """``ok`` or the most severe kind among ``;``-joined flags."""
+    if not flags:
+        return "ok"
+    kinds = {f.split(":", 1)[0] for f in flags.split(";")}
+    return next((k for k in _STATUS_ORDER if k in kinds), sorted(kinds)[0])
+
+
+def markers_table(meta: pd.DataFrame, results: list[Any]) -> pd.DataFrame:
+    """The ``markers.parquet`` table from frame metadata rows and their detection results."""
+    df = results_to_frame(results)
+    for m in MARKERS:
+        df[f"{m}_status"] = [r.status.get(m, "missing") for r in results]
+    df["status"] = [frame_status(f) for f in df["flags"]]
+    head = pd.DataFrame(
+        {
+            "frame": meta["index"].to_numpy(np.int64),
+            "host_time_ns": meta["host_time_ns"].to_numpy(np.int64),
+            "device_time_us": meta["device_time_us"].to_numpy(np.int64),
+        }
+    )
+    return pd.concat([head, df.reset_index(drop=True)], axis=1)
+
+
+def truth_label_error(markers: pd.DataFrame, truth: pd.DataFrame) -> dict[str, Any] | None:
+    """Camera labels against the twin's truth (``source == "frame"``), or None off the twin.
+
+    Returns median / p95 / max |error| of the total angle over ``label_ok`` frames, and the
+    number of ``label_ok`` frames in which the truth says a marker was not visible (must be 0).
+    """
+    if truth is None or "source" not in truth.columns:
+        return None
+    tf = truth[truth["source"] == "frame"]
+    if tf.empty:
+        return None
+    tf = tf.drop_duplicates("frame_index").set_index(tf["frame_index"].astype(np.int64))
+    ok = markers[markers["label_ok"]]
+    ok = ok[ok["frame"].isin(tf.index)]
+    err = {}
+    for j in ("dip", "pip", "mcp", "total"):
+        e = np.abs(
+            ok[f"theta_{j}_deg"].to_numpy() - tf.loc[ok["frame"], f"theta_{j}_deg"].to_numpy()
+        )
+        err[j] = e
+    hidden = 0
+    if "markers_visible" in tf.columns:
+        vis = tf.loc[ok["frame"], "markers_visible"]
+        hidden = int(sum(not all(v.values()) for v in vis if isinstance(v, dict)))
+    e = err["total"]
+    return {
+        "frames_compared": int(e.size),
+        "label_ok_fraction": float(markers["label_ok"].mean()) if len(markers) else 0.0,
+        "total_abs_err_deg": {
+            "median": float(np.median(e)) if e.size else None,
+            "p95": float(np.percentile(e, 95)) if e.size else None,
+            "max": float(e.max()) if e.size else None,
+        },
+        "joint_median_abs_err_deg": {
+            j: float(np.median(err[j])) if err[j].size else None for j in ("dip", "pip", "mcp")
+        },
+        "label_ok_with_hidden_marker": hidden,
+    }
+
+
+def extract_session(cfg: Config, session: str) -> dict[str, Any]:
+    """Detect markers in every frame of one session and write ``markers.parquet``.
+
+    Raises
+    ------
+    ExtractError
+        ``<session>: ...`` when the recording is unreadable, has no camera frames or fewer than
+        ``extract.min_frames``.
+    FileExistsError
+        The output exists and ``overwrite`` is false (only when ``session=`` named it).
+    """
+    src, out = raw_path(cfg, session), markers_path(cfg, session)
+    if cfg.session and out.exists() and not cfg.overwrite:
+        raise FileExistsError(f"{session}: {out} exists; pass overwrite=true to replace it")
+    t_start = time.perf_counter()
+    rec = read_session_recording(src, session, ExtractError)
+    if rec.truncation:
+        log.warning("%s: truncated recording: %s", session, rec.truncation)
+    for warning in rec.warnings:  # e.g. a corrupt chunk skipped: its frames are missing
+        log.warning("%s", warning)
+    meta = rec.frames
+    n_meta = len(meta)
+    if n_meta == 0:
+        raise ExtractError(f"{session}: no camera frames (topic /camera/color/meta is empty)")
+    if n_meta < cfg.extract.min_frames:
+        raise ExtractError(
+            f"{session}: {n_meta} camera frames, at least {cfg.extract.min_frames} are needed "
+            "(extract.min_frames)"
+        )
+    rows: list[tuple[int, int, int]] = []
+
+    def jpegs() -> Iterator[bytes]:
+        for f in rec.iter_frames():
+            rows.append((f.index, f.host_time_ns, f.device_time_us))
+            yield f.jpeg
+
+    e = cfg.extract
+    results = angles_from_jpeg_frames(
+        jpegs(),
+        cfg.markers,
+        n_jobs=e.n_jobs,
+        chunk_size=e.chunk_size,
+        hard_stops_deg=cfg.rig.finger.hard_stops_deg,
+        progress=e.progress,
+        total=n_meta,
+    )
+    if len(results) < cfg.extract.min_frames:
+        raise ExtractError(
+            f"{session}: {len(results)} frames with image data, at least "
+            f"{cfg.extract.min_frames} are needed"
+        )
+    frame_meta = pd.DataFrame(rows, columns=["index", "host_time_ns", "device_time_us"])
+    table = markers_table(frame_meta, results)
+    write_parquet(out, table)
+    wall_s = time.perf_counter() - t_start
+    summary: dict[str, Any] = {
+        "session": session,
+        "input": str(src),
+        "output": str(out),
+        "frames": len(table),
+        "frames_without_image": n_meta - len(table),
+        "label_ok": int(table["label_ok"].sum()),
+        "status_counts": {k: int(v) for k, v in table["status"].value_counts().items()},
+        "recovered_recording": bool(rec.recovered),
+        "truncated": rec.truncation,
+        "recording_warnings": list(rec.warnings),
+        "n_jobs": e.n_jobs,
+        "wall_s": round(wall_s, 3),
+        "frames_per_s": round(len(table) / wall_s, 1) if wall_s > 0 else None,
+    }
+    truth = truth_label_error(table, rec.truth)
+    if truth is not None:
+        summary["truth"] = truth
+    write_json(out.with_name("extract.json"), summary)
+    return summary
+
+
+def needs_run(cfg: Config, session: str) -> bool:
+    """Whether ``markers.parquet`` of ``session`` is missing or older than its recording."""
+    return is_stale(markers_path(cfg, session), [raw_path(cfg, session)])
+
+
+def run(cfg: DictConfig | Config) -> dict[str, Any]:
+    """Extract every selected session.
+
+    Returns ``{"sessions": {name: summary}, "skipped": [messages]}``.
+    """
+    typed = cfg if isinstance(cfg, Config) else validate_config(cfg)
+    names, notes = select_sessions(typed, lambda name: needs_run(typed, name), "extract")
+    for note in notes:
+        log.info(note)
+    done = {name: extract_session(typed, name) for name in names}
+    return {"sessions": done, "skipped": notes}
+
+
+def format_report(s: dict[str, Any]) -> str:
+    """One session's block for the terminal."""
+    line = (
+        f"extract {s['session']}: {s['frames']} frames, {s['label_ok']} label_ok "
+        f"({s['status_counts']}) in {s['wall_s']:.1f} s ({s['frames_per_s']} frames/s, "
+        f"{s['n_jobs']} jobs) -> {s['output']}"
+    )
+    if s.get("truncated"):
+        line += f"\n  TRUNCATED recording: {s['truncated']}"
+    for warning in s.get("recording_warnings", []):
+        line += f"\n  recording: {warning}"
+    t = s.get("truth")
+    if t and t["frames_compared"]:
+        a = t["total_abs_err_deg"]
+        line += (
+            f"\n  vs truth: total-angle |error| median {a['median']:.3f} deg, p95 {a['p95']:.3f}"
+            f" deg, max {a['max']:.2f} deg; label_ok frames with a hidden marker: "
+            f"{t['label_ok_with_hidden_marker']}"
+        )
+    return line
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """What :func:`run` did, for the terminal: the skipped sessions, then one block per session."""
+    return "\n".join([*summary["skipped"], *map(format_report, summary["sessions"].values())])

@@ -1,0 +1,326 @@
+"""Read a fibercal MCAP recording, finished or not (format: :mod:`pipeline.recording.records`).
+
+Every read is one sequential pass over the records (``mcap.stream_reader.StreamReader`` with
+``emit_chunks=True``), so the same code reads a finished file and one whose writer was killed:
+there is no footer or summary to rely on, and the pass stops cleanly at a truncated tail. A chunk
+that fails to decompress or fails its CRC is skipped with a warning, and reading continues.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import pandas as pd
+from google.protobuf.message import DecodeError
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Footer, Message
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from pipeline.recording import records as rec
+from rig.interfaces import CameraCalibration
+
+#: Columns of each table (also those of an empty table, so code can treat sessions alike).
+COLUMNS: dict[str, tuple[str, ...]] = {
+    rec.TOPIC_BOARD: rec.BOARD_FIELDS,
+    rec.TOPIC_COLOR_META: ("index", "device_time_us", "host_time_ns", "width", "height"),
+    rec.TOPIC_MOTOR_STATE: (
+        *("device_time_ms", "host_time_ns", "flexor_ticks", "extensor_ticks"),
+        *("flexor_load", "extensor_load"),
+    ),
+    rec.TOPIC_MOTOR_COMMAND: ("host_time_ns", "flexor_ticks", "extensor_ticks", "clamped"),
+    rec.TOPIC_STAGE: ("device_time_ms", "host_time_ns", "position_mm", "target_mm", "surface"),
+    rec.TOPIC_EVENTS: ("host_time_ns", "level", "text", "code", "data"),
+    rec.TOPIC_PHASE: ("host_time_ns", "index", "kind", "name", "target"),
+    rec.TOPIC_TRUTH: (),
+}
+_BATCHED = (rec.TOPIC_BOARD, rec.TOPIC_TRUTH)
+#: ``/events`` code of the capture's closing event (written by :mod:`pipeline.capture`).
+CAPTURE_END = "capture_end"
+#: Motor states may end this far short of the protocol's duration in a complete recording.
+_SPAN_TOLERANCE_S = 0.5
+
+
+class FrameRecord(NamedTuple):
+    """One recorded colour frame: the camera's JPEG bytes as they were given."""
+
+    index: int
+    host_time_ns: int
+    device_time_us: int
+    jpeg: bytes
+
+
+@dataclass
+class _ScanStatus:
+    finished: bool = False
+    truncated: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+
+def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
+    """Yield ``(topic, message)`` in file order; stop quietly at a truncated tail."""
+    if not path.exists():
+        raise rec.RecordingError(f"{path}: no such recording")
+    if path.stat().st_size == 0:
+        raise rec.RecordingError(f"{path}: empty file (0 bytes), not an MCAP recording")
+    topics = _summary_topics(path)  # a finished file names every channel, even in a bad chunk
+
+    def handle(record: Any) -> Iterator[tuple[str, Message]]:
+        if isinstance(record, Channel):
+            topics[record.id] = record.topic
+        elif isinstance(record, Message):
+            yield topics.get(record.channel_id, f"<channel {record.channel_id}>"), record
+
+    with open(path, "rb") as stream:
+        # No record is longer than the file: a damaged length field must not allocate gigabytes.
+        limit = max(path.stat().st_size, 1)
+        records = StreamReader(stream, emit_chunks=True, record_size_limit=limit).records
+        try:
+            for record in records:
+                if isinstance(record, Chunk):
+                    try:
+                        inner = breakup_chunk(record, validate_crc=True)
+                    except Exception as exc:
+                        status.warnings.append(
+                            f"{path}: skipped a corrupt chunk ({record.message_start_time}-"
+                            f"{record.message_end_time} ns): {exc}"
+                        )
+                        continue
+                    for item in inner:
+                        yield from handle(item)
+                elif isinstance(record, Footer):
+                    status.finished = True
+                else:
+                    yield from handle(record)
+        except InvalidMagic as exc:
+            if status.finished:  # footer read, final magic damaged: every record is in
+                status.truncated = True
+                return
+            raise rec.RecordingError(f"{path}: not an MCAP file ({exc})") from exc
+        except (EndOfFile, struct.error, McapError, UnicodeDecodeError):
+            # A killed writer leaves a partial record at the end: everything before it is whole.
+            status.truncated = True
+        except (MemoryError, OverflowError):
+            # A damaged length inside a record (mcap then asks the file for that many bytes):
+            # the records before it are whole, nothing after it can be found.
+            status.truncated = True
+            status.warnings.append(f"{path}: a damaged record length; read up to it")
+
+
+def _summary_topics(path: Path) -> dict[int, str]:
+    try:
+        with open(path, "rb") as stream:
+            summary = make_reader(stream).get_summary()
+    except Exception:
+        return {}
+    return {} if summary is None else {c.id: c.topic for c in summary.channels.values()}
+
+
+def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
+    if topic in _BATCHED:
+        if not rows:
+            return pd.DataFrame({c: [] for c in COLUMNS[topic]})
+        keys = list(dict.fromkeys(k for r in rows for k in r))
+        # Batches of different record kinds (twin truth) lack each other's keys: their lengths
+        # are taken once, and a filler built only where a key is absent.
+        lens = [_len(r) for r in rows]
+        # Board recordings from before the tendon load cell lack its column: it reads as NaN.
+        keys += [k for k in COLUMNS[topic] if k not in keys]
+        cols = {
+            k: _column([r[k] if k in r else [None] * n for r, n in zip(rows, lens, strict=True)])
+            for k in keys
+        }
+        return pd.DataFrame(cols)
+    columns = COLUMNS.get(topic, ())
+    df = pd.DataFrame(rows) if rows else pd.DataFrame({c: [] for c in columns})
+    return df[[c for c in columns if c in df.columns] + [c for c in df.columns if c not in columns]]
+
+
+def _column(parts: list[list[Any]]) -> Any:
+    """One column from per-message lists; a field holding lists (a vector per sample) stays a
+    column of lists rather than failing to stack with the scalar fields."""
+    arrays = []
+    for p in parts:
+        try:
+            a = np.asarray(p)
+        except ValueError:  # ragged vectors
+            return [item for p in parts for item in p]
+        # Only object parts (None fillers, dicts) need a look at their items.
+        if a.ndim != 1 or (a.dtype == object and any(isinstance(i, list | dict) for i in p)):
+            return [item for p in parts for item in p]
+        arrays.append(a)
+    return np.concatenate(arrays)
+
+
+def _len(batch: dict[str, Any]) -> int:
+    return max((len(v) for v in batch.values()), default=0)
+
+
+@dataclass
+class Recording:
+    """Everything in one recording except the image bytes (see :meth:`iter_frames`).
+
+    Attributes
+    ----------
+    tables
+        One DataFrame per JSON topic, columns as in :data:`COLUMNS` (board samples and twin
+        truth flattened to one row per sample); ``frames`` is ``/camera/color/meta``.
+    session
+        The ``/session/meta`` payload (``config_json`` parsed into ``config``), or ``{}``.
+    recovered
+        True when the file was never finished (no footer) or had a damaged tail.
+    """
+
+    path: Path
+    session: dict[str, Any]
+    calibration: CameraCalibration | None
+    tables: dict[str, pd.DataFrame]
+    message_counts: dict[str, int]
+    recovered: bool
+    warnings: list[str]
+    time_span_ns: tuple[int, int] | None
+
+    @property
+    def n_messages(self) -> int:
+        """Messages read, over all topics."""
+        return sum(self.message_counts.values())
+
+    def table(self, topic: str) -> pd.DataFrame:
+        """The DataFrame of ``topic``; raises :class:`RecordingError` if it holds no messages."""
+        if not self.message_counts.get(topic):
+            known = sorted(t for t, n in self.message_counts.items() if n)
+            raise rec.RecordingError(f"{self.path}: topic {topic} has no messages (has: {known})")
+        return self.tables[topic]
+
+    board = property(lambda self: self.tables[rec.TOPIC_BOARD], doc="Board samples.")
+    frames = property(lambda self: self.tables[rec.TOPIC_COLOR_META], doc="Frame metadata.")
+    motor_state = property(lambda self: self.tables[rec.TOPIC_MOTOR_STATE], doc="Motor states.")
+    motor_command = property(lambda self: self.tables[rec.TOPIC_MOTOR_COMMAND], doc="Commands.")
+    stage = property(lambda self: self.tables[rec.TOPIC_STAGE], doc="Stage states.")
+    events = property(lambda self: self.tables[rec.TOPIC_EVENTS], doc="Events.")
+    phases = property(lambda self: self.tables[rec.TOPIC_PHASE], doc="Protocol phases.")
+    truth = property(lambda self: self.tables[rec.TOPIC_TRUTH], doc="Twin ground truth.")
+
+    @property
+    def i0_counts(self) -> float | None:
+        """I0 from the session meta, else from the last ``code="i0"`` event, else None."""
+        if self.session.get("i0_counts") is not None:
+            return float(self.session["i0_counts"])
+        ev = self.events
+        hits = [d.get("i0_counts") for d in ev["data"][ev["code"] == "i0"]] if len(ev) else []
+        return float(hits[-1]) if hits and hits[-1] is not None else None
+
+    @property
+    def truncation(self) -> str | None:
+        """Why this recording is shorter than its capture meant to make it, or None.
+
+        Truncated means: never finished (the writer was killed, or the tail is damaged); or the
+        capture's closing ``capture_end`` event says it stopped early; or, for files without
+        that event, the motor states span less than the protocol duration in the session meta.
+        """
+        if self.recovered:
+            return "unfinished file (the capture was killed or its tail is damaged)"
+        ev = self.events
+        if len(ev):
+            ends = [d for d in ev["data"][ev["code"] == CAPTURE_END] if isinstance(d, dict)]
+            if ends:
+                end = ends[-1]
+                if end.get("stopped_by", "completed") == "completed":
+                    return None
+                return (
+                    f"capture stopped early ({end.get('stopped_by')}): "
+                    f"{float(end.get('recorded_s', math.nan)):.1f} s of the protocol's "
+                    f"{float(end.get('protocol_s', math.nan)):.1f} s"
+                )
+        protocol_s = (self.session.get("extra") or {}).get("duration_s")
+        t = self.motor_state["host_time_ns"].to_numpy()
+        if protocol_s is not None and t.size:
+            span_s = float(t.max() - t.min()) / 1e9
+            if span_s < float(protocol_s) - _SPAN_TOLERANCE_S:
+                return f"covers {span_s:.1f} s of the protocol's {float(protocol_s):.1f} s"
+        return None
+
+    def iter_frames(self) -> Iterator[FrameRecord]:
+        """Yield frames in recorded order, reading the file again (one frame in memory at once)."""
+        meta: dict[int, list[tuple[int, int]]] = {}
+        for i, t, d in self.frames[["index", "host_time_ns", "device_time_us"]].itertuples(False):
+            meta.setdefault(int(t), []).append((int(i), int(d)))
+        for topic, msg in _scan(self.path, _ScanStatus()):
+            if topic != rec.TOPIC_COLOR:
+                continue
+            pending = meta.get(msg.log_time)
+            if not pending:  # image written but its meta lost at the tail
+                continue
+            index, device_us = pending.pop(0)
+            yield FrameRecord(index, msg.log_time, device_us, rec.decode_image(msg.data))
+
+
+def read_recording(path: str | os.PathLike[str]) -> Recording:
+    """Read every complete record of ``path``, finished or not.
+
+    Raises
+    ------
+    RecordingError
+        The file is missing, empty, not MCAP, or a message does not decode (naming the file,
+        topic and log time).
+    """
+    path = Path(path)
+    status = _ScanStatus()
+    rows: dict[str, list[dict[str, Any]]] = {t: [] for t in COLUMNS}
+    counts: dict[str, int] = {}
+    session: dict[str, Any] = {}
+    calibration = None
+    t_min = t_max = None
+    for topic, msg in _scan(path, status):
+        counts[topic] = counts.get(topic, 0) + 1
+        t_min = msg.log_time if t_min is None else min(t_min, msg.log_time)
+        t_max = msg.log_time if t_max is None else max(t_max, msg.log_time)
+        if topic == rec.TOPIC_COLOR:
+            continue  # image bytes are read lazily by Recording.iter_frames
+        try:
+            if topic == rec.TOPIC_CALIBRATION:
+                calibration = rec.decode_calibration(msg.data)
+            elif topic == rec.TOPIC_SESSION:
+                session = json.loads(msg.data)
+            elif topic in rows:
+                rows[topic].append(json.loads(msg.data))
+            else:
+                status.warnings.append(f"{path}: topic {topic}: unknown, ignored")
+        except (ValueError, TypeError, DecodeError) as exc:
+            raise rec.RecordingError(
+                f"{path}: topic {topic}: message at log time {msg.log_time} ns does not "
+                f"decode: {exc}"
+            ) from exc
+    if session.get("config_json"):
+        try:
+            session["config"] = json.loads(session["config_json"])
+        except ValueError:  # given as YAML text: keep it as text
+            session["config"] = session["config_json"]
+    return Recording(
+        path=path,
+        session=session,
+        calibration=calibration,
+        tables={t: _table(t, r) for t, r in rows.items()},
+        message_counts=counts,
+        recovered=status.truncated or not status.finished,
+        warnings=status.warnings,
+        time_span_ns=None if t_min is None else (int(t_min), int(t_max)),
+    )
+
+
+def read_session_recording(
+    path: str | os.PathLike[str], session: str, error: type[ValueError]
+) -> Recording:
+    """:func:`read_recording`, its errors re-raised as ``error`` naming the session."""
+    try:
+        return read_recording(path)
+    except rec.RecordingError as exc:
+        raise error(f"{session}: {exc}") from exc

@@ -1,0 +1,232 @@
+"""The tactile pad's tilt calibration: record a tilt sweep, fit the seed's line, export it.
+
+``python -m pipeline.tactile.calibrate [rig.seed=3 ...]`` (or ``make tactile-calibrate``) tilts the
+twin's pad by hand as the seed did (ch. II 2.2, Fig. 10; protocol in
+``configs/tactile/calibration.yaml``), fits ``f(theta) = p1 theta + p2`` of I/I0 against the
+protractor's tilt by least squares and exports it like the finger models, as
+``models/tactile_tilt/v<N>/`` (``model.json``, ``card.md``, ``manifest.json``; written into a
+temporary folder, verified with the rig's own loader, then renamed; re-exporting the same fit
+reuses the newest version). The seed's fit is ``p1 = -0.03871``/deg, ``p2 = 1.002``, RMSE
+0.007148.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import hydra
+import numpy as np
+import yaml
+from omegaconf import DictConfig
+
+from pipeline.cli import run_cli, user_errors
+from pipeline.config import CONFIG_DIR, ConfigError, validate_config
+from pipeline.export import REGISTRY, TMP_PREFIX, _target_lock, next_version, read_registry
+from pipeline.runs import write_json
+from rig.artifact import list_versions
+from rig.config import TactileConfig
+from rig.controllers.tactile import TactileSensor, deformation_from_tilt_mm
+from rig.controllers.tactile_fit import (
+    CARD,
+    KIND,
+    MODEL_JSON,
+    SCHEMA_VERSION,
+    TactileFit,
+    artifact_dir,
+    load_tactile_fit,
+)
+from rig.manifest import sha256_bytes, write_manifest
+
+PROTOCOL = Path(CONFIG_DIR) / "tactile" / "calibration.yaml"
+#: The seed's fit (ch. II 2.2), for the report line.
+SEED_FIT = (-0.03871, 1.002, 0.007148)
+
+
+@dataclass(frozen=True)
+class TiltProtocol:
+    """``configs/tactile/calibration.yaml``: how the pad is tilted and read."""
+
+    tilt_range_deg: tuple[float, float]
+    sweep_period_s: float
+    cycles: int
+    normal_force_n: float
+    angle_error_deg: float
+    sample_every: int
+
+
+def load_protocol(path: Path | str = PROTOCOL) -> TiltProtocol:
+    """Read and check the protocol; errors name the file and key."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: missing")
+    doc = yaml.safe_load(path.read_text()) or {}
+    keys = set(TiltProtocol.__dataclass_fields__)
+    unknown = sorted(set(doc) - keys)
+    if unknown:
+        raise ConfigError(f"{path}: {unknown[0]}: unknown key (known: {', '.join(sorted(keys))})")
+    for key in sorted(keys):
+        if key not in doc:
+            raise ConfigError(f"{path}: {key}: missing")
+    lo, hi = doc["tilt_range_deg"]
+    if not 0.0 <= lo < hi:
+        raise ConfigError(f"{path}: tilt_range_deg: need 0 <= lo < hi, got {[lo, hi]}")
+    for key in ("sweep_period_s", "cycles", "sample_every"):
+        if not doc[key] > 0:
+            raise ConfigError(f"{path}: {key}: must be > 0, got {doc[key]}")
+    if doc["angle_error_deg"] < 0 or doc["normal_force_n"] < 0:
+        raise ConfigError(f"{path}: angle_error_deg and normal_force_n must be >= 0")
+    return TiltProtocol(
+        tilt_range_deg=(float(lo), float(hi)),
+        sweep_period_s=float(doc["sweep_period_s"]),
+        cycles=int(doc["cycles"]),
+        normal_force_n=float(doc["normal_force_n"]),
+        angle_error_deg=float(doc["angle_error_deg"]),
+        sample_every=int(doc["sample_every"]),
+    )
+
+
+def record_tilt_sweep(
+    cfg: TactileConfig, protocol: TiltProtocol, seed: int, dt_s: float = 1e-3
+) -> tuple[np.ndarray, np.ndarray]:
+    """Tilt the twin's pad up and back ``cycles`` times; ``(protractor tilt deg, I/I0)`` points.
+
+    Samples the sensor flags (dark, saturated, NaN) are left out, as the seed's data would be.
+    """
+    rng = np.random.default_rng(seed)
+    sensor = TactileSensor(cfg, rng)
+    lo, hi = protocol.tilt_range_deg
+    n = round(protocol.sweep_period_s * protocol.cycles / dt_s)
+    tilts, ratios = [], []
+    last_t, count = -math.inf, 0
+    for i in range(n + 1):
+        t = i * dt_s
+        phase = (t % protocol.sweep_period_s) / protocol.sweep_period_s
+        tilt = lo + (hi - lo) * (1.0 - abs(2.0 * phase - 1.0))
+        z = float(deformation_from_tilt_mm(math.radians(tilt), cfg.pad_height_mm))
+        sensor.advance(t, dt_s, protocol.normal_force_n, z)
+        ts, value = sensor.sample()
+        if ts > last_t:
+            last_t = ts
+            count += 1
+            if count % protocol.sample_every == 0 and cfg.dark_ratio < value < cfg.saturation_ratio:
+                tilts.append(tilt + protocol.angle_error_deg * float(rng.standard_normal()))
+                ratios.append(value)
+    return np.array(tilts), np.array(ratios)
+
+
+def fit_line(tilt_deg: np.ndarray, ratio: np.ndarray, cfg: TactileConfig) -> TactileFit:
+    """Least-squares ``f(theta) = p1 theta + p2`` and its RMSE."""
+    if tilt_deg.size < 3:
+        raise ValueError(f"fit_line: {tilt_deg.size} valid points; a tilt sweep needs more")
+    p1, p2 = np.polyfit(tilt_deg, ratio, 1)
+    rmse = float(np.sqrt(np.mean((ratio - (p1 * tilt_deg + p2)) ** 2)))
+    return TactileFit(
+        p1_per_deg=float(p1),
+        p2=float(p2),
+        rmse=rmse,
+        tilt_range_deg=(float(tilt_deg.min()), float(tilt_deg.max())),
+        n_points=int(tilt_deg.size),
+        material=cfg.material,
+    )
+
+
+def _card(fit: TactileFit, version: str, seed: int) -> str:
+    s1, s2, s3 = SEED_FIT
+    return (
+        f"# tactile_tilt {version}\n\n"
+        f"The tactile pad's tilt calibration, fitted on a twin tilt sweep (rig seed {seed}, "
+        f"{fit.material}): I/I0 = {fit.p1_per_deg:.5f} theta_deg + {fit.p2:.4f}, RMSE "
+        f"{fit.rmse:.4f} over {fit.n_points} points, "
+        f"{fit.tilt_range_deg[0]:.1f}-{fit.tilt_range_deg[1]:.1f} deg.\n\n"
+        f"The seed's fit (ch. II 2.2): {s1} theta + {s2}, RMSE {s3}.\n\n"
+        "Use: `TactileCalibration(rig_cfg.tactile, load_tactile_fit('models/tactile_tilt'))`. "
+        "Valid for tilts inside the range above; beyond it the line is extrapolated.\n"
+    )
+
+
+def export_fit(
+    fit: TactileFit, models_dir: Path | str, seed: int, protocol: TiltProtocol
+) -> dict[str, Any]:
+    """Write ``models/tactile_tilt/v<N>/``; reuse the newest version if it holds the same fit."""
+    target_dir = artifact_dir(models_dir)
+    target_dir.mkdir(parents=True, exist_ok=True)
+    body = {
+        "fit": fit.to_json(),
+        "protocol": protocol.__dict__ | {"tilt_range_deg": list(protocol.tilt_range_deg)},
+        "seed": seed,
+    }
+    digest = sha256_bytes(repr(sorted(body.items())).encode())
+    with _target_lock(target_dir):
+        for stale in target_dir.glob(TMP_PREFIX + "*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        versions = list_versions(target_dir)
+        if versions:
+            newest = versions[-1][1]
+            try:
+                same = load_tactile_fit(newest) == fit
+            except Exception:  # a damaged newest version is not reused
+                same = False
+            if same:
+                return {"version": newest.name, "path": str(newest), "reused": True}
+        version = f"v{next_version(target_dir)}"
+        meta = {
+            "schema_version": SCHEMA_VERSION,
+            "kind": KIND,
+            "target": "tactile_tilt",
+            "version": version,
+            "source": {"digest": digest},
+            **body,
+        }
+        tmp = Path(tempfile.mkdtemp(prefix=TMP_PREFIX + version + "-", dir=target_dir))
+        try:
+            write_json(tmp / MODEL_JSON, meta)
+            (tmp / CARD).write_text(_card(fit, version, seed))
+            write_manifest(tmp)
+            load_tactile_fit(tmp)  # the rig's own check, before anything is published
+            os.chmod(tmp, 0o755)
+            final = target_dir / version
+            os.rename(tmp, final)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+        registry = read_registry(target_dir)
+        registry["issued"].append({"version": version, "seed": seed})
+        write_json(target_dir / REGISTRY, registry)
+    return {"version": version, "path": str(final), "reused": False}
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Record, fit, export; return the fit and where it went."""
+    typed = validate_config(cfg)
+    tac = typed.rig.tactile
+    if tac is None:
+        raise ConfigError("rig.tactile: missing from the rig config (configs/rig/common.yaml)")
+    protocol = load_protocol()
+    tilt, ratio = record_tilt_sweep(tac, protocol, typed.rig.seed)
+    fit = fit_line(tilt, ratio, tac)
+    out = export_fit(fit, typed.paths.models, typed.rig.seed, protocol)
+    return {"fit": fit, **out}
+
+
+@hydra.main(config_path="../../configs", config_name="config", version_base="1.3")
+@user_errors
+def main(cfg: DictConfig) -> None:
+    """Entry point: ``python -m pipeline.tactile.calibrate [rig.seed=N]``."""
+    result = run(cfg)
+    fit: TactileFit = result["fit"]
+    s1, s2, s3 = SEED_FIT
+    print(
+        f"f(theta) = {fit.p1_per_deg:.5f} theta + {fit.p2:.4f}, RMSE {fit.rmse:.4f} "
+        f"({fit.n_points} points; seed: {s1} theta + {s2}, RMSE {s3})"
+    )
+    print(f"{'reused' if result['reused'] else 'wrote'} {result['path']}")
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -1,0 +1,330 @@
+"""Train stage: Bayesian-regularised networks, one per target and fold, into ``outputs/<run>/``.
+
+``python -m pipeline.train`` reads every processed session under ``paths.processed`` (or the one
+named by ``session=``), builds the folds of ``split`` (:mod:`pipeline.folds`) and fits a
+:class:`~pipeline.train.brnn.BayesianRegularizedMLP` for each target of ``model`` on each fold,
+``train.n_jobs`` fits at a time in worker processes. Everything is checked before the first fit;
+the run is written to ``outputs/<run>.tmp-<pid>`` and renamed into place at the end, so a failed
+run leaves nothing behind. The format is :mod:`pipeline.runs`.
+
+Sweeps: ``python -m pipeline.train -m model.hidden_units=5,15 hydra/launcher=local``; each job
+writes ``outputs/<run>-<overrides>``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import sys
+import time
+import zlib
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from joblib import Parallel, delayed
+from omegaconf import DictConfig, OmegaConf
+
+import pipeline
+from pipeline.config import Config, validate_config
+from pipeline.dataset import processed_path, read_sessions
+from pipeline.folds import Fold, check_columns, check_inputs, make_folds, training_rows
+from pipeline.progress import progress_bar
+from pipeline.runs import RUN_SCHEMA_VERSION, fold_dir, save_model, sha256_file, write_json
+from pipeline.train.brnn import BayesianRegularizedMLP, n_parameters
+from pipeline.train.session_shift import add_session_shift
+from pipeline.workers import dies_with_this_process, remove_stale_temporaries
+from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
+
+log = logging.getLogger(__name__)
+
+
+def task_seed(base: int, *names: str) -> int:
+    """A stable seed for one fit from the split seed and the fold/target names."""
+    return (int(base) * 1_000_003 + zlib.crc32("/".join(names).encode())) % (2**31 - 1)
+
+
+def load_training_data(cfg: Config) -> tuple[pd.DataFrame, dict[str, str]]:
+    """The pooled processed sessions and ``{path: sha256}`` of every file read."""
+    pdir = Path(cfg.paths.processed)
+    if cfg.session:
+        paths = [processed_path(pdir, cfg.session)]
+        df = read_sessions(pdir, [cfg.session])
+    else:
+        paths = sorted(pdir.glob("*.parquet"))
+        df = read_sessions(pdir)
+    return df, {str(p): sha256_file(p) for p in paths}
+
+
+def fit_one(
+    X: np.ndarray,
+    y: np.ndarray,
+    opts: dict[str, Any],
+    model_cfg: dict[str, Any],
+    seed: int,
+    label: str,
+    n_threads: int,
+    progress: bool,
+) -> BayesianRegularizedMLP:
+    """Fit one network (runs in a worker); the bar shows epoch, F, gamma and mu."""
+    bar = progress_bar(
+        total=opts["epochs"],
+        desc=label,
+        leave=False,
+        disable=not progress,
+        mininterval=0.5,
+        nested=True,  # one bar per worker job: a log gets the run's line instead
+    )
+
+    def on_epoch(epoch: int, F: float, gamma: float, mu: float) -> None:
+        if epoch % 10 == 0 or epoch == opts["epochs"]:
+            bar.n = epoch
+            bar.set_postfix(F=f"{F:.4g}", gamma=f"{gamma:.1f}", mu=f"{mu:.1e}", refresh=True)
+
+    model = BayesianRegularizedMLP(
+        hidden_units=int(opts["hidden_units"]),
+        n_restarts=int(opts["n_restarts"]),
+        epochs=int(opts["epochs"]),
+        mu=model_cfg["mu"],
+        mu_max=model_cfg["mu_max"],
+        min_grad=model_cfg["min_grad"],
+        random_state=seed,
+        callback=on_epoch if progress else None,
+        n_threads=n_threads,
+    )
+    model.fit(X, y)
+    bar.close()
+    model.callback = None  # a closure does not pickle back to the parent
+    return model
+
+
+def plan(cfg: Config, df: pd.DataFrame, folds: list[Fold], source: str) -> list[dict[str, Any]]:
+    """Every (fold, target) fit with its rows, checked before any work starts."""
+    tasks = []
+    for target in cfg.model.targets:
+        opts = cfg.model.for_target(target)
+        check_columns(df, [*opts["features"], target], source)
+        for fold in folds:
+            idx, counts = training_rows(
+                df, fold.train, opts["features"], target, opts["train_stride"]
+            )
+            p = n_parameters(len(opts["features"]), int(opts["hidden_units"]))
+            check_inputs(df, idx, opts["features"], target, p, fold.name)
+            tasks.append(
+                {"fold": fold, "target": target, "opts": opts, "idx": idx, "counts": counts}
+            )
+    return tasks
+
+
+def prior_values(prior: KinematicPrior | None, df: pd.DataFrame) -> np.ndarray:
+    """The prior of every row of ``df`` (0 without one): what the network's output is added to."""
+    if prior is None:
+        return np.zeros(len(df))
+    return prior(*(df[c].to_numpy(np.float64) for c in prior.inputs))
+
+
+def _rmse(a: np.ndarray, b: np.ndarray) -> float:
+    ok = np.isfinite(a) & np.isfinite(b)
+    return float(np.sqrt(np.mean((a[ok] - b[ok]) ** 2))) if ok.any() else float("nan")
+
+
+def _predict(model: BayesianRegularizedMLP, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mean, std = np.full(len(X), np.nan), np.full(len(X), np.nan)
+    ok = np.isfinite(X).all(axis=1)
+    if ok.any():
+        mean[ok], std[ok] = model.predict(X[ok], return_std=True)
+    return mean, std
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Train every target on every fold as configured; return a summary of the run."""
+    typed = validate_config(cfg)
+    wall0 = time.perf_counter()
+    out = Path(typed.paths.outputs) / typed.run
+    if out.exists() and not typed.overwrite:
+        raise FileExistsError(f"{out}: run exists; pass overwrite=true or another run=<name>")
+    df, files = load_training_data(typed)
+    source = ", ".join(files) or typed.paths.processed
+    folds = make_folds(df, typed.split)
+    tasks = plan(typed, df, folds, source)
+    model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
+    assert isinstance(model_cfg, dict)
+    t = typed.train
+    for task in tasks:
+        task["prior"] = make_prior(task["opts"]["prior"], task["target"], typed.rig.finger)
+    jobs = (
+        delayed(fit_one)(
+            df[task["opts"]["features"]].to_numpy(np.float64)[task["idx"]],
+            (df[task["target"]].to_numpy(np.float64) - prior_values(task["prior"], df))[
+                task["idx"]
+            ],
+            task["opts"],
+            model_cfg,
+            task_seed(typed.split.seed, task["fold"].name, task["target"]),
+            f"{task['fold'].name}/{task['target']}",
+            t.n_threads,
+            t.progress,
+        )
+        for task in tasks
+    )
+    with progress_bar(
+        total=len(tasks), desc=f"train {typed.run}", unit="fits", disable=not t.progress
+    ) as bar:
+        models = []
+        # Workers die with this process even if it is SIGKILLed (pipeline.workers).
+        pool = Parallel(
+            n_jobs=min(t.n_jobs, len(tasks)), return_as="generator", **dies_with_this_process()
+        )
+        for model in pool(jobs):
+            models.append(model)
+            bar.update()
+    fit_s = time.perf_counter() - wall0
+
+    tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    for stale in remove_stale_temporaries(out.parent, f"{out.name}.tmp-*"):
+        log.warning("removed %s, left by a train run that was killed", stale)
+    try:
+        summary = _write_run(tmp, typed, cfg, df, files, folds, tasks, models)
+        if out.exists():
+            old = out.with_name(f"{out.name}.old-{os.getpid()}")
+            os.replace(out, old)
+            shutil.rmtree(old)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    summary.update(run_dir=str(out), fit_s=round(fit_s, 2))
+    summary["wall_s"] = round(time.perf_counter() - wall0, 2)
+    return summary
+
+
+def _write_run(
+    tmp: Path,
+    typed: Config,
+    cfg: DictConfig,
+    df: pd.DataFrame,
+    files: dict[str, str],
+    folds: list[Fold],
+    tasks: list[dict[str, Any]],
+    models: list[BayesianRegularizedMLP],
+) -> dict[str, Any]:
+    summary: dict[str, Any] = {"run": typed.run, "fits": len(tasks), "excluded_label": {}}
+    by_fold: dict[str, list[tuple[dict[str, Any], BayesianRegularizedMLP]]] = {}
+    for task, model in zip(tasks, models, strict=True):
+        by_fold.setdefault(task["fold"].name, []).append((task, model))
+    fold_info = []
+    for fold in folds:
+        fdir = fold_dir(tmp, fold.name)
+        test = df.iloc[fold.test].reset_index(drop=True)
+        used = df.iloc[fold.train][["session", "frame"]].reset_index(drop=True)
+        for task, model in by_fold[fold.name]:
+            target, opts = task["target"], task["opts"]
+            X_test = test[opts["features"]].to_numpy(np.float64)
+            mean, test[f"std_{target}"] = _predict(model, X_test)
+            test[f"pred_{target}"] = mean + prior_values(task["prior"], test)
+            if task["prior"] is not None:
+                # What the network's correction was added to: session_shift may shrink it.
+                test[f"prior_{target}"] = prior_values(task["prior"], test)
+            used[f"used_{target}"] = np.isin(fold.train, task["idx"])
+            train_pred = model.predict(df[opts["features"]].to_numpy(np.float64)[task["idx"]])
+            train_pred = train_pred + prior_values(task["prior"], df)[task["idx"]]
+            record = {
+                "fold": fold.name,
+                "n_train": task["counts"]["used"],
+                "n_excluded_label": task["counts"]["excluded_label"],
+                "train_stride": opts["train_stride"],
+                "prior": opts["prior"] if task["prior"] is not None else "none",
+                "train_rmse": _rmse(train_pred, df[target].to_numpy(np.float64)[task["idx"]]),
+            }
+            if len(test):
+                record["test_rmse_labels"] = _rmse(test[f"pred_{target}"], test[target])
+            save_model(fdir, target, model, opts["features"], record)
+            summary["excluded_label"][f"{fold.name}/{target}"] = record["n_excluded_label"]
+        fdir.mkdir(parents=True, exist_ok=True)
+        test.to_parquet(fdir / "predictions.parquet", index=False)
+        used.to_parquet(fdir / "train_rows.parquet", index=False)
+        fold_info.append(
+            {
+                "name": fold.name,
+                "train_sessions": fold.sessions(df, "train"),
+                "test_sessions": fold.sessions(df, "test"),
+                "n_train": int(fold.train.size),
+                "n_test": int(fold.test.size),
+            }
+        )
+    add_session_shift(tmp, folds, list(typed.model.targets))
+    features = sorted(
+        {f for t in typed.model.targets for f in typed.model.for_target(t)["features"]}
+    )
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(resolved, dict)
+    resolved.pop("hydra", None)
+    write_json(
+        tmp / "run.json",
+        {
+            "schema_version": RUN_SCHEMA_VERSION,
+            "run": typed.run,
+            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+            "software_version": getattr(pipeline, "__version__", _version()),
+            "config": resolved,
+            "features": typed.model.features,
+            "feature_units": {f: FEATURE_UNITS.get(f, "") for f in features},
+            "target_features": {
+                t: typed.model.for_target(t)["features"] for t in typed.model.targets
+            },
+            "targets": list(typed.model.targets),
+            "split": typed.split.kind,
+            "sessions": sorted(df["session"].unique().tolist()),
+            "training_files": files,
+            "folds": fold_info,
+        },
+    )
+    summary["folds"] = [f["name"] for f in fold_info]
+    return summary
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("fibercal")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """A short closing block for the terminal."""
+    excluded = sorted(set(summary["excluded_label"].values()))
+    return (
+        f"run {summary['run']} -> {summary['run_dir']}: {summary['fits']} networks over folds "
+        f"{', '.join(summary['folds'])} in {summary['wall_s']:.1f} s\n"
+        f"  rows without a camera label left out of angle training: {excluded} per fold"
+    )
+
+
+def _is_sweep(value: str) -> bool:
+    """Hydra sweep syntax: ``a,b`` (outside brackets) or ``range(...)``/``choice(...)``/..."""
+    if value.startswith(("range(", "choice(", "glob(", "interval(")):
+        return True
+    return "," in value and not value.startswith(("[", "{", "'", '"'))
+
+
+def multirun_name(cfg: DictConfig, argv: list[str] | None = None) -> None:
+    """In a sweep, give every job its own run directory: ``<run>-<its swept values>``."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    if not HydraConfig.initialized():
+        return
+    hc = HydraConfig.get()
+    if hc.mode != RunMode.MULTIRUN or any(o.startswith("run=") for o in hc.overrides.task):
+        return
+    args = sys.argv[1:] if argv is None else argv
+    swept = {a.split("=", 1)[0] for a in args if "=" in a and _is_sweep(a.split("=", 1)[1])}
+    mine = [o for o in hc.overrides.task if o.split("=", 1)[0] in swept]
+    suffix = ",".join(mine).replace("/", "_") or str(hc.job.num)
+    cfg.run = f"{cfg.run}-{suffix}"

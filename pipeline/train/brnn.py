@@ -1,0 +1,1012 @@
+"""Bayesian-regularised one-hidden-layer MLP that reproduces MATLAB's ``trainbr``.
+
+The estimator :class:`BayesianRegularizedMLP` trains a ``tansig``/``purelin`` network
+(tanh hidden layer, linear output) with Levenberg-Marquardt on the regularised objective
+
+    F = beta * E_D + alpha * E_W,
+
+where ``E_D`` is the plain sum of squared errors on targets scaled to [-1, 1] and ``E_W`` is
+the sum of squares of all weights and biases. After every accepted LM step the
+hyperparameters are re-estimated with the MacKay / Foresee-Hagan evidence updates::
+
+    gamma = N_p - alpha * tr((beta J'J + alpha I)^-1)
+    alpha = gamma / (2 E_W)
+    beta  = (N - gamma) / (2 E_D)
+
+Semantics follow ``trainbr.m`` (Neural Network Toolbox, both the 2002 release and the
+later worker-based rewrite), in particular:
+
+* Initialisation: ``gamma = N_p``, ``beta = (N - gamma) / (2 E_D)`` (reset to 1 if
+  ``E_D == 0`` or ``beta <= 0``) and ``alpha = gamma / (2 E_W)``. Some descriptions of
+  trainbr say it starts at ``alpha = 0, beta = 1`` and then performs a first update; the
+  MATLAB source does not do that, it uses the formulae above from the initial weights, and
+  so do we.
+* The hyperparameter update uses the Jacobian at the *new* (accepted) weights together
+  with the *old* alpha and beta, as in the worker-based ``trainbr``. It is skipped when the
+  LM inner loop gave up (``mu > mu_max``).
+* ``mu`` never drops below 1e-20 and a step is only accepted when it is finite, the linear
+  solve succeeded, and F strictly decreases.
+* Stopping rules are checked at the top of every epoch, in MATLAB's order: maximum epochs,
+  minimum gradient, maximum mu. The gradient is that of the unregularised performance
+  ``E_D`` (MATLAB's "performance gradient"), ``||2 J'e||``.
+
+Differences from MATLAB, by design:
+
+* Several random restarts (and, for multi-output targets, the independent per-column
+  networks) are trained together as one batched problem: every tensor carries a leading
+  batch axis and every batch element keeps its own ``mu``, ``alpha``, ``beta``, acceptance
+  decision and stopping state. The restart with the highest log evidence wins.
+* Only the training set is used (no validation stop), as is customary for trainbr.
+
+Log evidence. With noise variance ``1 / (2 beta)`` and prior variance ``1 / (2 alpha)`` (the
+scalings implied by ``F`` with plain sums of squares), the Laplace/Gauss-Newton
+approximation of ``log p(D | alpha, beta)`` is::
+
+    -beta E_D - alpha E_W - 0.5 log det(A) + (N_p / 2) log alpha + (N / 2) log beta
+    - (N / 2) log(pi) + log(h! 2^h),         A = beta J'J + alpha I.
+
+This equals MacKay's formula written for ``E_D/2``-style objectives (``alpha_M = 2 alpha``,
+``beta_M = 2 beta``); it is exact for ``hidden_units=0`` (Bayesian linear regression). The
+last term counts the ``h! 2^h`` equivalent weight-space modes of a tanh hidden layer
+(MacKay 1992); it is a constant for a given architecture, so it does not change which restart
+wins, but it makes evidence values comparable across ``hidden_units``. All quantities are in
+the scaled target space.
+
+Predictive variance. The Gauss-Newton Hessian of ``F`` is ``2 A``, so the parameter posterior
+covariance is ``(2 A)^-1`` and::
+
+    var(x) = 1 / (2 beta) + g(x)' (2 A)^-1 g(x),    g = d output / d params,
+
+computed in scaled space; the standard deviation is then multiplied by ``(y_max - y_min)/2``.
+
+References
+----------
+MacKay, D. J. C. (1992). Bayesian interpolation; A practical Bayesian framework for
+backpropagation networks. Neural Computation 4(3).
+Foresee, F. D. and Hagan, M. T. (1997). Gauss-Newton approximation to Bayesian learning.
+Proc. IJCNN.
+Nguyen, D. and Widrow, B. (1990). Improving the learning speed of 2-layer neural networks by
+choosing initial values of the adaptive weights. Proc. IJCNN.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import torch
+from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.utils import check_random_state
+from sklearn.utils.validation import check_consistent_length, check_is_fitted, validate_data
+from threadpoolctl import threadpool_limits
+
+from rig.mlp import mlp_predict_numpy
+
+__all__ = [
+    "BayesianRegularizedMLP",
+    "mlp_predict_numpy",
+    "n_parameters",
+    "nguyen_widrow_init",
+    "train_br_batch",
+]
+
+_LOG = logging.getLogger(__name__)
+
+#: MATLAB trainbr's defaults (DESIGN §6), shared by :func:`train_br_batch` and the estimator.
+EPOCHS = 1000
+MU = 0.005
+MU_DEC = 0.1
+MU_INC = 10.0
+MU_MAX = 1e10
+MIN_GRAD = 1e-7
+
+# trainbr.m clamps mu from below so that mu_dec can never drive it to exactly zero.
+_MU_FLOOR = 1e-20
+_DTYPE = torch.float64
+
+STOP_EPOCHS = "max_epochs"
+STOP_MIN_GRAD = "min_grad"
+STOP_MU_MAX = "max_mu"
+
+ProgressCallback = Callable[[int, Any, Any, Any], None]
+
+
+# --------------------------------------------------------------------------------------
+# Parameter layout and initialisation
+# --------------------------------------------------------------------------------------
+
+
+def n_parameters(n_features: int, hidden_units: int) -> int:
+    """Return the number of weights and biases of the network.
+
+    Parameters
+    ----------
+    n_features : int
+        Number of inputs ``d``.
+    hidden_units : int
+        Number of tanh hidden units ``h``; 0 means the linear model ``w'x + b``.
+
+    Returns
+    -------
+    int
+        ``h (d + 1) + h + 1`` for ``h > 0``, else ``d + 1``.
+    """
+    if hidden_units == 0:
+        return n_features + 1
+    return hidden_units * (n_features + 1) + hidden_units + 1
+
+
+def nguyen_widrow_init(
+    n_features: int, hidden_units: int, random_state: int | np.random.RandomState | None = None
+) -> np.ndarray:
+    """Draw one flat initial parameter vector like MATLAB ``initnw``.
+
+    The hidden (``tansig``) layer uses Nguyen-Widrow: weight rows are random directions of
+    magnitude ``0.7 h^(1/d)`` and biases are spread evenly over ``[-mag, mag]``, both scaled by
+    2 to map the tanh active region ``[-2, 2]``; inputs are already mapped to ``[-1, 1]`` by
+    mapminmax. The ``purelin`` output layer has an infinite active region, for which initnw
+    falls back to ``rands`` (uniform on ``[-1, 1]``), and so do we.
+
+    Parameters
+    ----------
+    n_features : int
+        Number of inputs ``d``.
+    hidden_units : int
+        Number of hidden units ``h`` (0 gives a linear model, initialised with ``rands``).
+    random_state : int, RandomState or None
+        Source of randomness.
+
+    Returns
+    -------
+    numpy.ndarray of shape (n_parameters,)
+        Layout ``[W1 (h*d, row-major), b1 (h), W2 (h), b2 (1)]``, or ``[w (d), b]`` if
+        ``h == 0``.
+    """
+    rng = check_random_state(random_state)
+    d, h = n_features, hidden_units
+    if h == 0:
+        return rng.uniform(-1.0, 1.0, size=d + 1)
+    magnitude = 0.7 * h ** (1.0 / d)
+    # randnr: uniform random rows normalised to unit length.
+    direction = rng.uniform(-1.0, 1.0, size=(h, d))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    w1 = magnitude * direction
+    b1 = np.zeros(h) if h == 1 else magnitude * np.linspace(-1.0, 1.0, h) * np.sign(w1[:, 0])
+    # tansig('active') is [-2, 2]: net inputs designed for [-1, 1] are stretched by 2.
+    w1 *= 2.0
+    b1 *= 2.0
+    w2 = rng.uniform(-1.0, 1.0, size=h)
+    b2 = rng.uniform(-1.0, 1.0, size=1)
+    return np.concatenate([w1.ravel(), b1, w2, b2])
+
+
+def _unpack(theta: torch.Tensor, d: int, h: int) -> tuple[torch.Tensor, ...]:
+    """Split a batch of flat parameter vectors (B, P) into W1, b1, W2, b2."""
+    batch = theta.shape[0]
+    if h == 0:
+        return theta[:, :0], theta[:, :0], theta[:, :d], theta[:, d]
+    w1 = theta[:, : h * d].reshape(batch, h, d)
+    b1 = theta[:, h * d : h * d + h]
+    w2 = theta[:, h * d + h : h * d + 2 * h]
+    return w1, b1, w2, theta[:, -1]
+
+
+def _tanh_(pre: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+    """``tanh(pre)`` as ``2 sigmoid(2 pre) - 1``, overwriting ``pre`` (or into ``out``).
+
+    torch's float64 ``sigmoid`` is vectorised and its ``tanh`` is not: this is about 3x
+    faster, and within 4e-16 of ``tanh`` everywhere (an absolute error; the network only
+    ever sums these values).
+    """
+    if pre.requires_grad:  # autograd (tests): no in-place arithmetic
+        return torch.tanh(pre) if out is None else out.copy_(torch.tanh(pre))
+    out = pre if out is None else out
+    torch.sigmoid(pre.mul_(2.0), out=out)
+    return out.mul_(2.0).sub_(1.0)
+
+
+def _forward(theta: torch.Tensor, x: torch.Tensor, h: int) -> torch.Tensor:
+    """Network outputs (B, N) for a batch of parameter vectors (B, P) and inputs (N, d)."""
+    d = x.shape[1]
+    w1, b1, w2, b2 = _unpack(theta, d, h)
+    if h == 0:
+        return torch.einsum("nd,bd->bn", x, w2) + b2[:, None]
+    batch, n = theta.shape[0], x.shape[0]
+    act = _tanh_(torch.baddbmm(b1[:, None, :], x.expand(batch, n, d), w1.transpose(1, 2)))
+    return torch.bmm(act, w2[:, :, None])[:, :, 0] + b2[:, None]
+
+
+def _forward_jacobian(
+    theta: torch.Tensor, x: torch.Tensor, h: int, out: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Outputs (B, N) and analytic Jacobian d output / d theta (B, N, P).
+
+    With residuals ``e = output - target`` this is also the Jacobian of the residuals.
+    ``out`` is an optional preallocated (B, N, P) buffer that is overwritten: for large N a
+    fresh allocation every epoch costs more (page faults) than filling the Jacobian itself.
+    """
+    n, d = x.shape
+    batch, p = theta.shape
+    jac = torch.empty(batch, n, p, dtype=theta.dtype) if out is None else out
+    jac[:, :, -1] = 1.0
+    if h == 0:
+        jac[:, :, :d] = x
+        return _forward(theta, x, h), jac
+    w1, b1, w2, b2 = _unpack(theta, d, h)
+    # Column blocks of J, written in place: [d/dW1 (h*d) | d/db1 (h) | d/dW2 (h) | d/db2].
+    act = jac[:, :, h * d + h : h * d + 2 * h]
+    _tanh_(torch.baddbmm(b1[:, None, :], x.expand(batch, n, d), w1.transpose(1, 2)), out=act)
+    # d out / d b1_j = W2_j (1 - a_j^2); d out / d W1_jk = that times x_k.
+    delta = jac[:, :, h * d : h * d + h]
+    torch.mul(act, act, out=delta)
+    delta.neg_().add_(1.0).mul_(w2[:, None, :])
+    torch.mul(delta[..., None], x[None, :, None, :], out=jac[:, :, : h * d].view(batch, n, h, d))
+    out_val = torch.bmm(act, w2[:, :, None])[:, :, 0] + b2[:, None]
+    return out_val, jac
+
+
+class _TrainingGram:
+    """J'J and J'e at a batch of parameter vectors, for the training loop (tanh networks).
+
+    The Jacobian lives in one preallocated buffer with the W1 block input-major (column
+    ``k h + i`` is ``delta_i x_k``), so each of its ``d`` column groups is written by one product
+    with contiguous runs of ``h``, instead of the flat layout's runs of ``d`` (3-7); the small
+    P x P results are then permuted to the flat layout ``[W1 | b1 | W2 | b2]``. The constant
+    ``b2`` column is written once. Equal to :func:`_normal_equations` on
+    :func:`_forward_jacobian` to rounding.
+    """
+
+    def __init__(self, x: torch.Tensor, h: int, batch: int) -> None:
+        n, d = x.shape
+        p = n_parameters(d, h)
+        self.x, self.h, self.d = x, h, d
+        self.buf = torch.empty(batch, n, p, dtype=x.dtype)
+        self.buf[:, :, -1] = 1.0
+        self.pre = torch.empty(batch, n, h, dtype=x.dtype)
+        # Flat parameter f = i d + k of W1 sits at column k h + i of the buffer.
+        pos = torch.arange(p)
+        i, k = torch.arange(h * d) // d, torch.arange(h * d) % d
+        pos[: h * d] = k * h + i
+        self.pos = pos
+
+    def __call__(
+        self, theta: torch.Tensor, targets: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        h, d, x = self.h, self.d, self.x
+        batch, n = theta.shape[0], x.shape[0]
+        jac = self.buf[:batch]  # a leading slice of a contiguous buffer is contiguous
+        w1, b1, w2, b2 = _unpack(theta, d, h)
+        act = jac[:, :, h * d + h : h * d + 2 * h]
+        pre = self.pre[:batch]
+        torch.baddbmm(b1[:, None, :], x.expand(batch, n, d), w1.transpose(1, 2), out=pre)
+        _tanh_(pre, out=act)
+        delta = jac[:, :, h * d : h * d + h]
+        torch.mul(act, act, out=delta)
+        delta.neg_().add_(1.0).mul_(w2[:, None, :])
+        for k in range(d):
+            torch.mul(delta, x[:, k : k + 1], out=jac[:, :, k * h : (k + 1) * h])
+        resid = torch.bmm(act, w2[:, :, None])[:, :, 0] + (b2[:, None] - targets)
+        jtj, jte = _normal_equations(jac, resid)
+        pos = self.pos
+        return jtj[:, pos][:, :, pos], jte[:, pos]
+
+
+class _TrialForward:
+    """:func:`_forward` for the LM trial steps, into buffers allocated once per run.
+
+    ``tanh u = 2 sigmoid(2u) - 1`` is folded into the weights: one ``sigmoid`` and no pass to
+    form the activations (equal to :func:`_forward` to rounding). A fresh (B, N, h) tensor per
+    trial costs page faults comparable to the arithmetic at N = 20k.
+    """
+
+    def __init__(self, x: torch.Tensor, h: int, batch: int) -> None:
+        self.x, self.h = x, h
+        self.pre = torch.empty(batch, x.shape[0], h, dtype=x.dtype)
+        self.out = torch.empty(batch, x.shape[0], 1, dtype=x.dtype)
+
+    def __call__(self, theta: torch.Tensor) -> torch.Tensor:
+        x, h = self.x, self.h
+        d = x.shape[1]
+        w1, b1, w2, b2 = _unpack(theta, d, h)
+        batch, n = theta.shape[0], x.shape[0]
+        pre, out = self.pre[:batch], self.out[:batch]
+        torch.baddbmm(
+            2.0 * b1[:, None, :], x.expand(batch, n, d), 2.0 * w1.transpose(1, 2), out=pre
+        )
+        torch.sigmoid(pre, out=pre)
+        torch.bmm(pre, 2.0 * w2[:, :, None], out=out)
+        return out[:, :, 0] + (b2 - w2.sum(dim=1))[:, None]
+
+
+# --------------------------------------------------------------------------------------
+# Batched Levenberg-Marquardt with Bayesian regularisation
+# --------------------------------------------------------------------------------------
+
+
+def _normal_equations(jac: torch.Tensor, resid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Batched J'J (B, P, P) and J'e (B, P).
+
+    J'J is the product that dominates an epoch. Written ``J.T @ J`` on numpy views of the
+    same buffer, BLAS computes it as a symmetric rank-k update (``syrk``: half the
+    multiply-adds of the general product ``torch.bmm`` does, and several times faster here);
+    one call per batch element, float64.
+    """
+    batch, _, p = jac.shape
+    jtj = torch.empty(batch, p, p, dtype=jac.dtype)
+    jte = torch.empty(batch, p, dtype=jac.dtype)
+    jtj_np, jte_np = jtj.numpy(), jte.numpy()
+    resid_np = resid.contiguous().numpy()
+    for b in range(batch):
+        j = jac[b].contiguous().numpy()
+        np.matmul(j.T, j, out=jtj_np[b])
+        np.matmul(resid_np[b], j, out=jte_np[b])
+    return jtj, jte
+
+
+def _log_evidence(
+    ed: torch.Tensor,
+    ew: torch.Tensor,
+    alpha: torch.Tensor,
+    beta: torch.Tensor,
+    logdet_a: torch.Tensor,
+    n: int,
+    p: int,
+    h: int,
+) -> torch.Tensor:
+    """MacKay log evidence for F = beta E_D + alpha E_W (see module docstring)."""
+    symmetry = math.lgamma(h + 1) + h * math.log(2.0)
+    return (
+        -beta * ed
+        - alpha * ew
+        - 0.5 * logdet_a
+        + 0.5 * p * torch.log(alpha)
+        + 0.5 * n * torch.log(beta)
+        - 0.5 * n * math.log(math.pi)
+        + symmetry
+    )
+
+
+def _posterior(
+    jtj: torch.Tensor, alpha: torch.Tensor, beta: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Return ``A^-1`` and ``log det A`` for ``A = beta J'J + alpha I`` (batched)."""
+    eye = torch.eye(jtj.shape[-1], dtype=jtj.dtype)
+    a_mat = beta[:, None, None] * jtj + alpha[:, None, None] * eye
+    chol, info = torch.linalg.cholesky_ex(a_mat)
+    if bool((info != 0).any()):
+        # alpha > 0 makes A positive definite in exact arithmetic; fall back to a general
+        # inverse and slogdet if rounding broke the Cholesky factorisation.
+        a_inv = torch.linalg.pinv(a_mat, hermitian=True)
+        logdet = torch.linalg.slogdet(a_mat)[1]
+        return a_inv, logdet
+    logdet = 2.0 * torch.log(torch.diagonal(chol, dim1=1, dim2=2)).sum(dim=1)
+    return torch.cholesky_inverse(chol), logdet
+
+
+def train_br_batch(
+    x: np.ndarray | torch.Tensor,
+    targets: np.ndarray | torch.Tensor,
+    theta0: np.ndarray | torch.Tensor,
+    hidden_units: int,
+    *,
+    epochs: int = EPOCHS,
+    mu: float = MU,
+    mu_dec: float = MU_DEC,
+    mu_inc: float = MU_INC,
+    mu_max: float = MU_MAX,
+    min_grad: float = MIN_GRAD,
+    on_epoch: Callable[[int, dict[str, np.ndarray]], None] | None = None,
+) -> dict[str, Any]:
+    """Train a batch of independent networks with trainbr's LM + evidence updates.
+
+    Every batch element ``b`` is its own problem: parameters ``theta0[b]``, targets
+    ``targets[b]`` (already scaled), and its own mu, alpha, beta, acceptance and stop state.
+    All elements share the (scaled) inputs ``x``. Running a batch of size ``B`` gives the
+    same results as ``B`` runs of size 1, up to floating-point reduction order.
+
+    Parameters
+    ----------
+    x : array of shape (N, d)
+        Scaled inputs.
+    targets : array of shape (B, N)
+        Scaled targets, one row per batch element.
+    theta0 : array of shape (B, P)
+        Initial flat parameter vectors (see :func:`nguyen_widrow_init`).
+    hidden_units : int
+        Number of hidden units ``h`` (0 for the linear model).
+    epochs, mu, mu_dec, mu_inc, mu_max, min_grad
+        trainbr training parameters.
+    on_epoch : callable, optional
+        Called as ``on_epoch(epoch, state)`` at every epoch with numpy arrays of shape
+        ``(B,)`` under keys ``F``, ``gamma``, ``mu``, ``log_evidence``. Used for progress
+        reporting; computing ``log_evidence`` costs one extra batched Cholesky per epoch.
+
+    Returns
+    -------
+    dict
+        numpy arrays: ``theta`` (B, P), ``alpha``, ``beta``, ``gamma``, ``F``, ``E_D``,
+        ``E_W``, ``mu``, ``log_evidence``, ``n_iter`` (B,), ``covariance`` (B, P, P) (the
+        parameter posterior covariance ``(2A)^-1``) and list ``stop_reason``.
+    """
+    # J'J goes through numpy's BLAS (_normal_equations): hold it to torch's thread count. Left
+    # at its default it spins a thread per core in every worker process of a parallel train,
+    # which on a busy 2-core machine cost 9x the CPU time of one thread.
+    with threadpool_limits(limits=torch.get_num_threads(), user_api="blas"):
+        return _train_br_batch(
+            x, targets, theta0, hidden_units, epochs=epochs, mu=mu, mu_dec=mu_dec,
+            mu_inc=mu_inc, mu_max=mu_max, min_grad=min_grad, on_epoch=on_epoch,
+        )  # fmt: skip
+
+
+def _train_br_batch(
+    x: np.ndarray | torch.Tensor,
+    targets: np.ndarray | torch.Tensor,
+    theta0: np.ndarray | torch.Tensor,
+    hidden_units: int,
+    *,
+    epochs: int,
+    mu: float,
+    mu_dec: float,
+    mu_inc: float,
+    mu_max: float,
+    min_grad: float,
+    on_epoch: Callable[[int, dict[str, np.ndarray]], None] | None,
+) -> dict[str, Any]:
+    """:func:`train_br_batch` inside its BLAS thread limit."""
+    xt = torch.as_tensor(x, dtype=_DTYPE)
+    tt = torch.as_tensor(targets, dtype=_DTYPE)
+    theta = torch.as_tensor(theta0, dtype=_DTYPE).clone()
+    batch, p = theta.shape
+    n = xt.shape[0]
+    h = hidden_units
+    eye = torch.eye(p, dtype=_DTYPE)
+
+    trial = _TrialForward(xt, h, batch) if h > 0 else lambda t: _forward(t, xt, h)
+    if h > 0:
+        gram = _TrainingGram(xt, h, batch)  # one Jacobian buffer for the whole run
+        jtj, jte = gram(theta, tt)
+    else:
+        out, jac = _forward_jacobian(theta, xt, h)
+        jtj, jte = _normal_equations(jac, out - tt)
+    resid = _forward(theta, xt, h) - tt
+    ed = (resid * resid).sum(dim=1)
+    ew = (theta * theta).sum(dim=1)
+
+    # trainbr initialisation (not alpha=0, beta=1; see module docstring).
+    gamma = torch.full((batch,), float(p), dtype=_DTYPE)
+    beta = torch.where(ed == 0, torch.ones_like(ed), (n - gamma) / (2.0 * ed))
+    beta = torch.where(beta <= 0, torch.ones_like(beta), beta)
+    alpha = torch.where(ew == 0, torch.ones_like(ew), gamma / (2.0 * ew))
+    f_val = beta * ed + alpha * ew
+    mu_t = torch.full((batch,), float(mu), dtype=_DTYPE)
+
+    active = torch.ones(batch, dtype=torch.bool)
+    stop_reason: list[str] = [""] * batch
+    n_iter = np.zeros(batch, dtype=np.int64)
+
+    for epoch in range(epochs + 1):
+        # --- stopping criteria, in trainbr's order ---------------------------------------
+        grad_norm = 2.0 * torch.linalg.vector_norm(jte, dim=1)
+        for b in torch.nonzero(active).flatten().tolist():
+            if epoch == epochs:
+                stop_reason[b] = STOP_EPOCHS
+            elif grad_norm[b] <= min_grad:
+                stop_reason[b] = STOP_MIN_GRAD
+            elif mu_t[b] > mu_max:
+                stop_reason[b] = STOP_MU_MAX
+            if stop_reason[b]:
+                active[b] = False
+                n_iter[b] = epoch
+
+        if on_epoch is not None:
+            logdet = _posterior(jtj, alpha, beta)[1]
+            state = {
+                "F": f_val.numpy().copy(),
+                "gamma": gamma.numpy().copy(),
+                "mu": mu_t.numpy().copy(),
+                "log_evidence": _log_evidence(ed, ew, alpha, beta, logdet, n, p, h).numpy(),
+            }
+            on_epoch(epoch, state)
+
+        if not bool(active.any()):
+            break
+
+        # --- Levenberg-Marquardt: raise mu until F decreases (per element) --------------
+        # Each retry only evaluates the elements still pending, so a restart that needs many
+        # mu increases does not make the whole batch pay for full forward passes.
+        rhs = beta[:, None] * jte + alpha[:, None] * theta
+        pending = active.clone()
+        accepted = torch.zeros(batch, dtype=torch.bool)
+        while bool(pending.any()):
+            idx = torch.nonzero(pending).flatten()
+            a_mat = beta[idx, None, None] * jtj[idx] + (mu_t[idx] + alpha[idx])[:, None, None] * eye
+            dx, info = torch.linalg.solve_ex(a_mat, -rhs[idx])
+            theta2 = theta[idx] + dx
+            resid2 = trial(theta2) - tt[idx]
+            ed2 = (resid2 * resid2).sum(dim=1)
+            ew2 = (theta2 * theta2).sum(dim=1)
+            f2 = beta[idx] * ed2 + alpha[idx] * ew2
+            ok = (
+                (f2 < f_val[idx]) & torch.isfinite(dx).all(dim=1) & torch.isfinite(f2) & (info == 0)
+            )
+            acc, rej = idx[ok], idx[~ok]
+            theta[acc] = theta2[ok]
+            ed[acc], ew[acc], f_val[acc] = ed2[ok], ew2[ok], f2[ok]
+            mu_t[acc] = torch.clamp(mu_t[acc] * mu_dec, min=_MU_FLOOR)
+            mu_t[rej] = mu_t[rej] * mu_inc
+            accepted[acc] = True
+            pending[:] = False
+            pending[rej] = mu_t[rej] <= mu_max
+
+        if not bool(accepted.any()):
+            continue
+
+        # --- new Jacobian, then evidence update, for the elements whose step was accepted -
+        acc = torch.nonzero(accepted).flatten()
+        if h > 0:
+            jtj[acc], jte[acc] = gram(theta[acc], tt[acc])
+        else:
+            out, jac_acc = _forward_jacobian(theta[acc], xt, h, out=jac[: len(acc)])
+            jtj[acc], jte[acc] = _normal_equations(jac_acc, out - tt[acc])
+        a_inv = _posterior(jtj[acc], alpha[acc], beta[acc])[0]
+        gamma_new = p - alpha[acc] * torch.diagonal(a_inv, dim1=1, dim2=2).sum(dim=1)
+        ew_acc, ed_acc = ew[acc], ed[acc]
+        alpha[acc] = torch.where(ew_acc == 0, torch.ones_like(ew_acc), gamma_new / (2.0 * ew_acc))
+        beta[acc] = torch.where(
+            ed_acc == 0, torch.ones_like(ed_acc), (n - gamma_new) / (2.0 * ed_acc)
+        )
+        gamma[acc] = gamma_new
+        f_val[acc] = beta[acc] * ed_acc + alpha[acc] * ew_acc
+
+    a_inv, logdet = _posterior(jtj, alpha, beta)
+    log_ev = _log_evidence(ed, ew, alpha, beta, logdet, n, p, h)
+    return {
+        "theta": theta.numpy(),
+        "alpha": alpha.numpy(),
+        "beta": beta.numpy(),
+        "gamma": gamma.numpy(),
+        "F": f_val.numpy(),
+        "E_D": ed.numpy(),
+        "E_W": ew.numpy(),
+        "mu": mu_t.numpy(),
+        "log_evidence": log_ev.numpy(),
+        "n_iter": n_iter,
+        "stop_reason": stop_reason,
+        "covariance": 0.5 * a_inv.numpy(),
+    }
+
+
+@contextlib.contextmanager
+def _torch_threads(n_threads: int | None) -> Iterator[None]:
+    """Temporarily set torch's intra-op thread count (None: leave it alone).
+
+    torch's setting is process-global, so it is restored on exit rather than set at import.
+    """
+    if n_threads is None:
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n_threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+# --------------------------------------------------------------------------------------
+# The estimator
+# --------------------------------------------------------------------------------------
+
+
+def _first_nonfinite(arr: np.ndarray, name: str) -> None:
+    """Raise ValueError naming the first (row, column) of ``arr`` that is NaN or inf."""
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        row, col = (int(i) for i in np.argwhere(bad.reshape(arr.shape[0], -1))[0])
+        value = arr.reshape(arr.shape[0], -1)[row, col]
+        raise ValueError(
+            f"{name} contains NaN or inf: first non-finite value {value!r} at row {row}, "
+            f"column {col}"
+        )
+
+
+class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
+    """One-hidden-layer tanh MLP trained like MATLAB ``trainbr`` (Bayesian regularisation).
+
+    Inputs and targets are scaled to [-1, 1] (mapminmax), weights start from Nguyen-Widrow,
+    and Levenberg-Marquardt minimises ``F = beta E_D + alpha E_W`` while alpha and beta are
+    re-estimated from the evidence after every accepted step. ``n_restarts`` random
+    initialisations are trained as one batched problem and the one with the highest log
+    evidence is kept. Multi-output targets get one independent network per column (all
+    trained in the same batch). See the module docstring for formulae and MATLAB details.
+
+    Parameters
+    ----------
+    hidden_units : int, default=15
+        Number of tanh hidden units. 0 gives Bayesian linear regression ``y = w'x + b`` on
+        the scaled data (the bias is regularised like the weights).
+    n_restarts : int, default=4
+        Number of random initialisations per output, trained together.
+    epochs : int, default=1000
+        Maximum number of LM epochs (trainbr ``epochs``).
+    mu : float, default=0.005
+        Initial Marquardt parameter.
+    mu_dec : float, default=0.1
+        Factor applied to mu after an accepted step.
+    mu_inc : float, default=10
+        Factor applied to mu after a rejected step.
+    mu_max : float, default=1e10
+        Training of a restart stops when mu exceeds this.
+    min_grad : float, default=1e-7
+        Training of a restart stops when ``||grad E_D||`` falls to this.
+    random_state : int, RandomState or None, default=None
+        Seed for the Nguyen-Widrow initial weights.
+    verbose : bool, default=False
+        Log epoch, F, gamma and mu of the currently best restart (by log evidence) at INFO
+        level on the ``pipeline.train.brnn`` logger every epoch.
+    callback : callable or None, default=None
+        ``callback(epoch, F, gamma, mu)`` called every epoch with the values of the
+        currently best restart: floats for 1-D ``y``, arrays of shape (n_outputs,) for 2-D.
+    n_threads : int or None, default=None
+        If set, torch's intra-op thread count during ``fit`` and ``predict`` (restored
+        afterwards; torch's setting is process-global, so do not fit concurrently from
+        several Python threads with different values). On a busy 2-core machine 1 thread
+        was 2-5x faster than 2 for small and medium problems. None leaves torch as it is.
+
+    Attributes
+    ----------
+    alpha_, beta_, gamma_ : float or ndarray of shape (n_outputs,)
+        Weight-decay and noise hyperparameters and effective number of parameters of the
+        winning restart; noise variance in scaled units is ``1 / (2 beta_)``.
+    W1_ : ndarray of shape (h, d) or (n_outputs, h, d)
+        Hidden weights (scaled-input space). Empty ``(0, d)`` if ``hidden_units == 0``.
+    b1_ : ndarray of shape (h,) or (n_outputs, h)
+        Hidden biases.
+    W2_ : ndarray of shape (h,) or (n_outputs, h)
+        Output weights; for ``hidden_units == 0`` the linear weights, shape (d,).
+    b2_ : float or ndarray of shape (n_outputs,)
+        Output bias.
+    covariance_ : ndarray of shape (P, P) or (n_outputs, P, P)
+        Parameter posterior covariance ``(2 (beta J'J + alpha I))^-1`` at the solution.
+    x_min_, x_max_ : ndarray of shape (d,)
+        Input scaling ranges.
+    y_min_, y_max_ : float or ndarray of shape (n_outputs,)
+        Target scaling ranges.
+    n_iter_ : int or ndarray of shape (n_outputs,)
+        Epochs run by the winning restart.
+    log_evidence_ : float or ndarray of shape (n_outputs,)
+        Log evidence of the winning restart (scaled space).
+    stop_reason_ : str or list of str
+        Why the winning restart stopped: ``"max_epochs"``, ``"min_grad"`` or ``"max_mu"``.
+    restarts_ : list of dict, or list (per output) of list of dict
+        Every restart's final ``F``, ``gamma``, ``alpha``, ``beta``, ``log_evidence``,
+        ``epochs``, ``stop_reason`` and ``selected``.
+    best_restart_ : int or ndarray of shape (n_outputs,)
+        Index of the winning restart.
+    n_parameters_ : int
+        Number of weights and biases of one network.
+    n_features_in_ : int
+        Number of input features.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> X = rng.uniform(-1, 1, size=(200, 2))
+    >>> y = np.sin(2 * X[:, 0]) + X[:, 1] ** 2 + 0.05 * rng.normal(size=200)
+    >>> model = BayesianRegularizedMLP(hidden_units=5, epochs=100, random_state=0, n_threads=1)
+    >>> model = model.fit(X, y)
+    >>> mean, std = model.predict(X[:3], return_std=True)
+    """
+
+    def __init__(
+        self,
+        hidden_units: int = 15,
+        n_restarts: int = 4,
+        epochs: int = EPOCHS,
+        mu: float = MU,
+        mu_dec: float = MU_DEC,
+        mu_inc: float = MU_INC,
+        mu_max: float = MU_MAX,
+        min_grad: float = MIN_GRAD,
+        random_state: int | np.random.RandomState | None = None,
+        verbose: bool = False,
+        callback: ProgressCallback | None = None,
+        n_threads: int | None = None,
+    ) -> None:
+        self.hidden_units = hidden_units
+        self.n_restarts = n_restarts
+        self.epochs = epochs
+        self.mu = mu
+        self.mu_dec = mu_dec
+        self.mu_inc = mu_inc
+        self.mu_max = mu_max
+        self.min_grad = min_grad
+        self.random_state = random_state
+        self.verbose = verbose
+        self.callback = callback
+        self.n_threads = n_threads
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.target_tags.multi_output = True
+        tags.target_tags.single_output = True
+        return tags
+
+    # ---------------------------------------------------------------- validation helpers
+    def _check_hyperparameters(self) -> None:
+        def _int(name: str, low: int) -> None:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
+        _int("hidden_units", 0)
+        _int("n_restarts", 1)
+        _int("epochs", 0)
+        if not self.mu > 0:
+            raise ValueError(f"mu must be > 0, got {self.mu!r}")
+        if not 0 < self.mu_dec < 1:
+            raise ValueError(f"mu_dec must be in (0, 1), got {self.mu_dec!r}")
+        if not self.mu_inc > 1:
+            raise ValueError(f"mu_inc must be > 1, got {self.mu_inc!r}")
+        if not self.mu_max >= self.mu:
+            raise ValueError(f"mu_max must be >= mu, got {self.mu_max!r}")
+        if not self.min_grad >= 0:
+            raise ValueError(f"min_grad must be >= 0, got {self.min_grad!r}")
+        if self.n_threads is not None:
+            _int("n_threads", 1)
+        if self.callback is not None and not callable(self.callback):
+            raise ValueError("callback must be callable or None")
+
+    # ------------------------------------------------------------------------------ fit
+    def fit(self, X: Any, y: Any) -> BayesianRegularizedMLP:
+        """Train the network(s) with Bayesian regularisation.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Inputs. Must be finite and no column may be constant.
+        y : array-like of shape (n_samples,) or (n_samples, n_outputs)
+            Targets. A 2-D ``y`` trains one independent network per column.
+
+        Returns
+        -------
+        self : BayesianRegularizedMLP
+            The fitted estimator.
+
+        Raises
+        ------
+        ValueError
+            On NaN/inf (naming the first row and column), constant input or target columns,
+            fewer rows than network parameters, or mismatched lengths.
+        """
+        self._check_hyperparameters()
+        # Validate X and y separately: the joint X/y path of validate_data always rejects a
+        # non-finite y with a message that does not say where; we report row and column.
+        X, y = validate_data(
+            self,
+            X,
+            y,
+            validate_separately=(
+                {"dtype": np.float64, "ensure_all_finite": False},
+                {"dtype": np.float64, "ensure_all_finite": False, "ensure_2d": False},
+            ),
+        )
+        check_consistent_length(X, y)
+        _first_nonfinite(X, "X")
+        _first_nonfinite(y, "y")
+        multi = y.ndim == 2
+        y2 = y.reshape(len(y), -1)
+        n, d = X.shape
+        k = y2.shape[1]
+        h = int(self.hidden_units)
+        p = n_parameters(d, h)
+        if n < p:
+            raise ValueError(
+                f"X has {n} rows (n_samples={n}) but a network with {d} inputs and {h} hidden "
+                f"units has {p} parameters; trainbr needs at least as many rows as parameters "
+                f"({n} < {p}). Use fewer hidden_units or more data."
+            )
+
+        # mapminmax divides by (max - min); MATLAB silently passes constant rows through,
+        # but a constant column carries no information and signals a data bug here.
+        x_min, x_max = X.min(axis=0), X.max(axis=0)
+        for j in np.flatnonzero(x_max == x_min):
+            raise ValueError(
+                f"input column {j} of X is constant (all values {x_min[j]!r}); mapminmax "
+                "scaling to [-1, 1] would divide by zero. Remove the column."
+            )
+        y_min, y_max = y2.min(axis=0), y2.max(axis=0)
+        for j in np.flatnonzero(y_max == y_min):
+            raise ValueError(
+                f"target column {j} of y is constant (all values {y_min[j]!r}); mapminmax "
+                "scaling to [-1, 1] would divide by zero."
+            )
+        xs = 2.0 * (X - x_min) / (x_max - x_min) - 1.0
+        ys = 2.0 * (y2 - y_min) / (y_max - y_min) - 1.0
+
+        # Batch layout: element (output o, restart r) is at index o * R + r.
+        r_count = int(self.n_restarts)
+        rng = check_random_state(self.random_state)
+        theta0 = np.stack([nguyen_widrow_init(d, h, rng) for _ in range(k * r_count)])
+        targets = np.repeat(ys.T, r_count, axis=0)
+
+        on_epoch = None
+        if self.verbose or self.callback is not None:
+            on_epoch = self._make_progress(k, r_count, multi)
+        with _torch_threads(self.n_threads):
+            result = train_br_batch(
+                xs,
+                targets,
+                theta0,
+                h,
+                epochs=int(self.epochs),
+                mu=self.mu,
+                mu_dec=self.mu_dec,
+                mu_inc=self.mu_inc,
+                mu_max=self.mu_max,
+                min_grad=self.min_grad,
+                on_epoch=on_epoch,
+            )
+        self._store(result, d, h, k, r_count, multi)
+        self.x_min_, self.x_max_ = x_min, x_max
+        self.y_min_ = y_min if multi else float(y_min[0])
+        self.y_max_ = y_max if multi else float(y_max[0])
+        self.n_parameters_ = p
+        return self
+
+    def _make_progress(
+        self, k: int, r_count: int, multi: bool
+    ) -> Callable[[int, dict[str, np.ndarray]], None]:
+        """Reduce per-element training state to the best restart of each output."""
+
+        def on_epoch(epoch: int, state: dict[str, np.ndarray]) -> None:
+            best = state["log_evidence"].reshape(k, r_count).argmax(axis=1)
+            idx = np.arange(k) * r_count + best
+            f_val, gamma, mu = state["F"][idx], state["gamma"][idx], state["mu"][idx]
+            if self.verbose:
+                _LOG.info(
+                    "epoch %d: F=%s gamma=%s mu=%s",
+                    epoch,
+                    np.array2string(f_val, precision=6),
+                    np.array2string(gamma, precision=3),
+                    np.array2string(mu, precision=1),
+                )
+            if self.callback is not None:
+                if multi:
+                    self.callback(epoch, f_val, gamma, mu)
+                else:
+                    self.callback(epoch, float(f_val[0]), float(gamma[0]), float(mu[0]))
+
+        return on_epoch
+
+    def _store(
+        self, result: dict[str, Any], d: int, h: int, k: int, r_count: int, multi: bool
+    ) -> None:
+        """Pick the best restart per output and set the learned attributes."""
+        log_ev = result["log_evidence"].reshape(k, r_count)
+        # A diverged restart could give NaN evidence; never let it win.
+        best = np.nanargmax(np.where(np.isfinite(log_ev), log_ev, -np.inf), axis=1)
+        idx = np.arange(k) * r_count + best
+        theta = result["theta"][idx]
+        tt = torch.as_tensor(theta)
+        w1, b1, w2, b2 = (t.numpy().copy() for t in _unpack(tt, d, h))
+        if h == 0:
+            w1, b1 = np.zeros((k, 0, d)), np.zeros((k, 0))
+
+        restarts = []
+        for o in range(k):
+            records = []
+            for r in range(r_count):
+                i = o * r_count + r
+                records.append(
+                    {
+                        "F": float(result["F"][i]),
+                        "gamma": float(result["gamma"][i]),
+                        "alpha": float(result["alpha"][i]),
+                        "beta": float(result["beta"][i]),
+                        "log_evidence": float(result["log_evidence"][i]),
+                        "epochs": int(result["n_iter"][i]),
+                        "stop_reason": result["stop_reason"][i],
+                        "selected": bool(r == best[o]),
+                    }
+                )
+            restarts.append(records)
+
+        def pick(values: np.ndarray) -> Any:
+            return values if multi else values[0]
+
+        self.W1_, self.b1_, self.W2_ = pick(w1), pick(b1), pick(w2)
+        self.b2_ = pick(b2) if multi else float(b2[0])
+        self.covariance_ = pick(result["covariance"][idx])
+        scalars = {
+            "alpha_": result["alpha"][idx],
+            "beta_": result["beta"][idx],
+            "gamma_": result["gamma"][idx],
+            "log_evidence_": result["log_evidence"][idx],
+        }
+        for name, values in scalars.items():
+            setattr(self, name, values if multi else float(values[0]))
+        self.n_iter_ = result["n_iter"][idx] if multi else int(result["n_iter"][idx[0]])
+        reasons = [result["stop_reason"][i] for i in idx]
+        self.stop_reason_ = reasons if multi else reasons[0]
+        self.best_restart_ = best if multi else int(best[0])
+        self.restarts_ = restarts if multi else restarts[0]
+
+    # -------------------------------------------------------------------------- predict
+    def _stacked(self, name: str) -> np.ndarray:
+        """Learned attribute with a leading n_outputs axis (also for 1-D y)."""
+        value = np.asarray(getattr(self, name), dtype=np.float64)
+        return value if isinstance(self.restarts_[0], list) else value[None, ...]
+
+    def to_params(self) -> dict[str, Any]:
+        """Return numpy arrays that fully determine prediction (mean and std).
+
+        Returns
+        -------
+        dict
+            ``hidden_units``, ``multi_output``, ``W1`` (k, h, d), ``b1`` (k, h), ``W2``
+            (k, h or d), ``b2`` (k,), ``beta`` (k,), ``covariance`` (k, P, P), ``x_min``,
+            ``x_max`` (d,), ``y_min``, ``y_max`` (k,); every array is a float64 copy. Feed
+            it to :func:`mlp_predict_numpy`.
+        """
+        check_is_fitted(self)
+        params: dict[str, Any] = {
+            "hidden_units": int(self.hidden_units),
+            "multi_output": isinstance(self.restarts_[0], list),
+        }
+        for key in ("W1", "b1", "W2", "b2", "beta", "covariance", "y_min", "y_max"):
+            params[key] = self._stacked(f"{key}_").copy()
+        params["x_min"] = np.array(self.x_min_, dtype=np.float64)
+        params["x_max"] = np.array(self.x_max_, dtype=np.float64)
+        return params
+
+    def predict(
+        self, X: Any, return_std: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Predict the posterior mean, and optionally the predictive standard deviation.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Inputs.
+        return_std : bool, default=False
+            If True also return the predictive standard deviation (noise plus weight
+            uncertainty, MacKay's Gauss-Newton approximation), in target units.
+
+        Returns
+        -------
+        y_mean : ndarray of shape (n_samples,) or (n_samples, n_outputs)
+        y_std : ndarray of the same shape, only if ``return_std``
+        """
+        check_is_fitted(self)
+        X = validate_data(self, X, reset=False, dtype=np.float64, ensure_all_finite=False)
+        _first_nonfinite(X, "X")
+        h = int(self.hidden_units)
+        xs = torch.as_tensor(2.0 * (X - self.x_min_) / (self.x_max_ - self.x_min_) - 1.0)
+        w1, b1, w2 = self._stacked("W1_"), self._stacked("b1_"), self._stacked("W2_")
+        b2 = self._stacked("b2_")
+        k = b2.shape[0]
+        theta = np.concatenate([w1.reshape(k, -1), b1, w2, b2[:, None]], axis=1)
+        with _torch_threads(self.n_threads):
+            theta_t = torch.as_tensor(theta)
+            if not return_std:
+                # The mean alone needs no Jacobian (same arithmetic as _forward_jacobian).
+                out = _forward(theta_t, xs, h)
+            else:
+                out, jac = _forward_jacobian(theta_t, xs, h)
+                cov = torch.as_tensor(self._stacked("covariance_"))
+                weight_var = torch.einsum("bnp,bpq,bnq->bn", jac, cov, jac).numpy().T
+        half_range = 0.5 * (self._stacked("y_max_") - self._stacked("y_min_"))
+        mean = (out.numpy().T + 1.0) * half_range + self._stacked("y_min_")
+        std = None
+        if return_std:
+            std = np.sqrt(0.5 / self._stacked("beta_") + weight_var) * half_range
+        if not isinstance(self.restarts_[0], list):
+            mean = mean[:, 0]
+            std = std[:, 0] if std is not None else None
+        return (mean, std) if return_std else mean

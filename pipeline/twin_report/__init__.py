@@ -1,0 +1,319 @@
+"""The twin against the seed: one plot per relation and a table, in ``reports/twin/``.
+
+``python -m pipeline.twin_report [rig.seed=3 ...]`` (or ``make twin-report``) drives fresh twin
+sessions the way the seed's experiments did (chapter V sweep, chapter VI presses and loading
+cycles), measures each relation from what the devices report (board counts, load cells, motor
+travel) where the seed measured it so, and writes ``twin_report.md``:
+relation | seed's figure | twin's value | within tolerance?
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+from pipeline.twin_report.calibration import calibration_section
+from rig.config import RigConfig
+from rig.sim import make_sim_rig, run_sweep
+from rig.sim.drive import SweepResult
+from rig.sim.optics import stretch_transmission
+
+CONTROL_HZ = 50.0
+
+
+@dataclass
+class Row:
+    relation: str
+    seed: str
+    twin: str
+    ok: bool
+
+
+def _rig(cfg: RigConfig, seed: int, **stage: float):
+    c = copy.deepcopy(cfg)
+    c.seed = seed
+    for key, value in stage.items():
+        setattr(c.stage, key, value)
+    rig = make_sim_rig(c)
+    for device in (rig.board, rig.stage, rig.motors):  # no camera: the relations need none
+        device.start()
+    return rig
+
+
+def _ratio(res: SweepResult) -> np.ndarray:
+    """Measured I/I0 per physics step: board counts over their mean in the first second."""
+    counts = res.board_counts()
+    rest = np.nanmean(counts[: round(len(counts) * 0.05) + 5])
+    return counts / rest
+
+
+def _sweep(cfg: RigConfig, seed: int, cycles: int = 1) -> SweepResult:
+    up = np.arange(0.0, 121.0, 5.0)
+    totals = np.r_[np.zeros(3), np.tile(np.r_[up, up[::-1][1:]], cycles)]
+    return run_sweep(_rig(cfg, seed), totals, 0.5, CONTROL_HZ, start=False)
+
+
+def _dwell_means(res: SweepResult, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Commanded total and the mean of ``values`` over the settled second half of each dwell."""
+    cmd = np.asarray(res.commanded_total_deg)
+    edges = np.flatnonzero(np.r_[True, cmd[1:] != cmd[:-1], True])
+    out_c, out_v = [], []
+    for a, b in itertools.pairwise(edges):
+        mid = (a + b) // 2
+        out_c.append(cmd[a])
+        out_v.append(np.nanmean(values[mid:b]))
+    return np.asarray(out_c), np.asarray(out_v)
+
+
+def relation_bend(cfg: RigConfig, out: Path) -> list[Row]:
+    res = _sweep(cfg, cfg.seed, cycles=2)
+    ratio = _ratio(res)
+    theta = res.steps("theta_total_deg")
+    _, r_dw = _dwell_means(res, ratio)
+    _, th_dw = _dwell_means(res, theta)
+    loss = 1.0 - np.nanmin(r_dw)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(theta, 10 * np.log10(ratio), ".", ms=1, alpha=0.4, label="board samples")
+    ax.plot(th_dw, 10 * np.log10(r_dw), "o-", ms=3, label="dwell means")
+    ax.set(xlabel="true total angle (deg)", ylabel="L = 10 log10(I/I0) (dB)")
+    ax.set_title("Loss vs total angle (seed Figure 43)")
+    ax.legend()
+    fig.savefig(out / "loss_vs_total_angle.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    # Friction loop of the same sweep: angle vs flexor travel, loading and unloading.
+    flex = res.steps("flexor_mm")
+    area = 0.5 * abs(float(np.dot(flex, np.roll(theta, -1)) - np.dot(theta, np.roll(flex, -1))))
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(flex, theta, lw=0.8)
+    ax.set(xlabel="flexor travel (mm)", ylabel="true total angle (deg)")
+    ax.set_title("Loading / unloading: angle vs tendon travel (sheath friction)")
+    fig.savefig(out / "loop_angle_vs_travel.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    tension, stretch = res.steps("flexor_tension_n"), res.steps("flexor_stretch_mm")
+    slope = float(np.polyfit(tension, stretch, 1)[0])
+    tmax = max(tension.max(), res.steps("extensor_tension_n").max())
+    at_max = int(np.argmax(theta))
+    joints = np.array([res.steps(f"theta_{j}_deg")[at_max] for j in ("dip", "pip", "mcp")])
+    share = joints / joints.sum()
+    w = np.asarray(cfg.finger.coupling.as_tuple())
+    w = w / w.sum()
+    fmt = "/".join(f"{v:.2f}" for v in share)
+    return [
+        Row(
+            "bend loss over 0-120 deg",
+            "10-40 % (Fig. 43, ch. VI 4)",
+            f"{loss:.1%}",
+            0.10 <= loss <= 0.40,
+        ),
+        Row(
+            "elongation per newton",
+            "~0.35 mm/N (ch. V 3)",
+            f"{slope:.3f} mm/N",
+            abs(slope - 0.35) < 0.02,
+        ),
+        Row(
+            "joint shares at 120 deg (DIP/PIP/MCP), this session",
+            f"finger.coupling {'/'.join(f'{v:.2f}' for v in w)} (assumed)",
+            f"{fmt} (sessions differ: see the mean over four below)",
+            True,
+        ),
+        Row("tendon force in the sweep", "< 5 N (ch. VI 2)", f"max {tmax:.2f} N", tmax < 5.0),
+        Row(
+            "angle vs tendon travel loop",
+            "loading != unloading (ch. V 3, friction)",
+            f"area {2 * area / cycles_of(res):.1f} deg mm per cycle",
+            area > 1.0,
+        ),
+    ]
+
+
+def cycles_of(res: SweepResult) -> int:
+    cmd = np.asarray(res.commanded_total_deg)
+    return max(1, int(np.sum((cmd[1:] == 120.0) & (cmd[:-1] != 120.0))))
+
+
+def relation_stretch(cfg: RigConfig, out: Path) -> list[Row]:
+    s = np.linspace(0.0, 2.5, 101)
+    loss = 1.0 - stretch_transmission(s, cfg.sim.optics)
+    l1, l2 = (1.0 - float(stretch_transmission(v, cfg.sim.optics)) for v in (1.0, 2.0))
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(s, 100 * loss, label="twin stretch loss")
+    ax.plot([1.0, 2.0], [15, 30], "kx", label="seed: <15 % at 1 mm, ~30 % at 2 mm")
+    ax.set(xlabel="fibre elongation (mm)", ylabel="loss (%)")
+    ax.set_title("Loss vs stretch (seed Figure 52)")
+    ax.legend()
+    fig.savefig(out / "loss_vs_stretch.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return [
+        Row("stretch loss at 2 mm", "~30 % (Fig. 52)", f"{l2:.1%}", abs(l2 - 0.30) <= 0.03),
+        Row("stretch loss at 1 mm", "< 15 % (ch. VI 2.2)", f"{l1:.1%}", l1 < 0.15),
+    ]
+
+
+def _press(cfg: RigConfig, seed: int, surface: str, total: float, freq_hz: float):
+    speed = 2.0 * (cfg.stage.travel_mm[1] - cfg.stage.travel_mm[0]) * freq_hz
+    rig = _rig(cfg, seed, max_speed_mm_s=min(speed, cfg.stage.max_speed_mm_s))
+    half = 0.5 / freq_hz
+    res = run_sweep(
+        rig,
+        [total, total, total, total],
+        dwell_s=half,
+        control_hz=CONTROL_HZ,
+        surface=surface,
+        stage_mm=[0.0, cfg.stage.travel_mm[1], 0.0, 0.0],
+        start=False,
+    )
+    force = np.hypot([b.force_x_n for b in res.board], [b.force_z_n for b in res.board])
+    counts = np.array([b.photodiode_counts for b in res.board], dtype=float)
+    rest = counts[: len(counts) // 4].mean()  # first quarter: settled, no contact yet
+    return force, counts / rest, res
+
+
+def relation_force(cfg: RigConfig, out: Path) -> list[Row]:
+    rows, slopes = [], {}
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for surface, colour in (("soft", "tab:blue"), ("hard", "tab:red")):
+        for total, marker in ((0.0, "o"), (30.0, "^")):
+            force, ratio, _ = _press(cfg, cfg.seed + 1, surface, total, 0.04)
+            loaded = force > 0.3
+            slope, icpt = np.polyfit(force[loaded], ratio[loaded], 1)
+            r2 = 1 - np.var(ratio[loaded] - (slope * force[loaded] + icpt)) / np.var(ratio[loaded])
+            slopes[(surface, total)] = (slope, r2)
+            ax.plot(
+                force[::4],
+                ratio[::4],
+                marker,
+                ms=2,
+                color=colour,
+                alpha=0.5,
+                label=f"{surface}, total {total:.0f} deg: {100 * slope:.1f} %/N, R2 {r2:.2f}",
+            )
+    ax.set(xlabel="load-cell force, 2-norm (N)", ylabel="I / I0 (before contact)")
+    ax.set_title("Force vs intensity by surface (seed ch. VI, Figures 59-61)")
+    ax.legend(fontsize=7)
+    fig.savefig(out / "force_vs_intensity.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    r2_min = min(r2 for _, r2 in slopes.values())
+    rows.append(
+        Row(
+            "force-intensity linearity",
+            "roughly linear (ch. VI 3.1)",
+            f"R2 >= {r2_min:.3f}",
+            r2_min > 0.9,
+        )
+    )
+    soft, hard = slopes[("soft", 0.0)][0], slopes[("hard", 0.0)][0]
+    rows.append(
+        Row(
+            "hard vs soft slope",
+            "hard steeper (Fig. 59)",
+            f"hard {100 * hard:.2f} %/N, soft {100 * soft:.2f} %/N",
+            abs(hard) > abs(soft),
+        )
+    )
+    return rows
+
+
+def relation_hysteresis(cfg: RigConfig, out: Path) -> list[Row]:
+    fig, ax = plt.subplots(figsize=(6, 4))
+    areas = {}
+    for freq in (0.04, 0.1, 0.2):
+        force, ratio, _ = _press(cfg, cfg.seed + 2, "soft", 0.0, freq)
+        k = max(1, len(force) // 400)
+        f, r = force[::k], ratio[::k]
+        areas[freq] = 0.5 * abs(float(np.dot(f, np.roll(r, -1)) - np.dot(r, np.roll(f, -1))))
+        ax.plot(f, r, lw=0.8, label=f"{freq} Hz: loop area {areas[freq]:.3f} N")
+    ax.set(xlabel="load-cell force (N)", ylabel="I / I0")
+    ax.set_title("Loading / unloading at 0.04-0.2 Hz (seed Figure 63)")
+    ax.legend()
+    fig.savefig(out / "loop_intensity_vs_force.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    text = ", ".join(f"{f} Hz {a:.3f}" for f, a in areas.items())
+    return [
+        Row(
+            "intensity-force hysteresis",
+            "loops at 0.04/0.1/0.2 Hz (Fig. 63)",
+            f"areas {text} N",
+            min(areas.values()) > 0.002,
+        )
+    ]
+
+
+def relation_sessions(cfg: RigConfig, out: Path) -> list[Row]:
+    fig, ax = plt.subplots(figsize=(6, 4))
+    finals, pre, shares = [], [], []
+    for k in range(4):
+        res = _sweep(cfg, cfg.seed + 10 + k)
+        cmd, theta = _dwell_means(res, res.steps("theta_total_deg"))
+        pre.append(res.truth[0]["pretension_n"])
+        at_max = int(np.argmax(res.steps("theta_total_deg")))
+        j = np.array([res.steps(f"theta_{n}_deg")[at_max] for n in ("dip", "pip", "mcp")])
+        shares.append(j / j.sum())
+        up = slice(0, int(np.argmax(cmd)) + 1)
+        ax.plot(
+            cmd[up],
+            theta[up] - cmd[up],
+            "o-",
+            ms=3,
+            label=f"seed {cfg.seed + 10 + k}: pre-tension {pre[-1]:.2f} N",
+        )
+        finals.append(theta[up][-1])
+    ax.set(xlabel="commanded total angle (deg)", ylabel="true - commanded (deg)")
+    ax.set_title("Session spread of angle vs command (seed Figure 47)")
+    ax.legend(fontsize=8)
+    fig.savefig(out / "session_spread.png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    spread = float(np.ptp(finals))
+    w = np.asarray(cfg.finger.coupling.as_tuple())
+    w = w / w.sum()
+    mean_share = np.mean(shares, axis=0)
+    spread_share = float(np.max(np.std(shares, axis=0, ddof=1)))
+    # The mean of four sessions scatters by spread / 2 (its standard error); allow two of them.
+    tol = max(0.06, 2.0 * spread_share / np.sqrt(len(shares)))
+    return [
+        Row(
+            "joint shares at 120 deg (DIP/PIP/MCP), mean of 4 sessions",
+            f"finger.coupling {'/'.join(f'{v:.2f}' for v in w)} (assumed)",
+            "/".join(f"{v:.2f}" for v in mean_share)
+            + f" (per session +-{spread_share:.2f}; tolerance {tol:.2f})",
+            float(np.max(np.abs(mean_share - w))) < tol,
+        ),
+        Row(
+            "session spread at 120 deg",
+            "pre-tension 1-1.5 N differs per session (ch. V 5)",
+            f"{spread:.2f} deg; pre-tension {min(pre):.2f}-{max(pre):.2f} N",
+            spread > 0.3 and all(1.0 <= p <= 1.5 for p in pre),
+        ),
+    ]
+
+
+def write_report(cfg: RigConfig, out: Path) -> list[Row]:
+    """Drive the twin through every relation; write the plots and ``twin_report.md``."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[Row] = []
+    for relation in (
+        relation_bend,
+        relation_stretch,
+        relation_force,
+        relation_hysteresis,
+        relation_sessions,
+    ):
+        rows += relation(cfg, out)
+    lines = [
+        f"# Digital twin vs the seed (rig.seed={cfg.seed})",
+        "",
+        "| relation | seed's figure | twin's value | within tolerance? |",
+        "|---|---|---|---|",
+    ]
+    lines += [f"| {r.relation} | {r.seed} | {r.twin} | {'yes' if r.ok else 'NO'} |" for r in rows]
+    lines += calibration_section(out)
+    (out / "twin_report.md").write_text("\n".join(lines) + "\n")
+    return rows

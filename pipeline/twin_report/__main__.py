@@ -1,0 +1,27 @@
+"""``python -m pipeline.twin_report``: the twin against the thesis's relations, in reports/twin/."""
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from pipeline.cli import run_cli, user_errors
+from pipeline.config import validate_config
+from pipeline.twin_report import write_report
+
+
+@hydra.main(config_path="../../configs", config_name="config", version_base="1.3")
+@user_errors
+def main(cfg: DictConfig) -> None:
+    typed = validate_config(cfg)
+    if typed.rig.sim is None:
+        raise SystemExit("twin_report: needs rig=sim")
+    out = Path(typed.paths.reports) / "twin"
+    rows = write_report(typed.rig, out)
+    for r in rows:
+        print(f"{'ok ' if r.ok else 'NO '} {r.relation}: {r.twin} (seed: {r.seed})")
+    print(f"wrote {out}/twin_report.md and {len(list(out.glob('*.png')))} plots")
+
+
+if __name__ == "__main__":
+    run_cli(main)
