@@ -56,7 +56,12 @@ TABLE = [
         "error: tiny: {t}/tiny/markers.parquet: not a readable parquet file",
         1,
     ),
-    (train, ["paths.processed={t}/none"], "error: {t}/none: no processed sessions", 1),
+    (
+        train,
+        ["paths.processed={t}/none", "paths.outputs={t}/outputs"],
+        "error: {t}/none: no processed sessions",
+        1,
+    ),
     (export, ["paths.outputs={t}"], "error: {t}: no training runs", 1),
 ]
 
