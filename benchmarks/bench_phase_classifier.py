@@ -1,6 +1,6 @@
 """Phase classifier speed: board samples labelled per second, against the board's own rate.
 
-The stick / pre-slip / slip classifier (``rig.controllers.stickslip.PhaseClassifier``, default
+The stick / pre-slip / slip classifier (``rig.controllers.grasp.stickslip.PhaseClassifier``, default
 ``rig.tactile.classifier``) runs once per 200 Hz board sample on the host; "real time" means it
 labels samples much faster than they arrive. One Fig. 6 test case of the twin (Dragon Skin 10,
 rod, 2 N, ``configs/tactile/stickslip.yaml``) is labelled sample by sample, as live:
@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pipeline.tactile.report import load_test
 from rig.config import default_rig
-from rig.controllers.stickslip import DerivativeBaseline, PhaseClassifier, simulate_stick_slip
+from rig.controllers.grasp.stickslip import DerivativeBaseline, PhaseClassifier, simulate_stick_slip
 
 
 def main() -> None:

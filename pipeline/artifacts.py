@@ -22,8 +22,8 @@ from typing import Any
 
 from pipeline.export.model_card import headline_metrics
 from rig.artifact import MANIFEST, Artifact, ArtifactError, list_versions, load_artifact
-from rig.controllers.tactile_fit import TARGET as TACTILE_TARGET
-from rig.controllers.tactile_fit import load_tactile_fit
+from rig.controllers.grasp.tactile_fit import TARGET as TACTILE_TARGET
+from rig.controllers.grasp.tactile_fit import load_tactile_fit
 
 
 def resolve_ref(models_dir: str | Path, ref: str, like: Path | None = None) -> Path:

@@ -36,7 +36,7 @@ import matplotlib.pyplot as plt  # after choosing the headless backend
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
 from rig.config import RigConfig
-from rig.controllers.grasp import run_closed_loop
+from rig.controllers.grasp.anti_slip import run_closed_loop
 from rig.controllers.safety import ControlRun
 
 #: The scenarios and controllers of ``metrics.json``.

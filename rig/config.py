@@ -105,7 +105,7 @@ class FingerConfig:
     tendon_compliance_mm_per_n: float = field(metadata=positive())
     #: Initial (pre-)tension range drawn per session (seed ch. V: 1-1.5 N).
     pretension_n: list[float] = field(metadata=RANGE)
-    #: Rigid-body model for the dynamics (``rig.controllers.dynamics``); ``None`` in configs
+    #: Rigid-body model for the dynamics (``rig.controllers.chain.dynamics``); ``None`` in configs
     #: written before it existed, which then load but cannot build the dynamics.
     link_masses_g: LinkMassesG | None = None
     #: Each link is a uniform solid cylinder of this radius (its inertia model).

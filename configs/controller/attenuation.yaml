@@ -1,7 +1,7 @@
 # Contact force by light attenuation (ch. VI 3.2, Figures 64-65): a P controller drives the stage
 # until 10, 20 and 25 % of the pre-contact light is lost; the resulting force is reported.
 name: attenuation
-module: contact_force
+module: feedback.contact_force
 params:
   mode: attenuation
   targets: [0.10, 0.20, 0.25]

@@ -1,8 +1,8 @@
 # Joint-space computed-torque control of the 4-joint chain (seed ch. IV 2, eq. 27, Figs. 29-30):
 # `make control ARGS="controller=computed_torque"`. Joints in the seed's order: abduction
-# (theta1), MCP (theta2), PIP (theta3), DIP (theta4). Module: rig/controllers/computed_torque.py.
+# (theta1), MCP (theta2), PIP (theta3), DIP (theta4). Module: rig/controllers/chain/computed_torque.py.
 name: computed_torque
-module: computed_torque
+module: chain.computed_torque
 params:
   # The seed's trajectory (Fig. 30): theta1 = theta4 = 0, theta2 = theta3 from 0 to 10 deg.
   # Its timing is not given: a minimum-jerk move over move_s after settle_s at the start.

@@ -2,7 +2,7 @@
 # (tared at the posture before contact); the hard surface gives 3 N at the full 4 mm press, the
 # seed's largest tip force, so 2.5 N leaves the loop room to correct the estimate's error.
 name: force
-module: contact_force
+module: feedback.contact_force
 params:
   mode: force
   model: models/force_n/latest

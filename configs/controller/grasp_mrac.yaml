@@ -5,7 +5,7 @@
 # figure: after the first impact the slip rate stays within +-0.2 mm/s.
 # MRAC units here: x = pad slip deformation since the grasp, mm; u = jaw distance, mm.
 name: grasp_mrac
-module: grasp
+module: grasp.anti_slip
 params:
   controller: mrac
   scenario: bottle

@@ -1,7 +1,7 @@
 # The bottle experiment without control (the yellow curve of ch. II Fig. 17): the initial grip
 # is held while pebbles are poured in; the seed's bottle slipped and dropped after ~20 s.
 name: grasp_none
-module: grasp
+module: grasp.anti_slip
 params:
   controller: none
   scenario: bottle

@@ -2,7 +2,7 @@
 # the twin's bottle experiment: when the pad's deformation grows between two readings, the
 # jaw distance closes by the same amount (u -= gain * dz), at 6 Hz, from intensity alone.
 name: grasp_slip
-module: grasp
+module: grasp.anti_slip
 params:
   controller: slip
   scenario: bottle

@@ -5,7 +5,7 @@
 # gripper.table3. The same file runs slip compensation or no control with controller=slip/none.
 # Seed figure: the slip rate reaches zero at around 3 s and x tracks the reference x_m.
 name: grasp_table3
-module: grasp
+module: grasp.anti_slip
 params:
   controller: mrac
   scenario: table3

@@ -1,7 +1,7 @@
 # Posture control (ch. V): track a staircase of total flexion with the live estimator as the only
 # feedback; the twin's truth scores it. `make control ARGS="controller=posture"`.
 name: posture
-module: posture
+module: feedback.posture
 params:
   model: models/theta_total_deg/latest
   setpoints_deg: [30.0, 60.0, 90.0, 45.0]

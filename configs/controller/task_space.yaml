@@ -1,11 +1,11 @@
 # Task-space control of the fingertip along the seed's surface (ch. IV 2, eqs. 28-29, Figs. 31-35):
-# `make control ARGS="controller=task_space"`. Module: rig/controllers/task_space.py.
+# `make control ARGS="controller=task_space"`. Module: rig/controllers/chain/task_space.py.
 name: task_space
-module: task_space
+module: chain.task_space
 params:
   # z = p1 x^2 + p2 x + p3 in the seed frame, metres (Fig. 32). The seed frame is the base frame
   # turned half a turn about x (its z points to the palm), which puts x = 17.5-32.5 mm of the
-  # surface in reach (see rig/controllers/task_space.py); 20 -> 30 -> 20 mm keeps a margin.
+  # surface in reach (see rig/controllers/chain/task_space.py); 20 -> 30 -> 20 mm keeps a margin.
   surface_p: [-13.7, 0.003053, 0.072]
   x_range_m: [0.020, 0.030]
   # Sideways excursion out and back (uses the abduction joint); 0 keeps the flexion plane.

@@ -27,7 +27,7 @@ finger:
   tendon_compliance_mm_per_n: 0.35
   # Initial tendon force 1-1.5 N, different per session (ch. V 5).
   pretension_n: [1.0, 1.5]
-  # Rigid-body dynamics (ch. IV, appendix A; rig.controllers.dynamics). The finger weighs 28 g in
+  # Rigid-body dynamics (ch. IV, appendix A; rig.controllers.chain.dynamics). The finger weighs 28 g in
   # total (ch. IV 3); the split is assumed in proportion to the link lengths.
   link_masses_g: {metacarpal: 10.2, proximal: 8.1, middle: 5.1, distal: 4.6}
   # Each link is a uniform solid cylinder of this radius (assumed: the printed bones are ~16 mm wide).

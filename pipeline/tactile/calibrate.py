@@ -31,8 +31,8 @@ from pipeline.export import REGISTRY, TMP_PREFIX, _target_lock, next_version, re
 from pipeline.runs import write_json
 from rig.artifact import list_versions
 from rig.config import TactileConfig
-from rig.controllers.tactile import TactileSensor, deformation_from_tilt_mm
-from rig.controllers.tactile_fit import (
+from rig.controllers.grasp.tactile import TactileSensor, deformation_from_tilt_mm
+from rig.controllers.grasp.tactile_fit import (
     CARD,
     KIND,
     MODEL_JSON,

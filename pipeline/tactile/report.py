@@ -3,8 +3,8 @@
 ``python -m pipeline.tactile.report [rig.seed=3 ...]`` (or ``make tactile-report``) runs the
 loading-machine test of ch. I 3 (Figs. 6-7; ``configs/tactile/stickslip.yaml``) for every
 material x indenter x initial normal force, labels every board sample with the real-time
-:class:`rig.controllers.stickslip.PhaseClassifier` (intensity alone, no force input) and with
-the named baseline (:class:`rig.controllers.stickslip.DerivativeBaseline`, a threshold on the
+:class:`rig.controllers.grasp.stickslip.PhaseClassifier` (intensity alone, no force input) and with
+the named baseline (:class:`rig.controllers.grasp.stickslip.DerivativeBaseline`, a threshold on the
 intensity derivative), scores both against the twin's truth and writes
 
 - ``metrics.json``: ``{"phases": {"stick" | "pre_slip" | "slip": {"precision", "recall"}},
@@ -26,7 +26,7 @@ from omegaconf import DictConfig
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
 from rig.config import TactileConfig
-from rig.controllers.stickslip import (
+from rig.controllers.grasp.stickslip import (
     PHASES,
     DerivativeBaseline,
     PhaseClassifier,

@@ -124,7 +124,7 @@ def test_a_bad_routine_is_refused_and_nothing_is_written(
 
 @pytest.mark.slow
 def test_the_rig_loop_calibrates_in_memory_and_says_when_it_cannot(deployed) -> None:
-    from rig.controllers.rig_loop import EstimatorLoop
+    from rig.controllers.feedback.loop import EstimatorLoop
 
     def loop(**rig_overrides: str) -> EstimatorLoop:
         rig_cfg = validate_config(

@@ -16,8 +16,8 @@ from pipeline.tactile.calibrate import (
     run,
 )
 from rig.config import TactileConfig, default_rig
-from rig.controllers.tactile import TactileCalibration, deformation_from_tilt_mm
-from rig.controllers.tactile_fit import TactileFit, load_tactile_fit
+from rig.controllers.grasp.tactile import TactileCalibration, deformation_from_tilt_mm
+from rig.controllers.grasp.tactile_fit import TactileFit, load_tactile_fit
 from rig.manifest import ArtifactError
 
 
@@ -79,7 +79,7 @@ def test_a_controller_reads_deformation_through_the_exported_fit(
 
     import numpy as np
 
-    from rig.controllers.tactile import TactileSensor
+    from rig.controllers.grasp.tactile import TactileSensor
 
     z = float(deformation_from_tilt_mm(math.radians(6.0), tac.pad_height_mm))
     ratio = TactileSensor(tac, np.random.default_rng(0)).static_ratio(0.0, z)

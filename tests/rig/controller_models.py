@@ -22,7 +22,7 @@ from pipeline.config import compose, validate_config
 from pipeline.export import export_target
 from pipeline.runs import DEPLOY_FOLD, fold_dir, save_model, write_json
 from pipeline.train.brnn import BayesianRegularizedMLP
-from rig.controllers.rig_loop import EstimatorLoop
+from rig.controllers.feedback.loop import EstimatorLoop
 from rig.estimator import LiveEstimator
 from rig.features import FEATURE_UNITS, make_prior
 from rig.front_end import NotZeroedError

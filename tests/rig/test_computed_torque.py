@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 
 from rig.config import ConfigError, default_rig
-from rig.controllers import computed_torque
-from rig.controllers.dynamics import JOINT_NAMES
-from rig.controllers.finger_limits import torque_limits
+from rig.controllers.chain import computed_torque
+from rig.controllers.chain.dynamics import JOINT_NAMES, torque_limits
 from tests.rig.controllers_support import controller_params
 
 #: The seed: "the manipulator follows well with the error less than 0.1 degree" (Fig. 30).

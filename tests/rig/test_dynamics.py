@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 
 from rig.config import ConfigError, default_rig
-from rig.controllers.dynamics import FingerDynamics
-from rig.controllers.finger_limits import torque_limits
-from rig.controllers.finger_sim import rk4_step
+from rig.controllers.chain.dynamics import FingerDynamics, torque_limits
 from rig.kinematics import forward_kinematics
+from rig.sim.finger_chain import rk4_step
 
 pytestmark = pytest.mark.numerics
 

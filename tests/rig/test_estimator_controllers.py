@@ -14,7 +14,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from pipeline.config import compose, validate_config
-from rig.controllers import contact_force, posture
+from rig.controllers.feedback import contact_force, posture
 
 from .controller_models import export_estimators, record_twin_rows
 
@@ -131,7 +131,7 @@ def test_watchdog_stops_the_loop_when_feedback_goes_invalid(models, rig_cfg):
 def test_watchdog_stops_the_loop_when_the_photodiode_goes_silent(models, rig_cfg):
     # The board's serial line goes quiet mid-hold (cable pulled): the motors still answer, so
     # the estimate would go on from a frozen intensity; the loop must stop on the stale input.
-    from rig.controllers.rig_loop import EstimatorLoop
+    from rig.controllers.feedback.loop import EstimatorLoop
     from rig.estimator import LiveEstimator
 
     est = LiveEstimator.load(str(models["theta_total_deg"]))

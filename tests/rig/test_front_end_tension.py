@@ -8,7 +8,7 @@ import math
 import pytest
 
 from pipeline.config import compose, validate_config
-from rig.controllers.rig_loop import EstimatorLoop
+from rig.controllers.feedback.loop import EstimatorLoop
 from rig.front_end import StreamingFrontEnd
 from rig.kinematics import tendon_n_from_load_units
 

@@ -12,11 +12,11 @@ import pytest
 import yaml
 
 from rig.config import CONFIG_DIR, ConfigError, RigConfig, load_rig_config
-from rig.controllers.grasp import run_closed_loop, squeeze_window_mm
-from rig.controllers.grasp_params import parse_params
-from rig.controllers.gripper import GripperCommandError, TwinGripper
-from rig.controllers.lugre import reduced_plant
-from rig.controllers.mrac import matched_reference
+from rig.controllers.grasp.anti_slip import run_closed_loop, squeeze_window_mm
+from rig.controllers.grasp.gripper import GripperCommandError, TwinGripper
+from rig.controllers.grasp.lugre import reduced_plant
+from rig.controllers.grasp.mrac import matched_reference
+from rig.controllers.grasp.params import parse_params
 from rig.controllers.safety import ControlRun
 
 CONTROLLER_DIR = Path(CONFIG_DIR) / "controller"
@@ -168,7 +168,7 @@ def test_on_table3_mrac_tracks_and_compensation_slips_less_than_none(
 def test_the_reference_beside_a_controller_is_the_mrac_own(rig_cfg: RigConfig) -> None:
     # Scoring a controller against the reference model must give MRAC the same error it adapts
     # on: run MRAC, feed its x trace to a separate ReferenceModel, compare.
-    from rig.controllers.mrac import ReferenceModel
+    from rig.controllers.grasp.mrac import ReferenceModel
 
     run = run_closed_loop(_params("grasp_table3", duration_s=2.0), rig_cfg, seed=0)
     p = _yaml("grasp_table3")["params"]["reference"]
@@ -266,7 +266,7 @@ def test_the_jaw_distance_is_commanded_at_6_hz_and_no_force_is_read(
     np.testing.assert_allclose(steps, np.round(steps), atol=6e-3)
     # The twin's gripper has no force reading to give: the rig config carries none either.
     from rig.config import GripperConfig
-    from rig.controllers.grasp_twin import BottleWorld
+    from rig.sim.grasp import BottleWorld
 
     assert not any("force_noise" in f or "reading" in f for f in GripperConfig.__dataclass_fields__)
     assert not hasattr(BottleWorld, "force_reading_n")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rig.config import ConfigError, LuGreContactConfig, default_rig, validate
-from rig.controllers.lugre import (
+from rig.controllers.grasp.lugre import (
     GRAVITY_M_S2,
     GraspContact,
     LuGreParams,

@@ -8,7 +8,7 @@ import pytest
 
 from pipeline.tactile.report import load_test
 from rig.config import TactileConfig, default_rig
-from rig.controllers.stickslip import (
+from rig.controllers.grasp.stickslip import (
     PRE_SLIP,
     SLIP,
     STICK,

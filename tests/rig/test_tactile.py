@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rig.config import ConfigError, TactileConfig, default_rig, load_rig_config, validate
-from rig.controllers.tactile import (
+from rig.controllers.grasp.tactile import (
     TactileCalibration,
     TactileSensor,
     _tilt_rad_scalar,

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from rig.config import ConfigError, default_rig
-from rig.controllers import task_space
-from rig.controllers.dynamics import FingerDynamics
+from rig.controllers.chain import task_space
+from rig.controllers.chain.dynamics import FingerDynamics
 from rig.controllers.safety import ControlRun
 from tests.rig.controllers_support import controller_params
 

@@ -5,31 +5,32 @@ three controllers, chosen by ``params`` (the ``params:`` mapping of
 ``configs/controller/grasp_*.yaml``):
 
 - ``scenario: table3`` -- the seed's simulation (Table 3, Fig. 13): the reduced plant of eqs.
-  3-6 (:func:`rig.controllers.lugre.reduced_plant`, plant numbers in ``rig.gripper.table3``)
+  3-6 (:func:`rig.controllers.grasp.lugre.reduced_plant`, plant numbers in ``rig.gripper.table3``)
   starting from ``x(0) = 1 mm`` of slip, measured exactly; ``x`` in m, ``u`` the grip
   displacement ``y`` in m.
 - ``scenario: bottle`` -- the bottle experiment as the seed ran it (ch. II 4.2) on the twin
-  (:mod:`rig.controllers.grasp_twin`): the tactile pad on one jaw of a two-finger gripper, the
+  (:mod:`rig.sim.grasp`): the tactile pad on one jaw of a two-finger gripper, the
   other jaw its own finger pad, pebbles poured in up to 500 g. The controller commands the
   **jaw distance** at ``rig.gripper.control_hz`` (6 Hz) and sees the pad's intensity and the
   jaws' measured distance, never a force: the normal force's share of the intensity change is
   predicted from how far the jaws closed since the grasp (``rig.gripper.pad_normal_stiffness``).
 
-Both scenarios use the same signs: ``u`` grows as the grip opens, and opening slips faster
-(``b > 0``, Table 3's ``b = mu k / sigma3``). Controllers: ``mrac`` (:mod:`rig.controllers.mrac`;
-on the bottle its state is the pad's slip deformation since the grasp in mm and its input the
-jaw distance in mm), ``slip`` (the seed's compensation: when the deformation grows between two
-readings the jaws close by as much, ``u -= gain * dz``) and ``none`` (the initial grasp held).
-Beside every controller a reference model of eq. 7 (``params.reference``) is driven by the
-slip, so ``tracking_rmse_mm`` scores all three the same way: on Table 3 the measured slip (exact
-there); on the bottle the object's true slip from the twin, sampled at the control steps (the
-pad stops measuring slip once the object slides, so the pad's own ``sensor_tracking_rmse_mm``
-cannot see a bottle running away; the scoring model never feeds the controller).
+Both scenarios use the same signs: ``u`` grows as the grip opens, and opening slips faster (``b
+> 0``, Table 3's ``b = mu k / sigma3``). Controllers: ``mrac``
+(:mod:`rig.controllers.grasp.mrac`; on the bottle its state is the pad's slip deformation since
+the grasp in mm and its input the jaw distance in mm), ``slip`` (the seed's compensation: when
+the deformation grows between two readings the jaws close by as much, ``u -= gain * dz``) and
+``none`` (the initial grasp held). Beside every controller a reference model of eq. 7
+(``params.reference``) is driven by the slip, so ``tracking_rmse_mm`` scores all three the same
+way: on Table 3 the measured slip (exact there); on the bottle the object's true slip from the
+twin, sampled at the control steps (the pad stops measuring slip once the object slides, so the
+pad's own ``sensor_tracking_rmse_mm`` cannot see a bottle running away; the scoring model never
+feeds the controller).
 
 Safety: every command is clamped to the squeeze window (``rig.gripper.force_limits_n`` through
 the nominal stiffness; MRAC adaptation pauses while clamped), which must lie inside
 ``rig.gripper.stroke_mm``; the gripper itself refuses a distance beyond its stroke
-(:class:`rig.controllers.gripper.GripperCommandError`). The tactile stream feeds an
+(:class:`rig.controllers.grasp.gripper.GripperCommandError`). The tactile stream feeds an
 :class:`rig.controllers.safety.InputWatchdog`; when it trips (stale samples, or a non-finite,
 dark or saturated photodiode) or the gripper stops answering, the loop stops with the jaws
 **where they are** -- opening would drop the object. Ctrl-C (``KeyboardInterrupt``) ends the
@@ -46,7 +47,9 @@ from typing import Any
 import numpy as np
 
 from rig.config import ConfigError, GripperConfig, RigConfig
-from rig.controllers.grasp_params import (
+from rig.controllers.grasp.gripper import GripperError
+from rig.controllers.grasp.mrac import MRAC, ReferenceModel
+from rig.controllers.grasp.params import (
     CONTROLLERS,
     SCENARIOS,
     BottleScenario,
@@ -54,13 +57,11 @@ from rig.controllers.grasp_params import (
     mrac_gains,
     parse_params,
 )
-from rig.controllers.grasp_table3 import run_table3
-from rig.controllers.grasp_twin import BottleWorld
-from rig.controllers.gripper import GripperError
-from rig.controllers.mrac import MRAC, ReferenceModel
+from rig.controllers.grasp.stickslip import SLIP, STICK, PhaseClassifier
+from rig.controllers.grasp.table3 import run_table3
+from rig.controllers.grasp.tactile import TactileCalibration
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
-from rig.controllers.stickslip import SLIP, STICK, PhaseClassifier
-from rig.controllers.tactile import TactileCalibration
+from rig.sim.grasp import BottleWorld
 
 __all__ = [
     "CONTROLLERS",

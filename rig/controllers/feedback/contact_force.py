@@ -25,7 +25,7 @@ import dataclasses
 import numpy as np
 
 from rig.config import RigConfig
-from rig.controllers.rig_loop import EstimatorLoop
+from rig.controllers.feedback.loop import EstimatorLoop
 from rig.controllers.safety import CommandLimits, ControlRun
 from rig.estimator import LiveEstimator
 

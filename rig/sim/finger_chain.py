@@ -1,6 +1,6 @@
 """Closed-loop simulation of the finger chain under a torque controller (numpy only).
 
-The plant is :class:`rig.controllers.dynamics.FingerDynamics` integrated by RK4 under a
+The plant is :class:`rig.controllers.chain.dynamics.FingerDynamics` integrated by RK4 under a
 zero-order-held torque; the controller runs at ``control_hz`` on sampled joint feedback, and
 every torque goes through the per-joint :class:`~rig.controllers.safety.CommandLimits`. The
 feedback passes an :class:`~rig.controllers.safety.InputWatchdog`: a stale or invalid state
@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rig.config import ConfigError, from_dict, validate
-from rig.controllers.dynamics import JOINT_NAMES, FingerDynamics
+from rig.controllers.chain.dynamics import JOINT_NAMES, FingerDynamics
 from rig.controllers.safety import CommandLimits, InputWatchdog
 
 FloatArray = NDArray[np.float64]

@@ -35,7 +35,7 @@ import numpy as np
 from rig.config import TactileConfig, TactileOpticsConfig
 
 if TYPE_CHECKING:
-    from rig.controllers.tactile_fit import TactileFit
+    from rig.controllers.grasp.tactile_fit import TactileFit
 
 
 def deformation_from_tilt_mm(tilt_rad: np.ndarray | float, pad_height_mm: float) -> np.ndarray:
@@ -169,7 +169,7 @@ class TactileCalibration:
     cfg
         ``rig.tactile``.
     fit
-        An exported calibration (:func:`rig.controllers.tactile_fit.load_tactile_fit`);
+        An exported calibration (:func:`rig.controllers.grasp.tactile_fit.load_tactile_fit`);
         ``None``: the seed's line, ``rig.tactile.tilt_slope_per_deg`` / ``tilt_offset``.
 
     Examples

@@ -7,8 +7,9 @@ Numpy only.
   ``k_r``, damping ``c_r``, per material) carries it through a LuGre contact
   (``zeta' = v_rel - sigma0 |v_rel| zeta / g(v_rel)``, Stribeck ``g``), with the ridge tip
   quasi-static, ``k_r z + c_r z' = sigma0 zeta + sigma1 zeta'``, ``v_rel = v - z'``; solved by
-  the same semi-implicit step as :class:`rig.controllers.lugre.GraspContact`. The pad
-  (:class:`rig.controllers.tactile.TactileSensor`) sees the ridge's deflection ``z`` and ``F0``.
+  the same semi-implicit step as :class:`rig.controllers.grasp.lugre.GraspContact`. The pad
+  (:class:`rig.controllers.grasp.tactile.TactileSensor`) sees the ridge's deflection ``z`` and
+  ``F0``.
   The truth is the share of the stage's motion that slides at the contact (the relative motion
   less the contact bristles' elastic give): stick, pre-slip (the contact creeps while the ridge
   still follows), slip (sliding as fast as the stage or faster: the ridge springs back).
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rig.config import TactileConfig
-from rig.controllers.tactile import TactileSensor
+from rig.controllers.grasp.tactile import TactileSensor
 
 STICK, PRE_SLIP, SLIP = 0, 1, 2
 PHASES = ("stick", "pre_slip", "slip")

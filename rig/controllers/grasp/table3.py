@@ -1,7 +1,7 @@
 """The seed's Table 3 simulation (ch. II 4.1, Fig. 13): MRAC on the reduced plant of eq. 6.
 
 Numpy only. The plant ``x' = a x + b (u - Theta)`` comes from Table 3
-(``rig.gripper.table3``) through eqs. 3-5 (:func:`rig.controllers.lugre.reduced_plant`);
+(``rig.gripper.table3``) through eqs. 3-5 (:func:`rig.controllers.grasp.lugre.reduced_plant`);
 ``x`` (slip, m) is measured exactly, as in the seed's "analytical soft sensor model", and
 integrated exactly over each step with ``u`` held. ``u`` is the grip displacement ``y``, and
 ``b = mu k / sigma3 > 0``: a larger ``u`` slips faster, as a wider jaw distance does on the
@@ -21,15 +21,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rig.controllers.grasp_params import mrac_gains
-from rig.controllers.lugre import reduced_plant
-from rig.controllers.mrac import MRAC, ReferenceModel
+from rig.controllers.grasp.lugre import reduced_plant
+from rig.controllers.grasp.mrac import MRAC, ReferenceModel
+from rig.controllers.grasp.params import mrac_gains
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
 
 if TYPE_CHECKING:
     from rig.config import Table3ModelConfig
-    from rig.controllers.grasp import StepHook
-    from rig.controllers.grasp_params import GraspParams
+    from rig.controllers.grasp.anti_slip import StepHook
+    from rig.controllers.grasp.params import GraspParams
 
 
 def run_table3(

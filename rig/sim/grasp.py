@@ -3,7 +3,7 @@
 The seed's bottle experiment (ch. II 4.2): the sensor on one jaw of a 2F-85, the jaw distance
 commanded. Numpy only. One physics step (:meth:`BottleWorld.step`, 1 kHz by default) moves:
 
-- the jaws towards the commanded distance (:class:`rig.controllers.gripper.TwinGripper`); the
+- the jaws towards the commanded distance (:class:`rig.controllers.grasp.gripper.TwinGripper`); the
   normal force is the squeeze past the distance where both pads touch the bottle,
   ``F_n = k (contact_distance - distance)`` with ``k = rig.gripper.pad_normal_stiffness_n_per_mm``;
 - the bottle's mass: ``mass0_kg`` until ``pour_start_s``, then a first lump of pebbles whose
@@ -11,8 +11,8 @@ commanded. Numpy only. One physics step (:meth:`BottleWorld.step`, 1 kHz by defa
   stream up to ``mass_final_kg`` over ``pour_duration_s`` whose momentum also pushes down;
 - the LuGre contact of the sensor pad and of the other jaw's finger pad
   (``rig.gripper.finger_contact``), and the bottle's slip
-  (:class:`rig.controllers.lugre.GraspContact`);
-- the tactile pad (:class:`rig.controllers.tactile.TactileSensor`), which sees its own bristle
+  (:class:`rig.controllers.grasp.lugre.GraspContact`);
+- the tactile pad (:class:`rig.controllers.grasp.tactile.TactileSensor`), which sees its own bristle
   deflection and the normal force. Nothing in the loop reads that force.
 
 The bottle is dropped once it has slipped further than the pad is long.
@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rig.config import GripperConfig, TactileConfig
-from rig.controllers.gripper import TwinGripper
-from rig.controllers.lugre import GRAVITY_M_S2, GraspContact, LuGreParams
-from rig.controllers.tactile import TactileSensor
+from rig.controllers.grasp.gripper import TwinGripper
+from rig.controllers.grasp.lugre import GRAVITY_M_S2, GraspContact, LuGreParams
+from rig.controllers.grasp.tactile import TactileSensor
 
 
 @dataclass

@@ -28,9 +28,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rig.config import RANGE, ConfigError, RigConfig
-from rig.controllers.dynamics import JOINT_NAMES, FingerDynamics
-from rig.controllers.finger_limits import joint_limits_rad, torque_limits, travel_limits_rad
-from rig.controllers.finger_sim import (
+from rig.controllers.chain.dynamics import (
+    JOINT_NAMES,
+    FingerDynamics,
+    joint_limits_rad,
+    torque_limits,
+    travel_limits_rad,
+)
+from rig.controllers.safety import CommandLimits, ControlRun
+from rig.sim.finger_chain import (
     LoopParams,
     LoopResult,
     parse_params,
@@ -38,7 +44,6 @@ from rig.controllers.finger_sim import (
     run_loop,
     split_loop_params,
 )
-from rig.controllers.safety import CommandLimits, ControlRun
 
 FloatArray = NDArray[np.float64]
 
@@ -194,7 +199,7 @@ def run_closed_loop(
     seed
         Seeds the plant's mass error.
     loop_kwargs
-        Passed to :func:`rig.controllers.finger_sim.run_loop` (``on_step``).
+        Passed to :func:`rig.sim.finger_chain.run_loop` (``on_step``).
 
     Returns
     -------

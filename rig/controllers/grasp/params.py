@@ -1,4 +1,4 @@
-"""The typed ``params:`` of ``configs/controller/grasp_*.yaml`` (see :mod:`rig.controllers.grasp`).
+"""The typed ``params:`` of ``configs/controller/grasp_*.yaml`` (for :mod:`.anti_slip`).
 
 Numpy-free. :func:`parse_params` builds :class:`GraspParams` from the yaml mapping and checks
 every bound, naming the key as the control stage composes it
@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rig.config import RANGE, ConfigError, from_dict, validate
-from rig.controllers.grasp_twin import BottleScenario
-from rig.controllers.mrac import MRACGains
+from rig.controllers.grasp.mrac import MRACGains
+from rig.sim.grasp import BottleScenario
 
 CONTROLLERS = ("mrac", "slip", "none")
 SCENARIOS = ("table3", "bottle")

@@ -1,7 +1,7 @@
 """Joint-space computed-torque control of the finger chain (seed ch. IV 2, eqs. 26-27, Fig. 29).
 
 ``u = qdd_d - Kv edot - Kp e``, ``tau = M(q) u + C(q, qd) qd + N(q)`` with ``e = q - q_d``, run
-on the twin: the plant is the chain of :mod:`rig.controllers.dynamics` with link masses that
+on the twin: the plant is the chain of :mod:`rig.controllers.chain.dynamics` with link masses that
 differ from the controller's model by a seeded few per cent (``plant_mass_error``), every
 torque clamped to the tendon-force limit, the feedback watched for staleness.
 
@@ -20,9 +20,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rig.config import ConfigError, RigConfig
-from rig.controllers.dynamics import JOINT_NAMES, FingerDynamics
-from rig.controllers.finger_limits import joint_limits_rad, torque_limits, travel_limits_rad
-from rig.controllers.finger_sim import (
+from rig.controllers.chain.dynamics import (
+    JOINT_NAMES,
+    FingerDynamics,
+    joint_limits_rad,
+    torque_limits,
+    travel_limits_rad,
+)
+from rig.controllers.safety import CommandLimits, ControlRun
+from rig.sim.finger_chain import (
     LoopParams,
     LoopResult,
     parse_params,
@@ -31,7 +37,6 @@ from rig.controllers.finger_sim import (
     run_loop,
     split_loop_params,
 )
-from rig.controllers.safety import CommandLimits, ControlRun
 
 FloatArray = NDArray[np.float64]
 
@@ -158,7 +163,7 @@ def run_closed_loop(
     seed
         Seeds the plant's mass error.
     loop_kwargs
-        Passed to :func:`rig.controllers.finger_sim.run_loop` (``on_step``).
+        Passed to :func:`rig.sim.finger_chain.run_loop` (``on_step``).
 
     Returns
     -------
