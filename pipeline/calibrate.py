@@ -221,10 +221,13 @@ def calibrate_session(cfg: Config, session: str, labels: str) -> dict[str, Any]:
     return out
 
 
-def needs_run(cfg: Config, session: str, labels: str) -> bool:
-    """Whether some target lacks an adapted version of its newest base for this session."""
-    bases = base_versions(Path(cfg.paths.models))
-    return any(not (b.parent / f"{b.name}-{session}-{labels}").exists() for b in bases.values())
+def needs_run(cfg: DictConfig | Config) -> bool:
+    """Whether some target lacks an adapted version of its newest base for ``cfg.session`` and
+    ``cfg.labels``."""
+    typed = validate_config(cfg)
+    bases = base_versions(Path(typed.paths.models))
+    name = f"{typed.session}-{typed.labels}"
+    return any(not (b.parent / f"{b.name}-{name}").exists() for b in bases.values())
 
 
 def format_summary(summary: dict[str, Any]) -> str:
@@ -242,7 +245,7 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 def run(cfg: DictConfig | Config) -> dict[str, Any]:
     """Calibrate ``cfg.session`` with ``cfg.labels``."""
-    typed = cfg if isinstance(cfg, Config) else validate_config(cfg)
+    typed = validate_config(cfg)
     if not typed.session:
         raise CalibrateError("calibrate: name the session (session=<name>)")
     return calibrate_session(typed, typed.session, typed.labels)

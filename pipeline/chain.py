@@ -15,12 +15,11 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-from omegaconf import OmegaConf
 
 from pipeline.config import compose, validate_config
+from pipeline.stage import stage as stage_module
 from pipeline.workers import dies_with_this_process
 from rig.kinematics import tendon_commands_from_total
 
@@ -71,9 +70,12 @@ def main(argv: list[str] | None = None) -> int:
             ),
         ),
         ("align", lambda: process_default_sessions("align", cfg.sessions, overrides, 2)),
-        ("train", lambda: train_if_stale(overrides)),
-        ("evaluate", lambda: evaluate_if_stale(overrides)),
-        ("export", lambda: export_run(overrides)),
+        ("train", lambda: run_if_stale("train", overrides)),
+        ("evaluate", lambda: run_if_stale("evaluate", overrides)),
+        (
+            "export",
+            lambda: run_if_stale("export", [f"export.run={cfg_run(overrides)}", *overrides], False),
+        ),
     )
     for name, step in steps:
         if name in missing:
@@ -114,8 +116,9 @@ def capture_default_sessions(sessions: list[str], overrides: list[str]) -> list[
     paths, todo = [], []
     for seed, name in enumerate(sessions, start=1):
         session_overrides = [f"session={name}", f"rig.seed={seed}", *overrides]
-        path = capture.session_path(validate_config(compose(session_overrides)))
-        if path.exists():
+        cfg = validate_config(compose(session_overrides))
+        path = capture.session_path(cfg)
+        if not capture.needs_run(cfg):
             print(f"capture {name}: {path} exists, reused")
         else:
             todo.append([*session_overrides, "capture.progress=false"])
@@ -131,11 +134,10 @@ def capture_default_sessions(sessions: list[str], overrides: list[str]) -> list[
 
 
 # ------------------------------------------------------------------------------ per session
-def _run_session(stage: str, overrides: list[str]) -> list[str]:
-    """Run a per-session stage for one session (in a worker process); return its summaries."""
-    module = importlib.import_module(f"pipeline.{stage}")
-    cfg = validate_config(compose(overrides))
-    return [module.format_summary(s) for s in module.run(cfg)["sessions"].values()]
+def _run_session(stage: str, overrides: list[str]) -> str:
+    """Run a per-session stage for one session (in a worker process); return its summary."""
+    module = stage_module(stage)
+    return module.format_summary(module.run(compose(overrides)))
 
 
 def process_default_sessions(
@@ -146,11 +148,11 @@ def process_default_sessions(
     ``workers`` > 1 runs sessions in parallel processes (align: one session is mostly one
     core reading its recording; extract parallelises inside a session instead).
     """
-    module = importlib.import_module(f"pipeline.{stage}")
+    module = stage_module(stage)
     todo = []
     for name in sessions:
         session_overrides = [f"session={name}", "overwrite=true", *overrides]
-        if not module.needs_run(validate_config(compose(session_overrides)), name):
+        if not module.needs_run(compose(session_overrides)):
             print(f"{stage} {name}: up to date, reused")
         else:
             todo.append(session_overrides)
@@ -159,9 +161,8 @@ def process_default_sessions(
             results = list(pool.map(_run_session, [stage] * len(todo), todo))
     else:
         results = [_run_session(stage, o) for o in todo]
-    for summaries in results:
-        for text in summaries:
-            print(text)
+    for text in results:
+        print(text)
 
 
 # ------------------------------------------------------------------------------ run stages
@@ -170,63 +171,18 @@ def cfg_run(overrides: list[str]) -> str:
     return str(compose(overrides).run)
 
 
-def _comparable(config: dict[str, Any]) -> dict[str, Any]:
-    """The parts of a resolved config that change what train computes."""
-    return {k: config.get(k) for k in ("model", "split", "sessions")}
+def run_if_stale(stage: str, overrides: list[str], overwrite: bool = True) -> None:
+    """Run ``stage`` on the default config unless its own ``needs_run`` says it is up to date.
 
-
-def train_is_fresh(overrides: list[str]) -> bool:
-    """Whether ``outputs/<run>`` was trained on exactly today's processed files and config."""
-    from pipeline.runs import RunError, read_run, sha256_file
-
-    cfg = compose(overrides)
-    run_dir = Path(cfg.paths.outputs) / str(cfg.run)
-    try:
-        info = read_run(run_dir)
-    except RunError:
-        return False
-    # Train records every file it read as str(path) of this same glob, with its SHA-256.
-    files = info.get("training_files", {})
-    processed = sorted(Path(cfg.paths.processed).glob("*.parquet"))
-    if {str(p) for p in processed} != set(files):
-        return False
-    if any(sha256_file(p) != files[str(p)] for p in processed):
-        return False
-    current = OmegaConf.to_container(cfg, resolve=True)
-    return _comparable(current) == _comparable(info.get("config", {}))
-
-
-def train_if_stale(overrides: list[str]) -> None:
-    """Train the default run unless it is up to date."""
-    from pipeline import train
-
-    if train_is_fresh(overrides):
-        print(f"train {cfg_run(overrides)}: up to date, reused")
+    ``overwrite`` lets the stage replace its stale outputs (train, evaluate); export makes a new
+    version instead and needs no leave.
+    """
+    module = stage_module(stage)
+    if not module.needs_run(compose(overrides)):
+        print(f"{stage} {cfg_run(overrides)}: up to date, reused")
         return
-    print(train.format_summary(train.run(compose(["overwrite=true", *overrides]))))
-
-
-def evaluate_if_stale(overrides: list[str]) -> None:
-    """Evaluate the default run unless its report is newer than the run."""
-    from pipeline import evaluate
-
-    cfg = compose(overrides)
-    run_json = Path(cfg.paths.outputs) / str(cfg.run) / "run.json"
-    metrics = Path(cfg.paths.reports) / str(cfg.run) / "metrics.json"
-    if metrics.is_file() and metrics.stat().st_mtime_ns >= run_json.stat().st_mtime_ns:
-        print(f"evaluate {cfg.run}: up to date, reused")
-        return
-    summary = evaluate.run(compose(["overwrite=true", *overrides]))
-    fmt = getattr(evaluate, "format_summary", None)
-    print(fmt(summary) if fmt else f"evaluate {cfg.run}: {metrics.parent}")
-
-
-def export_run(overrides: list[str]) -> None:
-    """Export every target of the default run (export reuses a version made from the same files)."""
-    from pipeline import export
-
-    run = cfg_run(overrides)
-    print(export.format_summary(export.run(compose([f"export.run={run}", *overrides]))))
+    extra = ["overwrite=true"] if overwrite else []
+    print(module.format_summary(module.run(compose([*extra, *overrides]))))
 
 
 if __name__ == "__main__":

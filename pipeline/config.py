@@ -428,8 +428,10 @@ def register_configs() -> None:
 register_configs()
 
 
-def validate_config(cfg: DictConfig | dict[str, Any]) -> Config:
+def validate_config(cfg: DictConfig | dict[str, Any] | Config) -> Config:
     """Turn a composed config into typed dataclasses and check every declared bound.
+
+    A :class:`Config` already typed is returned as it is, so every stage can take either.
 
     Parameters
     ----------
@@ -441,6 +443,8 @@ def validate_config(cfg: DictConfig | dict[str, Any]) -> Config:
     ConfigError
         Naming the offending key.
     """
+    if isinstance(cfg, Config):
+        return cfg
     if isinstance(cfg, DictConfig):
         data = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
     else:

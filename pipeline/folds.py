@@ -12,6 +12,7 @@ session and the frame, so a bad processed file is found without a debugger.
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -147,3 +148,8 @@ def check_inputs(
             f"fold {fold}, target {target}: {idx.size} training rows (sessions {sessions}) but "
             f"the network has {n_parameters} parameters; use fewer hidden_units or more data"
         )
+
+
+def task_seed(base: int, *names: str) -> int:
+    """A stable seed for one fit from the split seed and the fold/target names."""
+    return (int(base) * 1_000_003 + zlib.crc32("/".join(names).encode())) % (2**31 - 1)

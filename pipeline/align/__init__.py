@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -75,11 +76,17 @@ def align_session(cfg: Config, session: str) -> dict[str, Any]:
     return report
 
 
-def needs_run(cfg: Config, session: str) -> bool:
-    """Whether the dataset of ``session`` is missing or older than its recording or markers."""
-    return is_stale(
-        processed_path(cfg.paths.processed, session),
-        [raw_path(cfg, session), markers_path(cfg, session)],
+def needs_run(cfg: DictConfig | Config, session: str | None = None) -> bool:
+    """Whether the dataset of ``session`` (default ``cfg.session``; without one, of any
+    recording) is missing or older than its recording or markers."""
+    typed = validate_config(cfg)
+    session = session or typed.session
+    names = [session] if session else sorted(p.stem for p in Path(typed.paths.raw).glob("*.mcap"))
+    return any(
+        is_stale(
+            processed_path(typed.paths.processed, n), [raw_path(typed, n), markers_path(typed, n)]
+        )
+        for n in names
     )
 
 
@@ -97,7 +104,7 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 def run(cfg: DictConfig | Config) -> dict[str, Any]:
     """Align every selected session; return ``{"sessions": {name: report}, "skipped": [...]}``."""
-    typed = cfg if isinstance(cfg, Config) else validate_config(cfg)
+    typed = validate_config(cfg)
     names, notes = select_sessions(typed, lambda name: needs_run(typed, name), "align")
     for note in notes:
         log.info(note)

@@ -239,6 +239,13 @@ def run_protocol(
     return stats
 
 
+def needs_run(cfg: DictConfig | Config) -> bool:
+    """Whether the session's recording is missing (a finished recording is never recaptured
+    unless ``overwrite=true``)."""
+    typed = validate_config(cfg)
+    return typed.overwrite or not session_path(typed).exists()
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Capture one session as configured; return its summary.
 

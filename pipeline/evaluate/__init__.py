@@ -28,10 +28,10 @@ from omegaconf import DictConfig, OmegaConf
 from pipeline.config import CONFIG_DIR, Config, SplitConfig, validate_config
 from pipeline.dataset import read_processed
 from pipeline.evaluate.baselines import SEED_FEATURES, make_baseline
-from pipeline.folds import Fold, make_folds, training_rows
+from pipeline.evaluate.report import format_summary
+from pipeline.folds import Fold, make_folds, task_seed, training_rows
 from pipeline.progress import progress_bar
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
-from pipeline.train import task_seed
 from pipeline.workers import dies_with_this_process
 
 #: Seed figures (ch. V 4.2): total-angle RMSE, deg, of its three protocols.
@@ -266,6 +266,16 @@ def new_session_metrics(
     return out
 
 
+def needs_run(cfg: DictConfig | Config) -> bool:
+    """Whether ``reports/<run>/metrics.json`` is missing or older than the run's ``run.json``."""
+    typed = validate_config(cfg)
+    run_json = Path(typed.paths.outputs) / str(typed.run) / "run.json"
+    metrics = Path(typed.paths.reports) / str(typed.run) / "metrics.json"
+    if not metrics.is_file():
+        return True
+    return not run_json.is_file() or metrics.stat().st_mtime_ns < run_json.stat().st_mtime_ns
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Evaluate ``outputs/<run>`` into ``reports/<run>``; return the metrics dict."""
     from pipeline.evaluate.report import build_metrics, write_report
@@ -299,4 +309,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     return metrics
 
 
-__all__ = ["SEED_FEATURES", "SEED_RMSE_DEG", "load_run_data", "run", "run_folds"]
+__all__ = [
+    "SEED_FEATURES",
+    "SEED_RMSE_DEG",
+    "format_summary",
+    "load_run_data",
+    "needs_run",
+    "run",
+    "run_folds",
+]

@@ -28,7 +28,7 @@ from typing import Any
 
 from omegaconf import DictConfig
 
-from pipeline.config import ExportConfig, validate_config
+from pipeline.config import Config, ExportConfig, validate_config
 from pipeline.export.meta import build_meta, source_hashes
 from pipeline.export.model_card import render_card
 from pipeline.export.onnx import write_onnx
@@ -199,9 +199,8 @@ def export_target(
     return out
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
-    """Export the configured run's targets; return what was written or reused."""
-    typed = validate_config(cfg)
+def _run_targets(typed: Config) -> tuple[Path, dict[str, Any], list[str]]:
+    """The run to export, its ``run.json``, and the targets asked for (checked)."""
     ec = typed.export
     run_dir = find_run(typed.paths.outputs, ec.run)
     info = read_run(run_dir)
@@ -214,6 +213,36 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         )
     if not targets:
         raise RunError(f"{run_dir / 'run.json'}: no targets to export")
+    return run_dir, info, targets
+
+
+def needs_run(cfg: DictConfig | Config) -> bool:
+    """Whether some target's newest version was not made from this run's files (or is missing)."""
+    typed = validate_config(cfg)
+    ec = typed.export
+    try:
+        run_dir, _, targets = _run_targets(typed)
+    except RunError:
+        return True
+    metrics_path = Path(typed.paths.reports) / run_dir.name / "metrics.json"
+    for target in targets:
+        versions = list_versions(Path(typed.paths.models) / target)
+        if not versions or ec.force:
+            return True
+        try:
+            previous = read_json(versions[-1][1] / MODEL_JSON).get("source", {}).get("digest")
+        except RunError:
+            return True
+        if previous != source_hashes(run_dir, ec.fold, target, metrics_path, ec)["digest"]:
+            return True
+    return False
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Export the configured run's targets; return what was written or reused."""
+    typed = validate_config(cfg)
+    ec = typed.export
+    run_dir, info, targets = _run_targets(typed)
     models = []
     bar = progress_bar(len(targets), desc="export", unit="target", disable=len(targets) < 2)
     for target in targets:

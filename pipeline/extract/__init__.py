@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -189,9 +190,16 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
     return summary
 
 
-def needs_run(cfg: Config, session: str) -> bool:
-    """Whether ``markers.parquet`` of ``session`` is missing or older than its recording."""
-    return is_stale(markers_path(cfg, session), [raw_path(cfg, session)])
+def needs_run(cfg: DictConfig | Config, session: str | None = None) -> bool:
+    """Whether ``markers.parquet`` of ``session`` (default ``cfg.session``; without one, of any
+    recording) is missing or older than its recording."""
+    typed = validate_config(cfg)
+    names = [session or typed.session] if (session or typed.session) else _recorded(typed)
+    return any(is_stale(markers_path(typed, n), [raw_path(typed, n)]) for n in names)
+
+
+def _recorded(cfg: Config) -> list[str]:
+    return sorted(p.stem for p in Path(cfg.paths.raw).glob("*.mcap"))
 
 
 def run(cfg: DictConfig | Config) -> dict[str, Any]:
@@ -199,7 +207,7 @@ def run(cfg: DictConfig | Config) -> dict[str, Any]:
 
     Returns ``{"sessions": {name: summary}, "skipped": [messages]}``.
     """
-    typed = cfg if isinstance(cfg, Config) else validate_config(cfg)
+    typed = validate_config(cfg)
     names, notes = select_sessions(typed, lambda name: needs_run(typed, name), "extract")
     for note in notes:
         log.info(note)

@@ -18,7 +18,6 @@ import os
 import shutil
 import sys
 import time
-import zlib
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -31,20 +30,30 @@ from omegaconf import DictConfig, OmegaConf
 import pipeline
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, read_sessions
-from pipeline.folds import Fold, check_columns, check_inputs, make_folds, training_rows
+from pipeline.folds import (
+    Fold,
+    check_columns,
+    check_inputs,
+    make_folds,
+    task_seed,
+    training_rows,
+)
 from pipeline.progress import progress_bar
-from pipeline.runs import RUN_SCHEMA_VERSION, fold_dir, save_model, sha256_file, write_json
+from pipeline.runs import (
+    RUN_SCHEMA_VERSION,
+    RunError,
+    fold_dir,
+    read_run,
+    save_model,
+    sha256_file,
+    write_json,
+)
 from pipeline.train.brnn import BayesianRegularizedMLP, n_parameters
 from pipeline.train.session_shift import add_session_shift
 from pipeline.workers import dies_with_this_process, remove_stale_temporaries
 from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
 
 log = logging.getLogger(__name__)
-
-
-def task_seed(base: int, *names: str) -> int:
-    """A stable seed for one fit from the split seed and the fold/target names."""
-    return (int(base) * 1_000_003 + zlib.crc32("/".join(names).encode())) % (2**31 - 1)
 
 
 def load_training_data(cfg: Config) -> tuple[pd.DataFrame, dict[str, str]]:
@@ -137,6 +146,30 @@ def _predict(model: BayesianRegularizedMLP, X: np.ndarray) -> tuple[np.ndarray, 
     if ok.any():
         mean[ok], std[ok] = model.predict(X[ok], return_std=True)
     return mean, std
+
+
+def _comparable(config: dict[str, Any]) -> dict[str, Any]:
+    """The parts of a resolved config that change what train computes."""
+    return {k: config.get(k) for k in ("model", "split", "sessions")}
+
+
+def needs_run(cfg: DictConfig) -> bool:
+    """Whether ``outputs/<run>`` is missing, or was trained on other processed files (by path or
+    SHA-256) or another model, split or session list than ``cfg`` gives."""
+    run_dir = Path(cfg.paths.outputs) / str(cfg.run)
+    try:
+        info = read_run(run_dir)
+    except RunError:
+        return True
+    # Train records every file it read as str(path) of this same glob, with its SHA-256.
+    files = info.get("training_files", {})
+    processed = sorted(Path(cfg.paths.processed).glob("*.parquet"))
+    if {str(p) for p in processed} != set(files):
+        return True
+    if any(sha256_file(p) != files[str(p)] for p in processed):
+        return True
+    current = OmegaConf.to_container(cfg, resolve=True)
+    return _comparable(current) != _comparable(info.get("config", {}))
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
