@@ -56,6 +56,10 @@ calibrate: $(STAMP) ## Adapt the models to one session from its routine: ARGS="s
 models: $(STAMP) ## List, show or compare model versions: ARGS="show theta_total_deg/v2" | ARGS="compare theta_total_deg/v1 v2"
 	$(PY) -m pipeline.models $(ARGS)
 
+.PHONY: results
+results: $(STAMP) ## Every report's tables in one dated reports/results.md (a missing one: the target to run)
+	$(PY) -m pipeline.results $(ARGS)
+
 .PHONY: twin-report
 twin-report: $(STAMP) ## Digital twin vs the seed's relations: plots + table in reports/twin/
 	$(PY) -m pipeline.twin_report $(ARGS)
