@@ -10,7 +10,7 @@ finger:
   link_lengths_mm: {metacarpal: 60.0, proximal: 48.0, middle: 30.0, distal: 27.0}
   # Mechanical maximum range of motion DIP/PIP/MCP 80/65/90 deg (ch. V 4.1).
   hard_stops_deg: {dip: [0.0, 80.0], pip: [0.0, 65.0], mcp: [0.0, 90.0]}
-  # Operating ranges used by the protocols 0-70 / 0-70 / 0-80 deg (DESIGN §4), kept inside the stops.
+  # Operating ranges used by the protocols 0-70 / 0-70 / 0-80 deg (docs/design.md §2), kept inside the stops.
   operating_deg: {dip: [0.0, 70.0], pip: [0.0, 65.0], mcp: [0.0, 80.0]}
   # Table 6 (row i = joint i): flexor triangle sides a, b, rest angle phi; extensor arc radius r.
   tendon:
@@ -58,7 +58,7 @@ motor:
   clock_wrap_ms: 32768         # Realtime Tick counts 0-32767 ms and wraps (XL430 e-manual)
 
 camera:
-  # Azure Kinect colour stream, 1280x720 at 30 fps, MJPG (DESIGN §4).
+  # Azure Kinect colour stream, 1280x720 at 30 fps, MJPG (docs/design.md §2).
   width: 1280
   height: 720
   fps: 30.0
@@ -77,7 +77,7 @@ camera:
   clock_wrap_us: 0             # Kinect device timestamps are 64-bit us: they never wrap (0 = none)
 
 board:
-  # Arduino Uno: 10-bit ADC on 0-5 V, moving average, about 200 Hz (DESIGN §4).
+  # Arduino Uno: 10-bit ADC on 0-5 V, moving average, about 200 Hz (docs/design.md §2).
   rate_hz: 200.0
   adc_bits: 10
   vref_v: 5.0

@@ -134,7 +134,7 @@ sim:
 
   clocks:
     enabled: true
-    # Arduino Uno ceramic resonator: thousands of ppm (DESIGN §4; assumed draw 2000-5000 ppm).
+    # Arduino Uno ceramic resonator: thousands of ppm (docs/design.md §2; assumed draw 2000-5000 ppm).
     board_drift_ppm: [2000.0, 5000.0]
     board_offset_us: [1000000.0, 60000000.0]     # board micros() since its reset (assumed 1-60 s)
     motor_drift_ppm: [0.0, 50.0]        # Dynamixel crystal (assumed)
