@@ -86,7 +86,7 @@ align:
   tension_source: present_load # or load_cell: the tendon load cell's tension for the stretch
   plot: true
 
-# make export: a training run's networks -> models/<target>/<version>/ (README "Model artifacts").
+# make export: a training run's networks -> models/<target>/<version>/ (docs/artifacts.md).
 export:
   run: null            # run name under paths.outputs (or a path); null = the newest run
   targets: null        # null = every target of the run

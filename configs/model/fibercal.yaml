@@ -11,7 +11,7 @@
 # the other held-out sessions (pipeline.session_shift; 0 on the calibrated twin: the prior
 # alone is what transfers). The intensity ratio is left out of the angle models:
 # on the calibrated twin the fibre is re-seated each session (bend loss differs by ~15 %), and
-# with it the unseen-session RMSE rises from 3.6 to 4.8 deg (README, "Results").
+# with it the unseen-session RMSE rises (`make study-fibre` measures it).
 # Force: no prior (the geometry says nothing of contact); the light is what senses the press.
 name: fibercal
 features: [flexor_mm, extensor_mm, direction, flexor_stretch_mm, extensor_stretch_mm]
