@@ -252,7 +252,7 @@ class CaptureConfig:
 class ExtractConfig:
     """The extract stage (``extract:`` in ``configs/config.yaml``)."""
 
-    #: Worker processes for marker detection (about 200 frames/s each).
+    #: Worker processes for marker detection.
     n_jobs: int = field(default=2, metadata={"ge": 1})
     #: Frames per worker task; each chunk starts its ROI tracker afresh.
     chunk_size: int = field(default=128, metadata={"ge": 1})

@@ -253,7 +253,7 @@ class KinematicPrior:
     explain (sheath friction, coupling, the session's own geometry) and falls back to the
     geometry where it has no data. With ``stretch`` the travels are first corrected by the
     tendons' elongation (:func:`tendon_stretch_mm_from_loads`): no learned number, and on the
-    calibrated twin it is what transfers to an unseen session (README, "Results").
+    calibrated twin it is what transfers to an unseen session (docs/results.md, ``make results``).
 
     Parameters
     ----------

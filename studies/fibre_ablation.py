@@ -8,7 +8,7 @@ its own models folder. Both are then scored by ``studies/new_session.py`` on the
 sessions (one per protocol), on every row after the routine and on the rows in contact with
 the stage. Writes ``reports/fibre_ablation/table.md`` and ``metrics.json``.
 
-    python studies/fibre_ablation.py            # after make all (about 5 minutes on 2 cores)
+    python studies/fibre_ablation.py            # after make all
 """
 
 from __future__ import annotations

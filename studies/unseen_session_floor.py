@@ -12,7 +12,7 @@ devices, no rendering: ``tests/pipeline/twin_dataset.py``) and scores, on the un
   of the stretch prior, trained on the other three of sessions 1-4 (the seed's protocol) or on
   sessions 5..N (a population of unseen geometries), at correction weights 0, 0.5 and 1.
 
-    python studies/unseen_session_floor.py --sessions 24      # about 2 minutes on 2 cores
+    python studies/unseen_session_floor.py --sessions 24
 """
 
 from __future__ import annotations

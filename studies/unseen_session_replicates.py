@@ -15,7 +15,7 @@ prints the total-angle RMSE of fibercal and the seed recipe against truth and la
 ratio (target <= 0.5), the 95 % coverage of every target (target 0.90-0.98), and every angle's
 pooled RMSE by method.
 
-    python studies/unseen_session_replicates.py --groups 6      # about 4 minutes on 2 cores
+    python studies/unseen_session_replicates.py --groups 6
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from pipeline.folds import ANGLE_TARGETS, Fold
 from pipeline.runs import write_json
 
 SEED_RMSE_DEG = {"one_session": 1.17, "three_sessions": 2.36, "unseen_session": 5.69}
-#: Issue 6 targets: model / seed-recipe RMSE on each protocol, and the 95 % coverage band.
+#: Targets: model / seed-recipe RMSE on each protocol, and the 95 % coverage band.
 RATIO_TARGETS = {"random": 0.7, "loso": 0.5}
 COVERAGE_95 = (0.90, 0.98)
 
@@ -139,7 +139,7 @@ def _seed_protocols(entries: dict[str, tuple], scored: dict) -> dict[str, Any]:
 
 
 def _checks(scored: dict) -> dict[str, Any]:
-    """The issue's targets for the model on total angle, each with its numbers."""
+    """The targets for the model on total angle, each with its numbers."""
     model, out = scored["model"], {}
     t = "theta_total_deg"
     for kind, limit in RATIO_TARGETS.items():

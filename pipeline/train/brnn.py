@@ -434,7 +434,7 @@ def train_br_batch(
     """
     # J'J goes through numpy's BLAS (_normal_equations): hold it to torch's thread count. Left
     # at its default it spins a thread per core in every worker process of a parallel train,
-    # which on a busy 2-core machine cost 9x the CPU time of one thread.
+    # and the workers then fight over the cores.
     with threadpool_limits(limits=torch.get_num_threads(), user_api="blas"):
         return _train_br_batch(
             x, targets, theta0, hidden_units, epochs=epochs, mu=mu, mu_dec=mu_dec,
@@ -654,8 +654,8 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
     n_threads : int or None, default=None
         If set, torch's intra-op thread count during ``fit`` and ``predict`` (restored
         afterwards; torch's setting is process-global, so do not fit concurrently from
-        several Python threads with different values). On a busy 2-core machine 1 thread
-        was 2-5x faster than 2 for small and medium problems. None leaves torch as it is.
+        several Python threads with different values). Small networks gain nothing from more
+        threads (``benchmarks/bench_brnn.py``). None leaves torch as it is.
 
     Attributes
     ----------

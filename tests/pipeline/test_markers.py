@@ -355,7 +355,7 @@ def _offsets_px(result: FrameResult, markers_px: dict) -> np.ndarray:
 def test_twin_labels_of_the_fixed_metacarpal_are_unbiased(cfg, twin_sweep) -> None:
     # The base joint never moves, so the base and MCP markers sit on the same pixels in every
     # frame and session: whatever error the camera's JPEG makes there is a constant label bias
-    # (it was 0.13 px up for the MCP marker, +0.2 deg MCP / -0.13 deg PIP, with 4:2:0 chroma).
+    # (with 4:2:0 chroma it is a fraction of a pixel: a few tenths of a degree at MCP and PIP).
     _, frames, truth = twin_sweep
     offsets, bias = [], []
     for frame in frames:

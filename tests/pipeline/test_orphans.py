@@ -71,7 +71,7 @@ def _kill_when_workers_run(cmd: list[str], n_workers: int) -> set[int]:
 
 def _wait_gone(pids: set[int], seconds: float = 30.0) -> set[int]:
     """The pids still alive after ``seconds`` (killed then, so a failure leaves none behind)."""
-    # Generous: the watch polls every 0.2 s; an orphan used to live for minutes.
+    # Generous: the watch polls every 0.2 s; an orphan would live for minutes.
     deadline = time.monotonic() + seconds
     while (left := {p for p in pids if _alive(p)}) and time.monotonic() < deadline:
         time.sleep(0.2)

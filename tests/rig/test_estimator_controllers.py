@@ -115,7 +115,7 @@ def test_force_loop_holds_the_estimated_force_near_the_true_one(models, rig_cfg)
     for i, target in enumerate((1.0, 2.0, 2.5)):
         assert abs(m[f"estimated_force_n_{i}"] - target) < 0.1, (i, m)
         # On an unseen session the estimate's slope is off by up to ~20 %: the true force
-        # lands within 0.7 N of the target (reported in the README).
+        # lands within 0.7 N of the target (``make control ARGS=controller=force`` reports it).
         assert abs(m[f"true_force_n_{i}"] - target) < 0.7, (i, m)
 
 

@@ -2,8 +2,8 @@
 
 Every estimator kind the rig loads is covered: the seed's three inputs (fast path), one with an
 extra input, the default angle models' kinematic prior (plain and with the tendon stretch)
-with a session-shift std, whose wrapper once converted mismatched arrays outside its guard, and
-an estimator adapted to its session.
+with a session-shift std (its wrapper converts arrays, which must stay inside the guard), and an
+estimator adapted to its session.
 """
 
 from __future__ import annotations
