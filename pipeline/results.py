@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import os
 import re
 import subprocess
 from dataclasses import dataclass
@@ -39,7 +38,7 @@ from omegaconf import DictConfig
 
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, validate_config
-from pipeline.workers import private_tmp
+from pipeline.files import write_text
 
 #: The file this command writes, under ``paths.reports``.
 RESULTS_FILE = "results.md"
@@ -265,10 +264,7 @@ def write_results(
     reports = Path(reports)
     sections = gather(reports, controllers)
     reports.mkdir(parents=True, exist_ok=True)
-    path = reports / RESULTS_FILE
-    tmp = private_tmp(path)
-    tmp.write_text(render(sections, today, software_version, commit))
-    os.replace(tmp, path)
+    path = write_text(reports / RESULTS_FILE, render(sections, today, software_version, commit))
     return ResultsSummary(path, today, software_version, commit, tuple(src for src, _ in sections))
 
 
@@ -281,7 +277,7 @@ def run(
     """Write ``<paths.reports>/results.md``; ``today`` and ``commit`` default to the date and
     the checkout's commit (given, they make the file reproducible)."""
     from pipeline.control import available_controllers
-    from pipeline.recording import software_version
+    from pipeline.recording.records import software_version
 
     typed = validate_config(cfg)
     return write_results(
