@@ -314,9 +314,10 @@ class ControllerConfig:
     params: dict[str, Any] = field(default_factory=dict)
 
     def __validate__(self, path: str) -> None:
-        if not self.module.isidentifier():
+        if not all(part.isidentifier() for part in self.module.split(".")):
             raise ConfigError(
-                f"{path}.module: must be a module name under rig.controllers, got {self.module!r}"
+                f"{path}.module: must be a module name under rig.controllers (e.g. "
+                f"chain.computed_torque), got {self.module!r}"
             )
         if not self.name or any(c in self.name for c in "/\\") or self.name.startswith("."):
             raise ConfigError(f"{path}.name: {self.name!r} is not a plain name")

@@ -54,5 +54,5 @@ def test_chain_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
     assert "extract c1: up to date, reused" in out and "align c2: up to date, reused" in out
     assert f"train {run}: up to date, reused" in out
     assert f"evaluate {run}: up to date, reused" in out
-    assert "(up to date, reused)" in out and "(written)" not in out and "v2" not in out
+    assert f"export {run}: up to date, reused" in out and "(written)" not in out and "v2" not in out
     assert (tmp_path / "raw" / "c1.mcap").stat().st_mtime_ns == mtime

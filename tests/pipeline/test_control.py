@@ -51,7 +51,7 @@ def test_stopped_run_is_written_with_its_reason(tmp_path: Path) -> None:
 def test_controller_group_is_optional_and_typed() -> None:
     assert validate_config(compose()).controller is None
     cfg = validate_config(compose(["controller=task_space"]))
-    assert cfg.controller is not None and cfg.controller.module == "task_space"
+    assert cfg.controller is not None and cfg.controller.module == "chain.task_space"
     assert cfg.controller.params["surface_p"] == [-13.7, 0.003053, 0.072]
     assert {"computed_torque", "task_space"} <= set(available_controllers())
 
@@ -77,4 +77,4 @@ def test_module_without_run_closed_loop_is_named(tmp_path: Path) -> None:
 
 def test_bad_module_name_fails_validation() -> None:
     with pytest.raises(ConfigError, match=r"controller\.module: must be a module name"):
-        validate_config(compose(["controller=computed_torque", "controller.module=a.b"]))
+        validate_config(compose(["controller=computed_torque", "controller.module=a-b"]))

@@ -62,7 +62,7 @@ def test_controller_yamls_name_their_module_and_share_one_bottle() -> None:
     bottles = []
     for name in ("grasp_mrac", "grasp_slip", "grasp_none", "grasp_table3"):
         doc = _yaml(name)
-        assert doc["name"] == name and doc["module"] == "grasp"
+        assert doc["name"] == name and doc["module"] == "grasp.anti_slip"
         if doc["params"]["scenario"] == "bottle":
             keys = ("bottle", "watchdog", "reference", "slip_alarm_close_mm", "classifier_window_s")
             bottles.append(tuple(doc["params"][k] for k in keys))
