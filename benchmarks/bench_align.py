@@ -23,15 +23,11 @@ machine may be shared.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pipeline.align.clocks import fit_clock
 from pipeline.align.resample import sample_linear

@@ -15,16 +15,14 @@ from __future__ import annotations
 
 import shutil
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from rig.config import load_rig_config
 
-from rig.config import load_rig_config  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 BUILD = ROOT / "build" / "firmware"
 F_CPU_HZ = 16_000_000

@@ -1,6 +1,6 @@
 """Marker extraction speed on 720p JPEG frames, against a naive full-resolution baseline.
 
-Frames are synthetic (``tests/pipeline/synthetic_finger.py``): the finger sweeping its total angle
+Frames are synthetic (``pipeline/testing.py``): the finger sweeping its total angle
 0 -> 120 deg and back, as in a calibration session, rendered, noised and JPEG-encoded at quality
 90. Both methods run in this process on one OpenCV thread and include JPEG decoding:
 
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -25,19 +24,18 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # the synthetic renderer lives with the tests
-
-from pipeline.config import compose  # noqa: E402
-from pipeline.extract.detection import compile_config, decode_jpeg, hsv_mask  # noqa: E402
-from pipeline.extract.markers import (  # noqa: E402
+from pipeline.config import compose
+from pipeline.extract.detection import compile_config, decode_jpeg, hsv_mask
+from pipeline.extract.markers import (
     MarkerTracker,
     detect_in_jpeg,
     joint_angles_from_marker_array,
 )
-from rig.config import default_rig  # noqa: E402
-from rig.kinematics import joint_angles_from_total  # noqa: E402
-from tests.pipeline.synthetic_finger import render_frame  # noqa: E402
+from pipeline.testing import render_frame
+from rig.config import default_rig
+from rig.kinematics import joint_angles_from_total
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def make_frames(n: int) -> tuple[list[bytes], np.ndarray]:

@@ -17,11 +17,7 @@ round of each counts, since the machine may be shared.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pipeline.tactile.report import load_test
 from rig.config import default_rig

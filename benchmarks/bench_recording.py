@@ -10,7 +10,6 @@ Run: ``python benchmarks/bench_recording.py``.
 
 from __future__ import annotations
 
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -18,8 +17,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 from mcap.reader import make_reader
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.recording import RecordingWriter, read_recording
 from rig.interfaces import BoardSample, ColorFrame, MotorState

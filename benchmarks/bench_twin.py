@@ -16,15 +16,12 @@ Each is run with and without the camera. Target: >= 10x real time with the camer
 from __future__ import annotations
 
 import os
-import sys
-from pathlib import Path
 
 # Run in place as well as installed (``make bench`` uses the editable install).
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
-import time  # noqa: E402
+import time  # noqa: E402 (after the thread settings)
 
 import numpy as np  # noqa: E402
 

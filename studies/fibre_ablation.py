@@ -15,16 +15,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
+import new_session
+
+from pipeline import export, train
+from pipeline.config import compose, validate_config
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "studies")]
-
-import new_session  # noqa: E402
-
-from pipeline import export, train  # noqa: E402
-from pipeline.config import compose, validate_config  # noqa: E402
 
 ANGLE_TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg")
 

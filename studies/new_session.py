@@ -17,20 +17,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from pipeline import align, calibrate, capture, extract
+from pipeline.config import compose, validate_config
+from rig.artifact import list_versions
+from rig.estimator import LiveEstimator
+from rig.session_calibration import ROUTINE_PHASES
 
-from pipeline import align, calibrate, capture, extract  # noqa: E402
-from pipeline.config import compose, validate_config  # noqa: E402
-from rig.artifact import list_versions  # noqa: E402
-from rig.estimator import LiveEstimator  # noqa: E402
-from rig.session_calibration import ROUTINE_PHASES  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 PROTOCOLS = ("sweep", "random", "press", "mixed")
 MODES = ("uncalibrated", "none", "camera")

@@ -15,13 +15,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "studies")]
+import new_session
 
-import new_session  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 KEY = "rig.sim.motors.present_load"
 SETTINGS = {

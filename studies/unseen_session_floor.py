@@ -2,7 +2,7 @@
 
 The default data set has four sessions; this study asks what more sessions would buy. It makes
 ``--sessions`` twin sessions (mixed protocol, seeds 1..N, processed rows straight from the twin's
-devices, no rendering: ``tests/pipeline/twin_dataset.py``) and scores, on the unseen sessions
+devices, no rendering: ``pipeline/testing.py``) and scores, on the unseen sessions
 1-4, the total angle against the truth of:
 
 * the nominal tendon kinematics and the same with the tendon stretch taken out (no learning);
@@ -18,19 +18,17 @@ devices, no rendering: ``tests/pipeline/twin_dataset.py``) and scores, on the un
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from joblib import Parallel, delayed
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "pipeline")]
+from pipeline.train.brnn import BayesianRegularizedMLP
+from rig.features import KinematicPrior
+from rig.kinematics import kinematic_inverse_tables
 
-from pipeline.train.brnn import BayesianRegularizedMLP  # noqa: E402
-from rig.features import KinematicPrior  # noqa: E402
-from rig.kinematics import kinematic_inverse_tables  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 TEST = (1, 2, 3, 4)
 ANGLE_INPUTS = ["flexor_mm", "extensor_mm", "direction", "flexor_load", "extensor_load",
@@ -38,7 +36,7 @@ ANGLE_INPUTS = ["flexor_mm", "extensor_mm", "direction", "flexor_load", "extenso
 
 
 def _session(seed: int, overrides: tuple[str, ...] = ()) -> pd.DataFrame:
-    from twin_dataset import twin_session
+    from pipeline.testing import twin_session
 
     return twin_session(seed, "mixed", overrides=list(overrides))
 

@@ -5,7 +5,7 @@ default data set's four sessions: four draws of the session-to-session variation
 and its interval coverage are themselves noisy. This study repeats the whole protocol on
 ``--groups`` further groups of four twin sessions (seeds 1-4, 5-8, ...; mixed protocol,
 processed rows straight from the twin's devices with the camera-label error model of
-``tests/pipeline/twin_dataset.py``, no rendering) through the real stages: ``pipeline.train``
+``pipeline/testing.py``, no rendering) through the real stages: ``pipeline.train``
 (fibercal's default model, leave-one-session-out, correction weight and session shift from the
 other folds) and ``pipeline.evaluate`` (the seed recipe, linear least squares and the kinematics
 inverse on the same folds). Every session starts with the calibration routine, and the
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -30,17 +29,16 @@ from pathlib import Path
 import numpy as np
 from joblib import Parallel, delayed
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "pipeline")]
+from pipeline import evaluate, train
+from pipeline.config import compose
 
-from pipeline import evaluate, train  # noqa: E402
-from pipeline.config import compose  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg", "force_n")
 
 
 def _write_session(processed: Path, seed: int) -> None:
-    from twin_dataset import write_twin_sessions
+    from pipeline.testing import write_twin_sessions
 
     # Each session starts with the calibration routine, as make all's do.
     write_twin_sessions(processed, seeds=[seed], overrides=["protocol.calibrate=true"])

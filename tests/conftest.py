@@ -24,7 +24,7 @@ def twin_processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     Shared by every test of the session (pipeline and rig): copy it before changing anything.
     """
-    from tests.pipeline.twin_dataset import write_twin_sessions
+    from pipeline.testing import write_twin_sessions
 
     out = tmp_path_factory.mktemp("twin-processed")
     write_twin_sessions(out, seeds=(1, 2, 3))

@@ -33,7 +33,7 @@ CALIBRATION_CHANGES: tuple[tuple[str, str, str, str], ...] = (
 #: The seed recipe (trainbr, 15 hidden, 3 inputs, camera labels, 1000 epochs) on the default
 #: data set (twin-s1..s4, protocol=mixed), total-angle RMSE vs camera labels, deg: one session
 #: 70/30 (mean of 4), the first three pooled 70/30, unseen session (mean of 4 LOSO folds).
-#: Measured on processed rows built from the twin's devices (tests/pipeline/twin_dataset.py).
+#: Measured on processed rows built from the twin's devices (pipeline/testing.py).
 CALIBRATION_FIGURES: dict[str, dict[str, float]] = {
     "seed": {"one session": 1.17, "three sessions": 2.36, "unseen session": 5.69},
     "before": {"one session": 0.67, "three sessions": 0.79, "unseen session": 0.96},

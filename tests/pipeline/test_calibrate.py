@@ -12,10 +12,10 @@ from pipeline import calibrate, export, train
 from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
+from pipeline.testing import twin_session
 from rig.artifact import list_versions
 from rig.estimator import LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES
-from tests.pipeline.twin_dataset import twin_session
 
 ROUTINE = ["protocol.calibrate=true", "protocol.calibrate_s=10"]
 #: A short sweep after the routine keeps the fixture's sessions small.

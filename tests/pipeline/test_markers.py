@@ -22,9 +22,9 @@ from pipeline.extract.markers import (
     joint_angles_from_markers,
     marker_centroids_from_frame,
 )
+from pipeline.testing import random_postures, render_frame
 from rig.config import MARKERS, default_rig
 from rig.sim import make_sim_rig, run_sweep
-from tests.pipeline.synthetic_finger import random_postures, render_frame
 from tests.rig.sim.helpers import sim_config
 
 #: Twin camera events off: every frame shows all five markers, sharp.

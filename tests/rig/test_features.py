@@ -94,12 +94,7 @@ def test_stretch_is_the_load_change_times_the_compliance_and_the_front_end_agree
 
 def test_stretch_prior_removes_most_of_the_twins_stretch_error() -> None:
     """On twin sessions the stretch-corrected geometry is nearer the truth than the travels'."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "pipeline"))
-    from twin_dataset import twin_session
-
+    from pipeline.testing import twin_session
     from rig.features import KinematicPrior
 
     plain, stretch = (
