@@ -61,7 +61,7 @@ results: $(STAMP) ## Every report's tables in one dated reports/results.md (a mi
 	$(PY) -m pipeline.results $(ARGS)
 
 .PHONY: twin-report
-twin-report: $(STAMP) ## Digital twin vs the seed's relations: plots + table in reports/twin/
+twin-report: $(STAMP) ## Digital twin vs the thesis's relations: plots + table in reports/twin/
 	$(PY) -m pipeline.twin_report $(ARGS)
 
 .PHONY: markers-tune
@@ -142,5 +142,5 @@ flash: ## Print the avrdude command that flashes a real Uno on BOARD_PORT (does 
 	@echo "(or: make -C rig/firmware/fibercal_board OBJDIR=$(CURDIR)/$(FW_BUILD) MONITOR_PORT=$(BOARD_PORT) upload)"
 
 .PHONY: grasp-report
-grasp-report: $(STAMP) ## Anti-slip grasping vs the seed (Table 3, bottle): plots + table in reports/grasp/
+grasp-report: $(STAMP) ## Anti-slip grasping vs the thesis (Table 3, bottle): plots + table in reports/grasp/
 	$(PY) -m pipeline.grasp_report $(ARGS)

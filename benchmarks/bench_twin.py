@@ -4,7 +4,7 @@ A session is driven as capture drives it: a 50 Hz control loop writes motor goal
 motors, drains the 200 Hz board and the 30 fps camera (JPEG frames) and the ground truth. Two
 motions are timed on one core (``cv2.setNumThreads(1)``, OMP/OPENBLAS threads 1):
 
-- ``sweep``: the seed's chapter V protocol (``configs/protocol/sweep.yaml``: rest, then 0 -> 120
+- ``sweep``: the thesis's chapter V protocol (``configs/protocol/sweep.yaml``: rest, then 0 -> 120
   -> 0 deg in 5 deg steps with 0.5 s dwell, two cycles), the twin's default session;
 - ``ramp``: the same range as a continuous slow ramp, no dwell, so every frame differs (no frame
   is reused from the encoder cache): the twin's worst case.

@@ -38,17 +38,17 @@ train:
   n_threads: 1
   progress: true
 
-# Evaluation: baselines fitted on the run's folds, and the seed recipe on the seed's protocols.
+# Evaluation: baselines fitted on the run's folds, and the thesis recipe on the thesis's protocols.
 evaluate:
-  baselines: [seed, linear, kinematics, gp, mlp]
+  baselines: [thesis, linear, kinematics, gp, mlp]
   costly_targets: [theta_total_deg, force_n]   # gp and mlp only for these (time budget)
   gp_max_rows: 200           # the GP is fitted on a random subsample of this many training rows
   mlp_alphas: [1.0e-4, 1.0e-2, 1.0]
   mlp_hidden_units: 15
   mlp_max_rows: 600
   mlp_cv_folds: 3
-  seed_protocols: true
-  seed_epochs: 0             # 0: the recipe's own epoch cap (configs/model/seed.yaml)
+  thesis_protocols: true
+  thesis_epochs: 0             # 0: the recipe's own epoch cap (configs/model/thesis.yaml)
   n_jobs: 2
   plots: true
   seed: 0

@@ -364,7 +364,7 @@ class EvaluateConfig:
 
     #: Baselines fitted on the run's folds: seed, linear, kinematics, gp, mlp.
     baselines: list[str] = field(
-        default_factory=lambda: ["seed", "linear", "kinematics", "gp", "mlp"]
+        default_factory=lambda: ["thesis", "linear", "kinematics", "gp", "mlp"]
     )
     #: Targets the costly baselines (gp, mlp) are fitted for; the cheap ones cover every target.
     costly_targets: list[str] = field(default_factory=lambda: ["theta_total_deg", "force_n"])
@@ -375,10 +375,10 @@ class EvaluateConfig:
     mlp_hidden_units: int = field(default=15, metadata={"ge": 1})
     mlp_max_rows: int = field(default=600, metadata={"ge": 10})
     mlp_cv_folds: int = field(default=3, metadata={"ge": 2})
-    #: The seed recipe on the seed's own three protocols (one session, three pooled, unseen).
-    seed_protocols: bool = True
-    #: Epoch cap of the seed recipe; 0 keeps the recipe's own (configs/model/seed.yaml).
-    seed_epochs: int = field(default=0, metadata={"ge": 0})
+    #: The thesis recipe on the thesis's own three protocols (one session, three pooled, unseen).
+    thesis_protocols: bool = True
+    #: Epoch cap of the thesis recipe; 0 keeps the recipe's own (configs/model/thesis.yaml).
+    thesis_epochs: int = field(default=0, metadata={"ge": 0})
     n_jobs: int = field(default=2, metadata={"ge": 1})
     plots: bool = True
     seed: int = 0

@@ -2,7 +2,7 @@
 
 Shared by ``make train`` (the model's networks) and ``make evaluate`` (the baselines, fitted on
 exactly the same rows). A fold is a named pair of row-index arrays into the pooled data frame of
-all sessions: ``random`` (the seed's 70/30 split of the pooled rows), ``loso-<session>`` (train
+all sessions: ``random`` (the thesis's 70/30 split of the pooled rows), ``loso-<session>`` (train
 on the other sessions, test on that one) and ``deploy`` (train on every row, no test rows).
 
 Rows without a usable camera label (``label_ok`` false) never train an angle network; they are

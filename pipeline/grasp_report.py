@@ -1,4 +1,4 @@
-"""Anti-slip grasping against the seed: its Fig. 13, Figs. 16-17 and a table, in ``reports/grasp/``.
+"""Anti-slip grasping against the thesis: its Fig. 13, Figs. 16-17 and a table (reports/grasp/).
 
 ``python -m pipeline.grasp_report [rig.seed=3 ...]`` (or ``make grasp-report``) runs MRAC, slip
 compensation and no control on both scenarios -- the Table 3 simulation
@@ -11,9 +11,9 @@ compensation and no control on both scenarios -- the Table 3 simulation
 
 - ``fig13_table3.png``: slip ``x`` against the reference ``x_m``, the slip rate settling, and the
   adapted ``Theta_hat`` against the plant's true ``Theta``;
-- ``fig16_17_bottle.png``: slip distance, slip rate (with the seed's +-0.2 mm/s band), the rate
+- ``fig16_17_bottle.png``: slip distance, slip rate (with the thesis's +-0.2 mm/s band), the rate
   the pad itself reports, grip force and bottle mass for the three controllers on one time axis;
-- ``grasp_report.md``: the three controllers side by side, then seed's figure | twin's value |
+- ``grasp_report.md``: the three controllers side by side, then thesis's figure | twin's value |
   within it?
 """
 
@@ -44,10 +44,10 @@ SCENARIOS = ("table3", "bottle")
 CONTROLLERS = ("none", "slip", "mrac")
 #: The figures each run reports in ``metrics.json``.
 METRIC_KEYS = ("tracking_rmse_mm", "slip_mm", "drop_time_s")
-#: The seed's band for the slip rate under MRAC after the first impact (ch. II 4.2), mm/s.
-SEED_RATE_BAND_MM_S = 0.2
-#: The seed's settling time of the Table 3 simulation is "around 3 s"; read as 2-4.5 s.
-SEED_SETTLE_S = (2.0, 4.5)
+#: The thesis's band for the slip rate under MRAC after the first impact (ch. II 4.2), mm/s.
+THESIS_RATE_BAND_MM_S = 0.2
+#: The thesis's settling time of the Table 3 simulation is "around 3 s"; read as 2-4.5 s.
+THESIS_SETTLE_S = (2.0, 4.5)
 COLOURS = {"mrac": "tab:blue", "slip": "tab:orange", "none": "goldenrod"}
 #: Runs keyed by scenario, then controller.
 Runs = dict[str, dict[str, ControlRun]]
@@ -107,12 +107,12 @@ def metrics_table(runs: Runs) -> dict[str, dict[str, dict[str, float | None]]]:
 
 
 def rows_from_runs(runs: Runs) -> list[Row]:
-    """The seed's claims, and what separates each controller from none, with whether it holds."""
+    """The thesis's claims, and what separates each controller from none, with whether it holds."""
     t3 = runs["table3"]["mrac"].metrics
     t3_none, t3_slip = runs["table3"]["none"].metrics, runs["table3"]["slip"].metrics
     mrac, slip, none = (runs["bottle"][c].metrics for c in ("mrac", "slip", "none"))
-    lo, hi = SEED_SETTLE_S
-    band = SEED_RATE_BAND_MM_S
+    lo, hi = THESIS_SETTLE_S
+    band = THESIS_RATE_BAND_MM_S
 
     def _drop(m: dict[str, float]) -> str:
         return f"dropped at {m['drop_time_s']:.1f} s" if m["dropped"] else "held"
@@ -172,7 +172,7 @@ def rows_from_runs(runs: Runs) -> list[Row]:
 
 
 def plot_table3(run: ControlRun, path: Path) -> None:
-    """The seed's Fig. 13 on the twin."""
+    """The thesis's Fig. 13 on the twin."""
     tr, t = run.traces, run.t_s
     fig, ax = plt.subplots(3, 1, figsize=(7.0, 7.0), sharex=True)
     ax[0].plot(t, tr["x_mm"], label="x (slip)")
@@ -200,9 +200,9 @@ def plot_table3(run: ControlRun, path: Path) -> None:
 
 
 def plot_bottle(runs: dict[str, ControlRun], path: Path) -> None:
-    """The seed's Figs. 16-17 on the twin: the three controllers on one time axis."""
+    """The thesis's Figs. 16-17 on the twin: the three controllers on one time axis."""
     fig, ax = plt.subplots(5, 1, figsize=(8.0, 12.0), sharex=True)
-    band = SEED_RATE_BAND_MM_S
+    band = THESIS_RATE_BAND_MM_S
     ax[1].axhspan(-band, band, color="tab:green", alpha=0.15, label=f"+-{band} mm/s (seed)")
     for name in ("none", "slip", "mrac"):  # MRAC drawn last, on top
         run = runs[name]
@@ -267,7 +267,7 @@ def write_report(rig_cfg: RigConfig, seed: int, out: Path, runs: Runs | None = N
                 f"| {sc} | {c} | {_cell(m['tracking_rmse_mm'], '.4f')} | "
                 f"{_cell(m['slip_mm'], '.3f')} | {_cell(m['drop_time_s'], '.1f')} |"
             )
-    lines += ["", "| figure | seed | twin | holds |", "|---|---|---|---|"]
+    lines += ["", "| figure | thesis | twin | holds |", "|---|---|---|---|"]
     lines += [f"| {r.figure} | {r.seed} | {r.twin} | {'yes' if r.ok else 'NO'} |" for r in rows]
     (out / "grasp_report.md").write_text("\n".join(lines) + "\n")
     return rows

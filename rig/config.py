@@ -101,16 +101,16 @@ class FingerConfig:
     coupling: JointValues
     #: Calibration sweep range of the total (summed) flexion angle.
     total_angle_deg: list[float] = field(metadata=RANGE)
-    #: Tendon compliance: elongation per newton of tension (seed ch. V: about 0.35 mm/N).
+    #: Tendon compliance: elongation per newton of tension (thesis ch. V: about 0.35 mm/N).
     tendon_compliance_mm_per_n: float = field(metadata=positive())
-    #: Initial (pre-)tension range drawn per session (seed ch. V: 1-1.5 N).
+    #: Initial (pre-)tension range drawn per session (thesis ch. V: 1-1.5 N).
     pretension_n: list[float] = field(metadata=RANGE)
     #: Rigid-body model for the dynamics (``rig.controllers.chain.dynamics``); ``None`` in configs
     #: written before it existed, which then load but cannot build the dynamics.
     link_masses_g: LinkMassesG | None = None
     #: Each link is a uniform solid cylinder of this radius (its inertia model).
     link_radius_mm: float | None = field(default=None, metadata=positive())
-    #: Range of the seed's base joint theta1 (abduction about the palm normal, seed Fig. 26).
+    #: Range of the thesis's base joint theta1 (abduction about the palm normal, thesis Fig. 26).
     abduction_deg: list[float] | None = field(default=None, metadata=RANGE)
     #: Moment arm that turns the tendon force limit into the abduction torque limit.
     abduction_moment_arm_mm: float | None = field(default=None, metadata=positive())
@@ -380,7 +380,7 @@ def default_rig() -> RigConfig:
 
 @dataclass
 class LuGreContactConfig:
-    """LuGre friction between the silicone pad and a grasped object (seed eq. 2, refs 46-48)."""
+    """LuGre friction between the silicone pad and a grasped object (thesis eq. 2, refs 46-48)."""
 
     #: Bristle (pad shear) stiffness sigma0, N/m.
     sigma0_n_per_m: float = field(metadata=positive())
@@ -441,7 +441,7 @@ class PhaseClassifierConfig:
 class TactileConfig:
     """The soft optical tactile pad: geometry, intensity calibration, bandwidth, noise."""
 
-    #: Height l of the silicone ridge (the seed's single bristle), eq. 1, mm.
+    #: Height l of the silicone ridge (the thesis's single bristle), eq. 1, mm.
     pad_height_mm: float = field(metadata=positive())
     #: Contact length along the slip direction: an object slipping further is dropped, mm.
     pad_length_mm: float = field(metadata=positive())
@@ -515,7 +515,7 @@ class TactileConfig:
 
 @dataclass
 class Table3ModelConfig:
-    """The seed's reduced gripper-sensor model of its simulation (ch. II 4.1, Table 3, eqs. 3-5)."""
+    """The thesis's reduced gripper-sensor model (ch. II 4.1, Table 3, eq. 3-5)."""
 
     #: LuGre contact stiffness sigma0, N/m.
     sigma0_n_per_m: float = field(metadata=positive())
@@ -529,7 +529,7 @@ class Table3ModelConfig:
 
 @dataclass
 class GripperConfig:
-    """Two-finger gripper commanded by jaw distance, the tactile pad on one jaw (seed: 2F-85)."""
+    """Two-finger gripper commanded by jaw distance, the tactile pad on one jaw (thesis: 2F-85)."""
 
     model: str
     #: Jaw distance the gripper can reach, [closed, open] in mm.
@@ -550,7 +550,7 @@ class GripperConfig:
     control_hz: float = field(metadata=positive())
     #: LuGre contact of the jaw without the sensor (the gripper's own finger pad).
     finger_contact: LuGreContactConfig
-    #: The seed's Table 3 model.
+    #: The thesis's Table 3 model.
     table3: Table3ModelConfig
 
     def __validate__(self, path: str) -> None:

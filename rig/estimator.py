@@ -4,7 +4,7 @@
 (:func:`rig.artifact.load_artifact`); ``est.estimate(flexor_mm, extensor_mm, intensity_ratio)``
 returns an :class:`Estimate` with ``value``, ``std``, ``valid`` and ``reason``, as floats for
 scalar inputs and as arrays (``valid`` bool, ``reason`` str, ``''`` where valid) for arrays.
-Inputs a model takes beyond the seed's three (``direction``, ``photodiode_v``, ...) are passed by
+Inputs a model takes beyond the thesis's three (``direction``, ``photodiode_v``, ...) are passed by
 keyword; :class:`rig.front_end.StreamingFrontEnd` (``est.front_end``) makes all of them from
 raw motor ticks and photodiode counts with the align stage's own functions.
 
@@ -59,7 +59,7 @@ SCALAR_TYPES = frozenset({float, int, np.float64, np.float32, np.int64, np.int32
 
 
 # --------------------------------------------------------------------------------------------
-# The live estimator's fast path for the seed's three inputs: a closure over the buffers.
+# The live estimator's fast path for the thesis's three inputs: a closure over the buffers.
 #
 # :class:`rig.estimator.LiveEstimator` installs the function :func:`make_fast_estimate` returns
 # as its instance's ``estimate``: three in-range numbers go straight through
@@ -133,7 +133,7 @@ def make_fast_estimate(
 
 __all__ = ["SCALAR_TYPES", "Estimate", "LiveEstimator", "StreamingFrontEnd"]
 
-SEED_INPUTS = ("flexor_mm", "extensor_mm", "intensity_ratio")
+THESIS_INPUTS = ("flexor_mm", "extensor_mm", "intensity_ratio")
 
 #: Defaults when an artifact records no validity rules (see the module docstring).
 DEFAULT_VALIDITY = {"range_margin_fraction": 0.05, "std_widen_per_unit": 10.0, "stale_after_s": 0.1}
@@ -196,7 +196,7 @@ class LiveEstimator:
         self._lo, self._span = self._k.lo, self._k.span
         self._hi = [float(v) for v in artifact.params["x_max"]]
         self._margin_s = 2.0 * self.range_margin_fraction
-        self._seed_order = self.inputs == SEED_INPUTS
+        self._thesis_order = self.inputs == THESIS_INPUTS
         #: ``given -> tuple(given[n] for n in self.inputs)`` at C speed (KeyError if missing).
         self._pick = _picker(self.inputs)
         self.prior = _prior_from_meta(artifact)
@@ -223,7 +223,7 @@ class LiveEstimator:
                 self.session_shift_std,
                 self.correction_weight if self.prior is not None else 1.0,
             )
-        elif self._seed_order and self._k.h > 0:
+        elif self._thesis_order and self._k.h > 0:
             # The instance's estimate: the class method behind a specialised fast path.
             self.estimate = make_fast_estimate(  # type: ignore[method-assign]
                 self._k,
@@ -294,7 +294,7 @@ class LiveEstimator:
         Parameters
         ----------
         flexor_mm, extensor_mm, intensity_ratio
-            The seed's three inputs (scalars or arrays, broadcast together).
+            The thesis's three inputs (scalars or arrays, broadcast together).
         age_s
             Seconds since the inputs were sampled (scalar or array); ``None``: not checked.
         **extra
@@ -306,7 +306,7 @@ class LiveEstimator:
             Floats, bool and str for scalar inputs; arrays of the broadcast shape otherwise.
         """
         try:
-            if self._seed_order and not extra:
+            if self._thesis_order and not extra:
                 sc = _SCALAR_TYPES
                 values: tuple[Any, ...] = (flexor_mm, extensor_mm, intensity_ratio)
                 if (

@@ -189,8 +189,8 @@ class EstimatorBank:
         if missing:
             return est._fail(features, f"missing input {', '.join(repr(m) for m in missing)}")
         feats = dict(features)
-        seed = [feats.pop(n, math.nan) for n in ("flexor_mm", "extensor_mm", "intensity_ratio")]
-        return est.estimate(*seed, age_s=age_s, **feats)
+        thesis = [feats.pop(n, math.nan) for n in ("flexor_mm", "extensor_mm", "intensity_ratio")]
+        return est.estimate(*thesis, age_s=age_s, **feats)
 
     # ---------------------------------------------------------------------- streaming
     def step(self, now_s: float | None = None, **extra: Any) -> dict[str, Estimate]:

@@ -111,7 +111,7 @@ def features_from_raw(
     rest_ticks: tuple[float, float] = (0.0, 0.0),
     motor: MotorConfig | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The seed's three inputs ``(flexor_mm, extensor_mm, intensity_ratio)`` from raw values.
+    """The thesis's three inputs ``(flexor_mm, extensor_mm, intensity_ratio)`` from raw values.
 
     Parameters
     ----------

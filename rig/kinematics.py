@@ -1,6 +1,6 @@
 """Finger kinematics in pure numpy: tendon excursions, motor ticks, forward kinematics, inverse.
 
-Conventions (seed ch. IV-V): joints are DIP ``theta1``, PIP ``theta2``, MCP ``theta3``, flexion
+Conventions (thesis ch. IV-V): joints are DIP ``theta1``, PIP ``theta2``, MCP ``theta3``, flexion
 positive, in degrees at every public boundary. The finger lies in the x-z plane, pointing along
 +x when straight; flexion rotates each link about +y, so the tip moves towards -z (the palm).
 
@@ -244,7 +244,7 @@ def forward_kinematics(
 ) -> FingerPose:
     """Joint and fingertip positions by the product of exponentials (eq. 20).
 
-    The chain has four revolute joints as in the seed's Figure 24: a base joint at the origin
+    The chain has four revolute joints as in the thesis's Figure 24: a base joint at the origin
     (fixed at 0 on this finger unless given), MCP at the end of the metacarpal, PIP and DIP.
 
     Parameters

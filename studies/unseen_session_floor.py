@@ -9,7 +9,7 @@ devices, no rendering: ``pipeline/testing.py``) and scores, on the unseen sessio
 * where the stretch prior's error comes from (the twin's moment-arm and joint-stiffness spreads
   switched off in turn), and whether any reading of a whole session predicts its scale error;
 * fibercal's correction network (its angle inputs, with and without the intensity ratio) on top
-  of the stretch prior, trained on the other three of sessions 1-4 (the seed's protocol) or on
+  of the stretch prior, trained on the other three of sessions 1-4 (the thesis's protocol) or on
   sessions 5..N (a population of unseen geometries), at correction weights 0, 0.5 and 1.
 
     python studies/unseen_session_floor.py --sessions 24
@@ -125,7 +125,7 @@ def main() -> None:
     _prior_error_sources(stretch, [dfs[s - 1] for s in TEST])
     _session_level_correlations(df)
     pools = {
-        "3 of sessions 1-4 (the seed's protocol)": None,
+        "3 of sessions 1-4 (the thesis's protocol)": None,
         f"sessions 5-{args.sessions} ({args.sessions - 4} geometries)": "population",
     }
     for inputs in (ANGLE_INPUTS, [*ANGLE_INPUTS, "intensity_ratio"]):

@@ -7,11 +7,11 @@ and its interval coverage are themselves noisy. This study repeats the whole pro
 processed rows straight from the twin's devices with the camera-label error model of
 ``pipeline/testing.py``, no rendering) through the real stages: ``pipeline.train``
 (fibercal's default model, leave-one-session-out, correction weight and session shift from the
-other folds) and ``pipeline.evaluate`` (the seed recipe, linear least squares and the kinematics
+other folds) and ``pipeline.evaluate`` (the thesis recipe, linear least squares and the kinematics
 inverse on the same folds). Every session starts with the calibration routine, and the
 held-out sessions are also scored after it, uncalibrated and calibrated with camera labels and
 without (the evaluation's "new session" figures). Per group and pooled over all groups it
-prints the total-angle RMSE of fibercal and the seed recipe against truth and labels, their
+prints the total-angle RMSE of fibercal and the thesis recipe against truth and labels, their
 ratio (target <= 0.5), the 95 % coverage of every target (target 0.90-0.98), and every angle's
 pooled RMSE by method.
 
@@ -52,7 +52,7 @@ def run_group(root: Path, seeds: list[int]) -> dict:
         f"paths.processed={processed}", f"paths.outputs={root / 'outputs'}",
         f"paths.reports={root / 'reports'}", f"paths.models={root / 'models'}",
         "split=loso", "run=replicate", "train.progress=false",
-        "evaluate.baselines=[seed,linear,kinematics]", "evaluate.seed_protocols=false",
+        "evaluate.baselines=[thesis,linear,kinematics]", "evaluate.thesis_protocols=false",
         "evaluate.plots=false", "evaluate.cache=false",
     ])  # fmt: skip
     train.run(cfg)
@@ -89,13 +89,13 @@ def _short(target: str) -> str:
 
 def _print_group(seeds: list[int], m: dict) -> None:
     t = "theta_total_deg"
-    fib, seed = (_loso(m, k, t, "truth")["rmse"] for k in ("model", "seed"))
+    fib, thesis = (_loso(m, k, t, "truth")["rmse"] for k in ("model", "thesis"))
     cover = "  ".join(
         f"{_short(k)} {_loso(m, 'model', k, 'truth')['coverage_95']:.2f}" for k in TARGETS
     )
     print(
-        f"sessions {seeds[0]}-{seeds[-1]}: total vs truth fibercal {fib:.2f} seed {seed:.2f} "
-        f"ratio {fib / seed:.2f} | 95 % cover {cover}",
+        f"sessions {seeds[0]}-{seeds[-1]}: total vs truth fibercal {fib:.2f} thesis {thesis:.2f} "
+        f"ratio {fib / thesis:.2f} | 95 % cover {cover}",
         flush=True,
     )
 
@@ -119,12 +119,13 @@ def _print_summary(rows: list[tuple[list[int], dict]]) -> None:
     t = "theta_total_deg"
     for against in ("truth", "labels"):
         ratios = [
-            _loso(m, "model", t, against)["rmse"] / _loso(m, "seed", t, against)["rmse"]
+            _loso(m, "model", t, against)["rmse"] / _loso(m, "thesis", t, against)["rmse"]
             for _, m in rows
         ]
-        fib, seed = (_pooled_rmse(rows, k, t, against) for k in ("model", "seed"))
+        fib, thesis = (_pooled_rmse(rows, k, t, against) for k in ("model", "thesis"))
         print(
-            f"pooled vs {against}: fibercal {fib:.2f} seed {seed:.2f} ratio {fib / seed:.2f}; "
+            f"pooled vs {against}: fibercal {fib:.2f} thesis {thesis:.2f} "
+            f"ratio {fib / thesis:.2f}; "
             f"per group ratio median {np.median(ratios):.2f}, "
             f"range {min(ratios):.2f}-{max(ratios):.2f}"
         )

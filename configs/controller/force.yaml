@@ -1,6 +1,6 @@
 # Contact force by the force estimate: hold 1, 2 and 2.5 N at the tip using the live force model
 # (tared at the posture before contact); the hard surface gives 3 N at the full 4 mm press, the
-# seed's largest tip force, so 2.5 N leaves the loop room to correct the estimate's error.
+# thesis's largest tip force, so 2.5 N leaves the loop room to correct the estimate's error.
 name: force
 module: feedback.contact_force
 params:

@@ -1,4 +1,4 @@
-# The seed's bottle experiment on the twin (ch. II 4.2, Figs. 16-17) under MRAC (eqs. 6-17):
+# The thesis's bottle experiment on the twin (ch. II 4.2, Figs. 16-17) under MRAC (eqs. 6-17):
 # a 300 g bottle held between the tactile pad (one jaw) and the gripper's finger pad, pebbles
 # poured in up to 500 g. The controller sees the pad's intensity and the jaws' distance, no
 # force, and commands the jaw distance at rig.gripper.control_hz (6 Hz, as the seed). Seed
@@ -12,7 +12,7 @@ params:
   duration_s: 25.0
   dt_s: 0.001                 # physics step (LuGre pads, bottle, gripper, pad optics)
   mrac:
-    gamma: [3.5, 3.5, 3.5]    # the seed's 10.5 over the 3 N/mm stiffness: its force-unit tuning (assumed)
+    gamma: [3.5, 3.5, 3.5]    # the thesis's 10.5 over the 3 N/mm stiffness: its force-unit tuning (assumed)
     k_x0: 0.0                 # no prior: the gains are learnt
     k_i0: 0.0
     # theta0 omitted: Theta_hat starts at the initial distance (bottle.initial_distance_mm)
@@ -22,7 +22,7 @@ params:
     mass0_kg: 0.3             # Fig. 7: the bottle starts at 300 g
     mass_final_kg: 0.5        # ch. II 4.2: weight added up to 500 g
     pour_start_s: 2.0         # assumed
-    pour_duration_s: 20.0     # assumed: the seed's uncontrolled bottle dropped after ~20 s
+    pour_duration_s: 20.0     # assumed: the thesis's uncontrolled bottle dropped after ~20 s
     impact_mass_kg: 0.01      # first pebbles hitting the empty bottom (assumed)
     impact_height_m: 0.15     # assumed
     impact_duration_s: 0.02   # assumed
@@ -37,7 +37,7 @@ params:
     # Eq. 7's reference model, for the MRAC and for scoring every controller's tracking.
     # b_m = a_m: with x_I = -x the reference relaxes towards the slip already measured,
     # x_m' = a_m (x_m - x), so e = x - x_m is the slip *rate* seen through a 1/|a_m| lag -- the
-    # seed's objective x' -> 0, not x -> 0, which no grip can undo (assumed design).
+    # thesis's objective x' -> 0, not x -> 0, which no grip can undo (assumed design).
     a_m: -2.0
     b_m: -2.0
   # On a slip the phase classifier reports (rig.tactile.classifier), close the jaws this much

@@ -1,5 +1,5 @@
 # The bottle experiment without control (the yellow curve of ch. II Fig. 17): the initial grip
-# is held while pebbles are poured in; the seed's bottle slipped and dropped after ~20 s.
+# is held while pebbles are poured in; the thesis's bottle slipped and dropped after ~20 s.
 name: grasp_none
 module: grasp.anti_slip
 params:
@@ -23,7 +23,7 @@ params:
     # Eq. 7's reference model, for the MRAC and for scoring every controller's tracking.
     # b_m = a_m: with x_I = -x the reference relaxes towards the slip already measured,
     # x_m' = a_m (x_m - x), so e = x - x_m is the slip *rate* seen through a 1/|a_m| lag -- the
-    # seed's objective x' -> 0, not x -> 0, which no grip can undo (assumed design).
+    # thesis's objective x' -> 0, not x -> 0, which no grip can undo (assumed design).
     a_m: -2.0
     b_m: -2.0
   slip_alarm_close_mm: 0.2

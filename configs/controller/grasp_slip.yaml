@@ -1,4 +1,4 @@
-# The seed's simple slip compensation (ch. I 3, Fig. 8; the orange curve of ch. II Fig. 17) on
+# The thesis's simple slip compensation (ch. I 3, Fig. 8; the orange curve of ch. II Fig. 17) on
 # the twin's bottle experiment: when the pad's deformation grows between two readings, the
 # jaw distance closes by the same amount (u -= gain * dz), at 6 Hz, from intensity alone.
 name: grasp_slip
@@ -28,7 +28,7 @@ params:
     # Eq. 7's reference model, for the MRAC and for scoring every controller's tracking.
     # b_m = a_m: with x_I = -x the reference relaxes towards the slip already measured,
     # x_m' = a_m (x_m - x), so e = x - x_m is the slip *rate* seen through a 1/|a_m| lag -- the
-    # seed's objective x' -> 0, not x -> 0, which no grip can undo (assumed design).
+    # thesis's objective x' -> 0, not x -> 0, which no grip can undo (assumed design).
     a_m: -2.0
     b_m: -2.0
   slip_alarm_close_mm: 0.2

@@ -1,9 +1,9 @@
-# Task-space control of the fingertip along the seed's surface (ch. IV 2, eqs. 28-29, Figs. 31-35):
+# Task-space control of the fingertip along the thesis's surface (ch. IV 2, eqs. 28-29, Figs. 31-35):
 # `make control ARGS="controller=task_space"`. Module: rig/controllers/chain/task_space.py.
 name: task_space
 module: chain.task_space
 params:
-  # z = p1 x^2 + p2 x + p3 in the seed frame, metres (Fig. 32). The seed frame is the base frame
+  # z = p1 x^2 + p2 x + p3 in the thesis frame, metres (Fig. 32). The thesis frame is the base frame
   # turned half a turn about x (its z points to the palm), which puts x = 17.5-32.5 mm of the
   # surface in reach (see rig/controllers/chain/task_space.py); 20 -> 30 -> 20 mm keeps a margin.
   surface_p: [-13.7, 0.003053, 0.072]
@@ -13,7 +13,7 @@ params:
   period_s: 3.0
   settle_s: 0.3
   duration_s: 3.3
-  # Triple pole at 50 rad/s per task axis; ki_1_s3: 0 gives the seed's PD law (eq. 28).
+  # Triple pole at 50 rad/s per task axis; ki_1_s3: 0 gives the thesis's PD law (eq. 28).
   kp_1_s2: 7500.0
   kv_1_s: 150.0
   ki_1_s3: 125000.0

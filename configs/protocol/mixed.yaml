@@ -1,4 +1,4 @@
-# The default data set of `make all`: one session covers the seed's three experiments in about a
+# The default data set of `make all`: one session covers the thesis's three experiments in about a
 # minute — a total-angle sweep (ch. V), random reachable postures, and presses of the tip on both
 # surfaces at two postures (ch. VI), so every target (angles and force) has data in every session.
 name: mixed

@@ -1,5 +1,5 @@
 # The prototype finger and its rig: every number that describes it lives here, once.
-# Sources are the seed dissertation (../shared/seed, chapters IV-VI) unless marked "assumed".
+# Sources are the thesis (the dissertation, chapters IV-VI) unless marked "assumed".
 # Selected through rig/sim.yaml, rig/hardware.yaml or rig/playback.yaml, which include this file.
 name: prototype
 kind: sim
@@ -32,7 +32,7 @@ finger:
   link_masses_g: {metacarpal: 10.2, proximal: 8.1, middle: 5.1, distal: 4.6}
   # Each link is a uniform solid cylinder of this radius (assumed: the printed bones are ~16 mm wide).
   link_radius_mm: 8.0
-  # The seed's 4-joint chain has a base joint theta1 in [-10, 10] deg (Fig. 26) that spreads the
+  # The thesis's 4-joint chain has a base joint theta1 in [-10, 10] deg (Fig. 26) that spreads the
   # workspace out of the flexion plane (Figs. 26-28): read as abduction about the palm normal.
   # The prototype has no such joint (fixed at 0); it exists in the dynamics only.
   abduction_deg: [-10.0, 10.0]
@@ -110,7 +110,7 @@ stage:
 
 tactile:
   # The soft optical tactile pad of chapters I-II (Dragon Skin 10 ridge with a TPU lightguide).
-  # The seed's figures give no dimensions: height and length are assumed (finger-sized pad).
+  # The thesis's figures give no dimensions: height and length are assumed (finger-sized pad).
   pad_height_mm: 15.0          # l in eq. 1, z = (l/theta)(1 - cos theta) (assumed)
   pad_length_mm: 20.0          # contact length; slipping further drops the object (assumed)
   # Tilt fit f(theta) = p1 theta + p2, theta in deg, RMSE 0.007148 over 0-10 deg (ch. II 2.2).
@@ -125,25 +125,25 @@ tactile:
   # the two fibre faces and shifts them sideways; light crosses the gap as
   #   T = g(delta0 + r_gap |theta|) / g(delta0) * overlap(r_shift |theta|),
   # g(delta) = 1 / (1 + (delta / gap_scale)^2) the transmittance against the gap (Fig. 3e) and
-  # overlap(s) the shared area of two fibre cores offset by s. The seed prints no Fig. 3e values.
+  # overlap(s) the shared area of two fibre cores offset by s. The thesis prints no Fig. 3e values.
   optics:
     fibre_diameter_mm: 1.75    # the TPU lightguide (ch. I 3)
-    initial_gap_mm: 2.0        # assumed: the seed keeps it below 4 mm, on the flat part of Fig. 3e
-    # assumed: g(4 mm) = 0.9, so the curve is flat (within 10 %) below the seed's 4 mm
+    initial_gap_mm: 2.0        # assumed: the thesis keeps it below 4 mm, on the flat part of Fig. 3e
+    # assumed: g(4 mm) = 0.9, so the curve is flat (within 10 %) below the thesis's 4 mm
     gap_scale_mm: 12.0
     # Fig. 2e: 5 mm lateral motion (a 0.69 rad tilt of the 15 mm ridge, eq. 1) opens ~2.2 mm.
     gap_opening_mm_per_rad: 3.19
     # Sideways shift of the faces per radian: assumed, set so the twin's tilt sweep gives the
-    # seed's slope -0.03871 / deg (the calibration job reproduces it, tests check).
+    # thesis's slope -0.03871 / deg (the calibration job reproduces it, tests check).
     face_shift_mm_per_rad: 3.006
   # Viscoelastic hysteresis of silicone and TPU (ch. I 3, Fig. 5d-e at 0.5 Hz): a share of the
   # light loss follows the load through a first-order creep (assumed share and time constant;
-  # loops open at 0.5 Hz yet stay linear and reproducible, as the seed's).
+  # loops open at 0.5 Hz yet stay linear and reproducible, as the thesis's).
   hysteresis_fraction: 0.08
   hysteresis_tau_s: 0.3
   # The pad's silicone (ch. I 3). Intensity falls linearly with normal force over 1-5 N for both
   # (Fig. 5b-c); Dragon Skin 10 is the more sensitive with the wider range and is the one used
-  # after ch. I (the seed prints no slopes: 4 %/N assumed, a 20 % drop at 5 N, the scale of
+  # after ch. I (the thesis prints no slopes: 4 %/N assumed, a 20 % drop at 5 N, the scale of
   # Fig. 5b; Mold Star 20T half of it, assumed). Lateral stiffness of the ridge: assumed,
   # Mold Star 20T (Shore 20A) twice Dragon Skin 10 (Shore 10A).
   material: dragon_skin_10
@@ -157,7 +157,7 @@ tactile:
   # Stick / pre-slip / slip from the intensity stream alone (ch. I 3: no force input), on the
   # slope of the board samples over slope_window_s. Stick: steady, or falling at least
   # pre_slip_fraction of the steepest fall since the last slip (the stick rate); pre-slip:
-  # falling slower than that (the seed's "slowly decreases before the object actually slips");
+  # falling slower than that (the thesis's "slowly decreases before the object actually slips");
   # slip: rising faster than slip_rise_fraction of the stick rate (the ridge springs back and
   # the light is restored) until the rise drops below slip_exit_fraction of that threshold.
   # Below floor_per_s a slope is noise (~4 sigma of the estimate). (assumed values)
@@ -179,7 +179,7 @@ tactile:
   dark_ratio: 0.05
   saturation_ratio: 1.3
   contact:
-    # LuGre pad/object contact (eq. 2). The seed's Table 3 values (gripper.table3: sigma0 15 N/m,
+    # LuGre pad/object contact (eq. 2). The thesis's Table 3 values (gripper.table3: sigma0 15 N/m,
     # sigma3 10 N s/m) are for its normalised simulation (at 15 N/m a 300 g bottle would bend
     # the bristle 0.2 m); for a 300-500 g bottle on the real pad these are assumed:
     # sigma0 makes the 500 g bottle tilt the pad ~6 deg (inside the 0-10 deg fit), sigma1 damps
@@ -194,7 +194,7 @@ tactile:
 
 gripper:
   # Two-finger gripper (ch. II 4.2: Robotiq 2F-85) with the tactile pad on ONE jaw; the other jaw
-  # is the gripper's own finger pad. The seed commanded the jaw distance, not a force, and read
+  # is the gripper's own finger pad. The thesis commanded the jaw distance, not a force, and read
   # no force in the loop.
   model: Robotiq 2F-85
   stroke_mm: [0.0, 85.0]       # 2F-85: 85 mm stroke (its name; Robotiq 2F-85 manual)
@@ -213,7 +213,7 @@ gripper:
   # Series normal stiffness of the squeeze: sensor pad + finger pad + object (assumed: Dragon Skin
   # 10 (~0.15 MPa) over a ~15 x 20 mm pad 15 mm thick gives ~3 N/mm).
   pad_normal_stiffness_n_per_mm: 3.0
-  control_hz: 6.0              # the seed commanded the gripper distance at 6 Hz (ch. II 4.2)
+  control_hz: 6.0              # the thesis commanded the gripper distance at 6 Hz (ch. II 4.2)
   # LuGre contact of the gripper's own finger pad (the jaw without the sensor). assumed: a
   # silicone pad like the sensor's (the 2F-85 ships with soft fingertip pads).
   finger_contact:
@@ -223,7 +223,7 @@ gripper:
     mu_static: 1.5
     mu_coulomb: 1.2
     stribeck_velocity_mm_s: 2.0
-  # The seed's reduced gripper-sensor model for its simulation (ch. II 4.1, Table 3; eqs. 3-5).
+  # The thesis's reduced gripper-sensor model for its simulation (ch. II 4.1, Table 3; eqs. 3-5).
   table3:
     sigma0_n_per_m: 15.0       # Table 3 (LuGre contact stiffness)
     sigma3_n_s_per_m: 10.0     # Table 3 (sigma3 = sigma1 + sigma2, eq. 4)

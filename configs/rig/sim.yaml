@@ -1,6 +1,6 @@
 # The digital twin of the rig: the embedded default. Twin-only parameters go under `sim:`.
 # Geometry, ranges and device settings come from common.yaml; what follows exists only in the twin.
-# "assumed" marks a value the seed does not give, with the reason for the choice. Every effect
+# "assumed" marks a value the thesis does not give, with the reason for the choice. Every effect
 # has an `enabled` switch (e.g. rig.sim.optics.enabled=false) so it can be isolated.
 defaults:
   - common
@@ -17,20 +17,20 @@ sim:
     joint_stiffness_nmm_per_rad: {dip: 10.0, pip: 11.3, mcp: 13.8}
     # Per-session spread (calibrated to the thesis's unseen-session RMSE,
     # pipeline/twin_report/calibration.py; re-assembly and resin ageing of the hoods, part of the
-    # session-to-session variation behind the seed's 5.69 deg unseen session).
+    # session-to-session variation behind the thesis's 5.69 deg unseen session).
     stiffness_jitter_frac: 0.25
     # Per-session spread of the Table 6 moment arms (calibrated as above; fibre
-    # seating in the sheaths changes the effective arms; with 0.02 the seed recipe reached only
-    # 0.96 deg on an unseen session against the seed's 5.69).
+    # seating in the sheaths changes the effective arms; with 0.02 the thesis recipe reached only
+    # 0.96 deg on an unseen session against the thesis's 5.69).
     geometry_jitter_frac: 0.17
     newton_iterations: 4          # warm-started; converges to < 1e-6 deg in 3-4 (assumed)
 
   friction:
     enabled: true
     # Capstan exponent mu * wrap (assumed: TPU in resin sheaths mu ~0.25 over ~0.6 rad of wrap);
-    # the seed notes friction must be compensated on top of elongation (ch. V 3).
+    # the thesis notes friction must be compensated on top of elongation (ch. V 3).
     # Calibrated (pipeline/twin_report/calibration.py): the hysteresis it gives is what keeps the
-    # seed recipe at ~1 deg within one session (the seed: 1.17); at 0.15 it reached 0.67.
+    # thesis recipe at ~1 deg within one session (the thesis: 1.17); at 0.15 it reached 0.67.
     flexor_mu_wrap: 0.75
     extensor_mu_wrap: 0.65
     jitter_frac: 0.4              # per session (calibrated 0.2 -> 0.4: sheath wear and seating)
@@ -99,14 +99,14 @@ sim:
 
   contact:
     enabled: true
-    # Surface against the silicone fingertip pad. The seed's largest tip force is 3 N (abstract:
+    # Surface against the silicone fingertip pad. The thesis's largest tip force is 3 N (abstract:
     # "maximum loading force measured in this study is 3 N on the tactile tip") over the 0-4 mm
     # press (ch. VI 3.1): hard 0.70 N/mm gives 3.0 N at 4 mm; the soft surface adds a little
     # compliance in series with the fingertip's own silicone, 2.9 N (assumed).
     stiffness_n_per_mm: {soft: 0.68, hard: 0.70}
     force_exponent: 1.05          # assumed: slight stiffening of the pad
     force_direction_deg: 160.0    # assumed: the stage pushes the pad mostly back along the finger
-    # The seed observes the press does not change the finger's motion (ch. VI 3.1), so the tip
+    # The thesis observes the press does not change the finger's motion (ch. VI 3.1), so the tip
     # load goes into the structure by default. On, J_tip^T F loads the joints, and the finger's
     # tip compliance through the elastic tendons (~0.01 N/mm in flexed postures) then dominates.
     torque_enabled: false

@@ -9,7 +9,7 @@ stage_speed_mm_s: 1.0        # "slow x-axis motion" at uniform velocity (assumed
 rest_s: 0.5                  # pressed and still before the motion starts (assumed)
 duration_s: 12.0             # assumed: several stick-slip cycles per case
 dt_s: 0.001
-# The three conditions Figs. 6b-d vary (values assumed; the seed prints none):
+# The three conditions Figs. 6b-d vary (values assumed; the thesis prints none):
 materials: [dragon_skin_10, mold_star_20t]
 normal_forces_n: [1.0, 2.0, 3.0]   # inside the pad's linear 1-5 N
 # Indenter surfaces (assumed): friction against the silicone, static and sliding.

@@ -3,7 +3,7 @@
 ``python -m pipeline.evaluate run=<run>`` reads ``outputs/<run>/`` (:mod:`pipeline.runs`) and the
 processed sessions it was trained on (their SHA-256 must still match), fits every baseline of
 ``evaluate.baselines`` (:mod:`pipeline.evaluate.baselines`) on exactly the model's training
-rows of every fold, runs the seed recipe on the seed's own three protocols (one session
+rows of every fold, runs the thesis recipe on the thesis's own three protocols (one session
 70/30, three sessions pooled 70/30, an unseen session), and writes ``reports/<run>/``:
 ``metrics.json``, PNG plots and ``report.md`` (:mod:`pipeline.evaluate.report`,
 :mod:`pipeline.evaluate.plots`). The report directory is written beside and renamed into
@@ -27,7 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from pipeline.config import CONFIG_DIR, Config, SplitConfig, validate_config
 from pipeline.dataset import read_processed
-from pipeline.evaluate.baselines import SEED_FEATURES, make_baseline
+from pipeline.evaluate.baselines import THESIS_FEATURES, make_baseline
 from pipeline.evaluate.report import format_summary
 from pipeline.folds import Fold, make_folds, task_seed, training_rows
 from pipeline.progress import progress_bar
@@ -35,7 +35,7 @@ from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, 
 from pipeline.workers import dies_with_this_process
 
 #: Seed figures (ch. V 4.2): total-angle RMSE, deg, of its three protocols.
-SEED_RMSE_DEG = {"one_session": 1.17, "three_sessions": 2.36, "unseen_session": 5.69}
+THESIS_RMSE_DEG = {"one_session": 1.17, "three_sessions": 2.36, "unseen_session": 5.69}
 
 
 def load_run_data(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame]:
@@ -66,9 +66,9 @@ def run_folds(info: dict[str, Any], df: pd.DataFrame) -> list[Fold]:
     return out
 
 
-def seed_recipe_config() -> dict[str, Any]:
-    """``configs/model/seed.yaml``, the dissertation's recipe, read as it is (never overridden)."""
-    data = OmegaConf.to_container(OmegaConf.load(Path(CONFIG_DIR) / "model" / "seed.yaml"))
+def thesis_recipe_config() -> dict[str, Any]:
+    """``configs/model/thesis.yaml``, the dissertation's recipe, read as it is (no overrides)."""
+    data = OmegaConf.to_container(OmegaConf.load(Path(CONFIG_DIR) / "model" / "thesis.yaml"))
     assert isinstance(data, dict)
     return data
 
@@ -81,8 +81,8 @@ def _fit_predict(baseline: Any, X: np.ndarray, y: np.ndarray, X_test: np.ndarray
     return {"mean": mean, "std": std, "fit_s": time.perf_counter() - t0, **extra}
 
 
-def _seed_protocol_folds(df: pd.DataFrame, sessions: list[str], seed: int) -> list[Fold]:
-    """The seed's 70/30 of each single session and of the first three sessions pooled."""
+def _thesis_protocol_folds(df: pd.DataFrame, sessions: list[str], seed: int) -> list[Fold]:
+    """The thesis's 70/30 of each single session and of the first three sessions pooled."""
     out = []
     values = df["session"].to_numpy()
     groups = [[s] for s in sessions] + ([sessions[:3]] if len(sessions) >= 3 else [])
@@ -98,10 +98,10 @@ def _seed_protocol_folds(df: pd.DataFrame, sessions: list[str], seed: int) -> li
 def plan_baselines(
     typed: Config, info: dict[str, Any], df: pd.DataFrame, folds: list[Fold]
 ) -> list[dict[str, Any]]:
-    """(baseline, fold, target) fits: every baseline on every test fold, plus seed protocols."""
-    seed_cfg = seed_recipe_config()
-    if typed.evaluate.seed_epochs:
-        seed_cfg["epochs"] = typed.evaluate.seed_epochs
+    """(baseline, fold, target) fits: every baseline on every test fold, plus thesis protocols."""
+    thesis_cfg = thesis_recipe_config()
+    if typed.evaluate.thesis_epochs:
+        thesis_cfg["epochs"] = typed.evaluate.thesis_epochs
     tasks = []
     model_features = info.get("target_features", {})
     for fold in folds:
@@ -109,21 +109,21 @@ def plan_baselines(
             continue
         for target in info["targets"]:
             for name in typed.evaluate.baselines:
-                if name == "seed" and target not in seed_cfg["targets"]:
-                    continue  # the recipe is the seed's: total angle only
+                if name == "thesis" and target not in thesis_cfg["targets"]:
+                    continue  # the recipe is the thesis's: total angle only
                 if name in ("gp", "mlp") and target not in typed.evaluate.costly_targets:
                     continue
                 tasks.append((name, fold, target))
-    if typed.evaluate.seed_protocols and "seed" in typed.evaluate.baselines:
+    if typed.evaluate.thesis_protocols and "thesis" in typed.evaluate.baselines:
         sessions = sorted(df["session"].unique())
-        for fold in _seed_protocol_folds(df, sessions, typed.evaluate.seed):
-            tasks.append(("seed", fold, "theta_total_deg"))
+        for fold in _thesis_protocol_folds(df, sessions, typed.evaluate.seed):
+            tasks.append(("thesis", fold, "theta_total_deg"))
     out = []
     for name, fold, target in tasks:
         est = make_baseline(
             name,
             target,
-            seed_model_cfg=seed_cfg,
+            thesis_model_cfg=thesis_cfg,
             evaluate_cfg=typed.evaluate,
             finger=typed.rig.finger,
             seed=task_seed(typed.evaluate.seed, name, fold.name, target),
@@ -310,8 +310,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 
 __all__ = [
-    "SEED_FEATURES",
-    "SEED_RMSE_DEG",
+    "THESIS_FEATURES",
+    "THESIS_RMSE_DEG",
     "format_summary",
     "load_run_data",
     "needs_run",

@@ -2,8 +2,8 @@
 
 Every baseline has ``fit(X, y) -> self`` and ``predict(X) -> (mean, std | None)``:
 
-- ``seed``: the dissertation's recipe exactly (trainbr, 15 hidden neurons, the three inputs
-  flexor_mm, extensor_mm, intensity_ratio, camera labels; ``configs/model/seed.yaml``);
+- ``thesis``: the dissertation's recipe exactly (trainbr, 15 hidden neurons, the three inputs
+  flexor_mm, extensor_mm, intensity_ratio, camera labels; ``configs/model/thesis.yaml``);
 - ``linear``: ordinary least squares with an intercept on the model's inputs, std from the
   residual variance (the scale a straight line already reaches);
 - ``kinematics``: no learning at all: the tendon travels inverted through the nominal Table 6
@@ -25,8 +25,8 @@ from pipeline.train.brnn import BayesianRegularizedMLP
 from rig.config import FingerConfig
 from rig.features import KinematicPrior
 
-SEED_FEATURES = ["flexor_mm", "extensor_mm", "intensity_ratio"]
-BASELINES = ("seed", "linear", "kinematics", "gp", "mlp")
+THESIS_FEATURES = ["flexor_mm", "extensor_mm", "intensity_ratio"]
+BASELINES = ("thesis", "linear", "kinematics", "gp", "mlp")
 
 
 def _subsample(n: int, cap: int, seed: int) -> np.ndarray:
@@ -35,10 +35,10 @@ def _subsample(n: int, cap: int, seed: int) -> np.ndarray:
     return np.sort(np.random.default_rng(seed).choice(n, cap, replace=False))
 
 
-class SeedRecipe:
-    """trainbr with the seed's settings (``model_cfg``: hidden_units, epochs, mu, ...)."""
+class ThesisRecipe:
+    """trainbr with the thesis's settings (``model_cfg``: hidden_units, epochs, mu, ...)."""
 
-    features = SEED_FEATURES
+    features = THESIS_FEATURES
 
     def __init__(self, model_cfg: dict[str, Any], seed: int) -> None:
         self.model = BayesianRegularizedMLP(
@@ -52,7 +52,7 @@ class SeedRecipe:
             n_threads=1,
         )
 
-    def fit(self, X: np.ndarray, y: np.ndarray) -> SeedRecipe:
+    def fit(self, X: np.ndarray, y: np.ndarray) -> ThesisRecipe:
         self.model.fit(X, y)
         return self
 
@@ -179,15 +179,15 @@ def make_baseline(
     name: str,
     target: str,
     *,
-    seed_model_cfg: dict[str, Any],
+    thesis_model_cfg: dict[str, Any],
     evaluate_cfg: Any,
     finger: FingerConfig,
     seed: int,
 ) -> Any | None:
     """The baseline ``name`` for ``target``, or None where it does not apply (kinematics: force)."""
     e = evaluate_cfg
-    if name == "seed":
-        return SeedRecipe(seed_model_cfg, seed)
+    if name == "thesis":
+        return ThesisRecipe(thesis_model_cfg, seed)
     if name == "linear":
         return LinearLeastSquares()
     if name == "kinematics":

@@ -2,7 +2,7 @@
 
 - ``regression.png``: predicted vs labelled angle per target (random and unseen folds), with R;
 - ``estimate_vs_time.png``: the total-angle estimate of an unseen session over time with its
-  95 % band, the labels and the truth (the seed's Figure 48);
+  95 % band, the labels and the truth (the thesis's Figure 48);
 - ``intensity_loss.png``: loss ``10 log10(I/I0)`` against total angle per session (Figure 43);
 - ``force_vs_intensity.png``: tip force against intensity ratio in the presses, by posture;
 - ``loading_loops.png``: total angle against flexor travel, loading and unloading apart;
@@ -139,7 +139,9 @@ def make_plots(
             )
         for key, ref in (("random", 2.36), ("loso", 5.69)):
             ax.axhline(ref, ls="--", lw=0.8, color="grey")
-            ax.text(len(rows) - 0.5, ref, f"seed {key} {ref}", fontsize=7, va="bottom", ha="right")
+            ax.text(
+                len(rows) - 0.5, ref, f"thesis {key} {ref}", fontsize=7, va="bottom", ha="right"
+            )
         ax.set_xticks(x, [r[0] for r in rows])
         ax.set(ylabel="total-angle RMSE vs labels (deg)")
         ax.legend(fontsize=7)

@@ -12,8 +12,8 @@ from pipeline.evaluate.metrics import label_error, regression_metrics
 from pipeline.folds import ANGLE_TARGETS, Fold
 from pipeline.runs import write_json
 
-SEED_RMSE_DEG = {"one_session": 1.17, "three_sessions": 2.36, "unseen_session": 5.69}
-#: Targets: model / seed-recipe RMSE on each protocol, and the 95 % coverage band.
+THESIS_RMSE_DEG = {"one_session": 1.17, "three_sessions": 2.36, "unseen_session": 5.69}
+#: Targets: model / thesis-recipe RMSE on each protocol, and the 95 % coverage band.
 RATIO_TARGETS = {"random": 0.7, "loso": 0.5}
 COVERAGE_95 = (0.90, 0.98)
 
@@ -48,7 +48,7 @@ def _protocol(folds: list[tuple[str, pd.DataFrame, np.ndarray, np.ndarray | None
 
 
 def _kind(fold: str) -> str:
-    return "loso" if fold.startswith("loso-") else "random" if fold == "random" else "seed"
+    return "loso" if fold.startswith("loso-") else "random" if fold == "random" else "thesis"
 
 
 def build_metrics(
@@ -67,14 +67,14 @@ def build_metrics(
             entry = (fold_name, p, p[f"pred_{target}"].to_numpy(), p[f"std_{target}"].to_numpy())
             methods["model"].setdefault(target, {}).setdefault(_kind(fold_name), []).append(entry)
     notes: dict[str, Any] = {}
-    seed_protocol: dict[str, tuple] = {}
+    thesis_protocol: dict[str, tuple] = {}
     for task, res in zip(tasks, results, strict=True):
         fold = task["fold"]
         test = df.iloc[fold.test].reset_index(drop=True)
         entry = (fold.name, test, np.asarray(res["mean"]), res["std"])
-        kind = _kind(fold.name) if fold.name in by_name else "seed"
-        if kind == "seed":
-            seed_protocol[fold.name] = entry
+        kind = _kind(fold.name) if fold.name in by_name else "thesis"
+        if kind == "thesis":
+            thesis_protocol[fold.name] = entry
             continue
         methods.setdefault(task["baseline"], {}).setdefault(task["target"], {}).setdefault(
             kind, []
@@ -100,7 +100,7 @@ def build_metrics(
         "label_error": label_error(df, info["targets"]),
         "methods": scored,
         "baseline_notes": notes,
-        "seed_protocols": _seed_protocols(seed_protocol, scored),
+        "thesis_protocols": _thesis_protocols(thesis_protocol, scored),
     }
     out["excluded_label"] = {
         t: int((~df["label_ok"].to_numpy(bool)).sum())
@@ -116,12 +116,12 @@ def _rmse(entry: tuple) -> dict[str, float]:
     return {k: v["rmse"] for k, v in s.items()}
 
 
-def _seed_protocols(entries: dict[str, tuple], scored: dict) -> dict[str, Any]:
-    """The seed recipe on the seed's three protocols, with the published figures beside."""
+def _thesis_protocols(entries: dict[str, tuple], scored: dict) -> dict[str, Any]:
+    """The thesis recipe on the thesis's three protocols, with the published figures beside."""
     out: dict[str, Any] = {}
     one = {n[4:]: _rmse(e) for n, e in entries.items() if n.startswith("one-")}
     three = {n[6:]: _rmse(e) for n, e in entries.items() if n.startswith("three-")}
-    loso = scored.get("seed", {}).get("theta_total_deg", {}).get("loso")
+    loso = scored.get("thesis", {}).get("theta_total_deg", {}).get("loso")
     unseen = {}
     if loso is not None:
         unseen = {f[5:]: {k: v["rmse"] for k, v in m.items()} for f, m in loso["per_fold"].items()}
@@ -129,11 +129,11 @@ def _seed_protocols(entries: dict[str, tuple], scored: dict) -> dict[str, Any]:
         if not per:
             continue
         lab = float(np.mean([v["labels"] for v in per.values()]))
-        rec = {"per": per, "rmse_labels": lab, "seed_rmse": SEED_RMSE_DEG[key]}
+        rec = {"per": per, "rmse_labels": lab, "thesis_rmse": THESIS_RMSE_DEG[key]}
         if all("truth" in v for v in per.values()):
             rec["rmse_truth"] = float(np.mean([v["truth"] for v in per.values()]))
-        rec["ratio_to_seed"] = lab / SEED_RMSE_DEG[key]
-        rec["within_30_percent"] = bool(0.7 <= rec["ratio_to_seed"] <= 1.3)
+        rec["ratio_to_thesis"] = lab / THESIS_RMSE_DEG[key]
+        rec["within_30_percent"] = bool(0.7 <= rec["ratio_to_thesis"] <= 1.3)
         out[key] = rec
     return out
 
@@ -143,16 +143,20 @@ def _checks(scored: dict) -> dict[str, Any]:
     model, out = scored["model"], {}
     t = "theta_total_deg"
     for kind, limit in RATIO_TARGETS.items():
-        if t not in model or kind not in model[t] or kind not in scored.get("seed", {}).get(t, {}):
+        if (
+            t not in model
+            or kind not in model[t]
+            or kind not in scored.get("thesis", {}).get(t, {})
+        ):
             continue
         for ref in ("labels", "truth"):
             if ref not in model[t][kind]:
                 continue
-            mine, seed = model[t][kind][ref]["rmse"], scored["seed"][t][kind][ref]["rmse"]
-            ratio = mine / seed
+            mine, thesis = model[t][kind][ref]["rmse"], scored["thesis"][t][kind][ref]["rmse"]
+            ratio = mine / thesis
             out[f"{kind}_vs_{ref}"] = {
                 "model": mine,
-                "seed": seed,
+                "thesis": thesis,
                 "ratio": ratio,
                 "limit": limit,
                 "met": bool(ratio <= limit),
@@ -233,20 +237,20 @@ def _new_session_lines(ns: dict[str, Any]) -> list[str]:
 
 
 def render_markdown(m: dict[str, Any]) -> str:
-    """The report: seed protocols, model vs baselines, coverage, labels' own error, figures."""
+    """The report: thesis protocols, model vs baselines, coverage, labels' own error, figures."""
     lines = [f"# Evaluation of run `{m['run']}`", "", f"Sessions: {', '.join(m['sessions'])}.", ""]
-    sp = m["seed_protocols"]
+    sp = m["thesis_protocols"]
     if sp:
         lines += [
-            "## The seed recipe on the seed's protocols (total angle, deg)",
+            "## The thesis recipe on the thesis's protocols (total angle, deg)",
             "",
-            "| protocol | seed (published) | recipe here vs labels | vs truth | ratio |",
+            "| protocol | thesis (published) | recipe here vs labels | vs truth | ratio |",
             "|---|---|---|---|---|",
         ]
         for key, rec in sp.items():
             lines.append(
-                f"| {key.replace('_', ' ')} | {rec['seed_rmse']:.2f} | {_f(rec['rmse_labels'])} "
-                f"| {_f(rec.get('rmse_truth'))} | {_f(rec['ratio_to_seed'])} |"
+                f"| {key.replace('_', ' ')} | {rec['thesis_rmse']:.2f} | {_f(rec['rmse_labels'])} "
+                f"| {_f(rec.get('rmse_truth'))} | {_f(rec['ratio_to_thesis'])} |"
             )
         lines += [
             "",
@@ -283,7 +287,7 @@ def render_markdown(m: dict[str, Any]) -> str:
             lines.append(f"- 95 % interval coverage in {c['band']}: {state} ({vals})")
         elif "ratio" in c:
             lines.append(
-                f"- {key}: model {_f(c['model'])} / seed {_f(c['seed'])} = {_f(c['ratio'])} "
+                f"- {key}: model {_f(c['model'])} / thesis {_f(c['thesis'])} = {_f(c['ratio'])} "
                 f"(limit {c['limit']}): {'met' if c['met'] else 'NOT met'}"
             )
         else:
@@ -328,10 +332,10 @@ def render_markdown(m: dict[str, Any]) -> str:
 def format_summary(m: dict[str, Any]) -> str:
     """A few lines for the terminal."""
     lines = [f"evaluate {m['run']} -> {m.get('report_dir', '')} in {m['timing_s']['evaluate']} s"]
-    for key, rec in m["seed_protocols"].items():
+    for key, rec in m["thesis_protocols"].items():
         lines.append(
-            f"  seed recipe {key}: {rec['rmse_labels']:.2f} deg vs labels "
-            f"(seed {rec['seed_rmse']}, ratio {rec['ratio_to_seed']:.2f})"
+            f"  thesis recipe {key}: {rec['rmse_labels']:.2f} deg vs labels "
+            f"(seed {rec['thesis_rmse']}, ratio {rec['ratio_to_thesis']:.2f})"
         )
     for key, c in m["checks"].items():
         lines.append(f"  {key}: {'met' if c['met'] else 'NOT met'}")

@@ -1,12 +1,12 @@
-"""The tactile pad's tilt calibration: record a tilt sweep, fit the seed's line, export it.
+"""The tactile pad's tilt calibration: record a tilt sweep, fit the thesis's line, export it.
 
 ``python -m pipeline.tactile.calibrate [rig.seed=3 ...]`` (or ``make tactile-calibrate``) tilts the
-twin's pad by hand as the seed did (ch. II 2.2, Fig. 10; protocol in
+twin's pad by hand as the thesis did (ch. II 2.2, Fig. 10; protocol in
 ``configs/tactile/calibration.yaml``), fits ``f(theta) = p1 theta + p2`` of I/I0 against the
 protractor's tilt by least squares and exports it like the finger models, as
 ``models/tactile_tilt/v<N>/`` (``model.json``, ``card.md``, ``manifest.json``; written into a
 temporary folder, verified with the rig's own loader, then renamed; re-exporting the same fit
-reuses the newest version). The seed's fit is ``p1 = -0.03871``/deg, ``p2 = 1.002``, RMSE
+reuses the newest version). The thesis's fit is ``p1 = -0.03871``/deg, ``p2 = 1.002``, RMSE
 0.007148.
 """
 
@@ -44,8 +44,8 @@ from rig.controllers.grasp.tactile_fit import (
 from rig.manifest import sha256_bytes, write_manifest
 
 PROTOCOL = Path(CONFIG_DIR) / "tactile" / "calibration.yaml"
-#: The seed's fit (ch. II 2.2), for the report line.
-SEED_FIT = (-0.03871, 1.002, 0.007148)
+#: The thesis's fit (ch. II 2.2), for the report line.
+THESIS_FIT = (-0.03871, 1.002, 0.007148)
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ def record_tilt_sweep(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Tilt the twin's pad up and back ``cycles`` times; ``(protractor tilt deg, I/I0)`` points.
 
-    Samples the sensor flags (dark, saturated, NaN) are left out, as the seed's data would be.
+    Samples the sensor flags (dark, saturated, NaN) are left out, as the thesis's data would be.
     """
     rng = np.random.default_rng(seed)
     sensor = TactileSensor(cfg, rng)
@@ -137,14 +137,14 @@ def fit_line(tilt_deg: np.ndarray, ratio: np.ndarray, cfg: TactileConfig) -> Tac
 
 
 def _card(fit: TactileFit, version: str, seed: int) -> str:
-    s1, s2, s3 = SEED_FIT
+    s1, s2, s3 = THESIS_FIT
     return (
         f"# tactile_tilt {version}\n\n"
         f"The tactile pad's tilt calibration, fitted on a twin tilt sweep (rig seed {seed}, "
         f"{fit.material}): I/I0 = {fit.p1_per_deg:.5f} theta_deg + {fit.p2:.4f}, RMSE "
         f"{fit.rmse:.4f} over {fit.n_points} points, "
         f"{fit.tilt_range_deg[0]:.1f}-{fit.tilt_range_deg[1]:.1f} deg.\n\n"
-        f"The seed's fit (ch. II 2.2): {s1} theta + {s2}, RMSE {s3}.\n\n"
+        f"The thesis's fit (ch. II 2.2): {s1} theta + {s2}, RMSE {s3}.\n\n"
         "Use: `TactileCalibration(rig_cfg.tactile, load_tactile_fit('models/tactile_tilt'))`. "
         "Valid for tilts inside the range above; beyond it the line is extrapolated.\n"
     )
@@ -220,7 +220,7 @@ def main(cfg: DictConfig) -> None:
     """Entry point: ``python -m pipeline.tactile.calibrate [rig.seed=N]``."""
     result = run(cfg)
     fit: TactileFit = result["fit"]
-    s1, s2, s3 = SEED_FIT
+    s1, s2, s3 = THESIS_FIT
     print(
         f"f(theta) = {fit.p1_per_deg:.5f} theta + {fit.p2:.4f}, RMSE {fit.rmse:.4f} "
         f"({fit.n_points} points; seed: {s1} theta + {s2}, RMSE {s3})"

@@ -1,10 +1,10 @@
-"""The twin against the seed: one plot per relation and a table, in ``reports/twin/``.
+"""The twin against the thesis: one plot per relation and a table, in ``reports/twin/``.
 
 ``python -m pipeline.twin_report [rig.seed=3 ...]`` (or ``make twin-report``) drives fresh twin
-sessions the way the seed's experiments did (chapter V sweep, chapter VI presses and loading
+sessions the way the thesis's experiments did (chapter V sweep, chapter VI presses and loading
 cycles), measures each relation from what the devices report (board counts, load cells, motor
-travel) where the seed measured it so, and writes ``twin_report.md``:
-relation | seed's figure | twin's value | within tolerance?
+travel) where the thesis measured it so, and writes ``twin_report.md``:
+relation | thesis's figure | twin's value | within tolerance?
 """
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ def relation_bend(cfg: RigConfig, out: Path) -> list[Row]:
     ax.plot(theta, 10 * np.log10(ratio), ".", ms=1, alpha=0.4, label="board samples")
     ax.plot(th_dw, 10 * np.log10(r_dw), "o-", ms=3, label="dwell means")
     ax.set(xlabel="true total angle (deg)", ylabel="L = 10 log10(I/I0) (dB)")
-    ax.set_title("Loss vs total angle (seed Figure 43)")
+    ax.set_title("Loss vs total angle (thesis Figure 43)")
     ax.legend()
     fig.savefig(out / "loss_vs_total_angle.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -148,7 +148,7 @@ def relation_stretch(cfg: RigConfig, out: Path) -> list[Row]:
     ax.plot(s, 100 * loss, label="twin stretch loss")
     ax.plot([1.0, 2.0], [15, 30], "kx", label="seed: <15 % at 1 mm, ~30 % at 2 mm")
     ax.set(xlabel="fibre elongation (mm)", ylabel="loss (%)")
-    ax.set_title("Loss vs stretch (seed Figure 52)")
+    ax.set_title("Loss vs stretch (thesis Figure 52)")
     ax.legend()
     fig.savefig(out / "loss_vs_stretch.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -197,7 +197,7 @@ def relation_force(cfg: RigConfig, out: Path) -> list[Row]:
                 label=f"{surface}, total {total:.0f} deg: {100 * slope:.1f} %/N, R2 {r2:.2f}",
             )
     ax.set(xlabel="load-cell force, 2-norm (N)", ylabel="I / I0 (before contact)")
-    ax.set_title("Force vs intensity by surface (seed ch. VI, Figures 59-61)")
+    ax.set_title("Force vs intensity by surface (thesis ch. VI, Figures 59-61)")
     ax.legend(fontsize=7)
     fig.savefig(out / "force_vs_intensity.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -232,7 +232,7 @@ def relation_hysteresis(cfg: RigConfig, out: Path) -> list[Row]:
         areas[freq] = 0.5 * abs(float(np.dot(f, np.roll(r, -1)) - np.dot(r, np.roll(f, -1))))
         ax.plot(f, r, lw=0.8, label=f"{freq} Hz: loop area {areas[freq]:.3f} N")
     ax.set(xlabel="load-cell force (N)", ylabel="I / I0")
-    ax.set_title("Loading / unloading at 0.04-0.2 Hz (seed Figure 63)")
+    ax.set_title("Loading / unloading at 0.04-0.2 Hz (thesis Figure 63)")
     ax.legend()
     fig.savefig(out / "loop_intensity_vs_force.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -267,7 +267,7 @@ def relation_sessions(cfg: RigConfig, out: Path) -> list[Row]:
         )
         finals.append(theta[up][-1])
     ax.set(xlabel="commanded total angle (deg)", ylabel="true - commanded (deg)")
-    ax.set_title("Session spread of angle vs command (seed Figure 47)")
+    ax.set_title("Session spread of angle vs command (thesis Figure 47)")
     ax.legend(fontsize=8)
     fig.savefig(out / "session_spread.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -310,7 +310,7 @@ def write_report(cfg: RigConfig, out: Path) -> list[Row]:
     lines = [
         f"# Digital twin vs the seed (rig.seed={cfg.seed})",
         "",
-        "| relation | seed's figure | twin's value | within tolerance? |",
+        "| relation | thesis's figure | twin's value | within tolerance? |",
         "|---|---|---|---|",
     ]
     lines += [f"| {r.relation} | {r.seed} | {r.twin} | {'yes' if r.ok else 'NO'} |" for r in rows]

@@ -1,6 +1,6 @@
 """The Robotiq 2F-85 gripper over Modbus RTU (pymodbus), commanded by jaw distance (ch. II 4.2).
 
-The seed drove a 2F-85 from Python over serial and commanded the gripper distance at 6 Hz.
+The thesis drove a 2F-85 from Python over serial and commanded the gripper distance at 6 Hz.
 :class:`Robotiq2F85` implements :class:`rig.controllers.grasp.gripper.Gripper` on the gripper's
 register map (Robotiq 2F-85 manual, "Control" and "Modbus RTU"):
 

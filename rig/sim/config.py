@@ -1,6 +1,6 @@
 """Typed parameters of the digital twin (``configs/rig/sim.yaml``, key ``rig.sim``).
 
-Every value lives in the YAML with its source in the seed (or "assumed: why"); these dataclasses
+Every value lives in the YAML with its source in the thesis (or "assumed: why"); these dataclasses
 only give types and bounds (checked by :func:`rig.config.validate`, which names the key). Each
 effect has an ``enabled`` switch so tests can isolate it.
 """
@@ -17,7 +17,7 @@ _PROBABILITY = {"ge": 0.0, "le": 1.0}
 
 @dataclass
 class SurfaceValues:
-    """One value per contact surface on the stage (seed ch. VI: soft silicone, hard PLA)."""
+    """One value per contact surface on the stage (thesis ch. VI: soft silicone, hard PLA)."""
 
     soft: float = field(metadata=nonneg())
     hard: float = field(metadata=nonneg())

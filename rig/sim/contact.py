@@ -2,7 +2,7 @@
 
 Stage position 0 is the surface barely touching the fingertip pad (ch. VI 3.1: "starting from
 barely contacting"); the penetration is the stage position, the finger's yielding under the load
-neglected (the seed observes the press does not change the finger's motion). The force is
+neglected (the thesis observes the press does not change the finger's motion). The force is
 ``k(surface) * depth ** exponent`` along ``sim.contact.force_direction_deg`` in the finger's x-z
 plane; the two load cells read its x and z components.
 """

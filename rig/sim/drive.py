@@ -45,7 +45,7 @@ def run_sweep(
     stage_mm: ArrayLike | None = None,
     start: bool = True,
 ) -> SweepResult:
-    """Command each total angle in turn (seed ch. V protocol), dwelling ``dwell_s`` at each.
+    """Command each total angle in turn (thesis ch. V protocol), dwelling ``dwell_s`` at each.
 
     Tendon commands come from :func:`rig.kinematics.tendon_commands_from_total`, relative to the
     rest pose read at start. With ``stage_mm`` (same length as ``totals_deg``) the stage is moved

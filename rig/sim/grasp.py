@@ -1,6 +1,6 @@
 """The grasping twin: a bottle between the tactile pad and a finger pad, filled with pebbles.
 
-The seed's bottle experiment (ch. II 4.2): the sensor on one jaw of a 2F-85, the jaw distance
+The thesis's bottle experiment (ch. II 4.2): the sensor on one jaw of a 2F-85, the jaw distance
 commanded. Numpy only. One physics step (:meth:`BottleWorld.step`, 1 kHz by default) moves:
 
 - the jaws towards the commanded distance (:class:`rig.controllers.grasp.gripper.TwinGripper`); the
@@ -33,7 +33,7 @@ from rig.controllers.grasp.tactile import TactileSensor
 
 @dataclass
 class BottleScenario:
-    """The seed's bottle experiment: weight added up to 500 g.
+    """The thesis's bottle experiment: weight added up to 500 g.
 
     Every value comes from ``params.bottle`` of ``configs/controller/grasp_*.yaml``.
     """

@@ -26,7 +26,7 @@ from pipeline.train.brnn import BayesianRegularizedMLP
 from rig.features import FEATURE_UNITS, direction_from_flexor_mm
 from rig.kinematics import tendon_excursions
 
-SEED_FEATURES = ("flexor_mm", "extensor_mm", "intensity_ratio")
+THESIS_FEATURES = ("flexor_mm", "extensor_mm", "intensity_ratio")
 
 
 @dataclass
@@ -95,7 +95,7 @@ def make_run(
     root: str | Path,
     *,
     run: str = "run-a",
-    features: tuple[str, ...] = SEED_FEATURES,
+    features: tuple[str, ...] = THESIS_FEATURES,
     targets: tuple[str, ...] = ("theta_total_deg",),
     hidden_units: int = 4,
     epochs: int = 40,

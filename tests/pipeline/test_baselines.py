@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from pipeline.config import compose, validate_config
-from pipeline.evaluate import seed_recipe_config
+from pipeline.evaluate import thesis_recipe_config
 from pipeline.evaluate.baselines import (
     CrossValidatedMLP,
     GaussianProcess,
     KinematicsInverse,
     LinearLeastSquares,
-    SeedRecipe,
+    ThesisRecipe,
     make_baseline,
 )
 from rig.config import load_rig_config
@@ -64,18 +64,18 @@ def test_mlp_chooses_alpha_from_the_grid_by_cross_validation():
     assert np.sqrt(np.mean((mean - y) ** 2)) < 0.1
 
 
-def test_seed_recipe_is_the_seed_yaml_recipe():
-    recipe = seed_recipe_config()
+def test_thesis_recipe_is_the_thesis_yaml_recipe():
+    recipe = thesis_recipe_config()
     assert recipe["features"] == ["flexor_mm", "extensor_mm", "intensity_ratio"]
     assert recipe["hidden_units"] == 15 and recipe["epochs"] == 1000
-    est = SeedRecipe(recipe, seed=0)
+    est = ThesisRecipe(recipe, seed=0)
     assert est.model.hidden_units == 15 and est.model.n_restarts == 1
-    assert SeedRecipe.features == recipe["features"]
+    assert ThesisRecipe.features == recipe["features"]
 
 
 def test_make_baseline_names_an_unknown_one_and_skips_kinematics_for_force():
     typed = validate_config(compose())
-    kw = dict(seed_model_cfg=seed_recipe_config(), evaluate_cfg=typed.evaluate,
+    kw = dict(thesis_model_cfg=thesis_recipe_config(), evaluate_cfg=typed.evaluate,
               finger=typed.rig.finger, seed=0)  # fmt: skip
     assert make_baseline("kinematics", "force_n", **kw) is None
     with pytest.raises(ValueError, match="unknown baseline 'svm'"):

@@ -315,7 +315,7 @@ def test_multi_output_fits_independent_networks():
     assert model.W1_.shape == (2, 6, 3) and model.covariance_.shape == (2, 31, 31)
     assert len(model.restarts_) == 2 and all(len(r) == 2 for r in model.restarts_)
     assert len(model.stop_reason_) == 2 and model.n_iter_.shape == (2,)
-    # Column 0 uses the first n_restarts initialisations of the seed: identical to a
+    # Column 0 uses the first n_restarts initialisations of the thesis: identical to a
     # single-output fit of that column, so the outputs really are trained independently.
     single = BayesianRegularizedMLP(**params).fit(x, y0)
     np.testing.assert_allclose(mean[:, 0], single.predict(x_test), rtol=1e-8, atol=1e-10)

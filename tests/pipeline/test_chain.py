@@ -22,7 +22,7 @@ QUICK = [
     "model.epochs=10",
     "train.progress=false",
     "evaluate.baselines=[linear,kinematics]",
-    "evaluate.seed_protocols=false",
+    "evaluate.thesis_protocols=false",
     "evaluate.plots=false",
 ]
 

@@ -12,13 +12,13 @@ def test_defaults_compose_and_validate() -> None:
     cfg = validate_config(compose())
     assert cfg.rig.kind == "sim"
     assert cfg.protocol.phases[0].kind == "rest"
-    # fibercal's model and both of the seed's protocols by default; the seed's recipe
-    # stays selectable as model=seed, its random split as split=random.
+    # fibercal's model and both of the thesis's protocols by default; the thesis's recipe
+    # stays selectable as model=thesis, its random split as split=random.
     assert cfg.model.name == "fibercal" and cfg.run == "fibercal-both"
     assert cfg.split.kind == "both" and cfg.split.train_fraction == pytest.approx(0.7)
-    seed = validate_config(compose(["model=seed", "split=random"]))
-    assert seed.model.hidden_units == 15 and seed.run == "seed-random"
-    assert seed.model.features == ["flexor_mm", "extensor_mm", "intensity_ratio"]
+    thesis = validate_config(compose(["model=thesis", "split=random"]))
+    assert thesis.model.hidden_units == 15 and thesis.run == "thesis-random"
+    assert thesis.model.features == ["flexor_mm", "extensor_mm", "intensity_ratio"]
 
 
 @pytest.mark.parametrize(

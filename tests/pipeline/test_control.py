@@ -11,7 +11,7 @@ from omegaconf import DictConfig
 from pipeline.config import ConfigError, compose, validate_config
 from pipeline.control import available_controllers, format_summary, run
 
-#: A short run of the seed's computed-torque trajectory: settle, then most of the move.
+#: A short run of the thesis's computed-torque trajectory: settle, then most of the move.
 SHORT = ["controller.params.duration_s=0.8"]
 
 

@@ -16,7 +16,7 @@ from pipeline.runs import RunError
 from tests.pipeline.test_train import TINY
 
 FAST_EVAL = [
-    "evaluate.seed_epochs=10",
+    "evaluate.thesis_epochs=10",
     "evaluate.gp_max_rows=120",
     "evaluate.mlp_max_rows=200",
     "evaluate.mlp_alphas=[0.01,1.0]",
@@ -35,7 +35,7 @@ def evaluated(twin_processed, tmp_path_factory):
     return root, paths, metrics
 
 
-def test_report_has_every_method_protocol_and_the_seed_figures(evaluated):
+def test_report_has_every_method_protocol_and_the_thesis_figures(evaluated):
     root, _, metrics = evaluated
     rep = root / "rep" / "e"
     on_disk = json.loads((rep / "metrics.json").read_text())
@@ -47,10 +47,10 @@ def test_report_has_every_method_protocol_and_the_seed_figures(evaluated):
         m = total["loso"][ref]
         assert m["n"] > 1000 and 0 < m["rmse"] < 30 and 0.9 < m["r"] <= 1
         assert 0 <= m["coverage_68"] <= m["coverage_95"] <= 1
-    # Every baseline ran on total angle; kinematics has no force; the seed recipe only total.
+    # Every baseline ran on total angle; kinematics has no force; the thesis recipe only total.
     methods = on_disk["methods"]
-    assert set(methods) == {"model", "seed", "linear", "kinematics", "gp", "mlp"}
-    assert "force_n" not in methods["kinematics"] and "force_n" not in methods["seed"]
+    assert set(methods) == {"model", "thesis", "linear", "kinematics", "gp", "mlp"}
+    assert "force_n" not in methods["kinematics"] and "force_n" not in methods["thesis"]
     assert "force_n" in methods["gp"]
     assert max(on_disk["baseline_notes"]["gp"]["rows_used"].values()) == 120
     # Each target's baseline inputs are recorded: the model's own for that target (here the
@@ -59,10 +59,10 @@ def test_report_has_every_method_protocol_and_the_seed_figures(evaluated):
     used = on_disk["baseline_notes"]["linear"]["features"]
     assert used == run_info["target_features"]
     assert used["force_n"] != used["theta_total_deg"]
-    sp = on_disk["seed_protocols"]
+    sp = on_disk["thesis_protocols"]
     assert set(sp) == {"one_session", "three_sessions", "unseen_session"}
     assert set(sp["one_session"]["per"]) == {"twin-s1", "twin-s2", "twin-s3"}
-    assert sp["unseen_session"]["seed_rmse"] == 5.69
+    assert sp["unseen_session"]["thesis_rmse"] == 5.69
     text = (rep / "report.md").read_text()
     for figure in ("1.17", "2.36", "5.69", "Camera labels against the truth", "subsamples"):
         assert figure in text
@@ -120,11 +120,11 @@ def test_a_second_evaluation_reads_every_baseline_from_the_cache(evaluated):
     again = evaluate.run(compose([*paths, *TINY, *FAST_EVAL, "overwrite=true"]))
     for note in again["baseline_notes"].values():
         assert note["cached"] == note["fits"] > 0
-    for method in ("seed", "gp", "mlp"):
+    for method in ("thesis", "gp", "mlp"):
         a = first["methods"][method]["theta_total_deg"]["loso"]["truth"]
         b = again["methods"][method]["theta_total_deg"]["loso"]["truth"]
         assert a == b
-    assert again["seed_protocols"] == first["seed_protocols"]
+    assert again["thesis_protocols"] == first["thesis_protocols"]
 
 
 def test_regression_metrics_and_coverage_of_a_calibrated_normal():

@@ -21,7 +21,7 @@ from pipeline.runs import RunError, read_run
 from rig.artifact import CARD, MODEL_JSON, ONNX, list_versions, load_artifact
 from rig.estimator import LiveEstimator
 from rig.mlp import mlp_predict_numpy
-from tests.pipeline.run_fixture import SEED_FEATURES, RunFixture, make_run
+from tests.pipeline.run_fixture import THESIS_FEATURES, RunFixture, make_run
 
 ROOT = Path(__file__).resolve().parents[2]
 TARGETS = ("theta_total_deg", "force_n")
@@ -67,7 +67,7 @@ def test_export_writes_a_complete_artifact_per_target(fx: RunFixture) -> None:
         art = load_artifact(m["path"])
         meta = art.meta
         record = json.loads((fx.run_dir / "folds" / "deploy" / f"{art.target}.json").read_text())
-        assert art.inputs == SEED_FEATURES
+        assert art.inputs == THESIS_FEATURES
         assert art.train_min.tolist() == record["x_min"]
         assert art.train_max.tolist() == record["x_max"]
         assert meta["training"]["training_files"] == info["training_files"]
@@ -115,12 +115,12 @@ def test_the_estimator_reproduces_the_folds_predictions(fx: RunFixture) -> None:
     assert len(joined) == len(pred) > 100
     for target in TARGETS:
         est = LiveEstimator.load(fx.models_dir / target / "latest")
-        res = est.estimate(*(joined[c].to_numpy() for c in SEED_FEATURES))
+        res = est.estimate(*(joined[c].to_numpy() for c in THESIS_FEATURES))
         assert res.valid.all()
         np.testing.assert_allclose(res.value, joined[f"pred_{target}"], rtol=0, atol=1e-9)
         np.testing.assert_allclose(res.std, joined[f"std_{target}"], rtol=0, atol=1e-9)
         for i in range(0, len(joined), 37):  # the scalar path too
-            one = est.estimate(*(float(joined[c].iloc[i]) for c in SEED_FEATURES))
+            one = est.estimate(*(float(joined[c].iloc[i]) for c in THESIS_FEATURES))
             assert abs(one.value - joined[f"pred_{target}"].iloc[i]) < 1e-9
             assert abs(one.std - joined[f"std_{target}"].iloc[i]) < 1e-9
 
@@ -211,7 +211,7 @@ def test_without_evaluation_the_card_says_so(fx: RunFixture) -> None:
 
 
 def test_extra_inputs_are_exported_with_their_units(tmp_path: Path) -> None:
-    fx = make_run(tmp_path, features=(*SEED_FEATURES, "photodiode_v"), epochs=10)
+    fx = make_run(tmp_path, features=(*THESIS_FEATURES, "photodiode_v"), epochs=10)
     art = load_artifact(_export(fx)["models"][0]["path"])
     assert art.inputs[-1] == "photodiode_v" and art.units[-1] == "V"
 

@@ -1,4 +1,4 @@
-"""The grasping report: the seed's Fig. 13 and Figs. 16-17 reproduced on the twin, and the three
+"""The grasping report: the thesis's Fig. 13 and Figs. 16-17 reproduced on the twin, and the three
 controllers side by side in ``metrics.json``."""
 
 from __future__ import annotations

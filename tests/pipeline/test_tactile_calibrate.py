@@ -1,4 +1,4 @@
-"""The tactile pad's tilt calibration job: twin sweep -> the seed's line -> a sealed artifact."""
+"""The tactile pad's tilt calibration job: twin sweep -> the thesis's line -> a sealed artifact."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def fit0(tac: TactileConfig) -> TactileFit:
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_the_twin_sweep_reproduces_the_seed_fit(tac: TactileConfig, seed: int) -> None:
+def test_the_twin_sweep_reproduces_the_thesis_fit(tac: TactileConfig, seed: int) -> None:
     # ch. II 2.2: f(theta) = -0.03871 theta + 1.002, RMSE 0.007148, over 0-10 deg.
     tilt, ratio = record_tilt_sweep(tac, load_protocol(), seed)
     fit = fit_line(tilt, ratio, tac)

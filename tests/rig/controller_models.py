@@ -74,7 +74,7 @@ def export_estimators(
     """Fit one network per target on ``data`` and export it; return artifact paths by target.
 
     ``targets`` maps a target column to its options: ``where`` (a row filter ``{column:
-    value}``, e.g. only contact rows for the force model), ``features`` (default the seed's
+    value}``, e.g. only contact rows for the force model), ``features`` (default the thesis's
     three) and ``prior`` (``"kinematics"``: learn the correction to the tendon kinematics, as
     fibercal's default model does, so the estimate carries over to another session's fibre).
     """

@@ -1,4 +1,4 @@
-"""Computed-torque joint control on the twin (seed ch. IV 2, eq. 27, Fig. 30)."""
+"""Computed-torque joint control on the twin (thesis ch. IV 2, eq. 27, Fig. 30)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from rig.controllers.chain.dynamics import JOINT_NAMES, torque_limits
 from tests.rig.controllers_support import controller_params
 
 #: The seed: "the manipulator follows well with the error less than 0.1 degree" (Fig. 30).
-SEED_ERROR_DEG = 0.1
+THESIS_ERROR_DEG = 0.1
 
 
 @pytest.fixture(scope="module")
@@ -23,13 +23,13 @@ def default_runs() -> dict[int, computed_torque.ControlRun]:
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_seed_trajectory_tracked_within_a_tenth_of_a_degree(
+def test_thesis_trajectory_tracked_within_a_tenth_of_a_degree(
     default_runs: dict[int, computed_torque.ControlRun], seed: int
 ) -> None:
     run = default_runs[seed]
     assert run.stopped_reason is None
-    assert run.metrics["max_error_deg"] < SEED_ERROR_DEG
-    # The seed's trajectory was really followed: MCP and PIP end at 10 deg, abduction and DIP 0.
+    assert run.metrics["max_error_deg"] < THESIS_ERROR_DEG
+    # The thesis's trajectory was really followed: MCP and PIP end at 10 deg, abduction and DIP 0.
     final = {name: run.traces[f"{name}_deg"][-1] for name in JOINT_NAMES}
     assert final["mcp"] == pytest.approx(10.0, abs=0.01)
     assert final["pip"] == pytest.approx(10.0, abs=0.01)
@@ -52,12 +52,12 @@ def test_torques_stay_inside_the_tendon_limits(
             assert np.abs(run.traces[f"tau_{name}_nmm"]).max() <= lim.high * 1e3 + 1e-9
 
 
-def test_seed_law_with_the_exact_model_meets_the_seed_figure() -> None:
-    # Eq. 27 as printed (no integral term) on a plant equal to the model, as in the seed.
+def test_thesis_law_with_the_exact_model_meets_the_thesis_figure() -> None:
+    # Eq. 27 as printed (no integral term) on a plant equal to the model, as in the thesis.
     params = controller_params("computed_torque", ki_1_s3=0.0, plant_mass_error=0.0)
     run = computed_torque.run_closed_loop(params, default_rig(), 0)
     assert run.stopped_reason is None
-    assert run.metrics["max_error_deg"] < SEED_ERROR_DEG
+    assert run.metrics["max_error_deg"] < THESIS_ERROR_DEG
 
 
 def test_same_seed_same_numbers() -> None:

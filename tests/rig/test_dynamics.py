@@ -33,7 +33,7 @@ def _fd(f: Callable[[np.ndarray], Any], q: np.ndarray, h: float = 1e-6) -> np.nd
 
 
 def test_masses_come_from_config(dyn: FingerDynamics) -> None:
-    # The seed's 28 g finger, link lengths 60/48/30/27 mm.
+    # The thesis's 28 g finger, link lengths 60/48/30/27 mm.
     assert sum(dyn.link_masses_kg) == pytest.approx(0.028)
     assert dyn.link_lengths_m == pytest.approx((0.060, 0.048, 0.030, 0.027))
 

@@ -22,7 +22,7 @@ from rig.features import (
 from rig.front_end import StreamingFrontEnd
 from rig.kinematics import ticks_from_mm
 from rig.mlp import mlp_predict_numpy
-from tests.pipeline.run_fixture import SEED_FEATURES, make_run
+from tests.pipeline.run_fixture import THESIS_FEATURES, make_run
 
 pytestmark = pytest.mark.numerics
 
@@ -38,7 +38,7 @@ def paths(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {
         "tanh": _export(base / "tanh"),
         "linear": _export(base / "linear", hidden_units=0),
-        "direction": _export(base / "dir", features=(*SEED_FEATURES, "direction")),
+        "direction": _export(base / "dir", features=(*THESIS_FEATURES, "direction")),
     }
 
 
@@ -206,8 +206,8 @@ def test_load_refuses_unexpected_inputs(paths: dict[str, Path]) -> None:
     from rig.artifact import ArtifactError
 
     with pytest.raises(ArtifactError, match="input-name mismatch"):
-        LiveEstimator.load(paths["direction"], expect_inputs=SEED_FEATURES)
-    assert load_artifact(paths["tanh"], expect_inputs=SEED_FEATURES).inputs == SEED_FEATURES
+        LiveEstimator.load(paths["direction"], expect_inputs=THESIS_FEATURES)
+    assert load_artifact(paths["tanh"], expect_inputs=THESIS_FEATURES).inputs == THESIS_FEATURES
 
 
 def test_the_fast_path_behaves_like_the_class_method(est: LiveEstimator) -> None:

@@ -26,13 +26,13 @@ CONTROL_SEED = 21
 @pytest.fixture(scope="module")
 def models(tmp_path_factory) -> dict[str, Path]:
     # Calibrated on the session it controls, as on the rig after re-tensioning: sessions of the
-    # calibrated twin differ as the seed's did (5.69 deg for an estimator from other sessions).
+    # calibrated twin differ as the thesis's did (5.69 deg for an estimator from other sessions).
     root = tmp_path_factory.mktemp("ctl-models")
     data = record_twin_rows("mixed", seed=CONTROL_SEED)
     total = {"features": ["flexor_mm", "extensor_mm", "intensity_ratio", "direction",
                           "flexor_load", "extensor_load"]}  # fmt: skip
     angles = export_estimators(root / "angle", data, {"theta_total_deg": total})
-    # Force: presses on the hard surface at the seed's postures, approached from rest as the
+    # Force: presses on the hard surface at the thesis's postures, approached from rest as the
     # force controller approaches its posture (the sheath friction remembers the way there).
     press = record_twin_rows(
         "press",
@@ -91,7 +91,7 @@ def test_a_posture_loop_whose_model_cannot_be_calibrated_runs_on_and_says_so(mod
 
 @pytest.mark.parametrize("surface", ["hard", "soft"])
 def test_attenuation_targets_are_held_and_larger_targets_press_harder(rig_cfg, surface):
-    # Figure 64's 10, 20 and 25 % on either surface, inside the 0-4 mm press and the seed's 3 N.
+    # Figure 64's 10, 20 and 25 % on either surface, inside the 0-4 mm press and the thesis's 3 N.
     run = contact_force.run_closed_loop(
         _params("attenuation", surface=surface), rig_cfg, CONTROL_SEED
     )
@@ -100,7 +100,7 @@ def test_attenuation_targets_are_held_and_larger_targets_press_harder(rig_cfg, s
     for i, target in enumerate((0.10, 0.20, 0.25)):
         assert abs(m[f"attenuation_{i}"] - target) < 0.01, (i, m)
     forces = [m[f"true_force_n_{i}"] for i in range(3)]
-    assert forces[0] > 0.5 and np.all(np.diff(forces) > 0.3), forces  # the seed's Fig. 64-65
+    assert forces[0] > 0.5 and np.all(np.diff(forces) > 0.3), forces  # the thesis's Fig. 64-65
     assert forces[-1] <= 3.0, forces
     depth = run.traces["stage_depth_mm"]
     lo, hi = rig_cfg.stage.travel_mm

@@ -1,6 +1,6 @@
 """``LiveEstimator.estimate`` and ``step`` never raise, whatever they are given (hypothesis).
 
-Every estimator kind the rig loads is covered: the seed's three inputs (fast path), one with an
+Every estimator kind the rig loads is covered: the thesis's three inputs (fast path), one with an
 extra input, the default angle models' kinematic prior (plain and with the tendon stretch)
 with a session-shift std (its wrapper converts arrays, which must stay inside the guard), and an
 estimator adapted to its session.
@@ -24,14 +24,17 @@ from pipeline.config import compose
 from rig.estimator import Estimate, LiveEstimator
 from rig.features import make_prior
 from rig.session_calibration import SessionFit
-from tests.pipeline.run_fixture import SEED_FEATURES, make_run
+from tests.pipeline.run_fixture import THESIS_FEATURES, make_run
 
 
 @pytest.fixture(scope="module")
 def estimators(tmp_path_factory: pytest.TempPathFactory) -> dict[str, LiveEstimator]:
     base = tmp_path_factory.mktemp("never-raises")
     out = {}
-    for name, features in (("seed", SEED_FEATURES), ("direction", (*SEED_FEATURES, "direction"))):
+    for name, features in (
+        ("seed", THESIS_FEATURES),
+        ("direction", (*THESIS_FEATURES, "direction")),
+    ):
         fx = make_run(base / name, epochs=10, features=features)
         out[name] = LiveEstimator.load(export.run(compose(fx.overrides()))["models"][0]["path"])
     finger = OmegaConf.to_container(compose([]).rig.finger, resolve=True)
@@ -140,7 +143,7 @@ def test_step_never_raises(estimators, kind, now, extra) -> None:
 
 
 def test_the_fixture_covers_the_prior_wrapper(estimators) -> None:
-    # The prior kinds really go through the wrapper (an instance attribute), the seed kind not.
+    # The prior kinds really go through the wrapper (an instance attribute), the plain kind not.
     assert "estimate" in vars(estimators["kinematics"])
     assert estimators["kinematics"].prior is not None and estimators["seed"].prior is None
     assert Path(estimators["seed"].artifact.path).name == "v1"

@@ -1,4 +1,4 @@
-"""Anti-slip grasping closed loop on the twin: the seed's Table 3 simulation and bottle test."""
+"""Anti-slip grasping closed loop on the twin: the thesis's Table 3 simulation and bottle test."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def rig_cfg() -> RigConfig:
 
 @pytest.fixture(scope="module")
 def bottle_runs(rig_cfg: RigConfig) -> dict[str, ControlRun]:
-    """The three bottle runs of the seed's Fig. 16-17, once for the module (~1 s each)."""
+    """The three bottle runs of the thesis's Fig. 16-17, once for the module (~1 s each)."""
     return {
         c: run_closed_loop(_params(f"grasp_{c}"), rig_cfg, seed=0) for c in ("mrac", "slip", "none")
     }
@@ -207,7 +207,7 @@ def test_without_control_the_bottle_slips_off_the_pad(bottle_runs: dict[str, Con
     assert m["dropped"] == 1.0
     assert run.traces["slip_mm"][-1] > 20.0  # rig.tactile.pad_length_mm
     assert "dropped" in (run.stopped_reason or "")
-    # It held the 300 g and dropped as pebbles came in (seed: after ~20 s).
+    # It held the 300 g and dropped as pebbles came in (thesis: after ~20 s).
     assert 5.0 < m["drop_time_s"] < 22.0
     assert np.all(run.traces["distance_command_mm"] == 69.5)
 
@@ -464,12 +464,12 @@ def test_the_classifier_sees_the_bottle_creep_and_the_final_slip(
 ) -> None:
     none, slip, mrac = (bottle_runs[c].traces["phase"] for c in ("none", "slip", "mrac"))
     run = bottle_runs["none"]
-    # Without control: pre-slip through the pour (the seed's slow decrease), then a slip it
+    # Without control: pre-slip through the pour (the thesis's slow decrease), then a slip it
     # reports before the bottle is gone.
     assert np.mean(none == 1) > 0.5
     first_slip = run.t_s[np.flatnonzero(none == 2)[0]]
     assert run.metrics["drop_time_s"] - 0.5 < first_slip < run.metrics["drop_time_s"]
-    # The controllers hold the signal steadier; MRAC most (the seed: MRAC is the more robust).
+    # The controllers hold the signal steadier; MRAC most (the thesis: MRAC is the more robust).
     assert np.mean(mrac == 1) < np.mean(slip == 1) < np.mean(none == 1)
     assert not np.any(slip == 2) and not np.any(mrac == 2)
 

@@ -1,4 +1,4 @@
-"""Kinematics against values worked by hand from Table 6 and the seed's Figure 24 posture."""
+"""Kinematics against values worked by hand from Table 6 and the thesis's Figure 24 posture."""
 
 from __future__ import annotations
 

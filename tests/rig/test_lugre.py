@@ -1,4 +1,4 @@
-"""LuGre pad contact (eq. 2 with its bristle state) and the seed's reduced plant (eqs. 3-6)."""
+"""LuGre pad contact (eq. 2 with its bristle state) and the thesis's reduced plant (eqs. 3-6)."""
 
 from __future__ import annotations
 

@@ -57,7 +57,7 @@ def _slip_onsets(truth: np.ndarray) -> np.ndarray:
     return np.flatnonzero((truth[1:] == SLIP) & (truth[:-1] != SLIP)) + 1
 
 
-def test_every_case_goes_stick_pre_slip_slip_with_the_seed_pattern(
+def test_every_case_goes_stick_pre_slip_slip_with_the_thesis_pattern(
     cases: dict[tuple[str, str, float], StickSlipRecord],
 ) -> None:
     for key, rec in cases.items():

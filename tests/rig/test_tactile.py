@@ -51,13 +51,13 @@ def test_calibration_inverts_its_own_model(cfg: TactileConfig) -> None:
         for z in (0.0, 0.4, 1.3):
             r = cal.reading(cal.ratio(force, z), force)
             assert r.valid and r.deformation_mm == pytest.approx(z, abs=1e-9)
-    # The seed's line: 10 deg of tilt costs 0.3871 of the untilted intensity (1.002).
+    # The thesis's line: 10 deg of tilt costs 0.3871 of the untilted intensity (1.002).
     z10 = float(deformation_from_tilt_mm(math.radians(10.0), cfg.pad_height_mm))
     assert cal.ratio(0.0, z10) == pytest.approx((1.002 - 0.3871) / 1.002, rel=1e-9)
 
 
 def test_the_gap_curve_is_flat_below_4_mm_and_falls_beyond(cfg: TactileConfig) -> None:
-    # Fig. 3e: transmittance falls as the fibre faces part; the seed keeps the initial gap below
+    # Fig. 3e: transmittance falls as the fibre faces part; the thesis keeps the initial gap below
     # 4 mm, on the flat part. Flat here: within 10 % of touching up to 4 mm.
     o = cfg.optics
     gaps = np.linspace(0.0, 20.0, 201)
@@ -80,8 +80,8 @@ def test_the_overlap_of_offset_cores_is_the_circle_lens_area() -> None:
 
 
 def test_the_physics_gives_the_seed_line_over_0_to_10_deg(cfg: TactileConfig) -> None:
-    # The gap and face-shift model, swept like the seed's tilt test: a least-squares line
-    # through it has the seed's slope; its own misfit is a small part of the seed's 0.007.
+    # The gap and face-shift model, swept like the thesis's tilt test: a least-squares line
+    # through it has the thesis's slope; its own misfit is a small part of the thesis's 0.007.
     tilt = np.linspace(0.0, 10.0, 201)
     t = tilt_transmittance(np.radians(tilt), cfg.optics) * cfg.tilt_offset
     p1, p2 = np.polyfit(tilt, t, 1)
@@ -115,7 +115,7 @@ def _sine_run(cfg: TactileConfig, freq_hz: float, cycles: int = 4) -> tuple[np.n
     sensor = TactileSensor(quiet, np.random.default_rng(0))
     dt = 1e-3
     t = np.arange(0.0, cycles / freq_hz, dt)
-    force = 3.0 + 2.0 * np.sin(2 * np.pi * freq_hz * t)  # 1-5 N, the seed's range
+    force = 3.0 + 2.0 * np.sin(2 * np.pi * freq_hz * t)  # 1-5 N, the thesis's range
     out = np.empty_like(t)
     for i, (ti, fi) in enumerate(zip(t, force, strict=True)):
         sensor.advance(ti, dt, fi, 0.0)

@@ -1,4 +1,4 @@
-"""Task-space control along the seed's surface (seed ch. IV 2, eqs. 28-29, Figs. 31-35)."""
+"""Task-space control along the thesis's surface (thesis ch. IV 2, eqs. 28-29, Figs. 31-35)."""
 
 from __future__ import annotations
 
@@ -15,10 +15,10 @@ from tests.rig.controllers_support import controller_params
 FAST = {"period_s": 1.5, "duration_s": 1.8}
 
 
-def seed_equivalent_bound_mm(run: ControlRun) -> float:
-    """The seed's joint-space accuracy (0.1 deg, Fig. 30) seen at the tip.
+def thesis_equivalent_bound_mm(run: ControlRun) -> float:
+    """The thesis's joint-space accuracy (0.1 deg, Fig. 30) seen at the tip.
 
-    The seed gives no task-space number (Figs. 33-35 are missing), so the bound is what a
+    The thesis gives no task-space number (Figs. 33-35 are missing), so the bound is what a
     0.1 deg joint error can move the tip along the run: ``max_t ||J(q(t))||_2 * 0.1 deg``.
     """
     dyn = FingerDynamics.from_config(default_rig().finger)
@@ -34,11 +34,11 @@ def planar_run() -> ControlRun:
 def test_tip_follows_the_surface_path(planar_run: ControlRun) -> None:
     run = planar_run
     assert run.stopped_reason is None
-    bound = seed_equivalent_bound_mm(run)
+    bound = thesis_equivalent_bound_mm(run)
     assert 0.1 < bound < 0.5  # a tip about 0.1-0.2 m from the joints: sanity of the bound
     assert run.metrics["max_error_mm"] < bound
     assert run.metrics["max_surface_residual_mm"] < bound
-    # The path was really covered: x from 20 to 30 mm and back, z on the seed's surface.
+    # The path was really covered: x from 20 to 30 mm and back, z on the thesis's surface.
     tracking = run.t_s >= controller_params("task_space")["settle_s"]
     assert run.traces["x_mm"][tracking].min() == pytest.approx(20.0, abs=0.01)
     assert run.traces["x_mm"][tracking].max() == pytest.approx(30.0, abs=0.01)
@@ -56,7 +56,7 @@ def test_sideways_path_uses_the_abduction_joint() -> None:
     assert run.stopped_reason is None
     assert run.traces["y_mm"].max() == pytest.approx(3.0, abs=0.01)
     assert np.abs(run.traces["abd_deg"]).max() > 2.0
-    assert run.metrics["max_error_mm"] < seed_equivalent_bound_mm(run)
+    assert run.metrics["max_error_mm"] < thesis_equivalent_bound_mm(run)
 
 
 def test_task_space_torque_gives_the_commanded_tip_acceleration() -> None:

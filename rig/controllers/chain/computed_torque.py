@@ -1,13 +1,13 @@
-"""Joint-space computed-torque control of the finger chain (seed ch. IV 2, eqs. 26-27, Fig. 29).
+"""Joint-space computed-torque control of the finger chain (thesis ch. IV 2, eqs. 26-27, Fig. 29).
 
 ``u = qdd_d - Kv edot - Kp e``, ``tau = M(q) u + C(q, qd) qd + N(q)`` with ``e = q - q_d``, run
 on the twin: the plant is the chain of :mod:`rig.controllers.chain.dynamics` with link masses that
 differ from the controller's model by a seeded few per cent (``plant_mass_error``), every
 torque clamped to the tendon-force limit, the feedback watched for staleness.
 
-The seed's trajectory (Fig. 30): ``theta1 = theta4 = 0``, ``theta2 = theta3`` from 0 to 10 deg,
-i.e. abduction and DIP held at 0 while MCP and PIP flex to 10 deg. The seed gives no timing;
-here a minimum-jerk move over ``move_s`` then a hold. The seed reports a joint error under
+The thesis's trajectory (Fig. 30): ``theta1 = theta4 = 0``, ``theta2 = theta3`` from 0 to 10 deg,
+i.e. abduction and DIP held at 0 while MCP and PIP flex to 10 deg. The thesis gives no timing;
+here a minimum-jerk move over ``move_s`` then a hold. The thesis reports a joint error under
 0.1 deg, which the tests assert.
 """
 
@@ -43,20 +43,20 @@ FloatArray = NDArray[np.float64]
 
 @dataclass
 class ComputedTorqueParams(LoopParams):
-    """``params:`` of ``configs/controller/computed_torque.yaml``; joints in the seed's order."""
+    """``params:`` of ``configs/controller/computed_torque.yaml``; joints in the thesis's order."""
 
     #: Reference start and end, deg, (abduction, MCP, PIP, DIP).
     start_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
     end_deg: list[float] = field(default_factory=lambda: [0.0, 10.0, 10.0, 0.0])
     #: Hold at the start posture first, so the loop has settled when the move begins (the
-    #: seed's Fig. 30 starts from rest on the trajectory); tracking metrics exclude it.
+    #: thesis's Fig. 30 starts from rest on the trajectory); tracking metrics exclude it.
     settle_s: float = field(default=0.0, metadata={"ge": 0.0})
     #: Time of the minimum-jerk move; the rest of ``duration_s`` holds the end posture.
     move_s: float = field(default=1.5, metadata={"gt": 0.0})
     #: PD gains of eq. 27 (acceleration per rad and per rad/s).
     kp_1_s2: float = field(default=10000.0, metadata={"gt": 0.0})
     kv_1_s: float = field(default=200.0, metadata={"ge": 0.0})
-    #: Integral gain on the joint error (not in the seed's eq. 27; 0 gives the seed's law).
+    #: Integral gain on the joint error (not in the thesis's eq. 27; 0 gives the thesis's law).
     ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0})
 
     def __validate__(self, path: str) -> None:
@@ -99,7 +99,7 @@ def computed_torque(
 ) -> FloatArray:
     """Eq. 27: ``tau = M(q) (qdd_d - Kv edot - Kp e - Ki int e) + C(q, qd) qd + N(q)`` in N m.
 
-    With ``ki_1_s3 = 0`` this is exactly the seed's law; the integral of the error
+    With ``ki_1_s3 = 0`` this is exactly the thesis's law; the integral of the error
     ``e_int_rad_s`` is kept by the caller.
     """
     e = q_rad - q_ref_rad
@@ -151,7 +151,7 @@ def simulate(
 def run_closed_loop(
     params: dict[str, Any], rig_cfg: RigConfig, seed: int, **loop_kwargs: Any
 ) -> ControlRun:
-    """The seed's computed-torque run on the twin, as a :class:`ControlRun`.
+    """The thesis's computed-torque run on the twin, as a :class:`ControlRun`.
 
     Parameters
     ----------

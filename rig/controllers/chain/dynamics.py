@@ -1,12 +1,12 @@
-"""Rigid-body dynamics of the 4-joint finger chain (seed ch. IV eq. 23, appendix A eqs. 36-44).
+"""Rigid-body dynamics of the 4-joint finger chain (thesis ch. IV eq. 23, appendix A eqs. 36-44).
 
 ``M(q) qdd + C(q, qd) qd + N(q) = tau``, numpy only, in SI units (m, kg, s, rad, N m).
 
-The chain is the seed's Figure 24: four revolute joints and four links, base to tip. The seed's
+The chain is the thesis's Figure 24: four revolute joints and four links, base to tip. The thesis's
 ``theta1`` ranges over [-10, 10] deg (Fig. 26) and spreads the workspace out of the flexion plane
 (the 3-D and YZ-plane workspace plots, Figs. 26 and 28), so it is read here as *abduction* about
 the palm normal (+z) at the base; ``theta2..theta4`` are MCP, PIP and DIP flexion about +y, the
-axis :mod:`rig.kinematics` uses. Joint order everywhere in this module is the seed's:
+axis :mod:`rig.kinematics` uses. Joint order everywhere in this module is the thesis's:
 ``q = (abduction, mcp, pip, dip)``. The prototype has no abduction joint (it is fixed at 0); with
 ``q[0] = 0`` the positions agree with :func:`rig.kinematics.forward_kinematics`.
 
@@ -29,7 +29,7 @@ from rig.controllers.safety import CommandLimits
 
 FloatArray = NDArray[np.float64]
 
-#: Joint names in the order of ``q`` (the seed's theta1..theta4).
+#: Joint names in the order of ``q`` (the thesis's theta1..theta4).
 JOINT_NAMES: tuple[str, ...] = ("abd", "mcp", "pip", "dip")
 
 #: Joint axes in the reference (straight) pose: abduction about the palm normal, then flexion.
@@ -365,7 +365,7 @@ FloatArray = NDArray[np.float64]
 def torque_limits(rig_cfg: RigConfig) -> list[CommandLimits]:
     """Per-joint torque limits in N m, in ``q`` order (abduction, MCP, PIP, DIP).
 
-    The tendon force stays under ``motor.max_tendon_force_n`` (5 N, seed ch. VI 2); through the
+    The tendon force stays under ``motor.max_tendon_force_n`` (5 N, thesis ch. VI 2); through the
     extensor arc radius ``r`` of Table 6 (the moment arm of either tendon, which agree within a
     few per cent at the straight pose) that bounds each flexion torque to ``+-F_max r``. The
     abduction joint has no tendon on the prototype: ``finger.abduction_moment_arm_mm`` (assumed).

@@ -1,23 +1,22 @@
-"""Task-space control of the fingertip along the seed's surface (seed ch. IV 2, eqs. 28-29).
+"""Task-space control of the fingertip along the thesis's surface (thesis ch. IV 2, eqs. 28-29).
 
-The seed drives the tip along a path on the surface ``z = p1 x^2 + p2 x + p3`` with
+The thesis drives the tip along a path on the surface ``z = p1 x^2 + p2 x + p3`` with
 ``p1 = -13.7, p2 = 0.003053, p3 = 0.072`` (metres, Fig. 32) by a computed-torque law in task
 space, ``F = M~ u + C~ xdot + N~`` with ``u = xdd_d - Kv edot - Kp e``, and joint torques
 ``tau = J^T G^+ F + J^T f_N`` with the internal force ``f_N = 0``. Here the "object" is the
 fingertip point itself (``G = I``), so ``M~ = (J M^-1 J^T)^-1`` is the operational-space
 inertia; the chain has four joints for three task coordinates, so the remaining joint motion is
-kept away from the joint limits in the null space, which the seed leaves open.
+kept away from the joint limits in the null space, which the thesis leaves open.
 
-The seed's frame is not given with the figures, and its link lengths may differ. Of the two
-natural readings, the seed's ``z`` along the straight finger puts only a ~5 mm sliver of the
-surface (seed ``x`` 55-60 mm) inside this finger's workspace, while the seed's ``z`` pointing to the
-palm side, into the curl, puts a 15 mm stretch there (the tip ``z`` about 60-70 mm to the palm
-at ``x`` = 17.5-32.5 mm from the base, within the operating ranges). The second is used: the
-seed frame is the base frame turned half a turn about ``x``:
-``(x, y, z)_base = (x, -y, -z)_seed``. The default path goes from 20 to 30 mm and back
-(``x_range_m``), optionally with a sideways ``y`` excursion that uses the abduction joint.
-Traces and errors are reported in the seed's frame, as its Figs. 33-35.
-"""
+The thesis's frame is not given with the figures, and its link lengths may differ. Of the two
+natural readings, the thesis's ``z`` along the straight finger puts only a ~5 mm sliver of the
+surface (thesis ``x`` 55-60 mm) inside this finger's workspace, while the thesis's ``z``
+pointing to the palm side, into the curl, puts a 15 mm stretch there (the tip ``z`` about 60-70
+mm to the palm at ``x`` = 17.5-32.5 mm from the base, within the operating ranges). The second
+is used: the thesis frame is the base frame turned half a turn about ``x``: ``(x, y, z)_base =
+(x, -y, -z)_thesis``. The default path goes from 20 to 30 mm and back (``x_range_m``), optionally
+with a sideways ``y`` excursion that uses the abduction joint. Traces and errors are reported in
+the thesis's frame, as its Figs. 33-35."""
 
 from __future__ import annotations
 
@@ -48,14 +47,14 @@ from rig.sim.finger_chain import (
 FloatArray = NDArray[np.float64]
 
 #: Seed frame -> base frame (half a turn about x; see the module docstring).
-SEED_TO_BASE = np.diag([1.0, -1.0, -1.0])
+THESIS_TO_BASE = np.diag([1.0, -1.0, -1.0])
 
 
 @dataclass
 class TaskSpaceParams(LoopParams):
     """``params:`` of ``configs/controller/task_space.yaml``."""
 
-    #: Surface ``z = p1 x^2 + p2 x + p3`` in the seed frame, metres (Fig. 32).
+    #: Surface ``z = p1 x^2 + p2 x + p3`` in the thesis frame, metres (Fig. 32).
     surface_p: list[float] = field(default_factory=lambda: [-13.7, 0.003053, 0.072])
     #: The path's ``x`` goes from the first value to the second and back over ``period_s``.
     x_range_m: list[float] = field(default_factory=lambda: [0.020, 0.030], metadata=RANGE)
@@ -65,7 +64,7 @@ class TaskSpaceParams(LoopParams):
     period_s: float = field(default=3.0, metadata={"gt": 0.0})
     #: Hold at the path start first, so the loop has settled; tracking metrics exclude it.
     settle_s: float = field(default=0.3, metadata={"ge": 0.0})
-    #: Task-space gains (per m, per m/s, per m s); ``ki_1_s3 = 0`` is the seed's eq. 28.
+    #: Task-space gains (per m, per m/s, per m s); ``ki_1_s3 = 0`` is the thesis's eq. 28.
     kp_1_s2: float = field(default=7500.0, metadata={"gt": 0.0})
     kv_1_s: float = field(default=150.0, metadata={"ge": 0.0})
     ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0})
@@ -84,7 +83,7 @@ class TaskSpaceParams(LoopParams):
 
 
 def surface_z_m(x_m: FloatArray | float, p: list[float]) -> FloatArray:
-    """The seed's surface height ``p1 x^2 + p2 x + p3`` at ``x_m``."""
+    """The thesis's surface height ``p1 x^2 + p2 x + p3`` at ``x_m``."""
     x = np.asarray(x_m, dtype=np.float64)
     return p[0] * x**2 + p[1] * x + p[2]
 
@@ -92,7 +91,7 @@ def surface_z_m(x_m: FloatArray | float, p: list[float]) -> FloatArray:
 def path_reference(
     t_s: FloatArray | float, params: TaskSpaceParams
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Desired tip position, velocity, acceleration in the seed frame, each ``(len(t), 3)``.
+    """Desired tip position, velocity, acceleration in the thesis frame, each ``(len(t), 3)``.
 
     ``x`` follows a raised cosine from ``x_range_m[0]`` to ``[1]`` and back, ``y`` one from 0
     to ``y_amplitude_m`` and back, ``z`` the surface; holds the start before ``settle_s`` and
@@ -188,7 +187,7 @@ def task_space_torque(
 def run_closed_loop(
     params: dict[str, Any], rig_cfg: RigConfig, seed: int, **loop_kwargs: Any
 ) -> ControlRun:
-    """The seed's surface-following run on the twin, as a :class:`ControlRun`.
+    """The thesis's surface-following run on the twin, as a :class:`ControlRun`.
 
     Parameters
     ----------
@@ -214,8 +213,8 @@ def run_closed_loop(
     ranges = joint_limits_rad(rig_cfg)
     posture = np.radians(np.asarray(p.posture_deg, dtype=np.float64))
     x0_seed, _, _ = path_reference(0.0, p)
-    q0 = solve_ik(model, SEED_TO_BASE @ x0_seed[0], posture, ranges)
-    reached = np.linalg.norm(model.tip_position(q0) - SEED_TO_BASE @ x0_seed[0])
+    q0 = solve_ik(model, THESIS_TO_BASE @ x0_seed[0], posture, ranges)
+    reached = np.linalg.norm(model.tip_position(q0) - THESIS_TO_BASE @ x0_seed[0])
     outside = (q0 < ranges[:, 0]) | (q0 > ranges[:, 1])
     if reached > 1e-6 or outside.any():
         raise ConfigError(
@@ -229,7 +228,7 @@ def run_closed_loop(
 
     def control(t: float, q: FloatArray, qd: FloatArray) -> FloatArray:
         nonlocal e_int
-        x_ref, xd_ref, xdd_ref = (SEED_TO_BASE @ a[0] for a in path_reference(t, p))
+        x_ref, xd_ref, xdd_ref = (THESIS_TO_BASE @ a[0] for a in path_reference(t, p))
         e = model.tip_position(q) - x_ref
         edot = model.tip_jacobian(q) @ qd - xd_ref
         u = xdd_ref - p.kv_1_s * edot - p.kp_1_s2 * e - p.ki_1_s3 * e_int
@@ -264,13 +263,13 @@ def _control_run(
     limits: list[CommandLimits],
     plant: FingerDynamics,
 ) -> ControlRun:
-    tip_seed = np.array([SEED_TO_BASE @ model.tip_position(q) for q in result.q_rad])
-    tip_seed = tip_seed.reshape(-1, 3)
-    ref_seed, _, _ = path_reference(result.t_s, p)
-    ref_seed = ref_seed.reshape(-1, 3)
-    err_mm = (tip_seed - ref_seed) * 1e3
+    tip_thesis = np.array([THESIS_TO_BASE @ model.tip_position(q) for q in result.q_rad])
+    tip_thesis = tip_thesis.reshape(-1, 3)
+    ref_thesis, _, _ = path_reference(result.t_s, p)
+    ref_thesis = ref_thesis.reshape(-1, 3)
+    err_mm = (tip_thesis - ref_thesis) * 1e3
     dist_mm = np.linalg.norm(err_mm, axis=1)
-    residual_mm = (tip_seed[:, 2] - surface_z_m(tip_seed[:, 0], p.surface_p)) * 1e3
+    residual_mm = (tip_thesis[:, 2] - surface_z_m(tip_thesis[:, 0], p.surface_p)) * 1e3
     tracking = result.t_s >= p.settle_s
     q_deg = np.degrees(result.q_rad)
     lo_deg, hi_deg = np.degrees(ranges[:, 0]), np.degrees(ranges[:, 1])
@@ -278,8 +277,8 @@ def _control_run(
     traces: dict[str, FloatArray] = {}
     reference: dict[str, str] = {}
     for a, axis in enumerate("xyz"):
-        traces[f"{axis}_mm"] = tip_seed[:, a] * 1e3
-        traces[f"{axis}_ref_mm"] = ref_seed[:, a] * 1e3
+        traces[f"{axis}_mm"] = tip_thesis[:, a] * 1e3
+        traces[f"{axis}_ref_mm"] = ref_thesis[:, a] * 1e3
         reference[f"{axis}_mm"] = f"{axis}_ref_mm"
     traces["error_mm"] = dist_mm
     traces["surface_residual_mm"] = residual_mm

@@ -1,13 +1,13 @@
-"""Contact-force control at the fingertip (seed ch. VI 3.2): hold a light attenuation, or a force.
+"""Contact-force control at the fingertip (thesis ch. VI 3.2): hold a light attenuation, or a force.
 
 The finger holds a posture; the stage presses a surface into the tip. Mode ``attenuation`` is
-the seed's experiment: a P controller drives the stage until the light lost since contact began,
+the thesis's experiment: a P controller drives the stage until the light lost since contact began,
 ``1 - I / I_ref``, reaches the target (10, 20, 25 %), and the resulting force is what it is —
-larger for a larger target (the seed's Figures 64-65). Mode ``force`` holds a target force
+larger for a larger target (the thesis's Figures 64-65). Mode ``force`` holds a target force
 using the live force estimator instead. The stage is an integrating actuator, so the P law
 sets its velocity: ``depth += kp * error * dt``, clamped to the stage travel.
 
-On the hardware the seed pressed by flexing the finger against the surface; on this rig the
+On the hardware the thesis pressed by flexing the finger against the surface; on this rig the
 stage is the actuator of the press experiments, and the twin models contact through it.
 
 Config (``configs/controller/attenuation.yaml`` / ``force.yaml``, ``params:``): ``mode``,

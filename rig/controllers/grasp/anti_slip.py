@@ -1,14 +1,14 @@
-"""Anti-slip grasping (seed ch. II): MRAC, slip compensation or no control, closed loop.
+"""Anti-slip grasping (thesis ch. II): MRAC, slip compensation or no control, closed loop.
 
 Numpy only. ``run_closed_loop(params, rig_cfg, seed)`` runs one of two scenarios with one of
 three controllers, chosen by ``params`` (the ``params:`` mapping of
 ``configs/controller/grasp_*.yaml``):
 
-- ``scenario: table3`` -- the seed's simulation (Table 3, Fig. 13): the reduced plant of eqs.
+- ``scenario: table3`` -- the thesis's simulation (Table 3, Fig. 13): the reduced plant of eqs.
   3-6 (:func:`rig.controllers.grasp.lugre.reduced_plant`, plant numbers in ``rig.gripper.table3``)
   starting from ``x(0) = 1 mm`` of slip, measured exactly; ``x`` in m, ``u`` the grip
   displacement ``y`` in m.
-- ``scenario: bottle`` -- the bottle experiment as the seed ran it (ch. II 4.2) on the twin
+- ``scenario: bottle`` -- the bottle experiment as the thesis ran it (ch. II 4.2) on the twin
   (:mod:`rig.sim.grasp`): the tactile pad on one jaw of a two-finger gripper, the
   other jaw its own finger pad, pebbles poured in up to 500 g. The controller commands the
   **jaw distance** at ``rig.gripper.control_hz`` (6 Hz) and sees the pad's intensity and the
@@ -18,7 +18,7 @@ three controllers, chosen by ``params`` (the ``params:`` mapping of
 Both scenarios use the same signs: ``u`` grows as the grip opens, and opening slips faster (``b
 > 0``, Table 3's ``b = mu k / sigma3``). Controllers: ``mrac``
 (:mod:`rig.controllers.grasp.mrac`; on the bottle its state is the pad's slip deformation since
-the grasp in mm and its input the jaw distance in mm), ``slip`` (the seed's compensation: when
+the grasp in mm and its input the jaw distance in mm), ``slip`` (the thesis's compensation: when
 the deformation grows between two readings the jaws close by as much, ``u -= gain * dz``) and
 ``none`` (the initial grasp held). Beside every controller a reference model of eq. 7
 (``params.reference``) is driven by the slip, so ``tracking_rmse_mm`` scores all three the same
@@ -219,7 +219,7 @@ def _run_bottle(
                         f"{world.contact.slip_m * 1e3:.1f} mm > pad length {tac.pad_length_mm} mm"
                     )
             # The host reads every new board sample: feeds the watchdog, accumulates for the
-            # control step's average (the seed's moving average).
+            # control step's average (the thesis's moving average).
             ts, ratio = world.sensor.sample()
             if ts > last_sample_t:
                 last_sample_t = ts
@@ -293,7 +293,7 @@ def _run_bottle(
                                 z_comp = z_now
                             raw -= close
                         moving = False
-                        # What the seed plotted (Fig. 17): the sensed slip's rate, step to step.
+                        # What the thesis plotted (Fig. 17): the sensed slip's rate, step to step.
                         sensor_rate = (z_now - z_prev) / period
                         z_prev = z_now
                         new, clamped = limits.clamp(raw)

@@ -1,4 +1,4 @@
-"""A two-finger gripper commanded by jaw distance, as the seed drove its Robotiq 2F-85 (ch. II 4.2).
+"""A two-finger gripper commanded by jaw distance, as the thesis drove its 2F-85 (ch. II 4.2).
 
 Numpy-free. :class:`Gripper` is what the grasp loop talks to: ``move(distance_mm)`` and
 ``position_mm()``. Two implement it: :class:`TwinGripper` here (the twin's jaws, rate-limited at

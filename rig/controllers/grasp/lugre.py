@@ -1,15 +1,15 @@
-"""LuGre friction between a tactile pad and a grasped object (seed ch. II, eqs. 2-5).
+"""LuGre friction between a tactile pad and a grasped object (thesis ch. II, eqs. 2-5).
 
 Numpy only. Two levels of the same model:
 
-- the full LuGre bristle model the seed builds on (its refs. 46-48): a bristle state ``z`` with
+- the full LuGre bristle model the thesis builds on (its refs. 46-48): a bristle state ``z`` with
   ``z' = v - sigma0 |v| z / g(v)``, ``g(v) = F_n (mu_c + (mu_s - mu_c) exp(-(v/v_s)^2))`` and the
   friction force of eq. 2, ``F = sigma0 z + sigma1 z' + sigma2 v``. :class:`GraspContact`
   integrates it, together with the grasped object's fall (eq. 3, ``m v' = m g - F_c`` with one
   pad on each jaw), by a semi-implicit step that is stable at any fixed step: the stiff linear
   parts (bristle spring, damping, viscous term) are implicit, only the bristle's nonlinear
   relaxation rate ``sigma0 |v| / g`` is taken from the start of the step;
-- the seed's reduced plant (eqs. 3-5), where the object sticks to the bristle (``v = z'``) and
+- the thesis's reduced plant (eqs. 3-5), where the object sticks to the bristle (``v = z'``) and
   the friction equals ``mu F_n`` with ``F_n = k y + alpha``:
   ``z' = -(sigma0/sigma3) z + (mu k / sigma3) y + mu alpha / sigma3``, written as eq. 6,
   ``x' = a x + b (u - Theta)``, by :func:`reduced_plant`.
@@ -165,7 +165,7 @@ def _pad_coefficients(
 
 @dataclass(frozen=True)
 class ReducedPlant:
-    """The seed's eq. 6, ``x' = a x + b (u - Theta)``, from the gripper model of eqs. 3-5."""
+    """The thesis's eq. 6, ``x' = a x + b (u - Theta)``, from the gripper model of eqs. 3-5."""
 
     a: float
     b: float

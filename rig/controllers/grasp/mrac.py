@@ -1,4 +1,4 @@
-"""Model reference adaptive control with the integral reference term (seed ch. II, eqs. 6-17).
+"""Model reference adaptive control with the integral reference term (thesis ch. II, eqs. 6-17).
 
 Numpy-free (plain floats: one scalar state). The plant is eq. 6, ``x' = a x + b (u - Theta)``
 with ``a``, ``b``, ``Theta`` unknown (only the sign of ``b`` is needed). There is no reference
@@ -12,7 +12,7 @@ and the control (eq. 8) and adaptive laws (eq. 17, written for either sign of ``
     u = k_x x + k_I x_I + Theta_hat,
     k_x' = -gamma_1 sgn(b) e x,   k_I' = -gamma_2 sgn(b) e x_I,   Theta_hat' = -gamma_3 sgn(b) e,
 
-with ``e = x - x_m`` (eq. 10). The seed's Lyapunov function (eq. 14) carries ``b`` as a weight,
+with ``e = x - x_m`` (eq. 10). The thesis's Lyapunov function (eq. 14) carries ``b`` as a weight,
 which needs ``b > 0``; with ``|b|`` there and ``sgn(b)`` in the laws the same proof holds for
 ``b < 0``, the case of a gripper whose extra force slows the slip. The matching condition
 (eq. 11) ``a_m = a + b k_x``, ``b_m = b k_I`` links the reference model to nominal gains.
@@ -43,7 +43,7 @@ class MRACGains:
         Sign of the plant's input gain ``b`` (the one thing MRAC must know).
     dead_zone
         Adaptation pauses while ``|e|`` is below this (robust MRAC against sensor noise; 0 for
-        the seed's noiseless simulation).
+        the thesis's noiseless simulation).
     """
 
     a_m: float

@@ -52,16 +52,16 @@ class SlipSettings:
     #: Deformation growth below this is noise, not slip (mm on the bottle, m on table3).
     deadband: float = field(metadata={"ge": 0.0})
     #: Bottle: compensate only while the phase classifier reports pre-slip or slip (the
-    #: seed's "keep the signal uniform once it begins its slow decrease").
+    #: thesis's "keep the signal uniform once it begins its slow decrease").
     gate_on_phase: bool = False
 
 
 @dataclass
 class Table3Scenario:
-    """``params.table3``: the seed's Table 3 simulation (SI units; the plant's sigma0, sigma3,
+    """``params.table3``: the thesis's Table 3 simulation (SI units; the plant's sigma0, sigma3,
     k and mu are rig numbers, ``rig.gripper.table3``)."""
 
-    #: F_n = k y + alpha (eq. 3); the seed does not give alpha.
+    #: F_n = k y + alpha (eq. 3); the thesis does not give alpha.
     alpha_n: float
     x0_m: float
     #: Input clamp (grip displacement), m.

@@ -1,4 +1,4 @@
-"""Stick, pre-slip and slip on the tactile pad (seed ch. I 3, Figs. 6-7): twin, classifier, score.
+"""Stick, pre-slip and slip on the tactile pad (thesis ch. I 3, Figs. 6-7): twin, classifier, score.
 
 Numpy only.
 

@@ -7,7 +7,7 @@ The ridge bends as one bristle, so its tip's lateral deflection ``z`` and tilt a
 - the tilt opens the gap, ``delta = delta0 + r_gap |theta|`` (Fig. 2e: ~2.2 mm for 5 mm of
   lateral motion), and shifts the faces sideways by ``r_shift |theta|``;
 - light crossing the gap: ``g(delta) = 1 / (1 + (delta / gap_scale)^2)`` (the Fig. 3e curve,
-  flat below the seed's 4 mm), times the overlap of the two offset cores;
+  flat below the thesis's 4 mm), times the overlap of the two offset cores;
 - the normal force presses the ridge: ``n(F) = 1 - s_F F``, linear over 1-5 N (Fig. 5b-c), ``s_F``
   per material (Dragon Skin 10, Mold Star 20T);
 - viscoelastic hysteresis (Fig. 5d-e): a share of the loss creeps with ``hysteresis_tau_s``;
@@ -15,11 +15,11 @@ The ridge bends as one bristle, so its tip's lateral deflection ``z`` and tilt a
 
 So ``I / I0 = n(F) * t(theta)`` with ``t(theta) = g(delta) / g(delta0) * overlap``; the sensor is
 symmetric (ch. I 2: bilateral detection), so only ``|theta|`` is seen. Over 0-10 deg ``t`` is
-close to the seed's straight fit ``f(theta) = p1 theta + p2`` (``p1 = -0.03871``/deg,
+close to the thesis's straight fit ``f(theta) = p1 theta + p2`` (``p1 = -0.03871``/deg,
 ``p2 = 1.002``), which :mod:`pipeline.tactile.calibrate` refits from twin data.
 
 - :class:`TactileSensor` is the twin's pad.
-- :class:`TactileCalibration` is what a controller uses: a line ``f`` (the seed's, or an exported
+- :class:`TactileCalibration` is what a controller uses: a line ``f`` (the thesis's, or an exported
   calibration) inverted, from intensity to normal force (untilted pad) and, given the normal
   force, to tilt and deformation ``z``.
 """
@@ -114,7 +114,7 @@ def gap_transmittance(gap_mm: np.ndarray | float, optics: TactileOpticsConfig) -
 def face_overlap(shift_mm: np.ndarray | float, diameter_mm: float) -> np.ndarray:
     """Shared area of two circular cores offset sideways by ``shift_mm``, as a share of one.
 
-    Linear near 0 (slope ``-4 / (pi d)``), which is why the seed's tilt response is a line.
+    Linear near 0 (slope ``-4 / (pi d)``), which is why the thesis's tilt response is a line.
 
     Examples
     --------
@@ -170,7 +170,7 @@ class TactileCalibration:
         ``rig.tactile``.
     fit
         An exported calibration (:func:`rig.controllers.grasp.tactile_fit.load_tactile_fit`);
-        ``None``: the seed's line, ``rig.tactile.tilt_slope_per_deg`` / ``tilt_offset``.
+        ``None``: the thesis's line, ``rig.tactile.tilt_slope_per_deg`` / ``tilt_offset``.
 
     Examples
     --------

@@ -5,7 +5,7 @@ Fig. 10) on a recorded tilt sweep and exports it the way the finger models are e
 version folder with ``model.json`` (the fit, its range, RMSE, data and config), ``card.md`` and
 ``manifest.json`` (SHA-256 of every file, sealed; :func:`rig.manifest.verify_manifest`).
 :func:`load_tactile_fit` verifies the folder and gives the :class:`TactileFit` a
-:class:`rig.controllers.grasp.tactile.TactileCalibration` can use instead of the seed's line.
+:class:`rig.controllers.grasp.tactile.TactileCalibration` can use instead of the thesis's line.
 """
 
 from __future__ import annotations

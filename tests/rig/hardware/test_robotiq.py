@@ -40,7 +40,7 @@ def test_activate_move_and_read_the_position(hw_cfg: RigConfig) -> None:
         assert peer.position_request == expected
         assert peer.output[2] >> 8 == grip.speed_count == 0  # 20 mm/s: the slowest setting
         assert wait_until(lambda: abs(grip.position_mm() - 40.0) < 85.0 / 255.0, 3.0)
-        # Commanded as the seed did, a distance at a time: the counts follow.
+        # Commanded as the thesis did, a distance at a time: the counts follow.
         for d in (39.5, 39.0, 38.5):
             grip.move(d)
             assert peer.position_request == round(255 * (85.0 - d) / 85.0)

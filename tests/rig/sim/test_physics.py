@@ -1,4 +1,4 @@
-"""The seed's relations hold on the twin (chapters V-VI), each effect isolated by its switch."""
+"""The thesis's relations hold on the twin (chapters V-VI), each effect isolated by its switch."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def test_bend_loss_over_the_sweep_is_10_to_40_percent() -> None:
     assert 0.10 <= loss <= 0.40
     # More bending, less light. From rest to the first step the extensor's release can relax
     # the total stretch by more than the ~0.5 % that 7 deg of bending costs (sheath friction
-    # calibrated to the seed's RMSE), so monotony is asserted from there on.
+    # calibrated to the thesis's RMSE), so monotony is asserted from there on.
     assert np.all(np.diff(t[1:]) < 0)
     assert t[1] - t[0] < 0.01
     # Bending alone, too, falls monotonically.
@@ -92,7 +92,7 @@ def test_force_attenuation_is_linear_and_hard_is_steeper() -> None:
         loaded = force > 0.2
         slope, r2 = _r2(force[loaded], ratio[loaded])
         assert slope < 0 and r2 > 0.98
-        # The seed's largest tip force is 3 N over the 0-4 mm press (ch. VI; abstract).
+        # The thesis's largest tip force is 3 N over the 0-4 mm press (ch. VI; abstract).
         assert 2.5 < force.max() <= 3.05, (surface, force.max())
         # Deep enough on either surface for Figure 64's largest target, 25 % lost.
         assert 1.0 - ratio[loaded].min() / ratio[0] > 0.25, surface
@@ -193,5 +193,5 @@ def test_tip_force_loads_the_joints_only_when_torque_is_on() -> None:
             lo, hi = getattr(stops, joint)
             angle = res.steps(f"theta_{joint}_deg")
             assert angle.min() >= lo - 1e-9 and angle.max() <= hi + 1e-9
-    # The load moves the finger only when its torque is on (seed: it barely does, ch. VI 3.1).
+    # The load moves the finger only when its torque is on (thesis: it barely does, ch. VI 3.1).
     assert abs(angles[True] - angles[False]) > 1.0

@@ -1,5 +1,5 @@
-# The seed's recipe (ch. V 4.2): trainbr, 15 hidden neurons, the three inputs, total angle out.
-name: seed
+# The thesis's recipe (ch. V 4.2): trainbr, 15 hidden neurons, the three inputs, total angle out.
+name: thesis
 features: [flexor_mm, extensor_mm, intensity_ratio]
 targets: [theta_total_deg]
 hidden_units: 15
