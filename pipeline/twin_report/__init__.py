@@ -32,7 +32,7 @@ CONTROL_HZ = 50.0
 @dataclass
 class Row:
     relation: str
-    seed: str
+    thesis: str
     twin: str
     ok: bool
 
@@ -146,7 +146,7 @@ def relation_stretch(cfg: RigConfig, out: Path) -> list[Row]:
     l1, l2 = (1.0 - float(stretch_transmission(v, cfg.sim.optics)) for v in (1.0, 2.0))
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(s, 100 * loss, label="twin stretch loss")
-    ax.plot([1.0, 2.0], [15, 30], "kx", label="seed: <15 % at 1 mm, ~30 % at 2 mm")
+    ax.plot([1.0, 2.0], [15, 30], "kx", label="thesis: <15 % at 1 mm, ~30 % at 2 mm")
     ax.set(xlabel="fibre elongation (mm)", ylabel="loss (%)")
     ax.set_title("Loss vs stretch (thesis Figure 52)")
     ax.legend()
@@ -308,12 +308,12 @@ def write_report(cfg: RigConfig, out: Path) -> list[Row]:
     ):
         rows += relation(cfg, out)
     lines = [
-        f"# Digital twin vs the seed (rig.seed={cfg.seed})",
+        f"# Digital twin vs the thesis (rig.seed={cfg.seed})",
         "",
         "| relation | thesis's figure | twin's value | within tolerance? |",
         "|---|---|---|---|",
     ]
-    lines += [f"| {r.relation} | {r.seed} | {r.twin} | {'yes' if r.ok else 'NO'} |" for r in rows]
+    lines += [f"| {r.relation} | {r.thesis} | {r.twin} | {'yes' if r.ok else 'NO'} |" for r in rows]
     lines += calibration_section(out)
     (out / "twin_report.md").write_text("\n".join(lines) + "\n")
     return rows

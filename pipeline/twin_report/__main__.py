@@ -19,7 +19,7 @@ def main(cfg: DictConfig) -> None:
     out = Path(typed.paths.reports) / "twin"
     rows = write_report(typed.rig, out)
     for r in rows:
-        print(f"{'ok ' if r.ok else 'NO '} {r.relation}: {r.twin} (seed: {r.seed})")
+        print(f"{'ok ' if r.ok else 'NO '} {r.relation}: {r.twin} (thesis: {r.thesis})")
     print(f"wrote {out}/twin_report.md and {len(list(out.glob('*.png')))} plots")
 
 
