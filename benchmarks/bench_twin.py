@@ -26,7 +26,7 @@ import time  # noqa: E402 (after the thread settings)
 import numpy as np  # noqa: E402
 
 from rig.config import load_rig_config  # noqa: E402
-from rig.sim import make_sim_rig, run_sweep  # noqa: E402
+from rig.twin import make_twin_rig, run_sweep  # noqa: E402
 
 CONTROL_HZ = 50.0
 
@@ -48,7 +48,7 @@ def _ramp_totals() -> tuple[np.ndarray, float]:
 
 
 def _time(totals: np.ndarray, dwell_s: float, camera: bool) -> tuple[float, float, dict]:
-    rig = make_sim_rig(load_rig_config("sim"))
+    rig = make_twin_rig(load_rig_config("twin"))
     t0 = time.perf_counter()
     if camera:
         rig.start()

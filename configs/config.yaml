@@ -2,7 +2,7 @@
 # line (`python -m pipeline.capture rig.seed=3`) or through make (`make capture ARGS="rig.seed=3"`).
 defaults:
   - fibercal_schema
-  - rig: sim
+  - rig: twin
   - protocol: sweep
   - markers: default
   - model: fibercal

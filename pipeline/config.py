@@ -25,7 +25,7 @@ from rig.config import (
     validate,
 )
 from rig.features import PRIOR_KINDS, prior_inputs
-from rig.sim.config import SimConfig
+from rig.twin.config import TwinConfig
 
 __all__ = [
     "CONFIG_DIR",
@@ -42,7 +42,7 @@ __all__ = [
 class RigSchema(RigConfig):
     """:class:`rig.config.RigConfig` with the twin's parameters typed."""
 
-    sim: SimConfig | None = None
+    twin: TwinConfig | None = None
 
 
 @dataclass

@@ -34,7 +34,7 @@ from pipeline.capture import run_protocol
 from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
-from rig.config import MARKERS, RigConfig, default_rig
+from rig.config import JOINTS, MARKERS, RigConfig, default_rig
 from rig.features import (
     direction_from_flexor_mm,
     i0_from_rest_counts,
@@ -43,7 +43,7 @@ from rig.features import (
     tendon_stretch_mm_from_loads,
 )
 from rig.kinematics import forward_kinematics
-from rig.sim import make_sim_rig
+from rig.twin import make_twin_rig
 
 #: Camera-label error of the marker pipeline per joint angle (1 sigma, deg): median |error|
 #: about 0.67 sigma = 0.2 deg, the order bench_markers measures on rendered 720p frames.
@@ -126,7 +126,7 @@ def twin_session(
     session
         Session name (default ``twin-s<seed>``).
     overrides
-        Extra Hydra overrides (e.g. ``["rig.sim.friction.enabled=false"]``).
+        Extra Hydra overrides (e.g. ``["rig.twin.friction.enabled=false"]``).
     label_sigma_deg
         Camera-label error per joint (1 sigma, deg).
     """
@@ -134,7 +134,7 @@ def twin_session(
     typed = validate_config(cfg)
     rig_cfg = typed.rig
     timeline = build_timeline(typed.protocol, rig_cfg.finger, rig_cfg.seed)
-    twin = make_sim_rig(rig_cfg)
+    twin = make_twin_rig(rig_cfg)
     rig = dataclasses.replace(twin, camera=_Unread(twin.camera))
     streams = _Streams()
     rig.start()
@@ -190,7 +190,7 @@ def _rows(
     fx = np.asarray(s.board_fx)[ib]
     fz = np.asarray(s.board_fz)[ib]
     rng = np.random.default_rng([int(seed), 7])
-    true = {j: np.array([r[f"theta_{j}_deg"] for r in frames]) for j in ("dip", "pip", "mcp")}
+    true = {j: np.array([r[f"theta_{j}_deg"] for r in frames]) for j in JOINTS}
     noisy = {j: v + label_sigma_deg * rng.standard_normal(v.size) for j, v in true.items()}
     label_ok = rng.random(t_frame.size) >= LABEL_MISSING_FRACTION
     t_rel_frame = (t_frame - t0) * 1e-9

@@ -29,6 +29,9 @@ from rig.schema import (
 
 #: Joint names in the order used everywhere (Table 6 rows: DIP theta1, PIP theta2, MCP theta3).
 JOINTS: tuple[str, ...] = ("dip", "pip", "mcp")
+#: The finger chain from the base to the tip, with the abduction joint first: the order of the
+#: dynamics' ``q`` (the thesis's theta1..theta4). The same joints as :data:`JOINTS`.
+CHAIN_JOINTS: tuple[str, ...] = ("abd", *JOINTS[::-1])
 
 #: Marker names from the base of the finger to the tip.
 MARKERS: tuple[str, ...] = ("base", "mcp", "pip", "dip", "tip")
@@ -290,10 +293,10 @@ class HardwareConfig:
 
 @dataclass
 class RigConfig:
-    """One rig: the twin (``kind: sim``), the real hardware, or a playback of a recording."""
+    """One rig: the twin (``kind: twin``), the real hardware, or a playback of a recording."""
 
     name: str
-    kind: str = field(metadata={"choices": ("sim", "hardware", "playback")})
+    kind: str = field(metadata={"choices": ("twin", "hardware", "playback")})
     #: Seeds every random draw of a session (numpy takes non-negative seeds only).
     seed: int = field(metadata={"ge": 0})
     finger: FingerConfig
@@ -302,8 +305,8 @@ class RigConfig:
     board: BoardConfig
     markers: MarkerSet
     stage: StageConfig
-    #: Twin parameters (``rig=sim`` only); typed by ``rig.sim.config.SimConfig``.
-    sim: Any = None
+    #: Twin parameters (``rig=twin`` only); typed by ``rig.twin.config.TwinConfig``.
+    twin: Any = None
     hardware: HardwareConfig | None = None
     #: Recording to play back (``rig=playback`` only).
     playback_path: str | None = None
@@ -342,35 +345,35 @@ def _read_group_yaml(group_dir: Path, name: str) -> dict[str, Any]:
     return merged if self_done else _deep_merge(merged, own)
 
 
-def load_rig_config(name: str = "sim", config_dir: Path | str | None = None) -> RigConfig:
+def load_rig_config(name: str = "twin", config_dir: Path | str | None = None) -> RigConfig:
     """Read and validate ``configs/rig/<name>.yaml`` without Hydra.
 
     Parameters
     ----------
     name
-        Rig config name (``sim``, ``hardware``, ``playback``).
+        Rig config name (``twin``, ``hardware``, ``playback``).
     config_dir
         The ``configs`` folder; default the repository's.
 
     Returns
     -------
     RigConfig
-        With ``sim`` typed as :class:`rig.sim.config.SimConfig` when present.
+        With ``twin`` typed as :class:`rig.twin.config.TwinConfig` when present.
     """
     group = Path(config_dir or CONFIG_DIR) / "rig"
     data = _read_group_yaml(group, name)
     cfg = from_dict(RigConfig, data, "rig")
-    if isinstance(cfg.sim, dict):
-        from rig.sim.config import SimConfig
+    if isinstance(cfg.twin, dict):
+        from rig.twin.config import TwinConfig
 
-        cfg.sim = from_dict(SimConfig, cfg.sim, "rig.sim")
+        cfg.twin = from_dict(TwinConfig, cfg.twin, "rig.twin")
     return validate(cfg, "rig")
 
 
 @functools.cache
 def default_rig() -> RigConfig:
     """The twin's rig config from the repository, cached; the default for rig-number lookups."""
-    return load_rig_config("sim")
+    return load_rig_config("twin")
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """Device protocols and the timestamped samples they yield.
 
-The twin (``rig/sim``), the hardware drivers (``rig/hardware``) and playback sources all
+The twin (``rig/twin``), the hardware drivers (``rig/hardware``) and playback sources all
 implement these small Protocols, so capture and controllers swap between them by ``rig=...``.
 
 Every sample keeps two clocks: the device's own timestamp (``device_time_*``, in the device's
@@ -208,7 +208,7 @@ class Rig:
     motors: MotorBus
     stage: Stage
     clock: Clock
-    #: ``"sim"``, ``"hardware"`` or ``"playback"``.
+    #: ``"twin"``, ``"hardware"`` or ``"playback"``.
     kind: str
     truth: Callable[[], list[dict[str, Any]]] | None = None
 

@@ -1,7 +1,7 @@
 """Typed configs without Hydra: bounds declared on dataclass fields, checked by :func:`validate`
 (which names the offending key), and :func:`from_dict` to build the dataclasses from plain YAML.
 
-Both the rig's config (:mod:`rig.config`) and the twin's (:mod:`rig.sim.config`) are written
+Both the rig's config (:mod:`rig.config`) and the twin's (:mod:`rig.twin.config`) are written
 with these pieces.
 """
 

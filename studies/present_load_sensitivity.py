@@ -5,7 +5,7 @@ wider gear-friction band), scored uncalibrated and after the routine.
 The models take the load only as its change since rest (the tendon stretch of the
 ``kinematics_stretch`` prior and the networks' stretch inputs), so a session offset cancels and
 the noise and the friction band are what remain. Each row: one setting of
-``rig.sim.motors.present_load``, the same seeds and protocols, RMSE against truth per target
+``rig.twin.motors.present_load``, the same seeds and protocols, RMSE against truth per target
 in the three modes. Writes ``reports/present_load/table.md``.
 
     python studies/present_load_sensitivity.py      # after make all (about 6 minutes)
@@ -21,7 +21,7 @@ import new_session
 
 ROOT = Path(__file__).resolve().parents[1]
 
-KEY = "rig.sim.motors.present_load"
+KEY = "rig.twin.motors.present_load"
 SETTINGS = {
     "default": [],
     "exact (off)": [f"{KEY}.enabled=false"],

@@ -45,11 +45,11 @@ def _session(seed: int, overrides: tuple[str, ...] = ()) -> pd.DataFrame:
 #: spread is a factor on a normal draw that is made whatever the factor).
 SWITCHES = {
     "as calibrated": (),
-    "no moment-arm spread": ("rig.sim.finger.geometry_jitter_frac=0",),
-    "no joint-stiffness spread": ("rig.sim.finger.stiffness_jitter_frac=0",),
+    "no moment-arm spread": ("rig.twin.finger.geometry_jitter_frac=0",),
+    "no joint-stiffness spread": ("rig.twin.finger.stiffness_jitter_frac=0",),
     "neither": (
-        "rig.sim.finger.geometry_jitter_frac=0",
-        "rig.sim.finger.stiffness_jitter_frac=0",
+        "rig.twin.finger.geometry_jitter_frac=0",
+        "rig.twin.finger.stiffness_jitter_frac=0",
     ),
 }
 

@@ -1,8 +1,8 @@
 # The prototype finger and its rig: every number that describes it lives here, once.
 # Sources are the thesis (the dissertation, chapters IV-VI) unless marked "assumed".
-# Selected through rig/sim.yaml, rig/hardware.yaml or rig/playback.yaml, which include this file.
+# Selected through rig/twin.yaml, rig/hardware.yaml or rig/playback.yaml, which include this file.
 name: prototype
-kind: sim
+kind: twin
 seed: 0
 
 finger:

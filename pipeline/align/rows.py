@@ -22,7 +22,7 @@ from pipeline.dataset import COLUMNS, TRUTH_COLUMNS
 from pipeline.recording import records as rec_mod
 from pipeline.recording.reader import Recording
 from rig import features
-from rig.config import ConfigError, RigConfig, from_dict, validate
+from rig.config import JOINTS, ConfigError, RigConfig, from_dict, validate
 
 log = logging.getLogger(__name__)
 
@@ -227,7 +227,7 @@ def check_labels(
             "expected bool"
         )
     ok = markers["label_ok"].to_numpy(bool)
-    stops = {j: getattr(hard_stops_deg, j) for j in ("dip", "pip", "mcp")}
+    stops = {j: getattr(hard_stops_deg, j) for j in JOINTS}
     stops["total"] = [sum(v[0] for v in stops.values()), sum(v[1] for v in stops.values())]
     for joint, (lo, hi) in stops.items():
         col = f"theta_{joint}_deg"

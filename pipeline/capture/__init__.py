@@ -1,6 +1,6 @@
 """Capture stage: run a motion protocol on a rig and record the session to MCAP.
 
-``python -m pipeline.capture rig=sim protocol=sweep session=<name>`` writes
+``python -m pipeline.capture rig=twin protocol=sweep session=<name>`` writes
 ``data/raw/<session>.mcap``. On the twin the loop runs on simulated time as fast as it can; on
 hardware it paces itself on the monotonic clock and reports its cadence. The recording is written
 as it goes (chunks closed about every half second), so a capture that dies leaves a file readable
@@ -38,10 +38,10 @@ log = logging.getLogger(__name__)
 
 def make_rig(rig_cfg: RigConfig) -> Rig:
     """The devices for ``rig.kind``: the twin, the hardware drivers or a recording's playback."""
-    if rig_cfg.kind == "sim":
-        from rig.sim import make_sim_rig
+    if rig_cfg.kind == "twin":
+        from rig.twin import make_twin_rig
 
-        return make_sim_rig(rig_cfg)
+        return make_twin_rig(rig_cfg)
     if rig_cfg.kind == "hardware":
         from rig.hardware import make_hardware_rig
 

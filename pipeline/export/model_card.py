@@ -145,7 +145,7 @@ def render_card(meta: dict[str, Any]) -> str:
         f"{_fmt(training.get('n_train', '?'))} rows from {len(training.get('sessions', []))} "
         f"session(s) ({', '.join(training.get('sessions', [])) or 'unknown'}), recorded on "
         f"`rig={rig_kind}`"
-        + (" (the digital twin, not the real finger)" if rig_kind == "sim" else "")
+        + (" (the digital twin, not the real finger)" if rig_kind == "twin" else "")
         + f". Split protocol of the run: `{_split_kind(training.get('split'))}`. "
         f"The SHA-256 of each of the {len(training.get('training_files', {}))} training files is "
         "in `model.json` (`training.training_files`).",
@@ -197,7 +197,7 @@ def render_card(meta: dict[str, Any]) -> str:
         "session: accuracy on an unseen session is the leave-one-session-out figure, not the "
         "random-split one.",
     ]
-    if rig_kind == "sim":
+    if rig_kind == "twin":
         lines.append(
             "- Trained on the digital twin: check it against camera labels on the real rig "
             "before closing a loop on it."

@@ -33,7 +33,7 @@ from pipeline.files import (
     write_parquet,
 )
 from pipeline.recording.reader import read_session_recording
-from rig.config import MARKERS
+from rig.config import JOINTS, MARKERS
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +107,7 @@ def truth_label_error(markers: pd.DataFrame, truth: pd.DataFrame) -> dict[str, A
             "max": float(e.max()) if e.size else None,
         },
         "joint_median_abs_err_deg": {
-            j: float(np.median(err[j])) if err[j].size else None for j in ("dip", "pip", "mcp")
+            j: float(np.median(err[j])) if err[j].size else None for j in JOINTS
         },
         "label_ok_with_hidden_marker": hidden,
     }

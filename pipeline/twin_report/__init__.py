@@ -21,10 +21,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from pipeline.twin_report.calibration import calibration_section
-from rig.config import RigConfig
-from rig.sim import make_sim_rig, run_sweep
-from rig.sim.drive import SweepResult
-from rig.sim.optics import stretch_transmission
+from rig.config import JOINTS, RigConfig
+from rig.twin import make_twin_rig, run_sweep
+from rig.twin.drive import SweepResult
+from rig.twin.optics import stretch_transmission
 
 CONTROL_HZ = 50.0
 
@@ -42,7 +42,7 @@ def _rig(cfg: RigConfig, seed: int, **stage: float):
     c.seed = seed
     for key, value in stage.items():
         setattr(c.stage, key, value)
-    rig = make_sim_rig(c)
+    rig = make_twin_rig(c)
     for device in (rig.board, rig.stage, rig.motors):  # no camera: the relations need none
         device.start()
     return rig
@@ -101,7 +101,7 @@ def relation_bend(cfg: RigConfig, out: Path) -> list[Row]:
     slope = float(np.polyfit(tension, stretch, 1)[0])
     tmax = max(tension.max(), res.steps("extensor_tension_n").max())
     at_max = int(np.argmax(theta))
-    joints = np.array([res.steps(f"theta_{j}_deg")[at_max] for j in ("dip", "pip", "mcp")])
+    joints = np.array([res.steps(f"theta_{j}_deg")[at_max] for j in JOINTS])
     share = joints / joints.sum()
     w = np.asarray(cfg.finger.coupling.as_tuple())
     w = w / w.sum()
@@ -142,8 +142,8 @@ def cycles_of(res: SweepResult) -> int:
 
 def relation_stretch(cfg: RigConfig, out: Path) -> list[Row]:
     s = np.linspace(0.0, 2.5, 101)
-    loss = 1.0 - stretch_transmission(s, cfg.sim.optics)
-    l1, l2 = (1.0 - float(stretch_transmission(v, cfg.sim.optics)) for v in (1.0, 2.0))
+    loss = 1.0 - stretch_transmission(s, cfg.twin.optics)
+    l1, l2 = (1.0 - float(stretch_transmission(v, cfg.twin.optics)) for v in (1.0, 2.0))
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(s, 100 * loss, label="twin stretch loss")
     ax.plot([1.0, 2.0], [15, 30], "kx", label="thesis: <15 % at 1 mm, ~30 % at 2 mm")
@@ -255,7 +255,7 @@ def relation_sessions(cfg: RigConfig, out: Path) -> list[Row]:
         cmd, theta = _dwell_means(res, res.steps("theta_total_deg"))
         pre.append(res.truth[0]["pretension_n"])
         at_max = int(np.argmax(res.steps("theta_total_deg")))
-        j = np.array([res.steps(f"theta_{n}_deg")[at_max] for n in ("dip", "pip", "mcp")])
+        j = np.array([res.steps(f"theta_{n}_deg")[at_max] for n in JOINTS])
         shares.append(j / j.sum())
         up = slice(0, int(np.argmax(cmd)) + 1)
         ax.plot(

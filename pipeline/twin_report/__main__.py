@@ -14,8 +14,8 @@ from pipeline.twin_report import write_report
 @user_errors
 def main(cfg: DictConfig) -> None:
     typed = validate_config(cfg)
-    if typed.rig.sim is None:
-        raise SystemExit("twin_report: needs rig=sim")
+    if typed.rig.twin is None:
+        raise SystemExit("twin_report: needs rig=twin")
     out = Path(typed.paths.reports) / "twin"
     rows = write_report(typed.rig, out)
     for r in rows:

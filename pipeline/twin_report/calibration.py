@@ -1,4 +1,4 @@
-"""The twin's calibration record : which parameters of ``configs/rig/sim.yaml`` were
+"""The twin's calibration record : which parameters of ``configs/rig/twin.yaml`` were
 changed so the thesis's own recipe reproduces the thesis's RMSE, why, and the figures before/after.
 
 The figures were measured with the thesis recipe exactly (``configs/model/thesis.yaml``) on the
@@ -16,17 +16,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-#: The twin's calibration to the thesis : what changed in configs/rig/sim.yaml and why.
+#: The twin's calibration to the thesis : what changed in configs/rig/twin.yaml and why.
 #: (key, before, after, why)
 CALIBRATION_CHANGES: tuple[tuple[str, str, str, str], ...] = (
-    ("sim.friction.flexor_mu_wrap / extensor_mu_wrap", "0.15 / 0.12", "0.75 / 0.65",
+    ("twin.friction.flexor_mu_wrap / extensor_mu_wrap", "0.15 / 0.12", "0.75 / 0.65",
      "within-session hysteresis: the thesis recipe's one-session RMSE was 0.67 deg (seed 1.17)"),
-    ("sim.friction.jitter_frac", "0.2", "0.4", "sheath wear and seating differ per session"),
-    ("sim.finger.geometry_jitter_frac", "0.02", "0.17",
+    ("twin.friction.jitter_frac", "0.2", "0.4", "sheath wear and seating differ per session"),
+    ("twin.finger.geometry_jitter_frac", "0.02", "0.17",
      "session-to-session spread of the effective moment arms: the unseen-session RMSE was "
      "0.96 deg (seed 5.69); the largest single lever"),
-    ("sim.finger.stiffness_jitter_frac", "0.05", "0.25", "hood stiffness per assembly"),
-    ("sim.optics.bend_jitter_frac", "0 (new knob)", "0.15",
+    ("twin.finger.stiffness_jitter_frac", "0.05", "0.25", "hood stiffness per assembly"),
+    ("twin.optics.bend_jitter_frac", "0 (new knob)", "0.15",
      "the fibre is re-seated per assembly, so light vs angle differs per session too"),
 )  # fmt: skip
 

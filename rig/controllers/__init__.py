@@ -10,5 +10,5 @@ controller uses live in :mod:`rig.controllers.safety`. Three families:
 * :mod:`rig.controllers.grasp`: anti-slip grasping with the tactile pad.
 
 Twin-only scenarios (the chain's closed-loop simulation, the bottle world) live with the twin
-in :mod:`rig.sim`.
+in :mod:`rig.twin`.
 """

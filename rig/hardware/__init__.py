@@ -32,7 +32,7 @@ def make_hardware_rig(cfg: RigConfig) -> Rig:
 
     The stage is the third XL430 on the motor bus (``hardware.stage_driver: dynamixel``, one
     shared port) or a serial controller. Devices named in ``hardware.twin_devices`` come from
-    the twin (``configs/rig/sim.yaml``'s parameters), run on the host's monotonic clock: the
+    the twin (``configs/rig/twin.yaml``'s parameters), run on the host's monotonic clock: the
     sensor board in the AVR emulator, say, with everything else simulated.
     """
     from rig.hardware.board import SerialBoard
@@ -53,21 +53,21 @@ def make_hardware_rig(cfg: RigConfig) -> Rig:
     motors: Any
     stage: Any
     if world is not None and "camera" in twin:
-        from rig.sim.camera import SimCamera
+        from rig.twin.camera import TwinCamera
 
-        camera = SimCamera(world)
+        camera = TwinCamera(world)
     else:
         camera = KinectCamera(cfg.camera, hw.kinect_device_id)
     if world is not None and "motors" in twin:
-        from rig.sim.motors import SimMotorBus
+        from rig.twin.motors import TwinMotorBus
 
-        motors = SimMotorBus(world)
+        motors = TwinMotorBus(world)
     else:
         motors = DynamixelBus(cfg.motor, hw, link)
     if world is not None and "stage" in twin:
-        from rig.sim.contact import SimStage
+        from rig.twin.contact import TwinStage
 
-        stage = SimStage(world)
+        stage = TwinStage(world)
     elif hw.stage_driver == "dynamixel":
         stage = DynamixelStage(cfg.stage, cfg.motor, hw, link)
     else:
@@ -87,7 +87,7 @@ def _twin_world(cfg: RigConfig, clock: MonotonicClock) -> Any:
     import dataclasses
 
     from rig.config import load_rig_config
-    from rig.sim.world import World
+    from rig.twin.world import World
 
-    sim = cfg.sim if cfg.sim is not None else load_rig_config("sim").sim
-    return World(dataclasses.replace(cfg, sim=sim), clock)  # type: ignore[arg-type]
+    twin = cfg.twin if cfg.twin is not None else load_rig_config("twin").twin
+    return World(dataclasses.replace(cfg, twin=twin), clock)  # type: ignore[arg-type]

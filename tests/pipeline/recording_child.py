@@ -32,7 +32,7 @@ def main(out: str, side: str, fps: float = 50.0, duration_s: float = 30.0) -> No
         RecordingWriter(out, session="crash", flush_interval_s=0.5) as writer,
         finish_on_signals(writer),
     ):
-        writer.write_session_meta(time.monotonic_ns(), rig_name="t", rig_kind="sim", protocol="x")
+        writer.write_session_meta(time.monotonic_ns(), rig_name="t", rig_kind="twin", protocol="x")
         log.write("ready\n")
         t0 = time.monotonic_ns()
         seq = 0

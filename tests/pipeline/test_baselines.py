@@ -22,7 +22,7 @@ pytestmark = pytest.mark.numerics
 
 
 def test_kinematics_inverse_recovers_the_total_and_joints_from_nominal_tendon_travel():
-    finger = load_rig_config("sim").finger
+    finger = load_rig_config("twin").finger
     totals = np.linspace(0.0, 120.0, 241)
     joints, flexor, extensor = tendon_commands_from_total(totals, finger)
     X = np.column_stack([flexor, extensor])

@@ -56,7 +56,7 @@ def test_capture_writes_every_stream(short_session) -> None:
     assert rec.motor_state.shape[0] == pytest.approx(duration * cfg.rig.motor.rate_hz, rel=0.05)
     assert len(rec.truth) > 0 and len(rec.stage) == len(rec.motor_state)
     assert rec.calibration is not None and rec.calibration.width == cfg.rig.camera.width
-    assert rec.session["rig_kind"] == "sim" and rec.session["protocol"] == "sweep"
+    assert rec.session["rig_kind"] == "twin" and rec.session["protocol"] == "sweep"
     assert rec.session["config"]["rig"]["seed"] == cfg.rig.seed
     assert list(rec.phases["kind"]) == ["rest", "sweep"]
     assert rec.i0_counts is not None and 0 < rec.i0_counts < 2**cfg.rig.board.adc_bits
@@ -269,10 +269,10 @@ def test_stalled_stream_stops_motors_and_ends_capture(tmp_path: Path) -> None:
     from pipeline.config import validate_config
     from pipeline.recording import RecordingWriter
     from rig.hardware.watchdog import StallWatchdog
-    from rig.sim import make_sim_rig
+    from rig.twin import make_twin_rig
 
     cfg = validate_config(compose(SHORT))
-    rig = make_sim_rig(cfg.rig)
+    rig = make_twin_rig(cfg.rig)
     timeline = build_timeline(cfg.protocol, cfg.rig.finger, 0)
     watchdog = StallWatchdog(_AgeAfter(100), rig.motors, timeout_s=0.5)
     with RecordingWriter(tmp_path / "w.mcap", session="w") as writer:

@@ -10,7 +10,7 @@ from pipeline.config import ConfigError, compose, validate_config
 
 def test_defaults_compose_and_validate() -> None:
     cfg = validate_config(compose())
-    assert cfg.rig.kind == "sim"
+    assert cfg.rig.kind == "twin"
     assert cfg.protocol.phases[0].kind == "rest"
     # fibercal's model and both of the thesis's protocols by default; the thesis's recipe
     # stays selectable as model=thesis, its random split as split=random.

@@ -18,13 +18,13 @@ from rig.config import load_rig_config
 @pytest.fixture(scope="module")
 def runs() -> Runs:
     """Every scenario under every controller on the default twin, seed 0, once."""
-    return run_all(load_rig_config("sim"), seed=0)
+    return run_all(load_rig_config("twin"), seed=0)
 
 
 def test_report_runs_every_grasp_config_and_every_claim_holds(tmp_path: Path, runs: Runs) -> None:
     # The composed default config is the same twin and seed as the fixture's runs.
     cfg = compose([f"paths.reports={tmp_path}"])
-    assert cfg.rig.seed == 0 and cfg.rig.kind == "sim"
+    assert cfg.rig.seed == 0 and cfg.rig.kind == "twin"
     result = run(cfg, runs)
     out = tmp_path / "grasp"
     assert Path(result["out_dir"]) == out

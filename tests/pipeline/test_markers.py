@@ -24,14 +24,14 @@ from pipeline.extract.markers import (
 )
 from pipeline.testing import random_postures, render_frame
 from rig.config import MARKERS, default_rig
-from rig.sim import make_sim_rig, run_sweep
-from tests.rig.sim.helpers import sim_config
+from rig.twin import make_twin_rig, run_sweep
+from tests.rig.twin.helpers import twin_config
 
 #: Twin camera events off: every frame shows all five markers, sharp.
 NO_EVENTS = {
-    "sim__camera__blur_probability": 0.0,
-    "sim__camera__occlusion_probability": 0.0,
-    "sim__camera__exit_probability": 0.0,
+    "twin__camera__blur_probability": 0.0,
+    "twin__camera__occlusion_probability": 0.0,
+    "twin__camera__exit_probability": 0.0,
 }
 
 
@@ -340,8 +340,8 @@ def test_windowed_whole_search_matches_plain_detection(cfg, frames) -> None:
 @pytest.fixture(scope="module")
 def twin_sweep():
     """The twin at rest and flexed, events off: frames, truth per frame and the camera."""
-    cfg = sim_config(3, sim__camera__noise_bank_size=2, **NO_EVENTS)
-    rig = make_sim_rig(cfg)
+    cfg = twin_config(3, twin__camera__noise_bank_size=2, **NO_EVENTS)
+    rig = make_twin_rig(cfg)
     res = run_sweep(rig, [0.0, 60.0, 120.0], dwell_s=0.3, control_hz=50, read_camera=True)
     truth = {r["frame_index"]: r for r in res.truth if r["source"] == "frame"}
     return rig.camera, res.frames[::2], truth

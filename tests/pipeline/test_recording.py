@@ -44,7 +44,7 @@ def write_session(path: Path, n_frames: int = 20, **kwargs) -> list[bytes]:
     """A small session touching every topic; returns the JPEGs written."""
     jpegs = [jpeg_for(i) for i in range(n_frames)]
     with RecordingWriter(path, session="s1", **kwargs) as w:
-        w.write_session_meta(0, rig_name="twin", rig_kind="sim", protocol="sweep", config={"a": 1})
+        w.write_session_meta(0, rig_name="twin", rig_kind="twin", protocol="sweep", config={"a": 1})
         w.write_calibration(CAL)
         w.write_phase(0, 0, "rest", name="rest", target={"duration_s": 3.0})
         for i, jpeg in enumerate(jpegs):
@@ -272,10 +272,10 @@ def test_session_meta_keeps_the_resolved_hydra_config(tmp_path: Path) -> None:
     cfg = compose(["rig.seed=3"])
     path = tmp_path / "s.mcap"
     with RecordingWriter(path, session="twin-s3") as w:
-        w.write_session_meta(5, rig_name="twin", rig_kind="sim", protocol="sweep", config=cfg)
+        w.write_session_meta(5, rig_name="twin", rig_kind="twin", protocol="sweep", config=cfg)
     meta = read_recording(path).session
     assert meta["config"]["rig"]["seed"] == 3 and "hydra" not in meta["config"]
-    assert meta["rig_kind"] == "sim" and meta["software_version"]
+    assert meta["rig_kind"] == "twin" and meta["software_version"]
     assert meta["start_wall_time_iso"].endswith("+00:00") and meta["i0_counts"] is None
 
 

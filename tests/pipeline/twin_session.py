@@ -25,7 +25,7 @@ PHASES = (
     "{kind:press,mcp_deg:[30],surfaces:[hard],depth_mm:[0,4],frequencies_hz:[0.25],"
     "dwell_s:0.3,move_s:0.6}]"
 )
-CLOCKS = ["rig.seed=2", "rig.board.clock_wrap_us=60000000", "rig.sim.clocks.board_reset_at_s=8"]
+CLOCKS = ["rig.seed=2", "rig.board.clock_wrap_us=60000000", "rig.twin.clocks.board_reset_at_s=8"]
 SESSION = "tw"
 
 

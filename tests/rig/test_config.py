@@ -23,18 +23,18 @@ def _edit(path: Path, old: str, new: str) -> None:
 
 
 def test_every_rig_config_loads() -> None:
-    sim = load_rig_config("sim")
+    twin = load_rig_config("twin")
     hw = load_rig_config("hardware")
-    assert sim.kind == "sim" and hw.kind == "hardware"
+    assert twin.kind == "twin" and hw.kind == "hardware"
     assert hw.hardware is not None and hw.hardware.motor_baudrate > 0
     # The finger geometry is shared, read from one file.
-    assert sim.finger == hw.finger
+    assert twin.finger == hw.finger
 
 
 def test_negative_length_names_the_key(config_copy: Path) -> None:
     _edit(config_copy / "rig/common.yaml", "a_mm: {dip: 5.80", "a_mm: {dip: -5.80")
     with pytest.raises(ConfigError, match=r"rig\.finger\.tendon\.a_mm\.dip: must be > 0"):
-        load_rig_config("sim", config_copy)
+        load_rig_config("twin", config_copy)
 
 
 def test_inverted_range_names_the_key(config_copy: Path) -> None:
@@ -44,25 +44,25 @@ def test_inverted_range_names_the_key(config_copy: Path) -> None:
         "pip: [65.0, 0.0], mcp: [0.0, 80.0]",
     )
     with pytest.raises(ConfigError, match=r"rig\.finger\.operating_deg\.pip: range min 65"):
-        load_rig_config("sim", config_copy)
+        load_rig_config("twin", config_copy)
 
 
 def test_unknown_joint_names_the_key(config_copy: Path) -> None:
     _edit(config_copy / "rig/common.yaml", "r_mm: {dip: 3.40,", "r_mm: {ring: 1.0, dip: 3.40,")
     with pytest.raises(ConfigError, match=r"rig\.finger\.tendon\.r_mm\.ring: unknown key"):
-        load_rig_config("sim", config_copy)
+        load_rig_config("twin", config_copy)
 
 
 def test_missing_key_is_named(config_copy: Path) -> None:
     _edit(config_copy / "rig/common.yaml", "  pulley_radius_mm: 8.0", "")
     with pytest.raises(ConfigError, match=r"rig\.motor\.pulley_radius_mm: missing"):
-        load_rig_config("sim", config_copy)
+        load_rig_config("twin", config_copy)
 
 
 def test_operating_range_must_sit_inside_hard_stops(config_copy: Path) -> None:
     _edit(config_copy / "rig/common.yaml", "mcp: [0.0, 80.0]}", "mcp: [0.0, 95.0]}")
     with pytest.raises(ConfigError, match=r"operating_deg\.mcp.*hard stops"):
-        load_rig_config("sim", config_copy)
+        load_rig_config("twin", config_copy)
 
 
 def test_unknown_rig_is_refused() -> None:

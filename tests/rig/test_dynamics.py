@@ -12,7 +12,7 @@ import pytest
 from rig.config import ConfigError, default_rig
 from rig.controllers.chain.dynamics import FingerDynamics, torque_limits
 from rig.kinematics import forward_kinematics
-from rig.sim.finger_chain import rk4_step
+from rig.twin.finger_chain import rk4_step
 
 pytestmark = pytest.mark.numerics
 

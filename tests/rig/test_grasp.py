@@ -34,7 +34,7 @@ def _params(name: str, **changes: Any) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def rig_cfg() -> RigConfig:
-    return load_rig_config("sim")
+    return load_rig_config("twin")
 
 
 @pytest.fixture(scope="module")
@@ -266,7 +266,7 @@ def test_the_jaw_distance_is_commanded_at_6_hz_and_no_force_is_read(
     np.testing.assert_allclose(steps, np.round(steps), atol=6e-3)
     # The twin's gripper has no force reading to give: the rig config carries none either.
     from rig.config import GripperConfig
-    from rig.sim.grasp import BottleWorld
+    from rig.twin.grasp import BottleWorld
 
     assert not any("force_noise" in f or "reading" in f for f in GripperConfig.__dataclass_fields__)
     assert not hasattr(BottleWorld, "force_reading_n")

@@ -24,13 +24,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rig.config import ConfigError, FingerConfig, JointRangesDeg, RigConfig
+from rig.config import CHAIN_JOINTS, ConfigError, FingerConfig, JointRangesDeg, RigConfig
 from rig.controllers.safety import CommandLimits
 
 FloatArray = NDArray[np.float64]
 
 #: Joint names in the order of ``q`` (the thesis's theta1..theta4).
-JOINT_NAMES: tuple[str, ...] = ("abd", "mcp", "pip", "dip")
+JOINT_NAMES: tuple[str, ...] = CHAIN_JOINTS
 
 #: Joint axes in the reference (straight) pose: abduction about the palm normal, then flexion.
 JOINT_AXES = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0]])

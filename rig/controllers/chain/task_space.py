@@ -35,7 +35,7 @@ from rig.controllers.chain.dynamics import (
     travel_limits_rad,
 )
 from rig.controllers.safety import CommandLimits, ControlRun
-from rig.sim.finger_chain import (
+from rig.twin.finger_chain import (
     LoopParams,
     LoopResult,
     parse_params,
@@ -198,7 +198,7 @@ def run_closed_loop(
     seed
         Seeds the plant's mass error.
     loop_kwargs
-        Passed to :func:`rig.sim.finger_chain.run_loop` (``on_step``).
+        Passed to :func:`rig.twin.finger_chain.run_loop` (``on_step``).
 
     Returns
     -------

@@ -34,16 +34,16 @@ from rig.session_calibration import (
 
 
 def make_rig(rig_cfg: RigConfig) -> Rig:
-    """The devices for ``rig_cfg.kind``: ``sim`` (the twin) or ``hardware``."""
-    if rig_cfg.kind == "sim":
-        from rig.sim import make_sim_rig
+    """The devices for ``rig_cfg.kind``: ``twin`` (the twin) or ``hardware``."""
+    if rig_cfg.kind == "twin":
+        from rig.twin import make_twin_rig
 
-        return make_sim_rig(rig_cfg)
+        return make_twin_rig(rig_cfg)
     if rig_cfg.kind == "hardware":
         from rig.hardware import make_hardware_rig
 
         return make_hardware_rig(rig_cfg)
-    raise ValueError(f"rig.kind: controllers run on 'sim' or 'hardware', not {rig_cfg.kind!r}")
+    raise ValueError(f"rig.kind: controllers run on 'twin' or 'hardware', not {rig_cfg.kind!r}")
 
 
 @dataclass

@@ -9,7 +9,7 @@ three controllers, chosen by ``params`` (the ``params:`` mapping of
   starting from ``x(0) = 1 mm`` of slip, measured exactly; ``x`` in m, ``u`` the grip
   displacement ``y`` in m.
 - ``scenario: bottle`` -- the bottle experiment as the thesis ran it (ch. II 4.2) on the twin
-  (:mod:`rig.sim.grasp`): the tactile pad on one jaw of a two-finger gripper, the
+  (:mod:`rig.twin.grasp`): the tactile pad on one jaw of a two-finger gripper, the
   other jaw its own finger pad, pebbles poured in up to 500 g. The controller commands the
   **jaw distance** at ``rig.gripper.control_hz`` (6 Hz) and sees the pad's intensity and the
   jaws' measured distance, never a force: the normal force's share of the intensity change is
@@ -61,7 +61,7 @@ from rig.controllers.grasp.stickslip import SLIP, STICK, PhaseClassifier
 from rig.controllers.grasp.table3 import run_table3
 from rig.controllers.grasp.tactile import TactileCalibration
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
-from rig.sim.grasp import BottleWorld
+from rig.twin.grasp import BottleWorld
 
 __all__ = [
     "CONTROLLERS",
@@ -111,11 +111,11 @@ def run_closed_loop(
         raise ConfigError("rig.gripper: missing from the rig config (configs/rig/common.yaml)")
     if p.scenario == "table3":
         return run_table3(p, rig_cfg.gripper.table3, on_step)
-    if rig_cfg.kind != "sim":
+    if rig_cfg.kind != "twin":
         # The loop drives the twin's jaws and pad; on hardware the 2F-85 driver
         # (rig.hardware.robotiq) is there, the tactile board's stream is not wired in yet.
         raise ConfigError(
-            f"rig.kind: the bottle scenario runs on the twin only (rig=sim), got "
+            f"rig.kind: the bottle scenario runs on the twin only (rig=twin), got "
             f"{rig_cfg.kind!r}; the {rig_cfg.gripper.model} driver is rig.hardware.robotiq"
         )
     if rig_cfg.tactile is None:

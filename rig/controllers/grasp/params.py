@@ -14,7 +14,7 @@ from typing import Any
 
 from rig.config import RANGE, ConfigError, from_dict, validate
 from rig.controllers.grasp.mrac import MRACGains
-from rig.sim.grasp import BottleScenario
+from rig.twin.grasp import BottleScenario
 
 CONTROLLERS = ("mrac", "slip", "none")
 SCENARIOS = ("table3", "bottle")

@@ -55,9 +55,9 @@ def twin_voltage_trace(seed: int = 0, duration_s: float = 2.0) -> np.ndarray:
     One row per twin step (the board's 200 Hz), time from the first step.
     """
     from rig.config import load_rig_config
-    from rig.sim import make_sim_rig, run_sweep
+    from rig.twin import make_twin_rig, run_sweep
 
-    rig = make_sim_rig(dataclasses.replace(load_rig_config("sim"), seed=seed))
+    rig = make_twin_rig(dataclasses.replace(load_rig_config("twin"), seed=seed))
     n = 8
     totals = np.concatenate([np.linspace(0, 120, n), np.linspace(120, 0, n)])
     result = run_sweep(rig, totals, dwell_s=duration_s / (2 * n), control_hz=50.0)

@@ -9,7 +9,7 @@ Profile Velocity. ``answering = False`` simulates an unplugged cable; ``corrupt_
 spoils the CRC of the next ``n`` status packets. ``baudrate`` is the rate the motors were set
 to: a host opening the pty at another rate gets no answer (as on a real bus, whose bytes would
 be garbage). With ``present_load`` the Present Load register (126) follows the twin's model
-(:mod:`rig.sim.present_load`: current-based, gear-friction band, offset, noise) of the true
+(:mod:`rig.twin.present_load`: current-based, gear-friction band, offset, noise) of the true
 load set in ``true_load_units[id]``.
 """
 
@@ -26,7 +26,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from rig.sim.present_load import PresentLoad, PresentLoadParams
+from rig.twin.present_load import PresentLoad, PresentLoadParams
 
 INST_PING, INST_READ, INST_WRITE, INST_STATUS = 0x01, 0x02, 0x03, 0x55
 INST_SYNC_READ, INST_SYNC_WRITE = 0x82, 0x83

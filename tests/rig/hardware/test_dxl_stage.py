@@ -18,7 +18,7 @@ from rig.hardware.xl430 import (
     POSITION_MODE,
 )
 from rig.interfaces import DeviceError
-from rig.sim.present_load import PresentLoadParams
+from rig.twin.present_load import PresentLoadParams
 from tests.rig.hardware.dxl_peer import DxlPeer, wait_until
 
 
@@ -79,7 +79,7 @@ def test_motor_bus_at_a_wrong_baud_rate(hw_cfg: RigConfig) -> None:
 
 
 def test_present_load_follows_the_twin_model(hw_cfg: RigConfig) -> None:
-    pl = load_rig_config("sim").sim.motors.present_load
+    pl = load_rig_config("twin").twin.motors.present_load
     params = PresentLoadParams(
         pl.enabled, pl.deadband_units, pl.deadband_load_fraction, 0.0, pl.noise_units
     )

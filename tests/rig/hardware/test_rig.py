@@ -28,20 +28,20 @@ def test_make_hardware_rig_assembles_without_opening(hw_cfg: RigConfig) -> None:
     assert isinstance(rig.motors, DynamixelBus) and isinstance(rig.stage, DynamixelStage)
     assert isinstance(rig.clock, Clock)
     with pytest.raises(ValueError, match="rig=hardware"):
-        make_hardware_rig(load_rig_config("sim"))
+        make_hardware_rig(load_rig_config("twin"))
 
 
 def test_twin_devices_and_serial_stage_compose(hw_cfg: RigConfig) -> None:
-    from rig.sim.camera import SimCamera
-    from rig.sim.contact import SimStage
-    from rig.sim.motors import SimMotorBus
+    from rig.twin.camera import TwinCamera
+    from rig.twin.contact import TwinStage
+    from rig.twin.motors import TwinMotorBus
 
     assert hw_cfg.hardware is not None
     hw = dataclasses.replace(hw_cfg.hardware, twin_devices=["camera", "motors", "stage"])
     rig = make_hardware_rig(dataclasses.replace(hw_cfg, hardware=hw))
     assert isinstance(rig.board, SerialBoard)  # the board stays the real driver
-    assert isinstance(rig.camera, SimCamera) and isinstance(rig.motors, SimMotorBus)
-    assert isinstance(rig.stage, SimStage) and isinstance(rig.clock, MonotonicClock)
+    assert isinstance(rig.camera, TwinCamera) and isinstance(rig.motors, TwinMotorBus)
+    assert isinstance(rig.stage, TwinStage) and isinstance(rig.clock, MonotonicClock)
     hw = dataclasses.replace(hw_cfg.hardware, stage_driver="serial")
     assert isinstance(
         make_hardware_rig(dataclasses.replace(hw_cfg, hardware=hw)).stage, SerialStage

@@ -1,14 +1,14 @@
 """The Kinect colour camera of the twin: markers rendered through the pinhole model, MJPG frames.
 
 The finger lies in a plane ``camera.distance_mm`` in front of the camera, its base projected at
-``sim.camera.base_px``; finger +x maps to image right and finger -z (the palm, where flexion
+``twin.camera.base_px``; finger +x maps to image right and finger -z (the palm, where flexion
 moves the tip) to image down. **Each marker is drawn centred exactly on its point**: ``base`` on
 the base joint, ``mcp``/``pip``/``dip`` on those joint axes, ``tip`` on the fingertip, so the link
 vectors base->mcp, mcp->pip, pip->dip, dip->tip are the metacarpal, proximal, middle and distal
 links and consecutive angles between them are MCP, PIP and DIP.
 
-OpenCV is imported lazily in :meth:`SimCamera.start`, like a vendor SDK. Each exposure fixes its
-scene and random events when it happens; frames are rendered (:mod:`rig.sim.render`) only when
+OpenCV is imported lazily in :meth:`TwinCamera.start`, like a vendor SDK. Each exposure fixes its
+scene and random events when it happens; frames are rendered (:mod:`rig.twin.render`) only when
 read, in order.
 """
 
@@ -21,16 +21,16 @@ import numpy as np
 
 from rig.config import MARKERS
 from rig.interfaces import CameraCalibration, ColorFrame
-from rig.sim.clocks import DeviceClock
-from rig.sim.render import FrameRenderer, project_points
+from rig.twin.clocks import DeviceClock
+from rig.twin.render import FrameRenderer, project_points
 
 if TYPE_CHECKING:
-    from rig.sim.world import World
+    from rig.twin.world import World
 
 _EXIT_MARGIN_PX = 20.0  # a bumped camera puts the DIP marker this far past the right edge
 
 
-class SimCamera:
+class TwinCamera:
     """:class:`rig.interfaces.Camera` of the twin."""
 
     def __init__(self, world: World) -> None:
@@ -75,7 +75,7 @@ class SimCamera:
     # ----------------------------------------------------------------------------------------
     def on_exposure(self, t_ns: int, theta_rad: np.ndarray) -> None:
         """Called by the world at each exposure: fix the scene and its random events now."""
-        w, s, cam = self._world, self._world.sim.camera, self._world.cfg.camera
+        w, s, cam = self._world, self._world.twin.camera, self._world.cfg.camera
         deg = np.degrees(theta_rad)
         # Marker points = joints and tip (rig.kinematics.forward_kinematics, closed form).
         px = project_points(w.statics.points_mm(theta_rad), w)

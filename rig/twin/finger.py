@@ -21,7 +21,7 @@ import numpy as np
 
 from rig.config import FingerConfig
 from rig.kinematics import forward_kinematics, tendon_excursions, tendon_jacobian_mm_per_rad
-from rig.sim.config import SimFriction
+from rig.twin.config import TwinFriction
 
 
 @dataclass
@@ -239,7 +239,7 @@ class SheathFriction:
     ``slip_mm`` of travel; the joint-side tension is ``exp(-mu_wrap * s)`` times the motor side.
     """
 
-    def __init__(self, cfg: SimFriction, flexor_mu_wrap: float, extensor_mu_wrap: float) -> None:
+    def __init__(self, cfg: TwinFriction, flexor_mu_wrap: float, extensor_mu_wrap: float) -> None:
         self.enabled = cfg.enabled
         self.slip_mm = cfg.slip_mm
         self.mu = (float(flexor_mu_wrap), float(extensor_mu_wrap))

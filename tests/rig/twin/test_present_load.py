@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rig.kinematics import load_units_from_tendon_n, ticks_from_mm
-from tests.rig.sim.helpers import QUIET, sim_config, started_rig
+from tests.rig.twin.helpers import QUIET, started_rig, twin_config
 
 
 def _hold(rig, flexor_mm: float, extensor_mm: float, hold_s: float = 1.5, reads: int = 60):
@@ -26,18 +26,18 @@ def _hold(rig, flexor_mm: float, extensor_mm: float, hold_s: float = 1.5, reads:
 
 
 def test_off_gives_the_exact_load_rounded() -> None:
-    rig = started_rig(sim_config(3, **QUIET, sim__motors__present_load__enabled=False))
+    rig = started_rig(twin_config(3, **QUIET, twin__motors__present_load__enabled=False))
     got = _hold(rig, 3.0, 4.0)
     np.testing.assert_array_equal(got[:, 0], np.round(got[:, 1]))
 
 
 def test_loading_reads_high_and_unloading_low_at_the_same_travel() -> None:
     # No noise, no offset: what remains is the gear friction's band around the true load.
-    cfg = sim_config(
-        3, **QUIET, sim__motors__present_load__noise_units=0.0,
-        sim__motors__present_load__offset_units=0.0,
+    cfg = twin_config(
+        3, **QUIET, twin__motors__present_load__noise_units=0.0,
+        twin__motors__present_load__offset_units=0.0,
     )  # fmt: skip
-    p = cfg.sim.motors.present_load
+    p = cfg.twin.motors.present_load
     rig = started_rig(cfg)
     up = _hold(rig, 3.0, 4.0)
     _hold(rig, 5.0, 6.0)
@@ -49,14 +49,14 @@ def test_loading_reads_high_and_unloading_low_at_the_same_travel() -> None:
 
 
 def test_noise_and_offset_as_configured() -> None:
-    p = sim_config(0).sim.motors.present_load
+    p = twin_config(0).twin.motors.present_load
     offsets, noise = [], []
     for seed in range(12):
         rig = started_rig(
-            sim_config(
+            twin_config(
                 seed,
-                sim__motors__present_load__deadband_units=0.0,
-                sim__motors__present_load__deadband_load_fraction=0.0,
+                twin__motors__present_load__deadband_units=0.0,
+                twin__motors__present_load__deadband_load_fraction=0.0,
             )
         )
         got = _hold(rig, 2.0, 3.0, reads=200)
@@ -70,8 +70,8 @@ def test_noise_and_offset_as_configured() -> None:
 
 def test_the_load_stream_leaves_the_other_streams_alone() -> None:
     # Its own random stream: switching the model's noise off changes no position read.
-    a = started_rig(sim_config(5))
-    b = started_rig(sim_config(5, sim__motors__present_load__noise_units=0.0))
+    a = started_rig(twin_config(5))
+    b = started_rig(twin_config(5, twin__motors__present_load__noise_units=0.0))
     ra, rb = _hold(a, 2.0, 3.0, reads=5), _hold(b, 2.0, 3.0, reads=5)
     np.testing.assert_allclose(ra[:, 1], rb[:, 1], rtol=0, atol=1e-9)
     sa, sb = a.motors.read_state(), b.motors.read_state()

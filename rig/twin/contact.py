@@ -3,7 +3,7 @@
 Stage position 0 is the surface barely touching the fingertip pad (ch. VI 3.1: "starting from
 barely contacting"); the penetration is the stage position, the finger's yielding under the load
 neglected (the thesis observes the press does not change the finger's motion). The force is
-``k(surface) * depth ** exponent`` along ``sim.contact.force_direction_deg`` in the finger's x-z
+``k(surface) * depth ** exponent`` along ``twin.contact.force_direction_deg`` in the finger's x-z
 plane; the two load cells read its x and z components.
 """
 
@@ -13,15 +13,15 @@ import math
 from typing import TYPE_CHECKING
 
 from rig.interfaces import StageState
-from rig.sim.config import SimContact
+from rig.twin.config import TwinContact
 
 if TYPE_CHECKING:
-    from rig.sim.world import World
+    from rig.twin.world import World
 
 SURFACES = ("soft", "hard", "none")
 
 
-def contact_force_n(depth_mm: float, surface: str, cfg: SimContact) -> float:
+def contact_force_n(depth_mm: float, surface: str, cfg: TwinContact) -> float:
     """Normal force of the surface pressed ``depth_mm`` into the pad (0 without contact)."""
     if not cfg.enabled or surface == "none" or depth_mm <= 0.0:
         return 0.0
@@ -29,7 +29,7 @@ def contact_force_n(depth_mm: float, surface: str, cfg: SimContact) -> float:
     return k * depth_mm**cfg.force_exponent
 
 
-def force_components_n(force_n: float, cfg: SimContact) -> tuple[float, float]:
+def force_components_n(force_n: float, cfg: TwinContact) -> tuple[float, float]:
     """``(F_x, F_z)`` on the fingertip in the finger's base frame."""
     a = math.radians(cfg.force_direction_deg)
     return force_n * math.cos(a), force_n * math.sin(a)
@@ -54,7 +54,7 @@ class StageAxis:
             self.position_mm += reach if err > 0 else -reach
 
 
-class SimStage:
+class TwinStage:
     """:class:`rig.interfaces.Stage` of the twin (driven by a third Dynamixel, as in ch. VI 3)."""
 
     def __init__(self, world: World) -> None:

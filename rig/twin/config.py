@@ -1,4 +1,4 @@
-"""Typed parameters of the digital twin (``configs/rig/sim.yaml``, key ``rig.sim``).
+"""Typed parameters of the digital twin (``configs/rig/twin.yaml``, key ``rig.twin``).
 
 Every value lives in the YAML with its source in the thesis (or "assumed: why"); these dataclasses
 only give types and bounds (checked by :func:`rig.config.validate`, which names the key). Each
@@ -24,7 +24,7 @@ class SurfaceValues:
 
 
 @dataclass
-class SimFinger:
+class TwinFinger:
     """Finger statics: torsional joint springs against the two tendons."""
 
     #: Torsional stiffness of each joint's return spring (flexible-resin hoods), N mm / rad.
@@ -38,7 +38,7 @@ class SimFinger:
 
 
 @dataclass
-class SimFriction:
+class TwinFriction:
     """Sheath friction on each tendon: capstan ratio with a Dahl (rate-independent) state."""
 
     enabled: bool
@@ -52,7 +52,7 @@ class SimFriction:
 
 
 @dataclass
-class SimPresentLoad:
+class TwinPresentLoad:
     """Present load as the XL430 estimates it from current, in load units (0.1 % of stall)."""
 
     enabled: bool = True
@@ -66,7 +66,7 @@ class SimPresentLoad:
 
 
 @dataclass
-class SimMotors:
+class TwinMotors:
     """XL430 position-mode behaviour the config of the motors does not already give."""
 
     #: Absolute present position at power-up, ticks; the rest pose is the position at start.
@@ -78,12 +78,12 @@ class SimMotors:
     position_noise_ticks: int = field(metadata=nonneg())
     #: Unit of the profile velocity register, rev/min per unit.
     velocity_unit_rpm: float = field(metadata=positive())
-    #: Present load from current (:mod:`rig.sim.present_load`); off: the exact load, rounded.
-    present_load: SimPresentLoad = field(default_factory=lambda: SimPresentLoad())
+    #: Present load from current (:mod:`rig.twin.present_load`); off: the exact load, rounded.
+    present_load: TwinPresentLoad = field(default_factory=lambda: TwinPresentLoad())
 
 
 @dataclass
-class SimLed:
+class TwinLed:
     """Light source coupling and photodiode front end."""
 
     #: Photodiode voltage for a fully transmitting fibre at coupling 1, V.
@@ -105,7 +105,7 @@ class SimLed:
 
 
 @dataclass
-class SimOptics:
+class TwinOptics:
     """Transmission of the fibre: bending, stretching, pinching, viscoelastic lag."""
 
     enabled: bool
@@ -130,14 +130,14 @@ class SimOptics:
     #: Share of the stretch / pinch state that follows with a lag (standard linear solid).
     viscoelastic_fraction: float = field(metadata=_FRACTION)
     viscoelastic_tau_s: float = field(metadata=positive())
-    led: SimLed
+    led: TwinLed
     #: Relative spread (1 sigma) of the bend loss drawn per session (fibre re-seated in its
     #: sheaths at each assembly: where it rubs and how tightly it curves changes).
     bend_jitter_frac: float = field(default=0.0, metadata=_FRACTION)
 
 
 @dataclass
-class SimContact:
+class TwinContact:
     """The stage's surface pressed into the fingertip pad, and the two load cells."""
 
     enabled: bool
@@ -156,7 +156,7 @@ class SimContact:
 
 
 @dataclass
-class SimCamera:
+class TwinCamera:
     """How the twin renders the Kinect's colour frames."""
 
     #: Image position of the base marker, [u, v] px (keeps the finger in frame over its range).
@@ -193,7 +193,7 @@ class SimCamera:
 
 
 @dataclass
-class SimClocks:
+class TwinClocks:
     """Each device's own clock (offset, drift) and the USB receive latency."""
 
     enabled: bool
@@ -222,13 +222,13 @@ class SimClocks:
 
 
 @dataclass
-class SimConfig:
+class TwinConfig:
     """Twin parameters; each effect can be switched off for tests."""
 
-    finger: SimFinger
-    friction: SimFriction
-    motors: SimMotors
-    optics: SimOptics
-    contact: SimContact
-    camera: SimCamera
-    clocks: SimClocks
+    finger: TwinFinger
+    friction: TwinFriction
+    motors: TwinMotors
+    optics: TwinOptics
+    contact: TwinContact
+    camera: TwinCamera
+    clocks: TwinClocks

@@ -12,22 +12,22 @@ import pytest
 from rig.config import CONFIG_DIR, MARKERS, ConfigError, load_rig_config
 from rig.interfaces import Camera, Clock, MotorBus, SensorBoard, Stage
 from rig.kinematics import mm_from_ticks, ticks_from_mm
-from rig.sim import make_sim_rig, run_sweep
-from rig.sim.optics import photodiode_counts
-from tests.rig.sim.helpers import QUIET, sim_config, started_rig
+from rig.twin import make_twin_rig, run_sweep
+from rig.twin.optics import photodiode_counts
+from tests.rig.twin.helpers import QUIET, started_rig, twin_config
 
 #: Camera tests: a small noise bank keeps start-up fast.
-FAST_CAMERA = {"sim__camera__noise_bank_size": 2}
+FAST_CAMERA = {"twin__camera__noise_bank_size": 2}
 NO_EVENTS = {
-    "sim__camera__blur_probability": 0.0,
-    "sim__camera__occlusion_probability": 0.0,
-    "sim__camera__exit_probability": 0.0,
+    "twin__camera__blur_probability": 0.0,
+    "twin__camera__occlusion_probability": 0.0,
+    "twin__camera__exit_probability": 0.0,
 }
 
 
 def test_devices_satisfy_the_protocols() -> None:
-    rig = make_sim_rig(sim_config(0))
-    assert rig.kind == "sim" and callable(rig.truth)
+    rig = make_twin_rig(twin_config(0))
+    assert rig.kind == "twin" and callable(rig.truth)
     assert isinstance(rig.camera, Camera) and isinstance(rig.board, SensorBoard)
     assert isinstance(rig.motors, MotorBus) and isinstance(rig.stage, Stage)
     assert isinstance(rig.clock, Clock)
@@ -37,7 +37,7 @@ def test_devices_satisfy_the_protocols() -> None:
 
 
 def test_nothing_sleeps_and_reads_never_advance_time() -> None:
-    rig = started_rig(sim_config(0, **FAST_CAMERA), camera=True)
+    rig = started_rig(twin_config(0, **FAST_CAMERA), camera=True)
     t0 = rig.clock.now_ns()
     assert rig.camera.read(timeout_s=1.0) is None  # no frame is due yet
     assert rig.board.read() == [] and rig.clock.now_ns() == t0
@@ -50,8 +50,8 @@ def test_nothing_sleeps_and_reads_never_advance_time() -> None:
 
 
 def _session(seed: int) -> tuple[list, list[bytes], list]:
-    cfg = sim_config(seed, **FAST_CAMERA)
-    res = run_sweep(make_sim_rig(cfg), [0.0, 40.0], dwell_s=0.3, control_hz=50, read_camera=True)
+    cfg = twin_config(seed, **FAST_CAMERA)
+    res = run_sweep(make_twin_rig(cfg), [0.0, 40.0], dwell_s=0.3, control_hz=50, read_camera=True)
     return res.board, [f.data for f in res.frames], res.truth
 
 
@@ -64,7 +64,7 @@ def test_same_seed_same_bytes_different_seed_different_session() -> None:
 
 
 def test_motor_commands_are_clamped_to_safe_travel() -> None:
-    cfg = sim_config(0)
+    cfg = twin_config(0)
     rig = started_rig(cfg)
     # Goals and states are tendon ticks from the rest pose read at start.
     state = rig.motors.read_state()
@@ -84,9 +84,9 @@ def test_motor_commands_are_clamped_to_safe_travel() -> None:
 
 
 def test_rest_ticks_and_read_noise_vary() -> None:
-    rests = {make_sim_rig(sim_config(s)).motors.rest_ticks for s in range(5)}
+    rests = {make_twin_rig(twin_config(s)).motors.rest_ticks for s in range(5)}
     assert len(rests) > 1
-    rig = started_rig(sim_config(0))
+    rig = started_rig(twin_config(0))
     reads = {rig.motors.read_state().flexor_ticks for _ in range(50)}
     assert reads == {-1, 0, 1}
 
@@ -98,7 +98,7 @@ def test_adc_clips_and_quantises() -> None:
     counts = photodiode_counts(np.array([0.0, 4.999, 5.0]), 10, 5.0)
     assert list(counts) == [0, 1023, 1023]
     # A hot LED saturates the 0-5 V input at the top count.
-    cfg = sim_config(0, **QUIET, sim__optics__led__full_scale_v=8.0)
+    cfg = twin_config(0, **QUIET, twin__optics__led__full_scale_v=8.0)
     rig = started_rig(cfg)
     rig.clock.advance_s(0.2)
     assert {s.photodiode_counts for s in rig.board.read()} == {1023}
@@ -107,7 +107,7 @@ def test_adc_clips_and_quantises() -> None:
 def test_board_moving_average_smooths_noise() -> None:
     stds = {}
     for n in (1, 8):
-        cfg = sim_config(3, board__moving_average_n=n, sim__optics__led__amplifier_noise_v=0.02)
+        cfg = twin_config(3, board__moving_average_n=n, twin__optics__led__amplifier_noise_v=0.02)
         rig = started_rig(cfg)
         rig.clock.advance_s(2.0)
         stds[n] = np.std([s.photodiode_counts for s in rig.board.read()[10:]])
@@ -115,13 +115,13 @@ def test_board_moving_average_smooths_noise() -> None:
 
 
 def test_clocks_drift_as_configured() -> None:
-    cfg = sim_config(9)
+    cfg = twin_config(9)
     rig = started_rig(cfg)
     rig.clock.advance_s(10.0)
     truth = rig.truth()
     session = truth[0]
     drift = session["board_clock"]["drift_ppm"]
-    lo, hi = cfg.sim.clocks.board_drift_ppm
+    lo, hi = cfg.twin.clocks.board_drift_ppm
     assert lo <= abs(drift) <= hi
     steps = [r for r in truth if r["source"] == "step"]
     t = np.array([r["t_ns"] for r in steps], dtype=float)
@@ -131,14 +131,14 @@ def test_clocks_drift_as_configured() -> None:
     # The board's samples are nominally 5000 us apart in its own time.
     assert np.median(np.diff(dev)) == pytest.approx(1e6 / cfg.board.rate_hz, abs=1)
     latency_ms = np.array([(r["board_host_time_ns"] - r["t_ns"]) * 1e-6 for r in steps])
-    assert latency_ms.min() >= cfg.sim.clocks.usb_latency_min_ms - 1e-6
-    assert latency_ms.max() <= 2 * cfg.sim.clocks.usb_latency_max_ms  # ordering may hold back
+    assert latency_ms.min() >= cfg.twin.clocks.usb_latency_min_ms - 1e-6
+    assert latency_ms.max() <= 2 * cfg.twin.clocks.usb_latency_max_ms  # ordering may hold back
     # Motor Realtime Tick (ms) wraps at 32767.
     assert 0 <= rig.motors.read_state().device_time_ms <= 32767
 
 
 def test_clocks_off_means_true_times() -> None:
-    rig = started_rig(sim_config(9, **QUIET))
+    rig = started_rig(twin_config(9, **QUIET))
     rig.clock.advance_s(0.1)
     samples = rig.board.read()
     truth = [r for r in rig.truth() if r["source"] == "step"]
@@ -154,8 +154,8 @@ def _centroid(img: np.ndarray, bgr: list[int]) -> tuple[float, float] | None:
 
 
 def test_frames_decode_and_markers_sit_at_the_projected_truth() -> None:
-    cfg = sim_config(4, **FAST_CAMERA, **NO_EVENTS)
-    rig = make_sim_rig(cfg)
+    cfg = twin_config(4, **FAST_CAMERA, **NO_EVENTS)
+    rig = make_twin_rig(cfg)
     res = run_sweep(rig, [0.0, 60.0, 120.0], dwell_s=0.4, control_hz=50, read_camera=True)
     truth = {r["frame_index"]: r for r in res.truth if r["source"] == "frame"}
     cal = rig.camera.calibration()
@@ -187,8 +187,8 @@ def _sampling_factors(jpeg: bytes) -> list[tuple[int, int]]:
 @pytest.mark.parametrize("sampling", ["4:2:2", "4:2:0"])
 def test_frames_have_the_kinects_chroma_sampling(sampling: str) -> None:
     # The Azure Kinect's MJPG is 4:2:2 (full vertical chroma resolution); 4:2:0 stays selectable.
-    cfg = sim_config(2, **FAST_CAMERA, **NO_EVENTS, sim__camera__chroma_subsampling=sampling)
-    assert load_rig_config("sim").sim.camera.chroma_subsampling == "4:2:2"
+    cfg = twin_config(2, **FAST_CAMERA, **NO_EVENTS, twin__camera__chroma_subsampling=sampling)
+    assert load_rig_config("twin").twin.camera.chroma_subsampling == "4:2:2"
     rig = started_rig(cfg, camera=True)
     rig.motors.write_goal_mm(4.0, 6.0)
     rig.clock.advance_s(0.2)
@@ -200,9 +200,9 @@ def test_frames_have_the_kinects_chroma_sampling(sampling: str) -> None:
 
 
 def test_occlusions_and_exits_hide_markers() -> None:
-    over = {"sim__camera__occlusion_probability": 0.5, "sim__camera__exit_probability": 0.3}
-    cfg = sim_config(5, **FAST_CAMERA, **over)
-    res = run_sweep(make_sim_rig(cfg), [30.0], dwell_s=1.0, control_hz=50, read_camera=True)
+    over = {"twin__camera__occlusion_probability": 0.5, "twin__camera__exit_probability": 0.3}
+    cfg = twin_config(5, **FAST_CAMERA, **over)
+    res = run_sweep(make_twin_rig(cfg), [30.0], dwell_s=1.0, control_hz=50, read_camera=True)
     truth = {r["frame_index"]: r for r in res.truth if r["source"] == "frame"}
     hidden = 0
     for frame in res.frames:
@@ -225,14 +225,14 @@ def config_copy(tmp_path: Path) -> Path:
     [
         ("common", "  tip: {bgr: [200, 40, 200], radius_mm: 3.0}\n", "",
          r"rig\.markers\.tip: missing"),
-        ("sim", "board_drift_ppm: [2000.0, 5000.0]", "board_drift_ppm: [5000.0, 2000.0]",
-         r"rig\.sim\.clocks\.board_drift_ppm: range min"),
-        ("sim", "{dip: 10.0, pip: 11.3", "{dip: -10.0, pip: 11.3",
-         r"rig\.sim\.finger\.joint_stiffness_nmm_per_rad\.dip: must be > 0"),
-        ("sim", "background_bgr: [150, 155, 160]", "background_bgr: [150, 155]",
-         r"rig\.sim\.camera\.background_bgr"),
-        ("sim", "usb_latency_mean_ms: 0.6", "usb_latency_mean_ms: 9.0",
-         r"rig\.sim\.clocks\.usb_latency_mean_ms"),
+        ("twin", "board_drift_ppm: [2000.0, 5000.0]", "board_drift_ppm: [5000.0, 2000.0]",
+         r"rig\.twin\.clocks\.board_drift_ppm: range min"),
+        ("twin", "{dip: 10.0, pip: 11.3", "{dip: -10.0, pip: 11.3",
+         r"rig\.twin\.finger\.joint_stiffness_nmm_per_rad\.dip: must be > 0"),
+        ("twin", "background_bgr: [150, 155, 160]", "background_bgr: [150, 155]",
+         r"rig\.twin\.camera\.background_bgr"),
+        ("twin", "usb_latency_mean_ms: 0.6", "usb_latency_mean_ms: 9.0",
+         r"rig\.twin\.clocks\.usb_latency_mean_ms"),
     ],
 )  # fmt: skip
 def test_bad_config_fails_naming_the_key(
@@ -243,12 +243,12 @@ def test_bad_config_fails_naming_the_key(
     assert old in text, f"fixture out of date: {old!r}"
     path.write_text(text.replace(old, new, 1))
     with pytest.raises(ConfigError, match=message):
-        load_rig_config("sim", config_copy)
+        load_rig_config("twin", config_copy)
 
 
 def test_the_twin_needs_its_sim_block() -> None:
-    with pytest.raises(TypeError, match=r"rig\.sim"):
-        make_sim_rig(load_rig_config("hardware"))
+    with pytest.raises(TypeError, match=r"rig\.twin"):
+        make_twin_rig(load_rig_config("hardware"))
 
 
 def test_ticks_round_trip_used_by_the_protocols() -> None:
@@ -256,8 +256,8 @@ def test_ticks_round_trip_used_by_the_protocols() -> None:
 
 
 def test_tiled_frames_equal_a_full_encode_byte_for_byte() -> None:
-    over = {"sim__camera__blur_probability": 1.0, "sim__camera__occlusion_probability": 0.5}
-    rig = started_rig(sim_config(6, **FAST_CAMERA, **over), camera=True)
+    over = {"twin__camera__blur_probability": 1.0, "twin__camera__occlusion_probability": 0.5}
+    rig = started_rig(twin_config(6, **FAST_CAMERA, **over), camera=True)
     rig.motors.write_goal_mm(4.0, 6.0)  # move, so the blur has a direction
     checked = 0
     for _ in range(6):
@@ -271,7 +271,7 @@ def test_tiled_frames_equal_a_full_encode_byte_for_byte() -> None:
 
 
 def test_sim_clock_only_moves_forward() -> None:
-    rig = make_sim_rig(sim_config(0))
+    rig = make_twin_rig(twin_config(0))
     t0 = rig.clock.now_ns()
     rig.clock.sleep_until_ns(t0 - 5)
     assert rig.clock.now_ns() == t0
@@ -282,23 +282,23 @@ def test_sim_clock_only_moves_forward() -> None:
 def test_the_composed_hydra_config_builds_a_twin_and_switches_effects() -> None:
     from pipeline.config import compose, validate_config
 
-    typed = validate_config(compose(["rig.seed=5", "rig.sim.optics.enabled=false"]))
-    assert typed.rig.sim.optics.enabled is False
+    typed = validate_config(compose(["rig.seed=5", "rig.twin.optics.enabled=false"]))
+    assert typed.rig.twin.optics.enabled is False
     rig = started_rig(typed.rig)
     rig.clock.advance_s(0.1)
     assert all(r["transmission_fibre"] == 1.0 for r in rig.truth() if r["source"] == "step")
-    with pytest.raises(Exception, match=r"rig\.sim\.optics\.bogus"):
-        compose(["rig.sim.optics.bogus=1"])
-    with pytest.raises(ConfigError, match=r"rig\.sim\.optics\.bogus: unknown key"):
-        validate_config(compose(["+rig.sim.optics.bogus=1"]))
-    with pytest.raises(ConfigError, match=r"rig\.sim\.contact\.load_cell_noise_n: must be >= 0"):
-        validate_config(compose(["rig.sim.contact.load_cell_noise_n=-0.1"]))
+    with pytest.raises(Exception, match=r"rig\.twin\.optics\.bogus"):
+        compose(["rig.twin.optics.bogus=1"])
+    with pytest.raises(ConfigError, match=r"rig\.twin\.optics\.bogus: unknown key"):
+        validate_config(compose(["+rig.twin.optics.bogus=1"]))
+    with pytest.raises(ConfigError, match=r"rig\.twin\.contact\.load_cell_noise_n: must be >= 0"):
+        validate_config(compose(["rig.twin.contact.load_cell_noise_n=-0.1"]))
 
 
 def test_polling_cadence_does_not_change_the_board_stream() -> None:
     streams = []
     for polls_per_s in (10, 100):
-        rig = started_rig(sim_config(8))
+        rig = started_rig(twin_config(8))
         rig.motors.write_goal_mm(2.0, 3.0)
         samples = []
         for _ in range(polls_per_s):  # one simulated second

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rig.sim import run_sweep
-from rig.sim.optics import stretch_transmission
-from tests.rig.sim.helpers import QUIET, sim_config, started_rig
+from rig.config import JOINTS
+from rig.twin import run_sweep
+from rig.twin.optics import stretch_transmission
+from tests.rig.twin.helpers import QUIET, started_rig, twin_config
 
 SWEEP_UP = np.arange(0.0, 121.0, 10.0)
 SWEEP_UP_DOWN = np.r_[SWEEP_UP, SWEEP_UP[::-1]]
@@ -29,7 +30,7 @@ def _r2(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 def test_bend_loss_over_the_sweep_is_10_to_40_percent() -> None:
     # Ch. V Figure 43 / ch. VI 4: 10-40 % loss over the 0-120 deg motion (all optics on).
-    rig = started_rig(sim_config(3, **QUIET))
+    rig = started_rig(twin_config(3, **QUIET))
     res = run_sweep(rig, SWEEP_UP, dwell_s=0.4, control_hz=50, start=False)
     t = _settled(res, "transmission")
     loss = 1.0 - t[-1] / t[0]
@@ -44,7 +45,7 @@ def test_bend_loss_over_the_sweep_is_10_to_40_percent() -> None:
 
 
 def test_measured_voltage_shows_the_same_loss() -> None:
-    rig = started_rig(sim_config(4))
+    rig = started_rig(twin_config(4))
     res = run_sweep(rig, SWEEP_UP, dwell_s=0.4, control_hz=50, start=False)
     counts = res.board_counts()
     cmd = np.asarray(res.commanded_total_deg)
@@ -55,7 +56,7 @@ def test_measured_voltage_shows_the_same_loss() -> None:
 
 def test_elongation_is_about_0_35_mm_per_newton() -> None:
     # Ch. V 3: 1 N of tendon force elongates the fibre about 0.35 mm.
-    rig = started_rig(sim_config(0, **QUIET))
+    rig = started_rig(twin_config(0, **QUIET))
     res = run_sweep(rig, SWEEP_UP, dwell_s=0.2, control_hz=50, start=False)
     tension, stretch = res.steps("flexor_tension_n"), res.steps("flexor_stretch_mm")
     slope, r2 = _r2(tension, stretch)
@@ -67,14 +68,14 @@ def test_elongation_is_about_0_35_mm_per_newton() -> None:
 
 
 def test_stretch_loss_follows_figure_52() -> None:
-    cfg = sim_config(0).sim.optics
+    cfg = twin_config(0).twin.optics
     assert 1 - float(stretch_transmission(2.0, cfg)) == pytest.approx(0.30, abs=0.03)
     assert 1 - float(stretch_transmission(1.0, cfg)) < 0.15
     assert 1 - float(stretch_transmission(0.0, cfg)) == 0.0
 
 
 def _press(surface: str, seed: int, **over) -> tuple[np.ndarray, np.ndarray, object]:
-    cfg = sim_config(seed, **{**QUIET, "sim__optics__viscoelastic_enabled": False, **over})
+    cfg = twin_config(seed, **{**QUIET, "twin__optics__viscoelastic_enabled": False, **over})
     rig = started_rig(cfg)
     # Finger at rest, the stage ramps 0 -> 4 mm at its max speed, then back.
     res = run_sweep(
@@ -105,14 +106,14 @@ def test_the_hard_pinch_slope_is_ch6_section_2_3() -> None:
     # 0.10 of the light per newton, the hard surface's slope (no buffer to dissipate the force).
     from rig.config import load_rig_config
 
-    sim = load_rig_config("sim").sim
+    twin = load_rig_config("twin").twin
     per_n = (0.10 / 0.1) * (0.01 / 0.1)
-    assert sim.optics.pinch_loss_per_n.hard == pytest.approx(per_n)
-    assert sim.optics.pinch_loss_per_n.soft < sim.optics.pinch_loss_per_n.hard
+    assert twin.optics.pinch_loss_per_n.hard == pytest.approx(per_n)
+    assert twin.optics.pinch_loss_per_n.soft < twin.optics.pinch_loss_per_n.hard
 
 
 def test_load_cells_read_the_force_with_noise() -> None:
-    _, _, res = _press("hard", seed=6, sim__contact__noise_enabled=True)
+    _, _, res = _press("hard", seed=6, twin__contact__noise_enabled=True)
     fx = np.array([s.force_x_n for s in res.board])
     fz = np.array([s.force_z_n for s in res.board])
     idle = np.hypot(fx, fz) < 0.1
@@ -129,7 +130,7 @@ def _loop_area(x: np.ndarray, y: np.ndarray) -> float:
 def test_friction_makes_loading_and_unloading_differ() -> None:
     areas = {}
     for friction in (True, False):
-        cfg = sim_config(2, **QUIET, sim__friction__enabled=friction)
+        cfg = twin_config(2, **QUIET, twin__friction__enabled=friction)
         res = run_sweep(started_rig(cfg), SWEEP_UP_DOWN, dwell_s=0.3, control_hz=50, start=False)
         x, theta = _settled(res, "flexor_mm"), _settled(res, "theta_total_deg")
         areas[friction] = _loop_area(x, theta)
@@ -141,7 +142,7 @@ def test_viscoelastic_lag_opens_an_intensity_force_loop() -> None:
     # Figure 63: loading/unloading at 0.1 Hz (5 s up, 5 s down, the stage at a slow speed).
     areas = {}
     for visco in (True, False):
-        cfg = sim_config(7, **QUIET, sim__optics__viscoelastic_enabled=visco)
+        cfg = twin_config(7, **QUIET, twin__optics__viscoelastic_enabled=visco)
         cfg.stage.max_speed_mm_s = 0.8
         rig = started_rig(cfg)
         res = run_sweep(
@@ -156,7 +157,7 @@ def test_viscoelastic_lag_opens_an_intensity_force_loop() -> None:
 def test_sessions_differ_in_pretension_and_angle_curves() -> None:
     finals, pretensions = [], []
     for seed in (11, 12, 13):
-        rig = started_rig(sim_config(seed, **QUIET))
+        rig = started_rig(twin_config(seed, **QUIET))
         res = run_sweep(rig, [0.0, 60.0, 120.0], dwell_s=0.5, control_hz=50, start=False)
         truth = res.truth
         pretensions.append(truth[0]["pretension_n"])
@@ -167,12 +168,12 @@ def test_sessions_differ_in_pretension_and_angle_curves() -> None:
 
 
 def test_joints_stay_inside_their_hard_stops() -> None:
-    cfg = sim_config(1, **QUIET)
+    cfg = twin_config(1, **QUIET)
     rig = started_rig(cfg)
     # Far beyond the sweep: the stops hold (commands clamp at safe travel first).
     res = run_sweep(rig, [0.0, 160.0, 220.0], dwell_s=1.0, control_hz=50, start=False)
     stops = cfg.finger.hard_stops_deg
-    for joint in ("dip", "pip", "mcp"):
+    for joint in JOINTS:
         angle = res.steps(f"theta_{joint}_deg")
         lo, hi = getattr(stops, joint)
         assert angle.min() >= lo - 1e-9 and angle.max() <= hi + 1e-9
@@ -181,7 +182,7 @@ def test_joints_stay_inside_their_hard_stops() -> None:
 def test_tip_force_loads_the_joints_only_when_torque_is_on() -> None:
     angles = {}
     for torque in (True, False):
-        cfg = sim_config(8, **QUIET, sim__contact__torque_enabled=torque)
+        cfg = twin_config(8, **QUIET, twin__contact__torque_enabled=torque)
         rig = started_rig(cfg)
         res = run_sweep(
             rig, [60.0, 60.0], dwell_s=2.5, control_hz=50, surface="hard", stage_mm=[0.0, 4.0],
@@ -189,7 +190,7 @@ def test_tip_force_loads_the_joints_only_when_torque_is_on() -> None:
         )  # fmt: skip
         angles[torque] = res.steps("theta_total_deg")[-1]
         stops = cfg.finger.hard_stops_deg
-        for joint in ("dip", "pip", "mcp"):
+        for joint in JOINTS:
             lo, hi = getattr(stops, joint)
             angle = res.steps(f"theta_{joint}_deg")
             assert angle.min() >= lo - 1e-9 and angle.max() <= hi + 1e-9

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from rig.sim.config import SimLed, SimOptics
+from rig.twin.config import TwinLed, TwinOptics
 
 
 def bend_radius_mm(theta_rad: np.ndarray, arc_mm: np.ndarray) -> np.ndarray:
@@ -25,7 +25,7 @@ def bend_radius_mm(theta_rad: np.ndarray, arc_mm: np.ndarray) -> np.ndarray:
     return np.asarray(arc_mm, dtype=np.float64) / th
 
 
-def bend_transmission(theta_rad: np.ndarray, cfg: SimOptics) -> np.ndarray:
+def bend_transmission(theta_rad: np.ndarray, cfg: TwinOptics) -> np.ndarray:
     """Product over joints of the bend transmission, any leading shape ``(..., 3)``."""
     arc = np.asarray(cfg.bend_arc_mm.as_tuple())
     ratio = cfg.bend_ref_radius_mm / bend_radius_mm(theta_rad, arc)
@@ -33,7 +33,7 @@ def bend_transmission(theta_rad: np.ndarray, cfg: SimOptics) -> np.ndarray:
     return np.exp(np.sum(log_t, axis=-1))
 
 
-def stretch_transmission(stretch_mm: np.ndarray | float, cfg: SimOptics) -> np.ndarray:
+def stretch_transmission(stretch_mm: np.ndarray | float, cfg: TwinOptics) -> np.ndarray:
     """``1 - loss_ref * (s / s_ref) ** q``, floored at zero."""
     s = np.maximum(np.asarray(stretch_mm, dtype=np.float64), 0.0)
     loss = cfg.stretch_loss_at_ref * (s / cfg.stretch_ref_mm) ** cfg.stretch_exponent
@@ -41,7 +41,7 @@ def stretch_transmission(stretch_mm: np.ndarray | float, cfg: SimOptics) -> np.n
 
 
 def pinch_transmission(
-    force_n: np.ndarray | float, surface: str, mcp_deg: np.ndarray | float, cfg: SimOptics
+    force_n: np.ndarray | float, surface: str, mcp_deg: np.ndarray | float, cfg: TwinOptics
 ) -> np.ndarray:
     """``1 - slope(surface) * (1 + gain * theta_mcp) * F``, floored at zero."""
     slope = getattr(cfg.pinch_loss_per_n, surface) if surface in ("soft", "hard") else 0.0
@@ -52,7 +52,7 @@ def pinch_transmission(
 class LedCoupling:
     """Session coupling of LED to fibre, drifting as an Ornstein-Uhlenbeck process in log space."""
 
-    def __init__(self, cfg: SimLed, rng: np.random.Generator) -> None:
+    def __init__(self, cfg: TwinLed, rng: np.random.Generator) -> None:
         self.cfg = cfg
         self.rng = rng
         self.base = float(rng.uniform(cfg.coupling[0], cfg.coupling[1]))
@@ -72,7 +72,7 @@ class LedCoupling:
 class Optics:
     """Transmission of the fibre over time, with the viscoelastic state it carries."""
 
-    def __init__(self, cfg: SimOptics, rng: np.random.Generator, bend_scale: float = 1.0) -> None:
+    def __init__(self, cfg: TwinOptics, rng: np.random.Generator, bend_scale: float = 1.0) -> None:
         self.cfg = cfg
         self.led = LedCoupling(cfg.led, rng)
         self._arc = cfg.bend_arc_mm.as_tuple()

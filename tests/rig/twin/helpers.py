@@ -7,12 +7,12 @@ from typing import Any
 
 from rig.config import RigConfig, load_rig_config, validate
 from rig.interfaces import Rig
-from rig.sim import make_sim_rig
+from rig.twin import make_twin_rig
 
 
-def sim_config(seed: int = 0, **overrides: Any) -> RigConfig:
-    """The twin's config with ``seed`` and overrides like ``sim__optics__enabled=False``."""
-    cfg = copy.deepcopy(load_rig_config("sim"))
+def twin_config(seed: int = 0, **overrides: Any) -> RigConfig:
+    """The twin's config with ``seed`` and overrides like ``twin__optics__enabled=False``."""
+    cfg = copy.deepcopy(load_rig_config("twin"))
     cfg.seed = seed
     for key, value in overrides.items():
         *path, leaf = key.split("__")
@@ -26,17 +26,17 @@ def sim_config(seed: int = 0, **overrides: Any) -> RigConfig:
 
 #: Every random effect off: the twin's deterministic physics alone.
 QUIET: dict[str, Any] = {
-    "sim__optics__led__noise_enabled": False,
-    "sim__optics__led__drift_enabled": False,
-    "sim__contact__noise_enabled": False,
-    "sim__motors__noise_enabled": False,
-    "sim__clocks__enabled": False,
+    "twin__optics__led__noise_enabled": False,
+    "twin__optics__led__drift_enabled": False,
+    "twin__contact__noise_enabled": False,
+    "twin__motors__noise_enabled": False,
+    "twin__clocks__enabled": False,
 }
 
 
 def started_rig(cfg: RigConfig, camera: bool = False) -> Rig:
     """A twin rig with its devices started (the camera only when asked: it is the slow one)."""
-    rig = make_sim_rig(cfg)
+    rig = make_twin_rig(cfg)
     if camera:
         rig.start()
     else:

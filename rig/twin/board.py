@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 from rig.interfaces import BoardSample
 
 if TYPE_CHECKING:
-    from rig.sim.world import World
+    from rig.twin.world import World
 
 
 class MovingAverage:
@@ -33,7 +33,7 @@ class MovingAverage:
         return self._sum // len(self._buf)
 
 
-class SimSensorBoard:
+class TwinSensorBoard:
     """:class:`rig.interfaces.SensorBoard` of the twin."""
 
     def __init__(self, world: World) -> None:

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from rig.sim.config import SimClocks
+from rig.twin.config import TwinClocks
 
 #: Simulated host monotonic time at which a twin session begins (arbitrary, like a real boot).
 HOST_EPOCH_NS = 1_000_000_000
 
 
-class SimClock:
+class TwinClock:
     """Host monotonic clock of the twin: ``sleep_until_ns`` only moves time forward.
 
     Implements :class:`rig.interfaces.Clock`. Devices read the world up to :meth:`now_ns`.
@@ -95,7 +95,7 @@ def draw_offset(cfg_range: list[float], rng: np.random.Generator, enabled: bool)
 class UsbLatency:
     """One-sided receive latency: ``min + gamma``, capped, and never reordering a stream."""
 
-    def __init__(self, cfg: SimClocks, rng: np.random.Generator) -> None:
+    def __init__(self, cfg: TwinClocks, rng: np.random.Generator) -> None:
         self._cfg = cfg
         self._rng = rng
         self._last_ns: int | None = None

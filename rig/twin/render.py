@@ -1,8 +1,8 @@
-"""Drawing and encoding the twin's colour frames (used by :mod:`rig.sim.camera`).
+"""Drawing and encoding the twin's colour frames (used by :mod:`rig.twin.camera`).
 
 Speed: the lit, noisy background is pre-rendered into a small bank once; each frame draws the
 links and markers (anti-aliased, 4 bits of sub-pixel precision) only into the tiles the finger
-touches, and :class:`rig.sim.jpeg.TiledJpeg` splices them into the background's cached JPEG.
+touches, and :class:`rig.twin.jpeg.TiledJpeg` splices them into the background's cached JPEG.
 Identical scenes (a dwell, same noise pattern) reuse their encoded bytes.
 """
 
@@ -16,10 +16,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rig.config import MARKERS
-from rig.sim.jpeg import TiledJpeg
+from rig.twin.jpeg import TiledJpeg
 
 if TYPE_CHECKING:
-    from rig.sim.world import World
+    from rig.twin.world import World
 
 _SHIFT = 4  # sub-pixel bits for cv2 drawing
 _CACHE_SIZE = 32  # encoded frames kept for reuse (a dwell cycles through the noise bank)
@@ -31,7 +31,7 @@ _BLUR_MARGIN_PX = 40  # motion blur covers the finger's box grown by this much
 
 def project_points(points_mm: np.ndarray, world: World) -> np.ndarray:
     """Pixel positions ``(..., 2)`` of finger-frame points ``(..., 3)`` (pinhole + plumb bob)."""
-    cam, s = world.cfg.camera, world.sim.camera
+    cam, s = world.cfg.camera, world.twin.camera
     z = cam.distance_mm
     x0 = (s.base_px[0] - cam.cx) * z / cam.fx
     y0 = (s.base_px[1] - cam.cy) * z / cam.fy
@@ -58,7 +58,7 @@ class FrameRenderer:
         cam = world.cfg.camera
         self.jpeg = TiledJpeg(
             cv2, cam.jpeg_quality, cam.width, cam.height,
-            chroma_subsampling=world.sim.camera.chroma_subsampling,
+            chroma_subsampling=world.twin.camera.chroma_subsampling,
         )  # fmt: skip
         self._bank_jpeg = [self.jpeg.split(img) for img in self._bank] if self.jpeg.tiled else []
 
@@ -68,7 +68,7 @@ class FrameRenderer:
         return len(self._bank)
 
     def _build_bank(self) -> None:
-        c, s = self._world.cfg.camera, self._world.sim.camera
+        c, s = self._world.cfg.camera, self._world.twin.camera
         yy, xx = np.mgrid[0 : c.height, 0 : c.width].astype(np.float32)
         r2 = ((xx - c.width / 2) ** 2 + (yy - c.height / 2) ** 2) / ((c.width / 2) ** 2 + 1.0)
         light = 1.0 + s.vignette_gain * r2 * 0.5 + s.vertical_gain * (yy / c.height - 0.5)
@@ -98,7 +98,7 @@ class FrameRenderer:
             return cached
         jpeg = self.jpeg
         if jpeg.tiled:
-            # Only the tiles the finger touches are drawn and encoded (see rig.sim.jpeg).
+            # Only the tiles the finger touches are drawn and encoded (see rig.twin.jpeg).
             lo, hi = self._dirty_box(f)
             box = jpeg.tile_box(lo, hi)
             patch = None
@@ -128,7 +128,7 @@ class FrameRenderer:
         w = self._world
         scale = w.cfg.camera.fx / w.cfg.camera.distance_mm
         r_max = max(getattr(w.cfg.markers, m).radius_mm for m in MARKERS) * scale
-        margin = max(_OCCLUDER_SCALE * r_max, w.sim.camera.link_width_mm * scale) + 3.0
+        margin = max(_OCCLUDER_SCALE * r_max, w.twin.camera.link_width_mm * scale) + 3.0
         lo, hi = f["px"].min(axis=0) - margin, f["px"].max(axis=0) + margin
         if f["events"].get("blur"):
             blo, bhi = self._blur_box(f)
@@ -138,7 +138,7 @@ class FrameRenderer:
     def _draw(self, img: np.ndarray, f: dict[str, Any], origin: np.ndarray) -> None:
         """Links, markers, occluder and blur of scene ``f``; ``img`` starts at ``origin`` px."""
         cv2, w = self._cv2, self._world
-        s, cam = w.sim.camera, w.cfg.camera
+        s, cam = w.twin.camera, w.cfg.camera
         scale = cam.fx / cam.distance_mm
         pts = np.round((f["px"] - origin) * (1 << _SHIFT)).astype(np.int64)
         link_px = max(1, round(s.link_width_mm * scale))
@@ -175,7 +175,7 @@ class FrameRenderer:
 
     def _blur(self, img: np.ndarray, f: dict[str, Any], origin: np.ndarray) -> None:
         """Linear motion blur over the finger's bounding box, along the tip's motion."""
-        cv2, s = self._cv2, self._world.sim.camera
+        cv2, s = self._cv2, self._world.twin.camera
         n = s.blur_length_px
         m = f["motion"]
         ang = math.atan2(m[1], m[0]) if np.hypot(*m) > 0.5 else 0.0

@@ -1,6 +1,6 @@
 """The two XL430 tendon motors of the twin, in position mode with a profile velocity.
 
-Each motor powers up at ``sim.motors.rest_ticks`` plus a per-session offset (absolute ticks,
+Each motor powers up at ``twin.motors.rest_ticks`` plus a per-session offset (absolute ticks,
 as on the Dynamixel bus, kept in the truth); the **rest pose is the position read at start**.
 Like every :class:`rig.interfaces.MotorBus`, goals and states are tendon ticks from that rest
 pose, positive closing the finger (flexor wound in, extensor paid out): a goal of
@@ -18,7 +18,7 @@ from rig.interfaces import MotorCommand, MotorState
 from rig.kinematics import mm_from_ticks, ticks_from_mm
 
 if TYPE_CHECKING:
-    from rig.sim.world import World
+    from rig.twin.world import World
 
 
 class MotorAxis:
@@ -46,7 +46,7 @@ class MotorAxis:
         return round(self.position_ticks)
 
 
-class SimMotorBus:
+class TwinMotorBus:
     """:class:`rig.interfaces.MotorBus` of the twin."""
 
     def __init__(self, world: World) -> None:

@@ -17,14 +17,14 @@ import numpy as np
 
 from rig.config import JOINTS, RigConfig
 from rig.kinematics import load_units_from_tendon_n, mm_from_ticks
-from rig.sim.board import MovingAverage
-from rig.sim.clocks import DeviceClock, SimClock, UsbLatency, draw_drift_ppm, draw_offset
-from rig.sim.config import SimConfig
-from rig.sim.contact import StageAxis, contact_force_n, force_components_n
-from rig.sim.finger import FingerState, FingerStatics, SheathFriction
-from rig.sim.motors import MotorAxis
-from rig.sim.optics import Optics, photodiode_counts
-from rig.sim.present_load import PresentLoad, PresentLoadParams
+from rig.twin.board import MovingAverage
+from rig.twin.clocks import DeviceClock, TwinClock, UsbLatency, draw_drift_ppm, draw_offset
+from rig.twin.config import TwinConfig
+from rig.twin.contact import StageAxis, contact_force_n, force_components_n
+from rig.twin.finger import FingerState, FingerStatics, SheathFriction
+from rig.twin.motors import MotorAxis
+from rig.twin.optics import Optics, photodiode_counts
+from rig.twin.present_load import PresentLoad, PresentLoadParams
 
 _STREAMS = (
     "session", "clocks", "motors", "optics", "board", "loadcell", "camera",
@@ -48,20 +48,20 @@ class World:
     Parameters
     ----------
     cfg
-        Validated rig config with ``cfg.sim`` a :class:`~rig.sim.config.SimConfig`.
+        Validated rig config with ``cfg.twin`` a :class:`~rig.twin.config.TwinConfig`.
     clock
         The simulated host clock all devices share.
     """
 
-    def __init__(self, cfg: RigConfig, clock: SimClock) -> None:
-        if not isinstance(cfg.sim, SimConfig):
-            raise TypeError("rig.sim: the twin needs the `sim:` block of configs/rig/sim.yaml")
+    def __init__(self, cfg: RigConfig, clock: TwinClock) -> None:
+        if not isinstance(cfg.twin, TwinConfig):
+            raise TypeError("rig.twin: the twin needs the `twin:` block of configs/rig/twin.yaml")
         self.cfg = cfg
-        self.sim: SimConfig = cfg.sim
+        self.twin: TwinConfig = cfg.twin
         self.clock = clock
         seqs = np.random.SeedSequence(int(cfg.seed)).spawn(len(_STREAMS))
         self.rng = {name: np.random.default_rng(s) for name, s in zip(_STREAMS, seqs, strict=True)}
-        s, rs = self.sim, self.rng["session"]
+        s, rs = self.twin, self.rng["session"]
 
         # Session draws: pre-tension, spring stiffness, geometry, friction.
         self.pretension_n = float(rs.uniform(*cfg.finger.pretension_n))
@@ -170,7 +170,7 @@ class World:
 
     def motor_read_noise(self) -> tuple[int, int]:
         """Present-position read noise of both motors, whole ticks."""
-        m = self.sim.motors
+        m = self.twin.motors
         if not m.noise_enabled or m.position_noise_ticks == 0:
             return 0, 0
         n = self.rng["motors"].integers(-m.position_noise_ticks, m.position_noise_ticks + 1, 2)
@@ -186,7 +186,7 @@ class World:
 
     # ----------------------------------------------------------------------------------------
     def _step(self) -> None:
-        s, cfg = self.sim, self.cfg
+        s, cfg = self.twin, self.cfg
         self.k_step += 1
         dt = self.dt_s
         t_ns = self.t0_ns + round(self.k_step * self.period_ns)

@@ -1,15 +1,15 @@
-# The digital twin of the rig: the embedded default. Twin-only parameters go under `sim:`.
+# The digital twin of the rig: the embedded default. Twin-only parameters go under `twin:`.
 # Geometry, ranges and device settings come from common.yaml; what follows exists only in the twin.
 # "assumed" marks a value the thesis does not give, with the reason for the choice. Every effect
-# has an `enabled` switch (e.g. rig.sim.optics.enabled=false) so it can be isolated.
+# has an `enabled` switch (e.g. rig.twin.optics.enabled=false) so it can be isolated.
 defaults:
   - common
   - _self_
 
 name: twin
-kind: sim
+kind: twin
 seed: 0
-sim:
+twin:
   finger:
     # Return springs of the flexible-resin hoods (assumed: tuned so the equilibrium at 1.25 N
     # pre-tension spreads a commanded 120 deg as finger.coupling does, 0.30/0.34/0.36; the scale
