@@ -119,7 +119,16 @@ def run_cli(main: Callable[[], Any], argv: list[str] | None = None) -> None:
         except Exception as exc:  # Hydra and OmegaConf raise many types for a bad override
             print(f"error: {one_line(exc)}", file=sys.stderr)
             raise SystemExit(EXIT_CONFIG) from None
-    main()
+    try:
+        main()
+    except KeyboardInterrupt as exc:
+        # A signal after the task function returned (Hydra's teardown, worker pools shutting
+        # down) is still one line and 128 + the signal, not Python's own exit by SIGINT.
+        if debug_requested(args):
+            raise
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"error: interrupted ({signal.Signals(signum).name})", file=sys.stderr)
+        raise SystemExit(128 + signum) from None
 
 
 def user_errors(task: Callable[..., Any]) -> Callable[..., Any]:

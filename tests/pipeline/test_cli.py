@@ -122,3 +122,14 @@ def test_debug_shows_the_traceback(tmp_path: Path, how: str) -> None:
     out = _cli(tmp_path, "capture", "rig.seed=-5", f"paths.raw={tmp_path}", *args, **env)
     assert out.returncode == 1
     assert "Traceback" in out.stderr and "rig.seed: must be >= 0, got -5" in out.stderr
+
+
+def test_an_interrupt_after_the_task_is_one_line_and_130(capsys) -> None:
+    # A Ctrl-C that lands after the stage's work (Hydra's teardown, pools shutting down).
+    def main() -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(SystemExit) as info:
+        run_cli(main, [])
+    assert info.value.code == 130
+    assert capsys.readouterr().err == "error: interrupted (SIGINT)\n"
