@@ -17,10 +17,14 @@ Encodings, and why
   on ``/camera/color/meta`` (frame index, ``device_time_us``, size) with the same log time,
   written right *after* the image: a meta row therefore implies its image was written first.
 * Every other topic is small and rig-specific: ``json`` messages with ``jsonschema`` schemas,
-  readable by any tool without generated code. Board samples (about 200 Hz) and twin truth are
-  **batched**: one message per ``write_board``/``write_truth`` call (one capture-loop tick)
-  holding column arrays, which cuts per-message overhead (record headers, index entries, JSON
-  keys) several-fold; Foxglove plots them with a ``[:]`` path.
+  readable by any tool without generated code. Board samples (about 200 Hz) are **one message
+  per sample** (``fibercal.BoardSample``, log time = the sample's host time), so Foxglove plots
+  ``/board/samples.photodiode_counts`` as it is; that costs about 1 % of the writer's time and
+  under 1 % of the file next to the JPEG frames (``benchmarks/bench_live.py``). Schema version 1
+  batched them (``fibercal.BoardSamples``: column arrays, one message per capture tick); the
+  reader reads both. Twin truth stays **batched** (one message of column arrays per
+  ``write_truth`` call): it is a wide record of the twin's internals for the figures, never
+  plotted sample by sample.
 
 Chunks are lz4-compressed by default: JPEG does not compress, and zstd costs ~3x the writer CPU
 for ~2 % of the file (``benchmarks/bench_recording.py``); both codecs come with ``mcap``.
@@ -45,7 +49,8 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from rig.interfaces import CameraCalibration
 
 #: Bumped when a payload changes incompatibly; stored in ``/session/meta`` and channel metadata.
-SCHEMA_VERSION = 1
+#: 2: one ``/board/samples`` message per sample (1 batched them; still read).
+SCHEMA_VERSION = 2
 #: Foxglove ``frame_id`` of the colour camera.
 CAMERA_FRAME_ID = "camera_color"
 
@@ -150,8 +155,9 @@ TOPICS: dict[str, TopicSpec] = {
         _pb_spec(TOPIC_CALIBRATION, PbCalibration),
         _json_spec(
             TOPIC_BOARD,
-            "fibercal.BoardSamples",
-            {k: _array(t) for k, t in zip(BOARD_FIELDS, _BOARD_TYPES, strict=True)},
+            "fibercal.BoardSample",
+            dict(zip(BOARD_FIELDS, _BOARD_TYPES, strict=True)),
+            required=list(BOARD_FIELDS[:-1]),
         ),
         _json_spec(
             TOPIC_MOTOR_STATE,
@@ -202,6 +208,15 @@ TOPICS: dict[str, TopicSpec] = {
 }
 
 
+#: ``/board/samples`` as schema version 1 wrote it: column arrays, one message per capture tick.
+#: Readers still read it; ``RecordingWriter(board_layout="batch")`` writes it (for comparison).
+BOARD_BATCH_SPEC = _json_spec(
+    TOPIC_BOARD,
+    "fibercal.BoardSamples",
+    {k: _array(t) for k, t in zip(BOARD_FIELDS, _BOARD_TYPES, strict=True)},
+)
+
+
 def software_version() -> str:
     """Installed fibercal version, or ``pipeline.__version__``, or ``"unknown"``."""
     try:
@@ -215,6 +230,11 @@ def software_version() -> str:
 def encode_json(payload: dict[str, Any]) -> bytes:
     """Compact JSON bytes of a message payload."""
     return json.dumps(payload, separators=(",", ":")).encode()
+
+
+def encode_board_sample(sample: Any) -> bytes:
+    """One ``fibercal.BoardSample`` message of a :class:`~rig.interfaces.BoardSample`."""
+    return encode_json({k: getattr(sample, k) for k in BOARD_FIELDS})
 
 
 def _timestamp(msg: Any, t_ns: int) -> None:

@@ -125,6 +125,15 @@ def _summary_topics(path: Path) -> dict[int, str]:
 
 
 def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
+    if topic == rec.TOPIC_BOARD and rows:
+        singles = [not isinstance(r.get("seq"), list) for r in rows]
+        if all(singles):  # one message per sample (schema version 2)
+            return pd.DataFrame(rows, columns=list(COLUMNS[topic]))
+        # Version 1's batches (a mix is never written; read it in file order all the same).
+        rows = [
+            {k: [v] for k, v in r.items()} if one else r
+            for r, one in zip(rows, singles, strict=True)
+        ]
     if topic in _BATCHED:
         if not rows:
             return pd.DataFrame({c: [] for c in COLUMNS[topic]})

@@ -60,6 +60,13 @@ class RecordingWriter:
         topics ~3.5x. Use ``"zstd"`` to archive (8x on sensor-only files).
     fsync
         Also ``os.fsync`` after each chunk (survives power loss, not only a killed process).
+    board_layout
+        ``"sample"`` (default): one ``/board/samples`` message per board sample; ``"batch"``:
+        one message of column arrays per :meth:`write_board` call, as schema version 1 wrote
+        them (for comparisons; the reader reads both).
+    tap
+        Also hands every message, as written, to ``tap.publish(topic, data, log_time_ns)``
+        (the live view, :mod:`pipeline.live`); it must return at once and never raise.
 
     Examples
     --------
@@ -81,7 +88,11 @@ class RecordingWriter:
         compression: str = "lz4",
         fsync: bool = False,
         overwrite: bool = False,
+        board_layout: str = "sample",
+        tap: Any = None,
     ) -> None:
+        if board_layout not in ("sample", "batch"):
+            raise ValueError(f"board_layout: 'sample' or 'batch', got {board_layout!r}")
         if compression not in _COMPRESSION:
             raise ValueError(
                 f"compression: expected one of {sorted(_COMPRESSION)}, got {compression!r}"
@@ -92,6 +103,8 @@ class RecordingWriter:
         self.session = session
         self.flush_interval_s = float(flush_interval_s)
         self.fsync = fsync
+        self.board_layout = board_layout
+        self.tap = tap
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb" if overwrite else "xb")  # noqa: SIM115 - closed in close()
         self._mcap = Writer(
@@ -113,6 +126,8 @@ class RecordingWriter:
         cid = self._channels.get(topic)
         if cid is None:
             spec = rec.TOPICS[topic]
+            if topic == rec.TOPIC_BOARD and self.board_layout == "batch":
+                spec = rec.BOARD_BATCH_SPEC
             sid = self._mcap.register_schema(
                 spec.schema_name, spec.schema_encoding, spec.schema_data
             )
@@ -130,6 +145,8 @@ class RecordingWriter:
                 t = int(log_time_ns)
                 self._mcap.add_message(self._channel(topic), t, data, t)
                 self.message_count += 1
+                if self.tap is not None:
+                    self.tap.publish(topic, data, t)
                 self._last_log_time_ns = max(self._last_log_time_ns, t)
                 now_s = time.monotonic()
                 if self._chunk_opened_s is None:
@@ -235,11 +252,16 @@ class RecordingWriter:
         self._add(rec.TOPIC_COLOR_META, t, rec.encode_json(meta))
 
     def write_board(self, samples: Sequence[BoardSample]) -> None:
-        """Write a batch of board samples as one message of column arrays (nothing if empty)."""
+        """Write board samples, one message each at its host time (nothing if empty); with
+        ``board_layout="batch"``, one message of column arrays at the first one's."""
         if not samples:
             return
-        payload = {k: [getattr(s, k) for s in samples] for k in rec.BOARD_FIELDS}
-        self._add(rec.TOPIC_BOARD, samples[0].host_time_ns, rec.encode_json(payload))
+        if self.board_layout == "batch":
+            payload = {k: [getattr(s, k) for s in samples] for k in rec.BOARD_FIELDS}
+            self._add(rec.TOPIC_BOARD, samples[0].host_time_ns, rec.encode_json(payload))
+            return
+        for s in samples:
+            self._add(rec.TOPIC_BOARD, s.host_time_ns, rec.encode_board_sample(s))
 
     def write_motor_state(self, state: MotorState) -> None:
         """Write one motor sync read."""

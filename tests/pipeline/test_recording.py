@@ -88,7 +88,8 @@ def test_round_trip_every_topic(tmp_path: Path) -> None:
     assert [f.jpeg for f in frames] == jpegs  # bytes exactly as given: never re-encoded
     assert [f.index for f in frames] == list(range(20))
     assert frames[2].device_time_us == 1000 + 66_000 and frames[2].host_time_ns == 99 * MS
-    assert r.time_span_ns == (0, 660 * MS)
+    # Board samples are logged at their own host times: the last one 25 ms after its frame.
+    assert r.time_span_ns == (0, 685 * MS)
 
 
 def test_foxglove_schemas_and_any_reader(tmp_path: Path) -> None:
