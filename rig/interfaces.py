@@ -11,7 +11,9 @@ align stage fits one onto the other; nothing upstream of it corrects either.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import contextvars
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -227,3 +229,49 @@ class Rig:
                 errors.append(exc)
         if errors:
             raise DeviceError(f"{len(errors)} device(s) failed to stop: {errors[0]}") from errors[0]
+
+
+# -- live view ---------------------------------------------------------------------------------
+
+#: What a loop hands a :class:`LiveSink`, by stream: the record types of this module
+#: (``motor_state``: :class:`MotorState`, ``motor_command``: :class:`MotorCommand`,
+#: ``board``: :class:`BoardSample`, ``stage``: :class:`StageState`), ``estimates``
+#: (``{name: (value, std, valid, reason)}`` of the live estimators), ``event`` (``{"level",
+#: "text", "code", "data"}``, levels as the recording's) and ``truth`` (a twin truth record).
+LIVE_STREAMS = ("motor_state", "motor_command", "board", "stage", "estimates", "event", "truth")
+
+
+@runtime_checkable
+class LiveSink(Protocol):
+    """Where a running loop shows what it does (the live view, ``pipeline.live``).
+
+    ``log`` must return at once and never raise: the loop's timing comes first, and a sink
+    that falls behind drops (and counts) what it cannot show.
+    """
+
+    def log(self, stream: str, record: Any, t_ns: int) -> None:
+        """Show ``record`` of ``stream`` (one of :data:`LIVE_STREAMS`) at host time ``t_ns``."""
+        ...
+
+
+_live_sink: contextvars.ContextVar[LiveSink | None] = contextvars.ContextVar(
+    "fibercal_live_sink", default=None
+)
+
+
+def current_live_sink() -> LiveSink | None:
+    """The sink of the innermost :func:`live_sink_scope`, or ``None``."""
+    return _live_sink.get()
+
+
+@contextlib.contextmanager
+def live_sink_scope(sink: LiveSink | None) -> Iterator[None]:
+    """Loops created inside this block show themselves on ``sink`` (``None``: on nothing).
+
+    A runner uses it to hand its live view to controllers that build their own loop.
+    """
+    token = _live_sink.set(sink)
+    try:
+        yield
+    finally:
+        _live_sink.reset(token)

@@ -5,7 +5,9 @@ by ``rig.kind``) and the live estimators a controller uses. Every tick it reads 
 the photodiode, feeds the estimators' streaming front end (the align stage's feature code),
 and returns the estimates; the controller decides and writes commands through the clamps of
 :mod:`rig.controllers.safety`. Truth (on the twin only) is collected for the run's figures and
-never reaches the controller.
+never reaches the controller. Given a :class:`~rig.interfaces.LiveSink` (``live=``, or the one
+of an enclosing :func:`~rig.interfaces.live_sink_scope`), the loop also shows its readings,
+estimates, commands and safety events there as it runs.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from rig.controllers.safety import CommandLimits, InputWatchdog
 from rig.estimator import Estimate, LiveEstimator
 from rig.features import rest_loads_from_samples
 from rig.front_end import StreamingFrontEnd
-from rig.interfaces import Rig
+from rig.interfaces import LiveSink, Rig, current_live_sink
 from rig.kinematics import tendon_commands_from_total, ticks_from_mm
 from rig.session_calibration import (
     ROUTINE_HOLD_S,
@@ -72,12 +74,16 @@ class EstimatorLoop:
         Control rate (the motors' state rate on the rig).
     stale_after_s
         Watchdog timeout on valid feedback.
+    live
+        Where to show the loop as it runs; ``None``: the enclosing
+        :func:`~rig.interfaces.live_sink_scope`'s sink, if any.
     """
 
     rig_cfg: RigConfig
     estimators: dict[str, LiveEstimator]
     rate_hz: float = 50.0
     stale_after_s: float = 0.2
+    live: LiveSink | None = None
     rig: Rig = field(init=False)
     truth: list[dict[str, Any]] = field(default_factory=list, init=False)
     t0_ns: int = field(default=0, init=False)
@@ -105,6 +111,9 @@ class EstimatorLoop:
         }
         self._k = 0
         self._t_photo_s = 0.0
+        if self.live is None:
+            self.live = current_live_sink()
+        self._shown_trip = self._shown_clamp = False
 
     # ---------------------------------------------------------------------------- time
     def now_s(self) -> float:
@@ -125,7 +134,14 @@ class EstimatorLoop:
         f, cf = self.travel.clamp(float(flexor_mm))
         e, ce = self.travel.clamp(float(extensor_mm))
         self.n_clamped += int(cf or ce)
-        self.rig.motors.write_goal(round(float(ticks_from_mm(f))), round(float(ticks_from_mm(e))))
+        cmd = self.rig.motors.write_goal(
+            round(float(ticks_from_mm(f))), round(float(ticks_from_mm(e)))
+        )
+        if self.live is not None:
+            self._show("motor_command", cmd, cmd.host_time_ns)
+            if (cf or ce) and not self._shown_clamp:
+                self._event("warning", f"travel clamped (total {total_deg:.1f} deg)", "clamp")
+            self._shown_clamp = bool(cf or ce)
 
     # ------------------------------------------------------------------------ lifecycle
     def start(self, rest_s: float = 1.0) -> float:
@@ -143,6 +159,9 @@ class EstimatorLoop:
             self.tick()
             self.rig.motors.write_goal(0, 0)
             samples = self.rig.board.read()
+            if self.live is not None:
+                for s in samples:
+                    self._show("board", s, s.host_time_ns)
             if self.now_s() > 0.5 * rest_s:  # the first half may still carry the move to rest
                 counts.extend(s.photodiode_counts for s in samples)
                 cell.extend(s.tendon_force_n for s in samples if s.tendon_force_n is not None)
@@ -151,10 +170,12 @@ class EstimatorLoop:
             self._collect_truth()
         state = self.rig.motors.read_state()
         rest_loads = rest_loads_from_samples(*zip(*loads, strict=True)) if loads else None
-        return self.front_end.rezero(
+        i0 = self.front_end.rezero(
             state.flexor_ticks, state.extensor_ticks, counts, rest_loads=rest_loads,
             rest_tendon_force_n=float(np.median(cell)) if cell else None,
         )  # fmt: skip
+        self._event("info", f"I0 {i0:.1f} counts at rest", "i0", {"i0_counts": float(i0)})
+        return i0
 
     def calibrate(self, routine_s: float = 16.0) -> dict[str, str]:
         """Run the camera-free calibration routine and adapt the estimators in memory.
@@ -206,26 +227,50 @@ class EstimatorLoop:
                 est.adapt(fit_session(value, known, prior, "none", direction))
                 status[name] = "calibrated"
         self.calibration_status = status
+        self._event("info", f"session calibration: {status}", "calibration", dict(status))
         return status
 
     def arm_watchdog(self) -> InputWatchdog:
         """A fresh watchdog, from now on: moves before control starts (the approach to a
         posture outside the model's training range) must not count against the controller."""
         self.watchdog = InputWatchdog(self.stale_after_s)
+        self._shown_trip = False
         return self.watchdog
 
     def stop(self) -> None:
         """Stop every device (motors first); safe to call twice."""
+        self._show_trip()
         self.rig.stop()
+        self._event("info", "control loop stopped", "stop")
+
+    # ------------------------------------------------------------------------ live view
+    def _show(self, stream: str, record: Any, t_ns: int) -> None:
+        if self.live is not None:
+            self.live.log(stream, record, int(t_ns))
+
+    def _event(self, level: str, text: str, code: str, data: dict[str, Any] | None = None) -> None:
+        if self.live is not None:
+            event = {"level": level, "text": text, "code": code, "data": data or {}}
+            self._show("event", event, self.rig.clock.now_ns())
+
+    def _show_trip(self) -> None:
+        if self.watchdog.reason is not None and not self._shown_trip:
+            self._shown_trip = True
+            self._event("error", f"watchdog: {self.watchdog.reason}", "watchdog")
 
     def _collect_truth(self) -> None:
         if self.rig.truth is not None:
-            self.truth.extend(r for r in self.rig.truth() if r.get("source") == "step")
+            steps = [r for r in self.rig.truth() if r.get("source") == "step"]
+            self.truth.extend(steps)
+            if self.live is not None:
+                for r in steps:
+                    self._show("truth", r, r["t_ns"])
 
     # ------------------------------------------------------------------------ feedback
     def feedback(self, t_s: float) -> Feedback:
         """Read motors and photodiode, feed the front end, estimate every target."""
         state = self.rig.motors.read_state()
+        self._show("motor_state", state, state.host_time_ns)
         self.front_end.update_motors(
             state.flexor_ticks,
             state.extensor_ticks,
@@ -234,6 +279,9 @@ class EstimatorLoop:
             state.extensor_load,
         )
         samples = self.rig.board.read()
+        if self.live is not None:
+            for s in samples:
+                self._show("board", s, s.host_time_ns)
         counts = math.nan
         if samples:
             last = samples[-1]
@@ -247,6 +295,13 @@ class EstimatorLoop:
             bad.append(f"photodiode: no sample for {t_s - self._t_photo_s:.3f} s")
         reason = "; ".join(bad)
         self.watchdog.feed(t_s, not bad, reason or "invalid")
+        if self.live is not None:
+            shown = {
+                self.estimators[n].target: (e.value, e.std, e.valid, e.reason)
+                for n, e in estimates.items()
+            }
+            self._show("estimates", shown, self.t0_ns + round(t_s * 1e9))
+            self._show_trip()
         return Feedback(t_s, estimates, counts, not bad, reason)
 
     def truth_at(self, t_s: np.ndarray, key: str) -> np.ndarray:
