@@ -62,9 +62,23 @@ paths:
   reports: reports
   models: models
 
-# Capture (pipeline/capture.py): progress bar of recorded seconds.
+# Capture (pipeline/capture.py): progress bar of recorded seconds; realtime paces the twin on the
+# wall clock (simulated time = real time), as the rig runs.
 capture:
   progress: true
+  realtime: false
+
+# Live view (pipeline/live.py, docs/live.md): the streams of capture, control and calibrate over
+# foxglove-sdk's WebSocket server; open ws://localhost:8765 in Foxglove.
+live:
+  enabled: false
+  host: 127.0.0.1
+  port: 8765                 # in use: a warning names it and the view takes a free port
+  image_hz: 10.0             # annotated frames (markers, joint angles) per second, at most
+  queue_size: 8192           # waiting for the publisher thread; the oldest dropped beyond it
+  client_backlog: 1024       # per client in the server; a slow client loses its oldest
+  estimates: true            # capture: live estimates from the newest models in paths.models
+  wait_for_client_s: 0.0     # wait up to this long for a client before starting
 
 # Marker extraction (pipeline/extract.py): worker processes, frames per task.
 extract:

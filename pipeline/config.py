@@ -246,6 +246,39 @@ class CaptureConfig:
 
     #: Progress bar of simulated or recorded seconds (off when sessions record in parallel).
     progress: bool = True
+    #: On the twin, pace the loop on the wall clock (simulated time = real time), as the rig
+    #: runs: for watching it live, and for timing the loop. Hardware always runs in real time.
+    realtime: bool = False
+
+
+@dataclass
+class LiveConfig:
+    """The live view (``live:`` in ``configs/config.yaml``; :mod:`pipeline.live`, docs/live.md).
+
+    While capture, a controller or calibrate runs, its streams go out over foxglove-sdk's
+    WebSocket server to Foxglove (``ws://<host>:<port>``), off the loop's thread.
+    """
+
+    enabled: bool = False
+    #: ``127.0.0.1``: this machine only; ``0.0.0.0``: every interface.
+    host: str = "127.0.0.1"
+    #: A port in use: a warning names it and the view serves on a free port instead; 0: any
+    #: free port.
+    port: int = field(default=8765, metadata={"ge": 0, "le": 65535})
+    #: Annotated camera frames (markers and joint angles drawn) per second, at most.
+    image_hz: float = field(default=10.0, metadata={"gt": 0.0, "le": 120.0})
+    #: Messages waiting for the publisher thread; beyond this the oldest is dropped (counted).
+    queue_size: int = field(default=8192, metadata={"ge": 16})
+    #: Messages foxglove-sdk holds per client; a slow client loses its oldest beyond this.
+    client_backlog: int = field(default=1024, metadata={"ge": 16})
+    #: Capture: estimates from the newest exported models under ``paths.models`` (if any).
+    estimates: bool = True
+    #: Wait up to this long for a client to subscribe before the run starts (0: do not wait).
+    wait_for_client_s: float = field(default=0.0, metadata={"ge": 0.0})
+
+    def __validate__(self, path: str) -> None:
+        if not self.host.strip():
+            raise ConfigError(f"{path}.host: must name an interface, got {self.host!r}")
 
 
 @dataclass
@@ -396,6 +429,7 @@ class Config:
     split: SplitConfig
     paths: PathsConfig = field(default_factory=PathsConfig)
     capture: CaptureConfig = field(default_factory=CaptureConfig)
+    live: LiveConfig = field(default_factory=LiveConfig)
     extract: ExtractConfig = field(default_factory=ExtractConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
     #: One session name, or ``None`` for every session under ``paths.raw``.
@@ -458,7 +492,7 @@ def validate_config(cfg: DictConfig | dict[str, Any]) -> Config:
     typed = from_dict(Config, data, "")
     for key in ("rig", "protocol", "markers", "model", "split", "paths", "controller"):
         validate(getattr(typed, key), key)
-    for key in ("extract", "align", "export", "train", "evaluate"):
+    for key in ("extract", "align", "export", "train", "evaluate", "live"):
         validate(getattr(typed, key), key)
     return typed
 
