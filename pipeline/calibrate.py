@@ -13,7 +13,8 @@ The rows come from the session's processed file (made from ``data/raw/<name>.mca
 extract and align, run here first when it is missing or older than the recording); nothing
 after the routine is read. A routine that is missing, cut short, stalled or (camera labels)
 mostly occluded is refused with the session named and nothing is written: the uncalibrated
-models stay in use.
+models stay in use. With ``live.enabled`` the adapted models' estimates on the routine, its
+camera labels and each fit go out to Foxglove (:mod:`pipeline.live.routine`).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
 from pipeline.extract import raw_path
+from pipeline.live import live_view
 from pipeline.protocols import CALIBRATE_HOLD_S, CALIBRATE_REST_S
 from pipeline.runs import write_json
 from rig.artifact import MODEL_JSON, list_versions, sha256_file, write_manifest
@@ -194,8 +196,9 @@ def ensure_processed(cfg: Config, session: str) -> Path:
     return out
 
 
-def calibrate_session(cfg: Config, session: str, labels: str) -> dict[str, Any]:
-    """Fit and write the session-adapted artifact of every target; return the summary."""
+def calibrate_session(cfg: Config, session: str, labels: str, view: Any = None) -> dict[str, Any]:
+    """Fit and write the session-adapted artifact of every target; return the summary (and
+    show each adapted model on the routine in the live ``view``, if given)."""
     t0 = time.perf_counter()
     path = ensure_processed(cfg, session)
     df = pd.read_parquet(path)
@@ -217,6 +220,16 @@ def calibrate_session(cfg: Config, session: str, labels: str) -> dict[str, Any]:
         fit, figures = fit_target(est, rows, labels)
         dest = write_adapted(base, session, labels, fit, routine)
         out["targets"][target] = {"base": base.name, "path": str(dest), **figures}
+        if view is not None:
+            from pipeline.live import routine as live_routine
+
+            adapted = estimate_rows(LiveEstimator.load(dest), rows)
+            live_routine.show_estimates(view, est.target, adapted, rows)
+            live_routine.show_fit(view, est.target, figures, rows)
+    if view is not None:
+        from pipeline.live.routine import show_labels
+
+        show_labels(view, rows)
     out["rows"] = len(rows)
     out["compute_s"] = round(time.perf_counter() - t0, 3)
     return out
@@ -246,7 +259,8 @@ def run(cfg: DictConfig | Config) -> dict[str, Any]:
     typed = cfg if isinstance(cfg, Config) else validate_config(cfg)
     if not typed.session:
         raise CalibrateError("calibrate: name the session (session=<name>)")
-    return calibrate_session(typed, typed.session, typed.labels)
+    with live_view(typed, name=f"fibercal calibrate {typed.session}", kind="calibrate") as view:
+        return calibrate_session(typed, typed.session, typed.labels, view)
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base=None)

@@ -4,7 +4,9 @@
 ``data/raw/<session>.mcap``. On the twin the loop runs on simulated time as fast as it can; on
 hardware it paces itself on the monotonic clock and reports its cadence. The recording is written
 as it goes (chunks closed about every half second), so a capture that dies leaves a file readable
-up to the fault; SIGINT/SIGTERM and device errors finish the file cleanly.
+up to the fault; SIGINT/SIGTERM and device errors finish the file cleanly. ``capture.realtime``
+paces the twin on the wall clock too, and ``live.enabled`` shows the session in Foxglove while it
+records (:mod:`pipeline.live`: every message as written, off the loop's thread).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from omegaconf import DictConfig
 
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
+from pipeline.live import live_view
 from pipeline.progress import progress_bar
 from pipeline.protocols import Segment, Timeline, build_timeline
 from pipeline.recording import RecordingWriter, finish_on_signals
@@ -36,6 +39,7 @@ from rig.config import RigConfig
 from rig.hardware.watchdog import StallWatchdog
 from rig.interfaces import DeviceError, Rig
 from rig.kinematics import tendon_commands_from_total, ticks_from_mm
+from rig.pacing import RealtimeClock
 
 log = logging.getLogger(__name__)
 
@@ -255,11 +259,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     typed = validate_config(cfg)
     out = session_path(typed)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with session_lock(out):
-        return _run_locked(cfg, typed, out)
+    with session_lock(out), live_view(typed, name=f"fibercal capture {out.stem}") as view:
+        return _run_locked(cfg, typed, out, view)
 
 
-def _run_locked(cfg: DictConfig, typed: Config, out: Path) -> dict[str, Any]:
+def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> dict[str, Any]:
     if out.exists() and not typed.overwrite:
         raise FileExistsError(f"{out}: session exists; pass overwrite=true to replace it")
     # Record beside the target and rename at the end, so an existing session survives until the
@@ -273,11 +277,13 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path) -> dict[str, Any]:
         )
     timeline = build_timeline(typed.protocol, typed.rig.finger, typed.rig.seed)
     rig = make_rig(typed.rig)
+    if typed.capture.realtime and rig.kind == "sim":
+        rig.clock = RealtimeClock(rig.clock)
     wall0 = time.perf_counter()
     started = False
     try:
         with (
-            RecordingWriter(partial, session=out.stem, overwrite=True) as writer,
+            RecordingWriter(partial, session=out.stem, overwrite=True, tap=view) as writer,
             finish_on_signals(writer),
         ):
             rig.start()
@@ -364,6 +370,8 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path) -> dict[str, Any]:
         "stopped_by": stats.stopped_by,
         "file_mb": round(final.stat().st_size / 1e6, 2),
     }
+    if view is not None:
+        summary["live_port"] = view.port
     if not complete:
         kept = f"; {out.name} was not replaced" if out.exists() else ""
         raise CaptureIncomplete(

@@ -5,7 +5,9 @@ composes ``configs/controller/<name>.yaml`` (``name``, ``module``, ``params``), 
 ``rig.controllers.<module>``, calls its ``run_closed_loop(params, rig_cfg, rig.seed)`` and writes
 ``reports/control/<name>/metrics.json`` and ``traces.png`` (every trace over time, its reference
 on the same axis, the stop reason in the title). A controller stops itself on stale or invalid
-feedback and on Ctrl-C, returning what it recorded; the runner writes that too.
+feedback and on Ctrl-C, returning what it recorded; the runner writes that too. With
+``live.enabled`` the controller's :class:`~rig.controllers.rig_loop.EstimatorLoop` shows its
+readings, estimates, commands and safety events in Foxglove as it runs (:mod:`pipeline.live`).
 """
 
 from __future__ import annotations
@@ -26,8 +28,10 @@ from omegaconf import DictConfig
 
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
+from pipeline.live import live_view
 from pipeline.progress import progress_bar
 from rig.controllers.safety import ControlRun
+from rig.interfaces import live_sink_scope
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # after choosing the headless backend
@@ -137,7 +141,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     kwargs = _progress_kwargs(fn, ctl.params)
     bar = kwargs.pop("_bar", None)
     try:
-        result = fn(dict(ctl.params), typed.rig, typed.rig.seed, **kwargs)
+        with (
+            live_view(typed, name=f"fibercal control {ctl.name}", kind="control") as view,
+            live_sink_scope(view),
+        ):
+            result = fn(dict(ctl.params), typed.rig, typed.rig.seed, **kwargs)
     finally:
         if bar is not None:
             bar.close()
