@@ -2,7 +2,7 @@
 
 Named baseline: ``open(path, "wb").write(jpeg_bytes)`` of each frame, nothing else (no board,
 no motors, no container). The writer records the same frames plus a 200 Hz board stream
-(batched per frame tick) and 50 Hz motor states, as a capture at 30 fps would. Both run in this
+(one message per sample) and 50 Hz motor states, as a capture at 30 fps would. Both run in this
 process, on the same disk, in the same run. Prints; no asserts. Takes well under a minute.
 
 Run: ``python benchmarks/bench_recording.py``.

@@ -19,12 +19,13 @@ Encodings, and why
 * Every other topic is small and rig-specific: ``json`` messages with ``jsonschema`` schemas,
   readable by any tool without generated code. Board samples (about 200 Hz) are **one message
   per sample** (``fibercal.BoardSample``, log time = the sample's host time), so Foxglove plots
-  ``/board/samples.photodiode_counts`` as it is; that costs about 1 % of the writer's time and
-  under 1 % of the file next to the JPEG frames (``benchmarks/bench_live.py``). Schema version 1
-  batched them (``fibercal.BoardSamples``: column arrays, one message per capture tick); the
-  reader reads both. Twin truth stays **batched** (one message of column arrays per
-  ``write_truth`` call): it is a wide record of the twin's internals for the figures, never
-  plotted sample by sample.
+  ``/board/samples.photodiode_counts`` as it is. Against schema version 1's batches
+  (``fibercal.BoardSamples``: column arrays, one message per capture tick; the reader reads
+  both) that costs about 0.2 s more writer CPU per minute of recording and 0.3 MB per minute,
+  0.1 % of a file with its frames (``benchmarks/bench_live.py``). Twin truth stays **batched**
+  (one message of column arrays per ``write_truth`` call): it is a wide record of the twin's
+  internals for the figures, never plotted sample by sample (the live view plots it per step on
+  ``/live/truth``).
 
 Chunks are lz4-compressed by default: JPEG does not compress, and zstd costs ~3x the writer CPU
 for ~2 % of the file (``benchmarks/bench_recording.py``); both codecs come with ``mcap``.
