@@ -236,7 +236,7 @@ class Rig:
 #: What a loop hands a :class:`LiveSink`, by stream: the record types of this module
 #: (``motor_state``: :class:`MotorState`, ``motor_command``: :class:`MotorCommand`,
 #: ``board``: :class:`BoardSample`, ``stage``: :class:`StageState`), ``estimates``
-#: (``{name: (value, std, valid, reason)}`` of the live estimators), ``event`` (``{"level",
+#: (``{target: (value, std, valid, reason)}`` of the live estimators), ``event`` (``{"level",
 #: "text", "code", "data"}``, levels as the recording's) and ``truth`` (a twin truth record).
 LIVE_STREAMS = ("motor_state", "motor_command", "board", "stage", "estimates", "event", "truth")
 

@@ -181,6 +181,8 @@ class LiveView:
         self._watch = _SlowClientWatch(self)
 
     # ------------------------------------------------------------------ producer side
+    # One producing thread (the run's loop): a gap in the sequence numbers the publisher sees
+    # is then exactly what the full deque dropped.
     def publish(self, topic: str, data: bytes, t_ns: int) -> None:
         """A recording message as written (the :class:`RecordingWriter` tap); never blocks."""
         self._seq += 1

@@ -227,10 +227,11 @@ def test_bad_clients_and_a_port_in_use_cost_the_recording_nothing(
     taken.bind(("127.0.0.1", 0))
     taken.listen()
     port = taken.getsockname()[1]
-    # Full-size frames and a small backlog: the slow client's outbox fills for sure.
+    # Full-size frames (~15 MB of them, more than the sockets' buffers hold) and a small
+    # backlog: the slow client's outbox fills for sure.
     paths = [f"paths.raw={tmp_path}", "session=bad", f"paths.models={tmp_path / 'none'}"]
     live_opts = [*LIVE[:1], f"live.port={port}", *LIVE[2:], "live.client_backlog=16"]
-    cfg = compose([*paths, *SHORT, "protocol.phases.1.step_deg=120", *live_opts])
+    cfg = compose([*paths, *SHORT, *live_opts])
     holder = _client_when_started(started, SlowClient)
     flapper = _client_when_started(started, FlappingClient)
     caplog.set_level(logging.INFO)
