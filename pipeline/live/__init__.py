@@ -212,6 +212,7 @@ class LiveView:
             self.server = foxglove.start_server(port=int(cfg.port), **kwargs)
         except RuntimeError as exc:
             if int(cfg.port) == 0 or "in use" not in str(exc):
+                sdk_log.removeHandler(self._watch)
                 raise
             self.server = foxglove.start_server(port=0, **kwargs)
             log.warning(
@@ -219,19 +220,24 @@ class LiveView:
                 "Foxglove to ws://%s:%d",
                 cfg.port, cfg.host, exc, self.server.port, _host(cfg.host), self.server.port,
             )  # fmt: skip
-        self.port = int(self.server.port)
-        for topic, spec in ALL_TOPICS.items():
-            schema = Schema(name=spec.schema_name, encoding=spec.schema_encoding,
-                            data=spec.schema_data)  # fmt: skip
-            self.channels[topic] = Channel(
-                topic,
-                schema=schema,
-                message_encoding=spec.message_encoding,
-                context=self.context,
-                metadata={"fibercal_schema_version": str(rec.SCHEMA_VERSION)},
-            )
-        self._thread = threading.Thread(target=self._run, name="fibercal-live", daemon=True)
-        self._thread.start()
+        try:
+            self.port = int(self.server.port)
+            for topic, spec in ALL_TOPICS.items():
+                schema = Schema(name=spec.schema_name, encoding=spec.schema_encoding,
+                                data=spec.schema_data)  # fmt: skip
+                self.channels[topic] = Channel(
+                    topic,
+                    schema=schema,
+                    message_encoding=spec.message_encoding,
+                    context=self.context,
+                    metadata={"fibercal_schema_version": str(rec.SCHEMA_VERSION)},
+                )
+            self._thread = threading.Thread(target=self._run, name="fibercal-live", daemon=True)
+            self._thread.start()
+        except BaseException:
+            _stop_quietly(self.server)
+            sdk_log.removeHandler(self._watch)
+            raise
         log.info("live view: serving on ws://%s:%d", _host(cfg.host), self.port)
         return self
 
@@ -324,7 +330,11 @@ class LiveView:
             now = time.monotonic()
             if now >= next_status:
                 next_status = now + _STATUS_S
-                self._status()
+                try:
+                    self._status()
+                except Exception as exc:
+                    self.stats["errors"] += 1
+                    self._warn_once("status", f"{lt.TOPIC_STATUS}: {exc}")
         self.stats["queued"] = self._seq
 
     def _handle(self, item: tuple[Any, ...]) -> None:

@@ -383,7 +383,7 @@ def test_calibrate_shows_its_adapted_estimates_labels_and_fit() -> None:
     assert event["code"] == "calibration" and event["data"]["shift_at_knots"] == [0.4, -0.2]
 
 
-def test_live_config_is_typed_and_off_by_default() -> None:
+def test_live_config_is_typed_and_off_by_default(caplog: pytest.LogCaptureFixture) -> None:
     composed = compose([])
     cfg = validate_config(composed)
     assert cfg.live.enabled is False and cfg.live.port == 8765
@@ -398,6 +398,13 @@ def test_live_config_is_typed_and_off_by_default() -> None:
             validate_config(bad)
     with live.live_view(cfg) as view:
         assert view is None
+    # A server that cannot start: a warning, and the run goes on without the view.
+    unusable = composed.copy()
+    unusable.live.enabled, unusable.live.host = True, "256.0.0.1"
+    with caplog.at_level(logging.WARNING), live.live_view(validate_config(unusable)) as view:
+        assert view is None
+    assert any("live view off: the server did not start on 256.0.0.1:8765" in r.getMessage()
+               for r in caplog.records)  # fmt: skip
 
 
 def _topic_of(path: str) -> str:
