@@ -13,7 +13,8 @@ The rows come from the session's processed file (made from ``data/raw/<name>.mca
 extract and align, run here first when it is missing or older than the recording); nothing
 after the routine is read. A routine that is missing, cut short, stalled or (camera labels)
 mostly occluded is refused with the session named and nothing is written: the uncalibrated
-models stay in use.
+models stay in use. With ``live.enabled`` the adapted models' estimates on the routine, its
+camera labels and each fit go out to Foxglove (:mod:`pipeline.live.routine`).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
 from pipeline.files import raw_path, write_json
+from pipeline.live import live_view
 from rig.artifact import MODEL_JSON, list_versions, sha256_file, write_manifest
 from rig.estimator import Estimate, LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES, fit_session, known_values, stall_reason
@@ -193,8 +195,9 @@ def ensure_processed(cfg: Config, session: str) -> Path:
     return out
 
 
-def calibrate_session(cfg: Config, session: str, labels: str) -> dict[str, Any]:
-    """Fit and write the session-adapted artifact of every target; return the summary."""
+def calibrate_session(cfg: Config, session: str, labels: str, view: Any = None) -> dict[str, Any]:
+    """Fit and write the session-adapted artifact of every target; return the summary (and
+    show each adapted model on the routine in the live ``view``, if given)."""
     t0 = time.perf_counter()
     path = ensure_processed(cfg, session)
     df = pd.read_parquet(path)
@@ -216,6 +219,16 @@ def calibrate_session(cfg: Config, session: str, labels: str) -> dict[str, Any]:
         fit, figures = fit_target(est, rows, labels)
         dest = write_adapted(base, session, labels, fit, routine)
         out["targets"][target] = {"base": base.name, "path": str(dest), **figures}
+        if view is not None:
+            from pipeline.live import routine as live_routine
+
+            adapted = estimate_rows(LiveEstimator.load(dest), rows)
+            live_routine.show_estimates(view, est.target, adapted, rows)
+            live_routine.show_fit(view, est.target, figures, rows)
+    if view is not None:
+        from pipeline.live.routine import show_labels
+
+        show_labels(view, rows)
     out["rows"] = len(rows)
     out["compute_s"] = round(time.perf_counter() - t0, 3)
     return out
@@ -248,7 +261,8 @@ def run(cfg: DictConfig | Config) -> dict[str, Any]:
     typed = validate_config(cfg)
     if not typed.session:
         raise CalibrateError("calibrate: name the session (session=<name>)")
-    return calibrate_session(typed, typed.session, typed.labels)
+    with live_view(typed, name=f"fibercal calibrate {typed.session}", kind="calibrate") as view:
+        return calibrate_session(typed, typed.session, typed.labels, view)
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base=None)
