@@ -6,7 +6,7 @@ inputs, the stretch prior on the angles, a session shift on every std) and times
 run and on the same inputs (inside every artifact's training range):
 
 * **one target** (``theta_total_deg``): ``LiveEstimator.estimate`` with the inputs by keyword;
-* **every target**: ``bank.estimate(**features)`` (``EstimatorBank.load``), and for
+* **every target**: ``bank.estimate(**features)`` (``LiveEstimator.load_all``), and for
   reference five ``LiveEstimator.estimate`` calls and ``bank.step`` (raw readings through the
   shared front end first);
 
@@ -42,7 +42,6 @@ import onnxruntime as ort
 import torch
 
 from rig.estimator import LiveEstimator
-from rig.estimator_bank import EstimatorBank
 from rig.kinematics import ticks_from_mm
 
 ONE = "theta_total_deg"
@@ -160,7 +159,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     try:
-        bank = EstimatorBank.load(args.models)
+        bank = LiveEstimator.load_all(args.models)
     except Exception as exc:
         sys.exit(f"bench_estimator: {exc}; run `make all` first to export the shipped models")
     one = bank[ONE] if ONE in bank.targets else bank[bank.targets[0]]

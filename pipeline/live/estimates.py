@@ -5,7 +5,7 @@ capture records. The session's first phase is a rest (every protocol starts with
 second half gives I0, the rest ticks and the rest loads (the align stage's and the controllers'
 rule, :meth:`rig.controllers.feedback.loop.EstimatorLoop.start`), and from the next phase on every
 motor state is followed by one estimate of every target
-(:class:`rig.estimator_bank.EstimatorBank`, the newest version of each under ``paths.models``).
+(:class:`rig.estimator.EstimatorBank`, the newest version of each under ``paths.models``).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.estimator_bank import EstimatorBank
+from rig.estimator import EstimatorBank
 from rig.features import rest_loads_from_samples
 
 log = logging.getLogger(__name__)

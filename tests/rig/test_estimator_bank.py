@@ -13,8 +13,7 @@ import pytest
 from pipeline import export, train
 from pipeline.config import compose
 from rig.artifact import ArtifactError
-from rig.estimator import LiveEstimator
-from rig.estimator_bank import EstimatorBank
+from rig.estimator import EstimatorBank, LiveEstimator
 from rig.kinematics import ticks_from_mm
 from rig.mlp import PreparedMLP, StackedMLP
 
@@ -60,7 +59,7 @@ def shipped(twin_processed: Path, tmp_path_factory: pytest.TempPathFactory) -> d
 
 @pytest.fixture(scope="module")
 def bank(shipped: dict) -> EstimatorBank:
-    return EstimatorBank.load(shipped["models"])
+    return LiveEstimator.load_all(shipped["models"])
 
 
 def _feats(bank: EstimatorBank, rows: pd.DataFrame, i: int) -> dict[str, float]:
@@ -203,7 +202,7 @@ def test_a_bank_needs_one_front_end_and_distinct_targets(
 def test_a_target_adapted_to_its_session_is_adapted_in_the_bank(shipped: dict) -> None:
     from rig.session_calibration import SessionFit
 
-    bank = EstimatorBank.load(shipped["models"])  # its own: adapting changes it
+    bank = LiveEstimator.load_all(shipped["models"])  # its own: adapting changes it
     fit = SessionFit(
         knots=(0.0, 60.0, 120.0), weights=(0.8, -0.4, 0.3, 0.2),
         cov=tuple(tuple(0.01 * (i == j) for j in range(4)) for i in range(4)),
