@@ -16,7 +16,9 @@ sessions (:func:`pipeline.train.session_shift.session_calibration_priors`). The 
 averaged in bins of ``m`` and direction first, since neighbouring frames of one slow ramp share
 their error: each bin is one observation, not ``n``. With camera labels every bin observes
 ``y``; without a camera only the routine's rest is known (every joint against its 0 deg stop,
-nothing touching the tip), which pins the first knot and leaves the rest to the prior. The
+nothing touching the tip), which pins the first knot and leaves the rest to the prior: its rows
+are one observation at their mean estimate, with their scatter as its noise
+(:func:`pose_groups`). The
 update is linear-Gaussian and closed form; with no data it returns the prior, and the
 calibrated model equals the deployed one.
 """
@@ -183,6 +185,38 @@ def binned(
     return np.bincount(inv, p) / n, np.bincount(inv, d) / n, np.bincount(inv, r) / n
 
 
+def pose_groups(
+    pred: ArrayLike, observed: ArrayLike, direction: ArrayLike, width: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Mean ``pred``, direction and ``observed - pred`` per known pose (one value of
+    ``observed`` and one direction), and the variance of each group's mean residual.
+
+    Without a camera every known row sits at one pose, where the truth is constant while the
+    estimate scatters with the session's sensor noise; binned by ``pred`` that scatter would
+    read as a slope of the session's curve (``observed - pred`` falls as ``pred`` rises), so the
+    rows of a pose are one observation, at their mean estimate. Their scatter, over the number
+    of ``width`` bins they span (neighbouring frames share their error), is the variance that
+    observation adds.
+    """
+    p = np.asarray(pred, np.float64).ravel()
+    y = np.asarray(observed, np.float64).ravel()
+    d = np.broadcast_to(np.asarray(direction, np.float64), p.shape)
+    ok = np.isfinite(p) & np.isfinite(y)
+    p, y, d = p[ok], y[ok], np.where(np.isfinite(d[ok]), np.sign(d[ok]), 0.0)
+    if p.size == 0:
+        return np.empty(0), np.empty(0), np.empty(0), np.empty(0)
+    keys = np.stack([y, d], axis=1)
+    groups, inv = np.unique(keys, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    n = np.bincount(inv).astype(np.float64)
+    m = np.bincount(inv, p) / n
+    r = np.bincount(inv, y - p) / n
+    var = np.bincount(inv, np.square(p - m[inv])) / n
+    cells = np.floor(p / max(width, 1e-12)).astype(np.int64)
+    spans = np.array([np.unique(cells[inv == g]).size for g in range(groups.shape[0])])
+    return m, groups[:, 1].copy(), r, var / np.maximum(spans, 1)
+
+
 def fit_session(
     pred: ArrayLike,
     observed: ArrayLike,
@@ -212,14 +246,20 @@ def fit_session(
         raise ValueError(f"labels: must be one of {LABEL_MODES}, got {labels!r}")
     residual = float(prior.residual_sd.get(labels, 0.0))
     sd = float(noise_sd if noise_sd is not None else max(residual, 1e-6))
-    p_bin, d_bin, r_bin = binned(pred, observed, direction, prior.bin_width)
+    if labels == "camera":
+        p_bin, d_bin, r_bin = binned(pred, observed, direction, prior.bin_width)
+        var_bin = np.full(p_bin.shape, sd**2)
+    else:
+        p_bin, d_bin, r_bin, scatter = pose_groups(pred, observed, direction, prior.bin_width)
+        var_bin = sd**2 + scatter
     n_rows = int(np.sum(np.isfinite(np.asarray(observed, np.float64))))
     x = design(p_bin, d_bin, prior.knots)
     prec0 = np.linalg.inv(prior.covariance())
-    a = prec0 + x.T @ x / sd**2
+    xw = x.T / var_bin
+    a = prec0 + xw @ x
     cov = np.linalg.inv(a)
     cov = 0.5 * (cov + cov.T)
-    mean = cov @ (x.T @ r_bin / sd**2)
+    mean = cov @ (xw @ r_bin)
     return SessionFit(
         knots=tuple(prior.knots),
         weights=tuple(float(v) for v in mean),

@@ -94,3 +94,21 @@ def test_fit_and_prior_round_trip_through_json() -> None:
 def test_unknown_label_mode_is_refused() -> None:
     with pytest.raises(ValueError, match="labels"):
         fit_session(np.zeros(3), np.zeros(3), PRIOR, "kinect")
+
+
+def test_a_noisy_rest_is_one_observation_not_a_slope() -> None:
+    # Without a camera only the rest is known (truth 0 deg), and the estimate there scatters
+    # with the session's sensor noise (here 0-30 deg, a noisy present load). The update must
+    # move the estimate at rest by the scatter's mean and leave the rest of the range to the
+    # prior, not read the scatter as a steep session curve near rest.
+    rng = np.random.default_rng(4)
+    pred = 15.0 + 15.0 * rng.uniform(-1.0, 1.0, 300)
+    fit = fit_session(pred, np.zeros_like(pred), PRIOR, "none", np.ones_like(pred))
+    at_rest, _ = fit.apply(np.mean(pred), 0.0, 1.0)
+    assert at_rest < np.mean(pred) - 2.0  # pulled towards the known 0 deg
+    shift = [fit.apply(m, 0.0, 1.0)[0] - m for m in (0.0, 20.0, 30.0)]
+    assert np.ptp(shift) < 1.0  # no slope of -1 across the scatter
+    # The pose's scatter is its noise: a tight rest is trusted more than a noisy one.
+    tight = fit_session(np.full(300, 15.0), np.zeros(300), PRIOR, "none", np.ones(300))
+    assert np.trace(np.asarray(tight.cov)) < np.trace(np.asarray(fit.cov))
+    assert abs(tight.apply(15.0, 0.0, 1.0)[0]) < 3.0
