@@ -8,7 +8,7 @@ the noise and the friction band are what remain. Each row: one setting of
 ``rig.twin.motors.present_load``, the same seeds and protocols, RMSE against truth per target
 in the three modes. Writes ``reports/present_load/table.md``.
 
-    python studies/present_load_sensitivity.py      # after make all (about 6 minutes)
+    python studies/present_load_sensitivity.py      # after make all
 """
 
 from __future__ import annotations
