@@ -335,7 +335,7 @@ def format_summary(m: dict[str, Any]) -> str:
     for key, rec in m["thesis_protocols"].items():
         lines.append(
             f"  thesis recipe {key}: {rec['rmse_labels']:.2f} deg vs labels "
-            f"(seed {rec['thesis_rmse']}, ratio {rec['ratio_to_thesis']:.2f})"
+            f"(thesis {rec['thesis_rmse']}, ratio {rec['ratio_to_thesis']:.2f})"
         )
     for key, c in m["checks"].items():
         lines.append(f"  {key}: {'met' if c['met'] else 'NOT met'}")
