@@ -55,13 +55,13 @@ class MemoryPort:
         #: Replies the damage changed (two flips of one bit cancel).
         self.changed = 0
 
-    def clearPort(self) -> None:  # noqa: N802 - the SDK's names
+    def clearPort(self) -> None:
         self.rx.clear()
 
-    def closePort(self) -> None:  # noqa: N802
+    def closePort(self) -> None:
         self.is_open = False
 
-    def writePort(self, packet: list[int]) -> int:  # noqa: N802
+    def writePort(self, packet: list[int]) -> int:
         self.peer._buf.extend(bytes(packet))
         reply = b"".join(self.peer._parse())
         if self.damage is not None and self.damaged > 0 and reply:
@@ -72,22 +72,22 @@ class MemoryPort:
         self.rx.extend(reply)
         return len(packet)
 
-    def readPort(self, length: int) -> list[int]:  # noqa: N802
+    def readPort(self, length: int) -> list[int]:
         length = max(0, length)
         out = list(self.rx[:length])
         del self.rx[:length]
         return out
 
-    def getBytesAvailable(self) -> int:  # noqa: N802
+    def getBytesAvailable(self) -> int:
         return len(self.rx)
 
-    def setPacketTimeout(self, packet_length: int) -> None:  # noqa: N802
+    def setPacketTimeout(self, packet_length: int) -> None:
         pass
 
-    def setPacketTimeoutMillis(self, msec: float) -> None:  # noqa: N802
+    def setPacketTimeoutMillis(self, msec: float) -> None:
         pass
 
-    def isPacketTimeout(self) -> bool:  # noqa: N802
+    def isPacketTimeout(self) -> bool:
         return not self.rx
 
 
@@ -186,6 +186,6 @@ def test_persistent_garbage_raises_a_device_error_naming_a_motor(
 
 
 def test_memory_port_speaks_the_peer_exactly(bus_and_port) -> None:
-    bus, port, hw = bus_and_port
+    bus, _port, hw = bus_and_port
     assert _state(bus.read_state()) == _true_state(bus, hw)
     assert bus.stats["retries"] == 0
