@@ -131,6 +131,14 @@ twin:
     # The Azure Kinect's MJPG is YCbCr 4:2:2 (Microsoft, Azure-Kinect-Sensor-SDK issue #1279):
     # chroma at full vertical resolution. 4:2:0 halves it and biases the static markers' labels.
     chroma_subsampling: "4:2:2"
+    # Frames dropped or delivered late (all assumed; off by default so the default sessions,
+    # and make all's figures, are those of a camera that delivers every frame on time). A
+    # Kinect on a shared USB 3 controller drops a frame now and then and delivers some late:
+    # a few percent of frames and a few frame periods are the order reported by users of the
+    # Azure Kinect; tests switch them on.
+    drop_probability: 0.0
+    late_probability: 0.0
+    late_ms: [20.0, 120.0]        # assumed: one to four frame periods at 30 fps
 
   clocks:
     enabled: true

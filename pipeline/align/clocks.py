@@ -181,16 +181,33 @@ def _consistent(
     return bool(abs(r.min()) <= tol)
 
 
+#: How many epochs back a segment may return to (the segments of one latency burst).
+_MAX_BURST_EPOCHS = 8
+
+
+def _returns_to(
+    epochs: list[_Epoch], seg: slice, device_s: FloatArray, host_s: FloatArray, tol: float
+) -> int | None:
+    """The earlier epoch ``seg`` returns to after a latency burst, or ``None``."""
+    for k in range(len(epochs) - 2, max(-1, len(epochs) - 2 - _MAX_BURST_EPOCHS), -1):
+        if not _consistent(epochs[k], seg, device_s, host_s, tol):
+            continue
+        burst = slice(epochs[k + 1].start, epochs[-1].stop)
+        if epochs[k].residual_s(device_s[burst], host_s[burst]).min() >= -tol:
+            return k
+    return None
+
+
 def _epochs(
     starts: IntArray, n: int, device_s: FloatArray, host_s: FloatArray, p: ClockFitParams
 ) -> list[_Epoch]:
     """Group the segments between candidate breaks into clock epochs (one per real reset).
 
     A segment starts a new epoch unless its earliest receptions lie on the current epoch's
-    line. One that returns to the epoch *before* the current one, after a current epoch whose
-    samples all came late on that line, closes a latency burst: the burst and the return are
-    merged back into that earlier epoch. A reset never returns, since the device counter has
-    restarted.
+    line. One that returns to an earlier epoch's line, after epochs whose samples all came late
+    on that line, closes a latency burst (a late frame and the frames queued behind it break
+    into several segments): the burst and the return are merged back into that earlier epoch.
+    A reset never returns, since the device counter has restarted.
     """
     stops = np.append(starts[1:], n)
     tol = p.reset_tolerance_s
@@ -199,18 +216,8 @@ def _epochs(
         seg = slice(s, e)
         if epochs and _consistent(epochs[-1], seg, device_s, host_s, tol):
             epochs[-1].stop = e
-        elif (
-            len(epochs) >= 2
-            and _consistent(epochs[-2], seg, device_s, host_s, tol)
-            and epochs[-2]
-            .residual_s(
-                device_s[epochs[-1].start : epochs[-1].stop],
-                host_s[epochs[-1].start : epochs[-1].stop],
-            )
-            .min()
-            >= -tol
-        ):
-            epochs.pop()
+        elif (k := _returns_to(epochs, seg, device_s, host_s, tol)) is not None:
+            del epochs[k + 1 :]
             epochs[-1].stop = e
         else:
             epochs.append(_Epoch(s, e))
@@ -266,8 +273,10 @@ def fit_clock(
     device_s, starts, wraps = unwrap_and_split(
         d.astype(np.int64), h, units_per_s, wrap, p.reset_tolerance_s, p.max_drift_ppm
     )
-    # Two candidates per reset or late burst at most; far more means stamps that are no clock.
-    if starts.size - 1 > 2 * p.max_resets + 20:
+    # Two candidates per reset or late burst (a frame delivered late, the frames queued behind
+    # it); stamps that are no clock break at most steps. A camera delivering a few percent of
+    # its frames late breaks a good fraction of its steps, so the bound grows with the samples.
+    if starts.size - 1 > 2 * p.max_resets + 20 + d.size // 2:
         raise ClockFitError(
             f"{name}: the device clock jumps {starts.size - 1} times against the host clock: "
             "its timestamps are not a clock"
@@ -310,10 +319,13 @@ def fit_clock(
         x = device_s[ep.start : ep.stop] - ep.d0_s + 0.5 / units_per_s
         est[ep.start : ep.stop] = h[0] + (ep.h0_s + ep.slope * x) * 1e9
     residual_ms = (h - est) * 1e-6
-    p99 = float(np.percentile(residual_ms, 99))
-    if p99 > p.max_residual_s * 1e3:
+    # The median: late deliveries (a camera frame held up, the frames queued behind it) are a
+    # minority far above the line, and the samples are still timed by the line; a clock that
+    # does not fit puts most samples off it.
+    p50 = float(np.median(residual_ms))
+    if p50 > p.max_residual_s * 1e3:
         raise ClockFitError(
-            f"{name}: receive times scatter {p99:.1f} ms (p99) above the fitted clock, more "
+            f"{name}: receive times scatter {p50:.1f} ms (median) above the fitted clock, more "
             f"than {p.max_residual_s * 1e3:.0f} ms: the clock cannot be fitted"
         )
     segments = [

@@ -42,6 +42,7 @@ class TwinCamera:
         self._prev_px: np.ndarray | None = None
         self._cv2: Any = None
         self.next_exposure_ns = 0
+        self._last_host_ns = 0
         self.clock: DeviceClock | None = None
 
     # ----------------------------------------------------------------------------------------
@@ -106,6 +107,23 @@ class TwinCamera:
         assert self.clock is not None
         dev_us = self.clock.read(t_ns)
         host_ns = w.camera_latency.receive_ns(t_ns + round(cam.exposure_to_host_ms * 1e6))
+        # Dropped or late (drawn only when switched on: the default stream is unchanged).
+        dropped = late_ns = 0
+        if s.drop_probability > 0 or s.late_probability > 0:
+            fr = w.rng["camera_faults"]
+            u_drop, u_late, u_ms = fr.random(3)
+            dropped = bool(u_drop < s.drop_probability)
+            if not dropped and u_late < s.late_probability:
+                lo, hi = s.late_ms
+                late_ns = round((lo + (hi - lo) * u_ms) * 1e6)
+        # Delivery stays in order: a frame waits behind a late one still in the pipe.
+        host_ns = max(host_ns + late_ns, self._last_host_ns)
+        if late_ns:
+            events["late_ms"] = late_ns / 1e6
+        if dropped:
+            events["dropped"] = True
+        else:
+            self._last_host_ns = host_ns
         frame = {
             "index": self._index,
             "t_ns": t_ns,
@@ -116,7 +134,8 @@ class TwinCamera:
             "bank": bank_i,
             "events": events,
         }
-        self._queue.append(frame)
+        if not dropped:
+            self._queue.append(frame)
         w.truth_records.append(
             {
                 "source": "frame",

@@ -182,6 +182,13 @@ class TwinCamera:
     #: Chroma sampling of the MJPG frames: vertical subsampling (4:2:0) moves the centres of
     #: colour markers up or down by up to ~0.15 px depending on where they fall on the 16 px grid.
     chroma_subsampling: str = field(metadata={"choices": ("4:2:2", "4:2:0", "4:4:4")})
+    #: Per frame: the frame never reaches the host (USB bandwidth, a busy host); the device
+    #: clock and frame index still advance, so the next frame's timestamp shows the gap.
+    drop_probability: float = field(default=0.0, metadata=_PROBABILITY)
+    #: Per frame: the frame reaches the host late by a delay drawn from ``late_ms``; the frames
+    #: after it queue behind it (delivery stays in order), their exposure times unchanged.
+    late_probability: float = field(default=0.0, metadata=_PROBABILITY)
+    late_ms: list[float] = field(default_factory=lambda: [20.0, 120.0], metadata=RANGE)
 
     def __validate__(self, path: str) -> None:
         for key in ("background_bgr", "link_bgr"):

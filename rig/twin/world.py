@@ -28,7 +28,7 @@ from rig.twin.present_load import PresentLoad, PresentLoadParams
 
 _STREAMS = (
     "session", "clocks", "motors", "optics", "board", "loadcell", "camera",
-    "usb_board", "usb_motors", "usb_camera", "load", "tendon_cell",
+    "usb_board", "usb_motors", "usb_camera", "load", "tendon_cell", "camera_faults",
 )  # fmt: skip
 
 
