@@ -7,7 +7,8 @@ Each cell: what survives, what the user is told, and that nothing earlier is los
 
 from __future__ import annotations
 
-import dataclasses
+import os
+import select
 import threading
 import time
 from pathlib import Path
@@ -20,7 +21,6 @@ from pipeline import align, capture, extract
 from pipeline.config import compose
 from pipeline.recording import read_recording
 from rig.hardware.board import format_line
-from tests.rig.hardware.dxl_peer import DxlPeer
 from tests.rig.hardware.line_peers import PtyPeer
 
 #: About 6 simulated seconds: a rest, then 0 -> 80 -> 0 in 40 deg steps.
@@ -82,3 +82,81 @@ def test_dropped_and_late_frames_are_neither_invented_nor_mislabelled(tmp_path: 
     assert len(late_rows) > 5
     late_err = np.abs(late_rows["theta_total_deg"] - late_rows["true_theta_total_deg"])
     assert late_err.max() <= 1.5  # a late frame carries its own exposure's angles
+
+
+# -- serial garbage on the board's line during a whole capture ----------------------------------
+class GarbageBoard(PtyPeer):
+    """The board at 200 Hz on a pty, seeded garbage bursts inserted into its byte stream."""
+
+    def __init__(self, garbage_fraction: float, seed: int, burst_bytes: int = 8) -> None:
+        super().__init__()
+        self.fraction, self.burst = garbage_fraction, burst_bytes
+        self.rng = np.random.default_rng(seed)
+        self.sent: dict[int, bytes] = {}
+        self.good_bytes = self.garbage_bytes = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> GarbageBoard:
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        super().close()
+
+    def _run(self) -> None:
+        # The master reads HUP while no one has the slave open: wait for the host to open it
+        # (pyserial flushes the input on open, as an Uno resets), then boot: the hello first.
+        os.close(self.slave_fd)
+        poller = select.poll()
+        poller.register(self.master_fd, select.POLLHUP)
+        while not self._stop.is_set() and poller.poll(5):
+            time.sleep(0.005)
+        time.sleep(0.05)
+        self.write(self.hello())
+        seq, t0 = 0, time.monotonic()
+        while not self._stop.is_set():
+            due = t0 + seq / 200.0
+            time.sleep(max(0.0, due - time.monotonic()))
+            payload = f"F,{seq % 65536},{(seq * 5000) % 2**32},{500 + seq % 200},{seq % 50},0,1"
+            line = format_line(payload)
+            self.sent[seq % 65536] = line
+            out = bytearray()
+            for b in line:  # a burst starts before a byte with probability fraction / burst
+                if self.rng.random() < self.fraction / self.burst:
+                    out += self.rng.integers(0, 256, self.burst, dtype=np.uint8).tobytes()
+                    self.garbage_bytes += self.burst
+                out.append(b)
+            self.good_bytes += len(line)
+            try:
+                self.write(bytes(out))
+            except OSError:
+                return
+            seq += 1
+
+
+@pytest.mark.parametrize("fraction", [0.01, 0.10])
+def test_serial_garbage_during_a_capture(tmp_path: Path, fraction: float) -> None:
+    with GarbageBoard(fraction, seed=int(fraction * 100)) as board:
+        cfg = compose([
+            "rig=hardware", f"rig.hardware.board_port={board.port}",
+            "rig.hardware.twin_devices=[camera,motors,stage]", f"paths.raw={tmp_path}",
+            "session=g", *SHORT[:6], "protocol.phases.0.duration_s=0.5",
+            "protocol.phases.1.total_deg=[0,40]", "capture.progress=false",
+        ])  # fmt: skip
+        summary = capture.run(cfg)
+    assert summary["stopped_by"] == "completed"  # the capture completes
+    rec = read_recording(summary["path"])  # and the recording reads
+    stats = summary["board"]
+    share = board.garbage_bytes / (board.garbage_bytes + board.good_bytes)
+    assert share == pytest.approx(fraction, rel=0.3)
+    # Good samples kept, exactly as sent; garbage counted, never taken for a sample.
+    assert rec.board.shape[0] == summary["board_samples"] == stats["received"] > 0
+    for seq, counts in zip(rec.board["seq"], rec.board["photodiode_counts"], strict=True):
+        assert f",{counts}," in board.sent[int(seq)].decode()
+    assert np.all(np.diff(rec.board["seq"].to_numpy()) > 0)
+    lost = stats["missing"]
+    assert stats["corrupt"] + stats["discarded_bytes"] > 0 and lost > 0
+    assert stats["received"] >= (0.9 if fraction < 0.05 else 0.4) * (stats["received"] + lost)
