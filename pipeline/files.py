@@ -7,9 +7,11 @@ writers of one path never share a temporary.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +24,7 @@ from rig.manifest import sha256_file
 __all__ = [
     "FileFormatError",
     "atomic_write",
+    "exclusive_lock",
     "is_stale",
     "markers_path",
     "private_tmp",
@@ -37,6 +40,32 @@ __all__ = [
 
 class FileFormatError(ValueError):
     """A file is missing or unreadable; the message names it."""
+
+
+# -------------------------------------------------------------------------------- exclusive runs
+@contextlib.contextmanager
+def exclusive_lock(lock_path: Path, refuse: Callable[[str], Exception]) -> Iterator[None]:
+    """Hold ``lock_path`` with ``flock`` for one process at a time, its pid written inside.
+
+    A second holder gets ``refuse(<holder's pid>)`` raised at once instead of waiting. ``flock``
+    dies with its process (even a SIGKILL), so a stale lock file never blocks a later run; the
+    file itself stays (removing it would race a waiting run).
+    """
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_path, "a+") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            raise refuse(fh.read().strip() or "unknown") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 # -------------------------------------------------------------------------------- atomic writes

@@ -12,7 +12,6 @@ records (:mod:`pipeline.live`: every message as written, off the loop's thread).
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import logging
 import os
 import signal
@@ -27,6 +26,7 @@ from omegaconf import DictConfig
 
 from pipeline.capture.protocols import Segment, Timeline, build_timeline
 from pipeline.config import Config, validate_config
+from pipeline.files import exclusive_lock
 from pipeline.live import live_view
 from pipeline.progress import progress_bar
 from pipeline.recording import RecordingInterrupted, RecordingWriter, finish_on_signals
@@ -108,25 +108,15 @@ def session_lock(out: Path) -> Iterator[None]:
     ``flock`` dies with its process (even a SIGKILL), so a stale lock file never blocks a
     later capture; the file itself is left in place (removing it would race a waiting run).
     """
-    lock_path = out.with_suffix(".mcap.lock")
-    with open(lock_path, "a+") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.seek(0)
-            holder = fh.read().strip() or "unknown"
-            raise CaptureBusy(
-                f"{out}: session {out.stem} is being captured by another process (pid "
-                f"{holder}); wait for it to finish or choose another session="
-            ) from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(f"{os.getpid()}\n")
-        fh.flush()
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+
+    def refuse(holder: str) -> CaptureBusy:
+        return CaptureBusy(
+            f"{out}: session {out.stem} is being captured by another process (pid {holder}); "
+            "wait for it to finish or choose another session="
+        )
+
+    with exclusive_lock(out.with_suffix(".mcap.lock"), refuse):
+        yield
 
 
 def _tendon_goal_ticks(total_deg: float) -> tuple[int, int]:

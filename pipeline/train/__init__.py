@@ -5,7 +5,8 @@ named by ``session=``), builds the folds of ``split`` (:mod:`pipeline.folds`) an
 :class:`~pipeline.train.brnn.BayesianRegularizedMLP` for each target of ``model`` on each fold,
 ``train.n_jobs`` fits at a time in worker processes. Everything is checked before the first fit;
 the run is written to ``outputs/<run>.tmp-<pid>`` and renamed into place at the end, so a failed
-run leaves nothing behind. The format is :mod:`pipeline.runs`.
+run leaves nothing behind. Two trains of one run name at once are refused: the second names the
+first's pid (``outputs/<run>.lock``, held with ``flock``). The format is :mod:`pipeline.runs`.
 
 Sweeps: ``python -m pipeline.train -m model.hidden_units=5,15 hydra/launcher=local``; each job
 writes ``outputs/<run>-<overrides>``.
@@ -30,6 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 import pipeline
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, read_sessions
+from pipeline.files import exclusive_lock
 from pipeline.folds import (
     Fold,
     check_columns,
@@ -172,11 +174,30 @@ def needs_run(cfg: DictConfig) -> bool:
     return _comparable(current) != _comparable(info.get("config", {}))
 
 
+class TrainBusy(RuntimeError):
+    """Another process is training the same run name."""
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
-    """Train every target on every fold as configured; return a summary of the run."""
+    """Train every target on every fold as configured; return a summary of the run.
+
+    Raises :class:`TrainBusy` while another train of the same run name holds its lock.
+    """
     typed = validate_config(cfg)
-    wall0 = time.perf_counter()
     out = Path(typed.paths.outputs) / typed.run
+
+    def refuse(holder: str) -> TrainBusy:
+        return TrainBusy(
+            f"{out}: run {typed.run} is being trained by another process (pid {holder}); wait "
+            "for it to finish or choose another run=<name>"
+        )
+
+    with exclusive_lock(out.with_name(f"{out.name}.lock"), refuse):
+        return _run_locked(cfg, typed, out)
+
+
+def _run_locked(cfg: DictConfig, typed: Config, out: Path) -> dict[str, Any]:
+    wall0 = time.perf_counter()
     if out.exists() and not typed.overwrite:
         raise FileExistsError(f"{out}: run exists; pass overwrite=true or another run=<name>")
     df, files = load_training_data(typed)
