@@ -1,0 +1,192 @@
+"""Fault-matrix cells of the stages: signals at seeded random points, two trains of one run,
+read-only output folders for align and evaluate.
+
+Real stages in subprocesses with real signals and real file permissions (the helpers are those
+of ``test_signals.py`` and ``test_read_only.py``).
+"""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import evaluate, export, train
+from pipeline.config import compose
+from pipeline.recording import read_recording
+from pipeline.runs import read_run
+from rig.artifact import load_artifact
+from tests.pipeline.run_fixture import make_run
+from tests.pipeline.test_read_only import _read_only, _refused, _run
+from tests.pipeline.test_read_only import _writable_again as _writable_again
+from tests.pipeline.test_signals import _digest, _stop_at_random, _told
+from tests.pipeline.test_signals import session_copy as session_copy
+from tests.pipeline.test_train import TINY
+from tests.pipeline.twin_session import SESSION, overrides, twin_session
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(sys.platform != "linux", reason="Linux")]
+
+
+# -- capture: three signals, each at three seeded random points --------------------------------
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGINT, signal.SIGTERM])
+def test_capture_stopped_at_random_points_keeps_the_old_recording(tmp_path, signum, seed):
+    old = tmp_path / "k.mcap"
+    old.write_bytes(b"the good recording")
+    partial = tmp_path / "k.mcap.partial"
+    delay = float(np.random.default_rng([seed, int(signum)]).uniform(0.0, 1.5))
+    args = [f"paths.raw={tmp_path}", "session=k", "overwrite=true", "capture.progress=false"]
+    args += ["rig.camera.width=320", "rig.camera.height=240", f"hydra.run.dir={tmp_path / 'h'}"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipeline.capture", *args], cwd=ROOT,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    # Once the recording has its first chunk (the session's metadata and calibration).
+    while not partial.exists() or partial.stat().st_size < 50_000:
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+        assert time.monotonic() < deadline, "capture never started writing"
+        time.sleep(0.02)
+    time.sleep(delay)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=60)
+    assert old.read_bytes() == b"the good recording"  # never replaced, whatever the point
+    rec = read_recording(partial)  # readable at any point
+    assert rec.motor_state.shape[0] > 0
+    if signum == signal.SIGKILL:
+        assert proc.returncode == -signal.SIGKILL and rec.recovered
+        return
+    name = signal.Signals(signum).name
+    assert proc.returncode == 128 + signum, err[-2000:]
+    assert "Traceback" not in err and f"interrupted by {name}" in err.strip().splitlines()[-1]
+    assert not rec.recovered and rec.truncation is not None  # finished, and called truncated
+
+
+# -- the stage x signal cells test_signals.py leaves out ---------------------------------------
+@pytest.mark.parametrize(
+    ("stage", "signum"), [("extract", signal.SIGTERM), ("align", signal.SIGINT)]
+)
+def test_extract_and_align_stopped_keep_or_replace_their_output(
+    session_copy, tmp_path, stage, signum
+):
+    root = tmp_path / "s"
+    shutil.copytree(session_copy, root)
+    out = (
+        root / "interim" / SESSION / "markers.parquet"
+        if stage == "extract"
+        else root / "processed" / f"{SESSION}.parquet"
+    )
+    before, rows = _digest(out), len(pd.read_parquet(out))
+    args = [f"pipeline.{stage}", *overrides(root, f"session={SESSION}", "overwrite=true")]
+    args += ["extract.n_jobs=2", "align.plot=false"]
+    code, err = _stop_at_random(
+        args, signum, int(signum) * 11 + len(stage), (0.0, 2.0), tmp_path / "h"
+    )
+    _told(code, err, signum)
+    if _digest(out) != before:
+        assert len(pd.read_parquet(out)) == rows  # a whole new version
+    assert not [p for p in out.parent.iterdir() if ".tmp" in p.name and code == 0]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_stopped_train_keeps_the_earlier_run_or_replaces_it_whole(
+    twin_processed, tmp_path, signum
+):
+    base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *TINY, "run=k"]
+    train.run(compose([*base, "split=random"]))
+    before = _digest(tmp_path / "k" / "run.json")
+    args = ["pipeline.train", *base, "split=random", "overwrite=true"]
+    code, err = _stop_at_random(args, signum, int(signum) * 13, (0.0, 3.0), tmp_path / "h")
+    _told(code, err, signum)
+    info = read_run(tmp_path / "k")  # the earlier run or a whole new one, never half of one
+    if _digest(tmp_path / "k" / "run.json") != before:
+        assert code == 0 and [f["name"] for f in info["folds"]] == ["random", "deploy"]
+    if code == 0 or signum == signal.SIGINT:  # the process could clean up its temporary
+        assert not list(tmp_path.glob("k.tmp-*"))
+    train.run(compose([*base, "split=random", "overwrite=true"]))  # the next run goes through
+    assert not list(tmp_path.glob("k.tmp-*")) and not list(tmp_path.glob("k.old-*"))
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_stopped_export_leaves_every_version_loadable(tmp_path: Path, signum: int) -> None:
+    fx = make_run(tmp_path / "run", epochs=10)
+    first = export.run(compose(fx.overrides()))["models"][0]
+    target_dir = Path(first["path"]).parent
+    args = ["pipeline.export", *fx.overrides(), "export.force=true"]
+    code, err = _stop_at_random(args, signum, int(signum) * 17, (0.0, 1.5), tmp_path / "h")
+    _told(code, err, signum)
+    assert load_artifact(target_dir / "latest").target == first["target"]
+    assert load_artifact(first["path"]).version == "v1"
+    again = export.run(compose([*fx.overrides(), "export.force=true"]))["models"][0]
+    assert again["version"] in ("v2", "v3") and not list(target_dir.glob(".tmp-*"))
+
+
+# -- two trains of one run name at once ---------------------------------------------------------
+def test_a_second_train_of_the_run_is_refused_naming_the_first(twin_processed, tmp_path):
+    base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *TINY, "run=k"]
+    first = [a for a in base if not a.startswith("model.epochs")] + ["model.epochs=3000"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipeline.train", *first, "split=random",
+         f"hydra.run.dir={tmp_path / 'h'}"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    lock = tmp_path / "k.lock"
+    deadline = time.monotonic() + 60
+    while not (lock.exists() and lock.read_text().strip() == str(proc.pid)):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+        time.sleep(0.05)
+    try:
+        with pytest.raises(train.TrainBusy, match=rf"run k is being trained .*pid {proc.pid}"):
+            train.run(compose([*base, "split=random"]))
+        # The command line says it in one line, exit 1.
+        out = subprocess.run(
+            [sys.executable, "-m", "pipeline.train", *base, "split=random",
+             f"hydra.run.dir={tmp_path / 'h2'}"],
+            cwd=ROOT, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert out.returncode == 1, out.stderr[-2000:]
+        (line,) = out.stderr.strip().splitlines()
+        assert line.startswith("error: ") and f"pid {proc.pid}" in line
+        assert not (tmp_path / "k").exists()  # the refused trains wrote nothing
+    finally:
+        proc.kill()  # the kernel drops a SIGKILLed holder's lock
+        proc.wait(timeout=30)
+    summary = train.run(compose([*base, "split=random"]))
+    assert read_run(Path(summary["run_dir"]))["folds"]
+
+
+# -- read-only output folders: align and evaluate ----------------------------------------------
+def test_align_into_a_read_only_folder(tmp_path: Path) -> None:
+    src = Path(twin_session()["root"])
+    for sub in ("raw", "interim", "processed"):
+        shutil.copytree(src / sub, tmp_path / sub)
+    out = tmp_path / "processed"
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    _read_only(out)
+    args = overrides(tmp_path, f"session={SESSION}", "overwrite=true", "align.plot=false")
+    _refused(_run(tmp_path, "align", *args), out)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_evaluate_into_a_read_only_folder(tmp_path: Path) -> None:
+    fx = make_run(tmp_path / "run", epochs=10)
+    quick = [
+        "evaluate.plots=false",
+        "evaluate.baselines=[linear]",
+        "evaluate.thesis_protocols=false",
+    ]
+    evaluate.run(compose([*fx.overrides(), f"run={fx.run}", *quick]))
+    reports = fx.reports_dir
+    before = {p: p.read_bytes() for p in reports.rglob("*") if p.is_file()}
+    _read_only(reports)
+    out = _run(tmp_path, "evaluate", *fx.overrides(), f"run={fx.run}", *quick, "overwrite=true")
+    _refused(out, reports)
+    assert {p: p.read_bytes() for p in reports.rglob("*") if p.is_file()} == before
