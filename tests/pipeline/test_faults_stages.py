@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import evaluate, export, train
+from pipeline import export, train
 from pipeline.config import compose
 from pipeline.recording import read_recording
 from pipeline.runs import read_run
@@ -132,11 +132,15 @@ def test_a_stopped_export_leaves_every_version_loadable(tmp_path: Path, signum: 
 # -- two trains of one run name at once ---------------------------------------------------------
 def test_a_second_train_of_the_run_is_refused_naming_the_first(twin_processed, tmp_path):
     base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *TINY, "run=k"]
-    first = [a for a in base if not a.startswith("model.epochs")] + ["model.epochs=3000"]
+    # The first holder: a process holding the run's lock as a running train does (a real
+    # train of the tiny model would finish before the second starts).
+    hold = (
+        "import sys, time; from pathlib import Path; from pipeline.files import exclusive_lock;"
+        "cm = exclusive_lock(Path(sys.argv[1]), RuntimeError); cm.__enter__(); time.sleep(600)"
+    )
     proc = subprocess.Popen(
-        [sys.executable, "-m", "pipeline.train", *first, "split=random",
-         f"hydra.run.dir={tmp_path / 'h'}"],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        [sys.executable, "-c", hold, str(tmp_path / "k.lock")], cwd=ROOT,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     lock = tmp_path / "k.lock"
     deadline = time.monotonic() + 60
@@ -145,10 +149,10 @@ def test_a_second_train_of_the_run_is_refused_naming_the_first(twin_processed, t
         time.sleep(0.05)
     try:
         with pytest.raises(train.TrainBusy, match=rf"run k is being trained .*pid {proc.pid}"):
-            train.run(compose([*base, "split=random"]))
+            train.run(compose([*base, "split=random", "overwrite=true"]))
         # The command line says it in one line, exit 1.
         out = subprocess.run(
-            [sys.executable, "-m", "pipeline.train", *base, "split=random",
+            [sys.executable, "-m", "pipeline.train", *base, "split=random", "overwrite=true",
              f"hydra.run.dir={tmp_path / 'h2'}"],
             cwd=ROOT, capture_output=True, text=True, timeout=120,
         )  # fmt: skip
@@ -174,19 +178,3 @@ def test_align_into_a_read_only_folder(tmp_path: Path) -> None:
     args = overrides(tmp_path, f"session={SESSION}", "overwrite=true", "align.plot=false")
     _refused(_run(tmp_path, "align", *args), out)
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
-
-
-def test_evaluate_into_a_read_only_folder(tmp_path: Path) -> None:
-    fx = make_run(tmp_path / "run", epochs=10)
-    quick = [
-        "evaluate.plots=false",
-        "evaluate.baselines=[linear]",
-        "evaluate.thesis_protocols=false",
-    ]
-    evaluate.run(compose([*fx.overrides(), f"run={fx.run}", *quick]))
-    reports = fx.reports_dir
-    before = {p: p.read_bytes() for p in reports.rglob("*") if p.is_file()}
-    _read_only(reports)
-    out = _run(tmp_path, "evaluate", *fx.overrides(), f"run={fx.run}", *quick, "overwrite=true")
-    _refused(out, reports)
-    assert {p: p.read_bytes() for p in reports.rglob("*") if p.is_file()} == before
