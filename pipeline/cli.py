@@ -129,6 +129,11 @@ def run_cli(main: Callable[[], Any], argv: list[str] | None = None) -> None:
         signum = getattr(exc, "signum", signal.SIGINT)
         print(f"error: interrupted ({signal.Signals(signum).name})", file=sys.stderr)
         raise SystemExit(128 + signum) from None
+    finally:
+        if argv is None:
+            # The command has ended and said so; a Ctrl-C now would only break the
+            # interpreter's exit (pool and thread shutdown at exit) into Python's own report.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def user_errors(task: Callable[..., Any]) -> Callable[..., Any]:

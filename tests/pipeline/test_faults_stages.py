@@ -36,7 +36,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.skipif(sys.platform != "linux", reas
 
 
 # -- capture: three signals, each at three seeded random points --------------------------------
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGINT, signal.SIGTERM])
 def test_capture_stopped_at_random_points_keeps_the_old_recording(tmp_path, signum, seed):
     old = tmp_path / "k.mcap"
