@@ -39,6 +39,7 @@ from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
 from pipeline.files import raw_path, write_json
 from pipeline.live import live_view
+from pipeline.stage import CalibrateSummary
 from rig.artifact import MODEL_JSON, list_versions, sha256_file, write_manifest
 from rig.estimator import Estimate, LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES, fit_session, known_values, stall_reason
@@ -243,7 +244,7 @@ def needs_run(cfg: DictConfig | Config) -> bool:
     return any(not (b.parent / f"{b.name}-{name}").exists() for b in bases.values())
 
 
-def format_summary(summary: dict[str, Any]) -> str:
+def format_summary(summary: CalibrateSummary) -> str:
     lines = [
         f"calibrate {summary['session']} (labels: {summary['labels']}): "
         f"{summary['rows']} routine rows, {summary['compute_s']:.2f} s"
@@ -256,7 +257,7 @@ def format_summary(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run(cfg: DictConfig | Config) -> dict[str, Any]:
+def run(cfg: DictConfig | Config) -> CalibrateSummary:
     """Calibrate ``cfg.session`` with ``cfg.labels``."""
     typed = validate_config(cfg)
     if not typed.session:

@@ -3,7 +3,9 @@
 A stage is a package (or a module) under ``pipeline/`` with three functions:
 
 * ``run(cfg) -> summary``: do the work the config asks for and return what was done, as a
-  JSON-able dict (the same dict the stage writes beside its outputs where it writes one);
+  JSON-able dict typed by the stage's ``TypedDict`` below (the same dict the stage writes
+  beside its outputs where it writes one);
+
 * ``needs_run(cfg) -> bool``: whether its outputs are missing or older than its inputs, decided
   by the stage itself (the chain never looks at another stage's files);
 * ``format_summary(summary) -> str``: the summary as a few lines for the terminal.
@@ -14,10 +16,92 @@ A stage is a package (or a module) under ``pipeline/`` with three functions:
 from __future__ import annotations
 
 import importlib
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypedDict, runtime_checkable
 
 #: The stages, in the order ``make all`` runs the first six.
 STAGES = ("capture", "extract", "align", "train", "evaluate", "export", "calibrate")
+
+
+class SessionsSummary(TypedDict):
+    """What a per-session stage (extract, align) did: a report per session it processed
+    (the stage's own ``<session>`` report, as written beside its output) and a note per session
+    it left alone."""
+
+    sessions: dict[str, dict[str, Any]]
+    skipped: list[str]
+
+
+class CaptureSummary(TypedDict, total=False):
+    """One capture: the recording, what it holds and how the loop kept time."""
+
+    session: str
+    path: str
+    complete: bool
+    rig: str
+    protocol: str
+    duration_s: float
+    protocol_duration_s: float
+    wall_s: float
+    frames: int
+    board_samples: int
+    motor_states: int
+    truth_records: int
+    clamped_commands: int
+    board: dict[str, Any]
+    late_ticks: int
+    max_lateness_s: float
+    stopped_by: str
+    file_mb: float
+    live_port: int
+
+
+class TrainSummary(TypedDict, total=False):
+    """One training run: its folder, the networks fitted and over which folds."""
+
+    run: str
+    run_dir: str
+    fits: int
+    folds: list[str]
+    excluded_label: dict[str, int]
+    fit_s: float
+    wall_s: float
+
+
+class EvaluateSummary(TypedDict, total=False):
+    """``reports/<run>/metrics.json``: every method's figures and the checks."""
+
+    run: str
+    sessions: list[str]
+    targets: list[str]
+    label_error: dict[str, Any]
+    methods: dict[str, Any]
+    baseline_notes: dict[str, Any]
+    thesis_protocols: dict[str, Any]
+    excluded_label: dict[str, int]
+    checks: dict[str, Any]
+    new_session: dict[str, Any]
+    figures: list[str]
+    timing_s: dict[str, float]
+    report_dir: str
+
+
+class ExportSummary(TypedDict):
+    """The run exported and one ``{target, version, path, reused}`` per target."""
+
+    run: str
+    run_dir: str
+    fold: str
+    models: list[dict[str, Any]]
+
+
+class CalibrateSummary(TypedDict, total=False):
+    """One session calibrated: the adapted version per target and its figures."""
+
+    session: str
+    labels: str
+    targets: dict[str, dict[str, Any]]
+    rows: int
+    compute_s: float
 
 
 @runtime_checkable

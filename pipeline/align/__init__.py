@@ -34,6 +34,7 @@ from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, write_processed
 from pipeline.files import is_stale, markers_path, raw_path, select_sessions
 from pipeline.recording.reader import read_session_recording
+from pipeline.stage import SessionsSummary
 
 __all__ = ["AlignError", "Aligned", "align_recording", "align_session", "run", "truth_at_frames"]
 
@@ -97,12 +98,12 @@ def format_report(report: dict[str, Any]) -> str:
     return _format(report)
 
 
-def format_summary(summary: dict[str, Any]) -> str:
+def format_summary(summary: SessionsSummary) -> str:
     """What :func:`run` did, for the terminal: the skipped sessions, then one block per session."""
     return "\n".join([*summary["skipped"], *map(format_report, summary["sessions"].values())])
 
 
-def run(cfg: DictConfig | Config) -> dict[str, Any]:
+def run(cfg: DictConfig | Config) -> SessionsSummary:
     """Align every selected session; return ``{"sessions": {name: report}, "skipped": [...]}``."""
     typed = validate_config(cfg)
     names, notes = select_sessions(typed, lambda name: needs_run(typed, name), "align")

@@ -31,6 +31,7 @@ from pipeline.live import live_view
 from pipeline.progress import progress_bar
 from pipeline.recording import RecordingInterrupted, RecordingWriter, finish_on_signals
 from pipeline.recording.reader import CAPTURE_END
+from pipeline.stage import CaptureSummary
 from rig.config import RigConfig
 from rig.hardware.watchdog import StallWatchdog
 from rig.interfaces import DeviceError, Rig
@@ -240,7 +241,7 @@ def needs_run(cfg: DictConfig | Config) -> bool:
     return typed.overwrite or not session_path(typed).exists()
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
+def run(cfg: DictConfig) -> CaptureSummary:
     """Capture one session as configured; return its summary.
 
     Only a capture that ran its whole protocol takes the final name ``<session>.mcap`` (and
@@ -391,7 +392,7 @@ def _partial_cause(partial: Path) -> str:
     return rec.truncation or "it ended without saying why"
 
 
-def format_summary(summary: dict[str, Any]) -> str:
+def format_summary(summary: CaptureSummary) -> str:
     """One readable block for the end of a capture."""
     board = summary["board"]
     drops = board.get("corrupt", 0) + board.get("missing", 0)

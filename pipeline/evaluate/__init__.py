@@ -32,6 +32,7 @@ from pipeline.evaluate.report import format_summary
 from pipeline.folds import Fold, make_folds, task_seed, training_rows
 from pipeline.progress import progress_bar
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
+from pipeline.stage import EvaluateSummary
 from pipeline.workers import dies_with_this_process
 
 #: Seed figures (ch. V 4.2): total-angle RMSE, deg, of its three protocols.
@@ -276,7 +277,7 @@ def needs_run(cfg: DictConfig | Config) -> bool:
     return not run_json.is_file() or metrics.stat().st_mtime_ns < run_json.stat().st_mtime_ns
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
+def run(cfg: DictConfig) -> EvaluateSummary:
     """Evaluate ``outputs/<run>`` into ``reports/<run>``; return the metrics dict."""
     from pipeline.evaluate.report import build_metrics, write_report
 

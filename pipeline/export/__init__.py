@@ -34,6 +34,7 @@ from pipeline.export.model_card import render_card
 from pipeline.export.onnx import write_onnx
 from pipeline.progress import progress_bar
 from pipeline.runs import RunError, fold_dir, read_json, read_run, write_json
+from pipeline.stage import ExportSummary
 from rig.artifact import (
     CARD,
     MODEL_JSON,
@@ -238,7 +239,7 @@ def needs_run(cfg: DictConfig | Config) -> bool:
     return False
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
+def run(cfg: DictConfig) -> ExportSummary:
     """Export the configured run's targets; return what was written or reused."""
     typed = validate_config(cfg)
     ec = typed.export
@@ -257,7 +258,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "models": models}  # fmt: skip
 
 
-def format_summary(summary: dict[str, Any]) -> str:
+def format_summary(summary: ExportSummary) -> str:
     """What was exported, one line per target."""
     lines = [f"export of run {summary['run']} (fold {summary['fold']}):"]
     for m in summary["models"]:

@@ -33,6 +33,7 @@ from pipeline.files import (
     write_parquet,
 )
 from pipeline.recording.reader import read_session_recording
+from pipeline.stage import SessionsSummary
 from rig.config import JOINTS, MARKERS
 
 log = logging.getLogger(__name__)
@@ -202,7 +203,7 @@ def _recorded(cfg: Config) -> list[str]:
     return sorted(p.stem for p in Path(cfg.paths.raw).glob("*.mcap"))
 
 
-def run(cfg: DictConfig | Config) -> dict[str, Any]:
+def run(cfg: DictConfig | Config) -> SessionsSummary:
     """Extract every selected session.
 
     Returns ``{"sessions": {name: summary}, "skipped": [messages]}``.
@@ -237,6 +238,6 @@ def format_report(s: dict[str, Any]) -> str:
     return line
 
 
-def format_summary(summary: dict[str, Any]) -> str:
+def format_summary(summary: SessionsSummary) -> str:
     """What :func:`run` did, for the terminal: the skipped sessions, then one block per session."""
     return "\n".join([*summary["skipped"], *map(format_report, summary["sessions"].values())])

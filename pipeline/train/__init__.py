@@ -50,6 +50,7 @@ from pipeline.runs import (
     sha256_file,
     write_json,
 )
+from pipeline.stage import TrainSummary
 from pipeline.train.brnn import BayesianRegularizedMLP, n_parameters
 from pipeline.train.session_shift import add_session_shift
 from pipeline.workers import dies_with_this_process, remove_stale_temporaries
@@ -178,7 +179,7 @@ class TrainBusy(RuntimeError):
     """Another process is training the same run name."""
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
+def run(cfg: DictConfig) -> TrainSummary:
     """Train every target on every fold as configured; return a summary of the run.
 
     Raises :class:`TrainBusy` while another train of the same run name holds its lock.
@@ -350,7 +351,7 @@ def _version() -> str:
         return "unknown"
 
 
-def format_summary(summary: dict[str, Any]) -> str:
+def format_summary(summary: TrainSummary) -> str:
     """A short closing block for the terminal."""
     excluded = sorted(set(summary["excluded_label"].values()))
     return (
