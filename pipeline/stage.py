@@ -5,7 +5,6 @@ A stage is a package (or a module) under ``pipeline/`` with three functions:
 * ``run(cfg) -> summary``: do the work the config asks for and return what was done, as a
   JSON-able dict typed by the stage's ``TypedDict`` below (the same dict the stage writes
   beside its outputs where it writes one);
-
 * ``needs_run(cfg) -> bool``: whether its outputs are missing or older than its inputs, decided
   by the stage itself (the chain never looks at another stage's files);
 * ``format_summary(summary) -> str``: the summary as a few lines for the terminal.
