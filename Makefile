@@ -30,9 +30,17 @@ setup: $(STAMP) ## Create .venv and install fibercal with its dev tools
 all: $(STAMP) ## Run the whole chain on fresh twin sessions (capture -> ... -> export)
 	$(PY) -m pipeline.chain $(ARGS)
 
+# The suite runs on TEST_WORKERS pytest-xdist workers, whole files per worker (module and session
+# fixtures are built once per worker, not per test); TEST_WORKERS=0 runs it in this process.
+# Each worker's torch and BLAS get one thread unless the environment sets their counts, so the
+# workers do not oversubscribe the cores.
+TEST_WORKERS ?= 2
+
 .PHONY: test
 test: $(STAMP) ## Run the test suite (slow tests included, hardware tests skipped)
-	$(PY) -m pytest $(ARGS)
+	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=$${MKL_NUM_THREADS:-1} \
+	OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} \
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile $(ARGS)
 
 .PHONY: capture extract align train evaluate export
 capture: $(STAMP) ## Record a session on a rig into data/raw/<session>.mcap

@@ -10,6 +10,7 @@ photodiode volts from the twin's optics over a sweep, so ADC0 sees what the twin
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import shutil
 import subprocess
 from dataclasses import dataclass, field
@@ -41,10 +42,18 @@ def missing_toolchain() -> list[str]:
 
 
 def build_firmware() -> None:
-    """``make firmware``: the sketch's ELF + HEX and the harness, into ``build/firmware``."""
-    proc = subprocess.run(
-        ["make", "-s", "firmware"], cwd=REPO, capture_output=True, text=True, check=False
-    )
+    """``make firmware``: the sketch's ELF + HEX and the harness, into ``build/firmware``.
+
+    Once per test session and process; make rebuilds only what changed, so a later session
+    reuses the build. Parallel test workers share ``build/firmware``: an exclusive lock on a
+    file there serialises their builds, so one compiles and the others find it up to date.
+    """
+    BUILD.mkdir(parents=True, exist_ok=True)
+    with open(BUILD / ".build.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        proc = subprocess.run(
+            ["make", "-s", "firmware"], cwd=REPO, capture_output=True, text=True, check=False
+        )
     if proc.returncode != 0:
         raise RuntimeError(f"make firmware failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
 
