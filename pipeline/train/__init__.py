@@ -6,7 +6,7 @@ named by ``session=``), builds the folds of ``split`` (:mod:`pipeline.folds`) an
 ``train.n_jobs`` fits at a time in worker processes. Everything is checked before the first fit;
 the run is written to ``outputs/<run>.tmp-<pid>`` and renamed into place at the end, so a failed
 run leaves nothing behind. Two trains of one run name at once are refused: the second names the
-first's pid (``outputs/<run>.lock``, held with ``flock``). The format is :mod:`pipeline.runs`.
+first's pid (``outputs/.<run>.lock``, held with ``flock``). The format is :mod:`pipeline.runs`.
 
 Sweeps: ``python -m pipeline.train -m model.hidden_units=5,15 hydra/launcher=local``; each job
 writes ``outputs/<run>-<overrides>``.
@@ -193,18 +193,28 @@ def run(cfg: DictConfig) -> TrainSummary:
             "for it to finish or choose another run=<name>"
         )
 
-    with exclusive_lock(out.with_name(f"{out.name}.lock"), refuse):
-        return _run_locked(cfg, typed, out)
-
-
-def _run_locked(cfg: DictConfig, typed: Config, out: Path) -> dict[str, Any]:
     wall0 = time.perf_counter()
     if out.exists() and not typed.overwrite:
         raise FileExistsError(f"{out}: run exists; pass overwrite=true or another run=<name>")
+    # Bad input is refused before the lock, so a refused run writes nothing at all.
     df, files = load_training_data(typed)
     source = ", ".join(files) or typed.paths.processed
     folds = make_folds(df, typed.split)
     tasks = plan(typed, df, folds, source)
+    with exclusive_lock(out.with_name(f".{out.name}.lock"), refuse):
+        return _fit_and_write(cfg, typed, out, df, files, folds, tasks, wall0)
+
+
+def _fit_and_write(
+    cfg: DictConfig,
+    typed: Config,
+    out: Path,
+    df: pd.DataFrame,
+    files: dict[str, str],
+    folds: list[Fold],
+    tasks: list[dict[str, Any]],
+    wall0: float,
+) -> dict[str, Any]:
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     assert isinstance(model_cfg, dict)
     t = typed.train

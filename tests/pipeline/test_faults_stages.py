@@ -139,10 +139,10 @@ def test_a_second_train_of_the_run_is_refused_naming_the_first(twin_processed, t
         "cm = exclusive_lock(Path(sys.argv[1]), RuntimeError); cm.__enter__(); time.sleep(600)"
     )
     proc = subprocess.Popen(
-        [sys.executable, "-c", hold, str(tmp_path / "k.lock")], cwd=ROOT,
+        [sys.executable, "-c", hold, str(tmp_path / ".k.lock")], cwd=ROOT,
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    lock = tmp_path / "k.lock"
+    lock = tmp_path / ".k.lock"
     deadline = time.monotonic() + 60
     while not (lock.exists() and lock.read_text().strip() == str(proc.pid)):
         assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()

@@ -213,7 +213,7 @@ def test_two_job_local_sweep_writes_one_run_per_job(twin_processed, tmp_path):
     ]  # fmt: skip
     proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    runs = sorted(p.name for p in (tmp_path / "out").iterdir())
+    runs = sorted(p.name for p in (tmp_path / "out").iterdir() if not p.name.startswith("."))
     assert runs == ["fibercal-random-model.hidden_units=2", "fibercal-random-model.hidden_units=3"]
     for name, h in zip(runs, (2, 3), strict=True):
         rec = json.loads(
