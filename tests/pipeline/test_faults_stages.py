@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from pipeline import export, train
@@ -71,31 +70,6 @@ def test_capture_stopped_at_random_points_keeps_the_old_recording(tmp_path, sign
 
 
 # -- the stage x signal cells test_signals.py leaves out ---------------------------------------
-@pytest.mark.parametrize(
-    ("stage", "signum"), [("extract", signal.SIGTERM), ("align", signal.SIGINT)]
-)
-def test_extract_and_align_stopped_keep_or_replace_their_output(
-    session_copy, tmp_path, stage, signum
-):
-    root = tmp_path / "s"
-    shutil.copytree(session_copy, root)
-    out = (
-        root / "interim" / SESSION / "markers.parquet"
-        if stage == "extract"
-        else root / "processed" / f"{SESSION}.parquet"
-    )
-    before, rows = _digest(out), len(pd.read_parquet(out))
-    args = [f"pipeline.{stage}", *overrides(root, f"session={SESSION}", "overwrite=true")]
-    args += ["extract.n_jobs=2", "align.plot=false"]
-    code, err = _stop_at_random(
-        args, signum, int(signum) * 11 + len(stage), (0.0, 2.0), tmp_path / "h"
-    )
-    _told(code, err, signum)
-    if _digest(out) != before:
-        assert len(pd.read_parquet(out)) == rows  # a whole new version
-    assert not [p for p in out.parent.iterdir() if ".tmp" in p.name and code == 0]
-
-
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_stopped_train_keeps_the_earlier_run_or_replaces_it_whole(
     twin_processed, tmp_path, signum

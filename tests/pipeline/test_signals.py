@@ -80,7 +80,13 @@ def session_copy(tmp_path_factory: pytest.TempPathFactory) -> Path:
     ("stage", "signum"),
     # SIGKILL of extract and train: tests/pipeline/test_orphans.py (workers and outputs).
     # SIGINT is handled alike by every stage (pipeline.cli), SIGTERM's default kills alike.
-    [("extract", signal.SIGINT), ("align", signal.SIGKILL), ("align", signal.SIGTERM)],
+    [
+        ("extract", signal.SIGINT),
+        ("extract", signal.SIGTERM),
+        ("align", signal.SIGINT),
+        ("align", signal.SIGKILL),
+        ("align", signal.SIGTERM),
+    ],
 )
 def test_a_stopped_stage_keeps_or_replaces_its_output_whole(session_copy, tmp_path, stage, signum):
     root = tmp_path / "s"
