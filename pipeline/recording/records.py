@@ -21,8 +21,9 @@ Encodings, and why
   per sample** (``fibercal.BoardSample``, log time = the sample's host time), so Foxglove plots
   ``/board/samples.photodiode_counts`` as it is. Against schema version 1's batches
   (``fibercal.BoardSamples``: column arrays, one message per capture tick; the reader reads
-  both) that costs 0.1-0.3 s more writer CPU per minute of recording and 0.3 MB per minute,
-  0.1 % of a file with its frames (``benchmarks/bench_live.py``). Twin truth stays **batched**
+  both) that costs some writer CPU and about half again the bytes of the sensor streams, a small
+  share of a file with its frames (``benchmarks/bench_live.py`` prints both). Twin truth stays
+  **batched**
   (one message of column arrays per ``write_truth`` call): it is a wide record of the twin's
   internals for the figures, never plotted sample by sample (the live view plots it per step on
   ``/live/truth``).
