@@ -1,12 +1,13 @@
-"""Memory of a long twin capture: peak RSS at every 5 simulated minutes of a 30-minute session.
+"""Memory of a long twin capture: peak RSS at every 5 simulated minutes of a session of at least
+30 minutes.
 
-``pipeline.capture.run`` records a ``protocol=random`` session of 30 simulated minutes on the
-twin (faster than real time; the camera at 320x240 to keep the run short) into a temporary
-folder. At each 5-minute mark of the session the process's peak RSS so far (``VmHWM``) is read.
-Baseline: the peak at the first mark (5 min), measured in the same run; the figure is the ratio
-of the last mark's peak to it (1.00: memory held flat). ``FIBERCAL_BENCH_MINUTES`` shortens the
-session. Run with ``python benchmarks/bench_capture_memory.py`` (or ``make bench``); it prints,
-it asserts nothing.
+``pipeline.capture.run`` records a ``protocol=random`` session with 30 minutes of postures (the
+moves between them make it longer) on the twin (faster than real time; the camera at 320x240 to
+keep the run short) into a temporary folder. At each 5-minute mark of the session the process's
+peak RSS so far (``VmHWM``) is read. Baseline: the peak at the first mark (5 min), measured in
+the same run; the figure is the ratio of the last mark's peak to it (1.00: memory held flat).
+``FIBERCAL_BENCH_MINUTES`` shortens the session. Run with ``python
+benchmarks/bench_capture_memory.py`` (or ``make bench``); it prints, it asserts nothing.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ def main() -> None:
         out = drain(rig, writer, stats)
         t_s = stats.recorded_s
         due = (len(marks) + 1) * MARK_S
-        if t_s >= due and due <= MINUTES * 60.0 + 1e-9:
+        if t_s >= due:  # every mark to the end of the session
             marks.append((t_s, _peak_rss_mb()))
         return out
 
