@@ -123,6 +123,26 @@ def _write_version(folder: Path, meta: dict[str, Any], params: dict[str, Any]) -
     write_manifest(folder)
 
 
+def _reusable(target_dir: Path, digest: str) -> tuple[Path | None, str | None]:
+    """The newest version of ``target_dir`` if it was made from ``digest`` and loads as the rig
+    would load it; else ``None``, with the reason when it was made so but is damaged."""
+    versions = list_versions(target_dir)
+    if not versions:
+        return None, None
+    newest = versions[-1][1]
+    try:
+        previous = read_json(newest / MODEL_JSON).get("source", {}).get("digest")
+    except RunError:
+        return None, None
+    if previous != digest:
+        return None, None
+    try:
+        load_artifact(newest)  # reuse only what the rig would load
+    except ArtifactError as exc:
+        return None, f"{newest.name} refused ({exc})"
+    return newest, None
+
+
 def export_target(
     run_dir: Path,
     info: dict[str, Any],
@@ -155,26 +175,17 @@ def export_target(
         for stale in target_dir.glob(TMP_PREFIX + "*"):
             log.warning("removing %s, left by an export that did not finish", stale)
             shutil.rmtree(stale, ignore_errors=True)
-        versions = list_versions(target_dir)
-        if versions and not ec.force:
-            newest = versions[-1][1]
-            try:
-                previous = read_json(newest / MODEL_JSON).get("source", {}).get("digest")
-            except RunError:
-                previous = None
-            if previous == source["digest"]:
-                try:
-                    load_artifact(newest)  # reuse only what the rig would load
-                except ArtifactError as exc:
-                    damaged = f"{newest.name} refused ({exc})"
-                    log.warning("%s: not reused, writing a new version: %s", target, damaged)
-                else:
-                    return {
-                        "target": target,
-                        "version": newest.name,
-                        "path": str(newest),
-                        "reused": True,
-                    }
+        if not ec.force:
+            newest, damaged = _reusable(target_dir, source["digest"])
+            if damaged is not None:
+                log.warning("%s: not reused, writing a new version: %s", target, damaged)
+            if newest is not None:
+                return {
+                    "target": target,
+                    "version": newest.name,
+                    "path": str(newest),
+                    "reused": True,
+                }
         version = f"v{next_version(target_dir)}"
         meta = build_meta(
             run_dir, info, target, version, params, record, evaluation, metrics_path, source, ec
@@ -218,23 +229,20 @@ def _run_targets(typed: Config) -> tuple[Path, dict[str, Any], list[str]]:
 
 
 def needs_run(cfg: DictConfig | Config) -> bool:
-    """Whether some target's newest version was not made from this run's files (or is missing)."""
+    """Whether some target has no version that export would reuse: none made from this run's
+    files, or that one damaged (export then writes a new version)."""
     typed = validate_config(cfg)
     ec = typed.export
+    if ec.force:
+        return True
     try:
         run_dir, _, targets = _run_targets(typed)
     except RunError:
         return True
     metrics_path = Path(typed.paths.reports) / run_dir.name / "metrics.json"
     for target in targets:
-        versions = list_versions(Path(typed.paths.models) / target)
-        if not versions or ec.force:
-            return True
-        try:
-            previous = read_json(versions[-1][1] / MODEL_JSON).get("source", {}).get("digest")
-        except RunError:
-            return True
-        if previous != source_hashes(run_dir, ec.fold, target, metrics_path, ec)["digest"]:
+        digest = source_hashes(run_dir, ec.fold, target, metrics_path, ec)["digest"]
+        if _reusable(Path(typed.paths.models) / target, digest)[0] is None:
             return True
     return False
 

@@ -148,8 +148,11 @@ def test_versions_increase_and_same_files_reuse(fx: RunFixture) -> None:
 def test_a_damaged_newest_version_is_not_reused(fx: RunFixture) -> None:
     target_dir = fx.models_dir / "theta_total_deg"
     assert _export(fx, "export.targets=[theta_total_deg]")["models"][0]["version"] == "v1"
+    cfg = compose([*fx.overrides(), "export.targets=[theta_total_deg]"])
+    assert not export.needs_run(cfg)
     card = target_dir / "v1" / "card.md"
     card.write_text(card.read_text() + "tampered\n")
+    assert export.needs_run(cfg)  # what the chain asks: the same rule as the reuse below
     out = _export(fx, "export.targets=[theta_total_deg]")
     m = out["models"][0]
     # The same sources, but v1 fails the rig's check: a new version, and the summary says why.
