@@ -110,6 +110,13 @@ def check_overrides(argv: list[str]) -> None:
     compose([a for a in argv if not a.startswith(("hydra.", "hydra/", "+hydra", "~hydra"))])
 
 
+def _interrupted(exc: KeyboardInterrupt) -> SystemExit:
+    """Say ``error: interrupted (<signal>)``; the exit to raise: 128 + the signal number."""
+    signum = getattr(exc, "signum", signal.SIGINT)
+    print(f"error: interrupted ({signal.Signals(signum).name})", file=sys.stderr)
+    return SystemExit(128 + signum)
+
+
 def run_cli(main: Callable[[], Any], argv: list[str] | None = None) -> None:
     """Run a Hydra ``main`` after checking its overrides (see the module docstring)."""
     args = sys.argv[1:] if argv is None else argv
@@ -126,9 +133,7 @@ def run_cli(main: Callable[[], Any], argv: list[str] | None = None) -> None:
         # down) is still one line and 128 + the signal, not Python's own exit by SIGINT.
         if debug_requested(args):
             raise
-        signum = getattr(exc, "signum", signal.SIGINT)
-        print(f"error: interrupted ({signal.Signals(signum).name})", file=sys.stderr)
-        raise SystemExit(128 + signum) from None
+        raise _interrupted(exc) from None
     finally:
         if argv is None:
             # The command has ended and said so; a Ctrl-C now would only break the
@@ -146,9 +151,7 @@ def user_errors(task: Callable[..., Any]) -> Callable[..., Any]:
         except KeyboardInterrupt as exc:
             if debug_requested(cfg=cfg):
                 raise
-            signum = getattr(exc, "signum", signal.SIGINT)
-            print(f"error: interrupted ({signal.Signals(signum).name})", file=sys.stderr)
-            raise SystemExit(128 + signum) from None
+            raise _interrupted(exc) from None
         except USER_ERRORS as exc:
             if debug_requested(cfg=cfg):
                 raise
