@@ -31,6 +31,7 @@ __all__ = [
     "raw_path",
     "read_json",
     "select_sessions",
+    "session_names",
     "sha256_file",
     "write_json",
     "write_parquet",
@@ -146,6 +147,15 @@ def raw_path(cfg: Any, session: str) -> Path:
 def markers_path(cfg: Any, session: str) -> Path:
     """``<paths.interim>/<session>/markers.parquet``."""
     return Path(cfg.paths.interim) / session / "markers.parquet"
+
+
+def session_names(cfg: Any, session: str | None = None) -> list[str]:
+    """``session`` (default ``cfg.session``) alone, or every finished recording under
+    ``paths.raw`` when neither is set."""
+    session = session or cfg.session
+    if session:
+        return [session]
+    return sorted(p.stem for p in Path(cfg.paths.raw).glob("*.mcap"))
 
 
 def is_stale(output: Path, inputs: list[Path]) -> bool:

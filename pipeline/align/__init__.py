@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import logging
 import time
-from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -32,7 +31,7 @@ from omegaconf import DictConfig
 from pipeline.align.rows import Aligned, AlignError, align_recording, truth_at_frames
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, write_processed
-from pipeline.files import is_stale, markers_path, raw_path, select_sessions
+from pipeline.files import is_stale, markers_path, raw_path, select_sessions, session_names
 from pipeline.recording.reader import read_session_recording
 from pipeline.stage import SessionsSummary
 
@@ -81,13 +80,11 @@ def needs_run(cfg: DictConfig | Config, session: str | None = None) -> bool:
     """Whether the dataset of ``session`` (default ``cfg.session``; without one, of any
     recording) is missing or older than its recording or markers."""
     typed = validate_config(cfg)
-    session = session or typed.session
-    names = [session] if session else sorted(p.stem for p in Path(typed.paths.raw).glob("*.mcap"))
     return any(
         is_stale(
             processed_path(typed.paths.processed, n), [raw_path(typed, n), markers_path(typed, n)]
         )
-        for n in names
+        for n in session_names(typed, session)
     )
 
 

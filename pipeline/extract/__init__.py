@@ -15,7 +15,6 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -29,6 +28,7 @@ from pipeline.files import (
     markers_path,
     raw_path,
     select_sessions,
+    session_names,
     write_json,
     write_parquet,
 )
@@ -195,12 +195,8 @@ def needs_run(cfg: DictConfig | Config, session: str | None = None) -> bool:
     """Whether ``markers.parquet`` of ``session`` (default ``cfg.session``; without one, of any
     recording) is missing or older than its recording."""
     typed = validate_config(cfg)
-    names = [session or typed.session] if (session or typed.session) else _recorded(typed)
+    names = session_names(typed, session)
     return any(is_stale(markers_path(typed, n), [raw_path(typed, n)]) for n in names)
-
-
-def _recorded(cfg: Config) -> list[str]:
-    return sorted(p.stem for p in Path(cfg.paths.raw).glob("*.mcap"))
 
 
 def run(cfg: DictConfig | Config) -> SessionsSummary:
