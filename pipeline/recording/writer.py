@@ -153,8 +153,7 @@ class RecordingWriter:
         with self._lock:
             if self._closed:
                 raise rec.RecordingError(f"{self.path}: {topic}: writer is closed")
-            self._busy = True
-            try:
+            with self._signals_deferred():
                 t = int(log_time_ns)
                 self._mcap.add_message(self._channel(topic), t, data, t)
                 self.message_count += 1
@@ -166,11 +165,19 @@ class RecordingWriter:
                     self._chunk_opened_s = now_s
                 elif now_s - self._chunk_opened_s >= self.flush_interval_s:
                     self._flush_chunk()
-            finally:
-                self._busy = False
-            if self._pending_signal is not None:
-                signum, self._pending_signal = self._pending_signal, None
-                raise RecordingInterrupted(signum)
+
+    @contextlib.contextmanager
+    def _signals_deferred(self) -> Iterator[None]:
+        """A signal arriving inside waits until the block is done, so the open chunk is never
+        left half-built (:func:`finish_on_signals`); it is raised as the block ends."""
+        self._busy = True
+        try:
+            yield
+        finally:
+            self._busy = False
+        if self._pending_signal is not None:
+            signum, self._pending_signal = self._pending_signal, None
+            raise RecordingInterrupted(signum)
 
     def _flush_chunk(self) -> None:
         self._mcap.flush()
@@ -183,14 +190,8 @@ class RecordingWriter:
         with self._lock:
             if self._closed:
                 return
-            self._busy = True  # a signal now waits until the chunk is whole (finish_on_signals)
-            try:
+            with self._signals_deferred():
                 self._flush_chunk()
-            finally:
-                self._busy = False
-        if self._pending_signal is not None:
-            signum, self._pending_signal = self._pending_signal, None
-            raise RecordingInterrupted(signum)
 
     def maybe_flush(self) -> None:
         """Flush if the open chunk is older than ``flush_interval_s``; cheap, call every tick."""
