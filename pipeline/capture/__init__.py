@@ -142,6 +142,19 @@ def _drain(rig: Rig, writer: RecordingWriter, stats: CaptureStats) -> list[int]:
     return [s.photodiode_counts for s in samples]
 
 
+def _drain_stopped_board(rig: Rig, writer: RecordingWriter, stats: CaptureStats) -> None:
+    """Record what a hardware board's reader received after the loop's last read, then count:
+    the reader stops with the rig, so the summary's samples equal the board's ``received``."""
+    try:
+        samples = rig.board.read()
+    except DeviceError:  # the reader's own fault, already the loop's stop reason
+        samples = []
+    if samples:
+        writer.write_board(samples)
+        stats.board_samples += len(samples)
+    stats.board_stats = dict(rig.board.stats)
+
+
 def _write_i0(writer: RecordingWriter, host_time_ns: int, counts: list[int]) -> None:
     # The second half of the rest phase: the first half may still carry the move to rest.
     tail = np.asarray(counts[len(counts) // 2 :], dtype=np.float64)
@@ -275,6 +288,7 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
         rig.clock = RealtimeClock(rig.clock)
     wall0 = time.perf_counter()
     started = False
+    stats: CaptureStats | None = None
     try:
         with (
             RecordingWriter(partial, session=out.stem, overwrite=True, tap=view) as writer,
@@ -324,6 +338,8 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
                 )
             finally:
                 rig.stop()
+                if stats is not None:
+                    _drain_stopped_board(rig, writer, stats)
     except OSError as exc:
         if not started:
             partial.unlink(missing_ok=True)
@@ -339,6 +355,7 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
         if not started:  # nothing was recorded: leave no partial to hide the cause on rerun
             partial.unlink(missing_ok=True)
         raise
+    assert stats is not None  # run_protocol returned: it catches what stops the loop
     complete = stats.stopped_by == "completed"
     final = out if complete else partial
     if complete:

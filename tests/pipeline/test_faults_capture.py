@@ -153,6 +153,7 @@ def test_serial_garbage_during_a_capture(tmp_path: Path, fraction: float) -> Non
     share = board.garbage_bytes / (board.garbage_bytes + board.good_bytes)
     assert share == pytest.approx(fraction, rel=0.3)
     # Good samples kept, exactly as sent; garbage counted, never taken for a sample.
+    # Including what the reader received after the loop's last read, before the rig stopped.
     assert rec.board.shape[0] == summary["board_samples"] == stats["received"] > 0
     for seq, counts in zip(rec.board["seq"], rec.board["photodiode_counts"], strict=True):
         assert f",{counts}," in board.sent[int(seq)].decode()
