@@ -47,6 +47,7 @@ class CaptureSummary(TypedDict, total=False):
     truth_records: int
     clamped_commands: int
     board: dict[str, Any]
+    motors: dict[str, Any]
     late_ticks: int
     max_lateness_s: float
     stopped_by: str

@@ -78,6 +78,8 @@ class CaptureStats:
     late_ticks: int = 0
     max_lateness_s: float = 0.0
     board_stats: dict[str, int] = field(default_factory=dict)
+    #: The motor bus's transaction counts (``retries``...), where the driver keeps them.
+    motor_stats: dict[str, int] = field(default_factory=dict)
     stopped_by: str = "completed"
     #: Protocol time of the last tick recorded: the session's recorded duration.
     recorded_s: float = 0.0
@@ -153,6 +155,7 @@ def _drain_stopped_board(rig: Rig, writer: RecordingWriter, stats: CaptureStats)
         writer.write_board(samples)
         stats.board_samples += len(samples)
     stats.board_stats = dict(rig.board.stats)
+    stats.motor_stats = dict(getattr(rig.motors, "stats", None) or {})
 
 
 def _write_i0(writer: RecordingWriter, host_time_ns: int, counts: list[int]) -> None:
@@ -244,6 +247,7 @@ def run_protocol(
     finally:
         bar.close()
     stats.board_stats = dict(rig.board.stats)
+    stats.motor_stats = dict(getattr(rig.motors, "stats", None) or {})
     return stats
 
 
@@ -376,6 +380,7 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
         "truth_records": stats.truth_records,
         "clamped_commands": stats.clamped_commands,
         "board": stats.board_stats,
+        "motors": stats.motor_stats,
         "late_ticks": stats.late_ticks,
         "max_lateness_s": round(stats.max_lateness_s, 4),
         "stopped_by": stats.stopped_by,
@@ -413,6 +418,7 @@ def format_summary(summary: CaptureSummary) -> str:
     """One readable block for the end of a capture."""
     board = summary["board"]
     drops = board.get("corrupt", 0) + board.get("missing", 0)
+    retries = summary.get("motors", {}).get("retries", 0)
     return (
         f"session {summary['session']} -> {summary['path']} ({summary['file_mb']} MB)\n"
         f"  {summary['protocol']} on {summary['rig']}: {summary['duration_s']:.1f} s of "
@@ -421,4 +427,5 @@ def format_summary(summary: CaptureSummary) -> str:
         f"  frames {summary['frames']}, board samples {summary['board_samples']} "
         f"(drops {drops}), motor states {summary['motor_states']}, "
         f"clamped commands {summary['clamped_commands']}, late ticks {summary['late_ticks']}"
+        + (f", motor retries {retries}" if retries else "")
     )

@@ -27,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from pipeline.config import CONFIG_DIR, Config, SplitConfig, validate_config
 from pipeline.dataset import read_processed
+from pipeline.files import private_tmp
 from pipeline.evaluate.baselines import THESIS_FEATURES, make_baseline
 from pipeline.evaluate.report import format_summary
 from pipeline.folds import Fold, make_folds, task_seed, training_rows
@@ -288,17 +289,20 @@ def run(cfg: DictConfig) -> EvaluateSummary:
     if out.exists() and not typed.overwrite:
         raise FileExistsError(f"{out}: report exists; pass overwrite=true to replace it")
     info, df = load_run_data(run_dir)
-    folds = run_folds(info, df)
-    preds = model_predictions(run_dir, folds)
-    tasks = plan_baselines(typed, info, df, folds)
-    cache = Path(typed.paths.outputs) / ".baseline-cache" if typed.evaluate.cache else None
-    results = fit_baselines(tasks, df, typed.evaluate.n_jobs, typed.train.progress, cache)
-    metrics = build_metrics(info, df, folds, preds, tasks, results)
-    metrics["new_session"] = new_session_metrics(run_dir, folds, list(info.get("targets", [])))
-    metrics["timing_s"] = {"evaluate": round(time.perf_counter() - wall0, 2)}
-    tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
+    tmp = private_tmp(out)  # a killed evaluate's temporary goes here
     shutil.rmtree(tmp, ignore_errors=True)
+    # Claim the report's folder before the fits: one we cannot write fails now, not minutes on.
+    tmp.mkdir(parents=True)
     try:
+        folds = run_folds(info, df)
+        preds = model_predictions(run_dir, folds)
+        tasks = plan_baselines(typed, info, df, folds)
+        cache = Path(typed.paths.outputs) / ".baseline-cache" if typed.evaluate.cache else None
+        results = fit_baselines(tasks, df, typed.evaluate.n_jobs, typed.train.progress, cache)
+        metrics = build_metrics(info, df, folds, preds, tasks, results)
+        targets = list(info.get("targets", []))
+        metrics["new_session"] = new_session_metrics(run_dir, folds, targets)
+        metrics["timing_s"] = {"evaluate": round(time.perf_counter() - wall0, 2)}
         write_report(tmp, metrics, info, df, preds, typed.evaluate.plots)
         if out.exists():
             shutil.rmtree(out)

@@ -21,6 +21,7 @@ from pipeline import align, capture, extract
 from pipeline.config import compose
 from pipeline.recording import read_recording
 from rig.hardware.board import format_line
+from tests.rig.hardware.dxl_peer import INST_SYNC_READ, DxlPeer, wait_until
 from tests.rig.hardware.line_peers import PtyPeer
 
 #: About 6 simulated seconds: a rest, then 0 -> 80 -> 0 in 40 deg steps.
@@ -161,3 +162,54 @@ def test_serial_garbage_during_a_capture(tmp_path: Path, fraction: float) -> Non
     lost = stats["missing"]
     assert stats["corrupt"] + stats["discarded_bytes"] > 0 and lost > 0
     assert stats["received"] >= (0.9 if fraction < 0.05 else 0.4) * (stats["received"] + lost)
+
+
+# -- Dynamixel status packets timing out or with a bad CRC during a whole capture ----------------
+def _dxl_capture(board: GarbageBoard, peer: DxlPeer, root: Path, *extra: str) -> dict:
+    cfg = compose([
+        "rig=hardware", f"rig.hardware.board_port={board.port}",
+        f"rig.hardware.motor_port={peer.port}", "rig.hardware.twin_devices=[camera,stage]",
+        f"paths.raw={root}", "session=d", *SHORT[:6], "protocol.phases.0.duration_s=0.5",
+        "protocol.phases.1.total_deg=[0,40]", "capture.progress=false", *extra,
+    ])  # fmt: skip
+    return capture.run(cfg)
+
+
+def test_dynamixel_faults_during_a_capture_are_retried(tmp_path: Path) -> None:
+    # Seeded faults, never two transactions in a row: the driver's one retry absorbs each.
+    with GarbageBoard(0.0, seed=3) as board, DxlPeer(start_position=2048, seed=5) as peer:
+        peer.fault_rates = {"crc": 0.04, "timeout": 0.04}
+        summary = _dxl_capture(board, peer, tmp_path)
+    assert summary["stopped_by"] == "completed" and summary["complete"]
+    assert min(peer.faults.values()) >= 3  # the draws did happen
+    # Every fault cost a retry (a reply late on a loaded machine may cost one more), and the
+    # user is told how many there were.
+    assert summary["motors"]["retries"] >= peer.faults["crc"] + peer.faults["timeout"]
+    assert f"motor retries {summary['motors']['retries']}" in capture.format_summary(summary)
+    rec = read_recording(summary["path"])
+    assert not rec.recovered and rec.truncation is None
+    # No tick lost its motor state to a fault: one per tick, in order.
+    assert rec.motor_state.shape[0] == summary["motor_states"] > 200
+    assert np.all(np.diff(rec.motor_state["host_time_ns"].to_numpy()) > 0)
+
+
+def test_a_motor_bus_gone_silent_mid_capture_keeps_what_was_recorded(tmp_path: Path) -> None:
+    (tmp_path / "d.mcap").write_bytes(b"precious")
+    with GarbageBoard(0.0, seed=3) as board, DxlPeer(start_position=2048) as peer:
+
+        def unplug_after_100_reads() -> None:  # two simulated seconds at 50 Hz
+            wait_until(lambda: len(peer.instructions(INST_SYNC_READ)) >= 100, timeout_s=30.0)
+            peer.answering = False
+
+        threading.Thread(target=unplug_after_100_reads, daemon=True).start()
+        with pytest.raises(capture.CaptureIncomplete, match="stopped early") as info:
+            _dxl_capture(board, peer, tmp_path, "overwrite=true")
+    summary = info.value.summary
+    assert info.value.exit_code == 1
+    assert summary["stopped_by"].startswith(f"device error: motor 1 (flexor) on {peer.port}")
+    assert (tmp_path / "d.mcap").read_bytes() == b"precious"  # the old recording is untouched
+    rec = read_recording(tmp_path / "d.mcap.partial")
+    assert not rec.recovered  # finished cleanly, and called truncated
+    assert rec.truncation is not None and "stopped early (device error" in rec.truncation
+    assert rec.motor_state.shape[0] == summary["motor_states"] > 50
+    assert 1.0 < summary["duration_s"] < summary["protocol_duration_s"] - 1.0

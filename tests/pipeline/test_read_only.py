@@ -102,3 +102,19 @@ def test_train_and_export_into_read_only_folders(tmp_path: Path, twin_processed:
     _read_only(fx.models_dir)
     _refused(_run(tmp_path, "export", *fx.overrides(), "export.force=true"), fx.models_dir)
     assert sorted(str(p) for p in fx.models_dir.rglob("*")) == models_before
+
+
+def test_evaluate_into_a_read_only_folder(tmp_path: Path, twin_processed: Path) -> None:
+    fx = make_run(tmp_path / "run", epochs=10)
+    reports = tmp_path / "reports"
+    (reports / fx.run).mkdir(parents=True)
+    (reports / fx.run / "report.md").write_text("precious")
+    _read_only(reports)
+    args = [f"paths.processed={twin_processed}", f"paths.outputs={fx.outputs_dir}",
+            f"paths.reports={reports}", f"run={fx.run}", "overwrite=true"]  # fmt: skip
+    out = _run(tmp_path, "evaluate", *args)
+    _refused(out, reports)
+    assert (reports / fx.run / "report.md").read_text() == "precious"
+    assert sorted(p.name for p in reports.iterdir()) == [fx.run]  # no temporary left
+    # Refused before the baselines' fits, which write their cache beside the runs.
+    assert not (fx.outputs_dir / ".baseline-cache").exists()

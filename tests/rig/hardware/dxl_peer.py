@@ -6,7 +6,8 @@ length, instruction, parameters, CRC-16 (poly 0x8005, written here independently
 table) and byte stuffing (``FF FF FD`` -> ``FF FF FD FD``). Supported: PING, READ, WRITE,
 SYNC_READ, SYNC_WRITE. With torque on, Present Position moves toward Goal Position at the
 Profile Velocity. ``answering = False`` simulates an unplugged cable; ``corrupt_next = n``
-spoils the CRC of the next ``n`` status packets. ``baudrate`` is the rate the motors were set
+spoils the CRC of the next ``n`` status packets; ``fault_rates`` spoils (``"crc"``) or
+withholds (``"timeout"``) each status packet with a seeded probability, counted in ``faults``. ``baudrate`` is the rate the motors were set
 to: a host opening the pty at another rate gets no answer (as on a real bus, whose bytes would
 be garbage). With ``present_load`` the Present Load register (126) follows the twin's model
 (:mod:`rig.twin.present_load`: current-based, gear-friction band, offset, noise) of the true
@@ -125,6 +126,11 @@ class DxlPeer:
             self.tables[dxl_id] = t
         self.answering = True
         self.corrupt_next = 0
+        #: Probability per status packet of a bad CRC (``"crc"``) or no reply (``"timeout"``).
+        self.fault_rates: dict[str, float] = {"crc": 0.0, "timeout": 0.0}
+        self.faults: dict[str, int] = {"crc": 0, "timeout": 0}
+        self._fault_rng = np.random.default_rng(seed + 1)
+        self._faulted = False
         #: Every instruction received: ``(id, instruction, params)``.
         self.received: list[tuple[int, int, bytes]] = []
         self.lock = threading.Lock()
@@ -253,7 +259,27 @@ class DxlPeer:
             instruction, params = body[0], body[1:]
             with self.lock:
                 self.received.append((dxl_id, instruction, params))
-            replies.extend(self._handle(dxl_id, instruction, params))
+            replies.extend(self._faulty(self._handle(dxl_id, instruction, params)))
+
+    def _faulty(self, replies: list[bytes]) -> list[bytes]:
+        """``replies`` after the seeded faults: one draw per answered instruction (the host's
+        transactions are sequential, so the faults are reproducible), and never two in a row,
+        so one retry always gets through."""
+        if not replies or self._faulted:
+            self._faulted = False
+            return replies
+        draw = self._fault_rng.random()
+        if draw < self.fault_rates["timeout"]:
+            self.faults["timeout"] += 1
+            self._faulted = True
+            return []  # no motor answers this one
+        if draw < self.fault_rates["timeout"] + self.fault_rates["crc"]:
+            self.faults["crc"] += 1
+            self._faulted = True
+            first = bytearray(replies[0])
+            first[-1] ^= 0xFF
+            return [bytes(first), *replies[1:]]
+        return replies
 
     def _status(self, dxl_id: int, error: int = 0, params: bytes = b"") -> bytes:
         with self.lock:
