@@ -27,9 +27,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from pipeline.config import CONFIG_DIR, Config, SplitConfig, validate_config
 from pipeline.dataset import read_processed
-from pipeline.files import private_tmp
 from pipeline.evaluate.baselines import THESIS_FEATURES, make_baseline
 from pipeline.evaluate.report import format_summary
+from pipeline.files import private_tmp
 from pipeline.folds import Fold, make_folds, task_seed, training_rows
 from pipeline.progress import progress_bar
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file

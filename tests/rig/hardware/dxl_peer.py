@@ -7,9 +7,9 @@ table) and byte stuffing (``FF FF FD`` -> ``FF FF FD FD``). Supported: PING, REA
 SYNC_READ, SYNC_WRITE. With torque on, Present Position moves toward Goal Position at the
 Profile Velocity. ``answering = False`` simulates an unplugged cable; ``corrupt_next = n``
 spoils the CRC of the next ``n`` status packets; ``fault_rates`` spoils (``"crc"``) or
-withholds (``"timeout"``) each status packet with a seeded probability, counted in ``faults``. ``baudrate`` is the rate the motors were set
-to: a host opening the pty at another rate gets no answer (as on a real bus, whose bytes would
-be garbage). With ``present_load`` the Present Load register (126) follows the twin's model
+withholds (``"timeout"``) replies with a seeded probability, counted in ``faults``.
+``baudrate`` is the rate the motors were set to: a host opening the pty at another rate gets
+no answer (as on a real bus, whose bytes would be garbage). With ``present_load`` the Present Load register (126) follows the twin's model
 (:mod:`rig.twin.present_load`: current-based, gear-friction band, offset, noise) of the true
 load set in ``true_load_units[id]``.
 """
