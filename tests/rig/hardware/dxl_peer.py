@@ -9,9 +9,9 @@ Profile Velocity. ``answering = False`` simulates an unplugged cable; ``corrupt_
 spoils the CRC of the next ``n`` status packets; ``fault_rates`` spoils (``"crc"``) or
 withholds (``"timeout"``) replies with a seeded probability, counted in ``faults``.
 ``baudrate`` is the rate the motors were set to: a host opening the pty at another rate gets
-no answer (as on a real bus, whose bytes would be garbage). With ``present_load`` the Present Load register (126) follows the twin's model
-(:mod:`rig.twin.present_load`: current-based, gear-friction band, offset, noise) of the true
-load set in ``true_load_units[id]``.
+no answer (as on a real bus, whose bytes would be garbage). With ``present_load`` the Present
+Load register (126) follows the twin's model (:mod:`rig.twin.present_load`: current-based,
+gear-friction band, offset, noise) of the true load set in ``true_load_units[id]``.
 """
 
 from __future__ import annotations
