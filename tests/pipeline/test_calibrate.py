@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -149,3 +151,23 @@ def test_the_rig_loop_calibrates_in_memory_and_says_when_it_cannot(deployed) -> 
     assert all(s.startswith("uncalibrated: motor stall") for s in status.values())
     assert not any(est.calibrated for est in stalled.estimators.values())
     stalled.stop()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(sys.platform != "linux", reason="Linux capabilities")
+def test_calibrate_into_a_read_only_models_folder(deployed, tmp_path: Path) -> None:
+    from tests.pipeline.test_read_only import _read_only, _refused, _run
+
+    models = tmp_path / "models"
+    shutil.copytree(deployed["models"], models)
+    before = sorted(str(p) for p in models.rglob("*"))
+    _read_only(models)
+    try:
+        args = [f"paths.processed={deployed['new']}", f"paths.raw={deployed['root'] / 'raw'}",
+                f"paths.models={models}", "session=fresh", "labels=none", *ROUTINE]  # fmt: skip
+        _refused(_run(tmp_path, "calibrate", *args), models)
+        assert sorted(str(p) for p in models.rglob("*")) == before
+    finally:
+        for p in [models, *models.rglob("*")]:
+            if p.is_dir():
+                p.chmod(0o755)
