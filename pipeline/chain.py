@@ -9,8 +9,6 @@ not built is named plainly rather than skipped in silence.
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -46,10 +44,8 @@ def main(argv: list[str] | None = None) -> int:
             f"  total {total:6.1f} deg -> DIP/PIP/MCP {j[0]:5.1f}/{j[1]:5.1f}/{j[2]:5.1f} deg, "
             f"flexor {f:5.2f} mm, extensor {e:5.2f} mm"
         )
-    missing = [name for name, _ in STAGES if importlib.util.find_spec(f"pipeline.{name}") is None]
     for name, product in STAGES:
-        state = "not built yet" if name in missing else "available"
-        print(f"  stage {name:<9} -> {product:<42} {state}")
+        print(f"  stage {name:<9} -> {product}")
     timings: dict[str, float] = {}
     capture_overrides = [
         f"protocol={cfg.sessions_protocol}",
@@ -78,9 +74,6 @@ def main(argv: list[str] | None = None) -> int:
         ),
     )
     for name, step in steps:
-        if name in missing:
-            print(f"make all: stopping before '{name}', which is not built yet.")
-            return 0
         t = time.perf_counter()
         step()
         timings[name] = time.perf_counter() - t

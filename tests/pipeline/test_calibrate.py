@@ -53,7 +53,7 @@ def deployed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         f"paths.processed={train_dir}", f"paths.outputs={root / 'outputs'}",
         f"paths.reports={root / 'reports'}", f"paths.models={root / 'models'}",
         "split=loso", "run=cal", "train.progress=false", f"model.targets=[{','.join(TARGETS)}]",
-        "model.epochs=40", "model.n_restarts=1", "model.hidden_units=4",
+        "model.epochs=40", "model.n_restarts=1", "model.hidden_units=4", "train.n_jobs=1",
     ]  # fmt: skip
     train.run(compose(overrides))
     export.run(compose([*overrides, "export.run=cal"]))

@@ -14,6 +14,7 @@ QUICK = [
     "sessions=[c1,c2]",
     "sessions_protocol=sweep",
     *SHORT,
+    "protocol.calibrate_s=5",  # the shortest routine: still one close and release
     "align.plot=false",
     "extract.progress=false",
     "model.targets=[theta_total_deg,force_n]",
@@ -21,6 +22,8 @@ QUICK = [
     "model.n_restarts=1",
     "model.epochs=10",
     "train.progress=false",
+    "train.n_jobs=1",  # tiny fits: a worker pool's start would cost more than them
+    "evaluate.n_jobs=1",
     "evaluate.baselines=[linear,kinematics]",
     "evaluate.thesis_protocols=false",
     "evaluate.plots=false",
@@ -36,7 +39,7 @@ def test_chain_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
     args = [*paths, *QUICK]
     assert chain.main(args) == 0
     out = capsys.readouterr().out
-    assert "not built yet" not in out
+    assert all(f"stage {name:<9} -> " in out for name, _ in chain.STAGES)
     for name in ("c1", "c2"):
         assert (tmp_path / "raw" / f"{name}.mcap").is_file()
         assert (tmp_path / "processed" / f"{name}.parquet").is_file()

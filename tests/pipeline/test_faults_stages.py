@@ -31,6 +31,12 @@ from tests.pipeline.test_train import TINY
 from tests.pipeline.twin_session import SESSION, overrides, twin_session
 
 ROOT = Path(__file__).resolve().parents[2]
+#: The tiny model on one target and every tenth row: these tests need a run, not a good one.
+SMALL = [
+    *(o for o in TINY if not o.startswith(("model.targets", "model.train_stride"))),
+    "model.targets=[theta_total_deg]",
+    "model.train_stride=10",
+]
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(sys.platform != "linux", reason="Linux")]
 
 
@@ -74,7 +80,7 @@ def test_capture_stopped_at_random_points_keeps_the_old_recording(tmp_path, sign
 def test_a_stopped_train_keeps_the_earlier_run_or_replaces_it_whole(
     twin_processed, tmp_path, signum
 ):
-    base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *TINY, "run=k"]
+    base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *SMALL, "run=k"]
     train.run(compose([*base, "split=random"]))
     before = _digest(tmp_path / "k" / "run.json")
     args = ["pipeline.train", *base, "split=random", "overwrite=true"]
@@ -105,7 +111,7 @@ def test_a_stopped_export_leaves_every_version_loadable(tmp_path: Path, signum: 
 
 # -- two trains of one run name at once ---------------------------------------------------------
 def test_a_second_train_of_the_run_is_refused_naming_the_first(twin_processed, tmp_path):
-    base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *TINY, "run=k"]
+    base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *SMALL, "run=k"]
     # The first holder: a process holding the run's lock as a running train does (a real
     # train of the tiny model would finish before the second starts).
     hold = (

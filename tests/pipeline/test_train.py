@@ -208,8 +208,8 @@ def test_two_job_local_sweep_writes_one_run_per_job(twin_processed, tmp_path):
         sys.executable, "-m", "pipeline.train", "-m", "model.hidden_units=2,3",
         "hydra/launcher=local", f"hydra.sweep.dir={tmp_path / 'multirun'}",
         f"paths.processed={twin_processed}", f"paths.outputs={tmp_path / 'out'}",
-        *[o for o in TINY if not o.startswith("model.hidden_units")], "split=random",
-        "model.targets=[theta_total_deg]",
+        *[o for o in TINY if not o.startswith(("model.hidden_units", "model.train_stride"))],
+        "split=random", "model.targets=[theta_total_deg]", "model.train_stride=10",
     ]  # fmt: skip
     proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -103,7 +103,7 @@ def test_stretch_prior_removes_most_of_the_twins_stretch_error() -> None:
     )
     err_plain, err_stretch = [], []
     for seed in (3, 5):
-        df = twin_session(seed, "sweep")
+        df = twin_session(seed, "sweep", overrides=["protocol.phases.1.cycles=1"])
         truth = df["true_theta_total_deg"].to_numpy()
         err_plain.append(plain(df["flexor_mm"], df["extensor_mm"]) - truth)
         err_stretch.append(stretch(*(df[c] for c in stretch.inputs)) - truth)
