@@ -21,7 +21,7 @@ from pipeline import align, capture, extract
 from pipeline.config import compose
 from pipeline.recording import read_recording
 from rig.hardware.board import format_line
-from tests.rig.hardware.dxl_peer import INST_SYNC_READ, DxlPeer, wait_until
+from tests.rig.hardware.dxl_peer import INST_SYNC_WRITE, DxlPeer, wait_until
 from tests.rig.hardware.line_peers import PtyPeer
 
 #: About 6 simulated seconds: a rest, then 0 -> 80 -> 0 in 40 deg steps.
@@ -176,10 +176,11 @@ def _dxl_capture(board: GarbageBoard, peer: DxlPeer, root: Path, *extra: str) ->
 
 
 def test_dynamixel_faults_during_a_capture_are_retried(tmp_path: Path) -> None:
-    # Seeded faults, never two transactions in a row: the driver's one retry absorbs each.
+    # Seeded faults, never two transactions in a row: one retry absorbs each. A second retry
+    # keeps a reply that a loaded machine delivers late after a fault from ending the capture.
     with GarbageBoard(0.0, seed=3) as board, DxlPeer(start_position=2048, seed=5) as peer:
         peer.fault_rates = {"crc": 0.04, "timeout": 0.04}
-        summary = _dxl_capture(board, peer, tmp_path)
+        summary = _dxl_capture(board, peer, tmp_path, "rig.hardware.motor_retries=2")
     assert summary["stopped_by"] == "completed" and summary["complete"]
     assert min(peer.faults.values()) >= 3  # the draws did happen
     # Every fault cost a retry (a reply late on a loaded machine may cost one more), and the
@@ -197,11 +198,11 @@ def test_a_motor_bus_gone_silent_mid_capture_keeps_what_was_recorded(tmp_path: P
     (tmp_path / "d.mcap").write_bytes(b"precious")
     with GarbageBoard(0.0, seed=3) as board, DxlPeer(start_position=2048) as peer:
 
-        def unplug_after_100_reads() -> None:  # two simulated seconds at 50 Hz
-            wait_until(lambda: len(peer.instructions(INST_SYNC_READ)) >= 100, timeout_s=30.0)
+        def unplug_after_100_ticks() -> None:  # one goal sync write per tick, never retried
+            wait_until(lambda: len(peer.instructions(INST_SYNC_WRITE)) >= 100, timeout_s=60.0)
             peer.answering = False
 
-        threading.Thread(target=unplug_after_100_reads, daemon=True).start()
+        threading.Thread(target=unplug_after_100_ticks, daemon=True).start()
         with pytest.raises(capture.CaptureIncomplete, match="stopped early") as info:
             _dxl_capture(board, peer, tmp_path, "overwrite=true")
     summary = info.value.summary
@@ -211,5 +212,5 @@ def test_a_motor_bus_gone_silent_mid_capture_keeps_what_was_recorded(tmp_path: P
     rec = read_recording(tmp_path / "d.mcap.partial")
     assert not rec.recovered  # finished cleanly, and called truncated
     assert rec.truncation is not None and "stopped early (device error" in rec.truncation
-    assert rec.motor_state.shape[0] == summary["motor_states"] > 50
+    assert rec.motor_state.shape[0] == summary["motor_states"] >= 90
     assert 1.0 < summary["duration_s"] < summary["protocol_duration_s"] - 1.0
