@@ -107,9 +107,17 @@ twin:
     force_exponent: 1.05          # assumed: slight stiffening of the pad
     force_direction_deg: 160.0    # assumed: the stage pushes the pad mostly back along the finger
     # The thesis observes the press does not change the finger's motion (ch. VI 3.1), so the tip
-    # load goes into the structure by default. On, J_tip^T F loads the joints, and the finger's
-    # tip compliance through the elastic tendons (~0.01 N/mm in flexed postures) then dominates.
+    # load goes into the structure by default and the pad's compression is the stage position.
+    # On, J_tip^T F loads the joints and the finger yields: the pad's compression is the stage
+    # travel minus the tip's deflection along the press direction, the pad law and the statics
+    # solved together (rig/twin/contact.py). The finger's own tip stiffness through the joint
+    # springs and elastic tendons (about 0.05-0.1 N/mm at MCP 10-30 deg, stiff against the stops
+    # at MCP 0) is then in series with the pad: at 4 mm about 3 N at MCP 0 and 0.3-0.4 N flexed,
+    # the joints moving 10-20 deg (within the thesis's 3 N at most; tests/rig/twin/test_press.py).
     torque_enabled: false
+    # Newton steps per physics step of that joint solve (assumed: numerical; warm-started, it
+    # converges in a few and stops early).
+    press_newton_iterations: 20
     noise_enabled: true
     load_cell_noise_n: 0.015      # assumed: HX711 + 5 kg cell, ~0.01-0.02 N
     tendon_load_cell_noise_n: 0.015  # assumed: the same HT 5 kg cell and HX711 on the tendon

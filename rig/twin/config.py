@@ -153,6 +153,9 @@ class TwinContact:
     load_cell_noise_n: float = field(metadata=nonneg())
     #: Noise (1 sigma) of the tendon's in-line load cell (``board.tendon_load_cell``), N.
     tendon_load_cell_noise_n: float = field(default=0.0, metadata=nonneg())
+    #: With ``torque_enabled``: Newton steps of the finger and the pad solved together, per
+    #: physics step (warm-started; stops early once converged).
+    press_newton_iterations: int = field(default=20, metadata={"ge": 1})
 
 
 @dataclass

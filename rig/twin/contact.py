@@ -1,19 +1,26 @@
 """The linear stage, its contact surface, and the force it presses into the fingertip.
 
 Stage position 0 is the surface barely touching the fingertip pad (ch. VI 3.1: "starting from
-barely contacting"); the penetration is the stage position, the finger's yielding under the load
-neglected (the thesis observes the press does not change the finger's motion). The force is
-``k(surface) * depth ** exponent`` along ``twin.contact.force_direction_deg`` in the finger's x-z
-plane; the two load cells read its x and z components.
+barely contacting"). The force is ``k(surface) * c ** exponent`` on the pad's compression ``c``,
+along ``twin.contact.force_direction_deg`` in the finger's x-z plane (the direction the stage
+moves); the two load cells read its x and z components.
+
+By default (``torque_enabled`` false) the tip load goes into the structure, as the thesis
+observes (the press does not change the finger's motion), and the compression is the stage
+position. With ``torque_enabled`` the force loads the joints through the tip Jacobian, and the
+finger yields: the compression is the stage travel minus the tip's deflection along the press
+direction from where it stood unloaded (:func:`solve_pressed_tip`).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from rig.interfaces import StageState
 from rig.twin.config import TwinContact
+from rig.twin.finger import FingerState, FingerStatics, PadSpring
 
 if TYPE_CHECKING:
     from rig.twin.world import World
@@ -33,6 +40,63 @@ def force_components_n(force_n: float, cfg: TwinContact) -> tuple[float, float]:
     """``(F_x, F_z)`` on the fingertip in the finger's base frame."""
     a = math.radians(cfg.force_direction_deg)
     return force_n * math.cos(a), force_n * math.sin(a)
+
+
+@dataclass
+class PressedTip:
+    """The finger and the pad solved together under one stage travel."""
+
+    #: The finger's statics under the tip force.
+    state: FingerState
+    #: Pad force, N (the pad law at ``compression_mm``).
+    force_n: float
+    #: The pad's compression: stage travel beyond first contact minus ``deflection_mm``.
+    compression_mm: float
+    #: How far the tip yielded along the press direction from its unloaded pose, mm.
+    deflection_mm: float
+
+
+def tip_xz_mm(statics: FingerStatics, state: FingerState) -> tuple[float, float]:
+    """Fingertip ``(x, z)`` in the base frame, mm."""
+    p = statics.points_mm(state.theta_rad)[4]
+    return float(p[0]), float(p[2])
+
+
+def solve_pressed_tip(
+    statics: FingerStatics,
+    free: FingerState,
+    flexor_mm: float,
+    extensor_mm: float,
+    gains: tuple[float, float],
+    stage_mm: float,
+    surface: str,
+    cfg: TwinContact,
+    warm: PressedTip | None = None,
+) -> PressedTip:
+    """The press with the finger yielding: pad law and finger statics consistent.
+
+    The stage moves ``stage_mm`` beyond first contact with the unloaded finger ``free`` (the
+    statics at the same tendon travels without a tip load). Under a force ``F`` along the press
+    direction ``u`` the tip yields ``d = (p - p_free) . u``, the pad is compressed
+    ``stage_mm - d`` and pushes back with the pad law; the finger's statics under that tip load
+    and the pad law are solved together (:meth:`~rig.twin.finger.FingerStatics.solve_press`),
+    warm-started at the previous step's pose.
+    """
+    travel = max(float(stage_mm), 0.0) if surface != "none" else 0.0
+    if contact_force_n(travel, surface, cfg) <= 0.0:
+        return PressedTip(free, 0.0, travel, 0.0)
+    pad = PadSpring(
+        stiffness=getattr(cfg.stiffness_n_per_mm, surface),
+        exponent=cfg.force_exponent,
+        travel_mm=travel,
+        origin_xz_mm=tip_xz_mm(statics, free),
+        direction_xz=force_components_n(1.0, cfg),
+    )
+    theta0 = (warm.state if warm is not None and warm.force_n > 0 else free).theta_rad
+    state, force, compression = statics.solve_press(
+        flexor_mm, extensor_mm, theta0, gains, pad, cfg.press_newton_iterations
+    )
+    return PressedTip(state, force, compression, travel - compression)
 
 
 class StageAxis:

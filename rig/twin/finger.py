@@ -39,6 +39,21 @@ class FingerState:
     extensor_stretch_mm: float
 
 
+@dataclass(frozen=True)
+class PadSpring:
+    """The fingertip pad between the stage and the tip (:meth:`FingerStatics.solve_press`)."""
+
+    #: Pad law ``F = stiffness * c ** exponent`` (N, compression ``c`` in mm).
+    stiffness: float
+    exponent: float
+    #: Stage travel beyond first contact along ``direction_xz``, mm.
+    travel_mm: float
+    #: Where the tip met the surface (the unloaded tip), base frame x-z, mm.
+    origin_xz_mm: tuple[float, float]
+    #: Unit press direction (the stage's motion, the force on the tip), base frame x-z.
+    direction_xz: tuple[float, float]
+
+
 class FingerStatics:
     """Equilibrium of the finger for given tendon travels and tip force.
 
@@ -213,6 +228,129 @@ class FingerStatics:
             flexor_stretch_mm=sf,
             extensor_stretch_mm=se,
         )
+
+    def _tip_scalar(
+        self, th: list[float], ux: float, uz: float
+    ) -> tuple[float, float, list[float]]:
+        """Tip ``(x, z)`` (mm) and each joint's arm ``dp_tip/dtheta_j . u`` (mm/rad), plain floats.
+
+        The arm is also the joint torque of a unit force along ``u`` (``J_tip^T u``, the form of
+        :meth:`tip_torque`).
+        """
+        l0, l1, l2, l3 = self.lengths
+        a_mcp = th[2]
+        a_pip = a_mcp + th[1]
+        a_dip = a_pip + th[0]
+        s1x, s1z = l1 * math.cos(a_mcp), -l1 * math.sin(a_mcp)
+        s2x, s2z = l2 * math.cos(a_pip), -l2 * math.sin(a_pip)
+        s3x, s3z = l3 * math.cos(a_dip), -l3 * math.sin(a_dip)
+        d = ((s3x, s3z), (s2x + s3x, s2z + s3z), (s1x + s2x + s3x, s1z + s2z + s3z))
+        arms = [dz * ux - dx * uz for dx, dz in d]
+        return l0 + d[2][0], d[2][1], arms
+
+    def solve_press(
+        self,
+        flexor_mm: float,
+        extensor_mm: float,
+        theta0_rad: np.ndarray,
+        gains: tuple[float, float],
+        pad: PadSpring,
+        iterations: int,
+    ) -> tuple[FingerState, float, float]:
+        """Equilibrium of the finger pressed by a stage through the fingertip pad.
+
+        The pad is a spring between the stage and the tip: compressed by the stage travel minus
+        the tip's displacement along the press direction, it pushes with ``F = k c ** n`` along
+        that direction, so ``J_tip^T F`` enters the joint balance of :meth:`solve` and the pad's
+        stiffness its Hessian (Gauss-Newton: the finger and the pad in one solve, the pad law
+        holding at every iterate). Returns the state, the pad force (N) and its compression (mm).
+        """
+        c = self.compliance
+        pre = self.pre_stretch_mm
+        gf, ge = gains
+        k, r, lo, hi = self._k, self._r, self._lo, self._hi
+        ux, uz = pad.direction_xz
+        x0, z0 = pad.origin_xz_mm
+        th = [min(max(float(v), lo[j]), hi[j]) for j, v in enumerate(theta0_rad)]
+
+        def pad_at(th: list[float]) -> tuple[float, float, float, list[float]]:
+            tx, tz, arms = self._tip_scalar(th, ux, uz)
+            comp = pad.travel_mm - ((tx - x0) * ux + (tz - z0) * uz)
+            if comp <= 0.0:
+                return 0.0, 0.0, comp, arms
+            force = pad.stiffness * comp**pad.exponent
+            return force, pad.exponent * force / comp, comp, arms
+
+        for _ in range(iterations):
+            lf, le, jf = self._tendon_scalar(th)
+            ef = flexor_mm + pre - lf
+            ee = pre + le - extensor_mm
+            ff, fe = max(ef, 0.0) / c, max(ee, 0.0) / c
+            force, k_pad, _, arms = pad_at(th)
+            cf = gf / c if ef > 0 else 0.0
+            ce = ge / c if ee > 0 else 0.0
+            resid = [
+                k[j] * th[j] - gf * ff * jf[j] + ge * fe * r[j] - force * arms[j] for j in range(3)
+            ]
+            free = [
+                j
+                for j in range(3)
+                if not ((th[j] <= lo[j] and resid[j] > 0) or (th[j] >= hi[j] and resid[j] < 0))
+            ]
+            if not free:
+                break
+            hess = [
+                [
+                    (k[i] if i == j else 0.0)
+                    + cf * jf[i] * jf[j]
+                    + ce * r[i] * r[j]
+                    + k_pad * arms[i] * arms[j]
+                    for j in free
+                ]
+                for i in free
+            ]
+            step = _solve_spd(hess, [-resid[i] for i in free])
+            biggest = 0.0
+            for i, dj in zip(free, step, strict=True):
+                th[i] = min(max(th[i] + dj, lo[i]), hi[i])
+                biggest = max(biggest, abs(dj))
+            if biggest < 1e-10:
+                break
+        force, _, comp, _ = pad_at(th)
+        lf, le, _ = self._tendon_scalar(th)
+        sf = max(flexor_mm + pre - lf, 0.0)
+        se = max(pre + le - extensor_mm, 0.0)
+        state = FingerState(
+            theta_rad=np.asarray(th),
+            flexor_n=sf / c,
+            extensor_n=se / c,
+            flexor_joint_n=gf * sf / c,
+            extensor_joint_n=ge * se / c,
+            flexor_stretch_mm=sf,
+            extensor_stretch_mm=se,
+        )
+        return state, force, max(comp, 0.0)
+
+    def residual_nmm(
+        self,
+        state: FingerState,
+        flexor_mm: float,
+        extensor_mm: float,
+        gain_flexor: float = 1.0,
+        gain_extensor: float = 1.0,
+        tip_force_xz_n: tuple[float, float] = (0.0, 0.0),
+    ) -> np.ndarray:
+        """Joint torque imbalance of ``state``, N mm: ``K theta - tau_tendons - J_tip^T F``.
+
+        Zero at an equilibrium for a joint off its stops; a joint held by a stop keeps the
+        imbalance the stop takes (positive at the lower stop, negative at the upper one).
+        """
+        th = state.theta_rad
+        lf, le, jf = self._tendon(th)
+        ff = max(flexor_mm + self.pre_stretch_mm - lf, 0.0) / self.compliance
+        fe = max(self.pre_stretch_mm + le - extensor_mm, 0.0) / self.compliance
+        tau_tip = self.tip_torque(th, tip_force_xz_n)
+        return self.k * th - gain_flexor * ff * jf + gain_extensor * fe * self.r - tau_tip
 
 
 def _solve_spd(a: list[list[float]], b: list[float]) -> list[float]:

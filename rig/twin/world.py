@@ -20,7 +20,13 @@ from rig.kinematics import load_units_from_tendon_n, mm_from_ticks
 from rig.twin.board import MovingAverage
 from rig.twin.clocks import DeviceClock, TwinClock, UsbLatency, draw_drift_ppm, draw_offset
 from rig.twin.config import TwinConfig
-from rig.twin.contact import StageAxis, contact_force_n, force_components_n
+from rig.twin.contact import (
+    PressedTip,
+    StageAxis,
+    contact_force_n,
+    force_components_n,
+    solve_pressed_tip,
+)
 from rig.twin.finger import FingerState, FingerStatics, SheathFriction
 from rig.twin.motors import MotorAxis
 from rig.twin.optics import Optics, photodiode_counts
@@ -139,7 +145,12 @@ class World:
         self.t_ns = self.t0_ns
         self.state: FingerState = self.statics.solve(0.0, 0.0, np.zeros(3))
         self._theta_prev = self.state.theta_rad.copy()
-        self._solve_key: tuple[float, ...] | None = None
+        self._solve_key: tuple[Any, ...] | None = None
+        # contact.torque_enabled: the unloaded statics (where the tip first meets the surface)
+        # and the last press solution (the next step's warm start).
+        self._free: FingerState = self.state
+        self._free_key: tuple[float, ...] | None = None
+        self._press: PressedTip | None = None
         self._x_prev = (0.0, 0.0)
         self._moving_avg = MovingAverage(cfg.board.moving_average_n)
         self.board_pending: deque[tuple[int, int, int, float, float, float | None]] = deque()
@@ -198,16 +209,18 @@ class World:
         xe = (self.extensor.present_ticks - self.extensor.rest_ticks) * self._mm_per_tick
         gf, ge = self.friction.update(xf - self._x_prev[0], xe - self._x_prev[1])
         self._x_prev = (xf, xe)
-        depth = max(self.stage.position_mm, 0.0) if self.stage.surface != "none" else 0.0
-        force = contact_force_n(depth, self.stage.surface, s.contact)
-        fx, fz = force_components_n(force, s.contact)
-        tip = (fx, fz) if s.contact.torque_enabled else (0.0, 0.0)
-        # Quasi-static: with unchanged inputs the equilibrium is unchanged (dwell phases).
-        key = (xf, xe, gf, ge, tip[0], tip[1])
         self._theta_prev = self.state.theta_rad
-        if key != self._solve_key:
-            self.state = self.statics.solve(xf, xe, self.state.theta_rad, gf, ge, tip)
-            self._solve_key = key
+        if s.contact.torque_enabled:
+            depth, force = self._solve_press(xf, xe, gf, ge)
+        else:
+            depth = max(self.stage.position_mm, 0.0) if self.stage.surface != "none" else 0.0
+            force = contact_force_n(depth, self.stage.surface, s.contact)
+            # Quasi-static: with unchanged inputs the equilibrium is unchanged (dwell phases).
+            key = (xf, xe, gf, ge, 0.0, 0.0)
+            if key != self._solve_key:
+                self.state = self.statics.solve(xf, xe, self.state.theta_rad, gf, ge)
+                self._solve_key = key
+        fx, fz = force_components_n(force, s.contact)
         st = self.state
         # Winding in (flexor forward, extensor backward) drives the gears' friction too.
         motor = cfg.motor
@@ -285,6 +298,28 @@ class World:
             }
         )
         self._snapshot_exposures(t_ns)
+
+    def _solve_press(self, xf: float, xe: float, gf: float, ge: float) -> tuple[float, float]:
+        """The finger yielding to the stage (``contact.torque_enabled``): sets ``self.state``.
+
+        The unloaded statics at the same tendon travels fix where the tip first meets the
+        surface; the press solve makes the pad law and the loaded statics agree. Returns the
+        pad's compression (mm) and force (N).
+        """
+        key = (xf, xe, gf, ge)
+        if key != self._free_key:
+            self._free = self.statics.solve(xf, xe, self._free.theta_rad, gf, ge)
+            self._free_key = key
+        press_key = (*key, self.stage.position_mm, self.stage.surface)
+        if press_key != self._solve_key:
+            self._press = solve_pressed_tip(
+                self.statics, self._free, xf, xe, (gf, ge), self.stage.position_mm,
+                self.stage.surface, self.twin.contact, self._press,
+            )  # fmt: skip
+            self.state = self._press.state
+            self._solve_key = press_key
+        assert self._press is not None
+        return self._press.compression_mm, self._press.force_n
 
     def _reset_board_clock(self, t_ns: int) -> None:
         """The board reboots: ``micros()`` restarts at 0 on the same resonator."""
