@@ -96,6 +96,10 @@ study-new-session: $(STAMP) ## The shipped models on fresh twin sessions: uncali
 study-fibre: $(STAMP) ## Posture models with and without the intensity ratio, on fresh twin sessions
 	$(PY) studies/fibre_ablation.py $(ARGS)
 
+.PHONY: study-fibre-contact
+study-fibre-contact: $(STAMP) ## The same with the press deflecting the finger (contact torque on), trained and scored so
+	$(PY) studies/fibre_ablation.py --contact-torque $(ARGS)
+
 .PHONY: study-present-load
 study-present-load: $(STAMP) ## The shipped models on fresh sessions with a worse XL430 present load
 	$(PY) studies/present_load_sensitivity.py $(ARGS)

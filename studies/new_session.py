@@ -42,10 +42,11 @@ def record_session(
     routine_s: float,
     extra: list[str] | None = None,
     tag: str = "",
+    prefix: str = "new",
 ) -> str:
     """Capture, extract and align one fresh twin session with the routine first (``extra``:
     more overrides, e.g. of the twin, named by ``tag`` in the session's name)."""
-    name = f"new-{protocol}-s{seed}{tag}"
+    name = f"{prefix}-{protocol}-s{seed}{tag}"
     overrides = [*(extra or []),
         f"paths.raw={root / 'raw'}", f"paths.interim={root / 'interim'}",
         f"paths.processed={root / 'processed'}", f"session={name}", f"rig.seed={seed}",
