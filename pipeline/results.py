@@ -14,6 +14,7 @@ report                                      written by
 ``control/<name>/metrics.json``             ``make control ARGS="controller=<name>"``
 ``new_session/table.md``                    ``make study-new-session``
 ``fibre_ablation/table.md``                 ``make study-fibre``
+``fibre_ablation/contact_torque.md``        ``make study-fibre-contact``
 ``present_load/table.md``                   ``make study-present-load``
 ==========================================  ====================================
 
@@ -53,6 +54,11 @@ REPORTS: tuple[tuple[str, str, str], ...] = (
 STUDIES: tuple[tuple[str, str, str], ...] = (
     ("New sessions", "new_session/table.md", "make study-new-session"),
     ("Fibre ablation", "fibre_ablation/table.md", "make study-fibre"),
+    (
+        "Fibre ablation, the press deflecting the finger",
+        "fibre_ablation/contact_torque.md",
+        "make study-fibre-contact",
+    ),
     ("Present-load sensitivity", "present_load/table.md", "make study-present-load"),
 )
 EVALUATE_REPORT = "report.md"

@@ -169,9 +169,10 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
     ]
     for name in available_controllers():
         assert f'make control ARGS="controller={name}"' in commands
-    assert commands[-3:] == [
+    assert commands[-4:] == [
         "make study-new-session",
         "make study-fibre",
+        "make study-fibre-contact",
         "make study-present-load",
     ]
     text = summary.path.read_text()
