@@ -30,6 +30,7 @@ import new_session
 
 from pipeline import export, train
 from pipeline.config import compose, validate_config
+from rig.artifact import list_versions
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -99,7 +100,19 @@ def verdict(without: float, with_: float) -> str:
     return "no help"
 
 
-def contact_table(results: dict[str, dict], training: list[str]) -> str:
+def correction_weights(models: Path) -> dict[str, float]:
+    """Each angle target's unseen-session correction weight in a models folder (its newest
+    base version's ``model.json``: 0 means the prior alone, the network's inputs unused)."""
+    out = {}
+    for t in ANGLE_TARGETS:
+        base = list_versions(models / t)[-1][1]
+        out[t] = float(json.loads((base / "model.json").read_text())["correction_weight"])
+    return out
+
+
+def contact_table(
+    results: dict[str, dict], training: list[str], weights: dict[str, dict[str, float]]
+) -> str:
     """Per protocol, mode and target: RMSE over all rows and in contact, without / with."""
     without, with_ = results["without intensity"], results["with intensity"]
     lines = [
@@ -135,7 +148,17 @@ def contact_table(results: dict[str, dict], training: list[str]) -> str:
         "In contact, over every session, mode and target: "
         + ", ".join(f"{k} {n}" for k, n in counts.items())
         + ".",
+        "",
+        "How much of each network's learned correction reaches an unseen session (the session",
+        "shift's correction weight, chosen at training on the held-out sessions; 0: the",
+        "kinematic prior alone, so no input of the network, the intensity ratio included, can",
+        "change the estimate; the calibration routine then adapts that estimate):",
+        "",
+        "| variant | " + " | ".join(ANGLE_TARGETS) + " |",
+        "|---|" + "---|" * len(ANGLE_TARGETS),
     ]
+    for variant, w in weights.items():
+        lines.append(f"| {variant} | " + " | ".join(f"{w[t]:.2f}" for t in ANGLE_TARGETS) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -158,21 +181,25 @@ def run_contact_torque(args: argparse.Namespace) -> None:
             root, True, processed, "fibercal-torque-intensity", "models-with"
         ),
     }
-    results: dict[str, dict] = {v: {} for v in variants}
-    for protocol, seed in zip(new_session.PROTOCOLS * 8, args.seeds, strict=False):
-        name = new_session.record_session(
-            root / "sessions", protocol, seed, args.routine_s, [CONTACT_TORQUE], "-torque"
-        )
-        for variant, models in variants.items():
-            results[variant][name] = new_session.evaluate_session(
-                root / "sessions", name, models, args.routine_s
+    metrics = args.out / "contact_torque.json"
+    if args.tables_only:
+        results = json.loads(metrics.read_text())
+        results.pop("training_sessions")
+    else:
+        results = {v: {} for v in variants}
+        for protocol, seed in zip(new_session.PROTOCOLS * 8, args.seeds, strict=False):
+            name = new_session.record_session(
+                root / "sessions", protocol, seed, args.routine_s, [CONTACT_TORQUE], "-torque"
             )
-        print(f"{name}: done", flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "contact_torque.json").write_text(
-        json.dumps({"training_sessions": training, **results}, indent=2)
-    )
-    text = contact_table(results, training)
+            for variant, models in variants.items():
+                results[variant][name] = new_session.evaluate_session(
+                    root / "sessions", name, models, args.routine_s
+                )
+            print(f"{name}: done", flush=True)
+        args.out.mkdir(parents=True, exist_ok=True)
+        metrics.write_text(json.dumps({"training_sessions": training, **results}, indent=2))
+    weights = {v: correction_weights(m) for v, m in variants.items()}
+    text = contact_table(results, training, weights)
     (args.out / "contact_torque.md").write_text(text)
     print(text)
 
@@ -190,6 +217,10 @@ def main() -> None:
         help="train and score on sessions recorded with the contact torque on",
     )  # fmt: skip
     ap.add_argument("--train-seeds", type=int, nargs="+", default=[1, 2, 3, 4])
+    ap.add_argument(
+        "--tables-only", action="store_true",
+        help="with --contact-torque: rewrite the table from the saved metrics, scoring nothing",
+    )  # fmt: skip
     args = ap.parse_args()
     if args.contact_torque:
         run_contact_torque(args)
