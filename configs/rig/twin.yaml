@@ -112,8 +112,9 @@ twin:
     # travel minus the tip's deflection along the press direction, the pad law and the statics
     # solved together (rig/twin/contact.py). The finger's own tip stiffness through the joint
     # springs and elastic tendons (about 0.05-0.1 N/mm at MCP 10-30 deg, stiff against the stops
-    # at MCP 0) is then in series with the pad: at 4 mm about 3 N at MCP 0 and 0.3-0.4 N flexed,
-    # the joints moving 10-20 deg (within the thesis's 3 N at most; tests/rig/twin/test_press.py).
+    # at MCP 0) is then in series with the pad: at 4 mm up to 3 N at MCP 0 (the pad alone once
+    # every joint is on its stop) and 0.3-0.4 N flexed, the joints moving 10-20 deg (within the
+    # thesis's 3 N at most; tests/rig/twin/test_press.py).
     torque_enabled: false
     # Newton steps per physics step of that joint solve (assumed: numerical; warm-started, it
     # converges in a few and stops early).
