@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 import operator
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -52,85 +52,16 @@ from rig.artifact import Artifact, ArtifactError, list_versions, load_artifact
 from rig.config import FingerConfig, from_dict
 from rig.features import KinematicPrior, make_prior
 from rig.front_end import StreamingFrontEnd
-from rig.mlp import PreparedMLP, StackedMLP
+from rig.mlp import BlockMLP, PreparedMLP, StackedMLP
+from rig.scalar_path import (
+    SCALAR_TYPES,
+    ScalarFit,
+    ScalarPrior,
+    make_finisher,
+    make_scalar_estimate,
+    picker,
+)
 from rig.session_calibration import SessionFit, SessionPrior
-
-#: Types taken as single readings (numpy scalars included; bool is not a reading).
-SCALAR_TYPES = frozenset({float, int, np.float64, np.float32, np.int64, np.int32, np.int8})
-
-
-# --------------------------------------------------------------------------------------------
-# The live estimator's fast path for the thesis's three inputs: a closure over the buffers.
-#
-# :class:`rig.estimator.LiveEstimator` installs the function :func:`make_fast_estimate` returns
-# as its instance's ``estimate``: three in-range numbers go straight through
-# :class:`PreparedMLP`'s buffers, bound as closure locals (no attribute look-ups,
-# about 15 % of a call); anything else (arrays, NaN, out of range, extra inputs, stale input, an
-# exception) is handed to the class method, so the behaviour is exactly the class method's.
-# Numpy only.
-
-
-def make_fast_estimate(
-    k: PreparedMLP,
-    lo: list[float],
-    hi: list[float],
-    stale_after_s: float,
-    general: Callable[..., Any],
-    result_cls: type,
-) -> Callable[..., Any]:
-    """``estimate(flexor_mm, extensor_mm, intensity_ratio, *, age_s=None, **extra)``.
-
-    Parameters
-    ----------
-    k
-        The prepared network (three inputs, ``hidden_units > 0``).
-    lo, hi
-        Training range of each input; inside it the estimate needs no validity work.
-    stale_after_s
-        Inputs older than this go to ``general`` (which flags them).
-    general
-        The full estimate (bound :meth:`rig.estimator.LiveEstimator.estimate`).
-    result_cls
-        The result ``NamedTuple`` (``value, std, valid, reason``).
-    """
-    dot, tanh, square, sqrt = np.dot, np.tanh, np.square, math.sqrt
-    w1b, z, z_neg, pre, act, sq = k.w1b_raw, k.z, k.z_neg, k.pre, k.act, k.sq
-    one_sq, zz, gw, cov, g, cg, cg_head = k.one_sq, k.zz, k.gw, k.cov_raw, k.g, k.cg, k.cg_head
-    (lo0, lo1, lo2), (hi0, hi1, hi2) = lo, hi
-    half, y_min, noise_var = k.half, k.y_min, k.noise_var
-    sc = SCALAR_TYPES
-    new = tuple.__new__  # a NamedTuple without its generated __new__: half the cost
-
-    def estimate(
-        flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
-    ) -> Any:
-        if (
-            not extra
-            and type(flexor_mm) in sc
-            and type(extensor_mm) in sc
-            and type(intensity_ratio) in sc
-            and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
-            and lo0 <= flexor_mm <= hi0  # NaN fails these: the general path reports it
-            and lo1 <= extensor_mm <= hi1
-            and lo2 <= intensity_ratio <= hi2
-        ):
-            try:
-                z[0], z[1], z[2] = flexor_mm, extensor_mm, intensity_ratio
-                z_neg[0], z_neg[1], z_neg[2] = -flexor_mm, -extensor_mm, -intensity_ratio
-                dot(w1b, z, pre)
-                tanh(pre, act)
-                square(act, sq)
-                dot(one_sq, zz, gw)
-                dot(cov, g, cg)
-                value = (float(cg[-1]) + 1.0) * half + y_min
-                std = sqrt(noise_var + float(g.dot(cg_head))) * half
-                return new(result_cls, (value, std, True, ""))
-            except Exception:  # never raise in the loop: the general path reports it
-                pass
-        return general(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
-
-    return estimate
-
 
 __all__ = ["SCALAR_TYPES", "Estimate", "EstimatorBank", "LiveEstimator", "StreamingFrontEnd"]
 
@@ -199,15 +130,14 @@ class LiveEstimator:
         self._margin_s = 2.0 * self.range_margin_fraction
         self._thesis_order = self.inputs == THESIS_INPUTS
         #: ``given -> tuple(given[n] for n in self.inputs)`` at C speed (KeyError if missing).
-        self._pick = _picker(self.inputs)
+        self._pick = picker(self.inputs)
         self.prior = _prior_from_meta(artifact)
         self.session_shift_std = float(artifact.meta.get("session_shift_std") or 0.0)
         weight = artifact.meta.get("correction_weight")
         self.correction_weight = 1.0 if weight is None else float(weight)
         #: Network estimate -> final estimate (prior, weight, session shift or the session's
-        #: calibration) for scalars; None without any of them.
-        #: :class:`rig.estimator.EstimatorBank` applies it after evaluating every target's
-        #: network in one pass.
+        #: calibration) for scalars; None without any of them. The bank's path for inputs
+        #: the fast path does not take (:class:`rig.estimator.EstimatorBank`).
         self._adjust_scalar: Any = None
         calibration = artifact.meta.get("session_calibration")
         #: The session fit this estimator is adapted with (``pipeline.calibrate`` or
@@ -215,39 +145,62 @@ class LiveEstimator:
         self.calibration: SessionFit | None = None
         if calibration:
             self.adapt(SessionFit.from_json(calibration["fit"]))
-        elif self.prior is not None or self.session_shift_std > 0.0:
-            # The prior plus the weighted network, its std widened by the session shift; the
-            # class method stays the network's.
-            self.estimate, self._adjust_scalar = _adjusted(  # type: ignore[method-assign]
-                LiveEstimator.estimate.__get__(self),
-                self.prior,
-                self.session_shift_std,
-                self.correction_weight if self.prior is not None else 1.0,
-            )
-        elif self._thesis_order and self._k.h > 0:
-            # The instance's estimate: the class method behind a specialised fast path.
-            self.estimate = make_fast_estimate(  # type: ignore[method-assign]
-                self._k,
-                self._lo,
-                self._hi,
-                self.stale_after_s,
-                LiveEstimator.estimate.__get__(self),
-                Estimate,
-            )
+        else:
+            self._install()
+
+    def _install(self) -> None:
+        """Make this instance's ``estimate``: the general path (the class method, behind the
+        prior, shift and calibration wrappers where the estimator has them) with the scalar
+        fast path in front (:mod:`rig.scalar_path`), and the pieces the bank's fast path reads
+        per target (``_final`` at every call, so adapting an estimator in a bank counts)."""
+        fit = self.calibration
+        weight = self.correction_weight if self.prior is not None else 1.0
+        shift_std = 0.0 if fit is not None else self.session_shift_std
+        adjusted = fit is not None or self.prior is not None or shift_std > 0.0
+        general: Any = LiveEstimator.estimate.__get__(self)
+        self._adjust_scalar = None
+        if adjusted:
+            general, adjust = _adjusted(general, self.prior, shift_std, weight)
+            if fit is not None:
+                general, adjust = _calibrated(general, fit), _calibrated_adjust(adjust, fit)
+            self._adjust_scalar = adjust
+        #: The network reaches the estimate (a prior with weight 0 is the prior alone).
+        self._use_network = self.prior is None or weight != 0.0
+        #: The prior on this estimator's input tuple, and the valid scalar estimate's last step;
+        #: None where the fast path does not apply (a prior reading an input the network does
+        #: not take, a session fit of fewer than two knots): the general path only.
+        self._scalar_prior: ScalarPrior | None = None
+        #: ``(adjusted, weight, shift_var, ScalarFit or None)``: :func:`make_finisher`'s step.
+        self._final: tuple[bool, float, float, ScalarFit | None] | None = None
+        pos = {n: i for i, n in enumerate(self.inputs)}
+        if self.prior is not None:
+            if not all(n in pos for n in self.prior.inputs):
+                self.estimate = general  # type: ignore[method-assign]
+                return
+            self._scalar_prior = ScalarPrior(self.prior, [pos[n] for n in self.prior.inputs])
+        if fit is not None and len(fit.knots) < 2:
+            self.estimate = general  # type: ignore[method-assign]
+            return
+        scalar_fit = None if fit is None else ScalarFit(fit)
+        self._final = (adjusted, weight, shift_std**2, scalar_fit)
+        self.estimate = make_scalar_estimate(  # type: ignore[method-assign]
+            self._k,
+            self.inputs,
+            self._lo,
+            self._hi,
+            self.stale_after_s,
+            self._scalar_prior,
+            self._use_network,
+            make_finisher(*self._final, Estimate),
+            general,
+        )
 
     def adapt(self, fit: SessionFit) -> None:
         """Calibrate this estimator to its session in memory (:mod:`rig.session_calibration`):
         the session's curve on top of the deployed estimate, its residual in place of the
         unseen-session shift."""
         self.calibration = fit
-        adjusted, adjust = _adjusted(
-            LiveEstimator.estimate.__get__(self),
-            self.prior,
-            0.0,
-            self.correction_weight if self.prior is not None else 1.0,
-        )
-        self.estimate = _calibrated(adjusted, fit)  # type: ignore[method-assign]
-        self._adjust_scalar = _calibrated_adjust(adjust, fit)
+        self._install()
 
     @property
     def session_prior(self) -> SessionPrior | None:
@@ -487,14 +440,6 @@ class LiveEstimator:
         )
 
 
-def _picker(keys: tuple[Any, ...] | list[Any]) -> Any:
-    """``d -> tuple(d[k] for k in keys)`` by ``operator.itemgetter`` (a tuple for one key too)."""
-    if len(keys) == 1:
-        get = operator.itemgetter(keys[0])
-        return lambda d: (get(d),)
-    return operator.itemgetter(*keys)
-
-
 def _prior_from_meta(artifact: Artifact) -> KinematicPrior | None:
     """The artifact's prior (``model.json`` ``prior``), or None."""
     meta = artifact.meta.get("prior")
@@ -549,7 +494,7 @@ def _adjusted(
     shift_var = shift_std * shift_std
     extra_inputs = () if prior is None else prior.inputs[2:]
 
-    pick_prior = None if prior is None else _picker(prior.inputs)
+    pick_prior = None if prior is None else picker(prior.inputs)
 
     def adjust_scalar(e: Estimate, feats: dict[str, Any]) -> Estimate:
         # Floats through math and the prior's scalar form: numpy on one float costs more
@@ -667,8 +612,11 @@ class EstimatorBank:
             )
         # Per stacked target: its inputs picked from the union's values (a tuple, in its order).
         pos = {n: i for i, n in enumerate(self.inputs)}
-        self._plan = [(e.target, e, _picker([pos[n] for n in e.inputs])) for e in self._stacked_est]
+        self._plan = [(e.target, e, picker([pos[n] for n in e.inputs])) for e in self._stacked_est]
         self._linear = [e for e in estimators if e._k.h == 0]
+        fast = _bank_fast_path(self, EstimatorBank.estimate.__get__(self))
+        if fast is not None:
+            self.estimate = fast  # type: ignore[method-assign]
 
     @classmethod
     def load(
@@ -791,3 +739,116 @@ class EstimatorBank:
     def __repr__(self) -> str:
         items = ", ".join(f"{t} {e.version}" for t, e in self.estimators.items())
         return f"EstimatorBank({items}; inputs={list(self.inputs)})"
+
+
+def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
+    """``bank.estimate`` for numbers inside every target's training range, ``general`` for
+    everything else; None where it does not apply (a target without the scalar fast path, a
+    linear network). One pick of the union's inputs, one stacked pass over the networks that
+    reach an estimate (a prior with weight 0 needs none), one prior total (and joint spread)
+    per geometry, then each target's own last step (``est._final``, read at every call: the
+    arithmetic of :func:`rig.scalar_path.make_finisher`)."""
+    ests = [bank.estimators[t] for t in bank.targets]
+    if any(e._final is None or (e._use_network and e._k.h == 0) for e in ests):
+        return None
+    union = bank.inputs
+    pos = {n: i for i, n in enumerate(union)}
+    # Inside every target's range: the tightest bounds of the targets reading each input.
+    lo_u, hi_u = [-math.inf] * len(union), [math.inf] * len(union)
+    for e in ests:
+        for n, lo, hi in zip(e.inputs, e._lo, e._hi, strict=True):
+            lo_u[pos[n]], hi_u[pos[n]] = max(lo_u[pos[n]], lo), min(hi_u[pos[n]], hi)
+    stale_after_s = min(e.stale_after_s for e in ests)
+    nets = [e for e in ests if e._use_network]
+    stack: BlockMLP | StackedMLP | None = None
+    if nets:
+        # Block-diagonal work grows with the square of the count: one dense pass for the few
+        # networks the shipped bank evaluates (two), the batched one beyond.
+        layout = BlockMLP if len(nets) <= 2 else StackedMLP
+        stack = layout([e._k for e in nets], [[pos[n] for n in e.inputs] for e in nets], len(union))
+    scale = [(e._k.half, e._k.y_min) for e in nets]
+    groups: dict[Any, int] = {}
+    priors: list[ScalarPrior] = []
+    needs_joints: list[bool] = []
+    plan = []
+    for e in ests:
+        gi = -1
+        joint = None
+        if e.prior is not None:
+            p = ScalarPrior(e.prior, [pos[n] for n in e.prior.inputs])
+            gi = groups.setdefault(p.key, len(priors))
+            if gi == len(priors):
+                priors.append(p)
+                needs_joints.append(False)
+            joint = p.joint
+            if joint is not None:
+                needs_joints[gi] = True
+        ni = nets.index(e) if e._use_network else -1
+        plan.append((e.target, e, ni, gi, joint))
+    pick = picker(union)
+    sc, le = SCALAR_TYPES, operator.le
+    issuper = sc.issuperset
+    sqrt = math.sqrt
+    u = len(union)
+    z = stack.z if stack is not None else None
+    z_neg = stack.z_neg if stack is not None else None
+    spreads = [p.spread if need else None for p, need in zip(priors, needs_joints, strict=True)]
+    one_prior = len(priors) == 1
+    p0, spread0 = (priors[0], spreads[0]) if one_prior else (None, None)
+    new = tuple.__new__
+
+    def estimate(*, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
+        try:
+            v = pick(features)
+            if (
+                issuper(map(type, v))
+                and all(map(le, lo_u, v))  # NaN fails these: the general path reports it
+                and all(map(le, v, hi_u))
+                and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
+            ):
+                if stack is not None:
+                    for j in range(u):
+                        x = v[j]
+                        z[j] = x  # type: ignore[index]
+                        z_neg[j] = -x  # type: ignore[index]
+                    outs, variances = stack.evaluate()
+                if one_prior:
+                    total = p0.total(v)  # type: ignore[union-attr]
+                    totals = [total]
+                    joints = [None if spread0 is None else spread0(total)]
+                else:
+                    totals = [p.total(v) for p in priors]
+                    joints = [
+                        None if spread is None else spread(t)
+                        for spread, t in zip(spreads, totals, strict=True)
+                    ]
+                direction = features.get("direction", 0.0)
+                result: dict[str, Estimate] = {}
+                for target, est, ni, gi, joint in plan:
+                    adjusted, weight, shift_var, fit = est._final  # adapt() changes it
+                    if ni >= 0:
+                        half, y_min = scale[ni]
+                        value = (outs[ni] + 1.0) * half + y_min
+                        std = sqrt(variances[ni]) * half
+                    else:
+                        value = std = 0.0
+                    if adjusted:  # make_finisher's arithmetic, inline
+                        if gi < 0:
+                            base = 0.0
+                        elif joint is None:
+                            base = totals[gi]
+                        else:
+                            base = joints[gi][joint]  # type: ignore[index]
+                        value = base + weight * value
+                        if weight != 1.0:
+                            std = weight * std
+                        std = sqrt(std * std + shift_var)
+                        if fit is not None:
+                            value, std = fit(value, std, direction)
+                    result[target] = new(Estimate, (value, std, True, ""))
+                return result
+        except Exception:  # never raise in the loop: the general path reports it
+            pass
+        return general(age_s=age_s, **features)
+
+    return estimate

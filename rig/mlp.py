@@ -300,3 +300,77 @@ class StackedMLP:
         _matmul(self.cov, self.g_col, self.cg)
         _matmul(self.g_row, self.cg_head, self.gcg)
         return self.out.tolist(), self.var.tolist()
+
+
+class BlockMLP:
+    """Several :class:`PreparedMLP` networks on shared inputs in one block-diagonal pass.
+
+    The same numbers as :class:`StackedMLP` (and the same interface: the raw inputs in
+    ``z[:n_union]``, their negatives in ``z_neg[:n_union]``, then :meth:`evaluate`), laid out
+    so that every numpy call works on one contiguous array: every network's hidden units in one
+    column (one product, one ``tanh``, one gradient product), every gradient in one vector ``G``
+    (``[gw of every unit | act of every unit | one 1 per network]``) and every covariance in one
+    block-diagonal matrix, so ``C G``, ``G * C G`` and the per-network sums are three calls.
+    The dense block-diagonal product grows with the square of the number of networks: it is
+    the layout for the few networks a bank's scalar path evaluates; for many, use
+    :class:`StackedMLP`. Networks need ``hidden_units > 0``; every input must be finite.
+    """
+
+    def __init__(self, kernels: list[PreparedMLP], columns: list[list[int]], n_union: int) -> None:
+        if not kernels or len(kernels) != len(columns):
+            raise ValueError("BlockMLP: one column list per network, at least one network")
+        if any(k.h == 0 for k in kernels):
+            raise ValueError("BlockMLP: linear networks (hidden_units=0) are not stacked")
+        n_k, u = len(kernels), int(n_union)
+        units = sum(k.h for k in kernels)
+        n_gw = units * (u + 1)
+        n = n_gw + units + n_k  # the gradient vector G
+        self.n = n_k
+        w_all = np.zeros((units, u + 1))
+        cov = np.zeros((n + n_k, n))  # C G, then every network's mean row
+        member = np.zeros((n_k, n))
+        off = 0
+        for i, (k, cols) in enumerate(zip(kernels, columns, strict=True)):
+            if len(cols) != k.d or not all(0 <= c < u for c in cols):
+                raise ValueError(f"BlockMLP: network {i} takes {k.d} inputs, columns {cols}")
+            union_col = [*cols, u]  # its inputs, then the bias column
+            w_all[off : off + k.h][:, union_col] = k.w1b_raw
+            # Its gradient's places in G (PreparedMLP's order: each unit's inputs and bias,
+            # the activations, the output bias's 1).
+            where = [(off + j) * (u + 1) + c for j in range(k.h) for c in union_col]
+            where += [n_gw + off + j for j in range(k.h)] + [n_gw + units + i]
+            n_p = len(where)
+            cov[np.ix_(where, where)] = k.cov_raw[:n_p]
+            cov[n + i, where] = k.cov_raw[n_p]
+            # G's 1 times the noise variance on the diagonal: g' C g is the whole variance.
+            cov[n_gw + units + i, n_gw + units + i] += k.noise_var
+            member[i, where] = 1.0
+            off += k.h
+        self.w_all, self.cov, self.member = w_all, cov, member
+        self.zz = np.ones((2, u + 1))
+        self.zz[1] = -1.0
+        self.z, self.z_neg = self.zz[0], self.zz[1]
+        self.g = np.ones(n)
+        self.gw = self.g[:n_gw].reshape(units, u + 1)
+        self.act = self.g[n_gw : n_gw + units]
+        self.one_sq = np.ones((units, 2))
+        self.sq = self.one_sq[:, 1]
+        self.pre = np.empty(units)
+        # C G (with the means after it) and the variances side by side: one tolist reads both.
+        self.buf = np.empty(n + 2 * n_k)
+        self.cg, self.cg_head = self.buf[: n + n_k], self.buf[:n]
+        self.var, self.tail = self.buf[n + n_k :], self.buf[n:]
+        self.prod = np.empty(n)
+
+    def evaluate(self) -> tuple[list[float], list[float]]:
+        """Every network's ``(output, variance)`` in scaled output space, as float lists."""
+        self.w_all.dot(self.z, self.pre)
+        _tanh(self.pre, self.act)
+        _square(self.act, self.sq)
+        # gw = (1 - act^2) [x, 1] for every unit of every network, in one product.
+        self.one_sq.dot(self.zz, self.gw)
+        self.cov.dot(self.g, self.cg)
+        np.multiply(self.g, self.cg_head, self.prod)
+        self.member.dot(self.prod, self.var)
+        tail = self.tail.tolist()
+        return tail[: self.n], tail[self.n :]

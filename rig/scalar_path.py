@@ -1,0 +1,269 @@
+"""The live estimator's scalar fast path: one reading in, one estimate out, in plain Python
+around the network's few numpy calls.
+
+At the control loop's size (one reading, a network of a few units) each numpy call on a
+one-element array costs about as much as the arithmetic of the whole network, so the scalar path
+keeps numpy for the network's matrix products only and does the rest with Python floats on
+constants prepared at load:
+
+* the inputs are picked from the call's keywords at C speed (``operator.itemgetter``) and checked
+  in C (``map(operator.le, lo, values)``): every input a number, inside the training range, the
+  age under ``stale_after_s``. Anything else (arrays, NaN, out of range, stale, missing, an
+  exception) is handed to the general path, so the behaviour there is the general path's;
+* the kinematic prior interpolates float lists by ``bisect`` (:class:`ScalarPrior`) with the
+  arithmetic of :meth:`rig.features.KinematicPrior.scalar`;
+* the network is :class:`rig.mlp.PreparedMLP`'s six calls on its preallocated buffers, with the
+  mean and the quadratic form read back in one ``tolist``; a target whose correction weight is 0
+  (the prior alone: ``prior + 0 * network``, std ``sqrt((0 * std)^2 + shift^2)``) needs no
+  network pass at all for an input inside the range;
+* the correction weight, the session shift and a session calibration (:class:`ScalarFit`, the
+  two hat functions a value touches) are float arithmetic in the general path's order
+  (:func:`make_finisher`).
+
+:func:`make_scalar_estimate` builds one target's ``estimate`` from these;
+:class:`rig.estimator.EstimatorBank` uses the same pieces for every target at once. Numpy only.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import operator
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from rig.features import KinematicPrior
+from rig.mlp import PreparedMLP
+from rig.session_calibration import SessionFit
+
+#: Types taken as single readings (numpy scalars included; bool is not a reading).
+SCALAR_TYPES = frozenset({float, int, np.float64, np.float32, np.int64, np.int32, np.int8})
+
+#: A NamedTuple without its generated ``__new__``: half the cost of building the result.
+_new = tuple.__new__
+
+
+def picker(keys: tuple[Any, ...] | list[Any]) -> Callable[[Any], tuple[Any, ...]]:
+    """``d -> tuple(d[k] for k in keys)`` by ``operator.itemgetter`` (a tuple for one key too)."""
+    if len(keys) == 1:
+        get = operator.itemgetter(keys[0])
+        return lambda d: (get(d),)
+    return operator.itemgetter(*keys)
+
+
+class ScalarPrior:
+    """A :class:`~rig.features.KinematicPrior` on floats picked from a tuple of inputs.
+
+    ``positions`` are where the prior's inputs (``prior.inputs``: flexor, extensor and, with the
+    stretch, the two stretches) sit in the tuple. :meth:`total` is the prior's total flexion,
+    :meth:`__call__` its target; both with the arithmetic of ``KinematicPrior.scalar``.
+    """
+
+    def __init__(self, prior: KinematicPrior, positions: list[int]) -> None:
+        self.prior = prior
+        self.grid, self.flexor_tab, self.extensor_tab = (
+            prior._grid,
+            prior._flexor_tab,
+            prior._extensor_tab,
+        )
+        self.stretch = prior.stretch
+        self.positions = tuple(positions)
+        self.joint = prior._joint
+        self.spread = prior._spread
+        #: Priors with the same key give the same total for the same tuple (a bank computes it
+        #: once): the geometry, the stretch rule and where the travels are read.
+        self.key = (repr(prior.finger), self.stretch, self.positions)
+
+    def total(self, values: tuple[Any, ...]) -> float:
+        """The nominal total flexion, deg, for finite travels."""
+        p = self.positions
+        f, e = values[p[0]], values[p[1]]
+        if self.stretch:
+            f = f - values[p[2]]
+            e = e + values[p[3]]
+        return 0.5 * (
+            _interp(f, self.flexor_tab, self.grid) + _interp(e, self.extensor_tab, self.grid)
+        )
+
+    def __call__(self, values: tuple[Any, ...]) -> float:
+        total = self.total(values)
+        return total if self.joint is None else self.spread(total)[self.joint]
+
+
+def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """``np.interp`` for one finite float (:func:`rig.features._interp`'s arithmetic)."""
+    i = bisect.bisect_right(xp, x)
+    if i == 0:
+        return fp[0]
+    if i == len(xp):
+        return fp[-1]
+    x0 = xp[i - 1]
+    return fp[i - 1] + (x - x0) * (fp[i] - fp[i - 1]) / (xp[i] - x0)
+
+
+class ScalarFit:
+    """:meth:`rig.session_calibration.SessionFit.apply` for one float.
+
+    A value touches two hat functions (``i``, ``i + 1``) and the direction column, so the
+    design row has three non-zero entries and the quadratic form nine terms: no arrays.
+    """
+
+    def __init__(self, fit: SessionFit) -> None:
+        if len(fit.knots) < 2:
+            raise ValueError("ScalarFit: a session fit needs at least two knots")
+        self.knots = [float(k) for k in fit.knots]
+        self.weights = [float(w) for w in fit.weights]
+        self.cov = [[float(c) for c in row] for row in fit.cov]
+        self.residual_var = fit.residual_sd**2
+        self.n = len(self.knots)
+
+    def __call__(self, value: float, net_std: float, direction: Any) -> tuple[float, float]:
+        """Calibrated ``(value, std)`` at a finite deployed ``value`` (raises on a non-number
+        direction: the caller's general path handles it)."""
+        knots, n = self.knots, self.n
+        x = min(max(value, knots[0]), knots[-1])  # np.clip to the knots' range
+        i = bisect.bisect_right(knots, x) - 1
+        i = 0 if i < 0 else (n - 2 if i > n - 2 else i)
+        t = (x - knots[i]) / (knots[i + 1] - knots[i])
+        a = 1.0 - t
+        d = float(direction) if math.isfinite(direction) else 0.0
+        ci, cj, cd, w = self.cov[i], self.cov[i + 1], self.cov[n], self.weights
+        j = i + 1
+        quad = (
+            a * (a * ci[i] + t * ci[j] + d * ci[n])
+            + t * (a * cj[i] + t * cj[j] + d * cj[n])
+            + d * (a * cd[i] + t * cd[j] + d * cd[n])
+        )
+        var = quad + self.residual_var + net_std * net_std
+        return value + (a * w[i] + t * w[j] + d * w[n]), math.sqrt(var)
+
+
+def make_finisher(
+    adjusted: bool,
+    weight: float,
+    shift_var: float,
+    fit: ScalarFit | None,
+    result_cls: type,
+) -> Callable[[float, float, float, Any], Any]:
+    """``finish(net_value, net_std, base, direction) -> result`` for a valid scalar estimate.
+
+    ``adjusted``: the estimator has a prior, a session shift or a calibration
+    (``rig.estimator._adjusted``): ``base + weight * value``, the std ``sqrt((weight *
+    std)^2 + shift_var)``, then the session fit. Otherwise the network's own value and std.
+    """
+    if not adjusted:
+
+        def plain(value: float, std: float, base: float, direction: Any) -> Any:
+            return _new(result_cls, (value, std, True, ""))
+
+        return plain
+    scale = weight != 1.0
+
+    def finish(value: float, std: float, base: float, direction: Any) -> Any:
+        value = base + weight * value
+        if scale:
+            std = weight * std
+        std = math.sqrt(std * std + shift_var)
+        if fit is not None:
+            value, std = fit(value, std, direction)
+        return _new(result_cls, (value, std, True, ""))
+
+    return finish
+
+
+def make_scalar_estimate(
+    k: PreparedMLP,
+    inputs: tuple[str, ...],
+    lo: list[float],
+    hi: list[float],
+    stale_after_s: float,
+    prior: ScalarPrior | None,
+    use_network: bool,
+    finish: Callable[[float, float, float, Any], Any],
+    general: Callable[..., Any],
+) -> Callable[..., Any]:
+    """``estimate(flexor_mm, extensor_mm, intensity_ratio, *, age_s=None, **extra)``: the fast
+    path for numbers inside the training range, ``general`` for everything else.
+
+    Parameters
+    ----------
+    k
+        The target's prepared network; ``inputs`` its input names, ``lo``/``hi`` its training
+        range.
+    prior
+        The target's prior on the picked inputs, or None.
+    use_network
+        False when the network's weight is 0 (its value and std do not reach the estimate).
+    finish
+        :func:`make_finisher` of the target.
+    general
+        The general estimate (never raises), for every call the fast path does not take.
+    """
+    pick = picker(inputs)
+    sc, le = SCALAR_TYPES, operator.le
+    issuper = sc.issuperset
+    dot, tanh, square, sqrt = np.dot, np.tanh, np.square, math.sqrt
+    net = use_network and k.h > 0
+    linear = use_network and k.h == 0
+    z, z_neg, zz, cov, g = k.z, k.z_neg, k.zz, k.cov_raw, k.g
+    if net:
+        w1b, pre, act, sq, one_sq, gw = k.w1b_raw, k.pre, k.act, k.sq, k.one_sq, k.gw
+    # Our own ``C g`` buffer with the quadratic form after it: the mean (its last row) and
+    # ``g' C g`` side by side, read back by one ``tolist``.
+    n_p = g.size
+    buf = np.empty(n_p + 2)
+    cg, cg_head, quad, tail = buf[: n_p + 1], buf[:n_p], buf[n_p + 1 :].reshape(()), buf[n_p:]
+    half, y_min, noise_var = k.half, k.y_min, k.noise_var
+    d = len(inputs)
+    thesis = ("flexor_mm", "extensor_mm", "intensity_ratio")
+
+    def estimate(
+        flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
+    ) -> Any:
+        # ``extra`` is this call's own dict: the three positional inputs join it for the pick.
+        extra["flexor_mm"], extra["extensor_mm"], extra["intensity_ratio"] = (
+            flexor_mm,
+            extensor_mm,
+            intensity_ratio,
+        )
+        try:
+            v = pick(extra)
+            if (
+                issuper(map(type, v))
+                and all(map(le, lo, v))  # NaN fails these: the general path reports it
+                and all(map(le, v, hi))
+                and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
+            ):
+                base = 0.0 if prior is None else prior(v)
+                if net:
+                    for j in range(d):
+                        x = v[j]
+                        z[j] = x
+                        z_neg[j] = -x
+                    dot(w1b, z, pre)
+                    tanh(pre, act)
+                    square(act, sq)
+                    dot(one_sq, zz, gw)
+                    dot(cov, g, cg)
+                    g.dot(cg_head, quad)
+                    out, var = tail.tolist()
+                    value = (out + 1.0) * half + y_min
+                    std = sqrt(noise_var + var) * half
+                elif linear:
+                    for j in range(d):
+                        z[j] = v[j]
+                    out, var = k.evaluate()
+                    value = (out + 1.0) * half + y_min
+                    std = sqrt(var) * half
+                else:
+                    value = std = 0.0
+                return finish(value, std, base, extra.get("direction", 0.0))
+        except Exception:  # never raise in the loop: the general path reports it
+            pass
+        for name in thesis:
+            del extra[name]
+        return general(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
+
+    return estimate
