@@ -54,6 +54,7 @@ from rig.features import KinematicPrior, make_prior
 from rig.front_end import StreamingFrontEnd
 from rig.mlp import BlockMLP, PreparedMLP, StackedMLP
 from rig.scalar_path import (
+    FAST_TYPES,
     SCALAR_TYPES,
     ScalarFit,
     ScalarPrior,
@@ -346,6 +347,7 @@ class LiveEstimator:
         for j, v in enumerate(values):
             if not math.isfinite(v):
                 return Estimate(math.nan, math.inf, False, f"non-finite input {self.inputs[j]}")
+            v = float(v)  # float32 arithmetic would widen the std off the array path's float64
             e = abs(2.0 * (v - self._lo[j]) / self._span[j] - 1.0) - 1.0
             if e > 0.0:
                 excess = max(excess, e)
@@ -499,7 +501,9 @@ def _adjusted(
     def adjust_scalar(e: Estimate, feats: dict[str, Any]) -> Estimate:
         # Floats through math and the prior's scalar form: numpy on one float costs more
         # than the network.
-        base = 0.0 if pick_prior is None else prior.scalar(*pick_prior(feats))  # type: ignore[union-attr]
+        # As floats: a numpy float32 input would otherwise interpolate in float32, off the
+        # array path (which converts to float64) by 1e-7.
+        base = 0.0 if pick_prior is None else prior.scalar(*map(float, pick_prior(feats)))  # type: ignore[union-attr]
         net_std = e.std
         if weight != 1.0 and net_std != math.inf:  # an invalid input's inf std stays inf
             net_std = weight * net_std
@@ -758,6 +762,7 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
     for e in ests:
         for n, lo, hi in zip(e.inputs, e._lo, e._hi, strict=True):
             lo_u[pos[n]], hi_u[pos[n]] = max(lo_u[pos[n]], lo), min(hi_u[pos[n]], hi)
+    lo_u, hi_u = tuple(lo_u), tuple(hi_u)  # lo + v, v + hi: both bounds in one C loop
     stale_after_s = min(e.stale_after_s for e in ests)
     nets = [e for e in ests if e._use_network]
     stack: BlockMLP | StackedMLP | None = None
@@ -786,7 +791,7 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
         ni = nets.index(e) if e._use_network else -1
         plan.append((e.target, e, ni, gi, joint))
     pick = picker(union)
-    sc, le = SCALAR_TYPES, operator.le
+    sc, le = FAST_TYPES, operator.le
     issuper = sc.issuperset
     sqrt = math.sqrt
     u = len(union)
@@ -802,8 +807,7 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
             v = pick(features)
             if (
                 issuper(map(type, v))
-                and all(map(le, lo_u, v))  # NaN fails these: the general path reports it
-                and all(map(le, v, hi_u))
+                and all(map(le, lo_u + v, v + hi_u))  # NaN fails: the general path reports it
                 and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
             ):
                 if stack is not None:

@@ -41,6 +41,10 @@ from rig.session_calibration import SessionFit
 #: Types taken as single readings (numpy scalars included; bool is not a reading).
 SCALAR_TYPES = frozenset({float, int, np.float64, np.float32, np.int64, np.int32, np.int8})
 
+#: The readings the fast path takes: those whose arithmetic with Python floats is float64
+#: (a numpy float32 would keep the prior in float32; it takes the general path, which converts).
+FAST_TYPES = SCALAR_TYPES - {np.float32}
+
 #: A NamedTuple without its generated ``__new__``: half the cost of building the result.
 _new = tuple.__new__
 
@@ -77,30 +81,35 @@ class ScalarPrior:
         self.key = (repr(prior.finger), self.stretch, self.positions)
 
     def total(self, values: tuple[Any, ...]) -> float:
-        """The nominal total flexion, deg, for finite travels."""
+        """The nominal total flexion, deg, for finite travels (``np.interp`` of each travel on
+        its table, :func:`rig.features._interp`'s arithmetic, inline: two calls less)."""
         p = self.positions
         f, e = values[p[0]], values[p[1]]
         if self.stretch:
             f = f - values[p[2]]
             e = e + values[p[3]]
-        return 0.5 * (
-            _interp(f, self.flexor_tab, self.grid) + _interp(e, self.extensor_tab, self.grid)
-        )
+        grid, xp = self.grid, self.flexor_tab
+        i = _bisect(xp, f)
+        if 0 < i < len(xp):
+            x0 = xp[i - 1]
+            t_f = grid[i - 1] + (f - x0) * (grid[i] - grid[i - 1]) / (xp[i] - x0)
+        else:
+            t_f = grid[0] if i == 0 else grid[-1]
+        xp = self.extensor_tab
+        i = _bisect(xp, e)
+        if 0 < i < len(xp):
+            x0 = xp[i - 1]
+            t_e = grid[i - 1] + (e - x0) * (grid[i] - grid[i - 1]) / (xp[i] - x0)
+        else:
+            t_e = grid[0] if i == 0 else grid[-1]
+        return 0.5 * (t_f + t_e)
 
     def __call__(self, values: tuple[Any, ...]) -> float:
         total = self.total(values)
         return total if self.joint is None else self.spread(total)[self.joint]
 
 
-def _interp(x: float, xp: list[float], fp: list[float]) -> float:
-    """``np.interp`` for one finite float (:func:`rig.features._interp`'s arithmetic)."""
-    i = bisect.bisect_right(xp, x)
-    if i == 0:
-        return fp[0]
-    if i == len(xp):
-        return fp[-1]
-    x0 = xp[i - 1]
-    return fp[i - 1] + (x - x0) * (fp[i] - fp[i - 1]) / (xp[i] - x0)
+_bisect = bisect.bisect_right
 
 
 class ScalarFit:
@@ -202,7 +211,8 @@ def make_scalar_estimate(
         The general estimate (never raises), for every call the fast path does not take.
     """
     pick = picker(inputs)
-    sc, le = SCALAR_TYPES, operator.le
+    lo, hi = tuple(lo), tuple(hi)  # lo + v, v + hi: both bounds in one C loop
+    sc, le = FAST_TYPES, operator.le
     issuper = sc.issuperset
     dot, tanh, square, sqrt = np.dot, np.tanh, np.square, math.sqrt
     net = use_network and k.h > 0
@@ -232,8 +242,7 @@ def make_scalar_estimate(
             v = pick(extra)
             if (
                 issuper(map(type, v))
-                and all(map(le, lo, v))  # NaN fails these: the general path reports it
-                and all(map(le, v, hi))
+                and all(map(le, lo + v, v + hi))  # NaN fails: the general path reports it
                 and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
             ):
                 base = 0.0 if prior is None else prior(v)

@@ -15,7 +15,8 @@ from pipeline.config import compose
 from rig.artifact import ArtifactError
 from rig.estimator import EstimatorBank, LiveEstimator
 from rig.kinematics import ticks_from_mm
-from rig.mlp import PreparedMLP, StackedMLP
+from rig.mlp import BlockMLP, PreparedMLP, StackedMLP
+from rig.session_calibration import SessionFit
 
 pytestmark = pytest.mark.numerics
 
@@ -217,7 +218,8 @@ def test_a_target_adapted_to_its_session_is_adapted_in_the_bank(shipped: dict) -
     _same(got["theta_dip_deg"], _alone(bank["theta_dip_deg"], feats))  # the others did not
 
 
-def test_stacked_networks_equal_each_prepared_network() -> None:
+@pytest.mark.parametrize("layout", [StackedMLP, BlockMLP])
+def test_stacked_networks_equal_each_prepared_network(layout: type) -> None:
     rng = np.random.default_rng(3)
     n_union = 6
     kernels, columns = [], []
@@ -240,7 +242,7 @@ def test_stacked_networks_equal_each_prepared_network() -> None:
         }
         kernels.append(PreparedMLP(params))
         columns.append(cols)
-    stack = StackedMLP(kernels, columns, n_union)
+    stack = layout(kernels, columns, n_union)
     for _ in range(20):
         x = rng.uniform(-2, 3, n_union)
         stack.z[:n_union], stack.z_neg[:n_union] = x, -x
@@ -251,4 +253,155 @@ def test_stacked_networks_equal_each_prepared_network() -> None:
             assert out == pytest.approx(want_out, rel=1e-10, abs=1e-12)
             assert var == pytest.approx(want_var, rel=1e-10, abs=1e-12)
     with pytest.raises(ValueError, match="takes 3 inputs"):
-        StackedMLP(kernels[:1], [[0, 1]], n_union)
+        layout(kernels[:1], [[0, 1]], n_union)
+
+
+# --------------------------------------------------------------------------------------------
+# The scalar fast path (rig.scalar_path) against the array path, on every estimator kind.
+#
+# Tolerance: the fast path sums in another order (Python floats for the prior, the weight and
+# the session fit; one block-diagonal product for the bank's networks) than the array path
+# (numpy's interp, einsum and BLAS over rows), so the two agree to rounding, not bit for bit:
+# rel and abs 1e-9 (seen: a few 1e-15).
+
+
+def _variant(est: LiveEstimator, **meta: object) -> LiveEstimator:
+    return LiveEstimator(dataclasses.replace(est.artifact, meta={**est.artifact.meta, **meta}))
+
+
+_FIT = SessionFit(
+    knots=(0.0, 30.0, 60.0, 120.0), weights=(0.8, -0.4, 0.3, 1.1, 0.2),
+    cov=tuple(tuple(0.01 * (i == j) + 0.002 for j in range(5)) for i in range(5)),
+    residual_sd=0.5, labels="camera", n_rows=100, n_bins=10,
+)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def kinds(bank: EstimatorBank) -> dict[str, LiveEstimator]:
+    """Every kind of scalar estimate: a prior at weight 0 (the prior alone), 0.25 and 1, with
+    and without a session shift, calibrated; no prior with a shift, and the bare network."""
+    pip, force = bank["theta_pip_deg"], bank["force_n"]
+    out = {
+        "prior w0 + shift": _variant(pip, correction_weight=0.0, session_shift_std=2.0),
+        "prior w0.25 + shift": _variant(pip, correction_weight=0.25, session_shift_std=2.0),
+        "prior w1": _variant(pip, correction_weight=1.0, session_shift_std=0.0),
+        "total prior w0.5": _variant(
+            bank["theta_total_deg"], correction_weight=0.5, session_shift_std=1.0
+        ),
+        "network + shift": _variant(force, session_shift_std=0.3),
+        "network": _variant(force, session_shift_std=0.0),
+        "network calibrated": _variant(force, session_shift_std=0.3),
+        "prior calibrated": _variant(pip, correction_weight=0.25, session_shift_std=2.0),
+        "prior w0 calibrated": _variant(pip, correction_weight=0.0, session_shift_std=2.0),
+    }
+    for name in ("network calibrated", "prior calibrated", "prior w0 calibrated"):
+        out[name].adapt(_FIT)
+    return out
+
+
+def _cases(names: tuple[str, ...], los: dict, his: dict, n_inside: int = 12) -> list[dict]:
+    """Seeded inputs: inside the range, on its bounds, just outside (within the margin), far
+    outside, NaN, infinities, ints, numpy scalars, bool, stale and NaN ages."""
+    rng = np.random.default_rng(16)
+    inside = [{n: float(rng.uniform(los[n], his[n])) for n in names} for _ in range(n_inside)]
+    cases: list[dict] = [{"feats": f, "age_s": None} for f in inside]
+    f0, first, last = inside[0], names[0], names[-1]
+    span = {n: his[n] - los[n] for n in names}
+    for change in (
+        {first: los[first]},
+        {last: his[last]},
+        {first: his[first] + 0.02 * span[first]},  # valid, std widened
+        {last: los[last] - 0.5 * span[last]},  # invalid
+        {first: math.nan},
+        {last: math.inf},
+        {first: -math.inf},
+        {first: round(f0[first])},  # an int
+        {first: np.float32(f0[first]), last: np.float64(f0[last])},
+        {last: True},
+    ):
+        cases.append({"feats": {**f0, **change}, "age_s": None})
+    for age in (0.01, 0.1, 0.5, math.nan, np.float64(0.02), 0):
+        cases.append({"feats": inside[1], "age_s": age})
+    return cases
+
+
+def _ranges(ests: list[LiveEstimator]) -> tuple[dict, dict]:
+    """The inputs' tightest training range over ``ests``."""
+    los: dict[str, float] = {}
+    his: dict[str, float] = {}
+    for e in ests:
+        for n, lo, hi in zip(e.inputs, e.artifact.train_min, e.artifact.train_max, strict=True):
+            los[n], his[n] = max(los.get(n, -math.inf), lo), min(his.get(n, math.inf), hi)
+    return los, his
+
+
+def _same_as_row(fast, arr) -> None:
+    """A scalar estimate equals row 0 of the array path's (1,) estimate."""
+    assert isinstance(fast.value, float) and isinstance(fast.std, float), fast
+    assert fast.valid == bool(arr.valid[0]) and fast.reason == str(arr.reason[0]), (fast, arr)
+    np.testing.assert_allclose(fast.value, arr.value[0], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fast.std, arr.std[0], rtol=1e-9, atol=1e-9)
+
+
+def _row(feats: dict, age_s: object) -> tuple[dict, object]:
+    arrays = {n: np.array([v]) for n, v in feats.items()}
+    return arrays, None if age_s is None else np.array([age_s])
+
+
+def test_the_fast_path_equals_the_array_path_for_every_kind_and_input(
+    kinds: dict[str, LiveEstimator],
+) -> None:
+    for kind, est in kinds.items():
+        assert est._final is not None, kind  # the fast path is installed
+        los, his = _ranges([est])
+        for case in _cases(est.inputs, los, his):
+            feats, age = case["feats"], case["age_s"]
+            fast = _alone(est, {**feats, "intensity_ratio": feats.get("intensity_ratio", 0.5)},
+                          age_s=age)  # fmt: skip
+            arrays, age_arr = _row(feats, age)
+            arrays.setdefault("intensity_ratio", np.array([0.5]))
+            _same_as_row(fast, _alone(est, arrays, age_s=age_arr))
+    # What the kinds cover: the prior's weight, the shift and the fit change the estimate.
+    x = _cases(kinds["prior w0 + shift"].inputs, *_ranges([kinds["prior w0 + shift"]]))[0]
+    feats = {**x["feats"], "intensity_ratio": 0.5}
+    w0, w25, cal = (_alone(kinds[k], feats) for k in ("prior w0 + shift", "prior w0.25 + shift",
+                                                       "prior calibrated"))  # fmt: skip
+    assert w0.std == pytest.approx(2.0) and w0.value != pytest.approx(w25.value, abs=1e-6)
+    assert cal.value != pytest.approx(w25.value, abs=1e-6) and w25.valid and cal.valid
+
+
+def test_a_prior_at_weight_zero_needs_no_network_pass(kinds: dict[str, LiveEstimator]) -> None:
+    est = kinds["prior w0 + shift"]
+    feats = {**_cases(est.inputs, *_ranges([est]))[0]["feats"], "intensity_ratio": 0.5}
+    est._k.pre[:] = math.nan  # the hidden layer's buffer: any network pass overwrites it
+    got = _alone(est, feats)
+    assert got.valid and np.isnan(est._k.pre).all()
+    # Its value is the prior's, its std the session shift alone (the network's weight is 0).
+    p = est.prior
+    assert p is not None
+    assert got.value == pytest.approx(float(p(*(feats[n] for n in p.inputs))), abs=1e-9)
+    assert got.std == 2.0
+    # Outside the range the general path runs the network (its widened std is still weighted 0).
+    far = _alone(est, {**feats, "flexor_mm": feats["flexor_mm"] + 100.0})
+    assert not far.valid and far.std == 2.0 and not np.isnan(est._k.pre).any()
+
+
+@pytest.mark.parametrize("weights", [(0.0, 0.0, 0.25, 0.0), (0.5, 0.25, 1.0, 0.0)])
+def test_the_banks_fast_path_equals_each_target_and_the_array_path(
+    bank: EstimatorBank, weights: tuple[float, ...]
+) -> None:
+    # The shipped shape (three angle targets on the prior alone: two networks, one block pass)
+    # and one where four networks count (the batched pass).
+    angles = ("theta_total_deg", "theta_dip_deg", "theta_mcp_deg", "theta_pip_deg")
+    ests = [_variant(bank[t], correction_weight=w) for t, w in zip(angles, weights, strict=True)]
+    b = EstimatorBank([*ests, _variant(bank["force_n"])])
+    b["theta_dip_deg"].adapt(_FIT)  # a calibrated target in the bank
+    los, his = _ranges(list(b.estimators.values()))
+    for case in _cases(b.inputs, los, his):
+        feats, age = case["feats"], case["age_s"]
+        got = b.estimate(age_s=age, **feats)
+        arrays, age_arr = _row(feats, age)
+        rows = b.estimate(age_s=age_arr, **arrays)
+        for t in b:
+            _same_as_row(got[t], rows[t])
+            _same(got[t], _alone(b[t], feats, age_s=age))
