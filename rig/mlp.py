@@ -362,15 +362,27 @@ class BlockMLP:
         self.var, self.tail = self.buf[n + n_k :], self.buf[n:]
         self.prod = np.empty(n)
 
-    def evaluate(self) -> tuple[list[float], list[float]]:
-        """Every network's ``(output, variance)`` in scaled output space, as float lists."""
-        self.w_all.dot(self.z, self.pre)
-        _tanh(self.pre, self.act)
-        _square(self.act, self.sq)
-        # gw = (1 - act^2) [x, 1] for every unit of every network, in one product.
-        self.one_sq.dot(self.zz, self.gw)
-        self.cov.dot(self.g, self.cg)
-        np.multiply(self.g, self.cg_head, self.prod)
-        self.member.dot(self.prod, self.var)
-        tail = self.tail.tolist()
-        return tail[: self.n], tail[self.n :]
+        self.evaluate = self._make_evaluate()
+
+    def _make_evaluate(self) -> Any:
+        """``evaluate()``: every network's ``(output, variance)`` in scaled output space, as float
+        lists; the buffers' methods bound once (attribute look-ups are a tenth of a call)."""
+        w_dot, z, pre, act, sq = self.w_all.dot, self.z, self.pre, self.act, self.sq
+        sq_dot, zz, gw = self.one_sq.dot, self.zz, self.gw
+        cov_dot, g, cg, cg_head, prod = self.cov.dot, self.g, self.cg, self.cg_head, self.prod
+        member_dot, var, tail_list, n = self.member.dot, self.var, self.tail.tolist, self.n
+        multiply = np.multiply
+
+        def evaluate() -> tuple[list[float], list[float]]:
+            w_dot(z, pre)
+            _tanh(pre, act)
+            _square(act, sq)
+            # gw = (1 - act^2) [x, 1] for every unit of every network, in one product.
+            sq_dot(zz, gw)
+            cov_dot(g, cg)
+            multiply(g, cg_head, prod)
+            member_dot(prod, var)
+            tail = tail_list()
+            return tail[:n], tail[n:]
+
+        return evaluate
