@@ -6,6 +6,8 @@ inputs, the stretch prior on the angles, a session shift on every std) and times
 run and on the same inputs (inside every artifact's training range):
 
 * **one target** (``theta_total_deg``): ``LiveEstimator.estimate`` with the inputs by keyword;
+  and, since the shipped total angle is the prior alone (correction weight 0: no network pass),
+  the same for the first target whose network reaches its estimate (``theta_mcp_deg``);
 * **every target**: ``bank.estimate(**features)`` (``LiveEstimator.load_all``), and for
   reference five ``LiveEstimator.estimate`` calls and ``bank.step`` (raw readings through the
   shared front end first);
@@ -22,7 +24,9 @@ against two baselines that compute the same numbers (checked before timing):
 Latencies are per call (``perf_counter_ns``), in rounds that alternate the contenders so a load
 change on the shared machine hits all of them; median and p99 over every call, and the thread
 CPU time per call (on a busy machine it leaves out the time spent waiting for a core). Targets:
-median <= 10 us for one target, <= 20 us for all five.
+median <= 10 us for one target, <= 20 us for all five. Last, where the bank's microseconds go:
+each piece of its scalar path timed alone on the same rows (medians; the pieces' sum is near the
+bank's median, the rest is the calls between them).
 
 Run from the repository root after ``make all``::
 
@@ -33,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import operator
 import sys
 import time
 from collections.abc import Callable
@@ -41,8 +46,10 @@ import numpy as np
 import onnxruntime as ort
 import torch
 
-from rig.estimator import LiveEstimator
+from rig.estimator import Estimate, EstimatorBank, LiveEstimator
 from rig.kinematics import ticks_from_mm
+from rig.mlp import BlockMLP, StackedMLP
+from rig.scalar_path import FAST_TYPES, ScalarPrior, make_finisher, picker
 
 ONE = "theta_total_deg"
 
@@ -163,6 +170,9 @@ def main() -> None:
     except Exception as exc:
         sys.exit(f"bench_estimator: {exc}; run `make all` first to export the shipped models")
     one = bank[ONE] if ONE in bank.targets else bank[bank.targets[0]]
+    # A target whose network reaches the estimate (a prior's weight above 0, or no prior).
+    with_net = [bank[t] for t in bank if bank[t]._use_network]
+    net_one = next((e for e in with_net if e.prior is not None), with_net[0] if with_net else None)
     print(f"artifacts: {bank!r}")
 
     # Inputs inside every target's training range (the in-range loop, where the targets apply).
@@ -192,6 +202,19 @@ def main() -> None:
 
     def one_onnx(f: dict[str, float]) -> object:
         return onnx_calls[one.target](f)
+
+    def net_live(f: dict[str, float]) -> object:
+        return net_one.estimate(**f)  # type: ignore[union-attr]
+
+    def net_torch(f: dict[str, float]) -> object:
+        with torch.no_grad():
+            m, s = torch_mods[net_one.target](  # type: ignore[union-attr]
+                torch.tensor([[f[n] for n in net_one.inputs]], dtype=torch.float64)  # type: ignore[union-attr]
+            )
+        return float(m[0]), float(s[0])
+
+    def net_onnx(f: dict[str, float]) -> object:
+        return onnx_calls[net_one.target](f)  # type: ignore[union-attr]
 
     def all_bank(f: dict[str, float]) -> object:
         return bank.estimate(**f)
@@ -241,7 +264,7 @@ def main() -> None:
         assert abs(all_five_calls(f0)[t].value - ref_all[t].value) < 1e-9
 
     groups = {
-        f"one target ({one.target})": {
+        f"one target ({one.target}, weight {_weight(one):g})": {
             "LiveEstimator": one_live,
             "torch eager": one_torch,
             "onnxruntime": one_onnx,
@@ -254,8 +277,22 @@ def main() -> None:
             "onnxruntime": all_onnx,
         },
     }
-    targets_us = {"LiveEstimator": 10.0, "bank.estimate": 20.0}
+    if net_one is not None and net_one is not one:
+        for got in (net_torch(f0), net_onnx(f0)):
+            want = net_one.estimate(**f0)
+            assert abs(got[0] - want.value) < 1e-9 and abs(got[1] - want.std) < 1e-9
+        groups = {
+            **dict(list(groups.items())[:1]),
+            f"one target whose network counts ({net_one.target}, weight {_weight(net_one):g})": {
+                "LiveEstimator ": net_live,
+                "torch eager": net_torch,
+                "onnxruntime": net_onnx,
+            },
+            **dict(list(groups.items())[1:]),
+        }
+    targets_us = {"LiveEstimator": 10.0, "LiveEstimator ": 10.0, "bank.estimate": 20.0}
     per_round = max(1, args.calls // args.rounds)
+    bank_median_us = math.nan
     clock = time.perf_counter_ns
     for title, contenders in groups.items():
         times: dict[str, list[int]] = {k: [] for k in contenders}
@@ -284,10 +321,88 @@ def main() -> None:
             if name in med:
                 verdict = "met" if med[name] <= limit else "MISSED"
                 print(
-                    f"  {name}: {base / med[name]:.1f}x faster than torch eager, "
+                    f"  {name.strip()}: {base / med[name]:.1f}x faster than torch eager, "
                     f"{med['onnxruntime'] / med[name]:.1f}x faster than onnxruntime; "
                     f"target median <= {limit:g} us: {verdict}"
                 )
+        if "bank.estimate" in med:
+            bank_median_us = med["bank.estimate"]
+    breakdown(bank, rows, bank_median_us)
+
+
+def _weight(est: LiveEstimator) -> float:
+    """The network's weight in the estimate (1 without a prior)."""
+    return est.correction_weight if est.prior is not None else 1.0
+
+
+def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us: float) -> None:
+    """Each piece of the bank's scalar path (``rig.estimator._bank_fast_path``) alone on the
+    same rows, rebuilt here from the same objects: where the microseconds go."""
+    ests = [bank[t] for t in bank.targets]
+    union = bank.inputs
+    pos = {n: i for i, n in enumerate(union)}
+    pick = picker(union)
+    lo = tuple(max(float(e._lo[e.inputs.index(n)]) for e in ests if n in e.inputs) for n in union)
+    hi = tuple(min(float(e._hi[e.inputs.index(n)]) for e in ests if n in e.inputs) for n in union)
+    nets = [e for e in ests if e._use_network]
+    layout = BlockMLP if len(nets) <= 2 else StackedMLP
+    stack = layout([e._k for e in nets], [[pos[n] for n in e.inputs] for e in nets], len(union))
+    priors = {}
+    for e in ests:
+        if e.prior is not None:
+            p = ScalarPrior(e.prior, [pos[n] for n in e.prior.inputs])
+            priors.setdefault(p.key, p)
+    spread = next((p.spread for p in priors.values()), None)
+    finishers = [make_finisher(*e._final, Estimate) for e in ests]  # type: ignore[misc]
+    le, issuper = operator.le, FAST_TYPES.issuperset
+    z, z_neg = stack.z, stack.z_neg
+    values = [pick(f) for f in rows]
+
+    def call(*, age_s: object = None, **features: object) -> None:
+        return None
+
+    def checks(v: tuple) -> bool:
+        return issuper(map(type, v)) and all(map(le, lo + v, v + hi))
+
+    def write(v: tuple) -> None:
+        for j, x in enumerate(v):
+            z[j] = x
+            z_neg[j] = -x
+
+    def prior(v: tuple) -> None:
+        for p in priors.values():
+            total = p.total(v)
+            if spread is not None:
+                spread(total)
+
+    def finish(v: tuple) -> None:
+        result = {}
+        for t, fin in zip(bank.targets, finishers, strict=True):
+            result[t] = fin(1.0, 0.5, 30.0, 1.0)
+
+    pieces = {
+        "the call, features by keyword": lambda i: call(**rows[i]),
+        "pick the inputs by name": lambda i: pick(rows[i]),
+        "check types and training ranges": lambda i: checks(values[i]),
+        "write the inputs into the network": lambda i: write(values[i]),
+        f"{len(nets)} networks, one {layout.__name__} pass": lambda i: stack.evaluate(),
+        f"prior: {len(priors)} interpolation(s), joint spread": lambda i: prior(values[i]),
+        f"{len(ests)} targets: weight, shift, result": lambda i: finish(values[i]),
+    }
+    clock = time.perf_counter_ns
+    print(f"where the bank's {bank_median_us:.2f} us go (each piece alone, median):")
+    total = 0.0
+    for name, fn in pieces.items():
+        times = []
+        for i in range(20000):
+            j = i % len(rows)
+            t0 = clock()
+            fn(j)
+            times.append(clock() - t0)
+        us = float(np.median(times)) / 1e3
+        total += us
+        print(f"  {name:<42} {us:6.2f} us")
+    print(f"  {'sum of the pieces':<42} {total:6.2f} us")
 
 
 if __name__ == "__main__":

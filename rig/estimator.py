@@ -35,6 +35,11 @@ Validity rules (never an exception in the loop; the limits are recorded in the a
 Several failures join their reasons with ``"; "``. The network is evaluated by
 :class:`rig.mlp.PreparedMLP` (six small numpy calls per scalar estimate, the array
 path batched), which agrees with :func:`rig.mlp.mlp_predict_numpy` to rounding.
+
+Every instance's ``estimate`` is the scalar fast path (:mod:`rig.scalar_path`) in front of the
+general one: numbers inside the training range, not stale, get the same estimate to rounding
+with float arithmetic around the network's products (and no network pass where the prior's
+weight is 0); anything else takes the general path above.
 """
 
 from __future__ import annotations
@@ -556,15 +561,21 @@ def _adjusted(
 #   record the same front-end parameters) and estimates every target from them.
 #
 # Why a bank: a controller that wants all five targets otherwise makes five calls, each
-# repeating the front end and dispatching six small numpy calls for its network. Here the
-# networks of all targets are evaluated together (:class:`rig.mlp.StackedMLP`: one
-# matrix-vector product for every hidden layer, one batched product with the covariances), then
-# each target's own estimator turns its network's output and variance into the estimate with its
-# own rules (validity, prior, session shift or session calibration:
-# ``LiveEstimator._net_estimate`` and its ``_adjust_scalar``), so the bank follows whatever the
-# estimator computes per target, also after ``bank[target].adapt(fit)``. Anything but
-# finite scalar inputs (arrays, NaN, a missing input, a linear network) goes through each
-# target's ``estimate`` itself. Never raises in the loop. Numpy only.
+# repeating the front end and dispatching six small numpy calls for its network. A bank's
+# ``estimate`` takes three paths:
+#
+# * numbers inside every target's training range, not stale (the loop's common case):
+#   :func:`_bank_fast_path`: one pick and check of the union's inputs, one pass over the networks
+#   that reach an estimate (:class:`rig.mlp.BlockMLP` for up to two, else
+#   :class:`rig.mlp.StackedMLP`; a prior at weight 0 needs none), one prior total and joint
+#   spread for every angle target, then each target's weight, shift and session fit
+#   (``LiveEstimator._final``, read at every call: ``bank[target].adapt(fit)`` counts);
+# * other finite scalars (outside a range, stale): every network in one stacked pass, then each
+#   target's own rules (``LiveEstimator._net_estimate`` and its ``_adjust_scalar``);
+# * anything else (arrays, NaN, a missing input, a linear network): each target's ``estimate``.
+#
+# All three give each target what its own :class:`LiveEstimator` gives. Never raises in the
+# loop. Numpy only.
 
 
 class EstimatorBank:
