@@ -49,7 +49,7 @@ import torch
 from rig.estimator import Estimate, EstimatorBank, LiveEstimator
 from rig.kinematics import ticks_from_mm
 from rig.mlp import BlockMLP, StackedMLP
-from rig.scalar_path import FAST_TYPES, ScalarPrior, make_finisher, picker
+from rig.scalar_path import FAST_TYPES, ScalarPrior, picker
 
 ONE = "theta_total_deg"
 
@@ -353,7 +353,6 @@ def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us:
             p = ScalarPrior(e.prior, [pos[n] for n in e.prior.inputs])
             priors.setdefault(p.key, p)
     spread = next((p.spread for p in priors.values()), None)
-    finishers = [make_finisher(*e._final, Estimate) for e in ests]  # type: ignore[misc]
     le, issuper = operator.le, FAST_TYPES.issuperset
     z, z_neg = stack.z, stack.z_neg
     values = [pick(f) for f in rows]
@@ -376,9 +375,19 @@ def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us:
                 spread(total)
 
     def finish(v: tuple) -> None:
+        # The bank's per-target step (rig.estimator._bank_fast_path) on fixed numbers.
         result = {}
-        for t, fin in zip(bank.targets, finishers, strict=True):
-            result[t] = fin(1.0, 0.5, 30.0, 1.0)
+        for e in ests:
+            adjusted, weight, shift_var, fit = e._final  # type: ignore[misc]
+            value, std = 1.0, 0.5
+            if adjusted:
+                value = 30.0 + weight * value
+                if weight != 1.0:
+                    std = weight * std
+                std = math.sqrt(std * std + shift_var)
+                if fit is not None:
+                    value, std = fit(value, std, 1.0)
+            result[e.target] = tuple.__new__(Estimate, (value, std, True, ""))
 
     pieces = {
         "the call, features by keyword": lambda i: call(**rows[i]),

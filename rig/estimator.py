@@ -47,6 +47,7 @@ from __future__ import annotations
 import math
 import operator
 import os
+import struct
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -63,7 +64,6 @@ from rig.scalar_path import (
     SCALAR_TYPES,
     ScalarFit,
     ScalarPrior,
-    make_finisher,
     make_scalar_estimate,
     picker,
 )
@@ -176,7 +176,8 @@ class LiveEstimator:
         #: None where the fast path does not apply (a prior reading an input the network does
         #: not take, a session fit of fewer than two knots): the general path only.
         self._scalar_prior: ScalarPrior | None = None
-        #: ``(adjusted, weight, shift_var, ScalarFit or None)``: :func:`make_finisher`'s step.
+        #: ``(adjusted, weight, shift_var, ScalarFit or None)``: the fast path's last step
+        #: (:func:`rig.scalar_path.make_scalar_estimate`).
         self._final: tuple[bool, float, float, ScalarFit | None] | None = None
         pos = {n: i for i, n in enumerate(self.inputs)}
         if self.prior is not None:
@@ -197,8 +198,9 @@ class LiveEstimator:
             self.stale_after_s,
             self._scalar_prior,
             self._use_network,
-            make_finisher(*self._final, Estimate),
+            self._final,
             general,
+            Estimate,
         )
 
     def adapt(self, fit: SessionFit) -> None:
@@ -762,7 +764,7 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
     linear network). One pick of the union's inputs, one stacked pass over the networks that
     reach an estimate (a prior with weight 0 needs none), one prior total (and joint spread)
     per geometry, then each target's own last step (``est._final``, read at every call: the
-    arithmetic of :func:`rig.scalar_path.make_finisher`)."""
+    fast path's arithmetic, :func:`rig.scalar_path.make_scalar_estimate`)."""
     ests = [bank.estimators[t] for t in bank.targets]
     if any(e._final is None or (e._use_network and e._k.h == 0) for e in ests):
         return None
@@ -805,9 +807,9 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
     sc, le = FAST_TYPES, operator.le
     issuper = sc.issuperset
     sqrt = math.sqrt
-    u = len(union)
-    z = stack.z if stack is not None else None
-    z_neg = stack.z_neg if stack is not None else None
+    zz = stack.zz if stack is not None else None
+    # The raw inputs and their negatives in one C call (rows of ``zz``: ``[x, 1]``, ``[-x, -1]``).
+    write, neg = struct.Struct(f"{2 * len(union) + 1}d").pack_into, operator.neg
     spreads = [p.spread if need else None for p, need in zip(priors, needs_joints, strict=True)]
     one_prior = len(priors) == 1
     p0, spread0 = (priors[0], spreads[0]) if one_prior else (None, None)
@@ -822,10 +824,7 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
                 and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
             ):
                 if stack is not None:
-                    for j in range(u):
-                        x = v[j]
-                        z[j] = x  # type: ignore[index]
-                        z_neg[j] = -x  # type: ignore[index]
+                    write(zz, 0, *v, 1.0, *map(neg, v))  # [x, 1; -x] into the stack's zz
                     outs, variances = stack.evaluate()
                 if one_prior:
                     total = p0.total(v)  # type: ignore[union-attr]
@@ -847,7 +846,7 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
                         std = sqrt(variances[ni]) * half
                     else:
                         value = std = 0.0
-                    if adjusted:  # make_finisher's arithmetic, inline
+                    if adjusted:  # as in make_scalar_estimate
                         if gi < 0:
                             base = 0.0
                         elif joint is None:

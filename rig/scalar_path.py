@@ -18,7 +18,8 @@ constants prepared at load:
   network pass at all for an input inside the range;
 * the correction weight, the session shift and a session calibration (:class:`ScalarFit`, the
   two hat functions a value touches) are float arithmetic in the general path's order
-  (:func:`make_finisher`).
+  (``rig.estimator._adjusted``): ``value = base + weight * value``, ``std = sqrt((weight *
+  std)^2 + shift_var)``, then the session fit.
 
 :func:`make_scalar_estimate` builds one target's ``estimate`` from these;
 :class:`rig.estimator.EstimatorBank` uses the same pieces for every target at once. Numpy only.
@@ -29,6 +30,7 @@ from __future__ import annotations
 import bisect
 import math
 import operator
+import struct
 from collections.abc import Callable
 from typing import Any
 
@@ -149,39 +151,6 @@ class ScalarFit:
         return value + (a * w[i] + t * w[j] + d * w[n]), math.sqrt(var)
 
 
-def make_finisher(
-    adjusted: bool,
-    weight: float,
-    shift_var: float,
-    fit: ScalarFit | None,
-    result_cls: type,
-) -> Callable[[float, float, float, Any], Any]:
-    """``finish(net_value, net_std, base, direction) -> result`` for a valid scalar estimate.
-
-    ``adjusted``: the estimator has a prior, a session shift or a calibration
-    (``rig.estimator._adjusted``): ``base + weight * value``, the std ``sqrt((weight *
-    std)^2 + shift_var)``, then the session fit. Otherwise the network's own value and std.
-    """
-    if not adjusted:
-
-        def plain(value: float, std: float, base: float, direction: Any) -> Any:
-            return _new(result_cls, (value, std, True, ""))
-
-        return plain
-    scale = weight != 1.0
-
-    def finish(value: float, std: float, base: float, direction: Any) -> Any:
-        value = base + weight * value
-        if scale:
-            std = weight * std
-        std = math.sqrt(std * std + shift_var)
-        if fit is not None:
-            value, std = fit(value, std, direction)
-        return _new(result_cls, (value, std, True, ""))
-
-    return finish
-
-
 def make_scalar_estimate(
     k: PreparedMLP,
     inputs: tuple[str, ...],
@@ -190,8 +159,9 @@ def make_scalar_estimate(
     stale_after_s: float,
     prior: ScalarPrior | None,
     use_network: bool,
-    finish: Callable[[float, float, float, Any], Any],
+    final: tuple[bool, float, float, ScalarFit | None],
     general: Callable[..., Any],
+    result_cls: type,
 ) -> Callable[..., Any]:
     """``estimate(flexor_mm, extensor_mm, intensity_ratio, *, age_s=None, **extra)``: the fast
     path for numbers inside the training range, ``general`` for everything else.
@@ -205,27 +175,39 @@ def make_scalar_estimate(
         The target's prior on the picked inputs, or None.
     use_network
         False when the network's weight is 0 (its value and std do not reach the estimate).
-    finish
-        :func:`make_finisher` of the target.
+    final
+        ``(adjusted, weight, shift_var, fit)``: with ``adjusted`` (a prior, a session shift or
+        a calibration) the estimate is ``base + weight * value`` with the std ``sqrt((weight *
+        std)^2 + shift_var)``, then the session fit; otherwise the network's own.
     general
         The general estimate (never raises), for every call the fast path does not take.
+    result_cls
+        The result ``NamedTuple`` (``value, std, valid, reason``).
     """
     pick = picker(inputs)
     lo, hi = tuple(lo), tuple(hi)  # lo + v, v + hi: both bounds in one C loop
     sc, le = FAST_TYPES, operator.le
     issuper = sc.issuperset
-    dot, tanh, square, sqrt = np.dot, np.tanh, np.square, math.sqrt
+    tanh, square, sqrt = np.tanh, np.square, math.sqrt
     net = use_network and k.h > 0
     linear = use_network and k.h == 0
-    z, z_neg, zz, cov, g = k.z, k.z_neg, k.zz, k.cov_raw, k.g
+    z, zz, g = k.z, k.zz, k.g
+    # Bound ``ndarray.dot``: ``np.dot`` dispatches through ``__array_function__`` first.
+    cov_dot, g_dot = k.cov_raw.dot, g.dot
     if net:
-        w1b, pre, act, sq, one_sq, gw = k.w1b_raw, k.pre, k.act, k.sq, k.one_sq, k.gw
+        w_dot, pre, act, sq, sq_dot, gw = k.w1b_raw.dot, k.pre, k.act, k.sq, k.one_sq.dot, k.gw
     # Our own ``C g`` buffer with the quadratic form after it: the mean (its last row) and
     # ``g' C g`` side by side, read back by one ``tolist``.
     n_p = g.size
     buf = np.empty(n_p + 2)
     cg, cg_head, quad, tail = buf[: n_p + 1], buf[:n_p], buf[n_p + 1 :].reshape(()), buf[n_p:]
     half, y_min, noise_var = k.half, k.y_min, k.noise_var
+    adjusted, weight, shift_var, fit = final
+    scale = weight != 1.0
+    # The raw inputs and their negatives in one C call (rows of ``zz``: ``[x, 1]``, ``[-x, -1]``;
+    # the second row's -1 is left as it is).
+    write, neg = struct.Struct(f"{2 * len(inputs) + 1}d").pack_into, operator.neg
+    new = _new
     d = len(inputs)
     thesis = ("flexor_mm", "extensor_mm", "intensity_ratio")
 
@@ -247,16 +229,13 @@ def make_scalar_estimate(
             ):
                 base = 0.0 if prior is None else prior(v)
                 if net:
-                    for j in range(d):
-                        x = v[j]
-                        z[j] = x
-                        z_neg[j] = -x
-                    dot(w1b, z, pre)
+                    write(zz, 0, *v, 1.0, *map(neg, v))  # [x, 1; -x] into zz
+                    w_dot(z, pre)
                     tanh(pre, act)
                     square(act, sq)
-                    dot(one_sq, zz, gw)
-                    dot(cov, g, cg)
-                    g.dot(cg_head, quad)
+                    sq_dot(zz, gw)
+                    cov_dot(g, cg)
+                    g_dot(cg_head, quad)
                     out, var = tail.tolist()
                     value = (out + 1.0) * half + y_min
                     std = sqrt(noise_var + var) * half
@@ -268,7 +247,14 @@ def make_scalar_estimate(
                     std = sqrt(var) * half
                 else:
                     value = std = 0.0
-                return finish(value, std, base, extra.get("direction", 0.0))
+                if adjusted:  # rig.estimator._adjusted's arithmetic, then the fit
+                    value = base + weight * value
+                    if scale:
+                        std = weight * std
+                    std = sqrt(std * std + shift_var)
+                    if fit is not None:
+                        value, std = fit(value, std, extra.get("direction", 0.0))
+                return new(result_cls, (value, std, True, ""))
         except Exception:  # never raise in the loop: the general path reports it
             pass
         for name in thesis:
