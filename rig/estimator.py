@@ -731,7 +731,10 @@ class EstimatorBank:
         """One target through its estimator's own ``estimate`` (which never raises)."""
         missing = [n for n in est.inputs if n not in features]
         if missing:
-            return est._fail(features, f"missing input {', '.join(repr(m) for m in missing)}")
+            try:  # the inputs' shape makes the answer's: a ragged one has none
+                return est._fail(features, f"missing input {', '.join(repr(m) for m in missing)}")
+            except Exception as exc:  # as LiveEstimator.estimate reports it
+                return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
         feats = dict(features)
         thesis = [feats.pop(n, math.nan) for n in ("flexor_mm", "extensor_mm", "intensity_ratio")]
         return est.estimate(*thesis, age_s=age_s, **feats)

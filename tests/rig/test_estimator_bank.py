@@ -9,14 +9,17 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pipeline import export, train
 from pipeline.config import compose
 from rig.artifact import ArtifactError
-from rig.estimator import EstimatorBank, LiveEstimator
+from rig.estimator import Estimate, EstimatorBank, LiveEstimator
 from rig.kinematics import ticks_from_mm
 from rig.mlp import BlockMLP, PreparedMLP, StackedMLP
 from rig.session_calibration import SessionFit
+from tests.rig.test_estimator_never_raises import _VALUES
 
 pytestmark = pytest.mark.numerics
 
@@ -405,3 +408,28 @@ def test_the_banks_fast_path_equals_each_target_and_the_array_path(
         for t in b:
             _same_as_row(got[t], rows[t])
             _same(got[t], _alone(b[t], feats, age_s=age))
+
+
+@settings(max_examples=120, derandomize=True, deadline=None)
+@given(
+    data=st.dictionaries(
+        st.sampled_from([*ANGLE_FEATURES.split(","), "intensity_ratio", "unused"]),
+        _VALUES,
+        min_size=0,
+        max_size=8,
+    ),
+    age=st.one_of(st.none(), _VALUES),
+    inside=st.booleans(),
+)
+def test_the_bank_never_raises(bank: EstimatorBank, data: dict, age: object, inside: bool) -> None:
+    # Garbage over a row inside every range (so the fast path's checks see it), or alone.
+    los, his = _ranges(list(bank.estimators.values()))
+    base = {n: 0.5 * (los[n] + his[n]) for n in bank.inputs} if inside else {}
+    got = bank.estimate(age_s=age, **{**base, **data})
+    assert list(got) == list(bank.targets)
+    for e in got.values():
+        assert isinstance(e, Estimate)
+        valid = np.asarray(e.valid, dtype=bool)
+        if valid.any():  # what is called valid has a number and a std
+            assert np.all(np.isfinite(np.asarray(e.value, dtype=np.float64)[valid]))
+            assert np.all(np.isfinite(np.asarray(e.std, dtype=np.float64)[valid]))
