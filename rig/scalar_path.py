@@ -7,9 +7,10 @@ keeps numpy for the network's matrix products only and does the rest with Python
 constants prepared at load:
 
 * the inputs are picked from the call's keywords at C speed (``operator.itemgetter``) and checked
-  in C (``map(operator.le, lo, values)``): every input a number, inside the training range, the
-  age under ``stale_after_s``. Anything else (arrays, NaN, out of range, stale, missing, an
-  exception) is handed to the general path, so the behaviour there is the general path's;
+  in C (``map(operator.le, lo + values, values + hi)``): every input a number, inside the
+  training range, the age under ``stale_after_s``. Anything else (arrays, NaN, out of range,
+  stale, missing, an exception) is handed to the general path, so the behaviour there is the
+  general path's;
 * the kinematic prior interpolates float lists by ``bisect`` (:class:`ScalarPrior`) with the
   arithmetic of :meth:`rig.features.KinematicPrior.scalar`;
 * the network is :class:`rig.mlp.PreparedMLP`'s six calls on its preallocated buffers, with the
