@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import math
 import operator
+import struct
 import sys
 import time
 from collections.abc import Callable
@@ -354,7 +355,6 @@ def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us:
             priors.setdefault(p.key, p)
     spread = next((p.spread for p in priors.values()), None)
     le, issuper = operator.le, FAST_TYPES.issuperset
-    z, z_neg = stack.z, stack.z_neg
     values = [pick(f) for f in rows]
 
     def call(*, age_s: object = None, **features: object) -> None:
@@ -363,10 +363,10 @@ def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us:
     def checks(v: tuple) -> bool:
         return issuper(map(type, v)) and all(map(le, lo + v, v + hi))
 
+    pack_into, neg = struct.Struct(f"{2 * len(union) + 1}d").pack_into, operator.neg
+
     def write(v: tuple) -> None:
-        for j, x in enumerate(v):
-            z[j] = x
-            z_neg[j] = -x
+        pack_into(stack.zz, 0, *v, 1.0, *map(neg, v))
 
     def prior(v: tuple) -> None:
         for p in priors.values():
