@@ -30,8 +30,10 @@ Run from the repository root (so ``pipeline`` is importable)::
 from __future__ import annotations
 
 import argparse
+import math
 import time
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 from sklearn.exceptions import ConvergenceWarning
@@ -44,9 +46,11 @@ from threadpoolctl import threadpool_limits
 from pipeline.train.brnn import BayesianRegularizedMLP, nguyen_widrow_init, train_br_batch
 
 try:  # run as ``python -m benchmarks.bench_brnn`` or ``python benchmarks/bench_brnn.py``
-    from benchmarks.lm_reference import train_lm_reference
+    from benchmarks import lm_reference
 except ImportError:
-    from lm_reference import train_lm_reference  # type: ignore[no-redef]
+    import lm_reference  # type: ignore[no-redef]
+
+train_lm_reference = lm_reference.train_lm_reference
 
 NOISE = 0.1
 
@@ -195,7 +199,7 @@ def per_restart(x: np.ndarray, y: np.ndarray, args: argparse.Namespace) -> None:
     rmse_r = np.sqrt(np.array([r["E_D"] for r in refs]) / n)
     assert np.allclose(rmse_b, rmse_r, rtol=1e-6), (rmse_b, rmse_r)
     r = args.restarts
-    ratio = (t_r / r) / (t_b / r)
+    ratio = c_r / c_b  # CPU time: steadier than wall-clock on a shared machine
     print(
         f"per restart ({n} rows, hidden={args.hidden}, {r} restarts, epochs<={args.epochs}, "
         f"epochs run {batch['n_iter'].tolist()} vs {[x['n_iter'] for x in refs]}): "
@@ -204,8 +208,123 @@ def per_restart(x: np.ndarray, y: np.ndarray, args: argparse.Namespace) -> None:
         f"{rmse_b.round(6).tolist()} vs {rmse_r.round(6).tolist()}"
     )
     print(
-        f"trainbr is {ratio:.2f}x the numpy LM reference per restart (CPU-time ratio "
-        f"{c_r / c_b:.2f}x); target >= 3x: {'met' if ratio >= 3 else 'MISSED'}"
+        f"trainbr is {ratio:.2f}x the numpy LM reference per restart (CPU-time ratio; "
+        f"wall-clock {t_r / t_b:.2f}x); target >= 3x: {'met' if ratio >= 3 else 'MISSED'}"
+    )
+    epochs_b, epochs_r = int(batch["n_iter"].sum()), sum(int(x["n_iter"]) for x in refs)
+    epoch_study(
+        xs,
+        ys,
+        theta0[0],
+        args.hidden,
+        ours_ms=1e3 * c_b / epochs_b,
+        ref_ms=1e3 * c_r / epochs_r,
+        trials_ours=float(batch["n_trials"].sum()) / epochs_b,
+        trials_ref=sum(int(x["n_trials"]) for x in refs) / epochs_r,
+        threads=args.threads,
+    )
+
+
+def _cpu_ms(fn: Callable[[], object], repeats: int = 5, number: int = 5) -> float:
+    """Smallest mean CPU time of ``fn`` in ms over ``repeats`` rounds of ``number`` calls."""
+    fn()
+    best = math.inf
+    for _ in range(repeats):
+        start = time.process_time_ns()
+        for _ in range(number):
+            fn()
+        best = min(best, (time.process_time_ns() - start) / number)
+    return best / 1e6
+
+
+def epoch_study(
+    xs: np.ndarray,
+    ys: np.ndarray,
+    theta: np.ndarray,
+    hidden: int,
+    *,
+    ours_ms: float,
+    ref_ms: float,
+    trials_ours: float,
+    trials_ref: float,
+    threads: int,
+) -> None:
+    """Per-epoch cost of one restart, piece by piece, for trainbr and the reference.
+
+    Each piece is timed alone (CPU time, best of 5) at the benchmark's shape and weights
+    ``theta``; an epoch is one Jacobian and normal equations, ``trials`` LM trial steps (a
+    solve and a forward pass each; counted in the runs above) and one evidence update.
+    "other" is the measured epoch (CPU time of the runs above per restart and epoch) less the
+    pieces: the Python bookkeeping. The floor is ``J'J`` at this machine's float64 ``syrk``
+    rate, and the Amdahl bound the ratio trainbr would reach if everything else took no time.
+    """
+    import torch
+
+    from pipeline.train import brnn
+
+    n, p = len(ys), theta.size
+    with threadpool_limits(threads):
+        previous = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            work = brnn._TanhWorkspace(xs, ys[None], hidden)
+            work.trial(0, theta)
+            work.accept(0)
+            jtj, jte = work.gram(0, theta)
+            a_mat = 100.0 * jtj + np.eye(p)
+            n_blocks = -(-n // work.block)
+            blk = work.jac
+            ours = {
+                "J'J + J'e (syrk of [J|e]' blocks)": n_blocks
+                * _cpu_ms(lambda: np.matmul(blk, blk.T, out=work.gram_block)),
+                "Jacobian blocks (from the trial)": 0.0,
+                "trial forward": trials_ours * _cpu_ms(lambda: work.trial(0, theta)),
+                "solve": trials_ours * _cpu_ms(lambda: np.linalg.solve(a_mat, jte)),
+                "evidence (Cholesky, inverse)": _cpu_ms(lambda: brnn._posterior(jtj, 0.01, 100.0)),
+            }
+            ours["Jacobian blocks (from the trial)"] = (
+                _cpu_ms(lambda: work.gram(0, theta)) - ours["J'J + J'e (syrk of [J|e]' blocks)"]
+            )
+            out, jac = lm_reference._forward_jacobian(theta, xs, hidden)
+            e = out - ys
+            ref = {
+                "J'J (syrk)": _cpu_ms(lambda: jac.T @ jac),
+                "J'e": _cpu_ms(lambda: jac.T @ e),
+                "Jacobian and forward": _cpu_ms(
+                    lambda: lm_reference._forward_jacobian(theta, xs, hidden)
+                ),
+                "trial forward": trials_ref
+                * _cpu_ms(lambda: lm_reference._forward(theta, xs, hidden)),
+                "solve": trials_ref * _cpu_ms(lambda: np.linalg.solve(a_mat, jte)),
+                "evidence (inv)": _cpu_ms(lambda: np.linalg.inv(a_mat)),
+            }
+            # The machine's float64 rate at this shape, one thread: numpy's syrk and gemm, torch.
+            jac_t = np.ascontiguousarray(jac.T)
+            jac_torch = torch.from_numpy(jac)
+            gemm_np = _cpu_ms(lambda: np.matmul(jac_t, jac))
+            gemm_torch = _cpu_ms(lambda: torch.mm(jac_torch.T, jac_torch))
+        finally:
+            torch.set_num_threads(previous)
+    floor = ref["J'J (syrk)"]
+    flops_syrk, flops_gemm = n * p * (p + 1), 2 * n * p * p
+    print(
+        f"float64 rate at J (N={n}, P={p}), {threads} thread: numpy syrk {floor:.2f} ms "
+        f"({flops_syrk / floor / 1e6:.1f} GFLOP/s), numpy gemm {gemm_np:.2f} ms "
+        f"({flops_gemm / gemm_np / 1e6:.1f} GFLOP/s), torch mm {gemm_torch:.2f} ms "
+        f"({flops_gemm / gemm_torch / 1e6:.1f} GFLOP/s)"
+    )
+    for name, pieces, total, trials in (
+        ("trainbr", ours, ours_ms, trials_ours),
+        ("reference", ref, ref_ms, trials_ref),
+    ):
+        parts = ", ".join(f"{k} {v:.2f}" for k, v in pieces.items())
+        print(
+            f"per epoch, {name} ({trials:.2f} trials/epoch): {total:.2f} ms = {parts}, "
+            f"other {total - sum(pieces.values()):.2f} (ms CPU)"
+        )
+    print(
+        f"floor: J'J at the syrk rate {floor:.2f} ms/epoch; Amdahl bound (all but J'J free) "
+        f"{ref_ms / floor:.2f}x; trainbr spends {ours_ms - floor:.2f} ms/epoch beyond it"
     )
 
 

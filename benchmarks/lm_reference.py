@@ -66,7 +66,7 @@ def train_lm_reference(
     beta = 1.0 if beta <= 0 else beta
     alpha = 1.0 if ew == 0 else gamma / (2.0 * ew)
     f_val = beta * ed + alpha * ew
-    stop, n_iter = "", epochs
+    stop, n_iter, n_trials = "", epochs, 0
     for epoch in range(epochs + 1):
         if epoch == epochs:
             stop = "max_epochs"
@@ -87,6 +87,7 @@ def train_lm_reference(
                 dx = np.full(p, np.nan)
             theta2 = theta + dx
             e2 = _forward(theta2, x, h) - target
+            n_trials += 1
             ed2, ew2 = float(e2 @ e2), float(theta2 @ theta2)
             f2 = beta * ed2 + alpha * ew2
             if f2 < f_val and np.isfinite(dx).all() and math.isfinite(f2):
@@ -106,4 +107,4 @@ def train_lm_reference(
         beta = 1.0 if ed == 0 else (n - gamma) / (2.0 * ed)
         f_val = beta * ed + alpha * ew
     return {"theta": theta, "F": f_val, "gamma": gamma, "alpha": alpha, "beta": beta,
-            "E_D": ed, "n_iter": n_iter, "stop_reason": stop}  # fmt: skip
+            "E_D": ed, "n_iter": n_iter, "n_trials": n_trials, "stop_reason": stop}  # fmt: skip

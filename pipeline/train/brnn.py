@@ -249,77 +249,110 @@ def _forward_jacobian(
     return out_val, jac
 
 
-class _TrainingGram:
-    """J'J and J'e at a batch of parameter vectors, for the training loop (tanh networks).
+#: Rows per block of the blocked normal equations: a block of ``[J | e]`` (P + 1 rows of this
+#: many float64) stays in the core's cache between being written and being multiplied.
+_BLOCK_ROWS = 2048
 
-    The Jacobian lives in one preallocated buffer with the W1 block input-major (column
-    ``k h + i`` is ``delta_i x_k``), so each of its ``d`` column groups is written by one product
-    with contiguous runs of ``h``, instead of the flat layout's runs of ``d`` (3-7); the small
-    P x P results are then permuted to the flat layout ``[W1 | b1 | W2 | b2]``. The constant
-    ``b2`` column is written once. Equal to :func:`_normal_equations` on
-    :func:`_forward_jacobian` to rounding.
+
+class _TanhWorkspace:
+    """Trial forwards and normal equations of tanh networks (h > 0), one batch element at a time.
+
+    A trial forward stores its ``s = sigmoid(2u)`` (``tanh u = 2 s - 1``, folded into the
+    weights, so one vectorised ``sigmoid`` and no tanh) and its residuals in the element's trial
+    slot; accepting the step swaps slots, so the Jacobian at the accepted weights needs neither
+    a new forward pass nor the full (N, P) Jacobian. :meth:`gram` writes ``[J | e]'`` block by
+    block of rows into one small feature-major buffer (every write a contiguous run) and
+    accumulates one symmetric rank-k update per block (numpy's ``A @ A.T`` on views of one
+    buffer is BLAS ``syrk``), which gives ``J'J`` and ``J'e`` in one product. Equal to
+    ``J'J`` and ``J'e`` of :func:`_forward_jacobian` to rounding.
+
+    Buffer rows: W1 input-major (row ``k h + i`` is ``delta_i x_k``), then b1, W2, b2 and the
+    residual; the P x P results are permuted back to the flat layout ``[W1 | b1 | W2 | b2]``.
     """
 
-    def __init__(self, x: torch.Tensor, h: int, batch: int) -> None:
+    def __init__(
+        self, x: np.ndarray, targets: np.ndarray, h: int, block_rows: int = _BLOCK_ROWS
+    ) -> None:
         n, d = x.shape
+        batch = targets.shape[0]
         p = n_parameters(d, h)
-        self.x, self.h, self.d = x, h, d
-        self.buf = torch.empty(batch, n, p, dtype=x.dtype)
-        self.buf[:, :, -1] = 1.0
-        self.pre = torch.empty(batch, n, h, dtype=x.dtype)
-        # Flat parameter f = i d + k of W1 sits at column k h + i of the buffer.
-        pos = torch.arange(p)
-        i, k = torch.arange(h * d) // d, torch.arange(h * d) % d
-        pos[: h * d] = k * h + i
+        self.n, self.d, self.h, self.p = n, d, h, p
+        # Inputs feature-major with a row of ones, so one product gives W1 x + b1.
+        self.z = np.empty((d + 1, n))
+        self.z[:d] = x.T
+        self.z[d] = 1.0
+        self.targets = np.ascontiguousarray(targets)
+        # Slot self.slot[b] holds element b's accepted weights; the other one its trial.
+        self.s = np.empty((2, batch, h, n))
+        self.s_torch = torch.from_numpy(self.s)
+        self.resid = np.empty((2, batch, n))
+        self.slot = np.zeros(batch, dtype=np.intp)
+        # Equal blocks (the last one at most as long as the others).
+        n_blocks = -(-n // block_rows)
+        self.block = -(-n // n_blocks)
+        self.jac = np.empty((p + 1, self.block))
+        self.jac[p - 1] = 1.0  # d out / d b2, written once
+        self.jac_torch = torch.from_numpy(self.jac)
+        # The W1 rows as (d, h, block): one broadcast product writes them all.
+        self.w1_rows = self.jac_torch[: d * h].view(d, h, self.block)
+        self.z_torch = torch.from_numpy(self.z)
+        self.minus_one = torch.tensor(-1.0, dtype=_DTYPE)
+        self.gram_sum = np.empty((p + 1, p + 1))
+        self.gram_block = np.empty((p + 1, p + 1))
+        pos = np.arange(p)
+        pos[: h * d] = (np.arange(h * d) % d) * h + np.arange(h * d) // d
         self.pos = pos
 
-    def __call__(
-        self, theta: torch.Tensor, targets: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        h, d, x = self.h, self.d, self.x
-        batch, n = theta.shape[0], x.shape[0]
-        jac = self.buf[:batch]  # a leading slice of a contiguous buffer is contiguous
-        w1, b1, w2, b2 = _unpack(theta, d, h)
-        act = jac[:, :, h * d + h : h * d + 2 * h]
-        pre = self.pre[:batch]
-        torch.baddbmm(b1[:, None, :], x.expand(batch, n, d), w1.transpose(1, 2), out=pre)
-        _tanh_(pre, out=act)
-        delta = jac[:, :, h * d : h * d + h]
-        torch.mul(act, act, out=delta)
-        delta.neg_().add_(1.0).mul_(w2[:, None, :])
-        for k in range(d):
-            torch.mul(delta, x[:, k : k + 1], out=jac[:, :, k * h : (k + 1) * h])
-        resid = torch.bmm(act, w2[:, :, None])[:, :, 0] + (b2[:, None] - targets)
-        jtj, jte = _normal_equations(jac, resid)
+    def trial(self, b: int, theta: np.ndarray) -> float:
+        """Forward pass of element ``b`` at ``theta`` (P,) into its trial slot; return ``E_D``."""
+        d, h = self.d, self.h
+        slot = 1 - self.slot[b]
+        w1, b1 = theta[: h * d].reshape(h, d), theta[h * d : h * d + h]
+        w2, b2 = theta[h * d + h : h * d + 2 * h], theta[-1]
+        w1b = np.empty((h, d + 1))
+        w1b[:, :d] = 2.0 * w1
+        w1b[:, d] = 2.0 * b1
+        s = self.s[slot, b]
+        np.matmul(w1b, self.z, out=s)
+        s_torch = self.s_torch[slot, b]
+        torch.sigmoid(s_torch, out=s_torch)
+        e = self.resid[slot, b]
+        np.matmul(2.0 * w2, s, out=e)
+        e += b2 - w2.sum()
+        e -= self.targets[b]
+        return float(e @ e)
+
+    def accept(self, b: int) -> None:
+        """Make element ``b``'s last trial its accepted state."""
+        self.slot[b] = 1 - self.slot[b]
+
+    def gram(self, b: int, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``J'J`` (P, P) and ``J'e`` (P,) of element ``b`` at its accepted ``theta``."""
+        d, h, p, n = self.d, self.h, self.p, self.n
+        s, e = self.s_torch[self.slot[b], b], self.resid[self.slot[b], b]
+        jac, minus_one = self.jac_torch, self.minus_one
+        for r0 in range(0, n, self.block):
+            r1 = min(r0 + self.block, n)
+            blk = jac[:, : r1 - r0]
+            s_blk = s[:, r0:r1]
+            # One pass each: a = 2 s - 1, and g = s - s^2, which is d out / d b1 = 4 w2 g
+            # without its column scale 4 w2 (applied to the P x P result below).
+            torch.add(minus_one, s_blk, alpha=2.0, out=blk[(d + 1) * h : (d + 2) * h])
+            g = blk[d * h : (d + 1) * h]
+            torch.addcmul(s_blk, s_blk, s_blk, value=-1.0, out=g)
+            torch.mul(g, self.z_torch[:d, None, r0:r1], out=self.w1_rows[:, :, : r1 - r0])
+            self.jac[p, : r1 - r0] = e[r0:r1]
+            if r0 == 0:
+                np.matmul(self.jac[:, : r1 - r0], self.jac[:, : r1 - r0].T, out=self.gram_sum)
+            else:
+                np.matmul(self.jac[:, : r1 - r0], self.jac[:, : r1 - r0].T, out=self.gram_block)
+                self.gram_sum += self.gram_block
+        scale = np.ones(p + 1)
+        scale[: (d + 1) * h] = np.tile(4.0 * theta[h * d + h : h * d + 2 * h], d + 1)
         pos = self.pos
-        return jtj[:, pos][:, :, pos], jte[:, pos]
-
-
-class _TrialForward:
-    """:func:`_forward` for the LM trial steps, into buffers allocated once per run.
-
-    ``tanh u = 2 sigmoid(2u) - 1`` is folded into the weights: one ``sigmoid`` and no pass to
-    form the activations (equal to :func:`_forward` to rounding). A fresh (B, N, h) tensor per
-    trial costs page faults comparable to the arithmetic at N = 20k.
-    """
-
-    def __init__(self, x: torch.Tensor, h: int, batch: int) -> None:
-        self.x, self.h = x, h
-        self.pre = torch.empty(batch, x.shape[0], h, dtype=x.dtype)
-        self.out = torch.empty(batch, x.shape[0], 1, dtype=x.dtype)
-
-    def __call__(self, theta: torch.Tensor) -> torch.Tensor:
-        x, h = self.x, self.h
-        d = x.shape[1]
-        w1, b1, w2, b2 = _unpack(theta, d, h)
-        batch, n = theta.shape[0], x.shape[0]
-        pre, out = self.pre[:batch], self.out[:batch]
-        torch.baddbmm(
-            2.0 * b1[:, None, :], x.expand(batch, n, d), 2.0 * w1.transpose(1, 2), out=pre
-        )
-        torch.sigmoid(pre, out=pre)
-        torch.bmm(pre, 2.0 * w2[:, :, None], out=out)
-        return out[:, :, 0] + (b2 - w2.sum(dim=1))[:, None]
+        gram = self.gram_sum[np.ix_(pos, pos)] * np.outer(scale[pos], scale[pos])
+        jte = self.gram_sum[pos, p] * scale[pos]
+        return gram, jte
 
 
 # --------------------------------------------------------------------------------------
@@ -327,64 +360,71 @@ class _TrialForward:
 # --------------------------------------------------------------------------------------
 
 
-def _normal_equations(jac: torch.Tensor, resid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Batched J'J (B, P, P) and J'e (B, P).
+class _LinearWorkspace:
+    """The :class:`_TanhWorkspace` interface for the linear model (h = 0): ``J = [x | 1]``."""
 
-    J'J is the product that dominates an epoch. Written ``J.T @ J`` on numpy views of the
-    same buffer, BLAS computes it as a symmetric rank-k update (``syrk``: half the
-    multiply-adds of the general product ``torch.bmm`` does, and several times faster here);
-    one call per batch element, float64.
-    """
-    batch, _, p = jac.shape
-    jtj = torch.empty(batch, p, p, dtype=jac.dtype)
-    jte = torch.empty(batch, p, dtype=jac.dtype)
-    jtj_np, jte_np = jtj.numpy(), jte.numpy()
-    resid_np = resid.contiguous().numpy()
-    for b in range(batch):
-        j = jac[b].contiguous().numpy()
-        np.matmul(j.T, j, out=jtj_np[b])
-        np.matmul(resid_np[b], j, out=jte_np[b])
-    return jtj, jte
+    def __init__(self, x: np.ndarray, targets: np.ndarray) -> None:
+        n, d = x.shape
+        self.jac = np.empty((n, d + 1))
+        self.jac[:, :d] = x
+        self.jac[:, d] = 1.0
+        self.jtj = self.jac.T @ self.jac  # the Jacobian does not depend on the weights
+        self.targets = np.ascontiguousarray(targets)
+        self.resid = np.empty((2, targets.shape[0], n))
+        self.slot = np.zeros(targets.shape[0], dtype=np.intp)
+
+    def trial(self, b: int, theta: np.ndarray) -> float:
+        e = self.resid[1 - self.slot[b], b]
+        np.matmul(self.jac, theta, out=e)
+        e -= self.targets[b]
+        return float(e @ e)
+
+    def accept(self, b: int) -> None:
+        self.slot[b] = 1 - self.slot[b]
+
+    def gram(self, b: int, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.jtj.copy(), self.resid[self.slot[b], b] @ self.jac
 
 
 def _log_evidence(
-    ed: torch.Tensor,
-    ew: torch.Tensor,
-    alpha: torch.Tensor,
-    beta: torch.Tensor,
-    logdet_a: torch.Tensor,
+    ed: np.ndarray,
+    ew: np.ndarray,
+    alpha: np.ndarray,
+    beta: np.ndarray,
+    logdet_a: np.ndarray,
     n: int,
     p: int,
     h: int,
-) -> torch.Tensor:
+) -> np.ndarray:
     """MacKay log evidence for F = beta E_D + alpha E_W (see module docstring)."""
     symmetry = math.lgamma(h + 1) + h * math.log(2.0)
-    return (
-        -beta * ed
-        - alpha * ew
-        - 0.5 * logdet_a
-        + 0.5 * p * torch.log(alpha)
-        + 0.5 * n * torch.log(beta)
-        - 0.5 * n * math.log(math.pi)
-        + symmetry
-    )
+    # A diverged element can have alpha <= 0: its evidence is NaN and it never wins.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (
+            -beta * ed
+            - alpha * ew
+            - 0.5 * logdet_a
+            + 0.5 * p * np.log(alpha)
+            + 0.5 * n * np.log(beta)
+            - 0.5 * n * math.log(math.pi)
+            + symmetry
+        )
 
 
-def _posterior(
-    jtj: torch.Tensor, alpha: torch.Tensor, beta: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Return ``A^-1`` and ``log det A`` for ``A = beta J'J + alpha I`` (batched)."""
-    eye = torch.eye(jtj.shape[-1], dtype=jtj.dtype)
-    a_mat = beta[:, None, None] * jtj + alpha[:, None, None] * eye
-    chol, info = torch.linalg.cholesky_ex(a_mat)
-    if bool((info != 0).any()):
+def _posterior(jtj: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, float]:
+    """Return ``A^-1`` and ``log det A`` for ``A = beta J'J + alpha I`` (one element)."""
+    a_mat = beta * jtj
+    a_mat.flat[:: a_mat.shape[0] + 1] += alpha
+    try:
+        chol = np.linalg.cholesky(a_mat)
+    except np.linalg.LinAlgError:
         # alpha > 0 makes A positive definite in exact arithmetic; fall back to a general
         # inverse and slogdet if rounding broke the Cholesky factorisation.
-        a_inv = torch.linalg.pinv(a_mat, hermitian=True)
-        logdet = torch.linalg.slogdet(a_mat)[1]
-        return a_inv, logdet
-    logdet = 2.0 * torch.log(torch.diagonal(chol, dim1=1, dim2=2)).sum(dim=1)
-    return torch.cholesky_inverse(chol), logdet
+        return np.linalg.pinv(a_mat, hermitian=True), float(np.linalg.slogdet(a_mat)[1])
+    # A^-1 = L^-T L^-1, symmetric by construction (numpy forms X.T @ X as a syrk).
+    chol_inv = np.linalg.inv(chol)
+    logdet = 2.0 * float(np.log(np.diagonal(chol)).sum())
+    return chol_inv.T @ chol_inv, logdet
 
 
 def train_br_batch(
@@ -405,8 +445,9 @@ def train_br_batch(
 
     Every batch element ``b`` is its own problem: parameters ``theta0[b]``, targets
     ``targets[b]`` (already scaled), and its own mu, alpha, beta, acceptance and stop state.
-    All elements share the (scaled) inputs ``x``. Running a batch of size ``B`` gives the
-    same results as ``B`` runs of size 1, up to floating-point reduction order.
+    All elements share the (scaled) inputs ``x`` and the workspace buffers; each epoch steps
+    every active element in turn. Running a batch of size ``B`` gives the same results as
+    ``B`` runs of size 1.
 
     Parameters
     ----------
@@ -423,29 +464,38 @@ def train_br_batch(
     on_epoch : callable, optional
         Called as ``on_epoch(epoch, state)`` at every epoch with numpy arrays of shape
         ``(B,)`` under keys ``F``, ``gamma``, ``mu``, ``log_evidence``. Used for progress
-        reporting; computing ``log_evidence`` costs one extra batched Cholesky per epoch.
+        reporting; computing ``log_evidence`` costs one extra Cholesky per element and epoch.
 
     Returns
     -------
     dict
         numpy arrays: ``theta`` (B, P), ``alpha``, ``beta``, ``gamma``, ``F``, ``E_D``,
-        ``E_W``, ``mu``, ``log_evidence``, ``n_iter`` (B,), ``covariance`` (B, P, P) (the
-        parameter posterior covariance ``(2A)^-1``) and list ``stop_reason``.
+        ``E_W``, ``mu``, ``log_evidence``, ``n_iter`` (B,), ``n_trials`` (B,) (forward passes
+        of the LM inner loop), ``covariance`` (B, P, P) (the parameter posterior covariance
+        ``(2A)^-1``) and list ``stop_reason``.
     """
-    # J'J goes through numpy's BLAS (_normal_equations): hold it to torch's thread count. Left
-    # at its default it spins a thread per core in every worker process of a parallel train,
-    # and the workers then fight over the cores.
+    # The products go through numpy's BLAS: hold it to torch's thread count. Left at its
+    # default it spins a thread per core in every worker process of a parallel train, and the
+    # workers then fight over the cores.
     with threadpool_limits(limits=torch.get_num_threads(), user_api="blas"):
         return _train_br_batch(
-            x, targets, theta0, hidden_units, epochs=epochs, mu=mu, mu_dec=mu_dec,
-            mu_inc=mu_inc, mu_max=mu_max, min_grad=min_grad, on_epoch=on_epoch,
+            _float64(x), _float64(targets), _float64(theta0).copy(), hidden_units,
+            epochs=epochs, mu=mu, mu_dec=mu_dec, mu_inc=mu_inc, mu_max=mu_max,
+            min_grad=min_grad, on_epoch=on_epoch,
         )  # fmt: skip
 
 
+def _float64(a: np.ndarray | torch.Tensor) -> np.ndarray:
+    """A C-contiguous float64 numpy array of ``a`` (no copy when it already is one)."""
+    if isinstance(a, torch.Tensor):
+        a = a.detach().cpu().numpy()
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
 def _train_br_batch(
-    x: np.ndarray | torch.Tensor,
-    targets: np.ndarray | torch.Tensor,
-    theta0: np.ndarray | torch.Tensor,
+    x: np.ndarray,
+    targets: np.ndarray,
+    theta: np.ndarray,
     hidden_units: int,
     *,
     epochs: int,
@@ -456,127 +506,120 @@ def _train_br_batch(
     min_grad: float,
     on_epoch: Callable[[int, dict[str, np.ndarray]], None] | None,
 ) -> dict[str, Any]:
-    """:func:`train_br_batch` inside its BLAS thread limit."""
-    xt = torch.as_tensor(x, dtype=_DTYPE)
-    tt = torch.as_tensor(targets, dtype=_DTYPE)
-    theta = torch.as_tensor(theta0, dtype=_DTYPE).clone()
+    """:func:`train_br_batch` inside its BLAS thread limit; ``theta`` is updated in place."""
     batch, p = theta.shape
-    n = xt.shape[0]
+    n = x.shape[0]
     h = hidden_units
-    eye = torch.eye(p, dtype=_DTYPE)
-
-    trial = _TrialForward(xt, h, batch) if h > 0 else lambda t: _forward(t, xt, h)
-    if h > 0:
-        gram = _TrainingGram(xt, h, batch)  # one Jacobian buffer for the whole run
-        jtj, jte = gram(theta, tt)
-    else:
-        out, jac = _forward_jacobian(theta, xt, h)
-        jtj, jte = _normal_equations(jac, out - tt)
-    resid = _forward(theta, xt, h) - tt
-    ed = (resid * resid).sum(dim=1)
-    ew = (theta * theta).sum(dim=1)
+    work = _TanhWorkspace(x, targets, h) if h > 0 else _LinearWorkspace(x, targets)
+    jtj = np.empty((batch, p, p))
+    jte = np.empty((batch, p))
+    ed = np.empty(batch)
+    for b in range(batch):
+        ed[b] = work.trial(b, theta[b])
+        work.accept(b)
+        jtj[b], jte[b] = work.gram(b, theta[b])
+    ew = np.einsum("bp,bp->b", theta, theta)
 
     # trainbr initialisation (not alpha=0, beta=1; see module docstring).
-    gamma = torch.full((batch,), float(p), dtype=_DTYPE)
-    beta = torch.where(ed == 0, torch.ones_like(ed), (n - gamma) / (2.0 * ed))
-    beta = torch.where(beta <= 0, torch.ones_like(beta), beta)
-    alpha = torch.where(ew == 0, torch.ones_like(ew), gamma / (2.0 * ew))
+    gamma = np.full(batch, float(p))
+    beta = np.ones(batch)
+    alpha = np.ones(batch)
+    for b in range(batch):
+        if ed[b] != 0 and (n - p) / (2.0 * ed[b]) > 0:
+            beta[b] = (n - p) / (2.0 * ed[b])
+        if ew[b] != 0:
+            alpha[b] = p / (2.0 * ew[b])
     f_val = beta * ed + alpha * ew
-    mu_t = torch.full((batch,), float(mu), dtype=_DTYPE)
+    mu_b = np.full(batch, float(mu))
 
-    active = torch.ones(batch, dtype=torch.bool)
+    active = np.ones(batch, dtype=bool)
     stop_reason: list[str] = [""] * batch
     n_iter = np.zeros(batch, dtype=np.int64)
+    n_trials = np.zeros(batch, dtype=np.int64)
 
     for epoch in range(epochs + 1):
         # --- stopping criteria, in trainbr's order ---------------------------------------
-        grad_norm = 2.0 * torch.linalg.vector_norm(jte, dim=1)
-        for b in torch.nonzero(active).flatten().tolist():
+        for b in np.flatnonzero(active):
             if epoch == epochs:
                 stop_reason[b] = STOP_EPOCHS
-            elif grad_norm[b] <= min_grad:
+            elif 2.0 * math.sqrt(float(jte[b] @ jte[b])) <= min_grad:
                 stop_reason[b] = STOP_MIN_GRAD
-            elif mu_t[b] > mu_max:
+            elif mu_b[b] > mu_max:
                 stop_reason[b] = STOP_MU_MAX
             if stop_reason[b]:
                 active[b] = False
                 n_iter[b] = epoch
 
         if on_epoch is not None:
-            logdet = _posterior(jtj, alpha, beta)[1]
+            logdet = np.array([_posterior(jtj[b], alpha[b], beta[b])[1] for b in range(batch)])
             state = {
-                "F": f_val.numpy().copy(),
-                "gamma": gamma.numpy().copy(),
-                "mu": mu_t.numpy().copy(),
-                "log_evidence": _log_evidence(ed, ew, alpha, beta, logdet, n, p, h).numpy(),
+                "F": f_val.copy(),
+                "gamma": gamma.copy(),
+                "mu": mu_b.copy(),
+                "log_evidence": _log_evidence(ed, ew, alpha, beta, logdet, n, p, h),
             }
             on_epoch(epoch, state)
 
-        if not bool(active.any()):
+        if not active.any():
             break
 
-        # --- Levenberg-Marquardt: raise mu until F decreases (per element) --------------
-        # Each retry only evaluates the elements still pending, so a restart that needs many
-        # mu increases does not make the whole batch pay for full forward passes.
-        rhs = beta[:, None] * jte + alpha[:, None] * theta
-        pending = active.clone()
-        accepted = torch.zeros(batch, dtype=torch.bool)
-        while bool(pending.any()):
-            idx = torch.nonzero(pending).flatten()
-            a_mat = beta[idx, None, None] * jtj[idx] + (mu_t[idx] + alpha[idx])[:, None, None] * eye
-            dx, info = torch.linalg.solve_ex(a_mat, -rhs[idx])
-            theta2 = theta[idx] + dx
-            resid2 = trial(theta2) - tt[idx]
-            ed2 = (resid2 * resid2).sum(dim=1)
-            ew2 = (theta2 * theta2).sum(dim=1)
-            f2 = beta[idx] * ed2 + alpha[idx] * ew2
-            ok = (
-                (f2 < f_val[idx]) & torch.isfinite(dx).all(dim=1) & torch.isfinite(f2) & (info == 0)
-            )
-            acc, rej = idx[ok], idx[~ok]
-            theta[acc] = theta2[ok]
-            ed[acc], ew[acc], f_val[acc] = ed2[ok], ew2[ok], f2[ok]
-            mu_t[acc] = torch.clamp(mu_t[acc] * mu_dec, min=_MU_FLOOR)
-            mu_t[rej] = mu_t[rej] * mu_inc
-            accepted[acc] = True
-            pending[:] = False
-            pending[rej] = mu_t[rej] <= mu_max
+        for b in np.flatnonzero(active):
+            # --- Levenberg-Marquardt: raise mu until F decreases -------------------------
+            rhs = -(beta[b] * jte[b] + alpha[b] * theta[b])
+            beta_jtj = beta[b] * jtj[b]
+            accepted = False
+            while True:
+                a_mat = beta_jtj.copy()
+                a_mat.flat[:: p + 1] += mu_b[b] + alpha[b]
+                try:
+                    dx = np.linalg.solve(a_mat, rhs)
+                except np.linalg.LinAlgError:
+                    dx = None
+                if dx is not None and np.isfinite(dx).all():
+                    theta2 = theta[b] + dx
+                    ed2 = work.trial(b, theta2)
+                    n_trials[b] += 1
+                    ew2 = float(theta2 @ theta2)
+                    f2 = beta[b] * ed2 + alpha[b] * ew2
+                    if math.isfinite(f2) and f2 < f_val[b]:
+                        theta[b], ed[b], ew[b], f_val[b] = theta2, ed2, ew2, f2
+                        mu_b[b] = max(mu_b[b] * mu_dec, _MU_FLOOR)
+                        work.accept(b)
+                        accepted = True
+                        break
+                mu_b[b] *= mu_inc
+                if mu_b[b] > mu_max:
+                    break
+            if not accepted:
+                continue
 
-        if not bool(accepted.any()):
-            continue
+            # --- new Jacobian, then the evidence update (old alpha and beta) --------------
+            jtj[b], jte[b] = work.gram(b, theta[b])
+            a_inv = _posterior(jtj[b], alpha[b], beta[b])[0]
+            gamma[b] = p - alpha[b] * float(np.trace(a_inv))
+            alpha[b] = 1.0 if ew[b] == 0 else gamma[b] / (2.0 * ew[b])
+            beta[b] = 1.0 if ed[b] == 0 else (n - gamma[b]) / (2.0 * ed[b])
+            f_val[b] = beta[b] * ed[b] + alpha[b] * ew[b]
 
-        # --- new Jacobian, then evidence update, for the elements whose step was accepted -
-        acc = torch.nonzero(accepted).flatten()
-        if h > 0:
-            jtj[acc], jte[acc] = gram(theta[acc], tt[acc])
-        else:
-            out, jac_acc = _forward_jacobian(theta[acc], xt, h, out=jac[: len(acc)])
-            jtj[acc], jte[acc] = _normal_equations(jac_acc, out - tt[acc])
-        a_inv = _posterior(jtj[acc], alpha[acc], beta[acc])[0]
-        gamma_new = p - alpha[acc] * torch.diagonal(a_inv, dim1=1, dim2=2).sum(dim=1)
-        ew_acc, ed_acc = ew[acc], ed[acc]
-        alpha[acc] = torch.where(ew_acc == 0, torch.ones_like(ew_acc), gamma_new / (2.0 * ew_acc))
-        beta[acc] = torch.where(
-            ed_acc == 0, torch.ones_like(ed_acc), (n - gamma_new) / (2.0 * ed_acc)
-        )
-        gamma[acc] = gamma_new
-        f_val[acc] = beta[acc] * ed_acc + alpha[acc] * ew_acc
-
-    a_inv, logdet = _posterior(jtj, alpha, beta)
-    log_ev = _log_evidence(ed, ew, alpha, beta, logdet, n, p, h)
+    covariance = np.empty((batch, p, p))
+    logdet = np.empty(batch)
+    for b in range(batch):
+        a_inv, logdet[b] = _posterior(jtj[b], alpha[b], beta[b])
+        covariance[b] = 0.5 * a_inv
     return {
-        "theta": theta.numpy(),
-        "alpha": alpha.numpy(),
-        "beta": beta.numpy(),
-        "gamma": gamma.numpy(),
-        "F": f_val.numpy(),
-        "E_D": ed.numpy(),
-        "E_W": ew.numpy(),
-        "mu": mu_t.numpy(),
-        "log_evidence": log_ev.numpy(),
+        "theta": theta,
+        "alpha": alpha,
+        "beta": beta,
+        "gamma": gamma,
+        "F": f_val,
+        "E_D": ed,
+        "E_W": ew,
+        "mu": mu_b,
+        "log_evidence": _log_evidence(ed, ew, alpha, beta, logdet, n, p, h),
         "n_iter": n_iter,
+        "n_trials": n_trials,
         "stop_reason": stop_reason,
-        "covariance": 0.5 * a_inv.numpy(),
+        "covariance": covariance,
     }
 
 

@@ -506,30 +506,33 @@ def test_sklearn_compatible_estimator(estimator, check):
     check(estimator)
 
 
-def test_training_gram_and_trial_forward_equal_the_plain_jacobian():
-    from pipeline.train.brnn import (
-        _forward,
-        _forward_jacobian,
-        _normal_equations,
-        _TrainingGram,
-        _TrialForward,
-    )
+def test_tanh_workspace_equals_the_plain_jacobian():
+    from pipeline.train.brnn import _forward, _forward_jacobian, _TanhWorkspace
 
     rng = np.random.RandomState(2)
-    for d, h in ((1, 1), (3, 4), (7, 8)):
-        x = torch.as_tensor(rng.uniform(-1, 1, size=(64, d)))
+    # Row counts below, at and above one block, and one that splits into unequal blocks.
+    for d, h, n, block_rows in ((1, 1, 64, 2048), (3, 4, 64, 16), (7, 8, 101, 25)):
+        x = torch.as_tensor(rng.uniform(-1, 1, size=(n, d)))
         theta = torch.as_tensor(np.stack([nguyen_widrow_init(d, h, rng) for _ in range(3)]))
-        t = torch.as_tensor(rng.uniform(-1, 1, size=(3, 64)))
+        t = torch.as_tensor(rng.uniform(-1, 1, size=(3, n)))
         out, jac = _forward_jacobian(theta, x, h)
-        want_jtj, want_jte = _normal_equations(jac, out - t)
-        gram = _TrainingGram(x, h, batch=3)
-        for rows in (slice(None), slice(0, 2)):  # the whole batch and a leading subset
-            jtj, jte = gram(theta[rows], t[rows])
-            # Other column order, other BLAS call: to rounding.
-            torch.testing.assert_close(jtj, want_jtj[rows], rtol=1e-10, atol=1e-10)
-            torch.testing.assert_close(jte, want_jte[rows], rtol=1e-10, atol=1e-10)
-        trial = _TrialForward(x, h, batch=3)
-        torch.testing.assert_close(trial(theta), _forward(theta, x, h), rtol=1e-12, atol=1e-12)
+        want_jtj = torch.einsum("bnp,bnq->bpq", jac, jac)
+        want_jte = torch.einsum("bnp,bn->bp", jac, out - t)
+        want_ed = ((_forward(theta, x, h) - t) ** 2).sum(dim=1)
+        work = _TanhWorkspace(x.numpy(), t.numpy(), h, block_rows=block_rows)
+        theta_np = theta.numpy()
+        for b in (2, 0, 1):  # any order: every element has its own slots
+            ed = work.trial(b, theta_np[b])
+            # sigmoid-folded tanh, other summation order: to rounding.
+            assert ed == pytest.approx(float(want_ed[b]), rel=1e-12)
+            work.accept(b)
+            # A rejected trial at other weights must not touch the accepted state.
+            work.trial(b, theta_np[b] + 0.5)
+            jtj, jte = work.gram(b, theta_np[b])
+            # Other column order, blocked sums, other BLAS call: to rounding.
+            np.testing.assert_allclose(jtj, want_jtj[b].numpy(), rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(jte, want_jte[b].numpy(), rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(jtj, jtj.T, rtol=0, atol=1e-12)
 
 
 def test_batched_trainbr_follows_the_plain_numpy_reference():
