@@ -3,10 +3,12 @@ trainbr per restart vs a plain numpy Levenberg-Marquardt.
 
 **Per restart** (the named baseline: ``benchmarks/lm_reference.py``, a straightforward numpy LM
 trainbr, one network at a time, same initialisation, stopping rules and acceptance test): both
-train from the same Nguyen-Widrow weights on the same scaled rows; the batched
-:func:`pipeline.train.brnn.train_br_batch` runs every restart at once and its time is divided by the
-number of restarts. The two must end at the same training RMSE (to 1e-6 relative) before a
-ratio is printed; the target is >= 3x.
+train from the same Nguyen-Widrow weights on the same scaled rows;
+:func:`pipeline.train.brnn.train_br_batch` trains every restart in one call and its time is divided
+by the number of restarts. The two must end at the same training RMSE (to 1e-6 relative) before a
+ratio is printed; the ratio is of CPU time and the target is >= 3x. A per-epoch study follows:
+every piece of an epoch of both, timed alone, the machine's float64 syrk/gemm rate at the
+Jacobian's shape, and the Amdahl bound (the ratio if everything but ``J'J`` took no time).
 
 Both models fit 20,000 rows of a smooth 3-input function (sum of sines plus Gaussian noise,
 sigma = 0.1) and are scored on 5,000 held-out rows, against both the noisy targets and the
@@ -168,7 +170,7 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def per_restart(x: np.ndarray, y: np.ndarray, args: argparse.Namespace) -> None:
-    """trainbr per restart, batched vs the numpy LM reference, from the same initial weights."""
+    """trainbr per restart vs the numpy LM reference, from the same initial weights."""
     xs = 2.0 * (x - x.min(axis=0)) / np.ptp(x, axis=0) - 1.0
     ys = 2.0 * (y - y.min()) / np.ptp(y) - 1.0
     rng = np.random.RandomState(args.seed)
@@ -225,16 +227,22 @@ def per_restart(x: np.ndarray, y: np.ndarray, args: argparse.Namespace) -> None:
     )
 
 
-def _cpu_ms(fn: Callable[[], object], repeats: int = 5, number: int = 5) -> float:
-    """Smallest mean CPU time of ``fn`` in ms over ``repeats`` rounds of ``number`` calls."""
-    fn()
-    best = math.inf
-    for _ in range(repeats):
-        start = time.process_time_ns()
-        for _ in range(number):
-            fn()
-        best = min(best, (time.process_time_ns() - start) / number)
-    return best / 1e6
+def _cpu_ms(pieces: dict[str, Callable[[], object]], rounds: int = 5, number: int = 5) -> dict:
+    """Best mean CPU time in ms of each piece over ``rounds`` rounds of ``number`` calls.
+
+    The pieces take turns within every round, so on a shared machine all of them see the same
+    spells of contention.
+    """
+    best = dict.fromkeys(pieces, math.inf)
+    for fn in pieces.values():
+        fn()
+    for _ in range(rounds):
+        for name, fn in pieces.items():
+            start = time.process_time_ns()
+            for _ in range(number):
+                fn()
+            best[name] = min(best[name], (time.process_time_ns() - start) / number / 1e6)
+    return best
 
 
 def epoch_study(
@@ -251,12 +259,12 @@ def epoch_study(
 ) -> None:
     """Per-epoch cost of one restart, piece by piece, for trainbr and the reference.
 
-    Each piece is timed alone (CPU time, best of 5) at the benchmark's shape and weights
-    ``theta``; an epoch is one Jacobian and normal equations, ``trials`` LM trial steps (a
-    solve and a forward pass each; counted in the runs above) and one evidence update.
-    "other" is the measured epoch (CPU time of the runs above per restart and epoch) less the
-    pieces: the Python bookkeeping. The floor is ``J'J`` at this machine's float64 ``syrk``
-    rate, and the Amdahl bound the ratio trainbr would reach if everything else took no time.
+    Each piece is timed alone at the benchmark's shape and the weights ``theta`` (CPU time,
+    best of 5 interleaved rounds). An epoch is one Jacobian with its normal equations, the LM
+    trial steps (a solve and a forward pass each, as many per epoch as the runs above made)
+    and one evidence update; the pieces' sum is set beside the epoch the runs above measured.
+    The floor is ``J'J`` at this machine's float64 ``syrk`` rate; the Amdahl bound is the ratio
+    trainbr would reach if everything but that product took no time.
     """
     import torch
 
@@ -274,57 +282,68 @@ def epoch_study(
             a_mat = 100.0 * jtj + np.eye(p)
             n_blocks = -(-n // work.block)
             blk = work.jac
-            ours = {
-                "J'J + J'e (syrk of [J|e]' blocks)": n_blocks
-                * _cpu_ms(lambda: np.matmul(blk, blk.T, out=work.gram_block)),
-                "Jacobian blocks (from the trial)": 0.0,
-                "trial forward": trials_ours * _cpu_ms(lambda: work.trial(0, theta)),
-                "solve": trials_ours * _cpu_ms(lambda: np.linalg.solve(a_mat, jte)),
-                "evidence (Cholesky, inverse)": _cpu_ms(lambda: brnn._posterior(jtj, 0.01, 100.0)),
-            }
-            ours["Jacobian blocks (from the trial)"] = (
-                _cpu_ms(lambda: work.gram(0, theta)) - ours["J'J + J'e (syrk of [J|e]' blocks)"]
-            )
             out, jac = lm_reference._forward_jacobian(theta, xs, hidden)
             e = out - ys
-            ref = {
-                "J'J (syrk)": _cpu_ms(lambda: jac.T @ jac),
-                "J'e": _cpu_ms(lambda: jac.T @ e),
-                "Jacobian and forward": _cpu_ms(
-                    lambda: lm_reference._forward_jacobian(theta, xs, hidden)
-                ),
-                "trial forward": trials_ref
-                * _cpu_ms(lambda: lm_reference._forward(theta, xs, hidden)),
-                "solve": trials_ref * _cpu_ms(lambda: np.linalg.solve(a_mat, jte)),
-                "evidence (inv)": _cpu_ms(lambda: np.linalg.inv(a_mat)),
-            }
-            # The machine's float64 rate at this shape, one thread: numpy's syrk and gemm, torch.
             jac_t = np.ascontiguousarray(jac.T)
             jac_torch = torch.from_numpy(jac)
-            gemm_np = _cpu_ms(lambda: np.matmul(jac_t, jac))
-            gemm_torch = _cpu_ms(lambda: torch.mm(jac_torch.T, jac_torch))
+            t = _cpu_ms(
+                {
+                    "ours gram": lambda: work.gram(0, theta),
+                    "ours syrk": lambda: [
+                        np.matmul(blk, blk.T, out=work.gram_block) for _ in range(n_blocks)
+                    ],
+                    "ours trial": lambda: work.trial(0, theta),
+                    "solve": lambda: np.linalg.solve(a_mat, jte),
+                    "ours evidence": lambda: brnn._posterior(jtj, 0.01, 100.0),
+                    "ref jacobian": lambda: lm_reference._forward_jacobian(theta, xs, hidden),
+                    "ref syrk": lambda: jac.T @ jac,
+                    "ref jte": lambda: jac.T @ e,
+                    "ref trial": lambda: lm_reference._forward(theta, xs, hidden),
+                    "ref evidence": lambda: np.linalg.inv(a_mat),
+                    "numpy gemm": lambda: np.matmul(jac_t, jac),
+                    "torch mm": lambda: torch.mm(jac_torch.T, jac_torch),
+                }
+            )
         finally:
             torch.set_num_threads(previous)
-    floor = ref["J'J (syrk)"]
+    ours = {
+        "J'J and J'e (syrk of [J|e]' row blocks)": t["ours syrk"],
+        "Jacobian blocks from the accepted trial": t["ours gram"] - t["ours syrk"],
+        "trial forwards": trials_ours * t["ours trial"],
+        "solves": trials_ours * t["solve"],
+        "evidence (Cholesky, inverse)": t["ours evidence"],
+    }
+    ref = {
+        "J'J (syrk)": t["ref syrk"],
+        "J'e": t["ref jte"],
+        "Jacobian and forward": t["ref jacobian"],
+        "trial forwards": trials_ref * t["ref trial"],
+        "solves": trials_ref * t["solve"],
+        "evidence (inv)": t["ref evidence"],
+    }
+    floor = t["ref syrk"]
     flops_syrk, flops_gemm = n * p * (p + 1), 2 * n * p * p
     print(
         f"float64 rate at J (N={n}, P={p}), {threads} thread: numpy syrk {floor:.2f} ms "
-        f"({flops_syrk / floor / 1e6:.1f} GFLOP/s), numpy gemm {gemm_np:.2f} ms "
-        f"({flops_gemm / gemm_np / 1e6:.1f} GFLOP/s), torch mm {gemm_torch:.2f} ms "
-        f"({flops_gemm / gemm_torch / 1e6:.1f} GFLOP/s)"
+        f"({flops_syrk / floor / 1e6:.1f} GFLOP/s), numpy gemm {t['numpy gemm']:.2f} ms "
+        f"({flops_gemm / t['numpy gemm'] / 1e6:.1f} GFLOP/s), torch mm {t['torch mm']:.2f} ms "
+        f"({flops_gemm / t['torch mm'] / 1e6:.1f} GFLOP/s)"
     )
-    for name, pieces, total, trials in (
+    sums = {}
+    for name, pieces, run_ms, trials in (
         ("trainbr", ours, ours_ms, trials_ours),
         ("reference", ref, ref_ms, trials_ref),
     ):
+        sums[name] = sum(pieces.values())
         parts = ", ".join(f"{k} {v:.2f}" for k, v in pieces.items())
         print(
-            f"per epoch, {name} ({trials:.2f} trials/epoch): {total:.2f} ms = {parts}, "
-            f"other {total - sum(pieces.values()):.2f} (ms CPU)"
+            f"per epoch, {name} ({trials:.2f} trials/epoch), ms CPU: {parts}; sum "
+            f"{sums[name]:.2f} (the runs above: {run_ms:.2f})"
         )
     print(
-        f"floor: J'J at the syrk rate {floor:.2f} ms/epoch; Amdahl bound (all but J'J free) "
-        f"{ref_ms / floor:.2f}x; trainbr spends {ours_ms - floor:.2f} ms/epoch beyond it"
+        f"floor: J'J at the syrk rate, {floor:.2f} ms/epoch; pieces' ratio "
+        f"{sums['reference'] / sums['trainbr']:.2f}x; Amdahl bound (everything but J'J free) "
+        f"{sums['reference'] / floor:.2f}x"
     )
 
 

@@ -33,10 +33,20 @@ later worker-based rewrite), in particular:
 Differences from MATLAB, by design:
 
 * Several random restarts (and, for multi-output targets, the independent per-column
-  networks) are trained together as one batched problem: every tensor carries a leading
-  batch axis and every batch element keeps its own ``mu``, ``alpha``, ``beta``, acceptance
-  decision and stopping state. The restart with the highest log evidence wins.
+  networks) are trained in one call that steps each of them every epoch: every batch
+  element keeps its own ``mu``, ``alpha``, ``beta``, acceptance decision and stopping state,
+  and they share the inputs and the work buffers. The restart with the highest log evidence
+  wins.
 * Only the training set is used (no validation stop), as is customary for trainbr.
+
+Cost of an epoch. ``J'J`` is the one product that grows with ``N P^2``; everything else is
+kept near it. The trial forward stores ``sigmoid(2u)`` (``tanh u = 2 sigmoid(2u) - 1``) and
+the residuals; the accepted trial's are reused, so the Jacobian needs no forward pass of its
+own. It is never held whole: row blocks of ``[J | e]'`` are written into one buffer that stays
+in cache and multiplied as they come (one ``syrk`` per block gives ``J'J`` and ``J'e``). The
+``P x P`` algebra (solves, Cholesky) is numpy on one element at a time, where torch's batched
+calls cost more in overhead than in arithmetic at this size. ``benchmarks/bench_brnn.py``
+measures every piece.
 
 Log evidence. With noise variance ``1 / (2 beta)`` and prior variance ``1 / (2 alpha)`` (the
 scalings implied by ``F`` with plain sums of squares), the Laplace/Gauss-Newton
@@ -258,16 +268,19 @@ class _TanhWorkspace:
     """Trial forwards and normal equations of tanh networks (h > 0), one batch element at a time.
 
     A trial forward stores its ``s = sigmoid(2u)`` (``tanh u = 2 s - 1``, folded into the
-    weights, so one vectorised ``sigmoid`` and no tanh) and its residuals in the element's trial
-    slot; accepting the step swaps slots, so the Jacobian at the accepted weights needs neither
-    a new forward pass nor the full (N, P) Jacobian. :meth:`gram` writes ``[J | e]'`` block by
-    block of rows into one small feature-major buffer (every write a contiguous run) and
-    accumulates one symmetric rank-k update per block (numpy's ``A @ A.T`` on views of one
-    buffer is BLAS ``syrk``), which gives ``J'J`` and ``J'e`` in one product. Equal to
-    ``J'J`` and ``J'e`` of :func:`_forward_jacobian` to rounding.
+    weights: torch's float64 ``sigmoid`` is vectorised and its ``tanh`` is not) and its
+    residuals in the element's trial slot; accepting the step swaps slots, so the Jacobian at
+    the accepted weights needs neither a new forward pass nor the full (N, P) Jacobian.
+    :meth:`gram` writes ``[J | e]'`` block by block of rows into one small feature-major buffer
+    (every write a contiguous run) and accumulates one symmetric rank-k update per block
+    (numpy's ``A @ A.T`` on views of one buffer is BLAS ``syrk``), which gives ``J'J`` and
+    ``J'e`` in one product. Equal to ``J'J`` and ``J'e`` of :func:`_forward_jacobian` to
+    rounding.
 
-    Buffer rows: W1 input-major (row ``k h + i`` is ``delta_i x_k``), then b1, W2, b2 and the
-    residual; the P x P results are permuted back to the flat layout ``[W1 | b1 | W2 | b2]``.
+    Buffer rows: W1 input-major (row ``k h + i`` is ``g_i x_k``), then b1 (``g_i``), W2
+    (``a_i``), b2 (ones) and the residual, with ``g = s - s^2``: the true ``d out / d b1_i`` is
+    ``4 w2_i g_i``, a column scale applied to the small result instead of to every row. The
+    P x P results are permuted back to the flat layout ``[W1 | b1 | W2 | b2]``.
     """
 
     def __init__(
@@ -663,9 +676,9 @@ class BayesianRegularizedMLP(RegressorMixin, BaseEstimator):
     Inputs and targets are scaled to [-1, 1] (mapminmax), weights start from Nguyen-Widrow,
     and Levenberg-Marquardt minimises ``F = beta E_D + alpha E_W`` while alpha and beta are
     re-estimated from the evidence after every accepted step. ``n_restarts`` random
-    initialisations are trained as one batched problem and the one with the highest log
-    evidence is kept. Multi-output targets get one independent network per column (all
-    trained in the same batch). See the module docstring for formulae and MATLAB details.
+    initialisations are trained in one call and the one with the highest log evidence is
+    kept. Multi-output targets get one independent network per column (all trained in the
+    same call). See the module docstring for formulae and MATLAB details.
 
     Parameters
     ----------

@@ -552,6 +552,8 @@ def test_batched_trainbr_follows_the_plain_numpy_reference():
     for b in range(2):
         ref = train_lm_reference(xs, ys, theta0[b], 5, epochs=60)
         assert ref["n_iter"] == batch["n_iter"][b] and ref["stop_reason"] == batch["stop_reason"][b]
+        # The same path: as many LM trial steps (the benchmark's per-epoch study counts them).
+        assert ref["n_trials"] == batch["n_trials"][b] > batch["n_iter"][b]
         # Two implementations summing in other orders over 60 epochs: to 1e-8.
         assert ref["E_D"] == pytest.approx(batch["E_D"][b], rel=1e-8)
         assert ref["gamma"] == pytest.approx(batch["gamma"][b], rel=1e-8)
