@@ -26,7 +26,7 @@ the steadier number.
 
 Run from the repository root (so ``pipeline`` is importable)::
 
-    python -m benchmarks.bench_brnn [--rows 20000] [--epochs 100] [--restarts 2]
+    python -m benchmarks.bench_brnn [--rows 20000] [--epochs 100] [--restarts 2] [--rounds 2]
 """
 
 from __future__ import annotations
@@ -84,6 +84,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--mlp-solver", default="lbfgs", choices=["lbfgs", "adam"])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--rounds", type=int, default=2, help="per-restart timing rounds")
     args = parser.parse_args(argv)
 
     rng = np.random.default_rng(args.seed)
@@ -177,25 +178,32 @@ def per_restart(x: np.ndarray, y: np.ndarray, args: argparse.Namespace) -> None:
     theta0 = np.stack(
         [nguyen_widrow_init(x.shape[1], args.hidden, rng) for _ in range(args.restarts)]
     )
+    # Rounds alternate the two contenders and the best of each is kept: on a shared machine a
+    # spell of contention then slows both, not only whichever ran during it.
+    t_b = c_b = t_r = c_r = math.inf
     with threadpool_limits(args.threads):
         import torch
 
         previous = torch.get_num_threads()
         torch.set_num_threads(args.threads)
         try:
-            start, cpu = time.perf_counter(), time.process_time()
-            batch = train_br_batch(
-                xs, np.repeat(ys[None], args.restarts, 0), theta0, args.hidden, epochs=args.epochs
-            )
-            t_b, c_b = time.perf_counter() - start, time.process_time() - cpu
+            for _ in range(args.rounds):
+                start, cpu = time.perf_counter(), time.process_time()
+                batch = train_br_batch(
+                    xs, np.repeat(ys[None], args.restarts, 0), theta0, args.hidden,
+                    epochs=args.epochs,
+                )  # fmt: skip
+                t_b = min(t_b, time.perf_counter() - start)
+                c_b = min(c_b, time.process_time() - cpu)
+                refs, wall, cpu_s = [], 0.0, 0.0
+                for th in theta0:
+                    start, cpu = time.perf_counter(), time.process_time()
+                    refs.append(train_lm_reference(xs, ys, th, args.hidden, epochs=args.epochs))
+                    wall += time.perf_counter() - start
+                    cpu_s += time.process_time() - cpu
+                t_r, c_r = min(t_r, wall), min(c_r, cpu_s)
         finally:
             torch.set_num_threads(previous)
-        refs, t_r, c_r = [], 0.0, 0.0
-        for th in theta0:
-            start, cpu = time.perf_counter(), time.process_time()
-            refs.append(train_lm_reference(xs, ys, th, args.hidden, epochs=args.epochs))
-            t_r += time.perf_counter() - start
-            c_r += time.process_time() - cpu
     n = len(ys)
     rmse_b = np.sqrt(batch["E_D"] / n)
     rmse_r = np.sqrt(np.array([r["E_D"] for r in refs]) / n)
@@ -204,6 +212,7 @@ def per_restart(x: np.ndarray, y: np.ndarray, args: argparse.Namespace) -> None:
     ratio = c_r / c_b  # CPU time: steadier than wall-clock on a shared machine
     print(
         f"per restart ({n} rows, hidden={args.hidden}, {r} restarts, epochs<={args.epochs}, "
+        f"best of {args.rounds} rounds, "
         f"epochs run {batch['n_iter'].tolist()} vs {[x['n_iter'] for x in refs]}): "
         f"train_br_batch {t_b / r:.2f} s wall {c_b / r:.2f} s CPU, numpy LM reference "
         f"{t_r / r:.2f} s wall {c_r / r:.2f} s CPU; scaled training RMSE "
