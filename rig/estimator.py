@@ -25,9 +25,11 @@ Validity rules (never an exception in the loop; the limits are recorded in the a
 * **Stale input**: ``age_s`` (seconds since the inputs were sampled) above ``stale_after_s``
   (or NaN) flags invalid, reason ``"stale input: ..."``; value and std are still given.
 
-* **Another session**: an artifact trained on several sessions records
-  ``session_shift_std``, the error its held-out sessions showed beyond the network's own std
-  (:mod:`pipeline.train.session_shift`); it is added in quadrature to every std.
+* **Another session**: an artifact trained on sessions with the calibration routine records
+  the session curve's prior (``session_calibration_prior``); its prior predictive std at the
+  estimate (:meth:`rig.session_calibration.SessionPrior.predictive`) is added in quadrature.
+  Older artifacts record only ``session_shift_std``, the error the held-out sessions showed
+  beyond the network's own std (:mod:`pipeline.train.session_shift`), added to every std.
 * **Prior**: an artifact with a ``prior`` (the nominal tendon kinematics, on the travels or
   with each tendon's stretch taken out) adds it to the network's value, weighted by
   ``correction_weight`` (:class:`rig.features.KinematicPrior`, :mod:`pipeline.train.session_shift`).
@@ -149,6 +151,10 @@ class LiveEstimator:
         #: The session fit this estimator is adapted with (``pipeline.calibrate`` or
         #: :meth:`adapt`), or None: the deployed model, uncalibrated for its session.
         self.calibration: SessionFit | None = None
+        session_prior = self.session_prior
+        #: The uncalibrated interval (the session curve's prior predictive), or None for
+        #: artifacts that record only the constant ``session_shift_std``.
+        self.interval: SessionFit | None = session_prior.predictive() if session_prior else None
         if calibration:
             self.adapt(SessionFit.from_json(calibration["fit"]))
         else:
@@ -159,7 +165,9 @@ class LiveEstimator:
         prior, shift and calibration wrappers where the estimator has them) with the scalar
         fast path in front (:mod:`rig.scalar_path`), and the pieces the bank's fast path reads
         per target (``_final`` at every call, so adapting an estimator in a bank counts)."""
-        fit = self.calibration
+        # Adapted: the session's posterior; otherwise the uncalibrated interval (the session
+        # curve's prior predictive: zero curve, so the deployed value) where the artifact has it.
+        fit = self.calibration if self.calibration is not None else self.interval
         weight = self.correction_weight if self.prior is not None else 1.0
         shift_std = 0.0 if fit is not None else self.session_shift_std
         adjusted = fit is not None or self.prior is not None or shift_std > 0.0

@@ -129,6 +129,7 @@ class ScalarFit:
         self.weights = [float(w) for w in fit.weights]
         self.cov = [[float(c) for c in row] for row in fit.cov]
         self.residual_var = fit.residual_sd**2
+        self.cov_scale_sq = fit.cov_scale**2
         self.n = len(self.knots)
 
     def __call__(self, value: float, net_std: float, direction: Any) -> tuple[float, float]:
@@ -148,7 +149,7 @@ class ScalarFit:
             + t * (a * cj[i] + t * cj[j] + d * cj[n])
             + d * (a * cd[i] + t * cd[j] + d * cd[n])
         )
-        var = quad + self.residual_var + net_std * net_std
+        var = self.cov_scale_sq * quad + self.residual_var + net_std * net_std
         return value + (a * w[i] + t * w[j] + d * w[n]), math.sqrt(var)
 
 

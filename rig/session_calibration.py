@@ -35,6 +35,10 @@ from rig.kinematics import tendon_commands_from_total
 
 #: How the routine is labelled: the Kinect's joint angles, or only what physics fixes.
 LABEL_MODES = ("camera", "none")
+#: The deployed model before any routine: its interval is the prior predictive.
+UNCALIBRATED = "uncalibrated"
+#: Every mode an interval is sized for (:attr:`SessionPrior.interval_scale`).
+INTERVAL_MODES = (UNCALIBRATED, *LABEL_MODES)
 #: Phases of the routine, as align names them (the session's first rest and the close/release).
 ROUTINE_PHASES = ("rest[0]", "calibrate[1]")
 #: The routine's rest before it closes (the session's I0, rest ticks and loads), and its holds at
@@ -72,10 +76,16 @@ def knot_correlation(n_knots: int, length_knots: float = CORRELATION_KNOTS) -> N
 
 @dataclass(frozen=True)
 class SessionPrior:
-    """How far sessions move a target: the update's prior, and its residual after calibration.
+    """How far sessions move a target: the update's prior, and the intervals it implies.
 
-    ``residual_sd`` is per label mode: the error the calibrated model still makes on the rest
-    of a session beyond the network's std, sized for 95 % coverage on the training sessions.
+    ``knot_sd`` is the prior sd of the curve at each knot (sessions agree at rest and drift
+    apart with flexion); without it (artifacts written before it) every knot has ``curve_sd``.
+    The 95 % interval of mode ``u`` (:data:`INTERVAL_MODES`) is the predictive one with its
+    session part scaled: ``var = net^2 + interval_scale[u]^2 * x' S x + residual_sd[u]^2``,
+    ``S`` the prior (uncalibrated) or the posterior covariance of the curve, both sized on the
+    training sessions (:func:`pipeline.train.session_shift.session_calibration_priors`).
+    ``bin_noise_sd`` is the std of one routine bin about the session's curve, the noise of the
+    update; without it the update takes ``residual_sd`` of its mode.
     """
 
     knots: tuple[float, ...]
@@ -83,29 +93,76 @@ class SessionPrior:
     direction_sd: float
     bin_width: float
     residual_sd: dict[str, float] = field(default_factory=dict)
+    knot_sd: tuple[float, ...] | None = None
+    interval_scale: dict[str, float] = field(default_factory=dict)
+    bin_noise_sd: float | None = None
 
     def covariance(self) -> NDArray[np.float64]:
         k = len(self.knots)
+        sd = np.full(k, self.curve_sd) if self.knot_sd is None else np.asarray(self.knot_sd)
+        sd = np.maximum(sd, MIN_PRIOR_SD)
         cov = np.zeros((k + 1, k + 1))
-        cov[:k, :k] = max(self.curve_sd, MIN_PRIOR_SD) ** 2 * knot_correlation(k)
+        cov[:k, :k] = np.outer(sd, sd) * knot_correlation(k)
         cov[k, k] = max(self.direction_sd, MIN_PRIOR_SD) ** 2
         return cov
 
+    def noise_sd(self, labels: str) -> float:
+        """Std of one routine bin about the session's curve, for an update with ``labels``."""
+        if self.bin_noise_sd is not None:
+            return float(self.bin_noise_sd)
+        return float(self.residual_sd.get(labels, 0.0))
+
+    def predictive(self) -> SessionFit | None:
+        """The uncalibrated interval as a fit with no data (zero curve, the prior's
+        covariance), or None when the prior was written without it."""
+        if UNCALIBRATED not in self.residual_sd:
+            return None
+        k = len(self.knots) + 1
+        return SessionFit(
+            knots=tuple(self.knots),
+            weights=(0.0,) * k,
+            cov=tuple(tuple(float(v) for v in r) for r in self.covariance()),
+            residual_sd=float(self.residual_sd[UNCALIBRATED]),
+            labels=UNCALIBRATED,
+            n_rows=0,
+            n_bins=0,
+            cov_scale=float(self.interval_scale.get(UNCALIBRATED, 1.0)),
+        )
+
     def to_json(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "knots": list(self.knots),
             "curve_sd": self.curve_sd,
             "direction_sd": self.direction_sd,
             "bin_width": self.bin_width,
             "residual_sd": dict(self.residual_sd),
         }
+        if self.knot_sd is not None:
+            out["knot_sd"] = list(self.knot_sd)
+        if self.interval_scale:
+            out["interval_scale"] = dict(self.interval_scale)
+        if self.bin_noise_sd is not None:
+            out["bin_noise_sd"] = self.bin_noise_sd
+        return out
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> SessionPrior:
+        """Read :meth:`to_json`; the keys added later (``knot_sd``, ``interval_scale``,
+        ``bin_noise_sd``) are optional, so older artifacts keep their intervals."""
+        knot_sd = data.get("knot_sd")
+        if knot_sd is not None and len(knot_sd) != len(data["knots"]):
+            raise ValueError(
+                f"session_calibration_prior.knot_sd: {len(knot_sd)} values for "
+                f"{len(data['knots'])} knots"
+            )
+        noise = data.get("bin_noise_sd")
         return cls(
             tuple(float(v) for v in data["knots"]), float(data["curve_sd"]),
             float(data["direction_sd"]), float(data["bin_width"]),
             {str(k): float(v) for k, v in data["residual_sd"].items()},
+            None if knot_sd is None else tuple(float(v) for v in knot_sd),
+            {str(k): float(v) for k, v in (data.get("interval_scale") or {}).items()},
+            None if noise is None else float(noise),
         )  # fmt: skip
 
 
@@ -118,7 +175,10 @@ def design(m: ArrayLike, direction: ArrayLike, knots: ArrayLike) -> NDArray[np.f
 
 @dataclass(frozen=True)
 class SessionFit:
-    """The posterior of the session's curve: weights, covariance, what it was fitted on."""
+    """The posterior of the session's curve: weights, covariance, what it was fitted on.
+
+    ``cov_scale`` scales the curve's std in the interval (:attr:`SessionPrior.interval_scale`;
+    1 in fits written before it)."""
 
     knots: tuple[float, ...]
     weights: tuple[float, ...]
@@ -127,6 +187,7 @@ class SessionFit:
     labels: str
     n_rows: int
     n_bins: int
+    cov_scale: float = 1.0
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -137,6 +198,7 @@ class SessionFit:
             "labels": self.labels,
             "n_rows": self.n_rows,
             "n_bins": self.n_bins,
+            "cov_scale": self.cov_scale,
         }
 
     @classmethod
@@ -146,7 +208,7 @@ class SessionFit:
             tuple(float(v) for v in data["weights"]),
             tuple(tuple(float(v) for v in r) for r in data["cov"]),
             float(data["residual_sd"]), str(data["labels"]), int(data["n_rows"]),
-            int(data["n_bins"]),
+            int(data["n_bins"]), float(data.get("cov_scale", 1.0)),
         )  # fmt: skip
 
     def apply(self, value: ArrayLike, net_std: ArrayLike, direction: ArrayLike = 0.0):
@@ -160,7 +222,7 @@ class SessionFit:
         x = design(v.ravel(), np.broadcast_to(direction, shape).ravel(), self.knots)
         w = np.asarray(self.weights)
         cov = np.asarray(self.cov)
-        var = np.einsum("ij,jk,ik->i", x, cov, x) + self.residual_sd**2
+        var = self.cov_scale**2 * np.einsum("ij,jk,ik->i", x, cov, x) + self.residual_sd**2
         var = var + np.square(np.broadcast_to(np.asarray(net_std, np.float64), shape).ravel())
         out = v.ravel() + x @ w
         if shape == ():
@@ -239,13 +301,13 @@ def fit_session(
     direction
         The loading direction on each row (+1 / -1).
     noise_sd
-        Std of one bin's mean about the session's curve; default the prior's residual for
-        ``labels``.
+        Std of one bin's mean about the session's curve; default the prior's
+        (:meth:`SessionPrior.noise_sd`).
     """
     if labels not in LABEL_MODES:
         raise ValueError(f"labels: must be one of {LABEL_MODES}, got {labels!r}")
     residual = float(prior.residual_sd.get(labels, 0.0))
-    sd = float(noise_sd if noise_sd is not None else max(residual, 1e-6))
+    sd = float(noise_sd if noise_sd is not None else max(prior.noise_sd(labels), 1e-6))
     if labels == "camera":
         p_bin, d_bin, r_bin = binned(pred, observed, direction, prior.bin_width)
         var_bin = np.full(p_bin.shape, sd**2)
@@ -268,6 +330,7 @@ def fit_session(
         labels=labels,
         n_rows=n_rows,
         n_bins=int(p_bin.size),
+        cov_scale=float(prior.interval_scale.get(labels, 1.0)),
     )
 
 

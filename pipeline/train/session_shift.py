@@ -33,10 +33,12 @@ import pandas as pd
 from pipeline.folds import Fold
 from pipeline.runs import DEPLOY_FOLD, fold_dir, read_json, write_json
 from rig.session_calibration import (
+    INTERVAL_MODES,
     LABEL_MODES,
     MIN_PRIOR_SD,
     N_KNOTS,
     ROUTINE_PHASES,
+    UNCALIBRATED,
     SessionFit,
     SessionPrior,
     binned,
@@ -150,7 +152,12 @@ def add_session_shift(run_dir: Path, folds: list[Fold], targets: list[str]) -> N
             p = preds[n]
             for target, (w, s) in by_target.items():
                 pred, std = shrunk(p, target, w)
-                p[f"pred_{target}"], p[f"std_{target}"] = pred, np.sqrt(std * std + s * s)
+                interval = calibration[n][target].predictive() if target in calibration[n] else None
+                if interval is not None:  # what the exported estimator will say
+                    std = interval.apply(pred, std, _direction(p))[1]
+                else:
+                    std = np.sqrt(std * std + s * s)
+                p[f"pred_{target}"], p[f"std_{target}"] = pred, std
             p.to_parquet(fdir / "predictions.parquet", index=False)
         for target, (w, s) in by_target.items():
             path = fdir / f"{target}.json"
@@ -184,7 +191,7 @@ def _direction(p: pd.DataFrame) -> np.ndarray:
 def _free_fit(
     pred: np.ndarray, y: np.ndarray, direction: np.ndarray, knots: tuple[float, ...], width: float
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """The session curve a routine shows under a vague prior: weights, which knots the data
+    """The session curve rows show under a vague prior: weights, which knots the data
     reached, and the bins' rms residual about it."""
     vague = SessionPrior(knots, 1e3, 1e3, width, {"camera": 1.0})
     fit = fit_session(pred, y, vague, "camera", direction, noise_sd=1.0)
@@ -199,17 +206,56 @@ def _free_fit(
     return w, reached, float(np.sqrt(np.sum(resid**2) / dof)) if pb.size else np.nan
 
 
+def scale_for_coverage(
+    error: np.ndarray, net_std: np.ndarray, model_var: np.ndarray, level: float = 0.95
+) -> float:
+    """Smallest ``lam >= 0`` with ``|e| <= Z95 * sqrt(net_std^2 + lam^2 * model_var)`` on
+    ``level`` of the rows *pooled*: the interval's session part scaled so that, over the
+    sessions it is sized on, it covers ``level`` of their rows (not ``level`` of the worst).
+
+    >>> e = np.array([0.5, 1.0, 2.0, 4.0]); v = np.ones(4)
+    >>> round(scale_for_coverage(e, np.zeros(4), v, level=0.75), 4)  # 2 = 1.96 * lam
+    1.0204
+    >>> scale_for_coverage(e, np.full(4, 3.0), v, level=0.75)  # the network's std suffices
+    0.0
+    """
+    e, net, v = (np.asarray(a, np.float64).ravel() for a in (error, net_std, model_var))
+    ok = np.isfinite(e) & np.isfinite(net) & np.isfinite(v) & (v > 0)
+    if not ok.any():
+        return 1.0
+    need = np.sort(((e[ok] / Z95) ** 2 - net[ok] ** 2) / v[ok])
+    # The smallest scale that covers `level` of the rows: no interpolation between rows.
+    k = min(int(np.ceil(level * need.size)) - 1, need.size - 1)
+    return float(np.sqrt(max(need[max(k, 0)], 0.0)))
+
+
+def _model_var(fit: SessionFit, value: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """``x' S x`` of ``fit`` at ``value``: the session curve's variance there, unscaled."""
+    x = design(value, direction, fit.knots)
+    return np.einsum("ij,jk,ik->i", x, np.asarray(fit.cov), x)
+
+
 def session_calibration_priors(
     preds: dict[str, tuple[pd.DataFrame, np.ndarray, np.ndarray]], target: str
 ) -> dict[str, SessionPrior] | None:
     """Each fold's :class:`SessionPrior` for ``target`` from the *other* folds, and ``"all"``.
 
     ``preds`` maps a fold to its held-out rows with the deployed estimate and network std.
-    The prior's scales are the rms of the session curves the camera routine finds on the
-    other sessions (knots the routine reached); its residual per label mode is the smallest
-    extra std with which the calibrated 95 % interval covers 95 % of every other session's
-    later rows (the session shift's rule, after calibration). None when fewer than two
-    sessions have a routine.
+
+    * The curve: each session's error curve over the deployed estimate, fitted on all its
+      labelled rows under a vague prior; the prior sd at each knot (``knot_sd``) and of the
+      direction term are their rms over the sessions (knots the data reached), so the prior
+      is tight at rest and widens with flexion where the sessions do.
+    * The residual ``r``: the rms of the rows after the routine about their session's own
+      curve (what a perfect calibration would still miss); the bins' noise about it is the
+      update's noise (``bin_noise_sd``).
+    * The interval of each mode (:data:`rig.session_calibration.INTERVAL_MODES`): the
+      predictive ``net^2 + lam^2 (x' S x + r^2)``, ``S`` the prior covariance (uncalibrated)
+      or the posterior after the routine, and ``lam`` the one scale with which it covers 95 %
+      of the other sessions' later rows pooled (:func:`scale_for_coverage`), each session
+      calibrated with the prior of the sessions other than it.
+
+    None when fewer than two sessions have a routine.
     """
     routine = {n: _routine_mask(p) for n, (p, _, _) in preds.items()}
     usable = [n for n, m in routine.items() if m.any()]
@@ -219,60 +265,111 @@ def session_calibration_priors(
     hi = float(np.nanpercentile(every, 98))
     knots = tuple(float(v) for v in np.linspace(0.0, max(hi, 1e-6), N_KNOTS))
     width = (knots[1] - knots[0]) / 2
-    free = {}
+    free: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}
+    residual: dict[str, float] = {}
     for n in usable:
         p, pred, _ = preds[n]
-        m = routine[n]
-        free[n] = _free_fit(pred[m], _labels(p, target)[m], _direction(p)[m], knots, width)
+        y, d = _labels(p, target), _direction(p)
+        free[n] = _free_fit(pred, y, d, knots, width)
+        later = ~routine[n]
+        own = pred[later] + design(pred[later], d[later], knots) @ free[n][0]
+        e = own - y[later]
+        residual[n] = float(np.sqrt(np.nanmean(e * e))) if np.isfinite(e).any() else np.nan
 
-    def prior_from(names: list[str], residual: dict[str, float]) -> SessionPrior:
+    def rms(values: list[float]) -> float:
+        v = np.array(values, np.float64)
+        v = v[np.isfinite(v)]
+        return float(np.sqrt(np.mean(v**2))) if v.size else MIN_PRIOR_SD
+
+    def prior_from(names: list[str], **interval: Any) -> SessionPrior:
         w = np.array([free[n][0] for n in names])
         reached = np.array([free[n][1] for n in names])
         curve = w[:, :-1][reached[:, :-1]]
+        curve_sd = float(np.sqrt(np.mean(curve**2))) if curve.size else MIN_PRIOR_SD
+        # A knot no session reached keeps the rms over the knots that were.
+        knot_sd = tuple(
+            rms(list(w[reached[:, k], k])) if reached[:, k].any() else curve_sd
+            for k in range(len(knots))
+        )
         direction = w[:, -1][reached[:, -1]]
         return SessionPrior(
             knots=knots,
-            curve_sd=float(np.sqrt(np.mean(curve**2))) if curve.size else MIN_PRIOR_SD,
+            curve_sd=curve_sd,
             direction_sd=float(np.sqrt(np.mean(direction**2))) if direction.size else MIN_PRIOR_SD,
             bin_width=width,
-            residual_sd=residual,
+            knot_sd=knot_sd,
+            bin_noise_sd=max(rms([free[n][2] for n in names]), 1e-3),
+            **interval,
         )
-
-    def bin_noise(names: list[str]) -> float:
-        r = np.array([free[n][2] for n in names], np.float64)
-        r = r[np.isfinite(r)]
-        return float(np.sqrt(np.mean(r**2))) if r.size else 1e-3
 
     out: dict[str, SessionPrior] = {}
     for name in [*usable, "all"]:
         others = [n for n in usable if n != name]
         if not others:
             continue
-        noise = max(bin_noise(others), 1e-3)
-        needs: dict[str, float] = {}
-        for mode in LABEL_MODES:
-            need = [0.0]
-            for n in others:
-                # Each session calibrated with the prior of the sessions other than it.
-                rest = [m for m in others if m != n] or others
-                p, pred, net_std = preds[n]
-                m = routine[n]
-                known = known_values(target, p["phase"].to_numpy(), mode, _labels(p, target))
-                prior = prior_from(rest, {mode: noise})
-                fit = fit_session(pred[m], known[m], prior, mode, _direction(p)[m])
-                later = ~m
-                fit0 = SessionFit(
-                    fit.knots, fit.weights, fit.cov, 0.0, mode, fit.n_rows, fit.n_bins
-                )
-                value, std = fit0.apply(pred[later], net_std[later], _direction(p)[later])
-                e = value - _labels(p, target)[later]
-                ok = np.isfinite(e) & np.isfinite(std)
-                if ok.any():
-                    s2 = np.sort((e[ok] / Z95) ** 2 - std[ok] ** 2)
-                    k = min(int(np.ceil(0.95 * s2.size)) - 1, s2.size - 1)
-                    need.append(float(s2[max(k, 0)]))
-            needs[mode] = float(np.sqrt(max(need)))
-        out[name] = prior_from(others, needs)
+        pooled: dict[str, list[tuple[np.ndarray, ...]]] = {u: [] for u in INTERVAL_MODES}
+        for n in others:
+            # Each session sized with the prior of the sessions other than it.
+            rest = [m for m in others if m != n] or others
+            r = max(rms([residual[m] for m in rest]), 1e-3)
+            prior = prior_from(rest, residual_sd={u: r for u in INTERVAL_MODES})
+            p, pred, net_std = preds[n]
+            m, d, y = routine[n], _direction(p), _labels(p, target)
+            later = ~m
+            for mode in INTERVAL_MODES:
+                if mode == UNCALIBRATED:
+                    fit = prior.predictive()
+                else:
+                    known = known_values(target, p["phase"].to_numpy(), mode, y)
+                    fit = fit_session(pred[m], known[m], prior, mode, d[m])
+                assert fit is not None
+                value = fit.apply(pred[later], 0.0, d[later])[0]
+                var = _model_var(fit, pred[later], d[later]) + r * r
+                pooled[mode].append((value - y[later], net_std[later], var))
+        r_all = max(rms([residual[m] for m in others]), 1e-3)
+        scale = {
+            u: scale_for_coverage(*(np.concatenate(c) for c in zip(*rows, strict=True)))
+            for u, rows in pooled.items()
+        }
+        out[name] = prior_from(
+            others,
+            residual_sd={u: lam * r_all for u, lam in scale.items()},
+            interval_scale=scale,
+        )
+    return out
+
+
+def mode_estimates(
+    p: pd.DataFrame,
+    pred: np.ndarray,
+    net_std: np.ndarray,
+    target: str,
+    prior: SessionPrior,
+    shift_std: float = 0.0,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Value and std of ``target`` on the rows of ``p`` after its routine, in each mode.
+
+    ``pred`` and ``net_std`` are the deployed estimate and its (weighted) network std on
+    every row. ``uncalibrated``: the prior predictive interval of ``prior`` (or, for a prior
+    written without it, the network std widened by ``shift_std``); ``camera`` and ``none``:
+    calibrated on the routine's rows with ``prior``, as ``pipeline.calibrate`` does. What the
+    exported estimator gives on the same rows.
+    """
+    m = _routine_mask(p)
+    later = ~m
+    direction = _direction(p)
+    interval = prior.predictive()
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {
+        UNCALIBRATED: (
+            interval.apply(pred[later], net_std[later], direction[later])
+            if interval is not None
+            else (pred[later], np.sqrt(net_std[later] ** 2 + shift_std**2))
+        ),
+    }
+    for mode in LABEL_MODES:
+        known = known_values(target, p["phase"].to_numpy(), mode, _labels(p, target))
+        fit = fit_session(pred[m], known[m], prior, mode, direction[m])
+        out[mode] = fit.apply(pred[later], net_std[later], direction[later])
     return out
 
 
@@ -284,11 +381,10 @@ def new_session_scores(
 ) -> dict[str, dict[str, dict[str, float]]]:
     """How each held-out session fares after its routine, in the three modes.
 
-    Session ``n`` is scored on its rows after the routine with the deployed estimate of its
-    fold (``uncalibrated``: the network std widened by the fold's session shift) and after a
-    calibration with the prior of the *other* sessions (``camera``, ``none``): RMSE against
-    the camera labels and, on the twin, against the truth, and the 95 % coverage (of the
-    truth where there is one). ``{session fold: {mode: figures}}``.
+    Session ``n`` is scored on its rows after the routine (:func:`mode_estimates`, with the
+    prior of the *other* sessions): RMSE against the camera labels and, on the twin, against
+    the truth, and the 95 % coverage (of the truth where there is one).
+    ``{session fold: {mode: figures}}``.
     """
     out: dict[str, dict[str, dict[str, float]]] = {}
     for n, (p, pred, net_std) in preds.items():
@@ -298,17 +394,7 @@ def new_session_scores(
         later = ~m
         truth_col = f"true_{target}"
         truth = p[truth_col].to_numpy(np.float64) if truth_col in p else _labels(p, target)
-        direction = _direction(p)
-        modes: dict[str, tuple[np.ndarray, np.ndarray]] = {
-            "uncalibrated": (
-                pred[later],
-                np.sqrt(net_std[later] ** 2 + shift_std.get(n, 0.0) ** 2),
-            ),
-        }
-        for mode in LABEL_MODES:
-            known = known_values(target, p["phase"].to_numpy(), mode, _labels(p, target))
-            fit = fit_session(pred[m], known[m], priors[n], mode, direction[m])
-            modes[mode] = fit.apply(pred[later], net_std[later], direction[later])
+        modes = mode_estimates(p, pred, net_std, target, priors[n], shift_std.get(n, 0.0))
         out[n] = {}
         for mode, (value, std) in modes.items():
             e_truth = value - truth[later]

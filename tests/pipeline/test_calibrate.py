@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import sys
 from pathlib import Path
@@ -15,6 +16,7 @@ from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
 from pipeline.testing import twin_session
+from pipeline.train.session_shift import mode_estimates
 from rig.artifact import list_versions
 from rig.estimator import LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES
@@ -171,3 +173,36 @@ def test_calibrate_into_a_read_only_models_folder(deployed, tmp_path: Path) -> N
         for p in [models, *models.rglob("*")]:
             if p.is_dir():
                 p.chmod(0o755)
+
+
+@pytest.mark.slow
+def test_the_estimator_gives_the_intervals_the_report_scores(deployed) -> None:
+    """The exported estimator, uncalibrated and calibrated, says the std the training's
+    new-session scores (:func:`pipeline.train.session_shift.mode_estimates`) use on the same
+    rows: one interval, whichever side computes it."""
+    df = pd.read_parquet(processed_path(deployed["new"], "fresh"))
+    later = ~df["phase"].isin(ROUTINE_PHASES).to_numpy()
+    summary = calibrate.run(_cfg(deployed, "camera"))
+    for target in TARGETS:
+        base = LiveEstimator.load(list_versions(deployed["models"] / target)[-1][1])
+        prior = base.session_prior
+        assert prior is not None and prior.predictive() is not None
+        # The deployed estimate and its weighted network std, without any session interval.
+        meta = {**base.artifact.meta, "session_calibration_prior": None, "session_shift_std": 0.0}
+        bare = calibrate.estimate_rows(
+            LiveEstimator(dataclasses.replace(base.artifact, meta=meta)), df
+        )
+        pred, net_std = np.asarray(bare.value, float), np.asarray(bare.std, float)
+        report = mode_estimates(df, pred, net_std, target, prior)
+        adapted = LiveEstimator.load(Path(summary["targets"][target]["path"]))
+        for mode, est in (("uncalibrated", base), ("camera", adapted)):
+            e = calibrate.estimate_rows(est, df.loc[later])
+            value, std = report[mode]
+            # Same float64 formulas on the same network outputs; the routine's fit is redone
+            # from the same rows on the report's side, so only rounding separates them.
+            np.testing.assert_allclose(np.asarray(e.value), value, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(np.asarray(e.std), std, rtol=1e-9, atol=1e-9)
+            assert np.all(std > net_std[later])  # the session's part is there
+        # Not one constant: the uncalibrated interval follows the estimate.
+        unc = report["uncalibrated"][1] ** 2 - net_std[later] ** 2
+        assert np.ptp(unc) > 0.1 * np.max(unc)
