@@ -18,6 +18,7 @@ from pipeline.dataset import DatasetError
 from pipeline.folds import TrainingDataError
 from pipeline.runs import fold_dir, load_model, read_run
 from rig.mlp import mlp_predict_numpy
+from rig.session_calibration import SessionPrior
 
 pytestmark = pytest.mark.numerics
 
@@ -67,14 +68,16 @@ def test_run_has_the_runs_format_and_the_numpy_predictor_reproduces_it(twin_proc
     params, rec = load_model(fold_dir(run_dir, "loso-twin-s2"), "theta_total_deg")
     mean, std = mlp_predict_numpy(pred[rec["features"]].to_numpy(), params, return_std=True)
     np.testing.assert_allclose(mean, pred["pred_theta_total_deg"], rtol=1e-9, atol=1e-9)
-    # The unseen session's std adds the session shift the other LOSO folds showed.
-    shift = rec["session_shift_std"]
-    assert shift > 0.0
-    np.testing.assert_allclose(
-        np.hypot(std, shift), pred["std_theta_total_deg"], rtol=1e-9, atol=1e-9
-    )
+    # The unseen session's std adds the session curve's prior predictive, sized on the other
+    # LOSO folds (the sessions have the routine); the constant shift stays recorded.
+    assert rec["session_shift_std"] > 0.0
+    interval = SessionPrior.from_json(rec["session_calibration"]).predictive()
+    assert interval is not None
+    want = interval.apply(mean, std, pred["direction"].to_numpy())[1]
+    np.testing.assert_allclose(want, pred["std_theta_total_deg"], rtol=1e-9, atol=1e-9)
+    assert np.all(want > std)
     _, deploy_rec = load_model(fold_dir(run_dir, "deploy"), "theta_total_deg")
-    assert deploy_rec["session_shift_std"] > 0.0
+    assert deploy_rec["session_shift_std"] > 0.0 and "session_calibration" in deploy_rec
     _, random_rec = load_model(fold_dir(run_dir, "random"), "theta_total_deg")
     assert "session_shift_std" not in random_rec  # tested on its own sessions: no shift
     rows = pd.read_parquet(fold_dir(run_dir, "loso-twin-s2") / "train_rows.parquet")
@@ -270,7 +273,7 @@ def test_kinematic_prior_is_learned_on_and_the_live_estimator_adds_it_back(
         **{k: float(v[0]) for k, v in extra.items()},
     )  # fmt: skip
     assert one.value == pytest.approx(float(dep["pred_theta_total_deg"][0]), abs=1e-9)
-    # The deploy network carries the session shift: its std is the network's in quadrature.
+    # The deploy network carries the session interval on top of its own std.
     export.run(
         compose([*over, "export.run=p", "export.targets=[theta_total_deg]", "export.force=true"])
     )
@@ -281,9 +284,10 @@ def test_kinematic_prior_is_learned_on_and_the_live_estimator_adds_it_back(
     e = deploy_est.estimate(
         dep["flexor_mm"].to_numpy(), dep["extensor_mm"].to_numpy(), ratio, **extra
     )
-    assert rec_d["session_shift_std"] > 0
     w_d = rec_d["correction_weight"]
     assert deploy_est.correction_weight == w_d
-    np.testing.assert_allclose(
-        e.std, np.hypot(w_d * net_std, rec_d["session_shift_std"]), atol=1e-9
-    )
+    # Its std: the weighted network std and the session curve's prior predictive.
+    interval = SessionPrior.from_json(rec_d["session_calibration"]).predictive()
+    assert interval is not None
+    want = interval.apply(np.asarray(e.value), w_d * net_std, dep["direction"].to_numpy())[1]
+    np.testing.assert_allclose(e.std, want, atol=1e-9)
