@@ -3,21 +3,24 @@
 Both are estimated across the leave-one-session-out folds, each fold from the *other* folds'
 held-out sessions (never its own), and written into the run by :mod:`pipeline.train` after
 every fold is saved; the deploy fold takes them from all LOSO folds and the live estimator
-applies them (``model.json`` ``correction_weight`` and ``session_shift_std``):
+applies them (``model.json`` ``correction_weight``, ``session_shift_std`` and
+``session_calibration_prior``):
 
 * **Correction weight** ``w`` (targets with a prior): the estimate is ``prior + w * network``
   with ``w`` from :data:`CORRECTION_WEIGHTS` chosen on the other folds' errors against the
   labels by the one-standard-error rule (:func:`choose_weight`). A correction learned on a
   few sessions fits their geometry; on the calibrated twin it makes an unseen session worse
   than the prior alone, and this is where that is seen.
-* **Session shift** ``s``: added in quadrature to the (weighted) network std, the smallest
-  ``s`` with which the 95 % interval covers 95 % of *every* other fold's errors: the largest of
-  the other sessions' needs (:func:`shift_for_coverage`). The MacKay std knows the noise and
-  the weights, not that another session's fibre and geometry differ. Sessions are exchangeable
-  draws of the rig's variation, so a new session needs more than the largest of ``n`` seen
-  ones with probability ``1 / (n + 1)`` (a conformal bound at the session level). Sizing on the
-  pooled rows instead let calm sessions hide another's offset: over 24 twin sessions (``make
-  study-replicates``) it covered 0.864-0.890 of the joint angles' errors, this 0.897-0.918.
+* **Session shift** ``s``: added in quadrature to the (weighted) network std when the sessions
+  have no calibration routine, the smallest ``s`` with which the 95 % interval covers 95 % of
+  *every* other fold's errors (:func:`shift_for_coverage`): with no model of how sessions
+  differ, the worst seen sets the next.
+* **Session prior and intervals** (sessions with the routine,
+  :func:`session_calibration_priors`): the session curve's prior over the deployed estimate,
+  and per mode (uncalibrated, camera, none) one scale of its predictive variance sized so
+  that the other sessions' later rows are covered 95 % *pooled* (:func:`scale_for_coverage`).
+  The uncalibrated interval is then the prior predictive (zero curve, tight at rest, wide
+  where the sessions part), replacing ``s`` in the exported estimator.
 
 The random fold, tested on the sessions it trained on, is left alone. Needs two LOSO folds.
 """
