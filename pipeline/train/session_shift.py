@@ -245,13 +245,13 @@ def session_calibration_priors(
 
     ``preds`` maps a fold to its held-out rows with the deployed estimate and network std.
 
-    * The curve: each session's error curve over the deployed estimate, fitted on all its
-      labelled rows under a vague prior; the prior sd at each knot (``knot_sd``) and of the
-      direction term are their rms over the sessions (knots the data reached), so the prior
-      is tight at rest and widens with flexion where the sessions do.
+    * The curve: each session's error curve over the deployed estimate, fitted on its
+      routine's camera labels under a vague prior; the prior sd at each knot (``knot_sd``) and
+      of the direction term are their rms over the sessions (knots the routine reached), so
+      the prior is tight at rest and widens with flexion where the sessions do.
     * The residual ``r``: the rms of the rows after the routine about their session's own
-      curve (what a perfect calibration would still miss); the bins' noise about it is the
-      update's noise (``bin_noise_sd``).
+      routine curve (what a perfect calibration would still miss: contact, other
+      protocols); it is also the update's noise per bin (``bin_noise_sd``).
     * The interval of each mode (:data:`rig.session_calibration.INTERVAL_MODES`): the
       predictive ``net^2 + lam^2 (x' S x + r^2)``, ``S`` the prior covariance (uncalibrated)
       or the posterior after the routine, and ``lam`` the one scale with which it covers 95 %
@@ -272,9 +272,10 @@ def session_calibration_priors(
     residual: dict[str, float] = {}
     for n in usable:
         p, pred, _ = preds[n]
-        y, d = _labels(p, target), _direction(p)
-        free[n] = _free_fit(pred, y, d, knots, width)
-        later = ~routine[n]
+        y, d, m = _labels(p, target), _direction(p), routine[n]
+        # The curve the routine shows: what a calibration can learn of the session.
+        free[n] = _free_fit(pred[m], y[m], d[m], knots, width)
+        later = ~m
         own = pred[later] + design(pred[later], d[later], knots) @ free[n][0]
         e = own - y[later]
         residual[n] = float(np.sqrt(np.nanmean(e * e))) if np.isfinite(e).any() else np.nan
@@ -301,7 +302,10 @@ def session_calibration_priors(
             direction_sd=float(np.sqrt(np.mean(direction**2))) if direction.size else MIN_PRIOR_SD,
             bin_width=width,
             knot_sd=knot_sd,
-            bin_noise_sd=max(rms([free[n][2] for n in names]), 1e-3),
+            # The update's noise per bin: what the routine's curve still misses on the rest of
+            # a session, not the routine's own scatter about it (a free ramp's few hundredths
+            # of a newton would make the update trust it for the presses too).
+            bin_noise_sd=max(rms([residual[n] for n in names]), 1e-3),
             **interval,
         )
 
