@@ -2,7 +2,7 @@
 eager and onnxruntime doing the same work.
 
 Reads the artifacts ``make all`` exports (``models/<target>/latest``: the default model, seven
-inputs, the stretch prior on the angles, a session shift on every std) and times, in the same
+inputs, the stretch prior on the angles, the session interval on every std) and times, in the same
 run and on the same inputs (inside every artifact's training range):
 
 * **one target** (``theta_total_deg``): ``LiveEstimator.estimate`` with the inputs by keyword;
@@ -16,10 +16,11 @@ against two baselines that compute the same numbers (checked before timing):
 
 * **torch eager** (the named baseline): per target a ``torch.nn.Module`` with mapminmax, the
   tanh network, the MacKay std, the kinematic prior (``searchsorted`` interpolation of the same
-  tables, the same joint-spread rule in torch ops), the correction weight and the session shift;
+  tables, the same joint-spread rule in torch ops), the correction weight and the session
+  interval (the same numpy ``SessionFit.apply`` the estimator calls, or the constant shift);
   float64, one thread, ``no_grad``, a tensor made from the Python floats in the call;
 * **onnxruntime** on each artifact's ``model.onnx`` (network mean and std; one thread), with the
-  prior and the session shift done in Python around it (the graph has no prior).
+  prior and the session interval done in Python around it (the graph has no prior).
 
 Latencies are per call (``perf_counter_ns``), in rounds that alternate the contenders so a load
 change on the shared machine hits all of them; median and p99 over every call, and the thread
@@ -86,7 +87,9 @@ class TorchTarget(torch.nn.Module):
         self.y_min = float(p["y_min"][0])
         self.half = 0.5 * (float(p["y_max"][0]) - self.y_min)
         self.weight = est.correction_weight if est.prior is not None else 1.0
-        self.shift_var = est.session_shift_std**2
+        # The session curve's interval (est.interval) is applied after the network, in numpy,
+        # by every contender alike (with_interval); without one, the constant shift.
+        self.shift_var = 0.0 if est.interval is not None else est.session_shift_std**2
         self.prior = est.prior
         if est.prior is not None:
             grid, f_tab, e_tab = (_t(a) for a in est.prior._tables)
@@ -140,6 +143,15 @@ class TorchTarget(torch.nn.Module):
         return base + self.weight * net, std
 
 
+def with_interval(
+    est: LiveEstimator, value: float, std: float, feats: dict[str, float]
+) -> tuple[float, float]:
+    """``(value, std)`` through the artifact's session interval, as the estimator applies it."""
+    if est.interval is None:
+        return value, std
+    return est.interval.apply(value, std, feats.get("direction", 0.0))
+
+
 def onnx_target(est: LiveEstimator) -> Callable[[dict[str, float]], tuple[float, float]]:
     """The artifact's ONNX graph for the network, the prior and the shift in Python."""
     opts = ort.SessionOptions()
@@ -149,12 +161,13 @@ def onnx_target(est: LiveEstimator) -> Callable[[dict[str, float]], tuple[float,
     )
     names, prior = est.inputs, est.prior
     w = est.correction_weight if prior is not None else 1.0
-    shift_var = est.session_shift_std**2
+    shift_var = 0.0 if est.interval is not None else est.session_shift_std**2
 
     def call(feats: dict[str, float]) -> tuple[float, float]:
         m, s = sess.run(None, {"x": np.array([[feats[n] for n in names]])})
         base = 0.0 if prior is None else prior.scalar(*(feats[n] for n in prior.inputs))
-        return base + w * float(m[0]), math.sqrt((w * float(s[0])) ** 2 + shift_var)
+        value, std = base + w * float(m[0]), math.sqrt((w * float(s[0])) ** 2 + shift_var)
+        return with_interval(est, value, std, feats)
 
     return call
 
@@ -199,7 +212,7 @@ def main() -> None:
             m, s = torch_mods[one.target](
                 torch.tensor([[f[n] for n in one.inputs]], dtype=torch.float64)
             )
-        return float(m[0]), float(s[0])
+        return with_interval(one, float(m[0]), float(s[0]), f)
 
     def one_onnx(f: dict[str, float]) -> object:
         return onnx_calls[one.target](f)
@@ -229,7 +242,7 @@ def main() -> None:
             out = {}
             for t, mod in torch_mods.items():
                 m, s = mod(x[:, cols[t]])
-                out[t] = (float(m[0]), float(s[0]))
+                out[t] = with_interval(bank[t], float(m[0]), float(s[0]), f)
         return out
 
     def all_onnx(f: dict[str, float]) -> object:
