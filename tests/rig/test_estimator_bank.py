@@ -433,3 +433,40 @@ def test_the_bank_never_raises(bank: EstimatorBank, data: dict, age: object, ins
         if valid.any():  # what is called valid has a number and a std
             assert np.all(np.isfinite(np.asarray(e.value, dtype=np.float64)[valid]))
             assert np.all(np.isfinite(np.asarray(e.std, dtype=np.float64)[valid]))
+
+        StackedMLP(kernels[:1], [[0, 1]], n_union)
+
+
+def test_the_uncalibrated_interval_follows_the_estimate_and_old_artifacts_keep_the_shift(
+    bank: EstimatorBank, shipped: dict
+) -> None:
+    from rig.session_calibration import INTERVAL_MODES
+
+    est = bank["theta_pip_deg"]
+    assert est.interval is not None and not est.calibrated
+    feats = _feats(bank, shipped["rows"], 9)
+    got = bank.estimate(**feats)["theta_pip_deg"]
+    # The bank's fast path and the estimator's own agree (the interval is the estimator's).
+    _same(got, _alone(est, feats))
+    # A model.json written before the interval (no `uncalibrated` entry, no new keys): the
+    # same network and value, the std the constant session shift.
+    meta = dict(est.artifact.meta)
+    old = {k: v for k, v in meta["session_calibration_prior"].items()
+           if k not in ("knot_sd", "interval_scale", "bin_noise_sd")}  # fmt: skip
+    old["residual_sd"] = {m: v for m, v in old["residual_sd"].items() if m in INTERVAL_MODES[1:]}
+    legacy = LiveEstimator(
+        dataclasses.replace(est.artifact, meta={**meta, "session_calibration_prior": old})
+    )
+    assert legacy.interval is None
+    bare = LiveEstimator(
+        dataclasses.replace(
+            est.artifact,
+            meta={**meta, "session_calibration_prior": None, "session_shift_std": 0.0},
+        )
+    )
+    e_old, e_net = _alone(legacy, feats), _alone(bare, feats)
+    assert e_old.value == pytest.approx(got.value, abs=1e-9)
+    assert e_old.std == pytest.approx(math.hypot(e_net.std, est.session_shift_std), rel=1e-9)
+    # The interval itself: the prior predictive at the estimate, on top of the network's std.
+    want = est.interval.apply(got.value, e_net.std, feats.get("direction", 0.0))[1]
+    assert got.std == pytest.approx(want, rel=1e-9)

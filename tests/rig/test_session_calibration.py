@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -89,6 +91,42 @@ def test_fit_and_prior_round_trip_through_json() -> None:
     fit = fit_session(pred, truth, PRIOR, "camera", direction)
     assert SessionFit.from_json(fit.to_json()) == fit
     assert SessionPrior.from_json(PRIOR.to_json()) == PRIOR
+    sized = dataclasses.replace(
+        PRIOR, knot_sd=tuple(np.linspace(0.5, 4.0, len(KNOTS))), bin_noise_sd=0.4,
+        residual_sd={"uncalibrated": 1.0, "camera": 0.5, "none": 0.9},
+        interval_scale={"uncalibrated": 1.2, "camera": 0.8, "none": 1.1},
+    )  # fmt: skip
+    assert SessionPrior.from_json(sized.to_json()) == sized
+    with pytest.raises(ValueError, match="knot_sd: 3 values for 7 knots"):
+        SessionPrior.from_json({**sized.to_json(), "knot_sd": [1.0, 2.0, 3.0]})
+
+
+def test_older_priors_and_fits_read_as_before() -> None:
+    """A prior or fit written before the interval keys: the same covariance and std."""
+    data = PRIOR.to_json()
+    assert not {"knot_sd", "interval_scale", "bin_noise_sd"} & set(data)
+    prior = SessionPrior.from_json(data)
+    assert prior.predictive() is None  # the estimator keeps the constant session shift
+    np.testing.assert_allclose(np.diag(prior.covariance())[:-1], PRIOR.curve_sd**2)
+    assert prior.noise_sd("camera") == 0.5  # the update's noise: the residual, as before
+    pred, truth, direction = _routine(seed=4)
+    fit = fit_session(pred, truth, prior, "camera", direction)
+    old = {k: v for k, v in fit.to_json().items() if k != "cov_scale"}
+    assert SessionFit.from_json(old).cov_scale == 1.0
+    assert SessionFit.from_json(old).apply(40.0, 0.3, 1.0) == fit.apply(40.0, 0.3, 1.0)
+
+
+def test_the_prior_predictive_is_tight_at_rest_and_scaled() -> None:
+    sized = dataclasses.replace(
+        PRIOR, knot_sd=(0.2, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0),
+        residual_sd={"uncalibrated": 0.3}, interval_scale={"uncalibrated": 2.0},
+    )  # fmt: skip
+    interval = sized.predictive()
+    assert interval is not None and interval.weights == (0.0,) * (len(KNOTS) + 1)
+    value, std = interval.apply(np.array([0.0, 120.0]), 0.1, 0.0)
+    np.testing.assert_allclose(value, [0.0, 120.0])  # the deployed value, unchanged
+    # var = net^2 + scale^2 * knot_sd^2 + residual^2 at a knot, direction 0.
+    np.testing.assert_allclose(std**2, 0.1**2 + 4.0 * np.array([0.2, 6.0]) ** 2 + 0.3**2)
 
 
 def test_unknown_label_mode_is_refused() -> None:
