@@ -474,10 +474,7 @@ def _prior_from_meta(artifact: Artifact) -> KinematicPrior | None:
 def _through_fit(e: Estimate, fit: SessionFit, direction: Any) -> Estimate:
     """An estimate through the session fit (:meth:`SessionFit.apply`); never raises."""
     try:
-        if type(e.value) is float and type(direction) in (float, int) and math.isfinite(e.value):
-            value, std = fit.apply_scalar(e.value, e.std, float(direction))
-        else:
-            value, std = fit.apply(e.value, e.std, direction)
+        value, std = fit.apply(e.value, e.std, direction)
     except Exception as exc:  # the loop must go on
         return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
     return Estimate(value, std, e.valid, e.reason)

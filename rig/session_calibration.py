@@ -25,8 +25,6 @@ calibrated model equals the deployed one.
 
 from __future__ import annotations
 
-import bisect
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -212,24 +210,6 @@ class SessionFit:
             float(data["residual_sd"]), str(data["labels"]), int(data["n_rows"]),
             int(data["n_bins"]), float(data.get("cov_scale", 1.0)),
         )  # fmt: skip
-
-    def apply_scalar(self, value: float, net_std: float, direction: float = 0.0):
-        """:meth:`apply` for one finite float, in plain Python: the live loop's per-call path
-        (numpy on one float costs more than the network)."""
-        k = self.knots
-        x = min(max(value, k[0]), k[-1])
-        i = min(max(bisect.bisect_right(k, x) - 1, 0), len(k) - 2)
-        t = (x - k[i]) / (k[i + 1] - k[i])
-        a, b, j = 1.0 - t, t, len(k)
-        d = direction if math.isfinite(direction) else 0.0
-        w, c = self.weights, self.cov
-        shift = a * w[i] + b * w[i + 1] + d * w[j]
-        var = (
-            a * a * c[i][i] + b * b * c[i + 1][i + 1] + d * d * c[j][j]
-            + 2.0 * (a * b * c[i][i + 1] + a * d * c[i][j] + b * d * c[i + 1][j])
-        )  # fmt: skip
-        var = self.cov_scale**2 * var + self.residual_sd**2 + net_std * net_std
-        return value + shift, math.sqrt(var)
 
     def apply(self, value: ArrayLike, net_std: ArrayLike, direction: ArrayLike = 0.0):
         """Calibrated value and std: the posterior predictive of ``y`` at the deployed ``value``.
