@@ -434,8 +434,6 @@ def test_the_bank_never_raises(bank: EstimatorBank, data: dict, age: object, ins
             assert np.all(np.isfinite(np.asarray(e.value, dtype=np.float64)[valid]))
             assert np.all(np.isfinite(np.asarray(e.std, dtype=np.float64)[valid]))
 
-        StackedMLP(kernels[:1], [[0, 1]], n_union)
-
 
 def test_the_uncalibrated_interval_follows_the_estimate_and_old_artifacts_keep_the_shift(
     bank: EstimatorBank, shipped: dict

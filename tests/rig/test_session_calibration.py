@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -150,3 +151,19 @@ def test_a_noisy_rest_is_one_observation_not_a_slope() -> None:
     tight = fit_session(np.full(300, 15.0), np.zeros(300), PRIOR, "none", np.ones(300))
     assert np.trace(np.asarray(tight.cov)) < np.trace(np.asarray(fit.cov))
     assert abs(tight.apply(15.0, 0.0, 1.0)[0]) < 3.0
+
+
+def test_the_live_scalar_path_scales_the_curve_as_the_array_path() -> None:
+    from rig.scalar_path import ScalarFit
+
+    pred, truth, direction = _routine(seed=5)
+    sized = dataclasses.replace(PRIOR, interval_scale={"camera": 1.3})
+    fit = fit_session(pred, truth, sized, "camera", direction)
+    assert fit.cov_scale == 1.3
+    scalar = ScalarFit(fit)
+    rng = np.random.default_rng(11)
+    for v in [*rng.uniform(-20.0, 140.0, 50), 0.0, 120.0]:
+        for d in (1.0, -1.0, 0.0, math.nan):
+            got = scalar(float(v), 0.4, d)
+            want = fit.apply(np.array([v]), 0.4, np.array([d]))
+            assert got == pytest.approx((want[0][0], want[1][0]), rel=1e-12, abs=1e-12)
