@@ -225,7 +225,7 @@ def main() -> None:
             m, s = torch_mods[net_one.target](  # type: ignore[union-attr]
                 torch.tensor([[f[n] for n in net_one.inputs]], dtype=torch.float64)  # type: ignore[union-attr]
             )
-        return float(m[0]), float(s[0])
+        return with_interval(net_one, float(m[0]), float(s[0]), f)  # type: ignore[arg-type]
 
     def net_onnx(f: dict[str, float]) -> object:
         return onnx_calls[net_one.target](f)  # type: ignore[union-attr]
