@@ -282,21 +282,31 @@ _FIT = SessionFit(
 @pytest.fixture(scope="module")
 def kinds(bank: EstimatorBank) -> dict[str, LiveEstimator]:
     """Every kind of scalar estimate: a prior at weight 0 (the prior alone), 0.25 and 1, with
-    and without a session shift, calibrated; no prior with a shift, and the bare network."""
+    and without a session shift, calibrated; no prior with a shift, and the bare network; and
+    the uncalibrated session interval, with a prior and without. The shift kinds are artifacts
+    written before the interval (no session prior), whose std the constant shift widens."""
     pip, force = bank["theta_pip_deg"], bank["force_n"]
+
+    def legacy(est: LiveEstimator, **meta: object) -> LiveEstimator:
+        return _variant(est, session_calibration_prior=None, **meta)
+
     out = {
-        "prior w0 + shift": _variant(pip, correction_weight=0.0, session_shift_std=2.0),
-        "prior w0.25 + shift": _variant(pip, correction_weight=0.25, session_shift_std=2.0),
-        "prior w1": _variant(pip, correction_weight=1.0, session_shift_std=0.0),
-        "total prior w0.5": _variant(
+        "prior w0 + shift": legacy(pip, correction_weight=0.0, session_shift_std=2.0),
+        "prior w0.25 + shift": legacy(pip, correction_weight=0.25, session_shift_std=2.0),
+        "prior w1": legacy(pip, correction_weight=1.0, session_shift_std=0.0),
+        "total prior w0.5": legacy(
             bank["theta_total_deg"], correction_weight=0.5, session_shift_std=1.0
         ),
-        "network + shift": _variant(force, session_shift_std=0.3),
-        "network": _variant(force, session_shift_std=0.0),
-        "network calibrated": _variant(force, session_shift_std=0.3),
-        "prior calibrated": _variant(pip, correction_weight=0.25, session_shift_std=2.0),
-        "prior w0 calibrated": _variant(pip, correction_weight=0.0, session_shift_std=2.0),
+        "network + shift": legacy(force, session_shift_std=0.3),
+        "network": legacy(force, session_shift_std=0.0),
+        "network calibrated": legacy(force, session_shift_std=0.3),
+        "prior calibrated": legacy(pip, correction_weight=0.25, session_shift_std=2.0),
+        "prior w0 calibrated": legacy(pip, correction_weight=0.0, session_shift_std=2.0),
+        "prior w0.25 + interval": _variant(pip, correction_weight=0.25),
+        "network + interval": _variant(force),
     }
+    assert out["prior w0.25 + interval"].interval is not None
+    assert out["network + interval"].interval is not None
     for name in ("network calibrated", "prior calibrated", "prior w0 calibrated"):
         out[name].adapt(_FIT)
     return out
