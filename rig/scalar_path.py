@@ -126,31 +126,37 @@ class ScalarFit:
         if len(fit.knots) < 2:
             raise ValueError("ScalarFit: a session fit needs at least two knots")
         self.knots = [float(k) for k in fit.knots]
-        self.weights = [float(w) for w in fit.weights]
-        self.cov = [[float(c) for c in row] for row in fit.cov]
+        self.n = n = len(self.knots)
+        w = [float(v) for v in fit.weights]
+        c = [[float(v) * fit.cov_scale**2 for v in row] for row in fit.cov]
+        # Per segment, the quadratic form's terms folded once (scaled, off-diagonals doubled),
+        # so a call does one bisect and a dozen float operations.
+        self._segments = [
+            (self.knots[i], 1.0 / (self.knots[i + 1] - self.knots[i]), w[i], w[i + 1],
+             c[i][i], 2.0 * c[i][i + 1], c[i + 1][i + 1], 2.0 * c[i][n], 2.0 * c[i + 1][n])
+            for i in range(n - 1)
+        ]  # fmt: skip
+        self._wd, self._cdd = w[n], c[n][n]
         self.residual_var = fit.residual_sd**2
-        self.cov_scale_sq = fit.cov_scale**2
-        self.n = len(self.knots)
+        self._lo, self._hi = self.knots[0], self.knots[-1]
 
     def __call__(self, value: float, net_std: float, direction: Any) -> tuple[float, float]:
         """Calibrated ``(value, std)`` at a finite deployed ``value`` (raises on a non-number
         direction: the caller's general path handles it)."""
-        knots, n = self.knots, self.n
-        x = min(max(value, knots[0]), knots[-1])  # np.clip to the knots' range
-        i = bisect.bisect_right(knots, x) - 1
-        i = 0 if i < 0 else (n - 2 if i > n - 2 else i)
-        t = (x - knots[i]) / (knots[i + 1] - knots[i])
+        x = value if value > self._lo else self._lo  # np.clip to the knots' range
+        if x > self._hi:
+            x = self._hi
+        i = bisect.bisect_right(self.knots, x) - 1
+        n2 = self.n - 2
+        k, inv_w, wi, wj, cii, cij2, cjj, cid2, cjd2 = self._segments[
+            0 if i < 0 else (n2 if i > n2 else i)
+        ]
+        t = (x - k) * inv_w
         a = 1.0 - t
         d = float(direction) if math.isfinite(direction) else 0.0
-        ci, cj, cd, w = self.cov[i], self.cov[i + 1], self.cov[n], self.weights
-        j = i + 1
-        quad = (
-            a * (a * ci[i] + t * ci[j] + d * ci[n])
-            + t * (a * cj[i] + t * cj[j] + d * cj[n])
-            + d * (a * cd[i] + t * cd[j] + d * cd[n])
-        )
-        var = self.cov_scale_sq * quad + self.residual_var + net_std * net_std
-        return value + (a * w[i] + t * w[j] + d * w[n]), math.sqrt(var)
+        quad = a * (a * cii + t * cij2) + t * t * cjj + d * (a * cid2 + t * cjd2 + d * self._cdd)
+        var = quad + self.residual_var + net_std * net_std
+        return value + (a * wi + t * wj + d * self._wd), math.sqrt(var)
 
 
 def make_scalar_estimate(
