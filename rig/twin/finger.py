@@ -196,35 +196,69 @@ class FingerStatics:
                 k[j] * th[j] - gain_flexor * ff * jf[j] + gain_extensor * fe * r[j] - tau[j]
                 for j in range(3)
             ]
-            # Joints on a stop that the residual pushes further into it stay there.
-            free = [
-                j
-                for j in range(3)
-                if not ((th[j] <= lo[j] and resid[j] > 0) or (th[j] >= hi[j] and resid[j] < 0))
-            ]
-            if not free:
+            if self._newton_step(th, resid, cf, jf, ce):
                 break
+        return self._state(th, flexor_mm, extensor_mm, gain_flexor, gain_extensor)
+
+    def _newton_step(
+        self,
+        th: list[float],
+        resid: list[float],
+        cf: float,
+        jf: list[float],
+        ce: float,
+        pad: tuple[float, list[float]] | None = None,
+    ) -> bool:
+        """One Gauss-Newton step of the joint balance on ``th`` in place (the joints' springs,
+        each taut tendon's stiffness and, with ``pad = (k_pad, arms)``, the pad's); True when
+        done (every joint held by its stop, or a step under 1e-10 rad)."""
+        k, r, lo, hi = self._k, self._r, self._lo, self._hi
+        # Joints on a stop that the residual pushes further into it stay there.
+        free = [
+            j
+            for j in range(3)
+            if not ((th[j] <= lo[j] and resid[j] > 0) or (th[j] >= hi[j] and resid[j] < 0))
+        ]
+        if not free:
+            return True
+        if pad is None:
             hess = [
                 [(k[i] if i == j else 0.0) + cf * jf[i] * jf[j] + ce * r[i] * r[j] for j in free]
                 for i in free
             ]
-            step = _solve_spd(hess, [-resid[i] for i in free])
-            biggest = 0.0
-            for i, dj in zip(free, step, strict=True):
-                th[i] = min(max(th[i] + dj, lo[i]), hi[i])
-                biggest = max(biggest, abs(dj))
-            if biggest < 1e-10:
-                break
+        else:
+            k_pad, arms = pad
+            hess = [
+                [
+                    (k[i] if i == j else 0.0)
+                    + cf * jf[i] * jf[j]
+                    + ce * r[i] * r[j]
+                    + k_pad * arms[i] * arms[j]
+                    for j in free
+                ]
+                for i in free
+            ]
+        step = _solve_spd(hess, [-resid[i] for i in free])
+        biggest = 0.0
+        for i, dj in zip(free, step, strict=True):
+            th[i] = min(max(th[i] + dj, lo[i]), hi[i])
+            biggest = max(biggest, abs(dj))
+        return biggest < 1e-10
+
+    def _state(
+        self, th: list[float], flexor_mm: float, extensor_mm: float, gf: float, ge: float
+    ) -> FingerState:
+        """The finger at joint angles ``th``: tendon tensions and stretches from the travels."""
+        c, pre = self.compliance, self.pre_stretch_mm
         lf, le, _ = self._tendon_scalar(th)
         sf = max(flexor_mm + pre - lf, 0.0)
         se = max(pre + le - extensor_mm, 0.0)
-        th = np.asarray(th)
         return FingerState(
-            theta_rad=th,
+            theta_rad=np.asarray(th),
             flexor_n=sf / c,
             extensor_n=se / c,
-            flexor_joint_n=gain_flexor * sf / c,
-            extensor_joint_n=gain_extensor * se / c,
+            flexor_joint_n=gf * sf / c,
+            extensor_joint_n=ge * se / c,
             flexor_stretch_mm=sf,
             extensor_stretch_mm=se,
         )
@@ -292,44 +326,10 @@ class FingerStatics:
             resid = [
                 k[j] * th[j] - gf * ff * jf[j] + ge * fe * r[j] - force * arms[j] for j in range(3)
             ]
-            free = [
-                j
-                for j in range(3)
-                if not ((th[j] <= lo[j] and resid[j] > 0) or (th[j] >= hi[j] and resid[j] < 0))
-            ]
-            if not free:
-                break
-            hess = [
-                [
-                    (k[i] if i == j else 0.0)
-                    + cf * jf[i] * jf[j]
-                    + ce * r[i] * r[j]
-                    + k_pad * arms[i] * arms[j]
-                    for j in free
-                ]
-                for i in free
-            ]
-            step = _solve_spd(hess, [-resid[i] for i in free])
-            biggest = 0.0
-            for i, dj in zip(free, step, strict=True):
-                th[i] = min(max(th[i] + dj, lo[i]), hi[i])
-                biggest = max(biggest, abs(dj))
-            if biggest < 1e-10:
+            if self._newton_step(th, resid, cf, jf, ce, (k_pad, arms)):
                 break
         force, _, comp, _ = pad_at(th)
-        lf, le, _ = self._tendon_scalar(th)
-        sf = max(flexor_mm + pre - lf, 0.0)
-        se = max(pre + le - extensor_mm, 0.0)
-        state = FingerState(
-            theta_rad=np.asarray(th),
-            flexor_n=sf / c,
-            extensor_n=se / c,
-            flexor_joint_n=gf * sf / c,
-            extensor_joint_n=ge * se / c,
-            flexor_stretch_mm=sf,
-            extensor_stretch_mm=se,
-        )
-        return state, force, max(comp, 0.0)
+        return self._state(th, flexor_mm, extensor_mm, gf, ge), force, max(comp, 0.0)
 
     def residual_nmm(
         self,
