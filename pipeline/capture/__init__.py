@@ -130,9 +130,7 @@ def _tendon_goal_ticks(total_deg: float) -> tuple[int, int]:
 def _drain(rig: Rig, writer: RecordingWriter, stats: CaptureStats) -> list[int]:
     """Write everything the sensors produced since the last tick; return the photodiode counts."""
     samples = rig.board.read()
-    if samples:
-        writer.write_board(samples)
-        stats.board_samples += len(samples)
+    _write_board(writer, stats, samples)
     while (frame := rig.camera.read(timeout_s=0.0)) is not None:
         writer.write_frame(frame)
         stats.frames += 1
@@ -147,13 +145,21 @@ def _drain(rig: Rig, writer: RecordingWriter, stats: CaptureStats) -> list[int]:
 def _drain_stopped_board(rig: Rig, writer: RecordingWriter, stats: CaptureStats) -> None:
     """Record what a hardware board's reader received after the loop's last read, then count:
     the reader stops with the rig, so the summary's samples equal the board's ``received``."""
-    try:
+    samples: list[Any] = []
+    with contextlib.suppress(DeviceError):  # the reader's own fault, already the stop reason
         samples = rig.board.read()
-    except DeviceError:  # the reader's own fault, already the loop's stop reason
-        samples = []
+    _write_board(writer, stats, samples)
+    _count_devices(rig, stats)
+
+
+def _write_board(writer: RecordingWriter, stats: CaptureStats, samples: list[Any]) -> None:
     if samples:
         writer.write_board(samples)
         stats.board_samples += len(samples)
+
+
+def _count_devices(rig: Rig, stats: CaptureStats) -> None:
+    """The board's and (where the driver keeps them) the motor bus's counts, as they stand."""
     stats.board_stats = dict(rig.board.stats)
     stats.motor_stats = dict(getattr(rig.motors, "stats", None) or {})
 
@@ -246,8 +252,7 @@ def run_protocol(
         log.warning("capture %s; finishing the recording", stats.stopped_by)
     finally:
         bar.close()
-    stats.board_stats = dict(rig.board.stats)
-    stats.motor_stats = dict(getattr(rig.motors, "stats", None) or {})
+    _count_devices(rig, stats)
     return stats
 
 
