@@ -234,6 +234,13 @@ class PreparedMLP:
         return out, var
 
 
+def _check_stackable(layout: str, kernels: list[PreparedMLP], columns: list[list[int]]) -> None:
+    if not kernels or len(kernels) != len(columns):
+        raise ValueError(f"{layout}: one column list per network, at least one network")
+    if any(k.h == 0 for k in kernels):
+        raise ValueError(f"{layout}: linear networks (hidden_units=0) are not stacked")
+
+
 class StackedMLP:
     """Several :class:`PreparedMLP` networks evaluated in one pass over a shared input vector.
 
@@ -249,10 +256,7 @@ class StackedMLP:
     """
 
     def __init__(self, kernels: list[PreparedMLP], columns: list[list[int]], n_union: int) -> None:
-        if not kernels or len(kernels) != len(columns):
-            raise ValueError("StackedMLP: one column list per network, at least one network")
-        if any(k.h == 0 for k in kernels):
-            raise ValueError("StackedMLP: linear networks (hidden_units=0) are not stacked")
+        _check_stackable("StackedMLP", kernels, columns)
         n_k, u = len(kernels), int(n_union)
         h_max = max(k.h for k in kernels)
         # The gradient [gw | act | 1] gets one more constant 1 whose covariance entry is the
@@ -317,10 +321,7 @@ class BlockMLP:
     """
 
     def __init__(self, kernels: list[PreparedMLP], columns: list[list[int]], n_union: int) -> None:
-        if not kernels or len(kernels) != len(columns):
-            raise ValueError("BlockMLP: one column list per network, at least one network")
-        if any(k.h == 0 for k in kernels):
-            raise ValueError("BlockMLP: linear networks (hidden_units=0) are not stacked")
+        _check_stackable("BlockMLP", kernels, columns)
         n_k, u = len(kernels), int(n_union)
         units = sum(k.h for k in kernels)
         n_gw = units * (u + 1)
