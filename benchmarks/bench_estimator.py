@@ -11,6 +11,8 @@ run and on the same inputs (inside every artifact's training range):
 * **every target**: ``bank.estimate(**features)`` (``LiveEstimator.load_all``), and for
   reference five ``LiveEstimator.estimate`` calls and ``bank.step`` (raw readings through the
   shared front end first);
+* and, beside the shipped estimator (the compiled network pass, ``rig/_native.c``), the same
+  artifacts on the **numpy pass** an install without a compiler takes;
 
 against two baselines that compute the same numbers (checked before timing):
 
@@ -48,9 +50,10 @@ import numpy as np
 import onnxruntime as ort
 import torch
 
+import rig.mlp
 from rig.estimator import Estimate, EstimatorBank, LiveEstimator
 from rig.kinematics import ticks_from_mm
-from rig.mlp import BlockMLP, StackedMLP
+from rig.mlp import BlockMLP, StackedMLP, native_evaluate
 from rig.scalar_path import FAST_TYPES, ScalarPrior, picker
 
 ONE = "theta_total_deg"
@@ -187,6 +190,13 @@ def main() -> None:
     # A target whose network reaches the estimate (a prior's weight above 0, or no prior).
     with_net = [bank[t] for t in bank if bank[t]._use_network]
     net_one = next((e for e in with_net if e.prior is not None), with_net[0] if with_net else None)
+    if rig.mlp.NATIVE_NETWORKS is None:
+        print("note: rig._native is not built (pip install -e .): the numpy pass ships here")
+    # The same artifacts on the numpy network pass (an install without a compiler).
+    native, rig.mlp.NATIVE_NETWORKS = rig.mlp.NATIVE_NETWORKS, None
+    bank_numpy = LiveEstimator.load_all(args.models)
+    rig.mlp.NATIVE_NETWORKS = native
+    net_numpy = bank_numpy[net_one.target] if net_one is not None else None
     print(f"artifacts: {bank!r}")
 
     # Inputs inside every target's training range (the in-range loop, where the targets apply).
@@ -220,6 +230,9 @@ def main() -> None:
     def net_live(f: dict[str, float]) -> object:
         return net_one.estimate(**f)  # type: ignore[union-attr]
 
+    def net_numpy_pass(f: dict[str, float]) -> object:
+        return net_numpy.estimate(**f)  # type: ignore[union-attr]
+
     def net_torch(f: dict[str, float]) -> object:
         with torch.no_grad():
             m, s = torch_mods[net_one.target](  # type: ignore[union-attr]
@@ -232,6 +245,9 @@ def main() -> None:
 
     def all_bank(f: dict[str, float]) -> object:
         return bank.estimate(**f)
+
+    def all_numpy_pass(f: dict[str, float]) -> object:
+        return bank_numpy.estimate(**f)
 
     def all_five_calls(f: dict[str, float]) -> object:
         return {t: bank[t].estimate(**f) for t in bank}
@@ -276,6 +292,8 @@ def main() -> None:
             assert abs(got[t][1] - ref_all[t].std) < 1e-9, (t, got[t], ref_all[t])
     for t in bank:
         assert abs(all_five_calls(f0)[t].value - ref_all[t].value) < 1e-9
+        assert abs(all_numpy_pass(f0)[t].value - ref_all[t].value) < 1e-9
+        assert abs(all_numpy_pass(f0)[t].std - ref_all[t].std) < 1e-9
 
     groups = {
         f"one target ({one.target}, weight {_weight(one):g})": {
@@ -285,6 +303,7 @@ def main() -> None:
         },
         f"every target ({len(bank)})": {
             "bank.estimate": all_bank,
+            "numpy pass": all_numpy_pass,
             "bank.step": all_step,
             f"{len(bank)} x estimate": all_five_calls,
             "torch eager": all_torch,
@@ -299,6 +318,7 @@ def main() -> None:
             **dict(list(groups.items())[:1]),
             f"one target whose network counts ({net_one.target}, weight {_weight(net_one):g})": {
                 "LiveEstimator ": net_live,
+                "numpy pass": net_numpy_pass,
                 "torch eager": net_torch,
                 "onnxruntime": net_onnx,
             },
@@ -359,8 +379,10 @@ def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us:
     lo = tuple(max(float(e._lo[e.inputs.index(n)]) for e in ests if n in e.inputs) for n in union)
     hi = tuple(min(float(e._hi[e.inputs.index(n)]) for e in ests if n in e.inputs) for n in union)
     nets = [e for e in ests if e._use_network]
+    columns = [[pos[n] for n in e.inputs] for e in nets]
+    native = native_evaluate([e._k for e in nets], columns, len(union)) if nets else None
     layout = BlockMLP if len(nets) <= 2 else StackedMLP
-    stack = layout([e._k for e in nets], [[pos[n] for n in e.inputs] for e in nets], len(union))
+    stack = layout([e._k for e in nets], columns, len(union)) if nets else None
     priors = {}
     for e in ests:
         if e.prior is not None:
@@ -378,8 +400,9 @@ def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us:
 
     pack_into, neg = struct.Struct(f"{2 * len(union) + 1}d").pack_into, operator.neg
 
-    def write(v: tuple) -> None:
-        pack_into(stack.zz, 0, *v, 1.0, *map(neg, v))
+    def numpy_pass(v: tuple) -> None:
+        pack_into(stack.zz, 0, *v, 1.0, *map(neg, v))  # type: ignore[union-attr]
+        stack.evaluate()  # type: ignore[union-attr]
 
     def prior(v: tuple) -> None:
         for p in priors.values():
@@ -406,25 +429,37 @@ def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us:
         "the call, features by keyword": lambda i: call(**rows[i]),
         "pick the inputs by name": lambda i: pick(rows[i]),
         "check types and training ranges": lambda i: checks(values[i]),
-        "write the inputs into the network": lambda i: write(values[i]),
-        f"{len(nets)} networks, one {layout.__name__} pass": lambda i: stack.evaluate(),
-        f"prior: {len(priors)} interpolation(s), joint spread": lambda i: prior(values[i]),
-        f"{len(ests)} targets: weight, shift, result": lambda i: finish(values[i]),
     }
+    if native is not None:
+        pieces[f"{len(nets)} networks, one compiled pass"] = lambda i: native(values[i])
+    elif stack is not None:
+        pieces[f"{len(nets)} networks, numpy {layout.__name__} pass"] = lambda i: numpy_pass(
+            values[i]
+        )
+    pieces[f"prior: {len(priors)} interpolation(s), joint spread"] = lambda i: prior(values[i])
+    pieces[f"{len(ests)} targets: weight, shift, result"] = lambda i: finish(values[i])
     clock = time.perf_counter_ns
-    print(f"where the bank's {bank_median_us:.2f} us go (each piece alone, median):")
-    total = 0.0
-    for name, fn in pieces.items():
+
+    def median_us(fn: Callable[[int], object]) -> float:
         times = []
         for i in range(20000):
             j = i % len(rows)
             t0 = clock()
             fn(j)
             times.append(clock() - t0)
-        us = float(np.median(times)) / 1e3
+        return float(np.median(times)) / 1e3
+
+    print(f"where the bank's {bank_median_us:.2f} us go (each piece alone, median):")
+    total = 0.0
+    for name, fn in pieces.items():
+        us = median_us(fn)
         total += us
         print(f"  {name:<42} {us:6.2f} us")
     print(f"  {'sum of the pieces':<42} {total:6.2f} us")
+    if native is not None and stack is not None:
+        us = median_us(lambda i: numpy_pass(values[i]))
+        name = f"for reference: the numpy {layout.__name__} pass"
+        print(f"  {name:<42} {us:6.2f} us (without the extension)")
 
 
 if __name__ == "__main__":

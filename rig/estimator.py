@@ -50,7 +50,7 @@ import math
 import operator
 import os
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -60,7 +60,7 @@ from rig.artifact import Artifact, ArtifactError, list_versions, load_artifact
 from rig.config import FingerConfig, from_dict
 from rig.features import KinematicPrior, make_prior
 from rig.front_end import StreamingFrontEnd
-from rig.mlp import BlockMLP, PreparedMLP, StackedMLP
+from rig.mlp import BlockMLP, PreparedMLP, StackedMLP, native_evaluate
 from rig.scalar_path import (
     FAST_TYPES,
     SCALAR_TYPES,
@@ -575,9 +575,10 @@ def _adjusted(
 # ``estimate`` takes three paths:
 #
 # * numbers inside every target's training range, not stale (the loop's common case):
-#   :func:`_bank_fast_path`: one pick and check of the union's inputs, one pass over the networks
-#   that reach an estimate (:class:`rig.mlp.BlockMLP` for up to two, else
-#   :class:`rig.mlp.StackedMLP`; a prior at weight 0 needs none), one prior total and joint
+#   :func:`_bank_fast_path`: one pick and check of the union's inputs, one call of the compiled
+#   pass over the networks that reach an estimate (:func:`rig.mlp.native_evaluate`; without the
+#   extension :class:`rig.mlp.BlockMLP` for up to two, else :class:`rig.mlp.StackedMLP`; a prior
+#   at weight 0 needs none), one prior total and joint
 #   spread for every angle target, then each target's weight, shift and session fit
 #   (``LiveEstimator._final``, read at every call: ``bank[target].adapt(fit)`` counts);
 # * other finite scalars (outside a range, stale): every network in one stacked pass, then each
@@ -585,7 +586,7 @@ def _adjusted(
 # * anything else (arrays, NaN, a missing input, a linear network): each target's ``estimate``.
 #
 # All three give each target what its own :class:`LiveEstimator` gives. Never raises in the
-# loop. Numpy only.
+# loop. Numpy only, and the optional compiled pass (rig/_native.c: CPython and libm).
 
 
 class EstimatorBank:
@@ -789,13 +790,25 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
     lo_u, hi_u = tuple(lo_u), tuple(hi_u)  # lo + v, v + hi: both bounds in one C loop
     stale_after_s = min(e.stale_after_s for e in ests)
     nets = [e for e in ests if e._use_network]
-    stack: BlockMLP | StackedMLP | None = None
+    columns = [[pos[n] for n in e.inputs] for e in nets]
+    # Every network's (output, variance) as one flat tuple, in one call of the compiled pass;
+    # without the extension, one numpy pass: block-diagonal for the few networks the shipped
+    # bank evaluates (two; its dense work grows with the square of the count), batched beyond.
+    evaluate_nets: Callable[[tuple[Any, ...]], Any] | None = None
     if nets:
-        # Block-diagonal work grows with the square of the count: one dense pass for the few
-        # networks the shipped bank evaluates (two), the batched one beyond.
+        evaluate_nets = native_evaluate([e._k for e in nets], columns, len(union))
+    if nets and evaluate_nets is None:
         layout = BlockMLP if len(nets) <= 2 else StackedMLP
-        stack = layout([e._k for e in nets], [[pos[n] for n in e.inputs] for e in nets], len(union))
-    scale = [(e._k.half, e._k.y_min) for e in nets]
+        stack = layout([e._k for e in nets], columns, len(union))
+        zz, evaluate_stack = stack.zz, stack.evaluate
+        # The raw inputs and their negatives in one C call (rows of ``zz``: [x, 1], [-x, -1]).
+        write, neg = struct.Struct(f"{2 * len(union) + 1}d").pack_into, operator.neg
+
+        def evaluate_nets(v: tuple[Any, ...]) -> list[float]:
+            write(zz, 0, *v, 1.0, *map(neg, v))
+            outs, variances = evaluate_stack()
+            return [x for pair in zip(outs, variances, strict=True) for x in pair]
+
     groups: dict[Any, int] = {}
     priors: list[ScalarPrior] = []
     needs_joints: list[bool] = []
@@ -812,15 +825,12 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
             joint = p.joint
             if joint is not None:
                 needs_joints[gi] = True
-        ni = nets.index(e) if e._use_network else -1
-        plan.append((e.target, e, ni, gi, joint))
+        ni = 2 * nets.index(e) if e._use_network else -1  # its output's place in nets_out
+        plan.append((e.target, e, ni, gi, joint, e._k.half, e._k.y_min))
     pick = picker(union)
     sc, le = FAST_TYPES, operator.le
     issuper = sc.issuperset
     sqrt = math.sqrt
-    zz = stack.zz if stack is not None else None
-    # The raw inputs and their negatives in one C call (rows of ``zz``: ``[x, 1]``, ``[-x, -1]``).
-    write, neg = struct.Struct(f"{2 * len(union) + 1}d").pack_into, operator.neg
     spreads = [p.spread if need else None for p, need in zip(priors, needs_joints, strict=True)]
     one_prior = len(priors) == 1
     p0, spread0 = (priors[0], spreads[0]) if one_prior else (None, None)
@@ -834,9 +844,8 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
                 and all(map(le, lo_u + v, v + hi_u))  # NaN fails: the general path reports it
                 and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
             ):
-                if stack is not None:
-                    write(zz, 0, *v, 1.0, *map(neg, v))  # [x, 1; -x] into the stack's zz
-                    outs, variances = stack.evaluate()
+                if evaluate_nets is not None:
+                    nets_out = evaluate_nets(v)
                 if one_prior:
                     total = p0.total(v)  # type: ignore[union-attr]
                     totals = [total]
@@ -849,12 +858,11 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
                     ]
                 direction = features.get("direction", 0.0)
                 result: dict[str, Estimate] = {}
-                for target, est, ni, gi, joint in plan:
+                for target, est, ni, gi, joint, half, y_min in plan:
                     adjusted, weight, shift_var, fit = est._final  # adapt() changes it
                     if ni >= 0:
-                        half, y_min = scale[ni]
-                        value = (outs[ni] + 1.0) * half + y_min
-                        std = sqrt(variances[ni]) * half
+                        value = (nets_out[ni] + 1.0) * half + y_min
+                        std = sqrt(nets_out[ni + 1]) * half
                     else:
                         value = std = 0.0
                     if adjusted:  # as in make_scalar_estimate

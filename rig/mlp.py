@@ -9,10 +9,16 @@ store them as ``.npz`` that loads with ``allow_pickle=False`` (no code runs when
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+try:  # the compiled network pass (rig/_native.c), built at install; optional
+    from rig._native import Networks as NATIVE_NETWORKS
+except ImportError:  # no compiler at install: the numpy layouts below give the same numbers
+    NATIVE_NETWORKS = None
 
 #: Keys of a parameter dict (:meth:`BayesianRegularizedMLP.to_params`).
 PARAM_KEYS = (
@@ -232,6 +238,25 @@ class PreparedMLP:
             out[a : a + chunk] = cg[:, -1]
             var[a : a + chunk] = self.noise_var + np.einsum("np,np->n", g, cg[:, :-1])
         return out, var
+
+
+def native_evaluate(
+    kernels: list[PreparedMLP], columns: list[list[int]], n_inputs: int
+) -> Callable[[Any], tuple[float, ...]] | None:
+    """The compiled pass of ``kernels`` on a shared input tuple, or None without the extension.
+
+    ``evaluate(values)`` reads network ``i``'s inputs at ``columns[i]`` of ``values`` (a tuple
+    of ``n_inputs`` finite numbers) and returns ``(output_0, variance_0, output_1, ...)`` in
+    scaled output space, the variance with the noise term: :meth:`PreparedMLP.evaluate`'s
+    numbers, in one C call instead of six numpy calls per network.
+    """
+    if NATIVE_NETWORKS is None:
+        return None
+    specs = [
+        (k.w1b_raw if k.h else None, k.cov_raw, list(cols), k.noise_var)
+        for k, cols in zip(kernels, columns, strict=True)
+    ]
+    return NATIVE_NETWORKS(specs, int(n_inputs)).evaluate
 
 
 def _check_stackable(layout: str, kernels: list[PreparedMLP], columns: list[list[int]]) -> None:

@@ -13,8 +13,9 @@ constants prepared at load:
   general path's;
 * the kinematic prior interpolates float lists by ``bisect`` (:class:`ScalarPrior`) with the
   arithmetic of :meth:`rig.features.KinematicPrior.scalar`;
-* the network is :class:`rig.mlp.PreparedMLP`'s six calls on its preallocated buffers, with the
-  mean and the quadratic form read back in one ``tolist``; a target whose correction weight is 0
+* the network is one call of the compiled pass (:func:`rig.mlp.native_evaluate`), or, where the
+  extension was not built, :class:`rig.mlp.PreparedMLP`'s six numpy calls on its preallocated
+  buffers, the mean and the quadratic form read back in one ``tolist``; a target whose weight is 0
   (the prior alone: ``prior + 0 * network``, std ``sqrt((0 * std)^2 + shift^2)``) needs no
   network pass at all for an input inside the range;
 * the correction weight, the session shift and a session calibration (:class:`ScalarFit`, the
@@ -38,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from rig.features import KinematicPrior
-from rig.mlp import PreparedMLP
+from rig.mlp import PreparedMLP, native_evaluate
 from rig.session_calibration import SessionFit
 
 #: Types taken as single readings (numpy scalars included; bool is not a reading).
@@ -197,6 +198,7 @@ def make_scalar_estimate(
     sc, le = FAST_TYPES, operator.le
     issuper = sc.issuperset
     tanh, square, sqrt = np.tanh, np.square, math.sqrt
+    native = native_evaluate([k], [list(range(len(inputs)))], len(inputs)) if use_network else None
     net = use_network and k.h > 0
     linear = use_network and k.h == 0
     z, zz, g = k.z, k.zz, k.g
@@ -236,7 +238,11 @@ def make_scalar_estimate(
                 and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
             ):
                 base = 0.0 if prior is None else prior(v)
-                if net:
+                if native is not None:
+                    out, var = native(v)  # the variance with the noise term
+                    value = (out + 1.0) * half + y_min
+                    std = sqrt(var) * half
+                elif net:
                     write(zz, 0, *v, 1.0, *map(neg, v))  # [x, 1; -x] into zz
                     w_dot(z, pre)
                     tanh(pre, act)

@@ -12,12 +12,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import rig.mlp
 from pipeline import export, train
 from pipeline.config import compose
 from rig.artifact import ArtifactError
 from rig.estimator import Estimate, EstimatorBank, LiveEstimator
 from rig.kinematics import ticks_from_mm
-from rig.mlp import BlockMLP, PreparedMLP, StackedMLP
+from rig.mlp import BlockMLP, PreparedMLP, StackedMLP, native_evaluate
 from rig.session_calibration import SessionFit
 from tests.rig.test_estimator_never_raises import _VALUES
 
@@ -221,20 +222,20 @@ def test_a_target_adapted_to_its_session_is_adapted_in_the_bank(shipped: dict) -
     _same(got["theta_dip_deg"], _alone(bank["theta_dip_deg"], feats))  # the others did not
 
 
-@pytest.mark.parametrize("layout", [StackedMLP, BlockMLP])
-def test_stacked_networks_equal_each_prepared_network(layout: type) -> None:
-    rng = np.random.default_rng(3)
-    n_union = 6
+def _random_networks(
+    rng: np.random.Generator, shapes: tuple[tuple[int, list[int]], ...]
+) -> tuple[list[PreparedMLP], list[list[int]]]:
+    """Seeded networks of ``(hidden_units, columns)``; ``hidden_units`` 0 is a linear one."""
     kernels, columns = [], []
-    for h, cols in ((3, [0, 2, 5]), (5, [1, 0, 3, 4]), (2, [5])):
+    for h, cols in shapes:
         d = len(cols)
-        n_p = h * (d + 1) + h + 1
+        n_p = h * (d + 1) + h + 1 if h else d + 1
         q = rng.normal(size=(n_p, n_p))
         params = {
             "hidden_units": h,
             "W1": rng.normal(size=(1, h, d)),
             "b1": rng.normal(size=(1, h)),
-            "W2": rng.normal(size=(1, h)),
+            "W2": rng.normal(size=(1, h if h else d)),
             "b2": rng.normal(size=1),
             "beta": np.array([50.0]),
             "covariance": (q @ q.T / n_p)[None],
@@ -245,6 +246,52 @@ def test_stacked_networks_equal_each_prepared_network(layout: type) -> None:
         }
         kernels.append(PreparedMLP(params))
         columns.append(cols)
+    return kernels, columns
+
+
+def test_the_compiled_pass_is_built() -> None:
+    # The install builds rig/_native.c (pyproject's ext-modules); a missing compiler leaves the
+    # numpy path, which is correct but slower: the dev install must not do so silently.
+    assert rig.mlp.NATIVE_NETWORKS is not None, "rig._native was not built: pip install -e ."
+
+
+def test_the_compiled_pass_equals_each_prepared_network() -> None:
+    rng = np.random.default_rng(5)
+    n_union = 6
+    shapes = ((3, [0, 2, 5]), (8, [1, 0, 3, 4, 2]), (0, [4, 1]), (1, [5]))
+    kernels, columns = _random_networks(rng, shapes)
+    evaluate = native_evaluate(kernels, columns, n_union)
+    assert evaluate is not None
+    for _ in range(30):
+        x = rng.uniform(-2, 3, n_union)
+        # Floats, ints and numpy scalars, as the fast path lets them through.
+        values = (*x[:4].tolist(), int(np.rint(x[4])), np.float64(x[5]))
+        x = np.array([float(v) for v in values])
+        got = evaluate(values)
+        assert len(got) == 2 * len(kernels)
+        for i, (k, cols) in enumerate(zip(kernels, columns, strict=True)):
+            k.z[: k.d] = x[cols]
+            if k.h:
+                k.z_neg[: k.d] = -x[cols]
+            want_out, want_var = k.evaluate()
+            # C's sums in another order than numpy's BLAS: to rounding.
+            assert got[2 * i] == pytest.approx(want_out, rel=1e-10, abs=1e-12)
+            assert got[2 * i + 1] == pytest.approx(want_var, rel=1e-10, abs=1e-12)
+    with pytest.raises(ValueError, match="4 values, 6 expected"):
+        evaluate((1.0, 2.0, 3.0, 4.0))
+    with pytest.raises(TypeError):
+        evaluate((1.0, "2", 3.0, 4.0, 5.0, 6.0))
+    with pytest.raises(ValueError, match="reads column 6 of 6"):
+        native_evaluate(kernels[:1], [[0, 1, 6]], n_union)
+    with pytest.raises(ValueError, match="weights must be"):
+        native_evaluate(kernels[:1], [[0, 1]], n_union)
+
+
+@pytest.mark.parametrize("layout", [StackedMLP, BlockMLP])
+def test_stacked_networks_equal_each_prepared_network(layout: type) -> None:
+    rng = np.random.default_rng(3)
+    n_union = 6
+    kernels, columns = _random_networks(rng, ((3, [0, 2, 5]), (5, [1, 0, 3, 4]), (2, [5])))
     stack = layout(kernels, columns, n_union)
     for _ in range(20):
         x = rng.uniform(-2, 3, n_union)
@@ -361,9 +408,27 @@ def _row(feats: dict, age_s: object) -> tuple[dict, object]:
     return arrays, None if age_s is None else np.array([age_s])
 
 
+@pytest.fixture(params=["compiled", "numpy"])
+def network_pass(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """The fast path's network pass: the compiled one, or the numpy one an install without a
+    compiler has (estimators built inside the test take it)."""
+    if request.param == "numpy":
+        monkeypatch.setattr(rig.mlp, "NATIVE_NETWORKS", None)
+    return request.param
+
+
+def _rebuilt(est: LiveEstimator) -> LiveEstimator:
+    """The same estimator made anew (so it takes the current network pass)."""
+    out = LiveEstimator(est.artifact)
+    if est.calibration is not None:
+        out.adapt(est.calibration)
+    return out
+
+
 def test_the_fast_path_equals_the_array_path_for_every_kind_and_input(
-    kinds: dict[str, LiveEstimator],
+    kinds: dict[str, LiveEstimator], network_pass: str
 ) -> None:
+    kinds = {kind: _rebuilt(est) for kind, est in kinds.items()}
     for kind, est in kinds.items():
         assert est._final is not None, kind  # the fast path is installed
         los, his = _ranges([est])
@@ -401,7 +466,7 @@ def test_a_prior_at_weight_zero_needs_no_network_pass(kinds: dict[str, LiveEstim
 
 @pytest.mark.parametrize("weights", [(0.0, 0.0, 0.25, 0.0), (0.5, 0.25, 1.0, 0.0)])
 def test_the_banks_fast_path_equals_each_target_and_the_array_path(
-    bank: EstimatorBank, weights: tuple[float, ...]
+    bank: EstimatorBank, weights: tuple[float, ...], network_pass: str
 ) -> None:
     # The shipped shape (three angle targets on the prior alone: two networks, one block pass)
     # and one where four networks count (the batched pass).
