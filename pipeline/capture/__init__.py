@@ -300,7 +300,11 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
     stats: CaptureStats | None = None
     try:
         with (
-            RecordingWriter(partial, session=out.stem, overwrite=True, tap=view) as writer,
+            # Chunk ages on the rig's clock: simulated on the twin, so a session is cut into
+            # the same chunks on every machine; host monotonic time on the hardware.
+            RecordingWriter(
+                partial, session=out.stem, overwrite=True, tap=view, clock_ns=rig.clock.now_ns
+            ) as writer,
             finish_on_signals(writer),
         ):
             rig.start()

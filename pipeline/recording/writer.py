@@ -1,7 +1,8 @@
 """Crash-safe MCAP writer of a fibercal session (format: :mod:`pipeline.recording.records`).
 
 The MCAP writer keeps its open chunk in memory, so a killed process loses that chunk. Chunks are
-therefore closed by *wall-clock age* (``flush_interval_s``, default 0.5 s) as well as by size,
+therefore closed by *age* (``flush_interval_s``, default 0.5 s, on the writer's clock: host
+monotonic time, or the rig's clock in a capture, simulated on the twin) as well as by size,
 using ``mcap.writer.Writer.flush()`` (mcap >= 1.6: finishes the chunk in progress and flushes
 the stream). After a SIGKILL the OS still holds every flushed byte, so the file is readable up
 to the last closed chunk; ``fsync=True`` also survives power loss, at a cost per chunk.
@@ -16,7 +17,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -64,7 +65,7 @@ class RecordingWriter:
     chunk_size
         Bytes of uncompressed messages after which a chunk is closed.
     flush_interval_s
-        Wall-clock age after which the open chunk is closed and flushed: the most a killed
+        Age after which the open chunk is closed and flushed: the most a killed
         writer can lose (plus the time since the last write).
     compression
         ``"lz4"`` (default), ``"zstd"`` or ``"none"``; both codecs ship with ``mcap``. JPEG
@@ -80,6 +81,10 @@ class RecordingWriter:
     tap
         Also hands every message, as written, to ``tap.publish(topic, data, log_time_ns)``
         (the live view, :mod:`pipeline.live`); it must return at once and never raise.
+    clock_ns
+        The clock chunk ages are read on (default ``time.monotonic_ns``). A capture passes the
+        rig's clock: on the twin that is simulated time, so the same session is cut into the
+        same chunks on every machine, however loaded.
 
     Examples
     --------
@@ -103,6 +108,7 @@ class RecordingWriter:
         overwrite: bool = False,
         board_layout: str = "sample",
         tap: Any = None,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         if board_layout not in ("sample", "batch"):
             raise ValueError(f"board_layout: 'sample' or 'batch', got {board_layout!r}")
@@ -115,6 +121,8 @@ class RecordingWriter:
         self.path = Path(path)
         self.session = session
         self.flush_interval_s = float(flush_interval_s)
+        self._clock_ns = clock_ns
+        self._flush_interval_ns = int(self.flush_interval_s * 1e9)
         self.fsync = fsync
         self.board_layout = board_layout
         self.tap = tap
@@ -126,7 +134,7 @@ class RecordingWriter:
         self._mcap.start(profile="", library=f"fibercal/{rec.software_version()}")
         self._channels: dict[str, int] = {}
         self._lock = threading.RLock()
-        self._chunk_opened_s: float | None = None
+        self._chunk_opened_ns: int | None = None
         self._last_log_time_ns = 0
         self._closed = False
         self.message_count = 0
@@ -160,10 +168,10 @@ class RecordingWriter:
                 if self.tap is not None:
                     self.tap.publish(topic, data, t)
                 self._last_log_time_ns = max(self._last_log_time_ns, t)
-                now_s = time.monotonic()
-                if self._chunk_opened_s is None:
-                    self._chunk_opened_s = now_s
-                elif now_s - self._chunk_opened_s >= self.flush_interval_s:
+                now_ns = self._clock_ns()
+                if self._chunk_opened_ns is None:
+                    self._chunk_opened_ns = now_ns
+                elif now_ns - self._chunk_opened_ns >= self._flush_interval_ns:
                     self._flush_chunk()
 
     @contextlib.contextmanager
@@ -183,7 +191,7 @@ class RecordingWriter:
         self._mcap.flush()
         if self.fsync:
             os.fsync(self._file.fileno())
-        self._chunk_opened_s = None
+        self._chunk_opened_ns = None
 
     def flush(self) -> None:
         """Close the open chunk and hand it to the OS now (e.g. from an idle capture loop)."""
@@ -195,8 +203,8 @@ class RecordingWriter:
 
     def maybe_flush(self) -> None:
         """Flush if the open chunk is older than ``flush_interval_s``; cheap, call every tick."""
-        opened = self._chunk_opened_s
-        if opened is not None and time.monotonic() - opened >= self.flush_interval_s:
+        opened = self._chunk_opened_ns
+        if opened is not None and self._clock_ns() - opened >= self._flush_interval_ns:
             self.flush()
 
     # -- topics ---------------------------------------------------------------------------

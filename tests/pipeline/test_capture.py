@@ -65,6 +65,30 @@ def test_capture_writes_every_stream(short_session) -> None:
     assert frames[0].jpeg[:2] == b"\xff\xd8" and len(frames) == rec.frames.shape[0]
 
 
+def _chunk_spans(path: Path) -> list[tuple[int, int]]:
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return [(c.message_start_time, c.message_end_time) for c in summary.chunk_indexes]
+
+
+def test_chunks_close_on_the_rigs_clock_and_repeat_on_every_run(
+    short_session, tmp_path: Path
+) -> None:
+    # The twin runs many times faster than real time: on the host's wall clock a chunk would
+    # span seconds of session, cut wherever the machine's load put the 0.5 s mark.
+    summary, _ = short_session
+    spans = _chunk_spans(summary["path"])
+    assert len(spans) > 5
+    tick_ns = int(1e9 / compose(SHORT).rig.motor.rate_hz)
+    for start, end in spans[:-1]:
+        assert end - start <= 0.5e9 + tick_ns
+    again = capture.run(_cfg(tmp_path))
+    # Messages are log-time stamped on the rig's clock: the same chunks on every run (their
+    # bytes differ only in /session/meta, which holds the wall time and the output path).
+    assert _chunk_spans(again["path"]) == spans
+
+
 def test_motor_commands_follow_the_sweep(short_session) -> None:
     _, rec = short_session
     cmd = rec.motor_command
@@ -217,8 +241,9 @@ def test_sigkill_loses_at_most_about_a_second(tmp_path: Path) -> None:
     assert rec.recovered
     state_t = rec.motor_state["host_time_ns"].to_numpy()
     recovered_s = (state_t[-1] - state_t[0]) / 1e9
-    # The writer closes a chunk every 0.5 s of wall clock; allow a second of capture at the
-    # measured rate, plus the progress bar's own update interval (one simulated second).
+    # The writer closes a chunk every 0.5 s of the rig's (simulated) clock; allow a second of
+    # capture at the measured rate, plus the progress bar's own update interval (one simulated
+    # second).
     assert recovered_s >= reached_s - rate * 1.0 - 1.0
     assert rec.board.shape[0] > 0 and rec.frames.shape[0] > 0
     assert not (tmp_path / "k.mcap").exists()
