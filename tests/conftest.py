@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.shared import built_once, shared_dir
+
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     if os.environ.get("FIBERCAL_HARDWARE") == "1":
@@ -20,12 +22,14 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 @pytest.fixture(scope="session")
 def twin_processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Three twin sessions (seeds 1-3, protocol ``mixed``) in processed form, ~9 s once.
+    """Three twin sessions (seeds 1-3, protocol ``mixed``) in processed form, ~9 s once per run.
 
-    Shared by every test of the session (pipeline and rig): copy it before changing anything.
+    Shared by every test of the run (pipeline and rig, every xdist worker): copy it before
+    changing anything.
     """
     from pipeline.testing import write_twin_sessions
 
-    out = tmp_path_factory.mktemp("twin-processed")
-    write_twin_sessions(out, seeds=(1, 2, 3))
-    return out
+    def build(out: Path) -> None:
+        write_twin_sessions(out, seeds=(1, 2, 3))
+
+    return built_once(shared_dir(tmp_path_factory, "twin-processed"), build)

@@ -1,1 +1,17 @@
 """Fixtures of the pipeline tests: ``twin_processed`` lives in ``tests/conftest.py``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from tests.pipeline.twin_session import twin_session
+from tests.shared import shared_dir
+
+
+@pytest.fixture(scope="session")
+def shared_twin_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """The short twin session of :mod:`tests.pipeline.twin_session`, built once per test run:
+    read it, or copy it before changing anything."""
+    return twin_session(shared_dir(tmp_path_factory, "twin-session"))

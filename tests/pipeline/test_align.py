@@ -18,14 +18,14 @@ from pipeline.dataset import COLUMNS, TRUTH_COLUMNS, read_processed
 from pipeline.recording import read_recording
 from rig import features
 from rig.config import default_rig
-from tests.pipeline.twin_session import SESSION, overrides, twin_session
+from tests.pipeline.twin_session import SESSION, overrides
 
 pytestmark = pytest.mark.slow  # one real twin capture (~10 s), shared with test_extract
 
 
 @pytest.fixture(scope="module")
-def session() -> dict:
-    return twin_session()
+def session(shared_twin_session) -> dict:
+    return shared_twin_session
 
 
 @pytest.fixture(scope="module")

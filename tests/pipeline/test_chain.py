@@ -14,6 +14,7 @@ QUICK = [
     "sessions=[c1,c2]",
     "sessions_protocol=sweep",
     *SHORT,
+    "rig.camera.fps=10",  # a third of the frames to record and extract; the chain is the same
     "protocol.calibrate_s=5",  # the shortest routine: still one close and release
     "align.plot=false",
     "extract.progress=false",

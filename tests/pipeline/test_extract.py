@@ -15,14 +15,14 @@ from pipeline.extract import ExtractError
 from pipeline.recording import RecordingWriter, read_recording
 from rig.config import MARKERS
 from rig.interfaces import BoardSample, ColorFrame
-from tests.pipeline.twin_session import SESSION, overrides, twin_session
+from tests.pipeline.twin_session import SESSION, overrides
 
 pytestmark = pytest.mark.slow  # shares one real twin capture (~10 s) with test_align
 
 
 @pytest.fixture(scope="module")
-def session() -> dict:
-    return twin_session()
+def session(shared_twin_session) -> dict:
+    return shared_twin_session
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,7 @@ from tests.pipeline.test_read_only import _writable_again as _writable_again
 from tests.pipeline.test_signals import _digest, _stop_at_random, _told
 from tests.pipeline.test_signals import session_copy as session_copy
 from tests.pipeline.test_train import TINY
-from tests.pipeline.twin_session import SESSION, overrides, twin_session
+from tests.pipeline.twin_session import SESSION, overrides
 
 ROOT = Path(__file__).resolve().parents[2]
 #: The tiny model on one target and every tenth row: these tests need a run, not a good one.
@@ -148,8 +148,8 @@ def test_a_second_train_of_the_run_is_refused_naming_the_first(twin_processed, t
 
 
 # -- read-only output folders: align and evaluate ----------------------------------------------
-def test_align_into_a_read_only_folder(tmp_path: Path) -> None:
-    src = Path(twin_session()["root"])
+def test_align_into_a_read_only_folder(tmp_path: Path, shared_twin_session: dict) -> None:
+    src = Path(shared_twin_session["root"])
     for sub in ("raw", "interim", "processed"):
         shutil.copytree(src / sub, tmp_path / sub)
     out = tmp_path / "processed"

@@ -18,7 +18,7 @@ import pytest
 from pipeline import train
 from pipeline.config import compose
 from tests.pipeline.test_train import TINY
-from tests.pipeline.twin_session import SESSION, overrides, twin_session
+from tests.pipeline.twin_session import SESSION, overrides
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [
@@ -80,8 +80,10 @@ def _wait_gone(pids: set[int], seconds: float = 30.0) -> set[int]:
     return left
 
 
-def test_a_killed_extract_takes_its_workers_with_it(tmp_path: Path) -> None:
-    root = Path(twin_session()["root"])
+def test_a_killed_extract_takes_its_workers_with_it(
+    tmp_path: Path, shared_twin_session: dict
+) -> None:
+    root = Path(shared_twin_session["root"])
     shutil.copytree(root / "interim", tmp_path / "interim")
     out = tmp_path / "interim" / SESSION / "markers.parquet"
     before = out.read_bytes()

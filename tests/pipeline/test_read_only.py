@@ -21,7 +21,7 @@ from pipeline import export
 from pipeline.config import compose
 from tests.pipeline.run_fixture import make_run
 from tests.pipeline.test_train import TINY
-from tests.pipeline.twin_session import SESSION, overrides, twin_session
+from tests.pipeline.twin_session import SESSION, overrides
 
 ROOT = Path(__file__).resolve().parents[2]
 PR_CAPBSET_DROP, CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH = 24, 1, 2
@@ -78,8 +78,10 @@ def test_capture_into_a_read_only_folder(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("stage", ["extract"])  # align writes through the same helpers
-def test_extract_and_align_into_read_only_folders(tmp_path: Path, stage: str) -> None:
-    src = Path(twin_session()["root"])
+def test_extract_and_align_into_read_only_folders(
+    tmp_path: Path, stage: str, shared_twin_session: dict
+) -> None:
+    src = Path(shared_twin_session["root"])
     for sub in ("raw", "interim", "processed"):
         shutil.copytree(src / sub, tmp_path / sub)
     out = tmp_path / ("interim" if stage == "extract" else "processed")

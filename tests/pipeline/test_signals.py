@@ -26,7 +26,7 @@ from pipeline import export
 from pipeline.config import compose
 from rig.artifact import load_artifact
 from tests.pipeline.run_fixture import make_run
-from tests.pipeline.twin_session import SESSION, overrides, twin_session
+from tests.pipeline.twin_session import SESSION, overrides
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.slow
@@ -67,9 +67,9 @@ def _told(code: int, err: str, signum: int) -> None:
 
 
 @pytest.fixture(scope="module")
-def session_copy(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def session_copy(tmp_path_factory: pytest.TempPathFactory, shared_twin_session: dict) -> Path:
     """The shared twin session's raw, interim and processed files, in a folder of its own."""
-    src = Path(twin_session()["root"])
+    src = Path(shared_twin_session["root"])
     dst = tmp_path_factory.mktemp("signals")
     for sub in ("raw", "interim", "processed"):
         shutil.copytree(src / sub, dst / sub)

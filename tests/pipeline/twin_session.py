@@ -1,5 +1,6 @@
 """One short twin session captured, extracted and aligned once per test run (shared by the
-extract and align tests: capturing is the expensive part).
+extract, align, signal, read-only and orphan tests through the ``shared_twin_session``
+fixture: capturing is the expensive part).
 
 About 12 simulated seconds: a rest, a 0 -> 120 -> 0 sweep in 40 deg steps and one press on the
 hard surface, with every clock effect on: the board's ``micros()`` wraps (its modulus lowered to
@@ -9,15 +10,13 @@ Realtime Tick wraps about 5.7 s in (seed 2 draws an offset of 27 s).
 
 from __future__ import annotations
 
-import atexit
-import functools
-import shutil
-import tempfile
+import json
 from pathlib import Path
 from typing import Any
 
 from pipeline import align, capture, extract
 from pipeline.config import compose
+from tests.shared import built_once
 
 PHASES = (
     "protocol.phases=[{kind:rest,duration_s:1.5},"
@@ -35,13 +34,20 @@ def overrides(root: Path, *extra: str) -> list[str]:
     return [*paths, PHASES, *CLOCKS, "extract.progress=false", *extra]
 
 
-@functools.lru_cache(maxsize=1)
-def twin_session() -> dict[str, Any]:
-    """Capture, extract and align the session once; return paths, summaries and the config."""
-    root = Path(tempfile.mkdtemp(prefix="fibercal-align-"))
-    atexit.register(shutil.rmtree, root, True)
-    cfg = compose(overrides(root, f"session={SESSION}"))
-    cap = capture.run(cfg)
-    ext = extract.run(cfg)["sessions"][SESSION]
-    rep = align.run(cfg)["sessions"][SESSION]
-    return {"root": root, "cfg": cfg, "capture": cap, "extract": ext, "align": rep}
+def twin_session(root: Path) -> dict[str, Any]:
+    """Capture, extract and align the session into ``root`` once per test run (every xdist
+    worker reads the same files); return paths, the stages' summaries and the config."""
+
+    def build(folder: Path) -> None:
+        cfg = compose(overrides(folder, f"session={SESSION}"))
+        summaries = {
+            "capture": capture.run(cfg),
+            "extract": extract.run(cfg)["sessions"][SESSION],
+            "align": align.run(cfg)["sessions"][SESSION],
+        }
+        # The summaries are plain JSON (the stages print and write them as such).
+        (folder / "summaries.json").write_text(json.dumps(summaries))
+
+    built_once(root, build)
+    summaries = json.loads((root / "summaries.json").read_text())
+    return {"root": root, "cfg": compose(overrides(root, f"session={SESSION}")), **summaries}
