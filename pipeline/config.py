@@ -8,6 +8,7 @@ declared bounds (``rig.finger.tendon.a_mm.dip: must be > 0``) before any stage s
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -510,16 +511,76 @@ def compose(
 ) -> DictConfig:
     """Compose ``configs/config.yaml`` with overrides, outside ``@hydra.main`` (tests, notebooks).
 
+    Hydra reads and merges every group file on each call (about a third of a second). The
+    merged config of the group choices is kept per process, keyed on the config folder's files
+    (path, size, mtime) and those choices; the value overrides (``rig.seed=3``, ``paths.raw=...``)
+    are then applied to a copy by Hydra's own override step, as Hydra applies them after the
+    merge. The result is the config Hydra composes.
+
     Examples
     --------
     >>> cfg = compose(["rig.seed=3"])
     >>> cfg.rig.seed
     3
     """
+    folder = Path(config_dir or CONFIG_DIR).resolve()
+    overrides = list(overrides or [])
+    if return_hydra_config:  # the Hydra node records every override: no sharing
+        return _hydra_compose(folder, overrides, return_hydra_config=True)
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = OverridesParser.create().parse_overrides(overrides=overrides)
+    values = [o for o in parsed if _is_value_override(o, folder)]
+    choices = [o.input_line for o in parsed if not _is_value_override(o, folder)]
+    key = (str(folder), _config_files_stamp(folder), tuple(choices))
+    base = _COMPOSED.get(key)
+    if base is None:
+        base = _hydra_compose(folder, choices)
+        if len(_COMPOSED) >= 64:  # a notebook sweeping group choices: keep it bounded
+            _COMPOSED.clear()
+        _COMPOSED[key] = base
+    cfg = copy.deepcopy(base)
+    ConfigLoaderImpl._apply_overrides_to_config(values, cfg)
+    return cfg
+
+
+#: Hydra's merge of the group files per (config folder, files stamp, group overrides).
+_COMPOSED: dict[tuple[str, tuple[tuple[str, int, int], ...], tuple[str, ...]], DictConfig] = {}
+
+
+def _hydra_compose(
+    folder: Path, overrides: list[str], *, return_hydra_config: bool = False
+) -> DictConfig:
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
-    with initialize_config_dir(str(Path(config_dir or CONFIG_DIR).resolve()), version_base="1.3"):
-        return hydra_compose(
-            "config", overrides=list(overrides or []), return_hydra_config=return_hydra_config
-        )
+    with initialize_config_dir(str(folder), version_base="1.3"):
+        return hydra_compose("config", overrides=overrides, return_hydra_config=return_hydra_config)
+
+
+def _is_value_override(override: Any, folder: Path) -> bool:
+    """Whether Hydra applies ``override`` to the merged config rather than to the defaults
+    list: a plain ``key=value`` change whose key is no config group (Hydra's own test is
+    ``group_exists``; a dotted key never names one). Anything else goes through Hydra whole."""
+    from hydra.core.override_parser.types import OverrideType
+
+    key = override.key_or_group
+    if override.type != OverrideType.CHANGE or override.package is not None:
+        return False
+    if override.is_sweep_override() or key.startswith("hydra") or "/" in key:
+        return False
+    if "." in key:
+        return True
+    stored = ConfigStore.instance().repo.get(key)
+    return not (folder / key).is_dir() and not isinstance(stored, dict)
+
+
+def _config_files_stamp(folder: Path) -> tuple[tuple[str, int, int], ...]:
+    """Every file under ``folder`` with its size and mtime: an edited config is merged anew."""
+    out = []
+    for path in sorted(folder.rglob("*")):
+        if path.is_file():
+            st = path.stat()
+            out.append((str(path.relative_to(folder)), st.st_size, st.st_mtime_ns))
+    return tuple(out)
