@@ -34,13 +34,14 @@ all: $(STAMP) ## Run the whole chain on fresh twin sessions (capture -> ... -> e
 # The suite runs on TEST_WORKERS pytest-xdist workers, whole files per worker (module and session
 # fixtures are built once per worker, not per test); TEST_WORKERS=0 runs it in this process.
 # Each worker's torch and BLAS get one thread unless the environment sets their counts, so the
-# workers do not oversubscribe the cores.
+# workers do not oversubscribe the cores; idle OpenMP threads sleep (OMP_WAIT_POLICY=PASSIVE)
+# rather than spin on cores other work needs, when a count above one is set.
 TEST_WORKERS ?= 2
 
 .PHONY: test
 test: $(STAMP) ## Run the test suite (slow tests included, hardware tests skipped)
 	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=$${MKL_NUM_THREADS:-1} \
-	OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} \
+	OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} OMP_WAIT_POLICY=$${OMP_WAIT_POLICY:-PASSIVE} \
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile $(ARGS)
 
 .PHONY: capture extract align train evaluate export
