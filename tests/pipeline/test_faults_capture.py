@@ -203,8 +203,10 @@ def test_a_motor_bus_gone_silent_mid_capture_keeps_what_was_recorded(tmp_path: P
             peer.answering = False
 
         threading.Thread(target=unplug_after_100_ticks, daemon=True).start()
+        # Retries as in the test above: on a loaded machine a reply the peer sends late must
+        # not end the capture before the bus goes silent; a silent bus fails every attempt.
         with pytest.raises(capture.CaptureIncomplete, match="stopped early") as info:
-            _dxl_capture(board, peer, tmp_path, "overwrite=true")
+            _dxl_capture(board, peer, tmp_path, "overwrite=true", "rig.hardware.motor_retries=2")
     summary = info.value.summary
     assert info.value.exit_code == 1
     assert summary["stopped_by"].startswith(f"device error: motor 1 (flexor) on {peer.port}")
