@@ -32,7 +32,8 @@ all: $(STAMP) ## Run the whole chain on fresh twin sessions (capture -> ... -> e
 	$(PY) -m pipeline.chain $(ARGS)
 
 # The suite runs on TEST_WORKERS pytest-xdist workers, whole files per worker (module and session
-# fixtures are built once per worker, not per test); TEST_WORKERS=0 runs it in this process.
+# fixtures are built once per worker, not per test), handed out in collection order: files with
+# slow tests first (tests/conftest.py); TEST_WORKERS=0 runs it in this process.
 # Each worker's torch and BLAS get one thread unless the environment sets their counts, so the
 # workers do not oversubscribe the cores; idle OpenMP threads sleep (OMP_WAIT_POLICY=PASSIVE)
 # rather than spin on cores other work needs, when a count above one is set.
@@ -42,7 +43,7 @@ TEST_WORKERS ?= 2
 test: $(STAMP) ## Run the test suite (slow tests included, hardware tests skipped)
 	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=$${MKL_NUM_THREADS:-1} \
 	OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} OMP_WAIT_POLICY=$${OMP_WAIT_POLICY:-PASSIVE} \
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile $(ARGS)
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(ARGS)
 
 .PHONY: capture extract align train evaluate export
 capture: $(STAMP) ## Record a session on a rig into data/raw/<session>.mcap

@@ -11,6 +11,11 @@ from tests.shared import built_once, shared_dir
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # Files with slow (scenario) tests first, each file's own order kept: `make test` hands
+    # whole files to the xdist workers in this order (--no-loadscope-reorder), so the long files
+    # start early and the short ones fill in at the end, instead of one long file running alone.
+    slow_files = {i.nodeid.split("::")[0] for i in items if i.get_closest_marker("slow")}
+    items.sort(key=lambda i: i.nodeid.split("::")[0] not in slow_files)
     if os.environ.get("FIBERCAL_HARDWARE") == "1":
         return
     skip = pytest.mark.skip(reason="needs the real rig (set FIBERCAL_HARDWARE=1 with it attached)")
