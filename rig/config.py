@@ -267,6 +267,9 @@ class HardwareConfig:
     extensor_release_sign: int = field(metadata={"choices": (-1, 1)})
     #: Extra attempts after a timed-out or corrupt Dynamixel status packet before giving up.
     motor_retries: int = field(metadata=nonneg())
+    #: The motor bus adapter's latency, ms: a status packet is awaited twice this plus its
+    #: transfer time (dynamixel-sdk's rule, with its ``LATENCY_TIMER`` of 16 ms by default).
+    motor_latency_ms: float = field(metadata=positive())
     #: The Robotiq 2F-85 gripper (Modbus RTU): port, baud rate, device id, reply timeout and
     #: how long activation may take.
     gripper_port: str

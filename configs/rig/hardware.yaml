@@ -21,6 +21,7 @@ hardware:
   flexor_take_up_sign: 1
   extensor_release_sign: -1
   motor_retries: 1             # one retry absorbs a single corrupted status packet
+  motor_latency_ms: 16         # USB adapter latency (FTDI default; dynamixel-sdk's LATENCY_TIMER)
   # Robotiq 2F-85 on an RS-485/USB adapter (2F-85 defaults: 115200 8N1, Modbus device 9).
   gripper_port: /dev/ttyUSB2
   gripper_baudrate: 115200

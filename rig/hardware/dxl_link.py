@@ -24,6 +24,18 @@ def import_sdk() -> Any:
     return dynamixel_sdk
 
 
+def _port_handler(sdk: Any, name: str, latency_ms: float) -> Any:
+    """dynamixel-sdk's ``PortHandler`` awaiting each status packet for its transfer time plus
+    twice ``latency_ms`` (the SDK's rule, with the adapter's latency in place of its constant)."""
+
+    class PortHandler(sdk.PortHandler):  # type: ignore[misc,name-defined]
+        def setPacketTimeout(self, packet_length: int) -> None:
+            self.packet_start_time = self.getCurrentTime()
+            self.packet_timeout = self.tx_time_per_byte * packet_length + 2.0 * latency_ms + 2.0
+
+    return PortHandler(name)
+
+
 class DynamixelLink:
     """The port of ``hardware.motor_port`` at ``hardware.motor_baudrate``, reference-counted."""
 
@@ -45,7 +57,7 @@ class DynamixelLink:
         with self.lock:
             if self.port is None:
                 sdk = self.sdk = import_sdk()
-                port = sdk.PortHandler(self.port_name)
+                port = _port_handler(sdk, self.port_name, float(self._hw.motor_latency_ms))
                 try:
                     # setBaudRate opens at that rate (openPort would first open at 1 Mbps).
                     ok = port.setBaudRate(self._hw.motor_baudrate)

@@ -21,6 +21,7 @@ from pipeline import align, capture, extract
 from pipeline.config import compose
 from pipeline.recording import read_recording
 from rig.hardware.board import format_line
+from tests.rig.hardware.conftest import PTY_MOTOR_LATENCY_MS
 from tests.rig.hardware.dxl_peer import INST_SYNC_WRITE, DxlPeer, wait_until
 from tests.rig.hardware.line_peers import PtyPeer
 
@@ -169,6 +170,7 @@ def _dxl_capture(board: GarbageBoard, peer: DxlPeer, root: Path, *extra: str) ->
     cfg = compose([
         "rig=hardware", f"rig.hardware.board_port={board.port}",
         f"rig.hardware.motor_port={peer.port}", "rig.hardware.twin_devices=[camera,stage]",
+        f"rig.hardware.motor_latency_ms={PTY_MOTOR_LATENCY_MS}",
         f"paths.raw={root}", "session=d", *SHORT[:6], "protocol.phases.0.duration_s=0.5",
         "protocol.phases.1.total_deg=[0,40]", "capture.progress=false", *extra,
     ])  # fmt: skip

@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from rig.config import RigConfig, load_rig_config
 
+#: The emulated Dynamixel peers answer from a Python thread of the test's own process: on a
+#: loaded machine later than a USB adapter's 16 ms, so their bus is given a slower adapter.
+PTY_MOTOR_LATENCY_MS = 50.0
+
 
 @pytest.fixture
 def hw_cfg() -> RigConfig:
-    """``configs/rig/hardware.yaml`` as loaded on the rig (tests replace the ports)."""
+    """``configs/rig/hardware.yaml`` as loaded on the rig (tests replace the ports), its motor
+    bus latency that of the emulated peers (``PTY_MOTOR_LATENCY_MS``)."""
     cfg = load_rig_config("hardware")
     assert cfg.hardware is not None
-    return cfg
+    hw = dataclasses.replace(cfg.hardware, motor_latency_ms=PTY_MOTOR_LATENCY_MS)
+    return dataclasses.replace(cfg, hardware=hw)

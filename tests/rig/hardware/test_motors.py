@@ -42,6 +42,21 @@ def test_crc_and_stuffing_match_the_e_manual() -> None:
     assert unstuff(stuff(body)) == body
 
 
+def test_the_adapters_latency_sets_how_long_a_reply_is_awaited(hw_cfg: RigConfig) -> None:
+    # The same transaction on buses whose adapters differ by 24 ms of latency: the SDK awaits
+    # its status packet twice that much longer (its transfer time is the same).
+    timeouts = []
+    for latency_ms in (16.0, 40.0):
+        with (
+            DxlPeer(start_position=REST) as peer,
+            make_bus(hw_cfg, peer, motor_latency_ms=latency_ms) as bus,
+        ):
+            bus.read_state()
+            timeouts.append(bus._port.packet_timeout)
+    assert timeouts[1] - timeouts[0] == pytest.approx(48.0, abs=1e-9)
+    assert timeouts[0] > 2 * 16.0 + 2.0  # plus the packet's own transfer time
+
+
 def test_start_configures_in_order_and_records_rest(hw_cfg: RigConfig) -> None:
     with DxlPeer(start_position=REST) as peer, make_bus(hw_cfg, peer) as bus:
         assert isinstance(bus, MotorBus)
