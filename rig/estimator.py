@@ -178,6 +178,10 @@ class LiveEstimator:
             if fit is not None:
                 general, adjust = _calibrated(general, fit), _calibrated_adjust(adjust, fit)
             self._adjust_scalar = adjust
+        # What the network, the prior and the session fit read (the fit: the direction).
+        read = [*self.inputs, *(self.prior.inputs if self.prior is not None else ())]
+        read += ["direction"] if fit is not None else []
+        general = _refusing_complex(general, tuple(dict.fromkeys(read)), self._fail)
         #: The network reaches the estimate (a prior with weight 0 is the prior alone).
         self._use_network = self.prior is None or weight != 0.0
         #: The prior on this estimator's input tuple, and the valid scalar estimate's last step;
@@ -499,6 +503,42 @@ def _calibrated_adjust(adjust: Any, fit: SessionFit) -> Any:
         return _through_fit(adjust(e, feats), fit, feats.get("direction", 0.0))
 
     return adjust_calibrated
+
+
+def _is_complex(value: Any) -> bool:
+    try:
+        return bool(np.iscomplexobj(value))
+    except Exception:  # ragged and the like: the general path reports them
+        return False
+
+
+def _refusing_complex(general: Any, inputs: tuple[str, ...], fail: Any) -> Any:
+    """``estimate`` that refuses a complex input by name: numpy's float conversion would drop
+    its imaginary part with a warning, and the estimate would look valid."""
+
+    def estimate(
+        flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
+    ) -> Estimate:
+        given = {
+            "flexor_mm": flexor_mm,
+            "extensor_mm": extensor_mm,
+            "intensity_ratio": intensity_ratio,
+            **extra,
+        }
+        bad = [n for n in inputs if n in given and _is_complex(given[n])]
+        if _is_complex(age_s):
+            bad.append("age_s")
+        if not bad:
+            return general(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
+        try:
+            return fail(
+                {n: given[n] for n in inputs if n in given},
+                f"complex input {', '.join(repr(n) for n in bad)}",
+            )
+        except Exception as exc:  # ragged beside it: no shape to answer in
+            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
+
+    return estimate
 
 
 def _adjusted(

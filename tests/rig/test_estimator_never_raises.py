@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -147,3 +148,37 @@ def test_the_fixture_covers_the_prior_wrapper(estimators) -> None:
     assert "estimate" in vars(estimators["kinematics"])
     assert estimators["kinematics"].prior is not None and estimators["seed"].prior is None
     assert Path(estimators["seed"].artifact.path).name == "v1"
+
+
+@pytest.mark.parametrize("kind", ["seed", "direction", "kinematics_stretch", "calibrated"])
+def test_a_complex_input_is_refused_by_name(estimators, kind) -> None:
+    # numpy's float conversion drops an imaginary part (with a warning): the estimate would
+    # look valid. Warnings are errors here, so nothing may be cast on the way either.
+    est = estimators[kind]
+    art = est.artifact
+    bounds = zip(est.inputs, art.train_min, art.train_max, strict=True)
+    mid = {n: 0.5 * (lo + hi) for n, lo, hi in bounds}
+    mid.setdefault("intensity_ratio", 0.9)
+    # What the prior and the session fit read besides the network's inputs.
+    read = [*(est.prior.inputs if est.prior is not None else ())]
+    if est.calibration is not None or est.interval is not None:
+        read.append("direction")
+    mid.update({n: 0.01 for n in read if n not in mid})
+
+    def call(feats: dict, age_s: object = None) -> Estimate:
+        rest = {k: v for k, v in feats.items() if k not in THESIS_FEATURES}
+        thesis = (feats[n] for n in THESIS_FEATURES)
+        return est.estimate(*thesis, age_s=age_s, **rest)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert call(mid).valid  # real, inside the range: a real estimate
+        for name in (*dict.fromkeys([*est.inputs, *read]), "age_s"):
+            for form in (lambda v: complex(v, 1.0), lambda v: np.array([v, v]) + 1j):
+                base = float(mid.get(name, 0.01))
+                if name == "age_s":
+                    res = call(mid, age_s=form(base))
+                else:
+                    res = call({**mid, name: form(base)})
+                assert not np.any(res.valid), (name, res)
+                assert np.ravel(res.reason)[0] == f"complex input {name!r}", res
