@@ -13,6 +13,7 @@ processes.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -32,7 +33,8 @@ from pipeline.files import (
     write_json,
     write_parquet,
 )
-from pipeline.recording.reader import read_session_recording
+from pipeline.recording.reader import RecordingScan
+from pipeline.recording.records import RecordingError
 from pipeline.stage import SessionsSummary
 from rig.config import JOINTS, MARKERS
 
@@ -56,6 +58,14 @@ def frame_status(flags: str) -> str:
         return "ok"
     kinds = {f.split(":", 1)[0] for f in flags.split(";")}
     return next((k for k in _STATUS_ORDER if k in kinds), sorted(kinds)[0])
+
+
+def cores_used(n_jobs: int) -> int:
+    """Cores the stage's detection can occupy: ``n_jobs`` workers, at most one per core this
+    process may run on (1 runs in this process)."""
+    affinity = getattr(os, "sched_getaffinity", None)  # Linux; elsewhere every core
+    available = len(affinity(0)) if affinity else os.cpu_count() or 1
+    return max(1, min(int(n_jobs), available))
 
 
 def markers_table(meta: pd.DataFrame, results: list[Any]) -> pd.DataFrame:
@@ -129,7 +139,30 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
     if cfg.session and out.exists() and not cfg.overwrite:
         raise FileExistsError(f"{session}: {out} exists; pass overwrite=true to replace it")
     t_start = time.perf_counter()
-    rec = read_session_recording(src, session, ExtractError)
+    # One pass over the file: frames go to the detector as the scan meets them, the tables are
+    # built as it goes (reading first and iterating frames after would read the file twice,
+    # with the detector idle during the first read).
+    scan = RecordingScan(src)
+    rows: list[tuple[int, int, int]] = []
+
+    def jpegs() -> Iterator[bytes]:
+        for f in scan:
+            rows.append((f.index, f.host_time_ns, f.device_time_us))
+            yield f.jpeg
+
+    e = cfg.extract
+    try:
+        results = angles_from_jpeg_frames(
+            jpegs(),
+            cfg.markers,
+            n_jobs=e.n_jobs,
+            chunk_size=e.chunk_size,
+            hard_stops_deg=cfg.rig.finger.hard_stops_deg,
+            progress=e.progress,
+        )
+    except RecordingError as exc:
+        raise ExtractError(f"{session}: {exc}") from exc
+    rec = scan.recording
     if rec.truncation:
         log.warning("%s: truncated recording: %s", session, rec.truncation)
     for warning in rec.warnings:  # e.g. a corrupt chunk skipped: its frames are missing
@@ -143,23 +176,6 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
             f"{session}: {n_meta} camera frames, at least {cfg.extract.min_frames} are needed "
             "(extract.min_frames)"
         )
-    rows: list[tuple[int, int, int]] = []
-
-    def jpegs() -> Iterator[bytes]:
-        for f in rec.iter_frames():
-            rows.append((f.index, f.host_time_ns, f.device_time_us))
-            yield f.jpeg
-
-    e = cfg.extract
-    results = angles_from_jpeg_frames(
-        jpegs(),
-        cfg.markers,
-        n_jobs=e.n_jobs,
-        chunk_size=e.chunk_size,
-        hard_stops_deg=cfg.rig.finger.hard_stops_deg,
-        progress=e.progress,
-        total=n_meta,
-    )
     if len(results) < cfg.extract.min_frames:
         raise ExtractError(
             f"{session}: {len(results)} frames with image data, at least "
@@ -169,6 +185,7 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
     table = markers_table(frame_meta, results)
     write_parquet(out, table)
     wall_s = time.perf_counter() - t_start
+    cores = cores_used(e.n_jobs)
     summary: dict[str, Any] = {
         "session": session,
         "input": str(src),
@@ -181,8 +198,10 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
         "truncated": rec.truncation,
         "recording_warnings": list(rec.warnings),
         "n_jobs": e.n_jobs,
+        "cores": cores,
         "wall_s": round(wall_s, 3),
         "frames_per_s": round(len(table) / wall_s, 1) if wall_s > 0 else None,
+        "frames_per_s_per_core": round(len(table) / wall_s / cores, 1) if wall_s > 0 else None,
     }
     truth = truth_label_error(table, rec.truth)
     if truth is not None:
@@ -217,7 +236,7 @@ def format_report(s: dict[str, Any]) -> str:
     line = (
         f"extract {s['session']}: {s['frames']} frames, {s['label_ok']} label_ok "
         f"({s['status_counts']}) in {s['wall_s']:.1f} s ({s['frames_per_s']} frames/s, "
-        f"{s['n_jobs']} jobs) -> {s['output']}"
+        f"{s['n_jobs']} jobs, {s['frames_per_s_per_core']} frames/s per core) -> {s['output']}"
     )
     if s.get("truncated"):
         line += f"\n  TRUNCATED recording: {s['truncated']}"

@@ -16,10 +16,13 @@ makes ``label_ok`` False.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+import os
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
@@ -34,6 +37,7 @@ from pipeline.extract.detection import (
     decode_jpeg,
     detect_markers,
 )
+from pipeline.workers import watch_parent
 from rig.config import JOINTS, MARKERS, JointRangesDeg, default_rig
 
 __all__ = [
@@ -287,6 +291,24 @@ def _process_chunk(
     return [detect_in_jpeg(j, params, tracker) for j in jpegs]
 
 
+def _init_worker(parent_pid: int) -> None:
+    """Pool initializer: one OpenCV thread (the pool is the parallelism; OpenCV's own threads
+    on a few thousand pixels cost more than they save), and exit with the parent."""
+    cv2.setNumThreads(1)
+    watch_parent(parent_pid)
+
+
+@contextmanager
+def _one_opencv_thread() -> Iterator[None]:
+    """OpenCV on one thread in this process for the block (then as before)."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
 def angles_from_jpeg_frames(
     frames: Iterable[bytes],
     cfg: Any,
@@ -315,7 +337,6 @@ def angles_from_jpeg_frames(
     from itertools import islice
 
     from pipeline.progress import progress_bar
-    from pipeline.workers import dies_with_this_process
 
     params = compile_config(cfg)
     stops = hard_stops_array(hard_stops_deg)
@@ -324,12 +345,14 @@ def angles_from_jpeg_frames(
     out: list[FrameResult] = []
     with progress_bar(total=total, disable=not progress, unit="frame", desc="markers") as bar:
         if n_jobs <= 1:
-            for chunk in chunks:
-                out.extend(_process_chunk(chunk, params, stops))
-                bar.update(len(chunk))
+            with _one_opencv_thread():
+                for chunk in chunks:
+                    out.extend(_process_chunk(chunk, params, stops))
+                    bar.update(len(chunk))
             return out
         # Workers die with this process even if it is SIGKILLed (pipeline.workers).
-        with ProcessPoolExecutor(max_workers=n_jobs, **dies_with_this_process()) as pool:
+        init = {"initializer": _init_worker, "initargs": (os.getpid(),)}
+        with ProcessPoolExecutor(max_workers=n_jobs, **init) as pool:
             pending = []
             for chunk in chunks:
                 pending.append(pool.submit(_process_chunk, chunk, params, stops))

@@ -12,6 +12,7 @@ import json
 import math
 import os
 import struct
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -272,8 +273,112 @@ class Recording:
             yield FrameRecord(index, msg.log_time, device_us, rec.decode_image(msg.data))
 
 
+#: Frames whose ``/camera/color/meta`` has not come yet are held at most this many deep in a
+#: :class:`RecordingScan`; the writer puts each meta right after its image, so only a meta lost
+#: to a damaged chunk leaves its image at the head this long (it is then dropped, as
+#: :meth:`Recording.iter_frames` drops it).
+MAX_HELD_FRAMES = 256
+
+
+class RecordingScan:
+    """One pass over a recording that yields its frames as it meets them and builds the rest.
+
+    Iterating yields :class:`FrameRecord` in recorded order, exactly the frames
+    :meth:`Recording.iter_frames` yields (an image is yielded once its ``/camera/color/meta``
+    has been read; one whose meta never comes is dropped). When the pass is over,
+    :attr:`recording` holds what :func:`read_recording` returns. A stage that needs every frame
+    and the tables (extract) thus decompresses and parses the file once instead of twice, and
+    can start on the first frames before the last chunk is read.
+
+    Raises
+    ------
+    RecordingError
+        As :func:`read_recording`, from the iteration.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, images: bool = True) -> None:
+        self.path = Path(path)
+        self.images = images
+        self._recording: Recording | None = None
+
+    @property
+    def recording(self) -> Recording:
+        """The :class:`Recording` of the finished pass."""
+        if self._recording is None:
+            raise RuntimeError(f"{self.path}: the scan has not run to its end yet")
+        return self._recording
+
+    def __iter__(self) -> Iterator[FrameRecord]:
+        path = self.path
+        status = _ScanStatus()
+        rows: dict[str, list[dict[str, Any]]] = {t: [] for t in COLUMNS}
+        counts: dict[str, int] = {}
+        session: dict[str, Any] = {}
+        calibration = None
+        t_min = t_max = None
+        # Images waiting for their meta, and metas waiting for their image, by log time.
+        held: deque[tuple[int, bytes]] = deque()
+        metas: dict[int, list[tuple[int, int]]] = {}
+        for topic, msg in _scan(path, status):
+            counts[topic] = counts.get(topic, 0) + 1
+            t_min = msg.log_time if t_min is None else min(t_min, msg.log_time)
+            t_max = msg.log_time if t_max is None else max(t_max, msg.log_time)
+            if topic == rec.TOPIC_COLOR:
+                if self.images:
+                    held.append((msg.log_time, msg.data))
+                    if len(held) > MAX_HELD_FRAMES and not metas.get(held[0][0]):
+                        held.popleft()  # its meta was lost
+                continue
+            try:
+                if topic == rec.TOPIC_CALIBRATION:
+                    calibration = rec.decode_calibration(msg.data)
+                elif topic == rec.TOPIC_SESSION:
+                    session = json.loads(msg.data)
+                elif topic in rows:
+                    row = json.loads(msg.data)
+                    rows[topic].append(row)
+                    if topic == rec.TOPIC_COLOR_META and self.images:
+                        meta = (int(row["index"]), int(row["device_time_us"]))
+                        metas.setdefault(int(row["host_time_ns"]), []).append(meta)
+                else:
+                    status.warnings.append(f"{path}: topic {topic}: unknown, ignored")
+            except (ValueError, TypeError, KeyError, DecodeError) as exc:
+                raise rec.RecordingError(
+                    f"{path}: topic {topic}: message at log time {msg.log_time} ns does not "
+                    f"decode: {exc}"
+                ) from exc
+            while held and metas.get(held[0][0]):
+                yield self._frame(held.popleft(), metas)
+        for item in held:  # the tail: a meta read before its image, or none at all
+            if metas.get(item[0]):
+                yield self._frame(item, metas)
+        if session.get("config_json"):
+            try:
+                session["config"] = json.loads(session["config_json"])
+            except ValueError:  # given as YAML text: keep it as text
+                session["config"] = session["config_json"]
+        self._recording = Recording(
+            path=path,
+            session=session,
+            calibration=calibration,
+            tables={t: _table(t, r) for t, r in rows.items()},
+            message_counts=counts,
+            recovered=status.truncated or not status.finished,
+            warnings=status.warnings,
+            time_span_ns=None if t_min is None else (int(t_min), int(t_max)),
+        )
+
+    def _frame(
+        self, item: tuple[int, bytes], metas: dict[int, list[tuple[int, int]]]
+    ) -> FrameRecord:
+        log_time, data = item
+        index, device_us = metas[log_time].pop(0)
+        return FrameRecord(index, log_time, device_us, rec.decode_image(data))
+
+
 def read_recording(path: str | os.PathLike[str]) -> Recording:
-    """Read every complete record of ``path``, finished or not.
+    """Read every complete record of ``path``, finished or not (image bytes are left unread:
+    :meth:`Recording.iter_frames`, or a :class:`RecordingScan` for frames and tables at once).
 
     Raises
     ------
@@ -281,48 +386,10 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
         The file is missing, empty, not MCAP, or a message does not decode (naming the file,
         topic and log time).
     """
-    path = Path(path)
-    status = _ScanStatus()
-    rows: dict[str, list[dict[str, Any]]] = {t: [] for t in COLUMNS}
-    counts: dict[str, int] = {}
-    session: dict[str, Any] = {}
-    calibration = None
-    t_min = t_max = None
-    for topic, msg in _scan(path, status):
-        counts[topic] = counts.get(topic, 0) + 1
-        t_min = msg.log_time if t_min is None else min(t_min, msg.log_time)
-        t_max = msg.log_time if t_max is None else max(t_max, msg.log_time)
-        if topic == rec.TOPIC_COLOR:
-            continue  # image bytes are read lazily by Recording.iter_frames
-        try:
-            if topic == rec.TOPIC_CALIBRATION:
-                calibration = rec.decode_calibration(msg.data)
-            elif topic == rec.TOPIC_SESSION:
-                session = json.loads(msg.data)
-            elif topic in rows:
-                rows[topic].append(json.loads(msg.data))
-            else:
-                status.warnings.append(f"{path}: topic {topic}: unknown, ignored")
-        except (ValueError, TypeError, DecodeError) as exc:
-            raise rec.RecordingError(
-                f"{path}: topic {topic}: message at log time {msg.log_time} ns does not "
-                f"decode: {exc}"
-            ) from exc
-    if session.get("config_json"):
-        try:
-            session["config"] = json.loads(session["config_json"])
-        except ValueError:  # given as YAML text: keep it as text
-            session["config"] = session["config_json"]
-    return Recording(
-        path=path,
-        session=session,
-        calibration=calibration,
-        tables={t: _table(t, r) for t, r in rows.items()},
-        message_counts=counts,
-        recovered=status.truncated or not status.finished,
-        warnings=status.warnings,
-        time_span_ns=None if t_min is None else (int(t_min), int(t_max)),
-    )
+    scan = RecordingScan(path, images=False)
+    for _ in scan:
+        pass
+    return scan.recording
 
 
 def read_session_recording(
