@@ -150,6 +150,15 @@ def hsv_mask(hsv: NDArray[np.uint8], mp: MarkerParams) -> NDArray[np.uint8]:
     return cv2.bitwise_or(upper, lower)
 
 
+def _components(mask: NDArray[np.uint8]) -> tuple[int, Any, NDArray[np.int32], Any]:
+    """8-connected components with stats, labelled by Grana's block-based algorithm (BBDT).
+
+    OpenCV's default (Spaghetti) labels the same components in the same order but costs about
+    twice as much on the small ROI masks here (its setup dominates a few thousand pixels).
+    """
+    return cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
+
+
 def _kernel(params: DetectorParams, scale: int) -> NDArray[np.uint8] | None:
     k = round(params.morph_kernel_px / scale)
     return None if k <= 1 else cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
@@ -177,7 +186,7 @@ def detect_marker(
         # Opening drops JPEG speckle, closing fills specular holes in a sticker.
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
         mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
-    n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, _, stats, _ = _components(mask)
     if n <= 1:
         return MarkerDetection(MISSING)
     stats = stats[1:]  # (n-1, 5): x, y, w, h, area; row 0 is the background
@@ -239,7 +248,7 @@ def search_whole(
     mask = hsv_mask(hsv, mp)
     h, w = mask.shape
     cells = cv2.resize(mask, (-(-w // _CELL), -(-h // _CELL)), interpolation=cv2.INTER_AREA)
-    n, _, stats, _ = cv2.connectedComponentsWithStats((cells > 0).view(np.uint8), connectivity=8)
+    n, _, stats, _ = _components((cells > 0).view(np.uint8))
     if n <= 1:
         return MarkerDetection(MISSING)
     grow = _REFINE_PAD + params.morph_kernel_px // scale + 2

@@ -15,16 +15,19 @@ import struct
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from io import BytesIO
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
 from google.protobuf.message import DecodeError
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Message
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel, Chunk, Footer, Message, Schema
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
 from pipeline.recording import records as rec
 from rig.interfaces import CameraCalibration
@@ -88,7 +91,7 @@ def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
             for record in records:
                 if isinstance(record, Chunk):
                     try:
-                        inner = breakup_chunk(record, validate_crc=True)
+                        inner = _chunk_records(record)
                     except Exception as exc:
                         status.warnings.append(
                             f"{path}: skipped a corrupt chunk ({record.message_start_time}-"
@@ -114,6 +117,45 @@ def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
             # the records before it are whole, nothing after it can be found.
             status.truncated = True
             status.warnings.append(f"{path}: a damaged record length; read up to it")
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, content length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_records(chunk: Chunk) -> list[Channel | Message | Schema]:
+    """The Channel, Schema and Message records of a chunk, its CRC checked.
+
+    What ``mcap.stream_reader.breakup_chunk(chunk, validate_crc=True)`` returns, with messages
+    cut from the decompressed bytes by offset: the library reads each field through a stream
+    wrapper, which costs more than decompressing a recording's chunks. Raises on a record that
+    runs past the chunk's end (the caller skips the chunk as corrupt).
+    """
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(size) if size else b""
+    out: list[Channel | Message | Schema] = []
+    pos, head = 0, _RECORD_HEAD.size
+    while pos < size:
+        opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+        start, end = pos + head, pos + head + length
+        if end > size:
+            raise ValueError(f"a record of {length} bytes at offset {pos} runs past the chunk")
+        if opcode == Opcode.MESSAGE:
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, start)
+            out.append(
+                Message(
+                    channel_id=channel_id,
+                    sequence=sequence,
+                    log_time=log_time,
+                    publish_time=publish_time,
+                    data=data[start + _MESSAGE_HEAD.size : end],
+                )
+            )
+        elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+            kind = Channel if opcode == Opcode.CHANNEL else Schema
+            out.append(kind.read(ReadDataStream(BytesIO(data[start:end]))))
+        pos = end
+    return out
 
 
 def _summary_topics(path: Path) -> dict[int, str]:
@@ -154,9 +196,27 @@ def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
     return df[[c for c in columns if c in df.columns] + [c for c in df.columns if c not in columns]]
 
 
+#: Item types of a JSON column that stacks into one array in one call (see :func:`_column`).
+_SCALARS = frozenset({int, float, bool, str, type(None)})
+
+
 def _column(parts: list[list[Any]]) -> Any:
     """One column from per-message lists; a field holding lists (a vector per sample) stays a
     column of lists rather than failing to stack with the scalar fields."""
+    if parts and all(type(p) is list and p for p in parts):
+        flat = [item for p in parts for item in p]
+        kinds = set(map(type, flat))
+        if kinds & {list, dict}:
+            return flat
+        # Scalars only: one conversion of the whole column gives what stacking the parts'
+        # arrays gives (None fillers make it an object column of the items themselves), at a
+        # fraction of the cost (a twin's truth has ~40 keys in thousands of messages).
+        if kinds <= _SCALARS:
+            return np.array(flat, dtype=object) if type(None) in kinds else np.asarray(flat)
+    return _column_by_part(parts)
+
+
+def _column_by_part(parts: list[list[Any]]) -> Any:
     arrays = []
     for p in parts:
         try:
