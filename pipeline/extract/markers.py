@@ -16,7 +16,6 @@ makes ``label_ok`` False.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -37,7 +36,7 @@ from pipeline.extract.detection import (
     decode_jpeg,
     detect_markers,
 )
-from pipeline.workers import watch_parent
+from pipeline.workers import dies_with_this_process
 from rig.config import JOINTS, MARKERS, JointRangesDeg, default_rig
 
 __all__ = [
@@ -291,16 +290,15 @@ def _process_chunk(
     return [detect_in_jpeg(j, params, tracker) for j in jpegs]
 
 
-def _init_worker(parent_pid: int) -> None:
-    """Pool initializer: one OpenCV thread (the pool is the parallelism; OpenCV's own threads
-    on a few thousand pixels cost more than they save), and exit with the parent."""
-    cv2.setNumThreads(1)
-    watch_parent(parent_pid)
-
-
 @contextmanager
 def _one_opencv_thread() -> Iterator[None]:
-    """OpenCV on one thread in this process for the block (then as before)."""
+    """OpenCV on one thread in this process, and in the workers it forks, for the block.
+
+    The pool is the parallelism: OpenCV's own threads on ROI windows of a few thousand pixels
+    cost more than they save, and the workers would compete with each other for the cores.
+    Set here, before the fork, because a forked worker must not reconfigure a thread pool it
+    inherited without its threads (``cv2.setNumThreads`` there can wait for them forever).
+    """
     before = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
@@ -343,16 +341,17 @@ def angles_from_jpeg_frames(
     it = iter(frames)
     chunks = iter(lambda: list(islice(it, chunk_size)), [])
     out: list[FrameResult] = []
-    with progress_bar(total=total, disable=not progress, unit="frame", desc="markers") as bar:
+    with (
+        progress_bar(total=total, disable=not progress, unit="frame", desc="markers") as bar,
+        _one_opencv_thread(),
+    ):
         if n_jobs <= 1:
-            with _one_opencv_thread():
-                for chunk in chunks:
-                    out.extend(_process_chunk(chunk, params, stops))
-                    bar.update(len(chunk))
+            for chunk in chunks:
+                out.extend(_process_chunk(chunk, params, stops))
+                bar.update(len(chunk))
             return out
         # Workers die with this process even if it is SIGKILLed (pipeline.workers).
-        init = {"initializer": _init_worker, "initargs": (os.getpid(),)}
-        with ProcessPoolExecutor(max_workers=n_jobs, **init) as pool:
+        with ProcessPoolExecutor(max_workers=n_jobs, **dies_with_this_process()) as pool:
             pending = []
             for chunk in chunks:
                 pending.append(pool.submit(_process_chunk, chunk, params, stops))

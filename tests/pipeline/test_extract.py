@@ -72,6 +72,12 @@ def test_summary_file(session) -> None:
     summary = json.loads(path.read_text())
     assert summary["frames"] == session["capture"]["frames"]
     assert summary["n_jobs"] == 2 and summary["frames_per_s"] > 0
+    # Per core: over the cores the two workers can occupy (one on a one-core machine).
+    assert summary["cores"] == extract.cores_used(2) and 1 <= summary["cores"] <= 2
+    assert summary["frames_per_s_per_core"] == pytest.approx(
+        summary["frames_per_s"] / summary["cores"], abs=0.1
+    )
+    assert f"{summary['frames_per_s_per_core']} frames/s per core" in extract.format_report(summary)
 
 
 def test_existing_output_refused(session) -> None:
