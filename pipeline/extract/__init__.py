@@ -34,7 +34,13 @@ from pipeline.files import (
     write_parquet,
 )
 from pipeline.recording.reader import RecordingScan
-from pipeline.recording.records import RecordingError
+from pipeline.recording.records import (
+    TOPIC_COLOR_META,
+    TOPIC_EVENTS,
+    TOPIC_MOTOR_STATE,
+    TOPIC_TRUTH,
+    RecordingError,
+)
 from pipeline.stage import SessionsSummary
 from rig.config import JOINTS, MARKERS
 
@@ -42,6 +48,12 @@ log = logging.getLogger(__name__)
 
 #: The most severe flag kind of a frame names its status (``ok`` when it has none).
 _STATUS_ORDER = ("missing", "ambiguous", "implausible")
+
+
+#: The recording's tables the stage reads: frame metadata, the twin's truth, and what
+#: ``Recording.truncation`` looks at; the others (board samples, half the messages) are not
+#: decoded.
+_TABLES = (TOPIC_COLOR_META, TOPIC_TRUTH, TOPIC_EVENTS, TOPIC_MOTOR_STATE)
 
 
 class ExtractError(ValueError):
@@ -142,7 +154,7 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
     # One pass over the file: frames go to the detector as the scan meets them, the tables are
     # built as it goes (reading first and iterating frames after would read the file twice,
     # with the detector idle during the first read).
-    scan = RecordingScan(src)
+    scan = RecordingScan(src, tables=_TABLES)
     rows: list[tuple[int, int, int]] = []
 
     def jpegs() -> Iterator[bytes]:
@@ -159,6 +171,7 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
             chunk_size=e.chunk_size,
             hard_stops_deg=cfg.rig.finger.hard_stops_deg,
             progress=e.progress,
+            while_waiting=lambda: scan.recording,
         )
     except RecordingError as exc:
         raise ExtractError(f"{session}: {exc}") from exc

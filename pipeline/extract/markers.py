@@ -16,7 +16,7 @@ makes ``label_ok`` False.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
@@ -315,6 +315,7 @@ def angles_from_jpeg_frames(
     hard_stops_deg: Any = None,
     progress: bool = True,
     total: int | None = None,
+    while_waiting: Callable[[], object] | None = None,
 ) -> list[FrameResult]:
     """Detect markers in many JPEG frames, in order, in parallel over contiguous chunks.
 
@@ -330,6 +331,9 @@ def angles_from_jpeg_frames(
         Worker processes; 1 runs in this process.
     progress
         Show a tqdm bar (``total`` frames, if known).
+    while_waiting
+        Called once every frame has been handed out, before waiting for the workers' last
+        chunks: the caller's remaining work (building a recording's tables) overlaps theirs.
     """
     from concurrent.futures import ProcessPoolExecutor
     from itertools import islice
@@ -349,6 +353,8 @@ def angles_from_jpeg_frames(
             for chunk in chunks:
                 out.extend(_process_chunk(chunk, params, stops))
                 bar.update(len(chunk))
+            if while_waiting is not None:
+                while_waiting()
             return out
         # Workers die with this process even if it is SIGKILLed (pipeline.workers).
         with ProcessPoolExecutor(max_workers=n_jobs, **dies_with_this_process()) as pool:
@@ -359,6 +365,8 @@ def angles_from_jpeg_frames(
                     done = pending.pop(0).result()
                     out.extend(done)
                     bar.update(len(done))
+            if while_waiting is not None:
+                while_waiting()
             for fut in pending:
                 done = fut.result()
                 out.extend(done)

@@ -13,7 +13,7 @@ import math
 import os
 import struct
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
@@ -356,16 +356,31 @@ class RecordingScan:
         As :func:`read_recording`, from the iteration.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, images: bool = True) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        images: bool = True,
+        tables: Collection[str] | None = None,
+    ) -> None:
         self.path = Path(path)
         self.images = images
+        #: JSON topics whose messages are decoded into tables (None: all); the others are
+        #: counted in ``message_counts`` and their tables left empty.
+        self.tables = None if tables is None else frozenset(tables) | {rec.TOPIC_COLOR_META}
+        self._parts: dict[str, Any] | None = None
         self._recording: Recording | None = None
 
     @property
     def recording(self) -> Recording:
-        """The :class:`Recording` of the finished pass."""
+        """The :class:`Recording` of the finished pass (its tables are built on first use, so
+        a caller can build them while other work, such as detection, goes on)."""
         if self._recording is None:
-            raise RuntimeError(f"{self.path}: the scan has not run to its end yet")
+            if self._parts is None:
+                raise RuntimeError(f"{self.path}: the scan has not run to its end yet")
+            parts = self._parts
+            parts["tables"] = {t: _table(t, r) for t, r in parts["tables"].items()}
+            self._recording = Recording(**parts)
         return self._recording
 
     def __iter__(self) -> Iterator[FrameRecord]:
@@ -395,6 +410,8 @@ class RecordingScan:
                 elif topic == rec.TOPIC_SESSION:
                     session = json.loads(msg.data)
                 elif topic in rows:
+                    if self.tables is not None and topic not in self.tables:
+                        continue
                     row = json.loads(msg.data)
                     rows[topic].append(row)
                     if topic == rec.TOPIC_COLOR_META and self.images:
@@ -417,16 +434,16 @@ class RecordingScan:
                 session["config"] = json.loads(session["config_json"])
             except ValueError:  # given as YAML text: keep it as text
                 session["config"] = session["config_json"]
-        self._recording = Recording(
-            path=path,
-            session=session,
-            calibration=calibration,
-            tables={t: _table(t, r) for t, r in rows.items()},
-            message_counts=counts,
-            recovered=status.truncated or not status.finished,
-            warnings=status.warnings,
-            time_span_ns=None if t_min is None else (int(t_min), int(t_max)),
-        )
+        self._parts = {
+            "path": path,
+            "session": session,
+            "calibration": calibration,
+            "tables": rows,
+            "message_counts": counts,
+            "recovered": status.truncated or not status.finished,
+            "warnings": status.warnings,
+            "time_span_ns": None if t_min is None else (int(t_min), int(t_max)),
+        }
 
     def _frame(
         self, item: tuple[int, bytes], metas: dict[int, list[tuple[int, int]]]

@@ -106,3 +106,16 @@ def test_one_worker_and_two_give_the_same_markers_table(tmp_path) -> None:
     assert one["truth"] == session["extract"]["truth"]
     # The chunk size, not the workers, fixes where a tracker starts afresh.
     assert len(two) > 2 * cfg.extract.chunk_size
+
+
+def test_a_scan_decodes_only_the_tables_asked_for(tmp_path) -> None:
+    path = tmp_path / "s.mcap"
+    write_session(path, n_frames=5)
+    s = RecordingScan(path, tables=[rec.TOPIC_TRUTH])
+    frames = list(s)
+    full = read_recording(path)
+    assert frames == list(full.iter_frames())
+    assert s.recording.message_counts == full.message_counts  # still counted
+    assert s.recording.board.empty and not full.board.empty  # not decoded
+    pd.testing.assert_frame_equal(s.recording.truth, full.truth)
+    pd.testing.assert_frame_equal(s.recording.frames, full.frames)  # meta: always
