@@ -11,7 +11,8 @@ the default config (``markers``, ``extract.chunk_size``) on the same file, best 
   file, frames to the detector as the scan meets them, OpenCV on one thread per worker;
 - previous: the plumbing it replaced, kept below as :func:`previous_extract`: the whole file
   read first (:func:`read_recording`), then read again for the frames
-  (:meth:`Recording.iter_frames`) into the same pool, OpenCV left at its default threads;
+  (:meth:`Recording.iter_frames`) into the same pool, OpenCV left at its default threads
+  (with today's reader and detector, so the ratio is the plumbing's alone);
 - floor: JPEG decoding alone at ``1/markers.decode_scale``, one process, one OpenCV thread.
 
 Frames/s per core is frames / wall s / cores used (``n_jobs``, at most the cores this process
