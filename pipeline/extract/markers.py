@@ -16,6 +16,7 @@ makes ``label_ok`` False.
 
 from __future__ import annotations
 
+import multiprocessing
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -296,9 +297,15 @@ def _one_opencv_thread() -> Iterator[None]:
 
     The pool is the parallelism: OpenCV's own threads on ROI windows of a few thousand pixels
     cost more than they save, and the workers would compete with each other for the cores.
-    Set here, before the fork, because a forked worker must not reconfigure a thread pool it
-    inherited without its threads (``cv2.setNumThreads`` there can wait for them forever).
+    Only in a process that multiprocessing did not start: a forked process must not
+    reconfigure the thread pool it inherited without its threads (``cv2.setNumThreads`` there
+    waits for them forever), so a stage run inside a pool worker (``make all`` extracts two
+    sessions in two) keeps OpenCV's threads as they are; and set before this process forks its
+    own workers, which then inherit the one thread.
     """
+    if multiprocessing.parent_process() is not None:
+        yield
+        return
     before = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
