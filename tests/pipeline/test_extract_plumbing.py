@@ -18,7 +18,7 @@ from pipeline.recording.reader import RecordingScan, _chunk_records
 from rig.interfaces import ColorFrame
 from tests.pipeline.recording_child import jpeg_for
 from tests.pipeline.test_recording import write_session
-from tests.pipeline.twin_session import SESSION, overrides, twin_session
+from tests.pipeline.twin_session import SESSION, overrides
 
 MS = 1_000_000
 
@@ -78,8 +78,8 @@ def test_scan_iterates_before_its_recording_exists(tmp_path) -> None:
     assert len(list(s)) == 3 and len(s.recording.frames) == 3
 
 
-def test_chunk_records_match_the_mcap_library() -> None:
-    path = Path(twin_session()["root"]) / "raw" / f"{SESSION}.mcap"
+def test_chunk_records_match_the_mcap_library(shared_twin_session) -> None:
+    path = Path(shared_twin_session["root"]) / "raw" / f"{SESSION}.mcap"
     with open(path, "rb") as f:
         chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
     assert len(chunks) > 1
@@ -87,8 +87,8 @@ def test_chunk_records_match_the_mcap_library() -> None:
         assert _chunk_records(chunk) == breakup_chunk(chunk, validate_crc=True)
 
 
-def test_one_worker_and_two_give_the_same_markers_table(tmp_path) -> None:
-    session = twin_session()  # extracted with the default extract.n_jobs (2)
+def test_one_worker_and_two_give_the_same_markers_table(shared_twin_session, tmp_path) -> None:
+    session = shared_twin_session  # extracted with the default extract.n_jobs (2)
     assert session["extract"]["n_jobs"] == 2
     root = Path(session["root"])
     two = pd.read_parquet(root / "interim" / SESSION / "markers.parquet")
