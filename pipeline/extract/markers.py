@@ -16,10 +16,13 @@ makes ``label_ok`` False.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+import multiprocessing
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
@@ -34,6 +37,7 @@ from pipeline.extract.detection import (
     decode_jpeg,
     detect_markers,
 )
+from pipeline.workers import dies_with_this_process
 from rig.config import JOINTS, MARKERS, JointRangesDeg, default_rig
 
 __all__ = [
@@ -287,6 +291,29 @@ def _process_chunk(
     return [detect_in_jpeg(j, params, tracker) for j in jpegs]
 
 
+@contextmanager
+def _one_opencv_thread() -> Iterator[None]:
+    """OpenCV on one thread in this process, and in the workers it forks, for the block.
+
+    The pool is the parallelism: OpenCV's own threads on ROI windows of a few thousand pixels
+    cost more than they save, and the workers would compete with each other for the cores.
+    Only in a process that multiprocessing did not start: a forked process must not
+    reconfigure the thread pool it inherited without its threads (``cv2.setNumThreads`` there
+    waits for them forever), so a stage run inside a pool worker (``make all`` extracts two
+    sessions in two) keeps OpenCV's threads as they are; and set before this process forks its
+    own workers, which then inherit the one thread.
+    """
+    if multiprocessing.parent_process() is not None:
+        yield
+        return
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
 def angles_from_jpeg_frames(
     frames: Iterable[bytes],
     cfg: Any,
@@ -295,6 +322,7 @@ def angles_from_jpeg_frames(
     hard_stops_deg: Any = None,
     progress: bool = True,
     total: int | None = None,
+    while_waiting: Callable[[], object] | None = None,
 ) -> list[FrameResult]:
     """Detect markers in many JPEG frames, in order, in parallel over contiguous chunks.
 
@@ -310,23 +338,30 @@ def angles_from_jpeg_frames(
         Worker processes; 1 runs in this process.
     progress
         Show a tqdm bar (``total`` frames, if known).
+    while_waiting
+        Called once every frame has been handed out, before waiting for the workers' last
+        chunks: the caller's remaining work (building a recording's tables) overlaps theirs.
     """
     from concurrent.futures import ProcessPoolExecutor
     from itertools import islice
 
     from pipeline.progress import progress_bar
-    from pipeline.workers import dies_with_this_process
 
     params = compile_config(cfg)
     stops = hard_stops_array(hard_stops_deg)
     it = iter(frames)
     chunks = iter(lambda: list(islice(it, chunk_size)), [])
     out: list[FrameResult] = []
-    with progress_bar(total=total, disable=not progress, unit="frame", desc="markers") as bar:
+    with (
+        progress_bar(total=total, disable=not progress, unit="frame", desc="markers") as bar,
+        _one_opencv_thread(),
+    ):
         if n_jobs <= 1:
             for chunk in chunks:
                 out.extend(_process_chunk(chunk, params, stops))
                 bar.update(len(chunk))
+            if while_waiting is not None:
+                while_waiting()
             return out
         # Workers die with this process even if it is SIGKILLed (pipeline.workers).
         with ProcessPoolExecutor(max_workers=n_jobs, **dies_with_this_process()) as pool:
@@ -337,6 +372,8 @@ def angles_from_jpeg_frames(
                     done = pending.pop(0).result()
                     out.extend(done)
                     bar.update(len(done))
+            if while_waiting is not None:
+                while_waiting()
             for fut in pending:
                 done = fut.result()
                 out.extend(done)

@@ -12,18 +12,22 @@ import json
 import math
 import os
 import struct
-from collections.abc import Iterator
+from collections import deque
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
+from io import BytesIO
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
 from google.protobuf.message import DecodeError
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Message
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel, Chunk, Footer, Message, Schema
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
 from pipeline.recording import records as rec
 from rig.interfaces import CameraCalibration
@@ -87,7 +91,7 @@ def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
             for record in records:
                 if isinstance(record, Chunk):
                     try:
-                        inner = breakup_chunk(record, validate_crc=True)
+                        inner = _chunk_records(record)
                     except Exception as exc:
                         status.warnings.append(
                             f"{path}: skipped a corrupt chunk ({record.message_start_time}-"
@@ -113,6 +117,45 @@ def _scan(path: Path, status: _ScanStatus) -> Iterator[tuple[str, Message]]:
             # the records before it are whole, nothing after it can be found.
             status.truncated = True
             status.warnings.append(f"{path}: a damaged record length; read up to it")
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, content length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_records(chunk: Chunk) -> list[Channel | Message | Schema]:
+    """The Channel, Schema and Message records of a chunk, its CRC checked.
+
+    What ``mcap.stream_reader.breakup_chunk(chunk, validate_crc=True)`` returns, with messages
+    cut from the decompressed bytes by offset: the library reads each field through a stream
+    wrapper, which costs more than decompressing a recording's chunks. Raises on a record that
+    runs past the chunk's end (the caller skips the chunk as corrupt).
+    """
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(size) if size else b""
+    out: list[Channel | Message | Schema] = []
+    pos, head = 0, _RECORD_HEAD.size
+    while pos < size:
+        opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+        start, end = pos + head, pos + head + length
+        if end > size:
+            raise ValueError(f"a record of {length} bytes at offset {pos} runs past the chunk")
+        if opcode == Opcode.MESSAGE:
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, start)
+            out.append(
+                Message(
+                    channel_id=channel_id,
+                    sequence=sequence,
+                    log_time=log_time,
+                    publish_time=publish_time,
+                    data=data[start + _MESSAGE_HEAD.size : end],
+                )
+            )
+        elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+            kind = Channel if opcode == Opcode.CHANNEL else Schema
+            out.append(kind.read(ReadDataStream(BytesIO(data[start:end]))))
+        pos = end
+    return out
 
 
 def _summary_topics(path: Path) -> dict[int, str]:
@@ -153,9 +196,27 @@ def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
     return df[[c for c in columns if c in df.columns] + [c for c in df.columns if c not in columns]]
 
 
+#: Item types of a JSON column that stacks into one array in one call (see :func:`_column`).
+_SCALARS = frozenset({int, float, bool, str, type(None)})
+
+
 def _column(parts: list[list[Any]]) -> Any:
     """One column from per-message lists; a field holding lists (a vector per sample) stays a
     column of lists rather than failing to stack with the scalar fields."""
+    if parts and all(type(p) is list and p for p in parts):
+        flat = [item for p in parts for item in p]
+        kinds = set(map(type, flat))
+        if kinds & {list, dict}:
+            return flat
+        # Scalars only: one conversion of the whole column gives what stacking the parts'
+        # arrays gives (None fillers make it an object column of the items themselves), at a
+        # fraction of the cost (a twin's truth has ~40 keys in thousands of messages).
+        if kinds <= _SCALARS:
+            return np.array(flat, dtype=object) if type(None) in kinds else np.asarray(flat)
+    return _column_by_part(parts)
+
+
+def _column_by_part(parts: list[list[Any]]) -> Any:
     arrays = []
     for p in parts:
         try:
@@ -272,8 +333,129 @@ class Recording:
             yield FrameRecord(index, msg.log_time, device_us, rec.decode_image(msg.data))
 
 
+#: Frames whose ``/camera/color/meta`` has not come yet are held at most this many deep in a
+#: :class:`RecordingScan`; the writer puts each meta right after its image, so only a meta lost
+#: to a damaged chunk leaves its image at the head this long (it is then dropped, as
+#: :meth:`Recording.iter_frames` drops it).
+MAX_HELD_FRAMES = 256
+
+
+class RecordingScan:
+    """One pass over a recording that yields its frames as it meets them and builds the rest.
+
+    Iterating yields :class:`FrameRecord` in recorded order, exactly the frames
+    :meth:`Recording.iter_frames` yields (an image is yielded once its ``/camera/color/meta``
+    has been read; one whose meta never comes is dropped). When the pass is over,
+    :attr:`recording` holds what :func:`read_recording` returns. A stage that needs every frame
+    and the tables (extract) thus decompresses and parses the file once instead of twice, and
+    can start on the first frames before the last chunk is read.
+
+    Raises
+    ------
+    RecordingError
+        As :func:`read_recording`, from the iteration.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        images: bool = True,
+        tables: Collection[str] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.images = images
+        #: JSON topics whose messages are decoded into tables (None: all); the others are
+        #: counted in ``message_counts`` and their tables left empty.
+        self.tables = None if tables is None else frozenset(tables) | {rec.TOPIC_COLOR_META}
+        self._parts: dict[str, Any] | None = None
+        self._recording: Recording | None = None
+
+    @property
+    def recording(self) -> Recording:
+        """The :class:`Recording` of the finished pass (its tables are built on first use, so
+        a caller can build them while other work, such as detection, goes on)."""
+        if self._recording is None:
+            if self._parts is None:
+                raise RuntimeError(f"{self.path}: the scan has not run to its end yet")
+            parts = self._parts
+            parts["tables"] = {t: _table(t, r) for t, r in parts["tables"].items()}
+            self._recording = Recording(**parts)
+        return self._recording
+
+    def __iter__(self) -> Iterator[FrameRecord]:
+        path = self.path
+        status = _ScanStatus()
+        rows: dict[str, list[dict[str, Any]]] = {t: [] for t in COLUMNS}
+        counts: dict[str, int] = {}
+        session: dict[str, Any] = {}
+        calibration = None
+        t_min = t_max = None
+        # Images waiting for their meta, and metas waiting for their image, by log time.
+        held: deque[tuple[int, bytes]] = deque()
+        metas: dict[int, list[tuple[int, int]]] = {}
+        for topic, msg in _scan(path, status):
+            counts[topic] = counts.get(topic, 0) + 1
+            t_min = msg.log_time if t_min is None else min(t_min, msg.log_time)
+            t_max = msg.log_time if t_max is None else max(t_max, msg.log_time)
+            if topic == rec.TOPIC_COLOR:
+                if self.images:
+                    held.append((msg.log_time, msg.data))
+                    if len(held) > MAX_HELD_FRAMES and not metas.get(held[0][0]):
+                        held.popleft()  # its meta was lost
+                continue
+            try:
+                if topic == rec.TOPIC_CALIBRATION:
+                    calibration = rec.decode_calibration(msg.data)
+                elif topic == rec.TOPIC_SESSION:
+                    session = json.loads(msg.data)
+                elif topic in rows:
+                    if self.tables is not None and topic not in self.tables:
+                        continue
+                    row = json.loads(msg.data)
+                    rows[topic].append(row)
+                    if topic == rec.TOPIC_COLOR_META and self.images:
+                        meta = (int(row["index"]), int(row["device_time_us"]))
+                        metas.setdefault(int(row["host_time_ns"]), []).append(meta)
+                else:
+                    status.warnings.append(f"{path}: topic {topic}: unknown, ignored")
+            except (ValueError, TypeError, KeyError, DecodeError) as exc:
+                raise rec.RecordingError(
+                    f"{path}: topic {topic}: message at log time {msg.log_time} ns does not "
+                    f"decode: {exc}"
+                ) from exc
+            while held and metas.get(held[0][0]):
+                yield self._frame(held.popleft(), metas)
+        for item in held:  # the tail: a meta read before its image, or none at all
+            if metas.get(item[0]):
+                yield self._frame(item, metas)
+        if session.get("config_json"):
+            try:
+                session["config"] = json.loads(session["config_json"])
+            except ValueError:  # given as YAML text: keep it as text
+                session["config"] = session["config_json"]
+        self._parts = {
+            "path": path,
+            "session": session,
+            "calibration": calibration,
+            "tables": rows,
+            "message_counts": counts,
+            "recovered": status.truncated or not status.finished,
+            "warnings": status.warnings,
+            "time_span_ns": None if t_min is None else (int(t_min), int(t_max)),
+        }
+
+    def _frame(
+        self, item: tuple[int, bytes], metas: dict[int, list[tuple[int, int]]]
+    ) -> FrameRecord:
+        log_time, data = item
+        index, device_us = metas[log_time].pop(0)
+        return FrameRecord(index, log_time, device_us, rec.decode_image(data))
+
+
 def read_recording(path: str | os.PathLike[str]) -> Recording:
-    """Read every complete record of ``path``, finished or not.
+    """Read every complete record of ``path``, finished or not (image bytes are left unread:
+    :meth:`Recording.iter_frames`, or a :class:`RecordingScan` for frames and tables at once).
 
     Raises
     ------
@@ -281,48 +463,10 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
         The file is missing, empty, not MCAP, or a message does not decode (naming the file,
         topic and log time).
     """
-    path = Path(path)
-    status = _ScanStatus()
-    rows: dict[str, list[dict[str, Any]]] = {t: [] for t in COLUMNS}
-    counts: dict[str, int] = {}
-    session: dict[str, Any] = {}
-    calibration = None
-    t_min = t_max = None
-    for topic, msg in _scan(path, status):
-        counts[topic] = counts.get(topic, 0) + 1
-        t_min = msg.log_time if t_min is None else min(t_min, msg.log_time)
-        t_max = msg.log_time if t_max is None else max(t_max, msg.log_time)
-        if topic == rec.TOPIC_COLOR:
-            continue  # image bytes are read lazily by Recording.iter_frames
-        try:
-            if topic == rec.TOPIC_CALIBRATION:
-                calibration = rec.decode_calibration(msg.data)
-            elif topic == rec.TOPIC_SESSION:
-                session = json.loads(msg.data)
-            elif topic in rows:
-                rows[topic].append(json.loads(msg.data))
-            else:
-                status.warnings.append(f"{path}: topic {topic}: unknown, ignored")
-        except (ValueError, TypeError, DecodeError) as exc:
-            raise rec.RecordingError(
-                f"{path}: topic {topic}: message at log time {msg.log_time} ns does not "
-                f"decode: {exc}"
-            ) from exc
-    if session.get("config_json"):
-        try:
-            session["config"] = json.loads(session["config_json"])
-        except ValueError:  # given as YAML text: keep it as text
-            session["config"] = session["config_json"]
-    return Recording(
-        path=path,
-        session=session,
-        calibration=calibration,
-        tables={t: _table(t, r) for t, r in rows.items()},
-        message_counts=counts,
-        recovered=status.truncated or not status.finished,
-        warnings=status.warnings,
-        time_span_ns=None if t_min is None else (int(t_min), int(t_max)),
-    )
+    scan = RecordingScan(path, images=False)
+    for _ in scan:
+        pass
+    return scan.recording
 
 
 def read_session_recording(
