@@ -9,6 +9,7 @@ not built is named plainly rather than skipped in silence.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -150,12 +151,22 @@ def process_default_sessions(
         else:
             todo.append(session_overrides)
     if workers > 1 and len(todo) > 1:
-        with ProcessPoolExecutor(max_workers=workers, **dies_with_this_process()) as pool:
+        # Extract's detector on one OpenCV thread in every worker: set here, before the fork
+        # (a forked worker cannot change the thread pool it inherited), as each worker is one
+        # of the parallel jobs.
+        threads = _one_opencv_thread() if stage == "extract" else contextlib.nullcontext()
+        with threads, ProcessPoolExecutor(max_workers=workers, **dies_with_this_process()) as pool:
             results = list(pool.map(_run_session, [stage] * len(todo), todo))
     else:
         results = [_run_session(stage, o) for o in todo]
     for text in results:
         print(text)
+
+
+def _one_opencv_thread() -> contextlib.AbstractContextManager[None]:
+    from pipeline.extract.markers import one_opencv_thread  # OpenCV only when extract runs
+
+    return one_opencv_thread()
 
 
 # ------------------------------------------------------------------------------ run stages

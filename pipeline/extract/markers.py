@@ -292,7 +292,7 @@ def _process_chunk(
 
 
 @contextmanager
-def _one_opencv_thread() -> Iterator[None]:
+def one_opencv_thread() -> Iterator[None]:
     """OpenCV on one thread in this process, and in the workers it forks, for the block.
 
     The pool is the parallelism: OpenCV's own threads on ROI windows of a few thousand pixels
@@ -301,7 +301,8 @@ def _one_opencv_thread() -> Iterator[None]:
     reconfigure the thread pool it inherited without its threads (``cv2.setNumThreads`` there
     waits for them forever), so a stage run inside a pool worker (``make all`` extracts two
     sessions in two) keeps OpenCV's threads as they are; and set before this process forks its
-    own workers, which then inherit the one thread.
+    own workers, which then inherit the one thread (``make all`` enters it before it forks
+    its two session workers).
     """
     if multiprocessing.parent_process() is not None:
         yield
@@ -354,7 +355,7 @@ def angles_from_jpeg_frames(
     out: list[FrameResult] = []
     with (
         progress_bar(total=total, disable=not progress, unit="frame", desc="markers") as bar,
-        _one_opencv_thread(),
+        one_opencv_thread(),
     ):
         if n_jobs <= 1:
             for chunk in chunks:
