@@ -190,12 +190,12 @@ def main() -> None:
     # A target whose network reaches the estimate (a prior's weight above 0, or no prior).
     with_net = [bank[t] for t in bank if bank[t]._use_network]
     net_one = next((e for e in with_net if e.prior is not None), with_net[0] if with_net else None)
-    if rig.mlp.NATIVE_NETWORKS is None:
+    if rig.mlp.NATIVE is None:
         print("note: rig._native is not built (pip install -e .): the numpy pass ships here")
     # The same artifacts on the numpy network pass (an install without a compiler).
-    native, rig.mlp.NATIVE_NETWORKS = rig.mlp.NATIVE_NETWORKS, None
+    native, rig.mlp.NATIVE = rig.mlp.NATIVE, None
     bank_numpy = LiveEstimator.load_all(args.models)
-    rig.mlp.NATIVE_NETWORKS = native
+    rig.mlp.NATIVE = native
     net_numpy = bank_numpy[net_one.target] if net_one is not None else None
     print(f"artifacts: {bank!r}")
 
@@ -430,14 +430,32 @@ def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us:
         "pick the inputs by name": lambda i: pick(rows[i]),
         "check types and training ranges": lambda i: checks(values[i]),
     }
-    if native is not None:
+    # Python's pieces: the shipped path without the extension, or for reference beside it.
+    python_pieces = {
+        f"prior: {len(priors)} interpolation(s), joint spread": lambda i: prior(values[i]),
+        f"{len(ests)} targets: weight, shift, result": lambda i: finish(values[i]),
+    }
+    compiled = getattr(bank.estimate, "finish_state", None)
+    reference: dict[str, Callable[[int], object]] = {}
+    if native is not None and compiled is not None:
+        bank.estimate(**rows[0])  # makes the bank's compiled last step
+        get_final = operator.attrgetter("_final")
+        last_step = compiled[1]
+        nets_out = [native(v) for v in values]
         pieces[f"{len(nets)} networks, one compiled pass"] = lambda i: native(values[i])
-    elif stack is not None:
-        pieces[f"{len(nets)} networks, numpy {layout.__name__} pass"] = lambda i: numpy_pass(
-            values[i]
+        pieces["the estimators' adapt() check"] = lambda i: tuple(map(get_final, ests))
+        pieces[f"priors and {len(ests)} targets' last step, compiled"] = lambda i: last_step(
+            values[i], nets_out[i], rows[i].get("direction", 0.0)
         )
-    pieces[f"prior: {len(priors)} interpolation(s), joint spread"] = lambda i: prior(values[i])
-    pieces[f"{len(ests)} targets: weight, shift, result"] = lambda i: finish(values[i])
+        if stack is not None:
+            reference[f"the numpy {layout.__name__} pass"] = lambda i: numpy_pass(values[i])
+        reference.update(python_pieces)
+    else:
+        if stack is not None:
+            pieces[f"{len(nets)} networks, numpy {layout.__name__} pass"] = lambda i: numpy_pass(
+                values[i]
+            )
+        pieces.update(python_pieces)
     clock = time.perf_counter_ns
 
     def median_us(fn: Callable[[int], object]) -> float:
@@ -456,10 +474,10 @@ def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us:
         total += us
         print(f"  {name:<42} {us:6.2f} us")
     print(f"  {'sum of the pieces':<42} {total:6.2f} us")
-    if native is not None and stack is not None:
-        us = median_us(lambda i: numpy_pass(values[i]))
-        name = f"for reference: the numpy {layout.__name__} pass"
-        print(f"  {name:<42} {us:6.2f} us (without the extension)")
+    if reference:
+        print("  without the extension, for reference:")
+        for name, fn in reference.items():
+            print(f"  {name:<42} {median_us(fn):6.2f} us")
 
 
 if __name__ == "__main__":

@@ -56,6 +56,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from rig import mlp
 from rig.artifact import Artifact, ArtifactError, list_versions, load_artifact
 from rig.config import FingerConfig, from_dict
 from rig.features import KinematicPrior, make_prior
@@ -66,8 +67,11 @@ from rig.scalar_path import (
     SCALAR_TYPES,
     ScalarFit,
     ScalarPrior,
+    fit_spec,
     make_scalar_estimate,
+    native_finish,
     picker,
+    prior_spec,
 )
 from rig.session_calibration import SessionFit, SessionPrior
 
@@ -875,6 +879,10 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
     one_prior = len(priors) == 1
     p0, spread0 = (priors[0], spreads[0]) if one_prior else (None, None)
     new = tuple.__new__
+    if mlp.NATIVE is not None:
+        return _compiled_bank_path(
+            bank, general, plan, priors, needs_joints, evaluate_nets, lo_u, hi_u, stale_after_s
+        )
 
     def estimate(*, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
         try:
@@ -924,4 +932,68 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
             pass
         return general(age_s=age_s, **features)
 
+    return estimate
+
+
+def _compiled_bank_path(
+    bank: EstimatorBank,
+    general: Any,
+    plan: list[tuple[Any, ...]],
+    priors: list[ScalarPrior],
+    needs_joints: list[bool],
+    evaluate_nets: Any,
+    lo_u: tuple[float, ...],
+    hi_u: tuple[float, ...],
+    stale_after_s: float,
+) -> Any:
+    """:func:`_bank_fast_path`'s ``estimate`` with the compiled pass and last step: the pick and
+    checks, one call for the networks, one from the inputs and the networks' outputs to the
+    results (the priors, the weights, the intervals: ``rig._native.Finish``, remade when an
+    estimator's ``_final`` changes)."""
+    pick = picker(bank.inputs)
+    sc, le = FAST_TYPES, operator.le
+    issuper = sc.issuperset
+    # The prior values in one tuple: per prior, its total, then its three joints if read.
+    offsets, off = [], 0
+    for need in needs_joints:
+        offsets.append(off)
+        off += 4 if need else 1
+    ests = [est for _, est, *_ in plan]
+    get_final = operator.attrgetter("_final")
+    get_direction = operator.methodcaller("get", "direction", 0.0)
+
+    def finisher(finals: tuple[Any, ...]) -> Any:
+        specs = []
+        for (_, _, ni, gi, joint, half, y_min), final in zip(plan, finals, strict=True):
+            if final is None:  # adapted with a fit the fast path does not take
+                return None
+            adjusted, weight, shift_var, fit = final
+            bi = -1 if gi < 0 else offsets[gi] + (0 if joint is None else 1 + joint)
+            specs.append((ni, bi, half, y_min, adjusted, weight, shift_var, fit_spec(fit)))
+        priors_spec = [prior_spec(p, need) for p, need in zip(priors, needs_joints, strict=True)]
+        return native_finish(bank.targets, Estimate, priors_spec, specs)
+
+    # [finals it was made for, finish]: adapt() makes a new _final, which remakes it.
+    state: list[Any] = [None, None]
+
+    def estimate(*, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
+        try:
+            v = pick(features)
+            if (
+                issuper(map(type, v))
+                and all(map(le, lo_u + v, v + hi_u))  # NaN fails: the general path reports it
+                and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
+            ):
+                finals = tuple(map(get_final, ests))
+                if finals != state[0]:
+                    state[:] = [finals, finisher(finals)]
+                finish = state[1]
+                if finish is not None:
+                    nets_out = None if evaluate_nets is None else evaluate_nets(v)
+                    return finish(v, nets_out, get_direction(features))
+        except Exception:  # never raise in the loop: the general path reports it
+            pass
+        return general(age_s=age_s, **features)
+
+    estimate.finish_state = state  # type: ignore[attr-defined]  # for bench_estimator
     return estimate

@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-try:  # the compiled network pass (rig/_native.c), built at install; optional
-    from rig._native import Networks as NATIVE_NETWORKS
+try:  # the compiled network pass and last step (rig/_native.c), built at install; optional
+    from rig import _native as NATIVE
 except ImportError:  # no compiler at install: the numpy layouts below give the same numbers
-    NATIVE_NETWORKS = None
+    NATIVE = None
 
 #: Keys of a parameter dict (:meth:`BayesianRegularizedMLP.to_params`).
 PARAM_KEYS = (
@@ -250,13 +250,13 @@ def native_evaluate(
     scaled output space, the variance with the noise term: :meth:`PreparedMLP.evaluate`'s
     numbers, in one C call instead of six numpy calls per network.
     """
-    if NATIVE_NETWORKS is None:
+    if NATIVE is None:
         return None
     specs = [
         (k.w1b_raw if k.h else None, k.cov_raw, list(cols), k.noise_var)
         for k, cols in zip(kernels, columns, strict=True)
     ]
-    return NATIVE_NETWORKS(specs, int(n_inputs)).evaluate
+    return NATIVE.Networks(specs, int(n_inputs)).evaluate
 
 
 def _check_stackable(layout: str, kernels: list[PreparedMLP], columns: list[list[int]]) -> None:

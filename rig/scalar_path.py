@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from rig import mlp
 from rig.features import KinematicPrior
 from rig.mlp import PreparedMLP, native_evaluate
 from rig.session_calibration import SessionFit
@@ -160,6 +161,51 @@ class ScalarFit:
         return value + (a * wi + t * wj + d * self._wd), math.sqrt(var)
 
 
+def fit_spec(fit: ScalarFit | None) -> tuple[Any, ...] | None:
+    """A session fit as the compiled last step takes it (``rig._native.Finish``)."""
+    if fit is None:
+        return None
+    segments = [v for segment in fit._segments for v in segment]
+    return (fit.knots, segments, fit._wd, fit._cdd, fit.residual_var)
+
+
+def prior_spec(prior: ScalarPrior, joints: bool) -> tuple[Any, ...]:
+    """A scalar prior as the compiled last step takes it; ``joints``: it splits the total too."""
+    spread = None
+    if joints:
+        js = prior.spread
+        spread = (js.lo, js.hi, js.weights, js._first, js.lo_total, js.hi_total)
+    return (
+        list(prior.positions),
+        bool(prior.stretch),
+        list(prior.grid),
+        list(prior.flexor_tab),
+        list(prior.extensor_tab),
+        spread,
+    )
+
+
+def native_finish(
+    names: tuple[str, ...] | None,
+    result_cls: type,
+    priors: list[tuple[Any, ...]],
+    specs: list[tuple[Any, ...]],
+) -> Callable[[tuple[Any, ...], Any, Any], Any] | None:
+    """The compiled priors and last step of the fast path, or None without the extension.
+
+    ``finish(values, nets_out, direction)``: ``priors`` (:func:`prior_spec`) read ``values``,
+    and their values are laid out per prior: its total, then its three joints if it splits
+    them. ``specs`` per target are ``(ni, bi, half, y_min, adjusted, weight, shift_var,
+    fit_spec)``: its network's output at ``nets_out[ni]`` (its variance after it; -1: no
+    network), its prior value at place ``bi`` (-1: none), and the arithmetic of
+    :func:`make_scalar_estimate`'s last step. Returns ``{name: result}`` (with ``names``) or
+    the one target's result.
+    """
+    if mlp.NATIVE is None:
+        return None
+    return mlp.NATIVE.Finish(names, result_cls, priors, specs).finish
+
+
 def make_scalar_estimate(
     k: PreparedMLP,
     inputs: tuple[str, ...],
@@ -220,6 +266,44 @@ def make_scalar_estimate(
     new = _new
     d = len(inputs)
     thesis = ("flexor_mm", "extensor_mm", "intensity_ratio")
+    joint = None if prior is None else prior.joint
+    bi = -1 if prior is None else (0 if joint is None else 1 + joint)
+    spec = (0 if native is not None else -1, bi, half, y_min, adjusted, weight, shift_var,
+            fit_spec(fit))  # fmt: skip
+    priors = [] if prior is None else [prior_spec(prior, joint is not None)]
+    finish = native_finish(None, result_cls, priors, [spec])
+    if finish is not None and (native is not None or not use_network):
+        # Compiled: the network pass and the last step are one call each.
+        get_direction = operator.methodcaller("get", "direction", 0.0)
+
+        def compiled(
+            flexor_mm: Any,
+            extensor_mm: Any,
+            intensity_ratio: Any,
+            *,
+            age_s: Any = None,
+            **extra: Any,
+        ) -> Any:
+            extra["flexor_mm"], extra["extensor_mm"], extra["intensity_ratio"] = (
+                flexor_mm,
+                extensor_mm,
+                intensity_ratio,
+            )
+            try:
+                v = pick(extra)
+                if (
+                    issuper(map(type, v))
+                    and all(map(le, lo + v, v + hi))  # NaN fails: the general path reports it
+                    and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
+                ):
+                    return finish(v, None if native is None else native(v), get_direction(extra))
+            except Exception:  # never raise in the loop: the general path reports it
+                pass
+            for name in thesis:
+                del extra[name]
+            return general(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
+
+        return compiled
 
     def estimate(
         flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any

@@ -252,7 +252,7 @@ def _random_networks(
 def test_the_compiled_pass_is_built() -> None:
     # The install builds rig/_native.c (pyproject's ext-modules); a missing compiler leaves the
     # numpy path, which is correct but slower: the dev install must not do so silently.
-    assert rig.mlp.NATIVE_NETWORKS is not None, "rig._native was not built: pip install -e ."
+    assert rig.mlp.NATIVE is not None, "rig._native was not built: pip install -e ."
 
 
 def test_the_compiled_pass_equals_each_prepared_network() -> None:
@@ -413,7 +413,7 @@ def network_pass(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch
     """The fast path's network pass: the compiled one, or the numpy one an install without a
     compiler has (estimators built inside the test take it)."""
     if request.param == "numpy":
-        monkeypatch.setattr(rig.mlp, "NATIVE_NETWORKS", None)
+        monkeypatch.setattr(rig.mlp, "NATIVE", None)
     return request.param
 
 

@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from rig.estimator import Estimate
 from rig.features import KinematicPrior
 from rig.kinematics import tendon_commands_from_total
-from rig.scalar_path import ScalarFit, ScalarPrior
+from rig.scalar_path import ScalarFit, ScalarPrior, fit_spec, native_finish, prior_spec
 from rig.session_calibration import SessionFit
 
 pytestmark = pytest.mark.numerics
@@ -68,3 +69,67 @@ def test_scalar_prior_is_the_prior_on_floats(target: str, stretch: bool) -> None
         got = scalar(tuple(row))
         # np.interp and bisect on the same tables: the same arithmetic, to rounding.
         assert got == pytest.approx(want, rel=1e-12, abs=1e-12), (f, e)
+
+
+# The compiled last step (rig._native.Finish) against the Python pieces it stands for: the same
+# arithmetic in the same order, so to rounding (rel 1e-12).
+
+
+@pytest.mark.parametrize("stretch", [False, True])
+@pytest.mark.parametrize("target", ["theta_total_deg", "theta_dip_deg", "theta_pip_deg",
+                                    "theta_mcp_deg"])  # fmt: skip
+def test_the_compiled_prior_is_the_scalar_prior(target: str, stretch: bool) -> None:
+    prior = KinematicPrior(target, stretch=stretch)
+    where = [4, 0, 2, 5][: len(prior.inputs)]
+    scalar = ScalarPrior(prior, where)
+    joint = scalar.joint
+    finish = native_finish(
+        None,
+        Estimate,
+        [prior_spec(scalar, joint is not None)],
+        [(-1, 0 if joint is None else 1 + joint, 1.0, 0.0, True, 0.0, 0.0, None)],
+    )
+    assert finish is not None
+    rng = np.random.default_rng(11)
+    # Inside the tables, on and beyond their ends: joints on their limits take the rounds.
+    for f, e in zip(rng.uniform(-5.0, 60.0, 80), rng.uniform(-5.0, 60.0, 80), strict=True):
+        row = [0.0] * 6
+        stretches = [float(v) for v in rng.uniform(-0.3, 0.5, 2)] if stretch else []
+        for pos, v in zip(where, [f, e, *stretches], strict=False):
+            row[pos] = float(v)
+        got = finish(tuple(row), None, 0.0)
+        assert isinstance(got, Estimate) and got.valid and got.reason == ""
+        assert got.value == pytest.approx(scalar(tuple(row)), rel=1e-12, abs=1e-12), (f, e)
+        assert got.std == 0.0
+
+
+@pytest.mark.parametrize("n_knots", [2, 10])
+def test_the_compiled_last_step_is_the_python_one(n_knots: int) -> None:
+    rng = np.random.default_rng(20 + n_knots)
+    fit = ScalarFit(_fit(rng, n_knots))
+    half, y_min, weight, shift_var = 3.0, -2.0, 0.7, 0.09
+    names = ("a", "b", "c")
+    specs = [
+        (0, -1, half, y_min, True, weight, shift_var, fit_spec(fit)),  # network, weight, fit
+        (2, -1, half, y_min, False, 1.0, 0.0, None),  # the network's own estimate
+        (-1, -1, half, y_min, True, 0.0, shift_var, fit_spec(fit)),  # nothing but the fit
+    ]
+    finish = native_finish(names, Estimate, [], specs)
+    assert finish is not None
+    for _ in range(50):
+        nets = (float(rng.uniform(-1, 1)), float(rng.uniform(0, 0.2)),
+                float(rng.uniform(-1, 1)), float(rng.uniform(0, 0.2)))  # fmt: skip
+        direction = float(rng.choice([-1.0, 0.0, 1.0, 0.4]))
+        got = finish((), nets, direction)
+        assert list(got) == list(names)
+        value = (nets[0] + 1.0) * half + y_min
+        std = math.sqrt(nets[1]) * half
+        want_a = fit(weight * value, math.sqrt((weight * std) ** 2 + shift_var), direction)
+        want_b = ((nets[2] + 1.0) * half + y_min, math.sqrt(nets[3]) * half)
+        want_c = fit(0.0, math.sqrt(shift_var), direction)
+        for name, want in zip(names, (want_a, want_b, want_c), strict=True):
+            assert (got[name].value, got[name].std) == pytest.approx(want, rel=1e-12, abs=1e-12)
+    with pytest.raises(TypeError):  # a direction that is no number: the general path's case
+        finish((), (0.0, 0.1, 0.0, 0.1), "up")
+    with pytest.raises(ValueError, match="reads prior value"):
+        native_finish(names[:1], Estimate, [], [(-1, 0, 1.0, 0.0, True, 0.0, 0.0, None)])
