@@ -511,7 +511,7 @@ def compose(
 ) -> DictConfig:
     """Compose ``configs/config.yaml`` with overrides, outside ``@hydra.main`` (tests, notebooks).
 
-    Hydra reads and merges every group file on each call (about a third of a second). The
+    Hydra reads and merges every group file on each call, which the tests do hundreds of times. The
     merged config of the group choices is kept per process, keyed on the config folder's files
     (path, size, mtime) and those choices; the value overrides (``rig.seed=3``, ``paths.raw=...``)
     are then applied to a copy by Hydra's own override step, as Hydra applies them after the

@@ -27,7 +27,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 @pytest.fixture(scope="session")
 def twin_processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Three twin sessions (seeds 1-3, protocol ``mixed``) in processed form, ~9 s once per run.
+    """Three twin sessions (seeds 1-3, protocol ``mixed``) in processed form, built once per run.
 
     Shared by every test of the run (pipeline and rig, every xdist worker): copy it before
     changing anything.
