@@ -871,6 +871,10 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
                 needs_joints[gi] = True
         ni = 2 * nets.index(e) if e._use_network else -1  # its output's place in nets_out
         plan.append((e.target, e, ni, gi, joint, e._k.half, e._k.y_min))
+    if mlp.NATIVE is not None:
+        return _compiled_bank_path(
+            bank, general, plan, priors, needs_joints, evaluate_nets, lo_u, hi_u, stale_after_s
+        )
     pick = picker(union)
     sc, le = FAST_TYPES, operator.le
     issuper = sc.issuperset
@@ -879,10 +883,6 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
     one_prior = len(priors) == 1
     p0, spread0 = (priors[0], spreads[0]) if one_prior else (None, None)
     new = tuple.__new__
-    if mlp.NATIVE is not None:
-        return _compiled_bank_path(
-            bank, general, plan, priors, needs_joints, evaluate_nets, lo_u, hi_u, stale_after_s
-        )
 
     def estimate(*, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
         try:

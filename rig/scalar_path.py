@@ -272,7 +272,7 @@ def make_scalar_estimate(
             fit_spec(fit))  # fmt: skip
     priors = [] if prior is None else [prior_spec(prior, joint is not None)]
     finish = native_finish(None, result_cls, priors, [spec])
-    if finish is not None and (native is not None or not use_network):
+    if finish is not None:  # the extension is there: native too, wherever the network counts
         # Compiled: the network pass and the last step are one call each.
         get_direction = operator.methodcaller("get", "direction", 0.0)
 
@@ -322,11 +322,7 @@ def make_scalar_estimate(
                 and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
             ):
                 base = 0.0 if prior is None else prior(v)
-                if native is not None:
-                    out, var = native(v)  # the variance with the noise term
-                    value = (out + 1.0) * half + y_min
-                    std = sqrt(var) * half
-                elif net:
+                if net:
                     write(zz, 0, *v, 1.0, *map(neg, v))  # [x, 1; -x] into zz
                     w_dot(z, pre)
                     tanh(pre, act)
