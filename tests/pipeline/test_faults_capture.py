@@ -25,6 +25,9 @@ from tests.rig.hardware.conftest import PTY_MOTOR_LATENCY_MS
 from tests.rig.hardware.dxl_peer import INST_SYNC_WRITE, DxlPeer, wait_until
 from tests.rig.hardware.line_peers import PtyPeer
 
+#: Far longer than any pause of the in-process board peer on a loaded machine.
+PEER_STALL_TIMEOUT_S = 5.0
+
 #: About 6 simulated seconds: a rest, then 0 -> 80 -> 0 in 40 deg steps.
 SHORT = [
     "protocol.phases.0.duration_s=1.5",
@@ -171,6 +174,10 @@ def _dxl_capture(board: GarbageBoard, peer: DxlPeer, root: Path, *extra: str) ->
         "rig=hardware", f"rig.hardware.board_port={board.port}",
         f"rig.hardware.motor_port={peer.port}", "rig.hardware.twin_devices=[camera,stage]",
         f"rig.hardware.motor_latency_ms={PTY_MOTOR_LATENCY_MS}",
+        # The board's peer is a thread of this process, so under load it shares the GIL with
+        # dynamixel-sdk's polling reads and its stream can pause: these cells test the motor
+        # bus, so the stall watchdog (tested on its own in tests/rig/hardware) stays out of it.
+        f"rig.hardware.stall_timeout_s={PEER_STALL_TIMEOUT_S}",
         f"paths.raw={root}", "session=d", *SHORT[:6], "protocol.phases.0.duration_s=0.5",
         "protocol.phases.1.total_deg=[0,40]", "capture.progress=false", *extra,
     ])  # fmt: skip
