@@ -123,7 +123,7 @@ format: $(STAMP) ## Apply ruff formatting and safe fixes
 
 .PHONY: clean
 clean: ## Remove generated data, outputs and reports (keeps .venv and models/)
-	rm -rf data/raw/*.mcap data/interim/* data/processed/*.parquet outputs multirun reports
+	rm -rf data/raw/*.mcap data/interim/* data/processed/*.parquet data/routines outputs multirun reports
 
 .PHONY: tactile-calibrate
 tactile-calibrate: $(STAMP) ## Tilt-sweep the tactile pad, fit f(theta) = p1 theta + p2, export models/tactile_tilt/v<N>/

@@ -26,6 +26,11 @@ sessions_protocol: mixed
 # Start each of those sessions with the session-calibration routine (protocol.calibrate): a rest
 # and one slow close and release, which `make calibrate` adapts the models to.
 sessions_calibrate: true
+# The evaluation's error against the routine's length: make all records the mounting (the seed)
+# of the first routine_sessions sessions again, once per length, holding only the routine (under
+# paths.routines), and scores each routine on the session's rows after its own.
+routine_sessions: 2
+routine_lengths_s: [5, 10, 20, 40]
 # make calibrate: label the routine with the Kinect (camera) or with what physics fixes (none).
 labels: camera
 
@@ -61,6 +66,7 @@ paths:
   outputs: outputs
   reports: reports
   models: models
+  routines: data/routines
 
 # Capture (pipeline/capture/): progress bar of recorded seconds; realtime paces the twin on the
 # wall clock (simulated time = real time), as the rig runs.

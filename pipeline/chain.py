@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.config import compose, validate_config
+from pipeline.config import Config, compose, routine_sessions, validate_config
+from pipeline.files import routine_paths, routine_recording
 from pipeline.stage import stage as stage_module
 from pipeline.workers import dies_with_this_process
 from rig.kinematics import tendon_commands_from_total
@@ -53,20 +54,23 @@ def main(argv: list[str] | None = None) -> int:
         f"protocol.calibrate={str(cfg.sessions_calibrate).lower()}",
         *overrides,
     ]
+    sessions = [[f"session={name}", *overrides] for name in cfg.sessions]
+    routines = routine_recordings(cfg, capture_overrides)
+    one_detector = ["extract.n_jobs=1", "extract.progress=false"]
     steps = (
-        ("capture", lambda: capture_default_sessions(cfg.sessions, capture_overrides)),
+        (
+            "capture",
+            lambda: capture_default_sessions(cfg.sessions, capture_overrides, routines),
+        ),
         # Two sessions at a time, one detector process each: each session's reading and writing
         # then overlaps the other's detection (11 % less wall time than 2 workers per session).
         (
             "extract",
             lambda: process_default_sessions(
-                "extract",
-                cfg.sessions,
-                ["extract.n_jobs=1", "extract.progress=false", *overrides],
-                2,
+                "extract", [[*one_detector, *o] for o in sessions + routines], 2
             ),
         ),
-        ("align", lambda: process_default_sessions("align", cfg.sessions, overrides, 2)),
+        ("align", lambda: process_default_sessions("align", sessions + routines, 2)),
         ("train", lambda: run_if_stale("train", overrides)),
         ("evaluate", lambda: run_if_stale("evaluate", overrides)),
         (
@@ -99,21 +103,45 @@ def _capture_one(overrides: list[str]) -> str:
     return capture.format_summary(capture.run(compose(overrides)))
 
 
-def capture_default_sessions(sessions: list[str], overrides: list[str]) -> list[Path]:
-    """Capture each default twin session (seeded 1, 2, ...) unless its recording exists.
+def routine_recordings(cfg: Config, overrides: list[str]) -> list[list[str]]:
+    """The overrides of each routine recording ``make all`` makes (``routine_sessions``,
+    ``routine_lengths_s``): its session's seed, so its mounting, and only the routine (a short
+    rest after it), under ``paths.routines`` so that training never reads it."""
+    paths = [f"paths.{key}={path}" for key, path in routine_paths(cfg).items()]
+    jobs = []
+    for name in routine_sessions(cfg):
+        seed = cfg.sessions.index(name) + 1
+        for length_s in cfg.routine_lengths_s:
+            jobs.append([
+                *overrides, f"session={routine_recording(name, length_s)}", f"rig.seed={seed}",
+                "protocol.calibrate=true", f"protocol.calibrate_s={length_s:g}",
+                f"protocol.phases=[{{kind:rest,duration_s:{ROUTINE_TAIL_S}}}]", *paths,
+            ])  # fmt: skip
+    return jobs
+
+
+#: The rest after a routine recording's routine: the protocol's own first phase, kept short.
+ROUTINE_TAIL_S = 0.5
+
+
+def capture_default_sessions(
+    sessions: list[str], overrides: list[str], routines: list[list[str]] | None = None
+) -> list[Path]:
+    """Capture each default twin session (seeded 1, 2, ...) and each routine recording
+    (:func:`routine_recordings`) unless its recording exists.
 
     Missing sessions are captured two at a time: each twin session is one single-threaded
     simulation, so two cores record two sessions in the time of one.
     """
     from pipeline import capture
 
+    jobs = [[f"session={n}", f"rig.seed={i}", *overrides] for i, n in enumerate(sessions, 1)]
     paths, todo = [], []
-    for seed, name in enumerate(sessions, start=1):
-        session_overrides = [f"session={name}", f"rig.seed={seed}", *overrides]
+    for session_overrides in [*jobs, *(routines or [])]:
         cfg = validate_config(compose(session_overrides))
         path = capture.session_path(cfg)
         if not capture.needs_run(cfg):
-            print(f"capture {name}: {path} exists, reused")
+            print(f"capture {cfg.session}: {path} exists, reused")
         else:
             todo.append([*session_overrides, "capture.progress=false"])
         paths.append(path)
@@ -134,20 +162,20 @@ def _run_session(stage: str, overrides: list[str]) -> str:
     return module.format_summary(module.run(compose(overrides)))
 
 
-def process_default_sessions(
-    stage: str, sessions: list[str], overrides: list[str], workers: int = 1
-) -> None:
-    """Run a per-session stage (extract, align) on each default session whose output is stale.
+def process_default_sessions(stage: str, jobs: list[list[str]], workers: int = 1) -> None:
+    """Run a per-session stage (extract, align) on each job (one session's overrides) whose
+    output is stale.
 
     ``workers`` > 1 runs sessions in parallel processes (align: one session is mostly one
     core reading its recording; extract parallelises inside a session instead).
     """
     module = stage_module(stage)
     todo = []
-    for name in sessions:
-        session_overrides = [f"session={name}", "overwrite=true", *overrides]
-        if not module.needs_run(compose(session_overrides)):
-            print(f"{stage} {name}: up to date, reused")
+    for job in jobs:
+        session_overrides = [*job, "overwrite=true"]
+        cfg = compose(session_overrides)
+        if not module.needs_run(cfg):
+            print(f"{stage} {cfg.session}: up to date, reused")
         else:
             todo.append(session_overrides)
     if workers > 1 and len(todo) > 1:

@@ -9,7 +9,7 @@ declared bounds (``rig.finger.tendon.a_mm.dip: must be > 0``) before any stage s
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -239,6 +239,9 @@ class PathsConfig:
     outputs: str = "outputs"
     reports: str = "reports"
     models: str = "models"
+    #: Recordings holding only a calibration routine (``raw/``, ``interim/``, ``processed/``
+    #: below it), apart from the sessions so training never reads them.
+    routines: str = "data/routines"
 
 
 @dataclass
@@ -443,6 +446,13 @@ class Config:
     sessions_protocol: str = "mixed"
     #: Whether the default sessions start with the session-calibration routine.
     sessions_calibrate: bool = True
+    #: How many of the default sessions (the first; all when there are fewer) ``make all``
+    #: records again with only the routine, once per length of ``routine_lengths_s``, for the
+    #: evaluation's error against routine length (each recording has its session's seed, so
+    #: its mounting).
+    routine_sessions: int = 0
+    #: The routine lengths (s) those recordings hold (``protocol.calibrate_s``'s bounds).
+    routine_lengths_s: list[float] = field(default_factory=list)
     #: ``pipeline.calibrate``: the routine's labels, the Kinect's (``camera``) or ``none``.
     labels: str = field(default="camera", metadata={"choices": ("camera", "none")})
     #: The controller ``make control`` runs (``controller=<name>``); none unless chosen.
@@ -500,7 +510,25 @@ def validate_config(cfg: DictConfig | dict[str, Any] | Config) -> Config:
         validate(getattr(typed, key), key)
     for key in ("extract", "align", "export", "train", "evaluate", "live"):
         validate(getattr(typed, key), key)
+    _check_routine_recordings(typed)
     return typed
+
+
+def routine_sessions(cfg: Config) -> list[str]:
+    """The default sessions ``make all`` records again per routine length."""
+    return cfg.sessions[: cfg.routine_sessions] if cfg.routine_lengths_s else []
+
+
+def _check_routine_recordings(cfg: Config) -> None:
+    if cfg.routine_sessions < 0:
+        raise ConfigError(f"routine_sessions: must be >= 0, got {cfg.routine_sessions}")
+    bounds = next(f for f in fields(ProtocolConfig) if f.name == "calibrate_s").metadata
+    for i, length_s in enumerate(cfg.routine_lengths_s):
+        if not bounds["ge"] <= length_s <= bounds["le"]:
+            raise ConfigError(
+                f"routine_lengths_s[{i}]: must lie in {bounds['ge']:g}-{bounds['le']:g} s "
+                f"(protocol.calibrate_s), got {length_s:g}"
+            )
 
 
 def compose(

@@ -158,6 +158,19 @@ def session_names(cfg: Any, session: str | None = None) -> list[str]:
     return sorted(p.stem for p in Path(cfg.paths.raw).glob("*.mcap"))
 
 
+def routine_recording(session: str, length_s: float) -> str:
+    """The name of the recording of ``session``'s mounting that holds only a routine of
+    ``length_s`` (``routine_sessions``, ``routine_lengths_s``)."""
+    return f"{session}-routine{length_s:g}s"
+
+
+def routine_paths(cfg: Any) -> dict[str, Path]:
+    """Where the routine recordings' stages read and write: ``raw``, ``interim`` and
+    ``processed`` under ``paths.routines``."""
+    root = Path(cfg.paths.routines)
+    return {key: root / key for key in ("raw", "interim", "processed")}
+
+
 def is_stale(output: Path, inputs: list[Path]) -> bool:
     """Whether ``output`` is missing or older than any of ``inputs``."""
     if not output.exists():

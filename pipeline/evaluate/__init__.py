@@ -29,7 +29,8 @@ from pipeline.config import CONFIG_DIR, Config, SplitConfig, validate_config
 from pipeline.dataset import read_processed
 from pipeline.evaluate.baselines import THESIS_FEATURES, make_baseline
 from pipeline.evaluate.report import format_summary
-from pipeline.files import private_tmp
+from pipeline.evaluate.routine_length import routine_files, routine_length_metrics
+from pipeline.files import is_stale, private_tmp
 from pipeline.folds import Fold, make_folds, task_seed, training_rows
 from pipeline.progress import progress_bar
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
@@ -269,13 +270,15 @@ def new_session_metrics(
 
 
 def needs_run(cfg: DictConfig | Config) -> bool:
-    """Whether ``reports/<run>/metrics.json`` is missing or older than the run's ``run.json``."""
+    """Whether ``reports/<run>/metrics.json`` is missing or older than the run's ``run.json``
+    or than a routine recording it scores (:mod:`pipeline.evaluate.routine_length`)."""
     typed = validate_config(cfg)
     run_json = Path(typed.paths.outputs) / str(typed.run) / "run.json"
     metrics = Path(typed.paths.reports) / str(typed.run) / "metrics.json"
-    if not metrics.is_file():
+    if not metrics.is_file() or not run_json.is_file():
         return True
-    return not run_json.is_file() or metrics.stat().st_mtime_ns < run_json.stat().st_mtime_ns
+    routines = [p for by_length in routine_files(typed).values() for p in by_length.values()]
+    return is_stale(metrics, [run_json, *routines])
 
 
 def run(cfg: DictConfig) -> EvaluateSummary:
@@ -302,6 +305,9 @@ def run(cfg: DictConfig) -> EvaluateSummary:
         metrics = build_metrics(info, df, folds, preds, tasks, results)
         targets = list(info.get("targets", []))
         metrics["new_session"] = new_session_metrics(run_dir, folds, targets)
+        metrics["routine_length"] = routine_length_metrics(
+            typed, run_dir, df, folds, targets, typed.rig.finger
+        )
         metrics["timing_s"] = {"evaluate": round(time.perf_counter() - wall0, 2)}
         write_report(tmp, metrics, info, df, preds, typed.evaluate.plots)
         if out.exists():

@@ -6,7 +6,9 @@
 - ``intensity_loss.png``: loss ``10 log10(I/I0)`` against total angle per session (Figure 43);
 - ``force_vs_intensity.png``: tip force against intensity ratio in the presses, by posture;
 - ``loading_loops.png``: total angle against flexor travel, loading and unloading apart;
-- ``rmse_by_method.png``: total-angle RMSE of the model and every baseline, both protocols.
+- ``rmse_by_method.png``: total-angle RMSE of the model and every baseline, both protocols;
+- ``new_session.png``: the held-out sessions after their routine, RMSE and coverage by mode;
+- ``routine_length.png``: RMSE after the routine against its length, by mode and target.
 """
 
 from __future__ import annotations
@@ -166,4 +168,27 @@ def make_plots(
         axes[1].set(ylabel="95 % interval coverage", ylim=(0.5, 1.02))
         axes[0].legend(fontsize=7)
         _save(fig, out_dir, "new_session.png", figures)
+
+    plot_routine_length(out_dir, metrics.get("routine_length") or {}, figures)
     return figures
+
+
+def plot_routine_length(out_dir: Path, rl: dict[str, Any], figures: list[str]) -> None:
+    """``routine_length.png``: RMSE after the routine against its length, a panel per target
+    (:func:`pipeline.evaluate.routine_length.routine_length_metrics`); nothing without data."""
+    if not rl:
+        return
+    plt = _plt()
+    by_target = rl["targets"]
+    fig, axes = plt.subplots(1, len(by_target), figsize=(2.6 * len(by_target), 3.0), squeeze=False)
+    for ax, (target, by_mode) in zip(axes[0], by_target.items(), strict=True):
+        for mode, style in (("uncalibrated", ":"), ("none", "--"), ("camera", "-")):
+            points = by_mode.get(mode, {})
+            lengths = sorted(points, key=float)
+            ys = [points[k]["rmse_truth"] for k in lengths]
+            ax.plot([float(k) for k in lengths], ys, style, marker="o", ms=3, label=mode)
+        ax.set(title=target.removeprefix("theta_"), xlabel="routine length (s)")
+        ax.set_xticks(rl["lengths_s"], [f"{x:g}" for x in rl["lengths_s"]], fontsize=6)
+    axes[0, 0].set(ylabel="RMSE after the routine")
+    axes[0, 0].legend(fontsize=6)
+    _save(fig, out_dir, "routine_length.png", figures)

@@ -236,6 +236,33 @@ def _new_session_lines(ns: dict[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
+def _routine_length_lines(rl: dict[str, Any]) -> list[str]:
+    """Error against the routine's length: the same mountings after routines of each length."""
+    if not rl:
+        return []
+    targets = list(rl["targets"])
+    lines = [
+        "### Against the routine's length",
+        "",
+        f"The mountings of {', '.join(rl['sessions'])} recorded again with only the routine, "
+        "once per length; each routine calibrates the session's fold model and is scored on "
+        "the session's rows after its own routine (one length is that routine). "
+        "RMSE vs truth / 95 % coverage (`routine_length.png`).",
+        "",
+        "| routine (s) | labels | " + " | ".join(targets) + " |",
+        "|---|---|" + "---|" * len(targets),
+    ]
+    for length_s in rl["lengths_s"]:
+        key = f"{length_s:g}"
+        for mode in ("camera", "none"):
+            cells = []
+            for target in targets:
+                fig = rl["targets"][target].get(mode, {}).get(key)
+                cells.append(f"{_f(fig['rmse_truth'])} / {_f(fig['coverage'])}" if fig else "-")
+            lines.append(f"| {key} | {mode} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
 def render_markdown(m: dict[str, Any]) -> str:
     """The report: thesis protocols, model vs baselines, coverage, labels' own error, figures."""
     lines = [f"# Evaluation of run `{m['run']}`", "", f"Sessions: {', '.join(m['sessions'])}.", ""]
@@ -279,6 +306,7 @@ def render_markdown(m: dict[str, Any]) -> str:
             )
         lines.append("")
     lines += _new_session_lines(m.get("new_session") or {})
+    lines += _routine_length_lines(m.get("routine_length") or {})
     lines += ["## Checks (total angle)", ""]
     for key, c in m["checks"].items():
         if key == "coverage_95":

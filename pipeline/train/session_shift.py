@@ -398,19 +398,64 @@ def new_session_scores(
         m = _routine_mask(p)
         if n not in priors or not m.any():
             continue
-        later = ~m
-        truth_col = f"true_{target}"
-        truth = p[truth_col].to_numpy(np.float64) if truth_col in p else _labels(p, target)
+        later = p[~m]
         modes = mode_estimates(p, pred, net_std, target, priors[n], shift_std.get(n, 0.0))
-        out[n] = {}
-        for mode, (value, std) in modes.items():
-            e_truth = value - truth[later]
-            e_label = value - _labels(p, target)[later]
-            ok = np.isfinite(e_truth) & np.isfinite(std)
-            out[n][mode] = {
-                "rmse_truth": float(np.sqrt(np.mean(e_truth[ok] ** 2))),
-                "rmse_labels": float(np.sqrt(np.nanmean(e_label**2))),
-                "coverage": float(np.mean(np.abs(e_truth[ok]) <= Z95 * std[ok])),
-                "n": int(ok.sum()),
-            }
+        out[n] = {mode: figures(later, target, *vs) for mode, vs in modes.items()}
+    return out
+
+
+def figures(
+    rows: pd.DataFrame, target: str, value: np.ndarray, std: np.ndarray
+) -> dict[str, float]:
+    """RMSE of ``value`` against the camera labels and (on the twin) the truth of ``rows``, and
+    the share of rows inside the 95 % interval of ``std`` (about the truth where there is one)."""
+    truth_col = f"true_{target}"
+    labels = _labels(rows, target)
+    truth = rows[truth_col].to_numpy(np.float64) if truth_col in rows else labels
+    e_truth = value - truth
+    e_label = value - labels
+    ok = np.isfinite(e_truth) & np.isfinite(std)
+    return {
+        "rmse_truth": float(np.sqrt(np.mean(e_truth[ok] ** 2))),
+        "rmse_labels": float(np.sqrt(np.nanmean(e_label**2))),
+        "coverage": float(np.mean(np.abs(e_truth[ok]) <= Z95 * std[ok])),
+        "n": int(ok.sum()),
+    }
+
+
+def routine_span_s(p: pd.DataFrame) -> float:
+    """How long the routine of ``p`` lasted (s), from its rows' times."""
+    t = p["t_s"].to_numpy(np.float64)[_routine_mask(p)]
+    return float(t.max() - t.min()) if t.size else 0.0
+
+
+def routine_length_scores(
+    session: pd.DataFrame,
+    routines: dict[float, pd.DataFrame],
+    target: str,
+    prior: SessionPrior,
+    estimate: Any,
+) -> dict[float, dict[str, dict[str, float]]]:
+    """How one held-out session fares after routines of other lengths on its mounting.
+
+    ``session``: the session's rows (its own routine first); ``routines``: ``{length_s: rows}``
+    of recordings of the same mounting holding only a routine of that length; ``estimate(rows)``
+    gives the deployed model's value and (weighted) network std on ``rows``. Each routine is
+    fitted as :func:`mode_estimates` fits the session's own, and scored on the session's rows
+    after its own routine. ``{length_s: {mode: figures}}``.
+    """
+    later = session[~_routine_mask(session)]
+    value, net_std = estimate(later)
+    direction = _direction(later)
+    out: dict[float, dict[str, dict[str, float]]] = {}
+    for length_s, rows in sorted(routines.items()):
+        m = _routine_mask(rows)
+        if not m.any():
+            continue
+        pred = estimate(rows)[0]
+        out[length_s] = {}
+        for mode in LABEL_MODES:
+            known = known_values(target, rows["phase"].to_numpy(), mode, _labels(rows, target))
+            fit = fit_session(pred[m], known[m], prior, mode, _direction(rows)[m])
+            out[length_s][mode] = figures(later, target, *fit.apply(value, net_std, direction))
     return out

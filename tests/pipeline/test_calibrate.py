@@ -15,6 +15,12 @@ from pipeline import calibrate, export, train
 from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
+from pipeline.evaluate import load_run_data, run_folds
+from pipeline.evaluate.plots import plot_routine_length
+from pipeline.evaluate.report import _routine_length_lines
+from pipeline.evaluate.routine_length import fold_estimate, routine_length_metrics
+from pipeline.files import routine_paths, routine_recording
+from pipeline.runs import fold_dir
 from pipeline.testing import twin_session
 from pipeline.train.session_shift import mode_estimates
 from rig.artifact import list_versions
@@ -206,3 +212,59 @@ def test_the_estimator_gives_the_intervals_the_report_scores(deployed) -> None:
         # Not one constant: the uncalibrated interval follows the estimate.
         unc = report["uncalibrated"][1] ** 2 - net_std[later] ** 2
         assert np.ptp(unc) > 0.1 * np.max(unc)
+
+
+def _routine_only(seed: int, session: str, length_s: float) -> pd.DataFrame:
+    """A recording of seed ``seed``'s mounting holding only a routine, as ``make all`` makes."""
+    overrides = [*SHORT, f"protocol.calibrate_s={length_s:g}",
+                 "protocol.phases=[{kind:rest,duration_s:0.5}]"]  # fmt: skip
+    return twin_session(seed, "sweep", session=routine_recording(session, length_s),
+                        overrides=overrides)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_routines_of_other_lengths_are_scored_on_the_sessions_later_rows(
+    deployed, tmp_path: Path
+) -> None:
+    cfg = validate_config(compose([
+        f"paths.processed={deployed['root'] / 'processed'}",
+        f"paths.outputs={deployed['root'] / 'outputs'}", f"paths.routines={tmp_path}",
+        "sessions=[twin-s1,twin-s2,twin-s3]", "routine_sessions=1", "routine_lengths_s=[5]",
+    ]))  # fmt: skip
+    processed = routine_paths(cfg)["processed"]
+    name = routine_recording("twin-s1", 5.0)
+    write_processed(_routine_only(1, "twin-s1", 5.0), processed_path(processed, name))
+    run_dir = deployed["root"] / "outputs" / "cal"
+    info, df = load_run_data(run_dir)
+    folds = run_folds(info, df)
+    rl = routine_length_metrics(cfg, run_dir, df, folds, TARGETS, cfg.rig.finger)
+    assert rl["sessions"] == ["twin-s1"] and rl["lengths_s"] == [5.0, 10.0]
+    fold = fold_dir(run_dir, "loso-twin-s1")
+    later = df[(df["session"] == "twin-s1") & ~df["phase"].isin(ROUTINE_PHASES)]
+    for target in TARGETS:
+        # The fold's estimate as evaluate rebuilds it from the saved network is what train
+        # wrote into the fold's predictions (numpy's and torch's passes: a tolerance).
+        estimate, record = fold_estimate(fold, target, cfg.rig.finger)
+        pred = pd.read_parquet(fold / "predictions.parquet")
+        np.testing.assert_allclose(estimate(pred)[0], pred[f"pred_{target}"], rtol=1e-9)
+        # The session's own 10 s routine is one more length, fitted the same way: its
+        # figures are the training's new-session scores of that session.
+        own = record["new_session"]
+        by_mode = rl["targets"][target]
+        for mode in ("camera", "none"):
+            got = by_mode[mode]["10"]
+            assert got["n"] == own[mode]["n"] == len(later)
+            assert got["rmse_truth"] == pytest.approx(own[mode]["rmse_truth"], rel=1e-9)
+            assert got["coverage"] == pytest.approx(own[mode]["coverage"], abs=1e-12)
+            assert by_mode[mode]["5"]["n"] == len(later)
+        # A shorter routine is another fit: the camera's labels over 3 s, not 8 s.
+        assert by_mode["camera"]["5"]["rmse_truth"] != pytest.approx(
+            by_mode["camera"]["10"]["rmse_truth"], rel=1e-6
+        )
+        assert by_mode["uncalibrated"]["5"] == by_mode["uncalibrated"]["10"]
+    lines = "\n".join(_routine_length_lines(rl))
+    assert "| 5 | camera |" in lines and "| 10 | none |" in lines and "twin-s1" in lines
+    figures: list[str] = []
+    plot_routine_length(tmp_path, rl, figures)
+    assert figures == ["routine_length.png"]
+    assert (tmp_path / "routine_length.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,8 @@ QUICK = [
     *SHORT,
     "rig.camera.fps=10",  # a third of the frames to record and extract; the chain is the same
     "protocol.calibrate_s=5",  # the shortest routine: still one close and release
+    "routine_sessions=1",  # c1's mounting again with a 6 s routine only
+    "routine_lengths_s=[6]",
     "align.plot=false",
     "extract.progress=false",
     "model.targets=[theta_total_deg,force_n]",
@@ -35,7 +38,7 @@ QUICK = [
 def test_chain_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
     paths = [
         f"paths.{k}={tmp_path / k}"
-        for k in ("raw", "interim", "processed", "outputs", "reports", "models")
+        for k in ("raw", "interim", "processed", "outputs", "reports", "models", "routines")
     ]
     args = [*paths, *QUICK]
     assert chain.main(args) == 0
@@ -50,11 +53,22 @@ def test_chain_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
     for target in ("theta_total_deg", "force_n"):
         assert (tmp_path / "models" / target / "v1" / "manifest.json").is_file()
     assert "make all: done in" in out and str(tmp_path / "reports" / run / "report.md") in out
+    # The routine recording is recorded apart, never trained on, and scored by evaluate.
+    assert (tmp_path / "routines" / "processed" / "c1-routine6s.parquet").is_file()
+    info = json.loads((tmp_path / "outputs" / run / "run.json").read_text())
+    assert info["sessions"] == ["c1", "c2"]
+    metrics = json.loads((tmp_path / "reports" / run / "metrics.json").read_text())
+    rl = metrics["routine_length"]
+    assert rl["sessions"] == ["c1"] and rl["lengths_s"] == [5.0, 6.0]
+    assert (
+        "### Against the routine's length" in (tmp_path / "reports" / run / "report.md").read_text()
+    )
     mtime = (tmp_path / "raw" / "c1.mcap").stat().st_mtime_ns
 
     assert chain.main(args) == 0
     out = capsys.readouterr().out
     assert "capture c1" in out and "exists, reused" in out
+    assert "capture c1-routine6s" in out and "extract c1-routine6s: up to date, reused" in out
     assert "extract c1: up to date, reused" in out and "align c2: up to date, reused" in out
     assert f"train {run}: up to date, reused" in out
     assert f"evaluate {run}: up to date, reused" in out

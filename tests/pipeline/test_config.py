@@ -52,6 +52,8 @@ def test_defaults_compose_and_validate() -> None:
             "model.per_target.force_n.prior=geometry",
             r"model\.per_target\.force_n\.prior: 'geometry' is not one of",
         ),
+        ("routine_lengths_s=[5,90]", r"routine_lengths_s\[1\]: must lie in 5-60 s"),
+        ("routine_sessions=-1", r"routine_sessions: must be >= 0"),
     ],
 )
 def test_bad_values_fail_naming_the_key(override: str, message: str) -> None:
