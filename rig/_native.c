@@ -297,16 +297,21 @@ static PyTypeObject NetworksType = {
 /*                                                                                          */
 /*   value = (out + 1) half + y_min;  std = sqrt(var) half          (a network that counts) */
 /*   adjusted: value = base + weight value;  std = sqrt((weight std)^2 + shift_var)         */
-/*   a session fit (rig.scalar_path.ScalarFit): the curve at the clipped value, two hats    */
-/*   and the direction; var = quad + residual_var + std^2                                   */
+/*   a session fit (rig.scalar_path.ScalarFit): the curve and the loop's half-width at the  */
+/*   clipped value, two hats each; var = quad + residual_var + std^2                        */
+
+/* Values per knot segment of a session fit, as rig.scalar_path.ScalarFit folds them: the knot,
+ * 1 / spacing, the curve's and the loop's two weights, the curve's, the loop's and their cross
+ * quadratic terms (three each). */
+#define SEGMENT 15
 
 typedef struct {
     Py_ssize_t ni, bi; /* index of the output in nets_out (-1: none), of the base (-1: 0) */
     double half, y_min, weight, shift_var;
     int adjusted;
     Py_ssize_t n_knots; /* 0: no session fit */
-    double *knots, *seg; /* n_knots; (n_knots - 1) x 9 */
-    double wd, cdd, residual_var;
+    double *knots, *seg; /* n_knots; (n_knots - 1) x SEGMENT */
+    double residual_var;
 } target_t;
 
 static double *copy_floats(PyObject *obj, Py_ssize_t n, Py_ssize_t *n_out, const char *what);
@@ -506,7 +511,7 @@ static double *copy_floats(PyObject *obj, Py_ssize_t n, Py_ssize_t *n_out, const
  * weights[3], first round[3], lo_total, hi_total); specs per target
  * (ni, bi, half, y_min, adjusted, weight, shift_var, fit or None), bi indexing the priors'
  * values laid out per prior (its total, then its joints if it splits them), fit =
- * (knots, flat segments (n - 1) x 9, wd, cdd, residual_var). */
+ * (knots, flat segments (n - 1) x SEGMENT, residual_var). */
 static int finish_init(FinishObject *self, PyObject *args, PyObject *kwds) {
     PyObject *names, *result, *priors, *specs;
     static char *kwlist[] = {"names", "result_type", "priors", "specs", NULL};
@@ -575,14 +580,13 @@ static int finish_init(FinishObject *self, PyObject *args, PyObject *kwds) {
         }
         if (fit == Py_None) continue;
         PyObject *knots, *segs;
-        if (!PyArg_ParseTuple(fit, "OOddd", &knots, &segs, &t->wd, &t->cdd, &t->residual_var))
-            goto fail;
+        if (!PyArg_ParseTuple(fit, "OOd", &knots, &segs, &t->residual_var)) goto fail;
         if ((t->knots = copy_floats(knots, -1, &t->n_knots, "knots")) == NULL) goto fail;
         if (t->n_knots < 2) {
             PyErr_SetString(PyExc_ValueError, "Finish: a session fit needs at least two knots");
             goto fail;
         }
-        if ((t->seg = copy_floats(segs, 9 * (t->n_knots - 1), NULL, "segments")) == NULL)
+        if ((t->seg = copy_floats(segs, SEGMENT * (t->n_knots - 1), NULL, "segments")) == NULL)
             goto fail;
     }
     Py_DECREF(seq);
@@ -682,12 +686,14 @@ static PyObject *finish_call(FinishObject *self, PyObject *const *args, Py_ssize
                 Py_ssize_t k = a_i - 1, n2 = t->n_knots - 2;
                 if (k < 0) k = 0;
                 if (k > n2) k = n2;
-                const double *s = t->seg + 9 * k;
+                const double *s = t->seg + SEGMENT * k;
                 const double tt = (x - s[0]) * s[1], a = 1.0 - tt;
-                const double quad = a * (a * s[4] + tt * s[5]) + tt * tt * s[6] +
-                                    d * (a * s[7] + tt * s[8] + d * t->cdd);
+                const double loop = a * (a * s[9] + tt * s[10]) + tt * tt * s[11];
+                const double cross = a * (a * s[12] + tt * s[13]) + tt * tt * s[14];
+                const double quad =
+                    a * (a * s[6] + tt * s[7]) + tt * tt * s[8] + d * (d * loop + cross);
                 const double var = quad + t->residual_var + std * std;
-                value = value + (a * s[2] + tt * s[3] + d * t->wd);
+                value = value + (a * s[2] + tt * s[3] + d * (a * s[4] + tt * s[5]));
                 std = sqrt(var);
             }
         }

@@ -120,8 +120,9 @@ _bisect = bisect.bisect_right
 class ScalarFit:
     """:meth:`rig.session_calibration.SessionFit.apply` for one float.
 
-    A value touches two hat functions (``i``, ``i + 1``) and the direction column, so the
-    design row has three non-zero entries and the quadratic form nine terms: no arrays.
+    A value touches two hat functions (``i``, ``i + 1``) of the curve and the same two of the
+    loop's half-width (times the direction), so the design row has four non-zero entries and
+    the quadratic form a dozen terms, folded per segment: no arrays.
     """
 
     def __init__(self, fit: SessionFit) -> None:
@@ -131,14 +132,18 @@ class ScalarFit:
         self.n = n = len(self.knots)
         w = [float(v) for v in fit.weights]
         c = [[float(v) * fit.cov_scale**2 for v in row] for row in fit.cov]
-        # Per segment, the quadratic form's terms folded once (scaled, off-diagonals doubled),
-        # so a call does one bisect and a dozen float operations.
+        # Per segment (knots i, j = i + 1; their loop columns n + i, n + j): the weights and
+        # the quadratic form's terms folded once (scaled, off-diagonals doubled), so a call
+        # does one bisect and a few dozen float operations.
         self._segments = [
-            (self.knots[i], 1.0 / (self.knots[i + 1] - self.knots[i]), w[i], w[i + 1],
-             c[i][i], 2.0 * c[i][i + 1], c[i + 1][i + 1], 2.0 * c[i][n], 2.0 * c[i + 1][n])
+            (self.knots[i], 1.0 / (self.knots[i + 1] - self.knots[i]),
+             w[i], w[i + 1], w[n + i], w[n + i + 1],
+             c[i][i], 2.0 * c[i][i + 1], c[i + 1][i + 1],
+             c[n + i][n + i], 2.0 * c[n + i][n + i + 1], c[n + i + 1][n + i + 1],
+             2.0 * c[i][n + i], 2.0 * (c[i][n + i + 1] + c[i + 1][n + i]),
+             2.0 * c[i + 1][n + i + 1])
             for i in range(n - 1)
         ]  # fmt: skip
-        self._wd, self._cdd = w[n], c[n][n]
         self.residual_var = fit.residual_sd**2
         self._lo, self._hi = self.knots[0], self.knots[-1]
 
@@ -150,15 +155,17 @@ class ScalarFit:
             x = self._hi
         i = bisect.bisect_right(self.knots, x) - 1
         n2 = self.n - 2
-        k, inv_w, wi, wj, cii, cij2, cjj, cid2, cjd2 = self._segments[
+        k, inv_w, wi, wj, vi, vj, cii, cij2, cjj, dii, dij2, djj, eii2, eij2, ejj2 = self._segments[
             0 if i < 0 else (n2 if i > n2 else i)
         ]
         t = (x - k) * inv_w
         a = 1.0 - t
         d = float(direction) if math.isfinite(direction) else 0.0
-        quad = a * (a * cii + t * cij2) + t * t * cjj + d * (a * cid2 + t * cjd2 + d * self._cdd)
+        loop = a * (a * dii + t * dij2) + t * t * djj
+        cross = a * (a * eii2 + t * eij2) + t * t * ejj2
+        quad = a * (a * cii + t * cij2) + t * t * cjj + d * (d * loop + cross)
         var = quad + self.residual_var + net_std * net_std
-        return value + (a * wi + t * wj + d * self._wd), math.sqrt(var)
+        return value + (a * wi + t * wj + d * (a * vi + t * vj)), math.sqrt(var)
 
 
 def fit_spec(fit: ScalarFit | None) -> tuple[Any, ...] | None:
@@ -166,7 +173,7 @@ def fit_spec(fit: ScalarFit | None) -> tuple[Any, ...] | None:
     if fit is None:
         return None
     segments = [v for segment in fit._segments for v in segment]
-    return (fit.knots, segments, fit._wd, fit._cdd, fit.residual_var)
+    return (fit.knots, segments, fit.residual_var)
 
 
 def prior_spec(prior: ScalarPrior, joints: bool) -> tuple[Any, ...]:

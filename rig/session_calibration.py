@@ -6,13 +6,16 @@ function of ``m`` itself: the finger is underactuated, so every posture it takes
 curve of the tendon travels, and the session moves where on it each joint sits. The update
 keeps ``m`` and learns that error on the routine the session starts with:
 
-    y = m + sum_k w_k h_k(m) + w_d d + e,
+    y = m + sum_k w_k h_k(m) + d sum_k v_k h_k(m) + e,
 
 ``h_k`` hat functions on knots over the target's range (rest at the first knot), ``d`` the
-loading direction (+1 / -1: sheath friction opens a loop), ``e`` the residual. The deployed
-model is the prior: ``w ~ N(0, tau^2 C)`` with ``C`` a squared-exponential correlation of the
-knots, ``w_d ~ N(0, tau_d^2)``, both scales from what the routine found on the training
-sessions (:func:`pipeline.train.session_shift.session_calibration_priors`). The routine's rows are
+loading direction (+1 / -1: sheath friction opens a loop, whose half-width ``sum_k v_k h_k(m)``
+changes along the range), ``e`` the residual. The deployed model is the prior:
+``w ~ N(0, diag(tau) C diag(tau))`` with ``C`` a squared-exponential correlation of the knots,
+``v`` likewise with its own scales, all from what the routine found on the training sessions
+(:func:`pipeline.train.session_shift.session_calibration_priors`). A prior written with one
+direction scale ``tau_d`` (no ``direction_knot_sd``) is the loop of constant width: ``v_k``
+all equal, ``v ~ tau_d N(0, 1) 1``. The routine's rows are
 averaged in bins of ``m`` and direction first, since neighbouring frames of one slow ramp share
 their error: each bin is one observation, not ``n``. With camera labels every bin observes
 ``y``; without a camera only the routine's rest is known (every joint against its 0 deg stop,
@@ -96,14 +99,21 @@ class SessionPrior:
     knot_sd: tuple[float, ...] | None = None
     interval_scale: dict[str, float] = field(default_factory=dict)
     bin_noise_sd: float | None = None
+    #: The prior sd of the loop's half-width at each knot; None: one width for the range.
+    direction_knot_sd: tuple[float, ...] | None = None
 
     def covariance(self) -> NDArray[np.float64]:
+        """The prior covariance of ``[w, v]`` (:func:`design`'s columns)."""
         k = len(self.knots)
         sd = np.full(k, self.curve_sd) if self.knot_sd is None else np.asarray(self.knot_sd)
         sd = np.maximum(sd, MIN_PRIOR_SD)
-        cov = np.zeros((k + 1, k + 1))
+        cov = np.zeros((2 * k, 2 * k))
         cov[:k, :k] = np.outer(sd, sd) * knot_correlation(k)
-        cov[k, k] = max(self.direction_sd, MIN_PRIOR_SD) ** 2
+        if self.direction_knot_sd is None:  # one loop width: every v_k the same draw
+            cov[k:, k:] = max(self.direction_sd, MIN_PRIOR_SD) ** 2
+        else:
+            dsd = np.maximum(np.asarray(self.direction_knot_sd), MIN_PRIOR_SD)
+            cov[k:, k:] = np.outer(dsd, dsd) * knot_correlation(k)
         return cov
 
     def noise_sd(self, labels: str) -> float:
@@ -117,7 +127,7 @@ class SessionPrior:
         covariance), or None when the prior was written without it."""
         if UNCALIBRATED not in self.residual_sd:
             return None
-        k = len(self.knots) + 1
+        k = 2 * len(self.knots)
         return SessionFit(
             knots=tuple(self.knots),
             weights=(0.0,) * k,
@@ -143,18 +153,23 @@ class SessionPrior:
             out["interval_scale"] = dict(self.interval_scale)
         if self.bin_noise_sd is not None:
             out["bin_noise_sd"] = self.bin_noise_sd
+        if self.direction_knot_sd is not None:
+            out["direction_knot_sd"] = list(self.direction_knot_sd)
         return out
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> SessionPrior:
         """Read :meth:`to_json`; the keys added later (``knot_sd``, ``interval_scale``,
-        ``bin_noise_sd``) are optional, so older artifacts keep their intervals."""
-        knot_sd = data.get("knot_sd")
-        if knot_sd is not None and len(knot_sd) != len(data["knots"]):
-            raise ValueError(
-                f"session_calibration_prior.knot_sd: {len(knot_sd)} values for "
-                f"{len(data['knots'])} knots"
-            )
+        ``bin_noise_sd``, ``direction_knot_sd``) are optional, so older artifacts keep their
+        estimates and intervals."""
+        for key in ("knot_sd", "direction_knot_sd"):
+            values = data.get(key)
+            if values is not None and len(values) != len(data["knots"]):
+                raise ValueError(
+                    f"session_calibration_prior.{key}: {len(values)} values for "
+                    f"{len(data['knots'])} knots"
+                )
+        knot_sd, direction_knot_sd = data.get("knot_sd"), data.get("direction_knot_sd")
         noise = data.get("bin_noise_sd")
         return cls(
             tuple(float(v) for v in data["knots"]), float(data["curve_sd"]),
@@ -163,14 +178,30 @@ class SessionPrior:
             None if knot_sd is None else tuple(float(v) for v in knot_sd),
             {str(k): float(v) for k, v in (data.get("interval_scale") or {}).items()},
             None if noise is None else float(noise),
+            None if direction_knot_sd is None else tuple(float(v) for v in direction_knot_sd),
         )  # fmt: skip
 
 
 def design(m: ArrayLike, direction: ArrayLike, knots: ArrayLike) -> NDArray[np.float64]:
-    """Rows ``[h_1(m) .. h_K(m), d]`` of the session model."""
+    """Rows ``[h_1(m) .. h_K(m), d h_1(m) .. d h_K(m)]`` of the session model (a non-finite
+    direction counts as 0)."""
     h = hat_basis(m, knots)
     d = np.broadcast_to(np.asarray(direction, np.float64), (h.shape[0],)).reshape(-1, 1)
-    return np.hstack([h, np.where(np.isfinite(d), d, 0.0)])
+    return np.hstack([h, np.where(np.isfinite(d), d, 0.0) * h])
+
+
+def _one_loop_width(
+    weights: tuple[float, ...], cov: tuple[tuple[float, ...], ...], n_knots: int
+) -> tuple[tuple[float, ...], tuple[tuple[float, ...], ...]]:
+    """A fit written with one direction weight (``K + 1`` values) as ``2 K``: the hats sum to
+    one over the knots' range, so ``d w_d`` is ``d sum_k w_d h_k``, the same estimate and
+    interval."""
+    t = np.zeros((2 * n_knots, n_knots + 1))
+    t[:n_knots, :n_knots] = np.eye(n_knots)
+    t[n_knots:, n_knots] = 1.0
+    w = t @ np.asarray(weights, np.float64)
+    c = t @ np.asarray(cov, np.float64) @ t.T
+    return tuple(float(v) for v in w), tuple(tuple(float(v) for v in r) for r in c)
 
 
 @dataclass(frozen=True)
@@ -188,6 +219,18 @@ class SessionFit:
     n_rows: int
     n_bins: int
     cov_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        k = len(self.knots)
+        if len(self.weights) == k + 1 and k > 1:  # written with one loop width
+            weights, cov = _one_loop_width(self.weights, self.cov, k)
+            object.__setattr__(self, "weights", weights)
+            object.__setattr__(self, "cov", cov)
+        if len(self.weights) != 2 * k or len(self.cov) != 2 * k:
+            raise ValueError(
+                f"session fit: {len(self.weights)} weights and a {len(self.cov)}-row covariance "
+                f"for {k} knots (want {2 * k})"
+            )
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -316,12 +359,13 @@ def fit_session(
         var_bin = sd**2 + scatter
     n_rows = int(np.sum(np.isfinite(np.asarray(observed, np.float64))))
     x = design(p_bin, d_bin, prior.knots)
-    prec0 = np.linalg.inv(prior.covariance())
-    xw = x.T / var_bin
-    a = prec0 + xw @ x
-    cov = np.linalg.inv(a)
+    # In the bins' space: the prior's covariance is singular for one loop width (every v_k
+    # the same draw), and a few dozen bins make a small system.
+    s0 = prior.covariance()
+    gain = np.linalg.solve(x @ s0 @ x.T + np.diag(var_bin), x @ s0)
+    mean = gain.T @ r_bin
+    cov = s0 - s0 @ x.T @ gain
     cov = 0.5 * (cov + cov.T)
-    mean = cov @ (xw @ r_bin)
     return SessionFit(
         knots=tuple(prior.knots),
         weights=tuple(float(v) for v in mean),

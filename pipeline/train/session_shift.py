@@ -196,15 +196,17 @@ def _free_fit(
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """The session curve rows show under a vague prior: weights, which knots the data
     reached, and the bins' rms residual about it."""
-    vague = SessionPrior(knots, 1e3, 1e3, width, {"camera": 1.0})
+    vague_sd = (1e3,) * len(knots)
+    vague = SessionPrior(knots, 1e3, 1e3, width, {"camera": 1.0}, knot_sd=vague_sd,
+                         direction_knot_sd=vague_sd)  # fmt: skip
     fit = fit_session(pred, y, vague, "camera", direction, noise_sd=1.0)
     pb, db, rb = binned(pred, y, direction, width)
     x = design(pb, db, knots)
     w = np.asarray(fit.weights)
     resid = rb - x @ w if pb.size else np.empty(0)
     # A knot counts as seen with about two bins' worth of support: one bin at its edge leaves
-    # its weight to the vague prior's whim.
-    reached = np.append(x[:, :-1].sum(axis=0) >= 1.5, db.size > 0)
+    # its weight to the vague prior's whim (the loop's, with the bins of either direction).
+    reached = np.abs(x).sum(axis=0) >= 1.5
     dof = max(pb.size - int(reached.sum()), 1)
     return w, reached, float(np.sqrt(np.sum(resid**2) / dof)) if pb.size else np.nan
 
@@ -288,20 +290,25 @@ def session_calibration_priors(
     def prior_from(names: list[str], **interval: Any) -> SessionPrior:
         w = np.array([free[n][0] for n in names])
         reached = np.array([free[n][1] for n in names])
-        curve = w[:, :-1][reached[:, :-1]]
-        curve_sd = float(np.sqrt(np.mean(curve**2))) if curve.size else MIN_PRIOR_SD
-        # A knot no session reached keeps the rms over the knots that were.
-        knot_sd = tuple(
-            rms(list(w[reached[:, k], k])) if reached[:, k].any() else curve_sd
-            for k in range(len(knots))
-        )
-        direction = w[:, -1][reached[:, -1]]
+        k = len(knots)
+
+        def per_knot(columns: slice) -> tuple[float, tuple[float, ...]]:
+            # The rms over the sessions at each knot; one no session reached keeps the rms
+            # over the knots that were.
+            ww, rr = w[:, columns], reached[:, columns]
+            seen = ww[rr]
+            sd = float(np.sqrt(np.mean(seen**2))) if seen.size else MIN_PRIOR_SD
+            return sd, tuple(rms(list(ww[rr[:, j], j])) if rr[:, j].any() else sd for j in range(k))
+
+        curve_sd, knot_sd = per_knot(slice(0, k))
+        direction_sd, direction_knot_sd = per_knot(slice(k, 2 * k))
         return SessionPrior(
             knots=knots,
             curve_sd=curve_sd,
-            direction_sd=float(np.sqrt(np.mean(direction**2))) if direction.size else MIN_PRIOR_SD,
+            direction_sd=direction_sd,
             bin_width=width,
             knot_sd=knot_sd,
+            direction_knot_sd=direction_knot_sd,
             # The update's noise per bin: what the routine's curve still misses on the rest of
             # a session, not the routine's own scatter about it (a free ramp's few hundredths
             # of a newton would make the update trust it for the presses too).

@@ -11,16 +11,19 @@ from rig.estimator import Estimate
 from rig.features import KinematicPrior
 from rig.kinematics import tendon_commands_from_total
 from rig.scalar_path import ScalarFit, ScalarPrior, fit_spec, native_finish, prior_spec
-from rig.session_calibration import SessionFit
+from rig.session_calibration import SessionFit, hat_basis
 
 pytestmark = pytest.mark.numerics
 
 
-def _fit(rng: np.random.Generator, n_knots: int) -> SessionFit:
-    q = rng.normal(size=(n_knots + 1, n_knots + 1))
+def _fit(rng: np.random.Generator, n_knots: int, n_weights: int | None = None) -> SessionFit:
+    """A random session fit: the curve and the loop per knot (``2 K`` weights), or a fit
+    written with one loop width (``n_weights = K + 1``)."""
+    size = 2 * n_knots if n_weights is None else n_weights
+    q = rng.normal(size=(size, size))
     return SessionFit(
         knots=tuple(np.sort(rng.uniform(-10.0, 120.0, n_knots)).tolist()),
-        weights=tuple(rng.normal(size=n_knots + 1).tolist()),
+        weights=tuple(rng.normal(size=size).tolist()),
         cov=tuple(map(tuple, (q @ q.T / n_knots).tolist())),
         residual_sd=0.4, labels="camera", n_rows=10, n_bins=5,
     )  # fmt: skip
@@ -28,7 +31,7 @@ def _fit(rng: np.random.Generator, n_knots: int) -> SessionFit:
 
 @pytest.mark.parametrize("n_knots", [2, 3, 10])
 def test_scalar_fit_is_the_session_fit_on_one_value(n_knots: int) -> None:
-    # Python's nine-term quadratic form against numpy's einsum over the whole design row: the
+    # Python's folded quadratic form against numpy's einsum over the whole design row: the
     # same sum in another order, so to rounding (rel 1e-12).
     rng = np.random.default_rng(n_knots)
     fit = _fit(rng, n_knots)
@@ -43,6 +46,28 @@ def test_scalar_fit_is_the_session_fit_on_one_value(n_knots: int) -> None:
             assert got == pytest.approx(want, rel=1e-12, abs=1e-12), (value, direction)
     with pytest.raises(ValueError, match="two knots"):
         ScalarFit(_fit(rng, 1))
+
+
+@pytest.mark.parametrize("n_knots", [2, 10])
+def test_a_fit_with_one_loop_width_reads_as_the_same_model(n_knots: int) -> None:
+    # An adapted artifact written with one direction weight: read as 2 K weights whose loop
+    # half-width is that weight at every knot, its estimate and interval are what the one
+    # weight gave (the hats sum to one over the knots' range).
+    rng = np.random.default_rng(40 + n_knots)
+    old = _fit(rng, n_knots, n_weights=n_knots + 1)
+    w_old = np.asarray(rng.normal(size=n_knots + 1))
+    q = rng.normal(size=(n_knots + 1, n_knots + 1))
+    c_old = q @ q.T / n_knots
+    fit = SessionFit.from_json({**old.to_json(), "weights": w_old.tolist(), "cov": c_old.tolist()})
+    assert len(fit.weights) == 2 * n_knots
+    for value in rng.uniform(fit.knots[0] - 5.0, fit.knots[-1] + 5.0, 30):
+        for d in (1.0, -1.0, 0.0):
+            h = hat_basis(value, fit.knots)[0]
+            x = np.append(h, d)  # the one-width design row
+            want = (value + x @ w_old, math.sqrt(x @ c_old @ x + 0.4**2 + 0.25))
+            assert fit.apply(float(value), 0.5, d) == pytest.approx(want, rel=1e-12)
+    with pytest.raises(ValueError, match="weights"):
+        SessionFit(**{**old.to_json(), "weights": (0.0,) * 5, "cov": ((0.0,) * 5,) * 5})
 
 
 @pytest.mark.parametrize(

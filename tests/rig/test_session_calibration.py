@@ -58,7 +58,7 @@ def test_camera_labels_recover_the_session_curve_and_the_loop() -> None:
 
 def test_no_data_returns_the_prior_and_the_deployed_model() -> None:
     fit = fit_session(np.array([]), np.array([]), PRIOR, "none")
-    assert fit.weights == (0.0,) * (len(KNOTS) + 1)
+    assert fit.weights == (0.0,) * (2 * len(KNOTS))
     value, std = fit.apply(30.0, 1.0)
     assert value == pytest.approx(30.0)
     # The prior's own uncertainty widens the interval: the model is not yet adapted.
@@ -108,7 +108,10 @@ def test_older_priors_and_fits_read_as_before() -> None:
     assert not {"knot_sd", "interval_scale", "bin_noise_sd"} & set(data)
     prior = SessionPrior.from_json(data)
     assert prior.predictive() is None  # the estimator keeps the constant session shift
-    np.testing.assert_allclose(np.diag(prior.covariance())[:-1], PRIOR.curve_sd**2)
+    k = len(KNOTS)
+    np.testing.assert_allclose(np.diag(prior.covariance())[:k], PRIOR.curve_sd**2)
+    # One loop width for the range, as the one direction term was: every v_k the same draw.
+    np.testing.assert_allclose(prior.covariance()[k:, k:], PRIOR.direction_sd**2)
     assert prior.noise_sd("camera") == 0.5  # the update's noise: the residual, as before
     pred, truth, direction = _routine(seed=4)
     fit = fit_session(pred, truth, prior, "camera", direction)
@@ -123,7 +126,7 @@ def test_the_prior_predictive_is_tight_at_rest_and_scaled() -> None:
         residual_sd={"uncalibrated": 0.3}, interval_scale={"uncalibrated": 2.0},
     )  # fmt: skip
     interval = sized.predictive()
-    assert interval is not None and interval.weights == (0.0,) * (len(KNOTS) + 1)
+    assert interval is not None and interval.weights == (0.0,) * (2 * len(KNOTS))
     value, std = interval.apply(np.array([0.0, 120.0]), 0.1, 0.0)
     np.testing.assert_allclose(value, [0.0, 120.0])  # the deployed value, unchanged
     # var = net^2 + scale^2 * knot_sd^2 + residual^2 at a knot, direction 0.
@@ -167,3 +170,27 @@ def test_the_live_scalar_path_scales_the_curve_as_the_array_path() -> None:
             got = scalar(float(v), 0.4, d)
             want = fit.apply(np.array([v]), 0.4, np.array([d]))
             assert got == pytest.approx((want[0][0], want[1][0]), rel=1e-12, abs=1e-12)
+
+
+def test_a_loop_that_widens_along_the_range_is_learned_per_knot() -> None:
+    # The sheath's loop is narrow near rest and wide mid-range: a half-width per knot follows
+    # it; one width for the range (a prior written without direction_knot_sd) cannot.
+    rng = np.random.default_rng(6)
+    pred, _, direction = _routine()
+
+    def half_width(m: np.ndarray) -> np.ndarray:
+        return 0.2 + 2.0 * np.sin(np.pi * m / 120.0) ** 2
+
+    truth = pred + _session_error(pred) + direction * half_width(pred)
+    truth = truth + 0.3 * rng.standard_normal(pred.size)
+    per_knot = dataclasses.replace(PRIOR, direction_knot_sd=(1.5,) * len(KNOTS))
+    grid = np.linspace(0, 120, 25)
+    worst = {}
+    for name, prior in (("per knot", per_knot), ("one width", PRIOR)):
+        fit = fit_session(pred, truth, prior, "camera", direction)
+        worst[name] = max(
+            float(np.max(np.abs(fit.apply(grid, 0.0, d)[0] - grid - _session_error(grid)
+                                - d * half_width(grid))))
+            for d in (1.0, -1.0)
+        )  # fmt: skip
+    assert worst["per knot"] < 0.6 < 1.0 < worst["one width"]
