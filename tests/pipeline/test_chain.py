@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
 
-from pipeline import chain
+from pipeline import chain, evaluate, train
+from pipeline.config import compose
 from tests.pipeline.test_capture import SHORT
 
 #: Small and quick everywhere: two short sweep sessions, tiny networks, cheap baselines.
@@ -74,3 +76,8 @@ def test_chain_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
     assert f"evaluate {run}: up to date, reused" in out
     assert f"export {run}: up to date, reused" in out and "(written)" not in out and "v2" not in out
     assert (tmp_path / "raw" / "c1.mcap").stat().st_mtime_ns == mtime
+    # A routine recording newer than the report makes the evaluation stale (and nothing else).
+    routine = tmp_path / "routines" / "processed" / "c1-routine6s.parquet"
+    later_s = (tmp_path / "reports" / run / "metrics.json").stat().st_mtime + 10.0
+    os.utime(routine, (later_s, later_s))
+    assert evaluate.needs_run(compose(args)) and not train.needs_run(compose(args))
