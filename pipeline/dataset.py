@@ -12,11 +12,17 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from pipeline.files import write_parquet
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+# pandas is imported by the functions that read tables: pipeline.config imports this module for
+# its schema constants, and a stage that never reads a table should not pay pandas' start-up.
 
 #: Bumped when a column changes meaning; stored in the parquet file's metadata.
 DATASET_SCHEMA_VERSION = 1
@@ -110,6 +116,8 @@ def read_processed(path: str | os.PathLike[str]) -> pd.DataFrame:
     DatasetError
         If the file does not exist, is not parquet, or lacks a column.
     """
+    import pandas as pd
+
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: no processed dataset (run `make align` first)")
@@ -124,6 +132,8 @@ def read_sessions(
     processed_dir: str | os.PathLike[str], sessions: Iterable[str] | None = None
 ) -> pd.DataFrame:
     """Concatenate processed sessions (all under ``processed_dir`` when ``sessions`` is None)."""
+    import pandas as pd
+
     processed_dir = Path(processed_dir)
     if sessions is None:
         paths = sorted(processed_dir.glob("*.parquet"))

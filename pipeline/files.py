@@ -13,13 +13,15 @@ import json
 import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from pipeline.workers import remove_stale_temporaries
 from rig.manifest import sha256_file
+
+if TYPE_CHECKING:  # annotations only: a stage that writes no table never imports pandas
+    import pandas as pd
 
 __all__ = [
     "FileFormatError",

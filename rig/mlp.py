@@ -37,6 +37,29 @@ PARAM_KEYS = (
 )
 
 
+def n_parameters(n_features: int, hidden_units: int) -> int:
+    """Return the number of weights and biases of the network.
+
+    Here, beside the network it counts, so the train stage checks its row counts before any
+    fit without importing torch (:mod:`pipeline.train.brnn` re-exports it).
+
+    Parameters
+    ----------
+    n_features : int
+        Number of inputs ``d``.
+    hidden_units : int
+        Number of tanh hidden units ``h``; 0 means the linear model ``w'x + b``.
+
+    Returns
+    -------
+    int
+        ``h (d + 1) + h + 1`` for ``h > 0``, else ``d + 1``.
+    """
+    if hidden_units == 0:
+        return n_features + 1
+    return hidden_units * (n_features + 1) + hidden_units + 1
+
+
 def save_params(path: str | os.PathLike[str], params: dict[str, Any]) -> Path:
     """Write a parameter dict as an uncompressed ``.npz`` of plain float/int/bool arrays."""
     missing = [k for k in PARAM_KEYS if k not in params]

@@ -21,7 +21,6 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.train.brnn import BayesianRegularizedMLP
 from rig.config import FingerConfig
 from rig.features import KinematicPrior
 
@@ -41,6 +40,8 @@ class ThesisRecipe:
     features = THESIS_FEATURES
 
     def __init__(self, model_cfg: dict[str, Any], seed: int) -> None:
+        from pipeline.train.brnn import BayesianRegularizedMLP  # torch: only when fitted
+
         self.model = BayesianRegularizedMLP(
             hidden_units=int(model_cfg["hidden_units"]),
             n_restarts=int(model_cfg["n_restarts"]),

@@ -17,10 +17,9 @@ from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
-import pandas as pd
 from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
@@ -31,6 +30,9 @@ from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
 from pipeline.recording import records as rec
 from rig.interfaces import CameraCalibration
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 #: Columns of each table (also those of an empty table, so code can treat sessions alike).
 COLUMNS: dict[str, tuple[str, ...]] = {
@@ -168,6 +170,10 @@ def _summary_topics(path: Path) -> dict[int, str]:
 
 
 def _table(topic: str, rows: list[dict[str, Any]]) -> pd.DataFrame:
+    # pandas only where a recording is read into tables: capture, which writes recordings,
+    # imports this package and should not pay pandas' start-up.
+    import pandas as pd
+
     if topic == rec.TOPIC_BOARD and rows:
         singles = [not isinstance(r.get("seq"), list) for r in rows]
         if all(singles):  # one message per sample (schema version 2)

@@ -21,7 +21,7 @@ import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -51,12 +51,24 @@ from pipeline.runs import (
     write_json,
 )
 from pipeline.stage import TrainSummary
-from pipeline.train.brnn import BayesianRegularizedMLP, n_parameters
 from pipeline.train.session_shift import add_session_shift
 from pipeline.workers import dies_with_this_process, remove_stale_temporaries
 from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
+from rig.mlp import n_parameters
+
+if TYPE_CHECKING:
+    from pipeline.train.brnn import BayesianRegularizedMLP
 
 log = logging.getLogger(__name__)
+
+
+def __getattr__(name: str) -> Any:
+    """``pipeline.train.BayesianRegularizedMLP``, imported on first use (torch, scikit-learn)."""
+    if name == "BayesianRegularizedMLP":
+        from pipeline.train.brnn import BayesianRegularizedMLP
+
+        return BayesianRegularizedMLP
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def load_training_data(cfg: Config) -> tuple[pd.DataFrame, dict[str, str]]:
@@ -82,6 +94,10 @@ def fit_one(
     progress: bool,
 ) -> BayesianRegularizedMLP:
     """Fit one network (runs in a worker); the bar shows epoch, F, gamma and mu."""
+    # Imported where a network is fitted: torch and scikit-learn cost seconds of start-up that
+    # a refused, up-to-date or sweep-launching train process never needs.
+    from pipeline.train.brnn import BayesianRegularizedMLP
+
     bar = progress_bar(
         total=opts["epochs"],
         desc=label,

@@ -94,7 +94,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_consistent_length, check_is_fitted, validate_data
 from threadpoolctl import threadpool_limits
 
-from rig.mlp import mlp_predict_numpy
+from rig.mlp import mlp_predict_numpy, n_parameters
 
 __all__ = [
     "BayesianRegularizedMLP",
@@ -128,26 +128,6 @@ ProgressCallback = Callable[[int, Any, Any, Any], None]
 # --------------------------------------------------------------------------------------
 # Parameter layout and initialisation
 # --------------------------------------------------------------------------------------
-
-
-def n_parameters(n_features: int, hidden_units: int) -> int:
-    """Return the number of weights and biases of the network.
-
-    Parameters
-    ----------
-    n_features : int
-        Number of inputs ``d``.
-    hidden_units : int
-        Number of tanh hidden units ``h``; 0 means the linear model ``w'x + b``.
-
-    Returns
-    -------
-    int
-        ``h (d + 1) + h + 1`` for ``h > 0``, else ``d + 1``.
-    """
-    if hidden_units == 0:
-        return n_features + 1
-    return hidden_units * (n_features + 1) + hidden_units + 1
 
 
 def nguyen_widrow_init(
