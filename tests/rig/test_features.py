@@ -102,8 +102,10 @@ def test_stretch_prior_removes_most_of_the_twins_stretch_error() -> None:
         KinematicPrior("theta_total_deg", stretch=True),
     )
     err_plain, err_stretch = [], []
+    # One sweep 0 -> 120 -> 0 deg in 20 deg steps: the whole range, a third of the default's rows.
+    short = ["protocol.phases.1.cycles=1", "protocol.phases.1.step_deg=20"]
     for seed in (3, 5):
-        df = twin_session(seed, "sweep", overrides=["protocol.phases.1.cycles=1"])
+        df = twin_session(seed, "sweep", overrides=short)
         truth = df["true_theta_total_deg"].to_numpy()
         err_plain.append(plain(df["flexor_mm"], df["extensor_mm"]) - truth)
         err_stretch.append(stretch(*(df[c] for c in stretch.inputs)) - truth)
