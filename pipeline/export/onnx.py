@@ -20,11 +20,15 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import onnx
-from onnx import TensorProto, helper, numpy_helper
+
+if TYPE_CHECKING:
+    import onnx
+
+# onnx is imported where a graph is built (a second of start-up): an export refused before its
+# first artifact, and every other stage that imports the export package, never needs it.
 
 #: ONNX opset and IR version: old enough for onnxruntime >= 1.17, new enough for ReduceSum axes
 #: as an input.
@@ -33,6 +37,8 @@ IR_VERSION = 8
 
 
 def _const(name: str, value: Any) -> onnx.TensorProto:
+    from onnx import numpy_helper
+
     return numpy_helper.from_array(np.asarray(value, dtype=np.float64), name)
 
 
@@ -55,6 +61,9 @@ def build_onnx_model(
     ValueError
         For a multi-output parameter dict, or input names that do not match the weights.
     """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
     if params["multi_output"] or np.asarray(params["b2"]).size != 1:
         raise ValueError("ONNX export: one output network per artifact")
     d = int(np.asarray(params["x_min"]).size)

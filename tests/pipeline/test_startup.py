@@ -1,7 +1,7 @@
 """A stage's command starts without the libraries only its work needs.
 
-torch and scikit-learn (seconds of start-up) are imported where a network is fitted, pandas where a
-table is read or written: a refused, up-to-date or sweep-launching process never pays for them.
+torch and scikit-learn (seconds of start-up) are imported where a network is fitted, onnx where an
+ONNX graph is built, pandas where a table is read or written: a refused, up-to-date or sweep-launching process never pays for them.
 Checked in a fresh interpreter, stage by stage, after importing each stage's ``__main__``.
 """
 
@@ -19,9 +19,9 @@ ROOT = Path(__file__).resolve().parents[2]
 #: import what the earlier ones must not (one interpreter checks them all).
 NOT_AT_START = {
     "pipeline.capture.__main__": ("pandas", "torch", "sklearn", "onnx"),
-    "pipeline.export.__main__": ("pandas", "torch", "sklearn"),
-    "pipeline.train.__main__": ("torch", "sklearn"),
-    "pipeline.evaluate.__main__": ("torch", "sklearn"),
+    "pipeline.export.__main__": ("pandas", "torch", "sklearn", "onnx"),
+    "pipeline.train.__main__": ("torch", "sklearn", "onnx"),
+    "pipeline.evaluate.__main__": ("torch", "sklearn", "onnx"),
 }
 
 
