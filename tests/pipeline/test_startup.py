@@ -1,7 +1,8 @@
 """A stage's command starts without the libraries only its work needs.
 
-torch and scikit-learn (seconds of start-up) are imported where a network is fitted, onnx where an
-ONNX graph is built, pandas where a table is read or written: a refused, up-to-date or sweep-launching process never pays for them.
+torch and scikit-learn (seconds of start-up) are imported where a network is fitted, onnx where
+an ONNX graph is built, pandas where a table is read or written: a refused, up-to-date or
+sweep-launching process never pays for them.
 Checked in a fresh interpreter, stage by stage, after importing each stage's ``__main__``.
 """
 
