@@ -159,8 +159,13 @@ def test_message_rates_follow_the_devices(live_capture) -> None:
     for topic in (rec.TOPIC_MOTOR_STATE, rec.TOPIC_MOTOR_COMMAND, rec.TOPIC_STAGE):
         assert got.rate_hz(topic) == pytest.approx(motor, rel=0.05)
     assert got.rate_hz(rec.TOPIC_COLOR) == pytest.approx(cam, rel=0.1)
-    # Estimates once the rest is over, one per motor state.
-    assert got.rate_hz(lt.TOPIC_ESTIMATES) == pytest.approx(motor, rel=0.05)
+    # Estimates once the rest is over, one per motor state, at its log time (not a rate over
+    # the estimates' span: a loop that catches up after a late tick bunches a few states, and
+    # over the few seconds after the rest that moves the rate by more than the devices' own).
+    est_t = [t for t, _ in got.messages[lt.TOPIC_ESTIMATES]]
+    motor_t = [t for t, _ in got.messages[rec.TOPIC_MOTOR_STATE]]
+    assert len(est_t) >= motor  # more than a second of them
+    assert est_t == [t for t in motor_t if t >= est_t[0]]
     # Annotated frames: some, never above live.image_hz (in the session's clock, plus one).
     n_ann = len(got.messages[lt.TOPIC_ANNOTATED])
     span_s = np.ptp([t for t, _ in got.messages[rec.TOPIC_COLOR]]) * 1e-9
