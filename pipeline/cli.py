@@ -3,8 +3,10 @@
 Every stage's ``__main__`` runs through :func:`run_cli`, and its Hydra task function is wrapped
 by :func:`user_errors`:
 
-* the overrides are composed once before Hydra runs, so a wrong type, an unknown key, a bad group
-  choice or a malformed override is one line naming the key (exit 2) instead of Hydra's block;
+* a malformed override, a wrong type, an unknown key or a bad group choice is one line naming
+  the key (exit 2) instead of Hydra's block: the overrides are parsed before Hydra runs, and
+  Hydra's own compose raises its error to :func:`run_cli` (``HYDRA_FULL_ERROR`` for the call)
+  instead of printing it;
 * inside the stage, an error a user can cause (a bad value, a missing session or path, an
   unreadable file, a device that is not attached, another capture of the same session: every
   ``ValueError``, ``OSError``, :class:`rig.interfaces.DeviceError` and the like) is printed as
@@ -12,15 +14,21 @@ by :func:`user_errors`:
 
 ``HYDRA_FULL_ERROR=1`` or ``debug=true`` on the command line shows the full traceback instead.
 A genuine bug (``TypeError``, ``KeyError``, ...) keeps its traceback.
+
+Hydra composes the whole config twice for one job: once only to read ``hydra.mode``, then to
+run. Without ``--multirun`` or a ``hydra.mode`` override, and with no ``hydra.mode`` in
+``configs/`` (tested), the first can only say "no mode", so :func:`run_cli` skips it: a stage
+starts on one compose.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from rig.front_end import NotZeroedError
@@ -38,11 +46,14 @@ USER_ERRORS: tuple[type[BaseException], ...] = (
 _OMEGACONF_NOISE = ("full_key:", "object_type=", "reference_type=")
 #: Exit status of a config the overrides cannot compose.
 EXIT_CONFIG = 2
+#: Per :func:`run_cli` call: whether the task function began (an error before it is the config's),
+#: and whether ``HYDRA_FULL_ERROR`` is this module's, not the user's.
+_CALL = {"task_started": False, "full_error_ours": False}
 
 
 def debug_requested(argv: list[str] | None = None, cfg: Any = None) -> bool:
     """Whether the user asked for tracebacks (``HYDRA_FULL_ERROR=1`` or ``debug=true``)."""
-    if os.environ.get("HYDRA_FULL_ERROR", "") not in ("", "0"):
+    if os.environ.get("HYDRA_FULL_ERROR", "") not in ("", "0") and not _CALL["full_error_ours"]:
         return True
     if cfg is not None:
         try:
@@ -88,17 +99,16 @@ def _join_lines(message: str) -> str:
     return "; ".join(out)
 
 
-def check_overrides(argv: list[str]) -> None:
-    """Compose ``configs/config.yaml`` with ``argv``'s overrides; raise what Hydra would.
+def check_overrides(argv: list[str]) -> bool:
+    """Parse ``argv``'s overrides; raise a one-line ``ValueError`` for a malformed one.
 
-    Sweeps (``-m``, ``a=1,2``) and Hydra's own flags are left to Hydra.
+    Returns whether Hydra will compose and run one job from them (no flag such as ``-m`` or
+    ``--cfg``, no sweep), where :func:`run_cli` turns a compose error into one line.
     """
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    from pipeline.config import compose
-
     if any(a.startswith("-") for a in argv):
-        return
+        return False
     parser = OverridesParser.create()
     for a in argv:
         try:
@@ -106,8 +116,31 @@ def check_overrides(argv: list[str]) -> None:
         except Exception as exc:
             raise ValueError(f"override {a!r}: {one_line(exc)}") from None
         if override.is_sweep_override():
-            return
-    compose([a for a in argv if not a.startswith(("hydra.", "hydra/", "+hydra", "~hydra"))])
+            return False
+    return True
+
+
+@contextlib.contextmanager
+def _one_job_compose(argv: list[str]) -> Iterator[None]:
+    """Hydra's compose errors raised, not printed, and its ``hydra.mode`` compose skipped
+    (the module docstring), for the duration of one job's ``main``."""
+    from hydra._internal.hydra import Hydra
+
+    saved_env = os.environ.get("HYDRA_FULL_ERROR")
+    saved_mode = Hydra.get_mode
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    _CALL["full_error_ours"] = True
+    if not any("hydra.mode" in a for a in argv):
+        Hydra.get_mode = lambda self, config_name, overrides: None  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        Hydra.get_mode = saved_mode  # type: ignore[method-assign]
+        _CALL["full_error_ours"] = False
+        if saved_env is None:
+            os.environ.pop("HYDRA_FULL_ERROR", None)
+        else:
+            os.environ["HYDRA_FULL_ERROR"] = saved_env
 
 
 def _interrupted(exc: KeyboardInterrupt) -> SystemExit:
@@ -120,20 +153,28 @@ def _interrupted(exc: KeyboardInterrupt) -> SystemExit:
 def run_cli(main: Callable[[], Any], argv: list[str] | None = None) -> None:
     """Run a Hydra ``main`` after checking its overrides (see the module docstring)."""
     args = sys.argv[1:] if argv is None else argv
+    one_job = False
+    _CALL["task_started"] = False
     if not debug_requested(args):
         try:
-            check_overrides(args)
-        except Exception as exc:  # Hydra and OmegaConf raise many types for a bad override
+            one_job = check_overrides(args)
+        except Exception as exc:  # Hydra's parser raises many types for a malformed override
             print(f"error: {one_line(exc)}", file=sys.stderr)
             raise SystemExit(EXIT_CONFIG) from None
     try:
-        main()
+        with _one_job_compose(args) if one_job else contextlib.nullcontext():
+            main()
     except KeyboardInterrupt as exc:
         # A signal after the task function returned (Hydra's teardown, worker pools shutting
         # down) is still one line and 128 + the signal, not Python's own exit by SIGINT.
         if debug_requested(args):
             raise
         raise _interrupted(exc) from None
+    except Exception as exc:  # Hydra and OmegaConf raise many types for a bad override
+        if not one_job or _CALL["task_started"]:
+            raise  # a bug in the task keeps its traceback
+        print(f"error: {one_line(exc)}", file=sys.stderr)
+        raise SystemExit(EXIT_CONFIG) from None
     finally:
         if argv is None:
             # The command has ended and said so; a Ctrl-C now would only break the
@@ -146,6 +187,7 @@ def user_errors(task: Callable[..., Any]) -> Callable[..., Any]:
 
     @functools.wraps(task)
     def wrapper(cfg: Any) -> Any:
+        _CALL["task_started"] = True
         try:
             return task(cfg)
         except KeyboardInterrupt as exc:

@@ -133,3 +133,42 @@ def test_an_interrupt_after_the_task_is_one_line_and_130(capsys) -> None:
         run_cli(main, [])
     assert info.value.code == 130
     assert capsys.readouterr().err == "error: interrupted (SIGINT)\n"
+
+
+#: Runs a stage's command as ``python -m`` does, counting Hydra's composes of the config.
+COUNT_COMPOSES = """
+import atexit, runpy, sys
+from hydra._internal.hydra import Hydra
+real, calls = Hydra.compose_config, []
+def counted(self, *args, **kwargs):
+    calls.append(kwargs.get("run_mode"))
+    return real(self, *args, **kwargs)
+Hydra.compose_config = counted
+atexit.register(lambda: print("composes:", len(calls), file=sys.stderr))
+sys.argv = ["pipeline.export", *sys.argv[1:]]
+runpy.run_module("pipeline.export", run_name="__main__", alter_sys=True)
+"""
+
+
+@pytest.mark.slow
+def test_one_job_composes_the_config_once(tmp_path: Path) -> None:
+    # Hydra composes once to read hydra.mode and again to run; the first is skipped, so a
+    # stage starts on one compose, and its errors are still one line.
+    def export(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, "-c", COUNT_COMPOSES, *args, f"hydra.run.dir={tmp_path / 'h'}"],
+            cwd=ROOT, capture_output=True, text=True, timeout=120,
+            env={**os.environ, "HYDRA_FULL_ERROR": ""},
+        )  # fmt: skip
+
+    out = export(f"paths.outputs={tmp_path}")
+    assert out.returncode == 1
+    lines = out.stderr.splitlines()
+    assert lines[0].startswith(f"error: {tmp_path}: no training runs") and lines[1:] == [
+        "composes: 1"
+    ]
+    out = export("export.nope=1")  # a compose error: still one line, exit 2
+    assert out.returncode == 2 and out.stderr.splitlines()[1:] == ["composes: 1"]
+    assert out.stderr.startswith("error: Could not override 'export.nope'")
+    # The skipped compose could only have said "no mode": configs/ sets none.
+    assert compose([], return_hydra_config=True).hydra.mode is None
