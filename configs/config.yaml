@@ -29,7 +29,7 @@ sessions_calibrate: true
 # The evaluation's error against the routine's length: make all records the mounting (the seed)
 # of the first routine_sessions sessions again, once per length, holding only the routine (under
 # paths.routines), and scores each routine on the session's rows after its own.
-routine_sessions: 2
+routine_sessions: 1
 routine_lengths_s: [5, 10, 20, 40]
 # make calibrate: label the routine with the Kinect (camera) or with what physics fixes (none).
 labels: camera

@@ -111,11 +111,13 @@ def routine_recordings(cfg: Config, overrides: list[str]) -> list[list[str]]:
     jobs = []
     for name in routine_sessions(cfg):
         seed = cfg.sessions.index(name) + 1
-        for length_s in cfg.routine_lengths_s:
+        # Longest first: two at a time, the short ones fill in at the end.
+        for length_s in sorted(cfg.routine_lengths_s, reverse=True):
             jobs.append([
                 *overrides, f"session={routine_recording(name, length_s)}", f"rig.seed={seed}",
                 "protocol.calibrate=true", f"protocol.calibrate_s={length_s:g}",
-                f"protocol.phases=[{{kind:rest,duration_s:{ROUTINE_TAIL_S}}}]", *paths,
+                f"protocol.phases=[{{kind:rest,duration_s:{ROUTINE_TAIL_S}}}]",
+                "align.plot=false", *paths,  # the session's own clock plot says it
             ])  # fmt: skip
     return jobs
 

@@ -244,7 +244,8 @@ def _routine_length_lines(rl: dict[str, Any]) -> list[str]:
     lines = [
         "### Against the routine's length",
         "",
-        f"The mountings of {', '.join(rl['sessions'])} recorded again with only the routine, "
+        f"The mounting{'s' if len(rl['sessions']) > 1 else ''} of {', '.join(rl['sessions'])} "
+        "recorded again with only the routine, "
         "once per length; each routine calibrates the session's fold model and is scored on "
         "the session's rows after its own routine (one length is that routine). "
         "RMSE vs truth / 95 % coverage (`routine_length.png`).",
