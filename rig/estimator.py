@@ -63,10 +63,10 @@ from rig.features import KinematicPrior, make_prior
 from rig.front_end import StreamingFrontEnd
 from rig.mlp import BlockMLP, PreparedMLP, StackedMLP, native_evaluate
 from rig.scalar_path import (
-    FAST_TYPES,
     SCALAR_TYPES,
     ScalarFit,
     ScalarPrior,
+    fast_admission,
     fit_spec,
     make_scalar_estimate,
     native_finish,
@@ -876,8 +876,7 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
             bank, general, plan, priors, needs_joints, evaluate_nets, lo_u, hi_u, stale_after_s
         )
     pick = picker(union)
-    sc, le = FAST_TYPES, operator.le
-    issuper = sc.issuperset
+    accepts = fast_admission(lo_u, hi_u, stale_after_s)
     sqrt = math.sqrt
     spreads = [p.spread if need else None for p, need in zip(priors, needs_joints, strict=True)]
     one_prior = len(priors) == 1
@@ -887,11 +886,7 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
     def estimate(*, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
         try:
             v = pick(features)
-            if (
-                issuper(map(type, v))
-                and all(map(le, lo_u + v, v + hi_u))  # NaN fails: the general path reports it
-                and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
-            ):
+            if accepts(v, age_s):
                 if evaluate_nets is not None:
                     nets_out = evaluate_nets(v)
                 if one_prior:
@@ -951,8 +946,7 @@ def _compiled_bank_path(
     results (the priors, the weights, the intervals: ``rig._native.Finish``, remade when an
     estimator's ``_final`` changes)."""
     pick = picker(bank.inputs)
-    sc, le = FAST_TYPES, operator.le
-    issuper = sc.issuperset
+    accepts = fast_admission(lo_u, hi_u, stale_after_s)
     # The prior values in one tuple: per prior, its total, then its three joints if read.
     offsets, off = [], 0
     for need in needs_joints:
@@ -979,11 +973,7 @@ def _compiled_bank_path(
     def estimate(*, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
         try:
             v = pick(features)
-            if (
-                issuper(map(type, v))
-                and all(map(le, lo_u + v, v + hi_u))  # NaN fails: the general path reports it
-                and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
-            ):
+            if accepts(v, age_s):
                 finals = tuple(map(get_final, ests))
                 if finals != state[0]:
                     state[:] = [finals, finisher(finals)]

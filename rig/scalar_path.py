@@ -50,6 +50,30 @@ SCALAR_TYPES = frozenset({float, int, np.float64, np.float32, np.int64, np.int32
 #: (a numpy float32 would keep the prior in float32; it takes the general path, which converts).
 FAST_TYPES = SCALAR_TYPES - {np.float32}
 
+
+def fast_admission(
+    lo: tuple[float, ...], hi: tuple[float, ...], stale_after_s: float
+) -> Callable[[tuple[Any, ...], Any], bool]:
+    """Whether a call takes a fast path: ``accepts(v, age_s)`` with ``v`` the picked inputs.
+
+    Every input a plain number (:data:`FAST_TYPES`) inside ``[lo, hi]`` (NaN fails), and the
+    reading no older than ``stale_after_s``; anything else goes to the general path, which
+    reports it. One rule for every fast path, whichever targets it serves.
+    """
+    lo, hi = tuple(lo), tuple(hi)  # lo + v, v + hi: both bounds in one C loop
+    sc, le = FAST_TYPES, operator.le
+    issuper = sc.issuperset
+
+    def accepts(v: tuple[Any, ...], age_s: Any) -> bool:
+        return (
+            issuper(map(type, v))
+            and all(map(le, lo + v, v + hi))
+            and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
+        )
+
+    return accepts
+
+
 #: A NamedTuple without its generated ``__new__``: half the cost of building the result.
 _new = tuple.__new__
 
@@ -247,9 +271,7 @@ def make_scalar_estimate(
         The result ``NamedTuple`` (``value, std, valid, reason``).
     """
     pick = picker(inputs)
-    lo, hi = tuple(lo), tuple(hi)  # lo + v, v + hi: both bounds in one C loop
-    sc, le = FAST_TYPES, operator.le
-    issuper = sc.issuperset
+    accepts = fast_admission(lo, hi, stale_after_s)
     tanh, square, sqrt = np.tanh, np.square, math.sqrt
     native = native_evaluate([k], [list(range(len(inputs)))], len(inputs)) if use_network else None
     net = use_network and k.h > 0
@@ -298,11 +320,7 @@ def make_scalar_estimate(
             )
             try:
                 v = pick(extra)
-                if (
-                    issuper(map(type, v))
-                    and all(map(le, lo + v, v + hi))  # NaN fails: the general path reports it
-                    and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
-                ):
+                if accepts(v, age_s):
                     return finish(v, None if native is None else native(v), get_direction(extra))
             except Exception:  # never raise in the loop: the general path reports it
                 pass
@@ -323,11 +341,7 @@ def make_scalar_estimate(
         )
         try:
             v = pick(extra)
-            if (
-                issuper(map(type, v))
-                and all(map(le, lo + v, v + hi))  # NaN fails: the general path reports it
-                and (age_s is None or (type(age_s) in sc and age_s <= stale_after_s))
-            ):
+            if accepts(v, age_s):
                 base = 0.0 if prior is None else prior(v)
                 if net:
                     write(zz, 0, *v, 1.0, *map(neg, v))  # [x, 1; -x] into zz
