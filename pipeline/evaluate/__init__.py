@@ -35,6 +35,7 @@ from pipeline.folds import Fold, make_folds, task_seed, training_rows
 from pipeline.progress import progress_bar
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
 from pipeline.stage import EvaluateSummary
+from pipeline.train.session_shift import pooled_figures
 from pipeline.workers import dies_with_this_process
 
 #: Seed figures (ch. V 4.2): total-angle RMSE, deg, of its three protocols.
@@ -259,11 +260,7 @@ def new_session_metrics(
             for mode, fig in (read_json(path).get("new_session") or {}).items():
                 by_mode.setdefault(mode, {"sessions": {}})["sessions"][fold.name] = fig
         for entry in by_mode.values():
-            figs = list(entry["sessions"].values())
-            n = np.array([f["n"] for f in figs], np.float64)
-            for key in ("rmse_truth", "rmse_labels"):
-                entry[key] = float(np.sqrt(np.sum(n * np.square([f[key] for f in figs])) / n.sum()))
-            entry["coverage"] = float(np.sum(n * np.array([f["coverage"] for f in figs])) / n.sum())
+            entry.update(pooled_figures(list(entry["sessions"].values())))
         if by_mode:
             out[target] = by_mode
     return out

@@ -23,7 +23,8 @@ from pipeline.dataset import processed_path, read_processed
 from pipeline.files import routine_paths, routine_recording
 from pipeline.folds import Fold
 from pipeline.runs import fold_dir, load_model
-from pipeline.train.session_shift import routine_length_scores, routine_span_s
+from pipeline.train import prior_values
+from pipeline.train.session_shift import pooled_figures, routine_length_scores, routine_span_s
 from rig.features import make_prior
 from rig.mlp import mlp_predict_numpy
 from rig.session_calibration import SessionPrior
@@ -45,12 +46,7 @@ def fold_estimate(fold_path: Path, target: str, finger: Any) -> tuple[Estimate, 
         ok = np.isfinite(x).all(axis=1)
         if ok.any():
             mean[ok], std[ok] = mlp_predict_numpy(x[ok], params, return_std=True)
-        base = (
-            prior(*(rows[c].to_numpy(np.float64) for c in prior.inputs))
-            if prior is not None
-            else np.zeros(len(rows))
-        )
-        return base + weight * mean, weight * std
+        return prior_values(prior, rows) + weight * mean, weight * std
 
     return estimate, record
 
@@ -64,17 +60,6 @@ def routine_files(cfg: Config) -> dict[str, dict[float, Path]]:
             for length_s in cfg.routine_lengths_s
         }
         for session in routine_sessions(cfg)
-    }
-
-
-def _pooled(figs: list[dict[str, float]]) -> dict[str, float]:
-    n = np.array([f["n"] for f in figs], np.float64)
-    rmse = np.array([f["rmse_truth"] for f in figs], np.float64)
-    coverage = np.array([f["coverage"] for f in figs], np.float64)
-    return {
-        "rmse_truth": float(np.sqrt(np.sum(n * rmse**2) / n.sum())),
-        "coverage": float(np.sum(n * coverage) / n.sum()),
-        "n": int(n.sum()),
     }
 
 
@@ -129,7 +114,10 @@ def routine_length_metrics(
     out: dict[str, Any] = {"sessions": used, "targets": {}}
     for target, by_mode in per_target.items():
         out["targets"][target] = {
-            mode: {f"{length_s:g}": _pooled(figs) for length_s, figs in sorted(by_length.items())}
+            mode: {
+                f"{length_s:g}": pooled_figures(figs)
+                for length_s, figs in sorted(by_length.items())
+            }
             for mode, by_length in by_mode.items()
         }
     lengths = {k for t in out["targets"].values() for m in t.values() for k in m}

@@ -430,6 +430,19 @@ def figures(
     }
 
 
+def pooled_figures(figs: list[dict[str, float]]) -> dict[str, float]:
+    """:func:`figures` of several sessions as of their rows pooled: RMSEs from the
+    row-weighted mean squares, coverage row-weighted, the rows summed."""
+    n = np.array([f["n"] for f in figs], np.float64)
+    out = {
+        key: float(np.sqrt(np.sum(n * np.square([f[key] for f in figs])) / n.sum()))
+        for key in ("rmse_truth", "rmse_labels")
+    }
+    out["coverage"] = float(np.sum(n * np.array([f["coverage"] for f in figs])) / n.sum())
+    out["n"] = int(n.sum())
+    return out
+
+
 def routine_span_s(p: pd.DataFrame) -> float:
     """How long the routine of ``p`` lasted (s), from its rows' times."""
     t = p["t_s"].to_numpy(np.float64)[_routine_mask(p)]
