@@ -103,6 +103,10 @@ def _capture_one(overrides: list[str]) -> str:
     return capture.format_summary(capture.run(compose(overrides)))
 
 
+#: The rest after a routine recording's routine: the protocol's own first phase, kept short.
+ROUTINE_TAIL_S = 0.5
+
+
 def routine_recordings(cfg: Config, overrides: list[str]) -> list[list[str]]:
     """The overrides of each routine recording ``make all`` makes (``routine_sessions``,
     ``routine_lengths_s``): its session's seed, so its mounting, and only the routine (a short
@@ -120,10 +124,6 @@ def routine_recordings(cfg: Config, overrides: list[str]) -> list[list[str]]:
                 "align.plot=false", *paths,  # the session's own clock plot says it
             ])  # fmt: skip
     return jobs
-
-
-#: The rest after a routine recording's routine: the protocol's own first phase, kept short.
-ROUTINE_TAIL_S = 0.5
 
 
 def capture_default_sessions(

@@ -302,9 +302,7 @@ def run(cfg: DictConfig) -> EvaluateSummary:
         metrics = build_metrics(info, df, folds, preds, tasks, results)
         targets = list(info.get("targets", []))
         metrics["new_session"] = new_session_metrics(run_dir, folds, targets)
-        metrics["routine_length"] = routine_length_metrics(
-            typed, run_dir, df, folds, targets, typed.rig.finger
-        )
+        metrics["routine_length"] = routine_length_metrics(typed, run_dir, df, folds, targets)
         metrics["timing_s"] = {"evaluate": round(time.perf_counter() - wall0, 2)}
         write_report(tmp, metrics, info, df, preds, typed.evaluate.plots)
         if out.exists():

@@ -69,7 +69,6 @@ def routine_length_metrics(
     df: pd.DataFrame,
     folds: list[Fold],
     targets: list[str],
-    finger: Any,
 ) -> dict[str, Any]:
     """Per target and mode, the pooled figures after a routine of each length, over the
     sessions that have routine recordings: ``{"sessions", "lengths_s", "targets": {target:
@@ -96,7 +95,7 @@ def routine_length_metrics(
             fdir = fold_dir(run_dir, fold.name)
             if not (fdir / f"{target}.npz").is_file():
                 continue
-            estimate, record = fold_estimate(fdir, target, finger)
+            estimate, record = fold_estimate(fdir, target, cfg.rig.finger)
             if "session_calibration" not in record:
                 continue
             prior = SessionPrior.from_json(record["session_calibration"])

@@ -237,7 +237,7 @@ def test_routines_of_other_lengths_are_scored_on_the_sessions_later_rows(
     run_dir = deployed["root"] / "outputs" / "cal"
     info, df = load_run_data(run_dir)
     folds = run_folds(info, df)
-    rl = routine_length_metrics(cfg, run_dir, df, folds, TARGETS, cfg.rig.finger)
+    rl = routine_length_metrics(cfg, run_dir, df, folds, TARGETS)
     assert rl["sessions"] == ["twin-s1"] and rl["lengths_s"] == [5.0, 10.0]
     fold = fold_dir(run_dir, "loso-twin-s1")
     later = df[(df["session"] == "twin-s1") & ~df["phase"].isin(ROUTINE_PHASES)]
