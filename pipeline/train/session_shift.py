@@ -381,10 +381,28 @@ def mode_estimates(
         ),
     }
     for mode in LABEL_MODES:
-        known = known_values(target, p["phase"].to_numpy(), mode, _labels(p, target))
-        fit = fit_session(pred[m], known[m], prior, mode, direction[m])
-        out[mode] = fit.apply(pred[later], net_std[later], direction[later])
+        out[mode] = _calibrated(
+            p, pred, target, prior, mode, pred[later], net_std[later], direction[later]
+        )
     return out
+
+
+def _calibrated(
+    routine: pd.DataFrame,
+    pred: np.ndarray,
+    target: str,
+    prior: SessionPrior,
+    mode: str,
+    value: np.ndarray,
+    net_std: np.ndarray,
+    direction: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The session fit of ``routine``'s routine rows (``pred``: the deployed estimate on every
+    row of it) with ``mode``'s labels, applied at the deployed ``value`` and ``net_std``."""
+    m = _routine_mask(routine)
+    known = known_values(target, routine["phase"].to_numpy(), mode, _labels(routine, target))
+    fit = fit_session(pred[m], known[m], prior, mode, _direction(routine)[m])
+    return fit.apply(value, net_std, direction)
 
 
 def new_session_scores(
@@ -469,13 +487,15 @@ def routine_length_scores(
     direction = _direction(later)
     out: dict[float, dict[str, dict[str, float]]] = {}
     for length_s, rows in sorted(routines.items()):
-        m = _routine_mask(rows)
-        if not m.any():
+        if not _routine_mask(rows).any():
             continue
         pred = estimate(rows)[0]
-        out[length_s] = {}
-        for mode in LABEL_MODES:
-            known = known_values(target, rows["phase"].to_numpy(), mode, _labels(rows, target))
-            fit = fit_session(pred[m], known[m], prior, mode, _direction(rows)[m])
-            out[length_s][mode] = figures(later, target, *fit.apply(value, net_std, direction))
+        out[length_s] = {
+            mode: figures(
+                later,
+                target,
+                *_calibrated(rows, pred, target, prior, mode, value, net_std, direction),
+            )
+            for mode in LABEL_MODES
+        }
     return out
