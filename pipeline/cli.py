@@ -180,6 +180,12 @@ def run_cli(main: Callable[[], Any], argv: list[str] | None = None) -> None:
             # The command has ended and said so; a Ctrl-C now would only break the
             # interpreter's exit (pool and thread shutdown at exit) into Python's own report.
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+        # CPython marks a KeyboardInterrupt that ends the code of a string ``exec`` as
+        # unhandled even when a caller catches it, and a ``python -m`` process so marked dies
+        # by SIGINT after its SystemExit, whatever the status. Interrupts do land in such code
+        # (dataclasses and namedtuples build their methods with ``exec``, during an import).
+        # The next string ``exec`` resets the mark: the exit stays the one this command chose.
+        exec("")
 
 
 def user_errors(task: Callable[..., Any]) -> Callable[..., Any]:
