@@ -37,13 +37,16 @@ all: $(STAMP) ## Run the whole chain on fresh twin sessions (capture -> ... -> e
 # Each worker's torch and BLAS get one thread unless the environment sets their counts, so the
 # workers do not oversubscribe the cores; idle OpenMP threads sleep (OMP_WAIT_POLICY=PASSIVE)
 # rather than spin on cores other work needs, when a count above one is set.
+# The suite starts about a hundred Python processes (workers, stages run as commands, their
+# pools): bytecode is written (PYTHONDONTWRITEBYTECODE cleared; __pycache__ is ignored by git)
+# so the project's modules and the tests' rewritten asserts compile once, not in every process.
 TEST_WORKERS ?= 2
 
 .PHONY: test
 test: $(STAMP) ## Run the test suite (slow tests included, hardware tests skipped)
 	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=$${MKL_NUM_THREADS:-1} \
 	OPENBLAS_NUM_THREADS=$${OPENBLAS_NUM_THREADS:-1} OMP_WAIT_POLICY=$${OMP_WAIT_POLICY:-PASSIVE} \
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(ARGS)
+	PYTHONDONTWRITEBYTECODE= $(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder $(ARGS)
 
 .PHONY: capture extract align train evaluate export
 capture: $(STAMP) ## Record a session on a rig into data/raw/<session>.mcap
