@@ -37,7 +37,7 @@ all: $(STAMP) ## Run the whole chain on fresh twin sessions (capture -> ... -> e
 # Each worker's torch and BLAS get one thread unless the environment sets their counts, so the
 # workers do not oversubscribe the cores; idle OpenMP threads sleep (OMP_WAIT_POLICY=PASSIVE)
 # rather than spin on cores other work needs, when a count above one is set.
-# The suite starts about a hundred Python processes (workers, stages run as commands, their
+# The suite starts some sixty Python processes (workers, stages run as commands, their
 # pools): bytecode is written (PYTHONDONTWRITEBYTECODE cleared; __pycache__ is ignored by git)
 # so the project's modules and the tests' rewritten asserts compile once, not in every process.
 TEST_WORKERS ?= 2

@@ -40,7 +40,7 @@ SMALL = [
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(sys.platform != "linux", reason="Linux")]
 
 
-# -- capture: three signals, each at three seeded random points --------------------------------
+# -- capture: three signals, each at two seeded random points ----------------------------------
 @pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGINT, signal.SIGTERM])
 def test_capture_stopped_at_random_points_keeps_the_old_recording(tmp_path, signum, seed):
