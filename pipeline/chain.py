@@ -107,6 +107,11 @@ def _capture_one(overrides: list[str]) -> str:
 ROUTINE_TAIL_S = 0.5
 
 
+def session_seed(sessions: list[str], name: str) -> int:
+    """The twin seed, so the mounting, of default session ``name``: the n-th is seeded n."""
+    return sessions.index(name) + 1
+
+
 def routine_recordings(cfg: Config, overrides: list[str]) -> list[list[str]]:
     """The overrides of each routine recording ``make all`` makes (``routine_sessions``,
     ``routine_lengths_s``): its session's seed, so its mounting, and only the routine (a short
@@ -114,7 +119,7 @@ def routine_recordings(cfg: Config, overrides: list[str]) -> list[list[str]]:
     paths = [f"paths.{key}={path}" for key, path in routine_paths(cfg).items()]
     jobs = []
     for name in routine_sessions(cfg):
-        seed = cfg.sessions.index(name) + 1
+        seed = session_seed(cfg.sessions, name)
         # Longest first: two at a time, the short ones fill in at the end.
         for length_s in sorted(cfg.routine_lengths_s, reverse=True):
             jobs.append([
@@ -137,7 +142,7 @@ def capture_default_sessions(
     """
     from pipeline import capture
 
-    jobs = [[f"session={n}", f"rig.seed={i}", *overrides] for i, n in enumerate(sessions, 1)]
+    jobs = [[f"session={n}", f"rig.seed={session_seed(sessions, n)}", *overrides] for n in sessions]
     paths, todo = [], []
     for session_overrides in [*jobs, *(routines or [])]:
         cfg = validate_config(compose(session_overrides))
