@@ -11,6 +11,7 @@ routine is one more length.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ from pipeline.dataset import processed_path, read_processed
 from pipeline.files import routine_paths, routine_recording
 from pipeline.folds import Fold
 from pipeline.runs import fold_dir, load_model
-from pipeline.train import prior_values
+from pipeline.train import predict_finite, prior_values
 from pipeline.train.session_shift import pooled_figures, routine_length_scores, routine_span_s
 from rig.features import make_prior
 from rig.mlp import mlp_predict_numpy
@@ -39,13 +40,10 @@ def fold_estimate(fold_path: Path, target: str, finger: Any) -> tuple[Estimate, 
     prior = make_prior(record.get("prior", "none"), target, finger)
     weight = float(record.get("correction_weight", 1.0)) if prior is not None else 1.0
     features = list(record["features"])
+    network = functools.partial(mlp_predict_numpy, params=params, return_std=True)
 
     def estimate(rows: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-        x = rows[features].to_numpy(np.float64)
-        mean, std = np.full(len(x), np.nan), np.full(len(x), np.nan)
-        ok = np.isfinite(x).all(axis=1)
-        if ok.any():
-            mean[ok], std[ok] = mlp_predict_numpy(x[ok], params, return_std=True)
+        mean, std = predict_finite(network, rows[features].to_numpy(np.float64))
         return prior_values(prior, rows) + weight * mean, weight * std
 
     return estimate, record

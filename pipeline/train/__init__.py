@@ -14,11 +14,13 @@ writes ``outputs/<run>-<overrides>``.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -159,11 +161,15 @@ def _rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean((a[ok] - b[ok]) ** 2))) if ok.any() else float("nan")
 
 
-def _predict(model: BayesianRegularizedMLP, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def predict_finite(
+    predict: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], X: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``predict``'s mean and std on the rows of ``X`` whose inputs are all finite; NaN on the
+    others, which the network refuses."""
     mean, std = np.full(len(X), np.nan), np.full(len(X), np.nan)
     ok = np.isfinite(X).all(axis=1)
     if ok.any():
-        mean[ok], std[ok] = model.predict(X[ok], return_std=True)
+        mean[ok], std[ok] = predict(X[ok])
     return mean, std
 
 
@@ -305,7 +311,9 @@ def _write_run(
         for task, model in by_fold[fold.name]:
             target, opts = task["target"], task["opts"]
             X_test = test[opts["features"]].to_numpy(np.float64)
-            mean, test[f"std_{target}"] = _predict(model, X_test)
+            mean, test[f"std_{target}"] = predict_finite(
+                functools.partial(model.predict, return_std=True), X_test
+            )
             test[f"pred_{target}"] = mean + prior_values(task["prior"], test)
             if task["prior"] is not None:
                 # What the network's correction was added to: session_shift may shrink it.
