@@ -49,7 +49,10 @@ __all__ = [
     "MANIFEST",
     "Artifact",
     "ArtifactError",
+    "calibrated_name",
+    "calibrated_sessions",
     "canonical_json",
+    "list_calibrated",
     "list_versions",
     "load_artifact",
     "resolve_artifact_path",
@@ -113,6 +116,43 @@ def list_versions(target_dir: str | os.PathLike[str]) -> list[tuple[int, Path]]:
         if n is not None and child.is_dir():
             out.append((n, child))
     return sorted(out)
+
+
+def calibrated_name(base_version: str, session: str, labels: str) -> str:
+    """The folder of ``base_version`` calibrated to ``session`` with ``labels``:
+    ``v3-<session>-<labels>`` (``pipeline.calibrate``)."""
+    return f"{base_version}-{session}-{labels}"
+
+
+def list_calibrated(
+    target_dir: str | os.PathLike[str], session: str, labels: str
+) -> list[tuple[int, Path]]:
+    """Versions of one target calibrated to ``session`` with ``labels``, ``(base number,
+    path)``, oldest base first; the newest is the last (temporaries ignored)."""
+    target_dir = Path(target_dir)
+    if not target_dir.is_dir():
+        return []
+    suffix = calibrated_name("", session, labels)
+    out = []
+    for child in target_dir.iterdir():
+        if child.name.endswith(suffix) and child.is_dir():
+            n = version_number(child.name[: -len(suffix)])
+            if n is not None:
+                out.append((n, child))
+    return sorted(out)
+
+
+def calibrated_sessions(target_dir: str | os.PathLike[str]) -> list[str]:
+    """The ``<session>-<labels>`` names that have a calibrated version of this target."""
+    target_dir = Path(target_dir)
+    if not target_dir.is_dir():
+        return []
+    found = set()
+    for child in target_dir.iterdir():
+        head, sep, rest = child.name.partition("-")
+        if sep and rest and version_number(head) is not None and child.is_dir():
+            found.add(rest)
+    return sorted(found)
 
 
 def resolve_artifact_path(path: str | os.PathLike[str]) -> Path:

@@ -57,7 +57,16 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from rig import mlp
-from rig.artifact import Artifact, ArtifactError, list_versions, load_artifact
+from rig.artifact import (
+    MANIFEST,
+    Artifact,
+    ArtifactError,
+    calibrated_sessions,
+    list_calibrated,
+    list_versions,
+    load_artifact,
+    sha256_file,
+)
 from rig.config import FingerConfig, from_dict
 from rig.features import KinematicPrior, make_prior
 from rig.front_end import StreamingFrontEnd
@@ -75,7 +84,14 @@ from rig.scalar_path import (
 )
 from rig.session_calibration import SessionFit, SessionPrior
 
-__all__ = ["SCALAR_TYPES", "Estimate", "EstimatorBank", "LiveEstimator", "StreamingFrontEnd"]
+__all__ = [
+    "SCALAR_TYPES",
+    "Estimate",
+    "EstimatorBank",
+    "LiveEstimator",
+    "StreamingFrontEnd",
+    "UncalibratedEstimate",
+]
 
 THESIS_INPUTS = ("flexor_mm", "extensor_mm", "intensity_ratio")
 
@@ -94,6 +110,17 @@ class Estimate(NamedTuple):
     std: Any
     valid: Any
     reason: Any
+    #: True only on an :class:`UncalibratedEstimate`.
+    uncalibrated = False
+
+
+class UncalibratedEstimate(Estimate):
+    """An estimate of a target a session's bank runs on its base version: the session named at
+    load had no calibrated version of it (``load_all(session=..., allow_uncalibrated=True)``).
+    Equal to an :class:`Estimate` of the same fields; ``uncalibrated`` is True."""
+
+    __slots__ = ()
+    uncalibrated = True
 
 
 #: ``Estimate`` without the generated ``__new__`` (half the cost on the scalar path).
@@ -135,6 +162,13 @@ class LiveEstimator:
         self.target = artifact.target
         self.unit = artifact.output_unit
         self.version = artifact.version
+        #: The session a bank was asked for when this target had no version calibrated to it
+        #: (``allow_uncalibrated``); None otherwise.
+        self.uncalibrated_session: str | None = None
+        try:
+            self.manifest_sha256: str | None = sha256_file(Path(artifact.path) / MANIFEST)
+        except OSError:  # an artifact built in memory
+            self.manifest_sha256 = None
         self.front_end = StreamingFrontEnd.from_artifact(artifact)
         self._k = PreparedMLP(artifact.params)
         self._lo, self._span = self._k.lo, self._k.span
@@ -165,6 +199,19 @@ class LiveEstimator:
             self._install()
 
     def _install(self) -> None:
+        """Make this instance's ``estimate`` (:meth:`_install_paths`), marking every estimate
+        of a target a session's bank runs uncalibrated (:class:`UncalibratedEstimate`)."""
+        self._install_paths()
+        if self.uncalibrated:
+            self.estimate = _marking(self.estimate)  # type: ignore[method-assign]
+
+    @property
+    def uncalibrated(self) -> bool:
+        """True when a session's bank runs this target on its base version (no version
+        calibrated to that session, ``allow_uncalibrated``) and it was not adapted since."""
+        return self.uncalibrated_session is not None and self.calibration is None
+
+    def _install_paths(self) -> None:
         """Make this instance's ``estimate``: the general path (the class method, behind the
         prior, shift and calibration wrappers where the estimator has them) with the scalar
         fast path in front (:mod:`rig.scalar_path`), and the pieces the bank's fast path reads
@@ -262,11 +309,23 @@ class LiveEstimator:
         cls,
         root: str | os.PathLike[str] = "models",
         targets: list[str] | tuple[str, ...] | None = None,
+        *,
+        session: str | None = None,
+        labels: str = "camera",
+        allow_uncalibrated: bool = False,
         **rules: float,
     ) -> EstimatorBank:
         """The newest version of every target under ``root`` as one :class:`EstimatorBank`
-        (``bank.estimate(**features)``, ``bank.step(now_s)``: every target in one call)."""
-        return EstimatorBank.load(root, targets, **rules)
+        (``bank.estimate(**features)``, ``bank.step(now_s)``: every target in one call); with
+        ``session``, that session's newest calibrated versions (:meth:`EstimatorBank.load`)."""
+        return EstimatorBank.load(
+            root,
+            targets,
+            session=session,
+            labels=labels,
+            allow_uncalibrated=allow_uncalibrated,
+            **rules,
+        )
 
     # ---------------------------------------------------------------------- estimate
     def estimate(
@@ -600,6 +659,62 @@ def _adjusted(
     return estimate, adjust_scalar
 
 
+def _marking(estimate: Any) -> Any:
+    """``estimate`` whose every result is an :class:`UncalibratedEstimate`."""
+
+    def marked(*args: Any, **kwargs: Any) -> Estimate:
+        return _new_estimate(UncalibratedEstimate, estimate(*args, **kwargs))
+
+    return marked
+
+
+def _session_estimators(
+    root: Path,
+    targets: list[str] | tuple[str, ...],
+    session: str,
+    labels: str,
+    allow_uncalibrated: bool,
+    rules: dict[str, float],
+) -> list[LiveEstimator]:
+    """Each target's newest version calibrated to ``session`` with ``labels``
+    (:meth:`EstimatorBank.load`)."""
+    found = {t: list_calibrated(root / t, session, labels) for t in targets}
+    if not any(found.values()):
+        other = sorted({n for t in targets for n in calibrated_sessions(root / t)})
+        have = f"; calibrated here: {', '.join(other)}" if other else ""
+        raise ArtifactError(
+            f"session {session!r}: no version calibrated to it with labels {labels!r} under "
+            f'{root} (run `make calibrate ARGS="session={session} labels={labels}"`){have}'
+        )
+    estimators = []
+    for t in targets:
+        if found[t]:
+            est = LiveEstimator(load_artifact(found[t][-1][1], expect_target=t), **rules)
+            cal = est.artifact.meta.get("session_calibration") or {}
+            if cal.get("session") != session or cal.get("labels") != labels:
+                raise ArtifactError(
+                    f"{est.artifact.path / 'model.json'}: its session_calibration names session "
+                    f"{cal.get('session')!r} with labels {cal.get('labels')!r}, not its folder's "
+                    f"{session!r} with {labels!r}"
+                )
+            estimators.append(est)
+            continue
+        if not allow_uncalibrated:
+            raise ArtifactError(
+                f"{root / t}: no version calibrated to session {session!r} with labels "
+                f"{labels!r} (calibrate it, or load with allow_uncalibrated=True to run it on "
+                "its base version)"
+            )
+        versions = list_versions(root / t)
+        if not versions:
+            raise ArtifactError(f"{root / t}: no model versions (run `make export`)")
+        est = LiveEstimator(load_artifact(versions[-1][1], expect_target=t), **rules)
+        est.uncalibrated_session = session
+        est._install()
+        estimators.append(est)
+    return estimators
+
+
 # --------------------------------------------------------------------------------------------
 # Every exported target in one call: live estimators sharing one front end and one network pass.
 #
@@ -687,23 +802,71 @@ class EstimatorBank:
         fast = _bank_fast_path(self, EstimatorBank.estimate.__get__(self))
         if fast is not None:
             self.estimate = fast  # type: ignore[method-assign]
+        if any(e.uncalibrated for e in estimators):
+            self.estimate = self._marking(self.estimate)  # type: ignore[method-assign]
+
+    def _marking(self, estimate: Any) -> Any:
+        """``estimate`` with the targets run uncalibrated marked (read at every call:
+        adapting one in memory calibrates it)."""
+        ests = self.estimators
+
+        def marked(*, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
+            result = estimate(age_s=age_s, **features)
+            for t, e in ests.items():
+                if e.uncalibrated:
+                    result[t] = _new_estimate(UncalibratedEstimate, result[t])
+            return result
+
+        return marked
+
+    @property
+    def uncalibrated(self) -> tuple[str, ...]:
+        """The targets run on their base version for want of a calibrated one (their
+        estimates are :class:`UncalibratedEstimate`)."""
+        return tuple(t for t, e in self.estimators.items() if e.uncalibrated)
+
+    def versions(self) -> dict[str, dict[str, Any]]:
+        """What each target runs: ``{target: {"path", "version", "manifest_sha256", "session",
+        "labels"}}``, the version folder, its name, the SHA-256 of its ``manifest.json`` as
+        loaded, and the session and labels it is calibrated to (None for a base version)."""
+        out: dict[str, dict[str, Any]] = {}
+        for t, e in self.estimators.items():
+            cal = e.artifact.meta.get("session_calibration") or {}
+            out[t] = {
+                "path": str(e.artifact.path),
+                "version": e.version,
+                "manifest_sha256": e.manifest_sha256,
+                "session": cal.get("session"),
+                "labels": cal.get("labels"),
+            }
+        return out
 
     @classmethod
     def load(
         cls,
         root: str | os.PathLike[str] = "models",
         targets: list[str] | tuple[str, ...] | None = None,
+        *,
+        session: str | None = None,
+        labels: str = "camera",
+        allow_uncalibrated: bool = False,
         **rules: float,
     ) -> EstimatorBank:
         """The newest version of every target under ``root`` (or of ``targets``), verified.
 
-        ``rules`` override every artifact's validity rules (see :class:`LiveEstimator`).
+        With ``session``, each target's newest version calibrated to that session with
+        ``labels`` (``<target>/v<N>-<session>-<labels>/``, the highest base ``N``). A target
+        without one is refused, unless ``allow_uncalibrated``: it then loads its newest base
+        version and every estimate of it is an :class:`UncalibratedEstimate`
+        (``r.uncalibrated`` true). ``rules`` override every artifact's validity rules (see
+        :class:`LiveEstimator`).
 
         Raises
         ------
         ArtifactError
-            If ``root`` has no target with a version, a named target has none, or an
-            artifact fails verification.
+            If ``root`` has no target with a version, a named target has none, ``session`` has
+            no calibrated version (of one target, or of any), or an artifact fails
+            verification.
         """
         root = Path(root)
         if targets is None:
@@ -713,13 +876,15 @@ class EstimatorBank:
             if not found:
                 raise ArtifactError(f"{root}: no model targets with a version (run `make export`)")
             targets = found
-        estimators = []
-        for t in targets:
-            versions = list_versions(root / t)
-            if not versions:
-                raise ArtifactError(f"{root / t}: no model versions (run `make export`)")
-            estimators.append(LiveEstimator(load_artifact(versions[-1][1]), **rules))
-        return cls(estimators)
+        if session is None:
+            estimators = []
+            for t in targets:
+                versions = list_versions(root / t)
+                if not versions:
+                    raise ArtifactError(f"{root / t}: no model versions (run `make export`)")
+                estimators.append(LiveEstimator(load_artifact(versions[-1][1]), **rules))
+            return cls(estimators)
+        return cls(_session_estimators(root, targets, session, labels, allow_uncalibrated, rules))
 
     def __getitem__(self, target: str) -> LiveEstimator:
         return self.estimators[target]
@@ -804,7 +969,9 @@ class EstimatorBank:
         try:
             feats = self.front_end.features(now_s)
         except Exception as exc:
-            return {t: Estimate(math.nan, math.inf, False, str(exc)) for t in self.targets}
+            cls = {t: UncalibratedEstimate if e.uncalibrated else Estimate
+                   for t, e in self.estimators.items()}  # fmt: skip
+            return {t: cls[t](math.nan, math.inf, False, str(exc)) for t in self.targets}
         age = feats.pop("age_s")
         feats.update(extra)
         return self.estimate(age_s=age, **feats)

@@ -38,3 +38,14 @@ def twin_processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
         write_twin_sessions(out, seeds=(1, 2, 3))
 
     return built_once(shared_dir(tmp_path_factory, "twin-processed"), build)
+
+
+@pytest.fixture(scope="session")
+def shipped_models(twin_processed: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The shipped model's shape, small, with calibrated versions (:mod:`tests.shipped_models`),
+    built once per run: ``<folder>/models``. Read it, or copy it before changing anything."""
+    from tests.shipped_models import build
+
+    return built_once(
+        shared_dir(tmp_path_factory, "shipped-models"), lambda out: build(out, twin_processed)
+    )

@@ -13,53 +13,23 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import rig.mlp
-from pipeline import export, train
-from pipeline.config import compose
 from rig.artifact import ArtifactError
 from rig.estimator import Estimate, EstimatorBank, LiveEstimator
 from rig.kinematics import ticks_from_mm
 from rig.mlp import BlockMLP, PreparedMLP, StackedMLP, native_evaluate
 from rig.session_calibration import SessionFit
 from tests.rig.test_estimator_never_raises import _VALUES
+from tests.shipped_models import ANGLE_FEATURES, TARGETS
 
 pytestmark = pytest.mark.numerics
 
-TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg", "force_n")
-ANGLE_FEATURES = (
-    "flexor_mm,extensor_mm,direction,flexor_load,extensor_load,flexor_stretch_mm,"
-    "extensor_stretch_mm"
-)
-
 
 @pytest.fixture(scope="module")
-def shipped(twin_processed: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """The default model's shape, small: five targets, the stretch prior on the angles, force on
-    the light without a prior, exported from the deploy fold (session shift and weight)."""
-    out = tmp_path_factory.mktemp("bank")
-    cfg = compose(
-        [
-            f"paths.processed={twin_processed}",
-            f"paths.outputs={out}",
-            "model=fibercal",
-            f"model.targets=[{','.join(TARGETS)}]",
-            f"model.features=[{ANGLE_FEATURES}]",
-            "model.hidden_units=3",
-            "model.n_restarts=1",
-            "model.epochs=15",
-            "model.train_stride=4",
-            "split=loso",
-            "train.n_jobs=1",
-            "train.progress=false",
-            "run=b",
-        ]
-    )
-    train.run(cfg)
-    models = out / "models"
-    over = [f"paths.outputs={out}", f"paths.models={models}", f"paths.reports={out}"]
-    export.run(compose([*over, "export.run=b"]))
+def shipped(twin_processed: Path, shipped_models: Path) -> dict:
+    """The default model's shape, small (:mod:`tests.shipped_models`), and real rows."""
     # Real rows to feed it: the processed sessions, every 7th row.
     rows = pd.concat([pd.read_parquet(f) for f in sorted(twin_processed.glob("*.parquet"))])
-    return {"models": models, "rows": rows.iloc[::7].reset_index(drop=True)}
+    return {"models": shipped_models / "models", "rows": rows.iloc[::7].reset_index(drop=True)}
 
 
 @pytest.fixture(scope="module")
