@@ -42,6 +42,8 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 #: Devices of a hardware rig that can come from the twin (``hardware.twin_devices``).
 TWIN_DEVICES = ("camera", "motors", "stage")
+#: Drivers of a hardware rig's colour camera (``hardware.camera``).
+CAMERA_DRIVERS = ("kinect", "uvc")
 
 
 @dataclass
@@ -162,6 +164,25 @@ class MotorConfig:
 
 
 @dataclass
+class ColorControls:
+    """The colour camera's exposure and white balance, set by hand (auto off) at start.
+
+    The markers' HSV thresholds hold only under the exposure and white balance they were tuned
+    at. ``None`` leaves a control as the camera has it (automatic, for exposure and white
+    balance). Units are the Kinect's (``k4a_color_control_command_t``); the UVC driver converts.
+    """
+
+    #: Exposure time, us (manual exposure).
+    exposure_us: int | None = field(default=None, metadata=positive())
+    #: White balance colour temperature, K (manual white balance).
+    white_balance_k: int | None = field(default=None, metadata={"ge": 1000, "le": 15000})
+    #: Sensor gain in the device's own units (Kinect 0-255).
+    gain: int | None = field(default=None, metadata=nonneg())
+    #: Mains frequency of the room's lights, Hz: the exposure avoids their flicker.
+    powerline_hz: int | None = field(default=None, metadata={"choices": (50, 60)})
+
+
+@dataclass
 class CameraConfig:
     """Colour camera (Azure Kinect colour stream) and its pinhole model."""
 
@@ -184,6 +205,17 @@ class CameraConfig:
     exposure_to_host_ms: float = field(metadata={"ge": 0.0, "le": 1000.0})
     #: Modulus of the device timestamps (us); 0 when they never wrap.
     clock_wrap_us: int = field(metadata=nonneg())
+    #: Exposure, white balance, gain and powerline set on a real camera at start; ``None``: the
+    #: camera's own (automatic) settings.
+    controls: ColorControls | None = None
+
+    def __validate__(self, path: str) -> None:
+        exposure_us = self.controls.exposure_us if self.controls is not None else None
+        if exposure_us is not None and exposure_us > 1e6 / self.fps:
+            raise ConfigError(
+                f"{path}.controls.exposure_us: {exposure_us} us is longer than a frame at "
+                f"{self.fps} fps ({1e6 / self.fps:.0f} us)"
+            )
 
 
 @dataclass
@@ -245,6 +277,19 @@ class StageConfig:
 
 
 @dataclass
+class UvcConfig:
+    """A UVC webcam through OpenCV's V4L2 backend (``rig.hardware.camera: uvc``)."""
+
+    #: A V4L2 device index (``0``) or a device path (``/dev/video0``, ``/dev/v4l/by-id/...``).
+    device: str = "0"
+    #: No frame for this long means the camera has stopped: the capture ends, keeping what it
+    #: recorded.
+    frame_timeout_s: float = field(default=2.0, metadata=positive())
+    #: The intrinsics ``make camera-calibrate`` writes and the camera reports to capture.
+    intrinsics_path: str = "data/camera/uvc_intrinsics.json"
+
+
+@dataclass
 class HardwareConfig:
     """Ports and device settings only the real rig needs."""
 
@@ -282,6 +327,11 @@ class HardwareConfig:
     stage_driver: str = field(default="dynamixel", metadata={"choices": ("dynamixel", "serial")})
     #: Sign of the raw tick change that advances the stage into the fingertip (+1 or -1).
     stage_advance_sign: int = field(default=1, metadata={"choices": (-1, 1)})
+    #: The colour camera: ``kinect`` (Azure Kinect or Orbbec Femto through pyk4a) or ``uvc``
+    #: (a webcam through OpenCV's V4L2 backend, ``rig.hardware.uvc``).
+    camera: str = field(default="kinect", metadata={"choices": CAMERA_DRIVERS})
+    #: The UVC webcam (``camera: uvc``).
+    uvc: UvcConfig | None = None
     #: Devices taken from the digital twin instead of hardware (``camera``, ``motors``,
     #: ``stage``): e.g. the board in the AVR emulator with everything else simulated.
     twin_devices: list[str] = field(default_factory=list)

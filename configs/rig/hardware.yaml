@@ -12,6 +12,13 @@ hardware:
   board_baudrate: 115200
   stage_port: /dev/ttyUSB1
   kinect_device_id: 0
+  # The colour camera: kinect (Azure Kinect, or an Orbbec Femto through its K4A wrapper) or uvc
+  # (a webcam through OpenCV's V4L2 backend; docs/hardware.md).
+  camera: kinect
+  uvc:
+    device: "0"                # V4L2 index or path: /dev/video0, /dev/v4l/by-id/usb-...-video-index0
+    frame_timeout_s: 2.0       # no frame for this long: the camera has stopped (60 frames at 30 fps)
+    intrinsics_path: data/camera/uvc_intrinsics.json   # written by make camera-calibrate
   stall_timeout_s: 0.5         # no sensor sample for this long stops the motors
   stage_baudrate: 115200
   stage_reply_timeout_s: 0.5   # a POS?/MOVE reply takes a few ms; longer means the stage is gone
@@ -33,3 +40,12 @@ hardware:
   # Devices from the twin instead of hardware, e.g. [camera, motors, stage] to capture from the
   # board in the AVR emulator alone (docs/hardware.md).
   twin_devices: []
+# Colour controls set on the camera at start, auto exposure and auto white balance off: the
+# markers' HSV thresholds (configs/markers/) hold only at the exposure and white balance they were
+# tuned at (make markers-tune). All assumed until set on the bench (docs/hardware.md).
+camera:
+  controls:
+    exposure_us: 10000         # 1/100 s: two half-periods of 50 Hz lamps, so no flicker band
+    white_balance_k: 4500      # assumed: white LED bench lighting (Kinect range 2500-12500 K)
+    gain: 128                  # Kinect 0-255; raise it rather than the exposure in a dim room
+    powerline_hz: 50           # the room's mains frequency (60 in the Americas: exposure 8330)

@@ -316,7 +316,11 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
                     rig_kind=rig.kind,
                     protocol=typed.protocol.name,
                     config=cfg,
-                    extra={"seed": typed.rig.seed, "duration_s": timeline.duration_s},
+                    extra={
+                        "seed": typed.rig.seed,
+                        "duration_s": timeline.duration_s,
+                        **_camera_meta(rig),
+                    },
                 )
                 writer.write_calibration(rig.camera.calibration(), rig.clock.now_ns())
                 watchdog = None
@@ -407,6 +411,13 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
             128 + stats.signum if stats.signum is not None else 1,
         )
     return summary
+
+
+def _camera_meta(rig: Rig) -> dict[str, Any]:
+    """``{"camera": ...}``: what a real camera was set to (mode, colour controls as read
+    back), for the cameras that say (``session_meta``); nothing for the others."""
+    describe = getattr(rig.camera, "session_meta", None)
+    return {"camera": describe()} if callable(describe) else {}
 
 
 def _partial_cause(partial: Path) -> str:

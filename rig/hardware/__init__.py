@@ -1,6 +1,6 @@
-"""Drivers for the real rig: Azure Kinect (pyk4a), sensor board and stage (pyserial), and the
-tendon motors (dynamixel-sdk). Every vendor library is imported inside the driver that needs it,
-when it starts, so this package imports with numpy alone.
+"""Drivers for the real rig: Azure Kinect (pyk4a) or a UVC webcam (OpenCV), sensor board and
+stage (pyserial), and the tendon motors (dynamixel-sdk). Every vendor library is imported inside
+the driver that needs it, when it starts, so this package imports with numpy alone.
 """
 
 from __future__ import annotations
@@ -38,7 +38,6 @@ def make_hardware_rig(cfg: RigConfig) -> Rig:
     from rig.hardware.board import SerialBoard
     from rig.hardware.dxl_link import DynamixelLink
     from rig.hardware.dxl_stage import DynamixelStage
-    from rig.hardware.kinect import KinectCamera
     from rig.hardware.motors import DynamixelBus
     from rig.hardware.stage import SerialStage
 
@@ -57,7 +56,7 @@ def make_hardware_rig(cfg: RigConfig) -> Rig:
 
         camera = TwinCamera(world)
     else:
-        camera = KinectCamera(cfg.camera, hw.kinect_device_id)
+        camera = make_camera(cfg)
     if world is not None and "motors" in twin:
         from rig.twin.motors import TwinMotorBus
 
@@ -80,6 +79,21 @@ def make_hardware_rig(cfg: RigConfig) -> Rig:
         clock=clock,
         kind="hardware",
     )
+
+
+def make_camera(cfg: RigConfig) -> Any:
+    """The colour camera ``hardware.camera`` names (nothing is opened yet)."""
+    hw = cfg.hardware
+    if hw is None:
+        raise ValueError(f"rig={cfg.name}: no 'hardware' section; use rig=hardware")
+    if hw.camera == "uvc":
+        from rig.config import UvcConfig
+        from rig.hardware.uvc import UvcCamera
+
+        return UvcCamera(cfg.camera, hw.uvc or UvcConfig())
+    from rig.hardware.kinect import KinectCamera
+
+    return KinectCamera(cfg.camera, hw.kinect_device_id)
 
 
 def _twin_world(cfg: RigConfig, clock: MonotonicClock) -> Any:
