@@ -1,4 +1,4 @@
-"""Azure Kinect colour stream (live and ``.mkv`` playback) through ``pyk4a``.
+"""Azure Kinect colour stream, live through ``pyk4a``, and ``.mkv`` playback (pyk4a or PyAV).
 
 Colour only: depth off and ``synchronized_images_only=False``, so every capture carries a colour
 image and the depth engine never starts. MJPG frames are kept as the camera's JPEG bytes (no
@@ -15,11 +15,12 @@ Written against pyk4a 1.5 (etiennedub/pyk4a): ``PyK4A(config, device_id)``, ``st
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from rig.config import CameraConfig
-from rig.interfaces import CameraCalibration, ColorFrame, DeviceError
+from rig.interfaces import CameraCalibration, Clock, ColorFrame, DeviceError
 
 INSTALL_HINT = "pip install 'fibercal[kinect]' and the Azure Kinect SDK (libk4a)"
 
@@ -30,6 +31,14 @@ RESOLUTIONS[2160] = ("RES_2160P", 3840)
 FORMATS = {"MJPG": ("COLOR_MJPG", "jpeg"), "BGRA": ("COLOR_BGRA32", "bgra")}
 #: ``camera.fps`` -> pyk4a ``FPS`` member.
 RATES = {5: "FPS_5", 15: "FPS_15", 30: "FPS_30"}
+
+
+def _pyk4a_importable() -> bool:
+    try:
+        _import_pyk4a()
+    except DeviceError:
+        return False
+    return True
 
 
 def _import_pyk4a() -> Any:
@@ -188,25 +197,64 @@ class KinectCamera:
 class KinectPlayback:
     """:class:`rig.interfaces.Camera` replaying the colour track of a Kinect ``.mkv`` recording.
 
-    Frames come in file order; :meth:`read` returns ``None`` at the end (and after it). The
-    host time of a frame is its recorded system timestamp when there is one, else its device
-    timestamp in ns (the recording's own timeline).
+    Read through pyk4a (the SDK's playback) where it imports, else through PyAV
+    (:mod:`rig.hardware.k4a_mkv`), with the same frames, device timestamps and intrinsics;
+    ``backend`` picks one (``"auto"``, ``"pyk4a"``, ``"pyav"``).
+
+    Without a ``clock`` frames come in file order as fast as they are read, :meth:`read`
+    returning ``None`` at the end (and after it); a frame's host time is its recorded system
+    timestamp when there is one, else its device timestamp in ns (the recording's own
+    timeline). With a ``clock`` (the camera of a capture, ``rig.hardware.camera=mkv``) it plays
+    in real time on that clock: the first frame at :meth:`start`, each later one as far after
+    it as the device clock says, stamped with that host time; the end of the recording is then
+    a camera that stopped (:class:`DeviceError`), as a live one that stops sending would be.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, clock: Clock | None = None, backend: str = "auto") -> None:
+        if backend not in ("auto", "pyk4a", "pyav"):
+            raise ValueError(f"backend {backend!r} is not one of auto, pyk4a, pyav")
         self._path = Path(path)
+        self._clock = clock
+        self._backend = backend
         self._playback: Any = None
+        self._recording: Any = None
         self._pyk4a: Any = None
+        self._source: Iterator[tuple[int, int, bytes]] | None = None
+        self._pending: tuple[int, int, bytes] | None = None
         self._index = 0
         self._ended = False
         self._encoding = "jpeg"
         self._size = (0, 0)
+        self._t0: tuple[int, int] | None = None  # (host ns at start, first device us)
+        self._start_ns = 0
+
+    @property
+    def backend(self) -> str:
+        """``pyk4a`` or ``pyav`` once started."""
+        return "pyk4a" if self._playback is not None else "pyav"
+
+    @property
+    def truncation(self) -> str | None:
+        """Why the frames ended early (a cut or damaged file), once read to there (PyAV)."""
+        return None if self._recording is None else self._recording.truncation
 
     def start(self) -> None:
-        if self._playback is not None:
+        if self._source is not None:
             return
         if not self._path.is_file():
             raise DeviceError(f"Kinect recording {self._path}: no such file")
+        if self._backend == "pyk4a" or (self._backend == "auto" and _pyk4a_importable()):
+            self._start_pyk4a()
+        else:
+            from rig.hardware.k4a_mkv import open_recording
+
+            rec = self._recording = open_recording(self._path)
+            self._encoding, self._size = rec.encoding, (rec.width, rec.height)
+            self._source = ((t, 0, data) for t, data in rec.frames())
+        self._index, self._ended, self._pending, self._t0 = 0, False, None, None
+        self._start_ns = self._clock.now_ns() if self._clock is not None else 0
+
+    def _start_pyk4a(self) -> None:
         pyk4a = self._pyk4a = _import_pyk4a()
         playback = pyk4a.PyK4APlayback(self._path)
         try:
@@ -224,30 +272,90 @@ class KinectPlayback:
             )
         self._encoding, self._size, self._playback = fmt, size, playback
 
+        def captures() -> Iterator[tuple[int, int, bytes]]:
+            while True:
+                try:
+                    capture = playback.get_next_capture()
+                except EOFError:
+                    return
+                if capture.color is None:
+                    continue  # a depth/IR-only capture in a recording with more tracks
+                system_ns = int(capture.color_system_timestamp_nsec or 0)
+                # MJPG: the encoded JPEG buffer itself; BGRA: raw pixels
+                yield int(capture.color_timestamp_usec), system_ns, capture.color.tobytes()
+
+        self._source = captures()
+
+    def _peek(self) -> tuple[int, int, bytes] | None:
+        if self._pending is None and not self._ended:
+            assert self._source is not None
+            self._pending = next(self._source, None)
+            self._ended = self._pending is None
+        return self._pending
+
     def read(self, timeout_s: float = 1.0) -> ColorFrame | None:
-        if self._playback is None:
+        if self._source is None:
             raise DeviceError(f"Kinect recording {self._path}: read while stopped")
-        while not self._ended:
-            try:
-                capture = self._playback.get_next_capture()
-            except EOFError:
-                self._ended = True
-                break
-            if capture.color is None:
-                continue  # a depth/IR-only capture in a recording with more tracks
-            system_ns = int(capture.color_system_timestamp_nsec or 0)
-            host_ns = system_ns or int(capture.color_timestamp_usec) * 1000
-            frame = _frame(capture, self._index, self._encoding, *self._size, host_ns)
-            self._index += 1
-            return frame
-        return None
+        nxt = self._peek()
+        if nxt is None:
+            if self._clock is None:
+                return None
+            why = f" ({self.truncation})" if self.truncation else ""
+            raise DeviceError(
+                f"Kinect recording {self._path}: ended after {self._index} frames{why}; the "
+                "camera stopped before the capture did"
+            )
+        device_us, system_ns, data = nxt
+        if self._clock is None:
+            host_ns = system_ns or device_us * 1000
+        else:
+            if self._t0 is None:
+                self._t0 = (self._start_ns, device_us)
+            host_ns = self._t0[0] + (device_us - self._t0[1]) * 1000
+            deadline_ns = self._clock.now_ns() + int(timeout_s * 1e9)
+            if host_ns > deadline_ns:
+                self._clock.sleep_until_ns(deadline_ns)
+                return None
+            self._clock.sleep_until_ns(host_ns)
+        self._pending = None
+        width, height = self._size
+        frame = ColorFrame(self._index, device_us, host_ns, self._encoding, data, width, height)
+        self._index += 1
+        return frame
 
     def calibration(self) -> CameraCalibration:
-        if self._playback is None:
+        if self._source is None:
             raise DeviceError(f"Kinect recording {self._path}: calibration while stopped")
-        return _calibration(self._playback.calibration, self._pyk4a, *self._size)
+        if self._playback is not None:
+            return _calibration(self._playback.calibration, self._pyk4a, *self._size)
+        if self._recording.calibration is None:
+            raise DeviceError(
+                f"Kinect recording {self._path}: no intrinsics "
+                f"({self._recording.calibration_problem})"
+            )
+        return self._recording.calibration
+
+    def session_meta(self) -> dict[str, Any]:
+        """The recording's colour mode, serial and firmware, for ``/session/meta``."""
+        if self._recording is not None:
+            return self._recording.meta()
+        width, height = self._size
+        return {
+            "source": "k4arecorder",
+            "path": str(self._path),
+            "width": width,
+            "height": height,
+            "encoding": self._encoding,
+            "read_by": "pyk4a",
+        }
 
     def stop(self) -> None:
         playback, self._playback = self._playback, None
+        recording, self._recording = self._recording, None
+        source, self._source = self._source, None
+        if source is not None:
+            source.close()  # type: ignore[attr-defined] - a generator
         if playback is not None:
             playback.close()
+        if recording is not None:
+            recording.close()
