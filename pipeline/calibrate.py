@@ -23,7 +23,6 @@ import dataclasses
 import json
 import logging
 import shutil
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
 from pipeline.files import raw_path, write_json
 from pipeline.live import live_view
+from pipeline.publish import publish_version
 from pipeline.stage import CalibrateSummary
 from rig.artifact import MODEL_JSON, list_versions, sha256_file, write_manifest
 from rig.estimator import Estimate, LiveEstimator
@@ -141,11 +141,11 @@ def fit_target(
 def write_adapted(
     base: Path, session: str, labels: str, fit: dict[str, Any], routine: dict[str, Any]
 ) -> Path:
-    """Copy ``base`` to ``<target>/<base>-<session>-<labels>/`` with the fit, sealed anew."""
+    """Publish ``base``'s files with the fit as ``<target>/<base>-<session>-<labels>/``, sealed
+    anew; an earlier calibration of that name is replaced whole (:func:`publish_version`)."""
     name = f"{base.name}-{session}-{labels}"
-    dest = base.parent / name
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=base.parent))
-    try:
+
+    def write(tmp: Path) -> None:
         for f in base.iterdir():
             if f.name != "manifest.json":
                 shutil.copy2(f, tmp / f.name)
@@ -168,14 +168,9 @@ def write_adapted(
                 "predictive (`rig.session_calibration`). The ONNX graph is the base network's.\n"
             )
         write_manifest(tmp)
-        LiveEstimator.load(tmp)  # verified as the rig will load it
-        if dest.exists():
-            shutil.rmtree(dest)
-        tmp.rename(dest)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
-    return dest
+
+    # Verified as the rig will load it, before it is published.
+    return publish_version(base.parent, name, write, LiveEstimator.load, replace=True)
 
 
 def ensure_processed(cfg: Config, session: str) -> Path:

@@ -5,11 +5,12 @@
 ``export.fold`` (``deploy``: trained on every row) and writes the artifact of
 :mod:`rig.artifact`: weights, ``model.json``, ``card.md``, ``model.onnx`` and the manifest.
 
-Each version is written into a temporary folder ``models/<target>/.tmp-*``, verified with the
-rig's own loader, then renamed into place, so a crash never leaves a half-written version.
-Versions increase monotonically per target: ``models/<target>/versions.json`` records every
-version ever issued, and a new one is one past the highest issued or present, so a deleted
-version's number is never reused (``latest`` then resolves to the highest one still there).
+Each version is built, verified with the rig's own loader and published by
+:func:`pipeline.publish.publish_version` under the target's lock, so a crash never leaves a
+half-written version. Versions increase monotonically per target:
+``models/<target>/versions.json`` records every version ever issued, and a new one is one past
+the highest issued or present, so a deleted version's number is never reused (``latest`` then
+resolves to the highest one still there).
 Re-exporting the very same files (run, weights, record, metrics, validity rules) reuses the
 newest version instead of writing a copy, unless ``export.force=true`` or that version fails
 the rig's own verification (a damaged version is never reused: a new one is written).
@@ -17,12 +18,8 @@ the rig's own verification (a damaged version is never reused: a new one is writ
 
 from __future__ import annotations
 
-import fcntl
 import logging
 import os
-import shutil
-import tempfile
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +30,7 @@ from pipeline.export.meta import build_meta, source_hashes
 from pipeline.export.model_card import render_card
 from pipeline.export.onnx import write_onnx
 from pipeline.progress import progress_bar
+from pipeline.publish import REGISTRY, next_version, publish_version, record_issued, target_lock
 from pipeline.runs import RunError, fold_dir, read_json, read_run, write_json
 from pipeline.stage import ExportSummary
 from rig.artifact import (
@@ -43,21 +41,13 @@ from rig.artifact import (
     ArtifactError,
     list_versions,
     load_artifact,
-    version_number,
     write_manifest,
 )
 from rig.mlp import load_params, save_params
 
 log = logging.getLogger(__name__)
 
-REGISTRY = "versions.json"
-TMP_PREFIX = ".tmp-"
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+__all__ = ["REGISTRY", "export_target", "find_run", "format_summary", "needs_run", "run"]
 
 
 def find_run(outputs_dir: str | os.PathLike[str], run: str | None) -> Path:
@@ -86,31 +76,6 @@ def find_run(outputs_dir: str | os.PathLike[str], run: str | None) -> Path:
         return str(created), (run_dir / "run.json").stat().st_mtime_ns
 
     return max(runs, key=key)
-
-
-@contextmanager
-def _target_lock(target_dir: Path):
-    """One export at a time per target (version numbers are taken under this lock)."""
-    target_dir.mkdir(parents=True, exist_ok=True)
-    with open(target_dir / ".lock", "w") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
-def read_registry(target_dir: Path) -> dict[str, Any]:
-    """``versions.json`` of a target (every version ever issued), empty if there is none."""
-    path = target_dir / REGISTRY
-    return read_json(path) if path.is_file() else {"target": target_dir.name, "issued": []}
-
-
-def next_version(target_dir: Path) -> int:
-    """One past the highest version issued (registry) or present (folders)."""
-    issued = [version_number(e.get("version", "")) for e in read_registry(target_dir)["issued"]]
-    present = [n for n, _ in list_versions(target_dir)]
-    return max([0, *(n for n in issued if n), *present]) + 1
 
 
 def _write_version(folder: Path, meta: dict[str, Any], params: dict[str, Any]) -> None:
@@ -171,10 +136,7 @@ def export_target(
     source = source_hashes(run_dir, ec.fold, target, metrics_path, ec)
     target_dir = models_dir / target
     damaged: str | None = None
-    with _target_lock(target_dir):
-        for stale in target_dir.glob(TMP_PREFIX + "*"):
-            log.warning("removing %s, left by an export that did not finish", stale)
-            shutil.rmtree(stale, ignore_errors=True)
+    with target_lock(target_dir):
         if not ec.force:
             newest, damaged = _reusable(target_dir, source["digest"])
             if damaged is not None:
@@ -190,21 +152,14 @@ def export_target(
         meta = build_meta(
             run_dir, info, target, version, params, record, evaluation, metrics_path, source, ec
         )
-        tmp = Path(tempfile.mkdtemp(prefix=TMP_PREFIX + version + "-", dir=target_dir))
-        try:
-            _write_version(tmp, meta, params)
-            load_artifact(tmp)  # the rig's own check, before anything is published
-            os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private; publish it readable
-            final = target_dir / version
-            os.rename(tmp, final)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
-        registry = read_registry(target_dir)
-        registry["issued"].append(
-            {"version": version, "created": meta["created"], "run": meta["training"]["run"]}
+        # The rig's own check, before anything is published.
+        final = publish_version(
+            target_dir, version, lambda tmp: _write_version(tmp, meta, params), load_artifact
         )
-        write_json(target_dir / REGISTRY, registry)
+        record_issued(
+            target_dir,
+            {"version": version, "created": meta["created"], "run": meta["training"]["run"]},
+        )
     out = {"target": target, "version": version, "path": str(final), "reused": False}
     if damaged is not None:
         out["replaced_damaged"] = damaged

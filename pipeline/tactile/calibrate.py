@@ -4,18 +4,15 @@
 twin's pad by hand as the thesis did (ch. II 2.2, Fig. 10; protocol in
 ``configs/tactile/calibration.yaml``), fits ``f(theta) = p1 theta + p2`` of I/I0 against the
 protractor's tilt by least squares and exports it like the finger models, as
-``models/tactile_tilt/v<N>/`` (``model.json``, ``card.md``, ``manifest.json``; written into a
-temporary folder, verified with the rig's own loader, then renamed; re-exporting the same fit
-reuses the newest version). The thesis's fit is ``p1 = -0.03871``/deg, ``p2 = 1.002``, RMSE
-0.007148.
+``models/tactile_tilt/v<N>/`` (``model.json``, ``card.md``, ``manifest.json``; published by
+:func:`pipeline.publish.publish_version` under the target's lock, verified with the rig's own
+loader first; re-exporting the same fit reuses the newest version). The thesis's fit is
+``p1 = -0.03871``/deg, ``p2 = 1.002``, RMSE 0.007148.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,7 +24,7 @@ from omegaconf import DictConfig
 
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
-from pipeline.export import REGISTRY, TMP_PREFIX, _target_lock, next_version, read_registry
+from pipeline.publish import next_version, publish_version, record_issued, target_lock
 from pipeline.runs import write_json
 from rig.artifact import list_versions
 from rig.config import TactileConfig
@@ -162,9 +159,7 @@ def export_fit(
         "seed": seed,
     }
     digest = sha256_bytes(repr(sorted(body.items())).encode())
-    with _target_lock(target_dir):
-        for stale in target_dir.glob(TMP_PREFIX + "*"):
-            shutil.rmtree(stale, ignore_errors=True)
+    with target_lock(target_dir):
         versions = list_versions(target_dir)
         if versions:
             newest = versions[-1][1]
@@ -183,21 +178,15 @@ def export_fit(
             "source": {"digest": digest},
             **body,
         }
-        tmp = Path(tempfile.mkdtemp(prefix=TMP_PREFIX + version + "-", dir=target_dir))
-        try:
+
+        def write(tmp: Path) -> None:
             write_json(tmp / MODEL_JSON, meta)
             (tmp / CARD).write_text(_card(fit, version, seed))
             write_manifest(tmp)
-            load_tactile_fit(tmp)  # the rig's own check, before anything is published
-            os.chmod(tmp, 0o755)
-            final = target_dir / version
-            os.rename(tmp, final)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
-        registry = read_registry(target_dir)
-        registry["issued"].append({"version": version, "seed": seed})
-        write_json(target_dir / REGISTRY, registry)
+
+        # The rig's own check, before anything is published.
+        final = publish_version(target_dir, version, write, load_tactile_fit)
+        record_issued(target_dir, {"version": version, "seed": seed})
     return {"version": version, "path": str(final), "reused": False}
 
 
