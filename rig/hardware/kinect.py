@@ -8,8 +8,11 @@ imported in ``start()``, so this module imports with numpy alone.
 Written against pyk4a 1.5 (etiennedub/pyk4a): ``PyK4A(config, device_id)``, ``start``/``stop``,
 ``get_capture(timeout)`` raising ``K4ATimeoutException``, capture ``color``,
 ``color_timestamp_usec``, ``color_system_timestamp_nsec``, ``calibration.get_camera_matrix`` /
-``get_distortion_coefficients(CalibrationType.COLOR)``; ``PyK4APlayback(path)`` with ``open``,
-``get_next_capture`` (``EOFError`` at the end), ``configuration`` and ``calibration``.
+``get_distortion_coefficients(CalibrationType.COLOR)``; the colour-control properties
+``exposure``, ``whitebalance``, ``gain``, ``powerline_frequency`` (their setters switch a control
+to manual: ``_set_color_control(cmd, value, ColorControlMode.MANUAL)``) and ``serial``;
+``PyK4APlayback(path)`` with ``open``, ``get_next_capture`` (``EOFError`` at the end),
+``configuration`` and ``calibration``.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from rig.config import CameraConfig
+from rig.config import CameraConfig, ColorControls
 from rig.interfaces import CameraCalibration, Clock, ColorFrame, DeviceError
 
 INSTALL_HINT = "pip install 'fibercal[kinect]' and the Azure Kinect SDK (libk4a)"
@@ -114,6 +117,74 @@ def _calibration(calib: Any, pyk4a: Any, width: int, height: int) -> CameraCalib
     )
 
 
+#: Kinect ``powerline_frequency`` values (k4a_color_control_command_t): 1 is 50 Hz, 2 is 60 Hz.
+POWERLINE_VALUES = {50: 1, 60: 2}
+
+
+def _set_color_controls(device: Any, controls: ColorControls, name: str, k4a_error: Any) -> None:
+    """Powerline first (the exposure steps follow it), then manual exposure, white balance and
+    gain, each through pyk4a's properties (their setters switch a control to manual)."""
+    wanted: list[tuple[str, str, int]] = []
+    if controls.powerline_hz is not None:
+        wanted.append(
+            ("powerline_frequency", "powerline_hz", POWERLINE_VALUES[controls.powerline_hz])
+        )
+    if controls.exposure_us is not None:
+        wanted.append(("exposure", "exposure_us", controls.exposure_us))
+    if controls.white_balance_k is not None:
+        wanted.append(("whitebalance", "white_balance_k", controls.white_balance_k))
+    if controls.gain is not None:
+        wanted.append(("gain", "gain", controls.gain))
+    for prop, key, value in wanted:
+        try:
+            setattr(device, prop, value)
+        except k4a_error as exc:
+            raise DeviceError(
+                f"{name}: refuses {prop} = {value} (rig.camera.controls.{key}): {exc!r}"
+            ) from exc
+
+
+def _read_color_controls(device: Any) -> dict[str, Any]:
+    """The colour controls as the device reports them after they were set."""
+    return {
+        "exposure_us": int(device.exposure),
+        "exposure_auto": bool(device.exposure_mode_auto),
+        "white_balance_k": int(device.whitebalance),
+        "white_balance_auto": bool(device.whitebalance_mode_auto),
+        "gain": int(device.gain),
+        "powerline_hz": {v: k for k, v in POWERLINE_VALUES.items()}.get(
+            int(device.powerline_frequency)
+        ),
+    }
+
+
+def check_kinect_controls(controls: ColorControls | None) -> None:
+    """The colour controls against the Kinect's ranges (its color-control capabilities).
+
+    Raises
+    ------
+    DeviceError
+        Naming the ``rig.camera.controls`` key out of range.
+    """
+    if controls is None:
+        return
+    wb = controls.white_balance_k
+    if wb is not None and not (2500 <= wb <= 12500 and wb % 10 == 0):
+        raise DeviceError(
+            f"rig.camera.controls.white_balance_k: {wb} K is not a Kinect white balance "
+            "(2500-12500 K in steps of 10)"
+        )
+    if controls.exposure_us is not None and not 500 <= controls.exposure_us <= 133330:
+        raise DeviceError(
+            f"rig.camera.controls.exposure_us: {controls.exposure_us} us is outside the "
+            "Kinect's 500-133330 us"
+        )
+    if controls.gain is not None and not 0 <= controls.gain <= 255:
+        raise DeviceError(
+            f"rig.camera.controls.gain: {controls.gain} is outside the Kinect's 0-255"
+        )
+
+
 class KinectCamera:
     """:class:`rig.interfaces.Camera` on a live Azure Kinect (colour stream only).
 
@@ -129,7 +200,9 @@ class KinectCamera:
         self._camera = camera
         self._device_id = device_id
         self._settings = kinect_settings(camera)
+        check_kinect_controls(camera.controls)
         self._device: Any = None
+        self._meta: dict[str, Any] = {}
         self._pyk4a: Any = None
         self._index = 0
         self._system_clock_ok = _same_clock_as_monotonic()
@@ -147,10 +220,24 @@ class KinectCamera:
             synchronized_images_only=False,
         )
         device = pyk4a.PyK4A(config=config, device_id=self._device_id)
+        name = f"Azure Kinect {self._device_id}"
         try:
             device.start()
         except pyk4a.K4AException as exc:
-            raise DeviceError(f"Azure Kinect {self._device_id}: cannot start: {exc!r}") from exc
+            raise DeviceError(f"{name}: cannot start: {exc!r}") from exc
+        try:
+            if self._camera.controls is not None:
+                _set_color_controls(device, self._camera.controls, name, pyk4a.K4AException)
+            self._meta = {
+                "driver": "kinect",
+                "device_id": self._device_id,
+                "serial": str(device.serial),
+                "mode": {k: v for k, v in s.items() if k != "encoding"},
+                "controls": _read_color_controls(device),
+            }
+        except BaseException:
+            device.stop()
+            raise
         self._device = device
 
     def read(self, timeout_s: float = 1.0) -> ColorFrame | None:
@@ -187,6 +274,10 @@ class KinectCamera:
         return _calibration(
             self._device.calibration, self._pyk4a, self._camera.width, self._camera.height
         )
+
+    def session_meta(self) -> dict[str, Any]:
+        """Serial, colour mode and the colour controls as the device reports them."""
+        return dict(self._meta)
 
     def stop(self) -> None:
         device, self._device = self._device, None

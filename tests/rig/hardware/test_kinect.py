@@ -133,3 +133,74 @@ def test_playback_reads_frames_in_order_then_ends(tmp_path: Path, pyk4a: ModuleT
 def test_playback_missing_file(tmp_path: Path, pyk4a: ModuleType) -> None:
     with pytest.raises(DeviceError, match="no such file"):
         KinectPlayback(tmp_path / "nope.mkv").start()
+
+
+def test_colour_controls_are_set_from_config_and_read_back(
+    hw_cfg: RigConfig, pyk4a: ModuleType
+) -> None:
+    controls = hw_cfg.camera.controls
+    assert controls is not None  # configs/rig/hardware.yaml sets them
+    camera = KinectCamera(hw_cfg.camera, device_id=0)
+    camera.start()
+    try:
+        (device,) = pyk4a.standin_devices
+        cmd, manual = pyk4a.ColorControlCommand, pyk4a.ColorControlMode.MANUAL
+        # Powerline first: the Kinect's exposure steps depend on it.
+        assert device.standin_control_log == [
+            (cmd.POWERLINE_FREQUENCY, {50: 1, 60: 2}[controls.powerline_hz], manual),
+            (cmd.EXPOSURE_TIME_ABSOLUTE, controls.exposure_us, manual),
+            (cmd.WHITEBALANCE, controls.white_balance_k, manual),
+            (cmd.GAIN, controls.gain, manual),
+        ]
+        meta = camera.session_meta()
+    finally:
+        camera.stop()
+    assert meta["driver"] == "kinect" and meta["serial"] == "000123456789"
+    assert meta["mode"]["color_format"] == "COLOR_MJPG"
+    assert meta["controls"] == {
+        "exposure_us": controls.exposure_us,
+        "exposure_auto": False,
+        "white_balance_k": controls.white_balance_k,
+        "white_balance_auto": False,
+        "gain": controls.gain,
+        "powerline_hz": controls.powerline_hz,
+    }
+
+
+def test_no_colour_controls_leave_the_kinect_automatic(
+    hw_cfg: RigConfig, pyk4a: ModuleType
+) -> None:
+    camera = KinectCamera(dataclasses.replace(hw_cfg.camera, controls=None))
+    camera.start()
+    try:
+        (device,) = pyk4a.standin_devices
+        assert device.standin_control_log == []
+        assert camera.session_meta()["controls"]["exposure_auto"] is True
+    finally:
+        camera.stop()
+
+
+def test_colour_controls_outside_the_kinects_ranges_name_the_key(
+    hw_cfg: RigConfig, pyk4a: ModuleType, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    base = hw_cfg.camera.controls
+    assert base is not None
+    for change, key in (
+        ({"white_balance_k": 4505}, "white_balance_k: 4505 K is not a Kinect white balance"),
+        ({"white_balance_k": 2000}, "white_balance_k: 2000 K"),
+        ({"exposure_us": 200}, "exposure_us: 200 us is outside"),
+        ({"gain": 300}, "gain: 300 is outside"),
+    ):
+        cam = dataclasses.replace(hw_cfg.camera, controls=dataclasses.replace(base, **change))
+        with pytest.raises(DeviceError, match=rf"^rig\.camera\.controls\.{key}"):
+            KinectCamera(cam)
+    # A value the device itself refuses: one line naming the device, control and key; stopped.
+    no_gain = dataclasses.replace(base, gain=None)
+    camera = KinectCamera(dataclasses.replace(hw_cfg.camera, controls=no_gain))
+    narrow = (True, 2500, 4000, 10, 4500, pyk4a.ColorControlMode.AUTO)  # a unit that says so
+    monkeypatch.setitem(pyk4a.STANDIN_CAPABILITIES, pyk4a.ColorControlCommand.WHITEBALANCE, narrow)
+    with pytest.raises(
+        DeviceError, match=r"^Azure Kinect 0: refuses whitebalance = 4500 \(rig\.ca"
+    ):
+        camera.start()
+    assert not pyk4a.standin_devices[-1].is_running

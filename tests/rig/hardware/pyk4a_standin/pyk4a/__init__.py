@@ -5,6 +5,11 @@ It mimics exactly the subset of pyk4a 1.5's API (etiennedub/pyk4a: ``pyk4a/confi
 ``rig/hardware/kinect.py`` uses — names, enum values, attributes and signatures — so the driver
 runs where the Azure Kinect SDK cannot be installed. Tests put its folder on ``sys.path``.
 
+Colour controls: ``PyK4A._get_color_control`` / ``_set_color_control`` and the properties built
+on them (``exposure``, ``whitebalance``, ``gain``, ``powerline_frequency``, their ``*_mode_auto``),
+against the capabilities pyk4a's own test device reports (``tests/plugins/device.py``): a value
+outside them fails as the SDK's ``K4A_RESULT_FAILED`` does, with a bare ``K4AException``.
+
 What the real library gets from a device or an ``.mkv`` file comes here from the test:
 ``standin_queue_frame`` feeds the next live captures, and a "recording" is a JSON file written
 by ``standin_write_recording`` (its own format, nothing like Matroska).
@@ -57,6 +62,42 @@ class ColorResolution(IntEnum):
     RES_1536P = 4
     RES_2160P = 5
     RES_3072P = 6
+
+
+class ColorControlCommand(IntEnum):
+    EXPOSURE_TIME_ABSOLUTE = 0
+    AUTO_EXPOSURE_PRIORITY = 1  # deprecated
+    BRIGHTNESS = 2
+    CONTRAST = 3
+    SATURATION = 4
+    SHARPNESS = 5
+    WHITEBALANCE = 6
+    BACKLIGHT_COMPENSATION = 7
+    GAIN = 8
+    POWERLINE_FREQUENCY = 9
+
+
+class ColorControlMode(IntEnum):
+    AUTO = 0
+    MANUAL = 1
+
+
+#: (supports auto, min, max, step, default value, default mode) per command, as pyk4a's test
+#: device reports them (etiennedub/pyk4a ``tests/plugins/device.py``).
+STANDIN_CAPABILITIES = {
+    ColorControlCommand.EXPOSURE_TIME_ABSOLUTE: (
+        True,
+        500,
+        133330,
+        100,
+        16670,
+        ColorControlMode.AUTO,
+    ),
+    ColorControlCommand.WHITEBALANCE: (True, 2500, 12500, 10, 4500, ColorControlMode.AUTO),
+    ColorControlCommand.GAIN: (False, 0, 255, 1, 128, ColorControlMode.MANUAL),
+    ColorControlCommand.POWERLINE_FREQUENCY: (False, 1, 2, 1, 2, ColorControlMode.MANUAL),
+    ColorControlCommand.BRIGHTNESS: (False, 0, 255, 1, 128, ColorControlMode.MANUAL),
+}
 
 
 class Config:
@@ -165,6 +206,10 @@ class PyK4A:
         self._device_id = device_id
         self.is_running = False
         self.get_capture_timeouts: list[int] = []
+        #: command -> (value, mode), the device's defaults at power-up.
+        self.standin_controls = {cmd: (cap[4], cap[5]) for cmd, cap in STANDIN_CAPABILITIES.items()}
+        #: Every ``_set_color_control`` call, in order: (command, value, mode).
+        self.standin_control_log: list[tuple[ColorControlCommand, int, ColorControlMode]] = []
         standin_devices.append(self)
 
     def start(self) -> None:
@@ -186,6 +231,87 @@ class PyK4A:
     @property
     def calibration(self) -> Calibration:
         return STANDIN_CALIBRATION
+
+    @property
+    def serial(self) -> str:
+        self._validate_is_opened()
+        return "000123456789"
+
+    def _validate_is_opened(self) -> None:
+        if not self.is_running:
+            raise K4AException("Device is not opened")
+
+    def _get_color_control(self, cmd: ColorControlCommand) -> tuple[int, ColorControlMode]:
+        self._validate_is_opened()
+        value, mode = self.standin_controls[ColorControlCommand(cmd)]
+        return value, ColorControlMode(mode)
+
+    def _set_color_control(
+        self, cmd: ColorControlCommand, value: int, mode: ColorControlMode = ColorControlMode.MANUAL
+    ) -> None:
+        self._validate_is_opened()
+        command = ColorControlCommand(cmd)
+        supports_auto, lo, hi, _step, default, _ = STANDIN_CAPABILITIES[command]
+        self.standin_control_log.append((command, value, ColorControlMode(mode)))
+        if mode == ColorControlMode.AUTO:
+            if not supports_auto:
+                raise K4AException()
+            self.standin_controls[command] = (default, ColorControlMode.AUTO)
+            return
+        if not lo <= value <= hi:
+            raise K4AException()
+        self.standin_controls[command] = (value, ColorControlMode.MANUAL)
+
+    @property
+    def exposure(self) -> int:
+        return self._get_color_control(ColorControlCommand.EXPOSURE_TIME_ABSOLUTE)[0]
+
+    @exposure.setter
+    def exposure(self, value: int) -> None:
+        self._set_color_control(ColorControlCommand.EXPOSURE_TIME_ABSOLUTE, value)
+
+    @property
+    def exposure_mode_auto(self) -> bool:
+        mode = self._get_color_control(ColorControlCommand.EXPOSURE_TIME_ABSOLUTE)[1]
+        return mode == ColorControlMode.AUTO
+
+    @exposure_mode_auto.setter
+    def exposure_mode_auto(self, mode_auto: bool, value: int = 2500) -> None:
+        mode = ColorControlMode.AUTO if mode_auto else ColorControlMode.MANUAL
+        self._set_color_control(ColorControlCommand.EXPOSURE_TIME_ABSOLUTE, value=value, mode=mode)
+
+    @property
+    def whitebalance(self) -> int:
+        return self._get_color_control(ColorControlCommand.WHITEBALANCE)[0]
+
+    @whitebalance.setter
+    def whitebalance(self, value: int) -> None:
+        self._set_color_control(ColorControlCommand.WHITEBALANCE, value)
+
+    @property
+    def whitebalance_mode_auto(self) -> bool:
+        return self._get_color_control(ColorControlCommand.WHITEBALANCE)[1] == ColorControlMode.AUTO
+
+    @whitebalance_mode_auto.setter
+    def whitebalance_mode_auto(self, mode_auto: bool, value: int = 2500) -> None:
+        mode = ColorControlMode.AUTO if mode_auto else ColorControlMode.MANUAL
+        self._set_color_control(ColorControlCommand.WHITEBALANCE, value=value, mode=mode)
+
+    @property
+    def gain(self) -> int:
+        return self._get_color_control(ColorControlCommand.GAIN)[0]
+
+    @gain.setter
+    def gain(self, value: int) -> None:
+        self._set_color_control(ColorControlCommand.GAIN, value)
+
+    @property
+    def powerline_frequency(self) -> int:
+        return self._get_color_control(ColorControlCommand.POWERLINE_FREQUENCY)[0]
+
+    @powerline_frequency.setter
+    def powerline_frequency(self, value: int) -> None:
+        self._set_color_control(ColorControlCommand.POWERLINE_FREQUENCY, value)
 
 
 # -- playback.py -------------------------------------------------------------------------
