@@ -82,6 +82,10 @@ twin-report: $(STAMP) ## Digital twin vs the thesis's relations: plots + table i
 markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="image=f.jpg [out=x.png] markers.tip.hue=[140,160]"
 	$(PY) -m pipeline.extract.tune $(ARGS)
 
+.PHONY: markers-photos
+markers-photos: $(STAMP) ## Marker candidates on real photographs without markers (+ ARGS="frame.jpg ..."): a table
+	$(PY) -m pipeline.extract.photos $(ARGS)
+
 .PHONY: control
 control: $(STAMP) ## Run a controller closed-loop on the rig/twin: ARGS="controller=computed_torque" (reports/control/<name>/)
 	$(PY) -m pipeline.control $(ARGS)
