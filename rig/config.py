@@ -43,7 +43,7 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 #: Devices of a hardware rig that can come from the twin (``hardware.twin_devices``).
 TWIN_DEVICES = ("camera", "motors", "stage")
 #: Drivers of a hardware rig's colour camera (``hardware.camera``).
-CAMERA_DRIVERS = ("kinect", "uvc")
+CAMERA_DRIVERS = ("kinect", "uvc", "mkv")
 
 
 @dataclass
@@ -332,11 +332,15 @@ class HardwareConfig:
     camera: str = field(default="kinect", metadata={"choices": CAMERA_DRIVERS})
     #: The UVC webcam (``camera: uvc``).
     uvc: UvcConfig | None = None
+    #: ``camera: mkv``: the k4arecorder ``.mkv`` replayed in real time as the camera.
+    mkv_path: str | None = None
     #: Devices taken from the digital twin instead of hardware (``camera``, ``motors``,
     #: ``stage``): e.g. the board in the AVR emulator with everything else simulated.
     twin_devices: list[str] = field(default_factory=list)
 
     def __validate__(self, path: str) -> None:
+        if self.camera == "mkv" and not self.mkv_path:
+            raise ConfigError(f"{path}.mkv_path: set it to the .mkv recording camera=mkv replays")
         for name in self.twin_devices:
             if name not in TWIN_DEVICES:
                 raise ConfigError(

@@ -19,6 +19,8 @@ hardware:
     device: "0"                # V4L2 index or path: /dev/video0, /dev/v4l/by-id/usb-...-video-index0
     frame_timeout_s: 2.0       # no frame for this long: the camera has stopped (60 frames at 30 fps)
     intrinsics_path: data/camera/uvc_intrinsics.json   # written by make camera-calibrate
+  # camera: mkv replays this k4arecorder recording as the camera, in real time.
+  mkv_path: null
   stall_timeout_s: 0.5         # no sensor sample for this long stops the motors
   stage_baudrate: 115200
   stage_reply_timeout_s: 0.5   # a POS?/MOVE reply takes a few ms; longer means the stage is gone

@@ -322,7 +322,7 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
                         **_camera_meta(rig),
                     },
                 )
-                writer.write_calibration(rig.camera.calibration(), rig.clock.now_ns())
+                _write_intrinsics(rig, writer)
                 watchdog = None
                 if typed.rig.hardware is not None and hasattr(rig.board, "last_sample_age_s"):
                     watchdog = StallWatchdog(
@@ -411,6 +411,18 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
             128 + stats.signum if stats.signum is not None else 1,
         )
     return summary
+
+
+def _write_intrinsics(rig: Rig, writer: RecordingWriter) -> None:
+    """The camera's intrinsics, or a warning event where it has none (a replayed recording
+    without a readable calibration): the frames are recorded all the same."""
+    try:
+        calibration = rig.camera.calibration()
+    except DeviceError as exc:
+        log.warning("%s", exc)
+        writer.write_event(rig.clock.now_ns(), "warning", f"camera: {exc}", code="no_intrinsics")
+        return
+    writer.write_calibration(calibration, rig.clock.now_ns())
 
 
 def _camera_meta(rig: Rig) -> dict[str, Any]:

@@ -9,7 +9,7 @@ import time
 from typing import Any
 
 from rig.config import RigConfig
-from rig.interfaces import Rig
+from rig.interfaces import Clock, Rig
 
 
 class MonotonicClock:
@@ -56,7 +56,7 @@ def make_hardware_rig(cfg: RigConfig) -> Rig:
 
         camera = TwinCamera(world)
     else:
-        camera = make_camera(cfg)
+        camera = make_camera(cfg, clock)
     if world is not None and "motors" in twin:
         from rig.twin.motors import TwinMotorBus
 
@@ -81,11 +81,16 @@ def make_hardware_rig(cfg: RigConfig) -> Rig:
     )
 
 
-def make_camera(cfg: RigConfig) -> Any:
-    """The colour camera ``hardware.camera`` names (nothing is opened yet)."""
+def make_camera(cfg: RigConfig, clock: Clock | None = None) -> Any:
+    """The colour camera ``hardware.camera`` names (nothing is opened yet); a recording
+    (``mkv``) plays in real time on ``clock`` (default: the host's monotonic clock)."""
     hw = cfg.hardware
     if hw is None:
         raise ValueError(f"rig={cfg.name}: no 'hardware' section; use rig=hardware")
+    if hw.camera == "mkv":
+        from rig.hardware.kinect import KinectPlayback
+
+        return KinectPlayback(str(hw.mkv_path), clock=clock or MonotonicClock())
     if hw.camera == "uvc":
         from rig.config import UvcConfig
         from rig.hardware.uvc import UvcCamera

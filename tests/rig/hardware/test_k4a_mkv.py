@@ -284,3 +284,16 @@ def test_pyk4a_and_pyav_read_the_real_recording_alike() -> None:
     ]
     assert list(av_calib.K) == pytest.approx(sdk_calib.K, abs=1e-4)
     assert list(av_calib.D) == pytest.approx(sdk_calib.D, abs=1e-7)
+
+
+def test_camera_mkv_composes_into_a_paced_playback() -> None:
+    from pipeline.config import ConfigError, compose, validate_config
+    from rig.hardware import MonotonicClock, make_hardware_rig
+
+    base = ["rig=hardware", "rig.hardware.camera=mkv"]
+    cfg = validate_config(compose([*base, f"rig.hardware.mkv_path={REAL_RECORDING}"]))
+    rig = make_hardware_rig(cfg.rig)  # nothing opened yet
+    assert isinstance(rig.camera, KinectPlayback) and rig.camera._path == REAL_RECORDING
+    assert isinstance(rig.camera._clock, MonotonicClock)
+    with pytest.raises(ConfigError, match=r"^rig\.hardware\.mkv_path: set it to the \.mkv"):
+        validate_config(compose(base))
