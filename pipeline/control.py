@@ -30,6 +30,7 @@ from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
 from pipeline.live import live_view
 from pipeline.progress import progress_bar
+from rig.controllers import check_params
 from rig.controllers.safety import ControlRun
 from rig.interfaces import live_sink_scope
 
@@ -138,6 +139,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         )
     ctl = typed.controller
     fn = load_controller(ctl.name, ctl.module)
+    check_params(ctl.module, ctl.name, ctl.params, typed.rig)  # before any device or view starts
     kwargs = _progress_kwargs(fn, ctl.params)
     bar = kwargs.pop("_bar", None)
     try:

@@ -110,6 +110,8 @@ class FingerConfig:
     tendon_compliance_mm_per_n: float = field(metadata=positive())
     #: Initial (pre-)tension range drawn per session (thesis ch. V: 1-1.5 N).
     pretension_n: list[float] = field(metadata=RANGE)
+    #: Fingertip force range, N (thesis: 3 N the largest measured on the tip).
+    tip_force_n: list[float] | None = field(default=None, metadata=RANGE)
     #: Rigid-body model for the dynamics (``rig.controllers.chain.dynamics``); ``None`` in configs
     #: written before it existed, which then load but cannot build the dynamics.
     link_masses_g: LinkMassesG | None = None

@@ -8,6 +8,7 @@ with these pieces.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -81,6 +82,8 @@ def _check_value(path: str, value: Any, meta: typing.Mapping[str, Any]) -> None:
     if "choices" in meta and value not in meta["choices"]:
         raise ConfigError(f"{path}: must be one of {list(meta['choices'])}, got {value!r}")
     if isinstance(value, int | float) and not isinstance(value, bool):
+        if meta.get("finite") and not math.isfinite(value):
+            raise ConfigError(f"{path}: must be a finite number, got {value!r}")
         if "gt" in meta and not value > meta["gt"]:
             raise ConfigError(f"{path}: must be > {meta['gt']:g}, got {value!r}")
         if "ge" in meta and not value >= meta["ge"]:
@@ -144,6 +147,10 @@ def _resolve_type(tp: Any) -> Any:
     return tp
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def from_dict(cls: type, data: Any, path: str) -> Any:
     """Build dataclass ``cls`` from nested dicts, naming unknown or missing keys.
 
@@ -189,7 +196,14 @@ def from_dict(cls: type, data: Any, path: str) -> Any:
             value = {k: from_dict(map_tp, v, f"{sub}.{k}") for k, v in value.items()}
         elif tp is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
-        elif tp in (float, int) and not isinstance(value, int | float):
+        elif tp in (float, int) and not _is_number(value):
             raise ConfigError(f"{sub}: expected a number, got {value!r}")
+        elif tp is bool and not isinstance(value, bool):
+            raise ConfigError(f"{sub}: expected true or false, got {value!r}")
+        elif item_tp in (float, int) and isinstance(value, list):
+            for i, item in enumerate(value):
+                if not _is_number(item):
+                    raise ConfigError(f"{sub}[{i}]: expected a number, got {item!r}")
+            value = [float(v) for v in value] if item_tp is float else value
         kwargs[f.name] = value
     return cls(**kwargs)

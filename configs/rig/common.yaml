@@ -27,6 +27,9 @@ finger:
   tendon_compliance_mm_per_n: 0.35
   # Initial tendon force 1-1.5 N, different per session (ch. V 5).
   pretension_n: [1.0, 1.5]
+  # Force at the fingertip: "Maximum loading force measured in this study is 3 N on the tactile
+  # tip" (abstract); the contact-force controllers' targets stay inside it.
+  tip_force_n: [0.0, 3.0]
   # Rigid-body dynamics (ch. IV, appendix A; rig.controllers.chain.dynamics). The finger weighs 28 g in
   # total (ch. IV 3); the split is assumed in proportion to the link lengths.
   link_masses_g: {metacarpal: 10.2, proximal: 8.1, middle: 5.1, distal: 4.6}

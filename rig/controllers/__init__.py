@@ -12,3 +12,27 @@ controller uses live in :mod:`rig.controllers.safety`. Three families:
 Twin-only scenarios (the chain's closed-loop simulation, the bottle world) live with the twin
 in :mod:`rig.twin`.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from rig.config import ConfigError, RigConfig
+
+
+def check_params(module: str, name: str, params: dict[str, Any], rig_cfg: RigConfig) -> Any:
+    """Type and check controller ``name``'s params against ``rig_cfg`` before anything runs.
+
+    ``rig.controllers.<module>.check_params(params, rig_cfg)`` does the work (every controller
+    has one, and its ``run_closed_loop`` calls it too); a :class:`ConfigError` names the
+    controller, its config file and the key (``controller.params.rate_hz: must be > 0``).
+    """
+    check = getattr(importlib.import_module(f"rig.controllers.{module}"), "check_params", None)
+    if check is None:
+        raise ConfigError(f"controller {name!r}: rig.controllers.{module} has no check_params")
+    try:
+        return check(dict(params or {}), rig_cfg)
+    except ConfigError as exc:
+        text = str(exc).removeprefix(f"controller {name!r}: ")
+        raise ConfigError(f"controller {name!r} (configs/controller/{name}.yaml): {text}") from None

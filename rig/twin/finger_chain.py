@@ -39,25 +39,26 @@ class FeedbackFault:
     """
 
     kind: str = field(metadata={"choices": ("stale", "invalid")})
-    start_s: float = field(default=0.0, metadata={"ge": 0.0})
+    start_s: float = field(default=0.0, metadata={"ge": 0.0, "finite": True})
 
 
 @dataclass
 class LoopParams:
     """Loop settings every finger controller shares (``params:`` keys of its config)."""
 
-    duration_s: float = field(default=2.0, metadata={"gt": 0.0})
-    control_hz: float = field(default=500.0, metadata={"gt": 0.0})
+    #: Finite, as every time and rate here: the loop runs ``duration_s * control_hz`` steps.
+    duration_s: float = field(default=2.0, metadata={"gt": 0.0, "finite": True})
+    control_hz: float = field(default=500.0, metadata={"gt": 0.0, "finite": True})
     #: RK4 steps of the plant per control period.
     substeps: int = field(default=1, metadata={"ge": 1})
     #: Each plant link mass differs from the controller's model by a factor drawn uniformly in
     #: ``1 +- plant_mass_error`` (seeded): the 28 g total is measured, its split is assumed.
     plant_mass_error: float = field(default=0.0, metadata={"ge": 0.0, "le": 0.5})
     #: Longest gap between valid feedback samples before the motors are stopped.
-    watchdog_timeout_s: float = field(default=0.01, metadata={"gt": 0.0})
+    watchdog_timeout_s: float = field(default=0.01, metadata={"gt": 0.0, "finite": True})
     #: The chain model has no mechanical stops: a joint measured further than this past its
     #: travel limits stops the run (the model no longer describes the finger).
-    range_margin_deg: float = field(default=0.5, metadata={"ge": 0.0})
+    range_margin_deg: float = field(default=0.5, metadata={"ge": 0.0, "finite": True})
     feedback_fault: FeedbackFault | None = None
 
 

@@ -79,16 +79,15 @@ def test_demanding_reference_is_clamped_to_the_torque_limits() -> None:
     assert np.abs(run.traces["tau_mcp_nmm"]).max() == pytest.approx(limit_nmm)
 
 
-def test_reference_is_clamped_to_the_joint_ranges() -> None:
-    # Beyond the MCP operating range (80 deg): the reference stops at the range.
+def test_a_reference_outside_the_joint_ranges_is_refused() -> None:
+    # Beyond the MCP operating range (80 deg): refused before the loop runs, naming the key,
+    # rather than capped silently at the range.
     params = controller_params("computed_torque", end_deg=[0.0, 120.0, 0.0, 0.0], duration_s=0.1)
-    run = computed_torque.run_closed_loop(params, default_rig(), 0)
-    ref = run.traces["mcp_ref_deg"]
-    params_full = controller_params(
-        "computed_torque", end_deg=[0.0, 80.0, 0.0, 0.0], duration_s=0.1
-    )
-    ref_80 = computed_torque.run_closed_loop(params_full, default_rig(), 0).traces["mcp_ref_deg"]
-    np.testing.assert_allclose(ref, ref_80)
+    with pytest.raises(ConfigError, match=r"params\.end_deg\[1\]: mcp at 120 deg .* 0-80 deg"):
+        computed_torque.run_closed_loop(params, default_rig(), 0)
+    at_stop = controller_params("computed_torque", end_deg=[0.0, 80.0, 0.0, 0.0], duration_s=0.1)
+    ref = computed_torque.run_closed_loop(at_stop, default_rig(), 0).traces["mcp_ref_deg"]
+    assert ref.max() <= 80.0
 
 
 @pytest.mark.parametrize(("kind", "message"), [("stale", "stale input"), ("invalid", "non-finite")])

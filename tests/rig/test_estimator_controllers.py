@@ -69,11 +69,11 @@ def test_posture_loop_removes_a_feedforward_error_using_only_the_estimate(models
     assert closed.stopped_reason is None and opened.stopped_reason is None
     m, o = closed.metrics, opened.metrics
     # The loop holds its feedback on the setpoint...
-    assert m["rmse_estimate_deg"] < 1.5
+    assert m["estimated_tracking_rmse_deg"] < 1.5
     # ...so the true error is about the estimator's own error, far below open loop's.
-    assert m["rmse_truth_deg"] < m["estimator_rmse_deg"] + 1.5
-    assert m["rmse_truth_deg"] < 0.5 * o["rmse_truth_deg"]
-    assert o["rmse_truth_deg"] > 5.0  # the bias really was there
+    assert m["tracking_rmse_deg"] < m["estimator_rmse_deg"] + 1.5
+    assert m["tracking_rmse_deg"] < 0.5 * o["tracking_rmse_deg"]
+    assert o["tracking_rmse_deg"] > 5.0  # the bias really was there
     assert set(closed.reference) <= set(closed.traces)
     assert closed.extra["calibration"] == {"total": "uncalibrated"}
 
@@ -122,10 +122,25 @@ def test_force_loop_holds_the_estimated_force_near_the_true_one(models, rig_cfg)
 def test_watchdog_stops_the_loop_when_feedback_goes_invalid(models, rig_cfg):
     # Far outside the model's training range: the estimate is flagged invalid and the loop stops.
     params = _params("posture", model=str(models["theta_total_deg"]), setpoints_deg=[30.0])
-    params["hold_s"] = 2.0
+    params["hold_s"], params["settle_s"] = 2.0, 1.0
     run = posture.run_closed_loop({**params, "feedforward_bias_deg": 200.0}, rig_cfg, 5)
     assert run.stopped_reason is not None and "watchdog" in run.stopped_reason
     assert "out of training range" in run.stopped_reason
+
+
+def test_a_command_capped_at_the_fingers_range_is_counted(models, rig_cfg):
+    # The setpoint at the top of the total range and a feed-forward 20 deg short: the integral
+    # asks for more than 120 deg, which the loop caps at the range and counts.
+    params = _params(
+        "posture", model=str(models["theta_total_deg"]), setpoints_deg=[120.0], hold_s=3.0,
+        settle_s=1.0, feedforward_bias_deg=-20.0, ki=5.0,
+    )  # fmt: skip
+    run = posture.run_closed_loop(params, rig_cfg, CONTROL_SEED)
+    # The first tick asks for exactly 120 deg (no integral yet); from then on every tick is
+    # capped (anti-windup holds the integral while it is), and each one is counted.
+    capped = run.traces["commanded_total_deg"][1:] >= 120.0
+    assert capped.sum() > 100
+    assert run.metrics["clamped_commands"] == capped.sum()
 
 
 def test_watchdog_stops_the_loop_when_the_photodiode_goes_silent(models, rig_cfg):

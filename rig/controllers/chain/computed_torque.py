@@ -50,19 +50,38 @@ class ComputedTorqueParams(LoopParams):
     end_deg: list[float] = field(default_factory=lambda: [0.0, 10.0, 10.0, 0.0])
     #: Hold at the start posture first, so the loop has settled when the move begins (the
     #: thesis's Fig. 30 starts from rest on the trajectory); tracking metrics exclude it.
-    settle_s: float = field(default=0.0, metadata={"ge": 0.0})
+    settle_s: float = field(default=0.0, metadata={"ge": 0.0, "finite": True})
     #: Time of the minimum-jerk move; the rest of ``duration_s`` holds the end posture.
-    move_s: float = field(default=1.5, metadata={"gt": 0.0})
+    move_s: float = field(default=1.5, metadata={"gt": 0.0, "finite": True})
     #: PD gains of eq. 27 (acceleration per rad and per rad/s).
-    kp_1_s2: float = field(default=10000.0, metadata={"gt": 0.0})
-    kv_1_s: float = field(default=200.0, metadata={"ge": 0.0})
+    kp_1_s2: float = field(default=10000.0, metadata={"gt": 0.0, "finite": True})
+    kv_1_s: float = field(default=200.0, metadata={"ge": 0.0, "finite": True})
     #: Integral gain on the joint error (not in the thesis's eq. 27; 0 gives the thesis's law).
-    ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0})
+    ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0, "finite": True})
 
     def __validate__(self, path: str) -> None:
         for key in ("start_deg", "end_deg"):
+            if not all(np.isfinite(getattr(self, key))):
+                raise ConfigError(f"{path}.{key}: must be finite numbers")
             if len(getattr(self, key)) != len(JOINT_NAMES):
                 raise ConfigError(f"{path}.{key}: four angles (abd, mcp, pip, dip) expected")
+
+
+def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> ComputedTorqueParams:
+    """Typed params; the start and end postures inside the joint ranges, or refused."""
+    p: ComputedTorqueParams = parse_params(ComputedTorqueParams, params, "computed_torque")
+    ranges = np.degrees(joint_limits_rad(rig_cfg))
+    for key in ("start_deg", "end_deg"):
+        for j, value in enumerate(getattr(p, key)):
+            lo, hi = ranges[j]
+            if not lo - 1e-9 <= value <= hi + 1e-9:
+                source = "abduction_deg" if j == 0 else f"operating_deg.{JOINT_NAMES[j]}"
+                raise ConfigError(
+                    f"controller 'computed_torque': controller.params.{key}[{j}]: "
+                    f"{JOINT_NAMES[j]} at {value:g} deg is outside its range {lo:g}-{hi:g} deg "
+                    f"(rig.finger.{source})"
+                )
+    return p
 
 
 def joint_reference(
@@ -172,7 +191,7 @@ def run_closed_loop(
         joint error, and metrics ``max_error_deg``, ``rms_error_deg``, per-joint maxima,
         ``max_torque_fraction``, ``clamped_commands``, ``completed``.
     """
-    p: ComputedTorqueParams = parse_params(ComputedTorqueParams, params, "computed_torque")
+    p = check_params(params, rig_cfg)
     result, q_ref, limits, plant = simulate(p, rig_cfg, seed, **loop_kwargs)
     q_deg, ref_deg = np.degrees(result.q_rad), np.degrees(q_ref)
     err_all = q_deg - ref_deg

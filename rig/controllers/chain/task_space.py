@@ -60,18 +60,18 @@ class TaskSpaceParams(LoopParams):
     x_range_m: list[float] = field(default_factory=lambda: [0.020, 0.030], metadata=RANGE)
     #: Sideways excursion: ``y`` goes out to ``y_amplitude_m`` and back with ``x`` (abduction;
     #: 0 keeps the path in the flexion plane).
-    y_amplitude_m: float = 0.0
-    period_s: float = field(default=3.0, metadata={"gt": 0.0})
+    y_amplitude_m: float = field(default=0.0, metadata={"finite": True})
+    period_s: float = field(default=3.0, metadata={"gt": 0.0, "finite": True})
     #: Hold at the path start first, so the loop has settled; tracking metrics exclude it.
-    settle_s: float = field(default=0.3, metadata={"ge": 0.0})
+    settle_s: float = field(default=0.3, metadata={"ge": 0.0, "finite": True})
     #: Task-space gains (per m, per m/s, per m s); ``ki_1_s3 = 0`` is the thesis's eq. 28.
-    kp_1_s2: float = field(default=7500.0, metadata={"gt": 0.0})
-    kv_1_s: float = field(default=150.0, metadata={"ge": 0.0})
-    ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0})
+    kp_1_s2: float = field(default=7500.0, metadata={"gt": 0.0, "finite": True})
+    kv_1_s: float = field(default=150.0, metadata={"ge": 0.0, "finite": True})
+    ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0, "finite": True})
     #: Null space: gain on the joint-range barrier (pushes every joint away from its operating
     #: limits), and damping of the self-motion.
-    kn_1_s2: float = field(default=25.0, metadata={"ge": 0.0})
-    dn_1_s: float = field(default=10.0, metadata={"ge": 0.0})
+    kn_1_s2: float = field(default=25.0, metadata={"ge": 0.0, "finite": True})
+    dn_1_s: float = field(default=10.0, metadata={"ge": 0.0, "finite": True})
     #: Where the start-pose search begins (deg, abd/mcp/pip/dip); a curled posture.
     posture_deg: list[float] = field(default_factory=lambda: [0.0, 76.0, 56.0, 58.0])
 
@@ -80,6 +80,9 @@ class TaskSpaceParams(LoopParams):
             raise ConfigError(f"{path}.surface_p: three coefficients [p1, p2, p3] expected")
         if len(self.posture_deg) != len(JOINT_NAMES):
             raise ConfigError(f"{path}.posture_deg: four angles (abd, mcp, pip, dip) expected")
+        for key in ("surface_p", "x_range_m", "posture_deg"):
+            if not all(np.isfinite(getattr(self, key))):
+                raise ConfigError(f"{path}.{key}: must be finite numbers")
 
 
 def surface_z_m(x_m: FloatArray | float, p: list[float]) -> FloatArray:
@@ -207,21 +210,11 @@ def run_closed_loop(
         distance from the surface, joint angles and torques; metrics ``max_error_mm``,
         ``rms_error_mm``, ``max_surface_residual_mm``, ``min_joint_margin_deg``, ...
     """
-    p: TaskSpaceParams = parse_params(TaskSpaceParams, params, "task_space")
+    p = check_params(params, rig_cfg)
     model = FingerDynamics.from_config(rig_cfg.finger)
     plant = perturbed_plant(model, p.plant_mass_error, np.random.default_rng(seed))
     ranges = joint_limits_rad(rig_cfg)
-    posture = np.radians(np.asarray(p.posture_deg, dtype=np.float64))
-    x0_seed, _, _ = path_reference(0.0, p)
-    q0 = solve_ik(model, THESIS_TO_BASE @ x0_seed[0], posture, ranges)
-    reached = np.linalg.norm(model.tip_position(q0) - THESIS_TO_BASE @ x0_seed[0])
-    outside = (q0 < ranges[:, 0]) | (q0 > ranges[:, 1])
-    if reached > 1e-6 or outside.any():
-        raise ConfigError(
-            f"controller 'task_space': the path start {np.round(x0_seed[0] * 1e3, 2)} mm (seed "
-            f"frame) is not reachable inside the joint ranges (best {np.degrees(q0).round(1)} "
-            f"deg, {reached * 1e3:.2f} mm off); change controller.params.x_range_m"
-        )
+    q0 = start_pose(p, model, ranges)
     limits = torque_limits(rig_cfg)
     dt = 1.0 / p.control_hz
     e_int = np.zeros(3)
@@ -253,6 +246,29 @@ def run_closed_loop(
         **loop_kwargs,
     )
     return _control_run(result, p, model, ranges, limits, plant)
+
+
+def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> TaskSpaceParams:
+    """Typed params whose path starts where the finger can reach, or a :class:`ConfigError`."""
+    p: TaskSpaceParams = parse_params(TaskSpaceParams, params, "task_space")
+    start_pose(p, FingerDynamics.from_config(rig_cfg.finger), joint_limits_rad(rig_cfg))
+    return p
+
+
+def start_pose(p: TaskSpaceParams, model: FingerDynamics, ranges: FloatArray) -> FloatArray:
+    """The joint angles that put the tip at the path's start inside ``ranges``, rad."""
+    posture = np.radians(np.asarray(p.posture_deg, dtype=np.float64))
+    x0_seed, _, _ = path_reference(0.0, p)
+    q0 = solve_ik(model, THESIS_TO_BASE @ x0_seed[0], posture, ranges)
+    reached = np.linalg.norm(model.tip_position(q0) - THESIS_TO_BASE @ x0_seed[0])
+    outside = (q0 < ranges[:, 0]) | (q0 > ranges[:, 1])
+    if reached > 1e-6 or outside.any():
+        raise ConfigError(
+            f"controller 'task_space': the path start {np.round(x0_seed[0] * 1e3, 2)} mm (seed "
+            f"frame) is not reachable inside the joint ranges (best {np.degrees(q0).round(1)} "
+            f"deg, {reached * 1e3:.2f} mm off); change controller.params.x_range_m"
+        )
+    return q0
 
 
 def _control_run(

@@ -10,37 +10,36 @@ sets its velocity: ``depth += kp * error * dt``, clamped to the stage travel.
 On the hardware the thesis pressed by flexing the finger against the surface; on this rig the
 stage is the actuator of the press experiments, and the twin models contact through it.
 
-Config (``configs/controller/attenuation.yaml`` / ``force.yaml``, ``params:``): ``mode``,
-``targets`` (fractions of I_ref, or N), ``hold_s`` per target, ``posture_total_deg``,
+Config (``configs/controller/attenuation.yaml`` / ``force.yaml``, ``params:``, typed and
+checked by :func:`check_params` before a device starts): ``mode``, ``targets`` (fractions of
+I_ref, or N inside ``rig.finger.tip_force_n``), ``hold_s`` per target, ``posture_total_deg``,
 ``surface``, ``kp``, ``rate_hz``, ``settle_s``, ``rest_s``, and for force mode ``model`` (the
 force artifact) and ``tare`` (default true: the estimate at the posture before contact is taken
 as zero force, as a load cell is tared; the force model's offset between sessions is its
-largest error).
+largest error). Every stage command capped at the stage's travel is counted
+(``clamped_commands``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 
 from rig.config import RigConfig
 from rig.controllers.feedback.loop import EstimatorLoop
+from rig.controllers.feedback.params import ContactParams, parse_contact
 from rig.controllers.safety import CommandLimits, ControlRun
 from rig.estimator import LiveEstimator
 
-DEFAULTS = {
-    "mode": "attenuation",
-    "hold_s": 8.0,
-    "posture_total_deg": 30.0,
-    "surface": "hard",
-    "rate_hz": 50.0,
-    "settle_s": 2.0,
-    "rest_s": 1.0,
-}
-
 #: The target this controller's estimator must estimate; a model of another is refused.
 TARGET = "force_n"
+
+
+def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> ContactParams:
+    """Typed params, checked against the rig (:func:`.params.parse_contact`)."""
+    return parse_contact(params, rig_cfg, EstimatorLoop.stale_after_s)
 
 
 def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
@@ -48,45 +47,46 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
 
     Metrics per target ``i`` (over the second half of its hold): ``target_i``,
     ``attenuation_i`` (achieved), ``true_force_n_i`` (twin truth), ``estimated_force_n_i``
-    (force mode), ``error_i`` (achieved minus target in the controlled quantity).
+    (force mode), ``error_i`` (achieved minus target in the controlled quantity); and
+    ``clamped_commands``, the stage commands capped at its travel.
     """
-    p = {**DEFAULTS, **params}
-    mode = str(p["mode"])
-    if mode not in ("attenuation", "force"):
-        raise ValueError(f"controller params.mode: 'attenuation' or 'force', got {mode!r}")
-    p.setdefault("kp", 20.0 if mode == "attenuation" else 0.8)
+    p = check_params(params, rig_cfg)
+    mode = p.mode
     rig_cfg = dataclasses.replace(rig_cfg, seed=int(seed))
     estimators = (
-        {"force": LiveEstimator.load(p["model"], expect_target=TARGET)} if mode == "force" else {}
+        {"force": LiveEstimator.load(str(p.model), expect_target=TARGET)} if mode == "force" else {}
     )
-    loop = EstimatorLoop(rig_cfg, estimators, rate_hz=float(p["rate_hz"]))
+    loop = EstimatorLoop(rig_cfg, estimators, rate_hz=p.rate_hz)
     depth_limits = CommandLimits(*rig_cfg.stage.travel_mm)
-    targets, hold_s = [float(v) for v in p["targets"]], float(p["hold_s"])
-    dt = 1.0 / float(p["rate_hz"])
+    targets, hold_s = list(p.targets), p.hold_s
+    dt = 1.0 / p.rate_hz
+    n_clamped = 0
     log: dict[str, list[float]] = {k: [] for k in ("t", "target", "att", "depth", "force_est")}
-    stopped, depth = None, 0.0
+    stopped, depth, i_ref, tare_n, t_start = None, 0.0, np.nan, 0.0, 0.0
     try:
-        loop.start(float(p["rest_s"]))
+        loop.start(p.rest_s)
         # Settle at the posture and take the pre-contact intensity as the reference.
-        t_settle = loop.now_s() + float(p["settle_s"])
+        t_settle = loop.now_s() + p.settle_s
         ref_counts: list[float] = []
         ref_force: list[float] = []
         while (t := loop.tick()) < t_settle:
-            loop.command_total(float(p["posture_total_deg"]))
+            loop.command_total(p.posture_total_deg)
             fb = loop.feedback(t)
-            if t > t_settle - 0.5 * float(p["settle_s"]) and np.isfinite(fb.counts):
+            if t > t_settle - 0.5 * p.settle_s and np.isfinite(fb.counts):
                 ref_counts.append(fb.counts)
                 if mode == "force" and fb.estimates["force"].valid:
                     ref_force.append(fb.estimates["force"].value)
+        if not ref_counts:
+            raise _NoReference("no photodiode sample during the settle before contact")
         i_ref = float(np.median(ref_counts))
         # Tare: the estimate before contact is zero force by definition (like a load cell's).
-        tare_n = float(np.median(ref_force)) if ref_force and p.get("tare", True) else 0.0
-        loop.rig.stage.set_surface(str(p["surface"]))
+        tare_n = float(np.median(ref_force)) if ref_force and p.tare else 0.0
+        loop.rig.stage.set_surface(p.surface)
         t_start = loop.now_s()
         loop.arm_watchdog()
         while (t := loop.tick()) - t_start < hold_s * len(targets):
             target = targets[min(int((t - t_start) // hold_s), len(targets) - 1)]
-            loop.command_total(float(p["posture_total_deg"]))
+            loop.command_total(p.posture_total_deg)
             fb = loop.feedback(t)
             if (reason := loop.watchdog.check(t)) is not None:
                 stopped = f"watchdog: {reason}"
@@ -95,7 +95,8 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
             force_est = fb.estimates["force"].value - tare_n if mode == "force" else np.nan
             measured = attenuation if mode == "attenuation" else force_est
             if np.isfinite(measured):
-                depth, _ = depth_limits.clamp(depth + float(p["kp"]) * (target - measured) * dt)
+                depth, capped = depth_limits.clamp(depth + p.kp_gain * (target - measured) * dt)
+                n_clamped += int(capped)
             loop.rig.stage.move_to(depth)
             for key, value in zip(
                 log, (t - t_start, target, attenuation, depth, force_est), strict=True
@@ -104,6 +105,8 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
         loop.rig.stage.move_to(depth_limits.low)
     except KeyboardInterrupt:
         stopped = "interrupted"
+    except _NoReference as exc:
+        stopped = str(exc)
     finally:
         loop.stop()
     t_s = np.asarray(log["t"])
@@ -115,7 +118,10 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
         "true_force_n": true_force,
         "estimated_force_n": np.asarray(log["force_est"]),
     }
-    metrics: dict[str, float] = {"i_ref_counts": i_ref if log["t"] else np.nan}
+    metrics: dict[str, float] = {
+        "i_ref_counts": i_ref if log["t"] else np.nan,
+        "clamped_commands": float(n_clamped + loop.n_clamped),
+    }
     if mode == "force":
         metrics["tare_n"] = tare_n
     controlled = traces["attenuation"] if mode == "attenuation" else traces["estimated_force_n"]
@@ -139,3 +145,7 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
         stopped_reason=stopped,
         reference=reference,
     )
+
+
+class _NoReference(Exception):
+    """The settle before contact gave no light to reference the attenuation to."""

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.config import RigConfig
+from rig.config import ConfigError, RigConfig
 from rig.controllers.safety import CommandLimits, InputWatchdog
 from rig.estimator import Estimate, LiveEstimator
 from rig.features import rest_loads_from_samples
@@ -46,6 +46,12 @@ def make_rig(rig_cfg: RigConfig) -> Rig:
 
         return make_hardware_rig(rig_cfg)
     raise ValueError(f"rig.kind: controllers run on 'twin' or 'hardware', not {rig_cfg.kind!r}")
+
+
+def _check_span(key: str, value: float) -> None:
+    """A loop over ``value`` seconds ends only if it is a finite number >= 0."""
+    if not (math.isfinite(value) and value >= 0):
+        raise ConfigError(f"EstimatorLoop: {key} must be a finite number >= 0, got {value!r}")
 
 
 @dataclass
@@ -89,6 +95,14 @@ class EstimatorLoop:
     t0_ns: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
+        # Every wait of the loop is one tick: a rate that is not a finite positive number would
+        # make it wait forever or never, and a loop on it never end.
+        for key in ("rate_hz", "stale_after_s"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(
+                    f"EstimatorLoop.{key}: must be a finite number > 0, got {value!r}"
+                )
         self.rig = make_rig(self.rig_cfg)
         if self.estimators:
             self.front_end = next(iter(self.estimators.values())).front_end
@@ -149,6 +163,7 @@ class EstimatorLoop:
 
         The camera is not started: controllers run on the estimator alone.
         """
+        _check_span("rest_s", rest_s)
         for device in (self.rig.board, self.rig.stage, self.rig.motors):
             device.start()
         self.t0_ns = self.rig.clock.now_ns()
@@ -188,6 +203,7 @@ class EstimatorLoop:
         :attr:`calibration_status`, a status per target: ``"calibrated"`` or
         ``"uncalibrated: <why>"``; an estimator that could not be calibrated stays as deployed.
         """
+        _check_span("routine_s", routine_s)
         top = float(self.rig_cfg.finger.total_angle_deg[1])
         ramp_s = max((routine_s - ROUTINE_REST_S - 2 * ROUTINE_HOLD_S) / 2, 0.5)
         t0 = self.now_s()

@@ -5,21 +5,25 @@ it alone leaves the finger off the target by whatever the kinematic model misses
 sheath friction, tendon stretch). A PI loop on the *estimated* total angle corrects the
 commanded total. No camera, no truth: the twin's truth is recorded only to score the run.
 
-Config (``configs/controller/posture.yaml``, ``params:``): ``model`` (artifact path of the total
-angle estimator), ``setpoints_deg`` and ``hold_s`` (a staircase), ``kp``, ``ki``, ``rate_hz``,
-``settle_s`` (excluded from the error figures after each step), ``rest_s``, and
-``feedforward_bias_deg``: a deliberate error in the feed-forward (as a slack tendon or a wrong
-pre-tension would cause), which open loop (``kp = ki = 0``) keeps and the feedback removes.
+Config (``configs/controller/posture.yaml``, ``params:``, typed and checked by
+:func:`check_params` before a device starts): ``model`` (artifact path of the total angle
+estimator), ``setpoints_deg`` (inside ``rig.finger.total_angle_deg``) and ``hold_s`` (a
+staircase), ``kp``, ``ki``, ``rate_hz``, ``settle_s`` (excluded from the error figures after
+each step), ``rest_s``, ``calibrate_s``, and ``feedforward_bias_deg``: a deliberate error in
+the feed-forward (as a slack tendon or a wrong pre-tension would cause), which open loop
+(``kp = ki = 0``) keeps and the feedback removes.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 
 from rig.config import RigConfig
 from rig.controllers.feedback.loop import EstimatorLoop
+from rig.controllers.feedback.params import PostureParams, parse_posture
 from rig.controllers.safety import CommandLimits, ControlRun
 from rig.estimator import LiveEstimator
 
@@ -39,29 +43,37 @@ def staircase_deg(t_s: np.ndarray, setpoints_deg: list[float], hold_s: float) ->
     return np.asarray(setpoints_deg, dtype=np.float64)[k]
 
 
+def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> PostureParams:
+    """Typed params, checked against the rig (:func:`.params.parse_posture`)."""
+    return parse_posture(params, rig_cfg, EstimatorLoop.stale_after_s)
+
+
 def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
     """Track the staircase on ``rig_cfg``'s rig; return traces and error figures.
 
-    Metrics (deg, over the held part of every step): ``rmse_truth_deg`` and ``max_truth_deg``
-    (truth vs desired, twin only), ``rmse_estimate_deg`` (estimate vs desired: what the loop
-    sees), ``estimator_rmse_deg`` (estimate vs truth), plus ``clamped_commands``.
+    Metrics (deg, over the held part of every step): ``tracking_rmse_deg`` and
+    ``tracking_max_error_deg`` (the true total angle against the setpoint, twin only),
+    ``estimated_tracking_rmse_deg`` (the estimate against the setpoint: what the loop sees),
+    ``estimator_rmse_deg`` (estimate vs truth), plus ``clamped_commands``: control ticks whose
+    command was capped, at the finger's total flexion range or at the tendon travel.
     """
-    p = {"kp": 0.0, "ki": 1.0, "rate_hz": 50.0, "settle_s": 2.0, "rest_s": 1.0, **params}
-    bias_deg = float(p.get("feedforward_bias_deg", 0.0))
+    p = check_params(params, rig_cfg)
+    bias_deg = p.feedforward_bias_deg
     rig_cfg = dataclasses.replace(rig_cfg, seed=int(seed))
-    est = LiveEstimator.load(p["model"], expect_target=TARGET)
-    loop = EstimatorLoop(rig_cfg, {"total": est}, rate_hz=float(p["rate_hz"]))
+    est = LiveEstimator.load(p.model, expect_target=TARGET)
+    loop = EstimatorLoop(rig_cfg, {"total": est}, rate_hz=p.rate_hz)
     lo, hi = rig_cfg.finger.total_angle_deg
     total_limits = CommandLimits(lo, hi)
-    setpoints, hold_s = list(p["setpoints_deg"]), float(p["hold_s"])
+    setpoints, hold_s = list(p.setpoints_deg), p.hold_s
     duration_s = hold_s * len(setpoints)
-    dt = 1.0 / float(p["rate_hz"])
+    dt = 1.0 / p.rate_hz
+    n_total_clamped = 0
     t_log, desired, estimate, std, command = [], [], [], [], []
     integral, stopped = 0.0, None
     try:
-        loop.start(float(p["rest_s"]))
-        if float(p.get("calibrate_s") or 0.0) > 0.0:
-            loop.calibrate(float(p["calibrate_s"]))
+        loop.start(p.rest_s)
+        if p.calibrate_s > 0.0:
+            loop.calibrate(p.calibrate_s)
         t_start = loop.now_s()
         loop.arm_watchdog()
         while (t := loop.tick()) - t_start < duration_s:
@@ -73,11 +85,14 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
                 break
             error = goal - e.value
             # Integrate only while the command is not saturated (anti-windup).
-            u_ff = goal + float(p["kp"]) * error + integral
+            u_ff = goal + p.kp * error + integral
             u, clamped = total_limits.clamp(u_ff)
             if not clamped:
-                integral += float(p["ki"]) * error * dt
+                integral += p.ki * error * dt
+            n_before = loop.n_clamped
             loop.command_total(u + bias_deg)
+            # One count per capped command: the loop counts a capped tendon travel itself.
+            n_total_clamped += int(clamped and loop.n_clamped == n_before)
             t_log.append(t - t_start)
             desired.append(goal)
             estimate.append(e.value)
@@ -90,13 +105,13 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
     t_s = np.asarray(t_log)
     truth = loop.truth_at(t_s + t_start, "theta_total_deg") if t_log else np.array([])
     d, e_arr = np.asarray(desired), np.asarray(estimate)
-    held = (t_s % hold_s) >= float(p["settle_s"])
+    held = (t_s % hold_s) >= p.settle_s
     metrics = {
-        "rmse_truth_deg": _rms(truth[held] - d[held]),
-        "max_truth_deg": float(np.max(np.abs(truth[held] - d[held]))) if held.any() else np.nan,
-        "rmse_estimate_deg": _rms(e_arr[held] - d[held]),
+        "tracking_rmse_deg": _rms(truth[held] - d[held]),
+        "tracking_max_error_deg": _max_abs(truth[held] - d[held]),
+        "estimated_tracking_rmse_deg": _rms(e_arr[held] - d[held]),
         "estimator_rmse_deg": _rms(e_arr - truth),
-        "clamped_commands": float(loop.n_clamped),
+        "clamped_commands": float(loop.n_clamped + n_total_clamped),
         "duration_s": float(t_s[-1]) if t_log else 0.0,
     }
     return ControlRun(
@@ -117,6 +132,12 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
         },
         extra={"calibration": dict(loop.calibration_status)},
     )
+
+
+def _max_abs(x: np.ndarray) -> float:
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    return float(np.max(np.abs(x))) if x.size else float("nan")
 
 
 def _rms(x: np.ndarray) -> float:

@@ -106,11 +106,20 @@ def run_closed_loop(
         ``drop_time_s`` among them), and ``stopped_reason`` if the watchdog, the gripper, a
         Ctrl-C or a dropped object ended the run early.
     """
+    p = check_params(params, rig_cfg)
+    assert rig_cfg.gripper is not None
+    if p.scenario == "table3":
+        return run_table3(p, rig_cfg.gripper.table3, on_step)
+    return _run_bottle(p, rig_cfg, seed, on_step)
+
+
+def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> GraspParams:
+    """Typed params, checked against the rig: its gripper and pad, the squeeze window."""
     p = parse_params(params)
     if rig_cfg.gripper is None:
         raise ConfigError("rig.gripper: missing from the rig config (configs/rig/common.yaml)")
     if p.scenario == "table3":
-        return run_table3(p, rig_cfg.gripper.table3, on_step)
+        return p
     if rig_cfg.kind != "twin":
         # The loop drives the twin's jaws and pad; on hardware the 2F-85 driver
         # (rig.hardware.robotiq) is there, the tactile board's stream is not wired in yet.
@@ -120,7 +129,15 @@ def run_closed_loop(
         )
     if rig_cfg.tactile is None:
         raise ConfigError("rig.tactile: missing from the rig config (configs/rig/common.yaml)")
-    return _run_bottle(p, rig_cfg, seed, on_step)
+    assert p.bottle is not None
+    lo, hi = squeeze_window_mm(p.bottle, rig_cfg.gripper)
+    if not lo <= p.bottle.initial_distance_mm <= hi:
+        raise ConfigError(
+            f"controller.params.bottle.initial_distance_mm: {p.bottle.initial_distance_mm:g} mm "
+            f"is outside the squeeze window [{lo:.2f}, {hi:.2f}] mm (rig.gripper.force_limits_n "
+            "through pad_normal_stiffness_n_per_mm)"
+        )
+    return p
 
 
 def squeeze_window_mm(sc: BottleScenario, grip: GripperConfig) -> tuple[float, float]:

@@ -74,7 +74,7 @@ class Table3Scenario:
 class WatchdogSettings:
     """``params.watchdog``: when the tactile stream counts as stale or invalid."""
 
-    timeout_s: float = field(metadata={"gt": 0.0})
+    timeout_s: float = field(metadata={"gt": 0.0, "finite": True})
     max_invalid: int = field(metadata={"ge": 0})
 
 
@@ -99,14 +99,14 @@ class GraspParams:
 
     controller: str = field(metadata={"choices": CONTROLLERS})
     scenario: str = field(metadata={"choices": SCENARIOS})
-    duration_s: float = field(metadata={"gt": 0.0})
+    duration_s: float = field(metadata={"gt": 0.0, "finite": True})
     #: Physics step, s.
-    dt_s: float = field(metadata={"gt": 0.0})
+    dt_s: float = field(metadata={"gt": 0.0, "finite": True})
     watchdog: WatchdogSettings
     reference: ReferenceSettings
     #: Controller rate; ``None``: every physics step on table3, ``rig.gripper.control_hz`` on
     #: the bottle.
-    control_hz: float | None = field(default=None, metadata={"gt": 0.0})
+    control_hz: float | None = field(default=None, metadata={"gt": 0.0, "finite": True})
     mrac: MRACSettings | None = None
     slip: SlipSettings | None = None
     table3: Table3Scenario | None = None
@@ -124,6 +124,16 @@ class GraspParams:
         for block in (self.controller, self.scenario):
             if block in ("mrac", "slip", "table3", "bottle") and getattr(self, block) is None:
                 raise ConfigError(f"{path}.{block}: missing ({block!r} is selected)")
+        if self.dt_s > self.duration_s:
+            raise ConfigError(
+                f"{path}.dt_s: the physics step {self.dt_s:g} s is longer than duration_s "
+                f"{self.duration_s:g} s"
+            )
+        if self.control_hz is not None and self.control_hz * self.dt_s > 1.0:
+            raise ConfigError(
+                f"{path}.control_hz: {self.control_hz:g} Hz is faster than the physics step "
+                f"dt_s {self.dt_s:g} s"
+            )
         if not self.reference.a_m < 0:
             raise ConfigError(f"{path}.reference.a_m: must be < 0, got {self.reference.a_m}")
         if self.mrac is not None:
