@@ -66,6 +66,10 @@ export: $(STAMP) ## Versioned model artifacts (models/<target>/<version>/)
 calibrate: $(STAMP) ## Adapt the models to one session from its routine: ARGS="session=<name> labels=camera|none"
 	$(PY) -m pipeline.calibrate $(ARGS)
 
+.PHONY: session
+session: $(STAMP) ## A new mounting: routine -> calibrated bank (data/sessions/<name>/): ARGS="session=<name> labels=camera|none [protocol=<p>]"
+	$(PY) -m pipeline.session $(ARGS)
+
 .PHONY: models
 models: $(STAMP) ## List, show or compare model versions: ARGS="show theta_total_deg/v2" | ARGS="compare theta_total_deg/v1 v2"
 	$(PY) -m pipeline.artifacts $(ARGS)
@@ -130,7 +134,7 @@ format: $(STAMP) ## Apply ruff formatting and safe fixes
 
 .PHONY: clean
 clean: ## Remove generated data, outputs and reports (keeps .venv and models/)
-	rm -rf data/raw/*.mcap data/interim/* data/processed/*.parquet data/routines outputs multirun reports
+	rm -rf data/raw/*.mcap data/interim/* data/processed/*.parquet data/routines data/sessions outputs multirun reports
 
 .PHONY: tactile-calibrate
 tactile-calibrate: $(STAMP) ## Tilt-sweep the tactile pad, fit f(theta) = p1 theta + p2, export models/tactile_tilt/v<N>/

@@ -33,6 +33,10 @@ routine_sessions: 1
 routine_lengths_s: [5, 10, 20, 40]
 # make calibrate: label the routine with the Kinect (camera) or with what physics fixes (none).
 labels: camera
+# make session: after the routine, record `protocol` on the calibrated mounting (protocol=<p> on
+# its command line sets it); promote=true copies a recorded session into the training sessions.
+record_protocol: false
+promote: false
 
 # Name of the training run: outputs/<run>/ (train) and reports/<run>/ (evaluate).
 run: ${model.name}-${split.kind}
@@ -67,6 +71,7 @@ paths:
   reports: reports
   models: models
   routines: data/routines
+  sessions: data/sessions      # make session: one folder per session, never trained on
 
 # Capture (pipeline/capture/): progress bar of recorded seconds; realtime paces the twin on the
 # wall clock (simulated time = real time), as the rig runs.

@@ -118,7 +118,8 @@ def estimate_rows(est: LiveEstimator, rows: pd.DataFrame) -> Estimate:
 def fit_target(
     est: LiveEstimator, rows: pd.DataFrame, labels: str
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The session fit of one target, and a few figures of it for the summary."""
+    """The session fit of one target, and the figures of it for the summary
+    (:func:`fit_figures`)."""
     prior = est.session_prior
     if prior is None:
         raise CalibrateError(
@@ -129,13 +130,86 @@ def fit_target(
     camera = rows[est.target].to_numpy(np.float64).copy()
     camera[~rows["label_ok"].astype(bool).to_numpy()] = np.nan
     known = known_values(est.target, rows["phase"].to_numpy(), labels, camera)
-    direction = rows["direction"].to_numpy(np.float64) if "direction" in rows else 0.0
+    direction = (
+        rows["direction"].to_numpy(np.float64) if "direction" in rows else np.zeros(len(rows))
+    )
     fit = fit_session(value, known, prior, labels, direction)
+    return fit.to_json(), fit_figures(est, rows, value, known, direction, fit)
+
+
+#: Folds of the routine's bins for the held-out coverage: every fifth bin along the range.
+HELD_OUT_FOLDS = 5
+#: Two-sided 95 % normal quantile.
+Z95 = 1.959963984540054
+
+
+def unit(target: str) -> str:
+    """The unit a target's name carries (``_deg``, ``_n``)."""
+    return "deg" if target.endswith("_deg") else "N" if target.endswith("_n") else ""
+
+
+def fit_figures(
+    est: LiveEstimator,
+    rows: pd.DataFrame,
+    value: np.ndarray,
+    known: np.ndarray,
+    direction: np.ndarray,
+    fit: Any,
+) -> dict[str, Any]:
+    """How well the fit describes the routine: the curve at its knots, the rms residual of the
+    calibrated estimate on the routine's known rows (and the base's), and the share of known
+    rows inside the 95 % interval of a fit made without their bins (``HELD_OUT_FOLDS`` folds
+    of the bins along the range). ``none`` knows only the rest: one pose, nothing to hold out.
+    """
+    prior = est.session_prior
+    assert prior is not None
     shift, _ = fit.apply(np.asarray(fit.knots), 0.0)
-    return fit.to_json(), {
+    ok = np.isfinite(value) & np.isfinite(known)
+    est.adapt(fit)
+    calibrated = np.asarray(estimate_rows(est, rows).value, np.float64)
+
+    def rms(e: np.ndarray) -> float | None:
+        return round(float(np.sqrt(np.mean(e * e))), 4) if e.size else None
+
+    figures: dict[str, Any] = {
+        "unit": unit(est.target),
+        "knots": [round(float(k), 3) for k in fit.knots],
         "shift_at_knots": [round(float(v), 3) for v in shift - np.asarray(fit.knots)],
         "bins": fit.n_bins,
+        "known_rows": int(ok.sum()),
+        "routine_rms": rms(calibrated[ok] - known[ok]),
+        "base_routine_rms": rms(value[ok] - known[ok]),
+        "held_out_coverage": None,
+        "held_out_rows": 0,
     }
+    if fit.labels == "none":
+        rest = float(shift[0] - fit.knots[0])
+        figures["identified"] = (
+            f"the rest pose only: {int(ok.sum())} rows at rest moved the estimate there by "
+            f"{rest:+.3f} {figures['unit']}; the rest of the range follows the prior"
+        )
+        return figures
+    # The bins the fit sees (prediction and direction), numbered along the range.
+    key = np.floor(value / max(prior.bin_width, 1e-12)) * 3 + np.sign(direction) + 1
+    bins = np.unique(key[ok])
+    fold = np.full(key.shape, -1)
+    fold[ok] = np.searchsorted(bins, key[ok]) % HELD_OUT_FOLDS
+    inside, n_held = 0, 0
+    for k in range(HELD_OUT_FOLDS):
+        held = fold == k
+        if not held.any() or held.sum() == ok.sum():
+            continue
+        train = np.where(held, np.nan, known)
+        est.adapt(fit_session(value, train, prior, fit.labels, direction))
+        e = estimate_rows(est, rows[held])
+        err = np.asarray(e.value, np.float64) - known[held]
+        inside += int(np.sum(np.abs(err) <= Z95 * np.asarray(e.std, np.float64)))
+        n_held += int(held.sum())
+    est.adapt(fit)
+    if n_held:
+        figures["held_out_coverage"] = round(inside / n_held, 3)
+        figures["held_out_rows"] = n_held
+    return figures
 
 
 def write_adapted(
@@ -173,8 +247,52 @@ def write_adapted(
     return publish_version(base.parent, name, write, LiveEstimator.load, replace=True)
 
 
+def recorded_phases(recording: Path) -> set[str]:
+    """The protocol phases a recording holds, from its phase messages alone: through the
+    file's chunk index where it has one (a finished recording; only the chunks holding a
+    phase are read), else in one pass without the images."""
+    from mcap.reader import make_reader
+
+    from pipeline.recording.reader import RecordingScan
+    from pipeline.recording.records import TOPIC_PHASE
+
+    with open(recording, "rb") as fh:
+        try:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+        except Exception:  # no summary or a damaged one: read it through
+            summary = None
+        if summary is not None and summary.chunk_indexes:
+            return {
+                str(json.loads(m.data).get("name"))
+                for _, _, m in reader.iter_messages(topics=[TOPIC_PHASE])
+            }
+    scan = RecordingScan(recording, images=False, tables={TOPIC_PHASE})
+    for _ in scan:
+        pass
+    phases = scan.recording.phases
+    return set(phases["name"].astype(str)) if "name" in phases else set()
+
+
+def require_routine(recording: Path, session: str) -> None:
+    """Refuse a recording without the calibration routine before anything is extracted from
+    it (:func:`recorded_phases`: the images are not read)."""
+    from pipeline.recording.records import RecordingError
+
+    try:
+        names = recorded_phases(recording)
+    except (RecordingError, json.JSONDecodeError) as exc:
+        raise CalibrateError(f"{session}: {recording}: {exc}") from exc
+    if ROUTINE_PHASES[1] not in names:
+        raise CalibrateError(
+            f"{session}: the recording {recording} has no calibration routine (phase "
+            f"{ROUTINE_PHASES[1]}); record it with protocol.calibrate=true (make session does)"
+        )
+
+
 def ensure_processed(cfg: Config, session: str) -> Path:
-    """The session's processed file, made by extract and align first when missing or stale."""
+    """The session's processed file, made by extract and align first when missing or stale
+    (a recording without the routine is refused before any extraction)."""
     from pipeline import align, extract
 
     raw = raw_path(cfg, session)
@@ -184,10 +302,66 @@ def ensure_processed(cfg: Config, session: str) -> Path:
             return out
         raise CalibrateError(f"{session}: no recording {raw} and no processed file {out}")
     sub = dataclasses.replace(cfg, session=session, overwrite=True)
+    stale = extract.needs_run(cfg, session) or align.needs_run(cfg, session)
+    if stale:
+        require_routine(raw, session)
     if extract.needs_run(cfg, session):
         extract.run(sub)
     if align.needs_run(cfg, session):
         align.run(sub)
+    return out
+
+
+def checked_routine(cfg: Config, df: pd.DataFrame, session: str, labels: str) -> pd.DataFrame:
+    """The routine's rows of a processed session, refused (:class:`CalibrateError`) when
+    missing, cut short, stalled or (camera labels) mostly occluded."""
+    rows = routine_rows(df, session, cfg.protocol.calibrate_s)
+    check_travel(rows, session, float(cfg.rig.finger.total_angle_deg[1]))
+    if labels == "camera":
+        check_labels(rows, session)
+    return rows
+
+
+@dataclasses.dataclass
+class TargetFit:
+    """One target's session fit before it is written: its base version and the figures."""
+
+    target: str
+    base: Path
+    estimator: LiveEstimator
+    fit: dict[str, Any]
+    figures: dict[str, Any]
+
+
+def fit_bank(cfg: Config, rows: pd.DataFrame, labels: str) -> list[TargetFit]:
+    """The session fit of every target's newest base version on the routine's ``rows``;
+    nothing is written."""
+    bases = base_versions(Path(cfg.paths.models))
+    if not bases:
+        raise CalibrateError(f"{cfg.paths.models}: no exported models (run `make export`)")
+    out = []
+    for target, base in bases.items():
+        est = LiveEstimator.load(base)
+        fit, figures = fit_target(est, rows, labels)
+        out.append(TargetFit(target, base, est, fit, figures))
+    return out
+
+
+def write_bank(
+    fits: list[TargetFit], session: str, labels: str, routine: dict[str, Any]
+) -> dict[str, dict[str, Any]]:
+    """Write every target's adapted version; per target its base, the version folder written,
+    its manifest's SHA-256 and the fit's figures."""
+    out = {}
+    for f in fits:
+        dest = write_adapted(f.base, session, labels, f.fit, routine)
+        out[f.target] = {
+            "base": f.base.name,
+            "version": dest.name,
+            "path": str(dest),
+            "manifest_sha256": sha256_file(dest / "manifest.json"),
+            **f.figures,
+        }
     return out
 
 
@@ -196,35 +370,23 @@ def calibrate_session(cfg: Config, session: str, labels: str, view: Any = None) 
     show each adapted model on the routine in the live ``view``, if given)."""
     t0 = time.perf_counter()
     path = ensure_processed(cfg, session)
-    df = pd.read_parquet(path)
-    rows = routine_rows(df, session, cfg.protocol.calibrate_s)
-    check_travel(rows, session, float(cfg.rig.finger.total_angle_deg[1]))
-    if labels == "camera":
-        check_labels(rows, session)
-    bases = base_versions(Path(cfg.paths.models))
-    if not bases:
-        raise CalibrateError(f"{cfg.paths.models}: no exported models (run `make export`)")
+    rows = checked_routine(cfg, pd.read_parquet(path), session, labels)
     routine = {
         "rows": len(rows),
         "t_s": [float(rows["t_s"].min()), float(rows["t_s"].max())],
         "processed_file": str(path),
     }
-    out: dict[str, Any] = {"session": session, "labels": labels, "targets": {}}
-    for target, base in bases.items():
-        est = LiveEstimator.load(base)
-        fit, figures = fit_target(est, rows, labels)
-        dest = write_adapted(base, session, labels, fit, routine)
-        out["targets"][target] = {"base": base.name, "path": str(dest), **figures}
-        if view is not None:
-            from pipeline.live import routine as live_routine
-
-            adapted = estimate_rows(LiveEstimator.load(dest), rows)
-            live_routine.show_estimates(view, est.target, adapted, rows)
-            live_routine.show_fit(view, est.target, figures, rows)
+    fits = fit_bank(cfg, rows, labels)
+    out: dict[str, Any] = {"session": session, "labels": labels}
+    out["targets"] = write_bank(fits, session, labels, routine)
     if view is not None:
-        from pipeline.live.routine import show_labels
+        from pipeline.live import routine as live_routine
 
-        show_labels(view, rows)
+        for f in fits:
+            adapted = estimate_rows(LiveEstimator.load(out["targets"][f.target]["path"]), rows)
+            live_routine.show_estimates(view, f.target, adapted, rows)
+            live_routine.show_fit(view, f.target, f.figures, rows)
+        live_routine.show_labels(view, rows)
     out["rows"] = len(rows)
     out["compute_s"] = round(time.perf_counter() - t0, 3)
     return out
@@ -239,16 +401,44 @@ def needs_run(cfg: DictConfig | Config) -> bool:
     return any(not (b.parent / f"{b.name}-{name}").exists() for b in bases.values())
 
 
+def format_targets(targets: dict[str, dict[str, Any]], labels: str) -> list[str]:
+    """Per target: base -> calibrated version, the curve at its knots and the fit's figures."""
+    lines = []
+    for target, t in targets.items():
+        u = t.get("unit", "")
+        knots = t.get("knots") or []
+        span = f"{knots[0]:g}-{knots[-1]:g} {u}" if knots else "?"
+        lines.append(
+            f"  {target:<16} {t['base']} -> {t['version']}  sha256 {t['manifest_sha256'][:12]}"
+        )
+        shift = ", ".join(f"{v:+.2f}" for v in t["shift_at_knots"])
+        lines.append(f"    shift at {len(knots)} knots over {span}: [{shift}] {u}")
+        if labels == "none":
+            lines.append(f"    identified: {t.get('identified', 'the rest pose only')}")
+            continue
+        cov = t.get("held_out_coverage")
+        held = "n/a" if cov is None else f"{cov:.2f} on {t['held_out_rows']} rows"
+        base = t.get("base_routine_rms")
+        rms = t.get("routine_rms")
+        lines.append(
+            f"    fit: routine rms {rms if rms is not None else float('nan'):.3f} {u} "
+            f"(base {base if base is not None else float('nan'):.3f}) over {t['bins']} bins; "
+            f"95 % coverage of held-out bins {held}"
+        )
+    return lines
+
+
 def format_summary(summary: CalibrateSummary) -> str:
     lines = [
         f"calibrate {summary['session']} (labels: {summary['labels']}): "
         f"{summary['rows']} routine rows, {summary['compute_s']:.2f} s"
     ]
-    for target, t in summary["targets"].items():
+    if summary["labels"] == "none":
         lines.append(
-            f"  {target:<16} {t['base']} -> {Path(t['path']).name}  ({t['bins']} bins) "
-            f"shift at the knots {t['shift_at_knots']}"
+            "  labels=none identifies only the rest pose (every joint at its 0 deg stop, no "
+            "force); away from rest each curve is its prior, so estimates change little"
         )
+    lines += format_targets(summary["targets"], summary["labels"])
     return "\n".join(lines)
 
 

@@ -242,6 +242,9 @@ class PathsConfig:
     #: Recordings holding only a calibration routine (``raw/``, ``interim/``, ``processed/``
     #: below it), apart from the sessions so training never reads them.
     routines: str = "data/routines"
+    #: Sessions recorded for use (``make session``), one folder each: never read by training
+    #: unless promoted (``promote=true``).
+    sessions: str = "data/sessions"
 
 
 @dataclass
@@ -455,6 +458,12 @@ class Config:
     routine_lengths_s: list[float] = field(default_factory=list)
     #: ``pipeline.calibrate``: the routine's labels, the Kinect's (``camera``) or ``none``.
     labels: str = field(default="camera", metadata={"choices": ("camera", "none")})
+    #: ``make session``: after the routine, record ``protocol`` on the calibrated mounting
+    #: (``protocol=<p>`` on its command line sets it).
+    record_protocol: bool = False
+    #: ``make session``: copy the named session into the training sessions (``paths.raw``,
+    #: ``paths.interim``, ``paths.processed``) instead of recording one.
+    promote: bool = False
     #: The controller ``make control`` runs (``controller=<name>``); none unless chosen.
     controller: ControllerConfig | None = None
     export: ExportConfig = field(default_factory=ExportConfig)

@@ -18,7 +18,7 @@ import importlib
 from typing import Any, Protocol, TypedDict, runtime_checkable
 
 #: The stages, in the order ``make all`` runs the first six.
-STAGES = ("capture", "extract", "align", "train", "evaluate", "export", "calibrate")
+STAGES = ("capture", "extract", "align", "train", "evaluate", "export", "calibrate", "session")
 
 
 class SessionsSummary(TypedDict):
@@ -102,6 +102,22 @@ class CalibrateSummary(TypedDict, total=False):
     targets: dict[str, dict[str, Any]]
     rows: int
     compute_s: float
+
+
+class SessionSummary(TypedDict, total=False):
+    """One ``make session``: the routine recorded, the calibrated bank per target (base, version
+    folder, manifest SHA-256, fit), and the protocol recorded after it; or a promotion."""
+
+    session: str
+    labels: str
+    folder: str
+    routine_capture: dict[str, Any]
+    routine: dict[str, Any]
+    targets: dict[str, dict[str, Any]]
+    routine_to_bank_s: float
+    protocol: dict[str, Any]
+    promoted: dict[str, str]
+    wall_s: float
 
 
 @runtime_checkable

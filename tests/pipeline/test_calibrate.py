@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import calibrate, export, train
+from pipeline import calibrate
 from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
@@ -23,14 +23,10 @@ from pipeline.files import routine_paths, routine_recording
 from pipeline.runs import fold_dir
 from pipeline.testing import twin_session
 from pipeline.train.session_shift import mode_estimates
-from rig.artifact import list_versions
+from rig.artifact import list_versions, sha256_file
 from rig.estimator import LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES
-
-ROUTINE = ["protocol.calibrate=true", "protocol.calibrate_s=10"]
-#: A short sweep after the routine keeps the fixture's sessions small.
-SHORT = [*ROUTINE, "protocol.phases.1.step_deg=20", "protocol.phases.1.cycles=1"]
-TARGETS = ["theta_total_deg", "theta_pip_deg"]
+from tests.pipeline.deployed import ROUTINE, SHORT, TARGETS
 
 
 def test_the_routine_comes_first_and_lasts_its_length() -> None:
@@ -47,25 +43,13 @@ def test_the_routine_comes_first_and_lasts_its_length() -> None:
 
 
 @pytest.fixture(scope="module")
-def deployed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Models trained leave-one-session-out on three twin sessions that began with the routine,
-    exported; and a fourth session, never trained on, in its own processed folder."""
-    root = tmp_path_factory.mktemp("calibrate")
-    train_dir, new_dir = root / "processed", root / "new"
-    for seed in (1, 2, 3):
-        df = twin_session(seed, "sweep", overrides=SHORT)
-        write_processed(df, processed_path(train_dir, f"twin-s{seed}"))
-    new = twin_session(9, "sweep", session="fresh", overrides=SHORT)
-    write_processed(new, processed_path(new_dir, "fresh"))
-    overrides = [
-        f"paths.processed={train_dir}", f"paths.outputs={root / 'outputs'}",
-        f"paths.reports={root / 'reports'}", f"paths.models={root / 'models'}",
-        "split=loso", "run=cal", "train.progress=false", f"model.targets=[{','.join(TARGETS)}]",
-        "model.epochs=40", "model.n_restarts=1", "model.hidden_units=4", "train.n_jobs=1",
-    ]  # fmt: skip
-    train.run(compose(overrides))
-    export.run(compose([*overrides, "export.run=cal"]))
-    return {"root": root, "models": root / "models", "new": new_dir}
+def deployed(shared_deployed, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The shared models (trained leave-one-session-out on three twin sessions that began with
+    the routine) copied for this module to write into; and a fourth session, never trained on,
+    in its own processed folder."""
+    models = tmp_path_factory.mktemp("calibrate") / "models"
+    shutil.copytree(shared_deployed["models"], models)
+    return {**shared_deployed, "models": models}
 
 
 def _cfg(d: dict[str, Path], labels: str, processed: Path | None = None):
@@ -100,6 +84,26 @@ def test_calibrated_artifacts_load_and_do_no_harm(deployed, labels: str) -> None
         )  # fmt: skip
         # Never worse than the deployed model beyond noise on the rows after the routine.
         assert _rmse(path, later) <= 1.05 * _rmse(base, later) + 0.2
+        # The summary names the exact folder and its manifest, and measures the fit.
+        t = summary["targets"][target]
+        assert t["version"] == path.name and t["manifest_sha256"] == sha256_file(
+            path / "manifest.json"
+        )
+        assert len(t["knots"]) == len(t["shift_at_knots"]) == len(est.calibration.knots)
+        assert t["routine_rms"] is not None and t["known_rows"] > 0
+        if labels == "camera":
+            # Bins held out of the fit: inside their 95 % interval most of the time, and the
+            # fit closer to the routine's labels than the deployed model.
+            assert 0.8 <= t["held_out_coverage"] <= 1.0 and t["held_out_rows"] > 100
+            assert t["routine_rms"] < t["base_routine_rms"]
+        else:
+            assert t["held_out_coverage"] is None and "rest pose only" in t["identified"]
+    text = calibrate.format_summary(summary)
+    assert "shift at 10 knots over 0-" in text
+    if labels == "camera":
+        assert "95 % coverage of held-out bins 0." in text or "bins 1.00" in text
+    else:
+        assert "identifies only the rest pose" in text and "held-out" not in text
     # latest still names the base version
     assert all(v[1].name.startswith("v") for v in list_versions(deployed["models"] / TARGETS[0]))
 
@@ -268,3 +272,22 @@ def test_routines_of_other_lengths_are_scored_on_the_sessions_later_rows(
     plot_routine_length(tmp_path, rl, figures)
     assert figures == ["routine_length.png"]
     assert (tmp_path / "routine_length.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_a_recording_without_the_routine_is_refused_before_any_extraction(
+    shared_twin_session, deployed, tmp_path: Path
+) -> None:
+    """The shared twin session has no routine: calibrate names it and extracts nothing."""
+    src = shared_twin_session["root"] / "raw" / "tw.mcap"
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    shutil.copy(src, raw / "tw.mcap")
+    cfg = validate_config(compose([
+        f"paths.raw={raw}", f"paths.interim={tmp_path / 'interim'}",
+        f"paths.processed={tmp_path / 'processed'}", f"paths.models={deployed['models']}",
+        "session=tw", "labels=camera",
+    ]))  # fmt: skip
+    with pytest.raises(calibrate.CalibrateError, match=r"tw: the recording .* has no calibration"):
+        calibrate.run(cfg)
+    assert not (tmp_path / "interim").exists() and not (tmp_path / "processed").exists()

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import chain, evaluate, train
+from pipeline import chain, evaluate, session, train
 from pipeline.config import compose
 from tests.pipeline.test_capture import SHORT
 
@@ -76,6 +76,22 @@ def test_chain_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
     assert f"evaluate {run}: up to date, reused" in out
     assert f"export {run}: up to date, reused" in out and "(written)" not in out and "v2" not in out
     assert (tmp_path / "raw" / "c1.mcap").stat().st_mtime_ns == mtime
+
+    # A new mounting calibrated with make session is not training data: make all only checks.
+    report = {p: p.read_bytes() for p in (tmp_path / "reports" / run).rglob("*") if p.is_file()}
+    day = [*args, f"paths.sessions={tmp_path / 'sessions'}", "session=day", "rig.seed=9"]
+    summary = session.run(compose([*day, "labels=camera", "capture.progress=false"]))
+    assert set(summary["targets"]) == {"theta_total_deg", "force_n"}
+    assert chain.main(args) == 0
+    out = capsys.readouterr().out
+    assert f"train {run}: up to date, reused" in out and "day" not in out
+    assert f"evaluate {run}: up to date, reused" in out
+    assert f"export {run}: up to date, reused" in out and "(written)" not in out
+    for target in ("theta_total_deg", "force_n"):
+        names = sorted(p.name for p in (tmp_path / "models" / target).iterdir() if p.is_dir())
+        assert names == ["v1", "v1-day-camera"]
+    after = {p: p.read_bytes() for p in (tmp_path / "reports" / run).rglob("*") if p.is_file()}
+    assert after == report
     # A routine recording newer than the report makes the evaluation stale (and nothing else).
     routine = tmp_path / "routines" / "processed" / "c1-routine6s.parquet"
     later_s = (tmp_path / "reports" / run / "metrics.json").stat().st_mtime + 10.0

@@ -1,0 +1,400 @@
+"""Session stage: a new mounting of the finger, from its routine to a calibrated bank.
+
+``python -m pipeline.session session=<name> labels=camera|none`` (``make session``) on the
+configured rig (the twin by default, ``rig=hardware`` on the bench):
+
+1. records the session-calibration routine alone (``protocol.calibrate=true``, a short rest
+   after it) as ``<paths.sessions>/<name>/<name>-routine.mcap``;
+2. extracts and aligns only that recording in memory, in one pass over the file (``none``:
+   no image is decoded, the routine's rest is all it uses);
+3. fits every target's newest base version on the routine's rows and writes the calibrated
+   bank, ``models/<target>/v<N>-<name>-<labels>/`` (:mod:`pipeline.calibrate`);
+4. with ``protocol=<p>`` (``record_protocol=true``), records that protocol on the calibrated
+   mounting as ``<name>.mcap`` and extracts and aligns it whole, ``<name>.parquet`` beside it.
+
+``session.json`` in the folder is the report: the routine, and per target the base version,
+the calibrated version folder with its manifest's SHA-256 and the fit. The folder is written
+under a temporary name and renamed when the bank is on disk, so a refused session leaves
+nothing: a name that is a training session or already calibrated (without
+``overwrite=true``), a routine with the markers occluded, a recording without a routine
+(refused before any extraction), a rig that fails during the routine.
+
+A session recorded here is not training data: train reads ``paths.processed`` only.
+``promote=true`` copies a recorded session (its protocol recording, processed) into the
+training sessions, where the next ``make all`` trains on it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import os
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig, OmegaConf
+
+from pipeline.calibrate import (
+    CalibrateError,
+    checked_routine,
+    fit_bank,
+    format_targets,
+    require_routine,
+    write_bank,
+)
+from pipeline.config import Config, PhaseConfig, validate_config
+from pipeline.dataset import processed_path, write_processed
+from pipeline.files import exclusive_lock, markers_path, raw_path, write_json, write_parquet
+from pipeline.stage import SessionSummary
+from pipeline.workers import remove_stale_temporaries
+
+#: The rest recorded after the routine: the routine's end must be seen, kept short, s.
+ROUTINE_TAIL_S = 0.5
+#: The report in each session's folder.
+REPORT = "session.json"
+
+
+class SessionError(ValueError):
+    """A session that cannot be recorded or calibrated; the message names it and what to do."""
+
+
+def session_dir(cfg: Config, name: str) -> Path:
+    """``<paths.sessions>/<name>``: everything ``make session`` records for ``name``."""
+    return Path(cfg.paths.sessions) / name
+
+
+def routine_name(name: str) -> str:
+    """The routine recording of session ``name``."""
+    return f"{name}-routine"
+
+
+def folder_paths(folder: Path) -> dict[str, str]:
+    """Stage paths inside a session folder: recordings and tables side by side, the markers
+    in ``interim/``."""
+    return {"raw": str(folder), "interim": str(folder / "interim"), "processed": str(folder)}
+
+
+def _with_paths(cfg: Config, folder: Path, **changes: Any) -> Config:
+    paths = dataclasses.replace(cfg.paths, **folder_paths(folder))
+    return dataclasses.replace(cfg, paths=paths, **changes)
+
+
+def calibrated_versions(cfg: Config, name: str) -> list[Path]:
+    """Every calibrated version folder of session ``name`` under ``paths.models``."""
+    models = Path(cfg.paths.models)
+    if not models.is_dir():
+        return []
+    return sorted(
+        p
+        for target in models.iterdir()
+        if target.is_dir()
+        for p in target.glob(f"v*-{name}-*")
+        if p.is_dir() and p.name.split("-", 1)[1].rsplit("-", 1)[0] == name
+    )
+
+
+def check_name(cfg: Config, name: str) -> None:
+    """Refuse a name that is a training session, or already recorded or calibrated here
+    (without ``overwrite``)."""
+    if not name or any(c in name for c in "/\\") or name.startswith("."):
+        raise SessionError(f"session: {name!r} is not a plain name (session=<name>)")
+    training = [
+        p for p in (raw_path(cfg, name), processed_path(cfg.paths.processed, name)) if p.exists()
+    ]
+    if training or name in cfg.sessions:
+        where = training[0] if training else "the default sessions (sessions:)"
+        raise SessionError(
+            f"{name}: already a training session ({where}); choose another name for the new "
+            "mounting"
+        )
+    if cfg.overwrite:
+        return
+    done = calibrated_versions(cfg, name)
+    if done or session_dir(cfg, name).exists():
+        what = done[0] if done else session_dir(cfg, name)
+        raise SessionError(
+            f"{name}: already calibrated ({what}); pass overwrite=true to calibrate it again, "
+            "or choose another name"
+        )
+
+
+def _capture_cfg(cfg: DictConfig, folder: Path, session: str, routine: bool) -> DictConfig:
+    """The capture config of one recording in ``folder``: the routine alone (``routine``), or
+    the protocol without it."""
+    sub = copy.deepcopy(cfg)
+    sub.session = session
+    sub.overwrite = True  # the folder is this run's own
+    for key, path in folder_paths(folder).items():
+        sub.paths[key] = path
+    sub.protocol.calibrate = routine
+    if routine:
+        sub.protocol.phases = [PhaseConfig(kind="rest", duration_s=ROUTINE_TAIL_S)]
+    return sub
+
+
+def record(cfg: DictConfig, folder: Path, name: str, routine: bool) -> dict[str, Any]:
+    """Capture the routine recording (``routine``) or the protocol recording of session
+    ``name`` into ``folder``; a rig that fails is one line naming the session."""
+    from pipeline import capture
+
+    sub = _capture_cfg(cfg, folder, routine_name(name) if routine else name, routine)
+    try:
+        return dict(capture.run(sub))
+    except capture.CaptureIncomplete as exc:
+        what = "the routine" if routine else "the protocol"
+        raise SessionError(
+            f"{name}: the rig failed during {what} ({exc.summary.get('stopped_by')}); check "
+            "the rig and run make session again"
+        ) from exc
+
+
+def routine_table(cfg: Config, recording: Path, name: str, labels: str) -> dict[str, Any]:
+    """The routine recording extracted and aligned in memory: one pass over the file (with
+    ``camera`` its frames go to the detector as they are read; with ``none`` no image is
+    decoded and no frame is labelled). Returns the processed rows, the markers table and
+    what align reports."""
+    from pipeline.align import align_recording
+    from pipeline.extract import ExtractError, markers_table
+    from pipeline.extract.markers import angles_from_jpeg_frames
+    from pipeline.recording.reader import RecordingScan
+    from pipeline.recording.records import RecordingError
+
+    scan = RecordingScan(recording, images=labels == "camera")
+    meta: list[tuple[int, int, int]] = []
+
+    def jpegs() -> Iterator[bytes]:
+        for f in scan:
+            meta.append((f.index, f.host_time_ns, f.device_time_us))
+            yield f.jpeg
+
+    try:
+        if labels == "camera":
+            results = angles_from_jpeg_frames(
+                jpegs(),
+                cfg.markers,
+                n_jobs=cfg.extract.n_jobs,
+                chunk_size=cfg.extract.chunk_size,
+                hard_stops_deg=cfg.rig.finger.hard_stops_deg,
+                progress=False,
+                while_waiting=lambda: scan.recording,
+            )
+        else:
+            for _ in scan:
+                pass
+    except RecordingError as exc:
+        raise SessionError(f"{name}: {exc}") from exc
+    rec = scan.recording
+    if labels == "camera":
+        frames = pd.DataFrame(meta, columns=["index", "host_time_ns", "device_time_us"])
+        if len(results) < cfg.extract.min_frames:
+            raise ExtractError(
+                f"{name}: {len(results)} frames with image data, at least "
+                f"{cfg.extract.min_frames} are needed"
+            )
+        markers = markers_table(frames, results)
+    else:  # nothing labelled: the rest is all a camera-free routine knows
+        markers = pd.DataFrame(
+            {
+                "frame": rec.frames["index"].to_numpy(np.int64),
+                "host_time_ns": rec.frames["host_time_ns"].to_numpy(np.int64),
+                **{f"theta_{j}_deg": np.nan for j in ("dip", "pip", "mcp", "total")},
+                "label_ok": False,
+            }
+        )
+    aligned = align_recording(rec, markers, cfg, name)
+    return {"rows": aligned.rows, "markers": markers, "aligned": aligned, "recording": rec}
+
+
+@contextlib.contextmanager
+def _staging(cfg: Config, name: str) -> Iterator[Path]:
+    """A private folder the session is recorded into; renamed to its own by the caller, and
+    removed here if it is still there (a refusal, an error)."""
+    root = Path(cfg.paths.sessions)
+    root.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(root, ".tmp-*")
+    tmp = root / f".tmp-{name}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _publish(tmp: Path, dest: Path) -> None:
+    """``tmp`` becomes the session's folder; an earlier one (``overwrite=true``) is replaced
+    by a rename, then removed."""
+    old = dest.with_name(f".old-{dest.name}-{os.getpid()}")
+    if dest.exists():
+        dest.rename(old)
+    tmp.rename(dest)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _write_routine_files(tmp: Path, dest: Path, name: str, table: dict[str, Any]) -> None:
+    """The routine's markers, processed table and align report, as extract and align write
+    them, into ``tmp`` (the report names their paths in ``dest``, where they will be)."""
+    from pipeline.align.report import build_report, write_report
+
+    markers = tmp / "interim" / name / "markers.parquet"
+    write_parquet(markers, table["markers"])
+    out = processed_path(tmp, name)
+    write_processed(table["rows"], out)
+    final = {key: Path(p) for key, p in folder_paths(dest).items()}
+    report = build_report(
+        table["aligned"], table["recording"], name, final["raw"] / f"{name}.mcap",
+        final["interim"] / name / "markers.parquet", processed_path(final["processed"], name),
+    )  # fmt: skip
+    write_report(report, table["aligned"], out, plot=False)
+
+
+def record_session(cfg: DictConfig, typed: Config) -> SessionSummary:
+    """Record, calibrate and (``record_protocol``) go on recording one session."""
+    name, labels = str(typed.session), typed.labels
+    check_name(typed, name)
+    dest = session_dir(typed, name)
+    routine = routine_name(name)
+    summary: dict[str, Any] = {"session": name, "labels": labels, "folder": str(dest)}
+    with _staging(typed, name) as tmp:
+        t0 = time.perf_counter()
+        cap = record(cfg, tmp, name, routine=True)
+        summary["routine_capture"] = {
+            k: cap[k] for k in ("path", "rig", "duration_s", "frames", "wall_s") if k in cap
+        }
+        recording = tmp / f"{routine}.mcap"
+        # From the routine's end to the bank on disk (the figure benchmarks/bench_session.py
+        # times).
+        t_routine_end = time.perf_counter()
+        require_routine(recording, name)
+        table = routine_table(typed, recording, routine, labels)
+        try:
+            rows = checked_routine(typed, table["rows"], name, labels)
+        except CalibrateError as exc:
+            raise SessionError(f"{exc}; nothing was written") from exc
+        fits = fit_bank(typed, rows, labels)
+        routine_info = {
+            "rows": len(rows),
+            "t_s": [float(rows["t_s"].min()), float(rows["t_s"].max())],
+            "processed_file": str(processed_path(dest, routine)),
+            "recording": str(dest / f"{routine}.mcap"),
+        }
+        summary["targets"] = write_bank(fits, name, labels, routine_info)
+        summary["routine_to_bank_s"] = round(time.perf_counter() - t_routine_end, 3)
+        summary["routine"] = routine_info
+        _write_routine_files(tmp, dest, routine, table)
+        write_json(tmp / REPORT, summary)
+        _publish(tmp, dest)
+    if typed.record_protocol:
+        summary["protocol"] = record_protocol(cfg, typed, dest, name)
+        write_json(dest / REPORT, summary)
+    summary["wall_s"] = round(time.perf_counter() - t0, 3)
+    return summary  # type: ignore[return-value]
+
+
+def record_protocol(cfg: DictConfig, typed: Config, folder: Path, name: str) -> dict[str, Any]:
+    """Record ``protocol`` on the calibrated mounting, then extract and align it whole."""
+    from pipeline import align, extract
+
+    cap = record(cfg, folder, name, routine=False)
+    sub = _with_paths(typed, folder, session=name, overwrite=True)
+    extract.run(sub)
+    align.run(sub)
+    return {
+        "name": typed.protocol.name,
+        "recording": cap["path"],
+        "duration_s": cap["duration_s"],
+        "processed_file": str(processed_path(folder, name)),
+    }
+
+
+def promote(typed: Config) -> SessionSummary:
+    """Copy session ``typed.session``'s protocol recording, markers and table into the
+    training sessions: the next ``make all`` trains on it."""
+    name = str(typed.session)
+    folder = session_dir(typed, name)
+    src = _with_paths(typed, folder)
+    files = {
+        raw_path(src, name): raw_path(typed, name),
+        markers_path(src, name): markers_path(typed, name),
+        processed_path(folder, name): processed_path(typed.paths.processed, name),
+    }
+    if not folder.is_dir():
+        raise SessionError(f"{name}: no recorded session {folder} (record it with make session)")
+    if not processed_path(folder, name).is_file():
+        raise SessionError(
+            f"{name}: {folder} holds only the routine; record a protocol after it "
+            f'(make session ARGS="session={name} protocol=<p> overwrite=true") to promote it'
+        )
+    taken = [d for d in files.values() if d.exists()]
+    if taken:
+        raise SessionError(f"{name}: already a training session ({taken[0]}); nothing copied")
+    for s, d in files.items():
+        d.parent.mkdir(parents=True, exist_ok=True)
+        tmp = d.with_name(f"{d.name}.tmp-{os.getpid()}")
+        shutil.copy2(s, tmp)
+        os.replace(tmp, d)
+    return {"session": name, "promoted": {str(s): str(d) for s, d in files.items()}}  # type: ignore[typeddict-item]
+
+
+def needs_run(cfg: DictConfig | Config) -> bool:
+    """Whether session ``cfg.session`` has no calibrated bank for ``cfg.labels`` yet."""
+    typed = validate_config(cfg)
+    if not typed.session:
+        return True
+    report = session_dir(typed, typed.session) / REPORT
+    return not report.is_file() or not any(
+        p.name.endswith(f"-{typed.session}-{typed.labels}")
+        for p in calibrated_versions(typed, typed.session)
+    )
+
+
+def run(cfg: DictConfig | Config) -> SessionSummary:
+    """Record and calibrate ``cfg.session`` (or, ``promote=true``, promote it)."""
+    typed = validate_config(cfg)
+    if not typed.session:
+        raise SessionError("session: name the new mounting's session (session=<name>)")
+    if typed.promote:
+        return promote(typed)
+    if isinstance(cfg, Config):
+        cfg = OmegaConf.structured(cfg)
+    lock = Path(typed.paths.sessions) / f".{typed.session}.lock"
+
+    def busy(pid: str) -> SessionError:
+        return SessionError(f"{typed.session}: another make session (pid {pid}) is recording it")
+
+    with exclusive_lock(lock, busy):
+        return record_session(cfg, typed)
+
+
+def format_summary(summary: SessionSummary) -> str:
+    """The session, its bank per target and, with a protocol, the session's table."""
+    s: dict[str, Any] = dict(summary)
+    if "promoted" in s:
+        return f"session {s['session']}: promoted to a training session\n" + "\n".join(
+            f"  {a} -> {b}" for a, b in s["promoted"].items()
+        )
+    cap = s["routine_capture"]
+    lines = [
+        f"session {s['session']} (labels: {s['labels']}) -> {s['folder']}",
+        f"  routine: {cap['duration_s']:.1f} s, {cap['frames']} frames on {cap['rig']}, "
+        f"{s['routine']['rows']} rows; calibrated bank on disk {s['routine_to_bank_s']:.2f} s "
+        "after the routine's end",
+    ]
+    if s["labels"] == "none":
+        lines.append(
+            "  labels=none identified the rest pose only (every joint at its 0 deg stop, no "
+            "force): away from rest each target keeps its deployed curve"
+        )
+    lines += format_targets(s["targets"], s["labels"])
+    if "protocol" in s:
+        p = s["protocol"]
+        lines.append(
+            f"  then {p['name']}: {p['duration_s']:.1f} s recorded -> {p['processed_file']}"
+        )
+    return "\n".join(lines)
