@@ -397,4 +397,9 @@ def format_summary(summary: SessionSummary) -> str:
         lines.append(
             f"  then {p['name']}: {p['duration_s']:.1f} s recorded -> {p['processed_file']}"
         )
+    models = Path(next(iter(s["targets"].values()))["path"]).parents[1]
+    lines.append(
+        f'  load it: LiveEstimator.load_all("{models}", session="{s["session"]}", '
+        f'labels="{s["labels"]}")'
+    )
     return "\n".join(lines)

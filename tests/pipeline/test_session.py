@@ -72,12 +72,18 @@ def test_a_session_records_its_routine_and_writes_the_calibrated_bank(place) -> 
         assert est.calibrated and block["session"] == "day1" and block["labels"] == "camera"
         assert block["routine"]["processed_file"] == str(folder / "day1-routine.parquet")
         assert 0.8 <= t["held_out_coverage"] <= 1.0
+    # The bank the rig loads for the session is the one the report names, file for file.
+    bank = LiveEstimator.load_all(place["models"], session="day1", labels="camera")
+    for target, v in bank.versions().items():
+        t = summary["targets"][target]
+        assert (v["path"], v["manifest_sha256"]) == (t["path"], t["manifest_sha256"])
     # Nothing reached the training sessions, and no temporary is left.
     assert _tree(place["root"] / "raw") == [] and _tree(place["root"] / "processed") == []
     assert [p.name for p in (place["root"] / "sessions").iterdir() if p.is_dir()] == ["day1"]
     text = session.format_summary(summary)
     assert "session day1 (labels: camera)" in text and "v1 -> v1-day1-camera" in text
     assert "routine rms" in text and "held-out bins" in text and "after the routine's end" in text
+    assert f'load_all("{place["models"]}", session="day1", labels="camera")' in text
 
     # Again under the same name: refused, nothing replaced; overwrite=true calibrates again.
     before = {p: p.stat().st_mtime_ns for p in folder.rglob("*")}
