@@ -86,6 +86,10 @@ twin-report: $(STAMP) ## Digital twin vs the thesis's relations: plots + table i
 markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="image=f.jpg [out=x.png] markers.tip.hue=[140,160]"
 	$(PY) -m pipeline.extract.tune $(ARGS)
 
+.PHONY: camera-calibrate
+camera-calibrate: $(STAMP) ## A UVC camera's intrinsics from a printed chessboard: ARGS="[camera_calibrate.source=<dir|video>]"
+	$(PY) -m pipeline.camera_calibrate rig=hardware rig.hardware.camera=uvc $(ARGS)
+
 .PHONY: markers-photos
 markers-photos: $(STAMP) ## Marker candidates on real photographs without markers (+ ARGS="frame.jpg ..."): a table
 	$(PY) -m pipeline.extract.photos $(ARGS)

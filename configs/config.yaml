@@ -121,6 +121,20 @@ export:
   std_widen_per_unit: 10.0     # std * (1 + 10 * excess in half-spans) outside the range
   stale_after_s: 0.1           # inputs older than this are stale (20 board samples at 200 Hz)
 
+# make camera-calibrate (docs/hardware.md): a UVC camera's intrinsics from views of a printed
+# chessboard (or ChArUco board), written to rig.hardware.uvc.intrinsics_path for capture.
+camera_calibrate:
+  source: camera             # or a folder of JPEG frames, or a video file of the views
+  pattern: chessboard        # chessboard | charuco
+  pattern_size: [9, 6]       # chessboard: inner corners per row, column; charuco: squares
+  square_mm: 25.0            # measure the print
+  marker_mm: 18.0            # charuco only
+  aruco_dictionary: DICT_4X4_50
+  views: 20                  # views with the board found, tilted and across the whole frame
+  grab_interval_s: 1.0       # one view per second from the camera while the board is moved
+  max_wait_s: 120.0
+  max_rms_px: 1.0            # a worse fit is refused
+
 hydra:
   run:
     dir: outputs/hydra/${now:%Y-%m-%d}/${now:%H-%M-%S}

@@ -427,6 +427,32 @@ class EvaluateConfig:
 
 
 @dataclass
+class CameraCalibrateConfig:
+    """``make camera-calibrate``: a UVC camera's intrinsics from views of a printed pattern
+    (``camera_calibrate:`` in ``configs/config.yaml``; docs/hardware.md)."""
+
+    #: ``camera``: views grabbed from ``rig.hardware.uvc``'s camera; else a folder of JPEG frames
+    #: or a video file (MJPG at the camera's size) of the same views.
+    source: str = "camera"
+    #: ``chessboard`` (OpenCV's sector-based corner finder) or ``charuco`` (a ChArUco board).
+    pattern: str = field(default="chessboard", metadata={"choices": ("chessboard", "charuco")})
+    #: Chessboard: inner corners per row and per column; ChArUco: squares per row and column.
+    pattern_size: list[int] = field(default_factory=lambda: [9, 6])
+    #: Side of one printed square, mm (measure the print).
+    square_mm: float = field(default=25.0, metadata={"gt": 0.0})
+    #: ChArUco: side of one printed marker, mm; and its ArUco dictionary.
+    marker_mm: float = field(default=18.0, metadata={"gt": 0.0})
+    aruco_dictionary: str = "DICT_4X4_50"
+    #: Views with the pattern found that the fit takes (from the camera: grabbed one per
+    #: ``grab_interval_s`` while the board is moved, for at most ``max_wait_s``).
+    views: int = field(default=20, metadata={"ge": 3})
+    grab_interval_s: float = field(default=1.0, metadata={"gt": 0.0})
+    max_wait_s: float = field(default=120.0, metadata={"gt": 0.0})
+    #: A fit whose reprojection error (RMS over every corner) is above this is refused, px.
+    max_rms_px: float = field(default=1.0, metadata={"gt": 0.0})
+
+
+@dataclass
 class Config:
     """Everything a stage sees, composed from ``configs/``."""
 
@@ -471,6 +497,7 @@ class Config:
     run: str = "run"
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    camera_calibrate: CameraCalibrateConfig = field(default_factory=CameraCalibrateConfig)
     #: Show the full traceback of a command-line error instead of one line (:mod:`pipeline.cli`).
     debug: bool = False
 

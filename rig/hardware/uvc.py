@@ -129,14 +129,25 @@ class UvcCamera:
     backend
         ``v4l2`` for a device; ``ffmpeg`` opens ``uvc.device`` as a video file, through the same
         ``cv2.VideoCapture`` calls.
+    need_intrinsics
+        Refuse to start without ``uvc.intrinsics_path``; off for ``make camera-calibrate``,
+        which writes it.
     """
 
-    def __init__(self, camera: CameraConfig, uvc: UvcConfig, *, backend: str = "v4l2") -> None:
+    def __init__(
+        self,
+        camera: CameraConfig,
+        uvc: UvcConfig,
+        *,
+        backend: str = "v4l2",
+        need_intrinsics: bool = True,
+    ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend: {backend!r} is not one of {list(BACKENDS)}")
         self._camera = camera
         self._uvc = uvc
         self._backend = backend
+        self._need_intrinsics = need_intrinsics
         self._name = str(uvc.device)
         self._cap: Any = None
         self._thread: threading.Thread | None = None
@@ -180,9 +191,10 @@ class UvcCamera:
             self._request_mode(cap, cv2)
             self._meta["jpeg"] = self._keep_jpeg(cap, cv2)
             self._meta["controls"] = self._set_controls(cap, cv2, self._camera.controls)
-            self._calibration = load_intrinsics(
-                self._uvc.intrinsics_path, self._camera.width, self._camera.height
-            )
+            if self._need_intrinsics:
+                self._calibration = load_intrinsics(
+                    self._uvc.intrinsics_path, self._camera.width, self._camera.height
+                )
         except BaseException:
             cap.release()
             raise
@@ -336,8 +348,10 @@ class UvcCamera:
         return None
 
     def calibration(self) -> CameraCalibration:
-        if self._cap is None or self._calibration is None:
+        if self._cap is None:
             raise DeviceError(f"UVC camera {self._name}: calibration while stopped")
+        if self._calibration is None:
+            raise DeviceError(f"UVC camera {self._name}: started without its intrinsics")
         return self._calibration
 
     def session_meta(self) -> dict[str, Any]:
