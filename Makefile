@@ -86,6 +86,12 @@ twin-report: $(STAMP) ## Digital twin vs the thesis's relations: plots + table i
 markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="image=f.jpg [out=x.png] markers.tip.hue=[140,160]"
 	$(PY) -m pipeline.extract.tune $(ARGS)
 
+# The smoke tests of the attached rig, on the settings a capture would use: make's ARGS (Hydra
+# overrides of rig=hardware, e.g. the ports) reach the tests through FIBERCAL_RIG_OVERRIDES.
+.PHONY: hardware-check
+hardware-check: $(STAMP) ## Smoke tests on the attached rig: ARGS="rig.hardware.motor_port=/dev/fibercal-dxl ..."
+	FIBERCAL_HARDWARE=1 FIBERCAL_RIG_OVERRIDES="$$ARGS" $(PY) -m pytest tests/rig/hardware -m hardware -n 0 -p no:cacheprovider -q
+
 .PHONY: camera-calibrate
 camera-calibrate: $(STAMP) ## A UVC camera's intrinsics from a printed chessboard: ARGS="[camera_calibrate.source=<dir|video>]"
 	$(PY) -m pipeline.camera_calibrate rig=hardware rig.hardware.camera=uvc $(ARGS)

@@ -8,7 +8,7 @@ import time
 import pytest
 
 from rig.config import ConfigError, RigConfig, load_rig_config, validate
-from rig.hardware import MonotonicClock, make_hardware_rig
+from rig.hardware import MonotonicClock, make_camera, make_hardware_rig
 from rig.hardware.board import SerialBoard
 from rig.hardware.dxl_stage import DynamixelStage
 from rig.hardware.kinect import KinectCamera
@@ -89,12 +89,37 @@ def test_stalled_board_stream_turns_torque_off(hw_cfg: RigConfig) -> None:
             board.stop()
 
 
-# -- the real rig (FIBERCAL_HARDWARE=1): one smoke test per driver --------------------------
+def test_smoke_tests_read_the_rig_settings_a_capture_reads(monkeypatch: pytest.MonkeyPatch) -> None:
+    from rig.hardware.uvc import UvcCamera
+    from tests.rig.hardware.conftest import OVERRIDES_ENV, rig_as_captured
+
+    monkeypatch.setenv(
+        OVERRIDES_ENV,
+        "rig.hardware.motor_port=/dev/fibercal-dxl rig.hardware.board_port=/dev/fibercal-board "
+        "rig.hardware.camera=uvc 'rig.hardware.uvc.device=/dev/v4l/by-id/usb-cam-video-index0'",
+    )
+    cfg = rig_as_captured()
+    assert cfg.hardware is not None
+    assert (cfg.hardware.motor_port, cfg.hardware.board_port) == (
+        "/dev/fibercal-dxl",
+        "/dev/fibercal-board",
+    )
+    rig = make_hardware_rig(cfg)
+    assert isinstance(rig.camera, UvcCamera) and isinstance(rig.motors, DynamixelBus)
+    monkeypatch.setenv(OVERRIDES_ENV, "rig.hardware.camera=webcam")
+    with pytest.raises(ConfigError, match=r"rig\.hardware\.camera: must be one of"):
+        rig_as_captured()
+    monkeypatch.delenv(OVERRIDES_ENV)
+    assert rig_as_captured().hardware == load_rig_config("hardware").hardware
+
+
+# -- the real rig (FIBERCAL_HARDWARE=1, make hardware-check): one smoke test per driver, each on
+# the settings a capture would use (rig=hardware plus make hardware-check's ARGS) -------------
 
 
 @pytest.mark.hardware
-def test_real_motors_start_read_stop(hw_cfg: RigConfig) -> None:
-    with DynamixelBus(hw_cfg.motor, hw_cfg.hardware) as bus:  # type: ignore[arg-type]
+def test_real_motors_start_read_stop(real_cfg: RigConfig) -> None:
+    with DynamixelBus(real_cfg.motor, real_cfg.hardware) as bus:  # type: ignore[arg-type]
         # Hold the rest pose: nothing should move; the pose read back is the rest pose.
         bus.write_goal(0, 0)
         state = bus.read_state()
@@ -102,21 +127,25 @@ def test_real_motors_start_read_stop(hw_cfg: RigConfig) -> None:
 
 
 @pytest.mark.hardware
-def test_real_board_streams_at_rate(hw_cfg: RigConfig) -> None:
-    board = SerialBoard(hw_cfg.board, hw_cfg.hardware)  # type: ignore[arg-type]
+def test_real_board_streams_at_rate(real_cfg: RigConfig) -> None:
+    board = SerialBoard(real_cfg.board, real_cfg.hardware)  # type: ignore[arg-type]
     board.start()
     try:
         time.sleep(1.0)
-        n = len(board.read())
-        assert 0.8 * hw_cfg.board.rate_hz <= n <= 1.2 * hw_cfg.board.rate_hz
+        samples = board.read()
+        n = len(samples)
+        assert 0.8 * real_cfg.board.rate_hz <= n <= 1.2 * real_cfg.board.rate_hz
         assert board.stats["corrupt"] == 0
+        # The fibre's light reaches the photodiode, short of the ADC's full scale.
+        counts = [s.photodiode_counts for s in samples]
+        assert min(counts) > 0 and max(counts) < 2**real_cfg.board.adc_bits - 1
     finally:
         board.stop()
 
 
 @pytest.mark.hardware
-def test_real_stage_answers(hw_cfg: RigConfig) -> None:
-    stage = DynamixelStage(hw_cfg.stage, hw_cfg.motor, hw_cfg.hardware)  # type: ignore[arg-type]
+def test_real_stage_answers(real_cfg: RigConfig) -> None:
+    stage = make_hardware_rig(real_cfg).stage
     stage.start()
     try:
         stage.read_state()
@@ -125,12 +154,13 @@ def test_real_stage_answers(hw_cfg: RigConfig) -> None:
 
 
 @pytest.mark.hardware
-def test_real_kinect_gives_jpeg_frames(hw_cfg: RigConfig) -> None:
-    camera = KinectCamera(hw_cfg.camera, hw_cfg.hardware.kinect_device_id)  # type: ignore[union-attr]
+def test_real_camera_gives_jpeg_frames(real_cfg: RigConfig) -> None:
+    camera = make_camera(real_cfg)  # rig.hardware.camera: kinect, uvc or mkv, as capture
     camera.start()
     try:
         frame = camera.read(timeout_s=2.0)
         assert frame is not None and frame.data[:2] == b"\xff\xd8"
-        assert camera.calibration().width == hw_cfg.camera.width
+        assert (frame.width, frame.height) == (real_cfg.camera.width, real_cfg.camera.height)
+        assert camera.calibration().width == real_cfg.camera.width
     finally:
         camera.stop()
