@@ -254,6 +254,29 @@ def _write_routine_files(tmp: Path, dest: Path, name: str, table: dict[str, Any]
     write_report(report, table["aligned"], out, plot=False)
 
 
+def bank_from_routine(
+    cfg: Config, recording: Path, name: str, labels: str, dest: Path
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, dict[str, Any]]]:
+    """Session ``name``'s routine recording to its calibrated bank under ``paths.models``:
+    refused without the routine before anything is read of it, extracted and aligned in
+    memory (:func:`routine_table`), checked, fitted, written. ``dest`` is the session's folder
+    the routine's files will be in. Returns the table, the routine's record and the bank."""
+    require_routine(recording, name)
+    table = routine_table(cfg, recording, routine_name(name), labels)
+    try:
+        rows = checked_routine(cfg, table["rows"], name, labels)
+    except CalibrateError as exc:
+        raise SessionError(f"{exc}; nothing was written") from exc
+    fits = fit_bank(cfg, rows, labels)
+    routine = {
+        "rows": len(rows),
+        "t_s": [float(rows["t_s"].min()), float(rows["t_s"].max())],
+        "processed_file": str(processed_path(dest, routine_name(name))),
+        "recording": str(dest / recording.name),
+    }
+    return table, routine, write_bank(fits, name, labels, routine)
+
+
 def record_session(cfg: DictConfig, typed: Config) -> SessionSummary:
     """Record, calibrate and (``record_protocol``) go on recording one session."""
     name, labels = str(typed.session), typed.labels
@@ -265,28 +288,14 @@ def record_session(cfg: DictConfig, typed: Config) -> SessionSummary:
         t0 = time.perf_counter()
         cap = record(cfg, tmp, name, routine=True)
         summary["routine_capture"] = {
-            k: cap[k] for k in ("path", "rig", "duration_s", "frames", "wall_s") if k in cap
+            k: cap[k] for k in ("rig", "duration_s", "frames", "wall_s") if k in cap
         }
-        recording = tmp / f"{routine}.mcap"
-        # From the routine's end to the bank on disk (the figure benchmarks/bench_session.py
-        # times).
+        # From the routine's end to the bank on disk (benchmarks/bench_session.py times it).
         t_routine_end = time.perf_counter()
-        require_routine(recording, name)
-        table = routine_table(typed, recording, routine, labels)
-        try:
-            rows = checked_routine(typed, table["rows"], name, labels)
-        except CalibrateError as exc:
-            raise SessionError(f"{exc}; nothing was written") from exc
-        fits = fit_bank(typed, rows, labels)
-        routine_info = {
-            "rows": len(rows),
-            "t_s": [float(rows["t_s"].min()), float(rows["t_s"].max())],
-            "processed_file": str(processed_path(dest, routine)),
-            "recording": str(dest / f"{routine}.mcap"),
-        }
-        summary["targets"] = write_bank(fits, name, labels, routine_info)
+        table, summary["routine"], summary["targets"] = bank_from_routine(
+            typed, tmp / f"{routine}.mcap", name, labels, dest
+        )
         summary["routine_to_bank_s"] = round(time.perf_counter() - t_routine_end, 3)
-        summary["routine"] = routine_info
         _write_routine_files(tmp, dest, routine, table)
         write_json(tmp / REPORT, summary)
         _publish(tmp, dest)

@@ -1,0 +1,108 @@
+"""Benchmark: a new mounting's routine to a calibrated bank on disk, against calibrating the
+whole session as ``make calibrate`` does.
+
+On what ships: the newest artifact of every target under ``models/`` (``make all``), copied to
+a temporary folder so the bench's calibrated versions never land beside them. One fresh twin
+mounting (``--seed``) is recorded twice, untimed: its routine alone (what ``make session``
+records) and a whole session, the routine then ``--protocol`` (what ``make capture
+protocol.calibrate=true`` records). Timed, wall clock, in rounds that alternate the
+contenders:
+
+* **session camera** / **session none**: ``pipeline.session.bank_from_routine``, from the
+  routine's recording on disk to the calibrated bank on disk (the routine's frames extracted
+  and aligned in memory; ``none`` decodes no image);
+* **calibrate whole session** (the named baseline): ``pipeline.calibrate.run`` on the whole
+  session's recording with ``labels=camera``, which extracts and aligns every frame first
+  (extract and align as stages, their files written), then fits the same targets.
+
+The routine's length is ``--routine-s`` (16 s, about 480 frames at 30 fps). Run from the
+repository root after ``make all``::
+
+    python benchmarks/bench_session.py [--rounds 2] [--protocol mixed] [--seed 301]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import calibrate, capture, session
+from pipeline.config import compose, validate_config
+
+#: What the daily path promises on 2 cores, s (camera labels, none).
+BUDGET_S = {"camera": 5.0, "none": 1.0}
+
+
+def _paths(root: Path) -> list[str]:
+    return [f"paths.raw={root}", f"paths.interim={root / 'interim'}", f"paths.processed={root}"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", type=Path, default=Path("models"))
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--protocol", default="mixed")
+    ap.add_argument("--seed", type=int, default=301)
+    ap.add_argument("--routine-s", type=float, default=16.0)
+    args = ap.parse_args()
+    if not args.models.is_dir() or not calibrate.base_versions(args.models):
+        raise SystemExit(f"bench_session: needs exported models in {args.models}/ (make all)")
+    work = Path(tempfile.mkdtemp(prefix="bench-session-"))
+    try:
+        common = [f"rig.seed={args.seed}", "protocol.calibrate=true",
+                  f"protocol.calibrate_s={args.routine_s:g}", "capture.progress=false",
+                  "extract.progress=false", "align.plot=false", "overwrite=true"]  # fmt: skip
+        routine_dir, whole_dir = work / "routine", work / "whole"
+        name = "bench"
+        capture.run(compose([
+            *common, *_paths(routine_dir), f"session={session.routine_name(name)}",
+            f"protocol.phases=[{{kind:rest,duration_s:{session.ROUTINE_TAIL_S}}}]",
+        ]))  # fmt: skip
+        whole = capture.run(compose([
+            *common, *_paths(whole_dir), f"session={name}", f"protocol={args.protocol}",
+        ]))  # fmt: skip
+        recording = routine_dir / f"{session.routine_name(name)}.mcap"
+        print(
+            f"seed {args.seed}: routine {args.routine_s:g} s; whole session "
+            f"({args.protocol}) {whole['duration_s']:.0f} s, {whole['frames']} frames; "
+            f"models: {', '.join(calibrate.base_versions(args.models))}"
+        )
+        times: dict[str, list[float]] = {"camera": [], "none": [], "baseline": []}
+        for r in range(args.rounds):
+            for labels in ("camera", "none"):
+                models = work / f"models-{labels}-{r}"
+                shutil.copytree(args.models, models)
+                cfg = validate_config(compose([*common, f"paths.models={models}",
+                                               f"labels={labels}"]))  # fmt: skip
+                t0 = time.perf_counter()
+                session.bank_from_routine(cfg, recording, name, labels, routine_dir)
+                times[labels].append(time.perf_counter() - t0)
+            models = work / f"models-baseline-{r}"
+            shutil.copytree(args.models, models)
+            shutil.rmtree(whole_dir / "interim", ignore_errors=True)  # extracted afresh
+            (whole_dir / f"{name}.parquet").unlink(missing_ok=True)
+            cfg = compose([*common, *_paths(whole_dir), f"paths.models={models}",
+                           f"session={name}", "labels=camera"])  # fmt: skip
+            t0 = time.perf_counter()
+            calibrate.run(cfg)
+            times["baseline"].append(time.perf_counter() - t0)
+        med = {k: float(np.median(v)) for k, v in times.items()}
+        for labels in ("camera", "none"):
+            print(
+                f"session {labels:<6} routine -> bank on disk: {med[labels]:6.2f} s wall "
+                f"(median of {args.rounds}; budget {BUDGET_S[labels]:g} s)"
+            )
+        print(f"calibrate whole session (baseline):    {med['baseline']:6.2f} s wall")
+        for labels in ("camera", "none"):
+            print(f"ratio baseline / session {labels}: {med['baseline'] / med[labels]:.1f}x")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
