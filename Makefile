@@ -83,8 +83,12 @@ twin-report: $(STAMP) ## Digital twin vs the thesis's relations: plots + table i
 	$(PY) -m pipeline.twin_report $(ARGS)
 
 .PHONY: markers-tune
-markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="image=f.jpg [out=x.png] markers.tip.hue=[140,160]"
+markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="image=f.jpg|rec.mkv|s.mcap [frame=N] [out=x.png] markers.tip.hue=[140,160]"
 	$(PY) -m pipeline.extract.tune $(ARGS)
+
+.PHONY: markers-grab
+markers-grab: $(STAMP) ## One frame from the configured camera for markers-tune: ARGS="rig=hardware [out=frame.jpg] [skip=30]"
+	$(PY) -m pipeline.extract.grab $(ARGS)
 
 # The smoke tests of the attached rig, on the settings a capture would use: make's ARGS (Hydra
 # overrides of rig=hardware, e.g. the ports) reach the tests through FIBERCAL_RIG_OVERRIDES.

@@ -97,6 +97,7 @@ extract:
   chunk_size: 128
   min_frames: 10
   progress: true
+  mkv: null          # a k4arecorder .mkv to label alone: extract.mkv=recording.mkv
 
 # Clock alignment (pipeline/align/__init__.py): fit tolerances and the largest gap interpolated across.
 align:

@@ -299,6 +299,8 @@ class ExtractConfig:
     #: A recording with fewer frames than this is refused.
     min_frames: int = field(default=10, metadata={"ge": 1})
     progress: bool = True
+    #: A k4arecorder ``.mkv`` to label alone instead of sessions (a first look at a setup).
+    mkv: str | None = None
 
 
 @dataclass

@@ -5,7 +5,8 @@
 per-marker centroid, area and status, the joint angles, ``label_ok``, ``status``, ``flags``) and
 ``extract.json`` beside it (counts, timing and, on twin sessions, the label error against
 ``/sim/truth``). Without ``session=`` every recording under ``paths.raw`` whose markers are
-missing or older than the recording is processed. Detection itself is
+missing or older than the recording is processed; ``extract.mkv=<file>`` labels a k4arecorder
+``.mkv`` alone instead, for a first look at a real setup. Detection itself is
 :mod:`pipeline.extract.markers`; frames are decoded and detected in ``extract.n_jobs`` worker
 processes.
 """
@@ -16,6 +17,7 @@ import logging
 import os
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -189,38 +191,112 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
             f"{session}: {n_meta} camera frames, at least {cfg.extract.min_frames} are needed "
             "(extract.min_frames)"
         )
+    table = _check_and_tabulate(cfg, session, rows, results)
+    summary = _summary(cfg, session, src, out, table, t_start)
+    summary["frames_without_image"] = n_meta - len(table)
+    summary["recovered_recording"] = bool(rec.recovered)
+    summary["truncated"] = rec.truncation
+    summary["recording_warnings"] = list(rec.warnings)
+    truth = truth_label_error(table, rec.truth)
+    if truth is not None:
+        summary["truth"] = truth
+    return _write(out, table, summary)
+
+
+def _check_and_tabulate(
+    cfg: Config, session: str, rows: list[tuple[int, int, int]], results: list[Any]
+) -> pd.DataFrame:
+    """The markers table of frames ``rows`` and their ``results``; too few is an error."""
     if len(results) < cfg.extract.min_frames:
         raise ExtractError(
             f"{session}: {len(results)} frames with image data, at least "
-            f"{cfg.extract.min_frames} are needed"
+            f"{cfg.extract.min_frames} are needed (extract.min_frames)"
         )
     frame_meta = pd.DataFrame(rows, columns=["index", "host_time_ns", "device_time_us"])
-    table = markers_table(frame_meta, results)
-    write_parquet(out, table)
+    return markers_table(frame_meta, results)
+
+
+def _summary(
+    cfg: Config, session: str, src: Any, out: Any, table: pd.DataFrame, t_start: float
+) -> dict[str, Any]:
+    """What ``extract.json`` says of every source: counts, statuses and timing."""
     wall_s = time.perf_counter() - t_start
-    cores = cores_used(e.n_jobs)
-    summary: dict[str, Any] = {
+    cores = cores_used(cfg.extract.n_jobs)
+    return {
         "session": session,
         "input": str(src),
         "output": str(out),
         "frames": len(table),
-        "frames_without_image": n_meta - len(table),
         "label_ok": int(table["label_ok"].sum()),
         "status_counts": {k: int(v) for k, v in table["status"].value_counts().items()},
-        "recovered_recording": bool(rec.recovered),
-        "truncated": rec.truncation,
-        "recording_warnings": list(rec.warnings),
-        "n_jobs": e.n_jobs,
+        "n_jobs": cfg.extract.n_jobs,
         "cores": cores,
         "wall_s": round(wall_s, 3),
         "frames_per_s": round(len(table) / wall_s, 1) if wall_s > 0 else None,
         "frames_per_s_per_core": round(len(table) / wall_s / cores, 1) if wall_s > 0 else None,
     }
-    truth = truth_label_error(table, rec.truth)
-    if truth is not None:
-        summary["truth"] = truth
+
+
+def _write(out: Any, table: pd.DataFrame, summary: dict[str, Any]) -> dict[str, Any]:
+    write_parquet(out, table)
     write_json(out.with_name("extract.json"), summary)
     return summary
+
+
+def extract_mkv(cfg: Config, path: str) -> dict[str, Any]:
+    """Label every colour frame of a k4arecorder ``.mkv`` alone (``extract.mkv=<file>``).
+
+    A first look at a real setup before any session is captured: no other stream, so its
+    times are the recording's own (host time = device time). Writes
+    ``<paths.interim>/<name>/markers.parquet`` and ``extract.json``, ``name`` being
+    ``session=`` or the file's stem; the summary adds the recording's colour mode, serial and
+    firmware (``camera``) and where the file was cut, if it was.
+
+    Raises
+    ------
+    DeviceError
+        One line naming the file: not a k4arecorder file, no colour track, a colour mode the
+        project does not run.
+    ExtractError
+        Fewer frames than ``extract.min_frames``.
+    """
+    from pipeline.extract.frames import image_bytes
+    from rig.hardware.kinect import KinectPlayback
+
+    src = Path(path)
+    session = cfg.session or src.stem
+    out = markers_path(cfg, session)
+    if out.exists() and not cfg.overwrite:
+        raise FileExistsError(f"{session}: {out} exists; pass overwrite=true to replace it")
+    t_start = time.perf_counter()
+    camera = KinectPlayback(src)
+    camera.start()
+    rows: list[tuple[int, int, int]] = []
+
+    def images() -> Iterator[bytes]:
+        while (f := camera.read()) is not None:
+            rows.append((f.index, f.host_time_ns, f.device_time_us))
+            yield image_bytes(f)
+
+    e = cfg.extract
+    try:
+        results = angles_from_jpeg_frames(
+            images(),
+            cfg.markers,
+            n_jobs=e.n_jobs,
+            chunk_size=e.chunk_size,
+            hard_stops_deg=cfg.rig.finger.hard_stops_deg,
+            progress=e.progress,
+        )
+        meta = camera.session_meta()
+        truncated = camera.truncation
+    finally:
+        camera.stop()
+    table = _check_and_tabulate(cfg, session, rows, results)
+    summary = _summary(cfg, session, src, out, table, t_start)
+    summary["truncated"] = truncated
+    summary["camera"] = meta
+    return _write(out, table, summary)
 
 
 def needs_run(cfg: DictConfig | Config, session: str | None = None) -> bool:
@@ -234,9 +310,13 @@ def needs_run(cfg: DictConfig | Config, session: str | None = None) -> bool:
 def run(cfg: DictConfig | Config) -> SessionsSummary:
     """Extract every selected session.
 
-    Returns ``{"sessions": {name: summary}, "skipped": [messages]}``.
+    Returns ``{"sessions": {name: summary}, "skipped": [messages]}``. With ``extract.mkv``
+    that one recording alone (:func:`extract_mkv`).
     """
     typed = validate_config(cfg)
+    if typed.extract.mkv:
+        done = extract_mkv(typed, typed.extract.mkv)
+        return {"sessions": {done["session"]: done}, "skipped": []}
     names, notes = select_sessions(typed, lambda name: needs_run(typed, name), "extract")
     for note in notes:
         log.info(note)
@@ -253,6 +333,13 @@ def format_report(s: dict[str, Any]) -> str:
     )
     if s.get("truncated"):
         line += f"\n  TRUNCATED recording: {s['truncated']}"
+    camera = s.get("camera")
+    if camera:
+        line += (
+            f"\n  camera: {camera.get('color_mode')}, serial {camera.get('serial')}, colour "
+            f"firmware {camera.get('color_firmware')}"
+            + ("" if camera.get("intrinsics") else "; no intrinsics")
+        )
     for warning in s.get("recording_warnings", []):
         line += f"\n  recording: {warning}"
     t = s.get("truth")

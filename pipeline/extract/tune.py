@@ -4,9 +4,13 @@ Usage::
 
     python -m pipeline.extract.tune image=frame.jpg [out=tune.png] [markers.tip.hue=[140,160] ...]
     make markers-tune ARGS="image=frame.jpg markers.base.sat=[100,255]"
+    make markers-tune ARGS="image=bench.mkv frame=30"      # a frame of a k4arecorder recording
+    make markers-tune ARGS="image=data/raw/s1.mcap frame=30"   # or of a session
 
-``image`` and ``out`` are this tool's own arguments; every other ``key=value`` is a Hydra override
-of ``configs/config.yaml``, so thresholds tried here are written the same way in
+``image`` is a JPEG or PNG, or a recording (``.mkv`` from k4arecorder, a session's ``.mcap``)
+with ``frame`` its frame index (default 0); ``make markers-grab`` grabs one from the camera.
+``image``, ``frame`` and ``out`` are this tool's own arguments; every other ``key=value`` is a
+Hydra override of ``configs/config.yaml``, so thresholds tried here are written the same way in
 ``configs/markers/<name>.yaml`` or on any stage's command line. The PNG shows the frame with a
 cross, label and status per marker, the joint angles and flags, and below it every marker's mask
 (pixels inside its HSV thresholds, after nothing else) in the marker's colour.
@@ -21,10 +25,14 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.cli import one_line
 from pipeline.config import ConfigError, MarkersConfig, compose, validate_config
 from pipeline.extract.detection import compile_config, hsv_mask
+from pipeline.extract.frames import frame_from_file
+from pipeline.extract.grab import CONFIG_ERRORS
 from pipeline.extract.markers import FrameResult, detect_in_jpeg
 from rig.config import MARKERS
+from rig.interfaces import DeviceError
 
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 _STATUS_BGR = {"ok": (60, 220, 60), "missing": (40, 40, 230), "ambiguous": (0, 200, 255)}
@@ -82,11 +90,12 @@ def render_tuning(
     return np.vstack([top, bottom])
 
 
-def tune(image_path: Path, out_path: Path, overrides: list[str]) -> FrameResult:
-    """Detect markers in one image with the composed config and write the tuning PNG."""
+def tune(image_path: Path, out_path: Path, overrides: list[str], frame: int = 0) -> FrameResult:
+    """Detect markers in one image (or frame ``frame`` of a recording) with the composed config
+    and write the tuning PNG."""
     cfg = compose(overrides)
     typed = validate_config(cfg)
-    data = image_path.read_bytes()
+    data, _ = frame_from_file(image_path, frame)
     # The same reduced decode and detector the extract stage runs.
     result = detect_in_jpeg(data, cfg.markers, hard_stops_deg=typed.rig.finger.hard_stops_deg)
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
@@ -105,17 +114,24 @@ def tune(image_path: Path, out_path: Path, overrides: list[str]) -> FrameResult:
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry: ``image=`` and ``out=`` are ours, the rest are Hydra overrides."""
     args = list(sys.argv[1:] if argv is None else argv)
-    own = {a.split("=", 1)[0]: a.split("=", 1)[1] for a in args if a.startswith(("image=", "out="))}
-    overrides = [a for a in args if not a.startswith(("image=", "out="))]
+    mine = ("image=", "out=", "frame=")
+    own = {a.split("=", 1)[0]: a.split("=", 1)[1] for a in args if a.startswith(mine)}
+    overrides = [a for a in args if not a.startswith(mine)]
     if "image" not in own or any(a in ("-h", "--help") for a in args):
         print(__doc__)
         return 2
     image = Path(own["image"])
-    out = Path(own.get("out", f"outputs/markers-tune/{image.stem}.png"))
     try:
-        result = tune(image, out, overrides)
-    except (ConfigError, ValueError, OSError) as err:
-        print(f"markers-tune: {err}", file=sys.stderr)
+        frame = int(own.get("frame", "0"))
+    except ValueError:
+        print(f"error: markers-tune: frame={own['frame']}: not a whole number", file=sys.stderr)
+        return 2
+    default_out = f"outputs/markers-tune/{image.stem}" + (f"-{frame}" if frame else "") + ".png"
+    out = Path(own.get("out", default_out))
+    try:
+        result = tune(image, out, overrides, frame)
+    except (ConfigError, ValueError, OSError, DeviceError, *CONFIG_ERRORS) as err:
+        print(f"error: markers-tune: {one_line(err)}", file=sys.stderr)
         return 1
     dip, pip, mcp, total = result.angles_deg
     print(f"wrote {out}")

@@ -393,8 +393,8 @@ class KinectPlayback:
                 return None
             why = f" ({self.truncation})" if self.truncation else ""
             raise DeviceError(
-                f"Kinect recording {self._path}: ended after {self._index} frames{why}; the "
-                "camera stopped before the capture did"
+                f"Kinect recording {self._path}: ended after {self._index} frames{why}: the "
+                "replayed camera has stopped"
             )
         device_us, system_ns, data = nxt
         if self._clock is None:

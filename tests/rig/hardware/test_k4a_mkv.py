@@ -216,7 +216,10 @@ def test_paced_replay_plays_on_the_clock_then_stops_like_a_camera(tmp_path: Path
         assert second is not None and second.host_time_ns == 5_000_000_000 + 33_333_000
         assert clock.now_ns() == second.host_time_ns  # waited until it was due
         assert second.device_time_us - first.device_time_us == 33_333
-        with pytest.raises(DeviceError, match=rf"{path}: ended after 2 frames \(cut at .*stopped"):
+        with pytest.raises(
+            DeviceError,
+            match=rf"{path}: ended after 2 frames \(cut at .*: the replayed camera has stopped",
+        ):
             camera.read(timeout_s=1.0)
     finally:
         camera.stop()
