@@ -164,17 +164,8 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
             rows.append((f.index, f.host_time_ns, f.device_time_us))
             yield f.jpeg
 
-    e = cfg.extract
     try:
-        results = angles_from_jpeg_frames(
-            jpegs(),
-            cfg.markers,
-            n_jobs=e.n_jobs,
-            chunk_size=e.chunk_size,
-            hard_stops_deg=cfg.rig.finger.hard_stops_deg,
-            progress=e.progress,
-            while_waiting=lambda: scan.recording,
-        )
+        results = _detect(cfg, jpegs(), while_waiting=lambda: scan.recording)
     except RecordingError as exc:
         raise ExtractError(f"{session}: {exc}") from exc
     rec = scan.recording
@@ -201,6 +192,20 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
     if truth is not None:
         summary["truth"] = truth
     return _write(out, table, summary)
+
+
+def _detect(cfg: Config, images: Iterator[bytes], **kwargs: Any) -> list[Any]:
+    """The markers in every image, with the stage's ``extract`` settings."""
+    e = cfg.extract
+    return angles_from_jpeg_frames(
+        images,
+        cfg.markers,
+        n_jobs=e.n_jobs,
+        chunk_size=e.chunk_size,
+        hard_stops_deg=cfg.rig.finger.hard_stops_deg,
+        progress=e.progress,
+        **kwargs,
+    )
 
 
 def _check_and_tabulate(
@@ -278,16 +283,8 @@ def extract_mkv(cfg: Config, path: str) -> dict[str, Any]:
             rows.append((f.index, f.host_time_ns, f.device_time_us))
             yield image_bytes(f)
 
-    e = cfg.extract
     try:
-        results = angles_from_jpeg_frames(
-            images(),
-            cfg.markers,
-            n_jobs=e.n_jobs,
-            chunk_size=e.chunk_size,
-            hard_stops_deg=cfg.rig.finger.hard_stops_deg,
-            progress=e.progress,
-        )
+        results = _detect(cfg, images())
         meta = camera.session_meta()
         truncated = camera.truncation
     finally:
