@@ -136,6 +136,19 @@ camera_calibrate:
   max_wait_s: 120.0
   max_rms_px: 1.0            # a worse fit is refused
 
+# What every stage that reads a table refuses (pipeline/validation.py, docs/pipeline.md): labels
+# and readings outside the rig's ranges (configs/rig), a total that is not DIP + PIP + MCP,
+# duplicated rows, a constant input, too few rows, a session without labels. Each allow_* turns
+# its refusal into a warning naming the same session, row and column.
+validation:
+  allow_out_of_range: false
+  allow_label_sum_mismatch: false
+  allow_duplicate_rows: false
+  allow_constant_inputs: false
+  allow_few_rows: false
+  allow_unlabelled: false
+  min_rows: 10                 # rows a session needs (a third of a second of camera frames)
+
 hydra:
   run:
     dir: outputs/hydra/${now:%Y-%m-%d}/${now:%H-%M-%S}

@@ -33,6 +33,7 @@ __all__ = [
     "Config",
     "ConfigError",
     "ControllerConfig",
+    "ValidationConfig",
     "compose",
     "register_configs",
     "validate_config",
@@ -455,6 +456,32 @@ class CameraCalibrateConfig:
 
 
 @dataclass
+class ValidationConfig:
+    """What the doors of train, evaluate, export, calibrate and align refuse in a table
+    (``validation:`` in ``configs/config.yaml``; :mod:`pipeline.validation`).
+
+    Each ``allow_*`` turns one kind of refusal into a warning naming the same session, row and
+    column; the ranges themselves are the rig's (``configs/rig``).
+    """
+
+    #: Labels outside the joint stops, readings outside the travel, force or voltage range,
+    #: or a reading that is not finite.
+    allow_out_of_range: bool = False
+    #: A camera label whose total is not DIP + PIP + MCP (``rig.camera.label_sum_tolerance_deg``).
+    allow_label_sum_mismatch: bool = False
+    #: A row equal to another in every column but its frame number.
+    allow_duplicate_rows: bool = False
+    #: A session in which a tendon travel or the light never changes.
+    allow_constant_inputs: bool = False
+    #: A session with fewer rows than ``min_rows``.
+    allow_few_rows: bool = False
+    #: A session without one camera-labelled frame, when angles are trained.
+    allow_unlabelled: bool = False
+    #: Rows a session needs at least.
+    min_rows: int = field(default=10, metadata={"ge": 1})
+
+
+@dataclass
 class Config:
     """Everything a stage sees, composed from ``configs/``."""
 
@@ -500,6 +527,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     camera_calibrate: CameraCalibrateConfig = field(default_factory=CameraCalibrateConfig)
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
     #: Show the full traceback of a command-line error instead of one line (:mod:`pipeline.cli`).
     debug: bool = False
 
@@ -546,7 +574,7 @@ def validate_config(cfg: DictConfig | dict[str, Any] | Config) -> Config:
     typed = from_dict(Config, data, "")
     for key in ("rig", "protocol", "markers", "model", "split", "paths", "controller"):
         validate(getattr(typed, key), key)
-    for key in ("extract", "align", "export", "train", "evaluate", "live"):
+    for key in ("extract", "align", "export", "train", "evaluate", "live", "validation"):
         validate(getattr(typed, key), key)
     _check_routine_recordings(typed)
     return typed

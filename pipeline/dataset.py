@@ -10,7 +10,7 @@ training.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -129,9 +129,12 @@ def read_processed(path: str | os.PathLike[str]) -> pd.DataFrame:
 
 
 def read_sessions(
-    processed_dir: str | os.PathLike[str], sessions: Iterable[str] | None = None
+    processed_dir: str | os.PathLike[str],
+    sessions: Iterable[str] | None = None,
+    check: Callable[[pd.DataFrame, Path], object] | None = None,
 ) -> pd.DataFrame:
-    """Concatenate processed sessions (all under ``processed_dir`` when ``sessions`` is None)."""
+    """Concatenate processed sessions (all under ``processed_dir`` when ``sessions`` is None);
+    ``check(df, path)`` sees each file's table first (:func:`pipeline.validation.check_table`)."""
     import pandas as pd
 
     processed_dir = Path(processed_dir)
@@ -142,6 +145,9 @@ def read_sessions(
     else:
         paths = [processed_path(processed_dir, s) for s in sessions]
     frames = [check_session_rows(read_processed(p), p) for p in paths]
+    if check is not None:
+        for path, df in zip(paths, frames, strict=True):
+            check(df, path)
     seen: dict[int, Path] = {}
     for path, df in zip(paths, frames, strict=True):
         # The rows without their session name: a copy renamed to another session has the same.

@@ -163,6 +163,9 @@ class MotorConfig:
     rate_hz: float = field(metadata=positive())
     #: Modulus of the motors' Realtime Tick (ms); align unwraps it.
     clock_wrap_ms: int = field(metadata=positive())
+    #: How far a measured travel may pass ``safe_travel_mm`` (tracking error, back-driving)
+    #: before a table is refused (:mod:`pipeline.validation`); ``None``: not checked.
+    travel_margin_mm: float | None = field(default=None, metadata=nonneg())
 
 
 @dataclass
@@ -210,6 +213,9 @@ class CameraConfig:
     #: Exposure, white balance, gain and powerline set on a real camera at start; ``None``: the
     #: camera's own (automatic) settings.
     controls: ColorControls | None = None
+    #: Largest |total - (DIP + PIP + MCP)| of a camera label, deg (:mod:`pipeline.validation`);
+    #: ``None``: not checked.
+    label_sum_tolerance_deg: float | None = field(default=None, metadata=nonneg())
 
     def __validate__(self, path: str) -> None:
         exposure_us = self.controls.exposure_us if self.controls is not None else None

@@ -59,6 +59,9 @@ motor:
   profile_velocity: 50         # x 0.229 rev/min = 11.5 rev/min, about 9.6 mm/s of tendon on the pulley
   rate_hz: 50.0
   clock_wrap_ms: 32768         # Realtime Tick counts 0-32767 ms and wraps (XL430 e-manual)
+  # A measured travel may pass safe_travel_mm by this much before a table is refused: the
+  # goals are clamped to it, the tracking error and back-driving are not (assumed).
+  travel_margin_mm: 0.5
 
 camera:
   # Azure Kinect colour stream, 1280x720 at 30 fps, MJPG (docs/design.md §2).
@@ -78,6 +81,9 @@ camera:
   # frame). A constant the clock fit cannot see: align subtracts it to put exposures on the host clock.
   exposure_to_host_ms: 35.0
   clock_wrap_us: 0             # Kinect device timestamps are 64-bit us: they never wrap (0 = none)
+  # A camera label's total is the sum of its three joint angles (extract writes it so); a total
+  # further than this from DIP + PIP + MCP is refused (assumed: rounding to 0.01 deg per angle).
+  label_sum_tolerance_deg: 0.05
 
 board:
   # Arduino Uno: 10-bit ADC on 0-5 V, moving average, about 200 Hz (docs/design.md §2).

@@ -216,11 +216,19 @@ _LABELS = ("theta_dip_deg", "theta_pip_deg", "theta_mcp_deg", "theta_total_deg",
 
 
 def check_labels(
-    markers: pd.DataFrame, session: str, hard_stops_deg: Any, margin_deg: float
+    markers: pd.DataFrame,
+    session: str,
+    hard_stops_deg: Any,
+    margin_deg: float,
+    sum_tolerance_deg: float | None = None,
+    allow: Any = None,
 ) -> None:
     """Refuse camera labels no extract run writes: a non-bool ``label_ok``, or on a
     ``label_ok`` row an angle that is not finite or lies beyond the hard stops +- ``margin_deg``
-    (the extract stage's own plausibility rule; the total against the joints' summed range)."""
+    (the extract stage's own plausibility rule; the total against the joints' summed range), or
+    a total further than ``sum_tolerance_deg`` from DIP + PIP + MCP. ``allow`` (the
+    ``validation`` config) turns a finite angle out of range (``allow_out_of_range``) or a
+    total that is not the sum (``allow_label_sum_mismatch``) into a warning."""
     if not pd.api.types.is_bool_dtype(markers["label_ok"]):
         raise AlignError(
             f"{session}: markers.parquet column 'label_ok': dtype {markers['label_ok'].dtype}, "
@@ -229,10 +237,11 @@ def check_labels(
     ok = markers["label_ok"].to_numpy(bool)
     stops = {j: getattr(hard_stops_deg, j) for j in JOINTS}
     stops["total"] = [sum(v[0] for v in stops.values()), sum(v[1] for v in stops.values())]
+    angles = {}
     for joint, (lo, hi) in stops.items():
         col = f"theta_{joint}_deg"
         try:
-            angle = markers[col].to_numpy(np.float64)
+            angle = angles[joint] = markers[col].to_numpy(np.float64)
         except (TypeError, ValueError) as exc:
             raise AlignError(
                 f"{session}: markers.parquet column {col!r}: dtype {markers[col].dtype}, "
@@ -242,11 +251,36 @@ def check_labels(
         bad = ok & ~((angle >= lo - margin) & (angle <= hi + margin))  # NaN fails this too
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise AlignError(
+            _refuse_or_warn(
                 f"{session}: markers.parquet row {i} (frame {markers['frame'].iloc[i]}): "
                 f"{col}={angle[i]} on a label_ok row is not finite or beyond "
-                f"[{lo - margin}, {hi + margin}] deg ({int(bad.sum())} such rows)"
+                f"[{lo - margin}, {hi + margin}] deg ({int(bad.sum())} such rows)",
+                "allow_out_of_range" if np.isfinite(angle[bad]).all() else None,
+                allow,
             )
+    if sum_tolerance_deg is None:
+        return
+    joints = angles["dip"] + angles["pip"] + angles["mcp"]
+    gap = np.abs(angles["total"] - joints)
+    bad = ok & np.isfinite(gap) & (gap > sum_tolerance_deg)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        _refuse_or_warn(
+            f"{session}: markers.parquet row {i} (frame {markers['frame'].iloc[i]}): "
+            f"theta_total_deg={angles['total'][i]:.6g} differs from DIP + PIP + MCP = "
+            f"{joints[i]:.6g} by {gap[i]:.6g} deg, more than rig.camera.label_sum_tolerance_deg "
+            f"= {sum_tolerance_deg:g} ({int(bad.sum())} such rows)",
+            "allow_label_sum_mismatch",
+            allow,
+        )
+
+
+def _refuse_or_warn(message: str, switch: str | None, allow: Any) -> None:
+    if switch is not None and bool(getattr(allow, switch, False)):
+        log.warning("%s (accepted: validation.%s=true)", message, switch)
+        return
+    hint = f"; pass validation.{switch}=true to accept it" if switch else ""
+    raise AlignError(message + hint)
 
 
 def _labels_at(frames: pd.DataFrame, markers: pd.DataFrame, session: str) -> pd.DataFrame:
@@ -320,7 +354,14 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
             v["flexor_load"], rest_loads[0], v["tendon_force_n"], rest_cell_n, rig.motor
         )
     if not markers.empty and all(c in markers.columns for c in _LABELS):
-        check_labels(markers, session, rig.finger.hard_stops_deg, cfg.markers.angle_margin_deg)
+        # The tolerance of the labels' format: the recording's rig if it records one.
+        tolerance = rig.camera.label_sum_tolerance_deg
+        if tolerance is None:
+            tolerance = cfg.rig.camera.label_sum_tolerance_deg
+        check_labels(
+            markers, session, rig.finger.hard_stops_deg, cfg.markers.angle_margin_deg,
+            tolerance, cfg.validation,
+        )  # fmt: skip
     labels = _labels_at(frames, markers, session)
     s.reasons[labels["label_ok"].isna().to_numpy() & (s.reasons == "")] = "no_image"
     rows = pd.DataFrame(

@@ -31,19 +31,22 @@ from pipeline.evaluate.baselines import THESIS_FEATURES, make_baseline
 from pipeline.evaluate.report import format_summary
 from pipeline.evaluate.routine_length import routine_files, routine_length_metrics
 from pipeline.files import is_stale, private_tmp
-from pipeline.folds import Fold, make_folds, task_seed, training_rows
+from pipeline.folds import ANGLE_TARGETS, Fold, make_folds, task_seed, training_rows
 from pipeline.progress import progress_bar
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
 from pipeline.stage import EvaluateSummary
 from pipeline.train.session_shift import pooled_figures
+from pipeline.validation import merged_switches, read_checked
 from pipeline.workers import dies_with_this_process
 
 #: Seed figures (ch. V 4.2): total-angle RMSE, deg, of its three protocols.
 THESIS_RMSE_DEG = {"one_session": 1.17, "three_sessions": 2.36, "unseen_session": 5.69}
 
 
-def load_run_data(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame]:
-    """``run.json`` and the pooled sessions it was trained on, checked against their hashes."""
+def load_run_data(run_dir: Path, cfg: Config | None = None) -> tuple[dict[str, Any], pd.DataFrame]:
+    """``run.json`` and the pooled sessions it was trained on, checked against their hashes
+    and (with ``cfg``) against the rig's ranges, with the ``validation`` switches of ``cfg``
+    and of the run's own config (:mod:`pipeline.validation`)."""
     info = read_run(run_dir)
     frames = []
     for path, digest in info["training_files"].items():
@@ -51,7 +54,12 @@ def load_run_data(run_dir: Path) -> tuple[dict[str, Any], pd.DataFrame]:
             raise RunError(f"{run_dir}/run.json: training file {path} is gone")
         if sha256_file(path) != digest:
             raise RunError(f"{path}: changed since run {info['run']} was trained (SHA-256)")
-        frames.append(read_processed(path))
+        if cfg is None:
+            frames.append(read_processed(path))
+            continue
+        allow = merged_switches(cfg.validation, (info.get("config") or {}).get("validation"))
+        need_labels = any(t in ANGLE_TARGETS for t in info.get("targets", []))
+        frames.append(read_checked(path, cfg, need_labels=need_labels, allow=allow))
     df = pd.concat(frames, ignore_index=True)
     df["session"] = df["session"].astype(str)
     return info, df
@@ -288,7 +296,7 @@ def run(cfg: DictConfig) -> EvaluateSummary:
     out = Path(typed.paths.reports) / typed.run
     if out.exists() and not typed.overwrite:
         raise FileExistsError(f"{out}: report exists; pass overwrite=true to replace it")
-    info, df = load_run_data(run_dir)
+    info, df = load_run_data(run_dir, typed)
     tmp = private_tmp(out)  # a killed evaluate's temporary goes here
     shutil.rmtree(tmp, ignore_errors=True)
     # Claim the report's folder before the fits: one we cannot write fails now, not minutes on.

@@ -26,6 +26,7 @@ from typing import Any
 from omegaconf import DictConfig
 
 from pipeline.config import Config, ExportConfig, validate_config
+from pipeline.export.inputs import check_run_inputs
 from pipeline.export.meta import build_meta, source_hashes
 from pipeline.export.model_card import render_card
 from pipeline.export.onnx import write_onnx
@@ -207,6 +208,7 @@ def run(cfg: DictConfig) -> ExportSummary:
     typed = validate_config(cfg)
     ec = typed.export
     run_dir, info, targets = _run_targets(typed)
+    check_run_inputs(typed, run_dir, info, targets)
     models = []
     bar = progress_bar(len(targets), desc="export", unit="target", disable=len(targets) < 2)
     for target in targets:

@@ -35,6 +35,7 @@ from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, read_sessions
 from pipeline.files import exclusive_lock
 from pipeline.folds import (
+    ANGLE_TARGETS,
     Fold,
     check_columns,
     check_inputs,
@@ -54,6 +55,7 @@ from pipeline.runs import (
 )
 from pipeline.stage import TrainSummary
 from pipeline.train.session_shift import add_session_shift
+from pipeline.validation import check_table, limits_of
 from pipeline.workers import dies_with_this_process, remove_stale_temporaries
 from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
 from rig.mlp import n_parameters
@@ -74,14 +76,21 @@ def __getattr__(name: str) -> Any:
 
 
 def load_training_data(cfg: Config) -> tuple[pd.DataFrame, dict[str, str]]:
-    """The pooled processed sessions and ``{path: sha256}`` of every file read."""
+    """The pooled processed sessions and ``{path: sha256}`` of every file read, each session
+    checked against the rig's ranges first (:mod:`pipeline.validation`)."""
     pdir = Path(cfg.paths.processed)
+    limits = limits_of(cfg)
+    need_labels = any(t in ANGLE_TARGETS for t in cfg.model.targets)
+
+    def check(df: pd.DataFrame, path: Path) -> None:
+        check_table(df, str(path), limits, cfg.validation, need_labels=need_labels)
+
     if cfg.session:
         paths = [processed_path(pdir, cfg.session)]
-        df = read_sessions(pdir, [cfg.session])
+        df = read_sessions(pdir, [cfg.session], check=check)
     else:
         paths = sorted(pdir.glob("*.parquet"))
-        df = read_sessions(pdir)
+        df = read_sessions(pdir, check=check)
     return df, {str(p): sha256_file(p) for p in paths}
 
 

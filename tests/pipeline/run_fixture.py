@@ -56,29 +56,34 @@ class RunFixture:
 def twin_like_session(session: str, n_rows: int, seed: int) -> pd.DataFrame:
     """One processed-like session: random postures, tendon travel, a made-up intensity ratio."""
     rng = np.random.default_rng(seed)
-    dip = rng.uniform(0, 70, n_rows)
-    pip = rng.uniform(0, 70, n_rows)
-    mcp = rng.uniform(0, 80, n_rows)
+    # Postures up to a 125 deg total, whose tendon travels stay inside rig.motor.safe_travel_mm.
+    dip = rng.uniform(0, 40, n_rows)
+    pip = rng.uniform(0, 40, n_rows)
+    mcp = rng.uniform(0, 45, n_rows)
     flexor, extensor = tendon_excursions(dip, pip, mcp)
     total = dip + pip + mcp
     stretch_mm = 0.05 * flexor + rng.uniform(0.0, 0.3)  # per-session pre-tension
     ratio = (1.0 - 0.0015 * total) * (1.0 - 0.1 * stretch_mm) + 0.002 * rng.normal(size=n_rows)
-    force = np.clip(0.02 * mcp - 0.5, 0.0, None) + 0.01 * rng.normal(size=n_rows)
+    # A load cell's 2-norm is never negative.
+    force = np.abs(np.clip(0.02 * mcp - 0.5, 0.0, None) + 0.01 * rng.normal(size=n_rows))
     nan = np.full(n_rows, np.nan)
+    flexor_noise, extensor_noise = rng.normal(size=n_rows), rng.normal(size=n_rows)
+    # The label error of the total, carried by the DIP label: the total stays DIP + PIP + MCP.
+    label_error = 0.3 * rng.normal(size=n_rows)
     return pd.DataFrame(
         {
             "t_s": np.arange(n_rows) / 30.0,
             "session": session,
             "frame": np.arange(n_rows, dtype=np.int64),
-            "flexor_mm": flexor + 0.01 * rng.normal(size=n_rows),
-            "extensor_mm": extensor + 0.01 * rng.normal(size=n_rows),
+            "flexor_mm": flexor + 0.01 * flexor_noise,
+            "extensor_mm": extensor + 0.01 * extensor_noise,
             "intensity_ratio": ratio,
             "photodiode_v": 4.0 * ratio,
             "force_n": force,
-            "theta_dip_deg": dip,
+            "theta_dip_deg": dip + label_error,
             "theta_pip_deg": pip,
             "theta_mcp_deg": mcp,
-            "theta_total_deg": total + 0.3 * rng.normal(size=n_rows),
+            "theta_total_deg": total + label_error,
             "label_ok": True,
             "direction": direction_from_flexor_mm(flexor).astype(np.int64),
             "phase": "random",

@@ -328,6 +328,7 @@ def test_tendon_load_cell_as_the_tension_input(session, rec, rows) -> None:
         ("theta_total_deg", np.inf, "theta_total_deg=inf on a label_ok row"),
         ("theta_dip_deg", 1000.0, "theta_dip_deg=1000.0 on a label_ok row"),
         ("label_ok", "as text", "column 'label_ok': dtype str, expected bool"),
+        ("theta_total_deg", "+30", "by 30 deg, more than rig.camera.label_sum_tolerance_deg"),
     ],
 )
 def test_impossible_camera_labels_are_refused(
@@ -340,6 +341,8 @@ def test_impossible_camera_labels_are_refused(
     row = int(np.flatnonzero(markers["label_ok"].to_numpy())[5])
     if value == "as text":  # "False" is a non-empty string: every row would pass as label_ok
         markers["label_ok"] = markers["label_ok"].map(str)
+    elif value == "+30":  # inside the summed range, but not DIP + PIP + MCP
+        markers.loc[row, column] += 30.0
     else:
         markers.loc[row, column] = value
     (tmp_path / "interim" / "bad").mkdir(parents=True)
@@ -350,3 +353,24 @@ def test_impossible_camera_labels_are_refused(
     if value != "as text":
         assert f"row {row} (frame " in str(info.value)
     assert not (tmp_path / "processed" / "bad.parquet").exists()  # nothing written
+
+
+def test_a_total_that_is_not_the_sum_is_accepted_with_its_switch(
+    session, tmp_path: Path, caplog
+) -> None:
+    root = Path(session["root"])
+    (tmp_path / "raw").mkdir()
+    (tmp_path / "raw" / "bad.mcap").write_bytes((root / "raw" / f"{SESSION}.mcap").read_bytes())
+    markers = pd.read_parquet(root / "interim" / SESSION / "markers.parquet")
+    row = int(np.flatnonzero(markers["label_ok"].to_numpy())[5])
+    markers.loc[row, "theta_total_deg"] += 30.0
+    (tmp_path / "interim" / "bad").mkdir(parents=True)
+    markers.to_parquet(tmp_path / "interim" / "bad" / "markers.parquet")
+    allow = "validation.allow_label_sum_mismatch=true"
+    cfg = compose(overrides(tmp_path, "session=bad", "align.plot=false", allow))
+    with caplog.at_level("WARNING", logger="pipeline.align.rows"):
+        align.run(cfg)
+    assert any(
+        f"row {row} (frame" in r.getMessage() and allow in r.getMessage() for r in caplog.records
+    )
+    assert (tmp_path / "processed" / "bad.parquet").is_file()

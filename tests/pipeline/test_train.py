@@ -120,7 +120,12 @@ def _constant_extensor(df: pd.DataFrame) -> None:
 @pytest.mark.parametrize(
     ("edit", "overrides", "match"),
     [
-        (_nan_flexor, [], r"'flexor_mm' is nan at session 'twin-s2', frame \d+"),
+        (
+            _nan_flexor,
+            [],
+            r"twin-s2\.parquet: session 'twin-s2', row 100 \(frame \d+\): column "
+            r"'flexor_mm' is NaN",
+        ),
         (lambda df: None, ["session=twin-s2", "split=random"], r"'extensor_mm' is constant"),
         (lambda df: None, ["model.hidden_units=400"], r"training rows .* parameters"),
         (
@@ -138,7 +143,7 @@ def test_bad_input_is_named_and_nothing_is_written(
         edit = _constant_extensor
     data = _broken_copy(twin_processed, tmp_path / "data", edit)
     out = tmp_path / "outputs"
-    with pytest.raises(TrainingDataError, match=match):
+    with pytest.raises((TrainingDataError, DatasetError), match=match):
         train.run(_cfg(data, out, "run=bad", *overrides))
     assert not out.exists() or not any(out.iterdir())
 
@@ -201,8 +206,16 @@ def test_a_session_copied_under_another_name_is_refused(twin_processed, tmp_path
 
 def test_constant_input_error_names_the_sessions(twin_processed, tmp_path):
     data = _broken_copy(twin_processed, tmp_path / "data", _constant_extensor)
-    with pytest.raises(TrainingDataError, match=r"sessions \['twin-s2'\]"):
+    with pytest.raises(DatasetError, match=r"session 'twin-s2': column 'extensor_mm' is const"):
         train.run(_cfg(data, tmp_path / "o", "session=twin-s2", "split=random"))
+    # Accepted at the door, a constant input still cannot be learned from: the fold says so.
+    with pytest.raises(TrainingDataError, match=r"sessions \['twin-s2'\]"):
+        train.run(
+            _cfg(
+                data, tmp_path / "o", "session=twin-s2", "split=random",
+                "validation.allow_constant_inputs=true",
+            )
+        )  # fmt: skip
 
 
 @pytest.mark.slow

@@ -121,7 +121,9 @@ def test_stale_input_is_invalid_but_keeps_its_value(est: LiveEstimator) -> None:
     fresh = est.estimate(*x, age_s=0.01)
     stale = est.estimate(*x, age_s=0.5)
     assert fresh.valid is True and stale.valid is False
-    assert stale.reason.startswith("stale input: 0.500 s old") and stale.value == fresh.value
+    assert stale.reason.startswith("stale input: 0.500 s old")
+    # The invalid path computes the same value by another route: equal to rounding.
+    assert stale.value == pytest.approx(fresh.value, rel=1e-12)
     assert est.estimate(*x, age_s=math.nan).valid is False
     res = est.estimate(np.array([x[0]] * 3), x[1], x[2], age_s=np.array([0.0, 0.2, 0.05]))
     assert res.valid.tolist() == [True, False, True]
