@@ -298,6 +298,8 @@ def open_recording(path: str | Path) -> K4aRecording:
     try:
         container = av.open(str(path), mode="r")
     except (av.error.FFmpegError, UnicodeDecodeError) as exc:
+        if isinstance(exc, OSError):  # permissions, I/O: the file is not the problem
+            raise DeviceError(f"Kinect recording {path}: cannot read it ({exc})") from exc
         raise DeviceError(
             f"Kinect recording {path}: not a Matroska file k4arecorder wrote ({exc})"
         ) from exc

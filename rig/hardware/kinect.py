@@ -343,6 +343,12 @@ class KinectPlayback:
             self._encoding, self._size = rec.encoding, (rec.width, rec.height)
             self._source = ((t, 0, data) for t, data in rec.frames())
         self._index, self._ended, self._pending, self._t0 = 0, False, None, None
+        if self._clock is not None and self._encoding != "jpeg":
+            self.stop()  # a capture records the camera's JPEG frames, never re-encoded ones
+            raise DeviceError(
+                f"Kinect recording {self._path}: BGRA frames; a capture records MJPG, so replay "
+                "a recording made with an MJPG colour mode (k4arecorder's default)"
+            )
         self._start_ns = self._clock.now_ns() if self._clock is not None else 0
 
     def _start_pyk4a(self) -> None:

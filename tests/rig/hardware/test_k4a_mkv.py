@@ -145,6 +145,9 @@ def test_generated_bgra_1080p(tmp_path: Path) -> None:
         assert camera.session_meta()["color_mode"] == "BGRA_1080P"
     finally:
         camera.stop()
+    # A capture records JPEG frames only: as its camera, a BGRA recording is refused at start.
+    with pytest.raises(DeviceError, match=rf"^Kinect recording {path}: BGRA frames; a capture"):
+        KinectPlayback(path, clock=TwinClock(), backend="pyav").start()
     # The same unitized model: 1080P is 720P's pixel grid scaled by 1.5 (corner convention).
     k720 = color_calibration(real_calibration_json(), 1280, 720).matrix
     k1080 = calib_1080.matrix
