@@ -21,6 +21,7 @@ K_TRUE = np.array([[910.0, 0.0, 652.0], [0.0, 905.0, 371.0], [0.0, 0.0, 1.0]])
 COLS, ROWS, SQUARE_MM = 9, 6, 25.0
 PX_PER_MM = 4
 N_VIEWS = 10
+N_CHARUCO = 12
 
 
 def board_texture() -> np.ndarray:
@@ -138,3 +139,53 @@ def test_a_pattern_not_found_or_a_bad_source_is_one_line(tmp_path: Path) -> None
     with pytest.raises(ValueError, match="needs rig=hardware"):
         camera_calibrate.run(compose([]))
     assert not (tmp_path / "camera" / "intrinsics.json").exists()
+
+
+def test_a_charuco_board_gives_the_renderers_camera(tmp_path: Path) -> None:
+    cols, rows, square_mm, marker_mm, px_per_mm, margin_px = 7, 5, 30.0, 22.0, 4, 60
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    board = cv2.aruco.CharucoBoard((cols, rows), square_mm, marker_mm, dictionary)
+    size = (
+        int(cols * square_mm * px_per_mm) + 2 * margin_px,
+        int(rows * square_mm * px_per_mm) + 2 * margin_px,
+    )
+    texture = board.generateImage(size, marginSize=margin_px)
+    to_mm = np.array(
+        [
+            [1 / px_per_mm, 0, -margin_px / px_per_mm],
+            [0, 1 / px_per_mm, -margin_px / px_per_mm],
+            [0, 0, 1],
+        ]
+    )
+    rng = np.random.default_rng(3)
+    folder = tmp_path / "charuco"
+    folder.mkdir()
+    for i in range(N_CHARUCO):
+        r, _ = cv2.Rodrigues(rng.uniform(-0.5, 0.5, 3) * np.array([1.0, 1.0, 0.3]))
+        centre = np.array([cols * square_mm / 2, rows * square_mm / 2, 0.0])
+        t = (
+            np.array([rng.uniform(-60, 60), rng.uniform(-40, 40), rng.uniform(450, 600)])
+            - r @ centre
+        )
+        h = K_TRUE @ np.column_stack([r[:, 0], r[:, 1], t]) @ to_mm
+        gray = cv2.warpPerspective(texture, h, (1280, 720), flags=cv2.INTER_AREA, borderValue=128)
+        cv2.imwrite(str(folder / f"view_{i}.jpg"), gray, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    extra = [
+        "camera_calibrate.pattern=charuco",
+        f"camera_calibrate.pattern_size=[{cols},{rows}]",
+        f"camera_calibrate.square_mm={square_mm}",
+        f"camera_calibrate.marker_mm={marker_mm}",
+        f"camera_calibrate.views={N_CHARUCO}",
+    ]
+    summary = camera_calibrate.run(_cfg(tmp_path, folder, *extra))
+    assert summary["views"] == N_CHARUCO and summary["pattern"] == "charuco", summary
+    assert summary["fx_px"] == pytest.approx(K_TRUE[0, 0], rel=0.01)
+    assert summary["fy_px"] == pytest.approx(K_TRUE[1, 1], rel=0.01)
+    # ChArUco corners come out a little biased across the markers here (about 7 px of cx on
+    # these renders), so the principal point is held to 10 px.
+    assert summary["cx_px"] == pytest.approx(K_TRUE[0, 2], abs=10.0)
+    assert summary["cy_px"] == pytest.approx(K_TRUE[1, 2], abs=10.0)
+    with pytest.raises(ValueError, match=r"camera_calibrate\.marker_mm: 40\.0 must be smaller"):
+        camera_calibrate.run(
+            _cfg(tmp_path, folder, *extra[:3], "camera_calibrate.marker_mm=40", "overwrite=true")
+        )
