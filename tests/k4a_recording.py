@@ -122,13 +122,15 @@ def write_k4a_mkv(
     extra_tags: dict[str, str] | None = None,
     k4a_tags: bool = True,
     frames_per_cluster: int = 1,
+    closed: bool = True,
 ) -> Path:
     """Write a k4arecorder-like file: frame ``i`` at block time ``first_block_us + i / fps``.
 
     ``calibration`` is the ``calibration.json`` attachment (default: the real recording's;
     ``attachment=False`` writes none); ``color_track=False`` writes a depth track instead of
-    the colour one. A block's time relative to its cluster is an int16 of 1 us units, so a
-    cluster holds at most 32 ms of blocks, as k4arecorder's do.
+    the colour one; ``closed=False`` leaves the Segment's size unknown. A block's time relative
+    to its cluster is an int16 of 1 us units, so a cluster holds at most 32 ms of blocks, as
+    k4arecorder's do.
     """
     if calibration is None:
         calibration = real_calibration_json()
@@ -190,5 +192,8 @@ def write_k4a_mkv(
             assert relative < 2**15, "a cluster spans more than 32 ms"
             blocks += _el(0xA3, b"\x81" + struct.pack(">hB", relative, 0x80) + frames[i])
         body += _el(0x1F43B675, _uint(0xE7, cluster_us) + blocks)
-    path.write_bytes(header + _el(0x18538067, body))
+    segment = _el(0x18538067, body)
+    if not closed:  # as k4arecorder leaves a file it never closed: the Segment's size unknown
+        segment = (0x18538067).to_bytes(4, "big") + b"\x01" + b"\xff" * 7 + body
+    path.write_bytes(header + segment)
     return path

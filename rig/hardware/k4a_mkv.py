@@ -137,10 +137,16 @@ def color_calibration(calibration_json: bytes | str, width: int, height: int) ->
     )
 
 
-def _segment_end(path: Path) -> int | None:
-    """Where the Matroska Segment says it ends (bytes), or None when its size is unknown.
+#: What :func:`_segment_end` returns for a Segment whose size was never written.
+UNFINISHED = -1
 
-    k4arecorder writes the size when it closes the file; a file shorter than that was cut.
+
+def _segment_end(path: Path) -> int | None:
+    """Where the Matroska Segment says it ends (bytes); :data:`UNFINISHED` when its size is
+    "unknown", None when the head cannot be parsed.
+
+    k4arecorder writes the Segment's head with an unknown size and the real one when it closes
+    the file: a file shorter than that was cut, one still unknown was never closed.
     """
     with path.open("rb") as f:
         head = f.read(64)
@@ -165,7 +171,7 @@ def _segment_end(path: Path) -> int | None:
         seg_size, pos, unknown = vint(pos, keep_marker=False)
     except (ValueError, IndexError):
         return None
-    return None if unknown else pos + seg_size
+    return UNFINISHED if unknown else pos + seg_size
 
 
 def _import_av() -> Any:
@@ -250,7 +256,12 @@ class K4aRecording:
             yield block_ns // 1000 + offset_us, data
         end = _segment_end(self.path)
         actual = self.path.stat().st_size
-        if self.truncation is None and end is not None and actual < end:
+        if self.truncation is None and end == UNFINISHED:
+            self.truncation = (
+                f"never closed by k4arecorder (the Segment's size is unknown), after "
+                f"{self.frames_read} colour frames"
+            )
+        elif self.truncation is None and end is not None and actual < end:
             self.truncation = (
                 f"cut at {actual} of {end} bytes, after {self.frames_read} colour frames"
             )

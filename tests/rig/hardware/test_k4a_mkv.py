@@ -202,6 +202,20 @@ def test_a_truncated_file_keeps_the_frames_before_the_cut(tmp_path: Path) -> Non
         camera.stop()
 
 
+def test_a_file_k4arecorder_never_closed_is_read_and_said_so(tmp_path: Path) -> None:
+    frames = jpeg_frames(3)
+    path = write_k4a_mkv(tmp_path / "open.mkv", frames, closed=False)
+    camera = KinectPlayback(path, backend="pyav")
+    camera.start()
+    try:
+        assert [f.data for f in _read_all(camera)] == frames
+        assert camera.truncation == (
+            "never closed by k4arecorder (the Segment's size is unknown), after 3 colour frames"
+        )
+    finally:
+        camera.stop()
+
+
 def test_paced_replay_plays_on_the_clock_then_stops_like_a_camera(tmp_path: Path) -> None:
     frames = jpeg_frames(3)
     path = write_k4a_mkv(tmp_path / "e.mkv", frames, first_block_us=500_000)
