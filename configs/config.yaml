@@ -9,6 +9,9 @@ defaults:
   - split: both
   # Closed-loop controllers (configs/controller/): none unless chosen, `controller=<name>`.
   - controller: null
+  # The tactile jobs' settings (configs/tactile/), as tactile.calibration and tactile.stickslip.
+  - tactile@tactile.calibration: calibration
+  - tactile@tactile.stickslip: stickslip
   - _self_
 
 # One session name, or null for every session under paths.raw.

@@ -74,9 +74,19 @@ def one_line(exc: BaseException) -> str:
         text = _join_lines(str(e))
         if key and not text.startswith(f"{key}:"):
             text = f"{key}: {text}"
+        elif not key and (named := _full_key_line(str(e))) and f"{named}:" not in text:
+            text = f"{named}: {text}"  # a group file's bad value: Hydra keeps the key in text
         if text and text not in parts:
             parts.append(text)
     return " - ".join(parts) or type(exc).__name__
+
+
+def _full_key_line(message: str) -> str | None:
+    """The key of OmegaConf's ``full_key: <key>`` line in ``message``, if it has one."""
+    for line in message.splitlines():
+        if line.strip().startswith("full_key:"):
+            return line.split(":", 1)[1].strip() or None
+    return None
 
 
 def _join_lines(message: str) -> str:

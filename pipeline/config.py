@@ -17,6 +17,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline.dataset import TARGETS as DATASET_TARGETS
+from pipeline.tactile.settings import TactileSettings
 from rig.config import (
     CONFIG_DIR,
     RANGE,
@@ -521,6 +522,9 @@ class Config:
     promote: bool = False
     #: The controller ``make control`` runs (``controller=<name>``); none unless chosen.
     controller: ControllerConfig | None = None
+    #: The tactile jobs' settings (``configs/tactile/``: ``tactile.calibration``,
+    #: ``tactile.stickslip``).
+    tactile: TactileSettings | None = None
     export: ExportConfig = field(default_factory=ExportConfig)
     #: Name of the training run: ``outputs/<run>/`` and ``reports/<run>/``.
     run: str = "run"
@@ -574,7 +578,9 @@ def validate_config(cfg: DictConfig | dict[str, Any] | Config) -> Config:
     typed = from_dict(Config, data, "")
     for key in ("rig", "protocol", "markers", "model", "split", "paths", "controller"):
         validate(getattr(typed, key), key)
-    for key in ("extract", "align", "export", "train", "evaluate", "live", "validation"):
+    for key in (
+        "extract", "align", "export", "train", "evaluate", "live", "validation", "tactile",
+    ):  # fmt: skip
         validate(getattr(typed, key), key)
     _check_routine_recordings(typed)
     return typed

@@ -3,7 +3,9 @@
 ``python -m pipeline.grasp_report [rig.seed=3 ...]`` (or ``make grasp-report``) runs MRAC, slip
 compensation and no control on both scenarios -- the Table 3 simulation
 (``configs/controller/grasp_table3.yaml`` with ``controller`` set to each) and the bottle
-(``grasp_mrac.yaml``, ``grasp_slip.yaml``, ``grasp_none.yaml``) -- and writes
+(``grasp_mrac.yaml``, ``grasp_slip.yaml``, ``grasp_none.yaml``; ``controller=grasp_mrac
+controller.params.<key>=...`` overrides one file's params for its runs) -- every run's params
+checked before the first runs -- and writes
 
 - ``metrics.json``: ``{scenario: {controller: {"tracking_rmse_mm", "slip_mm", "drop_time_s"}}}``
   for ``table3`` / ``bottle`` and ``none`` / ``slip`` / ``mrac`` (``drop_time_s`` null when
@@ -34,9 +36,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # after choosing the headless backend
 
 from pipeline.cli import run_cli, user_errors
-from pipeline.config import CONFIG_DIR, ConfigError, validate_config
+from pipeline.config import CONFIG_DIR, ConfigError, ControllerConfig, validate_config
 from rig.config import RigConfig
-from rig.controllers.grasp.anti_slip import run_closed_loop
+from rig.controllers.grasp.anti_slip import check_params, run_closed_loop
 from rig.controllers.safety import ControlRun
 
 #: The scenarios and controllers of ``metrics.json``.
@@ -72,25 +74,51 @@ def load_controller_params(name: str, config_dir: Path | str | None = None) -> d
     return doc["params"]
 
 
-def config_for(scenario: str, controller: str) -> tuple[str, dict[str, Any]]:
-    """``(config name, params)`` of one run: table3 is one file with ``controller`` set."""
+def config_for(
+    scenario: str, controller: str, chosen: ControllerConfig | None = None
+) -> tuple[str, dict[str, Any]]:
+    """``(config name, params)`` of one run: table3 is one file with ``controller`` set.
+
+    ``chosen``: the composed ``controller=<name>`` with its command-line overrides, whose
+    params replace that file's for its runs.
+    """
+    name = "grasp_table3" if scenario == "table3" else f"grasp_{controller}"
+    params = (
+        dict(chosen.params)
+        if chosen is not None and chosen.name == name
+        else load_controller_params(name)
+    )
     if scenario == "table3":
-        return "grasp_table3", {**load_controller_params("grasp_table3"), "controller": controller}
-    name = f"grasp_{controller}"
-    return name, load_controller_params(name)
+        params = {**params, "controller": controller}
+    return name, params
 
 
-def run_all(rig_cfg: RigConfig, seed: int) -> Runs:
+def check_all(rig_cfg: RigConfig, chosen: ControllerConfig | None = None) -> None:
+    """Every run's params typed and checked against the rig, before any of them runs."""
+    names = {config_for(sc, c)[0] for sc in SCENARIOS for c in CONTROLLERS}
+    if chosen is not None and chosen.name not in names:
+        raise ConfigError(
+            f"controller={chosen.name}: the grasp report runs {', '.join(sorted(names))}; "
+            "choose one of them to override its params"
+        )
+    for scenario in SCENARIOS:
+        for controller in CONTROLLERS:
+            name, params = config_for(scenario, controller, chosen)
+            try:
+                check_params(params, rig_cfg)
+            except ConfigError as exc:  # name the file as well as the key
+                raise ConfigError(f"configs/controller/{name}.yaml: {exc}") from None
+
+
+def run_all(rig_cfg: RigConfig, seed: int, chosen: ControllerConfig | None = None) -> Runs:
     """Every scenario under every controller on ``rig_cfg`` with noise seed ``seed``."""
+    check_all(rig_cfg, chosen)
     runs: Runs = {}
     for scenario in SCENARIOS:
         runs[scenario] = {}
         for controller in CONTROLLERS:
-            name, params = config_for(scenario, controller)
-            try:
-                runs[scenario][controller] = run_closed_loop(params, rig_cfg, seed)
-            except ConfigError as exc:  # name the file as well as the key
-                raise ConfigError(f"configs/controller/{name}.yaml: {exc}") from exc
+            _, params = config_for(scenario, controller, chosen)
+            runs[scenario][controller] = run_closed_loop(params, rig_cfg, seed)
     return runs
 
 
@@ -236,11 +264,17 @@ def plot_bottle(runs: dict[str, ControlRun], path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(rig_cfg: RigConfig, seed: int, out: Path, runs: Runs | None = None) -> list[Row]:
+def write_report(
+    rig_cfg: RigConfig,
+    seed: int,
+    out: Path,
+    runs: Runs | None = None,
+    chosen: ControllerConfig | None = None,
+) -> list[Row]:
     """Run everything (or take ``runs`` already made on ``rig_cfg`` and ``seed``), write the
     plots, ``metrics.json`` and ``grasp_report.md``; return the rows."""
+    runs = run_all(rig_cfg, seed, chosen) if runs is None else runs
     out.mkdir(parents=True, exist_ok=True)
-    runs = run_all(rig_cfg, seed) if runs is None else runs
     table = metrics_table(runs)
     (out / "metrics.json").write_text(json.dumps(table, indent=2) + "\n")
     plot_table3(runs["table3"]["mrac"], out / "fig13_table3.png")
@@ -276,8 +310,9 @@ def write_report(rig_cfg: RigConfig, seed: int, out: Path, runs: Runs | None = N
 def run(cfg: DictConfig, runs: Runs | None = None) -> dict[str, Any]:
     """Write ``reports/grasp/``; return ``{figure: ok}`` plus the output folder."""
     typed = validate_config(cfg)
+    check_all(typed.rig, typed.controller)  # before anything runs
     out = Path(typed.paths.reports) / "grasp"
-    rows = write_report(typed.rig, typed.rig.seed, out, runs)
+    rows = write_report(typed.rig, typed.rig.seed, out, runs, typed.controller)
     for r in rows:
         print(f"{'ok ' if r.ok else 'NO '} {r.figure}: {r.twin} (seed: {r.seed})")
     return {"out_dir": str(out), **{r.figure: r.ok for r in rows}}

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline.capture.protocols import Segment, Timeline, build_timeline
+from pipeline.capture.protocols import Segment, Timeline, build_timeline, check_press_surfaces
 from pipeline.config import Config, validate_config
 from pipeline.files import exclusive_lock
 from pipeline.live import live_view
@@ -273,6 +273,7 @@ def run(cfg: DictConfig) -> CaptureSummary:
     start leaves no file. Two captures of one session at once are refused (:class:`CaptureBusy`).
     """
     typed = validate_config(cfg)
+    check_press_surfaces(typed.protocol)  # before any lock, device or recording
     out = session_path(typed)
     out.parent.mkdir(parents=True, exist_ok=True)
     with session_lock(out), live_view(typed, name=f"fibercal capture {out.stem}") as view:

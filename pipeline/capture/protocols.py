@@ -15,9 +15,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.config import PhaseConfig, ProtocolConfig
-from rig.config import JOINTS, FingerConfig
+from rig.config import JOINTS, ConfigError, FingerConfig
 from rig.kinematics import joint_limits_deg
 from rig.session_calibration import ROUTINE_HOLD_S, ROUTINE_REST_S
+from rig.twin.contact import SURFACES
 
 
 @dataclass(frozen=True)
@@ -171,6 +172,22 @@ def _press(b: _Builder, phase: PhaseConfig, finger: FingerConfig) -> list[Segmen
     return segments
 
 
+def check_press_surfaces(protocol: ProtocolConfig) -> None:
+    """Every press phase's surfaces one the stage carries, or a :class:`ConfigError` naming the
+    key: found before a device starts or a recording opens, not at the press itself."""
+    for i, phase in enumerate(protocol.phases):
+        if phase.kind != "press":
+            continue
+        if not phase.surfaces:
+            raise ConfigError(f"protocol.phases[{i}].surfaces: a press phase needs a surface")
+        for j, surface in enumerate(phase.surfaces):
+            if surface not in SURFACES:
+                raise ConfigError(
+                    f"protocol.phases[{i}].surfaces[{j}]: {surface!r} is not a stage surface "
+                    f"(one of {', '.join(SURFACES)})"
+                )
+
+
 def build_timeline(protocol: ProtocolConfig, finger: FingerConfig, seed: int) -> Timeline:
     """Turn a protocol config into setpoint knots and phase segments.
 
@@ -184,6 +201,7 @@ def build_timeline(protocol: ProtocolConfig, finger: FingerConfig, seed: int) ->
     seed
         Seeds the random postures; the same seed gives the same timeline.
     """
+    check_press_surfaces(protocol)
     rng = np.random.default_rng(seed)
     b = _Builder()
     segments: list[Segment] = []

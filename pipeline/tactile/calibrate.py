@@ -1,31 +1,30 @@
 """The tactile pad's tilt calibration: record a tilt sweep, fit the thesis's line, export it.
 
-``python -m pipeline.tactile.calibrate [rig.seed=3 ...]`` (or ``make tactile-calibrate``) tilts the
-twin's pad by hand as the thesis did (ch. II 2.2, Fig. 10; protocol in
-``configs/tactile/calibration.yaml``), fits ``f(theta) = p1 theta + p2`` of I/I0 against the
-protractor's tilt by least squares and exports it like the finger models, as
-``models/tactile_tilt/v<N>/`` (``model.json``, ``card.md``, ``manifest.json``; published by
-:func:`pipeline.publish.publish_version` under the target's lock, verified with the rig's own
-loader first; re-exporting the same fit reuses the newest version). The thesis's fit is
-``p1 = -0.03871``/deg, ``p2 = 1.002``, RMSE 0.007148.
+``python -m pipeline.tactile.calibrate [rig.seed=3 ...]`` (or ``make tactile-calibrate``) tilts
+the twin's pad by hand as the thesis did (ch. II 2.2, Fig. 10; protocol in
+``configs/tactile/calibration.yaml``, any key overridden as ``tactile.calibration.<key>=...``),
+fits ``f(theta) = p1 theta + p2`` of I/I0 against the protractor's tilt by least squares and
+exports it like the finger models, as ``models/tactile_tilt/v<N>/`` (``model.json``,
+``card.md``, ``manifest.json``; published by :func:`pipeline.publish.publish_version` under the
+target's lock, verified with the rig's own loader first; re-exporting the same fit reuses the
+newest version). The thesis's fit is ``p1 = -0.03871``/deg, ``p2 = 1.002``, RMSE 0.007148.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import hydra
 import numpy as np
-import yaml
 from omegaconf import DictConfig
 
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
 from pipeline.publish import next_version, publish_version, record_issued, target_lock
 from pipeline.runs import write_json
+from pipeline.tactile.settings import TiltProtocol, check_against_pad, read_settings
 from rig.artifact import list_versions
 from rig.config import TactileConfig
 from rig.controllers.grasp.tactile import TactileSensor, deformation_from_tilt_mm
@@ -45,47 +44,9 @@ PROTOCOL = Path(CONFIG_DIR) / "tactile" / "calibration.yaml"
 THESIS_FIT = (-0.03871, 1.002, 0.007148)
 
 
-@dataclass(frozen=True)
-class TiltProtocol:
-    """``configs/tactile/calibration.yaml``: how the pad is tilted and read."""
-
-    tilt_range_deg: tuple[float, float]
-    sweep_period_s: float
-    cycles: int
-    normal_force_n: float
-    angle_error_deg: float
-    sample_every: int
-
-
 def load_protocol(path: Path | str = PROTOCOL) -> TiltProtocol:
-    """Read and check the protocol; errors name the file and key."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: missing")
-    doc = yaml.safe_load(path.read_text()) or {}
-    keys = set(TiltProtocol.__dataclass_fields__)
-    unknown = sorted(set(doc) - keys)
-    if unknown:
-        raise ConfigError(f"{path}: {unknown[0]}: unknown key (known: {', '.join(sorted(keys))})")
-    for key in sorted(keys):
-        if key not in doc:
-            raise ConfigError(f"{path}: {key}: missing")
-    lo, hi = doc["tilt_range_deg"]
-    if not 0.0 <= lo < hi:
-        raise ConfigError(f"{path}: tilt_range_deg: need 0 <= lo < hi, got {[lo, hi]}")
-    for key in ("sweep_period_s", "cycles", "sample_every"):
-        if not doc[key] > 0:
-            raise ConfigError(f"{path}: {key}: must be > 0, got {doc[key]}")
-    if doc["angle_error_deg"] < 0 or doc["normal_force_n"] < 0:
-        raise ConfigError(f"{path}: angle_error_deg and normal_force_n must be >= 0")
-    return TiltProtocol(
-        tilt_range_deg=(float(lo), float(hi)),
-        sweep_period_s=float(doc["sweep_period_s"]),
-        cycles=int(doc["cycles"]),
-        normal_force_n=float(doc["normal_force_n"]),
-        angle_error_deg=float(doc["angle_error_deg"]),
-        sample_every=int(doc["sample_every"]),
-    )
+    """Read and check the protocol file without Hydra; errors name the file and key."""
+    return read_settings(TiltProtocol, path)
 
 
 def record_tilt_sweep(
@@ -196,7 +157,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     tac = typed.rig.tactile
     if tac is None:
         raise ConfigError("rig.tactile: missing from the rig config (configs/rig/common.yaml)")
-    protocol = load_protocol()
+    assert typed.tactile is not None  # composed from configs/tactile/calibration.yaml
+    check_against_pad(typed.tactile, tac)
+    protocol = typed.tactile.calibration
     tilt, ratio = record_tilt_sweep(tac, protocol, typed.rig.seed)
     fit = fit_line(tilt, ratio, tac)
     out = export_fit(fit, typed.paths.models, typed.rig.seed, protocol)

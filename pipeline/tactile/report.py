@@ -1,7 +1,8 @@
 """Stick / pre-slip / slip detection scored on the twin: ``reports/tactile/``.
 
 ``python -m pipeline.tactile.report [rig.seed=3 ...]`` (or ``make tactile-report``) runs the
-loading-machine test of ch. I 3 (Figs. 6-7; ``configs/tactile/stickslip.yaml``) for every
+loading-machine test of ch. I 3 (Figs. 6-7; ``configs/tactile/stickslip.yaml``, any key
+overridden as ``tactile.stickslip.<key>=...``) for every
 material x indenter x initial normal force, labels every board sample with the real-time
 :class:`rig.controllers.grasp.stickslip.PhaseClassifier` (intensity alone, no force input) and with
 the named baseline (:class:`rig.controllers.grasp.stickslip.DerivativeBaseline`, a threshold on the
@@ -20,11 +21,11 @@ from typing import Any
 
 import hydra
 import numpy as np
-import yaml
 from omegaconf import DictConfig
 
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
+from pipeline.tactile.settings import StickSlipSettings, check_against_pad, read_settings
 from rig.config import TactileConfig
 from rig.controllers.grasp.stickslip import (
     PHASES,
@@ -43,22 +44,9 @@ METRIC_KEYS = ("phases", "latency_ms", "false_alarms_per_min")
 
 
 def load_test(path: Path | str = TEST_YAML) -> tuple[StickSlipTest, dict[str, Any]]:
-    """The test settings and its case grid (materials, indenters, forces, scoring windows)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: missing")
-    doc = yaml.safe_load(path.read_text()) or {}
-    grid = ("materials", "normal_forces_n", "indenters", "match_window_s", "label_tolerance_s")
-    known = set(StickSlipTest.__dataclass_fields__) | set(grid)
-    for key in sorted(set(doc) - known):
-        raise ConfigError(f"{path}: {key}: unknown key (known: {', '.join(sorted(known))})")
-    for key in sorted(known - set(doc)):
-        raise ConfigError(f"{path}: {key}: missing")
-    for name, mu in doc["indenters"].items():
-        if not 0 < mu["mu_coulomb"] <= mu["mu_static"]:
-            raise ConfigError(f"{path}: indenters.{name}: need 0 < mu_coulomb <= mu_static")
-    test = StickSlipTest(**{k: float(doc[k]) for k in StickSlipTest.__dataclass_fields__})
-    return test, {k: doc[k] for k in grid}
+    """The test settings and its case grid from one file without Hydra (errors name the file)."""
+    settings: StickSlipSettings = read_settings(StickSlipSettings, path)
+    return settings.test(), settings.grid()
 
 
 def run_cases(
@@ -96,9 +84,16 @@ def metrics_json(ours: dict[str, Any], base: dict[str, Any]) -> dict[str, Any]:
     return {**{k: ours[k] for k in METRIC_KEYS}, "baseline": {k: base[k] for k in METRIC_KEYS}}
 
 
-def write_report(tac: TactileConfig, seed: int, out: Path) -> dict[str, Any]:
-    """Run, score, write ``metrics.json`` and ``tactile_report.md``; return the metrics."""
-    test, grid = load_test()
+def write_report(
+    tac: TactileConfig, seed: int, out: Path, settings: StickSlipSettings | None = None
+) -> dict[str, Any]:
+    """Run, score, write ``metrics.json`` and ``tactile_report.md``; return the metrics.
+
+    ``settings``: the composed ``tactile.stickslip``; ``None`` reads the shipped file.
+    """
+    if settings is None:
+        settings = read_settings(StickSlipSettings, TEST_YAML)
+    test, grid = settings.test(), settings.grid()
     cases = run_cases(tac, test, grid, seed)
     ours, base = score_all(tac, cases, grid)
     metrics = metrics_json(ours, base)
@@ -142,8 +137,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     typed = validate_config(cfg)
     if typed.rig.tactile is None:
         raise ConfigError("rig.tactile: missing from the rig config (configs/rig/common.yaml)")
+    assert typed.tactile is not None  # composed from configs/tactile/stickslip.yaml
+    check_against_pad(typed.tactile, typed.rig.tactile)
     out = Path(typed.paths.reports) / "tactile"
-    return {"out_dir": str(out), **write_report(typed.rig.tactile, typed.rig.seed, out)}
+    metrics = write_report(typed.rig.tactile, typed.rig.seed, out, typed.tactile.stickslip)
+    return {"out_dir": str(out), **metrics}
 
 
 @hydra.main(config_path="../../configs", config_name="config", version_base="1.3")

@@ -93,7 +93,7 @@ def test_the_job_writes_the_artifact_and_a_bad_protocol_names_the_key(tmp_path: 
     assert meta["kind"] == "tactile_tilt_fit" and meta["fit"]["p1_per_deg"] < 0
     bad = tmp_path / "calibration.yaml"
     bad.write_text("tilt_range_deg: [0, 10]\nsweep_period_s: 10\n")
-    with pytest.raises(ConfigError, match=r"calibration\.yaml: angle_error_deg: missing"):
+    with pytest.raises(ConfigError, match=r"calibration\.yaml: cycles: missing"):
         load_protocol(bad)
     bad.write_text(bad.read_text() + "tilt_rang: 3\n")
     with pytest.raises(ConfigError, match=r"tilt_rang: unknown key"):

@@ -38,5 +38,5 @@ def test_metrics_json_has_exactly_the_specified_keys(tmp_path: Path) -> None:
 def test_a_bad_test_file_names_the_key(tmp_path: Path) -> None:
     bad = tmp_path / "stickslip.yaml"
     bad.write_text("stage_speed_mm_s: 1.0\n")
-    with pytest.raises(ConfigError, match=r"stickslip\.yaml: contact_damping_n_s_per_mm: missing"):
+    with pytest.raises(ConfigError, match=r"stickslip\.yaml: rest_s: missing"):
         load_test(bad)
