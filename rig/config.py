@@ -43,7 +43,7 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 #: Devices of a hardware rig that can come from the twin (``hardware.twin_devices``).
 TWIN_DEVICES = ("camera", "motors", "stage")
 #: Drivers of a hardware rig's colour camera (``hardware.camera``).
-CAMERA_DRIVERS = ("kinect", "uvc", "mkv")
+CAMERA_DRIVERS = ("kinect", "uvc", "mkv", "orbbec")
 
 
 @dataclass
@@ -335,8 +335,9 @@ class HardwareConfig:
     stage_driver: str = field(default="dynamixel", metadata={"choices": ("dynamixel", "serial")})
     #: Sign of the raw tick change that advances the stage into the fingertip (+1 or -1).
     stage_advance_sign: int = field(default=1, metadata={"choices": (-1, 1)})
-    #: The colour camera: ``kinect`` (Azure Kinect or Orbbec Femto through pyk4a) or ``uvc``
-    #: (a webcam through OpenCV's V4L2 backend, ``rig.hardware.uvc``).
+    #: The colour camera: ``kinect`` (Azure Kinect or Orbbec Femto through pyk4a), ``uvc`` (a
+    #: webcam through OpenCV's V4L2 backend, ``rig.hardware.uvc``), ``mkv`` (a recording
+    #: replayed) or ``orbbec`` (a Femto through Orbbec's own binding; untested on hardware).
     camera: str = field(default="kinect", metadata={"choices": CAMERA_DRIVERS})
     #: The UVC webcam (``camera: uvc``).
     uvc: UvcConfig | None = None

@@ -11,9 +11,10 @@ hardware:
   board_port: /dev/ttyACM0
   board_baudrate: 115200
   stage_port: /dev/ttyUSB1
-  kinect_device_id: 0
-  # The colour camera: kinect (Azure Kinect, or an Orbbec Femto through its K4A wrapper) or uvc
-  # (a webcam through OpenCV's V4L2 backend; docs/hardware.md).
+  kinect_device_id: 0           # the Kinect's (or camera=orbbec: the Orbbec device's) index
+  # The colour camera: kinect (Azure Kinect, or an Orbbec Femto through its K4A wrapper), uvc
+  # (a webcam through OpenCV's V4L2 backend), mkv (a recording replayed) or orbbec (a Femto
+  # through Orbbec's own pyorbbecsdk2, untested on hardware; docs/hardware.md).
   camera: kinect
   uvc:
     device: "0"                # V4L2 index or path: /dev/video0, /dev/v4l/by-id/usb-...-video-index0

@@ -91,6 +91,10 @@ def make_camera(cfg: RigConfig, clock: Clock | None = None) -> Any:
         from rig.hardware.kinect import KinectPlayback
 
         return KinectPlayback(str(hw.mkv_path), clock=clock or MonotonicClock())
+    if hw.camera == "orbbec":
+        from rig.hardware.orbbec import OrbbecCamera
+
+        return OrbbecCamera(cfg.camera, hw.kinect_device_id)
     if hw.camera == "uvc":
         from rig.config import UvcConfig
         from rig.hardware.uvc import UvcCamera

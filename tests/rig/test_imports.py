@@ -21,6 +21,7 @@ BLOCKED = (
     "serial",
     "dynamixel_sdk",
     "pyk4a",
+    "pyorbbecsdk",
     "av",
     "onnxruntime",
     "pipeline",
