@@ -435,16 +435,21 @@ class KinectPlayback:
     def session_meta(self) -> dict[str, Any]:
         """The recording's colour mode, serial and firmware, for ``/session/meta``."""
         if self._recording is not None:
-            return self._recording.meta()
+            return {**self._recording.meta(), "read_by": "pyav"}
+        # pyk4a has no call for a recording's tags: PyAV reads them, where the file allows.
+        from rig.hardware.k4a_mkv import open_recording
+
         width, height = self._size
-        return {
-            "source": "k4arecorder",
-            "path": str(self._path),
-            "width": width,
-            "height": height,
-            "encoding": self._encoding,
-            "read_by": "pyk4a",
-        }
+        meta = {"source": "k4arecorder", "path": str(self._path), "width": width}
+        meta.update(height=height, encoding=self._encoding)
+        try:
+            recording = open_recording(self._path)
+        except DeviceError as exc:
+            meta["tags_unread"] = str(exc)
+        else:
+            meta.update(recording.meta())
+            recording.close()
+        return {**meta, "read_by": "pyk4a"}
 
     def stop(self) -> None:
         playback, self._playback = self._playback, None

@@ -295,10 +295,13 @@ def test_pyk4a_and_pyav_read_the_real_recording_alike() -> None:
         camera = KinectPlayback(REAL_RECORDING, backend=backend)
         camera.start()
         try:
-            got[backend] = (_read_all(camera), camera.calibration())
+            got[backend] = (_read_all(camera), camera.calibration(), camera.session_meta())
         finally:
             camera.stop()
-    (sdk_frames, sdk_calib), (av_frames, av_calib) = got["pyk4a"], got["pyav"]
+    (sdk_frames, sdk_calib, sdk_meta), (av_frames, av_calib, av_meta) = got["pyk4a"], got["pyav"]
+    assert {k: v for k, v in sdk_meta.items() if k != "read_by"} == {
+        k: v for k, v in av_meta.items() if k != "read_by"
+    }
     assert [(f.device_time_us, f.data) for f in sdk_frames] == [
         (f.device_time_us, f.data) for f in av_frames
     ]

@@ -126,6 +126,10 @@ def test_playback_reads_frames_in_order_then_ends(tmp_path: Path, pyk4a: ModuleT
         assert [f.host_time_ns for f in got] == [f.device_time_us * 1000 for f in got]
         assert playback.read() is None  # stays at the end
         assert playback.calibration().width == 1920
+        meta = playback.session_meta()
+        assert (meta["read_by"], meta["width"], meta["height"]) == ("pyk4a", 1920, 1080)
+        # pyk4a has no call for tags, so PyAV reads them: the stand-in's file is not Matroska.
+        assert "not a Matroska file" in meta["tags_unread"]
     finally:
         playback.stop()
 
