@@ -127,6 +127,9 @@ def test_a_device_that_does_not_exist_is_one_line_naming_it(
     for device, name in (("/dev/video97", "/dev/video97"), ("97", "/dev/video97")):
         with pytest.raises(DeviceError, match=f"^UVC camera {name}: no such device"):
             UvcCamera(camera_cfg, uvc_cfg(device, tmp_path)).start()
+    # A device node that exists but is no camera, through the real V4L2 backend.
+    with pytest.raises(DeviceError, match=r"^UVC camera /dev/null: cannot open it"):
+        UvcCamera(camera_cfg, uvc_cfg("/dev/null", tmp_path)).start()
     with pytest.raises(DeviceError, match=r"rig\.hardware\.uvc\.device: 'webcam' is neither"):
         UvcCamera(camera_cfg, uvc_cfg("webcam", tmp_path)).start()
     with pytest.raises(DeviceError, match="no such file"):
