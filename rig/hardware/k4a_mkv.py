@@ -216,6 +216,7 @@ class K4aRecording:
             "source": "k4arecorder",
             "path": str(self.path),
             "color_mode": self.color_mode,
+            "encoding": self.encoding,
             "width": self.width,
             "height": self.height,
             "fps": self.fps,
