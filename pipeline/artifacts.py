@@ -1,15 +1,16 @@
-"""``make models``: list, inspect and compare the exported model versions.
+"""``make models``: list, inspect and compare the exported and the session-calibrated versions.
 
 ::
 
-    python -m pipeline.artifacts                      # every target and version, verified
+    python -m pipeline.artifacts                      # every version, calibrated ones by session
     python -m pipeline.artifacts show theta_total_deg/v2
     python -m pipeline.artifacts compare theta_total_deg/v1 v2
+    python -m pipeline.artifacts compare theta_total_deg/v2 v2-fresh-camera
 
-A model reference is ``<target>`` (its latest version), ``<target>/latest``, ``<target>/<vN>``
-or a path to a version folder; in ``compare`` a bare ``vN`` second reference means the same
-target as the first. Every version shown is verified with :func:`rig.artifact.load_artifact`;
-one that fails is listed with the reason instead of its figures.
+A model reference is ``<target>`` (its latest version), ``<target>/latest``, ``<target>/<vN>``,
+``<target>/<vN>-<session>-<labels>`` or a path to a version folder; in ``compare`` a second
+reference without a ``/`` means the same target as the first. Every version shown is verified
+with :func:`rig.artifact.load_artifact`; one that fails is listed with the reason instead.
 """
 
 from __future__ import annotations
@@ -21,7 +22,15 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.export.model_card import headline_metrics
-from rig.artifact import MANIFEST, Artifact, ArtifactError, list_versions, load_artifact
+from rig.artifact import (
+    MANIFEST,
+    Artifact,
+    ArtifactError,
+    list_versions,
+    load_artifact,
+    sha256_file,
+    version_number,
+)
 from rig.controllers.grasp.tactile_fit import TARGET as TACTILE_TARGET
 from rig.controllers.grasp.tactile_fit import load_tactile_fit
 
@@ -43,28 +52,87 @@ def _load(path: Path) -> tuple[Artifact | None, str]:
         return None, f"REFUSED: {exc}"
 
 
+def calibrated_versions(target_dir: Path) -> list[Path]:
+    """Session-calibrated version folders of a target (``v<N>-<session>-<labels>``), by name."""
+    return sorted(
+        p
+        for p in target_dir.iterdir()
+        if p.is_dir() and not p.name.startswith(".") and version_number(p.name) is None
+        and version_number(p.name.split("-", 1)[0]) is not None
+    )  # fmt: skip
+
+
+def calibration_figures(meta: dict[str, Any]) -> dict[str, Any] | None:
+    """What a calibrated version's ``session_calibration`` block says of its fit, flat:
+    session, labels, base version, routine length (s) and rows, bins, residual sd, and the
+    fit's figures where calibrate recorded them; ``None`` for a base version."""
+    block = meta.get("session_calibration")
+    if not isinstance(block, dict):
+        return None
+    fit = block.get("fit") or {}
+    routine = block.get("routine") or {}
+    span = routine.get("t_s") or []
+    out = {
+        "session": block.get("session"),
+        "labels": block.get("labels"),
+        "base_version": block.get("base_version"),
+        "base_manifest_sha256": block.get("base_manifest_sha256"),
+        "routine_s": float(span[1] - span[0]) if len(span) == 2 else None,
+        "routine_rows": routine.get("rows"),
+        "bins": fit.get("n_bins"),
+        "residual_sd": fit.get("residual_sd"),
+    }
+    figures = block.get("figures") or {}
+    for key in ("routine_rms", "base_routine_rms", "held_out_coverage", "identified"):
+        if figures.get(key) is not None:
+            out[key] = figures[key]
+    return out
+
+
+def _fit_words(cal: dict[str, Any], unit: str) -> str:
+    """One line of a calibration: labels, routine, fit, base."""
+    parts = [f"labels {cal['labels']}"]
+    if cal.get("routine_s") is not None:
+        parts.append(f"routine {cal['routine_s']:.1f} s ({cal['routine_rows']} rows)")
+    fit = [f"{cal['bins']} bins"]
+    if isinstance(cal.get("residual_sd"), float):
+        fit.append(f"residual sd {cal['residual_sd']:.3g} {unit}")
+    if isinstance(cal.get("routine_rms"), float):
+        fit.append(f"routine rms {cal['routine_rms']:.3g} {unit}")
+    if isinstance(cal.get("held_out_coverage"), float):
+        fit.append(f"held-out coverage {cal['held_out_coverage']:.2f}")
+    parts.append("fit " + ", ".join(fit))
+    parts.append(f"base {cal['base_version']}")
+    return "; ".join(parts)
+
+
+def _version_row(target: str, path: Path) -> dict[str, Any]:
+    art, status = _load(path)
+    row: dict[str, Any] = {"target": target, "version": path.name, "status": status}
+    if art is not None:
+        meta = art.meta
+        row.update(
+            created=meta.get("created", ""),
+            run=meta["training"].get("run", ""),
+            n_train=meta["training"].get("n_train"),
+            headline=headline_metrics(meta["metrics"].get("evaluation"), art.target, 3),
+            unit=art.output_unit,
+            calibration=calibration_figures(meta),
+        )
+    return row
+
+
 def list_models(models_dir: str | Path) -> list[dict[str, Any]]:
-    """One row per version: target, version, status, created, run, rows, headline figures."""
+    """One row per version: target, version, status, created, run, rows, headline figures, and
+    for a session-calibrated version its calibration (:func:`calibration_figures`)."""
     rows = []
     models_dir = Path(models_dir)
     for target_dir in sorted(p for p in models_dir.iterdir() if p.is_dir()):
         if target_dir.name == TACTILE_TARGET:
             rows += _tactile_rows(target_dir)
             continue
-        for _, path in list_versions(target_dir):
-            art, status = _load(path)
-            row: dict[str, Any] = {"target": target_dir.name, "version": path.name}
-            row["status"] = status
-            if art is not None:
-                meta = art.meta
-                row.update(
-                    created=meta.get("created", ""),
-                    run=meta["training"].get("run", ""),
-                    n_train=meta["training"].get("n_train"),
-                    headline=headline_metrics(meta["metrics"].get("evaluation"), art.target, 3),
-                    unit=art.output_unit,
-                )
-            rows.append(row)
+        rows += [_version_row(target_dir.name, path) for _, path in list_versions(target_dir)]
+        rows += [_version_row(target_dir.name, path) for path in calibrated_versions(target_dir)]
     return rows
 
 
@@ -88,12 +156,16 @@ def _tactile_rows(target_dir: Path) -> list[dict[str, Any]]:
 
 
 def format_list(rows: list[dict[str, Any]], models_dir: str | Path) -> str:
-    """The listing as text."""
+    """The listing as text: base versions per target, then the calibrated ones by session."""
     if not rows:
         return f"{models_dir}: no exported models (run `make export`)"
     lines = [f"models in {models_dir}:"]
     last_target = None
+    sessions: dict[str, list[dict[str, Any]]] = {}
     for row in rows:
+        if row.get("calibration"):
+            sessions.setdefault(str(row["calibration"]["session"]), []).append(row)
+            continue
         if row["target"] != last_target:
             lines.append(f"  {row['target']}")
             last_target = row["target"]
@@ -103,11 +175,16 @@ def format_list(rows: list[dict[str, Any]], models_dir: str | Path) -> str:
         if "line" in row:
             lines.append(f"    {row['version']:<5} {row['line']}")
             continue
-        figures = ", ".join(f"{k} {v:.3g}" for k, v in row["headline"]) or "not evaluated"
+        figures = "; ".join(f"{k} {v:.3g}" for k, v in row["headline"]) or "not evaluated"
         lines.append(
             f"    {row['version']:<5} {row['created']:<25} run {row['run']}, "
             f"{row['n_train']} rows; {figures} ({row['unit']})"
         )
+    for session, cal_rows in sorted(sessions.items()):
+        lines.append(f"  session {session} (calibrated versions)")
+        for row in cal_rows:
+            name = f"{row['target']}/{row['version']}"
+            lines.append(f"    {name:<34} {_fit_words(row['calibration'], row['unit'])}")
     return "\n".join(lines)
 
 
@@ -138,15 +215,49 @@ def show_model(path: str | Path) -> str:
         f"  training: run {tr.get('run')} fold {tr.get('fold')}, {tr.get('n_train')} rows, "
         f"sessions {', '.join(tr.get('sessions', []))}",
         *(f"    {sha[:12]}  {name}" for name, sha in sorted(tr.get("training_files", {}).items())),
-        "  metrics:",
     ]
-    figures = headline_metrics(meta["metrics"].get("evaluation"), art.target, limit=50)
-    lines += [f"    {k:<30} {v:.4g}" for k, v in figures] or ["    not evaluated"]
+    lines += _calibration_lines(art)
+    lines.append(f"  metrics of run {tr.get('run')} ({art.output_unit} or share):")
+    figures = headline_metrics(meta["metrics"].get("evaluation"), art.target)
+    lines += [f"    {k:<58} {v:.4g}" for k, v in figures] or [
+        f"    not evaluated: {meta['metrics'].get('not_evaluated') or 'no figure of it'}"
+    ]
     noise = meta["metrics"].get("training", {}).get("noise_std")
     if isinstance(noise, float):
-        lines.append(f"    {'training noise std':<30} {noise:.4g}")
+        lines.append(f"    {'training noise std':<58} {noise:.4g}")
     lines.append(f"  card: {art.path / 'card.md'}")
     return "\n".join(lines)
+
+
+def _calibration_lines(art: Artifact) -> list[str]:
+    """The session calibration of a version: what it was fitted on, and how well."""
+    cal = calibration_figures(art.meta)
+    if cal is None:
+        return ["  session calibration: none (a base version)"]
+    block = art.meta["session_calibration"]
+    base = art.path.parent / str(cal["base_version"]) / MANIFEST
+    if not base.is_file():
+        same = "the base version is not on disk"
+    elif sha256_file(base) == cal["base_manifest_sha256"]:
+        same = "its manifest matches the one on disk"
+    else:
+        same = "CHANGED: its manifest differs from the one calibrated on"
+    fit = block.get("fit") or {}
+    k = len(fit.get("knots") or [])
+    curve = ", ".join(
+        f"{x:.3g}: {w:+.3g}"
+        for x, w in zip(fit.get("knots") or [], (fit.get("weights") or [])[:k], strict=False)
+    )
+    lines = [
+        f"  session calibration: session {cal['session']}, labels {cal['labels']}, "
+        f"base {cal['base_version']} ({same})",
+        f"    {_fit_words(cal, art.output_unit)}",
+        f"    routine rows from {(block.get('routine') or {}).get('processed_file', '?')}",
+        f"    session curve at the knots [{art.output_unit}]: {curve}",
+    ]
+    if cal.get("identified"):
+        lines.append(f"    identified: {cal['identified']}")
+    return lines
 
 
 def flatten(node: Any, prefix: str = "") -> dict[str, Any]:
@@ -159,24 +270,122 @@ def flatten(node: Any, prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def session_effect(base: Artifact, calibrated: Artifact) -> dict[str, Any]:
+    """Both versions on the calibrated session's rows after its routine (labelled rows for the
+    labels' figures): RMSE vs labels and truth, 95 % coverage, share valid, the rows and the
+    file; ``{"missing": <where it looked>}`` when no such rows are on disk."""
+    import numpy as np
+    import pandas as pd
+
+    from pipeline.calibrate import estimate_rows
+    from pipeline.dataset import processed_path
+    from rig.estimator import LiveEstimator
+    from rig.session_calibration import ROUTINE_PHASES
+
+    cal = calibration_figures(calibrated.meta) or {}
+    session = str(cal.get("session"))
+    routine_file = (calibrated.meta["session_calibration"].get("routine") or {}).get(
+        "processed_file"
+    )
+    # The session's own table beside its routine's (make session), else the routine's file,
+    # which holds the whole session when calibrate read it.
+    candidates = (
+        [processed_path(Path(routine_file).parent, session), Path(routine_file)]
+        if routine_file
+        else []
+    )
+    rows = None
+    for path in candidates:
+        if path.is_file():
+            df = pd.read_parquet(path)
+            later = df[~df["phase"].astype(str).isin(ROUTINE_PHASES)].reset_index(drop=True)
+            if len(later):
+                rows, source = later, path
+                break
+    if rows is None:
+        return {"missing": [str(p) for p in candidates] or ["no routine file recorded"]}
+    target = calibrated.target
+    labels = rows[target].to_numpy(np.float64).copy()
+    if "label_ok" in rows:
+        labels[~rows["label_ok"].astype(bool).to_numpy()] = np.nan
+    truth_col = f"true_{target}"
+    truth = rows[truth_col].to_numpy(np.float64) if truth_col in rows else None
+    out: dict[str, Any] = {"file": str(source), "rows": len(rows),
+                           "labelled": int(np.isfinite(labels).sum()), "versions": {}}  # fmt: skip
+    for art in (base, calibrated):
+        e = estimate_rows(LiveEstimator.load(art.path), rows)
+        value, std = np.asarray(e.value, np.float64), np.asarray(e.std, np.float64)
+        ref = truth if truth is not None else labels
+        ok = np.isfinite(value) & np.isfinite(std) & np.isfinite(ref)
+        out["versions"][art.version] = {
+            "rmse_labels": _rms(value - labels),
+            "rmse_truth": _rms(value - truth) if truth is not None else None,
+            "coverage_95": float(np.mean(np.abs(value - ref)[ok] <= 1.959964 * std[ok]))
+            if ok.any()
+            else None,
+            "valid": float(np.mean(np.asarray(e.valid, bool))),
+        }
+    return out
+
+
+def _rms(x: Any) -> float | None:
+    import numpy as np
+
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else None
+
+
 def compare_models(path_a: str | Path, path_b: str | Path) -> str:
-    """Two versions side by side: headline and training figures, then the config diff."""
+    """Two versions side by side: headline and training figures, then the config diff; for a
+    base version and its session calibration, their effect on that session's rows after the
+    routine first."""
     a, status_a = _load(Path(path_a))
     b, status_b = _load(Path(path_b))
     if a is None or b is None:
         return "\n".join(f"{p}: {s}" for p, s in ((path_a, status_a), (path_b, status_b)))
     name_a, name_b = f"{a.target}/{a.version}", f"{b.target}/{b.version}"
-    lines = [f"{'':<32} {name_a:>22} {name_b:>22}"]
+    lines = [f"{'':<60} {name_a:>22} {name_b:>22}"]
 
     def row(label: str, va: Any, vb: Any) -> str:
         def cell(v: Any) -> str:
             return f"{v:.4g}" if isinstance(v, float) else ("-" if v is None else str(v))
 
-        return f"  {label:<30} {cell(va):>22} {cell(vb):>22}"
+        return f"  {label:<58} {cell(va):>22} {cell(vb):>22}"
 
-    ha = dict(headline_metrics(a.meta["metrics"].get("evaluation"), a.target, limit=50))
-    hb = dict(headline_metrics(b.meta["metrics"].get("evaluation"), b.target, limit=50))
-    lines.append("metrics:")
+    calibrated = next((x for x in (b, a) if calibration_figures(x.meta)), None)
+    if calibrated is not None:
+        other = a if calibrated is b else b
+        cal = calibration_figures(calibrated.meta) or {}
+        lines.append(f"session {cal['session']}: {_fit_words(cal, calibrated.output_unit)}")
+        effect = session_effect(other, calibrated)
+        if "missing" in effect:
+            lines.append(
+                f"  no rows of session {cal['session']} after its routine on disk (looked in "
+                f"{', '.join(effect['missing'])})"
+            )
+        else:
+            lines.append(
+                f"on its rows after the routine ({effect['rows']} rows, {effect['labelled']} "
+                f"labelled; {effect['file']}), {calibrated.output_unit} or share:"
+            )
+            va, vb = effect["versions"][a.version], effect["versions"][b.version]
+            for key, words in (
+                ("rmse_labels", "RMSE vs labels"),
+                ("rmse_truth", "RMSE vs truth"),
+                ("coverage_95", "95 % coverage"),
+                ("valid", "share valid"),
+            ):
+                if va[key] is not None or vb[key] is not None:
+                    lines.append(row(words, va[key], vb[key]))
+    ha = dict(headline_metrics(a.meta["metrics"].get("evaluation"), a.target))
+    hb = dict(headline_metrics(b.meta["metrics"].get("evaluation"), b.target))
+    same_run = a.meta["metrics"].get("evaluation") == b.meta["metrics"].get("evaluation")
+    lines.append(
+        "evaluation of the training run (the same for both)"
+        if same_run and ha
+        else f"evaluation of the training runs ({a.output_unit} or share):"
+    )
     lines += [row(k, ha.get(k), hb.get(k)) for k in dict.fromkeys([*ha, *hb])] or [
         "  not evaluated"
     ]

@@ -214,10 +214,16 @@ def fit_figures(
 
 
 def write_adapted(
-    base: Path, session: str, labels: str, fit: dict[str, Any], routine: dict[str, Any]
+    base: Path,
+    session: str,
+    labels: str,
+    fit: dict[str, Any],
+    routine: dict[str, Any],
+    figures: dict[str, Any] | None = None,
 ) -> Path:
-    """Publish ``base``'s files with the fit as ``<target>/<base>-<session>-<labels>/``, sealed
-    anew; an earlier calibration of that name is replaced whole (:func:`publish_version`)."""
+    """Publish ``base``'s files with the fit (and the ``figures`` of it ``make models`` shows)
+    as ``<target>/<base>-<session>-<labels>/``, sealed anew; an earlier calibration of that
+    name is replaced whole (:func:`publish_version`)."""
     name = f"{base.name}-{session}-{labels}"
 
     def write(tmp: Path) -> None:
@@ -233,6 +239,7 @@ def write_adapted(
             "base_manifest_sha256": sha256_file(base / "manifest.json"),
             "fit": fit,
             "routine": routine,
+            **({"figures": figures} if figures is not None else {}),
         }
         write_json(tmp / MODEL_JSON, meta)
         with (tmp / "card.md").open("a") as card:

@@ -32,6 +32,7 @@ __all__ = [
     "publish_version",
     "read_registry",
     "record_issued",
+    "replace_folder",
     "target_lock",
 ]
 
@@ -133,6 +134,18 @@ def _replace(tmp: Path, dest: Path) -> None:
     _checkpoint("moved-aside")
     os.rename(tmp, dest)
     os.rename(aside, tmp)
+
+
+def replace_folder(src: str | os.PathLike[str], dest: str | os.PathLike[str]) -> None:
+    """Put folder ``src`` at ``dest``: renamed there, or swapped with an existing ``dest`` in
+    one call and the old one removed. For a whole output folder outside ``models/`` (a
+    report), whose writer holds its own lock."""
+    src, dest = Path(src), Path(dest)
+    if dest.exists():
+        _replace(src, dest)  # the old folder is at src now
+        shutil.rmtree(src, ignore_errors=True)
+    else:
+        os.rename(src, dest)
 
 
 def publish_version(

@@ -297,6 +297,8 @@ def run(cfg: DictConfig) -> EvaluateSummary:
     if out.exists() and not typed.overwrite:
         raise FileExistsError(f"{out}: report exists; pass overwrite=true to replace it")
     info, df = load_run_data(run_dir, typed)
+    # Which run.json this evaluates: export quotes it only on a version of that very run.
+    run_json_sha256 = sha256_file(run_dir / "run.json")
     tmp = private_tmp(out)  # a killed evaluate's temporary goes here
     shutil.rmtree(tmp, ignore_errors=True)
     # Claim the report's folder before the fits: one we cannot write fails now, not minutes on.
@@ -308,6 +310,7 @@ def run(cfg: DictConfig) -> EvaluateSummary:
         cache = Path(typed.paths.outputs) / ".baseline-cache" if typed.evaluate.cache else None
         results = fit_baselines(tasks, df, typed.evaluate.n_jobs, typed.train.progress, cache)
         metrics = build_metrics(info, df, folds, preds, tasks, results)
+        metrics["run_json_sha256"] = run_json_sha256
         targets = list(info.get("targets", []))
         metrics["new_session"] = new_session_metrics(run_dir, folds, targets)
         metrics["routine_length"] = routine_length_metrics(typed, run_dir, df, folds, targets)

@@ -28,11 +28,11 @@ from omegaconf import DictConfig
 from pipeline.config import Config, ExportConfig, validate_config
 from pipeline.export.inputs import check_run_inputs
 from pipeline.export.meta import build_meta, source_hashes
-from pipeline.export.model_card import render_card
+from pipeline.export.model_card import evaluation_of_run, render_card
 from pipeline.export.onnx import write_onnx
 from pipeline.progress import progress_bar
 from pipeline.publish import REGISTRY, next_version, publish_version, record_issued, target_lock
-from pipeline.runs import RunError, fold_dir, read_json, read_run, write_json
+from pipeline.runs import RunError, fold_dir, read_json, read_run, sha256_file, write_json
 from pipeline.stage import ExportSummary
 from rig.artifact import (
     CARD,
@@ -133,7 +133,11 @@ def export_target(
         raise RunError(f"{npz}: a multi-output network; an artifact holds one target's network")
     record = read_json(fdir / f"{target}.json")
     metrics_path = reports_dir / run_dir.name / "metrics.json"
-    evaluation = read_json(metrics_path) if metrics_path.is_file() else None
+    evaluation, not_evaluated = evaluation_of_run(
+        read_json(metrics_path) if metrics_path.is_file() else None,
+        info.get("run", run_dir.name),
+        sha256_file(run_dir / "run.json"),
+    )
     source = source_hashes(run_dir, ec.fold, target, metrics_path, ec)
     target_dir = models_dir / target
     damaged: str | None = None
@@ -151,8 +155,9 @@ def export_target(
                 }
         version = f"v{next_version(target_dir)}"
         meta = build_meta(
-            run_dir, info, target, version, params, record, evaluation, metrics_path, source, ec
-        )
+            run_dir, info, target, version, params, record, evaluation, metrics_path, source, ec,
+            not_evaluated,
+        )  # fmt: skip
         # The rig's own check, before anything is published.
         final = publish_version(
             target_dir, version, lambda tmp: _write_version(tmp, meta, params), load_artifact

@@ -4,7 +4,8 @@ Keys (:data:`rig.artifact.MODEL_KEYS` and more): ``inputs`` (name, unit, trainin
 ``scaling``, ``output``, ``network``, ``validity`` (the estimator's rules), ``front_end``
 (direction deadband, I0 rule, motor and board geometry from the run's resolved config),
 ``metrics`` (``training``: the fit's own figures; ``evaluation``: the run's
-``reports/<run>/metrics.json`` copied as it is), ``training`` (run, fold, sessions, rows,
+``reports/<run>/metrics.json`` copied as it is when it evaluates this very run, else ``None``
+with ``not_evaluated`` saying why), ``training`` (run, fold, sessions, rows,
 SHA-256 of every training file), ``source`` (hashes of the files the version came from, so
 an identical re-export is recognised), the resolved ``config`` and the ``export_config``.
 """
@@ -96,8 +97,11 @@ def build_meta(
     metrics_path: Path,
     source: dict[str, Any],
     ec: ExportConfig,
+    not_evaluated: str | None = None,
 ) -> dict[str, Any]:
-    """The content of ``model.json`` (keys: :data:`rig.artifact.MODEL_KEYS` and more)."""
+    """The content of ``model.json`` (keys: :data:`rig.artifact.MODEL_KEYS` and more);
+    ``evaluation`` only of this very run (:func:`~pipeline.export.model_card.evaluation_of_run`),
+    else ``None`` and ``not_evaluated`` says why."""
     features = list(record.get("features") or info["features"])
     units = {**FEATURE_UNITS, **(info.get("feature_units") or {})}
     x_min, x_max = np.asarray(params["x_min"]), np.asarray(params["x_max"])
@@ -156,6 +160,7 @@ def build_meta(
             "training": training_metrics,
             "evaluation": evaluation,
             "evaluation_file": str(metrics_path) if evaluation is not None else None,
+            "not_evaluated": not_evaluated if evaluation is None else None,
         },
         "training": {
             "run": info.get("run", run_dir.name),

@@ -1,8 +1,9 @@
 """The model card (``card.md``) of an artifact and the headline figures ``make models`` shows.
 
-The evaluation's ``metrics.json`` has no fixed structure here: :func:`headline_metrics` walks it
-and picks the error figures (RMSE, MAE, max error, R, coverage) that belong to one target, so the
-card and the listing show them whatever the nesting, and say so plainly when there are none.
+The headlines are what matters on a new mounting, read from what ``pipeline.evaluate`` writes in
+``metrics.json``: the model on sessions it never saw (``methods.model.<target>.loso``) and on a
+new session after its calibration routine (``new_session.<target>.<mode>``). The random split
+(rows of the sessions trained on) stands in only when neither is there, and says so.
 """
 
 from __future__ import annotations
@@ -19,10 +20,14 @@ TARGET_WORDS = {
     "force_n": "the fingertip contact force",
 }
 
-#: Leaf keys taken as headline figures, in display order.
-METRIC_KEYS = ("rmse", "mae", "max_error", "max_abs_error", "r", "r2", "coverage")
-
 _TARGET_SUFFIXES = (("_deg", "deg"), ("_mm", "mm"), ("_n", "N"), ("_s", "s"), ("_v", "V"))
+
+#: The new-session modes of ``metrics.json``, in words, best first.
+MODE_WORDS = (
+    ("camera", "new session, after the camera routine"),
+    ("none", "new session, after the camera-free routine"),
+    ("uncalibrated", "new session, uncalibrated"),
+)
 
 
 def unit_of(name: str) -> str:
@@ -33,67 +38,66 @@ def unit_of(name: str) -> str:
     return "1"
 
 
-def _metric_key(key: str) -> str | None:
-    """Which headline figure a leaf key is (``rmse``, ``rmse_deg``, ``test_mae`` ...), if any."""
-    k = key.lower()
-    tokens = k.split("_")
-    if tokens[0] in ("std", "n"):  # a spread or a count of a figure, not the figure
-        return None
-    for name in METRIC_KEYS:
-        if name == "r":
-            if k in ("r", "pearson_r", "r_value"):
-                return name
-        elif k == name or ("_" in name and name in k) or name in tokens:
-            return name
+def _number(node: Any, *keys: str) -> float | None:
+    for key in keys:
+        if not isinstance(node, dict):
+            return None
+        node = node.get(key)
+    if isinstance(node, int | float) and not isinstance(node, bool) and math.isfinite(node):
+        return float(node)
     return None
 
 
-def headline_metrics(
-    metrics: Any, target: str, limit: int = 8, _path: tuple[str, ...] = ()
-) -> list[tuple[str, float]]:
-    """``(label, value)`` pairs of the error figures for ``target`` found in ``metrics``.
-
-    A figure counts when its key is one of :data:`METRIC_KEYS` (or ends in ``_rmse`` ...) and
-    its path mentions ``target``, or mentions no target at all. Labels are the path without the
-    target (``"random/rmse"``). RMSE first, then the order found; at most ``limit``.
+def headline_metrics(evaluation: Any, target: str, limit: int = 50) -> list[tuple[str, float]]:
+    """``(label, value)`` of the figures that matter on a new mounting, RMSEs (in the target's
+    unit) first, then 95 % coverages (a share); ``[]`` when ``evaluation`` has none.
 
     Examples
     --------
-    >>> headline_metrics({"theta_total_deg": {"loso": {"rmse": 5.7}}, "force_n": {"rmse": 1}},
-    ...                  "theta_total_deg")
-    [('loso/rmse', 5.7)]
-    >>> headline_metrics({"random": {"theta_total_deg": {"mae_deg": 0.9, "rmse_deg": 1.2,
-    ...                   "n_rows": 300}}}, "theta_total_deg")
-    [('random/rmse_deg', 1.2), ('random/mae_deg', 0.9)]
+    >>> ev = {"methods": {"model": {"force_n": {"loso": {"labels": {"rmse": 0.4}}}}},
+    ...       "new_session": {"force_n": {"camera": {"rmse_truth": 0.2, "coverage": 0.95}}}}
+    >>> headline_metrics(ev, "force_n")  # doctest: +NORMALIZE_WHITESPACE
+    [('unseen session: RMSE vs labels', 0.4),
+     ('new session, after the camera routine: RMSE vs truth', 0.2),
+     ('new session, after the camera routine: 95 % coverage', 0.95)]
     """
-    found: list[tuple[str, float]] = []
+    if not isinstance(evaluation, dict):
+        return []
+    model = ((evaluation.get("methods") or {}).get("model") or {}).get(target) or {}
+    new = (evaluation.get("new_session") or {}).get(target) or {}
+    rmse: list[tuple[str, float | None]] = []
+    coverage: list[tuple[str, float | None]] = []
+    for kind, words in (("loso", "unseen session"), ("random", "random split of the sessions")):
+        if kind == "random" and (model.get("loso") or new):
+            continue  # rows of sessions trained on: only when nothing better was scored
+        fig = model.get(kind) or {}
+        rmse += [
+            (f"{words}: RMSE vs {ref}", _number(fig, ref, "rmse")) for ref in ("truth", "labels")
+        ]
+        ref = "truth" if "truth" in fig else "labels"
+        coverage.append((f"{words}: 95 % coverage", _number(fig, ref, "coverage_95")))
+    for mode, words in MODE_WORDS:
+        fig = new.get(mode) or {}
+        rmse.append((f"{words}: RMSE vs truth", _number(fig, "rmse_truth")))
+        coverage.append((f"{words}: 95 % coverage", _number(fig, "coverage")))
+    return [(k, v) for k, v in [*rmse, *coverage] if v is not None][:limit]
 
-    def walk(node: Any, path: tuple[str, ...]) -> None:
-        if isinstance(node, dict):
-            for k, v in node.items():
-                walk(v, (*path, str(k)))
-        elif isinstance(node, list):
-            for i, v in enumerate(node):
-                # A list of records: label an item by its name-like field when it has one.
-                label = str(i)
-                if isinstance(v, dict):
-                    label = str(v.get("name") or v.get("fold") or v.get("split") or i)
-                    if v.get("target") not in (None, target):
-                        continue
-                walk(v, (*path, label))
-        elif isinstance(node, int | float) and not isinstance(node, bool) and path:
-            name = _metric_key(path[-1])
-            if name is None or not math.isfinite(float(node)):
-                return
-            mentions = [p for p in path if p in TARGET_WORDS or p == target]
-            if mentions and target not in mentions:
-                return
-            label = "/".join(p for p in path if p != target and p not in ("targets", "metrics"))
-            found.append((label, float(node)))
 
-    walk(metrics, _path)
-    found.sort(key=lambda item: 0 if "rmse" in item[0].split("/")[-1].lower() else 1)
-    return found[:limit]
+def evaluation_of_run(
+    metrics: dict[str, Any] | None, run: str, run_json_sha256: str
+) -> tuple[dict[str, Any] | None, str | None]:
+    """``metrics`` if it evaluates this very run (its name and the SHA-256 of its ``run.json``
+    as evaluate recorded them); else ``None`` and why it is not quoted."""
+    if metrics is None:
+        return None, "no evaluation of the run (run `make evaluate`, then export again)"
+    if metrics.get("run") != run:
+        return None, f"the evaluation found is of run {metrics.get('run')!r}, not {run!r}"
+    if metrics.get("run_json_sha256") != run_json_sha256:
+        return None, (
+            "the evaluation found was made from another run.json of that name (the run was "
+            "trained again since): run `make evaluate`, then export again"
+        )
+    return metrics, None
 
 
 def _fmt(value: Any) -> str:
@@ -163,17 +167,17 @@ def render_card(meta: dict[str, Any]) -> str:
     headline = headline_metrics(meta["metrics"].get("evaluation"), target)
     if headline:
         lines += [
-            "From the evaluation (`metrics.evaluation` in `model.json`):",
+            f"From the evaluation of run `{training['run']}` (`metrics.evaluation` in "
+            "`model.json`; RMSE in the target's unit, coverage the share of rows inside the "
+            "95 % interval):",
             "",
-            "| figure | value |",
+            f"| figure | value ({unit} or share) |",
             "|---|---|",
             *(f"| {label} | {value:.4g} |" for label, value in headline),
         ]
     else:
-        lines.append(
-            "**Not evaluated**: no evaluation metrics were found for this run (run "
-            "`make evaluate` and export again before trusting it)."
-        )
+        why = meta["metrics"].get("not_evaluated") or "the evaluation holds no figure of it"
+        lines.append(f"**Not evaluated**: {why}. Do not trust it before it is.")
     noise = meta["metrics"].get("training", {}).get("noise_std")
     lines += [
         "",

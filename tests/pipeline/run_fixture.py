@@ -152,7 +152,10 @@ def make_run(
     config = OmegaConf.to_container(cfg, resolve=True)
     deploy = fold_dir(fx.run_dir, DEPLOY_FOLD)
     predictions = data[["session", "frame", *features, *targets]].copy()
-    metrics: dict = {"run": run, "targets": {}}
+    # The shape pipeline.evaluate writes: the model on random and unseen-session folds, and on
+    # a new session after its routine in each mode (figures made up from the fit's own error).
+    metrics: dict = {"run": run, "targets": list(targets), "methods": {"model": {}},
+                     "new_session": {}}  # fmt: skip
     for j, target in enumerate(targets):
         y = data[target].to_numpy(dtype=np.float64)
         model = BayesianRegularizedMLP(
@@ -167,9 +170,16 @@ def make_run(
         save_model(deploy, target, model, list(features), {"n_train": len(y), "train_rmse": rmse})
         predictions[f"pred_{target}"] = mean
         predictions[f"std_{target}"] = std
-        metrics["targets"][target] = {
-            "random": {"rmse": rmse * 1.2, "mae": rmse, "r": 0.99},
-            "loso": {"rmse": rmse * 2.0, "mae": rmse * 1.5, "r": 0.97},
+        metrics["methods"]["model"][target] = {
+            "random": {"labels": {"rmse": rmse * 1.2, "mae": rmse, "r": 0.99}},
+            "loso": {
+                "labels": {"rmse": rmse * 2.0, "mae": rmse * 1.5, "r": 0.97},
+                "truth": {"rmse": rmse * 1.9, "coverage_95": 0.93},
+            },
+        }
+        metrics["new_session"][target] = {
+            mode: {"rmse_truth": rmse * k, "rmse_labels": rmse * k, "coverage": 0.94, "n": 100}
+            for mode, k in (("uncalibrated", 1.9), ("none", 1.7), ("camera", 1.1))
         }
     predictions.to_parquet(deploy / "predictions.parquet", index=False)
     data[["session", "frame"]].to_parquet(deploy / "train_rows.parquet", index=False)
@@ -199,5 +209,6 @@ def make_run(
         },
     )
     if write_metrics:
+        metrics["run_json_sha256"] = sha256_file(fx.run_dir / "run.json")
         write_json(fx.reports_dir / run / "metrics.json", metrics)
     return fx

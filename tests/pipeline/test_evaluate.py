@@ -12,7 +12,7 @@ import pytest
 from pipeline import evaluate, train
 from pipeline.config import compose
 from pipeline.evaluate.metrics import label_error, regression_metrics
-from pipeline.runs import RunError
+from pipeline.runs import RunError, sha256_file
 from tests.pipeline.test_train import TINY
 
 FAST_EVAL = [
@@ -40,6 +40,8 @@ def test_report_has_every_method_protocol_and_the_thesis_figures(evaluated):
     rep = root / "rep" / "e"
     on_disk = json.loads((rep / "metrics.json").read_text())
     assert on_disk["run"] == "e"
+    # Which run.json it evaluated: export quotes it only on a version of that very run.
+    assert on_disk["run_json_sha256"] == sha256_file(root / "out" / "e" / "run.json")
     total = on_disk["methods"]["model"]["theta_total_deg"]
     assert set(total) == {"random", "loso"}
     assert set(total["loso"]["per_fold"]) == {"loso-twin-s1", "loso-twin-s2", "loso-twin-s3"}

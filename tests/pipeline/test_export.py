@@ -17,7 +17,7 @@ from pipeline import export
 from pipeline.config import compose
 from pipeline.dataset import read_sessions
 from pipeline.export.onnx import onnx_predict
-from pipeline.runs import RunError, read_run
+from pipeline.runs import RunError, read_run, sha256_file
 from rig.artifact import CARD, MODEL_JSON, ONNX, list_versions, load_artifact
 from rig.estimator import LiveEstimator
 from rig.mlp import mlp_predict_numpy
@@ -78,8 +78,9 @@ def test_export_writes_a_complete_artifact_per_target(fx: RunFixture) -> None:
         assert meta["validity"]["range_margin_fraction"] == 0.05
         assert meta["output"]["unit"] == {"theta_total_deg": "deg", "force_n": "N"}[art.target]
     card = (fx.models_dir / "theta_total_deg" / "v1" / CARD).read_text()
-    rmse = evaluation["targets"]["theta_total_deg"]["loso"]["rmse"]
-    assert "total bending angle" in card and "s1, s2" in card and f"{rmse:.4g}" in card
+    rmse = evaluation["methods"]["model"]["theta_total_deg"]["loso"]["labels"]["rmse"]
+    assert "total bending angle" in card and "s1, s2" in card
+    assert f"| unseen session: RMSE vs labels | {rmse:.4g} |" in card
     assert "digital twin" in card and "Limits" in card
 
 
@@ -141,7 +142,8 @@ def test_versions_increase_and_same_files_reuse(fx: RunFixture) -> None:
     assert [e["version"] for e in issued] == ["v1", "v2", "v3"]
     # New evaluation metrics are a new source: a new version without force.
     metrics = fx.reports_dir / fx.run / "metrics.json"
-    metrics.write_text(json.dumps({"theta_total_deg": {"rmse": 1.0}}))
+    data = json.loads(metrics.read_text())
+    metrics.write_text(json.dumps({**data, "new_session": {}}))
     assert _export(fx, "export.targets=[theta_total_deg]")["models"][0]["version"] == "v4"
 
 
@@ -210,7 +212,31 @@ def test_without_evaluation_the_card_says_so(fx: RunFixture) -> None:
     (fx.reports_dir / fx.run / "metrics.json").unlink()
     art = load_artifact(_export(fx)["models"][0]["path"])
     assert art.meta["metrics"]["evaluation"] is None
-    assert "Not evaluated" in (art.path / CARD).read_text()
+    assert "**Not evaluated**: no evaluation of the run" in (art.path / CARD).read_text()
+
+
+def test_a_retrained_run_is_not_quoted_its_earlier_evaluation(tmp_path: Path) -> None:
+    fx = make_run(tmp_path, epochs=10, sessions=("s1", "s2"))
+    first = load_artifact(_export(fx)["models"][0]["path"])
+    assert first.meta["metrics"]["evaluation"]["run_json_sha256"] == sha256_file(
+        fx.run_dir / "run.json"
+    )
+    # Trained again under the same name on three sessions; the report is still the old one's.
+    metrics = (fx.reports_dir / fx.run / "metrics.json").read_bytes()
+    make_run(tmp_path, epochs=10, sessions=("s1", "s2", "s3"), created="2026-02-01T00:00:00+00:00")
+    (fx.reports_dir / fx.run / "metrics.json").write_bytes(metrics)
+    again = load_artifact(_export(fx)["models"][0]["path"])
+    assert again.version == "v2" and again.meta["training"]["sessions"] == ["s1", "s2", "s3"]
+    assert again.meta["metrics"]["evaluation"] is None
+    assert "trained again" in again.meta["metrics"]["not_evaluated"]
+    card = (again.path / CARD).read_text()
+    assert "**Not evaluated**" in card and "unseen session: RMSE" not in card
+    # An evaluation of another run of that name is not quoted either.
+    other = json.loads(metrics)
+    other["run"] = "someone-else"
+    (fx.reports_dir / fx.run / "metrics.json").write_text(json.dumps(other))
+    third = load_artifact(_export(fx)["models"][0]["path"])
+    assert "of run 'someone-else'" in third.meta["metrics"]["not_evaluated"]
 
 
 def test_extra_inputs_are_exported_with_their_units(tmp_path: Path) -> None:
