@@ -151,7 +151,7 @@ def _num(v: float) -> str:
 def _where(df: pd.DataFrame, source: str, i: int) -> str:
     """``<source>: session 'x', row i (frame f)``."""
     session = str(df["session"].iloc[i]) if "session" in df.columns else "?"
-    frame = f" (frame {int(df['frame'].iloc[i])})" if "frame" in df.columns else ""
+    frame = f" (frame {df['frame'].iloc[i]})" if "frame" in df.columns else ""
     return f"{source}: session {session!r}, row {i}{frame}"
 
 
@@ -281,7 +281,8 @@ def find_violations(
                     "unlabelled",
                     f"{_session(df, source)}: no camera-labelled frame (label_ok is false on "
                     f"all {n} rows); tune the marker thresholds on one of its frames with "
-                    '`make markers-tune ARGS="image=<frame.jpg>"`, then extract and align again',
+                    '`make markers-tune ARGS="image=<its recording> frame=<N>"`, then extract '
+                    "and align again",
                 )
             )
     others = [c for c in df.columns if c != "frame"]
