@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -191,3 +192,18 @@ def test_session_errors_are_one_line_naming_it(tmp_path: Path, session_models: P
     with pytest.raises(ValueError, match="nowhere"):
         run(_compose(tmp_path, *POSTURE, f"paths.models={session_models}", "session=nowhere"))
     assert not (tmp_path / "reports" / "control" / "posture").exists()
+
+
+def test_a_second_run_of_the_controller_is_refused_while_one_writes(tmp_path: Path) -> None:
+    from pipeline.control import ControlBusy
+    from pipeline.files import exclusive_lock
+
+    lock = tmp_path / "reports" / "control" / ".computed_torque.lock"
+    # The holder: this process, as a running control holds it (flock is per open file, so a
+    # second open of it here is refused like another process's).
+    with (
+        exclusive_lock(lock, RuntimeError),
+        pytest.raises(ControlBusy, match=rf"computed_torque is being run \(pid {os.getpid()}\)"),
+    ):
+        run(_compose(tmp_path, "controller=computed_torque", *SHORT))
+    assert not (tmp_path / "reports" / "control" / "computed_torque").exists()
