@@ -29,7 +29,10 @@ def pyk4a(monkeypatch: pytest.MonkeyPatch) -> Iterator[ModuleType]:
     assert "STAND-IN FOR TESTS ONLY" in (module.__doc__ or "")
     module.standin_reset()
     yield module
-    monkeypatch.delitem(sys.modules, "pyk4a", raising=False)
+    # Not monkeypatch.delitem: it would record the stand-in and put it back at its undo, where a
+    # later test in this process would import it as pyk4a. A real pyk4a removed above is put
+    # back by that first delitem's undo.
+    sys.modules.pop("pyk4a", None)
 
 
 def test_missing_pyk4a_names_the_install(
