@@ -21,6 +21,10 @@
 // "hxread <ch> <cycle> <counts>" when the sketch has clocked out a conversion,
 // "adc <cycle> <millivolts>" per conversion, "reset <cycle> <why>", and at exit
 // "summary cycles=<n> busy_cycles=<n> busy_max_cycles=<n> lines=<n> dropped_bytes=<n>".
+//
+// Exit status: 0 when stopped by --duration-s or a signal; 1 when the AVR crashed or stopped
+// running (one line on stderr says which, and when); 2 for a bad argument or file (one line
+// naming it: the times must be numbers of seconds, --duration-s above 0, the others >= 0).
 
 #define _GNU_SOURCE
 #include <errno.h>
@@ -294,6 +298,24 @@ static void do_reset(const char *why) {
   if (log_file) fprintf(log_file, "reset %llu %s\n", (unsigned long long)before, why);
 }
 
+// A number of seconds from the command line: the whole argument a finite number, at least
+// `min_s` (and above it when `strict`); otherwise one line naming the option, and exit 2.
+static double seconds_arg(const char *opt, const char *arg, double min_s, int strict) {
+  char *end = NULL;
+  errno = 0;
+  double v = strtod(arg, &end);
+  if (end == arg || *end != '\0' || errno == ERANGE || !isfinite(v)) {
+    fprintf(stderr, "board_sim: --%s: '%s' is not a number of seconds\n", opt, arg);
+    exit(2);
+  }
+  if (strict ? !(v > min_s) : !(v >= min_s)) {
+    fprintf(stderr, "board_sim: --%s: must be %s %g s, got %s\n", opt, strict ? ">" : ">=",
+            min_s, arg);
+    exit(2);
+  }
+  return v;
+}
+
 static void usage(void) {
   fprintf(stderr,
           "usage: board_sim FIRMWARE.elf [--adc-trace F|-] [--hx711-trace F] [--no-tendon]\n"
@@ -318,11 +340,11 @@ int main(int argc, char **argv) {
       case 'a': adc_path = optarg; break;
       case 'x': hx_path = optarg; break;
       case 'l': log_path = optarg; break;
-      case 'd': duration_s = atof(optarg); break;
+      case 'd': duration_s = seconds_arg("duration-s", optarg, 0.0, 1); break;
       case 'r': realtime = 1; break;
       case 'D': dtr_reset = 0; break;
-      case 'R': reset_at_s = atof(optarg); break;
-      case 'n': noise_at_s = atof(optarg); break;
+      case 'R': reset_at_s = seconds_arg("reset-at-s", optarg, 0.0, 0); break;
+      case 'n': noise_at_s = seconds_arg("noise-at-s", optarg, 0.0, 0); break;
       case 'T': tendon = 0; break;
       default: usage();
     }
@@ -450,6 +472,13 @@ int main(int argc, char **argv) {
     fclose(log_file);
   }
   close(master_fd);  // the host now reads EOF/EIO, as when the USB cable is pulled
+  // A board that stops running its sketch is a failure, whatever the host saw until then.
+  int crashed = strcmp(stopped_by, "firmware-crashed") == 0;
+  int failed = crashed || strcmp(stopped_by, "firmware-done") == 0;
+  if (failed)
+    fprintf(stderr, "board_sim: the AVR %s at %.6f s (cycle %llu)\n",
+            crashed ? "crashed" : "stopped running (asleep with interrupts off)", now_s(),
+            (unsigned long long)now_cycles());
   avr_terminate(avr);
-  return 0;
+  return failed ? 1 : 0;
 }
