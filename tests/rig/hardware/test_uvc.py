@@ -188,11 +188,15 @@ def test_a_camera_that_stops_mid_capture_keeps_what_was_recorded(
 
     cfg = validate_config(compose([]))
     rig = make_twin_rig(cfg.rig)
-    rig.camera = UvcCamera(camera_cfg, uvc_cfg(video, tmp_path), backend="ffmpeg")
+    camera = rig.camera = UvcCamera(camera_cfg, uvc_cfg(video, tmp_path), backend="ffmpeg")
     timeline = build_timeline(cfg.protocol, cfg.rig.finger, 0)
     out = tmp_path / "stopped.mcap"
     with RecordingWriter(out, session="stopped") as writer:
         rig.start()
+        # The file's frames are all read before the loop starts (the twin's loop runs on
+        # simulated time and could otherwise finish first): the camera stops mid-protocol.
+        assert camera._thread is not None
+        camera._thread.join(timeout=30.0)
         try:
             writer.write_session_meta(
                 0, rig_name="t", rig_kind="twin", protocol="sweep", extra=capture._camera_meta(rig)
