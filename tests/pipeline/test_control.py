@@ -207,3 +207,20 @@ def test_a_second_run_of_the_controller_is_refused_while_one_writes(tmp_path: Pa
     ):
         run(_compose(tmp_path, "controller=computed_torque", *SHORT))
     assert not (tmp_path / "reports" / "control" / "computed_torque").exists()
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["controller=grasp_table3", "controller.params.duration_s=2.0"],
+        ["controller=attenuation", "controller.params.targets=[0.1]",
+         "controller.params.hold_s=1.0", "controller.params.settle_s=0.5",
+         "controller.params.rest_s=0.5"],
+    ],
+)  # fmt: skip
+def test_the_other_families_metrics_are_defined(tmp_path: Path, overrides: list[str]) -> None:
+    from pipeline.control import metric_definition
+
+    summary = run(_compose(tmp_path, *overrides))
+    assert summary["metrics"]
+    assert [k for k in summary["metrics"] if metric_definition(k, summary["params"]) is None] == []
