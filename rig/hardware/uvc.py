@@ -230,7 +230,14 @@ class UvcCamera:
             )
 
     def _keep_jpeg(self, cap: Any, cv2: Any) -> str:
-        """Ask the backend for undecoded frames; ``device`` when it agrees, else ``re-encoded``."""
+        """Ask the backend for undecoded frames; ``device`` when it agrees, else ``re-encoded``.
+
+        V4L2 hands over the driver's buffer with ``CAP_PROP_CONVERT_RGB`` off (``cap_v4l.cpp``'s
+        ``retrieveFrame`` copies ``bytesused`` bytes of the dequeued buffer); FFMPEG gives its
+        packets with ``CAP_PROP_FORMAT = -1`` (``CONVERT_RGB`` off there means undecoded pixels,
+        not packets, so each backend is asked only its own). The reader checks each frame is a
+        JPEG.
+        """
         if self._backend == "v4l2":
             return "device" if cap.set(cv2.CAP_PROP_CONVERT_RGB, 0) else "re-encoded"
         return "device" if cap.set(cv2.CAP_PROP_FORMAT, -1) else "re-encoded"
