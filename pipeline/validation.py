@@ -43,6 +43,8 @@ log = logging.getLogger(__name__)
 READINGS = ("flexor_mm", "extensor_mm", "intensity_ratio", "photodiode_v", "force_n")
 #: Readings of a sensor that may not be fitted (NaN there), checked where they are finite.
 OPTIONAL_READINGS = ("tendon_force_n",)
+#: Columns align derives for every row, which models take as inputs: finite where present.
+DERIVED = ("direction", "flexor_load", "extensor_load", "flexor_stretch_mm", "extensor_stretch_mm")
 #: Inputs a session must move: a travel or a light that never changes is a dead sensor.
 MOVING_INPUTS = ("flexor_mm", "extensor_mm", "intensity_ratio")
 #: Camera labels, checked on ``label_ok`` rows.
@@ -218,7 +220,7 @@ def find_violations(
                 "(validation.min_rows)",
             )
         )
-    for col in READINGS:
+    for col in (*READINGS, *DERIVED):
         if col not in df.columns:
             continue
         v = _values(df, col, source)

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 from pipeline.config import compose, validate_config
 from pipeline.dataset import read_processed
 from pipeline.validation import (
+    DERIVED,
     LABELS,
     MOVING_INPUTS,
     READINGS,
@@ -60,11 +61,12 @@ def _kinds(df: pd.DataFrame) -> list[tuple[str, str]]:
 
 
 @FUZZ
-@given(col=st.sampled_from(READINGS), row=st.integers(0, 59), value=VALUES)
+@given(col=st.sampled_from((*READINGS, *DERIVED)), row=st.integers(0, 59), value=VALUES)
 def test_a_reading_is_refused_exactly_when_the_rig_cannot_give_it(
     clean: pd.DataFrame, col: str, row: int, value: float
 ) -> None:
     df = clean.copy()
+    df[col] = df[col].astype(np.float64)  # an integer column (direction) takes a NaN as float
     df.loc[row, col] = value
     found = _kinds(df)
     rng = LIMITS.readings.get(col)
