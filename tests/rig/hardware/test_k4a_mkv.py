@@ -66,6 +66,19 @@ def test_the_real_recording_gives_its_jpeg_the_sdks_timestamp_and_tags() -> None
         camera.read()
 
 
+def test_without_pyk4a_the_recording_is_read_through_pyav(monkeypatch) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pyk4a", None)  # import pyk4a -> ImportError
+    camera = KinectPlayback(REAL_RECORDING)
+    camera.start()
+    try:
+        assert camera.backend == "pyav"
+        assert camera.read().device_time_us == SDK_COLOR_TIMESTAMP_US
+    finally:
+        camera.stop()
+
+
 def test_the_real_recordings_intrinsics_follow_the_sdks_720p_conversion() -> None:
     camera = KinectPlayback(REAL_RECORDING, backend="pyav")
     camera.start()
