@@ -16,16 +16,8 @@ from rig.hardware.k4a_mkv import color_calibration
 from tests.k4a_recording import jpeg_frames, real_calibration_json, write_k4a_mkv
 from tests.pipeline.test_faults_capture import PEER_STALL_TIMEOUT_S, GarbageBoard
 
-#: About 4 s: a 0.5 s rest, then 0 -> 40 -> 0 deg.
-PROTOCOL = [
-    "protocol.phases.0.duration_s=0.5",
-    "protocol.phases.1.cycles=1",
-    "protocol.phases.1.step_deg=40",
-    "protocol.phases.1.total_deg=[0,40]",
-    "protocol.phases.1.dwell_s=0.3",
-    "protocol.phases.1.move_s=0.6",
-    "capture.progress=false",
-]
+#: 1.5 s of rest: the camera's part of a capture needs no motion.
+PROTOCOL = ["protocol.phases=[{kind:rest,duration_s:1.5}]", "capture.progress=false"]
 OFFSET_NS = 2_500_000_000
 
 
@@ -41,7 +33,7 @@ def _capture(tmp_path: Path, mkv: Path) -> dict:
 
 
 def test_a_recording_replays_as_the_camera_of_a_capture(tmp_path: Path) -> None:
-    frames = jpeg_frames(180, seed=1)  # 6 s at 30 fps: longer than the protocol
+    frames = jpeg_frames(90, seed=1)  # 3 s at 30 fps: longer than the protocol
     mkv = write_k4a_mkv(tmp_path / "cam.mkv", frames, start_offset_ns=OFFSET_NS)
     summary = _capture(tmp_path, mkv)
     assert summary["complete"] and summary["stopped_by"] == "completed"
