@@ -72,11 +72,12 @@ METRICS: tuple[tuple[str, str | dict[str, str], str], ...] = (
     ("duration_s", "s", "time run, to the last step"),
     ("completed", "1", "1 when the run ended without a stop, else 0"),
     # feedback: posture
-    ("rmse_truth_deg", "deg", "rms of true minus desired total angle, held part of each step"),
-    ("max_truth_deg", "deg", "largest absolute true minus desired total angle, "
+    ("tracking_rmse_deg", "deg", "rms of true minus desired total angle, held part of each "
+     "step"),
+    ("tracking_max_error_deg", "deg", "largest absolute true minus desired total angle, "
      "held part of each step"),
-    ("rmse_estimate_deg", "deg", "rms of estimated minus desired total angle (what the loop "
-     "sees), held part of each step"),
+    ("estimated_tracking_rmse_deg", "deg", "rms of estimated minus desired total angle (what "
+     "the loop sees), held part of each step"),
     ("estimator_rmse_deg", "deg", "rms of estimated minus true total angle, every step"),
     # feedback: contact force (attenuation, force)
     ("i_ref_counts", "counts", "photodiode reading before contact, the attenuation reference"),
@@ -105,7 +106,6 @@ METRICS: tuple[tuple[str, str | dict[str, str], str], ...] = (
     ("final_mass_kg", "kg", "the bottle's mass at the end"),
     ("max_friction_utilisation", "1", "largest share of the static friction limit used, "
      "after the first impact"),
-    ("commands_clamped_n", "1", "jaw commands the safety clamps cut (count)"),
     ("slip_alarms_n", "1", "times the phase classifier entered slip (count)"),
     ("settle_time_s", "s", "when the slip rate last entered its tolerance band"),
     ("slip_rate_tol_mm_s", "mm/s", "the slip-rate tolerance band settling is measured against"),

@@ -197,7 +197,7 @@ def test_mrac_keeps_the_slip_rate_within_0_2_mm_s_after_the_first_impact(
     assert m["max_abs_slip_rate_mm_s"] > 1.0
     # The grip rose with the load instead of sitting at the clamp.
     assert 1.5 < m["final_grip_force_n"] < 5.0
-    assert m["commands_clamped_n"] == 0.0
+    assert m["clamped_commands"] == 0.0
     assert run.reference["sensor_slip_mm"] == "reference_slip_mm"
 
 
@@ -320,7 +320,7 @@ def test_clamped_commands_freeze_the_adaptation(
     run = run_closed_loop(_params("grasp_mrac"), cfg, seed=0)
     closest = 70.0 - 2.0 / 3.0
     assert np.nanmin(run.traces["distance_command_mm"]) >= closest - 1e-12
-    assert run.metrics["commands_clamped_n"] > 0
+    assert run.metrics["clamped_commands"] > 0
     # Unclamped, Theta_hat closes past 69.0 mm over the pour; frozen at the limit it stays
     # near it.
     assert bottle_runs["mrac"].extra["mrac_final"]["theta"] < 69.2

@@ -417,7 +417,7 @@ def bottle_metrics(
         "max_friction_utilisation": float(np.nanmax(tr["friction_utilisation"][after]))
         if after.any()
         else math.nan,
-        "commands_clamped_n": float(n_clamped),
+        "clamped_commands": float(n_clamped),
         "slip_alarms_n": float(np.sum((tr["phase"][1:] == SLIP) & (tr["phase"][:-1] != SLIP))),
     }
     return out

@@ -117,7 +117,7 @@ def run_table3(
             del tr[name]
     metrics = table3_metrics(t_arr, tr, sc.slip_rate_tol_mm_s)
     metrics["theta_true_mm"] = plant.theta * 1e3
-    metrics["commands_clamped_n"] = float(n_clamped)
+    metrics["clamped_commands"] = float(n_clamped)
     extra: dict[str, Any] = {
         "controller": p.controller,
         "scenario": "table3",
