@@ -50,7 +50,7 @@ def test_a_recording_replays_as_the_camera_of_a_capture(tmp_path: Path) -> None:
     assert np.array_equal(np.diff(host_ns), np.diff(device_us) * 1000)
     # On the host clock of the other streams: the camera starts first, the board just after.
     board_ns = rec.board["host_time_ns"].to_numpy(np.int64)
-    assert 0 < board_ns[0] - host_ns[0] < 1e9
+    assert 0 < board_ns[0] - host_ns[0] < 5e9  # within the board's start timeout (3 s)
     assert host_ns[-1] <= rec.events["host_time_ns"].max()  # the capture-end event
     camera = rec.session["extra"]["camera"]
     assert camera["color_mode"] == "MJPG_720P" and camera["serial"] == "000123456789"
