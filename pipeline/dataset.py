@@ -108,6 +108,25 @@ def write_processed(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
     return write_parquet(path, df)
 
 
+def read_table(path: str | os.PathLike[str]) -> pd.DataFrame:
+    """Read a processed session's parquet file as it is (no schema check).
+
+    Raises
+    ------
+    DatasetError
+        If the file does not exist or is not parquet.
+    """
+    import pandas as pd
+
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no processed dataset (run `make align` first)")
+    try:
+        return pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several types for a damaged file
+        raise DatasetError(f"{path}: not a readable parquet file ({exc})") from exc
+
+
 def read_processed(path: str | os.PathLike[str]) -> pd.DataFrame:
     """Read and check one processed session.
 
@@ -116,16 +135,7 @@ def read_processed(path: str | os.PathLike[str]) -> pd.DataFrame:
     DatasetError
         If the file does not exist, is not parquet, or lacks a column.
     """
-    import pandas as pd
-
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: no processed dataset (run `make align` first)")
-    try:
-        df = pd.read_parquet(path)
-    except Exception as exc:  # pyarrow raises several types for a damaged file
-        raise DatasetError(f"{path}: not a readable parquet file ({exc})") from exc
-    return check_processed(df, str(path))
+    return check_processed(read_table(path), str(path))
 
 
 def read_sessions(

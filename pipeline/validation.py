@@ -21,14 +21,13 @@ from __future__ import annotations
 import logging
 import math
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pipeline.dataset import DatasetError
+from pipeline.dataset import DatasetError, check_processed, read_table
 from rig.config import JOINTS
 
 if TYPE_CHECKING:
@@ -173,21 +172,121 @@ def _values(df: pd.DataFrame, col: str, source: str) -> np.ndarray:
         ) from exc
 
 
-def _range_violation(
+def _first(
+    df: pd.DataFrame, source: str, bad: np.ndarray, kind: str, what: Callable[[int], str]
+) -> list[Violation]:
+    """The violation at the first row of ``bad`` (none if it is all false), with the count."""
+    if not bad.any():
+        return []
+    i = int(np.flatnonzero(bad)[0])
+    return [Violation(kind, f"{_where(df, source, i)}: {what(i)} ({int(bad.sum())} such rows)")]
+
+
+def _outside(
     df: pd.DataFrame, source: str, col: str, rng: Range, rows: np.ndarray, what: str
-) -> Violation | None:
-    """The first of ``rows`` where ``col`` is finite and outside ``rng``."""
+) -> list[Violation]:
+    """``col`` finite and outside ``rng`` on the first of ``rows``."""
     v = _values(df, col, source)
     bad = rows & np.isfinite(v) & ((v < rng.lo) | (v > rng.hi))
-    if not bad.any():
-        return None
-    i = int(np.flatnonzero(bad)[0])
     unit = f" {rng.unit}" if rng.unit else ""
-    return Violation(
-        "out_of_range",
-        f"{_where(df, source, i)}: {what} {col} = {_num(v[i])}{unit} is outside "
-        f"{rng.text()} ({int(bad.sum())} such rows)",
-    )
+    return _first(
+        df, source, bad, "out_of_range",
+        lambda i: f"{what} {col} = {_num(v[i])}{unit} is outside {rng.text()}",
+    )  # fmt: skip
+
+
+def _reading_violations(df: pd.DataFrame, source: str, limits: Limits) -> list[Violation]:
+    out = []
+    for col in (*READINGS, *DERIVED):
+        if col in df.columns:
+            v = _values(df, col, source)
+            out += _first(
+                df, source, ~np.isfinite(v), "not_finite",
+                lambda i, col=col, v=v: f"column {col!r} is {_num(v[i])}",
+            )  # fmt: skip
+    every = np.ones(len(df), bool)
+    for col in (*READINGS, *OPTIONAL_READINGS):
+        rng = limits.readings.get(col)
+        if col in df.columns and rng is not None:
+            out += _outside(df, source, col, rng, every, "reading")
+    return out
+
+
+def _label_violations(
+    df: pd.DataFrame, source: str, limits: Limits, need_labels: bool
+) -> list[Violation]:
+    if "label_ok" not in df.columns:
+        return []
+    ok = df["label_ok"].to_numpy(bool)
+    out = []
+    for col in LABELS:
+        rng = limits.labels.get(col)
+        if col in df.columns and rng is not None:
+            v = _values(df, col, source)
+            out += _first(
+                df, source, ok & ~np.isfinite(v), "out_of_range",
+                lambda i, col=col, v=v: f"label {col} is {_num(v[i])} on a label_ok row",
+            )  # fmt: skip
+            out += _outside(df, source, col, rng, ok, "label")
+    tol = limits.label_sum_tolerance_deg
+    if tol is not None and all(c in df.columns for c in LABELS):
+        dip, pip, mcp, total = (_values(df, c, source) for c in LABELS)
+        joints = dip + pip + mcp
+        gap = np.abs(total - joints)
+        out += _first(
+            df, source, ok & np.isfinite(gap) & (gap > tol), "label_sum",
+            lambda i: f"label theta_total_deg = {_num(total[i])} deg differs from DIP + PIP + "
+            f"MCP = {_num(joints[i])} deg by {_num(gap[i])} deg, more than "
+            f"rig.camera.label_sum_tolerance_deg = {_num(tol)}",
+        )  # fmt: skip
+    if need_labels and not ok.any():
+        out.append(
+            Violation(
+                "unlabelled",
+                f"{_session(df, source)}: no camera-labelled frame (label_ok is false on "
+                f"all {len(df)} rows); tune the marker thresholds on one of its frames with "
+                '`make markers-tune ARGS="image=<its recording> frame=<N>"`, then extract '
+                "and align again",
+            )
+        )
+    return out
+
+
+def _session_violations(df: pd.DataFrame, source: str, limits: Limits) -> list[Violation]:
+    """What makes a table not one session's worth of data: too few rows, a repeated row, an
+    input that never moves."""
+    n, out = len(df), []
+    if n < limits.min_rows:
+        rows = "1 row" if n == 1 else f"{n} rows"
+        out.append(
+            Violation(
+                "few_rows",
+                f"{_session(df, source)}: {rows}, at least {limits.min_rows} are needed "
+                "(validation.min_rows)",
+            )
+        )
+    others = [c for c in df.columns if c != "frame"]
+    if others:
+        dup = df.duplicated(subset=others, keep="first").to_numpy()
+        out += _first(
+            df, source, dup, "duplicate_rows",
+            lambda i: f"the same values as row {int(np.flatnonzero(_same_rows(df, others, i))[0])}"
+            " under another frame number",
+        )  # fmt: skip
+    for col in MOVING_INPUTS:
+        if col not in df.columns:
+            continue
+        v = _values(df, col, source)
+        v = v[np.isfinite(v)]
+        if v.size >= 2 and np.ptp(v) == 0.0:
+            out.append(
+                Violation(
+                    "constant_input",
+                    f"{_session(df, source)}: column {col!r} is constant ({_num(v[0])}) over "
+                    f"all {n} rows; its sensor did not follow the finger",
+                )
+            )
+    return out
 
 
 def find_violations(
@@ -206,113 +305,15 @@ def find_violations(
     need_labels
         Whether a session without one ``label_ok`` row is a violation (angle targets).
     """
-    n = len(df)
-    if n == 0:
+    if len(df) == 0:
         return [Violation("empty", f"{source}: the table is empty (0 rows)")]
-    out: list[Violation] = []
-    every = np.ones(n, bool)
-    if n < limits.min_rows:
-        rows = "1 row" if n == 1 else f"{n} rows"
-        out.append(
-            Violation(
-                "few_rows",
-                f"{_session(df, source)}: {rows}, at least {limits.min_rows} are needed "
-                "(validation.min_rows)",
-            )
-        )
-    for col in (*READINGS, *DERIVED):
-        if col not in df.columns:
-            continue
-        v = _values(df, col, source)
-        bad = ~np.isfinite(v)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            out.append(
-                Violation(
-                    "not_finite",
-                    f"{_where(df, source, i)}: column {col!r} is {_num(v[i])} "
-                    f"({int(bad.sum())} such rows); a reading must be a number",
-                )
-            )
-    for col in (*READINGS, *OPTIONAL_READINGS):
-        rng = limits.readings.get(col)
-        if col in df.columns and rng is not None:
-            hit = _range_violation(df, source, col, rng, every, "reading")
-            if hit is not None:
-                out.append(hit)
-    if "label_ok" in df.columns:
-        ok = df["label_ok"].to_numpy(bool)
-        for col in LABELS:
-            rng = limits.labels.get(col)
-            if col not in df.columns or rng is None:
-                continue
-            v = _values(df, col, source)
-            nan = ok & ~np.isfinite(v)
-            if nan.any():
-                i = int(np.flatnonzero(nan)[0])
-                out.append(
-                    Violation(
-                        "out_of_range",
-                        f"{_where(df, source, i)}: label {col} is {_num(v[i])} on a label_ok "
-                        f"row ({int(nan.sum())} such rows)",
-                    )
-                )
-            hit = _range_violation(df, source, col, rng, ok, "label")
-            if hit is not None:
-                out.append(hit)
-        tol = limits.label_sum_tolerance_deg
-        if tol is not None and all(c in df.columns for c in LABELS):
-            dip, pip, mcp, total = (_values(df, c, source) for c in LABELS)
-            gap = np.abs(total - (dip + pip + mcp))
-            bad = ok & np.isfinite(gap) & (gap > tol)
-            if bad.any():
-                i = int(np.flatnonzero(bad)[0])
-                out.append(
-                    Violation(
-                        "label_sum",
-                        f"{_where(df, source, i)}: label theta_total_deg = {_num(total[i])} "
-                        f"deg differs from DIP + PIP + MCP = {_num(dip[i] + pip[i] + mcp[i])} "
-                        f"deg by {_num(gap[i])} deg, more than "
-                        f"rig.camera.label_sum_tolerance_deg = {_num(tol)} "
-                        f"({int(bad.sum())} such rows)",
-                    )
-                )
-        if need_labels and not ok.any():
-            out.append(
-                Violation(
-                    "unlabelled",
-                    f"{_session(df, source)}: no camera-labelled frame (label_ok is false on "
-                    f"all {n} rows); tune the marker thresholds on one of its frames with "
-                    '`make markers-tune ARGS="image=<its recording> frame=<N>"`, then extract '
-                    "and align again",
-                )
-            )
-    others = [c for c in df.columns if c != "frame"]
-    dup = df.duplicated(subset=others, keep="first").to_numpy() if others else np.zeros(n, bool)
-    if dup.any():
-        i = int(np.flatnonzero(dup)[0])
-        first = int(np.flatnonzero(_same_rows(df, others, i))[0])
-        out.append(
-            Violation(
-                "duplicate_rows",
-                f"{_where(df, source, i)}: the same values as row {first} under another frame "
-                f"number ({int(dup.sum())} such rows)",
-            )
-        )
-    for col in MOVING_INPUTS:
-        if col not in df.columns or n < 2:
-            continue
-        v = _values(df, col, source)
-        v = v[np.isfinite(v)]
-        if v.size >= 2 and np.ptp(v) == 0.0:
-            out.append(
-                Violation(
-                    "constant_input",
-                    f"{_session(df, source)}: column {col!r} is constant ({_num(v[0])}) over "
-                    f"all {n} rows; its sensor did not follow the finger",
-                )
-            )
-    return out
+    few, rest = _session_violations(df, source, limits), []
+    rest += _reading_violations(df, source, limits)
+    rest += _label_violations(df, source, limits, need_labels)
+    # Too few rows first: a one-row session is better told so than by what its row lacks.
+    return (
+        [v for v in few if v.kind == "few_rows"] + rest + [v for v in few if v.kind != "few_rows"]
+    )
 
 
 def _same_rows(df: pd.DataFrame, columns: list[str], i: int) -> np.ndarray:
@@ -416,19 +417,9 @@ def read_checked(
     DatasetError
         :class:`TableValueError` for values, ``DatasetError`` for the file and its columns.
     """
-    import pandas as pd
-
-    from pipeline.dataset import check_processed
-
-    path = Path(path)
     prefix = f"{session}: " if session else ""
-    if not path.is_file():
-        raise DatasetError(f"{prefix}{path}: no processed table (run `make align` first)")
     try:
-        df = pd.read_parquet(path)
-    except Exception as exc:  # pyarrow raises several types for a damaged file
-        raise DatasetError(f"{prefix}{path}: not a readable parquet file ({exc})") from exc
-    try:
+        df = read_table(path)
         if df.empty:
             raise TableValueError(f"{path}: the table is empty (0 rows); align the session again")
         df = check_processed(df, str(path))

@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.config import Config
-from pipeline.folds import ANGLE_TARGETS
 from pipeline.runs import fold_dir, read_json, sha256_file
 from pipeline.validation import (
     check_trained_range,
@@ -29,6 +28,8 @@ from rig.mlp import load_params
 def check_run_inputs(cfg: Config, run_dir: Path, info: dict[str, Any], targets: list[str]) -> None:
     """Refuse (:class:`pipeline.validation.TableValueError`) a run whose training tables or
     sealed ranges hold values the rig cannot produce, naming the file and the column."""
+    from pipeline.folds import ANGLE_TARGETS  # pandas: export starts without it
+
     allow = merged_switches(cfg.validation, (info.get("config") or {}).get("validation"))
     need_labels = any(t in ANGLE_TARGETS for t in targets)
     for path, digest in (info.get("training_files") or {}).items():

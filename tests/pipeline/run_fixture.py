@@ -11,6 +11,7 @@ with :func:`pipeline.runs.save_model`), its own predictions in ``predictions.par
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +43,18 @@ class RunFixture:
     run: str
     features: tuple[str, ...]
     targets: tuple[str, ...]
+
+    def moved(self, root: Path) -> RunFixture:
+        """The same run's paths under ``root`` (a copy of ``self.root``)."""
+        return dataclasses.replace(
+            self,
+            root=root,
+            run_dir=root / "outputs" / self.run,
+            processed_dir=root / "processed",
+            reports_dir=root / "reports",
+            outputs_dir=root / "outputs",
+            models_dir=root / "models",
+        )
 
     def overrides(self) -> list[str]:
         """Hydra overrides pointing every path at the fixture."""

@@ -40,17 +40,7 @@ def fx(base_run: RunFixture, tmp_path: Path) -> RunFixture:
 
 
 def _moved(fx: RunFixture, root: Path) -> RunFixture:
-    return RunFixture(
-        root=root,
-        run_dir=root / "outputs" / fx.run,
-        processed_dir=root / "processed",
-        reports_dir=root / "reports",
-        outputs_dir=root / "outputs",
-        models_dir=root / "models",
-        run=fx.run,
-        features=fx.features,
-        targets=fx.targets,
-    )
+    return fx.moved(root)
 
 
 def _export(fx: RunFixture, *extra: str) -> dict:

@@ -7,7 +7,6 @@ labels are 1e6 deg on every fifth row.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import shutil
 from pathlib import Path
@@ -39,15 +38,7 @@ def forged(forged_run: RunFixture, tmp_path: Path) -> RunFixture:
     shutil.copytree(forged_run.root, tmp_path, dirs_exist_ok=True)
     run_json = tmp_path / "outputs" / forged_run.run / "run.json"
     run_json.write_text(run_json.read_text().replace(str(forged_run.root), str(tmp_path)))
-    return dataclasses.replace(
-        forged_run,
-        root=tmp_path,
-        run_dir=tmp_path / "outputs" / forged_run.run,
-        processed_dir=tmp_path / "processed",
-        reports_dir=tmp_path / "reports",
-        outputs_dir=tmp_path / "outputs",
-        models_dir=tmp_path / "models",
-    )
+    return forged_run.moved(tmp_path)
 
 
 def test_export_names_the_session_row_and_column_of_its_training_file(
