@@ -14,18 +14,22 @@ direction from where it stood unloaded (:func:`solve_pressed_tip`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from rig.interfaces import StageState
-from rig.twin.config import TwinContact
+from rig.twin.config import SurfaceValues, TwinContact
 from rig.twin.finger import FingerState, FingerStatics, PadSpring
 
 if TYPE_CHECKING:
     from rig.twin.world import World
 
-SURFACES = ("soft", "hard", "none")
+#: The surfaces the stage carries: one per contact stiffness (``twin.contact.stiffness_n_per_mm``),
+#: and ``none`` (nothing on the stage). Protocols and controllers are checked against this before
+#: anything runs (:func:`pipeline.capture.protocols.check_press_surfaces`).
+SURFACES = (*(f.name for f in dataclasses.fields(SurfaceValues)), "none")
 
 
 def contact_force_n(depth_mm: float, surface: str, cfg: TwinContact) -> float:
@@ -136,7 +140,10 @@ class TwinStage:
     def set_surface(self, surface: str) -> None:
         """Declare the surface on the stage (``soft``, ``hard`` or ``none``)."""
         if surface not in SURFACES:
-            raise ValueError(f"stage: surface must be one of {list(SURFACES)}, got {surface!r}")
+            raise ValueError(
+                f"stage: {surface!r} is not a surface the stage carries (one of "
+                f"{', '.join(SURFACES)})"
+            )
         self._world.advance_to_now()
         self._world.stage.surface = surface
 

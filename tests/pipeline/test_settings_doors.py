@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import capture, grasp_report
+from pipeline import capture, control, grasp_report
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, compose, validate_config
 from pipeline.tactile import calibrate as tactile_calibrate
@@ -102,6 +102,31 @@ YAML = [
         1,
     ),
     (
+        control,
+        "controller/posture.yaml",
+        "rate_hz: 50.0",
+        "rate_hz: -5",
+        "controller 'posture' (configs/controller/posture.yaml): controller.params.rate_hz: must",
+        1,
+    ),
+    (
+        control,
+        "controller/attenuation.yaml",
+        "hold_s: 8.0",
+        "hold_s: abc",
+        "controller 'attenuation' (configs/controller/attenuation.yaml): controller.params.hold_s:",
+        1,
+    ),
+    (
+        control,
+        "controller/grasp_mrac.yaml",
+        "gamma: [3.5, 3.5, 3.5]",
+        "gamma: [3.5, .inf, 3.5]",
+        "controller 'grasp_mrac' (configs/controller/grasp_mrac.yaml): "
+        "controller.params.mrac.gamma: rates must be finite",
+        1,
+    ),
+    (
         capture,
         "protocol/press.yaml",
         "surfaces: [soft, hard]",
@@ -150,7 +175,8 @@ def test_a_bad_setting_in_a_yaml_file(job, name, old, new, message, code, tmp_pa
     text = path.read_text()
     assert old in text
     path.write_text(text.replace(old, new))
-    args = [*_paths(tmp_path), *(["protocol=press"] if job is capture else [])]
+    choice = {capture: ["protocol=press"], control: [f"controller={Path(name).stem}"]}
+    args = [*_paths(tmp_path), *choice.get(job, [])]
     status, err = _refused(job, args, configs, capsys)
     assert status == code and err.startswith(f"error: {message}"), err
     _nothing_written(tmp_path)

@@ -25,8 +25,8 @@ class ReferenceSettings:
     """``params.reference``: the reference model of eq. 7 (the MRAC's, and what every
     controller's tracking is scored against)."""
 
-    a_m: float
-    b_m: float
+    a_m: float = field(metadata={"finite": True})
+    b_m: float = field(metadata={"finite": True})
 
 
 @dataclass
@@ -34,12 +34,12 @@ class MRACSettings:
     """``params.mrac``: rates and initial gains (units of the scenario)."""
 
     gamma: list[float]
-    k_x0: float = 0.0
-    k_i0: float = 0.0
+    k_x0: float = field(default=0.0, metadata={"finite": True})
+    k_i0: float = field(default=0.0, metadata={"finite": True})
     #: Initial Theta_hat; ``None``: the scenario's initial command (bottle: the initial distance).
-    theta0: float | None = None
+    theta0: float | None = field(default=None, metadata={"finite": True})
     b_sign: int = field(default=1, metadata={"choices": (-1, 1)})
-    dead_zone: float = field(default=0.0, metadata={"ge": 0.0})
+    dead_zone: float = field(default=0.0, metadata={"ge": 0.0, "finite": True})
 
 
 @dataclass
@@ -48,9 +48,9 @@ class SlipSettings:
 
     #: Jaws closed per unit of new slip deformation (bottle: 1.0 closes them by the slip the
     #: pad saw, u -= gain * dz in mm; table3: u -= gain * dx in m).
-    gain: float = field(metadata={"ge": 0.0})
+    gain: float = field(metadata={"ge": 0.0, "finite": True})
     #: Deformation growth below this is noise, not slip (mm on the bottle, m on table3).
-    deadband: float = field(metadata={"ge": 0.0})
+    deadband: float = field(metadata={"ge": 0.0, "finite": True})
     #: Bottle: compensate only while the phase classifier reports pre-slip or slip (the
     #: thesis's "keep the signal uniform once it begins its slow decrease").
     gate_on_phase: bool = False
@@ -62,12 +62,12 @@ class Table3Scenario:
     k and mu are rig numbers, ``rig.gripper.table3``)."""
 
     #: F_n = k y + alpha (eq. 3); the thesis does not give alpha.
-    alpha_n: float
-    x0_m: float
+    alpha_n: float = field(metadata={"finite": True})
+    x0_m: float = field(metadata={"finite": True})
     #: Input clamp (grip displacement), m.
     u_limits_m: list[float] = field(metadata=RANGE)
     #: |slip rate| below this counts as "reached zero", mm/s.
-    slip_rate_tol_mm_s: float = field(metadata={"gt": 0.0})
+    slip_rate_tol_mm_s: float = field(metadata={"gt": 0.0, "finite": True})
 
 
 @dataclass
@@ -115,10 +115,10 @@ class GraspParams:
     #: Jaws closed when the phase classifier (rig.tactile.classifier) reports a slip, mm (the
     #: slip and MRAC controllers on the bottle; 0 ignores it). A slip relaxes the pad, so the
     #: deformation alone would read it as less slip, not more.
-    slip_alarm_close_mm: float = field(default=0.0, metadata={"ge": 0.0})
+    slip_alarm_close_mm: float = field(default=0.0, metadata={"ge": 0.0, "finite": True})
     #: Slope window of the phase classifier on the bottle, s (``None``: rig.tactile.classifier's;
     #: a grasp creeps far slower than the loading machine moves).
-    classifier_window_s: float | None = field(default=None, metadata={"gt": 0.0})
+    classifier_window_s: float | None = field(default=None, metadata={"gt": 0.0, "finite": True})
 
     def __validate__(self, path: str) -> None:
         for block in (self.controller, self.scenario):
@@ -139,8 +139,10 @@ class GraspParams:
         if self.mrac is not None:
             if len(self.mrac.gamma) != 3:
                 raise ConfigError(f"{path}.mrac.gamma: three rates expected, got {self.mrac.gamma}")
-            if min(self.mrac.gamma) <= 0:
-                raise ConfigError(f"{path}.mrac.gamma: rates must be > 0, got {self.mrac.gamma}")
+            if not all(math.isfinite(g) and g > 0 for g in self.mrac.gamma):
+                raise ConfigError(
+                    f"{path}.mrac.gamma: rates must be finite and > 0, got {self.mrac.gamma}"
+                )
 
 
 def parse_params(params: dict[str, Any]) -> GraspParams:
