@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -125,3 +128,23 @@ def test_a_capped_stage_command_is_counted_and_reported(tmp_path: Path) -> None:
     # The stage reaches its end well inside the 1 s hold at kp 20 mm/s per unit attenuation.
     assert 10 <= clamped <= written["n_samples"], written
     assert clamped == summary["metrics"]["clamped_commands"]
+
+
+@pytest.mark.slow
+def test_the_real_entry_point_refuses_a_negative_rate_at_once(tmp_path: Path) -> None:
+    # `make control ARGS="controller=posture controller.params.rate_hz=-5"` once spun at 100 %
+    # CPU with no output: on the rig, a loop that never ends with the motors powered.
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run(
+        [sys.executable, "-m", "pipeline.control", "controller=posture",
+         "controller.params.rate_hz=-5", f"paths.reports={tmp_path}",
+         f"hydra.run.dir={tmp_path / 'h'}"],
+        cwd=root, capture_output=True, text=True, timeout=120,
+        env={**os.environ, "HYDRA_FULL_ERROR": ""},
+    )  # fmt: skip
+    assert out.returncode == 1
+    assert out.stderr.strip().splitlines() == [
+        "error: controller 'posture' (configs/controller/posture.yaml): "
+        "controller.params.rate_hz: must be > 0, got -5.0"
+    ]
+    assert not (tmp_path / "control").exists()
