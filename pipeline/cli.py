@@ -10,7 +10,9 @@ by :func:`user_errors`:
 * inside the stage, an error a user can cause (a bad value, a missing session or path, an
   unreadable file, a device that is not attached, another capture of the same session: every
   ``ValueError``, ``OSError``, :class:`rig.interfaces.DeviceError` and the like) is printed as
-  ``error: <message>`` and exits 1; an interrupt exits 128 + the signal number.
+  ``error: <message>`` and exits 1; an interrupt exits 128 + the signal number. SIGTERM is an
+  interrupt like Ctrl-C (:class:`Interrupted`): the stage's ``finally`` blocks run, its worker
+  pools stop, and it says ``error: interrupted (SIGTERM)`` and exits 143.
 
 ``HYDRA_FULL_ERROR=1`` or ``debug=true`` on the command line shows the full traceback instead.
 A genuine bug (``TypeError``, ``KeyError``, ...) keeps its traceback.
@@ -153,6 +155,38 @@ def _one_job_compose(argv: list[str]) -> Iterator[None]:
             os.environ["HYDRA_FULL_ERROR"] = saved_env
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM (or another signal) as an interrupt: ``finally`` blocks and pools' shutdown run."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"stopped by {signal.Signals(signum).name}")
+        self.signum = signum
+
+
+def _raise_interrupted(signum: int, frame: Any) -> None:
+    raise Interrupted(signum)
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM raises :class:`Interrupted` in the main thread for the block (elsewhere, or
+    where a handler of the program's own is set, nothing changes)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous not in (signal.SIG_DFL, None):
+        yield
+        return
+    signal.signal(signal.SIGTERM, _raise_interrupted)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _interrupted(exc: KeyboardInterrupt) -> SystemExit:
     """Say ``error: interrupted (<signal>)``; the exit to raise: 128 + the signal number."""
     signum = getattr(exc, "signum", signal.SIGINT)
@@ -172,7 +206,10 @@ def run_cli(main: Callable[[], Any], argv: list[str] | None = None) -> None:
             print(f"error: {one_line(exc)}", file=sys.stderr)
             raise SystemExit(EXIT_CONFIG) from None
     try:
-        with _one_job_compose(args) if one_job else contextlib.nullcontext():
+        with (
+            _sigterm_interrupts(),
+            _one_job_compose(args) if one_job else contextlib.nullcontext(),
+        ):
             main()
     except KeyboardInterrupt as exc:
         # A signal after the task function returned (Hydra's teardown, worker pools shutting
@@ -190,6 +227,7 @@ def run_cli(main: Callable[[], Any], argv: list[str] | None = None) -> None:
             # The command has ended and said so; a Ctrl-C now would only break the
             # interpreter's exit (pool and thread shutdown at exit) into Python's own report.
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
         # CPython marks a KeyboardInterrupt that ends the code of a string ``exec`` as
         # unhandled even when a caller catches it, and a ``python -m`` process so marked dies
         # by SIGINT after its SystemExit, whatever the status. Interrupts do land in such code

@@ -88,6 +88,10 @@ class ProtocolConfig:
             raise ConfigError(f"{path}.phases[0]: every session starts with a rest phase (for I0)")
 
 
+#: The widest hue range a marker may have: half the hue circle (OpenCV hues, 0-179).
+HUE_SPAN_MAX = 90.0
+
+
 @dataclass
 class MarkerThreshold:
     """HSV thresholds of one marker (OpenCV ranges: H 0-179, S and V 0-255).
@@ -145,6 +149,34 @@ class MarkersConfig:
             raise ConfigError(
                 f"{path}.min_area_px: {self.min_area_px} is greater than max_area_px "
                 f"{self.max_area_px}"
+            )
+        self._check_hues(path)
+
+    def _check_hues(self, path: str) -> None:
+        """No marker's hue range spans more than half the hue circle: a range written
+        backwards (``[70, 50]`` for ``[50, 70]`` wraps over 160 of 180 hues) takes in the
+        other markers' colours and leaves every frame ambiguous, labelled nowhere."""
+
+        def inside(h: float, lo: float, hi: float) -> bool:
+            return lo <= h <= hi if lo <= hi else (h >= lo or h <= hi)
+
+        def centre(lo: float, hi: float) -> float:
+            return (lo + hi) / 2 if lo <= hi else ((lo + hi + 180) / 2) % 180
+
+        names = ("base", "mcp", "pip", "dip", "tip")
+        for name in names:
+            lo, hi = (float(h) for h in getattr(self, name).hue)
+            span = hi - lo if lo <= hi else 180 - lo + hi
+            if span <= HUE_SPAN_MAX:
+                continue
+            others = [
+                n for n in names if n != name and inside(centre(*getattr(self, n).hue), lo, hi)
+            ]
+            raise ConfigError(
+                f"{path}.{name}.hue: [{lo:g}, {hi:g}] spans {span:g} of 180 hues "
+                f"(lo > hi wraps through red), taking in the colour of "
+                f"{', '.join(others) or 'other markers'}; reversed? [{hi:g}, {lo:g}] "
+                "(`make markers-tune` shows the masks)"
             )
 
 

@@ -2,22 +2,32 @@
 
 An atomic write goes to this process's own temporary (:func:`private_tmp`) and is renamed into
 place, so a crash or a kill leaves the old file or the new one, never half of either, and two
-writers of one path never share a temporary.
+writers of one path never share a temporary. Several files that belong together (align's table
+and its report) are one :func:`output_set`; a folder (a training run, an evaluation report) is
+swapped into place whole by :func:`replace_folder`. :func:`clear_leftovers` removes what a
+killed writer left in a folder.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import fcntl
 import json
 import os
+import re
+import shutil
+import signal
+import sys
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pipeline.workers import remove_stale_temporaries
+from pipeline.workers import pid_alive, remove_stale_temporaries
 from rig.manifest import sha256_file
 
 if TYPE_CHECKING:  # annotations only: a stage that writes no table never imports pandas
@@ -26,15 +36,19 @@ if TYPE_CHECKING:  # annotations only: a stage that writes no table never import
 __all__ = [
     "FileFormatError",
     "atomic_write",
+    "clear_leftovers",
     "exclusive_lock",
     "is_stale",
     "markers_path",
+    "output_set",
     "private_tmp",
     "raw_path",
     "read_json",
+    "replace_folder",
     "select_sessions",
     "session_names",
     "sha256_file",
+    "whole_folder",
     "write_json",
     "write_parquet",
     "write_text",
@@ -51,24 +65,42 @@ def exclusive_lock(lock_path: Path, refuse: Callable[[str], Exception]) -> Itera
     """Hold ``lock_path`` with ``flock`` for one process at a time, its pid written inside.
 
     A second holder gets ``refuse(<holder's pid>)`` raised at once instead of waiting. ``flock``
-    dies with its process (even a SIGKILL), so a stale lock file never blocks a later run; the
-    file itself stays (removing it would race a waiting run).
+    dies with its process (even a SIGKILL), so a stale lock file never blocks a later run. The
+    holder removes the file as it lets go, however the block ends; a process that opened the
+    file just before takes the lock only if the path still names the file it locked, so the
+    removal never lets two holders in.
     """
     lock_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(lock_path, "a+") as fh:
+    while True:
+        fh = open(lock_path, "a+")  # noqa: SIM115 (closed below, after the unlink)
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             fh.seek(0)
-            raise refuse(fh.read().strip() or "unknown") from None
+            holder = fh.read().strip() or "unknown"
+            fh.close()
+            raise refuse(holder) from None
+        except BaseException:
+            fh.close()
+            raise
+        try:
+            same = os.stat(lock_path).st_ino == os.fstat(fh.fileno()).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        fh.close()  # the holder before removed it after this opened it: lock the new one
+    try:
         fh.seek(0)
         fh.truncate()
         fh.write(f"{os.getpid()}\n")
         fh.flush()
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            lock_path.unlink()
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        fh.close()
 
 
 # -------------------------------------------------------------------------------- atomic writes
@@ -84,17 +116,244 @@ def private_tmp(path: str | os.PathLike[str]) -> Path:
 
 
 def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], Any]) -> Path:
-    """Call ``write(tmp)`` on a private temporary, then rename it to ``path`` (folders made)."""
+    """Call ``write(tmp)`` on a private temporary, then rename it to ``path`` (folders made).
+
+    An ``OSError`` that does not name the file (a full disk inside pyarrow or zipfile) is
+    raised again naming ``path``.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = private_tmp(path)
     try:
         write(tmp)
         os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        named = naming(exc, path)
+        if named is exc:
+            raise
+        raise named from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def naming(exc: OSError, path: str | os.PathLike[str]) -> OSError:
+    """``exc`` as an ``OSError`` of the same errno whose message names ``path`` (``exc`` itself
+    when it names it already); nothing was replaced. A temporary is named by its final file."""
+    text = str(exc)
+    if str(path) in text:
+        return exc
+    path = re.sub(r"(\.tmp-\d+)+$", "", str(path))
+    reason = exc.strerror or text or type(exc).__name__
+    if exc.errno is None:
+        # pyarrow's "[errno 28] ...": the errno inside the text
+        code = next((c for c in (errno.ENOSPC, errno.EDQUOT) if f"errno {c}]" in text), None)
+        if code is not None:
+            return OSError(code, f"writing {path}: {os.strerror(code)} (nothing replaced)")
+        return OSError(f"writing {path}: {reason} (nothing replaced)")
+    return OSError(exc.errno, f"writing {path}: {reason} (nothing replaced)")
+
+
+# ----------------------------------------------------------------------------------- output sets
+def _pid_gone(name: str) -> bool:
+    """Whether the ``-<pid>`` a leftover's name ends in is a process that no longer runs."""
+    tail = name.rsplit("-", 1)[-1]
+    return tail.isdigit() and int(tail) != os.getpid() and not pid_alive(int(tail))
+
+
+@contextlib.contextmanager
+def deferred_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM held back for the block (in the main thread; elsewhere nothing):
+    a few renames that must happen together are never cut in two by an interrupt."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {
+        s: signal.signal(s, lambda signum, frame: caught.append(signum))
+        for s in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        if caught:
+            signal.raise_signal(caught[0])
+
+
+def _apply_journal(journal: Path) -> None:
+    """Do (again) the renames and removals a set's journal lists, then remove the journal."""
+    plan = json.loads(journal.read_text())
+    for tmp, final in plan["rename"]:
+        if os.path.lexists(tmp):
+            os.replace(tmp, final)
+    for final in plan["remove"]:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(final)
+    journal.unlink()
+
+
+def clear_leftovers(folder: str | os.PathLike[str]) -> list[Path]:
+    """What killed writers left in ``folder``; return what was removed or completed.
+
+    A set whose journal was written (every file whole, the renames begun) is completed, as its
+    writer would have; a ``<name>.old-<pid>`` whose ``<name>`` is gone is put back; then every
+    ``*.tmp-<pid>`` and ``*.old-<pid>`` of a dead process is removed. A live writer's files
+    are left alone.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    done = []
+    for journal in sorted(folder.glob(".*.set-*")):
+        if _pid_gone(journal.name) and not journal.name.count(".tmp-"):
+            try:
+                _apply_journal(journal)
+            except (OSError, ValueError, KeyError, TypeError):
+                journal.unlink(missing_ok=True)  # unreadable: its temporaries go below
+            done.append(journal)
+    for old in sorted(folder.glob("*.old-*")):
+        final = old.with_name(old.name.rsplit(".old-", 1)[0])
+        if _pid_gone(old.name) and not final.exists():
+            os.replace(old, final)  # killed between the two renames: the old one is the one
+            done.append(old)
+    for pattern in ("*.tmp-*", "*.old-*", ".*.tmp-*"):
+        done += remove_stale_temporaries(folder, pattern)
+    return done
+
+
+class OutputSet:
+    """Files of one folder written as one: see :func:`output_set`."""
+
+    def __init__(self, members: list[Path]) -> None:
+        self.members = [Path(m) for m in members]
+        self.folder = self.members[0].parent
+        self.written: dict[Path, Path] = {}
+
+    def tmp(self, final: str | os.PathLike[str]) -> Path:
+        """The temporary to write member ``final`` to; only members written are replaced."""
+        final = Path(final)
+        if final not in self.members:
+            raise ValueError(f"{final}: not a member of this output set")
+        tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}")
+        self.written[final] = tmp
+        return tmp
+
+    def commit(self) -> None:
+        """Rename every written member into place and remove the members not written, as one.
+
+        The list of renames is written first (``.<first member>.set-<pid>``): a SIGKILL in the
+        instant between two renames leaves it, and the next :func:`clear_leftovers` finishes
+        the set. SIGINT and SIGTERM wait until the renames are done.
+        """
+        missing = [str(t) for t in self.written.values() if not t.exists()]
+        if missing:
+            raise FileNotFoundError(f"output set: {', '.join(missing)} was never written")
+        plan = {
+            "rename": [[str(t), str(f)] for f, t in self.written.items()],
+            "remove": [str(m) for m in self.members if m not in self.written],
+        }
+        journal = self.folder / f".{self.members[0].name}.set-{os.getpid()}"
+        atomic_write(journal, lambda tmp: tmp.write_text(json.dumps(plan)))
+        with deferred_signals():
+            _apply_journal(journal)
+
+    def discard(self) -> None:
+        for tmp in self.written.values():
+            tmp.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def output_set(*members: str | os.PathLike[str]) -> Iterator[OutputSet]:
+    """Write the files ``members`` (one folder) as one set: the old set or the new, never a mix.
+
+    Write each member to ``s.tmp(member)``; when the block ends normally every member written
+    replaces its old file and every member not written is removed; if it raises, nothing
+    changes and the temporaries go. A killed writer's leftovers are cleared first. An
+    ``OSError`` that names no file is raised again naming the member's folder.
+    """
+    s = OutputSet([Path(m) for m in members])
+    s.folder.mkdir(parents=True, exist_ok=True)
+    clear_leftovers(s.folder)
+    try:
+        yield s
+        s.commit()
+    except OSError as exc:
+        s.discard()
+        named = naming(exc, s.folder)
+        if named is exc:
+            raise
+        raise named from exc
+    except BaseException:
+        s.discard()
+        raise
+
+
+@contextlib.contextmanager
+def whole_folder(final: Path) -> Iterator[Path]:
+    """A new folder for ``final``: yield this process's temporary ``<final>.tmp-<pid>`` (made
+    now, so a folder that cannot be written fails before any work); when the block ends
+    normally it replaces ``final`` whole (:func:`replace_folder`), else it is removed. An
+    ``OSError`` that names no file is raised again naming ``final``."""
+    tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        tmp.mkdir(parents=True)
+        yield tmp
+        replace_folder(tmp, final)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        named = naming(exc, final)
+        if named is exc:
+            raise
+        raise named from exc
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def replace_folder(new: Path, final: Path) -> None:
+    """Put the whole folder ``new`` at ``final`` in one step; an old ``final`` is removed.
+
+    Linux swaps the two in one ``renameat2(RENAME_EXCHANGE)`` and then removes the old one
+    (now at ``new``, a temporary the next :func:`clear_leftovers` removes if this process is
+    killed first). Elsewhere the old folder is renamed aside first, and a process killed
+    between the two renames leaves it as ``<final>.old-<pid>``.
+    """
+    if final.exists() and _exchange(new, final):
+        shutil.rmtree(new, ignore_errors=True)
+        return
+    if final.exists():
+        old = final.with_name(f"{final.name}.old-{os.getpid()}")
+        with deferred_signals():
+            os.replace(final, old)
+            os.replace(new, final)
+        shutil.rmtree(old, ignore_errors=True)
+        return
+    os.replace(new, final)
+
+
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap paths ``a`` and ``b`` atomically (Linux ``renameat2``); False where unsupported."""
+    if not sys.platform.startswith("linux"):
+        return False
+    renameat2 = getattr(ctypes.CDLL(None, use_errno=True), "renameat2", None)
+    if renameat2 is None:
+        return False
+    rc = renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE)
+    if rc == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in (errno.ENOSYS, errno.EINVAL):  # an old kernel or a file system without it
+        return False
+    raise OSError(code, f"replacing {b} with {a}: {os.strerror(code)}")
 
 
 def _jsonable(value: Any) -> Any:

@@ -76,6 +76,9 @@ def remove_stale_temporaries(folder: Path, pattern: str) -> list[Path]:
         if path.is_dir():
             shutil.rmtree(path, ignore_errors=True)
         else:
-            path.unlink(missing_ok=True)
+            try:
+                path.unlink(missing_ok=True)
+            except OSError:  # a read-only folder: the stage's own write will say so
+                continue
         removed.append(path)
     return removed

@@ -31,7 +31,15 @@ from omegaconf import DictConfig
 from pipeline.align.rows import Aligned, AlignError, align_recording, truth_at_frames
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, write_processed
-from pipeline.files import is_stale, markers_path, raw_path, select_sessions, session_names
+from pipeline.files import (
+    clear_leftovers,
+    is_stale,
+    markers_path,
+    output_set,
+    raw_path,
+    select_sessions,
+    session_names,
+)
 from pipeline.recording.reader import read_session_recording
 from pipeline.stage import SessionsSummary
 
@@ -42,7 +50,7 @@ log = logging.getLogger(__name__)
 
 def align_session(cfg: Config, session: str) -> dict[str, Any]:
     """Align one session and write its dataset and report; return the report dict."""
-    from pipeline.align.report import build_report, write_report
+    from pipeline.align.report import build_report, report_paths, write_report
 
     src, labels_path = raw_path(cfg, session), markers_path(cfg, session)
     out = processed_path(cfg.paths.processed, session)
@@ -65,13 +73,21 @@ def align_session(cfg: Config, session: str) -> dict[str, Any]:
         ) from exc
     result = align_recording(rec, markers, cfg, session)
     t_align = time.perf_counter()
-    write_processed(result.rows, out)
     report = build_report(result, rec, session, src, labels_path, out)
+    if report["label_ok_rows"] == 0:
+        report["no_label"] = (
+            f"{session}: no row has a camera label ({labels_path} labels no frame): the "
+            "marker thresholds find no finger; check them with `make markers-tune`"
+        )
+        log.warning("%s", report["no_label"])
     report["timing_s"] = {
         "read_recording": round(t_read - t_start, 3),
         "align": round(t_align - t_read, 3),
     }
-    write_report(report, result, out, plot=cfg.align.plot)
+    # The table and its report are one set: a killed align leaves the old set or the new one.
+    with output_set(out, *report_paths(out).values()) as s:
+        write_processed(result.rows, s.tmp(out))
+        write_report(report, result, out, plot=cfg.align.plot, dest=s.tmp)
     report["timing_s"]["total"] = round(time.perf_counter() - t_start, 3)
     return report
 
@@ -103,6 +119,7 @@ def format_summary(summary: SessionsSummary) -> str:
 def run(cfg: DictConfig | Config) -> SessionsSummary:
     """Align every selected session; return ``{"sessions": {name: report}, "skipped": [...]}``."""
     typed = validate_config(cfg)
+    clear_leftovers(typed.paths.processed)  # what a killed align left behind
     names, notes = select_sessions(typed, lambda name: needs_run(typed, name), "align")
     for note in notes:
         log.info(note)

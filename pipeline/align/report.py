@@ -7,6 +7,7 @@ session: the lower envelope should hug zero, a reset or a drift change shows as 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -154,19 +155,33 @@ def plot_clocks(result: Aligned, path: Path) -> Path:
         plt.close(fig)
 
 
-def write_report(report: dict[str, Any], result: Aligned, out: Path, plot: bool = True) -> None:
-    """``<session>.report.json``, ``.report.md`` and (``plot``) ``.clocks.png`` beside ``out``."""
+def report_paths(out: Path) -> dict[str, Path]:
+    """``json``, ``markdown`` and ``plot``: the report files beside the dataset ``out``."""
     stem = out.name[: -len(".parquet")] if out.name.endswith(".parquet") else out.stem
+    return {
+        "json": out.with_name(f"{stem}.report.json"),
+        "markdown": out.with_name(f"{stem}.report.md"),
+        "plot": out.with_name(f"{stem}.clocks.png"),
+    }
+
+
+def write_report(
+    report: dict[str, Any],
+    result: Aligned,
+    out: Path,
+    plot: bool = True,
+    dest: Callable[[Path], Path] = lambda p: p,
+) -> None:
+    """``<session>.report.json``, ``.report.md`` and (``plot``) ``.clocks.png`` beside ``out``,
+    each written to ``dest(<its path>)`` (a set's temporary)."""
+    paths = report_paths(out)
     png = None
     if plot:
-        png = plot_clocks(result, out.with_name(f"{stem}.clocks.png")).name
-    report["files"] = {
-        "json": f"{stem}.report.json",
-        "markdown": f"{stem}.report.md",
-        "plot": png,
-    }
-    write_json(out.with_name(f"{stem}.report.json"), report)
-    write_text(out.with_name(f"{stem}.report.md"), _markdown(report, png))
+        plot_clocks(result, dest(paths["plot"]))
+        png = paths["plot"].name
+    report["files"] = {"json": paths["json"].name, "markdown": paths["markdown"].name, "plot": png}
+    write_json(dest(paths["json"]), report)
+    write_text(dest(paths["markdown"]), _markdown(report, png))
 
 
 def format_summary(report: dict[str, Any]) -> str:
@@ -182,6 +197,8 @@ def format_summary(report: dict[str, Any]) -> str:
     )
     if report.get("truncated"):
         line += f"\n  TRUNCATED recording: {report['truncated']}"
+    if report.get("no_label"):
+        line += f"\n  NO LABEL: {report['no_label']}"
     for warning in report.get("recording_warnings", []):
         line += f"\n  recording: {warning}"
     t = report.get("truth_timing_error") or {}

@@ -29,7 +29,7 @@ from pipeline.config import Config, validate_config
 from pipeline.files import exclusive_lock
 from pipeline.live import live_view
 from pipeline.progress import progress_bar
-from pipeline.recording import RecordingInterrupted, RecordingWriter, finish_on_signals
+from pipeline.recording import RecordingWriter, finish_on_signals
 from pipeline.recording.reader import CAPTURE_END
 from pipeline.stage import CaptureSummary
 from rig.config import RigConfig
@@ -109,7 +109,8 @@ def session_lock(out: Path) -> Iterator[None]:
     """Hold ``<session>.mcap.lock`` exclusively while one capture of the session runs.
 
     ``flock`` dies with its process (even a SIGKILL), so a stale lock file never blocks a
-    later capture; the file itself is left in place (removing it would race a waiting run).
+    later capture; the file is removed as the capture ends, however it ends (a rig that fails
+    to start included); only a SIGKILLed capture leaves it.
     """
 
     def refuse(holder: str) -> CaptureBusy:
@@ -246,7 +247,8 @@ def run_protocol(
         writer.write_event(rig.clock.now_ns(), "error", stats.stopped_by)
         log.error("capture stopped: %s", exc)
     except KeyboardInterrupt as exc:
-        stats.signum = exc.signum if isinstance(exc, RecordingInterrupted) else signal.SIGINT
+        # RecordingInterrupted (the recording's handler) or pipeline.cli's SIGTERM: each names it
+        stats.signum = getattr(exc, "signum", signal.SIGINT)
         stats.stopped_by = f"interrupted by {signal.Signals(stats.signum).name}"
         writer.write_event(rig.clock.now_ns(), "warning", f"capture {stats.stopped_by}")
         log.warning("capture %s; finishing the recording", stats.stopped_by)

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
+import logging
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,7 @@ from pipeline.dataset import read_processed
 from pipeline.evaluate.baselines import THESIS_FEATURES, make_baseline
 from pipeline.evaluate.report import format_summary
 from pipeline.evaluate.routine_length import routine_files, routine_length_metrics
-from pipeline.files import is_stale, private_tmp
+from pipeline.files import atomic_write, clear_leftovers, is_stale, whole_folder
 from pipeline.folds import ANGLE_TARGETS, Fold, make_folds, task_seed, training_rows
 from pipeline.progress import progress_bar
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
@@ -38,6 +38,8 @@ from pipeline.stage import EvaluateSummary
 from pipeline.train.session_shift import pooled_figures
 from pipeline.validation import merged_switches, read_checked
 from pipeline.workers import dies_with_this_process
+
+log = logging.getLogger(__name__)
 
 #: Seed figures (ch. V 4.2): total-angle RMSE, deg, of its three protocols.
 THESIS_RMSE_DEG = {"one_session": 1.17, "three_sessions": 2.36, "unseen_session": 5.69}
@@ -179,6 +181,7 @@ def _cache_key(est: Any, X: np.ndarray, y: np.ndarray, X_test: np.ndarray) -> st
 
 
 def _cache_read(path: Path) -> dict[str, Any] | None:
+    """A cached fit, or None: missing, or damaged (said, and refitted over)."""
     if not path.is_file():
         return None
     try:
@@ -186,18 +189,23 @@ def _cache_read(path: Path) -> dict[str, Any] | None:
             out = {"mean": z["mean"], "std": z["std"] if bool(z["has_std"]) else None}
             out.update(json.loads(str(z["extra"])))
         return out
-    except (OSError, ValueError, KeyError):
-        return None  # a damaged entry is refitted
+    # np.load's zip reader raises BadZipFile (not an OSError) for a truncated or overwritten
+    # entry, EOFError for an empty one.
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        log.warning("%s: damaged baseline-cache entry (%s), fitted again", path, exc)
+        return None
 
 
 def _cache_write(path: Path, res: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
     extra = {k: v for k, v in res.items() if k not in ("mean", "std")}
     std = res["std"] if res["std"] is not None else np.zeros(0)
-    tmp = path.with_name(f"{path.stem}.tmp-{os.getpid()}.npz")
-    np.savez(tmp, mean=np.asarray(res["mean"]), std=np.asarray(std),
-             has_std=res["std"] is not None, extra=json.dumps(extra))  # fmt: skip
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: _savez(tmp, res, std, extra))
+
+
+def _savez(tmp: Path, res: dict[str, Any], std: np.ndarray, extra: dict[str, Any]) -> None:
+    with open(tmp, "wb") as fh:  # a file object: np.savez would add ".npz" to a path
+        np.savez(fh, mean=np.asarray(res["mean"]), std=np.asarray(std),
+                 has_std=res["std"] is not None, extra=json.dumps(extra))  # fmt: skip
 
 
 def fit_baselines(
@@ -294,16 +302,15 @@ def run(cfg: DictConfig) -> EvaluateSummary:
     wall0 = time.perf_counter()
     run_dir = Path(typed.paths.outputs) / typed.run
     out = Path(typed.paths.reports) / typed.run
+    clear_leftovers(out.parent)  # what a killed evaluate left behind
     if out.exists() and not typed.overwrite:
         raise FileExistsError(f"{out}: report exists; pass overwrite=true to replace it")
     info, df = load_run_data(run_dir, typed)
     # Which run.json this evaluates: export quotes it only on a version of that very run.
     run_json_sha256 = sha256_file(run_dir / "run.json")
-    tmp = private_tmp(out)  # a killed evaluate's temporary goes here
-    shutil.rmtree(tmp, ignore_errors=True)
-    # Claim the report's folder before the fits: one we cannot write fails now, not minutes on.
-    tmp.mkdir(parents=True)
-    try:
+    # The report's folder is claimed before the fits (one that cannot be written fails now, not
+    # minutes on), and swapped into place whole: the old report or the new one, never a mix.
+    with whole_folder(out) as tmp:
         folds = run_folds(info, df)
         preds = model_predictions(run_dir, folds)
         tasks = plan_baselines(typed, info, df, folds)
@@ -316,12 +323,6 @@ def run(cfg: DictConfig) -> EvaluateSummary:
         metrics["routine_length"] = routine_length_metrics(typed, run_dir, df, folds, targets)
         metrics["timing_s"] = {"evaluate": round(time.perf_counter() - wall0, 2)}
         write_report(tmp, metrics, info, df, preds, typed.evaluate.plots)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     metrics["report_dir"] = str(out)
     return metrics
 

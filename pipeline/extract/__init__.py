@@ -27,8 +27,10 @@ from omegaconf import DictConfig
 from pipeline.config import Config, validate_config
 from pipeline.extract.markers import angles_from_jpeg_frames, results_to_frame
 from pipeline.files import (
+    clear_leftovers,
     is_stale,
     markers_path,
+    output_set,
     raw_path,
     select_sessions,
     session_names,
@@ -243,9 +245,25 @@ def _summary(
 
 
 def _write(out: Any, table: pd.DataFrame, summary: dict[str, Any]) -> dict[str, Any]:
-    write_parquet(out, table)
-    write_json(out.with_name("extract.json"), summary)
+    if summary["label_ok"] == 0:
+        summary["no_label"] = no_label_message(
+            summary["session"], len(table), summary["status_counts"]
+        )
+        log.warning("%s", summary["no_label"])
+    # The table and its summary are one set: a killed extract leaves the old pair or the new.
+    with output_set(out, out.with_name("extract.json")) as s:
+        write_parquet(s.tmp(out), table)
+        write_json(s.tmp(out.with_name("extract.json")), summary)
     return summary
+
+
+def no_label_message(session: str, frames: int, status_counts: dict[str, int]) -> str:
+    """What to say when no frame of a session got a camera label."""
+    return (
+        f"{session}: no frame of {frames} has a camera label (status {status_counts}): the "
+        "marker thresholds (markers.*) find no finger in these images; check them on a frame "
+        'with `make markers-tune ARGS="image=<frame.jpg>"`'
+    )
 
 
 def extract_mkv(cfg: Config, path: str) -> dict[str, Any]:
@@ -315,6 +333,8 @@ def run(cfg: DictConfig | Config) -> SessionsSummary:
         done = extract_mkv(typed, typed.extract.mkv)
         return {"sessions": {done["session"]: done}, "skipped": []}
     names, notes = select_sessions(typed, lambda name: needs_run(typed, name), "extract")
+    for name in session_names(typed):  # what a killed extract of a session left behind
+        clear_leftovers(markers_path(typed, name).parent)
     for note in notes:
         log.info(note)
     done = {name: extract_session(typed, name) for name in names}
@@ -337,6 +357,8 @@ def format_report(s: dict[str, Any]) -> str:
             f"firmware {camera.get('color_firmware')}"
             + ("" if camera.get("intrinsics") else "; no intrinsics")
         )
+    if s.get("no_label"):
+        line += f"\n  NO LABEL: {s['no_label']}"
     for warning in s.get("recording_warnings", []):
         line += f"\n  recording: {warning}"
     t = s.get("truth")

@@ -4,9 +4,11 @@
 named by ``session=``), builds the folds of ``split`` (:mod:`pipeline.folds`) and fits a
 :class:`~pipeline.train.brnn.BayesianRegularizedMLP` for each target of ``model`` on each fold,
 ``train.n_jobs`` fits at a time in worker processes. Everything is checked before the first fit;
-the run is written to ``outputs/<run>.tmp-<pid>`` and renamed into place at the end, so a failed
-run leaves nothing behind. Two trains of one run name at once are refused: the second names the
-first's pid (``outputs/.<run>.lock``, held with ``flock``). The format is :mod:`pipeline.runs`.
+the run is written to ``outputs/<run>.tmp-<pid>`` and swapped into place whole at the end
+(:func:`pipeline.files.whole_folder`), so a failed or killed run leaves the earlier run; what
+a killed train left is removed by the next one. Two trains of one run name at once are
+refused: the second names the first's pid (``outputs/.<run>.lock``, held with ``flock``). The
+format is :mod:`pipeline.runs`.
 
 Sweeps: ``python -m pipeline.train -m model.hidden_units=5,15 hydra/launcher=local``; each job
 writes ``outputs/<run>-<overrides>``.
@@ -16,8 +18,6 @@ from __future__ import annotations
 
 import functools
 import logging
-import os
-import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -33,7 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 import pipeline
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, read_sessions
-from pipeline.files import exclusive_lock
+from pipeline.files import clear_leftovers, exclusive_lock, whole_folder
 from pipeline.folds import (
     ANGLE_TARGETS,
     Fold,
@@ -56,7 +56,7 @@ from pipeline.runs import (
 from pipeline.stage import TrainSummary
 from pipeline.train.session_shift import add_session_shift
 from pipeline.validation import check_table, limits_of
-from pipeline.workers import dies_with_this_process, remove_stale_temporaries
+from pipeline.workers import dies_with_this_process
 from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
 from rig.mlp import n_parameters
 
@@ -225,6 +225,8 @@ def run(cfg: DictConfig) -> TrainSummary:
         )
 
     wall0 = time.perf_counter()
+    for stale in clear_leftovers(out.parent):
+        log.warning("removed %s, left by a train that was killed", stale)
     if out.exists() and not typed.overwrite:
         raise FileExistsError(f"{out}: run exists; pass overwrite=true or another run=<name>")
     # Bad input is refused before the lock, so a refused run writes nothing at all.
@@ -279,20 +281,8 @@ def _fit_and_write(
             bar.update()
     fit_s = time.perf_counter() - wall0
 
-    tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    for stale in remove_stale_temporaries(out.parent, f"{out.name}.tmp-*"):
-        log.warning("removed %s, left by a train run that was killed", stale)
-    try:
+    with whole_folder(out) as tmp:  # the earlier run or this one, never a mix or neither
         summary = _write_run(tmp, typed, cfg, df, files, folds, tasks, models)
-        if out.exists():
-            old = out.with_name(f"{out.name}.old-{os.getpid()}")
-            os.replace(out, old)
-            shutil.rmtree(old)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     summary.update(run_dir=str(out), fit_s=round(fit_s, 2))
     summary["wall_s"] = round(time.perf_counter() - wall0, 2)
     return summary

@@ -173,8 +173,9 @@ def test_rig_that_fails_to_start_leaves_no_partial(tmp_path: Path, monkeypatch) 
     monkeypatch.setattr(capture, "make_rig", dead_rig)
     with pytest.raises(DeviceError, match="no device connected"):
         capture.run(_cfg(tmp_path))
-    # Nothing was recorded, so no .partial is left to blame on the next run.
+    # Nothing was recorded, so no .partial is left to blame on the next run, nor a lock file.
     assert not (tmp_path / "t.mcap.partial").exists() and not (tmp_path / "t.mcap").exists()
+    assert not (tmp_path / "t.mcap.lock").exists()
 
 
 def test_a_second_capture_of_the_session_is_refused_while_one_runs(tmp_path: Path) -> None:
@@ -196,6 +197,7 @@ def test_a_second_capture_of_the_session_is_refused_while_one_runs(tmp_path: Pat
         with pytest.raises(capture.CaptureBusy, match="pid 4242"):
             capture.run(_cfg(tmp_path, "overwrite=true"))
         assert not (tmp_path / "t.mcap.partial").exists()
+        assert (tmp_path / "t.mcap.lock").read_text() == "4242"  # the holder's, left alone
     finally:
         holder.kill()
         holder.wait()

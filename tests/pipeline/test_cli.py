@@ -111,6 +111,7 @@ def test_the_real_entry_points(tmp_path: Path) -> None:
     (line,) = out.stderr.strip().splitlines()
     assert line.startswith("error: ") and "Kinect" in line
     assert not list(tmp_path.glob("h.mcap*partial")) and not (tmp_path / "h.mcap").exists()
+    assert not (tmp_path / "h.mcap.lock").exists()  # nor the session's lock file
     out = _cli(tmp_path, "capture", "foo=1")
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1
 
