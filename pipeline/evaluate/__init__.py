@@ -7,7 +7,8 @@ rows of every fold, runs the thesis recipe on the thesis's own three protocols (
 70/30, three sessions pooled 70/30, an unseen session), and writes ``reports/<run>/``:
 ``metrics.json``, PNG plots and ``report.md`` (:mod:`pipeline.evaluate.report`,
 :mod:`pipeline.evaluate.plots`). The report directory is written beside and renamed into
-place, so a failed evaluation leaves nothing.
+place whole, so a failed or killed evaluation leaves the earlier report; what a killed one left
+is removed by the next.
 """
 
 from __future__ import annotations

@@ -129,6 +129,25 @@ def test_a_second_evaluation_reads_every_baseline_from_the_cache(evaluated):
     assert again["thesis_protocols"] == first["thesis_protocols"]
 
 
+def test_a_damaged_cache_entry_is_refitted_with_a_warning(evaluated, caplog):
+    # After the test above, which reads the cache as evaluated left it.
+    _, paths, first = evaluated
+    entries = sorted((evaluated[0] / "out" / ".baseline-cache").glob("*.npz"))
+    cut, junk = entries[0], entries[1]
+    cut.write_bytes(cut.read_bytes()[: cut.stat().st_size // 2])  # a write that was cut short
+    junk.write_bytes(b"not a zip file at all")
+    with caplog.at_level("WARNING", logger="pipeline.evaluate"):
+        again = evaluate.run(compose([*paths, *TINY, *FAST_EVAL, "overwrite=true"]))
+    warned = [r.getMessage() for r in caplog.records if "damaged baseline-cache" in r.message]
+    assert len(warned) == 2 and {str(cut), str(junk)} == {w.split(": ")[0] for w in warned}
+    notes = again["baseline_notes"].values()
+    assert sum(n["fits"] - n["cached"] for n in notes) == 2  # those two refitted, no other
+    for entry in (cut, junk):  # and written whole again
+        with np.load(entry) as z:
+            assert z["mean"].size > 0
+    assert again["methods"] == first["methods"]  # the same fits, the same figures
+
+
 def test_regression_metrics_and_coverage_of_a_calibrated_normal():
     rng = np.random.default_rng(3)
     y = rng.uniform(0, 100, 20000)

@@ -7,6 +7,8 @@ of ``test_signals.py`` and ``test_read_only.py``).
 
 from __future__ import annotations
 
+import contextlib
+import json
 import shutil
 import signal
 import subprocess
@@ -17,15 +19,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import export, train
+from pipeline import align, evaluate, export, train
 from pipeline.config import compose
 from pipeline.recording import read_recording
 from pipeline.runs import read_run
+from pipeline.workers import pid_alive
 from rig.artifact import load_artifact
 from tests.pipeline.run_fixture import make_run
 from tests.pipeline.test_read_only import _read_only, _refused, _run
 from tests.pipeline.test_read_only import _writable_again as _writable_again
-from tests.pipeline.test_signals import _digest, _stop_at_random, _told
+from tests.pipeline.test_signals import _digest, _one_whole_align_set, _stop_at_random, _told
 from tests.pipeline.test_signals import session_copy as session_copy
 from tests.pipeline.test_train import TINY
 from tests.pipeline.twin_session import SESSION, overrides
@@ -83,16 +86,54 @@ def test_a_stopped_train_keeps_the_earlier_run_or_replaces_it_whole(
     base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *SMALL, "run=k"]
     train.run(compose([*base, "split=random"]))
     before = _digest(tmp_path / "k" / "run.json")
-    args = ["pipeline.train", *base, "split=random", "overwrite=true"]
+    # Two fits in two loky workers: their pool is stopped quietly (_told: no "leaked" warnings).
+    args = ["pipeline.train", *base, "split=random", "overwrite=true", "train.n_jobs=2"]
     code, err = _stop_at_random(args, signum, int(signum) * 13, (0.0, 3.0), tmp_path / "h")
     _told(code, err, signum)
+    if code:
+        assert len(err.strip().splitlines()) == 1, err[-2000:]  # that one line, nothing else
     info = read_run(tmp_path / "k")  # the earlier run or a whole new one, never half of one
     if _digest(tmp_path / "k" / "run.json") != before:
         assert code == 0 and [f["name"] for f in info["folds"]] == ["random", "deploy"]
-    if code == 0 or signum == signal.SIGINT:  # the process could clean up its temporary
-        assert not list(tmp_path.glob("k.tmp-*"))
+    # The process cleaned up its temporary and let go of (removed) the run's lock.
+    assert not list(tmp_path.glob("k.tmp-*")) and not (tmp_path / ".k.lock").exists()
     train.run(compose([*base, "split=random", "overwrite=true"]))  # the next run goes through
     assert not list(tmp_path.glob("k.tmp-*")) and not list(tmp_path.glob("k.old-*"))
+
+
+def _children(pid: int) -> list[int]:
+    """The pids of ``pid``'s child processes (Linux ``/proc``)."""
+    kids = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        with contextlib.suppress(OSError):
+            kids += [int(k) for k in (task / "children").read_text().split()]
+    return kids
+
+
+def test_a_train_stopped_by_sigterm_during_its_fits_says_one_line(twin_processed, tmp_path):
+    base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *SMALL, "run=k"]
+    args = [*base, "split=random", "train.n_jobs=2", "model.epochs=3000"]  # fits of some seconds
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipeline.train", *args, f"hydra.run.dir={tmp_path / 'h'}"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    # Once loky's two workers (and its resource tracker) run: the fits have begun.
+    while len(_children(proc.pid)) < 3:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1]
+        time.sleep(0.05)
+    workers = _children(proc.pid)
+    time.sleep(float(np.random.default_rng(3).uniform(0.0, 1.0)))
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err[-2000:]
+    # One line: no traceback, no "leaked semlock/folder" from loky's resource tracker.
+    assert err.strip().splitlines() == ["error: interrupted (SIGTERM)"], err[-2000:]
+    assert not list(tmp_path.glob("k*")) and not (tmp_path / ".k.lock").exists()
+    deadline = time.monotonic() + 30
+    while any(pid_alive(w) for w in workers):  # the workers stop with it
+        assert time.monotonic() < deadline, [w for w in workers if pid_alive(w)]
+        time.sleep(0.05)
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
@@ -158,3 +199,70 @@ def test_align_into_a_read_only_folder(tmp_path: Path, shared_twin_session: dict
     args = overrides(tmp_path, f"session={SESSION}", "overwrite=true", "align.plot=false")
     _refused(_run(tmp_path, "align", *args), out)
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+# -- whole sets: align's table and report, evaluate's report folder ----------------------------
+#: In the child: SIGKILL itself right after the first rename of an output set, the worst instant
+#: (the new table in place, the old report still beside it).
+KILL_MID_SET = """
+import os, signal, sys
+from pipeline import align, files
+from pipeline.config import compose
+real = os.replace
+def replace_then_die(src, dst):
+    real(src, dst)
+    if ".tmp-" not in str(dst) and ".set-" not in str(dst):  # a member into its final place
+        os.kill(os.getpid(), signal.SIGKILL)
+files.os.replace = replace_then_die
+align.run(compose(sys.argv[1:]))
+"""
+
+
+def test_an_align_killed_between_its_renames_is_completed_by_the_next(session_copy, tmp_path):
+    root = tmp_path / "s"
+    shutil.copytree(session_copy, root)
+    out = root / "processed" / f"{SESSION}.parquet"
+    args = overrides(root, f"session={SESSION}", "overwrite=true", "align.plot=false")
+    proc = subprocess.run(
+        [sys.executable, "-c", KILL_MID_SET, *args], cwd=ROOT, capture_output=True, text=True,
+        timeout=180,
+    )  # fmt: skip
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
+    # The renames the killed align had begun are listed in its journal...
+    assert len(list(out.parent.glob(f".{out.name}.set-*"))) == 1
+    # ...and the next align (even one refused: the table exists, no overwrite) finishes them.
+    cfg = compose(overrides(root, f"session={SESSION}"))
+    with pytest.raises(FileExistsError, match="pass overwrite=true"):
+        align.run(cfg)
+    assert sorted(p.name for p in out.parent.iterdir()) == [
+        f"{SESSION}.parquet", f"{SESSION}.report.json", f"{SESSION}.report.md",
+    ]  # fmt: skip
+    _one_whole_align_set(out)  # the new set whole: its report, and no plot left of the old
+
+
+def test_a_stopped_evaluate_keeps_the_old_report_or_writes_a_whole_new_one(
+    twin_processed, tmp_path
+):
+    base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path / 'out'}", *SMALL,
+            f"paths.reports={tmp_path / 'rep'}", "run=k", "split=random"]  # fmt: skip
+    train.run(compose(base))
+    old = tmp_path / "rep" / "k"
+    old.mkdir(parents=True)
+    (old / "metrics.json").write_text("{}")
+    (old / "report.md").write_text("the earlier report")
+    before = {p.name: p.read_bytes() for p in old.iterdir()}
+    fast = ["evaluate.baselines=[linear,kinematics]", "evaluate.thesis_protocols=false",
+            "evaluate.n_jobs=1", "overwrite=true"]  # fmt: skip
+    for signum, seed in ((signal.SIGKILL, 1), (signal.SIGTERM, 2)):
+        args = ["pipeline.evaluate", *base, *fast]
+        code, err = _stop_at_random(args, signum, seed, (0.0, 6.0), tmp_path / f"h{seed}")
+        _told(code, err, signum)
+        now = {p.name: p.read_bytes() for p in old.iterdir()}
+        if now != before:  # a whole new report: its metrics, its page and every figure
+            metrics = json.loads(now["metrics.json"])
+            assert code == 0 and "report.md" in now and set(metrics["figures"]) <= set(now)
+            return
+    # The next evaluate (refused here: the report exists) removes what the killed one left.
+    with pytest.raises(FileExistsError, match="report exists"):
+        evaluate.run(compose(base))
+    assert [p.name for p in (tmp_path / "rep").iterdir()] == ["k"]

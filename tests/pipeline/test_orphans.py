@@ -121,3 +121,10 @@ def test_a_dead_runs_temporary_is_removed_by_the_next_run(twin_processed: Path, 
                        "run=t", "split=random"]))  # fmt: skip
     assert not stale.exists() and running.exists()
     assert (tmp_path / "t" / "run.json").is_file()
+    # A train that goes no further (its run exists, no overwrite) still clears it: a killed
+    # train's temporary never outlives the next train of that folder.
+    stale.mkdir()
+    with pytest.raises(FileExistsError, match="run exists"):
+        train.run(compose([f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}",
+                           *TINY, "run=t", "split=random"]))  # fmt: skip
+    assert not stale.exists() and running.exists()

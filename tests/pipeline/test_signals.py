@@ -5,12 +5,14 @@ gets Python's own KeyboardInterrupt report).
 
 Each stage replaces an existing output (``overwrite=true``) in a subprocess and is stopped at a
 random instant: the earlier output survives byte for byte, or a whole new one took its place;
-never a half-written file. The user is told in one line (SIGINT), or the process simply ended.
+never a half-written file. The user is told in one line (SIGINT, SIGTERM: exit 128 + the
+signal), or the process simply ended (SIGKILL).
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 import signal
 import subprocess
@@ -59,11 +61,14 @@ def _stop_at_random(
 def _told(code: int, err: str, signum: int) -> None:
     if code == 0:
         return  # it finished before the signal
-    if signum == signal.SIGINT:
-        assert code == 130 and "Traceback" not in err, err[-2000:]
-        assert err.strip().splitlines()[-1].startswith("error: interrupted"), err[-500:]
-    else:
+    if signum == signal.SIGKILL:
         assert code == -signum  # killed outright: nothing can be told, nothing was half-written
+        return
+    # SIGINT and SIGTERM: one line, 128 + the signal, and nothing of the worker pools' teardown.
+    name = signal.Signals(signum).name
+    assert code == 128 + signum and "Traceback" not in err, err[-2000:]
+    assert err.strip().splitlines()[-1] == f"error: interrupted ({name})", err[-500:]
+    assert "leaked" not in err and "resource_tracker" not in err, err[-2000:]
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +84,7 @@ def session_copy(tmp_path_factory: pytest.TempPathFactory, shared_twin_session: 
 @pytest.mark.parametrize(
     ("stage", "signum"),
     # SIGKILL of extract and train: tests/pipeline/test_orphans.py (workers and outputs).
-    # SIGINT is handled alike by every stage (pipeline.cli), SIGTERM's default kills alike.
+    # SIGINT and SIGTERM are handled alike by every stage (pipeline.cli).
     [
         ("extract", signal.SIGINT),
         ("extract", signal.SIGTERM),
@@ -105,6 +110,19 @@ def test_a_stopped_stage_keeps_or_replaces_its_output_whole(session_copy, tmp_pa
     if _digest(out) != before:  # replaced: by a whole new version
         assert len(pd.read_parquet(out)) == rows
     assert not [p for p in out.parent.iterdir() if ".tmp" in p.name and code == 0]
+    if stage == "align":
+        _one_whole_align_set(out)
+
+
+def _one_whole_align_set(out: Path) -> None:
+    """The table and its report of one run: the old set (with its clocks plot) or the new one
+    (``align.plot=false``: no plot), never the table of one beside the report of the other."""
+    report = json.loads(out.with_name(f"{SESSION}.report.json").read_text())
+    png = out.with_name(f"{SESSION}.clocks.png")
+    assert (report["files"]["plot"] is not None) == png.exists()
+    assert report["rows"] == len(pd.read_parquet(out))
+    md = out.with_name(f"{SESSION}.report.md").read_text()
+    assert ("![clock residuals]" in md) == png.exists()
 
 
 def test_a_killed_export_leaves_every_version_loadable(tmp_path: Path) -> None:
