@@ -37,6 +37,7 @@ __all__ = [
     "FileFormatError",
     "atomic_write",
     "clear_leftovers",
+    "errors_naming",
     "exclusive_lock",
     "is_stale",
     "markers_path",
@@ -125,35 +126,47 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], Any]) -> 
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = private_tmp(path)
     try:
-        write(tmp)
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        named = naming(exc, path)
-        if named is exc:
-            raise
-        raise named from exc
+        with errors_naming(path):
+            write(tmp)
+            os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return path
 
 
+@contextlib.contextmanager
+def errors_naming(path: str | os.PathLike[str]) -> Iterator[None]:
+    """An ``OSError`` in the block that names no file is raised again naming ``path``
+    (:func:`naming`)."""
+    try:
+        yield
+    except OSError as exc:
+        named = naming(exc, path)
+        if named is exc:
+            raise
+        raise named from exc
+
+
 def naming(exc: OSError, path: str | os.PathLike[str]) -> OSError:
     """``exc`` as an ``OSError`` of the same errno whose message names ``path`` (``exc`` itself
-    when it names it already); nothing was replaced. A temporary is named by its final file."""
+    when it names it already); nothing was replaced. A temporary is named by its final file;
+    an error already named after a file inside ``path`` is named after ``path`` instead."""
     text = str(exc)
     if str(path) in text:
         return exc
     path = re.sub(r"(\.tmp-\d+)+$", "", str(path))
-    reason = exc.strerror or text or type(exc).__name__
-    if exc.errno is None:
-        # pyarrow's "[errno 28] ...": the errno inside the text
+    reason = getattr(exc, "reason", None) or exc.strerror or text or type(exc).__name__
+    code = exc.errno
+    if code is None:  # pyarrow's "[errno 28] ...": the errno inside the text
         code = next((c for c in (errno.ENOSPC, errno.EDQUOT) if f"errno {c}]" in text), None)
         if code is not None:
-            return OSError(code, f"writing {path}: {os.strerror(code)} (nothing replaced)")
-        return OSError(f"writing {path}: {reason} (nothing replaced)")
-    return OSError(exc.errno, f"writing {path}: {reason} (nothing replaced)")
+            reason = os.strerror(code)
+    named = OSError(f"writing {path}: {reason} (nothing replaced)")
+    if code is not None:
+        named = OSError(code, f"writing {path}: {reason} (nothing replaced)")
+    named.reason = reason  # type: ignore[attr-defined]
+    return named
 
 
 # ----------------------------------------------------------------------------------- output sets
@@ -279,14 +292,9 @@ def output_set(*members: str | os.PathLike[str]) -> Iterator[OutputSet]:
     s.folder.mkdir(parents=True, exist_ok=True)
     clear_leftovers(s.folder)
     try:
-        yield s
-        s.commit()
-    except OSError as exc:
-        s.discard()
-        named = naming(exc, s.folder)
-        if named is exc:
-            raise
-        raise named from exc
+        with errors_naming(s.folder):
+            yield s
+            s.commit()
     except BaseException:
         s.discard()
         raise
@@ -301,15 +309,10 @@ def whole_folder(final: Path) -> Iterator[Path]:
     tmp = final.with_name(f"{final.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
-        tmp.mkdir(parents=True)
-        yield tmp
-        replace_folder(tmp, final)
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        named = naming(exc, final)
-        if named is exc:
-            raise
-        raise named from exc
+        with errors_naming(final):
+            tmp.mkdir(parents=True)
+            yield tmp
+            replace_folder(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -53,6 +53,8 @@ class CaptureSummary(TypedDict, total=False):
     stopped_by: str
     file_mb: float
     live_port: int
+    #: ``rig=playback``: which protocol was replayed (the recording's own), and why.
+    replayed: str
 
 
 class TrainSummary(TypedDict, total=False):

@@ -293,9 +293,26 @@ def _labels_at(frames: pd.DataFrame, markers: pd.DataFrame, session: str) -> pd.
         {"frame": frames["index"].to_numpy(np.int64), "host_time_ns": frames["host_time_ns"]}
     )
     try:
-        return meta.merge(markers[[*key, *_LABELS]], on=key, how="left", validate="one_to_one")
+        labels = meta.merge(markers[[*key, *_LABELS]], on=key, how="left", validate="one_to_one")
     except pd.errors.MergeError as exc:
         raise AlignError(f"{session}: markers.parquet has duplicate frames ({exc})") from exc
+    # A frame the table has at another host time is not a frame without an image: the table is
+    # of another recording, or was edited (int64 compared as such: ns overflow a float's digits).
+    table_ns = markers.drop_duplicates("frame").set_index("frame")["host_time_ns"]
+    known = meta["frame"].isin(table_ns.index).to_numpy()
+    recorded = meta["host_time_ns"].to_numpy(np.int64)[known]
+    listed = table_ns.reindex(meta["frame"][known]).to_numpy(np.int64)
+    other = recorded != listed
+    if other.any():
+        i = int(np.flatnonzero(other)[0])
+        raise AlignError(
+            f"{session}: markers.parquet's host_time_ns disagrees with the recording's for "
+            f"{int(other.sum())} of {int(known.sum())} frames it has (first: frame "
+            f"{int(meta['frame'][known].iloc[i])}, {int(listed[i])} ns in the table, "
+            f"{int(recorded[i])} ns recorded): it was not extracted from this recording, or was "
+            "edited; run `make extract` again"
+        )
+    return labels
 
 
 def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session: str) -> Aligned:

@@ -25,14 +25,14 @@ import numpy as np
 from omegaconf import DictConfig
 
 from pipeline.capture.protocols import Segment, Timeline, build_timeline, check_press_surfaces
-from pipeline.config import Config, validate_config
+from pipeline.config import Config, ProtocolConfig, validate_config
 from pipeline.files import exclusive_lock
 from pipeline.live import live_view
 from pipeline.progress import progress_bar
 from pipeline.recording import RecordingWriter, finish_on_signals
 from pipeline.recording.reader import CAPTURE_END
 from pipeline.stage import CaptureSummary
-from rig.config import RigConfig
+from rig.config import ConfigError, RigConfig, from_dict, validate
 from rig.hardware.watchdog import StallWatchdog
 from rig.interfaces import DeviceError, Rig
 from rig.kinematics import tendon_commands_from_total, ticks_from_mm
@@ -185,17 +185,25 @@ def run_protocol(
     *,
     progress: bool = True,
     watchdog: StallWatchdog | None = None,
+    end_ns: int | None = None,
 ) -> CaptureStats:
     """Drive ``rig`` through ``timeline`` at ``rate_hz`` control ticks, recording everything.
 
     Returns the counts; a device error, a tripped stall ``watchdog`` (which has already stopped
     the motors) or an interrupt ends the loop with what was recorded so far (the caller's
-    ``finally`` closes the file).
+    ``finally`` closes the file). ``end_ns``: the rig has nothing after this host time (a
+    replayed recording's last motor state); no tick is due after it.
     """
     stats = CaptureStats()
     dt_ns = round(1e9 / rate_hz)
     n_ticks = int(np.ceil(timeline.duration_s * rate_hz)) + 1
     t0 = rig.clock.now_ns()
+    if end_ns is not None and t0 + (n_ticks - 1) * dt_ns > end_ns:
+        n_ticks = max(0, (end_ns - t0) // dt_ns + 1)
+        stats.stopped_by = (
+            f"end of the replayed recording, {max(0, n_ticks - 1) / rate_hz:.1f} s into the "
+            f"protocol's {timeline.duration_s:.1f} s"
+        )
     segment: Segment | None = None
     rest_counts: list[int] = []
     bar = progress_bar(
@@ -296,6 +304,10 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
         )
     timeline = build_timeline(typed.protocol, typed.rig.finger, typed.rig.seed)
     rig = make_rig(typed.rig)
+    protocol_name, replay_note, end_ns = typed.protocol.name, None, None
+    if rig.kind == "playback":
+        timeline, protocol_name, replay_note = replayed_protocol(rig, typed, timeline)
+        end_ns = rig.motors.end_ns  # type: ignore[attr-defined]
     if typed.capture.realtime and rig.kind == "twin":
         rig.clock = RealtimeClock(rig.clock)
     wall0 = time.perf_counter()
@@ -317,7 +329,7 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
                     rig.clock.now_ns(),
                     rig_name=typed.rig.name,
                     rig_kind=rig.kind,
-                    protocol=typed.protocol.name,
+                    protocol=protocol_name,
                     config=cfg,
                     extra={
                         "seed": typed.rig.seed,
@@ -340,6 +352,7 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
                         typed.rig.motor.rate_hz,
                         progress=typed.capture.progress,
                         watchdog=watchdog,
+                        end_ns=end_ns,
                     )
                 finally:
                     if watchdog is not None:
@@ -386,7 +399,7 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
         "path": str(final),
         "complete": complete,
         "rig": rig.kind,
-        "protocol": typed.protocol.name,
+        "protocol": protocol_name,
         "duration_s": round(stats.recorded_s, 3),
         "protocol_duration_s": timeline.duration_s,
         "wall_s": round(wall_s, 2),
@@ -404,6 +417,8 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
     }
     if view is not None:
         summary["live_port"] = view.port
+    if replay_note:
+        summary["replayed"] = replay_note
     if not complete:
         kept = f"; {out.name} was not replaced" if out.exists() else ""
         raise CaptureIncomplete(
@@ -435,6 +450,40 @@ def _camera_meta(rig: Rig) -> dict[str, Any]:
     return {"camera": describe()} if callable(describe) else {}
 
 
+def replayed_protocol(rig: Rig, typed: Config, configured: Timeline) -> tuple[Timeline, str, str]:
+    """What a playback replays: the protocol its recording was captured with (from its session
+    meta, with the recorded seed), whatever ``protocol=`` says; and a note that says so.
+
+    Raises a ``ValueError`` naming the file when the recording does not say its protocol.
+    """
+    recording = rig.motors.recording  # type: ignore[attr-defined]
+    session = recording.session
+    recorded = (session.get("config") or {}).get("protocol")
+    if not isinstance(recorded, dict):
+        raise ValueError(
+            f"rig.playback_path: {recording.path} does not say which protocol it recorded "
+            "(no protocol in its /session/meta config); it cannot be replayed"
+        )
+    try:
+        protocol = from_dict(ProtocolConfig, recorded, "protocol")
+        validate(protocol, "protocol")
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise ValueError(
+            f"rig.playback_path: {recording.path}: its recorded protocol is not one this "
+            f"fibercal can run ({exc})"
+        ) from exc
+    seed = int((session.get("extra") or {}).get("seed", typed.rig.seed))
+    timeline = build_timeline(protocol, typed.rig.finger, seed)
+    note = (
+        f"{recording.path} replayed with the protocol it was recorded with, {protocol.name} "
+        f"({timeline.duration_s:.1f} s, seed {seed})"
+    )
+    if protocol.name != typed.protocol.name or timeline.duration_s != configured.duration_s:
+        note += f", not protocol={typed.protocol.name} ({configured.duration_s:.1f} s)"
+        log.warning("%s", note)
+    return timeline, protocol.name, note
+
+
 def _partial_cause(partial: Path) -> str:
     """How an earlier capture left ``partial``, from its own events (for the refusal message)."""
     from pipeline.recording.reader import read_recording
@@ -463,4 +512,5 @@ def format_summary(summary: CaptureSummary) -> str:
         f"(drops {drops}), motor states {summary['motor_states']}, "
         f"clamped commands {summary['clamped_commands']}, late ticks {summary['late_ticks']}"
         + (f", motor retries {retries}" if retries else "")
+        + (f"\n  replay: {summary['replayed']}" if summary.get("replayed") else "")
     )

@@ -30,6 +30,7 @@ from pipeline.export.inputs import check_run_inputs
 from pipeline.export.meta import build_meta, source_hashes
 from pipeline.export.model_card import evaluation_of_run, render_card
 from pipeline.export.onnx import write_onnx
+from pipeline.files import errors_naming
 from pipeline.progress import progress_bar
 from pipeline.publish import REGISTRY, next_version, publish_version, record_issued, target_lock
 from pipeline.runs import RunError, fold_dir, read_json, read_run, sha256_file, write_json
@@ -158,10 +159,11 @@ def export_target(
             run_dir, info, target, version, params, record, evaluation, metrics_path, source, ec,
             not_evaluated,
         )  # fmt: skip
-        # The rig's own check, before anything is published.
-        final = publish_version(
-            target_dir, version, lambda tmp: _write_version(tmp, meta, params), load_artifact
-        )
+        # The rig's own check, before anything is published; a full disk names the version.
+        with errors_naming(target_dir / version):
+            final = publish_version(
+                target_dir, version, lambda tmp: _write_version(tmp, meta, params), load_artifact
+            )
         record_issued(
             target_dir,
             {"version": version, "created": meta["created"], "run": meta["training"]["run"]},

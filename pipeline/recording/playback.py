@@ -9,6 +9,11 @@ one logged warning each (not refused: capture code that drives a protocol should
 a recording); the returned :class:`~rig.interfaces.MotorCommand` echoes the request, unclamped,
 and nothing about it is true of the recording. ``read_state`` returns the recorded state
 nearest in time to the clock's now.
+
+A capture over a playback (``rig=playback``) replays the protocol the recording was captured
+with, whatever ``protocol=`` says, and says so (the summary's ``replayed``); it stops at the
+recording's last motor state (``PlaybackMotors.end_ns``), so it never reports more seconds, or
+more motor states, than the source holds.
 """
 
 from __future__ import annotations
@@ -174,6 +179,8 @@ class PlaybackMotors(_Recorded):
 
     def __init__(self, recording: Recording, clock: PlaybackClock) -> None:
         super().__init__(recording, clock, rec.TOPIC_MOTOR_STATE)
+        #: Host time of the last recorded state: a replay has nothing to say after it.
+        self.end_ns = int(self._times.max()) if self._times is not None else None
 
     def write_goal(self, flexor_ticks: int, extensor_ticks: int) -> MotorCommand:
         self._warn_once("motor goals (nothing moves)")

@@ -374,3 +374,19 @@ def test_a_total_that_is_not_the_sum_is_accepted_with_its_switch(
         f"row {row} (frame" in r.getMessage() and allow in r.getMessage() for r in caplog.records
     )
     assert (tmp_path / "processed" / "bad.parquet").is_file()
+
+
+def test_markers_of_another_recording_are_named_not_called_frames_without_image(
+    session, rec
+) -> None:
+    cfg = validate_config(session["cfg"])
+    markers = pd.read_parquet(Path(session["root"]) / "interim" / SESSION / "markers.parquet")
+    scrambled = markers.copy()
+    scrambled["host_time_ns"] = np.random.default_rng(0).permutation(markers["host_time_ns"])
+    with pytest.raises(AlignError, match=r"^tw: markers.parquet's host_time_ns disagrees with "
+                       r"the recording's for \d+ of \d+ frames it has \(first: frame \d+, .*run "
+                       r"`make extract` again"):  # fmt: skip
+        align_recording(rec, scrambled, cfg, SESSION)
+    # A frame the table lacks is still one without an image (what extract drops).
+    out = align_recording(rec, markers.iloc[5:], cfg, SESSION)
+    assert out.dropped.get("no_image") == 5

@@ -348,3 +348,28 @@ def test_a_full_disk_keeps_what_fit_and_the_old_recording(tmp_path: Path, monkey
     # Every whole chunk before the fault (chunks close at 4 MB here): about half the frames.
     assert 50 < rec.frames.shape[0] < 278
     assert rec.truncation is not None
+
+
+def test_a_playback_replays_its_own_protocol_and_never_more_than_it_holds(
+    short_session, tmp_path: Path
+) -> None:
+    src_summary, src = short_session
+    play = [f"paths.raw={tmp_path}", "rig=playback", "capture.progress=false"]
+    # Under the default protocol (sweep, 151 s), not the short one it was recorded with.
+    summary = capture.run(compose([*play, "session=re", f"rig.playback_path={src.path}"]))
+    assert summary["protocol_duration_s"] == src_summary["protocol_duration_s"]
+    assert summary["duration_s"] == src_summary["duration_s"] and summary["complete"]
+    assert summary["motor_states"] == src.motor_state.shape[0]
+    assert "replayed with the protocol it was recorded with" in summary["replayed"]
+    assert "not protocol=sweep (151.0 s)" in summary["replayed"]
+    assert "replay: " in capture.format_summary(summary)
+    # A source cut short (the tail of its file lost): the replay stops where the source does.
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(Path(src.path).read_bytes()[: Path(src.path).stat().st_size // 2])
+    held = read_recording(cut)
+    held_s = (held.motor_state["host_time_ns"].max() - held.time_span_ns[0]) / 1e9
+    with pytest.raises(capture.CaptureIncomplete, match="end of the replayed recording") as info:
+        capture.run(compose([*play, "session=re2", f"rig.playback_path={cut}"]))
+    s = info.value.summary
+    assert s["duration_s"] <= held_s + 1e-9 and s["motor_states"] <= held.motor_state.shape[0]
+    assert s["duration_s"] < src_summary["duration_s"] and not s["complete"]

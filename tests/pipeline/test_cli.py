@@ -47,6 +47,12 @@ TABLE = [
         1,
     ),
     (extract, ["paths.raw={t}/none"], "error: paths.raw: {t}/none holds no recordings", 1),
+    (
+        extract,  # a hue range written backwards: it would label no frame
+        ["markers.mcp.hue=[70,50]", "paths.raw={t}"],
+        "error: markers.mcp.hue: [70, 50] spans 160 of 180 hues",
+        1,
+    ),
     (extract, ["paths.raw={t}", "session=nope"], "error: nope: no recording {t}/nope.mcap", 1),
     (align, ["paths.raw={t}", "session=nope"], "error: nope: no recording {t}/nope.mcap", 1),
     (extract, ["paths.raw={t}", "session=zero"], "error: zero: {t}/zero.mcap: empty file (0 b", 1),

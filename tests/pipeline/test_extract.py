@@ -147,3 +147,26 @@ def test_bad_recordings_name_the_session(session, rec, tmp_path: Path) -> None:
         assert not (tmp_path / "interim" / name / "markers.parquet").exists()
     with pytest.raises(FileNotFoundError, match=r"^nothing: no recording"):
         extract.run(compose(overrides(tmp_path, "session=nothing")))
+
+
+def test_thresholds_that_label_no_frame_are_said_by_extract_and_align(
+    session, tmp_path: Path, caplog
+) -> None:
+    from pipeline import align
+
+    root = Path(session["root"])
+    (tmp_path / "raw").mkdir()
+    (tmp_path / "raw" / f"{SESSION}.mcap").hardlink_to(root / "raw" / f"{SESSION}.mcap")
+    # No blob can be this large: every marker missing in every frame.
+    args = overrides(tmp_path, f"session={SESSION}", "markers.min_area_px=4999", "align.plot=false")
+    with caplog.at_level("WARNING"):
+        s = extract.run(compose(args))["sessions"][SESSION]
+        report = align.run(compose(args))["sessions"][SESSION]
+    assert s["label_ok"] == 0 and s["frames"] == session["capture"]["frames"]
+    for said in (s["no_label"], report["no_label"], extract.format_report(s)):
+        assert "make markers-tune" in said and f"{SESSION}: no " in said
+    assert "NO LABEL" in align.format_report(report) and report["label_ok_rows"] == 0
+    assert sum("make markers-tune" in r.getMessage() for r in caplog.records) == 2
+    written = json.loads((tmp_path / "interim" / SESSION / "extract.json").read_text())
+    assert written["no_label"] == s["no_label"]  # and kept beside the table
+    assert "no_label" not in session["extract"]  # a session with labels says nothing of it

@@ -8,6 +8,7 @@ of ``test_signals.py`` and ``test_read_only.py``).
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import shutil
 import signal
@@ -17,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from pipeline import align, evaluate, export, train
@@ -266,3 +268,56 @@ def test_a_stopped_evaluate_keeps_the_old_report_or_writes_a_whole_new_one(
     with pytest.raises(FileExistsError, match="report exists"):
         evaluate.run(compose(base))
     assert [p.name for p in (tmp_path / "rep").iterdir()] == ["k"]
+
+
+# -- a full disk: align, train and export name the file and change nothing ---------------------
+FULL = Path("/dev/full")
+
+
+def _onto_a_full_disk(monkeypatch: pytest.MonkeyPatch, cls: type, method: str) -> None:
+    """``DataFrame.to_parquet(path)`` or ``Path.write_text`` writes to ``/dev/full`` instead:
+    the real device that answers every write with ENOSPC (an injected fault: a really full file
+    system needs a mount), so the error is the one the library really raises, naming no file."""
+    real = getattr(cls, method)
+    if cls is Path:
+        monkeypatch.setattr(cls, method, lambda self, *a, **k: real(FULL, *a, **k))
+    else:
+        monkeypatch.setattr(cls, method, lambda self, path, *a, **k: real(self, FULL, *a, **k))
+
+
+def _full_disk_named(info: pytest.ExceptionInfo, path: Path) -> None:
+    exc = info.value
+    assert exc.errno == errno.ENOSPC and str(path) in str(exc), exc
+    assert "No space left on device" in str(exc)
+
+
+def test_a_full_disk_during_align_names_the_file(session_copy, tmp_path, monkeypatch):
+    root = tmp_path / "s"
+    shutil.copytree(session_copy, root)
+    folder = root / "processed"
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
+    _onto_a_full_disk(monkeypatch, pd.DataFrame, "to_parquet")
+    cfg = compose(overrides(root, f"session={SESSION}", "overwrite=true", "align.plot=false"))
+    with pytest.raises(OSError) as info:
+        align.run(cfg)
+    _full_disk_named(info, folder / f"{SESSION}.parquet")
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before  # nothing changed
+
+
+def test_a_full_disk_during_train_and_export_names_the_file(twin_processed, tmp_path, monkeypatch):
+    base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path / 'out'}", *SMALL,
+            f"paths.models={tmp_path / 'models'}", "run=k", "split=random"]  # fmt: skip
+    train.run(compose(base))
+    export.run(compose(base))
+    runs, models = sorted((tmp_path / "out").iterdir()), sorted((tmp_path / "models").rglob("*"))
+    with monkeypatch.context() as m:
+        _onto_a_full_disk(m, pd.DataFrame, "to_parquet")  # the folds' predictions
+        with pytest.raises(OSError) as info:
+            train.run(compose([*base, "overwrite=true"]))
+    _full_disk_named(info, tmp_path / "out" / "k")
+    assert sorted((tmp_path / "out").iterdir()) == runs  # the earlier run, no temporary
+    _onto_a_full_disk(monkeypatch, Path, "write_text")  # model.json, the card
+    with pytest.raises(OSError) as info:
+        export.run(compose([*base, "export.force=true"]))
+    _full_disk_named(info, tmp_path / "models" / "theta_total_deg" / "v2")
+    assert sorted((tmp_path / "models").rglob("*")) == models

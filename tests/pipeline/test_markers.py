@@ -286,6 +286,13 @@ def test_thresholds_match_rig_colours(cfg) -> None:
         ("markers.dip.val=[0,300]", r"markers\.dip\.val: must lie in 0-255"),
         ("markers.flexion_sign=2", r"markers\.flexion_sign: must be one of"),
         ("markers.decode_scale=3", r"markers\.decode_scale: must be one of"),
+        # Written backwards: over most of the hue circle, every frame ambiguous.
+        (
+            "markers.mcp.hue=[70,50]",
+            r"markers\.mcp\.hue: \[70, 50\] spans 160 of 180 hues .* of base, pip, dip, tip; "
+            r"reversed\? \[50, 70\] \(`make markers-tune`",
+        ),
+        ("markers.base.hue=[10,170]", r"markers\.base\.hue: .*reversed\? \[170, 10\]"),
     ],
 )
 def test_bad_config_names_the_key(override: str, message: str) -> None:
