@@ -362,7 +362,7 @@ def write_bank(
     its manifest's SHA-256 and the fit's figures."""
     out = {}
     for f in fits:
-        dest = write_adapted(f.base, session, labels, f.fit, routine)
+        dest = write_adapted(f.base, session, labels, f.fit, routine, f.figures)
         out[f.target] = {
             "base": f.base.name,
             "version": dest.name,

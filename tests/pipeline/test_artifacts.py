@@ -56,9 +56,12 @@ def _calibrate_fresh(base: Path, folder: Path) -> Path:
         residual_sd={"camera": 0.5, "uncalibrated": 8.0},
     )  # fmt: skip
     known = routine["theta_total_deg"].to_numpy(np.float64)
-    fit = fit_session(value, known, prior, "camera", routine["direction"].to_numpy(np.float64))
+    direction = routine["direction"].to_numpy(np.float64)
+    fit = fit_session(value, known, prior, "camera", direction)
     info = {"rows": 150, "t_s": [0.0, float(routine["t_s"].max())], "processed_file": str(path)}
-    return write_adapted(base, "fresh", "camera", fit.to_json(), info)
+    calibrated, _ = fit.apply(value, 0.0, direction)
+    figures = {"routine_rms": float(np.sqrt(np.mean((calibrated - known) ** 2)))}
+    return write_adapted(base, "fresh", "camera", fit.to_json(), info, figures)
 
 
 def test_list_shows_every_version_with_headline_figures(fx: RunFixture) -> None:
@@ -88,6 +91,10 @@ def test_list_groups_calibrated_versions_by_session(fx: RunFixture) -> None:
     line = lines[at + 1]
     assert line.split()[0] == "theta_total_deg/v2-fresh-camera"
     assert "labels camera; routine 5.0 s (150 rows); fit " in line and line.endswith("base v2")
+    block = json.loads(
+        (fx.models_dir / "theta_total_deg" / "v2-fresh-camera" / "model.json").read_text()
+    )
+    assert f"routine rms {block['session_calibration']['figures']['routine_rms']:.3g} deg" in line
 
 
 def test_show_one_version(fx: RunFixture) -> None:
@@ -201,3 +208,43 @@ def test_headlines_are_the_new_mounting_figures_of_what_evaluate_writes() -> Non
     ]
     assert headline_metrics(evaluation, "force_n") == []
     assert headline_metrics({"status": "ok"}, "force_n") == [] == headline_metrics(None, "x")
+
+
+@pytest.mark.slow
+def test_make_models_on_a_real_calibration(shared_deployed: dict, tmp_path: Path) -> None:
+    """``make calibrate`` on a twin session never trained on, then the listing and compare:
+    the figures compare prints are the estimators' own on that session's rows after the
+    routine, computed here a second way."""
+    import shutil
+
+    import pandas as pd
+
+    from pipeline import calibrate
+    from pipeline.config import validate_config
+    from rig.session_calibration import ROUTINE_PHASES
+    from tests.pipeline.deployed import ROUTINE
+
+    models = tmp_path / "models"
+    shutil.copytree(shared_deployed["models"], models)
+    new = shared_deployed["new"]
+    calibrate.run(validate_config(compose([
+        f"paths.processed={new}", f"paths.raw={tmp_path / 'raw'}", f"paths.models={models}",
+        "session=fresh", "labels=camera", *ROUTINE,
+    ])))  # fmt: skip
+    rows = artifacts.list_models(models)
+    cal = [r for r in rows if r["calibration"]]
+    assert {(r["target"], r["version"]) for r in cal} == {
+        ("theta_total_deg", "v1-fresh-camera"), ("theta_pip_deg", "v1-fresh-camera"),
+    }  # fmt: skip
+    assert all(0.0 < r["calibration"]["held_out_coverage"] <= 1.0 for r in cal)
+    text = artifacts.compare_models(
+        models / "theta_total_deg" / "v1", models / "theta_total_deg" / "v1-fresh-camera"
+    )
+    df = pd.read_parquet(new / "fresh.parquet")
+    later = df[~df["phase"].astype(str).isin(ROUTINE_PHASES)]
+    assert f"on its rows after the routine ({len(later)} rows, " in text
+    for i, version in enumerate(("v1", "v1-fresh-camera")):
+        est = LiveEstimator.load(models / "theta_total_deg" / version)
+        value = np.asarray(estimate_rows(est, later).value, np.float64)
+        rmse = float(np.sqrt(np.nanmean((value - later["true_theta_total_deg"]) ** 2)))
+        assert _figure(text, "RMSE vs truth")[i] == pytest.approx(rmse, rel=1e-3)
