@@ -120,6 +120,10 @@ study-replicates: $(STAMP) ## The unseen-session protocol on 6 groups of 4 twin 
 study-new-session: $(STAMP) ## The shipped models on fresh twin sessions: uncalibrated, camera and camera-free routine
 	$(PY) studies/new_session.py $(ARGS)
 
+.PHONY: study-daily-path
+study-daily-path: $(STAMP) ## make session on fresh twin mountings (every protocol): uncalibrated, none and camera banks against the truth
+	$(PY) studies/daily_path.py $(ARGS)
+
 .PHONY: study-fibre
 study-fibre: $(STAMP) ## Posture models with and without the intensity ratio, on fresh twin sessions
 	$(PY) studies/fibre_ablation.py $(ARGS)

@@ -217,7 +217,8 @@ def _staging(cfg: Config, name: str) -> Iterator[Path]:
     removed here if it is still there (a refusal, an error)."""
     root = Path(cfg.paths.sessions)
     root.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(root, ".tmp-*")
+    for pattern in (".tmp-*", ".old-*"):  # a killed run's staging or replaced folder
+        remove_stale_temporaries(root, pattern)
     tmp = root / f".tmp-{name}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
