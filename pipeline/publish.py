@@ -136,6 +136,16 @@ def _replace(tmp: Path, dest: Path) -> None:
     os.rename(aside, tmp)
 
 
+def _permissions(folder: Path) -> None:
+    """The one rule of ``models/``: folders ``0o777``, files ``0o666``, less the umask (what
+    ``mkdir`` and ``open`` give), whatever a writer copied its files from."""
+    mask = os.umask(0)
+    os.umask(mask)
+    for path in [folder, *folder.rglob("*")]:
+        if not path.is_symlink():
+            os.chmod(path, (0o777 if path.is_dir() else 0o666) & ~mask)
+
+
 def replace_folder(src: str | os.PathLike[str], dest: str | os.PathLike[str]) -> None:
     """Put folder ``src`` at ``dest``: renamed there, or swapped with an existing ``dest`` in
     one call and the old one removed. For a whole output folder outside ``models/`` (a
@@ -160,8 +170,8 @@ def publish_version(
     as ``<target_dir>/<name>``; return that path.
 
     Takes the target's lock (:func:`target_lock`; re-entrant, so a caller may hold it to pick
-    the name). The folder gets the one permission rule of ``models/``: ``0o777`` less the umask,
-    as ``mkdir`` makes it. An existing ``name`` is swapped atomically with ``replace=True``.
+    the name). The version gets the one permission rule of ``models/`` (:func:`_permissions`).
+    An existing ``name`` is swapped atomically with ``replace=True``.
 
     Raises
     ------
@@ -178,6 +188,7 @@ def publish_version(
             tmp.mkdir()  # a leftover of this pid went with the lock's clearing
             _checkpoint("created")
             write(tmp)
+            _permissions(tmp)
             _checkpoint("written")
             if verify is not None:
                 verify(tmp)

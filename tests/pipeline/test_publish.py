@@ -99,13 +99,17 @@ def test_every_writer_publishes_with_the_one_permission_rule(
         exported = Path(
             export.run(compose([*fx.overrides(), "export.force=true"]))["models"][0]["path"]
         )
-        calibrated = write_adapted(exported, "s8", "camera", standin_fit(), {"rows": 0})
+        # From v1, exported under the default umask: copied files follow the rule too.
+        base = fx.models_dir / TARGET / "v1"
+        calibrated = write_adapted(base, "s8", "camera", standin_fit(), {"rows": 0})
         fit = TactileFit(-0.04, 1.0, 0.01, (0.0, 10.0), 20, "stand-in")
         tactile = Path(export_fit(fit, fx.models_dir, 0, load_protocol())["path"])
     finally:
         os.umask(old)
     modes = {p.name: p.stat().st_mode & 0o777 for p in (exported, calibrated, tactile)}
     assert set(modes.values()) == {0o777 & ~umask}, modes
+    files = {f.stat().st_mode & 0o777 for p in (exported, calibrated, tactile) for f in p.iterdir()}
+    assert files == {0o666 & ~umask}
 
 
 # -- two writers of one target folder at once ---------------------------------------------------
