@@ -148,6 +148,8 @@ def test_a_training_session_name_is_refused(place) -> None:
 
 
 def test_a_routine_with_the_markers_occluded_is_refused(place) -> None:
+    # A killed run's staging folder (its pid gone) is removed by the next run.
+    (place["root"] / "sessions" / ".tmp-dark-999999999").mkdir()
     before = _tree(place["models"])
     args = _args(place, "dark", "camera", "rig.twin.camera.occlusion_probability=1.0")
     with pytest.raises(session.SessionError, match=r"dark: only .* camera labels .*occluded"):
