@@ -200,6 +200,8 @@ def from_dict(cls: type, data: Any, path: str) -> Any:
             raise ConfigError(f"{sub}: expected a number, got {value!r}")
         elif tp is bool and not isinstance(value, bool):
             raise ConfigError(f"{sub}: expected true or false, got {value!r}")
+        elif tp is str and not isinstance(value, str):
+            raise ConfigError(f"{sub}: expected a string, got {value!r}")
         elif item_tp in (float, int) and isinstance(value, list):
             for i, item in enumerate(value):
                 if not _is_number(item):

@@ -41,6 +41,7 @@ REFUSED = [
     ("force", ["targets=[-1]"], "targets[0]: -1 N is outside the tip's force range"),
     ("force", ["tare=maybe"], "tare: expected true or false, got 'maybe'"),
     ("force", ["model=null"], "model: missing (mode force needs the force estimator)"),
+    ("posture", ["model=123"], "model: expected a string, got 123"),
     ("attenuation", ["targets=[0.1,1.5]"], "targets[1]: 1.5 is not a share of the pre-contact"),
     ("attenuation", ["surface=glass"], "surface: must be one of ['soft', 'hard'], got 'glass'"),
     ("attenuation", ["posture_total_deg=200"], "posture_total_deg: 200 deg is outside"),
