@@ -40,7 +40,7 @@ from pipeline.files import raw_path, write_json
 from pipeline.live import live_view
 from pipeline.publish import publish_version
 from pipeline.stage import CalibrateSummary
-from pipeline.validation import read_checked
+from pipeline.validation import model_inputs, read_checked
 from rig.artifact import MODEL_JSON, list_versions, sha256_file, write_manifest
 from rig.estimator import Estimate, LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES, fit_session, known_values, stall_reason
@@ -380,7 +380,9 @@ def calibrate_session(cfg: Config, session: str, labels: str, view: Any = None) 
     path = ensure_processed(cfg, session)
     # One line naming the session, file, row and column for a table the rig cannot have made
     # (a missing column, NaN readings, no rows, labels outside the joint stops).
-    rows = checked_routine(cfg, read_checked(path, cfg, session=session), session, labels)
+    needed = model_inputs(cfg.paths.models)
+    table = read_checked(path, cfg, session=session, columns=needed)
+    rows = checked_routine(cfg, table, session, labels)
     routine = {
         "rows": len(rows),
         "t_s": [float(rows["t_s"].min()), float(rows["t_s"].max())],

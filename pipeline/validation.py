@@ -18,11 +18,13 @@ can use them.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -405,12 +407,15 @@ def read_checked(
     session: str | None = None,
     need_labels: bool = False,
     allow: ValidationConfig | Mapping[str, Any] | None = None,
+    columns: Mapping[str, str] | None = None,
 ) -> pd.DataFrame:
     """Read one processed table and check it at a stage's door: a file that cannot be read, an
     empty table, a missing column and every violation of :func:`check_table` are one line,
     starting with ``session`` when given, naming the file (and the row and column).
 
-    ``allow`` replaces ``cfg.validation``'s switches (e.g. :func:`merged_switches`).
+    ``allow`` replaces ``cfg.validation``'s switches (e.g. :func:`merged_switches`);
+    ``columns`` names more columns the table must have, with what needs each
+    (:func:`model_inputs`).
 
     Raises
     ------
@@ -423,6 +428,9 @@ def read_checked(
         if df.empty:
             raise TableValueError(f"{path}: the table is empty (0 rows); align the session again")
         df = check_processed(df, str(path))
+        for col, user in (columns or {}).items():
+            if col not in df.columns:
+                raise DatasetError(f"{path}: column {col!r} is missing (an input of {user})")
         check_table(
             df,
             str(path),
@@ -431,5 +439,30 @@ def read_checked(
             need_labels=need_labels,
         )
     except DatasetError as exc:
-        raise type(exc)(f"{prefix}{exc}") from exc
+        if not prefix:
+            raise
+        # The same message with the session first (one line: the cause is in it already).
+        raise type(exc)(f"{prefix}{exc}") from None
     return df
+
+
+def model_inputs(models_dir: str | os.PathLike[str]) -> dict[str, str]:
+    """Input column -> ``"<target> <version>"`` of the newest version of every target under
+    ``models_dir`` that takes it (none when there are no models: the stage says so itself)."""
+    from rig.artifact import MODEL_JSON, list_versions
+
+    out: dict[str, str] = {}
+    root = Path(models_dir)
+    for target_dir in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []:
+        versions = list_versions(target_dir)
+        if not versions:
+            continue
+        newest = versions[-1][1]
+        try:
+            meta = json.loads((newest / MODEL_JSON).read_text())
+            names = [str(i["name"]) for i in meta["inputs"]]
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # loading the version names what is wrong with it
+        for name in names:
+            out.setdefault(name, f"{target_dir.name} {newest.name}")
+    return out

@@ -279,11 +279,11 @@ def test_train_refuses_readings_no_rig_gives(
         train.run(_train_cfg(data, tmp_path / "outputs", "run=bad"))
 
 
-def _calibrate_line(processed: Path, tmp_path: Path, capsys) -> str:
+def _calibrate_line(processed: Path, tmp_path: Path, capsys, models: Path | None = None) -> str:
     args = [
         f"paths.processed={processed}",
         f"paths.raw={tmp_path / 'raw'}",  # no recording: the processed table is what is read
-        f"paths.models={tmp_path / 'models'}",
+        f"paths.models={models or tmp_path / 'models'}",
         "session=twin-s2",
         "labels=none",
     ]
@@ -319,9 +319,27 @@ def test_calibrate_names_the_session_file_and_column_in_one_line(
     data = _processed_copy(twin_processed, tmp_path / "data", change)
     line = _calibrate_line(data, tmp_path, capsys)
     assert line.startswith(f"error: twin-s2: {data / 'twin-s2.parquet'}: "), line
+    assert line.count(str(data / "twin-s2.parquet")) == 1, line  # said once
     assert re.search(message, line), line
     assert "stall" not in line and "no calibration routine" not in line
     assert not (tmp_path / "models").exists()
+
+
+def test_calibrate_names_a_column_the_models_need_that_the_table_lacks(
+    twin_processed: Path, shipped_models: Path, tmp_path: Path, capsys
+) -> None:
+    models = shipped_models / "models"
+    before = sorted(p.relative_to(models) for p in models.rglob("*"))
+    data = _processed_copy(
+        twin_processed, tmp_path / "data", lambda d: d.drop(columns=["flexor_stretch_mm"])
+    )
+    line = _calibrate_line(data, tmp_path, capsys, models)
+    assert re.fullmatch(
+        rf"error: twin-s2: {re.escape(str(data / 'twin-s2.parquet'))}: column "
+        r"'flexor_stretch_mm' is missing \(an input of \w+ v\d+\)",
+        line,
+    ), line
+    assert sorted(p.relative_to(models) for p in models.rglob("*")) == before
 
 
 def test_dataset_errors_are_value_errors() -> None:
