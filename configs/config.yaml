@@ -150,6 +150,7 @@ validation:
   allow_constant_inputs: false
   allow_few_rows: false
   allow_unlabelled: false
+  allow_truncated: false       # train on a session whose recording was cut short (warned)
   min_rows: 10                 # rows a session needs (a third of a second of camera frames)
 
 hydra:

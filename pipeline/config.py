@@ -510,6 +510,8 @@ class ValidationConfig:
     allow_few_rows: bool = False
     #: A session without one camera-labelled frame, when angles are trained.
     allow_unlabelled: bool = False
+    #: A session whose recording was cut short (its align report's ``truncated``): train.
+    allow_truncated: bool = False
     #: Rows a session needs at least.
     min_rows: int = field(default=10, metadata={"ge": 1})
 

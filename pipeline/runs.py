@@ -14,7 +14,8 @@ Folds: ``random`` (the 70/30 split), ``loso-<session>`` (one per held-out sessio
 ``run``, ``created``, ``software_version``, ``config`` (resolved, without ``hydra``),
 ``features``, ``feature_units``, ``targets``, ``split``, ``sessions``, ``training_files``
 (path -> SHA-256 of every processed file read), ``folds`` (list of ``{name, train_sessions,
-test_sessions, n_train, n_test}``).
+test_sessions, n_train, n_test}``), ``truncated_sessions`` (session -> why its recording is
+short, for those trained on with ``validation.allow_truncated``).
 """
 
 from __future__ import annotations

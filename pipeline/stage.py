@@ -65,6 +65,8 @@ class TrainSummary(TypedDict, total=False):
     fits: int
     folds: list[str]
     excluded_label: dict[str, int]
+    #: ``{session: why}`` of sessions whose recording was cut short (``run.json`` too).
+    truncated: dict[str, str]
     fit_s: float
     wall_s: float
 

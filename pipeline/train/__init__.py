@@ -17,6 +17,7 @@ writes ``outputs/<run>-<overrides>``.
 from __future__ import annotations
 
 import functools
+import json
 import logging
 import sys
 import time
@@ -92,6 +93,34 @@ def load_training_data(cfg: Config) -> tuple[pd.DataFrame, dict[str, str]]:
         paths = sorted(pdir.glob("*.parquet"))
         df = read_sessions(pdir, check=check)
     return df, {str(p): sha256_file(p) for p in paths}
+
+
+def truncated_sessions(files: dict[str, str], allow: bool) -> dict[str, str]:
+    """``{session: why}`` for each processed file whose recording was cut short, as its align
+    report beside it says (``<session>.report.json``, ``truncated``).
+
+    A truncated session trains on part of its protocol (a sweep that never came back, no
+    press): refused, naming the session and the report, unless ``allow``
+    (``validation.allow_truncated``), when it is a warning. Either way the run records it.
+    """
+    out = {}
+    for path in map(Path, files):
+        report = path.with_name(f"{path.stem}.report.json")
+        try:
+            why = json.loads(report.read_text()).get("truncated")
+        except (OSError, ValueError, AttributeError):
+            continue  # no report (a table not written by align): nothing is known of it
+        if not why:
+            continue
+        out[path.stem] = str(why)
+        message = f"{path.stem}: its recording is truncated ({why}; {report})"
+        if not allow:
+            raise ValueError(
+                f"{message}: it would train on part of its protocol; capture it again, or pass "
+                "validation.allow_truncated=true to train on it"
+            )
+        log.warning("%s (accepted: validation.allow_truncated=true)", message)
+    return out
 
 
 def fit_one(
@@ -231,11 +260,12 @@ def run(cfg: DictConfig) -> TrainSummary:
         raise FileExistsError(f"{out}: run exists; pass overwrite=true or another run=<name>")
     # Bad input is refused before the lock, so a refused run writes nothing at all.
     df, files = load_training_data(typed)
+    truncated = truncated_sessions(files, typed.validation.allow_truncated)
     source = ", ".join(files) or typed.paths.processed
     folds = make_folds(df, typed.split)
     tasks = plan(typed, df, folds, source)
     with exclusive_lock(out.with_name(f".{out.name}.lock"), refuse):
-        return _fit_and_write(cfg, typed, out, df, files, folds, tasks, wall0)
+        return _fit_and_write(cfg, typed, out, df, files, folds, tasks, wall0, truncated)
 
 
 def _fit_and_write(
@@ -247,6 +277,7 @@ def _fit_and_write(
     folds: list[Fold],
     tasks: list[dict[str, Any]],
     wall0: float,
+    truncated: dict[str, str],
 ) -> dict[str, Any]:
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     assert isinstance(model_cfg, dict)
@@ -282,7 +313,7 @@ def _fit_and_write(
     fit_s = time.perf_counter() - wall0
 
     with whole_folder(out) as tmp:  # the earlier run or this one, never a mix or neither
-        summary = _write_run(tmp, typed, cfg, df, files, folds, tasks, models)
+        summary = _write_run(tmp, typed, cfg, df, files, folds, tasks, models, truncated)
     summary.update(run_dir=str(out), fit_s=round(fit_s, 2))
     summary["wall_s"] = round(time.perf_counter() - wall0, 2)
     return summary
@@ -297,8 +328,10 @@ def _write_run(
     folds: list[Fold],
     tasks: list[dict[str, Any]],
     models: list[BayesianRegularizedMLP],
+    truncated: dict[str, str],
 ) -> dict[str, Any]:
     summary: dict[str, Any] = {"run": typed.run, "fits": len(tasks), "excluded_label": {}}
+    summary["truncated"] = truncated
     by_fold: dict[str, list[tuple[dict[str, Any], BayesianRegularizedMLP]]] = {}
     for task, model in zip(tasks, models, strict=True):
         by_fold.setdefault(task["fold"].name, []).append((task, model))
@@ -369,6 +402,8 @@ def _write_run(
             "sessions": sorted(df["session"].unique().tolist()),
             "training_files": files,
             "folds": fold_info,
+            # Sessions whose recording was cut short, trained on with validation.allow_truncated.
+            "truncated_sessions": truncated,
         },
     )
     summary["folds"] = [f["name"] for f in fold_info]
@@ -391,6 +426,10 @@ def format_summary(summary: TrainSummary) -> str:
         f"run {summary['run']} -> {summary['run_dir']}: {summary['fits']} networks over folds "
         f"{', '.join(summary['folds'])} in {summary['wall_s']:.1f} s\n"
         f"  rows without a camera label left out of angle training: {excluded} per fold"
+        + "".join(
+            f"\n  TRUNCATED recording of {name}: {why}"
+            for name, why in summary.get("truncated", {}).items()
+        )
     )
 
 

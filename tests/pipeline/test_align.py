@@ -11,13 +11,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import align
+from pipeline import align, train
 from pipeline.align import AlignError, align_recording
 from pipeline.config import compose, validate_config
 from pipeline.dataset import COLUMNS, TRUTH_COLUMNS, read_processed
 from pipeline.recording import read_recording
 from rig import features
 from rig.config import default_rig
+from tests.pipeline.test_train import TINY
 from tests.pipeline.twin_session import SESSION, overrides
 
 pytestmark = pytest.mark.slow  # one real twin capture (~10 s), shared with test_extract
@@ -183,6 +184,18 @@ def test_truncated_recording_is_aligned_up_to_its_end(session, tmp_path: Path) -
     assert len(out) + sum(report["dropped"].values()) == len(rec.frames)
     last = min(rec.board["host_time_ns"].max(), rec.motor_state["host_time_ns"].max())
     assert out["exposure_host_ns"].max() <= last
+    # Train refuses it, naming the session and the report that says so; with the switch it
+    # trains, warned, and the run records it.
+    small = ["model.targets=[theta_total_deg]", "model.train_stride=4", "split=random"]
+    base = [*overrides(tmp_path, "session=cut"), f"paths.outputs={tmp_path / 'o'}", *TINY, *small]
+    with pytest.raises(ValueError, match=r"^cut: its recording is truncated \(unfinished file.*"
+                       r"cut\.report\.json\).*validation\.allow_truncated=true"):  # fmt: skip
+        train.run(compose(base))
+    assert not (tmp_path / "o").exists() or not list((tmp_path / "o").iterdir())
+    summary = train.run(compose([*base, "validation.allow_truncated=true"]))
+    run_info = json.loads((Path(summary["run_dir"]) / "run.json").read_text())
+    assert run_info["truncated_sessions"] == {"cut": report["truncated"]} == summary["truncated"]
+    assert "TRUNCATED recording of cut" in train.format_summary(summary)
 
 
 def _align_modified(session, rec, **changes) -> None:
