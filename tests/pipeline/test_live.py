@@ -276,6 +276,7 @@ def test_a_controller_shows_its_loop_live(tmp_path: Path, models: Path, started)
             f"controller.params.model={model}",
             "controller.params.setpoints_deg=[20.0,40.0]",
             "controller.params.hold_s=1.0",
+            "controller.params.settle_s=0.5",
             *LIVE,
         ]
     )
