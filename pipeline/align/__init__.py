@@ -77,7 +77,8 @@ def align_session(cfg: Config, session: str) -> dict[str, Any]:
     if report["label_ok_rows"] == 0:
         report["no_label"] = (
             f"{session}: no row has a camera label ({labels_path} labels no frame): the "
-            "marker thresholds find no finger; check them with `make markers-tune`"
+            "marker thresholds find no finger; check them on one of its frames with "
+            f'`make markers-tune ARGS="image={src} frame=0"`'
         )
         log.warning("%s", report["no_label"])
     report["timing_s"] = {

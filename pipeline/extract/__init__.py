@@ -247,7 +247,7 @@ def _summary(
 def _write(out: Any, table: pd.DataFrame, summary: dict[str, Any]) -> dict[str, Any]:
     if summary["label_ok"] == 0:
         summary["no_label"] = no_label_message(
-            summary["session"], len(table), summary["status_counts"]
+            summary["session"], len(table), summary["status_counts"], summary["input"]
         )
         log.warning("%s", summary["no_label"])
     # The table and its summary are one set: a killed extract leaves the old pair or the new.
@@ -257,12 +257,12 @@ def _write(out: Any, table: pd.DataFrame, summary: dict[str, Any]) -> dict[str, 
     return summary
 
 
-def no_label_message(session: str, frames: int, status_counts: dict[str, int]) -> str:
+def no_label_message(session: str, frames: int, status_counts: dict[str, int], source: str) -> str:
     """What to say when no frame of a session got a camera label."""
     return (
         f"{session}: no frame of {frames} has a camera label (status {status_counts}): the "
-        "marker thresholds (markers.*) find no finger in these images; check them on a frame "
-        'with `make markers-tune ARGS="image=<frame.jpg>"`'
+        "marker thresholds (markers.*) find no finger in these images; check them on one of "
+        f'its frames with `make markers-tune ARGS="image={source} frame=0"`'
     )
 
 
