@@ -10,7 +10,8 @@ contenders:
 
 * **session camera** / **session none**: ``pipeline.session.bank_from_routine``, from the
   routine's recording on disk to the calibrated bank on disk (the routine's frames extracted
-  and aligned in memory; ``none`` decodes no image);
+  and aligned in memory; ``none`` decodes no image), after one untimed pass of each (the
+  imports and the detector's first pool, once per process);
 * **calibrate whole session** (the named baseline): ``pipeline.calibrate.run`` on the whole
   session's recording with ``labels=camera``, which extracts and aligns every frame first
   (extract and align as stages, their files written), then fits the same targets.
@@ -18,7 +19,7 @@ contenders:
 The routine's length is ``--routine-s`` (16 s, about 480 frames at 30 fps). Run from the
 repository root after ``make all``::
 
-    python benchmarks/bench_session.py [--rounds 2] [--protocol mixed] [--seed 301]
+    python benchmarks/bench_session.py [--rounds 3] [--protocol mixed] [--seed 301]
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ def _paths(root: Path) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--models", type=Path, default=Path("models"))
-    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--protocol", default="mixed")
     ap.add_argument("--seed", type=int, default=301)
     ap.add_argument("--routine-s", type=float, default=16.0)
@@ -73,6 +74,13 @@ def main() -> None:
             f"models: {', '.join(calibrate.base_versions(args.models))}"
         )
         times: dict[str, list[float]] = {"camera": [], "none": [], "baseline": []}
+        # One untimed pass of each first: the imports and the detector's first pool, once per
+        # process, are not what a round compares.
+        for labels in ("camera", "none"):
+            models = work / f"models-warm-{labels}"
+            shutil.copytree(args.models, models)
+            cfg = validate_config(compose([*common, f"paths.models={models}"]))
+            session.bank_from_routine(cfg, recording, name, labels, routine_dir)
         for r in range(args.rounds):
             for labels in ("camera", "none"):
                 models = work / f"models-{labels}-{r}"
