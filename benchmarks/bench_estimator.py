@@ -45,12 +45,14 @@ import struct
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 import torch
 
 import rig.mlp
+from rig.artifact import calibrated_sessions
 from rig.estimator import Estimate, EstimatorBank, LiveEstimator
 from rig.kinematics import ticks_from_mm
 from rig.mlp import BlockMLP, StackedMLP, native_evaluate
@@ -92,7 +94,8 @@ class TorchTarget(torch.nn.Module):
         self.weight = est.correction_weight if est.prior is not None else 1.0
         # The session curve's interval (est.interval) is applied after the network, in numpy,
         # by every contender alike (with_interval); without one, the constant shift.
-        self.shift_var = 0.0 if est.interval is not None else est.session_shift_std**2
+        fitted = est.calibration is not None or est.interval is not None
+        self.shift_var = 0.0 if fitted else est.session_shift_std**2
         self.prior = est.prior
         if est.prior is not None:
             grid, f_tab, e_tab = (_t(a) for a in est.prior._tables)
@@ -150,9 +153,10 @@ def with_interval(
     est: LiveEstimator, value: float, std: float, feats: dict[str, float]
 ) -> tuple[float, float]:
     """``(value, std)`` through the artifact's session interval, as the estimator applies it."""
-    if est.interval is None:
+    fit = est.calibration if est.calibration is not None else est.interval
+    if fit is None:
         return value, std
-    return est.interval.apply(value, std, feats.get("direction", 0.0))
+    return fit.apply(value, std, feats.get("direction", 0.0))
 
 
 def onnx_target(est: LiveEstimator) -> Callable[[dict[str, float]], tuple[float, float]]:
@@ -164,7 +168,8 @@ def onnx_target(est: LiveEstimator) -> Callable[[dict[str, float]], tuple[float,
     )
     names, prior = est.inputs, est.prior
     w = est.correction_weight if prior is not None else 1.0
-    shift_var = 0.0 if est.interval is not None else est.session_shift_std**2
+    fitted = est.calibration is not None or est.interval is not None
+    shift_var = 0.0 if fitted else est.session_shift_std**2
 
     def call(feats: dict[str, float]) -> tuple[float, float]:
         m, s = sess.run(None, {"x": np.array([[feats[n] for n in names]])})
@@ -180,12 +185,19 @@ def main() -> None:
     ap.add_argument("--models", default="models", help="the exported models (make all)")
     ap.add_argument("--calls", type=int, default=20000, help="calls per contender")
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument(
+        "--session",
+        default=None,
+        help="the session whose calibrated bank is timed (default: one calibrated for every "
+        "target, if any)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     try:
         bank = LiveEstimator.load_all(args.models)
     except Exception as exc:
         sys.exit(f"bench_estimator: {exc}; run `make all` first to export the shipped models")
+    bank_cal = calibrated_bank(args.models, bank, args.session)
     one = bank[ONE] if ONE in bank.targets else bank[bank.targets[0]]
     # A target whose network reaches the estimate (a prior's weight above 0, or no prior).
     with_net = [bank[t] for t in bank if bank[t]._use_network]
@@ -208,6 +220,12 @@ def main() -> None:
             lo[n], hi[n] = max(lo[n], float(a_lo)), min(hi[n], float(a_hi))
     rng = np.random.default_rng(0)
     rows = [{n: float(rng.uniform(lo[n], hi[n])) for n in bank.inputs} for _ in range(4096)]
+    # The in-range loop: rows every target (and, calibrated, every calibrated target) calls
+    # valid; a corner of the input box can put an estimate beyond the training labels.
+    banks = [bank] if bank_cal is None else [bank, bank_cal]
+    rows = [f for f in rows if all(e.valid for b in banks for e in b.estimate(**f).values())]
+    if not rows:
+        sys.exit("bench_estimator: no input inside every target's ranges")
 
     torch_mods = {t: TorchTarget(bank[t]).eval() for t in bank}
     onnx_calls = {t: onnx_target(bank[t]) for t in bank}
@@ -264,6 +282,21 @@ def main() -> None:
     def all_onnx(f: dict[str, float]) -> object:
         return {t: call(f) for t, call in onnx_calls.items()}
 
+    if bank_cal is not None:
+        torch_cal = {t: TorchTarget(bank_cal[t]).eval() for t in bank_cal}
+
+        def cal_bank(f: dict[str, float]) -> object:
+            return bank_cal.estimate(**f)
+
+        def cal_torch(f: dict[str, float]) -> object:
+            with torch.no_grad():
+                x = torch.tensor([[f[n] for n in names]], dtype=torch.float64)
+                out = {}
+                for t, mod in torch_cal.items():
+                    m, s = mod(x[:, cols[t]])
+                    out[t] = with_interval(bank_cal[t], float(m[0]), float(s[0]), f)
+            return out
+
     # bank.step: the raw readings of the same rows through the shared front end.
     fe = bank.front_end
     fe.rezero(0, 0, i0_counts=800.0, rest_loads=(0.0, 0.0))
@@ -310,6 +343,18 @@ def main() -> None:
             "onnxruntime": all_onnx,
         },
     }
+    if bank_cal is not None:
+        ref_cal = bank_cal.estimate(**f0)
+        got = cal_torch(f0)
+        for t in bank_cal:
+            assert abs(got[t][0] - ref_cal[t].value) < 1e-9, (t, got[t], ref_cal[t])
+            assert abs(got[t][1] - ref_cal[t].std) < 1e-9, (t, got[t], ref_cal[t])
+        session = bank_cal.versions()[bank_cal.targets[0]]["session"]
+        groups[f"every target ({len(bank_cal)}) calibrated to {session}"] = {
+            "calibrated bank": cal_bank,
+            "base bank": all_bank,
+            "torch eager": cal_torch,
+        }
     if net_one is not None and net_one is not one:
         for got in (net_torch(f0), net_onnx(f0)):
             want = net_one.estimate(**f0)
@@ -324,7 +369,12 @@ def main() -> None:
             },
             **dict(list(groups.items())[1:]),
         }
-    targets_us = {"LiveEstimator": 10.0, "LiveEstimator ": 10.0, "bank.estimate": 20.0}
+    targets_us = {
+        "LiveEstimator": 10.0,
+        "LiveEstimator ": 10.0,
+        "bank.estimate": 20.0,
+        "calibrated bank": 10.0,
+    }
     per_round = max(1, args.calls // args.rounds)
     bank_median_us = math.nan
     clock = time.perf_counter_ns
@@ -354,14 +404,31 @@ def main() -> None:
         for name, limit in targets_us.items():
             if name in med:
                 verdict = "met" if med[name] <= limit else "MISSED"
+                if "onnxruntime" in med:
+                    beside = f"{med['onnxruntime'] / med[name]:.1f}x faster than onnxruntime"
+                else:
+                    beside = f"{med[name] / med['base bank']:.2f}x the base bank's time"
                 print(
                     f"  {name.strip()}: {base / med[name]:.1f}x faster than torch eager, "
-                    f"{med['onnxruntime'] / med[name]:.1f}x faster than onnxruntime; "
-                    f"target median <= {limit:g} us: {verdict}"
+                    f"{beside}; target median <= {limit:g} us: {verdict}"
                 )
         if "bank.estimate" in med:
             bank_median_us = med["bank.estimate"]
     breakdown(bank, rows, bank_median_us)
+
+
+def calibrated_bank(models: str, bank: EstimatorBank, session: str | None) -> EstimatorBank | None:
+    """The bank of ``session``'s calibrated versions (default: the first session, by name, with
+    camera labels and a version of every target), or None when there is none."""
+    if session is None:
+        names = [set(calibrated_sessions(Path(models) / t)) for t in bank.targets]
+        common = sorted(set.intersection(*names)) if names else []
+        camera = [n for n in common if n.endswith("-camera")]
+        if not camera:
+            print("note: no session is calibrated for every target: the calibrated bank is skipped")
+            return None
+        session = camera[0][: -len("-camera")]
+    return LiveEstimator.load_all(models, session=session)
 
 
 def _weight(est: LiveEstimator) -> float:

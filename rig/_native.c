@@ -312,6 +312,7 @@ typedef struct {
     Py_ssize_t n_knots; /* 0: no session fit */
     double *knots, *seg; /* n_knots; (n_knots - 1) x SEGMENT */
     double residual_var;
+    double out_lo, out_hi; /* the training labels' range with its margin (+-inf: none) */
 } target_t;
 
 static double *copy_floats(PyObject *obj, Py_ssize_t n, Py_ssize_t *n_out, const char *what);
@@ -509,7 +510,8 @@ static double *copy_floats(PyObject *obj, Py_ssize_t n, Py_ssize_t *n_out, const
 /* Finish(names or None, result_type, priors, specs): priors a sequence of (positions,
  * stretch, grid, flexor table, extensor table, spread or None), spread = (lo[3], hi[3],
  * weights[3], first round[3], lo_total, hi_total); specs per target
- * (ni, bi, half, y_min, adjusted, weight, shift_var, fit or None), bi indexing the priors'
+ * (ni, bi, half, y_min, adjusted, weight, shift_var, fit or None[, out_lo, out_hi]): an
+ * estimate outside [out_lo, out_hi] (or NaN) raises, for the general path to report; bi indexing the priors'
  * values laid out per prior (its total, then its joints if it splits them), fit =
  * (knots, flat segments (n - 1) x SEGMENT, residual_var). */
 static int finish_init(FinishObject *self, PyObject *args, PyObject *kwds) {
@@ -568,10 +570,16 @@ static int finish_init(FinishObject *self, PyObject *args, PyObject *kwds) {
     self->n = n;
     for (Py_ssize_t i = 0; i < n; i++) {
         target_t *t = &self->t[i];
-        PyObject *fit;
-        if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, i), "nnddpddO", &t->ni, &t->bi,
-                              &t->half, &t->y_min, &t->adjusted, &t->weight, &t->shift_var,
-                              &fit))
+        PyObject *fit, *spec = PySequence_Fast_GET_ITEM(seq, i);
+        t->out_lo = -INFINITY;
+        t->out_hi = INFINITY;
+        if (PyTuple_Check(spec) && PyTuple_GET_SIZE(spec) == 10) { /* with the label range */
+            if (!PyArg_ParseTuple(spec, "nnddpddOdd", &t->ni, &t->bi, &t->half, &t->y_min,
+                                  &t->adjusted, &t->weight, &t->shift_var, &fit, &t->out_lo,
+                                  &t->out_hi))
+                goto fail;
+        } else if (!PyArg_ParseTuple(spec, "nnddpddO", &t->ni, &t->bi, &t->half, &t->y_min,
+                                     &t->adjusted, &t->weight, &t->shift_var, &fit))
             goto fail;
         if (t->bi >= self->n_bases) {
             PyErr_Format(PyExc_ValueError, "Finish: target %zd reads prior value %zd of %zd", i,
@@ -696,6 +704,10 @@ static PyObject *finish_call(FinishObject *self, PyObject *const *args, Py_ssize
                 value = value + (a * s[2] + tt * s[3] + d * (a * s[4] + tt * s[5]));
                 std = sqrt(var);
             }
+        }
+        if (!(value >= t->out_lo && value <= t->out_hi)) { /* NaN too: the general path */
+            PyErr_SetString(PyExc_ValueError, "finish: an estimate outside its label range");
+            goto fail;
         }
         PyObject *e = make_result(self, value, std);
         if (e == NULL) goto fail;

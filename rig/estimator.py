@@ -174,10 +174,18 @@ class LiveEstimator:
         self._lo, self._span = self._k.lo, self._k.span
         self._hi = [float(v) for v in artifact.params["x_max"]]
         self._margin_s = 2.0 * self.range_margin_fraction
-        self._thesis_order = self.inputs == THESIS_INPUTS
         #: ``given -> tuple(given[n] for n in self.inputs)`` at C speed (KeyError if missing).
         self._pick = picker(self.inputs)
         self.prior = _prior_from_meta(artifact)
+        #: The training labels' range ``(lo, hi)`` (``model.json`` ``output``), or None where
+        #: the artifact does not record it; an estimate beyond it by more than the margin is
+        #: invalid.
+        self.output_range = _output_range(artifact, self.prior is not None)
+        self._out_lo, self._out_hi = -math.inf, math.inf
+        if self.output_range is not None:
+            lo, hi = self.output_range
+            margin = self.range_margin_fraction * (hi - lo)
+            self._out_lo, self._out_hi = lo - margin, hi + margin
         self.session_shift_std = float(artifact.meta.get("session_shift_std") or 0.0)
         weight = artifact.meta.get("correction_weight")
         self.correction_weight = 1.0 if weight is None else float(weight)
@@ -212,27 +220,34 @@ class LiveEstimator:
         return self.uncalibrated_session is not None and self.calibration is None
 
     def _install_paths(self) -> None:
-        """Make this instance's ``estimate``: the general path (the class method, behind the
-        prior, shift and calibration wrappers where the estimator has them) with the scalar
-        fast path in front (:mod:`rig.scalar_path`), and the pieces the bank's fast path reads
-        per target (``_final`` at every call, so adapting an estimator in a bank counts)."""
+        """Make this instance's ``estimate``: the general path (:meth:`_general`: the inputs'
+        door, the network, the prior, shift and calibration wrappers where the estimator has
+        them, the output's checks) with the scalar fast path in front (:mod:`rig.scalar_path`),
+        and the pieces the bank's fast path reads per target (``_final`` at every call, so
+        adapting an estimator in a bank counts)."""
         # Adapted: the session's posterior; otherwise the uncalibrated interval (the session
         # curve's prior predictive: zero curve, so the deployed value) where the artifact has it.
         fit = self.calibration if self.calibration is not None else self.interval
         weight = self.correction_weight if self.prior is not None else 1.0
         shift_std = 0.0 if fit is not None else self.session_shift_std
         adjusted = fit is not None or self.prior is not None or shift_std > 0.0
-        general: Any = LiveEstimator.estimate.__get__(self)
-        self._adjust_scalar = None
-        if adjusted:
-            general, adjust = _adjusted(general, self.prior, shift_std, weight)
-            if fit is not None:
-                general, adjust = _calibrated(general, fit), _calibrated_adjust(adjust, fit)
-            self._adjust_scalar = adjust
         # What the network, the prior and the session fit read (the fit: the direction).
         read = [*self.inputs, *(self.prior.inputs if self.prior is not None else ())]
         read += ["direction"] if fit is not None else []
-        general = _refusing_complex(general, tuple(dict.fromkeys(read)), self._fail)
+        #: Every input the estimate reads, the network's first: a missing one is invalid.
+        self.reads = tuple(dict.fromkeys(read))
+        self._others = self.reads[len(self.inputs) :]
+        self._pick_reads = picker(self.reads)
+        chain: Any = self._net
+        self._adjust_scalar = None
+        if adjusted:
+            chain, adjust = _adjusted(chain, self.prior, shift_std, weight)
+            if fit is not None:
+                chain, adjust = _calibrated(chain, fit), _calibrated_adjust(adjust, fit)
+            self._adjust_scalar = adjust
+        #: ``(values by name, age_s) -> Estimate`` after the door, before the output's checks.
+        self._chain = chain
+        general = self._general
         #: The network reaches the estimate (a prior with weight 0 is the prior alone).
         self._use_network = self.prior is None or weight != 0.0
         #: The prior on this estimator's input tuple, and the valid scalar estimate's last step;
@@ -242,26 +257,29 @@ class LiveEstimator:
         #: ``(adjusted, weight, shift_var, ScalarFit or None)``: the fast path's last step
         #: (:func:`rig.scalar_path.make_scalar_estimate`).
         self._final: tuple[bool, float, float, ScalarFit | None] | None = None
+        public = LiveEstimator.estimate.__get__(self)
         pos = {n: i for i, n in enumerate(self.inputs)}
         if self.prior is not None:
             if not all(n in pos for n in self.prior.inputs):
-                self.estimate = general  # type: ignore[method-assign]
+                self.estimate = public  # type: ignore[method-assign]
                 return
             self._scalar_prior = ScalarPrior(self.prior, [pos[n] for n in self.prior.inputs])
         if fit is not None and len(fit.knots) < 2:
-            self.estimate = general  # type: ignore[method-assign]
+            self.estimate = public  # type: ignore[method-assign]
             return
         scalar_fit = None if fit is None else ScalarFit(fit)
         self._final = (adjusted, weight, shift_std**2, scalar_fit)
         self.estimate = make_scalar_estimate(  # type: ignore[method-assign]
             self._k,
-            self.inputs,
+            self.reads,
+            len(self.inputs),
             self._lo,
             self._hi,
             self.stale_after_s,
             self._scalar_prior,
             self._use_network,
             self._final,
+            (self._out_lo, self._out_hi),
             general,
             Estimate,
         )
@@ -328,70 +346,129 @@ class LiveEstimator:
         )
 
     # ---------------------------------------------------------------------- estimate
-    def estimate(
-        self,
-        flexor_mm: Any,
-        extensor_mm: Any,
-        intensity_ratio: Any,
-        *,
-        age_s: Any = None,
-        **extra: Any,
-    ) -> Estimate:
-        """Estimate the target from the current inputs; never raises.
+    def estimate(self, *args: Any, age_s: Any = None, **inputs: Any) -> Estimate:
+        """Estimate the target from the current inputs, given by name; never raises.
 
         Parameters
         ----------
-        flexor_mm, extensor_mm, intensity_ratio
-            The thesis's three inputs (scalars or arrays, broadcast together).
+        **inputs
+            The inputs by name (``est.inputs``; with a prior or a session fit, ``est.reads``):
+            scalars or arrays, broadcast together. Names the model does not read are ignored;
+            a missing one makes the estimate invalid with the reason.
+        *args
+            The thesis's three inputs (``flexor_mm, extensor_mm, intensity_ratio``) by position,
+            kept for the thesis's models; more than three, or one given both ways, is invalid.
         age_s
             Seconds since the inputs were sampled (scalar or array); ``None``: not checked.
-        **extra
-            Further inputs the model takes, by name (e.g. ``direction=1``); others are ignored.
 
         Returns
         -------
         Estimate
             Floats, bool and str for scalar inputs; arrays of the broadcast shape otherwise.
+            Without a value (value NaN) the std is inf.
         """
+        return self._general(args, inputs, age_s)
+
+    def _general(self, args: tuple[Any, ...], given: dict[str, Any], age_s: Any) -> Estimate:
+        """The general path: positional inputs by name, the door (every read input present and
+        a real number), the chain, then the output's checks; never raises."""
         try:
-            if self._thesis_order and not extra:
-                sc = _SCALAR_TYPES
-                values: tuple[Any, ...] = (flexor_mm, extensor_mm, intensity_ratio)
-                if (
-                    type(flexor_mm) in sc
-                    and type(extensor_mm) in sc
-                    and type(intensity_ratio) in sc
-                    and (age_s is None or type(age_s) in sc)
-                ):
-                    return self._scalar(values, age_s)
-            else:
-                given = {
-                    "flexor_mm": flexor_mm,
-                    "extensor_mm": extensor_mm,
-                    "intensity_ratio": intensity_ratio,
-                    **extra,
-                }
-                try:
-                    values = self._pick(given)
-                except KeyError:
-                    missing = [n for n in self.inputs if n not in given]
-                    return self._fail(given, f"missing input {', '.join(repr(m) for m in missing)}")
-            if _SCALAR_TYPES.issuperset(map(type, values)) and (
-                age_s is None or type(age_s) in _SCALAR_TYPES
-            ):
-                return self._scalar(values, age_s)
-            return self._array(values, age_s)
+            if args:
+                given, error = _by_name(args, given)
+                if error:
+                    return self._fail(given, error)
+            missing = [n for n in self.reads if n not in given]
+            if missing:
+                return self._fail(given, f"missing input {', '.join(repr(m) for m in missing)}")
+            values: dict[str, Any] = {}
+            masks: dict[str, Any] = {}
+            bad = []
+            for name in self.reads:
+                v, problem = _door(given[name])
+                if problem is not None:
+                    bad.append(_kind_reason(name, problem))
+                elif v is not None:  # a masked array: its masked elements as NaN
+                    values[name], masks[name] = v
+                else:
+                    values[name] = given[name]
+            if age_s is not None:
+                a, problem = _door(age_s)
+                if problem is not None:
+                    bad.append(_kind_reason("age_s", problem))
+                elif a is not None:
+                    age_s = a[0]
+            if bad:
+                return self._fail(given, "; ".join(bad))
+            e = self._settle(self._chain(values, age_s))
+            return _masked(e, masks) if masks else e
         except Exception as exc:  # the loop must go on: report, never raise
             return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
 
+    def _settle(self, e: Estimate) -> Estimate:
+        """The output's checks on the chain's estimate: no value means std inf and invalid, a
+        value beyond the training labels' range (and margin) is invalid with the reason."""
+        value = e.value
+        if isinstance(value, float):
+            if not math.isfinite(value):
+                return Estimate(math.nan, math.inf, False, e.reason or "no finite estimate")
+            if self._out_lo <= value <= self._out_hi:
+                return e
+            reason = self._output_reason(value)
+            return Estimate(value, e.std, False, f"{e.reason}; {reason}" if e.reason else reason)
+        value = np.asarray(value, np.float64)
+        none = ~np.isfinite(value)
+        out = ~none & ~((value >= self._out_lo) & (value <= self._out_hi))
+        if not (none.any() or out.any()):
+            return e
+        std = np.array(e.std, np.float64, copy=True)
+        valid = np.array(e.valid, bool, copy=True)
+        reason = np.array(e.reason, object, copy=True)
+        std[none] = np.inf
+        valid[none | out] = False
+        value = np.where(none, np.nan, value)
+        for idx in zip(*np.nonzero(none & (reason == "")), strict=True):
+            reason[idx] = "no finite estimate"
+        for idx in zip(*np.nonzero(out), strict=True):
+            text = self._output_reason(float(value[idx]))
+            reason[idx] = f"{reason[idx]}; {text}" if reason[idx] else text
+        if value.shape == ():
+            return Estimate(float(value), float(std), bool(valid), str(reason[()]))
+        return Estimate(value, std, valid, reason.astype(str))
+
+    def _output_reason(self, value: float) -> str:
+        lo, hi = self.output_range or (math.nan, math.nan)
+        return (
+            f"out of training label range: {self.target}={value:.4g} not in [{lo:.4g}, "
+            f"{hi:.4g}] +- {self.range_margin_fraction * (hi - lo):.3g}"
+        )
+
     def _fail(self, given: dict[str, Any], reason: str) -> Estimate:
-        shape = np.broadcast_shapes(*(np.shape(v) for v in given.values()))
+        """Invalid, no value (NaN, std inf), in the shape of the inputs the model reads."""
+        try:
+            shapes = [np.shape(given[n]) for n in self.reads if n in given]
+            shape = np.broadcast_shapes(*shapes) if shapes else ()
+        except Exception:  # ragged, or shapes that do not broadcast: one answer
+            shape = ()
         if shape == ():
             return Estimate(math.nan, math.inf, False, reason)
         return Estimate(
             np.full(shape, np.nan), np.full(shape, np.inf), np.zeros(shape, bool),
             np.full(shape, reason),
         )  # fmt: skip
+
+    def _net(self, given: dict[str, Any], age_s: Any) -> Estimate:
+        """The network's estimate with the input rules (every read input finite), from the
+        inputs by name (present and numeric: the door's)."""
+        values = self._pick_reads(given)
+        if SCALAR_TYPES.issuperset(map(type, values)) and (
+            age_s is None or type(age_s) in SCALAR_TYPES
+        ):
+            d = len(self.inputs)
+            for j in range(d, len(values)):
+                if not math.isfinite(values[j]):
+                    return Estimate(math.nan, math.inf, False, f"non-finite input {self.reads[j]}")
+            return self._scalar(values[:d] if self._others else values, age_s)
+        return self._array(values, age_s)
 
     def _scalar(self, values: tuple[float, ...], age_s: float | None) -> Estimate:
         k = self._k
@@ -457,8 +534,10 @@ class LiveEstimator:
     def _array(self, values: tuple[Any, ...], age_s: Any) -> Estimate:
         arrays = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in values))
         shape = arrays[0].shape
-        x = np.stack([a.ravel() for a in arrays], axis=1)
-        finite = np.isfinite(x).all(axis=1)
+        x_all = np.stack([a.ravel() for a in arrays], axis=1)
+        # Every read input finite; the network takes its own (the first) columns.
+        finite = np.isfinite(x_all).all(axis=1)
+        x = x_all[:, : len(self.inputs)]
         xs = 2.0 * (x - np.asarray(self._lo)) / np.asarray(self._span) - 1.0
         xs[~finite] = 0.0
         excess_j = np.abs(xs) - 1.0
@@ -469,7 +548,7 @@ class LiveEstimator:
         std[~finite] = np.inf
         reasons: dict[int, list[str]] = {}
         for i in np.flatnonzero(~finite):
-            bad = [self.inputs[j] for j in np.flatnonzero(~np.isfinite(x[i]))]
+            bad = [self.reads[j] for j in np.flatnonzero(~np.isfinite(x_all[i]))]
             reasons.setdefault(int(i), []).append(f"non-finite input {', '.join(bad)}")
         for i in np.flatnonzero(finite & (excess > self._margin_s)):
             for j in np.flatnonzero(excess_j[i] > self._margin_s):
@@ -502,20 +581,12 @@ class LiveEstimator:
         """
         try:
             feats = self.front_end.features(now_s)
-        except Exception as exc:  # a front end that is not zeroed, or no samples yet
-            return Estimate(math.nan, math.inf, False, str(exc))
-        try:
             age = feats.pop("age_s")
             feats.update(extra)
-            return self.estimate(
-                feats.pop("flexor_mm"),
-                feats.pop("extensor_mm"),
-                feats.pop("intensity_ratio"),
-                age_s=age,
-                **feats,
-            )
-        except Exception as exc:  # e.g. ``extra`` naming a front-end input twice
-            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
+        except Exception as exc:  # a front end that is not zeroed, or no samples yet
+            e = Estimate(math.nan, math.inf, False, str(exc))
+            return _new_estimate(UncalibratedEstimate, e) if self.uncalibrated else e
+        return self.estimate(age_s=age, **feats)
 
     def __repr__(self) -> str:
         return (
@@ -548,13 +619,10 @@ def _through_fit(e: Estimate, fit: SessionFit, direction: Any) -> Estimate:
 
 
 def _calibrated(base: Any, fit: SessionFit) -> Any:
-    """``estimate`` through the session fit: its value and std."""
+    """``chain(values, age_s)`` through the session fit: its value and std."""
 
-    def estimate(
-        flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
-    ) -> Estimate:
-        e = base(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
-        return _through_fit(e, fit, extra.get("direction", 0.0))
+    def estimate(values: dict[str, Any], age_s: Any) -> Estimate:
+        return _through_fit(base(values, age_s), fit, values.get("direction", 0.0))
 
     return estimate
 
@@ -568,52 +636,87 @@ def _calibrated_adjust(adjust: Any, fit: SessionFit) -> Any:
     return adjust_calibrated
 
 
-def _is_complex(value: Any) -> bool:
+#: Types that are never a reading, whatever they convert to (numpy would read ``'5'`` as 5).
+_NOT_NUMBERS = (str, bytes, bytearray, bool, np.bool_, complex, np.complexfloating)
+
+
+def _door(value: Any) -> tuple[Any, str | None]:
+    """Whether ``value`` is a reading: ``(None, None)`` as it is, ``((filled, mask), None)``
+    for a masked array (its masked elements NaN), ``(None, kind)`` for what is no number
+    (a str, bytes, bool, complex or None, or an array of them or of objects)."""
+    t = type(value)
+    if t is float or t is int or t is np.float64:
+        return None, None
+    if isinstance(value, _NOT_NUMBERS) or value is None:
+        return None, "complex" if isinstance(value, (complex, np.complexfloating)) else t.__name__
+    if isinstance(value, np.ma.MaskedArray):  # np.asarray would drop the mask
+        data = np.ma.getdata(value)
+        if data.dtype.kind not in "iuf":
+            return None, _DTYPE_KINDS.get(data.dtype.kind, str(data.dtype))
+        mask = np.ma.getmaskarray(value)
+        return (np.where(mask, np.nan, data.astype(np.float64)), mask), None
     try:
-        return bool(np.iscomplexobj(value))
-    except Exception:  # ragged and the like: the general path reports them
-        return False
+        kind = np.asarray(value).dtype.kind  # without a dtype: '5' stays a string
+    except Exception:  # ragged and the like: the network's path reports them
+        return None, None
+    if kind in "iuf":
+        return None, None
+    return None, _DTYPE_KINDS.get(kind, "non-numeric")
 
 
-def _refusing_complex(general: Any, inputs: tuple[str, ...], fail: Any) -> Any:
-    """``estimate`` that refuses a complex input by name: numpy's float conversion would drop
-    its imaginary part with a warning, and the estimate would look valid."""
+_DTYPE_KINDS = {"b": "bool", "c": "complex", "U": "str", "S": "bytes", "O": "object",
+                "M": "datetime", "m": "timedelta", "V": "void"}  # fmt: skip
 
-    def estimate(
-        flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
-    ) -> Estimate:
-        given = {
-            "flexor_mm": flexor_mm,
-            "extensor_mm": extensor_mm,
-            "intensity_ratio": intensity_ratio,
-            **extra,
-        }
-        bad = [n for n in inputs if n in given and _is_complex(given[n])]
-        if _is_complex(age_s):
-            bad.append("age_s")
-        if not bad:
-            return general(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
-        try:
-            return fail(
-                {n: given[n] for n in inputs if n in given},
-                f"complex input {', '.join(repr(n) for n in bad)}",
-            )
-        except Exception as exc:  # ragged beside it: no shape to answer in
-            return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
 
-    return estimate
+def _kind_reason(name: str, kind: str) -> str:
+    if kind == "complex":  # numpy would drop the imaginary part with a warning
+        return f"complex input {name!r}"
+    return f"non-numeric input {name!r} ({kind})"
+
+
+def _by_name(args: tuple[Any, ...], given: dict[str, Any]) -> tuple[dict[str, Any], str]:
+    """The thesis's positional inputs joined to the named ones, or the mix-up's reason."""
+    if len(args) > len(THESIS_INPUTS):
+        return given, (
+            f"{len(args)} inputs by position: at most {len(THESIS_INPUTS)} "
+            f"({', '.join(THESIS_INPUTS)}); give inputs by name"
+        )
+    twice = [n for n in THESIS_INPUTS[: len(args)] if n in given]
+    if twice:
+        return given, f"input {', '.join(repr(n) for n in twice)} given by position and by name"
+    return {**dict(zip(THESIS_INPUTS, args, strict=False)), **given}, ""
+
+
+def _masked(e: Estimate, masks: dict[str, Any]) -> Estimate:
+    """``e`` with the masked elements of the inputs invalid: no value, the reason naming them."""
+    shape = np.shape(e.value)
+    hit = {n: np.broadcast_to(m, shape) for n, m in masks.items() if np.any(m)}
+    if not hit:
+        return e
+    if shape == ():
+        names = ", ".join(hit)
+        return Estimate(math.nan, math.inf, False, f"masked input {names}")
+    value = np.array(e.value, np.float64, copy=True)
+    std = np.array(e.std, np.float64, copy=True)
+    valid = np.array(e.valid, bool, copy=True)
+    reason = np.array(e.reason, object, copy=True)
+    anywhere = np.zeros(shape, bool)
+    for m in hit.values():
+        anywhere |= m
+    for idx in zip(*np.nonzero(anywhere), strict=True):
+        reason[idx] = "masked input " + ", ".join(n for n, m in hit.items() if m[idx])
+    value[anywhere], std[anywhere], valid[anywhere] = np.nan, np.inf, False
+    return Estimate(value, std, valid, reason.astype(str))
 
 
 def _adjusted(
     net: Any, prior: KinematicPrior | None, shift_std: float, weight: float
 ) -> tuple[Any, Any]:
-    """``estimate`` that returns ``prior(...) + weight * network`` with the std
+    """``chain(values, age_s)`` that returns ``prior(...) + weight * network`` with the std
     ``sqrt((weight * std)^2 + shift_std^2)`` (``model.json`` ``correction_weight`` and
     ``session_shift_std``, :mod:`pipeline.train.session_shift`), and ``adjust(e, features)``, the
     same step on a network estimate already made (scalars; :mod:`rig.estimator`)."""
     shift_var = shift_std * shift_std
-    extra_inputs = () if prior is None else prior.inputs[2:]
-
     pick_prior = None if prior is None else picker(prior.inputs)
 
     def adjust_scalar(e: Estimate, feats: dict[str, Any]) -> Estimate:
@@ -628,26 +731,22 @@ def _adjusted(
         std = math.sqrt(net_std * net_std + shift_var)
         return _new_estimate(Estimate, (base + weight * e.value, std, e.valid, e.reason))
 
-    def estimate(
-        flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
-    ) -> Estimate:
+    def estimate(values: dict[str, Any], age_s: Any) -> Estimate:
         e = None
         try:
-            e = net(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
+            e = net(values, age_s)
             if isinstance(e.value, float):
-                return adjust_scalar(
-                    e, {"flexor_mm": flexor_mm, "extensor_mm": extensor_mm, **extra}
+                return adjust_scalar(e, values)
+            base = 0.0 if pick_prior is None else prior(*pick_prior(values))  # type: ignore[misc]
+            with np.errstate(all="ignore"):  # inf * 0 and the like: the output's checks
+                # An infinite std (an invalid input) stays infinite whatever the weight.
+                net_std = (
+                    e.std if weight == 1.0 else np.where(np.isinf(e.std), np.inf, weight * e.std)
                 )
-            if prior is None:
-                base = 0.0
-            else:
-                base = prior(flexor_mm, extensor_mm, *(extra[k] for k in extra_inputs))
-            # An infinite std (an invalid input) stays infinite whatever the weight.
-            net_std = e.std if weight == 1.0 else np.where(np.isinf(e.std), np.inf, weight * e.std)
-            std = np.sqrt(np.square(net_std) + shift_var)
-            # Inputs of mismatched shapes, or ones the network refused, can leave ``base`` and
-            # the network's answer of different shapes: converting them is part of the risk.
-            value = np.asarray(base + weight * e.value, dtype=np.float64)
+                std = np.sqrt(np.square(net_std) + shift_var)
+                # Inputs of mismatched shapes, or ones the network refused, can leave ``base``
+                # and the network's answer of different shapes: converting them is the risk.
+                value = np.asarray(base + weight * e.value, dtype=np.float64)
             std = np.broadcast_to(std, value.shape).astype(np.float64)
             return Estimate(value, std, e.valid, e.reason)
         except Exception as exc:  # the loop must go on; keep the network's own reason if any
@@ -657,6 +756,21 @@ def _adjusted(
             return Estimate(math.nan, math.inf, False, reason)
 
     return estimate, adjust_scalar
+
+
+def _output_range(artifact: Artifact, has_prior: bool) -> tuple[float, float] | None:
+    """The training labels' range: ``output.train_min``/``train_max`` where recorded; for a
+    network without a prior its output scaling (the labels' mapminmax range); else None."""
+    out = artifact.meta.get("output") or {}
+    lo, hi = out.get("train_min"), out.get("train_max")
+    if lo is None or hi is None:
+        if has_prior:
+            return None
+        lo, hi = artifact.params["y_min"][0], artifact.params["y_max"][0]
+    lo, hi = float(lo), float(hi)
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+        raise ArtifactError(f"{artifact.path}: output range [{lo}, {hi}] is not a range")
+    return lo, hi
 
 
 def _marking(estimate: Any) -> Any:
@@ -782,6 +896,10 @@ class EstimatorBank:
         self.targets = tuple(targets)
         #: The union of the targets' inputs, in first-seen order.
         self.inputs = tuple(dict.fromkeys(n for e in estimators for n in e.inputs))
+        #: What the targets read beyond their networks' inputs (a prior's, a fit's direction).
+        self._others = tuple(
+            dict.fromkeys(n for e in estimators for n in e.reads if n not in self.inputs)
+        )
         self.front_end = StreamingFrontEnd.from_artifact(first.artifact)
         for e in estimators:
             e.front_end = self.front_end  # bank[target].step reads the shared samples too
@@ -810,8 +928,8 @@ class EstimatorBank:
         adapting one in memory calibrates it)."""
         ests = self.estimators
 
-        def marked(*, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
-            result = estimate(age_s=age_s, **features)
+        def marked(*args: Any, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
+            result = estimate(*args, age_s=age_s, **features)
             for t, e in ests.items():
                 if e.uncalibrated:
                     result[t] = _new_estimate(UncalibratedEstimate, result[t])
@@ -896,7 +1014,7 @@ class EstimatorBank:
         return len(self.targets)
 
     # ---------------------------------------------------------------------- estimate
-    def estimate(self, *, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
+    def estimate(self, *args: Any, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
         """Every target from the union of inputs by name; never raises.
 
         Parameters
@@ -904,7 +1022,8 @@ class EstimatorBank:
         age_s
             Seconds since the inputs were sampled; ``None``: not checked.
         **features
-            The inputs by name (``bank.inputs``); names no target takes are ignored.
+            The inputs by name (``bank.inputs``); names no target takes are ignored, a missing
+            one makes the targets that read it invalid. Inputs by position are invalid.
 
         Returns
         -------
@@ -912,11 +1031,19 @@ class EstimatorBank:
             ``{target: Estimate}`` in ``bank.targets`` order; floats for scalar inputs,
             arrays of the inputs' broadcast shape otherwise.
         """
+        if args:
+            reason = f"{len(args)} inputs by position: a bank takes its inputs by name"
+            return {t: Estimate(math.nan, math.inf, False, reason) for t in self.targets}
         try:
             stack = self._stack
             if stack is not None and (age_s is None or type(age_s) in SCALAR_TYPES):
+                # Every input a target reads a finite number: one stacked pass, then each
+                # target's own rules (the general path's, on floats).
+                others = [features[n] for n in self._others]  # missing: the general path
+                if not (SCALAR_TYPES.issuperset(map(type, others)) and math.isfinite(sum(others))):
+                    raise TypeError(others)
                 z, z_neg = stack.z, stack.z_neg
-                values = [features[n] for n in self.inputs]  # missing: the general path says so
+                values = [features[n] for n in self.inputs]
                 total = 0.0
                 for j, v in enumerate(values):
                     if type(v) not in SCALAR_TYPES:
@@ -934,7 +1061,7 @@ class EstimatorBank:
                         # Read at every call: adapting an estimator (its session calibration)
                         # after the bank was made changes this step.
                         adjust = est._adjust_scalar
-                        result[target] = e if adjust is None else adjust(e, features)
+                        result[target] = est._settle(e if adjust is None else adjust(e, features))
                     if not self._linear:
                         return result
                     for est in self._linear:
@@ -947,15 +1074,7 @@ class EstimatorBank:
     @staticmethod
     def _one(est: LiveEstimator, features: dict[str, Any], age_s: Any) -> Estimate:
         """One target through its estimator's own ``estimate`` (which never raises)."""
-        missing = [n for n in est.inputs if n not in features]
-        if missing:
-            try:  # the inputs' shape makes the answer's: a ragged one has none
-                return est._fail(features, f"missing input {', '.join(repr(m) for m in missing)}")
-            except Exception as exc:  # as LiveEstimator.estimate reports it
-                return Estimate(math.nan, math.inf, False, f"estimator error: {exc}")
-        feats = dict(features)
-        thesis = [feats.pop(n, math.nan) for n in ("flexor_mm", "extensor_mm", "intensity_ratio")]
-        return est.estimate(*thesis, age_s=age_s, **feats)
+        return est.estimate(age_s=age_s, **features)
 
     # ---------------------------------------------------------------------- streaming
     def step(self, now_s: float | None = None, **extra: Any) -> dict[str, Estimate]:
@@ -1037,7 +1156,7 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
             if joint is not None:
                 needs_joints[gi] = True
         ni = 2 * nets.index(e) if e._use_network else -1  # its output's place in nets_out
-        plan.append((e.target, e, ni, gi, joint, e._k.half, e._k.y_min))
+        plan.append((e.target, e, ni, gi, joint, e._k.half, e._k.y_min, e._out_lo, e._out_hi))
     if mlp.NATIVE is not None:
         return _compiled_bank_path(
             bank, general, plan, priors, needs_joints, evaluate_nets, lo_u, hi_u, stale_after_s
@@ -1049,10 +1168,14 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
     one_prior = len(priors) == 1
     p0, spread0 = (priors[0], spreads[0]) if one_prior else (None, None)
     new = tuple.__new__
+    # A fit's direction: an input of the union, checked with it; else none (a fit raises).
+    di = pos.get("direction", -1)
 
-    def estimate(*, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
+    def estimate(*args: Any, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
         try:
             v = pick(features)
+            if args:
+                raise TypeError("inputs by position")
             if accepts(v, age_s):
                 if evaluate_nets is not None:
                     nets_out = evaluate_nets(v)
@@ -1066,9 +1189,9 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
                         None if spread is None else spread(t)
                         for spread, t in zip(spreads, totals, strict=True)
                     ]
-                direction = features.get("direction", 0.0)
+                direction = v[di] if di >= 0 else None
                 result: dict[str, Estimate] = {}
-                for target, est, ni, gi, joint, half, y_min in plan:
+                for target, est, ni, gi, joint, half, y_min, out_lo, out_hi in plan:
                     adjusted, weight, shift_var, fit = est._final  # adapt() changes it
                     if ni >= 0:
                         value = (nets_out[ni] + 1.0) * half + y_min
@@ -1088,11 +1211,13 @@ def _bank_fast_path(bank: EstimatorBank, general: Any) -> Any:
                         std = sqrt(std * std + shift_var)
                         if fit is not None:
                             value, std = fit(value, std, direction)
+                    if not out_lo <= value <= out_hi:  # the general path says why
+                        raise ValueError(target)
                     result[target] = new(Estimate, (value, std, True, ""))
                 return result
         except Exception:  # never raise in the loop: the general path reports it
             pass
-        return general(age_s=age_s, **features)
+        return general(*args, age_s=age_s, **features)
 
     return estimate
 
@@ -1121,36 +1246,41 @@ def _compiled_bank_path(
         off += 4 if need else 1
     ests = [est for _, est, *_ in plan]
     get_final = operator.attrgetter("_final")
-    get_direction = operator.methodcaller("get", "direction", 0.0)
+    di = bank.inputs.index("direction") if "direction" in bank.inputs else -1
 
     def finisher(finals: tuple[Any, ...]) -> Any:
         specs = []
-        for (_, _, ni, gi, joint, half, y_min), final in zip(plan, finals, strict=True):
+        for (_, _, ni, gi, joint, half, y_min, out_lo, out_hi), final in zip(
+            plan, finals, strict=True
+        ):
             if final is None:  # adapted with a fit the fast path does not take
                 return None
             adjusted, weight, shift_var, fit = final
             bi = -1 if gi < 0 else offsets[gi] + (0 if joint is None else 1 + joint)
-            specs.append((ni, bi, half, y_min, adjusted, weight, shift_var, fit_spec(fit)))
+            specs.append(
+                (ni, bi, half, y_min, adjusted, weight, shift_var, fit_spec(fit), out_lo, out_hi)
+            )
         priors_spec = [prior_spec(p, need) for p, need in zip(priors, needs_joints, strict=True)]
         return native_finish(bank.targets, Estimate, priors_spec, specs)
 
     # [finals it was made for, finish]: adapt() makes a new _final, which remakes it.
     state: list[Any] = [None, None]
 
-    def estimate(*, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
+    def estimate(*args: Any, age_s: Any = None, **features: Any) -> dict[str, Estimate]:
         try:
             v = pick(features)
-            if accepts(v, age_s):
+            if not args and accepts(v, age_s):
                 finals = tuple(map(get_final, ests))
                 if finals != state[0]:
                     state[:] = [finals, finisher(finals)]
                 finish = state[1]
                 if finish is not None:
                     nets_out = None if evaluate_nets is None else evaluate_nets(v)
-                    return finish(v, nets_out, get_direction(features))
+                    # A fit's direction checked with the inputs; without one None (a fit raises).
+                    return finish(v, nets_out, v[di] if di >= 0 else None)
         except Exception:  # never raise in the loop: the general path reports it
             pass
-        return general(age_s=age_s, **features)
+        return general(*args, age_s=age_s, **features)
 
     estimate.finish_state = state  # type: ignore[attr-defined]  # for bench_estimator
     return estimate

@@ -237,26 +237,43 @@ def native_finish(
     return mlp.NATIVE.Finish(names, result_cls, priors, specs).finish
 
 
+#: The inputs a call may give by position, in this order (the thesis's three).
+POSITIONAL = ("flexor_mm", "extensor_mm", "intensity_ratio")
+
+
+def join(args: tuple[Any, ...], inputs: dict[str, Any]) -> dict[str, Any]:
+    """The positional inputs (:data:`POSITIONAL`) joined to the named ones; raises on more than
+    three or one given both ways (the general path then says which)."""
+    if len(args) > 3 or any(n in inputs for n in POSITIONAL[: len(args)]):
+        raise TypeError("inputs mixed up by position and name")
+    named = dict(zip(POSITIONAL, args, strict=False))
+    named.update(inputs)
+    return named
+
+
 def make_scalar_estimate(
     k: PreparedMLP,
-    inputs: tuple[str, ...],
+    reads: tuple[str, ...],
+    n_net: int,
     lo: list[float],
     hi: list[float],
     stale_after_s: float,
     prior: ScalarPrior | None,
     use_network: bool,
     final: tuple[bool, float, float, ScalarFit | None],
+    out_range: tuple[float, float],
     general: Callable[..., Any],
     result_cls: type,
 ) -> Callable[..., Any]:
-    """``estimate(flexor_mm, extensor_mm, intensity_ratio, *, age_s=None, **extra)``: the fast
-    path for numbers inside the training range, ``general`` for everything else.
+    """``estimate(*args, age_s=None, **inputs)``: the fast path for numbers by name inside the
+    training range, ``general(args, inputs, age_s)`` for everything else.
 
     Parameters
     ----------
     k
-        The target's prepared network; ``inputs`` its input names, ``lo``/``hi`` its training
-        range.
+        The target's prepared network; ``reads`` every input the estimate reads, the
+        network's ``n_net`` first (then the session fit's ``direction`` where the network does
+        not take it), ``lo``/``hi`` the network inputs' training range.
     prior
         The target's prior on the picked inputs, or None.
     use_network
@@ -265,15 +282,22 @@ def make_scalar_estimate(
         ``(adjusted, weight, shift_var, fit)``: with ``adjusted`` (a prior, a session shift or
         a calibration) the estimate is ``base + weight * value`` with the std ``sqrt((weight *
         std)^2 + shift_var)``, then the session fit; otherwise the network's own.
+    out_range
+        The estimates the fast path gives (the training labels' range and margin); any other
+        goes to the general path, which says why it is invalid.
     general
         The general estimate (never raises), for every call the fast path does not take.
     result_cls
         The result ``NamedTuple`` (``value, std, valid, reason``).
     """
-    pick = picker(inputs)
+    pick = picker(reads)
+    n_read = len(reads)
+    # The inputs past the network's (the direction of a fit): any finite number.
+    lo = [*lo, *([-math.inf] * (n_read - n_net))]
+    hi = [*hi, *([math.inf] * (n_read - n_net))]
     accepts = fast_admission(lo, hi, stale_after_s)
     tanh, square, sqrt = np.tanh, np.square, math.sqrt
-    native = native_evaluate([k], [list(range(len(inputs)))], len(inputs)) if use_network else None
+    native = native_evaluate([k], [list(range(n_net))], n_read) if use_network else None
     net = use_network and k.h > 0
     linear = use_network and k.h == 0
     z, zz, g = k.z, k.zz, k.g
@@ -288,63 +312,45 @@ def make_scalar_estimate(
     cg, cg_head, quad, tail = buf[: n_p + 1], buf[:n_p], buf[n_p + 1 :].reshape(()), buf[n_p:]
     half, y_min, noise_var = k.half, k.y_min, k.noise_var
     adjusted, weight, shift_var, fit = final
+    out_lo, out_hi = out_range
     scale = weight != 1.0
     # The raw inputs and their negatives in one C call (rows of ``zz``: ``[x, 1]``, ``[-x, -1]``;
     # the second row's -1 is left as it is).
-    write, neg = struct.Struct(f"{2 * len(inputs) + 1}d").pack_into, operator.neg
+    write, neg = struct.Struct(f"{2 * n_net + 1}d").pack_into, operator.neg
     new = _new
-    d = len(inputs)
-    thesis = ("flexor_mm", "extensor_mm", "intensity_ratio")
+    d = n_net
+    # The fit's direction: read (and checked by the admission) where there is a fit.
+    di = reads.index("direction") if fit is not None else -1
     joint = None if prior is None else prior.joint
     bi = -1 if prior is None else (0 if joint is None else 1 + joint)
     spec = (0 if native is not None else -1, bi, half, y_min, adjusted, weight, shift_var,
-            fit_spec(fit))  # fmt: skip
+            fit_spec(fit), out_lo, out_hi)  # fmt: skip
     priors = [] if prior is None else [prior_spec(prior, joint is not None)]
     finish = native_finish(None, result_cls, priors, [spec])
     if finish is not None:  # the extension is there: native too, wherever the network counts
         # Compiled: the network pass and the last step are one call each.
-        get_direction = operator.methodcaller("get", "direction", 0.0)
 
-        def compiled(
-            flexor_mm: Any,
-            extensor_mm: Any,
-            intensity_ratio: Any,
-            *,
-            age_s: Any = None,
-            **extra: Any,
-        ) -> Any:
-            extra["flexor_mm"], extra["extensor_mm"], extra["intensity_ratio"] = (
-                flexor_mm,
-                extensor_mm,
-                intensity_ratio,
-            )
+        def compiled(*args: Any, age_s: Any = None, **inputs: Any) -> Any:
             try:
-                v = pick(extra)
+                v = pick(join(args, inputs) if args else inputs)  # by name: the documented form
                 if accepts(v, age_s):
-                    return finish(v, None if native is None else native(v), get_direction(extra))
+                    return finish(
+                        v, None if native is None else native(v), v[di] if di >= 0 else 0.0
+                    )
             except Exception:  # never raise in the loop: the general path reports it
                 pass
-            for name in thesis:
-                del extra[name]
-            return general(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
+            return general(args, inputs, age_s)
 
         return compiled
 
-    def estimate(
-        flexor_mm: Any, extensor_mm: Any, intensity_ratio: Any, *, age_s: Any = None, **extra: Any
-    ) -> Any:
-        # ``extra`` is this call's own dict: the three positional inputs join it for the pick.
-        extra["flexor_mm"], extra["extensor_mm"], extra["intensity_ratio"] = (
-            flexor_mm,
-            extensor_mm,
-            intensity_ratio,
-        )
+    def estimate(*args: Any, age_s: Any = None, **inputs: Any) -> Any:
         try:
-            v = pick(extra)
+            v = pick(join(args, inputs) if args else inputs)
             if accepts(v, age_s):
                 base = 0.0 if prior is None else prior(v)
                 if net:
-                    write(zz, 0, *v, 1.0, *map(neg, v))  # [x, 1; -x] into zz
+                    x = v[:d] if n_read > d else v
+                    write(zz, 0, *x, 1.0, *map(neg, x))  # [x, 1; -x] into zz
                     w_dot(z, pre)
                     tanh(pre, act)
                     square(act, sq)
@@ -368,12 +374,11 @@ def make_scalar_estimate(
                         std = weight * std
                     std = sqrt(std * std + shift_var)
                     if fit is not None:
-                        value, std = fit(value, std, extra.get("direction", 0.0))
-                return new(result_cls, (value, std, True, ""))
+                        value, std = fit(value, std, v[di])
+                if out_lo <= value <= out_hi:
+                    return new(result_cls, (value, std, True, ""))
         except Exception:  # never raise in the loop: the general path reports it
             pass
-        for name in thesis:
-            del extra[name]
-        return general(flexor_mm, extensor_mm, intensity_ratio, age_s=age_s, **extra)
+        return general(args, inputs, age_s)
 
     return estimate

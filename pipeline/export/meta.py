@@ -86,6 +86,18 @@ def prior_meta(record: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]
     return {"kind": kind, "finger": finger}
 
 
+#: Record keys that are not figures of the fit.
+_NOT_METRICS = {"target", "features", "x_min", "x_max", "y_min", "y_max", "restarts"}
+_NOT_METRICS |= {"label_min", "label_max"}
+
+
+def label_range(record: dict[str, Any]) -> dict[str, float]:
+    """``output.train_min``/``train_max``: the training labels' range, where train recorded it."""
+    if "label_min" not in record or "label_max" not in record:
+        return {}
+    return {"train_min": float(record["label_min"]), "train_max": float(record["label_max"])}
+
+
 def build_meta(
     run_dir: Path,
     info: dict[str, Any],
@@ -109,11 +121,7 @@ def build_meta(
     half = 0.5 * (y_max - y_min)
     beta = float(params["beta"][0])
     fold_info = next((f for f in info.get("folds", []) if f.get("name") == ec.fold), {})
-    training_metrics = {
-        k: v
-        for k, v in record.items()
-        if k not in {"target", "features", "x_min", "x_max", "y_min", "y_max", "restarts"}
-    }
+    training_metrics = {k: v for k, v in record.items() if k not in _NOT_METRICS}
     training_metrics["noise_std"] = math.sqrt(0.5 / beta) * half
     return {
         "schema_version": SCHEMA_VERSION,
@@ -122,7 +130,12 @@ def build_meta(
         "version": version,
         "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "software_version": rig.__version__,
-        "output": {"name": target, "unit": unit_of(target)},
+        # The training labels' range: the live estimator flags an estimate beyond it.
+        "output": {
+            "name": target,
+            "unit": unit_of(target),
+            **label_range(record),
+        },
         "inputs": [
             {
                 "name": name,

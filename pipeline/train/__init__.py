@@ -319,6 +319,13 @@ def _fit_and_write(
     return summary
 
 
+def _label_range(labels: np.ndarray) -> dict[str, float]:
+    finite = labels[np.isfinite(labels)]
+    if finite.size == 0:
+        return {}
+    return {"label_min": float(finite.min()), "label_max": float(finite.max())}
+
+
 def _write_run(
     tmp: Path,
     typed: Config,
@@ -360,6 +367,8 @@ def _write_run(
                 "train_stride": opts["train_stride"],
                 "prior": opts["prior"] if task["prior"] is not None else "none",
                 "train_rmse": _rmse(train_pred, df[target].to_numpy(np.float64)[task["idx"]]),
+                # The labels' range the fit saw: the estimator refuses estimates beyond it.
+                **_label_range(df[target].to_numpy(np.float64)[task["idx"]]),
             }
             if len(test):
                 record["test_rmse_labels"] = _rmse(test[f"pred_{target}"], test[target])

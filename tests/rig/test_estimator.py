@@ -48,8 +48,13 @@ def est(paths: dict[str, Path]) -> LiveEstimator:
 
 
 def _inside(est: LiveEstimator, n: int, seed: int = 0) -> np.ndarray:
+    """``n`` inputs inside the training range whose estimate is inside the labels' range (the
+    box's corners pair travels the finger never shows together)."""
     a = est.artifact
-    return np.random.default_rng(seed).uniform(a.train_min, a.train_max, (n, len(a.inputs)))
+    x = np.random.default_rng(seed).uniform(a.train_min, a.train_max, (20 * n, len(a.inputs)))
+    mean = mlp_predict_numpy(x, a.params)
+    lo, hi = est.output_range
+    return x[(mean >= lo) & (mean <= hi)][:n]
 
 
 @pytest.mark.parametrize("kind", ["tanh", "linear"])

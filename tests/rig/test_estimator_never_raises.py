@@ -87,12 +87,33 @@ _EXTRA = st.dictionaries(
 )
 
 
-def _check(res: object) -> None:
+def _check(res: object, numbers: bool = True) -> None:
+    """What every estimate holds: valid ones have a number and a std; one without a value
+    (NaN) is invalid with a reason and std inf; with ``numbers`` false (an input that is no
+    number) nothing is valid."""
     assert isinstance(res, Estimate)
     valid = np.asarray(res.valid, dtype=bool)
+    value = np.asarray(res.value, dtype=np.float64)
+    std = np.asarray(res.std, dtype=np.float64)
+    reason = np.asarray(res.reason, dtype=str)
     if valid.any():  # what is called valid has a number and a std
-        assert np.all(np.isfinite(np.asarray(res.value, dtype=np.float64)[valid]))
-        assert np.all(np.isfinite(np.asarray(res.std, dtype=np.float64)[valid]))
+        assert np.all(np.isfinite(np.broadcast_to(value, valid.shape)[valid]))
+        assert np.all(np.isfinite(np.broadcast_to(std, valid.shape)[valid]))
+    none = np.broadcast_to(np.isnan(value), valid.shape)
+    assert not valid[none].any() and np.all(np.broadcast_to(std, valid.shape)[none] == np.inf)
+    assert np.all(np.broadcast_to(reason, valid.shape)[~valid] != "")
+    if not numbers:
+        assert not valid.any(), res
+
+
+def _number(v: object) -> bool:
+    """Whether ``v`` is a reading: a real number or an array of them (not bool, str, ...)."""
+    if isinstance(v, (str, bytes, bool, np.bool_, complex)) or v is None:
+        return False
+    try:
+        return np.asarray(v).dtype.kind in "iuf"
+    except Exception:  # ragged: invalid anyway, whatever it holds
+        return True
 
 
 @pytest.mark.parametrize(
@@ -106,7 +127,12 @@ def _check(res: object) -> None:
 )
 @given(a=_VALUES, b=_VALUES, c=_VALUES, age=st.one_of(st.none(), _VALUES), extra=_EXTRA)
 def test_estimate_never_raises(estimators, kind, a, b, c, age, extra) -> None:
-    _check(estimators[kind].estimate(a, b, c, age_s=age, **extra))
+    est = estimators[kind]
+    given = {"flexor_mm": a, "extensor_mm": b, "intensity_ratio": c, **extra}
+    numbers = all(_number(given[n]) for n in est.reads if n in given)
+    numbers = numbers and (age is None or _number(age))
+    _check(est.estimate(a, b, c, age_s=age, **extra), numbers)
+    _check(est.estimate(age_s=age, **given), numbers)  # by name: the documented form
 
 
 @pytest.mark.parametrize(
