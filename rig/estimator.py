@@ -213,6 +213,18 @@ class LiveEstimator:
         if self.uncalibrated:
             self.estimate = _marking(self.estimate)  # type: ignore[method-assign]
 
+    def version_record(self) -> dict[str, Any]:
+        """What this estimator runs: ``{"path", "version", "manifest_sha256", "session",
+        "labels"}`` (:meth:`EstimatorBank.versions`)."""
+        cal = self.artifact.meta.get("session_calibration") or {}
+        return {
+            "path": str(self.artifact.path),
+            "version": self.version,
+            "manifest_sha256": self.manifest_sha256,
+            "session": cal.get("session"),
+            "labels": cal.get("labels"),
+        }
+
     @property
     def uncalibrated(self) -> bool:
         """True when a session's bank runs this target on its base version (no version
@@ -782,16 +794,24 @@ def _marking(estimate: Any) -> Any:
     return marked
 
 
-def _session_estimators(
-    root: Path,
+def session_folders(
+    root: str | os.PathLike[str],
     targets: list[str] | tuple[str, ...],
     session: str,
-    labels: str,
-    allow_uncalibrated: bool,
-    rules: dict[str, float],
-) -> list[LiveEstimator]:
-    """Each target's newest version calibrated to ``session`` with ``labels``
-    (:meth:`EstimatorBank.load`)."""
+    labels: str = "camera",
+    allow_uncalibrated: bool = False,
+) -> dict[str, tuple[Path, bool]]:
+    """Per target, the version folder a bank of ``session`` runs and whether it is calibrated
+    to it: its newest version calibrated with ``labels``, or (``allow_uncalibrated``) its
+    newest base version.
+
+    Raises
+    ------
+    ArtifactError
+        One line naming the session when it has no calibrated version of any target, or the
+        target and the session when one has none (without ``allow_uncalibrated``).
+    """
+    root = Path(root)
     found = {t: list_calibrated(root / t, session, labels) for t in targets}
     if not any(found.values()):
         other = sorted({n for t in targets for n in calibrated_sessions(root / t)})
@@ -800,18 +820,10 @@ def _session_estimators(
             f"session {session!r}: no version calibrated to it with labels {labels!r} under "
             f'{root} (run `make calibrate ARGS="session={session} labels={labels}"`){have}'
         )
-    estimators = []
+    out = {}
     for t in targets:
         if found[t]:
-            est = LiveEstimator(load_artifact(found[t][-1][1], expect_target=t), **rules)
-            cal = est.artifact.meta.get("session_calibration") or {}
-            if cal.get("session") != session or cal.get("labels") != labels:
-                raise ArtifactError(
-                    f"{est.artifact.path / 'model.json'}: its session_calibration names session "
-                    f"{cal.get('session')!r} with labels {cal.get('labels')!r}, not its folder's "
-                    f"{session!r} with {labels!r}"
-                )
-            estimators.append(est)
+            out[t] = (found[t][-1][1], True)
             continue
         if not allow_uncalibrated:
             raise ArtifactError(
@@ -822,11 +834,45 @@ def _session_estimators(
         versions = list_versions(root / t)
         if not versions:
             raise ArtifactError(f"{root / t}: no model versions (run `make export`)")
-        est = LiveEstimator(load_artifact(versions[-1][1], expect_target=t), **rules)
+        out[t] = (versions[-1][1], False)
+    return out
+
+
+def load_for_session(
+    path: Path, target: str, session: str, labels: str, calibrated: bool, **rules: float
+) -> LiveEstimator:
+    """One folder of :func:`session_folders`, verified: a calibrated one must say so in its
+    ``model.json``; a base one runs marked uncalibrated (:class:`UncalibratedEstimate`)."""
+    est = LiveEstimator(load_artifact(path, expect_target=target), **rules)
+    if calibrated:
+        cal = est.artifact.meta.get("session_calibration") or {}
+        if cal.get("session") != session or cal.get("labels") != labels:
+            raise ArtifactError(
+                f"{path / 'model.json'}: its session_calibration names session "
+                f"{cal.get('session')!r} with labels {cal.get('labels')!r}, not its folder's "
+                f"{session!r} with {labels!r}"
+            )
+    else:
         est.uncalibrated_session = session
         est._install()
-        estimators.append(est)
-    return estimators
+    return est
+
+
+def _session_estimators(
+    root: Path,
+    targets: list[str] | tuple[str, ...],
+    session: str,
+    labels: str,
+    allow_uncalibrated: bool,
+    rules: dict[str, float],
+) -> list[LiveEstimator]:
+    """Each target's newest version calibrated to ``session`` with ``labels``
+    (:meth:`EstimatorBank.load`)."""
+    folders = session_folders(root, targets, session, labels, allow_uncalibrated)
+    return [
+        load_for_session(path, t, session, labels, calibrated, **rules)
+        for t, (path, calibrated) in folders.items()
+    ]
 
 
 # --------------------------------------------------------------------------------------------
@@ -947,17 +993,7 @@ class EstimatorBank:
         """What each target runs: ``{target: {"path", "version", "manifest_sha256", "session",
         "labels"}}``, the version folder, its name, the SHA-256 of its ``manifest.json`` as
         loaded, and the session and labels it is calibrated to (None for a base version)."""
-        out: dict[str, dict[str, Any]] = {}
-        for t, e in self.estimators.items():
-            cal = e.artifact.meta.get("session_calibration") or {}
-            out[t] = {
-                "path": str(e.artifact.path),
-                "version": e.version,
-                "manifest_sha256": e.manifest_sha256,
-                "session": cal.get("session"),
-                "labels": cal.get("labels"),
-            }
-        return out
+        return {t: e.version_record() for t, e in self.estimators.items()}
 
     @classmethod
     def load(

@@ -7,6 +7,23 @@ the functions the align stage uses (:mod:`rig.features`: ``tendon_mm_from_ticks`
 rig as in training. The front end holds the rest ticks, rest loads and I0, which only an
 explicit :meth:`StreamingFrontEnd.rezero` at the rest pose sets, and the loading/unloading
 direction. Numpy only; updates never raise.
+
+Readings in (as the rig's interfaces report them, :mod:`rig.interfaces`), unit and sign:
+
+* ``flexor_ticks``, ``extensor_ticks``: motor ticks (``motor.ticks_per_rev`` a turn of the
+  pulley), signed so that positive closes the finger: flexor taken up, extensor released;
+* ``flexor_load``, ``extensor_load``: present load, 0.1 % of the motor's stall torque; the
+  flexor's positive as it pulls, the extensor's negative as it holds back (NaN: not read);
+* ``counts``: photodiode ADC counts (``board.adc_bits``) after the board's moving average,
+  falling as the fibre bends or is pressed;
+* ``tendon_force_n``: the tendon load cell, N, tension positive (None: no cell fitted);
+* ``t_s``, ``now_s``: seconds, one clock for every stream.
+
+Features out (:meth:`StreamingFrontEnd.features`): ``flexor_mm`` and ``extensor_mm`` (mm from
+the rest pose, positive closes), ``intensity_ratio`` (I/I0, 1 at rest), ``photodiode_v`` (V),
+``direction`` (+1 loading, -1 unloading), ``flexor_load`` and ``extensor_load`` (as fed),
+``flexor_stretch_mm`` and ``extensor_stretch_mm`` (mm, positive as the tendon lengthens),
+``age_s`` (s).
 """
 
 from __future__ import annotations
@@ -182,6 +199,16 @@ class StreamingFrontEnd:
         """Feed one motor state sampled at ``t_s``: tendon ticks and the present loads the bus
         reads with them (NaN when not read); never raises.
 
+        Parameters
+        ----------
+        flexor_ticks, extensor_ticks
+            Motor ticks, positive closes the finger (flexor taken up, extensor released).
+        t_s
+            Seconds, on the loop's clock.
+        flexor_load, extensor_load
+            Present loads, 0.1 % of stall torque: the flexor's positive as it pulls, the
+            extensor's negative as it holds back.
+
         Ignored before :meth:`rezero` (travel is only defined from the rest pose).
         """
         self._flexor_load, self._extensor_load = _num(flexor_load), _num(extensor_load)
@@ -196,8 +223,9 @@ class StreamingFrontEnd:
         self._t_motor = _num(t_s)
 
     def update_photodiode(self, counts: Any, t_s: float, tendon_force_n: Any = None) -> None:
-        """Feed the latest photodiode ADC count (the board's moving average) at ``t_s``, and
-        the tendon load cell's reading of the same line where the board has one."""
+        """Feed the latest photodiode ADC count (the board's moving average; falls as the fibre
+        bends or is pressed) at ``t_s`` (s, the loop's clock), and the tendon load cell's
+        reading of the same line where the board has one (N, tension positive)."""
         self._counts = _num(counts)
         self._t_photo = _num(t_s)
         if tendon_force_n is not None:

@@ -125,3 +125,31 @@ def test_allow_uncalibrated_marks_every_estimate_of_that_target(models: Path, fe
     one = bank["force_n"].estimate(**feats)
     assert one.uncalibrated and one == base_force.estimate(**feats)
     assert not base_force.estimate(**feats).uncalibrated
+
+
+def test_the_loop_runs_a_sessions_calibrated_versions_and_records_them(models: Path) -> None:
+    from rig.config import default_rig
+    from rig.controllers.feedback.loop import EstimatorLoop
+
+    base = {
+        "total": LiveEstimator.load(models / "theta_total_deg" / "latest", stale_after_s=0.3),
+        "force": LiveEstimator.load(models / "force_n" / "latest"),
+    }
+    loop = EstimatorLoop(default_rig(), dict(base), session=SESSION)
+    assert loop.estimators["total"].version == f"v1-{SESSION}-camera"
+    assert loop.estimators["total"].stale_after_s == 0.3  # the caller's rules kept
+    assert (
+        loop.estimators["force"].front_end is loop.front_end is loop.estimators["total"].front_end
+    )
+    v = loop.versions()
+    assert (
+        v
+        == LiveEstimator.load_all(
+            models, ["theta_total_deg", "force_n"], session=SESSION
+        ).versions()
+    )
+    with pytest.raises(ArtifactError, match="force_n"):
+        EstimatorLoop(default_rig(), dict(base), session=PARTIAL)
+    loop = EstimatorLoop(default_rig(), dict(base), session=PARTIAL, allow_uncalibrated=True)
+    assert loop.estimators["force"].uncalibrated and loop.versions()["force_n"]["session"] is None
+    assert EstimatorLoop(default_rig(), dict(base)).versions()["theta_total_deg"]["version"] == "v1"

@@ -14,13 +14,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rig.artifact import ArtifactError
 from rig.config import ConfigError, RigConfig
 from rig.controllers.safety import CommandLimits, InputWatchdog
-from rig.estimator import Estimate, LiveEstimator
+from rig.estimator import Estimate, LiveEstimator, load_for_session, session_folders
 from rig.features import rest_loads_from_samples
 from rig.front_end import StreamingFrontEnd
 from rig.interfaces import LiveSink, Rig, current_live_sink
@@ -54,6 +56,37 @@ def _check_span(key: str, value: float) -> None:
         raise ConfigError(f"EstimatorLoop: {key} must be a finite number >= 0, got {value!r}")
 
 
+def session_estimators(
+    estimators: dict[str, LiveEstimator], session: str, labels: str, allow_uncalibrated: bool
+) -> dict[str, LiveEstimator]:
+    """``estimators`` with each replaced by its target's version calibrated to ``session``
+    (same names, the same validity rules), from the models folder they were loaded from.
+
+    Raises
+    ------
+    rig.artifact.ArtifactError
+        As :meth:`rig.estimator.EstimatorBank.load`; or if they come from several folders.
+    """
+    roots = {Path(e.artifact.path).resolve().parents[1] for e in estimators.values()}
+    if len(roots) != 1:
+        raise ArtifactError(
+            f"session {session!r}: the estimators come from several models folders "
+            f"({', '.join(sorted(map(str, roots)))}); load them from one"
+        )
+    root = roots.pop()
+    targets = list(dict.fromkeys(e.target for e in estimators.values()))
+    folders = session_folders(root, targets, session, labels, allow_uncalibrated)
+    out = {}
+    for name, est in estimators.items():
+        path, calibrated = folders[est.target]
+        out[name] = load_for_session(
+            path, est.target, session, labels, calibrated,
+            range_margin_fraction=est.range_margin_fraction,
+            std_widen_per_unit=est.std_widen_per_unit, stale_after_s=est.stale_after_s,
+        )  # fmt: skip
+    return out
+
+
 @dataclass
 class Feedback:
     """One tick's feedback: the loop time, the estimates by target, the raw photodiode count."""
@@ -83,6 +116,11 @@ class EstimatorLoop:
     live
         Where to show the loop as it runs; ``None``: the enclosing
         :func:`~rig.interfaces.live_sink_scope`'s sink, if any.
+    session, labels, allow_uncalibrated
+        With ``session``, each estimator is replaced by its target's newest version calibrated
+        to that session with ``labels``, from the same models folder
+        (:meth:`rig.estimator.EstimatorBank.load`: a target without one is refused unless
+        ``allow_uncalibrated``); :meth:`versions` says what runs.
     """
 
     rig_cfg: RigConfig
@@ -90,6 +128,9 @@ class EstimatorLoop:
     rate_hz: float = 50.0
     stale_after_s: float = 0.2
     live: LiveSink | None = None
+    session: str | None = None
+    labels: str = "camera"
+    allow_uncalibrated: bool = False
     rig: Rig = field(init=False)
     truth: list[dict[str, Any]] = field(default_factory=list, init=False)
     t0_ns: int = field(default=0, init=False)
@@ -103,6 +144,10 @@ class EstimatorLoop:
                 raise ConfigError(
                     f"EstimatorLoop.{key}: must be a finite number > 0, got {value!r}"
                 )
+        if self.session is not None and self.estimators:
+            self.estimators = session_estimators(
+                self.estimators, self.session, self.labels, self.allow_uncalibrated
+            )
         self.rig = make_rig(self.rig_cfg)
         if self.estimators:
             self.front_end = next(iter(self.estimators.values())).front_end
@@ -128,6 +173,11 @@ class EstimatorLoop:
         if self.live is None:
             self.live = current_live_sink()
         self._shown_trip = self._shown_clamp = False
+
+    def versions(self) -> dict[str, dict[str, Any]]:
+        """What each estimator runs, by target (:meth:`rig.estimator.EstimatorBank.versions`:
+        ``path``, ``version``, ``manifest_sha256``, ``session``, ``labels``)."""
+        return {e.target: e.version_record() for e in self.estimators.values()}
 
     # ---------------------------------------------------------------------------- time
     def now_s(self) -> float:
