@@ -36,6 +36,7 @@ from pipeline.capture.protocols import CALIBRATE_HOLD_S, CALIBRATE_REST_S
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
+from pipeline.export.onnx import write_calibrated_onnx
 from pipeline.files import raw_path, write_json
 from pipeline.live import live_view
 from pipeline.publish import publish_version
@@ -113,7 +114,10 @@ def base_versions(models_dir: Path) -> dict[str, Path]:
 
 def estimate_rows(est: LiveEstimator, rows: pd.DataFrame) -> Estimate:
     """The estimator on every row of a processed table (its inputs taken by name)."""
-    return est.estimate(**{name: rows[name].to_numpy(np.float64) for name in {*est.inputs, *SEED}})
+    # Everything the estimate reads (a session fit: the direction); a column the table lacks
+    # leaves that input missing, which the estimate reports.
+    names = [n for n in dict.fromkeys([*est.reads, *SEED]) if n in rows]
+    return est.estimate(**{name: rows[name].to_numpy(np.float64) for name in names})
 
 
 def fit_target(
@@ -242,12 +246,13 @@ def write_adapted(
             **({"figures": figures} if figures is not None else {}),
         }
         write_json(tmp / MODEL_JSON, meta)
+        onnx_note = write_calibrated_onnx(tmp, fit)  # the session curve in model.onnx too
         with (tmp / "card.md").open("a") as card:
             card.write(
                 f"\n## Session calibration\n\nAdapted to session `{session}` from `{base.name}` "
                 f"on its calibration routine (labels: {labels}): the base estimate `m` plus the "
                 "session's curve over `m` and the loading direction, its std the posterior "
-                "predictive (`rig.session_calibration`). The ONNX graph is the base network's.\n"
+                f"predictive (`rig.session_calibration`). {onnx_note}\n"
             )
         write_manifest(tmp)
 

@@ -181,14 +181,16 @@ class LiveEstimator:
         #: the artifact does not record it; an estimate beyond it by more than the margin is
         #: invalid.
         self.output_range = _output_range(artifact, self.prior is not None)
-        self._out_lo, self._out_hi = -math.inf, math.inf
-        if self.output_range is not None:
-            lo, hi = self.output_range
-            margin = self.range_margin_fraction * (hi - lo)
-            self._out_lo, self._out_hi = lo - margin, hi + margin
         self.session_shift_std = float(artifact.meta.get("session_shift_std") or 0.0)
         weight = artifact.meta.get("correction_weight")
         self.correction_weight = 1.0 if weight is None else float(weight)
+        #: How far beyond the labels' range an estimate stays valid (``output_margin``).
+        self.output_margin = 0.0
+        self._out_lo, self._out_hi = -math.inf, math.inf
+        if self.output_range is not None:
+            lo, hi = self.output_range
+            self.output_margin = self._output_margin(hi - lo)
+            self._out_lo, self._out_hi = lo - self.output_margin, hi + self.output_margin
         #: Network estimate -> final estimate (prior, weight, session shift or the session's
         #: calibration) for scalars; None without any of them. The bank's path for inputs
         #: the fast path does not take (:class:`rig.estimator.EstimatorBank`).
@@ -447,11 +449,21 @@ class LiveEstimator:
             return Estimate(float(value), float(std), bool(valid), str(reason[()]))
         return Estimate(value, std, valid, reason.astype(str))
 
+    def _output_margin(self, span: float) -> float:
+        """``range_margin_fraction`` of the labels' span, or four times the estimate's noise
+        (the network's, times the weight, and the session shift, in quadrature) where that
+        is wider: a fitted model's own training rows scatter that far past the labels."""
+        weight = self.correction_weight if self.prior is not None else 1.0
+        noise = weight * math.sqrt(self._k.noise_var) * self._k.half
+        return max(
+            self.range_margin_fraction * span, 4.0 * math.hypot(noise, self.session_shift_std)
+        )
+
     def _output_reason(self, value: float) -> str:
         lo, hi = self.output_range or (math.nan, math.nan)
         return (
             f"out of training label range: {self.target}={value:.4g} not in [{lo:.4g}, "
-            f"{hi:.4g}] +- {self.range_margin_fraction * (hi - lo):.3g}"
+            f"{hi:.4g}] +- {self.output_margin:.3g}"
         )
 
     def _fail(self, given: dict[str, Any], reason: str) -> Estimate:

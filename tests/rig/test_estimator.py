@@ -109,13 +109,14 @@ def test_outside_the_training_range_widens_std_then_invalidates(est: LiveEstimat
         x[0] = hi[0] + frac * span[0]  # frac of the span outside: excess 2*frac half-spans
         _, base_std = mlp_predict_numpy(x[None], art.params, return_std=True)
         one = est.estimate(*(float(v) for v in x))
-        assert one.valid is valid
+        # The inputs' rule (the box's centre may put the estimate past the labels: its own).
+        assert ("out of training range:" not in one.reason) is valid
         assert one.std == pytest.approx(base_std[0] * (1 + k * 2 * frac), rel=1e-9)
         if not valid:
             assert one.reason.startswith("out of training range: flexor_mm=")
             assert np.isfinite(one.value)  # still given, flagged
         arr = est.estimate(x[None, 0], x[None, 1], x[None, 2])  # array path: other sum order
-        assert arr.valid[0] == valid and arr.std[0] == pytest.approx(one.std, rel=1e-9)
+        assert arr.valid[0] == one.valid and arr.std[0] == pytest.approx(one.std, rel=1e-9)
     below = centre.copy()
     below[2] = lo[2] - 0.5 * span[2]
     assert "intensity_ratio" in est.estimate(*(float(v) for v in below)).reason
