@@ -179,6 +179,9 @@ class LiveView:
             "slow_clients": 0,
         }
         self._watch = _SlowClientWatch(self)
+        bank = getattr(estimator, "bank", None)
+        if bank is not None:  # the model versions the live estimates run, in every status
+            self.stats["models"] = bank.versions()
 
     # ------------------------------------------------------------------ producer side
     # One producing thread (the run's loop): a gap in the sequence numbers the publisher sees
@@ -450,7 +453,9 @@ def live_view(cfg: Any, *, name: str = "fibercal", kind: str = "capture") -> Ite
         if live.estimates:
             from pipeline.live.estimates import StreamEstimator, load_models
 
-            bank = load_models(cfg.paths.models)
+            # The session's calibrated versions where it has them (a session in use).
+            session = getattr(cfg, "session", None)
+            bank = load_models(cfg.paths.models, session, getattr(cfg, "labels", "camera"))
             estimator = StreamEstimator(bank) if bank is not None else None
     view = LiveView(live, name=name, annotator=annotator, estimator=estimator)
     try:

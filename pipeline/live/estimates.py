@@ -5,7 +5,9 @@ capture records. The session's first phase is a rest (every protocol starts with
 second half gives I0, the rest ticks and the rest loads (the align stage's and the controllers'
 rule, :meth:`rig.controllers.feedback.loop.EstimatorLoop.start`), and from the next phase on every
 motor state is followed by one estimate of every target
-(:class:`rig.estimator.EstimatorBank`, the newest version of each under ``paths.models``).
+(:class:`rig.estimator.EstimatorBank`, the newest version of each under ``paths.models``, or
+the session's calibrated versions where it has them: :func:`load_models`). ``/live/status``
+names the versions (``models``: :meth:`rig.estimator.EstimatorBank.versions`).
 """
 
 from __future__ import annotations
@@ -16,19 +18,36 @@ from typing import Any
 
 import numpy as np
 
+from rig.artifact import ArtifactError
 from rig.estimator import EstimatorBank
 from rig.features import rest_loads_from_samples
 
 log = logging.getLogger(__name__)
 
 
-def load_models(models_dir: str | Path) -> EstimatorBank | None:
-    """The newest model of every target under ``models_dir``, or ``None`` (with the reason
-    logged) when there are none or they do not load."""
+def load_models(
+    models_dir: str | Path, session: str | None = None, labels: str = "camera"
+) -> EstimatorBank | None:
+    """The bank the live estimates run on, or ``None`` (with the reason logged) when there are
+    no models or they do not load.
+
+    With ``session``: that session's calibrated versions (``load_all(session=...)``), its
+    targets without one on their base version, marked uncalibrated; a session with no
+    calibrated version at all (a session being recorded for the first time) runs the newest
+    base versions, and a line says so. Without: the newest base versions.
+    """
     root = Path(models_dir)
     if not root.is_dir() or not any(p.is_dir() for p in root.iterdir()):
         log.info("live view: no exported models in %s, so no live estimates", root)
         return None
+    if session is not None:
+        try:
+            return EstimatorBank.load(root, session=session, labels=labels, allow_uncalibrated=True)
+        except ArtifactError as exc:
+            log.info("live view: %s; live estimates from the base versions", exc)
+        except Exception as exc:
+            log.warning("live view: models in %s do not load (%s): no live estimates", root, exc)
+            return None
     try:
         return EstimatorBank.load(root)
     except Exception as exc:

@@ -177,7 +177,9 @@ def test_the_fast_path_hands_an_estimate_beyond_the_labels_to_the_general_path(m
         rng = np.random.default_rng(3)
         lo, hi = _common_range(bank)
         seen = 0
-        for x in rng.uniform(lo, hi, (120, len(lo))):
+        # The box's corners (where the travels disagree most) and a few draws inside.
+        corners = np.array(np.meshgrid(*zip(lo, hi, strict=True))).reshape(len(lo), -1).T
+        for x in np.vstack([corners, rng.uniform(lo, hi, (40, len(lo)))]):
             f = dict(zip(bank.inputs, map(float, x), strict=True))
             out = bank.estimate(**f)
             for t in TARGETS:

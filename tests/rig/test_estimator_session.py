@@ -153,3 +153,28 @@ def test_the_loop_runs_a_sessions_calibrated_versions_and_records_them(models: P
     loop = EstimatorLoop(default_rig(), dict(base), session=PARTIAL, allow_uncalibrated=True)
     assert loop.estimators["force"].uncalibrated and loop.versions()["force_n"]["session"] is None
     assert EstimatorLoop(default_rig(), dict(base)).versions()["theta_total_deg"]["version"] == "v1"
+
+
+def test_the_live_view_runs_the_sessions_bank_and_its_status_names_it(
+    models: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    import logging
+
+    from pipeline.config import compose, validate_config
+    from pipeline.live import LiveView
+    from pipeline.live.estimates import StreamEstimator, load_models
+
+    bank = load_models(models, SESSION)
+    assert (
+        bank is not None
+        and bank.versions() == LiveEstimator.load_all(models, session=SESSION).versions()
+    )
+    partial = load_models(models, PARTIAL)
+    assert partial is not None and partial.uncalibrated == ("force_n",)
+    with caplog.at_level(logging.INFO, logger="pipeline.live.estimates"):
+        fresh = load_models(models, "being-recorded")
+    assert fresh is not None and {fresh[t].version for t in TARGETS} == {"v1"}
+    assert any("being-recorded" in r.getMessage() for r in caplog.records)
+    live = validate_config(compose(["live.enabled=true"])).live
+    view = LiveView(live, estimator=StreamEstimator(bank))
+    assert view.stats["models"] == bank.versions()

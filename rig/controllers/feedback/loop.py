@@ -240,6 +240,10 @@ class EstimatorLoop:
             rest_tendon_force_n=float(np.median(cell)) if cell else None,
         )  # fmt: skip
         self._event("info", f"I0 {i0:.1f} counts at rest", "i0", {"i0_counts": float(i0)})
+        if self.estimators:  # what the estimates run on, in the live view's events
+            versions = self.versions()
+            text = ", ".join(f"{t} {v['version']}" for t, v in versions.items())
+            self._event("info", f"models: {text}", "models", versions)
         return i0
 
     def calibrate(self, routine_s: float = 16.0) -> dict[str, str]:
