@@ -112,6 +112,8 @@ def private_tmp(path: str | os.PathLike[str]) -> Path:
     wins, whole); a dead writer's temporary is removed here first.
     """
     path = Path(path)
+    # A killed set writer's temporaries are its new files: finish its set before removing any.
+    finish_sets(path.parent)
     remove_stale_temporaries(path.parent, f"{path.name}.tmp-*")
     return path.with_name(f"{path.name}.tmp-{os.getpid()}")
 
@@ -209,6 +211,22 @@ def _apply_journal(journal: Path) -> None:
     journal.unlink()
 
 
+def finish_sets(folder: str | os.PathLike[str]) -> list[Path]:
+    """Finish every set in ``folder`` whose writer died after writing its list of renames
+    (:meth:`OutputSet.commit`); return the lists applied."""
+    done = []
+    for journal in sorted(Path(folder).glob(".*.set-*")):
+        if _pid_gone(journal.name) and ".tmp-" not in journal.name:
+            try:
+                _apply_journal(journal)
+            except (OSError, ValueError, KeyError, TypeError):
+                # Unreadable, or a rename refused: its temporaries go with the leftovers.
+                with contextlib.suppress(OSError):
+                    journal.unlink()
+            done.append(journal)
+    return done
+
+
 def clear_leftovers(folder: str | os.PathLike[str]) -> list[Path]:
     """What killed writers left in ``folder``; return what was removed or completed.
 
@@ -220,14 +238,7 @@ def clear_leftovers(folder: str | os.PathLike[str]) -> list[Path]:
     folder = Path(folder)
     if not folder.is_dir():
         return []
-    done = []
-    for journal in sorted(folder.glob(".*.set-*")):
-        if _pid_gone(journal.name) and not journal.name.count(".tmp-"):
-            try:
-                _apply_journal(journal)
-            except (OSError, ValueError, KeyError, TypeError):
-                journal.unlink(missing_ok=True)  # unreadable: its temporaries go below
-            done.append(journal)
+    done = finish_sets(folder)
     for old in sorted(folder.glob("*.old-*")):
         final = old.with_name(old.name.rsplit(".old-", 1)[0])
         if _pid_gone(old.name) and not final.exists():
