@@ -84,14 +84,11 @@ def test_a_documents_examples_run(doc: str, workdir: Path, monkeypatch, tmp_path
     shutil.copytree(workdir, here)
     monkeypatch.chdir(here)
     namespace: dict[str, object] = {"__name__": "__docs__"}
-    ran = 0
+    # A document whose every block is marked runs nothing here (the marks are listed below).
     for b in (b for b in ALL if b.doc == doc and b.skip is None):
         # Compiled under "<doc>:<line>": a failure's traceback names the document's line.
         code = compile("\n" * b.line + b.source, f"{b.doc}", "exec")
         exec(code, namespace)  # the documents' own examples
-        ran += 1
-    if ran == 0:
-        pytest.skip(f"{doc}: every block is marked skip")
 
 
 @pytest.mark.parametrize("block", [b for b in ALL if b.skip], ids=lambda b: f"{b.doc}:{b.line}")

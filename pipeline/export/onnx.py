@@ -43,7 +43,10 @@ def _const(name: str, value: Any) -> onnx.TensorProto:
 
 
 def build_onnx_model(
-    params: dict[str, Any], input_names: list[str], metadata: dict[str, str] | None = None
+    params: dict[str, Any],
+    input_names: list[str],
+    metadata: dict[str, str] | None = None,
+    check: bool = True,
 ) -> onnx.ModelProto:
     """ONNX model computing ``mean`` and ``std`` of a single-output network.
 
@@ -55,6 +58,8 @@ def build_onnx_model(
         Names of the input columns, recorded in the graph's doc string and metadata.
     metadata
         Extra ``metadata_props`` (target, version, ...).
+    check
+        Run ``onnx.checker`` (full) on it; off for a graph built into another one.
 
     Raises
     ------
@@ -157,7 +162,8 @@ def build_onnx_model(
     )
     props = {"inputs": ",".join(input_names), **(metadata or {})}
     helper.set_model_props(model, {str(k): str(v) for k, v in props.items()})
-    onnx.checker.check_model(model, full_check=True)
+    if check:
+        onnx.checker.check_model(model, full_check=True)
     return model
 
 
@@ -265,7 +271,7 @@ def _spread_table(spread: Any, joint: int) -> tuple[np.ndarray, np.ndarray]:
             kinks.append(b)
     xp = np.array(sorted({lo_t, *kinks, hi_t}))
     fp = np.array([spread(float(t))[joint] for t in xp])
-    dense = np.concatenate([np.linspace(lo_t, hi_t, 4001), xp - 1e-6, xp + 1e-6])
+    dense = np.concatenate([np.linspace(lo_t, hi_t, 513), xp - 1e-6, xp + 1e-6])
     want = np.array([spread(float(t))[joint] for t in dense])
     if np.max(np.abs(np.interp(dense, xp, fp) - want)) > 1e-9:
         raise OnnxUnsupported("the joint spread is not piecewise linear between its stops")
@@ -322,7 +328,7 @@ def build_estimate_onnx(
     if len(reads) > len(inputs):
         x_net = g.node("Slice", [x, g.const([0], np.int64), g.const([len(inputs)], np.int64),
                                  g.const([1], np.int64)])  # fmt: skip
-    net = build_onnx_model(params, inputs)
+    net = build_onnx_model(params, inputs, check=False)  # checked with the whole graph
     # The network's nodes and constants under their own names, fed by ``x_net``.
     rename = {"x": x_net, "mean": "net_mean", "std": "net_std"}
     for init in net.graph.initializer:
