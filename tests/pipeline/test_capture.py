@@ -365,7 +365,7 @@ def test_a_playback_replays_its_own_protocol_and_never_more_than_it_holds(
     assert "replay: " in capture.format_summary(summary)
     # A source cut short (the tail of its file lost): the replay stops where the source does.
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(Path(src.path).read_bytes()[: Path(src.path).stat().st_size // 2])
+    cut.write_bytes(Path(src.path).read_bytes()[: Path(src.path).stat().st_size // 3])
     held = read_recording(cut)
     held_s = (held.motor_state["host_time_ns"].max() - held.time_span_ns[0]) / 1e9
     with pytest.raises(capture.CaptureIncomplete, match="end of the replayed recording") as info:

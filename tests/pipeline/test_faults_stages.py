@@ -255,15 +255,14 @@ def test_a_stopped_evaluate_keeps_the_old_report_or_writes_a_whole_new_one(
     before = {p.name: p.read_bytes() for p in old.iterdir()}
     fast = ["evaluate.baselines=[linear,kinematics]", "evaluate.thesis_protocols=false",
             "evaluate.n_jobs=1", "overwrite=true"]  # fmt: skip
-    for signum, seed in ((signal.SIGKILL, 1), (signal.SIGTERM, 2)):
-        args = ["pipeline.evaluate", *base, *fast]
-        code, err = _stop_at_random(args, signum, seed, (0.0, 6.0), tmp_path / f"h{seed}")
-        _told(code, err, signum)
-        now = {p.name: p.read_bytes() for p in old.iterdir()}
-        if now != before:  # a whole new report: its metrics, its page and every figure
-            metrics = json.loads(now["metrics.json"])
-            assert code == 0 and "report.md" in now and set(metrics["figures"]) <= set(now)
-            return
+    # SIGKILL: nothing of the evaluate runs after it (SIGTERM's one line: the train test above).
+    args = ["pipeline.evaluate", *base, *fast]
+    code, err = _stop_at_random(args, signal.SIGKILL, 1, (0.0, 6.0), tmp_path / "h")
+    _told(code, err, signal.SIGKILL)
+    now = {p.name: p.read_bytes() for p in old.iterdir()}
+    if now != before:  # a whole new report (killed after the swap, or done): every figure
+        metrics = json.loads(now["metrics.json"])
+        assert "report.md" in now and set(metrics["figures"]) <= set(now)
     # The next evaluate (refused here: the report exists) removes what the killed one left.
     with pytest.raises(FileExistsError, match="report exists"):
         evaluate.run(compose(base))
