@@ -147,10 +147,16 @@ def record(cfg: DictConfig, folder: Path, name: str, routine: bool) -> dict[str,
     try:
         return dict(capture.run(sub))
     except capture.CaptureIncomplete as exc:
-        what = "the routine" if routine else "the protocol"
+        stopped = exc.summary.get("stopped_by")
+        if routine:
+            raise SessionError(
+                f"{name}: the rig failed during the routine ({stopped}); check the rig and run "
+                "make session again"
+            ) from exc
         raise SessionError(
-            f"{name}: the rig failed during {what} ({exc.summary.get('stopped_by')}); check "
-            "the rig and run make session again"
+            f"{name}: the rig failed during the protocol ({stopped}); the calibrated bank and "
+            f"the routine are kept in {folder}, what was recorded of the protocol in "
+            f"{exc.summary.get('path')}"
         ) from exc
 
 

@@ -157,15 +157,18 @@ def test_a_routine_with_the_markers_occluded_is_refused(place) -> None:
     _nothing_written(place, "dark", before)
 
 
-def test_a_rig_that_fails_during_the_routine_writes_nothing(place, monkeypatch) -> None:
-    """A fault injected into the twin (its motor bus stops answering 4 s in), as a rig that
-    fails mid-routine: one line naming the session, and nothing kept."""
+def _failing_rigs(monkeypatch, which: int) -> None:
+    """Rig number ``which`` (1: the routine's, 2: the protocol's) that capture makes is the twin
+    with a fault injected: its motor bus stops answering 4 s in."""
     from pipeline import capture
 
-    real = capture.make_rig
+    real, made = capture.make_rig, []
 
-    def failing(rig_cfg):
+    def make_rig(rig_cfg):
         rig = real(rig_cfg)
+        made.append(rig)
+        if len(made) != which:
+            return rig
         read = rig.motors.read_state
 
         def read_state():
@@ -176,11 +179,29 @@ def test_a_rig_that_fails_during_the_routine_writes_nothing(place, monkeypatch) 
         rig.motors.read_state = read_state
         return rig
 
-    monkeypatch.setattr(capture, "make_rig", failing)
+    monkeypatch.setattr(capture, "make_rig", make_rig)
+
+
+def test_a_rig_that_fails_during_the_routine_writes_nothing(place, monkeypatch) -> None:
+    """A rig that fails mid-routine: one line naming the session, and nothing kept."""
+    _failing_rigs(monkeypatch, 1)
     before = _tree(place["models"])
     with pytest.raises(session.SessionError, match="fail: the rig failed during the routine"):
         session.run(compose(_args(place, "fail", "camera")))
     _nothing_written(place, "fail", before)
+
+
+def test_a_rig_that_fails_during_the_protocol_keeps_the_bank(place, monkeypatch) -> None:
+    _failing_rigs(monkeypatch, 2)
+    args = _args(place, "late", "none", "protocol=sweep", "record_protocol=true")
+    with pytest.raises(session.SessionError, match=r"late: the rig failed during the protocol .*"
+                       r"the calibrated bank and the routine are kept") as info:  # fmt: skip
+        session.run(compose(args))
+    folder = place["root"] / "sessions" / "late"
+    assert str(folder / "late.mcap.partial") in str(info.value)
+    assert (folder / "late-routine.parquet").is_file() and not (folder / "late.parquet").exists()
+    for target in TARGETS:
+        assert LiveEstimator.load(place["models"] / target / "v1-late-none").calibrated
 
 
 def test_the_command_line_refuses_in_one_line(place) -> None:
