@@ -127,10 +127,8 @@ def test_a_rerun_is_refused_without_overwrite_before_it_runs(tmp_path: Path) -> 
     )
     assert "stale input" in summary["stopped_reason"]
     assert "stale input" in (out / "report.md").read_text()
-    assert sorted(p.name for p in out.parent.iterdir()) == [
-        ".computed_torque.lock",
-        "computed_torque",
-    ]  # fmt: skip  (no temporary left)
+    # No temporary left, and the lock file removed by its holder as it let go.
+    assert sorted(p.name for p in out.parent.iterdir()) == ["computed_torque"]
 
 
 #: A short staircase: these tests need a loop on a model, not a good figure.
