@@ -4,7 +4,8 @@ An artifact is one folder ``models/<target>/<version>/`` (versions ``v1``, ``v2`
 :mod:`pipeline.export` writes and the rig loads with numpy and the standard library alone::
 
     weights.npz     network parameters (rig.mlp.save_params; loads with allow_pickle=False)
-    model.json      input names, units and training ranges, scaling, output, validity rules,
+    model.json      input names, units and training ranges, scaling, output (its unit and the
+                    training labels' range), validity rules,
                     front-end parameters, metrics, resolved config, training-file SHA-256s,
                     software and schema versions (MODEL_KEYS)
     card.md         the model card, in plain words

@@ -1,18 +1,25 @@
 """The live estimator the controllers import: a verified artifact in, estimates with validity out.
 
 ``LiveEstimator.load("models/theta_total_deg/latest")`` verifies the artifact
-(:func:`rig.artifact.load_artifact`); ``est.estimate(flexor_mm, extensor_mm, intensity_ratio)``
-returns an :class:`Estimate` with ``value``, ``std``, ``valid`` and ``reason``, as floats for
-scalar inputs and as arrays (``valid`` bool, ``reason`` str, ``''`` where valid) for arrays.
-Inputs a model takes beyond the thesis's three (``direction``, ``photodiode_v``, ...) are passed by
-keyword; :class:`rig.front_end.StreamingFrontEnd` (``est.front_end``) makes all of them from
-raw motor ticks and photodiode counts with the align stage's own functions.
+(:func:`rig.artifact.load_artifact`); ``est.estimate(**features)`` (the inputs by name: every
+name in ``est.reads``) returns an :class:`Estimate` with ``value``, ``std``, ``valid`` and
+``reason``, as floats for scalar inputs and as arrays (``valid`` bool, ``reason`` str, ``''``
+where valid) for arrays. Names the model does not read are ignored; the thesis's three inputs
+may also come by position (``flexor_mm, extensor_mm, intensity_ratio``).
+:class:`rig.front_end.StreamingFrontEnd` (``est.front_end``) makes every input from raw motor
+ticks, loads and photodiode counts with the align stage's own functions.
+``LiveEstimator.load_all("models", session=...)`` loads a session's calibrated bank
+(:meth:`EstimatorBank.load`).
 
 Validity rules (never an exception in the loop; the limits are recorded in the artifact's
-``validity`` and can be overridden at load):
+``validity`` and can be overridden at load). Without a value the estimate is ``value`` NaN,
+``std`` inf, on every path:
 
-* **NaN or infinite input** (or a missing, non-numeric one): ``valid`` false, ``value`` NaN,
-  ``std`` inf, reason ``"non-finite input <name>"``.
+* **Missing, mixed up or no number**: a read input missing (``"missing input '<name>'"``),
+  more than three by position or one given both ways, a ``str``, ``bytes``, ``bool``, ``None``,
+  complex or object input (``"non-numeric input '<name>' (<type>)"``, never converted), a
+  masked element (``"masked input <name>"``, that element only).
+* **NaN or infinite input**: reason ``"non-finite input <name>"``.
 * **Outside the training range.** Each input is scaled like the network sees it,
   ``xs = 2 (x - min) / (max - min) - 1`` (``[-1, 1]`` over the training data). Its excess
   ``e = max(0, |xs| - 1)`` is the distance beyond the range in half-spans. Whenever the
@@ -24,6 +31,9 @@ Validity rules (never an exception in the loop; the limits are recorded in the a
   ``value`` and the widened ``std`` are still given.
 * **Stale input**: ``age_s`` (seconds since the inputs were sampled) above ``stale_after_s``
   (or NaN) flags invalid, reason ``"stale input: ..."``; value and std are still given.
+* **Beyond the training labels**: an estimate outside ``output_range`` (``model.json``
+  ``output.train_min``/``train_max``) by more than ``output_margin`` is invalid, reason
+  ``"out of training label range: ..."``; value and std are still given.
 
 * **Another session**: an artifact trained on sessions with the calibration routine records
   the session curve's prior (``session_calibration_prior``); its prior predictive std at the
