@@ -61,11 +61,13 @@ def _holds_back(mark: ast.expr) -> str | None:
             return text
     if re.search(r"pytest\.mark\.skip\b(?!if)", text):
         return text
-    skipif = isinstance(mark, ast.Call) and "pytest.mark.skipif" in text and mark.args
-    # The condition, evaluated as pytest would (our own sources, so eval is safe).
-    if skipif and eval(ast.unparse(mark.args[0]), dict(_NAMESPACE)):
-        return f"{text} (true here)"
-    return None
+    if not (isinstance(mark, ast.Call) and "pytest.mark.skipif" in text and mark.args):
+        return None
+    try:  # the condition, evaluated as pytest would (our own sources, so eval is safe)
+        holds = eval(ast.unparse(mark.args[0]), dict(_NAMESPACE))
+    except Exception as exc:  # a name of its module: say so rather than guess
+        return f"{text} (cannot tell whether it holds here: {exc})"
+    return f"{text} (true here)" if holds else None
 
 
 def _module_marks(tree: ast.Module) -> list[ast.expr]:
