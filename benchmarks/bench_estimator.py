@@ -13,6 +13,10 @@ run and on the same inputs (inside every artifact's training range):
   shared front end first);
 * and, beside the shipped estimator (the compiled network pass, ``rig/_native.c``), the same
   artifacts on the **numpy pass** an install without a compiler takes;
+* **every target calibrated to a session** (``load_all(session=...)``: ``--session``, default
+  the first session with a camera-calibrated version of every target): the calibrated bank's
+  ``estimate`` beside the base bank's, against torch eager doing the same (the network, the
+  prior, the weight, the session fit), target median <= 10 us;
 
 against two baselines that compute the same numbers (checked before timing):
 
@@ -24,7 +28,9 @@ against two baselines that compute the same numbers (checked before timing):
 * **onnxruntime** on each artifact's ``model.onnx`` (network mean and std; one thread), with the
   prior and the session interval done in Python around it (the graph has no prior).
 
-Latencies are per call (``perf_counter_ns``), in rounds that alternate the contenders so a load
+The rows are inside every artifact's training range and give every target (base and
+calibrated) a valid estimate: the in-range loop the targets apply to. Latencies are per call
+(``perf_counter_ns``), in rounds that alternate the contenders so a load
 change on the shared machine hits all of them; median and p99 over every call, and the thread
 CPU time per call (on a busy machine it leaves out the time spent waiting for a core). Targets:
 median <= 10 us for one target, <= 20 us for all five. Last, where the bank's microseconds go:
@@ -34,6 +40,7 @@ bank's median, the rest is the calls between them).
 Run from the repository root after ``make all``::
 
     python benchmarks/bench_estimator.py [--models models] [--calls 20000] [--rounds 5]
+        [--session <s>]
 """
 
 from __future__ import annotations
