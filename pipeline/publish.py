@@ -21,7 +21,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from pipeline.files import read_json, write_json
+from pipeline.files import errors_naming, read_json, write_json
 from rig.artifact import list_versions, version_number
 
 __all__ = [
@@ -187,7 +187,8 @@ def publish_version(
         try:
             tmp.mkdir()  # a leftover of this pid went with the lock's clearing
             _checkpoint("created")
-            write(tmp)
+            with errors_naming(dest):  # a full disk inside a writer names the version
+                write(tmp)
             _permissions(tmp)
             _checkpoint("written")
             if verify is not None:

@@ -89,6 +89,19 @@ def test_a_version_that_fails_its_check_is_not_published(tmp_path: Path) -> None
     assert (target / "a" / "f").read_text() == "old" and _temporaries(target) == []
 
 
+def test_a_full_disk_inside_a_writer_names_the_version(tmp_path: Path) -> None:
+    def write(tmp: Path) -> None:
+        with open("/dev/full", "wb") as full:  # a real ENOSPC, as a file write raises it
+            full.write(b"x" * 65536)
+            full.flush()
+
+    target = tmp_path / "t"
+    publish.publish_version(target, "a", lambda tmp: (tmp / "f").write_text("old"))
+    with pytest.raises(OSError, match=r"writing .*t/a: No space left on device \(nothing replaced"):
+        publish.publish_version(target, "a", write, replace=True)
+    assert (target / "a" / "f").read_text() == "old" and _temporaries(target) == []
+
+
 @pytest.mark.parametrize("umask", [0o022, 0o077])
 def test_every_writer_publishes_with_the_one_permission_rule(
     built: RunFixture, tmp_path: Path, umask: int
