@@ -425,15 +425,37 @@ def read_checked(
     prefix = f"{session}: " if session else ""
     try:
         df = read_table(path)
+    except DatasetError as exc:
+        if not prefix:
+            raise
+        raise type(exc)(f"{prefix}{exc}") from None
+    return checked_frame(
+        df, str(path), cfg, session=session, need_labels=need_labels, allow=allow, columns=columns
+    )
+
+
+def checked_frame(
+    df: pd.DataFrame,
+    source: str,
+    cfg: Config,
+    *,
+    session: str | None = None,
+    need_labels: bool = False,
+    allow: ValidationConfig | Mapping[str, Any] | None = None,
+    columns: Mapping[str, str] | None = None,
+) -> pd.DataFrame:
+    """:func:`read_checked`'s checks on a table already in memory (``source`` names it)."""
+    prefix = f"{session}: " if session else ""
+    try:
         if df.empty:
-            raise TableValueError(f"{path}: the table is empty (0 rows); align the session again")
-        df = check_processed(df, str(path))
+            raise TableValueError(f"{source}: the table is empty (0 rows); align the session again")
+        df = check_processed(df, source)
         for col, user in (columns or {}).items():
             if col not in df.columns:
-                raise DatasetError(f"{path}: column {col!r} is missing (an input of {user})")
+                raise DatasetError(f"{source}: column {col!r} is missing (an input of {user})")
         check_table(
             df,
-            str(path),
+            source,
             limits_of(cfg),
             cfg.validation if allow is None else allow,
             need_labels=need_labels,

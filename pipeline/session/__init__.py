@@ -49,9 +49,10 @@ from pipeline.calibrate import (
     write_bank,
 )
 from pipeline.config import Config, PhaseConfig, validate_config
-from pipeline.dataset import processed_path, write_processed
+from pipeline.dataset import DatasetError, processed_path, write_processed
 from pipeline.files import exclusive_lock, markers_path, raw_path, write_json, write_parquet
 from pipeline.stage import SessionSummary
+from pipeline.validation import checked_frame, model_inputs
 from pipeline.workers import remove_stale_temporaries
 
 #: The rest recorded after the routine: the routine's end must be seen, kept short, s.
@@ -271,8 +272,13 @@ def bank_from_routine(
     require_routine(recording, name)
     table = routine_table(cfg, recording, routine_name(name), labels)
     try:
-        rows = checked_routine(cfg, table["rows"], name, labels)
-    except CalibrateError as exc:
+        # The door calibrate's read has (NaN, ranges, columns the models take), in memory.
+        checked = checked_frame(
+            table["rows"], f"{recording} (aligned in memory)", cfg, session=name,
+            columns=model_inputs(cfg.paths.models),
+        )  # fmt: skip
+        rows = checked_routine(cfg, checked, name, labels)
+    except (CalibrateError, DatasetError) as exc:
         raise SessionError(f"{exc}; nothing was written") from exc
     fits = fit_bank(cfg, rows, labels)
     routine = {

@@ -157,6 +157,24 @@ def test_a_routine_with_the_markers_occluded_is_refused(place) -> None:
     _nothing_written(place, "dark", before)
 
 
+def test_a_routine_table_the_rig_cannot_have_made_is_refused_at_the_door(
+    place, monkeypatch
+) -> None:
+    # The routine's table is aligned in memory: it meets the door calibrate's read has.
+    real = session.routine_table
+
+    def with_a_nan(*args, **kwargs):
+        table = real(*args, **kwargs)
+        table["rows"].loc[table["rows"].index[7], "flexor_mm"] = float("nan")
+        return table
+
+    monkeypatch.setattr(session, "routine_table", with_a_nan)
+    before = _tree(place["models"])
+    with pytest.raises(session.SessionError, match=r"^nan1: .*flexor_mm.*NaN.*nothing was written"):
+        session.run(compose(_args(place, "nan1", "camera")))
+    _nothing_written(place, "nan1", before)
+
+
 def _failing_rigs(monkeypatch, which: int) -> None:
     """Rig number ``which`` (1: the routine's, 2: the protocol's) that capture makes is the twin
     with a fault injected: its motor bus stops answering 4 s in."""
