@@ -186,9 +186,11 @@ def test_a_calibrate_killed_at_each_step_leaves_one_whole_version(
     assert calibrated and (step in ("swapped", "published") or manifest == before[1])
 
 
+# Calibrate above is killed at every step of the one publishing function all writers share; an
+# export and a tilt fit are killed where their outcomes differ (a dead temporary, a whole version).
 @pytest.mark.slow
-@pytest.mark.parametrize("step", ["created", "written", "verified", "published"])
-def test_an_export_killed_at_each_step_leaves_every_version_loadable(
+@pytest.mark.parametrize("step", ["written", "published"])
+def test_an_export_killed_mid_publish_leaves_every_version_loadable(
     built: RunFixture, tmp_path: Path, step: str
 ) -> None:
     fx = _copy(built, tmp_path / "fx")
@@ -204,7 +206,7 @@ def test_an_export_killed_at_each_step_leaves_every_version_loadable(
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("step", ["written", "published"])
+@pytest.mark.parametrize("step", ["written"])
 def test_a_tactile_export_killed_leaves_no_temporary_to_the_next(tmp_path: Path, step: str) -> None:
     models = tmp_path / "models"
     out = _child("tactile", step, str(models), "-0.03")
