@@ -21,7 +21,6 @@ import json
 import logging
 import math
 import re
-import shutil
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -35,10 +34,9 @@ from omegaconf import DictConfig
 from pipeline.artifacts import flatten
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, Config, ConfigError, validate_config
-from pipeline.files import exclusive_lock, private_tmp
+from pipeline.files import clear_leftovers, exclusive_lock, whole_folder
 from pipeline.live import live_view
 from pipeline.progress import progress_bar
-from pipeline.publish import replace_folder
 from rig.artifact import ArtifactError, load_artifact, resolve_artifact_path
 from rig.controllers import check_params
 from rig.controllers.safety import ControlRun
@@ -434,16 +432,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "estimator_error": estimator_error(result),
             "params": params,
         }
-        tmp = private_tmp(out)
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        try:
+        clear_leftovers(out.parent)  # what a killed run of a controller left behind
+        with whole_folder(out) as tmp:  # the earlier run, whole, until this one is
             (tmp / "metrics.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
             plot_run(result, tmp / "traces.png")
             (tmp / "report.md").write_text(render_report(summary, params))
-            replace_folder(tmp, out)  # the earlier run, whole, until this one is
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
     summary["out_dir"] = str(out)
     return summary
 

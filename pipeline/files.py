@@ -38,6 +38,7 @@ __all__ = [
     "atomic_write",
     "clear_leftovers",
     "errors_naming",
+    "exchange_folders",
     "exclusive_lock",
     "is_stale",
     "markers_path",
@@ -337,7 +338,7 @@ def replace_folder(new: Path, final: Path) -> None:
     killed first). Elsewhere the old folder is renamed aside first, and a process killed
     between the two renames leaves it as ``<final>.old-<pid>``.
     """
-    if final.exists() and _exchange(new, final):
+    if final.exists() and exchange_folders(new, final):
         shutil.rmtree(new, ignore_errors=True)
         return
     if final.exists():
@@ -354,7 +355,7 @@ _RENAME_EXCHANGE = 2
 _AT_FDCWD = -100
 
 
-def _exchange(a: Path, b: Path) -> bool:
+def exchange_folders(a: Path, b: Path) -> bool:
     """Swap paths ``a`` and ``b`` atomically (Linux ``renameat2``); False where unsupported."""
     if not sys.platform.startswith("linux"):
         return False
@@ -365,7 +366,7 @@ def _exchange(a: Path, b: Path) -> bool:
     if rc == 0:
         return True
     code = ctypes.get_errno()
-    if code in (errno.ENOSYS, errno.EINVAL):  # an old kernel or a file system without it
+    if code in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP):  # an old kernel or a file system
         return False
     raise OSError(code, f"replacing {b} with {a}: {os.strerror(code)}")
 

@@ -10,8 +10,6 @@ docs/artifacts.md#publishing-a-version.
 
 from __future__ import annotations
 
-import ctypes
-import errno
 import fcntl
 import os
 import shutil
@@ -21,7 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from pipeline.files import errors_naming, read_json, write_json
+from pipeline.files import errors_naming, exchange_folders, read_json, write_json
 from rig.artifact import list_versions, version_number
 
 __all__ = [
@@ -32,7 +30,6 @@ __all__ = [
     "publish_version",
     "read_registry",
     "record_issued",
-    "replace_folder",
     "target_lock",
 ]
 
@@ -45,10 +42,8 @@ TMP_PREFIX = ".tmp-"
 #: A version moved aside by the fallback replace, restored if its writer died before the swap.
 OLD_PREFIX = TMP_PREFIX + "old-"
 
-_AT_FDCWD = -100
-_RENAME_EXCHANGE = 2
-#: Whether this system swaps two folders in one call; ``False`` after the first refusal.
-_exchange_supported = hasattr(ctypes.CDLL(None), "renameat2")
+#: Off in the fault tests, which run the two-rename fallback of :func:`_replace`.
+_exchange_supported = True
 
 _guard = threading.Lock()
 _held: dict[str, tuple[threading.RLock, list[int]]] = {}
@@ -107,26 +102,10 @@ def _clear_temporaries(target_dir: Path) -> list[Path]:
     return removed
 
 
-def _exchange(a: Path, b: Path) -> None:
-    """Swap folders ``a`` and ``b`` in one call (Linux ``renameat2(RENAME_EXCHANGE)``)."""
-    fn = ctypes.CDLL(None, use_errno=True).renameat2
-    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
-    if fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) != 0:
-        code = ctypes.get_errno()
-        raise OSError(code, os.strerror(code), str(a), None, str(b))
-
-
 def _replace(tmp: Path, dest: Path) -> None:
     """Put ``tmp`` at ``dest`` (an existing folder), leaving the old one at ``tmp``."""
-    global _exchange_supported
-    if _exchange_supported:
-        try:
-            _exchange(tmp, dest)
-            return
-        except OSError as exc:  # a kernel or file system without the swap
-            if exc.errno not in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP):
-                raise
-            _exchange_supported = False
+    if _exchange_supported and exchange_folders(tmp, dest):
+        return
     # Two renames: a reader may find no version for a moment, but a writer killed between
     # them leaves the old one aside under a name the next writer restores.
     aside = dest.with_name(f"{OLD_PREFIX}{dest.name}-{os.getpid()}")
@@ -144,18 +123,6 @@ def _permissions(folder: Path) -> None:
     for path in [folder, *folder.rglob("*")]:
         if not path.is_symlink():
             os.chmod(path, (0o777 if path.is_dir() else 0o666) & ~mask)
-
-
-def replace_folder(src: str | os.PathLike[str], dest: str | os.PathLike[str]) -> None:
-    """Put folder ``src`` at ``dest``: renamed there, or swapped with an existing ``dest`` in
-    one call and the old one removed. For a whole output folder outside ``models/`` (a
-    report), whose writer holds its own lock."""
-    src, dest = Path(src), Path(dest)
-    if dest.exists():
-        _replace(src, dest)  # the old folder is at src now
-        shutil.rmtree(src, ignore_errors=True)
-    else:
-        os.rename(src, dest)
 
 
 def publish_version(

@@ -50,7 +50,14 @@ from pipeline.calibrate import (
 )
 from pipeline.config import Config, PhaseConfig, validate_config
 from pipeline.dataset import DatasetError, processed_path, write_processed
-from pipeline.files import exclusive_lock, markers_path, raw_path, write_json, write_parquet
+from pipeline.files import (
+    exclusive_lock,
+    markers_path,
+    raw_path,
+    replace_folder,
+    write_json,
+    write_parquet,
+)
 from pipeline.stage import SessionSummary
 from pipeline.validation import checked_frame, model_inputs
 from pipeline.workers import remove_stale_temporaries
@@ -235,16 +242,6 @@ def _staging(cfg: Config, name: str) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _publish(tmp: Path, dest: Path) -> None:
-    """``tmp`` becomes the session's folder; an earlier one (``overwrite=true``) is replaced
-    by a rename, then removed."""
-    old = dest.with_name(f".old-{dest.name}-{os.getpid()}")
-    if dest.exists():
-        dest.rename(old)
-    tmp.rename(dest)
-    shutil.rmtree(old, ignore_errors=True)
-
-
 def _write_routine_files(tmp: Path, dest: Path, name: str, table: dict[str, Any]) -> None:
     """The routine's markers, processed table and align report, as extract and align write
     them, into ``tmp`` (the report names their paths in ``dest``, where they will be)."""
@@ -311,7 +308,7 @@ def record_session(cfg: DictConfig, typed: Config) -> SessionSummary:
         summary["routine_to_bank_s"] = round(time.perf_counter() - t_routine_end, 3)
         _write_routine_files(tmp, dest, routine, table)
         write_json(tmp / REPORT, summary)
-        _publish(tmp, dest)
+        replace_folder(tmp, dest)  # an earlier one (overwrite=true) swapped out whole
     if typed.record_protocol:
         summary["protocol"] = record_protocol(cfg, typed, dest, name)
         write_json(dest / REPORT, summary)
