@@ -42,7 +42,7 @@ from pipeline.live import live_view
 from pipeline.publish import publish_version
 from pipeline.stage import CalibrateSummary
 from pipeline.validation import model_inputs, read_checked
-from rig.artifact import MODEL_JSON, list_versions, sha256_file, write_manifest
+from rig.artifact import MODEL_JSON, calibrated_name, list_versions, sha256_file, write_manifest
 from rig.estimator import Estimate, LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES, fit_session, known_values, stall_reason
 
@@ -228,7 +228,7 @@ def write_adapted(
     """Publish ``base``'s files with the fit (and the ``figures`` of it ``make models`` shows)
     as ``<target>/<base>-<session>-<labels>/``, sealed anew; an earlier calibration of that
     name is replaced whole (:func:`publish_version`)."""
-    name = f"{base.name}-{session}-{labels}"
+    name = calibrated_name(base.name, session, labels)
 
     def write(tmp: Path) -> None:
         for f in base.iterdir():

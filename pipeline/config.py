@@ -614,6 +614,7 @@ def validate_config(cfg: DictConfig | dict[str, Any] | Config) -> Config:
         validate(getattr(typed, key), key)
     for key in (
         "extract", "align", "export", "train", "evaluate", "live", "validation", "tactile",
+        "camera_calibrate",
     ):  # fmt: skip
         validate(getattr(typed, key), key)
     _check_routine_recordings(typed)

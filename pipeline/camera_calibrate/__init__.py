@@ -223,7 +223,7 @@ def run(cfg: DictConfig | Config) -> CameraCalibrateSummary:
                 f"camera_calibrate.source: {cc.source!r} is neither 'camera' nor a folder or "
                 "video file"
             )
-        if len(views) < min(cc.views, 3) or len(views) < 3:
+        if len(views) < 3:
             raise ValueError(
                 f"camera_calibrate: the {cc.pattern} {list(cc.pattern_size)} was found in "
                 f"{len(views)} of {read} frames from {cc.source}, the fit needs at least 3 "

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -12,8 +13,8 @@ import numpy as np
 import pytest
 
 from pipeline import camera_calibrate
-from pipeline.config import compose
-from rig.config import UvcConfig, load_rig_config
+from pipeline.config import compose, validate_config
+from rig.config import ConfigError, UvcConfig, load_rig_config
 from rig.hardware.uvc import UvcCamera, load_intrinsics
 
 #: The camera the views are rendered through (px) and the board (9 x 6 inner corners, 25 mm).
@@ -189,3 +190,17 @@ def test_a_charuco_board_gives_the_renderers_camera(tmp_path: Path) -> None:
         camera_calibrate.run(
             _cfg(tmp_path, folder, *extra[:3], "camera_calibrate.marker_mm=40", "overwrite=true")
         )
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("camera_calibrate.pattern=chessbord", "camera_calibrate.pattern: must be one of"),
+        ("camera_calibrate.views=1", "camera_calibrate.views: must be >= 3"),
+        ("camera_calibrate.square_mm=-1", "camera_calibrate.square_mm: must be > 0"),
+    ],
+)
+def test_its_settings_are_checked_before_any_frame_is_read(override: str, message: str) -> None:
+    # Checked at the door: past it, a misspelt pattern would reach the ChArUco detector.
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        validate_config(compose([override]))
