@@ -26,10 +26,10 @@ from rig.artifact import (
     MANIFEST,
     Artifact,
     ArtifactError,
+    calibrated_versions,
     list_versions,
     load_artifact,
     sha256_file,
-    version_number,
 )
 from rig.controllers.grasp.tactile_fit import TARGET as TACTILE_TARGET
 from rig.controllers.grasp.tactile_fit import load_tactile_fit
@@ -50,16 +50,6 @@ def _load(path: Path) -> tuple[Artifact | None, str]:
         return load_artifact(path), "ok"
     except ArtifactError as exc:
         return None, f"REFUSED: {exc}"
-
-
-def calibrated_versions(target_dir: Path) -> list[Path]:
-    """Session-calibrated version folders of a target (``v<N>-<session>-<labels>``), by name."""
-    return sorted(
-        p
-        for p in target_dir.iterdir()
-        if p.is_dir() and not p.name.startswith(".") and version_number(p.name) is None
-        and version_number(p.name.split("-", 1)[0]) is not None
-    )  # fmt: skip
 
 
 def calibration_figures(meta: dict[str, Any]) -> dict[str, Any] | None:

@@ -143,17 +143,26 @@ def list_calibrated(
     return sorted(out)
 
 
-def calibrated_sessions(target_dir: str | os.PathLike[str]) -> list[str]:
-    """The ``<session>-<labels>`` names that have a calibrated version of this target."""
+def calibrated_versions(target_dir: str | os.PathLike[str]) -> list[Path]:
+    """Every calibrated version folder of this target (``v<N>-<session>-<labels>``), by name
+    (temporaries ignored)."""
     target_dir = Path(target_dir)
     if not target_dir.is_dir():
         return []
-    found = set()
-    for child in target_dir.iterdir():
-        head, sep, rest = child.name.partition("-")
-        if sep and rest and version_number(head) is not None and child.is_dir():
-            found.add(rest)
-    return sorted(found)
+    return sorted(
+        child for child in target_dir.iterdir() if _calibrated_part(child.name) and child.is_dir()
+    )
+
+
+def _calibrated_part(name: str) -> str:
+    """``<session>-<labels>`` of a calibrated version's folder name; ``""`` for any other."""
+    head, sep, rest = name.partition("-")
+    return rest if sep and version_number(head) is not None else ""
+
+
+def calibrated_sessions(target_dir: str | os.PathLike[str]) -> list[str]:
+    """The ``<session>-<labels>`` names that have a calibrated version of this target."""
+    return sorted({_calibrated_part(p.name) for p in calibrated_versions(target_dir)})
 
 
 def resolve_artifact_path(path: str | os.PathLike[str]) -> Path:

@@ -61,6 +61,7 @@ from pipeline.files import (
 from pipeline.stage import SessionSummary
 from pipeline.validation import checked_frame, model_inputs
 from pipeline.workers import remove_stale_temporaries
+from rig.artifact import calibrated_versions
 
 #: The rest recorded after the routine: the routine's end must be seen, kept short, s.
 ROUTINE_TAIL_S = 0.5
@@ -93,7 +94,7 @@ def _with_paths(cfg: Config, folder: Path, **changes: Any) -> Config:
     return dataclasses.replace(cfg, paths=paths, **changes)
 
 
-def calibrated_versions(cfg: Config, name: str) -> list[Path]:
+def session_versions(cfg: Config, name: str) -> list[Path]:
     """Every calibrated version folder of session ``name`` under ``paths.models``."""
     models = Path(cfg.paths.models)
     if not models.is_dir():
@@ -101,9 +102,8 @@ def calibrated_versions(cfg: Config, name: str) -> list[Path]:
     return sorted(
         p
         for target in models.iterdir()
-        if target.is_dir()
-        for p in target.glob(f"v*-{name}-*")
-        if p.is_dir() and p.name.split("-", 1)[1].rsplit("-", 1)[0] == name
+        for p in calibrated_versions(target)
+        if p.name.partition("-")[2].rsplit("-", 1)[0] == name  # labels hold no "-"
     )
 
 
@@ -123,7 +123,7 @@ def check_name(cfg: Config, name: str) -> None:
         )
     if cfg.overwrite:
         return
-    done = calibrated_versions(cfg, name)
+    done = session_versions(cfg, name)
     if done or session_dir(cfg, name).exists():
         what = done[0] if done else session_dir(cfg, name)
         raise SessionError(
@@ -369,7 +369,7 @@ def needs_run(cfg: DictConfig | Config) -> bool:
     report = session_dir(typed, typed.session) / REPORT
     return not report.is_file() or not any(
         p.name.endswith(f"-{typed.session}-{typed.labels}")
-        for p in calibrated_versions(typed, typed.session)
+        for p in session_versions(typed, typed.session)
     )
 
 
