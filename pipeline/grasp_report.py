@@ -50,6 +50,8 @@ METRIC_KEYS = ("tracking_rmse_mm", "slip_mm", "drop_time_s")
 THESIS_RATE_BAND_MM_S = 0.2
 #: The thesis's settling time of the Table 3 simulation is "around 3 s"; read as 2-4.5 s.
 THESIS_SETTLE_S = (2.0, 4.5)
+#: Without control the thesis's bottle dropped "in approximately 20 seconds"; read as 18-22 s.
+THESIS_DROP_S = (18.0, 22.0)
 COLOURS = {"mrac": "tab:blue", "slip": "tab:orange", "none": "goldenrod"}
 #: Runs keyed by scenario, then controller.
 Runs = dict[str, dict[str, ControlRun]]
@@ -184,9 +186,9 @@ def rows_from_runs(runs: Runs) -> list[Row]:
         ),
         Row(
             "Fig. 16: no control",
-            "slips until dropped (~20 s)",
-            f"{_drop(none)}, slip {none['slip_mm']:.1f} mm",
-            bool(none["dropped"]),
+            f"slips until dropped, ~20 s ({THESIS_DROP_S[0]:g}-{THESIS_DROP_S[1]:g} s)",
+            f"{_drop(none)} at {none['final_mass_kg'] * 1e3:.0f} g, slip {none['slip_mm']:.1f} mm",
+            bool(none["dropped"]) and THESIS_DROP_S[0] <= none["drop_time_s"] <= THESIS_DROP_S[1],
         ),
         Row(
             "Figs. 16-17: slip compensation",

@@ -21,18 +21,24 @@ params:
   bottle:
     mass0_kg: 0.3             # Fig. 7: the bottle starts at 300 g
     mass_final_kg: 0.5        # ch. II 4.2: weight added up to 500 g
-    pour_start_s: 2.0         # assumed
-    pour_duration_s: 20.0     # assumed: the thesis's uncontrolled bottle dropped after ~20 s
+    pour_start_s: 2.0         # assumed (Fig. 7: steady until the pebbles hit the bottom)
+    # The fill rate: 300 -> 500 g (Fig. 7, ch. II 4.2) over the ~20 s the thesis's runs last
+    # (Fig. 15 compares them at 19 s; the uncontrolled bottle dropped at ~20 s): 10 g/s, taken
+    # as steady (derived; the thesis prints no rate).
+    pour_duration_s: 20.0
     impact_mass_kg: 0.01      # first pebbles hitting the empty bottom (assumed)
     impact_height_m: 0.15     # assumed
     impact_duration_s: 0.02   # assumed
     stream_ramp_s: 1.0        # the stream thins out over its last second (assumed)
     impact_settle_s: 1.0      # "after the first impact": from 1 s after it (assumed)
     # Jaw distance at which both pads touch the bottle (assumed: a 60 mm bottle and two 5 mm
-    # pads), and the grasp before control: closed 0.5 mm past it, 1.5 N (holds 459 g at
-    # mu_static 1.5 on both pads).
+    # pads), and the grasp before control. The thesis gives no grip force; its uncontrolled
+    # bottle held until a critical weight near the full 500 g (it dropped at ~20 s, the end of
+    # the pour), so the initial grip's static limit 2 mu_s F_n / g is set to 500 g (derived,
+    # mu_s = Table 3's 1.5): F_n = 0.5 kg * 9.81 / (2 * 1.5) = 1.635 N, 0.545 mm past contact
+    # at 3 N/mm.
     contact_distance_mm: 70.0
-    initial_distance_mm: 69.5
+    initial_distance_mm: 69.455
   reference:
     # Eq. 7's reference model, for the MRAC and for scoring every controller's tracking.
     # b_m = a_m: with x_I = -x the reference relaxes towards the slip already measured,

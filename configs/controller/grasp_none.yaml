@@ -11,14 +11,14 @@ params:
     mass0_kg: 0.3
     mass_final_kg: 0.5
     pour_start_s: 2.0
-    pour_duration_s: 20.0
+    pour_duration_s: 20.0       # 10 g/s: 300 -> 500 g over the thesis's ~20 s (derived)
     impact_mass_kg: 0.01
     impact_height_m: 0.15
     impact_duration_s: 0.02
     stream_ramp_s: 1.0
     impact_settle_s: 1.0
     contact_distance_mm: 70.0
-    initial_distance_mm: 69.5
+    initial_distance_mm: 69.455   # grasp_mrac.yaml: holds 500 g at rest (derived)
   reference:
     # Eq. 7's reference model, for the MRAC and for scoring every controller's tracking.
     # b_m = a_m: with x_I = -x the reference relaxes towards the slip already measured,

@@ -207,9 +207,12 @@ def test_without_control_the_bottle_slips_off_the_pad(bottle_runs: dict[str, Con
     assert m["dropped"] == 1.0
     assert run.traces["slip_mm"][-1] > 20.0  # rig.tactile.pad_length_mm
     assert "dropped" in (run.stopped_reason or "")
-    # It held the 300 g and dropped as pebbles came in (thesis: after ~20 s).
-    assert 5.0 < m["drop_time_s"] < 22.0
-    assert np.all(run.traces["distance_command_mm"] == 69.5)
+    # It held the 300 g and dropped as pebbles came in, near the full 500 g (thesis: after
+    # ~20 s of a 300 -> 500 g pour).
+    assert 18.0 < m["drop_time_s"] < 22.0
+    assert 0.45 < m["final_mass_kg"] < 0.5
+    held = _yaml("grasp_none")["params"]["bottle"]["initial_distance_mm"]
+    assert np.all(run.traces["distance_command_mm"] == held)
 
 
 def test_on_the_bottle_both_controllers_hold_what_no_control_drops(
@@ -477,8 +480,12 @@ def test_the_classifier_sees_the_bottle_creep_and_the_final_slip(
 def test_a_reported_slip_closes_the_jaws_and_saves_the_bottle(rig_cfg: RigConfig) -> None:
     # Compensation off (gain 0): only the classifier's slip alarm acts. Without it the bottle
     # drops as with no control; with it, the jaws close 0.2 mm at the next 6 Hz step and hold.
+    # A grip of 1.5 N (0.5 mm past contact), whose breakaway the 1 s slope window sees in time;
+    # one alarm arriving after the bottle has gained speed (the shipped 1.635 N grip breaks
+    # away at ~19.6 s, seen at 19.7 s) no longer saves it.
     off = _params("grasp_slip", slip_alarm_close_mm=0.0)
     off["slip"] = {**off["slip"], "gain": 0.0}
+    off["bottle"] = {**off["bottle"], "initial_distance_mm": 69.5}
     on = {**off, "slip_alarm_close_mm": 0.2}
     dropped = run_closed_loop(off, rig_cfg, seed=0).metrics
     held = run_closed_loop(on, rig_cfg, seed=0)
@@ -497,5 +504,6 @@ def test_compensation_waits_for_the_classifier_on_a_still_bottle(rig_cfg: RigCon
     ungated_params = {**base, "slip": {**base["slip"], "gate_on_phase": False}}
     ungated = run_closed_loop(ungated_params, rig_cfg, seed=0)
     assert np.all(gated.traces["phase"] == 0)
-    assert np.all(gated.traces["distance_command_mm"] == 69.5)
-    assert ungated.traces["distance_command_mm"][-1] < 69.5 - 0.02
+    start = base["bottle"]["initial_distance_mm"]
+    assert np.all(gated.traces["distance_command_mm"] == start)
+    assert ungated.traces["distance_command_mm"][-1] < start - 0.02
