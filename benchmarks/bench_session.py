@@ -12,9 +12,12 @@ contenders:
   routine's recording on disk to the calibrated bank on disk (the routine's frames extracted
   and aligned in memory; ``none`` decodes no image), after one untimed pass of each (the
   imports and the detector's first pool, once per process);
-* **calibrate whole session** (the named baseline): ``pipeline.calibrate.run`` on the whole
-  session's recording with ``labels=camera``, which extracts and aligns every frame first
-  (extract and align as stages, their files written), then fits the same targets.
+* **stages over the whole session** (the named baseline): ``make extract`` and ``make align``
+  of the whole session's recording (every frame, their files written), then
+  ``pipeline.calibrate.run`` with ``labels=camera`` on its processed file: the same fits;
+* **calibrate whole recording**: ``pipeline.calibrate.run`` on the whole session's recording
+  without a processed file, which detects the markers of the routine's frames only and aligns
+  in memory.
 
 The routine's length is ``--routine-s`` (16 s, about 480 frames at 30 fps). Run from the
 repository root after ``make all``::
@@ -32,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import calibrate, capture, session
+from pipeline import align, calibrate, capture, extract, session
 from pipeline.config import compose, validate_config
 
 #: What the daily path promises on 2 cores, s (camera labels, none).
@@ -73,7 +76,7 @@ def main() -> None:
             f"({args.protocol}) {whole['duration_s']:.0f} s, {whole['frames']} frames; "
             f"models: {', '.join(calibrate.base_versions(args.models))}"
         )
-        times: dict[str, list[float]] = {"camera": [], "none": [], "baseline": []}
+        times: dict[str, list[float]] = {"camera": [], "none": [], "baseline": [], "recording": []}
         # One untimed pass of each first: the imports and the detector's first pool, once per
         # process, are not what a round compares.
         for labels in ("camera", "none"):
@@ -90,24 +93,29 @@ def main() -> None:
                 t0 = time.perf_counter()
                 session.bank_from_routine(cfg, recording, name, labels, routine_dir)
                 times[labels].append(time.perf_counter() - t0)
-            models = work / f"models-baseline-{r}"
-            shutil.copytree(args.models, models)
-            shutil.rmtree(whole_dir / "interim", ignore_errors=True)  # extracted afresh
-            (whole_dir / f"{name}.parquet").unlink(missing_ok=True)
-            cfg = compose([*common, *_paths(whole_dir), f"paths.models={models}",
-                           f"session={name}", "labels=camera"])  # fmt: skip
-            t0 = time.perf_counter()
-            calibrate.run(cfg)
-            times["baseline"].append(time.perf_counter() - t0)
+            for kind in ("baseline", "recording"):
+                models = work / f"models-{kind}-{r}"
+                shutil.copytree(args.models, models)
+                shutil.rmtree(whole_dir / "interim", ignore_errors=True)  # extracted afresh
+                (whole_dir / f"{name}.parquet").unlink(missing_ok=True)
+                cfg = compose([*common, *_paths(whole_dir), f"paths.models={models}",
+                               f"session={name}", "labels=camera"])  # fmt: skip
+                t0 = time.perf_counter()
+                if kind == "baseline":
+                    extract.run(cfg)
+                    align.run(cfg)
+                calibrate.run(cfg)
+                times[kind].append(time.perf_counter() - t0)
         med = {k: float(np.median(v)) for k, v in times.items()}
         for labels in ("camera", "none"):
             print(
                 f"session {labels:<6} routine -> bank on disk: {med[labels]:6.2f} s wall "
                 f"(median of {args.rounds}; budget {BUDGET_S[labels]:g} s)"
             )
-        print(f"calibrate whole session (baseline):    {med['baseline']:6.2f} s wall")
-        for labels in ("camera", "none"):
-            print(f"ratio baseline / session {labels}: {med['baseline'] / med[labels]:.1f}x")
+        print(f"stages over the whole session (baseline): {med['baseline']:6.2f} s wall")
+        print(f"calibrate whole recording (routine only): {med['recording']:6.2f} s wall")
+        for kind in ("camera", "none", "recording"):
+            print(f"ratio baseline / {kind}: {med['baseline'] / med[kind]:.1f}x")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

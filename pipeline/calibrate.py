@@ -9,12 +9,14 @@ artifact ``models/<target>/v<N>-<session>-<labels>/``: the base version's files 
 the base version, the session, the labels) and a new manifest. ``LiveEstimator.load``
 loads it as any version; the base version stays as it was, and ``latest`` still names it.
 
-The rows come from the session's processed file (made from ``data/raw/<name>.mcap`` by
-extract and align, run here first when it is missing or older than the recording); nothing
-after the routine is read. A routine that is missing, cut short, stalled or (camera labels)
-mostly occluded is refused with the session named and nothing is written: the uncalibrated
-models stay in use. With ``live.enabled`` the adapted models' estimates on the routine, its
-camera labels and each fit go out to Foxglove (:mod:`pipeline.live.routine`).
+The rows come from the session's processed file when it is newer than
+``data/raw/<name>.mcap``, else from the recording: only the routine's frames are detected and
+the routine is aligned in memory (:func:`routine_table`, the path ``make session`` takes);
+nothing after the routine is used and no stage output is written. A routine that is missing,
+cut short, stalled or (camera labels) mostly occluded is refused with the session named and
+nothing is written: the uncalibrated models stay in use. With ``live.enabled`` the adapted
+models' estimates on the routine, its camera labels and each fit go out to Foxglove
+(:mod:`pipeline.live.routine`).
 """
 
 from __future__ import annotations
@@ -37,11 +39,11 @@ from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
 from pipeline.export.onnx import write_calibrated_onnx
-from pipeline.files import raw_path, write_json
+from pipeline.files import is_stale, raw_path, write_json
 from pipeline.live import live_view
 from pipeline.publish import publish_version
 from pipeline.stage import CalibrateSummary
-from pipeline.validation import model_inputs, read_checked
+from pipeline.validation import checked_frame, model_inputs, read_checked
 from rig.artifact import MODEL_JSON, calibrated_name, list_versions, sha256_file, write_manifest
 from rig.estimator import Estimate, LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES, fit_session, known_values, stall_reason
@@ -260,10 +262,11 @@ def write_adapted(
     return publish_version(base.parent, name, write, LiveEstimator.load, replace=True)
 
 
-def recorded_phases(recording: Path) -> set[str]:
-    """The protocol phases a recording holds, from its phase messages alone: through the
-    file's chunk index where it has one (a finished recording; only the chunks holding a
-    phase are read), else in one pass without the images."""
+def recorded_phases(recording: Path) -> list[tuple[str, int]]:
+    """The protocol phases a recording holds, ``(name, host_time_ns)`` in time order, from its
+    phase messages alone: through the file's chunk index where it has one (a finished
+    recording; only the chunks holding a phase are read), else in one pass without the
+    images."""
     from mcap.reader import make_reader
 
     from pipeline.recording.reader import RecordingScan
@@ -276,53 +279,90 @@ def recorded_phases(recording: Path) -> set[str]:
         except Exception:  # no summary or a damaged one: read it through
             summary = None
         if summary is not None and summary.chunk_indexes:
-            return {
-                str(json.loads(m.data).get("name"))
-                for _, _, m in reader.iter_messages(topics=[TOPIC_PHASE])
-            }
+            found = []
+            for _, _, m in reader.iter_messages(topics=[TOPIC_PHASE]):
+                row = json.loads(m.data)
+                found.append((str(row.get("name")), int(row.get("host_time_ns", m.log_time))))
+            return sorted(found, key=lambda p: p[1])
     scan = RecordingScan(recording, images=False, tables={TOPIC_PHASE})
     for _ in scan:
         pass
     phases = scan.recording.phases
-    return set(phases["name"].astype(str)) if "name" in phases else set()
+    if "name" not in phases:
+        return []
+    return sorted(
+        zip(
+            phases["name"].astype(str),
+            phases["host_time_ns"].astype(np.int64).tolist(),
+            strict=False,
+        ),
+        key=lambda p: p[1],
+    )
 
 
-def require_routine(recording: Path, session: str) -> None:
+#: Frames detected past the routine's end (the host receives a frame after its exposure), s.
+ROUTINE_END_MARGIN_S = 1.0
+
+
+def require_routine(recording: Path, session: str) -> int | None:
     """Refuse a recording without the calibration routine before anything is extracted from
-    it (:func:`recorded_phases`: the images are not read)."""
+    it (:func:`recorded_phases`: the images are not read). Returns the host time up to which
+    the routine's frames reach the host (the next phase's start and a margin), or None when
+    nothing follows the routine in the recording."""
     from pipeline.recording.records import RecordingError
 
     try:
-        names = recorded_phases(recording)
-    except (RecordingError, json.JSONDecodeError) as exc:
+        phases = recorded_phases(recording)
+    except (RecordingError, json.JSONDecodeError, OSError) as exc:
         raise CalibrateError(f"{session}: {recording}: {exc}") from exc
+    names = [n for n, _ in phases]
     if ROUTINE_PHASES[1] not in names:
         raise CalibrateError(
             f"{session}: the recording {recording} has no calibration routine (phase "
             f"{ROUTINE_PHASES[1]}); record it with protocol.calibrate=true (make session does)"
         )
+    after = phases[names.index(ROUTINE_PHASES[1]) + 1 :]
+    if not after:
+        return None
+    return after[0][1] + int(ROUTINE_END_MARGIN_S * 1e9)
 
 
-def ensure_processed(cfg: Config, session: str) -> Path:
-    """The session's processed file, made by extract and align first when missing or stale
-    (a recording without the routine is refused before any extraction)."""
-    from pipeline import align, extract
+def routine_table(cfg: Config, recording: Path, name: str, labels: str) -> dict[str, Any]:
+    """A recording's routine extracted and aligned in memory, in one pass over the file: with
+    ``camera`` the frames up to the routine's end go to the marker detector as they are read
+    (:func:`pipeline.extract.label_recording`, with extract's checks); with ``none`` no image
+    is decoded. A recording without the routine is refused before anything is read of it.
+    Returns the processed rows, the markers table and what align reports."""
+    from pipeline.align import align_recording
+    from pipeline.extract import label_recording
 
-    raw = raw_path(cfg, session)
-    out = processed_path(cfg.paths.processed, session)
-    if not raw.exists():
-        if out.exists():  # processed elsewhere: its recording is not here
-            return out
-        raise CalibrateError(f"{session}: no recording {raw} and no processed file {out}")
-    sub = dataclasses.replace(cfg, session=session, overwrite=True)
-    stale = extract.needs_run(cfg, session) or align.needs_run(cfg, session)
-    if stale:
-        require_routine(raw, session)
-    if extract.needs_run(cfg, session):
-        extract.run(sub)
-    if align.needs_run(cfg, session):
-        align.run(sub)
-    return out
+    until_ns = require_routine(recording, name)
+    markers, rec = label_recording(
+        cfg, recording, name, images=labels == "camera", until_ns=until_ns, progress=False
+    )
+    aligned = align_recording(rec, markers, cfg, name)
+    return {"rows": aligned.rows, "markers": markers, "aligned": aligned, "recording": rec}
+
+
+def recorded_routine(
+    cfg: Config, recording: Path, session: str, labels: str, table_name: str | None = None
+) -> tuple[dict[str, Any], pd.DataFrame]:
+    """The routine's rows of recording ``recording`` (:func:`routine_table`, its rows named
+    ``table_name``, default ``session``), through the door a processed file meets (NaN,
+    ranges, the models' columns) and the routine's checks (:func:`checked_routine`). Returns
+    the table and the checked rows."""
+    from pipeline.align import AlignError
+    from pipeline.extract import ExtractError
+
+    try:
+        table = routine_table(cfg, recording, table_name or session, labels)
+    except (ExtractError, AlignError) as exc:
+        raise CalibrateError(str(exc)) from exc
+    checked = checked_frame(
+        table["rows"], f"{recording} (aligned in memory)", cfg, session=session,
+        columns=model_inputs(cfg.paths.models),
+    )  # fmt: skip
+    return table, checked_routine(cfg, checked, session, labels)
 
 
 def checked_routine(cfg: Config, df: pd.DataFrame, session: str, labels: str) -> pd.DataFrame:
@@ -378,20 +418,32 @@ def write_bank(
     return out
 
 
+def session_routine(cfg: Config, session: str, labels: str) -> tuple[pd.DataFrame, str]:
+    """The routine's checked rows of ``session``, and where they come from: its processed file
+    when that is newer than its recording (or there is no recording), else the recording's
+    routine alone, extracted and aligned in memory (:func:`recorded_routine`; nothing is
+    written and nothing after the routine is detected)."""
+    raw = raw_path(cfg, session)
+    path = processed_path(cfg.paths.processed, session)
+    if path.exists() and (not raw.exists() or not is_stale(path, [raw])):
+        # One line naming the session, file, row and column for a table the rig cannot have
+        # made (a missing column, NaN readings, no rows, labels outside the joint stops).
+        table = read_checked(path, cfg, session=session, columns=model_inputs(cfg.paths.models))
+        return checked_routine(cfg, table, session, labels), str(path)
+    if not raw.exists():
+        raise CalibrateError(f"{session}: no recording {raw} and no processed file {path}")
+    return recorded_routine(cfg, raw, session, labels)[1], str(raw)
+
+
 def calibrate_session(cfg: Config, session: str, labels: str, view: Any = None) -> dict[str, Any]:
     """Fit and write the session-adapted artifact of every target; return the summary (and
     show each adapted model on the routine in the live ``view``, if given)."""
     t0 = time.perf_counter()
-    path = ensure_processed(cfg, session)
-    # One line naming the session, file, row and column for a table the rig cannot have made
-    # (a missing column, NaN readings, no rows, labels outside the joint stops).
-    needed = model_inputs(cfg.paths.models)
-    table = read_checked(path, cfg, session=session, columns=needed)
-    rows = checked_routine(cfg, table, session, labels)
+    rows, source = session_routine(cfg, session, labels)
     routine = {
         "rows": len(rows),
         "t_s": [float(rows["t_s"].min()), float(rows["t_s"].max())],
-        "processed_file": str(path),
+        ("processed_file" if source.endswith(".parquet") else "recording"): source,
     }
     fits = fit_bank(cfg, rows, labels)
     out: dict[str, Any] = {"session": session, "labels": labels}

@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +37,7 @@ from pipeline.files import (
     write_json,
     write_parquet,
 )
-from pipeline.recording.reader import RecordingScan
+from pipeline.recording.reader import Recording, RecordingScan
 from pipeline.recording.records import (
     TOPIC_COLOR_META,
     TOPIC_EVENTS,
@@ -155,38 +155,9 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
     if cfg.session and out.exists() and not cfg.overwrite:
         raise FileExistsError(f"{session}: {out} exists; pass overwrite=true to replace it")
     t_start = time.perf_counter()
-    # One pass over the file: frames go to the detector as the scan meets them, the tables are
-    # built as it goes (reading first and iterating frames after would read the file twice,
-    # with the detector idle during the first read).
-    scan = RecordingScan(src, tables=_TABLES)
-    rows: list[tuple[int, int, int]] = []
-
-    def jpegs() -> Iterator[bytes]:
-        for f in scan:
-            rows.append((f.index, f.host_time_ns, f.device_time_us))
-            yield f.jpeg
-
-    try:
-        results = _detect(cfg, jpegs(), while_waiting=lambda: scan.recording)
-    except RecordingError as exc:
-        raise ExtractError(f"{session}: {exc}") from exc
-    rec = scan.recording
-    if rec.truncation:
-        log.warning("%s: truncated recording: %s", session, rec.truncation)
-    for warning in rec.warnings:  # e.g. a corrupt chunk skipped: its frames are missing
-        log.warning("%s", warning)
-    meta = rec.frames
-    n_meta = len(meta)
-    if n_meta == 0:
-        raise ExtractError(f"{session}: no camera frames (topic /camera/color/meta is empty)")
-    if n_meta < cfg.extract.min_frames:
-        raise ExtractError(
-            f"{session}: {n_meta} camera frames, at least {cfg.extract.min_frames} are needed "
-            "(extract.min_frames)"
-        )
-    table = _check_and_tabulate(cfg, session, rows, results)
+    table, rec = label_recording(cfg, src, session, tables=_TABLES)
     summary = _summary(cfg, session, src, out, table, t_start)
-    summary["frames_without_image"] = n_meta - len(table)
+    summary["frames_without_image"] = len(rec.frames) - len(table)
     summary["recovered_recording"] = bool(rec.recovered)
     summary["truncated"] = rec.truncation
     summary["recording_warnings"] = list(rec.warnings)
@@ -196,7 +167,93 @@ def extract_session(cfg: Config, session: str) -> dict[str, Any]:
     return _write(out, table, summary)
 
 
-def _detect(cfg: Config, images: Iterator[bytes], **kwargs: Any) -> list[Any]:
+#: ``status`` of a frame :func:`label_recording` was told not to detect (past ``until_ns``).
+NOT_DETECTED = "not_detected"
+
+
+def label_recording(
+    cfg: Config,
+    src: Path,
+    session: str,
+    *,
+    images: bool = True,
+    until_ns: int | None = None,
+    tables: Collection[str] | None = None,
+    progress: bool | None = None,
+) -> tuple[pd.DataFrame, Recording]:
+    """One pass over recording ``src``: its frames go to the marker detector as the scan reads
+    them, its tables are built as it goes. Returns the markers table and the recording.
+
+    Every stage that labels a recording's frames comes here (extract, and the routine of
+    calibrate and session), so each has the same checks: an unreadable recording, no camera
+    frames, fewer than ``extract.min_frames`` of them or of frames with image data are one
+    :class:`ExtractError` naming ``session``. ``until_ns`` detects only the frames that reach
+    the host up to then (the routine at a recording's start); ``images=False`` decodes no
+    image. Frames not detected are in the table unlabelled (``label_ok`` false, status
+    :data:`NOT_DETECTED`), so align keeps their rows.
+    """
+    detect = images
+    scan = RecordingScan(src, images=detect, tables=tables)
+    rows: list[tuple[int, int, int]] = []
+
+    def jpegs() -> Iterator[bytes]:
+        for f in scan:
+            if until_ns is None or f.host_time_ns <= until_ns:
+                rows.append((f.index, f.host_time_ns, f.device_time_us))
+                yield f.jpeg
+        # the frames after until_ns are read through (the tables), not detected
+
+    try:
+        if detect:
+            results = _detect(cfg, jpegs(), while_waiting=lambda: scan.recording, progress=progress)
+        else:
+            results = []
+            for _ in scan:
+                pass
+        rec = scan.recording
+    except RecordingError as exc:
+        raise ExtractError(f"{session}: {exc}") from exc
+    if rec.truncation:
+        log.warning("%s: truncated recording: %s", session, rec.truncation)
+    for warning in rec.warnings:  # e.g. a corrupt chunk skipped: its frames are missing
+        log.warning("%s", warning)
+    n_meta = len(rec.frames)
+    if n_meta == 0:
+        raise ExtractError(f"{session}: no camera frames (topic /camera/color/meta is empty)")
+    if n_meta < cfg.extract.min_frames:
+        raise ExtractError(
+            f"{session}: {n_meta} camera frames, at least {cfg.extract.min_frames} are needed "
+            "(extract.min_frames)"
+        )
+    if not detect:
+        return _undetected(rec.frames), rec
+    table = _check_and_tabulate(cfg, session, rows, results)
+    if until_ns is not None:
+        rest = rec.frames[~rec.frames["index"].isin(table["frame"])]
+        rest = rest[rest["host_time_ns"].to_numpy(np.int64) > until_ns]
+        table = pd.concat([table, _undetected(rest)], ignore_index=True)
+    return table, rec
+
+
+def _undetected(frames: pd.DataFrame) -> pd.DataFrame:
+    """Markers-table rows of frames not given to the detector: unlabelled."""
+    out = pd.DataFrame(
+        {
+            "frame": frames["index"].to_numpy(np.int64),
+            "host_time_ns": frames["host_time_ns"].to_numpy(np.int64),
+            "device_time_us": frames["device_time_us"].to_numpy(np.int64),
+            **{f"theta_{j}_deg": np.nan for j in ("dip", "pip", "mcp", "total")},
+            "label_ok": np.zeros(len(frames), bool),
+            "flags": "",
+            "status": NOT_DETECTED,
+        }
+    )
+    return out
+
+
+def _detect(
+    cfg: Config, images: Iterator[bytes], progress: bool | None = None, **kwargs: Any
+) -> list[Any]:
     """The markers in every image, with the stage's ``extract`` settings."""
     e = cfg.extract
     return angles_from_jpeg_frames(
@@ -205,7 +262,7 @@ def _detect(cfg: Config, images: Iterator[bytes], **kwargs: Any) -> list[Any]:
         n_jobs=e.n_jobs,
         chunk_size=e.chunk_size,
         hard_stops_deg=cfg.rig.finger.hard_stops_deg,
-        progress=e.progress,
+        progress=e.progress if progress is None else progress,
         **kwargs,
     )
 

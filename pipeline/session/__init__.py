@@ -36,16 +36,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from pipeline.calibrate import (
     CalibrateError,
-    checked_routine,
     fit_bank,
     format_targets,
-    require_routine,
+    recorded_routine,
     write_bank,
 )
 from pipeline.config import Config, PhaseConfig, validate_config
@@ -59,7 +56,6 @@ from pipeline.files import (
     write_parquet,
 )
 from pipeline.stage import SessionSummary
-from pipeline.validation import checked_frame, model_inputs
 from pipeline.workers import remove_stale_temporaries
 from rig.artifact import calibrated_versions
 
@@ -168,63 +164,6 @@ def record(cfg: DictConfig, folder: Path, name: str, routine: bool) -> dict[str,
         ) from exc
 
 
-def routine_table(cfg: Config, recording: Path, name: str, labels: str) -> dict[str, Any]:
-    """The routine recording extracted and aligned in memory: one pass over the file (with
-    ``camera`` its frames go to the detector as they are read; with ``none`` no image is
-    decoded and no frame is labelled). Returns the processed rows, the markers table and
-    what align reports."""
-    from pipeline.align import align_recording
-    from pipeline.extract import ExtractError, markers_table
-    from pipeline.extract.markers import angles_from_jpeg_frames
-    from pipeline.recording.reader import RecordingScan
-    from pipeline.recording.records import RecordingError
-
-    scan = RecordingScan(recording, images=labels == "camera")
-    meta: list[tuple[int, int, int]] = []
-
-    def jpegs() -> Iterator[bytes]:
-        for f in scan:
-            meta.append((f.index, f.host_time_ns, f.device_time_us))
-            yield f.jpeg
-
-    try:
-        if labels == "camera":
-            results = angles_from_jpeg_frames(
-                jpegs(),
-                cfg.markers,
-                n_jobs=cfg.extract.n_jobs,
-                chunk_size=cfg.extract.chunk_size,
-                hard_stops_deg=cfg.rig.finger.hard_stops_deg,
-                progress=False,
-                while_waiting=lambda: scan.recording,
-            )
-        else:
-            for _ in scan:
-                pass
-    except RecordingError as exc:
-        raise SessionError(f"{name}: {exc}") from exc
-    rec = scan.recording
-    if labels == "camera":
-        frames = pd.DataFrame(meta, columns=["index", "host_time_ns", "device_time_us"])
-        if len(results) < cfg.extract.min_frames:
-            raise ExtractError(
-                f"{name}: {len(results)} frames with image data, at least "
-                f"{cfg.extract.min_frames} are needed"
-            )
-        markers = markers_table(frames, results)
-    else:  # nothing labelled: the rest is all a camera-free routine knows
-        markers = pd.DataFrame(
-            {
-                "frame": rec.frames["index"].to_numpy(np.int64),
-                "host_time_ns": rec.frames["host_time_ns"].to_numpy(np.int64),
-                **{f"theta_{j}_deg": np.nan for j in ("dip", "pip", "mcp", "total")},
-                "label_ok": False,
-            }
-        )
-    aligned = align_recording(rec, markers, cfg, name)
-    return {"rows": aligned.rows, "markers": markers, "aligned": aligned, "recording": rec}
-
-
 @contextlib.contextmanager
 def _staging(cfg: Config, name: str) -> Iterator[Path]:
     """A private folder the session is recorded into; renamed to its own by the caller, and
@@ -264,17 +203,11 @@ def bank_from_routine(
 ) -> tuple[dict[str, Any], dict[str, Any], dict[str, dict[str, Any]]]:
     """Session ``name``'s routine recording to its calibrated bank under ``paths.models``:
     refused without the routine before anything is read of it, extracted and aligned in
-    memory (:func:`routine_table`), checked, fitted, written. ``dest`` is the session's folder
+    memory (:func:`pipeline.calibrate.recorded_routine`, as ``make calibrate`` reads a
+    recording), checked, fitted, written. ``dest`` is the session's folder
     the routine's files will be in. Returns the table, the routine's record and the bank."""
-    require_routine(recording, name)
-    table = routine_table(cfg, recording, routine_name(name), labels)
     try:
-        # The door calibrate's read has (NaN, ranges, columns the models take), in memory.
-        checked = checked_frame(
-            table["rows"], f"{recording} (aligned in memory)", cfg, session=name,
-            columns=model_inputs(cfg.paths.models),
-        )  # fmt: skip
-        rows = checked_routine(cfg, checked, name, labels)
+        table, rows = recorded_routine(cfg, recording, name, labels, routine_name(name))
     except (CalibrateError, DatasetError) as exc:
         raise SessionError(f"{exc}; nothing was written") from exc
     fits = fit_bank(cfg, rows, labels)

@@ -291,3 +291,44 @@ def test_a_recording_without_the_routine_is_refused_before_any_extraction(
     with pytest.raises(calibrate.CalibrateError, match=r"tw: the recording .* has no calibration"):
         calibrate.run(cfg)
     assert not (tmp_path / "interim").exists() and not (tmp_path / "processed").exists()
+
+
+@pytest.mark.slow
+def test_a_whole_recording_is_calibrated_from_its_routine_frames_alone(
+    deployed, tmp_path: Path
+) -> None:
+    """``make calibrate`` on a recording (the routine, then a protocol) detects the markers of
+    the routine's frames only, aligns in memory and writes no stage output."""
+    from pipeline import capture
+    from pipeline.extract import NOT_DETECTED
+
+    raw = tmp_path / "raw"
+    paths = [
+        f"paths.raw={raw}",
+        f"paths.interim={tmp_path / 'interim'}",
+        f"paths.processed={tmp_path / 'processed'}",
+        f"paths.models={deployed['models']}",
+    ]
+    capture.run(compose([*paths, *SHORT, "session=whole", "rig.seed=9", "rig.camera.fps=10",
+                         "protocol.phases.1.step_deg=60", "capture.progress=false"]))  # fmt: skip
+    cfg = validate_config(compose([*paths, *ROUTINE, "session=whole", "labels=camera",
+                                   "extract.progress=false"]))  # fmt: skip
+    until_ns = calibrate.require_routine(raw / "whole.mcap", "whole")
+    table = calibrate.routine_table(cfg, raw / "whole.mcap", "whole", "camera")
+    markers, rows = table["markers"], table["rows"]
+    skipped = markers["status"] == NOT_DETECTED
+    # The frames after the routine's end are kept, unlabelled and undetected ...
+    assert skipped.any() and (markers.loc[skipped, "host_time_ns"] > until_ns).all()
+    assert not markers.loc[skipped, "label_ok"].any()
+    assert (markers.loc[~skipped, "host_time_ns"] <= until_ns).all()
+    assert rows["phase"].str.startswith("sweep").any()  # ... as rows after the routine
+    routine = rows["phase"].isin(ROUTINE_PHASES)
+    assert rows.loc[routine, "label_ok"].mean() > 0.5
+    summary = calibrate.run(cfg)
+    assert summary["rows"] == int(routine.sum())
+    for target in TARGETS:
+        est = LiveEstimator.load(Path(summary["targets"][target]["path"]))
+        assert est.artifact.meta["session_calibration"]["routine"]["recording"] == str(
+            raw / "whole.mcap"
+        )
+    assert not (tmp_path / "interim").exists() and not (tmp_path / "processed").exists()

@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from pipeline import session
+from pipeline import calibrate, session
 from pipeline.config import compose
 from rig.artifact import sha256_file
 from rig.estimator import LiveEstimator
@@ -161,14 +161,14 @@ def test_a_routine_table_the_rig_cannot_have_made_is_refused_at_the_door(
     place, monkeypatch
 ) -> None:
     # The routine's table is aligned in memory: it meets the door calibrate's read has.
-    real = session.routine_table
+    real = calibrate.routine_table
 
     def with_a_nan(*args, **kwargs):
         table = real(*args, **kwargs)
         table["rows"].loc[table["rows"].index[7], "flexor_mm"] = float("nan")
         return table
 
-    monkeypatch.setattr(session, "routine_table", with_a_nan)
+    monkeypatch.setattr(calibrate, "routine_table", with_a_nan)
     before = _tree(place["models"])
     with pytest.raises(session.SessionError, match=r"^nan1: .*flexor_mm.*NaN.*nothing was written"):
         session.run(compose(_args(place, "nan1", "camera")))
