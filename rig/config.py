@@ -549,6 +549,13 @@ class TactileConfig:
     #: I/I0 of the ADC's full scale: at or above it the photodiode is saturated.
     saturation_ratio: float = field(metadata=positive())
     contact: LuGreContactConfig
+    #: The board's analog full scale, V (I0 reads ``full_scale_v / saturation_ratio``).
+    full_scale_v: float = field(metadata=positive())
+
+    @property
+    def volts_per_ratio(self) -> float:
+        """The photodiode voltage of I/I0 = 1 (the untouched pad), V."""
+        return self.full_scale_v / self.saturation_ratio
 
     @property
     def force_slope_per_n(self) -> float:

@@ -187,6 +187,10 @@ tactile:
   # 24 deg); saturated at the ADC's full scale, I0 set at ~77 % of it.
   dark_ratio: 0.05
   saturation_ratio: 1.3
+  # The board's analog full scale (the thesis's photodiode boards read 0-5 V, ch. V 3; its
+  # tactile board, an Adafruit Metro, is taken as the 5 V one: assumed). With I0 at 1/1.3 of
+  # it the untouched pad reads 3.85 V: the volts Fig. 8's 0.1 V and 0.05 V are read in.
+  full_scale_v: 5.0
   contact:
     # LuGre pad/object contact (eq. 2). The thesis's Table 3 values (gripper.table3: sigma0 15 N/m,
     # sigma3 10 N s/m) are for its normalised simulation (at 15 N/m a 300 g bottle would bend

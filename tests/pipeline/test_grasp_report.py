@@ -11,8 +11,21 @@ from pathlib import Path
 import pytest
 
 from pipeline.config import compose
-from pipeline.grasp_report import Row, Runs, rows_from_runs, run, run_all
+from pipeline.grasp_report import (
+    RobustCase,
+    Robustness,
+    Row,
+    Runs,
+    robust_counts,
+    rows_from_runs,
+    run,
+    run_all,
+    run_robustness,
+)
 from rig.config import load_rig_config
+
+FIG8_LEVEL = "Fig. 8a: slip compensation holds the intensity level"
+ROBUST = "Ch. II 5: MRAC more robust than compensation as weight is added"
 
 
 @pytest.fixture(scope="module")
@@ -21,19 +34,36 @@ def runs() -> Runs:
     return run_all(load_rig_config("twin"), seed=0)
 
 
-def test_report_runs_every_grasp_config_and_every_claim_holds(tmp_path: Path, runs: Runs) -> None:
+@pytest.fixture(scope="module")
+def study() -> Robustness:
+    """One object of the robustness grid, the heaviest fill at Table 3's friction (~2 s)."""
+    return run_robustness(
+        load_rig_config("twin"), seed=0, cases=[RobustCase(1.0, 0.8)], variants=("mrac", "slip")
+    )
+
+
+def test_report_runs_every_grasp_config_and_judges_every_claim(
+    tmp_path: Path, runs: Runs, study: Robustness
+) -> None:
     # The composed default config is the same twin and seed as the fixture's runs.
     cfg = compose([f"paths.reports={tmp_path}"])
     assert cfg.rig.seed == 0 and cfg.rig.kind == "twin"
-    result = run(cfg, runs)
+    result = run(cfg, runs, study)
     out = tmp_path / "grasp"
     assert Path(result["out_dir"]) == out
     for name in ("fig13_table3.png", "fig16_17_bottle.png", "grasp_report.md", "metrics.json"):
         assert (out / name).stat().st_size > 1000 or name.endswith((".md", ".json"))
     claims = {k: v for k, v in result.items() if k != "out_dir"}
-    assert len(claims) == 7 and all(claims.values()), claims
+    # Every claim met but Fig. 8's level: the twin's pad darkens with the load it carries.
+    assert len(claims) == 10, claims
+    assert {k for k, v in claims.items() if not v} == {FIG8_LEVEL}, claims
     text = (out / "grasp_report.md").read_text()
-    assert text.count("| yes |") == 7 and "| NO |" not in text
+    assert text.count("| met |") == 9 and text.count("| NOT met |") == 1
+    # The heavy fill: MRAC holds inside the band, the compensation does not.
+    assert robust_counts(study) == {"mrac": 1, "slip": 0}
+    rows = json.loads((out / "robustness.json").read_text())
+    assert {r["variant"]: r["ok"] for r in rows} == {"mrac": True, "slip": False}
+    assert "| 1.50 | 800 | 25.0 | mrac | yes |" in text
 
     # metrics.json: exactly {scenario: {controller: {the three keys}}}.
     table = json.loads((out / "metrics.json").read_text())
@@ -71,3 +101,19 @@ def test_a_missed_figure_is_reported_as_such(runs: Runs) -> None:
     }
     rows = rows_from_runs({**runs, "table3": {**runs["table3"], "mrac": lazy}})
     assert not {r.figure: r for r in rows}["Fig. 13: x tracks x_m"].ok
+
+
+def test_robustness_is_not_met_when_the_compensation_does_as_well(
+    runs: Runs, study: Robustness
+) -> None:
+    case = next(iter(study))
+    tie = {case: {"mrac": study[case]["mrac"], "slip": study[case]["mrac"]}}
+    assert not {r.figure: r for r in rows_from_runs(runs, tie)}[ROBUST].ok
+    assert {r.figure: r for r in rows_from_runs(runs, study)}[ROBUST].ok
+    # Fig. 8's error row reads the compensation's own figure.
+    slip = copy.copy(runs["bottle"]["slip"])
+    slip.metrics = {**slip.metrics, "feedback_step_error_max_v": 0.06}
+    rows = rows_from_runs({**runs, "bottle": {**runs["bottle"], "slip": slip}})
+    assert not {r.figure: r for r in rows}[
+        "Fig. 8a: its error (successive readings' difference)"
+    ].ok

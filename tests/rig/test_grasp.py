@@ -507,3 +507,27 @@ def test_compensation_waits_for_the_classifier_on_a_still_bottle(rig_cfg: RigCon
     start = base["bottle"]["initial_distance_mm"]
     assert np.all(gated.traces["distance_command_mm"] == start)
     assert ungated.traces["distance_command_mm"][-1] < start - 0.02
+
+
+def test_fig8_figures_read_the_averaged_intensity_in_volts(
+    rig_cfg: RigConfig, bottle_runs: dict[str, ControlRun]
+) -> None:
+    from rig.controllers.grasp.tactile import TactileCalibration
+
+    tac = rig_cfg.tactile
+    assert tac is not None
+    assert tac.volts_per_ratio == pytest.approx(5.0 / 1.3)
+    run = bottle_runs["slip"]
+    fb = run.traces["feedback_ratio"]
+    # One averaged reading per 6 Hz control step over the 25 s run.
+    assert np.isfinite(fb).sum() == pytest.approx(25.0 * 6.0, abs=2)
+    m = run.metrics
+    # The pad's deflection alone (300 g -> 500 g on the bristles, at the initial grip) darkens
+    # it by this much; the grip the compensation adds darkens it further.
+    cal = TactileCalibration(tac)
+    grip_n = 3.0 * (70.0 - 69.455)
+    z_mm = [w * 9.81 / 6000.0 * 1e3 for w in (0.3, 0.5)]
+    drop_v = (cal.ratio(grip_n, z_mm[0]) - cal.ratio(grip_n, z_mm[1])) * tac.volts_per_ratio
+    assert m["feedback_level_range_v"] > drop_v > 0.1
+    # Successive readings differ far less than the level moves (a slow fill at 6 Hz).
+    assert 0.0 < m["feedback_step_error_max_v"] < 0.05 < m["feedback_level_range_v"]

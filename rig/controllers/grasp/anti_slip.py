@@ -63,6 +63,9 @@ from rig.controllers.grasp.tactile import TactileCalibration
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
 from rig.twin.grasp import BottleWorld
 
+#: The thesis's band for the slip rate after the first impact (ch. II 4.2, Fig. 17), mm/s.
+SLIP_RATE_BAND_MM_S = 0.2
+
 __all__ = [
     "CONTROLLERS",
     "SCENARIOS",
@@ -191,6 +194,7 @@ def _run_bottle(
         "reference_slip_mm",
         "reference_true_slip_mm",
         "intensity_ratio",
+        "feedback_ratio",
         "phase",
         "distance_mm",
         "distance_command_mm",
@@ -263,6 +267,8 @@ def _run_bottle(
                         d_grasp = pos
                     # The normal force's share, predicted from how far the jaws closed since
                     # the grasp (the loop reads no force).
+                    # What the thesis's Fig. 8 plots: the averaged intensity of each step.
+                    tr["feedback_ratio"][k] = acc_sum / acc_n
                     avg = cal.reading(acc_sum / acc_n, k_pad * (d_grasp - pos))
                     acc_sum, acc_n = 0.0, 0
                     if not avg.valid:
@@ -343,7 +349,7 @@ def _run_bottle(
         k_end = k
     t_arr = t_arr[:k_end]
     tr = {name: v[:k_end] for name, v in tr.items()}
-    metrics = bottle_metrics(t_arr, tr, sc, world, n_clamped)
+    metrics = bottle_metrics(t_arr, tr, sc, world, n_clamped, tac.volts_per_ratio)
     reference = {
         "distance_mm": "distance_command_mm",
         "sensor_slip_mm": "reference_slip_mm",
@@ -384,9 +390,13 @@ def bottle_metrics(
     sc: BottleScenario,
     world: BottleWorld,
     n_clamped: int,
+    volts_per_ratio: float,
 ) -> dict[str, float]:
-    """The bottle run's figures: tracking, slip, drop, slip rate after the first impact, grip."""
+    """The bottle run's figures: tracking, slip, drop, slip rate after the first impact, grip,
+    and Fig. 8's two (the averaged intensity's range and its largest step-to-step change, V)."""
     after = t_s >= sc.impact_end_s + sc.impact_settle_s
+    fb = tr["feedback_ratio"][after]
+    fb_v = fb[np.isfinite(fb)] * volts_per_ratio
     rate = np.abs(tr["slip_rate_mm_s"])
     sensed = np.abs(tr["sensor_slip_rate_mm_s"][after])
 
@@ -419,5 +429,16 @@ def bottle_metrics(
         else math.nan,
         "clamped_commands": float(n_clamped),
         "slip_alarms_n": float(np.sum((tr["phase"][1:] == SLIP) & (tr["phase"][:-1] != SLIP))),
+        # Fig. 8a: the level the feedback keeps (max - min after the first impact) and the
+        # error the compensation acts on (successive control steps' difference), V.
+        "feedback_level_range_v": float(np.ptp(fb_v)) if fb_v.size else math.nan,
+        "feedback_step_error_max_v": float(np.max(np.abs(np.diff(fb_v))))
+        if fb_v.size > 1
+        else math.nan,
+        # The share of time after the first impact with the true slip rate inside the thesis's
+        # +-0.2 mm/s (Fig. 17), 0-1.
+        "slip_rate_in_band_share": float(np.mean(rate[after] <= SLIP_RATE_BAND_MM_S))
+        if after.any()
+        else math.nan,
     }
     return out
