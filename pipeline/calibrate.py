@@ -39,7 +39,14 @@ from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
 from pipeline.export.onnx import write_calibrated_onnx
-from pipeline.files import is_stale, raw_path, write_json
+from pipeline.files import (
+    clear_leftovers,
+    exclusive_lock,
+    is_stale,
+    raw_path,
+    whole_folder,
+    write_json,
+)
 from pipeline.live import live_view
 from pipeline.publish import publish_version
 from pipeline.stage import CalibrateSummary
@@ -446,7 +453,7 @@ def calibrate_session(cfg: Config, session: str, labels: str, view: Any = None) 
         ("processed_file" if source.endswith(".parquet") else "recording"): source,
     }
     fits = fit_bank(cfg, rows, labels)
-    out: dict[str, Any] = {"session": session, "labels": labels}
+    out: dict[str, Any] = {"session": session, "labels": labels, "routine": routine}
     out["targets"] = write_bank(fits, session, labels, routine)
     if view is not None:
         from pipeline.live import routine as live_routine
@@ -508,16 +515,140 @@ def format_summary(summary: CalibrateSummary) -> str:
             "force); away from rest each curve is its prior, so estimates change little"
         )
     lines += format_targets(summary["targets"], summary["labels"])
+    if summary.get("report"):
+        lines.append(f"  report: {summary['report']}")
     return "\n".join(lines)
 
 
+#: The report of one calibration, in ``<paths.reports>/calibrate/<session>-<labels>/``.
+REPORT = "report.md"
+
+
+def report_dir(cfg: Config, session: str, labels: str) -> Path:
+    """``<paths.reports>/calibrate/<session>-<labels>``: the report of that calibration."""
+    return Path(cfg.paths.reports) / "calibrate" / f"{session}-{labels}"
+
+
+class CalibrateBusy(RuntimeError):
+    """Another calibrate of the same session and labels is writing its report."""
+
+
+def _num(value: Any, fmt: str = ".3f") -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def render_report(summary: dict[str, Any]) -> str:
+    """``report.md`` of one calibration, from its summary (every figure measured by the run)."""
+    session, labels = summary["session"], summary["labels"]
+    routine = summary.get("routine") or {}
+    source = routine.get("processed_file") or routine.get("recording") or "?"
+    t = routine.get("t_s") or [float("nan")] * 2
+    lines = [
+        f"# Session calibration: {session} (labels: {labels})",
+        "",
+        f"The routine's {summary['rows']} rows ({t[0]:.2f}-{t[1]:.2f} s) from `{source}`, "
+        f"fitted in {summary['compute_s']:.2f} s: every target's newest base version adapted "
+        "to the session (`rig.session_calibration`; docs/session_calibration.md). Every figure "
+        "in `summary.json` too.",
+        "",
+    ]
+    if labels == "none":
+        lines += [
+            "labels=none identifies only the rest pose (every joint at its 0 deg stop, no "
+            "force): away from rest each curve is its prior, so estimates change little.",
+            "",
+        ]
+    lines += [
+        "## The calibrated bank",
+        "",
+        "| target | base version | calibrated version | folder | manifest SHA-256 |",
+        "|---|---|---|---|---|",
+    ]
+    targets = summary["targets"]
+    for target, v in targets.items():
+        lines.append(
+            f"| {target} | {v['base']} | {v['version']} | `{v['path']}` | "
+            f"`{v['manifest_sha256']}` |"
+        )
+    lines += [
+        "",
+        "## The fit",
+        "",
+        "Routine rms: the calibrated (base) estimate against what the routine knows (the camera "
+        "labels; without a camera the rest pose), over its known rows. Held-out coverage: the "
+        f"routine's bins in {HELD_OUT_FOLDS} folds along the range, each fold fitted without its "
+        "bins: the share of their rows inside the 95 % interval.",
+        "",
+        "| target | unit | known rows | bins | routine rms | base routine rms | "
+        "held-out 95 % coverage (share) | held-out rows |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for target, v in targets.items():
+        lines.append(
+            f"| {target} | {v.get('unit') or '-'} | {v.get('known_rows', '-')} | "
+            f"{v.get('bins', '-')} | {_num(v.get('routine_rms'))} | "
+            f"{_num(v.get('base_routine_rms'))} | {_num(v.get('held_out_coverage'))} | "
+            f"{v.get('held_out_rows', 0)} |"
+        )
+    lines += ["", "## The session curve", "",
+              "The calibrated minus the base estimate at each knot of the target's range "
+              "(loading direction 0), in the target's unit.", ""]  # fmt: skip
+    for target, v in targets.items():
+        knots = v.get("knots") or []
+        pairs = ", ".join(
+            f"{k:g}: {d:+.3f}" for k, d in zip(knots, v.get("shift_at_knots") or [], strict=False)
+        )
+        lines.append(f"- {target} ({v.get('unit') or '-'}; knot: shift): {pairs}")
+        if v.get("identified"):
+            lines.append(f"  - identified: {v['identified']}")
+    return "\n".join(lines) + "\n"
+
+
 def run(cfg: DictConfig | Config) -> CalibrateSummary:
-    """Calibrate ``cfg.session`` with ``cfg.labels``."""
+    """Calibrate ``cfg.session`` with ``cfg.labels``; write the report
+    (``<paths.reports>/calibrate/<session>-<labels>/``: ``report.md``, ``summary.json``).
+
+    Raises
+    ------
+    FileExistsError
+        That calibration was done before (its report or a target's calibrated version is
+        there) and ``overwrite`` is false; checked before anything is read.
+    CalibrateBusy
+        Another calibrate of the same session and labels is running.
+    """
     typed = validate_config(cfg)
     if not typed.session:
         raise CalibrateError("calibrate: name the session (session=<name>)")
-    with live_view(typed, name=f"fibercal calibrate {typed.session}", kind="calibrate") as view:
-        return calibrate_session(typed, typed.session, typed.labels, view)
+    session, labels = typed.session, typed.labels
+    out = report_dir(typed, session, labels)
+
+    def busy(pid: str) -> CalibrateBusy:
+        return CalibrateBusy(f"{session}: another calibrate (pid {pid}) is calibrating it")
+
+    with exclusive_lock(out.parent / f".{out.name}.lock", busy):
+        if not typed.overwrite:
+            bases = (
+                base_versions(Path(typed.paths.models)) if Path(typed.paths.models).is_dir() else {}
+            )
+            done = [out] if out.exists() else []
+            done += [
+                d
+                for b in bases.values()
+                if (d := b.parent / calibrated_name(b.name, session, labels)).exists()
+            ]
+            if done:
+                raise FileExistsError(
+                    f"{session}: already calibrated with labels={labels} ({done[0]}); pass "
+                    "overwrite=true to replace it"
+                )
+        with live_view(typed, name=f"fibercal calibrate {session}", kind="calibrate") as view:
+            summary = calibrate_session(typed, session, labels, view)
+        clear_leftovers(out.parent)  # what a killed calibrate's report left behind
+        with whole_folder(out) as tmp:
+            write_json(tmp / "summary.json", summary)
+            (tmp / REPORT).write_text(render_report(summary))
+    summary["report"] = str(out / REPORT)
+    return summary
 
 
 @hydra.main(config_path="../configs", config_name="config", version_base=None)

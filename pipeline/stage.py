@@ -106,6 +106,8 @@ class CalibrateSummary(TypedDict, total=False):
     targets: dict[str, dict[str, Any]]
     rows: int
     compute_s: float
+    routine: dict[str, Any]
+    report: str
 
 
 class SessionSummary(TypedDict, total=False):

@@ -229,7 +229,7 @@ def test_make_models_on_a_real_calibration(shared_deployed: dict, tmp_path: Path
     new = shared_deployed["new"]
     calibrate.run(validate_config(compose([
         f"paths.processed={new}", f"paths.raw={tmp_path / 'raw'}", f"paths.models={models}",
-        "session=fresh", "labels=camera", *ROUTINE,
+        f"paths.reports={tmp_path / 'reports'}", "session=fresh", "labels=camera", *ROUTINE,
     ])))  # fmt: skip
     rows = artifacts.list_models(models)
     cal = [r for r in rows if r["calibration"]]

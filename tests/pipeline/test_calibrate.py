@@ -52,10 +52,11 @@ def deployed(shared_deployed, tmp_path_factory: pytest.TempPathFactory) -> dict[
     return {**shared_deployed, "models": models}
 
 
-def _cfg(d: dict[str, Path], labels: str, processed: Path | None = None):
+def _cfg(d: dict[str, Path], labels: str, processed: Path | None = None, *extra: str):
     return validate_config(compose([
         f"paths.processed={processed or d['new']}", f"paths.raw={d['root'] / 'raw'}",
-        f"paths.models={d['models']}", "session=fresh", f"labels={labels}", *ROUTINE,
+        f"paths.models={d['models']}", f"paths.reports={d['models'].parent / 'reports'}",
+        "session=fresh", f"labels={labels}", *ROUTINE, *extra,
     ]))  # fmt: skip
 
 
@@ -106,6 +107,26 @@ def test_calibrated_artifacts_load_and_do_no_harm(deployed, labels: str) -> None
         assert "identifies only the rest pose" in text and "held-out" not in text
     # latest still names the base version
     assert all(v[1].name.startswith("v") for v in list_versions(deployed["models"] / TARGETS[0]))
+    # The report names every version folder and manifest, and the fit with its unit.
+    report = Path(summary["report"])
+    assert report == deployed["models"].parent / "reports" / "calibrate" / f"fresh-{labels}" / (
+        "report.md"
+    )
+    md = report.read_text()
+    for target in TARGETS:
+        t = summary["targets"][target]
+        assert f"| {target} | {t['base']} | {t['version']} | `{t['path']}` | " in md
+        assert f"`{t['manifest_sha256']}`" in md
+        cov = "-" if t["held_out_coverage"] is None else f"{t['held_out_coverage']:.3f}"
+        assert (
+            f"| {target} | deg | {t['known_rows']} | {t['bins']} | {t['routine_rms']:.3f} |" in md
+        )
+        assert f"| {cov} | {t['held_out_rows']} |" in md
+    # Again without overwrite=true: refused before anything is read, nothing replaced.
+    before = {p: p.stat().st_mtime_ns for p in [*report.parent.iterdir(), Path(t["path"])]}
+    with pytest.raises(FileExistsError, match=f"fresh: already calibrated with labels={labels}"):
+        calibrate.run(_cfg(deployed, labels))
+    assert {p: p.stat().st_mtime_ns for p in before} == before
 
 
 def _bad(deployed, tmp_path: Path, change) -> Path:
@@ -132,7 +153,7 @@ def test_a_bad_routine_is_refused_and_nothing_is_written(
 ) -> None:
     before = {p.name for p in (deployed["models"] / TARGETS[0]).iterdir()}
     with pytest.raises(calibrate.CalibrateError, match=f"fresh: .*{message}"):
-        calibrate.run(_cfg(deployed, labels, _bad(deployed, tmp_path, change)))
+        calibrate.run(_cfg(deployed, labels, _bad(deployed, tmp_path, change), "overwrite=true"))
     assert {p.name for p in (deployed["models"] / TARGETS[0]).iterdir()} == before
 
 
@@ -176,7 +197,8 @@ def test_calibrate_into_a_read_only_models_folder(deployed, tmp_path: Path) -> N
     _read_only(models)
     try:
         args = [f"paths.processed={deployed['new']}", f"paths.raw={deployed['root'] / 'raw'}",
-                f"paths.models={models}", "session=fresh", "labels=none", *ROUTINE]  # fmt: skip
+                f"paths.models={models}", f"paths.reports={tmp_path / 'reports'}",
+                "session=fresh", "labels=none", "overwrite=true", *ROUTINE]  # fmt: skip
         _refused(_run(tmp_path, "calibrate", *args), models)
         assert sorted(str(p) for p in models.rglob("*")) == before
     finally:
@@ -192,7 +214,7 @@ def test_the_estimator_gives_the_intervals_the_report_scores(deployed) -> None:
     rows: one interval, whichever side computes it."""
     df = pd.read_parquet(processed_path(deployed["new"], "fresh"))
     later = ~df["phase"].isin(ROUTINE_PHASES).to_numpy()
-    summary = calibrate.run(_cfg(deployed, "camera"))
+    summary = calibrate.run(_cfg(deployed, "camera", None, "overwrite=true"))
     for target in TARGETS:
         base = LiveEstimator.load(list_versions(deployed["models"] / target)[-1][1])
         prior = base.session_prior
@@ -309,10 +331,13 @@ def test_a_whole_recording_is_calibrated_from_its_routine_frames_alone(
         f"paths.processed={tmp_path / 'processed'}",
         f"paths.models={deployed['models']}",
     ]
-    capture.run(compose([*paths, *SHORT, "session=whole", "rig.seed=9", "rig.camera.fps=10",
-                         "protocol.phases.1.step_deg=60", "capture.progress=false"]))  # fmt: skip
-    cfg = validate_config(compose([*paths, *ROUTINE, "session=whole", "labels=camera",
-                                   "extract.progress=false"]))  # fmt: skip
+    short = ["protocol.calibrate=true", "protocol.calibrate_s=5"]  # the shortest routine
+    capture.run(compose([*paths, *short, "session=whole", "rig.seed=9", "rig.camera.fps=10",
+                         "protocol.phases.1.step_deg=60", "protocol.phases.1.cycles=1",
+                         "capture.progress=false"]))  # fmt: skip
+    cfg = validate_config(compose([*paths, *short, "session=whole", "labels=camera",
+                                   f"paths.reports={tmp_path / 'reports'}",
+                                   "extract.progress=false", "extract.n_jobs=1"]))  # fmt: skip
     until_ns = calibrate.require_routine(raw / "whole.mcap", "whole")
     table = calibrate.routine_table(cfg, raw / "whole.mcap", "whole", "camera")
     markers, rows = table["markers"], table["rows"]
