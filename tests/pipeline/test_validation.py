@@ -296,6 +296,7 @@ def _calibrate_line(processed: Path, tmp_path: Path, capsys, models: Path | None
         f"paths.processed={processed}",
         f"paths.raw={tmp_path / 'raw'}",  # no recording: the processed table is what is read
         f"paths.models={models or tmp_path / 'models'}",
+        f"paths.reports={tmp_path / 'reports'}",
         "session=twin-s2",
         "labels=none",
     ]
