@@ -4,7 +4,9 @@
 processed sessions it was trained on (their SHA-256 must still match), fits every baseline of
 ``evaluate.baselines`` (:mod:`pipeline.evaluate.baselines`) on exactly the model's training
 rows of every fold, runs the thesis recipe on the thesis's own three protocols (one session
-70/30, three sessions pooled 70/30, an unseen session), and writes ``reports/<run>/``:
+70/30, three sessions pooled 70/30, an unseen session) with fibercal as deployed beside it
+(:mod:`pipeline.evaluate.deployed`), checks the goals of ``configs/evaluation/goals.yaml``
+(:mod:`pipeline.evaluate.goals`), and writes ``reports/<run>/``:
 ``metrics.json``, PNG plots and ``report.md`` (:mod:`pipeline.evaluate.report`,
 :mod:`pipeline.evaluate.plots`). The report directory is written beside and renamed into
 place whole, so a failed or killed evaluation leaves the earlier report; what a killed one left
@@ -29,7 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 from pipeline.config import CONFIG_DIR, Config, SplitConfig, validate_config
 from pipeline.dataset import read_processed
 from pipeline.evaluate.baselines import THESIS_FEATURES, make_baseline
-from pipeline.evaluate.report import format_summary
+from pipeline.evaluate.report import THESIS_RMSE_DEG, format_summary
 from pipeline.evaluate.routine_length import routine_files, routine_length_metrics
 from pipeline.files import atomic_write, clear_leftovers, is_stale, whole_folder
 from pipeline.folds import ANGLE_TARGETS, Fold, make_folds, task_seed, training_rows
@@ -41,9 +43,6 @@ from pipeline.validation import merged_switches, read_checked
 from pipeline.workers import dies_with_this_process
 
 log = logging.getLogger(__name__)
-
-#: Seed figures (ch. V 4.2): total-angle RMSE, deg, of its three protocols.
-THESIS_RMSE_DEG = {"one_session": 1.17, "three_sessions": 2.36, "unseen_session": 5.69}
 
 
 def load_run_data(run_dir: Path, cfg: Config | None = None) -> tuple[dict[str, Any], pd.DataFrame]:
@@ -297,7 +296,9 @@ def needs_run(cfg: DictConfig | Config) -> bool:
 
 def run(cfg: DictConfig) -> EvaluateSummary:
     """Evaluate ``outputs/<run>`` into ``reports/<run>``; return the metrics dict."""
-    from pipeline.evaluate.report import build_metrics, write_report
+    from pipeline.evaluate.deployed import deployed_estimates
+    from pipeline.evaluate.goals import load_goals
+    from pipeline.evaluate.report import add_checks, build_metrics, write_report
 
     typed = validate_config(cfg)
     wall0 = time.perf_counter()
@@ -306,6 +307,7 @@ def run(cfg: DictConfig) -> EvaluateSummary:
     clear_leftovers(out.parent)  # what a killed evaluate left behind
     if out.exists() and not typed.overwrite:
         raise FileExistsError(f"{out}: report exists; pass overwrite=true to replace it")
+    goals = load_goals()  # a bad goals file fails before any fit
     info, df = load_run_data(run_dir, typed)
     # Which run.json this evaluates: export quotes it only on a version of that very run.
     run_json_sha256 = sha256_file(run_dir / "run.json")
@@ -317,11 +319,13 @@ def run(cfg: DictConfig) -> EvaluateSummary:
         tasks = plan_baselines(typed, info, df, folds)
         cache = Path(typed.paths.outputs) / ".baseline-cache" if typed.evaluate.cache else None
         results = fit_baselines(tasks, df, typed.evaluate.n_jobs, typed.train.progress, cache)
-        metrics = build_metrics(info, df, folds, preds, tasks, results)
+        deployed = deployed_estimates(run_dir, df, folds, typed.rig.finger)
+        metrics = build_metrics(info, df, folds, preds, tasks, results, deployed, goals)
         metrics["run_json_sha256"] = run_json_sha256
         targets = list(info.get("targets", []))
         metrics["new_session"] = new_session_metrics(run_dir, folds, targets)
         metrics["routine_length"] = routine_length_metrics(typed, run_dir, df, folds, targets)
+        add_checks(metrics)
         metrics["timing_s"] = {"evaluate": round(time.perf_counter() - wall0, 2)}
         write_report(tmp, metrics, info, df, preds, typed.evaluate.plots)
     metrics["report_dir"] = str(out)

@@ -70,7 +70,8 @@ def routine_length_metrics(
 ) -> dict[str, Any]:
     """Per target and mode, the pooled figures after a routine of each length, over the
     sessions that have routine recordings: ``{"sessions", "lengths_s", "targets": {target:
-    {mode: {length: figures}}}}``; empty when no session has one."""
+    {mode: {length: figures}}}, "spread_over_lengths": {target: {mode: {figure: max - min}}}}``;
+    empty when no session has one."""
     files = routine_files(cfg)
     per_target: dict[str, dict[str, dict[float, list[dict[str, float]]]]] = {}
     used: list[str] = []
@@ -119,4 +120,14 @@ def routine_length_metrics(
         }
     lengths = {k for t in out["targets"].values() for m in t.values() for k in m}
     out["lengths_s"] = sorted(float(k) for k in lengths)
+    # How far each mode's figures move with the length: a mode that reads no label of the
+    # routine's ramp (none: its rest alone) should not move at all.
+    out["spread_over_lengths"] = {
+        target: {
+            mode: {key: float(np.ptp([f[key] for f in by_length.values()]))
+                   for key in ("rmse_truth", "coverage")}
+            for mode, by_length in by_mode.items()
+        }
+        for target, by_mode in out["targets"].items()
+    }  # fmt: skip
     return out

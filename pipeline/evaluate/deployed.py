@@ -1,0 +1,111 @@
+"""fibercal as deployed, beside the thesis recipe on the thesis's three protocols.
+
+On the rig a session is met by a model that never saw it, calibrated on the session's routine
+(``make calibrate``). Here each session's leave-one-session-out model plays that part: its
+deployed estimate (prior plus weighted correction, :func:`pipeline.evaluate.routine_length.
+fold_estimate`), calibrated on the session's own routine with the fold's session prior in every
+mode (:func:`pipeline.train.session_shift.mode_estimates`: ``rig.session_calibration.fit_session``
+on the routine's rows, as ``pipeline.calibrate`` fits them), or uncalibrated. Those estimates
+are then scored on each protocol's test rows after the routine, beside the recipe on the same
+rows: one session 70/30 (the recipe trained on 70 % of that very session), three sessions pooled
+70/30, and the unseen session.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline.evaluate.routine_length import fold_estimate
+from pipeline.folds import Fold
+from pipeline.runs import fold_dir
+from pipeline.train.session_shift import mode_estimates
+from rig.session_calibration import INTERVAL_MODES, ROUTINE_PHASES, SessionPrior
+
+#: The target the thesis's protocols score.
+TOTAL = "theta_total_deg"
+
+Estimates = dict[str, tuple[np.ndarray, np.ndarray]]
+
+
+def routine_mask(rows: pd.DataFrame) -> np.ndarray:
+    """Rows of the calibration routine (``rig.session_calibration.ROUTINE_PHASES``)."""
+    return rows["phase"].astype(str).isin(ROUTINE_PHASES).to_numpy()
+
+
+def deployed_estimates(
+    run_dir: Path, df: pd.DataFrame, folds: list[Fold], finger: Any, target: str = TOTAL
+) -> Estimates:
+    """``{mode: (value, std)}`` over every row of ``df``: each session's LOSO model, calibrated
+    on its routine in each mode of ``rig.session_calibration.INTERVAL_MODES`` (uncalibrated
+    first). NaN on the routine's rows and on sessions with no LOSO model or session prior."""
+    out: Estimates = {}
+    for fold in folds:
+        fdir = fold_dir(run_dir, fold.name)
+        if not fold.name.startswith("loso-") or not (fdir / f"{target}.npz").is_file():
+            continue
+        estimate, record = fold_estimate(fdir, target, finger)
+        rows = df.iloc[fold.test].reset_index(drop=True)
+        routine = routine_mask(rows)
+        if "session_calibration" not in record or not routine.any():
+            continue
+        prior = SessionPrior.from_json(record["session_calibration"])
+        pred, net_std = estimate(rows)
+        shift = float(record.get("session_shift_std", 0.0))
+        by_mode = mode_estimates(rows, pred, net_std, target, prior, shift)
+        later = fold.test[~routine]
+        for mode in [m for m in INTERVAL_MODES if m in by_mode] + sorted(
+            set(by_mode) - set(INTERVAL_MODES)
+        ):
+            value, std = out.setdefault(mode, (np.full(len(df), np.nan), np.full(len(df), np.nan)))
+            value[later], std[later] = by_mode[mode]
+    return out
+
+
+def scores(rows: pd.DataFrame, value: np.ndarray, std: np.ndarray | None = None) -> dict:
+    """Total-angle RMSE against the camera labels (``label_ok`` rows) and the truth, and the
+    share of the truth inside the 95 % interval of ``std``; rows without an estimate left out."""
+    from pipeline.evaluate.metrics import Z95
+
+    v = np.asarray(value, np.float64)
+    labels = rows[TOTAL].to_numpy(np.float64).copy()
+    labels[~rows["label_ok"].to_numpy(bool)] = np.nan
+    out: dict[str, Any] = {"n": int(np.isfinite(v).sum())}
+    e = v - labels
+    out["rmse_labels"] = float(np.sqrt(np.nanmean(e**2))) if np.isfinite(e).any() else None
+    truth_col = f"true_{TOTAL}"
+    if truth_col in rows:
+        e = v - rows[truth_col].to_numpy(np.float64)
+        ok = np.isfinite(e)
+        out["rmse_truth"] = float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else None
+        if std is not None and ok.any():
+            s = np.asarray(std, np.float64)
+            ok &= np.isfinite(s)
+            out["coverage"] = float(np.mean(np.abs(e[ok]) <= Z95 * s[ok])) if ok.any() else None
+    return out
+
+
+def beside_recipe(
+    df: pd.DataFrame, test: np.ndarray, recipe: np.ndarray, deployed: Estimates
+) -> dict[str, Any] | None:
+    """On one protocol group's test rows ``test`` (positions in ``df``) after the routine: the
+    recipe's prediction there (``recipe``, on every test row) and fibercal's in each mode;
+    None when fibercal has no estimate on those rows."""
+    if not deployed:
+        return None
+    rows = df.iloc[test].reset_index(drop=True)
+    later = ~routine_mask(rows)
+    have = np.isfinite(next(iter(deployed.values()))[0][test])
+    keep = later & have
+    if not keep.any():
+        return None
+    sub = rows[keep].reset_index(drop=True)
+    out: dict[str, Any] = {"recipe": scores(sub, np.asarray(recipe, np.float64)[keep])}
+    out["fibercal"] = {
+        mode: scores(sub, value[test][keep], std[test][keep])
+        for mode, (value, std) in deployed.items()
+    }
+    return out

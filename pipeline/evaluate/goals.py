@@ -1,0 +1,216 @@
+"""The goals that stand (``configs/evaluation/goals.yaml``), checked on an evaluation's figures.
+
+:func:`load_goals` reads and checks the file (one line naming the key when it is wrong);
+:func:`build_checks` marks every cell of every goal met or NOT met with its goal value (None:
+nothing measured it); :func:`first_design_ratios` gives the first design targets' ratios as
+context, without a verdict; :func:`losses` lists every place fibercal's RMSE is above a
+baseline's, from the numbers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from pipeline.config import CONFIG_DIR
+
+GOALS_PATH = Path(CONFIG_DIR) / "evaluation" / "goals.yaml"
+SECTIONS = ("daily_path", "coverage", "baselines", "thesis_unseen", "first_design_targets")
+
+
+class GoalsError(ValueError):
+    """A goals file that cannot be read as goals; the message names the file and key."""
+
+
+def unit_of(target: str) -> str:
+    """Unit from a target's suffix: ``_deg`` -> deg, ``_n`` -> N."""
+    return "deg" if target.endswith("_deg") else "N" if target.endswith("_n") else ""
+
+
+def _band(path: Path, key: str, value: Any) -> list[float]:
+    ok = isinstance(value, list) and len(value) == 2
+    if ok and all(isinstance(v, int | float) for v in value) and 0 <= value[0] < value[1] <= 1:
+        return [float(v) for v in value]
+    raise GoalsError(f"{path}: {key}: a band [low, high] within 0-1, got {value!r}")
+
+
+def _positive(path: Path, key: str, value: Any) -> float:
+    if isinstance(value, int | float) and not isinstance(value, bool) and value > 0:
+        return float(value)
+    raise GoalsError(f"{path}: {key}: a positive number, got {value!r}")
+
+
+def load_goals(path: Path = GOALS_PATH) -> dict[str, Any]:
+    """The goals file, every key checked (types and ranges); raises :class:`GoalsError`."""
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise GoalsError(f"{path}: cannot be read as YAML ({exc})") from None
+    if not isinstance(data, dict) or set(data) != set(SECTIONS):
+        got = sorted(data) if isinstance(data, dict) else type(data).__name__
+        raise GoalsError(f"{path}: needs exactly the sections {list(SECTIONS)}, got {got}")
+    d = data["daily_path"]
+    _band(path, "daily_path.coverage_95", d.get("coverage_95"))
+    _positive(path, "daily_path.max_rmse_deg", d.get("max_rmse_deg"))
+    if not 0 < float(d.get("min_valid_fraction", -1)) <= 1:
+        raise GoalsError(f"{path}: daily_path.min_valid_fraction: a share in (0, 1]")
+    if not isinstance(d.get("targets"), list) or not d["targets"]:
+        raise GoalsError(f"{path}: daily_path.targets: a list of targets")
+    _band(path, "coverage.coverage_95", data["coverage"].get("coverage_95"))
+    _positive(path, "thesis_unseen.max_ratio", data["thesis_unseen"].get("max_ratio"))
+    for kind, value in data["first_design_targets"].items():
+        _positive(path, f"first_design_targets.{kind}", value)
+    return data
+
+
+def _cell(name: str, value: Any, goal: str, unit: str, met: bool | None) -> dict[str, Any]:
+    ok = value is not None and np.isfinite(value)
+    return {"name": name, "value": float(value) if ok else None, "goal": goal, "unit": unit,
+            "met": bool(met) if ok and met is not None else None}  # fmt: skip
+
+
+def _verdict(cells: list[dict[str, Any]]) -> bool | None:
+    """Met when every measured cell is, NOT met when one is not; None when none is measured."""
+    measured = [c["met"] for c in cells if c["met"] is not None]
+    return all(measured) if measured else None
+
+
+def _in(band: list[float], v: Any) -> bool | None:
+    return None if v is None or not np.isfinite(v) else band[0] <= v <= band[1]
+
+
+def build_checks(m: dict[str, Any], goals: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Every goal of ``goals`` on the figures of ``m`` (``metrics.json``): ``{check: {"goal",
+    "source", "cells": [{name, value, goal, unit, met}], "met", "note"?}}``."""
+    out: dict[str, dict[str, Any]] = {}
+    d = goals["daily_path"]
+    mode, ns = d["mode"], m.get("new_session") or {}
+    rmse_cells, cover_cells = [], []
+    lo, hi = d["coverage_95"]
+    for target in d["targets"]:
+        fig = (ns.get(target) or {}).get(mode) or {}
+        rmse = fig.get("rmse_truth")
+        limit = d["max_rmse_deg"]
+        rmse_cells.append(_cell(target, rmse, f"<= {limit:g}", "deg", rmse is not None
+                                and rmse <= limit))  # fmt: skip
+        cov = fig.get("coverage")
+        cover_cells.append(_cell(target, cov, f"{lo:.2f}-{hi:.2f}", "", _in([lo, hi], cov)))
+    where = f"an unseen session after its {mode} routine, vs truth on the rows after it"
+    no_data = None if ns else "no session of the run began with the routine: nothing measured"
+    out["daily_path_rmse"] = {"goal": f"RMSE, {where}", "source": d["source"],
+                              "cells": rmse_cells, "met": _verdict(rmse_cells)}  # fmt: skip
+    out["daily_path_coverage"] = {"goal": f"95 % coverage, {where}", "source": d["source"],
+                                  "cells": cover_cells, "met": _verdict(cover_cells)}  # fmt: skip
+    out["daily_path_valid"] = {
+        "goal": f"rows the exported estimator flags valid >= {d['min_valid_fraction']:g}",
+        "source": d["source"], "cells": [], "met": None,
+        "note": "not measured by this report (validity is the exported estimator's, "
+        "make study-daily-path measures it)",
+    }  # fmt: skip
+    for key in ("daily_path_rmse", "daily_path_coverage"):
+        if no_data:
+            out[key]["note"] = no_data
+    band = goals["coverage"]["coverage_95"]
+    cells = []
+    for target, kinds in m["methods"]["model"].items():
+        for kind, fig in kinds.items():
+            ref = "truth" if "truth" in fig else "labels"
+            cov = fig[ref].get("coverage_95")
+            cells.append(_cell(f"{target}/{kind}", cov, f"{band[0]:.2f}-{band[1]:.2f}", "",
+                               _in(band, cov)))  # fmt: skip
+    out["coverage_95"] = {"goal": "95 % coverage of the uncalibrated model's interval, every "
+                          "target and protocol (truth inside it)", "source":
+                          goals["coverage"]["source"], "band": band, "cells": cells,
+                          "met": _verdict(cells)}  # fmt: skip
+    b = goals["baselines"]
+    target, cells = b["target"], []
+    for kind in b["protocols"]:
+        rows = {
+            name: fig[target][kind]["labels"]["rmse"]
+            for name, fig in m["methods"].items()
+            if target in fig and kind in fig[target]
+        }
+        mine = rows.pop("model", None)
+        if mine is None or not rows:
+            continue
+        best = min(rows, key=lambda k: rows[k])
+        cell = _cell(kind, mine, f"< {best} {rows[best]:.2f}", unit_of(target), mine < rows[best])
+        cell.update(best_baseline=best, best_rmse=rows[best])
+        cells.append(cell)
+    out["beats_baselines"] = {"goal": f"fibercal's {target} RMSE vs labels below every "
+                              "baseline's", "source": b["source"], "cells": cells,
+                              "met": _verdict(cells)}  # fmt: skip
+    t = goals["thesis_unseen"]
+    unseen = ((m.get("thesis_protocols") or {}).get("unseen_session") or {}).get("after_routine")
+    cells = []
+    for mode in t["modes"]:
+        if not unseen or mode not in unseen["fibercal"]:
+            cells.append(_cell(mode, None, f"<= {t['max_ratio']:g}", "", None))
+            continue
+        ratio = unseen["fibercal"][mode]["rmse_labels"] / unseen["recipe"]["rmse_labels"]
+        cell = _cell(mode, ratio, f"<= {t['max_ratio']:g}", "", ratio <= t["max_ratio"])
+        cell.update(fibercal=unseen["fibercal"][mode]["rmse_labels"],
+                    recipe=unseen["recipe"]["rmse_labels"])  # fmt: skip
+        cells.append(cell)
+    goal = "fibercal as deployed over the thesis recipe, unseen session, the same rows after "
+    goal += "the routine, RMSE vs labels"
+    out["thesis_unseen"] = {"goal": goal, "source": t["source"], "cells": cells,
+                            "met": _verdict(cells)}  # fmt: skip
+    if not unseen:
+        out["thesis_unseen"]["note"] = "no thesis recipe or no routine: nothing measured"
+    return out
+
+
+def first_design_ratios(m: dict[str, Any], goals: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The first design targets as context: the uncalibrated model's total-angle RMSE over the
+    thesis recipe's per protocol and reference, beside the ratio once aimed at."""
+    out = {}
+    model, thesis = m["methods"]["model"], m["methods"].get("thesis", {})
+    t = "theta_total_deg"
+    for kind, aimed in goals["first_design_targets"].items():
+        for ref in ("labels", "truth"):
+            try:
+                mine, theirs = model[t][kind][ref]["rmse"], thesis[t][kind][ref]["rmse"]
+            except KeyError:
+                continue
+            out[f"{kind}_vs_{ref}"] = {"model": mine, "thesis": theirs, "ratio": mine / theirs,
+                                       "aimed_at": float(aimed)}  # fmt: skip
+    return out
+
+
+def losses(m: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every place fibercal is worse than another method, from the figures of ``m``: per
+    target, protocol and reference, each baseline with a lower RMSE than the model's; and on
+    each thesis protocol, each fibercal mode above the thesis recipe on the same rows."""
+    out = []
+    methods = m["methods"]
+    for target, kinds in methods["model"].items():
+        for kind, fig in kinds.items():
+            for ref in ("labels", "truth"):
+                mine = (fig.get(ref) or {}).get("rmse")
+                if mine is None or not np.isfinite(mine):
+                    continue
+                for name, other in methods.items():
+                    theirs = (((other.get(target) or {}).get(kind) or {}).get(ref) or {}).get(
+                        "rmse"
+                    )
+                    if name != "model" and theirs is not None and theirs < mine:
+                        out.append({"where": kind, "target": target, "ref": ref, "fibercal":
+                                    "uncalibrated", "rmse": mine, "to": name, "their_rmse":
+                                    theirs, "unit": unit_of(target)})  # fmt: skip
+    for key, rec in (m.get("thesis_protocols") or {}).items():
+        after = rec.get("after_routine")
+        if not after:
+            continue
+        for ref in ("labels", "truth"):
+            theirs = after["recipe"].get(f"rmse_{ref}")
+            for mode, fig in after["fibercal"].items():
+                mine = fig.get(f"rmse_{ref}")
+                if mine is not None and theirs is not None and mine > theirs:
+                    out.append({"where": key, "target": "theta_total_deg", "ref": ref,
+                                "fibercal": mode, "rmse": mine, "to": "thesis recipe",
+                                "their_rmse": theirs, "unit": "deg"})  # fmt: skip
+    return out

@@ -1,0 +1,190 @@
+"""The evaluation report against the goals that stand: its checks, its losses in words, fibercal
+as deployed beside the thesis recipe, and no figure in it that metrics.json does not hold."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from pipeline import evaluate
+from pipeline.config import compose
+from pipeline.evaluate.goals import GOALS_PATH, GoalsError, load_goals
+from pipeline.evaluate.report import loss_sentences, none_repeats, render_markdown
+from rig.session_calibration import INTERVAL_MODES
+
+#: Cheap baselines: the recipe (few epochs) and two without a costly fit.
+CHEAP = [
+    "evaluate.baselines=[thesis,linear,kinematics]",
+    "evaluate.thesis_epochs=5",
+    "evaluate.n_jobs=1",
+    "evaluate.plots=false",
+    "evaluate.cache=false",
+    "train.progress=false",
+]
+
+
+@pytest.fixture(scope="module")
+def report(shared_deployed, tmp_path_factory) -> dict[str, Any]:
+    """``make evaluate`` on the shared run of three twin sessions that began with the routine
+    (leave-one-session-out; total and PIP)."""
+    root = tmp_path_factory.mktemp("report")
+    shutil.copytree(shared_deployed["root"] / "outputs" / "cal", root / "outputs" / "cal")
+    over = [f"paths.outputs={root / 'outputs'}", f"paths.reports={root / 'reports'}", "run=cal"]
+    metrics = evaluate.run(compose([*over, *CHEAP]))
+    rep = root / "reports" / "cal"
+    return {"metrics": json.loads((rep / "metrics.json").read_text()), "summary": metrics,
+            "text": (rep / "report.md").read_text(), "run": root / "outputs" / "cal"}  # fmt: skip
+
+
+def _numbers(node: Any) -> list[float]:
+    if isinstance(node, dict):
+        return [x for k, v in node.items() for x in [*_numbers(k), *_numbers(v)]]
+    if isinstance(node, list):
+        return [x for v in node for x in _numbers(v)]
+    if isinstance(node, bool) or node is None:
+        return []
+    if isinstance(node, int | float):
+        return [float(node)]
+    if isinstance(node, str):
+        try:
+            return [float(node)]
+        except ValueError:
+            return []
+    return []
+
+
+def test_every_figure_in_the_report_is_one_of_metrics_json(report) -> None:
+    text, m = report["text"], report["metrics"]
+    shown = {f"{x:.{nd}f}" for x in _numbers(m) for nd in range(5)} | {
+        f"{x:g}" for x in _numbers(m)
+    }
+    # Every decimal figure of the report (sessions and files carry none).
+    figures = re.findall(r"(?<![\w.])-?\d+\.\d+(?![\w.])", text)
+    assert len(figures) > 40
+    typed = sorted({f for f in figures if f not in shown})
+    assert not typed, f"figures in report.md that metrics.json does not hold: {typed}"
+
+
+def test_fibercal_as_deployed_is_beside_the_recipe_on_the_three_protocols(report) -> None:
+    sp = report["metrics"]["thesis_protocols"]
+    assert set(sp) == {"one_session", "three_sessions", "unseen_session"}
+    for rec in sp.values():
+        after = rec["after_routine"]
+        # Every mode the session calibration knows, uncalibrated first: a new one is an entry.
+        assert list(after["fibercal"]) == list(INTERVAL_MODES)
+        assert after["recipe"]["rmse_labels"] > 0
+    # On an unseen session the deployed figures are the training's own new-session figures,
+    # made from the fold's predictions there and from its saved network here.
+    unseen = sp["unseen_session"]["after_routine"]["per"]
+    for session, got in unseen.items():
+        record = json.loads((report["run"] / "folds" / f"loso-{session}" /
+                             "theta_total_deg.json").read_text())  # fmt: skip
+        for mode, want in record["new_session"].items():
+            for key in ("rmse_truth", "rmse_labels", "coverage"):
+                assert got["fibercal"][mode][key] == pytest.approx(want[key], rel=1e-6, abs=1e-9)
+    # The camera routine helps on a session the model never saw (a twin mounting differs).
+    fc = sp["unseen_session"]["after_routine"]["fibercal"]
+    assert fc["camera"]["rmse_truth"] < fc["uncalibrated"]["rmse_truth"]
+    text = report["text"]
+    assert "| protocol | recipe | " + " | ".join(f"fibercal {x}" for x in INTERVAL_MODES) in text
+    assert "Two figures of the recipe on a random 70/30 split" not in text  # loso only: one
+
+
+def test_every_check_is_a_goal_of_the_config_with_each_cell_marked(report) -> None:
+    m, text = report["metrics"], report["text"]
+    goals = load_goals()
+    assert m["goals"] == goals
+    checks = m["checks"]
+    assert set(checks) == {"daily_path_rmse", "daily_path_coverage", "daily_path_valid",
+                           "coverage_95", "beats_baselines", "thesis_unseen"}  # fmt: skip
+    limit = goals["daily_path"]["max_rmse_deg"]
+    cells = {c["name"]: c for c in checks["daily_path_rmse"]["cells"]}
+    assert list(cells) == goals["daily_path"]["targets"]
+    for target, cell in cells.items():
+        ns = m["new_session"].get(target)
+        if ns is None:  # not a target of this run: not measured, not failed
+            assert cell["value"] is None and cell["met"] is None
+        else:
+            assert cell["value"] == ns["camera"]["rmse_truth"]
+            assert cell["met"] == (cell["value"] <= limit) and cell["goal"] == f"<= {limit:g}"
+    lo, hi = goals["coverage"]["coverage_95"]
+    for cell in checks["coverage_95"]["cells"]:
+        assert cell["met"] == (lo <= cell["value"] <= hi)
+    assert checks["daily_path_valid"]["met"] is None and "not measured" in text
+    # Each cell is a row of the report with its verdict; the summary prints every check.
+    for c in checks.values():
+        for cell in c["cells"]:
+            verdict = "not measured" if cell["met"] is None else "met" if cell["met"] else "NOT met"
+            row = [
+                r for r in text.splitlines() if r.startswith(f"| {c['goal']} | {cell['name']} |")
+            ]
+            assert len(row) == 1 and row[0].endswith(f"{verdict}** |" if verdict == "NOT met"
+                                                     else f"{verdict} |")  # fmt: skip
+    summary = evaluate.format_summary(report["summary"])
+    for key, c in checks.items():
+        line = next(x for x in summary.splitlines() if x.startswith(f"  check {key}:"))
+        assert ("NOT met" in line) == any(cell["met"] is False for cell in c["cells"])
+    # The first design targets are context, not checks.
+    assert "first_design_targets" in m and "Context, not checks" in text
+
+
+def test_every_loss_to_a_baseline_is_said_and_only_those(report) -> None:
+    m, text = report["metrics"], report["text"]
+    want = set()
+    for target, kinds in m["methods"]["model"].items():
+        for kind, fig in kinds.items():
+            for ref in ("labels", "truth"):
+                for name, other in m["methods"].items():
+                    theirs = other.get(target, {}).get(kind, {}).get(ref, {}).get("rmse")
+                    if name != "model" and theirs is not None and theirs < fig[ref]["rmse"]:
+                        want.add((kind, target, ref, name))
+    got = {(x["where"], x["target"], x["ref"], x["to"]) for x in m["losses"]}
+    assert {g for g in got if g[3] != "thesis recipe"} == want
+    for sentence in loss_sentences(m):
+        assert f"- {sentence}" in text
+    assert ("## Where fibercal loses" in text) and (bool(m["losses"]) != ("Nowhere" in text))
+
+
+def test_the_none_rows_are_shown_once_only_when_they_repeat() -> None:
+    fig = {"rmse_truth": 1.25, "coverage": 0.93, "rmse_labels": 1.5, "n": 10}
+    other = {**fig, "rmse_truth": 0.75}
+    rl = {"sessions": ["twin-s1"], "lengths_s": [5.0, 10.0],
+          "targets": {"theta_total_deg": {"camera": {"5": other, "10": fig},
+                                          "none": {"5": fig, "10": dict(fig)}}},
+          "spread_over_lengths": {"theta_total_deg": {"none": {"rmse_truth": 0.0}}}}  # fmt: skip
+    assert none_repeats(rl)
+    m = {"run": "r", "sessions": ["twin-s1"], "targets": [], "methods": {"model": {}},
+         "thesis_protocols": {}, "checks": {}, "label_error": {}, "excluded_label": {},
+         "baseline_notes": {}, "routine_length": rl}  # fmt: skip
+    text = render_markdown(m)
+    assert "`none` is shown once" in text
+    assert [r.split(" | ")[:2] for r in text.splitlines() if "| none |" in r] == [["| any", "none"]]
+    rl["targets"]["theta_total_deg"]["none"]["10"] = other  # a none that moved with the length
+    assert not none_repeats(rl)
+    text = render_markdown(m)
+    assert "shown once" not in text and len([r for r in text.splitlines() if "| none |" in r]) == 2
+
+
+@pytest.mark.parametrize(
+    ("edit", "key"),
+    [
+        (lambda g: g["daily_path"].update(coverage_95=[0.98, 0.90]), "daily_path.coverage_95"),
+        (lambda g: g["daily_path"].update(max_rmse_deg=-0.5), "daily_path.max_rmse_deg"),
+        (lambda g: g["thesis_unseen"].update(max_ratio="half"), "thesis_unseen.max_ratio"),
+        (lambda g: g.pop("coverage"), "needs exactly the sections"),
+    ],
+)
+def test_a_wrong_goal_is_refused_with_its_key(tmp_path: Path, edit, key) -> None:
+    import yaml
+
+    goals = yaml.safe_load(GOALS_PATH.read_text())
+    edit(goals)
+    path = tmp_path / "goals.yaml"
+    path.write_text(yaml.safe_dump(goals))
+    with pytest.raises(GoalsError, match=re.escape(f"{path}: {key}")):
+        load_goals(path)
