@@ -484,17 +484,16 @@ def _routine_length_lines(rl: dict[str, Any]) -> list[str]:
         "| routine (s) | labels | " + " | ".join(f"{t}{_u(t)}" for t in targets) + " |",
         "|---|---|" + "---|" * len(targets),
     ]
-    for i, length_s in enumerate(rl["lengths_s"]):
-        key = f"{length_s:g}"
-        for mode in modes:
-            if mode == "none" and once and i > 0:
-                continue
-            cells = []
-            for target in targets:
-                fig = rl["targets"][target].get(mode, {}).get(key)
-                cells.append(f"{_f(fig['rmse_truth'])} / {_f(fig['coverage'])}" if fig else "-")
-            label = "any" if mode == "none" and once else key
-            lines.append(f"| {label} | {mode} | " + " | ".join(cells) + " |")
+    rows = [(f"{x:g}", mode) for x in rl["lengths_s"] for mode in modes]
+    if once:  # the shortest length's none, after every length of the others
+        rows = [r for r in rows if r[1] != "none"] + [(f"{rl['lengths_s'][0]:g}", "none")]
+    for key, mode in rows:
+        cells = []
+        for target in targets:
+            fig = rl["targets"][target].get(mode, {}).get(key)
+            cells.append(f"{_f(fig['rmse_truth'])} / {_f(fig['coverage'])}" if fig else "-")
+        label = "any" if mode == "none" and once else key
+        lines.append(f"| {label} | {mode} | " + " | ".join(cells) + " |")
     return [*lines, ""]
 
 
