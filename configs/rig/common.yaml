@@ -30,8 +30,9 @@ finger:
   # Force at the fingertip: "Maximum loading force measured in this study is 3 N on the tactile
   # tip" (abstract); the contact-force controllers' targets stay inside it.
   tip_force_n: [0.0, 3.0]
-  # Rigid-body dynamics (ch. IV, appendix A; rig.controllers.chain.dynamics). The finger weighs 28 g in
-  # total (ch. IV 3); the split is assumed in proportion to the link lengths.
+  # Rigid-body dynamics (ch. IV, appendix A; rig.controllers.chain.dynamics) and the weight in the
+  # twin's statics (rig.twin.finger): one set for both. The finger weighs 28 g in total
+  # (ch. V 4.1); the split is assumed in proportion to the link lengths.
   link_masses_g: {metacarpal: 10.2, proximal: 8.1, middle: 5.1, distal: 4.6}
   # Each link is a uniform solid cylinder of this radius (assumed: the printed bones are ~16 mm wide).
   link_radius_mm: 8.0
@@ -41,7 +42,9 @@ finger:
   abduction_deg: [-10.0, 10.0]
   # No tendon drives abduction on the prototype: its torque limit uses the MCP arm (assumed).
   abduction_moment_arm_mm: 6.90
-  # Gravity in the base frame: finger horizontal, palm down (assumed bench layout).
+  # Gravity in the base frame (x along the straight finger, flexion towards -z): the finger
+  # horizontal, palm down, so flexing moves the tip down, as the twin's camera sees it
+  # (twin.camera.base_px). assumed: the thesis shows no bench orientation.
   gravity_m_s2: [0.0, 0.0, -9.81]
 
 motor:

@@ -11,10 +11,15 @@ kind: twin
 seed: 0
 twin:
   finger:
-    # Return springs of the flexible-resin hoods (assumed: tuned so the equilibrium at 1.25 N
-    # pre-tension spreads a commanded 120 deg as finger.coupling does, 0.30/0.34/0.36; the scale
-    # keeps the flexor under 5 N over the 0-120 deg sweep, ch. VI 2). N mm / rad.
-    joint_stiffness_nmm_per_rad: {dip: 10.0, pip: 11.3, mcp: 13.8}
+    # Return springs of the flexible-resin hoods (Formlabs Flexible 50A, ch. V 4.1; the thesis
+    # gives no stiffness). assumed: fitted with the links' weight on (9.2 N mm on the straight
+    # MCP) as stiff as keeps the flexor under 5 N (ch. VI 2) in every session with sheath
+    # friction, so the equilibrium spreads a commanded 20-120 deg as finger.coupling does (the
+    # thesis expects a uniform motion, ch. V 4.2) as closely as that allows: 4.6 deg rms on the
+    # nominal finger at 1.25 N pre-tension. The weightless twin's 10 / 11.3 / 13.8 left the DIP
+    # at 2 deg of a 60 deg total under the weight, 10 deg rms (docs/design.md, "The finger's
+    # weight"; tests/rig/twin/test_gravity.py). N mm / rad.
+    joint_stiffness_nmm_per_rad: {dip: 12.0, pip: 14.5, mcp: 23.0}
     # Per-session spread (calibrated to the thesis's unseen-session RMSE,
     # pipeline/twin_report/calibration.py; re-assembly and resin ageing of the hoods, part of the
     # session-to-session variation behind the thesis's 5.69 deg unseen session).
@@ -24,6 +29,9 @@ twin:
     # 0.96 deg on an unseen session against the thesis's 5.69).
     geometry_jitter_frac: 0.17
     newton_iterations: 4          # warm-started; converges to < 1e-6 deg in 3-4 (assumed)
+    # The links' weight loads the joints (finger.link_masses_g under finger.gravity_m_s2, the
+    # same masses and orientation as the chain dynamics): about 9.2 N mm on the MCP straight.
+    gravity_enabled: true
 
   friction:
     enabled: true
@@ -117,8 +125,9 @@ twin:
     # thesis's 3 N at most; tests/rig/twin/test_press.py).
     torque_enabled: false
     # Newton steps per physics step of that joint solve (assumed: numerical; warm-started, it
-    # converges in a few and stops early).
-    press_newton_iterations: 20
+    # stops early once converged; from the unloaded pose a press of 2 mm takes ~30, the
+    # Gauss-Newton step leaving out the pad force's curvature term).
+    press_newton_iterations: 40
     noise_enabled: true
     load_cell_noise_n: 0.015      # assumed: HX711 + 5 kg cell, ~0.01-0.02 N
     tendon_load_cell_noise_n: 0.015  # assumed: the same HT 5 kg cell and HX711 on the tendon

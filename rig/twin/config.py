@@ -35,6 +35,9 @@ class TwinFinger:
     geometry_jitter_frac: float = field(metadata=_FRACTION)
     #: Newton iterations per physics step (warm-started from the previous step).
     newton_iterations: int = field(metadata={"ge": 1})
+    #: Whether the links' weight (``rig.finger.link_masses_g`` under ``rig.finger.gravity_m_s2``,
+    #: the masses the chain dynamics use) loads the joints.
+    gravity_enabled: bool = True
 
 
 @dataclass

@@ -3,12 +3,15 @@
 The finger is underactuated (two tendons, three joints), so the motors fix the tendon ends and
 the joints settle where the spring torques balance the tendon torques (eq. 32, ``tau = J^T f``):
 
-``K (theta - theta_rest) = g_f f_f J_f(theta) - g_e f_e J_e + J_tip(theta)^T F``
+``K (theta - theta_rest) = g_f f_f J_f(theta) - g_e f_e J_e + J_tip(theta)^T F + tau_g(theta)``
 
 with ``J_f``, ``J_e`` the Table 6 moment arms (:func:`rig.kinematics.tendon_jacobian_mm_per_rad`),
 tensions from the tendon elongation (``finger.tendon_compliance_mm_per_n``, slack at zero) and the
 session's pre-tension, ``g = exp(-mu_wrap * s)`` the capstan ratio of each sheath whose sign ``s``
 follows the direction the tendon last slid (a Dahl state, so loading and unloading differ).
+``tau_g`` is the weight of the links, from the masses, lengths and gravity vector of ``rig.finger``
+that the chain dynamics use (:class:`rig.controllers.chain.dynamics.FingerDynamics`, checked
+against its ``N(q)`` at construction): one parameter set for both physics models.
 A few projected Newton steps, warm-started, keep every joint inside its hard stops.
 """
 
@@ -20,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rig.config import FingerConfig
+from rig.controllers.chain.dynamics import FingerDynamics
 from rig.kinematics import forward_kinematics, tendon_excursions, tendon_jacobian_mm_per_rad
 from rig.twin.config import TwinFriction
 
@@ -67,6 +71,9 @@ class FingerStatics:
         Tension of both tendons at the rest pose, N.
     newton_iterations
         Newton steps per solve.
+    gravity
+        Whether the links' weight loads the joints (``rig.twin.finger.gravity_enabled``); it
+        needs ``finger.link_masses_g`` and ``finger.gravity_m_s2``.
     """
 
     def __init__(
@@ -75,6 +82,7 @@ class FingerStatics:
         stiffness_nmm_per_rad: np.ndarray,
         pretension_n: float,
         newton_iterations: int,
+        gravity: bool = True,
     ) -> None:
         g = finger.tendon
         self.a = np.asarray(g.a_mm.as_tuple())
@@ -97,6 +105,14 @@ class FingerStatics:
         self._phi, self._ab = [float(v) for v in self.phi], [float(v) for v in self.ab]
         self._a2b2, self._d0 = [float(v) for v in self.a2b2], [float(v) for v in self.d0]
         self._finger = finger
+        self.gravity = bool(gravity)
+        # Weights (N) of the proximal, middle and distal links in the flexion plane (the
+        # metacarpal does not move); a lever in mm then gives N mm.
+        if self.gravity:
+            dyn = FingerDynamics.from_config(finger)
+            gx, _, gz = dyn.gravity_m_s2
+            self._grav_x = [m * gx for m in dyn.link_masses_kg[1:]]
+            self._grav_z = [m * gz for m in dyn.link_masses_kg[1:]]
         # Cross-check the inlined geometry once against the shared kinematics module.
         probe = np.radians([20.0, 30.0, 40.0])
         lf, le, jf = self._tendon(probe)
@@ -106,6 +122,10 @@ class FingerStatics:
         assert np.allclose(jf, ref_j[0]) and np.allclose(self.r, ref_j[1])
         ref_p = forward_kinematics(*np.degrees(probe), finger=finger).stacked()
         assert np.allclose(self.points_mm(probe), ref_p, atol=1e-9)
+        if self.gravity:
+            q = np.r_[0.0, probe[::-1]]  # the dynamics' order: abduction, MCP, PIP, DIP
+            ref_g = -1e3 * dyn.gravity_torque(q)[:0:-1]  # N m -> N mm, DIP-first, as a load
+            assert np.allclose(self.gravity_torque_nmm(probe), ref_g, atol=1e-9)
 
     def _tendon(self, th: np.ndarray) -> tuple[float, float, np.ndarray]:
         """Flexor take-up, extensor release (mm) and flexor moment arms (mm/rad) at ``th``."""
@@ -142,6 +162,47 @@ class FingerStatics:
             le += self._r[j] * th[j]
             jf[j] = self._ab[j] * math.sin(arg) / d
         return lf, le, jf
+
+    def _gravity_scalar(self, th: list[float]) -> tuple[list[float], list[float]]:
+        """Joint torques of the links' weight (flexion positive, N mm) and its stiffness.
+
+        ``tau_j = sum_i (d_z W_x - d_x W_z)`` over the links joint ``j`` carries, ``d`` from the
+        joint to the link's centre of mass (mid-link) and ``W`` its weight. The Hessian of the
+        potential, ``d(-tau_g)_j / d theta_k``, depends only on the more distal of ``j`` and
+        ``k``: ``h[min(j, k)]`` in the DIP-first order, returned as ``h``.
+        """
+        if not self.gravity:
+            return [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        _, l1, l2, l3 = self.lengths
+        a_mcp = th[2]
+        a_pip = a_mcp + th[1]
+        a_dip = a_pip + th[0]
+        # Link vectors (x, z) of the proximal, middle and distal phalanges.
+        v = (
+            (l1 * math.cos(a_mcp), -l1 * math.sin(a_mcp)),
+            (l2 * math.cos(a_pip), -l2 * math.sin(a_pip)),
+            (l3 * math.cos(a_dip), -l3 * math.sin(a_dip)),
+        )
+        wx, wz = self._grav_x, self._grav_z
+        tau = [0.0, 0.0, 0.0]
+        h = [0.0, 0.0, 0.0]
+        # From the tip back: moving the pivot one joint towards the base adds that joint's link
+        # vector to the lever of every weight carried so far; the new link's weight acts at its
+        # middle. So tau_j = tau_(j-1) + (W_carried + W_link / 2) x v_link, and h likewise.
+        cx = cz = t = hh = 0.0
+        for j, link in ((0, 2), (1, 1), (2, 0)):
+            dx, dz = v[link]
+            fx, fz = cx + 0.5 * wx[link], cz + 0.5 * wz[link]
+            t += fx * dz - fz * dx
+            hh += fx * dx + fz * dz
+            tau[j], h[j] = t, hh
+            cx += wx[link]
+            cz += wz[link]
+        return tau, h
+
+    def gravity_torque_nmm(self, th: np.ndarray) -> np.ndarray:
+        """Joint torques of the links' weight at ``th`` (DIP, PIP, MCP; flexion positive), N mm."""
+        return np.asarray(self._gravity_scalar([float(v) for v in th])[0])
 
     def tip_torque(self, th: np.ndarray, force_xz_n: tuple[float, float]) -> np.ndarray:
         """Joint torques (flexion positive, N mm) of a force ``(F_x, F_z)`` on the tip.
@@ -190,13 +251,18 @@ class FingerStatics:
             ee = pre + le - extensor_mm
             ff, fe = max(ef, 0.0) / c, max(ee, 0.0) / c
             tau = self.tip_torque(np.asarray(th), tip_force_xz_n) if has_tip else (0.0, 0.0, 0.0)
+            tau_g, grav_h = self._gravity_scalar(th)
             cf = gain_flexor / c if ef > 0 else 0.0
             ce = gain_extensor / c if ee > 0 else 0.0
             resid = [
-                k[j] * th[j] - gain_flexor * ff * jf[j] + gain_extensor * fe * r[j] - tau[j]
+                k[j] * th[j]
+                - gain_flexor * ff * jf[j]
+                + gain_extensor * fe * r[j]
+                - tau[j]
+                - tau_g[j]
                 for j in range(3)
             ]
-            if self._newton_step(th, resid, cf, jf, ce):
+            if self._newton_step(th, resid, cf, jf, ce, grav_h):
                 break
         return self._state(th, flexor_mm, extensor_mm, gain_flexor, gain_extensor)
 
@@ -207,11 +273,13 @@ class FingerStatics:
         cf: float,
         jf: list[float],
         ce: float,
+        grav_h: list[float],
         pad: tuple[float, list[float]] | None = None,
     ) -> bool:
         """One Gauss-Newton step of the joint balance on ``th`` in place (the joints' springs,
-        each taut tendon's stiffness and, with ``pad = (k_pad, arms)``, the pad's); True when
-        done (every joint held by its stop, or a step under 1e-10 rad)."""
+        each taut tendon's stiffness, the weight's ``grav_h`` (:meth:`_gravity_scalar`) and,
+        with ``pad = (k_pad, arms)``, the pad's); True when done (every joint held by its stop,
+        or a step under 1e-10 rad)."""
         k, r, lo, hi = self._k, self._r, self._lo, self._hi
         # Joints on a stop that the residual pushes further into it stay there.
         free = [
@@ -223,7 +291,13 @@ class FingerStatics:
             return True
         if pad is None:
             hess = [
-                [(k[i] if i == j else 0.0) + cf * jf[i] * jf[j] + ce * r[i] * r[j] for j in free]
+                [
+                    (k[i] if i == j else 0.0)
+                    + cf * jf[i] * jf[j]
+                    + ce * r[i] * r[j]
+                    + grav_h[min(i, j)]
+                    for j in free
+                ]
                 for i in free
             ]
         else:
@@ -233,12 +307,28 @@ class FingerStatics:
                     (k[i] if i == j else 0.0)
                     + cf * jf[i] * jf[j]
                     + ce * r[i] * r[j]
+                    + grav_h[min(i, j)]
                     + k_pad * arms[i] * arms[j]
                     for j in free
                 ]
                 for i in free
             ]
         step = _solve_spd(hess, [-resid[i] for i in free])
+        # A joint on a stop whose step leaves the range is held there and the step re-solved
+        # without it (a projected step would otherwise stall with the others' steps computed
+        # as if it could move).
+        held = [
+            i
+            for i, dj in zip(free, step, strict=True)
+            if (th[i] <= lo[i] and dj < 0) or (th[i] >= hi[i] and dj > 0)
+        ]
+        if held:
+            keep = [n for n, i in enumerate(free) if i not in held]
+            if not keep:
+                return True
+            free = [free[n] for n in keep]
+            hess = [[hess[a][b] for b in keep] for a in keep]
+            step = _solve_spd(hess, [-resid[i] for i in free])
         biggest = 0.0
         for i, dj in zip(free, step, strict=True):
             th[i] = min(max(th[i] + dj, lo[i]), hi[i])
@@ -321,12 +411,14 @@ class FingerStatics:
             ee = pre + le - extensor_mm
             ff, fe = max(ef, 0.0) / c, max(ee, 0.0) / c
             force, k_pad, _, arms = pad_at(th)
+            tau_g, grav_h = self._gravity_scalar(th)
             cf = gf / c if ef > 0 else 0.0
             ce = ge / c if ee > 0 else 0.0
             resid = [
-                k[j] * th[j] - gf * ff * jf[j] + ge * fe * r[j] - force * arms[j] for j in range(3)
+                k[j] * th[j] - gf * ff * jf[j] + ge * fe * r[j] - force * arms[j] - tau_g[j]
+                for j in range(3)
             ]
-            if self._newton_step(th, resid, cf, jf, ce, (k_pad, arms)):
+            if self._newton_step(th, resid, cf, jf, ce, grav_h, (k_pad, arms)):
                 break
         force, _, comp, _ = pad_at(th)
         return self._state(th, flexor_mm, extensor_mm, gf, ge), force, max(comp, 0.0)
@@ -340,17 +432,34 @@ class FingerStatics:
         gain_extensor: float = 1.0,
         tip_force_xz_n: tuple[float, float] = (0.0, 0.0),
     ) -> np.ndarray:
-        """Joint torque imbalance of ``state``, N mm: ``K theta - tau_tendons - J_tip^T F``.
+        """Joint torque imbalance of ``state``, N mm: ``K theta - tau_tendons - J_tip^T F - tau_g``.
 
         Zero at an equilibrium for a joint off its stops; a joint held by a stop keeps the
         imbalance the stop takes (positive at the lower stop, negative at the upper one).
         """
         th = state.theta_rad
+        passive = self.passive_torque_nmm(th, flexor_mm, extensor_mm, gain_flexor, gain_extensor)
+        return -passive - self.tip_torque(th, tip_force_xz_n) - self.gravity_torque_nmm(th)
+
+    def passive_torque_nmm(
+        self,
+        th: np.ndarray,
+        flexor_mm: float,
+        extensor_mm: float,
+        gain_flexor: float = 1.0,
+        gain_extensor: float = 1.0,
+    ) -> np.ndarray:
+        """Joint torques of the tendons and the hood springs at ``th``, N mm (flexion positive).
+
+        ``g_f f_f J_f - g_e f_e J_e - K theta`` with the tensions the travels give at ``th``:
+        what a torque-driven chain (:class:`rig.controllers.chain.dynamics.FingerDynamics`)
+        feels from the finger's elastic parts, the weight and the tip load left out.
+        """
+        th = np.asarray(th, dtype=np.float64)
         lf, le, jf = self._tendon(th)
         ff = max(flexor_mm + self.pre_stretch_mm - lf, 0.0) / self.compliance
         fe = max(self.pre_stretch_mm + le - extensor_mm, 0.0) / self.compliance
-        tau_tip = self.tip_torque(th, tip_force_xz_n)
-        return self.k * th - gain_flexor * ff * jf + gain_extensor * fe * self.r - tau_tip
+        return gain_flexor * ff * jf - gain_extensor * fe * self.r - self.k * th
 
 
 def _solve_spd(a: list[list[float]], b: list[float]) -> list[float]:

@@ -80,8 +80,9 @@ class World:
             for m in (s.friction.flexor_mu_wrap, s.friction.extensor_mu_wrap)
         ]
         self.statics = FingerStatics(
-            self.finger, self.stiffness, self.pretension_n, s.finger.newton_iterations
-        )
+            self.finger, self.stiffness, self.pretension_n, s.finger.newton_iterations,
+            gravity=s.finger.gravity_enabled,
+        )  # fmt: skip
         self.friction = SheathFriction(s.friction, mu[0], mu[1])
         # Drawn last, so the earlier session draws are unchanged whatever this spread is.
         bend_scale = max(0.1, 1.0 + s.optics.bend_jitter_frac * rs.standard_normal())

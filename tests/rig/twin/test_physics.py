@@ -35,11 +35,15 @@ def test_bend_loss_over_the_sweep_is_10_to_40_percent() -> None:
     t = _settled(res, "transmission")
     loss = 1.0 - t[-1] / t[0]
     assert 0.10 <= loss <= 0.40
-    # More bending, less light. From rest to the first step the extensor's release can relax
-    # the total stretch by more than the ~0.5 % that 7 deg of bending costs (sheath friction
-    # calibrated to the thesis's RMSE), so monotony is asserted from there on.
-    assert np.all(np.diff(t[1:]) < 0)
-    assert t[1] - t[0] < 0.01
+    # More bending, less light. Over the first steps the extensor's release can relax the
+    # total stretch by more than the ~0.5 % that 7 deg of bending costs (sheath friction
+    # calibrated to the thesis's RMSE; the finger's weight stretches the extensor at rest), so
+    # monotony is asserted from where the stretch grows again, within the first 20 deg.
+    stretch = _settled(res, "stretch_mm")
+    first = int(np.argmax(np.diff(stretch) > 0))
+    assert first <= 2 and np.all(np.diff(stretch[first:]) > 0)
+    assert np.all(np.diff(t[first:]) < 0)
+    assert t.max() - t[0] < 0.01
     # Bending alone, too, falls monotonically.
     assert np.all(np.diff(_settled(res, "transmission_bend")) < 0)
 

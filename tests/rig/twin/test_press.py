@@ -98,17 +98,22 @@ def test_press_force_is_the_pad_law_and_balances_the_joints(surface: str, total_
 def test_press_force_stays_within_the_thesis_3_n_at_4_mm(surface: str):
     statics, cfg, _ = _statics()
     contact = cfg.twin.contact
-    forces = []
+    presses = []
     for total in (*PRESS_TOTALS_DEG, 40.0, 60.0, 100.0, 120.0):
         free, xf, xe = _free(statics, total)
-        press = solve_pressed_tip(statics, free, xf, xe, (1.0, 1.0), 4.0, surface, contact)
-        forces.append(press.force_n)
+        presses.append(solve_pressed_tip(statics, free, xf, xe, (1.0, 1.0), 4.0, surface, contact))
+    forces = [p.force_n for p in presses]
     # Thesis abstract: at most 3 N on the tactile tip; ch. VI 3.1: over 0-4 mm of stage travel.
     assert max(forces) <= 3.0 + 1e-3
-    # Straight, every joint on its stop, the finger cannot yield: the pad alone (about 3 N);
-    # flexed, the finger's compliance is in series and the force falls well below.
-    assert forces[0] == pytest.approx(contact_force_n(4.0, surface, contact), rel=0.01)
-    assert max(forces[1:]) < 1.0
+    # Straight, the finger's weight sags it off its stops (the MCP by a degree or two); the
+    # press pushes it back onto them and the pad alone takes the rest of the travel.
+    # Flexed, the finger's compliance is in series and the force falls well below.
+    straight = presses[0]
+    assert np.all(straight.state.theta_rad <= statics.lo + 1e-12)
+    assert 0.2 < straight.deflection_mm < 2.0
+    pad_alone = contact_force_n(4.0 - straight.deflection_mm, surface, contact)
+    assert straight.force_n == pytest.approx(pad_alone, rel=1e-6)
+    assert max(forces[1:]) < 1.0 < straight.force_n
 
 
 def _press_run(surface: str, torque: bool, stage_mm: list[float], seed: int = 5):
