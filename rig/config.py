@@ -493,6 +493,8 @@ class PadMaterialConfig:
     force_slope_per_n: float = field(metadata=positive())
     #: Lateral stiffness of the ridge (tip force per tip deflection), N/mm.
     lateral_stiffness_n_per_mm: float = field(metadata=positive())
+    #: Normal stiffness of the ridge (press force per press depth), N/mm.
+    normal_stiffness_n_per_mm: float = field(metadata=positive())
 
 
 @dataclass

@@ -156,12 +156,15 @@ tactile:
   # The pad's silicone (ch. I 3). Intensity falls linearly with normal force over 1-5 N for both
   # (Fig. 5b-c); Dragon Skin 10 is the more sensitive with the wider range and is the one used
   # after ch. I (the thesis prints no slopes: 4 %/N assumed, a 20 % drop at 5 N, the scale of
-  # Fig. 5b; Mold Star 20T half of it, assumed). Lateral stiffness of the ridge: assumed,
-  # Mold Star 20T (Shore 20A) twice Dragon Skin 10 (Shore 10A).
+  # Fig. 5b; Mold Star 20T half of it, assumed). Lateral and normal stiffness of the
+  # ridge: assumed, Mold Star 20T (Shore 20A) twice Dragon Skin 10 (Shore 10A); the normal one
+  # as E A / l of a ~0.15 MPa silicone over ~100 mm^2 of a 15 mm ridge (Dragon Skin 10: 1 N/mm).
   material: dragon_skin_10
   materials:
-    dragon_skin_10: {force_slope_per_n: 0.04, lateral_stiffness_n_per_mm: 1.0}
-    mold_star_20t: {force_slope_per_n: 0.02, lateral_stiffness_n_per_mm: 2.0}
+    dragon_skin_10:
+      {force_slope_per_n: 0.04, lateral_stiffness_n_per_mm: 1.0, normal_stiffness_n_per_mm: 1.0}
+    mold_star_20t:
+      {force_slope_per_n: 0.02, lateral_stiffness_n_per_mm: 2.0, normal_stiffness_n_per_mm: 2.0}
   force_linear_n: [1.0, 5.0]
   # Damping of the ridge's lateral motion: its spring-back after a slip takes
   # damping / stiffness ~ 50 ms on Dragon Skin 10 (assumed).

@@ -10,25 +10,44 @@ intensity derivative), scores both against the twin's truth and writes
 
 - ``metrics.json``: ``{"phases": {"stick" | "pre_slip" | "slip": {"precision", "recall"}},
   "latency_ms", "false_alarms_per_min", "baseline": {the same keys}}``;
-- ``tactile_report.md``: the same, with the slips found and one row per case.
+- ``heldout.json``: the classifier's thresholds fitted on training cases and scored on held-out
+  ones, leaving one material, indenter or initial force out (:mod:`pipeline.tactile.heldout`):
+  per scheme the pooled held-out precision and recall per phase, each fold's thresholds and
+  scores, the confusion matrix; and the overlap of the classifier's feature between phases;
+- ``phase_features.png``: that feature's distribution per true phase;
+- ``tactile_report.md``: the same, judged against 0.85 for every phase held out (met / NOT
+  met), with the slips found and one row per case (its breakaways and the normal force after).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
 
 import hydra
+import matplotlib
 import numpy as np
 from omegaconf import DictConfig
 
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # after choosing the headless backend
+
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, ConfigError, validate_config
+from pipeline.tactile.heldout import (
+    HeldOut,
+    best_point,
+    evaluate,
+    feature_overlap,
+    leave_one_out,
+)
 from pipeline.tactile.settings import StickSlipSettings, check_against_pad, read_settings
 from rig.config import TactileConfig
 from rig.controllers.grasp.stickslip import (
     PHASES,
+    SLIP,
     DerivativeBaseline,
     PhaseClassifier,
     StickSlipRecord,
@@ -41,6 +60,8 @@ from rig.controllers.grasp.stickslip import (
 TEST_YAML = Path(CONFIG_DIR) / "tactile" / "stickslip.yaml"
 #: Keys of metrics.json (and of its "baseline" block).
 METRIC_KEYS = ("phases", "latency_ms", "false_alarms_per_min")
+#: The goal for every phase on held-out cases: precision and recall at least this.
+HELD_OUT_GOAL = 0.85
 
 
 def load_test(path: Path | str = TEST_YAML) -> tuple[StickSlipTest, dict[str, Any]]:
@@ -106,12 +127,18 @@ def write_report(
         "normal forces); labels from the intensity alone, scored against the twin's truth "
         f"(tolerance {grid['label_tolerance_s']} s). Figures: `metrics.json`.",
         "",
+        "The rig's thresholds (`rig.tactile.classifier`, which the bottle loop runs with its "
+        "1 s window) on all cases, and the baseline: context, not the held-out score.",
+        "",
         "| | "
         + " | ".join(f"{p} precision | {p} recall" for p in PHASES)
         + " | latency ms | false alarms / min | slips found |",
         "|---" * (2 * len(PHASES) + 4) + "|",
     ]
-    for name, sc in (("classifier", ours), ("baseline: abs(dI/dt) > threshold", base)):
+    for name, sc in (
+        ("classifier, rig thresholds", ours),
+        ("baseline: abs(dI/dt) > threshold", base),
+    ):
         cells = [
             f"{sc['phases'][p]['precision']:.3f} | {sc['phases'][p]['recall']:.3f}" for p in PHASES
         ]
@@ -120,16 +147,181 @@ def write_report(
             f"| {name} | " + " | ".join(cells) + f" | {lat} | {sc['false_alarms_per_min']:.2f}"
             f" | {sc['slips_found']} of {sc['slips_true']} |"
         )
+    points, counts, labels = evaluate(tac, cases, grid["threshold_grid"], grid["label_tolerance_s"])
+    schemes = leave_one_out(points, counts, labels, cases)
+    every = best_point(counts, np.ones(len(cases), dtype=bool))
+    overlap = feature_overlap(tac, cases, points[every])
+    plot_features(overlap["values"], out / "phase_features.png")
+    (out / "heldout.json").write_text(
+        json.dumps(heldout_json(schemes, points[every], overlap, len(points)), indent=2) + "\n"
+    )
     lines += [
         "",
-        "| material | indenter | F0 N | stick / pre-slip / slip samples |",
-        "|---|---|---|---|",
+        *heldout_lines(schemes, points[every], overlap, len(points)),
+        "",
+        "## Cases: one breakaway each (Fig. 6a, steps 4-6)",
+        "",
+        "| material | indenter | F0 N | stick / pre-slip / slip samples | breakaways | "
+        "breakaway at s | normal force after it, min N |",
+        "|---|---|---|---|---|---|---|",
     ]
     for material, indenter, force, rec in cases:
-        counts = np.bincount(rec.truth, minlength=len(PHASES))
-        lines.append(f"| {material} | {indenter} | {force:g} | {' / '.join(map(str, counts))} |")
+        ph = np.bincount(rec.truth, minlength=len(PHASES))
+        on = np.flatnonzero((rec.truth[1:] == SLIP) & (rec.truth[:-1] != SLIP)) + 1
+        f_n = rec.normal_force_n
+        f_min = float(np.min(f_n[on[0] :])) if on.size and f_n is not None else float("nan")
+        at = f"{rec.t_s[on[0]]:.2f}" if on.size else "-"
+        lines.append(
+            f"| {material} | {indenter} | {force:g} | {' / '.join(map(str, ph))} | {on.size} | "
+            f"{at} | {f_min:.3f} |"
+        )
     (out / "tactile_report.md").write_text("\n".join(lines) + "\n")
+    metrics["held_out"] = {h.scheme: h.pooled for h in schemes}
     return metrics
+
+
+def heldout_json(
+    schemes: list[HeldOut], every: Any, overlap: dict[str, Any], n_points: int
+) -> dict[str, Any]:
+    """``heldout.json``'s content."""
+    return {
+        "goal": HELD_OUT_GOAL,
+        "grid_points": n_points,
+        "schemes": {
+            h.scheme: {
+                "pooled": h.pooled,
+                "met": _met(h.pooled),
+                "folds": h.folds,
+                "confusion": {
+                    "rows_truth_cols_prediction": list(PHASES),
+                    "samples": h.confusion.tolist(),
+                },
+            }
+            for h in schemes
+        },
+        "fitted_on_all_cases": dataclasses.asdict(every),
+        "feature_overlap": {"quantiles": overlap["quantiles"], "inside": overlap["inside"]},
+    }
+
+
+def _met(pr: dict[str, dict[str, float]]) -> bool:
+    return all(v >= HELD_OUT_GOAL for p in PHASES for v in pr[p].values())
+
+
+def heldout_lines(
+    schemes: list[HeldOut], every: Any, overlap: dict[str, Any], n_points: int
+) -> list[str]:
+    """The held-out section of ``tactile_report.md``."""
+    lines = [
+        "## Held out: thresholds fitted on training cases, scored on the case left out",
+        "",
+        f"Each fold picks, among {n_points} threshold sets (`threshold_grid` of "
+        "`configs/tactile/stickslip.yaml`), the one whose training cases score best (the "
+        "worst of the six precisions and recalls, then their mean), and scores it on the "
+        f"held-out cases only. Goal: precision and recall >= {HELD_OUT_GOAL} for every phase.",
+        "",
+        "| left out | " + " | ".join(f"{p} precision | {p} recall" for p in PHASES) + " | goal |",
+        "|---" * (2 * len(PHASES) + 2) + "|",
+    ]
+    for h in schemes:
+        cells = " | ".join(
+            f"{h.pooled[p]['precision']:.3f} | {h.pooled[p]['recall']:.3f}" for p in PHASES
+        )
+        lines.append(f"| one {h.scheme} | {cells} | {'met' if _met(h.pooled) else 'NOT met'} |")
+    lines += [
+        "",
+        "Per fold (held-out value: the thresholds its training cases chose, then its held-out "
+        "scores; window s, floor 1/s, fractions of the stick rate):",
+        "",
+        "| scheme | held out | window s | pre-slip fraction | slip rise fraction | "
+        "slip exit fraction | floor 1/s | worst held-out precision or recall |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for h in schemes:
+        for f in h.folds:
+            t = f["thresholds"]
+            worst = min(v for p in PHASES for v in f["held_out_scores"][p].values())
+            lines.append(
+                f"| {h.scheme} | {f['held_out']} | {t['slope_window_s']:g} | "
+                f"{t['pre_slip_fraction']:g} | {t['slip_rise_fraction']:g} | "
+                f"{t['slip_exit_fraction']:g} | {t['floor_per_s']:g} | {worst:.3f} |"
+            )
+    worst = [
+        (min(v for p in PHASES for v in f["held_out_scores"][p].values()), h.scheme, f["held_out"])
+        for h in schemes
+        for f in h.folds
+    ]
+    below = [w for w in worst if w[0] < HELD_OUT_GOAL]
+    lines += [
+        "",
+        f"The goal is judged on each scheme's pooled held-out cases; {len(below)} of "
+        f"{len(worst)} single folds fall below {HELD_OUT_GOAL} on some phase"
+        + (" (" + ", ".join(f"{s} {v}: {w:.3f}" for w, s, v in below) + ")." if below else "."),
+    ]
+    lines += [
+        "",
+        "Confusion (samples, pooled over the held-out cases; rows truth, columns "
+        "prediction, no lag allowed):",
+        "",
+    ]
+    for h in schemes:
+        lines += [
+            f"one {h.scheme} out:",
+            "",
+            "| truth \\ predicted | " + " | ".join(PHASES) + " |",
+            "|---" * (len(PHASES) + 1) + "|",
+        ]
+        lines += [
+            f"| {PHASES[i]} | " + " | ".join(str(int(v)) for v in row) + " |"
+            for i, row in enumerate(h.confusion)
+        ]
+        lines.append("")
+    q = overlap["quantiles"]
+    lines += [
+        "Where the phases overlap: the classifier's feature, the intensity slope over the "
+        "stick rate's magnitude (1, dimensionless; thresholds fitted on all cases: "
+        + ", ".join(f"{k} {v:g}" for k, v in dataclasses.asdict(every).items())
+        + "), by true phase (`phase_features.png`):",
+        "",
+        "| true phase | 5 % | 25 % | median | 75 % | 95 % | share inside stick's 10-90 % | "
+        "inside pre-slip's | inside slip's |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for p in PHASES:
+        if not q[p]:
+            continue
+        inside = overlap["inside"][p]
+        cells = " | ".join("-" if o == p else f"{inside.get(o, float('nan')):.2f}" for o in PHASES)
+        lines.append(
+            f"| {p} | "
+            + " | ".join(f"{q[p][k]:.2f}" for k in ("5", "25", "50", "75", "95"))
+            + f" | {cells} |"
+        )
+    lines += [
+        "",
+        "A sample of one phase whose feature sits inside another's range is one no threshold "
+        "on this feature can place; the pad's 53 ms lag moves every onset's first samples into "
+        "the phase before.",
+    ]
+    return lines
+
+
+def plot_features(values: dict[str, np.ndarray], path: Path) -> None:
+    """The classifier's feature by true phase, as shares of each phase's samples."""
+    fig, ax = plt.subplots(figsize=(7.0, 3.5))
+    bins = np.linspace(-2.0, 2.0, 81)
+    for p in PHASES:
+        v = values[p]
+        if v.size:
+            w = np.full(v.size, 100.0 / v.size)
+            ax.hist(np.clip(v, bins[0], bins[-1]), bins=bins, weights=w, histtype="step", label=p)
+    ax.set_xlabel("intensity slope / stick rate magnitude (1)")
+    ax.set_ylabel("samples of the phase (%)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:

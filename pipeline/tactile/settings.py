@@ -17,7 +17,7 @@ from typing import Any
 
 import yaml
 
-from rig.config import RANGE, ConfigError, TactileConfig, from_dict, validate
+from rig.config import RANGE, ConfigError, PhaseClassifierConfig, TactileConfig, from_dict, validate
 from rig.controllers.grasp.stickslip import StickSlipTest
 
 POSITIVE = {"gt": 0.0, "finite": True}
@@ -70,13 +70,34 @@ class StickSlipSettings:
     stribeck_velocity_mm_s: float = field(metadata=POSITIVE)
     pre_slip_share: float = field(metadata={"ge": 0.0, "le": 1.0})
     slip_share: float = field(metadata={"gt": 0.0, "finite": True})
+    contact_length_mm: float = field(metadata=POSITIVE)
+    release_tail_s: float = field(metadata=NONNEG)
     materials: list[str]
     normal_forces_n: list[float]
     indenters: dict[str, IndenterFriction]
     match_window_s: float = field(metadata=POSITIVE)
     label_tolerance_s: float = field(metadata=NONNEG)
+    #: The classifier thresholds searched by the held-out fit: ``{rig.tactile.classifier key:
+    #: values}``; keys not given keep the rig's value.
+    threshold_grid: dict[str, list[float]] = field(default_factory=dict)
 
     def __validate__(self, path: str) -> None:
+        names = PhaseClassifierConfig.__dataclass_fields__
+        for key, values in self.threshold_grid.items():
+            if key not in names:
+                raise ConfigError(
+                    f"{path}.threshold_grid.{key}: not a classifier threshold (one of "
+                    f"{', '.join(names)})"
+                )
+            if not values:
+                raise ConfigError(f"{path}.threshold_grid.{key}: at least one value is needed")
+            at_most_1 = key in ("pre_slip_fraction", "slip_exit_fraction")
+            for i, v in enumerate(values):
+                if not (0.0 < v < float("inf")) or (at_most_1 and v > 1.0):
+                    bound = "> 0 and <= 1" if at_most_1 else "> 0"
+                    raise ConfigError(
+                        f"{path}.threshold_grid.{key}[{i}]: {v:g} is out of bounds ({bound})"
+                    )
         if self.dt_s >= self.duration_s:
             raise ConfigError(
                 f"{path}.dt_s: the step {self.dt_s:g} s is not below duration_s "
@@ -104,6 +125,7 @@ class StickSlipSettings:
             "indenters": {k: asdict(v) for k, v in self.indenters.items()},
             "match_window_s": float(self.match_window_s),
             "label_tolerance_s": float(self.label_tolerance_s),
+            "threshold_grid": {k: [float(v) for v in vs] for k, vs in self.threshold_grid.items()},
         }
 
 

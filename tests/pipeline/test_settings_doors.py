@@ -43,6 +43,12 @@ COMMAND_LINE = [
         1,
     ),
     (
+        tactile_report,
+        ["tactile.stickslip.threshold_grid.pre_slip_fraction=[0.5,1.5]"],
+        "tactile.stickslip.threshold_grid.pre_slip_fraction[1]: 1.5 is out of bounds",
+        1,
+    ),
+    (
         tactile_calibrate,
         ["tactile.calibration.sample_every=0"],
         "tactile.calibration.sample_every: must be >= 1, got 0",

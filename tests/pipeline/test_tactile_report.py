@@ -10,9 +10,18 @@ import pytest
 from pipeline.config import ConfigError, compose
 from pipeline.tactile.report import load_test, run
 
+#: A two-point threshold grid: the held-out machinery runs whole, the search stays cheap.
+SMALL_GRID = [
+    "tactile.stickslip.threshold_grid.slope_window_s=[0.1]",
+    "tactile.stickslip.threshold_grid.pre_slip_fraction=[0.6,0.75]",
+    "tactile.stickslip.threshold_grid.slip_rise_fraction=[0.02]",
+    "tactile.stickslip.threshold_grid.slip_exit_fraction=[0.3]",
+    "tactile.stickslip.threshold_grid.floor_per_s=[0.02]",
+]
+
 
 def test_metrics_json_has_exactly_the_specified_keys(tmp_path: Path) -> None:
-    result = run(compose([f"paths.reports={tmp_path}"]))
+    result = run(compose([f"paths.reports={tmp_path}", *SMALL_GRID]))
     out = Path(result["out_dir"])
     doc = json.loads((out / "metrics.json").read_text())
     keys = {"phases", "latency_ms", "false_alarms_per_min"}
@@ -32,7 +41,29 @@ def test_metrics_json_has_exactly_the_specified_keys(tmp_path: Path) -> None:
         doc["phases"]["pre_slip"]["recall"] > 0.3 > doc["baseline"]["phases"]["pre_slip"]["recall"]
     )
     text = (out / "tactile_report.md").read_text()
-    assert text.count("| dragon_skin_10 |") == 9 and text.count("| mold_star_20t |") == 9
+    case_rows = [
+        line
+        for line in text.splitlines()
+        if line.startswith(("| dragon_skin_10 |", "| mold_star_20t |"))
+    ]
+    assert len(case_rows) == 18
+    # Fig. 6: every case breaks away once and its normal force reaches 0.
+    assert all(row.split(" | ")[4] == "1" and row.endswith("| 0.000 |") for row in case_rows)
+
+    # Held out: three schemes, every case held out once in each, judged against 0.85.
+    held = json.loads((out / "heldout.json").read_text())
+    assert held["goal"] == 0.85 and held["grid_points"] == 2
+    samples = sum(sum(map(int, r.split(" | ")[3].split(" / "))) for r in case_rows)
+    folds = {"material": 2, "indenter": 3, "initial force": 3}
+    for scheme, n_folds in folds.items():
+        block = held["schemes"][scheme]
+        assert len(block["folds"]) == n_folds
+        assert sum(map(sum, block["confusion"]["samples"])) == samples
+        values = [v for pr in block["pooled"].values() for v in pr.values()]
+        assert block["met"] == (min(values) >= 0.85)
+        line = next(x for x in text.splitlines() if x.startswith(f"| one {scheme} |"))
+        assert line.endswith("| met |" if block["met"] else "| NOT met |")
+    assert (out / "phase_features.png").stat().st_size > 1000
 
 
 def test_a_bad_test_file_names_the_key(tmp_path: Path) -> None:

@@ -3,6 +3,8 @@ real-time classifier on intensity alone, the derivative-threshold baseline and t
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,7 @@ from rig.controllers.grasp.stickslip import (
     PhaseClassifier,
     StickSlipRecord,
     classify,
+    label_phases,
     score_phases,
     simulate_stick_slip,
 )
@@ -48,35 +51,31 @@ def cases(tac: TactileConfig) -> dict[tuple[str, str, float], StickSlipRecord]:
     return out
 
 
-def _slope_per_s(rec: StickSlipRecord, mask: np.ndarray) -> float:
-    d = np.diff(rec.ratio) / np.diff(rec.t_s)
-    return float(np.mean(d[mask[1:]]))
-
-
 def _slip_onsets(truth: np.ndarray) -> np.ndarray:
     return np.flatnonzero((truth[1:] == SLIP) & (truth[:-1] != SLIP)) + 1
 
 
-def test_every_case_goes_stick_pre_slip_slip_with_the_thesis_pattern(
+def test_every_case_breaks_away_once_and_the_normal_force_goes_to_0(
     cases: dict[tuple[str, str, float], StickSlipRecord],
 ) -> None:
-    for key, rec in cases.items():
-        truth = rec.truth
-        assert {STICK, PRE_SLIP, SLIP} <= set(truth.tolist()), key
-        # Several stick-slip events per run, and each slip follows a pre-slip.
-        onsets = _slip_onsets(truth)
-        assert onsets.size >= 3, key
-        assert all(truth[i - 1] == PRE_SLIP for i in onsets), key
-        # The intensity pattern (Fig. 6b-d): it falls while stuck and is restored as it slips.
-        # (The pad lags the truth by its 3 Hz time constant, 53 ms: 0.1 s after each slip.)
-        lag = 20
-        shifted = np.concatenate((np.zeros(lag, dtype=int), truth[:-lag]))
-        assert _slope_per_s(rec, shifted == STICK) < -0.1, key
-        ends = np.flatnonzero((truth[:-1] == SLIP) & (truth[1:] != SLIP)) + 1
-        ends = ends[ends + lag < truth.size]
-        for i in onsets[: ends.size]:
-            j = ends[ends > i][0]
-            assert rec.ratio[j + lag] - rec.ratio[i] > 5 * 0.002, (key, rec.t_s[i])  # 5 sigma
+    # Fig. 6a: stuck from loading to the largest displacement without slip (steps 1-4), then
+    # one slip in which the measured normal force decreases to 0 (steps 4-6).
+    for (material, indenter, f0), rec in cases.items():
+        key = (material, indenter, f0)
+        assert {STICK, PRE_SLIP, SLIP} <= set(rec.truth.tolist()), key
+        onsets = _slip_onsets(rec.truth)
+        assert onsets.size == 1, (key, rec.t_s[onsets])
+        i = onsets[0]
+        assert rec.truth[i - 1] == PRE_SLIP, key  # the pre-slip comes first
+        f_n = rec.normal_force_n
+        assert f_n is not None
+        # The press holds while stuck (the bending ridge's tip sinks a little: below F0).
+        assert 0.7 * f0 < f_n[:i].min() and f_n[:i].max() == pytest.approx(f0)
+        assert f_n[i:].min() == 0.0 and f_n[-1] == 0.0
+        # The intensity falls while stuck (seen 0.1 s late: the 3 Hz pad) and is restored once
+        # nothing touches the pad.
+        assert rec.ratio[: i + 20].min() < rec.ratio[0] - 0.04, key
+        assert rec.ratio[-1] > 0.9, key
 
 
 def test_the_materials_differ_in_slope_and_duration(
@@ -86,12 +85,12 @@ def test_the_materials_differ_in_slope_and_duration(
     ds = cases[("dragon_skin_10", "rod", 1.0)]
     ms = cases[("mold_star_20t", "rod", 1.0)]
 
-    def cycle_s(rec: StickSlipRecord) -> float:
-        return float(np.median(np.diff(rec.t_s[_slip_onsets(rec.truth)])))
+    def breakaway_s(rec: StickSlipRecord) -> float:
+        return float(rec.t_s[_slip_onsets(rec.truth)[0]])
 
-    # The stiffer ridge breaks away after half the travel: shorter cycles, smaller swings.
-    assert cycle_s(ms) < 0.7 * cycle_s(ds)
-    assert np.ptp(ms.ratio[ms.t_s > 2.0]) < 0.7 * np.ptp(ds.ratio[ds.t_s > 2.0])
+    # The stiffer ridge breaks away after less travel, with a smaller swing of the light.
+    assert breakaway_s(ms) < 0.9 * breakaway_s(ds)
+    assert np.ptp(ms.ratio) < 0.7 * np.ptp(ds.ratio)
 
 
 def test_the_classifier_beats_the_derivative_threshold(
@@ -108,16 +107,30 @@ def test_the_classifier_beats_the_derivative_threshold(
         0.3,
         0.1,
     )
-    ph = ours["phases"]
-    assert ph["slip"]["recall"] > 0.9 and ph["slip"]["precision"] > 0.8, ours
-    assert ph["stick"]["recall"] > 0.9 and ph["stick"]["precision"] > 0.7, ours
-    assert ph["pre_slip"]["precision"] > 0.9 and ph["pre_slip"]["recall"] > 0.3, ours
-    # The baseline has no pre-slip at all, and misses slips the classifier finds.
-    assert base["phases"]["pre_slip"]["recall"] == 0.0
-    assert ph["slip"]["recall"] > base["phases"]["slip"]["recall"] + 0.2
+    ph, bph = ours["phases"], base["phases"]
+    # The rig's thresholds (set for the bottle loop) find pre-slip and more of the slip.
+    assert ph["pre_slip"]["precision"] > 0.9 and ph["pre_slip"]["recall"] > 0.5, ours
+    assert bph["pre_slip"]["recall"] == 0.0
+    assert ph["slip"]["recall"] > bph["slip"]["recall"] + 0.3
+    assert ph["stick"]["precision"] > bph["stick"]["precision"]
     assert ours["slips_found"] > base["slips_found"]
-    assert ours["latency_ms"] is not None and ours["latency_ms"] < 150.0
+    assert ours["latency_ms"] is not None and ours["latency_ms"] < base["latency_ms"]
     assert ours["false_alarms_per_min"] < 1.0
+
+
+def test_the_whole_record_labels_are_the_live_classifier_s(
+    tac: TactileConfig, cases: dict[tuple[str, str, float], StickSlipRecord]
+) -> None:
+    thresholds = dataclasses.replace(tac.classifier, slip_rise_fraction=0.05, floor_per_s=0.02)
+    for (material, _, _), rec in cases.items():
+        pad = tac.with_material(material)
+        fast, feature = label_phases(rec.ratio, pad.rate_hz, thresholds)
+        live = classify(rec, PhaseClassifier(pad, thresholds=thresholds))
+        np.testing.assert_array_equal(fast, live)
+        # The feature: slope over the stick rate, negative while the light falls.
+        assert (
+            np.nanmedian(feature[rec.truth == STICK]) < 0 < np.nanmedian(feature[rec.truth == SLIP])
+        )
 
 
 def test_the_classifier_reads_intensity_only_and_holds_still_on_a_quiet_pad(

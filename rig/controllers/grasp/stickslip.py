@@ -3,16 +3,24 @@
 Numpy only.
 
 - :func:`simulate_stick_slip` is the loading-machine test of Fig. 6 on the twin: an indenter
-  pressed to ``F0`` moves sideways at a uniform speed ``v``; the ridge (lateral stiffness
-  ``k_r``, damping ``c_r``, per material) carries it through a LuGre contact
-  (``zeta' = v_rel - sigma0 |v_rel| zeta / g(v_rel)``, Stribeck ``g``), with the ridge tip
-  quasi-static, ``k_r z + c_r z' = sigma0 zeta + sigma1 zeta'``, ``v_rel = v - z'``; solved by
-  the same semi-implicit step as :class:`rig.controllers.grasp.lugre.GraspContact`. The pad
+  pressed into the ridge to ``F0`` and held at that height moves sideways at a uniform speed
+  ``v``. The ridge (lateral stiffness ``k_r``, damping ``c_r``, normal stiffness ``k_n``, per
+  material) carries it through a LuGre contact (``zeta' = v_rel - sigma0 |v_rel| zeta /
+  g(v_rel)``, Stribeck ``g``), the ridge tip quasi-static, ``k_r z + c_r z' = sigma0 zeta +
+  sigma1 zeta'``, ``v_rel = v - z'``, solved by the same semi-implicit step as
+  :class:`rig.controllers.grasp.lugre.GraspContact`. The normal force is the press less what
+  the bending ridge's tip drops (``l (1 - sin theta / theta)`` for the bend of eq. 1), and
+  falls to 0 as the indenter slides across the ridge's top (``contact_length_mm``): once it
+  breaks away the falling force lowers the friction it can carry, so the slide runs on until
+  the indenter has left the ridge -- one breakaway, the normal force going to 0, as Fig. 6a's
+  steps 4-6. The ridge then springs back. The pad
   (:class:`rig.controllers.grasp.tactile.TactileSensor`) sees the ridge's deflection ``z`` and
-  ``F0``.
+  the normal force.
   The truth is the share of the stage's motion that slides at the contact (the relative motion
   less the contact bristles' elastic give): stick, pre-slip (the contact creeps while the ridge
-  still follows), slip (sliding as fast as the stage or faster: the ridge springs back).
+  still follows), slip (sliding as fast as the stage or faster: the ridge springs back), and
+  slip from then on (the indenter slides off; steps 4-6). The test ends ``release_tail_s``
+  after the contact is lost.
 - :class:`PhaseClassifier` labels each board sample from the intensity alone, in real time.
 - :class:`DerivativeBaseline` is the named baseline: slip when ``|dI/dt|`` passes a threshold.
 - :func:`score_phases` gives per-phase precision and recall, detection latency and false
@@ -27,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rig.config import TactileConfig
-from rig.controllers.grasp.tactile import TactileSensor
+from rig.config import PhaseClassifierConfig, TactileConfig
+from rig.controllers.grasp.tactile import TactileSensor, _tilt_rad_scalar
 
 STICK, PRE_SLIP, SLIP = 0, 1, 2
 PHASES = ("stick", "pre_slip", "slip")
@@ -47,16 +55,34 @@ class StickSlipTest:
     stribeck_velocity_mm_s: float
     pre_slip_share: float
     slip_share: float
+    contact_length_mm: float
+    release_tail_s: float
 
 
 @dataclass(frozen=True)
 class StickSlipRecord:
-    """One test: board samples (time, I/I0) with the twin's phase at each, and the ridge's z."""
+    """One test: board samples (time, I/I0) with the twin's phase at each, the ridge's ``z`` and
+    the normal force."""
 
     t_s: np.ndarray
     ratio: np.ndarray
     truth: np.ndarray
     deformation_mm: np.ndarray
+    normal_force_n: np.ndarray | None = None
+
+
+def tip_drop_mm(deformation_mm: float, pad_height_mm: float) -> float:
+    """How far the ridge's tip sinks when bent to deflection ``z``: ``l (1 - sin t / t)``, mm.
+
+    Examples
+    --------
+    >>> round(tip_drop_mm(0.0, 15.0), 9), round(tip_drop_mm(2.0, 15.0), 3)
+    (0.0, 0.179)
+    """
+    th = abs(_tilt_rad_scalar(deformation_mm, pad_height_mm))
+    if th < 1e-9:
+        return 0.0
+    return pad_height_mm * (1.0 - math.sin(th) / th)
 
 
 def simulate_stick_slip(
@@ -68,36 +94,49 @@ def simulate_stick_slip(
     seed: int,
 ) -> StickSlipRecord:
     """Run the Fig. 6 test once on ``tac`` (its ``material``); see the module notes."""
-    k_r = tac.materials[tac.material].lateral_stiffness_n_per_mm
+    mat = tac.materials[tac.material]
+    k_r, k_n = mat.lateral_stiffness_n_per_mm, mat.normal_stiffness_n_per_mm
     c_r = tac.lateral_damping_n_s_per_mm
     s0, s1 = test.contact_stiffness_n_per_mm, test.contact_damping_n_s_per_mm
+    press_mm = normal_force_n / k_n  # the indenter's depth once pressed to F0, then held
     sensor = TactileSensor(tac, np.random.default_rng(seed))
     dt = test.dt_s
     n = round(test.duration_s / dt)
     z = zeta = 0.0
     v_rel = 0.0
-    t_out, r_out, ph_out, z_out = [], [], [], []
+    slid = 0.0  # the indenter's slide across the ridge's top, mm
+    released_at = math.inf
+    t_out, r_out, ph_out, z_out, f_out = [], [], [], [], []
     last_t = -math.inf
     for i in range(n + 1):
         t = i * dt
+        if t > released_at + test.release_tail_s:
+            break
         v = test.stage_speed_mm_s if t >= test.rest_s else 0.0
+        on_top = max(0.0, 1.0 - slid / test.contact_length_mm)
+        f_n = k_n * max(0.0, press_mm - tip_drop_mm(z, tac.pad_height_mm)) * on_top
         s = v_rel / test.stribeck_velocity_mm_s
-        g = normal_force_n * (mu_coulomb + (mu_static - mu_coulomb) * math.exp(-s * s))
-        r = 1.0 / (1.0 + dt * s0 * abs(v_rel) / g)
+        g = f_n * (mu_coulomb + (mu_static - mu_coulomb) * math.exp(-s * s))
+        # No normal force, no friction: the contact bristles let go at once.
+        r = 1.0 / (1.0 + dt * s0 * abs(v_rel) / g) if g > 1e-9 else 0.0
         rhs = s0 * r * (zeta + dt * v) + s1 * (r * (zeta + dt * v) - zeta) / dt - k_r * z
         w = rhs / (k_r * dt + c_r + s0 * r * dt + s1 * r)
         zeta_new = r * (zeta + dt * (v - w))
         v_rel = v - w
         # What slides: the relative motion less the contact bristles' elastic give.
-        share = (v_rel - (zeta_new - zeta) / dt) / v if v > 0 else 0.0
+        sliding = v_rel - (zeta_new - zeta) / dt
+        share = sliding / v if v > 0 else 0.0
+        slid += dt * max(sliding, 0.0) if f_n > 0 else 0.0
         zeta = zeta_new
         z += dt * w
-        sensor.advance(t, dt, normal_force_n, z)
+        if f_n <= 0.0 and t > test.rest_s and released_at == math.inf:
+            released_at = t
+        sensor.advance(t, dt, f_n, z)
         ts, value = sensor.sample()
         if ts > last_t:
             last_t = ts
             phase = STICK
-            if share >= test.slip_share:
+            if share >= test.slip_share or t >= released_at:
                 phase = SLIP
             elif share >= test.pre_slip_share:
                 phase = PRE_SLIP
@@ -105,11 +144,13 @@ def simulate_stick_slip(
             r_out.append(value)
             ph_out.append(phase)
             z_out.append(z)
+            f_out.append(f_n)
     return StickSlipRecord(
         t_s=np.array(t_out),
         ratio=np.array(r_out),
         truth=np.array(ph_out, dtype=int),
         deformation_mm=np.array(z_out),
+        normal_force_n=np.array(f_out),
     )
 
 
@@ -149,8 +190,13 @@ class PhaseClassifier:
     'stick'
     """
 
-    def __init__(self, tac: TactileConfig, window_s: float | None = None) -> None:
-        c = tac.classifier
+    def __init__(
+        self,
+        tac: TactileConfig,
+        window_s: float | None = None,
+        thresholds: PhaseClassifierConfig | None = None,
+    ) -> None:
+        c = thresholds or tac.classifier
         self.cfg = c
         # A longer window sees slower falls (a grasp's creep) at the cost of latency.
         self.slope = _Slope(window_s or c.slope_window_s, tac.rate_hz)
@@ -181,6 +227,49 @@ class PhaseClassifier:
             phase = PRE_SLIP if falling and slow and self.stick_rate < -floor else STICK
         self.phase = phase
         return phase
+
+
+def label_phases(
+    ratio: np.ndarray, rate_hz: float, c: PhaseClassifierConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """:class:`PhaseClassifier`'s labels over a whole record at once, and its feature.
+
+    The same rules sample by sample (the slope by one convolution, the state in a plain loop:
+    fast enough to search thresholds over many records). The feature is the slope over the
+    stick rate's magnitude (NaN before the first full window or while no fall was seen): what
+    the thresholds cut.
+    """
+    slope = _Slope(c.slope_window_s, rate_hz)
+    n = slope.n
+    labels = np.zeros(ratio.size, dtype=int)
+    feature = np.full(ratio.size, np.nan)
+    if ratio.size < n:
+        return labels, feature
+    slopes = np.convolve(ratio, slope.weights[::-1], mode="valid").tolist()
+    floor = c.floor_per_s
+    pre, rise_f, exit_f = c.pre_slip_fraction, c.slip_rise_fraction, c.slip_exit_fraction
+    stick_rate = 0.0
+    phase = STICK
+    out = labels.tolist()
+    feat = feature.tolist()
+    for i, s in enumerate(slopes, start=n - 1):
+        if not math.isfinite(s):
+            out[i] = phase
+            continue
+        rise = max(floor, rise_f * abs(stick_rate))
+        if stick_rate < 0.0:
+            feat[i] = s / -stick_rate
+        if s > rise or (phase == SLIP and s > exit_f * rise):
+            phase = SLIP
+        else:
+            if phase == SLIP:
+                stick_rate = 0.0
+            stick_rate = min(stick_rate, s)
+            falling = s < -floor
+            slow = s > pre * stick_rate
+            phase = PRE_SLIP if falling and slow and stick_rate < -floor else STICK
+        out[i] = phase
+    return np.array(out, dtype=int), np.array(feat)
 
 
 class DerivativeBaseline:
@@ -215,6 +304,37 @@ def _seen_within(labels: np.ndarray, code: int, lag_n: int, ahead: bool) -> np.n
     return (c[hi + 1] - c[lo]) > 0
 
 
+def phase_counts(rec: StickSlipRecord, pred: np.ndarray, label_tolerance_s: float) -> np.ndarray:
+    """Per phase: right predictions, predictions, recalled truths, truths (rows by phase code).
+
+    Additive over records, so scores of any set of records are sums (see :func:`score_phases`).
+    """
+    period = float(np.median(np.diff(rec.t_s))) if rec.t_s.size > 1 else 1.0
+    lag_n = round(label_tolerance_s / period)
+    counts = np.zeros((len(PHASES), 4))
+    for code in range(len(PHASES)):
+        pred_here, true_here = pred == code, rec.truth == code
+        counts[code] = (
+            np.sum(pred_here & _seen_within(rec.truth, code, lag_n, ahead=False)),
+            np.sum(pred_here),
+            np.sum(true_here & _seen_within(pred, code, lag_n, ahead=True)),
+            np.sum(true_here),
+        )
+    return counts
+
+
+def precision_recall(counts: np.ndarray) -> dict[str, dict[str, float]]:
+    """``{phase: {"precision", "recall"}}`` from summed :func:`phase_counts`."""
+    out = {}
+    for code, name in enumerate(PHASES):
+        right, n_pred, recalled, n_true = counts[code]
+        out[name] = {
+            "precision": float(right / n_pred) if n_pred else 0.0,
+            "recall": float(recalled / n_true) if n_true else 0.0,
+        }
+    return out
+
+
 def score_phases(
     records: list[StickSlipRecord],
     predictions: list[np.ndarray],
@@ -230,25 +350,14 @@ def score_phases(
     the latency); a predicted slip onset farther than that from every true slip sample is a
     false alarm.
     """
-    phases: dict[str, dict[str, float]] = {}
-    counts = np.zeros((len(PHASES), 4))  # right predictions, predictions, recalled, truths
-    for rec, p in zip(records, predictions, strict=True):
-        period = float(np.median(np.diff(rec.t_s))) if rec.t_s.size > 1 else 1.0
-        lag_n = round(label_tolerance_s / period)
-        for code in range(len(PHASES)):
-            pred_here, true_here = p == code, rec.truth == code
-            counts[code] += (
-                np.sum(pred_here & _seen_within(rec.truth, code, lag_n, ahead=False)),
-                np.sum(pred_here),
-                np.sum(true_here & _seen_within(p, code, lag_n, ahead=True)),
-                np.sum(true_here),
-            )
-    for code, name in enumerate(PHASES):
-        right, n_pred, recalled, n_true = counts[code]
-        phases[name] = {
-            "precision": float(right / n_pred) if n_pred else 0.0,
-            "recall": float(recalled / n_true) if n_true else 0.0,
-        }
+    counts = sum(
+        (
+            phase_counts(rec, p, label_tolerance_s)
+            for rec, p in zip(records, predictions, strict=True)
+        ),
+        np.zeros((len(PHASES), 4)),
+    )
+    phases = precision_recall(counts)
     delays, alarms, minutes = [], 0, 0.0
     for rec, p in zip(records, predictions, strict=True):
         t = rec.t_s
