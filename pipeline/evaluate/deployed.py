@@ -23,7 +23,7 @@ from pipeline.evaluate.routine_length import fold_estimate
 from pipeline.folds import Fold
 from pipeline.runs import fold_dir
 from pipeline.train.session_shift import mode_estimates
-from rig.session_calibration import INTERVAL_MODES, ROUTINE_PHASES, SessionPrior
+from rig.session_calibration import ROUTINE_PHASES, SessionPrior
 
 #: The target the thesis's protocols score.
 TOTAL = "theta_total_deg"
@@ -57,11 +57,9 @@ def deployed_estimates(
         shift = float(record.get("session_shift_std", 0.0))
         by_mode = mode_estimates(rows, pred, net_std, target, prior, shift)
         later = fold.test[~routine]
-        for mode in [m for m in INTERVAL_MODES if m in by_mode] + sorted(
-            set(by_mode) - set(INTERVAL_MODES)
-        ):
+        for mode, (v, s) in by_mode.items():  # uncalibrated, then every label mode
             value, std = out.setdefault(mode, (np.full(len(df), np.nan), np.full(len(df), np.nan)))
-            value[later], std[later] = by_mode[mode]
+            value[later], std[later] = v, s
     return out
 
 

@@ -16,9 +16,13 @@ import numpy as np
 import yaml
 
 from pipeline.config import CONFIG_DIR
+from pipeline.folds import ANGLE_TARGETS
+from rig.session_calibration import LABEL_MODES
 
 GOALS_PATH = Path(CONFIG_DIR) / "evaluation" / "goals.yaml"
 SECTIONS = ("daily_path", "coverage", "baselines", "thesis_unseen", "first_design_targets")
+#: The run's protocols a goal can name (``pipeline.folds``): the random split, unseen sessions.
+PROTOCOLS = ("random", "loso")
 
 
 class GoalsError(ValueError):
@@ -52,18 +56,35 @@ def load_goals(path: Path = GOALS_PATH) -> dict[str, Any]:
     if not isinstance(data, dict) or set(data) != set(SECTIONS):
         got = sorted(data) if isinstance(data, dict) else type(data).__name__
         raise GoalsError(f"{path}: needs exactly the sections {list(SECTIONS)}, got {got}")
+    for section in SECTIONS:
+        if not isinstance(data[section], dict):
+            raise GoalsError(f"{path}: {section}: a mapping, got {data[section]!r}")
     d = data["daily_path"]
     _band(path, "daily_path.coverage_95", d.get("coverage_95"))
     _positive(path, "daily_path.max_rmse_deg", d.get("max_rmse_deg"))
-    if not 0 < float(d.get("min_valid_fraction", -1)) <= 1:
+    if _positive(path, "daily_path.min_valid_fraction", d.get("min_valid_fraction")) > 1:
         raise GoalsError(f"{path}: daily_path.min_valid_fraction: a share in (0, 1]")
-    if not isinstance(d.get("targets"), list) or not d["targets"]:
-        raise GoalsError(f"{path}: daily_path.targets: a list of targets")
+    _names(path, "daily_path.targets", d.get("targets"), ANGLE_TARGETS)
+    _one_of(path, "daily_path.mode", d.get("mode"), LABEL_MODES)
     _band(path, "coverage.coverage_95", data["coverage"].get("coverage_95"))
+    _one_of(path, "baselines.target", data["baselines"].get("target"), ANGLE_TARGETS)
+    _names(path, "baselines.protocols", data["baselines"].get("protocols"), PROTOCOLS)
+    _names(path, "thesis_unseen.modes", data["thesis_unseen"].get("modes"), LABEL_MODES)
     _positive(path, "thesis_unseen.max_ratio", data["thesis_unseen"].get("max_ratio"))
+    _names(path, "first_design_targets", list(data["first_design_targets"]), PROTOCOLS)
     for kind, value in data["first_design_targets"].items():
         _positive(path, f"first_design_targets.{kind}", value)
     return data
+
+
+def _one_of(path: Path, key: str, value: Any, known: tuple[str, ...]) -> None:
+    if value not in known:
+        raise GoalsError(f"{path}: {key}: one of {list(known)}, got {value!r}")
+
+
+def _names(path: Path, key: str, value: Any, known: tuple[str, ...]) -> None:
+    if not isinstance(value, list) or not value or any(v not in known for v in value):
+        raise GoalsError(f"{path}: {key}: a list of {list(known)}, got {value!r}")
 
 
 def _cell(name: str, value: Any, goal: str, unit: str, met: bool | None) -> dict[str, Any]:

@@ -245,18 +245,18 @@ def _checks_lines(m: dict[str, Any]) -> list[str]:
         "| check | cell | measured | goal | verdict |",
         "|---|---|---|---|---|",
     ]
-    for c in m["checks"].values():
+    for key, c in m["checks"].items():
         if not c["cells"]:
-            lines.append(f"| {c['goal']} | - | - | - | {c.get('note', _verdict(None))} |")
+            lines.append(f"| `{key}` | - | - | - | {c.get('note', _verdict(None))} |")
         for cell in c["cells"]:
             unit = f" {cell['unit']}" if cell["unit"] and cell["value"] is not None else ""
             lines.append(
-                f"| {c['goal']} | {cell['name']} | {_f(cell['value'])}{unit} | {cell['goal']}"
+                f"| `{key}` | {cell['name']} | {_f(cell['value'])}{unit} | {cell['goal']}"
                 f"{' ' + cell['unit'] if cell['unit'] else ''} | {_verdict(cell['met'])} |"
             )
     lines.append("")
     for key, c in m["checks"].items():
-        lines.append(f"- `{key}`: {_verdict(c['met'])} (source: {c['source']})")
+        lines.append(f"- `{key}`: {c['goal']}: {_verdict(c['met'])} (source: {c['source']})")
     ctx = m.get("first_design_targets") or {}
     if ctx:
         lines += [
@@ -287,26 +287,32 @@ _WHERE = {
 }
 
 
+def _who(mode: str, where: str) -> str:
+    if mode != "uncalibrated":
+        return f"fibercal after the `{mode}` routine"
+    return "fibercal uncalibrated" if where in _THESIS_KEYS else "fibercal"
+
+
 def loss_sentences(m: dict[str, Any]) -> list[str]:
-    """Each entry of ``m["losses"]`` in words, grouped by place, target and reference."""
-    groups: dict[tuple[str, str, str, str], list[dict[str, Any]]] = {}
+    """Each entry of ``m["losses"]`` in words, one sentence per place, target and reference:
+    fibercal against every method below it, or every fibercal mode above the recipe."""
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
     for loss in m.get("losses") or []:
-        key = (loss["where"], loss["target"], loss["ref"], loss["fibercal"])
-        groups.setdefault(key, []).append(loss)
+        groups.setdefault((loss["where"], loss["target"], loss["ref"]), []).append(loss)
     out = []
-    for (where, target, ref, mode), items in groups.items():
+    for (where, target, ref), items in groups.items():
         unit = items[0]["unit"]
-        who = f"fibercal after the `{mode}` routine"
-        if mode == "uncalibrated":
-            who = "fibercal uncalibrated" if where in _THESIS_KEYS else "fibercal"
-        beaten = ", ".join(
-            f"{i['to']} {_f(i['their_rmse'])} {unit}"
-            for i in sorted(items, key=lambda i: i["their_rmse"])
-        )
-        out.append(
-            f"{_WHERE.get(where, where)}, `{target}` vs {ref}: {who} "
-            f"{_f(items[0]['rmse'])} {unit} loses to {beaten}"
-        )
+        head = f"{_WHERE.get(where, where)}, `{target}` vs {ref}: "
+        if len({i["fibercal"] for i in items}) == 1:  # one fibercal, beaten by each of these
+            beaten = ", ".join(
+                f"{i['to']} {_f(i['their_rmse'])} {unit}"
+                for i in sorted(items, key=lambda i: i["their_rmse"])
+            )
+            who = _who(items[0]["fibercal"], where)
+            out.append(f"{head}{who} {_f(items[0]['rmse'])} {unit} loses to {beaten}")
+            continue
+        ours = " and ".join(f"{_who(i['fibercal'], where)} {_f(i['rmse'])} {unit}" for i in items)
+        out.append(f"{head}{ours} lose to {items[0]['to']} {_f(items[0]['their_rmse'])} {unit}")
     return out
 
 
@@ -318,7 +324,8 @@ def _losses_lines(m: dict[str, Any]) -> list[str]:
     lines.append(
         "Every table cell where another method's RMSE is below fibercal's (the per-target "
         "tables: fibercal as trained, before any routine; the thesis's protocols: each mode "
-        "against the recipe on the same rows):"
+        "against the recipe on the same rows, where on one and three sessions the recipe "
+        "trained on 70 % of those very sessions and fibercal never saw them):"
     )
     return [*lines, "", *[f"- {s}" for s in said], ""]
 

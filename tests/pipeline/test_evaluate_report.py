@@ -117,12 +117,10 @@ def test_every_check_is_a_goal_of_the_config_with_each_cell_marked(report) -> No
         assert cell["met"] == (lo <= cell["value"] <= hi)
     assert checks["daily_path_valid"]["met"] is None and "not measured" in text
     # Each cell is a row of the report with its verdict; the summary prints every check.
-    for c in checks.values():
+    for key, c in checks.items():
         for cell in c["cells"]:
             verdict = "not measured" if cell["met"] is None else "met" if cell["met"] else "NOT met"
-            row = [
-                r for r in text.splitlines() if r.startswith(f"| {c['goal']} | {cell['name']} |")
-            ]
+            row = [r for r in text.splitlines() if r.startswith(f"| `{key}` | {cell['name']} |")]
             assert len(row) == 1 and row[0].endswith(f"{verdict}** |" if verdict == "NOT met"
                                                      else f"{verdict} |")  # fmt: skip
     summary = evaluate.format_summary(report["summary"])
@@ -177,6 +175,9 @@ def test_the_none_rows_are_shown_once_only_when_they_repeat() -> None:
         (lambda g: g["daily_path"].update(max_rmse_deg=-0.5), "daily_path.max_rmse_deg"),
         (lambda g: g["thesis_unseen"].update(max_ratio="half"), "thesis_unseen.max_ratio"),
         (lambda g: g.pop("coverage"), "needs exactly the sections"),
+        (lambda g: g["daily_path"].update(mode="kinect"), "daily_path.mode"),
+        (lambda g: g["daily_path"].update(min_valid_fraction=1.5), "daily_path.min_valid"),
+        (lambda g: g["baselines"].update(protocols=["random", "leaky"]), "baselines.protocols"),
     ],
 )
 def test_a_wrong_goal_is_refused_with_its_key(tmp_path: Path, edit, key) -> None:
