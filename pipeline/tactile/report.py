@@ -315,7 +315,7 @@ def plot_features(values: dict[str, np.ndarray], path: Path) -> None:
         if v.size:
             w = np.full(v.size, 100.0 / v.size)
             ax.hist(np.clip(v, bins[0], bins[-1]), bins=bins, weights=w, histtype="step", label=p)
-    ax.set_xlabel("intensity slope / stick rate magnitude (1)")
+    ax.set_xlabel("intensity slope / stick rate magnitude (1; clipped to +-2)")
     ax.set_ylabel("samples of the phase (%)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
@@ -348,7 +348,11 @@ def main(cfg: DictConfig) -> None:
         )
         lat = "-" if sc["latency_ms"] is None else f"{sc['latency_ms']:.0f}"
         print(f"{name}: {ph}; latency {lat} ms; {sc['false_alarms_per_min']:.2f} false alarms/min")
-    print(f"wrote {result['out_dir']}/metrics.json and tactile_report.md")
+    for scheme, pr in result["held_out"].items():
+        ph = ", ".join(f"{p} P {pr[p]['precision']:.2f} R {pr[p]['recall']:.2f}" for p in PHASES)
+        met = all(v >= HELD_OUT_GOAL for p in PHASES for v in pr[p].values())
+        print(f"held out, one {scheme} left out: {ph} ({'met' if met else 'NOT met'})")
+    print(f"wrote {result['out_dir']}/metrics.json, heldout.json, tactile_report.md, a plot")
 
 
 if __name__ == "__main__":
