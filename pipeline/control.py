@@ -105,6 +105,12 @@ METRICS: tuple[tuple[str, str | dict[str, str], str], ...] = (
     ("max_friction_utilisation", "1", "largest share of the static friction limit used, "
      "after the first impact"),
     ("slip_alarms_n", "1", "times the phase classifier entered slip (count)"),
+    ("feedback_level_range_v", "V", "range of the 6 Hz averaged intensity from 1 s after the "
+     "first impact (Fig. 8a's level)"),
+    ("feedback_step_error_max_v", "V", "largest change of the averaged intensity between "
+     "successive control steps, from 1 s after the first impact (Fig. 8a's error)"),
+    ("slip_rate_in_band_share", "1", "share of the time from 1 s after the first impact with "
+     "the true slip rate within +-0.2 mm/s (Fig. 17)"),
     ("settle_time_s", "s", "when the slip rate last entered its tolerance band"),
     ("slip_rate_tol_mm_s", "mm/s", "the slip-rate tolerance band settling is measured against"),
     ("final_abs_slip_rate_mm_s", "mm/s", "absolute slip rate at the end"),
