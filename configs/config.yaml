@@ -113,6 +113,7 @@ align:
   max_gap_s: {board: 0.05, motors: 0.1, stage: 0.2}
   rest_tail_fraction: 0.5      # I0 and the rest ticks from the last half of the rest phase
   tension_source: present_load # or load_cell: the tendon load cell's tension for the stretch
+  load_tau_s: 0.05             # the present loads' causal low-pass before the stretch, s (0: as read)
   plot: true
 
 # make export: a training run's networks -> models/<target>/<version>/ (docs/artifacts.md).

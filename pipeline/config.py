@@ -26,7 +26,7 @@ from rig.config import (
     from_dict,
     validate,
 )
-from rig.features import PRIOR_KINDS, prior_inputs
+from rig.features import LOAD_TAU_S, PRIOR_KINDS, prior_inputs
 from rig.twin.config import TwinConfig
 
 __all__ = [
@@ -374,6 +374,10 @@ class AlignConfig:
     tension_source: str = field(
         default="present_load", metadata={"choices": ("present_load", "load_cell")}
     )
+    #: Time constant of the causal low-pass the motors' present loads pass, at their own rate,
+    #: before the stretch features (``rig.features.smooth_loads``; the live front end applies
+    #: the same, from the artifact), s; 0 leaves them as read.
+    load_tau_s: float = field(default=LOAD_TAU_S, metadata={"ge": 0.0, "le": 1.0})
 
 
 @dataclass

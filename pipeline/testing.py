@@ -36,9 +36,11 @@ from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
 from rig.config import JOINTS, MARKERS, RigConfig, default_rig
 from rig.features import (
+    LOAD_TAU_S,
     direction_from_flexor_mm,
     i0_from_rest_counts,
     rest_loads_from_samples,
+    smooth_loads,
     tendon_mm_from_ticks,
     tendon_stretch_mm_from_loads,
 )
@@ -183,8 +185,10 @@ def _rows(
     m_rest = (m_rel_s >= rest_end_s / 2) & (m_rel_s < rest_end_s)
     load_f = np.asarray(s.load_f, dtype=np.float64)
     load_e = np.asarray(s.load_e, dtype=np.float64)
+    # The loads smoothed as align and the front end smooth them, at the motors' own rate.
+    lp_f, lp_e = (smooth_loads(m_rel_s, v, LOAD_TAU_S) for v in (load_f, load_e))
     stretch_f, stretch_e = tendon_stretch_mm_from_loads(
-        load_f[im], load_e[im], rest_loads_from_samples(load_f[m_rest], load_e[m_rest]),
+        lp_f[im], lp_e[im], rest_loads_from_samples(load_f[m_rest], load_e[m_rest]),
         rig_cfg.finger.tendon_compliance_mm_per_n, rig_cfg.motor,
     )  # fmt: skip
     fx = np.asarray(s.board_fx)[ib]

@@ -146,6 +146,65 @@ def rest_loads_from_samples(
     return out[0], out[1]
 
 
+#: Time constant of the causal low-pass the motors' present loads pass before the stretch
+#: (:func:`smooth_loads`, :class:`LoadSmoother`), s. Assumed: the present load's read noise
+#: (1.5 units, 0.26 N of tendon on the twin) reaches the stretch prior's angles as per-frame
+#: scatter larger than their session error after the routine; a few motor samples of memory
+#: halve it and lag the tendon's tension by 0.05 s.
+LOAD_TAU_S = 0.05
+
+
+def smooth_loads(t_s: ArrayLike, load: ArrayLike, tau_s: float = LOAD_TAU_S) -> FloatArray:
+    """The causal exponential low-pass of a present-load series over its sample times (the
+    offline form of :class:`LoadSmoother`, the same rule sample for sample; a NaN sample is
+    skipped, ``tau_s`` 0 returns the series).
+
+    >>> smooth_loads([0.0, 0.1, 0.2], [0.0, 10.0, 10.0], tau_s=0.1).round(3).tolist()
+    [0.0, 6.321, 8.647]
+    """
+    x = np.asarray(load, np.float64).ravel()
+    if tau_s <= 0 or x.size == 0:
+        return x.copy()
+    smoother = LoadSmoother(tau_s)
+    t = np.asarray(t_s, np.float64).ravel()
+    return np.fromiter(
+        (smoother.update(ti, xi) for ti, xi in zip(t, x, strict=True)), np.float64, x.size
+    )
+
+
+class LoadSmoother:
+    """Causal exponential low-pass of one present load in time: each sample moves the state by
+    ``1 - exp(-dt / tau_s)`` of its difference from it (the first sets it); NaN samples are
+    skipped. ``tau_s`` 0 passes every sample through.
+
+    >>> f = LoadSmoother(tau_s=0.1)
+    >>> [round(f.update(t, v), 3) for t, v in ((0.0, 0.0), (0.1, 10.0), (0.2, float("nan")))]
+    [0.0, 6.321, 6.321]
+    """
+
+    def __init__(self, tau_s: float = LOAD_TAU_S) -> None:
+        self.tau_s = float(tau_s)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history."""
+        self.value = float("nan")
+        self._t: float | None = None
+
+    def update(self, t_s: float, load: float) -> float:
+        """Feed one sample at ``t_s`` (s) and return the smoothed load."""
+        x, t = float(load), float(t_s)
+        if not np.isfinite(x):
+            return self.value
+        if self.tau_s <= 0 or self._t is None or not np.isfinite(self.value):
+            self.value, self._t = x, t
+            return x
+        dt = max(t - self._t, 0.0)
+        self._t = t
+        self.value += (1.0 - math.exp(-dt / self.tau_s)) * (x - self.value)
+        return self.value
+
+
 def tendon_stretch_mm_from_loads(
     flexor_load: ArrayLike,
     extensor_load: ArrayLike,

@@ -22,7 +22,8 @@ Readings in (as the rig's interfaces report them, :mod:`rig.interfaces`), unit a
 Features out (:meth:`StreamingFrontEnd.features`): ``flexor_mm`` and ``extensor_mm`` (mm from
 the rest pose, positive closes), ``intensity_ratio`` (I/I0, 1 at rest), ``photodiode_v`` (V),
 ``direction`` (+1 loading, -1 unloading), ``flexor_load`` and ``extensor_load`` (as fed),
-``flexor_stretch_mm`` and ``extensor_stretch_mm`` (mm, positive as the tendon lengthens),
+``flexor_stretch_mm`` and ``extensor_stretch_mm`` (mm, positive as the tendon lengthens; from
+the loads after a causal low-pass of ``load_tau_s``, align's ``rig.features.smooth_loads``),
 ``age_s`` (s).
 """
 
@@ -37,6 +38,7 @@ from rig.config import BoardConfig, MotorConfig, default_rig, from_dict
 from rig.features import (
     DIRECTION_DEADBAND_MM,
     DirectionTracker,
+    LoadSmoother,
     flexor_tension_change_n,
     i0_from_rest_counts,
     intensity_ratio_from_counts,
@@ -91,6 +93,7 @@ class StreamingFrontEnd:
         direction_deadband_mm: float = DIRECTION_DEADBAND_MM,
         tendon_compliance_mm_per_n: float | None = None,
         tension_source: str = "present_load",
+        load_tau_s: float = 0.0,
     ) -> None:
         if tension_source not in ("present_load", "load_cell"):
             raise ValueError(
@@ -105,6 +108,8 @@ class StreamingFrontEnd:
         self.motor = motor
         self.board = board
         self.tracker = DirectionTracker(direction_deadband_mm)
+        #: The present loads' low-pass before the stretch (``align.load_tau_s``, as trained).
+        self.load_smoothers = (LoadSmoother(load_tau_s), LoadSmoother(load_tau_s))
         if tendon_compliance_mm_per_n is None:  # the prototype's fibre (configs/rig/common.yaml)
             tendon_compliance_mm_per_n = default_rig().finger.tendon_compliance_mm_per_n
         self.compliance_mm_per_n = float(tendon_compliance_mm_per_n)
@@ -115,6 +120,7 @@ class StreamingFrontEnd:
         self._flexor_mm = self._extensor_mm = math.nan
         self._counts = math.nan
         self._flexor_load = self._extensor_load = math.nan
+        self._flexor_load_lp = self._extensor_load_lp = math.nan
         self._t_motor: float | None = None
         self._t_photo: float | None = None
 
@@ -130,6 +136,8 @@ class StreamingFrontEnd:
             fe.get("direction_deadband_mm", DIRECTION_DEADBAND_MM),
             fe.get("tendon_compliance_mm_per_n"),
             fe.get("tension_source", "present_load"),
+            # Written before the loads were smoothed: as read.
+            float(fe.get("load_tau_s", 0.0)),
         )
 
     @property
@@ -212,6 +220,9 @@ class StreamingFrontEnd:
         Ignored before :meth:`rezero` (travel is only defined from the rest pose).
         """
         self._flexor_load, self._extensor_load = _num(flexor_load), _num(extensor_load)
+        t = _num(t_s)
+        self._flexor_load_lp = self.load_smoothers[0].update(t, self._flexor_load)
+        self._extensor_load_lp = self.load_smoothers[1].update(t, self._extensor_load)
         if self.rest_ticks is None:
             return
         flexor = float(tendon_mm_from_ticks(_num(flexor_ticks), self.rest_ticks[0], self.motor))
@@ -248,13 +259,13 @@ class StreamingFrontEnd:
             raise NotZeroedError("no motor or photodiode sample since the last rezero()")
         assert self.i0_counts is not None
         stretch_f, stretch_e = tendon_stretch_mm_from_loads(
-            self._flexor_load, self._extensor_load, self.rest_loads,
+            self._flexor_load_lp, self._extensor_load_lp, self.rest_loads,
             self.compliance_mm_per_n, self.motor,
         )  # fmt: skip
         if self.tension_source == "load_cell":
             # The cell where it reads, present load otherwise: align's own rule.
             change_n = flexor_tension_change_n(
-                self._flexor_load, self.rest_loads[0], self._tendon_force_n,
+                self._flexor_load_lp, self.rest_loads[0], self._tendon_force_n,
                 self.rest_tendon_force_n, self.motor,
             )  # fmt: skip
             stretch_f = self.compliance_mm_per_n * float(change_n)

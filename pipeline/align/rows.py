@@ -169,6 +169,12 @@ def _sample_streams(
         v, status = sample_linear(
             t, table[list(cols)].to_numpy(np.float64)[order], exposure_ns, tol_ns
         )
+        if name == "motors":  # the loads the stretch is made of, smoothed as the front end does
+            tau_s = cfg.align.load_tau_s
+            for c in ("flexor_load", "extensor_load"):
+                lp = features.smooth_loads(t * 1e-9, table[c].to_numpy(np.float64)[order], tau_s)
+                lp_at = sample_linear(t, lp[:, None], exposure_ns, tol_ns)[0]
+                out.values[f"{c}_smoothed"] = lp_at[:, 0]
         out.values.update({c: v[:, j] for j, c in enumerate(cols)})
         out.gaps.extend(find_gaps(t, tol_ns, name))
         for code, label in ((GAP, "gap"), (OUTSIDE, "outside")):
@@ -363,12 +369,12 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
         i0_counts=i0, rest_ticks=rest_ticks, motor=rig.motor,
     )  # fmt: skip
     flexor_stretch, extensor_stretch = features.tendon_stretch_mm_from_loads(
-        v["flexor_load"], v["extensor_load"], rest_loads,
+        v["flexor_load_smoothed"], v["extensor_load_smoothed"], rest_loads,
         rig.finger.tendon_compliance_mm_per_n, rig.motor,
     )  # fmt: skip
     if cfg.align.tension_source == "load_cell":
         flexor_stretch = rig.finger.tendon_compliance_mm_per_n * features.flexor_tension_change_n(
-            v["flexor_load"], rest_loads[0], v["tendon_force_n"], rest_cell_n, rig.motor
+            v["flexor_load_smoothed"], rest_loads[0], v["tendon_force_n"], rest_cell_n, rig.motor
         )
     if not markers.empty and all(c in markers.columns for c in _LABELS):
         # The tolerance of the labels' format: the recording's rig if it records one.

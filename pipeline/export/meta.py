@@ -72,6 +72,11 @@ def front_end_params(config: dict[str, Any]) -> dict[str, Any]:
         "tension_source": (config.get("align") or {}).get("tension_source", "present_load")
         if isinstance(config, dict)
         else "present_load",
+        # The loads' low-pass before the stretch (rig.features.smooth_loads), as align made it;
+        # a run whose config does not name it was aligned before the loads were smoothed.
+        "load_tau_s": float((config.get("align") or {}).get("load_tau_s", 0.0))
+        if isinstance(config, dict)
+        else 0.0,
     }
 
 

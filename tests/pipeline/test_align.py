@@ -107,15 +107,23 @@ def test_features_follow_the_physics(rows, rec, session) -> None:
     closed = rows["true_theta_total_deg"] > 90
     assert np.isfinite(rows[["flexor_load", "extensor_load"]].to_numpy()).all()
     assert rows["flexor_load"][closed].mean() > rows["flexor_load"][rest.index].mean()
-    # The tendon stretch is the load change since the rest phase (rig.features), zero there.
+    # The tendon stretch is the load change since the rest phase (rig.features), zero there:
+    # with the loads as read (align.load_tau_s=0), exactly the rule on the rows' loads ...
+    markers = pd.read_parquet(Path(session["root"]) / "interim" / SESSION / "markers.parquet")
+    as_read = align_recording(
+        rec, markers, validate_config(compose(["align.load_tau_s=0"])), SESSION
+    ).rows
     stretch = features.tendon_stretch_mm_from_loads(
         rows["flexor_load"], rows["extensor_load"], tuple(session["align"]["rest_loads"]),
         default_rig().finger.tendon_compliance_mm_per_n,
     )  # fmt: skip
-    np.testing.assert_allclose(rows["flexor_stretch_mm"], stretch[0], atol=1e-12)
-    np.testing.assert_allclose(rows["extensor_stretch_mm"], stretch[1], atol=1e-12)
+    np.testing.assert_allclose(as_read["flexor_stretch_mm"], stretch[0], atol=1e-12)
+    np.testing.assert_allclose(as_read["extensor_stretch_mm"], stretch[1], atol=1e-12)
+    # ... and by default from the loads low-passed: the same level, less read noise at rest.
     assert abs(float(np.median(rows["flexor_stretch_mm"][rest.index]))) < 0.05
     assert rows["flexor_stretch_mm"][closed].mean() > 0.2
+    held = rest.index[len(rest) // 2 :]
+    assert rows["flexor_stretch_mm"][held].std() < 0.8 * as_read["flexor_stretch_mm"][held].std()
 
 
 def test_report_files(session) -> None:

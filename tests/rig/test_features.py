@@ -92,6 +92,35 @@ def test_stretch_is_the_load_change_times_the_compliance_and_the_front_end_agree
     assert got["extensor_stretch_mm"] == pytest.approx(e[1])
 
 
+def test_the_front_end_smooths_the_loads_as_align_does() -> None:
+    """The stretch the live front end gives, sample by sample, is align's rule on the same
+    series (rig.features.smooth_loads, then the stretch), and the smoothing narrows the read
+    noise of a held load."""
+    from rig.features import LOAD_TAU_S, smooth_loads, tendon_stretch_mm_from_loads
+    from rig.front_end import StreamingFrontEnd
+
+    rng = np.random.default_rng(3)
+    t = np.arange(200) * 0.02  # the motors' 50 Hz
+    flexor = 40.0 + 1.5 * rng.standard_normal(t.size)  # one held load, its read noise
+    extensor = -8.0 + 1.5 * rng.standard_normal(t.size)
+    flexor[50] = np.nan  # a read that failed: skipped, as align skips it
+    c, rest = 0.35, (10.0, -8.0)
+    fe = StreamingFrontEnd(tendon_compliance_mm_per_n=c, load_tau_s=LOAD_TAU_S)
+    fe.rezero(0, 0, i0_counts=800.0, rest_loads=rest)
+    fe.update_photodiode(700, t_s=0.0)
+    live = []
+    for ti, f, e in zip(t, flexor, extensor, strict=True):
+        fe.update_motors(0, 0, t_s=ti, flexor_load=f, extensor_load=e)
+        live.append(fe.features(ti)["flexor_stretch_mm"])
+    off_f, _ = tendon_stretch_mm_from_loads(
+        smooth_loads(t, flexor, LOAD_TAU_S), smooth_loads(t, extensor, LOAD_TAU_S), rest, c
+    )
+    np.testing.assert_allclose(live, off_f, rtol=0, atol=1e-12)
+    raw_f, _ = tendon_stretch_mm_from_loads(flexor, extensor, rest, c)
+    assert np.nanstd(off_f[20:]) < 0.6 * np.nanstd(raw_f[20:])
+    assert np.array_equal(smooth_loads(t, flexor, 0.0), flexor, equal_nan=True)
+
+
 def test_stretch_prior_removes_most_of_the_twins_stretch_error() -> None:
     """On twin sessions the stretch-corrected geometry is nearer the truth than the travels'."""
     from pipeline.testing import twin_session
