@@ -66,6 +66,21 @@ METRICS: tuple[tuple[str, str | dict[str, str], str], ...] = (
     ("max_settle_error_mm", "mm", "largest tip distance from the reference while settling"),
     ("min_joint_margin_deg", "deg", "smallest distance of a joint from its range's ends"),
     ("max_torque_fraction", "1", "largest joint torque as a share of its tendon limit"),
+    ("tendon_infeasible_fraction", "1", "share of steps whose joint torque two pulling tendons "
+     "(0 to the tension limit) miss by more than tendon_tolerance_frac of its size"),
+    ("tendon_residual_max_nmm", "N mm", "largest joint torque the closest tendon tensions miss"),
+    ("tendon_residual_rms_nmm", "N mm", "rms of the joint torque the closest tendon tensions "
+     "miss"),
+    ("flexor_max_n", "N", "largest flexor tension the joint torques need (closest in reach)"),
+    ("extensor_max_n", "N", "largest extensor tension the joint torques need (closest in reach)"),
+    ("torque_version_rms_error_deg", "deg", "rms_error_deg of the joint-torque law on the same "
+     "plant and reference, same run"),
+    ("torque_version_max_error_deg", "deg", "max_error_deg of the joint-torque law, same plant, "
+     "reference and run"),
+    ("torque_version_tendon_infeasible_fraction", "1", "tendon_infeasible_fraction of the "
+     "joint-torque law, same plant, reference and run"),
+    ("torque_version_completed", "1", "completed of the joint-torque law, same plant, reference "
+     "and run"),
     ("clamped_commands", "1", "commands the safety clamps cut (count)"),
     ("duration_s", "s", "time run, to the last step"),
     ("completed", "1", "1 when the run ended without a stop, else 0"),

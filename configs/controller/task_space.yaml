@@ -28,3 +28,6 @@ params:
   watchdog_timeout_s: 0.01
   range_margin_deg: 0.5
   feedback_fault: null
+  # The report's tendon check: a step's joint torque counts as one two pulling tendons (0-5 N)
+  # give when the closest tensions miss it by at most this share of its size (assumed).
+  tendon_tolerance_frac: 0.05

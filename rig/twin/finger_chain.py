@@ -60,6 +60,9 @@ class LoopParams:
     #: travel limits stops the run (the model no longer describes the finger).
     range_margin_deg: float = field(default=0.5, metadata={"ge": 0.0, "finite": True})
     feedback_fault: FeedbackFault | None = None
+    #: Two tendons give a step's joint torque when the closest tensions they can pull
+    #: (``rig.controllers.chain.tendons``) miss it by at most this share of its size.
+    tendon_tolerance_frac: float = field(default=0.05, metadata={"ge": 0.0, "le": 1.0})
 
 
 def parse_params(cls: type, params: dict[str, Any], name: str) -> Any:
@@ -82,6 +85,50 @@ def split_loop_params(params: Any) -> LoopParams:
     """The :class:`LoopParams` fields of a params dataclass that extends it."""
     names = {f.name for f in dataclasses.fields(LoopParams)}
     return LoopParams(**{k: getattr(params, k) for k in names})
+
+
+@dataclass(frozen=True)
+class SprungChain(FingerDynamics):
+    """The chain with the finger's hood springs on its flexion joints: ``tau_s = -K q``.
+
+    The tendon-driven finger's own elastic return (``rig.twin.finger.joint_stiffness_nmm_per_rad``
+    in the twin's statics), which alone holds the motion two tendons leave free.
+    """
+
+    #: ``K`` per joint in ``q`` order (abduction, MCP, PIP, DIP), N m / rad.
+    spring_nm_per_rad: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+    def spring_torque(self, q_rad: FloatArray) -> FloatArray:
+        """``-K q`` in N m."""
+        return -np.asarray(self.spring_nm_per_rad) * np.asarray(q_rad, dtype=np.float64)
+
+    def forward_dynamics(self, q_rad: Any, qd_rad_s: Any, tau_nm: Any) -> FloatArray:
+        """Joint accelerations under ``tau_nm`` and the springs, rad/s^2."""
+        return super().forward_dynamics(
+            q_rad, qd_rad_s, np.asarray(tau_nm, dtype=np.float64) + self.spring_torque(q_rad)
+        )
+
+
+def sprung_chain(rig_cfg: Any) -> SprungChain:
+    """The chain of ``rig.finger`` with the twin's nominal hood springs (``rig.twin.finger``).
+
+    Raises
+    ------
+    ConfigError
+        Without a ``twin:`` block (the springs are the twin's).
+    """
+    twin = getattr(rig_cfg, "twin", None)
+    if twin is None or not hasattr(twin, "finger"):
+        raise ConfigError(
+            "rig.twin.finger.joint_stiffness_nmm_per_rad: missing, the tendon-driven chain "
+            "needs the hood springs (rig=twin)"
+        )
+    dip, pip, mcp = twin.finger.joint_stiffness_nmm_per_rad.as_tuple()
+    base = FingerDynamics.from_config(rig_cfg.finger)
+    return SprungChain(
+        **{f.name: getattr(base, f.name) for f in dataclasses.fields(FingerDynamics)},
+        spring_nm_per_rad=(0.0, mcp * 1e-3, pip * 1e-3, dip * 1e-3),
+    )
 
 
 def perturbed_plant(

@@ -51,6 +51,13 @@ REFUSED = [
     ("computed_torque", ["control_hz=0"], "control_hz: must be > 0, got 0"),
     ("computed_torque", ["end_deg=[0,10,10,200]"], "end_deg[3]: dip at 200 deg is outside"),
     ("task_space", ["period_s=-1"], "period_s: must be > 0, got -1"),
+    ("task_space", ["tendon_tolerance_frac=2"], "tendon_tolerance_frac: must be <= 1, got 2"),
+    (
+        "computed_torque_tendon",
+        ["start_total_deg=10"],
+        "start_total_deg: at 10 deg the tendons hold the finger at",
+    ),
+    ("computed_torque_tendon", ["kp_1_s2=0"], "kp_1_s2: must be > 0, got 0"),
     ("grasp_mrac", ["dt_s=-0.001"], "dt_s: must be > 0, got -0.001"),
     ("grasp_mrac", ["duration_s=abc"], "duration_s: expected a number, got 'abc'"),
     (

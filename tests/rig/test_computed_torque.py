@@ -140,3 +140,21 @@ def test_bad_param_value_is_named() -> None:
     params = controller_params("computed_torque", end_deg=[0.0, 10.0])
     with pytest.raises(ConfigError, match=r"controller\.params\.end_deg: four angles"):
         computed_torque.run_closed_loop(params, default_rig(), 0)
+
+
+def test_two_pulling_tendons_cannot_give_the_joint_torques(
+    default_runs: dict[int, computed_torque.ControlRun],
+) -> None:
+    # Holding the straight finger against its weight (palm down) needs about 9.2 N mm of MCP
+    # extension, 2.7 at the PIP and 0.6 at the DIP: a shape neither tendon's arms have (the
+    # extensor's are 6.9 / 4.2 / 3.4 mm), so the closest tensions leave a share of it unmade.
+    run = default_runs[0]
+    assert run.traces["tau_mcp_nmm"][0] == pytest.approx(-9.19, abs=0.3)
+    assert run.metrics["tendon_infeasible_fraction"] > 0.9
+    residual, tau = (
+        run.traces["tendon_residual_nmm"],
+        np.stack([run.traces[f"tau_{name}_nmm"] for name in JOINT_NAMES], axis=1),
+    )
+    assert np.all(residual > 0.1 * np.linalg.norm(tau, axis=1))
+    for key in ("flexor_n", "extensor_n"):
+        assert np.all((run.traces[key] >= 0) & (run.traces[key] <= 5.0))

@@ -96,3 +96,14 @@ def test_path_reference_lies_on_the_surface_with_consistent_derivatives() -> Non
     pos_m, vel_m, _ = task_space.path_reference(t - dt, p)
     np.testing.assert_allclose(vel, (pos_p - pos_m) / (2 * dt), atol=1e-7)
     np.testing.assert_allclose(acc, (vel_p - vel_m) / (2 * dt), atol=1e-5)
+
+
+def test_two_pulling_tendons_cannot_give_the_task_space_torques(planar_run: ControlRun) -> None:
+    # Curled (MCP 76, PIP 56, DIP 58 deg), the weight and the self-motion damping ask for about
+    # 0.6 N mm on the DIP while the MCP's torque swings through zero: two tendons that cross
+    # every joint cannot shape that, at any step.
+    m = planar_run.metrics
+    assert len(planar_run.traces["flexor_n"]) == len(planar_run.t_s)
+    assert m["tendon_infeasible_fraction"] > 0.9
+    assert m["tendon_residual_max_nmm"] >= m["tendon_residual_rms_nmm"] > 0.3
+    assert 0.0 < m["flexor_max_n"] <= 5.0 and 0.0 < m["extensor_max_n"] <= 5.0

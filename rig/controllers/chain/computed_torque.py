@@ -27,6 +27,7 @@ from rig.controllers.chain.dynamics import (
     torque_limits,
     travel_limits_rad,
 )
+from rig.controllers.chain.tendons import TendonMap, tendon_report
 from rig.controllers.safety import CommandLimits, ControlRun
 from rig.twin.finger_chain import (
     LoopParams,
@@ -70,6 +71,12 @@ class ComputedTorqueParams(LoopParams):
 def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> ComputedTorqueParams:
     """Typed params; the start and end postures inside the joint ranges, or refused."""
     p: ComputedTorqueParams = parse_params(ComputedTorqueParams, params, "computed_torque")
+    check_postures(p, rig_cfg, "computed_torque")
+    return p
+
+
+def check_postures(p: ComputedTorqueParams, rig_cfg: RigConfig, name: str) -> None:
+    """``start_deg`` and ``end_deg`` inside the joint ranges, or a :class:`ConfigError`."""
     ranges = np.degrees(joint_limits_rad(rig_cfg))
     for key in ("start_deg", "end_deg"):
         for j, value in enumerate(getattr(p, key)):
@@ -77,11 +84,10 @@ def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> ComputedTorquePa
             if not lo - 1e-9 <= value <= hi + 1e-9:
                 source = "abduction_deg" if j == 0 else f"operating_deg.{JOINT_NAMES[j]}"
                 raise ConfigError(
-                    f"controller 'computed_torque': controller.params.{key}[{j}]: "
+                    f"controller {name!r}: controller.params.{key}[{j}]: "
                     f"{JOINT_NAMES[j]} at {value:g} deg is outside its range {lo:g}-{hi:g} deg "
                     f"(rig.finger.{source})"
                 )
-    return p
 
 
 def joint_reference(
@@ -188,33 +194,56 @@ def run_closed_loop(
     -------
     ControlRun
         Traces per joint (``<joint>_deg`` with ``<joint>_ref_deg``, ``tau_<joint>_nmm``), the
-        joint error, and metrics ``max_error_deg``, ``rms_error_deg``, per-joint maxima,
-        ``max_torque_fraction``, ``clamped_commands``, ``completed``.
+        joint error, the tendon tensions the torques need (``flexor_n``, ``extensor_n``,
+        ``tendon_residual_nmm``), and metrics ``max_error_deg``, ``rms_error_deg``, per-joint
+        maxima, ``max_torque_fraction``, ``tendon_infeasible_fraction``, ``clamped_commands``,
+        ``completed``.
     """
     p = check_params(params, rig_cfg)
     result, q_ref, limits, plant = simulate(p, rig_cfg, seed, **loop_kwargs)
+    return joint_tracking_run(
+        "computed_torque", p.settle_s, p.tendon_tolerance_frac, rig_cfg, result, q_ref, limits,
+        plant,
+    )  # fmt: skip
+
+
+def joint_tracking_run(
+    name: str,
+    settle_s: float,
+    tendon_tolerance_frac: float,
+    rig_cfg: RigConfig,
+    result: LoopResult,
+    q_ref: FloatArray,
+    limits: list[CommandLimits],
+    plant: FingerDynamics,
+) -> ControlRun:
+    """A joint-space run's traces and metrics, with the tendon tensions its torques need."""
     q_deg, ref_deg = np.degrees(result.q_rad), np.degrees(q_ref)
     err_all = q_deg - ref_deg
-    tracking = result.t_s >= p.settle_s
+    tracking = result.t_s >= settle_s
     err = err_all[tracking]
     abs_err = np.abs(err)
     traces: dict[str, FloatArray] = {}
     reference: dict[str, str] = {}
-    for j, name in enumerate(JOINT_NAMES):
-        traces[f"{name}_deg"] = q_deg[:, j]
-        traces[f"{name}_ref_deg"] = ref_deg[:, j]
-        reference[f"{name}_deg"] = f"{name}_ref_deg"
+    for j, joint in enumerate(JOINT_NAMES):
+        traces[f"{joint}_deg"] = q_deg[:, j]
+        traces[f"{joint}_ref_deg"] = ref_deg[:, j]
+        reference[f"{joint}_deg"] = f"{joint}_ref_deg"
     traces["error_deg"] = np.abs(err_all).max(axis=1) if len(err_all) else np.zeros(0)
-    for j, name in enumerate(JOINT_NAMES):
-        traces[f"tau_{name}_nmm"] = result.tau_nm[:, j] * 1e3
+    for j, joint in enumerate(JOINT_NAMES):
+        traces[f"tau_{joint}_nmm"] = result.tau_nm[:, j] * 1e3
+    tendons = tendon_report(
+        TendonMap.from_config(rig_cfg), result.q_rad, result.tau_nm, tendon_tolerance_frac
+    )
+    traces.update(tendons.traces())
     tau_max = np.array([lim.high for lim in limits])
     metrics: dict[str, float] = {
         "max_error_deg": float(abs_err.max()) if abs_err.size else float("nan"),
         "rms_error_deg": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
         "final_error_deg": float(abs_err[-1].max()) if abs_err.size else float("nan"),
         **{
-            f"max_error_{name}_deg": float(abs_err[:, j].max()) if abs_err.size else float("nan")
-            for j, name in enumerate(JOINT_NAMES)
+            f"max_error_{joint}_deg": float(abs_err[:, j].max()) if abs_err.size else float("nan")
+            for j, joint in enumerate(JOINT_NAMES)
         },
         "max_settle_error_deg": float(np.abs(err_all[~tracking]).max())
         if (~tracking).any()
@@ -222,12 +251,13 @@ def run_closed_loop(
         "max_torque_fraction": float((np.abs(result.tau_nm) / tau_max).max())
         if result.tau_nm.size
         else 0.0,
+        **tendons.metrics(),
         "clamped_commands": float(result.n_clamped),
         "duration_s": float(result.t_s[-1]) if result.t_s.size else 0.0,
         "completed": float(result.stopped_reason is None),
     }
     return ControlRun(
-        name="computed_torque",
+        name=name,
         t_s=result.t_s,
         traces=traces,
         metrics=metrics,

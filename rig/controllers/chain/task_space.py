@@ -34,6 +34,7 @@ from rig.controllers.chain.dynamics import (
     torque_limits,
     travel_limits_rad,
 )
+from rig.controllers.chain.tendons import TendonMap, TendonReport, tendon_report
 from rig.controllers.safety import CommandLimits, ControlRun
 from rig.twin.finger_chain import (
     LoopParams,
@@ -207,8 +208,9 @@ def run_closed_loop(
     -------
     ControlRun
         Tip traces ``x_mm``/``y_mm``/``z_mm`` with references, the tracking error and the
-        distance from the surface, joint angles and torques; metrics ``max_error_mm``,
-        ``rms_error_mm``, ``max_surface_residual_mm``, ``min_joint_margin_deg``, ...
+        distance from the surface, joint angles and torques, the tendon tensions the torques
+        need; metrics ``max_error_mm``, ``rms_error_mm``, ``max_surface_residual_mm``,
+        ``min_joint_margin_deg``, ``tendon_infeasible_fraction``, ...
     """
     p = check_params(params, rig_cfg)
     model = FingerDynamics.from_config(rig_cfg.finger)
@@ -245,7 +247,10 @@ def run_closed_loop(
         joint_ranges_rad=travel_limits_rad(rig_cfg),
         **loop_kwargs,
     )
-    return _control_run(result, p, model, ranges, limits, plant)
+    tendons = tendon_report(
+        TendonMap.from_config(rig_cfg), result.q_rad, result.tau_nm, p.tendon_tolerance_frac
+    )
+    return _control_run(result, p, model, ranges, limits, plant, tendons)
 
 
 def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> TaskSpaceParams:
@@ -278,6 +283,7 @@ def _control_run(
     ranges: FloatArray,
     limits: list[CommandLimits],
     plant: FingerDynamics,
+    tendons: TendonReport,
 ) -> ControlRun:
     tip_thesis = np.array([THESIS_TO_BASE @ model.tip_position(q) for q in result.q_rad])
     tip_thesis = tip_thesis.reshape(-1, 3)
@@ -302,6 +308,7 @@ def _control_run(
         traces[f"{name}_deg"] = q_deg[:, j]
     for j, name in enumerate(JOINT_NAMES):
         traces[f"tau_{name}_nmm"] = result.tau_nm[:, j] * 1e3
+    traces.update(tendons.traces())
     tau_max = np.array([lim.high for lim in limits])
 
     def peak(values: FloatArray) -> float:
@@ -317,6 +324,7 @@ def _control_run(
         "max_settle_error_mm": peak(dist_mm[~tracking]) if (~tracking).any() else 0.0,
         "min_joint_margin_deg": float(margin.min()) if margin.size else float("nan"),
         "max_torque_fraction": peak(result.tau_nm / tau_max) if result.tau_nm.size else 0.0,
+        **tendons.metrics(),
         "clamped_commands": float(result.n_clamped),
         "duration_s": float(result.t_s[-1]) if result.t_s.size else 0.0,
         "completed": float(result.stopped_reason is None),
