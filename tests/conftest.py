@@ -7,7 +7,12 @@ from pathlib import Path
 
 import pytest
 
+from tests import cpu_times
 from tests.shared import built_once, shared_dir
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    cpu_times.register(config)  # FIBERCAL_TEST_CPU=<file>: CPU seconds per test
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
