@@ -3,6 +3,9 @@
 Real writers (export, calibrate's ``write_adapted``, the tactile tilt export) in real processes,
 killed with SIGKILL at each step of :func:`pipeline.publish.publish_version`
 (:mod:`tests.pipeline.publish_child`), then the next writer of another kind in the same folder.
+The export and calibrate writers run in a fork of the test process (the same writer code, a
+real process the kernel kills, without a new interpreter's imports); the tactile one runs as a
+command.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from pipeline.tactile.calibrate import export_fit, load_protocol
 from rig.artifact import list_versions, load_artifact
 from rig.controllers.grasp.tactile_fit import TactileFit, load_tactile_fit
 from rig.estimator import LiveEstimator
+from tests.pipeline import publish_child
 from tests.pipeline.publish_child import STEPS, standin_fit
 from tests.pipeline.run_fixture import RunFixture, make_run
 
@@ -54,6 +58,14 @@ def _child(writer: str, step: str, *args: str) -> subprocess.CompletedProcess:
         [sys.executable, "-m", "tests.pipeline.publish_child", writer, step, *args],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
+
+
+def _forked(writer: str, step: str, *args: str) -> int | None:
+    """``publish_child``'s writer in a fork of this process: its exit code (-9: killed)."""
+    proc = mp.get_context("fork").Process(target=publish_child.main, args=([writer, step, *args],))
+    proc.start()
+    proc.join(120)
+    return proc.exitcode
 
 
 def _temporaries(folder: Path) -> list[str]:
@@ -172,8 +184,7 @@ def test_a_calibrate_killed_at_each_step_leaves_one_whole_version(
     fx = _copy(built, tmp_path / "fx")
     target = fx.models_dir / TARGET
     before = _calibrated_state(target)
-    out = _child("calibrate", step, str(target / "v1"), "s9")
-    assert out.returncode == -9, out.stderr[-2000:]
+    assert _forked("calibrate", step, str(target / "v1"), "s9") == -9
     assert _temporaries(target)  # what the killed writer left: its new version or the old one
     if step != "moved-aside":  # the two-rename replace leaves no version for a moment
         assert _calibrated_state(target)[0] and (target / "v1").is_dir()
@@ -195,8 +206,7 @@ def test_an_export_killed_mid_publish_leaves_every_version_loadable(
 ) -> None:
     fx = _copy(built, tmp_path / "fx")
     target = fx.models_dir / TARGET
-    out = _child("export", step, *fx.overrides(), "export.force=true")
-    assert out.returncode == -9, out.stderr[-2000:]
+    assert _forked("export", step, *fx.overrides(), "export.force=true") == -9
     names = [p.name for _, p in list_versions(target)]
     assert names == (["v1", "v2"] if step == "published" else ["v1"])
     assert all(load_artifact(target / n) for n in names)
