@@ -51,7 +51,11 @@ REFUSED = [
     ("computed_torque", ["control_hz=0"], "control_hz: must be > 0, got 0"),
     ("computed_torque", ["end_deg=[0,10,10,200]"], "end_deg[3]: dip at 200 deg is outside"),
     ("task_space", ["period_s=-1"], "period_s: must be > 0, got -1"),
-    ("task_space", ["tendon_tolerance_frac=2"], "tendon_tolerance_frac: must be <= 1, got 2"),
+    (
+        "computed_torque_tendon",
+        ["tendon_tolerance_frac=2"],
+        "tendon_tolerance_frac: must be <= 1, got 2",
+    ),
     (
         "computed_torque_tendon",
         ["start_total_deg=10"],

@@ -5,8 +5,8 @@ abduction tendon), so the joint torque is ``tau = A(q) f`` with ``f = (f_flexor,
 ``0 <= f <= F_max`` (a tendon only pulls; ``motor.max_tendon_force_n``) and ``A`` the Table 6
 moment arms in ``q`` order: the flexor's posture-dependent ``J_f`` (eq. 32) flexes, the
 extensor's arc radius ``r`` extends, and the abduction row is zero. A torque outside the
-two-dimensional cone ``A f`` cannot be produced: :func:`tendon_tensions` returns the tensions
-closest to it (least squares in a chosen metric, inside the bounds) and what is left over.
+two-dimensional set ``A f`` cannot be produced: :func:`tendon_tensions` returns the tensions
+closest to it (least squares on the joint torques, inside the bounds) and what is left over.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from rig.config import RigConfig
+from rig.config import FingerConfig, RigConfig
 from rig.kinematics import tendon_jacobian_mm_per_rad
 
 FloatArray = NDArray[np.float64]
@@ -26,7 +26,7 @@ FloatArray = NDArray[np.float64]
 class TendonMap:
     """The moment arms of the session's finger and the tension bound (``from_config``)."""
 
-    finger: object
+    finger: FingerConfig
     max_tension_n: float
 
     @classmethod
@@ -93,24 +93,15 @@ def box_least_squares(
 
 
 def tendon_tensions(
-    tendons: TendonMap, q_rad: FloatArray, tau_nm: FloatArray, weight: FloatArray | None = None
+    tendons: TendonMap, q_rad: FloatArray, tau_nm: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """Tensions (N) closest to producing ``tau_nm`` at ``q_rad`` and the torque left over (N m).
 
-    Batched over leading axes. ``weight`` (``(..., 4, 4)``, ``W``) measures the miss as
-    ``|W (A f - tau)|``: the identity compares torques; ``M(q)^-1`` compares the accelerations
-    they give, the choice of a controller that wants an acceleration
-    (:mod:`.computed_torque_tendon`).
+    Batched over leading axes: ``q_rad`` and ``tau_nm`` ``(..., 4)`` give ``(..., 2)`` and
+    ``(..., 4)``.
     """
     arms = tendons.arms_m(q_rad)
-    tau = np.asarray(tau_nm, dtype=np.float64)
-    if weight is None:
-        f, miss = box_least_squares(arms, tau, 0.0, tendons.max_tension_n)
-        return f, miss
-    w = np.asarray(weight, dtype=np.float64)
-    f, _ = box_least_squares(w @ arms, np.einsum("...ij,...j->...i", w, tau), 0.0,
-                             tendons.max_tension_n)  # fmt: skip
-    return f, np.einsum("...ij,...j->...i", arms, f) - tau
+    return box_least_squares(arms, np.asarray(tau_nm, dtype=np.float64), 0.0, tendons.max_tension_n)
 
 
 @dataclass(frozen=True)
