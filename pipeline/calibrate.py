@@ -323,12 +323,15 @@ def require_routine(recording: Path, session: str) -> int | None:
     except (RecordingError, json.JSONDecodeError, OSError) as exc:
         raise CalibrateError(f"{session}: {recording}: {exc}") from exc
     names = [n for n, _ in phases]
-    if ROUTINE_PHASES[1] not in names:
+    touches = [i for i, n in enumerate(names) if n.startswith("touch[")]
+    if ROUTINE_PHASES[1] not in names and not touches:
         raise CalibrateError(
             f"{session}: the recording {recording} has no calibration routine (phase "
             f"{ROUTINE_PHASES[1]}); record it with protocol.calibrate=true (make session does)"
         )
-    after = phases[names.index(ROUTINE_PHASES[1]) + 1 :]
+    # The routine's last phase: the close and release, or the touch routine's last touch.
+    last = touches[-1] if touches else names.index(ROUTINE_PHASES[1])
+    after = phases[last + 1 :]
     if not after:
         return None
     return after[0][1] + int(ROUTINE_END_MARGIN_S * 1e9)
@@ -367,14 +370,32 @@ def recorded_routine(
         raise CalibrateError(str(exc)) from exc
     checked = checked_frame(
         table["rows"], f"{recording} (aligned in memory)", cfg, session=session,
-        columns=model_inputs(cfg.paths.models),
+        columns=routine_columns(cfg, labels),
     )  # fmt: skip
     return table, checked_routine(cfg, checked, session, labels)
 
 
+def routine_columns(cfg: Config, labels: str) -> dict[str, str]:
+    """The columns a routine's table must have, with what needs each: the models' inputs, and
+    with ``touch`` the stage's position and the fingertip load that find the contacts."""
+    needed = model_inputs(cfg.paths.models)
+    if labels == "touch":
+        needed = {**needed, "stage_mm": "labels=touch", "force_n": "labels=touch"}
+    return needed
+
+
 def checked_routine(cfg: Config, df: pd.DataFrame, session: str, labels: str) -> pd.DataFrame:
     """The routine's rows of a processed session, refused (:class:`CalibrateError`) when
-    missing, cut short, stalled or (camera labels) mostly occluded."""
+    missing, cut short, stalled or (camera labels) mostly occluded; with ``touch`` the touch
+    routine's (:func:`pipeline.calibrate_touch.touch_routine_rows`)."""
+    if labels == "touch":
+        from pipeline.calibrate_touch import touch_routine_rows
+        from rig.touch_calibration import TouchError
+
+        try:
+            return touch_routine_rows(df, session)
+        except TouchError as exc:
+            raise CalibrateError(str(exc)) from exc
     rows = routine_rows(df, session, cfg.protocol.calibrate_s)
     check_travel(rows, session, float(cfg.rig.finger.total_angle_deg[1]))
     if labels == "camera":
@@ -407,6 +428,24 @@ def fit_bank(cfg: Config, rows: pd.DataFrame, labels: str) -> list[TargetFit]:
     return out
 
 
+def touch_bank(
+    cfg: Config, rows: pd.DataFrame, session: str
+) -> tuple[list[TargetFit], dict[str, Any]]:
+    """``labels=touch``: every target's fit from the touch routine's ``rows``
+    (:mod:`pipeline.calibrate_touch`) and the mounting found; nothing is written."""
+    from pipeline.calibrate_touch import fit_touch_bank
+    from rig.touch_calibration import TouchError
+
+    bases = base_versions(Path(cfg.paths.models))
+    if not bases:
+        raise CalibrateError(f"{cfg.paths.models}: no exported models (run `make export`)")
+    try:
+        touched, mount = fit_touch_bank(cfg, rows, session, bases)
+    except TouchError as exc:
+        raise CalibrateError(str(exc)) from exc
+    return [TargetFit(*f) for f in touched], mount
+
+
 def write_bank(
     fits: list[TargetFit], session: str, labels: str, routine: dict[str, Any]
 ) -> dict[str, dict[str, Any]]:
@@ -435,7 +474,7 @@ def session_routine(cfg: Config, session: str, labels: str) -> tuple[pd.DataFram
     if path.exists() and (not raw.exists() or not is_stale(path, [raw])):
         # One line naming the session, file, row and column for a table the rig cannot have
         # made (a missing column, NaN readings, no rows, labels outside the joint stops).
-        table = read_checked(path, cfg, session=session, columns=model_inputs(cfg.paths.models))
+        table = read_checked(path, cfg, session=session, columns=routine_columns(cfg, labels))
         return checked_routine(cfg, table, session, labels), str(path)
     if not raw.exists():
         raise CalibrateError(f"{session}: no recording {raw} and no processed file {path}")
@@ -452,7 +491,10 @@ def calibrate_session(cfg: Config, session: str, labels: str, view: Any = None) 
         "t_s": [float(rows["t_s"].min()), float(rows["t_s"].max())],
         ("processed_file" if source.endswith(".parquet") else "recording"): source,
     }
-    fits = fit_bank(cfg, rows, labels)
+    if labels == "touch":
+        fits, routine["mounting"] = touch_bank(cfg, rows, session)
+    else:
+        fits = fit_bank(cfg, rows, labels)
     out: dict[str, Any] = {"session": session, "labels": labels, "routine": routine}
     out["targets"] = write_bank(fits, session, labels, routine)
     if view is not None:
@@ -489,7 +531,7 @@ def format_targets(targets: dict[str, dict[str, Any]], labels: str) -> list[str]
         )
         shift = ", ".join(f"{v:+.2f}" for v in t["shift_at_knots"])
         lines.append(f"    shift at {len(knots)} knots over {span}: [{shift}] {u}")
-        if labels == "none":
+        if labels in ("none", "touch"):
             lines.append(f"    identified: {t.get('identified', 'the rest pose only')}")
             continue
         cov = t.get("held_out_coverage")

@@ -52,7 +52,9 @@ class RigSchema(RigConfig):
 class PhaseConfig:
     """One phase of a motion protocol; ``kind`` picks which fields matter."""
 
-    kind: str = field(metadata={"choices": ("rest", "sweep", "random", "press", "calibrate")})
+    kind: str = field(
+        metadata={"choices": ("rest", "sweep", "random", "press", "calibrate", "touch")}
+    )
     #: Rest and random phases: how long; sweeps and presses derive theirs from the motion.
     duration_s: float = field(default=0.0, metadata={"ge": 0.0})
     #: Sweep: total-angle range, step and cycles; dwell at each step.
@@ -82,10 +84,21 @@ class ProtocolConfig:
     calibrate: bool = False
     #: Length of that routine, rest included, s.
     calibrate_s: float = field(default=16.0, metadata={"ge": 5.0, "le": 60.0})
+    #: With ``calibrate``: the routine is the rest and a touch of the stage's pad at each of
+    #: ``touch_total_deg`` (commanded total flexion, deg) instead of the close and release
+    #: (``pipeline.calibrate labels=touch``; docs/session_calibration.md).
+    touch: bool = False
+    touch_total_deg: list[float] = field(default_factory=lambda: [0.0, 45.0, 70.0, 95.0])
 
     def __validate__(self, path: str) -> None:
         if not self.phases or self.phases[0].kind != "rest":
             raise ConfigError(f"{path}.phases[0]: every session starts with a rest phase (for I0)")
+        if self.touch and not self.calibrate:
+            raise ConfigError(
+                f"{path}.touch: the touch routine is a calibrate routine (calibrate=true)"
+            )
+        if self.touch and not self.touch_total_deg:
+            raise ConfigError(f"{path}.touch_total_deg: the touch routine needs a posture")
 
 
 #: The widest hue range a marker may have: half the hue circle (OpenCV hues, 0-179).
@@ -551,7 +564,7 @@ class Config:
     #: The routine lengths (s) those recordings hold (``protocol.calibrate_s``'s bounds).
     routine_lengths_s: list[float] = field(default_factory=list)
     #: ``pipeline.calibrate``: the routine's labels, the Kinect's (``camera``) or ``none``.
-    labels: str = field(default="camera", metadata={"choices": ("camera", "none")})
+    labels: str = field(default="camera", metadata={"choices": ("camera", "none", "touch")})
     #: ``make session``: after the routine, record ``protocol`` on the calibrated mounting
     #: (``protocol=<p>`` on its command line sets it).
     record_protocol: bool = False

@@ -85,6 +85,9 @@ class _Streams:
     board_fx: list[float] = field(default_factory=list)
     board_fz: list[float] = field(default_factory=list)
     truth: list[dict[str, Any]] = field(default_factory=list)
+    stage_t: list[int] = field(default_factory=list)
+    board_tendon: list[float] = field(default_factory=list)
+    stage_mm: list[float] = field(default_factory=list)
 
     def write_motor_state(self, st: Any) -> None:
         self.motor_t.append(st.host_time_ns)
@@ -99,6 +102,7 @@ class _Streams:
             self.board_c.append(s.photodiode_counts)
             self.board_fx.append(s.force_x_n)
             self.board_fz.append(s.force_z_n)
+            self.board_tendon.append(np.nan if s.tendon_force_n is None else s.tendon_force_n)
 
     def write_truth(self, records: list[dict[str, Any]]) -> None:
         self.truth.extend(records)
@@ -106,8 +110,12 @@ class _Streams:
     def _ignore(self, *args: Any, **kwargs: Any) -> None:
         return None
 
-    write_phase = write_motor_command = write_stage = write_frame = write_event = _ignore
+    write_phase = write_motor_command = write_frame = write_event = _ignore
     maybe_flush = _ignore
+
+    def write_stage(self, st: Any) -> None:
+        self.stage_t.append(st.host_time_ns)
+        self.stage_mm.append(st.position_mm)
 
 
 def twin_session(
@@ -135,7 +143,7 @@ def twin_session(
     cfg = compose([f"protocol={protocol}", f"rig.seed={seed}", *(overrides or [])])
     typed = validate_config(cfg)
     rig_cfg = typed.rig
-    timeline = build_timeline(typed.protocol, rig_cfg.finger, rig_cfg.seed)
+    timeline = build_timeline(typed.protocol, rig_cfg.finger, rig_cfg.seed, rig_cfg.stage)
     twin = make_twin_rig(rig_cfg)
     rig = dataclasses.replace(twin, camera=_Unread(twin.camera))
     streams = _Streams()
@@ -143,7 +151,11 @@ def twin_session(
     t0 = rig.clock.now_ns()
     try:
         # The sink takes the place of the recording writer (same write_* calls).
-        stats = run_protocol(rig, timeline, streams, rig_cfg.motor.rate_hz, progress=False)  # type: ignore[arg-type]
+        stop_n = rig_cfg.stage.touch.stop_force_n if rig_cfg.stage.touch else None
+        stats = run_protocol(
+            rig, timeline, streams, rig_cfg.motor.rate_hz, progress=False,  # type: ignore[arg-type]
+            touch_stop_n=stop_n,
+        )  # fmt: skip
     finally:
         rig.stop()
     if stats.stopped_by != "completed":
@@ -191,6 +203,8 @@ def _rows(
         lp_f[im], lp_e[im], rest_loads_from_samples(load_f[m_rest], load_e[m_rest]),
         rig_cfg.finger.tendon_compliance_mm_per_n, rig_cfg.motor,
     )  # fmt: skip
+    stage_t = np.asarray(s.stage_t, dtype=np.float64)
+    i_stage = np.clip(np.searchsorted(stage_t, t_frame, side="right") - 1, 0, None)
     fx = np.asarray(s.board_fx)[ib]
     fz = np.asarray(s.board_fz)[ib]
     rng = np.random.default_rng([int(seed), 7])
@@ -229,6 +243,10 @@ def _rows(
             "extensor_load": load_e[im],
             "flexor_stretch_mm": stretch_f,
             "extensor_stretch_mm": stretch_e,
+            # The tendon's in-line cell (align's tendon_force_n) and, as the stage's encoder
+            # last reported it, the stage (align's stage_mm).
+            "tendon_force_n": np.asarray(s.board_tendon, dtype=np.float64)[ib],
+            "stage_mm": np.asarray(s.stage_mm, dtype=np.float64)[i_stage],
         }
     )
     return df

@@ -270,6 +270,31 @@ class MarkerSet:
 
 
 @dataclass
+class StageTouchConfig:
+    """The stage's axis as a ruler for the fingertip (calibration by touch, ``rig.touch``)."""
+
+    #: Direction the pad advances in the finger's x-z plane, from +x, deg.
+    axis_deg: float
+    #: The pad's face at stage position 0, in the rig's frame (the finger's nominal base), mm.
+    origin_mm: list[float]
+    #: Stage positions the touch routine may reach, mm (the lead screw's length).
+    travel_mm: list[float] = field(metadata=RANGE)
+    #: Radius of the fingertip's silicone pad, mm.
+    tip_radius_mm: float = field(metadata=positive())
+    #: Detection: a contact is a fingertip load above ``contact_force_n`` (N) on
+    #: ``contact_samples`` consecutive rows; the approach stops at ``stop_force_n`` and retracts.
+    contact_force_n: float = field(metadata=positive())
+    contact_samples: int = field(metadata={"ge": 1})
+    stop_force_n: float = field(metadata=positive())
+    #: Approach speed near the expected contact, and the margin before it, mm/s and mm.
+    approach_speed_mm_s: float = field(metadata=positive())
+    approach_margin_mm: float = field(metadata=positive())
+    #: Prior sd of a mounting's base offset (mm) and pitch (deg): how far re-mounting moves it.
+    mount_offset_sd_mm: float = field(metadata=nonneg())
+    mount_pitch_sd_deg: float = field(metadata=nonneg())
+
+
+@dataclass
 class StageConfig:
     """Linear stage that presses a surface into the fingertip (chapter VI)."""
 
@@ -282,6 +307,8 @@ class StageConfig:
     motor_id: int | None = field(default=None, metadata=nonneg())
     #: Lead-screw advance per turn of the stage XL430, mm.
     lead_screw_pitch_mm: float | None = field(default=None, metadata=positive())
+    #: The axis as a ruler for calibration by touch; None: the rig cannot touch-calibrate.
+    touch: StageTouchConfig | None = None
 
 
 @dataclass

@@ -112,13 +112,41 @@ markers:
 stage:
   # The stage presses the surface 0-4 mm into the fingertip (ch. VI 4).
   travel_mm: [0.0, 4.0]
-  max_speed_mm_s: 2.0
+  # XL430-W250 no-load speed 57 rev/min at 12 V (datasheet) on the 8 mm lead: 7.6 mm/s.
+  max_speed_mm_s: 7.5
   rate_hz: 50.0
   # Driven by a third XL430 on the tendon motors' bus (ch. VI 3: "three motors (Dynamixel
   # XL430) for driving the manipulator and linear stage"), in position mode on a lead screw.
   motor_id: 3
-  lead_screw_pitch_mm: 2.0     # assumed: a common 8 mm lead screw with 2 mm lead
+  # assumed: a common T8 lead screw with 8 mm lead (2 um per encoder tick), so the stage
+  # crosses the fingertip's postures in seconds (calibration by touch)
+  lead_screw_pitch_mm: 8.0
   clock_wrap_ms: 32768         # the stage XL430's Realtime Tick wraps at 32767 ms (e-manual)
+  # The same axis as a ruler (calibration by touch, rig/touch.py): a flat pad, its face normal
+  # to the axis, advances along axis_deg; position 0 is origin_mm in the rig's frame (the
+  # finger's nominal base). The press direction of ch. VI 3.1 (twin.contact.force_direction_deg).
+  touch:
+    axis_deg: 160.0
+    # assumed: at position 0 the pad's face is 15 mm short of the straight finger's tip (the
+    # tip comes 5 mm nearer at 25 deg total before it flexes away)
+    origin_mm: [160.2, -58.3]
+    # assumed: 60 mm of lead screw reaches the tip from straight to 100 deg total
+    travel_mm: [0.0, 60.0]
+    # assumed: the silicone fingertip is as wide as the printed bones (finger.link_radius_mm)
+    tip_radius_mm: 8.0
+    # Contact: 0.06 N is 4 sigma of one axis of the fingertip cells (twin.contact's 0.015 N),
+    # on 2 consecutive rows; the approach stops at 0.3 N and retracts, so the tip carries at
+    # most 0.5 N with the reaction time (assumed).
+    contact_force_n: 0.06
+    contact_samples: 2
+    stop_force_n: 0.3
+    # assumed: 5 mm/s from 3 mm short of the nominal contact (at 0.05-0.7 N/mm of finger and
+    # pad in series the load rises under 3.5 N/s, so a 20 ms reaction adds < 0.1 N)
+    approach_speed_mm_s: 5.0
+    approach_margin_mm: 3.0
+    # assumed: re-mounting the base by hand moves it ~0.5 mm and pitches it ~0.5 deg
+    mount_offset_sd_mm: 0.5
+    mount_pitch_sd_deg: 0.5
 
 tactile:
   # The soft optical tactile pad of chapters I-II (Dragon Skin 10 ridge with a TPU lightguide).

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import signal
 import time
@@ -128,9 +129,14 @@ def _tendon_goal_ticks(total_deg: float) -> tuple[int, int]:
     return round(float(ticks_from_mm(flexor_mm))), round(float(ticks_from_mm(extensor_mm)))
 
 
-def _drain(rig: Rig, writer: RecordingWriter, stats: CaptureStats) -> list[int]:
-    """Write everything the sensors produced since the last tick; return the photodiode counts."""
+def _drain(
+    rig: Rig, writer: RecordingWriter, stats: CaptureStats, touch: TouchStop | None = None
+) -> list[int]:
+    """Write everything the sensors produced since the last tick; return the photodiode counts
+    (and hand the fingertip loads to a ``touch`` in progress)."""
     samples = rig.board.read()
+    if touch is not None:
+        touch.feed(samples)
     _write_board(writer, stats, samples)
     while (frame := rig.camera.read(timeout_s=0.0)) is not None:
         writer.write_frame(frame)
@@ -177,6 +183,38 @@ def _write_i0(writer: RecordingWriter, host_time_ns: int, counts: list[int]) -> 
     )
 
 
+class TouchStop:
+    """A touch's closed loop: the pad retracts once the fingertip cells read ``stop_force_n``,
+    so a touch loads the tip lightly wherever the session put it."""
+
+    def __init__(self, stop_force_n: float) -> None:
+        self.stop_force_n = stop_force_n
+        self.stopped = False
+
+    def feed(self, samples: list[Any]) -> None:
+        for s in samples:
+            if math.hypot(s.force_x_n, s.force_z_n) >= self.stop_force_n:
+                self.stopped = True
+
+
+def _touch_stop_n(value: float | None) -> float:
+    if value is not None:
+        return float(value)
+    from rig.config import default_rig
+
+    touch = default_rig().stage.touch
+    if touch is None:
+        raise ConfigError("rig.stage.touch: the touch routine needs the stage's touch axis")
+    return float(touch.stop_force_n)
+
+
+def _set_frame(rig: Rig, kind: str) -> None:
+    """The stage's frame for a segment: the touch routine's is the rig's (rig.touch)."""
+    set_frame = getattr(rig.stage, "set_frame", None)
+    if set_frame is not None:
+        set_frame("touch" if kind == "touch" else "press")
+
+
 def run_protocol(
     rig: Rig,
     timeline: Timeline,
@@ -186,13 +224,16 @@ def run_protocol(
     progress: bool = True,
     watchdog: StallWatchdog | None = None,
     end_ns: int | None = None,
+    touch_stop_n: float | None = None,
 ) -> CaptureStats:
     """Drive ``rig`` through ``timeline`` at ``rate_hz`` control ticks, recording everything.
 
     Returns the counts; a device error, a tripped stall ``watchdog`` (which has already stopped
     the motors) or an interrupt ends the loop with what was recorded so far (the caller's
     ``finally`` closes the file). ``end_ns``: the rig has nothing after this host time (a
-    replayed recording's last motor state); no tick is due after it.
+    replayed recording's last motor state); no tick is due after it. ``touch_stop_n``: the
+    fingertip load at which a touch retracts (default the rig config's
+    ``stage.touch.stop_force_n``).
     """
     stats = CaptureStats()
     dt_ns = round(1e9 / rate_hz)
@@ -205,6 +246,8 @@ def run_protocol(
             f"protocol's {timeline.duration_s:.1f} s"
         )
     segment: Segment | None = None
+    touch: TouchStop | None = None
+    retract_mm = 0.0
     rest_counts: list[int] = []
     bar = progress_bar(
         total=round(timeline.duration_s, 1), unit="s", desc="capture", disable=not progress
@@ -234,16 +277,22 @@ def run_protocol(
                     name=f"{segment.kind}[{segment.index}]",
                     target={"surface": segment.surface, "frequency_hz": segment.frequency_hz},
                 )
+                _set_frame(rig, segment.kind)
                 rig.stage.set_surface(segment.surface)
+                touch = None
+                if segment.kind == "touch":
+                    touch = TouchStop(_touch_stop_n(touch_stop_n))
+                    retract_mm = timeline.setpoint_at(max(segment.end_s - 1e-6, 0.0)).depth_mm
             command = rig.motors.write_goal(*_tendon_goal_ticks(sp.total_deg))
             writer.write_motor_command(command)
             stats.clamped_commands += int(command.clamped)
-            rig.stage.move_to(sp.depth_mm)
+            # A touch that felt the pad backs off at once (the timeline's retract).
+            rig.stage.move_to(retract_mm if touch is not None and touch.stopped else sp.depth_mm)
             writer.write_motor_state(rig.motors.read_state())
             stats.motor_states += 1
             stats.recorded_s = t_s  # the tick's motor state is in the file
             writer.write_stage(rig.stage.read_state())
-            counts = _drain(rig, writer, stats)
+            counts = _drain(rig, writer, stats, touch)
             if segment.kind == "rest":
                 rest_counts.extend(counts)
             writer.maybe_flush()
@@ -302,7 +351,7 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
             "; readable with pipeline.recording.read_recording, rename it to .mcap to use it); "
             "move it away or pass overwrite=true"
         )
-    timeline = build_timeline(typed.protocol, typed.rig.finger, typed.rig.seed)
+    timeline = build_timeline(typed.protocol, typed.rig.finger, typed.rig.seed, typed.rig.stage)
     rig = make_rig(typed.rig)
     protocol_name, replay_note, end_ns = typed.protocol.name, None, None
     if rig.kind == "playback":
@@ -353,6 +402,9 @@ def _run_locked(cfg: DictConfig, typed: Config, out: Path, view: Any = None) -> 
                         progress=typed.capture.progress,
                         watchdog=watchdog,
                         end_ns=end_ns,
+                        touch_stop_n=(
+                            typed.rig.stage.touch.stop_force_n if typed.rig.stage.touch else None
+                        ),
                     )
                 finally:
                     if watchdog is not None:
@@ -473,7 +525,7 @@ def replayed_protocol(rig: Rig, typed: Config, configured: Timeline) -> tuple[Ti
             f"fibercal can run ({exc})"
         ) from exc
     seed = int((session.get("extra") or {}).get("seed", typed.rig.seed))
-    timeline = build_timeline(protocol, typed.rig.finger, seed)
+    timeline = build_timeline(protocol, typed.rig.finger, seed, typed.rig.stage)
     note = (
         f"{recording.path} replayed with the protocol it was recorded with, {protocol.name} "
         f"({timeline.duration_s:.1f} s, seed {seed})"

@@ -15,9 +15,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.config import PhaseConfig, ProtocolConfig
-from rig.config import JOINTS, ConfigError, FingerConfig
-from rig.kinematics import joint_limits_deg
+from rig.config import JOINTS, ConfigError, FingerConfig, StageConfig
+from rig.kinematics import joint_angles_from_total, joint_limits_deg
 from rig.session_calibration import ROUTINE_HOLD_S, ROUTINE_REST_S
+from rig.touch import contact_position_mm
 from rig.twin.contact import SURFACES
 
 
@@ -172,6 +173,68 @@ def _press(b: _Builder, phase: PhaseConfig, finger: FingerConfig) -> list[Segmen
     return segments
 
 
+#: A touch: the finger settles at its posture for this long before the pad approaches, s.
+TOUCH_SETTLE_S = 0.3
+#: How far past the nominal contact the slow approach reaches before it gives up, mm.
+TOUCH_REACH_MM = 7.0
+#: How far the pad backs off after a touch before the finger moves, mm.
+TOUCH_BACKOFF_MM = 1.0
+
+
+@dataclass(frozen=True)
+class TouchPlan:
+    """One touch of the routine: the posture and the stage positions of its approach."""
+
+    total_deg: float
+    #: Where the pad would touch the nominal finger (no session error, no mounting offset), mm.
+    nominal_mm: float
+    #: The slow approach runs from ``start_mm`` to ``end_mm``; the pad backs off to ``retract_mm``.
+    start_mm: float
+    end_mm: float
+    retract_mm: float
+
+
+def touch_plans(
+    totals_deg: list[float], finger: FingerConfig, stage: StageConfig
+) -> list[TouchPlan]:
+    """The routine's touches: each posture's nominal contact (rig.touch) and its approach, in
+    the touch frame, inside the stage's touch travel."""
+    t = stage.touch
+    if t is None:
+        raise ConfigError("rig.stage.touch: this rig has no touch axis (protocol.touch=true)")
+    lo, hi = (float(v) for v in t.travel_mm)
+    out = []
+    for total in totals_deg:
+        nominal = float(contact_position_mm(joint_angles_from_total(total, finger), finger, t))
+        start = min(max(nominal - t.approach_margin_mm, lo), hi)
+        end = min(nominal + TOUCH_REACH_MM, hi)
+        out.append(TouchPlan(float(total), nominal, start, end, max(start - TOUCH_BACKOFF_MM, lo)))
+    return out
+
+
+def touch_phases(totals_deg: list[float]) -> list[PhaseConfig]:
+    """The touch routine as phases: the rest, then one touch per posture."""
+    return [PhaseConfig(kind="rest", duration_s=CALIBRATE_REST_S - 0.5, move_s=0.5)] + [
+        PhaseConfig(kind="touch", total_deg=[float(t), float(t)], move_s=0.8) for t in totals_deg
+    ]
+
+
+def _touch(b: _Builder, phase: PhaseConfig, plan: TouchPlan, stage: StageConfig) -> None:
+    """Back the pad off, flex to the posture, settle, run fast to the approach's start, slowly
+    on to its end (the capture loop retracts at contact), then back off."""
+    assert stage.touch is not None
+    fast = stage.max_speed_mm_s
+    first = min(b.depth[-1], plan.retract_mm)
+    b.go(b.total[-1], first, abs(b.depth[-1] - first) / fast + 0.05)
+    b.go(plan.total_deg, first, phase.move_s)
+    b.hold(TOUCH_SETTLE_S)
+    b.go(plan.total_deg, plan.start_mm, abs(plan.start_mm - first) / fast + 0.05)
+    b.go(
+        plan.total_deg, plan.end_mm, (plan.end_mm - plan.start_mm) / stage.touch.approach_speed_mm_s
+    )
+    b.go(plan.total_deg, plan.retract_mm, (plan.end_mm - plan.retract_mm) / fast + 0.05)
+
+
 def check_press_surfaces(protocol: ProtocolConfig) -> None:
     """Every press phase's surfaces one the stage carries, or a :class:`ConfigError` naming the
     key: found before a device starts or a recording opens, not at the press itself."""
@@ -188,7 +251,9 @@ def check_press_surfaces(protocol: ProtocolConfig) -> None:
                 )
 
 
-def build_timeline(protocol: ProtocolConfig, finger: FingerConfig, seed: int) -> Timeline:
+def build_timeline(
+    protocol: ProtocolConfig, finger: FingerConfig, seed: int, stage: StageConfig | None = None
+) -> Timeline:
     """Turn a protocol config into setpoint knots and phase segments.
 
     Parameters
@@ -200,15 +265,24 @@ def build_timeline(protocol: ProtocolConfig, finger: FingerConfig, seed: int) ->
         given as MCP angles to total flexion.
     seed
         Seeds the random postures; the same seed gives the same timeline.
+    stage
+        The stage (``protocol.touch``: its touch axis plans the touches).
     """
     check_press_surfaces(protocol)
     rng = np.random.default_rng(seed)
     b = _Builder()
     segments: list[Segment] = []
     phases = list(protocol.phases)
-    if protocol.calibrate:
+    plans: list[TouchPlan] = []
+    if protocol.calibrate and protocol.touch:
+        if stage is None:
+            raise ConfigError("protocol.touch: the touch routine needs the rig's stage")
+        plans = touch_plans(protocol.touch_total_deg, finger, stage)
+        phases = touch_phases(protocol.touch_total_deg) + phases
+    elif protocol.calibrate:
         lo, hi = finger.total_angle_deg
         phases = calibration_phases(protocol.calibrate_s, (lo, hi)) + phases
+    n_touch = 0
     for i, phase in enumerate(phases):
         start = b.now
         if phase.kind == "rest":
@@ -220,6 +294,18 @@ def build_timeline(protocol: ProtocolConfig, finger: FingerConfig, seed: int) ->
             _random(b, phase, finger, rng)
         elif phase.kind == "calibrate":
             _calibrate(b, phase)
+        elif phase.kind == "touch":
+            if not plans:
+                raise ConfigError(
+                    f"protocol.phases[{i}]: a touch is part of the touch routine "
+                    "(protocol.calibrate=true protocol.touch=true)"
+                )
+            assert stage is not None
+            _touch(b, phase, plans[n_touch], stage)
+            n_touch += 1
+            # The pad's hard face (rig.twin.contact: the touch frame's surface).
+            segments.append(Segment(i, "touch", start, b.now, "hard"))
+            continue
         elif phase.kind == "press":
             for s in _press(b, phase, finger):
                 segments.append(Segment(i, s.kind, s.start_s, s.end_s, s.surface, s.frequency_hz))

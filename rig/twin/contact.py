@@ -103,15 +103,24 @@ def solve_pressed_tip(
     return PressedTip(state, force, compression, travel - compression)
 
 
+#: The stage's frames: ``press`` (position 0 barely touches the tip, ch. VI 3.1) and ``touch``
+#: (position along the axis from ``stage.touch.origin_mm``, fixed to the rig; rig/touch.py).
+STAGE_FRAMES = ("press", "touch")
+
+
 class StageAxis:
     """Stage kinematics: constant speed towards the target, inside the travel."""
 
     def __init__(self, travel_mm: list[float], speed_mm_s: float) -> None:
         self.lo, self.hi = float(travel_mm[0]), float(travel_mm[1])
+        self.press_travel = (self.lo, self.hi)
         self.position_mm = self.lo
         self.target_mm = self.lo
         self.speed = float(speed_mm_s)
         self.surface = "none"
+        self.frame = "press"
+        #: A stalled lead screw (tests, the touch routine's refusals): the stage stops here.
+        self.stall_at_mm: float | None = None
 
     def step(self, dt_s: float) -> None:
         err = self.target_mm - self.position_mm
@@ -120,6 +129,8 @@ class StageAxis:
             self.position_mm = self.target_mm
         else:
             self.position_mm += reach if err > 0 else -reach
+        if self.stall_at_mm is not None:
+            self.position_mm = min(self.position_mm, self.stall_at_mm)
 
 
 class TwinStage:
@@ -136,6 +147,23 @@ class TwinStage:
         w = self._world
         w.advance_to_now()
         w.stage.target_mm = min(max(float(position_mm), w.stage.lo), w.stage.hi)
+
+    def set_frame(self, frame: str) -> None:
+        """``press`` or ``touch`` (:data:`STAGE_FRAMES`): what the position measures. Entering
+        the touch frame the stage starts at its touch travel's near end (homed there)."""
+        if frame not in STAGE_FRAMES:
+            raise ValueError(f"stage: {frame!r} is not a stage frame ({', '.join(STAGE_FRAMES)})")
+        w = self._world
+        w.advance_to_now()
+        st = w.stage
+        if frame == st.frame:
+            return
+        touch = w.cfg.stage.touch
+        if frame == "touch" and touch is None:
+            raise ValueError("stage: the rig has no touch axis (rig.stage.touch)")
+        st.frame = frame
+        st.lo, st.hi = (float(v) for v in touch.travel_mm) if frame == "touch" else st.press_travel
+        st.position_mm = st.target_mm = st.lo
 
     def set_surface(self, surface: str) -> None:
         """Declare the surface on the stage (``soft``, ``hard`` or ``none``)."""

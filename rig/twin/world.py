@@ -9,6 +9,7 @@ order, one per effect, so switching one effect off leaves the others' noise unch
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections import deque
 from typing import Any
@@ -17,6 +18,7 @@ import numpy as np
 
 from rig.config import JOINTS, RigConfig
 from rig.kinematics import load_units_from_tendon_n, mm_from_ticks
+from rig.touch import Mounting, contact_position_mm
 from rig.twin.board import MovingAverage
 from rig.twin.clocks import DeviceClock, TwinClock, UsbLatency, draw_drift_ppm, draw_offset
 from rig.twin.config import TwinConfig
@@ -34,7 +36,7 @@ from rig.twin.present_load import PresentLoad, PresentLoadParams
 
 _STREAMS = (
     "session", "clocks", "motors", "optics", "board", "loadcell", "camera",
-    "usb_board", "usb_motors", "usb_camera", "load", "tendon_cell", "camera_faults",
+    "usb_board", "usb_motors", "usb_camera", "load", "tendon_cell", "camera_faults", "mount",
 )  # fmt: skip
 
 
@@ -131,6 +133,19 @@ class World:
         self.flexor = MotorAxis(rest[0], speed)
         self.extensor = MotorAxis(rest[1], speed)
         self.stage = StageAxis(cfg.stage.travel_mm, cfg.stage.max_speed_mm_s)
+        # The mounting (where the base sits against the stage's rig frame), on its own stream
+        # so every other draw of a seed is unchanged; it matters only to a touch.
+        self.touch = cfg.stage.touch
+        self.mounting = Mounting()
+        if self.touch is not None:
+            rm = self.rng["mount"]
+            off = self.touch.mount_offset_sd_mm * rm.standard_normal(2)
+            pitch = self.touch.mount_pitch_sd_deg * float(rm.standard_normal())
+            self.mounting = Mounting(float(off[0]), float(off[1]), pitch)
+            # The pad pushes along the axis, in the finger's base frame (pitched).
+            self._touch_contact = dataclasses.replace(
+                s.contact, force_direction_deg=self.touch.axis_deg + pitch
+            )
 
         self._mm_per_tick = float(mm_from_ticks(1, cfg.motor))
         # Present load from current; the per-session current-sense zero is drawn on its own stream.
@@ -174,6 +189,8 @@ class World:
             "bend_loss_at_ref": self.optics.bend_loss_at_ref,
             "flexor_rest_ticks": self.flexor.rest_ticks,
             "extensor_rest_ticks": self.extensor.rest_ticks,
+            "mount_offset_mm": [self.mounting.offset_x_mm, self.mounting.offset_z_mm],
+            "mount_pitch_deg": self.mounting.pitch_deg,
             "board_clock": self.board_clock.mapping(),
             "motor_clock": self.motor_clock.mapping(),
             "camera_drift_ppm": self.camera_drift_ppm,
@@ -211,7 +228,10 @@ class World:
         gf, ge = self.friction.update(xf - self._x_prev[0], xe - self._x_prev[1])
         self._x_prev = (xf, xe)
         self._theta_prev = self.state.theta_rad
-        if s.contact.torque_enabled:
+        touch_mm = None
+        if self.stage.frame == "touch":
+            depth, force, touch_mm = self._solve_touch(xf, xe, gf, ge)
+        elif s.contact.torque_enabled:
             depth, force = self._solve_press(xf, xe, gf, ge)
         else:
             depth = max(self.stage.position_mm, 0.0) if self.stage.surface != "none" else 0.0
@@ -221,7 +241,9 @@ class World:
             if key != self._solve_key:
                 self.state = self.statics.solve(xf, xe, self.state.theta_rad, gf, ge)
                 self._solve_key = key
-        fx, fz = force_components_n(force, s.contact)
+        fx, fz = force_components_n(
+            force, self._touch_contact if self.stage.frame == "touch" else s.contact
+        )
         st = self.state
         # Winding in (flexor forward, extensor backward) drives the gears' friction too.
         motor = cfg.motor
@@ -290,6 +312,9 @@ class World:
                 "force_z_n": fz,
                 "contact_depth_mm": depth,
                 "stage_mm": self.stage.position_mm,
+                "stage_frame": self.stage.frame,
+                # Where the pad would first touch the unloaded tip (touch frame only), mm.
+                "touch_contact_mm": touch_mm,
                 "surface": self.stage.surface,
                 **opt,
                 "intensity_ratio_true": opt["transmission"] / self._transmission_rest,
@@ -321,6 +346,36 @@ class World:
             self._solve_key = press_key
         assert self._press is not None
         return self._press.compression_mm, self._press.force_n
+
+    def _solve_touch(
+        self, xf: float, xe: float, gf: float, ge: float
+    ) -> tuple[float, float, float]:
+        """The stage as a ruler (``stage.touch``): its position is absolute along the axis, so
+        the pad's travel beyond first contact is the position less where the unloaded tip
+        meets it (:func:`rig.touch.contact_position_mm`, the session's mounting); the finger
+        always yields to the touch (the contact torque on). Returns compression (mm), force
+        (N) and the contact position (mm)."""
+        assert self.touch is not None
+        key = (xf, xe, gf, ge)
+        if key != self._free_key:
+            self._free = self.statics.solve(xf, xe, self._free.theta_rad, gf, ge)
+            self._free_key = key
+        contact = float(
+            contact_position_mm(
+                np.degrees(self._free.theta_rad), self.cfg.finger, self.touch, self.mounting
+            )
+        )
+        travel = self.stage.position_mm - contact
+        press_key = (*key, self.stage.position_mm, "touch")
+        if press_key != self._solve_key:
+            self._press = solve_pressed_tip(
+                self.statics, self._free, xf, xe, (gf, ge), travel, "hard",
+                self._touch_contact, self._press,
+            )  # fmt: skip
+            self.state = self._press.state
+            self._solve_key = press_key
+        assert self._press is not None
+        return self._press.compression_mm, self._press.force_n, contact
 
     def _reset_board_clock(self, t_ns: int) -> None:
         """The board reboots: ``micros()`` restarts at 0 on the same resonator."""

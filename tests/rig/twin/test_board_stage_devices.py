@@ -38,11 +38,11 @@ def test_twin_stage_reads_whole_lead_screw_ticks() -> None:
     rig = make_twin_rig(cfg)
     rig.start()
     rig.stage.set_surface("soft")
-    rig.stage.move_to(1.0)
+    rig.stage.move_to(3.0)
     rig.clock.sleep_until_ns(rig.clock.now_ns() + 234_567_891)  # part of the way there
     state = rig.stage.read_state()
     ticks_per_mm = cfg.motor.ticks_per_rev / cfg.stage.lead_screw_pitch_mm
-    assert 0.0 < state.position_mm < 1.0
+    assert 0.0 < state.position_mm < 3.0
     assert state.position_mm * ticks_per_mm == round(state.position_mm * ticks_per_mm)
     assert abs(state.position_mm - rig.world.stage.position_mm) <= 0.5 / ticks_per_mm
     assert 0 <= state.device_time_ms < cfg.stage.clock_wrap_ms == 32768  # the XL430's tick

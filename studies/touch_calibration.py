@@ -1,0 +1,224 @@
+"""Calibration by touch on fresh twin sessions: against truth, beside the other modes, and what
+the touches identify (``make study-touch``).
+
+Each seed is one mounting recorded twice from the twin's devices (the rows of
+:func:`pipeline.testing.twin_session`, no rendering): once with the touch routine
+(``protocol.calibrate=true protocol.touch=true``) and once with the close-and-release routine.
+``pipeline.calibrate`` adapts the shipped models with ``labels=touch`` on the first and
+``camera`` / ``none`` on the second; every target is scored against the twin's truth on the rows
+after its routine (RMSE, share inside the 95 % interval, share flagged valid). Then, in memory,
+the touch update is refitted with the first ``k`` touches (error against ``k``) and with parts of
+it switched off (the rest, the total's tie), and the posterior sd of each joint's curve shows
+what is left. It writes ``reports/touch/table.md`` and ``metrics.json``.
+
+    python studies/touch_calibration.py --models models --seeds 101 102 103 104
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline import calibrate
+from pipeline.calibrate_touch import later_rows, touch_data, touch_routine_rows
+from pipeline.config import compose, validate_config
+from pipeline.dataset import processed_path, write_processed
+from pipeline.testing import twin_session
+from rig.artifact import list_versions
+from rig.estimator import LiveEstimator
+from rig.touch_calibration import JOINT_TARGETS, TOTAL_TARGET, TouchData, fit_touch
+
+ROOT = Path(__file__).resolve().parents[1]
+Z95 = 1.959963984540054
+MODES = ("uncalibrated", "none", "camera", "touch")
+ANGLES = (TOTAL_TARGET, *JOINT_TARGETS)
+
+
+def score(est: LiveEstimator, rows: pd.DataFrame) -> dict[str, float]:
+    e = calibrate.estimate_rows(est, rows)
+    err = np.asarray(e.value, np.float64) - rows[f"true_{est.target}"].to_numpy(np.float64)
+    ok = np.isfinite(err)
+    inside = np.abs(err[ok]) <= Z95 * np.asarray(e.std, np.float64)[ok]
+    return {
+        "rmse": float(np.sqrt(np.mean(err[ok] ** 2))),
+        "coverage": float(inside.mean()),
+        "valid": float(np.mean(np.asarray(e.valid, bool))),
+        "n": int(ok.sum()),
+    }
+
+
+def record(root: Path, name: str, seed: int, protocol: str, touch: bool) -> None:
+    out = processed_path(root / "processed", name)
+    if out.exists():
+        return
+    over = ["protocol.calibrate=true", *(["protocol.touch=true"] if touch else [])]
+    write_processed(twin_session(seed, protocol, session=name, overrides=over), out)
+
+
+def cfg_for(root: Path, models: Path, name: str, labels: str):
+    return validate_config(compose([
+        f"paths.raw={root / 'raw'}", f"paths.interim={root / 'interim'}",
+        f"paths.processed={root / 'processed'}", f"paths.models={models}",
+        f"session={name}", f"labels={labels}",
+    ]))  # fmt: skip
+
+
+def bases(models: Path) -> dict[str, Path]:
+    return {
+        d.name: list_versions(d)[-1][1]
+        for d in sorted(p for p in models.iterdir() if p.is_dir())
+        if list_versions(d)
+    }
+
+
+def subset(data: TouchData, idx: list[int]) -> TouchData:
+    return TouchData(
+        [data.contacts[i] for i in idx],
+        {t: v[idx] for t, v in data.m.items()},
+        data.direction[idx],
+        data.rest,
+    )
+
+
+def refit_scores(
+    models: Path, df: pd.DataFrame, name: str, cfg
+) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
+    """RMSE of the angle targets after the touch update refitted on the first k touches and
+    with parts off; and each joint's posterior sd at its knots (mean over the knots)."""
+    base = bases(models)
+    rows = touch_routine_rows(df, name)
+    later = later_rows(df)
+    est = {t: LiveEstimator.load(base[t]) for t in ANGLES}
+    priors = {t: e.session_prior for t, e in est.items()}
+    data = touch_data(rows, est, cfg.rig.stage.touch, name)
+    k_all = len(data.contacts)
+    variants: dict[str, tuple[list[int], tuple[str, ...]]] = {
+        f"k={k}": (list(range(k)), ("rest", "touch", "total")) for k in range(0, k_all + 1)
+    }
+    variants["all, no total tie"] = (list(range(k_all)), ("rest", "touch"))
+    variants["all, no rest"] = (list(range(k_all)), ("touch", "total"))
+    variants["rest only"] = ([], ("rest",))
+    out, sds = {}, {}
+    for label, (idx, use) in variants.items():
+        post = fit_touch(subset(data, idx), priors, cfg.rig.finger, cfg.rig.stage.touch, use=use)
+        out[label] = {}
+        for t in ANGLES:
+            e = LiveEstimator.load(base[t])
+            e.adapt(post.fits[t])
+            out[label][t] = score(e, later)["rmse"]
+        sds[label] = {
+            t: float(
+                np.mean(np.sqrt(np.diag(np.asarray(post.fits[t].cov))[: len(post.fits[t].knots)]))
+            )
+            for t in ANGLES
+        }
+    return out, sds
+
+
+def run(args: argparse.Namespace) -> dict:
+    root, models = args.root, args.models
+    results: dict[str, dict] = {}
+    by_k: dict[str, dict] = {}
+    sds: dict[str, dict] = {}
+    for i, seed in enumerate(args.seeds):
+        protocol = args.protocols[i % len(args.protocols)]
+        t_name, r_name = f"touch-{protocol}-s{seed}", f"ramp-{protocol}-s{seed}"
+        record(root, t_name, seed, protocol, True)
+        record(root, r_name, seed, protocol, False)
+        res: dict[str, dict] = {}
+        for mode, name in (("touch", t_name), ("camera", r_name), ("none", r_name)):
+            summary = calibrate.run(cfg_for(root, models, name, mode))
+            df = pd.read_parquet(processed_path(root / "processed", name))
+            later = later_rows(df)
+            for t, v in summary["targets"].items():
+                res.setdefault(mode, {})[t] = score(LiveEstimator.load(v["path"]), later)
+                if mode == "touch":
+                    res.setdefault("uncalibrated", {})[t] = score(
+                        LiveEstimator.load(bases(models)[t]), later
+                    )
+            if mode == "touch":
+                res["mounting"] = summary.get("routine_mounting") or {}
+        df = pd.read_parquet(processed_path(root / "processed", t_name))
+        routine = df[~df.index.isin(later_rows(df).index)]
+        res["routine_s"] = float(df[df["phase"].astype(str).str.startswith("touch[")]["t_s"].max())
+        del routine
+        by_k[t_name], sds[t_name] = refit_scores(
+            models, df, t_name, cfg_for(root, models, t_name, "touch")
+        )
+        results[t_name] = res
+        print(f"{t_name}: done", flush=True)
+    return {"sessions": results, "by_k": by_k, "posterior_sd": sds}
+
+
+def pooled(results: dict, mode: str, target: str) -> dict[str, float]:
+    rows = [r[mode][target] for r in results.values()]
+    n = np.array([r["n"] for r in rows], float)
+    return {
+        "rmse": float(np.sqrt(np.sum(n * np.square([r["rmse"] for r in rows])) / n.sum())),
+        "coverage": float(np.sum(n * np.array([r["coverage"] for r in rows])) / n.sum()),
+        "valid": float(np.sum(n * np.array([r["valid"] for r in rows])) / n.sum()),
+    }
+
+
+def tables(metrics: dict) -> str:
+    res = metrics["sessions"]
+    targets = [*ANGLES, "force_n"]
+    head = "| session | mode | " + " | ".join(targets) + " |"
+    lines = [
+        "RMSE vs truth (deg; N for force) / 95 % coverage / valid share, rows after the routine",
+        "",
+        head,
+        "|---|---|" + "---|" * len(targets),
+    ]
+    for name in [*res, "pooled"]:
+        for mode in MODES:
+            cells = []
+            for t in targets:
+                r = pooled(res, mode, t) if name == "pooled" else res[name][mode][t]
+                cells.append(f"{r['rmse']:.2f} / {r['coverage']:.2f} / {r['valid']:.3f}")
+            lines.append(f"| {name} | {mode} | " + " | ".join(cells) + " |")
+    lines += ["", "Touch update refitted in memory: pooled RMSE vs truth (deg) by what it uses", ""]
+    variants = list(next(iter(metrics["by_k"].values())))
+    lines.append("| variant | " + " | ".join(ANGLES) + " | mean posterior knot sd (deg) |")
+    lines.append("|---|" + "---|" * (len(ANGLES) + 1))
+    for v in variants:
+        cells = []
+        for t in ANGLES:
+            e = [metrics["by_k"][s][v][t] for s in metrics["by_k"]]
+            cells.append(f"{float(np.sqrt(np.mean(np.square(e)))):.2f}")
+        sd = [
+            np.mean([metrics["posterior_sd"][s][v][t] for s in metrics["posterior_sd"]])
+            for t in JOINT_TARGETS
+        ]
+        lines.append(
+            f"| {v} | " + " | ".join(cells) + " | " + " / ".join(f"{x:.2f}" for x in sd) + " |"
+        )
+    lines.append("")
+    lines.append(
+        "Routine lengths (s): " + ", ".join(f"{n} {r['routine_s']:.1f}" for n, r in res.items())
+    )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", type=Path, default=ROOT / "models")
+    ap.add_argument("--root", type=Path, default=ROOT / "data" / "study_touch")
+    ap.add_argument("--out", type=Path, default=ROOT / "reports" / "touch")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103, 104])
+    ap.add_argument("--protocols", nargs="+", default=["random", "sweep"])
+    args = ap.parse_args()
+    metrics = run(args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    text = tables(metrics)
+    (args.out / "table.md").write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,148 @@
+"""Touch geometry, contact detection and the joint update of calibration by touch."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rig.config import default_rig
+from rig.kinematics import forward_kinematics, joint_angles_from_total
+from rig.session_calibration import SessionPrior
+from rig.touch import Mounting, axis, contact_jacobian, contact_position_mm, first_contact_point
+from rig.touch_calibration import (
+    JOINT_TARGETS,
+    TOTAL_TARGET,
+    Contact,
+    TouchData,
+    TouchError,
+    detect_contact,
+    fit_touch,
+)
+
+RIG = default_rig()
+TOUCH = RIG.stage.touch
+FINGER = RIG.finger
+
+
+def test_the_straight_finger_meets_the_pad_at_its_tip_less_the_origin():
+    # Straight: the sphere's nearest point to the pad is the link's end, on the x axis.
+    u = axis(TOUCH)
+    length = sum(FINGER.link_lengths_mm.as_tuple())
+    centre = np.array([length - TOUCH.tip_radius_mm, 0.0])
+    expected = float((centre - TOUCH.origin_mm) @ u - TOUCH.tip_radius_mm)
+    assert contact_position_mm([0.0, 0.0, 0.0], FINGER, TOUCH) == pytest.approx(expected)
+    assert first_contact_point([0.0, 0.0, 0.0], FINGER, TOUCH, 8.0)[0] == "tip"
+
+
+def test_a_mounting_offset_moves_the_contact_by_its_component_along_the_axis():
+    th = joint_angles_from_total(60.0, FINGER)
+    m = Mounting(0.4, -0.3, 0.0)
+    du = 0.4 * math.cos(math.radians(TOUCH.axis_deg)) - 0.3 * math.sin(math.radians(TOUCH.axis_deg))
+    shift = contact_position_mm(th, FINGER, TOUCH, m) - contact_position_mm(th, FINGER, TOUCH)
+    assert float(shift) == pytest.approx(du, abs=1e-9)
+
+
+def test_the_jacobian_matches_a_finite_step_of_the_forward_kinematics():
+    th = np.array([20.0, 25.0, 30.0])
+    jac = contact_jacobian(th, FINGER, TOUCH)
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = 0.5
+        step = contact_position_mm(th + e, FINGER, TOUCH) - contact_position_mm(th, FINGER, TOUCH)
+        assert float(step) == pytest.approx(0.5 * jac[j], rel=0.02, abs=1e-3)
+    # The tip is where the kinematics puts it: a flexed DIP moves it towards -z.
+    assert forward_kinematics(th[0], th[1], th[2], FINGER).tip[2] < 0
+
+
+def _trace(contact_mm: float, k_n_per_mm: float, speed: float = 5.0, start: float = 0.0):
+    rng = np.random.default_rng(3)
+    t = np.arange(0, 3.0, 1 / 30)
+    s = np.minimum(start + speed * np.maximum(t - 0.3, 0), 40.0)
+    f = k_n_per_mm * np.maximum(s - contact_mm, 0.0) + 0.01 * rng.standard_normal(t.size)
+    stop = np.flatnonzero(f > TOUCH.stop_force_n)
+    if stop.size:  # the closed loop retracts
+        s[stop[0] + 1 :] = s[stop[0]] - np.arange(1, t.size - stop[0]) * 0.2
+        f[stop[0] + 1 :] = np.maximum(k_n_per_mm * (s[stop[0] + 1 :] - contact_mm), 0.0)
+    return t, s, f
+
+
+@pytest.mark.parametrize(("k", "tol_mm"), [(0.06, 0.3), (0.3, 0.1)])
+def test_the_contact_is_where_the_load_turns_from_flat(k, tol_mm):
+    # A yielding finger (0.06 N/mm) reaches the threshold 1 mm past the touch.
+    t, s, f = _trace(4.0, k)
+    c = detect_contact("touch[1]", t, s, f, TOUCH)
+    assert c.position_mm == pytest.approx(4.0, abs=tol_mm)
+    assert c.peak_force_n < 0.5
+    # The posture is read on the approach just before the contact.
+    assert (s[c.before] < c.position_mm).all()
+    assert (f[c.before] < TOUCH.contact_force_n).all()
+
+
+def test_the_tendon_cell_sharpens_a_soft_touch():
+    t, s, f = _trace(4.0, 0.06)
+    rng = np.random.default_rng(5)
+    # Through the joints' lever the tendon cell sees several times the tip's load.
+    tendon = 2.0 - 0.4 * np.maximum(s - 4.0, 0.0) + 0.015 * rng.standard_normal(s.size)
+    alone = abs(detect_contact("touch[1]", t, s, f, TOUCH).position_mm - 4.0)
+    both = abs(detect_contact("touch[1]", t, s, f, TOUCH, tendon_n=tendon).position_mm - 4.0)
+    assert both < 0.1
+    assert both <= alone
+
+
+def test_a_tip_loaded_before_the_pad_moves_is_refused_naming_the_posture():
+    t, s, f = _trace(4.0, 0.3)
+    with pytest.raises(TouchError, match=r"touch\[2\]: the tip is already loaded"):
+        detect_contact("touch[2]", t, s, f + 0.4, TOUCH)
+
+
+def test_no_contact_within_the_travel_and_a_stalled_stage_are_told_apart():
+    # The approach reaches its end and backs off at once, never loaded.
+    t = np.arange(0, 3.0, 1 / 30)
+    s = np.interp(t, [0.0, 0.3, 2.0, 2.5], [0.0, 0.0, 12.0, 9.0])
+    f = 0.01 * np.random.default_rng(4).standard_normal(t.size)
+    with pytest.raises(TouchError, match=r"touch\[3\]: no contact within the stage's travel"):
+        detect_contact("touch[3]", t, s, f, TOUCH)
+    # A lead screw that stops at 2 mm while the approach goes on, then backs off.
+    s_stall = np.minimum(s, 2.0)
+    with pytest.raises(TouchError, match=r"touch\[3\]: the stage stalled at 2.00 mm"):
+        detect_contact("touch[3]", t, s_stall, f, TOUCH)
+
+
+def _prior(hi: float) -> SessionPrior:
+    return SessionPrior(
+        knots=tuple(np.linspace(0.0, hi, 6)), curve_sd=0.1 * hi, direction_sd=0.01,
+        bin_width=hi / 20, residual_sd={"camera": 0.3, "none": 0.5, "uncalibrated": 2.0},
+        knot_sd=tuple(np.linspace(0.02, 0.15, 6) * hi),
+    )  # fmt: skip
+
+
+def test_touches_move_the_joints_towards_the_truth_along_what_they_see():
+    priors = {t: _prior(40.0) for t in JOINT_TARGETS} | {TOTAL_TARGET: _prior(120.0)}
+    totals = [0.0, 45.0, 70.0, 95.0]
+    m = np.array([joint_angles_from_total(x, FINGER) for x in totals])
+    # The session: PIP takes 15 % more than the model thinks, MCP 10 % less.
+    truth = m * np.array([1.0, 1.15, 0.9])
+    meas = contact_position_mm(truth, FINGER, TOUCH)
+    data = TouchData(
+        [Contact(f"touch[{i}]", float(v), np.array([0]), 0.3, 5) for i, v in enumerate(meas)],
+        {**{t: m[:, j] for j, t in enumerate(JOINT_TARGETS)}, TOTAL_TARGET: m.sum(axis=1)},
+        np.ones(len(totals)),
+        {t: np.zeros(5) for t in priors},
+    )
+    post = fit_touch(data, priors, FINGER, TOUCH)
+    assert max(abs(r) for r in post.residual_post_mm) < 0.3 * max(
+        abs(r) for r in post.residual_prior_mm
+    )
+    after = np.stack(
+        [post.fits[t].apply(m[:, j], 0.0, 1.0)[0] for j, t in enumerate(JOINT_TARGETS)], axis=1
+    )
+    # Nearer the truth at the touched postures than the deployed estimate, in the tip's
+    # coordinate along the axis (what a touch measures; the rest goes to the mounting).
+    err_before = np.abs(contact_position_mm(m, FINGER, TOUCH) - meas)
+    err_after = np.abs(contact_position_mm(after, FINGER, TOUCH) - meas)
+    assert err_after.sum() < 0.7 * err_before.sum()
+    # The posterior is tighter than the prior where touches were made.
+    sd_post = np.sqrt(np.diag(np.asarray(post.fits["theta_mcp_deg"].cov))[:6])
+    assert (sd_post[1:] < np.asarray(priors["theta_mcp_deg"].knot_sd)[1:]).any()
