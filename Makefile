@@ -132,6 +132,10 @@ study-fibre: $(STAMP) ## Posture models with and without the intensity ratio, on
 study-fibre-contact: $(STAMP) ## The same with the press deflecting the finger (contact torque on), trained and scored so
 	$(PY) studies/fibre_ablation.py --contact-torque $(ARGS)
 
+.PHONY: study-touch
+study-touch: $(STAMP) ## Calibration by touch on fresh twin mountings beside camera/none/uncalibrated, error vs touches (reports/touch/)
+	$(PY) studies/touch_calibration.py $(ARGS)
+
 .PHONY: study-present-load
 study-present-load: $(STAMP) ## The shipped models on fresh sessions with a worse XL430 present load
 	$(PY) studies/present_load_sensitivity.py $(ARGS)

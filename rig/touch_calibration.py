@@ -17,6 +17,7 @@ the maths and the figures.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +55,9 @@ class Contact:
     before: NDArray[np.int64]
     peak_force_n: float
     loaded_rows: int
+    #: The axis this contact was measured along, deg (None: ``stage.touch.axis_deg``); a
+    #: second stage axis (the observability study) measures the same posture another way.
+    axis_deg: float | None = None
 
 
 def detect_contact(
@@ -194,10 +198,14 @@ def fit_touch(
     touch: StageTouchConfig,
     contact_sd_mm: float = CONTACT_SD_MM,
     use: tuple[str, ...] = ("rest", "touch", "total"),
+    known: dict[str, NDArray[np.float64]] | None = None,
+    known_sd_deg: float = 0.3,
 ) -> TouchPosterior:
     """The Gaussian posterior of every angle target's session curve and the mounting from the
     touches (linearised, :data:`ITERATIONS` passes). ``use`` switches the rest, the touches and
-    the total's tie off for the study of what each identifies."""
+    the total's tie off for the study of what each identifies; ``known`` (target -> its value
+    at each touch, to ``known_sd_deg``) adds a posture fixed at the touches by another
+    measurement, the study's bound of what would close the gap."""
     targets = [t for t in (*JOINT_TARGETS, TOTAL_TARGET) if t in priors]
     joints = [t for t in JOINT_TARGETS if t in priors]
     if len(joints) != 3:
@@ -220,6 +228,10 @@ def fit_touch(
     s0[i_pitch, i_pitch] = max(touch.mount_pitch_sd_deg, 1e-3) ** 2
     k = len(data.contacts)
     meas = np.array([c.position_mm for c in data.contacts])
+    axes = [
+        touch if c.axis_deg is None else dataclasses.replace(touch, axis_deg=c.axis_deg)
+        for c in data.contacts
+    ]
     x = {t: design(data.m[t], data.direction, priors[t].knots) for t in targets}
     resid = {t: float(priors[t].residual_sd.get("camera", 0.0)) for t in targets}
 
@@ -238,6 +250,13 @@ def fit_touch(
                 lin_rows.append(a)
                 lin_y.append(y)
                 lin_var.append(priors[t].noise_sd("none") ** 2 + v)
+    for t, values in (known or {}).items():
+        for i in range(k):
+            a = np.zeros(n)
+            a[sl[t]] = x[t][i]
+            lin_rows.append(a)
+            lin_y.append(float(values[i] - data.m[t][i]))
+            lin_var.append(known_sd_deg**2)
     if "total" in use and TOTAL_TARGET in priors:
         for i in range(k):
             a = np.zeros(n)
@@ -251,19 +270,31 @@ def fit_touch(
     mean = np.zeros(n)
     cov = s0
     theta_m = np.stack([data.m[t] for t in joints], axis=1)  # (k, 3)
-    pred0 = contact_position_mm(theta_m, finger, touch)
+
+    def contact(theta: NDArray[np.float64], mount: Mounting) -> NDArray[np.float64]:
+        return np.array(
+            [float(contact_position_mm(theta[i], finger, axes[i], mount)) for i in range(k)]
+        )
+
+    def jacobian(theta: NDArray[np.float64], mount: Mounting) -> NDArray[np.float64]:
+        return np.stack([contact_jacobian(theta[i], finger, axes[i], mount) for i in range(k)])
+
+    pred0 = contact(theta_m, Mounting())
+    on_axis = np.array([c.axis_deg is None for c in data.contacts], np.float64)
     for _ in range(ITERATIONS if "touch" in use else 1):
         rows, ys, var = list(lin_rows), list(lin_y), list(lin_var)
         if "touch" in use:
             theta = theta_m + np.stack([x[t] @ mean[sl[t]] for t in joints], axis=1)
             mount = Mounting(0.0, 0.0, mean[i_pitch])
-            g = contact_position_mm(theta, finger, touch, mount) + mean[i_off]
-            jac = contact_jacobian(theta, finger, touch, mount)  # (k, 4)
+            g = contact(theta, mount) + on_axis * mean[i_off]
+            jac = jacobian(theta, mount)  # (k, 4)
             for i in range(k):
                 a = np.zeros(n)
                 for j, t in enumerate(joints):
                     a[sl[t]] = jac[i, j] * x[t][i]
-                a[i_off] = 1.0
+                # The base offset along this contact's axis (the first axis: the offset
+                # itself; another: its projection, the offset's other part unmodelled).
+                a[i_off] = 1.0 if data.contacts[i].axis_deg is None else 0.0
                 a[i_pitch] = jac[i, 3]
                 rows.append(a)
                 # Linearised about the current mean: y - g(mean) + a . mean.
@@ -280,9 +311,8 @@ def fit_touch(
         cov = s0 - s0 @ a_mat.T @ gain
     cov = 0.5 * (cov + cov.T)
     theta = theta_m + np.stack([x[t] @ mean[sl[t]] for t in joints], axis=1)
-    post = (
-        contact_position_mm(theta, finger, touch, Mounting(0.0, 0.0, mean[i_pitch])) + mean[i_off]
-    )
+    on_axis = np.array([c.axis_deg is None for c in data.contacts], np.float64)
+    post = contact(theta, Mounting(0.0, 0.0, mean[i_pitch])) + on_axis * mean[i_off]
     fits = {}
     for t in targets:
         pr = priors[t]
@@ -290,11 +320,13 @@ def fit_touch(
             knots=tuple(pr.knots),
             weights=tuple(float(v) for v in mean[sl[t]]),
             cov=tuple(tuple(float(v) for v in r) for r in cov[sl[t], sl[t]]),
-            residual_sd=float(pr.residual_sd.get("camera", 0.0)),
+            # Away from the touches the curve keeps its prior: the interval is the
+            # uncalibrated one (scale and residual) on the posterior covariance.
+            residual_sd=float(pr.residual_sd.get("uncalibrated", 0.0)),
             labels="touch",
             n_rows=k,
             n_bins=k,
-            cov_scale=float(pr.interval_scale.get("camera", 1.0)),
+            cov_scale=float(pr.interval_scale.get("uncalibrated", 1.0)),
         )
     return TouchPosterior(
         fits=fits,

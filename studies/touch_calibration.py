@@ -17,6 +17,7 @@ what is left. It writes ``reports/touch/table.md`` and ``metrics.json``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -30,12 +31,17 @@ from pipeline.dataset import processed_path, write_processed
 from pipeline.testing import twin_session
 from rig.artifact import list_versions
 from rig.estimator import LiveEstimator
-from rig.touch_calibration import JOINT_TARGETS, TOTAL_TARGET, TouchData, fit_touch
+from rig.touch import Mounting, contact_position_mm
+from rig.touch_calibration import JOINT_TARGETS, TOTAL_TARGET, Contact, TouchData, fit_touch
+from rig.twin import make_twin_rig
 
 ROOT = Path(__file__).resolve().parents[1]
 Z95 = 1.959963984540054
 MODES = ("uncalibrated", "none", "camera", "touch")
 ANGLES = (TOTAL_TARGET, *JOINT_TARGETS)
+#: The second stage axis of the study (vertical, the pad rising from below) and its noise.
+SECOND_AXIS_DEG = 90.0
+SECOND_AXIS_SD_MM = 0.1
 
 
 def score(est: LiveEstimator, rows: pd.DataFrame) -> dict[str, float]:
@@ -102,9 +108,51 @@ def refit_scores(
     variants["all, no total tie"] = (list(range(k_all)), ("rest", "touch"))
     variants["all, no rest"] = (list(range(k_all)), ("touch", "total"))
     variants["rest only"] = ([], ("rest",))
+    # What would close the gap, from the twin's truth at the touches: a second stage axis
+    # (vertical, from below: the tip is the lowest point of a flexed finger), or the posture
+    # itself known at the touches (e.g. the light at known postures, a hard-stop pose).
+    phase = rows["phase"].astype(str).to_numpy()
+    names = [p for p in dict.fromkeys(phase) if p.startswith("touch[")]
+    at = [np.flatnonzero(phase == nm)[c.before] for nm, c in zip(names, data.contacts, strict=True)]
+    truth = np.array([[rows[f"true_{t}"].to_numpy()[i].mean() for t in JOINT_TARGETS] for i in at])
+    touch = cfg.rig.stage.touch
+    mounting = make_twin_rig(cfg.rig).world.mounting
+    second = dataclasses.replace(touch, axis_deg=SECOND_AXIS_DEG)
+    rng = np.random.default_rng(7)
+    extra = [
+        Contact(
+            f"{c.posture}'",
+            float(
+                contact_position_mm(
+                    th, cfg.rig.finger, second, Mounting(0.0, 0.0, mounting.pitch_deg)
+                )
+            )
+            + SECOND_AXIS_SD_MM * rng.standard_normal(),
+            c.before,
+            c.peak_force_n,
+            c.loaded_rows,
+            SECOND_AXIS_DEG,
+        )  # fmt: skip
+        for c, th in zip(data.contacts, truth, strict=True)
+    ]
+    flexed = [i for i in range(k_all) if truth[i].sum() > 20.0]  # at rest the pad lies along it
+    two = TouchData(
+        data.contacts + [extra[i] for i in flexed],
+        {t: np.r_[v, v[flexed]] for t, v in data.m.items()},
+        np.r_[data.direction, data.direction[flexed]],
+        data.rest,
+    )
+    known = {t: truth[:, j] for j, t in enumerate(JOINT_TARGETS)} | {TOTAL_TARGET: truth.sum(1)}
     out, sds = {}, {}
-    for label, (idx, use) in variants.items():
-        post = fit_touch(subset(data, idx), priors, cfg.rig.finger, cfg.rig.stage.touch, use=use)
+    fits_by = {
+        label: fit_touch(subset(data, idx), priors, cfg.rig.finger, touch, use=use)
+        for label, (idx, use) in variants.items()
+    }
+    fits_by["all + second axis (simulated, 0.1 mm)"] = fit_touch(two, priors, cfg.rig.finger, touch)
+    fits_by["all + posture known at the touches (0.3 deg)"] = fit_touch(
+        data, priors, cfg.rig.finger, touch, known=known
+    )
+    for label, post in fits_by.items():
         out[label] = {}
         for t in ANGLES:
             e = LiveEstimator.load(base[t])

@@ -43,6 +43,7 @@ from pipeline.calibrate import (
     fit_bank,
     format_targets,
     recorded_routine,
+    touch_bank,
     write_bank,
 )
 from pipeline.config import Config, PhaseConfig, validate_config
@@ -137,6 +138,8 @@ def _capture_cfg(cfg: DictConfig, folder: Path, session: str, routine: bool) -> 
     for key, path in folder_paths(folder).items():
         sub.paths[key] = path
     sub.protocol.calibrate = routine
+    # labels=touch: the routine is the touches (a recording after it keeps the flag, unused).
+    sub.protocol.touch = routine and sub.get("labels") == "touch"
     if routine:
         sub.protocol.phases = [PhaseConfig(kind="rest", duration_s=ROUTINE_TAIL_S)]
     return sub
@@ -206,16 +209,21 @@ def bank_from_routine(
     memory (:func:`pipeline.calibrate.recorded_routine`, as ``make calibrate`` reads a
     recording), checked, fitted, written. ``dest`` is the session's folder
     the routine's files will be in. Returns the table, the routine's record and the bank."""
+    mount = None
     try:
         table, rows = recorded_routine(cfg, recording, name, labels, routine_name(name))
+        if labels == "touch":  # the touches, not the close and release
+            fits, mount = touch_bank(cfg, rows, name)
     except (CalibrateError, DatasetError) as exc:
         raise SessionError(f"{exc}; nothing was written") from exc
-    fits = fit_bank(cfg, rows, labels)
+    if labels != "touch":
+        fits = fit_bank(cfg, rows, labels)
     routine = {
         "rows": len(rows),
         "t_s": [float(rows["t_s"].min()), float(rows["t_s"].max())],
         "processed_file": str(processed_path(dest, routine_name(name))),
         "recording": str(dest / recording.name),
+        **({"mounting": mount} if mount is not None else {}),
     }
     return table, routine, write_bank(fits, name, labels, routine)
 
