@@ -69,7 +69,8 @@ def cfg_for(root: Path, models: Path, name: str, labels: str):
     return validate_config(compose([
         f"paths.raw={root / 'raw'}", f"paths.interim={root / 'interim'}",
         f"paths.processed={root / 'processed'}", f"paths.models={models}",
-        f"session={name}", f"labels={labels}",
+        f"paths.reports={root / 'reports'}", f"session={name}", f"labels={labels}",
+        "overwrite=true",
     ]))  # fmt: skip
 
 
@@ -132,7 +133,7 @@ def refit_scores(
             c.peak_force_n,
             c.loaded_rows,
             SECOND_AXIS_DEG,
-        )  # fmt: skip
+        )
         for c, th in zip(data.contacts, truth, strict=True)
     ]
     flexed = [i for i in range(k_all) if truth[i].sum() > 20.0]  # at rest the pad lies along it

@@ -50,11 +50,12 @@ def touched(shipped_models: Path, tmp_path_factory: pytest.TempPathFactory) -> d
     return {"root": root, "models": models, "df": df, "estimators": estimators}
 
 
-def _cfg(touched: dict, session: str):
+def _cfg(touched: dict, session: str, *more: str):
     root = touched["root"]
     return validate_config(compose([
         f"paths.processed={root / 'processed'}", f"paths.raw={root / 'raw'}",
-        f"paths.models={touched['models']}", f"session={session}", "labels=touch",
+        f"paths.reports={root / 'reports'}", f"paths.models={touched['models']}",
+        f"session={session}", "labels=touch", *more,
     ]))  # fmt: skip
 
 
@@ -115,7 +116,7 @@ def test_a_contact_the_geometry_does_not_allow_is_refused_and_the_earlier_versio
     with pytest.raises(
         CalibrateError, match=r"bench-bad: touch\[3\]: contact at .* impossible for this finger"
     ):
-        calibrate.run(_cfg(touched, "bench-bad"))
+        calibrate.run(_cfg(touched, "bench-bad", "overwrite=true"))
     assert (Path(first["path"]) / "manifest.json").read_bytes() == before
 
 
