@@ -88,7 +88,7 @@ class ProtocolConfig:
     #: ``touch_total_deg`` (commanded total flexion, deg) instead of the close and release
     #: (``pipeline.calibrate labels=touch``; docs/session_calibration.md).
     touch: bool = False
-    touch_total_deg: list[float] = field(default_factory=lambda: [0.0, 45.0, 70.0, 95.0])
+    touch_total_deg: list[float] = field(default_factory=lambda: [0.0, 50.0, 75.0, 95.0])
 
     def __validate__(self, path: str) -> None:
         if not self.phases or self.phases[0].kind != "rest":

@@ -367,3 +367,48 @@ def check_plausible(
                 f"{c.posture}: contact at {c.position_mm:.2f} mm, impossible for this finger "
                 f"(the prior puts the tip at {pred[i]:.2f} mm, {n_sd:g} sd = {n_sd * sd:.2f} mm)"
             )
+
+
+def expected_sd(
+    totals_deg: list[float],
+    priors: dict[str, SessionPrior],
+    finger: FingerConfig,
+    touch: StageTouchConfig,
+) -> dict[str, float]:
+    """The prior-predicted posterior sd (deg, rms over each target's knots) of every angle
+    target's curve after touches at ``totals_deg`` on the nominal finger: what a set of
+    postures identifies, before any session is touched (:func:`choose_postures`)."""
+    from rig.kinematics import joint_angles_from_total
+
+    th = np.array([joint_angles_from_total(t, finger) for t in totals_deg])
+    data = TouchData(
+        [Contact(f"touch[{i + 1}]", 0.0, np.array([0]), 0.0, 0) for i in range(len(totals_deg))],
+        {**{t: th[:, j] for j, t in enumerate(JOINT_TARGETS)}, TOTAL_TARGET: th.sum(axis=1)},
+        np.ones(len(totals_deg)),
+        {t: np.zeros(1) for t in priors},
+    )
+    post = fit_touch(data, priors, finger, touch)
+    return {
+        t: float(np.sqrt(np.mean(np.diag(np.asarray(f.cov))[: len(f.knots)])))
+        for t, f in post.fits.items()
+    }
+
+
+def choose_postures(
+    candidates_deg: list[float],
+    k: int,
+    priors: dict[str, SessionPrior],
+    finger: FingerConfig,
+    touch: StageTouchConfig,
+    target: str = TOTAL_TARGET,
+) -> list[float]:
+    """``k`` touch postures picked greedily from ``candidates_deg`` (the rest first: it fixes
+    the mounting), each the one that most lowers ``target``'s expected posterior sd."""
+    chosen = [0.0]
+    while len(chosen) < k:
+        rest = [c for c in candidates_deg if c not in chosen]
+        best = min(
+            rest, key=lambda c: expected_sd(sorted([*chosen, c]), priors, finger, touch)[target]
+        )
+        chosen = sorted([*chosen, best])
+    return chosen

@@ -32,7 +32,15 @@ from pipeline.testing import twin_session
 from rig.artifact import list_versions
 from rig.estimator import LiveEstimator
 from rig.touch import Mounting, contact_position_mm
-from rig.touch_calibration import JOINT_TARGETS, TOTAL_TARGET, Contact, TouchData, fit_touch
+from rig.touch_calibration import (
+    JOINT_TARGETS,
+    TOTAL_TARGET,
+    Contact,
+    TouchData,
+    choose_postures,
+    expected_sd,
+    fit_touch,
+)
 from rig.twin import make_twin_rig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -200,7 +208,22 @@ def run(args: argparse.Namespace) -> dict:
         )
         results[t_name] = res
         print(f"{t_name}: done", flush=True)
-    return {"sessions": results, "by_k": by_k, "posterior_sd": sds}
+    return {"sessions": results, "by_k": by_k, "posterior_sd": sds, "design": design(models)}
+
+
+def design(models: Path) -> list[dict]:
+    """The postures the greedy design picks from 10-100 deg for k touches (the rest first),
+    and the expected posterior sd of every angle target's curve after them."""
+    rig = validate_config(compose([])).rig
+    base = bases(models)
+    priors = {t: LiveEstimator.load(base[t]).session_prior for t in ANGLES}
+    cands = [float(c) for c in range(10, 101, 5)]
+    out = []
+    for k in range(1, 6):
+        chosen = choose_postures(cands, k, priors, rig.finger, rig.stage.touch)
+        sd = expected_sd(chosen, priors, rig.finger, rig.stage.touch)
+        out.append({"k": k, "totals_deg": chosen, "sd_deg": sd})
+    return out
 
 
 def pooled(results: dict, mode: str, target: str) -> dict[str, float]:
@@ -246,6 +269,17 @@ def tables(metrics: dict) -> str:
         lines.append(
             f"| {v} | " + " | ".join(cells) + " | " + " / ".join(f"{x:.2f}" for x in sd) + " |"
         )
+    lines += [
+        "",
+        "Postures by what they identify (greedy on the total's expected posterior sd, from",
+        "10-100 deg commanded total, the rest first): expected posterior sd, rms over knots (deg)",
+        "",
+        "| k | postures (deg total) | " + " | ".join(ANGLES) + " |",
+        "|---|---|" + "---|" * len(ANGLES),
+    ]
+    for d in metrics["design"]:
+        cells = " | ".join(f"{d['sd_deg'][t]:.2f}" for t in ANGLES)
+        lines.append(f"| {d['k']} | {', '.join(f'{v:g}' for v in d['totals_deg'])} | {cells} |")
     lines.append("")
     lines.append(
         "Routine lengths (s): " + ", ".join(f"{n} {r['routine_s']:.1f}" for n, r in res.items())

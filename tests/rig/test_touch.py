@@ -17,7 +17,9 @@ from rig.touch_calibration import (
     Contact,
     TouchData,
     TouchError,
+    choose_postures,
     detect_contact,
+    expected_sd,
     fit_touch,
 )
 
@@ -146,3 +148,21 @@ def test_touches_move_the_joints_towards_the_truth_along_what_they_see():
     # The posterior is tighter than the prior where touches were made.
     sd_post = np.sqrt(np.diag(np.asarray(post.fits["theta_mcp_deg"].cov))[:6])
     assert (sd_post[1:] < np.asarray(priors["theta_mcp_deg"].knot_sd)[1:]).any()
+
+
+def test_postures_are_chosen_by_what_they_identify():
+    priors = {t: _prior(40.0) for t in JOINT_TARGETS} | {TOTAL_TARGET: _prior(120.0)}
+    cands = [30.0, 60.0, 90.0]
+    chosen = choose_postures(cands, 3, priors, FINGER, TOUCH)
+    assert chosen[0] == 0.0 and len(set(chosen)) == 3
+    # Each added touch lowers the total's expected posterior sd, and the picked pair beats
+    # any other pair of the candidates.
+    sd = [expected_sd(chosen[:k], priors, FINGER, TOUCH)[TOTAL_TARGET] for k in (1, 2, 3)]
+    assert sd[0] > sd[1] > sd[2]
+    others = [
+        expected_sd([0.0, a, b], priors, FINGER, TOUCH)[TOTAL_TARGET]
+        for a in cands
+        for b in cands
+        if a < b
+    ]
+    assert sd[2] <= min(others) + 1e-9
