@@ -63,11 +63,11 @@ export: $(STAMP) ## Versioned model artifacts (models/<target>/<version>/)
 	$(PY) -m pipeline.export $(ARGS)
 
 .PHONY: calibrate
-calibrate: $(STAMP) ## Adapt the models to one session from its routine: ARGS="session=<name> labels=camera|none"
+calibrate: $(STAMP) ## Adapt the models to one session from its routine: ARGS="session=<name> labels=camera|none|touch"
 	$(PY) -m pipeline.calibrate $(ARGS)
 
 .PHONY: session
-session: $(STAMP) ## A new mounting: routine -> calibrated bank (data/sessions/<name>/): ARGS="session=<name> labels=camera|none [protocol=<p>]"
+session: $(STAMP) ## A new mounting: routine -> calibrated bank (data/sessions/<name>/): ARGS="session=<name> labels=camera|none|touch [protocol=<p>]"
 	$(PY) -m pipeline.session $(ARGS)
 
 .PHONY: models

@@ -1,8 +1,10 @@
 """Calibrate stage: adapt the deployed models to one session from its calibration routine.
 
-``python -m pipeline.calibrate session=<name> labels=camera|none`` (``make calibrate``) reads
-the rows of the session's routine (``rig.session_calibration.ROUTINE_PHASES``: the first rest
-and the close/release that ``protocol.calibrate=true`` puts at the start of a session), runs
+``python -m pipeline.calibrate session=<name> labels=camera|none|touch`` (``make calibrate``)
+reads the rows of the session's routine (``rig.session_calibration.ROUTINE_PHASES``: the first
+rest and the close/release that ``protocol.calibrate=true`` puts at the start of a session;
+with ``touch`` the rest and the touches of ``protocol.touch=true``,
+:mod:`pipeline.calibrate_touch`), runs
 the newest model of every target on them, and writes for each target a session-adapted
 artifact ``models/<target>/v<N>-<session>-<labels>/``: the base version's files with a
 ``session_calibration`` block in ``model.json`` (the posterior of the session's error curve,

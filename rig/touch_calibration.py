@@ -281,9 +281,9 @@ def fit_touch(
 
     pred0 = contact(theta_m, Mounting())
     on_axis = np.array([c.axis_deg is None for c in data.contacts], np.float64)
-    for _ in range(ITERATIONS if "touch" in use else 1):
+    for _ in range(ITERATIONS if "touch" in use and k else 1):
         rows, ys, var = list(lin_rows), list(lin_y), list(lin_var)
-        if "touch" in use:
+        if "touch" in use and k:
             theta = theta_m + np.stack([x[t] @ mean[sl[t]] for t in joints], axis=1)
             mount = Mounting(0.0, 0.0, mean[i_pitch])
             g = contact(theta, mount) + on_axis * mean[i_off]
