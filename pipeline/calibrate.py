@@ -193,6 +193,11 @@ def fit_figures(
         "shift_at_knots": [round(float(v), 3) for v in shift - np.asarray(fit.knots)],
         "bins": fit.n_bins,
         "known_rows": int(ok.sum()),
+        # The session's own range of the target, as the routine saw it: a calibrated estimate
+        # inside it is not beyond its labels, whatever the training sessions reached.
+        "label_range": [round(float(known[ok].min()), 4), round(float(known[ok].max()), 4)]
+        if ok.any()
+        else None,
         "routine_rms": rms(calibrated[ok] - known[ok]),
         "base_routine_rms": rms(value[ok] - known[ok]),
         "held_out_coverage": None,
@@ -254,6 +259,9 @@ def write_adapted(
             "base_manifest_sha256": sha256_file(base / "manifest.json"),
             "fit": fit,
             "routine": routine,
+            # The routine's labels' range (rig.estimator: the labels' range the estimate is
+            # checked against is the training's and this, together).
+            "label_range": (figures or {}).get("label_range"),
             **({"figures": figures} if figures is not None else {}),
         }
         write_json(tmp / MODEL_JSON, meta)

@@ -32,8 +32,10 @@ Validity rules (never an exception in the loop; the limits are recorded in the a
 * **Stale input**: ``age_s`` (seconds since the inputs were sampled) above ``stale_after_s``
   (or NaN) flags invalid, reason ``"stale input: ..."``; value and std are still given.
 * **Beyond the training labels**: an estimate outside ``output_range`` (``model.json``
-  ``output.train_min``/``train_max``) by more than ``output_margin`` is invalid, reason
-  ``"out of training label range: ..."``; value and std are still given.
+  ``output.train_min``/``train_max``, and for a calibrated version the range of its session's
+  routine labels, ``session_calibration.label_range``, with it) by more than
+  ``output_margin`` is invalid, reason ``"out of training label range: ..."``; value and std
+  are still given.
 
 * **Another session**: an artifact trained on sessions with the calibration routine records
   the session curve's prior (``session_calibration_prior``); its prior predictive std at the
@@ -804,6 +806,14 @@ def _output_range(artifact: Artifact, has_prior: bool) -> tuple[float, float] | 
     lo, hi = float(lo), float(hi)
     if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
         raise ArtifactError(f"{artifact.path}: output range [{lo}, {hi}] is not a range")
+    # A calibrated version also knows its session's own labels over the routine's full close:
+    # a mounting that bends a joint further than the training sessions did is not beyond them.
+    seen = (artifact.meta.get("session_calibration") or {}).get("label_range")
+    if seen is not None:
+        s_lo, s_hi = float(seen[0]), float(seen[1])
+        if not (math.isfinite(s_lo) and math.isfinite(s_hi) and s_lo <= s_hi):
+            raise ArtifactError(f"{artifact.path}: session_calibration.label_range {seen}")
+        lo, hi = min(lo, s_lo), max(hi, s_hi)
     return lo, hi
 
 

@@ -92,6 +92,10 @@ def test_calibrated_artifacts_load_and_do_no_harm(deployed, labels: str) -> None
         )
         assert len(t["knots"]) == len(t["shift_at_knots"]) == len(est.calibration.knots)
         assert t["routine_rms"] is not None and t["known_rows"] > 0
+        # The labels' range an estimate is checked against holds the session's own routine's.
+        lo, hi = t["label_range"]
+        base_lo, base_hi = LiveEstimator.load(base).output_range
+        assert est.output_range == (min(base_lo, lo), max(base_hi, hi))
         if labels == "camera":
             # Bins held out of the fit: inside their 95 % interval most of the time, and the
             # fit closer to the routine's labels than the deployed model.
