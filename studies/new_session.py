@@ -87,6 +87,7 @@ def evaluate_session(root: Path, name: str, models: Path, routine_s: float) -> d
                 f"paths.raw={root / 'raw'}", f"paths.interim={root / 'interim'}",
                 f"paths.processed={root / 'processed'}", f"paths.models={models}",
                 f"session={name}", f"labels={mode}", f"protocol.calibrate_s={routine_s}",
+                f"paths.reports={root / 'reports'}", "overwrite=true",
             ]))  # fmt: skip
             summary = calibrate.run(cfg)
         for target_dir in sorted(p for p in models.iterdir() if p.is_dir()):
