@@ -38,8 +38,9 @@ import numpy as np
 import pandas as pd
 
 from pipeline import session
-from pipeline.calibrate import estimate_rows
+from pipeline.calibrate import base_versions, estimate_rows
 from pipeline.config import compose
+from rig.artifact import sha256_file
 from rig.estimator import LiveEstimator
 from rig.session_calibration import SessionPrior, fit_session
 
@@ -71,6 +72,11 @@ def build_models(root: Path) -> Path:
     train.run(compose([*overrides, "train.progress=false"]))
     export.run(compose(overrides))
     return models
+
+
+def base_hashes(models: Path) -> dict[str, str]:
+    """The manifest SHA-256 of every target's newest base version under ``models``."""
+    return {t: sha256_file(v / "manifest.json") for t, v in base_versions(models).items()}
 
 
 def record(root: Path, models: Path, protocol: str, seed: int, routine_s: float) -> str:
@@ -254,6 +260,11 @@ def main() -> None:
     if not shipped.is_dir() or not any(shipped.iterdir()):
         raise SystemExit(f"daily_path: no models in {shipped} (make all, or --build-models)")
     models = args.root / "models"
+    if models.is_dir() and base_hashes(models) != base_hashes(shipped):
+        # Sessions calibrated on other models: their banks and tables are not these models'.
+        print(f"daily_path: {shipped} changed since {args.root} was made; starting afresh")
+        shutil.rmtree(models)
+        shutil.rmtree(args.root / "sessions", ignore_errors=True)
     if not models.is_dir():
         shutil.copytree(shipped, models)
     results: dict[str, dict] = {}
