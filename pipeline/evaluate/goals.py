@@ -164,6 +164,8 @@ def build_checks(m: dict[str, Any], goals: dict[str, Any]) -> dict[str, dict[str
     out["beats_baselines"] = {"goal": f"fibercal's {target} RMSE vs labels below every "
                               "baseline's", "source": b["source"], "cells": cells,
                               "met": _verdict(cells)}  # fmt: skip
+    if not cells:
+        out["beats_baselines"]["note"] = "no baseline scored: nothing measured"
     t = goals["thesis_unseen"]
     unseen = ((m.get("thesis_protocols") or {}).get("unseen_session") or {}).get("after_routine")
     cells = []

@@ -586,7 +586,7 @@ def summary_lines(m: dict[str, Any]) -> list[str]:
             for cell in c["cells"]
         )
         state = _verdict(c["met"]).strip("*")
-        lines.append(f"  check {key}: " + (f"{state}: {cells}" if cells else c["note"]))
+        lines.append(f"  check {key}: " + (f"{state}: {cells}" if cells else c.get("note", state)))
     return lines
 
 

@@ -189,3 +189,21 @@ def test_a_wrong_goal_is_refused_with_its_key(tmp_path: Path, edit, key) -> None
     path.write_text(yaml.safe_dump(goals))
     with pytest.raises(GoalsError, match=re.escape(f"{path}: {key}")):
         load_goals(path)
+
+
+def test_a_run_with_no_routine_and_no_baseline_says_what_was_not_measured() -> None:
+    from pipeline.evaluate.goals import build_checks
+    from pipeline.evaluate.report import format_summary
+
+    fig = {
+        "labels": {"rmse": 2.5, "coverage_95": 0.99},
+        "truth": {"rmse": 2.4, "coverage_95": 0.95},
+    }
+    m = {"run": "r", "methods": {"model": {"theta_total_deg": {"random": fig}}},
+         "thesis_protocols": {}, "timing_s": {"evaluate": 1.0}}  # fmt: skip
+    m["checks"] = build_checks(m, load_goals())
+    assert [c["met"] for c in m["checks"]["daily_path_rmse"]["cells"]] == [None] * 4
+    assert m["checks"]["coverage_95"]["met"] is True  # the truth's 0.95, not the labels' 0.99
+    summary = format_summary(m)
+    assert "check beats_baselines: no baseline scored: nothing measured" in summary
+    assert "check daily_path_rmse: not measured" in summary and "NOT met" not in summary
