@@ -233,6 +233,9 @@ class FingerPose(NamedTuple):
 
 #: Flexion axis of every joint (rotation about +y moves +x towards -z, the palm).
 FLEXION_AXIS = np.array([0.0, 1.0, 0.0])
+#: Axis of the thesis's base joint theta1: abduction about the palm normal (Figs. 26-28), the
+#: same axis as the dynamics' (:mod:`rig.controllers.chain.dynamics`).
+ABDUCTION_AXIS = np.array([0.0, 0.0, 1.0])
 
 
 def forward_kinematics(
@@ -240,12 +243,13 @@ def forward_kinematics(
     pip_deg: ArrayLike,
     mcp_deg: ArrayLike,
     finger: FingerConfig | None = None,
-    base_deg: ArrayLike = 0.0,
+    abduction_deg: ArrayLike = 0.0,
 ) -> FingerPose:
     """Joint and fingertip positions by the product of exponentials (eq. 20).
 
-    The chain has four revolute joints as in the thesis's Figure 24: a base joint at the origin
-    (fixed at 0 on this finger unless given), MCP at the end of the metacarpal, PIP and DIP.
+    The chain has four revolute joints as in the thesis's Figure 24: a base joint theta1 at the
+    origin, abduction about the palm normal (fixed at 0 on this finger unless given), then the
+    flexion joints MCP at the end of the metacarpal, PIP and DIP.
 
     Parameters
     ----------
@@ -253,8 +257,8 @@ def forward_kinematics(
         Joint angles in degrees, broadcastable.
     finger
         Link lengths; default the repository's rig config.
-    base_deg
-        Rotation of the whole finger about the base joint.
+    abduction_deg
+        Rotation of the whole finger about the palm normal (``+z``) at the base.
 
     Returns
     -------
@@ -263,7 +267,7 @@ def forward_kinematics(
     """
     lengths = _finger(finger).link_lengths_mm.as_tuple()
     angles = np.broadcast_arrays(
-        np.asarray(base_deg, dtype=np.float64),
+        np.asarray(abduction_deg, dtype=np.float64),
         np.asarray(mcp_deg, dtype=np.float64),
         np.asarray(pip_deg, dtype=np.float64),
         np.asarray(dip_deg, dtype=np.float64),
@@ -274,7 +278,8 @@ def forward_kinematics(
     g = np.broadcast_to(np.eye(4), (*angles[0].shape, 4, 4)).copy()
     out = [np.broadcast_to(points_ref[0, :3], (*angles[0].shape, 3)).copy()]
     for i, theta in enumerate(angles):
-        g = g @ twist_exp(FLEXION_AXIS, points_ref[i, :3], np.radians(theta))
+        axis = ABDUCTION_AXIS if i == 0 else FLEXION_AXIS
+        g = g @ twist_exp(axis, points_ref[i, :3], np.radians(theta))
         # The point at the far end of link i moves with every joint up to and including i.
         out.append((g @ points_ref[i + 1])[..., :3])
     return FingerPose(*out)

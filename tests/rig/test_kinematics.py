@@ -91,7 +91,7 @@ def test_forward_kinematics_of_figure24_posture() -> None:
     # x = 60 + 48 cos30 + 30 cos50 + 27 cos60 = 134.3528, z = -(48 sin30 + 30 sin50 + 27 sin60).
     lengths = default_rig().finger.link_lengths_mm.as_tuple()
     assert lengths == (60.0, 48.0, 30.0, 27.0)
-    pose = forward_kinematics(dip_deg=10.0, pip_deg=20.0, mcp_deg=30.0, base_deg=0.0)
+    pose = forward_kinematics(dip_deg=10.0, pip_deg=20.0, mcp_deg=30.0, abduction_deg=0.0)
     np.testing.assert_allclose(pose.tip, [134.35285, 0.0, -70.36402], atol=1e-4)
     np.testing.assert_allclose(pose.mcp, [60.0, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(
@@ -99,17 +99,25 @@ def test_forward_kinematics_of_figure24_posture() -> None:
     )
 
 
-def test_forward_kinematics_keeps_link_lengths_and_base_rotation() -> None:
+def test_forward_kinematics_keeps_link_lengths_and_abduction() -> None:
     rng = np.random.default_rng(0)
     q = rng.uniform(0, 60, size=(50, 3))
-    pose = forward_kinematics(q[:, 0], q[:, 1], q[:, 2], base_deg=15.0).stacked()
+    pose = forward_kinematics(q[:, 0], q[:, 1], q[:, 2], abduction_deg=15.0).stacked()
     assert pose.shape == (50, 5, 3)
     seg = np.linalg.norm(np.diff(pose, axis=1), axis=-1)
     np.testing.assert_allclose(seg, np.broadcast_to([60.0, 48.0, 30.0, 27.0], (50, 4)))
-    # The base joint rotates the metacarpal itself.
-    np.testing.assert_allclose(
-        pose[0, 1], [60 * math.cos(math.radians(15)), 0, -60 * math.sin(math.radians(15))]
-    )
+    # theta1 is abduction about the palm normal: it swings the metacarpal sideways, in x-y,
+    # and leaves the tip's height (the flexion) as it was.
+    a = math.radians(15)
+    np.testing.assert_allclose(pose[0, 1], [60 * math.cos(a), 60 * math.sin(a), 0], atol=1e-12)
+    flat = forward_kinematics(q[:, 0], q[:, 1], q[:, 2]).stacked()
+    np.testing.assert_allclose(pose[:, 4, 2], flat[:, 4, 2], atol=1e-9)
+    # The same chain as the dynamics' (q = abduction, MCP, PIP, DIP; metres).
+    from rig.controllers.chain.dynamics import FingerDynamics
+
+    dyn = FingerDynamics.from_config(default_rig().finger)
+    qd = np.radians([15.0, q[0, 2], q[0, 1], q[0, 0]])
+    np.testing.assert_allclose(1e3 * dyn.tip_position(qd), pose[0, 4], atol=1e-9)
 
 
 def test_joint_limits_from_config() -> None:
