@@ -95,6 +95,43 @@ class TendonGeometry:
 
 
 @dataclass
+class TendonFibre:
+    """The TPU fibre as a tendon (thesis ch. V 3): its section, length and tensile modulus.
+
+    The modulus is the secant one of the tensile test, ``E(F)`` linear in the tension between
+    the two ends of ``modulus_force_n`` and held beyond them (:mod:`rig.fibre`).
+    """
+
+    diameter_mm: float = field(metadata=positive())
+    #: Length of each tendon under tension, motor to fingertip, mm.
+    length_mm: float = field(metadata=positive())
+    #: ``E`` at the low and the high end of ``modulus_force_n``, MPa.
+    young_modulus_mpa: list[float]
+    modulus_force_n: list[float] = field(metadata=RANGE)
+    #: Transverse over axial strain (eq. 35), 0-0.5 for an isotropic solid.
+    poisson_ratio: float = field(metadata={"ge": 0.0, "le": 0.5})
+
+    def __validate__(self, path: str) -> None:
+        if len(self.young_modulus_mpa) != 2:
+            raise ConfigError(
+                f"{path}.young_modulus_mpa: must be [E at low force, E at high force], got "
+                f"{self.young_modulus_mpa!r}"
+            )
+        e_lo, e_hi = (float(v) for v in self.young_modulus_mpa)
+        if min(e_lo, e_hi) <= 0:
+            raise ConfigError(
+                f"{path}.young_modulus_mpa: must be > 0, got {self.young_modulus_mpa}"
+            )
+        if e_hi > e_lo:
+            raise ConfigError(
+                f"{path}.young_modulus_mpa: E(F) rises with the tension ({e_lo} -> {e_hi} MPa); "
+                "the fibre's tensile test has it fall (thesis ch. V 3)"
+            )
+        if float(self.modulus_force_n[0]) < 0:
+            raise ConfigError(f"{path}.modulus_force_n: must be >= 0, got {self.modulus_force_n}")
+
+
+@dataclass
 class FingerConfig:
     """Geometry and limits of the 3-joint finger."""
 
@@ -123,6 +160,9 @@ class FingerConfig:
     abduction_moment_arm_mm: float | None = field(default=None, metadata=positive())
     #: Gravity in the finger's base frame (x along the straight finger, -z towards the palm).
     gravity_m_s2: list[float] | None = None
+    #: The fibre's mechanics (section, length, ``E(F)``); the twin's tendons follow it. ``None``
+    #: in configs written before it existed.
+    fibre: TendonFibre | None = None
 
     def __validate__(self, path: str) -> None:
         for joint in JOINTS:
@@ -134,8 +174,11 @@ class FingerConfig:
                     f"[{stop_lo}, {stop_hi}]"
                 )
         weights = self.coupling.as_tuple()
-        if min(weights) < 0 or sum(weights) <= 0:
-            raise ConfigError(f"{path}.coupling: weights must be >= 0 with a positive sum")
+        if min(weights) < 0 or abs(sum(weights) - 1.0) > 1e-6:
+            raise ConfigError(
+                f"{path}.coupling: shares of the total angle must be >= 0 and sum to 1, got "
+                f"{'/'.join(f'{w:g}' for w in weights)} (sum {sum(weights):g})"
+            )
         if self.gravity_m_s2 is not None and len(self.gravity_m_s2) != 3:
             raise ConfigError(
                 f"{path}.gravity_m_s2: must be an [x, y, z] vector, got {self.gravity_m_s2!r}"

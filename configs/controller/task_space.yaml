@@ -7,7 +7,7 @@ params:
   # turned half a turn about x (its z points to the palm), which puts x = 17.5-32.5 mm of the
   # surface in reach (see rig/controllers/chain/task_space.py); 20 -> 30 -> 20 mm keeps a margin.
   surface_p: [-13.7, 0.003053, 0.072]
-  x_range_m: [0.020, 0.030]
+  x_range_m: [0.020, 0.030]    # assumed: the thesis gives no range (Figs. 32-35)
   # Sideways excursion out and back (uses the abduction joint); 0 keeps the flexion plane.
   y_amplitude_m: 0.0
   period_s: 3.0

@@ -10,7 +10,8 @@ finger:
   link_lengths_mm: {metacarpal: 60.0, proximal: 48.0, middle: 30.0, distal: 27.0}
   # Mechanical maximum range of motion DIP/PIP/MCP 80/65/90 deg (ch. V 4.1).
   hard_stops_deg: {dip: [0.0, 80.0], pip: [0.0, 65.0], mcp: [0.0, 90.0]}
-  # Operating ranges used by the protocols 0-70 / 0-70 / 0-80 deg (docs/design.md §2), kept inside the stops.
+  # Operating ranges used by the protocols: the bending simulation's maxima DIP/PIP/MCP 70/70/80 deg
+  # (ch. VI 2.1, Fig. 50), PIP held at its 65 deg stop.
   operating_deg: {dip: [0.0, 70.0], pip: [0.0, 65.0], mcp: [0.0, 80.0]}
   # Table 6 (row i = joint i): flexor triangle sides a, b, rest angle phi; extensor arc radius r.
   tendon:
@@ -18,12 +19,16 @@ finger:
     b_mm: {dip: 5.68, pip: 6.70, mcp: 9.17}
     phi_deg: {dip: 107.71, pip: 97.83, mcp: 100.55}
     r_mm: {dip: 3.40, pip: 4.20, mcp: 6.90}
-  # Share of a commanded total angle each joint takes under uniform tendon force (assumed: in
-  # proportion to the extensor moment arms, which the same tension turns into joint torque).
+  # Share of a commanded total angle each joint takes (they sum to 1). The thesis gives no split:
+  # it fixes the pre-tension "to produce the uniform joint angle motion" (ch. V 2.2). assumed:
+  # near-uniform, the MCP a little more, as the twin's hood springs settle a commanded 120 deg
+  # at 1.25 N (twin.finger.joint_stiffness_nmm_per_rad); not the extensor moment arms'
+  # proportions (0.23/0.29/0.48 from Table 6's r), which the springs do not follow.
   coupling: {dip: 0.30, pip: 0.33, mcp: 0.37}
   # Calibration sweep of the total angle (ch. V 5: 0 -> 120 deg).
   total_angle_deg: [0.0, 120.0]
-  # 1 N of tendon force elongates the fibre about 0.35 mm (ch. V 3).
+  # 1 N of tendon force elongates the fibre about 0.35 mm (ch. V 3): the linear figure the
+  # estimator's stretch feature uses (rig.features); the twin's tendons follow fibre's E(F).
   tendon_compliance_mm_per_n: 0.35
   # Initial tendon force 1-1.5 N, different per session (ch. V 5).
   pretension_n: [1.0, 1.5]
@@ -46,28 +51,43 @@ finger:
   # horizontal, palm down, so flexing moves the tip down, as the twin's camera sees it
   # (twin.camera.base_px). assumed: the thesis shows no bench orientation.
   gravity_m_s2: [0.0, 0.0, -9.81]
+  # The fibre as a tendon (rig.fibre): clear TPU 1.8 mm in diameter (ch. V 3); its tensile test
+  # gives a modulus falling from 168.52 to 109.90 MPa over 0-5 N (ch. V 3), read as a secant
+  # modulus linear in the tension (assumed shape between the two figures; past 5 N its tangent
+  # stiffness carries on);
+  # Poisson's ratio of polyurethane ~0.4 (ch. VI 2.2, eq. 35). The length is assumed: the
+  # thesis gives none; 150 mm from motor to tip (the finger is 165 mm, ch. V 4.1) makes the
+  # low-force compliance L / (E A) = 0.35 mm/N, the thesis's measured figure (ch. V 3).
+  fibre:
+    diameter_mm: 1.8
+    length_mm: 150.0
+    young_modulus_mpa: [168.52, 109.90]
+    modulus_force_n: [0.0, 5.0]
+    poisson_ratio: 0.4
 
 motor:
   model: XL430-W250
-  ticks_per_rev: 4096          # XL430 encoder resolution
+  ticks_per_rev: 4096          # XL430 encoder resolution (e-manual)
   pulley_radius_mm: 8.0        # r_m = 8 mm (ch. V 2.1)
-  flexor_id: 1
-  extensor_id: 2
-  # Travel relative to the rest pose; 0-120 deg total needs about 6 mm flexor, 10 mm extensor.
+  flexor_id: 1                 # bus IDs: a setting of the bench (assumed)
+  extensor_id: 2               # (assumed, as flexor_id)
+  # Travel relative to the rest pose (assumed margins): 0-120 deg total needs 11.66 mm of flexor
+  # and 10.39 mm of extensor (eqs. 30-31 at finger.coupling; tests/rig/test_kinematics.py).
   safe_travel_mm: [-2.0, 14.0]
   max_tendon_force_n: 5.0      # tendon force stays under 5 N (ch. VI 2)
   # XL430-W250 stall torque 1.4 N m at 11.1 V (datasheet); present load counts 0.1 % of it, so
   # one unit is 1.4 N mm / 8 mm = 0.175 N of tendon tension.
   stall_torque_nmm: 1400.0
   profile_velocity: 50         # x 0.229 rev/min = 11.5 rev/min, about 9.6 mm/s of tendon on the pulley
-  rate_hz: 50.0
+  rate_hz: 50.0                # motor-state polling of the capture loop (assumed: the thesis gives none)
   clock_wrap_ms: 32768         # Realtime Tick counts 0-32767 ms and wraps (XL430 e-manual)
   # A measured travel may pass safe_travel_mm by this much before a table is refused: the
   # goals are clamped to it, the tracking error and back-driving are not (assumed).
   travel_margin_mm: 0.5
 
 camera:
-  # Azure Kinect colour stream, 1280x720 at 30 fps, MJPG (docs/design.md §2).
+  # Azure Kinect colour stream (ch. V 4; the thesis gives no mode): 1280x720 at 30 fps, MJPG
+  # (assumed: a mode the Kinect offers, the markers a few pixels wide at 400 mm).
   width: 1280
   height: 720
   fps: 30.0
@@ -79,7 +99,7 @@ camera:
   cy: 360.0
   distortion: [0.0, 0.0, 0.0, 0.0, 0.0]
   distance_mm: 400.0           # camera to finger plane (assumed bench layout)
-  jpeg_quality: 90
+  jpeg_quality: 90             # the twin's MJPG encoder (assumed)
   # Exposure to host receive of a colour frame (Kinect pipeline: readout, MJPG, USB; assumed ~one
   # frame). A constant the clock fit cannot see: align subtracts it to put exposures on the host clock.
   exposure_to_host_ms: 35.0
@@ -89,17 +109,18 @@ camera:
   label_sum_tolerance_deg: 0.05
 
 board:
-  # Arduino Uno: 10-bit ADC on 0-5 V, moving average, about 200 Hz (docs/design.md §2).
+  # Arduino Uno: moving average at about 200 Hz (ch. II 4.2), the photodiode's 0-5 V (ch. V 3)
+  # on the Uno's 10-bit ADC (ATmega328P datasheet).
   rate_hz: 200.0
   adc_bits: 10
   vref_v: 5.0
-  moving_average_n: 4
+  moving_average_n: 4          # samples averaged (assumed: the thesis names the method, not the window)
   load_cell_capacity_n: 49.0   # HT Sensor 5 kg load cell (ch. V 4.1)
   # The tendon's own HT Sensor 5 kg load cell (ch. V 4.1: "a loadcell ... to measure the tendon
   # forces"), on the board's third HX711; optional on the bench, recorded when fitted.
   tendon_load_cell: true
   firmware_version: "2.0.0"    # FW_VERSION of rig/firmware/fibercal_board (PROTOCOL.md §1)
-  clock_wrap_us: 4294967296    # micros() is a uint32 (rig/firmware/PROTOCOL.md)
+  clock_wrap_us: 4294967296    # micros() is a uint32 (Arduino manual; rig/firmware/PROTOCOL.md)
 
 markers:
   # Coloured stickers on the links as the camera sees them (BGR 0-255) and their size (assumed).
@@ -110,11 +131,11 @@ markers:
   tip: {bgr: [200, 40, 200], radius_mm: 3.0}
 
 stage:
-  # The stage presses the surface 0-4 mm into the fingertip (ch. VI 4).
+  # The stage presses the surface 0-4 mm into the fingertip (ch. VI 3.1).
   travel_mm: [0.0, 4.0]
   # XL430-W250 no-load speed 57 rev/min at 12 V (datasheet) on the 8 mm lead: 7.6 mm/s.
   max_speed_mm_s: 7.5
-  rate_hz: 50.0
+  rate_hz: 50.0                # stage-state polling (assumed)
   # Driven by a third XL430 on the tendon motors' bus (ch. VI 3: "three motors (Dynamixel
   # XL430) for driving the manipulator and linear stage"), in position mode on a lead screw.
   motor_id: 3

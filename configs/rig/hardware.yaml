@@ -5,6 +5,8 @@ defaults:
 
 name: bench
 kind: hardware
+# Ports, bus settings and timeouts of the bench: settings chosen for the devices, not figures
+# of the finger (assumed until set on the rig; vendor defaults where named).
 hardware:
   motor_port: /dev/ttyUSB0
   motor_baudrate: 57600        # XL430 factory default
@@ -18,11 +20,11 @@ hardware:
   camera: kinect
   uvc:
     device: "0"                # V4L2 index or path: /dev/video0, /dev/v4l/by-id/usb-...-video-index0
-    frame_timeout_s: 2.0       # no frame for this long: the camera has stopped (60 frames at 30 fps)
+    frame_timeout_s: 2.0       # assumed: no frame for this long, the camera has stopped (60 frames)
     intrinsics_path: data/camera/uvc_intrinsics.json   # written by make camera-calibrate
   # camera: mkv replays this k4arecorder recording as the camera, in real time.
   mkv_path: null
-  stall_timeout_s: 0.5         # no sensor sample for this long stops the motors
+  stall_timeout_s: 0.5         # assumed: no sensor sample for this long stops the motors
   stage_baudrate: 115200
   stage_reply_timeout_s: 0.5   # a POS?/MOVE reply takes a few ms; longer means the stage is gone
   board_start_timeout_s: 3.0   # Uno bootloader ~1.6 s after the DTR reset, then the $H line
@@ -34,9 +36,9 @@ hardware:
   motor_latency_ms: 16         # USB adapter latency (FTDI default; dynamixel-sdk's LATENCY_TIMER)
   # Robotiq 2F-85 on an RS-485/USB adapter (2F-85 defaults: 115200 8N1, Modbus device 9).
   gripper_port: /dev/ttyUSB2
-  gripper_baudrate: 115200
-  gripper_device_id: 9
-  gripper_timeout_s: 0.2       # a register read takes a few ms at 115200; longer: it is gone
+  gripper_baudrate: 115200     # 2F-85 manual default
+  gripper_device_id: 9         # 2F-85 manual default
+  gripper_timeout_s: 0.2       # assumed: a register read takes a few ms at 115200; longer: it is gone
   gripper_activate_timeout_s: 5.0   # activation opens and closes the fingers once (~2-3 s)
   stage_driver: dynamixel      # the stage XL430 (stage.motor_id) on motor_port; serial: stage_port
   stage_advance_sign: 1        # assumed until checked on the rig: raw ticks rise as the stage presses

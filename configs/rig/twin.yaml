@@ -48,7 +48,7 @@ twin:
     rest_ticks: 2048              # assumed: XL430 mid-turn at power-up; rest pose = position read at start
     rest_jitter_ticks: 300        # assumed: the horn is re-mounted by hand per session
     noise_enabled: true
-    position_noise_ticks: 1       # present position jitters by +-1 tick (XL430 encoder LSB)
+    position_noise_ticks: 1       # present position jitters by +-1 tick (assumed: the XL430 encoder's LSB)
     velocity_unit_rpm: 0.229      # XL430 e-manual: profile velocity unit 0.229 rev/min
     # Present Load (XL430 e-manual: 0.1 % of max torque, estimated from the motor current, not a
     # torque sensor). The thesis gives no figures; all assumed: gear friction a band of +-2 units
@@ -73,17 +73,23 @@ twin:
     bend_loss_at_ref: 0.12
     bend_exponent: 1.5
     stretch_enabled: true
-    # Figure 52: 2 mm elongation ~30 % loss, < 1 mm < 15 % (exponent assumed, > 1 so 1 mm gives 13 %).
-    stretch_ref_mm: 2.0
+    # Stretch loss follows the fibre's narrowing, the transverse strain nu * strain (eq. 35, nu
+    # finger.fibre.poisson_ratio), the strain over both tendons from E(F) (rig.fibre). Figure 52:
+    # a 30 mm sample stretched 2 mm loses ~30 %, < 1 mm < 15 % (ch. VI 2.2); the exponent is
+    # assumed, > 1 so 1 mm gives 13 %. On the 150 mm tendons the same loss needs five times the
+    # elongation: 5 N stretches them 2.7 mm, a 6 % loss.
+    stretch_ref_sample_mm: 30.0
+    stretch_ref_elongation_mm: 2.0
     stretch_loss_at_ref: 0.30
     stretch_exponent: 1.2
     pinch_enabled: true
-    # Pinch at the tip: roughly linear attenuation with force, the hard surface steeper (ch. VI
-    # 3.1, Figure 59: less buffer to dissipate the force). Hard: ch. VI 2.3's pinch, 0.1 N pinches
-    # the fibre 0.01 mm (Figure 55) and a 0.1 mm radius change loses about 10 % of the light, so
-    # 0.10 per N. Soft: assumed 0.095 per N, a little shallower, so the 10/20/25 % targets of
-    # Figure 64 are reached on both surfaces inside the 0-4 mm press (25 % at 2.6 N).
-    pinch_loss_per_n: {soft: 0.095, hard: 0.10}
+    # Pinch at the tip: roughly linear attenuation with force, the hard surface clearly steeper
+    # (ch. VI 3.1, Figure 59: "less force-dissipating buffer"). Hard: ch. VI 2.3's pinch, 0.1 N
+    # pinches the fibre 0.01 mm (Figure 55) and a 0.1 mm radius change loses about 10 % of the
+    # light, so 0.10 per N. Soft: the thesis prints no slope; assumed 0.075 per N, a quarter of
+    # the force spent in the silicone's buffer, so the hard surface at MCP 0 stays steeper than
+    # the soft one at MCP 30 deg (the posture gain below, Figures 59-61).
+    pinch_loss_per_n: {soft: 0.075, hard: 0.10}
     # The slope depends on posture (Figures 60-61, MCP 0/10/30 deg); assumed +0.5 % per deg of MCP.
     pinch_posture_gain_per_deg: 0.005
     viscoelastic_enabled: true
@@ -95,7 +101,7 @@ twin:
     # at each assembly, so the light-angle relation is not the same from session to session).
     bend_jitter_frac: 0.15
     led:
-      # Photodiode volts through a lossless fibre (assumed: puts the rest level I0 at ~3-4 V of 0-5 V).
+      # Photodiode volts through a lossless fibre (assumed: puts the rest level I0 at ~3.8-4.4 V of 0-5 V).
       full_scale_v: 4.5
       coupling: [0.85, 1.0]       # per session: LED-to-fibre seating (assumed)
       drift_enabled: true
@@ -134,16 +140,16 @@ twin:
 
   camera:
     base_px: [420.0, 250.0]       # assumed bench layout: finger points right, flexes down, all in frame
-    background_bgr: [150, 155, 160]
+    background_bgr: [150, 155, 160]  # assumed: a grey bench
     vignette_gain: -0.25          # assumed: darker corners from the bench lamp
     vertical_gain: -0.08          # assumed: the lamp above the bench, darker towards the bottom
-    link_bgr: [110, 110, 110]
+    link_bgr: [110, 110, 110]     # assumed: Grey Resin links (ch. V 4.1)
     link_width_mm: 5.0            # assumed: printed link width as seen from the side
     noise_enabled: true
     noise_sigma: 2.0              # assumed: Kinect colour sensor noise, grey levels
-    noise_bank_size: 8            # pre-rendered noisy backgrounds (speed; temporal noise repeats)
+    noise_bank_size: 8            # numerical (assumed): pre-rendered noisy backgrounds; temporal noise repeats
     blur_probability: 0.02        # assumed: occasional motion blur
-    blur_length_px: 7
+    blur_length_px: 7             # assumed: a few pixels of motion
     occlusion_probability: 0.01   # assumed: cable / hand in front of a marker, or glare
     exit_probability: 0.005       # assumed: the camera is bumped and the tip leaves the frame
     # The Azure Kinect's MJPG is YCbCr 4:2:2 (Microsoft, Azure-Kinect-Sensor-SDK issue #1279):
@@ -164,9 +170,9 @@ twin:
     board_drift_ppm: [2000.0, 5000.0]
     board_offset_us: [1000000.0, 60000000.0]     # board micros() since its reset (assumed 1-60 s)
     motor_drift_ppm: [0.0, 50.0]        # Dynamixel crystal (assumed)
-    motor_offset_ms: [0.0, 32767.0]     # Realtime Tick wraps at 32767 ms
+    motor_offset_ms: [0.0, 32767.0]     # assumed uniform: the Realtime Tick wraps at 32767 ms (e-manual)
     camera_drift_ppm: [0.0, 20.0]       # Kinect device clock (assumed)
-    camera_offset_us: [0.0, 50000.0]      # restarts at camera start, first frame a little later
+    camera_offset_us: [0.0, 50000.0]      # assumed: restarts at camera start, first frame a little later
     # USB receive latency, one-sided (assumed 0.1-3 ms, gamma distributed).
     usb_latency_min_ms: 0.1
     usb_latency_mean_ms: 0.6

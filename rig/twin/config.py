@@ -24,6 +24,14 @@ class SurfaceValues:
 
 
 @dataclass
+class SurfaceStiffness(SurfaceValues):
+    """A contact stiffness per surface: a surface pushes back, so each must be > 0."""
+
+    soft: float = field(metadata=positive())
+    hard: float = field(metadata=positive())
+
+
+@dataclass
 class TwinFinger:
     """Finger statics: torsional joint springs against the two tendons."""
 
@@ -120,8 +128,11 @@ class TwinOptics:
     bend_loss_at_ref: float = field(metadata=_FRACTION)
     bend_exponent: float = field(metadata=positive())
     stretch_enabled: bool
-    #: Stretch loss law: ``loss = loss_at_ref * (stretch / ref) ** exponent`` (Figure 52).
-    stretch_ref_mm: float = field(metadata=positive())
+    #: Stretch loss law on the transverse strain ``nu * strain`` (eq. 35), through Figure 52's
+    #: point: a sample of ``stretch_ref_sample_mm`` stretched ``stretch_ref_elongation_mm``
+    #: loses ``loss_at_ref``; ``loss = loss_at_ref * (strain / strain_ref) ** exponent``.
+    stretch_ref_sample_mm: float = field(metadata=positive())
+    stretch_ref_elongation_mm: float = field(metadata=positive())
     stretch_loss_at_ref: float = field(metadata=_FRACTION)
     stretch_exponent: float = field(metadata=positive())
     pinch_enabled: bool
@@ -145,7 +156,7 @@ class TwinContact:
 
     enabled: bool
     #: Contact law ``F = k * depth ** exponent``; ``k`` by surface, N / mm**exponent.
-    stiffness_n_per_mm: SurfaceValues
+    stiffness_n_per_mm: SurfaceStiffness
     force_exponent: float = field(metadata=positive())
     #: Direction of the contact force on the fingertip in the finger's x-z plane, from +x.
     force_direction_deg: float

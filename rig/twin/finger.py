@@ -6,13 +6,14 @@ the joints settle where the spring torques balance the tendon torques (eq. 32, `
 ``K (theta - theta_rest) = g_f f_f J_f(theta) - g_e f_e J_e + J_tip(theta)^T F + tau_g(theta)``
 
 with ``J_f``, ``J_e`` the Table 6 moment arms (:func:`rig.kinematics.tendon_jacobian_mm_per_rad`),
-tensions from the tendon elongation (``finger.tendon_compliance_mm_per_n``, slack at zero) and the
-session's pre-tension, ``g = exp(-mu_wrap * s)`` the capstan ratio of each sheath whose sign ``s``
-follows the direction the tendon last slid (a Dahl state, so loading and unloading differ).
-``tau_g`` is the weight of the links, from the masses, lengths and gravity vector of ``rig.finger``
-that the chain dynamics use (:class:`rig.controllers.chain.dynamics.FingerDynamics`, checked
-against its ``N(q)`` at construction): one parameter set for both physics models.
-A few projected Newton steps, warm-started, keep every joint inside its hard stops.
+tensions from the tendon elongation through the fibre's ``E(F)`` (:mod:`rig.fibre`, slack at
+zero) and the session's pre-tension, ``g = exp(-mu_wrap * s)`` the capstan ratio of each sheath
+whose sign ``s`` follows the direction the tendon last slid (a Dahl state, so loading and
+unloading differ). ``tau_g`` is the weight of the links, from the masses, lengths and gravity
+vector of ``rig.finger`` that the chain dynamics use
+(:class:`rig.controllers.chain.dynamics.FingerDynamics`, checked against its ``N(q)`` at
+construction): one parameter set for both physics models. A few projected Newton steps,
+warm-started, keep every joint inside its hard stops.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 
 from rig.config import FingerConfig
 from rig.controllers.chain.dynamics import FingerDynamics
+from rig.fibre import FibreTendon
 from rig.kinematics import forward_kinematics, tendon_excursions, tendon_jacobian_mm_per_rad
 from rig.twin.config import TwinFriction
 
@@ -93,9 +95,15 @@ class FingerStatics:
         self.a2b2 = self.a**2 + self.b**2
         self.d0 = np.sqrt(self.a2b2 - 2 * self.ab * np.cos(self.phi))
         self.k = np.asarray(stiffness_nmm_per_rad, dtype=np.float64)
-        self.compliance = finger.tendon_compliance_mm_per_n
+        if finger.fibre is None:
+            raise ValueError("rig.finger.fibre: missing, the tendons' elasticity needs it")
+        self.fibre = FibreTendon(finger.fibre)
         self.pretension_n = float(pretension_n)
-        self.pre_stretch_mm = self.compliance * self.pretension_n
+        self.pre_stretch_mm = self.fibre.stretch_mm(self.pretension_n)
+        # A slack tendon enters the Newton Hessian with its stiffness as it goes taut: without it
+        # the steps can swing between flexor-slack and extensor-slack poses around an
+        # equilibrium where both are taut (the tendons soften with force, ``E(F)``).
+        self._k_slack = self.fibre.stiffness_n_per_mm(1e-9)
         stops = np.radians(np.asarray(finger.hard_stops_deg.as_array_like(), dtype=np.float64))
         self.lo, self.hi = stops[:, 0], stops[:, 1]
         self.lengths = finger.link_lengths_mm.as_tuple()
@@ -239,7 +247,7 @@ class FingerStatics:
         tip_force_xz_n
             Contact force on the fingertip in the base frame, N.
         """
-        c = self.compliance
+        tension, stiffness = self.fibre.tension_n, self.fibre.stiffness_n_per_mm
         pre = self.pre_stretch_mm
         # Plain floats: for three joints this is several times faster than small numpy arrays.
         k, r, lo, hi = self._k, self._r, self._lo, self._hi
@@ -249,11 +257,11 @@ class FingerStatics:
             lf, le, jf = self._tendon_scalar(th)
             ef = flexor_mm + pre - lf
             ee = pre + le - extensor_mm
-            ff, fe = max(ef, 0.0) / c, max(ee, 0.0) / c
+            ff, fe = tension(ef), tension(ee)
             tau = self.tip_torque(np.asarray(th), tip_force_xz_n) if has_tip else (0.0, 0.0, 0.0)
             tau_g, grav_h = self._gravity_scalar(th)
-            cf = gain_flexor / c if ef > 0 else 0.0
-            ce = gain_extensor / c if ee > 0 else 0.0
+            cf = gain_flexor * (stiffness(ef) if ef > 0 else self._k_slack)
+            ce = gain_extensor * (stiffness(ee) if ee > 0 else self._k_slack)
             resid = [
                 k[j] * th[j]
                 - gain_flexor * ff * jf[j]
@@ -339,16 +347,17 @@ class FingerStatics:
         self, th: list[float], flexor_mm: float, extensor_mm: float, gf: float, ge: float
     ) -> FingerState:
         """The finger at joint angles ``th``: tendon tensions and stretches from the travels."""
-        c, pre = self.compliance, self.pre_stretch_mm
+        pre = self.pre_stretch_mm
         lf, le, _ = self._tendon_scalar(th)
         sf = max(flexor_mm + pre - lf, 0.0)
         se = max(pre + le - extensor_mm, 0.0)
+        ff, fe = self.fibre.tension_n(sf), self.fibre.tension_n(se)
         return FingerState(
             theta_rad=np.asarray(th),
-            flexor_n=sf / c,
-            extensor_n=se / c,
-            flexor_joint_n=gf * sf / c,
-            extensor_joint_n=ge * se / c,
+            flexor_n=ff,
+            extensor_n=fe,
+            flexor_joint_n=gf * ff,
+            extensor_joint_n=ge * fe,
             flexor_stretch_mm=sf,
             extensor_stretch_mm=se,
         )
@@ -389,7 +398,7 @@ class FingerStatics:
         stiffness its Hessian (Gauss-Newton: the finger and the pad in one solve, the pad law
         holding at every iterate). Returns the state, the pad force (N) and its compression (mm).
         """
-        c = self.compliance
+        tension, stiffness = self.fibre.tension_n, self.fibre.stiffness_n_per_mm
         pre = self.pre_stretch_mm
         gf, ge = gains
         k, r, lo, hi = self._k, self._r, self._lo, self._hi
@@ -409,11 +418,11 @@ class FingerStatics:
             lf, le, jf = self._tendon_scalar(th)
             ef = flexor_mm + pre - lf
             ee = pre + le - extensor_mm
-            ff, fe = max(ef, 0.0) / c, max(ee, 0.0) / c
+            ff, fe = tension(ef), tension(ee)
             force, k_pad, _, arms = pad_at(th)
             tau_g, grav_h = self._gravity_scalar(th)
-            cf = gf / c if ef > 0 else 0.0
-            ce = ge / c if ee > 0 else 0.0
+            cf = gf * (stiffness(ef) if ef > 0 else self._k_slack)
+            ce = ge * (stiffness(ee) if ee > 0 else self._k_slack)
             resid = [
                 k[j] * th[j] - gf * ff * jf[j] + ge * fe * r[j] - force * arms[j] - tau_g[j]
                 for j in range(3)
@@ -457,8 +466,8 @@ class FingerStatics:
         """
         th = np.asarray(th, dtype=np.float64)
         lf, le, jf = self._tendon(th)
-        ff = max(flexor_mm + self.pre_stretch_mm - lf, 0.0) / self.compliance
-        fe = max(self.pre_stretch_mm + le - extensor_mm, 0.0) / self.compliance
+        ff = self.fibre.tension_n(flexor_mm + self.pre_stretch_mm - lf)
+        fe = self.fibre.tension_n(self.pre_stretch_mm + le - extensor_mm)
         return gain_flexor * ff * jf - gain_extensor * fe * self.r - self.k * th
 
 

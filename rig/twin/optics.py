@@ -4,7 +4,9 @@
 
 - bend radius per joint from eq. 34, ``r = 180 l_A / (pi theta)``, and
   ``T_bend = (1 - loss_ref) ** ((r_ref / r) ** p)`` (loss grows as the radius falls, ch. VI 2.1);
-- stretch loss ``loss_ref * (s / s_ref) ** q`` (Figure 52: 2 mm ~30 %, < 1 mm < 15 %);
+- stretch loss on the fibre's narrowing ``nu * strain`` (eq. 35), ``loss_ref * (e / e_ref) ** q``
+  with ``e_ref`` Figure 52's 2 mm on a 30 mm sample (~30 %; < 1 mm < 15 %), the strain over
+  both tendons from their ``E(F)`` (:mod:`rig.fibre`);
 - pinch loss linear in tip force, slope by surface and posture (ch. VI 3.1, Figures 59-61);
 - the stretch and pinch states pass a standard-linear-solid filter (a share follows with time
   constant ``tau``), so loading and unloading differ (Figure 63).
@@ -33,11 +35,28 @@ def bend_transmission(theta_rad: np.ndarray, cfg: TwinOptics) -> np.ndarray:
     return np.exp(np.sum(log_t, axis=-1))
 
 
-def stretch_transmission(stretch_mm: np.ndarray | float, cfg: TwinOptics) -> np.ndarray:
-    """``1 - loss_ref * (s / s_ref) ** q``, floored at zero."""
-    s = np.maximum(np.asarray(stretch_mm, dtype=np.float64), 0.0)
-    loss = cfg.stretch_loss_at_ref * (s / cfg.stretch_ref_mm) ** cfg.stretch_exponent
+def stretch_reference_strain(cfg: TwinOptics) -> float:
+    """Figure 52's reference strain: its elongation over its sample's length."""
+    return cfg.stretch_ref_elongation_mm / cfg.stretch_ref_sample_mm
+
+
+def stretch_transmission(
+    strain: np.ndarray | float, cfg: TwinOptics, poisson_ratio: float
+) -> np.ndarray:
+    """``1 - loss_ref * (nu e / (nu e_ref)) ** q`` on the axial strain ``e``, floored at zero.
+
+    The loss follows the transverse strain ``nu e`` (eq. 35); with the law through Figure 52's
+    one point ``nu`` sets the fibre's narrowing (:func:`transverse_strain`), not the loss.
+    """
+    e_t = transverse_strain(np.maximum(np.asarray(strain, dtype=np.float64), 0.0), poisson_ratio)
+    ref = transverse_strain(stretch_reference_strain(cfg), poisson_ratio)
+    loss = cfg.stretch_loss_at_ref * (e_t / ref) ** cfg.stretch_exponent
     return np.clip(1.0 - loss, 0.0, 1.0)
+
+
+def transverse_strain(strain: np.ndarray | float, poisson_ratio: float) -> np.ndarray | float:
+    """Eq. 35: the fibre narrows by ``nu`` times its axial strain (a positive fraction)."""
+    return poisson_ratio * strain
 
 
 def pinch_transmission(
@@ -72,8 +91,16 @@ class LedCoupling:
 class Optics:
     """Transmission of the fibre over time, with the viscoelastic state it carries."""
 
-    def __init__(self, cfg: TwinOptics, rng: np.random.Generator, bend_scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        cfg: TwinOptics,
+        rng: np.random.Generator,
+        bend_scale: float = 1.0,
+        poisson_ratio: float = 0.4,
+    ) -> None:
         self.cfg = cfg
+        self._nu = float(poisson_ratio)
+        self._ref_transverse = float(transverse_strain(stretch_reference_strain(cfg), self._nu))
         self.led = LedCoupling(cfg.led, rng)
         self._arc = cfg.bend_arc_mm.as_tuple()
         #: The session's bend loss at the reference radius (``bend_loss_at_ref`` x scale).
@@ -97,14 +124,17 @@ class Optics:
         self,
         dt_s: float,
         theta_rad: np.ndarray,
-        stretch_mm: float,
+        strain: float,
         force_n: float,
         surface: str,
     ) -> dict[str, float]:
-        """Advance by ``dt_s`` and return the transmission and its factors."""
+        """Advance by ``dt_s`` and return the transmission and its factors.
+
+        ``strain`` is the fibre's mean axial strain over both tendons (stretch over length).
+        """
         c = self.cfg
         coupling = self.led.step(dt_s)
-        eff_stretch, self._lag_stretch = self._lag(stretch_mm, self._lag_stretch, dt_s)
+        eff_strain, self._lag_stretch = self._lag(strain, self._lag_stretch, dt_s)
         eff_force, self._lag_force = self._lag(force_n, self._lag_force, dt_s)
         t_bend = t_stretch = t_pinch = 1.0
         if c.enabled:
@@ -116,7 +146,7 @@ class Optics:
                     log_t += self._log_bend * ratio**c.bend_exponent
                 t_bend = math.exp(log_t)
             if c.stretch_enabled:
-                s = max(eff_stretch, 0.0) / c.stretch_ref_mm
+                s = self._nu * max(eff_strain, 0.0) / self._ref_transverse
                 t_stretch = min(max(1.0 - c.stretch_loss_at_ref * s**c.stretch_exponent, 0.0), 1.0)
             if c.pinch_enabled and surface in ("soft", "hard") and eff_force != 0.0:
                 slope = getattr(c.pinch_loss_per_n, surface)
@@ -130,7 +160,7 @@ class Optics:
             "transmission_pinch": t_pinch,
             "transmission_fibre": fibre,
             "transmission": coupling * fibre,
-            "stretch_effective_mm": eff_stretch,
+            "strain_effective": eff_strain,
             "pinch_force_effective_n": eff_force,
         }
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from rig.config import JOINTS, RigConfig
 from rig.kinematics import load_units_from_tendon_n, mm_from_ticks
+from rig.schema import ConfigError
 from rig.touch import Mounting, contact_position_mm
 from rig.twin.board import MovingAverage
 from rig.twin.clocks import DeviceClock, TwinClock, UsbLatency, draw_drift_ppm, draw_offset
@@ -64,6 +65,8 @@ class World:
     def __init__(self, cfg: RigConfig, clock: TwinClock) -> None:
         if not isinstance(cfg.twin, TwinConfig):
             raise TypeError("rig.twin: the twin needs the `twin:` block of configs/rig/twin.yaml")
+        if cfg.finger.fibre is None:
+            raise ConfigError("rig.finger.fibre: missing, the twin's tendons need it")
         self.cfg = cfg
         self.twin: TwinConfig = cfg.twin
         self.clock = clock
@@ -88,7 +91,9 @@ class World:
         self.friction = SheathFriction(s.friction, mu[0], mu[1])
         # Drawn last, so the earlier session draws are unchanged whatever this spread is.
         bend_scale = max(0.1, 1.0 + s.optics.bend_jitter_frac * rs.standard_normal())
-        self.optics = Optics(s.optics, self.rng["optics"], bend_scale)
+        fibre = cfg.finger.fibre
+        self.optics = Optics(s.optics, self.rng["optics"], bend_scale, fibre.poisson_ratio)
+        self._fibre_length_mm = 2.0 * fibre.length_mm  # flexor and extensor: one fibre
 
         # Clocks: the board's resonator sets the physics step.
         rc, on = self.rng["clocks"], s.clocks.enabled
@@ -256,7 +261,9 @@ class World:
             -int(np.sign(self.extensor.position_ticks - e_before)),
         )
         stretch = st.flexor_stretch_mm + st.extensor_stretch_mm
-        opt = self.optics.step(dt, st.theta_rad, stretch, force, self.stage.surface)
+        # The fibre's mean strain: both tendons are one fibre the light runs through.
+        strain = stretch / self._fibre_length_mm
+        opt = self.optics.step(dt, st.theta_rad, strain, force, self.stage.surface)
 
         if self._transmission_rest is None:
             self._transmission_rest = opt["transmission"]
@@ -307,6 +314,7 @@ class World:
                 "flexor_stretch_mm": st.flexor_stretch_mm,
                 "extensor_stretch_mm": st.extensor_stretch_mm,
                 "stretch_mm": stretch,
+                "strain": strain,
                 "force_n": math.hypot(fx, fz),
                 "force_x_n": fx,
                 "force_z_n": fz,

@@ -324,7 +324,10 @@ def test_tendon_load_cell_as_the_tension_input(session, rec, rows) -> None:
     cell = align_recording(rec, markers, cfg, SESSION).rows
     steps = rec.truth[rec.truth["source"] == "step"]
     t_ns = steps["t_ns"].to_numpy(np.float64)
-    truth = steps["flexor_stretch_mm"].to_numpy(np.float64)
+    # The feature's stretch is the linear 0.35 mm/N on the tension change (the fibre's own
+    # softening, E(F), is not in it): judge the two tension sources against that of the truth.
+    compliance = cfg.rig.finger.tendon_compliance_mm_per_n
+    truth = compliance * steps["flexor_tension_n"].to_numpy(np.float64)
     exposure = cell["exposure_host_ns"].to_numpy(np.float64)
     # The stretch since the rest phase, as align measures it.
     at_rest = np.interp(exposure[(cell["phase"] == "rest[0]").to_numpy()], t_ns, truth)

@@ -177,9 +177,13 @@ def test_the_fast_path_hands_an_estimate_beyond_the_labels_to_the_general_path(m
         rng = np.random.default_rng(3)
         lo, hi = _common_range(bank)
         seen = 0
-        # The box's corners (where the travels disagree most) and a few draws inside.
+        # The box's corners (where the travels disagree most), a few draws inside, and the
+        # corners with both travels 40 mm past it: a model whose output margin (four times its
+        # noise) covers every corner's estimate still extrapolates those past its labels.
         corners = np.array(np.meshgrid(*zip(lo, hi, strict=True))).reshape(len(lo), -1).T
-        for x in np.vstack([corners, rng.uniform(lo, hi, (40, len(lo)))]):
+        far = corners.copy()
+        far[:, [bank.inputs.index("flexor_mm"), bank.inputs.index("extensor_mm")]] += 40.0
+        for x in np.vstack([corners, rng.uniform(lo, hi, (40, len(lo))), far]):
             f = dict(zip(bank.inputs, map(float, x), strict=True))
             out = bank.estimate(**f)
             for t in TARGETS:

@@ -54,7 +54,13 @@ def test_the_rig_loop_feeds_the_twin_cell_to_the_front_end() -> None:
         loop.feedback(t)
     feats = loop.front_end.features(t)
     truth = loop.truth[-1]
-    # The cell's stretch follows the twin's true flexor stretch change within its noise.
+    # The cell's stretch is the feature's linear 0.35 mm/N on the twin's true flexor tension
+    # change, within the cell's noise...
+    c = rig_cfg.finger.tendon_compliance_mm_per_n
+    change_n = truth["flexor_tension_n"] - loop.truth[0]["flexor_tension_n"]
+    assert feats["flexor_stretch_mm"] == pytest.approx(c * change_n, abs=0.02)
+    # ...while the fibre itself softens with tension (E(F), rig.fibre): it stretches more
+    # than the linear figure says, an error of the feature the models learn around.
     rest = loop.truth[0]["flexor_stretch_mm"]
-    assert feats["flexor_stretch_mm"] == pytest.approx(truth["flexor_stretch_mm"] - rest, abs=0.05)
+    assert truth["flexor_stretch_mm"] - rest > 1.1 * feats["flexor_stretch_mm"]
     loop.stop()

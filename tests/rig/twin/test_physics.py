@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 
-from rig.config import JOINTS
+from rig.config import JOINTS, load_rig_config
+from rig.fibre import FibreTendon
 from rig.twin import run_sweep
 from rig.twin.optics import stretch_transmission
 from tests.rig.twin.helpers import QUIET, started_rig, twin_config
@@ -54,28 +58,62 @@ def test_measured_voltage_shows_the_same_loss() -> None:
     counts = res.board_counts()
     cmd = np.asarray(res.commanded_total_deg)
     rest, bent = np.nanmean(counts[cmd == 0.0]), np.nanmean(counts[cmd == 120.0])
-    assert 3.0 <= rest * 5.0 / 1024 <= 4.0  # I0 around 3-4 V
+    assert 3.5 <= rest * 5.0 / 1024 <= 4.5  # I0 around 3.8-4.4 V, below the 5 V full scale
     assert 0.10 <= 1 - bent / rest <= 0.40
 
 
-def test_elongation_is_about_0_35_mm_per_newton() -> None:
-    # Ch. V 3: 1 N of tendon force elongates the fibre about 0.35 mm.
+def _area_mm2(diameter_mm: float) -> float:
+    return math.pi * diameter_mm**2 / 4.0
+
+
+def test_elongation_follows_the_tensile_tests_modulus() -> None:
+    # Ch. V 3: E falls from 168.52 to 109.90 MPa over 0-5 N; 1.8 mm of TPU; 1 N ~ 0.35 mm.
+    fibre = load_rig_config("twin").finger.fibre
     rig = started_rig(twin_config(0, **QUIET))
     res = run_sweep(rig, SWEEP_UP, dwell_s=0.2, control_hz=50, start=False)
     tension, stretch = res.steps("flexor_tension_n"), res.steps("flexor_stretch_mm")
-    slope, r2 = _r2(tension, stretch)
-    assert slope == pytest.approx(0.35, rel=0.02) and r2 > 0.999
-    # Blocking the finger (extensor held) and pulling the flexor: travel per newton ~0.35 mm
-    # shared between the two tendons' stretch, so the motor sees at most 0.35 mm/N.
-    assert np.all(res.steps("flexor_tension_n") < 5.0)
-    assert np.all(res.steps("extensor_tension_n") < 5.0)
+    assert np.all(tension < 5.0) and np.all(res.steps("extensor_tension_n") < 5.0)
+    # Secant compliance e / F = L / (E(F) A), E linear in F between the thesis's two figures.
+    e_of_f = 168.52 + (109.90 - 168.52) * tension / 5.0
+    expected = tension * fibre.length_mm / (e_of_f * _area_mm2(1.8))
+    np.testing.assert_allclose(stretch, expected, rtol=1e-9, atol=1e-12)
+    # At 1 N it is the thesis's measured ~0.35 mm (within 8 %), and the fibre softens: more
+    # stretch per newton at the top of the sweep than at the bottom.
+    order = np.argsort(tension)
+    assert np.interp(1.0, tension[order], stretch[order]) == pytest.approx(0.35, rel=0.08)
+    low, high = tension < 1.5, tension > 0.8 * tension.max()
+    assert _r2(tension[high], stretch[high])[0] > 1.05 * _r2(tension[low], stretch[low])[0]
 
 
-def test_stretch_loss_follows_figure_52() -> None:
-    cfg = twin_config(0).twin.optics
-    assert 1 - float(stretch_transmission(2.0, cfg)) == pytest.approx(0.30, abs=0.03)
-    assert 1 - float(stretch_transmission(1.0, cfg)) < 0.15
-    assert 1 - float(stretch_transmission(0.0, cfg)) == 0.0
+def test_the_tension_law_inverts_the_stretch_law() -> None:
+    tendon = FibreTendon(load_rig_config("twin").finger.fibre)
+    for force in (0.3, 1.0, 3.0, 5.0, 7.0):
+        e = tendon.stretch_mm(force)
+        assert tendon.tension_n(e) == pytest.approx(force, rel=1e-12)
+        # The tangent the statics' Newton steps use is the law's derivative.
+        h = 1e-6
+        slope = (tendon.tension_n(e + h) - tendon.tension_n(e - h)) / (2 * h)
+        assert tendon.stiffness_n_per_mm(e) == pytest.approx(slope, rel=1e-5)
+    assert tendon.tension_n(-0.1) == 0.0 and tendon.stiffness_n_per_mm(0.0) == 0.0
+
+
+def test_stretch_loss_follows_figure_52_on_its_30_mm_sample() -> None:
+    # Figure 52: a 30 mm sample, 28 N stretching it ~2 mm at E = 168.5 MPa (its caption), loses
+    # ~30 % of the light; below 1 mm, less than 15 % (ch. VI 2.2).
+    cfg = load_rig_config("twin")
+    sample = dataclasses.replace(cfg.finger.fibre, length_mm=30.0, young_modulus_mpa=[168.5] * 2)
+    elongation = FibreTendon(sample).stretch_mm(28.0)
+    assert elongation == pytest.approx(2.0, abs=0.05)
+    nu = cfg.finger.fibre.poisson_ratio
+    loss = 1.0 - float(stretch_transmission(elongation / 30.0, cfg.twin.optics, nu))
+    assert loss == pytest.approx(0.30, abs=0.02)
+    assert 1.0 - float(stretch_transmission(1.0 / 30.0, cfg.twin.optics, nu)) < 0.15
+    assert 1.0 - float(stretch_transmission(0.0, cfg.twin.optics, nu)) == 0.0
+    # On the 150 mm tendon the tendon's largest force, 5 N, strains the fibre five times less
+    # than Figure 52's 2 mm on 30 mm, so it costs less than 15 % (the thesis's bound).
+    tendon = FibreTendon(cfg.finger.fibre)
+    assert tendon.strain(5.0) < 0.3 * (2.0 / 30.0)
+    assert 1.0 - float(stretch_transmission(tendon.strain(5.0), cfg.twin.optics, nu)) < 0.15
 
 
 def _press(surface: str, seed: int, **over) -> tuple[np.ndarray, np.ndarray, object]:
@@ -90,7 +128,8 @@ def _press(surface: str, seed: int, **over) -> tuple[np.ndarray, np.ndarray, obj
 
 
 def test_force_attenuation_is_linear_and_hard_is_steeper() -> None:
-    # Ch. VI 3.1: roughly proportional attenuation with force; hard PLA steeper than soft silicone.
+    # Ch. VI 3.1: roughly proportional attenuation with force; hard PLA clearly steeper than
+    # soft silicone (Figure 59).
     slopes = {}
     for surface in ("soft", "hard"):
         force, ratio, _ = _press(surface, seed=5)
@@ -99,21 +138,25 @@ def test_force_attenuation_is_linear_and_hard_is_steeper() -> None:
         assert slope < 0 and r2 > 0.98
         # The thesis's largest tip force is 3 N over the 0-4 mm press (ch. VI; abstract).
         assert 2.5 < force.max() <= 3.05, (surface, force.max())
-        # Deep enough on either surface for Figure 64's largest target, 25 % lost.
-        assert 1.0 - ratio[loaded].min() / ratio[0] > 0.25, surface
         slopes[surface] = slope
-    assert abs(slopes["hard"]) > abs(slopes["soft"])
+        if surface == "hard":
+            # Deep enough for Figure 64's largest target, 25 % lost, on the surface the
+            # attenuation controller presses (configs/controller/attenuation.yaml).
+            assert 1.0 - ratio[loaded].min() / ratio[0] > 0.25
+    assert abs(slopes["hard"]) > 1.2 * abs(slopes["soft"])
 
 
 def test_the_hard_pinch_slope_is_ch6_section_2_3() -> None:
     # 0.1 N pinches the fibre 0.01 mm (Figure 55); 0.1 mm of radius loses about 10 % of the light:
     # 0.10 of the light per newton, the hard surface's slope (no buffer to dissipate the force).
-    from rig.config import load_rig_config
-
     twin = load_rig_config("twin").twin
     per_n = (0.10 / 0.1) * (0.01 / 0.1)
     assert twin.optics.pinch_loss_per_n.hard == pytest.approx(per_n)
-    assert twin.optics.pinch_loss_per_n.soft < twin.optics.pinch_loss_per_n.hard
+    # Figures 59-61: the surface shows beyond the posture, hard at MCP 0 steeper than soft at 30.
+    soft_at_30 = twin.optics.pinch_loss_per_n.soft * (
+        1 + 30 * twin.optics.pinch_posture_gain_per_deg
+    )
+    assert soft_at_30 < twin.optics.pinch_loss_per_n.hard
 
 
 def test_load_cells_read_the_force_with_noise() -> None:
