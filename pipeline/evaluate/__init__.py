@@ -95,7 +95,7 @@ def _fit_predict(baseline: Any, X: np.ndarray, y: np.ndarray, X_test: np.ndarray
     return {"mean": mean, "std": std, "fit_s": time.perf_counter() - t0, **extra}
 
 
-def _thesis_protocol_folds(df: pd.DataFrame, sessions: list[str], seed: int) -> list[Fold]:
+def thesis_protocol_folds(df: pd.DataFrame, sessions: list[str], seed: int) -> list[Fold]:
     """The thesis's 70/30 of each single session and of the first three sessions pooled."""
     out = []
     values = df["session"].to_numpy()
@@ -130,7 +130,7 @@ def plan_baselines(
                 tasks.append((name, fold, target))
     if typed.evaluate.thesis_protocols and "thesis" in typed.evaluate.baselines:
         sessions = sorted(df["session"].unique())
-        for fold in _thesis_protocol_folds(df, sessions, typed.evaluate.seed):
+        for fold in thesis_protocol_folds(df, sessions, typed.evaluate.seed):
             tasks.append(("thesis", fold, "theta_total_deg"))
     out = []
     for name, fold, target in tasks:

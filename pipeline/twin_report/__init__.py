@@ -10,6 +10,7 @@ relation | thesis's figure | twin's value | within tolerance?
 from __future__ import annotations
 
 import copy
+import dataclasses
 import itertools
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,8 +21,10 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from pipeline.twin_report.calibration import calibration_section
+from pipeline.evaluate.report import THESIS_RMSE_DEG
+from pipeline.twin_report.calibration import PROTOCOLS, calibration_section, measure_thesis_recipe
 from rig.config import JOINTS, RigConfig
+from rig.fibre import FibreTendon
 from rig.twin import make_twin_rig, run_sweep
 from rig.twin.drive import SweepResult
 from rig.twin.optics import stretch_transmission
@@ -98,7 +101,15 @@ def relation_bend(cfg: RigConfig, out: Path) -> list[Row]:
     fig.savefig(out / "loop_angle_vs_travel.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
     tension, stretch = res.steps("flexor_tension_n"), res.steps("flexor_stretch_mm")
-    slope = float(np.polyfit(tension, stretch, 1)[0])
+    order = np.argsort(tension)
+    at_1n = float(np.interp(1.0, tension[order], stretch[order]))
+    top = int(np.argmax(tension))
+    fibre = FibreTendon(cfg.finger.fibre)
+    # Secant modulus the sweep's stretch implies at its largest tension, MPa (N / mm^2).
+    e_top = tension[top] * fibre.length_mm / (fibre.area_mm2 * stretch[top])
+    e_lo, e_hi = cfg.finger.fibre.young_modulus_mpa
+    f_lo, f_hi = cfg.finger.fibre.modulus_force_n
+    e_line = e_lo + (e_hi - e_lo) * (min(tension[top], f_hi) - f_lo) / (f_hi - f_lo)
     tmax = max(tension.max(), res.steps("extensor_tension_n").max())
     at_max = int(np.argmax(theta))
     joints = np.array([res.steps(f"theta_{j}_deg")[at_max] for j in JOINTS])
@@ -114,10 +125,17 @@ def relation_bend(cfg: RigConfig, out: Path) -> list[Row]:
             0.10 <= loss <= 0.40,
         ),
         Row(
-            "elongation per newton",
-            "~0.35 mm/N (ch. V 3)",
-            f"{slope:.3f} mm/N",
-            abs(slope - 0.35) < 0.02,
+            "tendon stretch at 1 N",
+            "~0.35 mm (ch. V 3)",
+            f"{at_1n:.3f} mm",
+            abs(at_1n - 0.35) < 0.035,
+        ),
+        Row(
+            f"fibre modulus at the sweep's top tension ({tension[top]:.2f} N)",
+            f"E(F) {e_lo:.2f} -> {e_hi:.2f} MPa over {f_lo:g}-{f_hi:g} N: {e_line:.1f} MPa "
+            "(ch. V 3)",
+            f"{e_top:.1f} MPa",
+            abs(e_top - e_line) < 0.01 * e_line,
         ),
         Row(
             "joint shares at 120 deg (DIP/PIP/MCP), this session",
@@ -141,20 +159,52 @@ def cycles_of(res: SweepResult) -> int:
 
 
 def relation_stretch(cfg: RigConfig, out: Path) -> list[Row]:
+    """Figure 52 on its own 30 mm sample, and the same law on the 150 mm tendon."""
+    fibre, optics = cfg.finger.fibre, cfg.twin.optics
+    nu = fibre.poisson_ratio
+    sample_mm = optics.stretch_ref_sample_mm
+    # Figure 52's caption: ~28 N stretches the sample ~2 mm at 168.5 MPa.
+    sample = FibreTendon(
+        dataclasses.replace(fibre, length_mm=sample_mm, young_modulus_mpa=[168.5, 168.5])
+    )
+    e28 = sample.stretch_mm(28.0)
+    loss28 = 1.0 - float(stretch_transmission(e28 / sample_mm, optics, nu))
+    loss1 = 1.0 - float(stretch_transmission(1.0 / sample_mm, optics, nu))
+    tendon = FibreTendon(fibre)
+    forces = np.linspace(0.0, 5.0, 51)
+    tendon_loss = [1.0 - float(stretch_transmission(tendon.strain(f), optics, nu)) for f in forces]
     s = np.linspace(0.0, 2.5, 101)
-    loss = 1.0 - stretch_transmission(s, cfg.twin.optics)
-    l1, l2 = (1.0 - float(stretch_transmission(v, cfg.twin.optics)) for v in (1.0, 2.0))
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(s, 100 * loss, label="twin stretch loss")
-    ax.plot([1.0, 2.0], [15, 30], "kx", label="thesis: <15 % at 1 mm, ~30 % at 2 mm")
-    ax.set(xlabel="fibre elongation (mm)", ylabel="loss (%)")
-    ax.set_title("Loss vs stretch (thesis Figure 52)")
-    ax.legend()
+    ax.plot(s, 100 * (1.0 - stretch_transmission(s / sample_mm, optics, nu)),
+            label=f"{sample_mm:g} mm sample (Figure 52's)")  # fmt: skip
+    ax.plot([tendon.stretch_mm(f) for f in forces], 100 * np.asarray(tendon_loss),
+            label=f"{fibre.length_mm:g} mm tendon, 0-5 N")  # fmt: skip
+    ax.plot([1.0, 2.0], [15, 30], "kx", label="thesis: <15 % at 1 mm, ~30 % at 2 mm (30 mm)")
+    ax.set(xlabel="fibre elongation (mm)", ylabel="stretch loss of light (%)")
+    ax.set_title("Loss vs stretch (thesis Figure 52), strain-based (eq. 35)")
+    ax.legend(fontsize=8)
     fig.savefig(out / "loss_vs_stretch.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
     return [
-        Row("stretch loss at 2 mm", "~30 % (Fig. 52)", f"{l2:.1%}", abs(l2 - 0.30) <= 0.03),
-        Row("stretch loss at 1 mm", "< 15 % (ch. VI 2.2)", f"{l1:.1%}", l1 < 0.15),
+        Row(
+            "stretch loss, 28 N on the 30 mm sample",
+            "~2 mm, ~30 % (Fig. 52)",
+            f"{e28:.2f} mm, {loss28:.1%}",
+            abs(e28 - 2.0) < 0.1 and abs(loss28 - 0.30) <= 0.03,
+        ),
+        Row(
+            "stretch loss, 1 mm on the 30 mm sample",
+            "< 15 % (ch. VI 2.2)",
+            f"{loss1:.1%}",
+            loss1 < 0.15,
+        ),
+        Row(
+            f"stretch of the {fibre.length_mm:g} mm tendon at 1 / 3 / 5 N",
+            "E(F) 168.52 -> 109.90 MPa (ch. V 3)",
+            " / ".join(f"{tendon.stretch_mm(f):.2f}" for f in (1.0, 3.0, 5.0))
+            + f" mm; loss at 5 N {tendon_loss[-1]:.1%}",
+            tendon_loss[-1] < 0.15,
+        ),
     ]
 
 
@@ -214,9 +264,9 @@ def relation_force(cfg: RigConfig, out: Path) -> list[Row]:
     rows.append(
         Row(
             "hard vs soft slope",
-            "hard steeper (Fig. 59)",
-            f"hard {100 * hard:.2f} %/N, soft {100 * soft:.2f} %/N",
-            abs(hard) > abs(soft),
+            "hard clearly steeper (Fig. 59): at least 1.2x",
+            f"hard {100 * hard:.2f} %/N, soft {100 * soft:.2f} %/N (ratio {hard / soft:.2f})",
+            abs(hard) > 1.2 * abs(soft),
         )
     )
     return rows
@@ -295,8 +345,12 @@ def relation_sessions(cfg: RigConfig, out: Path) -> list[Row]:
     ]
 
 
-def write_report(cfg: RigConfig, out: Path) -> list[Row]:
-    """Drive the twin through every relation; write the plots and ``twin_report.md``."""
+def write_report(cfg: RigConfig, out: Path, overrides: tuple[str, ...] = ()) -> list[Row]:
+    """Drive the twin through every relation; write the plots and ``twin_report.md``.
+
+    ``overrides`` (Hydra ``rig.*=`` overrides) reach the sessions the thesis recipe is
+    measured on, so an override of the twin changes its calibration figures too.
+    """
     out.mkdir(parents=True, exist_ok=True)
     rows: list[Row] = []
     for relation in (
@@ -307,6 +361,16 @@ def write_report(cfg: RigConfig, out: Path) -> list[Row]:
         relation_sessions,
     ):
         rows += relation(cfg, out)
+    figures = measure_thesis_recipe(overrides)
+    rows += [
+        Row(
+            f"thesis recipe, {PROTOCOLS[k]}",
+            f"{THESIS_RMSE_DEG[k]:.2f} deg (ch. V 5), within +-30 %",
+            f"{figures.rmse_deg[k]:.2f} deg (ratio {figures.ratio(k):.2f})",
+            figures.within(k),
+        )
+        for k in PROTOCOLS
+    ]
     lines = [
         f"# Digital twin vs the thesis (rig.seed={cfg.seed})",
         "",
@@ -314,6 +378,6 @@ def write_report(cfg: RigConfig, out: Path) -> list[Row]:
         "|---|---|---|---|",
     ]
     lines += [f"| {r.relation} | {r.thesis} | {r.twin} | {'yes' if r.ok else 'NO'} |" for r in rows]
-    lines += calibration_section(out)
+    lines += calibration_section(out, figures)
     (out / "twin_report.md").write_text("\n".join(lines) + "\n")
     return rows

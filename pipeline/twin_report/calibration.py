@@ -1,13 +1,17 @@
-"""The twin's calibration record : which parameters of ``configs/rig/twin.yaml`` were
-changed so the thesis's own recipe reproduces the thesis's RMSE, why, and the figures before/after.
+"""The twin's calibration record: which parameters of ``configs/rig/twin.yaml`` were changed so
+the thesis's own recipe reproduces the thesis's RMSE, why, and the figures this run measures.
 
-The figures were measured with the thesis recipe exactly (``configs/model/thesis.yaml``) on the
-default data set; ``make evaluate`` recomputes the "after" column on the current chain (its
-``thesis_protocols`` section); "before" is the same with the old values passed as overrides.
+The figures are measured on every run: the thesis recipe exactly (``configs/model/thesis.yaml``)
+on four fresh twin sessions (seeds 1-4, the mixed protocol after the calibration routine, as
+the default data set's), processed rows straight from the twin's devices with the camera-label
+error model of :mod:`pipeline.testing`, on the thesis's three protocols: one session 70/30 (mean
+of the four), the first three pooled 70/30, and an unseen session (train on three, test on the
+fourth; mean of the four folds). Total-angle RMSE against the labels, as the thesis scored it.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -15,53 +19,140 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+import pandas as pd
+from joblib import Parallel, delayed
 
-#: The twin's calibration to the thesis : what changed in configs/rig/twin.yaml and why.
-#: (key, before, after, why)
+from pipeline.evaluate import thesis_protocol_folds, thesis_recipe_config
+from pipeline.evaluate.baselines import THESIS_FEATURES, ThesisRecipe
+from pipeline.evaluate.report import THESIS_RMSE_DEG
+from pipeline.folds import Fold, task_seed
+
+#: The twin's calibration to the thesis: what changed in configs/rig/twin.yaml and why.
+#: (key, before, after, why): configuration values, not measurements.
 CALIBRATION_CHANGES: tuple[tuple[str, str, str, str], ...] = (
     ("twin.friction.flexor_mu_wrap / extensor_mu_wrap", "0.15 / 0.12", "0.75 / 0.65",
-     "within-session hysteresis: the thesis recipe's one-session RMSE was 0.67 deg (seed 1.17)"),
+     "within-session hysteresis: the thesis recipe's one-session RMSE was far under 1.17 deg"),
     ("twin.friction.jitter_frac", "0.2", "0.4", "sheath wear and seating differ per session"),
     ("twin.finger.geometry_jitter_frac", "0.02", "0.17",
-     "session-to-session spread of the effective moment arms: the unseen-session RMSE was "
-     "0.96 deg (seed 5.69); the largest single lever"),
+     "session-to-session spread of the effective moment arms: the unseen-session RMSE was far "
+     "under 5.69 deg; the largest single lever"),
     ("twin.finger.stiffness_jitter_frac", "0.05", "0.25", "hood stiffness per assembly"),
     ("twin.optics.bend_jitter_frac", "0 (new knob)", "0.15",
      "the fibre is re-seated per assembly, so light vs angle differs per session too"),
 )  # fmt: skip
 
-#: The thesis recipe (trainbr, 15 hidden, 3 inputs, camera labels, 1000 epochs) on the default
-#: data set (twin-s1..s4, protocol=mixed), total-angle RMSE vs camera labels, deg: one session
-#: 70/30 (mean of 4), the first three pooled 70/30, unseen session (mean of 4 LOSO folds).
-#: Measured on processed rows built from the twin's devices (pipeline/testing.py).
-CALIBRATION_FIGURES: dict[str, dict[str, float]] = {
-    "thesis": {"one session": 1.17, "three sessions": 2.36, "unseen session": 5.69},
-    "before": {"one session": 0.67, "three sessions": 0.79, "unseen session": 0.96},
-    "after": {"one session": 0.97, "three sessions": 1.96, "unseen session": 5.45},
+#: The thesis's three protocols, in the order of :data:`THESIS_RMSE_DEG`'s keys.
+PROTOCOLS: dict[str, str] = {
+    "one_session": "one session, 70/30",
+    "three_sessions": "three sessions pooled, 70/30",
+    "unseen_session": "unseen session",
 }
+#: Sessions measured (the default data set's seeds) and the routine they start with.
+SEEDS: tuple[int, ...] = (1, 2, 3, 4)
+SESSION_OVERRIDES: tuple[str, ...] = ("protocol.calibrate=true",)
+#: The twin is calibrated when every figure lies within this ratio of the thesis's.
+TOLERANCE = 0.30
 
 
-def calibration_section(out: Path) -> list[str]:
-    """The calibration record for ``twin_report.md`` and ``calibration.png`` (before/after)."""
-    keys = list(CALIBRATION_FIGURES["thesis"])
+@dataclass
+class ThesisFigures:
+    """The thesis recipe's RMSE (deg, against labels) per protocol, with its folds."""
+
+    rmse_deg: dict[str, float]
+    folds_deg: dict[str, dict[str, float]]
+
+    def ratio(self, key: str) -> float:
+        return self.rmse_deg[key] / THESIS_RMSE_DEG[key]
+
+    def within(self, key: str) -> bool:
+        return abs(self.ratio(key) - 1.0) <= TOLERANCE
+
+
+def _session(seed: int, overrides: tuple[str, ...]) -> pd.DataFrame:
+    from pipeline.testing import twin_session
+
+    return twin_session(seed, "mixed", overrides=[*SESSION_OVERRIDES, *overrides])
+
+
+def _fit_fold(df: pd.DataFrame, fold: Fold, model_cfg: dict, seed: int) -> float:
+    """RMSE (deg) of the thesis recipe trained on ``fold.train``, against ``fold.test``'s labels."""
+    ok = df["label_ok"].to_numpy(bool)
+    train, test = fold.train[ok[fold.train]], fold.test[ok[fold.test]]
+    x = df[list(THESIS_FEATURES)].to_numpy(np.float64)
+    y = df["theta_total_deg"].to_numpy(np.float64)
+    est = ThesisRecipe(model_cfg, task_seed(seed, "thesis", fold.name, "theta_total_deg"))
+    mean, _ = est.fit(x[train], y[train]).predict(x[test])
+    return float(np.sqrt(np.mean((mean - y[test]) ** 2)))
+
+
+def unseen_folds(df: pd.DataFrame) -> list[Fold]:
+    """Leave one session out: train on the others, test on it."""
+    values = df["session"].to_numpy()
+    return [
+        Fold(f"unseen-{s}", np.flatnonzero(values != s), np.flatnonzero(values == s))
+        for s in sorted(df["session"].unique())
+    ]
+
+
+def measure_thesis_recipe(
+    overrides: tuple[str, ...] = (), seeds: tuple[int, ...] = SEEDS, n_jobs: int = 2, seed: int = 0
+) -> ThesisFigures:
+    """Drive ``seeds`` through the twin and score the thesis recipe on the three protocols.
+
+    ``overrides`` are Hydra overrides of the sessions (``rig.twin...=``), e.g. an ablation.
+    """
+    frames = Parallel(n_jobs=n_jobs)(delayed(_session)(s, overrides) for s in seeds)
+    df = pd.concat(frames, ignore_index=True)
+    sessions = sorted(df["session"].unique())
+    folds = thesis_protocol_folds(df, sessions, seed) + unseen_folds(df)
+    model_cfg = thesis_recipe_config()
+    rmse = Parallel(n_jobs=n_jobs)(delayed(_fit_fold)(df, f, model_cfg, seed) for f in folds)
+    per: dict[str, dict[str, float]] = {k: {} for k in PROTOCOLS}
+    for fold, value in zip(folds, rmse, strict=True):
+        key = (
+            "one_session"
+            if fold.name.startswith("one-")
+            else "three_sessions"
+            if fold.name.startswith("three-")
+            else "unseen_session"
+        )
+        per[key][fold.name] = value
+    return ThesisFigures({k: float(np.mean(list(v.values()))) for k, v in per.items()}, per)
+
+
+def calibration_section(out: Path, figures: ThesisFigures) -> list[str]:
+    """The calibration record for ``twin_report.md`` and ``calibration.png`` (this run's)."""
+    keys = list(PROTOCOLS)
     fig, ax = plt.subplots(figsize=(6, 3.5))
     x = np.arange(len(keys))
-    for off, name in ((-0.27, "before"), (0.0, "thesis"), (0.27, "after")):
-        ax.bar(x + off, [CALIBRATION_FIGURES[name][k] for k in keys], 0.27, label=name)
-    ax.set_xticks(x, keys)
-    ax.set(ylabel="thesis recipe RMSE vs labels (deg)", title="Twin calibration")
+    ax.bar(x - 0.2, [THESIS_RMSE_DEG[k] for k in keys], 0.4, label="thesis")
+    ax.bar(x + 0.2, [figures.rmse_deg[k] for k in keys], 0.4, label="twin, this run")
+    for k, xi in zip(keys, x, strict=True):
+        lo, hi = ((1 - s * TOLERANCE) * THESIS_RMSE_DEG[k] for s in (1, -1))
+        ax.plot([xi + 0.02, xi + 0.38], [lo, lo], "k:", lw=0.8)
+        ax.plot([xi + 0.02, xi + 0.38], [hi, hi], "k:", lw=0.8)
+    ax.set_xticks(x, [PROTOCOLS[k] for k in keys], fontsize=8)
+    ax.set(ylabel="thesis recipe RMSE vs labels (deg)", title="Twin calibration (dotted: +-30 %)")
     ax.legend()
     fig.savefig(out / "calibration.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
     lines = ["", "## Calibration to the thesis's RMSE", "",
              "| parameter | before | after | why |", "|---|---|---|---|"]  # fmt: skip
     lines += [f"| `{k}` | {b} | {a} | {why} |" for k, b, a, why in CALIBRATION_CHANGES]
-    head = "| thesis recipe, total angle vs labels (deg) | thesis | before | after | ratio |"
-    lines += ["", head, "|---|---|---|---|---|"]
+    lines += [
+        "",
+        f"The thesis recipe (`configs/model/thesis.yaml`) on twin sessions {SEEDS[0]}-{SEEDS[-1]}"
+        " measured by this run (mixed protocol after the routine, rows from the twin's devices, "
+        "camera-label error model), total-angle RMSE against the labels:",
+        "",
+        "| protocol | thesis (deg) | twin (deg) | ratio | within +-30 %? | folds (deg) |",
+        "|---|---|---|---|---|---|",
+    ]
     for k in keys:
-        thesis, before, after = (CALIBRATION_FIGURES[n][k] for n in ("thesis", "before", "after"))
-        ratio = after / thesis
-        lines.append(f"| {k} | {thesis:.2f} | {before:.2f} | {after:.2f} | {ratio:.2f} |")
-    note = "The current chain's figures: `reports/<run>/report.md`, thesis protocols."
-    lines += ["", "![calibration](calibration.png)", "", note]
+        folds = ", ".join(f"{v:.2f}" for v in figures.folds_deg[k].values())
+        lines.append(
+            f"| {PROTOCOLS[k]} | {THESIS_RMSE_DEG[k]:.2f} | {figures.rmse_deg[k]:.2f} | "
+            f"{figures.ratio(k):.2f} | {'yes' if figures.within(k) else 'NO'} | {folds} |"
+        )
+    lines += ["", "![calibration](calibration.png)"]
     return lines
