@@ -15,6 +15,12 @@ prints the total-angle RMSE of fibercal and the thesis recipe against truth and 
 ratio (target <= 0.5), the 95 % coverage of every target (target 0.90-0.98), and every angle's
 pooled RMSE by method.
 
+It writes ``reports/unseen_session_replicates/table.md`` and ``metrics.json``: the distribution
+of the thesis recipe's unseen-session RMSE over every held-out session (the 24 of six groups),
+and for each session how far its inputs leave the range of the three it was not trained with
+(the share of its rows outside the training box, and the furthest excursion in units of the
+training span, per thesis input): where the recipe's error comes from in the tail.
+
     python studies/unseen_session_replicates.py --groups 6
 """
 
@@ -27,10 +33,12 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from joblib import Parallel, delayed
 
 from pipeline import evaluate, train
 from pipeline.config import compose
+from pipeline.evaluate.baselines import THESIS_FEATURES
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -57,12 +65,48 @@ def run_group(root: Path, seeds: list[int]) -> dict:
     ])  # fmt: skip
     train.run(cfg)
     evaluate.run(cfg)
-    return json.loads((root / "reports" / "replicate" / "metrics.json").read_text())
+    m = json.loads((root / "reports" / "replicate" / "metrics.json").read_text())
+    m["extrapolation"] = session_extrapolation(processed)
+    return m
+
+
+def session_extrapolation(processed: Path) -> dict[str, dict[str, float]]:
+    """Per session: how far its labelled rows leave the thesis inputs' range of the others.
+
+    ``outside_<f>``: share of its rows outside the others' [min, max] of input ``f``;
+    ``excess_<f>``: the furthest excursion beyond it, in units of the others' span.
+    """
+    frames = {p.stem: pd.read_parquet(p) for p in sorted(processed.glob("*.parquet"))}
+    frames = {k: v[v["label_ok"].to_numpy(bool)] for k, v in frames.items()}
+    out = {}
+    for name, test in frames.items():
+        rest = pd.concat([v for k, v in frames.items() if k != name], ignore_index=True)
+        rec: dict[str, float] = {}
+        for f in THESIS_FEATURES:
+            lo, hi = float(rest[f].min()), float(rest[f].max())
+            x = test[f].to_numpy(np.float64)
+            below, above = np.maximum(lo - x, 0.0), np.maximum(x - hi, 0.0)
+            rec[f"outside_{f}"] = float(np.mean((below > 0) | (above > 0)))
+            rec[f"excess_{f}"] = float(np.max(np.maximum(below, above)) / (hi - lo))
+        rec["any_outside"] = float(
+            np.mean(
+                np.any(
+                    [
+                        (test[f].to_numpy() < rest[f].min()) | (test[f].to_numpy() > rest[f].max())
+                        for f in THESIS_FEATURES
+                    ],
+                    axis=0,
+                )
+            )
+        )
+        out[name] = rec
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--groups", type=int, default=6)
+    ap.add_argument("--out", type=Path, default=ROOT / "reports" / "unseen_session_replicates")
     ap.add_argument(
         "--workdir", type=Path, default=None,
         help="keep every group's sessions, runs and reports here (default: a temporary folder)",
@@ -77,6 +121,71 @@ def main() -> None:
             rows.append((seeds, m))
             _print_group(seeds, m)
     _print_summary(rows)
+    args.out.mkdir(parents=True, exist_ok=True)
+    sessions = session_table(rows)
+    (args.out / "metrics.json").write_text(json.dumps(sessions, indent=2) + "\n")
+    (args.out / "table.md").write_text(format_table(sessions) + "\n")
+    print(f"wrote {args.out / 'table.md'}")
+
+
+def session_table(rows: list[tuple[list[int], dict]]) -> list[dict]:
+    """One record per held-out session: the thesis recipe's and fibercal's RMSE (deg) against
+    labels and truth, and its inputs' excursion beyond the other three sessions'."""
+    out = []
+    t = "theta_total_deg"
+    for seeds, m in rows:
+        for session, ext in m["extrapolation"].items():
+            rec = {"group": f"{seeds[0]}-{seeds[-1]}", "session": session}
+            for method in ("thesis", "model"):
+                per = m["methods"][method][t]["loso"]
+                s = per["per_session"][session]
+                rec[f"{method}_rmse_labels_deg"] = s["labels"]["rmse"]
+                rec[f"{method}_rmse_truth_deg"] = s.get("truth", {}).get("rmse", float("nan"))
+            out.append({**rec, **ext})
+    return out
+
+
+def format_table(sessions: list[dict]) -> str:
+    """The distribution, then every session sorted by the recipe's error."""
+    err = np.array([s["thesis_rmse_labels_deg"] for s in sessions])
+    q = np.percentile(err, [0, 25, 50, 75, 90, 100])
+    lines = [
+        "# The thesis recipe's unseen-session RMSE over the replicate sessions",
+        "",
+        f"{len(err)} held-out sessions (`make study-replicates`): total-angle RMSE against the "
+        "labels, deg. Thesis: 5.69 deg on its one unseen session (ch. V 5).",
+        "",
+        "| min | 25 % | median | 75 % | 90 % | max | mean | sessions > 2x 5.69 |",
+        "|---|---|---|---|---|---|---|---|",
+        "| " + " | ".join(f"{v:.2f}" for v in q) + f" | {err.mean():.2f} | "
+        f"{int(np.sum(err > 2 * 5.69))} |",
+        "",
+        "Per session, sorted: the recipe's and fibercal's RMSE (deg) and how far the session's "
+        "thesis inputs leave the other three sessions' range (share of rows outside; furthest "
+        "excursion in units of the training span).",
+        "",
+        "| group | session | thesis recipe vs labels (deg) | fibercal vs labels (deg) | "
+        "rows outside the training box | "
+        + " | ".join(f"{f}: outside / furthest (span)" for f in THESIS_FEATURES)
+        + " |",
+        "|---|---|---|---|---|" + "---|" * len(THESIS_FEATURES),
+    ]
+    for s in sorted(sessions, key=lambda r: -r["thesis_rmse_labels_deg"]):
+        cells = " | ".join(
+            f"{s[f'outside_{f}']:.1%} / {s[f'excess_{f}']:.2f}" for f in THESIS_FEATURES
+        )
+        lines.append(
+            f"| {s['group']} | {s['session']} | {s['thesis_rmse_labels_deg']:.2f} | "
+            f"{s['model_rmse_labels_deg']:.2f} | {s['any_outside']:.1%} | {cells} |"
+        )
+    outside = np.array([s["any_outside"] for s in sessions])
+    r = float(np.corrcoef(outside, err)[0, 1]) if len(err) > 2 else float("nan")
+    lines += [
+        "",
+        f"Correlation of the recipe's RMSE with the share of rows outside the training box: "
+        f"{r:.2f}.",
+    ]
+    return "\n".join(lines)
 
 
 def _loso(m: dict, method: str, target: str, against: str) -> dict:
