@@ -233,8 +233,9 @@ def test_an_unmarked_value_fails_the_source_check() -> None:
 
 
 def test_the_values_the_thesis_does_not_give_are_marked_assumed() -> None:
-    # Camera mode, moving-average window, stage speed, motor polling rate, task-space x range:
-    # the thesis gives none of them (searched), so each is "assumed" where it is set.
+    # Camera mode, moving-average window, motor polling rate, task-space x range: the thesis
+    # gives none of them (searched), so each is "assumed" where it is set (the stage's speed
+    # is the XL430's, from its datasheet).
     checks = {
         "rig/common.yaml": ("width: 1280", "height: 720", "fps: 30.0", "moving_average_n: 4",
                             "  rate_hz: 50.0                # motor"),
