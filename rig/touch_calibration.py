@@ -148,20 +148,21 @@ def change_point_mm(
         sd = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2.0)
         weights.append(1.0 / max(sd, 1e-6) ** 2)
     grid = np.arange(s[0], s[-1] - 2 * step_mm, step_mm)
-    best, best_c = np.inf, None
-    ones = np.ones_like(s)
-    for c in grid:
-        h = np.maximum(s - c, 0.0)
-        if np.count_nonzero(h) < 2:
-            continue
-        a = np.stack([ones, h], axis=1)
-        sse = 0.0
-        for y, w in zip(channels, weights, strict=True):
-            coef, res, *_ = np.linalg.lstsq(a, y, rcond=None)
-            sse += w * float(res[0] if res.size else np.sum((a @ coef - y) ** 2))
-        if sse < best:
-            best, best_c = sse, float(c)
-    return best_c
+    # Every candidate at once: y = a + b h, h = max(s - c, 0); the least-squares residual of
+    # a line in h is Syy - Shy^2 / Shh on centred sums (a flat fit where h is all zero).
+    h = np.maximum(s[None, :] - grid[:, None], 0.0)
+    h = h[np.count_nonzero(h, axis=1) >= 2]
+    grid = grid[: h.shape[0]]
+    if grid.size == 0:
+        return None
+    hc = h - h.mean(axis=1, keepdims=True)
+    shh = np.einsum("gi,gi->g", hc, hc)
+    sse = np.zeros(grid.size)
+    for y, w in zip(channels, weights, strict=True):
+        yc = y - y.mean()
+        shy = hc @ yc
+        sse += w * (float(yc @ yc) - shy * shy / np.maximum(shh, 1e-12))
+    return float(grid[int(np.argmin(sse))])
 
 
 @dataclass
