@@ -190,10 +190,13 @@ class TouchStop:
     def __init__(self, stop_force_n: float) -> None:
         self.stop_force_n = stop_force_n
         self.stopped = False
+        #: Set once the pad advances: a finger that brushes the backed-off pad on its way to
+        #: the posture does not cancel the approach (the detection sees that load instead).
+        self.armed = False
 
     def feed(self, samples: list[Any]) -> None:
         for s in samples:
-            if math.hypot(s.force_x_n, s.force_z_n) >= self.stop_force_n:
+            if self.armed and math.hypot(s.force_x_n, s.force_z_n) >= self.stop_force_n:
                 self.stopped = True
 
 
@@ -247,7 +250,7 @@ def run_protocol(
         )
     segment: Segment | None = None
     touch: TouchStop | None = None
-    retract_mm = 0.0
+    retract_mm = last_depth_mm = 0.0
     rest_counts: list[int] = []
     bar = progress_bar(
         total=round(timeline.duration_s, 1), unit="s", desc="capture", disable=not progress
@@ -287,6 +290,9 @@ def run_protocol(
             writer.write_motor_command(command)
             stats.clamped_commands += int(command.clamped)
             # A touch that felt the pad backs off at once (the timeline's retract).
+            if touch is not None and sp.depth_mm > last_depth_mm:
+                touch.armed = True
+            last_depth_mm = sp.depth_mm
             rig.stage.move_to(retract_mm if touch is not None and touch.stopped else sp.depth_mm)
             writer.write_motor_state(rig.motors.read_state())
             stats.motor_states += 1

@@ -177,8 +177,11 @@ def _press(b: _Builder, phase: PhaseConfig, finger: FingerConfig) -> list[Segmen
 TOUCH_SETTLE_S = 0.3
 #: How far past the nominal contact the slow approach reaches before it gives up, mm.
 TOUCH_REACH_MM = 7.0
-#: How far the pad backs off after a touch before the finger moves, mm.
+#: How far the pad backs off after a touch, mm.
 TOUCH_BACKOFF_MM = 1.0
+#: How far short of the approach's start the pad waits while the finger moves to the posture:
+#: a session's finger may pass nearer the pad than the nominal one, mm.
+TOUCH_CLEARANCE_MM = 4.0
 
 
 @dataclass(frozen=True)
@@ -224,7 +227,9 @@ def _touch(b: _Builder, phase: PhaseConfig, plan: TouchPlan, stage: StageConfig)
     on to its end (the capture loop retracts at contact), then back off."""
     assert stage.touch is not None
     fast = stage.max_speed_mm_s
-    first = min(b.depth[-1], plan.retract_mm)
+    first = max(
+        min(b.depth[-1], plan.start_mm - TOUCH_CLEARANCE_MM), float(stage.touch.travel_mm[0])
+    )
     b.go(b.total[-1], first, abs(b.depth[-1] - first) / fast + 0.05)
     b.go(plan.total_deg, first, phase.move_s)
     b.hold(TOUCH_SETTLE_S)
