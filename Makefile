@@ -136,6 +136,10 @@ study-fibre-contact: $(STAMP) ## The same with the press deflecting the finger (
 study-touch: $(STAMP) ## Calibration by touch on fresh twin mountings beside camera/none/uncalibrated, error vs touches (reports/touch/)
 	$(PY) studies/touch_calibration.py $(ARGS)
 
+.PHONY: study-hood-springs
+study-hood-springs: $(STAMP) ## The finger's weight against the hood springs: postures, spread, flexor tension (reports/hood_springs/)
+	$(PY) studies/hood_springs.py $(ARGS)
+
 .PHONY: study-present-load
 study-present-load: $(STAMP) ## The shipped models on fresh sessions with a worse XL430 present load
 	$(PY) studies/present_load_sensitivity.py $(ARGS)

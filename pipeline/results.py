@@ -60,6 +60,7 @@ STUDIES: tuple[tuple[str, str, str], ...] = (
         "make study-fibre-contact",
     ),
     ("Present-load sensitivity", "present_load/table.md", "make study-present-load"),
+    ("Hood springs under the finger's weight", "hood_springs/table.md", "make study-hood-springs"),
 )
 EVALUATE_REPORT = "report.md"
 CONTROL_DIR = "control"

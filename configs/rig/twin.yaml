@@ -12,13 +12,13 @@ seed: 0
 twin:
   finger:
     # Return springs of the flexible-resin hoods (Formlabs Flexible 50A, ch. V 4.1; the thesis
-    # gives no stiffness). assumed: fitted with the links' weight on (9.2 N mm on the straight
-    # MCP) as stiff as keeps the flexor under 5 N (ch. VI 2) in every session with sheath
-    # friction, so the equilibrium spreads a commanded 20-120 deg as finger.coupling does (the
-    # thesis expects a uniform motion, ch. V 4.2) as closely as that allows: 4.6 deg rms on the
-    # nominal finger at 1.25 N pre-tension. The weightless twin's 10 / 11.3 / 13.8 left the DIP
-    # at 2 deg of a 60 deg total under the weight, 10 deg rms (docs/design.md, "The finger's
-    # weight"; tests/rig/twin/test_gravity.py). N mm / rad.
+    # gives no stiffness). assumed: refitted with the links' weight on (9.2 N mm on the straight
+    # MCP), so the equilibrium spreads commanded totals as finger.coupling does (the thesis
+    # expects a uniform motion, ch. V 4.2): 4.6 deg rms on the nominal finger at 1.25 N, where
+    # the weightless twin's 10 / 11.3 / 13.8 left 10.0 under the weight (the DIP at 2 deg of a
+    # 60 deg total). Stiffer follows the spread better but pulls the flexor further past the 5 N
+    # of ch. VI 2 through the sheath friction; at these, 4 of 24 sessions pass it in a 0-120 deg
+    # sweep, as on the weightless twin (make study-hood-springs; docs/design.md). N mm / rad.
     joint_stiffness_nmm_per_rad: {dip: 12.0, pip: 14.5, mcp: 23.0}
     # Per-session spread (calibrated to the thesis's unseen-session RMSE,
     # pipeline/twin_report/calibration.py; re-assembly and resin ageing of the hoods, part of the

@@ -169,11 +169,12 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
     ]
     for name in available_controllers():
         assert f'make control ARGS="controller={name}"' in commands
-    assert commands[-4:] == [
+    assert commands[-5:] == [
         "make study-new-session",
         "make study-fibre",
         "make study-fibre-contact",
         "make study-present-load",
+        "make study-hood-springs",
     ]
     text = summary.path.read_text()
     assert text.count("not run: `make ") == len(summary.sources)
