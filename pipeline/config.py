@@ -8,7 +8,7 @@ declared bounds (``rig.finger.tendon.a_mm.dip: must be > 0``) before any stage s
 
 from __future__ import annotations
 
-import copy
+import pickle
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -667,7 +667,9 @@ def compose(
     merged config of the group choices is kept per process, keyed on the config folder's files
     (path, size, mtime) and those choices; the value overrides (``rig.seed=3``, ``paths.raw=...``)
     are then applied to a copy by Hydra's own override step, as Hydra applies them after the
-    merge. The result is the config Hydra composes.
+    merge. The result is the config Hydra composes. The merge is kept pickled: unpickling gives a
+    copy with every node, type and flag, in a fraction of what ``copy.deepcopy`` of the
+    config costs.
 
     Examples
     --------
@@ -688,17 +690,17 @@ def compose(
     key = (str(folder), _config_files_stamp(folder), tuple(choices))
     base = _COMPOSED.get(key)
     if base is None:
-        base = _hydra_compose(folder, choices)
+        base = pickle.dumps(_hydra_compose(folder, choices))
         if len(_COMPOSED) >= 64:  # a notebook sweeping group choices: keep it bounded
             _COMPOSED.clear()
         _COMPOSED[key] = base
-    cfg = copy.deepcopy(base)
+    cfg = pickle.loads(base)
     ConfigLoaderImpl._apply_overrides_to_config(values, cfg)
     return cfg
 
 
-#: Hydra's merge of the group files per (config folder, files stamp, group overrides).
-_COMPOSED: dict[tuple[str, tuple[tuple[str, int, int], ...], tuple[str, ...]], DictConfig] = {}
+#: Hydra's merge of the group files per (config folder, files stamp, group overrides), pickled.
+_COMPOSED: dict[tuple[str, tuple[tuple[str, int, int], ...], tuple[str, ...]], bytes] = {}
 
 
 def _hydra_compose(
