@@ -3,7 +3,10 @@
 Speed: the lit, noisy background is pre-rendered into a small bank once; each frame draws the
 links and markers (anti-aliased, 4 bits of sub-pixel precision) only into the tiles the finger
 touches, and :class:`rig.twin.jpeg.TiledJpeg` splices them into the background's cached JPEG.
-Identical scenes (a dwell, same noise pattern) reuse their encoded bytes.
+Identical scenes (a dwell, same noise pattern) reuse their encoded bytes. The bank depends only on
+the camera's settings and its noise stream's state at the start, so a camera started again in
+the same process from the same state (the same settings and seed) reuses the bank built then,
+and its noise stream is left where drawing the bank again would leave it.
 """
 
 from __future__ import annotations
@@ -27,6 +30,9 @@ _OCCLUDER_SCALE = 2.2  # occluder radius over the hidden marker's radius
 _GLARE_BGR = (245, 245, 245)  # a marker washed out by glare
 _OCCLUDER_BGR = (60, 60, 60)  # a dark cable or hand in front of a marker
 _BLUR_MARGIN_PX = 40  # motion blur covers the finger's box grown by this much
+_BANKS_KEPT = 2  # backgrounds kept per process (8 frames of 1280 x 720 each: some 24 MB)
+#: Built backgrounds per (settings, noise stream state): light, frames, JPEGs, the state after.
+_BANKS: OrderedDict[str, tuple[Any, ...]] = OrderedDict()
 
 
 def project_points(points_mm: np.ndarray, world: World) -> np.ndarray:
@@ -54,13 +60,26 @@ class FrameRenderer:
         self._rng = rng
         self._cache: OrderedDict[tuple[Any, ...], bytes] = OrderedDict()
         self.stats = {"rendered": 0, "cached": 0}
-        self._build_bank()
         cam = world.cfg.camera
         self.jpeg = TiledJpeg(
             cv2, cam.jpeg_quality, cam.width, cam.height,
             chroma_subsampling=world.twin.camera.chroma_subsampling,
         )  # fmt: skip
-        self._bank_jpeg = [self.jpeg.split(img) for img in self._bank] if self.jpeg.tiled else []
+        key = repr((cam, world.twin.camera, rng.bit_generator.state))
+        built = _BANKS.get(key)
+        if built is None:
+            self._build_bank()
+            self._bank_jpeg = [self.jpeg.split(i) for i in self._bank] if self.jpeg.tiled else []
+            for img in (self._light, *self._bank):
+                img.flags.writeable = False  # shared by every renderer that reuses the bank
+            built = (self._light, self._bank, self._bank_jpeg, rng.bit_generator.state)
+            _BANKS[key] = built
+            while len(_BANKS) > _BANKS_KEPT:
+                _BANKS.popitem(last=False)
+        else:
+            _BANKS.move_to_end(key)
+            self._light, self._bank, self._bank_jpeg, state = built
+            rng.bit_generator.state = state  # as if the bank had been drawn again
 
     @property
     def bank_size(self) -> int:

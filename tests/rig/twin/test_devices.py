@@ -63,6 +63,19 @@ def test_same_seed_same_bytes_different_seed_different_session() -> None:
     assert a[2][0]["pretension_n"] != c[2][0]["pretension_n"]
 
 
+def test_a_background_bank_is_reused_only_from_the_same_settings_and_noise_state() -> None:
+    # Frames from a reused bank equal a built one's: the same-seed sessions above, byte for byte.
+    def bank(seed: int, **overrides: object) -> list:
+        rig = started_rig(twin_config(seed, **FAST_CAMERA, **overrides), camera=True)
+        rig.stop()
+        return rig.camera.renderer._bank
+
+    first = bank(31)
+    assert bank(31) is first
+    assert bank(32) is not first and bank(31, twin__camera__noise_sigma=3.0) is not first
+    assert all(not img.flags.writeable for img in first)  # shared, so never drawn into
+
+
 def test_motor_commands_are_clamped_to_safe_travel() -> None:
     cfg = twin_config(0)
     rig = started_rig(cfg)
