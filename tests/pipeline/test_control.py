@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -20,9 +21,16 @@ def _compose(tmp_path: Path, *overrides: str) -> DictConfig:
     return compose([f"paths.reports={tmp_path / 'reports'}", *overrides])
 
 
-def test_computed_torque_runs_and_writes_its_report(tmp_path: Path) -> None:
-    summary = run(_compose(tmp_path, "controller=computed_torque", *SHORT))
-    out = tmp_path / "reports" / "control" / "computed_torque"
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    """One short computed-torque run (its reports folder and summary): copy before writing."""
+    root = tmp_path_factory.mktemp("control")
+    return root / "reports", run(_compose(root, "controller=computed_torque", *SHORT))
+
+
+def test_computed_torque_runs_and_writes_its_report(short_run) -> None:
+    reports, summary = short_run
+    out = reports / "control" / "computed_torque"
     written = json.loads((out / "metrics.json").read_text())
     assert written["controller"] == "computed_torque" and written["stopped_reason"] is None
     assert written["metrics"] == summary["metrics"]
@@ -31,22 +39,6 @@ def test_computed_torque_runs_and_writes_its_report(tmp_path: Path) -> None:
     png = (out / "traces.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
     assert "max_error_deg" in format_summary(summary)
-
-
-def test_stopped_run_is_written_with_its_reason(tmp_path: Path) -> None:
-    summary = run(
-        _compose(
-            tmp_path,
-            "controller=computed_torque",
-            *SHORT,
-            "controller.params.feedback_fault={kind:stale,start_s:0.4}",
-        )
-    )
-    out = tmp_path / "reports" / "control" / "computed_torque"
-    written = json.loads((out / "metrics.json").read_text())
-    assert "stale input" in written["stopped_reason"]
-    assert written["stopped_reason"] == summary["stopped_reason"]
-    assert (out / "traces.png").is_file()
 
 
 def test_controller_group_is_optional_and_typed() -> None:
@@ -114,8 +106,8 @@ def test_every_documented_metric_is_in_controllers_md() -> None:
         assert row.split("|")[2].strip() == " or ".join(units), row
 
 
-def test_a_rerun_is_refused_without_overwrite_before_it_runs(tmp_path: Path) -> None:
-    run(_compose(tmp_path, "controller=computed_torque", *SHORT))
+def test_a_rerun_is_refused_without_overwrite_before_it_runs(short_run, tmp_path: Path) -> None:
+    shutil.copytree(short_run[0], tmp_path / "reports")
     out = tmp_path / "reports" / "control" / "computed_torque"
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     faulty = "controller.params.feedback_fault={kind:stale,start_s:0.4}"
@@ -125,8 +117,11 @@ def test_a_rerun_is_refused_without_overwrite_before_it_runs(tmp_path: Path) -> 
     summary = run(
         _compose(tmp_path, "controller=computed_torque", *SHORT, faulty, "overwrite=true")
     )
-    assert "stale input" in summary["stopped_reason"]
-    assert "stale input" in (out / "report.md").read_text()
+    # The stale input stops the run, and the stopped run is written with its reason.
+    written = json.loads((out / "metrics.json").read_text())
+    assert "stale input" in written["stopped_reason"]
+    assert written["stopped_reason"] == summary["stopped_reason"]
+    assert "stale input" in (out / "report.md").read_text() and (out / "traces.png").is_file()
     # No temporary left, and the lock file removed by its holder as it let go.
     assert sorted(p.name for p in out.parent.iterdir()) == ["computed_torque"]
 
