@@ -269,6 +269,7 @@ def session_effect(base: Artifact, calibrated: Artifact) -> dict[str, Any]:
 
     from pipeline.calibrate import estimate_rows
     from pipeline.dataset import processed_path
+    from pipeline.error_figures import regression_metrics
     from rig.estimator import LiveEstimator
     from rig.session_calibration import ROUTINE_PHASES
 
@@ -306,24 +307,15 @@ def session_effect(base: Artifact, calibrated: Artifact) -> dict[str, Any]:
         e = estimate_rows(LiveEstimator.load(art.path), rows)
         value, std = np.asarray(e.value, np.float64), np.asarray(e.std, np.float64)
         ref = truth if truth is not None else labels
-        ok = np.isfinite(value) & np.isfinite(std) & np.isfinite(ref)
+        on_labels = regression_metrics(labels, value)
+        on_ref = regression_metrics(ref, value, std)
         out["versions"][art.version] = {
-            "rmse_labels": _rms(value - labels),
-            "rmse_truth": _rms(value - truth) if truth is not None else None,
-            "coverage_95": float(np.mean(np.abs(value - ref)[ok] <= 1.959964 * std[ok]))
-            if ok.any()
-            else None,
+            "rmse_labels": on_labels["rmse"] if on_labels["n"] else None,
+            "rmse_truth": regression_metrics(truth, value)["rmse"] if truth is not None else None,
+            "coverage_95": on_ref["coverage_95"] if on_ref["n"] else None,
             "valid": float(np.mean(np.asarray(e.valid, bool))),
         }
     return out
-
-
-def _rms(x: Any) -> float | None:
-    import numpy as np
-
-    x = np.asarray(x, np.float64)
-    x = x[np.isfinite(x)]
-    return float(np.sqrt(np.mean(x * x))) if x.size else None
 
 
 def compare_models(path_a: str | Path, path_b: str | Path) -> str:

@@ -40,6 +40,7 @@ from pipeline.capture.protocols import CALIBRATE_HOLD_S, CALIBRATE_REST_S
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
+from pipeline.error_figures import Z95
 from pipeline.export.onnx import write_calibrated_onnx
 from pipeline.files import (
     clear_leftovers,
@@ -155,8 +156,6 @@ def fit_target(
 
 #: Folds of the routine's bins for the held-out coverage: every fifth bin along the range.
 HELD_OUT_FOLDS = 5
-#: Two-sided 95 % normal quantile.
-Z95 = 1.959963984540054
 
 
 def unit(target: str) -> str:

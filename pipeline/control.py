@@ -34,6 +34,7 @@ from omegaconf import DictConfig
 from pipeline.artifacts import flatten
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, Config, ConfigError, validate_config
+from pipeline.error_figures import regression_metrics
 from pipeline.files import clear_leftovers, exclusive_lock, whole_folder
 from pipeline.live import live_view
 from pipeline.progress import progress_bar
@@ -204,26 +205,27 @@ def _target_of(ref: str) -> str:
 def estimator_error(run: ControlRun) -> dict[str, dict[str, float | None]]:
     """The estimator's own error over the run, per estimated trace with a truth beside it
     (``estimated_<x>`` and ``true_<x>``, the twin's): rms, mean, largest, samples, and the
-    share inside the 95 % interval where the run traced the estimate's std."""
+    share inside the 95 % interval where the run traced the estimate's std
+    (:func:`pipeline.error_figures.regression_metrics`)."""
     out = {}
     std_name = next((k for k in run.traces if k.startswith("estimate_std")), None)
     for name, est in run.traces.items():
         if not name.startswith("estimated_") or f"true_{name[10:]}" not in run.traces:
             continue
-        e = np.asarray(est, np.float64) - np.asarray(run.traces[f"true_{name[10:]}"], np.float64)
-        ok = np.isfinite(e)
+        truth = np.asarray(run.traces[f"true_{name[10:]}"], np.float64)
+        m = regression_metrics(truth, np.asarray(est, np.float64))
+        some = m["n"] > 0
         fig: dict[str, float | None] = {
-            "rmse": float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else None,
-            "bias": float(np.mean(e[ok])) if ok.any() else None,
-            "max_abs": float(np.max(np.abs(e[ok]))) if ok.any() else None,
-            "samples": int(ok.sum()),
+            "rmse": m["rmse"] if some else None,
+            "bias": m["bias"] if some else None,
+            "max_abs": m["max_error"] if some else None,
+            "samples": m["n"],
         }
         if std_name is not None:
-            sd = np.asarray(run.traces[std_name], np.float64)
-            both = ok & np.isfinite(sd)
-            fig["coverage_95"] = (
-                float(np.mean(np.abs(e[both]) <= 1.959964 * sd[both])) if both.any() else None
+            sd = regression_metrics(
+                truth, np.asarray(est, np.float64), np.asarray(run.traces[std_name], np.float64)
             )
+            fig["coverage_95"] = sd["coverage_95"] if sd["n"] else None
         out[name[10:]] = fig
     return out
 

@@ -40,6 +40,7 @@ import pandas as pd
 from pipeline import session
 from pipeline.calibrate import base_versions, estimate_rows
 from pipeline.config import compose
+from pipeline.error_figures import Z95
 from rig.artifact import sha256_file
 from rig.estimator import LiveEstimator
 from rig.session_calibration import SessionPrior, fit_session
@@ -49,7 +50,6 @@ PROTOCOLS = ("sweep", "random", "press", "mixed")
 MODES = ("uncalibrated", "none", "camera")
 JOINTS = ("theta_dip_deg", "theta_pip_deg", "theta_mcp_deg")
 TOTAL = "theta_total_deg"
-Z95 = 1.959963984540054
 #: What the daily path promises with camera labels, on the rows after the routine.
 TARGET_RMSE_DEG = 0.5
 TARGET_COVERAGE = (0.90, 0.98)

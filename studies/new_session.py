@@ -24,6 +24,7 @@ import pandas as pd
 
 from pipeline import align, calibrate, capture, extract
 from pipeline.config import compose, validate_config
+from pipeline.error_figures import Z95
 from rig.artifact import list_versions
 from rig.estimator import LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES
@@ -32,7 +33,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 PROTOCOLS = ("sweep", "random", "press", "mixed")
 MODES = ("uncalibrated", "none", "camera")
-Z95 = 1.959963984540054
 
 
 def record_session(

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.error_figures import Z95
 from pipeline.folds import Fold
 from pipeline.runs import DEPLOY_FOLD, fold_dir, read_json, write_json
 from rig.session_calibration import (
@@ -52,8 +53,6 @@ from rig.session_calibration import (
 
 #: Weights of the learned correction tried for unseen sessions (1: as trained, 0: prior alone).
 CORRECTION_WEIGHTS = (0.0, 0.25, 0.5, 0.75, 1.0)
-#: Two-sided 95 % normal quantile: the interval the shift is sized for.
-Z95 = 1.959963984540054
 
 
 def shrunk(p: pd.DataFrame, target: str, weight: float) -> tuple[np.ndarray, np.ndarray]:
