@@ -14,6 +14,10 @@ beside the direct one:
 * ``sum``: DIP + PIP + MCP, its variance the sum of theirs;
 * ``fused``: the inverse-variance mean of the direct total and the sum (treating them as
   independent).
+* ``joint``: the joint posterior (camera labels): the joints and their total from the four
+  calibrated estimates under the constraint total = DIP + PIP + MCP, their errors correlated
+  as the routine shows them (generalised least squares, :func:`joint_posterior`); it gives
+  each joint a second estimate too (``<joint>_joint``).
 
 The models are ``--models`` (default ``models/``, what ``make all`` exports), copied into the
 study's folder so the calibrated versions never land beside them. ``--build-models`` trains a
@@ -43,7 +47,7 @@ from pipeline.config import compose
 from pipeline.error_figures import Z95
 from rig.artifact import sha256_file
 from rig.estimator import LiveEstimator
-from rig.session_calibration import SessionPrior, fit_session
+from rig.session_calibration import ROUTINE_PHASES, SessionPrior, fit_session
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOLS = ("sweep", "random", "press", "mixed")
@@ -117,8 +121,11 @@ def figures(value: np.ndarray, std: np.ndarray, valid: np.ndarray, truth: np.nda
     }
 
 
-def score_session(rows: pd.DataFrame, bank: dict[str, LiveEstimator]) -> dict[str, dict]:
-    """Each target of ``bank`` on ``rows``, and the totals made from the joints."""
+def score_session(
+    rows: pd.DataFrame, bank: dict[str, LiveEstimator], routine: pd.DataFrame | None = None
+) -> dict[str, dict]:
+    """Each target of ``bank`` on ``rows``, and the totals made from the joints; with the
+    ``routine``'s labelled rows, the joint posterior too (:func:`joint_posterior`)."""
     est: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     out: dict[str, dict] = {}
     for target, e in bank.items():
@@ -137,6 +144,56 @@ def score_session(rows: pd.DataFrame, bank: dict[str, LiveEstimator]) -> dict[st
         f_val = w * d_val + (1 - w) * s_val
         f_std = np.sqrt(1.0 / (1.0 / d_std**2 + 1.0 / s_var))
         out["total_fused"] = figures(f_val, f_std, d_ok & s_ok, truth)
+        if routine is not None:
+            out.update(joint_posterior(rows, est, routine_residuals(routine, bank)))
+    return out
+
+
+def routine_residuals(routine: pd.DataFrame, bank: dict[str, LiveEstimator]) -> np.ndarray:
+    """The calibrated joints' and direct total's errors against the camera labels on the
+    routine's labelled rows, one column per target (``JOINTS``, then ``TOTAL``)."""
+    ok = routine["label_ok"].astype(bool).to_numpy()
+    cols = []
+    for t in (*JOINTS, TOTAL):
+        value = np.asarray(estimate_rows(bank[t], routine.loc[ok]).value, np.float64)
+        cols.append(value - routine.loc[ok, t].to_numpy(np.float64))
+    return np.stack(cols, axis=1)
+
+
+def joint_posterior(
+    rows: pd.DataFrame, est: dict[str, tuple[np.ndarray, ...]], residuals: np.ndarray
+) -> dict[str, dict]:
+    """The joints and their total from the four calibrated estimates under the constraint
+    total = DIP + PIP + MCP: the generalised least-squares joints given the estimates
+    ``z = (DIP, PIP, MCP, total)`` with error covariance ``S = R o (s s')`` per row (``s`` the
+    estimates' stds, ``R`` the correlation of their errors on the routine, ``residuals``):
+    ``theta = (H' S^-1 H)^-1 H' S^-1 z``, ``H = [I; 1 1 1]``, its covariance
+    ``(H' S^-1 H)^-1``. Figures ``<joint>_joint`` and ``total_joint``."""
+    ok = np.isfinite(residuals).all(axis=1)
+    corr = np.corrcoef(residuals[ok].T) if ok.sum() > 4 else np.eye(4)
+    names = (*JOINTS, TOTAL)
+    z = np.stack([est[t][0] for t in names], axis=1)
+    sd = np.stack([est[t][1] for t in names], axis=1)
+    valid = np.logical_and.reduce([est[t][2] for t in names])
+    fin = np.isfinite(z).all(axis=1) & np.isfinite(sd).all(axis=1) & (sd > 0).all(axis=1)
+    h = np.vstack([np.eye(3), np.ones((1, 3))])
+    theta = np.full((len(rows), 3), np.nan)
+    cov = np.full((len(rows), 3, 3), np.nan)
+    if fin.any():
+        s_inv = np.linalg.inv(corr[None] * sd[fin, :, None] * sd[fin, None, :])
+        a = np.einsum("ji,njk,kl->nil", h, s_inv, h)
+        b = np.einsum("ji,njk,nk->ni", h, s_inv, z[fin])
+        cov[fin] = np.linalg.inv(a)
+        theta[fin] = np.einsum("nij,nj->ni", cov[fin], b)
+    out = {}
+    for k, t in enumerate(JOINTS):
+        out[f"{t}_joint"] = figures(
+            theta[:, k], np.sqrt(cov[:, k, k]), valid, rows[f"true_{t}"].to_numpy(np.float64)
+        )
+    total_var = cov.sum(axis=(1, 2))
+    out["total_joint"] = figures(
+        theta.sum(axis=1), np.sqrt(total_var), valid, rows[f"true_{TOTAL}"].to_numpy(np.float64)
+    )
     return out
 
 
@@ -206,7 +263,8 @@ def verdict(total: dict[str, float], joints: list[dict[str, float]]) -> list[str
 
 
 def table(results: dict[str, dict[str, dict[str, dict]]]) -> tuple[str, dict]:
-    columns = [TOTAL, *JOINTS, "force_n", "total_sum", "total_fused"]
+    columns = [TOTAL, *JOINTS, "force_n", "total_sum", "total_fused", "total_joint",
+               *(f"{j}_joint" for j in JOINTS)]  # fmt: skip
     columns = [c for c in columns if c in next(iter(results.values()))["camera"]]
     lines = [
         "| session | bank | " + " | ".join(columns) + " |",
@@ -217,8 +275,12 @@ def table(results: dict[str, dict[str, dict[str, dict]]]) -> tuple[str, dict]:
         for mode in MODES:
             cells = []
             for c in columns:
-                per = [r[mode][c] for r in results.values()] if name == "pooled" else None
-                f = pooled(per) if per is not None else pooled([results[name][mode][c]])
+                group = results.values() if name == "pooled" else [results[name]]
+                per = [r[mode][c] for r in group if c in r[mode]]
+                if not per:  # the joint posterior: camera labels only
+                    cells.append("-")
+                    continue
+                f = pooled(per)
                 if name == "pooled":
                     pooled_out.setdefault(mode, {})[c] = f
                 cells.append(f"{f['rmse']:.2f} / {f['coverage']:.3f} / {f['valid']:.3f}")
@@ -273,17 +335,27 @@ def main() -> None:
         name = record(args.root, models, protocol, seed, args.routine_s)
         rows = pd.read_parquet(args.root / "sessions" / name / f"{name}.parquet")
         by_mode = banks(models, name)
-        results[name] = {m: score_session(rows, b) for m, b in by_mode.items()}
         routine = pd.read_parquet(
             args.root / "sessions" / name / f"{session.routine_name(name)}.parquet"
         )
+        labelled = routine[routine["phase"].astype(str).isin(ROUTINE_PHASES)]
+        results[name] = {
+            m: score_session(rows, b, labelled if m == "camera" else None)
+            for m, b in by_mode.items()
+        }
         floors[name] = curve_floor(routine, rows, by_mode["uncalibrated"])
         print(f"{name}: {len(rows)} rows after the routine", flush=True)
     text, pooled_out = table(results)
     cam = pooled_out["camera"]
     best = min(("direct", TOTAL), ("sum", "total_sum"), ("fused", "total_fused"),
+               ("joint posterior", "total_joint"),
                key=lambda kv: cam[kv[1]]["rmse"] if kv[1] in cam else np.inf)  # fmt: skip
     checks = verdict(cam[TOTAL], [cam[j] for j in JOINTS])
+    joint_checks = (
+        verdict(cam["total_joint"], [cam[f"{j}_joint"] for j in JOINTS])
+        if "total_joint" in cam
+        else []
+    )
     versions = {
         t: {"version": e.version, "manifest_sha256": e.manifest_sha256}
         for t, e in banks(models, next(iter(results)))["uncalibrated"].items()
@@ -296,10 +368,19 @@ def main() -> None:
         + f". Routine {args.routine_s:g} s; sessions {', '.join(results)}.\n\n"
         "Each cell: RMSE against the truth (deg; N for force_n) / share inside the 95 % "
         "interval / share flagged valid. `total_sum`: DIP + PIP + MCP of the same bank; "
-        "`total_fused`: inverse-variance mean of the direct total and that sum.\n\n"
+        "`total_fused`: inverse-variance mean of the direct total and that sum (as if "
+        "independent); `total_joint`, `<joint>_joint` (camera labels): the joint posterior, the "
+        "joints and their total from the four calibrated estimates under total = DIP + PIP + "
+        "MCP, their errors correlated as on the routine (generalised least squares).\n\n"
         + text
         + "\n\nCamera labels, pooled, against the daily path's targets:\n\n"
         + "\n".join(f"- {c}" for c in checks)
+        + (
+            "\n\nThe same targets with the joint posterior:\n\n"
+            + "\n".join(f"- {c}" for c in joint_checks)
+            if joint_checks
+            else ""
+        )
         + f"\n- best total with camera labels: {best[0]} "
         f"({cam[best[1]]['rmse']:.2f} deg; direct {cam[TOTAL]['rmse']:.2f} deg)\n"
     )
@@ -308,7 +389,8 @@ def main() -> None:
     (args.out / "table.md").write_text(doc)
     metrics = {"models": source, "versions": versions, "routine_s": args.routine_s,
                "sessions": results, "pooled": pooled_out, "checks": checks,
-               "best_total": best[0], "curve_floor": floors}  # fmt: skip
+               "joint_posterior_checks": joint_checks, "best_total": best[0],
+               "curve_floor": floors}  # fmt: skip
     (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     print(doc)
 
