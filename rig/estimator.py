@@ -890,21 +890,40 @@ def load_for_session(
     return est
 
 
-def _session_estimators(
-    root: Path,
-    targets: list[str] | tuple[str, ...],
-    session: str,
-    labels: str,
-    allow_uncalibrated: bool,
-    rules: dict[str, float],
-) -> list[LiveEstimator]:
-    """Each target's newest version calibrated to ``session`` with ``labels``
-    (:meth:`EstimatorBank.load`)."""
+def session_estimators(
+    estimators: dict[str, LiveEstimator], session: str, labels: str, allow_uncalibrated: bool
+) -> dict[str, LiveEstimator]:
+    """``estimators`` with each replaced by its target's newest version calibrated to
+    ``session`` with ``labels`` (:func:`session_folders`; same names, each its own validity
+    rules), from the models folder they were loaded from. One that already is that folder's
+    model is kept as it is, not loaded and verified again.
+
+    Raises
+    ------
+    rig.artifact.ArtifactError
+        As :meth:`EstimatorBank.load`; or if they come from several folders.
+    """
+    roots = {Path(e.artifact.path).resolve().parents[1] for e in estimators.values()}
+    if len(roots) > 1:
+        raise ArtifactError(
+            f"session {session!r}: the estimators come from several models folders "
+            f"({', '.join(sorted(map(str, roots)))}); load them from one"
+        )
+    if not roots:
+        return {}
+    root = roots.pop()
+    targets = list(dict.fromkeys(e.target for e in estimators.values()))
     folders = session_folders(root, targets, session, labels, allow_uncalibrated)
-    return [
-        load_for_session(path, t, session, labels, calibrated, **rules)
-        for t, (path, calibrated) in folders.items()
-    ]
+    out = {}
+    for name, est in estimators.items():
+        path, calibrated = folders[est.target]
+        here = Path(est.artifact.path).resolve() == Path(path).resolve()
+        if here and (est.calibrated if calibrated else est.uncalibrated_session == session):
+            out[name] = est
+            continue
+        rules = {k: getattr(est, k) for k in DEFAULT_VALIDITY}
+        out[name] = load_for_session(path, est.target, session, labels, calibrated, **rules)
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -1070,7 +1089,10 @@ class EstimatorBank:
                     raise ArtifactError(f"{root / t}: no model versions (run `make export`)")
                 estimators.append(LiveEstimator(load_artifact(versions[-1][1]), **rules))
             return cls(estimators)
-        return cls(_session_estimators(root, targets, session, labels, allow_uncalibrated, rules))
+        folders = session_folders(root, targets, session, labels, allow_uncalibrated)
+        return cls(
+            [load_for_session(p, t, session, labels, c, **rules) for t, (p, c) in folders.items()]
+        )
 
     def __getitem__(self, target: str) -> LiveEstimator:
         return self.estimators[target]

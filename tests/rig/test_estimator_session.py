@@ -148,6 +148,9 @@ def test_the_loop_runs_a_sessions_calibrated_versions_and_records_them(models: P
             models, ["theta_total_deg", "force_n"], session=SESSION
         ).versions()
     )
+    # Given the session's own models, the loop keeps them (not loaded and verified again).
+    again = EstimatorLoop(default_rig(), dict(loop.estimators), session=SESSION)
+    assert all(again.estimators[k] is loop.estimators[k] for k in base)
     with pytest.raises(ArtifactError, match="force_n"):
         EstimatorLoop(default_rig(), dict(base), session=PARTIAL)
     loop = EstimatorLoop(default_rig(), dict(base), session=PARTIAL, allow_uncalibrated=True)

@@ -14,15 +14,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from rig.artifact import ArtifactError
 from rig.config import ConfigError, RigConfig
 from rig.controllers.safety import CommandLimits, InputWatchdog
-from rig.estimator import Estimate, LiveEstimator, load_for_session, session_folders
+from rig.estimator import Estimate, LiveEstimator, session_estimators
 from rig.features import rest_loads_from_samples
 from rig.front_end import StreamingFrontEnd
 from rig.interfaces import LiveSink, Rig, current_live_sink
@@ -54,37 +52,6 @@ def _check_span(key: str, value: float) -> None:
     """A loop over ``value`` seconds ends only if it is a finite number >= 0."""
     if not (math.isfinite(value) and value >= 0):
         raise ConfigError(f"EstimatorLoop: {key} must be a finite number >= 0, got {value!r}")
-
-
-def session_estimators(
-    estimators: dict[str, LiveEstimator], session: str, labels: str, allow_uncalibrated: bool
-) -> dict[str, LiveEstimator]:
-    """``estimators`` with each replaced by its target's version calibrated to ``session``
-    (same names, the same validity rules), from the models folder they were loaded from.
-
-    Raises
-    ------
-    rig.artifact.ArtifactError
-        As :meth:`rig.estimator.EstimatorBank.load`; or if they come from several folders.
-    """
-    roots = {Path(e.artifact.path).resolve().parents[1] for e in estimators.values()}
-    if len(roots) != 1:
-        raise ArtifactError(
-            f"session {session!r}: the estimators come from several models folders "
-            f"({', '.join(sorted(map(str, roots)))}); load them from one"
-        )
-    root = roots.pop()
-    targets = list(dict.fromkeys(e.target for e in estimators.values()))
-    folders = session_folders(root, targets, session, labels, allow_uncalibrated)
-    out = {}
-    for name, est in estimators.items():
-        path, calibrated = folders[est.target]
-        out[name] = load_for_session(
-            path, est.target, session, labels, calibrated,
-            range_margin_fraction=est.range_margin_fraction,
-            std_widen_per_unit=est.std_widen_per_unit, stale_after_s=est.stale_after_s,
-        )  # fmt: skip
-    return out
 
 
 @dataclass
