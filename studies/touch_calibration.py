@@ -198,7 +198,7 @@ def run(args: argparse.Namespace) -> dict:
                         LiveEstimator.load(bases(models)[t]), later
                     )
             if mode == "touch":
-                res["mounting"] = summary.get("routine_mounting") or {}
+                res["mounting"] = (summary.get("routine") or {}).get("mounting") or {}
         df = pd.read_parquet(processed_path(root / "processed", t_name))
         routine = df[~df.index.isin(later_rows(df).index)]
         res["routine_s"] = float(df[df["phase"].astype(str).str.startswith("touch[")]["t_s"].max())
