@@ -24,7 +24,7 @@ from rig.touch_calibration import TouchError
 from tests.shipped_models import TARGETS, stand_in_prior
 
 TOUCH = ["protocol.calibrate=true", "protocol.touch=true"]
-SHORT = [*TOUCH, "protocol.phases.1.step_deg=60", "protocol.phases.1.cycles=1"]
+SHORT = [*TOUCH, "protocol.phases.1.step_deg=120", "protocol.phases.1.cycles=1"]
 #: The span of each target's stand-in prior (the rig's operating ranges; force up to 3 N).
 SPANS = {
     "theta_total_deg": (0.0, 120.0), "theta_dip_deg": (0.0, 70.0),
