@@ -23,11 +23,12 @@ twin:
     # Per-session spread (calibrated to the thesis's unseen-session RMSE,
     # pipeline/twin_report/calibration.py; re-assembly and resin ageing of the hoods, part of the
     # session-to-session variation behind the thesis's 5.69 deg unseen session).
-    stiffness_jitter_frac: 0.25
+    stiffness_jitter_frac: 0.30
     # Per-session spread of the Table 6 moment arms (calibrated as above; fibre
     # seating in the sheaths changes the effective arms; with 0.02 the thesis recipe reached only
-    # 0.96 deg on an unseen session against the thesis's 5.69).
-    geometry_jitter_frac: 0.17
+    # 0.96 deg on an unseen session against the thesis's 5.69; past 0.3 a session's travels
+    # leave the others' range and the recipe's unseen figure runs away, 9-21 deg).
+    geometry_jitter_frac: 0.25
     newton_iterations: 4          # warm-started; converges to < 1e-6 deg in 3-4 (assumed)
     # The links' weight loads the joints (finger.link_masses_g under finger.gravity_m_s2, the
     # same masses and orientation as the chain dynamics): about 9.2 N mm on the MCP straight.
@@ -38,10 +39,11 @@ twin:
     # Capstan exponent mu * wrap (assumed: TPU in resin sheaths mu ~0.25 over ~0.6 rad of wrap);
     # the thesis notes friction must be compensated on top of elongation (ch. V 3).
     # Calibrated (pipeline/twin_report/calibration.py): the hysteresis it gives is what keeps the
-    # thesis recipe at ~1 deg within one session (the thesis: 1.17); at 0.15 it reached 0.67.
-    flexor_mu_wrap: 0.75
-    extensor_mu_wrap: 0.65
-    jitter_frac: 0.4              # per session (calibrated 0.2 -> 0.4: sheath wear and seating)
+    # thesis recipe at ~1 deg within one session (the thesis: 1.17); at 0.15 it reached 0.67,
+    # at 0.75 / 0.65 under the stiffer springs of the weighted finger 0.85.
+    flexor_mu_wrap: 0.9
+    extensor_mu_wrap: 0.8
+    jitter_frac: 0.5              # per session (calibrated 0.2 -> 0.5: sheath wear and seating)
     slip_mm: 0.3                  # travel to reverse the friction direction (assumed: sheath compliance)
 
   motors:
@@ -98,8 +100,10 @@ twin:
     viscoelastic_fraction: 0.3
     viscoelastic_tau_s: 2.0
     # Per-session spread of the bend loss (calibrated as above; the fibre is re-seated
-    # at each assembly, so the light-angle relation is not the same from session to session).
-    bend_jitter_frac: 0.15
+    # at each assembly, so the light-angle relation is not the same from session to session;
+    # with the stretch loss on the strain, tiny on the 150 mm tendons, the bend loss is nearly
+    # all the light's session dependence: 0.15 left the unseen session at 3.4 deg).
+    bend_jitter_frac: 0.35
     led:
       # Photodiode volts through a lossless fibre (assumed: puts the rest level I0 at ~3.8-4.4 V of 0-5 V).
       full_scale_v: 4.5

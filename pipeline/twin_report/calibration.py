@@ -28,17 +28,22 @@ from pipeline.evaluate.report import THESIS_RMSE_DEG
 from pipeline.folds import Fold, task_seed
 
 #: The twin's calibration to the thesis: what changed in configs/rig/twin.yaml and why.
-#: (key, before, after, why): configuration values, not measurements.
+#: (key, earlier values, now, why): configuration values, not measurements.
 CALIBRATION_CHANGES: tuple[tuple[str, str, str, str], ...] = (
-    ("twin.friction.flexor_mu_wrap / extensor_mu_wrap", "0.15 / 0.12", "0.75 / 0.65",
-     "within-session hysteresis: the thesis recipe's one-session RMSE was far under 1.17 deg"),
-    ("twin.friction.jitter_frac", "0.2", "0.4", "sheath wear and seating differ per session"),
-    ("twin.finger.geometry_jitter_frac", "0.02", "0.17",
-     "session-to-session spread of the effective moment arms: the unseen-session RMSE was far "
-     "under 5.69 deg; the largest single lever"),
-    ("twin.finger.stiffness_jitter_frac", "0.05", "0.25", "hood stiffness per assembly"),
-    ("twin.optics.bend_jitter_frac", "0 (new knob)", "0.15",
-     "the fibre is re-seated per assembly, so light vs angle differs per session too"),
+    ("twin.friction.flexor_mu_wrap / extensor_mu_wrap", "0.15 / 0.12 -> 0.75 / 0.65",
+     "0.9 / 0.8",
+     "within-session hysteresis: the one-session RMSE was 0.67 deg at 0.15 (thesis 1.17), and "
+     "0.85 at 0.75 once the weighted finger's stiffer hood springs came in"),
+    ("twin.friction.jitter_frac", "0.2 -> 0.4", "0.5", "sheath wear and seating per session"),
+    ("twin.finger.geometry_jitter_frac", "0.02 -> 0.17", "0.25",
+     "session-to-session spread of the effective moment arms, the largest lever on the unseen "
+     "session (0.96 deg at 0.02); at 0.32 one session's travels leave the others' range and the "
+     "recipe's unseen figure runs away (9.5 deg, one fold 21)"),
+    ("twin.finger.stiffness_jitter_frac", "0.05 -> 0.25", "0.30", "hood stiffness per assembly"),
+    ("twin.optics.bend_jitter_frac", "0 -> 0.15", "0.35",
+     "the fibre is re-seated per assembly; with the stretch loss on the strain (tiny on the "
+     "150 mm tendons) the bend loss is nearly all of the light's session dependence, and 0.15 "
+     "left the unseen session at 3.4 deg"),
 )  # fmt: skip
 
 #: The thesis's three protocols, in the order of :data:`THESIS_RMSE_DEG`'s keys.
@@ -137,7 +142,7 @@ def calibration_section(out: Path, figures: ThesisFigures) -> list[str]:
     fig.savefig(out / "calibration.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
     lines = ["", "## Calibration to the thesis's RMSE", "",
-             "| parameter | before | after | why |", "|---|---|---|---|"]  # fmt: skip
+             "| parameter | earlier | now | why |", "|---|---|---|---|"]  # fmt: skip
     lines += [f"| `{k}` | {b} | {a} | {why} |" for k, b, a, why in CALIBRATION_CHANGES]
     lines += [
         "",
