@@ -88,6 +88,18 @@ def session_extrapolation(processed: Path) -> dict[str, dict[str, float]]:
             below, above = np.maximum(lo - x, 0.0), np.maximum(x - hi, 0.0)
             rec[f"outside_{f}"] = float(np.mean((below > 0) | (above > 0)))
             rec[f"excess_{f}"] = float(np.max(np.maximum(below, above)) / (hi - lo))
+        # The travels follow the same commands in every session; the light at a given flexor
+        # travel is what a session changes (bend loss, moment arms, friction): the share of its
+        # rows whose intensity ratio leaves the others' band in the same flexor bin, and the
+        # furthest, in units of the others' intensity span.
+        rec.update(_light_band(test, rest))
+        # The angles the session reaches against the others': at the same commanded travels a
+        # finger whose arms, springs or friction differ closes further or less far.
+        t_all = test["theta_total_deg"].to_numpy(np.float64)
+        lo_t, hi_t = float(rest["theta_total_deg"].min()), float(rest["theta_total_deg"].max())
+        rec["max_total_deg"] = float(np.max(t_all))
+        rec["others_max_total_deg"] = hi_t
+        rec["labels_outside"] = float(np.mean((t_all < lo_t) | (t_all > hi_t)))
         rec["any_outside"] = float(
             np.mean(
                 np.any(
@@ -108,6 +120,10 @@ def main() -> None:
     ap.add_argument("--groups", type=int, default=6)
     ap.add_argument("--out", type=Path, default=ROOT / "reports" / "unseen_session_replicates")
     ap.add_argument(
+        "--reuse", action="store_true",
+        help="read the groups already run into --workdir instead of running them again",
+    )  # fmt: skip
+    ap.add_argument(
         "--workdir", type=Path, default=None,
         help="keep every group's sessions, runs and reports here (default: a temporary folder)",
     )  # fmt: skip
@@ -117,7 +133,12 @@ def main() -> None:
         work = args.workdir or Path(tmp)
         for g in range(args.groups):
             seeds = list(range(4 * g + 1, 4 * g + 5))
-            m = run_group(work / f"group{g}", seeds)
+            kept = work / f"group{g}" / "reports" / "replicate" / "metrics.json"
+            if args.reuse and kept.exists():  # a group run before into this --workdir
+                m = json.loads(kept.read_text())
+                m["extrapolation"] = session_extrapolation(work / f"group{g}" / "processed")
+            else:
+                m = run_group(work / f"group{g}", seeds)
             rows.append((seeds, m))
             _print_group(seeds, m)
     _print_summary(rows)
@@ -126,6 +147,23 @@ def main() -> None:
     (args.out / "metrics.json").write_text(json.dumps(sessions, indent=2) + "\n")
     (args.out / "table.md").write_text(format_table(sessions) + "\n")
     print(f"wrote {args.out / 'table.md'}")
+
+
+def _light_band(test: pd.DataFrame, rest: pd.DataFrame, bins: int = 24) -> dict[str, float]:
+    edges = np.linspace(rest["flexor_mm"].min(), rest["flexor_mm"].max(), bins + 1)
+    span = float(rest["intensity_ratio"].max() - rest["intensity_ratio"].min())
+    b_rest = np.clip(np.digitize(rest["flexor_mm"], edges) - 1, 0, bins - 1)
+    b_test = np.clip(np.digitize(test["flexor_mm"], edges) - 1, 0, bins - 1)
+    lo = pd.Series(rest["intensity_ratio"].to_numpy()).groupby(b_rest).min()
+    hi = pd.Series(rest["intensity_ratio"].to_numpy()).groupby(b_rest).max()
+    x = test["intensity_ratio"].to_numpy(np.float64)
+    t_lo = lo.reindex(b_test).to_numpy(np.float64)
+    t_hi = hi.reindex(b_test).to_numpy(np.float64)
+    excess = np.nan_to_num(np.maximum(t_lo - x, x - t_hi), nan=0.0)
+    return {
+        "light_outside_band": float(np.mean(excess > 0)),
+        "light_excess_band": float(max(np.max(excess), 0.0) / span),
+    }
 
 
 def session_table(rows: list[tuple[list[int], dict]]) -> list[dict]:
@@ -165,10 +203,12 @@ def format_table(sessions: list[dict]) -> str:
         "excursion in units of the training span).",
         "",
         "| group | session | thesis recipe vs labels (deg) | fibercal vs labels (deg) | "
+        "largest total: this session / the others (deg) | labels outside the others' range | "
+        "light outside the others' band at its flexor travel: rows / furthest (span) | "
         "rows outside the training box | "
         + " | ".join(f"{f}: outside / furthest (span)" for f in THESIS_FEATURES)
         + " |",
-        "|---|---|---|---|---|" + "---|" * len(THESIS_FEATURES),
+        "|---|---|---|---|---|---|---|---|" + "---|" * len(THESIS_FEATURES),
     ]
     for s in sorted(sessions, key=lambda r: -r["thesis_rmse_labels_deg"]):
         cells = " | ".join(
@@ -176,15 +216,21 @@ def format_table(sessions: list[dict]) -> str:
         )
         lines.append(
             f"| {s['group']} | {s['session']} | {s['thesis_rmse_labels_deg']:.2f} | "
-            f"{s['model_rmse_labels_deg']:.2f} | {s['any_outside']:.1%} | {cells} |"
+            f"{s['model_rmse_labels_deg']:.2f} | {s['max_total_deg']:.1f} / "
+            f"{s['others_max_total_deg']:.1f} | {s['labels_outside']:.1%} | "
+            f"{s['light_outside_band']:.1%} / "
+            f"{s['light_excess_band']:.2f} | {s['any_outside']:.1%} | {cells} |"
         )
-    outside = np.array([s["any_outside"] for s in sessions])
-    r = float(np.corrcoef(outside, err)[0, 1]) if len(err) > 2 else float("nan")
-    lines += [
-        "",
-        f"Correlation of the recipe's RMSE with the share of rows outside the training box: "
-        f"{r:.2f}.",
-    ]
+    lines.append("")
+    for key, what in (
+        ("labels_outside", "the share of its labels outside the others' range"),
+        ("light_outside_band", "the share of rows whose light leaves the others' band"),
+        ("light_excess_band", "the light's furthest excursion from the others' band"),
+        ("any_outside", "the share of rows outside the training box"),
+    ):
+        x = np.array([s[key] for s in sessions])
+        r = float(np.corrcoef(x, err)[0, 1]) if len(err) > 2 and np.std(x) > 0 else float("nan")
+        lines.append(f"Correlation of the recipe's RMSE with {what}: {r:.2f}.")
     return "\n".join(lines)
 
 
