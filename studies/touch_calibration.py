@@ -73,8 +73,9 @@ def record(root: Path, name: str, seed: int, protocol: str, touch: bool) -> None
     write_processed(twin_session(seed, protocol, session=name, overrides=over), out)
 
 
-def cfg_for(root: Path, models: Path, name: str, labels: str):
+def cfg_for(root: Path, models: Path, name: str, labels: str, seed: int = 0):
     return validate_config(compose([
+        f"rig.seed={seed}",
         f"paths.raw={root / 'raw'}", f"paths.interim={root / 'interim'}",
         f"paths.processed={root / 'processed'}", f"paths.models={models}",
         f"paths.reports={root / 'reports'}", f"session={name}", f"labels={labels}",
@@ -126,6 +127,11 @@ def refit_scores(
     truth = np.array([[rows[f"true_{t}"].to_numpy()[i].mean() for t in JOINT_TARGETS] for i in at])
     touch = cfg.rig.stage.touch
     mounting = make_twin_rig(cfg.rig).world.mounting
+    # The detected contacts against where the twin's pad met the unloaded tip (mm).
+    contact_err = [
+        c.position_mm - float(contact_position_mm(th, cfg.rig.finger, touch, mounting))
+        for c, th in zip(data.contacts, truth, strict=True)
+    ]
     second = dataclasses.replace(touch, axis_deg=SECOND_AXIS_DEG)
     rng = np.random.default_rng(7)
     extra = [
@@ -173,6 +179,7 @@ def refit_scores(
             )
             for t in ANGLES
         }
+    sds["contact_error_mm"] = contact_err  # type: ignore[assignment]
     return out, sds
 
 
@@ -204,7 +211,7 @@ def run(args: argparse.Namespace) -> dict:
         res["routine_s"] = float(df[df["phase"].astype(str).str.startswith("touch[")]["t_s"].max())
         del routine
         by_k[t_name], sds[t_name] = refit_scores(
-            models, df, t_name, cfg_for(root, models, t_name, "touch")
+            models, df, t_name, cfg_for(root, models, t_name, "touch", seed)
         )
         results[t_name] = res
         print(f"{t_name}: done", flush=True)
@@ -269,6 +276,13 @@ def tables(metrics: dict) -> str:
         lines.append(
             f"| {v} | " + " | ".join(cells) + " | " + " / ".join(f"{x:.2f}" for x in sd) + " |"
         )
+    errs = np.concatenate([m["contact_error_mm"] for m in metrics["posterior_sd"].values()])
+    lines += [
+        "",
+        f"Detected contact minus the twin's true contact over {errs.size} touches: mean "
+        f"{errs.mean():+.3f} mm, rms {np.sqrt(np.mean(errs**2)):.3f} mm, largest "
+        f"{np.abs(errs).max():.3f} mm",
+    ]
     lines += [
         "",
         "Postures by what they identify (greedy on the total's expected posterior sd, from",

@@ -365,6 +365,10 @@ class World:
         (N) and the contact position (mm)."""
         assert self.touch is not None
         key = (xf, xe, gf, ge)
+        if self._press is None or self._press.force_n <= 0.0:
+            # Unloaded, the free finger is the finger: track it from the current state (the
+            # free statics last solved may be from before the touch frame, far from here).
+            self._free, self._free_key = self.state, None
         if key != self._free_key:
             self._free = self.statics.solve(xf, xe, self._free.theta_rad, gf, ge)
             self._free_key = key
