@@ -30,13 +30,18 @@ from rig.touch import Mounting, contact_jacobian, contact_position_mm
 #: The joint targets in the order of the kinematics (DIP, PIP, MCP), and the total.
 JOINT_TARGETS = ("theta_dip_deg", "theta_pip_deg", "theta_mcp_deg")
 TOTAL_TARGET = "theta_total_deg"
-#: Std of one contact position from the loading curve, mm (the fit's scatter and the encoder).
-CONTACT_SD_MM = 0.05
+#: Std of one contact position, mm: the rms of the detected contacts against the twin's truth
+#: (``make study-touch``, about 0.5 mm: the finger yields and its channels bend past the touch).
+CONTACT_SD_MM = 0.5
 #: Gauss-Newton passes of the linearised update.
 ITERATIONS = 4
 #: Stiffness of the hard pad alone, N/mm: a touch with too few loaded rows to fit its loading
 #: line steps back from the threshold crossing by ``contact_force_n / PAD_N_PER_MM``.
 PAD_N_PER_MM = 0.7
+#: The change point's window ends this far past the threshold crossing, and its search starts
+#: this far before it (0.06 N over a finger as soft as 0.03 N/mm), mm.
+WINDOW_PAST_MM = 0.5
+SEARCH_BEFORE_MM = 2.5
 #: A stage at one position for this long while it should approach, with no load, stalled, s.
 STALL_S = 0.3
 
@@ -118,14 +123,19 @@ def detect_contact(
     j0 = i
     while j0 > 0 and s[j0 - 1] < s[j0]:
         j0 -= 1
+    # Past the threshold the finger's response bends (a tendon goes slack, a joint meets its
+    # stop): the window ends WINDOW_PAST_MM beyond the crossing, and the touch lies at most
+    # SEARCH_BEFORE_MM before it (the threshold over the softest finger).
     j1 = i
-    while j1 + 1 < s.size and s[j1 + 1] > s[j1] and g[j1 + 1] < 2.5 * thr:
+    while j1 + 1 < s.size and s[j1 + 1] > s[j1] and s[j1 + 1] <= s[i] + WINDOW_PAST_MM:
         j1 += 1
     window = np.arange(j0, j1 + 1)
     channels = [g]
     channels += [np.asarray(c, np.float64) for c in (tendon_n, light) if c is not None]
     channels = [c for c in channels if np.isfinite(c[window]).all()]
-    position = change_point_mm(s[window], [c[window] for c in channels])
+    position = change_point_mm(
+        s[window], [c[window] for c in channels], lo_mm=s[i] - SEARCH_BEFORE_MM, hi_mm=s[i]
+    )
     if position is None:
         position = s[i] - g[i] / PAD_N_PER_MM
     before = np.flatnonzero((np.arange(s.size) < i) & (s < position) & (np.arange(s.size) >= j0))
@@ -134,12 +144,16 @@ def detect_contact(
 
 
 def change_point_mm(
-    s: NDArray[np.float64], channels: list[NDArray[np.float64]], step_mm: float = 0.01
+    s: NDArray[np.float64],
+    channels: list[NDArray[np.float64]],
+    step_mm: float = 0.01,
+    lo_mm: float = -np.inf,
+    hi_mm: float = np.inf,
 ) -> float | None:
     """The stage position ``c`` where every channel best turns from a constant to a line in
     ``max(s - c, 0)`` (least squares, each channel weighted by its noise from the first
-    differences, its MAD), searched on a ``step_mm`` grid over the rows' span; None with too
-    few rows."""
+    differences, its MAD), searched on a ``step_mm`` grid over the rows' span within
+    ``[lo_mm, hi_mm]``; None with too few rows."""
     if s.size < 6 or np.ptp(s) < 5 * step_mm:
         return None
     weights = []
@@ -147,7 +161,7 @@ def change_point_mm(
         d = np.diff(c)
         sd = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2.0)
         weights.append(1.0 / max(sd, 1e-6) ** 2)
-    grid = np.arange(s[0], s[-1] - 2 * step_mm, step_mm)
+    grid = np.arange(max(s[0], lo_mm), min(s[-1] - 2 * step_mm, hi_mm), step_mm)
     # Every candidate at once: y = a + b h, h = max(s - c, 0); the least-squares residual of
     # a line in h is Syy - Shy^2 / Shh on centred sums (a flat fit where h is all zero).
     h = np.maximum(s[None, :] - grid[:, None], 0.0)

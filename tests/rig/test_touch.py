@@ -133,7 +133,7 @@ def test_touches_move_the_joints_towards_the_truth_along_what_they_see():
         np.ones(len(totals)),
         {t: np.zeros(5) for t in priors},
     )
-    post = fit_touch(data, priors, FINGER, TOUCH)
+    post = fit_touch(data, priors, FINGER, TOUCH, contact_sd_mm=0.05)  # exact contacts
     assert max(abs(r) for r in post.residual_post_mm) < 0.3 * max(
         abs(r) for r in post.residual_prior_mm
     )
