@@ -43,7 +43,7 @@ import pandas as pd
 
 from pipeline import session
 from pipeline.calibrate import base_versions, estimate_rows
-from pipeline.config import compose
+from pipeline.config import compose, validate_config
 from pipeline.error_figures import Z95
 from rig.artifact import sha256_file
 from rig.estimator import LiveEstimator
@@ -229,6 +229,58 @@ def curve_floor(
     return out
 
 
+def loads_as_read(
+    folder: Path, name: str, bank: dict[str, LiveEstimator]
+) -> dict[str, dict[str, float]]:
+    """What the present loads' low-pass buys: session ``name``'s routine and table aligned
+    again from their recordings with the loads as read (``align.load_tau_s=0``), each angle
+    target's base version calibrated on that routine's camera labels as ``make session`` does
+    (:func:`pipeline.calibrate.fit_target`), scored against the truth after the routine."""
+    from pipeline.align import align_recording
+    from pipeline.calibrate import fit_target
+    from pipeline.recording import read_recording
+    from rig.session_calibration import SessionFit
+
+    cfg = validate_config(compose(["align.load_tau_s=0"]))
+
+    def aligned(n: str) -> pd.DataFrame:
+        markers = pd.read_parquet(folder / "interim" / n / "markers.parquet")
+        return align_recording(read_recording(folder / f"{n}.mcap"), markers, cfg, n).rows
+
+    routine = aligned(session.routine_name(name))
+    routine = routine[routine["phase"].astype(str).isin(ROUTINE_PHASES)].reset_index(drop=True)
+    rows = aligned(name)
+    out = {}
+    for target, est in bank.items():
+        if not target.startswith("theta_"):
+            continue
+        base = LiveEstimator.load(est.artifact.path)
+        fit = SessionFit.from_json(fit_target(base, routine, "camera")[0])
+        base.adapt(fit)
+        e = np.asarray(estimate_rows(base, rows).value, np.float64)
+        err = e - rows[f"true_{target}"].to_numpy(np.float64)
+        ok = np.isfinite(err)
+        out[target] = {"sse": float(np.sum(err[ok] ** 2)), "n": int(ok.sum())}
+    return out
+
+
+def as_read_table(as_read: dict[str, dict], camera: dict[str, dict[str, float]]) -> str:
+    """The camera bank's pooled RMSE beside the same with the loads as read."""
+    targets = list(next(iter(as_read.values())))
+    lines = [
+        "The present loads' low-pass (`align.load_tau_s`, the shipped models' front end): the "
+        "camera bank's pooled RMSE after the routine (deg) beside the same sessions aligned "
+        "again with the loads as read (`load_tau_s=0`) and calibrated the same way.\n",
+        "| target | camera bank | loads as read |",
+        "|---|---|---|",
+    ]
+    for t in targets:
+        sse = sum(f[t]["sse"] for f in as_read.values())
+        n = sum(f[t]["n"] for f in as_read.values())
+        lines.append(f"| {t} | {camera[t]['rmse']:.2f} | {np.sqrt(sse / max(n, 1)):.2f} |")
+    return "\n".join(lines)
+
+
 def pooled(per_session: list[dict]) -> dict[str, float]:
     n = sum(f["n"] for f in per_session)
     rows = sum(f["rows"] for f in per_session)
@@ -331,6 +383,7 @@ def main() -> None:
         shutil.copytree(shipped, models)
     results: dict[str, dict] = {}
     floors: dict[str, dict] = {}
+    as_read: dict[str, dict] = {}
     for protocol, seed in zip(PROTOCOLS * 8, args.seeds, strict=False):
         name = record(args.root, models, protocol, seed, args.routine_s)
         rows = pd.read_parquet(args.root / "sessions" / name / f"{name}.parquet")
@@ -344,6 +397,7 @@ def main() -> None:
             for m, b in by_mode.items()
         }
         floors[name] = curve_floor(routine, rows, by_mode["uncalibrated"])
+        as_read[name] = loads_as_read(args.root / "sessions" / name, name, by_mode["uncalibrated"])
         print(f"{name}: {len(rows)} rows after the routine", flush=True)
     text, pooled_out = table(results)
     cam = pooled_out["camera"]
@@ -385,12 +439,13 @@ def main() -> None:
         f"({cam[best[1]]['rmse']:.2f} deg; direct {cam[TOTAL]['rmse']:.2f} deg)\n"
     )
     doc += "\n" + floor_table(floors, cam) + "\n"
+    doc += "\n" + as_read_table(as_read, cam) + "\n"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "table.md").write_text(doc)
     metrics = {"models": source, "versions": versions, "routine_s": args.routine_s,
                "sessions": results, "pooled": pooled_out, "checks": checks,
                "joint_posterior_checks": joint_checks, "best_total": best[0],
-               "curve_floor": floors}  # fmt: skip
+               "curve_floor": floors, "loads_as_read": as_read}  # fmt: skip
     (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     print(doc)
 
