@@ -149,8 +149,8 @@ def rest_loads_from_samples(
 #: Time constant of the causal low-pass the motors' present loads pass before the stretch
 #: (:func:`smooth_loads`, :class:`LoadSmoother`), s. Assumed: the present load's read noise
 #: (1.5 units, 0.26 N of tendon on the twin) reaches the stretch prior's angles as per-frame
-#: scatter larger than their session error after the routine; a few motor samples of memory
-#: halve it and lag the tendon's tension by 0.05 s.
+#: scatter no session curve removes; a few motor samples of memory narrow it and lag the
+#: tendon's tension by 0.05 s (``make study-daily-path`` measures what it buys).
 LOAD_TAU_S = 0.05
 
 

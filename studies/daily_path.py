@@ -19,6 +19,10 @@ beside the direct one:
   as the routine shows them (generalised least squares, :func:`joint_posterior`); it gives
   each joint a second estimate too (``<joint>_joint``).
 
+And what the present loads' low-pass buys (``align.load_tau_s``): each session aligned again
+from its recordings with the loads as read and calibrated the same way
+(:func:`loads_as_read`).
+
 The models are ``--models`` (default ``models/``, what ``make all`` exports), copied into the
 study's folder so the calibrated versions never land beside them. ``--build-models`` trains a
 stand-in set first when none are exported: the default model on four twin sessions made
