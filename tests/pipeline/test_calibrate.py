@@ -293,7 +293,9 @@ def test_routines_of_other_lengths_are_scored_on_the_sessions_later_rows(
         )
         assert by_mode["uncalibrated"]["5"] == by_mode["uncalibrated"]["10"]
     lines = "\n".join(_routine_length_lines(rl))
-    assert "| 5 | camera |" in lines and "| 10 | none |" in lines and "twin-s1" in lines
+    assert "| 5 | camera |" in lines and "twin-s1" in lines
+    # none reads only the routine's rest: its rows repeat at every length, so they print once.
+    assert "| any | none |" in lines and "| 10 | none |" not in lines
     figures: list[str] = []
     plot_routine_length(tmp_path, rl, figures)
     assert figures == ["routine_length.png"]
