@@ -188,12 +188,19 @@ def run(args: argparse.Namespace) -> dict:
     results: dict[str, dict] = {}
     by_k: dict[str, dict] = {}
     sds: dict[str, dict] = {}
+    refused: dict[str, str] = {}
     for i, seed in enumerate(args.seeds):
         protocol = args.protocols[i % len(args.protocols)]
         t_name, r_name = f"touch-{protocol}-s{seed}", f"ramp-{protocol}-s{seed}"
         record(root, t_name, seed, protocol, True)
         record(root, r_name, seed, protocol, False)
         res: dict[str, dict] = {}
+        try:
+            calibrate.run(cfg_for(root, models, t_name, "touch"))
+        except calibrate.CalibrateError as exc:  # refused: the earlier models stay in use
+            refused[t_name] = str(exc)
+            print(f"{t_name}: refused: {exc}", flush=True)
+            continue
         for mode, name in (("touch", t_name), ("camera", r_name), ("none", r_name)):
             summary = calibrate.run(cfg_for(root, models, name, mode))
             df = pd.read_parquet(processed_path(root / "processed", name))
@@ -215,7 +222,10 @@ def run(args: argparse.Namespace) -> dict:
         )
         results[t_name] = res
         print(f"{t_name}: done", flush=True)
-    return {"sessions": results, "by_k": by_k, "posterior_sd": sds, "design": design(models)}
+    return {
+        "sessions": results, "by_k": by_k, "posterior_sd": sds, "design": design(models),
+        "refused": refused,
+    }  # fmt: skip
 
 
 def design(models: Path) -> list[dict]:
@@ -295,6 +305,8 @@ def tables(metrics: dict) -> str:
         cells = " | ".join(f"{d['sd_deg'][t]:.2f}" for t in ANGLES)
         lines.append(f"| {d['k']} | {', '.join(f'{v:g}' for v in d['totals_deg'])} | {cells} |")
     lines.append("")
+    for why in metrics["refused"].values():
+        lines.append(f"Refused (not in the tables): {why}")
     lines.append(
         "Routine lengths (s): " + ", ".join(f"{n} {r['routine_s']:.1f}" for n, r in res.items())
     )

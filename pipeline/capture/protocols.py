@@ -18,7 +18,7 @@ from pipeline.config import PhaseConfig, ProtocolConfig
 from rig.config import JOINTS, ConfigError, FingerConfig, StageConfig
 from rig.kinematics import joint_angles_from_total, joint_limits_deg
 from rig.session_calibration import ROUTINE_HOLD_S, ROUTINE_REST_S
-from rig.touch import contact_position_mm
+from rig.touch import contact_jacobian, contact_position_mm
 from rig.twin.contact import SURFACES
 
 
@@ -175,8 +175,11 @@ def _press(b: _Builder, phase: PhaseConfig, finger: FingerConfig) -> list[Segmen
 
 #: A touch: the finger settles at its posture for this long before the pad approaches, s.
 TOUCH_SETTLE_S = 0.3
-#: How far past the nominal contact the slow approach reaches before it gives up, mm.
-TOUCH_REACH_MM = 7.0
+#: How far past the nominal contact the slow approach reaches before it gives up: this much,
+#: plus the contact's sensitivity to the joints (sum of |ds*/dtheta_j|, mm/deg) times a
+#: mounting's joint error (assumed 4 deg, the order of the uncalibrated error), mm and deg.
+TOUCH_REACH_MM = 3.0
+TOUCH_REACH_DEG = 4.0
 #: How far the pad backs off after a touch, mm.
 TOUCH_BACKOFF_MM = 1.0
 #: How far short of the approach's start the pad waits while the finger moves to the posture:
@@ -208,9 +211,14 @@ def touch_plans(
     lo, hi = (float(v) for v in t.travel_mm)
     out = []
     for total in totals_deg:
-        nominal = float(contact_position_mm(joint_angles_from_total(total, finger), finger, t))
+        joints = joint_angles_from_total(total, finger)
+        nominal = float(contact_position_mm(joints, finger, t))
+        # At rest every joint is on its stop: only the mounting moves the tip.
+        spread = (
+            0.0 if total <= 0.0 else float(np.abs(contact_jacobian(joints, finger, t)[:3]).sum())
+        )
         start = min(max(nominal - t.approach_margin_mm, lo), hi)
-        end = min(nominal + TOUCH_REACH_MM, hi)
+        end = min(nominal + TOUCH_REACH_MM + TOUCH_REACH_DEG * spread, hi)
         out.append(TouchPlan(float(total), nominal, start, end, max(start - TOUCH_BACKOFF_MM, lo)))
     return out
 
