@@ -40,11 +40,14 @@ twin:
     # the thesis notes friction must be compensated on top of elongation (ch. V 3).
     # Calibrated (pipeline/twin_report/calibration.py): the hysteresis it gives is what keeps the
     # thesis recipe at ~1 deg within one session (the thesis: 1.17); at 0.15 it reached 0.67,
-    # at 0.75 / 0.65 under the stiffer springs of the weighted finger 0.85.
-    flexor_mu_wrap: 0.9
-    extensor_mu_wrap: 0.8
+    # at 0.75 / 0.65 under the stiffer springs of the weighted finger 0.85, at 0.9 / 0.8 0.97
+    # on rows with the label-error model but 0.62 on make all's chain.
+    flexor_mu_wrap: 1.1
+    extensor_mu_wrap: 1.0
     jitter_frac: 0.5              # per session (calibrated 0.2 -> 0.5: sheath wear and seating)
-    slip_mm: 0.3                  # travel to reverse the friction direction (assumed: sheath compliance)
+    # Travel to reverse the friction direction (assumed: sheath compliance; calibrated 0.3 -> 0.5
+    # with the friction above, a wider loop).
+    slip_mm: 0.5
 
   motors:
     rest_ticks: 2048              # assumed: XL430 mid-turn at power-up; rest pose = position read at start

@@ -30,10 +30,12 @@ from pipeline.folds import Fold, task_seed
 #: The twin's calibration to the thesis: what changed in configs/rig/twin.yaml and why.
 #: (key, earlier values, now, why): configuration values, not measurements.
 CALIBRATION_CHANGES: tuple[tuple[str, str, str, str], ...] = (
-    ("twin.friction.flexor_mu_wrap / extensor_mu_wrap", "0.15 / 0.12 -> 0.75 / 0.65",
-     "0.9 / 0.8",
-     "within-session hysteresis: the one-session RMSE was 0.67 deg at 0.15 (thesis 1.17), and "
-     "0.85 at 0.75 once the weighted finger's stiffer hood springs came in"),
+    ("twin.friction.flexor_mu_wrap / extensor_mu_wrap", "0.15 / 0.12 -> 0.75 / 0.65 -> 0.9 / 0.8",
+     "1.1 / 1.0",
+     "within-session hysteresis: the one-session RMSE was 0.67 deg at 0.15 (thesis 1.17), 0.85 "
+     "at 0.75 once the weighted finger's stiffer hood springs came in, and 0.62 on make all's "
+     "chain at 0.9"),
+    ("twin.friction.slip_mm", "0.3", "0.5", "a wider friction loop with the friction above"),
     ("twin.friction.jitter_frac", "0.2 -> 0.4", "0.5", "sheath wear and seating per session"),
     ("twin.finger.geometry_jitter_frac", "0.02 -> 0.17", "0.25",
      "session-to-session spread of the effective moment arms, the largest lever on the unseen "
