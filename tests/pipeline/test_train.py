@@ -302,5 +302,10 @@ def test_kinematic_prior_is_learned_on_and_the_live_estimator_adds_it_back(
     # Its std: the weighted network std and the session curve's prior predictive.
     interval = SessionPrior.from_json(rec_d["session_calibration"]).predictive()
     assert interval is not None
-    want = interval.apply(np.asarray(e.value), w_d * net_std, dep["direction"].to_numpy())[1]
+    # Rows a little outside the deploy network's own input range get its std widened first.
+    xs = 2.0 * (x - params_d["x_min"]) / (params_d["x_max"] - params_d["x_min"]) - 1.0
+    widen = 1.0 + deploy_est.std_widen_per_unit * np.clip(np.abs(xs).max(axis=1) - 1.0, 0.0, None)
+    want = interval.apply(np.asarray(e.value), w_d * net_std * widen, dep["direction"].to_numpy())[
+        1
+    ]
     np.testing.assert_allclose(e.std, want, atol=1e-9)
