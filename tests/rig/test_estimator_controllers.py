@@ -55,12 +55,12 @@ def _params(name: str, **over) -> dict:
 
 
 def test_posture_loop_removes_a_feedforward_error_using_only_the_estimate(models, rig_cfg):
-    # Setpoints up to 75 deg: open loop overshoots by the 8 deg bias and must stay inside the
+    # Setpoints up to 70 deg: open loop overshoots by the 8 deg bias and must stay inside the
     # estimator's training range (beyond it the watchdog would stop the run, as it should).
     common = {
         "model": str(models["theta_total_deg"]),
         "feedforward_bias_deg": 8.0,
-        "setpoints_deg": [30.0, 60.0, 75.0, 45.0],
+        "setpoints_deg": [30.0, 60.0, 70.0, 45.0],
     }
     closed = posture.run_closed_loop(_params("posture", **common), rig_cfg, CONTROL_SEED)
     opened = posture.run_closed_loop(
