@@ -78,8 +78,8 @@ def detect_contact(
     """The contact of one touch phase from its rows (time, stage position, fingertip load, and
     where recorded the tendon cell and the light).
 
-    The load's baseline is the phase's first rows (the pad away); a touch is the first
-    ``contact_samples`` rows in a row above ``contact_force_n`` over it while the stage
+    The load's baseline is the rows before the pad advances from where it waited; a touch is
+    the first ``contact_samples`` rows in a row above ``contact_force_n`` over it while the stage
     advances. The finger yields under the pad (0.05-0.3 N/mm flexed), so the load at the
     threshold is reached a few tenths of a mm past the first touch; the contact is the change
     point of the approach: the stage position ``c`` where every channel turns from flat to a
@@ -92,7 +92,12 @@ def detect_contact(
     s = np.asarray(stage_mm, np.float64)
     f = np.asarray(force_n, np.float64)
     n0 = max(3, min(10, f.size // 10))
-    base = float(np.median(f[:n0]))
+    # The baseline is read where the pad waits backed off, just before it advances: the
+    # phase's first rows can still carry the previous touch while its pad pulls away.
+    lowest = int(np.argmin(s)) if s.size else 0
+    advanced = np.flatnonzero(s[lowest:] > s[lowest] + 0.05)
+    start = lowest + int(advanced[0]) if advanced.size else n0
+    base = float(np.median(f[max(0, start - n0) : max(start, 1)]))
     thr = touch.contact_force_n
     if base > thr:
         raise TouchError(
