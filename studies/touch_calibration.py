@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from new_session import pooled, score
 
 from pipeline import calibrate
 from pipeline.calibrate_touch import later_rows, touch_data, touch_routine_rows
@@ -44,25 +45,11 @@ from rig.touch_calibration import (
 from rig.twin import make_twin_rig
 
 ROOT = Path(__file__).resolve().parents[1]
-Z95 = 1.959963984540054
 MODES = ("uncalibrated", "none", "camera", "touch")
 ANGLES = (TOTAL_TARGET, *JOINT_TARGETS)
 #: The second stage axis of the study (vertical, the pad rising from below) and its noise.
 SECOND_AXIS_DEG = 90.0
 SECOND_AXIS_SD_MM = 0.1
-
-
-def score(est: LiveEstimator, rows: pd.DataFrame) -> dict[str, float]:
-    e = calibrate.estimate_rows(est, rows)
-    err = np.asarray(e.value, np.float64) - rows[f"true_{est.target}"].to_numpy(np.float64)
-    ok = np.isfinite(err)
-    inside = np.abs(err[ok]) <= Z95 * np.asarray(e.std, np.float64)[ok]
-    return {
-        "rmse": float(np.sqrt(np.mean(err[ok] ** 2))),
-        "coverage": float(inside.mean()),
-        "valid": float(np.mean(np.asarray(e.valid, bool))),
-        "n": int(ok.sum()),
-    }
 
 
 def record(root: Path, name: str, seed: int, protocol: str, touch: bool) -> None:
@@ -241,16 +228,6 @@ def design(models: Path) -> list[dict]:
         sd = expected_sd(chosen, priors, rig.finger, rig.stage.touch)
         out.append({"k": k, "totals_deg": chosen, "sd_deg": sd})
     return out
-
-
-def pooled(results: dict, mode: str, target: str) -> dict[str, float]:
-    rows = [r[mode][target] for r in results.values()]
-    n = np.array([r["n"] for r in rows], float)
-    return {
-        "rmse": float(np.sqrt(np.sum(n * np.square([r["rmse"] for r in rows])) / n.sum())),
-        "coverage": float(np.sum(n * np.array([r["coverage"] for r in rows])) / n.sum()),
-        "valid": float(np.sum(n * np.array([r["valid"] for r in rows])) / n.sum()),
-    }
 
 
 def tables(metrics: dict) -> str:
