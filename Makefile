@@ -162,9 +162,9 @@ format: $(STAMP) ## Apply ruff formatting and safe fixes
 clean: ## Remove generated data, outputs and reports (keeps .venv and models/)
 	rm -rf data/raw/*.mcap data/interim/* data/processed/*.parquet data/routines data/sessions outputs multirun reports
 
-.PHONY: tactile-calibrate
-tactile-calibrate: $(STAMP) ## Tilt-sweep the tactile pad, fit f(theta) = p1 theta + p2, export models/tactile_tilt/v<N>/
-	$(PY) -m pipeline.tactile.calibrate $(ARGS)
+.PHONY: tactile-tilt-fit
+tactile-tilt-fit: $(STAMP) ## Tilt-sweep the tactile pad, fit f(theta) = p1 theta + p2, export models/tactile_tilt/v<N>/
+	$(PY) -m pipeline.tactile.tilt_fit $(ARGS)
 
 .PHONY: tactile-report
 tactile-report: $(STAMP) ## Stick / pre-slip / slip classifier vs a derivative threshold on the twin: reports/tactile/

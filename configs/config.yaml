@@ -9,8 +9,8 @@ defaults:
   - split: both
   # Closed-loop controllers (configs/controller/): none unless chosen, `controller=<name>`.
   - controller: null
-  # The tactile jobs' settings (configs/tactile/), as tactile.calibration and tactile.stickslip.
-  - tactile@tactile.calibration: calibration
+  # The tactile jobs' settings (configs/tactile/), as tactile.tilt_fit and tactile.stickslip.
+  - tactile@tactile.tilt_fit: tilt_fit
   - tactile@tactile.stickslip: stickslip
   - _self_
 

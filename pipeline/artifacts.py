@@ -127,7 +127,7 @@ def list_models(models_dir: str | Path) -> list[dict[str, Any]]:
 
 
 def _tactile_rows(target_dir: Path) -> list[dict[str, Any]]:
-    """The tactile pad's tilt fits (``make tactile-calibrate``): no network, a line."""
+    """The tactile pad's tilt fits (``make tactile-tilt-fit``): no network, a line."""
     rows = []
     for _, path in list_versions(target_dir):
         row: dict[str, Any] = {"target": target_dir.name, "version": path.name}

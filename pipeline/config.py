@@ -573,7 +573,7 @@ class Config:
     promote: bool = False
     #: The controller ``make control`` runs (``controller=<name>``); none unless chosen.
     controller: ControllerConfig | None = None
-    #: The tactile jobs' settings (``configs/tactile/``: ``tactile.calibration``,
+    #: The tactile jobs' settings (``configs/tactile/``: ``tactile.tilt_fit``,
     #: ``tactile.stickslip``).
     tactile: TactileSettings | None = None
     export: ExportConfig = field(default_factory=ExportConfig)

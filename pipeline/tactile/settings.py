@@ -1,6 +1,6 @@
-"""The tactile jobs' settings, typed: ``configs/tactile/calibration.yaml`` and ``stickslip.yaml``.
+"""The tactile jobs' settings, typed: ``configs/tactile/tilt_fit.yaml`` and ``stickslip.yaml``.
 
-Both files are composed into the config as ``tactile.calibration`` and ``tactile.stickslip``,
+Both files are composed into the config as ``tactile.tilt_fit`` and ``tactile.stickslip``,
 so any key can be set on the command line (``make tactile-report
 ARGS="tactile.stickslip.dt_s=0.002"``). A wrong type is refused by the compose (exit 2), a
 value out of its bounds by :func:`pipeline.config.validate_config`, and a value outside the
@@ -26,7 +26,7 @@ NONNEG = {"ge": 0.0, "finite": True}
 
 @dataclass
 class TiltProtocol:
-    """``configs/tactile/calibration.yaml``: how the pad is tilted and read."""
+    """``configs/tactile/tilt_fit.yaml``: how the pad is tilted and read."""
 
     tilt_range_deg: list[float] = field(metadata=RANGE)
     sweep_period_s: float = field(metadata=POSITIVE)
@@ -133,7 +133,7 @@ class StickSlipSettings:
 class TactileSettings:
     """``tactile:`` of the composed config."""
 
-    calibration: TiltProtocol
+    tilt_fit: TiltProtocol
     stickslip: StickSlipSettings
 
 
@@ -167,14 +167,14 @@ def check_against_pad(settings: TactileSettings, tac: TactileConfig) -> None:
                 f"{path}.normal_forces_n[{i}]: {force:g} N is outside the pad's linear range "
                 f"{lo:g}-{hi:g} N (rig.tactile.force_linear_n)"
             )
-    cal = settings.calibration
+    cal = settings.tilt_fit
     if cal.normal_force_n > hi:
         raise ConfigError(
-            f"tactile.calibration.normal_force_n: {cal.normal_force_n:g} N is above the pad's "
+            f"tactile.tilt_fit.normal_force_n: {cal.normal_force_n:g} N is above the pad's "
             f"linear range {lo:g}-{hi:g} N (rig.tactile.force_linear_n)"
         )
     if cal.tilt_range_deg[1] > tac.max_valid_tilt_deg:
         raise ConfigError(
-            f"tactile.calibration.tilt_range_deg: {cal.tilt_range_deg[1]:g} deg is past the "
+            f"tactile.tilt_fit.tilt_range_deg: {cal.tilt_range_deg[1]:g} deg is past the "
             f"largest valid tilt {tac.max_valid_tilt_deg:g} deg (rig.tactile.max_valid_tilt_deg)"
         )

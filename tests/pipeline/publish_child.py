@@ -6,7 +6,7 @@ Usage: ``python -m tests.pipeline.publish_child <writer> <step> <args...>``, ``<
 - ``export <override>...``: ``pipeline.export.run`` with those Hydra overrides;
 - ``calibrate <base version folder> <session>``: ``pipeline.calibrate.write_adapted`` with a
   stand-in fit (:func:`standin_fit`; the fit's numbers do not matter to publishing);
-- ``tactile <models dir> <p1>``: ``pipeline.tactile.calibrate.export_fit`` of a line of slope
+- ``tactile <models dir> <p1>``: ``pipeline.tactile.tilt_fit.export_fit`` of a line of slope
   ``p1``.
 
 ``moved-aside`` is a step of the two-rename replace only: with it the child first turns off
@@ -56,7 +56,7 @@ def main(argv: list[str]) -> None:
 
         write_adapted(Path(args[0]), args[1], "camera", standin_fit(), {"rows": 0})
     elif writer == "tactile":
-        from pipeline.tactile.calibrate import export_fit, load_protocol
+        from pipeline.tactile.tilt_fit import export_fit, load_protocol
         from rig.controllers.grasp.tactile_fit import TactileFit
 
         fit = TactileFit(float(args[1]), 1.0, 0.01, (0.0, 10.0), 20, "stand-in")

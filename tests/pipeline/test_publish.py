@@ -22,7 +22,7 @@ import pytest
 from pipeline import export, publish
 from pipeline.calibrate import write_adapted
 from pipeline.config import compose
-from pipeline.tactile.calibrate import export_fit, load_protocol
+from pipeline.tactile.tilt_fit import export_fit, load_protocol
 from rig.artifact import list_versions, load_artifact
 from rig.controllers.grasp.tactile_fit import TactileFit, load_tactile_fit
 from rig.estimator import LiveEstimator

@@ -17,8 +17,8 @@ import pytest
 from pipeline import capture, control, grasp_report
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, compose, validate_config
-from pipeline.tactile import calibrate as tactile_calibrate
 from pipeline.tactile import report as tactile_report
+from pipeline.tactile import tilt_fit as tactile_tilt_fit
 
 #: (job, overrides, the one line's start, exit status); ``{t}`` is the test's folder.
 COMMAND_LINE = [
@@ -49,15 +49,15 @@ COMMAND_LINE = [
         1,
     ),
     (
-        tactile_calibrate,
-        ["tactile.calibration.sample_every=0"],
-        "tactile.calibration.sample_every: must be >= 1, got 0",
+        tactile_tilt_fit,
+        ["tactile.tilt_fit.sample_every=0"],
+        "tactile.tilt_fit.sample_every: must be >= 1, got 0",
         1,
     ),
     (
-        tactile_calibrate,
-        ["tactile.calibration.tilt_range_deg=[0,40]"],
-        "tactile.calibration.tilt_range_deg: 40 deg is past the largest valid tilt",
+        tactile_tilt_fit,
+        ["tactile.tilt_fit.tilt_range_deg=[0,40]"],
+        "tactile.tilt_fit.tilt_range_deg: 40 deg is past the largest valid tilt",
         1,
     ),
     (
@@ -84,11 +84,11 @@ COMMAND_LINE = [
 #: (job, file under configs/, line replaced, replacement, the one line's start, exit status).
 YAML = [
     (
-        tactile_calibrate,
-        "tactile/calibration.yaml",
+        tactile_tilt_fit,
+        "tactile/tilt_fit.yaml",
         "sample_every: 20",
         "sample_every: abc",
-        "tactile.calibration.sample_every: In 'tactile/calibration'",
+        "tactile.tilt_fit.sample_every: In 'tactile/tilt_fit'",
         2,
     ),
     (

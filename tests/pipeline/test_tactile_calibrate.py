@@ -1,4 +1,4 @@
-"""The tactile pad's tilt calibration job: twin sweep -> the thesis's line -> a sealed artifact."""
+"""The tactile pad's tilt fit job: twin sweep -> the thesis's line -> a sealed artifact."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.config import ConfigError, compose
-from pipeline.tactile.calibrate import (
+from pipeline.tactile.tilt_fit import (
     export_fit,
     fit_line,
     load_protocol,
@@ -91,9 +91,9 @@ def test_the_job_writes_the_artifact_and_a_bad_protocol_names_the_key(tmp_path: 
     assert Path(result["path"]).name == "v1"
     meta = json.loads((Path(result["path"]) / "model.json").read_text())
     assert meta["kind"] == "tactile_tilt_fit" and meta["fit"]["p1_per_deg"] < 0
-    bad = tmp_path / "calibration.yaml"
+    bad = tmp_path / "tilt_fit.yaml"
     bad.write_text("tilt_range_deg: [0, 10]\nsweep_period_s: 10\n")
-    with pytest.raises(ConfigError, match=r"calibration\.yaml: cycles: missing"):
+    with pytest.raises(ConfigError, match=r"tilt_fit\.yaml: cycles: missing"):
         load_protocol(bad)
     bad.write_text(bad.read_text() + "tilt_rang: 3\n")
     with pytest.raises(ConfigError, match=r"tilt_rang: unknown key"):

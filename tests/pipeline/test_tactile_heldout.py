@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.tactile.heldout import best_point, leave_one_out, objective
+from pipeline.tactile.report.heldout import best_point, leave_one_out, objective
 from rig.config import default_rig
 from rig.controllers.grasp.stickslip import StickSlipRecord
 

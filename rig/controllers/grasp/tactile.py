@@ -16,7 +16,7 @@ The ridge bends as one bristle, so its tip's lateral deflection ``z`` and tilt a
 So ``I / I0 = n(F) * t(theta)`` with ``t(theta) = g(delta) / g(delta0) * overlap``; the sensor is
 symmetric (ch. I 2: bilateral detection), so only ``|theta|`` is seen. Over 0-10 deg ``t`` is
 close to the thesis's straight fit ``f(theta) = p1 theta + p2`` (``p1 = -0.03871``/deg,
-``p2 = 1.002``), which :mod:`pipeline.tactile.calibrate` refits from twin data.
+``p2 = 1.002``), which :mod:`pipeline.tactile.tilt_fit` refits from twin data.
 
 - :class:`TactileSensor` is the twin's pad.
 - :class:`TactileCalibration` is what a controller uses: a line ``f`` (the thesis's, or an exported

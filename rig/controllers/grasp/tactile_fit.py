@@ -1,6 +1,6 @@
-"""The tactile pad's tilt calibration as a versioned artifact, ``models/tactile_tilt/v<N>/``.
+"""The tactile pad's tilt fit as a versioned artifact, ``models/tactile_tilt/v<N>/``.
 
-Numpy-free. :mod:`pipeline.tactile.calibrate` fits ``f(theta) = p1 theta + p2`` (ch. II 2.2,
+Numpy-free. :mod:`pipeline.tactile.tilt_fit` fits ``f(theta) = p1 theta + p2`` (ch. II 2.2,
 Fig. 10) on a recorded tilt sweep and exports it the way the finger models are exported: a
 version folder with ``model.json`` (the fit, its range, RMSE, data and config), ``card.md`` and
 ``manifest.json`` (SHA-256 of every file, sealed; :func:`rig.manifest.verify_manifest`).

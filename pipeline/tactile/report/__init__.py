@@ -1,22 +1,11 @@
-"""Stick / pre-slip / slip detection scored on the twin: ``reports/tactile/``.
+"""``make tactile-report``: stick / pre-slip / slip detection scored on the twin (reports/tactile/).
 
-``python -m pipeline.tactile.report [rig.seed=3 ...]`` (or ``make tactile-report``) runs the
-loading-machine test of ch. I 3 (Figs. 6-7; ``configs/tactile/stickslip.yaml``, any key
-overridden as ``tactile.stickslip.<key>=...``) for every
-material x indenter x initial normal force, labels every board sample with the real-time
-:class:`rig.controllers.grasp.stickslip.PhaseClassifier` (intensity alone, no force input) and with
-the named baseline (:class:`rig.controllers.grasp.stickslip.DerivativeBaseline`, a threshold on the
-intensity derivative), scores both against the twin's truth and writes
-
-- ``metrics.json``: ``{"phases": {"stick" | "pre_slip" | "slip": {"precision", "recall"}},
-  "latency_ms", "false_alarms_per_min", "baseline": {the same keys}}``;
-- ``heldout.json``: the classifier's thresholds fitted on training cases and scored on held-out
-  ones, leaving one material, indenter or initial force out (:mod:`pipeline.tactile.heldout`):
-  per scheme the pooled held-out precision and recall per phase, each fold's thresholds and
-  scores, the confusion matrix; and the overlap of the classifier's feature between phases;
-- ``phase_features.png``: that feature's distribution per true phase;
-- ``tactile_report.md``: the same, judged against 0.85 for every phase held out (met / NOT
-  met), with the slips found and one row per case (its breakaways and the normal force after).
+Runs the loading-machine test of ch. I 3 (``configs/tactile/stickslip.yaml``, overridden as
+``tactile.stickslip.<key>=...``) for every material x indenter x initial normal force, labels
+every board sample with :class:`rig.controllers.grasp.stickslip.PhaseClassifier` and with the
+derivative-threshold baseline, fits the thresholds on training cases and scores them on held-out
+ones (:mod:`.heldout`), and writes ``metrics.json``, ``heldout.json``, ``phase_features.png``
+and ``tactile_report.md``. See docs/controllers.md (stick / pre-slip / slip).
 """
 
 from __future__ import annotations
@@ -26,7 +15,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-import hydra
 import matplotlib
 import numpy as np
 from omegaconf import DictConfig
@@ -34,9 +22,8 @@ from omegaconf import DictConfig
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # after choosing the headless backend
 
-from pipeline.cli import run_cli, user_errors
-from pipeline.config import CONFIG_DIR, ConfigError, validate_config
-from pipeline.tactile.heldout import (
+from pipeline.config import CONFIG_DIR, Config, ConfigError, validate_config
+from pipeline.tactile.report.heldout import (
     HeldOut,
     best_point,
     evaluate,
@@ -324,36 +311,44 @@ def plot_features(values: dict[str, np.ndarray], path: Path) -> None:
     plt.close(fig)
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
-    """Write ``reports/tactile/``; return the metrics and the folder."""
+def _out_dir(typed: Config) -> Path:
+    return Path(typed.paths.reports) / "tactile"
+
+
+def run(cfg: DictConfig | Config) -> dict[str, Any]:
+    """Write ``reports/tactile/``; return the metrics (``metrics.json``'s keys), the held-out
+    scores per scheme and ``out_dir``."""
     typed = validate_config(cfg)
     if typed.rig.tactile is None:
         raise ConfigError("rig.tactile: missing from the rig config (configs/rig/common.yaml)")
     assert typed.tactile is not None  # composed from configs/tactile/stickslip.yaml
     check_against_pad(typed.tactile, typed.rig.tactile)
-    out = Path(typed.paths.reports) / "tactile"
+    out = _out_dir(typed)
     metrics = write_report(typed.rig.tactile, typed.rig.seed, out, typed.tactile.stickslip)
     return {"out_dir": str(out), **metrics}
 
 
-@hydra.main(config_path="../../configs", config_name="config", version_base="1.3")
-@user_errors
-def main(cfg: DictConfig) -> None:
-    """Entry point: ``python -m pipeline.tactile.report [rig.seed=N]``."""
-    result = run(cfg)
-    for name, sc in (("classifier", result), ("baseline", result["baseline"])):
+def needs_run(cfg: DictConfig | Config) -> bool:
+    """Whether ``reports/tactile/tactile_report.md`` is missing (the report has no inputs)."""
+    return not (_out_dir(validate_config(cfg)) / "tactile_report.md").is_file()
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """Per-phase precision and recall of the classifier, the baseline and each held-out scheme."""
+    lines = []
+    for name, sc in (("classifier", summary), ("baseline", summary["baseline"])):
         ph = ", ".join(
             f"{p} P {sc['phases'][p]['precision']:.2f} R {sc['phases'][p]['recall']:.2f}"
             for p in PHASES
         )
         lat = "-" if sc["latency_ms"] is None else f"{sc['latency_ms']:.0f}"
-        print(f"{name}: {ph}; latency {lat} ms; {sc['false_alarms_per_min']:.2f} false alarms/min")
-    for scheme, pr in result["held_out"].items():
+        lines.append(
+            f"{name}: {ph}; latency {lat} ms; {sc['false_alarms_per_min']:.2f} false alarms/min"
+        )
+    for scheme, pr in summary["held_out"].items():
         ph = ", ".join(f"{p} P {pr[p]['precision']:.2f} R {pr[p]['recall']:.2f}" for p in PHASES)
-        met = all(v >= HELD_OUT_GOAL for p in PHASES for v in pr[p].values())
-        print(f"held out, one {scheme} left out: {ph} ({'met' if met else 'NOT met'})")
-    print(f"wrote {result['out_dir']}/metrics.json, heldout.json, tactile_report.md, a plot")
-
-
-if __name__ == "__main__":
-    run_cli(main)
+        lines.append(f"held out, one {scheme} left out: {ph} ({'met' if _met(pr) else 'NOT met'})")
+    lines.append(
+        f"wrote {summary['out_dir']}/metrics.json, heldout.json, tactile_report.md, a plot"
+    )
+    return "\n".join(lines)

@@ -1,27 +1,21 @@
-"""The tactile pad's tilt calibration: record a tilt sweep, fit the thesis's line, export it.
+"""``make tactile-tilt-fit``: the tactile pad's tilt fit to a twin sweep (models/tactile_tilt/).
 
-``python -m pipeline.tactile.calibrate [rig.seed=3 ...]`` (or ``make tactile-calibrate``) tilts
-the twin's pad by hand as the thesis did (ch. II 2.2, Fig. 10; protocol in
-``configs/tactile/calibration.yaml``, any key overridden as ``tactile.calibration.<key>=...``),
-fits ``f(theta) = p1 theta + p2`` of I/I0 against the protractor's tilt by least squares and
-exports it like the finger models, as ``models/tactile_tilt/v<N>/`` (``model.json``,
-``card.md``, ``manifest.json``; published by :func:`pipeline.publish.publish_version` under the
-target's lock, verified with the rig's own loader first; re-exporting the same fit reuses the
-newest version). The thesis's fit is ``p1 = -0.03871``/deg, ``p2 = 1.002``, RMSE 0.007148.
+Tilts the twin's pad as the thesis did (ch. II 2.2, Fig. 10; ``configs/tactile/tilt_fit.yaml``,
+overridden as ``tactile.tilt_fit.<key>=...``), fits ``f(theta) = p1 theta + p2`` of I/I0 by
+least squares and publishes it as ``models/tactile_tilt/v<N>/`` (the newest version is reused
+for the same fit). See docs/controllers.md (tactile pad) and docs/artifacts.md.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
-import hydra
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline.cli import run_cli, user_errors
-from pipeline.config import CONFIG_DIR, ConfigError, validate_config
+from pipeline.config import CONFIG_DIR, Config, ConfigError, validate_config
 from pipeline.publish import next_version, publish_version, record_issued, target_lock
 from pipeline.runs import write_json
 from pipeline.tactile.settings import TiltProtocol, check_against_pad, read_settings
@@ -39,9 +33,18 @@ from rig.controllers.grasp.tactile_fit import (
 )
 from rig.manifest import sha256_bytes, write_manifest
 
-PROTOCOL = Path(CONFIG_DIR) / "tactile" / "calibration.yaml"
+PROTOCOL = Path(CONFIG_DIR) / "tactile" / "tilt_fit.yaml"
 #: The thesis's fit (ch. II 2.2), for the report line.
 THESIS_FIT = (-0.03871, 1.002, 0.007148)
+
+
+class TiltFitSummary(TypedDict):
+    """The fit (``model.json``'s ``fit`` block) and the version it went to."""
+
+    fit: dict[str, Any]
+    version: str
+    path: str
+    reused: bool
 
 
 def load_protocol(path: Path | str = PROTOCOL) -> TiltProtocol:
@@ -98,7 +101,7 @@ def _card(fit: TactileFit, version: str, seed: int) -> str:
     s1, s2, s3 = THESIS_FIT
     return (
         f"# tactile_tilt {version}\n\n"
-        f"The tactile pad's tilt calibration, fitted on a twin tilt sweep (rig seed {seed}, "
+        f"The tactile pad's tilt fit, fitted on a twin tilt sweep (rig seed {seed}, "
         f"{fit.material}): I/I0 = {fit.p1_per_deg:.5f} theta_deg + {fit.p2:.4f}, RMSE "
         f"{fit.rmse:.4f} over {fit.n_points} points, "
         f"{fit.tilt_range_deg[0]:.1f}-{fit.tilt_range_deg[1]:.1f} deg.\n\n"
@@ -151,34 +154,39 @@ def export_fit(
     return {"version": version, "path": str(final), "reused": False}
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
-    """Record, fit, export; return the fit and where it went."""
+def _typed(cfg: DictConfig | Config) -> tuple[Config, TactileConfig]:
     typed = validate_config(cfg)
     tac = typed.rig.tactile
     if tac is None:
         raise ConfigError("rig.tactile: missing from the rig config (configs/rig/common.yaml)")
-    assert typed.tactile is not None  # composed from configs/tactile/calibration.yaml
+    assert typed.tactile is not None  # composed from configs/tactile/tilt_fit.yaml
     check_against_pad(typed.tactile, tac)
-    protocol = typed.tactile.calibration
+    return typed, tac
+
+
+def run(cfg: DictConfig | Config) -> TiltFitSummary:
+    """Record, fit, export; return the fit and where it went."""
+    typed, tac = _typed(cfg)
+    assert typed.tactile is not None
+    protocol = typed.tactile.tilt_fit
     tilt, ratio = record_tilt_sweep(tac, protocol, typed.rig.seed)
     fit = fit_line(tilt, ratio, tac)
     out = export_fit(fit, typed.paths.models, typed.rig.seed, protocol)
-    return {"fit": fit, **out}
+    return {"fit": fit.to_json(), **out}
 
 
-@hydra.main(config_path="../../configs", config_name="config", version_base="1.3")
-@user_errors
-def main(cfg: DictConfig) -> None:
-    """Entry point: ``python -m pipeline.tactile.calibrate [rig.seed=N]``."""
-    result = run(cfg)
-    fit: TactileFit = result["fit"]
+def needs_run(cfg: DictConfig | Config) -> bool:
+    """Whether ``models/tactile_tilt/`` holds no version yet (a new fit is reused if the same)."""
+    typed = validate_config(cfg)
+    return not list_versions(artifact_dir(typed.paths.models))
+
+
+def format_summary(summary: TiltFitSummary) -> str:
+    """The fitted line beside the thesis's, and the version written or reused."""
+    fit = summary["fit"]
     s1, s2, s3 = THESIS_FIT
-    print(
-        f"f(theta) = {fit.p1_per_deg:.5f} theta + {fit.p2:.4f}, RMSE {fit.rmse:.4f} "
-        f"({fit.n_points} points; seed: {s1} theta + {s2}, RMSE {s3})"
+    return (
+        f"f(theta) = {fit['p1_per_deg']:.5f} theta + {fit['p2']:.4f}, RMSE {fit['rmse']:.4f} "
+        f"({fit['n_points']} points; seed: {s1} theta + {s2}, RMSE {s3})\n"
+        f"{'reused' if summary['reused'] else 'wrote'} {summary['path']}"
     )
-    print(f"{'reused' if result['reused'] else 'wrote'} {result['path']}")
-
-
-if __name__ == "__main__":
-    run_cli(main)
