@@ -20,11 +20,11 @@ twin:
     # of ch. VI 2 through the sheath friction; at these, 4 of 24 sessions pass it in a 0-120 deg
     # sweep, as on the weightless twin (make study-hood-springs; docs/design.md). N mm / rad.
     joint_stiffness_nmm_per_rad: {dip: 12.0, pip: 14.5, mcp: 23.0}
-    # Per-session spread (calibrated to the thesis's unseen-session RMSE,
-    # pipeline/twin_report/calibration.py; re-assembly and resin ageing of the hoods, part of the
+    # Per-session spread (tuned to the thesis's unseen-session RMSE,
+    # pipeline/twin_report/tuning.py; re-assembly and resin ageing of the hoods, part of the
     # session-to-session variation behind the thesis's 5.69 deg unseen session).
     stiffness_jitter_frac: 0.30
-    # Per-session spread of the Table 6 moment arms (calibrated as above; fibre
+    # Per-session spread of the Table 6 moment arms (tuned as above; fibre
     # seating in the sheaths changes the effective arms; with 0.02 the thesis recipe reached only
     # 0.96 deg on an unseen session against the thesis's 5.69; past 0.3 a session's travels
     # leave the others' range and the recipe's unseen figure runs away, 9-21 deg).
@@ -38,14 +38,14 @@ twin:
     enabled: true
     # Capstan exponent mu * wrap (assumed: TPU in resin sheaths mu ~0.25 over ~0.6 rad of wrap);
     # the thesis notes friction must be compensated on top of elongation (ch. V 3).
-    # Calibrated (pipeline/twin_report/calibration.py): the hysteresis it gives is what keeps the
+    # Tuned (pipeline/twin_report/tuning.py): the hysteresis it gives is what keeps the
     # thesis recipe at ~1 deg within one session (the thesis: 1.17); at 0.15 it reached 0.67,
     # at 0.75 / 0.65 under the stiffer springs of the weighted finger 0.85, at 0.9 / 0.8 0.97
     # on rows with the label-error model but 0.62 on make all's chain.
     flexor_mu_wrap: 1.1
     extensor_mu_wrap: 1.0
-    jitter_frac: 0.5              # per session (calibrated 0.2 -> 0.5: sheath wear and seating)
-    # Travel to reverse the friction direction (assumed: sheath compliance; calibrated 0.3 -> 0.5
+    jitter_frac: 0.5              # per session (tuned 0.2 -> 0.5: sheath wear and seating)
+    # Travel to reverse the friction direction (assumed: sheath compliance; tuned 0.3 -> 0.5
     # with the friction above, a wider loop).
     slip_mm: 0.5
 
@@ -102,7 +102,7 @@ twin:
     # 0.04-0.2 Hz); standard-linear-solid share and time constant assumed (loops open at 0.1 Hz).
     viscoelastic_fraction: 0.3
     viscoelastic_tau_s: 2.0
-    # Per-session spread of the bend loss (calibrated as above; the fibre is re-seated
+    # Per-session spread of the bend loss (tuned as above; the fibre is re-seated
     # at each assembly, so the light-angle relation is not the same from session to session;
     # with the stretch loss on the strain, tiny on the 150 mm tendons, the bend loss is nearly
     # all the light's session dependence: 0.15 left the unseen session at 3.4 deg).

@@ -1,4 +1,4 @@
-"""The twin report's calibration section writes the figures it is handed, judged against +-30 %."""
+"""The twin report's tuning section writes the figures it is handed, judged against +-30 %."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.twin_report.calibration import (
+from pipeline.twin_report.tuning import (
     ThesisFigures,
-    calibration_section,
+    tuning_section,
     unseen_folds,
 )
 
@@ -25,7 +25,7 @@ def test_the_section_prints_the_measured_figures_and_marks_the_band(tmp_path: Pa
     )
     # 1.5 / 1.17 = 1.28 inside, 3.2 / 2.36 = 1.36 outside, 5.0 / 5.69 = 0.88 inside.
     assert [figures.within(k) for k in figures.rmse_deg] == [True, False, True]
-    lines = calibration_section(tmp_path, figures)
+    lines = tuning_section(tmp_path, figures)
     rows = {line.split(" | ")[0]: line for line in lines if line.startswith("| ")}
     assert rows["| one session, 70/30"].endswith("| 1.17 | 1.50 | 1.28 | yes | 1.40, 1.60 |")
     assert rows["| three sessions pooled, 70/30"].endswith("| 2.36 | 3.20 | 1.36 | NO | 3.20 |")

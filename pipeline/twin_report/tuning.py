@@ -1,12 +1,9 @@
-"""The twin's calibration record: which parameters of ``configs/rig/twin.yaml`` were changed so
+"""The twin's tuning to the thesis: which parameters of ``configs/rig/twin.yaml`` were changed so
 the thesis's own recipe reproduces the thesis's RMSE, why, and the figures this run measures.
 
-The figures are measured on every run: the thesis recipe exactly (``configs/model/thesis.yaml``)
-on four fresh twin sessions (seeds 1-4, the mixed protocol after the calibration routine, as
-the default data set's), processed rows straight from the twin's devices with the camera-label
-error model of :mod:`pipeline.testing`, on the thesis's three protocols: one session 70/30 (mean
-of the four), the first three pooled 70/30, and an unseen session (train on three, test on the
-fourth; mean of the four folds). Total-angle RMSE against the labels, as the thesis scored it.
+Every run measures them: the thesis recipe (``configs/model/thesis.yaml``) on four fresh twin
+sessions (seeds 1-4, mixed protocol after the routine) on the thesis's three protocols,
+total-angle RMSE against the camera labels. See docs/pipeline.md (the twin report).
 """
 
 from __future__ import annotations
@@ -27,9 +24,9 @@ from pipeline.evaluate.baselines import THESIS_FEATURES, ThesisRecipe
 from pipeline.evaluate.report import THESIS_RMSE_DEG
 from pipeline.folds import Fold, task_seed
 
-#: The twin's calibration to the thesis: what changed in configs/rig/twin.yaml and why.
+#: The twin's tuning to the thesis: what changed in configs/rig/twin.yaml and why.
 #: (key, earlier values, now, why): configuration values, not measurements.
-CALIBRATION_CHANGES: tuple[tuple[str, str, str, str], ...] = (
+TUNING_CHANGES: tuple[tuple[str, str, str, str], ...] = (
     ("twin.friction.flexor_mu_wrap / extensor_mu_wrap", "0.15 / 0.12 -> 0.75 / 0.65 -> 0.9 / 0.8",
      "1.1 / 1.0",
      "within-session hysteresis: the one-session RMSE was 0.67 deg at 0.15 (thesis 1.17), 0.85 "
@@ -57,7 +54,7 @@ PROTOCOLS: dict[str, str] = {
 #: Sessions measured (the default data set's seeds) and the routine they start with.
 SEEDS: tuple[int, ...] = (1, 2, 3, 4)
 SESSION_OVERRIDES: tuple[str, ...] = ("protocol.calibrate=true",)
-#: The twin is calibrated when every figure lies within this ratio of the thesis's.
+#: The twin is tuned when every figure lies within this ratio of the thesis's.
 TOLERANCE = 0.30
 
 
@@ -127,8 +124,8 @@ def measure_thesis_recipe(
     return ThesisFigures({k: float(np.mean(list(v.values()))) for k, v in per.items()}, per)
 
 
-def calibration_section(out: Path, figures: ThesisFigures) -> list[str]:
-    """The calibration record for ``twin_report.md`` and ``calibration.png`` (this run's)."""
+def tuning_section(out: Path, figures: ThesisFigures) -> list[str]:
+    """The tuning record for ``twin_report.md`` and its plot ``calibration.png`` (this run's)."""
     keys = list(PROTOCOLS)
     fig, ax = plt.subplots(figsize=(6, 3.5))
     x = np.arange(len(keys))
@@ -145,7 +142,7 @@ def calibration_section(out: Path, figures: ThesisFigures) -> list[str]:
     plt.close(fig)
     lines = ["", "## Calibration to the thesis's RMSE", "",
              "| parameter | earlier | now | why |", "|---|---|---|---|"]  # fmt: skip
-    lines += [f"| `{k}` | {b} | {a} | {why} |" for k, b, a, why in CALIBRATION_CHANGES]
+    lines += [f"| `{k}` | {b} | {a} | {why} |" for k, b, a, why in TUNING_CHANGES]
     lines += [
         "",
         f"The thesis recipe (`configs/model/thesis.yaml`) on twin sessions {SEEDS[0]}-{SEEDS[-1]}"
