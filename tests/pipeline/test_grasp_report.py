@@ -53,7 +53,7 @@ def test_report_runs_every_grasp_config_and_judges_every_claim(
     assert Path(result["out_dir"]) == out
     for name in ("fig13_table3.png", "fig16_17_bottle.png", "grasp_report.md", "metrics.json"):
         assert (out / name).stat().st_size > 1000 or name.endswith((".md", ".json"))
-    claims = {k: v for k, v in result.items() if k != "out_dir"}
+    claims = {r["figure"]: r["ok"] for r in result["rows"]}
     # Every claim met but Fig. 8's level: the twin's pad darkens with the load it carries.
     assert len(claims) == 10, claims
     assert {k for k, v in claims.items() if not v} == {FIG8_LEVEL}, claims

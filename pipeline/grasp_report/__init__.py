@@ -1,26 +1,12 @@
-"""Anti-slip grasping against the thesis: its Fig. 13, Figs. 16-17 and a table (reports/grasp/).
+"""``make grasp-report``: anti-slip grasping against the thesis, in ``reports/grasp/``.
 
-``python -m pipeline.grasp_report [rig.seed=3 ...]`` (or ``make grasp-report``) runs MRAC, slip
-compensation and no control on both scenarios -- the Table 3 simulation
-(``configs/controller/grasp_table3.yaml`` with ``controller`` set to each) and the bottle
-(``grasp_mrac.yaml``, ``grasp_slip.yaml``, ``grasp_none.yaml``; ``controller=grasp_mrac
-controller.params.<key>=...`` overrides one file's params for its runs) -- every run's params
-checked before the first runs -- and writes
-
-- ``metrics.json``: ``{scenario: {controller: {"tracking_rmse_mm", "slip_mm", "drop_time_s"}}}``
-  for ``table3`` / ``bottle`` and ``none`` / ``slip`` / ``mrac`` (``drop_time_s`` null when
-  the object was held), the three side by side;
-
-- ``fig13_table3.png``: slip ``x`` against the reference ``x_m``, the slip rate settling, and the
-  adapted ``Theta_hat`` against the plant's true ``Theta``;
-- ``fig16_17_bottle.png``: slip distance, slip rate (with the thesis's +-0.2 mm/s band), the rate
-  the pad itself reports, grip force and bottle mass for the three controllers on one time axis;
-- ``robustness.json``: MRAC, slip compensation and two ablations of it on objects of other
-  friction and weight (:data:`ROBUST_MU_SCALES` x :data:`ROBUST_FINAL_MASSES_KG`), each run's
-  figures and whether it passes the thesis's criterion (held, slip rate within +-0.2 mm/s);
-- ``grasp_report.md``: the three controllers side by side, then thesis's figure | twin's value |
-  met or NOT met (Figs. 8, 13, 16, 17 and ch. II 5's robustness), Fig. 8 in volts and the
-  robustness table.
+Runs MRAC, slip compensation and no control on the Table 3 simulation
+(``configs/controller/grasp_table3.yaml``) and on the bottle (``grasp_mrac.yaml``,
+``grasp_slip.yaml``, ``grasp_none.yaml``; ``controller=grasp_mrac controller.params.<key>=...``
+overrides one file's params), every run's params checked before the first, plus a robustness
+study on objects of other friction and weight; writes ``metrics.json``, ``robustness.json``,
+``fig13_table3.png``, ``fig16_17_bottle.png`` and ``grasp_report.md`` (the thesis's figure |
+twin's value | met or NOT met). See docs/controllers.md (anti-slip grasping) and docs/results.md.
 """
 
 from __future__ import annotations
@@ -31,9 +17,8 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
-import hydra
 import matplotlib
 import numpy as np
 import yaml
@@ -42,8 +27,7 @@ from omegaconf import DictConfig
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # after choosing the headless backend
 
-from pipeline.cli import run_cli, user_errors
-from pipeline.config import CONFIG_DIR, ConfigError, ControllerConfig, validate_config
+from pipeline.config import CONFIG_DIR, Config, ConfigError, ControllerConfig, validate_config
 from rig.config import RigConfig
 from rig.controllers.grasp.anti_slip import SLIP_RATE_BAND_MM_S, check_params, run_closed_loop
 from rig.controllers.safety import ControlRun
@@ -85,8 +69,20 @@ COLOURS = {"mrac": "tab:blue", "slip": "tab:orange", "none": "goldenrod"}
 Runs = dict[str, dict[str, ControlRun]]
 
 
+class GraspReportSummary(TypedDict):
+    """Where the report went and every claim it judged (``Row`` as a dict)."""
+
+    out_dir: str
+    rows: list[dict[str, Any]]
+
+
+REPORT = "grasp_report.md"
+
+
 @dataclass
 class Row:
+    """One claim of ``grasp_report.md``: the thesis's figure, the twin's value, met?"""
+
     figure: str
     seed: str
     twin: str
@@ -545,26 +541,32 @@ def robustness_lines(study: Robustness, chosen: ControllerConfig | None = None) 
     return lines
 
 
+def _out_dir(typed: Config) -> Path:
+    return Path(typed.paths.reports) / "grasp"
+
+
 def run(
-    cfg: DictConfig, runs: Runs | None = None, study: Robustness | None = None
-) -> dict[str, Any]:
-    """Write ``reports/grasp/``; return ``{figure: ok}`` plus the output folder."""
+    cfg: DictConfig | Config, runs: Runs | None = None, study: Robustness | None = None
+) -> GraspReportSummary:
+    """Write ``reports/grasp/``; ``runs`` and ``study`` already run are reused (tests)."""
     typed = validate_config(cfg)
     check_all(typed.rig, typed.controller)  # before anything runs
-    out = Path(typed.paths.reports) / "grasp"
+    out = _out_dir(typed)
     rows = write_report(typed.rig, typed.rig.seed, out, runs, typed.controller, study)
-    for r in rows:
-        print(f"{'ok ' if r.ok else 'NO '} {r.figure}: {r.twin} (seed: {r.seed})")
-    return {"out_dir": str(out), **{r.figure: r.ok for r in rows}}
+    return {"out_dir": str(out), "rows": [dataclasses.asdict(r) for r in rows]}
 
 
-@hydra.main(config_path="../configs", config_name="config", version_base="1.3")
-@user_errors
-def main(cfg: DictConfig) -> None:
-    """Entry point: ``python -m pipeline.grasp_report [rig.seed=N]``."""
-    result = run(cfg)
-    print(f"wrote {result['out_dir']}/metrics.json, robustness.json, grasp_report.md, 2 plots")
+def needs_run(cfg: DictConfig | Config) -> bool:
+    """Whether ``reports/grasp/grasp_report.md`` is missing (the report reads no files)."""
+    return not (_out_dir(validate_config(cfg)) / REPORT).is_file()
 
 
-if __name__ == "__main__":
-    run_cli(main)
+def format_summary(summary: GraspReportSummary) -> str:
+    """One line per claim (``ok`` or ``NO``), then what was written."""
+    lines = [
+        f"{'ok ' if r['ok'] else 'NO '} {r['figure']}: {r['twin']} (seed: {r['seed']})"
+        for r in summary["rows"]
+    ]
+    out = summary["out_dir"]
+    lines.append(f"wrote {out}/metrics.json, robustness.json, {REPORT}, 2 plots")
+    return "\n".join(lines)
