@@ -74,7 +74,7 @@ def main() -> None:
         raise SystemExit(f"bench_calibrate_touch: needs {args.models}/ (run `make all`)")
     if not args.session_file.is_file():
         from pipeline.dataset import write_processed
-        from pipeline.testing import twin_session
+        from pipeline.dataset.twin import twin_session
 
         over = ["protocol.calibrate=true", "protocol.touch=true", "protocol.phases.1.cycles=1"]
         args.session_file.parent.mkdir(parents=True, exist_ok=True)

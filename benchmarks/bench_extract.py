@@ -41,9 +41,8 @@ from pipeline.config import Config, compose, validate_config
 from pipeline.extract import cores_used, extract_session, markers_table
 from pipeline.extract.detection import compile_config, decode_jpeg
 from pipeline.extract.markers import _process_chunk, hard_stops_array
-from pipeline.files import markers_path
+from pipeline.files import dies_with_this_process, markers_path
 from pipeline.recording import read_recording
-from pipeline.workers import dies_with_this_process
 
 ROOT = Path(__file__).resolve().parent.parent
 SESSION = "twin-s1"

@@ -1,6 +1,6 @@
 """Marker extraction speed on 720p JPEG frames, against a naive full-resolution baseline.
 
-Frames are synthetic (``pipeline/testing.py``): the finger sweeping its total angle
+Frames are synthetic (``pipeline/dataset/twin.py``): the finger sweeping its total angle
 0 -> 120 deg and back, as in a calibration session, rendered, noised and JPEG-encoded at quality
 90. Both methods run in this process on one OpenCV thread and include JPEG decoding:
 
@@ -25,13 +25,13 @@ import cv2
 import numpy as np
 
 from pipeline.config import compose
+from pipeline.dataset.twin import render_frame
 from pipeline.extract.detection import compile_config, decode_jpeg, hsv_mask
 from pipeline.extract.markers import (
     MarkerTracker,
     detect_in_jpeg,
     joint_angles_from_marker_array,
 )
-from pipeline.testing import render_frame
 from rig.config import default_rig
 from rig.kinematics import joint_angles_from_total
 

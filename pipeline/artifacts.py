@@ -269,7 +269,7 @@ def session_effect(base: Artifact, calibrated: Artifact) -> dict[str, Any]:
 
     from pipeline.calibrate import estimate_rows
     from pipeline.dataset import processed_path
-    from pipeline.error_figures import regression_metrics
+    from pipeline.evaluate.metrics import regression_metrics
     from rig.estimator import LiveEstimator
     from rig.session_calibration import ROUTINE_PHASES
 

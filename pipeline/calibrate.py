@@ -40,7 +40,7 @@ from pipeline.capture.protocols import CALIBRATE_HOLD_S, CALIBRATE_REST_S
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
-from pipeline.error_figures import Z95
+from pipeline.evaluate.metrics import Z95
 from pipeline.export.onnx import write_calibrated_onnx
 from pipeline.files import (
     clear_leftovers,

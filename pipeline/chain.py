@@ -18,9 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.config import Config, compose, routine_sessions, validate_config
-from pipeline.files import routine_paths, routine_recording
+from pipeline.files import dies_with_this_process, routine_paths, routine_recording
 from pipeline.stage import stage as stage_module
-from pipeline.workers import dies_with_this_process
 from rig.kinematics import tendon_commands_from_total
 
 #: Stage module and what it makes.

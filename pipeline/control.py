@@ -34,7 +34,7 @@ from omegaconf import DictConfig
 from pipeline.artifacts import flatten
 from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, Config, ConfigError, validate_config
-from pipeline.error_figures import regression_metrics
+from pipeline.evaluate.metrics import regression_metrics
 from pipeline.files import clear_leftovers, exclusive_lock, whole_folder
 from pipeline.live import live_view
 from pipeline.progress import progress_bar
@@ -206,7 +206,7 @@ def estimator_error(run: ControlRun) -> dict[str, dict[str, float | None]]:
     """The estimator's own error over the run, per estimated trace with a truth beside it
     (``estimated_<x>`` and ``true_<x>``, the twin's): rms, mean, largest, samples, and the
     share inside the 95 % interval where the run traced the estimate's std
-    (:func:`pipeline.error_figures.regression_metrics`)."""
+    (:func:`pipeline.evaluate.metrics.regression_metrics`)."""
     out = {}
     std_name = next((k for k in run.traces if k.startswith("estimate_std")), None)
     for name, est in run.traces.items():

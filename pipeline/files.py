@@ -1,11 +1,9 @@
-"""Plumbing every stage shares: session paths, staleness, and atomic writes of files.
+"""Plumbing every stage shares: session paths, staleness, atomic writes, and worker processes.
 
 An atomic write goes to this process's own temporary (:func:`private_tmp`) and is renamed into
-place, so a crash or a kill leaves the old file or the new one, never half of either, and two
-writers of one path never share a temporary. Several files that belong together (align's table
-and its report) are one :func:`output_set`; a folder (a training run, an evaluation report) is
-swapped into place whole by :func:`replace_folder`. :func:`clear_leftovers` removes what a
-killed writer left in a folder.
+place; files that belong together are one :func:`output_set`; a folder is swapped into place whole
+by :func:`replace_folder`; :func:`clear_leftovers` removes what a killed writer left. Pool workers
+die with their stage (:func:`dies_with_this_process`). See docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -21,13 +19,13 @@ import shutil
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pipeline.workers import pid_alive, remove_stale_temporaries
 from rig.manifest import sha256_file
 
 if TYPE_CHECKING:  # annotations only: a stage that writes no table never imports pandas
@@ -37,19 +35,23 @@ __all__ = [
     "FileFormatError",
     "atomic_write",
     "clear_leftovers",
+    "dies_with_this_process",
     "errors_naming",
     "exchange_folders",
     "exclusive_lock",
     "is_stale",
     "markers_path",
     "output_set",
+    "pid_alive",
     "private_tmp",
     "raw_path",
     "read_json",
+    "remove_stale_temporaries",
     "replace_folder",
     "select_sessions",
     "session_names",
     "sha256_file",
+    "watch_parent",
     "whole_folder",
     "write_json",
     "write_parquet",
@@ -59,6 +61,70 @@ __all__ = [
 
 class FileFormatError(ValueError):
     """A file is missing or unreadable; the message names it."""
+
+
+# ------------------------------------------------------------------------------ worker processes
+#: How often a worker looks for its parent, s: how long an orphan can outlive its stage.
+POLL_S = 0.2
+_watching: int | None = None
+
+
+def watch_parent(parent_pid: int, poll_s: float = POLL_S) -> None:
+    """In a worker: exit as soon as ``parent_pid`` is no longer this process's parent.
+
+    Idempotent; does nothing in the parent itself (a pool of one job runs tasks in-process).
+    """
+    global _watching
+    if os.getpid() == parent_pid or _watching == parent_pid:
+        return
+    _watching = parent_pid
+    if os.getppid() != parent_pid:  # the parent died before the watch began
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def dies_with_this_process() -> dict[str, Any]:
+    """``initializer``/``initargs`` for a pool (``ProcessPoolExecutor``, joblib's loky
+    ``Parallel``) whose workers must exit when this process dies."""
+    return {"initializer": watch_parent, "initargs": (os.getpid(),)}
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists (signal 0 probes without sending anything)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: Path, pattern: str) -> list[Path]:
+    """Remove ``folder/pattern`` entries named ``*-<pid>`` whose process is gone; return them.
+
+    A temporary of a process still running (a concurrent stage) is left alone.
+    """
+    removed = []
+    for path in sorted(Path(folder).glob(pattern)):
+        tail = path.name.rsplit("-", 1)[-1]
+        if tail.isdigit() and int(tail) != os.getpid() and pid_alive(int(tail)):
+            continue
+        if path.is_dir():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            try:
+                path.unlink(missing_ok=True)
+            except OSError:  # a read-only folder: the stage's own write will say so
+                continue
+        removed.append(path)
+    return removed
 
 
 # -------------------------------------------------------------------------------- exclusive runs

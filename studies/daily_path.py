@@ -26,7 +26,7 @@ from its recordings with the loads as read and calibrated the same way
 The models are ``--models`` (default ``models/``, what ``make all`` exports), copied into the
 study's folder so the calibrated versions never land beside them. ``--build-models`` trains a
 stand-in set first when none are exported: the default model on four twin sessions made
-without rendering (:mod:`pipeline.testing`, the label-error model in place of the marker
+without rendering (:mod:`pipeline.dataset.twin`, the label-error model in place of the marker
 pipeline), leave-one-session-out. It writes ``reports/daily_path/table.md`` and
 ``metrics.json``.
 
@@ -48,7 +48,7 @@ import pandas as pd
 from pipeline import session
 from pipeline.calibrate import base_versions, estimate_rows
 from pipeline.config import compose, validate_config
-from pipeline.error_figures import Z95
+from pipeline.evaluate.metrics import Z95
 from rig.artifact import sha256_file
 from rig.estimator import LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES, SessionPrior, fit_session
@@ -68,7 +68,7 @@ def build_models(root: Path) -> Path:
     """A stand-in for ``make all``'s models: the default model on twin sessions 1-4 (mixed,
     with the routine) made without rendering, trained leave-one-session-out and exported."""
     from pipeline import export, train
-    from pipeline.testing import write_twin_sessions
+    from pipeline.dataset.twin import write_twin_sessions
 
     models = root / "stand-in" / "models"
     if models.is_dir() and any(models.iterdir()):

@@ -24,7 +24,7 @@ import pandas as pd
 
 from pipeline import align, calibrate, capture, extract
 from pipeline.config import compose, validate_config
-from pipeline.error_figures import Z95
+from pipeline.evaluate.metrics import Z95
 from rig.artifact import list_versions
 from rig.estimator import LiveEstimator
 from rig.session_calibration import ROUTINE_PHASES

@@ -2,7 +2,7 @@
 the touches identify (``make study-touch``).
 
 Each seed is one mounting recorded twice from the twin's devices (the rows of
-:func:`pipeline.testing.twin_session`, no rendering): once with the touch routine
+:func:`pipeline.dataset.twin.twin_session`, no rendering): once with the touch routine
 (``protocol.calibrate=true protocol.touch=true``) and once with the close-and-release routine.
 ``pipeline.calibrate`` adapts the shipped models with ``labels=touch`` on the first and
 ``camera`` / ``none`` on the second; every target is scored against the twin's truth on the rows
@@ -29,7 +29,7 @@ from pipeline import calibrate
 from pipeline.calibrate_touch import later_rows, touch_data, touch_routine_rows
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
-from pipeline.testing import twin_session
+from pipeline.dataset.twin import twin_session
 from rig.artifact import list_versions
 from rig.estimator import LiveEstimator
 from rig.touch import Mounting, contact_position_mm

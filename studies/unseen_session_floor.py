@@ -2,7 +2,7 @@
 
 The default data set has four sessions; this study asks what more sessions would buy. It makes
 ``--sessions`` twin sessions (mixed protocol, seeds 1..N, processed rows straight from the twin's
-devices, no rendering: ``pipeline/testing.py``) and scores, on the unseen sessions
+devices, no rendering: ``pipeline/dataset/twin.py``) and scores, on the unseen sessions
 1-4, the total angle against the truth of:
 
 * the nominal tendon kinematics and the same with the tendon stretch taken out (no learning);
@@ -36,7 +36,7 @@ ANGLE_INPUTS = ["flexor_mm", "extensor_mm", "direction", "flexor_load", "extenso
 
 
 def _session(seed: int, overrides: tuple[str, ...] = ()) -> pd.DataFrame:
-    from pipeline.testing import twin_session
+    from pipeline.dataset.twin import twin_session
 
     return twin_session(seed, "mixed", overrides=list(overrides))
 

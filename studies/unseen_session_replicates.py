@@ -5,7 +5,7 @@ default data set's four sessions: four draws of the session-to-session variation
 and its interval coverage are themselves noisy. This study repeats the whole protocol on
 ``--groups`` further groups of four twin sessions (seeds 1-4, 5-8, ...; mixed protocol,
 processed rows straight from the twin's devices with the camera-label error model of
-``pipeline/testing.py``, no rendering) through the real stages: ``pipeline.train``
+``pipeline/dataset/twin.py``, no rendering) through the real stages: ``pipeline.train``
 (fibercal's default model, leave-one-session-out, correction weight and session shift from the
 other folds) and ``pipeline.evaluate`` (the thesis recipe, linear least squares and the kinematics
 inverse on the same folds). Every session starts with the calibration routine, and the
@@ -46,7 +46,7 @@ TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg",
 
 
 def _write_session(processed: Path, seed: int) -> None:
-    from pipeline.testing import write_twin_sessions
+    from pipeline.dataset.twin import write_twin_sessions
 
     # Each session starts with the calibration routine, as make all's do.
     write_twin_sessions(processed, seeds=[seed], overrides=["protocol.calibrate=true"])

@@ -37,7 +37,7 @@ def twin_processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     Shared by every test of the run (pipeline and rig, every xdist worker): copy it before
     changing anything.
     """
-    from pipeline.testing import write_twin_sessions
+    from pipeline.dataset.twin import write_twin_sessions
 
     def build(out: Path) -> None:
         write_twin_sessions(out, seeds=(1, 2, 3))

@@ -33,14 +33,19 @@ from pipeline.dataset import read_processed
 from pipeline.evaluate.baselines import THESIS_FEATURES, make_baseline
 from pipeline.evaluate.report import THESIS_RMSE_DEG, format_summary
 from pipeline.evaluate.routine_length import routine_files, routine_length_metrics
-from pipeline.files import atomic_write, clear_leftovers, is_stale, whole_folder
+from pipeline.files import (
+    atomic_write,
+    clear_leftovers,
+    dies_with_this_process,
+    is_stale,
+    whole_folder,
+)
 from pipeline.folds import ANGLE_TARGETS, Fold, make_folds, task_seed, training_rows
 from pipeline.progress import progress_bar
 from pipeline.runs import DEPLOY_FOLD, RunError, fold_dir, read_json, read_run, sha256_file
 from pipeline.stage import EvaluateSummary
 from pipeline.train.session_shift import pooled_figures
 from pipeline.validation import merged_switches, read_checked
-from pipeline.workers import dies_with_this_process
 
 log = logging.getLogger(__name__)
 
@@ -237,7 +242,7 @@ def fit_baselines(
         where.append(i)
         keys.append(key)
     bar = progress_bar(total=len(jobs), desc="baselines", unit="fits", disable=not progress)
-    # Workers die with this process even if it is SIGKILLed (pipeline.workers).
+    # Workers die with this process even if it is SIGKILLed (pipeline.files).
     pool = Parallel(
         n_jobs=min(n_jobs, max(len(jobs), 1)), return_as="generator", **dies_with_this_process()
     )

@@ -37,7 +37,7 @@ from pipeline.extract.detection import (
     decode_jpeg,
     detect_markers,
 )
-from pipeline.workers import dies_with_this_process
+from pipeline.files import dies_with_this_process
 from rig.config import JOINTS, MARKERS, JointRangesDeg, default_rig
 
 __all__ = [
@@ -364,7 +364,7 @@ def angles_from_jpeg_frames(
             if while_waiting is not None:
                 while_waiting()
             return out
-        # Workers die with this process even if it is SIGKILLed (pipeline.workers).
+        # Workers die with this process even if it is SIGKILLed (pipeline.files).
         with ProcessPoolExecutor(max_workers=n_jobs, **dies_with_this_process()) as pool:
             pending = []
             for chunk in chunks:

@@ -52,12 +52,12 @@ from pipeline.files import (
     exclusive_lock,
     markers_path,
     raw_path,
+    remove_stale_temporaries,
     replace_folder,
     write_json,
     write_parquet,
 )
 from pipeline.stage import SessionSummary
-from pipeline.workers import remove_stale_temporaries
 from rig.artifact import calibrated_versions
 
 #: The rest recorded after the routine: the routine's end must be seen, kept short, s.

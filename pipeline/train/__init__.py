@@ -34,7 +34,7 @@ from omegaconf import DictConfig, OmegaConf
 import pipeline
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path, read_sessions
-from pipeline.files import clear_leftovers, exclusive_lock, whole_folder
+from pipeline.files import clear_leftovers, dies_with_this_process, exclusive_lock, whole_folder
 from pipeline.folds import (
     ANGLE_TARGETS,
     Fold,
@@ -57,7 +57,6 @@ from pipeline.runs import (
 from pipeline.stage import TrainSummary
 from pipeline.train.session_shift import add_session_shift
 from pipeline.validation import check_table, limits_of
-from pipeline.workers import dies_with_this_process
 from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
 from rig.mlp import n_parameters
 
@@ -303,7 +302,7 @@ def _fit_and_write(
         total=len(tasks), desc=f"train {typed.run}", unit="fits", disable=not t.progress
     ) as bar:
         models = []
-        # Workers die with this process even if it is SIGKILLed (pipeline.workers).
+        # Workers die with this process even if it is SIGKILLed (pipeline.files).
         pool = Parallel(
             n_jobs=min(t.n_jobs, len(tasks)), return_as="generator", **dies_with_this_process()
         )

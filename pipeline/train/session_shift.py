@@ -33,7 +33,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.error_figures import Z95
 from pipeline.folds import Fold
 from pipeline.runs import DEPLOY_FOLD, fold_dir, read_json, write_json
 from rig.session_calibration import (
@@ -102,6 +101,9 @@ def shift_for_coverage(
     >>> round(shift_for_coverage([p, q], "y", 1.0, level=1.0), 3)
     1.447
     """
+    # Here, not at module level: pipeline.evaluate imports this module while it loads.
+    from pipeline.evaluate.metrics import Z95
+
     needs = [0.0]
     for p in preds:
         pred, std = shrunk(p, target, weight)
@@ -223,6 +225,9 @@ def scale_for_coverage(
     >>> scale_for_coverage(e, np.full(4, 3.0), v, level=0.75)  # the network's std suffices
     0.0
     """
+    # Here, not at module level: pipeline.evaluate imports this module while it loads.
+    from pipeline.evaluate.metrics import Z95
+
     e, net, v = (np.asarray(a, np.float64).ravel() for a in (error, net_std, model_var))
     ok = np.isfinite(e) & np.isfinite(net) & np.isfinite(v) & (v > 0)
     if not ok.any():
@@ -433,6 +438,9 @@ def figures(
 ) -> dict[str, float]:
     """RMSE of ``value`` against the camera labels and (on the twin) the truth of ``rows``, and
     the share of rows inside the 95 % interval of ``std`` (about the truth where there is one)."""
+    # Here, not at module level: pipeline.evaluate imports this module while it loads.
+    from pipeline.evaluate.metrics import Z95
+
     truth_col = f"true_{target}"
     labels = _labels(rows, target)
     truth = rows[truth_col].to_numpy(np.float64) if truth_col in rows else labels

@@ -73,7 +73,7 @@ class ThesisFigures:
 
 
 def _session(seed: int, overrides: tuple[str, ...]) -> pd.DataFrame:
-    from pipeline.testing import twin_session
+    from pipeline.dataset.twin import twin_session
 
     return twin_session(seed, "mixed", overrides=[*SESSION_OVERRIDES, *overrides])
 

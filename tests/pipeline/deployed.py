@@ -9,7 +9,7 @@ from pathlib import Path
 from pipeline import export, train
 from pipeline.config import compose
 from pipeline.dataset import processed_path, write_processed
-from pipeline.testing import twin_session
+from pipeline.dataset.twin import twin_session
 from tests.shared import built_once
 
 ROUTINE = ["protocol.calibrate=true", "protocol.calibrate_s=10"]

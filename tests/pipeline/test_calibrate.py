@@ -15,13 +15,13 @@ from pipeline import calibrate
 from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
+from pipeline.dataset.twin import twin_session
 from pipeline.evaluate import load_run_data, run_folds
 from pipeline.evaluate.plots import plot_routine_length
 from pipeline.evaluate.report import _routine_length_lines
 from pipeline.evaluate.routine_length import fold_estimate, routine_length_metrics
 from pipeline.files import routine_paths, routine_recording
 from pipeline.runs import fold_dir
-from pipeline.testing import twin_session
 from pipeline.train.session_shift import mode_estimates
 from rig.artifact import list_versions, sha256_file
 from rig.estimator import LiveEstimator

@@ -16,7 +16,7 @@ from pipeline.calibrate_touch import touch_data, touch_routine_rows
 from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
-from pipeline.testing import twin_session
+from pipeline.dataset.twin import twin_session
 from rig.artifact import MODEL_JSON, list_versions
 from rig.estimator import LiveEstimator
 from rig.manifest import write_manifest

@@ -23,9 +23,9 @@ import pytest
 
 from pipeline import align, evaluate, export, train
 from pipeline.config import compose
+from pipeline.files import pid_alive
 from pipeline.recording import read_recording
 from pipeline.runs import read_run
-from pipeline.workers import pid_alive
 from rig.artifact import load_artifact
 from tests.pipeline.run_fixture import make_run
 from tests.pipeline.test_read_only import _read_only, _refused, _run

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline.config import ConfigError, MarkersConfig, compose, validate_config
+from pipeline.dataset.twin import random_postures, render_frame
 from pipeline.extract.detection import compile_config, hsv_mask
 from pipeline.extract.markers import (
     FrameResult,
@@ -22,7 +23,6 @@ from pipeline.extract.markers import (
     joint_angles_from_markers,
     marker_centroids_from_frame,
 )
-from pipeline.testing import random_postures, render_frame
 from rig.config import MARKERS, default_rig
 from rig.twin import make_twin_rig, run_sweep
 from tests.rig.twin.helpers import twin_config

@@ -123,7 +123,7 @@ def test_the_front_end_smooths_the_loads_as_align_does() -> None:
 
 def test_stretch_prior_removes_most_of_the_twins_stretch_error() -> None:
     """On twin sessions the stretch-corrected geometry is nearer the truth than the travels'."""
-    from pipeline.testing import twin_session
+    from pipeline.dataset.twin import twin_session
     from rig.features import KinematicPrior
 
     plain, stretch = (

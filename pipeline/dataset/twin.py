@@ -1,16 +1,9 @@
 """Twin data for tests, benchmarks and studies: fast processed sessions and rendered frames.
 
-* :func:`twin_session` / :func:`write_twin_sessions`: processed-schema sessions straight from
-  the twin, without rendering or detecting markers. The twin is driven by capture's own protocol
-  loop (:func:`pipeline.capture.run_protocol`) into an in-memory sink instead of a recording; a
-  row is built per camera exposure from what the devices reported (motor ticks with their read
-  noise, board photodiode counts after the moving average, the load cells) and labelled with the
-  twin's true joint angles plus a camera-label error model (~0.2 deg median per joint, a few
-  frames without a label). The columns follow :mod:`pipeline.dataset` (``COLUMNS`` +
-  ``TRUTH_COLUMNS``) plus ``flexor_load``/``extensor_load`` and the tendon stretch from them.
-* :func:`render_frame` / :func:`random_postures`: synthetic Kinect frames of the marked finger at
-  known joint angles (pinhole of the rig, marker colours, lighting gradient, noise, JPEG), for
-  the marker tests and benchmark.
+:func:`twin_session` / :func:`write_twin_sessions` build processed-schema sessions straight from
+the twin's devices (capture's protocol loop, no rendering, a camera-label error model);
+:func:`render_frame` / :func:`random_postures` render Kinect frames of the marked finger at known
+joint angles. See docs/pipeline.md (twin data).
 
 Examples
 --------

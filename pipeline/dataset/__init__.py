@@ -1,10 +1,9 @@
 """The processed dataset: one parquet file per session, one row per labelled camera frame.
 
-This module owns the schema of ``data/processed/<session>.parquet`` (DESIGN §5): the align stage
-writes it with :func:`write_processed`, train and evaluate read it with :func:`read_processed`
-and :func:`read_sessions`, and both go through :func:`check_processed`, so a column that is
-missing or of the wrong kind is reported with the file and the column, not as a KeyError deep in
-training.
+Owns the schema of ``data/processed/<session>.parquet``: align writes it (:func:`write_processed`),
+train and evaluate read it (:func:`read_processed`, :func:`read_sessions`), both through
+:func:`check_processed`. Twin sessions for tests and studies: :mod:`pipeline.dataset.twin`.
+See docs/design.md §5.
 """
 
 from __future__ import annotations
