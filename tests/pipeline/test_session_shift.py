@@ -6,7 +6,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.train.session_shift import Z95, choose_weight, shift_for_coverage, shrunk
+from pipeline.evaluate.metrics import Z95
+from pipeline.train.session_shift import choose_weight, shift_for_coverage, shrunk
 
 pytestmark = pytest.mark.numerics
 

@@ -7,8 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from pipeline.evaluate.metrics import Z95
 from pipeline.train.session_shift import (
-    Z95,
     new_session_scores,
     scale_for_coverage,
     session_calibration_priors,
