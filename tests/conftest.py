@@ -7,8 +7,12 @@ from pathlib import Path
 
 import pytest
 
-from tests import cpu_times
-from tests.shared import built_once, shared_dir
+from tests.helpers import cpu_times
+from tests.helpers.shared import built_once, shared_dir
+
+#: --doctest-modules would import the stand-in as ``pyk4a`` while collecting, and every later
+#: test of that worker would then find it in sys.modules; its tests import it themselves.
+collect_ignore = ["helpers/pyk4a_standin"]
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -47,9 +51,10 @@ def twin_processed(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def shipped_models(twin_processed: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The shipped model's shape, small, with calibrated versions (:mod:`tests.shipped_models`),
-    built once per run: ``<folder>/models``. Read it, or copy it before changing anything."""
-    from tests.shipped_models import build
+    """The shipped model's shape, small, with calibrated versions
+    (:mod:`tests.helpers.shipped_models`), built once per run: ``<folder>/models``. Read it, or
+    copy it before changing anything."""
+    from tests.helpers.shipped_models import build
 
     return built_once(
         shared_dir(tmp_path_factory, "shipped-models"), lambda out: build(out, twin_processed)

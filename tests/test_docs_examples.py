@@ -3,10 +3,11 @@
 The rule (README.md, Development): every fenced block opened by a line ```` ```python ```` in
 ``README.md`` or any ``docs/**/*.md`` runs here. The blocks of one document run in order in one
 namespace, with the working directory a fresh folder whose ``models/`` is a copy of the suite's
-exported models (:mod:`tests.shipped_models`: every target's ``v1``, and ``v1-twin-s9-camera``
-calibrated to session ``twin-s9``). A block that cannot run here (it needs the rig, a camera, a
-long run) is marked by the line before its fence, ``<!-- docs-test: skip <why> -->``; it is
-reported as skipped with that reason (``test_a_marked_block_is_listed``).
+exported models (:mod:`tests.helpers.shipped_models`: every target's ``v1``, and
+``v1-twin-s9-camera`` calibrated to session ``twin-s9``). A block that cannot run here (it
+needs the rig, a camera, a long run) is marked by the line before its fence,
+``<!-- docs-test: skip <why> -->``; it is reported as skipped with that reason
+(``test_a_marked_block_is_listed``).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.shared import built_once
+from tests.helpers.shared import built_once
 
 
 def test_concurrent_callers_build_once_and_read_the_same_files(tmp_path: Path) -> None:

@@ -6,20 +6,20 @@ from typing import Any
 
 import pytest
 
-from tests.pipeline.deployed import deployed
-from tests.pipeline.twin_session import twin_session
-from tests.shared import shared_dir
+from tests.helpers.deployed import deployed
+from tests.helpers.shared import shared_dir
+from tests.helpers.twin_session import twin_session
 
 
 @pytest.fixture(scope="session")
 def shared_twin_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """The short twin session of :mod:`tests.pipeline.twin_session`, built once per test run:
+    """The short twin session of :mod:`tests.helpers.twin_session`, built once per test run:
     read it, or copy it before changing anything."""
     return twin_session(shared_dir(tmp_path_factory, "twin-session"))
 
 
 @pytest.fixture(scope="session")
 def shared_deployed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """Small exported models and a fresh session (:mod:`tests.pipeline.deployed`), built once
+    """Small exported models and a fresh session (:mod:`tests.helpers.deployed`), built once
     per test run: read them, or copy ``models/`` before writing into it."""
     return deployed(shared_dir(tmp_path_factory, "deployed"))

@@ -146,7 +146,7 @@ def test_an_interrupt_inside_a_string_exec_still_exits_130() -> None:
     # CPython marks such an interrupt unhandled even once caught, and a ``python -m`` process
     # so marked died by SIGINT (-2) after printing its one line.
     out = subprocess.run(
-        [sys.executable, "-m", "tests.pipeline.interrupted_child"],
+        [sys.executable, "-m", "tests.helpers.interrupted_child"],
         cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert (out.returncode, out.stderr) == (130, "error: interrupted (SIGINT)\n")

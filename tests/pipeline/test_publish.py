@@ -2,7 +2,7 @@
 
 Real writers (export, calibrate's ``write_adapted``, the tactile tilt export) in real processes,
 killed with SIGKILL at each step of :func:`pipeline.publish.publish_version`
-(:mod:`tests.pipeline.publish_child`), then the next writer of another kind in the same folder.
+(:mod:`tests.helpers.publish_child`), then the next writer of another kind in the same folder.
 The export and calibrate writers run in a fork of the test process (the same writer code, a
 real process the kernel kills, without a new interpreter's imports); the tactile one runs as a
 command.
@@ -26,9 +26,9 @@ from pipeline.tactile.tilt_fit import export_fit, load_protocol
 from rig.artifact import list_versions, load_artifact
 from rig.controllers.grasp.tactile_fit import TactileFit, load_tactile_fit
 from rig.estimator import LiveEstimator
-from tests.pipeline import publish_child
-from tests.pipeline.publish_child import STEPS, standin_fit
-from tests.pipeline.run_fixture import RunFixture, make_run
+from tests.helpers import publish_child
+from tests.helpers.publish_child import STEPS, standin_fit
+from tests.helpers.run_fixture import RunFixture, make_run
 
 ROOT = Path(__file__).resolve().parents[2]
 TARGET = "theta_total_deg"
@@ -55,7 +55,7 @@ def _copy(fx: RunFixture, dest: Path) -> RunFixture:
 
 def _child(writer: str, step: str, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "tests.pipeline.publish_child", writer, step, *args],
+        [sys.executable, "-m", "tests.helpers.publish_child", writer, step, *args],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.rig.firmware.emulator import build_firmware, missing_toolchain
+from tests.helpers.board_emulator import build_firmware, missing_toolchain
 
 
 @pytest.fixture(scope="session")

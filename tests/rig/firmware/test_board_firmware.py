@@ -18,7 +18,7 @@ import pytest
 from rig.config import RigConfig, load_rig_config
 from rig.hardware.board import SerialBoard
 from rig.interfaces import BoardSample, DeviceError
-from tests.rig.firmware.emulator import (
+from tests.helpers.board_emulator import (
     BUILD,
     F_CPU_HZ,
     HEX,

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.rig.firmware.emulator import ELF, HARNESS
+from tests.helpers.board_emulator import ELF, HARNESS
 
 pytestmark = pytest.mark.usefixtures("firmware")
 

@@ -12,7 +12,7 @@ import pytest
 from pipeline import capture
 from pipeline.config import compose
 from pipeline.recording import read_recording
-from tests.rig.firmware.emulator import BoardEmulator, twin_voltage_trace, write_trace
+from tests.helpers.board_emulator import BoardEmulator, twin_voltage_trace, write_trace
 
 pytestmark = pytest.mark.usefixtures("firmware")
 

@@ -14,10 +14,6 @@ from rig.config import RigConfig, load_rig_config
 #: loaded machine later than a USB adapter's 16 ms, so their bus is given a slower adapter.
 PTY_MOTOR_LATENCY_MS = 50.0
 
-#: --doctest-modules would import the stand-in as ``pyk4a`` while collecting, and every later
-#: test of that worker would then find it in sys.modules; its tests import it themselves.
-collect_ignore = ["pyk4a_standin"]
-
 
 @pytest.fixture
 def hw_cfg() -> RigConfig:

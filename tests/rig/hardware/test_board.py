@@ -10,8 +10,8 @@ import pytest
 from rig.config import RigConfig
 from rig.hardware.board import SerialBoard, parse_line
 from rig.interfaces import DeviceError, SensorBoard
-from tests.rig.hardware.dxl_peer import wait_until
-from tests.rig.hardware.line_peers import PtyPeer
+from tests.helpers.dxl_peer import wait_until
+from tests.helpers.line_peers import PtyPeer
 
 
 def make_board(cfg: RigConfig, peer: PtyPeer, **hw: object) -> SerialBoard:

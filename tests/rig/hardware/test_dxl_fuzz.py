@@ -23,7 +23,7 @@ from rig.config import RigConfig
 from rig.hardware.dxl_link import DynamixelLink, import_sdk
 from rig.hardware.motors import DynamixelBus
 from rig.interfaces import DeviceError
-from tests.rig.hardware.dxl_peer import DxlPeer
+from tests.helpers.dxl_peer import DxlPeer
 
 REST = 2048
 FUZZ = settings(

@@ -19,7 +19,7 @@ from rig.hardware.xl430 import (
 )
 from rig.interfaces import DeviceError
 from rig.twin.present_load import PresentLoadParams
-from tests.rig.hardware.dxl_peer import DxlPeer, wait_until
+from tests.helpers.dxl_peer import DxlPeer, wait_until
 
 
 def _on(cfg: RigConfig, peer: DxlPeer) -> tuple[DynamixelBus, DynamixelStage]:

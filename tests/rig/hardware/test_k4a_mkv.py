@@ -1,5 +1,5 @@
 """k4arecorder ``.mkv`` files read with PyAV: a real recording, the SDK's own reference numbers,
-and k4arecorder-layout files written here for the edge cases (tests/k4a_recording.py)."""
+and k4arecorder-layout files written here for the edge cases (tests/helpers/k4a_recording.py)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from rig.hardware.k4a_mkv import color_calibration
 from rig.hardware.kinect import KinectPlayback
 from rig.interfaces import Camera, DeviceError
 from rig.twin.clocks import TwinClock
-from tests.k4a_recording import (
+from tests.helpers.k4a_recording import (
     REAL_RECORDING,
     SDK_CALIBRATION,
     jpeg_frames,

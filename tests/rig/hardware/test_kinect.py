@@ -16,7 +16,7 @@ from rig.config import RigConfig
 from rig.hardware.kinect import KinectCamera, KinectPlayback, kinect_settings
 from rig.interfaces import Camera, DeviceError
 
-STANDIN = Path(__file__).parent / "pyk4a_standin"
+STANDIN = Path(__file__).resolve().parents[2] / "helpers" / "pyk4a_standin"
 JPEG = b"\xff\xd8\xff\xe0fake-jpeg\xff\xd9"
 
 

@@ -19,7 +19,7 @@ from rig.hardware.xl430 import (
 )
 from rig.interfaces import DeviceError, MotorBus
 from rig.kinematics import ticks_from_mm
-from tests.rig.hardware.dxl_peer import INST_WRITE, DxlPeer, crc16, stuff, unstuff, wait_until
+from tests.helpers.dxl_peer import INST_WRITE, DxlPeer, crc16, stuff, unstuff, wait_until
 
 REST = 2048
 

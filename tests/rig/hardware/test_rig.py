@@ -17,8 +17,8 @@ from rig.hardware.stage import SerialStage
 from rig.hardware.watchdog import StallWatchdog
 from rig.hardware.xl430 import ADDR_TORQUE_ENABLE
 from rig.interfaces import Clock, DeviceError
-from tests.rig.hardware.dxl_peer import DxlPeer
-from tests.rig.hardware.line_peers import PtyPeer
+from tests.helpers.dxl_peer import DxlPeer
+from tests.helpers.line_peers import PtyPeer
 
 
 def test_make_hardware_rig_assembles_without_opening(hw_cfg: RigConfig) -> None:

@@ -10,8 +10,8 @@ import pytest
 from rig.config import RigConfig
 from rig.hardware.stage import SerialStage
 from rig.interfaces import DeviceError, Stage
-from tests.rig.hardware.dxl_peer import wait_until
-from tests.rig.hardware.line_peers import StagePeer
+from tests.helpers.dxl_peer import wait_until
+from tests.helpers.line_peers import StagePeer
 
 
 def make_stage(cfg: RigConfig, peer: StagePeer, **hw: object) -> SerialStage:

@@ -14,7 +14,7 @@ from rig.interfaces import Camera, Clock, MotorBus, SensorBoard, Stage
 from rig.kinematics import mm_from_ticks, ticks_from_mm
 from rig.twin import make_twin_rig, run_sweep
 from rig.twin.optics import photodiode_counts
-from tests.rig.twin.helpers import QUIET, started_rig, twin_config
+from tests.helpers.twin_rig import QUIET, started_rig, twin_config
 
 #: Camera tests: a small noise bank keeps start-up fast.
 FAST_CAMERA = {"twin__camera__noise_bank_size": 2}

@@ -12,7 +12,7 @@ from rig.config import JOINTS, load_rig_config
 from rig.fibre import FibreTendon
 from rig.twin import run_sweep
 from rig.twin.optics import stretch_transmission
-from tests.rig.twin.helpers import QUIET, started_rig, twin_config
+from tests.helpers.twin_rig import QUIET, started_rig, twin_config
 
 SWEEP_UP = np.arange(0.0, 121.0, 10.0)
 SWEEP_UP_DOWN = np.r_[SWEEP_UP, SWEEP_UP[::-1]]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rig.kinematics import load_units_from_tendon_n, ticks_from_mm
-from tests.rig.twin.helpers import QUIET, started_rig, twin_config
+from tests.helpers.twin_rig import QUIET, started_rig, twin_config
 
 
 def _hold(rig, flexor_mm: float, extensor_mm: float, hold_s: float = 1.5, reads: int = 60):

@@ -13,8 +13,7 @@ from rig.kinematics import forward_kinematics, tendon_commands_from_total
 from rig.twin import run_sweep
 from rig.twin.contact import contact_force_n, force_components_n, solve_pressed_tip
 from rig.twin.finger import FingerState, FingerStatics
-
-from .helpers import QUIET, started_rig, twin_config
+from tests.helpers.twin_rig import QUIET, started_rig, twin_config
 
 
 def _total_for_mcp_deg(mcp_deg: float) -> float:
