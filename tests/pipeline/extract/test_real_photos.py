@@ -15,7 +15,7 @@ from pipeline.config import compose
 from pipeline.extract.markers import MarkerTracker, detect_in_jpeg, results_to_frame
 from pipeline.extract.photos import PHOTOS, candidate_rows, format_table, main, photo_frames
 
-TWIN_FRAMES = Path(__file__).resolve().parents[3] / "assets" / "twin_frames"
+TWIN_FRAMES = Path(__file__).resolve().parents[2] / "assets" / "twin_frames"
 
 
 def _exact(value: object) -> object:
