@@ -96,9 +96,9 @@ markers-grab: $(STAMP) ## One frame from the configured camera for markers-tune:
 hardware-check: $(STAMP) ## Smoke tests on the attached rig: ARGS="rig.hardware.motor_port=/dev/fibercal-dxl ..."
 	FIBERCAL_HARDWARE=1 FIBERCAL_RIG_OVERRIDES="$$ARGS" $(PY) -m pytest tests/rig/hardware -m hardware -n 0 -p no:cacheprovider -q
 
-.PHONY: camera-calibrate
-camera-calibrate: $(STAMP) ## A UVC camera's intrinsics from a printed chessboard: ARGS="[camera_calibrate.source=<dir|video>]"
-	$(PY) -m pipeline.camera_calibrate rig=hardware rig.hardware.camera=uvc $(ARGS)
+.PHONY: camera-intrinsics
+camera-intrinsics: $(STAMP) ## A UVC camera's intrinsics from a printed chessboard: ARGS="[camera_intrinsics.source=<dir|video>]"
+	$(PY) -m pipeline.camera_intrinsics rig=hardware rig.hardware.camera=uvc $(ARGS)
 
 .PHONY: markers-photos
 markers-photos: $(STAMP) ## Marker candidates on real photographs without markers (+ ARGS="frame.jpg ..."): a table

@@ -126,9 +126,9 @@ export:
   std_widen_per_unit: 10.0     # std * (1 + 10 * excess in half-spans) outside the range
   stale_after_s: 0.1           # inputs older than this are stale (20 board samples at 200 Hz)
 
-# make camera-calibrate (docs/hardware.md): a UVC camera's intrinsics from views of a printed
+# make camera-intrinsics (docs/hardware.md): a UVC camera's intrinsics from views of a printed
 # chessboard (or ChArUco board), written to rig.hardware.uvc.intrinsics_path for capture.
-camera_calibrate:
+camera_intrinsics:
   source: camera             # or a folder of JPEG frames, or a video file of the views
   pattern: chessboard        # chessboard | charuco
   pattern_size: [9, 6]       # chessboard: inner corners per row, column; charuco: squares

@@ -480,9 +480,9 @@ class EvaluateConfig:
 
 
 @dataclass
-class CameraCalibrateConfig:
-    """``make camera-calibrate``: a UVC camera's intrinsics from views of a printed pattern
-    (``camera_calibrate:`` in ``configs/config.yaml``; docs/hardware.md)."""
+class CameraIntrinsicsConfig:
+    """``make camera-intrinsics``: a UVC camera's intrinsics from views of a printed pattern
+    (``camera_intrinsics:`` in ``configs/config.yaml``; docs/hardware.md)."""
 
     #: ``camera``: views grabbed from ``rig.hardware.uvc``'s camera; else a folder of JPEG frames
     #: or a video file (MJPG at the camera's size) of the same views.
@@ -581,7 +581,7 @@ class Config:
     run: str = "run"
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
-    camera_calibrate: CameraCalibrateConfig = field(default_factory=CameraCalibrateConfig)
+    camera_intrinsics: CameraIntrinsicsConfig = field(default_factory=CameraIntrinsicsConfig)
     validation: ValidationConfig = field(default_factory=ValidationConfig)
     #: Show the full traceback of a command-line error instead of one line (:mod:`pipeline.cli`).
     debug: bool = False
@@ -631,7 +631,7 @@ def validate_config(cfg: DictConfig | dict[str, Any] | Config) -> Config:
         validate(getattr(typed, key), key)
     for key in (
         "extract", "align", "export", "train", "evaluate", "live", "validation", "tactile",
-        "camera_calibrate",
+        "camera_intrinsics",
     ):  # fmt: skip
         validate(getattr(typed, key), key)
     _check_routine_recordings(typed)

@@ -363,7 +363,7 @@ class UvcConfig:
     #: No frame for this long means the camera has stopped: the capture ends, keeping what it
     #: recorded.
     frame_timeout_s: float = field(default=2.0, metadata=positive())
-    #: The intrinsics ``make camera-calibrate`` writes and the camera reports to capture.
+    #: The intrinsics ``make camera-intrinsics`` writes and the camera reports to capture.
     intrinsics_path: str = "data/camera/uvc_intrinsics.json"
 
 

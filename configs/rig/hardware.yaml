@@ -21,7 +21,7 @@ hardware:
   uvc:
     device: "0"                # V4L2 index or path: /dev/video0, /dev/v4l/by-id/usb-...-video-index0
     frame_timeout_s: 2.0       # assumed: no frame for this long, the camera has stopped (60 frames)
-    intrinsics_path: data/camera/uvc_intrinsics.json   # written by make camera-calibrate
+    intrinsics_path: data/camera/uvc_intrinsics.json   # written by make camera-intrinsics
   # camera: mkv replays this k4arecorder recording as the camera, in real time.
   mkv_path: null
   stall_timeout_s: 0.5         # assumed: no sensor sample for this long stops the motors

@@ -81,7 +81,7 @@ def uvc_source(device: str) -> int | str:
 
 
 def load_intrinsics(path: str | Path, width: int, height: int) -> CameraCalibration:
-    """The intrinsics ``make camera-calibrate`` wrote, checked against the camera's size.
+    """The intrinsics ``make camera-intrinsics`` wrote, checked against the camera's size.
 
     Raises
     ------
@@ -91,7 +91,7 @@ def load_intrinsics(path: str | Path, width: int, height: int) -> CameraCalibrat
     p = Path(path)
     if not p.is_file():
         raise DeviceError(
-            f"{p}: no camera intrinsics; run make camera-calibrate with this camera first "
+            f"{p}: no camera intrinsics; run make camera-intrinsics with this camera first "
             "(docs/hardware.md)"
         )
     try:
@@ -130,7 +130,7 @@ class UvcCamera:
         ``v4l2`` for a device; ``ffmpeg`` opens ``uvc.device`` as a video file, through the same
         ``cv2.VideoCapture`` calls.
     need_intrinsics
-        Refuse to start without ``uvc.intrinsics_path``; off for ``make camera-calibrate``,
+        Refuse to start without ``uvc.intrinsics_path``; off for ``make camera-intrinsics``,
         which writes it.
     """
 

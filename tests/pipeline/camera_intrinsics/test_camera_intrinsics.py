@@ -1,4 +1,4 @@
-"""make camera-calibrate on rendered views of a chessboard seen by a known pinhole camera,
+"""make camera-intrinsics on rendered views of a chessboard seen by a known pinhole camera,
 through the same cv2.VideoCapture calls the UVC camera makes (an MJPG .avi), or a folder."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline import camera_calibrate
+from pipeline import camera_intrinsics
 from pipeline.config import compose, validate_config
 from rig.config import ConfigError, UvcConfig, load_rig_config
 from rig.hardware.uvc import UvcCamera, load_intrinsics
@@ -76,7 +76,7 @@ def _cfg(tmp_path: Path, source: Path | str, *extra: str):
             "rig=hardware",
             "rig.hardware.camera=uvc",
             f"rig.hardware.uvc.intrinsics_path={tmp_path / 'camera' / 'intrinsics.json'}",
-            f"camera_calibrate.source={source}",
+            f"camera_intrinsics.source={source}",
             *extra,
         ]
     )
@@ -86,16 +86,16 @@ def test_intrinsics_from_views_through_the_camera_match_the_renderer(
     views_video: Path, tmp_path: Path
 ) -> None:
     cfg = _cfg(tmp_path, views_video)
-    assert camera_calibrate.needs_run(cfg)
-    summary = camera_calibrate.run(cfg)
+    assert camera_intrinsics.needs_run(cfg)
+    summary = camera_intrinsics.run(cfg)
     assert summary["views"] == N_VIEWS and summary["frames_read"] == N_VIEWS
     assert summary["fx_px"] == pytest.approx(K_TRUE[0, 0], rel=0.01)
     assert summary["fy_px"] == pytest.approx(K_TRUE[1, 1], rel=0.01)
     assert summary["cx_px"] == pytest.approx(K_TRUE[0, 2], abs=5.0)
     assert summary["cy_px"] == pytest.approx(K_TRUE[1, 2], abs=5.0)
     assert summary["rms_px"] < 0.5
-    assert "reprojection RMS" in camera_calibrate.format_summary(summary)
-    assert not camera_calibrate.needs_run(cfg)
+    assert "reprojection RMS" in camera_intrinsics.format_summary(summary)
+    assert not camera_intrinsics.needs_run(cfg)
     # Written where capture's UVC camera finds it, which then reports it.
     path = Path(summary["path"])
     calib = load_intrinsics(path, 1280, 720)
@@ -109,7 +109,7 @@ def test_intrinsics_from_views_through_the_camera_match_the_renderer(
     finally:
         camera.stop()
     with pytest.raises(FileExistsError, match="intrinsics exist; pass overwrite=true"):
-        camera_calibrate.run(cfg)
+        camera_intrinsics.run(cfg)
     assert json.loads(path.read_text())["views"] == N_VIEWS
     assert not list(path.parent.glob("*.tmp-*"))
 
@@ -119,7 +119,7 @@ def test_a_folder_of_frames_gives_the_same_fit(tmp_path: Path) -> None:
     folder.mkdir()
     for i, frame in enumerate(render_views()):
         cv2.imwrite(str(folder / f"view_{i:02d}.jpg"), frame, [cv2.IMWRITE_JPEG_QUALITY, 95])
-    summary = camera_calibrate.run(_cfg(tmp_path, folder))
+    summary = camera_intrinsics.run(_cfg(tmp_path, folder))
     assert summary["views"] == N_VIEWS
     assert summary["fx_px"] == pytest.approx(K_TRUE[0, 0], rel=0.01)
 
@@ -129,16 +129,16 @@ def test_a_pattern_not_found_or_a_bad_source_is_one_line(tmp_path: Path) -> None
     folder.mkdir()
     for i, frame in enumerate(render_views()[:3]):
         cv2.imwrite(str(folder / f"view_{i:02d}.jpg"), frame)
-    cfg = _cfg(tmp_path, folder, "camera_calibrate.pattern_size=[8,5]")
+    cfg = _cfg(tmp_path, folder, "camera_intrinsics.pattern_size=[8,5]")
     with pytest.raises(ValueError, match=r"the chessboard \[8, 5\] was found in 0 of 3 frames"):
-        camera_calibrate.run(cfg)
+        camera_intrinsics.run(cfg)
     (folder / "view_00.jpg").write_bytes(b"not a jpeg")
     with pytest.raises(ValueError, match=r"view_00\.jpg: not a JPEG image"):
-        camera_calibrate.run(_cfg(tmp_path, folder))
+        camera_intrinsics.run(_cfg(tmp_path, folder))
     with pytest.raises(ValueError, match="is neither 'camera' nor a folder or video file"):
-        camera_calibrate.run(_cfg(tmp_path, tmp_path / "nothing"))
+        camera_intrinsics.run(_cfg(tmp_path, tmp_path / "nothing"))
     with pytest.raises(ValueError, match="needs rig=hardware"):
-        camera_calibrate.run(compose([]))
+        camera_intrinsics.run(compose([]))
     assert not (tmp_path / "camera" / "intrinsics.json").exists()
 
 
@@ -172,13 +172,13 @@ def test_a_charuco_board_gives_the_renderers_camera(tmp_path: Path) -> None:
         gray = cv2.warpPerspective(texture, h, (1280, 720), flags=cv2.INTER_AREA, borderValue=128)
         cv2.imwrite(str(folder / f"view_{i}.jpg"), gray, [cv2.IMWRITE_JPEG_QUALITY, 95])
     extra = [
-        "camera_calibrate.pattern=charuco",
-        f"camera_calibrate.pattern_size=[{cols},{rows}]",
-        f"camera_calibrate.square_mm={square_mm}",
-        f"camera_calibrate.marker_mm={marker_mm}",
-        f"camera_calibrate.views={N_CHARUCO}",
+        "camera_intrinsics.pattern=charuco",
+        f"camera_intrinsics.pattern_size=[{cols},{rows}]",
+        f"camera_intrinsics.square_mm={square_mm}",
+        f"camera_intrinsics.marker_mm={marker_mm}",
+        f"camera_intrinsics.views={N_CHARUCO}",
     ]
-    summary = camera_calibrate.run(_cfg(tmp_path, folder, *extra))
+    summary = camera_intrinsics.run(_cfg(tmp_path, folder, *extra))
     assert summary["views"] == N_CHARUCO and summary["pattern"] == "charuco", summary
     assert summary["fx_px"] == pytest.approx(K_TRUE[0, 0], rel=0.01)
     assert summary["fy_px"] == pytest.approx(K_TRUE[1, 1], rel=0.01)
@@ -186,18 +186,18 @@ def test_a_charuco_board_gives_the_renderers_camera(tmp_path: Path) -> None:
     # these renders), so the principal point is held to 10 px.
     assert summary["cx_px"] == pytest.approx(K_TRUE[0, 2], abs=10.0)
     assert summary["cy_px"] == pytest.approx(K_TRUE[1, 2], abs=10.0)
-    with pytest.raises(ValueError, match=r"camera_calibrate\.marker_mm: 40\.0 must be smaller"):
-        camera_calibrate.run(
-            _cfg(tmp_path, folder, *extra[:3], "camera_calibrate.marker_mm=40", "overwrite=true")
+    with pytest.raises(ValueError, match=r"camera_intrinsics\.marker_mm: 40\.0 must be smaller"):
+        camera_intrinsics.run(
+            _cfg(tmp_path, folder, *extra[:3], "camera_intrinsics.marker_mm=40", "overwrite=true")
         )
 
 
 @pytest.mark.parametrize(
     ("override", "message"),
     [
-        ("camera_calibrate.pattern=chessbord", "camera_calibrate.pattern: must be one of"),
-        ("camera_calibrate.views=1", "camera_calibrate.views: must be >= 3"),
-        ("camera_calibrate.square_mm=-1", "camera_calibrate.square_mm: must be > 0"),
+        ("camera_intrinsics.pattern=chessbord", "camera_intrinsics.pattern: must be one of"),
+        ("camera_intrinsics.views=1", "camera_intrinsics.views: must be >= 3"),
+        ("camera_intrinsics.square_mm=-1", "camera_intrinsics.square_mm: must be > 0"),
     ],
 )
 def test_its_settings_are_checked_before_any_frame_is_read(override: str, message: str) -> None:

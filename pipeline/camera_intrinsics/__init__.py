@@ -1,13 +1,10 @@
-"""``make camera-calibrate``: a UVC camera's intrinsics from views of a printed pattern.
+"""``make camera-intrinsics``: a UVC camera's intrinsics from views of a printed pattern.
 
-``python -m pipeline.camera_calibrate rig=hardware [camera_calibrate.source=<dir|video>]`` takes
-views of a chessboard (OpenCV's ``findChessboardCorners``) or a ChArUco board
-(``cv2.aruco.CharucoDetector``) grabbed from ``rig.hardware.uvc``'s camera while the board is
-moved (or read from a folder of JPEG frames or a video file of them), fits OpenCV's pinhole
-model with plumb-bob distortion (``cv2.calibrateCamera``) and writes it to
-``rig.hardware.uvc.intrinsics_path``, where the UVC camera reads it at every capture's start.
-The file is written whole (a private temporary renamed) under ``<file>.lock``; an existing one is
-kept unless ``overwrite=true``.
+Views of a chessboard or a ChArUco board, grabbed from ``rig.hardware.uvc``'s camera while the
+board moves (or read from a folder of JPEG frames or a video), fitted with OpenCV's pinhole
+model and plumb-bob distortion, written whole under a lock to ``rig.hardware.uvc.intrinsics_path``
+(kept unless ``overwrite=true``), where the camera reads them at every capture's start.
+See docs/hardware.md (camera intrinsics).
 """
 
 from __future__ import annotations
@@ -24,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from omegaconf import DictConfig
 
-from pipeline.config import CameraCalibrateConfig, Config, validate_config
+from pipeline.config import CameraIntrinsicsConfig, Config, validate_config
 from pipeline.files import atomic_write, exclusive_lock
 from rig.config import CameraConfig, UvcConfig
 from rig.hardware.uvc import UvcCamera
@@ -38,7 +35,7 @@ CHESSBOARD_FLAGS = (
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
 
 
-class CameraCalibrateSummary(TypedDict):
+class CameraIntrinsicsSummary(TypedDict):
     """The fit written: where, from how many views, and how well it reprojects."""
 
     path: str
@@ -62,7 +59,7 @@ class View:
     image_px: NDArray[np.float32]  # (N, 2)
 
 
-class CalibrationBusy(RuntimeError):
+class IntrinsicsBusy(RuntimeError):
     """Another process is writing the same intrinsics file."""
 
 
@@ -70,7 +67,7 @@ def _out_path(typed: Config) -> Path:
     hw = typed.rig.hardware
     if hw is None or hw.uvc is None:
         raise ValueError(
-            "camera-calibrate: needs rig=hardware (it writes rig.hardware.uvc.intrinsics_path)"
+            "camera-intrinsics: needs rig=hardware (it writes rig.hardware.uvc.intrinsics_path)"
         )
     return Path(hw.uvc.intrinsics_path)
 
@@ -84,10 +81,10 @@ def needs_run(cfg: DictConfig | Config) -> bool:
 class PatternFinder:
     """Finds the configured pattern in a grey image: its board points and image points."""
 
-    def __init__(self, cc: CameraCalibrateConfig) -> None:
+    def __init__(self, cc: CameraIntrinsicsConfig) -> None:
         if len(cc.pattern_size) != 2 or min(cc.pattern_size) < 2:
             raise ValueError(
-                f"camera_calibrate.pattern_size: two counts >= 2, got {list(cc.pattern_size)}"
+                f"camera_intrinsics.pattern_size: two counts >= 2, got {list(cc.pattern_size)}"
             )
         self.cc = cc
         cols, rows = (int(v) for v in cc.pattern_size)
@@ -98,12 +95,12 @@ class PatternFinder:
             return
         if cc.marker_mm >= cc.square_mm:
             raise ValueError(
-                f"camera_calibrate.marker_mm: {cc.marker_mm} must be smaller than square_mm "
+                f"camera_intrinsics.marker_mm: {cc.marker_mm} must be smaller than square_mm "
                 f"{cc.square_mm}"
             )
         if not hasattr(cv2.aruco, cc.aruco_dictionary):
             raise ValueError(
-                f"camera_calibrate.aruco_dictionary: {cc.aruco_dictionary!r} is not an OpenCV "
+                f"camera_intrinsics.aruco_dictionary: {cc.aruco_dictionary!r} is not an OpenCV "
                 "ArUco dictionary (DICT_4X4_50, DICT_5X5_100, ...)"
             )
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, cc.aruco_dictionary))
@@ -136,7 +133,7 @@ def _views_from_folder(
 ) -> tuple[list[View], int]:
     files = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".jpeg"))
     if not files:
-        raise ValueError(f"camera_calibrate.source: {folder} holds no .jpg frames")
+        raise ValueError(f"camera_intrinsics.source: {folder} holds no .jpg frames")
     views = []
     for path in files:
         gray = _gray(path.read_bytes(), str(path))
@@ -151,7 +148,7 @@ def _views_from_folder(
 
 
 def _views_from_camera(
-    camera: UvcCamera, finder: PatternFinder, cc: CameraCalibrateConfig, live: bool
+    camera: UvcCamera, finder: PatternFinder, cc: CameraIntrinsicsConfig, live: bool
 ) -> tuple[list[View], int]:
     """Views from a camera: from a live one the newest frame every ``grab_interval_s`` (the
     board moves in between), from a video file every frame."""
@@ -181,7 +178,7 @@ def _views_from_camera(
     return views, read
 
 
-def calibrate_views(
+def fit_intrinsics(
     views: list[View], width: int, height: int
 ) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
     """``cv2.calibrateCamera`` on the views: RMS reprojection error (px), K (3x3), D (5)."""
@@ -191,11 +188,11 @@ def calibrate_views(
     return float(rms), np.asarray(k, np.float64), np.asarray(d, np.float64).reshape(-1)[:5]
 
 
-def run(cfg: DictConfig | Config) -> CameraCalibrateSummary:
+def run(cfg: DictConfig | Config) -> CameraIntrinsicsSummary:
     """Grab or read the views, fit, check and write the intrinsics; return the summary."""
     typed = validate_config(cfg)
     out = _out_path(typed)
-    cc = typed.camera_calibrate
+    cc = typed.camera_intrinsics
     cam = typed.rig.camera
     uvc = typed.rig.hardware.uvc if typed.rig.hardware is not None else None
     assert uvc is not None  # _out_path checked it
@@ -203,8 +200,8 @@ def run(cfg: DictConfig | Config) -> CameraCalibrateSummary:
         raise FileExistsError(f"{out}: intrinsics exist; pass overwrite=true to replace them")
     finder = PatternFinder(cc)
 
-    def refuse(holder: str) -> CalibrationBusy:
-        return CalibrationBusy(f"{out}: being written by another process (pid {holder})")
+    def refuse(holder: str) -> IntrinsicsBusy:
+        return IntrinsicsBusy(f"{out}: being written by another process (pid {holder})")
 
     with exclusive_lock(out.with_name(out.name + ".lock"), refuse):
         source = Path(cc.source)
@@ -220,20 +217,20 @@ def run(cfg: DictConfig | Config) -> CameraCalibrateSummary:
             views, read = _views_from_camera(camera, finder, cc, live=False)
         else:
             raise ValueError(
-                f"camera_calibrate.source: {cc.source!r} is neither 'camera' nor a folder or "
+                f"camera_intrinsics.source: {cc.source!r} is neither 'camera' nor a folder or "
                 "video file"
             )
         if len(views) < 3:
             raise ValueError(
-                f"camera_calibrate: the {cc.pattern} {list(cc.pattern_size)} was found in "
+                f"camera_intrinsics: the {cc.pattern} {list(cc.pattern_size)} was found in "
                 f"{len(views)} of {read} frames from {cc.source}, the fit needs at least 3 "
                 f"(asked for {cc.views}); check pattern_size against the print"
             )
-        rms, k, d = calibrate_views(views, cam.width, cam.height)
+        rms, k, d = fit_intrinsics(views, cam.width, cam.height)
         if rms > cc.max_rms_px:
             raise ValueError(
-                f"camera_calibrate: reprojection error {rms:.3f} px over {len(views)} views is "
-                f"above camera_calibrate.max_rms_px {cc.max_rms_px}; check square_mm and that "
+                f"camera_intrinsics: reprojection error {rms:.3f} px over {len(views)} views is "
+                f"above camera_intrinsics.max_rms_px {cc.max_rms_px}; check square_mm and that "
                 "the print is flat"
             )
         doc = {
@@ -253,7 +250,7 @@ def run(cfg: DictConfig | Config) -> CameraCalibrateSummary:
             "written_wall_time_ns": time.time_ns(),
         }
         atomic_write(out, lambda tmp: tmp.write_text(json.dumps(doc, indent=1) + "\n"))
-    return CameraCalibrateSummary(
+    return CameraIntrinsicsSummary(
         path=str(out),
         source=cc.source,
         pattern=cc.pattern,
@@ -268,7 +265,7 @@ def run(cfg: DictConfig | Config) -> CameraCalibrateSummary:
     )
 
 
-def format_summary(summary: CameraCalibrateSummary) -> str:
+def format_summary(summary: CameraIntrinsicsSummary) -> str:
     """Two lines: the file and the fit."""
     return (
         f"camera intrinsics -> {summary['path']} ({summary['views']} views of "

@@ -1,9 +1,9 @@
-"""``python -m pipeline.camera_calibrate rig=hardware [camera_calibrate.source=...] ...``."""
+"""``python -m pipeline.camera_intrinsics rig=hardware [camera_intrinsics.source=...] ...``."""
 
 import hydra
 from omegaconf import DictConfig
 
-from pipeline.camera_calibrate import format_summary, run
+from pipeline.camera_intrinsics import format_summary, run
 from pipeline.cli import run_cli, user_errors
 
 
