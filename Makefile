@@ -83,11 +83,11 @@ twin-report: $(STAMP) ## Digital twin vs the thesis's relations: plots + table i
 	$(PY) -m pipeline.twin_report $(ARGS)
 
 .PHONY: markers-tune
-markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="image=f.jpg|rec.mkv|s.mcap [frame=N] [out=x.png] markers.tip.hue=[140,160]"
+markers-tune: $(STAMP) ## Marker masks + detections for one frame: ARGS="markers_tune.image=f.jpg|rec.mkv|s.mcap [markers_tune.frame=N] markers.tip.hue=[140,160]"
 	$(PY) -m pipeline.extract.tune $(ARGS)
 
 .PHONY: markers-grab
-markers-grab: $(STAMP) ## One frame from the configured camera for markers-tune: ARGS="rig=hardware [out=frame.jpg] [skip=30]"
+markers-grab: $(STAMP) ## One frame from the configured camera for markers-tune: ARGS="rig=hardware [markers_grab.out_path=f.jpg] [markers_grab.skip=30]"
 	$(PY) -m pipeline.extract.grab $(ARGS)
 
 # The smoke tests of the attached rig, on the settings a capture would use: make's ARGS (Hydra
@@ -101,7 +101,7 @@ camera-intrinsics: $(STAMP) ## A UVC camera's intrinsics from a printed chessboa
 	$(PY) -m pipeline.camera_intrinsics rig=hardware rig.hardware.camera=uvc $(ARGS)
 
 .PHONY: markers-photos
-markers-photos: $(STAMP) ## Marker candidates on real photographs without markers (+ ARGS="frame.jpg ..."): a table
+markers-photos: $(STAMP) ## Marker candidates on real photographs without markers (+ ARGS="markers_photos.images=[f.jpg]"): a table
 	$(PY) -m pipeline.extract.photos $(ARGS)
 
 .PHONY: control

@@ -140,6 +140,19 @@ camera_intrinsics:
   max_wait_s: 120.0
   max_rms_px: 1.0            # a worse fit is refused
 
+# The marker tools (docs/pipeline.md): make markers-grab writes one camera frame, make
+# markers-tune shows one frame's masks and detections under the markers.* thresholds given
+# beside it, make markers-photos counts candidates on photographs that hold no markers.
+markers_tune:
+  image: null                # a JPEG/PNG, or a recording (k4arecorder .mkv, a session's .mcap)
+  frame: 0                   # the recording's frame index
+  out_path: null             # null: outputs/markers-tune/<image stem>[-<frame>].png
+markers_grab:
+  out_path: outputs/markers-grab/frame.jpg
+  skip: 0                    # frames passed over first
+markers_photos:
+  images: []                 # JPEG frames read beside scikit-image's photographs
+
 # What every stage that reads a table refuses (pipeline/validation.py, docs/pipeline.md): labels
 # and readings outside the rig's ranges (configs/rig), a total that is not DIP + PIP + MCP,
 # duplicated rows, a constant input, too few rows, a session without labels. Each allow_* turns

@@ -506,6 +506,39 @@ class CameraIntrinsicsConfig:
 
 
 @dataclass
+class MarkersTuneConfig:
+    """``make markers-tune``: one frame's marker masks and detections, to set the thresholds
+    (``markers_tune:`` in ``configs/config.yaml``; docs/pipeline.md)."""
+
+    #: A JPEG or PNG, or a recording (a k4arecorder ``.mkv``, a session's ``.mcap``).
+    image: str | None = None
+    #: The recording's frame index (an image has only frame 0).
+    frame: int = field(default=0, metadata={"ge": 0})
+    #: The tuning sheet (PNG); ``None``: ``outputs/markers-tune/<image stem>[-<frame>].png``.
+    out_path: str | None = None
+
+
+@dataclass
+class MarkersGrabConfig:
+    """``make markers-grab``: one frame from the configured camera, for markers-tune
+    (``markers_grab:`` in ``configs/config.yaml``; docs/pipeline.md)."""
+
+    #: The image written: the camera's own JPEG for ``.jpg``, else pixels in its format.
+    out_path: str = "outputs/markers-grab/frame.jpg"
+    #: Frames passed over before the one written.
+    skip: int = field(default=0, metadata={"ge": 0})
+
+
+@dataclass
+class MarkersPhotosConfig:
+    """``make markers-photos``: marker candidates on photographs without markers
+    (``markers_photos:`` in ``configs/config.yaml``; docs/pipeline.md)."""
+
+    #: JPEG frames read beside scikit-image's photographs (a frame grabbed from the rig, say).
+    images: list[str] = field(default_factory=list)
+
+
+@dataclass
 class ValidationConfig:
     """What the doors of train, evaluate, export, calibrate and align refuse in a table
     (``validation:`` in ``configs/config.yaml``; :mod:`pipeline.validation`).
@@ -582,6 +615,9 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     camera_intrinsics: CameraIntrinsicsConfig = field(default_factory=CameraIntrinsicsConfig)
+    markers_tune: MarkersTuneConfig = field(default_factory=MarkersTuneConfig)
+    markers_grab: MarkersGrabConfig = field(default_factory=MarkersGrabConfig)
+    markers_photos: MarkersPhotosConfig = field(default_factory=MarkersPhotosConfig)
     validation: ValidationConfig = field(default_factory=ValidationConfig)
     #: Show the full traceback of a command-line error instead of one line (:mod:`pipeline.cli`).
     debug: bool = False
@@ -631,7 +667,7 @@ def validate_config(cfg: DictConfig | dict[str, Any] | Config) -> Config:
         validate(getattr(typed, key), key)
     for key in (
         "extract", "align", "export", "train", "evaluate", "live", "validation", "tactile",
-        "camera_intrinsics",
+        "camera_intrinsics", "markers_tune", "markers_grab", "markers_photos",
     ):  # fmt: skip
         validate(getattr(typed, key), key)
     _check_routine_recordings(typed)

@@ -247,8 +247,8 @@ def _label_violations(
                 "unlabelled",
                 f"{_session(df, source)}: no camera-labelled frame (label_ok is false on "
                 f"all {len(df)} rows); tune the marker thresholds on one of its frames with "
-                '`make markers-tune ARGS="image=<its recording> frame=<N>"`, then extract '
-                "and align again",
+                '`make markers-tune ARGS="markers_tune.image=<its recording> '
+                'markers_tune.frame=<N>"`, then extract and align again',
             )
         )
     return out

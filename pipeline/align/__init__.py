@@ -78,7 +78,7 @@ def align_session(cfg: Config, session: str) -> dict[str, Any]:
         report["no_label"] = (
             f"{session}: no row has a camera label ({labels_path} labels no frame): the "
             "marker thresholds find no finger; check them on one of its frames with "
-            f'`make markers-tune ARGS="image={src} frame=0"`'
+            f'`make markers-tune ARGS="markers_tune.image={src}"`'
         )
         log.warning("%s", report["no_label"])
     report["timing_s"] = {

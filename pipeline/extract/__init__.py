@@ -319,7 +319,7 @@ def no_label_message(session: str, frames: int, status_counts: dict[str, int], s
     return (
         f"{session}: no frame of {frames} has a camera label (status {status_counts}): the "
         "marker thresholds (markers.*) find no finger in these images; check them on one of "
-        f'its frames with `make markers-tune ARGS="image={source} frame=0"`'
+        f'its frames with `make markers-tune ARGS="markers_tune.image={source}"`'
     )
 
 

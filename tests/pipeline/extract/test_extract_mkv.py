@@ -4,6 +4,7 @@ frames; and ``markers-tune`` on a frame taken straight from a recording."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -11,6 +12,7 @@ import pandas as pd
 import pytest
 
 from pipeline import extract
+from pipeline.cli import run_cli, user_errors
 from pipeline.config import compose
 from pipeline.extract import grab, tune
 from pipeline.extract.frames import frame_from_file
@@ -18,6 +20,17 @@ from pipeline.files import markers_path
 from pipeline.recording import read_recording
 from rig.interfaces import DeviceError
 from tests.helpers.k4a_recording import REAL_RECORDING, write_k4a_mkv
+
+
+def _command(module: Any, args: list[str]) -> int:
+    """``python -m <module> <args>`` in this process: its exit status (0 when it returns)."""
+    try:
+        run_cli(lambda: user_errors(lambda c: print(module.format_summary(module.run(c))))(
+            compose(args)), args)  # fmt: skip
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 0
+
 
 N_FRAMES = 24
 LABELS = ["frame", "label_ok", "flags", "status", "theta_dip_deg", "theta_pip_deg"]
@@ -107,7 +120,7 @@ def test_markers_tune_takes_a_frame_from_a_recording(twin_jpegs, tmp_path: Path)
     data, where = frame_from_file(mkv, 5)
     assert data == frames[5] and where == f"{mkv} frame 5"
     out = tmp_path / "tune.png"
-    result = tune.tune(mkv, out, [], frame=5)
+    result = tune.tune(compose([]), mkv, out, frame=5)
     assert result.angles_deg[3] == pytest.approx(session_rows["theta_total_deg"].iloc[5])
     sheet = cv2.imread(str(out))
     assert sheet is not None and sheet.shape[1] == 1280
@@ -137,30 +150,32 @@ def test_markers_grab_writes_the_recorded_jpeg_for_markers_tune(twin_jpegs, tmp_
     mkv = write_k4a_mkv(tmp_path / "bench.mkv", frames[:4])
     camera = ["rig=hardware", "rig.hardware.camera=mkv", f"rig.hardware.mkv_path={mkv}"]
     out = tmp_path / "grab" / "frame.jpg"
-    frame = grab.grab(camera, out, skip=2)
+    frame = grab.grab(compose(camera), out, skip=2)
     assert frame.index == 2 and out.read_bytes() == frames[2]  # the camera's JPEG, unchanged
-    assert grab.main([*camera, f"out={tmp_path / 'f.png'}", "skip=1"]) == 0
+    png_args = [f"markers_grab.out_path={tmp_path / 'f.png'}", "markers_grab.skip=1"]
+    assert _command(grab, [*camera, *png_args]) == 0
     png = cv2.imread(str(tmp_path / "f.png"))
     assert png.shape == (720, 1280, 3)
-    result = tune.tune(out, tmp_path / "sheet.png", [])
+    result = tune.tune(compose([]), out, tmp_path / "sheet.png")
     assert result.angles_deg[3] == pytest.approx(session_rows["theta_total_deg"].iloc[2], abs=0.2)
     with pytest.raises(DeviceError, match=rf"{mkv}: ended after 4 frames: the replayed camera"):
-        grab.grab(camera, out, skip=9)
+        grab.grab(compose(camera), out, skip=9)
 
 
 def test_markers_grab_from_the_twin_and_its_errors(tmp_path: Path, capsys) -> None:
     out = tmp_path / "twin.jpg"
-    assert grab.main([f"out={out}", "skip=1"]) == 0
-    assert "next: make markers-tune" in capsys.readouterr().out
-    assert tune.tune(out, tmp_path / "sheet.png", []).label_ok  # the twin's finger at rest
-    assert grab.main(["rig=nope"]) == 2
+    assert _command(grab, [f"markers_grab.out_path={out}", "markers_grab.skip=1"]) == 0
+    said = capsys.readouterr().out
+    assert f'next: make markers-tune ARGS="markers_tune.image={out}"' in said
+    assert tune.tune(compose([]), out, tmp_path / "sheet.png").label_ok  # the finger at rest
+    assert _command(grab, ["rig=nope"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and "rig/nope" in err
-    assert grab.main(["rig=hardware", "rig.hardware.camera=mkv"]) == 2
+    assert _command(grab, ["rig=hardware", "rig.hardware.camera=mkv"]) == 1
     assert "rig.hardware.mkv_path" in capsys.readouterr().err
+    assert _command(grab, ["markers_grab.skip=-1"]) == 1
+    assert "markers_grab.skip: must be >= 0" in capsys.readouterr().err
     missing = tmp_path / "nope.mkv"
-    assert (
-        grab.main(["rig=hardware", "rig.hardware.camera=mkv", f"rig.hardware.mkv_path={missing}"])
-        == 1
-    )
+    mkv_args = ["rig=hardware", "rig.hardware.camera=mkv", f"rig.hardware.mkv_path={missing}"]
+    assert _command(grab, mkv_args) == 1
     assert capsys.readouterr().err == f"error: Kinect recording {missing}: no such file\n"

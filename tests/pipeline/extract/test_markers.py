@@ -312,17 +312,29 @@ def test_wrapped_hue_is_valid() -> None:
 
 
 def test_markers_tune_writes_sheet(tmp_path, capsys) -> None:
-    from pipeline.extract.tune import main
+    from pipeline.cli import run_cli, user_errors
+    from pipeline.extract import tune
+
+    def command(*args: str) -> int:
+        try:
+            run_cli(lambda: user_errors(lambda c: print(tune.format_summary(tune.run(c))))(
+                compose(list(args))), list(args))  # fmt: skip
+        except SystemExit as exc:
+            return int(exc.code or 0)
+        return 0
 
     image = tmp_path / "frame.jpg"
     image.write_bytes(render_frame(20, 30, 40).jpeg)
     out = tmp_path / "sheet.png"
-    assert main([f"image={image}", f"out={out}", "markers.tip.hue=[138,162]"]) == 0
+    mine = [f"markers_tune.image={image}", f"markers_tune.out_path={out}"]
+    assert command(*mine, "markers.tip.hue=[138,162]") == 0
     sheet = cv2.imread(str(out))
     assert sheet.shape[1] == 1280 and sheet.shape[0] > 720
-    assert "flags: ()" in capsys.readouterr().out
-    assert main([f"image={image}", f"out={out}", "markers.tip.hue=[140,190]"]) == 1
+    assert f"wrote {out}\n" in capsys.readouterr().out
+    assert command(*mine, "markers.tip.hue=[140,190]") == 1
     assert "markers.tip.hue" in capsys.readouterr().err
+    assert command() == 1
+    assert capsys.readouterr().err.startswith("error: markers_tune.image: missing")
 
 
 def test_windowed_whole_search_matches_plain_detection(cfg, frames) -> None:

@@ -1,41 +1,41 @@
-"""markers-tune: show each marker's HSV mask and the detections on one frame, to set thresholds.
+"""``make markers-tune``: each marker's HSV mask and the detections on one frame, to set thresholds.
 
-Usage::
-
-    python -m pipeline.extract.tune image=frame.jpg [out=tune.png] [markers.tip.hue=[140,160] ...]
-    make markers-tune ARGS="image=frame.jpg markers.base.sat=[100,255]"
-    make markers-tune ARGS="image=bench.mkv frame=30"      # a frame of a k4arecorder recording
-    make markers-tune ARGS="image=data/raw/s1.mcap frame=30"   # or of a session
-
-``image`` is a JPEG or PNG, or a recording (``.mkv`` from k4arecorder, a session's ``.mcap``)
-with ``frame`` its frame index (default 0); ``make markers-grab`` grabs one from the camera.
-``image``, ``frame`` and ``out`` are this tool's own arguments; every other ``key=value`` is a
-Hydra override of ``configs/config.yaml``, so thresholds tried here are written the same way in
-``configs/markers/<name>.yaml`` or on any stage's command line. The PNG shows the frame with a
-cross, label and status per marker, the joint angles and flags, and below it every marker's mask
-(pixels inside its HSV thresholds, after nothing else) in the marker's colour.
+``markers_tune.image`` is a JPEG or PNG, or a recording (a k4arecorder ``.mkv``, a session's
+``.mcap``) with ``markers_tune.frame`` its frame index; the ``markers.*`` thresholds given beside
+it are tried as any stage would read them. The PNG shows the frame with a cross, label and status
+per marker, the joint angles and flags, and below it every marker's mask in its colour.
+See docs/pipeline.md (tuning the markers).
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
+from typing import Any, TypedDict
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from omegaconf import DictConfig
 
-from pipeline.cli import one_line
-from pipeline.config import ConfigError, MarkersConfig, compose, validate_config
+from pipeline.config import ConfigError, MarkersConfig, validate_config
 from pipeline.extract.detection import compile_config, hsv_mask
 from pipeline.extract.frames import frame_from_file
-from pipeline.extract.grab import CONFIG_ERRORS
 from pipeline.extract.markers import FrameResult, detect_in_jpeg
 from rig.config import MARKERS
-from rig.interfaces import DeviceError
 
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 _STATUS_BGR = {"ok": (60, 220, 60), "missing": (40, 40, 230), "ambiguous": (0, 200, 255)}
+
+
+class TuneSummary(TypedDict):
+    """The sheet written and what the detector made of the frame."""
+
+    out_path: str
+    image: str
+    frame: int
+    angles_deg: list[float]
+    flags: list[str]
+    label_ok: bool
 
 
 def _pair(values) -> str:
@@ -90,54 +90,53 @@ def render_tuning(
     return np.vstack([top, bottom])
 
 
-def tune(image_path: Path, out_path: Path, overrides: list[str], frame: int = 0) -> FrameResult:
-    """Detect markers in one image (or frame ``frame`` of a recording) with the composed config
-    and write the tuning PNG."""
-    cfg = compose(overrides)
+def tune(cfg: DictConfig, image_path: Path, out_path: Path, frame: int = 0) -> FrameResult:
+    """Detect markers in one image (or frame ``frame`` of a recording) with the composed
+    ``cfg`` and write the tuning PNG."""
     typed = validate_config(cfg)
     data, _ = frame_from_file(image_path, frame)
     # The same reduced decode and detector the extract stage runs.
     result = detect_in_jpeg(data, cfg.markers, hard_stops_deg=typed.rig.finger.hard_stops_deg)
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if image is None:
-        raise ValueError(f"image={image_path}: not a readable JPEG/PNG")
+        raise ValueError(f"markers_tune.image={image_path}: not a readable JPEG/PNG")
     hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
     masks = {mp.name: hsv_mask(hsv, mp) for mp in compile_config(cfg.markers).markers}
     colours = {m: tuple(int(c) for c in getattr(typed.rig.markers, m).bgr) for m in MARKERS}
     sheet = render_tuning(image, result, masks, typed.markers, colours)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out_path), sheet):
-        raise OSError(f"out={out_path}: could not write the PNG")
+        raise OSError(f"markers_tune.out_path={out_path}: could not write the PNG")
     return result
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command-line entry: ``image=`` and ``out=`` are ours, the rest are Hydra overrides."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    mine = ("image=", "out=", "frame=")
-    own = {a.split("=", 1)[0]: a.split("=", 1)[1] for a in args if a.startswith(mine)}
-    overrides = [a for a in args if not a.startswith(mine)]
-    if "image" not in own or any(a in ("-h", "--help") for a in args):
-        print(__doc__)
-        return 2
-    image = Path(own["image"])
-    try:
-        frame = int(own.get("frame", "0"))
-    except ValueError:
-        print(f"error: markers-tune: frame={own['frame']}: not a whole number", file=sys.stderr)
-        return 2
-    default_out = f"outputs/markers-tune/{image.stem}" + (f"-{frame}" if frame else "") + ".png"
-    out = Path(own.get("out", default_out))
-    try:
-        result = tune(image, out, overrides, frame)
-    except (ConfigError, ValueError, OSError, DeviceError, *CONFIG_ERRORS) as err:
-        print(f"error: markers-tune: {one_line(err)}", file=sys.stderr)
-        return 1
-    dip, pip, mcp, total = result.angles_deg
-    print(f"wrote {out}")
-    print(f"dip {dip:.2f} pip {pip:.2f} mcp {mcp:.2f} total {total:.2f} deg; flags: {result.flags}")
-    return 0
+def run(cfg: DictConfig) -> TuneSummary:
+    """Write the tuning sheet of ``markers_tune.image``; return what was detected."""
+    own = validate_config(cfg).markers_tune
+    if own.image is None:
+        raise ConfigError(
+            "markers_tune.image: missing: a JPEG/PNG or a recording (.mkv, .mcap), "
+            "e.g. markers_tune.image=frame.jpg"
+        )
+    image = Path(own.image)
+    default_out = f"outputs/markers-tune/{image.stem}" + (f"-{own.frame}" if own.frame else "")
+    out = Path(own.out_path or default_out + ".png")
+    result = tune(cfg, image, out, own.frame)
+    return {
+        "out_path": str(out),
+        "image": str(image),
+        "frame": own.frame,
+        "angles_deg": [float(a) for a in result.angles_deg],
+        "flags": list(result.flags),
+        "label_ok": bool(result.label_ok),
+    }
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def format_summary(summary: TuneSummary | dict[str, Any]) -> str:
+    """The sheet's path, the joint angles and the flags."""
+    dip, pip, mcp, total = summary["angles_deg"]
+    return (
+        f"wrote {summary['out_path']}\n"
+        f"dip {dip:.2f} pip {pip:.2f} mcp {mcp:.2f} total {total:.2f} deg; "
+        f"flags: {tuple(summary['flags'])}"
+    )

@@ -1,29 +1,36 @@
-"""Marker candidates on real photographs that hold no markers: what the detector makes of them.
+"""``make markers-photos``: what the marker detector makes of real photographs without markers.
 
-``python -m pipeline.extract.photos [image.jpg ...]`` (``make markers-photos``) prints one row per
-frame: scikit-image's photographs (``skimage.data``: astronaut, coffee, chelsea, rocket; the
-``dev`` extra installs it) placed on a camera frame as a camera would give it, plus any JPEG
-frames named on the command line (a frame grabbed from the real rig, say). A frame is labelled
-only when all five markers are found once each with plausible angles; on these none should be.
+One row per frame: scikit-image's photographs (``skimage.data``; the ``dev`` extra installs it)
+placed on a camera frame as a camera would give it, plus the JPEG frames of
+``markers_photos.images`` (a frame grabbed from the real rig, say). A frame is labelled only when
+all five markers are found once each with plausible angles; on these none should be.
+See docs/pipeline.md (tuning the markers).
 """
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from omegaconf import DictConfig
 
+from pipeline.config import validate_config
 from pipeline.extract.detection import compile_config, decode_jpeg, detect_markers
 from pipeline.extract.markers import detect_in_jpeg
 from rig.config import MARKERS
 
 #: The photographs scikit-image ships with its wheel (``skimage.data``).
 PHOTOS = ("astronaut", "coffee", "chelsea", "rocket")
+
+
+class PhotosSummary(TypedDict):
+    """One row per frame (:func:`candidate_rows`)."""
+
+    rows: list[dict[str, Any]]
 
 
 def as_camera_frame(rgb: NDArray[np.uint8], width: int, height: int, quality: int) -> bytes:
@@ -45,13 +52,13 @@ def photo_frames(width: int, height: int, quality: int) -> dict[str, bytes]:
 
     Raises
     ------
-    ImportError
+    RuntimeError
         With the install line, when scikit-image is missing.
     """
     try:
         from skimage import data
     except ImportError as exc:
-        raise ImportError("scikit-image is not installed: pip install -e '.[dev]'") from exc
+        raise RuntimeError("scikit-image is not installed: pip install -e '.[dev]'") from exc
     return {name: as_camera_frame(getattr(data, name)(), width, height, quality) for name in PHOTOS}
 
 
@@ -87,26 +94,20 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    from pipeline.config import compose
-
-    args = sys.argv[1:] if argv is None else argv
-    cfg = compose([])
-    cam = cfg.rig.camera
-    try:
-        frames = photo_frames(int(cam.width), int(cam.height), int(cam.jpeg_quality))
-        for arg in args:
-            path = Path(arg)
-            data = path.read_bytes()
-            if data[:2] != b"\xff\xd8":
-                raise ValueError(f"{path}: not a JPEG frame")
-            frames[path.name] = data
-    except (ImportError, OSError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    print(format_table(candidate_rows(frames, cfg.markers)))
-    return 0
+def run(cfg: DictConfig) -> PhotosSummary:
+    """The photographs and ``markers_photos.images`` as camera frames, each one's row."""
+    typed = validate_config(cfg)
+    cam = typed.rig.camera
+    frames = photo_frames(int(cam.width), int(cam.height), int(cam.jpeg_quality))
+    for name in typed.markers_photos.images:
+        path = Path(name)
+        data = path.read_bytes()
+        if data[:2] != b"\xff\xd8":
+            raise ValueError(f"{path}: not a JPEG frame")
+        frames[path.name] = data
+    return {"rows": candidate_rows(frames, cfg.markers)}
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def format_summary(summary: PhotosSummary) -> str:
+    """The rows as a markdown table."""
+    return format_table(summary["rows"])
