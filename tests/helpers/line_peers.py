@@ -3,7 +3,8 @@
 :class:`PtyPeer` owns a pseudo-terminal in raw mode; the driver opens ``peer.port`` (the slave)
 with the real pyserial and the test writes or answers on the master. :class:`StagePeer` is a
 thread emulating the stage controller: ``MOVE``/``POS?``/``HELLO?``/``STOP`` with a position
-that ramps toward the target at a fixed speed.
+that ramps toward the target at a fixed speed. :class:`GarbageBoard` streams the board's lines
+at 200 Hz with seeded garbage bursts in them.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import select
 import threading
 import time
 import tty
+
+import numpy as np
 
 from rig.hardware.board import format_line
 
@@ -141,3 +144,59 @@ class StagePeer(PtyPeer):
             self.target_mm = self.position_mm
             return "OK STOP"
         return f"ERR unknown command {command!r}"
+
+
+#: Far longer than any pause of the in-process board peer on a loaded machine.
+PEER_STALL_TIMEOUT_S = 5.0
+
+
+class GarbageBoard(PtyPeer):
+    """The board at 200 Hz on a pty, seeded garbage bursts inserted into its byte stream."""
+
+    def __init__(self, garbage_fraction: float, seed: int, burst_bytes: int = 8) -> None:
+        super().__init__()
+        self.fraction, self.burst = garbage_fraction, burst_bytes
+        self.rng = np.random.default_rng(seed)
+        self.sent: dict[int, bytes] = {}
+        self.good_bytes = self.garbage_bytes = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> GarbageBoard:
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        super().close()
+
+    def _run(self) -> None:
+        # The master reads HUP while no one has the slave open: wait for the host to open it
+        # (pyserial flushes the input on open, as an Uno resets), then boot: the hello first.
+        os.close(self.slave_fd)
+        poller = select.poll()
+        poller.register(self.master_fd, select.POLLHUP)
+        while not self._stop.is_set() and poller.poll(5):
+            time.sleep(0.005)
+        time.sleep(0.05)
+        self.write(self.hello())
+        seq, t0 = 0, time.monotonic()
+        while not self._stop.is_set():
+            due = t0 + seq / 200.0
+            time.sleep(max(0.0, due - time.monotonic()))
+            payload = f"F,{seq % 65536},{(seq * 5000) % 2**32},{500 + seq % 200},{seq % 50},0,1"
+            line = format_line(payload)
+            self.sent[seq % 65536] = line
+            out = bytearray()
+            for b in line:  # a burst starts before a byte with probability fraction / burst
+                if self.rng.random() < self.fraction / self.burst:
+                    out += self.rng.integers(0, 256, self.burst, dtype=np.uint8).tobytes()
+                    self.garbage_bytes += self.burst
+                out.append(b)
+            self.good_bytes += len(line)
+            try:
+                self.write(bytes(out))
+            except OSError:
+                return
+            seq += 1

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pandas as pd
 import pytest
 
 from pipeline.dataset import (
@@ -14,25 +12,12 @@ from pipeline.dataset import (
     read_sessions,
     write_processed,
 )
-
-
-def _frame(session: str, n: int = 5, truth: bool = True) -> pd.DataFrame:
-    data: dict[str, object] = {}
-    for name, kind in {**COLUMNS, **(TRUTH_COLUMNS if truth else {})}.items():
-        if kind == "f":
-            data[name] = np.linspace(0.0, 1.0, n)
-        elif kind == "i":
-            data[name] = np.arange(n, dtype=np.int64)
-        elif kind == "b":
-            data[name] = np.ones(n, dtype=bool)
-        else:
-            data[name] = [session] * n
-    return pd.DataFrame(data).iloc[:, ::-1]  # columns out of order on purpose
+from tests.helpers.processed import processed_frame
 
 
 def test_round_trip_orders_columns_and_concatenates_sessions(tmp_path) -> None:
-    write_processed(_frame("a"), tmp_path / "a.parquet")
-    write_processed(_frame("b", truth=False), tmp_path / "b.parquet")
+    write_processed(processed_frame("a"), tmp_path / "a.parquet")
+    write_processed(processed_frame("b", truth=False), tmp_path / "b.parquet")
     a = read_processed(tmp_path / "a.parquet")
     assert list(a.columns) == list(COLUMNS) + list(TRUTH_COLUMNS)
     both = read_sessions(tmp_path)
@@ -41,7 +26,7 @@ def test_round_trip_orders_columns_and_concatenates_sessions(tmp_path) -> None:
 
 
 def test_missing_column_and_missing_file_are_named(tmp_path) -> None:
-    df = _frame("a").drop(columns=["intensity_ratio"])
+    df = processed_frame("a").drop(columns=["intensity_ratio"])
     with pytest.raises(DatasetError, match=r"x\.parquet: column 'intensity_ratio' is missing"):
         write_processed(df, tmp_path / "x.parquet")
     assert not (tmp_path / "x.parquet").exists()

@@ -13,13 +13,13 @@ import pytest
 
 from pipeline.dataset import read_processed, write_processed
 from pipeline.files import write_json, write_parquet
-from tests.pipeline.test_dataset import _frame
+from tests.helpers.processed import processed_frame
 
 
 def _write_many(kind: str, path: str, writer: int, n: int) -> None:
     for i in range(n):
         if kind == "processed":
-            df = _frame(Path(path).stem, n=200)
+            df = processed_frame(Path(path).stem, n=200)
             df["t_s"] = float(writer)
             write_processed(df, path)
         elif kind == "parquet":

@@ -33,7 +33,7 @@ from pipeline.validation import (
 CFG = validate_config(compose([]))
 LIMITS = limits_of(CFG)
 
-#: A tiny model so a fit takes a fraction of a second (as tests/pipeline/train/test_train.py).
+#: A tiny model so a fit takes a fraction of a second (as TINY in tests/helpers/settings.py).
 TINY = [
     "model.targets=[theta_total_deg]",
     "model.features=[flexor_mm,extensor_mm,intensity_ratio]",

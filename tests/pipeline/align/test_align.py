@@ -18,8 +18,8 @@ from pipeline.dataset import COLUMNS, TRUTH_COLUMNS, read_processed
 from pipeline.recording import read_recording
 from rig import features
 from rig.config import default_rig
+from tests.helpers.settings import TINY
 from tests.helpers.twin_session import SESSION, overrides
-from tests.pipeline.train.test_train import TINY
 
 pytestmark = pytest.mark.slow  # one real twin capture (~10 s), shared with test_extract
 

@@ -193,17 +193,17 @@ def test_the_rig_loop_calibrates_in_memory_and_says_when_it_cannot(deployed) -> 
 @pytest.mark.slow
 @pytest.mark.skipif(sys.platform != "linux", reason="Linux capabilities")
 def test_calibrate_into_a_read_only_models_folder(deployed, tmp_path: Path) -> None:
-    from tests.pipeline.faults.test_read_only import _read_only, _refused, _run
+    from tests.helpers.faults import read_only, refused, run_stage
 
     models = tmp_path / "models"
     shutil.copytree(deployed["models"], models)
     before = sorted(str(p) for p in models.rglob("*"))
-    _read_only(models)
+    read_only(models)
     try:
         args = [f"paths.processed={deployed['new']}", f"paths.raw={deployed['root'] / 'raw'}",
                 f"paths.models={models}", f"paths.reports={tmp_path / 'reports'}",
                 "session=fresh", "labels=none", "overwrite=true", *ROUTINE]  # fmt: skip
-        _refused(_run(tmp_path, "calibrate", *args), models)
+        refused(run_stage(tmp_path, "calibrate", *args), models)
         assert sorted(str(p) for p in models.rglob("*")) == before
     finally:
         for p in [models, *models.rglob("*")]:

@@ -20,17 +20,9 @@ from pipeline.config import compose
 from pipeline.recording import read_recording
 from rig.interfaces import DeviceError
 from rig.kinematics import mm_from_ticks
+from tests.helpers.settings import SHORT_CAPTURE as SHORT
 
 ROOT = Path(__file__).resolve().parents[3]
-
-#: A short sweep: 3 s rest, then 0 -> 120 -> 0 in 40 deg steps (about 10 simulated seconds).
-SHORT = [
-    "protocol.phases.0.duration_s=2",
-    "protocol.phases.1.cycles=1",
-    "protocol.phases.1.step_deg=40",
-    "protocol.phases.1.dwell_s=0.3",
-    "protocol.phases.1.move_s=0.6",
-]
 
 
 def _cfg(tmp_path: Path, *extra: str):

@@ -15,7 +15,7 @@ from pipeline.config import compose
 from pipeline.recording import read_recording
 from rig.hardware.k4a_mkv import color_calibration
 from tests.helpers.k4a_recording import jpeg_frames, real_calibration_json, write_k4a_mkv
-from tests.pipeline.faults.test_faults_capture import PEER_STALL_TIMEOUT_S, GarbageBoard
+from tests.helpers.line_peers import PEER_STALL_TIMEOUT_S, GarbageBoard
 
 #: 1.5 s of rest: the camera's part of a capture needs no motion.
 PROTOCOL = ["protocol.phases=[{kind:rest,duration_s:1.5}]", "capture.progress=false"]

@@ -140,7 +140,7 @@ def session_models(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from pipeline.calibrate import write_adapted
     from tests.helpers.controller_models import export_estimators, record_twin_rows
     from tests.helpers.publish_child import standin_fit
-    from tests.pipeline.live.test_live import SHORT as SHORT_SWEEP
+    from tests.helpers.settings import SHORT_LIVE as SHORT_SWEEP
 
     root = tmp_path_factory.mktemp("control-models")
     rows = record_twin_rows("sweep", seed=3, overrides=tuple(SHORT_SWEEP))

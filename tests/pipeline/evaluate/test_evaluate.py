@@ -13,7 +13,7 @@ from pipeline import evaluate, train
 from pipeline.config import compose
 from pipeline.evaluate.metrics import label_error, regression_metrics
 from pipeline.runs import RunError, sha256_file
-from tests.pipeline.train.test_train import TINY
+from tests.helpers.settings import TINY
 
 FAST_EVAL = [
     "evaluate.thesis_epochs=10",

@@ -17,8 +17,8 @@ from pipeline.recording import records as rec
 from pipeline.recording.reader import RecordingScan, _chunk_records
 from rig.interfaces import ColorFrame
 from tests.helpers.recording_child import jpeg_for
+from tests.helpers.recordings import write_session
 from tests.helpers.twin_session import SESSION, overrides
-from tests.pipeline.recording.test_recording import write_session
 
 MS = 1_000_000
 

@@ -1,8 +1,8 @@
 """Fault-matrix cells of the stages: signals at seeded random points, two trains of one run,
 read-only output folders for align and evaluate.
 
-Real stages in subprocesses with real signals and real file permissions (the helpers are those
-of ``test_signals.py`` and ``test_read_only.py``).
+Real stages in subprocesses with real signals and real file permissions (the helpers are
+:mod:`tests.helpers.faults`).
 """
 
 from __future__ import annotations
@@ -27,13 +27,18 @@ from pipeline.files import pid_alive
 from pipeline.recording import read_recording
 from pipeline.runs import read_run
 from rig.artifact import load_artifact
+from tests.helpers.faults import (
+    digest,
+    one_whole_align_set,
+    read_only,
+    refused,
+    run_stage,
+    stop_at_random,
+    told,
+)
 from tests.helpers.run_fixture import make_run
+from tests.helpers.settings import TINY
 from tests.helpers.twin_session import SESSION, overrides
-from tests.pipeline.faults.test_read_only import _read_only, _refused, _run
-from tests.pipeline.faults.test_read_only import _writable_again as _writable_again
-from tests.pipeline.faults.test_signals import _digest, _one_whole_align_set, _stop_at_random, _told
-from tests.pipeline.faults.test_signals import session_copy as session_copy
-from tests.pipeline.train.test_train import TINY
 
 ROOT = Path(__file__).resolve().parents[3]
 #: The tiny model on one target and every tenth row: these tests need a run, not a good one.
@@ -42,7 +47,11 @@ SMALL = [
     "model.targets=[theta_total_deg]",
     "model.train_stride=10",
 ]
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(sys.platform != "linux", reason="Linux")]
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.usefixtures("writable_again"),
+    pytest.mark.skipif(sys.platform != "linux", reason="Linux"),
+]
 
 
 # -- capture: three signals, each at two seeded random points ----------------------------------
@@ -87,15 +96,15 @@ def test_a_stopped_train_keeps_the_earlier_run_or_replaces_it_whole(
 ):
     base = [f"paths.processed={twin_processed}", f"paths.outputs={tmp_path}", *SMALL, "run=k"]
     train.run(compose([*base, "split=random"]))
-    before = _digest(tmp_path / "k" / "run.json")
-    # Two fits in two loky workers: their pool is stopped quietly (_told: no "leaked" warnings).
+    before = digest(tmp_path / "k" / "run.json")
+    # Two fits in two loky workers: their pool is stopped quietly (told: no "leaked" warnings).
     args = ["pipeline.train", *base, "split=random", "overwrite=true", "train.n_jobs=2"]
-    code, err = _stop_at_random(args, signum, int(signum) * 13, (0.0, 3.0), tmp_path / "h")
-    _told(code, err, signum)
+    code, err = stop_at_random(args, signum, int(signum) * 13, (0.0, 3.0), tmp_path / "h")
+    told(code, err, signum)
     if code:
         assert len(err.strip().splitlines()) == 1, err[-2000:]  # that one line, nothing else
     info = read_run(tmp_path / "k")  # the earlier run or a whole new one, never half of one
-    if _digest(tmp_path / "k" / "run.json") != before:
+    if digest(tmp_path / "k" / "run.json") != before:
         assert code == 0 and [f["name"] for f in info["folds"]] == ["random", "deploy"]
     # The process cleaned up its temporary and let go of (removed) the run's lock.
     assert not list(tmp_path.glob("k.tmp-*")) and not (tmp_path / ".k.lock").exists()
@@ -144,8 +153,8 @@ def test_a_stopped_export_leaves_every_version_loadable(tmp_path: Path, signum: 
     first = export.run(compose(fx.overrides()))["models"][0]
     target_dir = Path(first["path"]).parent
     args = ["pipeline.export", *fx.overrides(), "export.force=true"]
-    code, err = _stop_at_random(args, signum, int(signum) * 17, (0.0, 1.5), tmp_path / "h")
-    _told(code, err, signum)
+    code, err = stop_at_random(args, signum, int(signum) * 17, (0.0, 1.5), tmp_path / "h")
+    told(code, err, signum)
     assert load_artifact(target_dir / "latest").target == first["target"]
     assert load_artifact(first["path"]).version == "v1"
     again = export.run(compose([*fx.overrides(), "export.force=true"]))["models"][0]
@@ -197,9 +206,9 @@ def test_align_into_a_read_only_folder(tmp_path: Path, shared_twin_session: dict
         shutil.copytree(src / sub, tmp_path / sub)
     out = tmp_path / "processed"
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    _read_only(out)
+    read_only(out)
     args = overrides(tmp_path, f"session={SESSION}", "overwrite=true", "align.plot=false")
-    _refused(_run(tmp_path, "align", *args), out)
+    refused(run_stage(tmp_path, "align", *args), out)
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
@@ -239,7 +248,7 @@ def test_an_align_killed_between_its_renames_is_completed_by_the_next(session_co
     assert sorted(p.name for p in out.parent.iterdir()) == [
         f"{SESSION}.parquet", f"{SESSION}.report.json", f"{SESSION}.report.md",
     ]  # fmt: skip
-    _one_whole_align_set(out)  # the new set whole: its report, and no plot left of the old
+    one_whole_align_set(out)  # the new set whole: its report, and no plot left of the old
 
 
 def test_a_stopped_evaluate_keeps_the_old_report_or_writes_a_whole_new_one(
@@ -257,8 +266,8 @@ def test_a_stopped_evaluate_keeps_the_old_report_or_writes_a_whole_new_one(
             "evaluate.n_jobs=1", "overwrite=true"]  # fmt: skip
     # SIGKILL: nothing of the evaluate runs after it (SIGTERM's one line: the train test above).
     args = ["pipeline.evaluate", *base, *fast]
-    code, err = _stop_at_random(args, signal.SIGKILL, 1, (0.0, 6.0), tmp_path / "h")
-    _told(code, err, signal.SIGKILL)
+    code, err = stop_at_random(args, signal.SIGKILL, 1, (0.0, 6.0), tmp_path / "h")
+    told(code, err, signal.SIGKILL)
     now = {p.name: p.read_bytes() for p in old.iterdir()}
     if now != before:  # a whole new report (killed after the swap, or done): every figure
         metrics = json.loads(now["metrics.json"])

@@ -21,8 +21,8 @@ from pipeline.recording import RecordingError, read_recording
 from rig.artifact import MODEL_JSON, ArtifactError, load_artifact, write_manifest
 from rig.config import RigConfig, load_rig_config
 from rig.hardware.board import LineError, SerialBoard, format_line, parse_line
+from tests.helpers.recordings import write_session
 from tests.helpers.run_fixture import make_run
-from tests.pipeline.recording.test_recording import write_session
 
 FUZZ = settings(
     max_examples=200,

@@ -17,8 +17,8 @@ import pytest
 
 from pipeline import train
 from pipeline.config import compose
+from tests.helpers.settings import TINY
 from tests.helpers.twin_session import SESSION, overrides
-from tests.pipeline.train.test_train import TINY
 
 ROOT = Path(__file__).resolve().parents[3]
 pytestmark = [

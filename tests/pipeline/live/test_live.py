@@ -39,15 +39,8 @@ from rig.interfaces import (
     StageState,
 )
 from tests.helpers.foxglove_client import Client, FlappingClient, SlowClient
+from tests.helpers.settings import SHORT_LIVE as SHORT
 
-#: Rest 1 s, then 0 -> 60 -> 120 -> 60 -> 0 deg: about 3.5 s of protocol.
-SHORT = [
-    "protocol.phases.0.duration_s=1.0",
-    "protocol.phases.1.cycles=1",
-    "protocol.phases.1.step_deg=60",
-    "protocol.phases.1.dwell_s=0.1",
-    "protocol.phases.1.move_s=0.5",
-]
 #: 640x360 frames: the same bench layout at half the pixels.
 SMALL = [
     "rig.camera.width=640",

@@ -11,7 +11,7 @@ from pipeline.recording import RecordingError, RecordingWriter
 from pipeline.recording.playback import make_playback_rig
 from rig.interfaces import Camera, Clock, DeviceError, MotorBus, SensorBoard, Stage
 from tests.helpers.recording_child import jpeg_for
-from tests.pipeline.recording.test_recording import CAL, MS, write_session
+from tests.helpers.recordings import CAL, MS, write_session
 
 
 def test_playback_replays_a_recording_in_order(tmp_path: Path, caplog) -> None:

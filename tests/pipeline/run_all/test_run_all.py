@@ -10,7 +10,7 @@ import pytest
 
 from pipeline import chain, evaluate, session, train
 from pipeline.config import compose
-from tests.pipeline.capture.test_capture import SHORT
+from tests.helpers.settings import SHORT_CAPTURE as SHORT
 
 #: Small and quick everywhere: two short sweep sessions, tiny networks, cheap baselines.
 QUICK = [

@@ -19,25 +19,11 @@ from pipeline.folds import TrainingDataError
 from pipeline.runs import fold_dir, load_model, read_run
 from rig.mlp import mlp_predict_numpy
 from rig.session_calibration import SessionPrior
+from tests.helpers.settings import TINY
 
 pytestmark = pytest.mark.numerics
 
 ROOT = Path(__file__).resolve().parents[3]
-
-#: A tiny model so every fit takes a fraction of a second.
-TINY = [
-    "model=fibercal",
-    "model.targets=[theta_total_deg,force_n]",
-    "model.features=[flexor_mm,extensor_mm,intensity_ratio,direction]",
-    "model.hidden_units=3",
-    "model.n_restarts=1",
-    "model.epochs=15",
-    "model.train_stride=2",
-    "model.prior=none",
-    "model.per_target={}",
-    "train.n_jobs=1",
-    "train.progress=false",
-]
 
 
 def _cfg(processed: Path, outputs: Path, *extra: str):

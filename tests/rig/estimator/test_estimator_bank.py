@@ -18,8 +18,8 @@ from rig.estimator import Estimate, EstimatorBank, LiveEstimator
 from rig.kinematics import ticks_from_mm
 from rig.mlp import BlockMLP, PreparedMLP, StackedMLP, native_evaluate
 from rig.session_calibration import SessionFit
+from tests.helpers.estimator_inputs import VALUES
 from tests.helpers.shipped_models import ANGLE_FEATURES, TARGETS
-from tests.rig.estimator.test_estimator_never_raises import _VALUES
 
 pytestmark = pytest.mark.numerics
 
@@ -459,11 +459,11 @@ def test_the_banks_fast_path_equals_each_target_and_the_array_path(
 @given(
     data=st.dictionaries(
         st.sampled_from([*ANGLE_FEATURES.split(","), "intensity_ratio", "unused"]),
-        _VALUES,
+        VALUES,
         min_size=0,
         max_size=8,
     ),
-    age=st.one_of(st.none(), _VALUES),
+    age=st.one_of(st.none(), VALUES),
     inside=st.booleans(),
 )
 def test_the_bank_never_raises(bank: EstimatorBank, data: dict, age: object, inside: bool) -> None:

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from hypothesis.extra import numpy as hnp
 from omegaconf import OmegaConf
 
 from pipeline import export
@@ -25,6 +24,7 @@ from pipeline.config import compose
 from rig.estimator import Estimate, LiveEstimator
 from rig.features import make_prior
 from rig.session_calibration import SessionFit
+from tests.helpers.estimator_inputs import VALUES
 from tests.helpers.run_fixture import THESIS_FEATURES, make_run
 
 
@@ -57,32 +57,9 @@ def estimators(tmp_path_factory: pytest.TempPathFactory) -> dict[str, LiveEstima
     return out
 
 
-_SCALARS = st.one_of(
-    st.floats(allow_nan=True, allow_infinity=True),
-    st.floats(min_value=-5.0, max_value=5.0),  # inside the training range, often
-    st.integers(min_value=-(2**70), max_value=2**70),
-    st.booleans(),
-    st.none(),
-    st.text(max_size=3),
-    st.just(np.float32(0.5)),
-    st.just(np.int8(-3)),
-    st.just(complex(1.0, 1.0)),
-)
-_ARRAYS = hnp.arrays(
-    dtype=st.sampled_from([np.float64, np.float32, np.int64, np.int8, np.bool_, np.complex128]),
-    shape=hnp.array_shapes(min_dims=0, max_dims=2, min_side=0, max_side=4),
-    elements=None,
-)
-_VALUES = st.one_of(
-    _SCALARS,
-    _ARRAYS,
-    st.lists(st.floats(min_value=-5.0, max_value=5.0), max_size=4),
-    st.just(np.array(["a", "b"], dtype=object)),
-    st.just([[1.0], 2.0]),  # ragged
-)
 _EXTRA = st.dictionaries(
     st.sampled_from(["direction", "photodiode_v", "flexor_stretch_mm", "extensor_stretch_mm"]),
-    _VALUES,
+    VALUES,
     max_size=4,
 )
 
@@ -125,7 +102,7 @@ def _number(v: object) -> bool:
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
-@given(a=_VALUES, b=_VALUES, c=_VALUES, age=st.one_of(st.none(), _VALUES), extra=_EXTRA)
+@given(a=VALUES, b=VALUES, c=VALUES, age=st.one_of(st.none(), VALUES), extra=_EXTRA)
 def test_estimate_never_raises(estimators, kind, a, b, c, age, extra) -> None:
     est = estimators[kind]
     given = {"flexor_mm": a, "extensor_mm": b, "intensity_ratio": c, **extra}
@@ -157,7 +134,7 @@ def test_mismatched_array_shapes_are_an_invalid_estimate(estimators, kind, key, 
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
-@given(now=st.one_of(st.none(), _VALUES), extra=_EXTRA)
+@given(now=st.one_of(st.none(), VALUES), extra=_EXTRA)
 def test_step_never_raises(estimators, kind, now, extra) -> None:
     est = estimators[kind]
     fe = est.front_end

@@ -91,7 +91,7 @@ def test_stalled_board_stream_turns_torque_off(hw_cfg: RigConfig) -> None:
 
 def test_smoke_tests_read_the_rig_settings_a_capture_reads(monkeypatch: pytest.MonkeyPatch) -> None:
     from rig.hardware.uvc import UvcCamera
-    from tests.rig.hardware.conftest import OVERRIDES_ENV, rig_as_captured
+    from tests.helpers.hardware_rig import OVERRIDES_ENV, rig_as_captured
 
     monkeypatch.setenv(
         OVERRIDES_ENV,
