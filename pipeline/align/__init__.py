@@ -2,21 +2,10 @@
 
 ``python -m pipeline.align session=<name>`` reads ``data/raw/<name>.mcap`` and
 ``data/interim/<name>/markers.parquet`` and writes ``data/processed/<name>.parquet`` (schema:
-:mod:`pipeline.dataset`) with ``<name>.report.json``, ``<name>.report.md`` and
-``<name>.clocks.png`` beside it. Without ``session=``, every recording whose dataset is missing or
-older than its recording or markers.
-
-How (pure functions on arrays, :mod:`pipeline.align.clocks` and :mod:`pipeline.align.resample`):
-
-1. fit each device clock (board, motors, stage, camera) onto the host clock from its (device time,
-   host receive time) pairs: the lower envelope, since receive latency is one-sided; unwrap
-   counters, split at resets;
-2. a frame's exposure on the host clock is its fitted instant minus
-   ``rig.camera.exposure_to_host_ms``, the constant the envelope cannot see;
-3. sample board, motors and stage at the exposures (linear between neighbours, never across a
-   gap), the phase active then, and the camera labels of ``markers.parquet``;
-4. features with :mod:`rig.features` (the live estimator's own functions): tendon mm from ticks
-   relative to the rest pose, I0 and the intensity ratio, photodiode volts, the direction.
+:mod:`pipeline.dataset`) with ``<name>.report.json``, ``.report.md`` and ``.clocks.png`` beside
+it; without ``session=``, every recording whose dataset is missing or stale. The clocks
+(:mod:`.clocks`), the sampling at the exposures (:mod:`.resample`) and the features
+(:mod:`rig.features`): docs/pipeline.md (align).
 """
 
 from __future__ import annotations

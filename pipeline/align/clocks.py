@@ -1,24 +1,10 @@
 """Device clocks onto the host clock: unwrap, find resets, fit the lower envelope. Pure numpy.
 
-Every device stamps its samples with its own counter (board ``micros()``, the motors' Realtime
-Tick in ms, the camera's device clock in us); the host stamps each sample when it *receives* it.
-The receive latency is one-sided (a USB message is never early), so the host time of a sample is
-``offset + rate * device_time + latency`` with ``latency >= 0``: the mapping is the **lower
-envelope** of the (device, host) pairs, not their mean. A least-squares line through all pairs is
-biased late by the mean latency and pulled around by every late burst.
-
-:func:`fit_clock` does it in four vectorised steps:
-
-1. unwrap the counter (a step that goes backwards by about the modulus while the host moved on
-   is a wrap);
-2. split at resets: a step whose device advance disagrees with the host's advance by more than
-   ``reset_tolerance_s`` (plus ``max_drift_ppm`` of the step) starts a new segment, since the
-   device restarted (power cycle, USB re-enumeration) or jumped;
-3. per segment, the minimum of ``host - device`` in windows of ``window_s``, a line through those
-   minima, windows far off it rejected (a burst of late messages, a glitch), refit; the slope is
-   the drift, the intercept the offset plus the smallest latency;
-4. estimate each sample's instant on the host clock from its device time, plus half a device
-   count (a counter reads the floor of its instant).
+Receive latency is one-sided (a USB message is never early), so a device's mapping onto the host
+clock is the lower envelope of its (device time, host receive time) pairs, not their mean.
+:func:`fit_clock` unwraps the counter, splits it at resets, fits a line through windowed minima
+of ``host - device`` (rejecting windows off it) and places each sample on the host clock.
+See docs/pipeline.md (align, clocks).
 """
 
 from __future__ import annotations

@@ -1,19 +1,11 @@
 """Export stage: a training run's networks become versioned artifacts ``models/<target>/<vN>/``.
 
 ``python -m pipeline.export`` (``make export``) takes the newest run under ``paths.outputs``
-(or ``export.run=<name>``), and for every target (or ``export.targets=[...]``) the network of
-``export.fold`` (``deploy``: trained on every row) and writes the artifact of
-:mod:`rig.artifact`: weights, ``model.json``, ``card.md``, ``model.onnx`` and the manifest.
-
-Each version is built, verified with the rig's own loader and published by
-:func:`pipeline.publish.publish_version` under the target's lock, so a crash never leaves a
-half-written version. Versions increase monotonically per target:
-``models/<target>/versions.json`` records every version ever issued, and a new one is one past
-the highest issued or present, so a deleted version's number is never reused (``latest`` then
-resolves to the highest one still there).
-Re-exporting the very same files (run, weights, record, metrics, validity rules) reuses the
-newest version instead of writing a copy, unless ``export.force=true`` or that version fails
-the rig's own verification (a damaged version is never reused: a new one is written).
+(or ``export.run=<name>``) and, for every target (or ``export.targets=[...]``), the network of
+``export.fold`` (``deploy``), and writes the artifact of :mod:`rig.artifact`, verified with the
+rig's own loader and published whole by :func:`pipeline.publish.publish_version` under the
+target's lock. Version numbers are never reused; re-exporting the same files reuses the newest
+version unless ``export.force=true``. See docs/artifacts.md.
 """
 
 from __future__ import annotations

@@ -1,19 +1,9 @@
 """The exported network as an ONNX graph: mean and MacKay predictive std, in float64.
 
-The graph is built node by node with :mod:`onnx.helper` from the same parameter dict
-:func:`rig.mlp.mlp_predict_numpy` evaluates, and does the same arithmetic::
-
-    xs    = 2 (x - x_min) / (x_max - x_min) - 1                  mapminmax
-    act   = tanh(xs W1' + b1);  out = act w2 + b2                 network (scaled space)
-    g     = [delta (x) xs, delta, act, 1],  delta = w2 (1 - act^2)    d out / d params
-    var   = 1 / (2 beta) + g' C g                                 MacKay, C = (2A)^-1
-    mean  = (out + 1) (y_max - y_min) / 2 + y_min;  std = sqrt(var) (y_max - y_min) / 2
-
-The constant last entry of ``g`` is folded into the covariance blocks (``g'Cg = a'C_aa a +
-2 c'a + c_11`` with ``g = [a, 1]``), so the graph needs no ones tensor. Input ``x`` is
-``(N, n_inputs)`` float64 in the artifact's input order; outputs ``mean`` and ``std`` are
-``(N,)``. The validity rules (training range, stale input) are not in the graph: they live in
-``model.json`` and :mod:`rig.estimator`.
+Built node by node with :mod:`onnx.helper` from the parameter dict
+:func:`rig.mlp.mlp_predict_numpy` evaluates, with the same arithmetic; a calibrated version's
+graph adds the prior, the weight and the session curve. The graph's arithmetic and its inputs
+and outputs: docs/artifacts.md (ONNX of a base version, of a calibrated version).
 """
 
 from __future__ import annotations

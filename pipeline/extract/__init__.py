@@ -1,14 +1,10 @@
 """Extract stage: colour markers in every frame of a recording -> joint angles per frame.
 
 ``python -m pipeline.extract session=<name>`` reads ``data/raw/<name>.mcap`` and writes
-``data/interim/<name>/markers.parquet`` (one row per frame: frame index, host and device times,
-per-marker centroid, area and status, the joint angles, ``label_ok``, ``status``, ``flags``) and
-``extract.json`` beside it (counts, timing and, on twin sessions, the label error against
-``/sim/truth``). Without ``session=`` every recording under ``paths.raw`` whose markers are
-missing or older than the recording is processed; ``extract.mkv=<file>`` labels a k4arecorder
-``.mkv`` alone instead, for a first look at a real setup. Detection itself is
-:mod:`pipeline.extract.markers`; frames are decoded and detected in ``extract.n_jobs`` worker
-processes.
+``data/interim/<name>/markers.parquet`` with ``extract.json`` beside it; without ``session=``,
+every recording whose markers are missing or stale; ``extract.mkv=<file>`` labels a k4arecorder
+``.mkv`` alone. Detection is :mod:`pipeline.extract.markers`, in ``extract.n_jobs`` worker
+processes. See docs/pipeline.md (extract) and docs/design.md §4.
 """
 
 from __future__ import annotations

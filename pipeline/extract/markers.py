@@ -1,17 +1,10 @@
 """Colour markers -> joint angles: detection per frame, ROI tracking, flags, parallel batches.
 
-Five stickers sit on the finger (base, mcp, pip, dip, tip). Each frame is thresholded in HSV per
-marker (``configs/markers``), blobs are chosen by area and circularity, and their sub-pixel
-centres (pixels, x right, y down) give the link vectors base->mcp, mcp->pip, pip->dip, dip->tip.
-A joint's flexion is the signed angle between consecutive link vectors:
-``atan2(cross, dot)``, i.e. ``arccos`` of the normalised dot product with the sign of the 2-D
-cross product, times ``flexion_sign``. With ``flexion_sign: 1`` a finger pointing right (+x) that
-bends down the image (+y, palm down in the image) has positive flexion; use ``-1`` when the camera
-sees the finger mirrored.
-
-Frames never get silent guesses: a marker can be ``missing`` or ``ambiguous`` (two similar
-candidates), and angles beyond the hard stops +- ``angle_margin_deg`` are ``implausible``; any flag
-makes ``label_ok`` False.
+Each frame is thresholded in HSV per marker (``configs/markers``), blobs are chosen by area and
+circularity, and their sub-pixel centres give the link vectors whose signed angles are the joint
+flexions. Frames never get silent guesses: a ``missing`` or ``ambiguous`` marker or an
+``implausible`` angle makes ``label_ok`` False. The table and the angle convention:
+docs/design.md §4; how markers are found: docs/pipeline.md (extract).
 """
 
 from __future__ import annotations

@@ -1,21 +1,11 @@
 """The live view: a session's streams over foxglove-sdk's WebSocket server while it runs.
 
-``live.enabled=true`` on capture, control or calibrate starts a Foxglove WebSocket server
-(``ws://<live.host>:<live.port>``, the Foxglove app's default ``ws://localhost:8765``) and
-publishes, under the recording's own topics and schemas (:data:`pipeline.recording.TOPICS`), what
-the run records or reads, plus the view's own topics (:mod:`pipeline.live.topics`): frames with
-the markers and joint angles drawn, the camera's labels, live estimates with their 95 % band, the
-twin's truth, and the view's own counters. ``docs/foxglove/fibercal.json`` is a layout for it.
-
-The loop never waits for the view. :meth:`LiveView.publish` (the recording writer's tap) and
-:meth:`LiveView.log` (a :class:`rig.interfaces.LiveSink`, for controllers) append to a bounded
-deque and return; one publisher thread encodes, detects markers, estimates and hands messages
-to the server, which queues them per client and drops a slow client's oldest
-(``live.client_backlog``). When the publisher falls behind, the deque drops its oldest messages
-(``live.queue_size``), frames waiting to be annotated are skipped for the newest one, and both
-are counted (``stats``, ``/live/status``, the closing log line). A port in use is a warning that
-names it, and the view serves on a free port instead; a view that cannot start at all is a
-warning too, and the run goes on without it. Nothing here touches the recording.
+``live.enabled=true`` on capture, control or calibrate serves ``ws://<live.host>:<live.port>``
+with the recording's topics (:data:`pipeline.recording.TOPICS`) and the view's own
+(:mod:`pipeline.live.topics`). The loop never waits for the view: :meth:`LiveView.publish` and
+:meth:`LiveView.log` append to a bounded deque that one publisher thread drains; what falls
+behind is dropped and counted, and a view that cannot start is a warning. Nothing here touches
+the recording. See docs/live.md.
 """
 
 from __future__ import annotations

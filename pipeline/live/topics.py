@@ -1,19 +1,8 @@
 """The live view's own topics and how rig records become messages of the recording's topics.
 
 The live view publishes every recording topic under the recording's own schema
-(:data:`pipeline.recording.TOPICS`), plus the topics below, which exist only live: they are
-worked out while the session runs, off the loop's thread.
-
-* ``/live/camera/annotated`` (``foxglove.CompressedImage``): the frame with the detected
-  markers, the links and the joint angles drawn;
-* ``/live/labels`` (``fibercal.LiveLabels``): the camera's joint angles of that frame;
-* ``/live/estimates`` (``fibercal.LiveEstimates``): each target's estimate, std and 95 % band;
-* ``/live/truth`` (``fibercal.LiveTruth``): the twin's truth, one message per step (twin only);
-* ``/live/status`` (``fibercal.LiveStatus``): the view itself (queued, published, dropped,
-  clients).
-
-JSON payloads of these topics carry ``null`` where a value is not finite (Foxglove's JSON parser
-has no NaN).
+(:data:`pipeline.recording.TOPICS`), plus :data:`LIVE_TOPICS`, which exist only live (worked
+out while the session runs, off the loop's thread). The topics and their payloads: docs/live.md.
 """
 
 from __future__ import annotations

@@ -1,19 +1,10 @@
 """Replay a recorded session as a rig (``rig=playback``), so capture-like code can re-process it.
 
-The devices read a recording made by :class:`pipeline.recording.RecordingWriter` and release
-its samples in recorded order on a simulated clock whose time only moves through
-``sleep_until_ns`` (and camera waits): re-processing runs as fast as the code consuming it.
-
-Playback cannot move anything. ``motors.write_goal`` and ``stage.move_to`` are **ignored** with
-one logged warning each (not refused: capture code that drives a protocol should still run over
-a recording); the returned :class:`~rig.interfaces.MotorCommand` echoes the request, unclamped,
-and nothing about it is true of the recording. ``read_state`` returns the recorded state
-nearest in time to the clock's now.
-
-A capture over a playback (``rig=playback``) replays the protocol the recording was captured
-with, whatever ``protocol=`` says, and says so (the summary's ``replayed``); it stops at the
-recording's last motor state (``PlaybackMotors.end_ns``), so it never reports more seconds, or
-more motor states, than the source holds.
+The devices release the recording's samples in recorded order on a simulated clock that moves
+only through ``sleep_until_ns`` (and camera waits). Playback cannot move anything: motor goals
+and stage moves are ignored with one warning each and echoed unclamped. A capture over a
+playback replays the recording's own protocol and stops at its last motor state
+(``PlaybackMotors.end_ns``). See docs/design.md §2 (the rigs).
 """
 
 from __future__ import annotations

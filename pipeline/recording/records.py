@@ -1,39 +1,9 @@
 """The recording format of fibercal: one MCAP file per session, its topics and their schemas.
 
-This module is the only place that names topics and defines schemas; the writer
+The only place that names topics and defines schemas: the writer
 (:mod:`pipeline.recording.writer`) and the reader (:mod:`pipeline.recording.reader`) use the
-:data:`TOPICS` table below, and the package re-exports both
-(``from pipeline.recording import RecordingWriter, read_recording``).
-
-Encodings, and why
-------------------
-* ``/camera/color`` and ``/camera/calibration`` use Foxglove's well-known **protobuf** schemas
-  (``foxglove.CompressedImage``, ``foxglove.CameraCalibration`` from the
-  ``foxglove-schemas-protobuf`` package; the schema record holds the serialized
-  ``FileDescriptorSet``, as Foxglove and ``mcap-protobuf-support`` expect). Protobuf ``bytes``
-  carry the camera's JPEG unchanged; Foxglove's JSON schema would need base64, a 33 % blow-up
-  plus an encode per frame at 30 fps of ~150 kB frames.
-* ``CompressedImage`` has no field for the device clock, so every frame has a companion message
-  on ``/camera/color/meta`` (frame index, ``device_time_us``, size) with the same log time,
-  written right *after* the image: a meta row therefore implies its image was written first.
-* Every other topic is small and rig-specific: ``json`` messages with ``jsonschema`` schemas,
-  readable by any tool without generated code. Board samples (about 200 Hz) are **one message
-  per sample** (``fibercal.BoardSample``, log time = the sample's host time), so Foxglove plots
-  ``/board/samples.photodiode_counts`` as it is. Against schema version 1's batches
-  (``fibercal.BoardSamples``: column arrays, one message per capture tick; the reader reads
-  both) that costs some writer CPU and about half again the bytes of the sensor streams, a small
-  share of a file with its frames (``benchmarks/bench_live.py`` prints both). Twin truth stays
-  **batched**
-  (one message of column arrays per ``write_truth`` call): it is a wide record of the twin's
-  internals for the figures, never plotted sample by sample (the live view plots it per step on
-  ``/live/truth``).
-
-Chunks are lz4-compressed by default: JPEG does not compress, and zstd costs ~3x the writer CPU
-for ~2 % of the file (``benchmarks/bench_recording.py``); both codecs come with ``mcap``.
-
-Times: ``log_time`` and ``publish_time`` are the host's monotonic capture clock in ns (a sample's
-``host_time_ns``; for a batch, its first sample's). Device clocks stay in the payload. JSON
-floats may be ``NaN`` (Python's JSON dialect) where a value is unknown.
+:data:`TOPICS` table below. The topics, their encodings and why, the times and crash safety:
+docs/design.md §3.
 """
 
 from __future__ import annotations

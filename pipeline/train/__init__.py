@@ -1,17 +1,11 @@
 """Train stage: Bayesian-regularised networks, one per target and fold, into ``outputs/<run>/``.
 
-``python -m pipeline.train`` reads every processed session under ``paths.processed`` (or the one
-named by ``session=``), builds the folds of ``split`` (:mod:`pipeline.folds`) and fits a
-:class:`~pipeline.train.brnn.BayesianRegularizedMLP` for each target of ``model`` on each fold,
-``train.n_jobs`` fits at a time in worker processes. Everything is checked before the first fit;
-the run is written to ``outputs/<run>.tmp-<pid>`` and swapped into place whole at the end
-(:func:`pipeline.files.whole_folder`), so a failed or killed run leaves the earlier run; what
-a killed train left is removed by the next one. Two trains of one run name at once are
-refused: the second names the first's pid (``outputs/.<run>.lock``, held with ``flock``). The
-format is :mod:`pipeline.runs`.
-
-Sweeps: ``python -m pipeline.train -m model.hidden_units=5,15 hydra/launcher=local``; each job
-writes ``outputs/<run>-<overrides>``.
+``python -m pipeline.train`` reads every processed session under ``paths.processed`` (or
+``session=``), builds the folds of ``split`` (:mod:`pipeline.folds`) and fits a
+:class:`~pipeline.train.brnn.BayesianRegularizedMLP` per target of ``model`` and fold in
+``train.n_jobs`` workers. Everything is checked before the first fit; the run is written whole
+(:func:`pipeline.files.whole_folder`) under ``outputs/.<run>.lock``; its format is
+:mod:`pipeline.runs`. See docs/pipeline.md (train) and docs/design.md §6.
 """
 
 from __future__ import annotations

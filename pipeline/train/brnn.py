@@ -1,82 +1,11 @@
 """Bayesian-regularised one-hidden-layer MLP that reproduces MATLAB's ``trainbr``.
 
-The estimator :class:`BayesianRegularizedMLP` trains a ``tansig``/``purelin`` network
-(tanh hidden layer, linear output) with Levenberg-Marquardt on the regularised objective
-
-    F = beta * E_D + alpha * E_W,
-
-where ``E_D`` is the plain sum of squared errors on targets scaled to [-1, 1] and ``E_W`` is
-the sum of squares of all weights and biases. After every accepted LM step the
-hyperparameters are re-estimated with the MacKay / Foresee-Hagan evidence updates::
-
-    gamma = N_p - alpha * tr((beta J'J + alpha I)^-1)
-    alpha = gamma / (2 E_W)
-    beta  = (N - gamma) / (2 E_D)
-
-Semantics follow ``trainbr.m`` (Neural Network Toolbox, both the 2002 release and the
-later worker-based rewrite), in particular:
-
-* Initialisation: ``gamma = N_p``, ``beta = (N - gamma) / (2 E_D)`` (reset to 1 if
-  ``E_D == 0`` or ``beta <= 0``) and ``alpha = gamma / (2 E_W)``. Some descriptions of
-  trainbr say it starts at ``alpha = 0, beta = 1`` and then performs a first update; the
-  MATLAB source does not do that, it uses the formulae above from the initial weights, and
-  so do we.
-* The hyperparameter update uses the Jacobian at the *new* (accepted) weights together
-  with the *old* alpha and beta, as in the worker-based ``trainbr``. It is skipped when the
-  LM inner loop gave up (``mu > mu_max``).
-* ``mu`` never drops below 1e-20 and a step is only accepted when it is finite, the linear
-  solve succeeded, and F strictly decreases.
-* Stopping rules are checked at the top of every epoch, in MATLAB's order: maximum epochs,
-  minimum gradient, maximum mu. The gradient is that of the unregularised performance
-  ``E_D`` (MATLAB's "performance gradient"), ``||2 J'e||``.
-
-Differences from MATLAB, by design:
-
-* Several random restarts (and, for multi-output targets, the independent per-column
-  networks) are trained in one call that steps each of them every epoch: every batch
-  element keeps its own ``mu``, ``alpha``, ``beta``, acceptance decision and stopping state,
-  and they share the inputs and the work buffers. The restart with the highest log evidence
-  wins.
-* Only the training set is used (no validation stop), as is customary for trainbr.
-
-Cost of an epoch. ``J'J`` is the one product that grows with ``N P^2``; everything else is
-kept near it. The trial forward stores ``sigmoid(2u)`` (``tanh u = 2 sigmoid(2u) - 1``) and
-the residuals; the accepted trial's are reused, so the Jacobian needs no forward pass of its
-own. It is never held whole: row blocks of ``[J | e]'`` are written into one buffer that stays
-in cache and multiplied as they come (one ``syrk`` per block gives ``J'J`` and ``J'e``). The
-``P x P`` algebra (solves, Cholesky) is numpy on one element at a time, where torch's batched
-calls cost more in overhead than in arithmetic at this size. ``benchmarks/bench_brnn.py``
-measures every piece.
-
-Log evidence. With noise variance ``1 / (2 beta)`` and prior variance ``1 / (2 alpha)`` (the
-scalings implied by ``F`` with plain sums of squares), the Laplace/Gauss-Newton
-approximation of ``log p(D | alpha, beta)`` is::
-
-    -beta E_D - alpha E_W - 0.5 log det(A) + (N_p / 2) log alpha + (N / 2) log beta
-    - (N / 2) log(pi) + log(h! 2^h),         A = beta J'J + alpha I.
-
-This equals MacKay's formula written for ``E_D/2``-style objectives (``alpha_M = 2 alpha``,
-``beta_M = 2 beta``); it is exact for ``hidden_units=0`` (Bayesian linear regression). The
-last term counts the ``h! 2^h`` equivalent weight-space modes of a tanh hidden layer
-(MacKay 1992); it is a constant for a given architecture, so it does not change which restart
-wins, but it makes evidence values comparable across ``hidden_units``. All quantities are in
-the scaled target space.
-
-Predictive variance. The Gauss-Newton Hessian of ``F`` is ``2 A``, so the parameter posterior
-covariance is ``(2 A)^-1`` and::
-
-    var(x) = 1 / (2 beta) + g(x)' (2 A)^-1 g(x),    g = d output / d params,
-
-computed in scaled space; the standard deviation is then multiplied by ``(y_max - y_min)/2``.
-
-References
-----------
-MacKay, D. J. C. (1992). Bayesian interpolation; A practical Bayesian framework for
-backpropagation networks. Neural Computation 4(3).
-Foresee, F. D. and Hagan, M. T. (1997). Gauss-Newton approximation to Bayesian learning.
-Proc. IJCNN.
-Nguyen, D. and Widrow, B. (1990). Improving the learning speed of 2-layer neural networks by
-choosing initial values of the adaptive weights. Proc. IJCNN.
+:class:`BayesianRegularizedMLP` trains a ``tansig``/``purelin`` network with Levenberg-Marquardt
+on ``F = beta E_D + alpha E_W``, re-estimating ``alpha`` and ``beta`` by the MacKay /
+Foresee-Hagan evidence updates with ``trainbr.m``'s semantics; several restarts train in one
+batched call and the one of highest log evidence wins; predictions carry the Gauss-Newton
+predictive std. The objective, the semantics kept and changed, the cost of an epoch, the log
+evidence and the references: docs/design.md §6; ``benchmarks/bench_brnn.py`` times each piece.
 """
 
 from __future__ import annotations

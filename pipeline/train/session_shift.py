@@ -1,28 +1,11 @@
 """What a network learned that carries to an unseen session, and the error its std does not know.
 
-Both are estimated across the leave-one-session-out folds, each fold from the *other* folds'
-held-out sessions (never its own), and written into the run by :mod:`pipeline.train` after
-every fold is saved; the deploy fold takes them from all LOSO folds and the live estimator
-applies them (``model.json`` ``correction_weight``, ``session_shift_std`` and
-``session_calibration_prior``):
-
-* **Correction weight** ``w`` (targets with a prior): the estimate is ``prior + w * network``
-  with ``w`` from :data:`CORRECTION_WEIGHTS` chosen on the other folds' errors against the
-  labels by the one-standard-error rule (:func:`choose_weight`). A correction learned on a
-  few sessions fits their geometry; on the calibrated twin it makes an unseen session worse
-  than the prior alone, and this is where that is seen.
-* **Session shift** ``s``: added in quadrature to the (weighted) network std when the sessions
-  have no calibration routine, the smallest ``s`` with which the 95 % interval covers 95 % of
-  *every* other fold's errors (:func:`shift_for_coverage`): with no model of how sessions
-  differ, the worst seen sets the next.
-* **Session prior and intervals** (sessions with the routine,
-  :func:`session_calibration_priors`): the session curve's prior over the deployed estimate,
-  and per mode (uncalibrated, camera, none) one scale of its predictive variance sized so
-  that the other sessions' later rows are covered 95 % *pooled* (:func:`scale_for_coverage`).
-  The uncalibrated interval is then the prior predictive (zero curve, tight at rest, wide
-  where the sessions part), replacing ``s`` in the exported estimator.
-
-The random fold, tested on the sessions it trained on, is left alone. Needs two LOSO folds.
+Estimated across the leave-one-session-out folds, each fold from the other folds' held-out
+sessions, and written into the run for the live estimator: the correction weight ``w`` of
+``prior + w * network`` (:func:`choose_weight`, one-standard-error rule), the session shift
+``s`` added in quadrature (:func:`shift_for_coverage`), and for sessions with the routine the
+session prior and its per-mode interval scales (:func:`session_calibration_priors`,
+:func:`scale_for_coverage`). See docs/design.md §6 and docs/session_calibration.md.
 """
 
 from __future__ import annotations
