@@ -10,7 +10,7 @@ See docs/pipeline.md (tuning the markers).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, TypedDict
+from typing import TypedDict
 
 import cv2
 import numpy as np
@@ -132,7 +132,7 @@ def run(cfg: DictConfig) -> TuneSummary:
     }
 
 
-def format_summary(summary: TuneSummary | dict[str, Any]) -> str:
+def format_summary(summary: TuneSummary) -> str:
     """The sheet's path, the joint angles and the flags."""
     dip, pip, mcp, total = summary["angles_deg"]
     return (
