@@ -16,6 +16,7 @@ from pipeline.grasp_report import (
     Robustness,
     Row,
     Runs,
+    format_summary,
     robust_counts,
     rows_from_runs,
     run,
@@ -54,6 +55,9 @@ def test_report_runs_every_grasp_config_and_judges_every_claim(
     for name in ("fig13_table3.png", "fig16_17_bottle.png", "grasp_report.md", "metrics.json"):
         assert (out / name).stat().st_size > 1000 or name.endswith((".md", ".json"))
     claims = {r["figure"]: r["ok"] for r in result["rows"]}
+    said = format_summary(result).splitlines()
+    assert [line[:3] for line in said[:-1]] == ["ok " if ok else "NO " for ok in claims.values()]
+    assert said[-1] == f"wrote {out}/metrics.json, robustness.json, grasp_report.md, 2 plots"
     # Every claim met but Fig. 8's level: the twin's pad darkens with the load it carries.
     assert len(claims) == 10, claims
     assert {k for k, v in claims.items() if not v} == {FIG8_LEVEL}, claims

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.config import ConfigError, compose
-from pipeline.tactile.report import load_test, run
+from pipeline.tactile.report import format_summary, load_test, run
 
 #: A two-point threshold grid: the held-out machinery runs whole, the search stays cheap.
 SMALL_GRID = [
@@ -23,6 +23,9 @@ SMALL_GRID = [
 def test_metrics_json_has_exactly_the_specified_keys(tmp_path: Path) -> None:
     result = run(compose([f"paths.reports={tmp_path}", *SMALL_GRID]))
     out = Path(result["out_dir"])
+    said = format_summary(result).splitlines()
+    assert [line.split(":")[0] for line in said[:2]] == ["classifier", "baseline"]
+    assert len(said) == 2 + len(result["held_out"]) + 1 and said[-1].startswith(f"wrote {out}/")
     doc = json.loads((out / "metrics.json").read_text())
     keys = {"phases", "latency_ms", "false_alarms_per_min"}
     assert set(doc) == keys | {"baseline"}

@@ -11,7 +11,9 @@ from pipeline.config import ConfigError, compose
 from pipeline.tactile.tilt_fit import (
     export_fit,
     fit_line,
+    format_summary,
     load_protocol,
+    needs_run,
     record_tilt_sweep,
     run,
 )
@@ -87,8 +89,12 @@ def test_a_controller_reads_deformation_through_the_exported_fit(
 
 
 def test_the_job_writes_the_artifact_and_a_bad_protocol_names_the_key(tmp_path: Path) -> None:
-    result = run(compose([f"paths.models={tmp_path}"]))
-    assert Path(result["path"]).name == "v1"
+    cfg = compose([f"paths.models={tmp_path}"])
+    assert needs_run(cfg)
+    result = run(cfg)
+    assert Path(result["path"]).name == "v1" and not needs_run(cfg)
+    assert format_summary(result).endswith(f"\nwrote {result['path']}")
+    assert format_summary(run(cfg)).endswith(f"\nreused {result['path']}")  # the same fit
     meta = json.loads((Path(result["path"]) / "model.json").read_text())
     assert meta["kind"] == "tactile_tilt_fit" and meta["fit"]["p1_per_deg"] < 0
     bad = tmp_path / "tilt_fit.yaml"
