@@ -1,23 +1,11 @@
 """Alignment speed: board rows put on the host clock and sampled at the exposures, per second.
 
-Synthetic streams of a long session (default 600 s) with known true instants: the board at
-200 Hz (``micros()``, 4000 ppm fast, wrapping), the motors at 50 Hz (ms tick wrapping at 32768),
-the camera at 30 fps; every reception one-sided late (0.1 ms + gamma, mean 0.6 ms, a 20 ms host
-stall every minute). Both methods fit the three clocks and sample the board (3 columns) and the
-motors (2 columns) at every exposure:
-
-- fibercal: ``pipeline.align.clocks.fit_clock`` (unwrap, resets, lower envelope) and
-  ``pipeline.align.resample.sample_linear`` (one ``searchsorted`` per stream, gaps refused);
-- baseline ``asof``: a least-squares line through all (device, host) pairs per stream
-  (``np.polyfit``, after ``np.unwrap``) and pandas ``merge_asof`` backward and forward per
-  stream, interpolating between the two matches: the vectorised way one would write it first;
-- baseline ``loop``: the same mean fit and interpolation row by row in Python (running sums,
-  one pointer per stream).
-
-Prints board rows per second of each, the ratios, and each one's timing error against the truth
-(the baselines are also less accurate: the mean fit is late by the mean latency). The methods
-take turns within each of ``--repeats`` rounds and the best round of each counts, since the
-machine may be shared.
+On synthetic streams of a long session with known true instants, fibercal's clock fit and
+sampling (``pipeline.align.clocks.fit_clock``, ``pipeline.align.resample.sample_linear``)
+against two baselines: a least-squares mean fit with pandas ``merge_asof`` (``asof``), and the
+same in a Python loop (``loop``). Prints board rows per second, the ratios and each method's
+timing error against the truth; best round of ``--repeats``. See docs/results.md ("Alignment
+against a mean fit and merge_asof").
 """
 
 from __future__ import annotations

@@ -1,30 +1,11 @@
-"""Benchmark: BayesianRegularizedMLP vs scikit-learn MLPRegressor with alpha chosen by CV, and
-trainbr per restart vs a plain numpy Levenberg-Marquardt.
+"""Benchmark: trainbr per restart against a plain numpy Levenberg-Marquardt
+(``benchmarks/lm_reference.py``, the named baseline), and BayesianRegularizedMLP against
+scikit-learn's MLPRegressor with ``alpha`` chosen by GridSearchCV.
 
-**Per restart** (the named baseline: ``benchmarks/lm_reference.py``, a straightforward numpy LM
-trainbr, one network at a time, same initialisation, stopping rules and acceptance test): both
-train from the same Nguyen-Widrow weights on the same scaled rows;
-:func:`pipeline.train.brnn.train_br_batch` trains every restart in one call and its time is divided
-by the number of restarts. The two must end at the same training RMSE (to 1e-6 relative) before a
-ratio is printed; the ratio is of CPU time and the target is >= 3x. A per-epoch study follows:
-every piece of an epoch of both, timed alone, the machine's float64 syrk/gemm rate at the
-Jacobian's shape, and the Amdahl bound (the ratio if everything but ``J'J`` took no time).
-
-Both models fit 20,000 rows of a smooth 3-input function (sum of sines plus Gaussian noise,
-sigma = 0.1) and are scored on 5,000 held-out rows, against both the noisy targets and the
-noise-free function. Bayesian regularisation picks its weight decay from the evidence in a
-single fit, whereas MLPRegressor needs GridSearchCV over ``alpha`` (5 values x 3 folds, plus
-the refit), which is the cost being compared.
-
-Both contenders run single-threaded by default (torch intra-op threads and numpy BLAS via
-threadpoolctl): the benchmark machine is shared, and oversubscribed OpenMP threads made
-timings swing by up to 7x (BR 4.8 s on 1 thread vs 35.8 s on 2 in one
-measurement). Use ``--threads`` to change that.
-
-Wall-clock and process CPU time are both printed; on a shared machine the CPU-time ratio is
-the steadier number.
-
-Run from the repository root (so ``pipeline`` is importable)::
+Both trainbr implementations start from the same weights and must end at the same training
+RMSE (1e-6 relative) before the CPU-time ratio (target >= 3x) and the per-epoch study are
+printed. Single-threaded unless ``--threads``. See docs/results.md ("trainbr per restart
+against a plain numpy Levenberg-Marquardt").
 
     python -m benchmarks.bench_brnn [--rows 20000] [--epochs 100] [--restarts 2] [--rounds 2]
 """

@@ -1,16 +1,10 @@
 """Benchmark: the session calibration's compute on one core, against refitting a network.
 
-On what ships: the newest artifact of every target under ``models/`` (``make all``) and the
-calibration routine of a default session (``data/processed/<session>.parquet``). Timed, one
-thread, in rounds that alternate the contenders:
-
-* **calibrate (in memory)**: every target's deployed estimate on the routine's rows and the
-  Bayesian update (``rig.session_calibration.fit_session``), what ``LiveEstimator.adapt``
-  needs on the rig;
-* **refit** (the named baseline): what a calibration that is not a Bayesian update would do,
-  a trainbr network of the shipped size fitted on the same routine rows for every target.
-
-Run from the repository root after ``make all``::
+On the newest artifact of every target under ``models/`` (``make all``) and a default session's
+routine, one thread, alternating rounds: the deployed estimates and the Bayesian update
+(``rig.session_calibration.fit_session``), against the named baseline, a trainbr network of the
+shipped size refitted on the same routine rows for every target. See
+docs/session_calibration.md ("The update").
 
     python benchmarks/bench_calibrate.py [--session twin-s1] [--rounds 3]
 """

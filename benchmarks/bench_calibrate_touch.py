@@ -1,18 +1,10 @@
 """Benchmark: calibration by touch on one core, against the camera's update on the same rows.
 
-On what ships: the newest artifact of every target under ``models/`` (``make all``) and a
-touch routine (a fresh twin session's, recorded from the twin's devices without rendering
-when ``--session-file`` is missing; ``protocol.calibrate=true protocol.touch=true``). Timed,
-one thread, in rounds that alternate the contenders:
-
-* **touch** (``labels=touch`` in memory): every target's deployed estimate on the routine's
-  rows, the contacts (the change point of each approach), the joint Gauss-Newton update of the
-  angle targets through the kinematics and the rest's update of the others
-  (``pipeline.calibrate_touch``), then ``LiveEstimator.adapt``;
-* **camera** (the named baseline, ``labels=camera`` in memory): the deployed estimates and
-  ``rig.session_calibration.fit_session`` on the same routine rows with their camera labels.
-
-Run from the repository root after ``make all``::
+On the newest artifact of every target under ``models/`` (``make all``) and a touch routine (a
+fresh twin session's when ``--session-file`` is missing), one thread, alternating rounds: the
+touch update in memory (contacts, the joint update through the kinematics, every target
+adapted: ``pipeline.calibrate.touch``) against the named baseline, ``labels=camera`` in memory
+(``rig.session_calibration.fit_session``). See docs/session_calibration.md ("Time").
 
     python benchmarks/bench_calibrate_touch.py [--rounds 3]
 """

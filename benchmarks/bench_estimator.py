@@ -1,46 +1,13 @@
 """Benchmark: the shipped estimator's call latency, one target and every target, against torch
-eager and onnxruntime doing the same work.
+eager (the named baseline) and onnxruntime doing the same work.
 
-Reads the artifacts ``make all`` exports (``models/<target>/latest``: the default model, seven
-inputs, the stretch prior on the angles, the session interval on every std) and times, in the same
-run and on the same inputs (inside every artifact's training range):
+On the artifacts ``make all`` exports, on rows inside every training range, one thread each, in
+alternating rounds: ``LiveEstimator.estimate`` on ``theta_total_deg`` and ``theta_mcp_deg``,
+``bank.estimate`` and ``bank.step`` on all five, the calibrated bank (``--session``), and the
+same artifacts on the numpy pass; the baselines' numbers are checked equal before timing.
+Targets: median <= 10 us for one target, <= 20 us for all five. See docs/results.md.
 
-* **one target** (``theta_total_deg``): ``LiveEstimator.estimate`` with the inputs by keyword;
-  and, since the shipped total angle is the prior alone (correction weight 0: no network pass),
-  the same for the first target whose network reaches its estimate (``theta_mcp_deg``);
-* **every target**: ``bank.estimate(**features)`` (``LiveEstimator.load_all``), and for
-  reference five ``LiveEstimator.estimate`` calls and ``bank.step`` (raw readings through the
-  shared front end first);
-* and, beside the shipped estimator (the compiled network pass, ``rig/_native.c``), the same
-  artifacts on the **numpy pass** an install without a compiler takes;
-* **every target calibrated to a session** (``load_all(session=...)``: ``--session``, default
-  the first session with a camera-calibrated version of every target): the calibrated bank's
-  ``estimate`` beside the base bank's, against torch eager doing the same (the network, the
-  prior, the weight, the session fit), target median <= 10 us;
-
-against two baselines that compute the same numbers (checked before timing):
-
-* **torch eager** (the named baseline): per target a ``torch.nn.Module`` with mapminmax, the
-  tanh network, the MacKay std, the kinematic prior (``searchsorted`` interpolation of the same
-  tables, the same joint-spread rule in torch ops), the correction weight and the session
-  interval (the same numpy ``SessionFit.apply`` the estimator calls, or the constant shift);
-  float64, one thread, ``no_grad``, a tensor made from the Python floats in the call;
-* **onnxruntime** on each artifact's ``model.onnx`` (network mean and std; one thread), with the
-  prior and the session interval done in Python around it (the graph has no prior).
-
-The rows are inside every artifact's training range and give every target (base and
-calibrated) a valid estimate: the in-range loop the targets apply to. Latencies are per call
-(``perf_counter_ns``), in rounds that alternate the contenders so a load
-change on the shared machine hits all of them; median and p99 over every call, and the thread
-CPU time per call (on a busy machine it leaves out the time spent waiting for a core). Targets:
-median <= 10 us for one target, <= 20 us for all five. Last, where the bank's microseconds go:
-each piece of its scalar path timed alone on the same rows (medians; the pieces' sum is near the
-bank's median, the rest is the calls between them).
-
-Run from the repository root after ``make all``::
-
-    python benchmarks/bench_estimator.py [--models models] [--calls 20000] [--rounds 5]
-        [--session <s>]
+    python benchmarks/bench_estimator.py [--models models] [--calls 20000] [--session <s>]
 """
 
 from __future__ import annotations

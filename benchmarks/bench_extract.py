@@ -1,23 +1,11 @@
 """The extract stage's speed on a default twin session, per core, against its previous plumbing.
 
-The session is ``data/raw/twin-s1.mcap`` when it exists (what ``make all`` records), else one
-recorded here the way ``make all`` records it (``session=twin-s1 rig.seed=1 protocol=mixed
-protocol.calibrate=true``, about ten seconds). The first line says which. Every method runs
-the default config (``markers``, ``extract.chunk_size``) on the same file, best of
-``--repeats``, interleaved:
-
-- stage: :func:`pipeline.extract.extract_session` as it ships, ``extract.n_jobs`` 2 (the
-  default) and 1 (how ``make all`` runs it, two sessions side by side) — one pass over the
-  file, frames to the detector as the scan meets them, OpenCV on one thread per worker;
-- previous: the plumbing it replaced, kept below as :func:`previous_extract`: the whole file
-  read first (:func:`read_recording`), then read again for the frames
-  (:meth:`Recording.iter_frames`) into the same pool, OpenCV left at its default threads
-  (with today's reader and detector, so the ratio is the plumbing's alone);
-- floor: JPEG decoding alone at ``1/markers.decode_scale``, one process, one OpenCV thread.
-
-Frames/s per core is frames / wall s / cores used (``n_jobs``, at most the cores this process
-may use). On a shared machine the wall clock also counts other people's work, so each line
-also gives frames per CPU second (this process and its workers), which does not.
+On ``data/raw/twin-s1.mcap`` (recorded here as ``make all`` records it when missing; the first
+line says which), best of ``--repeats``, interleaved: the stage as it ships with
+``extract.n_jobs`` 2 and 1, the plumbing it replaced (:func:`previous_extract`: the file read
+whole, then again for the frames) and the floor (JPEG decoding alone). Prints frames/s, frames/s
+per core (target >= 200) and frames per CPU second. See docs/results.md ("Marker extraction per
+core on a default twin session").
 """
 
 from __future__ import annotations

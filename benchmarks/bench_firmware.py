@@ -1,14 +1,12 @@
 """Benchmark: the share of the board's sample period that fibercal_board.ino's loop uses.
 
 Runs the shipped sketch (``make firmware``) in simavr on an ATmega328P at 16 MHz for 3 s of
-emulated time with all three HX711s answering, and sums the cycles the sketch's busy pin (D8)
-is high in each sample period. Named baseline: the sample period itself, ``1 / board.rate_hz``
-(80 000 cycles at 200 Hz), counted in the same emulated run; a share near 1 would mean the loop
-cannot keep the rate. Also prints one line's UART time at 115200 baud against the same period.
-Counts emulated cycles, so it does not depend on the host's speed. Prints; no asserts.
+emulated time with all three HX711s answering, and sums the cycles the busy pin (D8) is high
+in each sample period, against the named baseline, the period itself (``1 / board.rate_hz``);
+also one line's UART time at 115200 baud. Counts emulated cycles, so it does not depend on the
+host's speed. Prints; no asserts.
 
-Run: ``python benchmarks/bench_firmware.py`` (needs gcc-avr, arduino-mk, arduino-core-avr,
-libsimavr-dev: docs/hardware.md).
+Run: ``python benchmarks/bench_firmware.py`` (needs the AVR toolchain: docs/hardware.md).
 """
 
 from __future__ import annotations

@@ -1,19 +1,12 @@
 """Benchmark of the live view and of one-message-per-sample recordings, each against a baseline.
 
-1. **Capture timing, view on vs off.** The twin captures a short sweep in real time
-   (``capture.realtime=true``: simulated time follows the wall clock, so a tick can be late as
-   on the rig), default config otherwise (1280x720 frames at 30 fps, 200 Hz board, 50 Hz
-   motors). Baseline: the same capture with the view off. With the view on, a Foxglove-protocol
-   client in another process (as the Foxglove app is) subscribes to every channel and reads
-   everything. Lateness of every control tick is taken from the recording (each motor command's
-   host time against its tick's due time). Runs alternate off, on, off, on; ratios are on / off.
-2. **Recording format.** One minute of capture written to MCAP (JPEG frames at 30 fps, 200 Hz
-   board, 50 Hz motor states, commands and stage) with one ``/board/samples`` message per
-   sample against the baseline of schema version 1's batches (``board_layout="batch"``, the
-   format before), same process, same disk: writer CPU seconds per minute of recording and MB
-   per minute, with and without the frames.
+1. Capture timing, view on against off (the baseline): a real-time twin capture of a short
+   sweep at the default config, a Foxglove-protocol client in another process reading every
+   channel; each control tick's lateness read from the recording; runs alternate off, on.
+2. Recording format: one minute written with one ``/board/samples`` message per sample against
+   schema version 1's batches (the baseline): writer CPU and MB per minute.
 
-Prints; asserts nothing. About two minutes. Run: ``python benchmarks/bench_live.py``.
+Prints; asserts nothing. See docs/live.md. Run: ``python benchmarks/bench_live.py``.
 """
 
 from __future__ import annotations

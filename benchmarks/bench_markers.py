@@ -1,16 +1,10 @@
 """Marker extraction speed on 720p JPEG frames, against a naive full-resolution baseline.
 
-Frames are synthetic (``pipeline/dataset/twin.py``): the finger sweeping its total angle
-0 -> 120 deg and back, as in a calibration session, rendered, noised and JPEG-encoded at quality
-90. Both methods run in this process on one OpenCV thread and include JPEG decoding:
-
-- fibercal: ``detect_in_jpeg`` with a ``MarkerTracker`` (reduced decode, ROI windows, blob
-  selection, chroma-weighted centres, flags); also without a tracker (whole-frame search);
-- baseline: full-resolution decode, ``cvtColor`` to HSV, ``inRange`` per marker over the whole
-  frame and the moments of each whole mask.
-
-Prints frames per second, the ratio, and each method's joint-angle error against the truth.
-Best of ``--repeats`` runs, since the machine may be shared.
+On synthetic frames of the finger sweeping 0 -> 120 -> 0 deg (``pipeline/dataset/twin.py``),
+one OpenCV thread, decoding included: ``detect_in_jpeg`` with a ``MarkerTracker`` and without,
+against a full-resolution decode with one whole-frame ``inRange`` mask per marker. Prints
+frames per second, the ratio and each method's joint-angle error against the truth, best of
+``--repeats``. See docs/results.md ("Marker detection against a whole-frame baseline").
 """
 
 from __future__ import annotations

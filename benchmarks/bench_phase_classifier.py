@@ -1,17 +1,11 @@
 """Phase classifier speed: board samples labelled per second, against the board's own rate.
 
-The stick / pre-slip / slip classifier (``rig.controllers.grasp.stickslip.PhaseClassifier``, default
-``rig.tactile.classifier``) runs once per 200 Hz board sample on the host; "real time" means it
-labels samples much faster than they arrive. One Fig. 6 test case of the twin (Dragon Skin 10,
-rod, 2 N, ``configs/tactile/stickslip.yaml``) is labelled sample by sample, as live:
-
-- fibercal: ``PhaseClassifier.update``;
-- baseline: ``DerivativeBaseline.update`` (the |dI/dt| threshold on the same slope estimate), the
-  named baseline of ``make tactile-report``.
-
-Prints samples per second of each, the classifier's cost relative to the baseline, and its
-margin over the board rate. The two take turns within each of ``--repeats`` rounds and the best
-round of each counts, since the machine may be shared.
+One Fig. 6 test case of the twin (``configs/tactile/stickslip.yaml``) labelled sample by sample
+as live: ``PhaseClassifier.update`` (``rig.controllers.grasp.stickslip``) against the named
+baseline of ``make tactile-report``, ``DerivativeBaseline.update`` (the |dI/dt| threshold).
+Prints samples per second of each, the classifier's cost relative to the baseline and its
+margin over the 200 Hz board; best round of ``--repeats``. See docs/results.md ("The phase
+classifier against the board's rate").
 """
 
 from __future__ import annotations

@@ -1,26 +1,11 @@
-"""Benchmark: a new mounting's routine to a calibrated bank on disk, against calibrating the
-whole session as ``make calibrate`` does.
+"""Benchmark: a new mounting's routine to a calibrated bank on disk (``make session``), against
+the stages over the whole session of the same mounting (the named baseline).
 
-On what ships: the newest artifact of every target under ``models/`` (``make all``), copied to
-a temporary folder so the bench's calibrated versions never land beside them. One fresh twin
-mounting (``--seed``) is recorded twice, untimed: its routine alone (what ``make session``
-records) and a whole session, the routine then ``--protocol`` (what ``make capture
-protocol.calibrate=true`` records). Timed, wall clock, in rounds that alternate the
-contenders:
-
-* **session camera** / **session none**: ``pipeline.session.bank_from_routine``, from the
-  routine's recording on disk to the calibrated bank on disk (the routine's frames extracted
-  and aligned in memory; ``none`` decodes no image), after one untimed pass of each (the
-  imports and the detector's first pool, once per process);
-* **stages over the whole session** (the named baseline): ``make extract`` and ``make align``
-  of the whole session's recording (every frame, their files written), then
-  ``pipeline.calibrate.run`` with ``labels=camera`` on its processed file: the same fits;
-* **calibrate whole recording**: ``pipeline.calibrate.run`` on the whole session's recording
-  without a processed file, which detects the markers of the routine's frames only and aligns
-  in memory.
-
-The routine's length is ``--routine-s`` (16 s, about 480 frames at 30 fps). Run from the
-repository root after ``make all``::
+On the shipped models (copied to a temporary folder), one fresh twin mounting recorded untimed
+twice: its routine alone and the routine then ``--protocol``. Timed in alternating rounds:
+``pipeline.session.bank_from_routine`` with camera labels and without; ``make extract``, ``make
+align`` and ``pipeline.calibrate.run`` over the whole session; ``pipeline.calibrate.run`` on the
+whole recording. See docs/session_calibration.md ("The daily path").
 
     python benchmarks/bench_session.py [--rounds 3] [--protocol mixed] [--seed 301]
 """

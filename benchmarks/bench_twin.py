@@ -1,16 +1,11 @@
 """Digital-twin speed: simulated seconds per wall second, as a ratio to real time (baseline 1x).
 
-A session is driven as capture drives it: a 50 Hz control loop writes motor goals and reads the
-motors, drains the 200 Hz board and the 30 fps camera (JPEG frames) and the ground truth. Two
-motions are timed on one core (``cv2.setNumThreads(1)``, OMP/OPENBLAS threads 1):
-
-- ``sweep``: the thesis's chapter V protocol (``configs/protocol/sweep.yaml``: rest, then 0 -> 120
-  -> 0 deg in 5 deg steps with 0.5 s dwell, two cycles), the twin's default session;
-- ``ramp``: the same range as a continuous slow ramp, no dwell, so every frame differs (no frame
-  is reused from the encoder cache): the twin's worst case.
-
-Each is run with and without the camera. Target: >= 10x real time with the camera. Run with
-``python benchmarks/bench_twin.py`` (or ``make bench``); it prints, it asserts nothing.
+A session driven as capture drives it (50 Hz control loop, 200 Hz board, 30 fps JPEG camera,
+the truth), on one core, for two motions: ``sweep`` (the thesis's chapter V protocol, the
+default session) and ``ramp`` (a continuous slow ramp, every frame new: the worst case), each
+with and without the camera. Target: >= 10x real time with the camera. See docs/results.md
+("The twin's speed"). Run: ``python benchmarks/bench_twin.py`` (or ``make bench``); it prints,
+it asserts nothing.
 """
 
 from __future__ import annotations

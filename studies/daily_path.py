@@ -1,38 +1,13 @@
-"""Accuracy on the daily path: fresh twin mountings through ``make session`` and
-``LiveEstimator.load_all(session=...)``, scored against the truth after the routine
-(``make study-daily-path``).
+"""Accuracy on the daily path (``make study-daily-path``): fresh twin mountings through
+``make session`` and ``LiveEstimator.load_all(session=...)``, scored against the truth.
 
-Each fresh twin session (a new seed, one per protocol) goes through :mod:`pipeline.session`
-twice on its mounting: ``labels=none`` (the routine alone), then ``labels=camera`` with the
-protocol recorded after the routine (``record_protocol``), which writes the session's whole
-table. The three banks, ``load_all(models)`` (uncalibrated), ``load_all(models, session=...,
-labels="none")`` and ``labels="camera"``, are scored on that table against the twin's truth:
-RMSE, the share of rows inside the 95 % interval and the share flagged valid, per session and
-pooled (rows weighted). For the total angle, two totals made from the calibrated joints stand
-beside the direct one:
+Each fresh session goes through :mod:`pipeline.session` with ``labels=none`` and with
+``labels=camera``; the three banks are scored on its table (RMSE, 95 % coverage, share valid,
+per session and pooled), with the totals made from the joints (sum, fused, joint posterior) and
+the loads as read. Writes ``reports/daily_path/table.md`` and ``metrics.json``. See
+docs/session_calibration.md ("Accuracy on the daily path").
 
-* ``sum``: DIP + PIP + MCP, its variance the sum of theirs;
-* ``fused``: the inverse-variance mean of the direct total and the sum (treating them as
-  independent).
-* ``joint``: the joint posterior (camera labels): the joints and their total from the four
-  calibrated estimates under the constraint total = DIP + PIP + MCP, their errors correlated
-  as the routine shows them (generalised least squares, :func:`joint_posterior`); it gives
-  each joint a second estimate too (``<joint>_joint``).
-
-And what the present loads' low-pass buys (``align.load_tau_s``): each session aligned again
-from its recordings with the loads as read and calibrated the same way
-(:func:`loads_as_read`).
-
-The models are ``--models`` (default ``models/``, what ``make all`` exports), copied into the
-study's folder so the calibrated versions never land beside them. ``--build-models`` trains a
-stand-in set first when none are exported: the default model on four twin sessions made
-without rendering (:mod:`pipeline.dataset.twin`, the label-error model in place of the marker
-pipeline), leave-one-session-out. It writes ``reports/daily_path/table.md`` and
-``metrics.json``.
-
-    python studies/daily_path.py                       # the models under models/
-    python studies/daily_path.py --seeds 401 402 403 404
-    python studies/daily_path.py --build-models        # no exported models: a stand-in set
+    python studies/daily_path.py [--models models] [--seeds 401 402 403 404] [--build-models]
 """
 
 from __future__ import annotations

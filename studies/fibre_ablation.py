@@ -1,20 +1,10 @@
 """Does the fibre earn its place in the posture estimate? The shipped models against the same
 models with the intensity ratio as one more input, on fresh twin sessions, in the three modes.
 
-The variant is trained exactly as ``make all`` trains (``pipeline.train`` on the default
-processed sessions, leave-one-session-out for its session prior and shift, the deploy fold
-on every row) with ``intensity_ratio`` added to the angle networks' inputs, and exported to
-its own models folder. Both are then scored by ``studies/new_session.py`` on the same fresh
-sessions (one per protocol), on every row after the routine and on the rows in contact with
-the stage. Writes ``reports/fibre_ablation/table.md`` and ``metrics.json``.
-
-``--contact-torque`` (``make study-fibre-contact``) is the case where the fibre can carry what
-the motors cannot: every session, for training and for scoring, is recorded with
-``rig.twin.contact.torque_enabled=true``, so a press deflects the finger (the motors hold their
-travel, the joints yield to the tip load). Both variants (without and with the intensity ratio)
-are trained on training sessions recorded that way (the ``mixed`` protocol of ``make all``,
-seeds 1-4) and scored on fresh ones; writes ``reports/fibre_ablation/contact_torque.md`` and
-``contact_torque.json``, each cell marked where the fibre helps and where it does not.
+The variant is trained as ``make all`` trains and both are scored by ``studies/new_session.py``.
+``--contact-torque`` (``make study-fibre-contact``) records every session with a press that
+deflects the finger. Writes ``reports/fibre_ablation/table.md`` (or ``contact_torque.md``) and
+its JSON. See docs/session_calibration.md ("When the press deflects the finger").
 
     python studies/fibre_ablation.py                  # after make all
     python studies/fibre_ablation.py --contact-torque

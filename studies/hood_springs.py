@@ -1,22 +1,13 @@
 """The finger's weight against the hood springs: how the twin's postures and tensions change.
 
-Palm down, the links' weight puts about 9.2 N mm on the MCP of the straight finger
-(``rig.finger.link_masses_g`` under ``rig.finger.gravity_m_s2``). The pre-tensioned tendons hold
-the straight finger; along the motion they leave free only the hood springs resist. This study
-measures, for the weightless twin's springs without and with the weight and for the springs the
-twin ships (``rig.twin.finger.joint_stiffness_nmm_per_rad``, fitted with the weight on):
+For the weightless twin's springs without and with the weight, and for the springs the twin
+ships (fitted with the weight on): on the nominal finger the weight's torque, the rest pose and
+the postures against ``finger.coupling``'s spread; on twin sessions driven through a 0-120 deg
+sweep the spread, the largest flexor tension against the thesis's 5 N and the light loss.
+Writes ``reports/hood_springs/table.md`` and ``metrics.json``. See docs/design.md ("The
+finger's weight").
 
-- on the nominal finger (1.25 N pre-tension, no friction): the weight's torque on the straight
-  finger, the rest pose, the postures at commanded totals of 60 and 120 deg, and the rms
-  distance of the equilibrium from ``finger.coupling``'s spread over 20-120 deg;
-- on twin sessions (friction, jitter, seeds 0..N-1) driven through a 0-120 deg sweep: the rms
-  distance from the spread, the largest flexor tension and how many sessions pass the thesis's
-  5 N (ch. VI 2), the largest light loss at 120 deg.
-
-Writes ``reports/hood_springs/table.md`` and ``metrics.json`` (whole, under a lock).
-
-    python studies/hood_springs.py                 # 24 sessions
-    python studies/hood_springs.py --sessions 4    # a quick look
+    python studies/hood_springs.py [--sessions 24]
 """
 
 from __future__ import annotations

@@ -1,15 +1,12 @@
 """How the shipped models hold on sessions no one trained on: uncalibrated, and after the
 session-calibration routine with camera labels and without (``make study-new-session``).
 
-Fresh twin sessions (new seeds, one per protocol, each starting with the routine) go through
-the real stages: capture, extract, align, then ``pipeline.calibrate`` in both label modes. Each
-target's estimator (``LiveEstimator``: the shipped artifact, or its session-adapted version)
-is scored against the twin's truth on the rows *after* the routine: RMSE, the share of rows
-inside the 95 % interval, and the share of rows it flags valid. It writes
-``reports/new_session/table.md`` and ``metrics.json``.
+Fresh twin sessions (one per protocol) go through capture, extract, align and
+``pipeline.calibrate``; each target's estimator is scored against the truth on the rows after
+the routine (RMSE, 95 % coverage, share valid). Writes ``reports/new_session/table.md`` and
+``metrics.json``. See docs/session_calibration.md.
 
-    python studies/new_session.py                 # the models under models/
-    python studies/new_session.py --seeds 201 202 203 204
+    python studies/new_session.py [--seeds 201 202 203 204]
     python studies/new_session.py --lengths 5 10 20 40 --seeds 121 122   # routine_length.png
 """
 

@@ -2,11 +2,9 @@
 reading is worse than the twin's default (more read noise, a larger current-sense zero, a
 wider gear-friction band), scored uncalibrated and after the routine.
 
-The models take the load only as its change since rest (the tendon stretch of the
-``kinematics_stretch`` prior and the networks' stretch inputs), so a session offset cancels and
-the noise and the friction band are what remain. Each row: one setting of
-``rig.twin.motors.present_load``, the same seeds and protocols, RMSE against truth per target
-in the three modes. Writes ``reports/present_load/table.md``.
+Each row: one setting of ``rig.twin.motors.present_load``, the same seeds and protocols, RMSE
+against truth per target in the three modes. Writes ``reports/present_load/table.md``. See
+docs/session_calibration.md ("Validity on a new mounting").
 
     python studies/present_load_sensitivity.py      # after make all
 """

@@ -1,15 +1,11 @@
 """Calibration by touch on fresh twin sessions: against truth, beside the other modes, and what
 the touches identify (``make study-touch``).
 
-Each seed is one mounting recorded twice from the twin's devices (the rows of
-:func:`pipeline.dataset.twin.twin_session`, no rendering): once with the touch routine
-(``protocol.calibrate=true protocol.touch=true``) and once with the close-and-release routine.
-``pipeline.calibrate`` adapts the shipped models with ``labels=touch`` on the first and
-``camera`` / ``none`` on the second; every target is scored against the twin's truth on the rows
-after its routine (RMSE, share inside the 95 % interval, share flagged valid). Then, in memory,
-the touch update is refitted with the first ``k`` touches (error against ``k``) and with parts of
-it switched off (the rest, the total's tie), and the posterior sd of each joint's curve shows
-what is left. It writes ``reports/touch/table.md`` and ``metrics.json``.
+Each seed is one mounting recorded with the touch routine and with the close-and-release one;
+``pipeline.calibrate`` adapts the shipped models with ``labels=touch``, ``camera`` and ``none``,
+each scored against the twin's truth after its routine; then the touch update is refitted with
+fewer touches and with parts switched off. Writes ``reports/touch/table.md`` and
+``metrics.json``. See docs/session_calibration.md ("Against truth").
 
     python studies/touch_calibration.py --models models --seeds 101 102 103 104
 """

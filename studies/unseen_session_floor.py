@@ -1,16 +1,10 @@
 """How far below the geometry can a learned model go on an unseen twin session?
 
-The default data set has four sessions; this study asks what more sessions would buy. It makes
-``--sessions`` twin sessions (mixed protocol, seeds 1..N, processed rows straight from the twin's
-devices, no rendering: ``pipeline/dataset/twin.py``) and scores, on the unseen sessions
-1-4, the total angle against the truth of:
-
-* the nominal tendon kinematics and the same with the tendon stretch taken out (no learning);
-* where the stretch prior's error comes from (the twin's moment-arm and joint-stiffness spreads
-  switched off in turn), and whether any reading of a whole session predicts its scale error;
-* fibercal's correction network (its angle inputs, with and without the intensity ratio) on top
-  of the stretch prior, trained on the other three of sessions 1-4 (the thesis's protocol) or on
-  sessions 5..N (a population of unseen geometries), at correction weights 0, 0.5 and 1.
+On ``--sessions`` twin sessions made without rendering, scores the total angle on the unseen
+sessions 1-4 against the truth: the tendon kinematics with and without the stretch, where the
+stretch prior's error comes from, and fibercal's correction network trained on the other three
+sessions or on sessions 5..N, at correction weights 0, 0.5 and 1 (``make study-unseen``). See
+docs/pipeline.md and docs/session_calibration.md.
 
     python studies/unseen_session_floor.py --sessions 24
 """

@@ -1,25 +1,11 @@
 """Is the default data set's unseen-session figure typical? Replicates of it on the twin.
 
-The unseen-session protocol (train on three sessions, test on a fourth) is scored on the
-default data set's four sessions: four draws of the session-to-session variation, so its RMSE
-and its interval coverage are themselves noisy. This study repeats the whole protocol on
-``--groups`` further groups of four twin sessions (seeds 1-4, 5-8, ...; mixed protocol,
-processed rows straight from the twin's devices with the camera-label error model of
-``pipeline/dataset/twin.py``, no rendering) through the real stages: ``pipeline.train``
-(fibercal's default model, leave-one-session-out, correction weight and session shift from the
-other folds) and ``pipeline.evaluate`` (the thesis recipe, linear least squares and the kinematics
-inverse on the same folds). Every session starts with the calibration routine, and the
-held-out sessions are also scored after it, uncalibrated and calibrated with camera labels and
-without (the evaluation's "new session" figures). Per group and pooled over all groups it
-prints the total-angle RMSE of fibercal and the thesis recipe against truth and labels, their
-ratio (target <= 0.5), the 95 % coverage of every target (target 0.90-0.98), and every angle's
-pooled RMSE by method.
-
-It writes ``reports/unseen_session_replicates/table.md`` and ``metrics.json``: the distribution
-of the thesis recipe's unseen-session RMSE over every held-out session (the 24 of six groups),
-and for each session how far its inputs leave the range of the three it was not trained with
-(the share of its rows outside the training box, and the furthest excursion in units of the
-training span, per thesis input): where the recipe's error comes from in the tail.
+Repeats the unseen-session protocol (train on three sessions, test on a fourth) on ``--groups``
+groups of four twin sessions through ``pipeline.train`` and ``pipeline.evaluate``; prints per
+group and pooled the total-angle RMSE of fibercal and the thesis recipe, their ratio (target
+<= 0.5) and every target's 95 % coverage (target 0.90-0.98). Writes its table and
+``metrics.json`` under ``reports/unseen_session_replicates/``, with the recipe's error per
+held-out session beside how far its inputs leave the training range (docs/results.md).
 
     python studies/unseen_session_replicates.py --groups 6
 """

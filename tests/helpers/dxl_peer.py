@@ -1,17 +1,9 @@
-"""Test helper: two emulated XL430s speaking Dynamixel Protocol 2.0 on a pseudo-terminal.
+"""Test helper: emulated XL430s speaking Dynamixel Protocol 2.0 on a pseudo-terminal.
 
-The driver under test opens ``peer.port`` with the real dynamixel-sdk and real pyserial; this
-thread answers on the pty master byte for byte as the motors would: header ``FF FF FD 00``, id,
-length, instruction, parameters, CRC-16 (poly 0x8005, written here independently of the SDK's
-table) and byte stuffing (``FF FF FD`` -> ``FF FF FD FD``). Supported: PING, READ, WRITE,
-SYNC_READ, SYNC_WRITE. With torque on, Present Position moves toward Goal Position at the
-Profile Velocity. ``answering = False`` simulates an unplugged cable; ``corrupt_next = n``
-spoils the CRC of the next ``n`` status packets; ``fault_rates`` spoils (``"crc"``) or
-withholds (``"timeout"``) replies with a seeded probability, counted in ``faults``.
-``baudrate`` is the rate the motors were set to: a host opening the pty at another rate gets
-no answer (as on a real bus, whose bytes would be garbage). With ``present_load`` the Present
-Load register (126) follows the twin's model (:mod:`rig.twin.present_load`: current-based,
-gear-friction band, offset, noise) of the true load set in ``true_load_units[id]``.
+The driver under test opens ``peer.port`` with the real dynamixel-sdk and pyserial; a thread
+answers on the pty master byte for byte as the motors would (PING, READ, WRITE, SYNC_READ,
+SYNC_WRITE, CRC-16 and byte stuffing written here independently of the SDK), with faults to
+inject and the twin's present-load model: see :class:`DxlPeer`.
 """
 
 from __future__ import annotations
@@ -90,7 +82,18 @@ def packet(dxl_id: int, instruction: int, params: bytes, *, corrupt: bool = Fals
 
 
 class DxlPeer:
-    """Two XL430 control tables behind a pty; use as a context manager."""
+    """Two XL430 control tables behind a pty; use as a context manager.
+
+    Packets: header ``FF FF FD 00``, id, length, instruction, parameters, CRC-16 (poly 0x8005)
+    and byte stuffing (``FF FF FD`` -> ``FF FF FD FD``). With torque on, Present Position moves
+    toward Goal Position at the Profile Velocity. ``answering = False`` simulates an unplugged
+    cable; ``corrupt_next = n`` spoils the CRC of the next ``n`` status packets;
+    ``fault_rates`` spoils (``"crc"``) or withholds (``"timeout"``) replies with a seeded
+    probability, counted in ``faults``. ``baudrate`` is the rate the motors were set to: a host
+    opening the pty at another rate gets no answer (on a real bus its bytes would be garbage).
+    With ``present_load`` the Present Load register (126) follows the twin's model
+    (:mod:`rig.twin.present_load`) of the true load set in ``true_load_units[id]``.
+    """
 
     def __init__(
         self,

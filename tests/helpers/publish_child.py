@@ -1,16 +1,9 @@
 """A writer of ``models/`` that kills itself (SIGKILL) at one step of publishing a version.
 
 Usage: ``python -m tests.helpers.publish_child <writer> <step> <args...>``, ``<step>`` one of
-:data:`STEPS` (``none``: not killed), ``<writer>`` one of:
-
-- ``export <override>...``: ``pipeline.export.run`` with those Hydra overrides;
-- ``calibrate <base version folder> <session>``: ``pipeline.calibrate.write_adapted`` with a
-  stand-in fit (:func:`standin_fit`; the fit's numbers do not matter to publishing);
-- ``tactile <models dir> <p1>``: ``pipeline.tactile.tilt_fit.export_fit`` of a line of slope
-  ``p1``.
-
-``moved-aside`` is a step of the two-rename replace only: with it the child first turns off
-``renameat2(RENAME_EXCHANGE)``, as on a file system without it.
+:data:`STEPS` (``none``: not killed; ``moved-aside`` also turns off ``renameat2``), ``<writer>``
+one of ``export <override>...``, ``calibrate <base version folder> <session>`` (a stand-in fit,
+:func:`standin_fit`) or ``tactile <models dir> <p1>`` (a tilt fit of slope ``p1``).
 """
 
 from __future__ import annotations

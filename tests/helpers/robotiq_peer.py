@@ -1,14 +1,8 @@
 """Test helper: an emulated Robotiq 2F-85 speaking Modbus RTU on a pseudo-terminal.
 
-The driver under test opens ``peer.port`` with the real pymodbus and pyserial; this thread
-answers on the pty master as the gripper would, from its register map (Robotiq 2F-85 manual):
-function 16 (preset multiple registers) on the robot output registers 1000-1002 and function
-4 (read input registers) on the robot input registers 2000-2002, CRC-16/MODBUS (poly 0xA001
-reflected, initial 0xFFFF, low byte first) written here independently of pymodbus. Anything
-else gets Modbus exception 01 (function) or 02 (address). Activation (``rACT`` 0 -> 1) takes
-``activation_s``, then ``gSTA`` = 3; with ``rGTO`` set the fingers move toward ``rPR`` at a
-count rate from ``rSP``; ``gOBJ`` = 3 once there. ``answering = False`` stops replying (a
-gripper that stops answering); ``fault`` sets ``gFLT``.
+The driver under test opens ``peer.port`` with the real pymodbus and pyserial; a thread answers
+on the pty master from the gripper's register map (Robotiq 2F-85 manual), its CRC-16/MODBUS
+written here independently of pymodbus: see :class:`Robotiq2F85Peer`.
 """
 
 from __future__ import annotations
@@ -39,7 +33,16 @@ def frame(body: bytes) -> bytes:
 
 
 class Robotiq2F85Peer:
-    """One 2F-85 behind a pty; use as a context manager."""
+    """One 2F-85 behind a pty; use as a context manager.
+
+    Function 16 (preset multiple registers) on the robot output registers 1000-1002 and
+    function 4 (read input registers) on the robot input registers 2000-2002, CRC-16/MODBUS
+    (poly 0xA001 reflected, initial 0xFFFF, low byte first); anything else gets Modbus
+    exception 01 (function) or 02 (address). Activation (``rACT`` 0 -> 1) takes
+    ``activation_s``, then ``gSTA`` = 3; with ``rGTO`` set the fingers move toward ``rPR`` at a
+    count rate from ``rSP``; ``gOBJ`` = 3 once there. ``answering = False`` stops replying;
+    ``fault`` sets ``gFLT``.
+    """
 
     def __init__(self, position: int = 0, activation_s: float = 0.05) -> None:
         self.master_fd, self.slave_fd = os.openpty()

@@ -1,16 +1,10 @@
 """The shipped model's shape, small, exported once per test run with calibrated versions.
 
-Five targets (the stretch prior on the angles, force on the light without a prior, the deploy
-fold's session shift and weight) trained on the shared twin sessions (``twin_processed``), then
-calibrated to one session by ``pipeline.calibrate.write_adapted``, the stage's own writer:
-
-* ``SESSION`` with camera labels, every target;
-* ``PARTIAL`` with camera labels, the angle targets only (``force_n`` has no version for it).
-
-The fixture's sessions were recorded without the calibration routine, so the models record no
-session prior; the fits are :func:`rig.session_calibration.fit_session` on a twin session's
-labelled rows with a stand-in prior (:func:`stand_in_prior`), a real posterior of a made-up
-prior. The tests only read this folder: copy it before changing anything.
+Five targets trained on the shared twin sessions (``twin_processed``) and calibrated by
+``pipeline.calibrate.write_adapted``: ``SESSION`` with camera labels for every target,
+``PARTIAL`` for the angle targets only. The sessions have no routine, so the fits use a
+stand-in prior (:func:`stand_in_prior`). The tests only read this folder: copy it before
+changing anything.
 """
 
 from __future__ import annotations

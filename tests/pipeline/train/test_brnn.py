@@ -1,35 +1,6 @@
-# Tests for pipeline.train.brnn.BayesianRegularizedMLP (MATLAB trainbr reproduction).
-#
-# scikit-learn estimator checks (sklearn 1.9.1, parametrize_with_checks)
-# ---------------------------------------------------------------------
-# The checks run on two configured instances, not on the defaults:
-#   * BayesianRegularizedMLP(hidden_units=2, n_restarts=2, epochs=30): smallest real MLP.
-#   * BayesianRegularizedMLP(hidden_units=0, n_restarts=2, epochs=30): the linear model.
-# Why not the defaults: the checks fit on 10-56 row datasets, while hidden_units=15 has
-# 61-181 parameters for their 2-10 features, and fit() deliberately raises ValueError when
-# n_samples < n_parameters (design note). With the defaults 21 checks fail for that reason
-# alone (check_fit_score_takes_y, check_estimators_overwrite_params,
-# check_dont_overwrite_parameters, check_estimators_fit_returns_self,
-# check_readonly_memmap_input, check_n_features_in_after_fitting, check_estimators_dtypes,
-# check_dtype_object, check_pipeline_consistency, check_estimators_nan_inf,
-# check_estimators_pickle, check_f_contiguous_array_estimator, check_regressor_multioutput,
-# check_regressors_no_decision_function, check_supervised_y_2d, check_regressors_int,
-# check_methods_sample_order_invariance, check_methods_subset_invariance,
-# check_fit2d_1feature, check_dict_unchanged, check_fit2d_predict1d) and the suite takes
-# ~3 minutes (1000 epochs per fit). epochs=30 only keeps the suite fast; no check depends on
-# convergence.
-#
-# Expected failures (marked via expected_failed_checks, hidden_units=2 instance only):
-#   * check_estimators_nan_inf: fits on 10 rows x 3 features; 2 hidden units need 11
-#     parameters, so fit raises the "fewer rows than parameters" ValueError before the NaN
-#     part of the check is reached.
-#   * check_regressor_multioutput: 11 rows x 10 features < 25 parameters (same reason).
-#   * check_regressors_no_decision_function: 10 rows x 4 features < 13 parameters.
-# The hidden_units=0 instance passes all of these, so the NaN/inf, multi-output and
-# no-decision-function behaviour is still checked by sklearn.
-# Skipped by scikit-learn itself:
-#   * check_array_api_input: skipped unless SCIPY_ARRAY_API=1 is set (array API not
-#     supported: the estimator converts to float64 numpy / torch anyway).
+"""BayesianRegularizedMLP (MATLAB trainbr, docs/design.md §6): the fit, its numbers and
+scikit-learn's estimator checks."""
+
 from __future__ import annotations
 
 import logging
@@ -482,6 +453,13 @@ def test_nguyen_widrow_layout():
 
 
 # --------------------------------------------------------------------- sklearn checks
+# scikit-learn's estimator checks run on two small instances, not on the defaults: the checks fit
+# on 10-56 rows, fewer than the default network's 61-181 parameters, and fit() refuses
+# n_samples < n_parameters by design. epochs=30 keeps them fast; no check depends on
+# convergence. The expected failures are that same refusal on the hidden_units=2 instance; the
+# linear instance (hidden_units=0) passes them, so the NaN/inf, multi-output and
+# no-decision-function behaviour is still checked. scikit-learn skips check_array_api_input
+# unless SCIPY_ARRAY_API=1.
 _XFAIL_SMALL_DATA = "sklearn's check data has fewer rows than the network has parameters"
 
 

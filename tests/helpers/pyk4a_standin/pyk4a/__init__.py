@@ -1,18 +1,11 @@
 """STAND-IN FOR TESTS ONLY — this is not pyk4a.
 
-It mimics exactly the subset of pyk4a 1.5's API (etiennedub/pyk4a: ``pyk4a/config.py``,
-``pyk4a/pyk4a.py``, ``pyk4a/capture.py``, ``pyk4a/calibration.py``, ``pyk4a/playback.py``) that
-``rig/hardware/kinect.py`` uses — names, enum values, attributes and signatures — so the driver
-runs where the Azure Kinect SDK cannot be installed. Tests put its folder on ``sys.path``.
-
-Colour controls: ``PyK4A._get_color_control`` / ``_set_color_control`` and the properties built
-on them (``exposure``, ``whitebalance``, ``gain``, ``powerline_frequency``, their ``*_mode_auto``),
-against the capabilities pyk4a's own test device reports (``tests/plugins/device.py``): a value
-outside them fails as the SDK's ``K4A_RESULT_FAILED`` does, with a bare ``K4AException``.
-
-What the real library gets from a device or an ``.mkv`` file comes here from the test:
-``standin_queue_frame`` feeds the next live captures, and a "recording" is a JSON file written
-by ``standin_write_recording`` (its own format, nothing like Matroska).
+It mimics exactly the subset of pyk4a 1.5's API (etiennedub/pyk4a) that
+``rig/hardware/kinect.py`` uses (names, enum values, attributes, signatures), so the driver runs
+where the Azure Kinect SDK cannot be installed; tests put its folder on ``sys.path``. Colour
+controls fail outside the capabilities pyk4a's own test device reports, as the SDK does. What
+the real library gets from a device or an ``.mkv`` comes from the test: ``standin_queue_frame``
+feeds live captures, and a "recording" is a JSON file written by ``standin_write_recording``.
 """
 
 from __future__ import annotations
