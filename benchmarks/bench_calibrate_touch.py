@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.calibrate import base_versions, estimate_rows
-from pipeline.calibrate_touch import touch_data, touch_routine_rows
+from pipeline.calibrate.touch import touch_data, touch_routine_rows
 from pipeline.config import compose, validate_config
 from rig.estimator import LiveEstimator
 from rig.session_calibration import fit_session, known_values

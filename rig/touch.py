@@ -12,7 +12,7 @@ axis. The pad first touches the tip at
 ``c(theta)`` the sphere's centre by the forward kinematics
 (:func:`rig.kinematics.forward_kinematics`). One touch measures ``s*`` and so one combination of
 the three joint angles; docs/session_calibration.md ("Calibration by touch") gives the update
-built on it (``pipeline.calibrate_touch``).
+built on it (``pipeline.calibrate.touch``).
 """
 
 from __future__ import annotations

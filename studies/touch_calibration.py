@@ -22,7 +22,7 @@ import pandas as pd
 from new_session import pooled, score
 
 from pipeline import calibrate
-from pipeline.calibrate_touch import later_rows, touch_data, touch_routine_rows
+from pipeline.calibrate.touch import later_rows, touch_data, touch_routine_rows
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
 from pipeline.dataset.twin import twin_session

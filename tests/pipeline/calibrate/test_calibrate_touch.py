@@ -12,7 +12,7 @@ import pytest
 
 from pipeline import calibrate
 from pipeline.calibrate import CalibrateError
-from pipeline.calibrate_touch import touch_data, touch_routine_rows
+from pipeline.calibrate.touch import touch_data, touch_routine_rows
 from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed

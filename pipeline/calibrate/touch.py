@@ -1,15 +1,10 @@
 """``pipeline.calibrate labels=touch``: the session curves of every angle target from touches.
 
-The routine (``protocol.calibrate=true protocol.touch=true``,
-:func:`pipeline.capture.protocols.touch_phases`) is the rest and one touch of the stage's pad
-per posture. Here each touch phase's rows give the contact
-(:func:`rig.touch_calibration.detect_contact`), the deployed models' estimates on the rows before
-it give the posture, and :func:`rig.touch_calibration.fit_touch` updates the three joints' and
-the total's curves jointly through the forward kinematics. ``force_n`` learns what the rest
-fixes (as ``labels=none``). A touch that never met the pad, met it where the geometry does not
-allow, started loaded or found the stage stalled is refused with the session and the posture
-named (:class:`rig.touch_calibration.TouchError`, which ``pipeline.calibrate`` reports as its
-own error), and nothing is written. ``pipeline.calibrate`` imports this module, never the reverse.
+Each touch phase gives a contact (:func:`rig.touch_calibration.detect_contact`), the deployed
+models' estimates before it the posture, and :func:`rig.touch_calibration.fit_touch` updates the
+joints' and the total's curves jointly; ``force_n`` learns what the rest fixes. A bad touch is a
+:class:`rig.touch_calibration.TouchError` naming the session and posture. See
+docs/session_calibration.md (calibration by touch).
 """
 
 from __future__ import annotations

@@ -1,24 +1,11 @@
 """Calibrate stage: adapt the deployed models to one session from its calibration routine.
 
 ``python -m pipeline.calibrate session=<name> labels=camera|none|touch`` (``make calibrate``)
-reads the rows of the session's routine (``rig.session_calibration.ROUTINE_PHASES``: the first
-rest and the close/release that ``protocol.calibrate=true`` puts at the start of a session;
-with ``touch`` the rest and the touches of ``protocol.touch=true``,
-:mod:`pipeline.calibrate_touch`), runs
-the newest model of every target on them, and writes for each target a session-adapted
-artifact ``models/<target>/v<N>-<session>-<labels>/``: the base version's files with a
-``session_calibration`` block in ``model.json`` (the posterior of the session's error curve,
-the base version, the session, the labels) and a new manifest. ``LiveEstimator.load``
-loads it as any version; the base version stays as it was, and ``latest`` still names it.
-
-The rows come from the session's processed file when it is newer than
-``data/raw/<name>.mcap``, else from the recording: only the routine's frames are detected and
-the routine is aligned in memory (:func:`routine_table`, the path ``make session`` takes);
-nothing after the routine is used and no stage output is written. A routine that is missing,
-cut short, stalled or (camera labels) mostly occluded is refused with the session named and
-nothing is written: the uncalibrated models stay in use. With ``live.enabled`` the adapted
-models' estimates on the routine, its camera labels and each fit go out to Foxglove
-(:mod:`pipeline.live.routine`).
+runs every target's newest model on the routine's rows (from the processed file, or the routine
+alone read from the recording, :func:`routine_table`) and publishes per target
+``models/<target>/v<N>-<session>-<labels>/``; a routine that is missing, short, stalled or
+occluded is refused and nothing is written. The touch routine: :mod:`pipeline.calibrate.touch`;
+the report: :mod:`pipeline.calibrate.report`. See docs/session_calibration.md.
 """
 
 from __future__ import annotations
@@ -31,13 +18,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-import hydra
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
+from pipeline.calibrate.report import REPORT, out_dir, render_report
 from pipeline.capture.protocols import CALIBRATE_HOLD_S, CALIBRATE_REST_S
-from pipeline.cli import run_cli, user_errors
 from pipeline.config import Config, validate_config
 from pipeline.dataset import processed_path
 from pipeline.evaluate.metrics import Z95
@@ -396,9 +382,9 @@ def routine_columns(cfg: Config, labels: str) -> dict[str, str]:
 def checked_routine(cfg: Config, df: pd.DataFrame, session: str, labels: str) -> pd.DataFrame:
     """The routine's rows of a processed session, refused (:class:`CalibrateError`) when
     missing, cut short, stalled or (camera labels) mostly occluded; with ``touch`` the touch
-    routine's (:func:`pipeline.calibrate_touch.touch_routine_rows`)."""
+    routine's (:func:`pipeline.calibrate.touch.touch_routine_rows`)."""
     if labels == "touch":
-        from pipeline.calibrate_touch import touch_routine_rows
+        from pipeline.calibrate.touch import touch_routine_rows
         from rig.touch_calibration import TouchError
 
         try:
@@ -441,8 +427,8 @@ def touch_bank(
     cfg: Config, rows: pd.DataFrame, session: str
 ) -> tuple[list[TargetFit], dict[str, Any]]:
     """``labels=touch``: every target's fit from the touch routine's ``rows``
-    (:mod:`pipeline.calibrate_touch`) and the mounting found; nothing is written."""
-    from pipeline.calibrate_touch import fit_touch_bank
+    (:mod:`pipeline.calibrate.touch`) and the mounting found; nothing is written."""
+    from pipeline.calibrate.touch import fit_touch_bank
     from rig.touch_calibration import TouchError
 
     bases = base_versions(Path(cfg.paths.models))
@@ -571,88 +557,8 @@ def format_summary(summary: CalibrateSummary) -> str:
     return "\n".join(lines)
 
 
-#: The report of one calibration, in ``<paths.reports>/calibrate/<session>-<labels>/``.
-REPORT = "report.md"
-
-
-def report_dir(cfg: Config, session: str, labels: str) -> Path:
-    """``<paths.reports>/calibrate/<session>-<labels>``: the report of that calibration."""
-    return Path(cfg.paths.reports) / "calibrate" / f"{session}-{labels}"
-
-
 class CalibrateBusy(RuntimeError):
     """Another calibrate of the same session and labels is writing its report."""
-
-
-def _num(value: Any, fmt: str = ".3f") -> str:
-    return "-" if value is None else format(value, fmt)
-
-
-def render_report(summary: dict[str, Any]) -> str:
-    """``report.md`` of one calibration, from its summary (every figure measured by the run)."""
-    session, labels = summary["session"], summary["labels"]
-    routine = summary.get("routine") or {}
-    source = routine.get("processed_file") or routine.get("recording") or "?"
-    t = routine.get("t_s") or [float("nan")] * 2
-    lines = [
-        f"# Session calibration: {session} (labels: {labels})",
-        "",
-        f"The routine's {summary['rows']} rows ({t[0]:.2f}-{t[1]:.2f} s) from `{source}`, "
-        f"fitted in {summary['compute_s']:.2f} s: every target's newest base version adapted "
-        "to the session (`rig.session_calibration`; docs/session_calibration.md). Every figure "
-        "in `summary.json` too.",
-        "",
-    ]
-    if labels == "none":
-        lines += [
-            "labels=none identifies only the rest pose (every joint at its 0 deg stop, no "
-            "force): away from rest each curve is its prior, so estimates change little.",
-            "",
-        ]
-    lines += [
-        "## The calibrated bank",
-        "",
-        "| target | base version | calibrated version | folder | manifest SHA-256 |",
-        "|---|---|---|---|---|",
-    ]
-    targets = summary["targets"]
-    for target, v in targets.items():
-        lines.append(
-            f"| {target} | {v['base']} | {v['version']} | `{v['path']}` | "
-            f"`{v['manifest_sha256']}` |"
-        )
-    lines += [
-        "",
-        "## The fit",
-        "",
-        "Routine rms: the calibrated (base) estimate against what the routine knows (the camera "
-        "labels; without a camera the rest pose), over its known rows. Held-out coverage: the "
-        f"routine's bins in {HELD_OUT_FOLDS} folds along the range, each fold fitted without its "
-        "bins: the share of their rows inside the 95 % interval.",
-        "",
-        "| target | unit | known rows | bins | routine rms | base routine rms | "
-        "held-out 95 % coverage (share) | held-out rows |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for target, v in targets.items():
-        lines.append(
-            f"| {target} | {v.get('unit') or '-'} | {v.get('known_rows', '-')} | "
-            f"{v.get('bins', '-')} | {_num(v.get('routine_rms'))} | "
-            f"{_num(v.get('base_routine_rms'))} | {_num(v.get('held_out_coverage'))} | "
-            f"{v.get('held_out_rows', 0)} |"
-        )
-    lines += ["", "## The session curve", "",
-              "The calibrated minus the base estimate at each knot of the target's range "
-              "(loading direction 0), in the target's unit.", ""]  # fmt: skip
-    for target, v in targets.items():
-        knots = v.get("knots") or []
-        pairs = ", ".join(
-            f"{k:g}: {d:+.3f}" for k, d in zip(knots, v.get("shift_at_knots") or [], strict=False)
-        )
-        lines.append(f"- {target} ({v.get('unit') or '-'}; knot: shift): {pairs}")
-        if v.get("identified"):
-            lines.append(f"  - identified: {v['identified']}")
-    return "\n".join(lines) + "\n"
 
 
 def run(cfg: DictConfig | Config) -> CalibrateSummary:
@@ -671,7 +577,7 @@ def run(cfg: DictConfig | Config) -> CalibrateSummary:
     if not typed.session:
         raise CalibrateError("calibrate: name the session (session=<name>)")
     session, labels = typed.session, typed.labels
-    out = report_dir(typed, session, labels)
+    out = out_dir(typed, session, labels)
 
     def busy(pid: str) -> CalibrateBusy:
         return CalibrateBusy(f"{session}: another calibrate (pid {pid}) is calibrating it")
@@ -697,16 +603,6 @@ def run(cfg: DictConfig | Config) -> CalibrateSummary:
         clear_leftovers(out.parent)  # what a killed calibrate's report left behind
         with whole_folder(out) as tmp:
             write_json(tmp / "summary.json", summary)
-            (tmp / REPORT).write_text(render_report(summary))
+            (tmp / REPORT).write_text(render_report(summary, HELD_OUT_FOLDS))
     summary["report"] = str(out / REPORT)
     return summary
-
-
-@hydra.main(config_path="../configs", config_name="config", version_base=None)
-@user_errors
-def main(cfg: DictConfig) -> None:
-    print(format_summary(run(cfg)))
-
-
-if __name__ == "__main__":
-    run_cli(main)
