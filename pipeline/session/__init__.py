@@ -1,27 +1,11 @@
 """Session stage: a new mounting of the finger, from its routine to a calibrated bank.
 
-``python -m pipeline.session session=<name> labels=camera|none`` (``make session``) on the
-configured rig (the twin by default, ``rig=hardware`` on the bench):
-
-1. records the session-calibration routine alone (``protocol.calibrate=true``, a short rest
-   after it) as ``<paths.sessions>/<name>/<name>-routine.mcap``;
-2. extracts and aligns only that recording in memory, in one pass over the file (``none``:
-   no image is decoded, the routine's rest is all it uses);
-3. fits every target's newest base version on the routine's rows and writes the calibrated
-   bank, ``models/<target>/v<N>-<name>-<labels>/`` (:mod:`pipeline.calibrate`);
-4. with ``protocol=<p>`` (``record_protocol=true``), records that protocol on the calibrated
-   mounting as ``<name>.mcap`` and extracts and aligns it whole, ``<name>.parquet`` beside it.
-
-``session.json`` in the folder is the report: the routine, and per target the base version,
-the calibrated version folder with its manifest's SHA-256 and the fit. The folder is written
-under a temporary name and renamed when the bank is on disk, so a refused session leaves
-nothing: a name that is a training session or already calibrated (without
-``overwrite=true``), a routine with the markers occluded, a recording without a routine
-(refused before any extraction), a rig that fails during the routine.
-
-A session recorded here is not training data: train reads ``paths.processed`` only.
-``promote=true`` copies a recorded session (its protocol recording, processed) into the
-training sessions, where the next ``make all`` trains on it.
+``python -m pipeline.session session=<name> labels=camera|none [protocol=<p>]`` (``make
+session``) records the routine alone into ``<paths.sessions>/<name>/``, extracts and aligns it
+in memory, publishes the calibrated bank ``models/<target>/v<N>-<name>-<labels>/``
+(:mod:`pipeline.calibrate`) and, with ``protocol=<p>``, records that protocol on the mounting.
+``session.json`` is the report; a refused session leaves nothing; ``promote=true`` makes a
+recorded session training data. See docs/session_calibration.md (the daily path).
 """
 
 from __future__ import annotations
@@ -314,8 +298,22 @@ def needs_run(cfg: DictConfig | Config) -> bool:
     )
 
 
+def protocol_on_command_line() -> bool:
+    """Whether the running Hydra job's overrides name ``protocol`` (never outside a Hydra job):
+    the group always has a choice, the default's; only one the user named is recorded."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if not HydraConfig.initialized():
+        return False
+    task = HydraConfig.get().overrides.task
+    return any(o.split("=", 1)[0].lstrip("+~") == "protocol" for o in task)
+
+
 def run(cfg: DictConfig | Config) -> SessionSummary:
-    """Record and calibrate ``cfg.session`` (or, ``promote=true``, promote it)."""
+    """Record and calibrate ``cfg.session`` (or, ``promote=true``, promote it); ``protocol=<p>``
+    on the command line records that protocol after the routine (``record_protocol=true``)."""
+    if isinstance(cfg, DictConfig) and protocol_on_command_line():
+        cfg.record_protocol = True
     typed = validate_config(cfg)
     if not typed.session:
         raise SessionError("session: name the new mounting's session (session=<name>)")
