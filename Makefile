@@ -29,7 +29,7 @@ setup: $(STAMP) ## Create .venv and install fibercal with its dev tools
 
 .PHONY: all
 all: $(STAMP) ## Run the whole chain on fresh twin sessions (capture -> ... -> export)
-	$(PY) -m pipeline.chain $(ARGS)
+	$(PY) -m pipeline.run_all $(ARGS)
 
 # The suite runs on TEST_WORKERS pytest-xdist workers, whole files per worker (module and session
 # fixtures are built once per worker, not per test), handed out in collection order: files with
@@ -71,8 +71,8 @@ session: $(STAMP) ## A new mounting: routine -> calibrated bank (data/sessions/<
 	$(PY) -m pipeline.session $(ARGS)
 
 .PHONY: models
-models: $(STAMP) ## List, show or compare model versions: ARGS="show theta_total_deg/v2" | ARGS="compare theta_total_deg/v1 v2"
-	$(PY) -m pipeline.artifacts $(ARGS)
+models: $(STAMP) ## List, show or compare model versions: ARGS="models.show=theta_total_deg/v2" | ARGS="models.compare=[theta_total_deg/v1,v2]"
+	$(PY) -m pipeline.models $(ARGS)
 
 .PHONY: results
 results: $(STAMP) ## Every report's tables in one dated reports/results.md (a missing one: the target to run)

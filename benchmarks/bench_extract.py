@@ -34,7 +34,7 @@ from pipeline.recording import read_recording
 
 ROOT = Path(__file__).resolve().parent.parent
 SESSION = "twin-s1"
-#: How make all records its first session (pipeline/chain.py, configs/config.yaml).
+#: How make all records its first session (pipeline/run_all/, configs/config.yaml).
 CAPTURE = [f"session={SESSION}", "rig.seed=1", "protocol=mixed", "protocol.calibrate=true"]
 
 

@@ -126,6 +126,12 @@ export:
   std_widen_per_unit: 10.0     # std * (1 + 10 * excess in half-spans) outside the range
   stale_after_s: 0.1           # inputs older than this are stale (20 board samples at 200 Hz)
 
+# make models (docs/artifacts.md): every version; models.show=<ref> shows one in detail,
+# models.compare=[<ref>,<ref>] two side by side.
+models:
+  show: null
+  compare: null
+
 # make camera-intrinsics (docs/hardware.md): a UVC camera's intrinsics from views of a printed
 # chessboard (or ChArUco board), written to rig.hardware.uvc.intrinsics_path for capture.
 camera_intrinsics:

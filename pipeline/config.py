@@ -441,6 +441,16 @@ class ExportConfig:
 
 
 @dataclass
+class ModelsConfig:
+    """``make models`` (docs/artifacts.md): neither set lists every version."""
+
+    #: One version in detail: ``<target>``, ``<target>/<version>`` or a version folder.
+    show: str | None = None
+    #: Two versions side by side; a second reference without ``/`` is the first's target.
+    compare: list[str] | None = None
+
+
+@dataclass
 class TrainConfig:
     """How ``make train`` schedules its fits (``train:`` in ``configs/config.yaml``)."""
 
@@ -610,6 +620,7 @@ class Config:
     #: ``tactile.stickslip``).
     tactile: TactileSettings | None = None
     export: ExportConfig = field(default_factory=ExportConfig)
+    models: ModelsConfig = field(default_factory=ModelsConfig)
     #: Name of the training run: ``outputs/<run>/`` and ``reports/<run>/``.
     run: str = "run"
     train: TrainConfig = field(default_factory=TrainConfig)
@@ -744,9 +755,21 @@ def _hydra_compose(
 ) -> DictConfig:
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
 
-    with initialize_config_dir(str(folder), version_base="1.3"):
-        return hydra_compose("config", overrides=overrides, return_hydra_config=return_hydra_config)
+    # Inside a Hydra job (``make all`` composes each stage's config): the job's Hydra is set
+    # aside for the compose and given back after it.
+    job = GlobalHydra.instance().hydra
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(str(folder), version_base="1.3"):
+            return hydra_compose(
+                "config", overrides=overrides, return_hydra_config=return_hydra_config
+            )
+    finally:
+        if job is not None:
+            GlobalHydra.instance().clear()
+            GlobalHydra.instance().initialize(job)
 
 
 def _is_value_override(override: Any, folder: Path) -> bool:

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import artifacts, export
+from pipeline import export
+from pipeline import models as make_models
 from pipeline.calibrate import estimate_rows, write_adapted
 from pipeline.config import compose
 from pipeline.dataset import processed_path, write_processed
@@ -65,7 +66,7 @@ def _calibrate_fresh(base: Path, folder: Path) -> Path:
 
 
 def test_list_shows_every_version_with_headline_figures(fx: RunFixture) -> None:
-    rows = artifacts.list_models(fx.models_dir)
+    rows = make_models.list_models(fx.models_dir)
     assert [(r["target"], r["version"], r["status"]) for r in rows] == [
         ("theta_total_deg", "v1", "ok"),
         ("theta_total_deg", "v2", "ok"),
@@ -74,19 +75,19 @@ def test_list_shows_every_version_with_headline_figures(fx: RunFixture) -> None:
     headline = dict(rows[1]["headline"])
     assert rows[1]["run"] == "run-b" and headline["unseen session: RMSE vs labels"] == 4.25
     assert not any("random" in k for k in headline)  # the sessions trained on are no headline
-    text = artifacts.format_list(rows, fx.models_dir)
+    text = make_models.format_list(rows, fx.models_dir)
     assert "unseen session: RMSE vs labels 4.25" in text and "run run-a" in text
 
 
 def test_list_groups_calibrated_versions_by_session(fx: RunFixture) -> None:
-    rows = artifacts.list_models(fx.models_dir)
+    rows = make_models.list_models(fx.models_dir)
     cal = rows[2]["calibration"]
     assert (cal["session"], cal["labels"], cal["base_version"], cal["routine_rows"]) == (
         "fresh", "camera", "v2", 150,
     )  # fmt: skip
     assert cal["routine_s"] == pytest.approx(149 / 30.0) and cal["bins"] > 0
     assert rows[0]["calibration"] is None and rows[1]["calibration"] is None
-    lines = artifacts.format_list(rows, fx.models_dir).splitlines()
+    lines = make_models.format_list(rows, fx.models_dir).splitlines()
     at = lines.index("  session fresh (calibrated versions)")
     line = lines[at + 1]
     assert line.split()[0] == "theta_total_deg/v2-fresh-camera"
@@ -98,7 +99,7 @@ def test_list_groups_calibrated_versions_by_session(fx: RunFixture) -> None:
 
 
 def test_show_one_version(fx: RunFixture) -> None:
-    text = artifacts.show_model(artifacts.resolve_ref(fx.models_dir, "theta_total_deg"))
+    text = make_models.show_model(make_models.resolve_ref(fx.models_dir, "theta_total_deg"))
     assert text.startswith("theta_total_deg v2") and "verified" in text
     assert "flexor_mm" in text and "trained on" in text and "unseen session: RMSE" in text
     assert "5 hidden tanh units" in text and "run run-b" in text
@@ -106,8 +107,8 @@ def test_show_one_version(fx: RunFixture) -> None:
 
 
 def test_show_prints_the_calibration(fx: RunFixture) -> None:
-    text = artifacts.show_model(
-        artifacts.resolve_ref(fx.models_dir, "theta_total_deg/v2-fresh-camera")
+    text = make_models.show_model(
+        make_models.resolve_ref(fx.models_dir, "theta_total_deg/v2-fresh-camera")
     )
     assert text.startswith("theta_total_deg v2-fresh-camera")
     assert (
@@ -129,9 +130,9 @@ def _figure(text: str, label: str) -> list[float]:
 
 
 def test_compare_a_base_with_its_calibration_on_the_sessions_later_rows(fx: RunFixture) -> None:
-    base = artifacts.resolve_ref(fx.models_dir, "theta_total_deg/v2")
-    cal = artifacts.resolve_ref(fx.models_dir, "v2-fresh-camera", like=base)
-    text = artifacts.compare_models(base, cal)
+    base = make_models.resolve_ref(fx.models_dir, "theta_total_deg/v2")
+    cal = make_models.resolve_ref(fx.models_dir, "v2-fresh-camera", like=base)
+    text = make_models.compare_models(base, cal)
     assert "on its rows after the routine (300 rows, 300 labelled;" in text
     before, after = _figure(text, "RMSE vs truth")
     assert before > OFFSET_DEG - 2.0 and after < 0.5 * before  # the offset is taken out
@@ -146,7 +147,7 @@ def test_compare_says_when_the_sessions_rows_are_gone(fx: RunFixture, tmp_path: 
     shutil.copytree(fx.models_dir, dst)
     (fx.root / "sessions" / "fresh" / "fresh.parquet").rename(tmp_path / "moved.parquet")
     try:
-        text = artifacts.compare_models(
+        text = make_models.compare_models(
             dst / "theta_total_deg" / "v2", dst / "theta_total_deg" / "v2-fresh-camera"
         )
     finally:
@@ -155,9 +156,9 @@ def test_compare_says_when_the_sessions_rows_are_gone(fx: RunFixture, tmp_path: 
 
 
 def test_compare_shows_metrics_side_by_side_and_the_config_diff(fx: RunFixture) -> None:
-    a = artifacts.resolve_ref(fx.models_dir, "theta_total_deg/v1")
-    b = artifacts.resolve_ref(fx.models_dir, "v2", like=a)
-    text = artifacts.compare_models(a, b)
+    a = make_models.resolve_ref(fx.models_dir, "theta_total_deg/v1")
+    b = make_models.resolve_ref(fx.models_dir, "v2", like=a)
+    text = make_models.compare_models(a, b)
     assert "theta_total_deg/v1" in text and "theta_total_deg/v2" in text
     loso = next(line for line in text.splitlines() if "unseen session: RMSE vs labels" in line)
     assert loso.split()[-1] == "4.25"
@@ -172,20 +173,25 @@ def test_a_damaged_version_is_listed_as_refused(fx: RunFixture, tmp_path: Path) 
     shutil.copytree(fx.models_dir, dst)
     card = dst / "theta_total_deg" / "v1" / "card.md"
     card.write_text(card.read_text() + "edited\n")
-    rows = artifacts.list_models(dst)
+    rows = make_models.list_models(dst)
     assert rows[0]["status"].startswith("REFUSED") and "card.md" in rows[0]["status"]
     assert rows[1]["status"] == "ok"
-    assert artifacts.main(["--models-dir", str(dst), "show", "theta_total_deg/v1"]) == 1
+    with pytest.raises(make_models.ModelRefused, match=r"theta_total_deg/v1: REFUSED: .*card\.md"):
+        make_models.run(compose([f"paths.models={dst}", "models.show=theta_total_deg/v1"]))
 
 
-def test_make_models_command_line(fx: RunFixture, capsys: pytest.CaptureFixture[str]) -> None:
-    def cli(*args: str) -> str:
-        assert artifacts.main(["--models-dir", str(fx.models_dir), *args]) == 0
-        return capsys.readouterr().out
+def test_make_models_command_line(fx: RunFixture, tmp_path: Path) -> None:
+    def cli(*overrides: str) -> str:
+        cfg = compose([f"paths.models={fx.models_dir}", *overrides])
+        return make_models.format_summary(make_models.run(cfg))
 
-    assert "theta_total_deg" in cli() and "v2" in cli("list")
-    assert "config diff" in cli("compare", "theta_total_deg/v1", "v2")
-    assert cli("show", "theta_total_deg/latest").startswith("theta_total_deg v2")
+    assert "theta_total_deg" in cli() and "v2" in cli()
+    assert "config diff" in cli("models.compare=[theta_total_deg/v1,v2]")
+    assert cli("models.show=theta_total_deg/latest").startswith("theta_total_deg v2")
+    with pytest.raises(ValueError, match=r"models\.compare: two references, got 1"):
+        cli("models.compare=[theta_total_deg/v1]")
+    none = tmp_path / "none"
+    assert cli(f"paths.models={none}") == f"{none}: no exported models (run `make export`)"
 
 
 def test_headlines_are_the_new_mounting_figures_of_what_evaluate_writes() -> None:
@@ -231,13 +237,13 @@ def test_make_models_on_a_real_calibration(shared_deployed: dict, tmp_path: Path
         f"paths.processed={new}", f"paths.raw={tmp_path / 'raw'}", f"paths.models={models}",
         f"paths.reports={tmp_path / 'reports'}", "session=fresh", "labels=camera", *ROUTINE,
     ])))  # fmt: skip
-    rows = artifacts.list_models(models)
+    rows = make_models.list_models(models)
     cal = [r for r in rows if r["calibration"]]
     assert {(r["target"], r["version"]) for r in cal} == {
         ("theta_total_deg", "v1-fresh-camera"), ("theta_pip_deg", "v1-fresh-camera"),
     }  # fmt: skip
     assert all(0.0 < r["calibration"]["held_out_coverage"] <= 1.0 for r in cal)
-    text = artifacts.compare_models(
+    text = make_models.compare_models(
         models / "theta_total_deg" / "v1", models / "theta_total_deg" / "v1-fresh-camera"
     )
     df = pd.read_parquet(new / "fresh.parquet")

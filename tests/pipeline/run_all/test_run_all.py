@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import chain, evaluate, session, train
+from pipeline import evaluate, run_all, session, train
 from pipeline.config import compose
 from tests.helpers.settings import SHORT_CAPTURE as SHORT
 
@@ -17,7 +17,7 @@ QUICK = [
     "sessions=[c1,c2]",
     "sessions_protocol=sweep",
     *SHORT,
-    "rig.camera.fps=10",  # a third of the frames to record and extract; the chain is the same
+    "rig.camera.fps=10",  # a third of the frames to record and extract; the same stages run
     "protocol.calibrate_s=5",  # the shortest routine: still one close and release
     "routine_sessions=1",  # c1's mounting again with a 6 s routine only
     "routine_lengths_s=[6]",
@@ -37,15 +37,19 @@ QUICK = [
 
 
 @pytest.mark.slow
-def test_chain_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
+def test_make_all_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
     paths = [
         f"paths.{k}={tmp_path / k}"
         for k in ("raw", "interim", "processed", "outputs", "reports", "models", "routines")
     ]
     args = [*paths, *QUICK]
-    assert chain.main(args) == 0
+
+    def make_all() -> None:
+        print(run_all.format_summary(run_all.run(compose(args), args)))
+
+    make_all()
     out = capsys.readouterr().out
-    assert all(f"stage {name:<9} -> " in out for name, _ in chain.STAGES)
+    assert all(f"stage {name:<9} -> " in out for name, _ in run_all.STAGES)
     for name in ("c1", "c2"):
         assert (tmp_path / "raw" / f"{name}.mcap").is_file()
         assert (tmp_path / "processed" / f"{name}.parquet").is_file()
@@ -67,7 +71,7 @@ def test_chain_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
     )
     mtime = (tmp_path / "raw" / "c1.mcap").stat().st_mtime_ns
 
-    assert chain.main(args) == 0
+    make_all()
     out = capsys.readouterr().out
     assert "capture c1" in out and "exists, reused" in out
     assert "capture c1-routine6s" in out and "extract c1-routine6s: up to date, reused" in out
@@ -82,7 +86,7 @@ def test_chain_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
     day = [*args, f"paths.sessions={tmp_path / 'sessions'}", "session=day", "rig.seed=9"]
     summary = session.run(compose([*day, "labels=camera", "capture.progress=false"]))
     assert set(summary["targets"]) == {"theta_total_deg", "force_n"}
-    assert chain.main(args) == 0
+    make_all()
     out = capsys.readouterr().out
     assert f"train {run}: up to date, reused" in out and "day" not in out
     assert f"evaluate {run}: up to date, reused" in out

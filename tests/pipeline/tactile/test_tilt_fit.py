@@ -128,7 +128,7 @@ def test_dark_or_saturated_samples_are_left_out_and_none_left_is_a_clear_error(
 def test_make_models_lists_the_tilt_fit_and_refuses_a_damaged_one(
     fit0: TactileFit, tmp_path: Path
 ) -> None:
-    from pipeline.artifacts import format_list, list_models
+    from pipeline.models import format_list, list_models
 
     protocol = load_protocol()
     fit = fit0

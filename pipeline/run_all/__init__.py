@@ -1,21 +1,21 @@
-"""``make all``: the whole chain on the default twin data set, reusing what is up to date.
+"""``make all``: every stage on the default twin data set, reusing what is up to date.
 
-capture (the default sessions, two at a time) -> extract -> align -> train (every target, both
-split protocols in one run) -> evaluate (baselines, plots, report) -> export (one artifact per
-target). Every stage runs in this process through its own ``run(cfg)``, so the chain pays the
-imports once. A stage whose outputs are newer than its inputs is skipped and says so; a stage
-not built is named plainly rather than skipped in silence.
+capture (the default sessions, two at a time) -> extract -> align -> train -> evaluate ->
+export, each through its own ``run(cfg)`` in this process (the imports are paid once); a stage
+whose own ``needs_run`` says it is up to date is reused and says so. See docs/pipeline.md
+(``make all``).
 """
 
 from __future__ import annotations
 
 import contextlib
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
+from omegaconf import DictConfig
 
 from pipeline.config import Config, compose, routine_sessions, validate_config
 from pipeline.files import dies_with_this_process, routine_paths, routine_recording
@@ -33,10 +33,30 @@ STAGES: tuple[tuple[str, str], ...] = (
 )
 
 
-def main(argv: list[str] | None = None) -> int:
+class RunAllSummary(TypedDict):
+    """One ``make all``: each stage's seconds, the run, and where its report and models are."""
+
+    run: str
+    timings_s: dict[str, float]
+    total_s: float
+    report: str
+    models: str
+
+
+def command_line_overrides() -> list[str]:
+    """The running Hydra job's overrides (none outside a Hydra job): every stage of ``make all``
+    composes its own config from them."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+
+
+def run(cfg: DictConfig | Config, overrides: list[str] | None = None) -> RunAllSummary:
+    """Run every stage of ``make all`` that is stale, in order, each on the config ``overrides``
+    compose (default: the command line's); print each stage's summary as it ends."""
     t0 = time.perf_counter()
-    overrides = list(sys.argv[1:] if argv is None else argv)
-    cfg = validate_config(compose(overrides))
+    overrides = command_line_overrides() if overrides is None else list(overrides)
+    cfg = validate_config(cfg)
     lo, hi = cfg.rig.finger.total_angle_deg
     joints, flexor, extensor = tendon_commands_from_total(np.array([lo, (lo + hi) / 2, hi]))
     print(f"rig '{cfg.rig.name}' ({cfg.rig.kind}), config valid")
@@ -81,17 +101,24 @@ def main(argv: list[str] | None = None) -> int:
         t = time.perf_counter()
         step()
         timings[name] = time.perf_counter() - t
-    total = time.perf_counter() - t0
-    run = cfg_run(overrides)
-    print(
-        "make all: done in "
-        + f"{total:.0f} s ("
-        + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
-        + ")"
-    )
-    print(f"  report: {Path(cfg.paths.reports) / run / 'report.md'}")
-    print(f"  models: {Path(cfg.paths.models)}/<target>/latest  (list them: make models)")
-    return 0
+    run_name = cfg_run(overrides)
+    return {
+        "run": run_name,
+        "timings_s": timings,
+        "total_s": time.perf_counter() - t0,
+        "report": str(Path(cfg.paths.reports) / run_name / "report.md"),
+        "models": str(Path(cfg.paths.models)),
+    }
+
+
+def format_summary(summary: RunAllSummary) -> str:
+    """How long each stage took, and where the report and the models are."""
+    timings = ", ".join(f"{k} {v:.0f} s" for k, v in summary["timings_s"].items())
+    return "\n".join([
+        f"make all: done in {summary['total_s']:.0f} s ({timings})",
+        f"  report: {summary['report']}",
+        f"  models: {summary['models']}/<target>/latest  (list them: make models)",
+    ])  # fmt: skip
 
 
 # ------------------------------------------------------------------------------ capture
@@ -221,7 +248,3 @@ def run_if_stale(stage: str, overrides: list[str], overwrite: bool = True) -> No
         return
     extra = ["overwrite=true"] if overwrite else []
     print(module.format_summary(module.run(compose([*extra, *overrides]))))
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -2,25 +2,23 @@
 
 ::
 
-    python -m pipeline.artifacts                      # every version, calibrated ones by session
-    python -m pipeline.artifacts show theta_total_deg/v2
-    python -m pipeline.artifacts compare theta_total_deg/v1 v2
-    python -m pipeline.artifacts compare theta_total_deg/v2 v2-fresh-camera
+    python -m pipeline.models                                   # every version
+    python -m pipeline.models models.show=theta_total_deg/v2
+    python -m pipeline.models models.compare=[theta_total_deg/v1,v2]
 
-A model reference is ``<target>`` (its latest version), ``<target>/latest``, ``<target>/<vN>``,
-``<target>/<vN>-<session>-<labels>`` or a path to a version folder; in ``compare`` a second
-reference without a ``/`` means the same target as the first. Every version shown is verified
-with :func:`rig.artifact.load_artifact`; one that fails is listed with the reason instead.
+Every version shown is verified with :func:`rig.artifact.load_artifact`. References and what
+each view shows: docs/artifacts.md (``make models``).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
+from omegaconf import DictConfig
+
+from pipeline.config import Config, ConfigError, validate_config
 from pipeline.export.model_card import headline_metrics
 from rig.artifact import (
     MANIFEST,
@@ -398,43 +396,62 @@ def compare_models(path_a: str | Path, path_b: str | Path) -> str:
     return "\n".join(lines)
 
 
-def _default_models_dir() -> str:
-    from pipeline.config import compose
-
-    return str(compose().paths.models)
+class ModelRefused(ValueError):
+    """A version ``show`` or ``compare`` names fails its checks (``load_artifact``)."""
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m pipeline.artifacts [list | show REF | compare REF REF] [--models-dir DIR]``."""
-    ap = argparse.ArgumentParser(prog="make models", description=__doc__.split("\n")[0])
-    ap.add_argument("--models-dir", default=None, help="default: paths.models of the config")
-    sub = ap.add_subparsers(dest="command")
-    sub.add_parser("list", help="every target and version (the default)")
-    show = sub.add_parser("show", help="one version in detail")
-    show.add_argument("ref")
-    cmp_ = sub.add_parser("compare", help="two versions side by side")
-    cmp_.add_argument("ref_a")
-    cmp_.add_argument("ref_b")
-    args = ap.parse_args(argv)
-    models_dir = Path(args.models_dir or _default_models_dir())
-    if args.command in (None, "list"):
-        if not models_dir.is_dir():
-            print(f"{models_dir}: no exported models (run `make export`)")
-            return 0
-        print(format_list(list_models(models_dir), models_dir))
-        return 0
-    if args.command == "show":
-        text = show_model(resolve_ref(models_dir, args.ref))
-    else:
-        path_a = resolve_ref(models_dir, args.ref_a)
-        try:
-            like = load_artifact(path_a).path
-        except ArtifactError:
-            like = None
-        text = compare_models(path_a, resolve_ref(models_dir, args.ref_b, like))
-    print(text)
-    return 1 if "REFUSED" in text else 0
+class ModelsSummary(TypedDict, total=False):
+    """One ``make models``: the listing's rows (``None``: no models folder), or one version
+    shown, or two compared, as text."""
+
+    command: str
+    models_dir: str
+    rows: list[dict[str, Any]] | None
+    text: str
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def _refuse_damaged(*paths: Path) -> None:
+    refused = [f"{p}: {status}" for p in paths if (status := _load(p)[1]) != "ok"]
+    if refused:
+        raise ModelRefused("; ".join(refused))
+
+
+def run(cfg: DictConfig | Config) -> ModelsSummary:
+    """List every version (``models.show`` and ``models.compare`` unset), show one
+    (``models.show=<ref>``) or compare two (``models.compare=[<ref>,<ref>]``).
+
+    Raises
+    ------
+    ModelRefused
+        A version named fails its checks.
+    """
+    typed = validate_config(cfg)
+    models_dir = Path(typed.paths.models)
+    show, compare = typed.models.show, typed.models.compare
+    if show is not None and compare is not None:
+        raise ConfigError("models: show=<ref> or compare=[<ref>,<ref>], not both")
+    if show is not None:
+        path = resolve_ref(models_dir, show)
+        _refuse_damaged(path)
+        return {"command": "show", "models_dir": str(models_dir), "text": show_model(path)}
+    if compare is not None:
+        if len(compare) != 2:
+            raise ConfigError(f"models.compare: two references, got {len(compare)}")
+        path_a = resolve_ref(models_dir, compare[0])
+        _refuse_damaged(path_a)
+        path_b = resolve_ref(models_dir, compare[1], load_artifact(path_a).path)
+        _refuse_damaged(path_b)
+        text = compare_models(path_a, path_b)
+        return {"command": "compare", "models_dir": str(models_dir), "text": text}
+    rows = list_models(models_dir) if models_dir.is_dir() else None
+    return {"command": "list", "models_dir": str(models_dir), "rows": rows}
+
+
+def format_summary(summary: ModelsSummary) -> str:
+    """The listing, or the version shown, or the two compared."""
+    if summary["command"] != "list":
+        return summary["text"]
+    rows = summary.get("rows")
+    if rows is None:
+        return f"{summary['models_dir']}: no exported models (run `make export`)"
+    return format_list(rows, summary["models_dir"])

@@ -1,16 +1,9 @@
 """Control stage: run one closed-loop controller on the rig (the twin by default), report it.
 
-``python -m pipeline.control controller=<name> [session=<s> labels=camera|none]``
-(``make control``) composes ``configs/controller/<name>.yaml`` (``name``, ``module``,
-``params``), imports ``rig.controllers.<module>``, calls its ``run_closed_loop(params, rig_cfg,
-rig.seed)`` and writes ``reports/control/<name>/``: ``report.md`` (each metric with its unit
-and definition, the setpoints, the model versions, the estimator's own error), ``metrics.json``
-and ``traces.png``, whole or not at all; an earlier run is replaced only with
-``overwrite=true``. With ``session=<s>`` the controller runs on that session's calibrated
-models (``LiveEstimator.load_all(paths.models, session=s, labels=...)``). A controller stops
-itself on stale or invalid feedback and on Ctrl-C, returning what it recorded; that is written
-too. With ``live.enabled`` the loop shows in Foxglove as it runs (:mod:`pipeline.live`).
-Metrics and report: docs/controllers.md#the-report-and-its-metrics.
+``python -m pipeline.control controller=<name> [session=<s> labels=camera|none]`` (``make
+control``) calls ``rig.controllers.<module>.run_closed_loop(params, rig_cfg, rig.seed)`` and
+writes ``reports/control/<name>/`` (``report.md``, ``metrics.json``, ``traces.png``) whole or
+not at all; ``session=<s>`` runs on that session's calibrated models. See docs/controllers.md.
 """
 
 from __future__ import annotations
@@ -26,17 +19,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import hydra
 import matplotlib
 import numpy as np
 from omegaconf import DictConfig
 
-from pipeline.artifacts import flatten
-from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, Config, ConfigError, validate_config
 from pipeline.evaluate.metrics import regression_metrics
 from pipeline.files import clear_leftovers, exclusive_lock, whole_folder
 from pipeline.live import live_view
+from pipeline.models import flatten
 from pipeline.progress import progress_bar
 from rig.artifact import ArtifactError, load_artifact, resolve_artifact_path
 from rig.controllers import check_params
@@ -483,14 +474,3 @@ def format_summary(summary: dict[str, Any]) -> str:
     ]
     lines += [f"  {k}: {'n/a' if v is None else f'{v:.6g}'}" for k, v in summary["metrics"].items()]
     return "\n".join(lines)
-
-
-@hydra.main(config_path="../configs", config_name="config", version_base="1.3")
-@user_errors
-def main(cfg: DictConfig) -> None:
-    """Entry point: ``python -m pipeline.control controller=<name> key=value ...``."""
-    print(format_summary(run(cfg)))
-
-
-if __name__ == "__main__":
-    run_cli(main)

@@ -1,27 +1,8 @@
 """``make results``: the tables every report wrote, gathered into one dated ``reports/results.md``.
 
-``python -m pipeline.results`` reads what the other commands already wrote under
-``paths.reports`` and copies their tables, each under the report it came from and the date that
-report was written:
-
-==========================================  ====================================
-report                                      written by
-==========================================  ====================================
-``<run>/report.md`` (every run found)       ``make evaluate`` (``make all``)
-``twin/twin_report.md``                     ``make twin-report``
-``grasp/grasp_report.md``                   ``make grasp-report``
-``tactile/tactile_report.md``               ``make tactile-report``
-``control/<name>/metrics.json``             ``make control ARGS="controller=<name>"``
-``new_session/table.md``                    ``make study-new-session``
-``fibre_ablation/table.md``                 ``make study-fibre``
-``fibre_ablation/contact_torque.md``        ``make study-fibre-contact``
-``present_load/table.md``                   ``make study-present-load``
-==========================================  ====================================
-
-A report that is missing is listed as ``not run: make <target>`` and one that cannot be read as
-``unreadable``; neither is an error. The file's header holds the date, the software version and
-the git commit (when the code runs from a git checkout). Nothing is computed here: every figure
-is the report's own.
+``python -m pipeline.results`` copies the tables of the reports under ``paths.reports``, each
+under its report and the date it was written; a missing report is listed as ``not run: make
+<target>``, an unreadable one as ``unreadable``. Nothing is computed here. See docs/results.md.
 """
 
 from __future__ import annotations
@@ -34,10 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import hydra
 from omegaconf import DictConfig
 
-from pipeline.cli import run_cli, user_errors
 from pipeline.config import CONFIG_DIR, validate_config
 from pipeline.files import write_text
 
@@ -302,14 +281,3 @@ def format_summary(summary: ResultsSummary) -> str:
     lines = [f"results -> {summary.path}: {copied} of {len(summary.sources)} reports copied"]
     lines += [f"  {s.title}: {s.state} ({s.command})" for s in summary.missing]
     return "\n".join(lines)
-
-
-@hydra.main(config_path="../configs", config_name="config", version_base="1.3")
-@user_errors
-def main(cfg: DictConfig) -> None:
-    """Entry point: ``python -m pipeline.results [paths.reports=<dir>]``."""
-    print(format_summary(run(cfg)))
-
-
-if __name__ == "__main__":
-    run_cli(main)
