@@ -1,7 +1,5 @@
 """``python -m pipeline.capture key=value ...``; an incomplete capture prints what it kept."""
 
-import sys
-
 import hydra
 from omegaconf import DictConfig
 
@@ -15,9 +13,9 @@ def main(cfg: DictConfig) -> None:
     try:
         print(format_summary(run(cfg)))
     except CaptureIncomplete as exc:
+        # What was kept, then user_errors' one line and the exit code the error carries.
         print(format_summary(exc.summary))
-        print(f"error: {exc}", file=sys.stderr)
-        raise SystemExit(exc.exit_code) from None
+        raise
 
 
 if __name__ == "__main__":
