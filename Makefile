@@ -1,4 +1,4 @@
-# fibercal: `make all` runs the whole chain on the digital twin, `make test` runs the tests.
+# fibercal: `make all` runs every stage on the digital twin, `make test` runs the tests.
 # Both create .venv and install the project into it when it is missing or older than pyproject.toml.
 # Stage targets pass ARGS="key=value ..." through as Hydra overrides.
 
@@ -28,7 +28,7 @@ setup: $(STAMP) ## Create .venv and install fibercal with its dev tools
 	@echo "fibercal installed in $(VENV)"
 
 .PHONY: all
-all: $(STAMP) ## Run the whole chain on fresh twin sessions (capture -> ... -> export)
+all: $(STAMP) ## Run every stage on fresh twin sessions (capture -> ... -> export)
 	$(PY) -m pipeline.run_all $(ARGS)
 
 # The suite runs on TEST_WORKERS pytest-xdist workers, whole files per worker (module and session

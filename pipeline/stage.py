@@ -1,15 +1,10 @@
-"""The face every stage shows, so the chain and the commands treat them alike.
+"""The face every command shows, so ``make all`` and the commands treat them alike.
 
-A stage is a package (or a module) under ``pipeline/`` with three functions:
-
-* ``run(cfg) -> summary``: do the work the config asks for and return what was done, as a
-  JSON-able dict typed by the stage's ``TypedDict`` below (the same dict the stage writes
-  beside its outputs where it writes one);
-* ``needs_run(cfg) -> bool``: whether its outputs are missing or older than its inputs, decided
-  by the stage itself (the chain never looks at another stage's files);
-* ``format_summary(summary) -> str``: the summary as a few lines for the terminal.
-
-``python -m pipeline.<stage>`` runs ``print(format_summary(run(cfg)))`` under Hydra.
+A command is a package under ``pipeline/`` with ``run(cfg) -> summary`` (a JSON-able dict typed
+by a ``TypedDict`` below), ``format_summary(summary) -> str`` and, where outputs can be up to
+date, ``needs_run(cfg) -> bool`` (decided by the stage itself: ``make all`` never looks at
+another stage's files). ``python -m pipeline.<command>`` prints ``format_summary(run(cfg))``
+under Hydra (``tests/pipeline/test_stage.py`` checks the shape). See docs/pipeline.md.
 """
 
 from __future__ import annotations
@@ -61,7 +56,7 @@ class TrainSummary(TypedDict, total=False):
     """One training run: its folder, the networks fitted and over which folds."""
 
     run: str
-    run_dir: str
+    out_dir: str
     fits: int
     folds: list[str]
     excluded_label: dict[str, int]
@@ -86,7 +81,7 @@ class EvaluateSummary(TypedDict, total=False):
     new_session: dict[str, Any]
     figures: list[str]
     timing_s: dict[str, float]
-    report_dir: str
+    out_dir: str
 
 
 class ExportSummary(TypedDict):

@@ -107,3 +107,19 @@ def test_rig_never_imports_pipeline() -> None:
     graph = import_graph()
     wrong = {m: sorted(e for e in graph[m] if e.startswith("pipeline")) for m in graph}
     assert not {m: e for m, e in wrong.items() if m.startswith("rig") and e}
+
+
+def test_every_module_sets_its_exports_once() -> None:
+    """A second ``__all__ = [...]`` silently replaces the first: each module states one."""
+    twice = []
+    for name, path in _modules().items():
+        tree = ast.parse(path.read_text(), str(path))
+        sets = [
+            n
+            for n in tree.body
+            if isinstance(n, ast.Assign | ast.AnnAssign)
+            and "__all__" in ast.unparse(n.targets[0] if isinstance(n, ast.Assign) else n.target)
+        ]
+        if len(sets) > 1:
+            twice.append(name)
+    assert twice == []

@@ -41,7 +41,7 @@ twin:
     # Tuned (pipeline/twin_report/tuning.py): the hysteresis it gives is what keeps the
     # thesis recipe at ~1 deg within one session (the thesis: 1.17); at 0.15 it reached 0.67,
     # at 0.75 / 0.65 under the stiffer springs of the weighted finger 0.85, at 0.9 / 0.8 0.97
-    # on rows with the label-error model but 0.62 on make all's chain.
+    # on rows with the label-error model but 0.62 on make all's rendered sessions.
     flexor_mu_wrap: 1.1
     extensor_mu_wrap: 1.0
     jitter_frac: 0.5              # per session (tuned 0.2 -> 0.5: sheath wear and seating)

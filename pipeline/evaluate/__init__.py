@@ -333,7 +333,7 @@ def run(cfg: DictConfig) -> EvaluateSummary:
         add_checks(metrics)
         metrics["timing_s"] = {"evaluate": round(time.perf_counter() - wall0, 2)}
         write_report(tmp, metrics, info, df, preds, typed.evaluate.plots)
-    metrics["report_dir"] = str(out)
+    metrics["out_dir"] = str(out)
     return metrics
 
 

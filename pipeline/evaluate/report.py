@@ -592,7 +592,7 @@ def summary_lines(m: dict[str, Any]) -> list[str]:
 
 def format_summary(m: dict[str, Any]) -> str:
     """A few lines for the terminal: the thesis recipe, the checks, how often fibercal loses."""
-    lines = [f"evaluate {m['run']} -> {m.get('report_dir', '')} in {m['timing_s']['evaluate']} s"]
+    lines = [f"evaluate {m['run']} -> {m.get('out_dir', '')} in {m['timing_s']['evaluate']} s"]
     for key, rec in m["thesis_protocols"].items():
         lines.append(
             f"  thesis recipe {key}: {rec['rmse_labels']:.2f} deg vs labels "

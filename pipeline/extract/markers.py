@@ -43,9 +43,11 @@ __all__ = [
     "compile_config",
     "detect_in_frame",
     "detect_in_jpeg",
+    "hard_stops_array",
     "joint_angles_from_marker_array",
     "joint_angles_from_markers",
     "marker_centroids_from_frame",
+    "one_opencv_thread",
     "results_to_frame",
 ]
 
@@ -262,12 +264,6 @@ def detect_in_jpeg(
         tracker = MarkerTracker(cfg, hard_stops_deg)
     scale = tracker.params.decode_scale if scale is None else scale
     return tracker.update(decode_jpeg(jpeg_bytes, scale), scale)
-
-
-# The batch helpers need the names above; re-exported here so callers import one module.
-
-
-__all__ = ["angles_from_jpeg_frames", "results_to_frame"]
 
 
 # --------------------------------------------------------------------------------------------

@@ -307,7 +307,7 @@ def _fit_and_write(
 
     with whole_folder(out) as tmp:  # the earlier run or this one, never a mix or neither
         summary = _write_run(tmp, typed, cfg, df, files, folds, tasks, models, truncated)
-    summary.update(run_dir=str(out), fit_s=round(fit_s, 2))
+    summary.update(out_dir=str(out), fit_s=round(fit_s, 2))
     summary["wall_s"] = round(time.perf_counter() - wall0, 2)
     return summary
 
@@ -425,7 +425,7 @@ def format_summary(summary: TrainSummary) -> str:
     """A short closing block for the terminal."""
     excluded = sorted(set(summary["excluded_label"].values()))
     return (
-        f"run {summary['run']} -> {summary['run_dir']}: {summary['fits']} networks over folds "
+        f"run {summary['run']} -> {summary['out_dir']}: {summary['fits']} networks over folds "
         f"{', '.join(summary['folds'])} in {summary['wall_s']:.1f} s\n"
         f"  rows without a camera label left out of angle training: {excluded} per fold"
         + "".join(

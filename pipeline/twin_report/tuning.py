@@ -31,7 +31,7 @@ TUNING_CHANGES: tuple[tuple[str, str, str, str], ...] = (
      "1.1 / 1.0",
      "within-session hysteresis: the one-session RMSE was 0.67 deg at 0.15 (thesis 1.17), 0.85 "
      "at 0.75 once the weighted finger's stiffer hood springs came in, and 0.62 on make all's "
-     "chain at 0.9"),
+     "rendered sessions at 0.9"),
     ("twin.friction.slip_mm", "0.3", "0.5", "a wider friction loop with the friction above"),
     ("twin.friction.jitter_frac", "0.2 -> 0.4", "0.5", "sheath wear and seating per session"),
     ("twin.finger.geometry_jitter_frac", "0.02 -> 0.17", "0.25",

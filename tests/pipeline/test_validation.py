@@ -247,15 +247,15 @@ def test_train_refuses_impossible_labels_and_the_switches_accept_them(
     allow = ["validation.allow_out_of_range=true", "validation.allow_label_sum_mismatch=true"]
     with caplog.at_level(logging.WARNING, logger="pipeline.validation"):
         summary = train.run(_train_cfg(data, out, "run=ok", "session=twin-s2", *allow))
-    assert Path(summary["run_dir"]).is_dir()
+    assert Path(summary["out_dir"]).is_dir()
     assert any("1e+06 deg" in r.getMessage() for r in caplog.records)
     # Evaluate and export of that run accept what it was trained with (its recorded switches),
     # without the switches on their own command line.
     caplog.clear()
     plain = validate_config(_train_cfg(data, out, "run=ok", "session=twin-s2"))
     with caplog.at_level(logging.WARNING, logger="pipeline.validation"):
-        info, df = load_run_data(Path(summary["run_dir"]), plain)
-        check_run_inputs(plain, Path(summary["run_dir"]), info, info["targets"])
+        info, df = load_run_data(Path(summary["out_dir"]), plain)
+        check_run_inputs(plain, Path(summary["out_dir"]), info, info["targets"])
     assert (df["theta_total_deg"] == 1e6).any()
     accepted = [r.getMessage() for r in caplog.records]
     assert any("(accepted: validation.allow_out_of_range=true)" in m for m in accepted)

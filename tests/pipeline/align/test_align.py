@@ -201,7 +201,7 @@ def test_truncated_recording_is_aligned_up_to_its_end(session, tmp_path: Path) -
         train.run(compose(base))
     assert not (tmp_path / "o").exists() or not list((tmp_path / "o").iterdir())
     summary = train.run(compose([*base, "validation.allow_truncated=true"]))
-    run_info = json.loads((Path(summary["run_dir"]) / "run.json").read_text())
+    run_info = json.loads((Path(summary["out_dir"]) / "run.json").read_text())
     assert run_info["truncated_sessions"] == {"cut": report["truncated"]} == summary["truncated"]
     assert "TRUNCATED recording of cut" in train.format_summary(summary)
 

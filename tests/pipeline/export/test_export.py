@@ -144,7 +144,7 @@ def test_a_damaged_newest_version_is_not_reused(fx: RunFixture) -> None:
     assert not export.needs_run(cfg)
     card = target_dir / "v1" / "card.md"
     card.write_text(card.read_text() + "tampered\n")
-    assert export.needs_run(cfg)  # what the chain asks: the same rule as the reuse below
+    assert export.needs_run(cfg)  # what make all asks: the same rule as the reuse below
     out = _export(fx, "export.targets=[theta_total_deg]")
     m = out["models"][0]
     # The same sources, but v1 fails the rig's check: a new version, and the summary says why.

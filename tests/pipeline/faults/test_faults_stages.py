@@ -196,7 +196,7 @@ def test_a_second_train_of_the_run_is_refused_naming_the_first(twin_processed, t
         proc.kill()  # the kernel drops a SIGKILLed holder's lock
         proc.wait(timeout=30)
     summary = train.run(compose([*base, "split=random"]))
-    assert read_run(Path(summary["run_dir"]))["folds"]
+    assert read_run(Path(summary["out_dir"]))["folds"]
 
 
 # -- read-only output folders: align and evaluate ----------------------------------------------
