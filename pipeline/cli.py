@@ -1,26 +1,11 @@
 """Command-line errors: one clear line and a non-zero exit, never a traceback for a user's mistake.
 
-Every stage's ``__main__`` runs through :func:`run_cli`, and its Hydra task function is wrapped
-by :func:`user_errors`:
-
-* a malformed override, a wrong type, an unknown key or a bad group choice is one line naming
-  the key (exit 2) instead of Hydra's block: the overrides are parsed before Hydra runs, and
-  Hydra's own compose raises its error to :func:`run_cli` (``HYDRA_FULL_ERROR`` for the call)
-  instead of printing it;
-* inside the stage, an error a user can cause (a bad value, a missing session or path, an
-  unreadable file, a device that is not attached, another capture of the same session: every
-  ``ValueError``, ``OSError``, :class:`rig.interfaces.DeviceError` and the like) is printed as
-  ``error: <message>`` and exits 1; an interrupt exits 128 + the signal number. SIGTERM is an
-  interrupt like Ctrl-C (:class:`Interrupted`): the stage's ``finally`` blocks run, its worker
-  pools stop, and it says ``error: interrupted (SIGTERM)`` and exits 143.
-
-``HYDRA_FULL_ERROR=1`` or ``debug=true`` on the command line shows the full traceback instead.
-A genuine bug (``TypeError``, ``KeyError``, ...) keeps its traceback.
-
-Hydra composes the whole config twice for one job: once only to read ``hydra.mode``, then to
-run. Without ``--multirun`` or a ``hydra.mode`` override, and with no ``hydra.mode`` in
-``configs/`` (tested), the first can only say "no mode", so :func:`run_cli` skips it: a stage
-starts on one compose.
+Every command's ``__main__`` runs through :func:`run_cli`, its Hydra task wrapped by
+:func:`user_errors`: a bad override is one line naming the key (exit 2), an error a user can
+cause is ``error: <message>`` (exit 1, or the error's ``exit_code``), an interrupt exits 128 +
+the signal number; ``debug=true`` or ``HYDRA_FULL_ERROR=1`` shows the traceback. For one job
+:func:`run_cli` skips Hydra's first compose (it only reads ``hydra.mode``). See
+docs/pipeline.md (running a stage) and docs/reliability.md.
 """
 
 from __future__ import annotations

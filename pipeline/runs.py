@@ -1,21 +1,6 @@
-"""The training-run format: what ``make train`` writes under ``outputs/<run>/`` and what
-``make evaluate`` and ``make export`` read.
-
-Layout::
-
-    outputs/<run>/run.json                       what was trained, on what (see RunInfo keys)
-    outputs/<run>/folds/<fold>/<target>.npz      network parameters (rig.mlp.save_params)
-    outputs/<run>/folds/<fold>/<target>.json     training record: ranges, alpha, beta, gamma, ...
-    outputs/<run>/folds/<fold>/predictions.parquet   test rows with pred_<target>, std_<target>
-    outputs/<run>/folds/<fold>/train_rows.parquet    (session, frame) of the training rows
-
-Folds: ``random`` (the 70/30 split), ``loso-<session>`` (one per held-out session) and
-``deploy`` (every row; the network that is exported). ``run.json`` keys: ``schema_version``,
-``run``, ``created``, ``software_version``, ``config`` (resolved, without ``hydra``),
-``features``, ``feature_units``, ``targets``, ``split``, ``sessions``, ``training_files``
-(path -> SHA-256 of every processed file read), ``folds`` (list of ``{name, train_sessions,
-test_sessions, n_train, n_test}``), ``truncated_sessions`` (session -> why its recording is
-short, for those trained on with ``validation.allow_truncated``).
+"""The training-run format: what ``make train`` writes under ``outputs/<run>/`` (``run.json``,
+``folds/<fold>/``) and what ``make evaluate`` and ``make export`` read. The layout, the folds
+and the keys of ``run.json``: docs/design.md §9.
 """
 
 from __future__ import annotations

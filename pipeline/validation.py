@@ -1,19 +1,10 @@
 """Physical checks of a processed table at the door of every stage that reads one.
 
-A table's labels and readings must be ones the rig can produce (``configs/rig``): joint angles
-inside the hard stops (with the extract stage's ``markers.angle_margin_deg``), a total that is
-DIP + PIP + MCP within ``rig.camera.label_sum_tolerance_deg``, tendon travels inside
-``rig.motor.safe_travel_mm`` (with ``travel_margin_mm``), a contact force between 0 and what the
-stage's two load cells can read, a photodiode voltage inside the ADC's range, finite readings.
-A session must also be one session's worth of data: no row repeated under a new frame number,
-travels and light that change, at least ``validation.min_rows`` rows, and (when angles are
-trained) at least one camera-labelled frame.
-
-:func:`check_table` raises :class:`TableValueError` naming the file, the session, the row and
-the column of the first violation; each kind has a ``validation.allow_*`` switch
-(:class:`pipeline.config.ValidationConfig`) that turns it into a logged warning instead. A
-reading that is not finite and an empty table are refused whatever the switches say: no stage
-can use them.
+:func:`check_table` raises :class:`TableValueError` naming the file, session, row and column of
+the first label or reading the rig cannot produce (``configs/rig``), or of a table that is not
+one session's worth of data; each kind has a ``validation.allow_*`` switch that makes it a
+warning (a non-finite reading and an empty table are always refused). The checks and their
+bounds: docs/pipeline.md (checks at the door).
 """
 
 from __future__ import annotations

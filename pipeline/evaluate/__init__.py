@@ -1,16 +1,10 @@
-"""Evaluate stage: a training run against the labels, the truth and the baselines (DESIGN §7).
+"""Evaluate stage: a training run against the labels, the truth and the baselines.
 
-``python -m pipeline.evaluate run=<run>`` reads ``outputs/<run>/`` (:mod:`pipeline.runs`) and the
-processed sessions it was trained on (their SHA-256 must still match), fits every baseline of
-``evaluate.baselines`` (:mod:`pipeline.evaluate.baselines`) on exactly the model's training
-rows of every fold, runs the thesis recipe on the thesis's own three protocols (one session
-70/30, three sessions pooled 70/30, an unseen session) with fibercal as deployed beside it
-(:mod:`pipeline.evaluate.deployed`), checks the goals of ``configs/evaluation/goals.yaml``
-(:mod:`pipeline.evaluate.goals`), and writes ``reports/<run>/``:
-``metrics.json``, PNG plots and ``report.md`` (:mod:`pipeline.evaluate.report`,
-:mod:`pipeline.evaluate.plots`). The report directory is written beside and renamed into
-place whole, so a failed or killed evaluation leaves the earlier report; what a killed one left
-is removed by the next.
+``python -m pipeline.evaluate run=<run>`` reads ``outputs/<run>/`` and the processed sessions it
+was trained on (their SHA-256 must match), fits every baseline on the model's training rows of
+every fold, runs the thesis recipe on the thesis's three protocols with fibercal as deployed
+beside it, checks the goals, and writes ``reports/<run>/`` whole (``metrics.json``, plots,
+``report.md``). See docs/pipeline.md (evaluate) and docs/design.md §7.
 """
 
 from __future__ import annotations

@@ -1,18 +1,9 @@
 """Baselines the model is measured against, each fitted on exactly the model's training rows.
 
-Every baseline has ``fit(X, y) -> self`` and ``predict(X) -> (mean, std | None)``:
-
-- ``thesis``: the dissertation's recipe exactly (trainbr, 15 hidden neurons, the three inputs
-  flexor_mm, extensor_mm, intensity_ratio, camera labels; ``configs/model/thesis.yaml``);
-- ``linear``: ordinary least squares with an intercept on the model's inputs, std from the
-  residual variance (the scale a straight line already reaches);
-- ``kinematics``: no learning at all: the tendon travels inverted through the nominal Table 6
-  geometry and ``finger.coupling`` (:mod:`rig.kinematics`); angles only;
-- ``gp``: a Gaussian process (RBF + white noise, hyperparameters by marginal likelihood) on a
-  random subsample of the training rows (``evaluate.gp_max_rows``; O(n^3), so it must be);
-- ``mlp``: scikit-learn's MLPRegressor (one tanh layer, L-BFGS) with its L2 penalty ``alpha``
-  chosen by k-fold cross-validation over ``evaluate.mlp_alphas``, on at most
-  ``evaluate.mlp_max_rows`` rows.
+Every baseline has ``fit(X, y) -> self`` and ``predict(X) -> (mean, std | None)``: ``thesis``
+(the dissertation's recipe, ``configs/model/thesis.yaml``), ``linear``, ``kinematics`` (the
+nominal geometry inverted, no learning), ``gp`` and ``mlp``. What each is and its settings:
+docs/pipeline.md (evaluate).
 """
 
 from __future__ import annotations

@@ -1,14 +1,9 @@
 """fibercal as deployed, beside the thesis recipe on the thesis's three protocols.
 
-On the rig a session is met by a model that never saw it, calibrated on the session's routine
-(``make calibrate``). Here each session's leave-one-session-out model plays that part: its
-deployed estimate (prior plus weighted correction, :func:`pipeline.evaluate.routine_length.
-fold_estimate`), calibrated on the session's own routine with the fold's session prior in every
-mode (:func:`pipeline.train.session_shift.mode_estimates`: ``rig.session_calibration.fit_session``
-on the routine's rows, as ``pipeline.calibrate`` fits them), or uncalibrated. Those estimates
-are then scored on each protocol's test rows after the routine, beside the recipe on the same
-rows: one session 70/30 (the recipe trained on 70 % of that very session), three sessions pooled
-70/30, and the unseen session.
+Each session's leave-one-session-out model plays the model that meets a new mounting: its
+deployed estimate, uncalibrated and calibrated on the session's own routine in every mode
+(:func:`pipeline.train.session_shift.mode_estimates`), scored on each protocol's test rows after
+the routine beside the recipe. See docs/pipeline.md (evaluate) and docs/design.md §7.
 """
 
 from __future__ import annotations

@@ -1,15 +1,8 @@
 """Plots of an evaluation (matplotlib, Agg): where a person would rather look than read numbers.
 
-- ``regression.png``: estimate vs label per target, the random fold and every unseen fold
-  pooled as the tables pool them, with the tables' R and RMSE;
-- ``estimate_vs_time.png``: the total-angle estimate of an unseen session over time with its
-  95 % band, the labels and the truth, the calibration routine shaded (the thesis's Figure 48);
-- ``intensity_loss.png``: loss ``10 log10(I/I0)`` against total angle per session (Figure 43);
-- ``force_vs_intensity.png``: tip force against intensity ratio in the presses, by posture;
-- ``loading_loops.png``: total angle against flexor travel, loading and unloading apart;
-- ``rmse_by_method.png``: total-angle RMSE of the model and every baseline, both protocols;
-- ``new_session.png``: the held-out sessions after their routine, RMSE and coverage by mode;
-- ``routine_length.png``: RMSE after the routine against its length, by mode and target.
+One PNG per view (regression, estimate against time with its 95 % band, intensity loss, force
+against intensity, loading loops, RMSE by method, the new session, the routine's length); the
+list and what each shows: docs/pipeline.md (evaluate).
 """
 
 from __future__ import annotations
