@@ -101,7 +101,7 @@ def _card(fit: TactileFit, version: str, seed: int) -> str:
     s1, s2, s3 = THESIS_FIT
     return (
         f"# tactile_tilt {version}\n\n"
-        f"The tactile pad's tilt fit, fitted on a twin tilt sweep (rig seed {seed}, "
+        f"The tactile pad's tilt calibration, fitted on a twin tilt sweep (rig seed {seed}, "
         f"{fit.material}): I/I0 = {fit.p1_per_deg:.5f} theta_deg + {fit.p2:.4f}, RMSE "
         f"{fit.rmse:.4f} over {fit.n_points} points, "
         f"{fit.tilt_range_deg[0]:.1f}-{fit.tilt_range_deg[1]:.1f} deg.\n\n"
