@@ -17,6 +17,7 @@ from pipeline.grasp_report import (
     Row,
     Runs,
     format_summary,
+    needs_run,
     robust_counts,
     rows_from_runs,
     run,
@@ -49,7 +50,9 @@ def test_report_runs_every_grasp_config_and_judges_every_claim(
     # The composed default config is the same twin and seed as the fixture's runs.
     cfg = compose([f"paths.reports={tmp_path}"])
     assert cfg.rig.seed == 0 and cfg.rig.kind == "twin"
+    assert needs_run(cfg)
     result = run(cfg, runs, study)
+    assert not needs_run(cfg)
     out = tmp_path / "grasp"
     assert Path(result["out_dir"]) == out
     for name in ("fig13_table3.png", "fig16_17_bottle.png", "grasp_report.md", "metrics.json"):
