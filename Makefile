@@ -11,8 +11,8 @@ ARGS ?=
 
 .DEFAULT_GOAL := help
 
-# rig/_native.c is compiled at install: an edit to it reinstalls.
-$(STAMP): pyproject.toml rig/_native.c
+# rig/estimator/_native.c is compiled at install: an edit to it reinstalls.
+$(STAMP): pyproject.toml rig/estimator/_native.c
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'

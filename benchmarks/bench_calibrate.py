@@ -2,8 +2,8 @@
 
 On the newest artifact of every target under ``models/`` (``make all``) and a default session's
 routine, one thread, alternating rounds: the deployed estimates and the Bayesian update
-(``rig.session_calibration.fit_session``), against the named baseline, a trainbr network of the
-shipped size refitted on the same routine rows for every target. See
+(``rig.estimator.session_calibration.fit_session``), against the named baseline, a trainbr network
+of the shipped size refitted on the same routine rows for every target. See
 docs/session_calibration.md ("The update").
 
     python benchmarks/bench_calibrate.py [--session twin-s1] [--rounds 3]
@@ -25,7 +25,7 @@ import torch
 from pipeline.calibrate import base_versions, estimate_rows, routine_rows
 from pipeline.train.brnn import BayesianRegularizedMLP
 from rig.estimator import LiveEstimator
-from rig.session_calibration import fit_session, known_values
+from rig.estimator.session_calibration import fit_session, known_values
 
 
 def calibrate_in_memory(estimators: dict[str, LiveEstimator], rows: pd.DataFrame) -> None:

@@ -4,7 +4,7 @@ On the newest artifact of every target under ``models/`` (``make all``) and a to
 fresh twin session's when ``--session-file`` is missing), one thread, alternating rounds: the
 touch update in memory (contacts, the joint update through the kinematics, every target
 adapted: ``pipeline.calibrate.touch``) against the named baseline, ``labels=camera`` in memory
-(``rig.session_calibration.fit_session``). See docs/session_calibration.md ("Time").
+(``rig.estimator.session_calibration.fit_session``). See docs/session_calibration.md ("Time").
 
     python benchmarks/bench_calibrate_touch.py [--rounds 3]
 """
@@ -25,7 +25,7 @@ from pipeline.calibrate import base_versions, estimate_rows
 from pipeline.calibrate.touch import touch_data, touch_routine_rows
 from pipeline.config import compose, validate_config
 from rig.estimator import LiveEstimator
-from rig.session_calibration import fit_session, known_values
+from rig.estimator.session_calibration import fit_session, known_values
 from rig.touch_calibration import JOINT_TARGETS, TOTAL_TARGET, fit_touch
 
 ANGLES = (*JOINT_TARGETS, TOTAL_TARGET)

@@ -25,12 +25,12 @@ import numpy as np
 import onnxruntime as ort
 import torch
 
-import rig.mlp
-from rig.artifact import calibrated_sessions
-from rig.estimator import Estimate, EstimatorBank, LiveEstimator
+import rig.estimator.mlp
+from rig.estimator import Estimate, EstimatorBank, LiveEstimator, load_all
+from rig.estimator.artifact import calibrated_sessions
+from rig.estimator.mlp import BlockMLP, StackedMLP, native_evaluate
+from rig.estimator.scalar_path import FAST_TYPES, ScalarPrior, picker
 from rig.kinematics import ticks_from_mm
-from rig.mlp import BlockMLP, StackedMLP, native_evaluate
-from rig.scalar_path import FAST_TYPES, ScalarPrior, picker
 
 ONE = "theta_total_deg"
 
@@ -168,7 +168,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     try:
-        bank = LiveEstimator.load_all(args.models)
+        bank = load_all(args.models)
     except Exception as exc:
         sys.exit(f"bench_estimator: {exc}; run `make all` first to export the shipped models")
     bank_cal = calibrated_bank(args.models, bank, args.session)
@@ -176,12 +176,14 @@ def main() -> None:
     # A target whose network reaches the estimate (a prior's weight above 0, or no prior).
     with_net = [bank[t] for t in bank if bank[t]._use_network]
     net_one = next((e for e in with_net if e.prior is not None), with_net[0] if with_net else None)
-    if rig.mlp.NATIVE is None:
-        print("note: rig._native is not built (pip install -e .): the numpy pass ships here")
+    if rig.estimator.mlp.NATIVE is None:
+        print(
+            "note: rig.estimator._native is not built (pip install -e .): the numpy pass ships here"
+        )
     # The same artifacts on the numpy network pass (an install without a compiler).
-    native, rig.mlp.NATIVE = rig.mlp.NATIVE, None
-    bank_numpy = LiveEstimator.load_all(args.models)
-    rig.mlp.NATIVE = native
+    native, rig.estimator.mlp.NATIVE = rig.estimator.mlp.NATIVE, None
+    bank_numpy = load_all(args.models)
+    rig.estimator.mlp.NATIVE = native
     net_numpy = bank_numpy[net_one.target] if net_one is not None else None
     print(f"artifacts: {bank!r}")
 
@@ -402,7 +404,7 @@ def calibrated_bank(models: str, bank: EstimatorBank, session: str | None) -> Es
             print("note: no session is calibrated for every target: the calibrated bank is skipped")
             return None
         session = camera[0][: -len("-camera")]
-    return LiveEstimator.load_all(models, session=session)
+    return load_all(models, session=session)
 
 
 def _weight(est: LiveEstimator) -> float:
@@ -411,7 +413,7 @@ def _weight(est: LiveEstimator) -> float:
 
 
 def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us: float) -> None:
-    """Each piece of the bank's scalar path (``rig.estimator._bank_fast_path``) alone on the
+    """Each piece of the bank's scalar path (``rig.estimator.bank._bank_fast_path``) alone on the
     same rows, rebuilt here from the same objects: where the microseconds go."""
     ests = [bank[t] for t in bank.targets]
     union = bank.inputs
@@ -452,7 +454,7 @@ def breakdown(bank: EstimatorBank, rows: list[dict[str, float]], bank_median_us:
                 spread(total)
 
     def finish(v: tuple) -> None:
-        # The bank's per-target step (rig.estimator._bank_fast_path) on fixed numbers.
+        # The bank's per-target step (rig.estimator.bank._bank_fast_path) on fixed numbers.
         result = {}
         for e in ests:
             adjusted, weight, shift_var, fit = e._final  # type: ignore[misc]

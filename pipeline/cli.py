@@ -18,7 +18,7 @@ import sys
 from collections.abc import Callable, Iterator
 from typing import Any
 
-from rig.front_end import NotZeroedError
+from rig.estimator.front_end import NotZeroedError
 from rig.interfaces import DeviceError
 
 #: Errors a user can cause from the command line (everything else is a bug: traceback).

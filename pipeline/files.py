@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rig.manifest import sha256_file
+from rig.estimator.manifest import sha256_file
 
 if TYPE_CHECKING:  # annotations only: a stage that writes no table never imports pandas
     import pandas as pd

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.files import errors_naming, exchange_folders, read_json, write_json
-from rig.artifact import list_versions, version_number
+from rig.estimator.artifact import list_versions, version_number
 
 __all__ = [
     "LOCK",

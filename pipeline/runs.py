@@ -13,7 +13,7 @@ import numpy as np
 
 from pipeline import files
 from pipeline.files import sha256_file, write_json
-from rig.mlp import load_params, save_params
+from rig.estimator.mlp import load_params, save_params
 
 #: ``sha256_file`` and ``write_json`` are re-exported: a run records the SHA-256 of every file it
 #: read and writes its records as JSON.

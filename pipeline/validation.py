@@ -462,7 +462,7 @@ def checked_frame(
 def model_inputs(models_dir: str | os.PathLike[str]) -> dict[str, str]:
     """Input column -> ``"<target> <version>"`` of the newest version of every target under
     ``models_dir`` that takes it (none when there are no models: the stage says so itself)."""
-    from rig.artifact import MODEL_JSON, list_versions
+    from rig.estimator.artifact import MODEL_JSON, list_versions
 
     out: dict[str, str] = {}
     root = Path(models_dir)

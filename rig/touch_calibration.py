@@ -6,9 +6,9 @@ The forward kinematics ties it to the joints (:func:`rig.touch.contact_position_
     s_i = g(theta_i) + o + b_i beta + e_i,   theta_ij = m_ij + x_ij' w_j,
 
 ``m_ij`` the deployed estimate of joint ``j`` on the rows just before the contact, ``x_ij`` its
-session-model design row (:func:`rig.session_calibration.design`), ``w_j`` that joint's session
-curve, ``o`` the mounting's offset along the axis and ``beta`` its pitch. The total angle's own
-curve is tied to the joints' by ``m_tot,i + x_tot,i' w_tot = sum_j theta_ij``, and the rest pins
+session-model design row (:func:`rig.estimator.session_calibration.design`), ``w_j`` that joint's
+session curve, ``o`` the mounting's offset along the axis and ``beta`` its pitch. The total angle's
+own curve is tied to the joints' by ``m_tot,i + x_tot,i' w_tot = sum_j theta_ij``, and the rest pins
 every curve's first knot as in ``labels=none``. The prior is each target's session prior
 (block-diagonal), the mounting's from ``stage.touch``; the constraints are linearised about the
 current mean and the Gaussian update repeated (Gauss-Newton). docs/session_calibration.md gives
@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rig.config import FingerConfig, StageTouchConfig
-from rig.session_calibration import SessionFit, SessionPrior, design, pose_groups
+from rig.estimator.session_calibration import SessionFit, SessionPrior, design, pose_groups
 from rig.touch import Mounting, contact_jacobian, contact_position_mm
 
 #: The joint targets in the order of the kinematics (DIP, PIP, MCP), and the total.

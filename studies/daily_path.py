@@ -1,5 +1,5 @@
 """Accuracy on the daily path (``make study-daily-path``): fresh twin mountings through
-``make session`` and ``LiveEstimator.load_all(session=...)``, scored against the truth.
+``make session`` and ``load_all(session=...)``, scored against the truth.
 
 Each fresh session goes through :mod:`pipeline.session` with ``labels=none`` and with
 ``labels=camera``; the three banks are scored on its table (RMSE, 95 % coverage, share valid,
@@ -24,9 +24,9 @@ from pipeline import session
 from pipeline.calibrate import base_versions, estimate_rows
 from pipeline.config import compose, validate_config
 from pipeline.evaluate.metrics import Z95
-from rig.artifact import sha256_file
-from rig.estimator import LiveEstimator
-from rig.session_calibration import ROUTINE_PHASES, SessionPrior, fit_session
+from rig.estimator import LiveEstimator, load_all
+from rig.estimator.artifact import sha256_file
+from rig.estimator.session_calibration import ROUTINE_PHASES, SessionPrior, fit_session
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOLS = ("sweep", "random", "press", "mixed")
@@ -81,9 +81,9 @@ def record(root: Path, models: Path, protocol: str, seed: int, routine_s: float)
 
 def banks(models: Path, name: str) -> dict[str, dict[str, LiveEstimator]]:
     """The three banks of session ``name``, as the rig loads them."""
-    out = {"uncalibrated": LiveEstimator.load_all(models)}
+    out = {"uncalibrated": load_all(models)}
     for labels in ("none", "camera"):
-        out[labels] = LiveEstimator.load_all(models, session=name, labels=labels)
+        out[labels] = load_all(models, session=name, labels=labels)
     return {mode: dict(bank.estimators) for mode, bank in out.items()}
 
 
@@ -218,7 +218,7 @@ def loads_as_read(
     from pipeline.align import align_recording
     from pipeline.calibrate import fit_target
     from pipeline.recording import read_recording
-    from rig.session_calibration import SessionFit
+    from rig.estimator.session_calibration import SessionFit
 
     cfg = validate_config(compose(["align.load_tau_s=0"]))
 

@@ -20,7 +20,7 @@ import new_session
 
 from pipeline import export, train
 from pipeline.config import compose, validate_config
-from rig.artifact import list_versions
+from rig.estimator.artifact import list_versions
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -22,9 +22,9 @@ import pandas as pd
 from pipeline import align, calibrate, capture, extract
 from pipeline.config import compose, validate_config
 from pipeline.evaluate.metrics import Z95
-from rig.artifact import list_versions
 from rig.estimator import LiveEstimator
-from rig.session_calibration import ROUTINE_PHASES
+from rig.estimator.artifact import list_versions
+from rig.estimator.session_calibration import ROUTINE_PHASES
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -26,8 +26,8 @@ from pipeline.calibrate.touch import later_rows, touch_data, touch_routine_rows
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
 from pipeline.dataset.twin import twin_session
-from rig.artifact import list_versions
 from rig.estimator import LiveEstimator
+from rig.estimator.artifact import list_versions
 from rig.touch import Mounting, contact_position_mm
 from rig.touch_calibration import (
     JOINT_TARGETS,

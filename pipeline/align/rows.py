@@ -402,7 +402,7 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
             "direction": np.ones(n, np.int8),
             "phase": _phase_at(rec.phases, exposure_ns),
             # Beyond the schema: the motors' present loads (a tendon-tension proxy models may
-            # take as inputs, as rig.front_end passes them), the stage, the exposure time.
+            # take as inputs, as rig.estimator.front_end passes them), the stage, the exposure time.
             "flexor_load": v["flexor_load"],
             "extensor_load": v["extensor_load"],
             "tendon_force_n": v["tendon_force_n"],

@@ -40,9 +40,20 @@ from pipeline.live import live_view
 from pipeline.publish import publish_version
 from pipeline.stage import CalibrateSummary
 from pipeline.validation import checked_frame, model_inputs, read_checked
-from rig.artifact import MODEL_JSON, calibrated_name, list_versions, sha256_file, write_manifest
 from rig.estimator import Estimate, LiveEstimator
-from rig.session_calibration import ROUTINE_PHASES, fit_session, known_values, stall_reason
+from rig.estimator.artifact import (
+    MODEL_JSON,
+    calibrated_name,
+    list_versions,
+    sha256_file,
+    write_manifest,
+)
+from rig.estimator.session_calibration import (
+    ROUTINE_PHASES,
+    fit_session,
+    known_values,
+    stall_reason,
+)
 
 log = logging.getLogger(__name__)
 
@@ -256,7 +267,7 @@ def write_adapted(
                 f"\n## Session calibration\n\nAdapted to session `{session}` from `{base.name}` "
                 f"on its calibration routine (labels: {labels}): the base estimate `m` plus the "
                 "session's curve over `m` and the loading direction, its std the posterior "
-                f"predictive (`rig.session_calibration`). {onnx_note}\n"
+                f"predictive (`rig.estimator.session_calibration`). {onnx_note}\n"
             )
         write_manifest(tmp)
 

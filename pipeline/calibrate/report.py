@@ -34,8 +34,8 @@ def render_report(summary: dict[str, Any], held_out_folds: int) -> str:
         "",
         f"The routine's {summary['rows']} rows ({t[0]:.2f}-{t[1]:.2f} s) from `{source}`, "
         f"fitted in {summary['compute_s']:.2f} s: every target's newest base version adapted "
-        "to the session (`rig.session_calibration`; docs/session_calibration.md). Every figure "
-        "in `summary.json` too.",
+        "to the session (`rig.estimator.session_calibration`; docs/session_calibration.md). "
+        "Every figure in `summary.json` too.",
         "",
     ]
     if labels == "none":

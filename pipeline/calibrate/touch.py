@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from rig.estimator import LiveEstimator
-from rig.session_calibration import ROUTINE_PHASES, SessionPrior, fit_session
+from rig.estimator.session_calibration import ROUTINE_PHASES, SessionPrior, fit_session
 from rig.touch_calibration import (
     JOINT_TARGETS,
     TOTAL_TARGET,

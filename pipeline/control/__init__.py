@@ -29,10 +29,10 @@ from pipeline.files import clear_leftovers, exclusive_lock, whole_folder
 from pipeline.live import live_view
 from pipeline.models import flatten
 from pipeline.progress import progress_bar
-from rig.artifact import ArtifactError, load_artifact, resolve_artifact_path
 from rig.controllers import check_params
 from rig.controllers.safety import ControlRun
-from rig.estimator import EstimatorBank, LiveEstimator
+from rig.estimator import EstimatorBank, LiveEstimator, load_all
+from rig.estimator.artifact import ArtifactError, load_artifact, resolve_artifact_path
 from rig.interfaces import live_sink_scope
 
 matplotlib.use("Agg")
@@ -174,7 +174,7 @@ def session_models(typed: Config, name: str, module: str, params: dict[str, Any]
     for key in keys:
         if typed.session:
             target = needs or _target_of(params[key])
-            bank = LiveEstimator.load_all(
+            bank = load_all(
                 typed.paths.models, [target], session=typed.session, labels=typed.labels
             )
         else:

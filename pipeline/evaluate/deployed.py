@@ -18,7 +18,7 @@ from pipeline.evaluate.routine_length import fold_estimate
 from pipeline.folds import Fold
 from pipeline.runs import fold_dir
 from pipeline.train.session_shift import mode_estimates
-from rig.session_calibration import ROUTINE_PHASES, SessionPrior
+from rig.estimator.session_calibration import ROUTINE_PHASES, SessionPrior
 
 #: The target the thesis's protocols score.
 TOTAL = "theta_total_deg"
@@ -27,7 +27,7 @@ Estimates = dict[str, tuple[np.ndarray, np.ndarray]]
 
 
 def routine_mask(rows: pd.DataFrame) -> np.ndarray:
-    """Rows of the calibration routine (``rig.session_calibration.ROUTINE_PHASES``)."""
+    """Rows of the calibration routine (``rig.estimator.session_calibration.ROUTINE_PHASES``)."""
     return rows["phase"].astype(str).isin(ROUTINE_PHASES).to_numpy()
 
 
@@ -35,8 +35,9 @@ def deployed_estimates(
     run_dir: Path, df: pd.DataFrame, folds: list[Fold], finger: Any, target: str = TOTAL
 ) -> Estimates:
     """``{mode: (value, std)}`` over every row of ``df``: each session's LOSO model, calibrated
-    on its routine in each mode of ``rig.session_calibration.INTERVAL_MODES`` (uncalibrated
-    first). NaN on the routine's rows and on sessions with no LOSO model or session prior."""
+    on its routine in each mode of ``rig.estimator.session_calibration.INTERVAL_MODES``
+    (uncalibrated first). NaN on the routine's rows and on sessions with no LOSO model or
+    session prior."""
     out: Estimates = {}
     for fold in folds:
         fdir = fold_dir(run_dir, fold.name)

@@ -17,7 +17,7 @@ import yaml
 
 from pipeline.config import CONFIG_DIR
 from pipeline.folds import ANGLE_TARGETS
-from rig.session_calibration import LABEL_MODES
+from rig.estimator.session_calibration import LABEL_MODES
 
 GOALS_PATH = Path(CONFIG_DIR) / "evaluation" / "goals.yaml"
 SECTIONS = ("daily_path", "coverage", "baselines", "thesis_unseen", "first_design_targets")

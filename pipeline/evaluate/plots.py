@@ -15,7 +15,7 @@ import pandas as pd
 
 from pipeline.evaluate.goals import unit_of
 from pipeline.evaluate.metrics import Z95
-from rig.session_calibration import INTERVAL_MODES, ROUTINE_PHASES
+from rig.estimator.session_calibration import INTERVAL_MODES, ROUTINE_PHASES
 
 
 def _unit(target: str, brackets: bool = False) -> str:

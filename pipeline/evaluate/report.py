@@ -221,10 +221,10 @@ def _u(target: str) -> str:
 
 
 def _modes(by_mode: dict[str, Any]) -> list[str]:
-    """The calibration modes present, in :data:`rig.session_calibration.INTERVAL_MODES` order
-    (uncalibrated, then each routine's labels), any other mode after them: a new mode is a
+    """The calibration modes present, in :data:`rig.estimator.session_calibration.INTERVAL_MODES`
+    order (uncalibrated, then each routine's labels), any other mode after them: a new mode is a
     new column."""
-    from rig.session_calibration import INTERVAL_MODES
+    from rig.estimator.session_calibration import INTERVAL_MODES
 
     known = [m for m in INTERVAL_MODES if m in by_mode]
     return known + sorted(set(by_mode) - set(INTERVAL_MODES))
@@ -453,7 +453,7 @@ def _routine_length_lines(rl: dict[str, Any]) -> list[str]:
     """Error against the routine's length: the same mountings after routines of each length."""
     if not rl:
         return []
-    from rig.session_calibration import ROUTINE_REST_S
+    from rig.estimator.session_calibration import ROUTINE_REST_S
 
     targets = list(rl["targets"])
     once = none_repeats(rl)

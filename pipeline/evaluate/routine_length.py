@@ -26,9 +26,9 @@ from pipeline.folds import Fold
 from pipeline.runs import fold_dir, load_model
 from pipeline.train import predict_finite, prior_values
 from pipeline.train.session_shift import pooled_figures, routine_length_scores, routine_span_s
+from rig.estimator.mlp import mlp_predict_numpy
+from rig.estimator.session_calibration import SessionPrior
 from rig.features import make_prior
-from rig.mlp import mlp_predict_numpy
-from rig.session_calibration import SessionPrior
 
 Estimate = Callable[[pd.DataFrame], tuple[np.ndarray, np.ndarray]]
 

@@ -1,9 +1,9 @@
 """Export stage: a training run's networks become versioned artifacts ``models/<target>/<vN>/``.
 
-``python -m pipeline.export`` (``make export``) takes the newest run under ``paths.outputs``
-(or ``export.run=<name>``) and, for every target (or ``export.targets=[...]``), the network of
-``export.fold`` (``deploy``), and writes the artifact of :mod:`rig.artifact`, verified with the
-rig's own loader and published whole by :func:`pipeline.publish.publish_version` under the
+``python -m pipeline.export`` (``make export``) takes the newest run under ``paths.outputs`` (or
+``export.run=<name>``) and, for every target (or ``export.targets=[...]``), the network of
+``export.fold`` (``deploy``), and writes the artifact of :mod:`rig.estimator.artifact`, verified
+with the rig's own loader and published whole by :func:`pipeline.publish.publish_version` under the
 target's lock. Version numbers are never reused; re-exporting the same files reuses the newest
 version unless ``export.force=true``. See docs/artifacts.md.
 """
@@ -27,7 +27,7 @@ from pipeline.progress import progress_bar
 from pipeline.publish import REGISTRY, next_version, publish_version, record_issued, target_lock
 from pipeline.runs import RunError, fold_dir, read_json, read_run, sha256_file, write_json
 from pipeline.stage import ExportSummary
-from rig.artifact import (
+from rig.estimator.artifact import (
     CARD,
     MODEL_JSON,
     ONNX,
@@ -37,7 +37,7 @@ from rig.artifact import (
     load_artifact,
     write_manifest,
 )
-from rig.mlp import load_params, save_params
+from rig.estimator.mlp import load_params, save_params
 
 log = logging.getLogger(__name__)
 

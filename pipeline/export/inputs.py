@@ -22,7 +22,7 @@ from pipeline.validation import (
     raise_or_warn,
     read_checked,
 )
-from rig.mlp import load_params
+from rig.estimator.mlp import load_params
 
 
 def check_run_inputs(cfg: Config, run_dir: Path, info: dict[str, Any], targets: list[str]) -> None:

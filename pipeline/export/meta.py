@@ -1,6 +1,6 @@
 """What goes into an artifact's ``model.json``: the metadata :mod:`pipeline.export` writes.
 
-Keys (:data:`rig.artifact.MODEL_KEYS` and more): ``inputs`` (name, unit, training range),
+Keys (:data:`rig.estimator.artifact.MODEL_KEYS` and more): ``inputs`` (name, unit, training range),
 ``scaling``, ``output``, ``network``, ``validity`` (the estimator's rules), ``front_end``
 (direction deadband, I0 rule, motor and board geometry from the run's resolved config),
 ``metrics`` (``training``: the fit's own figures; ``evaluation``: the run's
@@ -24,8 +24,8 @@ import rig
 from pipeline.config import ExportConfig
 from pipeline.export.model_card import unit_of
 from pipeline.runs import fold_dir, sha256_file
-from rig.artifact import SCHEMA_VERSION, canonical_json, sha256_bytes
 from rig.config import default_rig
+from rig.estimator.artifact import SCHEMA_VERSION, canonical_json, sha256_bytes
 from rig.features import DIRECTION_DEADBAND_MM, FEATURE_UNITS
 
 
@@ -116,7 +116,7 @@ def build_meta(
     ec: ExportConfig,
     not_evaluated: str | None = None,
 ) -> dict[str, Any]:
-    """The content of ``model.json`` (keys: :data:`rig.artifact.MODEL_KEYS` and more);
+    """The content of ``model.json`` (keys: :data:`rig.estimator.artifact.MODEL_KEYS` and more);
     ``evaluation`` only of this very run (:func:`~pipeline.export.model_card.evaluation_of_run`),
     else ``None`` and ``not_evaluated`` says why."""
     features = list(record.get("features") or info["features"])
@@ -172,7 +172,8 @@ def build_meta(
         "correction_weight": float(record.get("correction_weight", 1.0)),
         "session_shift_std": float(record.get("session_shift_std", 0.0)),
         # How far sessions move this target, the prior of a session calibration
-        # (rig.session_calibration, pipeline.calibrate); None without a routine in training.
+        # (rig.estimator.session_calibration, pipeline.calibrate); None without a routine in
+        # training.
         "session_calibration_prior": record.get("session_calibration"),
         "metrics": {
             "training": training_metrics,

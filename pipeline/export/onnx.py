@@ -1,9 +1,9 @@
 """The exported network as an ONNX graph: mean and MacKay predictive std, in float64.
 
 Built node by node with :mod:`onnx.helper` from the parameter dict
-:func:`rig.mlp.mlp_predict_numpy` evaluates, with the same arithmetic; a calibrated version's
-graph adds the prior, the weight and the session curve. The graph's arithmetic and its inputs
-and outputs: docs/artifacts.md (ONNX of a base version, of a calibrated version).
+:func:`rig.estimator.mlp.mlp_predict_numpy` evaluates, with the same arithmetic; a calibrated
+version's graph adds the prior, the weight and the session curve. The graph's arithmetic and its
+inputs and outputs: docs/artifacts.md (ONNX of a base version, of a calibrated version).
 """
 
 from __future__ import annotations
@@ -277,13 +277,13 @@ def build_estimate_onnx(
     """ONNX model of the live estimate of an artifact: ``mean`` and ``std`` as
     :class:`rig.estimator.LiveEstimator` gives them for valid inputs.
 
-    The network (:func:`build_onnx_model`'s arithmetic), the kinematic prior (each travel's
-    inverse table, the joint spread as exact piecewise-linear tables), the correction weight,
-    the session shift, and the session fit ``fit`` (:class:`rig.session_calibration.SessionFit`
-    JSON: the curve's hats at the clipped estimate, the loop's half-width times the direction,
-    the posterior predictive std). Input ``x`` is ``(N, len(reads))`` in the order of
-    :attr:`rig.estimator.LiveEstimator.reads` (the network's inputs, then what the prior and
-    the fit read besides): the ``inputs`` metadata. The validity rules are not in the graph.
+    The network (:func:`build_onnx_model`'s arithmetic), the kinematic prior (each travel's inverse
+    table, the joint spread as exact piecewise-linear tables), the correction weight, the session
+    shift, and the session fit ``fit`` (:class:`rig.estimator.session_calibration.SessionFit` JSON:
+    the curve's hats at the clipped estimate, the loop's half-width times the direction, the
+    posterior predictive std). Input ``x`` is ``(N, len(reads))`` in the order of
+    :attr:`rig.estimator.LiveEstimator.reads` (the network's inputs, then what the prior and the fit
+    read besides): the ``inputs`` metadata. The validity rules are not in the graph.
 
     Raises
     ------
@@ -294,8 +294,8 @@ def build_estimate_onnx(
     from onnx import TensorProto, helper
 
     from rig.config import FingerConfig, from_dict
+    from rig.estimator.session_calibration import SessionFit
     from rig.features import make_prior
-    from rig.session_calibration import SessionFit
 
     target = str(meta["target"])
     inputs = [str(item["name"]) for item in meta["inputs"]]
@@ -410,8 +410,8 @@ def write_calibrated_onnx(folder: str | os.PathLike[str], fit: dict[str, Any]) -
     import json
     import logging
 
-    from rig.artifact import MODEL_JSON, ONNX, WEIGHTS
-    from rig.mlp import load_params
+    from rig.estimator.artifact import MODEL_JSON, ONNX, WEIGHTS
+    from rig.estimator.mlp import load_params
 
     folder = Path(folder)
     meta = json.loads((folder / MODEL_JSON).read_text())

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from rig.artifact import ArtifactError
 from rig.estimator import EstimatorBank
+from rig.estimator.artifact import ArtifactError
 from rig.features import rest_loads_from_samples
 
 log = logging.getLogger(__name__)

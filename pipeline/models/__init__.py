@@ -6,8 +6,8 @@
     python -m pipeline.models models.show=theta_total_deg/v2
     python -m pipeline.models models.compare=[theta_total_deg/v1,v2]
 
-Every version shown is verified with :func:`rig.artifact.load_artifact`. References and what
-each view shows: docs/artifacts.md (``make models``).
+Every version shown is verified with :func:`rig.estimator.artifact.load_artifact`. References and
+what each view shows: docs/artifacts.md (``make models``).
 """
 
 from __future__ import annotations
@@ -20,7 +20,9 @@ from omegaconf import DictConfig
 
 from pipeline.config import Config, ConfigError, validate_config
 from pipeline.export.model_card import headline_metrics
-from rig.artifact import (
+from rig.controllers.grasp.tactile_fit import TARGET as TACTILE_TARGET
+from rig.controllers.grasp.tactile_fit import load_tactile_fit
+from rig.estimator.artifact import (
     MANIFEST,
     Artifact,
     ArtifactError,
@@ -29,8 +31,6 @@ from rig.artifact import (
     load_artifact,
     sha256_file,
 )
-from rig.controllers.grasp.tactile_fit import TARGET as TACTILE_TARGET
-from rig.controllers.grasp.tactile_fit import load_tactile_fit
 
 
 def resolve_ref(models_dir: str | Path, ref: str, like: Path | None = None) -> Path:
@@ -269,7 +269,7 @@ def session_effect(base: Artifact, calibrated: Artifact) -> dict[str, Any]:
     from pipeline.dataset import processed_path
     from pipeline.evaluate.metrics import regression_metrics
     from rig.estimator import LiveEstimator
-    from rig.session_calibration import ROUTINE_PHASES
+    from rig.estimator.session_calibration import ROUTINE_PHASES
 
     cal = calibration_figures(calibrated.meta) or {}
     session = str(cal.get("session"))

@@ -42,7 +42,7 @@ from pipeline.files import (
     write_parquet,
 )
 from pipeline.stage import SessionSummary
-from rig.artifact import calibrated_versions
+from rig.estimator.artifact import calibrated_versions
 
 #: The rest recorded after the routine: the routine's end must be seen, kept short, s.
 ROUTINE_TAIL_S = 0.5
@@ -357,7 +357,7 @@ def format_summary(summary: SessionSummary) -> str:
         )
     models = Path(next(iter(s["targets"].values()))["path"]).parents[1]
     lines.append(
-        f'  load it: LiveEstimator.load_all("{models}", session="{s["session"]}", '
+        f'  load it: rig.estimator.load_all("{models}", session="{s["session"]}", '
         f'labels="{s["labels"]}")'
     )
     return "\n".join(lines)

@@ -51,8 +51,8 @@ from pipeline.runs import (
 from pipeline.stage import TrainSummary
 from pipeline.train.session_shift import add_session_shift
 from pipeline.validation import check_table, limits_of
+from rig.estimator.mlp import n_parameters
 from rig.features import FEATURE_UNITS, KinematicPrior, make_prior
-from rig.mlp import n_parameters
 
 if TYPE_CHECKING:
     from pipeline.train.brnn import BayesianRegularizedMLP

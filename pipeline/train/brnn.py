@@ -23,7 +23,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_consistent_length, check_is_fitted, validate_data
 from threadpoolctl import threadpool_limits
 
-from rig.mlp import mlp_predict_numpy, n_parameters
+from rig.estimator.mlp import mlp_predict_numpy, n_parameters
 
 __all__ = [
     "BayesianRegularizedMLP",

@@ -18,7 +18,7 @@ import pandas as pd
 
 from pipeline.folds import Fold
 from pipeline.runs import DEPLOY_FOLD, fold_dir, read_json, write_json
-from rig.session_calibration import (
+from rig.estimator.session_calibration import (
     INTERVAL_MODES,
     LABEL_MODES,
     MIN_PRIOR_SD,
@@ -241,7 +241,7 @@ def session_calibration_priors(
     * The residual ``r``: the rms of the rows after the routine about their session's own
       routine curve (what a perfect calibration would still miss: contact, other
       protocols); it is also the update's noise per bin (``bin_noise_sd``).
-    * The interval of each mode (:data:`rig.session_calibration.INTERVAL_MODES`): the
+    * The interval of each mode (:data:`rig.estimator.session_calibration.INTERVAL_MODES`): the
       predictive ``net^2 + lam^2 (x' S x + r^2)``, ``S`` the prior covariance (uncalibrated)
       or the posterior after the routine, and ``lam`` the one scale with which it covers 95 %
       of the other sessions' later rows pooled (:func:`scale_for_coverage`), each session

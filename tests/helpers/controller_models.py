@@ -24,8 +24,8 @@ from pipeline.runs import DEPLOY_FOLD, fold_dir, save_model, write_json
 from pipeline.train.brnn import BayesianRegularizedMLP
 from rig.controllers.feedback.loop import EstimatorLoop
 from rig.estimator import LiveEstimator
+from rig.estimator.front_end import NotZeroedError
 from rig.features import FEATURE_UNITS, make_prior
-from rig.front_end import NotZeroedError
 
 FEATURES = ["flexor_mm", "extensor_mm", "intensity_ratio"]
 

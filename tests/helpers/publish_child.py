@@ -20,7 +20,7 @@ STEPS = ("created", "written", "verified", "swapped", "moved-aside", "published"
 
 def standin_fit(n_knots: int = 4) -> dict:
     """A session fit of a zero curve over 0-200 (what an empty routine gives), as JSON."""
-    from rig.session_calibration import SessionFit
+    from rig.estimator.session_calibration import SessionFit
 
     k = 2 * n_knots
     cov = tuple(tuple(1.0 if i == j else 0.0 for j in range(k)) for i in range(k))

@@ -28,7 +28,7 @@ FIT_ON = "twin-s3"
 
 def stand_in_prior(lo: float, hi: float) -> object:
     """A session prior over ``[lo, hi]`` (six knots; sds of a few percent of the span)."""
-    from rig.session_calibration import SessionPrior
+    from rig.estimator.session_calibration import SessionPrior
 
     span = hi - lo
     return SessionPrior(
@@ -45,7 +45,7 @@ def build(out: Path, processed: Path) -> None:
     from pipeline import calibrate, export, train
     from pipeline.config import compose
     from rig.estimator import LiveEstimator
-    from rig.session_calibration import fit_session
+    from rig.estimator.session_calibration import fit_session
 
     cfg = compose(
         [

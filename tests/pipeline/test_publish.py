@@ -23,9 +23,9 @@ from pipeline import export, publish
 from pipeline.calibrate import write_adapted
 from pipeline.config import compose
 from pipeline.tactile.tilt_fit import export_fit, load_protocol
-from rig.artifact import list_versions, load_artifact
 from rig.controllers.grasp.tactile_fit import TactileFit, load_tactile_fit
 from rig.estimator import LiveEstimator
+from rig.estimator.artifact import list_versions, load_artifact
 from tests.helpers import publish_child
 from tests.helpers.publish_child import STEPS, standin_fit
 from tests.helpers.run_fixture import RunFixture, make_run

@@ -7,7 +7,7 @@ import pytest
 
 from pipeline.runs import RunError, load_model, read_run, save_model, write_json
 from pipeline.train.brnn import BayesianRegularizedMLP
-from rig.mlp import mlp_predict_numpy
+from rig.estimator.mlp import mlp_predict_numpy
 
 pytestmark = pytest.mark.numerics
 

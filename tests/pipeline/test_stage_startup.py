@@ -47,7 +47,7 @@ def test_stage_commands_start_without_their_work_libraries() -> None:
 def test_the_network_class_is_still_importable_from_the_train_stage() -> None:
     from pipeline import train
     from pipeline.train.brnn import BayesianRegularizedMLP, n_parameters
-    from rig.mlp import n_parameters as counted
+    from rig.estimator.mlp import n_parameters as counted
 
     assert train.BayesianRegularizedMLP is BayesianRegularizedMLP
     assert n_parameters is counted and n_parameters(4, 3) == 3 * 5 + 3 + 1

@@ -50,7 +50,7 @@ def test_direction_ignores_noise_within_the_deadband() -> None:
 
 
 def test_front_end_passes_motor_loads_through_as_features() -> None:
-    from rig.front_end import StreamingFrontEnd
+    from rig.estimator.front_end import StreamingFrontEnd
 
     fe = StreamingFrontEnd()
     fe.rezero(0, 0, i0_counts=800.0)
@@ -64,8 +64,8 @@ def test_front_end_passes_motor_loads_through_as_features() -> None:
 
 
 def test_stretch_is_the_load_change_times_the_compliance_and_the_front_end_agrees() -> None:
+    from rig.estimator.front_end import StreamingFrontEnd
     from rig.features import rest_loads_from_samples, tendon_stretch_mm_from_loads
-    from rig.front_end import StreamingFrontEnd
     from rig.kinematics import load_units_from_tendon_n, tendon_n_from_load_units
 
     rig = default_rig()
@@ -96,8 +96,8 @@ def test_the_front_end_smooths_the_loads_as_align_does() -> None:
     """The stretch the live front end gives, sample by sample, is align's rule on the same
     series (rig.features.smooth_loads, then the stretch), and the smoothing narrows the read
     noise of a held load."""
+    from rig.estimator.front_end import StreamingFrontEnd
     from rig.features import LOAD_TAU_S, smooth_loads, tendon_stretch_mm_from_loads
-    from rig.front_end import StreamingFrontEnd
 
     rng = np.random.default_rng(3)
     t = np.arange(200) * 0.02  # the motors' 50 Hz

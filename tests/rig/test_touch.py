@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from rig.config import default_rig
+from rig.estimator.session_calibration import SessionPrior
 from rig.kinematics import forward_kinematics, joint_angles_from_total
-from rig.session_calibration import SessionPrior
 from rig.touch import Mounting, axis, contact_jacobian, contact_position_mm, first_contact_point
 from rig.touch_calibration import (
     JOINT_TARGETS,

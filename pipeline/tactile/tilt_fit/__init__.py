@@ -19,7 +19,6 @@ from pipeline.config import CONFIG_DIR, Config, ConfigError, validate_config
 from pipeline.publish import next_version, publish_version, record_issued, target_lock
 from pipeline.runs import write_json
 from pipeline.tactile.settings import TiltProtocol, check_against_pad, read_settings
-from rig.artifact import list_versions
 from rig.config import TactileConfig
 from rig.controllers.grasp.tactile import TactileSensor, deformation_from_tilt_mm
 from rig.controllers.grasp.tactile_fit import (
@@ -31,7 +30,8 @@ from rig.controllers.grasp.tactile_fit import (
     artifact_dir,
     load_tactile_fit,
 )
-from rig.manifest import sha256_bytes, write_manifest
+from rig.estimator.artifact import list_versions
+from rig.estimator.manifest import sha256_bytes, write_manifest
 
 PROTOCOL = Path(CONFIG_DIR) / "tactile" / "tilt_fit.yaml"
 #: The thesis's fit (ch. II 2.2), for the report line.

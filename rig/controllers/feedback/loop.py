@@ -21,11 +21,8 @@ import numpy as np
 from rig.config import ConfigError, RigConfig
 from rig.controllers.safety import CommandLimits, InputWatchdog
 from rig.estimator import Estimate, LiveEstimator, session_estimators
-from rig.features import rest_loads_from_samples
-from rig.front_end import StreamingFrontEnd
-from rig.interfaces import LiveSink, Rig, current_live_sink
-from rig.kinematics import tendon_commands_from_total, ticks_from_mm
-from rig.session_calibration import (
+from rig.estimator.front_end import StreamingFrontEnd
+from rig.estimator.session_calibration import (
     ROUTINE_HOLD_S,
     ROUTINE_PHASES,
     ROUTINE_REST_S,
@@ -33,6 +30,9 @@ from rig.session_calibration import (
     known_values,
     stall_reason,
 )
+from rig.features import rest_loads_from_samples
+from rig.interfaces import LiveSink, Rig, current_live_sink
+from rig.kinematics import tendon_commands_from_total, ticks_from_mm
 
 
 def make_rig(rig_cfg: RigConfig) -> Rig:
@@ -220,7 +220,7 @@ class EstimatorLoop:
         0 deg stop, the tip free: the one pose physics fixes), then closes over the
         calibration range and releases it, as ``protocol.calibrate`` does in a capture; each
         estimator with a session prior is updated on what the rest shows
-        (:mod:`rig.session_calibration`, ``labels="none"``). Returns, and keeps in
+        (:mod:`rig.estimator.session_calibration`, ``labels="none"``). Returns, and keeps in
         :attr:`calibration_status`, a status per target: ``"calibrated"`` or
         ``"uncalibrated: <why>"``; an estimator that could not be calibrated stays as deployed.
         """

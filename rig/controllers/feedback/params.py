@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rig.config import ConfigError, RigConfig, from_dict, validate
-from rig.session_calibration import ROUTINE_HOLD_S, ROUTINE_REST_S
+from rig.estimator.session_calibration import ROUTINE_HOLD_S, ROUTINE_REST_S
 from rig.twin.contact import SURFACES
 
 PATH = "controller.params"

@@ -3,7 +3,7 @@
 Numpy-free. :mod:`pipeline.tactile.tilt_fit` fits ``f(theta) = p1 theta + p2`` (ch. II 2.2,
 Fig. 10) on a recorded tilt sweep and exports it the way the finger models are exported: a
 version folder with ``model.json`` (the fit, its range, RMSE, data and config), ``card.md`` and
-``manifest.json`` (SHA-256 of every file, sealed; :func:`rig.manifest.verify_manifest`).
+``manifest.json`` (SHA-256 of every file, sealed; :func:`rig.estimator.manifest.verify_manifest`).
 :func:`load_tactile_fit` verifies the folder and gives the :class:`TactileFit` a
 :class:`rig.controllers.grasp.tactile.TactileCalibration` can use instead of the thesis's line.
 """
@@ -17,8 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rig.artifact import resolve_artifact_path
-from rig.manifest import ArtifactError, check_schema_version, verify_manifest
+from rig.estimator.artifact import resolve_artifact_path
+from rig.estimator.manifest import ArtifactError, check_schema_version, verify_manifest
 
 #: Target folder under ``models/``.
 TARGET = "tactile_tilt"

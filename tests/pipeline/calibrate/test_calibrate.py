@@ -23,9 +23,9 @@ from pipeline.evaluate.routine_length import fold_estimate, routine_length_metri
 from pipeline.files import routine_paths, routine_recording
 from pipeline.runs import fold_dir
 from pipeline.train.session_shift import mode_estimates
-from rig.artifact import list_versions, sha256_file
 from rig.estimator import LiveEstimator
-from rig.session_calibration import ROUTINE_PHASES
+from rig.estimator.artifact import list_versions, sha256_file
+from rig.estimator.session_calibration import ROUTINE_PHASES
 from tests.helpers.deployed import ROUTINE, SHORT, TARGETS
 
 

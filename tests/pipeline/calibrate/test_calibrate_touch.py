@@ -17,9 +17,9 @@ from pipeline.capture.protocols import build_timeline
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
 from pipeline.dataset.twin import twin_session
-from rig.artifact import MODEL_JSON, list_versions
 from rig.estimator import LiveEstimator
-from rig.manifest import write_manifest
+from rig.estimator.artifact import MODEL_JSON, list_versions
+from rig.estimator.manifest import write_manifest
 from rig.touch_calibration import TouchError
 from tests.helpers.shipped_models import TARGETS, stand_in_prior
 

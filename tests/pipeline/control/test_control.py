@@ -154,7 +154,7 @@ def session_models(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_a_session_runs_on_its_calibrated_models_and_the_report_says_which(
     tmp_path: Path, session_models: Path
 ) -> None:
-    from rig.artifact import sha256_file
+    from rig.estimator.artifact import sha256_file
 
     args = [*POSTURE, f"paths.models={session_models}", "session=fresh", "labels=camera"]
     summary = run(_compose(tmp_path, *args))

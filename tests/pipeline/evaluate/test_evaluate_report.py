@@ -15,7 +15,7 @@ from pipeline import evaluate
 from pipeline.config import compose
 from pipeline.evaluate.goals import GOALS_PATH, GoalsError, load_goals
 from pipeline.evaluate.report import loss_sentences, none_repeats, render_markdown
-from rig.session_calibration import INTERVAL_MODES
+from rig.estimator.session_calibration import INTERVAL_MODES
 
 #: Cheap baselines: the recipe (few epochs) and two without a costly fit.
 CHEAP = [

@@ -18,9 +18,9 @@ from pipeline.config import compose
 from pipeline.dataset import read_sessions
 from pipeline.export.onnx import onnx_predict
 from pipeline.runs import RunError, read_run, sha256_file
-from rig.artifact import CARD, MODEL_JSON, ONNX, list_versions, load_artifact
 from rig.estimator import LiveEstimator
-from rig.mlp import mlp_predict_numpy
+from rig.estimator.artifact import CARD, MODEL_JSON, ONNX, list_versions, load_artifact
+from rig.estimator.mlp import mlp_predict_numpy
 from tests.helpers.run_fixture import THESIS_FEATURES, RunFixture, make_run
 
 ROOT = Path(__file__).resolve().parents[3]

@@ -17,7 +17,7 @@ from pipeline import evaluate, export
 from pipeline.config import compose
 from pipeline.dataset import processed_path, write_processed
 from pipeline.validation import TableValueError
-from rig.artifact import list_versions
+from rig.estimator.artifact import list_versions
 from tests.helpers.run_fixture import RunFixture, make_run, twin_like_session
 
 ALLOW = ["validation.allow_out_of_range=true", "validation.allow_label_sum_mismatch=true"]

@@ -26,7 +26,7 @@ from pipeline.config import compose
 from pipeline.files import pid_alive
 from pipeline.recording import read_recording
 from pipeline.runs import read_run
-from rig.artifact import load_artifact
+from rig.estimator.artifact import load_artifact
 from tests.helpers.faults import (
     digest,
     one_whole_align_set,

@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 from pipeline import export
 from pipeline.config import compose
 from pipeline.recording import RecordingError, read_recording
-from rig.artifact import MODEL_JSON, ArtifactError, load_artifact, write_manifest
 from rig.config import RigConfig, load_rig_config
+from rig.estimator.artifact import MODEL_JSON, ArtifactError, load_artifact, write_manifest
 from rig.hardware.board import LineError, SerialBoard, format_line, parse_line
 from tests.helpers.recordings import write_session
 from tests.helpers.run_fixture import make_run

@@ -20,7 +20,7 @@ import pytest
 
 from pipeline import export
 from pipeline.config import compose
-from rig.artifact import load_artifact
+from rig.estimator.artifact import load_artifact
 from tests.helpers.faults import digest, one_whole_align_set, stop_at_random, told
 from tests.helpers.run_fixture import make_run
 from tests.helpers.twin_session import SESSION, overrides

@@ -14,7 +14,7 @@ from pipeline.calibrate import estimate_rows, write_adapted
 from pipeline.config import compose
 from pipeline.dataset import processed_path, write_processed
 from rig.estimator import LiveEstimator
-from rig.session_calibration import SessionPrior, fit_session
+from rig.estimator.session_calibration import SessionPrior, fit_session
 from tests.helpers.run_fixture import RunFixture, make_run, twin_like_session
 
 
@@ -227,7 +227,7 @@ def test_make_models_on_a_real_calibration(shared_deployed: dict, tmp_path: Path
 
     from pipeline import calibrate
     from pipeline.config import validate_config
-    from rig.session_calibration import ROUTINE_PHASES
+    from rig.estimator.session_calibration import ROUTINE_PHASES
     from tests.helpers.deployed import ROUTINE
 
     models = tmp_path / "models"

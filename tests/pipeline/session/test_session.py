@@ -13,8 +13,8 @@ import pytest
 
 from pipeline import calibrate, session
 from pipeline.config import compose
-from rig.artifact import sha256_file
-from rig.estimator import LiveEstimator
+from rig.estimator import LiveEstimator, load_all
+from rig.estimator.artifact import sha256_file
 from rig.interfaces import DeviceError
 from tests.helpers.deployed import ROUTINE, TARGETS
 
@@ -73,7 +73,7 @@ def test_a_session_records_its_routine_and_writes_the_calibrated_bank(place) -> 
         assert block["routine"]["processed_file"] == str(folder / "day1-routine.parquet")
         assert 0.8 <= t["held_out_coverage"] <= 1.0
     # The bank the rig loads for the session is the one the report names, file for file.
-    bank = LiveEstimator.load_all(place["models"], session="day1", labels="camera")
+    bank = load_all(place["models"], session="day1", labels="camera")
     for target, v in bank.versions().items():
         t = summary["targets"][target]
         assert (v["path"], v["manifest_sha256"]) == (t["path"], t["manifest_sha256"])

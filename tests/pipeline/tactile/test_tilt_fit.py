@@ -20,7 +20,7 @@ from pipeline.tactile.tilt_fit import (
 from rig.config import TactileConfig, default_rig
 from rig.controllers.grasp.tactile import TactileCalibration, deformation_from_tilt_mm
 from rig.controllers.grasp.tactile_fit import TactileFit, load_tactile_fit
-from rig.manifest import ArtifactError
+from rig.estimator.manifest import ArtifactError
 
 
 @pytest.fixture(scope="module")

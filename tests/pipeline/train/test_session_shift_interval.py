@@ -14,7 +14,7 @@ from pipeline.train.session_shift import (
     session_calibration_priors,
     shift_for_coverage,
 )
-from rig.session_calibration import INTERVAL_MODES, ROUTINE_PHASES
+from rig.estimator.session_calibration import INTERVAL_MODES, ROUTINE_PHASES
 
 pytestmark = pytest.mark.numerics
 

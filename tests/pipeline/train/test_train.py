@@ -17,8 +17,8 @@ from pipeline.config import compose
 from pipeline.dataset import DatasetError
 from pipeline.folds import TrainingDataError
 from pipeline.runs import fold_dir, load_model, read_run
-from rig.mlp import mlp_predict_numpy
-from rig.session_calibration import SessionPrior
+from rig.estimator.mlp import mlp_predict_numpy
+from rig.estimator.session_calibration import SessionPrior
 from tests.helpers.settings import TINY
 
 pytestmark = pytest.mark.numerics

@@ -180,7 +180,7 @@ def test_watchdog_stops_the_loop_when_the_photodiode_goes_silent(models, rig_cfg
 
 
 def test_each_controller_refuses_a_model_of_another_target(models, rig_cfg):
-    from rig.artifact import ArtifactError
+    from rig.estimator.artifact import ArtifactError
 
     wrong = _params("posture", model=str(models["force_n"]))
     with pytest.raises(ArtifactError, match=r"a model of 'force_n', but 'theta_total_deg'"):

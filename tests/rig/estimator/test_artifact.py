@@ -11,7 +11,7 @@ import pytest
 
 from pipeline import export
 from pipeline.config import compose
-from rig.artifact import (
+from rig.estimator.artifact import (
     CARD,
     MANIFEST,
     MODEL_JSON,
@@ -25,7 +25,7 @@ from rig.artifact import (
     verify_manifest,
     write_manifest,
 )
-from rig.mlp import load_params
+from rig.estimator.mlp import load_params
 from tests.helpers.run_fixture import make_run
 
 

@@ -10,8 +10,10 @@ import pytest
 
 from pipeline import export
 from pipeline.config import compose
-from rig.artifact import load_artifact
 from rig.estimator import LiveEstimator
+from rig.estimator.artifact import load_artifact
+from rig.estimator.front_end import StreamingFrontEnd
+from rig.estimator.mlp import mlp_predict_numpy
 from rig.features import (
     direction_from_flexor_mm,
     i0_from_rest_counts,
@@ -19,9 +21,7 @@ from rig.features import (
     photodiode_v_from_counts,
     tendon_mm_from_ticks,
 )
-from rig.front_end import StreamingFrontEnd
 from rig.kinematics import ticks_from_mm
-from rig.mlp import mlp_predict_numpy
 from tests.helpers.run_fixture import THESIS_FEATURES, make_run
 
 pytestmark = pytest.mark.numerics
@@ -211,7 +211,7 @@ def test_step_runs_the_front_end_and_never_raises(est: LiveEstimator) -> None:
 
 
 def test_load_refuses_unexpected_inputs(paths: dict[str, Path]) -> None:
-    from rig.artifact import ArtifactError
+    from rig.estimator.artifact import ArtifactError
 
     with pytest.raises(ArtifactError, match="input-name mismatch"):
         LiveEstimator.load(paths["direction"], expect_inputs=THESIS_FEATURES)

@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import rig.mlp
-from rig.estimator import LiveEstimator
+import rig.estimator.mlp
+from rig.estimator import LiveEstimator, load_all
 from tests.helpers.shipped_models import FIT_ON, SESSION, TARGETS
 
 
@@ -30,7 +30,7 @@ def rows(twin_processed: Path) -> pd.DataFrame:
 @pytest.fixture(scope="module", params=["base", "calibrated"])
 def bank(request, models: Path):
     session = SESSION if request.param == "calibrated" else None
-    return LiveEstimator.load_all(models, session=session)
+    return load_all(models, session=session)
 
 
 @pytest.fixture(scope="module")
@@ -98,15 +98,15 @@ def test_positional_and_keyword_mix_ups_are_invalid_not_errors(bank, feats) -> N
     ],
 )
 def test_what_is_no_number_is_invalid_never_coerced(bank, feats, value, kind) -> None:
-    for native in (rig.mlp.NATIVE, None):  # the compiled fast path and the numpy one
-        saved, rig.mlp.NATIVE = rig.mlp.NATIVE, native
+    for native in (rig.estimator.mlp.NATIVE, None):  # the compiled fast path and the numpy one
+        saved, rig.estimator.mlp.NATIVE = rig.estimator.mlp.NATIVE, native
         try:
-            fresh = LiveEstimator.load_all(
+            fresh = load_all(
                 Path(bank["force_n"].artifact.path).parents[1],
                 session=bank["force_n"].artifact.meta.get("session_calibration", {}).get("session"),
             )
         finally:
-            rig.mlp.NATIVE = saved
+            rig.estimator.mlp.NATIVE = saved
         for name in ("flexor_mm", "direction", "intensity_ratio"):
             out = fresh.estimate(**{**feats, name: value})
             for t, r in out.items():
@@ -168,12 +168,12 @@ def _common_range(bank) -> tuple[np.ndarray, np.ndarray]:
 def test_the_fast_path_hands_an_estimate_beyond_the_labels_to_the_general_path(models) -> None:
     """Inputs inside the training range whose estimate lies beyond the labels (a box corner):
     the fast path (compiled or numpy, one target or the bank) gives what the general path does."""
-    for native in (rig.mlp.NATIVE, None):
-        saved, rig.mlp.NATIVE = rig.mlp.NATIVE, native
+    for native in (rig.estimator.mlp.NATIVE, None):
+        saved, rig.estimator.mlp.NATIVE = rig.estimator.mlp.NATIVE, native
         try:
-            bank = LiveEstimator.load_all(models)
+            bank = load_all(models)
         finally:
-            rig.mlp.NATIVE = saved
+            rig.estimator.mlp.NATIVE = saved
         rng = np.random.default_rng(3)
         lo, hi = _common_range(bank)
         seen = 0

@@ -12,12 +12,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import rig.mlp
-from rig.artifact import ArtifactError
-from rig.estimator import Estimate, EstimatorBank, LiveEstimator
+import rig.estimator.mlp
+from rig.estimator import Estimate, EstimatorBank, LiveEstimator, load_all
+from rig.estimator.artifact import ArtifactError
+from rig.estimator.mlp import BlockMLP, PreparedMLP, StackedMLP, native_evaluate
+from rig.estimator.session_calibration import SessionFit
 from rig.kinematics import ticks_from_mm
-from rig.mlp import BlockMLP, PreparedMLP, StackedMLP, native_evaluate
-from rig.session_calibration import SessionFit
 from tests.helpers.estimator_inputs import VALUES
 from tests.helpers.shipped_models import ANGLE_FEATURES, TARGETS
 
@@ -34,7 +34,7 @@ def shipped(twin_processed: Path, shipped_models: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def bank(shipped: dict) -> EstimatorBank:
-    return LiveEstimator.load_all(shipped["models"])
+    return load_all(shipped["models"])
 
 
 def _feats(bank: EstimatorBank, rows: pd.DataFrame, i: int) -> dict[str, float]:
@@ -175,9 +175,9 @@ def test_a_bank_needs_one_front_end_and_distinct_targets(
 
 
 def test_a_target_adapted_to_its_session_is_adapted_in_the_bank(shipped: dict) -> None:
-    from rig.session_calibration import SessionFit
+    from rig.estimator.session_calibration import SessionFit
 
-    bank = LiveEstimator.load_all(shipped["models"])  # its own: adapting changes it
+    bank = load_all(shipped["models"])  # its own: adapting changes it
     fit = SessionFit(
         knots=(0.0, 60.0, 120.0), weights=(0.8, -0.4, 0.3, 0.2),
         cov=tuple(tuple(0.01 * (i == j) for j in range(4)) for i in range(4)),
@@ -220,9 +220,11 @@ def _random_networks(
 
 
 def test_the_compiled_pass_is_built() -> None:
-    # The install builds rig/_native.c (pyproject's ext-modules); a missing compiler leaves the
-    # numpy path, which is correct but slower: the dev install must not do so silently.
-    assert rig.mlp.NATIVE is not None, "rig._native was not built: pip install -e ."
+    # The install builds rig/estimator/_native.c; a missing compiler leaves the numpy path,
+    # which is correct but slower: the dev install must not do so silently.
+    assert rig.estimator.mlp.NATIVE is not None, (
+        "rig.estimator._native was not built: pip install -e ."
+    )
 
 
 def test_the_compiled_pass_equals_each_prepared_network() -> None:
@@ -277,7 +279,7 @@ def test_stacked_networks_equal_each_prepared_network(layout: type) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# The scalar fast path (rig.scalar_path) against the array path, on every estimator kind.
+# The scalar fast path (rig.estimator.scalar_path) against the array path, on every estimator kind.
 #
 # Tolerance: the fast path sums in another order (Python floats for the prior, the weight and
 # the session fit; one block-diagonal product for the bank's networks) than the array path
@@ -383,7 +385,7 @@ def network_pass(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch
     """The fast path's network pass: the compiled one, or the numpy one an install without a
     compiler has (estimators built inside the test take it)."""
     if request.param == "numpy":
-        monkeypatch.setattr(rig.mlp, "NATIVE", None)
+        monkeypatch.setattr(rig.estimator.mlp, "NATIVE", None)
     return request.param
 
 
@@ -483,7 +485,7 @@ def test_the_bank_never_raises(bank: EstimatorBank, data: dict, age: object, ins
 def test_the_uncalibrated_interval_follows_the_estimate_and_old_artifacts_keep_the_shift(
     bank: EstimatorBank, shipped: dict
 ) -> None:
-    from rig.session_calibration import INTERVAL_MODES
+    from rig.estimator.session_calibration import INTERVAL_MODES
 
     est = bank["theta_pip_deg"]
     assert est.interval is not None and not est.calibrated

@@ -22,8 +22,8 @@ from omegaconf import OmegaConf
 from pipeline import export
 from pipeline.config import compose
 from rig.estimator import Estimate, LiveEstimator
+from rig.estimator.session_calibration import SessionFit
 from rig.features import make_prior
-from rig.session_calibration import SessionFit
 from tests.helpers.estimator_inputs import VALUES
 from tests.helpers.run_fixture import THESIS_FEATURES, make_run
 
@@ -44,7 +44,8 @@ def estimators(tmp_path_factory: pytest.TempPathFactory) -> dict[str, LiveEstima
         assert make_prior(kind, art.target) is not None  # the prior applies to this target
         meta = {**art.meta, "prior": {"kind": kind, "finger": finger}, "session_shift_std": 0.7}
         out[kind] = LiveEstimator(dataclasses.replace(art, meta=meta))
-    # Adapted to its session (rig.session_calibration): a curve over the deployed estimate.
+    # Adapted to its session (rig.estimator.session_calibration): a curve over the deployed
+    # estimate.
     fit = SessionFit(
         knots=(0.0, 60.0, 120.0), weights=(0.5, -1.0, 2.0, 0.3),
         cov=tuple(tuple(0.01 * (i == j) for j in range(4)) for i in range(4)),

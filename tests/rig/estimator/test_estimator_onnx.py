@@ -14,7 +14,7 @@ import pytest
 
 from pipeline.export.onnx import OnnxUnsupported, build_estimate_onnx, write_calibrated_onnx
 from rig.estimator import LiveEstimator
-from rig.mlp import load_params
+from rig.estimator.mlp import load_params
 from tests.helpers.shipped_models import SESSION, TARGETS
 
 ort = pytest.importorskip("onnxruntime")

@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rig.artifact import ArtifactError, sha256_file
-from rig.estimator import Estimate, LiveEstimator, UncalibratedEstimate
+from rig.estimator import Estimate, LiveEstimator, UncalibratedEstimate, load_all
+from rig.estimator.artifact import ArtifactError, sha256_file
 from tests.helpers.shipped_models import FIT_ON, PARTIAL, SESSION, TARGETS
 
 
@@ -25,7 +25,7 @@ def models(shipped_models: Path) -> Path:
 @pytest.fixture(scope="module")
 def feats(twin_processed: Path, models: Path) -> dict[str, float]:
     """One labelled row of the fitted session, inside every target's range."""
-    bank = LiveEstimator.load_all(models)
+    bank = load_all(models)
     rows = pd.read_parquet(twin_processed / f"{FIT_ON}.parquet")
     for i in range(0, len(rows), 17):
         f = {n: float(rows[n].iloc[i]) for n in bank.inputs}
@@ -35,7 +35,7 @@ def feats(twin_processed: Path, models: Path) -> dict[str, float]:
 
 
 def test_a_session_bank_loads_each_targets_calibrated_version(models: Path, feats) -> None:
-    bank = LiveEstimator.load_all(models, session=SESSION)
+    bank = load_all(models, session=SESSION)
     assert sorted(bank.targets) == sorted(TARGETS) and bank.uncalibrated == ()
     got = bank.estimate(**feats)
     for t in TARGETS:
@@ -45,14 +45,14 @@ def test_a_session_bank_loads_each_targets_calibrated_version(models: Path, feat
         assert got[t].valid and not got[t].uncalibrated
         np.testing.assert_allclose(got[t][:2], alone[:2], rtol=1e-9, atol=1e-9)
     # The base bank is unchanged by the calibrated folders beside it, and differs from them.
-    base = LiveEstimator.load_all(models)
+    base = load_all(models)
     assert {base[t].version for t in TARGETS} == {"v1"}
     moved = [t for t in TARGETS if base.estimate(**feats)[t].value != got[t].value]
     assert moved
 
 
 def test_versions_record_folders_hashes_and_sessions(models: Path) -> None:
-    v = LiveEstimator.load_all(models, session=SESSION).versions()
+    v = load_all(models, session=SESSION).versions()
     assert sorted(v) == sorted(TARGETS)
     for t, row in v.items():
         folder = models / t / f"v1-{SESSION}-camera"
@@ -63,7 +63,7 @@ def test_versions_record_folders_hashes_and_sessions(models: Path) -> None:
             "session": SESSION,
             "labels": "camera",
         }
-    base = LiveEstimator.load_all(models).versions()["force_n"]
+    base = load_all(models).versions()["force_n"]
     assert (base["version"], base["session"], base["labels"]) == ("v1", None, None)
     json.dumps(v)  # what a report writes
 
@@ -81,32 +81,32 @@ def test_the_newest_calibrated_base_wins(models: Path, tmp_path: Path) -> None:
     m2 = json.loads((root / t / "v2" / "model.json").read_text())
     m2["version"] = "v2"
     (root / t / "v2" / "model.json").write_text(json.dumps(m2))
-    from rig.artifact import write_manifest
+    from rig.estimator.artifact import write_manifest
 
     write_manifest(root / t / "v2")
     write_adapted(root / t / "v2", SESSION, "camera", cal["fit"], cal["routine"])
-    bank = LiveEstimator.load_all(root, session=SESSION)
+    bank = load_all(root, session=SESSION)
     assert bank[t].version == f"v2-{SESSION}-camera"
     assert bank["theta_dip_deg"].version == f"v1-{SESSION}-camera"
 
 
 def test_a_target_without_a_calibration_is_refused_by_name(models: Path) -> None:
     with pytest.raises(ArtifactError, match=rf"force_n: .*session '{PARTIAL}'") as err:
-        LiveEstimator.load_all(models, session=PARTIAL)
+        load_all(models, session=PARTIAL)
     assert "allow_uncalibrated=True" in str(err.value) and "\n" not in str(err.value)
 
 
 def test_a_session_without_any_calibration_is_one_line_naming_it(models: Path) -> None:
     for session, labels in (("no-such-session", "camera"), (SESSION, "none")):
         with pytest.raises(ArtifactError) as err:
-            LiveEstimator.load_all(models, session=session, labels=labels)
+            load_all(models, session=session, labels=labels)
         text = str(err.value)
         assert f"session {session!r}" in text and "\n" not in text
         assert f"{SESSION}-camera" in text  # what is there instead
 
 
 def test_allow_uncalibrated_marks_every_estimate_of_that_target(models: Path, feats) -> None:
-    bank = LiveEstimator.load_all(models, session=PARTIAL, allow_uncalibrated=True)
+    bank = load_all(models, session=PARTIAL, allow_uncalibrated=True)
     assert bank.uncalibrated == ("force_n",)
     assert bank["force_n"].version == "v1" and bank.versions()["force_n"]["session"] is None
     base_force = LiveEstimator.load(models / "force_n" / "v1")
@@ -142,12 +142,7 @@ def test_the_loop_runs_a_sessions_calibrated_versions_and_records_them(models: P
         loop.estimators["force"].front_end is loop.front_end is loop.estimators["total"].front_end
     )
     v = loop.versions()
-    assert (
-        v
-        == LiveEstimator.load_all(
-            models, ["theta_total_deg", "force_n"], session=SESSION
-        ).versions()
-    )
+    assert v == load_all(models, ["theta_total_deg", "force_n"], session=SESSION).versions()
     # Given the session's own models, the loop keeps them (not loaded and verified again).
     again = EstimatorLoop(default_rig(), dict(loop.estimators), session=SESSION)
     assert all(again.estimators[k] is loop.estimators[k] for k in base)
@@ -168,10 +163,7 @@ def test_the_live_view_runs_the_sessions_bank_and_its_status_names_it(
     from pipeline.live.estimates import StreamEstimator, load_models
 
     bank = load_models(models, SESSION)
-    assert (
-        bank is not None
-        and bank.versions() == LiveEstimator.load_all(models, session=SESSION).versions()
-    )
+    assert bank is not None and bank.versions() == load_all(models, session=SESSION).versions()
     partial = load_models(models, PARTIAL)
     assert partial is not None and partial.uncalibrated == ("force_n",)
     with caplog.at_level(logging.INFO, logger="pipeline.live.estimates"):

@@ -9,7 +9,7 @@ import pytest
 
 from pipeline.config import compose, validate_config
 from rig.controllers.feedback.loop import EstimatorLoop
-from rig.front_end import StreamingFrontEnd
+from rig.estimator.front_end import StreamingFrontEnd
 from rig.kinematics import tendon_n_from_load_units
 
 

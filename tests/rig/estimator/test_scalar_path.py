@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from rig.estimator import Estimate
+from rig.estimator.scalar_path import ScalarFit, ScalarPrior, fit_spec, native_finish, prior_spec
+from rig.estimator.session_calibration import SessionFit, hat_basis
 from rig.features import KinematicPrior
 from rig.kinematics import tendon_commands_from_total
-from rig.scalar_path import ScalarFit, ScalarPrior, fit_spec, native_finish, prior_spec
-from rig.session_calibration import SessionFit, hat_basis
 
 pytestmark = pytest.mark.numerics
 
@@ -96,8 +96,8 @@ def test_scalar_prior_is_the_prior_on_floats(target: str, stretch: bool) -> None
         assert got == pytest.approx(want, rel=1e-12, abs=1e-12), (f, e)
 
 
-# The compiled last step (rig._native.Finish) against the Python pieces it stands for: the same
-# arithmetic in the same order, so to rounding (rel 1e-12).
+# The compiled last step (rig.estimator._native.Finish) against the Python pieces it stands for: the
+# same arithmetic in the same order, so to rounding (rel 1e-12).
 
 
 @pytest.mark.parametrize("stretch", [False, True])

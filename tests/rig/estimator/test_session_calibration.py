@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from rig.session_calibration import (
+from rig.estimator.session_calibration import (
     ROUTINE_PHASES,
     SessionFit,
     SessionPrior,
@@ -157,7 +157,7 @@ def test_a_noisy_rest_is_one_observation_not_a_slope() -> None:
 
 
 def test_the_live_scalar_path_scales_the_curve_as_the_array_path() -> None:
-    from rig.scalar_path import ScalarFit
+    from rig.estimator.scalar_path import ScalarFit
 
     pred, truth, direction = _routine(seed=5)
     sized = dataclasses.replace(PRIOR, interval_scale={"camera": 1.3})

@@ -3,7 +3,8 @@
 An artifact is one folder ``models/<target>/<version>/`` (versions ``v1``, ``v2``, ...) that
 :mod:`pipeline.export` writes and the rig loads with numpy and the standard library alone::
 
-    weights.npz     network parameters (rig.mlp.save_params; loads with allow_pickle=False)
+    weights.npz     network parameters (rig.estimator.mlp.save_params; loads with
+                    allow_pickle=False)
     model.json      input names, units and training ranges, scaling, output (its unit and the
                     training labels' range), validity rules,
                     front-end parameters, metrics, resolved config, training-file SHA-256s,
@@ -34,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.manifest import (
+from rig.estimator.manifest import (
     MANIFEST,
     ArtifactError,
     canonical_json,
@@ -44,7 +45,7 @@ from rig.manifest import (
     verify_manifest,
     write_manifest,
 )
-from rig.mlp import load_params
+from rig.estimator.mlp import load_params
 
 __all__ = [
     "MANIFEST",
@@ -215,7 +216,7 @@ class Artifact:
     output_unit
         Unit of the estimate.
     params
-        Network parameters for :func:`rig.mlp.mlp_predict_numpy`.
+        Network parameters for :func:`rig.estimator.mlp.mlp_predict_numpy`.
     meta
         The whole of ``model.json``.
     """

@@ -48,7 +48,7 @@ from rig.features import (
 )
 
 if TYPE_CHECKING:
-    from rig.artifact import Artifact
+    from rig.estimator.artifact import Artifact
 
 
 class NotZeroedError(RuntimeError):

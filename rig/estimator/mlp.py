@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-try:  # the compiled network pass and last step (rig/_native.c), built at install; optional
-    from rig import _native as NATIVE
+try:  # the compiled network pass and last step (_native.c here), built at install; optional
+    import rig.estimator._native as NATIVE
 except ImportError:  # no compiler at install: the numpy layouts below give the same numbers
     NATIVE = None
 

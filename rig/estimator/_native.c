@@ -1,9 +1,9 @@
-/* rig._native: the live estimator's network pass and last step in C, one reading at a time.
+/* rig.estimator._native: the live estimator's network pass and last step in C, one reading at a time.
  *
  * At the control loop's size (one reading, networks of a few units) a numpy call costs about as
  * much as the whole network's arithmetic, and a pass is six of them. `Networks` holds the
  * prepared raw-input weights and covariances of one or more single-output networks
- * (rig.mlp.PreparedMLP: `w1b_raw` (h, d+1), `cov_raw` (n_p+1, n_p) with the mean row last,
+ * (rig.estimator.mlp.PreparedMLP: `w1b_raw` (h, d+1), `cov_raw` (n_p+1, n_p) with the mean row last,
  * `noise_var`) and the columns each reads from a shared input tuple. `evaluate(values)` returns
  * every network's (output, variance) in scaled output space as one flat tuple, with the
  * arithmetic of PreparedMLP.evaluate:
@@ -280,7 +280,7 @@ static PyGetSetDef networks_getset[] = {
 };
 
 static PyTypeObject NetworksType = {
-    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "rig._native.Networks",
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "rig.estimator._native.Networks",
     .tp_basicsize = sizeof(NetworksObject),
     .tp_dealloc = (destructor)networks_free,
     .tp_flags = Py_TPFLAGS_DEFAULT,
@@ -293,14 +293,14 @@ static PyTypeObject NetworksType = {
 
 /* ---------------------------------------------------------------------------------------- */
 /* Finish: the priors and the last step of the scalar fast path for one or more targets, from */
-/* the inputs and the network outputs to the Estimate results (rig.scalar_path's arithmetic): */
+/* the inputs and the network outputs to the Estimate results (rig.estimator.scalar_path's arithmetic): */
 /*                                                                                          */
 /*   value = (out + 1) half + y_min;  std = sqrt(var) half          (a network that counts) */
 /*   adjusted: value = base + weight value;  std = sqrt((weight std)^2 + shift_var)         */
-/*   a session fit (rig.scalar_path.ScalarFit): the curve and the loop's half-width at the  */
+/*   a session fit (rig.estimator.scalar_path.ScalarFit): the curve and the loop's half-width at the  */
 /*   clipped value, two hats each; var = quad + residual_var + std^2                        */
 
-/* Values per knot segment of a session fit, as rig.scalar_path.ScalarFit folds them: the knot,
+/* Values per knot segment of a session fit, as rig.estimator.scalar_path.ScalarFit folds them: the knot,
  * 1 / spacing, the curve's and the loop's two weights, the curve's, the loop's and their cross
  * quadratic terms (three each). */
 #define SEGMENT 15
@@ -317,7 +317,7 @@ typedef struct {
 
 static double *copy_floats(PyObject *obj, Py_ssize_t n, Py_ssize_t *n_out, const char *what);
 
-/* A kinematic prior (rig.scalar_path.ScalarPrior): the total flexion interpolated from each
+/* A kinematic prior (rig.estimator.scalar_path.ScalarPrior): the total flexion interpolated from each
  * travel's table, their mean, and where read the joints' split (rig.kinematics.JointSpread). */
 typedef struct {
     Py_ssize_t pos[4], n_tab;
@@ -365,7 +365,7 @@ static int parse_prior(PyObject *spec, prior_t *p) {
     return 0;
 }
 
-/* np.interp of x on (xp, fp), clamped, as rig.scalar_path.ScalarPrior.total does it. */
+/* np.interp of x on (xp, fp), clamped, as rig.estimator.scalar_path.ScalarPrior.total does it. */
 static double interp(double x, const double *xp, const double *fp, Py_ssize_t n) {
     Py_ssize_t a = 0, b = n; /* bisect_right */
     while (a < b) {
@@ -729,7 +729,7 @@ static PyMethodDef finish_methods[] = {
 };
 
 static PyTypeObject FinishType = {
-    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "rig._native.Finish",
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "rig.estimator._native.Finish",
     .tp_basicsize = sizeof(FinishObject),
     .tp_dealloc = (destructor)finish_free,
     .tp_flags = Py_TPFLAGS_DEFAULT,

@@ -13,11 +13,11 @@ constants prepared at load:
   general path's;
 * the kinematic prior interpolates float lists by ``bisect`` (:class:`ScalarPrior`) with the
   arithmetic of :meth:`rig.features.KinematicPrior.scalar`;
-* the network is one call of the compiled pass (:func:`rig.mlp.native_evaluate`), or, where the
-  extension was not built, :class:`rig.mlp.PreparedMLP`'s six numpy calls on its preallocated
-  buffers, the mean and the quadratic form read back in one ``tolist``; a target whose weight is 0
-  (the prior alone: ``prior + 0 * network``, std ``sqrt((0 * std)^2 + shift^2)``) needs no
-  network pass at all for an input inside the range;
+* the network is one call of the compiled pass (:func:`rig.estimator.mlp.native_evaluate`), or,
+  where the extension was not built, :class:`rig.estimator.mlp.PreparedMLP`'s six numpy calls on its
+  preallocated buffers, the mean and the quadratic form read back in one ``tolist``; a target whose
+  weight is 0 (the prior alone: ``prior + 0 * network``, std ``sqrt((0 * std)^2 + shift^2)``) needs
+  no network pass at all for an input inside the range;
 * the correction weight, the session shift and a session calibration (:class:`ScalarFit`, the
   two hat functions a value touches) are float arithmetic in the general path's order
   (``rig.estimator._adjusted``): ``value = base + weight * value``, ``std = sqrt((weight *
@@ -38,10 +38,10 @@ from typing import Any
 
 import numpy as np
 
-from rig import mlp
+from rig.estimator import mlp
+from rig.estimator.mlp import PreparedMLP, native_evaluate
+from rig.estimator.session_calibration import SessionFit
 from rig.features import KinematicPrior
-from rig.mlp import PreparedMLP, native_evaluate
-from rig.session_calibration import SessionFit
 
 #: Types taken as single readings (numpy scalars included; bool is not a reading).
 SCALAR_TYPES = frozenset({float, int, np.float64, np.float32, np.int64, np.int32, np.int8})
@@ -142,7 +142,7 @@ _bisect = bisect.bisect_right
 
 
 class ScalarFit:
-    """:meth:`rig.session_calibration.SessionFit.apply` for one float.
+    """:meth:`rig.estimator.session_calibration.SessionFit.apply` for one float.
 
     A value touches two hat functions (``i``, ``i + 1``) of the curve and the same two of the
     loop's half-width (times the direction), so the design row has four non-zero entries and
@@ -193,7 +193,7 @@ class ScalarFit:
 
 
 def fit_spec(fit: ScalarFit | None) -> tuple[Any, ...] | None:
-    """A session fit as the compiled last step takes it (``rig._native.Finish``)."""
+    """A session fit as the compiled last step takes it (``rig.estimator._native.Finish``)."""
     if fit is None:
         return None
     segments = [v for segment in fit._segments for v in segment]
