@@ -1,11 +1,9 @@
 """Typed configuration of the rig: dataclasses, validation, and a numpy-free loader.
 
-The numbers themselves live once, in ``configs/rig/*.yaml``. These dataclasses give them types
-and bounds; the pipeline registers them in Hydra's ConfigStore (``pipeline.config``), and code on
-the rig that runs without Hydra reads the same YAML with :func:`load_rig_config`.
-
-Bounds are declared next to each field as ``metadata`` and checked by :func:`validate`, which
-names the offending key (``rig.finger.tendon.a_mm.dip: must be > 0, got -1.0``).
+The numbers live once, in ``configs/rig/*.yaml``; these dataclasses give them types and bounds
+(checked by :func:`validate`, which names the key). The pipeline registers them in Hydra
+(``pipeline.config``); code on the rig reads the same YAML with :func:`load_rig_config`.
+See docs/pipeline.md ("Configs") and docs/design.md §2 ("The rig's numbers").
 """
 
 from __future__ import annotations

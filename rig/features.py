@@ -1,12 +1,10 @@
 """Model features from the raw quantities the rig reports: one implementation for both sides.
 
-The align stage (:mod:`pipeline.align`) turns recorded motor ticks and photodiode counts into
-the dataset's ``flexor_mm``, ``extensor_mm``, ``intensity_ratio``, ``photodiode_v`` and
-``direction`` columns with these functions, and the live estimator (:mod:`rig.estimator`) turns
-the streaming values into the same features with the very same code. A model therefore never
-sees a feature computed one way in training and another way on the rig.
-
-Numpy only: this module runs in the control loop.
+The align stage (:mod:`pipeline.align`) makes the dataset's columns with these functions and the
+live estimator's front end (:mod:`rig.estimator.front_end`) makes the same features from the
+streaming values with the very same code, so a model never sees a feature computed one way in
+training and another on the rig. Numpy only: this module runs in the control loop.
+See docs/design.md §1 and §5.
 """
 
 from __future__ import annotations

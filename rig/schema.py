@@ -1,8 +1,8 @@
-"""Typed configs without Hydra: bounds declared on dataclass fields, checked by :func:`validate`
-(which names the offending key), and :func:`from_dict` to build the dataclasses from plain YAML.
+"""Typed configs without Hydra: bounds on dataclass fields, :func:`validate` (naming the key),
+and :func:`from_dict` to build the dataclasses from plain YAML.
 
-Both the rig's config (:mod:`rig.config`) and the twin's (:mod:`rig.twin.config`) are written
-with these pieces.
+The rig's config (:mod:`rig.config`) and the twin's (:mod:`rig.twin.config`) are written with
+these pieces. See docs/pipeline.md ("Configs").
 """
 
 from __future__ import annotations

@@ -1,27 +1,11 @@
-"""Versioned model artifacts: where they live, how they are sealed, and how they are verified.
+"""Versioned model artifacts: where they live, how they are sealed, how they are verified.
 
-An artifact is one folder ``models/<target>/<version>/`` (versions ``v1``, ``v2``, ...) that
-:mod:`pipeline.export` writes and the rig loads with numpy and the standard library alone::
-
-    weights.npz     network parameters (rig.estimator.mlp.save_params; loads with
-                    allow_pickle=False)
-    model.json      input names, units and training ranges, scaling, output (its unit and the
-                    training labels' range), validity rules,
-                    front-end parameters, metrics, resolved config, training-file SHA-256s,
-                    software and schema versions (MODEL_KEYS)
-    card.md         the model card, in plain words
-    model.onnx      the same network (mean and std) as an ONNX graph, for other runtimes
-    manifest.json   SHA-256 and size of every other file, plus a digest of itself
-
-:func:`load_artifact` refuses, with an :class:`ArtifactError` naming the file and the problem, an
-artifact with a changed byte in any file, a missing or an extra file, an unknown schema version,
-a folder that disagrees with the target or version in ``model.json``, another target than the
-caller needs, or input names that do not match the weights or what the caller expects. The
-manifest protects itself: it must be byte-identical to its canonical JSON form and carry the
-digest of its own content, so even a one-byte edit of ``manifest.json`` is refused.
-
-``<target>/latest`` resolves to the highest-numbered complete version folder present;
-temporary folders (``.tmp-*``, left by an export that died before its rename) are ignored.
+A version is one folder ``models/<target>/<version>/`` (``weights.npz``, ``model.json``,
+``card.md``, ``model.onnx``, ``manifest.json``) that :mod:`pipeline.export` writes and the rig
+loads with numpy and the standard library alone. :func:`load_artifact` checks every file against
+the manifest (:mod:`rig.estimator.manifest`) and ``model.json`` against the weights, and refuses
+with an :class:`ArtifactError` naming the file; ``<target>/latest`` is the highest complete
+version. See docs/artifacts.md ("Layout", "Versions") and docs/design.md §9.
 """
 
 from __future__ import annotations

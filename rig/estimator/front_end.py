@@ -1,30 +1,10 @@
 """The live estimator's streaming front end: raw rig samples in, the model's features out.
 
-Motor ticks and photodiode ADC counts arrive as the rig reports them; the features are made by
-the functions the align stage uses (:mod:`rig.features`: ``tendon_mm_from_ticks``,
-``photodiode_v_from_counts``, ``i0_from_rest_counts``, ``intensity_ratio_from_counts``,
-``DirectionTracker``, ``tendon_stretch_mm_from_loads``), so a model sees the same numbers on the
-rig as in training. The front end holds the rest ticks, rest loads and I0, which only an
-explicit :meth:`StreamingFrontEnd.rezero` at the rest pose sets, and the loading/unloading
-direction. Numpy only; updates never raise.
-
-Readings in (as the rig's interfaces report them, :mod:`rig.interfaces`), unit and sign:
-
-* ``flexor_ticks``, ``extensor_ticks``: motor ticks (``motor.ticks_per_rev`` a turn of the
-  pulley), signed so that positive closes the finger: flexor taken up, extensor released;
-* ``flexor_load``, ``extensor_load``: present load, 0.1 % of the motor's stall torque; the
-  flexor's positive as it pulls, the extensor's negative as it holds back (NaN: not read);
-* ``counts``: photodiode ADC counts (``board.adc_bits``) after the board's moving average,
-  falling as the fibre bends or is pressed;
-* ``tendon_force_n``: the tendon load cell, N, tension positive (None: no cell fitted);
-* ``t_s``, ``now_s``: seconds, one clock for every stream.
-
-Features out (:meth:`StreamingFrontEnd.features`): ``flexor_mm`` and ``extensor_mm`` (mm from
-the rest pose, positive closes), ``intensity_ratio`` (I/I0, 1 at rest), ``photodiode_v`` (V),
-``direction`` (+1 loading, -1 unloading), ``flexor_load`` and ``extensor_load`` (as fed),
-``flexor_stretch_mm`` and ``extensor_stretch_mm`` (mm, positive as the tendon lengthens; from
-the loads after a causal low-pass of ``load_tau_s``, align's ``rig.features.smooth_loads``),
-``age_s`` (s).
+The features are made by the align stage's own functions (:mod:`rig.features`), so a model sees
+the same numbers on the rig as in training. The front end holds the rest ticks, rest loads and
+I0, which only :meth:`StreamingFrontEnd.rezero` at the rest pose sets, and the loading
+direction; updates never raise. The readings it takes and the features it makes, with their
+units and signs: docs/artifacts.md ("Loading on the rig").
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """The manifest that seals a model artifact: SHA-256 of every file, and of itself.
 
-``manifest.json`` lists every other file of a version folder with its SHA-256 and size. It is
-written in one canonical byte form (:func:`canonical_json`) with the digest of its own content,
-so :func:`verify_manifest` refuses a changed byte anywhere, in the manifest too, and names the
-file. Standard library only.
+``manifest.json`` lists every other file of a version folder with its SHA-256 and size, in one
+canonical byte form (:func:`canonical_json`) with the digest of its own content, so
+:func:`verify_manifest` refuses a changed byte anywhere and names the file. Standard library
+only. See docs/artifacts.md ("Versions").
 """
 
 from __future__ import annotations

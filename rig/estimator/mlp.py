@@ -1,9 +1,11 @@
-"""Prediction with a trained Bayesian-regularised MLP in numpy alone, and its parameter file.
+"""The trained Bayesian-regularised MLP in numpy alone, and its parameter file.
 
-:meth:`pipeline.train.brnn.BayesianRegularizedMLP.to_params` returns the arrays that fully determine
-a network's mean and MacKay predictive std; :func:`mlp_predict_numpy` evaluates them here, in
-``rig/``, so the live estimator runs without torch. :func:`save_params` and :func:`load_params`
-store them as ``.npz`` that loads with ``allow_pickle=False`` (no code runs when a model loads).
+:func:`mlp_predict_numpy` evaluates a trained network's arrays (mean and MacKay std; from
+``BayesianRegularizedMLP.to_params``, :mod:`pipeline.train.brnn`) so the rig runs without torch;
+:class:`PreparedMLP`, :class:`BlockMLP` and :class:`StackedMLP` are its per-call layouts and
+:func:`native_evaluate` the compiled pass (``_native.c``). :func:`save_params` and
+:func:`load_params` store them as ``.npz`` that loads with ``allow_pickle=False``.
+See docs/design.md §6 and docs/artifacts.md ("The scalar fast path").
 """
 
 from __future__ import annotations

@@ -1,30 +1,12 @@
-"""The live estimator's scalar fast path: one reading in, one estimate out, in plain Python
-around the network's few numpy calls.
+"""The live estimator's scalar fast path: one reading in, one estimate out, in Python floats.
 
-At the control loop's size (one reading, a network of a few units) each numpy call on a
-one-element array costs about as much as the arithmetic of the whole network, so the scalar path
-keeps numpy for the network's matrix products only and does the rest with Python floats on
-constants prepared at load:
-
-* the inputs are picked from the call's keywords at C speed (``operator.itemgetter``) and checked
-  in C (``map(operator.le, lo + values, values + hi)``): every input a number, inside the
-  training range, the age under ``stale_after_s``. Anything else (arrays, NaN, out of range,
-  stale, missing, an exception) is handed to the general path, so the behaviour there is the
-  general path's;
-* the kinematic prior interpolates float lists by ``bisect`` (:class:`ScalarPrior`) with the
-  arithmetic of :meth:`rig.features.KinematicPrior.scalar`;
-* the network is one call of the compiled pass (:func:`rig.estimator.mlp.native_evaluate`), or,
-  where the extension was not built, :class:`rig.estimator.mlp.PreparedMLP`'s six numpy calls on its
-  preallocated buffers, the mean and the quadratic form read back in one ``tolist``; a target whose
-  weight is 0 (the prior alone: ``prior + 0 * network``, std ``sqrt((0 * std)^2 + shift^2)``) needs
-  no network pass at all for an input inside the range;
-* the correction weight, the session shift and a session calibration (:class:`ScalarFit`, the
-  two hat functions a value touches) are float arithmetic in the general path's order
-  (``rig.estimator._adjusted``): ``value = base + weight * value``, ``std = sqrt((weight *
-  std)^2 + shift_var)``, then the session fit.
-
-:func:`make_scalar_estimate` builds one target's ``estimate`` from these;
-:class:`rig.estimator.EstimatorBank` uses the same pieces for every target at once. Numpy only.
+Numbers inside the training range and not stale take it: the inputs picked and checked in C, the
+prior on float lists (:class:`ScalarPrior`), the network in one compiled call (or
+:class:`~rig.estimator.mlp.PreparedMLP`'s numpy calls; none where the prior's weight is 0), then
+the weight, the shift and the session fit (:class:`ScalarFit`) in the general path's order.
+Anything else goes to the general path. :func:`make_scalar_estimate` builds one target's
+``estimate``; :class:`~rig.estimator.EstimatorBank` uses the same pieces for every target.
+See docs/artifacts.md ("The scalar fast path").
 """
 
 from __future__ import annotations

@@ -1,29 +1,11 @@
 """Session calibration: a Bayesian update of a deployed model to the session the rig is in.
 
-Each mounting of the finger differs a little (moment arms, pre-tension, the joints' split,
-the fibre's seating), and the deployed estimate ``m(x)`` of a target then errs by a smooth
-function of ``m`` itself: the finger is underactuated, so every posture it takes lies on one
-curve of the tendon travels, and the session moves where on it each joint sits. The update
-keeps ``m`` and learns that error on the routine the session starts with:
-
-    y = m + sum_k w_k h_k(m) + d sum_k v_k h_k(m) + e,
-
-``h_k`` hat functions on knots over the target's range (rest at the first knot), ``d`` the
-loading direction (+1 / -1: sheath friction opens a loop, whose half-width ``sum_k v_k h_k(m)``
-changes along the range), ``e`` the residual. The deployed model is the prior:
-``w ~ N(0, diag(tau) C diag(tau))`` with ``C`` a squared-exponential correlation of the knots,
-``v`` likewise with its own scales, all from what the routine found on the training sessions
-(:func:`pipeline.train.session_shift.session_calibration_priors`). A prior written with one
-direction scale ``tau_d`` (no ``direction_knot_sd``) is the loop of constant width: ``v_k``
-all equal, ``v ~ tau_d N(0, 1) 1``. The routine's rows are
-averaged in bins of ``m`` and direction first, since neighbouring frames of one slow ramp share
-their error: each bin is one observation, not ``n``. With camera labels every bin observes
-``y``; without a camera only the routine's rest is known (every joint against its 0 deg stop,
-nothing touching the tip), which pins the first knot and leaves the rest to the prior: its rows
-are one observation at their mean estimate, with their scatter as its noise
-(:func:`pose_groups`). The
-update is linear-Gaussian and closed form; with no data it returns the prior, and the
-calibrated model equals the deployed one.
+On a new mounting the deployed estimate ``m`` of a target errs by a smooth curve of ``m`` and a
+loop that opens with the loading direction ``d``: ``y = m + sum_k w_k h_k(m) + d sum_k v_k h_k(m)
++ e``. The deployed model is the prior (:class:`SessionPrior`), the session's routine the data
+(camera labels, or only the rest pose: :func:`pose_groups`), and the posterior
+(:class:`SessionFit`) is closed form; with no data it is the prior, and the calibrated model
+equals the deployed one. See docs/session_calibration.md ("The update").
 """
 
 from __future__ import annotations
