@@ -1,17 +1,16 @@
 """``make grasp-report``: anti-slip grasping against the thesis, in ``reports/grasp/``.
 
-Runs MRAC, slip compensation and no control on the Table 3 simulation
-(``configs/controller/grasp_table3.yaml``) and on the bottle (``grasp_mrac.yaml``,
-``grasp_slip.yaml``, ``grasp_none.yaml``; ``controller=grasp_mrac controller.params.<key>=...``
-overrides one file's params), every run's params checked before the first, plus a robustness
-study on objects of other friction and weight; writes ``metrics.json``, ``robustness.json``,
-``fig13_table3.png``, ``fig16_17_bottle.png`` and ``grasp_report.md`` (the thesis's figure |
-twin's value | met or NOT met). See docs/controllers.md (anti-slip grasping) and docs/results.md.
+Runs MRAC, slip compensation and no control on the Table 3 simulation and on the bottle
+(:mod:`.runs`: ``configs/controller/grasp_*.yaml``, ``controller=grasp_mrac
+controller.params.<key>=...`` overriding one file's params, all checked before the first run),
+and the robustness study on objects of other friction and weight (:mod:`.robustness`); writes
+``metrics.json``, ``robustness.json``, ``fig13_table3.png``, ``fig16_17_bottle.png`` and
+``grasp_report.md`` (the thesis's figure | twin's value | met or NOT met).
+See docs/controllers.md (anti-slip grasping) and docs/results.md.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import math
@@ -21,24 +20,33 @@ from typing import Any, TypedDict
 
 import matplotlib
 import numpy as np
-import yaml
 from omegaconf import DictConfig
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # after choosing the headless backend
 
-from pipeline.config import CONFIG_DIR, Config, ConfigError, ControllerConfig, validate_config
+from pipeline.config import Config, ControllerConfig, validate_config
+from pipeline.grasp_report.robustness import (
+    THESIS_RATE_BAND_MM_S,
+    Robustness,
+    robust_counts,
+    robustness_lines,
+    robustness_table,
+    run_robustness,
+)
+from pipeline.grasp_report.runs import (
+    CONTROLLERS,
+    SCENARIOS,
+    Runs,
+    check_all,
+    load_controller_params,
+    run_all,
+)
 from rig.config import RigConfig
-from rig.controllers.grasp.anti_slip import SLIP_RATE_BAND_MM_S, check_params, run_closed_loop
 from rig.controllers.safety import ControlRun
 
-#: The scenarios and controllers of ``metrics.json``.
-SCENARIOS = ("table3", "bottle")
-CONTROLLERS = ("none", "slip", "mrac")
 #: The figures each run reports in ``metrics.json``.
 METRIC_KEYS = ("tracking_rmse_mm", "slip_mm", "drop_time_s")
-#: The thesis's band for the slip rate under MRAC after the first impact (ch. II 4.2), mm/s.
-THESIS_RATE_BAND_MM_S = SLIP_RATE_BAND_MM_S
 #: The thesis's settling time of the Table 3 simulation is "around 3 s"; read as 2-4.5 s.
 THESIS_SETTLE_S = (2.0, 4.5)
 #: Without control the thesis's bottle dropped "in approximately 20 seconds"; read as 18-22 s.
@@ -47,26 +55,7 @@ THESIS_DROP_S = (18.0, 22.0)
 #: the error between successive readings within 0.05 V.
 THESIS_FIG8_LEVEL_V = 0.1
 THESIS_FIG8_ERROR_V = 0.05
-#: The thesis's robustness (ch. II 1: "different objects have different weights, textures";
-#: ch. II 5: MRAC "more robust than the others, as the weight keeps being added, since the
-#: velocity stays near zero"): objects the controllers are not told about. Both pads'
-#: friction scaled (another texture; 1.0 is Table 3's mu = 1.5) and the pour's final mass
-#: (another weight; the same 20 s pour, so a faster fill). 0.8 keeps the initial grasp holding
-#: the empty bottle through the first impact; 0.8 kg keeps the grip MRAC needs inside the
-#: 5 N squeeze window (a study choice).
-ROBUST_MU_SCALES = (0.8, 1.0, 1.2)
-ROBUST_FINAL_MASSES_KG = (0.5, 0.65, 0.8)
-#: The controllers of the study: the two the thesis compares, and the compensation without its
-#: classifier gate and at twice its gain (ablations: what the MRAC's adaptation stands in for).
-ROBUST_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
-    "mrac": ("mrac", {}),
-    "slip": ("slip", {}),
-    "slip, ungated": ("slip", {"gate_on_phase": False}),
-    "slip, ungated, gain 2": ("slip", {"gate_on_phase": False, "gain": 2.0}),
-}
 COLOURS = {"mrac": "tab:blue", "slip": "tab:orange", "none": "goldenrod"}
-#: Runs keyed by scenario, then controller.
-Runs = dict[str, dict[str, ControlRun]]
 
 
 class GraspReportSummary(TypedDict):
@@ -87,130 +76,6 @@ class Row:
     seed: str
     twin: str
     ok: bool
-
-
-def load_controller_params(name: str, config_dir: Path | str | None = None) -> dict[str, Any]:
-    """The ``params:`` mapping of ``configs/controller/<name>.yaml``."""
-    path = Path(config_dir or CONFIG_DIR) / "controller" / f"{name}.yaml"
-    if not path.is_file():
-        raise ConfigError(f"grasp_report: no controller config {path}")
-    doc = yaml.safe_load(path.read_text()) or {}
-    if not isinstance(doc.get("params"), dict):
-        raise ConfigError(f"{path}: params: missing or not a mapping")
-    return doc["params"]
-
-
-def config_for(
-    scenario: str, controller: str, chosen: ControllerConfig | None = None
-) -> tuple[str, dict[str, Any]]:
-    """``(config name, params)`` of one run: table3 is one file with ``controller`` set.
-
-    ``chosen``: the composed ``controller=<name>`` with its command-line overrides, whose
-    params replace that file's for its runs.
-    """
-    name = "grasp_table3" if scenario == "table3" else f"grasp_{controller}"
-    params = (
-        dict(chosen.params)
-        if chosen is not None and chosen.name == name
-        else load_controller_params(name)
-    )
-    if scenario == "table3":
-        params = {**params, "controller": controller}
-    return name, params
-
-
-def check_all(rig_cfg: RigConfig, chosen: ControllerConfig | None = None) -> None:
-    """Every run's params typed and checked against the rig, before any of them runs."""
-    names = {config_for(sc, c)[0] for sc in SCENARIOS for c in CONTROLLERS}
-    if chosen is not None and chosen.name not in names:
-        raise ConfigError(
-            f"controller={chosen.name}: the grasp report runs {', '.join(sorted(names))}; "
-            "choose one of them to override its params"
-        )
-    for scenario in SCENARIOS:
-        for controller in CONTROLLERS:
-            name, params = config_for(scenario, controller, chosen)
-            try:
-                check_params(params, rig_cfg)
-            except ConfigError as exc:  # name the file as well as the key
-                raise ConfigError(f"configs/controller/{name}.yaml: {exc}") from None
-
-
-def run_all(rig_cfg: RigConfig, seed: int, chosen: ControllerConfig | None = None) -> Runs:
-    """Every scenario under every controller on ``rig_cfg`` with noise seed ``seed``."""
-    check_all(rig_cfg, chosen)
-    runs: Runs = {}
-    for scenario in SCENARIOS:
-        runs[scenario] = {}
-        for controller in CONTROLLERS:
-            _, params = config_for(scenario, controller, chosen)
-            runs[scenario][controller] = run_closed_loop(params, rig_cfg, seed)
-    return runs
-
-
-@dataclass(frozen=True)
-class RobustCase:
-    """One object of the robustness study: friction scale of both pads, final mass."""
-
-    mu_scale: float
-    mass_final_kg: float
-
-
-#: Study results: ``{case: {variant: the run's metrics}}``.
-Robustness = dict[RobustCase, dict[str, dict[str, float]]]
-
-
-def with_friction(rig_cfg: RigConfig, scale: float) -> RigConfig:
-    """``rig_cfg`` with both pads' static and sliding friction times ``scale``."""
-    tac, grip = rig_cfg.tactile, rig_cfg.gripper
-    assert tac is not None and grip is not None
-
-    def _scaled(c: Any) -> Any:
-        return dataclasses.replace(
-            c, mu_static=c.mu_static * scale, mu_coulomb=c.mu_coulomb * scale
-        )
-
-    return dataclasses.replace(
-        rig_cfg,
-        tactile=dataclasses.replace(tac, contact=_scaled(tac.contact)),
-        gripper=dataclasses.replace(grip, finger_contact=_scaled(grip.finger_contact)),
-    )
-
-
-def run_robustness(
-    rig_cfg: RigConfig,
-    seed: int,
-    cases: list[RobustCase] | None = None,
-    variants: tuple[str, ...] | None = None,
-    chosen: ControllerConfig | None = None,
-) -> Robustness:
-    """Every variant of :data:`ROBUST_VARIANTS` on every case (default: the full grid)."""
-    if cases is None:
-        cases = [RobustCase(m, k) for m in ROBUST_MU_SCALES for k in ROBUST_FINAL_MASSES_KG]
-    out: Robustness = {}
-    for case in cases:
-        rig = with_friction(rig_cfg, case.mu_scale)
-        out[case] = {}
-        for variant in variants or tuple(ROBUST_VARIANTS):
-            controller, slip_changes = ROBUST_VARIANTS[variant]
-            params = copy.deepcopy(config_for("bottle", controller, chosen)[1])
-            params["bottle"]["mass_final_kg"] = case.mass_final_kg
-            if slip_changes:
-                params["slip"].update(slip_changes)
-            out[case][variant] = run_closed_loop(params, rig, seed).metrics
-    return out
-
-
-def robust_ok(m: dict[str, float]) -> bool:
-    """The thesis's criterion on one run: held, and the slip rate within the Fig. 17 band
-    after the first impact."""
-    return not m["dropped"] and m["max_abs_slip_rate_after_impact_mm_s"] <= THESIS_RATE_BAND_MM_S
-
-
-def robust_counts(study: Robustness) -> dict[str, int]:
-    """Cases each variant passes :func:`robust_ok` on."""
-    variants = {v for by in study.values() for v in by}
-    return {v: sum(robust_ok(by[v]) for by in study.values() if v in by) for v in variants}
 
 
 def metrics_table(runs: Runs) -> dict[str, dict[str, dict[str, float | None]]]:
@@ -455,90 +320,6 @@ def fig8_notes(runs: Runs, rig_cfg: RigConfig) -> list[str]:
         "further. Where the level range misses 0.1 V, that is why: the twin's pad reads the "
         "load, not only the slip.",
     ]
-
-
-def robustness_table(study: Robustness) -> list[dict[str, Any]]:
-    """``robustness.json``: one row per case and variant, NaN as ``None``."""
-    keys = (
-        "dropped",
-        "drop_time_s",
-        "slip_mm",
-        "max_abs_slip_rate_after_impact_mm_s",
-        "slip_rate_in_band_share",
-        "max_grip_force_n",
-    )
-
-    def _num(v: float) -> float | None:
-        return float(v) if math.isfinite(v) else None
-
-    return [
-        {
-            "mu_scale": case.mu_scale,
-            "mass_final_kg": case.mass_final_kg,
-            "variant": variant,
-            "ok": robust_ok(m),
-            **{k: _num(m[k]) for k in keys},
-        }
-        for case, by in study.items()
-        for variant, m in by.items()
-    ]
-
-
-def robustness_lines(study: Robustness, chosen: ControllerConfig | None = None) -> list[str]:
-    """The robustness study's section of ``grasp_report.md``."""
-    bottle = config_for("bottle", "mrac", chosen)[1]["bottle"]
-    counts = robust_counts(study)
-    n = len(study)
-    lines = [
-        "## Robustness: objects the controllers are not told about (ch. II 1, 5)",
-        "",
-        f"Both pads' friction scaled (mu_s = 1.5 x scale) and the pour's final mass (same "
-        f"20 s pour), {n} objects; every controller keeps its shipped settings. Criterion (the "
-        f"thesis's): held, and the true slip rate within +-{THESIS_RATE_BAND_MM_S} mm/s after the "
-        "first impact (Fig. 17's band). Figures: `robustness.json`.",
-        "",
-        "| controller | objects passed | of |",
-        "|---|---|---|",
-        *(f"| {v} | {counts[v]} | {n} |" for v in ROBUST_VARIANTS if v in counts),
-        "",
-        "| mu_s | final mass g | fill g/s | controller | held | max slip rate mm/s | "
-        "in band % | slip mm | max grip N |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    max_grip = {
-        v: max((by[v]["max_grip_force_n"] for by in study.values() if v in by), default=math.nan)
-        for v in ("mrac", "slip")
-    }
-    for case, by in study.items():
-        fill = 1e3 * (case.mass_final_kg - bottle["mass0_kg"]) / bottle["pour_duration_s"]
-        for variant, m in by.items():
-            rate = m["max_abs_slip_rate_after_impact_mm_s"]
-            share = m["slip_rate_in_band_share"]
-            lines.append(
-                f"| {1.5 * case.mu_scale:.2f} | {case.mass_final_kg * 1e3:.0f} | {fill:.1f} | "
-                f"{variant} | {'no' if m['dropped'] else 'yes'} | "
-                f"{rate:.3f} | {100 * share:.0f} | {m['slip_mm']:.2f} | "
-                f"{m['max_grip_force_n']:.2f} |"
-            )
-    lines += [
-        "",
-        "What produces the difference: MRAC's `Theta_hat' = -gamma_3 e` integrates the sensed "
-        "creep (with `b_m = a_m`, `e` is the slip rate seen through a `1/abs(a_m)` lag), and "
-        "`k_x`, `k_I` grow with it, so the grip it adds per mm of creep is learnt from the "
-        "object: a heavier, faster fill or a slicker surface keeps the pad creeping, and the "
-        "gains keep adapting until it stops. The compensation closes a fixed 1 mm per mm of "
-        "pad deformation, and only once the classifier reports pre-slip or slip: right for the "
-        "object it was set for, late and too little for one that needs more. The ablations "
-        "(the compensation ungated, and at twice its gain) measure how much of that each "
-        "fixed choice costs.",
-        "",
-        f"Where MRAC loses: it grips harder (up to {max_grip['mrac']:.2f} N against the "
-        f"compensation's {max_grip['slip']:.2f} N; the squeeze window's clamp is "
-        "5 N), and a compensation retuned for these objects passes "
-        f"{counts.get('slip, ungated, gain 2', 0)} of {n}: MRAC's edge is reaching that "
-        "without being tuned to the object, not a grip no fixed law can reach.",
-    ]
-    return lines
 
 
 def _out_dir(typed: Config) -> Path:

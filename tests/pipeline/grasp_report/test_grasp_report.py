@@ -11,19 +11,9 @@ from pathlib import Path
 import pytest
 
 from pipeline.config import compose
-from pipeline.grasp_report import (
-    RobustCase,
-    Robustness,
-    Row,
-    Runs,
-    format_summary,
-    needs_run,
-    robust_counts,
-    rows_from_runs,
-    run,
-    run_all,
-    run_robustness,
-)
+from pipeline.grasp_report import Row, format_summary, needs_run, rows_from_runs, run
+from pipeline.grasp_report.robustness import RobustCase, Robustness, robust_counts, run_robustness
+from pipeline.grasp_report.runs import Runs, run_all
 from rig.config import load_rig_config
 
 FIG8_LEVEL = "Fig. 8a: slip compensation holds the intensity level"
