@@ -1,5 +1,6 @@
 # fibercal: `make all` runs every stage on the digital twin, `make test` runs the tests.
-# Both create .venv and install the project into it when it is missing or older than pyproject.toml.
+# Both create .venv and install the project into it when it is missing or older than pyproject.toml
+# or setup.py.
 # Stage targets pass ARGS="key=value ..." through as Hydra overrides.
 
 SHELL := /bin/bash
@@ -11,8 +12,8 @@ ARGS ?=
 
 .DEFAULT_GOAL := help
 
-# rig/estimator/_native.c is compiled at install: an edit to it reinstalls.
-$(STAMP): pyproject.toml rig/estimator/_native.c
+# rig/estimator/_native.c is compiled at install (setup.py): an edit to it reinstalls.
+$(STAMP): pyproject.toml setup.py rig/estimator/_native.c
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
