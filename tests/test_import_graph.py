@@ -9,6 +9,7 @@ is a module, else to ``package``.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -20,6 +21,12 @@ def _module_name(path: Path) -> str:
     if parts[-1] == "__init__":
         parts.pop()
     return ".".join(parts)
+
+
+@functools.cache
+def _tree(path: Path) -> ast.Module:
+    """A module's syntax tree, parsed once for every test here."""
+    return ast.parse(path.read_text(), str(path))
 
 
 def _modules() -> dict[str, Path]:
@@ -50,13 +57,14 @@ class _Imports(ast.NodeVisitor):
         self.found.append((base, [a.name for a in node.names]))
 
 
+@functools.cache
 def import_graph() -> dict[str, set[str]]:
     """Module -> the project modules it imports."""
     modules = _modules()
     graph: dict[str, set[str]] = {}
     for name, path in modules.items():
         visitor = _Imports(name, path.name == "__init__.py")
-        visitor.visit(ast.parse(path.read_text(), str(path)))
+        visitor.visit(_tree(path))
         edges = set()
         for base, names in visitor.found:
             targets = [f"{base}.{n}" for n in names if f"{base}.{n}" in modules]
@@ -113,7 +121,7 @@ def test_every_module_sets_its_exports_once() -> None:
     """A second ``__all__ = [...]`` silently replaces the first: each module states one."""
     twice = []
     for name, path in _modules().items():
-        tree = ast.parse(path.read_text(), str(path))
+        tree = _tree(path)
         sets = [
             n
             for n in tree.body
