@@ -15,7 +15,8 @@ import time
 
 from pipeline.tactile.report import load_test
 from rig.config import default_rig
-from rig.controllers.grasp.stickslip import DerivativeBaseline, PhaseClassifier, simulate_stick_slip
+from rig.controllers.grasp.stickslip import DerivativeBaseline, PhaseClassifier
+from rig.twin.stickslip import simulate_stick_slip
 
 
 def main() -> None:

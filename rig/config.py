@@ -147,7 +147,7 @@ class FingerConfig:
     pretension_n: list[float] = field(metadata=RANGE)
     #: Fingertip force range, N (thesis: 3 N the largest measured on the tip).
     tip_force_n: list[float] | None = field(default=None, metadata=RANGE)
-    #: Rigid-body model for the dynamics (``rig.controllers.chain.dynamics``); ``None`` in configs
+    #: Rigid-body model for the dynamics (``rig.dynamics``); ``None`` in configs
     #: written before it existed, which then load but cannot build the dynamics.
     link_masses_g: LinkMassesG | None = None
     #: Each link is a uniform solid cylinder of this radius (its inertia model).

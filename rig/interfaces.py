@@ -171,8 +171,14 @@ class MotorBus(Protocol):
         ...
 
 
+#: The contact surfaces a :class:`ContactStage` carries: the thesis's soft silicone and hard PLA
+#: (ch. VI), and ``none`` (nothing on the stage). Protocols and controllers are checked against
+#: these before anything runs (:func:`pipeline.capture.protocols.check_press_surfaces`).
+SURFACES = ("soft", "hard", "none")
+
+
 @runtime_checkable
-class Stage(Protocol):
+class ContactStage(Protocol):
     """A linear stage that presses a contact surface into the fingertip."""
 
     def start(self) -> None: ...
@@ -208,7 +214,7 @@ class Rig:
     camera: Camera
     board: SensorBoard
     motors: MotorBus
-    stage: Stage
+    stage: ContactStage
     clock: Clock
     #: ``"twin"``, ``"hardware"`` or ``"playback"``.
     kind: str

@@ -234,7 +234,7 @@ class FingerPose(NamedTuple):
 #: Flexion axis of every joint (rotation about +y moves +x towards -z, the palm).
 FLEXION_AXIS = np.array([0.0, 1.0, 0.0])
 #: Axis of the thesis's base joint theta1: abduction about the palm normal (Figs. 26-28), the
-#: same axis as the dynamics' (:mod:`rig.controllers.chain.dynamics`).
+#: same axis as the dynamics' (:mod:`rig.dynamics`).
 ABDUCTION_AXIS = np.array([0.0, 0.0, 1.0])
 
 

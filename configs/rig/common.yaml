@@ -35,7 +35,7 @@ finger:
   # Force at the fingertip: "Maximum loading force measured in this study is 3 N on the tactile
   # tip" (abstract); the contact-force controllers' targets stay inside it.
   tip_force_n: [0.0, 3.0]
-  # Rigid-body dynamics (ch. IV, appendix A; rig.controllers.chain.dynamics) and the weight in the
+  # Rigid-body dynamics (ch. IV, appendix A; rig.dynamics) and the weight in the
   # twin's statics (rig.twin.finger): one set for both. The finger weighs 28 g in total
   # (ch. V 4.1); the split is assumed in proportion to the link lengths.
   link_masses_g: {metacarpal: 10.2, proximal: 8.1, middle: 5.1, distal: 4.6}

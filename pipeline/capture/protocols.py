@@ -17,9 +17,9 @@ from numpy.typing import NDArray
 from pipeline.config import PhaseConfig, ProtocolConfig
 from rig.config import JOINTS, ConfigError, FingerConfig, StageConfig
 from rig.estimator.session_calibration import ROUTINE_HOLD_S, ROUTINE_REST_S
+from rig.interfaces import SURFACES
 from rig.kinematics import joint_angles_from_total, joint_limits_deg
 from rig.touch import contact_jacobian, contact_position_mm
-from rig.twin.contact import SURFACES
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ import matplotlib
 import numpy as np
 from omegaconf import DictConfig
 
+from pipeline.capture import make_rig
 from pipeline.config import CONFIG_DIR, Config, ConfigError, validate_config
 from pipeline.evaluate.metrics import regression_metrics
 from pipeline.files import clear_leftovers, exclusive_lock, whole_folder
@@ -34,6 +35,7 @@ from rig.controllers.safety import ControlRun
 from rig.estimator import EstimatorBank, LiveEstimator, load_all
 from rig.estimator.artifact import ArtifactError, load_artifact, resolve_artifact_path
 from rig.interfaces import live_sink_scope
+from rig.twin.grasp import BottleWorld
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # after choosing the headless backend
@@ -385,6 +387,18 @@ def _progress_kwargs(fn: Callable[..., ControlRun], params: dict[str, Any]) -> d
     return {"on_step": on_step, "_bar": bar}
 
 
+def _plant_kwargs(fn: Callable[..., ControlRun]) -> dict[str, Any]:
+    """The builders of the plant a controller runs on, for controllers that take one (a
+    controller builds no twin itself): the rig's devices for ``rig.kind``, the bottle world."""
+    wants = inspect.signature(fn).parameters
+    out: dict[str, Any] = {}
+    if "make_rig" in wants:
+        out["make_rig"] = make_rig
+    if "make_world" in wants:
+        out["make_world"] = BottleWorld.for_rig
+    return out
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Run the configured controller closed-loop; write its report, metrics and plot; return
     the summary.
@@ -420,6 +434,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         params = dict(ctl.params)
         models = session_models(typed, ctl.name, ctl.module, params)
         kwargs = _progress_kwargs(fn, params)
+        kwargs.update(_plant_kwargs(fn))
         bar = kwargs.pop("_bar", None)
         try:
             with (

@@ -14,6 +14,7 @@ from pipeline.config import ControllerConfig
 from pipeline.grasp_report.runs import config_for
 from rig.config import RigConfig
 from rig.controllers.grasp.anti_slip import SLIP_RATE_BAND_MM_S, run_closed_loop
+from rig.twin.grasp import BottleWorld
 
 #: The thesis's band for the slip rate under MRAC after the first impact (ch. II 4.2), mm/s.
 THESIS_RATE_BAND_MM_S = SLIP_RATE_BAND_MM_S
@@ -85,7 +86,9 @@ def run_robustness(
             params["bottle"]["mass_final_kg"] = case.mass_final_kg
             if slip_changes:
                 params["slip"].update(slip_changes)
-            out[case][variant] = run_closed_loop(params, rig, seed).metrics
+            out[case][variant] = run_closed_loop(
+                params, rig, seed, make_world=BottleWorld.for_rig
+            ).metrics
     return out
 
 

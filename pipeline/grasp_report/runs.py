@@ -15,6 +15,7 @@ from pipeline.config import CONFIG_DIR, ConfigError, ControllerConfig
 from rig.config import RigConfig
 from rig.controllers.grasp.anti_slip import check_params, run_closed_loop
 from rig.controllers.safety import ControlRun
+from rig.twin.grasp import BottleWorld
 
 #: The scenarios and controllers of ``metrics.json``.
 SCENARIOS = ("table3", "bottle")
@@ -78,5 +79,7 @@ def run_all(rig_cfg: RigConfig, seed: int, chosen: ControllerConfig | None = Non
         runs[scenario] = {}
         for controller in CONTROLLERS:
             _, params = config_for(scenario, controller, chosen)
-            runs[scenario][controller] = run_closed_loop(params, rig_cfg, seed)
+            runs[scenario][controller] = run_closed_loop(
+                params, rig_cfg, seed, make_world=BottleWorld.for_rig
+            )
     return runs

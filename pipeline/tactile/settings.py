@@ -18,7 +18,7 @@ from typing import Any
 import yaml
 
 from rig.config import RANGE, ConfigError, PhaseClassifierConfig, TactileConfig, from_dict, validate
-from rig.controllers.grasp.stickslip import StickSlipTest
+from rig.twin.stickslip import StickSlipTest
 
 POSITIVE = {"gt": 0.0, "finite": True}
 NONNEG = {"ge": 0.0, "finite": True}

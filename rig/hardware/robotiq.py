@@ -1,7 +1,7 @@
 """The Robotiq 2F-85 gripper over Modbus RTU (pymodbus), commanded by jaw distance (ch. II 4.2).
 
 The thesis drove a 2F-85 from Python over serial and commanded the gripper distance at 6 Hz.
-:class:`Robotiq2F85` implements :class:`rig.controllers.grasp.gripper.Gripper` on the gripper's
+:class:`Robotiq2F85` implements :class:`rig.gripper.Gripper` on the gripper's
 register map (Robotiq 2F-85 manual, "Control" and "Modbus RTU"):
 
 - robot output, from register 1000 (0x03E8), written with function 16: byte 0 ACTION REQUEST
@@ -14,9 +14,9 @@ register map (Robotiq 2F-85 manual, "Control" and "Modbus RTU"):
 
 Distances map linearly onto the counts of ``rig.gripper.position_counts_open_closed`` over
 ``rig.gripper.stroke_mm``. A distance outside the stroke is refused before anything is sent
-(:class:`rig.controllers.grasp.gripper.GripperCommandError`); no reply within
-``rig.hardware.gripper_timeout_s`` raises :class:`rig.controllers.grasp.gripper.GripperTimeout`; a
-Modbus exception or a gripper fault raises :class:`rig.controllers.grasp.gripper.GripperError`, each
+(:class:`rig.gripper.GripperCommandError`); no reply within
+``rig.hardware.gripper_timeout_s`` raises :class:`rig.gripper.GripperTimeout`; a
+Modbus exception or a gripper fault raises :class:`rig.gripper.GripperError`, each
 naming the port. pymodbus is imported in :meth:`Robotiq2F85.open`.
 """
 
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rig.config import GripperConfig, HardwareConfig
-from rig.controllers.grasp.gripper import GripperError, GripperTimeout, check_stroke
+from rig.gripper import GripperError, GripperTimeout, check_stroke
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +107,7 @@ def encode_command(action: int, position: int, speed: int, force: int) -> list[i
 
 
 class Robotiq2F85:
-    """A :class:`~rig.controllers.grasp.gripper.Gripper`: a Robotiq 2F-85 on a Modbus RTU port.
+    """A :class:`~rig.gripper.Gripper`: a Robotiq 2F-85 on a Modbus RTU port.
 
     Parameters
     ----------

@@ -14,22 +14,16 @@ direction from where it stood unloaded (:func:`solve_pressed_tip`).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from rig.interfaces import StageState
-from rig.twin.config import SurfaceValues, TwinContact
+from rig.interfaces import SURFACES, StageState
+from rig.twin.config import TwinContact
 from rig.twin.finger import FingerState, FingerStatics, PadSpring
 
 if TYPE_CHECKING:
     from rig.twin.world import World
-
-#: The surfaces the stage carries: one per contact stiffness (``twin.contact.stiffness_n_per_mm``),
-#: and ``none`` (nothing on the stage). Protocols and controllers are checked against this before
-#: anything runs (:func:`pipeline.capture.protocols.check_press_surfaces`).
-SURFACES = (*(f.name for f in dataclasses.fields(SurfaceValues)), "none")
 
 
 def contact_force_n(depth_mm: float, surface: str, cfg: TwinContact) -> float:
@@ -134,7 +128,7 @@ class StageAxis:
 
 
 class TwinStage:
-    """:class:`rig.interfaces.Stage` of the twin (driven by a third Dynamixel, as in ch. VI 3)."""
+    """:class:`rig.interfaces.ContactStage` of the twin (a third Dynamixel, as in ch. VI 3)."""
 
     def __init__(self, world: World) -> None:
         self._world = world

@@ -11,7 +11,7 @@ zero) and the session's pre-tension, ``g = exp(-mu_wrap * s)`` the capstan ratio
 whose sign ``s`` follows the direction the tendon last slid (a Dahl state, so loading and
 unloading differ). ``tau_g`` is the weight of the links, from the masses, lengths and gravity
 vector of ``rig.finger`` that the chain dynamics use
-(:class:`rig.controllers.chain.dynamics.FingerDynamics`, checked against its ``N(q)`` at
+(:class:`rig.dynamics.FingerDynamics`, checked against its ``N(q)`` at
 construction): one parameter set for both physics models. A few projected Newton steps,
 warm-started, keep every joint inside its hard stops.
 """
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rig.config import FingerConfig
-from rig.controllers.chain.dynamics import FingerDynamics
+from rig.dynamics import FingerDynamics
 from rig.fibre import FibreTendon
 from rig.kinematics import forward_kinematics, tendon_excursions, tendon_jacobian_mm_per_rad
 from rig.twin.config import TwinFriction
@@ -461,7 +461,7 @@ class FingerStatics:
         """Joint torques of the tendons and the hood springs at ``th``, N mm (flexion positive).
 
         ``g_f f_f J_f - g_e f_e J_e - K theta`` with the tensions the travels give at ``th``:
-        what a torque-driven chain (:class:`rig.controllers.chain.dynamics.FingerDynamics`)
+        what a torque-driven chain (:class:`rig.dynamics.FingerDynamics`)
         feels from the finger's elastic parts, the weight and the tip load left out.
         """
         th = np.asarray(th, dtype=np.float64)

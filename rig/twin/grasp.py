@@ -1,113 +1,23 @@
 """The grasping twin: a bottle between the tactile pad and a finger pad, filled with pebbles.
 
-The thesis's bottle experiment (ch. II 4.2): the sensor on one jaw of a 2F-85, the jaw distance
-commanded. Numpy only. One physics step (:meth:`BottleWorld.step`, 1 kHz by default) moves:
-
-- the jaws towards the commanded distance (:class:`rig.controllers.grasp.gripper.TwinGripper`); the
-  normal force is the squeeze past the distance where both pads touch the bottle,
-  ``F_n = k (contact_distance - distance)`` with ``k = rig.gripper.pad_normal_stiffness_n_per_mm``;
-- the bottle's mass: ``mass0_kg`` until ``pour_start_s``, then a first lump of pebbles whose
-  fall gives an impact (a half-sine force pulse carrying the lump's momentum), then a steady
-  stream up to ``mass_final_kg`` over ``pour_duration_s`` whose momentum also pushes down;
-- the LuGre contact of the sensor pad and of the other jaw's finger pad
-  (``rig.gripper.finger_contact``), and the bottle's slip
-  (:class:`rig.controllers.grasp.lugre.GraspContact`);
-- the tactile pad (:class:`rig.controllers.grasp.tactile.TactileSensor`), which sees its own bristle
-  deflection and the normal force. Nothing in the loop reads that force.
-
-The bottle is dropped once it has slipped further than the pad is long.
+The thesis's bottle experiment (ch. II 4.2), numpy only: :class:`BottleWorld` steps the jaws
+(:class:`rig.twin.gripper.TwinGripper`), the squeeze ``F_n = k (contact_distance - distance)``,
+the bottle's mass and the pebbles' push (:class:`rig.grasp_model.BottleScenario`), the two
+LuGre pads (:class:`rig.twin.lugre.GraspContact`) and the tactile pad
+(:class:`rig.twin.tactile.TactileSensor`). Nothing in the loop reads the normal force. The
+bottle is dropped once it has slipped further than the pad is long. See docs/controllers.md,
+"Anti-slip grasping and the tactile pad".
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
-
 import numpy as np
 
-from rig.config import GripperConfig, TactileConfig
-from rig.controllers.grasp.gripper import TwinGripper
-from rig.controllers.grasp.lugre import GRAVITY_M_S2, GraspContact, LuGreParams
-from rig.controllers.grasp.tactile import TactileSensor
-
-
-@dataclass
-class BottleScenario:
-    """The thesis's bottle experiment: weight added up to 500 g.
-
-    Every value comes from ``params.bottle`` of ``configs/controller/grasp_*.yaml``.
-    """
-
-    #: Bottle mass at the start (Fig. 7: 300 g).
-    mass0_kg: float = field(metadata={"gt": 0.0})
-    #: Mass once all pebbles are in (ch. II 4.2: up to 500 g).
-    mass_final_kg: float = field(metadata={"gt": 0.0})
-    pour_start_s: float = field(metadata={"ge": 0.0})
-    pour_duration_s: float = field(metadata={"gt": 0.0})
-    #: First lump of pebbles, the height it falls, and how long its impact lasts.
-    impact_mass_kg: float = field(metadata={"ge": 0.0})
-    impact_height_m: float = field(metadata={"ge": 0.0})
-    impact_duration_s: float = field(metadata={"gt": 0.0})
-    #: The stream thins out over its last this many seconds.
-    stream_ramp_s: float = field(metadata={"ge": 0.0})
-    #: Time after the impact before "after the first impact" figures are taken.
-    impact_settle_s: float = field(metadata={"ge": 0.0})
-    #: Jaw distance at which both pads just touch the bottle, mm.
-    contact_distance_mm: float = field(metadata={"gt": 0.0})
-    #: Jaw distance when the run starts (the grasp before any control), mm.
-    initial_distance_mm: float = field(metadata={"gt": 0.0})
-
-    def __validate__(self, path: str) -> None:
-        from rig.config import ConfigError
-
-        if self.initial_distance_mm >= self.contact_distance_mm:
-            raise ConfigError(
-                f"{path}.initial_distance_mm: {self.initial_distance_mm} does not squeeze the "
-                f"bottle (contact_distance_mm {self.contact_distance_mm})"
-            )
-        if self.mass_final_kg < self.mass0_kg + self.impact_mass_kg:
-            raise ConfigError(
-                f"{path}.mass_final_kg: {self.mass_final_kg} is below mass0_kg + "
-                f"impact_mass_kg ({self.mass0_kg + self.impact_mass_kg})"
-            )
-
-    @property
-    def impact_end_s(self) -> float:
-        """When the first lump's impact is over."""
-        return self.pour_start_s + self.impact_duration_s
-
-    def mass_and_push(self, t_s: float) -> tuple[float, float]:
-        """``(mass in kg, downward push of the falling pebbles in N)`` at ``t_s``."""
-        t0 = self.pour_start_s
-        if t_s < t0:
-            return self.mass0_kg, 0.0
-        v_fall = math.sqrt(2.0 * GRAVITY_M_S2 * self.impact_height_m)
-        mass = self.mass0_kg + self.impact_mass_kg
-        push = 0.0
-        if t_s < t0 + self.impact_duration_s:
-            # Half-sine pulse whose integral is the lump's momentum m v.
-            phase = math.pi * (t_s - t0) / self.impact_duration_s
-            push += self.impact_mass_kg * v_fall * math.pi / (2.0 * self.impact_duration_s)
-            push *= math.sin(phase)
-        stream_kg = self.mass_final_kg - self.mass0_kg - self.impact_mass_kg
-        # The stream thins out over its last ramp (cosine), so it does not stop with a jolt.
-        dur, ramp = self.pour_duration_s, min(self.stream_ramp_s, self.pour_duration_s)
-        rate0 = stream_kg / (dur - 0.5 * ramp)
-        tau = t_s - t0
-        if tau < dur - ramp:
-            mass += rate0 * tau
-            rate = rate0
-        elif tau < dur:
-            tp = tau - (dur - ramp)
-            mass += rate0 * (
-                dur - ramp + 0.5 * tp + ramp / (2.0 * math.pi) * math.sin(math.pi * tp / ramp)
-            )
-            rate = rate0 * 0.5 * (1.0 + math.cos(math.pi * tp / ramp))
-        else:
-            mass += stream_kg
-            rate = 0.0
-        push += rate * v_fall  # momentum flux of the stream
-        return mass, push
+from rig.config import ConfigError, GripperConfig, RigConfig, TactileConfig
+from rig.grasp_model import BottleScenario
+from rig.twin.gripper import TwinGripper
+from rig.twin.lugre import GraspContact, LuGreParams
+from rig.twin.tactile import TactileSensor
 
 
 class BottleWorld:
@@ -146,6 +56,14 @@ class BottleWorld:
         self.contact.settle(self.mass_kg)
         self.sensor.advance(0.0, 1.0, self.grip_n, self.contact.z_m * 1e3)
         self.dropped = False
+
+    @classmethod
+    def for_rig(cls, scenario: BottleScenario, rig_cfg: RigConfig, seed: int) -> BottleWorld:
+        """The world of ``rig_cfg``'s pad and gripper, its sensor noise seeded by ``seed`` (the
+        grasp loop's ``make_world``)."""
+        if rig_cfg.tactile is None or rig_cfg.gripper is None:
+            raise ConfigError("rig.tactile, rig.gripper: the bottle world needs both")
+        return cls(scenario, rig_cfg.tactile, rig_cfg.gripper, np.random.default_rng(seed))
 
     @property
     def grip_n(self) -> float:

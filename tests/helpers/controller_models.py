@@ -26,6 +26,7 @@ from rig.controllers.feedback.loop import EstimatorLoop
 from rig.estimator import LiveEstimator
 from rig.estimator.front_end import NotZeroedError
 from rig.features import FEATURE_UNITS, make_prior
+from rig.twin import make_twin_rig
 
 FEATURES = ["flexor_mm", "extensor_mm", "intensity_ratio"]
 
@@ -38,7 +39,7 @@ def record_twin_rows(
     rig_cfg = dataclasses.replace(cfg.rig, seed=seed)
     timeline = build_timeline(cfg.protocol, rig_cfg.finger, seed)
     # No estimator yet: the loop's own front end turns the streams into features.
-    loop = EstimatorLoop(rig_cfg, {}, rate_hz=rate_hz)
+    loop = EstimatorLoop(rig_cfg, {}, rig=make_twin_rig(rig_cfg), rate_hz=rate_hz)
     rows = []
     try:
         loop.start(rest_s=1.0)

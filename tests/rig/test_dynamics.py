@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from rig.config import ConfigError, default_rig
-from rig.controllers.chain.dynamics import FingerDynamics, torque_limits
+from rig.controllers.chain.loop import torque_limits
+from rig.dynamics import FingerDynamics, rk4_step
 from rig.kinematics import forward_kinematics
-from rig.twin.finger_chain import rk4_step
 
 pytestmark = pytest.mark.numerics
 

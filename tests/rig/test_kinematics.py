@@ -113,7 +113,7 @@ def test_forward_kinematics_keeps_link_lengths_and_abduction() -> None:
     flat = forward_kinematics(q[:, 0], q[:, 1], q[:, 2]).stacked()
     np.testing.assert_allclose(pose[:, 4, 2], flat[:, 4, 2], atol=1e-9)
     # The same chain as the dynamics' (q = abduction, MCP, PIP, DIP; metres).
-    from rig.controllers.chain.dynamics import FingerDynamics
+    from rig.dynamics import FingerDynamics
 
     dyn = FingerDynamics.from_config(default_rig().finger)
     qd = np.radians([15.0, q[0, 2], q[0, 1], q[0, 0]])

@@ -33,16 +33,13 @@ from pipeline.tactile.report.heldout import (
 from pipeline.tactile.settings import StickSlipSettings, check_against_pad, read_settings
 from rig.config import TactileConfig
 from rig.controllers.grasp.stickslip import (
-    PHASES,
-    SLIP,
     DerivativeBaseline,
     PhaseClassifier,
-    StickSlipRecord,
-    StickSlipTest,
     classify,
     score_phases,
-    simulate_stick_slip,
 )
+from rig.grasp_model import PHASES, SLIP, StickSlipRecord
+from rig.twin.stickslip import StickSlipTest, simulate_stick_slip
 
 TEST_YAML = Path(CONFIG_DIR) / "tactile" / "stickslip.yaml"
 #: Keys of metrics.json (and of its "baseline" block).

@@ -20,13 +20,8 @@ from typing import Any
 import numpy as np
 
 from rig.config import PhaseClassifierConfig, TactileConfig
-from rig.controllers.grasp.stickslip import (
-    PHASES,
-    StickSlipRecord,
-    label_phases,
-    phase_counts,
-    precision_recall,
-)
+from rig.controllers.grasp.stickslip import label_phases, phase_counts, precision_recall
+from rig.grasp_model import PHASES, StickSlipRecord
 
 #: The three leave-one-out schemes: which part of a case's key is held out.
 SCHEMES = {"material": 0, "indenter": 1, "initial force": 2}

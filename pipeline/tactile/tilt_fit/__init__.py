@@ -20,7 +20,6 @@ from pipeline.publish import next_version, publish_version, record_issued, targe
 from pipeline.runs import write_json
 from pipeline.tactile.settings import TiltProtocol, check_against_pad, read_settings
 from rig.config import TactileConfig
-from rig.controllers.grasp.tactile import TactileSensor, deformation_from_tilt_mm
 from rig.controllers.grasp.tactile_fit import (
     CARD,
     KIND,
@@ -32,6 +31,8 @@ from rig.controllers.grasp.tactile_fit import (
 )
 from rig.estimator.artifact import list_versions
 from rig.estimator.manifest import sha256_bytes, write_manifest
+from rig.grasp_model import deformation_from_tilt_mm
+from rig.twin.tactile import TactileSensor
 
 PROTOCOL = Path(CONFIG_DIR) / "tactile" / "tilt_fit.yaml"
 #: The thesis's fit (ch. II 2.2), for the report line.

@@ -1,14 +1,8 @@
 """Joint-space computed-torque control of the finger chain (thesis ch. IV 2, eqs. 26-27, Fig. 29).
 
-``u = qdd_d - Kv edot - Kp e``, ``tau = M(q) u + C(q, qd) qd + N(q)`` with ``e = q - q_d``, run
-on the twin: the plant is the chain of :mod:`rig.controllers.chain.dynamics` with link masses that
-differ from the controller's model by a seeded few per cent (``plant_mass_error``), every
-torque clamped to the tendon-force limit, the feedback watched for staleness.
-
-The thesis's trajectory (Fig. 30): ``theta1 = theta4 = 0``, ``theta2 = theta3`` from 0 to 10 deg,
-i.e. abduction and DIP held at 0 while MCP and PIP flex to 10 deg. The thesis gives no timing;
-here a minimum-jerk move over ``move_s`` then a hold. The thesis reports a joint error under
-0.1 deg, which the tests assert.
+``tau = M(q) (qdd_d - Kv edot - Kp e) + C(q, qd) qd + N(q)`` on the thesis's trajectory (Fig.
+30: MCP and PIP flexing to 10 deg by minimum jerk), against a plant whose link masses differ
+from the model's by a seeded few per cent. See docs/controllers.md, "Chain dynamics".
 """
 
 from __future__ import annotations
@@ -20,24 +14,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rig.config import ConfigError, RigConfig
-from rig.controllers.chain.dynamics import (
-    JOINT_NAMES,
-    FingerDynamics,
-    joint_limits_rad,
-    torque_limits,
-    travel_limits_rad,
-)
-from rig.controllers.chain.tendons import TendonMap, tendon_report
-from rig.controllers.safety import CommandLimits, ControlRun
-from rig.twin.finger_chain import (
+from rig.controllers.chain.loop import (
+    Controller,
     LoopParams,
     LoopResult,
+    chain_run,
+    joint_limits_rad,
     parse_params,
-    perturbed_plant,
     quintic_profile,
-    run_loop,
-    split_loop_params,
+    run_chain,
+    seeded_plant,
 )
+from rig.controllers.safety import CommandLimits, ControlRun
+from rig.dynamics import JOINT_NAMES, FingerDynamics
 
 FloatArray = NDArray[np.float64]
 
@@ -132,25 +121,22 @@ def computed_torque(
     return model.inverse_dynamics(q_rad, qd_rad_s, u)
 
 
-def simulate(
-    params: ComputedTorqueParams, rig_cfg: RigConfig, seed: int, **loop_kwargs: Any
-) -> tuple[LoopResult, FloatArray, list[CommandLimits], FingerDynamics]:
-    """Run the loop; return it, the reference at its instants (rad), torque limits, plant."""
-    model = FingerDynamics.from_config(rig_cfg.finger)
-    plant = perturbed_plant(model, params.plant_mass_error, np.random.default_rng(seed))
-    # Travel limits: the reference never leaves the joint ranges (abduction, operating ranges).
-    ranges = joint_limits_rad(rig_cfg)
-    travel = [CommandLimits(float(lo), float(hi)) for lo, hi in ranges]
-    start = np.array([travel[j].clamp(v)[0] for j, v in enumerate(np.radians(params.start_deg))])
-    end = np.array([travel[j].clamp(v)[0] for j, v in enumerate(np.radians(params.end_deg))])
-    limits = torque_limits(rig_cfg)
+def joint_law(
+    model: FingerDynamics,
+    start_rad: FloatArray,
+    end_rad: FloatArray,
+    params: Any,
+) -> Controller:
+    """Eq. 27 on the minimum-jerk reference from ``start_rad`` to ``end_rad``, as a controller
+    that keeps the integral of its joint error; ``params`` gives the gains (``kp_1_s2``,
+    ``kv_1_s``, ``ki_1_s3``), ``move_s``, ``settle_s`` and ``control_hz``."""
     dt = 1.0 / params.control_hz
     e_int = np.zeros(4)
 
     def control(t: float, q: FloatArray, qd: FloatArray) -> FloatArray:
         nonlocal e_int
         q_ref, qd_ref, qdd_ref = (
-            a[0] for a in joint_reference(t, start, end, params.move_s, params.settle_s)
+            a[0] for a in joint_reference(t, start_rad, end_rad, params.move_s, params.settle_s)
         )
         tau = computed_torque(
             model, q, qd, q_ref, qd_ref, qdd_ref, params.kp_1_s2, params.kv_1_s,
@@ -159,18 +145,38 @@ def simulate(
         e_int = e_int + (q - q_ref) * dt
         return tau
 
-    result = run_loop(
-        plant,
-        control,
-        start,
-        np.zeros(4),
-        split_loop_params(params),
-        limits,
-        joint_ranges_rad=travel_limits_rad(rig_cfg),
-        **loop_kwargs,
-    )
-    q_ref, _, _ = joint_reference(result.t_s, start, end, params.move_s, params.settle_s)
-    return result, q_ref, limits, plant
+    return control
+
+
+def simulate(
+    params: ComputedTorqueParams, rig_cfg: RigConfig, seed: int, **loop_kwargs: Any
+) -> tuple[LoopResult, FloatArray, FingerDynamics]:
+    """Run the loop; return it, the reference at its instants (rad) and the plant."""
+    model = FingerDynamics.from_config(rig_cfg.finger)
+    plant = seeded_plant(model, params, seed)
+    # Travel limits: the reference never leaves the joint ranges (abduction, operating ranges).
+    ranges = joint_limits_rad(rig_cfg)
+    travel = [CommandLimits(float(lo), float(hi)) for lo, hi in ranges]
+    start = np.array([travel[j].clamp(v)[0] for j, v in enumerate(np.radians(params.start_deg))])
+    end = np.array([travel[j].clamp(v)[0] for j, v in enumerate(np.radians(params.end_deg))])
+    control = joint_law(model, start, end, params)
+    return (*track_joints(plant, control, start, end, params, rig_cfg, **loop_kwargs), plant)
+
+
+def track_joints(
+    plant: FingerDynamics,
+    control: Controller,
+    start_rad: FloatArray,
+    end_rad: FloatArray,
+    params: Any,
+    rig_cfg: RigConfig,
+    **loop_kwargs: Any,
+) -> tuple[LoopResult, FloatArray]:
+    """Run ``control`` from rest at ``start_rad``; return the run and its joint reference (rad)
+    at each instant (``params``: ``move_s``, ``settle_s`` and the loop's settings)."""
+    result = run_chain(plant, control, start_rad, params, rig_cfg, **loop_kwargs)
+    q_ref, _, _ = joint_reference(result.t_s, start_rad, end_rad, params.move_s, params.settle_s)
+    return result, q_ref
 
 
 def run_closed_loop(
@@ -188,7 +194,7 @@ def run_closed_loop(
     seed
         Seeds the plant's mass error.
     loop_kwargs
-        Passed to :func:`rig.twin.finger_chain.run_loop` (``on_step``).
+        Passed to :func:`rig.controllers.chain.loop.run_loop` (``on_step``).
 
     Returns
     -------
@@ -200,11 +206,10 @@ def run_closed_loop(
         ``completed``.
     """
     p = check_params(params, rig_cfg)
-    result, q_ref, limits, plant = simulate(p, rig_cfg, seed, **loop_kwargs)
+    result, q_ref, plant = simulate(p, rig_cfg, seed, **loop_kwargs)
     return joint_tracking_run(
-        "computed_torque", p.settle_s, p.tendon_tolerance_frac, rig_cfg, result, q_ref, limits,
-        plant,
-    )  # fmt: skip
+        "computed_torque", p.settle_s, p.tendon_tolerance_frac, rig_cfg, result, q_ref, plant
+    )
 
 
 def joint_tracking_run(
@@ -214,7 +219,6 @@ def joint_tracking_run(
     rig_cfg: RigConfig,
     result: LoopResult,
     q_ref: FloatArray,
-    limits: list[CommandLimits],
     plant: FingerDynamics,
 ) -> ControlRun:
     """A joint-space run's traces and metrics, with the tendon tensions its torques need."""
@@ -230,13 +234,6 @@ def joint_tracking_run(
         traces[f"{joint}_ref_deg"] = ref_deg[:, j]
         reference[f"{joint}_deg"] = f"{joint}_ref_deg"
     traces["error_deg"] = np.abs(err_all).max(axis=1) if len(err_all) else np.zeros(0)
-    for j, joint in enumerate(JOINT_NAMES):
-        traces[f"tau_{joint}_nmm"] = result.tau_nm[:, j] * 1e3
-    tendons = tendon_report(
-        TendonMap.from_config(rig_cfg), result.q_rad, result.tau_nm, tendon_tolerance_frac
-    )
-    traces.update(tendons.traces())
-    tau_max = np.array([lim.high for lim in limits])
     metrics: dict[str, float] = {
         "max_error_deg": float(abs_err.max()) if abs_err.size else float("nan"),
         "rms_error_deg": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
@@ -248,20 +245,8 @@ def joint_tracking_run(
         "max_settle_error_deg": float(np.abs(err_all[~tracking]).max())
         if (~tracking).any()
         else 0.0,
-        "max_torque_fraction": float((np.abs(result.tau_nm) / tau_max).max())
-        if result.tau_nm.size
-        else 0.0,
-        **tendons.metrics(),
-        "clamped_commands": float(result.n_clamped),
-        "duration_s": float(result.t_s[-1]) if result.t_s.size else 0.0,
-        "completed": float(result.stopped_reason is None),
     }
-    return ControlRun(
-        name=name,
-        t_s=result.t_s,
-        traces=traces,
-        metrics=metrics,
-        stopped_reason=result.stopped_reason,
-        reference=reference,
-        extra={"plant_masses_kg": list(plant.link_masses_kg)},
+    extra = {"plant_masses_kg": list(plant.link_masses_kg)}
+    return chain_run(
+        name, result, traces, metrics, rig_cfg, tendon_tolerance_frac, reference, extra
     )

@@ -1,28 +1,11 @@
 """Computed-torque control through the two tendons: what the motors can do.
 
-The finger is driven by one flexor and one extensor that only pull, over three flexion joints
-(and no abduction tendon): the joint torque is ``tau = J_l(q)^T S f`` with ``f`` the two
-tensions (``0 <= f <= F_max``, ``motor.max_tendon_force_n``), ``J_l`` the Table 6 moment arms
-(``dl/dq`` of the flexor take-up and the extensor release, eq. 32) and ``S = diag(1, -1)`` (the
-extensor pulls the other way). Two tensions control two coordinates; this law controls the ones
-they act on directly, the two tendon excursions ``y = l(q)`` (collocated computed torque):
-
-``ydd = J_l M^-1 (J_l^T S f + tau_s - C qd - N) + Jdot_l qd``, and eq. 27's
-``v = ydd_d - Kv edot - Kp e - Ki int e`` on ``e = y - y_d`` gives
-``f = (J_l M^-1 J_l^T S)^-1 (v - J_l M^-1 (tau_s - C qd - N) - Jdot_l qd)``,
-
-then the tensions inside ``[0, F_max]`` whose excursion acceleration is closest to that
-(:func:`rig.controllers.chain.tendons.box_least_squares`). The third motion, which keeps both
-tendon lengths, is not actuated: the hood springs ``tau_s = -K q`` and gravity settle it.
-
-The plant is the chain with the twin's hood springs (:class:`rig.twin.finger_chain.SprungChain`),
-the seeded mass error of the others, the same loop. The reference must be a posture the two
-tendons can hold: the start and end are the sprung chain's equilibria at the tendon excursions
-the protocols command for ``start_total_deg`` and ``end_total_deg``
-(:func:`rig.kinematics.tendon_commands_from_total`), joined by a minimum-jerk move in joint
-space, as ``computed_torque`` moves. In the same run the joint-torque law (eq. 27 with the
-springs in its model) drives the same plant along the same reference; the report puts the two
-side by side (``torque_version_*``).
+The law controls the two tendon excursions ``y = l(q)`` the flexor and extensor act on directly
+(collocated computed torque), the tensions kept inside ``[0, F_max]``
+(:func:`rig.controllers.chain.tendons.box_least_squares`); the third motion is left to the hood
+springs of the plant (:class:`rig.dynamics.SprungChain`). The same run drives the same plant with
+the joint-torque law for comparison (``torque_version_*``). See docs/controllers.md,
+"``computed_torque_tendon``: commanding the tensions".
 """
 
 from __future__ import annotations
@@ -36,24 +19,16 @@ from numpy.typing import NDArray
 
 from rig.config import ConfigError, RigConfig
 from rig.controllers.chain.computed_torque import (
-    computed_torque,
+    joint_law,
     joint_reference,
     joint_tracking_run,
+    track_joints,
 )
-from rig.controllers.chain.dynamics import torque_limits, travel_limits_rad
+from rig.controllers.chain.loop import LoopParams, LoopResult, parse_params, seeded_plant
 from rig.controllers.chain.tendons import box_least_squares
 from rig.controllers.safety import ControlRun
+from rig.dynamics import SprungChain, sprung_chain
 from rig.kinematics import tendon_commands_from_total, tendon_excursions, tendon_jacobian_mm_per_rad
-from rig.twin.finger_chain import (
-    LoopParams,
-    LoopResult,
-    SprungChain,
-    parse_params,
-    perturbed_plant,
-    run_loop,
-    split_loop_params,
-    sprung_chain,
-)
 
 FloatArray = NDArray[np.float64]
 
@@ -184,24 +159,26 @@ def _run(
     **kw: Any,
 ) -> tuple[LoopResult, FloatArray, SprungChain]:
     model = sprung_chain(rig_cfg)
-    plant = perturbed_plant(model, p.plant_mass_error, np.random.default_rng(seed))
-    chain = TendonChain(rig_cfg.finger)
+    plant = seeded_plant(model, p, seed)
     start, end = postures
+    if not tendon_driven:
+        # Eq. 27 with the springs in its model: the law cancels them.
+        law = joint_law(model, start, end, p)
+
+        def torque(t: float, q: FloatArray, qd: FloatArray) -> FloatArray:
+            return law(t, q, qd) - model.spring_torque(q)
+
+        return (*track_joints(plant, torque, start, end, p, rig_cfg, **kw), plant)
+    chain = TendonChain(rig_cfg.finger)
     f_max = float(rig_cfg.motor.max_tendon_force_n)
     dt = 1.0 / p.control_hz
-    e_int = np.zeros(2 if tendon_driven else 4)
+    e_int = np.zeros(2)
 
     def control(t: float, q: FloatArray, qd: FloatArray) -> FloatArray:
         nonlocal e_int
         q_ref, qd_ref, qdd_ref = (
             a[0] for a in joint_reference(t, start, end, p.move_s, p.settle_s)
         )
-        if not tendon_driven:
-            tau = computed_torque(
-                model, q, qd, q_ref, qd_ref, qdd_ref, p.kp_1_s2, p.kv_1_s, p.ki_1_s3, e_int
-            ) - model.spring_torque(q)
-            e_int = e_int + (q - q_ref) * dt
-            return tau
         jac, jdot_qd = chain.rates(q, qd)
         jac_ref, jdot_ref = chain.rates(q_ref, qd_ref)
         y, y_ref = chain.lengths_m(np.stack([q, q_ref]))
@@ -219,12 +196,7 @@ def _run(
         f, _ = box_least_squares(gain, gain @ wanted, 0.0, f_max)
         return jac.T @ _S @ f
 
-    result = run_loop(
-        plant, control, start, np.zeros(4), split_loop_params(p), torque_limits(rig_cfg),
-        joint_ranges_rad=travel_limits_rad(rig_cfg), **kw,
-    )  # fmt: skip
-    q_ref, _, _ = joint_reference(result.t_s, start, end, p.move_s, p.settle_s)
-    return result, q_ref, plant
+    return (*track_joints(plant, control, start, end, p, rig_cfg, **kw), plant)
 
 
 def run_closed_loop(
@@ -242,13 +214,12 @@ def run_closed_loop(
     """
     p: TendonComputedTorqueParams = parse_params(TendonComputedTorqueParams, params, NAME)
     postures = reference_postures(p, rig_cfg)  # refuses what check_params refuses
-    limits = torque_limits(rig_cfg)
     result, q_ref, plant = _run(p, rig_cfg, seed, postures, True, **loop_kwargs)
     run = joint_tracking_run(NAME, p.settle_s, p.tendon_tolerance_frac, rig_cfg, result, q_ref,
-                             limits, plant)  # fmt: skip
+                             plant)  # fmt: skip
     t_result, t_ref, t_plant = _run(p, rig_cfg, seed, postures, False)
     versus = joint_tracking_run("computed_torque", p.settle_s, p.tendon_tolerance_frac, rig_cfg,
-                                t_result, t_ref, limits, t_plant)  # fmt: skip
+                                t_result, t_ref, t_plant)  # fmt: skip
     metrics = dict(run.metrics)
     for key in ("rms_error_deg", "max_error_deg", "tendon_infeasible_fraction", "completed"):
         metrics[f"torque_version_{key}"] = versus.metrics[key]

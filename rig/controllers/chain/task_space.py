@@ -1,22 +1,11 @@
 """Task-space control of the fingertip along the thesis's surface (thesis ch. IV 2, eqs. 28-29).
 
-The thesis drives the tip along a path on the surface ``z = p1 x^2 + p2 x + p3`` with
-``p1 = -13.7, p2 = 0.003053, p3 = 0.072`` (metres, Fig. 32) by a computed-torque law in task
-space, ``F = M~ u + C~ xdot + N~`` with ``u = xdd_d - Kv edot - Kp e``, and joint torques
-``tau = J^T G^+ F + J^T f_N`` with the internal force ``f_N = 0``. Here the "object" is the
-fingertip point itself (``G = I``), so ``M~ = (J M^-1 J^T)^-1`` is the operational-space
-inertia; the chain has four joints for three task coordinates, so the remaining joint motion is
-kept away from the joint limits in the null space, which the thesis leaves open.
-
-The thesis's frame is not given with the figures, and its link lengths may differ. Of the two
-natural readings, the thesis's ``z`` along the straight finger puts only a ~5 mm sliver of the
-surface (thesis ``x`` 55-60 mm) inside this finger's workspace, while the thesis's ``z``
-pointing to the palm side, into the curl, puts a 15 mm stretch there (the tip ``z`` about 60-70
-mm to the palm at ``x`` = 17.5-32.5 mm from the base, within the operating ranges). The second
-is used: the thesis frame is the base frame turned half a turn about ``x``: ``(x, y, z)_base =
-(x, -y, -z)_thesis``. The default path goes from 20 to 30 mm and back (``x_range_m``), optionally
-with a sideways ``y`` excursion that uses the abduction joint. Traces and errors are reported in
-the thesis's frame, as its Figs. 33-35."""
+The operational-space computed-torque law (``G = I``, ``f_N = 0``) drives the tip along
+``z = p1 x^2 + p2 x + p3`` (Fig. 32), the redundant fourth joint kept off its limits in the null
+space. The thesis's frame is the base frame turned half a turn about ``x``
+(:data:`THESIS_TO_BASE`); traces and errors are reported in it, as its Figs. 33-35. Why that
+frame, and the defaults: docs/controllers.md, "Chain dynamics".
+"""
 
 from __future__ import annotations
 
@@ -27,27 +16,21 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rig.config import RANGE, ConfigError, RigConfig
-from rig.controllers.chain.dynamics import (
-    JOINT_NAMES,
-    FingerDynamics,
-    joint_limits_rad,
-    torque_limits,
-    travel_limits_rad,
-)
-from rig.controllers.chain.tendons import TendonMap, TendonReport, tendon_report
-from rig.controllers.safety import CommandLimits, ControlRun
-from rig.twin.finger_chain import (
+from rig.controllers.chain.loop import (
     LoopParams,
     LoopResult,
+    chain_run,
+    joint_limits_rad,
     parse_params,
-    perturbed_plant,
-    run_loop,
-    split_loop_params,
+    run_chain,
+    seeded_plant,
 )
+from rig.controllers.safety import ControlRun
+from rig.dynamics import JOINT_NAMES, FingerDynamics
 
 FloatArray = NDArray[np.float64]
 
-#: Seed frame -> base frame (half a turn about x; see the module docstring).
+#: Seed frame -> base frame (half a turn about x; docs/controllers.md, "Chain dynamics").
 THESIS_TO_BASE = np.diag([1.0, -1.0, -1.0])
 
 
@@ -193,16 +176,8 @@ def run_closed_loop(
 ) -> ControlRun:
     """The thesis's surface-following run on the twin, as a :class:`ControlRun`.
 
-    Parameters
-    ----------
-    params
-        ``params:`` of ``configs/controller/task_space.yaml`` (:class:`TaskSpaceParams`).
-    rig_cfg
-        The rig: link lengths, masses, joint ranges, tendon force limit.
-    seed
-        Seeds the plant's mass error.
-    loop_kwargs
-        Passed to :func:`rig.twin.finger_chain.run_loop` (``on_step``).
+    ``params`` are those of ``configs/controller/task_space.yaml`` (:class:`TaskSpaceParams`);
+    the rest as :func:`rig.controllers.chain.computed_torque.run_closed_loop`.
 
     Returns
     -------
@@ -214,10 +189,9 @@ def run_closed_loop(
     """
     p = check_params(params, rig_cfg)
     model = FingerDynamics.from_config(rig_cfg.finger)
-    plant = perturbed_plant(model, p.plant_mass_error, np.random.default_rng(seed))
+    plant = seeded_plant(model, p, seed)
     ranges = joint_limits_rad(rig_cfg)
     q0 = start_pose(p, model, ranges)
-    limits = torque_limits(rig_cfg)
     dt = 1.0 / p.control_hz
     e_int = np.zeros(3)
 
@@ -237,20 +211,8 @@ def run_closed_loop(
         tau0 = model.mass_matrix(q) @ proj @ a0
         return task_space_torque(model, q, qd, u, tau0)
 
-    result = run_loop(
-        plant,
-        control,
-        q0,
-        np.zeros(4),
-        split_loop_params(p),
-        limits,
-        joint_ranges_rad=travel_limits_rad(rig_cfg),
-        **loop_kwargs,
-    )
-    tendons = tendon_report(
-        TendonMap.from_config(rig_cfg), result.q_rad, result.tau_nm, p.tendon_tolerance_frac
-    )
-    return _control_run(result, p, model, ranges, limits, plant, tendons)
+    result = run_chain(plant, control, q0, p, rig_cfg, **loop_kwargs)
+    return _control_run(result, p, rig_cfg, model, ranges, plant)
 
 
 def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> TaskSpaceParams:
@@ -279,11 +241,10 @@ def start_pose(p: TaskSpaceParams, model: FingerDynamics, ranges: FloatArray) ->
 def _control_run(
     result: LoopResult,
     p: TaskSpaceParams,
+    rig_cfg: RigConfig,
     model: FingerDynamics,
     ranges: FloatArray,
-    limits: list[CommandLimits],
     plant: FingerDynamics,
-    tendons: TendonReport,
 ) -> ControlRun:
     tip_thesis = np.array([THESIS_TO_BASE @ model.tip_position(q) for q in result.q_rad])
     tip_thesis = tip_thesis.reshape(-1, 3)
@@ -306,10 +267,6 @@ def _control_run(
     traces["surface_residual_mm"] = residual_mm
     for j, name in enumerate(JOINT_NAMES):
         traces[f"{name}_deg"] = q_deg[:, j]
-    for j, name in enumerate(JOINT_NAMES):
-        traces[f"tau_{name}_nmm"] = result.tau_nm[:, j] * 1e3
-    traces.update(tendons.traces())
-    tau_max = np.array([lim.high for lim in limits])
 
     def peak(values: FloatArray) -> float:
         return float(np.abs(values).max()) if values.size else float("nan")
@@ -323,18 +280,8 @@ def _control_run(
         "max_surface_residual_mm": peak(residual_mm[tracking]),
         "max_settle_error_mm": peak(dist_mm[~tracking]) if (~tracking).any() else 0.0,
         "min_joint_margin_deg": float(margin.min()) if margin.size else float("nan"),
-        "max_torque_fraction": peak(result.tau_nm / tau_max) if result.tau_nm.size else 0.0,
-        **tendons.metrics(),
-        "clamped_commands": float(result.n_clamped),
-        "duration_s": float(result.t_s[-1]) if result.t_s.size else 0.0,
-        "completed": float(result.stopped_reason is None),
     }
-    return ControlRun(
-        name="task_space",
-        t_s=result.t_s,
-        traces=traces,
-        metrics=metrics,
-        stopped_reason=result.stopped_reason,
-        reference=reference,
-        extra={"q_rad": result.q_rad, "plant_masses_kg": list(plant.link_masses_kg)},
+    extra = {"q_rad": result.q_rad, "plant_masses_kg": list(plant.link_masses_kg)}
+    return chain_run(
+        "task_space", result, traces, metrics, rig_cfg, p.tendon_tolerance_frac, reference, extra
     )

@@ -23,6 +23,7 @@ largest error). Every stage command capped at the stage's travel is counted
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -32,6 +33,7 @@ from rig.controllers.feedback.loop import EstimatorLoop
 from rig.controllers.feedback.params import ContactParams, parse_contact
 from rig.controllers.safety import CommandLimits, ControlRun
 from rig.estimator import LiveEstimator
+from rig.interfaces import Rig
 
 #: The target this controller's estimator must estimate; a model of another is refused.
 TARGET = "force_n"
@@ -42,8 +44,13 @@ def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> ContactParams:
     return parse_contact(params, rig_cfg, EstimatorLoop.stale_after_s)
 
 
-def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
+def run_closed_loop(
+    params: dict, rig_cfg: RigConfig, seed: int, *, make_rig: Callable[[RigConfig], Rig]
+) -> ControlRun:
     """Hold each target in turn; return traces and, per target, the held figures.
+
+    ``make_rig`` builds the devices for ``rig_cfg`` with ``rig.seed = seed`` (the twin, the
+    hardware); the controller builds none itself.
 
     Metrics per target ``i`` (over the second half of its hold): ``target_i``,
     ``attenuation_i`` (achieved), ``true_force_n_i`` (twin truth), ``estimated_force_n_i``
@@ -56,7 +63,7 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
     estimators = (
         {"force": LiveEstimator.load(str(p.model), expect_target=TARGET)} if mode == "force" else {}
     )
-    loop = EstimatorLoop(rig_cfg, estimators, rate_hz=p.rate_hz)
+    loop = EstimatorLoop(rig_cfg, estimators, rig=make_rig(rig_cfg), rate_hz=p.rate_hz)
     depth_limits = CommandLimits(*rig_cfg.stage.travel_mm)
     targets, hold_s = list(p.targets), p.hold_s
     dt = 1.0 / p.rate_hz

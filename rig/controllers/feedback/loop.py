@@ -35,19 +35,6 @@ from rig.interfaces import LiveSink, Rig, current_live_sink
 from rig.kinematics import tendon_commands_from_total, ticks_from_mm
 
 
-def make_rig(rig_cfg: RigConfig) -> Rig:
-    """The devices for ``rig_cfg.kind``: ``twin`` (the twin) or ``hardware``."""
-    if rig_cfg.kind == "twin":
-        from rig.twin import make_twin_rig
-
-        return make_twin_rig(rig_cfg)
-    if rig_cfg.kind == "hardware":
-        from rig.hardware import make_hardware_rig
-
-        return make_hardware_rig(rig_cfg)
-    raise ValueError(f"rig.kind: controllers run on 'twin' or 'hardware', not {rig_cfg.kind!r}")
-
-
 def _check_span(key: str, value: float) -> None:
     """A loop over ``value`` seconds ends only if it is a finite number >= 0."""
     if not (math.isfinite(value) and value >= 0):
@@ -73,6 +60,9 @@ class EstimatorLoop:
     ----------
     rig_cfg
         The rig; its ``motor`` section gives travel limits and geometry.
+    rig
+        Its devices, built by the caller for ``rig_cfg.kind`` (the twin or the hardware; the loop
+        builds none itself).
     estimators
         Live estimators by name (they share one front end: the first one's); may be empty
         for a controller on raw photodiode feedback.
@@ -98,7 +88,7 @@ class EstimatorLoop:
     session: str | None = None
     labels: str = "camera"
     allow_uncalibrated: bool = False
-    rig: Rig = field(init=False)
+    rig: Rig = field(kw_only=True)
     truth: list[dict[str, Any]] = field(default_factory=list, init=False)
     t0_ns: int = field(default=0, init=False)
 
@@ -115,7 +105,10 @@ class EstimatorLoop:
             self.estimators = session_estimators(
                 self.estimators, self.session, self.labels, self.allow_uncalibrated
             )
-        self.rig = make_rig(self.rig_cfg)
+        if self.rig.kind not in ("twin", "hardware"):
+            raise ValueError(
+                f"rig.kind: controllers run on 'twin' or 'hardware', not {self.rig.kind!r}"
+            )
         if self.estimators:
             self.front_end = next(iter(self.estimators.values())).front_end
         else:

@@ -16,7 +16,7 @@ from typing import Any
 
 from rig.config import ConfigError, RigConfig, from_dict, validate
 from rig.estimator.session_calibration import ROUTINE_HOLD_S, ROUTINE_REST_S
-from rig.twin.contact import SURFACES
+from rig.interfaces import SURFACES
 
 PATH = "controller.params"
 #: The shortest calibration routine: its rest, two holds and two ramps of at least 0.5 s

@@ -17,6 +17,7 @@ the feed-forward (as a slack tendon or a wrong pre-tension would cause), which o
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,7 @@ from rig.controllers.feedback.loop import EstimatorLoop
 from rig.controllers.feedback.params import PostureParams, parse_posture
 from rig.controllers.safety import CommandLimits, ControlRun
 from rig.estimator import LiveEstimator
+from rig.interfaces import Rig
 
 #: The target this controller's estimator must estimate; a model of another is refused.
 TARGET = "theta_total_deg"
@@ -48,8 +50,13 @@ def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> PostureParams:
     return parse_posture(params, rig_cfg, EstimatorLoop.stale_after_s)
 
 
-def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
+def run_closed_loop(
+    params: dict, rig_cfg: RigConfig, seed: int, *, make_rig: Callable[[RigConfig], Rig]
+) -> ControlRun:
     """Track the staircase on ``rig_cfg``'s rig; return traces and error figures.
+
+    ``make_rig`` builds the devices for ``rig_cfg`` with ``rig.seed = seed`` (the twin, the
+    hardware); the controller builds none itself.
 
     Metrics (deg, over the held part of every step): ``tracking_rmse_deg`` and
     ``tracking_max_error_deg`` (the true total angle against the setpoint, twin only),
@@ -61,7 +68,7 @@ def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int) -> ControlRun:
     bias_deg = p.feedforward_bias_deg
     rig_cfg = dataclasses.replace(rig_cfg, seed=int(seed))
     est = LiveEstimator.load(p.model, expect_target=TARGET)
-    loop = EstimatorLoop(rig_cfg, {"total": est}, rate_hz=p.rate_hz)
+    loop = EstimatorLoop(rig_cfg, {"total": est}, rig=make_rig(rig_cfg), rate_hz=p.rate_hz)
     lo, hi = rig_cfg.finger.total_angle_deg
     total_limits = CommandLimits(lo, hi)
     setpoints, hold_s = list(p.setpoints_deg), p.hold_s

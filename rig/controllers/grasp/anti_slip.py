@@ -1,53 +1,23 @@
 """Anti-slip grasping (thesis ch. II): MRAC, slip compensation or no control, closed loop.
 
-Numpy only. ``run_closed_loop(params, rig_cfg, seed)`` runs one of two scenarios with one of
-three controllers, chosen by ``params`` (the ``params:`` mapping of
-``configs/controller/grasp_*.yaml``):
-
-- ``scenario: table3`` -- the thesis's simulation (Table 3, Fig. 13): the reduced plant of eqs.
-  3-6 (:func:`rig.controllers.grasp.lugre.reduced_plant`, plant numbers in ``rig.gripper.table3``)
-  starting from ``x(0) = 1 mm`` of slip, measured exactly; ``x`` in m, ``u`` the grip
-  displacement ``y`` in m.
-- ``scenario: bottle`` -- the bottle experiment as the thesis ran it (ch. II 4.2) on the twin
-  (:mod:`rig.twin.grasp`): the tactile pad on one jaw of a two-finger gripper, the
-  other jaw its own finger pad, pebbles poured in up to 500 g. The controller commands the
-  **jaw distance** at ``rig.gripper.control_hz`` (6 Hz) and sees the pad's intensity and the
-  jaws' measured distance, never a force: the normal force's share of the intensity change is
-  predicted from how far the jaws closed since the grasp (``rig.gripper.pad_normal_stiffness``).
-
-Both scenarios use the same signs: ``u`` grows as the grip opens, and opening slips faster (``b
-> 0``, Table 3's ``b = mu k / sigma3``). Controllers: ``mrac``
-(:mod:`rig.controllers.grasp.mrac`; on the bottle its state is the pad's slip deformation since
-the grasp in mm and its input the jaw distance in mm), ``slip`` (the thesis's compensation: when
-the deformation grows between two readings the jaws close by as much, ``u -= gain * dz``) and
-``none`` (the initial grasp held). Beside every controller a reference model of eq. 7
-(``params.reference``) is driven by the slip, so ``tracking_rmse_mm`` scores all three the same
-way: on Table 3 the measured slip (exact there); on the bottle the object's true slip from the
-twin, sampled at the control steps (the pad stops measuring slip once the object slides, so the
-pad's own ``sensor_tracking_rmse_mm`` cannot see a bottle running away; the scoring model never
-feeds the controller).
-
-Safety: every command is clamped to the squeeze window (``rig.gripper.force_limits_n`` through
-the nominal stiffness; MRAC adaptation pauses while clamped), which must lie inside
-``rig.gripper.stroke_mm``; the gripper itself refuses a distance beyond its stroke
-(:class:`rig.controllers.grasp.gripper.GripperCommandError`). The tactile stream feeds an
-:class:`rig.controllers.safety.InputWatchdog`; when it trips (stale samples, or a non-finite,
-dark or saturated photodiode) or the gripper stops answering, the loop stops with the jaws
-**where they are** -- opening would drop the object. Ctrl-C (``KeyboardInterrupt``) ends the
-loop the same way with ``stopped_reason="interrupted"``. Every way, the partial
-:class:`rig.controllers.safety.ControlRun` is returned.
+``run_closed_loop(params, rig_cfg, seed, make_world=...)`` runs one of two scenarios with one of
+three controllers, chosen by ``params`` (``configs/controller/grasp_*.yaml``): ``table3``, the
+thesis's simulation of the reduced plant (:func:`rig.grasp_model.reduced_plant`), or ``bottle``,
+the bottle experiment on the plant the caller's ``make_world`` builds (the twin's bottle world).
+The controller commands the jaw distance and sees the pad's intensity and the jaws' measured
+distance, never a force. Scenarios, signs, scoring and safety: docs/controllers.md, "Anti-slip
+grasping and the tactile pad".
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from rig.config import ConfigError, GripperConfig, RigConfig
-from rig.controllers.grasp.gripper import GripperError
 from rig.controllers.grasp.mrac import MRAC, ReferenceModel
 from rig.controllers.grasp.params import (
     CONTROLLERS,
@@ -57,11 +27,12 @@ from rig.controllers.grasp.params import (
     mrac_gains,
     parse_params,
 )
-from rig.controllers.grasp.stickslip import SLIP, STICK, PhaseClassifier
+from rig.controllers.grasp.stickslip import PhaseClassifier
 from rig.controllers.grasp.table3 import run_table3
 from rig.controllers.grasp.tactile import TactileCalibration
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
-from rig.twin.grasp import BottleWorld
+from rig.grasp_model import SLIP, STICK
+from rig.gripper import GripperError
 
 #: The thesis's band for the slip rate after the first impact (ch. II 4.2, Fig. 17), mm/s.
 SLIP_RATE_BAND_MM_S = 0.2
@@ -80,14 +51,40 @@ __all__ = [
 StepHook = Callable[[int, float], None]
 
 
+class GraspWorld(Protocol):
+    """The bottle scenario's plant as the loop drives it: jaws, pad and (for scoring) contact.
+
+    ``gripper`` is a :class:`rig.gripper.Gripper` with ``distance_mm``, ``target_mm`` and the
+    ``silent_after_s`` fault; ``sensor`` gives ``sample() -> (t_s, I/I0)`` with the
+    ``stale_after_s`` / ``fault_after_s`` / ``fault_kind`` faults; ``contact`` is the object's
+    true slip (``slip_m``, ``v_m_s``, ``z_m``, ``utilisation(grip_n)``), read only to score.
+    """
+
+    gripper: Any
+    sensor: Any
+    contact: Any
+    mass_kg: float
+    dropped: bool
+
+    @property
+    def grip_n(self) -> float: ...
+
+    def step(self, dt_s: float) -> None: ...
+
+
+#: ``make_world(scenario, rig_cfg, seed)``: the bottle scenario's plant, its noise seeded.
+WorldFactory = Callable[[BottleScenario, RigConfig, int], GraspWorld]
+
+
 def run_closed_loop(
     params: dict[str, Any],
     rig_cfg: RigConfig,
     seed: int,
     *,
+    make_world: WorldFactory | None = None,
     on_step: StepHook | None = None,
 ) -> ControlRun:
-    """Run one grasping controller closed loop on the twin.
+    """Run one grasping controller closed loop.
 
     Parameters
     ----------
@@ -97,7 +94,10 @@ def run_closed_loop(
         The rig; the scenarios read ``rig_cfg.gripper`` (table3: its ``table3`` block) and the
         bottle ``rig_cfg.tactile`` too.
     seed
-        Seeds the sensor noise.
+        Seeds the sensor noise (through ``make_world``).
+    make_world
+        Builds the bottle scenario's plant from ``params.bottle`` (the twin's:
+        ``BottleWorld.for_rig``); the ``table3`` scenario needs none.
     on_step
         Called as ``on_step(step, t_s)`` at every control step (the runner's progress bar,
         or a test raising ``KeyboardInterrupt``).
@@ -113,7 +113,13 @@ def run_closed_loop(
     assert rig_cfg.gripper is not None
     if p.scenario == "table3":
         return run_table3(p, rig_cfg.gripper.table3, on_step)
-    return _run_bottle(p, rig_cfg, seed, on_step)
+    if make_world is None:
+        raise ConfigError(
+            "controller.params.scenario: 'bottle' runs on a plant its caller builds; "
+            "none was given (make_world)"
+        )
+    assert p.bottle is not None
+    return _run_bottle(p, rig_cfg, seed, make_world(p.bottle, rig_cfg, seed), on_step)
 
 
 def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> GraspParams:
@@ -127,7 +133,7 @@ def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> GraspParams:
         # The loop drives the twin's jaws and pad; on hardware the 2F-85 driver
         # (rig.hardware.robotiq) is there, the tactile board's stream is not wired in yet.
         raise ConfigError(
-            f"rig.kind: the bottle scenario runs on the twin only (rig=twin), got "
+            f"rig.kind: the bottle scenario runs on the twin only, got "
             f"{rig_cfg.kind!r}; the {rig_cfg.gripper.model} driver is rig.hardware.robotiq"
         )
     if rig_cfg.tactile is None:
@@ -161,15 +167,13 @@ def squeeze_window_mm(sc: BottleScenario, grip: GripperConfig) -> tuple[float, f
 
 
 def _run_bottle(
-    p: GraspParams, rig_cfg: RigConfig, seed: int, on_step: StepHook | None
+    p: GraspParams, rig_cfg: RigConfig, seed: int, world: GraspWorld, on_step: StepHook | None
 ) -> ControlRun:
     tac, grip = rig_cfg.tactile, rig_cfg.gripper
     assert tac is not None and grip is not None
     sc = p.bottle
     assert sc is not None
-    rng = np.random.default_rng(seed)
     limits = CommandLimits(*squeeze_window_mm(sc, grip))
-    world = BottleWorld(sc, tac, grip, rng)
     cal = TactileCalibration(tac)
     dog = InputWatchdog(p.watchdog.timeout_s, p.watchdog.max_invalid)
     if p.fault.kind == "stale":
@@ -370,7 +374,7 @@ def _run_bottle(
 
 
 def _control_step_problem(
-    dog: InputWatchdog, world: BottleWorld, t_s: float
+    dog: InputWatchdog, world: GraspWorld, t_s: float
 ) -> tuple[str | None, float]:
     """``(why the loop must stop now or None, the jaws' measured distance)``; jaws stay put."""
     reason = dog.check(t_s)
@@ -388,7 +392,7 @@ def bottle_metrics(
     t_s: np.ndarray,
     tr: dict[str, np.ndarray],
     sc: BottleScenario,
-    world: BottleWorld,
+    world: GraspWorld,
     n_clamped: int,
     volts_per_ratio: float,
 ) -> dict[str, float]:

@@ -14,7 +14,7 @@ from typing import Any
 
 from rig.config import RANGE, ConfigError, from_dict, validate
 from rig.controllers.grasp.mrac import MRACGains
-from rig.twin.grasp import BottleScenario
+from rig.grasp_model import BottleScenario
 
 CONTROLLERS = ("mrac", "slip", "none")
 SCENARIOS = ("table3", "bottle")

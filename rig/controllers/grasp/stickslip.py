@@ -1,157 +1,21 @@
-"""Stick, pre-slip and slip on the tactile pad (thesis ch. I 3, Figs. 6-7): twin, classifier, score.
+"""Stick, pre-slip and slip from the tactile pad's intensity alone (thesis ch. I 3, Figs. 6-7).
 
-Numpy only.
-
-- :func:`simulate_stick_slip` is the loading-machine test of Fig. 6 on the twin: an indenter
-  pressed into the ridge to ``F0`` and held at that height moves sideways at a uniform speed
-  ``v``. The ridge (lateral stiffness ``k_r``, damping ``c_r``, normal stiffness ``k_n``, per
-  material) carries it through a LuGre contact (``zeta' = v_rel - sigma0 |v_rel| zeta /
-  g(v_rel)``, Stribeck ``g``), the ridge tip quasi-static, ``k_r z + c_r z' = sigma0 zeta +
-  sigma1 zeta'``, ``v_rel = v - z'``, solved by the same semi-implicit step as
-  :class:`rig.controllers.grasp.lugre.GraspContact`. The normal force is the press less what
-  the bending ridge's tip drops (``l (1 - sin theta / theta)`` for the bend of eq. 1), and
-  falls to 0 as the indenter slides across the ridge's top (``contact_length_mm``): once it
-  breaks away the falling force lowers the friction it can carry, so the slide runs on until
-  the indenter has left the ridge -- one breakaway, the normal force going to 0, as Fig. 6a's
-  steps 4-6. The ridge then springs back. The pad
-  (:class:`rig.controllers.grasp.tactile.TactileSensor`) sees the ridge's deflection ``z`` and
-  the normal force.
-  The truth is the share of the stage's motion that slides at the contact (the relative motion
-  less the contact bristles' elastic give): stick, pre-slip (the contact creeps while the ridge
-  still follows), slip (sliding as fast as the stage or faster: the ridge springs back), and
-  slip from then on (the indenter slides off; steps 4-6). The test ends ``release_tail_s``
-  after the contact is lost.
-- :class:`PhaseClassifier` labels each board sample from the intensity alone, in real time.
-- :class:`DerivativeBaseline` is the named baseline: slip when ``|dI/dt|`` passes a threshold.
-- :func:`score_phases` gives per-phase precision and recall, detection latency and false
-  alarms per minute.
+:class:`PhaseClassifier` labels each board sample in real time; :class:`DerivativeBaseline` is
+the named baseline (slip while ``|dI/dt|`` passes a threshold); :func:`score_phases` gives
+per-phase precision and recall, detection latency and false alarms per minute against the
+records of the twin's loading-machine test (:mod:`rig.grasp_model`'s ``StickSlipRecord``).
+See docs/controllers.md, "Stick / pre-slip / slip".
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
 from rig.config import PhaseClassifierConfig, TactileConfig
-from rig.controllers.grasp.tactile import TactileSensor, _tilt_rad_scalar
-
-STICK, PRE_SLIP, SLIP = 0, 1, 2
-PHASES = ("stick", "pre_slip", "slip")
-
-
-@dataclass(frozen=True)
-class StickSlipTest:
-    """The loading-machine test (``configs/tactile/stickslip.yaml``)."""
-
-    stage_speed_mm_s: float
-    rest_s: float
-    duration_s: float
-    dt_s: float
-    contact_stiffness_n_per_mm: float
-    contact_damping_n_s_per_mm: float
-    stribeck_velocity_mm_s: float
-    pre_slip_share: float
-    slip_share: float
-    contact_length_mm: float
-    release_tail_s: float
-
-
-@dataclass(frozen=True)
-class StickSlipRecord:
-    """One test: board samples (time, I/I0) with the twin's phase at each, the ridge's ``z`` and
-    the normal force."""
-
-    t_s: np.ndarray
-    ratio: np.ndarray
-    truth: np.ndarray
-    deformation_mm: np.ndarray
-    normal_force_n: np.ndarray | None = None
-
-
-def tip_drop_mm(deformation_mm: float, pad_height_mm: float) -> float:
-    """How far the ridge's tip sinks when bent to deflection ``z``: ``l (1 - sin t / t)``, mm.
-
-    Examples
-    --------
-    >>> round(tip_drop_mm(0.0, 15.0), 9), round(tip_drop_mm(2.0, 15.0), 3)
-    (0.0, 0.179)
-    """
-    th = abs(_tilt_rad_scalar(deformation_mm, pad_height_mm))
-    if th < 1e-9:
-        return 0.0
-    return pad_height_mm * (1.0 - math.sin(th) / th)
-
-
-def simulate_stick_slip(
-    tac: TactileConfig,
-    test: StickSlipTest,
-    mu_static: float,
-    mu_coulomb: float,
-    normal_force_n: float,
-    seed: int,
-) -> StickSlipRecord:
-    """Run the Fig. 6 test once on ``tac`` (its ``material``); see the module notes."""
-    mat = tac.materials[tac.material]
-    k_r, k_n = mat.lateral_stiffness_n_per_mm, mat.normal_stiffness_n_per_mm
-    c_r = tac.lateral_damping_n_s_per_mm
-    s0, s1 = test.contact_stiffness_n_per_mm, test.contact_damping_n_s_per_mm
-    press_mm = normal_force_n / k_n  # the indenter's depth once pressed to F0, then held
-    sensor = TactileSensor(tac, np.random.default_rng(seed))
-    dt = test.dt_s
-    n = round(test.duration_s / dt)
-    z = zeta = 0.0
-    v_rel = 0.0
-    slid = 0.0  # the indenter's slide across the ridge's top, mm
-    released_at = math.inf
-    t_out, r_out, ph_out, z_out, f_out = [], [], [], [], []
-    last_t = -math.inf
-    for i in range(n + 1):
-        t = i * dt
-        if t > released_at + test.release_tail_s:
-            break
-        v = test.stage_speed_mm_s if t >= test.rest_s else 0.0
-        on_top = max(0.0, 1.0 - slid / test.contact_length_mm)
-        f_n = k_n * max(0.0, press_mm - tip_drop_mm(z, tac.pad_height_mm)) * on_top
-        s = v_rel / test.stribeck_velocity_mm_s
-        g = f_n * (mu_coulomb + (mu_static - mu_coulomb) * math.exp(-s * s))
-        # No normal force, no friction: the contact bristles let go at once.
-        r = 1.0 / (1.0 + dt * s0 * abs(v_rel) / g) if g > 1e-9 else 0.0
-        rhs = s0 * r * (zeta + dt * v) + s1 * (r * (zeta + dt * v) - zeta) / dt - k_r * z
-        w = rhs / (k_r * dt + c_r + s0 * r * dt + s1 * r)
-        zeta_new = r * (zeta + dt * (v - w))
-        v_rel = v - w
-        # What slides: the relative motion less the contact bristles' elastic give.
-        sliding = v_rel - (zeta_new - zeta) / dt
-        share = sliding / v if v > 0 else 0.0
-        slid += dt * max(sliding, 0.0) if f_n > 0 else 0.0
-        zeta = zeta_new
-        z += dt * w
-        if f_n <= 0.0 and t > test.rest_s and released_at == math.inf:
-            released_at = t
-        sensor.advance(t, dt, f_n, z)
-        ts, value = sensor.sample()
-        if ts > last_t:
-            last_t = ts
-            phase = STICK
-            if share >= test.slip_share or t >= released_at:
-                phase = SLIP
-            elif share >= test.pre_slip_share:
-                phase = PRE_SLIP
-            t_out.append(ts)
-            r_out.append(value)
-            ph_out.append(phase)
-            z_out.append(z)
-            f_out.append(f_n)
-    return StickSlipRecord(
-        t_s=np.array(t_out),
-        ratio=np.array(r_out),
-        truth=np.array(ph_out, dtype=int),
-        deformation_mm=np.array(z_out),
-        normal_force_n=np.array(f_out),
-    )
+from rig.grasp_model import PHASES, PRE_SLIP, SLIP, STICK, StickSlipRecord
 
 
 class _Slope:

@@ -1,7 +1,7 @@
 """The thesis's Table 3 simulation (ch. II 4.1, Fig. 13): MRAC on the reduced plant of eq. 6.
 
 Numpy only. The plant ``x' = a x + b (u - Theta)`` comes from Table 3
-(``rig.gripper.table3``) through eqs. 3-5 (:func:`rig.controllers.grasp.lugre.reduced_plant`);
+(``rig.gripper.table3``) through eqs. 3-5 (:func:`rig.grasp_model.reduced_plant`);
 ``x`` (slip, m) is measured exactly, as in the thesis's "analytical soft sensor model", and
 integrated exactly over each step with ``u`` held. ``u`` is the grip displacement ``y``, and
 ``b = mu k / sigma3 > 0``: a larger ``u`` slips faster, as a wider jaw distance does on the
@@ -21,10 +21,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rig.controllers.grasp.lugre import reduced_plant
 from rig.controllers.grasp.mrac import MRAC, ReferenceModel
 from rig.controllers.grasp.params import mrac_gains
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
+from rig.grasp_model import reduced_plant
 
 if TYPE_CHECKING:
     from rig.config import Table3ModelConfig

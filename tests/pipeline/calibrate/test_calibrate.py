@@ -26,6 +26,7 @@ from pipeline.train.session_shift import mode_estimates
 from rig.estimator import LiveEstimator
 from rig.estimator.artifact import list_versions, sha256_file
 from rig.estimator.session_calibration import ROUTINE_PHASES
+from rig.twin import make_twin_rig
 from tests.helpers.deployed import ROUTINE, SHORT, TARGETS
 
 
@@ -172,7 +173,7 @@ def test_the_rig_loop_calibrates_in_memory_and_says_when_it_cannot(deployed) -> 
         ests = {
             t: LiveEstimator.load(list_versions(deployed["models"] / t)[-1][1]) for t in TARGETS
         }
-        out = EstimatorLoop(rig_cfg, ests)
+        out = EstimatorLoop(rig_cfg, ests, rig=make_twin_rig(rig_cfg))
         out.start()
         return out
 

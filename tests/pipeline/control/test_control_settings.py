@@ -22,6 +22,7 @@ from pipeline.cli import run_cli, user_errors
 from pipeline.config import compose, validate_config
 from rig.config import ConfigError
 from rig.controllers.feedback.loop import EstimatorLoop
+from rig.twin import make_twin_rig
 
 #: (controller, overrides, what the one line says after ``controller.params.``).
 REFUSED = [
@@ -114,8 +115,8 @@ def test_the_estimator_loop_refuses_a_rate_or_span_that_would_not_end() -> None:
     rig_cfg = validate_config(compose()).rig
     for rate in (-5.0, 0.0, math.inf, math.nan):
         with pytest.raises(ConfigError, match=r"EstimatorLoop\.rate_hz: must be a finite number"):
-            EstimatorLoop(rig_cfg, {}, rate_hz=rate)
-    loop = EstimatorLoop(rig_cfg, {})
+            EstimatorLoop(rig_cfg, {}, rig=make_twin_rig(rig_cfg), rate_hz=rate)
+    loop = EstimatorLoop(rig_cfg, {}, rig=make_twin_rig(rig_cfg))
     try:
         with pytest.raises(ConfigError, match=r"rest_s must be a finite number >= 0, got inf"):
             loop.start(math.inf)

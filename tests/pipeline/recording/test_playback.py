@@ -9,7 +9,7 @@ import pytest
 
 from pipeline.recording import RecordingError, RecordingWriter
 from pipeline.recording.playback import make_playback_rig
-from rig.interfaces import Camera, Clock, DeviceError, MotorBus, SensorBoard, Stage
+from rig.interfaces import Camera, Clock, ContactStage, DeviceError, MotorBus, SensorBoard
 from tests.helpers.recording_child import jpeg_for
 from tests.helpers.recordings import CAL, MS, write_session
 
@@ -20,7 +20,7 @@ def test_playback_replays_a_recording_in_order(tmp_path: Path, caplog) -> None:
     rig = make_playback_rig(path)
     assert rig.kind == "playback"
     assert isinstance(rig.camera, Camera) and isinstance(rig.board, SensorBoard)
-    assert isinstance(rig.motors, MotorBus) and isinstance(rig.stage, Stage)
+    assert isinstance(rig.motors, MotorBus) and isinstance(rig.stage, ContactStage)
     assert isinstance(rig.clock, Clock)
     rig.start()
     assert rig.camera.calibration() == CAL

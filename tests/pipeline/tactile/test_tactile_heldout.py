@@ -6,7 +6,7 @@ import numpy as np
 
 from pipeline.tactile.report.heldout import best_point, leave_one_out, objective
 from rig.config import default_rig
-from rig.controllers.grasp.stickslip import StickSlipRecord
+from rig.grasp_model import StickSlipRecord
 
 
 def _record(truth: list[int]) -> StickSlipRecord:

@@ -18,9 +18,10 @@ from pipeline.tactile.tilt_fit import (
     run,
 )
 from rig.config import TactileConfig, default_rig
-from rig.controllers.grasp.tactile import TactileCalibration, deformation_from_tilt_mm
+from rig.controllers.grasp.tactile import TactileCalibration
 from rig.controllers.grasp.tactile_fit import TactileFit, load_tactile_fit
 from rig.estimator.manifest import ArtifactError
+from rig.grasp_model import deformation_from_tilt_mm
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +82,7 @@ def test_a_controller_reads_deformation_through_the_exported_fit(
 
     import numpy as np
 
-    from rig.controllers.grasp.tactile import TactileSensor
+    from rig.twin.tactile import TactileSensor
 
     z = float(deformation_from_tilt_mm(math.radians(6.0), tac.pad_height_mm))
     ratio = TactileSensor(tac, np.random.default_rng(0)).static_ratio(0.0, z)

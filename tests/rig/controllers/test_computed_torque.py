@@ -9,7 +9,8 @@ import pytest
 
 from rig.config import ConfigError, default_rig
 from rig.controllers.chain import computed_torque
-from rig.controllers.chain.dynamics import JOINT_NAMES, torque_limits
+from rig.controllers.chain.loop import torque_limits
+from rig.dynamics import JOINT_NAMES
 from tests.helpers.controllers_support import controller_params
 
 #: The seed: "the manipulator follows well with the error less than 0.1 degree" (Fig. 30).

@@ -15,6 +15,7 @@ from omegaconf import OmegaConf
 
 from pipeline.config import compose, validate_config
 from rig.controllers.feedback import contact_force, posture
+from rig.twin import make_twin_rig
 from tests.helpers.controller_models import export_estimators, record_twin_rows
 
 pytestmark = pytest.mark.slow
@@ -61,9 +62,11 @@ def test_posture_loop_removes_a_feedforward_error_using_only_the_estimate(models
         "feedforward_bias_deg": 8.0,
         "setpoints_deg": [30.0, 60.0, 70.0, 45.0],
     }
-    closed = posture.run_closed_loop(_params("posture", **common), rig_cfg, CONTROL_SEED)
+    closed = posture.run_closed_loop(
+        _params("posture", **common), rig_cfg, CONTROL_SEED, make_rig=make_twin_rig
+    )
     opened = posture.run_closed_loop(
-        _params("posture", **common, kp=0.0, ki=0.0), rig_cfg, CONTROL_SEED
+        _params("posture", **common, kp=0.0, ki=0.0), rig_cfg, CONTROL_SEED, make_rig=make_twin_rig
     )
     assert closed.stopped_reason is None and opened.stopped_reason is None
     m, o = closed.metrics, opened.metrics
@@ -82,7 +85,7 @@ def test_a_posture_loop_whose_model_cannot_be_calibrated_runs_on_and_says_so(mod
     run = posture.run_closed_loop(
         _params("posture", model=str(models["theta_total_deg"]), calibrate_s=6.0,
                 setpoints_deg=[30.0, 45.0]),
-        rig_cfg, CONTROL_SEED,
+        rig_cfg, CONTROL_SEED, make_rig=make_twin_rig,
     )  # fmt: skip
     assert run.stopped_reason is None
     assert run.extra["calibration"]["total"].startswith("uncalibrated: the model records no")
@@ -94,7 +97,7 @@ def test_attenuation_targets_are_held_and_larger_targets_press_harder(rig_cfg, s
     # surface's shallower pinch (Fig. 59) loses about 22 % at the full press: there the 25 %
     # target drives the stage to the end of its travel and stops short of it.
     run = contact_force.run_closed_loop(
-        _params("attenuation", surface=surface), rig_cfg, CONTROL_SEED
+        _params("attenuation", surface=surface), rig_cfg, CONTROL_SEED, make_rig=make_twin_rig
     )
     assert run.stopped_reason is None
     m = run.metrics
@@ -114,7 +117,7 @@ def test_attenuation_targets_are_held_and_larger_targets_press_harder(rig_cfg, s
 
 def test_force_loop_holds_the_estimated_force_near_the_true_one(models, rig_cfg):
     params = _params("force", model=str(models["force_n"]))
-    run = contact_force.run_closed_loop(params, rig_cfg, CONTROL_SEED)
+    run = contact_force.run_closed_loop(params, rig_cfg, CONTROL_SEED, make_rig=make_twin_rig)
     assert run.stopped_reason is None
     m = run.metrics
     for i, target in enumerate((1.0, 2.0, 2.5)):
@@ -128,7 +131,9 @@ def test_watchdog_stops_the_loop_when_feedback_goes_invalid(models, rig_cfg):
     # Far outside the model's training range: the estimate is flagged invalid and the loop stops.
     params = _params("posture", model=str(models["theta_total_deg"]), setpoints_deg=[30.0])
     params["hold_s"], params["settle_s"] = 2.0, 1.0
-    run = posture.run_closed_loop({**params, "feedforward_bias_deg": 200.0}, rig_cfg, 5)
+    run = posture.run_closed_loop(
+        {**params, "feedforward_bias_deg": 200.0}, rig_cfg, 5, make_rig=make_twin_rig
+    )
     assert run.stopped_reason is not None and "watchdog" in run.stopped_reason
     assert "out of training range" in run.stopped_reason
 
@@ -140,7 +145,7 @@ def test_a_command_capped_at_the_fingers_range_is_counted(models, rig_cfg):
         "posture", model=str(models["theta_total_deg"]), setpoints_deg=[120.0], hold_s=3.0,
         settle_s=1.0, feedforward_bias_deg=-20.0, ki=5.0,
     )  # fmt: skip
-    run = posture.run_closed_loop(params, rig_cfg, CONTROL_SEED)
+    run = posture.run_closed_loop(params, rig_cfg, CONTROL_SEED, make_rig=make_twin_rig)
     # The first tick asks for exactly 120 deg (no integral yet); from then on every tick is
     # capped (anti-windup holds the integral while it is), and each one is counted.
     capped = run.traces["commanded_total_deg"][1:] >= 120.0
@@ -155,7 +160,8 @@ def test_watchdog_stops_the_loop_when_the_photodiode_goes_silent(models, rig_cfg
     from rig.estimator import LiveEstimator
 
     est = LiveEstimator.load(str(models["theta_total_deg"]))
-    loop = EstimatorLoop(dataclasses.replace(rig_cfg, seed=CONTROL_SEED), {"total": est})
+    seeded = dataclasses.replace(rig_cfg, seed=CONTROL_SEED)
+    loop = EstimatorLoop(seeded, {"total": est}, rig=make_twin_rig(seeded))
     try:
         loop.start(1.0)
         loop.arm_watchdog()
@@ -184,7 +190,7 @@ def test_each_controller_refuses_a_model_of_another_target(models, rig_cfg):
 
     wrong = _params("posture", model=str(models["force_n"]))
     with pytest.raises(ArtifactError, match=r"a model of 'force_n', but 'theta_total_deg'"):
-        posture.run_closed_loop(wrong, rig_cfg, CONTROL_SEED)
+        posture.run_closed_loop(wrong, rig_cfg, CONTROL_SEED, make_rig=make_twin_rig)
     wrong = _params("force", model=str(models["theta_total_deg"]))
     with pytest.raises(ArtifactError, match=r"a model of 'theta_total_deg', but 'force_n'"):
-        contact_force.run_closed_loop(wrong, rig_cfg, CONTROL_SEED)
+        contact_force.run_closed_loop(wrong, rig_cfg, CONTROL_SEED, make_rig=make_twin_rig)

@@ -12,14 +12,22 @@ import pytest
 import yaml
 
 from rig.config import CONFIG_DIR, ConfigError, RigConfig, load_rig_config
-from rig.controllers.grasp.anti_slip import run_closed_loop, squeeze_window_mm
-from rig.controllers.grasp.gripper import GripperCommandError, TwinGripper
-from rig.controllers.grasp.lugre import reduced_plant
+from rig.controllers.grasp import anti_slip
+from rig.controllers.grasp.anti_slip import squeeze_window_mm
 from rig.controllers.grasp.mrac import matched_reference
 from rig.controllers.grasp.params import parse_params
 from rig.controllers.safety import ControlRun
+from rig.grasp_model import reduced_plant
+from rig.gripper import GripperCommandError
+from rig.twin.grasp import BottleWorld
+from rig.twin.gripper import TwinGripper
 
 CONTROLLER_DIR = Path(CONFIG_DIR) / "controller"
+
+
+def run_closed_loop(params: dict, rig_cfg: RigConfig, seed: int, **kw: Any) -> ControlRun:
+    """The grasp loop on the twin's bottle world (its ``make_world``)."""
+    return anti_slip.run_closed_loop(params, rig_cfg, seed, make_world=BottleWorld.for_rig, **kw)
 
 
 def _yaml(name: str) -> dict[str, Any]:
@@ -269,7 +277,6 @@ def test_the_jaw_distance_is_commanded_at_6_hz_and_no_force_is_read(
     np.testing.assert_allclose(steps, np.round(steps), atol=6e-3)
     # The twin's gripper has no force reading to give: the rig config carries none either.
     from rig.config import GripperConfig
-    from rig.twin.grasp import BottleWorld
 
     assert not any("force_noise" in f or "reading" in f for f in GripperConfig.__dataclass_fields__)
     assert not hasattr(BottleWorld, "force_reading_n")

@@ -11,17 +11,14 @@ import pytest
 from pipeline.tactile.report import load_test
 from rig.config import TactileConfig, default_rig
 from rig.controllers.grasp.stickslip import (
-    PRE_SLIP,
-    SLIP,
-    STICK,
     DerivativeBaseline,
     PhaseClassifier,
-    StickSlipRecord,
     classify,
     label_phases,
     score_phases,
-    simulate_stick_slip,
 )
+from rig.grasp_model import PRE_SLIP, SLIP, STICK, StickSlipRecord
+from rig.twin.stickslip import simulate_stick_slip
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import pytest
 
 from rig.config import ConfigError, default_rig
 from rig.controllers.chain import task_space
-from rig.controllers.chain.dynamics import FingerDynamics
 from rig.controllers.safety import ControlRun
+from rig.dynamics import FingerDynamics
 from tests.helpers.controllers_support import controller_params
 
 #: A shorter sweep of the same path keeps the test to a few seconds.

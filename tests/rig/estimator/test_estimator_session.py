@@ -130,12 +130,18 @@ def test_allow_uncalibrated_marks_every_estimate_of_that_target(models: Path, fe
 def test_the_loop_runs_a_sessions_calibrated_versions_and_records_them(models: Path) -> None:
     from rig.config import default_rig
     from rig.controllers.feedback.loop import EstimatorLoop
+    from rig.twin import make_twin_rig
+
+    cfg = default_rig()
+
+    def loop_of(estimators: dict, **kw: object) -> EstimatorLoop:
+        return EstimatorLoop(cfg, estimators, rig=make_twin_rig(cfg), **kw)  # type: ignore[arg-type]
 
     base = {
         "total": LiveEstimator.load(models / "theta_total_deg" / "latest", stale_after_s=0.3),
         "force": LiveEstimator.load(models / "force_n" / "latest"),
     }
-    loop = EstimatorLoop(default_rig(), dict(base), session=SESSION)
+    loop = loop_of(dict(base), session=SESSION)
     assert loop.estimators["total"].version == f"v1-{SESSION}-camera"
     assert loop.estimators["total"].stale_after_s == 0.3  # the caller's rules kept
     assert (
@@ -144,13 +150,13 @@ def test_the_loop_runs_a_sessions_calibrated_versions_and_records_them(models: P
     v = loop.versions()
     assert v == load_all(models, ["theta_total_deg", "force_n"], session=SESSION).versions()
     # Given the session's own models, the loop keeps them (not loaded and verified again).
-    again = EstimatorLoop(default_rig(), dict(loop.estimators), session=SESSION)
+    again = loop_of(dict(loop.estimators), session=SESSION)
     assert all(again.estimators[k] is loop.estimators[k] for k in base)
     with pytest.raises(ArtifactError, match="force_n"):
-        EstimatorLoop(default_rig(), dict(base), session=PARTIAL)
-    loop = EstimatorLoop(default_rig(), dict(base), session=PARTIAL, allow_uncalibrated=True)
+        loop_of(dict(base), session=PARTIAL)
+    loop = loop_of(dict(base), session=PARTIAL, allow_uncalibrated=True)
     assert loop.estimators["force"].uncalibrated and loop.versions()["force_n"]["session"] is None
-    assert EstimatorLoop(default_rig(), dict(base)).versions()["theta_total_deg"]["version"] == "v1"
+    assert loop_of(dict(base)).versions()["theta_total_deg"]["version"] == "v1"
 
 
 def test_the_live_view_runs_the_sessions_bank_and_its_status_names_it(

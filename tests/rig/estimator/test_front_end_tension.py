@@ -11,6 +11,7 @@ from pipeline.config import compose, validate_config
 from rig.controllers.feedback.loop import EstimatorLoop
 from rig.estimator.front_end import StreamingFrontEnd
 from rig.kinematics import tendon_n_from_load_units
+from rig.twin import make_twin_rig
 
 
 def _front_end(source: str) -> StreamingFrontEnd:
@@ -44,7 +45,7 @@ def test_an_unknown_source_is_refused() -> None:
 
 def test_the_rig_loop_feeds_the_twin_cell_to_the_front_end() -> None:
     rig_cfg = validate_config(compose(["rig.seed=4"])).rig
-    loop = EstimatorLoop(rig_cfg, {})
+    loop = EstimatorLoop(rig_cfg, {}, rig=make_twin_rig(rig_cfg))
     loop.front_end.tension_source = "load_cell"
     loop.start(rest_s=0.5)
     assert math.isfinite(loop.front_end.rest_tendon_force_n)

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from rig.config import RigConfig
-from rig.controllers.grasp.gripper import GripperCommandError, GripperError, GripperTimeout
+from rig.gripper import GripperCommandError, GripperError, GripperTimeout
 from rig.hardware.robotiq import ACT, GTO, Robotiq2F85, decode_status, encode_command
 from tests.helpers.dxl_peer import wait_until
 from tests.helpers.robotiq_peer import Robotiq2F85Peer, crc16_modbus

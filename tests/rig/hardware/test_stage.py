@@ -9,7 +9,7 @@ import pytest
 
 from rig.config import RigConfig
 from rig.hardware.stage import SerialStage
-from rig.interfaces import DeviceError, Stage
+from rig.interfaces import ContactStage, DeviceError
 from tests.helpers.dxl_peer import wait_until
 from tests.helpers.line_peers import StagePeer
 
@@ -22,7 +22,7 @@ def make_stage(cfg: RigConfig, peer: StagePeer, **hw: object) -> SerialStage:
 def test_stage_moves_reports_and_clamps(hw_cfg: RigConfig) -> None:
     with StagePeer(speed_mm_s=50.0) as peer:
         stage = make_stage(hw_cfg, peer)
-        assert isinstance(stage, Stage)
+        assert isinstance(stage, ContactStage)
         stage.start()
         try:
             assert stage.hello == "HELLO fibercal_stage 1.0.0"

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rig.config import CONFIG_DIR, MARKERS, ConfigError, load_rig_config
-from rig.interfaces import Camera, Clock, MotorBus, SensorBoard, Stage
+from rig.interfaces import Camera, Clock, ContactStage, MotorBus, SensorBoard
 from rig.kinematics import mm_from_ticks, ticks_from_mm
 from rig.twin import make_twin_rig, run_sweep
 from rig.twin.optics import photodiode_counts
@@ -29,7 +29,7 @@ def test_devices_satisfy_the_protocols() -> None:
     rig = make_twin_rig(twin_config(0))
     assert rig.kind == "twin" and callable(rig.truth)
     assert isinstance(rig.camera, Camera) and isinstance(rig.board, SensorBoard)
-    assert isinstance(rig.motors, MotorBus) and isinstance(rig.stage, Stage)
+    assert isinstance(rig.motors, MotorBus) and isinstance(rig.stage, ContactStage)
     assert isinstance(rig.clock, Clock)
     rig.start()
     rig.stop()

@@ -8,7 +8,7 @@ import pytest
 from scipy import optimize
 
 from rig.config import load_rig_config
-from rig.controllers.chain.dynamics import FingerDynamics
+from rig.dynamics import FingerDynamics
 from rig.kinematics import tendon_commands_from_total
 from rig.twin.finger import FingerStatics
 

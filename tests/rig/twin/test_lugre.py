@@ -8,13 +8,8 @@ import numpy as np
 import pytest
 
 from rig.config import ConfigError, LuGreContactConfig, default_rig, validate
-from rig.controllers.grasp.lugre import (
-    GRAVITY_M_S2,
-    GraspContact,
-    LuGreParams,
-    friction_limit_n,
-    reduced_plant,
-)
+from rig.grasp_model import GRAVITY_M_S2, reduced_plant
+from rig.twin.lugre import GraspContact, LuGreParams, friction_limit_n
 
 
 @pytest.fixture

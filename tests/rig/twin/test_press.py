@@ -3,12 +3,14 @@ finger's statics solved together, checked against the kinematics module's own ge
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
 import pytest
 
 from rig.config import load_rig_config
+from rig.interfaces import SURFACES
 from rig.kinematics import forward_kinematics, tendon_commands_from_total
 from rig.twin import run_sweep
 from rig.twin.contact import contact_force_n, force_components_n, solve_pressed_tip
@@ -46,6 +48,12 @@ def _free(statics: FingerStatics, total_deg: float) -> tuple[FingerState, float,
 def _tip_xz(theta_rad: np.ndarray, finger: Any) -> np.ndarray:
     pose = forward_kinematics(*np.degrees(theta_rad), finger=finger)
     return np.asarray(pose.tip, dtype=np.float64)[[0, 2]]
+
+
+def test_every_stage_surface_but_none_has_a_contact_stiffness() -> None:
+    stiffness = load_rig_config("twin").twin.contact.stiffness_n_per_mm
+    assert (*(f.name for f in dataclasses.fields(stiffness)), "none") == SURFACES
+    assert contact_force_n(1.0, "none", load_rig_config("twin").twin.contact) == 0.0
 
 
 @pytest.mark.parametrize("surface", ["soft", "hard"])

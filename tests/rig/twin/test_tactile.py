@@ -10,15 +10,13 @@ import numpy as np
 import pytest
 
 from rig.config import ConfigError, TactileConfig, default_rig, load_rig_config, validate
-from rig.controllers.grasp.tactile import (
-    TactileCalibration,
+from rig.controllers.grasp.tactile import TactileCalibration
+from rig.grasp_model import deformation_from_tilt_mm, tilt_from_deformation_rad, tilt_rad_scalar
+from rig.twin.tactile import (
     TactileSensor,
-    _tilt_rad_scalar,
     _tilt_transmittance_scalar,
-    deformation_from_tilt_mm,
     face_overlap,
     gap_transmittance,
-    tilt_from_deformation_rad,
     tilt_transmittance,
 )
 
@@ -39,7 +37,7 @@ def test_eq1_inverts_and_is_odd(cfg: TactileConfig) -> None:
     assert float(deformation_from_tilt_mm(1e-3, 15.0)) == pytest.approx(15.0 * 1e-3 / 2, rel=1e-6)
     # The 1 kHz loop's scalar inverse agrees with the vectorised one.
     for zz in (0.0, 0.01, 0.5, 1.3, -0.7, 5.0):
-        assert _tilt_rad_scalar(zz, 15.0) == pytest.approx(
+        assert tilt_rad_scalar(zz, 15.0) == pytest.approx(
             float(tilt_from_deformation_rad(zz, 15.0)), abs=1e-9
         )
 

@@ -1,20 +1,10 @@
-"""LuGre friction between a tactile pad and a grasped object (thesis ch. II, eqs. 2-5).
+"""LuGre friction between the tactile pad and a grasped object (thesis ch. II eq. 2), numpy only.
 
-Numpy only. Two levels of the same model:
-
-- the full LuGre bristle model the thesis builds on (its refs. 46-48): a bristle state ``z`` with
-  ``z' = v - sigma0 |v| z / g(v)``, ``g(v) = F_n (mu_c + (mu_s - mu_c) exp(-(v/v_s)^2))`` and the
-  friction force of eq. 2, ``F = sigma0 z + sigma1 z' + sigma2 v``. :class:`GraspContact`
-  integrates it, together with the grasped object's fall (eq. 3, ``m v' = m g - F_c`` with one
-  pad on each jaw), by a semi-implicit step that is stable at any fixed step: the stiff linear
-  parts (bristle spring, damping, viscous term) are implicit, only the bristle's nonlinear
-  relaxation rate ``sigma0 |v| / g`` is taken from the start of the step;
-- the thesis's reduced plant (eqs. 3-5), where the object sticks to the bristle (``v = z'``) and
-  the friction equals ``mu F_n`` with ``F_n = k y + alpha``:
-  ``z' = -(sigma0/sigma3) z + (mu k / sigma3) y + mu alpha / sigma3``, written as eq. 6,
-  ``x' = a x + b (u - Theta)``, by :func:`reduced_plant`.
-
-Units are SI inside (m, m/s, N); the config gives the Stribeck velocity in mm/s.
+:class:`GraspContact` integrates the bristle state ``z' = v - sigma0 |v| z / g(v)`` (Stribeck
+``g``) of two pads that may differ, with the object's fall (eq. 3), by a semi-implicit step that
+is stable at any fixed step. Units are SI inside; the config gives the Stribeck velocity in
+mm/s. The thesis's reduced plant (eqs. 3-6) is :func:`rig.grasp_model.reduced_plant`. See
+docs/controllers.md, "Anti-slip grasping and the tactile pad".
 """
 
 from __future__ import annotations
@@ -23,9 +13,7 @@ import math
 from dataclasses import dataclass
 
 from rig.config import LuGreContactConfig
-
-#: Standard gravity, m/s^2.
-GRAVITY_M_S2 = 9.81
+from rig.grasp_model import GRAVITY_M_S2
 
 
 @dataclass(frozen=True)
@@ -161,40 +149,3 @@ def _pad_coefficients(
     a_coef = p.sigma0 * r * z0 + p.sigma1 * (r - 1.0) * z0 / dt_s
     b_coef = p.sigma0 * r * dt_s + p.sigma1 * r + p.sigma2
     return a_coef, b_coef, r
-
-
-@dataclass(frozen=True)
-class ReducedPlant:
-    """The thesis's eq. 6, ``x' = a x + b (u - Theta)``, from the gripper model of eqs. 3-5."""
-
-    a: float
-    b: float
-    theta: float
-
-    def rate(self, x: float, u: float) -> float:
-        """``x'`` at state ``x`` (slip, m) and input ``u`` (grip displacement ``y``, m)."""
-        return self.a * x + self.b * (u - self.theta)
-
-
-def reduced_plant(sigma0: float, sigma3: float, k: float, mu: float, alpha: float) -> ReducedPlant:
-    """Eq. 5 as eq. 6: ``a = -sigma0/sigma3``, ``b = mu k / sigma3``, ``Theta = -alpha / k``.
-
-    Parameters
-    ----------
-    sigma0, sigma3
-        Contact stiffness (N/m) and lumped damping ``sigma3 = sigma1 + sigma2`` (N s/m), eq. 4.
-    k, mu, alpha
-        Gripper spring (N/m), friction coefficient, and the constant of ``F_n = k y + alpha``
-        (N), eq. 3.
-
-    Examples
-    --------
-    Table 3 (sigma0 15, sigma3 10, k 14, mu 1.5):
-
-    >>> p = reduced_plant(15.0, 10.0, 14.0, 1.5, 0.014)
-    >>> round(p.a, 4), round(p.b, 4), round(p.theta, 6)
-    (-1.5, 2.1, -0.001)
-    """
-    if sigma3 <= 0 or k <= 0:
-        raise ValueError(f"reduced_plant: sigma3 and k must be > 0, got {sigma3}, {k}")
-    return ReducedPlant(a=-sigma0 / sigma3, b=mu * k / sigma3, theta=-alpha / k)

@@ -18,14 +18,15 @@ is the gradient of the potential energy ``V = -sum_i m_i g . c_i``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rig.config import CHAIN_JOINTS, ConfigError, FingerConfig, JointRangesDeg, RigConfig
-from rig.controllers.safety import CommandLimits
+from rig.config import CHAIN_JOINTS, ConfigError, FingerConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -359,40 +360,75 @@ def _christoffel_c(dm: FloatArray, qd: FloatArray) -> FloatArray:
     return 0.5 * (term1 + term2 - term3)
 
 
-FloatArray = NDArray[np.float64]
+@dataclass(frozen=True)
+class SprungChain(FingerDynamics):
+    """The chain with the finger's hood springs on its flexion joints: ``tau_s = -K q``.
 
-
-def torque_limits(rig_cfg: RigConfig) -> list[CommandLimits]:
-    """Per-joint torque limits in N m, in ``q`` order (abduction, MCP, PIP, DIP).
-
-    The tendon force stays under ``motor.max_tendon_force_n`` (5 N, thesis ch. VI 2); through the
-    extensor arc radius ``r`` of Table 6 (the moment arm of either tendon, which agree within a
-    few per cent at the straight pose) that bounds each flexion torque to ``+-F_max r``. The
-    abduction joint has no tendon on the prototype: ``finger.abduction_moment_arm_mm`` (assumed).
+    The tendon-driven finger's own elastic return (``rig.twin.finger.joint_stiffness_nmm_per_rad``
+    in the twin's statics), which alone holds the motion two tendons leave free.
     """
-    finger = rig_cfg.finger
-    if finger.abduction_moment_arm_mm is None:
-        raise ConfigError("rig.finger.abduction_moment_arm_mm: missing, the torque limits need it")
-    f_max = rig_cfg.motor.max_tendon_force_n
-    r = finger.tendon.r_mm
-    arms_mm = (finger.abduction_moment_arm_mm, r.mcp, r.pip, r.dip)
-    return [CommandLimits(-f_max * a * 1e-3, f_max * a * 1e-3) for a in arms_mm]
+
+    #: ``K`` per joint in ``q`` order (abduction, MCP, PIP, DIP), N m / rad.
+    spring_nm_per_rad: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+    def spring_torque(self, q_rad: FloatArray) -> FloatArray:
+        """``-K q`` in N m."""
+        return -np.asarray(self.spring_nm_per_rad) * np.asarray(q_rad, dtype=np.float64)
+
+    def forward_dynamics(self, q_rad: Any, qd_rad_s: Any, tau_nm: Any) -> FloatArray:
+        """Joint accelerations under ``tau_nm`` and the springs, rad/s^2."""
+        return super().forward_dynamics(
+            q_rad, qd_rad_s, np.asarray(tau_nm, dtype=np.float64) + self.spring_torque(q_rad)
+        )
 
 
-def joint_limits_rad(rig_cfg: RigConfig) -> FloatArray:
-    """Joint ranges ``(4, 2)`` in rad, ``q`` order: abduction, then the operating ranges."""
-    return _q_ranges_rad(rig_cfg, rig_cfg.finger.operating_deg)
+def sprung_chain(rig_cfg: Any) -> SprungChain:
+    """The chain of ``rig.finger`` with the twin's nominal hood springs (``rig.twin.finger``).
+
+    Raises
+    ------
+    ConfigError
+        Without a ``twin:`` block (the springs are the twin's).
+    """
+    twin = getattr(rig_cfg, "twin", None)
+    if twin is None or not hasattr(twin, "finger"):
+        raise ConfigError(
+            "rig.twin.finger.joint_stiffness_nmm_per_rad: missing, the tendon-driven chain "
+            "needs the hood springs (rig=twin)"
+        )
+    dip, pip, mcp = twin.finger.joint_stiffness_nmm_per_rad.as_tuple()
+    base = FingerDynamics.from_config(rig_cfg.finger)
+    return SprungChain(
+        **{f.name: getattr(base, f.name) for f in dataclasses.fields(FingerDynamics)},
+        spring_nm_per_rad=(0.0, mcp * 1e-3, pip * 1e-3, dip * 1e-3),
+    )
 
 
-def travel_limits_rad(rig_cfg: RigConfig) -> FloatArray:
-    """Where a joint must never be ``(4, 2)`` in rad: abduction range, then the hard stops."""
-    return _q_ranges_rad(rig_cfg, rig_cfg.finger.hard_stops_deg)
+def perturbed_plant(
+    model: FingerDynamics, mass_error: float, rng: np.random.Generator
+) -> FingerDynamics:
+    """The plant the controller does not know exactly: each link mass scaled by ``1 +- err``."""
+    scale = 1.0 + rng.uniform(-mass_error, mass_error, size=len(model.link_masses_kg))
+    return dataclasses.replace(
+        model,
+        link_masses_kg=tuple(
+            float(m * s) for m, s in zip(model.link_masses_kg, scale, strict=True)
+        ),
+    )
 
 
-def _q_ranges_rad(rig_cfg: RigConfig, flexion_deg: JointRangesDeg) -> FloatArray:
-    """The abduction range, then ``flexion_deg``'s MCP, PIP and DIP ranges, in ``q`` order."""
-    finger = rig_cfg.finger
-    if finger.abduction_deg is None:
-        raise ConfigError("rig.finger.abduction_deg: missing, the finger dynamics need it")
-    q = [finger.abduction_deg, flexion_deg.mcp, flexion_deg.pip, flexion_deg.dip]
-    return np.radians(np.array(q, dtype=np.float64))
+def rk4_step(
+    dyn: FingerDynamics, q_rad: FloatArray, qd_rad_s: FloatArray, tau_nm: FloatArray, dt_s: float
+) -> tuple[FloatArray, FloatArray]:
+    """One classical Runge-Kutta step of the chain under a constant torque (zero-order hold)."""
+
+    def f(q: FloatArray, qd: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return qd, dyn.forward_dynamics(q, qd, tau_nm)
+
+    k1q, k1v = f(q_rad, qd_rad_s)
+    k2q, k2v = f(q_rad + 0.5 * dt_s * k1q, qd_rad_s + 0.5 * dt_s * k1v)
+    k3q, k3v = f(q_rad + 0.5 * dt_s * k2q, qd_rad_s + 0.5 * dt_s * k2v)
+    k4q, k4v = f(q_rad + dt_s * k3q, qd_rad_s + dt_s * k3v)
+    q_next = q_rad + dt_s / 6.0 * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
+    qd_next = qd_rad_s + dt_s / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+    return q_next, qd_next

@@ -1,6 +1,6 @@
 """Closed-loop simulation of the finger chain under a torque controller (numpy only).
 
-The plant is :class:`rig.controllers.chain.dynamics.FingerDynamics` integrated by RK4 under a
+The plant is :class:`rig.dynamics.FingerDynamics` integrated by RK4 under a
 zero-order-held torque; the controller runs at ``control_hz`` on sampled joint feedback, and
 every torque goes through the per-joint :class:`~rig.controllers.safety.CommandLimits`. The
 feedback passes an :class:`~rig.controllers.safety.InputWatchdog`: a stale or invalid state
@@ -15,16 +15,19 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rig.config import ConfigError, from_dict, validate
-from rig.controllers.chain.dynamics import JOINT_NAMES, FingerDynamics
-from rig.controllers.safety import CommandLimits, InputWatchdog
+from rig.config import ConfigError, JointRangesDeg, RigConfig, from_dict, validate
+from rig.controllers.chain.tendons import TendonMap, tendon_report
+from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
+from rig.dynamics import JOINT_NAMES, FingerDynamics, perturbed_plant, rk4_step
 
 FloatArray = NDArray[np.float64]
+
+M = TypeVar("M", bound=FingerDynamics)
 
 #: ``controller(t_s, q_rad, qd_rad_s) -> tau_nm``: the torque the controller asks for.
 Controller = Callable[[float, FloatArray, FloatArray], FloatArray]
@@ -87,63 +90,6 @@ def split_loop_params(params: Any) -> LoopParams:
     return LoopParams(**{k: getattr(params, k) for k in names})
 
 
-@dataclass(frozen=True)
-class SprungChain(FingerDynamics):
-    """The chain with the finger's hood springs on its flexion joints: ``tau_s = -K q``.
-
-    The tendon-driven finger's own elastic return (``rig.twin.finger.joint_stiffness_nmm_per_rad``
-    in the twin's statics), which alone holds the motion two tendons leave free.
-    """
-
-    #: ``K`` per joint in ``q`` order (abduction, MCP, PIP, DIP), N m / rad.
-    spring_nm_per_rad: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-
-    def spring_torque(self, q_rad: FloatArray) -> FloatArray:
-        """``-K q`` in N m."""
-        return -np.asarray(self.spring_nm_per_rad) * np.asarray(q_rad, dtype=np.float64)
-
-    def forward_dynamics(self, q_rad: Any, qd_rad_s: Any, tau_nm: Any) -> FloatArray:
-        """Joint accelerations under ``tau_nm`` and the springs, rad/s^2."""
-        return super().forward_dynamics(
-            q_rad, qd_rad_s, np.asarray(tau_nm, dtype=np.float64) + self.spring_torque(q_rad)
-        )
-
-
-def sprung_chain(rig_cfg: Any) -> SprungChain:
-    """The chain of ``rig.finger`` with the twin's nominal hood springs (``rig.twin.finger``).
-
-    Raises
-    ------
-    ConfigError
-        Without a ``twin:`` block (the springs are the twin's).
-    """
-    twin = getattr(rig_cfg, "twin", None)
-    if twin is None or not hasattr(twin, "finger"):
-        raise ConfigError(
-            "rig.twin.finger.joint_stiffness_nmm_per_rad: missing, the tendon-driven chain "
-            "needs the hood springs (rig=twin)"
-        )
-    dip, pip, mcp = twin.finger.joint_stiffness_nmm_per_rad.as_tuple()
-    base = FingerDynamics.from_config(rig_cfg.finger)
-    return SprungChain(
-        **{f.name: getattr(base, f.name) for f in dataclasses.fields(FingerDynamics)},
-        spring_nm_per_rad=(0.0, mcp * 1e-3, pip * 1e-3, dip * 1e-3),
-    )
-
-
-def perturbed_plant(
-    model: FingerDynamics, mass_error: float, rng: np.random.Generator
-) -> FingerDynamics:
-    """The plant the controller does not know exactly: each link mass scaled by ``1 +- err``."""
-    scale = 1.0 + rng.uniform(-mass_error, mass_error, size=len(model.link_masses_kg))
-    return dataclasses.replace(
-        model,
-        link_masses_kg=tuple(
-            float(m * s) for m, s in zip(model.link_masses_kg, scale, strict=True)
-        ),
-    )
-
-
 @dataclass
 class LoopResult:
     """Samples at every control instant up to the end (or the stop) of the run."""
@@ -154,23 +100,6 @@ class LoopResult:
     tau_nm: FloatArray
     n_clamped: int
     stopped_reason: str | None
-
-
-def rk4_step(
-    dyn: FingerDynamics, q_rad: FloatArray, qd_rad_s: FloatArray, tau_nm: FloatArray, dt_s: float
-) -> tuple[FloatArray, FloatArray]:
-    """One classical Runge-Kutta step of the chain under a constant torque (zero-order hold)."""
-
-    def f(q: FloatArray, qd: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return qd, dyn.forward_dynamics(q, qd, tau_nm)
-
-    k1q, k1v = f(q_rad, qd_rad_s)
-    k2q, k2v = f(q_rad + 0.5 * dt_s * k1q, qd_rad_s + 0.5 * dt_s * k1v)
-    k3q, k3v = f(q_rad + 0.5 * dt_s * k2q, qd_rad_s + 0.5 * dt_s * k2v)
-    k4q, k4v = f(q_rad + dt_s * k3q, qd_rad_s + dt_s * k3v)
-    q_next = q_rad + dt_s / 6.0 * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
-    qd_next = qd_rad_s + dt_s / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
-    return q_next, qd_next
 
 
 def run_loop(
@@ -297,3 +226,108 @@ def quintic_profile(t_s: FloatArray, move_s: float) -> tuple[FloatArray, FloatAr
     sd = 30.0 * u**2 * (1.0 - u) ** 2 / move_s
     sdd = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u) / move_s**2
     return s, sd, sdd
+
+
+def seeded_plant(model: M, params: LoopParams, seed: int) -> M:
+    """The plant the controller does not know exactly: ``model`` with the mass error of
+    ``params.plant_mass_error`` drawn from ``seed``."""
+    return perturbed_plant(model, params.plant_mass_error, np.random.default_rng(seed))
+
+
+def run_chain(
+    plant: FingerDynamics,
+    controller: Controller,
+    q0_rad: FloatArray,
+    params: LoopParams,
+    rig_cfg: RigConfig,
+    **loop_kwargs: Any,
+) -> LoopResult:
+    """:func:`run_loop` from rest at ``q0_rad``: the torques inside the tendon limits of
+    ``rig_cfg`` (:func:`torque_limits`), the joints watched against their travel."""
+    return run_loop(
+        plant,
+        controller,
+        q0_rad,
+        np.zeros(4),
+        split_loop_params(params),
+        torque_limits(rig_cfg),
+        joint_ranges_rad=travel_limits_rad(rig_cfg),
+        **loop_kwargs,
+    )
+
+
+def chain_run(
+    name: str,
+    result: LoopResult,
+    traces: dict[str, FloatArray],
+    metrics: dict[str, float],
+    rig_cfg: RigConfig,
+    tendon_tolerance_frac: float,
+    reference: dict[str, str],
+    extra: dict[str, Any],
+) -> ControlRun:
+    """The run as a :class:`ControlRun`: ``traces`` and ``metrics`` followed by what every chain
+    controller reports, the torques, the tendon tensions they need and the loop's figures."""
+    tendons = tendon_report(
+        TendonMap.from_config(rig_cfg), result.q_rad, result.tau_nm, tendon_tolerance_frac
+    )
+    traces = dict(traces)
+    for j, joint in enumerate(JOINT_NAMES):
+        traces[f"tau_{joint}_nmm"] = result.tau_nm[:, j] * 1e3
+    traces.update(tendons.traces())
+    tau_max = np.array([lim.high for lim in torque_limits(rig_cfg)])
+    metrics = {
+        **metrics,
+        "max_torque_fraction": float((np.abs(result.tau_nm) / tau_max).max())
+        if result.tau_nm.size
+        else 0.0,
+        **tendons.metrics(),
+        "clamped_commands": float(result.n_clamped),
+        "duration_s": float(result.t_s[-1]) if result.t_s.size else 0.0,
+        "completed": float(result.stopped_reason is None),
+    }
+    return ControlRun(
+        name=name,
+        t_s=result.t_s,
+        traces=traces,
+        metrics=metrics,
+        stopped_reason=result.stopped_reason,
+        reference=reference,
+        extra=extra,
+    )
+
+
+def torque_limits(rig_cfg: RigConfig) -> list[CommandLimits]:
+    """Per-joint torque limits in N m, in ``q`` order (abduction, MCP, PIP, DIP).
+
+    The tendon force stays under ``motor.max_tendon_force_n`` (5 N, thesis ch. VI 2); through the
+    extensor arc radius ``r`` of Table 6 (the moment arm of either tendon, which agree within a
+    few per cent at the straight pose) that bounds each flexion torque to ``+-F_max r``. The
+    abduction joint has no tendon on the prototype: ``finger.abduction_moment_arm_mm`` (assumed).
+    """
+    finger = rig_cfg.finger
+    if finger.abduction_moment_arm_mm is None:
+        raise ConfigError("rig.finger.abduction_moment_arm_mm: missing, the torque limits need it")
+    f_max = rig_cfg.motor.max_tendon_force_n
+    r = finger.tendon.r_mm
+    arms_mm = (finger.abduction_moment_arm_mm, r.mcp, r.pip, r.dip)
+    return [CommandLimits(-f_max * a * 1e-3, f_max * a * 1e-3) for a in arms_mm]
+
+
+def joint_limits_rad(rig_cfg: RigConfig) -> FloatArray:
+    """Joint ranges ``(4, 2)`` in rad, ``q`` order: abduction, then the operating ranges."""
+    return _q_ranges_rad(rig_cfg, rig_cfg.finger.operating_deg)
+
+
+def travel_limits_rad(rig_cfg: RigConfig) -> FloatArray:
+    """Where a joint must never be ``(4, 2)`` in rad: abduction range, then the hard stops."""
+    return _q_ranges_rad(rig_cfg, rig_cfg.finger.hard_stops_deg)
+
+
+def _q_ranges_rad(rig_cfg: RigConfig, flexion_deg: JointRangesDeg) -> FloatArray:
+    """The abduction range, then ``flexion_deg``'s MCP, PIP and DIP ranges, in ``q`` order."""
+    finger = rig_cfg.finger
+    if finger.abduction_deg is None:
+        raise ConfigError("rig.finger.abduction_deg: missing, the finger dynamics need it")
+    q = [finger.abduction_deg, flexion_deg.mcp, flexion_deg.pip, flexion_deg.dip]
+    return np.radians(np.array(q, dtype=np.float64))
