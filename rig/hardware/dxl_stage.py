@@ -17,7 +17,7 @@ from rig.config import HardwareConfig, MotorConfig, StageConfig
 from rig.hardware import xl430
 from rig.hardware.dxl_link import DynamixelLink
 from rig.hardware.motors import ping_xl430
-from rig.hardware.stage import SURFACES
+from rig.hardware.stage import check_surface, clamp_target_mm
 from rig.interfaces import DeviceError, StageState
 
 log = logging.getLogger(__name__)
@@ -27,7 +27,7 @@ PROFILE_VELOCITY_UNIT_RPM = 0.229
 
 
 class DynamixelStage:
-    """:class:`rig.interfaces.Stage` on the XL430 ``stage.motor_id`` of the motor bus.
+    """:class:`rig.interfaces.ContactStage` on the XL430 ``stage.motor_id`` of the motor bus.
 
     Parameters
     ----------
@@ -95,13 +95,9 @@ class DynamixelStage:
 
     def move_to(self, position_mm: float) -> None:
         """Set the target (clamped to ``stage.travel_mm``); the XL430 moves at the profile."""
-        lo, hi = (float(v) for v in self._stage.travel_mm)
-        target = min(max(float(position_mm), lo), hi)
-        self.last_move_clamped = target != float(position_mm)
-        if self.last_move_clamped:
-            log.warning(
-                "stage XL430 %d: target %.3f mm clamped to %.3f", self._id, position_mm, target
-            )
+        target, self.last_move_clamped = clamp_target_mm(
+            position_mm, self._stage.travel_mm, f"XL430 {self._id}"
+        )
         self._require_running("move_to")
         assert self._home is not None
         goal = self._home + self._sign * round(target * self._ticks_per_mm)
@@ -110,9 +106,7 @@ class DynamixelStage:
 
     def set_surface(self, surface: str) -> None:
         """Record the contact surface the operator installed (not sent to the motor)."""
-        if surface not in SURFACES:
-            raise ValueError(f"stage surface must be one of {SURFACES}, got {surface!r}")
-        self._surface = surface
+        self._surface = check_surface(surface)
 
     def read_state(self) -> StageState:
         """Realtime Tick and Present Position in one read (addresses 120-135)."""

@@ -13,15 +13,30 @@ from typing import Any
 
 from rig.config import HardwareConfig, StageConfig
 from rig.hardware.serial_port import open_serial
-from rig.interfaces import DeviceError, StageState
+from rig.interfaces import SURFACES, DeviceError, StageState
 
 log = logging.getLogger(__name__)
 
-SURFACES = ("none", "soft", "hard")
+
+def clamp_target_mm(position_mm: float, travel_mm: list[float], stage: str) -> tuple[float, bool]:
+    """``(position_mm inside stage.travel_mm, whether it was clamped)``; a clamp is logged."""
+    lo, hi = (float(v) for v in travel_mm)
+    target = min(max(float(position_mm), lo), hi)
+    clamped = target != float(position_mm)
+    if clamped:
+        log.warning("stage %s: target %.3f mm clamped to %.3f", stage, position_mm, target)
+    return target, clamped
+
+
+def check_surface(surface: str) -> str:
+    """``surface`` if it is one of :data:`rig.interfaces.SURFACES`, else a :class:`ValueError`."""
+    if surface not in SURFACES:
+        raise ValueError(f"stage surface must be one of {SURFACES}, got {surface!r}")
+    return surface
 
 
 class SerialStage:
-    """:class:`rig.interfaces.Stage` speaking the stage line protocol.
+    """:class:`rig.interfaces.ContactStage` speaking the stage line protocol.
 
     Parameters
     ----------
@@ -70,13 +85,9 @@ class SerialStage:
 
     def move_to(self, position_mm: float) -> None:
         """Set the target (clamped to ``stage.travel_mm``); the stage moves in the background."""
-        lo, hi = (float(v) for v in self._stage.travel_mm)
-        target = min(max(float(position_mm), lo), hi)
-        self.last_move_clamped = target != float(position_mm)
-        if self.last_move_clamped:
-            log.warning(
-                "stage %s: target %.3f mm clamped to %.3f", self.port_name, position_mm, target
-            )
+        target, self.last_move_clamped = clamp_target_mm(
+            position_mm, self._stage.travel_mm, self.port_name
+        )
         reply = self._ask(f"MOVE {target:.4f}")
         if not reply.startswith("OK MOVE"):
             raise DeviceError(f"stage {self.port_name}: MOVE {target:.4f} got {reply!r}")
@@ -84,9 +95,7 @@ class SerialStage:
 
     def set_surface(self, surface: str) -> None:
         """Record the contact surface the operator installed (not sent to the stage)."""
-        if surface not in SURFACES:
-            raise ValueError(f"stage surface must be one of {SURFACES}, got {surface!r}")
-        self._surface = surface
+        self._surface = check_surface(surface)
 
     def read_state(self) -> StageState:
         """``POS?``: present position, target and the stage clock."""
