@@ -1,4 +1,6 @@
-"""No import cycles in ``pipeline/`` or ``rig/``, and ``rig/`` never imports ``pipeline/``.
+"""No import cycles in ``pipeline/`` or ``rig/``, ``rig/`` never imports ``pipeline/``, and the
+controllers (``rig/controllers/``) never import the twin (``rig/twin/``): plants live in the twin,
+and a controller gets the one it runs on from its caller.
 
 The graph has an edge for every import a module runs: at module level and inside functions
 (a lazy import is still a run-time dependency); imports under ``if TYPE_CHECKING:`` are left
@@ -75,6 +77,16 @@ def import_graph() -> dict[str, set[str]]:
     return graph
 
 
+def crossings(graph: dict[str, set[str]], src: str, dst: str) -> dict[str, list[str]]:
+    """Modules of package ``src`` (it and everything under it) that import from package ``dst``."""
+
+    def inside(module: str, package: str) -> bool:
+        return module == package or module.startswith(package + ".")
+
+    out = {m: sorted(e for e in edges if inside(e, dst)) for m, edges in graph.items()}
+    return {m: e for m, e in out.items() if inside(m, src) and e}
+
+
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     """One cycle of ``graph`` as a list of modules (first repeated at the end), or None."""
     state: dict[str, int] = {}
@@ -131,3 +143,20 @@ def test_every_module_sets_its_exports_once() -> None:
         if len(sets) > 1:
             twice.append(name)
     assert twice == []
+
+
+def test_the_package_rule_sees_a_lazy_import_inside_a_function() -> None:
+    # A synthetic controller that builds a twin itself, the way the rule must catch.
+    source = "def run():\n    from rig.twin import make_twin_rig\n    return make_twin_rig\n"
+    visitor = _Imports("rig.controllers.fake", is_package=False)
+    visitor.visit(ast.parse(source))
+    assert ("rig.twin", ["make_twin_rig"]) in visitor.found
+    graph = {"rig.controllers.fake": {"rig.twin"}, "rig.twinkle": {"rig.twin.world"}}
+    assert crossings(graph, "rig.controllers", "rig.twin") == {"rig.controllers.fake": ["rig.twin"]}
+    assert crossings({"rig.controllers.x": {"rig.twinkle"}}, "rig.controllers", "rig.twin") == {}
+
+
+def test_controllers_never_import_the_twin() -> None:
+    graph = import_graph()
+    assert any(m.startswith("rig.controllers.") for m in graph)  # the rule has modules to check
+    assert crossings(graph, "rig.controllers", "rig.twin") == {}
