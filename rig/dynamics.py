@@ -1,19 +1,11 @@
 """Rigid-body dynamics of the 4-joint finger chain (thesis ch. IV eq. 23, appendix A eqs. 36-44).
 
-``M(q) qdd + C(q, qd) qd + N(q) = tau``, numpy only, in SI units (m, kg, s, rad, N m).
-
-The chain is the thesis's Figure 24: four revolute joints and four links, base to tip. The thesis's
-``theta1`` ranges over [-10, 10] deg (Fig. 26) and spreads the workspace out of the flexion plane
-(the 3-D and YZ-plane workspace plots, Figs. 26 and 28), so it is read here as *abduction* about
-the palm normal (+z) at the base; ``theta2..theta4`` are MCP, PIP and DIP flexion about +y, the
-axis :mod:`rig.kinematics` uses. Joint order everywhere in this module is the thesis's:
-``q = (abduction, mcp, pip, dip)``. The prototype has no abduction joint (it is fixed at 0); with
-``q[0] = 0`` the positions agree with :func:`rig.kinematics.forward_kinematics`.
-
-Each link is a uniform solid cylinder (mass and radius from ``rig.finger``), its centre of mass
-half-way along it. ``M`` is built as ``sum_i m_i Jv_i^T Jv_i + Jw_i^T I_i Jw_i`` (eq. 38 in the
-spatial form), ``C`` from the Christoffel symbols of the analytic ``dM/dq`` (eq. 44), and ``N``
-is the gradient of the potential energy ``V = -sum_i m_i g . c_i``.
+``M(q) qdd + C(q, qd) qd + N(q) = tau``, numpy only, in SI units, joints in the thesis's order
+``q = (abduction, mcp, pip, dip)``; links are uniform solid cylinders. The model the twin's
+statics (:mod:`rig.twin.finger`) and the chain controllers (:mod:`rig.controllers.chain`) share,
+with the plants built on it: the mass error the controller does not know
+(:func:`perturbed_plant`), the hood springs (:class:`SprungChain`), the RK4 step. The model, the
+reading of ``theta1`` as abduction and its numbers: docs/controllers.md, "Chain dynamics".
 """
 
 from __future__ import annotations

@@ -1,17 +1,10 @@
 """The fibre tendon's elasticity: stretch from tension through the tensile test's ``E(F)``.
 
-The thesis's tensile test gives the TPU fibre a modulus falling from 168.52 to 109.90 MPa over
-0-5 N (ch. V 3). Read as a secant modulus linear in the tension between the two forces, a
-tendon of section ``A`` and length ``L`` stretches
-
-``e(F) = F L / (A E(F))``,  ``E(F) = E_lo + k (F - F_lo)``,  ``k = (E_hi - E_lo) / (F_hi - F_lo)``,
-
-which inverts in closed form on the middle piece, ``F = e A (E_lo - k F_lo) / (L - e A k)``
-(``e`` rises with ``F`` because ``E`` falls). Below the tested range ``E`` is ``E_lo``; above
-it the tangent stiffness at its end carries on, so the law stays smooth. The strain ``e / L``
-narrows the fibre by ``nu e / L`` (eq. 35), what its stretch loss of light follows
-(:mod:`rig.twin.optics`).
-Scalar floats: the finger's statics call these in their inner loop. See docs/design.md.
+A secant modulus linear in the tension between the thesis's two measured points (168.52 to
+109.90 MPa over 0-5 N, ch. V 3), inverted in closed form, with the strain's narrowing (eq. 35)
+that the stretch loss of light follows (:mod:`rig.twin.optics`). Scalar floats: the finger's
+statics call these in their inner loop. The law and its numbers: docs/design.md, "The fibre
+tendon".
 """
 
 from __future__ import annotations

@@ -1,12 +1,10 @@
 """Device protocols and the timestamped samples they yield.
 
 The twin (``rig/twin``), the hardware drivers (``rig/hardware``) and playback sources all
-implement these small Protocols, so capture and controllers swap between them by ``rig=...``.
-
-Every sample keeps two clocks: the device's own timestamp (``device_time_*``, in the device's
-units and epoch, drifting and possibly reset) and the host's monotonic receive time
-(``host_time_ns``, from :func:`time.monotonic_ns` on hardware, simulated time on the twin). The
-align stage fits one onto the other; nothing upstream of it corrects either.
+implement these small Protocols (the camera, the sensor board, the motor bus, the
+:class:`ContactStage`, the clock), so capture and controllers swap between them by ``rig=...``.
+Every sample keeps its device's own timestamp and the host's receive time; the align stage fits
+one onto the other. See docs/design.md §2, "Device protocols".
 """
 
 from __future__ import annotations

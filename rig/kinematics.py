@@ -3,9 +3,9 @@
 Conventions (thesis ch. IV-V): joints are DIP ``theta1``, PIP ``theta2``, MCP ``theta3``, flexion
 positive, in degrees at every public boundary. The finger lies in the x-z plane, pointing along
 +x when straight; flexion rotates each link about +y, so the tip moves towards -z (the palm).
-
 Every geometric number comes from a :class:`rig.config.RigConfig` (``configs/rig/*.yaml``); the
-functions take the relevant config node and default to the repository's twin config.
+functions take the relevant config node and default to the repository's twin config. See
+docs/design.md, "Kinematics".
 """
 
 from __future__ import annotations

@@ -4,6 +4,7 @@
 really sleeps until that instant of the wall clock (mapped onto simulated time at the first
 call), and simulated time then follows the wall clock, so a loop that falls behind finds itself
 late exactly as on the rig. Every device keeps reading the wrapped clock, which this one moves.
+Used by ``capture.realtime=true``: docs/live.md.
 """
 
 from __future__ import annotations

@@ -1,18 +1,10 @@
 """Touch geometry: where the contact stage's flat pad meets the fingertip.
 
-The stage carries a flat pad on a linear axis fixed to the rig: unit direction ``u`` in the
-finger's x-z plane (``stage.touch.axis_deg`` from +x) and origin ``o`` (``stage.touch.origin_mm``),
-the pad's face normal to ``u`` at ``o + s u`` for stage position ``s``. The fingertip is a sphere
-of radius ``r`` (``stage.touch.tip_radius_mm``) at the end of the distal link. A mounting places
-the finger's base at ``delta`` (mm) from its nominal spot, pitched by ``beta`` about the flexion
-axis. The pad first touches the tip at
-
-    s*(theta) = (R(beta) c(theta) + delta - o) . u - r,
-
-``c(theta)`` the sphere's centre by the forward kinematics
-(:func:`rig.kinematics.forward_kinematics`). One touch measures ``s*`` and so one combination of
-the three joint angles; docs/session_calibration.md ("Calibration by touch") gives the update
-built on it (``pipeline.calibrate.touch``).
+The pad on a linear axis ``u`` (``stage.touch``) first touches the spherical tip at
+``s*(theta) = (R(beta) c(theta) + delta - o) . u - r``, ``c(theta)`` the tip's centre by
+:func:`rig.kinematics.forward_kinematics` and ``delta``, ``beta`` the mounting's offset and pitch:
+one touch measures one combination of the three joint angles. See docs/session_calibration.md,
+"The maths".
 """
 
 from __future__ import annotations

@@ -1,18 +1,10 @@
 """Calibration by touch: contacts of the stage's pad as constraints on every joint's session curve.
 
-A touch at posture ``i`` measures where the pad met the tip, ``s_i`` (:func:`detect_contact`).
-The forward kinematics ties it to the joints (:func:`rig.touch.contact_position_mm`):
-
-    s_i = g(theta_i) + o + b_i beta + e_i,   theta_ij = m_ij + x_ij' w_j,
-
-``m_ij`` the deployed estimate of joint ``j`` on the rows just before the contact, ``x_ij`` its
-session-model design row (:func:`rig.estimator.session_calibration.design`), ``w_j`` that joint's
-session curve, ``o`` the mounting's offset along the axis and ``beta`` its pitch. The total angle's
-own curve is tied to the joints' by ``m_tot,i + x_tot,i' w_tot = sum_j theta_ij``, and the rest pins
-every curve's first knot as in ``labels=none``. The prior is each target's session prior
-(block-diagonal), the mounting's from ``stage.touch``; the constraints are linearised about the
-current mean and the Gaussian update repeated (Gauss-Newton). docs/session_calibration.md gives
-the maths and the figures.
+A touch at posture ``i`` measures where the pad met the tip (:func:`detect_contact`); through
+:func:`rig.touch.contact_position_mm` it constrains the joints' session curves, the total
+angle's and the mounting's offset and pitch, updated from their priors by repeated Gaussian
+updates about the current mean (Gauss-Newton). The equations and the figures:
+docs/session_calibration.md, "Calibration by touch" ("The maths").
 """
 
 from __future__ import annotations

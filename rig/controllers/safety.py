@@ -2,7 +2,8 @@
 
 Numpy only. A controller clamps every command with :class:`CommandLimits` (travel and force),
 feeds its feedback to :class:`InputWatchdog` every cycle and stops the actuators the first time
-the watchdog trips; :class:`ControlRun` is what it returns to the runner.
+the watchdog trips; :class:`ControlRun` is what it returns to the runner. See
+docs/controllers.md and docs/reliability.md.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """Drivers for the real rig: Azure Kinect (pyk4a) or a UVC webcam (OpenCV), sensor board and
 stage (pyserial), and the tendon motors (dynamixel-sdk). Every vendor library is imported inside
-the driver that needs it, when it starts, so this package imports with numpy alone.
+the driver that needs it, when it starts, so this package imports with numpy alone. See
+docs/hardware.md.
 """
 
 from __future__ import annotations

@@ -1,14 +1,9 @@
 """The Arduino sensor board (photodiode + two load cells) over pyserial.
 
-The line protocol is specified in ``rig/firmware/PROTOCOL.md`` and produced by
-``rig/firmware/fibercal_board/fibercal_board.ino``::
-
-    $H,fibercal_board,<fw_version>,<rate_hz>,<avg_n>,<cells>*HH\\r\\n    once at boot
-    $F,<seq>,<micros>,<adc>,<fx_mN>,<fz_mN>,<tendon_mN>*HH\\r\\n     every sample
-
-``HH`` is the XOR of every byte between ``$`` and ``*``, two hex digits (NMEA style). A reader
-thread parses lines into :class:`rig.interfaces.BoardSample` so :meth:`SerialBoard.read` never
-waits on the port. ``pyserial`` is imported in :meth:`SerialBoard.start`.
+The ``$H`` / ``$F`` line protocol (NMEA-style checksums) of ``rig/firmware/PROTOCOL.md``; a
+reader thread parses lines into :class:`rig.interfaces.BoardSample` so :meth:`SerialBoard.read`
+never waits on the port. ``pyserial`` is imported in :meth:`SerialBoard.start`. See
+docs/hardware.md, "The sensor board".
 """
 
 from __future__ import annotations

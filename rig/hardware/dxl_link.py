@@ -3,6 +3,7 @@
 The bus is one serial port: every driver on it uses the same ``PortHandler``, packet handler and
 lock. The first :meth:`DynamixelLink.open` opens the port, the last :meth:`~DynamixelLink.close`
 closes it, so the drivers start and stop in any order. dynamixel-sdk is imported in ``open``.
+See docs/hardware.md, "Power and the motor bus".
 """
 
 from __future__ import annotations

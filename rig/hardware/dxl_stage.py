@@ -1,10 +1,8 @@
 """The linear stage as the thesis built it (ch. VI 3): a third XL430 on the tendon motors'
 Dynamixel bus, in position mode, turning a lead screw.
 
-Stage millimetres are lead-screw turns: ``mm = (ticks - home) * sign * pitch / ticks_per_rev``,
-with ``home`` the Present Position read at :meth:`DynamixelStage.start` (the operator sets the
-surface barely touching the fingertip first: stage 0, PROTOCOL.md §2 has the same zero). The
-stage's clock is the XL430's Realtime Tick (ms, wraps at 32768), read with the position.
+Stage 0 is the position read at :meth:`DynamixelStage.start`; the stage's clock is the XL430's
+Realtime Tick. The conversion to millimetres: docs/hardware.md, "Driver notes".
 """
 
 from __future__ import annotations

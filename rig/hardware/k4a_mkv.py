@@ -1,19 +1,8 @@
 """k4arecorder ``.mkv`` files without the Azure Kinect SDK: the colour track through PyAV.
 
-An Azure Kinect (or an Orbbec Femto through Orbbec's K4A wrapper) records with ``k4arecorder``
-into Matroska: a ``COLOR`` track (``V_MS/VFW/FOURCC``, one MJPG or BGRA image per block), depth,
-IR and IMU tracks, a ``calibration.json`` attachment and ``K4A_*`` tags. This module demuxes the
-colour track's packets with PyAV (FFmpeg's Matroska demuxer) and never decodes them: an MJPG
-frame is the recorded JPEG, a BGRA frame the recorded pixels. Depth, IR and IMU are not read.
-
-It follows the SDK's own reader (Azure-Kinect-Sensor-SDK ``src/record/internal/
-matroska_read.cpp``): the colour track is the one the ``K4A_COLOR_TRACK`` tag names, else the
-track called ``COLOR``; a frame's device timestamp is ``block_timestamp_ns / 1000 +
-K4A_START_OFFSET_NS / 1000`` (us, integer division, as ``color_timestamp_usec`` reports); the
-colour intrinsics are the ``CALIBRATION_CameraLocationPV0`` camera of the attachment, converted
-for the recorded resolution as ``src/transformation/mode_specific_calibration.c`` does, in the
-same single-precision arithmetic. ``av`` is imported when a file is opened, so ``rig/`` still
-imports with numpy alone.
+The colour track's packets demuxed and never decoded, timestamps and intrinsics as the SDK's own
+reader gives them; ``av`` is imported when a file is opened. What it follows in the SDK:
+docs/hardware.md, "Driver notes".
 """
 
 from __future__ import annotations

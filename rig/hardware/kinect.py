@@ -1,18 +1,8 @@
 """Azure Kinect colour stream, live through ``pyk4a``, and ``.mkv`` playback (pyk4a or PyAV).
 
-Colour only: depth off and ``synchronized_images_only=False``, so every capture carries a colour
-image and the depth engine never starts. MJPG frames are kept as the camera's JPEG bytes (no
-re-encode); BGRA frames as raw bytes. ``pyk4a`` (which needs the Azure Kinect SDK, libk4a) is
-imported in ``start()``, so this module imports with numpy alone.
-
-Written against pyk4a 1.5 (etiennedub/pyk4a): ``PyK4A(config, device_id)``, ``start``/``stop``,
-``get_capture(timeout)`` raising ``K4ATimeoutException``, capture ``color``,
-``color_timestamp_usec``, ``color_system_timestamp_nsec``, ``calibration.get_camera_matrix`` /
-``get_distortion_coefficients(CalibrationType.COLOR)``; the colour-control properties
-``exposure``, ``whitebalance``, ``gain``, ``powerline_frequency`` (their setters switch a control
-to manual: ``_set_color_control(cmd, value, ColorControlMode.MANUAL)``) and ``serial``;
-``PyK4APlayback(path)`` with ``open``, ``get_next_capture`` (``EOFError`` at the end),
-``configuration`` and ``calibration``.
+Colour only (the depth engine never starts); MJPG frames kept as the camera's JPEG bytes, BGRA as
+raw bytes. ``pyk4a`` is imported in ``start()``. Bring-up: docs/hardware.md, "Azure Kinect: SDK
+and pyk4a"; the pyk4a API it was written against: docs/hardware.md, "Driver notes".
 """
 
 from __future__ import annotations

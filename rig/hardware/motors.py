@@ -1,17 +1,8 @@
 """The two tendon motors (Dynamixel XL430, Protocol 2.0) through ``dynamixel_sdk``.
 
-Written against dynamixel-sdk 4.1.0, using its classic API (``PortHandler``, ``PacketHandler(2.0)``,
-``GroupSyncWrite``, ``GroupSyncRead``), which 4.x still ships unchanged from 3.x. The SDK is
-imported inside :meth:`DynamixelBus.start`, so this module imports with numpy alone.
-
-Tick convention
----------------
-:meth:`DynamixelBus.write_goal` and :meth:`DynamixelBus.read_state` speak *tendon ticks*: motor
-ticks relative to the rest pose recorded at :meth:`~DynamixelBus.start`, signed so that positive
-means flexor taken up and extensor released (the finger closes) — the same convention as
-``motor.safe_travel_mm`` and :func:`rig.kinematics.ticks_from_mm`. The raw goal sent is
-``rest + sign * ticks`` with ``sign`` = ``hardware.flexor_take_up_sign`` /
-``hardware.extensor_release_sign``, which depend on how each pulley is wound.
+Goals and states in tendon ticks from the rest pose read at start, positive closing the finger
+(the winding signs in ``hardware.*_sign``). The SDK is imported in :meth:`DynamixelBus.start`.
+The SDK version and the tick convention: docs/hardware.md, "Driver notes".
 """
 
 from __future__ import annotations

@@ -1,22 +1,9 @@
-"""An Orbbec Femto Bolt or Mega through Orbbec's own Python binding, ``pyorbbecsdk`` (Orbbec SDK
-v2, the ``pyorbbecsdk2`` package), as ``rig.hardware.camera: orbbec``.
+"""An Orbbec Femto Bolt or Mega through Orbbec's own binding, ``pyorbbecsdk`` (Orbbec SDK v2),
+as ``rig.hardware.camera: orbbec``.
 
-**Untested on hardware.** The binding imports and enumerates devices without one attached, and
-that much is tested (``tests/rig/hardware/test_orbbec.py``); no frame has come through this driver
-yet. The route tested furthest for a Femto is Orbbec's K4A wrapper under pyk4a
-(``camera: kinect``, docs/hardware.md).
-
-Written against pyorbbecsdk2 2.1 (its ``pyorbbecsdk.pyi``): ``Context().query_devices()``
-(``get_count``, ``get_device_by_index``), ``Pipeline(device)``,
-``get_stream_profile_list(OBSensorType.COLOR_SENSOR).get_video_stream_profile(width, height,
-OBFormat.MJPG, fps)``, ``Config().enable_stream(profile)``, ``start(config)`` /
-``stop()``, ``wait_for_frames(timeout_ms)`` (``None`` on timeout) and its ``get_color_frame()``
-(``get_data``, ``get_timestamp_us``, ``get_format``), ``get_camera_param()`` (``rgb_intrinsic``
-``fx fy cx cy width height``, ``rgb_distortion`` ``k1-k6 p1 p2``), and the colour properties
-``OB_PROP_COLOR_*`` through ``Device.set_int_property`` / ``set_bool_property``, and
-``Context.set_logger_to_file`` / ``set_logger_to_console``. Errors are
-``OBError``. The binding is imported in :meth:`OrbbecCamera.start`, so this module imports with
-numpy alone.
+**Untested on hardware**: the binding imports and enumerates devices without one (tested), no
+frame has come through yet. The binding is imported in :meth:`OrbbecCamera.start`. Bring-up:
+docs/hardware.md, "Orbbec Femto Bolt or Mega"; the SDK calls it uses: "Driver notes" there.
 """
 
 from __future__ import annotations

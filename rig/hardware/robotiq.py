@@ -1,23 +1,9 @@
 """The Robotiq 2F-85 gripper over Modbus RTU (pymodbus), commanded by jaw distance (ch. II 4.2).
 
-The thesis drove a 2F-85 from Python over serial and commanded the gripper distance at 6 Hz.
-:class:`Robotiq2F85` implements :class:`rig.gripper.Gripper` on the gripper's
-register map (Robotiq 2F-85 manual, "Control" and "Modbus RTU"):
-
-- robot output, from register 1000 (0x03E8), written with function 16: byte 0 ACTION REQUEST
-  (``rACT`` bit 0, ``rGTO`` bit 3), bytes 1-2 reserved, byte 3 POSITION REQUEST ``rPR``
-  (0 open - 255 closed), byte 4 SPEED ``rSP``, byte 5 FORCE ``rFR``; two bytes a register,
-  high byte first;
-- robot input, from register 2000 (0x07D0), read with function 4: byte 0 GRIPPER STATUS
-  (``gACT`` bit 0, ``gGTO`` bit 3, ``gSTA`` bits 4-5, ``gOBJ`` bits 6-7), byte 1 reserved,
-  byte 2 FAULT ``gFLT``, byte 3 POSITION REQUEST ECHO, byte 4 POSITION ``gPO``, byte 5 CURRENT.
-
-Distances map linearly onto the counts of ``rig.gripper.position_counts_open_closed`` over
-``rig.gripper.stroke_mm``. A distance outside the stroke is refused before anything is sent
-(:class:`rig.gripper.GripperCommandError`); no reply within
-``rig.hardware.gripper_timeout_s`` raises :class:`rig.gripper.GripperTimeout`; a
-Modbus exception or a gripper fault raises :class:`rig.gripper.GripperError`, each
-naming the port. pymodbus is imported in :meth:`Robotiq2F85.open`.
+:class:`Robotiq2F85` implements :class:`rig.gripper.Gripper`: a distance beyond the stroke is
+refused before anything is sent, a silent gripper raises :class:`rig.gripper.GripperTimeout`, a
+Modbus exception or a fault :class:`rig.gripper.GripperError`, each naming the port. pymodbus is
+imported in :meth:`Robotiq2F85.open`. The register map: docs/hardware.md, "Driver notes".
 """
 
 from __future__ import annotations

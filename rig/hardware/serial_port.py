@@ -1,4 +1,7 @@
-"""Opening a serial port for the line-protocol devices (sensor board, stage), pyserial lazily."""
+"""Opening a serial port for the line-protocol devices (sensor board, stage), pyserial lazily.
+
+See docs/hardware.md, "Serial ports and udev rules".
+"""
 
 from __future__ import annotations
 

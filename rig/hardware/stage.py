@@ -1,7 +1,8 @@
 """The linear stage that presses a surface into the fingertip, over pyserial.
 
 Request/response lines as in ``rig/firmware/PROTOCOL.md`` section 2 (``HELLO?``, ``MOVE <mm>``,
-``POS?``, ``STOP``). ``pyserial`` is imported in :meth:`SerialStage.start`.
+``POS?``, ``STOP``). ``pyserial`` is imported in :meth:`SerialStage.start`. The clamp and the
+surface check here serve the Dynamixel stage too. See docs/hardware.md.
 """
 
 from __future__ import annotations

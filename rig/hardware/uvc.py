@@ -1,22 +1,9 @@
 """A UVC webcam through OpenCV's V4L2 backend (``rig.hardware.camera: uvc``).
 
-The camera is asked for MJPG at the configured size and rate, then checked: a camera that gives
-anything else is refused, naming what it gave. With ``CAP_PROP_CONVERT_RGB`` off, V4L2's
-``retrieve`` returns the driver's buffer itself (OpenCV ``cap_v4l.cpp``), so an MJPG frame is
-recorded as the camera's JPEG bytes; ``CAP_PROP_FORMAT = -1`` does the same on the FFMPEG backend
-(its raw-packet mode), which the tests use to run this same class on ``.avi`` files. A backend
-that still decodes gets its frames re-encoded, and says so in :meth:`UvcCamera.session_meta`.
-
-Clocks: a frame's device time is the buffer timestamp (``CAP_PROP_POS_MSEC`` after ``grab``: on
-V4L2 the kernel's timestamp of the buffer, on a file its presentation time) and its host time is
-its receive time, so align fits the one onto the other as for every other device.
-
-A reader thread grabs continuously, so :meth:`UvcCamera.read` never blocks the control loop
-longer than its timeout. A camera that stops (unplugged, end of file, no frame for
-``uvc.frame_timeout_s``) turns into a :class:`DeviceError` on the first ``read`` after its last
-frame: what it gave before is kept.
-
-OpenCV is imported in :meth:`UvcCamera.start`, so this module imports with numpy alone.
+MJPG at the configured size and rate or refused; frames kept as the camera's JPEG bytes, a reader
+thread so :meth:`UvcCamera.read` never blocks past its timeout. OpenCV is imported in
+:meth:`UvcCamera.start`. Bring-up: docs/hardware.md, "A UVC webcam"; backends and clocks:
+"Driver notes" there.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Stop the motors when the sensor stream stalls (DESIGN §8: a stalled stream stops the motors).
 
 The capture loop can call :meth:`StallWatchdog.check` every iteration, or :meth:`start` a thread
-that checks on its own, which also covers a loop stuck in a blocking call.
+that checks on its own, which also covers a loop stuck in a blocking call. See docs/design.md §8
+and docs/reliability.md.
 """
 
 from __future__ import annotations

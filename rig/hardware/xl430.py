@@ -1,6 +1,7 @@
 """The XL430-W250 control table (Protocol 2.0) as the driver uses it: addresses, sizes, decoding.
 
-Addresses and sizes from the ROBOTIS e-manual for the XL430-W250-T (firmware 4x).
+Addresses and sizes from the ROBOTIS e-manual for the XL430-W250-T (firmware 4x). See
+docs/hardware.md, "Driver notes".
 """
 
 from __future__ import annotations

@@ -3,7 +3,9 @@
 :func:`make_twin_rig` builds a :class:`rig.interfaces.Rig` whose devices share one
 :class:`~rig.twin.world.World`, integrated lazily up to ``rig.clock.now_ns()`` whenever a device is
 read; nothing sleeps. ``rig.truth()`` returns the ground truth recorded since its last call.
-Parameters: ``configs/rig/twin.yaml`` under ``twin:`` (typed by :mod:`rig.twin.config`).
+Parameters: ``configs/rig/twin.yaml`` under ``twin:`` (typed by :mod:`rig.twin.config`). The
+twin also holds the grasping plants the controllers are handed (:mod:`rig.twin.grasp`). See
+docs/design.md, "The digital twin", and docs/twin.md.
 """
 
 from __future__ import annotations

@@ -1,10 +1,7 @@
 """The Arduino sensor board of the twin: photodiode via a 10-bit ADC, load cells, moving average.
 
-The board samples on its own clock (a ceramic resonator thousands of ppm off), so its samples are
-``1 / board.rate_hz`` apart in *board* time; the world integrates the physics at those instants.
-Each sample is the moving average of the last ``board.moving_average_n`` ADC readings (integer
-division, as the firmware does it), stamped with ``micros()`` (wrapping at 2**32), and reaches the
-host after a one-sided USB latency.
+Samples on its own drifting clock, averaged and stamped as the firmware does. See docs/twin.md,
+"The world and its clocks".
 """
 
 from __future__ import annotations

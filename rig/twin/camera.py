@@ -1,15 +1,8 @@
 """The Kinect colour camera of the twin: markers rendered through the pinhole model, MJPG frames.
 
-The finger lies in a plane ``camera.distance_mm`` in front of the camera, its base projected at
-``twin.camera.base_px``; finger +x maps to image right and finger -z (the palm, where flexion
-moves the tip) to image down. **Each marker is drawn centred exactly on its point**: ``base`` on
-the base joint, ``mcp``/``pip``/``dip`` on those joint axes, ``tip`` on the fingertip, so the link
-vectors base->mcp, mcp->pip, pip->dip, dip->tip are the metacarpal, proximal, middle and distal
-links and consecutive angles between them are MCP, PIP and DIP.
-
-OpenCV is imported lazily in :meth:`TwinCamera.start`, like a vendor SDK. Each exposure fixes its
-scene and random events when it happens; frames are rendered (:mod:`rig.twin.render`) only when
-read, in order.
+Each marker is drawn centred exactly on its point, so consecutive link angles are MCP, PIP and
+DIP; OpenCV is imported in :meth:`TwinCamera.start`, frames are rendered (:mod:`rig.twin.render`)
+only when read. See docs/twin.md, "The camera and its frames".
 """
 
 from __future__ import annotations

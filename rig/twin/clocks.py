@@ -1,4 +1,8 @@
-"""Simulated time: the host clock that never sleeps, device clocks with drift, USB latency."""
+"""Simulated time: the host clock that never sleeps, device clocks with drift, USB latency.
+
+See docs/twin.md, "The world and its clocks", and docs/design.md §2 (the two clocks of every
+sample).
+"""
 
 from __future__ import annotations
 

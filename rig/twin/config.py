@@ -2,7 +2,7 @@
 
 Every value lives in the YAML with its source in the thesis (or "assumed: why"); these dataclasses
 only give types and bounds (checked by :func:`rig.config.validate`, which names the key). Each
-effect has an ``enabled`` switch so tests can isolate it.
+effect has an ``enabled`` switch so tests can isolate it. See docs/twin.md.
 """
 
 from __future__ import annotations

@@ -1,15 +1,8 @@
 """The linear stage, its contact surface, and the force it presses into the fingertip.
 
-Stage position 0 is the surface barely touching the fingertip pad (ch. VI 3.1: "starting from
-barely contacting"). The force is ``k(surface) * c ** exponent`` on the pad's compression ``c``,
-along ``twin.contact.force_direction_deg`` in the finger's x-z plane (the direction the stage
-moves); the two load cells read its x and z components.
-
-By default (``torque_enabled`` false) the tip load goes into the structure, as the thesis
-observes (the press does not change the finger's motion), and the compression is the stage
-position. With ``torque_enabled`` the force loads the joints through the tip Jacobian, and the
-finger yields: the compression is the stage travel minus the tip's deflection along the press
-direction from where it stood unloaded (:func:`solve_pressed_tip`).
+Stage position 0 is the surface barely touching the pad; the force is ``k(surface) c**exponent``
+on the pad's compression, read by two load cells, optionally yielding the finger
+(``torque_enabled``, :func:`solve_pressed_tip`). See docs/twin.md, "The stage and the press".
 """
 
 from __future__ import annotations

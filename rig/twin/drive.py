@@ -1,4 +1,7 @@
-"""Drive a twin (or any) rig through a quick total-angle sweep: tests, the twin report, capture."""
+"""Drive a twin (or any) rig through a quick total-angle sweep: tests, the twin report, capture.
+
+See docs/design.md, "The digital twin" (``run_sweep``).
+"""
 
 from __future__ import annotations
 

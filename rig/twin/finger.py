@@ -1,19 +1,10 @@
 """Finger statics: joint springs against two elastic tendons, with sheath friction and a tip load.
 
-The finger is underactuated (two tendons, three joints), so the motors fix the tendon ends and
-the joints settle where the spring torques balance the tendon torques (eq. 32, ``tau = J^T f``):
-
-``K (theta - theta_rest) = g_f f_f J_f(theta) - g_e f_e J_e + J_tip(theta)^T F + tau_g(theta)``
-
-with ``J_f``, ``J_e`` the Table 6 moment arms (:func:`rig.kinematics.tendon_jacobian_mm_per_rad`),
-tensions from the tendon elongation through the fibre's ``E(F)`` (:mod:`rig.fibre`, slack at
-zero) and the session's pre-tension, ``g = exp(-mu_wrap * s)`` the capstan ratio of each sheath
-whose sign ``s`` follows the direction the tendon last slid (a Dahl state, so loading and
-unloading differ). ``tau_g`` is the weight of the links, from the masses, lengths and gravity
-vector of ``rig.finger`` that the chain dynamics use
-(:class:`rig.dynamics.FingerDynamics`, checked against its ``N(q)`` at
-construction): one parameter set for both physics models. A few projected Newton steps,
-warm-started, keep every joint inside its hard stops.
+The underactuated finger settles where the spring torques balance the tendon torques through
+the Table 6 moment arms (eq. 32), with the fibre's ``E(F)``, capstan sheath friction with a Dahl
+state and the links' weight from the parameters the chain dynamics use
+(:class:`rig.dynamics.FingerDynamics`). The equation and its terms: docs/twin.md, "The
+finger's statics".
 """
 
 from __future__ import annotations

@@ -1,13 +1,7 @@
 """Tiled JPEG encoding: re-encode only the tiles a frame changes, splice the rest from a cache.
 
-A baseline JPEG with a restart interval codes each interval independently (the DC predictors
-reset at every ``RSTn`` marker), and the blocks' DCT, quantisation and default Huffman codes
-depend on their own pixels only. With a restart interval of ``tile_px / mcu_w_px`` MCUs, each
-interval is a ``tile_px x mcu_h_px`` tile of the image (MCUs are 16 x 8 px at the Kinect's 4:2:2
-chroma sampling, 16 x 16 at 4:2:0, 8 x 8 at 4:4:4). A frame whose pixels differ from a cached
-background only inside some tiles is then assembled from the background's cached intervals plus a
-small encode of the changed tiles: byte for byte the stream a full encode gives (tested). This
-makes the twin's camera fast; the decoded image is unchanged.
+Byte for byte the stream a full encode gives. Why that holds: docs/twin.md, "The camera and its
+frames".
 """
 
 from __future__ import annotations

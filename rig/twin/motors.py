@@ -1,11 +1,7 @@
 """The two XL430 tendon motors of the twin, in position mode with a profile velocity.
 
-Each motor powers up at ``twin.motors.rest_ticks`` plus a per-session offset (absolute ticks,
-as on the Dynamixel bus, kept in the truth); the **rest pose is the position read at start**.
-Like every :class:`rig.interfaces.MotorBus`, goals and states are tendon ticks from that rest
-pose, positive closing the finger (flexor wound in, extensor paid out): a goal of
-``ticks_from_mm(mm)`` takes up ``mm`` of flexor or releases ``mm`` of extensor. Goals are clamped
-to ``motor.safe_travel_mm``.
+Goals and states in tendon ticks from the rest pose read at start, as every
+:class:`rig.interfaces.MotorBus`. See docs/twin.md, "The motors and their present load".
 """
 
 from __future__ import annotations

@@ -1,15 +1,7 @@
 """Light through the fibre tendon: bend, stretch and pinch losses, viscoelastic lag, LED drift.
 
-``T = coupling(t) * prod_j T_bend(r_j) * T_stretch(s) * T_pinch(F)``, with
-
-- bend radius per joint from eq. 34, ``r = 180 l_A / (pi theta)``, and
-  ``T_bend = (1 - loss_ref) ** ((r_ref / r) ** p)`` (loss grows as the radius falls, ch. VI 2.1);
-- stretch loss on the fibre's narrowing ``nu * strain`` (eq. 35), ``loss_ref * (e / e_ref) ** q``
-  with ``e_ref`` Figure 52's 2 mm on a 30 mm sample (~30 %; < 1 mm < 15 %), the strain over
-  both tendons from their ``E(F)`` (:mod:`rig.fibre`);
-- pinch loss linear in tip force, slope by surface and posture (ch. VI 3.1, Figures 59-61);
-- the stretch and pinch states pass a standard-linear-solid filter (a share follows with time
-  constant ``tau``), so loading and unloading differ (Figure 63).
+``T = coupling(t) * prod_j T_bend(r_j) * T_stretch(s) * T_pinch(F)``; each factor, its source in
+the thesis and the lag: docs/twin.md, "Light through the fibre".
 """
 
 from __future__ import annotations

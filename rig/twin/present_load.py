@@ -1,10 +1,7 @@
 """Present load as an XL430 reports it: estimated from motor current, not a torque sensor.
 
-The servo holds its position with a current that balances the tendon's torque less what the
-gear train's friction takes: while the horn winds (loading) the motor also drives the gears'
-friction, while it pays out the friction helps, and at rest the current stays wherever the
-last motion left it inside that band (a play operator). On top, the current sense has a
-per-session zero offset and read noise, and the register holds whole 0.1 % steps of stall.
+Gear friction as a play operator, a per-session current-sense zero, read noise, whole register
+steps. See docs/twin.md, "The motors and their present load".
 """
 
 from __future__ import annotations

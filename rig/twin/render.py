@@ -1,12 +1,8 @@
 """Drawing and encoding the twin's colour frames (used by :mod:`rig.twin.camera`).
 
-Speed: the lit, noisy background is pre-rendered into a small bank once; each frame draws the
-links and markers (anti-aliased, 4 bits of sub-pixel precision) only into the tiles the finger
-touches, and :class:`rig.twin.jpeg.TiledJpeg` splices them into the background's cached JPEG.
-Identical scenes (a dwell, same noise pattern) reuse their encoded bytes. The bank depends only on
-the camera's settings and its noise stream's state at the start, so a camera started again in
-the same process from the same state (the same settings and seed) reuses the bank built then,
-and its noise stream is left where drawing the bank again would leave it.
+A pre-rendered background bank, the finger drawn only into the tiles it touches and spliced into
+the cached JPEG (:class:`rig.twin.jpeg.TiledJpeg`). See docs/twin.md, "The camera and its
+frames".
 """
 
 from __future__ import annotations

@@ -1,9 +1,7 @@
 """The twin's one world state, integrated lazily up to the simulated host clock when read.
 
-Physics advances in steps at the board's sample instants (its drifting clock sets them), so every
-board sample and every ground-truth record belongs to one solved state. Camera exposures between
-two steps interpolate the joint angles. Random streams are spawned from ``rig.seed`` in a fixed
-order, one per effect, so switching one effect off leaves the others' noise unchanged.
+Physics steps at the board's sample instants; every random stream is spawned from ``rig.seed``
+in a fixed order, one per effect. See docs/twin.md, "The world and its clocks".
 """
 
 from __future__ import annotations

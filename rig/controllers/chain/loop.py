@@ -1,13 +1,11 @@
-"""Closed-loop simulation of the finger chain under a torque controller (numpy only).
+"""The closed loop every chain controller shares: a torque controller against a simulated chain.
 
-The plant is :class:`rig.dynamics.FingerDynamics` integrated by RK4 under a
-zero-order-held torque; the controller runs at ``control_hz`` on sampled joint feedback, and
-every torque goes through the per-joint :class:`~rig.controllers.safety.CommandLimits`. The
-feedback passes an :class:`~rig.controllers.safety.InputWatchdog`: a stale or invalid state
-stops the motors (zero torque) and ends the run; Ctrl-C (``KeyboardInterrupt``) ends it with
-``stopped_reason="interrupted"`` and everything recorded so far. A feedback fault can be
-injected from the controller's params (``feedback_fault: {kind: stale|invalid, start_s: ...}``)
-so the stop path runs on the twin exactly as it would on the rig.
+:func:`run_loop` integrates the plant (:mod:`rig.dynamics`, RK4 under a zero-order-held torque)
+while the controller runs at ``control_hz`` on sampled joint feedback; every torque is clamped
+to its tendon limit, an :class:`~rig.controllers.safety.InputWatchdog` stops the motors on stale
+or invalid feedback (a fault can be injected from the params, so the stop path runs as on the
+rig), and Ctrl-C returns what was recorded. The params, the limits and the report's shared tail
+live here too. See docs/controllers.md, "Chain dynamics".
 """
 
 from __future__ import annotations

@@ -1,12 +1,9 @@
 """What two pulling tendons can do for the finger chain: joint torques to tendon tensions.
 
-The prototype drives its three flexion joints with one flexor and one extensor (and has no
-abduction tendon), so the joint torque is ``tau = A(q) f`` with ``f = (f_flexor, f_extensor)``,
-``0 <= f <= F_max`` (a tendon only pulls; ``motor.max_tendon_force_n``) and ``A`` the Table 6
-moment arms in ``q`` order: the flexor's posture-dependent ``J_f`` (eq. 32) flexes, the
-extensor's arc radius ``r`` extends, and the abduction row is zero. A torque outside the
-two-dimensional set ``A f`` cannot be produced: :func:`tendon_tensions` returns the tensions
-closest to it (least squares on the joint torques, inside the bounds) and what is left over.
+The joint torque is ``tau = A(q) f`` with the two tensions ``0 <= f <= F_max`` and ``A`` the
+Table 6 moment arms in ``q`` order (no abduction tendon); :func:`tendon_tensions` returns the
+tensions closest to a torque (least squares inside the bounds) and what is left over. See
+docs/controllers.md, "What two tendons can give".
 """
 
 from __future__ import annotations

@@ -1,39 +1,24 @@
 """Contact-force control at the fingertip (thesis ch. VI 3.2): hold a light attenuation, or a force.
 
-The finger holds a posture; the stage presses a surface into the tip. Mode ``attenuation`` is
-the thesis's experiment: a P controller drives the stage until the light lost since contact began,
-``1 - I / I_ref``, reaches the target (10, 20, 25 %), and the resulting force is what it is —
-larger for a larger target (the thesis's Figures 64-65). Mode ``force`` holds a target force
-using the live force estimator instead. The stage is an integrating actuator, so the P law
-sets its velocity: ``depth += kp * error * dt``, clamped to the stage travel.
-
-On the hardware the thesis pressed by flexing the finger against the surface; on this rig the
-stage is the actuator of the press experiments, and the twin models contact through it.
-
-Config (``configs/controller/attenuation.yaml`` / ``force.yaml``, ``params:``, typed and
-checked by :func:`check_params` before a device starts): ``mode``, ``targets`` (fractions of
-I_ref, or N inside ``rig.finger.tip_force_n``), ``hold_s`` per target, ``posture_total_deg``,
-``surface``, ``kp``, ``rate_hz``, ``settle_s``, ``rest_s``, and for force mode ``model`` (the
-force artifact) and ``tare`` (default true: the estimate at the posture before contact is taken
-as zero force, as a load cell is tared; the force model's offset between sessions is its
-largest error). Every stage command capped at the stage's travel is counted
-(``clamped_commands``).
+The finger holds a posture and the stage presses a surface into the tip: mode ``attenuation``
+(the thesis's experiment, Figs. 64-65) drives the stage until the light lost since contact,
+``1 - I / I_ref``, reaches each target; mode ``force`` holds a force with the live force
+estimator. A P law on the stage's velocity, clamped to its travel. The params and the report:
+docs/controllers.md, "Estimator-fed loops" (attenuation, force).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from rig.config import RigConfig
-from rig.controllers.feedback.loop import EstimatorLoop
+from rig.controllers.feedback.loop import EstimatorLoop, RigFactory
 from rig.controllers.feedback.params import ContactParams, parse_contact
 from rig.controllers.safety import CommandLimits, ControlRun
 from rig.estimator import LiveEstimator
-from rig.interfaces import Rig
 
 #: The target this controller's estimator must estimate; a model of another is refused.
 TARGET = "force_n"
@@ -45,12 +30,9 @@ def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> ContactParams:
 
 
 def run_closed_loop(
-    params: dict, rig_cfg: RigConfig, seed: int, *, make_rig: Callable[[RigConfig], Rig]
+    params: dict, rig_cfg: RigConfig, seed: int, *, make_rig: RigFactory
 ) -> ControlRun:
     """Hold each target in turn; return traces and, per target, the held figures.
-
-    ``make_rig`` builds the devices for ``rig_cfg`` with ``rig.seed = seed`` (the twin, the
-    hardware); the controller builds none itself.
 
     Metrics per target ``i`` (over the second half of its hold): ``target_i``,
     ``attenuation_i`` (achieved), ``true_force_n_i`` (twin truth), ``estimated_force_n_i``

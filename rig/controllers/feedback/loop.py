@@ -1,18 +1,19 @@
 """The part every estimator-fed controller shares: a rig, a fixed-rate loop, its feedback.
 
-:class:`EstimatorLoop` owns one :class:`~rig.interfaces.Rig` (the twin or the hardware, picked
-by ``rig.kind``) and the live estimators a controller uses. Every tick it reads the motors and
-the photodiode, feeds the estimators' streaming front end (the align stage's feature code),
-and returns the estimates; the controller decides and writes commands through the clamps of
-:mod:`rig.controllers.safety`. Truth (on the twin only) is collected for the run's figures and
-never reaches the controller. Given a :class:`~rig.interfaces.LiveSink` (``live=``, or the one
-of an enclosing :func:`~rig.interfaces.live_sink_scope`), the loop also shows its readings,
-estimates, commands and safety events there as it runs.
+:class:`EstimatorLoop` drives the :class:`~rig.interfaces.Rig` its caller built and the live
+estimators a controller uses: every tick it reads the motors and the photodiode, feeds the
+estimators' streaming front end (the align stage's feature code) and returns the estimates; the
+controller writes commands through the clamps of :mod:`rig.controllers.safety`. Truth (twin
+only) is kept for the run's figures, never for the controller. Given a
+:class:`~rig.interfaces.LiveSink` (``live=``, or an enclosing
+:func:`~rig.interfaces.live_sink_scope`'s) the loop shows itself there as it runs. See
+docs/controllers.md, "Estimator-fed loops", and docs/live.md.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,6 +34,10 @@ from rig.estimator.session_calibration import (
 from rig.features import rest_loads_from_samples
 from rig.interfaces import LiveSink, Rig, current_live_sink
 from rig.kinematics import tendon_commands_from_total, ticks_from_mm
+
+#: ``make_rig(rig_cfg) -> Rig``: the devices for ``rig_cfg.kind`` (the twin, the hardware), built
+#: by the controller's caller and seeded by ``rig_cfg.seed``; a controller builds none itself.
+RigFactory = Callable[[RigConfig], Rig]
 
 
 def _check_span(key: str, value: float) -> None:

@@ -1,12 +1,10 @@
 """The typed ``params:`` of the estimator-fed controllers (posture, contact force), checked
 against the rig before a device starts.
 
-Numpy-free. :func:`parse_posture` and :func:`parse_contact` build the dataclasses from the
-mapping of ``configs/controller/<name>.yaml`` (with any command-line override) and check every
-key: its type, its bounds, and where it meets the rig, the rig's own ranges from
-``configs/rig`` (the total flexion sweep, the tip force, the loop's watchdog and the board's
-sample rate). An error names the key as the control stage composes it
-(``controller.params.rate_hz: must be > 0, got -5``).
+Numpy-free. :func:`parse_posture` and :func:`parse_contact` build the dataclasses from
+``configs/controller/<name>.yaml`` and check every key's type, bounds and the rig's own ranges,
+naming the key as the control stage composes it. The keys: docs/controllers.md, "Estimator-fed
+loops".
 """
 
 from __future__ import annotations

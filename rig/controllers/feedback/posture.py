@@ -1,33 +1,23 @@
 """Posture control: track a desired total flexion using only the live estimator's feedback.
 
-The feed-forward is the tendon kinematics (:func:`rig.kinematics.tendon_commands_from_total`);
-it alone leaves the finger off the target by whatever the kinematic model misses (pre-tension,
-sheath friction, tendon stretch). A PI loop on the *estimated* total angle corrects the
-commanded total. No camera, no truth: the twin's truth is recorded only to score the run.
-
-Config (``configs/controller/posture.yaml``, ``params:``, typed and checked by
-:func:`check_params` before a device starts): ``model`` (artifact path of the total angle
-estimator), ``setpoints_deg`` (inside ``rig.finger.total_angle_deg``) and ``hold_s`` (a
-staircase), ``kp``, ``ki``, ``rate_hz``, ``settle_s`` (excluded from the error figures after
-each step), ``rest_s``, ``calibrate_s``, and ``feedforward_bias_deg``: a deliberate error in
-the feed-forward (as a slack tendon or a wrong pre-tension would cause), which open loop
-(``kp = ki = 0``) keeps and the feedback removes.
+Feed-forward from the tendon kinematics plus a PI loop on the *estimated* total angle; no camera,
+no truth in the loop (the twin's truth only scores the run). ``feedforward_bias_deg`` adds a
+deliberate feed-forward error that open loop keeps and the feedback removes. The params and the
+report: docs/controllers.md, "Estimator-fed loops" (posture).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from rig.config import RigConfig
-from rig.controllers.feedback.loop import EstimatorLoop
+from rig.controllers.feedback.loop import EstimatorLoop, RigFactory
 from rig.controllers.feedback.params import PostureParams, parse_posture
 from rig.controllers.safety import CommandLimits, ControlRun
 from rig.estimator import LiveEstimator
-from rig.interfaces import Rig
 
 #: The target this controller's estimator must estimate; a model of another is refused.
 TARGET = "theta_total_deg"
@@ -51,12 +41,9 @@ def check_params(params: dict[str, Any], rig_cfg: RigConfig) -> PostureParams:
 
 
 def run_closed_loop(
-    params: dict, rig_cfg: RigConfig, seed: int, *, make_rig: Callable[[RigConfig], Rig]
+    params: dict, rig_cfg: RigConfig, seed: int, *, make_rig: RigFactory
 ) -> ControlRun:
     """Track the staircase on ``rig_cfg``'s rig; return traces and error figures.
-
-    ``make_rig`` builds the devices for ``rig_cfg`` with ``rig.seed = seed`` (the twin, the
-    hardware); the controller builds none itself.
 
     Metrics (deg, over the held part of every step): ``tracking_rmse_deg`` and
     ``tracking_max_error_deg`` (the true total angle against the setpoint, twin only),

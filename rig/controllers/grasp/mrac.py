@@ -1,24 +1,10 @@
 """Model reference adaptive control with the integral reference term (thesis ch. II, eqs. 6-17).
 
-Numpy-free (plain floats: one scalar state). The plant is eq. 6, ``x' = a x + b (u - Theta)``
-with ``a``, ``b``, ``Theta`` unknown (only the sign of ``b`` is needed). There is no reference
-command; instead the integral state ``x_I' = r - x'`` with ``r = 0`` (so ``x_I`` is minus the
-slip since the start) drives the reference model (eq. 7)
-
-    x_m' = a_m x_m + b_m x_I,
-
-and the control (eq. 8) and adaptive laws (eq. 17, written for either sign of ``b``) are
-
-    u = k_x x + k_I x_I + Theta_hat,
-    k_x' = -gamma_1 sgn(b) e x,   k_I' = -gamma_2 sgn(b) e x_I,   Theta_hat' = -gamma_3 sgn(b) e,
-
-with ``e = x - x_m`` (eq. 10). The thesis's Lyapunov function (eq. 14) carries ``b`` as a weight,
-which needs ``b > 0``; with ``|b|`` there and ``sgn(b)`` in the laws the same proof holds for
-``b < 0``, the case of a gripper whose extra force slows the slip. The matching condition
-(eq. 11) ``a_m = a + b k_x``, ``b_m = b k_I`` links the reference model to nominal gains.
-
-The laws are integrated at the controller's period (explicit Euler for the gains, as a
-sampled-data implementation does; the reference model semi-implicitly so any period is stable).
+Numpy-free (plain floats: one scalar state). The reference model of eq. 7 driven by the integral
+of the slip, the control of eq. 8 and the adaptive laws of eq. 17 written for either sign of
+``b``; gains by explicit Euler at the controller's period, the reference model semi-implicitly.
+The equations, and why ``sgn(b)`` keeps the thesis's proof: docs/controllers.md,
+"Anti-slip grasping and the tactile pad" (MRAC).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Numpy-free. :func:`parse_params` builds :class:`GraspParams` from the yaml mapping and checks
 every bound, naming the key as the control stage composes it
 (``controller.params.reference.a_m: must be < 0, got 1.0``). No scenario number has a default here:
-they live in the yaml files.
+they live in the yaml files. See docs/controllers.md, "Anti-slip grasping and the tactile pad".
 """
 
 from __future__ import annotations

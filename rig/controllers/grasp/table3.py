@@ -1,17 +1,10 @@
 """The thesis's Table 3 simulation (ch. II 4.1, Fig. 13): MRAC on the reduced plant of eq. 6.
 
-Numpy only. The plant ``x' = a x + b (u - Theta)`` comes from Table 3
-(``rig.gripper.table3``) through eqs. 3-5 (:func:`rig.grasp_model.reduced_plant`);
-``x`` (slip, m) is measured exactly, as in the thesis's "analytical soft sensor model", and
-integrated exactly over each step with ``u`` held. ``u`` is the grip displacement ``y``, and
-``b = mu k / sigma3 > 0``: a larger ``u`` slips faster, as a wider jaw distance does on the
-bottle.
-
-The thesis reports that the slip rate reaches zero at around 3 s and that ``x`` tracks the
-reference ``x_m`` at the same time; :func:`table3_metrics` measures both, and what separates a
-controller from none: the plant is stable on its own (``a = -sigma0/sigma3 < 0``), so without
-control the slip rate reaches zero too (x settles at ``-b Theta / a``, further than it began);
-a reference model of eq. 7 runs beside every controller so its tracking is scored the same way.
+Numpy only. The plant ``x' = a x + b (u - Theta)`` of Table 3 (``rig.gripper.table3``, through
+:func:`rig.grasp_model.reduced_plant`), the slip measured exactly and integrated exactly over
+each step; :func:`table3_metrics` scores every controller against the same reference model.
+See docs/controllers.md,
+"Anti-slip grasping and the tactile pad" (MRAC; "What separates a controller from none").
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
 """The tactile pad's tilt fit as a versioned artifact, ``models/tactile_tilt/v<N>/``.
 
 Numpy-free. :mod:`pipeline.tactile.tilt_fit` fits ``f(theta) = p1 theta + p2`` (ch. II 2.2,
-Fig. 10) on a recorded tilt sweep and exports it the way the finger models are exported: a
-version folder with ``model.json`` (the fit, its range, RMSE, data and config), ``card.md`` and
-``manifest.json`` (SHA-256 of every file, sealed; :func:`rig.estimator.manifest.verify_manifest`).
-:func:`load_tactile_fit` verifies the folder and gives the :class:`TactileFit` a
-:class:`rig.controllers.grasp.tactile.TactileCalibration` can use instead of the thesis's line.
+Fig. 10) and exports it as the finger models are (``model.json``, ``card.md``, a sealed
+``manifest.json``); :func:`load_tactile_fit` verifies the folder and gives the
+:class:`TactileFit` a :class:`rig.controllers.grasp.tactile.TactileCalibration` can use instead
+of the thesis's line. See docs/controllers.md,
+"Anti-slip grasping and the tactile pad" ("Tilt fit"), and docs/artifacts.md.
 """
 
 from __future__ import annotations
