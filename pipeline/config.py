@@ -3,7 +3,7 @@
 ``configs/config.yaml`` starts its defaults list with ``fibercal_schema``, the :class:`Config`
 dataclass stored here, so every group file is merged into a typed node: a wrong type or an
 unknown key fails at compose time naming the key, and :func:`validate_config` then checks the
-declared bounds (``rig.finger.tendon.a_mm.dip: must be > 0``) before any stage starts work.
+declared bounds before any stage starts work. See docs/pipeline.md (configs).
 """
 
 from __future__ import annotations

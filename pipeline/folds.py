@@ -1,13 +1,10 @@
 """Folds and training rows: which rows each network learns from, and the checks on them.
 
-Shared by ``make train`` (the model's networks) and ``make evaluate`` (the baselines, fitted on
-exactly the same rows). A fold is a named pair of row-index arrays into the pooled data frame of
-all sessions: ``random`` (the thesis's 70/30 split of the pooled rows), ``loso-<session>`` (train
-on the other sessions, test on that one) and ``deploy`` (train on every row, no test rows).
-
-Rows without a usable camera label (``label_ok`` false) never train an angle network; they are
-counted, and still predicted and scored against the truth. Every check names the column, the
-session and the frame, so a bad processed file is found without a debugger.
+Shared by ``make train`` and ``make evaluate`` (the baselines fit exactly the model's rows). A
+fold is a named pair of row-index arrays into the pooled sessions: ``random`` (70/30),
+``loso-<session>`` and ``deploy`` (every row). Rows without a usable camera label never train an
+angle network but are still predicted and scored. Every check names the column, session and
+frame. See docs/design.md §9.
 """
 
 from __future__ import annotations

@@ -1,12 +1,10 @@
 """Progress for the stages: a tqdm bar on a terminal, one line per stage or job in a log.
 
-Bars redraw a line in place; written to a file or a pipe (``make all > log 2>&1``, CI) they
-become unreadable, the more so when worker processes draw their own. :func:`progress_bar`
-gives a tqdm bar only when both stdout and stderr are terminals; otherwise a
-:class:`LineProgress` that prints a single line when the job ends (``<desc>: <n>/<total>
-<unit> in <s> s``). Nested bars (one per worker job) ask for ``nested=True`` and are simply
-left out of a log: the outer job's line says the same. ``FIBERCAL_PROGRESS=bars|lines``
-overrides the choice.
+:func:`progress_bar` gives a tqdm bar only when both stdout and stderr are terminals, otherwise
+a :class:`LineProgress` that prints one line when the job ends (``<desc>: <n>/<total> <unit> in
+<s> s``); nested bars are left out of a log. ``FIBERCAL_PROGRESS=bars|lines`` overrides the
+choice: bars redrawn in place are unreadable in a file or a pipe (``make all > log``, CI).
+See docs/pipeline.md (train).
 """
 
 from __future__ import annotations

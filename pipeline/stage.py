@@ -111,7 +111,7 @@ class SessionSummary(TypedDict, total=False):
 
     session: str
     labels: str
-    folder: str
+    out_dir: str
     routine_capture: dict[str, Any]
     routine: dict[str, Any]
     targets: dict[str, dict[str, Any]]

@@ -1,10 +1,9 @@
 """The goals that stand (``configs/evaluation/goals.yaml``), checked on an evaluation's figures.
 
-:func:`load_goals` reads and checks the file (one line naming the key when it is wrong);
-:func:`build_checks` marks every cell of every goal met or NOT met with its goal value (None:
-nothing measured it); :func:`first_design_ratios` gives the first design targets' ratios as
-context, without a verdict; :func:`losses` lists every place fibercal's RMSE is above a
-baseline's, from the numbers.
+:func:`load_goals` reads and checks the file; :func:`build_checks` marks every cell of every goal
+met or NOT met with its goal value (None: nothing measured it); :func:`first_design_ratios`
+gives the first design targets' ratios as context; :func:`losses` lists every place fibercal's
+RMSE is above a baseline's. See docs/results.md.
 """
 
 from __future__ import annotations

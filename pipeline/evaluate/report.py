@@ -1,4 +1,8 @@
-"""The figures of an evaluation (``metrics.json``) and the ``report.md`` that presents them."""
+"""The figures of an evaluation (``metrics.json``) and the ``report.md`` that presents them.
+
+What the tables mean and how to read them: docs/results.md; the figures' definitions:
+docs/design.md §7.
+"""
 
 from __future__ import annotations
 

@@ -1,12 +1,10 @@
 """The error after the calibration routine against the routine's length.
 
-``make all`` records the mounting (the seed) of its first ``routine_sessions`` sessions again,
-once per length of ``routine_lengths_s``, holding only the routine
-(:func:`pipeline.run_all.routine_recordings`, under ``paths.routines``). For each such session,
-its leave-one-session-out fold's model is calibrated on each of those routines with the fold's
-session prior, exactly as on the session's own routine, and scored on the session's rows after
-its own routine (:func:`pipeline.train.session_shift.routine_length_scores`). The session's own
-routine is one more length.
+For each session ``make all`` recorded again with routines of other lengths
+(:func:`pipeline.run_all.routine_recordings`), its leave-one-session-out model is calibrated on
+each routine with the fold's session prior and scored on the session's rows after its own
+routine (:func:`pipeline.train.session_shift.routine_length_scores`). See docs/pipeline.md
+(evaluate).
 """
 
 from __future__ import annotations

@@ -218,7 +218,7 @@ def record_session(cfg: DictConfig, typed: Config) -> SessionSummary:
     check_name(typed, name)
     dest = session_dir(typed, name)
     routine = routine_name(name)
-    summary: dict[str, Any] = {"session": name, "labels": labels, "folder": str(dest)}
+    summary: dict[str, Any] = {"session": name, "labels": labels, "out_dir": str(dest)}
     with _staging(typed, name) as tmp:
         t0 = time.perf_counter()
         cap = record(cfg, tmp, name, routine=True)
@@ -339,7 +339,7 @@ def format_summary(summary: SessionSummary) -> str:
         )
     cap = s["routine_capture"]
     lines = [
-        f"session {s['session']} (labels: {s['labels']}) -> {s['folder']}",
+        f"session {s['session']} (labels: {s['labels']}) -> {s['out_dir']}",
         f"  routine: {cap['duration_s']:.1f} s, {cap['frames']} frames on {cap['rig']}, "
         f"{s['routine']['rows']} rows; calibrated bank on disk {s['routine_to_bank_s']:.2f} s "
         "after the routine's end",

@@ -53,7 +53,7 @@ def _tree(root: Path) -> list[str]:
 def test_a_session_records_its_routine_and_writes_the_calibrated_bank(place) -> None:
     summary = session.run(compose(_args(place, "day1", "camera")))
     folder = place["root"] / "sessions" / "day1"
-    assert (folder / "day1-routine.mcap").is_file()
+    assert summary["out_dir"] == str(folder) and (folder / "day1-routine.mcap").is_file()
     rows = pd.read_parquet(folder / "day1-routine.parquet")
     # Only the routine and the short rest after it were recorded and extracted.
     assert set(rows["phase"]) == {"rest[0]", "calibrate[1]", "rest[2]"}
