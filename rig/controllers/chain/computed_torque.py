@@ -16,8 +16,8 @@ from numpy.typing import NDArray
 from rig.config import ConfigError, RigConfig
 from rig.controllers.chain.loop import (
     Controller,
-    LoopParams,
     LoopResult,
+    TrackingGains,
     chain_run,
     joint_limits_rad,
     parse_params,
@@ -32,8 +32,11 @@ FloatArray = NDArray[np.float64]
 
 
 @dataclass
-class ComputedTorqueParams(LoopParams):
-    """``params:`` of ``configs/controller/computed_torque.yaml``; joints in the thesis's order."""
+class ComputedTorqueParams(TrackingGains):
+    """``params:`` of ``configs/controller/computed_torque.yaml``; joints in the thesis's order.
+
+    The gains act on the joint error; the integral one is not in the thesis's eq. 27.
+    """
 
     #: Reference start and end, deg, (abduction, MCP, PIP, DIP).
     start_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
@@ -46,8 +49,6 @@ class ComputedTorqueParams(LoopParams):
     #: PD gains of eq. 27 (acceleration per rad and per rad/s).
     kp_1_s2: float = field(default=10000.0, metadata={"gt": 0.0, "finite": True})
     kv_1_s: float = field(default=200.0, metadata={"ge": 0.0, "finite": True})
-    #: Integral gain on the joint error (not in the thesis's eq. 27; 0 gives the thesis's law).
-    ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0, "finite": True})
 
     def __validate__(self, path: str) -> None:
         for key in ("start_deg", "end_deg"):
@@ -99,6 +100,15 @@ def joint_reference(
     )
 
 
+def joint_reference_at(
+    t_s: float, start_rad: FloatArray, end_rad: FloatArray, params: Any
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`joint_reference` at one instant, each ``(4,)`` (``params``: ``move_s``,
+    ``settle_s``)."""
+    q, qd, qdd = joint_reference(t_s, start_rad, end_rad, params.move_s, params.settle_s)
+    return q[0], qd[0], qdd[0]
+
+
 def computed_torque(
     model: FingerDynamics,
     q_rad: FloatArray,
@@ -135,9 +145,7 @@ def joint_law(
 
     def control(t: float, q: FloatArray, qd: FloatArray) -> FloatArray:
         nonlocal e_int
-        q_ref, qd_ref, qdd_ref = (
-            a[0] for a in joint_reference(t, start_rad, end_rad, params.move_s, params.settle_s)
-        )
+        q_ref, qd_ref, qdd_ref = joint_reference_at(t, start_rad, end_rad, params)
         tau = computed_torque(
             model, q, qd, q_ref, qd_ref, qdd_ref, params.kp_1_s2, params.kv_1_s,
             params.ki_1_s3, e_int,

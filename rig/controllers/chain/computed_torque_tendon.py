@@ -20,11 +20,11 @@ from numpy.typing import NDArray
 from rig.config import ConfigError, RigConfig
 from rig.controllers.chain.computed_torque import (
     joint_law,
-    joint_reference,
+    joint_reference_at,
     joint_tracking_run,
     track_joints,
 )
-from rig.controllers.chain.loop import LoopParams, LoopResult, parse_params, seeded_plant
+from rig.controllers.chain.loop import LoopResult, TrackingGains, parse_params, seeded_plant
 from rig.controllers.chain.tendons import box_least_squares
 from rig.controllers.safety import ControlRun
 from rig.dynamics import SprungChain, sprung_chain
@@ -37,18 +37,15 @@ _S = np.diag([1.0, -1.0])
 
 
 @dataclass
-class TendonComputedTorqueParams(LoopParams):
-    """``params:`` of ``configs/controller/computed_torque_tendon.yaml``."""
+class TendonComputedTorqueParams(TrackingGains):
+    """``params:`` of ``configs/controller/computed_torque_tendon.yaml``; eq. 27's gains act on
+    the tendon excursions (and on the joints, for the torque version)."""
 
     #: Total flexion whose protocol tendon command fixes the start and end postures, deg.
     start_total_deg: float = field(default=60.0, metadata={"ge": 0.0, "finite": True})
     end_total_deg: float = field(default=90.0, metadata={"ge": 0.0, "finite": True})
     settle_s: float = field(default=0.0, metadata={"ge": 0.0, "finite": True})
     move_s: float = field(default=1.2, metadata={"gt": 0.0, "finite": True})
-    #: Eq. 27's gains on the tendon excursions (and on the joints, for the torque version).
-    kp_1_s2: float = field(default=7500.0, metadata={"gt": 0.0, "finite": True})
-    kv_1_s: float = field(default=150.0, metadata={"ge": 0.0, "finite": True})
-    ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0, "finite": True})
 
 
 class TendonChain:
@@ -176,9 +173,7 @@ def _run(
 
     def control(t: float, q: FloatArray, qd: FloatArray) -> FloatArray:
         nonlocal e_int
-        q_ref, qd_ref, qdd_ref = (
-            a[0] for a in joint_reference(t, start, end, p.move_s, p.settle_s)
-        )
+        q_ref, qd_ref, qdd_ref = joint_reference_at(t, start, end, p)
         jac, jdot_qd = chain.rates(q, qd)
         jac_ref, jdot_ref = chain.rates(q_ref, qd_ref)
         y, y_ref = chain.lengths_m(np.stack([q, q_ref]))

@@ -66,6 +66,16 @@ class LoopParams:
     tendon_tolerance_frac: float = field(default=0.05, metadata={"ge": 0.0, "le": 1.0})
 
 
+@dataclass
+class TrackingGains(LoopParams):
+    """:class:`LoopParams` and the gains of a computed-torque law on the coordinate it tracks:
+    ``kp`` per s^2, ``kv`` per s, ``ki`` per s^3 (``ki_1_s3 = 0`` is the thesis's law)."""
+
+    kp_1_s2: float = field(default=7500.0, metadata={"gt": 0.0, "finite": True})
+    kv_1_s: float = field(default=150.0, metadata={"ge": 0.0, "finite": True})
+    ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0, "finite": True})
+
+
 def parse_params(cls: type, params: dict[str, Any], name: str) -> Any:
     """Typed, bound-checked params from a controller config's ``params:`` mapping.
 

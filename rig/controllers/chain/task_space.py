@@ -17,8 +17,8 @@ from numpy.typing import NDArray
 
 from rig.config import RANGE, ConfigError, RigConfig
 from rig.controllers.chain.loop import (
-    LoopParams,
     LoopResult,
+    TrackingGains,
     chain_run,
     joint_limits_rad,
     parse_params,
@@ -35,8 +35,9 @@ THESIS_TO_BASE = np.diag([1.0, -1.0, -1.0])
 
 
 @dataclass
-class TaskSpaceParams(LoopParams):
-    """``params:`` of ``configs/controller/task_space.yaml``."""
+class TaskSpaceParams(TrackingGains):
+    """``params:`` of ``configs/controller/task_space.yaml``; the gains act on the tip's
+    position in the task space (eq. 28)."""
 
     #: Surface ``z = p1 x^2 + p2 x + p3`` in the thesis frame, metres (Fig. 32).
     surface_p: list[float] = field(default_factory=lambda: [-13.7, 0.003053, 0.072])
@@ -48,10 +49,6 @@ class TaskSpaceParams(LoopParams):
     period_s: float = field(default=3.0, metadata={"gt": 0.0, "finite": True})
     #: Hold at the path start first, so the loop has settled; tracking metrics exclude it.
     settle_s: float = field(default=0.3, metadata={"ge": 0.0, "finite": True})
-    #: Task-space gains (per m, per m/s, per m s); ``ki_1_s3 = 0`` is the thesis's eq. 28.
-    kp_1_s2: float = field(default=7500.0, metadata={"gt": 0.0, "finite": True})
-    kv_1_s: float = field(default=150.0, metadata={"ge": 0.0, "finite": True})
-    ki_1_s3: float = field(default=0.0, metadata={"ge": 0.0, "finite": True})
     #: Null space: gain on the joint-range barrier (pushes every joint away from its operating
     #: limits), and damping of the self-motion.
     kn_1_s2: float = field(default=25.0, metadata={"ge": 0.0, "finite": True})
