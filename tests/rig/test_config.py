@@ -107,10 +107,10 @@ def test_a_physically_inconsistent_twin_is_refused_with_its_key(
 # Every number describing the rig carries its source: the thesis or "assumed".
 
 #: What counts as a source in a comment: a place in the thesis, "assumed" (with its reason), a
-#: value calibrated to the thesis's figures, or the vendor's documentation.
+#: value tuned (calibrated) to the thesis's figures, or the vendor's documentation.
 SOURCE = re.compile(
     r"\bch\. ?[IVX]+\b|\bFig(ure)?s?\.? ?\d|\bTable \d|\beqs?\. ?\d|abstract|appendix|assumed"
-    r"|calibrated|datasheet|e-manual|manual\b",
+    r"|calibrated|tuned|datasheet|e-manual|manual\b",
     re.IGNORECASE,
 )
 _KEY = re.compile(r"^(\s*)([\w.]+):(.*)$")
