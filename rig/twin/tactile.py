@@ -2,7 +2,7 @@
 hysteresis, the 3 Hz lag, noise and board samples, numpy only.
 
 :class:`TactileSensor` is the pad the grasping twins step; the bend of eq. 1 it shares with the
-controllers' calibration is in :mod:`rig.grasp_model`. The physics and its numbers:
+controllers' tilt line is in :mod:`rig.grasp_model`. The physics and its numbers:
 docs/controllers.md, "Anti-slip grasping and the tactile pad".
 """
 

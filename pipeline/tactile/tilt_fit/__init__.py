@@ -102,12 +102,12 @@ def _card(fit: TactileFit, version: str, seed: int) -> str:
     s1, s2, s3 = THESIS_FIT
     return (
         f"# tactile_tilt {version}\n\n"
-        f"The tactile pad's tilt calibration, fitted on a twin tilt sweep (rig seed {seed}, "
+        f"The tactile pad's tilt line, fitted on a twin tilt sweep (rig seed {seed}, "
         f"{fit.material}): I/I0 = {fit.p1_per_deg:.5f} theta_deg + {fit.p2:.4f}, RMSE "
         f"{fit.rmse:.4f} over {fit.n_points} points, "
         f"{fit.tilt_range_deg[0]:.1f}-{fit.tilt_range_deg[1]:.1f} deg.\n\n"
         f"The thesis's fit (ch. II 2.2): {s1} theta + {s2}, RMSE {s3}.\n\n"
-        "Use: `TactileCalibration(rig_cfg.tactile, load_tactile_fit('models/tactile_tilt'))`. "
+        "Use: `TactileTiltLine(rig_cfg.tactile, load_tactile_fit('models/tactile_tilt'))`. "
         "Valid for tilts inside the range above; beyond it the line is extrapolated.\n"
     )
 

@@ -29,7 +29,7 @@ from rig.controllers.grasp.params import (
 )
 from rig.controllers.grasp.stickslip import PhaseClassifier
 from rig.controllers.grasp.table3 import run_table3
-from rig.controllers.grasp.tactile import TactileCalibration
+from rig.controllers.grasp.tactile import TactileTiltLine
 from rig.controllers.safety import CommandLimits, ControlRun, InputWatchdog
 from rig.grasp_model import SLIP, STICK
 from rig.gripper import GripperError
@@ -174,7 +174,7 @@ def _run_bottle(
     sc = p.bottle
     assert sc is not None
     limits = CommandLimits(*squeeze_window_mm(sc, grip))
-    cal = TactileCalibration(tac)
+    cal = TactileTiltLine(tac)
     dog = InputWatchdog(p.watchdog.timeout_s, p.watchdog.max_invalid)
     if p.fault.kind == "stale":
         world.sensor.stale_after_s = p.fault.at_s

@@ -1,4 +1,4 @@
-"""The tactile pad's calibration inverse: what a grasp controller makes of the pad's intensity.
+"""The tactile pad's tilt line inverted: what a grasp controller makes of the pad's intensity.
 
 A tilt line ``f(theta) = p1 theta + p2`` (the thesis's, or an exported tilt fit) inverted, from
 intensity to normal force (untilted pad) and, given the normal force, to tilt and the
@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class TactileReading:
-    """What the calibration makes of one intensity sample (``valid`` false: do not use it)."""
+    """What the tilt line makes of one intensity sample (``valid`` false: do not use it)."""
 
     deformation_mm: float
     tilt_deg: float
@@ -28,7 +28,7 @@ class TactileReading:
     reason: str = ""
 
 
-class TactileCalibration:
+class TactileTiltLine:
     """A tilt line inverted: intensity ratio -> normal force, tilt, deformation.
 
     Parameters
@@ -36,13 +36,13 @@ class TactileCalibration:
     cfg
         ``rig.tactile``.
     fit
-        An exported calibration (:func:`rig.controllers.grasp.tactile_fit.load_tactile_fit`);
+        An exported tilt fit (:func:`rig.controllers.grasp.tactile_fit.load_tactile_fit`);
         ``None``: the thesis's line, ``rig.tactile.tilt_slope_per_deg`` / ``tilt_offset``.
 
     Examples
     --------
     >>> from rig.config import default_rig
-    >>> cal = TactileCalibration(default_rig().tactile)
+    >>> cal = TactileTiltLine(default_rig().tactile)
     >>> round(cal.normal_force_n(cal.ratio(3.0, 0.0)), 6)
     3.0
     >>> r = cal.reading(cal.ratio(2.0, 0.5), normal_force_n=2.0)
@@ -56,7 +56,7 @@ class TactileCalibration:
         self.p2 = fit.p2 if fit is not None else cfg.tilt_offset
 
     def ratio(self, normal_force_n: float, deformation_mm: float) -> float:
-        """Nominal ``I/I0`` of the calibration (its line; no lag, creep or noise)."""
+        """Nominal ``I/I0`` of the tilt line (no lag, creep or noise)."""
         tilt_deg = math.degrees(tilt_rad_scalar(deformation_mm, self._l))
         return self._n(normal_force_n) * self._t_line(abs(tilt_deg))
 
@@ -77,7 +77,7 @@ class TactileCalibration:
         Examples
         --------
         >>> from rig.config import default_rig
-        >>> cal = TactileCalibration(default_rig().tactile)
+        >>> cal = TactileTiltLine(default_rig().tactile)
         >>> cal.sample_problem(0.9) is None, cal.sample_problem(0.0)[:24]
         (True, 'tactile: photodiode dark')
         """

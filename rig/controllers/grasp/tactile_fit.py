@@ -3,7 +3,7 @@
 Numpy-free. :mod:`pipeline.tactile.tilt_fit` fits ``f(theta) = p1 theta + p2`` (ch. II 2.2,
 Fig. 10) and exports it as the finger models are (``model.json``, ``card.md``, a sealed
 ``manifest.json``); :func:`load_tactile_fit` verifies the folder and gives the
-:class:`TactileFit` a :class:`rig.controllers.grasp.tactile.TactileCalibration` can use instead
+:class:`TactileFit` a :class:`rig.controllers.grasp.tactile.TactileTiltLine` can use instead
 of the thesis's line. See docs/controllers.md,
 "Anti-slip grasping and the tactile pad" ("Tilt fit"), and docs/artifacts.md.
 """

@@ -18,7 +18,7 @@ from pipeline.tactile.tilt_fit import (
     run,
 )
 from rig.config import TactileConfig, default_rig
-from rig.controllers.grasp.tactile import TactileCalibration
+from rig.controllers.grasp.tactile import TactileTiltLine
 from rig.controllers.grasp.tactile_fit import TactileFit, load_tactile_fit
 from rig.estimator.manifest import ArtifactError
 from rig.grasp_model import deformation_from_tilt_mm
@@ -74,7 +74,7 @@ def test_a_controller_reads_deformation_through_the_exported_fit(
     protocol = load_protocol()
     fit = fit0
     export_fit(fit, tmp_path, 0, protocol)
-    cal = TactileCalibration(tac, load_tactile_fit(tmp_path / "tactile_tilt"))
+    cal = TactileTiltLine(tac, load_tactile_fit(tmp_path / "tactile_tilt"))
     assert (cal.p1_per_deg, cal.p2) == (fit.p1_per_deg, fit.p2)
     # Through the twin's static response at 6 deg, the fit gives the deformation back to
     # within the fit's own error (RMSE / slope ~ 0.2 deg ~ 0.03 mm on the 15 mm ridge).

@@ -519,7 +519,7 @@ def test_compensation_waits_for_the_classifier_on_a_still_bottle(rig_cfg: RigCon
 def test_fig8_figures_read_the_averaged_intensity_in_volts(
     rig_cfg: RigConfig, bottle_runs: dict[str, ControlRun]
 ) -> None:
-    from rig.controllers.grasp.tactile import TactileCalibration
+    from rig.controllers.grasp.tactile import TactileTiltLine
 
     tac = rig_cfg.tactile
     assert tac is not None
@@ -531,7 +531,7 @@ def test_fig8_figures_read_the_averaged_intensity_in_volts(
     m = run.metrics
     # The pad's deflection alone (300 g -> 500 g on the bristles, at the initial grip) darkens
     # it by this much; the grip the compensation adds darkens it further.
-    cal = TactileCalibration(tac)
+    cal = TactileTiltLine(tac)
     grip_n = 3.0 * (70.0 - 69.455)
     z_mm = [w * 9.81 / 6000.0 * 1e3 for w in (0.3, 0.5)]
     drop_v = (cal.ratio(grip_n, z_mm[0]) - cal.ratio(grip_n, z_mm[1])) * tac.volts_per_ratio

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rig.config import ConfigError, TactileConfig, default_rig, load_rig_config, validate
-from rig.controllers.grasp.tactile import TactileCalibration
+from rig.controllers.grasp.tactile import TactileTiltLine
 from rig.grasp_model import deformation_from_tilt_mm, tilt_from_deformation_rad, tilt_rad_scalar
 from rig.twin.tactile import (
     TactileSensor,
@@ -43,7 +43,7 @@ def test_eq1_inverts_and_is_odd(cfg: TactileConfig) -> None:
 
 
 def test_calibration_inverts_its_own_model(cfg: TactileConfig) -> None:
-    cal = TactileCalibration(cfg)
+    cal = TactileTiltLine(cfg)
     for force in (1.0, 2.5, 5.0):
         assert cal.normal_force_n(cal.ratio(force, 0.0)) == pytest.approx(force, rel=1e-9)
         for z in (0.0, 0.4, 1.3):
@@ -179,7 +179,7 @@ def test_faults_stale_invalid_dark_saturated(cfg: TactileConfig) -> None:
     for i in range(1, 1001):
         sensor.advance(i * 1e-3, 1e-3, 2.0, 0.3)
     assert sensor.sample()[0] < 0.5  # the board went quiet: the newest sample is old
-    cal = TactileCalibration(cfg)
+    cal = TactileTiltLine(cfg)
     for kind, check in [
         ("invalid", math.isnan),
         ("dark", lambda v: v == 0.0),
@@ -199,7 +199,7 @@ def test_faults_stale_invalid_dark_saturated(cfg: TactileConfig) -> None:
 
 
 def test_readings_that_cannot_be_trusted_are_invalid(cfg: TactileConfig) -> None:
-    cal = TactileCalibration(cfg)
+    cal = TactileTiltLine(cfg)
     assert not cal.reading(math.nan, 2.0).valid
     assert not cal.reading(0.0, 2.0).valid
     assert not cal.reading(1.5, 2.0).valid
