@@ -123,3 +123,14 @@ def export_estimators(
         out[target] = Path(res["path"])
         LiveEstimator.load(out[target])  # verified as the rig will load it
     return out
+
+
+def short_sweep_models(root: Path) -> Path:
+    """A small total-angle model (learning on the kinematic prior) of a short twin sweep
+    (``SHORT_LIVE``, seed 3), exported into ``root/models``: the live and control tests'."""
+    from tests.helpers.settings import SHORT_LIVE
+
+    rows = record_twin_rows("sweep", seed=3, overrides=tuple(SHORT_LIVE))
+    opts = {"theta_total_deg": {"prior": "kinematics"}}
+    export_estimators(root, rows, opts, hidden_units=3, epochs=30)
+    return root / "models"

@@ -134,21 +134,16 @@ POSTURE = [
 
 
 @pytest.fixture(scope="module")
-def session_models(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A small total-angle model from a short twin session, and its calibration to session
-    ``fresh`` (a stand-in fit: the routine's numbers do not matter to the wiring)."""
+def session_models(short_sweep_models: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The shared small total-angle model, copied, and its calibration to session ``fresh``
+    (a stand-in fit: the routine's numbers do not matter to the wiring)."""
     from pipeline.calibrate import write_adapted
-    from tests.helpers.controller_models import export_estimators, record_twin_rows
     from tests.helpers.publish_child import standin_fit
-    from tests.helpers.settings import SHORT_LIVE as SHORT_SWEEP
 
-    root = tmp_path_factory.mktemp("control-models")
-    rows = record_twin_rows("sweep", seed=3, overrides=tuple(SHORT_SWEEP))
-    opts = {"theta_total_deg": {"prior": "kinematics"}}
-    export_estimators(root, rows, opts, hidden_units=3, epochs=30)
-    base = root / "models" / "theta_total_deg" / "v1"
-    write_adapted(base, "fresh", "camera", standin_fit(), {"rows": 0})
-    return root / "models"
+    models = tmp_path_factory.mktemp("control-models") / "models"
+    shutil.copytree(short_sweep_models, models)
+    write_adapted(models / "theta_total_deg" / "v1", "fresh", "camera", standin_fit(), {"rows": 0})
+    return models
 
 
 def test_a_session_runs_on_its_calibrated_models_and_the_report_says_which(

@@ -87,15 +87,9 @@ def _client_when_started(views: list[LiveView], cls=Client, **kw):
 
 
 @pytest.fixture(scope="module")
-def models(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A small total-angle model exported from a short twin session (a few seconds)."""
-    from tests.helpers.controller_models import export_estimators, record_twin_rows
-
-    root = tmp_path_factory.mktemp("live-models")
-    rows = record_twin_rows("sweep", seed=3, overrides=tuple(SHORT))
-    opts = {"theta_total_deg": {"prior": "kinematics"}}
-    export_estimators(root, rows, opts, hidden_units=3, epochs=30)
-    return root / "models"
+def models(short_sweep_models: Path) -> Path:
+    """A small total-angle model exported from a short twin session (shared; read only)."""
+    return short_sweep_models
 
 
 @pytest.fixture(scope="module")
