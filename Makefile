@@ -125,6 +125,10 @@ study-new-session: $(STAMP) ## The shipped models on fresh twin sessions: uncali
 study-daily-path: $(STAMP) ## make session on fresh twin mountings (every protocol): uncalibrated, none and camera banks against the truth
 	$(PY) studies/daily_path.py $(ARGS)
 
+.PHONY: study-session-model
+study-session-model: $(STAMP) ## Richer session models than the curve, fitted on the routine (and on longer ones), against an in-session floor
+	$(PY) studies/session_model_floor.py $(ARGS)
+
 .PHONY: study-fibre
 study-fibre: $(STAMP) ## Posture models with and without the intensity ratio, on fresh twin sessions
 	$(PY) studies/fibre_ablation.py $(ARGS)
