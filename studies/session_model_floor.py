@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +57,23 @@ def trees(seed: int = 0) -> HistGradientBoostingRegressor:
     return HistGradientBoostingRegressor(max_iter=150, min_samples_leaf=10, random_state=seed)
 
 
+def corrected(
+    curve: np.ndarray, inputs: np.ndarray, rows: np.ndarray, y: np.ndarray, model: str
+) -> np.ndarray:
+    """The curve plus a correction (``ridge`` in the inputs, or ``trees`` in the inputs and the
+    curve) fitted on ``rows`` to ``y``."""
+    x = np.column_stack([inputs, curve])
+    use = rows & np.isfinite(x).all(axis=1) & np.isfinite(y)
+    if model == "ridge":
+        mu, sd = inputs[use].mean(axis=0), inputs[use].std(axis=0) + 1e-9
+        a = np.column_stack([np.ones(len(x)), (inputs - mu) / sd])
+        w = np.linalg.solve(
+            a[use].T @ a[use] + RIDGE_LAMBDA * np.eye(a.shape[1]), a[use].T @ (y[use] - curve[use])
+        )
+        return curve + a @ w
+    return curve + trees().fit(x[use], y[use] - curve[use]).predict(x)
+
+
 def session_errors(models: Path, protocol: str, seed: int, skip_s: float) -> dict[str, dict]:
     """Squared-error sums and rows of every mode and target on one fresh mounting."""
     df = twin_session(seed=seed, protocol=protocol, overrides=["protocol.calibrate=true"])
@@ -73,25 +91,13 @@ def session_errors(models: Path, protocol: str, seed: int, skip_s: float) -> dic
         m = np.asarray(estimate_rows(base, df).value, np.float64)
         truth = df[f"true_{target}"].to_numpy(np.float64)
         camera = np.where(label_ok, df[target].to_numpy(np.float64), np.nan)
-        fit = fit_session(m, np.where(routine, camera, np.nan), base.session_prior, "camera", direction)
+        fit = fit_session(
+            m, np.where(routine, camera, np.nan), base.session_prior, "camera", direction
+        )
         calibrated = load_all(models).estimators[target]
         calibrated.adapt(fit)
         curve = np.asarray(estimate_rows(calibrated, df).value, np.float64)
-        x = np.column_stack([inputs, curve])
-        ok_x = np.isfinite(x).all(axis=1)
-
-        def fitted(rows: np.ndarray, y: np.ndarray, model: str) -> np.ndarray:
-            """The curve plus a correction fitted on ``rows`` to ``y``."""
-            use = rows & ok_x & np.isfinite(y)
-            if model == "ridge":
-                mu, sd = inputs[use].mean(axis=0), inputs[use].std(axis=0) + 1e-9
-                a = np.column_stack([np.ones(len(x)), (inputs - mu) / sd])
-                w = np.linalg.solve(
-                    a[use].T @ a[use] + RIDGE_LAMBDA * np.eye(a.shape[1]),
-                    a[use].T @ (y[use] - curve[use]),
-                )
-                return curve + a @ w
-            return curve + trees().fit(x[use], y[use] - curve[use]).predict(x)
+        fitted = partial(corrected, curve, inputs)
 
         est = {
             "uncalibrated": m,
@@ -104,7 +110,7 @@ def session_errors(models: Path, protocol: str, seed: int, skip_s: float) -> dic
             extended = routine | ((t > t_after) & (t <= t_after + s))
             est[f"curve+trees (routine+{s:g} s)"] = fitted(extended, camera, "trees")
         floor = np.full(len(df), np.nan)
-        block = ((t // FLOOR_BLOCK_S).astype(int) % FLOOR_FOLDS)
+        block = (t // FLOOR_BLOCK_S).astype(int) % FLOOR_FOLDS
         for k in range(FLOOR_FOLDS):
             rows = scored & (block != k)
             floor[scored & (block == k)] = fitted(rows, truth, "trees")[scored & (block == k)]
