@@ -125,7 +125,7 @@ def measure_thesis_recipe(
 
 
 def tuning_section(out: Path, figures: ThesisFigures) -> list[str]:
-    """The tuning record for ``twin_report.md`` and its plot ``calibration.png`` (this run's)."""
+    """The tuning record for ``twin_report.md`` and its plot ``tuning.png`` (this run's)."""
     keys = list(PROTOCOLS)
     fig, ax = plt.subplots(figsize=(6, 3.5))
     x = np.arange(len(keys))
@@ -136,11 +136,11 @@ def tuning_section(out: Path, figures: ThesisFigures) -> list[str]:
         ax.plot([xi + 0.02, xi + 0.38], [lo, lo], "k:", lw=0.8)
         ax.plot([xi + 0.02, xi + 0.38], [hi, hi], "k:", lw=0.8)
     ax.set_xticks(x, [PROTOCOLS[k] for k in keys], fontsize=8)
-    ax.set(ylabel="thesis recipe RMSE vs labels (deg)", title="Twin calibration (dotted: +-30 %)")
+    ax.set(ylabel="thesis recipe RMSE vs labels (deg)", title="Twin tuning (dotted: +-30 %)")
     ax.legend()
-    fig.savefig(out / "calibration.png", dpi=120, bbox_inches="tight")
+    fig.savefig(out / "tuning.png", dpi=120, bbox_inches="tight")
     plt.close(fig)
-    lines = ["", "## Calibration to the thesis's RMSE", "",
+    lines = ["", "## Tuning to the thesis's RMSE", "",
              "| parameter | earlier | now | why |", "|---|---|---|---|"]  # fmt: skip
     lines += [f"| `{k}` | {b} | {a} | {why} |" for k, b, a, why in TUNING_CHANGES]
     lines += [
@@ -158,5 +158,5 @@ def tuning_section(out: Path, figures: ThesisFigures) -> list[str]:
             f"| {PROTOCOLS[k]} | {THESIS_RMSE_DEG[k]:.2f} | {figures.rmse_deg[k]:.2f} | "
             f"{figures.ratio(k):.2f} | {'yes' if figures.within(k) else 'NO'} | {folds} |"
         )
-    lines += ["", "![calibration](calibration.png)"]
+    lines += ["", "![tuning](tuning.png)"]
     return lines

@@ -30,7 +30,7 @@ def test_the_section_prints_the_measured_figures_and_marks_the_band(tmp_path: Pa
     assert rows["| one session, 70/30"].endswith("| 1.17 | 1.50 | 1.28 | yes | 1.40, 1.60 |")
     assert rows["| three sessions pooled, 70/30"].endswith("| 2.36 | 3.20 | 1.36 | NO | 3.20 |")
     assert rows["| unseen session"].endswith("| 5.69 | 5.00 | 0.88 | yes | 4.00, 6.00 |")
-    assert (tmp_path / "calibration.png").stat().st_size > 0
+    assert (tmp_path / "tuning.png").stat().st_size > 0
 
 
 def test_unseen_folds_hold_each_session_out_once() -> None:
