@@ -1,13 +1,9 @@
-"""What a richer session model buys over the session curve, and what the routine can teach
-(``make study-session-model``).
+"""Richer session models than the curve: what the routine can teach (make study-session-model).
 
-Fresh twin mountings (one per protocol, the routine first) are scored against the truth on the
-same rows (from ``--skip-s`` after the routine) under session corrections of the shipped
-models fitted on the routine: the curve (the shipped update), the curve plus a ridge in the
-inputs, the curve plus gradient-boosted trees (camera labels or the truth), the trees on a
-routine extended by the protocol itself, and an in-session floor. Writes
-``reports/session_model/table.md`` and ``metrics.json``. See docs/session_calibration.md
-("A richer session model").
+Fresh twin mountings (one per protocol) are scored on the same rows under session corrections of
+the shipped models fitted on the routine (curve, ridge, boosted trees; camera labels, truth, a
+routine extended by the protocol) and an in-session floor. Writes ``reports/session_model/``.
+See docs/session_calibration.md ("A richer session model").
 
     python studies/session_model_floor.py [--models models] [--seeds 401 402 403 404]
 """
