@@ -5,8 +5,6 @@ the twin's devices (capture's protocol loop, no rendering, a camera-label error 
 :func:`render_frame` / :func:`random_postures` render Kinect frames of the marked finger at known
 joint angles. See docs/pipeline.md (twin data).
 
-Examples
---------
 >>> df = twin_session(seed=1, protocol="sweep")          # doctest: +SKIP
 >>> write_twin_sessions(tmp_path, seeds=[1, 2, 3, 4])    # doctest: +SKIP
 """
