@@ -295,7 +295,7 @@ def needs_run(cfg: DictConfig | Config) -> bool:
 
 def run(cfg: DictConfig) -> EvaluateSummary:
     """Evaluate ``outputs/<run>`` into ``reports/<run>``; return the metrics dict."""
-    from pipeline.evaluate.deployed import deployed_estimates
+    from pipeline.evaluate.deployed import deployed_estimates, deployed_validity
     from pipeline.evaluate.goals import load_goals
     from pipeline.evaluate.report import add_checks, build_metrics, write_report
 
@@ -324,6 +324,11 @@ def run(cfg: DictConfig) -> EvaluateSummary:
         targets = list(info.get("targets", []))
         metrics["new_session"] = new_session_metrics(run_dir, folds, targets)
         metrics["routine_length"] = routine_length_metrics(typed, run_dir, df, folds, targets)
+        daily = goals["daily_path"]
+        metrics["daily_path_valid"] = deployed_validity(
+            run_dir, info, df, folds, [t for t in daily["targets"] if t in targets],
+            daily["mode"], typed.export,
+        )  # fmt: skip
         add_checks(metrics)
         metrics["timing_s"] = {"evaluate": round(time.perf_counter() - wall0, 2)}
         write_report(tmp, metrics, info, df, preds, typed.evaluate.plots)

@@ -8,16 +8,21 @@ the routine beside the recipe. See docs/pipeline.md (evaluate) and docs/design.m
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from pipeline.config import ExportConfig
 from pipeline.evaluate.routine_length import fold_estimate
+from pipeline.export.meta import build_meta
 from pipeline.folds import Fold
-from pipeline.runs import fold_dir
+from pipeline.runs import fold_dir, load_model
 from pipeline.train.session_shift import mode_estimates
+from rig.estimator import LiveEstimator
+from rig.estimator.artifact import Artifact
 from rig.estimator.session_calibration import ROUTINE_PHASES, SessionPrior
 
 #: The target the thesis's protocols score.
@@ -102,4 +107,86 @@ def beside_recipe(
         mode: scores(sub, value[test][keep], std[test][keep])
         for mode, (value, std) in deployed.items()
     }
+    return out
+
+
+def fold_estimator(
+    run_dir: Path, info: dict[str, Any], fold_name: str, target: str, ec: ExportConfig
+) -> LiveEstimator:
+    """A fold's network of ``target`` as the rig would load it: the ``model.json`` export
+    writes (:func:`pipeline.export.meta.build_meta`, the validity rules of ``ec``), in memory."""
+    fdir = fold_dir(run_dir, fold_name)
+    params, record = load_model(fdir, target)
+    meta = build_meta(
+        run_dir, info, target, fold_name, params, record, None, fdir, {},
+        dataclasses.replace(ec, fold=fold_name), "in memory",
+    )  # fmt: skip
+    return LiveEstimator(_artifact(fdir, meta, params))
+
+
+def _artifact(folder: Path, meta: dict[str, Any], params: dict[str, Any]) -> Artifact:
+    return Artifact(
+        path=folder, target=str(meta["target"]), version=str(meta["version"]),
+        inputs=tuple(i["name"] for i in meta["inputs"]),
+        units=tuple(str(i["unit"]) for i in meta["inputs"]),
+        train_min=np.array([i["train_min"] for i in meta["inputs"]], np.float64),
+        train_max=np.array([i["train_max"] for i in meta["inputs"]], np.float64),
+        output_unit=str(meta["output"].get("unit", "")), params=params, meta=meta,
+    )  # fmt: skip
+
+
+def reason_kind(reason: str) -> str:
+    """A validity reason without its numbers: ``out of training range: flexor_stretch_mm``."""
+    return "; ".join(part.split("=")[0].strip() for part in reason.split(";"))
+
+
+def deployed_validity(
+    run_dir: Path,
+    info: dict[str, Any],
+    df: pd.DataFrame,
+    folds: list[Fold],
+    targets: list[str],
+    labels: str,
+    ec: ExportConfig,
+) -> dict[str, dict[str, Any]]:
+    """Per target, the share of each unseen session's rows after its routine that the deployed
+    estimator flags valid: the session's leave-one-session-out network as exported, calibrated
+    on the routine with ``labels`` as ``make calibrate`` does (:func:`pipeline.calibrate.
+    fit_target`: its fit and its ``label_range``). ``{target: {"valid", "rows", "sessions":
+    {fold: share}, "invalid_reasons": {reason: rows}}}``; empty without a routine."""
+    from pipeline.calibrate import estimate_rows, fit_target
+
+    out: dict[str, dict[str, Any]] = {}
+    for fold in folds:
+        if not fold.name.startswith("loso-"):
+            continue
+        rows = df.iloc[fold.test].reset_index(drop=True)
+        routine = routine_mask(rows)
+        if not routine.any() or routine.all():
+            continue
+        for target in targets:
+            if not (fold_dir(run_dir, fold.name) / f"{target}.npz").is_file():
+                continue
+            base = fold_estimator(run_dir, info, fold.name, target, ec)
+            if base.session_prior is None:
+                continue
+            fit, figures = fit_target(base, rows[routine].reset_index(drop=True), labels)
+            # What make calibrate writes into the calibrated version's model.json.
+            cal = {"labels": labels, "fit": fit, "label_range": figures.get("label_range")}
+            meta = {**base.artifact.meta, "session_calibration": cal}
+            est = LiveEstimator(_artifact(base.artifact.path, meta, base.artifact.params))
+            e = estimate_rows(est, rows[~routine])
+            valid = np.asarray(e.valid, bool)
+            entry = out.setdefault(target, {"valid": 0, "rows": 0, "sessions": {},
+                                            "invalid_reasons": {}})  # fmt: skip
+            entry["valid"] += int(valid.sum())
+            entry["rows"] += int(valid.size)
+            entry["sessions"][fold.name] = float(valid.mean())
+            kinds, counts = np.unique(
+                [reason_kind(str(r)) for r in np.asarray(e.reason)[~valid]], return_counts=True
+            )
+            for kind, n in zip(kinds.tolist(), counts.tolist(), strict=True):
+                entry["invalid_reasons"][kind] = entry["invalid_reasons"].get(kind, 0) + int(n)
+    for entry in out.values():
+        entry["valid"] = entry["valid"] / max(entry["rows"], 1)
     return out

@@ -124,13 +124,24 @@ def build_checks(m: dict[str, Any], goals: dict[str, Any]) -> dict[str, dict[str
                               "cells": rmse_cells, "met": _verdict(rmse_cells)}  # fmt: skip
     out["daily_path_coverage"] = {"goal": f"95 % coverage, {where}", "source": d["source"],
                                   "cells": cover_cells, "met": _verdict(cover_cells)}  # fmt: skip
+    share, valid = d["min_valid_fraction"], m.get("daily_path_valid") or {}
+    valid_cells = []
+    for target in d["targets"]:
+        v = (valid.get(target) or {}).get("valid")
+        valid_cells.append(_cell(target, v, f">= {share:g}", "", v is not None and v >= share))
     out["daily_path_valid"] = {
-        "goal": f"rows the exported estimator flags valid >= {d['min_valid_fraction']:g}",
-        "source": d["source"], "cells": [], "met": None,
-        "note": "not measured by this report (validity is the exported estimator's, "
-        "make study-daily-path measures it)",
+        "goal": f"share of rows the deployed estimator flags valid, {where}",
+        "source": d["source"], "cells": valid_cells, "met": _verdict(valid_cells),
     }  # fmt: skip
-    for key in ("daily_path_rmse", "daily_path_coverage"):
+    reasons: dict[str, int] = {}
+    for fig in valid.values():
+        for kind, n in (fig.get("invalid_reasons") or {}).items():
+            reasons[kind] = reasons.get(kind, 0) + n
+    if reasons:
+        out["daily_path_valid"]["note"] = "invalid rows (summed over targets) by reason: " + (
+            "; ".join(f"{k} ({n})" for k, n in sorted(reasons.items(), key=lambda kv: -kv[1]))
+        )
+    for key in ("daily_path_rmse", "daily_path_coverage", "daily_path_valid"):
         if no_data:
             out[key]["note"] = no_data
     band = goals["coverage"]["coverage_95"]

@@ -260,7 +260,8 @@ def _checks_lines(m: dict[str, Any]) -> list[str]:
             )
     lines.append("")
     for key, c in m["checks"].items():
-        lines.append(f"- `{key}`: {c['goal']}: {_verdict(c['met'])} (source: {c['source']})")
+        note = f"; {c['note']}" if c.get("note") and c["cells"] else ""
+        lines.append(f"- `{key}`: {c['goal']}: {_verdict(c['met'])} (source: {c['source']}){note}")
     ctx = m.get("first_design_targets") or {}
     if ctx:
         lines += [

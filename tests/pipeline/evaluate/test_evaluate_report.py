@@ -9,10 +9,11 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from pipeline import evaluate
-from pipeline.config import compose
+from pipeline.config import compose, validate_config
 from pipeline.evaluate.goals import GOALS_PATH, GoalsError, load_goals
 from pipeline.evaluate.report import loss_sentences, none_repeats, render_markdown
 from rig.estimator.session_calibration import INTERVAL_MODES
@@ -115,7 +116,14 @@ def test_every_check_is_a_goal_of_the_config_with_each_cell_marked(report) -> No
     lo, hi = goals["coverage"]["coverage_95"]
     for cell in checks["coverage_95"]["cells"]:
         assert cell["met"] == (lo <= cell["value"] <= hi)
-    assert checks["daily_path_valid"]["met"] is None and "not measured" in text
+    share = goals["daily_path"]["min_valid_fraction"]
+    for cell in checks["daily_path_valid"]["cells"]:
+        fig = m["daily_path_valid"].get(cell["name"])
+        if fig is None:  # not a target of this run
+            assert cell["value"] is None and cell["met"] is None
+        else:  # the deployed estimator on the rows the RMSE is scored on
+            assert cell["value"] == fig["valid"] and cell["met"] == (fig["valid"] >= share)
+            assert fig["rows"] == m["new_session"][cell["name"]]["camera"]["n"]
     # Each cell is a row of the report with its verdict; the summary prints every check.
     for key, c in checks.items():
         for cell in c["cells"]:
@@ -207,3 +215,38 @@ def test_a_run_with_no_routine_and_no_baseline_says_what_was_not_measured() -> N
     summary = format_summary(m)
     assert "check beats_baselines: no baseline scored: nothing measured" in summary
     assert "check daily_path_rmse: not measured" in summary and "NOT met" not in summary
+
+
+def test_the_valid_share_is_the_calibrated_estimators_and_catches_an_extrapolation(
+    report, shared_deployed
+) -> None:
+    """The check's share is what the estimator export writes flags, calibrated on the routine;
+    a row whose flexor stretch is past the training range by more than the margin is invalid
+    with the reason, a row moved inside the range is not."""
+    from pipeline.evaluate.deployed import deployed_validity, fold_estimator, routine_mask
+    from pipeline.folds import Fold
+
+    cfg = validate_config(compose([f"paths.outputs={report['run'].parent}", "run=cal"]))
+    info, df = evaluate.load_run_data(report["run"], cfg)
+    folds = [f for f in evaluate.run_folds(info, df) if f.name.startswith("loso-")][:1]
+    target = "theta_total_deg"
+    got = deployed_validity(report["run"], info, df, folds, [target], "camera", cfg.export)
+    assert (
+        got[target]["valid"]
+        == report["metrics"]["daily_path_valid"][target]["sessions"][folds[0].name]
+    )
+    est = fold_estimator(report["run"], info, folds[0].name, target, cfg.export)
+    j = est.inputs.index("flexor_stretch_mm")
+    lo, hi = est.artifact.train_min[j], est.artifact.train_max[j]
+    rows = df.iloc[folds[0].test].reset_index(drop=True)
+    later = np.flatnonzero(~routine_mask(rows))
+    far, inside = later[: len(later) // 4], later[len(later) // 4 :]
+    rows.loc[far, "flexor_stretch_mm"] = hi + 0.2 * (hi - lo)  # 4 margins past the range
+    rows.loc[inside, "flexor_stretch_mm"] = rows.loc[inside, "flexor_stretch_mm"].clip(lo, hi)
+    moved = [Fold(folds[0].name, np.array([], int), np.arange(len(rows)))]
+    fig = deployed_validity(report["run"], info, rows, moved, [target], "camera", cfg.export)
+    reasons = fig[target]["invalid_reasons"]
+    stretch = "out of training range: flexor_stretch_mm"
+    assert sum(n for k, n in reasons.items() if k.startswith(stretch)) == len(far)
+    assert sum(reasons.values()) == len(far)
+    assert fig[target]["rows"] == len(later)
