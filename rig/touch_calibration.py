@@ -16,7 +16,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rig.config import FingerConfig, StageTouchConfig
-from rig.estimator.session_calibration import SessionFit, SessionPrior, design, pose_groups
+from rig.estimator.session_calibration import (
+    SessionFit,
+    SessionPrior,
+    design,
+    pose_groups,
+)
 from rig.touch import Mounting, contact_jacobian, contact_position_mm
 
 #: The joint targets in the order of the kinematics (DIP, PIP, MCP), and the total.
@@ -189,6 +194,44 @@ class TouchData:
     rest: dict[str, NDArray[np.float64]] = field(default_factory=dict)
 
 
+def exchangeable_joints(priors: dict[str, SessionPrior]) -> dict[str, SessionPrior]:
+    """The joints' priors with every joint as wide as the widest at each knot (the same
+    fraction of each joint's range), curve and loop width: which joint a new mounting shifts
+    is not what a few training sessions fix, and a touch's residual goes to the joints by
+    their prior spreads (docs/session_calibration.md, "The prior of the joints")."""
+    joints = [t for t in JOINT_TARGETS if t in priors]
+    if len({len(priors[t].knots) for t in joints}) != 1:
+        return dict(priors)
+
+    def sds(p: SessionPrior) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        k = len(p.knots)
+        w = np.full(k, p.curve_sd) if p.knot_sd is None else np.asarray(p.knot_sd)
+        d = (
+            np.full(k, p.direction_sd)
+            if p.direction_knot_sd is None
+            else np.asarray(p.direction_knot_sd)
+        )
+        return w, d
+
+    w = np.max([sds(priors[t])[0] for t in joints], axis=0)
+    d = np.max([sds(priors[t])[1] for t in joints], axis=0)
+    out = dict(priors)
+    for t in joints:
+        out[t] = dataclasses.replace(
+            priors[t],
+            knot_sd=tuple(float(v) for v in w),
+            direction_knot_sd=tuple(float(v) for v in d),
+        )
+    return out
+
+
+def rest_sd(prior: SessionPrior) -> float:
+    """How well the rest pose itself is known, deg: the training sessions' spread of the curve
+    at its first knot (the finger sags at rest, by gravity and the hood springs, differently
+    per mounting), not zero."""
+    return float(np.sqrt(prior.covariance()[0, 0]))
+
+
 @dataclass(frozen=True)
 class TouchPosterior:
     """The joint posterior: every target's fit, the mounting, and the touches' residuals."""
@@ -222,10 +265,11 @@ def fit_touch(
     joints = [t for t in JOINT_TARGETS if t in priors]
     if len(joints) != 3:
         raise TouchError("the touch update needs the three joint targets' models")
+    wide = exchangeable_joints(priors)
     blocks, covs, sl = {}, [], {}
     start = 0
     for t in targets:
-        c = priors[t].covariance()
+        c = wide[t].covariance()
         sl[t] = slice(start, start + c.shape[0])
         start += c.shape[0]
         covs.append(c)
@@ -261,7 +305,9 @@ def fit_touch(
                 a[sl[t]] = row
                 lin_rows.append(a)
                 lin_y.append(y)
-                lin_var.append(priors[t].noise_sd("none") ** 2 + v)
+                # The rest pins the curve to the rest pose as well as the sessions' rests
+                # agreed, not to an exact zero: the touch at rest measures the sag.
+                lin_var.append(priors[t].noise_sd("none") ** 2 + v + rest_sd(priors[t]) ** 2)
     for t, values in (known or {}).items():
         for i in range(k):
             a = np.zeros(n)
@@ -363,6 +409,7 @@ def check_plausible(
     spread there allows (the curves' knot sds through the contact Jacobian, the mounting and a
     tip's travel under load): a pad that met something else, or a misread stage."""
     theta = np.stack([m[t] for t in JOINT_TARGETS], axis=1)
+    priors = exchangeable_joints(priors)
     pred = contact_position_mm(theta, finger, touch)
     jac = contact_jacobian(theta, finger, touch)
     for i, c in enumerate(contacts):

@@ -74,6 +74,17 @@ def bases(models: Path) -> dict[str, Path]:
     }
 
 
+def check_models(models: Path) -> None:
+    """One line, before anything is recorded, when the models to adapt are not there."""
+    have = bases(models) if models.is_dir() else {}
+    missing = [t for t in ANGLES if t not in have]
+    if missing:
+        raise SystemExit(
+            f"{models}: no exported model of {', '.join(missing)} (run make all, or pass "
+            "--models <folder> with the exported models)"
+        )
+
+
 def subset(data: TouchData, idx: list[int]) -> TouchData:
     return TouchData(
         [data.contacts[i] for i in idx],
@@ -294,6 +305,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103, 104])
     ap.add_argument("--protocols", nargs="+", default=["random", "sweep"])
     args = ap.parse_args()
+    check_models(args.models)
     metrics = run(args)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "metrics.json").write_text(json.dumps(metrics, indent=1))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -161,3 +162,45 @@ def test_postures_are_chosen_by_what_they_identify():
     assert sd[0] > sd[1]
     one = {c: expected_sd([0.0, c], priors, FINGER, TOUCH)[TOTAL_TARGET] for c in cands}
     assert min(one.values()) < sd[0]
+
+
+def _touches(m: np.ndarray, truth: np.ndarray, priors: dict) -> TouchData:
+    meas = contact_position_mm(truth, FINGER, TOUCH)
+    return TouchData(
+        [Contact(f"touch[{i}]", float(v), np.array([0]), 0.3, 5) for i, v in enumerate(meas)],
+        {**{t: m[:, j] for j, t in enumerate(JOINT_TARGETS)}, TOTAL_TARGET: m.sum(axis=1)},
+        np.ones(len(m)),
+        {t: np.zeros(5) for t in priors},
+    )
+
+
+def test_which_joint_takes_a_touch_does_not_follow_the_training_sessions_spread():
+    # Four sessions cannot tell which joint a new mounting shifts: swapping the PIP and MCP
+    # spreads of the prior (their rests alike) must not move the update between them.
+    totals = [0.0, 50.0, 75.0, 95.0]
+    m = np.array([joint_angles_from_total(x, FINGER) for x in totals])
+    truth = m * np.array([0.9, 0.95, 1.3])  # the error is MCP's
+    wide, narrow = _prior(40.0), dataclasses.replace(_prior(40.0), knot_sd=(0.8, *(0.5,) * 5))
+    one = {"theta_dip_deg": narrow, "theta_pip_deg": wide, "theta_mcp_deg": narrow}
+    other = {"theta_dip_deg": narrow, "theta_pip_deg": narrow, "theta_mcp_deg": wide}
+    fits = []
+    for joints in (one, other):
+        priors = joints | {TOTAL_TARGET: _prior(120.0)}
+        fits.append(fit_touch(_touches(m, truth, priors), priors, FINGER, TOUCH).fits)
+    for t in JOINT_TARGETS:
+        np.testing.assert_allclose(fits[0][t].weights, fits[1][t].weights, atol=1e-9)
+    # And MCP, which erred, moves towards the truth at the flexed touches.
+    shift = fits[0]["theta_mcp_deg"].apply(m[:, 2], 0.0, 1.0)[0] - m[:, 2]
+    assert (shift[1:] > 0).all()
+
+
+def test_the_rest_touch_measures_the_finger_s_sag_at_rest():
+    # The model reads 0 at rest where the finger sags 3 deg in MCP (the sessions' rest curves
+    # spread 3 deg there): the rest touch sees it, the rest's pin must not hold it at zero.
+    sag = dataclasses.replace(_prior(40.0), knot_sd=(3.0, *_prior(40.0).knot_sd[1:]))
+    priors = {t: _prior(40.0) for t in JOINT_TARGETS[:2]} | {"theta_mcp_deg": sag}
+    priors |= {TOTAL_TARGET: _prior(120.0)}
+    m = np.zeros((1, 3))
+    truth = np.array([[0.0, 0.0, 3.0]])
+    post = fit_touch(_touches(m, truth, priors), priors, FINGER, TOUCH, contact_sd_mm=0.05)
+    assert post.fits["theta_mcp_deg"].weights[0] > 1.5
