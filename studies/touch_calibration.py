@@ -174,7 +174,77 @@ def refit_scores(
             for t in ANGLES
         }
     sds["contact_error_mm"] = contact_err  # type: ignore[assignment]
+    post = fits_by[f"k={k_all}"]
+    at_tot = post.fits[TOTAL_TARGET].apply(data.m[TOTAL_TARGET], 0.0)[0]
+    sds["light"] = light_ablation(  # type: ignore[assignment]
+        rows, later, at, at_tot, truth.sum(axis=1), base[TOTAL_TARGET], post.fits[TOTAL_TARGET]
+    )
     return out, sds
+
+
+#: The light's bend-loss curve per session: the intensity ratio as ``1 + b1 t + b2 t^2`` over
+#: the total angle ``t`` (deg; the ratio is 1 at rest), and the grid it is inverted on.
+LIGHT_GRID_DEG = np.linspace(0.0, 130.0, 1301)
+
+
+def light_curve(total_deg: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """``(b1, b2)`` of ``ratio - 1 = b1 t + b2 t^2`` by least squares."""
+    a = np.stack([total_deg, total_deg**2], axis=1)
+    ok = np.isfinite(ratio) & np.isfinite(total_deg)
+    return np.linalg.lstsq(a[ok], ratio[ok] - 1.0, rcond=None)[0]
+
+
+def light_total_deg(b: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """The total angle the light says under the curve ``b`` (its falling part, inverted)."""
+    i = 1.0 + b[0] * LIGHT_GRID_DEG + b[1] * LIGHT_GRID_DEG**2
+    i = np.minimum.accumulate(i)
+    return np.interp(-ratio, -i, LIGHT_GRID_DEG)
+
+
+def light_ablation(
+    rows: pd.DataFrame,
+    later: pd.DataFrame,
+    at: list[np.ndarray],
+    post_total_deg: np.ndarray,
+    true_total_deg: np.ndarray,
+    total_base: Path,
+    total_fit,
+) -> dict[str, float]:
+    """Does the light add posture information in touch mode? The session's bend-loss curve
+    from the touches (the posture the touch update puts at each, its light), inverted on the
+    rows after the routine; beside the touch-calibrated total, their inverse-variance mean,
+    and the curve fitted to the twin's truth at the touches and on every later row (floors)."""
+    ratio_at = np.array([np.nanmean(rows["intensity_ratio"].to_numpy()[i]) for i in at])
+    light = later["intensity_ratio"].to_numpy(np.float64)
+    truth = later[f"true_{TOTAL_TARGET}"].to_numpy(np.float64)
+    est = LiveEstimator.load(total_base)
+    est.adapt(total_fit)
+    e = calibrate.estimate_rows(est, later)
+    touch_deg, touch_sd = np.asarray(e.value, np.float64), np.asarray(e.std, np.float64)
+    b_touch = light_curve(post_total_deg, ratio_at)
+    from_touch = light_total_deg(b_touch, light)
+    # The light's sd in deg: the spread of the touches about the curve through the slope.
+    slope = np.abs(np.gradient(1.0 + b_touch[0] * touch_deg + b_touch[1] * touch_deg**2, touch_deg))
+    resid = ratio_at - 1.0 - b_touch[0] * post_total_deg - b_touch[1] * post_total_deg**2
+    sd_light = np.maximum(np.sqrt(np.mean(resid**2)), 0.005) / np.maximum(slope, 1e-4)
+    w = 1.0 / touch_sd**2 / (1.0 / touch_sd**2 + 1.0 / sd_light**2)
+    combined = w * touch_deg + (1.0 - w) * from_touch
+    at_truth = light_total_deg(light_curve(true_total_deg, ratio_at), light)
+    floor = light_total_deg(light_curve(truth, light), light)
+
+    def rmse(v: np.ndarray) -> float:
+        ok = np.isfinite(v) & np.isfinite(truth)
+        return float(np.sqrt(np.mean((v[ok] - truth[ok]) ** 2)))
+
+    return {
+        "touch": rmse(touch_deg),
+        "light, curve from the touches": rmse(from_touch),
+        "touch + light (inverse-variance)": rmse(combined),
+        "light, curve from the truth at the touches": rmse(at_truth),
+        "light, curve from the truth on every later row": rmse(floor),
+        "b1_per_deg": float(b_touch[0]),
+        "b2_per_deg2": float(b_touch[1]),
+    }
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -270,6 +340,26 @@ def tables(metrics: dict) -> str:
         lines.append(
             f"| {v} | " + " | ".join(cells) + " | " + " / ".join(f"{x:.2f}" for x in sd) + " |"
         )
+    light = [m["light"] for m in metrics["posterior_sd"].values()]
+    lines += [
+        "",
+        "The light in touch mode: the session's bend-loss curve (intensity ratio over the total",
+        "angle) fitted at the touches, inverted on the rows after the routine: theta_total_deg",
+        "RMSE vs truth (deg), rms over the sessions",
+        "",
+        "| total angle from | RMSE (deg) |",
+        "|---|---|",
+    ]
+    for key in [k for k in light[0] if not k.startswith("b")]:
+        v = float(np.sqrt(np.mean([m[key] ** 2 for m in light])))
+        lines.append(f"| {key} | {v:.2f} |")
+    lines.append(
+        "Bend-loss curve per session (ratio - 1 = b1 t + b2 t^2, t in deg): "
+        + "; ".join(
+            f"{n} b1 {m['light']['b1_per_deg']:+.5f}/deg, b2 {m['light']['b2_per_deg2']:+.7f}/deg^2"
+            for n, m in metrics["posterior_sd"].items()
+        )
+    )
     errs = np.concatenate([m["contact_error_mm"] for m in metrics["posterior_sd"].values()])
     lines += [
         "",
