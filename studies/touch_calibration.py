@@ -7,7 +7,7 @@ each scored against the twin's truth after its routine; then the touch update is
 fewer touches and with parts switched off. Writes ``reports/touch/table.md`` and
 ``metrics.json``. See docs/session_calibration.md ("Against truth").
 
-    python studies/touch_calibration.py --models models --seeds 101 102 103 104
+    python studies/touch_calibration.py --models models --seeds 101 102 103 104 105 106
 """
 
 from __future__ import annotations
@@ -392,7 +392,7 @@ def main() -> None:
     ap.add_argument("--models", type=Path, default=ROOT / "models")
     ap.add_argument("--root", type=Path, default=ROOT / "data" / "study_touch")
     ap.add_argument("--out", type=Path, default=ROOT / "reports" / "touch")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103, 104])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103, 104, 105, 106])
     ap.add_argument("--protocols", nargs="+", default=["random", "sweep"])
     args = ap.parse_args()
     check_models(args.models)
