@@ -255,17 +255,20 @@ def fit_touch(
     use: tuple[str, ...] = ("rest", "touch", "total"),
     known: dict[str, NDArray[np.float64]] | None = None,
     known_sd_deg: float = 0.3,
+    as_trained: bool = False,
 ) -> TouchPosterior:
     """The Gaussian posterior of every angle target's session curve and the mounting from the
     touches (linearised, :data:`ITERATIONS` passes). ``use`` switches the rest, the touches and
     the total's tie off for the study of what each identifies; ``known`` (target -> its value
     at each touch, to ``known_sd_deg``) adds a posture fixed at the touches by another
-    measurement, the study's bound of what would close the gap."""
+    measurement, the study's bound of what would close the gap. ``as_trained`` takes the
+    joints' spreads as trained and pins the rest to zero (the study's ablation of
+    :func:`exchangeable_joints` and :func:`rest_sd`)."""
     targets = [t for t in (*JOINT_TARGETS, TOTAL_TARGET) if t in priors]
     joints = [t for t in JOINT_TARGETS if t in priors]
     if len(joints) != 3:
         raise TouchError("the touch update needs the three joint targets' models")
-    wide = exchangeable_joints(priors)
+    wide = dict(priors) if as_trained else exchangeable_joints(priors)
     blocks, covs, sl = {}, [], {}
     start = 0
     for t in targets:
@@ -307,7 +310,8 @@ def fit_touch(
                 lin_y.append(y)
                 # The rest pins the curve to the rest pose as well as the sessions' rests
                 # agreed, not to an exact zero: the touch at rest measures the sag.
-                lin_var.append(priors[t].noise_sd("none") ** 2 + v + rest_sd(priors[t]) ** 2)
+                spread = 0.0 if as_trained else rest_sd(priors[t])
+                lin_var.append(priors[t].noise_sd("none") ** 2 + v + spread**2)
     for t, values in (known or {}).items():
         for i in range(k):
             a = np.zeros(n)

@@ -157,6 +157,9 @@ def refit_scores(
         label: fit_touch(subset(data, idx), priors, cfg.rig.finger, touch, use=use)
         for label, (idx, use) in variants.items()
     }
+    fits_by["all, the joints' spreads as trained, the rest pinned to 0"] = fit_touch(
+        data, priors, cfg.rig.finger, touch, as_trained=True
+    )
     fits_by["all + second axis (simulated, 0.1 mm)"] = fit_touch(two, priors, cfg.rig.finger, touch)
     fits_by["all + posture known at the touches (0.3 deg)"] = fit_touch(
         data, priors, cfg.rig.finger, touch, known=known
