@@ -16,6 +16,7 @@ import argparse
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -339,6 +340,204 @@ def floor_table(floors: dict[str, dict], camera: dict[str, dict[str, float]]) ->
     return "\n".join(lines)
 
 
+def invalid_rows(
+    rows: pd.DataFrame, routine: pd.DataFrame, bank: dict[str, LiveEstimator]
+) -> dict[str, dict[str, dict[str, float]]]:
+    """Where the camera bank's invalid rows are and how it errs there: per target, on the rows
+    after the routine and on the routine's labelled rows, the squared errors and rows flagged
+    valid and invalid (pooled later)."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for target, est in bank.items():
+        figs = {}
+        for label, r in (("after", rows), ("routine", routine)):
+            e = estimate_rows(est, r)
+            err = np.asarray(e.value, np.float64) - r[f"true_{target}"].to_numpy(np.float64)
+            ok = np.asarray(e.valid, bool)
+            fin = np.isfinite(err)
+            figs[label] = {
+                "sse_valid": float(np.sum(err[ok & fin] ** 2)),
+                "n_valid": int((ok & fin).sum()),
+                "sse_invalid": float(np.sum(err[~ok & fin] ** 2)),
+                "n_invalid": int((~ok & fin).sum()),
+                "flexor_stretch_max_mm": float(r["flexor_stretch_mm"].max()),
+            }
+        out[target] = figs
+    return out
+
+
+def stretch_lines(figs: dict[str, dict], bank: dict[str, LiveEstimator]) -> str:
+    """Each session's largest flexor stretch feature after the routine and on its routine,
+    against the training range the models record."""
+    est = bank[TOTAL]
+    j = est.inputs.index("flexor_stretch_mm")
+    lo, hi = est.artifact.train_min[j], est.artifact.train_max[j]
+    margin = est.range_margin_fraction * (hi - lo)
+    per = ", ".join(
+        f"{name} {f[TOTAL]['after']['flexor_stretch_max_mm']:.2f} / "
+        f"{f[TOTAL]['routine']['flexor_stretch_max_mm']:.2f}"
+        for name, f in figs.items()
+    )
+    return (
+        f"Largest flexor stretch feature after the routine / on the routine (mm): {per}; "
+        f"the models' training range [{lo:.2f}, {hi:.2f}] +- {margin:.2f} mm."
+    )
+
+
+def invalid_table(figs: dict[str, dict]) -> str:
+    """The camera bank's RMSE on the rows it flags valid and invalid, after the routine and on
+    the routine's own labelled rows (pooled over the sessions)."""
+    targets = list(next(iter(figs.values())))
+    lines = [
+        "Where the camera bank's invalid rows are: its RMSE vs truth (deg; N for force_n) on the "
+        "rows it flags valid and invalid (rows in brackets), after the routine and on the "
+        "routine's own labelled rows, pooled.\n",
+        "| target | after: valid | after: invalid | routine: valid | routine: invalid |",
+        "|---|---|---|---|---|",
+    ]
+    for t in targets:
+        cells = []
+        for label in ("after", "routine"):
+            for kind in ("valid", "invalid"):
+                sse = sum(f[t][label][f"sse_{kind}"] for f in figs.values())
+                n = sum(f[t][label][f"n_{kind}"] for f in figs.values())
+                cells.append(f"{np.sqrt(sse / n):.2f} ({n})" if n else f"- ({n})")
+        lines.append(f"| {t} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def top_of_sweep(seed: int) -> dict[str, float]:
+    """Mounting ``seed``'s flexor tension at rest and at the top of a quasi-static 0-120 deg
+    close (the twin's statics and sheath friction, winding in), N, and the tendon's stretch
+    between them, mm: the fibre's own (``E(F)``, rig.fibre) and the linear 0.35 mm/N the
+    estimator's feature uses."""
+    import dataclasses
+
+    from rig.kinematics import tendon_excursions
+    from rig.twin.clocks import TwinClock
+    from rig.twin.world import World
+
+    cfg = validate_config(compose([])).rig
+    world = World(dataclasses.replace(cfg, seed=seed), TwinClock())
+    total = cfg.finger.total_angle_deg[1]
+    share = cfg.finger.coupling
+    joints = (total * share.dip, total * share.pip, total * share.mcp)
+    flexor_mm, extensor_mm = (float(v) for v in tendon_excursions(*joints, cfg.finger))
+    rest = world.statics.solve(0.0, 0.0, np.zeros(3))
+    state, prev = rest, (0.0, 0.0)
+    for k in np.linspace(0.0, 1.0, 61)[1:]:
+        xf, xe = k * flexor_mm, k * extensor_mm
+        gf, ge = world.friction.update(xf - prev[0], xe - prev[1])
+        state, prev = world.statics.solve(xf, xe, state.theta_rad, gf, ge), (xf, xe)
+    compliance = cfg.finger.tendon_compliance_mm_per_n
+    return {"rest_n": rest.flexor_n, "top_n": state.flexor_n,
+            "stretch_fibre_mm": state.flexor_stretch_mm - rest.flexor_stretch_mm,
+            "stretch_linear_mm": compliance * (state.flexor_n - rest.flexor_n)}  # fmt: skip
+
+
+def mountings(train_seeds: list[int], fresh_seeds: list[int], draws: int) -> dict:
+    """The training mountings' top-of-sweep tension against what fresh mountings draw
+    (``draws`` seeds from 10000), with the study's own fresh sessions beside them."""
+    train = {s: top_of_sweep(s) for s in train_seeds}
+    fresh = {s: top_of_sweep(s) for s in fresh_seeds}
+    pop = [top_of_sweep(s) for s in range(10000, 10000 + draws)]
+    top = np.array([p["top_n"] for p in pop])
+    train_max = max(f["top_n"] for f in train.values())
+    return {"train": train, "fresh": fresh, "draws": draws,
+            "population_top_n": {f"q{q:g}": float(np.quantile(top, q / 100))
+                                 for q in (0, 10, 50, 90, 99, 100)},
+            "share_above_train_max": float(np.mean(top > train_max))}  # fmt: skip
+
+
+def mountings_table(m: dict) -> str:
+    q = m["population_top_n"]
+    lines = [
+        "Mountings: the flexor's tension at the top of a quasi-static 0-120 deg close (the "
+        "twin's statics and sheath friction, N) and its stretch from rest (mm): the fibre's "
+        "E(F) (rig.fibre) and the estimator's linear 0.35 mm/N.\n",
+        "| mounting | tension at rest (N) | at the top (N) | stretch, E(F) (mm) "
+        "| stretch, linear (mm) |",
+        "|---|---|---|---|---|",
+    ]
+    for kind in ("train", "fresh"):
+        for seed, f in m[kind].items():
+            lines.append(
+                f"| {kind} seed {seed} | {f['rest_n']:.2f} | {f['top_n']:.2f} | "
+                f"{f['stretch_fibre_mm']:.2f} | {f['stretch_linear_mm']:.2f} |"
+            )
+    lines.append(
+        f"\n{m['draws']} fresh mountings drawn: tension at the top "
+        + ", ".join(f"{k} {v:.2f}" for k, v in q.items())
+        + f" N; {m['share_above_train_max']:.1%} above the highest training mounting's."
+    )
+    return "\n".join(lines)
+
+
+def fibre_stretch(rows: pd.DataFrame, finger: Any) -> pd.DataFrame:
+    """``rows`` with both stretch features from the fibre's ``E(F)`` (rig.fibre) instead of the
+    linear compliance: the same tension change over the nominal pre-tension (the middle of
+    ``finger.pretension_n``)."""
+    from rig.fibre import FibreTendon
+
+    tendon = FibreTendon(finger.fibre)
+    f0 = float(np.mean(finger.pretension_n))
+    out = rows.copy()
+    for col in ("flexor_stretch_mm", "extensor_stretch_mm"):
+        change_n = out[col].to_numpy(np.float64) / finger.tendon_compliance_mm_per_n
+        tension = np.clip(f0 + change_n, 0.0, None)
+        out[col] = [tendon.stretch_mm(f) - tendon.stretch_mm(f0) for f in tension]
+    return out
+
+
+def fibre_scores(
+    rows: pd.DataFrame, routine: pd.DataFrame, bank: dict[str, LiveEstimator], finger: Any
+) -> dict[str, dict[str, dict[str, float]]]:
+    """The shipped models fed stretch features from ``E(F)`` (:func:`fibre_stretch`), as they
+    are (no retraining; the total, PIP and MCP estimates are their stretch prior alone where
+    the correction weight is 0), uncalibrated and calibrated on the routine's camera labels as
+    ``make session`` does; with the linear features beside them, the same way."""
+    from pipeline.calibrate import fit_target
+    from rig.estimator.session_calibration import SessionFit
+
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for label, f in (("linear", lambda r: r), ("fibre", lambda r: fibre_stretch(r, finger))):
+        r, rt = f(rows), f(routine)
+        for target, est in bank.items():
+            if not target.startswith("theta_"):
+                continue
+            base = LiveEstimator.load(est.artifact.path)
+            truth = r[f"true_{target}"].to_numpy(np.float64)
+            u = np.asarray(estimate_rows(base, r).value, np.float64) - truth
+            base.adapt(SessionFit.from_json(fit_target(base, rt, "camera")[0]))
+            e = np.asarray(estimate_rows(base, r).value, np.float64) - truth
+            ok = np.isfinite(u) & np.isfinite(e)
+            out.setdefault(target, {})[label] = {
+                "sse_uncalibrated": float(np.sum(u[ok] ** 2)),
+                "sse_camera": float(np.sum(e[ok] ** 2)), "n": int(ok.sum()),
+                "flexor_stretch_max_mm": float(np.nanmax(r["flexor_stretch_mm"])),
+            }  # fmt: skip
+    return out
+
+
+def fibre_table(figs: dict[str, dict]) -> str:
+    targets = list(next(iter(figs.values())))
+    lines = [
+        "The stretch features from the fibre's E(F) instead of 0.35 mm/N, on the shipped models "
+        "as they are (not retrained): pooled RMSE vs truth after the routine (deg), "
+        "uncalibrated and with camera labels.\n",
+        "| target | linear: uncalibrated | E(F): uncalibrated | linear: camera | E(F): camera |",
+        "|---|---|---|---|---|",
+    ]
+    for t in targets:
+        cells = []
+        for key in ("sse_uncalibrated", "sse_camera"):
+            for label in ("linear", "fibre"):
+                sse = sum(f[t][label][key] for f in figs.values())
+                n = sum(f[t][label]["n"] for f in figs.values())
+                cells.append(f"{np.sqrt(sse / max(n, 1)):.2f}")
+        lines.append(f"| {t} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[401, 402, 403, 404])
@@ -347,6 +546,19 @@ def main() -> None:
     ap.add_argument("--build-models", action="store_true")
     ap.add_argument("--root", type=Path, default=ROOT / "data" / "daily_path")
     ap.add_argument("--out", type=Path, default=ROOT / "reports" / "daily_path")
+    ap.add_argument(
+        "--train-seeds",
+        type=int,
+        nargs="+",
+        default=[1, 2, 3, 4],
+        help="the training mountings (make all's twin-s1..s4)",
+    )
+    ap.add_argument(
+        "--mountings",
+        type=int,
+        default=200,
+        help="fresh mountings drawn for the top-of-sweep tension",
+    )
     args = ap.parse_args()
     args.root.mkdir(parents=True, exist_ok=True)
     shipped = build_models(args.root) if args.build_models else args.models
@@ -363,6 +575,9 @@ def main() -> None:
     results: dict[str, dict] = {}
     floors: dict[str, dict] = {}
     as_read: dict[str, dict] = {}
+    invalid: dict[str, dict] = {}
+    fibre: dict[str, dict] = {}
+    finger = validate_config(compose([])).rig.finger
     for protocol, seed in zip(PROTOCOLS * 8, args.seeds, strict=False):
         name = record(args.root, models, protocol, seed, args.routine_s)
         rows = pd.read_parquet(args.root / "sessions" / name / f"{name}.parquet")
@@ -377,6 +592,8 @@ def main() -> None:
         }
         floors[name] = curve_floor(routine, rows, by_mode["uncalibrated"])
         as_read[name] = loads_as_read(args.root / "sessions" / name, name, by_mode["uncalibrated"])
+        invalid[name] = invalid_rows(rows, labelled, by_mode["camera"])
+        fibre[name] = fibre_scores(rows, labelled, by_mode["uncalibrated"], finger)
         print(f"{name}: {len(rows)} rows after the routine", flush=True)
     text, pooled_out = table(results)
     cam = pooled_out["camera"]
@@ -419,12 +636,18 @@ def main() -> None:
     )
     doc += "\n" + floor_table(floors, cam) + "\n"
     doc += "\n" + as_read_table(as_read, cam) + "\n"
+    doc += "\n" + invalid_table(invalid) + "\n"
+    doc += "\n" + stretch_lines(invalid, banks(models, next(iter(results)))["uncalibrated"]) + "\n"
+    mounts = mountings(args.train_seeds, list(args.seeds), args.mountings)
+    doc += "\n" + mountings_table(mounts) + "\n"
+    doc += "\n" + fibre_table(fibre) + "\n"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "table.md").write_text(doc)
     metrics = {"models": source, "versions": versions, "routine_s": args.routine_s,
                "sessions": results, "pooled": pooled_out, "checks": checks,
                "joint_posterior_checks": joint_checks, "best_total": best[0],
-               "curve_floor": floors, "loads_as_read": as_read}  # fmt: skip
+               "curve_floor": floors, "loads_as_read": as_read, "invalid_rows": invalid,
+               "mountings": mounts, "fibre_stretch": fibre}  # fmt: skip
     (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     print(doc)
 
