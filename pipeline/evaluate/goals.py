@@ -128,7 +128,10 @@ def build_checks(m: dict[str, Any], goals: dict[str, Any]) -> dict[str, dict[str
     valid_cells = []
     for target in d["targets"]:
         v = (valid.get(target) or {}).get("valid")
-        valid_cells.append(_cell(target, v, f">= {share:g}", "", v is not None and v >= share))
+        # In per cent: a share just under 1 would print as 1.00.
+        pct = None if v is None else 100.0 * v
+        valid_cells.append(_cell(target, pct, f">= {100 * share:g}", "%",
+                                 v is not None and v >= share))  # fmt: skip
     out["daily_path_valid"] = {
         "goal": f"share of rows the deployed estimator flags valid, {where}",
         "source": d["source"], "cells": valid_cells, "met": _verdict(valid_cells),

@@ -122,7 +122,8 @@ def test_every_check_is_a_goal_of_the_config_with_each_cell_marked(report) -> No
         if fig is None:  # not a target of this run
             assert cell["value"] is None and cell["met"] is None
         else:  # the deployed estimator on the rows the RMSE is scored on
-            assert cell["value"] == fig["valid"] and cell["met"] == (fig["valid"] >= share)
+            assert cell["value"] == pytest.approx(100 * fig["valid"]) and cell["unit"] == "%"
+            assert cell["met"] == (fig["valid"] >= share)
             assert fig["rows"] == m["new_session"][cell["name"]]["camera"]["n"]
     # Each cell is a row of the report with its verdict; the summary prints every check.
     for key, c in checks.items():
