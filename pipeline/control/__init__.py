@@ -25,7 +25,6 @@ from omegaconf import DictConfig
 
 from pipeline.capture import make_rig
 from pipeline.config import CONFIG_DIR, Config, ConfigError, validate_config
-from pipeline.evaluate.metrics import regression_metrics
 from pipeline.files import clear_leftovers, exclusive_lock, whole_folder
 from pipeline.live import live_view
 from pipeline.models import flatten
@@ -200,6 +199,10 @@ def estimator_error(run: ControlRun) -> dict[str, dict[str, float | None]]:
     (``estimated_<x>`` and ``true_<x>``, the twin's): rms, mean, largest, samples, and the
     share inside the 95 % interval where the run traced the estimate's std
     (:func:`pipeline.evaluate.metrics.regression_metrics`)."""
+    # Here, not at the top: importing the evaluate package brings pandas, which a control
+    # command never needs to start (a refused setting answers a third sooner).
+    from pipeline.evaluate.metrics import regression_metrics
+
     out = {}
     std_name = next((k for k in run.traces if k.startswith("estimate_std")), None)
     for name, est in run.traces.items():
