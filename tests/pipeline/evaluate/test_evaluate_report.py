@@ -251,3 +251,31 @@ def test_the_valid_share_is_the_calibrated_estimators_and_catches_an_extrapolati
     assert sum(n for k, n in reasons.items() if k.startswith(stretch)) == len(far)
     assert sum(reasons.values()) == len(far)
     assert fig[target]["rows"] == len(later)
+
+
+def test_the_checks_estimator_is_the_one_export_writes(report, shared_deployed) -> None:
+    """The deploy fold built in memory as the check builds each unseen session's model gives
+    the exported version's estimates and flags on a fresh session, before and after the same
+    routine fit."""
+    from pipeline.calibrate import estimate_rows, fit_target
+    from pipeline.dataset import processed_path, read_processed
+    from pipeline.evaluate.deployed import fold_estimator, routine_mask
+    from rig.estimator import LiveEstimator
+    from rig.estimator.session_calibration import SessionFit
+
+    cfg = validate_config(compose([]))
+    info = json.loads((report["run"] / "run.json").read_text())
+    fresh = read_processed(processed_path(shared_deployed["new"], "fresh"))
+    routine = fresh[routine_mask(fresh)].reset_index(drop=True)
+    for target in ("theta_total_deg", "theta_pip_deg"):
+        built = fold_estimator(report["run"], info, "deploy", target, cfg.export)
+        shipped = LiveEstimator.load(shared_deployed["models"] / target / "latest")
+        fit = fit_target(shipped, routine, "camera")[0]
+        assert fit_target(built, routine, "camera")[0] == fit
+        for step in ("base", "calibrated"):
+            if step == "calibrated":
+                built.adapt(SessionFit.from_json(fit))
+                shipped.adapt(SessionFit.from_json(fit))
+            a, b = estimate_rows(built, fresh), estimate_rows(shipped, fresh)
+            assert np.array_equal(np.asarray(a.valid), np.asarray(b.valid)), step
+            np.testing.assert_allclose(np.asarray(a.value), np.asarray(b.value), atol=1e-9)
