@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -399,6 +400,11 @@ def main() -> None:
     ap.add_argument("--protocols", nargs="+", default=["random", "sweep"])
     args = ap.parse_args()
     check_models(args.models)
+    # The calibrated versions land in the study's own copy, never beside the shipped models.
+    copy = args.root / "models"
+    shutil.rmtree(copy, ignore_errors=True)
+    shutil.copytree(args.models, copy, ignore=shutil.ignore_patterns(".lock"))
+    args.models = copy
     metrics = run(args)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "metrics.json").write_text(json.dumps(metrics, indent=1))
