@@ -17,8 +17,8 @@ twin:
     # expects a uniform motion, ch. V 4.2): 4.6 deg rms on the nominal finger at 1.25 N, where
     # the weightless twin's 10 / 11.3 / 13.8 left 10.0 under the weight (the DIP at 2 deg of a
     # 60 deg total). Stiffer follows the spread better but pulls the flexor further past the 5 N
-    # of ch. VI 2 through the sheath friction; at these, 4 of 24 sessions pass it in a 0-120 deg
-    # sweep, as on the weightless twin (make study-hood-springs; docs/design.md). N mm / rad.
+    # of ch. VI 2 through the sheath friction; at these, 10 of 24 sessions pass it in a 0-120 deg
+    # sweep, 6 on the weightless twin (make study-hood-springs; docs/design.md). N mm / rad.
     joint_stiffness_nmm_per_rad: {dip: 12.0, pip: 14.5, mcp: 23.0}
     # Per-session spread (tuned to the thesis's unseen-session RMSE,
     # pipeline/twin_report/tuning.py; re-assembly and resin ageing of the hoods, part of the
