@@ -383,6 +383,14 @@ def stretch_lines(figs: dict[str, dict], bank: dict[str, LiveEstimator]) -> str:
     )
 
 
+def pooled_rmse(figs: dict[str, dict], target: str, label: str, sse: str, n: str) -> tuple:
+    """RMSE over every session's ``figs[...][target][label]`` (squared-error sum ``sse`` over
+    ``n`` rows), and the rows; NaN without rows."""
+    total = sum(f[target][label][sse] for f in figs.values())
+    rows = sum(f[target][label][n] for f in figs.values())
+    return (float(np.sqrt(total / rows)) if rows else float("nan")), rows
+
+
 def invalid_table(figs: dict[str, dict]) -> str:
     """The camera bank's RMSE on the rows it flags valid and invalid, after the routine and on
     the routine's own labelled rows (pooled over the sessions)."""
@@ -398,9 +406,8 @@ def invalid_table(figs: dict[str, dict]) -> str:
         cells = []
         for label in ("after", "routine"):
             for kind in ("valid", "invalid"):
-                sse = sum(f[t][label][f"sse_{kind}"] for f in figs.values())
-                n = sum(f[t][label][f"n_{kind}"] for f in figs.values())
-                cells.append(f"{np.sqrt(sse / n):.2f} ({n})" if n else f"- ({n})")
+                rmse, n = pooled_rmse(figs, t, label, f"sse_{kind}", f"n_{kind}")
+                cells.append(f"{rmse:.2f} ({n})" if n else f"- ({n})")
         lines.append(f"| {t} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -531,9 +538,7 @@ def fibre_table(figs: dict[str, dict]) -> str:
         cells = []
         for key in ("sse_uncalibrated", "sse_camera"):
             for label in ("linear", "fibre"):
-                sse = sum(f[t][label][key] for f in figs.values())
-                n = sum(f[t][label]["n"] for f in figs.values())
-                cells.append(f"{np.sqrt(sse / max(n, 1)):.2f}")
+                cells.append(f"{pooled_rmse(figs, t, label, key, 'n')[0]:.2f}")
         lines.append(f"| {t} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
