@@ -177,6 +177,12 @@ def fit_figures(
     assert prior is not None
     shift, _ = fit.apply(np.asarray(fit.knots), 0.0)
     ok = np.isfinite(value) & np.isfinite(known)
+    # Adapted here on a copy of its own: the caller's estimator stays as it was given
+    # (evaluate scores the same base uncalibrated and in every mode).
+    est = LiveEstimator(
+        est.artifact, range_margin_fraction=est.range_margin_fraction,
+        std_widen_per_unit=est.std_widen_per_unit, stale_after_s=est.stale_after_s,
+    )  # fmt: skip
     est.adapt(fit)
     calibrated = np.asarray(estimate_rows(est, rows).value, np.float64)
 
