@@ -34,6 +34,10 @@ sessions_calibrate: true
 # paths.routines), and scores each routine on the session's rows after its own.
 routine_sessions: 1
 routine_lengths_s: [5, 10, 20, 40]
+# The evaluation's calibration by touch: make all records the mounting of the first
+# touch_sessions sessions again holding only the touch routine (under paths.routines), and
+# scores each unseen session calibrated on it (reports/<run>/report.md, "Calibration by touch").
+touch_sessions: 4
 # make calibrate: label the routine with the Kinect (camera) or with what physics fixes (none).
 labels: camera
 # make session: after the routine, record `protocol` on the calibrated mounting (protocol=<p> on

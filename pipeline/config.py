@@ -606,6 +606,10 @@ class Config:
     routine_sessions: int = 0
     #: The routine lengths (s) those recordings hold (``protocol.calibrate_s``'s bounds).
     routine_lengths_s: list[float] = field(default_factory=list)
+    #: How many of the default sessions (the first) ``make all`` records again with only the
+    #: touch routine (``protocol.touch``), for the evaluation's calibration by touch
+    #: (``pipeline.evaluate.touch``); each recording has its session's seed, so its mounting.
+    touch_sessions: int = field(default=0, metadata={"ge": 0})
     #: ``pipeline.calibrate``: the routine's labels, the Kinect's (``camera``) or ``none``.
     labels: str = field(default="camera", metadata={"choices": ("camera", "none", "touch")})
     #: ``make session``: after the routine, record ``protocol`` on the calibrated mounting

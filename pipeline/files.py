@@ -506,6 +506,12 @@ def routine_recording(session: str, length_s: float) -> str:
     return f"{session}-routine{length_s:g}s"
 
 
+def touch_recording(session: str) -> str:
+    """The name of the recording of ``session``'s mounting that holds only the touch routine
+    (``touch_sessions``)."""
+    return f"{session}-touch"
+
+
 def routine_paths(cfg: Any) -> dict[str, Path]:
     """Where the routine recordings' stages read and write: ``raw``, ``interim`` and
     ``processed`` under ``paths.routines``."""

@@ -1,11 +1,11 @@
 """Is the default data set's unseen-session figure typical? Replicates of it on the twin.
 
 Repeats the unseen-session protocol (train on three sessions, test on a fourth) on ``--groups``
-groups of four twin sessions through ``pipeline.train`` and ``pipeline.evaluate``; prints per
-group and pooled the total-angle RMSE of fibercal and the thesis recipe, their ratio (target
-<= 0.5) and every target's 95 % coverage (target 0.90-0.98). Writes its table and
-``metrics.json`` under ``reports/unseen_session_replicates/``, with the recipe's error per
-held-out session beside how far its inputs leave the training range (docs/results.md).
+groups of four twin sessions through ``pipeline.train`` and ``pipeline.evaluate``; prints the
+total-angle RMSE of fibercal and the thesis recipe, their ratio and every target's coverage.
+Writes its table and ``metrics.json`` under ``reports/unseen_session_replicates/``: the recipe's
+error per held-out session beside how far its inputs leave the training range, and every
+session after its routine in every calibration mode, touch included (docs/results.md).
 
     python studies/unseen_session_replicates.py --groups 6
 """
@@ -25,25 +25,37 @@ from joblib import Parallel, delayed
 from pipeline import evaluate, train
 from pipeline.config import compose
 from pipeline.evaluate.baselines import THESIS_FEATURES
+from pipeline.evaluate.touch import MODES
 
 ROOT = Path(__file__).resolve().parents[1]
 
 TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg", "force_n")
 
 
-def _write_session(processed: Path, seed: int) -> None:
-    from pipeline.dataset.twin import write_twin_sessions
+def _write_session(root: Path, seed: int) -> None:
+    from pipeline.dataset import processed_path, write_processed
+    from pipeline.dataset.twin import twin_session, write_twin_sessions
+    from pipeline.files import touch_recording
+    from pipeline.run_all import ROUTINE_TAIL_S
 
-    # Each session starts with the calibration routine, as make all's do.
-    write_twin_sessions(processed, seeds=[seed], overrides=["protocol.calibrate=true"])
+    # Each session starts with the calibration routine, as make all's do; its mounting is
+    # recorded again with only the touch routine, as make all's touch_sessions are.
+    write_twin_sessions(root / "processed", seeds=[seed], overrides=["protocol.calibrate=true"])
+    name = touch_recording(f"twin-s{seed}")
+    touch = twin_session(seed, "mixed", session=name, overrides=[
+        "protocol.calibrate=true", "protocol.touch=true",
+        f"protocol.phases=[{{kind:rest,duration_s:{ROUTINE_TAIL_S}}}]",
+    ])  # fmt: skip
+    write_processed(touch, processed_path(root / "routines" / "processed", name))
 
 
 def run_group(root: Path, seeds: list[int]) -> dict:
     """Train and evaluate one group of sessions leave-one-session-out; the evaluation metrics."""
     processed = root / "processed"
-    Parallel(n_jobs=2)(delayed(_write_session)(processed, s) for s in seeds)
+    Parallel(n_jobs=2)(delayed(_write_session)(root, s) for s in seeds)
     cfg = compose([
         f"paths.processed={processed}", f"paths.outputs={root / 'outputs'}",
+        f"paths.routines={root / 'routines'}",
         f"paths.reports={root / 'reports'}", f"paths.models={root / 'models'}",
         "split=loso", "run=replicate", "train.progress=false",
         "evaluate.baselines=[thesis,linear,kinematics]", "evaluate.thesis_protocols=false",
@@ -131,7 +143,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     sessions = session_table(rows)
     (args.out / "metrics.json").write_text(json.dumps(sessions, indent=2) + "\n")
-    (args.out / "table.md").write_text(format_table(sessions) + "\n")
+    (args.out / "table.md").write_text(format_table(sessions) + "\n\n" + mode_table(rows) + "\n")
     print(f"wrote {args.out / 'table.md'}")
 
 
@@ -165,8 +177,60 @@ def session_table(rows: list[tuple[list[int], dict]]) -> list[dict]:
                 s = per["per_session"][session]
                 rec[f"{method}_rmse_labels_deg"] = s["labels"]["rmse"]
                 rec[f"{method}_rmse_truth_deg"] = s.get("truth", {}).get("rmse", float("nan"))
+            touch = m.get("touch") or {}
+            for mode in MODES:  # the same rows after the routine, every way of calibrating
+                fig = (
+                    (((touch.get("targets") or {}).get(t) or {}).get(mode) or {})
+                    .get("sessions", {})
+                    .get(session, {})
+                )
+                rec[f"{mode}_after_routine_rmse_truth_deg"] = fig.get("rmse_truth", float("nan"))
+            if session in touch.get("refused", {}):
+                rec["touch_refused"] = touch["refused"][session]
             out.append({**rec, **ext})
     return out
+
+
+def mode_table(rows: list[tuple[list[int], dict]]) -> str:
+    """Every angle target in every mode of :data:`pipeline.evaluate.touch.MODES`, pooled over
+    the groups' held-out sessions with a touch recording: RMSE vs truth / coverage / valid."""
+    sums: dict[str, dict[str, list[float]]] = {}
+    refused = []
+    for _, m in rows:
+        touch = m.get("touch") or {}
+        refused += [f"{s}: {why}" for s, why in touch.get("refused", {}).items()]
+        for target, by_mode in (touch.get("targets") or {}).items():
+            for mode, fig in by_mode.items():
+                if fig["n"]:
+                    acc = sums.setdefault(target, {}).setdefault(mode, [0.0, 0.0, 0.0, 0.0])
+                    n = fig["n"]
+                    acc[0] += n * fig["rmse_truth"] ** 2
+                    acc[1] += n * fig["coverage"]
+                    acc[2] += n * fig["valid"]
+                    acc[3] += n
+    scored = sum(len((m.get("touch") or {}).get("sessions", [])) for _, m in rows)
+    lines = [
+        "## Every mode on the rows after the routine",
+        "",
+        f"{scored} held-out sessions with a touch recording of their mounting "
+        "(`pipeline.evaluate.touch`): the fold's networks uncalibrated, after the session's own "
+        "routine with `none` and with the camera's labels, and after the touch routine. RMSE vs "
+        "truth (deg; N for force) / 95 % coverage / share flagged valid, pooled by rows.",
+        "",
+        "| target | " + " | ".join(MODES) + " |",
+        "|---|" + "---|" * len(MODES),
+    ]
+    for target, by_mode in sums.items():
+        cells = []
+        for mode in MODES:
+            a = by_mode.get(mode)
+            cells.append(
+                f"{np.sqrt(a[0] / a[3]):.2f} / {a[1] / a[3]:.3f} / {a[2] / a[3]:.3f}" if a else "-"
+            )
+        lines.append(f"| {target} | " + " | ".join(cells) + " |")
+    if refused:
+        lines += ["", "Refused by the touch routine, not scored: " + "; ".join(refused) + "."]
+    return "\n".join(lines)
 
 
 def format_table(sessions: list[dict]) -> str:
@@ -189,12 +253,13 @@ def format_table(sessions: list[dict]) -> str:
         "excursion in units of the training span).",
         "",
         "| group | session | thesis recipe vs labels (deg) | fibercal vs labels (deg) | "
+        "fibercal after the routine vs truth, camera / touch (deg) | "
         "largest total: this session / the others (deg) | labels outside the others' range | "
         "light outside the others' band at its flexor travel: rows / furthest (span) | "
         "rows outside the training box | "
         + " | ".join(f"{f}: outside / furthest (span)" for f in THESIS_FEATURES)
         + " |",
-        "|---|---|---|---|---|---|---|---|" + "---|" * len(THESIS_FEATURES),
+        "|---|---|---|---|---|---|---|---|---|" + "---|" * len(THESIS_FEATURES),
     ]
     for s in sorted(sessions, key=lambda r: -r["thesis_rmse_labels_deg"]):
         cells = " | ".join(
@@ -202,7 +267,9 @@ def format_table(sessions: list[dict]) -> str:
         )
         lines.append(
             f"| {s['group']} | {s['session']} | {s['thesis_rmse_labels_deg']:.2f} | "
-            f"{s['model_rmse_labels_deg']:.2f} | {s['max_total_deg']:.1f} / "
+            f"{s['model_rmse_labels_deg']:.2f} | "
+            f"{s['camera_after_routine_rmse_truth_deg']:.2f} / "
+            f"{s['touch_after_routine_rmse_truth_deg']:.2f} | {s['max_total_deg']:.1f} / "
             f"{s['others_max_total_deg']:.1f} | {s['labels_outside']:.1%} | "
             f"{s['light_outside_band']:.1%} / "
             f"{s['light_excess_band']:.2f} | {s['any_outside']:.1%} | {cells} |"

@@ -13,6 +13,16 @@ daily_path:
   coverage_95: [0.90, 0.98]     # share of the truth inside the 95 % interval
   min_valid_fraction: 0.99      # rows the exported estimator flags valid
 
+# Calibration by touch, no camera (docs/session_calibration.md, "Calibration by touch"): each
+# leave-one-session-out model calibrated on a touch routine of its unseen session's mounting,
+# scored against the twin's truth on the session's rows after its own routine.
+touch:
+  source: docs/session_calibration.md, Calibration by touch
+  max_total_rmse_deg: 2.85      # half the thesis's 5.69 deg on an unseen session (ch. V 4.2)
+  max_joint_rmse_deg: 4.0       # DIP, PIP and MCP each
+  coverage_95: [0.90, 0.98]
+  min_valid_fraction: 0.99
+
 # Every target's 95 % interval on both protocols (docs/design.md §7): the uncalibrated model's
 # interval, the truth inside it (the labels where there is no truth).
 coverage:

@@ -105,10 +105,20 @@ def fit_touch_bank(
     """Every target's touch fit as ``(target, base, estimator, fit, figures)`` on the touch
     routine's ``rows`` (:func:`touch_routine_rows`; nothing written), and the mounting the
     update found."""
+    estimators = {t: LiveEstimator.load(b) for t, b in bases.items()}
+    fits, mount = fit_touch_estimators(cfg, rows, session, estimators)
+    return [(t, bases[t], estimators[t], *fits[t]) for t in bases], mount
+
+
+def fit_touch_estimators(
+    cfg: Any, rows: pd.DataFrame, session: str, estimators: dict[str, LiveEstimator]
+) -> tuple[dict[str, tuple[dict[str, Any], dict[str, Any]]], dict[str, Any]]:
+    """``{target: (fit, figures)}`` of every estimator from the touch routine's ``rows``, and
+    the mounting the update found; the estimators as loaded or built in memory (evaluate's
+    folds). A touch that cannot be used is a :class:`TouchError` naming session and posture."""
     touch = cfg.rig.stage.touch
     if touch is None:
         raise TouchError(f"{session}: the rig has no touch axis (rig.stage.touch)")
-    estimators = {t: LiveEstimator.load(b) for t, b in bases.items()}
     priors: dict[str, SessionPrior] = {}
     for t, e in estimators.items():
         if e.session_prior is None:
@@ -128,9 +138,8 @@ def fit_touch_bank(
     except TouchError as exc:
         raise TouchError(f"{session}: {exc}") from exc
     post = fit_touch(data, {t: priors[t] for t in angle}, finger, touch)
-    fits = []
-    for t, base in bases.items():
-        est = estimators[t]
+    fits: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {}
+    for t, est in estimators.items():
         if t in post.fits:
             fit = post.fits[t]
             figures = touch_figures(t, fit, post, data)
@@ -146,7 +155,7 @@ def fit_touch_bank(
                 "bins": fit.n_bins,
                 "identified": "the rest only (a touch fixes posture, not this target)",
             }
-        fits.append((t, base, est, fit.to_json(), figures))
+        fits[t] = (fit.to_json(), figures)
     mount = {
         "offset_mm": round(post.offset_mm, 3),
         "offset_sd_mm": round(post.offset_sd_mm, 3),

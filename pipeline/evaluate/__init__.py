@@ -27,6 +27,7 @@ from pipeline.dataset import read_processed
 from pipeline.evaluate.baselines import THESIS_FEATURES, make_baseline
 from pipeline.evaluate.report import THESIS_RMSE_DEG, format_summary
 from pipeline.evaluate.routine_length import routine_files, routine_length_metrics
+from pipeline.evaluate.touch import touch_file, touch_metrics
 from pipeline.files import (
     atomic_write,
     clear_leftovers,
@@ -283,14 +284,17 @@ def new_session_metrics(
 
 def needs_run(cfg: DictConfig | Config) -> bool:
     """Whether ``reports/<run>/metrics.json`` is missing or older than the run's ``run.json``
-    or than a routine recording it scores (:mod:`pipeline.evaluate.routine_length`)."""
+    or than a routine or touch recording it scores (:mod:`pipeline.evaluate.routine_length`,
+    :mod:`pipeline.evaluate.touch`)."""
     typed = validate_config(cfg)
     run_json = Path(typed.paths.outputs) / str(typed.run) / "run.json"
     metrics = Path(typed.paths.reports) / str(typed.run) / "metrics.json"
     if not metrics.is_file() or not run_json.is_file():
         return True
     routines = [p for by_length in routine_files(typed).values() for p in by_length.values()]
-    return is_stale(metrics, [run_json, *routines])
+    sessions = read_json(run_json).get("sessions", [])
+    touches = [touch_file(typed, s) for s in sessions]
+    return is_stale(metrics, [run_json, *routines, *[p for p in touches if p.is_file()]])
 
 
 def run(cfg: DictConfig) -> EvaluateSummary:
@@ -329,6 +333,7 @@ def run(cfg: DictConfig) -> EvaluateSummary:
             run_dir, info, df, folds, [t for t in daily["targets"] if t in targets],
             daily["mode"], typed.export,
         )  # fmt: skip
+        metrics["touch"] = touch_metrics(typed, run_dir, info, df, folds, targets, typed.export)
         add_checks(metrics)
         metrics["timing_s"] = {"evaluate": round(time.perf_counter() - wall0, 2)}
         write_report(tmp, metrics, info, df, preds, typed.evaluate.plots)

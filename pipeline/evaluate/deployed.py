@@ -135,6 +135,16 @@ def _artifact(folder: Path, meta: dict[str, Any], params: dict[str, Any]) -> Art
     )  # fmt: skip
 
 
+def calibrated(
+    base: LiveEstimator, labels: str, fit: dict[str, Any], figures: dict[str, Any]
+) -> LiveEstimator:
+    """``base`` with a session fit as ``make calibrate`` writes it into the calibrated
+    version's ``model.json`` (its fit and the routine's ``label_range``), in memory."""
+    cal = {"labels": labels, "fit": fit, "label_range": figures.get("label_range")}
+    meta = {**base.artifact.meta, "session_calibration": cal}
+    return LiveEstimator(_artifact(base.artifact.path, meta, base.artifact.params))
+
+
 def reason_kind(reason: str) -> str:
     """A validity reason without its numbers: ``out of training range: flexor_stretch_mm``."""
     return "; ".join(part.split("=")[0].strip() for part in reason.split(";"))
@@ -171,11 +181,7 @@ def deployed_validity(
             if base.session_prior is None:
                 continue
             fit, figures = fit_target(base, rows[routine].reset_index(drop=True), labels)
-            # What make calibrate writes into the calibrated version's model.json.
-            cal = {"labels": labels, "fit": fit, "label_range": figures.get("label_range")}
-            meta = {**base.artifact.meta, "session_calibration": cal}
-            est = LiveEstimator(_artifact(base.artifact.path, meta, base.artifact.params))
-            e = estimate_rows(est, rows[~routine])
+            e = estimate_rows(calibrated(base, labels, fit, figures), rows[~routine])
             valid = np.asarray(e.valid, bool)
             entry = out.setdefault(target, {"valid": 0, "rows": 0, "sessions": {},
                                             "invalid_reasons": {}})  # fmt: skip

@@ -19,7 +19,9 @@ from pipeline.folds import ANGLE_TARGETS
 from rig.estimator.session_calibration import LABEL_MODES
 
 GOALS_PATH = Path(CONFIG_DIR) / "evaluation" / "goals.yaml"
-SECTIONS = ("daily_path", "coverage", "baselines", "thesis_unseen", "first_design_targets")
+SECTIONS = (
+    "daily_path", "touch", "coverage", "baselines", "thesis_unseen", "first_design_targets"
+)  # fmt: skip
 #: The run's protocols a goal can name (``pipeline.folds``): the random split, unseen sessions.
 PROTOCOLS = ("random", "loso")
 
@@ -65,6 +67,12 @@ def load_goals(path: Path = GOALS_PATH) -> dict[str, Any]:
         raise GoalsError(f"{path}: daily_path.min_valid_fraction: a share in (0, 1]")
     _names(path, "daily_path.targets", d.get("targets"), ANGLE_TARGETS)
     _one_of(path, "daily_path.mode", d.get("mode"), LABEL_MODES)
+    t = data["touch"]
+    _band(path, "touch.coverage_95", t.get("coverage_95"))
+    for key in ("max_total_rmse_deg", "max_joint_rmse_deg"):
+        _positive(path, f"touch.{key}", t.get(key))
+    if _positive(path, "touch.min_valid_fraction", t.get("min_valid_fraction")) > 1:
+        raise GoalsError(f"{path}: touch.min_valid_fraction: a share in (0, 1]")
     _band(path, "coverage.coverage_95", data["coverage"].get("coverage_95"))
     _one_of(path, "baselines.target", data["baselines"].get("target"), ANGLE_TARGETS)
     _names(path, "baselines.protocols", data["baselines"].get("protocols"), PROTOCOLS)
@@ -147,6 +155,7 @@ def build_checks(m: dict[str, Any], goals: dict[str, Any]) -> dict[str, dict[str
     for key in ("daily_path_rmse", "daily_path_coverage", "daily_path_valid"):
         if no_data:
             out[key]["note"] = no_data
+    out.update(touch_checks(m.get("touch") or {}, goals["touch"]))
     band = goals["coverage"]["coverage_95"]
     cells = []
     for target, kinds in m["methods"]["model"].items():
@@ -197,6 +206,42 @@ def build_checks(m: dict[str, Any], goals: dict[str, Any]) -> dict[str, dict[str
                             "met": _verdict(cells)}  # fmt: skip
     if not unseen:
         out["thesis_unseen"]["note"] = "no thesis recipe or no routine: nothing measured"
+    return out
+
+
+def touch_checks(touch: dict[str, Any], t: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The touch goals on the ``touch`` figures of ``metrics.json``
+    (:func:`pipeline.evaluate.touch.touch_metrics`): RMSE, coverage and valid share of every
+    angle target calibrated by touch."""
+    figs = {k: v.get("touch") or {} for k, v in (touch.get("targets") or {}).items()}
+    lo, hi = t["coverage_95"]
+    rmse, cover, valid = [], [], []
+    for target in ANGLE_TARGETS:
+        fig = figs.get(target, {})
+        limit = t["max_total_rmse_deg"] if target == "theta_total_deg" else t["max_joint_rmse_deg"]
+        r = fig.get("rmse_truth")
+        rmse.append(_cell(target, r, f"<= {limit:g}", "deg", r is not None and r <= limit))
+        c = fig.get("coverage")
+        cover.append(_cell(target, c, f"{lo:.2f}-{hi:.2f}", "", _in([lo, hi], c)))
+        v = fig.get("valid")
+        share = t["min_valid_fraction"]
+        valid.append(_cell(target, None if v is None else 100.0 * v, f">= {100 * share:g}", "%",
+                           v is not None and v >= share))  # fmt: skip
+    where = "an unseen session after a touch routine of its mounting, vs truth after its routine"
+    out = {
+        "touch_rmse": {"goal": f"RMSE, {where}", "cells": rmse},
+        "touch_coverage": {"goal": f"95 % coverage, {where}", "cells": cover},
+        "touch_valid": {"goal": f"share of rows flagged valid, {where}", "cells": valid},
+    }
+    notes = []
+    if not touch.get("sessions"):
+        notes.append("no unseen session had a usable touch recording: nothing measured")
+    if touch.get("refused"):
+        notes.append("refused: " + "; ".join(touch["refused"].values()))
+    for rec in out.values():
+        rec.update(source=t["source"], met=_verdict(rec["cells"]))
+        if notes:
+            rec["note"] = "; ".join(notes)
     return out
 
 

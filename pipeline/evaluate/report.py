@@ -440,6 +440,57 @@ def _new_session_lines(ns: dict[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
+def _touch_lines(touch: dict[str, Any]) -> list[str]:
+    """The "calibration by touch" section: every mode on the unseen sessions with a touch
+    recording of their mounting, and where touch leaves a target worse than uncalibrated."""
+    if not touch:
+        return []
+    from pipeline.evaluate.touch import MODES
+
+    sessions = touch.get("sessions", [])
+    lines = [
+        "## Calibration by touch (held-out sessions, no camera)",
+        "",
+        "Each leave-one-session-out fold's networks as export writes them, calibrated on a "
+        "touch routine recorded again on the unseen session's mounting (the stage's pad at "
+        "each posture, `protocol.touch=true`), beside the same networks uncalibrated, after "
+        "the session's own routine with `none` and with the camera's labels; scored on the "
+        "session's rows after its own routine. RMSE vs truth (the target's unit) / 95 % "
+        f"coverage / share flagged valid, pooled over {len(sessions)} sessions "
+        f"({', '.join(sessions) or 'none'}).",
+        "",
+    ]
+    targets = touch.get("targets") or {}
+    if targets:
+        lines += ["| target | " + " | ".join(MODES) + " |", "|---|" + "---|" * len(MODES)]
+        for target, by_mode in targets.items():
+            cells = [
+                f"{_f(by_mode[k]['rmse_truth'])} / {_f(by_mode[k]['coverage'])} / "
+                f"{_f(by_mode[k]['valid'], 3)}" if k in by_mode else "-"
+                for k in MODES
+            ]  # fmt: skip
+            lines.append(f"| {target}{_u(target)} | " + " | ".join(cells) + " |")
+        lines.append("")
+        for target, by_mode in targets.items():
+            mine, uncal = by_mode.get("touch", {}), by_mode.get("uncalibrated", {})
+            r, u = mine.get("rmse_truth"), uncal.get("rmse_truth")
+            if r is not None and u is not None and r > u:
+                lines.append(
+                    f"- Touch leaves {target} worse than uncalibrated: {_f(r)} against "
+                    f'{_f(u)}{_u(target)} (why: docs/session_calibration.md, "What the '
+                    'touches identify, and what is left").'
+                )
+        for session, mount in (touch.get("mountings") or {}).items():
+            lines.append(
+                f"- {session}: the touches found the mounting's offset along the pad's axis "
+                f"{_f(mount['offset_mm'], 3)} mm (sd {_f(mount['offset_sd_mm'], 3)} mm), "
+                f"contacts at {', '.join(_f(c) for c in mount['contacts_mm'])} mm."
+            )
+    for session, why in (touch.get("refused") or {}).items():
+        lines.append(f"- {session}: refused, not scored: {why}")
+    return [*lines, ""]
+
+
 def none_repeats(rl: dict[str, Any]) -> bool:
     """Whether every target's ``none`` figures print the same at every routine length."""
     seen = False
@@ -546,6 +597,7 @@ def render_markdown(m: dict[str, Any]) -> str:
         lines += _target_lines(m, target)
     lines += _new_session_lines(m.get("new_session") or {})
     lines += _routine_length_lines(m.get("routine_length") or {})
+    lines += _touch_lines(m.get("touch") or {})
     lines += [
         "## Camera labels against the truth (the floor of any figure vs labels)",
         "",

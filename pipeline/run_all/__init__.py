@@ -18,7 +18,12 @@ import numpy as np
 from omegaconf import DictConfig
 
 from pipeline.config import Config, compose, routine_sessions, validate_config
-from pipeline.files import dies_with_this_process, routine_paths, routine_recording
+from pipeline.files import (
+    dies_with_this_process,
+    routine_paths,
+    routine_recording,
+    touch_recording,
+)
 from pipeline.stage import stage as stage_module
 from rig.kinematics import tendon_commands_from_total
 
@@ -74,7 +79,12 @@ def run(cfg: DictConfig | Config, overrides: list[str] | None = None) -> RunAllS
         *overrides,
     ]
     sessions = [[f"session={name}", *overrides] for name in cfg.sessions]
-    routines = routine_recordings(cfg, capture_overrides)
+    # The touch routines (about 30 s) before the routine recordings, longest first: two at a
+    # time, the short ones fill in at the end.
+    routines = [
+        *touch_recordings(cfg, capture_overrides),
+        *routine_recordings(cfg, capture_overrides),
+    ]
     one_detector = ["extract.n_jobs=1", "extract.progress=false"]
     steps = (
         (
@@ -155,6 +165,26 @@ def routine_recordings(cfg: Config, overrides: list[str]) -> list[list[str]]:
                 "align.plot=false", *paths,  # the session's own clock plot says it
             ])  # fmt: skip
     return jobs
+
+
+def touch_recordings(cfg: Config, overrides: list[str]) -> list[list[str]]:
+    """The overrides of each touch recording ``make all`` makes (``touch_sessions``): its
+    session's seed, so its mounting, and only the touch routine (a short rest after it), under
+    ``paths.routines`` so that training never reads it."""
+    paths = [f"paths.{key}={path}" for key, path in routine_paths(cfg).items()]
+    return [
+        [
+            *overrides,
+            f"session={touch_recording(name)}",
+            f"rig.seed={session_seed(cfg.sessions, name)}",
+            "protocol.calibrate=true",
+            "protocol.touch=true",
+            f"protocol.phases=[{{kind:rest,duration_s:{ROUTINE_TAIL_S}}}]",
+            "align.plot=false",
+            *paths,
+        ]
+        for name in cfg.sessions[: cfg.touch_sessions]
+    ]
 
 
 def capture_default_sessions(

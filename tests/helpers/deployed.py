@@ -15,7 +15,8 @@ from tests.helpers.shared import built_once
 ROUTINE = ["protocol.calibrate=true", "protocol.calibrate_s=10"]
 #: A short sweep after the routine keeps the fixture's sessions small.
 SHORT = [*ROUTINE, "protocol.phases.1.step_deg=20", "protocol.phases.1.cycles=1"]
-TARGETS = ["theta_total_deg", "theta_pip_deg"]
+#: Every angle target: calibration by touch updates the joints and the total together.
+TARGETS = ["theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg"]
 
 
 def deployed(root: Path) -> dict[str, Path]:

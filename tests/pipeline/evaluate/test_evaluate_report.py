@@ -29,17 +29,40 @@ CHEAP = [
 ]
 
 
+#: A touch routine of two postures: the rest and one flexed touch (the shortest that updates).
+TOUCH = [
+    "protocol.calibrate=true", "protocol.touch=true", "protocol.touch_total_deg=[0,75]",
+    "protocol.phases=[{kind:rest,duration_s:0.5}]",
+]  # fmt: skip
+
+
+def write_touch_recording(root: Path, seed: int, session: str) -> Path:
+    """Session ``session``'s mounting (twin seed ``seed``) recorded again holding only the touch
+    routine, where evaluate looks for it under ``root`` (``paths.routines``)."""
+    from pipeline.dataset import processed_path, write_processed
+    from pipeline.dataset.twin import twin_session
+    from pipeline.files import touch_recording
+
+    name = touch_recording(session)
+    out = processed_path(root / "processed", name)
+    return write_processed(twin_session(seed, "sweep", session=name, overrides=TOUCH), out)
+
+
 @pytest.fixture(scope="module")
 def report(shared_deployed, tmp_path_factory) -> dict[str, Any]:
     """``make evaluate`` on the shared run of three twin sessions that began with the routine
-    (leave-one-session-out; total and PIP)."""
+    (leave-one-session-out; every angle target), the first one's mounting with a touch
+    recording."""
     root = tmp_path_factory.mktemp("report")
     shutil.copytree(shared_deployed["root"] / "outputs" / "cal", root / "outputs" / "cal")
-    over = [f"paths.outputs={root / 'outputs'}", f"paths.reports={root / 'reports'}", "run=cal"]
+    write_touch_recording(root / "routines", 1, "twin-s1")
+    over = [f"paths.outputs={root / 'outputs'}", f"paths.reports={root / 'reports'}", "run=cal",
+            f"paths.routines={root / 'routines'}"]  # fmt: skip
     metrics = evaluate.run(compose([*over, *CHEAP]))
     rep = root / "reports" / "cal"
     return {"metrics": json.loads((rep / "metrics.json").read_text()), "summary": metrics,
-            "text": (rep / "report.md").read_text(), "run": root / "outputs" / "cal"}  # fmt: skip
+            "text": (rep / "report.md").read_text(), "run": root / "outputs" / "cal",
+            "routines": root / "routines"}  # fmt: skip
 
 
 def _numbers(node: Any) -> list[float]:
@@ -102,7 +125,8 @@ def test_every_check_is_a_goal_of_the_config_with_each_cell_marked(report) -> No
     assert m["goals"] == goals
     checks = m["checks"]
     assert set(checks) == {"daily_path_rmse", "daily_path_coverage", "daily_path_valid",
-                           "coverage_95", "beats_baselines", "thesis_unseen"}  # fmt: skip
+                           "touch_rmse", "touch_coverage", "touch_valid", "coverage_95",
+                           "beats_baselines", "thesis_unseen"}  # fmt: skip
     limit = goals["daily_path"]["max_rmse_deg"]
     cells = {c["name"]: c for c in checks["daily_path_rmse"]["cells"]}
     assert list(cells) == goals["daily_path"]["targets"]
@@ -279,3 +303,66 @@ def test_the_checks_estimator_is_the_one_export_writes(report, shared_deployed) 
             a, b = estimate_rows(built, fresh), estimate_rows(shipped, fresh)
             assert np.array_equal(np.asarray(a.valid), np.asarray(b.valid)), step
             np.testing.assert_allclose(np.asarray(a.value), np.asarray(b.value), atol=1e-9)
+
+
+def test_touch_is_scored_beside_every_mode_on_the_same_rows(report) -> None:
+    """The session with a touch recording is calibrated by touch; its other modes, from the
+    estimators as export writes them, are the training's own new-session figures (made from
+    the fold's predictions); the touch checks hold the touch figures, each cell marked."""
+    from pipeline.evaluate.touch import MODES
+
+    m, text = report["metrics"], report["text"]
+    touch = m["touch"]
+    assert touch["sessions"] == ["twin-s1"] and touch["refused"] == {}
+    assert len(touch["mountings"]["twin-s1"]["contacts_mm"]) == 2
+    ns_fold = "loso-twin-s1"
+    for target, by_mode in touch["targets"].items():
+        assert list(by_mode) == list(MODES)
+        for mode in ("uncalibrated", "none", "camera"):
+            want = m["new_session"][target][mode]["sessions"][ns_fold]
+            got = by_mode[mode]
+            assert got["n"] == want["n"]
+            assert got["rmse_truth"] == pytest.approx(want["rmse_truth"], rel=1e-6)
+            # The estimator widens its interval past the training range, where the training's
+            # figures do not: a row or so more covered.
+            assert got["coverage"] == pytest.approx(want["coverage"], abs=0.01)
+        # The touches move the estimate: not the uncalibrated figure, not a camera one.
+        fig = by_mode["touch"]
+        assert fig["n"] == by_mode["uncalibrated"]["n"] and 0 < fig["valid"] <= 1
+        assert fig["rmse_truth"] != pytest.approx(by_mode["uncalibrated"]["rmse_truth"], rel=1e-3)
+    goals = load_goals()["touch"]
+    cells = {c["name"]: c for c in m["checks"]["touch_rmse"]["cells"]}
+    for target, cell in cells.items():
+        limit = goals["max_total_rmse_deg" if target == "theta_total_deg" else "max_joint_rmse_deg"]
+        assert cell["value"] == touch["targets"][target]["touch"]["rmse_truth"]
+        assert cell["met"] == (cell["value"] <= limit)
+    assert "## Calibration by touch (held-out sessions, no camera)" in text
+    assert "| target | " + " | ".join(MODES) + " |" in text
+
+
+def test_a_touch_recording_that_cannot_be_used_is_refused_in_one_line(report, tmp_path) -> None:
+    """A touch routine cut short is refused naming the session; nothing of it is scored, and
+    the checks say why nothing was measured. A touch recording newer than the report makes
+    evaluate stale."""
+    from pipeline.dataset import read_processed, write_processed
+    from pipeline.evaluate.goals import touch_checks
+    from pipeline.evaluate.touch import touch_file, touch_metrics
+
+    cfg = validate_config(compose([f"paths.outputs={report['run'].parent}", "run=cal",
+                                   f"paths.routines={tmp_path}"]))  # fmt: skip
+    src = read_processed(touch_file(validate_config(compose([
+        f"paths.routines={report['routines']}"])), "twin-s1"))  # fmt: skip
+    cut = src[src["t_s"] < src.loc[src["phase"] == "touch[1]", "t_s"].median()]
+    write_processed(cut.reset_index(drop=True), touch_file(cfg, "twin-s1"))
+    info, df = evaluate.load_run_data(report["run"], cfg)
+    folds = evaluate.run_folds(info, df)
+    got = touch_metrics(cfg, report["run"], info, df, folds, list(info["targets"]), cfg.export)
+    assert got["sessions"] == [] and list(got["refused"]) == ["twin-s1"]
+    assert got["refused"]["twin-s1"].startswith("twin-s1: the touch routine was interrupted")
+    checks = touch_checks(got, load_goals()["touch"])
+    for c in checks.values():
+        assert c["met"] is None and "refused: twin-s1: the touch routine" in c["note"]
+    over = [f"paths.outputs={report['run'].parent}", "run=cal",
+            f"paths.reports={report['run'].parent.parent / 'reports'}"]  # fmt: skip
+    assert not evaluate.needs_run(compose([*over, f"paths.routines={report['routines']}"]))
+    assert evaluate.needs_run(compose([*over, f"paths.routines={tmp_path}"]))

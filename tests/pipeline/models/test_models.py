@@ -228,7 +228,7 @@ def test_make_models_on_a_real_calibration(shared_deployed: dict, tmp_path: Path
     from pipeline import calibrate
     from pipeline.config import validate_config
     from rig.estimator.session_calibration import ROUTINE_PHASES
-    from tests.helpers.deployed import ROUTINE
+    from tests.helpers.deployed import ROUTINE, TARGETS
 
     models = tmp_path / "models"
     shutil.copytree(shared_deployed["models"], models)
@@ -240,8 +240,8 @@ def test_make_models_on_a_real_calibration(shared_deployed: dict, tmp_path: Path
     rows = make_models.list_models(models)
     cal = [r for r in rows if r["calibration"]]
     assert {(r["target"], r["version"]) for r in cal} == {
-        ("theta_total_deg", "v1-fresh-camera"), ("theta_pip_deg", "v1-fresh-camera"),
-    }  # fmt: skip
+        (target, "v1-fresh-camera") for target in TARGETS
+    }
     assert all(0.0 < r["calibration"]["held_out_coverage"] <= 1.0 for r in cal)
     text = make_models.compare_models(
         models / "theta_total_deg" / "v1", models / "theta_total_deg" / "v1-fresh-camera"

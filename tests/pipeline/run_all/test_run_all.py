@@ -21,6 +21,7 @@ QUICK = [
     "protocol.calibrate_s=5",  # the shortest routine: still one close and release
     "routine_sessions=1",  # c1's mounting again with a 6 s routine only
     "routine_lengths_s=[6]",
+    "touch_sessions=0",  # evaluate's touch scoring has its own test (test_evaluate_report)
     "align.plot=false",
     "extract.progress=false",
     "model.targets=[theta_total_deg,force_n]",
@@ -101,3 +102,20 @@ def test_make_all_runs_every_stage_then_reuses(tmp_path: Path, capsys) -> None:
     later_s = (tmp_path / "reports" / run / "metrics.json").stat().st_mtime + 10.0
     os.utime(routine, (later_s, later_s))
     assert evaluate.needs_run(compose(args)) and not train.needs_run(compose(args))
+
+
+def test_the_touch_recordings_are_the_sessions_mountings_apart_from_training() -> None:
+    """``touch_sessions``: the first sessions' seeds (so their mountings) again, holding only
+    the touch routine, under ``paths.routines`` where training never reads."""
+    from pipeline.config import validate_config
+
+    cfg = validate_config(compose(["touch_sessions=2", "paths.routines=/r"]))
+    jobs = run_all.touch_recordings(cfg, ["protocol=mixed"])
+    assert len(jobs) == 2
+    for i, job in enumerate(jobs):
+        name = cfg.sessions[i]
+        sub = validate_config(compose(job))
+        assert sub.session == f"{name}-touch" and sub.rig.seed == i + 1
+        assert sub.protocol.calibrate and sub.protocol.touch
+        assert [p.kind for p in sub.protocol.phases] == ["rest"]
+        assert str(sub.paths.raw) == "/r/raw" and str(sub.paths.processed) == "/r/processed"
