@@ -137,6 +137,10 @@ study-fibre: $(STAMP) ## Posture models with and without the intensity ratio, on
 study-fibre-contact: $(STAMP) ## The same with the press deflecting the finger (contact torque on), trained and scored so
 	$(PY) studies/fibre_ablation.py --contact-torque $(ARGS)
 
+.PHONY: study-mountings
+study-mountings: $(STAMP) ## The daily path on fresh mountings after training on 4, 8 and 12 twin mountings (reports/training_mountings/)
+	$(PY) studies/training_mountings.py $(ARGS)
+
 .PHONY: study-touch
 study-touch: $(STAMP) ## Calibration by touch on fresh twin mountings beside camera/none/uncalibrated, error vs touches (reports/touch/)
 	$(PY) studies/touch_calibration.py $(ARGS)

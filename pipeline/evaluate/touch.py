@@ -32,7 +32,7 @@ def touch_file(cfg: Config, session: str) -> Path:
     return processed_path(routine_paths(cfg)["processed"], touch_recording(session))
 
 
-def _figures(rows: pd.DataFrame, target: str, est: LiveEstimator) -> dict[str, float]:
+def figures(rows: pd.DataFrame, target: str, est: LiveEstimator) -> dict[str, float]:
     """RMSE vs truth, the truth's share inside the 95 % interval, and the share flagged valid,
     over ``rows``; with the sums that pool them over sessions."""
     from pipeline.calibrate import estimate_rows
@@ -52,7 +52,7 @@ def _figures(rows: pd.DataFrame, target: str, est: LiveEstimator) -> dict[str, f
     }
 
 
-def _pooled(parts: list[dict[str, float]]) -> dict[str, float | None]:
+def pooled(parts: list[dict[str, float]]) -> dict[str, float | None]:
     n = sum(p["n"] for p in parts)
     rows = sum(p["rows"] for p in parts)
     return {
@@ -66,25 +66,28 @@ def _pooled(parts: list[dict[str, float]]) -> dict[str, float | None]:
 def session_modes(
     cfg: Config,
     session_rows: pd.DataFrame,
-    touch_rows: pd.DataFrame,
+    touch_rows: pd.DataFrame | None,
     bases: dict[str, LiveEstimator],
     session: str,
-) -> tuple[dict[str, dict[str, LiveEstimator]], dict[str, Any]]:
-    """``{mode: {target: estimator}}`` of one session in every mode of :data:`MODES`, and the
-    mounting the touches found; a touch that cannot be used is a
-    :class:`rig.touch_calibration.TouchError` naming the session and posture."""
+) -> tuple[dict[str, dict[str, LiveEstimator]], dict[str, Any] | None]:
+    """``{mode: {target: estimator}}`` of one session in every mode of :data:`MODES` (touch
+    only with ``touch_rows``), and the mounting the touches found; a touch that cannot be used
+    is a :class:`rig.touch_calibration.TouchError` naming the session and posture."""
     from pipeline.calibrate import fit_target
     from pipeline.calibrate.touch import fit_touch_estimators, touch_routine_rows
 
-    routine = touch_routine_rows(touch_rows, session)
-    fits, mount = fit_touch_estimators(cfg, routine, session, bases)
+    fits, mount = None, None
+    if touch_rows is not None:
+        routine = touch_routine_rows(touch_rows, session)
+        fits, mount = fit_touch_estimators(cfg, routine, session, bases)
     own = session_rows[routine_mask(session_rows)].reset_index(drop=True)
     modes: dict[str, dict[str, LiveEstimator]] = {"uncalibrated": dict(bases)}
     for labels in ("none", "camera"):
         modes[labels] = {
             t: calibrated(b, labels, *fit_target(b, own, labels)) for t, b in bases.items()
         }
-    modes["touch"] = {t: calibrated(b, "touch", *fits[t]) for t, b in bases.items()}
+    if fits is not None:
+        modes["touch"] = {t: calibrated(b, "touch", *fits[t]) for t, b in bases.items()}
     return modes, mount
 
 
@@ -132,14 +135,14 @@ def touch_metrics(
         for mode, estimators in modes.items():
             for target, est in estimators.items():
                 by_mode = parts.setdefault(target, {}).setdefault(mode, {})
-                by_mode[session] = _figures(later, target, est)
+                by_mode[session] = figures(later, target, est)
     if not out["sessions"] and not out["refused"]:
         return {}
     out["targets"] = {
         target: {
             mode: {
-                **_pooled(list(per.values())),
-                "sessions": {s: _pooled([p]) for s, p in per.items()},
+                **pooled(list(per.values())),
+                "sessions": {s: pooled([p]) for s, p in per.items()},
             }
             for mode, per in by_mode.items()
         }

@@ -1,0 +1,177 @@
+"""More training mountings: does the daily path meet its goals on fresh ones (study-mountings)?
+
+The default model is trained leave-one-session-out on the first N twin mountings (seeds 1..N,
+``mixed`` with the routine, made without rendering) for each N of ``--counts``; its deploy
+fold, as export writes it, meets fresh mountings (one per protocol, routine first, and each
+mounting's touch routine) uncalibrated, with ``none``, the camera and touch. Writes
+``reports/training_mountings/``. See docs/session_calibration.md ("More training mountings").
+
+    python studies/training_mountings.py [--counts 4 8 12] [--seeds 401 402 403 404]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from joblib import Parallel, delayed
+
+from pipeline import train
+from pipeline.config import compose, validate_config
+from pipeline.dataset import processed_path, read_processed, write_processed
+from pipeline.dataset.twin import twin_session
+from pipeline.evaluate.deployed import fold_estimator
+from pipeline.evaluate.touch import MODES, figures, pooled, session_modes
+from pipeline.files import touch_recording
+from pipeline.run_all import ROUTINE_TAIL_S
+from pipeline.runs import DEPLOY_FOLD, read_json
+from rig.estimator.session_calibration import ROUTINE_PHASES
+from rig.touch_calibration import TouchError
+
+ROOT = Path(__file__).resolve().parents[1]
+PROTOCOLS = ("sweep", "random", "press", "mixed")
+TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg")
+TOUCH = [
+    "protocol.calibrate=true", "protocol.touch=true",
+    f"protocol.phases=[{{kind:rest,duration_s:{ROUTINE_TAIL_S}}}]",
+]  # fmt: skip
+#: The daily path's goals with camera labels, and calibration by touch's (configs/evaluation/
+#: goals.yaml holds them for the evaluation report).
+CAMERA_GOAL_DEG = 0.5
+TOUCH_GOAL_DEG = {"theta_total_deg": 2.85, "theta_dip_deg": 4.0, "theta_pip_deg": 4.0,
+                  "theta_mcp_deg": 4.0}  # fmt: skip
+VALID_GOAL = 0.99
+
+
+def _write(path: Path, seed: int, protocol: str, name: str, overrides: list[str]) -> None:
+    if not path.is_file():
+        write_processed(twin_session(seed, protocol, session=name, overrides=overrides), path)
+
+
+def write_sessions(root: Path, count: int, seeds: list[int]) -> None:
+    """Training mountings 1..count, and each fresh mounting with its touch recording."""
+    jobs = [
+        (processed_path(root / "train", f"twin-s{s}"), s, "mixed", f"twin-s{s}",
+         ["protocol.calibrate=true"])
+        for s in range(1, count + 1)
+    ]  # fmt: skip
+    for seed, protocol in zip(seeds, PROTOCOLS, strict=False):
+        name = f"fresh-{protocol}-s{seed}"
+        jobs.append((processed_path(root / "fresh", name), seed, protocol, name,
+                     ["protocol.calibrate=true"]))  # fmt: skip
+        touch = touch_recording(name)
+        jobs.append((processed_path(root / "fresh", touch), seed, protocol, touch, TOUCH))
+    Parallel(n_jobs=2)(delayed(_write)(*job) for job in jobs)
+
+
+def trained(root: Path, count: int) -> tuple[Path, dict]:
+    """The default model trained leave-one-session-out on the first ``count`` mountings."""
+    run = f"mountings-{count}"
+    processed = root / f"train-{count}"
+    processed.mkdir(parents=True, exist_ok=True)
+    for s in range(1, count + 1):  # the shared tables, linked into this count's folder
+        link = processed_path(processed, f"twin-s{s}")
+        if not link.exists():
+            link.symlink_to(processed_path(root / "train", f"twin-s{s}"))
+    run_dir = root / "outputs" / run
+    if not (run_dir / "run.json").is_file():
+        train.run(compose([
+            f"paths.processed={processed}", f"paths.outputs={root / 'outputs'}", f"run={run}",
+            "split=loso", "train.progress=false", f"model.targets=[{','.join(TARGETS)}]",
+        ]))  # fmt: skip
+    return run_dir, read_json(run_dir / "run.json")
+
+
+def score(root: Path, count: int, seeds: list[int]) -> dict:
+    """Per mode, target and fresh mounting the figures after the routine (rows after it)."""
+    cfg = validate_config(compose([]))
+    run_dir, info = trained(root, count)
+    bases = {t: fold_estimator(run_dir, info, DEPLOY_FOLD, t, cfg.export) for t in TARGETS}
+    per: dict[str, dict[str, dict[str, dict]]] = {}
+    refused = {}
+    for seed, protocol in zip(seeds, PROTOCOLS, strict=False):
+        name = f"fresh-{protocol}-s{seed}"
+        rows = read_processed(processed_path(root / "fresh", name))
+        touch = read_processed(processed_path(root / "fresh", touch_recording(name)))
+        try:
+            modes, _ = session_modes(cfg, rows, touch, bases, name)
+        except TouchError as exc:  # scored without touch; said in the table
+            refused[name] = str(exc)
+            modes, _ = session_modes(cfg, rows, None, bases, name)
+        later = rows[~rows["phase"].astype(str).isin(ROUTINE_PHASES)].reset_index(drop=True)
+        for mode, estimators in modes.items():
+            for target, est in estimators.items():
+                fig = figures(later, target, est)
+                per.setdefault(mode, {}).setdefault(target, {})[name] = fig
+    return {"count": count, "per": per, "refused": refused,
+            "pooled": {mode: {t: pooled(list(s.values())) for t, s in by_t.items()}
+                       for mode, by_t in per.items()}}  # fmt: skip
+
+
+def format_table(results: list[dict], seeds: list[int]) -> str:
+    lines = [
+        "# More training mountings: the daily path on fresh mountings",
+        "",
+        f"`make study-mountings`: the default model trained leave-one-session-out on the first N "
+        f"twin mountings, its deploy fold as export writes it on fresh mountings (seeds "
+        f"{', '.join(str(s) for s in seeds)}, one per protocol, routine first). RMSE vs truth "
+        "(deg) / 95 % coverage / share flagged valid on the rows after the routine, pooled.",
+        "",
+        "| training mountings | mode | " + " | ".join(TARGETS) + " |",
+        "|---|---|" + "---|" * len(TARGETS),
+    ]
+    for r in results:
+        for mode in MODES:
+            figs = r["pooled"].get(mode)
+            if not figs:
+                continue
+            cells = [
+                f"{figs[t]['rmse_truth']:.2f} / {figs[t]['coverage']:.3f} / {figs[t]['valid']:.3f}"
+                for t in TARGETS
+            ]
+            lines.append(f"| {r['count']} | {mode} | " + " | ".join(cells) + " |")
+    lines += ["", "Goals: camera total and each joint <= 0.5 deg; touch total <= 2.85 deg, "
+              "each joint <= 4 deg; coverage 0.90-0.98; >= 99 % valid.", ""]  # fmt: skip
+    for r in results:
+        cam, tch = r["pooled"].get("camera", {}), r["pooled"].get("touch", {})
+        met_cam = [t for t in TARGETS if cam.get(t, {}).get("rmse_truth", 9e9) <= CAMERA_GOAL_DEG]
+        met_touch = [t for t in TARGETS if tch.get(t, {}).get("rmse_truth", 9e9)
+                     <= TOUCH_GOAL_DEG[t]]  # fmt: skip
+        valid = min(cam[t]["valid"] for t in TARGETS) if cam else float("nan")
+        lines.append(
+            f"- {r['count']} mountings: camera RMSE goal met for "
+            f"{', '.join(met_cam) or 'no target'}; touch for "
+            f"{', '.join(met_touch) or 'no target'}; "
+            f"valid {100 * valid:.2f} % ({'met' if valid >= VALID_GOAL else 'NOT met'})."
+        )
+        for name, why in r["refused"].items():
+            lines.append(f"  - {name}: touch refused, scored without it: {why}")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--counts", type=int, nargs="+", default=[4, 8, 12])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[401, 402, 403, 404])
+    ap.add_argument("--root", type=Path, default=ROOT / "data" / "training_mountings")
+    ap.add_argument("--out", type=Path, default=ROOT / "reports" / "training_mountings")
+    args = ap.parse_args()
+    write_sessions(args.root, max(args.counts), args.seeds)
+    results = []
+    for count in sorted(args.counts):
+        r = score(args.root, count, args.seeds)
+        results.append(r)
+        cam = r["pooled"]["camera"]
+        print(f"{count} mountings: camera " + "  ".join(
+            f"{t.removeprefix('theta_').removesuffix('_deg')} {cam[t]['rmse_truth']:.2f}"
+            for t in TARGETS
+        ) + f"  valid {min(cam[t]['valid'] for t in TARGETS):.3f}", flush=True)  # fmt: skip
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "metrics.json").write_text(json.dumps(results, indent=2) + "\n")
+    (args.out / "table.md").write_text(format_table(results, args.seeds) + "\n")
+    print(f"wrote {args.out / 'table.md'}")
+
+
+if __name__ == "__main__":
+    main()
