@@ -213,6 +213,12 @@ class ModelConfig:
     #: ``kinematics_stretch`` (the same on the travels less each tendon's stretch; the stretch
     #: features must then be inputs).
     prior: str = field(default="none", metadata={"choices": PRIOR_KINDS})
+    #: How much of the learned correction an unseen session gets (``pipeline.train.
+    #: session_shift``): the weight whose error on the other held-out sessions is lowest after
+    #: their ``camera`` routine (the daily path), or ``uncalibrated``, before any routine.
+    correction_weight_by: str = field(
+        default="camera", metadata={"choices": ("camera", "uncalibrated")}
+    )
     #: Per-target overrides of ``features``, ``hidden_units``, ``n_restarts``, ``epochs``,
     #: ``train_stride``, e.g. ``{force_n: {features: [...]}}``.
     per_target: dict[str, Any] = field(default_factory=dict)

@@ -8,8 +8,9 @@
 # changes since the session's rest (the stretch): their absolute values carry the session's
 # pre-tension and current-sense zero, which a new mounting moves outside any training range.
 # Where it has no data it falls back to the geometry instead of extrapolating a tanh. On an unseen session the correction is weighted by what carried to
-# the other held-out sessions (pipeline.train.session_shift; 0 on the calibrated twin: the prior
-# alone is what transfers). The intensity ratio is left out of the angle models:
+# the other held-out sessions after their camera routine (pipeline.train.session_shift,
+# correction_weight_by; 0 on the calibrated twin: the prior and the session's curve are what
+# transfer). The intensity ratio is left out of the angle models:
 # on the calibrated twin the fibre is re-seated each session (bend loss differs by ~15 %), and
 # with it the unseen-session RMSE rises (`make study-fibre` measures it).
 # Force: no prior (the geometry says nothing of contact); the light is what senses the press.

@@ -379,7 +379,7 @@ def _write_run(
                 "n_test": int(fold.test.size),
             }
         )
-    add_session_shift(tmp, folds, list(typed.model.targets))
+    add_session_shift(tmp, folds, list(typed.model.targets), typed.model.correction_weight_by)
     features = sorted(
         {f for t in typed.model.targets for f in typed.model.for_target(t)["features"]}
     )

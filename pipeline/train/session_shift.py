@@ -68,6 +68,41 @@ def choose_weight(preds: list[pd.DataFrame], target: str) -> float:
     return min(w for w in mse if np.mean(mse[w]) <= np.mean(mse[best]) + se)
 
 
+def choose_calibrated_weight(
+    preds: dict[str, pd.DataFrame], target: str, mode: str = "camera"
+) -> float | None:
+    """:func:`choose_weight` on the error a session meets after its routine: each held-out
+    session of ``preds`` calibrated with ``mode``'s labels under the prior of the others
+    (:func:`new_session_scores`), its mean squared error against the camera labels on its rows
+    after the routine. None where that cannot be measured (no prior, or fewer than three
+    sessions with a routine: each prior needs two others)."""
+    if not preds or f"prior_{target}" not in next(iter(preds.values())).columns:
+        return None
+    mse: dict[float, list[float]] = {}
+    for w in CORRECTION_WEIGHTS:
+        shrunk_preds = {n: (p, *shrunk(p, target, w)) for n, p in preds.items()}
+        priors = session_calibration_priors(shrunk_preds, target, intervals=False)
+        if priors is None or len(priors) < 4:  # "all" and three sessions, each from two
+            return None
+        errors = []
+        for n, (p, pred, _) in shrunk_preds.items():
+            m = _routine_mask(p)
+            if n not in priors or not m.any() or m.all():
+                continue
+            y, d = _labels(p, target), _direction(p)
+            known = known_values(target, p["phase"].to_numpy(), mode, y)
+            fit = fit_session(pred[m], known[m], priors[n], mode, d[m])
+            e = fit.apply(pred[~m], 0.0, d[~m])[0] - y[~m]
+            if np.isfinite(e).any():
+                errors.append(float(np.nanmean(e * e)))
+        if len(errors) < 3:
+            return None
+        mse[w] = errors
+    best = min(mse, key=lambda w: np.mean(mse[w]))
+    se = float(np.std(mse[best]) / np.sqrt(len(mse[best])))
+    return min(w for w in mse if np.mean(mse[w]) <= np.mean(mse[best]) + se)
+
+
 def shift_for_coverage(
     preds: list[pd.DataFrame], target: str, weight: float, level: float = 0.95
 ) -> float:
@@ -100,12 +135,16 @@ def shift_for_coverage(
     return float(np.sqrt(max(needs)))
 
 
-def add_session_shift(run_dir: Path, folds: list[Fold], targets: list[str]) -> None:
+def add_session_shift(
+    run_dir: Path, folds: list[Fold], targets: list[str], weight_by: str = "camera"
+) -> None:
     """Shrink each LOSO fold's correction and widen its std, from the other LOSO folds.
 
     Fold ``k`` gets ``correction_weight`` and ``session_shift_std`` from the other folds (module
     docstring), its predictions rewritten with them; the deploy fold records the figures of all
-    LOSO folds. Both land in the fold's ``<target>.json``.
+    LOSO folds. Both land in the fold's ``<target>.json``. ``weight_by``: the weight that serves
+    a session after its ``camera`` routine best (:func:`choose_calibrated_weight`, where it can
+    be measured), or the one that serves it ``uncalibrated`` (:func:`choose_weight`).
     """
     loso = [f.name for f in folds if f.name.startswith("loso-")]
     if len(loso) < 2:
@@ -116,9 +155,11 @@ def add_session_shift(run_dir: Path, folds: list[Fold], targets: list[str]) -> N
     new_session: dict[str, dict[str, Any]] = {n: {} for n in loso}
     for target in targets:
         for n in [*loso, DEPLOY_FOLD]:
-            others = [p for m, p in preds.items() if m != n]
-            w = choose_weight(others, target)
-            figures[n][target] = (w, shift_for_coverage(others, target, w))
+            others = {m: p for m, p in preds.items() if m != n}
+            w = choose_calibrated_weight(others, target) if weight_by == "camera" else None
+            if w is None:
+                w = choose_weight(list(others.values()), target)
+            figures[n][target] = (w, shift_for_coverage(list(others.values()), target, w))
         w_all = figures[DEPLOY_FOLD][target][0]
         priors = session_calibration_priors(
             {n: (p, *shrunk(p, target, w_all)) for n, p in preds.items()}, target
@@ -228,7 +269,9 @@ def _model_var(fit: SessionFit, value: np.ndarray, direction: np.ndarray) -> np.
 
 
 def session_calibration_priors(
-    preds: dict[str, tuple[pd.DataFrame, np.ndarray, np.ndarray]], target: str
+    preds: dict[str, tuple[pd.DataFrame, np.ndarray, np.ndarray]],
+    target: str,
+    intervals: bool = True,
 ) -> dict[str, SessionPrior] | None:
     """Each fold's :class:`SessionPrior` for ``target`` from the *other* folds, and ``"all"``.
 
@@ -247,7 +290,8 @@ def session_calibration_priors(
       of the other sessions' later rows pooled (:func:`scale_for_coverage`), each session
       calibrated with the prior of the sessions other than it.
 
-    None when fewer than two sessions have a routine.
+    None when fewer than two sessions have a routine. ``intervals=False`` leaves every mode's
+    interval unscaled (the curves alone, for :func:`choose_calibrated_weight`).
     """
     routine = {n: _routine_mask(p) for n, (p, _, _) in preds.items()}
     usable = [n for n, m in routine.items() if m.any()]
@@ -307,6 +351,9 @@ def session_calibration_priors(
     for name in [*usable, "all"]:
         others = [n for n in usable if n != name]
         if not others:
+            continue
+        if not intervals:
+            out[name] = prior_from(others)
             continue
         pooled: dict[str, list[tuple[np.ndarray, ...]]] = {u: [] for u in INTERVAL_MODES}
         for n in others:

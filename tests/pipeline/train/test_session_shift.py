@@ -58,3 +58,46 @@ def test_the_shift_covers_95_percent_of_every_other_sessions_errors() -> None:
     # A fold already covered needs no shift.
     calm = [_fold(rng, 500, 0.05, 0.0).assign(**{f"std_{T}": 5.0})]
     assert shift_for_coverage(calm, T, 1.0) == 0.0
+
+
+def _session(
+    rng: np.random.Generator, offset: float, history_sd: float, fixes_sd: float = 0.0
+) -> pd.DataFrame:
+    """A session that begins with the routine (a rest, one close and release, labelled) and
+    then moves at random: its prior is off by a constant ``offset`` (what a session curve
+    learns) and by an error of ``fixes_sd`` from row to row, which the network corrects; the
+    network halves the offset but adds an error of ``history_sd`` from row to row of its own
+    (what no curve over the estimate can learn)."""
+    n_rest, n_ramp, n_later = 60, 400, 1200
+    ramp = np.concatenate([np.linspace(0, 120, n_ramp // 2), np.linspace(120, 0, n_ramp // 2)])
+    y = np.concatenate([np.zeros(n_rest), ramp, rng.uniform(0, 120, n_later)])
+    direction = np.concatenate([np.zeros(n_rest), np.sign(np.gradient(ramp)),
+                                rng.choice([-1.0, 1.0], n_later)])  # fmt: skip
+    phase = ["rest[0]"] * n_rest + ["calibrate[1]"] * n_ramp + ["random[2]"] * n_later
+    history = rng.normal(0, fixes_sd, y.size)
+    prior = y + offset + history
+    net = -0.5 * offset - history + rng.normal(0, history_sd, y.size)
+    return pd.DataFrame({
+        T: y, f"prior_{T}": prior, f"pred_{T}": prior + net, f"std_{T}": np.full(y.size, 0.3),
+        "phase": phase, "direction": direction, "label_ok": True,
+    })  # fmt: skip
+
+
+def test_the_weight_for_the_daily_path_is_the_one_that_serves_it_after_the_routine() -> None:
+    """A correction that halves every session's offset but adds its own scatter helps a session
+    met uncalibrated, and only hurts one calibrated on its routine, whose curve takes the
+    offset: the uncalibrated rule keeps it, the daily path's drops it."""
+    from pipeline.train.session_shift import choose_calibrated_weight
+
+    rng = np.random.default_rng(3)
+    preds = {f"loso-s{i}": _session(rng, off, 1.5) for i, off in enumerate((6.0, -5.0, 7.0, -6.0))}
+    assert choose_weight(list(preds.values()), T) == 1.0
+    assert choose_calibrated_weight(preds, T) == 0.0
+    # A correction of what the curve cannot take serves both: kept whole.
+    fixes = {f"loso-s{i}": _session(rng, off, 0.1, fixes_sd=2.0)
+             for i, off in enumerate((6.0, -5.0, 7.0))}  # fmt: skip
+    assert choose_calibrated_weight(fixes, T) == 1.0
+    # Two sessions leave each a prior of one other: not measured, the uncalibrated rule decides.
+    assert choose_calibrated_weight(dict(list(preds.items())[:2]), T) is None
+    assert choose_calibrated_weight({k: v.drop(columns=f"prior_{T}") for k, v in preds.items()},
+                                    T) is None  # fmt: skip
