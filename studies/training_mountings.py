@@ -1,12 +1,13 @@
 """More training mountings: does the daily path meet its goals on fresh ones (study-mountings)?
 
 The default model is trained leave-one-session-out on the first N twin mountings (seeds 1..N,
-``mixed`` with the routine, made without rendering) for each N of ``--counts``; its deploy
+``mixed`` with the routine, made without rendering) for each N of ``--counts``, and on the
+first four with ``--spanning`` (mountings drawn for a high flexor tension); its deploy
 fold, as export writes it, meets fresh mountings (one per protocol, routine first, and each
 mounting's touch routine) uncalibrated, with ``none``, the camera and touch. Writes
 ``reports/training_mountings/``. See docs/session_calibration.md ("More training mountings").
 
-    python studies/training_mountings.py [--counts 4 8 12] [--seeds 401 402 403 404]
+    python studies/training_mountings.py [--counts 4 8 12] [--spanning 10 17] [--seeds 401 ...]
 """
 
 from __future__ import annotations
@@ -49,12 +50,12 @@ def _write(path: Path, seed: int, protocol: str, name: str, overrides: list[str]
         write_processed(twin_session(seed, protocol, session=name, overrides=overrides), path)
 
 
-def write_sessions(root: Path, count: int, seeds: list[int]) -> None:
-    """Training mountings 1..count, and each fresh mounting with its touch recording."""
+def write_sessions(root: Path, train_seeds: list[int], seeds: list[int]) -> None:
+    """The training mountings, and each fresh mounting with its touch recording."""
     jobs = [
         (processed_path(root / "train", f"twin-s{s}"), s, "mixed", f"twin-s{s}",
          ["protocol.calibrate=true"])
-        for s in range(1, count + 1)
+        for s in train_seeds
     ]  # fmt: skip
     for seed, protocol in zip(seeds, PROTOCOLS, strict=False):
         name = f"fresh-{protocol}-s{seed}"
@@ -65,12 +66,12 @@ def write_sessions(root: Path, count: int, seeds: list[int]) -> None:
     Parallel(n_jobs=2)(delayed(_write)(*job) for job in jobs)
 
 
-def trained(root: Path, count: int) -> tuple[Path, dict]:
-    """The default model trained leave-one-session-out on the first ``count`` mountings."""
-    run = f"mountings-{count}"
-    processed = root / f"train-{count}"
+def trained(root: Path, train_seeds: list[int]) -> tuple[Path, dict]:
+    """The default model trained leave-one-session-out on the mountings ``train_seeds``."""
+    run = "mountings-" + "-".join(str(s) for s in train_seeds)
+    processed = root / f"train-{run}"
     processed.mkdir(parents=True, exist_ok=True)
-    for s in range(1, count + 1):  # the shared tables, linked into this count's folder
+    for s in train_seeds:  # the shared tables, linked into this set's folder
         link = processed_path(processed, f"twin-s{s}")
         if not link.exists():
             link.symlink_to(processed_path(root / "train", f"twin-s{s}"))
@@ -83,10 +84,20 @@ def trained(root: Path, count: int) -> tuple[Path, dict]:
     return run_dir, read_json(run_dir / "run.json")
 
 
-def score(root: Path, count: int, seeds: list[int]) -> dict:
+def label(train_seeds: list[int]) -> str:
+    """``4`` for seeds 1-4, ``1-4, 10, 17`` for a set that is not the first N."""
+    n = len(train_seeds)
+    if train_seeds == list(range(1, n + 1)):
+        return str(n)
+    first = [s for i, s in enumerate(train_seeds, 1) if s == i]
+    rest = ", ".join(str(s) for s in train_seeds[len(first) :])
+    return f"1-{len(first)}, {rest}" if first else rest
+
+
+def score(root: Path, train_seeds: list[int], seeds: list[int]) -> dict:
     """Per mode, target and fresh mounting the figures after the routine (rows after it)."""
     cfg = validate_config(compose([]))
-    run_dir, info = trained(root, count)
+    run_dir, info = trained(root, train_seeds)
     bases = {t: fold_estimator(run_dir, info, DEPLOY_FOLD, t, cfg.export) for t in TARGETS}
     per: dict[str, dict[str, dict[str, dict]]] = {}
     refused = {}
@@ -104,7 +115,8 @@ def score(root: Path, count: int, seeds: list[int]) -> dict:
             for target, est in estimators.items():
                 fig = figures(later, target, est)
                 per.setdefault(mode, {}).setdefault(target, {})[name] = fig
-    return {"count": count, "per": per, "refused": refused,
+    return {"count": label(train_seeds), "train_seeds": train_seeds, "per": per,
+            "refused": refused,
             "pooled": {mode: {t: pooled(list(s.values())) for t, s in by_t.items()}
                        for mode, by_t in per.items()}}  # fmt: skip
 
@@ -153,14 +165,23 @@ def format_table(results: list[dict], seeds: list[int]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--counts", type=int, nargs="+", default=[4, 8, 12])
+    ap.add_argument(
+        "--spanning", type=int, nargs="*", default=[10, 17],
+        help="seeds added to the first four: mountings drawn for a high flexor tension at the "
+        "top of the close (seeds 10 and 17: 7.95 and 10.91 N, where seeds 1-4 reach 3.99-5.52)",
+    )  # fmt: skip
     ap.add_argument("--seeds", type=int, nargs="+", default=[401, 402, 403, 404])
     ap.add_argument("--root", type=Path, default=ROOT / "data" / "training_mountings")
     ap.add_argument("--out", type=Path, default=ROOT / "reports" / "training_mountings")
     args = ap.parse_args()
-    write_sessions(args.root, max(args.counts), args.seeds)
+    sets = [list(range(1, n + 1)) for n in sorted(args.counts)]
+    if args.spanning:
+        sets.append([1, 2, 3, 4, *args.spanning])
+    write_sessions(args.root, sorted({s for t in sets for s in t}), args.seeds)
     results = []
-    for count in sorted(args.counts):
-        r = score(args.root, count, args.seeds)
+    for train_seeds in sets:
+        r = score(args.root, train_seeds, args.seeds)
+        count = r["count"]
         results.append(r)
         cam = r["pooled"]["camera"]
         print(f"{count} mountings: camera " + "  ".join(
