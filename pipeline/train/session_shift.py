@@ -63,6 +63,12 @@ def choose_weight(preds: list[pd.DataFrame], target: str) -> float:
                 mse.setdefault(w, []).append(float(np.nanmean(e * e)))
     if not mse:
         return 1.0
+    return smallest_within_one_se(mse)
+
+
+def smallest_within_one_se(mse: dict[float, list[float]]) -> float:
+    """The smallest weight whose mean of ``mse`` (one entry per session) is within one
+    standard error, across the sessions, of the best weight's mean."""
     best = min(mse, key=lambda w: np.mean(mse[w]))
     se = float(np.std(mse[best]) / np.sqrt(len(mse[best])))
     return min(w for w in mse if np.mean(mse[w]) <= np.mean(mse[best]) + se)
@@ -73,9 +79,9 @@ def choose_calibrated_weight(
 ) -> float | None:
     """:func:`choose_weight` on the error a session meets after its routine: each held-out
     session of ``preds`` calibrated with ``mode``'s labels under the prior of the others
-    (:func:`new_session_scores`), its mean squared error against the camera labels on its rows
-    after the routine. None where that cannot be measured (no prior, or fewer than three
-    sessions with a routine: each prior needs two others)."""
+    (:func:`session_calibration_priors`, curves only), its mean squared error against the
+    camera labels on its rows after the routine. None where that cannot be measured (no
+    prior, or fewer than three sessions with a routine: each prior needs two others)."""
     if not preds or f"prior_{target}" not in next(iter(preds.values())).columns:
         return None
     mse: dict[float, list[float]] = {}
@@ -98,9 +104,7 @@ def choose_calibrated_weight(
         if len(errors) < 3:
             return None
         mse[w] = errors
-    best = min(mse, key=lambda w: np.mean(mse[w]))
-    se = float(np.std(mse[best]) / np.sqrt(len(mse[best])))
-    return min(w for w in mse if np.mean(mse[w]) <= np.mean(mse[best]) + se)
+    return smallest_within_one_se(mse)
 
 
 def shift_for_coverage(
