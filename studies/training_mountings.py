@@ -23,9 +23,10 @@ from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, read_processed, write_processed
 from pipeline.dataset.twin import twin_session
 from pipeline.evaluate.deployed import fold_estimator
+from pipeline.evaluate.goals import load_goals
 from pipeline.evaluate.touch import MODES, figures, pooled, session_modes
 from pipeline.files import touch_recording
-from pipeline.run_all import ROUTINE_TAIL_S
+from pipeline.run_all import TOUCH_ROUTINE
 from pipeline.runs import DEPLOY_FOLD, read_json
 from rig.estimator.session_calibration import ROUTINE_PHASES
 from rig.touch_calibration import TouchError
@@ -33,16 +34,6 @@ from rig.touch_calibration import TouchError
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOLS = ("sweep", "random", "press", "mixed")
 TARGETS = ("theta_total_deg", "theta_dip_deg", "theta_pip_deg", "theta_mcp_deg")
-TOUCH = [
-    "protocol.calibrate=true", "protocol.touch=true",
-    f"protocol.phases=[{{kind:rest,duration_s:{ROUTINE_TAIL_S}}}]",
-]  # fmt: skip
-#: The daily path's goals with camera labels, and calibration by touch's (configs/evaluation/
-#: goals.yaml holds them for the evaluation report).
-CAMERA_GOAL_DEG = 0.5
-TOUCH_GOAL_DEG = {"theta_total_deg": 2.85, "theta_dip_deg": 4.0, "theta_pip_deg": 4.0,
-                  "theta_mcp_deg": 4.0}  # fmt: skip
-VALID_GOAL = 0.99
 
 
 def _write(path: Path, seed: int, protocol: str, name: str, overrides: list[str]) -> None:
@@ -62,7 +53,7 @@ def write_sessions(root: Path, train_seeds: list[int], seeds: list[int]) -> None
         jobs.append((processed_path(root / "fresh", name), seed, protocol, name,
                      ["protocol.calibrate=true"]))  # fmt: skip
         touch = touch_recording(name)
-        jobs.append((processed_path(root / "fresh", touch), seed, protocol, touch, TOUCH))
+        jobs.append((processed_path(root / "fresh", touch), seed, protocol, touch, TOUCH_ROUTINE))
     Parallel(n_jobs=2)(delayed(_write)(*job) for job in jobs)
 
 
@@ -86,12 +77,14 @@ def trained(root: Path, train_seeds: list[int]) -> tuple[Path, dict]:
 
 def label(train_seeds: list[int]) -> str:
     """``4`` for seeds 1-4, ``1-4, 10, 17`` for a set that is not the first N."""
-    n = len(train_seeds)
-    if train_seeds == list(range(1, n + 1)):
-        return str(n)
-    first = [s for i, s in enumerate(train_seeds, 1) if s == i]
-    rest = ", ".join(str(s) for s in train_seeds[len(first) :])
-    return f"1-{len(first)}, {rest}" if first else rest
+    k = 0  # the leading run 1, 2, ..., k
+    while k < len(train_seeds) and train_seeds[k] == k + 1:
+        k += 1
+    if k == len(train_seeds):
+        return str(k)
+    rest = ", ".join(str(s) for s in train_seeds[k:])
+    head = {0: "", 1: "1, "}.get(k, f"1-{k}, ")
+    return head + rest
 
 
 def score(root: Path, train_seeds: list[int], seeds: list[int]) -> dict:
@@ -143,19 +136,29 @@ def format_table(results: list[dict], seeds: list[int]) -> str:
                 for t in TARGETS
             ]
             lines.append(f"| {r['count']} | {mode} | " + " | ".join(cells) + " |")
-    lines += ["", "Goals: camera total and each joint <= 0.5 deg; touch total <= 2.85 deg, "
-              "each joint <= 4 deg; coverage 0.90-0.98; >= 99 % valid.", ""]  # fmt: skip
+    # The goals the evaluation report checks (configs/evaluation/goals.yaml).
+    goals = load_goals()
+    daily, touch = goals["daily_path"], goals["touch"]
+    touch_deg = {t: touch["max_total_rmse_deg"] if t == "theta_total_deg"
+                 else touch["max_joint_rmse_deg"] for t in TARGETS}  # fmt: skip
+    lo, hi = daily["coverage_95"]
+    lines += ["", f"Goals: camera total and each joint <= {daily['max_rmse_deg']:g} deg; touch "
+              f"total <= {touch['max_total_rmse_deg']:g} deg, each joint <= "
+              f"{touch['max_joint_rmse_deg']:g} deg; coverage {lo:.2f}-{hi:.2f}; >= "
+              f"{100 * daily['min_valid_fraction']:g} % valid.", ""]  # fmt: skip
     for r in results:
         cam, tch = r["pooled"].get("camera", {}), r["pooled"].get("touch", {})
-        met_cam = [t for t in TARGETS if cam.get(t, {}).get("rmse_truth", 9e9) <= CAMERA_GOAL_DEG]
+        met_cam = [t for t in TARGETS
+                   if cam.get(t, {}).get("rmse_truth", 9e9) <= daily["max_rmse_deg"]]  # fmt: skip
         met_touch = [t for t in TARGETS if tch.get(t, {}).get("rmse_truth", 9e9)
-                     <= TOUCH_GOAL_DEG[t]]  # fmt: skip
+                     <= touch_deg[t]]  # fmt: skip
         valid = min(cam[t]["valid"] for t in TARGETS) if cam else float("nan")
         lines.append(
             f"- {r['count']} mountings: camera RMSE goal met for "
             f"{', '.join(met_cam) or 'no target'}; touch for "
             f"{', '.join(met_touch) or 'no target'}; "
-            f"valid {100 * valid:.2f} % ({'met' if valid >= VALID_GOAL else 'NOT met'})."
+            f"valid {100 * valid:.2f} % "
+            f"({'met' if valid >= daily['min_valid_fraction'] else 'NOT met'})."
         )
         for name, why in r["refused"].items():
             lines.append(f"  - {name}: touch refused, scored without it: {why}")

@@ -36,16 +36,13 @@ def _write_session(root: Path, seed: int) -> None:
     from pipeline.dataset import processed_path, write_processed
     from pipeline.dataset.twin import twin_session, write_twin_sessions
     from pipeline.files import touch_recording
-    from pipeline.run_all import ROUTINE_TAIL_S
+    from pipeline.run_all import TOUCH_ROUTINE
 
     # Each session starts with the calibration routine, as make all's do; its mounting is
     # recorded again with only the touch routine, as make all's touch_sessions are.
     write_twin_sessions(root / "processed", seeds=[seed], overrides=["protocol.calibrate=true"])
     name = touch_recording(f"twin-s{seed}")
-    touch = twin_session(seed, "mixed", session=name, overrides=[
-        "protocol.calibrate=true", "protocol.touch=true",
-        f"protocol.phases=[{{kind:rest,duration_s:{ROUTINE_TAIL_S}}}]",
-    ])  # fmt: skip
+    touch = twin_session(seed, "mixed", session=name, overrides=TOUCH_ROUTINE)
     write_processed(touch, processed_path(root / "routines" / "processed", name))
 
 

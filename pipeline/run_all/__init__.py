@@ -141,6 +141,12 @@ def _capture_one(overrides: list[str]) -> str:
 
 #: The rest after a routine recording's routine: the protocol's own first phase, kept short.
 ROUTINE_TAIL_S = 0.5
+#: What a recording that holds only the touch routine sets (a short rest after it).
+TOUCH_ROUTINE = [
+    "protocol.calibrate=true",
+    "protocol.touch=true",
+    f"protocol.phases=[{{kind:rest,duration_s:{ROUTINE_TAIL_S}}}]",
+]
 
 
 def session_seed(sessions: list[str], name: str) -> int:
@@ -177,9 +183,7 @@ def touch_recordings(cfg: Config, overrides: list[str]) -> list[list[str]]:
             *overrides,
             f"session={touch_recording(name)}",
             f"rig.seed={session_seed(cfg.sessions, name)}",
-            "protocol.calibrate=true",
-            "protocol.touch=true",
-            f"protocol.phases=[{{kind:rest,duration_s:{ROUTINE_TAIL_S}}}]",
+            *TOUCH_ROUTINE,
             "align.plot=false",
             *paths,
         ]

@@ -16,6 +16,7 @@ from pipeline import evaluate
 from pipeline.config import compose, validate_config
 from pipeline.evaluate.goals import GOALS_PATH, GoalsError, load_goals
 from pipeline.evaluate.report import loss_sentences, none_repeats, render_markdown
+from pipeline.run_all import TOUCH_ROUTINE
 from rig.estimator.session_calibration import INTERVAL_MODES
 
 #: Cheap baselines: the recipe (few epochs) and two without a costly fit.
@@ -30,10 +31,7 @@ CHEAP = [
 
 
 #: A touch routine of two postures: the rest and one flexed touch (the shortest that updates).
-TOUCH = [
-    "protocol.calibrate=true", "protocol.touch=true", "protocol.touch_total_deg=[0,75]",
-    "protocol.phases=[{kind:rest,duration_s:0.5}]",
-]  # fmt: skip
+TOUCH = [*TOUCH_ROUTINE, "protocol.touch_total_deg=[0,75]"]
 
 
 def write_touch_recording(root: Path, seed: int, session: str) -> Path:
