@@ -113,7 +113,8 @@ def touch_metrics(
             continue
         rows = df.iloc[fold.test].reset_index(drop=True)
         sessions = rows["session"].unique().tolist()
-        if len(sessions) != 1 or not touch_file(cfg, sessions[0]).is_file():
+        recording = touch_file(cfg, sessions[0]) if len(sessions) == 1 else None
+        if recording is None or not recording.is_file():
             continue
         session = sessions[0]
         own = routine_mask(rows)
@@ -123,9 +124,7 @@ def touch_metrics(
         have = [t for t in targets if (fdir / f"{t}.npz").is_file()]
         bases = {t: fold_estimator(run_dir, info, fold.name, t, ec) for t in have}
         try:
-            modes, mount = session_modes(
-                cfg, rows, read_processed(touch_file(cfg, session)), bases, session
-            )
+            modes, mount = session_modes(cfg, rows, read_processed(recording), bases, session)
         except TouchError as exc:
             out["refused"][session] = str(exc)
             continue
