@@ -10,16 +10,14 @@ from __future__ import annotations
 
 import contextlib
 import os
-import select
 import termios
-import threading
 import time
-import tty
 from collections.abc import Callable
 
 import numpy as np
 
 from rig.twin.present_load import PresentLoad, PresentLoadParams
+from tests.helpers.pty_peer import PtyPeer
 
 INST_PING, INST_READ, INST_WRITE, INST_STATUS = 0x01, 0x02, 0x03, 0x55
 INST_SYNC_READ, INST_SYNC_WRITE = 0x82, 0x83
@@ -81,7 +79,7 @@ def packet(dxl_id: int, instruction: int, params: bytes, *, corrupt: bool = Fals
     return head + crc.to_bytes(2, "little")
 
 
-class DxlPeer:
+class DxlPeer(PtyPeer):
     """Two XL430 control tables behind a pty; use as a context manager.
 
     Packets: header ``FF FF FD 00``, id, length, instruction, parameters, CRC-16 (poly 0x8005)
@@ -104,9 +102,7 @@ class DxlPeer:
         present_load: PresentLoadParams | None = None,
         seed: int = 0,
     ) -> None:
-        self.master_fd, self.slave_fd = os.openpty()
-        tty.setraw(self.slave_fd)
-        self.port = os.ttyname(self.slave_fd)
+        super().__init__("dxl-peer")
         self.baudrate = baudrate
         self._rng = np.random.default_rng(seed)
         #: True load per motor (0.1 % of stall), what the current balances; tests set it.
@@ -127,7 +123,6 @@ class DxlPeer:
             t[132:136] = start_position.to_bytes(4, "little", signed=True)
             t[116:120] = t[132:136]
             self.tables[dxl_id] = t
-        self.answering = True
         self.corrupt_next = 0
         #: Probability per status packet of a bad CRC (``"crc"``) or no reply (``"timeout"``).
         self.fault_rates: dict[str, float] = {"crc": 0.0, "timeout": 0.0}
@@ -136,12 +131,8 @@ class DxlPeer:
         self._faulted = False
         #: Every instruction received: ``(id, instruction, params)``.
         self.received: list[tuple[int, int, bytes]] = []
-        self.lock = threading.Lock()
-        self._buf = bytearray()
-        self._stop = threading.Event()
         self._t0 = time.monotonic()
         self._last_motion = self._t0
-        self._thread = threading.Thread(target=self._run, name="dxl-peer", daemon=True)
 
     # -- control-table access for assertions ----------------------------------------------
     def get(self, dxl_id: int, address: int, size: int, signed: bool = False) -> int:
@@ -160,13 +151,6 @@ class DxlPeer:
             return [(i, p) for i, ins, p in self.received if ins == instruction]
 
     # -- lifecycle --------------------------------------------------------------------------
-    def __enter__(self) -> DxlPeer:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     def unplug(self) -> None:
         """Pull the cable: stop answering and close the master, so the host's I/O fails."""
         self._stop.set()
@@ -174,32 +158,8 @@ class DxlPeer:
         with contextlib.suppress(OSError):
             os.close(self.master_fd)
 
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        assert not self._thread.is_alive(), "dxl peer thread did not stop"
-        for fd in (self.master_fd, self.slave_fd):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self.master_fd], [], [], 0.002)
-            self._move()
-            if not ready:
-                continue
-            try:
-                chunk = os.read(self.master_fd, 4096)
-            except OSError:
-                return  # the slave side went away
-            if not self._host_baud_matches():
-                continue  # framing garbage at the wrong rate: no motor recognises a packet
-            self._buf.extend(chunk)
-            for reply in self._parse():
-                if self.answering:
-                    os.write(self.master_fd, reply)
-
-    def _host_baud_matches(self) -> bool:
+    def _accepts(self) -> bool:
+        # At the wrong rate the bytes are framing garbage: no motor recognises a packet.
         if self.baudrate is None:
             return True
         speed = termios.tcgetattr(self.master_fd)[5]  # the pty carries the host's setting

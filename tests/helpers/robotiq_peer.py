@@ -7,12 +7,9 @@ written here independently of pymodbus: see :class:`Robotiq2F85Peer`.
 
 from __future__ import annotations
 
-import contextlib
-import os
-import select
-import threading
 import time
-import tty
+
+from tests.helpers.pty_peer import PtyPeer
 
 DEVICE_ID = 9
 OUTPUT, INPUT = 1000, 2000
@@ -32,7 +29,7 @@ def frame(body: bytes) -> bytes:
     return body + crc16_modbus(body).to_bytes(2, "little")
 
 
-class Robotiq2F85Peer:
+class Robotiq2F85Peer(PtyPeer):
     """One 2F-85 behind a pty; use as a context manager.
 
     Function 16 (preset multiple registers) on the robot output registers 1000-1002 and
@@ -45,22 +42,15 @@ class Robotiq2F85Peer:
     """
 
     def __init__(self, position: int = 0, activation_s: float = 0.05) -> None:
-        self.master_fd, self.slave_fd = os.openpty()
-        tty.setraw(self.slave_fd)
-        self.port = os.ttyname(self.slave_fd)
+        super().__init__("robotiq-peer")
         self.output = [0, 0, 0]  # robot output registers as written
         self.position = float(position)
         self.activation_s = activation_s
         self.activated_at: float | None = None
-        self.answering = True
         self.fault = 0
         #: Every request received: ``(function, address, values or count)``.
         self.received: list[tuple[int, int, object]] = []
-        self.lock = threading.Lock()
-        self._buf = bytearray()
-        self._stop = threading.Event()
         self._last = time.monotonic()
-        self._thread = threading.Thread(target=self._run, name="robotiq-peer", daemon=True)
 
     # -- state for assertions ---------------------------------------------------------------
     @property
@@ -74,37 +64,6 @@ class Robotiq2F85Peer:
     def writes(self) -> list[list[int]]:
         with self.lock:
             return [list(v) for f, _, v in self.received if f == 16]  # type: ignore[call-overload]
-
-    # -- lifecycle --------------------------------------------------------------------------
-    def __enter__(self) -> Robotiq2F85Peer:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        assert not self._thread.is_alive(), "robotiq peer thread did not stop"
-        for fd in (self.master_fd, self.slave_fd):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self.master_fd], [], [], 0.002)
-            self._move()
-            if not ready:
-                continue
-            try:
-                chunk = os.read(self.master_fd, 4096)
-            except OSError:
-                return
-            self._buf.extend(chunk)
-            for reply in self._parse():
-                if self.answering:
-                    os.write(self.master_fd, reply)
 
     # -- the gripper ------------------------------------------------------------------------
     def _activated(self) -> bool:
