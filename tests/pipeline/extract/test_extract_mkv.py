@@ -4,7 +4,6 @@ frames; and ``markers-tune`` on a frame taken straight from a recording."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
@@ -12,25 +11,14 @@ import pandas as pd
 import pytest
 
 from pipeline import extract
-from pipeline.cli import run_cli, user_errors
 from pipeline.config import compose
 from pipeline.extract import grab, tune
 from pipeline.extract.frames import frame_from_file
 from pipeline.files import markers_path
 from pipeline.recording import read_recording
 from rig.interfaces import DeviceError
+from tests.helpers.cli import run_command
 from tests.helpers.k4a_recording import REAL_RECORDING, write_k4a_mkv
-
-
-def _command(module: Any, args: list[str]) -> int:
-    """``python -m <module> <args>`` in this process: its exit status (0 when it returns)."""
-    try:
-        run_cli(lambda: user_errors(lambda c: print(module.format_summary(module.run(c))))(
-            compose(args)), args)  # fmt: skip
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    return 0
-
 
 N_FRAMES = 24
 LABELS = ["frame", "label_ok", "flags", "status", "theta_dip_deg", "theta_pip_deg"]
@@ -153,7 +141,7 @@ def test_markers_grab_writes_the_recorded_jpeg_for_markers_tune(twin_jpegs, tmp_
     frame = grab.grab(compose(camera), out, skip=2)
     assert frame.index == 2 and out.read_bytes() == frames[2]  # the camera's JPEG, unchanged
     png_args = [f"markers_grab.out_path={tmp_path / 'f.png'}", "markers_grab.skip=1"]
-    assert _command(grab, [*camera, *png_args]) == 0
+    assert run_command(grab, [*camera, *png_args]) == 0
     png = cv2.imread(str(tmp_path / "f.png"))
     assert png.shape == (720, 1280, 3)
     result = tune.tune(compose([]), out, tmp_path / "sheet.png")
@@ -164,18 +152,18 @@ def test_markers_grab_writes_the_recorded_jpeg_for_markers_tune(twin_jpegs, tmp_
 
 def test_markers_grab_from_the_twin_and_its_errors(tmp_path: Path, capsys) -> None:
     out = tmp_path / "twin.jpg"
-    assert _command(grab, [f"markers_grab.out_path={out}", "markers_grab.skip=1"]) == 0
+    assert run_command(grab, [f"markers_grab.out_path={out}", "markers_grab.skip=1"]) == 0
     said = capsys.readouterr().out
     assert f'next: make markers-tune ARGS="markers_tune.image={out}"' in said
     assert tune.tune(compose([]), out, tmp_path / "sheet.png").label_ok  # the finger at rest
-    assert _command(grab, ["rig=nope"]) == 2
+    assert run_command(grab, ["rig=nope"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and "rig/nope" in err
-    assert _command(grab, ["rig=hardware", "rig.hardware.camera=mkv"]) == 1
+    assert run_command(grab, ["rig=hardware", "rig.hardware.camera=mkv"]) == 1
     assert "rig.hardware.mkv_path" in capsys.readouterr().err
-    assert _command(grab, ["markers_grab.skip=-1"]) == 1
+    assert run_command(grab, ["markers_grab.skip=-1"]) == 1
     assert "markers_grab.skip: must be >= 0" in capsys.readouterr().err
     missing = tmp_path / "nope.mkv"
     mkv_args = ["rig=hardware", "rig.hardware.camera=mkv", f"rig.hardware.mkv_path={missing}"]
-    assert _command(grab, mkv_args) == 1
+    assert run_command(grab, mkv_args) == 1
     assert capsys.readouterr().err == f"error: Kinect recording {missing}: no such file\n"

@@ -312,16 +312,11 @@ def test_wrapped_hue_is_valid() -> None:
 
 
 def test_markers_tune_writes_sheet(tmp_path, capsys) -> None:
-    from pipeline.cli import run_cli, user_errors
     from pipeline.extract import tune
+    from tests.helpers.cli import run_command
 
     def command(*args: str) -> int:
-        try:
-            run_cli(lambda: user_errors(lambda c: print(tune.format_summary(tune.run(c))))(
-                compose(list(args))), list(args))  # fmt: skip
-        except SystemExit as exc:
-            return int(exc.code or 0)
-        return 0
+        return run_command(tune, list(args))
 
     image = tmp_path / "frame.jpg"
     image.write_bytes(render_frame(20, 30, 40).jpeg)

@@ -7,28 +7,17 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
-from pipeline.cli import run_cli, user_errors
 from pipeline.config import compose
 from pipeline.extract import photos
 from pipeline.extract.markers import MarkerTracker, detect_in_jpeg, results_to_frame
 from pipeline.extract.photos import PHOTOS, candidate_rows, format_table, photo_frames
+from tests.helpers.cli import run_command
 
 TWIN_FRAMES = Path(__file__).resolve().parents[2] / "assets" / "twin_frames"
-
-
-def _command(module: Any, args: list[str]) -> int:
-    """``python -m <module> <args>`` in this process: its exit status (0 when it returns)."""
-    try:
-        run_cli(lambda: user_errors(lambda c: print(module.format_summary(module.run(c))))(
-            compose(args)), args)  # fmt: skip
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    return 0
 
 
 def _exact(value: object) -> object:
@@ -96,9 +85,9 @@ def test_the_command_prints_the_table_and_refuses_a_non_jpeg(
 ) -> None:
     frame = tmp_path / "rig.jpg"
     frame.write_bytes(kinect_frame)
-    assert _command(photos, [f"markers_photos.images=[{frame}]"]) == 0
+    assert run_command(photos, [f"markers_photos.images=[{frame}]"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[-1].startswith("| rig.jpg |") and lines[-1].endswith("| no |")
     (tmp_path / "x.jpg").write_text("hello")
-    assert _command(photos, [f"markers_photos.images=[{tmp_path / 'x.jpg'}]"]) == 1
+    assert run_command(photos, [f"markers_photos.images=[{tmp_path / 'x.jpg'}]"]) == 1
     assert capsys.readouterr().err == f"error: {tmp_path / 'x.jpg'}: not a JPEG frame\n"
