@@ -55,9 +55,8 @@ SMALL = [
 LIVE = ["live.enabled=true", "live.port=0", "live.wait_for_client_s=20", "capture.progress=false"]
 
 
-@pytest.fixture
-def started(monkeypatch: pytest.MonkeyPatch) -> list[LiveView]:
-    """Every LiveView started in the test, as it starts (to learn the port it took)."""
+def _record_starts(mp: pytest.MonkeyPatch) -> list[LiveView]:
+    """Every LiveView started while ``mp`` holds, as it starts (to learn the port it took)."""
     views: list[LiveView] = []
     start = LiveView.start
 
@@ -66,8 +65,14 @@ def started(monkeypatch: pytest.MonkeyPatch) -> list[LiveView]:
         views.append(self)
         return out
 
-    monkeypatch.setattr(LiveView, "start", spy)
+    mp.setattr(LiveView, "start", spy)
     return views
+
+
+@pytest.fixture
+def started(monkeypatch: pytest.MonkeyPatch) -> list[LiveView]:
+    """Every LiveView started in the test, as it starts."""
+    return _record_starts(monkeypatch)
 
 
 def _client_when_started(views: list[LiveView], cls=Client, **kw):
@@ -96,15 +101,7 @@ def models(short_sweep_models: Path) -> Path:
 def live_capture(models: Path, tmp_path_factory: pytest.TempPathFactory):
     """One real-time twin capture watched by a client subscribed to every channel."""
     mp = pytest.MonkeyPatch()
-    views: list[LiveView] = []
-    start = LiveView.start
-
-    def spy(self: LiveView) -> LiveView:
-        out = start(self)
-        views.append(self)
-        return out
-
-    mp.setattr(LiveView, "start", spy)
+    views = _record_starts(mp)
     tmp = tmp_path_factory.mktemp("live-capture")
     paths = [f"paths.raw={tmp}", f"paths.models={models}", "session=live"]
     cfg = compose([*paths, "capture.realtime=true", *SHORT, *SMALL, *LIVE])
