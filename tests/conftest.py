@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 
 from tests.helpers import cpu_times
 from tests.helpers.shared import built_once, shared_dir
+
+if TYPE_CHECKING:
+    from rig.config import TactileConfig
 
 #: --doctest-modules would import the stand-in as ``pyk4a`` while collecting, and every later
 #: test of that worker would then find it in sys.modules; its tests import it themselves.
@@ -59,3 +63,13 @@ def shipped_models(twin_processed: Path, tmp_path_factory: pytest.TempPathFactor
     return built_once(
         shared_dir(tmp_path_factory, "shipped-models"), lambda out: build(out, twin_processed)
     )
+
+
+@pytest.fixture(scope="module")
+def tac() -> TactileConfig:
+    """The default rig's tactile pad settings (the grasp and tactile tests)."""
+    from rig.config import default_rig
+
+    c = default_rig().tactile
+    assert c is not None
+    return c

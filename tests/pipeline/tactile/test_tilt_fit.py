@@ -17,18 +17,11 @@ from pipeline.tactile.tilt_fit import (
     record_tilt_sweep,
     run,
 )
-from rig.config import TactileConfig, default_rig
+from rig.config import TactileConfig
 from rig.controllers.grasp.tactile import TactileTiltLine
 from rig.controllers.grasp.tactile_fit import TactileFit, load_tactile_fit
 from rig.estimator.manifest import ArtifactError
 from rig.grasp_model import deformation_from_tilt_mm
-
-
-@pytest.fixture(scope="module")
-def tac() -> TactileConfig:
-    c = default_rig().tactile
-    assert c is not None
-    return c
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.tactile.report import load_test
-from rig.config import TactileConfig, default_rig
+from rig.config import TactileConfig
 from rig.controllers.grasp.stickslip import (
     DerivativeBaseline,
     PhaseClassifier,
@@ -19,13 +19,6 @@ from rig.controllers.grasp.stickslip import (
 )
 from rig.grasp_model import PRE_SLIP, SLIP, STICK, StickSlipRecord
 from rig.twin.stickslip import simulate_stick_slip
-
-
-@pytest.fixture(scope="module")
-def tac() -> TactileConfig:
-    c = default_rig().tactile
-    assert c is not None
-    return c
 
 
 @pytest.fixture(scope="module")
