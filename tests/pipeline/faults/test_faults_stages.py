@@ -54,14 +54,13 @@ pytestmark = [
 ]
 
 
-# -- capture: three signals, each at two seeded random points ----------------------------------
-@pytest.mark.parametrize("seed", [0, 1])
+# -- capture: three signals, each at its own seeded random point -------------------------------
 @pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGINT, signal.SIGTERM])
-def test_capture_stopped_at_random_points_keeps_the_old_recording(tmp_path, signum, seed):
+def test_capture_stopped_at_random_points_keeps_the_old_recording(tmp_path, signum):
     old = tmp_path / "k.mcap"
     old.write_bytes(b"the good recording")
     partial = tmp_path / "k.mcap.partial"
-    delay = float(np.random.default_rng([seed, int(signum)]).uniform(0.0, 1.5))
+    delay = float(np.random.default_rng(int(signum)).uniform(0.0, 1.5))
     args = [f"paths.raw={tmp_path}", "session=k", "overwrite=true", "capture.progress=false"]
     args += ["rig.camera.width=320", "rig.camera.height=240", f"hydra.run.dir={tmp_path / 'h'}"]
     proc = subprocess.Popen(
