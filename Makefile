@@ -41,7 +41,10 @@ all: $(STAMP) ## Run every stage on fresh twin sessions (capture -> ... -> expor
 # The suite starts some sixty Python processes (workers, stages run as commands, their
 # pools): bytecode is written (PYTHONDONTWRITEBYTECODE cleared; __pycache__ is ignored by git)
 # so the project's modules and the tests' rewritten asserts compile once, not in every process.
-TEST_WORKERS ?= 2
+# Three workers on two cores: about a tenth of the suite is tests that wait on a clock, a pty or
+# an emulated device rather than compute (captures in real time, the live view), and a third
+# worker computes while they wait. Every result is the same on any number of workers.
+TEST_WORKERS ?= 3
 
 .PHONY: test
 test: $(STAMP) ## Run the test suite (slow tests included, hardware tests skipped)
