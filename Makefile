@@ -152,6 +152,10 @@ study-touch: $(STAMP) ## Calibration by touch on fresh twin mountings beside cam
 study-hood-springs: $(STAMP) ## The finger's weight against the hood springs: postures, spread, flexor tension (reports/hood_springs/)
 	$(PY) studies/hood_springs.py $(ARGS)
 
+.PHONY: study-fig8
+study-fig8: $(STAMP) ## Fig. 8's level on the twin's pad: the grasp runs with a stiffer pad and a weaker force slope (reports/fig8_level/)
+	$(PY) studies/fig8_level.py $(ARGS)
+
 .PHONY: study-present-load
 study-present-load: $(STAMP) ## The shipped models on fresh sessions with a worse XL430 present load
 	$(PY) studies/present_load_sensitivity.py $(ARGS)

@@ -318,7 +318,8 @@ def fig8_notes(runs: Runs, rig_cfg: RigConfig) -> list[str]:
         f"{fb[ok][0] * tac.volts_per_ratio:.3f} V to {fb[ok][-1] * tac.volts_per_ratio:.3f} V "
         "as the bottle fills; closing the jaws adds normal force, which darkens the pad "
         "further. Where the level range misses 0.1 V, that is why: the twin's pad reads the "
-        "load, not only the slip.",
+        "load, not only the slip. `make study-fig8` runs the same with stiffer pads and a weaker "
+        'force slope (docs/controllers.md, "Can a stiffer pad hold Fig. 8\'s level?").',
     ]
 
 
