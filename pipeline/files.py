@@ -396,6 +396,26 @@ def whole_folder(final: Path) -> Iterator[Path]:
         raise
 
 
+@contextlib.contextmanager
+def study_folder(out: Path) -> Iterator[Path]:
+    """A study's report folder ``out``, written under its lock and replaced whole.
+
+    The block writes into the yielded temporary, which starts as a copy of ``out``: the files
+    another mode of the same study wrote there stay. A second writer is refused at once,
+    naming the first one's pid; a block that fails leaves ``out`` as it was.
+    """
+    lock = out.with_name(f".{out.name}.lock")
+    with (
+        exclusive_lock(
+            lock, lambda pid: RuntimeError(f"{out}: another run (pid {pid}) is writing it")
+        ),
+        whole_folder(out) as tmp,
+    ):
+        if out.is_dir():
+            shutil.copytree(out, tmp, dirs_exist_ok=True)
+        yield tmp
+
+
 def replace_folder(new: Path, final: Path) -> None:
     """Put the whole folder ``new`` at ``final`` in one step; an old ``final`` is removed.
 

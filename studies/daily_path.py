@@ -25,6 +25,7 @@ from pipeline import session
 from pipeline.calibrate import base_versions, estimate_rows
 from pipeline.config import compose, validate_config
 from pipeline.evaluate.metrics import Z95
+from pipeline.files import study_folder
 from rig.estimator import LiveEstimator, load_all
 from rig.estimator.artifact import sha256_file
 from rig.estimator.session_calibration import ROUTINE_PHASES, SessionPrior, fit_session
@@ -646,14 +647,14 @@ def main() -> None:
     mounts = mountings(args.train_seeds, list(args.seeds), args.mountings)
     doc += "\n" + mountings_table(mounts) + "\n"
     doc += "\n" + fibre_table(fibre) + "\n"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "table.md").write_text(doc)
     metrics = {"models": source, "versions": versions, "routine_s": args.routine_s,
                "sessions": results, "pooled": pooled_out, "checks": checks,
                "joint_posterior_checks": joint_checks, "best_total": best[0],
                "curve_floor": floors, "loads_as_read": as_read, "invalid_rows": invalid,
                "mountings": mounts, "fibre_stretch": fibre}  # fmt: skip
-    (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    with study_folder(args.out) as out:
+        (out / "table.md").write_text(doc)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     print(doc)
 
 

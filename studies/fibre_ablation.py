@@ -20,6 +20,7 @@ import new_session
 
 from pipeline import export, train
 from pipeline.config import compose, validate_config
+from pipeline.files import study_folder
 from rig.estimator.artifact import list_versions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -186,11 +187,14 @@ def run_contact_torque(args: argparse.Namespace) -> None:
                     root / "sessions", name, models, args.routine_s
                 )
             print(f"{name}: done", flush=True)
-        args.out.mkdir(parents=True, exist_ok=True)
-        metrics.write_text(json.dumps({"training_sessions": training, **results}, indent=2))
     weights = {v: correction_weights(m) for v, m in variants.items()}
     text = contact_table(results, training, weights)
-    (args.out / "contact_torque.md").write_text(text)
+    with study_folder(args.out) as out:
+        if not args.tables_only:
+            (out / metrics.name).write_text(
+                json.dumps({"training_sessions": training, **results}, indent=2)
+            )
+        (out / "contact_torque.md").write_text(text)
     print(text)
 
 
@@ -223,10 +227,10 @@ def main() -> None:
             results[variant][name] = new_session.evaluate_session(
                 args.sessions, name, models, args.routine_s
             )
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "metrics.json").write_text(json.dumps(results, indent=2))
     text = ablation_table(results)
-    (args.out / "table.md").write_text(text)
+    with study_folder(args.out) as out:
+        (out / "metrics.json").write_text(json.dumps(results, indent=2))
+        (out / "table.md").write_text(text)
     print(text)
 
 

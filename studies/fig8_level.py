@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.config import compose, validate_config
-from pipeline.files import exclusive_lock, whole_folder
+from pipeline.files import study_folder
 from pipeline.grasp_report import THESIS_FIG8_LEVEL_V, rows_from_runs
 from pipeline.grasp_report.robustness import robust_counts, run_robustness
 from pipeline.grasp_report.runs import run_all
@@ -167,14 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     lines = table(rows)
     out = args.out
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with (
-        exclusive_lock(
-            out.with_name(f".{out.name}.lock"),
-            lambda pid: RuntimeError(f"{out}: another run (pid {pid}) is writing it"),
-        ),
-        whole_folder(out) as tmp,
-    ):
+    with study_folder(out) as tmp:
         (tmp / "metrics.json").write_text(json.dumps(rows, indent=2) + "\n")
         (tmp / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.files import exclusive_lock, whole_folder
+from pipeline.files import study_folder
 from rig.config import RigConfig, load_rig_config, validate
 from rig.kinematics import joint_angles_from_total, tendon_commands_from_total
 from rig.schema import PositiveJointValues
@@ -155,13 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     weight = rows[-1]["nominal"]["weight_on_straight_mcp_nmm"]
     lines += ["", f"The weight on the MCP of the straight finger: {weight:.2f} N mm.", ""]
     out: Path = args.out
-    with (
-        exclusive_lock(
-            out.with_name(f".{out.name}.lock"),
-            lambda pid: RuntimeError(f"{out}: another run (pid {pid}) is writing it"),
-        ),
-        whole_folder(out) as tmp,
-    ):
+    with study_folder(out) as tmp:
         (tmp / "metrics.json").write_text(json.dumps(rows, indent=2) + "\n")
         (tmp / "table.md").write_text("\n".join(lines))
     print("\n".join(lines))

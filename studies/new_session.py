@@ -22,6 +22,7 @@ import pandas as pd
 from pipeline import align, calibrate, capture, extract
 from pipeline.config import compose, validate_config
 from pipeline.evaluate.metrics import Z95
+from pipeline.files import study_folder
 from rig.estimator import LiveEstimator
 from rig.estimator.artifact import list_versions
 from rig.estimator.session_calibration import ROUTINE_PHASES
@@ -166,12 +167,12 @@ def routine_lengths(args: argparse.Namespace) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend()
     fig.tight_layout()
-    args.out.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out / "routine_length.png", dpi=110)
     text = "# RMSE after the routine against its length (fresh twin sessions)\n\n" + "\n".join(
         lines
     )
-    (args.out / "routine_length.md").write_text(text + "\n")
+    with study_folder(args.out) as out:
+        fig.savefig(out / "routine_length.png", dpi=110)
+        (out / "routine_length.md").write_text(text + "\n")
     print(text)
 
 
@@ -195,15 +196,15 @@ def main() -> None:
         name = record_session(args.root, protocol, seed, args.routine_s)
         results[name] = evaluate_session(args.root, name, args.models, args.routine_s)
         print(f"{name}: done", flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "metrics.json").write_text(json.dumps(results, indent=2))
     text = (
         "# New sessions: the shipped models on fresh twin sessions (rows after the routine)\n\n"
         "Each cell: RMSE against truth / share inside the 95 % interval / share flagged valid.\n\n"
         + table(results)
         + "\n"
     )
-    (args.out / "table.md").write_text(text)
+    with study_folder(args.out) as out:
+        (out / "metrics.json").write_text(json.dumps(results, indent=2))
+        (out / "table.md").write_text(text)
     print(text)
 
 

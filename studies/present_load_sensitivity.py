@@ -17,6 +17,8 @@ from pathlib import Path
 
 import new_session
 
+from pipeline.files import study_folder
+
 ROOT = Path(__file__).resolve().parents[1]
 
 KEY = "rig.twin.motors.present_load"
@@ -47,8 +49,6 @@ def main() -> None:
                 args.root, name, args.models, args.routine_s
             )
         print(f"{label}: done", flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "metrics.json").write_text(json.dumps(results, indent=2))
     targets = sorted(next(iter(next(iter(results.values())).values()))["uncalibrated"])
     lines = [
         "# Sensitivity of the shipped models to the XL430 present load",
@@ -66,7 +66,9 @@ def main() -> None:
                 cells.append(f"{new_session.pooled(by_session, mode, t)['rmse']:.2f}")
             lines.append(f"| {label} | {mode} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
-    (args.out / "table.md").write_text(text)
+    with study_folder(args.out) as out:
+        (out / "metrics.json").write_text(json.dumps(results, indent=2))
+        (out / "table.md").write_text(text)
     print(text)
 
 

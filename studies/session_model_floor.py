@@ -21,6 +21,7 @@ from sklearn.ensemble import HistGradientBoostingRegressor
 
 from pipeline.calibrate import estimate_rows
 from pipeline.dataset.twin import twin_session
+from pipeline.files import study_folder
 from rig.estimator import load_all
 from rig.estimator.session_calibration import ROUTINE_PHASES, fit_session
 
@@ -177,12 +178,12 @@ def main(argv: list[str] | None = None) -> None:
         per_session[name] = session_errors(args.models, protocol, seed, args.skip_s)
         print(f"{name}: scored", flush=True)
     df = rmse_table(per_session)
-    args.out.mkdir(parents=True, exist_ok=True)
     text = markdown(df, args.skip_s, args.models)
-    (args.out / "table.md").write_text(text)
-    (args.out / "metrics.json").write_text(
-        json.dumps({"skip_s": args.skip_s, "rmse_deg": df.to_dict(orient="records")}, indent=1)
-    )
+    with study_folder(args.out) as out:
+        (out / "table.md").write_text(text)
+        (out / "metrics.json").write_text(
+            json.dumps({"skip_s": args.skip_s, "rmse_deg": df.to_dict(orient="records")}, indent=1)
+        )
     print(text)
 
 

@@ -27,6 +27,7 @@ from pipeline.calibrate.touch import later_rows, touch_data, touch_routine_rows
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
 from pipeline.dataset.twin import twin_session
+from pipeline.files import study_folder
 from rig.estimator import LiveEstimator
 from rig.estimator.artifact import list_versions
 from rig.touch import Mounting, contact_position_mm
@@ -406,10 +407,10 @@ def main() -> None:
     shutil.copytree(args.models, copy, ignore=shutil.ignore_patterns(".lock"))
     args.models = copy
     metrics = run(args)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     text = tables(metrics)
-    (args.out / "table.md").write_text(text + "\n")
+    with study_folder(args.out) as out:
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+        (out / "table.md").write_text(text + "\n")
     print(text)
 
 

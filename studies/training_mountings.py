@@ -25,7 +25,7 @@ from pipeline.dataset.twin import twin_session
 from pipeline.evaluate.deployed import fold_estimator
 from pipeline.evaluate.goals import load_goals
 from pipeline.evaluate.touch import MODES, figures, pooled, session_modes
-from pipeline.files import touch_recording
+from pipeline.files import study_folder, touch_recording
 from pipeline.run_all import TOUCH_ROUTINE
 from pipeline.runs import DEPLOY_FOLD, read_json
 from rig.estimator.session_calibration import ROUTINE_PHASES
@@ -191,9 +191,9 @@ def main() -> None:
             f"{t.removeprefix('theta_').removesuffix('_deg')} {cam[t]['rmse_truth']:.2f}"
             for t in TARGETS
         ) + f"  valid {min(cam[t]['valid'] for t in TARGETS):.3f}", flush=True)  # fmt: skip
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "metrics.json").write_text(json.dumps(results, indent=2) + "\n")
-    (args.out / "table.md").write_text(format_table(results, args.seeds) + "\n")
+    with study_folder(args.out) as out:
+        (out / "metrics.json").write_text(json.dumps(results, indent=2) + "\n")
+        (out / "table.md").write_text(format_table(results, args.seeds) + "\n")
     print(f"wrote {args.out / 'table.md'}")
 
 

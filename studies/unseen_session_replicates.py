@@ -26,6 +26,7 @@ from pipeline import evaluate, train
 from pipeline.config import compose
 from pipeline.evaluate.baselines import THESIS_FEATURES
 from pipeline.evaluate.touch import MODES
+from pipeline.files import study_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -137,10 +138,10 @@ def main() -> None:
             rows.append((seeds, m))
             _print_group(seeds, m)
     _print_summary(rows)
-    args.out.mkdir(parents=True, exist_ok=True)
     sessions = session_table(rows)
-    (args.out / "metrics.json").write_text(json.dumps(sessions, indent=2) + "\n")
-    (args.out / "table.md").write_text(format_table(sessions) + "\n\n" + mode_table(rows) + "\n")
+    with study_folder(args.out) as out:
+        (out / "metrics.json").write_text(json.dumps(sessions, indent=2) + "\n")
+        (out / "table.md").write_text(format_table(sessions) + "\n\n" + mode_table(rows) + "\n")
     print(f"wrote {args.out / 'table.md'}")
 
 

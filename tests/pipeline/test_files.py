@@ -6,13 +6,14 @@ Real processes racing on the same file through the stages' own atomic writers.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
 from pipeline.dataset import read_processed, write_processed
-from pipeline.files import write_json, write_parquet
+from pipeline.files import study_folder, write_json, write_parquet
 from tests.helpers.processed import processed_frame
 
 
@@ -49,3 +50,44 @@ def test_two_writers_leave_one_whole_output(tmp_path: Path, kind: str) -> None:
 
         assert json.loads(path.read_text())["writer"] in (1, 2)
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no temporaries left
+
+
+# -- a study's report folder --------------------------------------------------------------------
+def test_a_study_folder_keeps_the_other_modes_files_and_replaces_its_own(tmp_path: Path) -> None:
+    out = tmp_path / "reports" / "study"
+    with study_folder(out) as tmp:
+        (tmp / "table.md").write_text("first")
+    with study_folder(out) as tmp:  # another mode of the same study
+        (tmp / "other.md").write_text("other mode")
+    with study_folder(out) as tmp:
+        (tmp / "table.md").write_text("second")
+    assert {p.name: p.read_text() for p in out.iterdir()} == {
+        "table.md": "second",
+        "other.md": "other mode",
+    }
+    assert sorted(p.name for p in out.parent.iterdir()) == ["study"]  # no lock, no temporary
+
+
+def test_a_failed_study_leaves_its_folder_as_it_was(tmp_path: Path) -> None:
+    out = tmp_path / "study"
+    with study_folder(out) as tmp:
+        (tmp / "table.md").write_text("kept")
+        (tmp / "metrics.json").write_text("{}")
+    with pytest.raises(ZeroDivisionError), study_folder(out) as tmp:
+        (tmp / "table.md").write_text("half of a new set")
+        1 / 0  # noqa: B018 (the study failing between its files)
+    assert {p.name: p.read_text() for p in out.iterdir()} == {
+        "table.md": "kept",
+        "metrics.json": "{}",
+    }
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["study"]
+
+
+def test_a_second_writer_of_a_study_folder_is_refused_naming_the_first(tmp_path: Path) -> None:
+    out = tmp_path / "study"
+    with study_folder(out) as tmp:
+        (tmp / "table.md").write_text("first")
+        refused = pytest.raises(RuntimeError, match=rf"{out}: another run \(pid {os.getpid()}\)")
+        with refused, study_folder(out):
+            pass
+    assert (out / "table.md").read_text() == "first"
