@@ -40,6 +40,16 @@ STUDIES: tuple[tuple[str, str, str], ...] = (
     ),
     ("Present-load sensitivity", "present_load/table.md", "make study-present-load"),
     ("Hood springs under the finger's weight", "hood_springs/table.md", "make study-hood-springs"),
+    ("The daily path on fresh mountings", "daily_path/table.md", "make study-daily-path"),
+    ("Session models richer than the curve", "session_model/table.md", "make study-session-model"),
+    ("More training mountings", "training_mountings/table.md", "make study-mountings"),
+    ("Calibration by touch", "touch/table.md", "make study-touch"),
+    (
+        "The unseen-session protocol, replicated",
+        "unseen_session_replicates/table.md",
+        "make study-replicates",
+    ),
+    ("Fig. 8's level on the twin's pad", "fig8_level/table.md", "make study-fig8"),
 )
 EVALUATE_REPORT = "report.md"
 CONTROL_DIR = "control"

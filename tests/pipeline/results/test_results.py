@@ -169,13 +169,23 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
     ]
     for name in available_controllers():
         assert f'make control ARGS="controller={name}"' in commands
-    assert commands[-5:] == [
+    assert commands[-11:] == [
         "make study-new-session",
         "make study-fibre",
         "make study-fibre-contact",
         "make study-present-load",
         "make study-hood-springs",
+        "make study-daily-path",
+        "make study-session-model",
+        "make study-mountings",
+        "make study-touch",
+        "make study-replicates",
+        "make study-fig8",
     ]
+    # Every study that writes a table.md is on the page, by the command the Makefile knows.
+    makefile = (ROOT / "Makefile").read_text()
+    for command in commands[-11:]:
+        assert f"\n{command.removeprefix('make ')}:" in makefile
     text = summary.path.read_text()
     assert text.count("not run: `make ") == len(summary.sources)
     assert "\n## " not in text  # no section without a report behind it
