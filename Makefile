@@ -156,6 +156,10 @@ study-hood-springs: $(STAMP) ## The finger's weight against the hood springs: po
 study-fig8: $(STAMP) ## Fig. 8's level on the twin's pad: the grasp runs with a stiffer pad and a weaker force slope (reports/fig8_level/)
 	$(PY) studies/fig8_level.py $(ARGS)
 
+.PHONY: study-recipe-labels
+study-recipe-labels: $(STAMP) ## The thesis recipe against the camera labels' error: make all's one-session figure beside the twin report's (reports/recipe_labels/)
+	$(PY) studies/recipe_labels.py $(ARGS)
+
 .PHONY: study-present-load
 study-present-load: $(STAMP) ## The shipped models on fresh sessions with a worse XL430 present load
 	$(PY) studies/present_load_sensitivity.py $(ARGS)

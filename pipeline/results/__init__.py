@@ -50,6 +50,11 @@ STUDIES: tuple[tuple[str, str, str], ...] = (
         "make study-replicates",
     ),
     ("Fig. 8's level on the twin's pad", "fig8_level/table.md", "make study-fig8"),
+    (
+        "The thesis recipe against the camera labels' error",
+        "recipe_labels/table.md",
+        "make study-recipe-labels",
+    ),
 )
 EVALUATE_REPORT = "report.md"
 CONTROL_DIR = "control"

@@ -72,10 +72,13 @@ class ThesisFigures:
         return abs(self.ratio(key) - 1.0) <= TOLERANCE
 
 
-def _session(seed: int, overrides: tuple[str, ...]) -> pd.DataFrame:
-    from pipeline.dataset.twin import twin_session
+def _session(seed: int, overrides: tuple[str, ...], label_sigma_deg: float | None) -> pd.DataFrame:
+    from pipeline.dataset.twin import LABEL_SIGMA_DEG, twin_session
 
-    return twin_session(seed, "mixed", overrides=[*SESSION_OVERRIDES, *overrides])
+    sigma = LABEL_SIGMA_DEG if label_sigma_deg is None else label_sigma_deg
+    return twin_session(
+        seed, "mixed", overrides=[*SESSION_OVERRIDES, *overrides], label_sigma_deg=sigma
+    )
 
 
 def _fit_fold(df: pd.DataFrame, fold: Fold, model_cfg: dict, seed: int) -> float:
@@ -99,13 +102,20 @@ def unseen_folds(df: pd.DataFrame) -> list[Fold]:
 
 
 def measure_thesis_recipe(
-    overrides: tuple[str, ...] = (), seeds: tuple[int, ...] = SEEDS, n_jobs: int = 2, seed: int = 0
+    overrides: tuple[str, ...] = (),
+    seeds: tuple[int, ...] = SEEDS,
+    n_jobs: int = 2,
+    seed: int = 0,
+    label_sigma_deg: float | None = None,
 ) -> ThesisFigures:
     """Drive ``seeds`` through the twin and score the thesis recipe on the three protocols.
 
-    ``overrides`` are Hydra overrides of the sessions (``rig.twin...=``), e.g. an ablation.
+    ``overrides`` are Hydra overrides of the sessions (``rig.twin...=``), e.g. an ablation;
+    ``label_sigma_deg`` the camera labels' error per joint (default the label-error model's).
     """
-    frames = Parallel(n_jobs=n_jobs)(delayed(_session)(s, overrides) for s in seeds)
+    frames = Parallel(n_jobs=n_jobs)(
+        delayed(_session)(s, overrides, label_sigma_deg) for s in seeds
+    )
     df = pd.concat(frames, ignore_index=True)
     sessions = sorted(df["session"].unique())
     folds = thesis_protocol_folds(df, sessions, seed) + unseen_folds(df)

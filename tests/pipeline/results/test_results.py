@@ -169,7 +169,7 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
     ]
     for name in available_controllers():
         assert f'make control ARGS="controller={name}"' in commands
-    assert commands[-11:] == [
+    assert commands[-12:] == [
         "make study-new-session",
         "make study-fibre",
         "make study-fibre-contact",
@@ -181,10 +181,11 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
         "make study-touch",
         "make study-replicates",
         "make study-fig8",
+        "make study-recipe-labels",
     ]
     # Every study that writes a table.md is on the page, by the command the Makefile knows.
     makefile = (ROOT / "Makefile").read_text()
-    for command in commands[-11:]:
+    for command in commands[-12:]:
         assert f"\n{command.removeprefix('make ')}:" in makefile
     text = summary.path.read_text()
     assert text.count("not run: `make ") == len(summary.sources)
