@@ -411,7 +411,19 @@ def _two_random_figures(m: dict[str, Any]) -> list[str]:
             f": the thesis's three pooled sessions show the same (published "
             f"{three['thesis_rmse']:.2f}, here {_f(three['rmse_labels'])})"
         )
-    return [text + "."]
+    lines = [text + "."]
+    labels = (m.get("label_error") or {}).get(TOTAL)
+    if labels:
+        lines += [
+            "",
+            f"A recipe scored within one session is scored against labels it learnt from, so "
+            f"its figure follows their error: this run's camera labels err "
+            f"{_f(labels['rmse'])} deg RMS on the total against the truth, where the published "
+            "figure was scored against the thesis's Kinect labels and the twin is tuned with "
+            "the label-error model of `make twin-report`. `make study-recipe-labels` measures "
+            "the one-session figure against the labels' error.",
+        ]
+    return lines
 
 
 def _new_session_lines(ns: dict[str, Any]) -> list[str]:

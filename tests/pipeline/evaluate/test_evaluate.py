@@ -68,6 +68,9 @@ def test_report_has_every_method_protocol_and_the_thesis_figures(evaluated):
     text = (rep / "report.md").read_text()
     for figure in ("1.17", "2.36", "5.69", "Camera labels against the truth", "subsamples"):
         assert figure in text
+    # The one-session figure is said to follow the labels' error, with this run's own.
+    label_rms = on_disk["label_error"]["theta_total_deg"]["rmse"]
+    assert f"this run's camera labels err {label_rms:.2f} deg RMS on the total" in text
     for png in on_disk["figures"]:
         assert (rep / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert {
