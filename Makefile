@@ -140,6 +140,10 @@ study-fibre: $(STAMP) ## Posture models with and without the intensity ratio, on
 study-fibre-contact: $(STAMP) ## The same with the press deflecting the finger (contact torque on), trained and scored so
 	$(PY) studies/fibre_ablation.py --contact-torque $(ARGS)
 
+.PHONY: study-routine-trust
+study-routine-trust: $(STAMP) ## The session update trusting the routine more (its noise per bin scaled): RMSE and coverage on fresh mountings (reports/routine_trust/)
+	$(PY) studies/routine_trust.py $(ARGS)
+
 .PHONY: study-mountings
 study-mountings: $(STAMP) ## The daily path on fresh mountings after training on 4, 8 and 12 twin mountings (reports/training_mountings/)
 	$(PY) studies/training_mountings.py $(ARGS)

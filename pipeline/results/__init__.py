@@ -42,6 +42,7 @@ STUDIES: tuple[tuple[str, str, str], ...] = (
     ("Hood springs under the finger's weight", "hood_springs/table.md", "make study-hood-springs"),
     ("The daily path on fresh mountings", "daily_path/table.md", "make study-daily-path"),
     ("Session models richer than the curve", "session_model/table.md", "make study-session-model"),
+    ("How far to trust the routine", "routine_trust/table.md", "make study-routine-trust"),
     ("More training mountings", "training_mountings/table.md", "make study-mountings"),
     ("Calibration by touch", "touch/table.md", "make study-touch"),
     (

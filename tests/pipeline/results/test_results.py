@@ -169,7 +169,7 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
     ]
     for name in available_controllers():
         assert f'make control ARGS="controller={name}"' in commands
-    assert commands[-12:] == [
+    assert commands[-13:] == [
         "make study-new-session",
         "make study-fibre",
         "make study-fibre-contact",
@@ -177,6 +177,7 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
         "make study-hood-springs",
         "make study-daily-path",
         "make study-session-model",
+        "make study-routine-trust",
         "make study-mountings",
         "make study-touch",
         "make study-replicates",
@@ -185,7 +186,7 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
     ]
     # Every study that writes a table.md is on the page, by the command the Makefile knows.
     makefile = (ROOT / "Makefile").read_text()
-    for command in commands[-12:]:
+    for command in commands[-13:]:
         assert f"\n{command.removeprefix('make ')}:" in makefile
     text = summary.path.read_text()
     assert text.count("not run: `make ") == len(summary.sources)
