@@ -416,6 +416,21 @@ def study_folder(out: Path) -> Iterator[Path]:
         yield tmp
 
 
+def write_study(
+    out: Path,
+    text: str,
+    metrics: Any = None,
+    table: str = "table.md",
+    metrics_file: str = "metrics.json",
+) -> None:
+    """A study's page ``table`` and, unless ``metrics`` is None, its figures as JSON, into
+    ``out`` (:func:`study_folder`)."""
+    with study_folder(out) as tmp:
+        if metrics is not None:
+            (tmp / metrics_file).write_text(json.dumps(metrics, indent=2) + "\n")
+        (tmp / table).write_text(text if text.endswith("\n") else text + "\n")
+
+
 def replace_folder(new: Path, final: Path) -> None:
     """Put the whole folder ``new`` at ``final`` in one step; an old ``final`` is removed.
 

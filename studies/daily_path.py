@@ -13,7 +13,6 @@ docs/session_calibration.md ("Accuracy on the daily path").
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 from pathlib import Path
 from typing import Any
@@ -25,7 +24,7 @@ from pipeline import session
 from pipeline.calibrate import base_versions, estimate_rows
 from pipeline.config import compose, validate_config
 from pipeline.evaluate.metrics import Z95
-from pipeline.files import study_folder
+from pipeline.files import write_study
 from rig.estimator import LiveEstimator, load_all
 from rig.estimator.artifact import sha256_file
 from rig.estimator.session_calibration import ROUTINE_PHASES, SessionPrior, fit_session
@@ -652,9 +651,7 @@ def main() -> None:
                "joint_posterior_checks": joint_checks, "best_total": best[0],
                "curve_floor": floors, "loads_as_read": as_read, "invalid_rows": invalid,
                "mountings": mounts, "fibre_stretch": fibre}  # fmt: skip
-    with study_folder(args.out) as out:
-        (out / "table.md").write_text(doc)
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_study(args.out, doc, metrics)
     print(doc)
 
 

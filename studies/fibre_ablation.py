@@ -20,7 +20,7 @@ import new_session
 
 from pipeline import export, train
 from pipeline.config import compose, validate_config
-from pipeline.files import study_folder
+from pipeline.files import write_study
 from rig.estimator.artifact import list_versions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -189,12 +189,8 @@ def run_contact_torque(args: argparse.Namespace) -> None:
             print(f"{name}: done", flush=True)
     weights = {v: correction_weights(m) for v, m in variants.items()}
     text = contact_table(results, training, weights)
-    with study_folder(args.out) as out:
-        if not args.tables_only:
-            (out / metrics.name).write_text(
-                json.dumps({"training_sessions": training, **results}, indent=2)
-            )
-        (out / "contact_torque.md").write_text(text)
+    figures = None if args.tables_only else {"training_sessions": training, **results}
+    write_study(args.out, text, figures, "contact_torque.md", metrics.name)
     print(text)
 
 
@@ -228,9 +224,7 @@ def main() -> None:
                 args.sessions, name, models, args.routine_s
             )
     text = ablation_table(results)
-    with study_folder(args.out) as out:
-        (out / "metrics.json").write_text(json.dumps(results, indent=2))
-        (out / "table.md").write_text(text)
+    write_study(args.out, text, results)
     print(text)
 
 

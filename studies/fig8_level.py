@@ -12,7 +12,6 @@ split on the pad's static model; ``reports/fig8_level/``. See docs/controllers.m
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -20,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.config import compose, validate_config
-from pipeline.files import study_folder
+from pipeline.files import write_study
 from pipeline.grasp_report import THESIS_FIG8_LEVEL_V, rows_from_runs
 from pipeline.grasp_report.robustness import robust_counts, run_robustness
 from pipeline.grasp_report.runs import run_all
@@ -167,9 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     lines = table(rows)
     out = args.out
-    with study_folder(out) as tmp:
-        (tmp / "metrics.json").write_text(json.dumps(rows, indent=2) + "\n")
-        (tmp / "table.md").write_text("\n".join(lines) + "\n")
+    write_study(out, "\n".join(lines), rows)
     print("\n".join(lines))
     return 0
 

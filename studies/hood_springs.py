@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.files import study_folder
+from pipeline.files import write_study
 from rig.config import RigConfig, load_rig_config, validate
 from rig.kinematics import joint_angles_from_total, tendon_commands_from_total
 from rig.schema import PositiveJointValues
@@ -155,9 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     weight = rows[-1]["nominal"]["weight_on_straight_mcp_nmm"]
     lines += ["", f"The weight on the MCP of the straight finger: {weight:.2f} N mm.", ""]
     out: Path = args.out
-    with study_folder(out) as tmp:
-        (tmp / "metrics.json").write_text(json.dumps(rows, indent=2) + "\n")
-        (tmp / "table.md").write_text("\n".join(lines))
+    write_study(out, "\n".join(lines), rows)
     print("\n".join(lines))
     return 0
 

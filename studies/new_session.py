@@ -13,7 +13,6 @@ the routine (RMSE, 95 % coverage, share valid). Writes ``reports/new_session/tab
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +21,7 @@ import pandas as pd
 from pipeline import align, calibrate, capture, extract
 from pipeline.config import compose, validate_config
 from pipeline.evaluate.metrics import Z95
-from pipeline.files import study_folder
+from pipeline.files import study_folder, write_study
 from rig.estimator import LiveEstimator
 from rig.estimator.artifact import list_versions
 from rig.estimator.session_calibration import ROUTINE_PHASES
@@ -202,9 +201,7 @@ def main() -> None:
         + table(results)
         + "\n"
     )
-    with study_folder(args.out) as out:
-        (out / "metrics.json").write_text(json.dumps(results, indent=2))
-        (out / "table.md").write_text(text)
+    write_study(args.out, text, results)
     print(text)
 
 

@@ -12,12 +12,11 @@ docs/session_calibration.md ("Validity on a new mounting").
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import new_session
 
-from pipeline.files import study_folder
+from pipeline.files import write_study
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,9 +65,7 @@ def main() -> None:
                 cells.append(f"{new_session.pooled(by_session, mode, t)['rmse']:.2f}")
             lines.append(f"| {label} | {mode} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
-    with study_folder(args.out) as out:
-        (out / "metrics.json").write_text(json.dumps(results, indent=2))
-        (out / "table.md").write_text(text)
+    write_study(args.out, text, results)
     print(text)
 
 

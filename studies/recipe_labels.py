@@ -23,7 +23,7 @@ import pandas as pd
 
 from pipeline.dataset.twin import LABEL_SIGMA_DEG
 from pipeline.evaluate.report import THESIS_RMSE_DEG
-from pipeline.files import study_folder
+from pipeline.files import write_study
 from pipeline.twin_report.tuning import PROTOCOLS, SEEDS, measure_thesis_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,14 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     labels = label_error(args.processed, [f"twin-s{s}" for s in SEEDS])
     own = make_all_figures(args.metrics)
     lines = table(rows, labels, own)
-    with study_folder(args.out) as out:
-        (out / "metrics.json").write_text(
-            json.dumps(
-                {"recipe": rows, "make_all_label_rms_deg": labels, "make_all": own}, indent=2
-            )
-            + "\n"
-        )
-        (out / "table.md").write_text("\n".join(lines) + "\n")
+    figures = {"recipe": rows, "make_all_label_rms_deg": labels, "make_all": own}
+    write_study(args.out, "\n".join(lines), figures)
     print("\n".join(lines))
     return 0
 

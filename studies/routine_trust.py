@@ -13,7 +13,6 @@ routine against the truth: RMSE and the share inside the shipped 95 % interval. 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,7 @@ import numpy as np
 from pipeline.calibrate import estimate_rows
 from pipeline.dataset.twin import twin_session
 from pipeline.evaluate.metrics import Z95
-from pipeline.files import study_folder
+from pipeline.files import write_study
 from rig.estimator import load_all
 from rig.estimator.session_calibration import ROUTINE_PHASES, fit_session
 
@@ -135,9 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         per_session[name] = session_sums(args.models, protocol, seed, args.scales)
         print(f"{name}: scored", flush=True)
     lines = table(per_session, args.scales, args.models)
-    with study_folder(args.out) as out:
-        (out / "metrics.json").write_text(json.dumps(per_session, indent=1) + "\n")
-        (out / "table.md").write_text("\n".join(lines) + "\n")
+    write_study(args.out, "\n".join(lines), per_session)
     print("\n".join(lines))
     return 0
 

@@ -11,7 +11,6 @@ See docs/session_calibration.md ("A richer session model").
 from __future__ import annotations
 
 import argparse
-import json
 from functools import partial
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from sklearn.ensemble import HistGradientBoostingRegressor
 
 from pipeline.calibrate import estimate_rows
 from pipeline.dataset.twin import twin_session
-from pipeline.files import study_folder
+from pipeline.files import write_study
 from rig.estimator import load_all
 from rig.estimator.session_calibration import ROUTINE_PHASES, fit_session
 
@@ -179,11 +178,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{name}: scored", flush=True)
     df = rmse_table(per_session)
     text = markdown(df, args.skip_s, args.models)
-    with study_folder(args.out) as out:
-        (out / "table.md").write_text(text)
-        (out / "metrics.json").write_text(
-            json.dumps({"skip_s": args.skip_s, "rmse_deg": df.to_dict(orient="records")}, indent=1)
-        )
+    write_study(args.out, text, {"skip_s": args.skip_s, "rmse_deg": df.to_dict(orient="records")})
     print(text)
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import shutil
 from pathlib import Path
 
@@ -27,7 +26,7 @@ from pipeline.calibrate.touch import later_rows, touch_data, touch_routine_rows
 from pipeline.config import compose, validate_config
 from pipeline.dataset import processed_path, write_processed
 from pipeline.dataset.twin import twin_session
-from pipeline.files import study_folder
+from pipeline.files import write_study
 from rig.estimator import LiveEstimator
 from rig.estimator.artifact import list_versions
 from rig.touch import Mounting, contact_position_mm
@@ -408,9 +407,7 @@ def main() -> None:
     args.models = copy
     metrics = run(args)
     text = tables(metrics)
-    with study_folder(args.out) as out:
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
-        (out / "table.md").write_text(text + "\n")
+    write_study(args.out, text, metrics)
     print(text)
 
 

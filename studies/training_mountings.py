@@ -13,7 +13,6 @@ mounting's touch routine) uncalibrated, with ``none``, the camera and touch. Wri
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from joblib import Parallel, delayed
@@ -25,7 +24,7 @@ from pipeline.dataset.twin import twin_session
 from pipeline.evaluate.deployed import fold_estimator
 from pipeline.evaluate.goals import load_goals
 from pipeline.evaluate.touch import MODES, figures, pooled, session_modes
-from pipeline.files import study_folder, touch_recording
+from pipeline.files import touch_recording, write_study
 from pipeline.run_all import TOUCH_ROUTINE
 from pipeline.runs import DEPLOY_FOLD, read_json
 from rig.estimator.session_calibration import ROUTINE_PHASES
@@ -191,9 +190,7 @@ def main() -> None:
             f"{t.removeprefix('theta_').removesuffix('_deg')} {cam[t]['rmse_truth']:.2f}"
             for t in TARGETS
         ) + f"  valid {min(cam[t]['valid'] for t in TARGETS):.3f}", flush=True)  # fmt: skip
-    with study_folder(args.out) as out:
-        (out / "metrics.json").write_text(json.dumps(results, indent=2) + "\n")
-        (out / "table.md").write_text(format_table(results, args.seeds) + "\n")
+    write_study(args.out, format_table(results, args.seeds), results)
     print(f"wrote {args.out / 'table.md'}")
 
 

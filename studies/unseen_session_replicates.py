@@ -26,7 +26,7 @@ from pipeline import evaluate, train
 from pipeline.config import compose
 from pipeline.evaluate.baselines import THESIS_FEATURES
 from pipeline.evaluate.touch import MODES
-from pipeline.files import study_folder
+from pipeline.files import write_study
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -139,9 +139,7 @@ def main() -> None:
             _print_group(seeds, m)
     _print_summary(rows)
     sessions = session_table(rows)
-    with study_folder(args.out) as out:
-        (out / "metrics.json").write_text(json.dumps(sessions, indent=2) + "\n")
-        (out / "table.md").write_text(format_table(sessions) + "\n\n" + mode_table(rows) + "\n")
+    write_study(args.out, format_table(sessions) + "\n\n" + mode_table(rows), sessions)
     print(f"wrote {args.out / 'table.md'}")
 
 

@@ -1,10 +1,12 @@
 """Two writers of one output at once: the output is always one whole version, never a mix.
 
-Real processes racing on the same file through the stages' own atomic writers.
+Real processes racing on the same file through the stages' own atomic writers; and a study's
+report folder, written under its lock and replaced whole.
 """
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
 from pathlib import Path
@@ -13,7 +15,7 @@ import pandas as pd
 import pytest
 
 from pipeline.dataset import read_processed, write_processed
-from pipeline.files import study_folder, write_json, write_parquet
+from pipeline.files import study_folder, write_json, write_parquet, write_study
 from tests.helpers.processed import processed_frame
 
 
@@ -91,3 +93,13 @@ def test_a_second_writer_of_a_study_folder_is_refused_naming_the_first(tmp_path:
         with refused, study_folder(out):
             pass
     assert (out / "table.md").read_text() == "first"
+
+
+def test_a_study_writes_its_page_and_figures_and_a_page_alone_keeps_the_figures(tmp_path) -> None:
+    out = tmp_path / "study"
+    write_study(out, "| a |", {"rmse_deg": 0.5})
+    assert (out / "table.md").read_text() == "| a |\n"
+    assert json.loads((out / "metrics.json").read_text()) == {"rmse_deg": 0.5}
+    write_study(out, "| b |\n", None, "other.md")  # a page rewritten from figures on disk
+    assert (out / "other.md").read_text() == "| b |\n"
+    assert json.loads((out / "metrics.json").read_text()) == {"rmse_deg": 0.5}
