@@ -1,11 +1,10 @@
 """How far the session update should trust the routine: its noise per bin scaled down.
 
-The update weighs each routine bin by ``bin_noise_sd``, the rms of the later rows about their
-session's own routine curve (what the routine cannot show). This study calibrates the shipped
-models on fresh twin mountings (seeds 401-404, one per protocol, made as the session-model
-study makes them) with that noise scaled by 1, 0.5, 0.25 and 0.1, and scores the rows after the
-routine against the truth: RMSE and the share inside the shipped 95 % interval. Writes
-``reports/routine_trust/``. See docs/session_calibration.md ("How far to trust the routine").
+The update weighs each routine bin by ``bin_noise_sd`` (what the routine cannot show). The
+shipped models calibrated on fresh twin mountings (seeds 401-404, one per protocol, made as
+the session-model study makes them) with that noise scaled by 1, 0.5, 0.25 and 0.1: RMSE and
+coverage after the routine against the truth, and the scale the training run's own sessions
+would choose. Writes ``reports/routine_trust/``. See docs/session_calibration.md.
 
     python studies/routine_trust.py [--scales 1 0.5 0.25 0.1]
 """
@@ -18,13 +17,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from pipeline.calibrate import estimate_rows
 from pipeline.dataset.twin import twin_session
 from pipeline.evaluate.metrics import Z95
 from pipeline.files import write_study
+from pipeline.train.session_shift import session_calibration_priors
 from rig.estimator import load_all
-from rig.estimator.session_calibration import ROUTINE_PHASES, fit_session
+from rig.estimator.session_calibration import ROUTINE_PHASES, fit_session, known_values
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOLS = ("sweep", "random", "press", "mixed")
@@ -68,6 +69,53 @@ def session_sums(models: Path, protocol: str, seed: int, scales: list[float]) ->
     return out
 
 
+def loso_choice(run_dir: Path, scales: list[float]) -> dict[str, Any] | None:
+    """The scale the training sessions would choose per target: each leave-one-session-out
+    fold's held-out session calibrated under the other sessions' prior with each noise scale,
+    its mean squared error against the camera labels after its routine; the largest scale
+    within one standard error (across the sessions) of the best."""
+    folds = sorted((run_dir / "folds").glob("loso-*/predictions.parquet"))
+    if len(folds) < 3:
+        return None
+    preds = {f.parent.name: pd.read_parquet(f) for f in folds}
+    out: dict[str, Any] = {}
+    for target in TARGETS:
+        rows = {
+            n: (
+                p,
+                p[f"pred_{target}"].to_numpy(np.float64),
+                p[f"std_{target}"].to_numpy(np.float64),
+            )
+            for n, p in preds.items()
+        }
+        priors = session_calibration_priors(rows, target, intervals=False)
+        if priors is None:
+            continue
+        mse: dict[float, list[float]] = {k: [] for k in scales}
+        for n, (p, pred, _) in rows.items():
+            if n not in priors:
+                continue
+            routine = p["phase"].astype(str).isin(ROUTINE_PHASES).to_numpy()
+            y = np.where(p["label_ok"].to_numpy(bool), p[target].to_numpy(np.float64), np.nan)
+            d = p["direction"].to_numpy(np.float64)
+            known = known_values(target, p["phase"].to_numpy(), "camera", y)
+            for k in scales:
+                noise = k * priors[n].noise_sd("camera")
+                fit = fit_session(
+                    pred[routine], known[routine], priors[n], "camera", d[routine], noise_sd=noise
+                )
+                e = fit.apply(pred[~routine], 0.0, d[~routine])[0] - y[~routine]
+                mse[k].append(float(np.nanmean(e * e)))
+        best = min(scales, key=lambda k: np.mean(mse[k]))
+        se = float(np.std(mse[best]) / np.sqrt(len(mse[best])))
+        chosen = max(k for k in scales if np.mean(mse[k]) <= np.mean(mse[best]) + se)
+        out[target] = {
+            "chosen": chosen,
+            "rmse_deg": {f"{k:g}": float(np.sqrt(np.mean(mse[k]))) for k in scales},
+        }
+    return out
+
+
 def pooled(per_session: dict[str, Any], scale: str, target: str) -> dict[str, float]:
     """RMSE (deg) and 95 % coverage over every session's rows."""
     cells = [s[scale][target] for s in per_session.values()]
@@ -78,7 +126,9 @@ def pooled(per_session: dict[str, Any], scale: str, target: str) -> dict[str, fl
     }
 
 
-def table(per_session: dict[str, Any], scales: list[float], models: Path) -> list[str]:
+def table(
+    per_session: dict[str, Any], scales: list[float], models: Path, choice: dict[str, Any] | None
+) -> list[str]:
     """The study's page: pooled, then each session."""
     lines = [
         "# How far to trust the routine",
@@ -112,6 +162,26 @@ def table(per_session: dict[str, Any], scales: list[float], models: Path) -> lis
             f"- noise x {k:g}: RMSE goal met for {', '.join(met) or 'no target'}; coverage in "
             f"the band for {', '.join(covered) or 'no target'}."
         )
+    if choice:
+        lines += [
+            "",
+            "What the training sessions would choose (the run's leave-one-session-out folds: each "
+            "held-out session calibrated under the others' prior, RMSE against the camera labels "
+            "after its routine, deg; chosen: the largest scale within one standard error of the "
+            "best), and that choice on the fresh mountings above (RMSE / coverage):",
+            "",
+            "| target | "
+            + " | ".join(f"x {k:g}" for k in scales)
+            + " | chosen | fresh mountings |",
+            "|---|" + "---|" * (len(scales) + 2),
+        ]
+        for t, c in choice.items():
+            fresh = pooled(per_session, f"{c['chosen']:g}", t)
+            lines.append(
+                f"| {t} | "
+                + " | ".join(f"{c['rmse_deg'][f'{k:g}']:.3f}" for k in scales)
+                + f" | {c['chosen']:g} | {fresh['rmse']:.2f} / {fresh['coverage']:.3f} |"
+            )
     return lines
 
 
@@ -120,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--models", type=Path, default=ROOT / "models")
     ap.add_argument("--seeds", type=int, nargs=4, default=[401, 402, 403, 404])
     ap.add_argument("--scales", type=float, nargs="+", default=[1.0, 0.5, 0.25, 0.1])
+    ap.add_argument("--run", type=Path, default=ROOT / "outputs" / "fibercal-both")
     ap.add_argument("--out", type=Path, default=ROOT / "reports" / "routine_trust")
     args = ap.parse_args(argv)
     if not any(args.models.glob("*/versions.json")):
@@ -133,8 +204,9 @@ def main(argv: list[str] | None = None) -> int:
         name = f"{protocol}-s{seed}"
         per_session[name] = session_sums(args.models, protocol, seed, args.scales)
         print(f"{name}: scored", flush=True)
-    lines = table(per_session, args.scales, args.models)
-    write_study(args.out, "\n".join(lines), per_session)
+    choice = loso_choice(args.run, args.scales)
+    lines = table(per_session, args.scales, args.models, choice)
+    write_study(args.out, "\n".join(lines), {"sessions": per_session, "training_choice": choice})
     print("\n".join(lines))
     return 0
 
