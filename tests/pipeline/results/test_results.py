@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -184,10 +185,11 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
         "make study-fig8",
         "make study-recipe-labels",
     ]
-    # Every study that writes a table.md is on the page, by the command the Makefile knows.
+    # Every study of the Makefile is on the page, by the command the Makefile knows, but the
+    # one that only prints its tables (study-unseen).
     makefile = (ROOT / "Makefile").read_text()
-    for command in commands[-13:]:
-        assert f"\n{command.removeprefix('make ')}:" in makefile
+    targets = set(re.findall(r"^(study-[\w-]+):", makefile, flags=re.MULTILINE))
+    assert {c.removeprefix("make ") for c in commands[-13:]} == targets - {"study-unseen"}
     text = summary.path.read_text()
     assert text.count("not run: `make ") == len(summary.sources)
     assert "\n## " not in text  # no section without a report behind it
