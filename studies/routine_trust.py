@@ -44,18 +44,19 @@ def session_sums(models: Path, protocol: str, seed: int, scales: list[float]) ->
     label_ok = df["label_ok"].astype(bool).to_numpy()
     direction = df["direction"].to_numpy(np.float64)
     out: dict[str, Any] = {f"{k:g}": {} for k in scales}
+    bank = load_all(models)
     for target in TARGETS:
-        base = load_all(models).estimators[target]
-        prior = base.session_prior
+        # Each adapt replaces the last fit; the deployed estimate is read before the first.
+        est = bank.estimators[target]
+        prior = est.session_prior
         assert prior is not None
-        m = np.asarray(estimate_rows(base, df).value, np.float64)
+        m = np.asarray(estimate_rows(est, df).value, np.float64)
         truth = df[f"true_{target}"].to_numpy(np.float64)
         camera = np.where(label_ok & routine, df[target].to_numpy(np.float64), np.nan)
         for k in scales:
             fit = fit_session(
                 m, camera, prior, "camera", direction, noise_sd=k * prior.noise_sd("camera")
             )
-            est = load_all(models).estimators[target]
             est.adapt(fit)
             e = estimate_rows(est, df)
             err = np.asarray(e.value, np.float64)[after] - truth[after]

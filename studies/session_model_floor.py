@@ -82,17 +82,17 @@ def session_errors(models: Path, protocol: str, seed: int, skip_s: float) -> dic
     direction = df["direction"].to_numpy(np.float64)
     inputs = np.column_stack([df[c].to_numpy(np.float64) for c in INPUTS] + [direction])
     out: dict[str, dict] = {m: {} for m in MODES}
+    bank = load_all(models)
     for target in TARGETS:
-        base = load_all(models).estimators[target]
-        m = np.asarray(estimate_rows(base, df).value, np.float64)
+        est = bank.estimators[target]
+        m = np.asarray(estimate_rows(est, df).value, np.float64)  # deployed, before the adapt
         truth = df[f"true_{target}"].to_numpy(np.float64)
         camera = np.where(label_ok, df[target].to_numpy(np.float64), np.nan)
         fit = fit_session(
-            m, np.where(routine, camera, np.nan), base.session_prior, "camera", direction
+            m, np.where(routine, camera, np.nan), est.session_prior, "camera", direction
         )
-        calibrated = load_all(models).estimators[target]
-        calibrated.adapt(fit)
-        curve = np.asarray(estimate_rows(calibrated, df).value, np.float64)
+        est.adapt(fit)
+        curve = np.asarray(estimate_rows(est, df).value, np.float64)
         fitted = partial(corrected, curve, inputs)
 
         est = {
