@@ -18,9 +18,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import pandas as pd
-
 from pipeline.dataset.twin import LABEL_SIGMA_DEG
 from pipeline.evaluate.report import THESIS_RMSE_DEG
 from pipeline.files import write_study
@@ -30,26 +27,19 @@ ROOT = Path(__file__).resolve().parents[1]
 JOINTS = ("dip", "pip", "mcp", "total")
 
 
-def label_error(processed: Path, sessions: list[str]) -> dict[str, float] | None:
-    """RMS of the camera labels against the truth per joint (deg), on the rows a label kept."""
-    frames = [processed / f"{s}.parquet" for s in sessions]
-    if not all(f.is_file() for f in frames):
-        return None
-    df = pd.concat([pd.read_parquet(f) for f in frames], ignore_index=True)
-    ok = df["label_ok"].astype(bool)
-    out = {}
-    for j in JOINTS:
-        e = (df[f"theta_{j}_deg"] - df[f"true_theta_{j}_deg"])[ok].to_numpy(np.float64)
-        out[j] = float(np.sqrt(np.mean(e * e)))
-    return out
-
-
-def make_all_figures(metrics: Path) -> dict[str, float] | None:
-    """``make all``'s own recipe figures (against the labels, deg), if it has run."""
+def make_all_figures(metrics: Path) -> tuple[dict[str, float], dict[str, float]] | None:
+    """``make all``'s own recipe figures (against the labels, deg) and its camera labels' RMS
+    against the truth per joint (deg, as its evaluation measured them), if it has run."""
     if not metrics.is_file():
         return None
-    protocols = json.loads(metrics.read_text()).get("thesis_protocols", {})
-    return {k: float(protocols[k]["rmse_labels"]) for k in PROTOCOLS if k in protocols}
+    m = json.loads(metrics.read_text())
+    protocols = m.get("thesis_protocols", {})
+    own = {k: float(protocols[k]["rmse_labels"]) for k in PROTOCOLS if k in protocols}
+    errors = m.get("label_error", {})
+    labels = {
+        j: float(errors[f"theta_{j}_deg"]["rmse"]) for j in JOINTS if f"theta_{j}_deg" in errors
+    }
+    return own, labels
 
 
 def table(rows: list[dict[str, Any]], labels: dict | None, own: dict | None) -> list[str]:
@@ -74,11 +64,13 @@ def table(rows: list[dict[str, Any]], labels: dict | None, own: dict | None) -> 
     if own is not None:
         cells = " | ".join(f"{own[k]:.2f}" if k in own else "-" for k in keys)
         lines.append(f"| `make all` (rendered frames, marker labels) | {cells} |")
-    if labels is not None:
+    if labels:
         lines += [
             "",
             "`make all`'s marker labels against the truth, RMS (deg): "
-            + ", ".join(f"{j.upper() if j != 'total' else 'total'} {labels[j]:.3f}" for j in JOINTS)
+            + ", ".join(
+                f"{j.upper() if j != 'total' else 'total'} {v:.3f}" for j, v in labels.items()
+            )
             + ".",
         ]
     return lines
@@ -87,7 +79,6 @@ def table(rows: list[dict[str, Any]], labels: dict | None, own: dict | None) -> 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sigmas", type=float, nargs="+", default=[0.3, 0.1, 0.05, 0.0])
-    ap.add_argument("--processed", type=Path, default=ROOT / "data" / "processed")
     ap.add_argument(
         "--metrics", type=Path, default=ROOT / "reports" / "fibercal-both" / "metrics.json"
     )
@@ -107,8 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             + ", ".join(f"{k} {v:.2f}" for k, v in figures.rmse_deg.items()),
             flush=True,
         )
-    labels = label_error(args.processed, [f"twin-s{s}" for s in SEEDS])
-    own = make_all_figures(args.metrics)
+    own, labels = make_all_figures(args.metrics) or (None, None)
     lines = table(rows, labels, own)
     figures = {"recipe": rows, "make_all_label_rms_deg": labels, "make_all": own}
     write_study(args.out, "\n".join(lines), figures)
