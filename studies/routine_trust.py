@@ -23,7 +23,7 @@ from pipeline.calibrate import estimate_rows
 from pipeline.dataset.twin import twin_session
 from pipeline.evaluate.metrics import Z95
 from pipeline.files import write_study
-from pipeline.train.session_shift import session_calibration_priors
+from pipeline.train.session_shift import session_calibration_priors, smallest_within_one_se
 from rig.estimator import load_all
 from rig.estimator.session_calibration import ROUTINE_PHASES, fit_session, known_values
 
@@ -107,9 +107,10 @@ def loso_choice(run_dir: Path, scales: list[float]) -> dict[str, Any] | None:
                 )
                 e = fit.apply(pred[~routine], 0.0, d[~routine])[0] - y[~routine]
                 mse[k].append(float(np.nanmean(e * e)))
-        best = min(scales, key=lambda k: np.mean(mse[k]))
-        se = float(np.std(mse[best]) / np.sqrt(len(mse[best])))
-        chosen = max(k for k in scales if np.mean(mse[k]) <= np.mean(mse[best]) + se)
+        # The correction weight's rule, on the trust in the routine (1 / scale): the least
+        # trust within one standard error of the best.
+        by_trust = {1.0 / k: k for k in scales}
+        chosen = by_trust[smallest_within_one_se({t: mse[k] for t, k in by_trust.items()})]
         out[target] = {
             "chosen": chosen,
             "rmse_deg": {f"{k:g}": float(np.sqrt(np.mean(mse[k]))) for k in scales},
