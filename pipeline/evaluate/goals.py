@@ -106,6 +106,13 @@ def _verdict(cells: list[dict[str, Any]]) -> bool | None:
     return all(measured) if measured else None
 
 
+def _valid_cell(name: str, share: float | None, goal: float) -> dict[str, Any]:
+    """A share of valid rows against its goal, in per cent: a share just under 1 would print
+    as 1.00."""
+    pct = None if share is None else 100.0 * share
+    return _cell(name, pct, f">= {100 * goal:g}", "%", share is not None and share >= goal)
+
+
 def _in(band: list[float], v: Any) -> bool | None:
     return None if v is None or not np.isfinite(v) else band[0] <= v <= band[1]
 
@@ -135,11 +142,7 @@ def build_checks(m: dict[str, Any], goals: dict[str, Any]) -> dict[str, dict[str
     share, valid = d["min_valid_fraction"], m.get("daily_path_valid") or {}
     valid_cells = []
     for target in d["targets"]:
-        v = (valid.get(target) or {}).get("valid")
-        # In per cent: a share just under 1 would print as 1.00.
-        pct = None if v is None else 100.0 * v
-        valid_cells.append(_cell(target, pct, f">= {100 * share:g}", "%",
-                                 v is not None and v >= share))  # fmt: skip
+        valid_cells.append(_valid_cell(target, (valid.get(target) or {}).get("valid"), share))
     out["daily_path_valid"] = {
         "goal": f"share of rows the deployed estimator flags valid, {where}",
         "source": d["source"], "cells": valid_cells, "met": _verdict(valid_cells),
@@ -223,10 +226,7 @@ def touch_checks(touch: dict[str, Any], t: dict[str, Any]) -> dict[str, dict[str
         rmse.append(_cell(target, r, f"<= {limit:g}", "deg", r is not None and r <= limit))
         c = fig.get("coverage")
         cover.append(_cell(target, c, f"{lo:.2f}-{hi:.2f}", "", _in([lo, hi], c)))
-        v = fig.get("valid")
-        share = t["min_valid_fraction"]
-        valid.append(_cell(target, None if v is None else 100.0 * v, f">= {100 * share:g}", "%",
-                           v is not None and v >= share))  # fmt: skip
+        valid.append(_valid_cell(target, fig.get("valid"), t["min_valid_fraction"]))
     where = "an unseen session after a touch routine of its mounting, vs truth after its routine"
     out = {
         "touch_rmse": {"goal": f"RMSE, {where}", "cells": rmse},
