@@ -23,9 +23,13 @@ from pipeline.calibrate import estimate_rows
 from pipeline.dataset.twin import twin_session
 from pipeline.evaluate.metrics import Z95
 from pipeline.files import write_study
-from pipeline.train.session_shift import session_calibration_priors, smallest_within_one_se
+from pipeline.train.session_shift import (
+    after_routine_mse,
+    session_calibration_priors,
+    smallest_within_one_se,
+)
 from rig.estimator import load_all
-from rig.estimator.session_calibration import ROUTINE_PHASES, fit_session, known_values
+from rig.estimator.session_calibration import ROUTINE_PHASES, fit_session
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOLS = ("sweep", "random", "press", "mixed")
@@ -92,21 +96,7 @@ def loso_choice(run_dir: Path, scales: list[float]) -> dict[str, Any] | None:
         priors = session_calibration_priors(rows, target, intervals=False)
         if priors is None:
             continue
-        mse: dict[float, list[float]] = {k: [] for k in scales}
-        for n, (p, pred, _) in rows.items():
-            if n not in priors:
-                continue
-            routine = p["phase"].astype(str).isin(ROUTINE_PHASES).to_numpy()
-            y = np.where(p["label_ok"].to_numpy(bool), p[target].to_numpy(np.float64), np.nan)
-            d = p["direction"].to_numpy(np.float64)
-            known = known_values(target, p["phase"].to_numpy(), "camera", y)
-            for k in scales:
-                noise = k * priors[n].noise_sd("camera")
-                fit = fit_session(
-                    pred[routine], known[routine], priors[n], "camera", d[routine], noise_sd=noise
-                )
-                e = fit.apply(pred[~routine], 0.0, d[~routine])[0] - y[~routine]
-                mse[k].append(float(np.nanmean(e * e)))
+        mse = {k: after_routine_mse(rows, target, priors, noise_scale=k) for k in scales}
         # The correction weight's rule, on the trust in the routine (1 / scale): the least
         # trust within one standard error of the best.
         by_trust = {1.0 / k: k for k in scales}

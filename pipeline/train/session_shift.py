@@ -90,21 +90,37 @@ def choose_calibrated_weight(
         priors = session_calibration_priors(shrunk_preds, target, intervals=False)
         if priors is None or len(priors) < 4:  # "all" and three sessions, each from two
             return None
-        errors = []
-        for n, (p, pred, _) in shrunk_preds.items():
-            m = _routine_mask(p)
-            if n not in priors or not m.any() or m.all():
-                continue
-            y, d = _labels(p, target), _direction(p)
-            known = known_values(target, p["phase"].to_numpy(), mode, y)
-            fit = fit_session(pred[m], known[m], priors[n], mode, d[m])
-            e = fit.apply(pred[~m], 0.0, d[~m])[0] - y[~m]
-            if np.isfinite(e).any():
-                errors.append(float(np.nanmean(e * e)))
+        errors = after_routine_mse(shrunk_preds, target, priors, mode)
         if len(errors) < 3:
             return None
         mse[w] = errors
     return smallest_within_one_se(mse)
+
+
+def after_routine_mse(
+    preds: dict[str, tuple[pd.DataFrame, np.ndarray, np.ndarray]],
+    target: str,
+    priors: dict[str, SessionPrior],
+    mode: str = "camera",
+    noise_scale: float = 1.0,
+) -> list[float]:
+    """Each held-out session of ``preds`` (rows, deployed estimate, std) calibrated on its
+    routine with ``mode``'s labels under its prior in ``priors``, the update's noise per bin
+    scaled by ``noise_scale``: its mean squared error against the camera labels on its rows
+    after the routine, one entry per session with a routine and rows after it."""
+    errors = []
+    for n, (p, pred, _) in preds.items():
+        m = _routine_mask(p)
+        if n not in priors or not m.any() or m.all():
+            continue
+        y, d = _labels(p, target), _direction(p)
+        known = known_values(target, p["phase"].to_numpy(), mode, y)
+        noise = noise_scale * max(priors[n].noise_sd(mode), 1e-6)  # fit_session's own floor
+        fit = fit_session(pred[m], known[m], priors[n], mode, d[m], noise_sd=noise)
+        e = fit.apply(pred[~m], 0.0, d[~m])[0] - y[~m]
+        if np.isfinite(e).any():
+            errors.append(float(np.nanmean(e * e)))
+    return errors
 
 
 def shift_for_coverage(
