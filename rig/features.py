@@ -46,6 +46,10 @@ FEATURE_UNITS: dict[str, str] = {
 #: Flexor displacement change (mm) that flips the loading direction: about 2 motor ticks on the
 #: 8 mm pulley, above the encoder's read noise, far below one 5 deg sweep step.
 DIRECTION_DEADBAND_MM = 0.03
+#: Flexor travel (mm) over which the direction turns from one branch to the other once it has
+#: flipped: the sheath friction reverses over travel, not at once. Chosen on ``make all``'s
+#: sessions (``make study-direction``, docs/session_calibration.md "The turn at a reversal").
+DIRECTION_SLIP_MM = 0.2
 
 
 def tendon_mm_from_ticks(
@@ -231,54 +235,80 @@ def tendon_stretch_mm_from_loads(
 
 
 class DirectionTracker:
-    """Loading (+1) or unloading (-1) from the flexor displacement, with a deadband.
+    """The loading direction from the flexor displacement: +1 loading, -1 unloading.
 
-    The direction flips only once the displacement has moved ``deadband_mm`` against it from its
-    extreme, so encoder noise during a dwell does not chatter; it starts at +1 (loading).
+    The branch flips only once the displacement has moved ``deadband_mm`` against it from its
+    extreme, so encoder noise during a dwell does not chatter; the direction then turns to the
+    new branch over the travel, ``d <- b + (d - b) exp(-|dx| / slip_mm)`` (a Dahl state), the
+    way the sheath's friction reverses. It starts at +1 (loading); ``slip_mm=0`` turns at once.
 
     Examples
     --------
-    >>> d = DirectionTracker(deadband_mm=0.1)
+    >>> d = DirectionTracker(deadband_mm=0.1, slip_mm=0.0)
     >>> [d.update(x) for x in (0.0, 0.5, 1.0, 0.95, 0.8, 0.85, 1.0)]
-    [1, 1, 1, 1, -1, -1, 1]
+    [1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0]
+    >>> d = DirectionTracker(deadband_mm=0.1, slip_mm=0.2)
+    >>> [round(d.update(x), 2) for x in (0.0, 1.0, 0.95, 0.8, 0.6, 0.2)]
+    [1.0, 1.0, 1.0, -0.26, -0.73, -0.96]
     """
 
-    def __init__(self, deadband_mm: float = DIRECTION_DEADBAND_MM) -> None:
+    def __init__(
+        self, deadband_mm: float = DIRECTION_DEADBAND_MM, slip_mm: float = DIRECTION_SLIP_MM
+    ) -> None:
         self.deadband_mm = float(deadband_mm)
+        self.slip_mm = float(slip_mm)
+        for name, v in (("deadband_mm", self.deadband_mm), ("slip_mm", self.slip_mm)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"DirectionTracker: {name} must be a travel >= 0 mm, got {v}")
         self.reset()
 
     def reset(self) -> None:
         """Forget the history (a re-zero at the rest pose)."""
-        self.direction = 1
+        #: The branch (+1 or -1) and the direction turning towards it.
+        self.branch = 1
+        self.direction = 1.0
         self._extreme: float | None = None
+        self._last: float | None = None
+        self._at_extreme = 1.0
 
-    def update(self, flexor_mm: float) -> int:
+    def update(self, flexor_mm: float) -> float:
         """Feed one displacement (NaN is ignored) and return the current direction."""
         x = float(flexor_mm)
         if not np.isfinite(x):
             return self.direction
         if self._extreme is None:
-            self._extreme = x
-        elif self.direction > 0:
-            if x > self._extreme:
-                self._extreme = x
-            elif x < self._extreme - self.deadband_mm:
-                self.direction, self._extreme = -1, x
-        else:
-            if x < self._extreme:
-                self._extreme = x
-            elif x > self._extreme + self.deadband_mm:
-                self.direction, self._extreme = 1, x
+            self._extreme = self._last = x
+            self._at_extreme = self.direction
+            return self.direction
+        moved = abs(x - self._last) if self._last is not None else 0.0
+        self._last = x
+        beyond = x > self._extreme if self.branch > 0 else x < self._extreme
+        if beyond or abs(x - self._extreme) > self.deadband_mm:
+            if not beyond:
+                # Flipped: the whole travel from the extreme turns towards the new branch, at
+                # any sampling of it (the deadband only decides when the flip is seen).
+                self.branch = -self.branch
+                self.direction, moved = self._at_extreme, abs(x - self._extreme)
+            self.direction = self._turn(self.direction, moved)
+            self._extreme, self._at_extreme = x, self.direction
         return self.direction
+
+    def _turn(self, direction: float, moved_mm: float) -> float:
+        b = float(self.branch)
+        if self.slip_mm <= 0.0:
+            return b
+        return b + (direction - b) * math.exp(-moved_mm / self.slip_mm)
 
 
 def direction_from_flexor_mm(
-    flexor_mm: ArrayLike, deadband_mm: float = DIRECTION_DEADBAND_MM
-) -> NDArray[np.int8]:
+    flexor_mm: ArrayLike,
+    deadband_mm: float = DIRECTION_DEADBAND_MM,
+    slip_mm: float = DIRECTION_SLIP_MM,
+) -> NDArray[np.float64]:
     """:class:`DirectionTracker` over a whole series (the offline form of the same rule)."""
-    tracker = DirectionTracker(deadband_mm)
+    tracker = DirectionTracker(deadband_mm, slip_mm)
     x = np.asarray(flexor_mm, dtype=np.float64).ravel()
-    return np.fromiter((tracker.update(v) for v in x), dtype=np.int8, count=x.size)
+    return np.fromiter((tracker.update(v) for v in x), dtype=np.float64, count=x.size)
 
 
 #: Priors a model may learn its correction on (``model.prior``).

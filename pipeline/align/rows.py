@@ -399,7 +399,7 @@ def align_recording(rec: Recording, markers: pd.DataFrame, cfg: Config, session:
             "force_n": np.hypot(v["force_x_n"], v["force_z_n"]),
             **{c: labels[c].to_numpy(np.float64) for c in _LABELS[:4]},
             "label_ok": labels["label_ok"].fillna(False).to_numpy(bool),
-            "direction": np.ones(n, np.int8),
+            "direction": np.ones(n, np.float64),
             "phase": _phase_at(rec.phases, exposure_ns),
             # Beyond the schema: the motors' present loads (a tendon-tension proxy models may
             # take as inputs, as rig.estimator.front_end passes them), the stage, the exposure time.

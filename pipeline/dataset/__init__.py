@@ -41,7 +41,7 @@ COLUMNS: dict[str, str] = {
     "theta_mcp_deg": "f",
     "theta_total_deg": "f",
     "label_ok": "b",
-    "direction": "i",  # +1 loading, -1 unloading
+    "direction": "f",  # +1 loading, -1 unloading, turning between them (rig.features)
     "phase": "O",
 }
 

@@ -222,7 +222,7 @@ def _rows(
                 label_ok, noisy["dip"] + noisy["pip"] + noisy["mcp"], np.nan
             ),
             "label_ok": label_ok,
-            "direction": direction_from_flexor_mm(flexor_mm).astype(np.int64),
+            "direction": direction_from_flexor_mm(flexor_mm),
             # As align names them: "<kind>[<segment index>]".
             "phase": [f"{timeline.segments[i].kind}[{i}]" for i in phase_idx],
             "true_theta_dip_deg": true["dip"],

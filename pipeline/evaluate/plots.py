@@ -145,7 +145,7 @@ def make_plots(
     if len(sweep):
         fig, axes = plt.subplots(1, 2, figsize=(9, 3.8))
         for d, label in ((1, "loading"), (-1, "unloading")):
-            g = sweep[sweep["direction"] == d]
+            g = sweep[np.sign(sweep["direction"]) == d]
             axes[0].plot(g["flexor_mm"], g[angle], ".", ms=2, label=label)
             axes[1].plot(g[angle], g["intensity_ratio"], ".", ms=2, label=label)
         axes[0].set(xlabel="flexor travel (mm)", ylabel=f"{angle} (deg)", title="tendon loops")

@@ -26,7 +26,7 @@ from pipeline.export.model_card import unit_of
 from pipeline.runs import fold_dir, sha256_file
 from rig.config import default_rig
 from rig.estimator.artifact import SCHEMA_VERSION, canonical_json, sha256_bytes
-from rig.features import DIRECTION_DEADBAND_MM, FEATURE_UNITS
+from rig.features import DIRECTION_DEADBAND_MM, DIRECTION_SLIP_MM, FEATURE_UNITS
 
 
 def source_hashes(
@@ -59,6 +59,7 @@ def front_end_params(config: dict[str, Any]) -> dict[str, Any]:
     default = default_rig()
     return {
         "direction_deadband_mm": DIRECTION_DEADBAND_MM,
+        "direction_slip_mm": DIRECTION_SLIP_MM,
         "i0": "median of the rest-phase photodiode counts (rig.features.i0_from_rest_counts)",
         "motor": rig_cfg.get("motor") or dataclasses.asdict(default.motor),
         "board": rig_cfg.get("board") or dataclasses.asdict(default.board),

@@ -15,8 +15,10 @@ from typing import TYPE_CHECKING, Any
 from numpy.typing import ArrayLike
 
 from rig.config import BoardConfig, MotorConfig, default_rig, from_dict
+from rig.estimator.manifest import ArtifactError
 from rig.features import (
     DIRECTION_DEADBAND_MM,
+    DIRECTION_SLIP_MM,
     DirectionTracker,
     LoadSmoother,
     flexor_tension_change_n,
@@ -53,6 +55,9 @@ class StreamingFrontEnd:
         geometry; the repository's rig config when ``None``.
     direction_deadband_mm
         Deadband of the loading/unloading :class:`~rig.features.DirectionTracker`.
+    direction_slip_mm
+        Travel over which its direction turns after a flip (0: at once, as models trained on a
+        sign direction read it).
 
     Examples
     --------
@@ -74,6 +79,7 @@ class StreamingFrontEnd:
         tendon_compliance_mm_per_n: float | None = None,
         tension_source: str = "present_load",
         load_tau_s: float = 0.0,
+        direction_slip_mm: float = DIRECTION_SLIP_MM,
     ) -> None:
         if tension_source not in ("present_load", "load_cell"):
             raise ValueError(
@@ -87,7 +93,7 @@ class StreamingFrontEnd:
         self._tendon_force_n = math.nan
         self.motor = motor
         self.board = board
-        self.tracker = DirectionTracker(direction_deadband_mm)
+        self.tracker = DirectionTracker(direction_deadband_mm, direction_slip_mm)
         #: The present loads' low-pass before the stretch (``align.load_tau_s``, as trained).
         self.load_smoothers = (LoadSmoother(load_tau_s), LoadSmoother(load_tau_s))
         if tendon_compliance_mm_per_n is None:  # the prototype's fibre (configs/rig/common.yaml)
@@ -108,6 +114,13 @@ class StreamingFrontEnd:
     def from_artifact(cls, artifact: Artifact) -> StreamingFrontEnd:
         """The front end with the parameters a model was trained with (its ``front_end``)."""
         fe = artifact.meta.get("front_end", {})
+        # Written before the direction turned over travel: a sign.
+        slip = fe.get("direction_slip_mm", 0.0)
+        if isinstance(slip, bool) or not isinstance(slip, int | float) or not slip >= 0:
+            raise ArtifactError(
+                f"{artifact.path}: model.json front_end.direction_slip_mm is {slip!r} "
+                "(want a travel >= 0, mm)"
+            )
         motor = from_dict(MotorConfig, fe["motor"], "front_end.motor") if "motor" in fe else None
         board = from_dict(BoardConfig, fe["board"], "front_end.board") if "board" in fe else None
         return cls(
@@ -118,6 +131,7 @@ class StreamingFrontEnd:
             fe.get("tension_source", "present_load"),
             # Written before the loads were smoothed: as read.
             float(fe.get("load_tau_s", 0.0)),
+            float(slip),
         )
 
     @property

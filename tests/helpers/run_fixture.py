@@ -98,7 +98,7 @@ def twin_like_session(session: str, n_rows: int, seed: int) -> pd.DataFrame:
             "theta_mcp_deg": mcp,
             "theta_total_deg": total + label_error,
             "label_ok": True,
-            "direction": direction_from_flexor_mm(flexor).astype(np.int64),
+            "direction": direction_from_flexor_mm(flexor),
             "phase": "random",
             "true_theta_dip_deg": dip,
             "true_theta_pip_deg": pip,

@@ -44,9 +44,41 @@ def test_direction_ignores_noise_within_the_deadband() -> None:
     rng = np.random.default_rng(0)
     up = np.linspace(0, 5, 200)
     x = np.concatenate([up, up[::-1]]) + rng.normal(0, 0.005, 400)
-    d = direction_from_flexor_mm(x, deadband_mm=0.05)
+    d = direction_from_flexor_mm(x, deadband_mm=0.05, slip_mm=0.0)
     assert (d[:195] == 1).all() and (d[210:] == -1).all()
     assert np.count_nonzero(np.diff(d)) == 1
+
+
+def test_direction_turns_over_the_travel_after_a_reversal() -> None:
+    up, down = np.linspace(0, 4, 401), np.linspace(4, 0, 401)[1:]
+    d = direction_from_flexor_mm(np.concatenate([up, down]), deadband_mm=0.03, slip_mm=0.2)
+    turn = d[401:]
+    assert (d[:401] == 1).all()
+    assert np.all(np.diff(turn) <= 0)  # from loading, never back
+    travel = 4 - down
+    # Once flipped, the state is the Dahl law of the whole travel from the extreme.
+    past = travel > 0.031
+    np.testing.assert_allclose(turn[past], -1 + 2 * np.exp(-travel[past] / 0.2), atol=1e-9)
+    assert (turn[~past] == 1).all()  # inside the deadband: still loading
+    assert turn[-1] == pytest.approx(-1.0, abs=1e-6)
+
+
+def test_a_direction_without_a_travel_is_refused() -> None:
+    for kwargs in ({"slip_mm": -0.1}, {"slip_mm": float("nan")}, {"deadband_mm": -1.0}):
+        with pytest.raises(ValueError, match="must be a travel >= 0 mm"):
+            direction_from_flexor_mm([0.0, 1.0], **kwargs)
+
+
+def test_direction_depends_on_the_travel_not_the_sampling() -> None:
+    path = np.concatenate([np.linspace(0, 3, 61), np.linspace(3, 1, 41)[1:]])
+    fine = np.interp(np.linspace(0, len(path) - 1, 4 * len(path) - 3), np.arange(len(path)), path)
+    coarse_d = direction_from_flexor_mm(path, slip_mm=0.15)
+    fine_d = direction_from_flexor_mm(fine, slip_mm=0.15)
+    np.testing.assert_allclose(fine_d[::4], coarse_d, atol=1e-9)
+    with_gap = path.copy()
+    with_gap[70] = np.nan  # a missing reading leaves the state where it was
+    gap_d = direction_from_flexor_mm(with_gap, slip_mm=0.15)
+    assert gap_d[70] == gap_d[69]
 
 
 def test_front_end_passes_motor_loads_through_as_features() -> None:

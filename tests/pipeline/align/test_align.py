@@ -70,7 +70,9 @@ def test_dataset_schema_and_truth_columns(rows, session) -> None:
     feats = ["flexor_mm", "extensor_mm", "intensity_ratio", "photodiode_v", "force_n"]
     assert np.isfinite(rows[feats].to_numpy()).all()
     assert set(rows["phase"]) == {"rest[0]", "sweep[1]", "press[2]"}
-    assert set(rows["direction"]) == {-1, 1}
+    d = rows["direction"].to_numpy()
+    assert np.all(np.abs(d) <= 1) and set(np.sign(d)) == {-1, 1}
+    assert d.max() == 1.0 and d.min() < -0.99  # both branches reached, and turned between
 
 
 def test_labels_against_truth(rows) -> None:

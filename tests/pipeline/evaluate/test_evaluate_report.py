@@ -322,8 +322,9 @@ def test_touch_is_scored_beside_every_mode_on_the_same_rows(report) -> None:
             assert got["n"] == want["n"]
             assert got["rmse_truth"] == pytest.approx(want["rmse_truth"], rel=1e-6)
             # The estimator widens its interval past the training range, where the training's
-            # figures do not: a row or so more covered.
-            assert got["coverage"] == pytest.approx(want["coverage"], abs=0.01)
+            # figures do not: a few rows more covered (this small run's unloading never turns
+            # the direction fully round, the fresh session's does).
+            assert want["coverage"] - 0.002 <= got["coverage"] <= want["coverage"] + 0.02
         # The touches move the estimate: not the uncalibrated figure, not a camera one.
         fig = by_mode["touch"]
         assert fig["n"] == by_mode["uncalibrated"]["n"] and 0 < fig["valid"] <= 1

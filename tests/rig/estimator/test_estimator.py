@@ -186,6 +186,34 @@ def test_front_end_uses_the_align_functions(est: LiveEstimator) -> None:
     assert -1.0 in directions and directions[0] == 1.0
 
 
+def test_the_front_end_turns_the_direction_as_the_model_was_trained(est: LiveEstimator) -> None:
+    import dataclasses
+
+    from rig.estimator.manifest import ArtifactError
+    from rig.features import DIRECTION_SLIP_MM
+
+    written = est.artifact.meta["front_end"]
+    assert written["direction_slip_mm"] == DIRECTION_SLIP_MM > 0
+    assert StreamingFrontEnd.from_artifact(est.artifact).tracker.slip_mm == DIRECTION_SLIP_MM
+    # A model written before the direction turned read it as a sign: its front end does too.
+    older = {k: v for k, v in written.items() if k != "direction_slip_mm"}
+    art = dataclasses.replace(est.artifact, meta={**est.artifact.meta, "front_end": older})
+    fe = StreamingFrontEnd.from_artifact(art)
+    fe.rezero(0, 0, i0_counts=800.0)
+    ticks = ticks_from_mm(np.array([0.0, 2.0, 1.9, 1.5]), fe.motor)
+    seen = []
+    for i, t in enumerate(ticks):
+        fe.update_motors(t, 0, t_s=0.01 * i)
+        fe.update_photodiode(700, t_s=0.01 * i)
+        seen.append(fe.features()["direction"])
+    assert seen == [1.0, 1.0, -1.0, -1.0]
+    # A length that is no travel is refused at load, naming the key.
+    for bad in (-0.1, float("nan"), "0.2", True):
+        meta = {**est.artifact.meta, "front_end": {**written, "direction_slip_mm": bad}}
+        with pytest.raises(ArtifactError, match=r"front_end\.direction_slip_mm"):
+            StreamingFrontEnd.from_artifact(dataclasses.replace(est.artifact, meta=meta))
+
+
 def test_step_runs_the_front_end_and_never_raises(est: LiveEstimator) -> None:
     est = LiveEstimator.load(est.artifact.path)
     res = est.step(now_s=0.0)
