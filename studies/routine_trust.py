@@ -1,10 +1,10 @@
 """How far the session update should trust the routine: its noise per bin scaled down.
 
-The update weighs each routine bin by ``bin_noise_sd`` (what the routine cannot show). The
-shipped models calibrated on fresh twin mountings (seeds 401-404, one per protocol, made as
-the session-model study makes them) with that noise scaled by 1, 0.5, 0.25 and 0.1: RMSE and
-coverage after the routine against the truth, and the scale the training run's own sessions
-would choose. Writes ``reports/routine_trust/``. See docs/session_calibration.md.
+The update weighs each routine bin by ``bin_noise_sd`` (what the routine cannot show), scaled
+by what the training sessions chose (``noise_scale``). The shipped models calibrated on fresh
+twin mountings (seeds 401-404, one per protocol) with the measured noise scaled by 1, 0.5, 0.25
+and 0.1: RMSE and coverage after the routine against the truth, beside the scale the training
+run's own sessions choose. Writes ``reports/routine_trust/``. See docs/session_calibration.md.
 
     python studies/routine_trust.py [--scales 1 0.5 0.25 0.1]
 """
@@ -12,6 +12,7 @@ would choose. Writes ``reports/routine_trust/``. See docs/session_calibration.md
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,7 @@ from pipeline.files import write_study
 from pipeline.train.session_shift import (
     after_routine_mse,
     session_calibration_priors,
-    smallest_within_one_se,
+    shrunk,
 )
 from rig.estimator import load_all
 from rig.estimator.session_calibration import ROUTINE_PHASES, fit_session
@@ -58,9 +59,8 @@ def session_sums(models: Path, protocol: str, seed: int, scales: list[float]) ->
         truth = df[f"true_{target}"].to_numpy(np.float64)
         camera = np.where(label_ok & routine, df[target].to_numpy(np.float64), np.nan)
         for k in scales:
-            fit = fit_session(
-                m, camera, prior, "camera", direction, noise_sd=k * prior.noise_sd("camera")
-            )
+            measured = prior.bin_noise_sd if prior.bin_noise_sd is not None else 1.0
+            fit = fit_session(m, camera, prior, "camera", direction, noise_sd=k * measured)
             est.adapt(fit)
             e = estimate_rows(est, df)
             err = np.asarray(e.value, np.float64)[after] - truth[after]
@@ -74,35 +74,29 @@ def session_sums(models: Path, protocol: str, seed: int, scales: list[float]) ->
     return out
 
 
-def loso_choice(run_dir: Path, scales: list[float]) -> dict[str, Any] | None:
-    """The scale the training sessions would choose per target: each leave-one-session-out
-    fold's held-out session calibrated under the other sessions' prior with each noise scale,
-    its mean squared error against the camera labels after its routine; the largest scale
-    within one standard error (across the sessions) of the best."""
+def loso_choice(run_dir: Path, scales: list[float], models: Path) -> dict[str, Any] | None:
+    """Per target, the scale the training sessions choose, as training chooses it
+    (:func:`pipeline.train.session_shift.camera_trust` on the deployed estimate: each
+    leave-one-session-out fold's held-out session calibrated under the other sessions' prior,
+    the least trust within one standard error of the best, never below the routines' own
+    scatter of a bin), and each scale's RMSE against the camera labels after the routine."""
     folds = sorted((run_dir / "folds").glob("loso-*/predictions.parquet"))
     if len(folds) < 3:
         return None
     preds = {f.parent.name: pd.read_parquet(f) for f in folds}
+    bank = load_all(models)
     out: dict[str, Any] = {}
     for target in TARGETS:
-        rows = {
-            n: (
-                p,
-                p[f"pred_{target}"].to_numpy(np.float64),
-                p[f"std_{target}"].to_numpy(np.float64),
-            )
-            for n, p in preds.items()
-        }
+        weight = bank.estimators[target].correction_weight
+        rows = {n: (p, *shrunk(p, target, weight)) for n, p in preds.items()}
         priors = session_calibration_priors(rows, target, intervals=False)
         if priors is None:
             continue
-        mse = {k: after_routine_mse(rows, target, priors, noise_scale=k) for k in scales}
-        # The correction weight's rule, on the trust in the routine (1 / scale): the least
-        # trust within one standard error of the best.
-        by_trust = {1.0 / k: k for k in scales}
-        chosen = by_trust[smallest_within_one_se({t: mse[k] for t, k in by_trust.items()})]
+        # Each scale against the noise as measured, not the one the priors already chose.
+        measured = {n: dataclasses.replace(p, noise_scale={}) for n, p in priors.items()}
+        mse = {k: after_routine_mse(rows, target, measured, noise_scale=k) for k in scales}
         out[target] = {
-            "chosen": chosen,
+            "chosen": priors["all"].noise_scale.get("camera", 1.0),
             "rmse_deg": {f"{k:g}": float(np.sqrt(np.mean(mse[k]))) for k in scales},
         }
     return out
@@ -159,20 +153,26 @@ def table(
             "",
             "What the training sessions would choose (the run's leave-one-session-out folds: each "
             "held-out session calibrated under the others' prior, RMSE against the camera labels "
-            "after its routine, deg; chosen: the largest scale within one standard error of the "
-            "best), and that choice on the fresh mountings above (RMSE / coverage):",
+            "after its routine, deg; chosen as training chooses it: the largest scale within one "
+            "standard error of the best, not below the routines' own scatter of a bin), that "
+            "choice on the fresh mountings above (RMSE / coverage), and the scale the shipped "
+            "models carry (`noise_scale` of their prior):",
             "",
             "| target | "
             + " | ".join(f"x {k:g}" for k in scales)
-            + " | chosen | fresh mountings |",
-            "|---|" + "---|" * (len(scales) + 2),
+            + " | chosen | fresh mountings | shipped |",
+            "|---|" + "---|" * (len(scales) + 3),
         ]
+        bank = load_all(models)
         for t, c in choice.items():
             fresh = pooled(per_session, f"{c['chosen']:g}", t)
+            prior = bank.estimators[t].session_prior
+            shipped = prior.noise_scale.get("camera", 1.0) if prior is not None else float("nan")
             lines.append(
                 f"| {t} | "
                 + " | ".join(f"{c['rmse_deg'][f'{k:g}']:.3f}" for k in scales)
-                + f" | {c['chosen']:g} | {fresh['rmse']:.2f} / {fresh['coverage']:.3f} |"
+                + f" | {c['chosen']:g} | {fresh['rmse']:.2f} / {fresh['coverage']:.3f} "
+                f"| {shipped:g} |"
             )
     return lines
 
@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         name = f"{protocol}-s{seed}"
         per_session[name] = session_sums(args.models, protocol, seed, args.scales)
         print(f"{name}: scored", flush=True)
-    choice = loso_choice(args.run, args.scales)
+    choice = loso_choice(args.run, args.scales, args.models)
     lines = table(per_session, args.scales, args.models, choice)
     write_study(args.out, "\n".join(lines), {"sessions": per_session, "training_choice": choice})
     print("\n".join(lines))

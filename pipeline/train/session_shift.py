@@ -35,6 +35,9 @@ from rig.estimator.session_calibration import (
 
 #: Weights of the learned correction tried for unseen sessions (1: as trained, 0: prior alone).
 CORRECTION_WEIGHTS = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: Scales of the camera update's noise per bin tried (1: ``bin_noise_sd`` as measured; smaller
+#: trusts the routine's labels more), chosen per target by :func:`camera_trust`.
+NOISE_SCALES = (1.0, 0.5, 0.25, 0.1)
 
 
 def shrunk(p: pd.DataFrame, target: str, weight: float) -> tuple[np.ndarray, np.ndarray]:
@@ -121,6 +124,26 @@ def after_routine_mse(
         if np.isfinite(e).any():
             errors.append(float(np.nanmean(e * e)))
     return errors
+
+
+def camera_trust(
+    preds: dict[str, tuple[pd.DataFrame, np.ndarray, np.ndarray]],
+    target: str,
+    priors: dict[str, SessionPrior],
+    scales: tuple[float, ...] = NOISE_SCALES,
+) -> float:
+    """The camera update's noise scale of ``scales`` the sessions of ``preds`` choose:
+    each calibrated on its routine under its prior in ``priors`` (the others'), its mean squared
+    error after the routine (:func:`after_routine_mse`); the correction weight's rule on the
+    trust ``1 / scale``, the least trust within one standard error of the best. 1 where a
+    session cannot be scored."""
+    mse: dict[float, list[float]] = {}
+    for k in scales:
+        errors = after_routine_mse(preds, target, priors, "camera", noise_scale=k)
+        if len(errors) < len(preds):
+            return 1.0
+        mse[1.0 / k] = errors
+    return 1.0 / smallest_within_one_se(mse)
 
 
 def shift_for_coverage(
@@ -338,7 +361,7 @@ def session_calibration_priors(
         v = v[np.isfinite(v)]
         return float(np.sqrt(np.mean(v**2))) if v.size else MIN_PRIOR_SD
 
-    def prior_from(names: list[str], **interval: Any) -> SessionPrior:
+    def prior_from(names: list[str], noise: float = 1.0, **interval: Any) -> SessionPrior:
         w = np.array([free[n][0] for n in names])
         reached = np.array([free[n][1] for n in names])
         k = len(knots)
@@ -364,23 +387,39 @@ def session_calibration_priors(
             # a session, not the routine's own scatter about it (a free ramp's few hundredths
             # of a newton would make the update trust it for the presses too).
             bin_noise_sd=max(rms([residual[n] for n in names]), 1e-3),
+            noise_scale={} if noise == 1.0 else {"camera": noise},
             **interval,
         )
+
+    def trust(pool: list[str]) -> float:
+        # The camera update's noise scale the sessions of `pool` choose (camera_trust); 1 where
+        # they are too few for each to have a prior from two others. Never below the routines'
+        # own scatter of a bin about their curve: trusted further, the curve would follow the
+        # labels' noise from bin to bin.
+        if len(pool) < 3:
+            return 1.0
+        floor = rms([free[n][2] for n in pool]) / max(rms([residual[n] for n in pool]), 1e-3)
+        scales = tuple(k for k in NOISE_SCALES if k >= floor) or (1.0,)
+        sub = {n: preds[n] for n in pool}
+        priors = {n: prior_from([m for m in pool if m != n]) for n in pool}
+        return camera_trust(sub, target, priors, scales)
 
     out: dict[str, SessionPrior] = {}
     for name in [*usable, "all"]:
         others = [n for n in usable if n != name]
         if not others:
             continue
+        noise = trust(others)
         if not intervals:
-            out[name] = prior_from(others)
+            out[name] = prior_from(others, noise)
             continue
         pooled: dict[str, list[tuple[np.ndarray, ...]]] = {u: [] for u in INTERVAL_MODES}
         for n in others:
             # Each session sized with the prior of the sessions other than it.
             rest = [m for m in others if m != n] or others
             r = max(rms([residual[m] for m in rest]), 1e-3)
-            prior = prior_from(rest, residual_sd={u: r for u in INTERVAL_MODES})
+            # Sized as the update ships: with the trust the sessions of `others` chose.
+            prior = prior_from(rest, noise, residual_sd={u: r for u in INTERVAL_MODES})
             p, pred, net_std = preds[n]
             m, d, y = routine[n], _direction(p), _labels(p, target)
             later = ~m
@@ -401,6 +440,7 @@ def session_calibration_priors(
         }
         out[name] = prior_from(
             others,
+            noise,
             residual_sd={u: lam * r_all for u, lam in scale.items()},
             interval_scale=scale,
         )

@@ -10,6 +10,7 @@ equals the deployed one. See docs/session_calibration.md ("The update").
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -70,7 +71,8 @@ class SessionPrior:
     ``S`` the prior (uncalibrated) or the posterior covariance of the curve, both sized on the
     training sessions (:func:`pipeline.train.session_shift.session_calibration_priors`).
     ``bin_noise_sd`` is the std of one routine bin about the session's curve, the noise of the
-    update; without it the update takes ``residual_sd`` of its mode.
+    update; without it the update takes ``residual_sd`` of its mode. ``noise_scale[u]`` scales
+    it for an update with labels ``u`` (how far the training sessions said to trust them).
     """
 
     knots: tuple[float, ...]
@@ -83,6 +85,7 @@ class SessionPrior:
     bin_noise_sd: float | None = None
     #: The prior sd of the loop's half-width at each knot; None: one width for the range.
     direction_knot_sd: tuple[float, ...] | None = None
+    noise_scale: dict[str, float] = field(default_factory=dict)
 
     def covariance(self) -> NDArray[np.float64]:
         """The prior covariance of ``[w, v]`` (:func:`design`'s columns)."""
@@ -100,9 +103,10 @@ class SessionPrior:
 
     def noise_sd(self, labels: str) -> float:
         """Std of one routine bin about the session's curve, for an update with ``labels``."""
+        scale = float(self.noise_scale.get(labels, 1.0))
         if self.bin_noise_sd is not None:
-            return float(self.bin_noise_sd)
-        return float(self.residual_sd.get(labels, 0.0))
+            return scale * float(self.bin_noise_sd)
+        return scale * float(self.residual_sd.get(labels, 0.0))
 
     def predictive(self) -> SessionFit | None:
         """The uncalibrated interval as a fit with no data (zero curve, the prior's
@@ -137,13 +141,15 @@ class SessionPrior:
             out["bin_noise_sd"] = self.bin_noise_sd
         if self.direction_knot_sd is not None:
             out["direction_knot_sd"] = list(self.direction_knot_sd)
+        if self.noise_scale:
+            out["noise_scale"] = dict(self.noise_scale)
         return out
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> SessionPrior:
         """Read :meth:`to_json`; the keys added later (``knot_sd``, ``interval_scale``,
-        ``bin_noise_sd``, ``direction_knot_sd``) are optional, so older artifacts keep their
-        estimates and intervals."""
+        ``bin_noise_sd``, ``direction_knot_sd``, ``noise_scale``) are optional, so older
+        artifacts keep their estimates and intervals."""
         for key in ("knot_sd", "direction_knot_sd"):
             values = data.get(key)
             if values is not None and len(values) != len(data["knots"]):
@@ -153,6 +159,10 @@ class SessionPrior:
                 )
         knot_sd, direction_knot_sd = data.get("knot_sd"), data.get("direction_knot_sd")
         noise = data.get("bin_noise_sd")
+        scales = {str(k): float(v) for k, v in (data.get("noise_scale") or {}).items()}
+        for mode, v in scales.items():
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"session_calibration_prior.noise_scale.{mode}: {v} (want > 0)")
         return cls(
             tuple(float(v) for v in data["knots"]), float(data["curve_sd"]),
             float(data["direction_sd"]), float(data["bin_width"]),
@@ -161,6 +171,7 @@ class SessionPrior:
             {str(k): float(v) for k, v in (data.get("interval_scale") or {}).items()},
             None if noise is None else float(noise),
             None if direction_knot_sd is None else tuple(float(v) for v in direction_knot_sd),
+            scales,
         )  # fmt: skip
 
 

@@ -60,6 +60,18 @@ def test_the_shift_covers_95_percent_of_every_other_sessions_errors() -> None:
     assert shift_for_coverage(calm, T, 1.0) == 0.0
 
 
+def _timeline(rng: np.random.Generator, rest_direction: float) -> tuple[np.ndarray, ...]:
+    """A session's values (deg), directions and phases: the routine (a rest, one close and
+    release, labelled), then moves at random."""
+    n_rest, n_ramp, n_later = 60, 400, 1200
+    ramp = np.concatenate([np.linspace(0, 120, n_ramp // 2), np.linspace(120, 0, n_ramp // 2)])
+    y = np.concatenate([np.zeros(n_rest), ramp, rng.uniform(0, 120, n_later)])
+    direction = np.concatenate([np.full(n_rest, rest_direction), np.sign(np.gradient(ramp)),
+                                rng.choice([-1.0, 1.0], n_later)])  # fmt: skip
+    phase = ["rest[0]"] * n_rest + ["calibrate[1]"] * n_ramp + ["random[2]"] * n_later
+    return y, direction, np.asarray(phase)
+
+
 def _session(
     rng: np.random.Generator, offset: float, history_sd: float, fixes_sd: float = 0.0
 ) -> pd.DataFrame:
@@ -68,12 +80,7 @@ def _session(
     learns) and by an error of ``fixes_sd`` from row to row, which the network corrects; the
     network halves the offset but adds an error of ``history_sd`` from row to row of its own
     (what no curve over the estimate can learn)."""
-    n_rest, n_ramp, n_later = 60, 400, 1200
-    ramp = np.concatenate([np.linspace(0, 120, n_ramp // 2), np.linspace(120, 0, n_ramp // 2)])
-    y = np.concatenate([np.zeros(n_rest), ramp, rng.uniform(0, 120, n_later)])
-    direction = np.concatenate([np.zeros(n_rest), np.sign(np.gradient(ramp)),
-                                rng.choice([-1.0, 1.0], n_later)])  # fmt: skip
-    phase = ["rest[0]"] * n_rest + ["calibrate[1]"] * n_ramp + ["random[2]"] * n_later
+    y, direction, phase = _timeline(rng, 0.0)
     history = rng.normal(0, fixes_sd, y.size)
     prior = y + offset + history
     net = -0.5 * offset - history + rng.normal(0, history_sd, y.size)
@@ -101,3 +108,48 @@ def test_the_weight_for_the_daily_path_is_the_one_that_serves_it_after_the_routi
     assert choose_calibrated_weight(dict(list(preds.items())[:2]), T) is None
     assert choose_calibrated_weight({k: v.drop(columns=f"prior_{T}") for k, v in preds.items()},
                                     T) is None  # fmt: skip
+
+
+def _curved_session(
+    a: float, b: float, later_sd: float, later_curve: tuple | None
+) -> tuple[pd.DataFrame, np.ndarray, np.ndarray]:
+    """A session whose estimate ``m`` errs by the curve ``a + b m / 120`` on its labelled
+    routine and, after it, by ``later_curve`` (the same curve where None) plus a scatter of
+    ``later_sd`` that no curve over ``m`` can take: the same draws in every session, so the
+    sessions differ only by their curves."""
+    rng = np.random.default_rng(11)
+    m, direction, phase = _timeline(rng, 1.0)
+    la, lb = later_curve if later_curve is not None else (a, b)
+    routine = np.asarray(phase) != "random[2]"
+    err = np.where(routine, a + b * m / 120, la + lb * m / 120)
+    err = err + np.where(routine, rng.normal(0, 0.2, m.size), rng.normal(0, later_sd, m.size))
+    p = pd.DataFrame({T: m - err, "phase": phase, "direction": direction, "label_ok": True})
+    return p, m, np.full(m.size, 0.3)
+
+
+def test_the_camera_update_trusts_a_routine_that_shows_the_session_and_not_one_that_misleads() -> (
+    None
+):
+    """Later rows scattered widely about the routine's own curve make ``bin_noise_sd`` large;
+    where that curve is the session's, every held-out session is served better by trusting
+    the routine more and the training sessions choose it; where the later rows follow another
+    curve, trusting the routine more does not pay and the measured noise stays."""
+    from pipeline.train.session_shift import NOISE_SCALES, session_calibration_priors
+
+    curves = [(5.0, -6.0), (-4.0, 7.0), (6.0, 5.0), (-5.0, -7.0), (3.0, 6.0)]
+    shows = {f"loso-s{i}": _curved_session(a, b, 15.0, None) for i, (a, b) in enumerate(curves)}
+    priors = session_calibration_priors(shows, T, intervals=False)
+    assert priors is not None
+    assert priors["all"].noise_scale == {"camera": min(NOISE_SCALES)}
+    assert priors["all"].noise_sd("camera") == pytest.approx(
+        min(NOISE_SCALES) * priors["all"].bin_noise_sd
+    )
+    assert priors["all"].noise_sd("none") == pytest.approx(priors["all"].bin_noise_sd)
+    misleads = {
+        f"loso-s{i}": _curved_session(a, b, 15.0, (-a, -b)) for i, (a, b) in enumerate(curves)
+    }
+    priors = session_calibration_priors(misleads, T, intervals=False)
+    assert priors is not None and priors["all"].noise_scale == {}
+    # Too few sessions to choose (each needs a prior from two others): as measured.
+    three = dict(list(shows.items())[:2])
+    assert session_calibration_priors(three, T, intervals=False)["all"].noise_scale == {}

@@ -100,6 +100,16 @@ def test_fit_and_prior_round_trip_through_json() -> None:
     assert SessionPrior.from_json(sized.to_json()) == sized
     with pytest.raises(ValueError, match="knot_sd: 3 values for 7 knots"):
         SessionPrior.from_json({**sized.to_json(), "knot_sd": [1.0, 2.0, 3.0]})
+    trusting = dataclasses.replace(sized, noise_scale={"camera": 0.25})
+    assert SessionPrior.from_json(trusting.to_json()) == trusting
+    assert trusting.noise_sd("camera") == pytest.approx(0.1) and trusting.noise_sd("none") == 0.4
+    # The trusted update moves further towards the routine than the measured noise lets it.
+    far, near = (fit_session(pred, truth, p, "camera", direction) for p in (sized, trusting))
+    err = [np.sqrt(np.mean((f.apply(pred, 0.0, direction)[0] - truth) ** 2)) for f in (far, near)]
+    assert err[1] < err[0]
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match=r"noise_scale\.camera"):
+            SessionPrior.from_json({**trusting.to_json(), "noise_scale": {"camera": bad}})
 
 
 def test_older_priors_and_fits_read_as_before() -> None:
