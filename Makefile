@@ -144,6 +144,10 @@ study-fibre-contact: $(STAMP) ## The same with the press deflecting the finger (
 study-routine-trust: $(STAMP) ## The session update trusting the routine more (its noise per bin scaled): RMSE and coverage on fresh mountings (reports/routine_trust/)
 	$(PY) studies/routine_trust.py $(ARGS)
 
+.PHONY: study-direction
+study-direction: $(STAMP) ## How far the loading direction turns over the travel after a reversal: the training sessions' choice, fresh mountings (reports/direction_slip/)
+	$(PY) studies/direction_slip.py $(ARGS)
+
 .PHONY: study-mountings
 study-mountings: $(STAMP) ## The daily path on fresh mountings after training on 4, 8 and 12 twin mountings (reports/training_mountings/)
 	$(PY) studies/training_mountings.py $(ARGS)

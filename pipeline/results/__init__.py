@@ -43,6 +43,7 @@ STUDIES: tuple[tuple[str, str, str], ...] = (
     ("The daily path on fresh mountings", "daily_path/table.md", "make study-daily-path"),
     ("Session models richer than the curve", "session_model/table.md", "make study-session-model"),
     ("How far to trust the routine", "routine_trust/table.md", "make study-routine-trust"),
+    ("The turn at a reversal", "direction_slip/table.md", "make study-direction"),
     ("More training mountings", "training_mountings/table.md", "make study-mountings"),
     ("Calibration by touch", "touch/table.md", "make study-touch"),
     (

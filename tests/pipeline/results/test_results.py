@@ -170,7 +170,7 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
     ]
     for name in available_controllers():
         assert f'make control ARGS="controller={name}"' in commands
-    assert commands[-13:] == [
+    assert commands[-14:] == [
         "make study-new-session",
         "make study-fibre",
         "make study-fibre-contact",
@@ -179,6 +179,7 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
         "make study-daily-path",
         "make study-session-model",
         "make study-routine-trust",
+        "make study-direction",
         "make study-mountings",
         "make study-touch",
         "make study-replicates",
@@ -189,7 +190,7 @@ def test_with_nothing_run_every_report_says_which_command_writes_it(tmp_path: Pa
     # one that only prints its tables (study-unseen).
     makefile = (ROOT / "Makefile").read_text()
     targets = set(re.findall(r"^(study-[\w-]+):", makefile, flags=re.MULTILINE))
-    assert {c.removeprefix("make ") for c in commands[-13:]} == targets - {"study-unseen"}
+    assert {c.removeprefix("make ") for c in commands[-14:]} == targets - {"study-unseen"}
     text = summary.path.read_text()
     assert text.count("not run: `make ") == len(summary.sources)
     assert "\n## " not in text  # no section without a report behind it
