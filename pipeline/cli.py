@@ -153,9 +153,11 @@ def _raise_interrupted(signum: int, frame: Any) -> None:
 
 
 @contextlib.contextmanager
-def _sigterm_interrupts() -> Iterator[None]:
+def _sigterm_interrupts(restore: bool = True) -> Iterator[None]:
     """SIGTERM raises :class:`Interrupted` in the main thread for the block (elsewhere, or
-    where a handler of the program's own is set, nothing changes)."""
+    where a handler of the program's own is set, nothing changes); ``restore=False`` leaves
+    it so after the block, for a process about to end (a signal between the block and the
+    end is then still told, not Python's silent death by SIGTERM)."""
     import threading
 
     if threading.current_thread() is not threading.main_thread():
@@ -169,7 +171,8 @@ def _sigterm_interrupts() -> Iterator[None]:
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if restore:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _interrupted(exc: KeyboardInterrupt) -> SystemExit:
@@ -192,7 +195,7 @@ def run_cli(main: Callable[[], Any], argv: list[str] | None = None) -> None:
             raise SystemExit(EXIT_CONFIG) from None
     try:
         with (
-            _sigterm_interrupts(),
+            _sigterm_interrupts(restore=argv is not None),
             _one_job_compose(args) if one_job else contextlib.nullcontext(),
         ):
             main()
