@@ -268,7 +268,7 @@ class DirectionTracker:
         self.branch = 1
         self.direction = 1.0
         self._extreme: float | None = None
-        self._last: float | None = None
+        self._last = math.nan
         self._at_extreme = 1.0
 
     def update(self, flexor_mm: float) -> float:
@@ -280,8 +280,7 @@ class DirectionTracker:
             self._extreme = self._last = x
             self._at_extreme = self.direction
             return self.direction
-        moved = abs(x - self._last) if self._last is not None else 0.0
-        self._last = x
+        moved, self._last = abs(x - self._last), x
         beyond = x > self._extreme if self.branch > 0 else x < self._extreme
         if beyond or abs(x - self._extreme) > self.deadband_mm:
             if not beyond:
@@ -295,7 +294,7 @@ class DirectionTracker:
 
     def _turn(self, direction: float, moved_mm: float) -> float:
         b = float(self.branch)
-        if self.slip_mm <= 0.0:
+        if self.slip_mm == 0.0:
             return b
         return b + (direction - b) * math.exp(-moved_mm / self.slip_mm)
 

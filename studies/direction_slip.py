@@ -26,7 +26,7 @@ from pipeline.files import write_study
 from pipeline.train.session_shift import (
     after_routine_mse,
     session_calibration_priors,
-    smallest_within_one_se,
+    within_one_se,
 )
 from rig.estimator import load_all
 from rig.estimator.session_calibration import ROUTINE_PHASES, fit_session
@@ -73,18 +73,14 @@ def training_choice(run_dir: Path, slips: list[float]) -> dict[str, Any] | None:
             mse[slip][target] = after_routine_mse(by_fold, target, priors)
             priors_all[slip][target] = priors["all"]
     summed = {s: list(np.sum([mse[s][t] for t in TARGETS], axis=0)) for s in slips}
-    chosen = smallest_within_one_se(summed)
-    best = min(summed, key=lambda s: np.mean(summed[s]))
-    se = float(np.std(summed[best]) / np.sqrt(len(summed[best])))
+    close = within_one_se(summed)
     return {
-        "chosen": chosen,
+        "chosen": min(close),
         "rmse_deg": {
             f"{s:g}": {t: float(np.sqrt(np.mean(mse[s][t]))) for t in TARGETS} for s in slips
         },
         "summed_mse": {f"{s:g}": float(np.mean(summed[s])) for s in slips},
-        "within_one_se": {
-            f"{s:g}": bool(np.mean(summed[s]) <= np.mean(summed[best]) + se) for s in slips
-        },
+        "within_one_se": {f"{s:g}": s in close for s in slips},
         "priors": priors_all,
     }
 

@@ -69,12 +69,17 @@ def choose_weight(preds: list[pd.DataFrame], target: str) -> float:
     return smallest_within_one_se(mse)
 
 
-def smallest_within_one_se(mse: dict[float, list[float]]) -> float:
-    """The smallest weight whose mean of ``mse`` (one entry per session) is within one
-    standard error, across the sessions, of the best weight's mean."""
+def within_one_se(mse: dict[float, list[float]]) -> list[float]:
+    """The keys whose mean of ``mse`` (one entry per session) is within one standard error,
+    across the sessions, of the best key's mean."""
     best = min(mse, key=lambda w: np.mean(mse[w]))
     se = float(np.std(mse[best]) / np.sqrt(len(mse[best])))
-    return min(w for w in mse if np.mean(mse[w]) <= np.mean(mse[best]) + se)
+    return [w for w in mse if np.mean(mse[w]) <= np.mean(mse[best]) + se]
+
+
+def smallest_within_one_se(mse: dict[float, list[float]]) -> float:
+    """The smallest weight of :func:`within_one_se`."""
+    return min(within_one_se(mse))
 
 
 def choose_calibrated_weight(

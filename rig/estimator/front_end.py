@@ -116,7 +116,12 @@ class StreamingFrontEnd:
         fe = artifact.meta.get("front_end", {})
         # Written before the direction turned over travel: a sign.
         slip = fe.get("direction_slip_mm", 0.0)
-        if isinstance(slip, bool) or not isinstance(slip, int | float) or not slip >= 0:
+        # The tracker's own rule (a finite travel >= 0), told here as the artifact's fault.
+        if (
+            isinstance(slip, bool)
+            or not isinstance(slip, int | float)
+            or not (math.isfinite(slip) and slip >= 0)
+        ):
             raise ArtifactError(
                 f"{artifact.path}: model.json front_end.direction_slip_mm is {slip!r} "
                 "(want a travel >= 0, mm)"
