@@ -433,7 +433,7 @@ def top_of_sweep(seed: int) -> dict[str, float]:
     state, prev = rest, (0.0, 0.0)
     for k in np.linspace(0.0, 1.0, 61)[1:]:
         xf, xe = k * flexor_mm, k * extensor_mm
-        gf, ge = world.friction.update(xf - prev[0], xe - prev[1])
+        gf, ge = world.friction.update(xf - prev[0], xe - prev[1], state)
         state, prev = world.statics.solve(xf, xe, state.theta_rad, gf, ge), (xf, xe)
     compliance = cfg.finger.tendon_compliance_mm_per_n
     return {"rest_n": rest.flexor_n, "top_n": state.flexor_n,

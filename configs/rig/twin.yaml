@@ -45,8 +45,13 @@ twin:
     flexor_mu_wrap: 1.1
     extensor_mu_wrap: 1.0
     jitter_frac: 0.5              # per session (tuned 0.2 -> 0.5: sheath wear and seating)
-    # Travel to reverse the friction direction (assumed: sheath compliance; tuned 0.3 -> 0.5
-    # with the friction above, a wider loop).
+    # stick: inside the capstan band exp(-mu wrap) .. exp(mu wrap) the tendon sticks in its
+    # sheath and the joint side keeps its tension (Euler-Eytelwein; rig.twin.finger.SheathFriction);
+    # dahl: the ratio turns with the travel over slip_mm, which raises the joint-side tension as
+    # the motor releases (the twin before the band; kept for comparison).
+    model: stick
+    # dahl only: travel to reverse the friction direction (assumed: sheath compliance; tuned
+    # 0.3 -> 0.5 with the friction above, a wider loop).
     slip_mm: 0.5
 
   motors:

@@ -33,6 +33,10 @@ TUNING_CHANGES: tuple[tuple[str, str, str, str], ...] = (
      "at 0.75 once the weighted finger's stiffer hood springs came in, and 0.62 on make all's "
      "rendered sessions at 0.9"),
     ("twin.friction.slip_mm", "0.3", "0.5", "a wider friction loop with the friction above"),
+    ("twin.friction.model", "dahl", "stick",
+     "the Dahl ratio turned with the travel and raised the joint-side tension as the motor "
+     "released, so a tight mounting closed further on release; inside the capstan band the "
+     "tendon sticks (test_sheath_friction.py)"),
     ("twin.friction.jitter_frac", "0.2 -> 0.4", "0.5", "sheath wear and seating per session"),
     ("twin.finger.geometry_jitter_frac", "0.02 -> 0.17", "0.25",
      "session-to-session spread of the effective moment arms, the largest lever on the unseen "

@@ -50,7 +50,7 @@ class TwinFinger:
 
 @dataclass
 class TwinFriction:
-    """Sheath friction on each tendon: capstan ratio with a Dahl (rate-independent) state."""
+    """Sheath friction on each tendon: the capstan band, stuck inside it (or a Dahl state)."""
 
     enabled: bool
     #: Capstan exponent ``mu * wrap`` of each tendon path through the sheaths.
@@ -58,8 +58,12 @@ class TwinFriction:
     extensor_mu_wrap: float = field(metadata=nonneg())
     #: Relative spread of the friction drawn per session (1 sigma).
     jitter_frac: float = field(metadata=_FRACTION)
-    #: Tendon travel over which the friction direction reverses (Dahl slip length), mm.
+    #: Tendon travel over which the friction direction reverses (Dahl slip length), mm;
+    #: ``model="dahl"`` only.
     slip_mm: float = field(metadata=positive())
+    #: ``stick``: the joint side holds its tension until the motor side leaves the capstan band
+    #: (:class:`rig.twin.finger.SheathFriction`); ``dahl``: the ratio follows the travel.
+    model: str = field(default="stick", metadata={"choices": ("stick", "dahl")})
 
 
 @dataclass

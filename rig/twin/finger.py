@@ -1,8 +1,8 @@
 """Finger statics: joint springs against two elastic tendons, with sheath friction and a tip load.
 
 The underactuated finger settles where the spring torques balance the tendon torques through
-the Table 6 moment arms (eq. 32), with the fibre's ``E(F)``, capstan sheath friction with a Dahl
-state and the links' weight from the parameters the chain dynamics use
+the Table 6 moment arms (eq. 32), with the fibre's ``E(F)``, capstan sheath friction (the tendon
+stuck inside the capstan band) and the links' weight from the parameters the chain dynamics use
 (:class:`rig.dynamics.FingerDynamics`). The equation and its terms: docs/twin.md, "The
 finger's statics".
 """
@@ -480,25 +480,60 @@ def _solve_spd(a: list[list[float]], b: list[float]) -> list[float]:
 
 
 class SheathFriction:
-    """Dahl state of each tendon's sliding direction and the capstan ratios it gives.
+    """Capstan ratio ``g`` of each tendon's sheath: joint-side over motor-side tension.
 
-    ``s`` tends to +1 while the tendon slides towards its motor and to -1 the other way, over
-    ``slip_mm`` of travel; the joint-side tension is ``exp(-mu_wrap * s)`` times the motor side.
+    Euler-Eytelwein bounds it, ``exp(-mu_wrap) <= g <= exp(mu_wrap)``: the lower end while the
+    tendon slides towards its motor (loading), the upper while it slides away. ``stick`` (the
+    default): between them the tendon sticks in the sheath and the joint side keeps its tension,
+    so on a reversal the motor side unloads through the band before the finger moves.
+    ``dahl``: ``g = exp(-mu_wrap * s)``, ``s`` a Dahl state of the travel that turns over
+    ``slip_mm``; it lets the joint side gain tension as the motor releases (docs/twin.md).
     """
 
-    def __init__(self, cfg: TwinFriction, flexor_mu_wrap: float, extensor_mu_wrap: float) -> None:
+    def __init__(
+        self,
+        cfg: TwinFriction,
+        flexor_mu_wrap: float,
+        extensor_mu_wrap: float,
+        fibre: FibreTendon | None = None,
+    ) -> None:
         self.enabled = cfg.enabled
+        self.model = cfg.model
         self.slip_mm = cfg.slip_mm
         self.mu = (float(flexor_mu_wrap), float(extensor_mu_wrap))
+        if self.model == "stick" and fibre is None:
+            raise ValueError("SheathFriction: the stick model needs the tendon's fibre law")
+        self.fibre = fibre
         self.s = [0.0, 0.0]
+        #: The ratios of the last step (a slack tendon keeps its own: no tension to hold).
+        self.g = [1.0, 1.0]
 
-    def update(self, d_flexor_mm: float, d_extensor_mm: float) -> tuple[float, float]:
-        """Advance by the motors' travel this step; return the (flexor, extensor) ratios."""
+    def update(
+        self, d_flexor_mm: float, d_extensor_mm: float, state: FingerState | None = None
+    ) -> tuple[float, float]:
+        """Advance by the motors' travel this step from the finger's last ``state``; return
+        the (flexor, extensor) ratios."""
         if not self.enabled:
             return 1.0, 1.0
-        # Flexor take-up pulls its tendon towards the motor; extensor release lets it go.
-        for i, dx in enumerate((d_flexor_mm, -d_extensor_mm)):
-            if dx != 0.0:
-                target = 1.0 if dx > 0 else -1.0
-                self.s[i] = target + (self.s[i] - target) * math.exp(-abs(dx) / self.slip_mm)
-        return math.exp(-self.mu[0] * self.s[0]), math.exp(-self.mu[1] * self.s[1])
+        if self.model == "dahl":
+            # Flexor take-up pulls its tendon towards the motor; extensor release lets it go.
+            for i, dx in enumerate((d_flexor_mm, -d_extensor_mm)):
+                if dx != 0.0:
+                    target = 1.0 if dx > 0 else -1.0
+                    self.s[i] = target + (self.s[i] - target) * math.exp(-abs(dx) / self.slip_mm)
+            return math.exp(-self.mu[0] * self.s[0]), math.exp(-self.mu[1] * self.s[1])
+        if state is None:
+            raise ValueError("SheathFriction.update: the stick model needs the last state")
+        assert self.fibre is not None
+        # The motor side after this step's travel with the joints where they were; the joint
+        # side as it was. Their ratio stays inside the band: the end it meets is a slide.
+        motor_n = (
+            self.fibre.tension_n(state.flexor_stretch_mm + d_flexor_mm),
+            self.fibre.tension_n(state.extensor_stretch_mm - d_extensor_mm),
+        )
+        joint_n = (state.flexor_joint_n, state.extensor_joint_n)
+        for i in range(2):
+            if motor_n[i] > 1e-9:
+                mu = self.mu[i]
+                self.g[i] = min(max(joint_n[i] / motor_n[i], math.exp(-mu)), math.exp(mu))
+        return self.g[0], self.g[1]

@@ -86,7 +86,7 @@ class World:
             self.finger, self.stiffness, self.pretension_n, s.finger.newton_iterations,
             gravity=s.finger.gravity_enabled,
         )  # fmt: skip
-        self.friction = SheathFriction(s.friction, mu[0], mu[1])
+        self.friction = SheathFriction(s.friction, mu[0], mu[1], self.statics.fibre)
         # Drawn last, so the earlier session draws are unchanged whatever this spread is.
         bend_scale = max(0.1, 1.0 + s.optics.bend_jitter_frac * rs.standard_normal())
         fibre = cfg.finger.fibre
@@ -228,7 +228,7 @@ class World:
         self.stage.step(dt)
         xf = (self.flexor.present_ticks - self.flexor.rest_ticks) * self._mm_per_tick
         xe = (self.extensor.present_ticks - self.extensor.rest_ticks) * self._mm_per_tick
-        gf, ge = self.friction.update(xf - self._x_prev[0], xe - self._x_prev[1])
+        gf, ge = self.friction.update(xf - self._x_prev[0], xe - self._x_prev[1], self.state)
         self._x_prev = (xf, xe)
         self._theta_prev = self.state.theta_rad
         touch_mm = None

@@ -71,8 +71,9 @@ def test_posture_loop_removes_a_feedforward_error_using_only_the_estimate(models
     assert closed.stopped_reason is None and opened.stopped_reason is None
     m, o = closed.metrics, opened.metrics
     # The loop holds its feedback on the setpoint...
-    # (the steps' transients are most of it: 1.5 deg RMS over the four steps)
-    assert m["estimated_tracking_rmse_deg"] < 1.6
+    # (the steps' transients are most of it, about 2 deg RMS over the four steps: on the step
+    # down the motor unloads through the sheath's capstan band before the finger follows)
+    assert m["estimated_tracking_rmse_deg"] < 2.5
     # ...so the true error is about the estimator's own error, far below open loop's.
     assert m["tracking_rmse_deg"] < m["estimator_rmse_deg"] + 1.5
     assert m["tracking_rmse_deg"] < 0.5 * o["tracking_rmse_deg"]
