@@ -47,9 +47,10 @@ FEATURE_UNITS: dict[str, str] = {
 #: 8 mm pulley, above the encoder's read noise, far below one 5 deg sweep step.
 DIRECTION_DEADBAND_MM = 0.03
 #: Flexor travel (mm) over which the direction turns from one branch to the other once it has
-#: flipped: the sheath friction reverses over travel, not at once. Chosen on ``make all``'s
+#: flipped: the motor side unloads through the sheath's capstan band before the joints follow,
+#: so the friction reverses over travel, not at once. Chosen on ``make all``'s
 #: sessions (``make study-direction``, docs/session_calibration.md "The turn at a reversal").
-DIRECTION_SLIP_MM = 0.2
+DIRECTION_SLIP_MM = 0.5
 
 
 def tendon_mm_from_ticks(

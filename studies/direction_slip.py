@@ -7,7 +7,7 @@ others' prior, and fresh twin mountings (seeds 401-404, one per protocol) under 
 of them: RMSE after the routine (deg). Writes ``reports/direction_slip/``. See
 docs/session_calibration.md ("The turn at a reversal").
 
-    python studies/direction_slip.py [--slips 0 0.05 0.1 0.15 0.2 0.3 0.5]
+    python studies/direction_slip.py [--slips 0 0.1 0.2 0.3 0.5 0.75 1 1.5]
 """
 
 from __future__ import annotations
@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run", type=Path, default=ROOT / "outputs" / "fibercal-both")
     ap.add_argument("--seeds", type=int, nargs=4, default=[401, 402, 403, 404])
     ap.add_argument("--slips", type=float, nargs="+",
-                    default=[0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.5])  # fmt: skip
+                    default=[0.0, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5])  # fmt: skip
     ap.add_argument("--out", type=Path, default=ROOT / "reports" / "direction_slip")
     args = ap.parse_args(argv)
     if not any(args.models.glob("*/versions.json")):
