@@ -84,6 +84,13 @@ def build_metrics(
         test = df.iloc[fold.test].reset_index(drop=True)
         entry = (fold.name, test, np.asarray(res["mean"]), res["std"])
         kind = _kind(fold.name) if fold.name in by_name else "thesis"
+        # Every fit counts, the thesis protocols' too: the notes say what the run fitted; per
+        # target its inputs (the angle and force models may read different ones).
+        note = notes.setdefault(task["baseline"], {"fit_s": 0.0, "fits": 0, "cached": 0})
+        note["fit_s"] = round(note["fit_s"] + res["fit_s"], 2)
+        note["fits"] += 1
+        note["cached"] += int(bool(res.get("cached")))
+        note.setdefault("features", {})[task["target"]] = list(task["features"])
         if kind == "thesis" or (
             kind == "loso" and task["baseline"] == "thesis" and task["target"] == TOTAL
         ):
@@ -93,12 +100,6 @@ def build_metrics(
         methods.setdefault(task["baseline"], {}).setdefault(task["target"], {}).setdefault(
             kind, []
         ).append(entry)
-        note = notes.setdefault(task["baseline"], {"fit_s": 0.0, "fits": 0, "cached": 0})
-        note["fit_s"] = round(note["fit_s"] + res["fit_s"], 2)
-        note["fits"] += 1
-        note["cached"] += int(bool(res.get("cached")))
-        # Per target: the angle and force models may read different inputs.
-        note.setdefault("features", {})[task["target"]] = list(task["features"])
         if "n_rows_" in res:
             note.setdefault("rows_used", {})[f"{fold.name}/{task['target']}"] = res["n_rows_"]
         if "alpha_" in res:
