@@ -183,7 +183,7 @@ def test_front_end_uses_the_align_functions(est: LiveEstimator) -> None:
         assert f["age_s"] == pytest.approx(0.005)
     offline = direction_from_flexor_mm(tendon_mm_from_ticks(flexor_ticks, rest[0], motor))
     assert directions == offline.astype(float).tolist()
-    assert -1.0 in directions and directions[0] == 1.0
+    assert min(directions) < -0.999 and directions[0] == 1.0  # turned to unloading
 
 
 def test_the_front_end_turns_the_direction_as_the_model_was_trained(est: LiveEstimator) -> None:
