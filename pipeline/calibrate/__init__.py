@@ -200,6 +200,9 @@ def fit_figures(
         "label_range": [round(float(known[ok].min()), 4), round(float(known[ok].max()), 4)]
         if ok.any()
         else None,
+        # And where its inputs went on those rows: the calibrated estimate was checked against
+        # labels there, so an input inside it is not beyond the training (rig.estimator).
+        "input_range": input_range(rows, est.inputs, ok),
         "routine_rms": rms(calibrated[ok] - known[ok]),
         "base_routine_rms": rms(value[ok] - known[ok]),
         "held_out_coverage": None,
@@ -235,6 +238,22 @@ def fit_figures(
     return figures
 
 
+def input_range(
+    rows: pd.DataFrame, inputs: list[str], ok: np.ndarray
+) -> dict[str, list[float]] | None:
+    """Each of ``inputs``' ``[min, max]`` over the labelled rows ``ok`` of the routine (the
+    inputs with a finite value on every such row), or None with no labelled row."""
+    if not ok.any():
+        return None
+    out = {}
+    for name in inputs:
+        if name in rows.columns:
+            v = rows[name].to_numpy(np.float64)[ok]
+            if np.isfinite(v).all():
+                out[name] = [round(float(v.min()), 4), round(float(v.max()), 4)]
+    return out
+
+
 def write_adapted(
     base: Path,
     session: str,
@@ -264,6 +283,7 @@ def write_adapted(
             # The routine's labels' range (rig.estimator: the labels' range the estimate is
             # checked against is the training's and this, together).
             "label_range": (figures or {}).get("label_range"),
+            "input_range": (figures or {}).get("input_range"),
             **({"figures": figures} if figures is not None else {}),
         }
         write_json(tmp / MODEL_JSON, meta)

@@ -139,8 +139,10 @@ def calibrated(
     base: LiveEstimator, labels: str, fit: dict[str, Any], figures: dict[str, Any]
 ) -> LiveEstimator:
     """``base`` with a session fit as ``make calibrate`` writes it into the calibrated
-    version's ``model.json`` (its fit and the routine's ``label_range``), in memory."""
-    cal = {"labels": labels, "fit": fit, "label_range": figures.get("label_range")}
+    version's ``model.json`` (its fit, the routine's ``label_range`` and ``input_range``), in
+    memory."""
+    cal = {"labels": labels, "fit": fit, "label_range": figures.get("label_range"),
+           "input_range": figures.get("input_range")}  # fmt: skip
     meta = {**base.artifact.meta, "session_calibration": cal}
     return LiveEstimator(_artifact(base.artifact.path, meta, base.artifact.params))
 

@@ -114,6 +114,11 @@ class LiveEstimator:
         self._lo, self._span = self._k.lo, self._k.span
         self._hi = [float(v) for v in artifact.params["x_max"]]
         self._margin_s = 2.0 * self.range_margin_fraction
+        #: Where the inputs were checked against labels (``checked_range``): the training
+        #: range, widened for a calibrated version by the inputs its routine's labels covered.
+        self.checked_range = _checked_range(artifact, self._lo, self._hi)
+        self._checked_lo = [lo for lo, _ in self.checked_range]
+        self._checked_hi = [hi for _, hi in self.checked_range]
         #: ``given -> tuple(given[n] for n in self.inputs)`` at C speed (KeyError if missing).
         self._pick = picker(self.inputs)
         self.prior = _prior_from_meta(artifact)
@@ -451,7 +456,7 @@ class LiveEstimator:
             e = abs(2.0 * (v - self._lo[j]) / self._span[j] - 1.0) - 1.0
             if e > 0.0:
                 excess = max(excess, e)
-                if e > self._margin_s:
+                if self._unchecked(j, v):
                     reasons.append(self._range_reason(j, v))
         value = (out + 1.0) * k.half + k.y_min
         std = math.sqrt(var) * k.half * (1.0 + self.std_widen_per_unit * excess)
@@ -464,12 +469,18 @@ class LiveEstimator:
     def _stale_reason(self, age_s: float) -> str:
         return f"stale input: {age_s:.3f} s old (limit {self.stale_after_s} s)"
 
+    def _unchecked(self, j: int, v: float) -> bool:
+        """Input ``j`` at ``v`` lies beyond where it was checked by more than the margin (a
+        share of the training span)."""
+        margin = self.range_margin_fraction * self._span[j]
+        return not self._checked_lo[j] - margin <= v <= self._checked_hi[j] + margin
+
     def _range_reason(self, j: int, v: float) -> str:
-        lo, span = self._lo[j], self._span[j]
-        margin = self.range_margin_fraction * span
+        lo, hi = self._checked_lo[j], self._checked_hi[j]
+        margin = self.range_margin_fraction * self._span[j]
         return (
             f"out of training range: {self.inputs[j]}={v:.4g} not in "
-            f"[{lo:.4g}, {lo + span:.4g}] +- {margin:.3g}"
+            f"[{lo:.4g}, {hi:.4g}] +- {margin:.3g}"
         )
 
     def _array(self, values: tuple[Any, ...], age_s: Any) -> Estimate:
@@ -491,8 +502,12 @@ class LiveEstimator:
         for i in np.flatnonzero(~finite):
             bad = [self.reads[j] for j in np.flatnonzero(~np.isfinite(x_all[i]))]
             reasons.setdefault(int(i), []).append(f"non-finite input {', '.join(bad)}")
-        for i in np.flatnonzero(finite & (excess > self._margin_s)):
-            for j in np.flatnonzero(excess_j[i] > self._margin_s):
+        margin = self.range_margin_fraction * np.asarray(self._span)
+        unchecked = (x < np.asarray(self._checked_lo) - margin) | (
+            x > np.asarray(self._checked_hi) + margin
+        )
+        for i in np.flatnonzero(finite & unchecked.any(axis=1)):
+            for j in np.flatnonzero(unchecked[i]):
                 reasons.setdefault(int(i), []).append(self._range_reason(int(j), float(x[i, j])))
         if age_s is not None:
             age = np.broadcast_to(np.asarray(age_s, dtype=np.float64), shape).ravel()
@@ -697,6 +712,34 @@ def _adjusted(
             return Estimate(math.nan, math.inf, False, reason)
 
     return estimate, adjust_scalar
+
+
+def _checked_range(
+    artifact: Artifact, lo: list[float], hi: list[float]
+) -> list[tuple[float, float]]:
+    """Per network input, where it was checked against labels: the training range, and for a
+    calibrated version the inputs its routine's labelled rows covered
+    (``session_calibration.input_range``), together."""
+    out = list(zip(lo, hi, strict=True))
+    seen = (artifact.meta.get("session_calibration") or {}).get("input_range")
+    if seen is None:
+        return out
+    key = f"{artifact.path}: session_calibration.input_range"
+    if not isinstance(seen, dict):
+        raise ArtifactError(f"{key}: expected a mapping of input to [lo, hi], got {seen!r}")
+    pos = {n: i for i, n in enumerate(artifact.inputs)}
+    for name, pair in seen.items():
+        if name not in pos:
+            raise ArtifactError(f"{key}.{name}: not an input of this model ({artifact.inputs})")
+        try:
+            s_lo, s_hi = (float(v) for v in pair)
+        except (TypeError, ValueError):
+            raise ArtifactError(f"{key}.{name}: expected [lo, hi], got {pair!r}") from None
+        if not (math.isfinite(s_lo) and math.isfinite(s_hi) and s_lo <= s_hi):
+            raise ArtifactError(f"{key}.{name}: [{s_lo}, {s_hi}] is not a range")
+        j = pos[name]
+        out[j] = (min(out[j][0], s_lo), max(out[j][1], s_hi))
+    return out
 
 
 def _output_range(artifact: Artifact, has_prior: bool) -> tuple[float, float] | None:

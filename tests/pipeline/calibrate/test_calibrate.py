@@ -97,6 +97,12 @@ def test_calibrated_artifacts_load_and_do_no_harm(deployed, labels: str) -> None
         lo, hi = t["label_range"]
         base_lo, base_hi = LiveEstimator.load(base).output_range
         assert est.output_range == (min(base_lo, lo), max(base_hi, hi))
+        # So does each input's, with the range its routine's labelled rows covered.
+        assert block["input_range"] == t["input_range"] and set(t["input_range"]) == set(est.inputs)
+        a = est.artifact
+        for j, name in enumerate(est.inputs):
+            s_lo, s_hi = t["input_range"][name]
+            assert est.checked_range[j] == (min(a.train_min[j], s_lo), max(a.train_max[j], s_hi))
         if labels == "camera":
             # Bins held out of the fit: inside their 95 % interval most of the time (the
             # fixture's four-unit networks on a 10 s routine: MCP's is the lowest, about 0.8),
@@ -381,3 +387,53 @@ def test_a_fit_leaves_the_estimator_it_was_given_as_it_was(deployed) -> None:
     np.testing.assert_array_equal(np.asarray(estimate_rows(est, rows).value), before)
     est.adapt(SessionFit.from_json(fit))  # the fit itself does move it
     assert not np.allclose(np.asarray(estimate_rows(est, rows).value), before, equal_nan=True)
+
+
+def test_an_input_the_routine_checked_is_not_flagged_beyond_training(deployed) -> None:
+    """A calibrated version records where its routine's labelled rows took each input, and
+    its validity widens to that: the value and std are the same, only the flag moves."""
+    import dataclasses
+
+    from pipeline.calibrate import estimate_rows, fit_target
+    from pipeline.evaluate.deployed import routine_mask
+    from rig.estimator.artifact import ArtifactError
+
+    rows = pd.read_parquet(processed_path(deployed["new"], "fresh"))
+    routine = rows[routine_mask(rows)].reset_index(drop=True)
+    base = LiveEstimator.load(list_versions(deployed["models"] / "theta_total_deg")[-1][1])
+    fit, figures = fit_target(base, routine, "camera")
+    ok = routine["label_ok"].astype(bool).to_numpy()
+    for name, (lo, hi) in figures["input_range"].items():
+        v = routine[name].to_numpy(float)[ok]
+        assert (lo, hi) == (round(v.min(), 4), round(v.max(), 4))
+    assert set(figures["input_range"]) == set(base.inputs)
+    # One input taken past the training range and the routine's by a fifth of the training
+    # span, on rows after the routine.
+    j = base.inputs.index("flexor_stretch_mm")
+    span = base.artifact.train_max[j] - base.artifact.train_min[j]
+    top = max(base.artifact.train_max[j], figures["input_range"]["flexor_stretch_mm"][1])
+    beyond = float(top + 0.2 * span)
+    later = rows[~routine_mask(rows)].head(50).assign(flexor_stretch_mm=beyond)
+    cal = {"labels": "camera", "fit": fit, "label_range": figures["label_range"]}
+
+    def calibrated(input_range):
+        meta = {**base.artifact.meta, "session_calibration": {**cal, "input_range": input_range}}
+        return LiveEstimator(dataclasses.replace(base.artifact, meta=meta))
+
+    narrow = calibrated(figures["input_range"])
+    wide = calibrated({**figures["input_range"], "flexor_stretch_mm": [0.0, beyond]})
+    e_narrow, e_wide = estimate_rows(narrow, later), estimate_rows(wide, later)
+    np.testing.assert_allclose(e_wide.value, e_narrow.value, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(e_wide.std, e_narrow.std, rtol=1e-12, atol=1e-12)
+    assert not np.any(e_narrow.valid)
+    assert all("flexor_stretch_mm" in r for r in np.asarray(e_narrow.reason))
+    assert not any("flexor_stretch_mm" in r for r in np.asarray(e_wide.reason))
+    # The scalar path agrees with the rows' path.
+    one = {n: float(later[n].iloc[0]) for n in wide.reads}
+    assert "flexor_stretch_mm" not in wide.estimate(**one).reason
+    assert "flexor_stretch_mm" in narrow.estimate(**one).reason
+    # A range that is not one is refused at load, naming the key.
+    for bad in ({"no_such_input": [0, 1]}, {"flexor_stretch_mm": [2.0, 1.0]},
+                {"flexor_stretch_mm": [0.0, float("nan")]}, [0.0, 1.0]):  # fmt: skip
+        with pytest.raises(ArtifactError, match=r"session_calibration\.input_range"):
+            calibrated(bad)
