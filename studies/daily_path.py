@@ -341,18 +341,22 @@ def floor_table(floors: dict[str, dict], camera: dict[str, dict[str, float]]) ->
 
 
 def invalid_rows(
-    rows: pd.DataFrame, routine: pd.DataFrame, bank: dict[str, LiveEstimator]
+    rows: pd.DataFrame,
+    routine: pd.DataFrame,
+    bank: dict[str, LiveEstimator],
+    flags: dict[str, LiveEstimator],
 ) -> dict[str, dict[str, dict[str, float]]]:
-    """Where the camera bank's invalid rows are and how it errs there: per target, on the rows
-    after the routine and on the routine's labelled rows, the squared errors and rows flagged
-    valid and invalid (pooled later)."""
+    """How the camera ``bank`` errs inside and past the training range: per target, on the rows
+    after the routine and on the routine's labelled rows, the squared errors and rows that
+    ``flags`` (the uncalibrated bank: the training range alone) flags valid and invalid
+    (pooled later)."""
     out: dict[str, dict[str, dict[str, float]]] = {}
     for target, est in bank.items():
         figs = {}
         for label, r in (("after", rows), ("routine", routine)):
             e = estimate_rows(est, r)
             err = np.asarray(e.value, np.float64) - r[f"true_{target}"].to_numpy(np.float64)
-            ok = np.asarray(e.valid, bool)
+            ok = np.asarray(estimate_rows(flags[target], r).valid, bool)
             fin = np.isfinite(err)
             figs[label] = {
                 "sse_valid": float(np.sum(err[ok & fin] ** 2)),
@@ -392,13 +396,13 @@ def pooled_rmse(figs: dict[str, dict], target: str, label: str, sse: str, n: str
 
 
 def invalid_table(figs: dict[str, dict]) -> str:
-    """The camera bank's RMSE on the rows it flags valid and invalid, after the routine and on
-    the routine's own labelled rows (pooled over the sessions)."""
+    """The camera bank's RMSE on the rows inside and past the training range, after the
+    routine and on the routine's own labelled rows (pooled over the sessions)."""
     targets = list(next(iter(figs.values())))
     lines = [
-        "Where the camera bank's invalid rows are: its RMSE vs truth (deg; N for force_n) on the "
-        "rows it flags valid and invalid (rows in brackets), after the routine and on the "
-        "routine's own labelled rows, pooled.\n",
+        "The camera bank inside and past the training range: its RMSE vs truth (deg; N for "
+        "force_n) on the rows the uncalibrated bank flags valid and invalid (rows in brackets), "
+        "after the routine and on the routine's own labelled rows, pooled.\n",
         "| target | after: valid | after: invalid | routine: valid | routine: invalid |",
         "|---|---|---|---|---|",
     ]
@@ -597,7 +601,7 @@ def main() -> None:
         }
         floors[name] = curve_floor(routine, rows, by_mode["uncalibrated"])
         as_read[name] = loads_as_read(args.root / "sessions" / name, name, by_mode["uncalibrated"])
-        invalid[name] = invalid_rows(rows, labelled, by_mode["camera"])
+        invalid[name] = invalid_rows(rows, labelled, by_mode["camera"], by_mode["uncalibrated"])
         fibre[name] = fibre_scores(rows, labelled, by_mode["uncalibrated"], finger)
         print(f"{name}: {len(rows)} rows after the routine", flush=True)
     text, pooled_out = table(results)
