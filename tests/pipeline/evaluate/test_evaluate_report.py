@@ -244,8 +244,8 @@ def test_the_valid_share_is_the_calibrated_estimators_and_catches_an_extrapolati
     report, shared_deployed
 ) -> None:
     """The check's share is what the estimator export writes flags, calibrated on the routine;
-    a row whose flexor stretch is past the training range by more than the margin is invalid
-    with the reason, a row moved inside the range is not."""
+    a row whose flexor stretch is past the training range and the routine's by more than the
+    margin is invalid with the reason, a row moved inside the range is not."""
     from pipeline.evaluate.deployed import deployed_validity, fold_estimator, routine_mask
     from pipeline.folds import Fold
 
@@ -264,7 +264,10 @@ def test_the_valid_share_is_the_calibrated_estimators_and_catches_an_extrapolati
     rows = df.iloc[folds[0].test].reset_index(drop=True)
     later = np.flatnonzero(~routine_mask(rows))
     far, inside = later[: len(later) // 4], later[len(later) // 4 :]
-    rows.loc[far, "flexor_stretch_mm"] = hi + 0.2 * (hi - lo)  # 4 margins past the range
+    # 4 margins past the range the calibrated version was checked on: training's and the
+    # routine's labelled rows' together (every routine row's, to be sure).
+    top = max(hi, float(rows.loc[routine_mask(rows), "flexor_stretch_mm"].max()))
+    rows.loc[far, "flexor_stretch_mm"] = top + 0.2 * (hi - lo)
     rows.loc[inside, "flexor_stretch_mm"] = rows.loc[inside, "flexor_stretch_mm"].clip(lo, hi)
     moved = [Fold(folds[0].name, np.array([], int), np.arange(len(rows)))]
     fig = deployed_validity(report["run"], info, rows, moved, [target], "camera", cfg.export)
