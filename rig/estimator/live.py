@@ -113,7 +113,8 @@ class LiveEstimator:
         self._k = PreparedMLP(artifact.params)
         self._lo, self._span = self._k.lo, self._k.span
         self._hi = [float(v) for v in artifact.params["x_max"]]
-        self._margin_s = 2.0 * self.range_margin_fraction
+        #: How far past the range an input stays valid, per input (a share of its training span).
+        self._range_margin = [self.range_margin_fraction * span for span in self._span]
         #: Where the inputs were checked against labels (``checked_range``): the training
         #: range, widened for a calibrated version by the inputs its routine's labels covered.
         self.checked_range = _checked_range(artifact, self._lo, self._hi)
@@ -472,12 +473,11 @@ class LiveEstimator:
     def _unchecked(self, j: int, v: float) -> bool:
         """Input ``j`` at ``v`` lies beyond where it was checked by more than the margin (a
         share of the training span)."""
-        margin = self.range_margin_fraction * self._span[j]
+        margin = self._range_margin[j]
         return not self._checked_lo[j] - margin <= v <= self._checked_hi[j] + margin
 
     def _range_reason(self, j: int, v: float) -> str:
-        lo, hi = self._checked_lo[j], self._checked_hi[j]
-        margin = self.range_margin_fraction * self._span[j]
+        lo, hi, margin = self._checked_lo[j], self._checked_hi[j], self._range_margin[j]
         return (
             f"out of training range: {self.inputs[j]}={v:.4g} not in "
             f"[{lo:.4g}, {hi:.4g}] +- {margin:.3g}"
@@ -502,7 +502,7 @@ class LiveEstimator:
         for i in np.flatnonzero(~finite):
             bad = [self.reads[j] for j in np.flatnonzero(~np.isfinite(x_all[i]))]
             reasons.setdefault(int(i), []).append(f"non-finite input {', '.join(bad)}")
-        margin = self.range_margin_fraction * np.asarray(self._span)
+        margin = np.asarray(self._range_margin)
         unchecked = (x < np.asarray(self._checked_lo) - margin) | (
             x > np.asarray(self._checked_hi) + margin
         )
