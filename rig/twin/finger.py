@@ -507,6 +507,8 @@ class SheathFriction:
         self.s = [0.0, 0.0]
         #: The ratios of the last step (a slack tendon keeps its own: no tension to hold).
         self.g = [1.0, 1.0]
+        #: Each tendon's capstan band ``(exp(-mu_wrap), exp(mu_wrap))``.
+        self.band = tuple((math.exp(-mu), math.exp(mu)) for mu in self.mu)
 
     def update(
         self, d_flexor_mm: float, d_extensor_mm: float, state: FingerState | None = None
@@ -534,6 +536,6 @@ class SheathFriction:
         joint_n = (state.flexor_joint_n, state.extensor_joint_n)
         for i in range(2):
             if motor_n[i] > 1e-9:
-                mu = self.mu[i]
-                self.g[i] = min(max(joint_n[i] / motor_n[i], math.exp(-mu)), math.exp(mu))
+                lo, hi = self.band[i]
+                self.g[i] = min(max(joint_n[i] / motor_n[i], lo), hi)
         return self.g[0], self.g[1]
