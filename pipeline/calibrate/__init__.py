@@ -254,6 +254,13 @@ def input_range(
     return out
 
 
+def checked_ranges(figures: dict[str, Any] | None) -> dict[str, Any]:
+    """What a calibrated version is checked against besides its training (rig.estimator): the
+    routine's ``label_range`` and ``input_range`` from the fit's ``figures``, as
+    ``model.json``'s ``session_calibration`` records them."""
+    return {key: (figures or {}).get(key) for key in ("label_range", "input_range")}
+
+
 def write_adapted(
     base: Path,
     session: str,
@@ -280,10 +287,7 @@ def write_adapted(
             "base_manifest_sha256": sha256_file(base / "manifest.json"),
             "fit": fit,
             "routine": routine,
-            # The routine's labels' range (rig.estimator: the labels' range the estimate is
-            # checked against is the training's and this, together).
-            "label_range": (figures or {}).get("label_range"),
-            "input_range": (figures or {}).get("input_range"),
+            **checked_ranges(figures),
             **({"figures": figures} if figures is not None else {}),
         }
         write_json(tmp / MODEL_JSON, meta)

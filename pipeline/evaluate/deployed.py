@@ -141,8 +141,9 @@ def calibrated(
     """``base`` with a session fit as ``make calibrate`` writes it into the calibrated
     version's ``model.json`` (its fit, the routine's ``label_range`` and ``input_range``), in
     memory."""
-    cal = {"labels": labels, "fit": fit, "label_range": figures.get("label_range"),
-           "input_range": figures.get("input_range")}  # fmt: skip
+    from pipeline.calibrate import checked_ranges
+
+    cal = {"labels": labels, "fit": fit, **checked_ranges(figures)}
     meta = {**base.artifact.meta, "session_calibration": cal}
     return LiveEstimator(_artifact(base.artifact.path, meta, base.artifact.params))
 
